@@ -1,0 +1,348 @@
+"""``tmskills/Wiping-v0``: a torque-controlled Panda wiping a surface under UFIC and an energy tank."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from tmskills.control import UficController, UficGains
+from tmskills.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
+from tmskills.ik import solve_ik
+from tmskills.scene import build_cell
+from tmskills.skill import Skill
+from tmskills.surfaces import Surface, get_surface
+
+OBS_LAYOUT = (
+    ("tcp_pos", 3), ("tcp_quat", 4), ("tcp_twist", 6), ("wrench", 6), ("desired_pos", 3),
+    ("desired_quat", 4), ("desired_force", 1), ("tank_energy", 1), ("valve", 1),
+    ("joint_pos", 7), ("joint_vel", 7),
+)
+OBS_SLICES = {}
+_i = 0
+for _name, _n in OBS_LAYOUT:
+    OBS_SLICES[_name] = slice(_i, _i + _n)
+    _i += _n
+OBS_SIZE = _i
+
+MAX_STEP_POS_M = 0.01      # 1 m/s at 100 Hz, below the Panda's 1.7 m/s
+MAX_STEP_ROT_RAD = 0.025   # 2.5 rad/s at 100 Hz, the Panda's rotational limit
+MAX_FORCE_OFFSET_N = 20.0
+MAX_INJECT_J = 1.0
+START_HEIGHT_M = 0.005     # default start: pad 5 mm above the surface centre
+
+_WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+                              mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)]
+
+
+class WipingEnv(gym.Env):
+    """A 7-DoF Franka Panda with a sprung felt pad wiping a surface, torque-controlled at 1 kHz.
+
+    ## Description
+    A unified force-impedance controller (UFIC) tracks a desired pad pose and presses
+    with a desired normal force along the tool axis; an energy tank pays for the
+    controller's power ``xdot^T f_cntr`` and a valve switches the controller off when
+    the tank is dry (Zhang et al., *Tactile-Morph Skills*). One environment step is one
+    control period of ``control_period_s`` (default 10 ms = 10 physics/UFIC steps at 1 kHz).
+
+    The *reference* is a planned :class:`tmskills.skill.Skill` passed to ``reset``
+    (``options={"skill": skill}``), or, without one, holding the pad on the surface
+    centre with ``force_n``. The action corrects the reference and fills the tank.
+
+    ## Action Space
+    ``Box(8,)``, physical units:
+
+    | index | meaning | min | max | unit |
+    |---|---|---|---|---|
+    | 0-2 | increment of the desired position offset (world x, y, z) | -0.01 | 0.01 | m |
+    | 3-5 | increment of the desired orientation offset (world rotation vector) | -0.025 | 0.025 | rad |
+    | 6 | offset of the desired normal force from the reference's f_d (total clipped at 0) | -20 | 20 | N |
+    | 7 | energy injected into the tank this step | 0 | 1 | J |
+
+    A zero action executes the reference exactly with no injection. :class:`InjectionOnly`
+    narrows the action to index 7 alone.
+
+    ## Observation Space
+    ``Box(43,)`` float64, world frame unless noted:
+
+    | index | meaning | unit |
+    |---|---|---|
+    | 0-2 | pad-face (TCP) position | m |
+    | 3-6 | tool orientation quaternion (w, x, y, z); tool z = into the surface | - |
+    | 7-12 | TCP twist (linear, angular) | m/s, rad/s |
+    | 13-18 | wrench the tool exerts (F/T sensor, load-compensated), tool frame | N, N m |
+    | 19-21 | desired position | m |
+    | 22-25 | desired orientation quaternion | - |
+    | 26 | desired normal force f_d | N |
+    | 27 | tank energy | J |
+    | 28 | valve (1 open, 0 closed) | - |
+    | 29-35 | joint angles | rad |
+    | 36-42 | joint velocities | rad/s |
+
+    ## Rewards
+    A tracking reward: ``-((f_n - f_d) / max(f_d, 1 N))^2 - (|p - p_d| / 1 cm)^2`` per step.
+
+    ## Starting State
+    The arm starts at the inverse-kinematics solution of the reference's first pose
+    (without a skill: 5 mm above the surface centre, tool axis along the inward normal),
+    at rest, plus uniform joint noise of ``reset_noise_scale`` rad. The tank starts with
+    ``tank_energy_j`` (``options["tank_energy_j"]`` overrides it).
+
+    ## Episode End
+    Truncated at the end of the skill, or after ``max_episode_s``. Terminated, with
+    ``info["unstable"] = True``, if the simulation becomes numerically unstable (NaN
+    state or a MuJoCo warning).
+
+    ## Info
+    ``tank_energy`` (J), ``energy_drawn`` (J this step), ``energy_injected`` (J),
+    ``power`` (mean W this step), ``valve`` (bool), ``contact`` (bool, pad touches the
+    surface), ``normal_force`` (N, mean this step), ``time_s``, ``unstable``,
+    ``valve_closed_steps``, ``saturated_steps``.
+
+    ## Arguments
+    | keyword | default | meaning |
+    |---|---|---|
+    | surface | "planar" | name of a registered surface or a `Surface` |
+    | friction | 0.4 | Coulomb friction mu of pad and surface |
+    | render_mode | None | None or "rgb_array" |
+    | control_period_s | 0.01 | one environment step (multiple of 1 ms) |
+    | max_episode_s | 30.0 | time limit |
+    | tank_energy_j | 200.0 | initial tank energy |
+    | force_n | 5.0 | f_d of the default (skill-less) reference |
+    | gains | UficGains() | controller gains |
+    | reset_noise_scale | 0.0 | joint noise at reset (rad) |
+    | width, height | 320, 240 | rendered frame size |
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    def __init__(self, surface: str | Surface = "planar", friction: float = 0.4,
+                 render_mode: str | None = None, *, control_period_s: float = 0.01,
+                 max_episode_s: float = 30.0, tank_energy_j: float = 200.0, force_n: float = 5.0,
+                 gains: UficGains | None = None, reset_noise_scale: float = 0.0,
+                 width: int = 320, height: int = 240):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.surface = get_surface(surface)
+        self.cell = build_cell(self.surface, friction)
+        self.model = self.cell.model
+        self.data = mujoco.MjData(self.model)
+        dt = float(self.model.opt.timestep)
+        self.substeps = int(round(control_period_s / dt))
+        if self.substeps < 1 or abs(self.substeps * dt - control_period_s) > 1e-9:
+            raise ValueError(f"control_period_s must be a multiple of {dt} s, got {control_period_s}")
+        self.control_period_s = self.substeps * dt
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_period_s))}
+        self.max_episode_s = float(max_episode_s)
+        self.default_tank_energy_j = float(tank_energy_j)
+        self.default_force_n = float(force_n)
+        self.reset_noise_scale = float(reset_noise_scale)
+        self.render_mode = render_mode
+        self._width, self._height = width, height
+        self._renderer = None
+        self.controller = UficController(self.cell, gains)
+        self._force_buf = np.zeros(self.substeps)
+
+        high = np.array([MAX_STEP_POS_M] * 3 + [MAX_STEP_ROT_RAD] * 3 + [MAX_FORCE_OFFSET_N])
+        self.action_space = spaces.Box(low=np.append(-high, 0.0), high=np.append(high, MAX_INJECT_J),
+                                       dtype=np.float64)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_SIZE,), dtype=np.float64)
+
+        self.skill: Skill | None = None
+        self._set_reference(None)
+
+    # ----------------------------------------------------------------- reference
+    def _set_reference(self, skill: Skill | None) -> None:
+        dt = float(self.model.opt.timestep)
+        if skill is None:
+            pos, quat = self._surface_centre_pose()
+            n = self.substeps + 1
+            self._ref_pos = np.repeat(pos[None], n, axis=0)
+            self._ref_quat = np.repeat(quat[None], n, axis=0)
+            self._ref_twist = np.zeros((n, 6))
+            self._ref_force = self.default_force_n
+            self._start_pos = pos - START_HEIGHT_M * self._tool_axis(quat)
+            self._ref_end_s = np.inf
+        else:
+            _, pos, quat, twist = skill.resample(dt)
+            # Past the end the reference holds its last pose at rest.
+            hold = self.substeps
+            self._ref_pos = np.concatenate([pos, np.repeat(pos[-1:], hold, axis=0)])
+            self._ref_quat = np.concatenate([quat, np.repeat(quat[-1:], hold, axis=0)])
+            self._ref_twist = np.concatenate([twist, np.zeros((hold, 6))])
+            self._ref_force = skill.force_n
+            self._start_pos = self._ref_pos[0]
+            self._ref_end_s = skill.duration_s
+        self._start_quat = self._ref_quat[0]
+        self.skill = skill
+
+    def _surface_centre_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """Pad on the surface centre, tool axis along the inward normal (ground truth)."""
+        s, h = self.surface, 1e-4
+        normal = np.cross(s.surface_point(h, 0.0) - s.surface_point(-h, 0.0),
+                          s.surface_point(0.0, h) - s.surface_point(0.0, -h))
+        return s.surface_point(0.0, 0.0), mat_to_quat(tool_rotation(normal))
+
+    @staticmethod
+    def _tool_axis(quat: np.ndarray) -> np.ndarray:
+        return quat_to_mat(quat)[:, 2]
+
+    # ----------------------------------------------------------------- gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = set(options) - {"skill", "tank_energy_j"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; use 'skill', 'tank_energy_j'")
+        if "skill" in options:
+            skill = options["skill"]
+            if skill is not None and not isinstance(skill, Skill):
+                raise TypeError(f"options['skill'] must be a tmskills Skill, got {type(skill).__name__}")
+            self._set_reference(skill)
+        tank = float(options.get("tank_energy_j", self.default_tank_energy_j))
+        if not np.isfinite(tank) or tank < 0:
+            raise ValueError(f"tank_energy_j must be finite and >= 0, got {tank}")
+
+        q, residual = solve_ik(self.cell, self._start_pos, self._start_quat)
+        if residual > 1e-3:
+            raise ValueError(f"the reference's start pose is out of reach (IK residual {residual:.4f})")
+        mujoco.mj_resetData(self.model, self.data)
+        if self.reset_noise_scale > 0:
+            q = q + self.np_random.uniform(-self.reset_noise_scale, self.reset_noise_scale, 7)
+        self.data.qpos[self.cell.arm_qpos] = q
+        mujoco.mj_forward(self.model, self.data)
+        self.controller.reset(q_posture=q, tank_energy_j=tank)
+        self._warning_counts = self._warnings()
+        self._step_index = 0
+        self._offset_pos = np.zeros(3)
+        self._offset_rot = np.zeros(3)
+        self._desired = (self._ref_pos[0].copy(), self._ref_quat[0].copy(), self._ref_force)
+        self._last_info = self._zero_info(tank)
+        return self._get_obs(), dict(self._last_info)
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError("action contains NaN or inf")
+        action = np.clip(action, self.action_space.low, self.action_space.high)
+        ref_pos, ref_quat, ref_twist, f_d = self._reference_slice(action)
+        self._force_buf[:] = f_d
+        stats = self.controller.run(self.data, ref_pos, ref_quat, ref_twist, self._force_buf,
+                                    inject_j=float(action[7]))
+        self._step_index += 1
+        self._desired = (ref_pos[-1].copy(), ref_quat[-1].copy(), f_d)
+
+        unstable = bool(np.any(self._warnings() != self._warning_counts)) or not (
+            np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel)))
+        t = self._step_index * self.control_period_s
+        truncated = bool(t >= min(self._ref_end_s, self.max_episode_s) - 1e-9)
+        obs = self._get_obs()
+        if unstable:
+            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+        info = {
+            "tank_energy": stats.tank_energy_j,
+            "energy_drawn": stats.energy_drawn_j,
+            "energy_injected": stats.energy_injected_j,
+            "power": stats.energy_drawn_j / self.control_period_s,
+            "valve": bool(self.controller.valve_open),
+            "contact": stats.in_contact,
+            "normal_force": stats.mean_normal_force_n,
+            "time_s": t,
+            "unstable": bool(unstable),
+            "valve_closed_steps": stats.valve_closed_steps,
+            "saturated_steps": stats.saturated_steps,
+        }
+        self._last_info = info
+        reward = self._reward(obs, f_d, stats.mean_normal_force_n) if not unstable else -100.0
+        return obs, reward, bool(unstable), truncated and not unstable, dict(info)
+
+    def _reference_slice(self, action: np.ndarray):
+        """The next control period's 1 kHz reference, with the action's corrections."""
+        n = self.substeps
+        i0 = min(self._step_index * n + 1, len(self._ref_pos) - n)
+        pos = self._ref_pos[i0:i0 + n]
+        quat = self._ref_quat[i0:i0 + n]
+        twist = self._ref_twist[i0:i0 + n]
+        dpos, drot = action[:3], action[3:6]
+        ramp = (np.arange(1, n + 1) / n)[:, None]
+        if np.any(self._offset_pos) or np.any(dpos):
+            pos = pos + self._offset_pos + ramp * dpos
+            twist = twist.copy()
+            twist[:, :3] += dpos / self.control_period_s
+            self._offset_pos = self._offset_pos + dpos
+        if np.any(self._offset_rot) or np.any(drot):
+            rotvecs = self._offset_rot + ramp * drot
+            quat = np.array([quat_mul(rotvec_to_quat(r), q) for r, q in zip(rotvecs, quat)])
+            twist = twist.copy()
+            twist[:, 3:] += drot / self.control_period_s
+            self._offset_rot = self._offset_rot + drot
+        f_d = max(0.0, self._ref_force + float(action[6]))
+        return pos, quat, twist, f_d
+
+    def _get_obs(self) -> np.ndarray:
+        d, c = self.data, self.cell
+        obs = np.empty(OBS_SIZE)
+        # Pose, twist and wrench are those the controller saw in its last 1 kHz step.
+        obs[OBS_SLICES["tcp_pos"]] = d.site_xpos[c.tcp_site]
+        mujoco.mju_mat2Quat(obs[OBS_SLICES["tcp_quat"]], d.site_xmat[c.tcp_site])
+        obs[OBS_SLICES["tcp_twist"]] = self.controller.twist
+        obs[OBS_SLICES["wrench"]] = self.controller.wrench
+        obs[OBS_SLICES["desired_pos"]] = self._desired[0]
+        obs[OBS_SLICES["desired_quat"]] = self._desired[1]
+        obs[OBS_SLICES["desired_force"]] = self._desired[2]
+        obs[OBS_SLICES["tank_energy"]] = self.controller.tank_energy_j
+        obs[OBS_SLICES["valve"]] = float(self.controller.valve_open)
+        obs[OBS_SLICES["joint_pos"]] = d.qpos[c.arm_qpos]
+        obs[OBS_SLICES["joint_vel"]] = d.qvel[c.arm_dofs]
+        return obs
+
+    def _reward(self, obs, f_d, f_n) -> float:
+        force_term = ((f_n - f_d) / max(f_d, 1.0)) ** 2 if f_d > 0 else 0.0
+        err = obs[OBS_SLICES["tcp_pos"]] - obs[OBS_SLICES["desired_pos"]]
+        return float(-force_term - (np.linalg.norm(err) / 0.01) ** 2)
+
+    def _zero_info(self, tank: float) -> dict:
+        return {"tank_energy": tank, "energy_drawn": 0.0, "energy_injected": 0.0, "power": 0.0,
+                "valve": bool(self.controller.valve_open), "contact": False,
+                "normal_force": 0.0, "time_s": 0.0, "unstable": False, "valve_closed_steps": 0,
+                "saturated_steps": 0}
+
+    def _warnings(self) -> np.ndarray:
+        return self.data.warning.number[_WARNINGS].copy()
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, height=self._height, width=self._width)
+        self._renderer.update_scene(self.data, camera="side")
+        return self._renderer.render().copy()
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class InjectionOnly(gym.ActionWrapper):
+    """Narrow the action to the energy injected per step; the reference supplies pose and force.
+
+    The action is ``Box(1,)`` in J, [0, 1]: what a tank-scheduling policy decides.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.action_space = spaces.Box(0.0, MAX_INJECT_J, shape=(1,), dtype=np.float64)
+
+    def action(self, action):
+        full = np.zeros(self.env.action_space.shape)
+        full[7] = float(np.asarray(action).reshape(-1)[0])
+        return full

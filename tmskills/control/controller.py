@@ -1,0 +1,103 @@
+"""The Python face of the compiled UFIC + tank loop: buffers, reset, one control period."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from tmskills import tool
+from tmskills.control import ufic
+from tmskills.control.ufic import UficGains
+from tmskills.scene import Cell
+
+
+@dataclass(frozen=True)
+class PeriodStats:
+    """What one control period (several 1 kHz steps) did. Energies in J, forces in N."""
+
+    energy_drawn_j: float
+    energy_injected_j: float
+    tank_energy_j: float
+    mean_power_w: float
+    mean_normal_force_n: float
+    last_normal_force_n: float
+    valve_closed_steps: int
+    saturated_steps: int
+    contact_steps: int
+    in_contact: bool
+    steps: int
+
+
+class UficController:
+    """Runs UFIC + tank on a cell's ``MjData`` for a slice of the desired trajectory."""
+
+    def __init__(self, cell: Cell, gains: UficGains | None = None):
+        self.cell = cell
+        self.gains = gains or UficGains()
+        model = cell.model
+        if list(cell.arm_dofs) != list(range(7)) or list(cell.arm_qpos) != list(range(7)):
+            raise RuntimeError("the compiled loop expects the arm's joints first in the model")
+        tool_mass = float(model.body_subtreemass[model.body("tool").id])
+        self.params = self.gains.pack(tool_mass * float(np.linalg.norm(model.opt.gravity)),
+                                      tool.tool_com_m(), float(model.opt.timestep))
+        self.state = np.zeros(ufic.N_STATE)
+        self.out = np.zeros(ufic.N_OUT)
+        self.jac = np.zeros((6, model.nv))
+        self.last_wrench = np.zeros(6)
+        self.ctrl_max = model.actuator_ctrlrange[:7, 1].copy()
+        self.q_posture = np.zeros(7)
+
+    def reset(self, q_posture: np.ndarray, tank_energy_j: float) -> None:
+        self.state[:] = 0.0
+        self.state[ufic.S_TCONTACT] = -1.0
+        self.state[ufic.S_ENERGY] = float(tank_energy_j)
+        self.q_posture[:] = q_posture
+        self.last_wrench[:] = 0.0
+
+    @property
+    def tank_energy_j(self) -> float:
+        return float(self.state[ufic.S_ENERGY])
+
+    @property
+    def wrench(self) -> np.ndarray:
+        """Last load-compensated F/T wrench the tool exerts (tool frame, N and N m)."""
+        return self.out[ufic.O_WRENCH:ufic.O_WRENCH + 6]
+
+    @property
+    def twist(self) -> np.ndarray:
+        """Last TCP twist (world frame; m/s then rad/s)."""
+        return self.out[ufic.O_TWIST:ufic.O_TWIST + 6]
+
+    @property
+    def valve_open(self) -> bool:
+        return self.state[ufic.S_ENERGY] >= self.params[ufic.P_EPS]
+
+    def run(self, data: mujoco.MjData, ref_pos, ref_quat, ref_twist, ref_force,
+            inject_j: float = 0.0) -> PeriodStats:
+        """Inject ``inject_j`` into the tank, then run one 1 kHz step per reference row."""
+        if inject_j < 0 or not np.isfinite(inject_j):
+            raise ValueError(f"injected energy must be finite and >= 0, got {inject_j}")
+        self.state[ufic.S_ENERGY] += inject_j
+        self.out[:] = 0.0
+        m = self.cell.model
+        ufic.run_substeps(m._address, data._address, data.qpos, data.qvel, data.site_xpos,
+                          data.site_xmat, data.sensordata, data.qfrc_bias, data.ctrl, self.ctrl_max,
+                          self.jac, self.cell.tcp_site, self.cell.ft_force_adr, self.cell.touch_adr, ref_pos, ref_quat,
+                          ref_twist, ref_force, self.q_posture, self.params, self.state, self.out,
+                          self.last_wrench)
+        n = int(self.out[ufic.O_N])
+        return PeriodStats(
+            energy_drawn_j=float(self.out[ufic.O_DRAWN]),
+            energy_injected_j=float(inject_j),
+            tank_energy_j=self.tank_energy_j,
+            mean_power_w=float(self.out[ufic.O_POWER_SUM]) / max(n, 1),
+            mean_normal_force_n=float(self.out[ufic.O_FN_SUM]) / max(n, 1),
+            last_normal_force_n=float(self.out[ufic.O_FN_LAST]),
+            valve_closed_steps=int(self.out[ufic.O_CLOSED]),
+            saturated_steps=int(self.out[ufic.O_SAT]),
+            contact_steps=int(self.out[ufic.O_CONTACT_STEPS]),
+            in_contact=bool(self.out[ufic.O_CONTACT_LAST]),
+            steps=n,
+        )

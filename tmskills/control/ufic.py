@@ -1,0 +1,297 @@
+"""Unified force-impedance control (UFIC) with an energy tank, compiled for the 1 kHz loop.
+
+Per control step (paper, eqs. UFIC and tank):
+
+    f_imp  = -K x~ + D xdot_d              stiffness on the pose error + damping feed-forward
+    f_frc  = R (f_ref + k_p f~ + k_i int f~) along the tool axis, f~ = f_ref - f_n
+    f_cntr = f_imp + f_frc                  paid by the tank, gated by the valve sigma
+    tau    = J^T (sigma f_cntr - D xdot) + sigma tau_null + tau_bias
+
+Choices, and why (measured; see README "Physics"):
+- K and D are diagonal in the tool frame. The tool-axis stiffness defaults to 0: that
+  direction is force-controlled, the usual split in force-impedance control, so the
+  normal motion is driven by the force loop alone (and falls when contact is lost).
+- The damping ``-D (xdot - xdot_d)`` is split: its passive part ``-D xdot`` acts outside
+  the tank and the valve, so a closed valve leaves a damped (braking) arm, never a
+  coasting one, and it cannot hide energy from the tank (damping paid through the tank
+  would refund the force loop's work during a fall and keep the valve open). The
+  feed-forward ``D xdot_d`` that drags the tool along the plan does work, so the tank
+  pays for it.
+- ``tau_null`` (posture of the redundant joint, projected into the null space of J^T)
+  moves joints without moving the tool; its work ``qdot^T tau_null`` is paid by the tank.
+- ``tau_bias`` is MuJoCo's gravity + Coriolis compensation, outside the tank as in the paper.
+- The force loop ramps: before the first contact it pushes with ``approach_force_n`` (a
+  guarded approach), then ramps ``f_ref`` to ``f_d`` over ``force_ramp_s``. The integral is
+  clamped (anti-windup) at ``integral_limit_n``; it still winds up to that clamp after a
+  contact loss, which is the hazard the energy tank must catch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numba import njit
+
+from tmskills.control import mujoco_c as mjc
+from tmskills.control.tank import controller_power, valve
+
+# Layout of the packed parameter vector.
+P_K, P_D = 0, 6
+P_KP, P_KI, P_ILIM, P_KNS, P_DNS, P_EPS, P_FCONTACT, P_RAMP, P_FAPPROACH, P_TOOLWEIGHT, P_DT = range(12, 23)
+P_TOOLCOM = 23  # 3: tool centre of mass in the sensor frame
+N_PARAMS = 26
+# Layout of the persistent controller state.
+S_FINT, S_ENERGY, S_TCONTACT = 0, 1, 2
+N_STATE = 3
+# Layout of the per-step accumulators (zeroed before each environment step).
+O_DRAWN, O_FN_SUM, O_N, O_FN_LAST, O_SAT, O_CLOSED, O_POWER_SUM, O_CONTACT_STEPS, O_CONTACT_LAST = range(9)
+O_WRENCH = 9    # 6: last load-compensated F/T wrench, tool frame (N, N m)
+O_TWIST = 15    # 6: last TCP twist, world frame
+N_OUT = 21
+
+
+@dataclass(frozen=True)
+class UficGains:
+    """Controller gains and thresholds. Units: N/m, N m/rad, N s/m, N m s/rad, N, s, J.
+
+    Defaults follow the Panda's published ranges (Franka's Cartesian stiffness
+    10-3000 N/m and 1-300 N m/rad; damping 2 sqrt(k) as in franka_ros' example).
+    """
+
+    stiffness_trans: tuple[float, float, float] = (1000.0, 1000.0, 0.0)
+    stiffness_rot: tuple[float, float, float] = (100.0, 100.0, 100.0)
+    damping_trans: tuple[float, float, float] = (63.0, 63.0, 63.0)
+    damping_rot: tuple[float, float, float] = (20.0, 20.0, 20.0)
+    force_kp: float = 0.5
+    force_ki: float = 10.0          # 1/s
+    integral_limit_n: float = 10.0
+    nullspace_stiffness: float = 20.0
+    nullspace_damping: float = 9.0
+    tank_epsilon_j: float = 1e-3
+    contact_force_n: float = 0.5
+    force_ramp_s: float = 0.3
+    approach_force_n: float = 2.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = np.asarray(getattr(self, f.name), dtype=float)
+            if not np.all(np.isfinite(value)) or np.any(value < 0):
+                raise ValueError(f"gain {f.name} must be finite and >= 0, got {value}")
+
+    def pack(self, tool_weight_n: float, tool_com_m, dt_s: float) -> np.ndarray:
+        p = np.zeros(N_PARAMS)
+        p[P_K:P_K + 3], p[P_K + 3:P_K + 6] = self.stiffness_trans, self.stiffness_rot
+        p[P_D:P_D + 3], p[P_D + 3:P_D + 6] = self.damping_trans, self.damping_rot
+        p[P_KP], p[P_KI], p[P_ILIM] = self.force_kp, self.force_ki, self.integral_limit_n
+        p[P_KNS], p[P_DNS] = self.nullspace_stiffness, self.nullspace_damping
+        p[P_EPS], p[P_FCONTACT] = self.tank_epsilon_j, self.contact_force_n
+        p[P_RAMP], p[P_FAPPROACH] = self.force_ramp_s, self.approach_force_n
+        p[P_TOOLWEIGHT], p[P_DT] = tool_weight_n, dt_s
+        p[P_TOOLCOM:P_TOOLCOM + 3] = tool_com_m
+        return p
+
+
+@njit(cache=True)
+def _rotation_error(R, Rd, out):
+    """Rotation vector of R Rd^T (world frame): the axis-angle that takes Rd to R."""
+    E = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            E[i, j] = R[i, 0] * Rd[j, 0] + R[i, 1] * Rd[j, 1] + R[i, 2] * Rd[j, 2]
+    c = 0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1.0)
+    c = min(1.0, max(-1.0, c))
+    theta = np.arccos(c)
+    s = np.sin(theta)
+    scale = 0.5 if s < 1e-9 else 0.5 * theta / s
+    out[0] = scale * (E[2, 1] - E[1, 2])
+    out[1] = scale * (E[0, 2] - E[2, 0])
+    out[2] = scale * (E[1, 0] - E[0, 1])
+
+
+@njit(cache=True)
+def _cholesky_solve(A, b, x):
+    """Solve A x = b for a small symmetric positive-definite A (overwrites A with L)."""
+    n = A.shape[0]
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= A[j, k] * A[j, k]
+        A[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / A[j, j]
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= A[i, k] * x[k]
+        x[i] = s / A[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= A[k, i] * x[k]
+        x[i] = s / A[i, i]
+
+
+@njit(cache=True)
+def _quat_to_mat(q, R):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1 - 2 * (y * y + z * z); R[0, 1] = 2 * (x * y - w * z); R[0, 2] = 2 * (x * z + w * y)
+    R[1, 0] = 2 * (x * y + w * z); R[1, 1] = 1 - 2 * (x * x + z * z); R[1, 2] = 2 * (y * z - w * x)
+    R[2, 0] = 2 * (x * z - w * y); R[2, 1] = 2 * (y * z + w * x); R[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True)
+def run_substeps(model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata, qfrc_bias,
+                 ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat, ref_twist, ref_force,
+                 q_posture, params, state, out, last_wrench):
+    """Advance the physics by ``len(ref_pos)`` 1 kHz steps under UFIC + tank.
+
+    ``state`` (force integral, tank energy, time since first contact) persists across
+    calls; ``out`` accumulates this call's energy drawn, force and valve statistics.
+    """
+    n_arm = 7
+    dt = params[P_DT]
+    Rd = np.empty((3, 3))
+    e = np.empty(6)
+    v = np.empty(6)
+    f_cntr = np.empty(6)
+    f_pass = np.empty(6)
+    tau_null = np.empty(n_arm)
+    t0 = np.empty(n_arm)
+    Jt0 = np.empty(6)
+    y = np.empty(6)
+    JJt = np.empty((6, 6))
+    w = np.empty(3)
+    for k in range(ref_pos.shape[0]):
+        mjc.mj_step1(model_ptr, data_ptr)
+        mjc.mj_jacSite(model_ptr, data_ptr, jac.ctypes.data, jac[3:].ctypes.data, tcp_site)
+        J = jac[:, :n_arm]
+        qd = qvel[:n_arm]
+        R = site_xmat[tcp_site].reshape(3, 3)
+
+        # Twist of the tool (world frame) and pose error.
+        for i in range(6):
+            acc = 0.0
+            for j in range(n_arm):
+                acc += J[i, j] * qd[j]
+            v[i] = acc
+        for i in range(3):
+            e[i] = site_xpos[tcp_site, i] - ref_pos[k, i]
+        _quat_to_mat(ref_quat[k], Rd)
+        _rotation_error(R, Rd, e[3:])
+
+        # Wrench the tool exerts on its surroundings: the F/T reading (force and torque of
+        # the flange on the tool, tool frame) plus the tool's weight and its moment, as a
+        # real wrist sensor is compensated for its load. f_n: pressing force along the axis.
+        for a in range(3):
+            w[a] = -params[P_TOOLWEIGHT] * R[2, a]          # weight in the tool frame
+        c = params[P_TOOLCOM:P_TOOLCOM + 3]
+        for a in range(3):
+            out[O_WRENCH + a] = sensordata[ft_adr + a] + w[a]
+        out[O_WRENCH + 3] = sensordata[ft_adr + 3] + c[1] * w[2] - c[2] * w[1]
+        out[O_WRENCH + 4] = sensordata[ft_adr + 4] + c[2] * w[0] - c[0] * w[2]
+        out[O_WRENCH + 5] = sensordata[ft_adr + 5] + c[0] * w[1] - c[1] * w[0]
+        f_n = out[O_WRENCH + 2]
+        in_contact = sensordata[touch_adr] > 0.0
+        out[O_CONTACT_LAST] = 1.0 if in_contact else 0.0
+        if in_contact:
+            out[O_CONTACT_STEPS] += 1.0
+
+        # Force reference: guarded approach, then a ramp to f_d after first contact.
+        f_d = ref_force[k]
+        if state[S_TCONTACT] < 0.0 and f_n > params[P_FCONTACT]:
+            state[S_TCONTACT] = 0.0
+        if f_d <= 0.0:
+            f_ref = 0.0
+        elif state[S_TCONTACT] < 0.0:
+            f_ref = min(f_d, params[P_FAPPROACH])
+        else:
+            ramp = 1.0 if params[P_RAMP] <= 0.0 else min(1.0, state[S_TCONTACT] / params[P_RAMP])
+            f_ref = f_d * ramp
+            state[S_TCONTACT] += dt
+        f_err = f_ref - f_n
+        f_cmd = 0.0
+        if f_d > 0.0:
+            if state[S_TCONTACT] >= 0.0:
+                state[S_FINT] += f_err * dt
+                lim = params[P_ILIM] / max(params[P_KI], 1e-12)
+                state[S_FINT] = min(lim, max(-lim, state[S_FINT]))
+            f_cmd = max(0.0, f_ref + params[P_KP] * f_err + params[P_KI] * state[S_FINT])
+
+        # Cartesian wrench: diagonal gains in the tool frame, rotated to the world.
+        for blk in range(2):
+            o = 3 * blk
+            for i in range(3):
+                fk = 0.0
+                ff = 0.0
+                fp = 0.0
+                for a in range(3):
+                    # (R diag(g) R^T)[i, :] . x  =  sum_a R[i,a] g[a] (R[:,a] . x)
+                    pe = R[0, a] * e[o] + R[1, a] * e[o + 1] + R[2, a] * e[o + 2]
+                    pv = R[0, a] * v[o] + R[1, a] * v[o + 1] + R[2, a] * v[o + 2]
+                    pvd = (R[0, a] * ref_twist[k, o] + R[1, a] * ref_twist[k, o + 1]
+                           + R[2, a] * ref_twist[k, o + 2])
+                    fk -= R[i, a] * params[P_K + o + a] * pe
+                    ff += R[i, a] * params[P_D + o + a] * pvd
+                    fp -= R[i, a] * params[P_D + o + a] * pv
+                f_cntr[o + i] = fk + ff
+                f_pass[o + i] = fp
+        for i in range(3):
+            f_cntr[i] += R[i, 2] * f_cmd
+
+        # Null-space posture: (I - J^T J^+T)(-K_ns (q - q0) - D_ns qdot), J^+ = J^T (J J^T)^-1.
+        for j in range(n_arm):
+            t0[j] = -params[P_KNS] * (qpos[j] - q_posture[j]) - params[P_DNS] * qd[j]
+        for i in range(6):
+            acc = 0.0
+            for j in range(n_arm):
+                acc += J[i, j] * t0[j]
+            Jt0[i] = acc
+            for m in range(i + 1):
+                acc = 0.0
+                for j in range(n_arm):
+                    acc += J[i, j] * J[m, j]
+                JJt[i, m] = acc
+                JJt[m, i] = acc
+            JJt[i, i] += 1e-6
+        _cholesky_solve(JJt, Jt0, y)
+        for j in range(n_arm):
+            acc = 0.0
+            for i in range(6):
+                acc += J[i, j] * y[i]
+            tau_null[j] = t0[j] - acc
+
+        # Tank and valve: the controller may act only while the tank holds energy.
+        sigma = valve(state[S_ENERGY], params[P_EPS])
+        power = sigma * controller_power(v, f_cntr, qd, tau_null)
+        drawn = power * dt
+        state[S_ENERGY] -= drawn
+        out[O_DRAWN] += drawn
+        out[O_POWER_SUM] += power
+        if sigma == 0.0:
+            out[O_CLOSED] += 1.0
+
+        saturated = False
+        for j in range(n_arm):
+            tau = qfrc_bias[j] + sigma * tau_null[j]
+            for i in range(6):
+                tau += J[i, j] * (sigma * f_cntr[i] + f_pass[i])
+            if tau > ctrl_max[j]:
+                tau = ctrl_max[j]
+                saturated = True
+            elif tau < -ctrl_max[j]:
+                tau = -ctrl_max[j]
+                saturated = True
+            ctrl[j] = tau
+        for i in range(6):
+            last_wrench[i] = sigma * f_cntr[i]
+            out[O_TWIST + i] = v[i]
+        if saturated:
+            out[O_SAT] += 1.0
+        out[O_FN_SUM] += f_n
+        out[O_FN_LAST] = f_n
+        out[O_N] += 1.0
+        mjc.mj_step2(model_ptr, data_ptr)

@@ -1,0 +1,109 @@
+"""The wiping cell: robot + tool + surface, composed in one place and compiled from ``MjSpec``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from tmskills import robot, tool
+from tmskills.surfaces import Surface, get_surface
+
+SURFACE_CONTYPE = tool.PAD_CONTYPE | robot.ARM_CONTYPE
+SURFACE_THICKNESS_M = 0.02
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A compiled wiping cell and the indices the controller needs."""
+
+    model: mujoco.MjModel
+    surface: Surface
+    friction: float
+    arm_qpos: np.ndarray      # qpos addresses of joint1..7
+    arm_dofs: np.ndarray      # dof addresses of joint1..7
+    tcp_site: int
+    ft_site: int
+    pad_geom: int
+    surface_geoms: tuple[int, ...]
+    ft_force_adr: int         # sensordata address of the 3 force values
+    ft_torque_adr: int
+    touch_adr: int            # sensordata address of the pad's touch sensor
+
+
+def build_spec(surface: Surface | str, friction: float = 0.4) -> mujoco.MjSpec:
+    """Compose the cell's spec: Panda + tool at the world origin, the surface in front."""
+    surface = get_surface(surface)
+    if not 0.0 < friction <= 2.0:
+        raise ValueError(f"friction must be in (0, 2], got {friction}")
+    spec = robot.base_spec()
+    # Elliptic cones model the isotropic Coulomb friction of a felt pad better than the
+    # default pyramid; sliding contact is steadier with them.
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+    spec.visual.global_.offwidth = 640
+    spec.visual.global_.offheight = 480
+
+    spec.worldbody.add_light(pos=(0.5, 0, 2.0), dir=(0, 0, -1), diffuse=(0.8, 0.8, 0.8))
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=(2, 2, 0.1),
+                            rgba=(0.35, 0.35, 0.38, 1), contype=0, conaffinity=0)
+    spec.worldbody.add_camera(name="side", pos=(0.55, -1.3, 0.75), xyaxes=(1, 0, 0, 0, 0.45, 0.9))
+
+    flange = robot.add_panda(spec.worldbody)
+    tool.add_tool(flange)
+    robot.add_motors(spec)
+    tool.add_ft_sensor(spec)
+    _add_surface(spec, surface, friction)
+    # The pad meets the surface with the surface's friction: MuJoCo takes the larger of
+    # the two geoms' coefficients, so both carry mu.
+    spec.geom("pad").friction = (friction, 0.005, 0.0001)
+    return spec
+
+
+def _add_surface(spec: mujoco.MjSpec, surface: Surface, friction: float) -> None:
+    rot = surface.rotation
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, rot.flatten())
+    body = spec.worldbody.add_body(name="surface", pos=surface.center_m, quat=quat)
+    sx, sy = surface.size_m[0] / 2, surface.size_m[1] / 2
+    common = dict(friction=(friction, 0.005, 0.0001), contype=SURFACE_CONTYPE,
+                  conaffinity=SURFACE_CONTYPE, rgba=(0.75, 0.6, 0.45, 1))
+    if surface.is_flat:
+        body.add_geom(name="surface", type=mujoco.mjtGeom.mjGEOM_BOX,
+                      size=(sx, sy, SURFACE_THICKNESS_M / 2),
+                      pos=(0, 0, -SURFACE_THICKNESS_M / 2), **common)
+    else:
+        _, _, z = surface.height_grid()
+        z_min, z_max = float(z.min()), float(z.max())
+        relief = max(z_max - z_min, 1e-6)
+        hf = spec.add_hfield(name="surface_hf", size=(sx, sy, relief, SURFACE_THICKNESS_M),
+                             nrow=z.shape[0], ncol=z.shape[1])
+        hf.userdata = ((z - z_min) / relief).flatten().tolist()
+        body.add_geom(name="surface", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="surface_hf",
+                      pos=(0, 0, z_min), **common)
+    # A pedestal under the patch, for looks: it does not collide.
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=(sx, sy, 0.06),
+                  pos=(0, 0, -0.1 - SURFACE_THICKNESS_M), rgba=(0.5, 0.5, 0.5, 1),
+                  contype=0, conaffinity=0)
+
+
+def build_cell(surface: Surface | str, friction: float = 0.4) -> Cell:
+    surface = get_surface(surface)
+    model = build_spec(surface, friction).compile()
+    if model.sensor("ft_torque").id != model.sensor("ft_force").id + 1:
+        raise RuntimeError("the F/T torque must follow the force in sensordata")
+    joint_ids = [model.joint(n).id for n in robot.JOINT_NAMES]
+    return Cell(
+        model=model,
+        surface=surface,
+        friction=friction,
+        arm_qpos=np.array([model.jnt_qposadr[j] for j in joint_ids]),
+        arm_dofs=np.array([model.jnt_dofadr[j] for j in joint_ids]),
+        tcp_site=model.site("tcp").id,
+        ft_site=model.site("ft_sensor").id,
+        pad_geom=model.geom("pad").id,
+        surface_geoms=(model.geom("surface").id,),
+        ft_force_adr=int(model.sensor_adr[model.sensor("ft_force").id]),
+        ft_torque_adr=int(model.sensor_adr[model.sensor("ft_torque").id]),
+        touch_adr=int(model.sensor_adr[model.sensor("pad_touch").id]),
+    )
