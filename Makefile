@@ -1,0 +1,29 @@
+# tmskills: every target creates (or reuses) the virtual environment itself.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+export MUJOCO_GL ?= egl
+
+.PHONY: setup test bench rollout clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	# The CPU build of torch first: an open range would fetch a multi-GB CUDA build.
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -e ".[dev]"
+	touch $@
+
+setup: $(VENV)/.installed
+
+test: setup
+	$(PY) -m pytest -q
+
+bench: setup
+	$(PY) scripts/bench_env.py
+
+rollout: setup
+	$(VENV)/bin/tmskills rollout --surface planar --friction 0.4 --force 5 --tank-energy 200 --json
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -1,0 +1,1 @@
+"""Sub-commands of the ``tmskills`` command line, one module each."""

@@ -1,0 +1,124 @@
+"""Execute a skill through the wiping environment and record what happened, step by step.
+
+The trace has one row per skill sample: row ``i`` holds the desired motion at ``t_i``
+and what the robot did during the control period that ends at ``t_i`` (row 0 is the
+start). So the power in row ``i`` is the label for the skill's inputs in row ``i``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from tmskills.envs.wiping import OBS_SLICES, WipingEnv
+from tmskills.skill import Skill
+
+# Per-step injection policy: (step index, info of the previous step) -> J to inject.
+Injection = Callable[[int, dict], float]
+
+SCALARS = ("power_w", "energy_drawn_j", "energy_injected_j", "tank_energy_j", "normal_force_n",
+           "contact", "valve")
+
+
+@dataclass
+class Trace:
+    """Recorded rollout. Arrays have one row per skill sample; SI units; world frame."""
+
+    time_s: np.ndarray
+    desired_pos: np.ndarray      # (N, 3) x_d
+    desired_twist: np.ndarray    # (N, 6) xdot_d
+    force_d_n: float             # f_d
+    pos: np.ndarray              # (N, 3) measured pad-face position
+    quat: np.ndarray             # (N, 4)
+    twist: np.ndarray            # (N, 6) measured
+    wrench: np.ndarray           # (N, 6) load-compensated F/T, tool frame
+    power_w: np.ndarray          # mean power xdot^T f_cntr drawn from the tank in the step ending here
+    energy_drawn_j: np.ndarray
+    energy_injected_j: np.ndarray
+    tank_energy_j: np.ndarray    # after the step
+    normal_force_n: np.ndarray
+    contact: np.ndarray          # bool
+    valve: np.ndarray            # bool, open after the step
+    tank_initial_j: float
+    contact_start_s: float
+    unstable: bool
+    steps: int                   # rows actually executed (< N if the episode ended early)
+    wall_s: float
+
+
+def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
+                  injection: Injection | None = None, seed: int | None = 0) -> Trace:
+    """Run ``skill`` on ``env`` from its start; inject ``injection(k, info)`` J before step k."""
+    env = env.unwrapped if hasattr(env, "unwrapped") else env
+    if abs(skill.dt_s - env.control_period_s) > 1e-9:
+        raise ValueError(f"skill is sampled every {skill.dt_s} s but the environment steps every "
+                         f"{env.control_period_s} s")
+    n = len(skill)
+    rec = {name: np.zeros(n) for name in SCALARS}
+    pos, quat, twist, wrench = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)), np.zeros((n, 6))
+    action = np.zeros(env.action_space.shape)
+    wall = time.perf_counter()
+    obs, info = env.reset(seed=seed, options={"skill": skill, "tank_energy_j": tank_energy_j})
+    _store(rec, pos, quat, twist, wrench, 0, obs, info)
+    rec["valve"][0] = info["valve"]
+    steps, unstable = 1, False
+    for k in range(1, n):
+        action[7] = 0.0 if injection is None else float(injection(k, info))
+        obs, _, terminated, truncated, info = env.step(action)
+        _store(rec, pos, quat, twist, wrench, k, obs, info)
+        steps = k + 1
+        if terminated:
+            unstable = bool(info.get("unstable", False))
+            break
+    return Trace(time_s=skill.time_s.copy(), desired_pos=skill.position_m.copy(),
+                 desired_twist=skill.twist.copy(), force_d_n=skill.force_n, pos=pos, quat=quat,
+                 twist=twist, wrench=wrench, tank_initial_j=float(tank_energy_j),
+                 contact_start_s=skill.contact_start_s, unstable=unstable, steps=steps,
+                 wall_s=time.perf_counter() - wall,
+                 **{k: (v.astype(bool) if k in ("contact", "valve") else v) for k, v in rec.items()})
+
+
+def _store(rec, pos, quat, twist, wrench, k, obs, info) -> None:
+    pos[k] = obs[OBS_SLICES["tcp_pos"]]
+    quat[k] = obs[OBS_SLICES["tcp_quat"]]
+    twist[k] = obs[OBS_SLICES["tcp_twist"]]
+    wrench[k] = obs[OBS_SLICES["wrench"]]
+    rec["power_w"][k] = info["power"]
+    rec["energy_drawn_j"][k] = info["energy_drawn"]
+    rec["energy_injected_j"][k] = info["energy_injected"]
+    rec["tank_energy_j"][k] = info["tank_energy"]
+    rec["normal_force_n"][k] = info["normal_force"]
+    rec["contact"][k] = info["contact"]
+    rec["valve"][k] = info["valve"]
+
+
+def summarize(trace: Trace) -> dict:
+    """The rollout's headline numbers (JSON-ready). Force figures cover the contact phase."""
+    n = trace.steps
+    t = trace.time_s[:n]
+    phase = t >= trace.contact_start_s
+    in_contact = trace.contact[:n] & phase
+    f = trace.normal_force_n[:n]
+    drawn = float(trace.energy_drawn_j[:n].sum())
+    injected = float(trace.energy_injected_j[:n].sum())
+    final = float(trace.tank_energy_j[n - 1])
+    closed = np.flatnonzero(~trace.valve[:n])
+    return {
+        "mean_normal_force": float(f[in_contact].mean()) if in_contact.any() else 0.0,
+        "force_rmse": float(np.sqrt(np.mean((f[in_contact] - trace.force_d_n) ** 2)))
+        if in_contact.any() else None,
+        "contact_ratio": float(in_contact.sum() / max(phase.sum(), 1)),
+        "energy_drawn_total": drawn,
+        "energy_injected_total": injected,
+        "tank_initial": trace.tank_initial_j,
+        "tank_final": final,
+        "accounting_error": trace.tank_initial_j + injected - drawn - final,
+        "valve_closed_at": float(t[closed[0]]) if closed.size else None,
+        "completed": float(t[closed[0]] / t[-1]) if closed.size else 1.0,
+        "unstable": trace.unstable,
+        "sim_seconds": float(t[n - 1]),
+        "wall_seconds": trace.wall_s,
+    }
