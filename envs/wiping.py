@@ -222,6 +222,7 @@ class WipingEnv(gym.Env):
         self._step_index = 0
         self._offset_pos = np.zeros(3)
         self._offset_rot = np.zeros(3)
+        self._has_offset = False
         self._desired = (self._ref_pos[0].copy(), self._ref_quat[0].copy(), self._ref_force)
         self._last_info = self._zero_info(tank)
         return self._get_obs(), dict(self._last_info)
@@ -240,8 +241,9 @@ class WipingEnv(gym.Env):
         self._step_index += 1
         self._desired = (ref_pos[-1].copy(), ref_quat[-1].copy(), f_d)
 
-        unstable = bool(np.any(self._warnings() != self._warning_counts)) or not (
-            np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel)))
+        # MuJoCo checks every step for NaN/huge positions, velocities, accelerations and
+        # controls, warns and resets the state: a new warning means the rollout blew up.
+        unstable = bool((self._warnings() != self._warning_counts).any())
         t = self._step_index * self.control_period_s
         truncated = bool(t >= min(self._ref_end_s, self.max_episode_s) - 1e-9)
         obs = self._get_obs()
@@ -271,20 +273,23 @@ class WipingEnv(gym.Env):
         pos = self._ref_pos[i0:i0 + n]
         quat = self._ref_quat[i0:i0 + n]
         twist = self._ref_twist[i0:i0 + n]
+        f_d = max(0.0, self._ref_force + float(action[6]))
+        if not (self._has_offset or action[:6].any()):
+            return pos, quat, twist, f_d  # the common case: execute the reference as planned
+        self._has_offset = True
         dpos, drot = action[:3], action[3:6]
         ramp = (np.arange(1, n + 1) / n)[:, None]
-        if np.any(self._offset_pos) or np.any(dpos):
+        if self._offset_pos.any() or dpos.any():
             pos = pos + self._offset_pos + ramp * dpos
             twist = twist.copy()
             twist[:, :3] += dpos / self.control_period_s
             self._offset_pos = self._offset_pos + dpos
-        if np.any(self._offset_rot) or np.any(drot):
+        if self._offset_rot.any() or drot.any():
             rotvecs = self._offset_rot + ramp * drot
             quat = np.array([quat_mul(rotvec_to_quat(r), q) for r, q in zip(rotvecs, quat)])
             twist = twist.copy()
             twist[:, 3:] += drot / self.control_period_s
             self._offset_rot = self._offset_rot + drot
-        f_d = max(0.0, self._ref_force + float(action[6]))
         return pos, quat, twist, f_d
 
     def _get_obs(self) -> np.ndarray:
@@ -304,10 +309,11 @@ class WipingEnv(gym.Env):
         obs[OBS_SLICES["joint_vel"]] = d.qvel[c.arm_dofs]
         return obs
 
-    def _reward(self, obs, f_d, f_n) -> float:
+    @staticmethod
+    def _reward(obs, f_d, f_n) -> float:
         force_term = ((f_n - f_d) / max(f_d, 1.0)) ** 2 if f_d > 0 else 0.0
         err = obs[OBS_SLICES["tcp_pos"]] - obs[OBS_SLICES["desired_pos"]]
-        return float(-force_term - (np.linalg.norm(err) / 0.01) ** 2)
+        return float(-force_term - float(err @ err) / 0.01 ** 2)
 
     def _zero_info(self, tank: float) -> dict:
         return {"tank_energy": tank, "energy_drawn": 0.0, "energy_injected": 0.0, "power": 0.0,

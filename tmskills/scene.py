@@ -47,7 +47,7 @@ def build_spec(surface: Surface | str, friction: float = 0.4) -> mujoco.MjSpec:
     spec.worldbody.add_light(pos=(0.5, 0, 2.0), dir=(0, 0, -1), diffuse=(0.8, 0.8, 0.8))
     spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=(2, 2, 0.1),
                             rgba=(0.35, 0.35, 0.38, 1), contype=0, conaffinity=0)
-    spec.worldbody.add_camera(name="side", pos=(0.55, -1.3, 0.75), xyaxes=(1, 0, 0, 0, 0.45, 0.9))
+    spec.worldbody.add_camera(name="side", pos=(0.45, -1.6, 0.95), xyaxes=(1, 0, 0, 0, 0.45, 0.9))
 
     flange = robot.add_panda(spec.worldbody)
     tool.add_tool(flange)

@@ -13,7 +13,7 @@ from tmskills.control.ufic import UficGains
 from tmskills.scene import Cell
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PeriodStats:
     """What one control period (several 1 kHz steps) did. Energies in J, forces in N."""
 

@@ -143,7 +143,7 @@ def _quat_to_mat(q, R):
     R[2, 0] = 2 * (x * z - w * y); R[2, 1] = 2 * (y * z + w * x); R[2, 2] = 1 - 2 * (x * x + y * y)
 
 
-@njit(cache=True)
+@njit(cache=False)  # it calls MuJoCo through ctypes pointers, which numba cannot cache
 def run_substeps(model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata, qfrc_bias,
                  ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat, ref_twist, ref_force,
                  q_posture, params, state, out, last_wrench):

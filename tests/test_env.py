@@ -1,0 +1,109 @@
+"""The Gymnasium environment: API conformance, determinism, vector use, force tracking."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import tmskills  # noqa: F401  (registers tmskills/Wiping-v0)
+from tmskills.envs.wiping import OBS_SLICES, InjectionOnly, WipingEnv
+
+
+@pytest.mark.parametrize("surface", ["planar", "inclined", "curved"])
+def test_env_checker_passes_on_every_surface(surface):
+    env = gym.make("tmskills/Wiping-v0", surface=surface, render_mode="rgb_array")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Gymnasium recommends [-1, 1] actions; ours are physical
+        check_env(env.unwrapped, skip_render_check=False)
+    env.close()
+
+
+def _rollout(env, seed, steps=40):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(123)
+    out = [obs]
+    for _ in range(steps):
+        a = rng.uniform(env.action_space.low, env.action_space.high) * 0.2
+        obs, r, term, trunc, info = env.step(a)
+        out.append(np.append(obs, [r, info["tank_energy"]]))
+    return np.concatenate(out)
+
+
+def test_same_seed_same_rollout_bit_for_bit():
+    """Seeding fixes everything: two environments, same seed and actions, identical bits."""
+    a = WipingEnv(surface="planar", reset_noise_scale=0.01)
+    b = WipingEnv(surface="planar", reset_noise_scale=0.01)
+    ra, rb = _rollout(a, seed=7), _rollout(b, seed=7)
+    assert np.array_equal(ra, rb)
+    assert not np.array_equal(ra, _rollout(a, seed=8)), "a different seed must change the start"
+
+
+def test_vector_env_steps_several_cells():
+    envs = gym.make_vec("tmskills/Wiping-v0", num_envs=2, vectorization_mode="sync",
+                        surface="planar")
+    obs, info = envs.reset(seed=[0, 1])
+    assert obs.shape == (2, envs.single_observation_space.shape[0])
+    obs, r, term, trunc, info = envs.step(np.zeros((2, 8)))
+    assert obs.shape[0] == 2 and r.shape == (2,) and info["tank_energy"].shape == (2,)
+    envs.close()
+
+
+def test_steady_force_tracking_on_the_plane():
+    """Holding on the plane at f_d = 5 N the pad presses 5 N +- 0.5 N in steady state."""
+    env = WipingEnv(surface="planar", force_n=5.0)
+    env.reset(seed=0)
+    forces, contact = [], []
+    for k in range(250):
+        _, _, _, _, info = env.step(np.zeros(8))
+        if k >= 150:
+            forces.append(info["normal_force"])
+            contact.append(info["contact"])
+    assert all(contact)
+    assert abs(np.mean(forces) - 5.0) < 0.5
+    # The F/T wrench in the observation agrees with the force the tank's loop sees.
+    obs = env._get_obs()
+    assert obs[OBS_SLICES["wrench"]][2] == pytest.approx(forces[-1], abs=0.5)
+
+
+def test_observation_reports_tank_and_valve():
+    env = WipingEnv(surface="planar")
+    obs, info = env.reset(seed=0, options={"tank_energy_j": 3.5})
+    assert obs[OBS_SLICES["tank_energy"]][0] == 3.5 and obs[OBS_SLICES["valve"]][0] == 1.0
+    assert info["tank_energy"] == 3.5
+
+
+def test_injection_only_wrapper_executes_the_reference():
+    env = InjectionOnly(WipingEnv(surface="planar"))
+    assert env.action_space.shape == (1,)
+    env.reset(seed=0, options={"tank_energy_j": 0.0})
+    _, _, _, _, info = env.step(np.array([0.5]))
+    assert info["energy_injected"] == 0.5
+
+
+def test_numerical_instability_ends_the_episode_with_a_flag():
+    """A blown-up state (here: a NaN velocity, as a diverging simulation produces) terminates
+    the episode with info['unstable'] and a finite observation, instead of crashing."""
+    env = WipingEnv(surface="planar")
+    env.reset(seed=0)
+    env.step(np.zeros(8))
+    env.data.qvel[3] = np.nan
+    obs, r, term, trunc, info = env.step(np.zeros(8))
+    assert term and info["unstable"] and not trunc
+    assert np.all(np.isfinite(obs))
+
+
+def test_bad_inputs_are_rejected_with_clear_errors():
+    env = WipingEnv(surface="planar")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.full(8, np.nan))
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(options={"tank": 1})
+    with pytest.raises(ValueError, match="unknown surface"):
+        WipingEnv(surface="moon")
+    with pytest.raises(ValueError, match="friction"):
+        WipingEnv(friction=-1)

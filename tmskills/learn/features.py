@@ -1,0 +1,112 @@
+"""What the estimator sees of a skill: time-variant features from x_d and xdot_d, plus f_d.
+
+Paper, Sec. "Energy estimation": the TCN input is the desired trajectory, the output the
+power at each control step. We express every feature so that it does not depend on
+where the skill is performed:
+
+==========  ====================================================  ======  ==========
+feature     meaning                                               unit    frame
+==========  ====================================================  ======  ==========
+dx_x..z     x_d(t) - x_d(0): position relative to the skill start  m       world axes
+vd_x..z     desired linear velocity                               m/s     world
+wd_x..z     desired angular velocity                              rad/s   world
+axis_x..z   desired tool z axis (the direction f_d presses in)    1       world
+==========  ====================================================  ======  ==========
+
+Relative positions give the translation invariance the paper credits for its transfer.
+The tool axis is the one part of the orientation that matters to the energy: the pad is
+round, so the rotation about the axis does not, while the axis sets how the pressing force
+and gravity meet the motion on tilted or curved surfaces. It is also free of the
+quaternion's q / -q ambiguity.
+
+Time-invariant inputs (``STATIC``) are f_d (N) and, with ``friction_input``, the friction
+coefficient mu; they are broadcast over time after the sequence encoder.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from tmskills.skill import Skill
+
+FEATURES = ("dx_x", "dx_y", "dx_z", "vd_x", "vd_y", "vd_z", "wd_x", "wd_y", "wd_z",
+            "axis_x", "axis_y", "axis_z")
+STATIC = ("f_d_n", "friction")
+
+POSITION_COLUMNS = ("xd_x", "xd_y", "xd_z")
+QUAT_COLUMNS = ("qd_w", "qd_x", "qd_y", "qd_z")
+TWIST_COLUMNS = ("vd_x", "vd_y", "vd_z", "wd_x", "wd_y", "wd_z")
+FRAME_COLUMNS = ("skill_id", "t_s", *POSITION_COLUMNS, *QUAT_COLUMNS, *TWIST_COLUMNS, "f_d_n")
+
+
+def static_inputs(friction_input: bool) -> tuple[str, ...]:
+    """Names of the time-invariant inputs for a model with or without mu."""
+    return STATIC if friction_input else STATIC[:1]
+
+
+def tool_axis(quat: np.ndarray) -> np.ndarray:
+    """(N, 3) third column of the rotation matrix of (w, x, y, z) quaternions."""
+    q = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+
+
+def trajectory_features(position_m: np.ndarray, quat: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """(N, len(FEATURES)) float32 features of one skill, in the order of ``FEATURES``."""
+    rel = position_m - position_m[:1]
+    return np.concatenate([rel, twist, tool_axis(quat)], axis=1).astype(np.float32)
+
+
+@dataclass
+class SkillArrays:
+    """One skill as the estimator uses it: features, static inputs, optional label, rows."""
+
+    skill_id: str
+    time_s: np.ndarray
+    features: np.ndarray           # (N, len(FEATURES))
+    static: np.ndarray             # (len(static_names),) in the order asked for
+    power_w: np.ndarray | None = None
+    rows: np.ndarray | None = None  # positions of these samples in the source DataFrame
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+def skill_arrays(skill: Skill, static_names: tuple[str, ...]) -> SkillArrays:
+    """Features of a planned :class:`Skill`; mu comes from ``skill.meta["friction"]``."""
+    values = {"f_d_n": skill.force_n}
+    if "friction" in static_names:
+        if "friction" not in skill.meta:
+            raise ValueError("this estimator takes the friction coefficient as input: "
+                             "set skill.meta['friction']")
+        values["friction"] = float(skill.meta["friction"])
+    return SkillArrays(skill_id=str(skill.meta.get("skill_id", "")), time_s=skill.time_s,
+                       features=trajectory_features(skill.position_m, skill.quat, skill.twist),
+                       static=np.array([values[n] for n in static_names], dtype=np.float32))
+
+
+def frame_arrays(df: pd.DataFrame, static_names: tuple[str, ...],
+                 with_label: bool = False) -> list[SkillArrays]:
+    """Split a dataset frame into skills (in order of first appearance), each sorted by time."""
+    needed = list(FRAME_COLUMNS) + [n for n in static_names if n not in FRAME_COLUMNS]
+    needed += ["power_w"] if with_label else []
+    missing = [c for c in needed if c not in df.columns]
+    if missing:
+        raise ValueError(f"dataset is missing columns {missing}")
+    pos = df[list(POSITION_COLUMNS)].to_numpy(float)
+    quat = df[list(QUAT_COLUMNS)].to_numpy(float)
+    twist = df[list(TWIST_COLUMNS)].to_numpy(float)
+    t = df["t_s"].to_numpy(float)
+    static = df[list(static_names)].to_numpy(np.float32)
+    power = df["power_w"].to_numpy(np.float32) if with_label else None
+    out = []
+    for skill_id, rows in df.groupby("skill_id", sort=False).indices.items():
+        rows = rows[np.argsort(t[rows], kind="stable")]
+        out.append(SkillArrays(skill_id=str(skill_id), time_s=t[rows],
+                               features=trajectory_features(pos[rows], quat[rows], twist[rows]),
+                               static=static[rows[0]],
+                               power_w=None if power is None else power[rows], rows=rows))
+    return out

@@ -1,0 +1,71 @@
+"""Preprocessing as in the paper: labels ``log(y + 3)`` then standardised; inputs standardised.
+
+The shift of 3 W keeps the logarithm defined for the small negative powers a tank sees
+when the robot gives energy back (about -0.1 W), and the log compresses the rare peaks.
+All statistics come from the training split and travel inside the checkpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+POWER_SHIFT_W = 3.0
+_MIN_STD = 1e-8  # a constant input (e.g. the tool axis on a flat table) is centred, not scaled
+
+
+def log_shift(power_w):
+    """``log(y + 3)``; works on numpy arrays and torch tensors alike."""
+    lib = torch if isinstance(power_w, torch.Tensor) else np
+    return lib.log(power_w + POWER_SHIFT_W)
+
+
+def unlog_shift(logged):
+    """Inverse of :func:`log_shift`: ``exp(l) - 3`` (W)."""
+    lib = torch if isinstance(logged, torch.Tensor) else np
+    return lib.exp(logged) - POWER_SHIFT_W
+
+
+def _mean_std(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    x = np.asarray(x, dtype=np.float64)
+    std = x.std(axis=0)
+    return x.mean(axis=0), np.where(std < _MIN_STD, 1.0, std)
+
+
+@dataclass
+class Scaler:
+    """Standardisation statistics: per input feature, per static input, and for the label."""
+
+    feature_mean: list[float]
+    feature_std: list[float]
+    static_mean: list[float]
+    static_std: list[float]
+    label_mean: float   # of log(y + 3)
+    label_std: float
+
+    @classmethod
+    def fit(cls, features: np.ndarray, static: np.ndarray, power_w: np.ndarray) -> "Scaler":
+        """Statistics over all training rows: features (R, F), static (R, S), power (R,)."""
+        fm, fs = _mean_std(features)
+        sm, ss = _mean_std(static)
+        lm, ls = _mean_std(log_shift(np.asarray(power_w, dtype=np.float64)))
+        return cls(fm.tolist(), fs.tolist(), sm.tolist(), ss.tolist(), float(lm), float(ls))
+
+    def features(self, x: np.ndarray) -> np.ndarray:
+        return ((x - np.float32(self.feature_mean)) / np.float32(self.feature_std)).astype(np.float32)
+
+    def static(self, s: np.ndarray) -> np.ndarray:
+        return ((s - np.float32(self.static_mean)) / np.float32(self.static_std)).astype(np.float32)
+
+    def encode(self, power_w):
+        """Label the network is trained on: ``(log(y + 3) - mean) / std``."""
+        return (log_shift(power_w) - self.label_mean) / self.label_std
+
+    def decode(self, encoded):
+        """Power (W) from the network's output; ``decode(encode(y)) == y`` for y > -3 W."""
+        return unlog_shift(encoded * self.label_std + self.label_mean)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
