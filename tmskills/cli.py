@@ -13,6 +13,8 @@ import sys
 
 COMMANDS = {
     "rollout": "tmskills.commands.rollout",
+    "train": "tmskills.commands.train",
+    "collect": "tmskills.commands.collect",
 }
 
 

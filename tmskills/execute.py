@@ -35,6 +35,7 @@ class Trace:
     quat: np.ndarray             # (N, 4)
     twist: np.ndarray            # (N, 6) measured
     wrench: np.ndarray           # (N, 6) load-compensated F/T, tool frame
+    f_cntr: np.ndarray           # (N, 6) controller wrench sigma*f_cntr at the step's last 1 kHz tick
     power_w: np.ndarray          # mean power xdot^T f_cntr drawn from the tank in the step ending here
     energy_drawn_j: np.ndarray
     energy_injected_j: np.ndarray
@@ -59,6 +60,7 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
     n = len(skill)
     rec = {name: np.zeros(n) for name in SCALARS}
     pos, quat, twist, wrench = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)), np.zeros((n, 6))
+    f_cntr = np.zeros((n, 6))
     action = np.zeros(env.action_space.shape)
     wall = time.perf_counter()
     obs, info = env.reset(seed=seed, options={"skill": skill, "tank_energy_j": tank_energy_j})
@@ -69,13 +71,14 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
         action[7] = 0.0 if injection is None else float(injection(k, info))
         obs, _, terminated, truncated, info = env.step(action)
         _store(rec, pos, quat, twist, wrench, k, obs, info)
+        f_cntr[k] = env.controller.last_wrench
         steps = k + 1
         if terminated:
             unstable = bool(info.get("unstable", False))
             break
     return Trace(time_s=skill.time_s.copy(), desired_pos=skill.position_m.copy(),
                  desired_twist=skill.twist.copy(), force_d_n=skill.force_n, pos=pos, quat=quat,
-                 twist=twist, wrench=wrench, tank_initial_j=float(tank_energy_j),
+                 twist=twist, wrench=wrench, f_cntr=f_cntr, tank_initial_j=float(tank_energy_j),
                  contact_start_s=skill.contact_start_s, unstable=unstable, steps=steps,
                  wall_s=time.perf_counter() - wall,
                  **{k: (v.astype(bool) if k in ("contact", "valve") else v) for k, v in rec.items()})

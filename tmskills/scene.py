@@ -68,10 +68,13 @@ def _add_surface(spec: mujoco.MjSpec, surface: Surface, friction: float) -> None
     sx, sy = surface.size_m[0] / 2, surface.size_m[1] / 2
     common = dict(friction=(friction, 0.005, 0.0001), contype=SURFACE_CONTYPE,
                   conaffinity=SURFACE_CONTYPE, rgba=(0.75, 0.6, 0.45, 1))
+    if surface.end_y_m is not None and not surface.is_flat:
+        raise ValueError(f"surface {surface.name}: end_y_m is supported for flat surfaces only")
     if surface.is_flat:
+        y_end = sy if surface.end_y_m is None else float(surface.end_y_m)
         body.add_geom(name="surface", type=mujoco.mjtGeom.mjGEOM_BOX,
-                      size=(sx, sy, SURFACE_THICKNESS_M / 2),
-                      pos=(0, 0, -SURFACE_THICKNESS_M / 2), **common)
+                      size=(sx, (y_end + sy) / 2, SURFACE_THICKNESS_M / 2),
+                      pos=(0, (y_end - sy) / 2, -SURFACE_THICKNESS_M / 2), **common)
     else:
         _, _, z = surface.height_grid()
         z_min, z_max = float(z.min()), float(z.max())
@@ -81,10 +84,17 @@ def _add_surface(spec: mujoco.MjSpec, surface: Surface, friction: float) -> None
         hf.userdata = ((z - z_min) / relief).flatten().tolist()
         body.add_geom(name="surface", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="surface_hf",
                       pos=(0, 0, z_min), **common)
-    # A pedestal under the patch, for looks: it does not collide.
-    body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=(sx, sy, 0.06),
-                  pos=(0, 0, -0.1 - SURFACE_THICKNESS_M), rgba=(0.5, 0.5, 0.5, 1),
-                  contype=0, conaffinity=0)
+    if surface.board_drop_m is not None:
+        # A rigid board (MuJoCo's default, stiff contact) under the whole patch.
+        body.add_geom(name="board", type=mujoco.mjtGeom.mjGEOM_BOX, size=(sx, sy + 0.1, 0.01),
+                      pos=(0, 0, -surface.board_drop_m - 0.01), rgba=(0.3, 0.3, 0.35, 1),
+                      friction=(friction, 0.005, 0.0001), contype=SURFACE_CONTYPE,
+                      conaffinity=SURFACE_CONTYPE)
+    else:
+        # A pedestal under the patch, for looks: it does not collide.
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=(sx, sy, 0.06),
+                      pos=(0, 0, -0.1 - SURFACE_THICKNESS_M), rgba=(0.5, 0.5, 0.5, 1),
+                      contype=0, conaffinity=0)
 
 
 def build_cell(surface: Surface | str, friction: float = 0.4) -> Cell:

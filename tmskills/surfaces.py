@@ -46,6 +46,10 @@ class Surface:
     tilt_rad: float = 0.0
     grid_m: float = 0.0125
     is_flat: bool = False
+    # Contact-loss experiments: the surface ends at local y = ``end_y_m`` (None: it does not),
+    # and a rigid board lies ``board_drop_m`` below the surface plane (None: no board).
+    end_y_m: float | None = None
+    board_drop_m: float | None = None
 
     @property
     def rotation(self) -> np.ndarray:
@@ -95,3 +99,6 @@ def get_surface(name_or_surface: str | Surface) -> Surface:
 register_surface(Surface("planar", is_flat=True))
 register_surface(Surface("inclined", tilt_rad=np.deg2rad(15.0), is_flat=True))
 register_surface(Surface("curved", height=door_panel))
+# The planar patch with its right half gone and a rigid board 12 cm below: a left-to-right
+# wipe planned on "planar" loses contact at y = 0 (the paper's contact-loss experiment).
+register_surface(Surface("planar_dropoff", is_flat=True, end_y_m=0.0, board_drop_m=0.12))

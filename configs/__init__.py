@@ -1,0 +1,1 @@
+"""Default configurations (TOML), installed as ``tmskills.configs``."""

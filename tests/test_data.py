@@ -1,0 +1,130 @@
+"""Power-label collection: resumable, deterministic across workers, honest about rejections."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tmskills.data import COLUMNS, CollectConfig, collect, load_dataset, manifest_of
+from tmskills.data.config import SurfacePlan, jobs_for, load_config
+
+
+def small_config(out, **kw) -> CollectConfig:
+    base = dict(out=str(out), workers=1, shard_size=2, patterns=("line", "zigzag"),
+                frictions=(0.4,), surfaces={"planar": SurfacePlan(2, "train_val_test")})
+    base.update(kw)
+    return CollectConfig(**base).validate()
+
+
+def shard_bytes(path: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((path / "shards").glob("shard_*"))}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "ref"
+    manifest = collect(small_config(out), progress=False)
+    return out, manifest
+
+
+def test_dataset_loads_with_the_documented_columns_and_units(reference):
+    out, manifest = reference
+    df = load_dataset(out)
+    assert tuple(df.columns) == COLUMNS
+    assert manifest["skills_kept"] == df["skill_id"].nunique() == 4
+    for _, skill in df.groupby("skill_id"):
+        dt = np.diff(skill["t_s"].to_numpy())
+        np.testing.assert_allclose(dt, 0.01, atol=1e-9)           # 100 Hz rows, seconds
+        drawn = skill["energy_drawn_j"].to_numpy()
+        np.testing.assert_allclose(skill["power_w"].to_numpy(), drawn / 0.01, rtol=1e-9)
+        tank = skill["tank_energy_j"].to_numpy()
+        assert tank[0] - drawn[1:].sum() == pytest.approx(tank[-1], abs=1e-9)  # joules add up
+        pressing = skill.loc[skill["contact"], "normal_force_n"]
+        assert abs(pressing.iloc[len(pressing) // 2:].mean() - 5.0) < 0.5     # newtons
+        assert skill["f_d_n"].nunique() == 1
+
+
+def test_manifest_records_config_seeds_versions_and_scenes(reference):
+    out, _ = reference
+    m = manifest_of(out)
+    assert m["schema_version"] == 1 and m["complete"]
+    assert m["config"]["patterns"] == ["line", "zigzag"]
+    assert m["seeds"] == [0, 1]
+    assert set(m["versions"]) >= {"tmskills", "mujoco", "numpy", "pandas", "pyarrow"}
+    assert set(m["scene_sha256"]) == {"planar-mu0.40"}
+    assert len(m["shard_sha256"]) == m["n_shards"] == 2
+    assert sum(m["splits"].values()) == 4
+
+
+def test_same_config_same_bits_whatever_the_number_of_workers(reference, tmp_path):
+    out, _ = reference
+    collect(small_config(tmp_path / "two", workers=2), progress=False)
+    assert shard_bytes(tmp_path / "two") == shard_bytes(out)
+
+
+def test_interrupted_collection_resumes_to_the_same_result(reference, tmp_path):
+    """Kill the collector (SIGKILL) after its first shard, resume: identical shards."""
+    ref_out, _ = reference
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('shard_size = 2\npatterns = ["line", "zigzag"]\nfrictions = [0.4]\n'
+                   '[surfaces.planar]\nskills_per_pattern = 2\nsplit = "train_val_test"\n')
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "tmskills.cli", "collect", "--config", str(cfg), "--out", str(out),
+           "--workers", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first = out / "shards" / "shard_00000.json"
+    deadline = time.time() + 120
+    while not first.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert first.exists()
+    assert not manifest_of(out)["complete"]
+    # A second start without --resume refuses to overwrite.
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    assert r.returncode == 2 and "--resume" in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert shard_bytes(out) == shard_bytes(ref_out)
+    assert manifest_of(out)["complete"]
+
+
+def test_a_rejected_skill_is_reported_with_its_reason(tmp_path):
+    """A tank too small for the wipe runs dry: the skill is rejected, and the manifest says why."""
+    m = collect(small_config(tmp_path / "dry", tank_energy_j=0.02,
+                             surfaces={"planar": SurfacePlan(1, "zeroshot")}, patterns=("line",)),
+                progress=False)
+    assert m["skills_kept"] == 0
+    (sid, reason), = m["skills_rejected"].items()
+    assert sid == "planar-mu0.40-line-00000" and "tank ran dry" in reason
+
+
+def test_jobs_split_by_skill_not_by_time_step():
+    cfg = CollectConfig(surfaces={"curved": SurfacePlan(20, "train_val_test"),
+                                  "planar": SurfacePlan(2, "zeroshot")},
+                        frictions=(0.4, 0.3)).validate()
+    jobs = jobs_for(cfg)
+    assert len(jobs) == 2 * 4 * 22 and len({j.skill_id for j in jobs}) == len(jobs)
+    curved = [j for j in jobs if j.surface == "curved" and j.friction == 0.4]
+    counts = {s: sum(j.split == s for j in curved) for s in ("train", "val", "test")}
+    assert counts == {"train": 56, "val": 12, "test": 12}
+    # The friction study repeats the same skills, with the same split.
+    twin = {(j.surface, j.pattern, j.seed): j.split for j in jobs if j.friction == 0.4}
+    assert all(twin[(j.surface, j.pattern, j.seed)] == j.split for j in jobs if j.friction == 0.3)
+
+
+def test_bad_config_values_are_clear_errors(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('patterns = ["circle8"]\n[surfaces.planar]\nskills_per_pattern = 1\n')
+    with pytest.raises(ValueError, match="unknown patterns"):
+        load_config(cfg)
+    with pytest.raises(ValueError, match="not found"):
+        load_config(tmp_path / "missing.toml")
+    with pytest.raises(ValueError, match="not a tmskills dataset"):
+        load_dataset(tmp_path)

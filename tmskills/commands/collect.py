@@ -1,0 +1,47 @@
+"""Collect power labels: plan skills on scanned surfaces, execute them, record the tank's power."""
+
+from __future__ import annotations
+
+import argparse
+from importlib.resources import files
+
+HELP = "collect a power-label dataset (Parquet shards + manifest), resumable"
+DEFAULT_CONFIG = files("tmskills.configs") / "collect.toml"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=str(DEFAULT_CONFIG), help="TOML config (default configs/collect.toml)")
+    p.add_argument("--quick", action="store_true", help="every surface and friction, a few skills each")
+    p.add_argument("--out", help="dataset folder")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted collection")
+    p.add_argument("--workers", type=int, help="worker processes (default: one per core)")
+    p.add_argument("--seed", type=int, help="base seed")
+    p.add_argument("--shard-size", type=int, help="skills per shard")
+    p.add_argument("--skills-per-pattern", type=int, help="skills of each pattern on every surface")
+    p.add_argument("--surfaces", nargs="+", help="only these surfaces of the config")
+    p.add_argument("--patterns", nargs="+", help="motion patterns (line zigzag spiral random)")
+    p.add_argument("--frictions", nargs="+", type=float, help="friction coefficients, main one first")
+    p.add_argument("--force", type=float, dest="force_n", help="desired normal force f_d (N)")
+    p.add_argument("--speed", type=float, dest="speed_m_s", help="wiping speed (m/s)")
+    p.add_argument("--tank-energy", type=float, dest="tank_energy_j", help="initial tank energy (J)")
+    p.add_argument("--min-contact-ratio", type=float, help="reject rollouts below this contact ratio")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tmskills.data import collect, load_config
+    config = load_config(
+        args.config, quick=args.quick, out=args.out, workers=args.workers, seed=args.seed,
+        shard_size=args.shard_size, skills_per_pattern=args.skills_per_pattern,
+        surfaces=args.surfaces, patterns=tuple(args.patterns) if args.patterns else None,
+        frictions=tuple(args.frictions) if args.frictions else None, force_n=args.force_n,
+        speed_m_s=args.speed_m_s, tank_energy_j=args.tank_energy_j,
+        min_contact_ratio=args.min_contact_ratio)
+    m = collect(config, resume=args.resume)
+    rejected = m["skills_rejected"]
+    print(f"skills kept {m['skills_kept']}, rejected {len(rejected)} of {m['skills_planned']} "
+          f"({m['workers']} workers, {m['wall_seconds']:.0f} s)")
+    print(f"splits: {m['splits']}; simulated contact: {m['contact_hours']:.3f} h")
+    for sid, why in list(rejected.items())[:10]:
+        print(f"  rejected {sid}: {why}")
+    print(f"wrote {len(m['shard_sha256'])} shards and manifest.json to {config.out}")
+    return 0

@@ -1,0 +1,169 @@
+"""What to collect: the config (TOML, overridable from the command line) and the job list.
+
+The job list is a pure function of the config, so every worker count, every resumed
+run and every machine plans exactly the same skills in the same shards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from tmskills.errors import UserError
+
+PATTERNS = ("line", "zigzag", "spiral", "random")
+SPLITS = ("train_val_test", "zeroshot", "train", "val", "test")
+
+
+@dataclass(frozen=True)
+class SurfacePlan:
+    skills_per_pattern: int
+    split: str
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    out: str = "data/default"
+    seed: int = 0
+    workers: int = 0
+    shard_size: int = 8
+    force_n: float = 5.0
+    speed_m_s: float = 0.05
+    tank_energy_j: float = 200.0
+    min_contact_ratio: float = 0.9
+    scan_noise_m: float = 0.0005
+    patterns: tuple[str, ...] = PATTERNS
+    frictions: tuple[float, ...] = (0.4, 0.3, 0.5)
+    val_fraction: float = 0.15
+    test_fraction: float = 0.15
+    surfaces: dict[str, SurfacePlan] = field(default_factory=dict)
+
+    def validate(self) -> "CollectConfig":
+        if not self.surfaces:
+            raise UserError("the config names no surfaces")
+        bad = sorted(set(self.patterns) - set(PATTERNS))
+        if bad:
+            raise UserError(f"unknown patterns {bad}; known: {list(PATTERNS)}")
+        if any(not 0.0 < mu <= 2.0 for mu in self.frictions) or not self.frictions:
+            raise UserError(f"frictions must be in (0, 2], got {list(self.frictions)}")
+        if not 0.0 < self.force_n <= 50.0:
+            raise UserError(f"force_n must be in (0, 50] N, got {self.force_n}")
+        if not 0.005 <= self.speed_m_s <= 0.3:
+            raise UserError(f"speed_m_s must be in [0.005, 0.3] m/s, got {self.speed_m_s}")
+        if self.shard_size < 1 or self.workers < 0 or self.tank_energy_j <= 0:
+            raise UserError("shard_size >= 1, workers >= 0 and tank_energy_j > 0 are required")
+        if not 0 <= self.val_fraction + self.test_fraction < 1:
+            raise UserError("val_fraction + test_fraction must be in [0, 1)")
+        for name, plan in self.surfaces.items():
+            if plan.split not in SPLITS or plan.skills_per_pattern < 0:
+                raise UserError(f"surface {name}: split must be one of {SPLITS} and "
+                                f"skills_per_pattern >= 0")
+        from tmskills.surfaces import SURFACES
+        unknown = sorted(set(self.surfaces) - set(SURFACES))
+        if unknown:
+            raise UserError(f"unknown surfaces {unknown}; known: {sorted(SURFACES)}")
+        return self
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["patterns"], d["frictions"] = list(self.patterns), list(self.frictions)
+        return d
+
+    def data_hash(self) -> str:
+        """Hash of everything that shapes the data (not where it goes or how many workers)."""
+        d = self.to_dict()
+        d.pop("out"), d.pop("workers")
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def load_config(path: str | Path, *, quick: bool = False, **overrides) -> CollectConfig:
+    """Read the TOML config, apply ``--quick`` and then the command-line overrides (non-None)."""
+    try:
+        raw = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise UserError(f"config file {path} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{path}: not valid TOML ({exc})") from None
+    quick_section = raw.pop("quick", {})
+    surfaces_raw = raw.pop("surfaces", {})
+    known = {f.name for f in dataclasses.fields(CollectConfig)}
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise UserError(f"{path}: unknown keys {unknown}")
+    if quick:
+        raw["out"] = quick_section.get("out", raw.get("out"))
+        for name, count in quick_section.get("skills_per_pattern", {}).items():
+            surfaces_raw.setdefault(name, {})["skills_per_pattern"] = count
+    per_pattern = overrides.pop("skills_per_pattern", None)
+    only = overrides.pop("surfaces", None)
+    surfaces = {}
+    for name, entry in surfaces_raw.items():
+        if only is not None and name not in only:
+            continue
+        count = per_pattern if per_pattern is not None else entry.get("skills_per_pattern", 0)
+        surfaces[name] = SurfacePlan(int(count), entry.get("split", "zeroshot"))
+    raw.update({k: v for k, v in overrides.items() if v is not None})
+    raw["patterns"] = tuple(raw.get("patterns", PATTERNS))
+    raw["frictions"] = tuple(float(mu) for mu in raw.get("frictions", (0.4,)))
+    if raw.get("workers", 0) == 0:
+        raw["workers"] = 0
+    return CollectConfig(surfaces=surfaces, **raw).validate()
+
+
+@dataclass(frozen=True)
+class Job:
+    """One skill to plan and execute."""
+
+    skill_id: str
+    surface: str
+    friction: float
+    pattern: str
+    seed: int
+    split: str
+
+
+def jobs_for(config: CollectConfig) -> list[Job]:
+    """Every skill of the config, in a fixed order: friction, surface, pattern, index."""
+    jobs = []
+    for mu in config.frictions:
+        for surface, plan in config.surfaces.items():
+            for p_index, pattern in enumerate(config.patterns):
+                splits = _splits(plan, config, p_index)
+                for k in range(plan.skills_per_pattern):
+                    seed = config.seed + k
+                    jobs.append(Job(f"{surface}-mu{mu:.2f}-{pattern}-{seed:05d}", surface, mu,
+                                    pattern, seed, splits[k]))
+    return jobs
+
+
+def _splits(plan: SurfacePlan, config: CollectConfig, p_index: int) -> list[str]:
+    """Split by skill: a seeded permutation so each pattern is in every split."""
+    n = plan.skills_per_pattern
+    if plan.split != "train_val_test":
+        return [plan.split] * n
+    rng = np.random.default_rng([config.seed, p_index])
+    order = rng.permutation(n)
+    n_val = int(round(config.val_fraction * n))
+    n_test = int(round(config.test_fraction * n))
+    if n >= 3:
+        n_val, n_test = max(n_val, 1), max(n_test, 1)
+    labels = ["train"] * n
+    for rank, k in enumerate(order):
+        labels[k] = "val" if rank < n_val else "test" if rank < n_val + n_test else "train"
+    return labels
+
+
+def default_workers() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
