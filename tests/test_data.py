@@ -46,8 +46,10 @@ def test_dataset_loads_with_the_documented_columns_and_units(reference):
         tank = skill["tank_energy_j"].to_numpy()
         assert tank[0] - drawn[1:].sum() == pytest.approx(tank[-1], abs=1e-9)  # joules add up
         pressing = skill.loc[skill["contact"], "normal_force_n"]
-        assert abs(pressing.iloc[len(pressing) // 2:].mean() - 5.0) < 0.5     # newtons
         assert skill["f_d_n"].nunique() == 1
+        f_d = skill["f_d_n"].iloc[0]
+        assert 3.0 <= f_d <= 8.0                                                  # drawn per skill
+        assert abs(pressing.iloc[len(pressing) // 2:].mean() - f_d) < 0.5         # newtons
 
 
 def test_manifest_records_config_seeds_versions_and_scenes(reference):

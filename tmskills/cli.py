@@ -13,6 +13,7 @@ import sys
 
 COMMANDS = {
     "rollout": "tmskills.commands.rollout",
+    "plan": "tmskills.commands.plan",
     "train": "tmskills.commands.train",
     "collect": "tmskills.commands.collect",
 }

@@ -21,8 +21,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--surfaces", nargs="+", help="only these surfaces of the config")
     p.add_argument("--patterns", nargs="+", help="motion patterns (line zigzag spiral random)")
     p.add_argument("--frictions", nargs="+", type=float, help="friction coefficients, main one first")
-    p.add_argument("--force", type=float, dest="force_n", help="desired normal force f_d (N)")
-    p.add_argument("--speed", type=float, dest="speed_m_s", help="wiping speed (m/s)")
+    p.add_argument("--force", type=float, nargs="+", dest="force_n",
+                   help="desired normal force f_d (N): a value or a LOW HIGH range")
+    p.add_argument("--speed", type=float, nargs="+", dest="speed_m_s",
+                   help="wiping speed (m/s): a value or a LOW HIGH range")
+    p.add_argument("--duration", type=float, nargs="+", dest="duration_s",
+                   help="wipe duration (s): a value or a LOW HIGH range")
     p.add_argument("--tank-energy", type=float, dest="tank_energy_j", help="initial tank energy (J)")
     p.add_argument("--min-contact-ratio", type=float, help="reject rollouts below this contact ratio")
 
@@ -33,8 +37,9 @@ def run(args: argparse.Namespace) -> int:
         args.config, quick=args.quick, out=args.out, workers=args.workers, seed=args.seed,
         shard_size=args.shard_size, skills_per_pattern=args.skills_per_pattern,
         surfaces=args.surfaces, patterns=tuple(args.patterns) if args.patterns else None,
-        frictions=tuple(args.frictions) if args.frictions else None, force_n=args.force_n,
-        speed_m_s=args.speed_m_s, tank_energy_j=args.tank_energy_j,
+        frictions=tuple(args.frictions) if args.frictions else None,
+        force_n=_range(args.force_n), speed_m_s=_range(args.speed_m_s),
+        duration_s=_range(args.duration_s), tank_energy_j=args.tank_energy_j,
         min_contact_ratio=args.min_contact_ratio)
     m = collect(config, resume=args.resume)
     rejected = m["skills_rejected"]
@@ -45,3 +50,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"  rejected {sid}: {why}")
     print(f"wrote {len(m['shard_sha256'])} shards and manifest.json to {config.out}")
     return 0
+
+
+def _range(values):
+    if values is None:
+        return None
+    if len(values) not in (1, 2):
+        raise ValueError(f"give one value or a LOW HIGH pair, got {values}")
+    return (values[0], values[-1])

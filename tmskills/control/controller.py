@@ -51,6 +51,7 @@ class UficController:
 
     def reset(self, q_posture: np.ndarray, tank_energy_j: float) -> None:
         self.state[:] = 0.0
+        self.out[:] = 0.0  # no twist or wrench measured yet: nothing leaks from a previous episode
         self.state[ufic.S_TCONTACT] = -1.0
         self.state[ufic.S_ENERGY] = float(tank_energy_j)
         self.q_posture[:] = q_posture

@@ -62,7 +62,7 @@ def _env(surface: str, friction: float):
 
 def _planner(surface: str, noise_m: float):
     """The surface as the planner knows it: a fitted model of one seeded point-cloud scan."""
-    from tmskills.skills.planner import scanned_surface
+    from tmskills.skills.surface_model import scanned_surface
     key = ("scan", surface, noise_m)
     if key not in _WORKER_CACHE:
         _WORKER_CACHE[key] = scanned_surface(surface, noise_m=noise_m, seed=0)
@@ -75,7 +75,8 @@ def run_job(job: Job, config: CollectConfig) -> tuple[pd.DataFrame | None, str |
     from tmskills.skills.planner import plan_skill
     try:
         skill = plan_skill(_planner(job.surface, config.scan_noise_m), job.pattern, seed=job.seed,
-                           force_n=config.force_n, speed_m_s=config.speed_m_s)
+                           force_n=job.force_n, speed_m_s=job.speed_m_s, duration_s=job.duration_s,
+                           surface_name=job.surface)
     except ValueError as exc:
         return None, f"planning failed: {exc}", 0.0
     try:

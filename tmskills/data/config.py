@@ -22,8 +22,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from tmskills.errors import UserError
+from tmskills.skills.patterns import PATTERNS
 
-PATTERNS = ("line", "zigzag", "spiral", "random")
 SPLITS = ("train_val_test", "zeroshot", "train", "val", "test")
 
 
@@ -39,8 +39,9 @@ class CollectConfig:
     seed: int = 0
     workers: int = 0
     shard_size: int = 8
-    force_n: float = 5.0
-    speed_m_s: float = 0.05
+    force_n: tuple[float, float] = (3.0, 8.0)
+    speed_m_s: tuple[float, float] = (0.02, 0.08)
+    duration_s: tuple[float, float] = (4.0, 8.0)
     tank_energy_j: float = 200.0
     min_contact_ratio: float = 0.9
     scan_noise_m: float = 0.0005
@@ -58,10 +59,11 @@ class CollectConfig:
             raise UserError(f"unknown patterns {bad}; known: {list(PATTERNS)}")
         if any(not 0.0 < mu <= 2.0 for mu in self.frictions) or not self.frictions:
             raise UserError(f"frictions must be in (0, 2], got {list(self.frictions)}")
-        if not 0.0 < self.force_n <= 50.0:
-            raise UserError(f"force_n must be in (0, 50] N, got {self.force_n}")
-        if not 0.005 <= self.speed_m_s <= 0.3:
-            raise UserError(f"speed_m_s must be in [0.005, 0.3] m/s, got {self.speed_m_s}")
+        for name, (lo, hi), (min_ok, max_ok) in (("force_n", self.force_n, (0.0, 50.0)),
+                                                 ("speed_m_s", self.speed_m_s, (0.005, 0.3)),
+                                                 ("duration_s", self.duration_s, (0.5, 60.0))):
+            if not min_ok < lo <= hi <= max_ok:
+                raise UserError(f"{name} must be a range within ({min_ok}, {max_ok}], got [{lo}, {hi}]")
         if self.shard_size < 1 or self.workers < 0 or self.tank_energy_j <= 0:
             raise UserError("shard_size >= 1, workers >= 0 and tank_energy_j > 0 are required")
         if not 0 <= self.val_fraction + self.test_fraction < 1:
@@ -78,7 +80,8 @@ class CollectConfig:
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
-        d["patterns"], d["frictions"] = list(self.patterns), list(self.frictions)
+        for key in ("patterns", "frictions", "force_n", "speed_m_s", "duration_s"):
+            d[key] = list(d[key])
         return d
 
     def data_hash(self) -> str:
@@ -117,9 +120,21 @@ def load_config(path: str | Path, *, quick: bool = False, **overrides) -> Collec
     raw.update({k: v for k, v in overrides.items() if v is not None})
     raw["patterns"] = tuple(raw.get("patterns", PATTERNS))
     raw["frictions"] = tuple(float(mu) for mu in raw.get("frictions", (0.4,)))
+    for key in ("force_n", "speed_m_s", "duration_s"):
+        if key in raw:
+            raw[key] = _as_range(key, raw[key])
     if raw.get("workers", 0) == 0:
         raw["workers"] = 0
     return CollectConfig(surfaces=surfaces, **raw).validate()
+
+
+def _as_range(key: str, value) -> tuple[float, float]:
+    """A number means a fixed value; a two-element list a uniform range."""
+    if isinstance(value, (int, float)):
+        return (float(value), float(value))
+    if isinstance(value, (list, tuple)) and len(value) == 2:
+        return (float(value[0]), float(value[1]))
+    raise UserError(f"{key} must be a number or a [low, high] pair, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -132,6 +147,9 @@ class Job:
     pattern: str
     seed: int
     split: str
+    force_n: float
+    speed_m_s: float
+    duration_s: float
 
 
 def jobs_for(config: CollectConfig) -> list[Job]:
@@ -143,8 +161,13 @@ def jobs_for(config: CollectConfig) -> list[Job]:
                 splits = _splits(plan, config, p_index)
                 for k in range(plan.skills_per_pattern):
                     seed = config.seed + k
+                    # Same draw at every friction: the friction study repeats the same skills.
+                    rng = np.random.default_rng([seed, p_index, 2024])
+                    force, speed, duration = (float(rng.uniform(*r)) for r in
+                                              (config.force_n, config.speed_m_s, config.duration_s))
                     jobs.append(Job(f"{surface}-mu{mu:.2f}-{pattern}-{seed:05d}", surface, mu,
-                                    pattern, seed, splits[k]))
+                                    pattern, seed, splits[k], round(force, 3), round(speed, 4),
+                                    round(duration, 2)))
     return jobs
 
 

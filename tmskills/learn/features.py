@@ -103,7 +103,7 @@ def frame_arrays(df: pd.DataFrame, static_names: tuple[str, ...],
     static = df[list(static_names)].to_numpy(np.float32)
     power = df["power_w"].to_numpy(np.float32) if with_label else None
     out = []
-    for skill_id, rows in df.groupby("skill_id", sort=False).indices.items():
+    for skill_id, rows in df.groupby("skill_id", sort=False, observed=True).indices.items():
         rows = rows[np.argsort(t[rows], kind="stable")]
         out.append(SkillArrays(skill_id=str(skill_id), time_s=t[rows],
                                features=trajectory_features(pos[rows], quat[rows], twist[rows]),

@@ -1,0 +1,284 @@
+"""Skills as CSV files and the plan command (tmskills/skills/csv_io.py, tmskills/commands/plan.py).
+
+Every bad input must stop with one line that names the file and the problem, before a
+robot could run it.
+"""
+
+import numpy as np
+import pytest
+
+from tmskills import cli
+from tmskills.errors import UserError
+from tmskills.skills.csv_io import COLUMNS, load_skill_csv, save_skill_csv
+from tmskills.skills.planner import plan_on_surface
+
+
+@pytest.fixture(scope="module")
+def skill():
+    return plan_on_surface("planar", "spiral", seed=1, duration_s=2.0)
+
+
+@pytest.fixture
+def good_csv(skill, tmp_path):
+    return save_skill_csv(skill, tmp_path / "good.csv")
+
+
+def _edit(path, edit_table=None, edit_text=None):
+    """Rewrite the skill file at ``path``: ``edit_table(header, rows)`` on the parsed table,
+    or ``edit_text(text)`` on the raw text."""
+    text = path.read_text()
+    if edit_text:
+        text = edit_text(text)
+    if edit_table:
+        lines = text.splitlines()
+        comments = [ln for ln in lines if ln.startswith("#")]
+        header = lines[len(comments)].split(",")
+        rows = np.array([[float(c) for c in ln.split(",")] for ln in lines[len(comments) + 1:]])
+        header, rows = edit_table(header, rows)
+        text = "\n".join(comments + [",".join(header)] + [",".join(repr(float(x)) for x in r) for r in rows])
+    bad = path.with_name("bad.csv")
+    bad.write_text(text + "\n")
+    return bad
+
+
+def _set(column, row, value):
+    def edit(header, rows):
+        rows[row, header.index(column)] = value
+        return header, rows
+    return edit
+
+
+def _shift(column, offset):
+    def edit(header, rows):
+        rows[:, header.index(column)] += offset
+        return header, rows
+    return edit
+
+
+def _fails(path, match, surface="planar"):
+    with pytest.raises(UserError, match=match) as info:
+        load_skill_csv(path, surface=surface)
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message
+    return message
+
+
+def _cli_fails(capsys, argv, match):
+    code = cli.main(argv)
+    err = capsys.readouterr().err.strip()
+    assert code != 0 and "\n" not in err and "Traceback" not in err
+    assert err.startswith(f"tmskills {argv[0]}: error:") and match in err, err
+    return err
+
+
+# ------------------------------------------------------------------------- round trip
+def test_round_trip_is_lossless(skill, good_csv):
+    """Plan -> CSV -> load gives bit-identical arrays, force, contact start and meta."""
+    loaded = load_skill_csv(good_csv, surface="planar")
+    for name in ("time_s", "position_m", "quat", "twist"):
+        assert np.array_equal(getattr(loaded, name), getattr(skill, name)), name
+    assert loaded.force_n == skill.force_n and loaded.contact_start_s == skill.contact_start_s
+    assert loaded.meta == skill.meta
+
+
+def test_columns_may_come_in_any_order(skill, good_csv):
+    """The column names, not their order, say what a number means."""
+    def reverse(header, rows):
+        return header[::-1], rows[:, ::-1]
+    assert np.array_equal(load_skill_csv(_edit(good_csv, reverse)).position_m, skill.position_m)
+
+
+def test_plan_command_writes_loadable_skills_and_a_plot(tmp_path, capsys):
+    """`tmskills plan --count 2 --out DIR/` writes seed-named files the loader accepts."""
+    out = tmp_path / "skills"
+    code = cli.main(["plan", "--surface", "inclined", "--pattern", "zigzag", "--seed", "3", "--count", "2",
+                     "--duration", "2", "--out", f"{out}/", "--plot", str(tmp_path / "plan.png")])
+    assert code == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["inclined_zigzag_0003.csv", "inclined_zigzag_0004.csv"]
+    assert load_skill_csv(out / names[0], surface="inclined").meta["seed"] == 3
+    assert (tmp_path / "plan.png").stat().st_size > 10_000
+    assert cli.main(["plan", "--check", str(out / names[1]), "--surface", "inclined"]) == 0
+    assert "ok" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------- bad files, through the CLI
+def test_cli_rejects_a_missing_column(good_csv, capsys):
+    """Without qz the orientation is unknown."""
+    def drop(header, rows):
+        i = header.index("qz")
+        return header[:i] + header[i + 1:], np.delete(rows, i, axis=1)
+    _cli_fails(capsys, ["plan", "--check", str(_edit(good_csv, drop))], "missing column(s) qz")
+
+
+def test_cli_rejects_nan(good_csv, capsys):
+    """A NaN position would send the controller anywhere."""
+    _cli_fails(capsys, ["plan", "--check", str(_edit(good_csv, _set("y_m", 5, np.nan)))], "NaN or inf")
+
+
+def test_cli_rejects_a_skill_off_the_surface(good_csv, capsys):
+    """3 cm above the planar scan the pad would wipe air."""
+    bad = _edit(good_csv, _shift("z_m", 0.03))
+    _cli_fails(capsys, ["plan", "--check", str(bad), "--surface", "planar"],
+               "mm from the scanned planar surface")
+
+
+def test_cli_rejects_an_absurd_force(good_csv, capsys):
+    """80 N would crush a car-door panel; 50 N is the limit."""
+    _cli_fails(capsys, ["plan", "--check", str(_edit(good_csv, _shift("f_d_n", 75.0)))], "outside [0, 50] N")
+
+
+def test_cli_rejects_an_absurd_planning_force(tmp_path, capsys):
+    """The planner refuses the same force as the loader."""
+    _cli_fails(capsys, ["plan", "--force", "80", "--out", str(tmp_path / "x.csv")], "--force must be")
+
+
+def test_cli_rejects_several_skills_into_one_file(tmp_path, capsys):
+    """--count 3 cannot go into one CSV."""
+    _cli_fails(capsys, ["plan", "--count", "3", "--out", str(tmp_path / "x.csv")], "must be a directory")
+
+
+def test_cli_rejects_an_unknown_pattern(tmp_path, capsys):
+    """Only the four basic motions exist."""
+    _cli_fails(capsys, ["plan", "--pattern", "figure8", "--out", str(tmp_path / "x.csv")],
+               "--pattern must be")
+
+
+# ------------------------------------------------------------------------- bad files, through the loader
+def test_misnamed_column(good_csv):
+    """q_w is not qw: a typo must not silently drop the rotation's scalar part."""
+    bad = _edit(good_csv, edit_text=lambda t: t.replace(",qw,", ",q_w,"))
+    _fails(bad, r"missing column\(s\) qw; unexpected column\(s\) q_w")
+
+
+def test_no_header(good_csv):
+    """A file with only comments has no skill in it."""
+    bad = _edit(good_csv, edit_text=lambda t: "\n".join(ln for ln in t.splitlines() if ln.startswith("#")))
+    _fails(bad, "no header line")
+
+
+def test_inf(good_csv):
+    """An infinite velocity is not a velocity."""
+    _fails(_edit(good_csv, _set("vx_m_s", 3, np.inf)), "NaN or inf")
+
+
+def test_not_a_number(good_csv):
+    """A typo in a cell names the line and the column."""
+    bad = _edit(good_csv, edit_text=lambda t: t.replace("\n0.05,", "\nabc,", 1))
+    _fails(bad, "t_s = 'abc' is not a number")
+
+
+def test_row_of_the_wrong_width(good_csv):
+    """A truncated row would shift every later number into the wrong column."""
+    lines = good_csv.read_text().splitlines()
+    lines[10] = lines[10].rsplit(",", 1)[0]
+    bad = _edit(good_csv, edit_text=lambda t: "\n".join(lines))
+    _fails(bad, "14 values, the header has 15")
+
+
+def test_time_not_starting_at_zero(good_csv):
+    """A skill's clock starts at 0 s."""
+    _fails(_edit(good_csv, _shift("t_s", 1.0)), "starts at")
+
+
+def test_time_not_increasing(good_csv):
+    """Time cannot run backwards."""
+    _fails(_edit(good_csv, _set("t_s", 20, 0.1)), "does not increase")
+
+
+def test_sampling_step_other_than_the_control_period(good_csv):
+    """A skill sampled every 0.02 s would play at half speed on the 0.01 s controller."""
+    def every_other(header, rows):
+        rows = rows[::2].copy()
+        rows[:, header.index("t_s")] = np.arange(len(rows)) * 0.02
+        return header, rows
+    _fails(_edit(good_csv, every_other), "time step 0.02 s")
+
+
+def test_position_jump(good_csv):
+    """A 5 cm step in 10 ms is 5 m/s, beyond the Panda's 1.7 m/s."""
+    _fails(_edit(good_csv, _set("x_m", 80, 0.55)),
+           "position jumps .* beyond the Panda's Cartesian limit of 1.7 m/s")
+
+
+def test_orientation_jump(good_csv):
+    """A tool flipped about x between two rows turns at hundreds of rad/s, beyond 2.5 rad/s."""
+    def flip(header, rows):
+        i = header.index("qw")
+        rows[90, i:i + 4] = [1.0, 0.0, 0.0, 0.0]
+        return header, rows
+    _fails(_edit(good_csv, flip), "orientation jumps .* limit of 2.5 rad/s")
+
+
+def test_twist_beyond_the_speed_limit(good_csv):
+    """A desired velocity of 2 m/s is beyond the Panda's 1.7 m/s."""
+    _fails(_edit(good_csv, _set("vy_m_s", 70, 2.0)), "linear twist")
+
+
+def test_angular_twist_beyond_the_limit(good_csv):
+    """A desired rotation of 3 rad/s is beyond the Panda's 2.5 rad/s."""
+    _fails(_edit(good_csv, _set("wz_rad_s", 70, 3.0)), "angular twist")
+
+
+def test_non_unit_quaternion(good_csv):
+    """A quaternion of norm 1.1 is not a rotation."""
+    def scale(header, rows):
+        i = header.index("qw")
+        rows[:, i:i + 4] *= 1.1
+        return header, rows
+    _fails(_edit(good_csv, scale), "not a unit quaternion")
+
+
+def test_out_of_reach(good_csv):
+    """0.6 m farther away the pad is > 0.85 m from the shoulder: the arm cannot get there."""
+    _fails(_edit(good_csv, _shift("x_m", 0.6)), "beyond the Panda's 0.85 m reach")
+
+
+def test_below_the_workspace_floor(good_csv):
+    """z = 0 m is the robot's mounting plane."""
+    _fails(_edit(good_csv, _shift("z_m", -0.29)), "below the workspace floor")
+
+
+def test_outside_the_scanned_patch(good_csv):
+    """30 cm to the left there is no surface to wipe."""
+    _fails(_edit(good_csv, _shift("y_m", 0.3)), "outside the scanned planar patch")
+
+
+def test_surface_comes_from_meta_when_not_given(good_csv):
+    """Without a surface argument, the file's own meta surface is checked."""
+    with pytest.raises(UserError, match="from the scanned planar surface"):
+        load_skill_csv(_edit(good_csv, _shift("z_m", 0.03)))
+
+
+def test_negative_force(good_csv):
+    """A negative f_d would pull the pad off the surface."""
+    _fails(_edit(good_csv, _shift("f_d_n", -6.0)), "-1 N is outside")
+
+
+def test_varying_force(good_csv):
+    """The paper's f_d is time-invariant: one value per skill."""
+    _fails(_edit(good_csv, _set("f_d_n", 30, 7.0)), "f_d_n varies")
+
+
+def test_contact_start_after_the_end(good_csv):
+    """The contact phase must lie inside the skill."""
+    bad = _edit(good_csv, edit_text=lambda t: t.replace("# contact_start_s: 0.6", "# contact_start_s: 99"))
+    _fails(bad, "contact_start_s = 99 s is outside")
+
+
+def test_meta_not_json(good_csv):
+    """The description line must be one JSON object."""
+    bad = _edit(good_csv, edit_text=lambda t: t.replace("# meta: {", "# meta: {oops", 1))
+    _fails(bad, "meta is not valid JSON")
+
+
+def test_missing_file(tmp_path):
+    """A path that does not exist says so, in one line."""
+    _fails(tmp_path / "nope.csv", "cannot read the skill file")
+
+
+def test_expected_columns_are_documented():
+    """The schema the README shows is the one the loader reads."""
+    from pathlib import Path
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "csv_schema.md").read_text()
+    assert ",".join(COLUMNS) in doc

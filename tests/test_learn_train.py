@@ -1,0 +1,242 @@
+"""Training, windows, checkpoints and the query API (tmskills.learn.train, windows, estimator)."""
+
+import argparse
+import sys
+import types
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from synthetic_data import make_force_sweep, make_frame
+from tmskills.learn import EnergyEstimator, TrainConfig, energy_from_power, train
+from tmskills.learn.checkpoint import SCHEMA_VERSION, load_checkpoint
+from tmskills.learn.features import frame_arrays
+from tmskills.learn.model import ModelConfig, PowerNet
+from tmskills.learn.scaling import Scaler
+from tmskills.learn.windows import WindowSet, window_offsets
+
+torch.set_num_threads(2)
+REPO = Path(__file__).resolve().parents[1]
+FAST = TrainConfig(epochs=2, batch_size=32, lr=1e-3, device="cpu")
+
+
+def _self_validated(frame: pd.DataFrame) -> pd.DataFrame:
+    """Train and validate on the same skills: the loop must be able to fit what it sees."""
+    val = frame.assign(split="val", skill_id=frame["skill_id"] + "-val")
+    return pd.concat([frame.assign(split="train"), val], ignore_index=True)
+
+
+@pytest.fixture(scope="module")
+def overfit():
+    frame, skills = make_force_sweep(3, (2.0, 5.0, 8.0), 200)
+    cfg = TrainConfig(lr=3e-3, epochs=40, batch_size=32, dropout=0.0, friction_input=True,
+                      patience=40, device="cpu")
+    return train(_self_validated(frame), cfg, progress=False), frame, skills
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    frame, skills = make_frame(6, 250, return_skills=True)
+    result = train(frame, FAST, out_dir=out, manifest_hash="abc123", progress=False)
+    return out, result, skills
+
+
+def test_training_fits_a_small_dataset_to_near_zero_error(overfit):
+    result, frame, _ = overfit
+    power = frame["power_w"].to_numpy()
+    constant_mape = 100 * np.mean(np.abs(power - power.mean()) / (power + 3.0))
+    best = result.history.loc[result.history["epoch"] == result.best_epoch].iloc[0]
+    assert best["val_loss"] < 0.3 * constant_mape          # MAPE on P + 3, %
+    assert best["val_mae_w"] < 0.3 * power.std()           # mean absolute error, W
+    assert result.history["train_loss"].iloc[-1] < 0.3 * result.history["train_loss"].iloc[0]
+
+
+def test_trained_estimator_spends_more_energy_when_pressing_harder(overfit):
+    """The sweep's motions differ only in f_d, so the fit must have used it."""
+    result, _, skills = overfit
+    for motion in range(3):
+        totals = result.estimator.predict_energy(skills[3 * motion:3 * motion + 3])[1]
+        assert np.all(np.diff(totals) > 0), totals
+
+
+def test_trained_scores_of_a_window_equal_the_whole_skill_prediction(overfit):
+    """Train windows and whole-skill prediction agree on every step the loss scores."""
+    result, frame, _ = overfit
+    est = result.estimator
+    sk = frame_arrays(frame, est.static_inputs)[0]
+    x, s = est.scaler.features(sk.features), est.scaler.static(sk.static)
+    windows = WindowSet([(x, s, np.zeros(len(x), np.float32))], 100, 10, est.model.receptive_field - 1)
+    with torch.no_grad():
+        whole = est.model(torch.from_numpy(x)[None], torch.from_numpy(s)[None])[0]
+        xb, sb, _, mb = next(windows.batches(len(windows)))
+        win = est.model(xb, sb)
+    for k, start in enumerate(windows.starts.tolist()):
+        steps = torch.arange(100)[mb[k]]
+        torch.testing.assert_close(win[k, steps], whole[start + steps], rtol=0, atol=2e-6)
+
+
+def test_windows_cover_every_step_and_mask_only_steps_without_full_history():
+    assert window_offsets(250, 100, 10).tolist()[-1] == 150
+    assert window_offsets(255, 100, 10).tolist()[-2:] == [150, 155]
+    assert window_offsets(40, 100, 10).tolist() == [0]
+    items = [(np.ones((n, 12), np.float32), np.ones(1, np.float32), np.ones(n, np.float32))
+             for n in (40, 250)]
+    ws = WindowSet(items, window=100, stride=10, warmup_steps=42)
+    assert ws.mask[0].sum() == 40                      # short skill: padding masked out
+    assert ws.mask[1].all()                            # window at a skill's start: all scored
+    assert ws.mask[2, :42].sum() == 0 and ws.mask[2, 42:].all()
+    assert ws.labels[ws.starts[0] + torch.arange(100)][40:].eq(0).all()  # padding is zero
+
+
+def test_training_is_deterministic_for_a_seed():
+    frame = make_frame(4, 150)
+    a = train(frame, FAST, progress=False).estimator.model.state_dict()
+    b = train(frame, FAST, progress=False).estimator.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_early_stopping_ends_training_after_patience_epochs_without_progress():
+    history = train(make_frame(4, 150), replace(FAST, lr=0.0, epochs=10, patience=2), progress=False).history
+    assert history["epoch"].tolist() == [1, 2, 3]
+
+
+@pytest.mark.parametrize("model", ["lstm", "gru"])
+def test_recurrent_baselines_train_with_the_same_loop(model):
+    frame, skills = make_frame(4, 150, return_skills=True)
+    result = train(frame, replace(FAST, model=model, epochs=1), progress=False)
+    assert result.estimator.predict_power(skills[0]).shape == (150,)
+
+
+def test_a_run_writes_model_history_and_loss_curve(run_dir):
+    out, result, _ = run_dir
+    assert {p.name for p in out.iterdir()} == {"model.pt", "history.csv", "loss.png"}  # no temp files
+    history = pd.read_csv(out / "history.csv")
+    assert list(history.columns) == ["epoch", "train_loss", "val_loss", "val_mae_w", "time_s"]
+    ckpt = load_checkpoint(out / "model.pt")
+    assert ckpt["schema_version"] == SCHEMA_VERSION and ckpt["manifest_hash"] == "abc123"
+    assert ckpt["train_config"]["lr"] == FAST.lr and ckpt["dt_s"] == pytest.approx(0.01)
+
+
+def test_checkpoint_round_trip_gives_identical_predictions(run_dir):
+    out, result, skills = run_dir
+    loaded = EnergyEstimator.load(out / "model.pt")
+    for a, b in zip(loaded.predict_power(skills), result.estimator.predict_power(skills)):
+        np.testing.assert_array_equal(a, b)
+    resaved = out.parent / "resaved.pt"
+    loaded.save(resaved)
+    np.testing.assert_array_equal(EnergyEstimator.load(resaved).predict_energy(skills)[1],
+                                  loaded.predict_energy(skills)[1])
+
+
+def test_energy_is_the_integral_of_power_from_zero(run_dir):
+    _, result, skills = run_dir
+    est = result.estimator
+    power = est.predict_power(skills[0])
+    energy, total = est.predict_energy(skills[0])
+    assert energy[0] == 0.0 and total == energy[-1]
+    np.testing.assert_allclose(energy, np.concatenate([[0], np.cumsum(power[1:]) * 0.01]), atol=1e-12)
+    np.testing.assert_allclose(energy_from_power(np.ones(5), np.arange(5) * 0.01), [0, .01, .02, .03, .04])
+
+
+def test_a_batch_of_skills_of_different_lengths_predicts_each_as_alone(run_dir):
+    _, result, skills = run_dir
+    est = result.estimator
+    short = replace(skills[1], time_s=skills[1].time_s[:90], position_m=skills[1].position_m[:90],
+                    quat=skills[1].quat[:90], twist=skills[1].twist[:90])
+    batch = est.predict_power([skills[0], short, skills[2]], batch_size=2)
+    assert [len(p) for p in batch] == [250, 90, 250]
+    np.testing.assert_allclose(batch[1], est.predict_power(short), atol=1e-6)
+    energies, totals = est.predict_energy([skills[0], short])
+    assert totals.shape == (2,) and len(energies[1]) == 90
+
+
+def test_frame_prediction_matches_skill_prediction_row_by_row(run_dir):
+    _, result, skills = run_dir
+    frame = make_frame(6, 250)
+    pred = result.estimator.predict_power_frame(frame.iloc[::-1])
+    first = frame.index[frame["skill_id"] == skills[0].meta["skill_id"]]
+    np.testing.assert_allclose(pred.loc[first].to_numpy(), result.estimator.predict_power(skills[0]),
+                               atol=1e-6)
+
+
+def test_desired_force_and_friction_change_the_untrained_estimators_prediction():
+    _, skills = make_frame(1, 120, return_skills=True)
+    torch.manual_seed(0)
+    scaler = Scaler([0.0] * 12, [1.0] * 12, [5.0, 0.4], [2.0, 0.1], 1.1, 0.05)
+    est = EnergyEstimator(PowerNet(ModelConfig(n_static=2)), scaler, ("f_d_n", "friction"))
+    base = est.predict_power(skills[0])
+    assert np.all(base != est.predict_power(replace(skills[0], force_n=skills[0].force_n + 2)))
+    other_mu = replace(skills[0], meta=dict(skills[0].meta, friction=0.7))
+    assert np.all(base != est.predict_power(other_mu))
+
+
+def test_skill_at_another_sample_rate_is_refused(run_dir):
+    _, result, skills = run_dir
+    with pytest.raises(ValueError, match="resample"):
+        result.estimator.predict_power(replace(skills[0], time_s=skills[0].time_s * 0.1))
+
+
+def _tamper(src: Path, dst: Path, **changes) -> Path:
+    ckpt = torch.load(src, weights_only=True)
+    ckpt.update(changes)
+    torch.save(ckpt, dst)
+    return dst
+
+
+def test_checkpoint_of_another_schema_version_is_refused_clearly(run_dir, tmp_path):
+    out, _, _ = run_dir
+    bad = _tamper(out / "model.pt", tmp_path / "old.pt", schema_version=SCHEMA_VERSION + 1)
+    with pytest.raises(ValueError, match="schema version"):
+        EnergyEstimator.load(bad)
+
+
+def test_checkpoint_with_other_input_features_is_refused_clearly(run_dir, tmp_path):
+    out, _, _ = run_dir
+    bad = _tamper(out / "model.pt", tmp_path / "feat.pt", features=["x", "y"])
+    with pytest.raises(ValueError, match="input features"):
+        EnergyEstimator.load(bad)
+
+
+def test_a_file_that_is_no_checkpoint_is_refused_clearly(tmp_path):
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="checkpoint"):
+        EnergyEstimator.load(tmp_path / "junk.pt")
+
+
+def test_configs_train_toml_holds_the_trainconfig_defaults():
+    assert TrainConfig.load(REPO / "configs" / "train.toml") == TrainConfig()
+    assert TrainConfig.load(REPO / "configs" / "train.toml", lr=0.5, epochs=None).lr == 0.5
+    with pytest.raises(ValueError, match="unknown"):
+        TrainConfig.load(None, learning_rate=1.0)
+    with pytest.raises(ValueError, match="model"):
+        TrainConfig(model="transformer")
+
+
+def test_train_command_reads_the_dataset_and_writes_the_run(monkeypatch, tmp_path, capsys):
+    from tmskills.commands import train as command
+    frame = make_frame(4, 150)
+    fake = types.ModuleType("tmskills.data")
+    fake.load_dataset = lambda path: frame
+    fake.manifest_of = lambda path: {"dataset": str(path)}
+    monkeypatch.setitem(sys.modules, "tmskills.data", fake)
+    parser = argparse.ArgumentParser()
+    command.add_arguments(parser)
+    args = parser.parse_args(["--data", "somewhere", "--out", str(tmp_path), "--epochs", "1",
+                              "--model", "gru", "--friction-input", "--quiet", "--device", "cpu"])
+    assert command.run(args) == 0
+    ckpt = load_checkpoint(tmp_path / "model.pt")
+    assert ckpt["model_config"]["kind"] == "gru" and ckpt["static_inputs"] == ["f_d_n", "friction"]
+    assert len(ckpt["manifest_hash"]) == 64 and "best epoch 1" in capsys.readouterr().out
+
+
+def test_bfloat16_inference_stays_within_milliwatts_of_float32(overfit, tmp_path):
+    result, _, skills = overfit
+    result.estimator.save(tmp_path / "m.pt")
+    fast = EnergyEstimator.load(tmp_path / "m.pt", precision="bfloat16")
+    for a, b in zip(fast.predict_power(skills), result.estimator.predict_power(skills)):
+        assert np.abs(a - b).max() < 5e-3

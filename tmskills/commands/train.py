@@ -1,0 +1,60 @@
+"""Train the energy estimator (TCN, or an LSTM / GRU baseline) on a collected dataset."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+from dataclasses import MISSING, fields
+from importlib.resources import files
+
+from tmskills.learn.train import TrainConfig
+
+HELP = "train the power/energy estimator on a dataset; writes model.pt, history.csv, loss.png"
+DEFAULT_CONFIG = files("tmskills.configs") / "train.toml"
+CHOICES = {"model": ("tcn", "lstm", "gru"), "loss": ("mape", "mse"), "device": ("auto", "cpu", "cuda")}
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    return tuple(int(v) for v in text.split(","))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="dataset folder (written by `tmskills collect`)")
+    p.add_argument("--out", help="run folder (default runs/MODEL, e.g. runs/tcn)")
+    p.add_argument("--config", default=str(DEFAULT_CONFIG), help="TOML config (default configs/train.toml)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    # One flag per TrainConfig field, so the command line can never miss a setting.
+    for f in fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not MISSING else None
+        if isinstance(default, bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
+                           help=f"(config default {str(default).lower()})")
+        elif isinstance(default, tuple):
+            p.add_argument(flag, type=_ints,
+                           help=f"comma-separated (config default {','.join(map(str, default))})")
+        else:
+            p.add_argument(flag, type=type(default), choices=CHOICES.get(f.name),
+                           help=f"(config default {default})")
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    return TrainConfig.load(args.config, **{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
+
+
+def run(args: argparse.Namespace) -> int:
+    from tmskills.data import load_dataset, manifest_of
+    from tmskills.learn.train import train
+
+    config = config_from_args(args)
+    out = args.out or f"runs/{config.model}"
+    frame = load_dataset(args.data)
+    manifest = json.dumps(manifest_of(args.data), sort_keys=True).encode()
+    result = train(frame, config, out_dir=out, manifest_hash=hashlib.sha256(manifest).hexdigest(),
+                   progress=not args.quiet)
+    best = result.history.loc[result.history["epoch"] == result.best_epoch].iloc[0]
+    print(f"{config.model}: best epoch {result.best_epoch} of {len(result.history)}, "
+          f"val {config.loss} {best['val_loss']:.4g}, val MAE {best['val_mae_w']:.4g} W")
+    print(f"wrote model.pt, history.csv and loss.png to {out}")
+    return 0

@@ -1,0 +1,92 @@
+"""The estimator's file format: one ``model.pt`` holding everything a prediction needs.
+
+Contents: network weights, architecture, normalisation statistics, input feature names,
+sample period, dataset manifest hash, training configuration, ``tmskills.__version__`` and
+``SCHEMA_VERSION``. Bump ``SCHEMA_VERSION`` whenever a field's meaning changes; loading
+then fails with a clear message instead of predicting nonsense. Files are written to a
+temporary name and renamed, so an interrupted run never leaves half a checkpoint.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+import tmskills
+from tmskills.learn.features import FEATURES, STATIC
+from tmskills.learn.model import ModelConfig
+from tmskills.learn.scaling import Scaler
+
+SCHEMA_VERSION = 1
+
+
+def atomic_write(path, write: Callable[[Path], None]) -> Path:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file ordinary permissions
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def make_checkpoint(model_config: ModelConfig, state_dict: dict, scaler: Scaler,
+                    static_inputs, dt_s: float, manifest_hash: str | None = None,
+                    train_config: dict | None = None) -> dict:
+    """The dictionary ``model.pt`` holds (plain types and tensors only: loads weights-only)."""
+    arch = asdict(model_config)
+    arch["dilations"] = list(arch["dilations"])
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "tmskills_version": tmskills.__version__,
+        "model_config": arch,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in state_dict.items()},
+        "scaler": scaler.to_dict(),
+        "features": list(FEATURES),
+        "static_inputs": list(static_inputs),
+        "dt_s": float(dt_s),
+        "manifest_hash": manifest_hash,
+        "train_config": train_config,
+    }
+
+
+def save_checkpoint(path, checkpoint: dict) -> Path:
+    return atomic_write(path, lambda tmp: torch.save(checkpoint, tmp))
+
+
+def load_checkpoint(path) -> dict:
+    """Read and check a checkpoint; ``ValueError`` if this code cannot use it."""
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, pickle.UnpicklingError, EOFError) as exc:
+        raise ValueError(f"{path}: not a readable tmskills estimator checkpoint ({exc})") from None
+    if not isinstance(ckpt, dict) or "schema_version" not in ckpt:
+        raise ValueError(f"{path}: not a tmskills estimator checkpoint")
+    if ckpt["schema_version"] != SCHEMA_VERSION:
+        raise ValueError(
+            f"{path}: checkpoint schema version {ckpt['schema_version']} (written by tmskills "
+            f"{ckpt.get('tmskills_version', '?')}), but tmskills {tmskills.__version__} reads "
+            f"schema version {SCHEMA_VERSION}; retrain with `tmskills train`")
+    if list(ckpt["features"]) != list(FEATURES):
+        raise ValueError(
+            f"{path}: checkpoint was trained on input features {list(ckpt['features'])}, "
+            f"but this code computes {list(FEATURES)}; retrain with `tmskills train`")
+    static = list(ckpt["static_inputs"])
+    if static not in ([STATIC[0]], list(STATIC)):
+        raise ValueError(f"{path}: unknown time-invariant inputs {static}; expected "
+                         f"{[STATIC[0]]} or {list(STATIC)}")
+    return ckpt

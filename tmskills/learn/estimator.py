@@ -1,0 +1,130 @@
+"""Query a trained estimator: power per control step and energy distribution of planned skills.
+
+Row ``k`` of a power trajectory is the mean power drawn from the tank in the step ending at
+``t_k`` (the label's definition, :mod:`tmskills.execute`), so the energy distribution is
+
+    E(t_0) = 0,    E(t_k) = sum_{j=1..k} P_j (t_j - t_{j-1})    [J],
+
+and the skill's energy budget is ``E(t_end)``.
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+
+import numpy as np
+import pandas as pd
+import torch
+from torch.nn.utils import parametrize
+
+from tmskills.learn.checkpoint import load_checkpoint, make_checkpoint, save_checkpoint
+from tmskills.learn.features import SkillArrays, frame_arrays, skill_arrays
+from tmskills.learn.model import ModelConfig, PowerNet
+from tmskills.learn.scaling import Scaler
+from tmskills.learn.windows import pad_sequences
+from tmskills.skill import Skill
+
+
+def energy_from_power(power_w: np.ndarray, time_s: np.ndarray) -> np.ndarray:
+    """Cumulative energy E(t) (J), E(t_0) = 0, from per-step power (W) at sample times (s)."""
+    return np.concatenate([[0.0], np.cumsum(power_w[1:] * np.diff(time_s))])
+
+
+class EnergyEstimator:
+    """A trained power network with the preprocessing it was trained with.
+
+    Args:
+        model: the network (put into eval mode).
+        scaler: normalisation statistics of the training split.
+        static_inputs: names of the time-invariant inputs, ``("f_d_n",)`` or with ``"friction"``.
+        dt_s: sample period the model was trained at; skills must be sampled at it.
+        info: manifest hash, training configuration and the like, saved with the model.
+        precision: ``"float32"`` (exact) or ``"bfloat16"`` (autocast; about 1.5-2x faster on CPUs
+            with bf16 units, within about 2e-3 W of float32).
+    """
+
+    def __init__(self, model: PowerNet, scaler: Scaler, static_inputs, dt_s: float = 0.01,
+                 info: dict | None = None, precision: str = "float32"):
+        if precision not in ("float32", "bfloat16"):
+            raise ValueError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
+        self.model = model.eval()
+        self.scaler = scaler
+        self.static_inputs = tuple(static_inputs)
+        self.dt_s = float(dt_s)
+        self.info = dict(info or {})
+        self.precision = precision
+
+    @classmethod
+    def load(cls, path, device: str | torch.device = "cpu", precision: str = "float32"
+             ) -> "EnergyEstimator":
+        """Rebuild from ``model.pt``; ``ValueError`` for an incompatible checkpoint."""
+        ckpt = load_checkpoint(path)
+        arch = dict(ckpt["model_config"], dilations=tuple(ckpt["model_config"]["dilations"]))
+        model = PowerNet(ModelConfig(**arch))
+        model.load_state_dict(ckpt["state_dict"])
+        info = {"manifest_hash": ckpt["manifest_hash"], "train_config": ckpt["train_config"],
+                "tmskills_version": ckpt["tmskills_version"]}
+        return cls(model.to(device), Scaler(**ckpt["scaler"]), ckpt["static_inputs"],
+                   ckpt["dt_s"], info, precision)
+
+    def save(self, path) -> None:
+        save_checkpoint(path, make_checkpoint(
+            self.model.cfg, self.model.state_dict(), self.scaler, self.static_inputs, self.dt_s,
+            self.info.get("manifest_hash"), self.info.get("train_config")))
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.model.parameters()).device
+
+    def predict_power(self, skills: Skill | list[Skill], batch_size: int = 32):
+        """Power (W) per control step: an (N,) array, or a list of them for a list of skills."""
+        single = isinstance(skills, Skill)
+        arrays = [skill_arrays(s, self.static_inputs) for s in ([skills] if single else skills)]
+        power = self._predict(arrays, batch_size)
+        return power[0] if single else power
+
+    def predict_energy(self, skills: Skill | list[Skill], batch_size: int = 32):
+        """(E(t) in J with E(0) = 0, total J) for a skill; (list of E(t), (K,) totals) for a list."""
+        single = isinstance(skills, Skill)
+        skills = [skills] if single else skills
+        energy = [energy_from_power(p, s.time_s)
+                  for p, s in zip(self.predict_power(skills, batch_size), skills)]
+        totals = np.array([e[-1] for e in energy])
+        return (energy[0], float(totals[0])) if single else (energy, totals)
+
+    def predict_power_frame(self, df: pd.DataFrame, batch_size: int = 32) -> pd.Series:
+        """Predicted power (W) for every row of a dataset frame, aligned with ``df.index``."""
+        arrays = frame_arrays(df, self.static_inputs)
+        out = np.empty(len(df))
+        for a, p in zip(arrays, self._predict(arrays, batch_size)):
+            out[a.rows] = p
+        return pd.Series(out, index=df.index, name="power_pred_w")
+
+    def _predict(self, arrays: list[SkillArrays], batch_size: int) -> list[np.ndarray]:
+        """One forward pass per batch of skills of similar length, padded at the end.
+
+        Batches of ~32 keep the activations in cache on a CPU (fastest there); pass more on a GPU.
+        """
+        for a in arrays:
+            self._check_rate(a)
+        order = sorted(range(len(arrays)), key=lambda i: -len(arrays[i]))
+        out: list[np.ndarray | None] = [None] * len(arrays)
+        autocast = (torch.autocast(self.device.type, dtype=torch.bfloat16)
+                    if self.precision == "bfloat16" else nullcontext())
+        with torch.inference_mode(), parametrize.cached(), autocast:
+            for start in range(0, len(order), batch_size):
+                idx = order[start:start + batch_size]
+                x, _, _ = pad_sequences([self.scaler.features(arrays[i].features) for i in idx])
+                s = torch.from_numpy(np.stack([self.scaler.static(arrays[i].static) for i in idx]))
+                z = self.model(x.to(self.device), s.to(self.device)).float()
+                power = self.scaler.decode(z.double()).cpu().numpy()
+                for row, i in enumerate(idx):
+                    out[i] = power[row, :len(arrays[i])]
+        return out
+
+    def _check_rate(self, a: SkillArrays) -> None:
+        if len(a) > 1:
+            dt = float(np.median(np.diff(a.time_s)))
+            if abs(dt - self.dt_s) > 1e-3 * self.dt_s:
+                raise ValueError(f"skill {a.skill_id!r} is sampled every {dt:g} s, but the "
+                                 f"estimator was trained at {self.dt_s:g} s; resample it")

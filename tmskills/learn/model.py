@@ -1,0 +1,127 @@
+"""The power estimator: a sequence encoder, f_d broadcast over time, a 2-layer MLP decoder.
+
+Paper, Sec. "Energy estimation": a TCN maps the desired trajectory (see
+:mod:`tmskills.learn.features`) to the power drawn at every control step; the
+time-invariant desired force f_d is concatenated to the TCN's output sequence and an MLP
+decodes one power value per step. LSTM and GRU encoders with the same inputs, hidden
+size and decoder are the baselines.
+
+The paper's TCN in keras-tcn's terms, and here (:class:`ModelConfig`):
+
+=====================  ===========  =======================================================
+keras-tcn              value        here
+=====================  ===========  =======================================================
+nb_filters             64           ``filters``
+kernel_size            4            ``kernel_size``
+nb_stacks              1            one pass over ``dilations`` (a stack repeats the list)
+dilations              [1, 2, 4]    ``dilations``: three residual blocks
+padding                'causal'     left zero-padding by ``(kernel_size - 1) * dilation``
+dropout_rate           0.05         ``dropout`` (``nn.Dropout1d`` = keras SpatialDropout1D)
+use_weight_norm        True         ``weight_norm`` on every dilated convolution
+activation             'relu'       ReLU after each convolution and after the residual sum
+return_sequences       True         the encoder returns (batch, time, filters)
+use_skip_connections   (True)       not used: the decoder reads the last block (locuslab/TCN)
+=====================  ===========  =======================================================
+
+Receptive field: ``receptive_field(4, (1, 2, 4)) == 43`` steps (0.43 s at 100 Hz).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.utils.parametrizations import weight_norm
+
+KINDS = ("tcn", "lstm", "gru")
+
+
+def receptive_field(kernel_size: int, dilations, convs_per_block: int = 2) -> int:
+    """Steps of input history one output sees: each conv adds ``(kernel_size - 1) * d``."""
+    return 1 + convs_per_block * (kernel_size - 1) * sum(dilations)
+
+
+class TemporalBlock(nn.Module):
+    """Two dilated causal convolutions (weight norm, ReLU, dropout) plus a residual path."""
+
+    def __init__(self, n_in: int, n_out: int, kernel_size: int, dilation: int, dropout: float):
+        super().__init__()
+        self.pad = (kernel_size - 1) * dilation
+        self.conv1 = weight_norm(nn.Conv1d(n_in, n_out, kernel_size, dilation=dilation))
+        self.conv2 = weight_norm(nn.Conv1d(n_out, n_out, kernel_size, dilation=dilation))
+        self.dropout = nn.Dropout1d(dropout)
+        self.residual = nn.Conv1d(n_in, n_out, 1) if n_in != n_out else nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (batch, channels, time)
+        y = self.dropout(F.relu(self.conv1(F.pad(x, (self.pad, 0)))))
+        y = self.dropout(F.relu(self.conv2(F.pad(y, (self.pad, 0)))))
+        return F.relu(y + self.residual(x))
+
+
+class TemporalConvNet(nn.Module):
+    """One stack of :class:`TemporalBlock` s, one per dilation; (B, T, F) -> (B, T, filters)."""
+
+    def __init__(self, n_inputs: int, filters: int, kernel_size: int, dilations, dropout: float):
+        super().__init__()
+        sizes = [n_inputs] + [filters] * len(dilations)
+        self.network = nn.Sequential(*[TemporalBlock(sizes[i], filters, kernel_size, d, dropout)
+                                       for i, d in enumerate(dilations)])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.network(x.transpose(1, 2)).transpose(1, 2)
+
+
+class RecurrentEncoder(nn.Module):
+    """A one-layer LSTM or GRU returning its hidden state at every step."""
+
+    def __init__(self, kind: str, n_inputs: int, hidden: int):
+        super().__init__()
+        self.rnn = {"lstm": nn.LSTM, "gru": nn.GRU}[kind](n_inputs, hidden, batch_first=True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.rnn(x)[0]
+
+
+@dataclass
+class ModelConfig:
+    """Architecture; stored in the checkpoint so the network can be rebuilt without code edits."""
+
+    kind: str = "tcn"
+    n_features: int = 12
+    n_static: int = 1
+    filters: int = 64          # TCN filters, or the LSTM/GRU hidden size
+    kernel_size: int = 4
+    dilations: tuple = (1, 2, 4)
+    dropout: float = 0.05
+    decoder_hidden: int = 64
+
+
+class PowerNet(nn.Module):
+    """(features (B, T, F), static (B, S)) -> encoded power (B, T); causal in time."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        if cfg.kind not in KINDS:
+            raise ValueError(f"model must be one of {KINDS}, got {cfg.kind!r}")
+        self.cfg = cfg
+        if cfg.kind == "tcn":
+            self.encoder = TemporalConvNet(cfg.n_features, cfg.filters, cfg.kernel_size,
+                                           cfg.dilations, cfg.dropout)
+        else:
+            self.encoder = RecurrentEncoder(cfg.kind, cfg.n_features, cfg.filters)
+        self.decoder = nn.Sequential(nn.Linear(cfg.filters + cfg.n_static, cfg.decoder_hidden),
+                                     nn.ReLU(), nn.Linear(cfg.decoder_hidden, 1))
+
+    @property
+    def receptive_field(self) -> int | None:
+        """History (steps) an output depends on; None for the recurrent baselines (unbounded)."""
+        if self.cfg.kind != "tcn":
+            return None
+        return receptive_field(self.cfg.kernel_size, self.cfg.dilations)
+
+    def forward(self, features: torch.Tensor, static: torch.Tensor) -> torch.Tensor:
+        h = self.encoder(features)
+        s = static[:, None, :].expand(-1, h.shape[1], -1)
+        return self.decoder(torch.cat([h, s], dim=2)).squeeze(2)

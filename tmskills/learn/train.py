@@ -1,0 +1,239 @@
+"""Train the power estimator on a dataset frame: Adam, MAPE, early stopping on validation.
+
+Loss (paper: MAPE on the processed labels). A percentage error of the standardised
+label would divide by values near zero, so MAPE is taken on the label before the log,
+shifted as the paper shifts it: ``100 * |P_hat + 3 - (P + 3)| / |P + 3|`` (%), with the
+denominator floored at ``MAPE_FLOOR_W``. For powers between -0.1 and 0.5 W the denominator
+stays near 3 W, so 1 % of MAPE is about 0.03 W of absolute error. ``loss = "mse"`` is the
+mean squared error of the encoded (log, standardised) label instead.
+
+Train windows are scored as :mod:`tmskills.learn.windows` explains; validation runs over
+whole skills, exactly as :class:`EnergyEstimator` predicts. Outputs in ``out_dir``:
+``model.pt`` (rewritten at each new best validation loss), ``history.csv`` and ``loss.png``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm import tqdm
+
+from tmskills.learn.checkpoint import atomic_write, make_checkpoint, save_checkpoint
+from tmskills.learn.estimator import EnergyEstimator
+from tmskills.learn.features import FEATURES, frame_arrays, static_inputs
+from tmskills.learn.model import KINDS, ModelConfig, PowerNet, receptive_field
+from tmskills.learn.scaling import Scaler
+from tmskills.learn.windows import WindowSet, pad_sequences
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+LOSSES = ("mape", "mse")
+MAPE_FLOOR_W = 1e-3
+
+
+@dataclass
+class TrainConfig:
+    """Every hyper-parameter of a training run (defaults: the paper's; ``configs/train.toml``)."""
+
+    model: str = "tcn"             # tcn | lstm | gru
+    friction_input: bool = False   # mu joins f_d as a time-invariant input
+    window: int = 100              # steps per training window
+    stride: int = 10               # steps between window starts
+    filters: int = 64              # TCN filters / LSTM, GRU hidden size
+    kernel_size: int = 4
+    dilations: tuple[int, ...] = (1, 2, 4)
+    dropout: float = 0.05
+    decoder_hidden: int = 64
+    loss: str = "mape"             # mape | mse
+    lr: float = 1e-4
+    epochs: int = 20
+    batch_size: int = 64
+    patience: int = 5              # epochs without a better validation loss before stopping
+    seed: int = 0
+    device: str = "auto"           # auto | cpu | cuda
+
+    def __post_init__(self):
+        self.dilations = tuple(int(d) for d in self.dilations)
+        if self.model not in KINDS:
+            raise ValueError(f"model must be one of {KINDS}, got {self.model!r}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        for name in ("window", "stride", "epochs", "batch_size", "patience", "filters"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+    @classmethod
+    def load(cls, path=None, **overrides) -> "TrainConfig":
+        """Defaults, then the TOML file's keys, then every override that is not None."""
+        values = {}
+        if path is not None:
+            with open(path, "rb") as f:
+                values = tomllib.load(f)
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        unknown = sorted(set(values) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown training settings {unknown}")
+        return cls(**values)
+
+    def model_config(self) -> ModelConfig:
+        return ModelConfig(kind=self.model, n_features=len(FEATURES),
+                           n_static=len(static_inputs(self.friction_input)), filters=self.filters,
+                           kernel_size=self.kernel_size, dilations=self.dilations,
+                           dropout=self.dropout, decoder_hidden=self.decoder_hidden)
+
+
+@dataclass
+class TrainResult:
+    estimator: EnergyEstimator     # with the best validation weights
+    history: pd.DataFrame          # epoch, train_loss, val_loss, val_mae_w, time_s
+    best_epoch: int
+
+
+def step_loss(kind: str, scaler: Scaler, pred: torch.Tensor, label: torch.Tensor):
+    """Per-step loss and absolute error (W) between encoded prediction and encoded label."""
+    shifted_pred = torch.exp(pred * scaler.label_std + scaler.label_mean)   # P_hat + 3
+    shifted_true = torch.exp(label * scaler.label_std + scaler.label_mean)  # P + 3
+    abs_err_w = (shifted_pred - shifted_true).abs()
+    if kind == "mape":
+        return 100.0 * abs_err_w / shifted_true.clamp_min(MAPE_FLOOR_W), abs_err_w
+    return (pred - label) ** 2, abs_err_w
+
+
+def _encode(skills, scaler: Scaler):
+    return [(scaler.features(s.features), scaler.static(s.static),
+             scaler.encode(s.power_w.astype(np.float64)).astype(np.float32)) for s in skills]
+
+
+def _train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device) -> float:
+    """One pass over the windows; the mean batch loss, shown running on the progress bar."""
+    model.train()
+    total, n = 0.0, 0
+    for x, s, y, m in batches:
+        x, s, y, m = x.to(device), s.to(device), y.to(device), m.to(device)
+        batch_loss = step_loss(loss, scaler, model(x, s), y)[0][m].mean()
+        optimizer.zero_grad()
+        batch_loss.backward()
+        optimizer.step()
+        total, n = total + batch_loss.item(), n + 1
+        batches.set_postfix(loss=f"{total / n:.4g}")
+    return total / n
+
+
+@torch.no_grad()
+def _validate(model, items, cfg: TrainConfig, scaler: Scaler, device) -> tuple[float, float]:
+    """Mean loss and mean absolute error (W) over every step of the whole skills."""
+    model.eval()
+    loss_sum = err_sum = count = 0.0
+    for start in range(0, len(items), cfg.batch_size):
+        chunk = items[start:start + cfg.batch_size]
+        x, y, m = pad_sequences([c[0] for c in chunk], [c[2] for c in chunk])
+        s = torch.from_numpy(np.stack([c[1] for c in chunk]))
+        x, y, m, s = x.to(device), y.to(device), m.to(device), s.to(device)
+        loss, err = step_loss(cfg.loss, scaler, model(x, s), y)
+        loss_sum += float(loss[m].sum())
+        err_sum += float(err[m].sum())
+        count += float(m.sum())
+    return loss_sum / count, err_sum / count
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
+          manifest_hash: str | None = None, progress: bool = True) -> TrainResult:
+    """Fit the estimator on ``df``'s "train" skills, stopping early on its "val" skills.
+
+    Seeds torch's global generator (weights, dropout) and a private one (window order);
+    on the CPU every run with the same seed and data gives the same weights. Returns the
+    estimator with the best validation weights; "test" and "zeroshot" rows are not read.
+    """
+    cfg = cfg or TrainConfig()
+    names = static_inputs(cfg.friction_input)
+    if "split" not in df.columns:
+        raise ValueError("dataset is missing the column 'split'")
+    train_skills = frame_arrays(df[df["split"] == "train"], names, with_label=True)
+    val_skills = frame_arrays(df[df["split"] == "val"], names, with_label=True)
+    if not train_skills or not val_skills:
+        raise ValueError("training needs skills in both the 'train' and the 'val' split")
+    scaler = Scaler.fit(np.concatenate([s.features for s in train_skills]),
+                        np.concatenate([np.repeat(s.static[None], len(s), 0) for s in train_skills]),
+                        np.concatenate([s.power_w for s in train_skills]))
+    dt_s = float(np.median(np.concatenate([np.diff(s.time_s) for s in train_skills])))
+    train_items, val_items = _encode(train_skills, scaler), _encode(val_skills, scaler)
+    warmup = receptive_field(cfg.kernel_size, cfg.dilations) - 1
+    windows = WindowSet(train_items, cfg.window, cfg.stride, warmup)
+
+    device = _device(cfg.device)
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS
+    was_deterministic = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(True, warn_only=device.type != "cpu")
+    try:
+        torch.manual_seed(cfg.seed)
+        shuffle = torch.Generator().manual_seed(cfg.seed)
+        model_cfg = cfg.model_config()
+        model = PowerNet(model_cfg).to(device)
+        optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        out = Path(out_dir) if out_dir is not None else None
+        history, best = [], (math.inf, 0, copy.deepcopy(model.state_dict()))
+        t0 = time.perf_counter()
+        for epoch in range(1, cfg.epochs + 1):
+            bar = tqdm(windows.batches(cfg.batch_size, shuffle),
+                       total=math.ceil(len(windows) / cfg.batch_size),
+                       desc=f"epoch {epoch}/{cfg.epochs}", disable=not progress, leave=False)
+            train_loss = _train_epoch(model, optimizer, bar, cfg.loss, scaler, device)
+            val_loss, val_mae_w = _validate(model, val_items, cfg, scaler, device)
+            history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss,
+                            "val_mae_w": val_mae_w, "time_s": time.perf_counter() - t0})
+            if progress:
+                tqdm.write(f"epoch {epoch}: train {train_loss:.4g}  val {val_loss:.4g}  "
+                           f"val MAE {val_mae_w:.4g} W")
+            if val_loss < best[0]:
+                best = (val_loss, epoch, copy.deepcopy(model.state_dict()))
+                if out is not None:
+                    save_checkpoint(out / "model.pt", make_checkpoint(
+                        model_cfg, best[2], scaler, names, dt_s, manifest_hash, _plain(cfg)))
+            if out is not None:
+                write_history(out, pd.DataFrame(history), cfg.loss)
+            if epoch - best[1] >= cfg.patience:
+                break
+    finally:
+        torch.use_deterministic_algorithms(was_deterministic)
+    model.load_state_dict(best[2])
+    info = {"manifest_hash": manifest_hash, "train_config": _plain(cfg)}
+    return TrainResult(EnergyEstimator(model, scaler, names, dt_s, info), pd.DataFrame(history), best[1])
+
+
+def _plain(cfg: TrainConfig) -> dict:
+    d = asdict(cfg)
+    d["dilations"] = list(d["dilations"])
+    return d
+
+
+def write_history(out_dir, history: pd.DataFrame, loss: str = "mape") -> None:
+    """``history.csv`` and ``loss.png`` (train and validation loss per epoch), atomically."""
+    from matplotlib.figure import Figure  # no pyplot: no global backend state
+
+    out_dir = Path(out_dir)
+    atomic_write(out_dir / "history.csv", lambda tmp: history.to_csv(tmp, index=False))
+    fig = Figure(figsize=(5, 3.2), layout="constrained")
+    ax = fig.subplots()
+    ax.plot(history["epoch"], history["train_loss"], marker="o", label="train")
+    ax.plot(history["epoch"], history["val_loss"], marker="o", label="validation")
+    ax.set(xlabel="epoch", ylabel={"mape": "MAPE of P + 3 (%)"}.get(loss, f"{loss} (encoded label)"),
+           yscale="log")
+    ax.legend()
+    atomic_write(out_dir / "loss.png", lambda tmp: fig.savefig(tmp, format="png", dpi=100))

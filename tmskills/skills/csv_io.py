@@ -1,0 +1,251 @@
+"""Skills as CSV files: a lossless writer and a loader that rejects what the robot must not run.
+
+File layout (see ``docs/csv_schema.md``)::
+
+    # tmskills skill v1
+    # contact_start_s: 0.6
+    # meta: {"surface": "curved", "pattern": "zigzag", "seed": 3, ...}
+    t_s,x_m,y_m,z_m,qw,qx,qy,qz,vx_m_s,vy_m_s,vz_m_s,wx_rad_s,wy_rad_s,wz_rad_s,f_d_n
+    0.0,0.4249...,...
+
+One row per control period (0.01 s), world frame (robot base), SI units; the quaternion
+is (w, x, y, z) of the tool frame whose z axis points into the surface; ``f_d_n`` is the
+one time-invariant desired normal force, repeated on every row. Both comment lines are
+optional (``contact_start_s`` defaults to 0, ``meta`` to ``{}``). Floats are written with
+``repr``, so plan -> CSV -> load gives identical arrays.
+
+Every problem found on loading raises :class:`tmskills.errors.UserError` with one line
+that names the file (and line) and what is wrong.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from tmskills.errors import UserError
+from tmskills.robot import CARTESIAN_ROT_SPEED_MAX_RAD_S, CARTESIAN_SPEED_MAX_M_S
+from tmskills.skill import Skill
+from tmskills.skills.surface_model import SurfaceModel, scanned_surface
+from tmskills.surfaces import Surface
+
+COLUMNS = ("t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_m_s", "vy_m_s", "vz_m_s",
+           "wx_rad_s", "wy_rad_s", "wz_rad_s", "f_d_n")
+FORMAT_LINE = "# tmskills skill v1"
+DT_S = 0.01
+DT_TOLERANCE_S = 1e-6
+SHOULDER_M = np.array([0.0, 0.0, 0.333])   # joint 2's axis: the centre of the Panda's reach
+REACH_M = 0.85                              # the Panda's reach (0.855 m) from the shoulder
+MIN_Z_M = 0.05                              # keep the pad above the robot's own base plate
+MAX_FORCE_N = 50.0
+QUAT_NORM_TOLERANCE = 1e-3
+SURFACE_TOLERANCE_M = 0.02                  # a wipe farther than this from the scan is not a wipe
+
+
+def save_skill_csv(skill: Skill, path: str | Path) -> Path:
+    """Write ``skill`` to ``path`` (floats at full precision); return the path."""
+    path = Path(path)
+    table = np.column_stack([skill.time_s, skill.position_m, skill.quat, skill.twist,
+                             np.full(len(skill), skill.force_n)])
+    lines = [FORMAT_LINE, f"# contact_start_s: {float(skill.contact_start_s)!r}",
+             f"# meta: {json.dumps(skill.meta, default=_jsonable)}", ",".join(COLUMNS)]
+    lines += [",".join(repr(float(x)) for x in row) for row in table]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def load_skill_csv(path: str | Path, surface: str | Surface | SurfaceModel | None = None) -> Skill:
+    """Read and validate a skill file.
+
+    ``surface`` (a name, a :class:`Surface` or a fitted model) is the surface the skill
+    will wipe; its contact phase must stay on a scan of it. Without one, the file's
+    ``meta["surface"]`` is used, and with neither the surface check is skipped.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot read the skill file ({exc.__class__.__name__}: {exc})") from None
+    header, table, line_numbers = _parse(path, text)
+    skill = _to_skill(path, header, table, line_numbers)
+    _check_motion(path, skill, line_numbers)
+    _check_workspace(path, skill, line_numbers)
+    target = surface if surface is not None else skill.meta.get("surface")
+    if target is not None:
+        _check_on_surface(path, skill, target, line_numbers)
+    return skill
+
+
+def _parse(path: Path, text: str):
+    """Comment header, numeric table (rows x COLUMNS) and each row's line number."""
+    header, rows, line_numbers, names = {}, [], [], None
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        if line.startswith("#"):
+            key, sep, value = line[1:].partition(":")
+            if sep and key.strip() in ("contact_start_s", "meta"):
+                header[key.strip()] = (value.strip(), number)
+            continue
+        cells = [c.strip() for c in line.split(",")]
+        if names is None:
+            names = cells
+            _check_columns(path, names)
+            order = [names.index(c) for c in COLUMNS]
+            continue
+        if len(cells) != len(names):
+            raise UserError(f"{path} line {number}: {len(cells)} values, the header has {len(names)}")
+        try:
+            values = [float(cells[i]) for i in order]
+        except ValueError:
+            bad = next(i for i in order if not _is_float(cells[i]))
+            raise UserError(f"{path} line {number}: {names[bad]} = {cells[bad]!r} is not a number") from None
+        rows.append(values)
+        line_numbers.append(number)
+    if names is None:
+        raise UserError(f"{path}: no header line; expected the columns {','.join(COLUMNS)}")
+    if len(rows) < 2:
+        raise UserError(f"{path}: {len(rows)} data rows; a skill needs at least 2")
+    return header, np.array(rows), np.array(line_numbers)
+
+
+def _check_columns(path: Path, names: list[str]) -> None:
+    missing = [c for c in COLUMNS if c not in names]
+    unexpected = [c for c in names if c not in COLUMNS]
+    duplicated = sorted({c for c in names if names.count(c) > 1})
+    if missing or unexpected or duplicated:
+        parts = [f"{label} column(s) {', '.join(cols)}" for label, cols in
+                 (("missing", missing), ("unexpected", unexpected), ("duplicated", duplicated)) if cols]
+        raise UserError(f"{path}: {'; '.join(parts)} (expected {','.join(COLUMNS)})")
+
+
+def _to_skill(path: Path, header: dict, table: np.ndarray, lines: np.ndarray) -> Skill:
+    bad = ~np.isfinite(table)
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        raise UserError(f"{path} line {lines[row]}: {COLUMNS[col]} is {table[row, col]} (NaN or inf)")
+    t = table[:, 0]
+    if t[0] != 0.0:
+        raise UserError(f"{path} line {lines[0]}: t_s starts at {t[0]!r}; a skill starts at 0")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        k = int(np.argmax(dt <= 0)) + 1
+        raise UserError(f"{path} line {lines[k]}: t_s = {t[k]!r} does not increase (previous {t[k - 1]!r})")
+    off = np.abs(dt - DT_S) > DT_TOLERANCE_S
+    if off.any():
+        k = int(np.argmax(off)) + 1
+        raise UserError(f"{path} line {lines[k]}: time step {dt[k - 1]:.6g} s; skills are sampled "
+                        f"every {DT_S} s (the control period)")
+    norm = np.linalg.norm(table[:, 4:8], axis=1)
+    off = np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE
+    if off.any():
+        k = int(np.argmax(off))
+        raise UserError(f"{path} line {lines[k]}: quaternion norm {norm[k]:.6g}, not a unit quaternion")
+    force = table[:, 14]
+    if np.any(force != force[0]):
+        raise UserError(f"{path}: f_d_n varies from {force.min():g} to {force.max():g} N; a skill has "
+                        "one time-invariant desired force")
+    if not 0.0 <= force[0] <= MAX_FORCE_N:
+        raise UserError(f"{path}: f_d_n = {force[0]:g} N is outside [0, {MAX_FORCE_N:g}] N")
+    contact_start_s = _header_float(path, header, "contact_start_s", 0.0)
+    if not 0.0 <= contact_start_s <= t[-1]:
+        raise UserError(f"{path}: contact_start_s = {contact_start_s:g} s is outside the skill's "
+                        f"[0, {t[-1]:g}] s")
+    meta = {}
+    if "meta" in header:
+        value, number = header["meta"]
+        try:
+            meta = json.loads(value)
+        except json.JSONDecodeError as exc:
+            raise UserError(f"{path} line {number}: meta is not valid JSON ({exc.msg})") from None
+        if not isinstance(meta, dict):
+            raise UserError(f"{path} line {number}: meta must be a JSON object")
+    return Skill(time_s=t, position_m=table[:, 1:4], quat=table[:, 4:8], twist=table[:, 8:14],
+                 force_n=float(force[0]), contact_start_s=contact_start_s, meta=meta)
+
+
+def _header_float(path: Path, header: dict, key: str, default: float) -> float:
+    if key not in header:
+        return default
+    value, number = header[key]
+    try:
+        result = float(value)
+    except ValueError:
+        raise UserError(f"{path} line {number}: {key} = {value!r} is not a number") from None
+    if not np.isfinite(result):
+        raise UserError(f"{path} line {number}: {key} is {value}")
+    return result
+
+
+def _check_motion(path: Path, skill: Skill, lines: np.ndarray) -> None:
+    """Reject jumps and speeds the Panda cannot make (1.7 m/s, 2.5 rad/s)."""
+    dt = skill.dt_s
+    step_speed = np.linalg.norm(np.diff(skill.position_m, axis=0), axis=1) / dt
+    dot = np.abs(np.sum(skill.quat[1:] * skill.quat[:-1], axis=1))
+    norms = np.linalg.norm(skill.quat[1:], axis=1) * np.linalg.norm(skill.quat[:-1], axis=1)
+    step_rot = 2 * np.arccos(np.clip(dot / norms, 0.0, 1.0)) / dt
+    checks = (
+        ("position jumps", step_speed, CARTESIAN_SPEED_MAX_M_S, "m/s", 1),
+        ("orientation jumps", step_rot, CARTESIAN_ROT_SPEED_MAX_RAD_S, "rad/s", 1),
+        ("linear twist", np.linalg.norm(skill.twist[:, :3], axis=1), CARTESIAN_SPEED_MAX_M_S, "m/s", 0),
+        ("angular twist", np.linalg.norm(skill.twist[:, 3:], axis=1), CARTESIAN_ROT_SPEED_MAX_RAD_S,
+         "rad/s", 0),
+    )
+    for what, value, limit, unit, shift in checks:
+        if np.any(value > limit):
+            k = int(np.argmax(value > limit))
+            raise UserError(f"{path} line {lines[k + shift]}: {what} at {value[k]:.3g} {unit}, beyond "
+                            f"the Panda's Cartesian limit of {limit} {unit}")
+
+
+def _check_workspace(path: Path, skill: Skill, lines: np.ndarray) -> None:
+    reach = np.linalg.norm(skill.position_m - SHOULDER_M, axis=1)
+    if np.any(reach > REACH_M):
+        k = int(np.argmax(reach > REACH_M))
+        raise UserError(f"{path} line {lines[k]}: position {np.round(skill.position_m[k], 3).tolist()} m "
+                        f"is {reach[k]:.3f} m from the shoulder, beyond the Panda's {REACH_M} m reach")
+    low = skill.position_m[:, 2] < MIN_Z_M
+    if low.any():
+        k = int(np.argmax(low))
+        raise UserError(f"{path} line {lines[k]}: z = {skill.position_m[k, 2]:.3f} m is below the "
+                        f"workspace floor z = {MIN_Z_M} m")
+
+
+def _check_on_surface(path: Path, skill: Skill, surface, lines: np.ndarray) -> None:
+    """The contact phase must lie on (a scan of) the surface the skill will wipe."""
+    try:
+        model = surface if isinstance(surface, SurfaceModel) else scanned_surface(surface)
+    except ValueError as exc:
+        raise UserError(f"{path}: {exc}") from None
+    name = surface if isinstance(surface, str) else getattr(surface, "name", "the given surface")
+    phase = np.flatnonzero(skill.time_s >= skill.contact_start_s)
+    points = skill.position_m[phase]
+    uvw = model.to_uvw(points)
+    outside = ~model.contains(uvw[:, 0], uvw[:, 1])
+    if outside.any():
+        k = phase[int(np.argmax(outside))]
+        raise UserError(f"{path} line {lines[k]}: position {np.round(skill.position_m[k], 3).tolist()} m "
+                        f"is outside the scanned {name} patch")
+    gap = model.distance_m(points)
+    if np.any(gap > SURFACE_TOLERANCE_M):
+        i = int(np.argmax(gap > SURFACE_TOLERANCE_M))
+        raise UserError(f"{path} line {lines[phase[i]]}: position is {gap[i] * 1000:.0f} mm from the "
+                        f"scanned {name} surface (limit {SURFACE_TOLERANCE_M * 1000:.0f} mm)")
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def _jsonable(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"meta value {value!r} of type {type(value).__name__} cannot be written to CSV")
