@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test bench rollout clean
+.PHONY: setup test bench rollout collect collect-quick train clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,7 +20,17 @@ test: setup
 	$(PY) -m pytest -q
 
 bench: setup
-	$(PY) scripts/bench_env.py
+	$(PY) scripts/bench_env.py --surface all
+	$(PY) scripts/bench_estimator.py
+
+collect: setup
+	$(VENV)/bin/tmskills collect --resume
+
+collect-quick: setup
+	$(VENV)/bin/tmskills collect --quick --resume
+
+train: setup
+	$(VENV)/bin/tmskills train --data data/default --model tcn --out runs/tcn
 
 rollout: setup
 	$(VENV)/bin/tmskills rollout --surface planar --friction 0.4 --force 5 --tank-energy 200 --json

@@ -216,6 +216,11 @@ class WipingEnv(gym.Env):
         if self.reset_noise_scale > 0:
             q = q + self.np_random.uniform(-self.reset_noise_scale, self.reset_noise_scale, 7)
         self.data.qpos[self.cell.arm_qpos] = q
+        self.data.qpos[self.cell.pad_qpos] = self.cell.pad_rest_m
+        # Start as the controller would hold the arm (gravity compensated), so the first F/T
+        # reading is the tool's weight, not a free-fall transient.
+        mujoco.mj_forward(self.model, self.data)
+        self.data.ctrl[:7] = self.data.qfrc_bias[self.cell.arm_dofs]
         mujoco.mj_forward(self.model, self.data)
         self.controller.reset(q_posture=q, tank_energy_j=tank)
         self._warning_counts = self._warnings()

@@ -34,8 +34,7 @@ def plot_traces(traces: Sequence[Trace], labels: Sequence[str], path: str | Path
     axes[1].set_ylabel(r"power $\dot x^T f_{cntr}$ (W)")
     axes[2].set_ylabel("tank energy (J)")
     axes[2].set_xlabel("time (s)")
-    if any(t.tank_initial_j > 20 for t in traces):
-        axes[2].set_yscale("symlog", linthresh=0.01)
+    axes[2].ticklabel_format(axis="y", useOffset=False)
     axes[0].legend(loc="upper right", fontsize=8)
     if title:
         axes[0].set_title(title)

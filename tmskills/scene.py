@@ -30,6 +30,8 @@ class Cell:
     ft_force_adr: int         # sensordata address of the 3 force values
     ft_torque_adr: int
     touch_adr: int            # sensordata address of the pad's touch sensor
+    pad_qpos: int             # qpos address of the pad's slide joint
+    pad_rest_m: float         # its static sag under the pad's weight, tool pointing down
 
 
 def build_spec(surface: Surface | str, friction: float = 0.4) -> mujoco.MjSpec:
@@ -116,4 +118,6 @@ def build_cell(surface: Surface | str, friction: float = 0.4) -> Cell:
         ft_force_adr=int(model.sensor_adr[model.sensor("ft_force").id]),
         ft_torque_adr=int(model.sensor_adr[model.sensor("ft_torque").id]),
         touch_adr=int(model.sensor_adr[model.sensor("pad_touch").id]),
+        pad_qpos=int(model.jnt_qposadr[model.joint("pad_spring").id]),
+        pad_rest_m=tool.PAD_MASS_KG * float(np.linalg.norm(model.opt.gravity)) / tool.PAD_SPRING_N_M,
     )

@@ -69,7 +69,7 @@ class UficGains:
     nullspace_stiffness: float = 20.0
     nullspace_damping: float = 9.0
     tank_epsilon_j: float = 1e-3
-    contact_force_n: float = 0.5
+    contact_force_n: float = 1.0
     force_ramp_s: float = 0.3
     approach_force_n: float = 2.0
 
