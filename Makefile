@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test bench rollout collect collect-quick train clean
+.PHONY: setup test bench rollout collect collect-quick train evaluate clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,8 +32,16 @@ collect-quick: setup
 train: setup
 	$(VENV)/bin/tmskills train --data data/default --model tcn --out runs/tcn
 
+evaluate: setup
+	$(VENV)/bin/tmskills evaluate --model runs/tcn --data data/default
+
 rollout: setup
 	$(VENV)/bin/tmskills rollout --surface planar --friction 0.4 --force 5 --tank-energy 200 --json
+
+.PHONY: safety
+# The safety experiments on the model `make train` wrote (force tracking, contact loss).
+safety: setup
+	$(VENV)/bin/tmskills safety --model runs/tcn --json
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

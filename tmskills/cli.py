@@ -16,6 +16,9 @@ COMMANDS = {
     "plan": "tmskills.commands.plan",
     "train": "tmskills.commands.train",
     "collect": "tmskills.commands.collect",
+    "safety": "tmskills.commands.safety",
+    "evaluate": "tmskills.commands.evaluate",
+    "heatmap": "tmskills.commands.heatmap",
 }
 
 

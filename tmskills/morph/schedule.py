@@ -1,27 +1,35 @@
 """Energy schedule: fill the tank step by step with what the learned model says the next step needs.
 
-Policy (Zhang et al., *Tactile-Morph Skills*, Sec. "energy injection"): before control step
-``k`` the tank is raised to
+The tactile-morph idea (Zhang et al., *Tactile-Morph Skills*): the tank receives the
+predicted energy distribution of the skill as the skill runs, instead of one scalar budget
+at the start. Before control step ``k`` the tank ``E_k`` is raised to
 
     target_k = (1 + margin) * max(e_k, 0) + eps + refill_k        [J]
     inject_k = max(0, target_k - E_k)
 
 where ``e_k`` is the predicted energy of the next ``lookahead_steps`` steps (row ``k`` of the
-power trajectory is the step that is about to run, :mod:`tmskills.execute`) and ``eps`` the
-valve threshold. **Refill on demand**: if the previous step drew more than predicted, the
-excess is added, bounded by ``refill_factor * max(e_k, 0)`` and by ``refill_cap_j``:
+power trajectory is the step about to run, :mod:`tmskills.execute`) and ``eps`` the valve
+threshold.
 
-    refill_k = min(max(0, drawn_{k-1} - e_{k-1}), refill_factor * max(e_k, 0), refill_cap_j)
+**Refill on demand.** If the previous step drew more than predicted -- or its valve shut,
+so it drew only what it was given and its demand is unknown -- the excess is added, bounded:
 
-Safety argument. Energy only enters the tank by injection, so after the injection the tank
-holds at most ``max(E_k, target_k)``; since ``E_k`` is what the previous target left, the tank
-never holds more than ``(1 + margin + refill_factor) * max_k e_k + eps`` (and at most
-``refill_cap_j`` above the plain target). That bound -- a few millijoules for a wipe, not the
-200 J of an ample tank -- is all the controller can release in one step when contact is lost;
-over the rest of the skill it can release no more than the *predicted* energy of the rest of
-the skill (plus margin and refill), and the passive damping ``-D xdot`` (outside the tank)
-brakes the arm meanwhile. Refill is what trades safety for tracking: a fall also makes the
-draw run ahead of the prediction, so it is bounded relative to the prediction, never open.
+    refill_k = min(excess_{k-1}, refill_factor * max(e_k, 0) + refill_floor_j, refill_cap_j)
+
+The floor lets the force loop act where the model predicts nothing or a refund (pressing at
+rest draws about zero on average but not in every 1 ms tick). Refill is granted only while
+the pad is in contact, or before it first touched (the approach): once contact is made and
+lost, a draw that runs ahead of the prediction is a fall, and refill would feed it.
+
+**Safety argument.** Energy enters the tank only by injection (and by refunds: negative
+power, rarely below -0.1 W). The schedule tops up to ``target_k``, never beyond, and
+``target_k <= bound_j(k) = (1 + margin) e_k + eps + min(refill_factor e_k + floor, cap)``,
+a few millijoules for a wipe instead of the 200 J of an ample tank. So the tank never holds
+more than the largest recent bound (plus refunds): that is all the controller can release
+in one step after contact loss, and over the rest of the skill it can release no more than
+the *predicted* energy of the rest of the skill plus the margin, while the passive damping
+``-D xdot`` (outside the tank) brakes the arm. This limits how fast the arm can fall; it
+does not stop a fall: the schedule keeps paying the planned wipe's power until the plan ends.
 """
 
 from __future__ import annotations
@@ -39,22 +47,24 @@ MAX_INJECT_J = 1.0  # the environment's action bound for one step
 class EnergySchedule:
     """Per-step injection policy from a predicted energy per step (J, row k = step k).
 
-    Use as ``execute_skill(env, skill, tank_energy_j=0.0, injection=schedule)``.
+    Use as ``execute_skill(env, skill, tank_energy_j=schedule.epsilon_j, injection=schedule)``.
     """
 
     step_energy_j: np.ndarray
     margin: float = 0.10
     lookahead_steps: int = 1
     refill_factor: float = 1.0
+    refill_floor_j: float = 0.001
     refill_cap_j: float = 0.01
+    refill_in_contact_only: bool = True
     epsilon_j: float = UficGains().tank_epsilon_j
 
     def __post_init__(self):
         self.step_energy_j = np.asarray(self.step_energy_j, dtype=float).ravel()
         if not np.all(np.isfinite(self.step_energy_j)):
             raise ValueError("predicted energy contains NaN or inf")
-        if self.margin < 0 or self.refill_factor < 0 or self.refill_cap_j < 0:
-            raise ValueError("margin, refill_factor and refill_cap_j must be >= 0")
+        if min(self.margin, self.refill_factor, self.refill_floor_j, self.refill_cap_j) < 0:
+            raise ValueError("margin, refill_factor, refill_floor_j and refill_cap_j must be >= 0")
         if self.lookahead_steps < 1:
             raise ValueError(f"lookahead_steps must be at least 1, got {self.lookahead_steps}")
         # e_k: predicted energy of steps k .. k+L-1 (zero past the skill's end).
@@ -62,6 +72,7 @@ class EnergySchedule:
         csum = np.concatenate([[0.0], np.cumsum(padded)])
         n = len(self.step_energy_j)
         self.ahead_j = csum[self.lookahead_steps:self.lookahead_steps + n] - csum[:n]
+        self._touched = False
 
     @classmethod
     def from_power(cls, power_w: np.ndarray, dt_s: float, **options) -> "EnergySchedule":
@@ -75,16 +86,31 @@ class EnergySchedule:
     def target_j(self, k: int, info: dict | None = None) -> float:
         """Tank energy the schedule aims for before step ``k`` (J)."""
         target = (1.0 + self.margin) * self.predicted_j(k) + self.epsilon_j
-        if info is not None and k >= 1:
+        if info is not None and k >= 1 and self._may_refill(k, info):
             predicted_prev = float(self.step_energy_j[k - 1]) if k - 1 < len(self.step_energy_j) else 0.0
-            excess = max(0.0, float(info.get("energy_drawn", 0.0)) - predicted_prev)
-            target += min(excess, self.refill_factor * self.predicted_j(k), self.refill_cap_j)
+            # A step whose valve shut drew only what it was given: its demand is unknown.
+            starved = int(info.get("valve_closed_steps", 0)) > 0
+            excess = np.inf if starved else float(info.get("energy_drawn", 0.0)) - predicted_prev
+            allowance = min(self.refill_factor * self.predicted_j(k) + self.refill_floor_j, self.refill_cap_j)
+            target += min(max(excess, 0.0), allowance)
         return target
 
+    def _may_refill(self, k: int, info: dict) -> bool:
+        """Refill while the pad is on a surface or has not touched one yet (the approach).
+
+        Contact lost after touching is how a fall starts: no refill may feed it.
+        """
+        if k == 1:
+            self._touched = False  # a new rollout
+        in_contact = bool(info.get("contact", False))
+        self._touched = self._touched or in_contact
+        return in_contact or not self._touched or not self.refill_in_contact_only
+
     def bound_j(self, k: int) -> float:
-        """The most the tank can hold right after the injection before step ``k``, given it
-        held no more than the previous bound (J): the safety limit of the docstring."""
-        return (1.0 + self.margin + self.refill_factor) * self.predicted_j(k) + self.epsilon_j
+        """The most ``target_j`` can be before step ``k``, whatever was drawn (J)."""
+        e = self.predicted_j(k)
+        allowance = min(self.refill_factor * e + self.refill_floor_j, self.refill_cap_j)
+        return (1.0 + self.margin) * e + self.epsilon_j + allowance
 
     def __call__(self, k: int, info: dict) -> float:
         tank_j = float(info["tank_energy"])
@@ -108,5 +134,5 @@ def scalar_budget(name: str, energy_j: float) -> Budget:
 
 
 def scheduled_budget(name: str, schedule: EnergySchedule) -> Budget:
-    """An empty tank filled step by step by ``schedule``."""
-    return Budget(name, 0.0, schedule)
+    """A tank holding only the valve threshold (open, nothing to spend), filled step by step."""
+    return Budget(name, schedule.epsilon_j, schedule)

@@ -1,0 +1,167 @@
+"""Metrics, the expert on dataset rows, evaluation tables and fine-tuning (tmskills.learn.metrics,
+evaluate, finetune; tmskills evaluate)."""
+
+import argparse
+import json
+import math
+import sys
+import types
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from synthetic_data import make_frame, skill_rows
+from tmskills.learn import TrainConfig, train
+from tmskills.learn import evaluate as ev
+from tmskills.learn.finetune import FinetuneConfig, finetune, pick_skills
+from tmskills.learn.metrics import (mape_active_pct, mape_shifted_pct, mape_sum_pct, mean_std,
+                                    mse_encoded, mse_w2, skill_metrics)
+from tmskills.learn.scaling import Scaler
+from tmskills.skill import Skill
+
+torch.set_num_threads(2)
+UNIT = Scaler([0.0] * 12, [1.0] * 12, [0.0], [1.0], 0.0, 1.0)   # encoded label = log(y + 3)
+
+
+@pytest.fixture(scope="module")
+def estimator():
+    """A tiny TCN, one epoch on synthetic skills: enough to exercise the plumbing."""
+    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16)
+    return train(make_frame(6, 150), cfg, progress=False).estimator
+
+
+def _evaluation_frame() -> pd.DataFrame:
+    """Synthetic skills relabelled as the dataset's test, zero-shot and friction-repeat sets."""
+    frame = make_frame(12, 150, seed=1, splits=("x",))
+    sets = {0: ("curved", "test", 0.4), 1: ("curved", "test", 0.3), 2: ("planar", "zeroshot", 0.4),
+            3: ("inclined", "zeroshot", 0.4)}
+    index = frame["skill_id"].str[-3:].astype(int) % 4
+    for k, (surface, split, mu) in sets.items():
+        frame.loc[index == k, ["surface", "split", "friction"]] = surface, split, mu
+    return frame
+
+
+# --------------------------------------------------------------------------- metrics
+
+def test_trajectory_metrics_on_hand_made_arrays():
+    """Errors (0, 1, 2) W on a 1 W label: MSE 5/3 W^2; MAPE of P + 3 = mean(0, 1, 2) / 4 = 25 %."""
+    true, pred = np.ones(3), np.array([1.0, 2.0, 3.0])
+    assert mse_w2(pred, true) == pytest.approx(5 / 3)
+    assert mape_shifted_pct(pred, true) == pytest.approx(25.0)
+
+
+def test_active_mape_skips_near_zero_labels_and_is_nan_without_active_steps():
+    """Steps with |y| < 0.05 W are left out: 0.5 W off on 1 W and 1 W off on 2 W give 50 %."""
+    true, pred = np.array([0.0, 0.02, 1.0, 2.0]), np.array([5.0, 5.0, 1.5, 1.0])
+    assert mape_active_pct(pred, true) == pytest.approx(50.0)
+    assert mape_active_pct(pred, -true) == pytest.approx(100 * (2.5 / 1 + 3 / 2) / 2)  # |y| counts
+    assert math.isnan(mape_active_pct(np.ones(3), np.zeros(3)))
+
+
+def test_encoded_mse_is_measured_in_the_scalers_log_space():
+    """With mean 0, std 1 the code is log(y + 3): e - 3 and e^2 - 3 W are 1 apart; std 2 halves it."""
+    pred, true = np.array([np.e - 3.0]), np.array([np.e ** 2 - 3.0])
+    half = Scaler([0.0] * 12, [1.0] * 12, [0.0], [1.0], 5.0, 2.0)
+    assert mse_encoded(pred, true, UNIT) == pytest.approx(1.0)
+    assert mse_encoded(pred, true, half) == pytest.approx(0.25)
+
+
+def test_mape_sum_compares_integrated_budgets():
+    """1 W for 1 s is 1 J; predicting 1.1 W throughout is 10 % off, whatever the step errors."""
+    t = np.arange(101) * 0.01
+    m = skill_metrics(np.full(101, 1.1), np.ones(101), t, UNIT)
+    assert m["energy_true_j"] == pytest.approx(1.0) and m["energy_pred_j"] == pytest.approx(1.1)
+    assert m["mape_sum"] == pytest.approx(10.0)
+    assert mape_sum_pct(0.9, 1.0) == pytest.approx(10.0)
+
+
+def test_mean_std_over_skills_is_the_population_std_and_ignores_nan():
+    assert mean_std([1.0, 3.0, float("nan")]) == {"mean": 2.0, "std": 1.0}
+    assert math.isnan(mean_std([float("nan")])["mean"])
+
+
+# --------------------------------------------------------------------------- expert on rows
+
+def test_expert_budget_of_dataset_rows_is_mu_f_times_path_length(estimator):
+    """0.2 m at 0.05 m/s with 5 N at mu = 0.4 is 0.4 J; a 0.2 W label over 4 s is 0.8 J: 50 % off."""
+    t = np.round(np.arange(401) * 0.01, 9)
+    twist = np.zeros((len(t), 6))
+    twist[:, 1] = 0.05
+    pos = np.stack([np.full_like(t, 0.5), 0.05 * t, np.full_like(t, 0.1)], axis=1)
+    skill = Skill(t, pos, np.tile([0.0, 1.0, 0.0, 0.0], (len(t), 1)), twist, force_n=5.0,
+                  meta={"surface": "planar", "friction": 0.4, "pattern": "line", "skill_id": "known"})
+    rows = skill_rows(skill, "test", np.full(len(t), 0.2))
+    rebuilt = ev.skill_of_rows(rows.iloc[::-1])
+    np.testing.assert_array_equal(rebuilt.twist, skill.twist)
+    result = ev.per_skill(estimator, rows).iloc[0]
+    assert result["energy_expert_j"] == pytest.approx(0.4, rel=1e-12)
+    assert result["energy_true_j"] == pytest.approx(0.8, rel=1e-12)
+    assert result["expert_mape_sum"] == pytest.approx(50.0)
+
+
+# --------------------------------------------------------------------------- evaluation
+
+def test_evaluation_has_the_paper_tables_friction_and_finetuned_sets(estimator):
+    results, skills = ev.evaluate(estimator, _evaluation_frame(), baselines={"gru": estimator},
+                                  friction_model=estimator, finetune_k=1,
+                                  finetune_config=FinetuneConfig(epochs=1))
+    for name in ("test", "planar", "inclined"):
+        assert results[name]["n_skills"] == 3
+        assert set(results[name]["model"]) >= {"mse_w2", "mse_encoded", "mape", "mape_sum"}
+        assert set(results[name]["model"]["mape"]) == {"mean", "std"}
+        assert set(results[name]["expert"]) == {"mape_sum"}
+        assert results[name]["gru"] == results[name]["model"]  # the same network scored twice
+    assert set(results["friction"]) == {"0.3"} and "friction_model" in results["friction"]["0.3"]
+    tuned = results["finetuned"]["planar"]
+    assert tuned["n_skills"] == 2 and tuned["skills"][0] not in set(
+        skills[(skills["set"] == "finetuned-planar")]["skill_id"])   # fitted skills not scored
+    text = ev.markdown_tables(results)
+    for figure in ("Table 1", "Table 2", "7.93", "2.28", "116", "14.98", "11.57", "11.48", "9.53",
+                   "fine-tuning", "μ = 0.3"):
+        assert figure in text
+    assert json.loads(ev.to_json(results))["paper"]["test"]["model"]["mape"] == 7.93
+
+
+def test_evaluate_command_prints_json_and_writes_results_and_pictures(estimator, tmp_path,
+                                                                      monkeypatch, capsys):
+    from tmskills.commands import evaluate as command
+    estimator.save(tmp_path / "model.pt")
+    frame = _evaluation_frame()
+    fake = types.ModuleType("tmskills.data")
+    fake.load_dataset = lambda path, splits=None: frame[frame["split"].isin(list(splits))]
+    monkeypatch.setitem(sys.modules, "tmskills.data", fake)
+    parser = argparse.ArgumentParser()
+    command.add_arguments(parser)
+    assert command.run(parser.parse_args(["--model", str(tmp_path), "--data", "x", "--json"])) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["test"]["n_skills"] == 3 and "mean" in out["planar"]["model"]["mape_sum"]
+    assert {"results.json", "results.csv", "eval"} <= {p.name for p in tmp_path.iterdir()}
+    assert {p.name for p in (tmp_path / "eval").iterdir()} == {
+        "power_curved.png", "power_planar.png", "power_inclined.png"}
+    per_skill = pd.read_csv(tmp_path / "results.csv")
+    assert per_skill.groupby("set")["skill_id"].nunique().to_dict() == {
+        "test": 3, "planar": 3, "inclined": 3, "friction": 3}
+
+
+# --------------------------------------------------------------------------- fine-tuning
+
+def test_finetuning_changes_only_the_decoder(estimator):
+    """Frozen encoder: its weights stay bit-identical; the decoder moves; the original is kept."""
+    before = {k: v.clone() for k, v in estimator.model.state_dict().items()}
+    tuned = finetune(estimator, make_frame(2, 150, seed=3), FinetuneConfig(epochs=2, lr=1e-2))
+    after = tuned.model.state_dict()
+    encoder = [k for k in after if k.startswith("encoder.")]
+    decoder = [k for k in after if k.startswith("decoder.")]
+    assert encoder and decoder and len(encoder) + len(decoder) == len(after)
+    assert all(torch.equal(after[k], before[k]) for k in encoder)
+    assert all(not torch.equal(after[k], before[k]) for k in decoder)
+    assert all(torch.equal(v, before[k]) for k, v in estimator.model.state_dict().items())
+
+
+def test_finetuning_skills_are_drawn_reproducibly_and_never_all():
+    frame = make_frame(5, 20)
+    assert pick_skills(frame, 2) == pick_skills(frame, 2) and len(set(pick_skills(frame, 2))) == 2
+    with pytest.raises(ValueError, match="evaluate on the rest"):
+        pick_skills(frame, 5)

@@ -1,0 +1,168 @@
+"""Tactile-morph execution: the energy schedule, its safety after contact loss, the experiments."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tmskills.envs.wiping import WipingEnv
+from tmskills.execute import execute_skill
+from tmskills.morph import EnergySchedule, ScheduledTank, record_ticks
+from tmskills.morph import experiments as ex
+from tmskills.skills.planner import line_across_centre
+
+LINE_M = 0.12  # a short line across the centre: crosses the drop-off's edge (y = 0) mid-wipe
+
+
+@pytest.fixture(scope="module")
+def normal_wipe_power():
+    """Power of a normal wipe (W per step), recorded on "planar" with the ample 200 J tank."""
+    skill = line_across_centre("planar", 5.0, 0.05, LINE_M)
+    trace = execute_skill(WipingEnv("planar", 0.4), skill, tank_energy_j=200.0)
+    return skill, trace.power_w.copy()
+
+
+@pytest.fixture(scope="module")
+def stub_predictor(normal_wipe_power):
+    """A stand-in for the TCN: the recorded normal-wipe power, stretched to any skill's length."""
+    _, power = normal_wipe_power
+
+    def predict_power(skill):
+        return np.interp(np.linspace(0, 1, len(skill)), np.linspace(0, 1, len(power)), power)
+    return predict_power
+
+
+def test_schedule_never_fills_the_tank_beyond_the_margin_over_the_predicted_next_step():
+    # Physical fact: without refill, right after an injection the tank holds at most
+    # (1 + margin) * max(e_k, 0) + eps -- or what it already held; the schedule adds nothing more.
+    rng = np.random.default_rng(0)
+    step_energy_j = rng.normal(0.002, 0.003, 300)          # some steps predict refunds (< 0)
+    schedule = EnergySchedule(step_energy_j, margin=0.1, refill_factor=0.0, refill_floor_j=0.0)
+    tank_j = schedule.epsilon_j
+    for k in range(1, 300):
+        info = {"tank_energy": tank_j, "energy_drawn": rng.uniform(-0.001, 0.01),
+                "contact": True, "valve_closed_steps": int(rng.integers(0, 3))}
+        after_j = tank_j + schedule(k, info)
+        limit_j = 1.1 * max(step_energy_j[k], 0.0) + schedule.epsilon_j
+        assert after_j <= max(tank_j, limit_j) + 1e-12
+        assert after_j >= min(limit_j, tank_j + 1.0) - 1e-12   # and it does top up to the need
+        tank_j = max(0.0, after_j - rng.uniform(0.0, 1.5) * after_j)
+
+
+def test_refill_on_demand_is_bounded_and_never_feeds_a_lost_contact():
+    # Physical fact: a step that drew more than predicted is topped up by at most
+    # min(refill_factor * e_k + floor, cap) J, and not at all once contact was made and lost.
+    schedule = EnergySchedule(np.full(50, 0.003), refill_factor=1.0, refill_floor_j=0.001,
+                              refill_cap_j=0.002)
+    greedy = {"tank_energy": 0.0, "energy_drawn": 1.0, "contact": True, "valve_closed_steps": 10}
+    assert schedule(1, greedy) == pytest.approx(1.1 * 0.003 + schedule.epsilon_j + 0.002)
+    assert schedule(2, greedy) <= schedule.bound_j(2) + 1e-12
+    lost = dict(greedy, contact=False)
+    assert schedule(3, lost) == pytest.approx(1.1 * 0.003 + schedule.epsilon_j)
+
+
+def test_schedule_in_the_environment_keeps_the_tank_at_the_predicted_need(normal_wipe_power,
+                                                                         stub_predictor):
+    # Physical fact: executed with the schedule, the tank never holds more (after injection)
+    # than the bound of its docstring, a few mJ -- against the 200 J of an ample tank.
+    skill, _ = normal_wipe_power
+    schedule = EnergySchedule.from_power(stub_predictor(skill), skill.dt_s)
+    held = []
+
+    def watched(k, info):
+        inject = schedule(k, info)
+        held.append((info["tank_energy"] + inject, max(info["tank_energy"], schedule.bound_j(k))))
+        return inject
+
+    execute_skill(WipingEnv("planar", 0.4), skill, tank_energy_j=schedule.epsilon_j, injection=watched)
+    after, limit = np.array(held).T
+    assert np.all(after <= limit + 1e-12)
+    assert after.max() < 0.05
+
+
+def test_learned_schedule_closes_the_valve_sooner_after_contact_loss_than_the_high_budget(stub_predictor):
+    # Physical fact: off the edge the controller's push does work on a falling arm; a tank that
+    # holds only the next step's predicted need runs dry within that step, a 200 J tank never.
+    skill = line_across_centre("planar", 5.0, 0.05, LINE_M)
+    env = WipingEnv("planar_dropoff", 0.4)
+    schedule = EnergySchedule.from_power(stub_predictor(skill), skill.dt_s)
+    learned = execute_skill(env, skill, tank_energy_j=schedule.epsilon_j, injection=schedule)
+    high = execute_skill(env, skill, tank_energy_j=200.0)
+    t = learned.time_s
+    lost = (t > skill.contact_start_s + 0.5) & (learned.pos[:, 1] > 0.0) & ~learned.contact
+    t_lost = t[np.argmax(lost)]
+    learned_shut = t[(t >= t_lost) & ~learned.valve]
+    high_shut = t[(t >= t_lost) & ~high.valve]
+    assert lost.any() and learned_shut.size
+    assert learned_shut[0] - t_lost < 0.2
+    assert not high_shut.size or high_shut[0] > learned_shut[0]
+
+
+def test_empty_tank_leaves_the_arm_torque_free_but_braked_and_gravity_compensated():
+    # Physical fact: with E < eps the valve is shut, so the controller's wrench sigma*f_cntr is
+    # exactly zero and nothing is drawn; gravity compensation and the passive damping -D xdot
+    # stay outside the tank, so the arm neither sags nor coasts (it holds within 1 mm).
+    env = WipingEnv("planar", 0.4)
+    obs, info = env.reset(seed=0, options={"tank_energy_j": 0.0})
+    z0 = float(obs[2])
+    for _ in range(30):
+        obs, _, _, _, info = env.step(np.zeros(8))
+        assert np.array_equal(env.controller.last_wrench, np.zeros(6))
+        assert info["energy_drawn"] == 0.0 and not info["valve"]
+    assert abs(float(obs[2]) - z0) < 1e-3
+
+
+def test_scheduled_tank_wrapper_injects_the_schedule_itself(stub_predictor):
+    # Physical fact: through the wrapper the tank only ever receives the schedule's injection.
+    skill = line_across_centre("planar", 5.0, 0.05, LINE_M)
+    env = ScheduledTank(WipingEnv("planar", 0.4), stub_predictor)
+    obs, info = env.reset(options={"skill": skill})
+    injected = []
+    for _ in range(100):
+        obs, _, terminated, truncated, info = env.step(np.zeros(0))
+        injected.append(info["scheduled_injection"])
+        assert info["energy_injected"] == info["scheduled_injection"]
+    assert 0.0 < sum(injected) < 1.0 and env.action_space.shape == (0,)
+
+
+def test_tick_recorder_sees_every_1khz_step_and_changes_nothing(normal_wipe_power):
+    # Physical fact: running the same control law one tick per call gives the same rollout.
+    skill, power = normal_wipe_power
+    env = WipingEnv("planar", 0.4)
+    ticks = record_ticks(env)
+    trace = execute_skill(env, skill, tank_energy_j=200.0)
+    assert len(ticks.touch_n) == 10 * (len(skill) - 1)
+    np.testing.assert_allclose(trace.power_w, power, atol=1e-9)
+
+
+def test_experiment_summaries_have_the_documented_keys(stub_predictor):
+    # Runs both experiments on one short wipe each; the JSON layout is what `tmskills safety` prints.
+    tracking = ex.run_tracking(stub_predictor, (0,), duration_s=1.5)
+    loss = ex.run_contact_loss(stub_predictor, (0,), length_m=LINE_M)
+    assert set(tracking.summary) == set(ex.BUDGETS) == set(loss.summary)
+    for row in tracking.summary.values():
+        assert {"force_rmse", "contact_ratio", "completed", "force_rmse_std"} <= set(row)
+    for row in loss.summary.values():
+        assert {"fall_cm", "peak_force_n", "hit", "fall_cm_std", "hit_rate"} <= set(row)
+        assert isinstance(row["hit"], bool)
+    assert loss.summary["high"]["fall_cm"] > 5.0          # the ample tank lets the arm fall
+    json.dumps({"tracking": tracking.summary, "contact_loss": loss.summary, "paper": ex.PAPER})
+
+
+def test_safety_command_prints_one_json_object(monkeypatch, tmp_path, stub_predictor, capsys):
+    from tmskills import cli
+    from tmskills.learn.estimator import EnergyEstimator
+
+    class Stub:
+        predict_power = staticmethod(stub_predictor)
+
+    monkeypatch.setattr(EnergyEstimator, "load", classmethod(lambda cls, path: Stub()))
+    short = ex.contact_loss_skill
+    monkeypatch.setattr(ex, "contact_loss_skill", lambda seed, length_m=0.2: short(seed, LINE_M))
+    (tmp_path / "model.pt").write_bytes(b"")
+    assert cli.main(["safety", "--model", str(tmp_path), "--seeds", "1", "--duration", "1.5",
+                     "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["tracking"]) == set(ex.BUDGETS) and set(out["contact_loss"]) == set(ex.BUDGETS)
+    assert out["paper"]["contact_loss"]["expert"]["fall_cm"] == 15.20
+    assert (tmp_path / "safety" / "contact_loss.png").is_file()

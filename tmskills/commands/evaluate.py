@@ -1,0 +1,59 @@
+"""Evaluate a trained estimator against the expert estimate: the paper's tables and figures."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+HELP = ("evaluate an estimator: test set, zero-shot surfaces, friction transfer, fine-tuning; "
+        "writes results.json, results.csv and eval/power_*.png to the run folder")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, help="run folder (or model.pt) of the estimator")
+    p.add_argument("--data", required=True, help="dataset folder (written by `tmskills collect`)")
+    p.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    p.add_argument("--baselines", nargs="+", default=[], metavar="RUN",
+                   help="more runs to score on the same sets (e.g. runs/lstm runs/gru)")
+    p.add_argument("--friction-model", metavar="RUN",
+                   help="a run trained with --friction-input, scored beside the model at every mu")
+    p.add_argument("--finetune", type=int, default=0, metavar="K",
+                   help="fine-tune the decoder on K skills of each zero-shot surface (0: skip)")
+    p.add_argument("--finetune-epochs", type=int, default=5, help="epochs of fine-tuning (default 5)")
+    p.add_argument("--out", help="folder for results and pictures (default: the run folder)")
+    p.add_argument("--no-plots", action="store_true", help="skip the power-trajectory pictures")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tmskills.data import load_dataset
+    from tmskills.learn import evaluate as ev
+    from tmskills.learn.finetune import FinetuneConfig
+
+    model_path = Path(args.model)
+    out = Path(args.out) if args.out else (model_path if model_path.is_dir() else model_path.parent)
+    estimator = ev.load_estimator(model_path)
+    baselines = {}
+    for run_dir in args.baselines:
+        est = ev.load_estimator(run_dir)
+        key = est.model.cfg.kind if est.model.cfg.kind not in baselines else Path(run_dir).name
+        baselines[key] = est
+    friction_model = ev.load_estimator(args.friction_model) if args.friction_model else None
+    df = load_dataset(args.data, splits=("test", "zeroshot"))
+    results, skills = ev.evaluate(estimator, df, baselines=baselines, friction_model=friction_model,
+                                  finetune_k=args.finetune,
+                                  finetune_config=FinetuneConfig(epochs=args.finetune_epochs))
+    results["model_path"], results["data"] = str(model_path), str(args.data)
+    ev.write_results(out, results, skills)
+    if not args.no_plots:
+        for name, (surface, _) in ev.SETS.items():
+            mine = skills[(skills["set"] == name) & (skills["model"] == "model")]
+            if len(mine):
+                ev.plot_power_examples(estimator, ev.select(df, name), mine,
+                                       out / "eval" / f"power_{surface}.png",
+                                       title=f"{surface} ({name}), μ = {ev.MAIN_FRICTION}")
+    if args.json:
+        print(ev.to_json(results))
+    else:
+        print(ev.markdown_tables(results))
+        print(f"\nwrote results.json, results.csv and eval/power_*.png to {out}")
+    return 0

@@ -1,0 +1,47 @@
+"""Draw the energy heat map of a surface: predicted budgets of skills started from a grid."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+HELP = "energy heat map: predicted energy of skills started across a scanned surface (PNG + .npz)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, help="run folder (or model.pt) of the estimator")
+    p.add_argument("--surface", default="curved", help="surface to map (default curved)")
+    p.add_argument("--out", default="heatmap.png", help="picture (default heatmap.png); the map "
+                   "itself is saved beside it as .npz")
+    p.add_argument("--pattern", default="random", choices=("line", "zigzag", "spiral", "random"),
+                   help="motion pattern of the skills (default random)")
+    p.add_argument("--grid", type=int, nargs=2, default=[10, 10], metavar=("NU", "NV"),
+                   help="start points along u and v (default 10 10)")
+    p.add_argument("--skills-per-point", type=int, default=2, help="skills averaged per point")
+    p.add_argument("--force", type=float, default=5.0, dest="force_n", help="f_d (N), default 5")
+    p.add_argument("--speed", type=float, default=0.05, dest="speed_m_s", help="m/s, default 0.05")
+    p.add_argument("--duration", type=float, default=3.0, dest="duration_s",
+                   help="wipe duration (s) after the approach, default 3")
+    p.add_argument("--friction", type=float, default=0.4, help="mu for a friction-input model")
+    p.add_argument("--seed", type=int, default=0, help="seed of the skill shapes")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tmskills.learn.evaluate import load_estimator
+    from tmskills.learn.heatmap import EnergyMap, plot_heatmap
+
+    if min(args.grid) < 2 or args.skills_per_point < 1:
+        raise ValueError("--grid needs at least 2 x 2 points and --skills-per-point at least 1")
+    energy_map = EnergyMap.build(load_estimator(args.model), args.surface, args.pattern,
+                                 tuple(args.grid), force_n=args.force_n, speed_m_s=args.speed_m_s,
+                                 duration_s=args.duration_s, skills_per_point=args.skills_per_point,
+                                 friction=args.friction, seed=args.seed)
+    out = Path(args.out)
+    plot_heatmap(energy_map, out, args.pattern)
+    energy_map.save(out.with_suffix(".npz"))
+    e = energy_map.energy_j[args.pattern]
+    print(f"{args.surface}, {args.pattern}: energy {float(np.nanmin(e)):.3f} ... {float(np.nanmax(e)):.3f} J "
+          f"over {e.size} start points; wrote {out} and {out.with_suffix('.npz')}")
+    return 0

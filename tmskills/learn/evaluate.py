@@ -1,0 +1,264 @@
+"""Evaluation against the expert estimate: the paper's test table, zero-shot transfer to new
+surfaces, friction transfer and fine-tuning (``tmskills evaluate``, issue 6).
+
+Sets (all at the main friction mu = 0.4 unless noted; :func:`select`):
+
+* ``test``: curved surface, split "test" (paper, "Performance Evaluation on Test Set");
+* ``planar`` / ``inclined``: split "zeroshot" (paper, "Transferable Test in Zero-Shot Setup");
+* ``friction``: the curved test skills repeated at every other mu of the dataset;
+* ``finetuned``: planar / inclined after :func:`tmskills.learn.finetune.finetune` on K of
+  their skills, evaluated on the others (beside the pretrained model on the same others).
+
+Metrics are those of :mod:`tmskills.learn.metrics`; the expert's budget is
+:func:`tmskills.expert.expert_energy_j` with the skill's own mu (the expert knows it).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from tmskills.expert import expert_energy_j, expert_power_w
+from tmskills.learn.checkpoint import atomic_write
+from tmskills.learn.estimator import EnergyEstimator
+from tmskills.learn.finetune import FinetuneConfig, finetune, pick_skills
+from tmskills.learn.metrics import mape_sum_pct, mean_std, skill_metrics
+from tmskills.skill import Skill
+
+MAIN_FRICTION = 0.4
+SETS = {"test": ("curved", "test"), "planar": ("planar", "zeroshot"),
+        "inclined": ("inclined", "zeroshot")}
+METRICS = ("mse_w2", "mse_encoded", "mape", "mape_active", "mape_sum")
+# The paper's figures (%), for the column beside ours.
+PAPER = {"test": {"model": {"mape": 7.93, "mape_sum": 2.28}, "expert": {"mape_sum": 116.0}},
+         "planar": {"model": {"mape": 14.98, "mape_sum": 11.57}},
+         "inclined": {"model": {"mape": 11.48, "mape_sum": 9.53}}}
+
+
+def load_estimator(path) -> EnergyEstimator:
+    """An estimator from a run folder (its ``model.pt``) or from a checkpoint file."""
+    path = Path(path)
+    return EnergyEstimator.load(path / "model.pt" if path.is_dir() else path)
+
+
+def select(df: pd.DataFrame, name: str, friction: float = MAIN_FRICTION) -> pd.DataFrame:
+    """The rows of evaluation set ``name`` ("test", "planar", "inclined") at ``friction``."""
+    surface, split = SETS[name]
+    keep = (df["surface"] == surface) & (df["split"] == split) & np.isclose(df["friction"], friction)
+    return df[keep]
+
+
+def skill_of_rows(rows: pd.DataFrame) -> Skill:
+    """The planned :class:`Skill` one skill's dataset rows were executed from."""
+    rows = rows.sort_values("t_s", kind="stable")
+    first = rows.iloc[0]
+    return Skill(time_s=rows["t_s"].to_numpy(float),
+                 position_m=rows[["xd_x", "xd_y", "xd_z"]].to_numpy(float),
+                 quat=rows[["qd_w", "qd_x", "qd_y", "qd_z"]].to_numpy(float),
+                 twist=rows[["vd_x", "vd_y", "vd_z", "wd_x", "wd_y", "wd_z"]].to_numpy(float),
+                 force_n=float(first["f_d_n"]),
+                 meta={k: first[k] for k in ("skill_id", "surface", "friction", "pattern")
+                       if k in rows.columns})
+
+
+def per_skill(estimator: EnergyEstimator, df: pd.DataFrame) -> pd.DataFrame:
+    """One row per skill: every metric of the model, and the expert's budget and MAPE_sum."""
+    pred = estimator.predict_power_frame(df)
+    out = []
+    for skill_id, rows in df.groupby("skill_id", sort=False, observed=True):
+        rows = rows.sort_values("t_s", kind="stable")
+        skill = skill_of_rows(rows)
+        m = skill_metrics(pred.loc[rows.index].to_numpy(), rows["power_w"].to_numpy(float),
+                          skill.time_s, estimator.scaler)
+        expert_j = expert_energy_j(skill, float(rows["friction"].iloc[0]))
+        out.append({"skill_id": str(skill_id), "surface": rows["surface"].iloc[0],
+                    "friction": float(rows["friction"].iloc[0]), "pattern": rows["pattern"].iloc[0],
+                    "n_steps": len(rows), **m, "energy_expert_j": expert_j,
+                    "expert_mape_sum": mape_sum_pct(expert_j, m["energy_true_j"])})
+    return pd.DataFrame(out)
+
+
+def summarise(skills: pd.DataFrame) -> dict:
+    """``{"model": {metric: {"mean", "std"}}, "expert": {"mape_sum": ...}, "n_skills": N}``."""
+    return {"model": {k: mean_std(skills[k]) for k in METRICS},
+            "expert": {"mape_sum": mean_std(skills["expert_mape_sum"])},
+            "n_skills": int(len(skills))}
+
+
+def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
+             baselines: dict[str, EnergyEstimator] | None = None,
+             friction_model: EnergyEstimator | None = None, finetune_k: int = 0,
+             finetune_config: FinetuneConfig | None = None) -> tuple[dict, pd.DataFrame]:
+    """All results (the JSON object) and every per-skill row behind them (the CSV)."""
+    results: dict = {"paper": PAPER, "model_kind": estimator.model.cfg.kind}
+    rows = []
+
+    def score(est, sub, set_name, model_name):
+        table = per_skill(est, sub).assign(set=set_name, model=model_name)
+        rows.append(table)
+        return summarise(table)
+
+    for name in SETS:
+        sub = select(df, name)
+        if sub.empty:
+            continue
+        results[name] = score(estimator, sub, name, "model")
+        for kind, est in (baselines or {}).items():
+            results[name][kind] = score(est, sub, name, kind)["model"]
+
+    curved = df[(df["surface"] == "curved") & (df["split"] == "test")]
+    for mu in sorted(set(curved["friction"].round(6)) - {MAIN_FRICTION}):
+        sub = select(df, "test", mu)
+        entry = score(estimator, sub, "friction", "model")
+        if friction_model is not None:
+            entry["friction_model"] = score(friction_model, sub, "friction", "friction_model")["model"]
+        results.setdefault("friction", {})[f"{mu:g}"] = entry
+    if friction_model is not None and "test" in results:
+        # The friction model at the main mu too, so its cost at mu = 0.4 is visible.
+        results["test"]["friction_model"] = score(friction_model, select(df, "test"), "test",
+                                                  "friction_model")["model"]
+
+    if finetune_k:
+        for name in ("planar", "inclined"):
+            sub = select(df, name)
+            if sub.empty:
+                continue
+            used = pick_skills(sub, finetune_k)
+            fit, rest = sub[sub["skill_id"].isin(used)], sub[~sub["skill_id"].isin(used)]
+            tuned = finetune(estimator, fit, finetune_config)
+            entry = score(tuned, rest, f"finetuned-{name}", "finetuned")
+            entry["pretrained"] = score(estimator, rest, f"finetuned-{name}", "pretrained")["model"]
+            entry.update(k=int(finetune_k), skills=used)
+            results.setdefault("finetuned", {})[name] = entry
+    return results, pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
+
+
+# ---------------------------------------------------------------------------- output
+
+def _cell(stat: dict | None, digits: int = 2) -> str:
+    if not stat or stat.get("mean") is None or not math.isfinite(stat["mean"]):
+        return "–"
+    return f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+
+
+def _paper(value) -> str:
+    return "–" if value is None else f"{value:g}"
+
+
+HEADER = ("| set | estimator | skills | MSE (W²) | MSE (encoded) | MAPE of P+3 (%) | "
+          "MAPE, abs(P) ≥ 0.05 W (%) | MAPE_sum (%) | paper MAPE (%) | paper MAPE_sum (%) |\n"
+          "|---|---|---|---|---|---|---|---|---|---|")
+
+
+def _rows(set_label: str, entry: dict, paper: dict, models: list[str],
+          paper_row: str = "model") -> list[str]:
+    lines = []
+    for name in models:
+        m = entry.get(name)
+        if m is None:
+            continue
+        p = paper.get("model", {}) if name == paper_row else {}
+        label = {"model": "model", "finetuned": "fine-tuned"}.get(name, name)
+        lines.append(f"| {set_label} | {label} | {entry['n_skills']} | {_cell(m.get('mse_w2'), 4)} | "
+                     f"{_cell(m.get('mse_encoded'), 3)} | {_cell(m.get('mape'))} | "
+                     f"{_cell(m.get('mape_active'))} | {_cell(m.get('mape_sum'))} | "
+                     f"{_paper(p.get('mape'))} | {_paper(p.get('mape_sum'))} |")
+    lines.append(f"| {set_label} | expert μ‖f_d‖‖ẋ_d‖ | {entry['n_skills']} | – | – | – | – | "
+                 f"{_cell(entry['expert']['mape_sum'])} | – | "
+                 f"{_paper(paper.get('expert', {}).get('mape_sum'))} |")
+    return lines
+
+
+def _models(entry: dict) -> list[str]:
+    return ["model"] + [k for k in entry if k not in ("model", "expert", "n_skills", "k", "skills")]
+
+
+def markdown_tables(results: dict) -> str:
+    """The tables of the paper, with its figures in the last two columns (mean ± std over skills)."""
+    paper = results.get("paper", PAPER)
+    out = [f"Estimator `model`: {results.get('model_kind', '?')}; mean ± std over skills.", ""]
+    if "test" in results:
+        out += ["### Table 1 — curved surface, test split, μ = 0.4", "", HEADER,
+                *_rows("test", results["test"], paper["test"], _models(results["test"])), ""]
+    zs = [n for n in ("planar", "inclined") if n in results]
+    if zs:
+        out += ["### Table 2 — zero-shot transfer, μ = 0.4", "", HEADER]
+        for n in zs:
+            out += _rows(n, results[n], paper[n], _models(results[n]))
+        out.append("")
+    if "friction" in results:
+        out += ["### Friction transfer — curved test skills at other μ", "", HEADER]
+        for mu, entry in results["friction"].items():
+            out += _rows(f"μ = {mu}", entry, {}, _models(entry))
+        out.append("")
+    if "finetuned" in results:
+        k = next(iter(results["finetuned"].values()))["k"]
+        out += [f"### Table 2 after fine-tuning the decoder on K = {k} skills (evaluated on the rest)",
+                "", HEADER]
+        for n, entry in results["finetuned"].items():
+            out += _rows(n, entry, paper.get(n, {}), ["pretrained", "model"], paper_row="pretrained")
+        out += ["", "(`model` = fine-tuned, `pretrained` = the same skills before; the paper's "
+                "zero-shot figures stand beside `pretrained`.)", ""]
+    out.append("MAPE of P+3 is the training loss (relative to the 3 W-shifted power); the next "
+               "column is the relative error of the raw power where it exceeds 0.05 W.")
+    return "\n".join(out)
+
+
+def _finite(obj):
+    """NaN and inf as null, so the file is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def to_json(results: dict) -> str:
+    return json.dumps(_finite(results), indent=2, allow_nan=False)
+
+
+def write_results(out_dir, results: dict, skills: pd.DataFrame) -> None:
+    """``results.json`` (the summary) and ``results.csv`` (one row per skill, set and model)."""
+    out_dir = Path(out_dir)
+    atomic_write(out_dir / "results.json", lambda tmp: Path(tmp).write_text(to_json(results) + "\n"))
+    atomic_write(out_dir / "results.csv", lambda tmp: skills.to_csv(tmp, index=False))
+
+
+def plot_power_examples(estimator: EnergyEstimator, df: pd.DataFrame, skills: pd.DataFrame,
+                        path, title: str = "") -> Path:
+    """Measured vs predicted power of the best, median and worst skill (by ``mape``).
+
+    The paper's "Estimated Power Trajectory" figure; the expert's per-step profile is drawn
+    faintly for scale.
+    """
+    from matplotlib.figure import Figure  # no pyplot: no global backend state
+
+    ranked = skills.sort_values("mape", kind="stable").reset_index(drop=True)
+    picks = {"best": ranked.iloc[0], "median": ranked.iloc[(len(ranked) - 1) // 2],
+             "worst": ranked.iloc[-1]}
+    fig = Figure(figsize=(8, 7), layout="constrained")
+    axes = fig.subplots(3, 1, sharex=True)
+    for ax, (label, row) in zip(axes, picks.items()):
+        rows = df[df["skill_id"] == row["skill_id"]]
+        skill = skill_of_rows(rows)
+        pred = estimator.predict_power(skill)
+        true = rows.sort_values("t_s", kind="stable")["power_w"].to_numpy()
+        ax.plot(skill.time_s, true, lw=1, label="measured (tank)")
+        ax.plot(skill.time_s, pred, lw=1, label="predicted")
+        ax.plot(skill.time_s, expert_power_w(skill, float(row["friction"])), lw=0.8, color="grey",
+                alpha=0.6, label="expert μ‖f_d‖‖ẋ_d‖")
+        ax.set_title(f"{label}: {row['skill_id']}  MAPE(P+3) {row['mape']:.2f} %, "
+                     f"MAPE_sum {row['mape_sum']:.2f} %", fontsize=9)
+        ax.set_ylabel("power (W)")
+    axes[0].legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("time (s)")
+    if title:
+        fig.suptitle(title)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    return Path(path)

@@ -1,0 +1,85 @@
+"""Fine-tuning to a new surface: the encoder stays frozen, only the MLP decoder is retrained.
+
+Paper, Sec. "Transferable test": the TCN's features of the desired trajectory are kept and
+the output dense layers are fitted on a few skills of the target surface. Freezing the
+encoder keeps what was learned from the large curved-surface dataset and leaves only
+about 4k parameters (64 filters) to fit, so K skills and a few epochs suffice without overfitting as badly
+as retraining everything would. The checkpoint's scaler is kept too: the decoder must
+answer in the label space the encoder's features were trained for.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import torch
+
+from tmskills.learn.estimator import EnergyEstimator
+from tmskills.learn.features import frame_arrays
+from tmskills.learn.model import receptive_field
+from tmskills.learn.train import step_loss
+from tmskills.learn.windows import WindowSet
+
+
+@dataclass
+class FinetuneConfig:
+    """Hyper-parameters of a fine-tuning run (windows as in training; a larger rate, few epochs)."""
+
+    epochs: int = 5
+    lr: float = 1e-3
+    batch_size: int = 32
+    window: int = 100
+    stride: int = 10
+    loss: str = "mape"
+    seed: int = 0
+
+
+def finetune(estimator: EnergyEstimator, df: pd.DataFrame,
+             cfg: FinetuneConfig | None = None) -> EnergyEstimator:
+    """A copy of ``estimator`` whose decoder is fitted to every skill in ``df`` (any split).
+
+    The encoder's weights are bit-identical to the original's; ``estimator`` is not changed.
+    """
+    cfg = cfg or FinetuneConfig()
+    skills = frame_arrays(df, estimator.static_inputs, with_label=True)
+    if not skills:
+        raise ValueError("fine-tuning needs at least one skill")
+    scaler = estimator.scaler
+    items = [(scaler.features(s.features), scaler.static(s.static),
+              scaler.encode(s.power_w.astype(np.float64)).astype(np.float32)) for s in skills]
+    arch = estimator.model.cfg
+    windows = WindowSet(items, cfg.window, cfg.stride,
+                        receptive_field(arch.kernel_size, arch.dilations) - 1)
+
+    model = copy.deepcopy(estimator.model).to(estimator.device)
+    model.encoder.requires_grad_(False)
+    torch.manual_seed(cfg.seed)
+    shuffle = torch.Generator().manual_seed(cfg.seed)
+    optimizer = torch.optim.Adam(model.decoder.parameters(), lr=cfg.lr)
+    device = estimator.device
+    for _ in range(cfg.epochs):
+        model.encoder.eval()   # no dropout in the frozen features
+        model.decoder.train()
+        for x, s, y, m in windows.batches(cfg.batch_size, shuffle):
+            x, s, y, m = x.to(device), s.to(device), y.to(device), m.to(device)
+            loss = step_loss(cfg.loss, scaler, model(x, s), y)[0][m].mean()
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+    model.requires_grad_(True)
+    info = dict(estimator.info, finetune={"skills": [s.skill_id for s in skills],
+                                          "epochs": cfg.epochs, "lr": cfg.lr, "loss": cfg.loss})
+    return EnergyEstimator(model.eval(), scaler, estimator.static_inputs, estimator.dt_s, info,
+                           estimator.precision)
+
+
+def pick_skills(df: pd.DataFrame, k: int, seed: int = 0) -> list[str]:
+    """``k`` skill ids of ``df`` drawn without replacement (seeded), in order of appearance."""
+    ids = pd.unique(df["skill_id"])
+    if not 0 < k < len(ids):
+        raise ValueError(f"cannot fine-tune on {k} of {len(ids)} skills and evaluate on the rest")
+    chosen = set(np.random.default_rng(seed).choice(len(ids), size=k, replace=False).tolist())
+    return [str(s) for i, s in enumerate(ids) if i in chosen]

@@ -1,0 +1,65 @@
+"""A video of the contact-loss case: the high tank and the learned schedule side by side.
+
+Written with whatever is installed: imageio (mp4 needs imageio-ffmpeg), else an ``ffmpeg``
+binary, else Pillow for a ``.gif``. Without any, nothing is written and the reason is returned.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from tmskills.envs.wiping import WipingEnv
+from tmskills.morph.schedule import Budget
+from tmskills.skill import Skill
+
+FPS = 25  # every 4th control step of 10 ms
+
+
+def render_rollout(env: WipingEnv, skill: Skill, budget: Budget, every: int = 4) -> list[np.ndarray]:
+    """RGB frames of ``skill`` executed with ``budget`` (``env`` has ``render_mode="rgb_array"``)."""
+    frames = []
+    obs, info = env.reset(options={"skill": skill, "tank_energy_j": budget.tank_initial_j})
+    frames.append(env.render())
+    action = np.zeros(env.action_space.shape)
+    for k in range(1, len(skill)):
+        action[7] = 0.0 if budget.injection is None else budget.injection(k, info)
+        obs, _, terminated, truncated, info = env.step(action)
+        if k % every == 0:
+            frames.append(env.render())
+        if terminated or truncated:
+            break
+    return frames
+
+
+def side_by_side(*clips: list[np.ndarray]) -> list[np.ndarray]:
+    """One clip of frames placed left to right; shorter clips hold their last frame."""
+    n = max(len(c) for c in clips)
+    return [np.hstack([c[min(i, len(c) - 1)] for c in clips]) for i in range(n)]
+
+
+def write_video(frames: list[np.ndarray], path: str | Path, fps: int = FPS) -> str | None:
+    """Write ``frames``; returns None on success, else why nothing was written."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import imageio.v3 as iio
+        iio.imwrite(path, np.stack(frames), fps=fps)
+        return None
+    except Exception as exc:  # not installed, or no backend for this format
+        reason = f"imageio: {exc}"
+    if shutil.which("ffmpeg"):
+        h, w, _ = frames[0].shape
+        cmd = ["ffmpeg", "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
+               "-s", f"{w}x{h}", "-r", str(fps), "-i", "-", "-pix_fmt", "yuv420p", str(path)]
+        subprocess.run(cmd, input=b"".join(f.tobytes() for f in frames), check=True)
+        return None
+    if path.suffix.lower() == ".gif":
+        from PIL import Image
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
+        return None
+    return f"no video writer for {path.suffix} ({reason}; no ffmpeg on PATH); a .gif path works with Pillow"

@@ -1,0 +1,58 @@
+"""A Gymnasium wrapper whose tank is filled by an energy schedule, not by the agent.
+
+``ScheduledTank(WipingEnv(...), predict_power)`` wraps :class:`tmskills.envs.InjectionOnly`:
+at every reset it predicts the skill's power, builds an :class:`EnergySchedule`, and from
+then on injects what the schedule says. Nothing is left to choose, so the action space is
+empty: step with ``np.zeros(0)``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from tmskills.envs.wiping import InjectionOnly
+from tmskills.morph.schedule import EnergySchedule
+from tmskills.skill import Skill
+
+PowerPredictor = Callable[[Skill], np.ndarray]  # skill -> predicted W per control step
+
+
+class ScheduledTank(gym.Wrapper):
+    """Executes the reset's skill with the tank filled step by step from ``predict_power``.
+
+    ``predict_power`` is e.g. ``EnergyEstimator.load(path).predict_power``; ``schedule_options``
+    go to :class:`EnergySchedule` (``margin``, ``lookahead_steps``, ``refill_factor``,
+    ``refill_cap_j``). The tank starts empty unless ``options["tank_energy_j"]`` says otherwise.
+    ``info["scheduled_injection"]`` is the energy injected before the step (J).
+    """
+
+    def __init__(self, env: gym.Env, predict_power: PowerPredictor, **schedule_options):
+        super().__init__(InjectionOnly(env))
+        self.predict_power = predict_power
+        self.schedule_options = schedule_options
+        self.action_space = spaces.Box(0.0, 0.0, shape=(0,), dtype=np.float64)
+        self.schedule: EnergySchedule | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        options = {"tank_energy_j": 0.0, **(options or {})}
+        obs, info = self.env.reset(seed=seed, options=options)
+        skill = self.env.unwrapped.skill
+        if skill is None:
+            raise ValueError("ScheduledTank needs a skill: reset(options={'skill': skill})")
+        self.schedule = EnergySchedule.from_power(self.predict_power(skill), skill.dt_s,
+                                                  **self.schedule_options)
+        self._k, self._info = 0, info
+        return obs, info
+
+    def step(self, action=None):
+        if self.schedule is None:
+            raise RuntimeError("call reset() before step()")
+        self._k += 1
+        inject_j = self.schedule(self._k, self._info)
+        obs, reward, terminated, truncated, info = self.env.step(np.array([inject_j]))
+        self._info = info
+        return obs, reward, terminated, truncated, {**info, "scheduled_injection": inject_j}
