@@ -32,6 +32,12 @@ collect-quick: setup
 train: setup
 	$(VENV)/bin/tmskills train --data data/default --model tcn --out runs/tcn
 
+# The paper's baselines and our friction-aware variant, for `make evaluate`'s extra tables.
+train-baselines: setup
+	$(VENV)/bin/tmskills train --data data/default --model lstm --out runs/lstm
+	$(VENV)/bin/tmskills train --data data/default --model gru --out runs/gru
+	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --out runs/tcn_mu
+
 evaluate: setup
 	$(VENV)/bin/tmskills evaluate --model runs/tcn --data data/default
 
