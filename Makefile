@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test bench rollout collect collect-quick train evaluate clean
+.PHONY: setup test bench rollout collect collect-quick train train-baselines evaluate demo clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -40,6 +40,10 @@ train-baselines: setup
 
 evaluate: setup
 	$(VENV)/bin/tmskills evaluate --model runs/tcn --data data/default
+
+# The whole method on a small scale (issue 8): collect, train, evaluate, safety, pictures.
+demo: setup
+	$(VENV)/bin/tmskills demo --out runs/demo
 
 rollout: setup
 	$(VENV)/bin/tmskills rollout --surface planar --friction 0.4 --force 5 --tank-energy 200 --json

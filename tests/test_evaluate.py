@@ -27,9 +27,11 @@ UNIT = Scaler([0.0] * 12, [1.0] * 12, [0.0], [1.0], 0.0, 1.0)   # encoded label 
 
 @pytest.fixture(scope="module")
 def estimator():
-    """A tiny TCN, one epoch on synthetic skills: enough to exercise the plumbing."""
-    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16)
-    return train(make_frame(6, 150), cfg, progress=False).estimator
+    """A tiny TCN, one epoch on synthetic skills (relabelled mu = 0.4, the friction the
+    default model trains at): enough to exercise the plumbing."""
+    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16,
+                      train_friction=None)
+    return train(make_frame(6, 150).assign(friction=0.4), cfg, progress=False).estimator
 
 
 def _evaluation_frame() -> pd.DataFrame:

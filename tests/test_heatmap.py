@@ -79,8 +79,9 @@ def test_each_skill_starts_at_its_grid_point_inside_the_patch():
 
 @pytest.fixture(scope="module")
 def estimator():
-    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16)
-    return train(make_frame(6, 150), cfg, progress=False).estimator
+    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16,
+                      train_friction=None)
+    return train(make_frame(6, 150).assign(friction=0.4), cfg, progress=False).estimator
 
 
 def test_built_map_holds_the_predicted_budget_of_the_skills_at_each_point(estimator):

@@ -88,10 +88,27 @@ def test_features_do_not_depend_on_where_the_skill_is_performed():
     assert np.all(moved[0, :3] == 0.0)  # relative to the start
 
 
-def test_tool_axis_of_a_pad_pressing_down_on_a_table_is_minus_z():
+def test_tool_axis_is_measured_from_the_start_frame():
+    """At t = 0 the tool axis is the start frame's own n axis, whatever the surface."""
     _, skills = make_frame(1, 10, return_skills=True)
     f = trajectory_features(skills[0].position_m, skills[0].quat, skills[0].twist)
-    np.testing.assert_allclose(f[:, 9:], np.tile([0.0, 0.0, -1.0], (10, 1)), atol=1e-7)
+    np.testing.assert_allclose(f[0, 9:], [0.0, 0.0, 1.0], atol=1e-7)
+
+
+def test_the_same_skill_on_a_tilted_surface_has_the_same_features():
+    """Rotating a whole skill (a wipe on a 15 degree incline instead of a table) changes
+    nothing the estimator sees: gravity is compensated outside the tank."""
+    from tmskills.geometry import mat_to_quat, quat_mul
+    _, skills = make_frame(1, 60, return_skills=True)
+    sk = skills[0]
+    c, s_ = np.cos(np.deg2rad(15)), np.sin(np.deg2rad(15))
+    tilt = np.array([[1, 0, 0], [0, c, -s_], [0, s_, c]])
+    q_tilt = mat_to_quat(tilt)
+    quat = np.array([quat_mul(q_tilt, q) for q in sk.quat])
+    twist = np.hstack([sk.twist[:, :3] @ tilt.T, sk.twist[:, 3:] @ tilt.T])
+    tilted = trajectory_features(sk.position_m @ tilt.T, quat, twist)
+    np.testing.assert_allclose(tilted, trajectory_features(sk.position_m, sk.quat, sk.twist),
+                               atol=1e-6)
 
 
 def test_frame_and_skill_give_the_same_features_even_with_shuffled_rows():

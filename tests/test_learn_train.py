@@ -21,7 +21,7 @@ from tmskills.learn.windows import WindowSet, window_offsets
 
 torch.set_num_threads(2)
 REPO = Path(__file__).resolve().parents[1]
-FAST = TrainConfig(epochs=2, batch_size=32, lr=1e-3, device="cpu")
+FAST = TrainConfig(epochs=2, batch_size=32, lr=1e-3, device="cpu", train_friction=None)  # mixed-mu data
 
 
 def _self_validated(frame: pd.DataFrame) -> pd.DataFrame:

@@ -11,14 +11,15 @@ import argparse
 import importlib
 import sys
 
-COMMANDS = {
+COMMANDS = {  # in the order of the pipeline
     "rollout": "tmskills.commands.rollout",
     "plan": "tmskills.commands.plan",
-    "train": "tmskills.commands.train",
     "collect": "tmskills.commands.collect",
-    "safety": "tmskills.commands.safety",
+    "train": "tmskills.commands.train",
     "evaluate": "tmskills.commands.evaluate",
     "heatmap": "tmskills.commands.heatmap",
+    "safety": "tmskills.commands.safety",
+    "demo": "tmskills.commands.demo",
 }
 
 

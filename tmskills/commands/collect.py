@@ -11,7 +11,8 @@ DEFAULT_CONFIG = files("tmskills.configs") / "collect.toml"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="TOML config (default configs/collect.toml)")
-    p.add_argument("--quick", action="store_true", help="every surface and friction, a few skills each")
+    p.add_argument("--quick", action="store_true", help="= --preset quick: a few skills of every kind")
+    p.add_argument("--preset", help="a preset of the config (quick, demo)")
     p.add_argument("--out", help="dataset folder")
     p.add_argument("--resume", action="store_true", help="continue an interrupted collection")
     p.add_argument("--workers", type=int, help="worker processes (default: one per core)")
@@ -34,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tmskills.data import collect, load_config
     config = load_config(
-        args.config, quick=args.quick, out=args.out, workers=args.workers, seed=args.seed,
+        args.config, preset="quick" if args.quick else args.preset, out=args.out, workers=args.workers, seed=args.seed,
         shard_size=args.shard_size, skills_per_pattern=args.skills_per_pattern,
         surfaces=args.surfaces, patterns=tuple(args.patterns) if args.patterns else None,
         frictions=tuple(args.frictions) if args.frictions else None,

@@ -48,12 +48,14 @@ def run(args: argparse.Namespace) -> int:
         for name, (surface, _) in ev.SETS.items():
             mine = skills[(skills["set"] == name) & (skills["model"] == "model")]
             if len(mine):
+                which = "test split" if name == "test" else "zero-shot"
                 ev.plot_power_examples(estimator, ev.select(df, name), mine,
                                        out / "eval" / f"power_{surface}.png",
-                                       title=f"{surface} ({name}), μ = {ev.MAIN_FRICTION}")
+                                       title=f"{surface}, {which}, μ = {ev.MAIN_FRICTION}")
     if args.json:
         print(ev.to_json(results))
     else:
         print(ev.markdown_tables(results))
-        print(f"\nwrote results.json, results.csv and eval/power_*.png to {out}")
+        pictures = "" if args.no_plots else " and eval/power_*.png"
+        print(f"\nwrote results.json, results.csv{pictures} to {out}")
     return 0

@@ -91,23 +91,26 @@ class CollectConfig:
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def load_config(path: str | Path, *, quick: bool = False, **overrides) -> CollectConfig:
-    """Read the TOML config, apply ``--quick`` and then the command-line overrides (non-None)."""
+def load_config(path: str | Path, *, preset: str | None = None, **overrides) -> CollectConfig:
+    """Read the TOML config, apply a preset (e.g. ``quick``), then the overrides (non-None)."""
     try:
         raw = tomllib.loads(Path(path).read_text())
     except FileNotFoundError:
         raise UserError(f"config file {path} not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: not valid TOML ({exc})") from None
-    quick_section = raw.pop("quick", {})
+    presets = raw.pop("presets", {})
+    if preset is not None and preset not in presets:
+        raise UserError(f"{path}: no preset {preset!r}; presets: {sorted(presets)}")
     surfaces_raw = raw.pop("surfaces", {})
     known = {f.name for f in dataclasses.fields(CollectConfig)}
     unknown = sorted(set(raw) - known)
     if unknown:
         raise UserError(f"{path}: unknown keys {unknown}")
-    if quick:
-        raw["out"] = quick_section.get("out", raw.get("out"))
-        for name, count in quick_section.get("skills_per_pattern", {}).items():
+    if preset is not None:
+        chosen = presets[preset]
+        raw["out"] = chosen.get("out", raw.get("out"))
+        for name, count in chosen.get("skills_per_pattern", {}).items():
             surfaces_raw.setdefault(name, {})["skills_per_pattern"] = count
     per_pattern = overrides.pop("skills_per_pattern", None)
     only = overrides.pop("surfaces", None)

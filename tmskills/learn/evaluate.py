@@ -155,14 +155,14 @@ HEADER = ("| set | estimator | skills | MSE (W²) | MSE (encoded) | MAPE of P+3 
 
 
 def _rows(set_label: str, entry: dict, paper: dict, models: list[str],
-          paper_row: str = "model") -> list[str]:
+          paper_row: str = "model", labels: dict | None = None) -> list[str]:
     lines = []
     for name in models:
         m = entry.get(name)
         if m is None:
             continue
         p = paper.get("model", {}) if name == paper_row else {}
-        label = {"model": "model", "finetuned": "fine-tuned"}.get(name, name)
+        label = (labels or {}).get(name, name)
         lines.append(f"| {set_label} | {label} | {entry['n_skills']} | {_cell(m.get('mse_w2'), 4)} | "
                      f"{_cell(m.get('mse_encoded'), 3)} | {_cell(m.get('mape'))} | "
                      f"{_cell(m.get('mape_active'))} | {_cell(m.get('mape_sum'))} | "
@@ -200,9 +200,10 @@ def markdown_tables(results: dict) -> str:
         out += [f"### Table 2 after fine-tuning the decoder on K = {k} skills (evaluated on the rest)",
                 "", HEADER]
         for n, entry in results["finetuned"].items():
-            out += _rows(n, entry, paper.get(n, {}), ["pretrained", "model"], paper_row="pretrained")
-        out += ["", "(`model` = fine-tuned, `pretrained` = the same skills before; the paper's "
-                "zero-shot figures stand beside `pretrained`.)", ""]
+            out += _rows(n, entry, paper.get(n, {}), ["pretrained", "model"], paper_row="pretrained",
+                         labels={"model": "fine-tuned"})
+        out += ["", "(`pretrained`: the same skills before fine-tuning; the paper's zero-shot "
+                "figures stand beside it.)", ""]
     out.append("MAPE of P+3 is the training loss (relative to the 3 W-shifted power); the next "
                "column is the relative error of the raw power where it exceeds 0.05 W.")
     return "\n".join(out)

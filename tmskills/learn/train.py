@@ -48,7 +48,7 @@ class TrainConfig:
 
     model: str = "tcn"             # tcn | lstm | gru
     friction_input: bool = False   # mu joins f_d as a time-invariant input
-    train_friction: float = 0.4    # without friction input, train only on this mu (the paper's)
+    train_friction: float | None = 0.4  # without friction input, train on this mu only (None: all)
     window: int = 100              # steps per training window
     stride: int = 10               # steps between window starts
     filters: int = 64              # TCN filters / LSTM, GRU hidden size
@@ -166,9 +166,12 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
     names = static_inputs(cfg.friction_input)
     if "split" not in df.columns:
         raise ValueError("dataset is missing the column 'split'")
-    if not cfg.friction_input and "friction" in df.columns:
+    if not cfg.friction_input and cfg.train_friction is not None and "friction" in df.columns:
         # The paper's inputs carry no friction, so its model is trained at one friction.
         df = df[np.isclose(df["friction"], cfg.train_friction)]
+        if df.empty:
+            raise ValueError(f"no skills at friction {cfg.train_friction} to train on; pick "
+                             f"another --train-friction or use --friction-input")
     train_skills = frame_arrays(df[df["split"] == "train"], names, with_label=True)
     val_skills = frame_arrays(df[df["split"] == "val"], names, with_label=True)
     if not train_skills or not val_skills:

@@ -1,0 +1,48 @@
+"""The whole method on a small scale: collect, train, evaluate, safety, heat map, pictures."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+HELP = "run the whole pipeline on a small dataset and say where everything was written"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="runs/demo", help="folder for everything (default runs/demo)")
+    p.add_argument("--epochs", type=int, default=20, help="training epochs (default 20)")
+    p.add_argument("--seeds", type=int, default=2, help="seeds of the safety experiments (default 2)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tmskills.cli import main
+    out = Path(args.out)
+    data, model = out / "data", out / "tcn"
+    stages = [
+        ("collect a small dataset", ["collect", "--preset", "demo", "--out", str(data), "--resume"]),
+        ("train the TCN", ["train", "--data", str(data), "--out", str(model),
+                           "--epochs", str(args.epochs)]),
+        ("evaluate (Tables 1 and 2)", ["evaluate", "--model", str(model), "--data", str(data)]),
+        ("safety experiments", ["safety", "--model", str(model), "--seeds", str(args.seeds)]),
+        ("energy heat map", ["heatmap", "--model", str(model), "--surface", "curved",
+                             "--out", str(out / "heatmap.png")]),
+        ("one wipe, plotted", ["rollout", "--surface", "curved", "--plot", str(out / "wipe.png")]),
+    ]
+    timings = []
+    for number, (title, argv) in enumerate(stages, 1):
+        print(f"\n=== [{number}/{len(stages)}] {title}: tmskills {' '.join(argv)}", flush=True)
+        started = time.perf_counter()
+        status = main(argv)
+        timings.append((title, time.perf_counter() - started))
+        if status:
+            print(f"demo stopped: stage '{title}' failed with status {status}")
+            return status
+    print("\n=== demo finished")
+    for title, seconds in timings:
+        print(f"  {title:<28} {seconds:7.1f} s")
+    print(f"\nwritten under {out}/:")
+    for path in sorted(p for p in out.rglob("*") if p.is_file() and "shards" not in p.parts):
+        print(f"  {path}")
+    print(f"  {data}/shards/ ({len(list((data / 'shards').glob('*.parquet')))} Parquet shards)")
+    return 0
