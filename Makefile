@@ -22,6 +22,7 @@ test: setup
 bench: setup
 	$(PY) scripts/bench_env.py --surface all
 	$(PY) scripts/bench_estimator.py
+	$(PY) scripts/bench_collect.py
 
 collect: setup
 	$(VENV)/bin/tmskills collect --resume

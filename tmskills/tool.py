@@ -68,9 +68,10 @@ def add_tool(flange: mujoco.MjsBody) -> mujoco.MjsBody:
     pad.add_geom(name="pad", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                  size=(PAD_RADIUS_M, PAD_HALF_THICKNESS_M, 0), rgba=(0.1, 0.4, 0.9, 1),
                  solref=PAD_SOLREF, condim=PAD_CONDIM, contype=PAD_CONTYPE, conaffinity=PAD_CONTYPE)
-    # The touch sensor's zone: contacts at the pad face lie inside this slightly larger disc.
+    # The touch sensor's zone: every contact of the pad lies inside this larger disc (with a
+    # 2 mm margin, rim contacts of the sliding disc fell outside it now and then and read 0 N).
     pad.add_site(name="pad_touch", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                 size=(PAD_RADIUS_M + 0.002, PAD_HALF_THICKNESS_M + 0.002, 0))
+                 size=(PAD_RADIUS_M + 0.006, PAD_HALF_THICKNESS_M + 0.006, 0))
     return pad
 
 

@@ -77,10 +77,10 @@ class UficController:
 
     def run(self, data: mujoco.MjData, ref_pos, ref_quat, ref_twist, ref_force,
             inject_j: float = 0.0) -> PeriodStats:
-        """Inject ``inject_j`` into the tank, then run one 1 kHz step per reference row."""
+        """Run one 1 kHz step per reference row, injecting ``inject_j`` over them in equal parts."""
         if inject_j < 0 or not np.isfinite(inject_j):
             raise ValueError(f"injected energy must be finite and >= 0, got {inject_j}")
-        self.state[ufic.S_ENERGY] += inject_j
+        self.state[ufic.S_INJECT_TICK] = inject_j / len(ref_pos)
         self.out[:] = 0.0
         m = self.cell.model
         ufic.run_substeps(m._address, data._address, data.qpos, data.qvel, data.site_xpos,

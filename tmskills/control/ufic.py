@@ -42,8 +42,8 @@ P_KP, P_KI, P_ILIM, P_KNS, P_DNS, P_EPS, P_FCONTACT, P_RAMP, P_FAPPROACH, P_TOOL
 P_TOOLCOM = 23  # 3: tool centre of mass in the sensor frame
 N_PARAMS = 26
 # Layout of the persistent controller state.
-S_FINT, S_ENERGY, S_TCONTACT = 0, 1, 2
-N_STATE = 3
+S_FINT, S_ENERGY, S_TCONTACT, S_INJECT_TICK = 0, 1, 2, 3
+N_STATE = 4
 # Layout of the per-step accumulators (zeroed before each environment step).
 O_DRAWN, O_FN_SUM, O_N, O_FN_LAST, O_SAT, O_CLOSED, O_POWER_SUM, O_CONTACT_STEPS, O_CONTACT_LAST = range(9)
 O_WRENCH = 9    # 6: last load-compensated F/T wrench, tool frame (N, N m)
@@ -264,7 +264,10 @@ def run_substeps(model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensorda
                 acc += J[i, j] * y[i]
             tau_null[j] = t0[j] - acc
 
-        # Tank and valve: the controller may act only while the tank holds energy.
+        # Tank and valve: the controller may act only while the tank holds energy. The
+        # period's injection arrives in equal parts at every 1 kHz tick, so a tank filled for
+        # just the next period does not run dry mid-period and chatter the valve.
+        state[S_ENERGY] += state[S_INJECT_TICK]
         sigma = valve(state[S_ENERGY], params[P_EPS])
         power = sigma * controller_power(v, f_cntr, qd, tau_null)
         drawn = power * dt

@@ -44,7 +44,7 @@ class TickController(UficController):
         ticks = []
         for i in range(len(ref_pos)):
             s = super().run(data, ref_pos[i:i + 1], ref_quat[i:i + 1], ref_twist[i:i + 1],
-                            ref_force[i:i + 1], inject_j if i == 0 else 0.0)
+                            ref_force[i:i + 1], inject_j / len(ref_pos))  # as the compiled loop spreads it
             ticks.append(s)
             self._record(data, s)
         return _merge(ticks)
