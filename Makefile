@@ -39,8 +39,12 @@ train-baselines: setup
 	$(VENV)/bin/tmskills train --data data/default --model gru --out runs/gru
 	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --out runs/tcn_mu
 
+# Baselines and the friction-input model join the tables when `make train-baselines` made them.
+BASELINES := $(patsubst %/model.pt,%,$(wildcard runs/lstm/model.pt runs/gru/model.pt))
+FRICTION_MODEL := $(patsubst %/model.pt,%,$(wildcard runs/tcn_mu/model.pt))
 evaluate: setup
-	$(VENV)/bin/tmskills evaluate --model runs/tcn --data data/default
+	$(VENV)/bin/tmskills evaluate --model runs/tcn --data data/default --finetune 10 \
+	  $(if $(BASELINES),--baselines $(BASELINES)) $(if $(FRICTION_MODEL),--friction-model $(FRICTION_MODEL))
 
 # The whole method on a small scale (issue 8): collect, train, evaluate, safety, pictures.
 demo: setup
