@@ -37,7 +37,9 @@ train: setup
 train-baselines: setup
 	$(VENV)/bin/tmskills train --data data/default --model lstm --out runs/lstm
 	$(VENV)/bin/tmskills train --data data/default --model gru --out runs/gru
-	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --out runs/tcn_mu
+	# Trained on all three frictions (3x the windows per epoch): 7 epochs = the default model's
+	# number of optimiser steps.
+	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --epochs 7 --out runs/tcn_mu
 
 # Baselines and the friction-input model join the tables when `make train-baselines` made them.
 BASELINES := $(patsubst %/model.pt,%,$(wildcard runs/lstm/model.pt runs/gru/model.pt))
