@@ -24,11 +24,9 @@ class Cell:
     arm_qpos: np.ndarray      # qpos addresses of joint1..7
     arm_dofs: np.ndarray      # dof addresses of joint1..7
     tcp_site: int
-    ft_site: int
     pad_geom: int
     surface_geoms: tuple[int, ...]
-    ft_force_adr: int         # sensordata address of the 3 force values
-    ft_torque_adr: int
+    ft_force_adr: int         # sensordata address of the F/T force (3), then its torque (3)
     touch_adr: int            # sensordata address of the pad's touch sensor
     pad_qpos: int             # qpos address of the pad's slide joint
     pad_rest_m: float         # its static sag under the pad's weight, tool pointing down
@@ -112,11 +110,9 @@ def build_cell(surface: Surface | str, friction: float = 0.4) -> Cell:
         arm_qpos=np.array([model.jnt_qposadr[j] for j in joint_ids]),
         arm_dofs=np.array([model.jnt_dofadr[j] for j in joint_ids]),
         tcp_site=model.site("tcp").id,
-        ft_site=model.site("ft_sensor").id,
         pad_geom=model.geom("pad").id,
         surface_geoms=(model.geom("surface").id,),
         ft_force_adr=int(model.sensor_adr[model.sensor("ft_force").id]),
-        ft_torque_adr=int(model.sensor_adr[model.sensor("ft_torque").id]),
         touch_adr=int(model.sensor_adr[model.sensor("pad_touch").id]),
         pad_qpos=int(model.jnt_qposadr[model.joint("pad_spring").id]),
         pad_rest_m=tool.PAD_MASS_KG * float(np.linalg.norm(model.opt.gravity)) / tool.PAD_SPRING_N_M,
