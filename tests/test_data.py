@@ -83,7 +83,7 @@ def test_interrupted_collection_resumes_to_the_same_result(reference, tmp_path):
     first = out / "shards" / "shard_00000.json"
     deadline = time.time() + 120
     while not first.exists() and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.05)
+        time.sleep(0.01)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert first.exists()
