@@ -60,7 +60,7 @@ class WipingEnv(gym.Env):
     | 0-2 | increment of the desired position offset (world x, y, z) | -0.01 | 0.01 | m |
     | 3-5 | increment of the desired orientation offset (world rotation vector) | -0.025 | 0.025 | rad |
     | 6 | offset of the desired normal force from the reference's f_d (total clipped at 0) | -20 | 20 | N |
-    | 7 | energy injected into the tank this step | 0 | 1 | J |
+    | 7 | energy injected into the tank this step (in equal parts at its 1 kHz ticks) | 0 | 1 | J |
 
     A zero action executes the reference exactly with no injection. :class:`InjectionOnly`
     narrows the action to index 7 alone.
