@@ -93,7 +93,7 @@ class UficController:
             energy_drawn_j=float(self.out[ufic.O_DRAWN]),
             energy_injected_j=float(inject_j),
             tank_energy_j=self.tank_energy_j,
-            mean_power_w=float(self.out[ufic.O_POWER_SUM]) / max(n, 1),
+            mean_power_w=float(self.out[ufic.O_DRAWN]) / max(n * self.params[ufic.P_DT], 1e-12),
             mean_normal_force_n=float(self.out[ufic.O_FN_SUM]) / max(n, 1),
             last_normal_force_n=float(self.out[ufic.O_FN_LAST]),
             valve_closed_steps=int(self.out[ufic.O_CLOSED]),

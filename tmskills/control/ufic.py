@@ -45,10 +45,10 @@ N_PARAMS = 26
 S_FINT, S_ENERGY, S_TCONTACT, S_INJECT_TICK = 0, 1, 2, 3
 N_STATE = 4
 # Layout of the per-step accumulators (zeroed before each environment step).
-O_DRAWN, O_FN_SUM, O_N, O_FN_LAST, O_SAT, O_CLOSED, O_POWER_SUM, O_CONTACT_STEPS, O_CONTACT_LAST = range(9)
-O_WRENCH = 9    # 6: last load-compensated F/T wrench, tool frame (N, N m)
-O_TWIST = 15    # 6: last TCP twist, world frame
-N_OUT = 21
+O_DRAWN, O_FN_SUM, O_N, O_FN_LAST, O_SAT, O_CLOSED, O_CONTACT_STEPS, O_CONTACT_LAST = range(8)
+O_WRENCH = 8    # 6: last load-compensated F/T wrench, tool frame (N, N m)
+O_TWIST = 14    # 6: last TCP twist, world frame
+N_OUT = 20
 
 
 @dataclass(frozen=True)
@@ -93,9 +93,8 @@ class UficGains:
 
 
 @njit(cache=True)
-def _rotation_error(R, Rd, out):
-    """Rotation vector of R Rd^T (world frame): the axis-angle that takes Rd to R."""
-    E = np.empty((3, 3))
+def _rotation_error(R, Rd, E, out):
+    """Rotation vector of R Rd^T (world frame): the axis-angle that takes Rd to R (E: scratch)."""
     for i in range(3):
         for j in range(3):
             E[i, j] = R[i, 0] * Rd[j, 0] + R[i, 1] * Rd[j, 1] + R[i, 2] * Rd[j, 2]
@@ -155,6 +154,7 @@ def run_substeps(model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensorda
     n_arm = 7
     dt = params[P_DT]
     Rd = np.empty((3, 3))
+    E = np.empty((3, 3))
     e = np.empty(6)
     v = np.empty(6)
     f_cntr = np.empty(6)
@@ -181,7 +181,7 @@ def run_substeps(model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensorda
         for i in range(3):
             e[i] = site_xpos[tcp_site, i] - ref_pos[k, i]
         _quat_to_mat(ref_quat[k], Rd)
-        _rotation_error(R, Rd, e[3:])
+        _rotation_error(R, Rd, E, e[3:])
 
         # Wrench the tool exerts on its surroundings: the F/T reading (force and torque of
         # the flange on the tool, tool frame) plus the tool's weight and its moment, as a
@@ -273,7 +273,6 @@ def run_substeps(model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensorda
         drawn = power * dt
         state[S_ENERGY] -= drawn
         out[O_DRAWN] += drawn
-        out[O_POWER_SUM] += power
         if sigma == 0.0:
             out[O_CLOSED] += 1.0
 
