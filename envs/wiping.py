@@ -10,11 +10,11 @@ import numpy as np
 from gymnasium import spaces
 
 from tmskills.control import UficController, UficGains
-from tmskills.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
-from tmskills.ik import solve_ik
-from tmskills.scene import build_cell
+from tmskills.cell.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
+from tmskills.cell.ik import solve_ik
+from tmskills.cell.scene import build_cell
 from tmskills.skill import Skill
-from tmskills.surfaces import Surface, get_surface
+from tmskills.cell.surfaces import Surface, get_surface
 
 OBS_LAYOUT = (
     ("tcp_pos", 3), ("tcp_quat", 4), ("tcp_twist", 6), ("wrench", 6), ("desired_pos", 3),

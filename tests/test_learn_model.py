@@ -98,7 +98,7 @@ def test_tool_axis_is_measured_from_the_start_frame():
 def test_the_same_skill_on_a_tilted_surface_has_the_same_features():
     """Rotating a whole skill (a wipe on a 15 degree incline instead of a table) changes
     nothing the estimator sees: gravity is compensated outside the tank."""
-    from tmskills.geometry import mat_to_quat, quat_mul
+    from tmskills.cell.geometry import mat_to_quat, quat_mul
     _, skills = make_frame(1, 60, return_skills=True)
     sk = skills[0]
     c, s_ = np.cos(np.deg2rad(15)), np.sin(np.deg2rad(15))

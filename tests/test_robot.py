@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tmskills.robot import arm_dynamics
+from tmskills.cell.robot import arm_dynamics
 
 # Franka's kinematic chain (Craig / modified DH): a, d, alpha per joint, then the flange.
 DH = [(0, 0.333, 0), (0, 0, -np.pi / 2), (0, 0.316, np.pi / 2), (0.0825, 0, np.pi / 2),

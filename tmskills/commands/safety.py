@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from tmskills.learn.estimator import EnergyEstimator
     from tmskills.morph import experiments as ex
     from tmskills.morph.figures import plot_experiment, plot_fall
-    from tmskills.surfaces import get_surface
+    from tmskills.cell.surfaces import get_surface
 
     if args.seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")

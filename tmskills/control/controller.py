@@ -7,10 +7,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from tmskills import tool
+from tmskills.cell import tool
 from tmskills.control import ufic
 from tmskills.control.ufic import UficGains
-from tmskills.scene import Cell
+from tmskills.cell.scene import Cell
 
 
 @dataclass(slots=True)

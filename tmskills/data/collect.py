@@ -131,7 +131,7 @@ def collect_shard(args) -> dict:
 def scene_hashes(config: CollectConfig) -> dict[str, str]:
     """sha256 of each compiled scene (robot + tool + surface at each friction)."""
     import mujoco
-    from tmskills.scene import build_cell
+    from tmskills.cell.scene import build_cell
     hashes = {}
     for surface in config.surfaces:
         for mu in config.frictions:

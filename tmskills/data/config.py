@@ -72,7 +72,7 @@ class CollectConfig:
             if plan.split not in SPLITS or plan.skills_per_pattern < 0:
                 raise UserError(f"surface {name}: split must be one of {SPLITS} and "
                                 f"skills_per_pattern >= 0")
-        from tmskills.surfaces import SURFACES
+        from tmskills.cell.surfaces import SURFACES
         unknown = sorted(set(self.surfaces) - set(SURFACES))
         if unknown:
             raise UserError(f"unknown surfaces {unknown}; known: {sorted(SURFACES)}")

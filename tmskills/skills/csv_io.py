@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from tmskills.errors import UserError
-from tmskills.robot import CARTESIAN_ROT_SPEED_MAX_RAD_S, CARTESIAN_SPEED_MAX_M_S
+from tmskills.cell.robot import CARTESIAN_ROT_SPEED_MAX_RAD_S, CARTESIAN_SPEED_MAX_M_S
 from tmskills.skill import Skill
 from tmskills.skills.surface_model import SurfaceModel, scanned_surface
-from tmskills.surfaces import Surface
+from tmskills.cell.surfaces import Surface
 
 COLUMNS = ("t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_m_s", "vy_m_s", "vz_m_s",
            "wx_rad_s", "wy_rad_s", "wz_rad_s", "f_d_n")

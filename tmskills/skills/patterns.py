@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tmskills.tool import PAD_RADIUS_M
+from tmskills.cell.tool import PAD_RADIUS_M
 
 PATTERNS = ("line", "zigzag", "spiral", "random")
 MARGIN_M = PAD_RADIUS_M + 0.005   # the pad's rim stays 5 mm inside the scanned patch

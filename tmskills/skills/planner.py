@@ -20,7 +20,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from tmskills.geometry import mat_to_quat, tool_rotation
+from tmskills.cell.geometry import mat_to_quat, tool_rotation
 from tmskills.skill import Skill
 from tmskills.skills.patterns import MARGIN_M, PATH_STEP_M, PatternPath, sample_path
 from tmskills.skills.surface_model import SurfaceModel, fit_surface, scanned_surface

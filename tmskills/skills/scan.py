@@ -11,9 +11,9 @@ import copy
 import mujoco
 import numpy as np
 
-from tmskills import robot
-from tmskills.scene import Cell, build_cell
-from tmskills.surfaces import Surface
+from tmskills.cell import robot
+from tmskills.cell.scene import Cell, build_cell
+from tmskills.cell.surfaces import Surface
 
 # Why 0.9 m and not higher: from above the patch centre at this height every ray meets
 # the top of the 15-degree inclined slab before its upward-facing far side wall (that

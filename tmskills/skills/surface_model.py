@@ -4,7 +4,7 @@ Why two stages: a least-squares plane gives a local frame (u, v along the surfac
 its mean normal) in which even the 15-degree inclined slab or an unknown panel is a gentle
 height field ``w = h(u, v)``; a moving-least-squares local quadratic (compact smooth weights of
 width ``bandwidth_m``) then gives heights and slopes that are smooth in (u, v) and average
-the sensor noise. Nothing here knows the analytic surfaces of ``tmskills.surfaces``.
+the sensor noise. Nothing here knows the analytic surfaces of ``tmskills.cell.surfaces``.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from functools import lru_cache
 import numpy as np
 
 from tmskills.skills.scan import scan_surface
-from tmskills.surfaces import Surface, get_surface
+from tmskills.cell.surfaces import Surface, get_surface
 
 BANDWIDTH_M = 0.02    # the pad radius: averages 1 mm range noise to ~0.5 mm and ~1 degree of tilt
 SUPPORT_PER_BANDWIDTH = 2.5   # the weight reaches zero at 2.5 bandwidths (50 mm)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from tmskills import robot
-from tmskills.scene import Cell
+from tmskills.cell import robot
+from tmskills.cell.scene import Cell
 
 
 def solve_ik(cell: Cell, pos: np.ndarray, quat: np.ndarray, q_start: np.ndarray | None = None,

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from tmskills import robot, tool
-from tmskills.surfaces import Surface, get_surface
+from tmskills.cell import robot, tool
+from tmskills.cell.surfaces import Surface, get_surface
 
 SURFACE_CONTYPE = tool.PAD_CONTYPE | robot.ARM_CONTYPE
 SURFACE_THICKNESS_M = 0.02

@@ -153,7 +153,7 @@ def arm_dynamics(q, with_tool: bool = False) -> dict:
     if q.shape != (7,) or not np.all(np.isfinite(q)):
         raise ValueError(f"q must be 7 finite joint angles, got shape {q.shape}")
     if with_tool:
-        from tmskills.tool import add_tool  # local import: the tool builds on the robot
+        from tmskills.cell.tool import add_tool  # local import: the tool builds on the robot
         spec = base_spec()
         flange = add_panda(spec.worldbody)
         flange.add_site(name="flange", pos=(0, 0, FLANGE_OFFSET_M))
