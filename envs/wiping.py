@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from tmskills.control import UficController, UficGains
+from tmskills.control import PeriodStats, UficController, UficGains
 from tmskills.cell.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
 from tmskills.cell.ik import solve_ik
 from tmskills.cell.scene import build_cell
@@ -229,7 +229,7 @@ class WipingEnv(gym.Env):
         self._offset_rot = np.zeros(3)
         self._has_offset = False
         self._desired = (self._ref_pos[0].copy(), self._ref_quat[0].copy(), self._ref_force)
-        self._last_info = self._zero_info(tank)
+        self._last_info = self._get_info(None)
         return self._get_obs(), dict(self._last_info)
 
     def step(self, action):
@@ -249,24 +249,11 @@ class WipingEnv(gym.Env):
         # MuJoCo checks every step for NaN/huge positions, velocities, accelerations and
         # controls, warns and resets the state: a new warning means the rollout blew up.
         unstable = bool((self._warnings() != self._warning_counts).any())
-        t = self._step_index * self.control_period_s
-        truncated = bool(t >= min(self._ref_end_s, self.max_episode_s) - 1e-9)
+        truncated = bool(self._time_s() >= min(self._ref_end_s, self.max_episode_s) - 1e-9)
         obs = self._get_obs()
         if unstable:
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-        info = {
-            "tank_energy": stats.tank_energy_j,
-            "energy_drawn": stats.energy_drawn_j,
-            "energy_injected": stats.energy_injected_j,
-            "power": stats.energy_drawn_j / self.control_period_s,
-            "valve": bool(self.controller.valve_open),
-            "contact": stats.in_contact,
-            "normal_force": stats.mean_normal_force_n,
-            "time_s": t,
-            "unstable": bool(unstable),
-            "valve_closed_steps": stats.valve_closed_steps,
-            "saturated_steps": stats.saturated_steps,
-        }
+        info = self._get_info(stats, unstable)
         self._last_info = info
         reward = self._reward(obs, f_d, stats.mean_normal_force_n) if not unstable else -100.0
         return obs, reward, bool(unstable), truncated and not unstable, dict(info)
@@ -320,11 +307,22 @@ class WipingEnv(gym.Env):
         err = obs[OBS_SLICES["tcp_pos"]] - obs[OBS_SLICES["desired_pos"]]
         return float(-force_term - float(err @ err) / 0.01 ** 2)
 
-    def _zero_info(self, tank: float) -> dict:
-        return {"tank_energy": tank, "energy_drawn": 0.0, "energy_injected": 0.0, "power": 0.0,
-                "valve": bool(self.controller.valve_open), "contact": False,
-                "normal_force": 0.0, "time_s": 0.0, "unstable": False, "valve_closed_steps": 0,
-                "saturated_steps": 0}
+    def _get_info(self, stats: PeriodStats | None, unstable: bool = False) -> dict:
+        """The step's ``info`` (at reset, ``stats`` is None: nothing has happened yet).
+
+        The tank's keys are those :data:`tmskills.schema.STEP_INFO` records.
+        """
+        if stats is None:
+            stats = PeriodStats.idle(self.controller.tank_energy_j)
+        return {"tank_energy": stats.tank_energy_j, "energy_drawn": stats.energy_drawn_j,
+                "energy_injected": stats.energy_injected_j, "power": stats.mean_power_w,
+                "valve": bool(self.controller.valve_open), "contact": stats.in_contact,
+                "normal_force": stats.mean_normal_force_n, "time_s": self._time_s(),
+                "unstable": bool(unstable), "valve_closed_steps": stats.valve_closed_steps,
+                "saturated_steps": stats.saturated_steps}
+
+    def _time_s(self) -> float:
+        return self._step_index * self.control_period_s
 
     def _warnings(self) -> np.ndarray:
         return self.data.warning.number[_WARNINGS].copy()

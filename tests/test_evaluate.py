@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from synthetic_data import make_frame, skill_rows
+from tmskills.data.record import skill_of_rows
 from tmskills.learn import TrainConfig, train
 from tmskills.learn import evaluate as ev
 from tmskills.learn.finetune import FinetuneConfig, finetune, pick_skills
@@ -95,7 +96,7 @@ def test_expert_budget_of_dataset_rows_is_mu_f_times_path_length(estimator):
     skill = Skill(t, pos, np.tile([0.0, 1.0, 0.0, 0.0], (len(t), 1)), twist, force_n=5.0,
                   meta={"surface": "planar", "friction": 0.4, "pattern": "line", "skill_id": "known"})
     rows = skill_rows(skill, "test", np.full(len(t), 0.2))
-    rebuilt = ev.skill_of_rows(rows.iloc[::-1])
+    rebuilt = skill_of_rows(rows.iloc[::-1])
     np.testing.assert_array_equal(rebuilt.twist, skill.twist)
     result = ev.per_skill(estimator, rows).iloc[0]
     assert result["energy_expert_j"] == pytest.approx(0.4, rel=1e-12)

@@ -1,8 +1,8 @@
 """Execute a skill through the wiping environment and record what happened, step by step.
 
-The trace has one row per skill sample: row ``i`` holds the desired motion at ``t_i``
-and what the robot did during the control period that ends at ``t_i`` (row 0 is the
-start). So the power in row ``i`` is the label for the skill's inputs in row ``i``.
+The trace has one row per skill sample, laid out as :mod:`tmskills.schema` defines: row
+``i`` holds the desired motion at ``t_i`` and what the robot did during the control period
+that ends at ``t_i`` (row 0 is the start).
 """
 
 from __future__ import annotations
@@ -13,14 +13,12 @@ from typing import Callable
 
 import numpy as np
 
+from tmskills import schema
 from tmskills.envs.wiping import OBS_SLICES, WipingEnv
 from tmskills.skill import Skill
 
 # Per-step injection policy: (step index, info of the previous step) -> J to inject.
 Injection = Callable[[int, dict], float]
-
-SCALARS = ("power_w", "energy_drawn_j", "energy_injected_j", "tank_energy_j", "normal_force_n",
-           "contact", "valve")
 
 
 @dataclass
@@ -36,7 +34,8 @@ class Trace:
     twist: np.ndarray            # (N, 6) measured
     wrench: np.ndarray           # (N, 6) load-compensated F/T, tool frame
     f_cntr: np.ndarray           # (N, 6) controller wrench sigma*f_cntr at the step's last 1 kHz tick
-    power_w: np.ndarray          # mean power xdot^T f_cntr drawn from the tank in the step ending here
+    # The tank's account of each step, named as in tmskills.schema.TANK:
+    power_w: np.ndarray          # the label: mean power the tank paid in the step ending here
     energy_drawn_j: np.ndarray
     energy_injected_j: np.ndarray
     tank_energy_j: np.ndarray    # after the step
@@ -58,14 +57,13 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
         raise ValueError(f"skill is sampled every {skill.dt_s} s but the environment steps every "
                          f"{env.control_period_s} s")
     n = len(skill)
-    rec = {name: np.zeros(n) for name in SCALARS}
+    rec = {name: np.zeros(n) for name in schema.TANK}
     pos, quat, twist, wrench = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)), np.zeros((n, 6))
     f_cntr = np.zeros((n, 6))
     action = np.zeros(env.action_space.shape)
     wall = time.perf_counter()
     obs, info = env.reset(seed=seed, options={"skill": skill, "tank_energy_j": tank_energy_j})
     _store(rec, pos, quat, twist, wrench, 0, obs, info)
-    rec["valve"][0] = info["valve"]
     steps, unstable = 1, False
     for k in range(1, n):
         action[7] = 0.0 if injection is None else float(injection(k, info))
@@ -81,7 +79,7 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
                  twist=twist, wrench=wrench, f_cntr=f_cntr, tank_initial_j=float(tank_energy_j),
                  contact_start_s=skill.contact_start_s, unstable=unstable, steps=steps,
                  wall_s=time.perf_counter() - wall,
-                 **{k: (v.astype(bool) if k in ("contact", "valve") else v) for k, v in rec.items()})
+                 **{k: (v.astype(bool) if k in schema.BOOLEAN else v) for k, v in rec.items()})
 
 
 def _store(rec, pos, quat, twist, wrench, k, obs, info) -> None:
@@ -89,13 +87,8 @@ def _store(rec, pos, quat, twist, wrench, k, obs, info) -> None:
     quat[k] = obs[OBS_SLICES["tcp_quat"]]
     twist[k] = obs[OBS_SLICES["tcp_twist"]]
     wrench[k] = obs[OBS_SLICES["wrench"]]
-    rec["power_w"][k] = info["power"]
-    rec["energy_drawn_j"][k] = info["energy_drawn"]
-    rec["energy_injected_j"][k] = info["energy_injected"]
-    rec["tank_energy_j"][k] = info["tank_energy"]
-    rec["normal_force_n"][k] = info["normal_force"]
-    rec["contact"][k] = info["contact"]
-    rec["valve"][k] = info["valve"]
+    for column, key in schema.STEP_INFO.items():
+        rec[column][k] = info[key]
 
 
 def summarize(trace: Trace) -> dict:

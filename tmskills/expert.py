@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from tmskills.schema import energy_from_power
 from tmskills.skill import Skill
 
 
 def expert_power_w(skill: Skill, friction: float) -> np.ndarray:
-    """mu |f_d| |v_d| per skill row (W); row 0 is 0, like the power label."""
+    """mu |f_d| |v_d| per skill row (W), the label's layout (:mod:`tmskills.schema`): row 0 is 0."""
     speed = np.linalg.norm(skill.twist[:, :3], axis=1)
     power = friction * abs(skill.force_n) * speed
     power[0] = 0.0
@@ -22,5 +23,5 @@ def expert_power_w(skill: Skill, friction: float) -> np.ndarray:
 
 
 def expert_energy_j(skill: Skill, friction: float) -> float:
-    """The expert's total: the power above summed over the control periods (J)."""
-    return float(expert_power_w(skill, friction).sum() * skill.dt_s)
+    """The expert's total (J): its power integrated as the label is."""
+    return float(energy_from_power(expert_power_w(skill, friction), skill.time_s)[-1])

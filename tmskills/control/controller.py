@@ -29,6 +29,11 @@ class PeriodStats:
     in_contact: bool
     steps: int
 
+    @classmethod
+    def idle(cls, tank_energy_j: float) -> "PeriodStats":
+        """A period in which nothing ran (an episode's start): zeros and the tank as it is."""
+        return cls(0.0, 0.0, float(tank_energy_j), 0.0, 0.0, 0.0, 0, 0, 0, False, 0)
+
 
 class UficController:
     """Runs UFIC + tank on a cell's ``MjData`` for a slice of the desired trajectory."""

@@ -2,7 +2,7 @@
 
 from tmskills.data.collect import collect, load_dataset, manifest_of
 from tmskills.data.config import CollectConfig, load_config
-from tmskills.data.schema import COLUMNS, SCHEMA_VERSION
+from tmskills.schema import COLUMNS, SCHEMA_VERSION
 
 __all__ = ["COLUMNS", "SCHEMA_VERSION", "CollectConfig", "collect", "load_config", "load_dataset",
            "manifest_of"]

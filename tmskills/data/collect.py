@@ -24,7 +24,7 @@ import pandas as pd
 import tmskills
 from tmskills.data.config import CollectConfig, Job, default_workers, jobs_for
 from tmskills.data.record import trace_to_frame
-from tmskills.data.schema import SCHEMA_VERSION
+from tmskills.schema import SCHEMA_VERSION
 from tmskills.errors import UserError
 
 SHARDS_DIR = "shards"

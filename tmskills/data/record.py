@@ -1,37 +1,48 @@
-"""Turn one executed skill (its :class:`~tmskills.execute.Trace`) into dataset rows."""
+"""One executed skill as dataset rows, and back: the planned :class:`Skill` a skill's rows hold."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 
-from tmskills.data.schema import COLUMNS
+from tmskills import schema
 from tmskills.execute import Trace
 from tmskills.skill import Skill
 
 
 def trace_to_frame(trace: Trace, skill: Skill, *, skill_id: str, split: str, surface: str,
                    friction: float, pattern: str, seed: int) -> pd.DataFrame:
+    """The rows of one executed skill, in the order of :data:`tmskills.schema.COLUMNS`."""
     n = trace.steps
     cols: dict[str, np.ndarray | object] = {
         "skill_id": skill_id, "split": split, "surface": surface, "friction": float(friction),
         "pattern": pattern, "seed": int(seed), "t_s": skill.time_s[:n],
+        "f_d_n": np.full(n, skill.force_n),
     }
     blocks = (
-        (("xd_x", "xd_y", "xd_z"), skill.position_m), (("qd_w", "qd_x", "qd_y", "qd_z"), skill.quat),
-        (("vd_x", "vd_y", "vd_z", "wd_x", "wd_y", "wd_z"), skill.twist),
-        (("x_x", "x_y", "x_z"), trace.pos), (("q_w", "q_x", "q_y", "q_z"), trace.quat),
-        (("v_x", "v_y", "v_z", "w_x", "w_y", "w_z"), trace.twist),
-        (("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm"), trace.wrench),
-        (("fc_x", "fc_y", "fc_z", "fc_rx", "fc_ry", "fc_rz"), trace.f_cntr),
+        (schema.DESIRED_POSITION, skill.position_m), (schema.DESIRED_QUAT, skill.quat),
+        (schema.DESIRED_TWIST, skill.twist), (schema.MEASURED_POSITION, trace.pos),
+        (schema.MEASURED_QUAT, trace.quat), (schema.MEASURED_TWIST, trace.twist),
+        (schema.WRENCH, trace.wrench), (schema.CONTROLLER_WRENCH, trace.f_cntr),
     )
     for names, array in blocks:
         for i, name in enumerate(names):
             cols[name] = array[:n, i]
-    cols["f_d_n"] = np.full(n, skill.force_n)
-    for name in ("power_w", "energy_drawn_j", "energy_injected_j", "tank_energy_j", "normal_force_n",
-                 "contact", "valve"):
+    for name in schema.TANK:
         cols[name] = getattr(trace, name)[:n]
     frame = pd.DataFrame(cols)
     frame["seed"] = frame["seed"].astype("int64")
-    return frame[list(COLUMNS)]
+    return frame[list(schema.COLUMNS)]
+
+
+def skill_of_rows(rows: pd.DataFrame) -> Skill:
+    """The planned :class:`Skill` one skill's dataset rows were executed from."""
+    rows = rows.sort_values("t_s", kind="stable")
+    first = rows.iloc[0]
+    return Skill(time_s=rows["t_s"].to_numpy(float),
+                 position_m=rows[list(schema.DESIRED_POSITION)].to_numpy(float),
+                 quat=rows[list(schema.DESIRED_QUAT)].to_numpy(float),
+                 twist=rows[list(schema.DESIRED_TWIST)].to_numpy(float),
+                 force_n=float(first["f_d_n"]),
+                 meta={k: first[k] for k in ("skill_id", "surface", "friction", "pattern")
+                       if k in rows.columns})

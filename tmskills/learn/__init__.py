@@ -5,9 +5,10 @@
 ``estimator`` (the query API: power and energy of skills).
 """
 
-from tmskills.learn.estimator import EnergyEstimator, energy_from_power
+from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.model import receptive_field
 from tmskills.learn.train import TrainConfig, TrainResult, train
+from tmskills.schema import energy_from_power
 
 __all__ = ["EnergyEstimator", "TrainConfig", "TrainResult", "energy_from_power",
            "receptive_field", "train"]

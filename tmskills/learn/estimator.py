@@ -1,7 +1,7 @@
 """Query a trained estimator: power per control step and energy distribution of planned skills.
 
 Row ``k`` of a power trajectory is the mean power drawn from the tank in the step ending at
-``t_k`` (the label's definition, :mod:`tmskills.execute`), so the energy distribution is
+``t_k`` (the label's definition, :mod:`tmskills.schema`), so the energy distribution is
 
     E(t_0) = 0,    E(t_k) = sum_{j=1..k} P_j (t_j - t_{j-1})    [J],
 
@@ -22,12 +22,8 @@ from tmskills.learn.features import SkillArrays, frame_arrays, skill_arrays
 from tmskills.learn.model import ModelConfig, PowerNet
 from tmskills.learn.scaling import Scaler
 from tmskills.learn.windows import pad_sequences
+from tmskills.schema import energy_from_power
 from tmskills.skill import Skill
-
-
-def energy_from_power(power_w: np.ndarray, time_s: np.ndarray) -> np.ndarray:
-    """Cumulative energy E(t) (J), E(t_0) = 0, from per-step power (W) at sample times (s)."""
-    return np.concatenate([[0.0], np.cumsum(power_w[1:] * np.diff(time_s))])
 
 
 class EnergyEstimator:

@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from tmskills.data.record import skill_of_rows
 from tmskills.expert import expert_energy_j, expert_power_w
 from tmskills.learn.checkpoint import atomic_write
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.finetune import FinetuneConfig, finetune, pick_skills
 from tmskills.learn.metrics import mape_sum_pct, mean_std, skill_metrics
-from tmskills.skill import Skill
 
 MAIN_FRICTION = 0.4
 SETS = {"test": ("curved", "test"), "planar": ("planar", "zeroshot"),
@@ -50,19 +50,6 @@ def select(df: pd.DataFrame, name: str, friction: float = MAIN_FRICTION) -> pd.D
     surface, split = SETS[name]
     keep = (df["surface"] == surface) & (df["split"] == split) & np.isclose(df["friction"], friction)
     return df[keep]
-
-
-def skill_of_rows(rows: pd.DataFrame) -> Skill:
-    """The planned :class:`Skill` one skill's dataset rows were executed from."""
-    rows = rows.sort_values("t_s", kind="stable")
-    first = rows.iloc[0]
-    return Skill(time_s=rows["t_s"].to_numpy(float),
-                 position_m=rows[["xd_x", "xd_y", "xd_z"]].to_numpy(float),
-                 quat=rows[["qd_w", "qd_x", "qd_y", "qd_z"]].to_numpy(float),
-                 twist=rows[["vd_x", "vd_y", "vd_z", "wd_x", "wd_y", "wd_z"]].to_numpy(float),
-                 force_n=float(first["f_d_n"]),
-                 meta={k: first[k] for k in ("skill_id", "surface", "friction", "pattern")
-                       if k in rows.columns})
 
 
 def per_skill(estimator: EnergyEstimator, df: pd.DataFrame) -> pd.DataFrame:

@@ -34,16 +34,14 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from tmskills import schema
 from tmskills.skill import Skill
 
 FEATURES = ("dp_u", "dp_v", "dp_n", "v_u", "v_v", "v_n", "w_u", "w_v", "w_n",
             "axis_u", "axis_v", "axis_n")
 STATIC = ("f_d_n", "friction")
 
-POSITION_COLUMNS = ("xd_x", "xd_y", "xd_z")
-QUAT_COLUMNS = ("qd_w", "qd_x", "qd_y", "qd_z")
-TWIST_COLUMNS = ("vd_x", "vd_y", "vd_z", "wd_x", "wd_y", "wd_z")
-FRAME_COLUMNS = ("skill_id", "t_s", *POSITION_COLUMNS, *QUAT_COLUMNS, *TWIST_COLUMNS, "f_d_n")
+FRAME_COLUMNS = ("skill_id", *schema.DESIRED)  # the dataset columns the features come from
 
 
 def static_inputs(friction_input: bool) -> tuple[str, ...]:
@@ -108,9 +106,9 @@ def frame_arrays(df: pd.DataFrame, static_names: tuple[str, ...],
     missing = [c for c in needed if c not in df.columns]
     if missing:
         raise ValueError(f"dataset is missing columns {missing}")
-    pos = df[list(POSITION_COLUMNS)].to_numpy(float)
-    quat = df[list(QUAT_COLUMNS)].to_numpy(float)
-    twist = df[list(TWIST_COLUMNS)].to_numpy(float)
+    pos = df[list(schema.DESIRED_POSITION)].to_numpy(float)
+    quat = df[list(schema.DESIRED_QUAT)].to_numpy(float)
+    twist = df[list(schema.DESIRED_TWIST)].to_numpy(float)
     t = df["t_s"].to_numpy(float)
     static = df[list(static_names)].to_numpy(np.float32)
     power = df["power_w"].to_numpy(np.float32) if with_label else None
