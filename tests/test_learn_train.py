@@ -240,3 +240,20 @@ def test_bfloat16_inference_stays_within_milliwatts_of_float32(overfit, tmp_path
     fast = EnergyEstimator.load(tmp_path / "m.pt", precision="bfloat16")
     for a, b in zip(fast.predict_power(skills), result.estimator.predict_power(skills)):
         assert np.abs(a - b).max() < 5e-3
+
+
+def test_validation_loss_is_the_reported_mape_metric():
+    """The loss training reports on the validation skill is the ``mape`` the evaluation prints.
+
+    One definition (``metrics.shifted_ape_pct``): the last epoch's validation loss, computed
+    on encoded windows in float32, equals ``mape_shifted_pct`` of the estimator's prediction.
+    """
+    from tmskills.learn.metrics import mape_shifted_pct
+
+    frame = make_frame(4, 200, splits=("train", "train", "train", "val"))
+    cfg = replace(FAST, epochs=1, patience=1)
+    result = train(frame, cfg, progress=False)
+    val = frame[frame["split"] == "val"]
+    pred = result.estimator.predict_power_frame(val).to_numpy()
+    reported = mape_shifted_pct(pred, val["power_w"].to_numpy())
+    assert result.history["val_loss"].iloc[-1] == pytest.approx(reported, rel=1e-4)

@@ -19,9 +19,7 @@ import torch
 
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import frame_arrays
-from tmskills.learn.model import receptive_field
-from tmskills.learn.train import step_loss
-from tmskills.learn.windows import WindowSet
+from tmskills.learn.train import encode_skills, train_epoch, training_windows
 
 
 @dataclass
@@ -48,11 +46,8 @@ def finetune(estimator: EnergyEstimator, df: pd.DataFrame,
     if not skills:
         raise ValueError("fine-tuning needs at least one skill")
     scaler = estimator.scaler
-    items = [(scaler.features(s.features), scaler.static(s.static),
-              scaler.encode(s.power_w.astype(np.float64)).astype(np.float32)) for s in skills]
-    arch = estimator.model.cfg
-    windows = WindowSet(items, cfg.window, cfg.stride,
-                        receptive_field(arch.kernel_size, arch.dilations) - 1)
+    windows = training_windows(encode_skills(skills, scaler), cfg.window, cfg.stride,
+                               estimator.model.cfg)
 
     model = copy.deepcopy(estimator.model).to(estimator.device)
     model.encoder.requires_grad_(False)
@@ -63,12 +58,8 @@ def finetune(estimator: EnergyEstimator, df: pd.DataFrame,
     for _ in range(cfg.epochs):
         model.encoder.eval()   # no dropout in the frozen features
         model.decoder.train()
-        for x, s, y, m in windows.batches(cfg.batch_size, shuffle):
-            x, s, y, m = x.to(device), s.to(device), y.to(device), m.to(device)
-            loss = step_loss(cfg.loss, scaler, model(x, s), y)[0][m].mean()
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
+        train_epoch(model, optimizer, windows.batches(cfg.batch_size, shuffle), cfg.loss, scaler,
+                    device)
     model.requires_grad_(True)
     info = dict(estimator.info, finetune={"skills": [s.skill_id for s in skills],
                                           "epochs": cfg.epochs, "lr": cfg.lr, "loss": cfg.loss})

@@ -10,7 +10,8 @@ key                definition
 ``mse_w2``         mean_k (p_k - y_k)^2, W^2
 ``mse_encoded``    mean_k (enc(p_k) - enc(y_k))^2 with enc(y) = (log(y + 3) - m) / s, the
                    checkpoint's scaler (the space the network is trained in; dimensionless)
-``mape``           100 mean_k |p_k - y_k| / (y_k + 3), %: the training loss ("MAPE of P + 3").
+``mape``           100 mean_k |p_k - y_k| / (y_k + 3), %: the training loss ("MAPE of P + 3",
+                   :func:`shifted_ape_pct`, which ``tmskills.learn.train`` minimises).
                    Defined at every step, since y + 3 >= 2.9 W; the 3 W shift makes it
                    small next to the raw power (about 0.4 W in a wipe), so read it with
                    ``mape_active``
@@ -19,7 +20,7 @@ key                definition
                    being drawn; the approach and the rests (|y| near 0, where a relative
                    error explodes) are left out. NaN for a skill without such steps
 ``mape_sum``       100 |E_pred - E_true| / |E_true|, %, with E = sum_k p_k (t_k - t_{k-1})
-                   the energy budget (:func:`tmskills.learn.estimator.energy_from_power`)
+                   the energy budget (:func:`tmskills.schema.energy_from_power`)
 =================  ==========================================================================
 
 The expert estimate has only a total, so it gets ``mape_sum`` alone.
@@ -28,12 +29,25 @@ The expert estimate has only a total, so it gets ``mape_sum`` alone.
 from __future__ import annotations
 
 import numpy as np
+import torch
 
-from tmskills.learn.estimator import energy_from_power
-from tmskills.learn.scaling import POWER_SHIFT_W, Scaler
+from tmskills.learn.scaling import MIN_SHIFTED_W, POWER_SHIFT_W, Scaler
+from tmskills.schema import energy_from_power
 
 ACTIVE_THRESHOLD_W = 0.05   # about a tenth of a wipe's mean power; the approach lies below it
-_MIN_SHIFTED_W = 1e-3       # keeps log(y + 3) finite for a label at or below -3 W (never seen)
+
+
+def shifted_ape_pct(pred_shifted_w, true_shifted_w):
+    """Per-step absolute percentage error of the shifted power ``P + 3``, %.
+
+    ``100 |P_hat + 3 - (P + 3)| / (P + 3)``, the denominator floored at ``MIN_SHIFTED_W``: the
+    training loss and the ``mape`` metric both. Takes numpy arrays or torch tensors.
+    """
+    if isinstance(true_shifted_w, torch.Tensor):
+        return 100.0 * (pred_shifted_w - true_shifted_w).abs() / true_shifted_w.clamp_min(MIN_SHIFTED_W)
+    true_shifted_w = np.asarray(true_shifted_w, float)
+    return 100.0 * np.abs(np.asarray(pred_shifted_w) - true_shifted_w) / np.maximum(true_shifted_w,
+                                                                                 MIN_SHIFTED_W)
 
 
 def mse_w2(pred_w: np.ndarray, true_w: np.ndarray) -> float:
@@ -44,15 +58,14 @@ def mse_w2(pred_w: np.ndarray, true_w: np.ndarray) -> float:
 def mse_encoded(pred_w: np.ndarray, true_w: np.ndarray, scaler: Scaler) -> float:
     """Mean squared error in the network's label space ``(log(y + 3) - mean) / std``."""
     def enc(y):
-        return scaler.encode(np.maximum(np.asarray(y, float), _MIN_SHIFTED_W - POWER_SHIFT_W))
+        return scaler.encode(np.maximum(np.asarray(y, float), MIN_SHIFTED_W - POWER_SHIFT_W))
     return float(np.mean((enc(pred_w) - enc(true_w)) ** 2))
 
 
 def mape_shifted_pct(pred_w: np.ndarray, true_w: np.ndarray) -> float:
     """MAPE of the 3 W-shifted power, %: the training loss, defined at every step."""
-    true_w = np.asarray(true_w, float)
-    shifted = np.maximum(true_w + POWER_SHIFT_W, _MIN_SHIFTED_W)
-    return float(100.0 * np.mean(np.abs(np.asarray(pred_w) - true_w) / shifted))
+    pred_w, true_w = np.asarray(pred_w, float), np.asarray(true_w, float)
+    return float(np.mean(shifted_ape_pct(pred_w + POWER_SHIFT_W, true_w + POWER_SHIFT_W)))
 
 
 def mape_active_pct(pred_w: np.ndarray, true_w: np.ndarray,

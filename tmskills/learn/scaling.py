@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 POWER_SHIFT_W = 3.0
+MIN_SHIFTED_W = 1e-3  # floor of y + 3: keeps the log and a relative error finite (never reached)
 _MIN_STD = 1e-8  # a constant input (e.g. the tool axis on a flat table) is centred, not scaled
 
 
@@ -66,6 +67,11 @@ class Scaler:
     def decode(self, encoded):
         """Power (W) from the network's output; ``decode(encode(y)) == y`` for y > -3 W."""
         return unlog_shift(encoded * self.label_std + self.label_mean)
+
+    def decode_shifted(self, encoded):
+        """The shifted power ``y + 3`` (W) from the network's output, without the subtraction."""
+        lib = torch if isinstance(encoded, torch.Tensor) else np
+        return lib.exp(encoded * self.label_std + self.label_mean)
 
     def to_dict(self) -> dict:
         return asdict(self)

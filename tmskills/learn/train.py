@@ -2,10 +2,11 @@
 
 Loss (paper: MAPE on the processed labels). A percentage error of the standardised
 label would divide by values near zero, so MAPE is taken on the label before the log,
-shifted as the paper shifts it: ``100 * |P_hat + 3 - (P + 3)| / |P + 3|`` (%), with the
-denominator floored at ``MAPE_FLOOR_W``. For powers between -0.1 and 0.5 W the denominator
-stays near 3 W, so 1 % of MAPE is about 0.03 W of absolute error. ``loss = "mse"`` is the
-mean squared error of the encoded (log, standardised) label instead.
+shifted as the paper shifts it: ``100 * |P_hat + 3 - (P + 3)| / |P + 3|`` (%), the one
+definition in :func:`tmskills.learn.metrics.shifted_ape_pct` that the evaluation's ``mape``
+reports too. For powers between -0.1 and 0.5 W the denominator stays near 3 W, so 1 % of
+MAPE is about 0.03 W of absolute error. ``loss = "mse"`` is the mean squared error of the
+encoded (log, standardised) label instead.
 
 Train windows are scored as :mod:`tmskills.learn.windows` explains; validation runs over
 whole skills, exactly as :class:`EnergyEstimator` predicts. Outputs in ``out_dir``:
@@ -29,6 +30,7 @@ from tqdm import tqdm
 from tmskills.learn.checkpoint import atomic_write, make_checkpoint, save_checkpoint
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import FEATURES, frame_arrays, static_inputs
+from tmskills.learn.metrics import shifted_ape_pct
 from tmskills.learn.model import KINDS, ModelConfig, PowerNet, receptive_field
 from tmskills.learn.scaling import Scaler
 from tmskills.learn.windows import WindowSet, pad_sequences
@@ -39,7 +41,6 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 LOSSES = ("mape", "mse")
-MAPE_FLOOR_W = 1e-3
 
 
 @dataclass
@@ -103,22 +104,30 @@ class TrainResult:
 
 def step_loss(kind: str, scaler: Scaler, pred: torch.Tensor, label: torch.Tensor):
     """Per-step loss and absolute error (W) between encoded prediction and encoded label."""
-    shifted_pred = torch.exp(pred * scaler.label_std + scaler.label_mean)   # P_hat + 3
-    shifted_true = torch.exp(label * scaler.label_std + scaler.label_mean)  # P + 3
+    shifted_pred, shifted_true = scaler.decode_shifted(pred), scaler.decode_shifted(label)  # P + 3
     abs_err_w = (shifted_pred - shifted_true).abs()
     if kind == "mape":
-        return 100.0 * abs_err_w / shifted_true.clamp_min(MAPE_FLOOR_W), abs_err_w
+        return shifted_ape_pct(shifted_pred, shifted_true), abs_err_w
     return (pred - label) ** 2, abs_err_w
 
 
-def _encode(skills, scaler: Scaler):
+def encode_skills(skills, scaler: Scaler) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(features, static, label) of each skill in the network's scaled spaces."""
     return [(scaler.features(s.features), scaler.static(s.static),
              scaler.encode(s.power_w.astype(np.float64)).astype(np.float32)) for s in skills]
 
 
-def _train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device) -> float:
-    """One pass over the windows; the mean batch loss, shown running on the progress bar."""
-    model.train()
+def training_windows(items, window: int, stride: int, model_config: ModelConfig) -> WindowSet:
+    """Sliding windows scored where every output sees real history (:mod:`windows`)."""
+    warmup = receptive_field(model_config.kernel_size, model_config.dilations) - 1
+    return WindowSet(items, window, stride, warmup)
+
+
+def train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device) -> float:
+    """One pass over the windows; the mean batch loss (running on a tqdm bar, if given one).
+
+    The caller puts the model's parts into train or eval mode (fine-tuning freezes some).
+    """
     total, n = 0.0, 0
     for x, s, y, m in batches:
         x, s, y, m = x.to(device), s.to(device), y.to(device), m.to(device)
@@ -127,7 +136,8 @@ def _train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device) -
         batch_loss.backward()
         optimizer.step()
         total, n = total + batch_loss.item(), n + 1
-        batches.set_postfix(loss=f"{total / n:.4g}")
+        if hasattr(batches, "set_postfix"):
+            batches.set_postfix(loss=f"{total / n:.4g}")
     return total / n
 
 
@@ -180,9 +190,8 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
                         np.concatenate([np.repeat(s.static[None], len(s), 0) for s in train_skills]),
                         np.concatenate([s.power_w for s in train_skills]))
     dt_s = float(np.median(np.concatenate([np.diff(s.time_s) for s in train_skills])))
-    train_items, val_items = _encode(train_skills, scaler), _encode(val_skills, scaler)
-    warmup = receptive_field(cfg.kernel_size, cfg.dilations) - 1
-    windows = WindowSet(train_items, cfg.window, cfg.stride, warmup)
+    train_items, val_items = encode_skills(train_skills, scaler), encode_skills(val_skills, scaler)
+    windows = training_windows(train_items, cfg.window, cfg.stride, cfg.model_config())
 
     device = _device(cfg.device)
     os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS
@@ -201,7 +210,8 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
             bar = tqdm(windows.batches(cfg.batch_size, shuffle),
                        total=math.ceil(len(windows) / cfg.batch_size),
                        desc=f"epoch {epoch}/{cfg.epochs}", disable=not progress, leave=False)
-            train_loss = _train_epoch(model, optimizer, bar, cfg.loss, scaler, device)
+            model.train()
+            train_loss = train_epoch(model, optimizer, bar, cfg.loss, scaler, device)
             val_loss, val_mae_w = _validate(model, val_items, cfg, scaler, device)
             history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss,
                             "val_mae_w": val_mae_w, "time_s": time.perf_counter() - t0})
