@@ -9,12 +9,19 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from tmskills.control import PeriodStats, UficController, UficGains
-from tmskills.cell.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
+from tmskills.cell.geometry import (
+    mat_to_quat,
+    quat_mul,
+    quat_to_mat,
+    rotvec_to_quat,
+    tool_rotation,
+)
 from tmskills.cell.ik import solve_ik
 from tmskills.cell.scene import build_cell
-from tmskills.skill import Skill
 from tmskills.cell.surfaces import Surface, get_surface
+from tmskills.control import PeriodStats, UficController, UficGains
+from tmskills.limits import CONTROL_PERIOD_S, MAX_INJECT_J
+from tmskills.skill import Skill
 
 OBS_LAYOUT = (
     ("tcp_pos", 3), ("tcp_quat", 4), ("tcp_twist", 6), ("wrench", 6), ("desired_pos", 3),
@@ -31,7 +38,6 @@ OBS_SIZE = _i
 MAX_STEP_POS_M = 0.01      # 1 m/s at 100 Hz, below the Panda's 1.7 m/s
 MAX_STEP_ROT_RAD = 0.025   # 2.5 rad/s at 100 Hz, the Panda's rotational limit
 MAX_FORCE_OFFSET_N = 20.0
-MAX_INJECT_J = 1.0
 START_HEIGHT_M = 0.005     # default start: pad 5 mm above the surface centre
 
 _WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
@@ -123,7 +129,7 @@ class WipingEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
 
     def __init__(self, surface: str | Surface = "planar", friction: float = 0.4,
-                 render_mode: str | None = None, *, control_period_s: float = 0.01,
+                 render_mode: str | None = None, *, control_period_s: float = CONTROL_PERIOD_S,
                  max_episode_s: float = 30.0, tank_energy_j: float = 200.0, force_n: float = 5.0,
                  gains: UficGains | None = None, reset_noise_scale: float = 0.0,
                  width: int = 320, height: int = 240):

@@ -13,9 +13,9 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 
+from tmskills.limits import CONTROL_PERIOD_S as DT_S
 from tmskills.skill import Skill
 
-DT_S = 0.01
 PATTERNS = ("line", "circle", "eight")
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # tool z axis along world -z: pressing onto the table
 

@@ -1,15 +1,21 @@
 """``tmskills``: the command line. Each sub-command lives in its own module.
 
 A command module exposes ``HELP`` (one line), ``add_arguments(parser)`` and
-``run(args) -> int``. Bad input raises :class:`tmskills.errors.UserError` (or
-``ValueError``/``OSError``), which is printed as one line with exit status 2.
+``run(args) -> int``. The error boundary is here: bad input raises
+:class:`tmskills.errors.UserError`, and a file that cannot be read or written raises an
+``OSError`` naming it; both are printed as one line with exit status 2. Anything else is a
+bug and keeps its traceback. ``--debug`` (or ``TMSKILLS_DEBUG=1``) shows the traceback of
+user errors too.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+
+from tmskills.errors import UserError
 
 COMMANDS = {  # in the order of the pipeline
     "rollout": "tmskills.commands.rollout",
@@ -25,6 +31,8 @@ COMMANDS = {  # in the order of the pipeline
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tmskills", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true",
+                        help="show the full traceback of every error (also TMSKILLS_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(module_name)
@@ -37,14 +45,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    debug = args.debug or os.environ.get("TMSKILLS_DEBUG", "") not in ("", "0")
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         print("tmskills: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, OSError, KeyError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"tmskills {args.command}: error: {message}", file=sys.stderr)
+    except (UserError, OSError) as exc:
+        if debug or (isinstance(exc, OSError) and exc.filename is None):
+            raise  # an OSError without a file is not the user's input: keep its traceback
+        print(f"tmskills {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
 

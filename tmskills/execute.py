@@ -15,6 +15,7 @@ import numpy as np
 
 from tmskills import schema
 from tmskills.envs.wiping import OBS_SLICES, WipingEnv
+from tmskills.errors import UserError
 from tmskills.skill import Skill
 
 # Per-step injection policy: (step index, info of the previous step) -> J to inject.
@@ -54,8 +55,8 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
     """Run ``skill`` on ``env`` from its start; inject ``injection(k, info)`` J before step k."""
     env = env.unwrapped if hasattr(env, "unwrapped") else env
     if abs(skill.dt_s - env.control_period_s) > 1e-9:
-        raise ValueError(f"skill is sampled every {skill.dt_s} s but the environment steps every "
-                         f"{env.control_period_s} s")
+        raise UserError(f"skill is sampled every {skill.dt_s} s but the environment steps every "
+                        f"{env.control_period_s} s")
     n = len(skill)
     rec = {name: np.zeros(n) for name in schema.TANK}
     pos, quat, twist, wrench = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)), np.zeros((n, 6))

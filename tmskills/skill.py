@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tmskills.cell.geometry import unwrap_quats
+
 
 @dataclass
 class Skill:
@@ -64,10 +66,7 @@ class Skill:
         t = np.arange(0.0, self.duration_s + 0.5 * dt_s, dt_s)
         pos = np.stack([np.interp(t, self.time_s, self.position_m[:, i]) for i in range(3)], axis=1)
         tw = np.stack([np.interp(t, self.time_s, self.twist[:, i]) for i in range(6)], axis=1)
-        q = self.quat.copy()
-        # Keep consecutive quaternions in one hemisphere so interpolation takes the short way.
-        flip = np.cumprod(np.where(np.sum(q[1:] * q[:-1], axis=1) < 0, -1.0, 1.0))
-        q[1:] *= flip[:, None]
+        q = unwrap_quats(self.quat)  # interpolation must take the short way
         quat = np.stack([np.interp(t, self.time_s, q[:, i]) for i in range(4)], axis=1)
         quat /= np.linalg.norm(quat, axis=1, keepdims=True)
         return t, pos, quat, tw

@@ -41,6 +41,18 @@ def rotvec_to_quat(r: np.ndarray) -> np.ndarray:
     return q
 
 
+def unwrap_quats(quat: np.ndarray) -> np.ndarray:
+    """A copy of (N, 4) quaternions with consecutive ones in one hemisphere.
+
+    q and -q are the same rotation; interpolating or differencing between neighbours must
+    not take the long way round.
+    """
+    quat = np.array(quat, dtype=float)
+    sign = np.cumprod(np.where(np.sum(quat[1:] * quat[:-1], axis=1) < 0, -1.0, 1.0))
+    quat[1:] *= sign[:, None]
+    return quat
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     q = np.zeros(4)
     mujoco.mju_mulQuat(q, np.asarray(a, float), np.asarray(b, float))

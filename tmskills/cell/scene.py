@@ -9,6 +9,7 @@ import numpy as np
 
 from tmskills.cell import robot, tool
 from tmskills.cell.surfaces import Surface, get_surface
+from tmskills.errors import UserError
 
 SURFACE_CONTYPE = tool.PAD_CONTYPE | robot.ARM_CONTYPE
 SURFACE_THICKNESS_M = 0.02
@@ -36,7 +37,7 @@ def build_spec(surface: Surface | str, friction: float = 0.4) -> mujoco.MjSpec:
     """Compose the cell's spec: Panda + tool at the world origin, the surface in front."""
     surface = get_surface(surface)
     if not 0.0 < friction <= 2.0:
-        raise ValueError(f"friction must be in (0, 2], got {friction}")
+        raise UserError(f"friction must be in (0, 2], got {friction}")
     spec = robot.base_spec()
     # Elliptic cones model the isotropic Coulomb friction of a felt pad better than the
     # default pyramid; sliding contact is steadier with them.

@@ -13,6 +13,8 @@ from typing import Callable
 
 import numpy as np
 
+from tmskills.errors import UserError
+
 HeightFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -93,7 +95,7 @@ def get_surface(name_or_surface: str | Surface) -> Surface:
     try:
         return SURFACES[name_or_surface]
     except KeyError:
-        raise ValueError(f"unknown surface {name_or_surface!r}; known: {sorted(SURFACES)}") from None
+        raise UserError(f"unknown surface {name_or_surface!r}; known: {sorted(SURFACES)}") from None
 
 
 register_surface(Surface("planar", is_flat=True))

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from importlib.resources import files
 
+from tmskills.errors import UserError
+
 HELP = "collect a power-label dataset (Parquet shards + manifest), resumable"
 DEFAULT_CONFIG = files("tmskills.configs") / "collect.toml"
 
@@ -57,5 +59,5 @@ def _range(values):
     if values is None:
         return None
     if len(values) not in (1, 2):
-        raise ValueError(f"give one value or a LOW HIGH pair, got {values}")
+        raise UserError(f"give one value or a LOW HIGH pair, got {values}")
     return (values[0], values[-1])

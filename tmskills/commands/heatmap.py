@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_int, check_range
+
 HELP = "energy heat map: predicted energy of skills started across a scanned surface (PNG + .npz)"
 
 
@@ -32,8 +34,13 @@ def run(args: argparse.Namespace) -> int:
     from tmskills.learn.evaluate import load_estimator
     from tmskills.learn.heatmap import EnergyMap, plot_heatmap
 
-    if min(args.grid) < 2 or args.skills_per_point < 1:
-        raise ValueError("--grid needs at least 2 x 2 points and --skills-per-point at least 1")
+    for n in args.grid:
+        check_int("--grid", n, 2, 200)
+    check_int("--skills-per-point", args.skills_per_point, 1, 100)
+    check_range("--force", args.force_n, *FORCE_N, unit="N")
+    check_range("--speed", args.speed_m_s, *SPEED_M_S, low_open=True, unit="m/s")
+    check_range("--duration", args.duration_s, *WIPE_DURATION_S, unit="s")
+    check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
     energy_map = EnergyMap.build(load_estimator(args.model), args.surface, args.pattern,
                                  tuple(args.grid), force_n=args.force_n, speed_m_s=args.speed_m_s,
                                  duration_s=args.duration_s, skills_per_point=args.skills_per_point,

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from tmskills.errors import UserError
+from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_int, check_range
 
 HELP = "plan tactile wiping skills on a point-cloud scan and write them as CSV"
 
@@ -36,14 +37,11 @@ def run(args: argparse.Namespace) -> int:
     from tmskills.skills.planner import plan_on_surface
     if args.pattern not in PATTERNS:
         raise UserError(f"--pattern must be one of {', '.join(PATTERNS)}, got {args.pattern!r}")
-    if not 0.0 <= args.force <= 50.0:
-        raise UserError(f"--force must be within [0, 50] N, got {args.force}")
-    if not 0.0 < args.speed <= 0.5:
-        raise UserError(f"--speed must be in (0, 0.5] m/s, got {args.speed}")
-    if args.count < 1:
-        raise UserError(f"--count must be at least 1, got {args.count}")
-    if not 0.0 <= args.scan_noise_mm <= 10.0:
-        raise UserError(f"--scan-noise-mm must be within [0, 10] mm, got {args.scan_noise_mm}")
+    check_range("--force", args.force, *FORCE_N, unit="N")
+    check_range("--speed", args.speed, *SPEED_M_S, low_open=True, unit="m/s")
+    check_range("--duration", args.duration, *WIPE_DURATION_S, unit="s")
+    check_int("--count", args.count, 1)
+    check_range("--scan-noise-mm", args.scan_noise_mm, 0.0, 10.0, unit="mm")
     if not args.out and not args.plot:
         raise UserError("nothing to write: give --out (a CSV file or DIR/) and/or --plot PNG")
     out_dir = _out_dir(args)

@@ -6,6 +6,7 @@ import argparse
 import json
 
 from tmskills.envs.wiping import WipingEnv
+from tmskills.limits import FORCE_N, SPEED_M_S, check_range
 from tmskills.execute import execute_skill, summarize
 
 HELP = "execute one wipe and print its summary (force, contact, energy, tank)"
@@ -23,15 +24,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.tank_energy < 0:
-        raise ValueError(f"--tank-energy must be >= 0, got {args.tank_energy}")
+    check_range("--tank-energy", args.tank_energy, 0.0, unit="J")
+    check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
     if args.skill:
         from tmskills.skills.csv_io import load_skill_csv
         skill = load_skill_csv(args.skill, surface=args.surface)
     else:
         from tmskills.skills.planner import line_across_centre
-        if not 0.0 <= args.force <= 50.0:
-            raise ValueError(f"--force must be within [0, 50] N, got {args.force}")
+        check_range("--force", args.force, *FORCE_N, unit="N")
+        check_range("--speed", args.speed, *SPEED_M_S, low_open=True, unit="m/s")
         skill = line_across_centre(args.surface, force_n=args.force, speed_m_s=args.speed)
     env = WipingEnv(surface=args.surface, friction=args.friction)
     trace = execute_skill(env, skill, tank_energy_j=args.tank_energy)

@@ -7,6 +7,9 @@ import json
 import sys
 from pathlib import Path
 
+from tmskills.errors import UserError
+from tmskills.limits import WIPE_DURATION_S, check_int, check_range
+
 HELP = "compare energy budgets (low, high, expert, learned) on force tracking and contact loss"
 
 
@@ -30,18 +33,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tmskills.cell.surfaces import get_surface
     from tmskills.learn.estimator import EnergyEstimator
     from tmskills.morph import experiments as ex
     from tmskills.morph.figures import plot_experiment, plot_fall
-    from tmskills.cell.surfaces import get_surface
 
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
+    check_int("--seeds", args.seeds, 1)
+    check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
+    check_range("--duration", args.duration, *WIPE_DURATION_S, unit="s")
+    check_range("--margin", args.margin, 0.0)
+    check_int("--lookahead", args.lookahead, 1)
+    for flag in ("refill_factor", "refill_floor", "refill_cap"):
+        if getattr(args, flag) is not None:
+            check_range("--" + flag.replace("_", "-"), getattr(args, flag), 0.0)
     model_path = Path(args.model)
     if model_path.is_dir():
         model_path = model_path / "model.pt"
     if not model_path.is_file():
-        raise ValueError(f"no trained model at {model_path} (run `tmskills train` first)")
+        raise UserError(f"no trained model at {model_path} (run `tmskills train` first)")
     out = Path(args.out) if args.out else model_path.parent / "safety"
     estimator = EnergyEstimator.load(model_path)
     options = {"margin": args.margin, "lookahead_steps": args.lookahead}

@@ -22,6 +22,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from tmskills.errors import UserError
+from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_range
 from tmskills.skills.patterns import PATTERNS
 
 SPLITS = ("train_val_test", "zeroshot", "train", "val", "test")
@@ -59,11 +60,12 @@ class CollectConfig:
             raise UserError(f"unknown patterns {bad}; known: {list(PATTERNS)}")
         if any(not 0.0 < mu <= 2.0 for mu in self.frictions) or not self.frictions:
             raise UserError(f"frictions must be in (0, 2], got {list(self.frictions)}")
-        for name, (lo, hi), (min_ok, max_ok) in (("force_n", self.force_n, (0.0, 50.0)),
-                                                 ("speed_m_s", self.speed_m_s, (0.005, 0.3)),
-                                                 ("duration_s", self.duration_s, (0.5, 60.0))):
-            if not min_ok < lo <= hi <= max_ok:
-                raise UserError(f"{name} must be a range within ({min_ok}, {max_ok}], got [{lo}, {hi}]")
+        # A collected skill must press and move (the label is a wipe's demand): f_d, speed > 0.
+        for name, (lo, hi), limits, open_low in (("force_n", self.force_n, FORCE_N, True),
+                                                 ("speed_m_s", self.speed_m_s, SPEED_M_S, True),
+                                                 ("duration_s", self.duration_s, WIPE_DURATION_S, False)):
+            check_range(f"{name} (low end)", lo, *limits, low_open=open_low)
+            check_range(f"{name} (high end)", hi, lo, limits[1])
         if self.shard_size < 1 or self.workers < 0 or self.tank_energy_j <= 0:
             raise UserError("shard_size >= 1, workers >= 0 and tank_energy_j > 0 are required")
         if not 0 <= self.val_fraction + self.test_fraction < 1:
@@ -122,12 +124,10 @@ def load_config(path: str | Path, *, preset: str | None = None, **overrides) -> 
         surfaces[name] = SurfacePlan(int(count), entry.get("split", "zeroshot"))
     raw.update({k: v for k, v in overrides.items() if v is not None})
     raw["patterns"] = tuple(raw.get("patterns", PATTERNS))
-    raw["frictions"] = tuple(float(mu) for mu in raw.get("frictions", (0.4,)))
+    raw["frictions"] = tuple(float(mu) for mu in raw.get("frictions", CollectConfig.frictions))
     for key in ("force_n", "speed_m_s", "duration_s"):
         if key in raw:
             raw[key] = _as_range(key, raw[key])
-    if raw.get("workers", 0) == 0:
-        raw["workers"] = 0
     return CollectConfig(surfaces=surfaces, **raw).validate()
 
 

@@ -19,6 +19,7 @@ from typing import Callable
 import torch
 
 import tmskills
+from tmskills.errors import UserError
 from tmskills.learn.features import FEATURES, STATIC
 from tmskills.learn.model import ModelConfig
 from tmskills.learn.scaling import Scaler
@@ -73,20 +74,20 @@ def load_checkpoint(path) -> dict:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, pickle.UnpicklingError, EOFError) as exc:
-        raise ValueError(f"{path}: not a readable tmskills estimator checkpoint ({exc})") from None
+        raise UserError(f"{path}: not a readable tmskills estimator checkpoint ({exc})") from None
     if not isinstance(ckpt, dict) or "schema_version" not in ckpt:
-        raise ValueError(f"{path}: not a tmskills estimator checkpoint")
+        raise UserError(f"{path}: not a tmskills estimator checkpoint")
     if ckpt["schema_version"] != SCHEMA_VERSION:
-        raise ValueError(
+        raise UserError(
             f"{path}: checkpoint schema version {ckpt['schema_version']} (written by tmskills "
             f"{ckpt.get('tmskills_version', '?')}), but tmskills {tmskills.__version__} reads "
             f"schema version {SCHEMA_VERSION}; retrain with `tmskills train`")
     if list(ckpt["features"]) != list(FEATURES):
-        raise ValueError(
+        raise UserError(
             f"{path}: checkpoint was trained on input features {list(ckpt['features'])}, "
             f"but this code computes {list(FEATURES)}; retrain with `tmskills train`")
     static = list(ckpt["static_inputs"])
     if static not in ([STATIC[0]], list(STATIC)):
-        raise ValueError(f"{path}: unknown time-invariant inputs {static}; expected "
-                         f"{[STATIC[0]]} or {list(STATIC)}")
+        raise UserError(f"{path}: unknown time-invariant inputs {static}; expected "
+                        f"{[STATIC[0]]} or {list(STATIC)}")
     return ckpt

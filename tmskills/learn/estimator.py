@@ -17,11 +17,13 @@ import pandas as pd
 import torch
 from torch.nn.utils import parametrize
 
+from tmskills.errors import UserError
 from tmskills.learn.checkpoint import load_checkpoint, make_checkpoint, save_checkpoint
 from tmskills.learn.features import SkillArrays, frame_arrays, skill_arrays
 from tmskills.learn.model import ModelConfig, PowerNet
 from tmskills.learn.scaling import Scaler
 from tmskills.learn.windows import pad_sequences
+from tmskills.limits import CONTROL_PERIOD_S
 from tmskills.schema import energy_from_power
 from tmskills.skill import Skill
 
@@ -39,10 +41,10 @@ class EnergyEstimator:
             with bf16 units, within about 2e-3 W of float32).
     """
 
-    def __init__(self, model: PowerNet, scaler: Scaler, static_inputs, dt_s: float = 0.01,
+    def __init__(self, model: PowerNet, scaler: Scaler, static_inputs, dt_s: float = CONTROL_PERIOD_S,
                  info: dict | None = None, precision: str = "float32"):
         if precision not in ("float32", "bfloat16"):
-            raise ValueError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
+            raise UserError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
         self.model = model.eval()
         self.scaler = scaler
         self.static_inputs = tuple(static_inputs)
@@ -122,5 +124,5 @@ class EnergyEstimator:
         if len(a) > 1:
             dt = float(np.median(np.diff(a.time_s)))
             if abs(dt - self.dt_s) > 1e-3 * self.dt_s:
-                raise ValueError(f"skill {a.skill_id!r} is sampled every {dt:g} s, but the "
-                                 f"estimator was trained at {self.dt_s:g} s; resample it")
+                raise UserError(f"skill {a.skill_id!r} is sampled every {dt:g} s, but the "
+                                f"estimator was trained at {self.dt_s:g} s; resample it")

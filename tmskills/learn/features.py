@@ -35,6 +35,7 @@ import numpy as np
 import pandas as pd
 
 from tmskills import schema
+from tmskills.errors import UserError
 from tmskills.skill import Skill
 
 FEATURES = ("dp_u", "dp_v", "dp_n", "v_u", "v_v", "v_n", "w_u", "w_v", "w_n",
@@ -90,8 +91,8 @@ def skill_arrays(skill: Skill, static_names: tuple[str, ...]) -> SkillArrays:
     values = {"f_d_n": skill.force_n}
     if "friction" in static_names:
         if "friction" not in skill.meta:
-            raise ValueError("this estimator takes the friction coefficient as input: "
-                             "set skill.meta['friction']")
+            raise UserError("this estimator takes the friction coefficient as input: "
+                            "set skill.meta['friction']")
         values["friction"] = float(skill.meta["friction"])
     return SkillArrays(skill_id=str(skill.meta.get("skill_id", "")), time_s=skill.time_s,
                        features=trajectory_features(skill.position_m, skill.quat, skill.twist),
@@ -105,7 +106,7 @@ def frame_arrays(df: pd.DataFrame, static_names: tuple[str, ...],
     needed += ["power_w"] if with_label else []
     missing = [c for c in needed if c not in df.columns]
     if missing:
-        raise ValueError(f"dataset is missing columns {missing}")
+        raise UserError(f"dataset is missing columns {missing}")
     pos = df[list(schema.DESIRED_POSITION)].to_numpy(float)
     quat = df[list(schema.DESIRED_QUAT)].to_numpy(float)
     twist = df[list(schema.DESIRED_TWIST)].to_numpy(float)

@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 import torch
 
+from tmskills.errors import UserError
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import frame_arrays
 from tmskills.learn.train import encode_skills, train_epoch, training_windows
@@ -44,7 +45,7 @@ def finetune(estimator: EnergyEstimator, df: pd.DataFrame,
     cfg = cfg or FinetuneConfig()
     skills = frame_arrays(df, estimator.static_inputs, with_label=True)
     if not skills:
-        raise ValueError("fine-tuning needs at least one skill")
+        raise UserError("fine-tuning needs at least one skill")
     scaler = estimator.scaler
     windows = training_windows(encode_skills(skills, scaler), cfg.window, cfg.stride,
                                estimator.model.cfg)
@@ -71,6 +72,6 @@ def pick_skills(df: pd.DataFrame, k: int, seed: int = 0) -> list[str]:
     """``k`` skill ids of ``df`` drawn without replacement (seeded), in order of appearance."""
     ids = pd.unique(df["skill_id"])
     if not 0 < k < len(ids):
-        raise ValueError(f"cannot fine-tune on {k} of {len(ids)} skills and evaluate on the rest")
+        raise UserError(f"cannot fine-tune on {k} of {len(ids)} skills and evaluate on the rest")
     chosen = set(np.random.default_rng(seed).choice(len(ids), size=k, replace=False).tolist())
     return [str(s) for i, s in enumerate(ids) if i in chosen]

@@ -35,6 +35,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.parametrizations import weight_norm
 
+from tmskills.errors import UserError
+
 KINDS = ("tcn", "lstm", "gru")
 
 
@@ -104,7 +106,7 @@ class PowerNet(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         if cfg.kind not in KINDS:
-            raise ValueError(f"model must be one of {KINDS}, got {cfg.kind!r}")
+            raise UserError(f"model must be one of {KINDS}, got {cfg.kind!r}")
         self.cfg = cfg
         if cfg.kind == "tcn":
             self.encoder = TemporalConvNet(cfg.n_features, cfg.filters, cfg.kernel_size,

@@ -27,6 +27,7 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
+from tmskills.errors import UserError
 from tmskills.learn.checkpoint import atomic_write, make_checkpoint, save_checkpoint
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import FEATURES, frame_arrays, static_inputs
@@ -68,12 +69,12 @@ class TrainConfig:
     def __post_init__(self):
         self.dilations = tuple(int(d) for d in self.dilations)
         if self.model not in KINDS:
-            raise ValueError(f"model must be one of {KINDS}, got {self.model!r}")
+            raise UserError(f"model must be one of {KINDS}, got {self.model!r}")
         if self.loss not in LOSSES:
-            raise ValueError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+            raise UserError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         for name in ("window", "stride", "epochs", "batch_size", "patience", "filters"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+                raise UserError(f"{name} must be at least 1, got {getattr(self, name)}")
 
     @classmethod
     def load(cls, path=None, **overrides) -> "TrainConfig":
@@ -85,7 +86,7 @@ class TrainConfig:
         values.update({k: v for k, v in overrides.items() if v is not None})
         unknown = sorted(set(values) - {f.name for f in fields(cls)})
         if unknown:
-            raise ValueError(f"unknown training settings {unknown}")
+            raise UserError(f"unknown training settings {unknown}")
         return cls(**values)
 
     def model_config(self) -> ModelConfig:
@@ -175,17 +176,17 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
     cfg = cfg or TrainConfig()
     names = static_inputs(cfg.friction_input)
     if "split" not in df.columns:
-        raise ValueError("dataset is missing the column 'split'")
+        raise UserError("dataset is missing the column 'split'")
     if not cfg.friction_input and cfg.train_friction is not None and "friction" in df.columns:
         # The paper's inputs carry no friction, so its model is trained at one friction.
         df = df[np.isclose(df["friction"], cfg.train_friction)]
         if df.empty:
-            raise ValueError(f"no skills at friction {cfg.train_friction} to train on; pick "
-                             f"another --train-friction or use --friction-input")
+            raise UserError(f"no skills at friction {cfg.train_friction} to train on; pick "
+                            f"another --train-friction or use --friction-input")
     train_skills = frame_arrays(df[df["split"] == "train"], names, with_label=True)
     val_skills = frame_arrays(df[df["split"] == "val"], names, with_label=True)
     if not train_skills or not val_skills:
-        raise ValueError("training needs skills in both the 'train' and the 'val' split")
+        raise UserError("training needs skills in both the 'train' and the 'val' split")
     scaler = Scaler.fit(np.concatenate([s.features for s in train_skills]),
                         np.concatenate([np.repeat(s.static[None], len(s), 0) for s in train_skills]),
                         np.concatenate([s.power_w for s in train_skills]))

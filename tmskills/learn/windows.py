@@ -21,6 +21,8 @@ from typing import Iterator
 import numpy as np
 import torch
 
+from tmskills.errors import UserError
+
 
 def window_offsets(n_steps: int, window: int, stride: int) -> np.ndarray:
     """Start steps of the windows over one skill; the last window ends at the skill's end."""
@@ -39,7 +41,7 @@ class WindowSet:
 
     def __init__(self, skills, window: int, stride: int, warmup_steps: int):
         if window <= warmup_steps:
-            raise ValueError(f"window ({window}) must exceed the receptive field ({warmup_steps + 1})")
+            raise UserError(f"window ({window}) must exceed the receptive field ({warmup_steps + 1})")
         feats, labels, starts, masks, owner = [], [], [], [], []
         base, steps = 0, np.arange(window)
         for i, (x, _, y) in enumerate(skills):

@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tmskills.control import UficGains
-
-MAX_INJECT_J = 1.0  # the environment's action bound for one step
+from tmskills.errors import UserError
+from tmskills.limits import MAX_INJECT_J
 
 
 @dataclass
@@ -62,11 +62,11 @@ class EnergySchedule:
     def __post_init__(self):
         self.step_energy_j = np.asarray(self.step_energy_j, dtype=float).ravel()
         if not np.all(np.isfinite(self.step_energy_j)):
-            raise ValueError("predicted energy contains NaN or inf")
+            raise UserError("predicted energy contains NaN or inf")
         if min(self.margin, self.refill_factor, self.refill_floor_j, self.refill_cap_j) < 0:
-            raise ValueError("margin, refill_factor, refill_floor_j and refill_cap_j must be >= 0")
+            raise UserError("margin, refill_factor, refill_floor_j and refill_cap_j must be >= 0")
         if self.lookahead_steps < 1:
-            raise ValueError(f"lookahead_steps must be at least 1, got {self.lookahead_steps}")
+            raise UserError(f"lookahead_steps must be at least 1, got {self.lookahead_steps}")
         # e_k: predicted energy of steps k .. k+L-1 (zero past the skill's end).
         padded = np.concatenate([self.step_energy_j, np.zeros(self.lookahead_steps)])
         csum = np.concatenate([[0.0], np.cumsum(padded)])
@@ -129,7 +129,7 @@ class Budget:
 def scalar_budget(name: str, energy_j: float) -> Budget:
     """The paper's baselines: the whole budget in the tank at the start, nothing injected."""
     if not np.isfinite(energy_j) or energy_j < 0:
-        raise ValueError(f"energy budget must be finite and >= 0, got {energy_j}")
+        raise UserError(f"energy budget must be finite and >= 0, got {energy_j}")
     return Budget(name, float(energy_j))
 
 

@@ -25,21 +25,21 @@ from pathlib import Path
 
 import numpy as np
 
-from tmskills.errors import UserError
 from tmskills.cell.robot import CARTESIAN_ROT_SPEED_MAX_RAD_S, CARTESIAN_SPEED_MAX_M_S
+from tmskills.cell.surfaces import Surface
+from tmskills.errors import UserError
+from tmskills.limits import CONTROL_PERIOD_S as DT_S
+from tmskills.limits import FORCE_N
 from tmskills.skill import Skill
 from tmskills.skills.surface_model import SurfaceModel, scanned_surface
-from tmskills.cell.surfaces import Surface
 
 COLUMNS = ("t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_m_s", "vy_m_s", "vz_m_s",
            "wx_rad_s", "wy_rad_s", "wz_rad_s", "f_d_n")
 FORMAT_LINE = "# tmskills skill v1"
-DT_S = 0.01
 DT_TOLERANCE_S = 1e-6
 SHOULDER_M = np.array([0.0, 0.0, 0.333])   # joint 2's axis: the centre of the Panda's reach
 REACH_M = 0.85                              # the Panda's reach (0.855 m) from the shoulder
 MIN_Z_M = 0.05                              # keep the pad above the robot's own base plate
-MAX_FORCE_N = 50.0
 QUAT_NORM_TOLERANCE = 1e-3
 SURFACE_TOLERANCE_M = 0.02                  # a wipe farther than this from the scan is not a wipe
 
@@ -147,8 +147,8 @@ def _to_skill(path: Path, header: dict, table: np.ndarray, lines: np.ndarray) ->
     if np.any(force != force[0]):
         raise UserError(f"{path}: f_d_n varies from {force.min():g} to {force.max():g} N; a skill has "
                         "one time-invariant desired force")
-    if not 0.0 <= force[0] <= MAX_FORCE_N:
-        raise UserError(f"{path}: f_d_n = {force[0]:g} N is outside [0, {MAX_FORCE_N:g}] N")
+    if not FORCE_N[0] <= force[0] <= FORCE_N[1]:
+        raise UserError(f"{path}: f_d_n = {force[0]:g} N is outside [{FORCE_N[0]:g}, {FORCE_N[1]:g}] N")
     contact_start_s = _header_float(path, header, "contact_start_s", 0.0)
     if not 0.0 <= contact_start_s <= t[-1]:
         raise UserError(f"{path}: contact_start_s = {contact_start_s:g} s is outside the skill's "

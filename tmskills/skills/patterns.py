@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tmskills.cell.tool import PAD_RADIUS_M
+from tmskills.errors import UserError
 
 PATTERNS = ("line", "zigzag", "spiral", "random")
 MARGIN_M = PAD_RADIUS_M + 0.005   # the pad's rim stays 5 mm inside the scanned patch
@@ -44,10 +45,10 @@ def sample_path(pattern: str, rng: np.random.Generator, bounds_uv: Bounds,
                 length_m: float) -> PatternPath:
     """Draw one ``pattern`` path of ``length_m`` inside ``bounds_uv`` ((u0, u1), (v0, v1))."""
     if pattern not in PATTERNS:
-        raise ValueError(f"unknown pattern {pattern!r}; known: {', '.join(PATTERNS)}")
+        raise UserError(f"unknown pattern {pattern!r}; known: {', '.join(PATTERNS)}")
     (u0, u1), (v0, v1) = bounds_uv
     if not (u1 > u0 and v1 > v0 and length_m > 0):
-        raise ValueError(f"empty bounds {bounds_uv} or non-positive length {length_m}")
+        raise UserError(f"empty bounds {bounds_uv} or non-positive length {length_m}")
     draw = {"line": _line, "zigzag": _zigzag, "spiral": _spiral, "random": _random}[pattern]
     for _ in range(_TRIES):
         drawn = draw(rng, np.asarray(bounds_uv, float), length_m)
@@ -55,8 +56,8 @@ def sample_path(pattern: str, rng: np.random.Generator, bounds_uv: Bounds,
             uv, params = drawn
             params["start_uv"] = [float(uv[0, 0]), float(uv[0, 1])]
             return PatternPath(pattern, uv, float(length_m), params)
-    raise ValueError(f"a {pattern} path of {length_m:.3f} m does not fit in the patch "
-                     f"{(u1 - u0):.3f} x {(v1 - v0):.3f} m; shorten the duration or slow down")
+    raise UserError(f"a {pattern} path of {length_m:.3f} m does not fit in the patch "
+                    f"{(u1 - u0):.3f} x {(v1 - v0):.3f} m; shorten the duration or slow down")
 
 
 def resample_by_length(uv: np.ndarray, length_m: float) -> np.ndarray | None:

@@ -20,12 +20,14 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from tmskills.cell.geometry import mat_to_quat, tool_rotation
+from tmskills.cell.geometry import mat_to_quat, tool_rotation, unwrap_quats
+from tmskills.errors import UserError
+from tmskills.limits import CONTROL_PERIOD_S as DT_S
+from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_range
 from tmskills.skill import Skill
 from tmskills.skills.patterns import MARGIN_M, PATH_STEP_M, PatternPath, sample_path
 from tmskills.skills.surface_model import SurfaceModel, fit_surface, scanned_surface
 
-DT_S = 0.01               # the environment's control period
 APPROACH_S = 0.6
 APPROACH_HEIGHT_M = 0.003
 RAMP_S = 0.5              # minimum-jerk speed-up (and slow-down) of the wipe
@@ -62,8 +64,8 @@ def skill_from_path(model: SurfaceModel, path: PatternPath, force_n: float, spee
     """Time ``path`` at ``speed_m_s`` on ``model``, after an approach, pressing with ``force_n``."""
     wipe_s = path.length_m / speed_m_s + RAMP_S
     if wipe_s < 2 * RAMP_S:
-        raise ValueError(f"a {path.length_m:.4f} m path is too short to speed up to {speed_m_s} m/s "
-                         f"and stop again; it needs at least {speed_m_s * RAMP_S:.4f} m")
+        raise UserError(f"a {path.length_m:.4f} m path is too short to speed up to {speed_m_s} m/s "
+                        f"and stop again; it needs at least {speed_m_s * RAMP_S:.4f} m")
     n_approach = int(round(APPROACH_S / DT_S))
     # Rounded so the CSV shows 0.03, not 0.030000000000000002; steps stay 0.01 s to 1e-12.
     t = np.round(np.arange(n_approach + int(np.ceil(wipe_s / DT_S)) + 1) * DT_S, 9)
@@ -77,7 +79,7 @@ def skill_from_path(model: SurfaceModel, path: PatternPath, force_n: float, spee
     # Approach: hover above the first point and descend along its normal, at rest at both ends.
     lift = APPROACH_HEIGHT_M * (1.0 - _smoothstep(np.clip(t / APPROACH_S, 0.0, 1.0)))
     position = position + lift[:, None] * normal[0]
-    quat = _unwrap(np.array([mat_to_quat(tool_rotation(nrm)) for nrm in normal]))
+    quat = unwrap_quats(np.array([mat_to_quat(tool_rotation(nrm)) for nrm in normal]))
     twist = np.hstack([_linear_velocity(position, DT_S), _angular_velocity(quat, DT_S)])
     meta = dict(meta or {})
     meta.update({"pattern": path.pattern, "force_n": float(force_n), "speed_m_s": float(speed_m_s),
@@ -96,7 +98,7 @@ def line_across_centre(surface_name: str, force_n: float = 5.0, speed_m_s: float
     uc, vc = model.centre_uv
     (v0, v1) = model.extent_uv[1]
     if length_m > (v1 - v0) - 2 * MARGIN_M:
-        raise ValueError(f"a {length_m} m line does not fit across the {v1 - v0:.3f} m patch")
+        raise UserError(f"a {length_m} m line does not fit across the {v1 - v0:.3f} m patch")
     v = vc + np.append(np.arange(-length_m / 2, length_m / 2, PATH_STEP_M), length_m / 2)
     path = PatternPath("line", np.stack([np.full_like(v, uc), v], 1), float(length_m),
                        {"orientation_rad": float(np.pi / 2), "start_uv": [float(uc), float(v[0])]})
@@ -120,12 +122,9 @@ def _as_model(model_or_cloud) -> SurfaceModel:
 
 
 def _check_timing(speed_m_s: float, duration_s: float, force_n: float) -> None:
-    if not 0.0 < speed_m_s <= 0.5:
-        raise ValueError(f"speed must be in (0, 0.5] m/s, got {speed_m_s}")
-    if not 2 * RAMP_S <= duration_s <= 120.0:
-        raise ValueError(f"wipe duration must be in [{2 * RAMP_S}, 120] s, got {duration_s}")
-    if not 0.0 <= force_n <= 50.0:
-        raise ValueError(f"force must be within [0, 50] N, got {force_n}")
+    check_range("speed", speed_m_s, *SPEED_M_S, low_open=True, unit="m/s")
+    check_range("wipe duration", duration_s, *WIPE_DURATION_S, unit="s")
+    check_range("force", force_n, *FORCE_N, unit="N")
 
 
 def _smoothstep(tau: np.ndarray) -> np.ndarray:
@@ -146,13 +145,6 @@ def _arc_length(t: np.ndarray, wipe_s: float, length_m: float) -> np.ndarray:
                         + np.maximum(tau - RAMP_S, 0))
     s = np.where(t <= wipe_s / 2, from_rest(t), length_m - from_rest(wipe_s - t))
     return np.clip(s, 0.0, length_m)
-
-
-def _unwrap(quat: np.ndarray) -> np.ndarray:
-    """Keep consecutive quaternions in one hemisphere (q and -q are the same rotation)."""
-    sign = np.cumprod(np.where(np.sum(quat[1:] * quat[:-1], axis=1) < 0, -1.0, 1.0))
-    quat[1:] *= sign[:, None]
-    return quat
 
 
 def _linear_velocity(position: np.ndarray, dt_s: float) -> np.ndarray:

@@ -1,0 +1,70 @@
+"""The command line's error boundary (tmskills.cli) and the one range check (tmskills.limits).
+
+A user's mistake is one line and exit status 2; a bug inside the library keeps its
+traceback, so it cannot pass for a user error.
+"""
+
+import math
+
+import pytest
+
+from tmskills import cli
+from tmskills.errors import UserError
+from tmskills.limits import check_int, check_range
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["rollout", "--tank-energy", "nan"], "--tank-energy"),
+    (["rollout", "--speed", "0"], "--speed"),
+    (["rollout", "--force", "-5"], "--force"),
+    (["plan", "--duration", "1e9", "--out", "x.csv"], "--duration"),
+    (["heatmap", "--model", "m", "--skills-per-point", "0"], "--skills-per-point"),
+    (["safety", "--model", "m", "--margin", "nan"], "--margin"),
+    (["collect", "--force", "1", "2", "3"], "LOW HIGH"),
+])
+def test_bad_numbers_are_one_line_and_exit_2(capsys, argv, words):
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err and "Traceback" not in err
+
+
+def test_a_missing_file_is_named_in_one_line(capsys, tmp_path):
+    missing = tmp_path / "nope.csv"
+    assert cli.main(["rollout", "--skill", str(missing)]) == 2
+    assert str(missing) in capsys.readouterr().err
+
+
+def test_a_bug_inside_the_library_keeps_its_traceback(monkeypatch):
+    """A KeyError or ValueError that is not a UserError is not the user's fault: it propagates."""
+    def broken(args):
+        raise KeyError("internal")
+    monkeypatch.setattr("tmskills.commands.rollout.run", broken)
+    with pytest.raises(KeyError):
+        cli.main(["rollout"])
+
+    def also_broken(args):
+        raise ValueError("shape mismatch deep inside")
+    monkeypatch.setattr("tmskills.commands.rollout.run", also_broken)
+    with pytest.raises(ValueError, match="deep inside"):
+        cli.main(["rollout"])
+
+
+def test_debug_shows_the_traceback_of_user_errors(monkeypatch):
+    with pytest.raises(UserError, match="--tank-energy"):
+        cli.main(["--debug", "rollout", "--tank-energy", "-1"])
+    monkeypatch.setenv("TMSKILLS_DEBUG", "1")
+    with pytest.raises(UserError):
+        cli.main(["rollout", "--tank-energy", "-1"])
+
+
+def test_check_range_refuses_nan_inf_and_out_of_range_with_the_name():
+    assert check_range("x", "2.5", 0, 5) == 2.5
+    for bad in (math.nan, math.inf, -1.0, 6.0, "abc", None):
+        with pytest.raises(UserError, match="^x must be"):
+            check_range("x", bad, 0, 5)
+    with pytest.raises(UserError, match=r"\(0, 1\]"):
+        check_range("x", 0.0, 0, 1, low_open=True)
+    assert check_int("n", 3, 1) == 3
+    for bad in (0, 1.5, True, "3"):
+        with pytest.raises(UserError):
+            check_int("n", bad, 1)
