@@ -5,18 +5,17 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from tmskills.execute import Trace  # noqa: E402
+from tmskills.execute import Trace
+from tmskills.io import atomic_write
 
 
 def plot_traces(traces: Sequence[Trace], labels: Sequence[str], path: str | Path,
                 title: str = "") -> Path:
     """Three stacked panels -- normal force, power drawn from the tank, tank energy."""
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    from matplotlib.figure import Figure  # no pyplot: no global backend state
+
+    fig = Figure(figsize=(8, 7), layout="tight")
+    axes = fig.subplots(3, 1, sharex=True)
     for trace, label in zip(traces, labels):
         n = trace.steps
         t = trace.time_s[:n]
@@ -31,16 +30,11 @@ def plot_traces(traces: Sequence[Trace], labels: Sequence[str], path: str | Path
         for ax in axes:
             ax.axvline(traces[0].contact_start_s, color="grey", lw=0.6, alpha=0.6)
     axes[0].set_ylabel("normal force (N)")
-    axes[1].set_ylabel(r"power $\dot x^T f_{cntr}$ (W)")
+    axes[1].set_ylabel(r"tank power $\dot x^T f_{cntr} + \dot q^T \tau_{null}$ (W)")
     axes[2].set_ylabel("tank energy (J)")
     axes[2].set_xlabel("time (s)")
     axes[2].ticklabel_format(axis="y", useOffset=False)
     axes[0].legend(loc="upper right", fontsize=8)
     if title:
         axes[0].set_title(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))

@@ -24,8 +24,9 @@ import pandas as pd
 import tmskills
 from tmskills.data.config import CollectConfig, Job, default_workers, jobs_for
 from tmskills.data.record import trace_to_frame
-from tmskills.schema import SCHEMA_VERSION
 from tmskills.errors import UserError
+from tmskills.io import atomic_write_bytes, atomic_write_json, remove_stale_temporaries
+from tmskills.schema import SCHEMA_VERSION
 
 SHARDS_DIR = "shards"
 MANIFEST = "manifest.json"
@@ -33,19 +34,6 @@ MANIFEST = "manifest.json"
 
 def shard_name(index: int) -> str:
     return f"shard_{index:05d}"
-
-
-def atomic_write_bytes(path: Path, payload: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(payload)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def atomic_write_json(path: Path, obj) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
 
 
 # --------------------------------------------------------------------------- worker side
@@ -131,6 +119,7 @@ def collect_shard(args) -> dict:
 def scene_hashes(config: CollectConfig) -> dict[str, str]:
     """sha256 of each compiled scene (robot + tool + surface at each friction)."""
     import mujoco
+
     from tmskills.cell.scene import build_cell
     hashes = {}
     for surface in config.surfaces:
@@ -191,8 +180,7 @@ def collect(config: CollectConfig, *, resume: bool = False, progress: bool = Tru
             raise UserError(f"{out} was collected with a different config; resume needs the same "
                             f"one (or choose another --out)")
     shards.mkdir(parents=True, exist_ok=True)
-    for tmp in shards.glob("*.tmp"):
-        tmp.unlink()  # leftovers of an interrupted write
+    remove_stale_temporaries(shards)  # leftovers of an interrupted write
 
     jobs = jobs_for(config)
     chunks = [jobs[i:i + config.shard_size] for i in range(0, len(jobs), config.shard_size)]

@@ -9,40 +9,20 @@ temporary name and renamed, so an interrupted run never leaves half a checkpoint
 
 from __future__ import annotations
 
-import os
 import pickle
-import tempfile
 from dataclasses import asdict
 from pathlib import Path
-from typing import Callable
 
 import torch
 
 import tmskills
 from tmskills.errors import UserError
+from tmskills.io import atomic_write
 from tmskills.learn.features import FEATURES, STATIC
 from tmskills.learn.model import ModelConfig
 from tmskills.learn.scaling import Scaler
 
 SCHEMA_VERSION = 1
-
-
-def atomic_write(path, write: Callable[[Path], None]) -> Path:
-    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file ordinary permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def make_checkpoint(model_config: ModelConfig, state_dict: dict, scaler: Scaler,

@@ -24,7 +24,7 @@ import pandas as pd
 
 from tmskills.data.record import skill_of_rows
 from tmskills.expert import expert_energy_j, expert_power_w
-from tmskills.learn.checkpoint import atomic_write
+from tmskills.io import atomic_write, atomic_write_text
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.finetune import FinetuneConfig, finetune, pick_skills
 from tmskills.learn.metrics import mape_sum_pct, mean_std, skill_metrics
@@ -214,7 +214,7 @@ def to_json(results: dict) -> str:
 def write_results(out_dir, results: dict, skills: pd.DataFrame) -> None:
     """``results.json`` (the summary) and ``results.csv`` (one row per skill, set and model)."""
     out_dir = Path(out_dir)
-    atomic_write(out_dir / "results.json", lambda tmp: Path(tmp).write_text(to_json(results) + "\n"))
+    atomic_write_text(out_dir / "results.json", to_json(results) + "\n")
     atomic_write(out_dir / "results.csv", lambda tmp: skills.to_csv(tmp, index=False))
 
 

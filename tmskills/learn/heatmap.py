@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tmskills.learn.checkpoint import atomic_write
+from tmskills.io import atomic_write
 from tmskills.skills.patterns import MARGIN_M, PatternPath, sample_path
 from tmskills.skills.planner import RAMP_S, skill_from_path
 from tmskills.skills.surface_model import scanned_surface

@@ -28,7 +28,8 @@ import torch
 from tqdm import tqdm
 
 from tmskills.errors import UserError
-from tmskills.learn.checkpoint import atomic_write, make_checkpoint, save_checkpoint
+from tmskills.io import atomic_write
+from tmskills.learn.checkpoint import make_checkpoint, save_checkpoint
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import FEATURES, frame_arrays, static_inputs
 from tmskills.learn.metrics import shifted_ape_pct

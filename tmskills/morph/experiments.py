@@ -33,11 +33,15 @@ import numpy as np
 from tmskills.envs.wiping import WipingEnv
 from tmskills.execute import Trace, execute_skill, summarize
 from tmskills.expert import expert_energy_j
-from tmskills.morph.schedule import Budget, EnergySchedule, scalar_budget, scheduled_budget
+from tmskills.morph.schedule import (
+    Budget,
+    EnergySchedule,
+    scalar_budget,
+    scheduled_budget,
+)
 from tmskills.morph.ticks import TickController, record_ticks
 from tmskills.skill import Skill
-from tmskills.skills.patterns import PATH_STEP_M, PatternPath
-from tmskills.skills.planner import plan_on_surface, skill_from_path
+from tmskills.skills.planner import line_along_v, plan_on_surface, skill_from_path
 from tmskills.skills.surface_model import scanned_surface
 
 PowerPredictor = Callable[[Skill], np.ndarray]  # skill -> predicted W per control step
@@ -93,10 +97,7 @@ def contact_loss_skill(seed: int, length_m: float = 0.2) -> Skill:
     rng = np.random.default_rng(seed)
     du, dv, speed = (0.0, 0.0, 0.05) if seed == 0 else (
         rng.uniform(-0.05, 0.05), rng.uniform(-0.01, 0.01), rng.uniform(0.04, 0.06))
-    v = vc + dv + np.append(np.arange(-length_m / 2, length_m / 2, PATH_STEP_M), length_m / 2)
-    path = PatternPath("line", np.stack([np.full_like(v, uc + du), v], 1), float(length_m),
-                       {"orientation_rad": float(np.pi / 2), "start_uv": [float(uc + du), float(v[0])]})
-    return skill_from_path(model, path, FORCE_N, speed,
+    return skill_from_path(model, line_along_v(uc + du, vc + dv, length_m), FORCE_N, speed,
                            meta={"surface": LOSS_PLANNED_ON, "pattern": "line", "seed": int(seed)})
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tmskills.io import atomic_write
 from tmskills.morph.experiments import ExperimentResult
 from tmskills.plots import plot_traces
 
@@ -33,7 +34,4 @@ def plot_fall(result: ExperimentResult, path: str | Path, plane_z_m: float, boar
     ax_z.legend(loc="lower left", fontsize=8)
     if title:
         ax_z.set_title(title)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    return path
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))

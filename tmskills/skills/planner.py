@@ -95,15 +95,18 @@ def line_across_centre(surface_name: str, force_n: float = 5.0, speed_m_s: float
     the scanned patch's centre: the ``tmskills rollout`` default."""
     _check_timing(speed_m_s, length_m / speed_m_s + RAMP_S, force_n)
     model = scanned_surface(surface_name)
-    uc, vc = model.centre_uv
     (v0, v1) = model.extent_uv[1]
     if length_m > (v1 - v0) - 2 * MARGIN_M:
         raise UserError(f"a {length_m} m line does not fit across the {v1 - v0:.3f} m patch")
-    v = vc + np.append(np.arange(-length_m / 2, length_m / 2, PATH_STEP_M), length_m / 2)
-    path = PatternPath("line", np.stack([np.full_like(v, uc), v], 1), float(length_m),
-                       {"orientation_rad": float(np.pi / 2), "start_uv": [float(uc), float(v[0])]})
-    return skill_from_path(model, path, force_n, speed_m_s,
+    return skill_from_path(model, line_along_v(*model.centre_uv, length_m), force_n, speed_m_s,
                            meta={"surface": surface_name, "pattern": "line", "seed": None})
+
+
+def line_along_v(u_m: float, v_centre_m: float, length_m: float) -> PatternPath:
+    """A straight path along +v (the robot's right to its left) centred on (u, v_centre)."""
+    v = v_centre_m + np.append(np.arange(-length_m / 2, length_m / 2, PATH_STEP_M), length_m / 2)
+    return PatternPath("line", np.stack([np.full_like(v, u_m), v], 1), float(length_m),
+                       {"orientation_rad": float(np.pi / 2), "start_uv": [float(u_m), float(v[0])]})
 
 
 def plan_on_surface(surface_name: str, pattern: str, seed: int, force_n: float = 5.0,

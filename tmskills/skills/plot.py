@@ -4,13 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
-import numpy as np  # noqa: E402
-
-from tmskills.skill import Skill  # noqa: E402
+from tmskills.io import atomic_write
+from tmskills.skill import Skill
 
 _COLOURS = ("tab:red", "black", "tab:orange", "tab:pink", "tab:brown", "tab:purple")
 
@@ -18,11 +15,12 @@ _COLOURS = ("tab:red", "black", "tab:orange", "tab:pink", "tab:brown", "tab:purp
 def plot_plan(cloud_m: np.ndarray, skills: list[Skill], path: str | Path, title: str = "",
               max_points: int = 1500) -> Path:
     """Write a PNG of ``cloud_m`` (N x 3, world, m) with each skill's path; return its path."""
-    path = Path(path)
+    from matplotlib.figure import Figure  # no pyplot: no global backend state
+
     # A random (fixed-seed) subset: a strided one draws moire stripes on the scan grid.
     keep = np.random.default_rng(0).permutation(len(cloud_m))[:max_points]
     cloud = cloud_m[np.sort(keep)]
-    fig = plt.figure(figsize=(9.0, 4.2), dpi=80)
+    fig = Figure(figsize=(9.0, 4.2), dpi=80, layout="tight")
     top = fig.add_subplot(1, 2, 1)
     side = fig.add_subplot(1, 2, 2, projection="3d")
     height_mm = cloud[:, 2] * 1000
@@ -46,7 +44,4 @@ def plot_plan(cloud_m: np.ndarray, skills: list[Skill], path: str | Path, title:
     side.set_box_aspect((1, 1, 0.4))
     side.set_title("3D")
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
