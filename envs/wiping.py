@@ -206,17 +206,20 @@ class WipingEnv(gym.Env):
         unknown = set(options) - {"skill", "tank_energy_j"}
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; use 'skill', 'tank_energy_j'")
-        if "skill" in options:
-            skill = options["skill"]
-            if skill is not None and not isinstance(skill, Skill):
-                raise TypeError(f"options['skill'] must be a tmskills Skill, got {type(skill).__name__}")
-            self._set_reference(skill)
+        # Every option is checked before anything changes: a failed reset leaves the env as it was.
+        skill = options.get("skill", self.skill)
+        if skill is not None and not isinstance(skill, Skill):
+            raise TypeError(f"options['skill'] must be a tmskills Skill, got {type(skill).__name__}")
+        if "skill" in options and skill is not None:
+            skill.check_executable(self.control_period_s)
         tank = float(options.get("tank_energy_j", self.default_tank_energy_j))
         if not np.isfinite(tank) or tank < 0:
             raise ValueError(f"tank_energy_j must be finite and >= 0, got {tank}")
-
+        previous = self.skill
+        self._set_reference(skill)
         q, residual = solve_ik(self.cell, self._start_pos, self._start_quat)
         if residual > 1e-3:
+            self._set_reference(previous)
             raise ValueError(f"the reference's start pose is out of reach (IK residual {residual:.4f})")
         mujoco.mj_resetData(self.model, self.data)
         if self.reset_noise_scale > 0:

@@ -1,7 +1,11 @@
 """A planned tactile skill: the desired motion and force the controller tracks.
 
 Plain data (numpy arrays), so every layer above the environment can build, save and
-load skills without depending on how they were planned.
+load skills without depending on how they were planned. A skill checks itself, whatever
+its source (planner, CSV file, Python code): on construction, that its values make sense
+(:meth:`Skill.__post_init__`); before it runs, that the Panda can execute it
+(:meth:`Skill.check_executable`, called by the environment's ``reset`` and the CSV loader).
+Every refusal is a :class:`SkillError` naming the sample it was found at.
 """
 
 from __future__ import annotations
@@ -10,7 +14,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tmskills.cell import robot
 from tmskills.cell.geometry import unwrap_quats
+from tmskills.errors import UserError
+from tmskills.limits import CONTROL_PERIOD_S, FORCE_N
+
+QUAT_NORM_TOLERANCE = 1e-3
+DT_TOLERANCE_S = 1e-6
+
+
+class SkillError(UserError):
+    """A skill that must not run. ``row`` is the sample the problem was found at (or None)."""
+
+    def __init__(self, reason: str, row: int | None = None):
+        super().__init__(reason if row is None else f"sample {row}: {reason}")
+        self.reason, self.row = reason, row
 
 
 @dataclass
@@ -23,7 +41,7 @@ class Skill:
     Attributes:
         time_s: (N,) strictly increasing sample times, starting at 0.
         position_m: (N, 3) desired pad-face position x_d.
-        quat: (N, 4) desired tool orientation (w, x, y, z).
+        quat: (N, 4) desired tool orientation (w, x, y, z), unit quaternions.
         twist: (N, 6) desired velocity xdot_d: linear (m/s) then angular (rad/s), world frame.
         force_n: desired normal force f_d (N), time-invariant as in the paper.
         contact_start_s: end of the approach phase; the wipe proper starts here.
@@ -39,16 +57,87 @@ class Skill:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        """Refuse values no skill can have: wrong shapes, NaN, time not from 0 and increasing,
+        non-unit quaternions, f_d outside the force limits, a contact start outside the skill."""
         self.time_s = np.asarray(self.time_s, dtype=float)
         self.position_m = np.asarray(self.position_m, dtype=float)
         self.quat = np.asarray(self.quat, dtype=float)
         self.twist = np.asarray(self.twist, dtype=float)
         self.force_n = float(self.force_n)
+        self.contact_start_s = float(self.contact_start_s)
         n = len(self.time_s)
-        for name, arr, width in (("position_m", self.position_m, 3), ("quat", self.quat, 4),
-                                 ("twist", self.twist, 6)):
+        if self.time_s.ndim != 1 or n < 2:
+            raise SkillError(f"time_s must be a 1-D array of at least 2 samples, got shape "
+                             f"{self.time_s.shape}")
+        for name, width in (("position_m", 3), ("quat", 4), ("twist", 6)):
+            arr = getattr(self, name)
             if arr.shape != (n, width):
-                raise ValueError(f"skill {name} must have shape ({n}, {width}), got {arr.shape}")
+                raise SkillError(f"skill {name} must have shape ({n}, {width}), got {arr.shape}")
+        for name in ("time_s", "position_m", "quat", "twist"):
+            bad = ~np.isfinite(getattr(self, name))
+            if bad.any():
+                row = int(np.argwhere(bad)[0][0])
+                raise SkillError(f"{name} is {getattr(self, name)[bad][0]} (NaN or inf)", row)
+        t = self.time_s
+        if t[0] != 0.0:
+            raise SkillError(f"t_s starts at {t[0]!r}; a skill starts at 0", 0)
+        step = np.diff(t)
+        if np.any(step <= 0):
+            k = int(np.argmax(step <= 0)) + 1
+            raise SkillError(f"t_s = {t[k]!r} does not increase (previous {t[k - 1]!r})", k)
+        norm = np.linalg.norm(self.quat, axis=1)
+        off = np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE
+        if off.any():
+            k = int(np.argmax(off))
+            raise SkillError(f"quaternion norm {norm[k]:.6g}, not a unit quaternion", k)
+        if not (np.isfinite(self.force_n) and FORCE_N[0] <= self.force_n <= FORCE_N[1]):
+            raise SkillError(f"f_d = {self.force_n:g} N is outside [{FORCE_N[0]:g}, {FORCE_N[1]:g}] N")
+        if not 0.0 <= self.contact_start_s <= t[-1]:
+            raise SkillError(f"contact_start_s = {self.contact_start_s:g} s is outside the skill's "
+                             f"[0, {t[-1]:g}] s")
+
+    def check_executable(self, control_period_s: float = CONTROL_PERIOD_S) -> "Skill":
+        """Refuse what the Panda must not be asked to do; returns the skill.
+
+        Samples every ``control_period_s``; no position or orientation jump, and no twist,
+        beyond the Panda's Cartesian limits (1.7 m/s, 2.5 rad/s); every point within its
+        reach of the shoulder and above the workspace floor.
+        """
+        step = np.diff(self.time_s)
+        off = np.abs(step - control_period_s) > DT_TOLERANCE_S
+        if off.any():
+            k = int(np.argmax(off)) + 1
+            raise SkillError(f"time step {step[k - 1]:.6g} s; skills are sampled every "
+                             f"{control_period_s:g} s (the control period)", k)
+        dot = np.abs(np.sum(self.quat[1:] * self.quat[:-1], axis=1))
+        norms = np.linalg.norm(self.quat[1:], axis=1) * np.linalg.norm(self.quat[:-1], axis=1)
+        checks = (
+            ("position jumps", np.linalg.norm(np.diff(self.position_m, axis=0), axis=1) / step,
+             robot.CARTESIAN_SPEED_MAX_M_S, "m/s", 1),
+            ("orientation jumps", 2 * np.arccos(np.clip(dot / norms, 0.0, 1.0)) / step,
+             robot.CARTESIAN_ROT_SPEED_MAX_RAD_S, "rad/s", 1),
+            ("linear twist", np.linalg.norm(self.twist[:, :3], axis=1),
+             robot.CARTESIAN_SPEED_MAX_M_S, "m/s", 0),
+            ("angular twist", np.linalg.norm(self.twist[:, 3:], axis=1),
+             robot.CARTESIAN_ROT_SPEED_MAX_RAD_S, "rad/s", 0),
+        )
+        for what, value, limit, unit, shift in checks:
+            if np.any(value > limit):
+                k = int(np.argmax(value > limit))
+                raise SkillError(f"{what} at {value[k]:.3g} {unit}, beyond the Panda's Cartesian "
+                                 f"limit of {limit} {unit}", k + shift)
+        reach = np.linalg.norm(self.position_m - robot.SHOULDER_M, axis=1)
+        if np.any(reach > robot.REACH_M):
+            k = int(np.argmax(reach > robot.REACH_M))
+            raise SkillError(f"position {np.round(self.position_m[k], 3).tolist()} m is "
+                             f"{reach[k]:.3f} m from the shoulder, beyond the Panda's "
+                             f"{robot.REACH_M} m reach", k)
+        low = self.position_m[:, 2] < robot.MIN_Z_M
+        if low.any():
+            k = int(np.argmax(low))
+            raise SkillError(f"z = {self.position_m[k, 2]:.3f} m is below the workspace floor "
+                             f"z = {robot.MIN_Z_M} m", k)
+        return self
 
     @property
     def duration_s(self) -> float:
@@ -56,7 +145,7 @@ class Skill:
 
     @property
     def dt_s(self) -> float:
-        return float(self.time_s[1] - self.time_s[0]) if len(self.time_s) > 1 else 0.0
+        return float(self.time_s[1] - self.time_s[0])
 
     def __len__(self) -> int:
         return len(self.time_s)

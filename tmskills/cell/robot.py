@@ -56,6 +56,9 @@ DQ_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 CARTESIAN_SPEED_MAX_M_S = 1.7
 CARTESIAN_ROT_SPEED_MAX_RAD_S = 2.5
+SHOULDER_M = np.array([0.0, 0.0, 0.333])   # joint 2's axis: the centre of the Panda's reach
+REACH_M = 0.85                              # the Panda's reach (0.855 m) from the shoulder
+MIN_Z_M = 0.05                              # keep the pad above the robot's own base plate
 
 # Joint friction, Gaz et al. 2019 one-step identification (linear model):
 # viscous f_v (N m s/rad) as MuJoCo `damping`, Coulomb f_c (N m) as `frictionloss`.

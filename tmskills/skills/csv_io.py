@@ -21,26 +21,19 @@ that names the file (and line) and what is wrong.
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from tmskills.cell.robot import CARTESIAN_ROT_SPEED_MAX_RAD_S, CARTESIAN_SPEED_MAX_M_S
 from tmskills.cell.surfaces import Surface
 from tmskills.errors import UserError
-from tmskills.limits import CONTROL_PERIOD_S as DT_S
-from tmskills.limits import FORCE_N
-from tmskills.skill import Skill
+from tmskills.skill import Skill, SkillError
 from tmskills.skills.surface_model import SurfaceModel, scanned_surface
 
 COLUMNS = ("t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_m_s", "vy_m_s", "vz_m_s",
            "wx_rad_s", "wy_rad_s", "wz_rad_s", "f_d_n")
 FORMAT_LINE = "# tmskills skill v1"
-DT_TOLERANCE_S = 1e-6
-SHOULDER_M = np.array([0.0, 0.0, 0.333])   # joint 2's axis: the centre of the Panda's reach
-REACH_M = 0.85                              # the Panda's reach (0.855 m) from the shoulder
-MIN_Z_M = 0.05                              # keep the pad above the robot's own base plate
-QUAT_NORM_TOLERANCE = 1e-3
 SURFACE_TOLERANCE_M = 0.02                  # a wipe farther than this from the scan is not a wipe
 
 
@@ -70,8 +63,8 @@ def load_skill_csv(path: str | Path, surface: str | Surface | SurfaceModel | Non
         raise UserError(f"{path}: cannot read the skill file ({exc.__class__.__name__}: {exc})") from None
     header, table, line_numbers = _parse(path, text)
     skill = _to_skill(path, header, table, line_numbers)
-    _check_motion(path, skill, line_numbers)
-    _check_workspace(path, skill, line_numbers)
+    with _naming_lines(path, line_numbers):
+        skill.check_executable()
     target = surface if surface is not None else skill.meta.get("surface")
     if target is not None:
         _check_on_surface(path, skill, target, line_numbers)
@@ -122,37 +115,12 @@ def _check_columns(path: Path, names: list[str]) -> None:
 
 
 def _to_skill(path: Path, header: dict, table: np.ndarray, lines: np.ndarray) -> Skill:
-    bad = ~np.isfinite(table)
-    if bad.any():
-        row, col = np.argwhere(bad)[0]
-        raise UserError(f"{path} line {lines[row]}: {COLUMNS[col]} is {table[row, col]} (NaN or inf)")
-    t = table[:, 0]
-    if t[0] != 0.0:
-        raise UserError(f"{path} line {lines[0]}: t_s starts at {t[0]!r}; a skill starts at 0")
-    dt = np.diff(t)
-    if np.any(dt <= 0):
-        k = int(np.argmax(dt <= 0)) + 1
-        raise UserError(f"{path} line {lines[k]}: t_s = {t[k]!r} does not increase (previous {t[k - 1]!r})")
-    off = np.abs(dt - DT_S) > DT_TOLERANCE_S
-    if off.any():
-        k = int(np.argmax(off)) + 1
-        raise UserError(f"{path} line {lines[k]}: time step {dt[k - 1]:.6g} s; skills are sampled "
-                        f"every {DT_S} s (the control period)")
-    norm = np.linalg.norm(table[:, 4:8], axis=1)
-    off = np.abs(norm - 1.0) > QUAT_NORM_TOLERANCE
-    if off.any():
-        k = int(np.argmax(off))
-        raise UserError(f"{path} line {lines[k]}: quaternion norm {norm[k]:.6g}, not a unit quaternion")
+    """The file's table as a :class:`Skill`; the skill's own checks name the file's line."""
     force = table[:, 14]
-    if np.any(force != force[0]):
+    if np.all(np.isfinite(force)) and np.any(force != force[0]):
         raise UserError(f"{path}: f_d_n varies from {force.min():g} to {force.max():g} N; a skill has "
                         "one time-invariant desired force")
-    if not FORCE_N[0] <= force[0] <= FORCE_N[1]:
-        raise UserError(f"{path}: f_d_n = {force[0]:g} N is outside [{FORCE_N[0]:g}, {FORCE_N[1]:g}] N")
     contact_start_s = _header_float(path, header, "contact_start_s", 0.0)
-    if not 0.0 <= contact_start_s <= t[-1]:
-        raise UserError(f"{path}: contact_start_s = {contact_start_s:g} s is outside the skill's "
-                        f"[0, {t[-1]:g}] s")
     meta = {}
     if "meta" in header:
         value, number = header["meta"]
@@ -162,8 +130,24 @@ def _to_skill(path: Path, header: dict, table: np.ndarray, lines: np.ndarray) ->
             raise UserError(f"{path} line {number}: meta is not valid JSON ({exc.msg})") from None
         if not isinstance(meta, dict):
             raise UserError(f"{path} line {number}: meta must be a JSON object")
-    return Skill(time_s=t, position_m=table[:, 1:4], quat=table[:, 4:8], twist=table[:, 8:14],
-                 force_n=float(force[0]), contact_start_s=contact_start_s, meta=meta)
+    with _naming_lines(path, lines):
+        bad = ~np.isfinite(table)
+        if bad.any():  # name the column, as the file does
+            row, col = np.argwhere(bad)[0]
+            raise SkillError(f"{COLUMNS[col]} is {table[row, col]} (NaN or inf)", int(row))
+        return Skill(time_s=table[:, 0], position_m=table[:, 1:4], quat=table[:, 4:8],
+                     twist=table[:, 8:14], force_n=float(force[0]), contact_start_s=contact_start_s,
+                     meta=meta)
+
+
+@contextmanager
+def _naming_lines(path: Path, lines: np.ndarray):
+    """Turn a :class:`SkillError` at sample ``row`` into a one-line error naming the file's line."""
+    try:
+        yield
+    except SkillError as exc:
+        where = f"{path}" if exc.row is None else f"{path} line {lines[exc.row]}"
+        raise UserError(f"{where}: {exc.reason}") from None
 
 
 def _header_float(path: Path, header: dict, key: str, default: float) -> float:
@@ -177,40 +161,6 @@ def _header_float(path: Path, header: dict, key: str, default: float) -> float:
     if not np.isfinite(result):
         raise UserError(f"{path} line {number}: {key} is {value}")
     return result
-
-
-def _check_motion(path: Path, skill: Skill, lines: np.ndarray) -> None:
-    """Reject jumps and speeds the Panda cannot make (1.7 m/s, 2.5 rad/s)."""
-    dt = skill.dt_s
-    step_speed = np.linalg.norm(np.diff(skill.position_m, axis=0), axis=1) / dt
-    dot = np.abs(np.sum(skill.quat[1:] * skill.quat[:-1], axis=1))
-    norms = np.linalg.norm(skill.quat[1:], axis=1) * np.linalg.norm(skill.quat[:-1], axis=1)
-    step_rot = 2 * np.arccos(np.clip(dot / norms, 0.0, 1.0)) / dt
-    checks = (
-        ("position jumps", step_speed, CARTESIAN_SPEED_MAX_M_S, "m/s", 1),
-        ("orientation jumps", step_rot, CARTESIAN_ROT_SPEED_MAX_RAD_S, "rad/s", 1),
-        ("linear twist", np.linalg.norm(skill.twist[:, :3], axis=1), CARTESIAN_SPEED_MAX_M_S, "m/s", 0),
-        ("angular twist", np.linalg.norm(skill.twist[:, 3:], axis=1), CARTESIAN_ROT_SPEED_MAX_RAD_S,
-         "rad/s", 0),
-    )
-    for what, value, limit, unit, shift in checks:
-        if np.any(value > limit):
-            k = int(np.argmax(value > limit))
-            raise UserError(f"{path} line {lines[k + shift]}: {what} at {value[k]:.3g} {unit}, beyond "
-                            f"the Panda's Cartesian limit of {limit} {unit}")
-
-
-def _check_workspace(path: Path, skill: Skill, lines: np.ndarray) -> None:
-    reach = np.linalg.norm(skill.position_m - SHOULDER_M, axis=1)
-    if np.any(reach > REACH_M):
-        k = int(np.argmax(reach > REACH_M))
-        raise UserError(f"{path} line {lines[k]}: position {np.round(skill.position_m[k], 3).tolist()} m "
-                        f"is {reach[k]:.3f} m from the shoulder, beyond the Panda's {REACH_M} m reach")
-    low = skill.position_m[:, 2] < MIN_Z_M
-    if low.any():
-        k = int(np.argmax(low))
-        raise UserError(f"{path} line {lines[k]}: z = {skill.position_m[k, 2]:.3f} m is below the "
-                        f"workspace floor z = {MIN_Z_M} m")
 
 
 def _check_on_surface(path: Path, skill: Skill, surface, lines: np.ndarray) -> None:
