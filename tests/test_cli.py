@@ -68,3 +68,17 @@ def test_check_range_refuses_nan_inf_and_out_of_range_with_the_name():
     for bad in (0, 1.5, True, "3"):
         with pytest.raises(UserError):
             check_int("n", bad, 1)
+
+
+def test_an_output_path_that_is_a_folder_is_refused_before_any_work(capsys, tmp_path):
+    assert cli.main(["rollout", "--plot", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+
+
+def test_a_csv_saved_with_a_byte_order_mark_loads(tmp_path):
+    """Spreadsheet programs write a UTF-8 BOM; it is not part of the first column's name."""
+    from tmskills.skills.csv_io import load_skill_csv, save_skill_csv
+    from tmskills.skills.planner import line_across_centre
+    path = save_skill_csv(line_across_centre("planar", length_m=0.1), tmp_path / "s.csv")
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    assert len(load_skill_csv(path, surface="planar")) > 10

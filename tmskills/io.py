@@ -56,3 +56,25 @@ def remove_stale_temporaries(folder) -> int:
     for tmp in set(stale):
         tmp.unlink(missing_ok=True)
     return len(set(stale))
+
+
+def check_writable(name: str, path, *, directory: bool = False) -> Path:
+    """Refuse, before any work starts, an output ``path`` that could not be written.
+
+    ``name`` is the flag or setting the path came from (the message names it). A file path
+    must not be an existing folder; a folder path must not be an existing file; the nearest
+    existing parent must be a writable folder.
+    """
+    from tmskills.errors import UserError
+
+    path = Path(path)
+    if directory and path.exists() and not path.is_dir():
+        raise UserError(f"{name} {path} is a file; give a folder")
+    if not directory and path.is_dir():
+        raise UserError(f"{name} {path} is a folder; give a file name (e.g. {path / 'out.png'})")
+    parent = path if directory else path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise UserError(f"{name} {path}: cannot write into {parent}")
+    return path

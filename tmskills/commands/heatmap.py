@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tmskills.io import check_writable
 from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_int, check_range
 
 HELP = "energy heat map: predicted energy of skills started across a scanned surface (PNG + .npz)"
@@ -41,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     check_range("--speed", args.speed_m_s, *SPEED_M_S, low_open=True, unit="m/s")
     check_range("--duration", args.duration_s, *WIPE_DURATION_S, unit="s")
     check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
+    check_writable("--out", args.out)
     energy_map = EnergyMap.build(load_estimator(args.model), args.surface, args.pattern,
                                  tuple(args.grid), force_n=args.force_n, speed_m_s=args.speed_m_s,
                                  duration_s=args.duration_s, skills_per_point=args.skills_per_point,

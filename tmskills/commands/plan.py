@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from tmskills.errors import UserError
+from tmskills.io import check_writable
 from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_int, check_range
 
 HELP = "plan tactile wiping skills on a point-cloud scan and write them as CSV"
@@ -44,6 +45,8 @@ def run(args: argparse.Namespace) -> int:
     check_range("--scan-noise-mm", args.scan_noise_mm, 0.0, 10.0, unit="mm")
     if not args.out and not args.plot:
         raise UserError("nothing to write: give --out (a CSV file or DIR/) and/or --plot PNG")
+    if args.plot:
+        check_writable("--plot", args.plot)
     out_dir = _out_dir(args)
     skills = []
     for seed in range(args.seed, args.seed + args.count):

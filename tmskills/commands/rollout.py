@@ -6,6 +6,7 @@ import argparse
 import json
 
 from tmskills.envs.wiping import WipingEnv
+from tmskills.io import check_writable
 from tmskills.limits import FORCE_N, SPEED_M_S, check_range
 from tmskills.execute import execute_skill, summarize
 
@@ -26,6 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     check_range("--tank-energy", args.tank_energy, 0.0, unit="J")
     check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
+    if args.plot:
+        check_writable("--plot", args.plot)
     if args.skill:
         from tmskills.skills.csv_io import load_skill_csv
         skill = load_skill_csv(args.skill, surface=args.surface)

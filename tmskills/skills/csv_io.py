@@ -58,7 +58,7 @@ def load_skill_csv(path: str | Path, surface: str | Surface | SurfaceModel | Non
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not a column name
     except (OSError, UnicodeDecodeError) as exc:
         raise UserError(f"{path}: cannot read the skill file ({exc.__class__.__name__}: {exc})") from None
     header, table, line_numbers = _parse(path, text)
