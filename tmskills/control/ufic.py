@@ -92,6 +92,9 @@ class UficGains:
         return p
 
 
+N_ARM = 7  # the arm's joints come first in qpos, qvel and ctrl (UficController checks)
+
+
 @njit(cache=True)
 def _rotation_error(R, Rd, E, out):
     """Rotation vector of R Rd^T (world frame): the axis-angle that takes Rd to R (E: scratch)."""
@@ -142,6 +145,175 @@ def _quat_to_mat(q, R):
     R[2, 0] = 2 * (x * z - w * y); R[2, 1] = 2 * (y * z + w * x); R[2, 2] = 1 - 2 * (x * x + y * y)
 
 
+# ---------------------------------------------------------------- the stages of one 1 kHz tick
+@njit(cache=True, inline="always")
+def _twist(J, qd, v):
+    """TCP twist in the world frame, ``v = J qdot``."""
+    for i in range(6):
+        acc = 0.0
+        for j in range(N_ARM):
+            acc += J[i, j] * qd[j]
+        v[i] = acc
+
+
+@njit(cache=True, inline="always")
+def _pose_error(pos, R, ref_pos, ref_quat, Rd, E, e):
+    """Pose error, world frame: ``p - p_d``, then the rotation vector of ``R R_d^T``."""
+    for i in range(3):
+        e[i] = pos[i] - ref_pos[i]
+    _quat_to_mat(ref_quat, Rd)
+    _rotation_error(R, Rd, E, e[3:])
+
+
+@njit(cache=True, inline="always")
+def _load_compensated_wrench(ft, R, params, wrench) -> float:
+    """Wrench the tool exerts on its surroundings (tool frame); returns f_n along the tool axis.
+
+    The F/T sensor reads the flange's force and torque on the tool; adding the tool's weight
+    and its moment about the sensor compensates the load, as on a real wrist sensor.
+    """
+    c = params[P_TOOLCOM:P_TOOLCOM + 3]
+    w0 = -params[P_TOOLWEIGHT] * R[2, 0]   # the weight, in the tool frame
+    w1 = -params[P_TOOLWEIGHT] * R[2, 1]
+    w2 = -params[P_TOOLWEIGHT] * R[2, 2]
+    wrench[0] = ft[0] + w0
+    wrench[1] = ft[1] + w1
+    wrench[2] = ft[2] + w2
+    wrench[3] = ft[3] + c[1] * w2 - c[2] * w1
+    wrench[4] = ft[4] + c[2] * w0 - c[0] * w2
+    wrench[5] = ft[5] + c[0] * w1 - c[1] * w0
+    return wrench[2]
+
+
+@njit(cache=True, inline="always")
+def _force_reference(f_n, f_d, params, state) -> float:
+    """f_ref: a gentle push (``approach_force_n``) until the first contact, then a ramp to f_d.
+
+    The ramp keeps the command from jumping from the approach force to f_d at touch-down.
+    """
+    if state[S_TCONTACT] < 0.0 and f_n > params[P_FCONTACT]:
+        state[S_TCONTACT] = 0.0
+    if f_d <= 0.0:
+        return 0.0
+    if state[S_TCONTACT] < 0.0:
+        return min(f_d, params[P_FAPPROACH])
+    ramp = 1.0 if params[P_RAMP] <= 0.0 else min(1.0, state[S_TCONTACT] / params[P_RAMP])
+    state[S_TCONTACT] += params[P_DT]
+    return f_d * ramp
+
+
+@njit(cache=True, inline="always")
+def _force_command(f_ref, f_n, f_d, params, state) -> float:
+    """Pressing force to command (>= 0): feed-forward f_ref + PI on its error.
+
+    The integral runs only after the first contact and is clamped (anti-windup) so that its
+    share ``k_i * int`` stays within ``integral_limit_n``.
+    """
+    if f_d <= 0.0:
+        return 0.0
+    f_err = f_ref - f_n
+    if state[S_TCONTACT] >= 0.0:
+        state[S_FINT] += f_err * params[P_DT]
+        lim = params[P_ILIM] / max(params[P_KI], 1e-12)
+        state[S_FINT] = min(lim, max(-lim, state[S_FINT]))
+    return max(0.0, f_ref + params[P_KP] * f_err + params[P_KI] * state[S_FINT])
+
+
+@njit(cache=True, inline="always")
+def _impedance_wrench(R, e, v, twist_d, params, f_cntr, f_pass):
+    """Cartesian impedance, diagonal gains in the tool frame rotated to the world.
+
+    ``f_cntr = -K e + D xdot_d`` is the part the tank pays; ``f_pass = -D xdot`` is the
+    passive damping outside the tank and valve (module docstring).
+    """
+    for blk in range(2):
+        o = 3 * blk
+        for i in range(3):
+            fk = 0.0
+            ff = 0.0
+            fp = 0.0
+            for a in range(3):
+                # (R diag(g) R^T)[i, :] . x  =  sum_a R[i,a] g[a] (R[:,a] . x)
+                pe = R[0, a] * e[o] + R[1, a] * e[o + 1] + R[2, a] * e[o + 2]
+                pv = R[0, a] * v[o] + R[1, a] * v[o + 1] + R[2, a] * v[o + 2]
+                pvd = R[0, a] * twist_d[o] + R[1, a] * twist_d[o + 1] + R[2, a] * twist_d[o + 2]
+                fk -= R[i, a] * params[P_K + o + a] * pe
+                ff += R[i, a] * params[P_D + o + a] * pvd
+                fp -= R[i, a] * params[P_D + o + a] * pv
+            f_cntr[o + i] = fk + ff
+            f_pass[o + i] = fp
+
+
+@njit(cache=True, inline="always")
+def _add_normal_force(R, f_cmd, f_cntr):
+    """The force loop acts along the tool axis (R's third column)."""
+    for i in range(3):
+        f_cntr[i] += R[i, 2] * f_cmd
+
+
+@njit(cache=True, inline="always")
+def _nullspace_torque(J, q, qd, q_posture, params, t0, Jt0, JJt, y, tau_null):
+    """Posture torque projected into the null space of J^T, so it moves no part of the task.
+
+    ``(I - J^T J^+T)(-K_ns (q - q0) - D_ns qdot)`` with ``J^+ = J^T (J J^T + 1e-6 I)^-1``
+    (the regularisation keeps the solve finite near singular poses).
+    """
+    for j in range(N_ARM):
+        t0[j] = -params[P_KNS] * (q[j] - q_posture[j]) - params[P_DNS] * qd[j]
+    for i in range(6):
+        acc = 0.0
+        for j in range(N_ARM):
+            acc += J[i, j] * t0[j]
+        Jt0[i] = acc
+        for m in range(i + 1):
+            acc = 0.0
+            for j in range(N_ARM):
+                acc += J[i, j] * J[m, j]
+            JJt[i, m] = acc
+            JJt[m, i] = acc
+        JJt[i, i] += 1e-6
+    _cholesky_solve(JJt, Jt0, y)
+    for j in range(N_ARM):
+        acc = 0.0
+        for i in range(6):
+            acc += J[i, j] * y[i]
+        tau_null[j] = t0[j] - acc
+
+
+@njit(cache=True, inline="always")
+def _tank_tick(state, params, v, f_cntr, qd, tau_null):
+    """Fill the tank with this tick's share of the injection, then pay the controller's power.
+
+    Returns (sigma, energy drawn). Spreading a period's injection over its ticks keeps a tank
+    filled for just the next period from running dry mid-period and chattering the valve.
+    """
+    state[S_ENERGY] += state[S_INJECT_TICK]
+    sigma = valve(state[S_ENERGY], params[P_EPS])
+    power = sigma * controller_power(v, f_cntr, qd, tau_null)
+    drawn = power * params[P_DT]
+    state[S_ENERGY] -= drawn
+    return sigma, drawn
+
+
+@njit(cache=True, inline="always")
+def _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl) -> bool:
+    """``tau = J^T (sigma f_cntr + f_pass) + sigma tau_null + tau_bias``, saturated at the
+    motors' limits; returns whether any joint saturated."""
+    saturated = False
+    for j in range(N_ARM):
+        tau = qfrc_bias[j] + sigma * tau_null[j]
+        for i in range(6):
+            tau += J[i, j] * (sigma * f_cntr[i] + f_pass[i])
+        if tau > ctrl_max[j]:
+            tau = ctrl_max[j]
+            saturated = True
+        elif tau < -ctrl_max[j]:
+            tau = -ctrl_max[j]
+            saturated = True
+        ctrl[j] = tau
+    return saturated
+
+
 @njit(cache=False)  # it calls MuJoCo through ctypes pointers, which numba cannot cache
 def run_substeps(model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata, qfrc_bias,
                  ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat, ref_twist, ref_force,
@@ -151,149 +323,52 @@ def run_substeps(model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensorda
     ``state`` (force integral, tank energy, time since first contact) persists across
     calls; ``out`` accumulates this call's energy drawn, force and valve statistics.
     """
-    n_arm = 7
-    dt = params[P_DT]
     Rd = np.empty((3, 3))
     E = np.empty((3, 3))
     e = np.empty(6)
     v = np.empty(6)
     f_cntr = np.empty(6)
     f_pass = np.empty(6)
-    tau_null = np.empty(n_arm)
-    t0 = np.empty(n_arm)
+    tau_null = np.empty(N_ARM)
+    t0 = np.empty(N_ARM)
     Jt0 = np.empty(6)
     y = np.empty(6)
     JJt = np.empty((6, 6))
-    w = np.empty(3)
+    wrench = out[O_WRENCH:O_WRENCH + 6]
     for k in range(ref_pos.shape[0]):
         mjc.mj_step1(model_ptr, data_ptr)
         mjc.mj_jacSite(model_ptr, data_ptr, jac.ctypes.data, jac[3:].ctypes.data, tcp_site)
-        J = jac[:, :n_arm]
-        qd = qvel[:n_arm]
+        J = jac[:, :N_ARM]
+        qd = qvel[:N_ARM]
         R = site_xmat[tcp_site].reshape(3, 3)
 
-        # Twist of the tool (world frame) and pose error.
-        for i in range(6):
-            acc = 0.0
-            for j in range(n_arm):
-                acc += J[i, j] * qd[j]
-            v[i] = acc
-        for i in range(3):
-            e[i] = site_xpos[tcp_site, i] - ref_pos[k, i]
-        _quat_to_mat(ref_quat[k], Rd)
-        _rotation_error(R, Rd, E, e[3:])
-
-        # Wrench the tool exerts on its surroundings: the F/T reading (force and torque of
-        # the flange on the tool, tool frame) plus the tool's weight and its moment, as a
-        # real wrist sensor is compensated for its load. f_n: pressing force along the axis.
-        for a in range(3):
-            w[a] = -params[P_TOOLWEIGHT] * R[2, a]          # weight in the tool frame
-        c = params[P_TOOLCOM:P_TOOLCOM + 3]
-        for a in range(3):
-            out[O_WRENCH + a] = sensordata[ft_adr + a] + w[a]
-        out[O_WRENCH + 3] = sensordata[ft_adr + 3] + c[1] * w[2] - c[2] * w[1]
-        out[O_WRENCH + 4] = sensordata[ft_adr + 4] + c[2] * w[0] - c[0] * w[2]
-        out[O_WRENCH + 5] = sensordata[ft_adr + 5] + c[0] * w[1] - c[1] * w[0]
-        f_n = out[O_WRENCH + 2]
+        _twist(J, qd, v)
+        _pose_error(site_xpos[tcp_site], R, ref_pos[k], ref_quat[k], Rd, E, e)
+        f_n = _load_compensated_wrench(sensordata[ft_adr:ft_adr + 6], R, params, wrench)
         in_contact = sensordata[touch_adr] > 0.0
-        out[O_CONTACT_LAST] = 1.0 if in_contact else 0.0
-        if in_contact:
-            out[O_CONTACT_STEPS] += 1.0
 
-        # Force reference: guarded approach, then a ramp to f_d after first contact.
         f_d = ref_force[k]
-        if state[S_TCONTACT] < 0.0 and f_n > params[P_FCONTACT]:
-            state[S_TCONTACT] = 0.0
-        if f_d <= 0.0:
-            f_ref = 0.0
-        elif state[S_TCONTACT] < 0.0:
-            f_ref = min(f_d, params[P_FAPPROACH])
-        else:
-            ramp = 1.0 if params[P_RAMP] <= 0.0 else min(1.0, state[S_TCONTACT] / params[P_RAMP])
-            f_ref = f_d * ramp
-            state[S_TCONTACT] += dt
-        f_err = f_ref - f_n
-        f_cmd = 0.0
-        if f_d > 0.0:
-            if state[S_TCONTACT] >= 0.0:
-                state[S_FINT] += f_err * dt
-                lim = params[P_ILIM] / max(params[P_KI], 1e-12)
-                state[S_FINT] = min(lim, max(-lim, state[S_FINT]))
-            f_cmd = max(0.0, f_ref + params[P_KP] * f_err + params[P_KI] * state[S_FINT])
+        f_ref = _force_reference(f_n, f_d, params, state)
+        f_cmd = _force_command(f_ref, f_n, f_d, params, state)
+        _impedance_wrench(R, e, v, ref_twist[k], params, f_cntr, f_pass)
+        _add_normal_force(R, f_cmd, f_cntr)
+        _nullspace_torque(J, qpos, qd, q_posture, params, t0, Jt0, JJt, y, tau_null)
+        sigma, drawn = _tank_tick(state, params, v, f_cntr, qd, tau_null)
+        saturated = _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
 
-        # Cartesian wrench: diagonal gains in the tool frame, rotated to the world.
-        for blk in range(2):
-            o = 3 * blk
-            for i in range(3):
-                fk = 0.0
-                ff = 0.0
-                fp = 0.0
-                for a in range(3):
-                    # (R diag(g) R^T)[i, :] . x  =  sum_a R[i,a] g[a] (R[:,a] . x)
-                    pe = R[0, a] * e[o] + R[1, a] * e[o + 1] + R[2, a] * e[o + 2]
-                    pv = R[0, a] * v[o] + R[1, a] * v[o + 1] + R[2, a] * v[o + 2]
-                    pvd = (R[0, a] * ref_twist[k, o] + R[1, a] * ref_twist[k, o + 1]
-                           + R[2, a] * ref_twist[k, o + 2])
-                    fk -= R[i, a] * params[P_K + o + a] * pe
-                    ff += R[i, a] * params[P_D + o + a] * pvd
-                    fp -= R[i, a] * params[P_D + o + a] * pv
-                f_cntr[o + i] = fk + ff
-                f_pass[o + i] = fp
-        for i in range(3):
-            f_cntr[i] += R[i, 2] * f_cmd
-
-        # Null-space posture: (I - J^T J^+T)(-K_ns (q - q0) - D_ns qdot), J^+ = J^T (J J^T)^-1.
-        for j in range(n_arm):
-            t0[j] = -params[P_KNS] * (qpos[j] - q_posture[j]) - params[P_DNS] * qd[j]
-        for i in range(6):
-            acc = 0.0
-            for j in range(n_arm):
-                acc += J[i, j] * t0[j]
-            Jt0[i] = acc
-            for m in range(i + 1):
-                acc = 0.0
-                for j in range(n_arm):
-                    acc += J[i, j] * J[m, j]
-                JJt[i, m] = acc
-                JJt[m, i] = acc
-            JJt[i, i] += 1e-6
-        _cholesky_solve(JJt, Jt0, y)
-        for j in range(n_arm):
-            acc = 0.0
-            for i in range(6):
-                acc += J[i, j] * y[i]
-            tau_null[j] = t0[j] - acc
-
-        # Tank and valve: the controller may act only while the tank holds energy. The
-        # period's injection arrives in equal parts at every 1 kHz tick, so a tank filled for
-        # just the next period does not run dry mid-period and chatter the valve.
-        state[S_ENERGY] += state[S_INJECT_TICK]
-        sigma = valve(state[S_ENERGY], params[P_EPS])
-        power = sigma * controller_power(v, f_cntr, qd, tau_null)
-        drawn = power * dt
-        state[S_ENERGY] -= drawn
+        # This period's statistics.
         out[O_DRAWN] += drawn
         if sigma == 0.0:
             out[O_CLOSED] += 1.0
-
-        saturated = False
-        for j in range(n_arm):
-            tau = qfrc_bias[j] + sigma * tau_null[j]
-            for i in range(6):
-                tau += J[i, j] * (sigma * f_cntr[i] + f_pass[i])
-            if tau > ctrl_max[j]:
-                tau = ctrl_max[j]
-                saturated = True
-            elif tau < -ctrl_max[j]:
-                tau = -ctrl_max[j]
-                saturated = True
-            ctrl[j] = tau
-        for i in range(6):
-            last_wrench[i] = sigma * f_cntr[i]
-            out[O_TWIST + i] = v[i]
         if saturated:
             out[O_SAT] += 1.0
+        out[O_CONTACT_LAST] = 1.0 if in_contact else 0.0
+        if in_contact:
+            out[O_CONTACT_STEPS] += 1.0
         out[O_FN_SUM] += f_n
         out[O_FN_LAST] = f_n
         out[O_N] += 1.0
+        for i in range(6):
+            last_wrench[i] = sigma * f_cntr[i]
+            out[O_TWIST + i] = v[i]
         mjc.mj_step2(model_ptr, data_ptr)
