@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 
 from tmskills.cell import tool
-from tmskills.control import ufic
+from tmskills.control import mujoco_c, ufic
 from tmskills.control.ufic import UficGains
 from tmskills.cell.scene import Cell
 
@@ -83,7 +83,7 @@ class UficController:
         self.state[ufic.S_INJECT_TICK] = inject_j / len(ref_pos)
         self.out[:] = 0.0
         m = self.cell.model
-        ufic.run_substeps(m._address, data._address, data.qpos, data.qvel, data.site_xpos,
+        ufic.run_substeps(mujoco_c.FUNCTIONS, m._address, data._address, data.qpos, data.qvel, data.site_xpos,
                           data.site_xmat, data.sensordata, data.qfrc_bias, data.ctrl, self.ctrl_max,
                           self.jac, self.cell.tcp_site, self.cell.ft_force_adr, self.cell.touch_adr, ref_pos, ref_quat,
                           ref_twist, ref_force, self.q_posture, self.params, self.state, self.out,

@@ -28,12 +28,15 @@ Choices, and why (measured; see README "Physics"):
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 import numpy as np
 from numba import njit
 
 from tmskills.control import mujoco_c as mjc
+from tmskills.control import tank
 from tmskills.control.tank import controller_power, valve
 
 # Layout of the packed parameter vector.
@@ -314,61 +317,88 @@ def _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
     return saturated
 
 
-@njit(cache=False)  # it calls MuJoCo through ctypes pointers, which numba cannot cache
-def run_substeps(model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata, qfrc_bias,
-                 ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat, ref_twist, ref_force,
-                 q_posture, params, state, out, last_wrench):
-    """Advance the physics by ``len(ref_pos)`` 1 kHz steps under UFIC + tank.
+def _source_digest(*modules) -> str:
+    return hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in modules)).hexdigest()
 
-    ``state`` (force integral, tank energy, time since first contact) persists across
-    calls; ``out`` accumulates this call's energy drawn, force and valve statistics.
+
+def _compile_loop(inlined_sources: str):
+    """The 1 kHz loop, cached on disk by numba (``__pycache__`` beside this file).
+
+    numba checks a cached function against its own file only, not against the files whose
+    code it compiles in. It does hash a closure's contents into the cache key, so the
+    digest of tank.py and mujoco_c.py enters as ``inlined_sources``: editing either compiles
+    the loop afresh instead of running stale machine code.
+
+    Where the cache lives (numba's order, checked with an editable and a plain install):
+    NUMBA_CACHE_DIR if set; else ``__pycache__`` beside this file if writable (both installs
+    into a user's venv); else numba's user-wide folder (~/.cache/numba on Linux, e.g. for a
+    read-only system site-packages). If none is writable, numba refuses at import
+    ("cannot cache function ...: no locator available"): set NUMBA_CACHE_DIR.
     """
-    Rd = np.empty((3, 3))
-    E = np.empty((3, 3))
-    e = np.empty(6)
-    v = np.empty(6)
-    f_cntr = np.empty(6)
-    f_pass = np.empty(6)
-    tau_null = np.empty(N_ARM)
-    t0 = np.empty(N_ARM)
-    Jt0 = np.empty(6)
-    y = np.empty(6)
-    JJt = np.empty((6, 6))
-    wrench = out[O_WRENCH:O_WRENCH + 6]
-    for k in range(ref_pos.shape[0]):
-        mjc.mj_step1(model_ptr, data_ptr)
-        mjc.mj_jacSite(model_ptr, data_ptr, jac.ctypes.data, jac[3:].ctypes.data, tcp_site)
-        J = jac[:, :N_ARM]
-        qd = qvel[:N_ARM]
-        R = site_xmat[tcp_site].reshape(3, 3)
 
-        _twist(J, qd, v)
-        _pose_error(site_xpos[tcp_site], R, ref_pos[k], ref_quat[k], Rd, E, e)
-        f_n = _load_compensated_wrench(sensordata[ft_adr:ft_adr + 6], R, params, wrench)
-        in_contact = sensordata[touch_adr] > 0.0
+    @njit(cache=True)
+    def run_substeps(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
+                     qfrc_bias, ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat,
+                     ref_twist, ref_force, q_posture, params, state, out, last_wrench):
+        """Advance the physics by ``len(ref_pos)`` 1 kHz steps under UFIC + tank.
 
-        f_d = ref_force[k]
-        f_ref = _force_reference(f_n, f_d, params, state)
-        f_cmd = _force_command(f_ref, f_n, f_d, params, state)
-        _impedance_wrench(R, e, v, ref_twist[k], params, f_cntr, f_pass)
-        _add_normal_force(R, f_cmd, f_cntr)
-        _nullspace_torque(J, qpos, qd, q_posture, params, t0, Jt0, JJt, y, tau_null)
-        sigma, drawn = _tank_tick(state, params, v, f_cntr, qd, tau_null)
-        saturated = _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
+        ``fns`` is :data:`mujoco_c.FUNCTIONS`. ``state`` (force integral, tank energy, time
+        since first contact) persists across calls; ``out`` accumulates this call's energy
+        drawn, force and valve statistics.
+        """
+        Rd = np.empty((3, 3))
+        E = np.empty((3, 3))
+        e = np.empty(6)
+        v = np.empty(6)
+        f_cntr = np.empty(6)
+        f_pass = np.empty(6)
+        tau_null = np.empty(N_ARM)
+        t0 = np.empty(N_ARM)
+        Jt0 = np.empty(6)
+        y = np.empty(6)
+        JJt = np.empty((6, 6))
+        wrench = out[O_WRENCH:O_WRENCH + 6]
+        for k in range(ref_pos.shape[0]):
+            mjc.mj_step1(fns, model_ptr, data_ptr)
+            mjc.mj_jacSite(fns, model_ptr, data_ptr, jac.ctypes.data, jac[3:].ctypes.data, tcp_site)
+            J = jac[:, :N_ARM]
+            qd = qvel[:N_ARM]
+            R = site_xmat[tcp_site].reshape(3, 3)
 
-        # This period's statistics.
-        out[O_DRAWN] += drawn
-        if sigma == 0.0:
-            out[O_CLOSED] += 1.0
-        if saturated:
-            out[O_SAT] += 1.0
-        out[O_CONTACT_LAST] = 1.0 if in_contact else 0.0
-        if in_contact:
-            out[O_CONTACT_STEPS] += 1.0
-        out[O_FN_SUM] += f_n
-        out[O_FN_LAST] = f_n
-        out[O_N] += 1.0
-        for i in range(6):
-            last_wrench[i] = sigma * f_cntr[i]
-            out[O_TWIST + i] = v[i]
-        mjc.mj_step2(model_ptr, data_ptr)
+            _twist(J, qd, v)
+            _pose_error(site_xpos[tcp_site], R, ref_pos[k], ref_quat[k], Rd, E, e)
+            f_n = _load_compensated_wrench(sensordata[ft_adr:ft_adr + 6], R, params, wrench)
+            in_contact = sensordata[touch_adr] > 0.0
+
+            f_d = ref_force[k]
+            f_ref = _force_reference(f_n, f_d, params, state)
+            f_cmd = _force_command(f_ref, f_n, f_d, params, state)
+            _impedance_wrench(R, e, v, ref_twist[k], params, f_cntr, f_pass)
+            _add_normal_force(R, f_cmd, f_cntr)
+            _nullspace_torque(J, qpos, qd, q_posture, params, t0, Jt0, JJt, y, tau_null)
+            sigma, drawn = _tank_tick(state, params, v, f_cntr, qd, tau_null)
+            saturated = _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
+
+            # This period's statistics.
+            out[O_DRAWN] += drawn
+            if sigma == 0.0:
+                out[O_CLOSED] += 1.0
+            if saturated:
+                out[O_SAT] += 1.0
+            out[O_CONTACT_LAST] = 1.0 if in_contact else 0.0
+            if in_contact:
+                out[O_CONTACT_STEPS] += 1.0
+            out[O_FN_SUM] += f_n
+            out[O_FN_LAST] = f_n
+            out[O_N] += 1.0
+            for i in range(6):
+                last_wrench[i] = sigma * f_cntr[i]
+                out[O_TWIST + i] = v[i]
+            mjc.mj_step2(fns, model_ptr, data_ptr)
+
+        inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
+
+    return run_substeps
+
+
+run_substeps = _compile_loop(_source_digest(tank, mjc))
