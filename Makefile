@@ -21,6 +21,7 @@ test: setup
 
 bench: setup
 	$(PY) scripts/bench_env.py --surface all
+	$(PY) scripts/bench_first_step.py
 	$(PY) scripts/bench_estimator.py
 	$(PY) scripts/bench_collect.py
 
