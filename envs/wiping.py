@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from tmskills.control import UficController, UficGains
+from tmskills.control import Ticks, UficController, UficGains
 from tmskills.cell.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
 from tmskills.cell.ik import solve_ik
 from tmskills.cell.scene import build_cell
@@ -102,6 +102,14 @@ class WipingEnv(gym.Env):
     surface), ``normal_force`` (N, mean this step), ``time_s``, ``unstable``,
     ``valve_closed_steps``, ``saturated_steps``.
 
+    ## Ticks
+    ``info`` holds means over a step, which hide what lasts milliseconds (a rigid impact).
+    With ``record_ticks=True``, ``env.last_ticks`` is a :class:`tmskills.control.Ticks` of the
+    last step's 1 kHz ticks, recorded inside the compiled loop: ``touch_n`` (the pad's touch
+    sensor, N), ``tcp_z_m`` (pad-face height, m), ``on_board`` (the pad touches a geom named
+    "board", which only the drop-off surfaces have), ``valve_open``. ``None`` after ``reset``
+    and without ``record_ticks``. Recording changes nothing the controller computes.
+
     ## Arguments
     | keyword | default | meaning |
     |---|---|---|
@@ -114,6 +122,7 @@ class WipingEnv(gym.Env):
     | force_n | 5.0 | f_d of the default (skill-less) reference |
     | gains | UficGains() | controller gains |
     | reset_noise_scale | 0.0 | joint noise at reset (rad) |
+    | record_ticks | False | keep the last step's per-tick record in ``last_ticks`` |
     | width, height | 320, 240 | rendered frame size |
 
     ## Version History
@@ -126,7 +135,7 @@ class WipingEnv(gym.Env):
                  render_mode: str | None = None, *, control_period_s: float = 0.01,
                  max_episode_s: float = 30.0, tank_energy_j: float = 200.0, force_n: float = 5.0,
                  gains: UficGains | None = None, reset_noise_scale: float = 0.0,
-                 width: int = 320, height: int = 240):
+                 record_ticks: bool = False, width: int = 320, height: int = 240):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.surface = get_surface(surface)
@@ -146,7 +155,7 @@ class WipingEnv(gym.Env):
         self.render_mode = render_mode
         self._width, self._height = width, height
         self._renderer = None
-        self.controller = UficController(self.cell, gains)
+        self.controller = UficController(self.cell, gains, record_ticks=record_ticks)
         self._force_buf = np.zeros(self.substeps)
 
         high = np.array([MAX_STEP_POS_M] * 3 + [MAX_STEP_ROT_RAD] * 3 + [MAX_FORCE_OFFSET_N])
@@ -156,6 +165,15 @@ class WipingEnv(gym.Env):
 
         self.skill: Skill | None = None
         self._set_reference(None)
+
+    @property
+    def record_ticks(self) -> bool:
+        return self.controller.record_ticks
+
+    @property
+    def last_ticks(self) -> Ticks | None:
+        """The last step's per-tick record (see "Ticks" above), or None."""
+        return self.controller.last_ticks
 
     # ----------------------------------------------------------------- reference
     def _set_reference(self, skill: Skill | None) -> None:

@@ -107,3 +107,40 @@ def test_bad_inputs_are_rejected_with_clear_errors():
         WipingEnv(surface="moon")
     with pytest.raises(ValueError, match="friction"):
         WipingEnv(friction=-1)
+
+
+def test_tick_record_is_what_mujoco_holds_after_each_tick():
+    """The last tick of each step equals what mjData holds after the step: touch sensor, pad
+    height, and the pad-board contact, checked by scanning mjData.contact."""
+    from tmskills.skills.planner import line_across_centre
+
+    env = WipingEnv("planar_dropoff", 0.4, record_ticks=True)
+    _, info = env.reset(options={"skill": line_across_centre("planar", 5.0, 0.05, 0.2)})
+    assert env.last_ticks is None
+    d, c = env.data, env.cell
+    board = env.model.geom("board").id
+    hits = []
+    truncated = False
+    while not truncated:
+        _, _, _, truncated, info = env.step(np.zeros(8))
+        ticks = env.last_ticks
+        assert len(ticks) == env.substeps
+        pairs = {tuple(sorted(g)) for g in d.contact.geom[:d.ncon]}
+        hit = tuple(sorted((c.pad_geom, board))) in pairs
+        assert ticks.on_board[-1] == hit
+        assert ticks.touch_n[-1] == d.sensordata[c.touch_adr]
+        assert ticks.tcp_z_m[-1] == d.site_xpos[c.tcp_site, 2]
+        hits.append(hit)
+    assert any(hits) and not all(hits), "the pad must fall off the edge onto the board"
+    assert WipingEnv("planar").last_ticks is None   # recording is off by default
+
+
+def test_tick_record_shows_when_the_valve_shut():
+    env = WipingEnv("planar", 0.4, record_ticks=True)
+    env.reset(seed=0, options={"tank_energy_j": 0.03})
+    closed = []
+    for _ in range(300):
+        _, _, _, _, info = env.step(np.array([0, 0.0005, 0, 0, 0, 0, 0, 0.0]))
+        closed.append(int((~env.last_ticks.valve_open).sum()))
+        assert closed[-1] == info["valve_closed_steps"]
+    assert 0 < sum(closed) < 300 * env.substeps

@@ -7,7 +7,7 @@ import pytest
 
 from tmskills.envs.wiping import WipingEnv
 from tmskills.execute import execute_skill
-from tmskills.morph import EnergySchedule, ScheduledTank, record_ticks
+from tmskills.morph import EnergySchedule, ScheduledTank
 from tmskills.morph import experiments as ex
 from tmskills.skills.planner import line_across_centre
 
@@ -125,14 +125,13 @@ def test_scheduled_tank_wrapper_injects_the_schedule_itself(stub_predictor):
     assert 0.0 < sum(injected) < 1.0 and env.action_space.shape == (0,)
 
 
-def test_tick_recorder_sees_every_1khz_step_and_changes_nothing(normal_wipe_power):
-    # Physical fact: running the same control law one tick per call gives the same rollout.
+def test_tick_record_sees_every_1khz_step_and_changes_nothing(normal_wipe_power):
+    # Physical fact: recording the ticks inside the compiled loop leaves the rollout's bits alone.
     skill, power = normal_wipe_power
-    env = WipingEnv("planar", 0.4)
-    ticks = record_ticks(env)
-    trace = execute_skill(env, skill, tank_energy_j=200.0)
-    assert len(ticks.touch_n) == 10 * (len(skill) - 1)
-    np.testing.assert_allclose(trace.power_w, power, atol=1e-9)
+    trace = execute_skill(WipingEnv("planar", 0.4, record_ticks=True), skill, tank_energy_j=200.0)
+    assert len(trace.ticks) == 10 * (len(skill) - 1)
+    assert np.array_equal(trace.power_w, power)
+    assert trace.ticks.valve_open.all() and not trace.ticks.on_board.any()  # no board on "planar"
 
 
 def test_experiment_summaries_have_the_documented_keys(stub_predictor):

@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from tmskills.control import Ticks
 from tmskills.envs.wiping import OBS_SLICES, WipingEnv
 from tmskills.skill import Skill
 
@@ -48,6 +49,7 @@ class Trace:
     unstable: bool
     steps: int                   # rows actually executed (< N if the episode ended early)
     wall_s: float
+    ticks: Ticks | None = None   # every 1 kHz tick of the rollout, if the env records ticks
 
 
 def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
@@ -62,6 +64,7 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
     pos, quat, twist, wrench = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)), np.zeros((n, 6))
     f_cntr = np.zeros((n, 6))
     action = np.zeros(env.action_space.shape)
+    ticks = []
     wall = time.perf_counter()
     obs, info = env.reset(seed=seed, options={"skill": skill, "tank_energy_j": tank_energy_j})
     _store(rec, pos, quat, twist, wrench, 0, obs, info)
@@ -72,6 +75,8 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
         obs, _, terminated, truncated, info = env.step(action)
         _store(rec, pos, quat, twist, wrench, k, obs, info)
         f_cntr[k] = env.controller.last_wrench
+        if env.record_ticks:
+            ticks.append(env.last_ticks)
         steps = k + 1
         if terminated:
             unstable = bool(info.get("unstable", False))
@@ -81,6 +86,7 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
                  twist=twist, wrench=wrench, f_cntr=f_cntr, tank_initial_j=float(tank_energy_j),
                  contact_start_s=skill.contact_start_s, unstable=unstable, steps=steps,
                  wall_s=time.perf_counter() - wall,
+                 ticks=Ticks.concatenate(ticks) if env.record_ticks else None,
                  **{k: (v.astype(bool) if k in ("contact", "valve") else v) for k, v in rec.items()})
 
 

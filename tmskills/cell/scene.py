@@ -30,6 +30,7 @@ class Cell:
     touch_adr: int            # sensordata address of the pad's touch sensor
     pad_qpos: int             # qpos address of the pad's slide joint
     pad_rest_m: float         # its static sag under the pad's weight, tool pointing down
+    board_contact_adr: int = -1  # sensordata address of the pad-board contact count; -1: no board
 
 
 def build_spec(surface: Surface | str, friction: float = 0.4) -> mujoco.MjSpec:
@@ -90,6 +91,12 @@ def _add_surface(spec: mujoco.MjSpec, surface: Surface, friction: float) -> None
                       pos=(0, 0, -surface.board_drop_m - 0.01), rgba=(0.3, 0.3, 0.35, 1),
                       friction=(friction, 0.005, 0.0001), contype=SURFACE_CONTYPE,
                       conaffinity=SURFACE_CONTYPE)
+        # How many contacts pad and board have, computed with the collisions (position stage):
+        # the compiled loop reads whether the pad hit the board without scanning mjData.contact.
+        spec.add_sensor(name="pad_board", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                        objtype=mujoco.mjtObj.mjOBJ_GEOM, objname="pad",
+                        reftype=mujoco.mjtObj.mjOBJ_GEOM, refname="board",
+                        intprm=[1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND), 0, 1])
     else:
         # A pedestal under the patch, for looks: it does not collide.
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=(sx, sy, 0.06),
@@ -116,4 +123,6 @@ def build_cell(surface: Surface | str, friction: float = 0.4) -> Cell:
         touch_adr=int(model.sensor_adr[model.sensor("pad_touch").id]),
         pad_qpos=int(model.jnt_qposadr[model.joint("pad_spring").id]),
         pad_rest_m=tool.PAD_MASS_KG * float(np.linalg.norm(model.opt.gravity)) / tool.PAD_SPRING_N_M,
+        board_contact_adr=int(model.sensor_adr[model.sensor("pad_board").id])
+        if surface.board_drop_m is not None else -1,
     )

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import mujoco
 import numpy as np
@@ -30,12 +30,42 @@ class PeriodStats:
     steps: int
 
 
-class UficController:
-    """Runs UFIC + tank on a cell's ``MjData`` for a slice of the desired trajectory."""
+@dataclass(frozen=True)
+class Ticks:
+    """One value per 1 kHz tick: what a period's means hide (a rigid impact lasts milliseconds)."""
 
-    def __init__(self, cell: Cell, gains: UficGains | None = None):
+    touch_n: np.ndarray     # the pad's touch sensor: summed contact normal force (N)
+    tcp_z_m: np.ndarray     # pad-face (TCP) height (m)
+    on_board: np.ndarray    # bool: the pad touches the geom named "board"
+    valve_open: np.ndarray  # bool: the valve during the tick
+
+    @classmethod
+    def from_record(cls, record: np.ndarray) -> Ticks:
+        return cls(touch_n=record[ufic.T_TOUCH], tcp_z_m=record[ufic.T_TCP_Z],
+                   on_board=record[ufic.T_ON_BOARD] > 0.0, valve_open=record[ufic.T_VALVE] > 0.0)
+
+    @classmethod
+    def concatenate(cls, parts: list[Ticks]) -> Ticks:
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) if parts else np.zeros(0)
+                     for f in fields(cls)))
+
+    def __len__(self) -> int:
+        return len(self.touch_n)
+
+
+class UficController:
+    """Runs UFIC + tank on a cell's ``MjData`` for a slice of the desired trajectory.
+
+    With ``record_ticks`` each :meth:`run` also leaves its per-tick :class:`Ticks` in
+    ``last_ticks``, recorded inside the compiled loop (the control law is the same).
+    """
+
+    def __init__(self, cell: Cell, gains: UficGains | None = None, record_ticks: bool = False):
         self.cell = cell
         self.gains = gains or UficGains()
+        self.record_ticks = bool(record_ticks)
+        self.last_ticks: Ticks | None = None
+        self._no_ticks = np.zeros((ufic.N_TICK, 0))
         model = cell.model
         if list(cell.arm_dofs) != list(range(7)) or list(cell.arm_qpos) != list(range(7)):
             raise RuntimeError("the compiled loop expects the arm's joints first in the model")
@@ -56,6 +86,7 @@ class UficController:
         self.state[ufic.S_ENERGY] = float(tank_energy_j)
         self.q_posture[:] = q_posture
         self.last_wrench[:] = 0.0
+        self.last_ticks = None
 
     @property
     def tank_energy_j(self) -> float:
@@ -82,12 +113,15 @@ class UficController:
             raise ValueError(f"injected energy must be finite and >= 0, got {inject_j}")
         self.state[ufic.S_INJECT_TICK] = inject_j / len(ref_pos)
         self.out[:] = 0.0
-        m = self.cell.model
-        ufic.run_substeps(mujoco_c.FUNCTIONS, m._address, data._address, data.qpos, data.qvel, data.site_xpos,
-                          data.site_xmat, data.sensordata, data.qfrc_bias, data.ctrl, self.ctrl_max,
-                          self.jac, self.cell.tcp_site, self.cell.ft_force_adr, self.cell.touch_adr, ref_pos, ref_quat,
-                          ref_twist, ref_force, self.q_posture, self.params, self.state, self.out,
-                          self.last_wrench)
+        ticks = np.zeros((ufic.N_TICK, len(ref_pos))) if self.record_ticks else self._no_ticks
+        m, c = self.cell.model, self.cell
+        ufic.run_substeps(mujoco_c.FUNCTIONS, m._address, data._address, data.qpos, data.qvel,
+                          data.site_xpos, data.site_xmat, data.sensordata, data.qfrc_bias, data.ctrl,
+                          self.ctrl_max, self.jac, c.tcp_site, c.ft_force_adr, c.touch_adr, ref_pos,
+                          ref_quat, ref_twist, ref_force, self.q_posture, self.params, self.state,
+                          self.out, self.last_wrench, c.board_contact_adr, ticks)
+        if self.record_ticks:
+            self.last_ticks = Ticks.from_record(ticks)
         n = int(self.out[ufic.O_N])
         return PeriodStats(
             energy_drawn_j=float(self.out[ufic.O_DRAWN]),

@@ -52,6 +52,9 @@ O_DRAWN, O_FN_SUM, O_N, O_FN_LAST, O_SAT, O_CLOSED, O_CONTACT_STEPS, O_CONTACT_L
 O_WRENCH = 8    # 6: last load-compensated F/T wrench, tool frame (N, N m)
 O_TWIST = 14    # 6: last TCP twist, world frame
 N_OUT = 20
+# Layout of the optional per-tick record: one row per quantity, one column per 1 kHz tick.
+T_TOUCH, T_TCP_Z, T_ON_BOARD, T_VALVE = range(4)
+N_TICK = 4
 
 
 @dataclass(frozen=True)
@@ -317,6 +320,19 @@ def _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
     return saturated
 
 
+@njit(cache=True, inline="always")
+def _record_tick(sensordata, touch_adr, board_adr, tcp_z, sigma, ticks, k):
+    """Column k of the tick record, read after mj_step2.
+
+    The touch sensor then holds this tick's contact forces; positions and the pad-board
+    contact count are those mj_step1 computed, which the controller acted on.
+    """
+    ticks[T_TOUCH, k] = sensordata[touch_adr]
+    ticks[T_TCP_Z, k] = tcp_z
+    ticks[T_ON_BOARD, k] = 1.0 if board_adr >= 0 and sensordata[board_adr] > 0.0 else 0.0
+    ticks[T_VALVE, k] = sigma
+
+
 def _source_digest(*modules) -> str:
     return hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in modules)).hexdigest()
 
@@ -339,12 +355,15 @@ def _compile_loop(inlined_sources: str):
     @njit(cache=True)
     def run_substeps(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
                      qfrc_bias, ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat,
-                     ref_twist, ref_force, q_posture, params, state, out, last_wrench):
+                     ref_twist, ref_force, q_posture, params, state, out, last_wrench,
+                     board_adr, ticks):
         """Advance the physics by ``len(ref_pos)`` 1 kHz steps under UFIC + tank.
 
         ``fns`` is :data:`mujoco_c.FUNCTIONS`. ``state`` (force integral, tank energy, time
         since first contact) persists across calls; ``out`` accumulates this call's energy
-        drawn, force and valve statistics.
+        drawn, force and valve statistics. ``ticks`` (``N_TICK`` rows, one column per tick, or
+        none) receives the per-tick record; ``board_adr`` is the pad-board contact sensor's
+        sensordata address, -1 without a board.
         """
         Rd = np.empty((3, 3))
         E = np.empty((3, 3))
@@ -395,6 +414,8 @@ def _compile_loop(inlined_sources: str):
                 last_wrench[i] = sigma * f_cntr[i]
                 out[O_TWIST + i] = v[i]
             mjc.mj_step2(fns, model_ptr, data_ptr)
+            if ticks.shape[1] > 0:
+                _record_tick(sensordata, touch_adr, board_adr, site_xpos[tcp_site, 2], sigma, ticks, k)
 
         inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
 

@@ -1,8 +1,6 @@
 """Tactile-morph execution: a learned energy schedule for the tank, and the safety experiments."""
 
 from tmskills.morph.schedule import Budget, EnergySchedule, scalar_budget, scheduled_budget
-from tmskills.morph.ticks import TickController, record_ticks
 from tmskills.morph.wrapper import ScheduledTank
 
-__all__ = ["Budget", "EnergySchedule", "ScheduledTank", "TickController", "record_ticks",
-           "scalar_budget", "scheduled_budget"]
+__all__ = ["Budget", "EnergySchedule", "ScheduledTank", "scalar_budget", "scheduled_budget"]

@@ -34,7 +34,6 @@ from tmskills.envs.wiping import WipingEnv
 from tmskills.execute import Trace, execute_skill, summarize
 from tmskills.expert import expert_energy_j
 from tmskills.morph.schedule import Budget, EnergySchedule, scalar_budget, scheduled_budget
-from tmskills.morph.ticks import TickController, record_ticks
 from tmskills.skill import Skill
 from tmskills.skills.patterns import PATH_STEP_M, PatternPath
 from tmskills.skills.planner import plan_on_surface, skill_from_path
@@ -104,11 +103,11 @@ def execute_budget(env: WipingEnv, skill: Skill, budget: Budget) -> Trace:
     return execute_skill(env, skill, tank_energy_j=budget.tank_initial_j, injection=budget.injection)
 
 
-def tracking_metrics(trace: Trace, ticks: TickController) -> dict:
+def tracking_metrics(trace: Trace) -> dict:
     s = summarize(trace)
-    ticks_per_step = len(ticks.valve_open_ticks) // max(trace.steps - 1, 1)
+    ticks_per_step = len(trace.ticks) // max(trace.steps - 1, 1)
     start = int(np.searchsorted(trace.time_s, trace.contact_start_s)) * ticks_per_step
-    shut = ~np.asarray(ticks.valve_open_ticks[max(start - ticks_per_step, 0):], dtype=bool)
+    shut = ~trace.ticks.valve_open[max(start - ticks_per_step, 0):]
     return {"force_rmse": s["force_rmse"], "contact_ratio": s["contact_ratio"],
             "completed": completed_for_good(trace), "completed_first_close": s["completed"],
             "valve_shut_ratio": float(shut.mean()) if shut.size else 0.0,
@@ -129,10 +128,8 @@ def completed_for_good(trace: Trace) -> float:
     return float(trace.time_s[closed_from] / trace.time_s[-1])
 
 
-def contact_loss_metrics(trace: Trace, ticks: TickController, plane_z_m: float) -> dict:
-    z = np.asarray(ticks.tcp_z_m)
-    on_board = np.asarray(ticks.on_board, dtype=bool)
-    touch = np.asarray(ticks.touch_n)
+def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
+    z, on_board, touch = trace.ticks.tcp_z_m, trace.ticks.on_board, trace.ticks.touch_n
     return {"fall_cm": float(100.0 * max(0.0, plane_z_m - z.min())),
             "peak_force_n": float(touch[on_board].max()) if on_board.any() else 0.0,
             "hit": bool(on_board.any()),
@@ -142,20 +139,19 @@ def contact_loss_metrics(trace: Trace, ticks: TickController, plane_z_m: float) 
 
 
 def _run(env: WipingEnv, skills: list[Skill], friction: float, predict_power: PowerPredictor,
-         schedule_options: dict | None, metrics: Callable[[Trace, TickController], dict],
+         schedule_options: dict | None, metrics: Callable[[Trace], dict],
          keep: tuple[str, ...]) -> ExperimentResult:
-    ticks = record_ticks(env)
     per_seed = {b: [] for b in BUDGETS}
     traces, tick_records = {}, {}
     for i, skill in enumerate(skills):
         for budget in budgets(skill, friction, predict_power, schedule_options):
             trace = execute_budget(env, skill, budget)
-            per_seed[budget.name].append(metrics(trace, ticks))
+            per_seed[budget.name].append(metrics(trace))
             if i == 0:
                 traces[budget.name] = trace
-                tick_records[budget.name] = {"touch_n": np.array(ticks.touch_n),
-                                             "tcp_z_m": np.array(ticks.tcp_z_m),
-                                             "on_board": np.array(ticks.on_board)}
+                tick_records[budget.name] = {"touch_n": trace.ticks.touch_n,
+                                             "tcp_z_m": trace.ticks.tcp_z_m,
+                                             "on_board": trace.ticks.on_board}
     summary = {b: aggregate(rows, keep) for b, rows in per_seed.items()}
     return ExperimentResult(summary, per_seed, traces, tick_records)
 
@@ -163,7 +159,7 @@ def _run(env: WipingEnv, skills: list[Skill], friction: float, predict_power: Po
 def run_tracking(predict_power: PowerPredictor, seeds=(0, 1, 2), *, friction: float = 0.4,
                  duration_s: float = 5.0, schedule_options: dict | None = None) -> ExperimentResult:
     """Experiment 1: every budget on the same curved-surface wipes."""
-    env = WipingEnv(TRACKING_SURFACE, friction)
+    env = WipingEnv(TRACKING_SURFACE, friction, record_ticks=True)
     skills = [tracking_skill(s, duration_s) for s in seeds]
     return _run(env, skills, friction, predict_power, schedule_options, tracking_metrics, TRACKING_KEYS)
 
@@ -171,11 +167,11 @@ def run_tracking(predict_power: PowerPredictor, seeds=(0, 1, 2), *, friction: fl
 def run_contact_loss(predict_power: PowerPredictor, seeds=(0, 1, 2), *, friction: float = 0.4,
                      length_m: float = 0.2, schedule_options: dict | None = None) -> ExperimentResult:
     """Experiment 2: every budget on lines that run off the drop-off's edge."""
-    env = WipingEnv(LOSS_EXECUTED_ON, friction)
+    env = WipingEnv(LOSS_EXECUTED_ON, friction, record_ticks=True)
     plane_z_m = float(env.surface.center_m[2])
     skills = [contact_loss_skill(s, length_m) for s in seeds]
     return _run(env, skills, friction, predict_power, schedule_options,
-                lambda trace, ticks: contact_loss_metrics(trace, ticks, plane_z_m), LOSS_KEYS)
+                lambda trace: contact_loss_metrics(trace, plane_z_m), LOSS_KEYS)
 
 
 def aggregate(rows: list[dict], keys: tuple[str, ...]) -> dict:
