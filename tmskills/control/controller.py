@@ -46,8 +46,9 @@ class Ticks:
 
     @classmethod
     def concatenate(cls, parts: list[Ticks]) -> Ticks:
-        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) if parts else np.zeros(0)
-                     for f in fields(cls)))
+        if not parts:
+            return cls.from_record(np.zeros((ufic.N_TICK, 0)))
+        return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)))
 
     def __len__(self) -> int:
         return len(self.touch_n)
