@@ -11,6 +11,7 @@ from gymnasium import spaces
 
 from tmskills.cell.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
 from tmskills.cell.ik import solve_ik
+from tmskills.cell.robot import DQ_MAX
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.control import PeriodStats, Ticks, UficController, UficGains
@@ -33,6 +34,8 @@ MAX_STEP_POS_M = 0.01      # 1 m/s at 100 Hz, below the Panda's 1.7 m/s
 MAX_STEP_ROT_RAD = 0.025   # 2.5 rad/s at 100 Hz, the Panda's rotational limit
 MAX_FORCE_OFFSET_N = 20.0
 START_HEIGHT_M = 0.005     # default start: pad 5 mm above the surface centre
+FAULT_FORCE_N = 500.0      # no wipe presses this hard; a solver blow-up does
+FAULT_PENETRATION_M = 0.03  # the sprung pad presses a few mm in; 3 cm means it went through
 
 _WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                               mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)]
@@ -93,14 +96,17 @@ class WipingEnv(gym.Env):
 
     ## Episode End
     Truncated at the end of the skill, or after ``max_episode_s``. Terminated, with
-    ``info["unstable"] = True``, if the simulation becomes numerically unstable (NaN
-    state or a MuJoCo warning).
+    ``info["unstable"] = True`` and ``info["fault"]`` saying why, when the state can no
+    longer be trusted: the simulation became numerically unstable (NaN state or a MuJoCo
+    warning), a joint moved faster than the Panda's limits (its reflex would stop it), the
+    F/T sensor read an implausible force (> 500 N), or the pad face went more than 3 cm
+    into the surface (the sprung pad presses in a few mm).
 
     ## Info
     ``tank_energy`` (J), ``energy_drawn`` (J this step), ``energy_injected`` (J),
     ``power`` (mean W this step), ``valve`` (bool), ``contact`` (bool, pad touches the
-    surface), ``normal_force`` (N, mean this step), ``time_s``, ``unstable``,
-    ``valve_closed_steps``, ``saturated_steps``.
+    surface), ``normal_force`` (N, mean this step), ``time_s``, ``unstable``, ``fault``
+    (None, or why the episode terminated), ``valve_closed_steps``, ``saturated_steps``.
 
     ## Ticks
     ``info`` holds means over a step, which hide what lasts milliseconds (a rigid impact).
@@ -267,17 +273,40 @@ class WipingEnv(gym.Env):
         self._step_index += 1
         self._desired = (ref_pos[-1].copy(), ref_quat[-1].copy(), f_d)
 
-        # MuJoCo checks every step for NaN/huge positions, velocities, accelerations and
-        # controls, warns and resets the state: a new warning means the rollout blew up.
-        unstable = bool((self._warnings() != self._warning_counts).any())
+        fault = self._fault()
+        unstable = fault is not None
         truncated = bool(self._time_s() >= min(self._ref_end_s, self.max_episode_s) - 1e-9)
         obs = self._get_obs()
         if unstable:
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-        info = self._get_info(stats, unstable)
+        info = self._get_info(stats, fault)
         self._last_info = info
         reward = self._reward(obs, f_d, stats.mean_normal_force_n) if not unstable else -100.0
-        return obs, reward, bool(unstable), truncated and not unstable, dict(info)
+        return obs, reward, unstable, truncated and not unstable, dict(info)
+
+    def _fault(self) -> str | None:
+        """Why the state can no longer be trusted, or None (see "Episode End")."""
+        # MuJoCo checks every step for NaN/huge positions, velocities, accelerations and
+        # controls, warns and resets the state: a new warning means the rollout blew up.
+        if (self._warnings() != self._warning_counts).any():
+            return "numerical instability"
+        if np.any(np.abs(self.data.qvel[self.cell.arm_dofs]) > DQ_MAX):
+            return "a joint moved faster than the Panda's velocity limit"
+        if float(np.linalg.norm(self.controller.wrench[:3])) > FAULT_FORCE_N:
+            return f"implausible contact force (> {FAULT_FORCE_N:g} N)"
+        depth_m = self._penetration_m()
+        if depth_m > FAULT_PENETRATION_M:
+            return f"the pad is {100 * depth_m:.1f} cm inside the surface"
+        return None
+
+    def _penetration_m(self) -> float:
+        """How far the pad face is below the surface it is over (m; <= 0 above or off it)."""
+        s = self.surface
+        x, y, z = s.world_to_local(self.data.site_xpos[self.cell.tcp_site])
+        half_x, half_y = s.size_m[0] / 2, s.size_m[1] / 2
+        if abs(x) > half_x or abs(y) > half_y or (s.end_y_m is not None and y > s.end_y_m):
+            return 0.0
+        return float(s.height(np.float64(x), np.float64(y))) - float(z)
 
     def _reference_slice(self, action: np.ndarray):
         """The next control period's 1 kHz reference, with the action's corrections."""
@@ -328,7 +357,7 @@ class WipingEnv(gym.Env):
         err = obs[OBS_SLICES["tcp_pos"]] - obs[OBS_SLICES["desired_pos"]]
         return float(-force_term - float(err @ err) / 0.01 ** 2)
 
-    def _get_info(self, stats: PeriodStats | None, unstable: bool = False) -> dict:
+    def _get_info(self, stats: PeriodStats | None, fault: str | None = None) -> dict:
         """The step's ``info`` (at reset, ``stats`` is None: nothing has happened yet).
 
         The tank's keys are those :data:`tmskills.schema.STEP_INFO` records.
@@ -339,7 +368,8 @@ class WipingEnv(gym.Env):
                 "energy_injected": stats.energy_injected_j, "power": stats.mean_power_w,
                 "valve": bool(self.controller.valve_open), "contact": stats.in_contact,
                 "normal_force": stats.mean_normal_force_n, "time_s": self._time_s(),
-                "unstable": bool(unstable), "valve_closed_steps": stats.valve_closed_steps,
+                "unstable": fault is not None, "fault": fault,
+                "valve_closed_steps": stats.valve_closed_steps,
                 "saturated_steps": stats.saturated_steps}
 
     def _time_s(self) -> float:

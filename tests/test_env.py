@@ -94,6 +94,59 @@ def test_numerical_instability_ends_the_episode_with_a_flag():
     assert np.all(np.isfinite(obs))
 
 
+def _run_until_fault(env, action, steps=300):
+    for _ in range(steps):
+        _, _, term, trunc, info = env.step(action)
+        if term or trunc:
+            return term, info
+    return False, info
+
+
+def test_a_wild_start_is_a_fault_not_a_silent_episode():
+    """Issue 12: joints thrown at hundreds of rad/s were reported as a normal step before."""
+    env = WipingEnv(surface="planar", reset_noise_scale=10.0)
+    env.reset(seed=0)
+    term, info = _run_until_fault(env, np.zeros(8), steps=20)
+    assert term and info["unstable"] and info["fault"]
+
+
+def test_pushing_the_pad_through_the_curved_surface_is_a_fault():
+    """1 cm down per step with +20 N drove the pad 70 cm through the height field, unflagged.
+
+    Now the episode ends on a fault (here the arm slides off the patch's edge and drops: a
+    joint exceeds its velocity limit) while the pad is still near the surface's height.
+    """
+    env = WipingEnv(surface="curved")
+    env.reset(seed=0)
+    term, info = _run_until_fault(env, np.array([0, 0, -0.01, 0, 0, 0, 20.0, 0.0]), steps=1500)
+    assert term and info["fault"]
+    assert env.data.site_xpos[env.cell.tcp_site, 2] > 0.15, "stopped before it fell through"
+
+
+def test_the_pad_deep_inside_a_surface_is_a_fault():
+    env = WipingEnv(surface="planar")
+    env.reset(seed=0)
+    env.step(np.zeros(8))
+    assert env._fault() is None
+    env.data.site_xpos[env.cell.tcp_site, 2] -= 0.05   # as if the pad had sunk 5 cm into the box
+    assert "inside the surface" in env._fault()
+
+
+def test_an_ordinary_hold_has_no_fault():
+    env = WipingEnv(surface="curved")
+    env.reset(seed=0)
+    term, info = _run_until_fault(env, np.zeros(8), steps=150)
+    assert not term and info["fault"] is None
+
+
+def test_execute_skill_stops_at_max_episode_s():
+    from tmskills.execute import execute_skill
+    from tmskills.skills.planner import line_across_centre
+    env = WipingEnv(surface="planar", max_episode_s=1.0)
+    trace = execute_skill(env, line_across_centre("planar"))
+    assert trace.steps == 101 and trace.fault is None
+
+
 def test_bad_inputs_are_rejected_with_clear_errors():
     env = WipingEnv(surface="planar")
     env.reset(seed=0)

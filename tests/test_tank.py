@@ -97,3 +97,28 @@ def test_negative_injection_is_rejected(env):
     with pytest.raises(ValueError, match="injected energy"):
         env.controller.run(env.data, *env._reference_slice(np.zeros(8))[:3], np.full(10, 5.0),
                            inject_j=-1.0)
+
+
+@pytest.mark.parametrize("action", [
+    np.array([0, 0, 0, 0, 0, 0.025, 0, 0.0]),   # spin the tool 0.025 rad per step (was -0.157 J)
+    np.array([0, 0, 0.01, 0, 0, 0, 0, 0.0]),    # lift the target 1 cm per step (was -0.52 J)
+    np.array([0.01, -0.01, -0.01, 0.025, -0.025, 0.025, 20.0, 0.0]),  # everything at its bound
+])
+def test_bounded_actions_never_drive_the_tank_below_zero(env, action):
+    """Issue 12: a tick is paid at most what the tank holds, so E >= 0 at every step, and the
+    accounting stays exact (what was drawn is what the controller released)."""
+    e0 = 0.05
+    env.reset(seed=0, options={"tank_energy_j": e0})
+    injected = drawn = 0.0
+    lowest = np.inf
+    for k in range(120):
+        action[7] = 0.003 if k % 3 == 0 else 0.0   # refill now and then, as a schedule would
+        _, _, terminated, _, info = env.step(action)
+        injected += info["energy_injected"]
+        drawn += info["energy_drawn"]
+        lowest = min(lowest, env.controller.tank_energy_j)
+        if terminated:
+            break
+    assert lowest >= 0.0
+    assert drawn > 0.05, "the test must actually empty the tank"
+    assert abs(e0 + injected - drawn - info["tank_energy"]) < 1e-12

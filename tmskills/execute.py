@@ -46,15 +46,20 @@ class Trace:
     valve: np.ndarray            # bool, open after the step
     tank_initial_j: float
     contact_start_s: float
-    unstable: bool
+    unstable: bool               # the episode terminated on a fault (the state is not trustworthy)
     steps: int                   # rows actually executed (< N if the episode ended early)
     wall_s: float
     ticks: Ticks | None = None   # every 1 kHz tick of the rollout, if the env records ticks
+    fault: str | None = None     # why it terminated (WipingEnv's info["fault"]), if it did
 
 
 def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
                   injection: Injection | None = None, seed: int | None = 0) -> Trace:
-    """Run ``skill`` on ``env`` from its start; inject ``injection(k, info)`` J before step k."""
+    """Run ``skill`` on ``env`` from its start; inject ``injection(k, info)`` J before step k.
+
+    Stops where the episode ends: at the skill's end, at the env's ``max_episode_s``, or on a
+    fault (``Trace.steps`` then counts the rows that ran).
+    """
     env = env.unwrapped if hasattr(env, "unwrapped") else env
     if abs(skill.dt_s - env.control_period_s) > 1e-9:
         raise UserError(f"skill is sampled every {skill.dt_s} s but the environment steps every "
@@ -68,7 +73,7 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
     wall = time.perf_counter()
     obs, info = env.reset(seed=seed, options={"skill": skill, "tank_energy_j": tank_energy_j})
     _store(rec, pos, quat, twist, wrench, 0, obs, info)
-    steps, unstable = 1, False
+    steps, fault = 1, None
     for k in range(1, n):
         action[7] = 0.0 if injection is None else float(injection(k, info))
         obs, _, terminated, truncated, info = env.step(action)
@@ -77,13 +82,14 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
         if env.record_ticks:
             ticks.append(env.last_ticks)
         steps = k + 1
-        if terminated:
-            unstable = bool(info.get("unstable", False))
+        if terminated or truncated:
+            fault = info.get("fault") if terminated else None
             break
     return Trace(time_s=skill.time_s.copy(), desired_pos=skill.position_m.copy(),
                  desired_twist=skill.twist.copy(), force_d_n=skill.force_n, pos=pos, quat=quat,
                  twist=twist, wrench=wrench, f_cntr=f_cntr, tank_initial_j=float(tank_energy_j),
-                 contact_start_s=skill.contact_start_s, unstable=unstable, steps=steps,
+                 contact_start_s=skill.contact_start_s, unstable=fault is not None, fault=fault,
+                 steps=steps,
                  wall_s=time.perf_counter() - wall,
                  ticks=Ticks.concatenate(ticks) if env.record_ticks else None,
                  **{k: (v.astype(bool) if k in schema.BOOLEAN else v) for k, v in rec.items()})
@@ -122,6 +128,7 @@ def summarize(trace: Trace) -> dict:
         "valve_closed_at": float(t[closed[0]]) if closed.size else None,
         "completed": float(t[closed[0]] / t[-1]) if closed.size else 1.0,
         "unstable": trace.unstable,
+        "fault": trace.fault,
         "sim_seconds": float(t[n - 1]),
         "wall_seconds": trace.wall_s,
     }

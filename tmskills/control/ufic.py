@@ -292,11 +292,18 @@ def _tank_tick(state, params, v, f_cntr, qd, tau_null):
 
     Returns (sigma, energy drawn). Spreading a period's injection over its ticks keeps a tank
     filled for just the next period from running dry mid-period and chattering the valve.
+
+    The tank never goes below zero: a tick that would draw more than the tank holds is paid
+    only what is left, and the controller's paid part acts scaled by the same fraction
+    (its power is linear in sigma), so the energy drawn is exactly the energy released. The
+    tank then holds 0 and the valve shuts from the next tick on.
     """
     state[S_ENERGY] += state[S_INJECT_TICK]
     sigma = valve(state[S_ENERGY], params[P_EPS])
-    power = sigma * controller_power(v, f_cntr, qd, tau_null)
-    drawn = power * params[P_DT]
+    drawn = sigma * controller_power(v, f_cntr, qd, tau_null) * params[P_DT]
+    if drawn > state[S_ENERGY]:
+        sigma *= state[S_ENERGY] / drawn
+        drawn = state[S_ENERGY]
     state[S_ENERGY] -= drawn
     return sigma, drawn
 

@@ -74,7 +74,7 @@ def run_job(job: Job, config: CollectConfig) -> tuple[pd.DataFrame | None, str |
         return None, f"execution failed: {exc}", 0.0
     summary = summarize(trace)
     if trace.unstable:
-        return None, f"unstable simulation at t = {summary['sim_seconds']:.2f} s", 0.0
+        return None, f"{trace.fault} at t = {summary['sim_seconds']:.2f} s", 0.0
     if summary["contact_ratio"] < config.min_contact_ratio:
         return None, (f"lost contact: in contact {summary['contact_ratio']:.1%} of the contact phase "
                       f"(< {config.min_contact_ratio:.0%})"), 0.0
