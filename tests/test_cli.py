@@ -21,6 +21,11 @@ from tmskills.limits import check_int, check_range
     (["heatmap", "--model", "m", "--skills-per-point", "0"], "--skills-per-point"),
     (["safety", "--model", "m", "--margin", "nan"], "--margin"),
     (["collect", "--force", "1", "2", "3"], "LOW HIGH"),
+    (["train", "--data", "d", "--kernel-size", "0"], "kernel_size"),
+    (["train", "--data", "d", "--dropout", "nan"], "dropout"),
+    (["train", "--data", "d", "--dilations", "0"], "dilations"),
+    (["evaluate", "--model", "m", "--data", "d", "--finetune-epochs", "0"], "--finetune-epochs"),
+    (["demo", "--epochs", "0"], "--epochs"),
 ])
 def test_bad_numbers_are_one_line_and_exit_2(capsys, argv, words):
     assert cli.main(argv) == 2

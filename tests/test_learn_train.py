@@ -13,7 +13,7 @@ import torch
 
 from synthetic_data import make_force_sweep, make_frame
 from tmskills.learn import EnergyEstimator, TrainConfig, energy_from_power, train
-from tmskills.learn.checkpoint import SCHEMA_VERSION, load_checkpoint
+from tmskills.learn.checkpoint import SCHEMA_VERSION, load_checkpoint, save_checkpoint
 from tmskills.learn.features import frame_arrays
 from tmskills.learn.model import ModelConfig, PowerNet
 from tmskills.learn.scaling import Scaler
@@ -182,9 +182,10 @@ def test_skill_at_another_sample_rate_is_refused(run_dir):
 
 
 def _tamper(src: Path, dst: Path, **changes) -> Path:
+    """A checkpoint with some fields changed and re-signed, as a (newer) writer would save it."""
     ckpt = torch.load(src, weights_only=True)
     ckpt.update(changes)
-    torch.save(ckpt, dst)
+    save_checkpoint(dst, ckpt)
     return dst
 
 
@@ -257,3 +258,88 @@ def test_validation_loss_is_the_reported_mape_metric():
     pred = result.estimator.predict_power_frame(val).to_numpy()
     reported = mape_shifted_pct(pred, val["power_w"].to_numpy())
     assert result.history["val_loss"].iloc[-1] == pytest.approx(reported, rel=1e-4)
+
+
+# ----------------------------------------------------------------- checkpoint and run integrity
+def test_flipped_bytes_in_a_checkpoint_are_refused(run_dir, tmp_path):
+    """Issue 12: 64 flipped bytes changed every metric silently. Now the checksum catches any
+    change to a weight or a field, wherever in the file it lands."""
+    out, _, _ = run_dir
+    payload = bytearray((out / "model.pt").read_bytes())
+    rng = np.random.default_rng(0)
+    refused = 0
+    for trial in range(20):
+        bad = bytearray(payload)
+        at = int(rng.integers(len(bad)))
+        bad[at] ^= 1 << int(rng.integers(8))
+        path = tmp_path / f"flip{trial}.pt"
+        path.write_bytes(bytes(bad))
+        with pytest.raises(ValueError) as info:
+            EnergyEstimator.load(path)
+        refused += 1
+        assert "\n" not in str(info.value) and str(path) in str(info.value)
+    assert refused == 20
+
+
+def test_nan_weights_missing_fields_and_wrong_shapes_are_one_line_errors(run_dir, tmp_path):
+    out, _, _ = run_dir
+    ckpt = torch.load(out / "model.pt", weights_only=True)
+    name = next(iter(ckpt["state_dict"]))
+    nan_weights = {**ckpt["state_dict"], name: torch.full_like(ckpt["state_dict"][name], float("nan"))}
+    cases = {"nan.pt": ({"state_dict": nan_weights}, "non-finite weights"),
+             "shape.pt": ({"model_config": {**ckpt["model_config"], "filters": 8}}, "does not fit"),
+             "fields.pt": ({"model_config": {**ckpt["model_config"], "layers": 9}}, "does not fit")}
+    for file, (changes, words) in cases.items():
+        with pytest.raises(ValueError, match=words):
+            EnergyEstimator.load(_tamper(out / "model.pt", tmp_path / file, **changes))
+    del ckpt["scaler"]
+    save_checkpoint(tmp_path / "noscaler.pt", ckpt)
+    with pytest.raises(ValueError, match="lacks"):
+        EnergyEstimator.load(tmp_path / "noscaler.pt")
+
+
+def test_identical_trainings_write_identical_checkpoint_bytes(tmp_path):
+    frame = make_frame(4, 150)
+    cfg = replace(FAST, epochs=1)
+    for name in ("a", "b"):
+        train(frame, cfg, out_dir=tmp_path / name, progress=False)
+    assert (tmp_path / "a" / "model.pt").read_bytes() == (tmp_path / "b" / "model.pt").read_bytes()
+
+
+def test_a_run_folder_is_not_overwritten_silently(tmp_path):
+    frame = make_frame(4, 150)
+    cfg = replace(FAST, epochs=1)
+    train(frame, cfg, out_dir=tmp_path, progress=False)
+    with pytest.raises(ValueError, match="--overwrite"):
+        train(frame, replace(cfg, model="gru"), out_dir=tmp_path, progress=False)
+    assert load_checkpoint(tmp_path / "model.pt")["model_config"]["kind"] == "tcn"
+    train(frame, replace(cfg, model="gru"), out_dir=tmp_path, progress=False, overwrite=True)
+    assert load_checkpoint(tmp_path / "model.pt")["model_config"]["kind"] == "gru"
+
+
+def test_nan_labels_stop_training_before_it_starts(tmp_path):
+    frame = make_frame(4, 150)
+    frame.loc[frame.index[10], "power_w"] = np.nan
+    with pytest.raises(ValueError, match="NaN or inf"):
+        train(frame, FAST, out_dir=tmp_path / "run", progress=False)
+    assert not (tmp_path / "run" / "history.csv").exists()
+
+
+def test_a_diverging_training_stops_with_a_clear_error(monkeypatch, tmp_path):
+    """A NaN loss (as a too-large learning rate gives) stops training; it used to write a NaN
+    history and crash later with an IndexError."""
+    import importlib
+    module = importlib.import_module("tmskills.learn.train")
+    monkeypatch.setattr(module, "train_epoch", lambda *args, **kwargs: float("nan"))
+    with pytest.raises(ValueError, match="diverged at epoch 1"):
+        train(make_frame(4, 150), FAST, out_dir=tmp_path, progress=False)
+    assert not (tmp_path / "model.pt").exists()
+
+
+@pytest.mark.parametrize("bad", [dict(kernel_size=0), dict(dilations=(0,)), dict(dilations=()),
+                                 dict(dropout=float("nan")), dict(decoder_hidden=0),
+                                 dict(epochs=0), dict(lr=float("inf")), dict(window=20),
+                                 dict(device="tpu")])
+def test_impossible_training_settings_are_refused_up_front(bad):
+    with pytest.raises(ValueError):
+        TrainConfig(**bad)

@@ -6,6 +6,9 @@ import argparse
 import time
 from pathlib import Path
 
+from tmskills.io import check_writable
+from tmskills.limits import check_int
+
 HELP = "run the whole pipeline on a small dataset and say where everything was written"
 
 
@@ -17,12 +20,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tmskills.cli import main
-    out = Path(args.out)
+    check_int("--epochs", args.epochs, 1)   # before minutes of collecting, not after
+    check_int("--seeds", args.seeds, 1)
+    out = check_writable("--out", args.out, directory=True)
     data, model = out / "data", out / "tcn"
     stages = [
         ("collect a small dataset", ["collect", "--preset", "demo", "--out", str(data), "--resume"]),
         ("train the TCN", ["train", "--data", str(data), "--out", str(model),
-                           "--epochs", str(args.epochs)]),
+                           "--epochs", str(args.epochs), "--overwrite"]),
         ("evaluate (Tables 1 and 2)", ["evaluate", "--model", str(model), "--data", str(data)]),
         ("safety experiments", ["safety", "--model", str(model), "--seeds", str(args.seeds)]),
         ("energy heat map", ["heatmap", "--model", str(model), "--surface", "curved",

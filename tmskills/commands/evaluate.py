@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from tmskills.errors import UserError
+from tmskills.limits import check_int
+
 HELP = ("evaluate an estimator: test set, zero-shot surfaces, friction transfer, fine-tuning; "
         "writes results.json, results.csv and eval/power_*.png to the run folder")
 
@@ -29,6 +32,8 @@ def run(args: argparse.Namespace) -> int:
     from tmskills.learn import evaluate as ev
     from tmskills.learn.finetune import FinetuneConfig
 
+    check_int("--finetune", args.finetune, 0)
+    check_int("--finetune-epochs", args.finetune_epochs, 1)
     model_path = Path(args.model)
     out = Path(args.out) if args.out else (model_path if model_path.is_dir() else model_path.parent)
     estimator = ev.load_estimator(model_path)
@@ -38,6 +43,9 @@ def run(args: argparse.Namespace) -> int:
         key = est.model.cfg.kind if est.model.cfg.kind not in baselines else Path(run_dir).name
         baselines[key] = est
     friction_model = ev.load_estimator(args.friction_model) if args.friction_model else None
+    if friction_model is not None and "friction" not in friction_model.static_inputs:
+        raise UserError(f"--friction-model {args.friction_model} was trained without "
+                        f"--friction-input; give a model that takes mu as an input")
     df = load_dataset(args.data, splits=("test", "zeroshot"))
     results, skills = ev.evaluate(estimator, df, baselines=baselines, friction_model=friction_model,
                                   finetune_k=args.finetune,

@@ -24,6 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", help="run folder (default runs/MODEL, e.g. runs/tcn)")
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="TOML config (default configs/train.toml)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the training run already in --out (otherwise refused)")
     # One flag per TrainConfig field, so the command line can never miss a setting.
     for f in fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
@@ -45,14 +47,15 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
 def run(args: argparse.Namespace) -> int:
     from tmskills.data import load_dataset, manifest_of
-    from tmskills.learn.train import train
+    from tmskills.learn.train import prepare_run_folder, train
 
     config = config_from_args(args)
     out = args.out or f"runs/{config.model}"
+    prepare_run_folder(out, args.overwrite)  # before the data is read: fail fast
     frame = load_dataset(args.data)
     manifest = json.dumps(manifest_of(args.data), sort_keys=True).encode()
     result = train(frame, config, out_dir=out, manifest_hash=hashlib.sha256(manifest).hexdigest(),
-                   progress=not args.quiet)
+                   progress=not args.quiet, overwrite=args.overwrite)
     best = result.history.loc[result.history["epoch"] == result.best_epoch].iloc[0]
     print(f"{config.model}: best epoch {result.best_epoch} of {len(result.history)}, "
           f"val {config.loss} {best['val_loss']:.4g}, val MAE {best['val_mae_w']:.4g} W")

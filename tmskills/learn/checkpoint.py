@@ -5,10 +5,19 @@ sample period, dataset manifest hash, training configuration, ``tmskills.__versi
 ``SCHEMA_VERSION``. Bump ``SCHEMA_VERSION`` whenever a field's meaning changes; loading
 then fails with a clear message instead of predicting nonsense. Files are written to a
 temporary name and renamed, so an interrupted run never leaves half a checkpoint.
+
+Nothing corrupt goes unnoticed: ``content_sha256`` is a hash of every field and every
+weight's bytes, written by :func:`save_checkpoint` and checked by :func:`load_checkpoint`,
+which also refuses missing fields and non-finite weights. The file's bytes depend only on
+its content (the archive is built in memory under a fixed name), so two identical
+trainings write identical files.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
 import pickle
 from dataclasses import asdict
 from pathlib import Path
@@ -17,12 +26,13 @@ import torch
 
 import tmskills
 from tmskills.errors import UserError
-from tmskills.io import atomic_write
+from tmskills.io import atomic_write_bytes
 from tmskills.learn.features import FEATURES, STATIC
 from tmskills.learn.model import ModelConfig
 from tmskills.learn.scaling import Scaler
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2   # 2: content_sha256
+REQUIRED = ("model_config", "state_dict", "scaler", "features", "static_inputs", "dt_s")
 
 
 def make_checkpoint(model_config: ModelConfig, state_dict: dict, scaler: Scaler,
@@ -45,16 +55,36 @@ def make_checkpoint(model_config: ModelConfig, state_dict: dict, scaler: Scaler,
     }
 
 
+def content_digest(checkpoint: dict) -> str:
+    """sha256 of every field but the digest itself: plain fields as canonical JSON, then each
+    tensor's name, dtype, shape and bytes in name order."""
+    h = hashlib.sha256()
+    plain = {k: v for k, v in checkpoint.items() if k not in ("state_dict", "content_sha256")}
+    h.update(json.dumps(plain, sort_keys=True, default=str).encode())
+    for name in sorted(checkpoint["state_dict"]):
+        tensor = checkpoint["state_dict"][name].detach().cpu().contiguous()
+        h.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        h.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
 def save_checkpoint(path, checkpoint: dict) -> Path:
-    return atomic_write(path, lambda tmp: torch.save(checkpoint, tmp))
+    """Write ``checkpoint`` with its ``content_sha256``, atomically and with stable bytes."""
+    checkpoint = {k: v for k, v in checkpoint.items() if k != "content_sha256"}
+    checkpoint["content_sha256"] = content_digest(checkpoint)
+    buffer = io.BytesIO()  # in memory, the zip's inner folder is always "archive"
+    torch.save(checkpoint, buffer)
+    return atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_checkpoint(path) -> dict:
-    """Read and check a checkpoint; ``ValueError`` if this code cannot use it."""
+    """Read and check a checkpoint; :class:`UserError` if this code cannot use it."""
+    payload = Path(path).read_bytes()
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, pickle.UnpicklingError, EOFError) as exc:
-        raise UserError(f"{path}: not a readable tmskills estimator checkpoint ({exc})") from None
+        ckpt = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
+    except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError, KeyError) as exc:
+        raise UserError(f"{path}: not a readable tmskills estimator checkpoint "
+                        f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
     if not isinstance(ckpt, dict) or "schema_version" not in ckpt:
         raise UserError(f"{path}: not a tmskills estimator checkpoint")
     if ckpt["schema_version"] != SCHEMA_VERSION:
@@ -62,6 +92,18 @@ def load_checkpoint(path) -> dict:
             f"{path}: checkpoint schema version {ckpt['schema_version']} (written by tmskills "
             f"{ckpt.get('tmskills_version', '?')}), but tmskills {tmskills.__version__} reads "
             f"schema version {SCHEMA_VERSION}; retrain with `tmskills train`")
+    missing = [k for k in (*REQUIRED, "content_sha256") if k not in ckpt]
+    if missing:
+        raise UserError(f"{path}: checkpoint lacks {missing}; it is damaged or not from tmskills train")
+    if not isinstance(ckpt["state_dict"], dict) or not all(
+            isinstance(v, torch.Tensor) for v in ckpt["state_dict"].values()):
+        raise UserError(f"{path}: checkpoint weights are not a dictionary of tensors")
+    if content_digest(ckpt) != ckpt["content_sha256"]:
+        raise UserError(f"{path}: checksum mismatch: the checkpoint was altered or damaged "
+                        f"after it was written; retrain or restore it")
+    bad = [k for k, v in ckpt["state_dict"].items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise UserError(f"{path}: non-finite weights in {bad[:3]}; the training diverged")
     if list(ckpt["features"]) != list(FEATURES):
         raise UserError(
             f"{path}: checkpoint was trained on input features {list(ckpt['features'])}, "

@@ -55,15 +55,19 @@ class EnergyEstimator:
     @classmethod
     def load(cls, path, device: str | torch.device = "cpu", precision: str = "float32"
              ) -> "EnergyEstimator":
-        """Rebuild from ``model.pt``; ``ValueError`` for an incompatible checkpoint."""
+        """Rebuild from ``model.pt``; :class:`UserError` for a damaged or incompatible checkpoint."""
         ckpt = load_checkpoint(path)
-        arch = dict(ckpt["model_config"], dilations=tuple(ckpt["model_config"]["dilations"]))
-        model = PowerNet(ModelConfig(**arch))
-        model.load_state_dict(ckpt["state_dict"])
-        info = {"manifest_hash": ckpt["manifest_hash"], "train_config": ckpt["train_config"],
-                "tmskills_version": ckpt["tmskills_version"]}
-        return cls(model.to(device), Scaler(**ckpt["scaler"]), ckpt["static_inputs"],
-                   ckpt["dt_s"], info, precision)
+        try:
+            arch = dict(ckpt["model_config"], dilations=tuple(ckpt["model_config"]["dilations"]))
+            model = PowerNet(ModelConfig(**arch))
+            model.load_state_dict(ckpt["state_dict"])
+            scaler = Scaler(**ckpt["scaler"])
+        except (TypeError, KeyError, RuntimeError) as exc:  # fields or shapes do not fit the code
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise UserError(f"{path}: the checkpoint does not fit this model code ({first})") from None
+        info = {"manifest_hash": ckpt.get("manifest_hash"), "train_config": ckpt.get("train_config"),
+                "tmskills_version": ckpt.get("tmskills_version")}
+        return cls(model.to(device), scaler, ckpt["static_inputs"], ckpt["dt_s"], info, precision)
 
     def save(self, path) -> None:
         save_checkpoint(path, make_checkpoint(

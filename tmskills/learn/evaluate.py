@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from tmskills.data.record import skill_of_rows
+from tmskills.errors import UserError
 from tmskills.expert import expert_energy_j, expert_power_w
 from tmskills.io import atomic_write, atomic_write_text
 from tmskills.learn.estimator import EnergyEstimator
@@ -81,6 +82,10 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
              friction_model: EnergyEstimator | None = None, finetune_k: int = 0,
              finetune_config: FinetuneConfig | None = None) -> tuple[dict, pd.DataFrame]:
     """All results (the JSON object) and every per-skill row behind them (the CSV)."""
+    bad = df.loc[~np.isfinite(df["power_w"].to_numpy(float)), "skill_id"].unique()
+    if len(bad):  # a skill without a label cannot be scored, and must not vanish from the count
+        raise UserError(f"{len(bad)} skill(s) have NaN or inf power labels (e.g. "
+                        f"{', '.join(map(str, bad[:3]))}); the dataset is damaged")
     results: dict = {"paper": PAPER, "model_kind": estimator.model.cfg.kind}
     rows = []
 

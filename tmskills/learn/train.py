@@ -28,7 +28,7 @@ import torch
 from tqdm import tqdm
 
 from tmskills.errors import UserError
-from tmskills.io import atomic_write
+from tmskills.io import atomic_write, check_writable
 from tmskills.learn.checkpoint import make_checkpoint, save_checkpoint
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import FEATURES, frame_arrays, static_inputs
@@ -36,6 +36,7 @@ from tmskills.learn.metrics import shifted_ape_pct
 from tmskills.learn.model import KINDS, ModelConfig, PowerNet, receptive_field
 from tmskills.learn.scaling import Scaler
 from tmskills.learn.windows import WindowSet, pad_sequences
+from tmskills.limits import check_int, check_range
 
 try:
     import tomllib
@@ -43,6 +44,8 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 LOSSES = ("mape", "mse")
+DEVICES = ("auto", "cpu", "cuda")
+RUN_FILES = ("model.pt", "history.csv", "loss.png")  # what a training run writes
 
 
 @dataclass
@@ -68,14 +71,32 @@ class TrainConfig:
     device: str = "auto"           # auto | cpu | cuda
 
     def __post_init__(self):
-        self.dilations = tuple(int(d) for d in self.dilations)
+        """Refuse, before any data is read, every setting a run could not train with."""
         if self.model not in KINDS:
             raise UserError(f"model must be one of {KINDS}, got {self.model!r}")
         if self.loss not in LOSSES:
             raise UserError(f"loss must be one of {LOSSES}, got {self.loss!r}")
-        for name in ("window", "stride", "epochs", "batch_size", "patience", "filters"):
-            if getattr(self, name) < 1:
-                raise UserError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.device not in DEVICES:
+            raise UserError(f"device must be one of {DEVICES}, got {self.device!r}")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            raise UserError("device 'cuda' asked for, but this torch build sees no CUDA GPU; "
+                            "use --device cpu or auto")
+        for name in ("window", "stride", "epochs", "batch_size", "patience", "filters",
+                     "kernel_size", "decoder_hidden"):
+            check_int(name, getattr(self, name), 1)
+        check_int("seed", self.seed, 0)
+        if isinstance(self.dilations, (int, float)) or not len(self.dilations):
+            raise UserError(f"dilations must be a non-empty list of whole numbers, got {self.dilations!r}")
+        self.dilations = tuple(check_int("dilations", d, 1) for d in self.dilations)
+        check_range("dropout", self.dropout, 0.0, 1.0, high_open=True)
+        check_range("lr", self.lr, 0.0, 1.0)
+        if self.train_friction is not None:
+            check_range("train_friction", self.train_friction, 0.0, 2.0, low_open=True)
+        field = receptive_field(self.kernel_size, self.dilations)
+        if self.window <= field - 1:
+            raise UserError(f"window ({self.window} steps) must exceed the receptive field "
+                            f"({field} steps) of kernel_size {self.kernel_size} and dilations "
+                            f"{list(self.dilations)}")
 
     @classmethod
     def load(cls, path=None, **overrides) -> "TrainConfig":
@@ -83,7 +104,10 @@ class TrainConfig:
         values = {}
         if path is not None:
             with open(path, "rb") as f:
-                values = tomllib.load(f)
+                try:
+                    values = tomllib.load(f)
+                except tomllib.TOMLDecodeError as exc:
+                    raise UserError(f"{path}: not valid TOML ({exc})") from None
         values.update({k: v for k, v in overrides.items() if v is not None})
         unknown = sorted(set(values) - {f.name for f in fields(cls)})
         if unknown:
@@ -166,15 +190,43 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def prepare_run_folder(out_dir, overwrite: bool = False) -> Path:
+    """The run folder, checked before any work: a folder holding a run is refused unless
+    ``overwrite``, which removes that run's files first (no stale model beside a new history)."""
+    out = check_writable("the run folder", out_dir, directory=True)
+    existing = [name for name in RUN_FILES if (out / name).exists()]
+    if existing and not overwrite:
+        raise UserError(f"{out} already holds a training run ({', '.join(existing)}); pass "
+                        f"--overwrite to replace it, or choose another --out")
+    for name in existing:
+        (out / name).unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _check_finite(skills, split: str) -> None:
+    """Refuse NaN or inf in the inputs or labels before training on them, naming the skills."""
+    bad = [s.skill_id for s in skills
+           if not (np.isfinite(s.features).all() and np.isfinite(s.static).all()
+                   and np.isfinite(s.power_w).all())]
+    if bad:
+        raise UserError(f"{len(bad)} {split} skill(s) hold NaN or inf in their inputs or power "
+                        f"labels (e.g. {', '.join(bad[:3])}); the dataset is damaged")
+
+
 def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
-          manifest_hash: str | None = None, progress: bool = True) -> TrainResult:
+          manifest_hash: str | None = None, progress: bool = True,
+          overwrite: bool = False) -> TrainResult:
     """Fit the estimator on ``df``'s "train" skills, stopping early on its "val" skills.
 
     Seeds torch's global generator (weights, dropout) and a private one (window order);
     on the CPU every run with the same seed and data gives the same weights. Returns the
     estimator with the best validation weights; "test" and "zeroshot" rows are not read.
+    ``out_dir`` must not hold another run unless ``overwrite``; a non-finite loss stops
+    training with a :class:`UserError`.
     """
     cfg = cfg or TrainConfig()
+    out = prepare_run_folder(out_dir, overwrite) if out_dir is not None else None
     names = static_inputs(cfg.friction_input)
     if "split" not in df.columns:
         raise UserError("dataset is missing the column 'split'")
@@ -188,6 +240,8 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
     val_skills = frame_arrays(df[df["split"] == "val"], names, with_label=True)
     if not train_skills or not val_skills:
         raise UserError("training needs skills in both the 'train' and the 'val' split")
+    _check_finite(train_skills, "train")
+    _check_finite(val_skills, "val")
     scaler = Scaler.fit(np.concatenate([s.features for s in train_skills]),
                         np.concatenate([np.repeat(s.static[None], len(s), 0) for s in train_skills]),
                         np.concatenate([s.power_w for s in train_skills]))
@@ -205,7 +259,6 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
         model_cfg = cfg.model_config()
         model = PowerNet(model_cfg).to(device)
         optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-        out = Path(out_dir) if out_dir is not None else None
         history, best = [], (math.inf, 0, copy.deepcopy(model.state_dict()))
         t0 = time.perf_counter()
         for epoch in range(1, cfg.epochs + 1):
@@ -215,6 +268,11 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
             model.train()
             train_loss = train_epoch(model, optimizer, bar, cfg.loss, scaler, device)
             val_loss, val_mae_w = _validate(model, val_items, cfg, scaler, device)
+            if not (math.isfinite(train_loss) and math.isfinite(val_loss)):
+                raise UserError(f"training diverged at epoch {epoch} (train loss {train_loss}, "
+                                f"validation loss {val_loss}); lower --lr. "
+                                + ("The best model so far is kept in the run folder."
+                                   if best[1] else "Nothing was saved."))
             history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss,
                             "val_mae_w": val_mae_w, "time_s": time.perf_counter() - t0})
             if progress:
