@@ -26,6 +26,14 @@ from tmskills.limits import check_int, check_range
     (["train", "--data", "d", "--dilations", "0"], "dilations"),
     (["evaluate", "--model", "m", "--data", "d", "--finetune-epochs", "0"], "--finetune-epochs"),
     (["demo", "--epochs", "0"], "--epochs"),
+    (["train", "--data", "d", "--device", "cuda"], "cuda"),
+    (["train", "--data", "d", "--decoder-hidden", "0"], "decoder_hidden"),
+    (["heatmap", "--model", "m", "--duration", "1e9"], "--duration"),
+    (["heatmap", "--model", "m", "--skills-per-point", "1000000"], "--skills-per-point"),
+    (["heatmap", "--model", "m", "--force", "nan"], "--force"),
+    (["heatmap", "--model", "m", "--force", "-5"], "--force"),
+    (["rollout", "--tank-energy", "inf"], "--tank-energy"),
+    (["evaluate", "--model", "m", "--data", "d", "--finetune-epochs", "-1"], "--finetune-epochs"),
 ])
 def test_bad_numbers_are_one_line_and_exit_2(capsys, argv, words):
     assert cli.main(argv) == 2
@@ -78,6 +86,9 @@ def test_check_range_refuses_nan_inf_and_out_of_range_with_the_name():
 def test_an_output_path_that_is_a_folder_is_refused_before_any_work(capsys, tmp_path):
     assert cli.main(["rollout", "--plot", str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
+    (tmp_path / "file").write_text("x")
+    assert cli.main(["train", "--data", "nowhere", "--out", str(tmp_path / "file")]) == 2
+    assert "is a file" in capsys.readouterr().err
 
 
 def test_a_csv_saved_with_a_byte_order_mark_loads(tmp_path):
