@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tmskills.cli import main
 from tmskills.data import COLUMNS, CollectConfig, collect, load_dataset, manifest_of
 from tmskills.data.config import SurfacePlan, jobs_for, load_config
 
@@ -70,31 +71,79 @@ def test_same_config_same_bits_whatever_the_number_of_workers(reference, tmp_pat
     assert shard_bytes(tmp_path / "two") == shard_bytes(out)
 
 
-def test_interrupted_collection_resumes_to_the_same_result(reference, tmp_path):
-    """Kill the collector (SIGKILL) after its first shard, resume: identical shards."""
-    ref_out, _ = reference
+SMALL_TOML = ('shard_size = 2\npatterns = ["line", "zigzag"]\nfrictions = [0.4]\n'
+              '[surfaces.planar]\nskills_per_pattern = 2\nsplit = "train_val_test"\n')
+
+
+def _start_collect(tmp_path, *extra):
+    """`tmskills collect` of the small config in a subprocess (own session); returns (cmd, proc)."""
     cfg = tmp_path / "c.toml"
-    cfg.write_text('shard_size = 2\npatterns = ["line", "zigzag"]\nfrictions = [0.4]\n'
-                   '[surfaces.planar]\nskills_per_pattern = 2\nsplit = "train_val_test"\n')
-    out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "tmskills.cli", "collect", "--config", str(cfg), "--out", str(out),
-           "--workers", "1"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    first = out / "shards" / "shard_00000.json"
-    deadline = time.time() + 120
-    while not first.exists() and time.time() < deadline and proc.poll() is None:
+    cfg.write_text(SMALL_TOML)
+    cmd = [sys.executable, "-m", "tmskills.cli", "collect", "--config", str(cfg), "--out",
+           str(tmp_path / "out"), *extra]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    return cmd, proc
+
+
+def _wait_for(path: Path, proc, seconds: float = 120) -> None:
+    deadline = time.time() + seconds
+    while not path.exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.01)
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "--ppid", str(pid), "-o", "pid="], capture_output=True, text=True)
+    return [int(p) for p in out.stdout.split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")  # a zombie is dead, only not yet reaped
+
+
+def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(reference, tmp_path,
+                                                                          capsys):
+    """SIGKILL the collector after its first shard: its workers die with it, silently, and
+    --resume gives identical shards."""
+    ref_out, _ = reference
+    cmd, proc = _start_collect(tmp_path, "--workers", "2")
+    out = tmp_path / "out"
+    _wait_for(out / "shards" / "shard_00000.json", proc)
+    workers = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert first.exists()
+    _, err = proc.communicate(timeout=30)  # EOF: every holder of the pipe, the workers too, is gone
+    deadline = time.time() + 5  # a process closes its files a moment before it is dead
+    while any(_alive(w) for w in workers) and time.time() < deadline:
+        time.sleep(0.01)
+    assert len(workers) == 2 and not any(_alive(w) for w in workers)
+    assert "Traceback" not in err and "Error" not in err
+    assert (out / "shards" / "shard_00000.json").exists()
     assert not manifest_of(out)["complete"]
     # A second start without --resume refuses to overwrite.
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    assert r.returncode == 2 and "--resume" in r.stderr and "Traceback" not in r.stderr
-    r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    args = cmd[cmd.index("collect"):]
+    assert main(args) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main(args + ["--resume"]) == 0
     assert shard_bytes(out) == shard_bytes(ref_out)
     assert manifest_of(out)["complete"]
+
+
+def test_ctrl_c_is_one_line_exit_130_and_resume_continues(reference, tmp_path):
+    ref_out, _ = reference
+    _, proc = _start_collect(tmp_path, "--workers", "2")
+    out = tmp_path / "out"
+    _wait_for(out / "shards" / "shard_00000.json", proc)
+    os.killpg(proc.pid, signal.SIGINT)  # what the terminal sends: to the whole process group
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert err.rstrip().splitlines()[-1] == "tmskills: interrupted"
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    collect(small_config(out), resume=True, progress=False)
+    assert shard_bytes(out) == shard_bytes(ref_out)
 
 
 def test_a_rejected_skill_is_reported_with_its_reason(tmp_path):

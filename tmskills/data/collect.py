@@ -1,39 +1,44 @@
 """Execute many planned skills and store their power labels, shard by shard.
 
-Nothing is lost and nothing is half-written: a shard (``shards/shard_00012.parquet`` and
-its ``.json`` record of kept and rejected skills) is written under a temporary name and
-renamed when complete, and the manifest is rewritten the same way after every shard.
-An interrupted run resumes (``--resume``) from the shards that exist; since each
-shard's content depends only on the config, the result equals an uninterrupted run,
-whatever the number of workers.
+One code path whatever the backend (:mod:`tmskills.data.backends`): the job list is a
+pure function of the config, :func:`collect_shard` turns one shard's jobs into Parquet
+bytes wherever it runs (a local worker process or a Ray task), and this process, the
+driver, is the only writer of shards, records and manifest
+(:func:`tmskills.data.dataset.write_shard`). Nothing is lost and nothing is half-written:
+each file is written under a temporary name and renamed when complete, a shard's record
+last. An interrupted run resumes (``--resume``) from the shards that pass the same check
+as loading (:func:`tmskills.data.dataset.check_shard`) and re-collects the rest; since a
+shard's bytes depend only on the config, the result equals an uninterrupted run, whatever
+the backend, the number of workers or the order shards finish in.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
-import json
-import multiprocessing as mp
 import os
 import platform
 import time
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 import tmskills
-from tmskills.data.config import CollectConfig, Job, default_workers, jobs_for
+from tmskills.data.backends import make_backend
+from tmskills.data.config import CollectConfig, Job, jobs_for
+from tmskills.data.dataset import (MANIFEST, SHARDS_DIR, ShardError, ShardResult, build_manifest,
+                                   check_shard, encode_shard, read_manifest, read_record,
+                                   shard_name, write_shard)
 from tmskills.data.record import trace_to_frame
 from tmskills.errors import UserError
-from tmskills.io import atomic_write_bytes, atomic_write_json, remove_stale_temporaries
-from tmskills.schema import SCHEMA_VERSION
+from tmskills.io import atomic_write_json, remove_stale_temporaries
+from tmskills.skills.planner import APPROACH_S
 
-SHARDS_DIR = "shards"
-MANIFEST = "manifest.json"
-
-
-def shard_name(index: int) -> str:
-    return f"shard_{index:05d}"
+LOCK = ".collect.lock"
+MANIFEST_EVERY_S = 1.0   # the manifest is rewritten at most this often while shards come in
 
 
 # --------------------------------------------------------------------------- worker side
@@ -87,35 +92,33 @@ def run_job(job: Job, config: CollectConfig) -> tuple[pd.DataFrame | None, str |
     return frame, None, contact_s
 
 
-def collect_shard(args) -> dict:
-    """Worker entry point: execute one shard's jobs and write it atomically."""
-    index, jobs, config, out = args
+@dataclass(frozen=True)
+class ShardTask:
+    """One shard's work: its index and jobs (a slice of the job list) under ``config``."""
+
+    index: int
+    jobs: tuple[Job, ...]
+    config: CollectConfig
+
+
+def collect_shard(task: ShardTask) -> ShardResult:
+    """Worker entry point (a pool process or a Ray task): run one shard's jobs, return bytes.
+
+    Writes nothing: the driver writes the result (:func:`tmskills.data.dataset.write_shard`).
+    """
     frames, kept, rejected, contact_s = [], [], {}, 0.0
-    for job in jobs:
-        frame, reason, seconds = run_job(job, config)
+    for job in task.jobs:
+        frame, reason, seconds = run_job(job, task.config)
         if frame is None:
             rejected[job.skill_id] = reason
         else:
             frames.append(frame)
             kept.append(job.skill_id)
             contact_s += seconds
-    shards = Path(out) / SHARDS_DIR
-    record = {"shard": index, "kept": kept, "rejected": rejected, "contact_seconds": contact_s,
-              "rows": int(sum(len(f) for f in frames))}
-    if frames:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-        table = pa.Table.from_pandas(pd.concat(frames, ignore_index=True), preserve_index=False)
-        sink = pa.BufferOutputStream()
-        pq.write_table(table, sink, compression="zstd")
-        payload = sink.getvalue().to_pybytes()
-        atomic_write_bytes(shards / f"{shard_name(index)}.parquet", payload)
-        record["sha256"] = hashlib.sha256(payload).hexdigest()
-    atomic_write_json(shards / f"{shard_name(index)}.json", record)
-    return record
+    return encode_shard(task.index, frames, kept, rejected, contact_s, package_versions())
 
 
-# --------------------------------------------------------------------------- parent side
+# --------------------------------------------------------------------------- driver side
 def scene_hashes(config: CollectConfig) -> dict[str, str]:
     """sha256 of each compiled scene (robot + tool + surface at each friction)."""
     import mujoco
@@ -131,51 +134,112 @@ def scene_hashes(config: CollectConfig) -> dict[str, str]:
     return hashes
 
 
-def package_versions() -> dict[str, str]:
+@functools.lru_cache(maxsize=None)
+def _versions() -> tuple:
     import gymnasium
     import mujoco
     import numba
     import pyarrow
-    return {"tmskills": tmskills.__version__, "mujoco": mujoco.__version__,
-            "gymnasium": gymnasium.__version__, "numpy": np.__version__, "numba": numba.__version__,
-            "pandas": pd.__version__, "pyarrow": pyarrow.__version__,
-            "python": platform.python_version()}
+    return tuple({"tmskills": tmskills.__version__, "mujoco": mujoco.__version__,
+                  "gymnasium": gymnasium.__version__, "numpy": np.__version__,
+                  "numba": numba.__version__, "pandas": pd.__version__,
+                  "pyarrow": pyarrow.__version__, "python": platform.python_version()}.items())
 
 
-def _manifest(config, jobs, records, hashes) -> dict:
-    kept = [sid for r in records for sid in r["kept"]]
-    rejected = {sid: why for r in records for sid, why in r["rejected"].items()}
-    return {
-        "schema_version": SCHEMA_VERSION,
-        "config": config.to_dict(),
-        "config_hash": config.data_hash(),
-        "seeds": sorted({j.seed for j in jobs}),
-        "n_shards": -(-len(jobs) // config.shard_size),
-        "shards_done": sorted(r["shard"] for r in records),
-        "complete": len(records) == -(-len(jobs) // config.shard_size),
-        "skills_planned": len(jobs),
-        "skills_kept": len(kept),
-        "skills_rejected": rejected,
-        "splits": {s: sum(1 for j in jobs if j.split == s and j.skill_id in set(kept))
-                   for s in sorted({j.split for j in jobs})},
-        "contact_hours": sum(r["contact_seconds"] for r in records) / 3600.0,
-        "shard_sha256": {shard_name(r["shard"]): r.get("sha256") for r in records},
-        "scene_sha256": hashes,
-        "versions": package_versions(),
-    }
+def package_versions() -> dict[str, str]:
+    return dict(_versions())
 
 
-def collect(config: CollectConfig, *, resume: bool = False, progress: bool = True) -> dict:
-    """Collect the dataset of ``config`` into ``config.out``; returns the manifest."""
+def shard_tasks(config: CollectConfig, jobs: list[Job]) -> list[ShardTask]:
+    """The job list cut into shards of ``config.shard_size`` skills, in job order."""
+    size = config.shard_size
+    return [ShardTask(i, tuple(jobs[s:s + size]), config) for i, s in enumerate(range(0, len(jobs), size))]
+
+
+@contextmanager
+def exclusive(out: Path):
+    """Hold an exclusive lock on the dataset folder: one collector at a time writes it."""
+    out.mkdir(parents=True, exist_ok=True)
+    handle = open(out / LOCK, "a+")
+    try:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - not POSIX: no lock
+            fcntl = None
+        if fcntl is not None:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                handle.seek(0)
+                holder = handle.read().strip() or "?"
+                raise UserError(f"{out} is being written by another tmskills collect (pid {holder}); "
+                                f"wait for it to finish or choose another --out") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        yield
+    finally:
+        handle.close()  # releases the lock
+
+
+def _resume_state(shards: Path, tasks: list[ShardTask]) -> tuple[dict[int, dict], dict[str, str]]:
+    """Records of the shards that pass the check, and why each other finished shard fails it."""
+    known = {f"{shard_name(t.index)}.{ext}" for t in tasks for ext in ("json", "parquet")}
+    for entry in sorted(shards.iterdir()):
+        if entry.name.startswith("."):
+            continue
+        if entry.name not in known or not entry.is_file():
+            what = "not a file" if entry.name in known else "not part of this dataset"
+            raise UserError(f"{entry} is {what}; move it away and resume (tmskills deletes only "
+                            f"what it wrote)")
+    records, redo = {}, {}
+    for task in tasks:
+        name = shard_name(task.index)
+        if not (shards / f"{name}.json").exists():
+            if (shards / f"{name}.parquet").exists():
+                redo[name] = "its record is missing"
+            continue
+        try:
+            record = read_record(shards, task.index)
+            check_shard(shards, task.index, record, skills={j.skill_id for j in task.jobs})
+        except ShardError as exc:
+            redo[name] = str(exc)
+            (shards / f"{name}.json").unlink()  # ours: it no longer vouches for the shard
+            continue
+        records[task.index] = record
+    return records, redo
+
+
+def collect(config: CollectConfig, *, resume: bool = False, progress: bool = True,
+            address: str | None = None) -> dict:
+    """Collect the dataset of ``config`` into ``config.out``; returns the manifest.
+
+    ``config.backend`` says where the shards run (``local`` or ``ray``; ``address`` joins a
+    running Ray cluster). The returned manifest also holds what this run did:
+    ``wall_seconds`` (of the shards), ``start_seconds`` (before them: the backend, the
+    scene hashes, the resume check), ``skills_run``, ``skills_per_s``, ``workers`` (e.g. ``"2 workers"``,
+    ``"ray: 16 CPUs on 2 nodes"``) and ``recollected`` (shard -> why it was collected again).
+    """
     from tqdm import tqdm
+    called = time.perf_counter()
     out = Path(config.out)
+    backend = make_backend(config.backend, config.workers, address)  # refuses bad settings first
+    try:
+        with exclusive(out):
+            return _collect_locked(config, out, backend, resume, progress, tqdm, called)
+    finally:
+        backend.close()
+
+
+def _collect_locked(config, out, backend, resume, progress, tqdm, called) -> dict:
     shards = out / SHARDS_DIR
     manifest_path = out / MANIFEST
     if manifest_path.exists() and not resume:
         raise UserError(f"{out} already holds a dataset; pass --resume to continue it or choose "
                         f"another --out")
     if resume and manifest_path.exists():
-        old = json.loads(manifest_path.read_text())
+        old = read_manifest(out)
         if old.get("config_hash") != config.data_hash():
             raise UserError(f"{out} was collected with a different config; resume needs the same "
                             f"one (or choose another --out)")
@@ -183,65 +247,51 @@ def collect(config: CollectConfig, *, resume: bool = False, progress: bool = Tru
     remove_stale_temporaries(shards)  # leftovers of an interrupted write
 
     jobs = jobs_for(config)
-    chunks = [jobs[i:i + config.shard_size] for i in range(0, len(jobs), config.shard_size)]
-    records = []
-    for index in range(len(chunks)):
-        record_path = shards / f"{shard_name(index)}.json"
-        if record_path.exists():
-            records.append(json.loads(record_path.read_text()))
-    done = {r["shard"] for r in records}
-    todo = [(i, chunk, config, str(out)) for i, chunk in enumerate(chunks) if i not in done]
+    tasks = shard_tasks(config, jobs)
+    records, redo = _resume_state(shards, tasks)
+    # Longest shards first: the last shard to finish is a short one, so no worker idles long.
+    todo = sorted((t for t in tasks if t.index not in records),
+                  key=lambda t: (-sum(j.duration_s + APPROACH_S for j in t.jobs), t.index))
     hashes = scene_hashes(config)
-    atomic_write_json(manifest_path, _manifest(config, jobs, records, hashes))
+    versions = package_versions()
 
-    workers = config.workers or default_workers()
+    def write_manifest() -> dict:
+        manifest = build_manifest(config, jobs, records, hashes, versions)
+        atomic_write_json(manifest_path, manifest)
+        return manifest
+
+    write_manifest()
     started = time.perf_counter()
-    bar = tqdm(total=len(jobs), initial=sum(len(chunks[i]) for i in done), unit="skill",
+    written = time.monotonic()
+    skills_run = 0
+    bar = tqdm(total=len(jobs), initial=sum(len(tasks[i].jobs) for i in records), unit="skill",
                desc="collect", disable=not progress, dynamic_ncols=True)
+    results = backend.run(collect_shard, todo)
     try:
-        if workers == 1:
-            results = map(collect_shard, todo)
-            for record in results:
-                records.append(record)
-                atomic_write_json(manifest_path, _manifest(config, jobs, records, hashes))
-                bar.update(len(chunks[record["shard"]]))
-        else:
-            ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
-            with ctx.Pool(workers) as pool:
-                for record in pool.imap_unordered(collect_shard, todo):
-                    records.append(record)
-                    atomic_write_json(manifest_path, _manifest(config, jobs, records, hashes))
-                    bar.update(len(chunks[record["shard"]]))
+        for result in results:
+            _check_versions(result, versions)
+            records[result.index] = write_shard(out, result)
+            skills_run += len(tasks[result.index].jobs)
+            bar.update(len(tasks[result.index].jobs))
+            if time.monotonic() - written >= MANIFEST_EVERY_S:
+                write_manifest()
+                written = time.monotonic()
     finally:
+        results.close()  # stops the workers still running (Ctrl-C, an error)
         bar.close()
-    manifest = _manifest(config, jobs, records, hashes)
-    atomic_write_json(manifest_path, manifest)
-    manifest["wall_seconds"] = time.perf_counter() - started
-    manifest["workers"] = workers
+        manifest = write_manifest()
+    wall = time.perf_counter() - started
+    manifest.update(wall_seconds=wall, start_seconds=started - called, skills_run=skills_run,
+                    skills_per_s=skills_run / wall, workers=backend.describe(), recollected=redo)
     return manifest
 
 
-def load_dataset(path: str | Path, *, splits=None) -> pd.DataFrame:
-    """The whole dataset (or some splits) as one DataFrame, shards in order."""
-    path = Path(path)
-    manifest_path = path / MANIFEST
-    if not manifest_path.exists():
-        raise UserError(f"{path} is not a tmskills dataset (no {MANIFEST})")
-    manifest = json.loads(manifest_path.read_text())
-    if manifest.get("schema_version") != SCHEMA_VERSION:
-        raise UserError(f"{path}: dataset schema version {manifest.get('schema_version')} but this "
-                        f"tmskills reads version {SCHEMA_VERSION}; collect it again")
-    files = sorted((path / SHARDS_DIR).glob("shard_*.parquet"))
-    if not files:
-        raise UserError(f"{path} holds no shards yet")
-    frame = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
-    if splits is not None:
-        frame = frame[frame["split"].isin(list(splits))].reset_index(drop=True)
-    return frame
+def _check_versions(result: ShardResult, versions: dict) -> None:
+    differ = {k: v for k, v in result.versions.items() if versions.get(k) != v}
+    if differ:
+        (name, theirs), = list(differ.items())[:1]
+        raise UserError(f"a worker runs {name} {theirs}, this driver {versions.get(name)}: every "
+                        f"node needs the same package versions, or shards could differ")
 
 
-def manifest_of(path: str | Path) -> dict:
-    return json.loads((Path(path) / MANIFEST).read_text())
-
-
-__all__ = ["collect", "load_dataset", "manifest_of"]
+__all__ = ["ShardTask", "collect", "collect_shard", "package_versions", "scene_hashes"]

@@ -22,7 +22,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from tmskills.errors import UserError
-from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_range
+from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_int, check_range
 from tmskills.skills.patterns import PATTERNS
 
 SPLITS = ("train_val_test", "zeroshot", "train", "val", "test")
@@ -39,6 +39,7 @@ class CollectConfig:
     out: str = "data/default"
     seed: int = 0
     workers: int = 0
+    backend: str = "local"        # where shards run: "local" (processes) or "ray" (a cluster)
     shard_size: int = 8
     force_n: tuple[float, float] = (3.0, 8.0)
     speed_m_s: tuple[float, float] = (0.02, 0.08)
@@ -58,22 +59,38 @@ class CollectConfig:
         bad = sorted(set(self.patterns) - set(PATTERNS))
         if bad:
             raise UserError(f"unknown patterns {bad}; known: {list(PATTERNS)}")
-        if any(not 0.0 < mu <= 2.0 for mu in self.frictions) or not self.frictions:
-            raise UserError(f"frictions must be in (0, 2], got {list(self.frictions)}")
+        if not self.frictions:
+            raise UserError("frictions: give at least one")
+        for mu in self.frictions:
+            check_range("frictions (--frictions)", mu, 0.0, 2.0, low_open=True)
+        # Skill ids name a friction by two decimals: two values with one name would merge
+        # the rows of different executions under one skill_id.
+        _unique("patterns", self.patterns)
+        _unique("frictions", [f"{mu:.2f}" for mu in self.frictions])
         # A collected skill must press and move (the label is a wipe's demand): f_d, speed > 0.
         for name, (lo, hi), limits, open_low in (("force_n", self.force_n, FORCE_N, True),
                                                  ("speed_m_s", self.speed_m_s, SPEED_M_S, True),
                                                  ("duration_s", self.duration_s, WIPE_DURATION_S, False)):
             check_range(f"{name} (low end)", lo, *limits, low_open=open_low)
             check_range(f"{name} (high end)", hi, lo, limits[1])
-        if self.shard_size < 1 or self.workers < 0 or self.tank_energy_j <= 0:
-            raise UserError("shard_size >= 1, workers >= 0 and tank_energy_j > 0 are required")
-        if not 0 <= self.val_fraction + self.test_fraction < 1:
+        check_int("seed (--seed)", self.seed, 0, 2**31 - 1)
+        check_int("workers (--workers)", self.workers, 0, 100_000)  # the backend checks the machine
+        check_int("shard_size (--shard-size)", self.shard_size, 1, 10_000)
+        check_range("tank_energy_j (--tank-energy)", self.tank_energy_j, 0.0, None, low_open=True,
+                    unit="J")
+        check_range("min_contact_ratio (--min-contact-ratio)", self.min_contact_ratio, 0.0, 1.0)
+        check_range("scan_noise_m", self.scan_noise_m, 0.0, 0.01, unit="m")
+        check_range("val_fraction", self.val_fraction, 0.0, 1.0)
+        check_range("test_fraction", self.test_fraction, 0.0, 1.0)
+        if not self.val_fraction + self.test_fraction < 1:
             raise UserError("val_fraction + test_fraction must be in [0, 1)")
+        if self.backend not in ("local", "ray"):
+            raise UserError(f"backend must be 'local' or 'ray', got {self.backend!r}")
         for name, plan in self.surfaces.items():
-            if plan.split not in SPLITS or plan.skills_per_pattern < 0:
-                raise UserError(f"surface {name}: split must be one of {SPLITS} and "
-                                f"skills_per_pattern >= 0")
+            check_int(f"surface {name}: skills_per_pattern (--skills-per-pattern)",
+                      plan.skills_per_pattern, 0, 1_000_000)
+            if plan.split not in SPLITS:
+                raise UserError(f"surface {name}: split must be one of {SPLITS}")
         from tmskills.cell.surfaces import SURFACES
         unknown = sorted(set(self.surfaces) - set(SURFACES))
         if unknown:
@@ -87,9 +104,9 @@ class CollectConfig:
         return d
 
     def data_hash(self) -> str:
-        """Hash of everything that shapes the data (not where it goes or how many workers)."""
+        """Hash of everything that shapes the data (not where it goes, nor where it runs)."""
         d = self.to_dict()
-        d.pop("out"), d.pop("workers")
+        d.pop("out"), d.pop("workers"), d.pop("backend")
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -116,15 +133,23 @@ def load_config(path: str | Path, *, preset: str | None = None, **overrides) -> 
             surfaces_raw.setdefault(name, {})["skills_per_pattern"] = count
     per_pattern = overrides.pop("skills_per_pattern", None)
     only = overrides.pop("surfaces", None)
+    if only is not None:
+        _unique("surfaces (--surfaces)", only)
+        absent = sorted(set(only) - set(surfaces_raw))
+        if absent:
+            raise UserError(f"--surfaces {' '.join(absent)}: not in {path}; it has "
+                            f"{', '.join(surfaces_raw)}")
     surfaces = {}
     for name, entry in surfaces_raw.items():
         if only is not None and name not in only:
             continue
         count = per_pattern if per_pattern is not None else entry.get("skills_per_pattern", 0)
-        surfaces[name] = SurfacePlan(int(count), entry.get("split", "zeroshot"))
+        count = check_int(f"surface {name}: skills_per_pattern", count, 0, 1_000_000)
+        surfaces[name] = SurfacePlan(count, entry.get("split", "zeroshot"))
     raw.update({k: v for k, v in overrides.items() if v is not None})
     raw["patterns"] = tuple(raw.get("patterns", PATTERNS))
-    raw["frictions"] = tuple(float(mu) for mu in raw.get("frictions", CollectConfig.frictions))
+    raw["frictions"] = tuple(check_range("frictions (--frictions)", mu, 0.0, 2.0, low_open=True)
+                             for mu in raw.get("frictions", CollectConfig.frictions))
     for key in ("force_n", "speed_m_s", "duration_s"):
         if key in raw:
             raw[key] = _as_range(key, raw[key])
@@ -189,6 +214,14 @@ def _splits(plan: SurfacePlan, config: CollectConfig, p_index: int) -> list[str]
     for rank, k in enumerate(order):
         labels[k] = "val" if rank < n_val else "test" if rank < n_val + n_test else "train"
     return labels
+
+
+def _unique(name: str, values) -> None:
+    seen = set()
+    for v in values:
+        if v in seen:
+            raise UserError(f"{name}: {v} is given twice; each value names its own skills")
+        seen.add(v)
 
 
 def default_workers() -> int:
