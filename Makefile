@@ -11,7 +11,8 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# The CPU build of torch first: an open range would fetch a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[dev]"
+	# The Ray extra too: the tests of `collect --backend ray` run on a local Ray instance.
+	$(PY) -m pip install --quiet -e ".[dev,ray]"
 	touch $@
 
 setup: $(VENV)/.installed
