@@ -23,7 +23,7 @@ test: setup
 bench: setup
 	$(PY) scripts/bench_env.py --surface all
 	$(PY) scripts/bench_estimator.py
-	$(PY) scripts/bench_collect.py
+	$(PY) scripts/bench_collect.py --backend ray
 
 collect: setup
 	$(VENV)/bin/tmskills collect --resume

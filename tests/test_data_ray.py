@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 ray = pytest.importorskip("ray", reason='the Ray extra: pip install -e ".[ray]"')
@@ -102,3 +103,12 @@ def test_a_worker_killed_mid_shard_is_retried_and_its_shard_written_once(cluster
     assert killed, "no worker was seen running a shard"
     assert shard_bytes(out) == shard_bytes(ref)
     assert sorted(p.name for p in (out / "shards").iterdir()) == sorted(shard_bytes(ref))
+
+
+def test_heat_map_planned_by_ray_tasks_is_the_serial_one(cluster):
+    from tmskills.data.backends import RayBackend
+
+    from test_data_backends import heat_map
+    serial, on_ray = heat_map(), heat_map(RayBackend())
+    for name in ("line", "random"):
+        np.testing.assert_array_equal(on_ray.energy_j[name], serial.energy_j[name])

@@ -28,9 +28,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="wipe duration (s) after the approach, default 3")
     p.add_argument("--friction", type=float, default=0.4, help="mu for a friction-input model")
     p.add_argument("--seed", type=int, default=0, help="seed of the skill shapes")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="where the skills are planned: local processes (default) or Ray tasks")
+    p.add_argument("--workers", type=int, default=0,
+                   help="planning processes or Ray tasks at once (default 0: every core / CPU)")
+    p.add_argument("--address", help="with --backend ray: join this running cluster (auto or HOST:PORT)")
 
 
 def run(args: argparse.Namespace) -> int:
+    from tmskills.data.backends import make_backend
     from tmskills.learn.evaluate import load_estimator
     from tmskills.learn.heatmap import EnergyMap, plot_heatmap
 
@@ -41,10 +47,17 @@ def run(args: argparse.Namespace) -> int:
     check_range("--speed", args.speed_m_s, *SPEED_M_S, low_open=True, unit="m/s")
     check_range("--duration", args.duration_s, *WIPE_DURATION_S, unit="s")
     check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
-    energy_map = EnergyMap.build(load_estimator(args.model), args.surface, args.pattern,
-                                 tuple(args.grid), force_n=args.force_n, speed_m_s=args.speed_m_s,
-                                 duration_s=args.duration_s, skills_per_point=args.skills_per_point,
-                                 friction=args.friction, seed=args.seed)
+    check_int("--workers", args.workers, 0, 100_000)
+    estimator = load_estimator(args.model)
+    backend = make_backend(args.backend, args.workers, args.address)
+    try:
+        energy_map = EnergyMap.build(estimator, args.surface, args.pattern, tuple(args.grid),
+                                     force_n=args.force_n, speed_m_s=args.speed_m_s,
+                                     duration_s=args.duration_s,
+                                     skills_per_point=args.skills_per_point, friction=args.friction,
+                                     seed=args.seed, backend=backend)
+    finally:
+        backend.close()
     out = Path(args.out)
     plot_heatmap(energy_map, out, args.pattern)
     energy_map.save(out.with_suffix(".npz"))

@@ -287,7 +287,10 @@ def _collect_locked(config, out, backend, resume, progress, tqdm, called) -> dic
 
 
 def _check_versions(result: ShardResult, versions: dict) -> None:
-    differ = {k: v for k, v in result.versions.items() if versions.get(k) != v}
+    """Refuse a worker whose packages differ from the driver's (Python: major.minor only)."""
+    def key(name, version):
+        return version.rsplit(".", 1)[0] if name == "python" else version
+    differ = {k: v for k, v in result.versions.items() if key(k, versions.get(k, "")) != key(k, v)}
     if differ:
         (name, theirs), = list(differ.items())[:1]
         raise UserError(f"a worker runs {name} {theirs}, this driver {versions.get(name)}: every "

@@ -17,7 +17,7 @@ in the surface's (u, v) plane, in microseconds.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -59,11 +59,14 @@ class EnergyMap:
     def build(cls, estimator, surface_name: str, pattern: str | tuple[str, ...] = "random",
               grid: tuple[int, int] = GRID, *, force_n: float = 5.0, speed_m_s: float = 0.05,
               duration_s: float = 3.0, skills_per_point: int = 2, friction: float = 0.4,
-              seed: int = 0, batch_size: int = 64) -> "EnergyMap":
+              seed: int = 0, batch_size: int = 64, backend=None) -> "EnergyMap":
         """Plan the skills at every grid point and predict their energy in batches.
 
         ``friction`` is the mu written into each skill (read only by an estimator trained
         with ``--friction-input``); ``duration_s`` is the wipe's length after the approach.
+        Planning is most of the cost (~70 ms a skill); a ``backend`` of
+        :mod:`tmskills.data.backends` plans the grid's rows in parallel (local processes or
+        Ray tasks), the same skills in the same order, so the map is the same.
         """
         model = scanned_surface(surface_name)
         (u0, u1), (v0, v1) = model.extent_uv
@@ -71,15 +74,18 @@ class EnergyMap:
         u = np.linspace(bounds[0, 0], bounds[0, 1], grid[0])
         v = np.linspace(bounds[1, 0], bounds[1, 1], grid[1])
         length_m = speed_m_s * (duration_s - RAMP_S)
+        names = (pattern,) if isinstance(pattern, str) else tuple(pattern)
+        rows = [_Row(surface_name, name, i, float(u[i]), v,
+                     _shapes(name, seed, bounds, length_m, skills_per_point * _POOL), bounds,
+                     skills_per_point, length_m, force_n, speed_m_s, friction)
+                for name in names for i in range(len(u))]
+        planned = {(r.pattern, r.i): r.skills for r in (backend.run if backend else map)(_plan_row, rows)}
         energy = {}
-        for name in ((pattern,) if isinstance(pattern, str) else tuple(pattern)):
-            shapes = _shapes(name, seed, bounds, length_m, skills_per_point * _POOL)
+        for name in names:
             skills, owner = [], []
-            for i, j in np.ndindex(len(u), len(v)):
-                for uv in _fitting((u[i], v[j]), shapes, bounds, skills_per_point):
-                    skills.append(skill_from_path(
-                        model, PatternPath(name, uv, length_m, {}), force_n, speed_m_s,
-                        meta={"surface": surface_name, "friction": friction}))
+            for i in range(len(u)):
+                for j, skill in planned[(name, i)]:
+                    skills.append(skill)
                     owner.append((i, j))
             total = np.zeros((len(u), len(v)))
             count = np.zeros((len(u), len(v)))
@@ -146,6 +152,34 @@ class EnergyMap:
             energy = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith("energy_j/")}
             return cls(meta["surface"], z["u_m"], z["v_m"], energy, z["origin_m"], z["axes"],
                        meta["settings"])
+
+
+@dataclass(frozen=True)
+class _Row:
+    """The skills of one grid row (fixed u) of one pattern: a unit of parallel planning."""
+
+    surface: str
+    pattern: str
+    i: int
+    u: float
+    v: np.ndarray
+    shapes: list
+    bounds: np.ndarray
+    per_point: int
+    length_m: float
+    force_n: float
+    speed_m_s: float
+    friction: float
+    skills: list = field(default_factory=list)   # (j, Skill), filled by _plan_row
+
+
+def _plan_row(row: _Row) -> _Row:
+    model = scanned_surface(row.surface)  # cached per process
+    skills = [(j, skill_from_path(model, PatternPath(row.pattern, uv, row.length_m, {}), row.force_n,
+                                  row.speed_m_s, meta={"surface": row.surface, "friction": row.friction}))
+              for j, v in enumerate(row.v)
+              for uv in _fitting((row.u, v), row.shapes, row.bounds, row.per_point)]
+    return replace(row, shapes=[], skills=skills)
 
 
 def _fraction(grid: np.ndarray, x: float):
