@@ -144,7 +144,8 @@ def load_config(path: str | Path, *, preset: str | None = None, **overrides) -> 
         if only is not None and name not in only:
             continue
         count = per_pattern if per_pattern is not None else entry.get("skills_per_pattern", 0)
-        count = check_int(f"surface {name}: skills_per_pattern", count, 0, 1_000_000)
+        count = check_int(f"surface {name}: skills_per_pattern (--skills-per-pattern)", count, 0,
+                          1_000_000)
         surfaces[name] = SurfacePlan(count, entry.get("split", "zeroshot"))
     raw.update({k: v for k, v in overrides.items() if v is not None})
     raw["patterns"] = tuple(raw.get("patterns", PATTERNS))
