@@ -109,19 +109,23 @@ def read_record(shards: Path, index: int) -> dict:
     return record
 
 
-def check_shard(shards: Path, index: int, record: dict, *, sha256: str | None = None,
+_UNCHECKED = object()
+
+
+def check_shard(shards: Path, index: int, record: dict, *, sha256=_UNCHECKED,
                 skills: set[str] | None = None):
     """The one check of a shard; returns its rows as an Arrow table (None if it has none).
 
     ``record`` comes from :func:`read_record`; ``sha256`` is the manifest's hash of the shard
-    (when loading; a resumed collection has only the record), ``skills`` the skill ids the
-    job list puts in it (when resuming). Raises :class:`ShardError` naming the shard.
+    (None for a shard of rejected skills only; given when loading: a resumed collection
+    trusts only the records), ``skills`` the skill ids the job list puts in it (when
+    resuming). Raises :class:`ShardError` naming the shard.
     """
     name = shard_name(index)
     path = shards / f"{name}.parquet"
     if skills is not None and set(record["kept"]) | set(record["rejected"]) != skills:
         raise ShardError(f"{name}.json lists other skills than this config puts in the shard")
-    if sha256 is not None and sha256 != record.get("sha256"):
+    if sha256 is not _UNCHECKED and sha256 != record.get("sha256"):
         raise ShardError(f"{name}: the manifest and {name}.json disagree on its sha256")
     if "sha256" not in record:
         if path.exists():
@@ -217,12 +221,12 @@ def load_dataset(path: str | Path, *, splits=None, verify: bool = True) -> pd.Da
     columns and types, and the folder must hold exactly the manifest's shards of a complete
     collection. Anything missing, extra, altered or incomplete raises
     :class:`tmskills.errors.UserError` naming the shard (``tmskills collect --resume``
-    re-collects missing and corrupt shards). Hashing the default dataset (547 MB) costs
-    about a second.
+    re-collects missing and corrupt shards). Reading and hashing the default dataset
+    (285 shards, 572 MB) takes about half a second.
 
     ``verify=False`` skips every check and reads whatever ``shards/shard_*.parquet`` files
-    exist, as tmskills < 0.2 did: for looking into a collection still running, or into a
-    dataset you altered on purpose. Nothing guarantees such a frame is what was collected.
+    exist, in name order: for looking into a collection still running, or into a dataset you
+    altered on purpose. Nothing guarantees such a frame is what was collected.
     """
     path = Path(path)
     manifest = read_manifest(path)
@@ -266,7 +270,7 @@ def _verified_frame(path: Path, manifest: dict) -> pd.DataFrame:
     for index, name in enumerate(names):
         try:
             record = read_record(shards, index)
-            table = check_shard(shards, index, record, sha256=hashes[name] or None)
+            table = check_shard(shards, index, record, sha256=hashes[name])
         except ShardError as exc:
             raise UserError(f"{path}: {exc}; run tmskills collect --resume to re-collect it") from None
         twice = seen & set(record["kept"])
