@@ -111,6 +111,38 @@ def pool_task_overhead_ms(n: int = 200, payload: int = 0) -> float:
         return (time.perf_counter() - started) / n * 1e3
 
 
+def _run_all(tasks, queue) -> None:
+    from tmskills.data.collect import collect_shard
+    started = time.perf_counter()
+    for task in tasks:
+        collect_shard(task)
+    queue.put(time.perf_counter() - started)
+
+
+def core_ceiling(per_pattern: int, root: Path) -> float:
+    """What 2 cores give at best: the whole job list run by 1 process, then by 2 independent
+    processes at once (no pool, no sharing); 2 x t(alone) / t(together). The pool cannot
+    beat this; the gap between the two is the pool's own cost."""
+    import multiprocessing as mp
+
+    from tmskills.data.collect import shard_tasks
+    from tmskills.data.config import jobs_for
+    cfg = config(root / "ceiling", per_pattern, "local", 1)
+    tasks = shard_tasks(cfg, jobs_for(cfg))
+    ctx = mp.get_context("fork")
+
+    def together(n: int) -> float:
+        queue = ctx.Queue()
+        procs = [ctx.Process(target=_run_all, args=(tasks, queue)) for _ in range(n)]
+        for p in procs:
+            p.start()
+        times = [queue.get() for _ in procs]
+        for p in procs:
+            p.join()
+        return max(times)
+    return 2 * together(1) / together(2)
+
+
 def driver_costs(root: Path, shard_bytes_default: int) -> dict:
     """What the driver pays per shard on a big run, measured with stand-ins of the real sizes."""
     import numpy as np
@@ -162,6 +194,7 @@ def main() -> None:
         r["local_1"] = runs.rate("local", 1, args.repeat)
         r["local_2"] = runs.rate("local", 2, args.repeat)
         r["local_scaling"] = r["local_2"] / r["local_1"]
+        r["core_ceiling"] = core_ceiling(args.skills_per_pattern, Path(tmp))
         skills_per_shard = 2
         shard_size_bytes = sum(len(b) for n, b in runs.reference.items() if n.endswith(".parquet"))
         shard_size_bytes /= max(1, sum(n.endswith(".parquet") for n in runs.reference))
@@ -197,6 +230,8 @@ def main() -> None:
                      (f"ray, {args.oversubscribe} CPUs on {r['cores']} cores", r["ray_over"], "one run")]
         for name, rate, note in rows:
             print(f"  {name:<26} {rate:6.2f} skills/s  {note}")
+        print(f"  ceiling: two independent processes on the {r['cores']} cores run "
+              f"{r['core_ceiling']:.2f}x one (no pool; the pool cannot beat it)")
         print(f"  every run gave the same shard bytes: {'yes' if r['identical'] else 'NO'}")
         if args.backend == "ray":
             print(f"  ray instance start {r['ray_2_init_s']:.1f} s; worker warm-up (import, compile, "
