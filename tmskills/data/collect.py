@@ -224,15 +224,14 @@ def collect(config: CollectConfig, *, resume: bool = False, progress: bool = Tru
     from tqdm import tqdm
     called = time.perf_counter()
     out = Path(config.out)
-    backend = make_backend(config.backend, config.workers, address)  # refuses bad settings first
-    try:
-        with exclusive(out):
-            return _collect_locked(config, out, backend, resume, progress, tqdm, called)
-    finally:
-        backend.close()
+    if config.backend == "local":
+        make_backend("local", config.workers, address)  # refuses bad settings before any work
+    with exclusive(out):
+        return _collect_locked(config, out, resume, progress, tqdm, called,
+                               lambda: make_backend(config.backend, config.workers, address))
 
 
-def _collect_locked(config, out, backend, resume, progress, tqdm, called) -> dict:
+def _collect_locked(config, out, resume, progress, tqdm, called, make) -> dict:
     shards = out / SHARDS_DIR
     manifest_path = out / MANIFEST
     if manifest_path.exists() and not resume:
@@ -254,6 +253,17 @@ def _collect_locked(config, out, backend, resume, progress, tqdm, called) -> dic
                   key=lambda t: (-sum(j.duration_s + APPROACH_S for j in t.jobs), t.index))
     hashes = scene_hashes(config)
     versions = package_versions()
+    backend = make()  # after the checks: a Ray instance takes seconds to start
+    try:
+        return _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, versions,
+                    progress, tqdm, called)
+    finally:
+        backend.close()
+
+
+def _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, versions, progress, tqdm,
+         called) -> dict:
+    manifest_path = out / MANIFEST
 
     def write_manifest() -> dict:
         manifest = build_manifest(config, jobs, records, hashes, versions)
