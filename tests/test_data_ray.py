@@ -61,8 +61,8 @@ def _cli(cluster, tmp_path):
 def test_a_killed_ray_driver_resumes_to_the_same_result(cluster, local_reference, tmp_path):
     """SIGKILL the driver after its first shard; the cluster lives on; --resume completes it."""
     ref, _ = local_reference
-    proc = subprocess.Popen(_cli(cluster, tmp_path), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(_cli(cluster, tmp_path) + ["--workers", "1"],  # one shard at a time
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = tmp_path / "out" / "shards" / "shard_00000.json"
     deadline = time.time() + 120
     while not first.exists() and time.time() < deadline and proc.poll() is None:
