@@ -75,10 +75,18 @@ SMALL_TOML = ('shard_size = 2\npatterns = ["line", "zigzag"]\nfrictions = [0.4]\
               '[surfaces.planar]\nskills_per_pattern = 2\nsplit = "train_val_test"\n')
 
 
+@pytest.fixture(scope="module")
+def reference_1(tmp_path_factory):
+    """The small config in shards of one skill: after the first of 4 shards, 3 are still to come."""
+    out = tmp_path_factory.mktemp("data") / "ref1"
+    collect(small_config(out, shard_size=1), progress=False)
+    return out
+
+
 def _start_collect(tmp_path, *extra):
-    """`tmskills collect` of the small config in a subprocess (own session); returns (cmd, proc)."""
+    """`tmskills collect` of the small config, shards of 1, in a subprocess (own session)."""
     cfg = tmp_path / "c.toml"
-    cfg.write_text(SMALL_TOML)
+    cfg.write_text(SMALL_TOML.replace("shard_size = 2", "shard_size = 1"))
     cmd = [sys.executable, "-m", "tmskills.cli", "collect", "--config", str(cfg), "--out",
            str(tmp_path / "out"), *extra]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -105,11 +113,11 @@ def _alive(pid: int) -> bool:
     return state not in ("Z", "X")  # a zombie is dead, only not yet reaped
 
 
-def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(reference, tmp_path,
+def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(reference_1, tmp_path,
                                                                           capsys):
     """SIGKILL the collector after its first shard: its workers die with it, silently, and
     --resume gives identical shards."""
-    ref_out, _ = reference
+    ref_out = reference_1
     cmd, proc = _start_collect(tmp_path, "--workers", "2")
     out = tmp_path / "out"
     _wait_for(out / "shards" / "shard_00000.json", proc)
@@ -132,8 +140,8 @@ def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(refe
     assert manifest_of(out)["complete"]
 
 
-def test_ctrl_c_is_one_line_exit_130_and_resume_continues(reference, tmp_path):
-    ref_out, _ = reference
+def test_ctrl_c_is_one_line_exit_130_and_resume_continues(reference_1, tmp_path):
+    ref_out = reference_1
     _, proc = _start_collect(tmp_path, "--workers", "2")
     out = tmp_path / "out"
     _wait_for(out / "shards" / "shard_00000.json", proc)
@@ -142,7 +150,7 @@ def test_ctrl_c_is_one_line_exit_130_and_resume_continues(reference, tmp_path):
     assert proc.returncode == 130
     assert err.rstrip().splitlines()[-1] == "tmskills: interrupted"
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
-    collect(small_config(out), resume=True, progress=False)
+    collect(small_config(out, shard_size=1), resume=True, progress=False)
     assert shard_bytes(out) == shard_bytes(ref_out)
 
 
