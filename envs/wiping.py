@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from typing import Any
 
+import numbers
+
 import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
+from gymnasium.utils import RecordConstructorArgs
 
 from tmskills.cell.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
 from tmskills.cell.ik import solve_ik
@@ -15,7 +19,8 @@ from tmskills.cell.robot import DQ_MAX
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.control import PeriodStats, Ticks, UficController, UficGains
-from tmskills.limits import CONTROL_PERIOD_S, MAX_INJECT_J
+from tmskills.errors import UserError
+from tmskills.limits import CONTROL_PERIOD_S, FORCE_N, MAX_INJECT_J, check_int, check_range
 from tmskills.skill import Skill
 
 OBS_LAYOUT = (
@@ -36,6 +41,30 @@ MAX_FORCE_OFFSET_N = 20.0
 START_HEIGHT_M = 0.005     # default start: pad 5 mm above the surface centre
 FAULT_FORCE_N = 500.0      # no wipe presses this hard; a solver blow-up does
 FAULT_PENETRATION_M = 0.03  # the sprung pad presses a few mm in; 3 cm means it went through
+
+_NOT_STARTED, _RUNNING, _ENDED = "not started", "running", "ended"
+
+
+def real_arg(name: str, value, low: float | None, high: float | None, *, low_open: bool = False,
+             unit: str = "", allow_inf: bool = False) -> float:
+    """A constructor argument as a float: a real number (not a bool or a string) in range.
+
+    ``ValueError`` (:class:`tmskills.errors.UserError`) naming the argument otherwise;
+    ``allow_inf`` lets +inf through (a time limit that never triggers).
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise UserError(f"{name} must be a number, got {type(value).__name__} {value!r}")
+    if allow_inf and value == np.inf:
+        return float(value)
+    return check_range(name, value, low, None if high is None else high, low_open=low_open, unit=unit)
+
+
+def int_arg(name: str, value, low: int, high: int) -> int:
+    """A whole-number constructor argument in [low, high] (``ValueError`` naming it otherwise)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise UserError(f"{name} must be a whole number, got {type(value).__name__} {value!r}")
+    return check_int(name, int(value), low, high)
+
 
 _WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                               mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)]
@@ -86,7 +115,13 @@ class WipingEnv(gym.Env):
     | 36-42 | joint velocities | rad/s |
 
     ## Rewards
-    A tracking reward: ``-((f_n - f_d) / max(f_d, 1 N))^2 - (|p - p_d| / 1 cm)^2`` per step.
+    A placeholder for people who bring their own reward (read ``info`` and the observation):
+    ``-((f_n - f_d) / max(f_d, 1 N))^2 - (|p - p_d| / 1 cm)^2`` per step, where ``p_d`` is
+    the desired position *including* the action's offsets, and -100 on a fault. It is not a
+    learning task: the offsets accumulate without a cap. For learning, use the task
+    environments built on this simulator, ``tmskills/WipeDirt-v0`` and
+    ``tmskills/TankSchedule-v0`` (:mod:`tmskills.tasks`), whose actions are normalised and
+    whose rewards say what the paper cares about.
 
     ## Starting State
     The arm starts at the inverse-kinematics solution of the reference's first pose
@@ -95,12 +130,17 @@ class WipingEnv(gym.Env):
     ``tank_energy_j`` (``options["tank_energy_j"]`` overrides it).
 
     ## Episode End
-    Truncated at the end of the skill, or after ``max_episode_s``. Terminated, with
+    Truncated at the end of the skill, or after ``max_episode_s`` (the registered spec adds a
+    ``TimeLimit`` of 3,000 steps, the default 30 s; pass ``max_episode_steps`` to
+    ``gym.make`` with a longer ``max_episode_s``). Terminated, with
     ``info["unstable"] = True`` and ``info["fault"]`` saying why, when the state can no
     longer be trusted: the simulation became numerically unstable (NaN state or a MuJoCo
     warning), a joint moved faster than the Panda's limits (its reflex would stop it), the
     F/T sensor read an implausible force (> 500 N), or the pad face went more than 3 cm
-    into the surface (the sprung pad presses in a few mm).
+    into the surface (the sprung pad presses in a few mm). ``step`` before the first
+    ``reset``, or after an episode ended, raises ``gymnasium.error.ResetNeeded``. A ``reset``
+    that raises (an unknown option, a skill the Panda cannot execute, a negative tank) leaves
+    the environment as it was.
 
     ## Info
     ``tank_energy`` (J), ``energy_drawn`` (J this step), ``energy_injected`` (J),
@@ -131,8 +171,18 @@ class WipingEnv(gym.Env):
     | record_ticks | False | keep the last step's per-tick record in ``last_ticks`` |
     | width, height | 320, 240 | rendered frame size |
 
+    Every argument is checked on construction; a bad one is a ``ValueError`` naming it.
+
+    ## Low-level use
+    :meth:`advance` runs one control period on an explicit 1 kHz reference (pose, twist,
+    force per tick) and an injection, without action, reward or time limit: the task
+    environments drive the simulator through it. The environment pickles (a renderer, which
+    cannot, is dropped and rebuilt on the next ``render``).
+
     ## Version History
-    * v0: initial version.
+    * v0: initial version. Later in v0, with no change to the dynamics or the reward:
+      arguments validated, ``ResetNeeded`` on a step outside an episode, ``max_episode_steps``
+      in the spec, picklable after ``render``, :meth:`advance`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
@@ -142,8 +192,21 @@ class WipingEnv(gym.Env):
                  max_episode_s: float = 30.0, tank_energy_j: float = 200.0, force_n: float = 5.0,
                  gains: UficGains | None = None, reset_noise_scale: float = 0.0,
                  record_ticks: bool = False, width: int = 320, height: int = 240):
+        # Every argument is checked before anything is built; each error names its argument.
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        friction = real_arg("friction", friction, 0.0, 2.0, low_open=True)
+        control_period_s = real_arg("control_period_s", control_period_s, 0.0, 1.0, low_open=True, unit="s")
+        max_episode_s = real_arg("max_episode_s", max_episode_s, 0.0, None, low_open=True, unit="s",
+                                 allow_inf=True)
+        tank_energy_j = real_arg("tank_energy_j", tank_energy_j, 0.0, None, unit="J")
+        force_n = real_arg("force_n", force_n, *FORCE_N, unit="N")
+        reset_noise_scale = real_arg("reset_noise_scale", reset_noise_scale, 0.0, None, unit="rad")
+        width, height = int_arg("width", width, 1, 8192), int_arg("height", height, 1, 8192)
+        if gains is not None and not isinstance(gains, UficGains):
+            raise ValueError(f"gains must be a UficGains or None, got {type(gains).__name__}")
+        if not isinstance(record_ticks, (bool, np.bool_)):
+            raise ValueError(f"record_ticks must be True or False, got {record_ticks!r}")
         self.surface = get_surface(surface)
         self.cell = build_cell(self.surface, friction)
         self.model = self.cell.model
@@ -154,14 +217,18 @@ class WipingEnv(gym.Env):
             raise ValueError(f"control_period_s must be a multiple of {dt} s, got {control_period_s}")
         self.control_period_s = self.substeps * dt
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_period_s))}
-        self.max_episode_s = float(max_episode_s)
-        self.default_tank_energy_j = float(tank_energy_j)
-        self.default_force_n = float(force_n)
-        self.reset_noise_scale = float(reset_noise_scale)
+        self.max_episode_s = max_episode_s
+        self.default_tank_energy_j = tank_energy_j
+        self.default_force_n = force_n
+        self.reset_noise_scale = reset_noise_scale
         self.render_mode = render_mode
         self._width, self._height = width, height
         self._renderer = None
-        self.controller = UficController(self.cell, gains, record_ticks=record_ticks)
+        self._episode = _NOT_STARTED
+        # The offscreen buffer must hold the frame (MuJoCo's default is 640 x 480).
+        vis = self.model.vis.global_
+        vis.offwidth, vis.offheight = max(vis.offwidth, width), max(vis.offheight, height)
+        self.controller = UficController(self.cell, gains, record_ticks=bool(record_ticks))
         self._force_buf = np.zeros(self.substeps)
 
         high = np.array([MAX_STEP_POS_M] * 3 + [MAX_STEP_ROT_RAD] * 3 + [MAX_FORCE_OFFSET_N])
@@ -219,26 +286,28 @@ class WipingEnv(gym.Env):
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
+        # Every option is checked before anything changes: a failed reset leaves the env as it
+        # was (its episode, skill, tank, state and random generator).
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
         options = options or {}
         unknown = set(options) - {"skill", "tank_energy_j"}
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}; use 'skill', 'tank_energy_j'")
-        # Every option is checked before anything changes: a failed reset leaves the env as it was.
         skill = options.get("skill", self.skill)
         if skill is not None and not isinstance(skill, Skill):
             raise TypeError(f"options['skill'] must be a tmskills Skill, got {type(skill).__name__}")
         if "skill" in options and skill is not None:
             skill.check_executable(self.control_period_s)
-        tank = float(options.get("tank_energy_j", self.default_tank_energy_j))
-        if not np.isfinite(tank) or tank < 0:
-            raise ValueError(f"tank_energy_j must be finite and >= 0, got {tank}")
+        tank = real_arg("options['tank_energy_j']", options.get("tank_energy_j", self.default_tank_energy_j),
+                        0.0, None, unit="J")
         previous = self.skill
         self._set_reference(skill)
         q, residual = solve_ik(self.cell, self._start_pos, self._start_quat)
         if residual > 1e-3:
             self._set_reference(previous)
             raise ValueError(f"the reference's start pose is out of reach (IK residual {residual:.4f})")
+        super().reset(seed=seed)
         mujoco.mj_resetData(self.model, self.data)
         if self.reset_noise_scale > 0:
             q = q + self.np_random.uniform(-self.reset_noise_scale, self.reset_noise_scale, 7)
@@ -257,9 +326,11 @@ class WipingEnv(gym.Env):
         self._has_offset = False
         self._desired = (self._ref_pos[0].copy(), self._ref_quat[0].copy(), self._ref_force)
         self._last_info = self._get_info(None)
+        self._episode = _RUNNING
         return self._get_obs(), dict(self._last_info)
 
     def step(self, action):
+        self.check_running()
         action = np.asarray(action, dtype=np.float64)
         if action.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
@@ -268,12 +339,7 @@ class WipingEnv(gym.Env):
         action = np.clip(action, self.action_space.low, self.action_space.high)
         ref_pos, ref_quat, ref_twist, f_d = self._reference_slice(action)
         self._force_buf[:] = f_d
-        stats = self.controller.run(self.data, ref_pos, ref_quat, ref_twist, self._force_buf,
-                                    inject_j=float(action[7]))
-        self._step_index += 1
-        self._desired = (ref_pos[-1].copy(), ref_quat[-1].copy(), f_d)
-
-        fault = self._fault()
+        stats, fault = self.advance(ref_pos, ref_quat, ref_twist, self._force_buf, float(action[7]))
         unstable = fault is not None
         truncated = bool(self._time_s() >= min(self._ref_end_s, self.max_episode_s) - 1e-9)
         obs = self._get_obs()
@@ -282,7 +348,42 @@ class WipingEnv(gym.Env):
         info = self._get_info(stats, fault)
         self._last_info = info
         reward = self._reward(obs, f_d, stats.mean_normal_force_n) if not unstable else -100.0
+        if unstable or truncated:
+            self._episode = _ENDED
         return obs, reward, unstable, truncated and not unstable, dict(info)
+
+    def advance(self, ref_pos: np.ndarray, ref_quat: np.ndarray, ref_twist: np.ndarray,
+                ref_force_n: np.ndarray, inject_j: float = 0.0) -> tuple[PeriodStats, str | None]:
+        """Run one control period on an explicit 1 kHz reference: the task environments' entry.
+
+        ``ref_pos`` (n, 3) m, ``ref_quat`` (n, 4), ``ref_twist`` (n, 6) m/s and rad/s, and
+        ``ref_force_n`` (n,) N, one row per 1 kHz tick (n = ``substeps``); ``inject_j`` J go
+        into the tank in equal parts over the ticks. No action, reward or time limit is
+        applied: the caller owns the episode. Returns the period's :class:`PeriodStats` and
+        the fault that ended the episode, or None (see "Episode End").
+        """
+        if self._episode == _NOT_STARTED:
+            raise ResetNeeded("call reset() before advance()")
+        n = self.substeps
+        for name, arr, width in (("ref_pos", ref_pos, 3), ("ref_quat", ref_quat, 4),
+                                 ("ref_twist", ref_twist, 6)):
+            if np.shape(arr) != (n, width):
+                raise ValueError(f"{name} must have shape ({n}, {width}), got {np.shape(arr)}")
+        if np.shape(ref_force_n) != (n,):
+            raise ValueError(f"ref_force_n must have shape ({n},), got {np.shape(ref_force_n)}")
+        stats = self.controller.run(self.data, ref_pos, ref_quat, ref_twist, ref_force_n,
+                                    inject_j=float(inject_j))
+        self._step_index += 1
+        self._desired = (np.array(ref_pos[-1]), np.array(ref_quat[-1]), float(ref_force_n[-1]))
+        return stats, self._fault()
+
+    def check_running(self) -> None:
+        """Refuse to step an episode that has not begun or has ended (``ResetNeeded``)."""
+        if self._episode == _NOT_STARTED:
+            raise ResetNeeded("call reset() before step()")
+        if self._episode == _ENDED:
+            raise ResetNeeded("the episode has ended (terminated or truncated); call reset() "
+                              "before stepping again")
 
     def _fault(self) -> str | None:
         """Why the state can no longer be trusted, or None (see "Episode End")."""
@@ -381,9 +482,16 @@ class WipingEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
+        return self.render_frame()
+
+    def render_frame(self, decorate=None) -> np.ndarray:
+        """An RGB frame from the "side" camera; ``decorate(scene)`` may add geoms to the
+        ``mujoco.MjvScene`` before it is drawn (a task's dirt, say)."""
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, height=self._height, width=self._width)
         self._renderer.update_scene(self.data, camera="side")
+        if decorate is not None:
+            decorate(self._renderer.scene)
         return self._renderer.render().copy()
 
     def close(self):
@@ -391,15 +499,24 @@ class WipingEnv(gym.Env):
             self._renderer.close()
             self._renderer = None
 
+    def __getstate__(self):
+        # A MuJoCo Renderer holds GL pointers and cannot be pickled; a copy makes its own.
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
 
-class InjectionOnly(gym.ActionWrapper):
+
+class InjectionOnly(gym.ActionWrapper, RecordConstructorArgs):
     """Narrow the action to the energy injected per step; the reference supplies pose and force.
 
-    The action is ``Box(1,)`` in J, [0, 1]: what a tank-scheduling policy decides.
+    The action is ``Box(1,)`` in J, [0, 1]: what a tank-scheduling policy decides (a
+    low-level interface with the simulator's reward; ``tmskills/TankSchedule-v0`` is the
+    learning task, with normalised actions and a reward for the schedule).
     """
 
     def __init__(self, env: gym.Env):
-        super().__init__(env)
+        RecordConstructorArgs.__init__(self)
+        gym.ActionWrapper.__init__(self, env)
         self.action_space = spaces.Box(0.0, MAX_INJECT_J, shape=(1,), dtype=np.float64)
 
     def action(self, action):

@@ -13,6 +13,7 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import RecordConstructorArgs
 
 from tmskills.envs.wiping import InjectionOnly
 from tmskills.morph.schedule import EnergySchedule
@@ -21,17 +22,23 @@ from tmskills.skill import Skill
 PowerPredictor = Callable[[Skill], np.ndarray]  # skill -> predicted W per control step
 
 
-class ScheduledTank(gym.Wrapper):
+class ScheduledTank(gym.Wrapper, RecordConstructorArgs):
     """Executes the reset's skill with the tank filled step by step from ``predict_power``.
 
     ``predict_power`` is e.g. ``EnergyEstimator.load(path).predict_power``; ``schedule_options``
     go to :class:`EnergySchedule` (``margin``, ``lookahead_steps``, ``refill_factor``,
     ``refill_cap_j``). The tank starts empty unless ``options["tank_energy_j"]`` says otherwise.
+    ``skill`` (optional) is executed when ``reset`` is given none and the env holds none (so
+    ``gym.make(env.spec)`` and Gymnasium's ``check_env`` can reset a rebuilt copy).
     ``info["scheduled_injection"]`` is the energy injected before the step (J).
     """
 
-    def __init__(self, env: gym.Env, predict_power: PowerPredictor, **schedule_options):
-        super().__init__(InjectionOnly(env))
+    def __init__(self, env: gym.Env, predict_power: PowerPredictor, skill: Skill | None = None,
+                 **schedule_options):
+        RecordConstructorArgs.__init__(self, predict_power=predict_power, skill=skill, **schedule_options)
+        self.default_skill = skill
+        # An env already narrowed to the injection (as gym.make(spec) rebuilds it) is used as is.
+        gym.Wrapper.__init__(self, env if isinstance(env, InjectionOnly) else InjectionOnly(env))
         self.predict_power = predict_power
         self.schedule_options = schedule_options
         self.action_space = spaces.Box(0.0, 0.0, shape=(0,), dtype=np.float64)
@@ -39,6 +46,8 @@ class ScheduledTank(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = {"tank_energy_j": 0.0, **(options or {})}
+        if "skill" not in options and self.env.unwrapped.skill is None and self.default_skill is not None:
+            options["skill"] = self.default_skill
         obs, info = self.env.reset(seed=seed, options=options)
         skill = self.env.unwrapped.skill
         if skill is None:
