@@ -15,7 +15,7 @@ from tmskills.envs.wiping import OBS_SLICES, InjectionOnly, WipingEnv
 def test_env_checker_passes_on_every_surface(surface):
     env = gym.make("tmskills/Wiping-v0", surface=surface, render_mode="rgb_array")
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # Gymnasium recommends [-1, 1] actions; ours are physical
+        warnings.simplefilter("ignore")  # the low-level simulator keeps physical units (the tasks do not)
         check_env(env.unwrapped, skip_render_check=False)
     env.close()
 
@@ -197,3 +197,115 @@ def test_tick_record_shows_when_the_valve_shut():
         closed.append(int((~env.last_ticks.valve_open).sum()))
         assert closed[-1] == info["valve_closed_steps"]
     assert 0 < sum(closed) < 300 * env.substeps
+
+
+# ------------------------------------------------------------------ API (issue 16)
+def test_registered_with_a_time_limit():
+    assert gym.spec("tmskills/Wiping-v0").max_episode_steps == 3000
+
+
+def test_step_before_reset_and_after_the_end_raise():
+    from gymnasium.error import ResetNeeded
+    env = WipingEnv(surface="planar", max_episode_s=0.05)
+    with pytest.raises(ResetNeeded, match="reset"):
+        env.step(np.zeros(8))
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, term, trunc, _ = env.step(np.zeros(8))
+    assert trunc
+    with pytest.raises(ResetNeeded, match="ended"):
+        env.step(np.zeros(8))
+    env.reset(seed=0)
+    env.step(np.zeros(8))   # a new episode steps again
+
+
+def test_a_failed_reset_leaves_the_env_as_it_was():
+    """The issue's case: a skill and a negative tank used to install the skill, then raise;
+    the next step jumped 10 cm. Now the episode goes on exactly like an untouched twin's."""
+    from tmskills.skills.planner import line_across_centre
+    skill = line_across_centre("planar")
+    env, twin = WipingEnv(surface="planar"), WipingEnv(surface="planar")
+    for e in (env, twin):
+        e.reset(seed=0)
+        e.step(np.zeros(8))
+    with pytest.raises(ValueError, match="tank_energy_j"):
+        env.reset(seed=5, options={"skill": skill, "tank_energy_j": -1})
+    with pytest.raises(ValueError, match="unknown reset options"):
+        env.reset(seed=5, options={"skil": skill})
+    assert env.skill is None
+    a, b = env.step(np.zeros(8)), twin.step(np.zeros(8))
+    assert np.array_equal(a[0], b[0]) and a[1] == b[1]
+    assert env.np_random.random() == twin.np_random.random(), "the generator was not reseeded"
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"max_episode_s": float("nan")}, "max_episode_s"), ({"max_episode_s": 0}, "max_episode_s"),
+    ({"max_episode_s": -1}, "max_episode_s"), ({"force_n": -1}, "force_n"),
+    ({"force_n": 1e6}, "force_n"), ({"reset_noise_scale": -0.1}, "reset_noise_scale"),
+    ({"width": 0}, "width"), ({"height": -2}, "height"), ({"width": 2.5}, "width"),
+    ({"friction": "0.4"}, "friction"), ({"friction": [0.4]}, "friction"),
+    ({"friction": True}, "friction"), ({"tank_energy_j": float("inf")}, "tank_energy_j"),
+    ({"control_period_s": float("nan")}, "control_period_s"), ({"gains": {}}, "gains"),
+])
+def test_constructor_arguments_are_validated_by_name(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        WipingEnv(**kwargs)
+
+
+def test_pickles_after_render_and_the_copy_continues():
+    import pickle
+    env = WipingEnv(surface="planar", render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.zeros(8))
+    assert env.render().shape == (240, 320, 3)
+    copy = pickle.loads(pickle.dumps(env))
+    a, b = env.step(np.zeros(8)), copy.step(np.zeros(8))
+    assert np.array_equal(a[0], b[0]) and a[1] == b[1]
+    assert copy.render().shape == (240, 320, 3)
+
+
+def test_wrappers_rebuild_from_their_spec_and_pass_check_env():
+    from tmskills.expert import expert_power_w
+    from tmskills.morph import ScheduledTank
+    from tmskills.skills.planner import line_across_centre
+
+    skill = line_across_centre("planar", 5.0, 0.05, 0.12)
+    for env in (InjectionOnly(gym.make("tmskills/Wiping-v0")),
+                ScheduledTank(gym.make("tmskills/Wiping-v0"), lambda s: expert_power_w(s, 0.4),
+                              skill=skill)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # physical units, unbounded observations: low level
+            check_env(env)
+        rebuilt = gym.make(env.spec)
+        rebuilt.reset(seed=0)
+        rebuilt.step(np.zeros(rebuilt.action_space.shape))
+        assert type(rebuilt) is type(env)
+
+
+def test_stable_baselines3_check_env_passes_on_the_simulator_and_its_wrappers():
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    from tmskills.expert import expert_power_w
+    from tmskills.morph import ScheduledTank
+    from tmskills.skills.planner import line_across_centre
+
+    skill = line_across_centre("planar", 5.0, 0.05, 0.12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the low-level action space is physical: SB3 says so
+        for env in (WipingEnv("planar"), InjectionOnly(WipingEnv("planar")),
+                    ScheduledTank(WipingEnv("planar"), lambda s: expert_power_w(s, 0.4), skill=skill)):
+            sb3_checker.check_env(env)
+
+
+def test_advance_runs_one_period_on_an_explicit_reference():
+    """advance() with the reference step() would build gives step()'s physics bit for bit."""
+    a, b = WipingEnv(surface="planar"), WipingEnv(surface="planar")
+    a.reset(seed=0)
+    b.reset(seed=0)
+    for _ in range(20):
+        pos, quat, twist, f_d = b._reference_slice(np.zeros(8))
+        stats, fault = b.advance(pos, quat, twist, np.full(b.substeps, f_d))
+        _, _, _, _, info = a.step(np.zeros(8))
+        assert fault is None and stats.energy_drawn_j == info["energy_drawn"]
+    assert np.array_equal(a.data.qpos, b.data.qpos)
+    with pytest.raises(ValueError, match="ref_pos"):
+        b.advance(pos[:3], quat, twist, np.full(b.substeps, f_d))

@@ -1,0 +1,303 @@
+"""The learning tasks (tmskills.tasks): API conformance, seeding, reward terms, physics of the task."""
+
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.error import ResetNeeded
+from gymnasium.utils.env_checker import check_env
+
+import tmskills  # noqa: F401  (registers the environments)
+from tmskills.expert import expert_power_w
+from tmskills.tasks import TankScheduleEnv, WipeDirtEnv
+from tmskills.tasks import wipe_dirt as wd
+from tmskills.tasks.policies import (BudgetPolicy, ConstantPolicy, RandomPolicy, SchedulePolicy,
+                                     ZigzagPolicy, run_episode)
+
+TASKS = ["tmskills/WipeDirt-v0", "tmskills/TankSchedule-v0"]
+
+
+def _small_tank(**kw):
+    return TankScheduleEnv(n_skills=8, **kw)
+
+
+def _dropoff_index(env: TankScheduleEnv) -> int:
+    return next(i for i in range(env.n_skills) if env.entry(i).dropoff)
+
+
+def _plain_index(env: TankScheduleEnv) -> int:
+    return next(i for i in range(env.n_skills) if not env.entry(i).dropoff
+                and env.entry(i).surface != "curved")
+
+
+@pytest.mark.parametrize("env_id", TASKS)
+def test_registered_with_a_time_limit_and_normalised_float32_actions(env_id):
+    env = gym.make(env_id)
+    assert env.spec.max_episode_steps is not None
+    space = env.action_space
+    assert space.dtype == np.float32 and np.all(space.low == -1) and np.all(space.high == 1)
+    assert env.observation_space.dtype == np.float32
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", TASKS)
+def test_gymnasium_check_env_passes_without_warnings(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=False)
+    assert not [str(w.message) for w in caught]
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", TASKS)
+def test_stable_baselines3_check_env_passes_without_warnings(env_id):
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = gym.make(env_id)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3_checker.check_env(env.unwrapped, warn=True)
+    assert not [str(w.message) for w in caught]
+
+
+def test_the_registered_limit_is_the_dirt_tasks_own_episode_end():
+    env = gym.make("tmskills/WipeDirt-v0")
+    assert env.spec.max_episode_steps == env.unwrapped.max_steps == 150
+
+
+def test_every_tank_episode_fits_the_registered_limit():
+    env = _small_tank()
+    limit = gym.spec("tmskills/TankSchedule-v0").max_episode_steps
+    # The longest skill: the 0.6 s approach, the longest wipe with its 0.5 s slow-down, the hold.
+    assert (0.6 + env.wipe_range_s[1] + 0.5 + env.hold_s) / 0.01 < limit
+    assert all(len(env.entry(i).skill) <= limit for i in range(env.n_skills))
+
+
+def _episode_key(env, seed):
+    obs, info = env.reset(seed=seed)
+    if isinstance(env.unwrapped, WipeDirtEnv):
+        return np.concatenate([obs, env.unwrapped.dirt.ravel()])
+    return np.append(obs, env.unwrapped.episode.index)
+
+
+@pytest.mark.parametrize("env_id", TASKS)
+def test_reset_seed_draws_the_episode(env_id):
+    env = gym.make(env_id)
+    a, b = _episode_key(env, 3), _episode_key(env, 3)
+    assert np.array_equal(a, b), "the same seed must give the same episode"
+    assert not all(np.array_equal(a, _episode_key(env, s)) for s in (4, 5, 6)), \
+        "other seeds must give other episodes"
+
+
+@pytest.mark.parametrize("env_id", TASKS)
+def test_reward_is_the_sum_of_its_terms_in_info(env_id):
+    env = gym.make(env_id)
+    obs, info = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    terms = [k for k in info if k.startswith("reward_")]
+    assert len(terms) >= 4
+    for _ in range(40):
+        obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+        assert reward == pytest.approx(sum(info[k] for k in terms), abs=1e-12)
+        assert env.observation_space.contains(obs)
+        if terminated or truncated:
+            break
+
+
+@pytest.mark.parametrize("env_id", TASKS)
+def test_stepping_outside_an_episode_raises(env_id):
+    env = gym.make(env_id).unwrapped
+    with pytest.raises(ResetNeeded):
+        env.step(np.zeros(env.action_space.shape, np.float32))
+    env.reset(seed=0)
+    while True:
+        _, _, terminated, truncated, _ = env.step(np.ones(env.action_space.shape, np.float32))
+        if terminated or truncated:
+            break
+    with pytest.raises(ResetNeeded, match="ended"):
+        env.step(np.zeros(env.action_space.shape, np.float32))
+
+
+@pytest.mark.parametrize("env_id", TASKS)
+def test_pickles_after_render(env_id):
+    env = gym.make(env_id, render_mode="rgb_array").unwrapped
+    env.reset(seed=0)
+    env.step(np.zeros(env.action_space.shape, np.float32))
+    assert env.render().shape == (240, 320, 3)
+    copy = pickle.loads(pickle.dumps(env))
+    a = env.step(np.zeros(env.action_space.shape, np.float32))
+    b = copy.step(np.zeros(env.action_space.shape, np.float32))
+    assert np.array_equal(a[0], b[0]) and a[1] == b[1], "the copy continues the same episode"
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"episode_s": float("nan")}, "episode_s"), ({"episode_s": 0}, "episode_s"),
+    ({"region_m": 0.13}, "region_m"), ({"speed_max_m_s": -0.1}, "speed_max_m_s"),
+    ({"force_range_n": (5, 1)}, "force_range_n"), ({"clean_band_n": (3, 1e6)}, "clean_band_n"),
+    ({"patches": (3, 1)}, "patches"), ({"energy_weight": -1}, "energy_weight"),
+    ({"friction": "0.4"}, "friction"), ({"policy_period_s": 0.015}, "policy_period_s"),
+    ({"width": 0}, "width"), ({"surface": "planar_dropoff"}, "planar_dropoff"),
+])
+def test_dirt_task_rejects_bad_arguments_by_name(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        WipeDirtEnv(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, name", [
+    ({"surfaces": ()}, "surfaces"), ({"surfaces": ("planar_dropoff",)}, "drop-off"),
+    ({"dropoff_prob": 1.5}, "dropoff_prob"), ({"n_skills": 0}, "n_skills"),
+    ({"max_inject_j": 0}, "max_inject_j"), ({"hold_s": -1}, "hold_s"),
+    ({"speed_range_m_s": (0.05, 0.5)}, "speed_range_m_s"), ({"energy_weight": float("inf")}, "energy_weight"),
+])
+def test_tank_task_rejects_bad_arguments_by_name(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        TankScheduleEnv(**kwargs)
+
+
+def test_a_failed_reset_leaves_the_task_as_it_was():
+    env, twin = WipeDirtEnv(), WipeDirtEnv()
+    for e in (env, twin):
+        e.reset(seed=1)
+        e.step(np.array([0.5, 0.5, 0.0], np.float32))
+    with pytest.raises(ValueError, match="dirt"):
+        env.reset(seed=2, options={"dirt": np.zeros((3, 3))})
+    with pytest.raises(ValueError, match="start_xy"):
+        env.reset(seed=2, options={"start_xy": (1.0, 0.0)})
+    a, b = (e.step(np.array([0.5, -0.5, 0.2], np.float32)) for e in (env, twin))
+    assert np.array_equal(a[0], b[0]) and a[1] == b[1]
+    tank = _small_tank()
+    tank.reset(seed=0)
+    with pytest.raises(ValueError, match="tank_energy_j"):
+        tank.reset(seed=1, options={"tank_energy_j": -1.0})
+    with pytest.raises(ValueError, match="skill_index"):
+        tank.reset(seed=1, options={"skill_index": 99})
+    tank.step(np.zeros(1, np.float32))   # the episode goes on
+
+
+# ------------------------------------------------------------------ the dirt task's physics
+def _pressing(force_n: float, steps: int = 8):
+    """Hold still on a fully dirty square, commanding ``force_n``; the final info."""
+    env = WipeDirtEnv()
+    full = np.ones((env.n_cells, env.n_cells), bool)
+    env.reset(seed=0, options={"dirt": full, "start_xy": (0.0, 0.0)})
+    a = np.array([0.0, 0.0, 2 * (force_n - 1.0) / 14.0 - 1.0], np.float32)
+    total = {}
+    for _ in range(steps):
+        _, _, _, _, info = env.step(a)
+        for k in ("reward_clean", "reward_force"):
+            total[k] = total.get(k, 0.0) + info[k]
+    return env, info, total
+
+
+def test_pressing_within_the_band_cleans_the_cells_under_the_pad():
+    """The Ø 40 mm pad at rest presses 5 N: it cleans the cells whose centres lie within 20 mm
+    of its centre (12 of the 1 cm cells around the square's centre), and nothing else."""
+    env, info, total = _pressing(5.0, steps=15)
+    assert info["contact"] == 1.0 and abs(info["normal_force"] - 5.0) < 0.5
+    cleaned = ~env.dirt
+    x, y = env.pad_xy()
+    dist = np.hypot(env._cx - x, env._cy - y)
+    assert cleaned[dist < wd.PAD_RADIUS_M - 0.002].all()
+    assert not cleaned[dist > wd.PAD_RADIUS_M + 0.002].any()
+    assert info["newly_cleaned_cm2"] == 0 and info["cleaned_cm2"] == cleaned.sum()
+    assert total["reward_clean"] == pytest.approx(100 * cleaned.sum() / cleaned.size)
+    assert total["reward_force"] == 0.0
+
+
+def _press_then_slide(force_n: float):
+    """Press ``force_n`` on a clean spot for 1 s, then slide 8 cm over dirt (x > 3 cm)."""
+    env = WipeDirtEnv()
+    dirt = env._cx > 0.03
+    env.reset(seed=0, options={"dirt": dirt, "start_xy": (-0.05, 0.0)})
+    f = np.float32(2 * (force_n - 1.0) / 14.0 - 1.0)
+    total = {"reward_clean": 0.0, "reward_force": 0.0}
+    forces = []
+    for k in range(20):
+        _, _, _, _, info = env.step(np.array([0.0 if k < 10 else 1.0, 0.0, f], np.float32))
+        total = {t: total[t] + info[t] for t in total}
+        forces.append(info["normal_force"])
+    return env, forces, total
+
+
+def test_pressing_beyond_the_band_cleans_nothing_and_is_penalised():
+    """Sliding over the dirt at 15 N (above the 10 N band) cleans nothing and pays the
+    excess-force term; the same slide at 5 N cleans."""
+    env, forces, total = _press_then_slide(15.0)
+    assert min(forces[5:]) > 12.0
+    assert total["reward_clean"] == 0.0 and total["reward_force"] < -1.0
+    env, forces, total = _press_then_slide(5.0)
+    assert total["reward_clean"] > 3.0 and total["reward_force"] == 0.0
+
+
+def test_the_target_never_leaves_the_dirty_square():
+    env = WipeDirtEnv()
+    env.reset(seed=0, options={"start_xy": (0.08, 0.08)})
+    for _ in range(20):
+        obs, *_ = env.step(np.array([1.0, 1.0, 0.0], np.float32))
+    assert np.all(np.abs(obs[wd.OBS_SLICES["target_xy"]]) <= 1.0)
+    assert np.allclose(obs[wd.OBS_SLICES["target_xy"]], 1.0)
+    assert np.allclose(env.pad_xy(), env.region_m / 2, atol=0.005)
+
+
+def test_the_scripted_zigzag_cleans_the_square():
+    env = gym.make("tmskills/WipeDirt-v0")
+    result = run_episode(env, ZigzagPolicy(), seed=0)
+    assert result["last_info"]["cleaned_fraction"] >= 0.9
+    zero = run_episode(env, ConstantPolicy.zero(env.action_space), seed=0)
+    rand = run_episode(env, RandomPolicy(env.action_space, 0), seed=0)
+    assert result["last_info"]["cleaned_cm2"] > 2 * max(zero["last_info"]["cleaned_cm2"],
+                                                       rand["last_info"]["cleaned_cm2"])
+
+
+# ------------------------------------------------------------------ the tank task's physics
+def test_a_dry_tank_starves_the_controller():
+    """Injecting nothing into a 1 mJ tank shuts the valve: the pad barely tracks f_d."""
+    env = _small_tank()
+    result = run_episode(env, BudgetPolicy("none", 1e-3), seed=0)
+    assert result["terms"]["reward_track"] < 30 and not result["last_info"]["is_success"]
+
+
+def test_an_ample_budget_falls_onto_the_board_after_the_drop_off():
+    """200 J in the tank: past the edge the force loop drives the pad 12 cm down onto the
+    board; the episode ends there with the board penalty, and the held energy costs."""
+    env = _small_tank()
+    i = _dropoff_index(env)
+    obs, info = env.reset(options={"skill_index": i, "tank_energy_j": 200.0})
+    while True:
+        obs, reward, terminated, truncated, info = env.step(np.array([-1.0], np.float32))
+        if terminated or truncated:
+            break
+    assert terminated and info["hit_board"] and info["reward_board"] == -100.0
+    assert not info["is_success"] and info["held_energy_mean"] > 150
+
+
+def test_a_schedule_completes_the_skill_and_holds_millijoules():
+    """The tactile-morph schedule (here from 3x the expert's power, a stand-in for the TCN)
+    completes a wipe and, on the drop-off, starves the fall: no hit."""
+    env = _small_tank()
+    policy = SchedulePolicy(lambda s: 3 * expert_power_w(s, 0.4))
+    for i in (_plain_index(env), _dropoff_index(env)):
+        policy.reset_options = {"skill_index": i}
+        result = run_episode(env, policy, seed=0)
+        info = result["last_info"]
+        assert info["is_success"] and not info["hit_board"]
+        assert info["held_energy_mean"] < 0.02
+
+
+def test_the_injection_is_the_documented_map_of_the_action():
+    env = _small_tank()
+    env.reset(seed=0)
+    for a, expected in ((-1.0, 0.0), (0.0, 0.025), (1.0, 0.05), (3.0, 0.05)):
+        _, _, _, _, info = env.step(np.array([a], np.float32))
+        assert info["energy_injected"] == pytest.approx(expected)
+
+
+def test_vector_env_steps_both_tasks():
+    for env_id in TASKS:
+        envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="sync")
+        obs, _ = envs.reset(seed=[0, 1])
+        obs, r, term, trunc, info = envs.step(np.zeros((2,) + envs.single_action_space.shape, np.float32))
+        assert obs.shape == (2,) + envs.single_observation_space.shape and r.shape == (2,)
+        envs.close()

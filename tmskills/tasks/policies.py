@@ -1,0 +1,192 @@
+"""Scripted baselines for the task environments, with one interface: ``reset(env, obs, info)``
+at an episode's start, then ``act(obs, info) -> action`` every step.
+
+* :class:`RandomPolicy`, :class:`ConstantPolicy` (the zero action): for both tasks.
+* :class:`ZigzagPolicy`: ``WipeDirt-v0``'s planned zigzag over the whole dirty square,
+  blind to where the dirt is.
+* :class:`BudgetPolicy`: ``TankSchedule-v0``'s scalar budgets (the paper's baselines: the
+  whole budget in the tank at the start, nothing injected).
+* :class:`SchedulePolicy`: ``TankSchedule-v0``'s learned schedule (the paper's method,
+  :class:`tmskills.morph.EnergySchedule` from an estimator's predicted power).
+
+:func:`run_episode` runs one episode of a policy; :func:`as_policy` wraps a Stable-Baselines3
+model (anything with ``predict(obs, deterministic=True)``).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from tmskills.morph.schedule import EnergySchedule
+from tmskills.skill import Skill
+from tmskills.tasks.base import range_to_unit
+from tmskills.tasks.wipe_dirt import OBS_SLICES as DIRT_OBS
+
+PowerPredictor = Callable[[Skill], np.ndarray]  # skill -> predicted W per control step
+
+
+class Policy:
+    """A policy over one environment's episodes."""
+
+    name = "policy"
+    reset_options: dict | None = None  # options the episode's reset needs (a tank budget)
+
+    def reset(self, env, obs, info) -> None:  # noqa: D401 - an episode begins
+        pass
+
+    def act(self, obs, info) -> np.ndarray:
+        raise NotImplementedError
+
+
+class RandomPolicy(Policy):
+    """Uniform actions from the action space, seeded."""
+
+    name = "random"
+
+    def __init__(self, action_space, seed: int = 0):
+        self.space = action_space
+        self.space.seed(int(seed))
+
+    def act(self, obs, info):
+        return self.space.sample()
+
+
+class ConstantPolicy(Policy):
+    """The same action every step (``ConstantPolicy.zero(space)``: the zero action)."""
+
+    def __init__(self, action: np.ndarray, name: str = "constant"):
+        self.action = np.asarray(action, dtype=np.float32)
+        self.name = name
+
+    @classmethod
+    def zero(cls, action_space) -> "ConstantPolicy":
+        return cls(np.zeros(action_space.shape, dtype=np.float32), "zero")
+
+    def act(self, obs, info):
+        return self.action.copy()
+
+
+class ModelPolicy(Policy):
+    """A trained model's deterministic action (SB3's ``model.predict``)."""
+
+    def __init__(self, model, name: str = "trained"):
+        self.model, self.name = model, name
+
+    def act(self, obs, info):
+        action, _ = self.model.predict(obs, deterministic=True)
+        return action
+
+
+def as_policy(model, name: str = "trained") -> ModelPolicy:
+    return ModelPolicy(model, name)
+
+
+# --------------------------------------------------------------------------- WipeDirt-v0
+class ZigzagPolicy(Policy):
+    """``WipeDirt-v0``'s scripted baseline: a raster over the whole dirty square, dirt-blind.
+
+    Lanes along y, ``lane_spacing_m`` apart (below the pad's 40 mm), from the corner nearest
+    the start; full speed between waypoints, pressing ``force_n``. It steers the target
+    (observation 4-5) so it follows the same path whatever the physics does.
+    """
+
+    name = "zigzag"
+
+    def __init__(self, force_n: float = 5.0, lane_spacing_m: float = 0.034, inset_m: float = 0.015):
+        self.force_n, self.spacing, self.inset = float(force_n), float(lane_spacing_m), float(inset_m)
+
+    def reset(self, env, obs, info):
+        task = env.unwrapped
+        self.half = task.region_m / 2
+        self.step_m = task.speed_max_m_s * task.policy_period_s
+        self.force_a = range_to_unit(self.force_n, *task.force_range_n)
+        edge = self.half - self.inset
+        n_lanes = int(np.ceil(2 * edge / self.spacing - 1e-9)) + 1
+        xs = np.linspace(-edge, edge, n_lanes)
+        points = []
+        for k, x in enumerate(xs):
+            ys = (-edge, edge) if k % 2 == 0 else (edge, -edge)
+            points += [(x, ys[0]), (x, ys[1])]
+        path = np.array(points)
+        start = obs[DIRT_OBS["target_xy"]] * self.half
+        # Begin at the corner nearest the start: mirror the raster there.
+        self.waypoints = path * np.where(start < 0, -1.0, 1.0)
+        self.index = 0
+
+    def act(self, obs, info):
+        target = obs[DIRT_OBS["target_xy"]].astype(float) * self.half
+        while self.index < len(self.waypoints) - 1 and \
+                np.linalg.norm(self.waypoints[self.index] - target) < 0.002:
+            self.index += 1
+        delta = self.waypoints[self.index] - target
+        dist = float(np.linalg.norm(delta))
+        speed = min(1.0, dist / self.step_m) if dist > 1e-9 else 0.0
+        direction = delta / dist if dist > 1e-9 else np.zeros(2)
+        # Per-axis velocities saturate at 1: scale the direction so its larger component is `speed`.
+        peak = max(np.abs(direction).max(), 1e-9)
+        return np.array([*(direction / peak * speed), self.force_a], dtype=np.float32)
+
+
+# ----------------------------------------------------------------------- TankSchedule-v0
+class BudgetPolicy(Policy):
+    """A scalar budget: the tank starts with ``energy_j`` (or the expert's estimate of the
+    episode's skill, ``energy_j="expert"``) and nothing is injected (action -1)."""
+
+    def __init__(self, name: str, energy_j: float | str):
+        self.name = name
+        self.reset_options = {"tank_energy_j": energy_j}
+
+    def act(self, obs, info):
+        return np.array([-1.0], dtype=np.float32)
+
+
+class SchedulePolicy(Policy):
+    """The learned schedule: each step injects what :class:`EnergySchedule` says, from the
+    estimator's predicted power of the episode's skill (the paper's tactile-morph execution).
+
+    The tank starts at the valve threshold (the env's default); the injection is clipped to
+    the env's per-step cap (``info["inject_clipped"]`` counts how often).
+    """
+
+    name = "tcn schedule"
+
+    def __init__(self, predict_power: PowerPredictor, name: str = "tcn schedule", **schedule_options):
+        self.predict_power, self.name = predict_power, name
+        self.options = schedule_options
+
+    def reset(self, env, obs, info):
+        task = env.unwrapped
+        skill = task.skill
+        self.schedule = EnergySchedule.from_power(self.predict_power(skill), skill.dt_s, **self.options)
+        self.cap = task.max_inject_j
+        self.k = 0
+
+    def act(self, obs, info):
+        self.k += 1
+        inject = self.schedule(self.k, info)
+        return np.array([range_to_unit(inject, 0.0, self.cap)], dtype=np.float32)
+
+
+def run_episode(env, policy: Policy, seed: int) -> dict:
+    """One episode of ``policy`` on ``env`` from ``reset(seed=seed)``; sums and the last info."""
+    obs, info = env.reset(seed=seed, options=policy.reset_options)
+    policy.reset(env, obs, info)
+    total, terms, steps = 0.0, {}, 0
+    infos = []
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy.act(obs, info))
+        total += float(reward)
+        steps += 1
+        for key, value in info.items():
+            if key.startswith("reward_"):
+                terms[key] = terms.get(key, 0.0) + float(value)
+        infos.append(info)
+        if terminated or truncated:
+            return {"return": total, "terms": terms, "steps": steps, "terminated": bool(terminated),
+                    "last_info": info, "infos": infos}
+
+
+__all__ = ["BudgetPolicy", "ConstantPolicy", "ModelPolicy", "Policy", "RandomPolicy",
+           "SchedulePolicy", "ZigzagPolicy", "as_policy", "run_episode"]

@@ -1,0 +1,412 @@
+"""``tmskills/TankSchedule-v0``: choose the energy tank's injection while a planned skill runs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from tmskills.cell.surfaces import get_surface
+from tmskills.cell.tool import PAD_RADIUS_M
+from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
+from tmskills.envs.wiping import WipingEnv, int_arg, real_arg
+from tmskills.errors import UserError
+from tmskills.expert import expert_energy_j
+from tmskills.skill import Skill
+from tmskills.skills.patterns import PATTERNS
+from tmskills.skills.planner import RAMP_S, line_along_v, plan_on_surface, skill_from_path
+from tmskills.skills.surface_model import scanned_surface
+from tmskills.tasks.base import EpisodeGuard, check_action, pair_arg, reward_total, unit_to_range
+
+SURFACES = ("planar", "inclined", "curved")
+DROPOFF_PLANNED_ON, DROPOFF_EXECUTED_ON = "planar", "planar_dropoff"
+FORCE_RANGE_N = (3.0, 8.0)
+SPEED_RANGE_M_S = (0.03, 0.08)
+WIPE_RANGE_S = (2.0, 4.0)
+DROPOFF_MIN_SPEED_M_S = 0.05
+DROPOFF_BEFORE_EDGE = (0.4, 0.7)   # fraction of the line before the edge
+HOLD_S = 1.0                        # at rest on the last pose after the plan ends
+MAX_INJECT_J = 0.05                 # per 10 ms step: 5 W; planned wipes draw <= 0.03 J a step
+TANK_START_J = 1e-3                 # the valve threshold: open, nothing to spend
+ENERGY_SCALE_J = 0.01               # observation: log1p(E / 10 mJ)
+TRACK_TOLERANCE = 0.5               # |f - f_d| <= 0.5 f_d counts as tracked for completion
+COMPLETE_FRACTION = 0.9
+
+OBS_LAYOUT = (("tank", 1), ("drawn", 1), ("injected", 1), ("normal_force", 1), ("desired_force", 1),
+              ("force_error", 1), ("contact", 1), ("valve", 1), ("touched", 1), ("contact_phase", 1),
+              ("planned_speed", 1), ("planned_speed_ahead", 1), ("planned_turn_rate", 1),
+              ("descent_speed", 1), ("depth", 1), ("progress", 1))
+OBS_SLICES = {name: slice(i, i + 1) for i, (name, _) in enumerate(OBS_LAYOUT)}
+OBS_SIZE = len(OBS_LAYOUT)
+# Bounds of each entry (the observation is clipped to them).
+OBS_LOW = np.array([0, -10, 0, 0, 0, -3, 0, 0, 0, 0, 0, 0, 0, -10, -10, 0], dtype=np.float32)
+OBS_HIGH = np.array([20, 10, 1, 10, 5, 3, 1, 1, 1, 1, 10, 10, 10, 10, 10, 1], dtype=np.float32)
+REWARD_TERMS = ("reward_track", "reward_energy", "reward_board", "reward_fault")
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One catalogue entry: the skill as executed (plan + hold), where, and what is scored."""
+
+    index: int
+    surface: str            # the surface it runs on
+    planned_on: str         # the surface it was planned on (differs for a drop-off)
+    dropoff: bool
+    skill: Skill
+    scored: np.ndarray      # bool per step: the tracking reward counts (contact phase, on the surface)
+    speed_m_s: np.ndarray   # planned |linear velocity| per step
+    turn_rad_s: np.ndarray  # planned |angular velocity| per step
+
+
+class TankScheduleEnv(gym.Env):
+    """Schedule the energy tank of a planned wipe: enough to track the force, little held.
+
+    ## Description
+    The paper's idea as a learning problem (Zhang et al., *Tactile-Morph Skills*). Each
+    episode executes a planned skill with the unified force-impedance controller (UFIC) at
+    1 kHz (``tmskills/Wiping-v0`` underneath); the controller's power is paid from an energy
+    tank whose valve shuts it off when the tank is dry. The policy chooses, every 10 ms
+    control step, how much energy to inject. Too little and the controller starves: the
+    pad stops pressing and falls behind the plan. Too much and the tank holds energy the
+    controller could release at once if contact were lost. A quarter of the episodes
+    run a line off the edge of ``planar_dropoff`` (the surface ends at its centre line, a
+    rigid board 12 cm below): after the edge, energy in the tank drives the pad down onto
+    the board.
+
+    Skills come from a catalogue of ``n_skills`` (128) drawn from ``catalogue_seed``: surface
+    (planar, inclined, curved, or the drop-off), pattern (line, zigzag, spiral, random;
+    drop-off: a line from the robot's right to its left, 40-70 % of it before the edge), f_d
+    ``U(3, 8)`` N, speed ``U(0.03, 0.08)`` m/s (drop-off: at least 0.05), a ``U(2, 4)`` s
+    wipe after the planner's 0.6 s approach, then ``hold_s`` (1 s) at rest on the last pose, pressing.
+    Each entry is planned on a scan of its surface the first time it is drawn (0.1-0.3 s),
+    then cached. Use another ``catalogue_seed`` for held-out skills.
+
+    ## Action Space
+    ``Box(-1, 1, (1,), float32)``: the energy injected this step, ``(a + 1) / 2 x
+    max_inject_j`` = 0 ... 0.05 J (0-5 W), spread over the step's ten 1 kHz ticks. Planned
+    wipes draw 0.001-0.03 J per step; the zero action injects 0.025 J (2.5 W).
+
+    ## Observation Space
+    ``Box(low, high, (16,), float32)``, scaled for a default MLP and clipped to the bounds:
+
+    | index | meaning | scale | bounds |
+    |---|---|---|---|
+    | 0 | tank energy E | log1p(E / 0.01 J) | 0-20 |
+    | 1 | energy drawn in the last step | / max_inject_j | ±10 |
+    | 2 | energy injected in the last step | / max_inject_j | 0-1 |
+    | 3 | measured normal force f_n (mean of the step) | / 10 N | 0-10 |
+    | 4 | desired normal force f_d | / 10 N | 0-5 |
+    | 5 | force error (f_n - f_d) / f_d | - | ±3 |
+    | 6 | pad in contact | 0/1 | 0-1 |
+    | 7 | valve open | 0/1 | 0-1 |
+    | 8 | the pad has touched a surface this episode | 0/1 | 0-1 |
+    | 9 | the skill is past its approach (t >= contact_start_s) | 0/1 | 0-1 |
+    | 10 | planned speed now | / 0.1 m/s | 0-10 |
+    | 11 | planned speed 0.1 s ahead | / 0.1 m/s | 0-10 |
+    | 12 | planned angular speed now | / 1 rad/s | 0-10 |
+    | 13 | pad velocity along the tool axis (into the surface) | / 0.1 m/s | ±10 |
+    | 14 | pad offset from the plan along the tool axis (deeper than planned > 0) | / 0.01 m | ±10 |
+    | 15 | progress through the episode | - | 0-1 |
+
+    ## Rewards
+    The reward of a step is the sum of four terms, each in ``info`` under its name:
+
+    * ``reward_track`` = ``track_weight`` (100) x ``score / N``, where, on a *scored* step
+      (past the approach, the planned point over the surface: for a drop-off, the pad wholly
+      before the edge), ``score = contact x max(0, 1 - |f_n - f_d| / f_d)`` and N is the
+      episode's number of scored steps: perfect tracking of the whole skill earns 100.
+    * ``reward_energy`` = -``energy_weight`` (10 per J s) x E x 0.01 s: the energy held in the
+      tank after the step (what the controller could release at once if contact were lost).
+      Holding 200 J for 5 s costs 10,000; holding 5 mJ costs 0.25.
+    * ``reward_board`` = -``board_penalty`` (100) when the pad touches the board (any 1 kHz
+      tick of the step); the episode ends.
+    * ``reward_fault`` = -``fault_penalty`` (100) on a step that ends the episode on a fault
+      (numerical instability, joint speed, implausible force, pad through the surface).
+
+    ## Starting State
+    ``reset(seed=s)`` draws the catalogue entry from ``s`` (the same seed, the same episode);
+    the arm starts at rest at the skill's first pose (3 mm above the surface), the tank holds
+    ``tank_energy_j`` (1 mJ, the valve threshold). ``options``: ``"skill_index"`` picks an
+    entry, ``"tank_energy_j"`` sets the starting tank (J, or ``"expert"``: the expert's
+    estimate ``∫ mu |f_d| |xdot_d| dt`` of the skill, a scalar-budget baseline).
+
+    ## Episode End
+    Truncated at the end of the skill and its hold (at most 6.1 s: the registered
+    ``max_episode_steps`` is 700). Terminated when the pad hits the board or on a fault.
+    ``info["is_success"]``: the skill ran to its end without either, and the pad was in contact
+    with ``|f_n - f_d| <= 0.5 f_d`` on at least 90 % of the scored steps (the skill was
+    completed). ``step`` outside an episode raises ``gymnasium.error.ResetNeeded``.
+
+    ## Info
+    The four ``reward_*`` terms; ``tank_energy``, ``energy_drawn``, ``energy_injected`` (J),
+    ``power`` (W), ``valve``, ``contact``, ``normal_force``, ``desired_force`` (N),
+    ``valve_closed_steps``, ``scored``, ``tracked`` (this step), ``scored_steps``,
+    ``tracked_steps``, ``held_energy_mean`` (J, mean over the episode so far), ``hit_board``,
+    ``dropoff``, ``surface``, ``pattern``, ``skill_index``, ``time_s``, ``is_success``, ``fault``.
+
+    ## Arguments
+    | keyword | default | meaning |
+    |---|---|---|
+    | surfaces | ("planar", "inclined", "curved") | surfaces of the non-drop-off skills |
+    | friction | 0.4 | Coulomb friction of pad and surface |
+    | render_mode | None | None or "rgb_array" |
+    | dropoff_prob | 0.25 | share of drop-off skills in the catalogue |
+    | n_skills | 128 | catalogue size |
+    | catalogue_seed | 0 | which catalogue |
+    | force_range_n, speed_range_m_s, wipe_range_s | (3, 8), (0.03, 0.08), (2, 4) | skill parameters |
+    | hold_s | 1.0 | rest after the plan |
+    | max_inject_j | 0.05 | injection at action +1 (J per step) |
+    | tank_energy_j | 0.001 | the tank at the start |
+    | track_weight, energy_weight, board_penalty, fault_penalty | 100, 10, 100, 100 | reward weights |
+    | width, height | 320, 240 | rendered frame size |
+
+    ## Version History
+    * v0: initial version.
+
+    The environment pickles with its state (renderers are dropped and rebuilt).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    def __init__(self, surfaces=SURFACES, friction: float = 0.4, render_mode: str | None = None, *,
+                 dropoff_prob: float = 0.25, n_skills: int = 128, catalogue_seed: int = 0,
+                 force_range_n=FORCE_RANGE_N, speed_range_m_s=SPEED_RANGE_M_S,
+                 wipe_range_s=WIPE_RANGE_S, hold_s: float = HOLD_S,
+                 max_inject_j: float = MAX_INJECT_J, tank_energy_j: float = TANK_START_J,
+                 track_weight: float = 100.0, energy_weight: float = 10.0,
+                 board_penalty: float = 100.0, fault_penalty: float = 100.0,
+                 width: int = 320, height: int = 240):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if isinstance(surfaces, str) or not surfaces:
+            raise UserError(f"surfaces must be a non-empty sequence of names, got {surfaces!r}")
+        for name in surfaces:
+            if get_surface(name).end_y_m is not None:
+                raise UserError(f"surfaces are wiped whole; {name!r} has a drop-off "
+                                "(drop-off episodes come from dropoff_prob)")
+        self.surfaces = tuple(surfaces)
+        self.friction = real_arg("friction", friction, 0.0, 2.0, low_open=True)
+        self.dropoff_prob = real_arg("dropoff_prob", dropoff_prob, 0.0, 1.0)
+        self.n_skills = int_arg("n_skills", n_skills, 1, 100_000)
+        self.catalogue_seed = int_arg("catalogue_seed", catalogue_seed, 0, 2 ** 63 - 1)
+        self.force_range_n = pair_arg("force_range_n", force_range_n, 0.5, 50.0, "N")
+        self.speed_range_m_s = pair_arg("speed_range_m_s", speed_range_m_s, 0.005, 0.1, "m/s")
+        self.wipe_range_s = pair_arg("wipe_range_s", wipe_range_s, 1.0, 20.0, "s")
+        self.hold_s = real_arg("hold_s", hold_s, 0.0, 10.0, unit="s")
+        self.max_inject_j = real_arg("max_inject_j", max_inject_j, 0.0, 1.0, low_open=True, unit="J")
+        self.tank_energy_j = real_arg("tank_energy_j", tank_energy_j, 0.0, None, unit="J")
+        self.weights = {name: real_arg(name, value, 0.0, None) for name, value in (
+            ("track_weight", track_weight), ("energy_weight", energy_weight),
+            ("board_penalty", board_penalty), ("fault_penalty", fault_penalty))}
+        self.render_mode = render_mode
+        self._render_size = (int_arg("width", width, 1, 8192), int_arg("height", height, 1, 8192))
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+        self._sims: dict[str, WipingEnv] = {}
+        self._catalogue: dict[int, Episode] = {}
+        self._guard = EpisodeGuard()
+        self.episode: Episode | None = None
+        self.sim = self._sim(self.surfaces[0])
+
+    # ----------------------------------------------------------------- catalogue
+    def _sim(self, surface: str) -> WipingEnv:
+        if surface not in self._sims:
+            w, h = self._render_size
+            self._sims[surface] = WipingEnv(surface, self.friction, self.render_mode,
+                                            max_episode_s=np.inf, width=w, height=h,
+                                            record_ticks=get_surface(surface).board_drop_m is not None)
+        return self._sims[surface]
+
+    def entry(self, index: int) -> Episode:
+        """Catalogue entry ``index`` (planned on first use, then cached)."""
+        index = int_arg("skill_index", index, 0, self.n_skills - 1)
+        if index not in self._catalogue:
+            self._catalogue[index] = self._plan(index)
+        return self._catalogue[index]
+
+    def _plan(self, index: int) -> Episode:
+        rng = np.random.default_rng([self.catalogue_seed, index])
+        dropoff = bool(rng.uniform() < self.dropoff_prob)
+        force = float(rng.uniform(*self.force_range_n))
+        speed = float(rng.uniform(*self.speed_range_m_s))
+        seed = int(rng.integers(2 ** 31))
+        wipe_s = float(rng.uniform(*self.wipe_range_s))
+        if dropoff:
+            model = scanned_surface(DROPOFF_PLANNED_ON)
+            uc = model.centre_uv[0]
+            # As long as the other skills, and at least 5 cm/s, so the edge is well inside it.
+            speed = max(speed, min(DROPOFF_MIN_SPEED_M_S, self.speed_range_m_s[1]))
+            length = speed * (wipe_s - RAMP_S)
+            before = float(rng.uniform(*DROPOFF_BEFORE_EDGE))
+            du = float(rng.uniform(-0.05, 0.05))
+            edge_v = model.to_uvw(get_surface(DROPOFF_EXECUTED_ON).local_to_world([0.0, 0.0, 0.0]))[1]
+            path = line_along_v(uc + du, edge_v + (0.5 - before) * length, length)
+            plan = skill_from_path(model, path, force, speed,
+                                   meta={"surface": DROPOFF_PLANNED_ON, "pattern": "line", "seed": seed})
+            surface, planned_on = DROPOFF_EXECUTED_ON, DROPOFF_PLANNED_ON
+        else:
+            surface = self.surfaces[int(rng.integers(len(self.surfaces)))]
+            pattern = PATTERNS[int(rng.integers(len(PATTERNS)))]
+            plan = None
+            for _ in range(20):  # a long path may not fit its pattern: shorten it
+                try:
+                    plan = plan_on_surface(surface, pattern, seed, force, speed, wipe_s)
+                    break
+                except UserError:
+                    wipe_s = max(self.wipe_range_s[0], 0.8 * wipe_s)
+                    seed += 1
+            if plan is None:
+                raise UserError(f"catalogue entry {index}: no {pattern} path fits on {surface}")
+            planned_on = surface
+        skill = with_hold(plan, self.hold_s)
+        return Episode(index, surface, planned_on, dropoff, skill, self._scored(skill, surface),
+                       np.linalg.norm(skill.twist[:, :3], axis=1),
+                       np.linalg.norm(skill.twist[:, 3:], axis=1))
+
+    @staticmethod
+    def _scored(skill: Skill, surface: str) -> np.ndarray:
+        """Steps whose tracking counts: past the approach, the pad wholly over the surface."""
+        s = get_surface(surface)
+        scored = skill.time_s >= skill.contact_start_s - 1e-9
+        if s.end_y_m is not None:
+            y = s.world_to_local(skill.position_m)[:, 1]
+            scored &= y <= s.end_y_m - PAD_RADIUS_M
+        scored[0] = False  # row 0 is the start, not a step
+        return scored
+
+    @property
+    def skill(self) -> Skill | None:
+        """The skill the current episode executes (plan + hold)."""
+        return None if self.episode is None else self.episode.skill
+
+    # ----------------------------------------------------------------- gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+        options = options or {}
+        unknown = set(options) - {"skill_index", "tank_energy_j"}
+        if unknown:
+            raise ValueError(f"unknown reset options {sorted(unknown)}; use 'skill_index', 'tank_energy_j'")
+        tank = options.get("tank_energy_j", self.tank_energy_j)
+        if not (isinstance(tank, str) and tank == "expert"):
+            tank = real_arg("options['tank_energy_j']", tank, 0.0, None, unit="J")
+        if "skill_index" in options:
+            int_arg("skill_index", options["skill_index"], 0, self.n_skills - 1)
+        super().reset(seed=seed)
+        index = options.get("skill_index", int(self.np_random.integers(self.n_skills)))
+        episode = self.entry(index)
+        if tank == "expert":
+            tank = expert_energy_j(episode.skill, self.friction)
+        sim = self._sim(episode.surface)
+        obs, info = sim.reset(options={"skill": episode.skill, "tank_energy_j": tank})
+        self.sim, self.episode = sim, episode
+        self._k = 0
+        self._n_scored = max(int(episode.scored.sum()), 1)
+        self._tracked = self._scored_so_far = 0
+        self._held_sum = 0.0
+        self._touched = False
+        self._hit = False
+        self._guard.started()
+        return self._obs(obs, info), self._info(info, {t: 0.0 for t in REWARD_TERMS}, False, False, None)
+
+    def step(self, action):
+        self._guard.check()
+        a = check_action(action, self.action_space.shape)
+        inject = unit_to_range(a[0], 0.0, self.max_inject_j)
+        full = np.zeros(8)
+        full[7] = inject
+        sim_obs, _, terminated, truncated, info = self.sim.step(full)
+        self._k += 1
+        ep, k = self.episode, self._k
+        fault = info["fault"]
+        self._touched = self._touched or info["contact"]
+        hit = bool(self.sim.record_ticks and self.sim.last_ticks.on_board.any())
+        self._hit = self._hit or hit
+        scored = bool(ep.scored[k]) if k < len(ep.scored) else False
+        f_d, f_n = ep.skill.force_n, info["normal_force"]
+        score = float(info["contact"]) * max(0.0, 1.0 - abs(f_n - f_d) / f_d)
+        tracked = scored and info["contact"] and abs(f_n - f_d) <= TRACK_TOLERANCE * f_d
+        self._tracked += tracked
+        self._scored_so_far += scored
+        tank = info["tank_energy"]
+        self._held_sum += tank
+        w = self.weights
+        terms = {"reward_track": w["track_weight"] * score / self._n_scored if scored else 0.0,
+                 "reward_energy": -w["energy_weight"] * tank * self.sim.control_period_s,
+                 "reward_board": -w["board_penalty"] if hit else 0.0,
+                 "reward_fault": -w["fault_penalty"] if fault is not None else 0.0}
+        terminated = bool(terminated or hit)
+        truncated = bool(truncated and not terminated)
+        if terminated or truncated:
+            self._guard.ended()
+        success = truncated and self._tracked >= COMPLETE_FRACTION * self._n_scored
+        obs = self._obs(sim_obs, info)
+        return obs, reward_total(terms), terminated, truncated, \
+            self._info(info, terms, scored, tracked, success)
+
+    # ----------------------------------------------------------------- observation, info
+    def _obs(self, sim_obs: np.ndarray, info: dict) -> np.ndarray:
+        ep, k = self.episode, self._k
+        n = len(ep.skill)
+        f_d = ep.skill.force_n
+        axis = _tool_axis(sim_obs[SIM_OBS["desired_quat"]])
+        depth = float((sim_obs[SIM_OBS["tcp_pos"]] - sim_obs[SIM_OBS["desired_pos"]]) @ axis)
+        descent = float(sim_obs[SIM_OBS["tcp_twist"]][:3] @ axis)
+        cap = self.max_inject_j
+        o = np.array([
+            np.log1p(max(info["tank_energy"], 0.0) / ENERGY_SCALE_J),
+            info["energy_drawn"] / cap, info["energy_injected"] / cap,
+            info["normal_force"] / 10.0, f_d / 10.0,
+            np.clip((info["normal_force"] - f_d) / f_d, -3.0, 3.0),
+            float(info["contact"]), float(info["valve"]), float(self._touched),
+            float(ep.skill.time_s[min(k, n - 1)] >= ep.skill.contact_start_s),
+            ep.speed_m_s[min(k, n - 1)] / 0.1, ep.speed_m_s[min(k + 10, n - 1)] / 0.1,
+            ep.turn_rad_s[min(k, n - 1)],
+            descent / 0.1, depth / 0.01, k / (n - 1),
+        ], dtype=np.float32)
+        return np.clip(np.nan_to_num(o, nan=0.0), OBS_LOW, OBS_HIGH)
+
+    def _info(self, info: dict, terms: dict, scored: bool, tracked: bool, success: bool) -> dict:
+        ep = self.episode
+        return {**terms,
+                "tank_energy": info["tank_energy"], "energy_drawn": info["energy_drawn"],
+                "energy_injected": info["energy_injected"], "power": info["power"],
+                "valve": info["valve"], "contact": info["contact"],
+                "normal_force": info["normal_force"], "desired_force": ep.skill.force_n,
+                "valve_closed_steps": info["valve_closed_steps"],
+                "scored": bool(scored), "tracked": bool(tracked), "scored_steps": self._n_scored,
+                "tracked_steps": self._tracked,
+                "held_energy_mean": self._held_sum / max(self._k, 1),
+                "hit_board": self._hit, "dropoff": ep.dropoff, "surface": ep.surface,
+                "pattern": ep.skill.meta.get("pattern"), "skill_index": ep.index,
+                "time_s": info["time_s"], "is_success": bool(success), "fault": info["fault"]}
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self.sim.render_frame()
+
+    def close(self):
+        for sim in self._sims.values():
+            sim.close()
+
+
+def with_hold(skill: Skill, hold_s: float) -> Skill:
+    """``skill`` followed by ``hold_s`` at rest on its last pose (the controller keeps pressing)."""
+    n = int(round(hold_s / skill.dt_s))
+    if n == 0:
+        return skill
+    t = np.round(skill.time_s[-1] + skill.dt_s * np.arange(1, n + 1), 9)
+    return Skill(time_s=np.concatenate([skill.time_s, t]),
+                 position_m=np.vstack([skill.position_m, np.repeat(skill.position_m[-1:], n, 0)]),
+                 quat=np.vstack([skill.quat, np.repeat(skill.quat[-1:], n, 0)]),
+                 twist=np.vstack([skill.twist, np.zeros((n, 6))]), force_n=skill.force_n,
+                 contact_start_s=skill.contact_start_s, meta={**skill.meta, "hold_s": float(hold_s)})
+
+
+def _tool_axis(quat: np.ndarray) -> np.ndarray:
+    w, x, y, z = quat
+    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
