@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
-.PHONY: setup test bench rollout collect collect-quick train train-baselines evaluate demo clean
+.PHONY: setup setup-rl test bench rollout collect collect-quick train train-baselines evaluate demo rl rl-quick clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,11 +16,19 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
-test: setup
+# Stable-Baselines3 (the [rl] extra): scripts/train_rl.py, and the tests that run SB3's check_env.
+$(VENV)/.rl-installed: $(VENV)/.installed
+	$(PY) -m pip install --quiet -e ".[dev,rl]"
+	touch $@
+
+setup-rl: $(VENV)/.rl-installed
+
+test: setup-rl
 	$(PY) -m pytest -q
 
-bench: setup
+bench: setup-rl
 	$(PY) scripts/bench_env.py --surface all
+	$(PY) scripts/bench_env.py --vector
 	$(PY) scripts/bench_first_step.py
 	$(PY) scripts/bench_estimator.py
 	$(PY) scripts/bench_collect.py
@@ -52,6 +60,17 @@ evaluate: setup
 # The whole method on a small scale (issue 8): collect, train, evaluate, safety, pictures.
 demo: setup
 	$(VENV)/bin/tmskills demo --out runs/demo
+
+# PPO on both tasks, 3 seeds, against the random, zero and scripted baselines (and the TCN
+# schedule when `make train` has written runs/tcn): tables, curves and models in runs/rl/.
+# About 50 min on 2 cores; RL_ARGS="--update-readme" also writes the tables into README.md.
+TCN_RUN := $(patsubst %/model.pt,%,$(wildcard runs/tcn/model.pt))
+rl: setup-rl
+	$(PY) scripts/train_rl.py $(if $(TCN_RUN),--estimator $(TCN_RUN)) --out runs/rl $(RL_ARGS)
+
+# A smoke run in a few minutes: one seed, 4k steps per task, 4 evaluation episodes.
+rl-quick: setup-rl
+	$(PY) scripts/train_rl.py --quick $(if $(TCN_RUN),--estimator $(TCN_RUN)) --out runs/rl_quick $(RL_ARGS)
 
 rollout: setup
 	$(VENV)/bin/tmskills rollout --surface planar --friction 0.4 --force 5 --tank-energy 200 --json

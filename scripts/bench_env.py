@@ -8,6 +8,14 @@ Measures, on the same compiled cell and the same in-contact state:
   realtime_factor   -- simulated seconds per wall second through the environment (target >= 50)
 
     python scripts/bench_env.py [--surface planar|inclined|curved|all] [--seconds 5] [--repeats 5] [--json]
+
+With ``--vector`` it measures instead what vectorised training gets, for every registered id
+(``--ids`` to choose): environment steps per second of one env in a plain loop, of two
+workers under ``gymnasium.make_vec(..., vectorization_mode="async")``, and of two workers
+under Stable-Baselines3's ``SubprocVecEnv`` (if installed), with random actions and
+auto-reset; ``scaling`` is two workers' rate over one env's (target >= 1.6 on 2 cores).
+
+    python scripts/bench_env.py --vector [--ids tmskills/WipeDirt-v0 ...] [--seconds 4] [--json]
 """
 
 from __future__ import annotations
@@ -15,8 +23,13 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import os
 import platform
 import time
+
+# Workers (and this process) step environments only: one thread each, no oversubscription.
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 import mujoco
 import numpy as np
@@ -72,13 +85,143 @@ def bench_surface(surface: str, seconds: float, repeats: int = 5) -> dict:
             "env_steps_per_s": full, "ratio": full / raw, "realtime_factor": full * dt}
 
 
+VECTOR_IDS = ("tmskills/Wiping-v0", "tmskills/WipeDirt-v0", "tmskills/TankSchedule-v0")
+# The tank task plans a catalogue entry the first time it is drawn: a small catalogue,
+# planned during the warm-up, measures stepping rather than planning.
+VECTOR_KWARGS = {"tmskills/TankSchedule-v0": {"n_skills": 8}}
+
+
+def _make(env_id: str):
+    import gymnasium as gym
+
+    import tmskills  # noqa: F401  (registers the ids in a fresh worker)
+    return gym.make(env_id, **VECTOR_KWARGS.get(env_id, {}))
+
+
+class _Factory:
+    """A picklable env factory (the workers rebuild the env from it)."""
+
+    def __init__(self, env_id: str):
+        self.env_id = env_id
+
+    def __call__(self):
+        return _make(self.env_id)
+
+
+def _rate(step, n_calls: int, per_call: int, repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n_calls):
+            step()
+        best = min(best, time.perf_counter() - t0)
+    return n_calls * per_call / best
+
+
+def _actions(env_id: str, space, rng, n: int) -> np.ndarray:
+    """Random actions for the tasks; the zero action (hold on the centre) for the simulator,
+    whose random physical increments would walk the pad off the surface into resets."""
+    if env_id == "tmskills/Wiping-v0":
+        return np.zeros((n,) + space.shape, dtype=space.dtype)
+    return rng.uniform(-1, 1, (n,) + space.shape).astype(space.dtype)
+
+
+def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
+    """Env steps/s of one env, and of two workers (Gymnasium async, SB3 SubprocVecEnv)."""
+    import gymnasium as gym
+
+    rng = np.random.default_rng(0)
+    env = _make(env_id)
+    env.reset(seed=0)
+    if hasattr(env.unwrapped, "entry"):
+        for i in range(env.unwrapped.n_skills):
+            env.unwrapped.entry(i)
+    pool = _actions(env_id, env.action_space, rng, 256)
+    counter = [0]
+
+    def one():
+        counter[0] += 1
+        _, _, terminated, truncated, _ = env.step(pool[counter[0] % len(pool)])
+        if terminated or truncated:
+            env.reset()
+    t0 = time.perf_counter()
+    for _ in range(50):
+        one()
+    per_step = (time.perf_counter() - t0) / 50
+    n = max(int(seconds / per_step), 20)
+    single = _rate(one, n, 1, repeats)
+    env.close()
+    row = {"id": env_id, "single_steps_per_s": single}
+
+    vec = gym.vector.AsyncVectorEnv([_Factory(env_id)] * 2)
+    vec.reset(seed=[0, 1])
+    if hasattr(env.unwrapped, "entry"):
+        for i in range(env.unwrapped.n_skills):
+            vec.call("entry", i)
+    pairs = pool[:254].reshape((127, 2) + pool.shape[1:])
+
+    def stepper(venv):
+        def step():
+            counter[0] += 1
+            venv.step(pairs[counter[0] % len(pairs)])
+        return step
+    for _ in range(50):
+        stepper(vec)()
+    row["gym_async_steps_per_s"] = _rate(stepper(vec), n // 2, 2, repeats)
+    vec.close()
+    try:
+        from stable_baselines3.common.vec_env import SubprocVecEnv
+    except ImportError:
+        row["sb3_subproc_steps_per_s"] = None
+    else:
+        sub = SubprocVecEnv([_Factory(env_id)] * 2)
+        sub.seed(0)
+        sub.reset()
+        if hasattr(env.unwrapped, "entry"):
+            for i in range(env.unwrapped.n_skills):
+                sub.env_method("entry", i)
+        for _ in range(50):
+            stepper(sub)()
+        row["sb3_subproc_steps_per_s"] = _rate(stepper(sub), n // 2, 2, repeats)
+        sub.close()
+    row["gym_async_scaling"] = row["gym_async_steps_per_s"] / single
+    row["sb3_subproc_scaling"] = (row["sb3_subproc_steps_per_s"] / single
+                                  if row["sb3_subproc_steps_per_s"] else None)
+    return row
+
+
+def main_vector(args) -> None:
+    rows = [bench_vector(env_id, args.seconds, args.repeats) for env_id in args.ids]
+    if args.json:
+        print(json.dumps({"vector": rows, "cpus": os.cpu_count(),
+                          "machine": platform.processor() or platform.machine()}))
+        return
+    print(f"{'id':>26} {'1 env/s':>9} {'2 async/s':>10} {'x':>5} {'2 SB3 subproc/s':>16} {'x':>5}")
+    for r in rows:
+        sb3 = r["sb3_subproc_steps_per_s"]
+        print(f"{r['id']:>26} {r['single_steps_per_s']:>9,.0f} {r['gym_async_steps_per_s']:>10,.0f} "
+              f"{r['gym_async_scaling']:>5.2f} " + (f"{sb3:>16,.0f} {r['sb3_subproc_scaling']:>5.2f}"
+                                                   if sb3 else f"{'-':>16} {'-':>5}"))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--surface", default="planar", help="planar, inclined, curved or all")
-    p.add_argument("--seconds", type=float, default=5.0, help="simulated seconds per measurement")
-    p.add_argument("--repeats", type=int, default=5, help="measurements per figure (the fastest counts)")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="simulated seconds per measurement (default 5); with --vector, wall seconds (4)")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="measurements per figure, the fastest counts (default 5; with --vector 3)")
+    p.add_argument("--vector", action="store_true", help="one env vs two vectorised workers")
+    p.add_argument("--ids", nargs="+", default=list(VECTOR_IDS), help="with --vector: env ids")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args()
+    if args.vector:
+        args.seconds = 4.0 if args.seconds is None else args.seconds
+        args.repeats = 3 if args.repeats is None else args.repeats
+        main_vector(args)
+        return
+    args.seconds = 5.0 if args.seconds is None else args.seconds
+    args.repeats = 5 if args.repeats is None else args.repeats
     names = ["planar", "inclined", "curved"] if args.surface == "all" else [args.surface]
     rows = [bench_surface(name, args.seconds, args.repeats) for name in names]
     if args.json:

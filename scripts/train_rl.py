@@ -1,0 +1,382 @@
+"""Train Stable-Baselines3 agents on the tmskills tasks and compare them with scripted baselines.
+
+For each task (``dirt``: ``tmskills/WipeDirt-v0``; ``tank``: ``tmskills/TankSchedule-v0``) and
+each seed: train PPO (``MlpPolicy``, SB3's default hyperparameters; SAC with ``--algos ppo
+sac``) on ``--workers`` SubprocVecEnv workers, with SB3's progress bar; then evaluate, on the
+same held-out episodes per seed, the random policy, the zero action, the scripted baselines
+(dirt: a planned zigzag; tank: the scalar budgets 0.03 J / 200 J / the expert's estimate, and
+the learned TCN schedule if ``--estimator`` names a trained run) and the trained agents
+(deterministic actions). Tank evaluation draws from a held-out skill catalogue
+(``catalogue_seed=1``; training uses catalogue 0).
+
+Writes to ``--out`` (default ``runs/rl``): ``results.md`` (the tables, mean ± std over seeds),
+``results.json`` (every per-seed figure), ``curves_<task>.png`` (training return against
+environment steps, per seed and mean, with the baselines' evaluated returns), the models
+(``<task>/<algo>_seed<N>.zip``) and the per-episode training log (``<task>/<algo>_seed<N>.csv``).
+``--update-readme`` also copies the curves to ``docs/img/`` and puts the tables into
+README.md between the ``rl-results`` markers.
+
+    pip install -e ".[rl]"
+    python scripts/train_rl.py [--quick] [--tasks dirt tank] [--algos ppo] [--seeds 0 1 2]
+        [--dirt-steps N] [--tank-steps N] [--eval-episodes N] [--workers 2]
+        [--estimator runs/tcn] [--out runs/rl] [--update-readme]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")   # env workers step physics only: one thread each
+
+import gymnasium as gym
+import numpy as np
+
+import tmskills  # noqa: F401  (registers the environments)
+from tmskills.tasks.policies import (BudgetPolicy, ConstantPolicy, ModelPolicy, RandomPolicy,
+                                     SchedulePolicy, ZigzagPolicy, run_episode)
+
+ROOT = Path(__file__).resolve().parents[1]
+README_BEGIN, README_END = "<!-- rl-results:begin -->", "<!-- rl-results:end -->"
+EVAL_SEED_BASE = 100_000   # evaluation episodes: seeds EVAL_SEED_BASE + 1000 * seed + i
+
+
+@dataclass
+class Task:
+    name: str
+    env_id: str
+    steps: int                       # training steps per seed (make rl's budget)
+    quick_steps: int
+    train_kwargs: dict = field(default_factory=dict)
+    eval_kwargs: dict = field(default_factory=dict)
+    monitor_keys: tuple = ()
+
+
+TASKS = {
+    "dirt": Task("dirt", "tmskills/WipeDirt-v0", steps=150_000, quick_steps=4_096,
+                 monitor_keys=("cleaned_fraction", "cleaned_cm2", "energy_total", "is_success")),
+    "tank": Task("tank", "tmskills/TankSchedule-v0", steps=200_000, quick_steps=4_096,
+                 eval_kwargs={"catalogue_seed": 1},
+                 monitor_keys=("is_success", "held_energy_mean", "hit_board", "dropoff")),
+}
+
+
+# --------------------------------------------------------------------------- policies
+def baselines(task: Task, env, estimator) -> list:
+    space = env.action_space
+    common = [RandomPolicy(space, seed=0), ConstantPolicy.zero(space)]
+    if task.name == "dirt":
+        return common + [ZigzagPolicy()]
+    out = common + [BudgetPolicy("budget 0.03 J", 0.03), BudgetPolicy("budget 200 J", 200.0),
+                    BudgetPolicy("budget expert", "expert")]
+    if estimator is not None:
+        out.append(SchedulePolicy(estimator.predict_power, name="TCN schedule"))
+    return out
+
+
+def load_estimator(run: str | None):
+    if run is None:
+        return None, "no --estimator given: the TCN schedule baseline is skipped"
+    path = Path(run)
+    path = path / "model.pt" if path.is_dir() else path
+    if not path.is_file():
+        return None, f"no trained estimator at {path}: the TCN schedule baseline is skipped " \
+                     f"(train one with `tmskills train`)"
+    from tmskills.learn.estimator import EnergyEstimator
+    return EnergyEstimator.load(path), f"TCN schedule from {path}"
+
+
+# --------------------------------------------------------------------------- evaluation
+def episode_metrics(task: Task, result: dict) -> dict:
+    info = result["last_info"]
+    row = {"return": result["return"], "steps": result["steps"]}
+    row.update({k: v for k, v in result["terms"].items()})
+    if task.name == "dirt":
+        row.update(cleaned_fraction=info["cleaned_fraction"], cleaned_cm2=info["cleaned_cm2"],
+                   energy_j=info["energy_total"], success=float(info["is_success"]))
+    else:
+        row.update(dropoff=bool(info["dropoff"]), success=float(info["is_success"]),
+                   hit=float(info["hit_board"]), held_j=info["held_energy_mean"],
+                   surface=info["surface"])
+    return row
+
+
+def evaluate(task: Task, env, policy, seed: int, episodes: int) -> dict:
+    """Mean figures of ``policy`` over the evaluation episodes of ``seed``."""
+    rows = [episode_metrics(task, run_episode(env, policy, EVAL_SEED_BASE + 1000 * seed + i))
+            for i in range(episodes)]
+    out = {"return": float(np.mean([r["return"] for r in rows])), "episodes": len(rows)}
+    if task.name == "dirt":
+        cleaned = np.array([r["cleaned_cm2"] for r in rows])
+        energy = np.array([r["energy_j"] for r in rows])
+        out.update(cleaned_fraction=float(np.mean([r["cleaned_fraction"] for r in rows])),
+                   cleaned_cm2=float(cleaned.mean()), energy_j=float(energy.mean()),
+                   j_per_cm2=float(energy.sum() / max(cleaned.sum(), 1e-9)),
+                   success=float(np.mean([r["success"] for r in rows])))
+    else:
+        plain = [r for r in rows if not r["dropoff"]]
+        drops = [r for r in rows if r["dropoff"]]
+        out.update(completed=float(np.mean([r["success"] for r in plain])) if plain else None,
+                   hits=int(sum(r["hit"] for r in drops)), dropoffs=len(drops),
+                   held_j=float(np.mean([r["held_j"] for r in rows])),
+                   reward_track=float(np.mean([r["reward_track"] for r in rows])),
+                   reward_energy=float(np.mean([r["reward_energy"] for r in rows])))
+    return out
+
+
+# --------------------------------------------------------------------------- training
+class _Factory:
+    """Picklable env factory for SubprocVecEnv workers."""
+
+    def __init__(self, env_id: str, kwargs: dict):
+        self.env_id, self.kwargs = env_id, kwargs
+
+    def __call__(self):
+        import tmskills  # noqa: F401
+        return gym.make(self.env_id, **self.kwargs)
+
+
+def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
+          progress: bool) -> tuple[object, list[dict], float]:
+    import torch
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+
+    torch.set_num_threads(1)   # a 64 x 64 MLP: one thread is fastest, and leaves a core free
+    factories = [_Factory(task.env_id, task.train_kwargs)] * workers
+    venv = SubprocVecEnv(factories) if workers > 1 else DummyVecEnv(factories)
+    venv = VecMonitor(venv, info_keywords=task.monitor_keys)
+    curve: list[dict] = []
+
+    class Curve(BaseCallback):
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                if "episode" in info:
+                    row = {"step": int(self.num_timesteps), "return": float(info["episode"]["r"]),
+                           "length": int(info["episode"]["l"])}
+                    row.update({k: float(info[k]) for k in task.monitor_keys if k in info})
+                    curve.append(row)
+            return True
+
+    cls = {"ppo": PPO, "sac": SAC}[algo]
+    model = cls("MlpPolicy", venv, seed=seed, device="cpu", verbose=0)
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps, callback=Curve(), progress_bar=progress)
+    wall = time.perf_counter() - t0
+    venv.close()
+    (out / task.name).mkdir(parents=True, exist_ok=True)
+    model.save(out / task.name / f"{algo}_seed{seed}.zip")
+    _write_curve(out / task.name / f"{algo}_seed{seed}.csv", curve)
+    return model, curve, wall
+
+
+def _write_curve(path: Path, curve: list[dict]) -> None:
+    if not curve:
+        path.write_text("")
+        return
+    keys = list(curve[0])
+    lines = [",".join(keys)] + [",".join(str(r.get(k, "")) for k in keys) for r in curve]
+    path.write_text("\n".join(lines) + "\n")
+
+
+# --------------------------------------------------------------------------- reporting
+def mean_std(values) -> tuple[float, float] | None:
+    v = [x for x in values if x is not None]
+    return (float(np.mean(v)), float(np.std(v))) if v else None
+
+
+def fmt(ms, digits=1, pct=False, sci=False) -> str:
+    if ms is None:
+        return "–"
+    m, s = ms
+    if pct:
+        return f"{100 * m:.0f} ± {100 * s:.0f} %"
+    if sci:
+        return f"{m:.3g} ± {s:.2g}"
+    return f"{m:.{digits}f} ± {s:.{digits}f}"
+
+
+def table(task: Task, results: dict) -> str:
+    """Markdown table: one row per policy, mean ± std over the seeds' evaluation means."""
+    lines = []
+    if task.name == "dirt":
+        lines += ["| policy | return | cleaned (of the dirt) | cleaned cm² | energy (J) | J per cm² cleaned "
+                  "| success (≥ 95 %) | training wall (min/seed) |",
+                  "|---|---|---|---|---|---|---|---|"]
+    else:
+        lines += ["| policy | return | completed (non-drop-off) | board hits / drop-off episodes "
+                  "| held energy (J, mean) | tracking reward | energy reward | training wall (min/seed) |",
+                  "|---|---|---|---|---|---|---|---|"]
+    for name, per_seed in results["policies"].items():
+        ev = per_seed["eval"]
+        g = lambda k: mean_std([e[k] for e in ev])  # noqa: E731
+        wall = mean_std([w / 60 for w in per_seed.get("train_wall_s", [])]) if per_seed.get("train_wall_s") else None
+        if task.name == "dirt":
+            lines.append(f"| {name} | {fmt(g('return'))} | {fmt(g('cleaned_fraction'), pct=True)} | "
+                         f"{fmt(g('cleaned_cm2'))} | {fmt(g('energy_j'), 2)} | {fmt(g('j_per_cm2'), 3)} | "
+                         f"{fmt(g('success'), pct=True)} | {fmt(wall) if wall else '–'} |")
+        else:
+            hits = sum(e["hits"] for e in ev)
+            drops = sum(e["dropoffs"] for e in ev)
+            lines.append(f"| {name} | {fmt(g('return'))} | {fmt(g('completed'), pct=True)} | "
+                         f"{hits} / {drops} | {fmt(g('held_j'), sci=True)} | {fmt(g('reward_track'))} | "
+                         f"{fmt(g('reward_energy'), sci=True)} | {fmt(wall) if wall else '–'} |")
+    return "\n".join(lines)
+
+
+def plot_curves(task: Task, results: dict, path: Path) -> None:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4), dpi=110)
+    ax = fig.subplots()
+    colours = {"ppo": "tab:blue", "sac": "tab:purple"}
+    for algo, curves in results["curves"].items():
+        grid = None
+        for i, curve in enumerate(curves):
+            if not curve:
+                continue
+            x = np.array([r["step"] for r in curve], float)
+            y = np.array([r["return"] for r in curve], float)
+            window = max(1, len(y) // 25)
+            smooth = np.convolve(y, np.ones(window) / window, mode="valid")
+            ax.plot(x[window - 1:], smooth, color=colours.get(algo, "k"), alpha=0.35, lw=1,
+                    label=f"{algo.upper()} (per seed)" if i == 0 else None)
+            grid = np.linspace(0, x.max(), 60) if grid is None else grid
+        if grid is not None:
+            interp = [np.interp(grid, [r["step"] for r in c],
+                                np.convolve([r["return"] for r in c], np.ones(max(1, len(c) // 25))
+                                            / max(1, len(c) // 25), mode="same")) for c in curves if c]
+            ax.plot(grid, np.mean(interp, axis=0), color=colours.get(algo, "k"), lw=2,
+                    label=f"{algo.upper()} (mean of {len(interp)} seeds)")
+    styles = ["--", ":", "-.", (0, (5, 1)), (0, (1, 3)), (0, (3, 1, 1, 1))]
+    k = 0
+    for name, per_seed in results["policies"].items():
+        if per_seed.get("train_wall_s"):
+            continue
+        m = np.mean([e["return"] for e in per_seed["eval"]])
+        if task.name == "tank" and m < -500:
+            continue  # the 200 J budget's -9,000 would flatten the plot; it is in the table
+        ax.axhline(m, color="0.3", ls=styles[k % len(styles)], lw=1, label=f"{name} (evaluated)")
+        k += 1
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episode return (training episodes)")
+    ax.set_title(task.env_id)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def update_readme(markdown: str, images: list[Path]) -> None:
+    readme = ROOT / "README.md"
+    text = readme.read_text()
+    if README_BEGIN not in text or README_END not in text:
+        raise SystemExit(f"README.md has no {README_BEGIN} ... {README_END} block")
+    (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
+    for img in images:
+        shutil.copy(img, ROOT / "docs" / "img" / f"rl_{img.name}")
+    head, rest = text.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    readme.write_text(head + README_BEGIN + "\n" + markdown + "\n" + README_END + tail)
+
+
+# --------------------------------------------------------------------------- main
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--tasks", nargs="+", default=["dirt", "tank"], choices=sorted(TASKS))
+    p.add_argument("--algos", nargs="+", default=["ppo"], choices=["ppo", "sac"])
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--dirt-steps", type=int, default=None, help="training steps per seed (dirt)")
+    p.add_argument("--tank-steps", type=int, default=None, help="training steps per seed (tank)")
+    p.add_argument("--eval-episodes", type=int, default=None, help="per seed and policy (20)")
+    p.add_argument("--workers", type=int, default=2, help="SubprocVecEnv workers (1: in process)")
+    p.add_argument("--estimator", default=None, help="trained estimator run for the TCN schedule")
+    p.add_argument("--out", default="runs/rl")
+    p.add_argument("--quick", action="store_true", help="a smoke run: one seed, 4k steps, 4 episodes")
+    p.add_argument("--no-progress", action="store_true", help="no SB3 progress bar")
+    p.add_argument("--update-readme", action="store_true", help="write the tables into README.md")
+    args = p.parse_args()
+    try:
+        import stable_baselines3
+    except ImportError:
+        raise SystemExit("Stable-Baselines3 is not installed: pip install -e '.[rl]'") from None
+    if args.quick:
+        args.seeds = args.seeds[:1] if args.seeds == [0, 1, 2] else args.seeds
+        args.eval_episodes = args.eval_episodes or 4
+    episodes = args.eval_episodes or 20
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    estimator, note = load_estimator(args.estimator)
+    print(note, flush=True)
+    t_all = time.perf_counter()
+    report = {"config": {**vars(args), "machine": platform.processor() or platform.machine(),
+                         "cpus": os.cpu_count(), "python": sys.version.split()[0],
+                         "stable_baselines3": stable_baselines3.__version__,
+                         "estimator_note": note}, "tasks": {}}
+    sections, images = [], []
+    for name in args.tasks:
+        task = TASKS[name]
+        steps = {"dirt": args.dirt_steps, "tank": args.tank_steps}[name] or \
+            (task.quick_steps if args.quick else task.steps)
+        eval_env = gym.make(task.env_id, **task.eval_kwargs)
+        results = {"steps_per_seed": steps, "policies": {}, "curves": {}}
+        t_task = time.perf_counter()
+        for policy in baselines(task, eval_env, estimator):
+            t0 = time.perf_counter()
+            results["policies"][policy.name] = {"eval": [evaluate(task, eval_env, policy, s, episodes)
+                                                         for s in args.seeds]}
+            print(f"[{name}] {policy.name}: return {np.mean([e['return'] for e in results['policies'][policy.name]['eval']]):.2f} "
+                  f"({time.perf_counter() - t0:.0f} s)", flush=True)
+        for algo in args.algos:
+            evals, walls, curves = [], [], []
+            for seed in args.seeds:
+                print(f"[{name}] training {algo.upper()} seed {seed} for {steps:,} steps", flush=True)
+                model, curve, wall = train(task, algo, seed, steps, args.workers, out,
+                                           progress=not args.no_progress)
+                evals.append(evaluate(task, eval_env, ModelPolicy(model, algo.upper()), seed, episodes))
+                walls.append(wall)
+                curves.append(curve)
+                print(f"[{name}] {algo.upper()} seed {seed}: {wall / 60:.1f} min, "
+                      f"{steps / wall:.0f} steps/s, evaluated return {evals[-1]['return']:.2f}", flush=True)
+            label = f"{algo.upper()} ({steps // 1000}k steps)"
+            results["policies"][label] = {"eval": evals, "train_wall_s": walls}
+            results["curves"][algo] = curves
+        eval_env.close()
+        results["wall_s"] = time.perf_counter() - t_task
+        curve_path = out / f"curves_{name}.png"
+        plot_curves(task, results, curve_path)
+        images.append(curve_path)
+        md = table(task, results)
+        sections.append(f"**{task.env_id}** ({len(args.seeds)} seeds × {episodes} evaluation episodes; "
+                        f"{steps:,} training steps per seed; task wall time "
+                        f"{results['wall_s'] / 60:.1f} min)\n\n{md}\n")
+        print("\n" + md + "\n", flush=True)
+        report["tasks"][name] = {k: v for k, v in results.items() if k != "curves"}
+        report["tasks"][name]["curves"] = {a: [c[-50:] for c in cs] for a, cs in results["curves"].items()}
+    total = time.perf_counter() - t_all
+    report["wall_s"] = total
+    footer = (f"Measured with `python scripts/train_rl.py {' '.join(sys.argv[1:])}` on "
+              f"{os.cpu_count()} CPUs ({report['config']['machine']}), Stable-Baselines3 "
+              f"{stable_baselines3.__version__}: {total / 60:.1f} min in all. {note}.")
+    markdown = "\n".join(sections) + "\n" + footer + "\n"
+    (out / "results.md").write_text(markdown)
+    (out / "results.json").write_text(json.dumps(report, indent=1, default=str))
+    print(footer)
+    print(f"wrote {out / 'results.md'}, {out / 'results.json'}, " + ", ".join(str(i) for i in images))
+    if args.update_readme:
+        update_readme(markdown + "\n" + "\n".join(f"![{i.stem}](docs/img/rl_{i.name})" for i in images),
+                      images)
+        print("updated README.md")
+
+
+if __name__ == "__main__":
+    main()
