@@ -208,6 +208,8 @@ class WipingEnv(gym.Env):
         if not isinstance(record_ticks, (bool, np.bool_)):
             raise ValueError(f"record_ticks must be True or False, got {record_ticks!r}")
         self.surface = get_surface(surface)
+        self._surface_centre = np.asarray(self.surface.center_m, dtype=float)
+        self._surface_rot = self.surface.rotation  # local -> world; x_local = (x - c) @ R
         self.cell = build_cell(self.surface, friction)
         self.model = self.cell.model
         self.data = mujoco.MjData(self.model)
@@ -391,9 +393,10 @@ class WipingEnv(gym.Env):
         # controls, warns and resets the state: a new warning means the rollout blew up.
         if (self._warnings() != self._warning_counts).any():
             return "numerical instability"
-        if np.any(np.abs(self.data.qvel[self.cell.arm_dofs]) > DQ_MAX):
+        if np.any(np.abs(self.data.qvel[:7]) > DQ_MAX):  # the arm's joints come first
             return "a joint moved faster than the Panda's velocity limit"
-        if float(np.linalg.norm(self.controller.wrench[:3])) > FAULT_FORCE_N:
+        force = self.controller.wrench[:3]
+        if float(force @ force) > FAULT_FORCE_N ** 2:
             return f"implausible contact force (> {FAULT_FORCE_N:g} N)"
         depth_m = self._penetration_m()
         if depth_m > FAULT_PENETRATION_M:
@@ -403,7 +406,7 @@ class WipingEnv(gym.Env):
     def _penetration_m(self) -> float:
         """How far the pad face is below the surface it is over (m; <= 0 above or off it)."""
         s = self.surface
-        x, y, z = s.world_to_local(self.data.site_xpos[self.cell.tcp_site])
+        x, y, z = (self.data.site_xpos[self.cell.tcp_site] - self._surface_centre) @ self._surface_rot
         half_x, half_y = s.size_m[0] / 2, s.size_m[1] / 2
         if abs(x) > half_x or abs(y) > half_y or (s.end_y_m is not None and y > s.end_y_m):
             return 0.0

@@ -47,6 +47,7 @@ from tmskills.tasks.policies import (BudgetPolicy, ConstantPolicy, ModelPolicy, 
 ROOT = Path(__file__).resolve().parents[1]
 README_BEGIN, README_END = "<!-- rl-results:begin -->", "<!-- rl-results:end -->"
 EVAL_SEED_BASE = 100_000   # evaluation episodes: seeds EVAL_SEED_BASE + 1000 * seed + i
+DROPOFF_SHARE = 0.25       # of the tank task's evaluation episodes (the catalogue's share)
 
 
 @dataclass
@@ -109,10 +110,26 @@ def episode_metrics(task: Task, result: dict) -> dict:
     return row
 
 
+def eval_options(task: Task, env, seed: int, episodes: int) -> list[dict | None]:
+    """Reset options of the evaluation episodes of ``seed``: none for the dirt task (the seed
+    draws the episode); for the tank task a stratified draw from the held-out catalogue, a
+    quarter of it drop-off skills, so every seed meets the edge the same number of times."""
+    if task.name != "tank":
+        return [None] * episodes
+    tank = env.unwrapped
+    rng = np.random.default_rng(EVAL_SEED_BASE + seed)
+    order = rng.permutation(tank.n_skills)
+    drops = [int(i) for i in order if tank.entry(int(i)).dropoff]
+    plain = [int(i) for i in order if not tank.entry(int(i)).dropoff]
+    n_drop = max(1, round(episodes * DROPOFF_SHARE))
+    chosen = drops[:n_drop] + plain[:episodes - n_drop]
+    return [{"skill_index": i} for i in chosen]
+
+
 def evaluate(task: Task, env, policy, seed: int, episodes: int) -> dict:
     """Mean figures of ``policy`` over the evaluation episodes of ``seed``."""
-    rows = [episode_metrics(task, run_episode(env, policy, EVAL_SEED_BASE + 1000 * seed + i))
-            for i in range(episodes)]
+    rows = [episode_metrics(task, run_episode(env, policy, EVAL_SEED_BASE + 1000 * seed + i, options))
+            for i, options in enumerate(eval_options(task, env, seed, episodes))]
     out = {"return": float(np.mean([r["return"] for r in rows])), "episodes": len(rows)}
     if task.name == "dirt":
         cleaned = np.array([r["cleaned_cm2"] for r in rows])
@@ -337,18 +354,24 @@ def main() -> None:
             print(f"[{name}] {policy.name}: return {np.mean([e['return'] for e in results['policies'][policy.name]['eval']]):.2f} "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
         for algo in args.algos:
-            evals, walls, curves = [], [], []
+            evals, samples, walls, curves = [], [], [], []
             for seed in args.seeds:
                 print(f"[{name}] training {algo.upper()} seed {seed} for {steps:,} steps", flush=True)
                 model, curve, wall = train(task, algo, seed, steps, args.workers, out,
                                            progress=not args.no_progress)
                 evals.append(evaluate(task, eval_env, ModelPolicy(model, algo.upper()), seed, episodes))
+                model.set_random_seed(seed)   # the sampled actions are reproducible too
+                samples.append(evaluate(task, eval_env, ModelPolicy(model, algo.upper(), deterministic=False),
+                                        seed, episodes))
                 walls.append(wall)
                 curves.append(curve)
                 print(f"[{name}] {algo.upper()} seed {seed}: {wall / 60:.1f} min, "
-                      f"{steps / wall:.0f} steps/s, evaluated return {evals[-1]['return']:.2f}", flush=True)
-            label = f"{algo.upper()} ({steps // 1000}k steps)"
-            results["policies"][label] = {"eval": evals, "train_wall_s": walls}
+                      f"{steps / wall:.0f} steps/s, evaluated return {evals[-1]['return']:.2f} "
+                      f"(sampled actions {samples[-1]['return']:.2f})", flush=True)
+            results["policies"][f"{algo.upper()} ({steps // 1000}k steps), mode action"] = \
+                {"eval": evals, "train_wall_s": walls}
+            results["policies"][f"{algo.upper()} ({steps // 1000}k steps), sampled action"] = \
+                {"eval": samples, "train_wall_s": walls}
             results["curves"][algo] = curves
         eval_env.close()
         results["wall_s"] = time.perf_counter() - t_task

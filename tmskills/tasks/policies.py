@@ -69,18 +69,19 @@ class ConstantPolicy(Policy):
 
 
 class ModelPolicy(Policy):
-    """A trained model's deterministic action (SB3's ``model.predict``)."""
+    """A trained model's action (SB3's ``model.predict``): the distribution's mode
+    (``deterministic=True``, the usual evaluation) or a sample from it (as in training)."""
 
-    def __init__(self, model, name: str = "trained"):
-        self.model, self.name = model, name
+    def __init__(self, model, name: str = "trained", deterministic: bool = True):
+        self.model, self.name, self.deterministic = model, name, bool(deterministic)
 
     def act(self, obs, info):
-        action, _ = self.model.predict(obs, deterministic=True)
+        action, _ = self.model.predict(obs, deterministic=self.deterministic)
         return action
 
 
-def as_policy(model, name: str = "trained") -> ModelPolicy:
-    return ModelPolicy(model, name)
+def as_policy(model, name: str = "trained", deterministic: bool = True) -> ModelPolicy:
+    return ModelPolicy(model, name, deterministic)
 
 
 # --------------------------------------------------------------------------- WipeDirt-v0
@@ -169,9 +170,11 @@ class SchedulePolicy(Policy):
         return np.array([range_to_unit(inject, 0.0, self.cap)], dtype=np.float32)
 
 
-def run_episode(env, policy: Policy, seed: int) -> dict:
-    """One episode of ``policy`` on ``env`` from ``reset(seed=seed)``; sums and the last info."""
-    obs, info = env.reset(seed=seed, options=policy.reset_options)
+def run_episode(env, policy: Policy, seed: int, options: dict | None = None) -> dict:
+    """One episode of ``policy`` on ``env`` from ``reset(seed=seed)`` (with ``options`` and the
+    policy's own reset options); sums of the reward terms and the last info."""
+    merged = {**(options or {}), **(policy.reset_options or {})}
+    obs, info = env.reset(seed=seed, options=merged or None)
     policy.reset(env, obs, info)
     total, terms, steps = 0.0, {}, 0
     infos = []

@@ -33,8 +33,8 @@ FORCE_SCALE_N = 10.0        # observation scale of forces
 
 OBS_LAYOUT = (("pad_xy", 2), ("pad_velocity", 2), ("target_xy", 2), ("target_velocity", 2),
               ("normal_force", 1), ("force_command", 1), ("contact", 1), ("tank", 1),
-              ("time_left", 1), ("cleaned", 1), ("to_nearest_dirt", 2), ("to_dirt_centroid", 2),
-              ("dirt_map", MAP_CELLS * MAP_CELLS))
+              ("time_left", 1), ("cleaned", 1), ("nearest_dirt_direction", 2),
+              ("nearest_dirt_distance", 1), ("to_dirt_centroid", 2), ("dirt_map", MAP_CELLS * MAP_CELLS))
 OBS_SLICES: dict[str, slice] = {}
 _i = 0
 for _name, _n in OBS_LAYOUT:
@@ -44,13 +44,13 @@ OBS_SIZE = _i
 # Bounds of each entry (the observation is clipped to them; only a fault reaches beyond).
 OBS_BOUNDS = {"pad_xy": 2.0, "pad_velocity": 5.0, "target_xy": 1.0, "target_velocity": 1.0,
               "normal_force": 10.0, "force_command": 5.0, "contact": 1.0, "tank": 2.0,
-              "time_left": 1.0, "cleaned": 1.0, "to_nearest_dirt": 2.0, "to_dirt_centroid": 2.0,
-              "dirt_map": 1.0}
+              "time_left": 1.0, "cleaned": 1.0, "nearest_dirt_direction": 1.0,
+              "nearest_dirt_distance": 3.0, "to_dirt_centroid": 2.0, "dirt_map": 1.0}
 OBS_LOW, OBS_HIGH = np.zeros(OBS_SIZE, np.float32), np.zeros(OBS_SIZE, np.float32)
 for _name, _bound in OBS_BOUNDS.items():
     OBS_HIGH[OBS_SLICES[_name]] = _bound
     OBS_LOW[OBS_SLICES[_name]] = -_bound if _name in ("pad_xy", "pad_velocity", "target_xy",
-                                                      "target_velocity", "to_nearest_dirt",
+                                                      "target_velocity", "nearest_dirt_direction",
                                                       "to_dirt_centroid") else 0.0
 REWARD_TERMS = ("reward_clean", "reward_energy", "reward_force", "reward_contact", "reward_fault")
 
@@ -89,7 +89,7 @@ class WipeDirtEnv(gym.Env):
     where it is at 8 N.
 
     ## Observation Space
-    ``Box(low, high, (118,), float32)``; positions and velocities in the surface's local frame
+    ``Box(low, high, (119,), float32)``; positions and velocities in the surface's local frame
     (x away from the robot, y to its left), scaled so a default MLP can use them, and clipped
     to the bounds below:
 
@@ -105,11 +105,12 @@ class WipeDirtEnv(gym.Env):
     | 11 | tank energy | / initial tank energy | 0-2 |
     | 12 | time left | / episode length | 0-1 |
     | 13 | fraction of the dirt cleaned | - | 0-1 |
-    | 14-15 | from the pad to the nearest dirty cell (x, y) | / (region_m / 2) | ±2 |
-    | 16-17 | from the pad to the centroid of the remaining dirt (robosuite's ``gripper_to_wipe_centroid``) | / (region_m / 2) | ±2 |
-    | 18-117 | dirt map: 10 x 10 blocks of 2 x 2 cells, the dirty fraction of each block, row-major with rows along x (index ``18 + 10 i + j``: block i along x, j along y) | - | 0-1 |
+    | 14-15 | unit vector from the pad to the nearest dirty cell's centre (x, y) | - | ±1 |
+    | 16 | distance from the pad to that centre | / (region_m / 2) | 0-3 |
+    | 17-18 | from the pad to the centroid of the remaining dirt (robosuite's ``gripper_to_wipe_centroid``) | / (region_m / 2) | ±2 |
+    | 19-118 | dirt map: 10 x 10 blocks of 2 x 2 cells, the dirty fraction of each block, row-major with rows along x (index ``19 + 10 i + j``: block i along x, j along y) | - | 0-1 |
 
-    (14-17 are zero once the dirt is gone.)
+    (14-18 are zero once the dirt is gone.)
 
     ## Rewards
     The reward of a step is the sum of five terms, each in ``info`` under its name:
@@ -431,11 +432,15 @@ class WipeDirtEnv(gym.Env):
         pad = self.pad_xy()
         if self._dirt.any():
             dx, dy = self._cx[self._dirt] - pad[0], self._cy[self._dirt] - pad[1]
-            k = int(np.argmin(dx * dx + dy * dy))
-            obs[OBS_SLICES["to_nearest_dirt"]] = (dx[k] / half, dy[k] / half)
+            d2 = dx * dx + dy * dy
+            k = int(np.argmin(d2))
+            dist = float(np.sqrt(d2[k]))
+            obs[OBS_SLICES["nearest_dirt_direction"]] = (dx[k] / dist, dy[k] / dist) if dist > 1e-9 else 0.0
+            obs[OBS_SLICES["nearest_dirt_distance"]] = dist / half
             obs[OBS_SLICES["to_dirt_centroid"]] = (dx.mean() / half, dy.mean() / half)
         else:
-            obs[OBS_SLICES["to_nearest_dirt"]] = obs[OBS_SLICES["to_dirt_centroid"]] = 0.0
+            obs[OBS_SLICES["nearest_dirt_direction"]] = obs[OBS_SLICES["nearest_dirt_distance"]] = 0.0
+            obs[OBS_SLICES["to_dirt_centroid"]] = 0.0
         b = self.n_cells // MAP_CELLS
         blocks = self._dirt.reshape(MAP_CELLS, b, MAP_CELLS, b).mean(axis=(1, 3))
         obs[OBS_SLICES["dirt_map"]] = blocks.ravel()
