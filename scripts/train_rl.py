@@ -62,9 +62,9 @@ class Task:
 
 
 TASKS = {
-    "dirt": Task("dirt", "tmskills/WipeDirt-v0", steps=150_000, quick_steps=4_096,
+    "dirt": Task("dirt", "tmskills/WipeDirt-v0", steps=120_000, quick_steps=4_096,
                  monitor_keys=("cleaned_fraction", "cleaned_cm2", "energy_total", "is_success")),
-    "tank": Task("tank", "tmskills/TankSchedule-v0", steps=200_000, quick_steps=4_096,
+    "tank": Task("tank", "tmskills/TankSchedule-v0", steps=250_000, quick_steps=4_096,
                  eval_kwargs={"catalogue_seed": 1},
                  monitor_keys=("is_success", "held_energy_mean", "hit_board", "dropoff")),
 }
@@ -368,9 +368,10 @@ def main() -> None:
                 print(f"[{name}] {algo.upper()} seed {seed}: {wall / 60:.1f} min, "
                       f"{steps / wall:.0f} steps/s, evaluated return {evals[-1]['return']:.2f} "
                       f"(sampled actions {samples[-1]['return']:.2f})", flush=True)
-            results["policies"][f"{algo.upper()} ({steps // 1000}k steps), mode action"] = \
+            budget = f"{steps // 1000}k" if steps >= 1000 else f"{steps}"
+            results["policies"][f"{algo.upper()} ({budget} steps), mode action"] = \
                 {"eval": evals, "train_wall_s": walls}
-            results["policies"][f"{algo.upper()} ({steps // 1000}k steps), sampled action"] = \
+            results["policies"][f"{algo.upper()} ({budget} steps), sampled action"] = \
                 {"eval": samples, "train_wall_s": walls}
             results["curves"][algo] = curves
         eval_env.close()

@@ -44,7 +44,7 @@ OBS_SIZE = len(OBS_LAYOUT)
 # Bounds of each entry (the observation is clipped to them).
 OBS_LOW = np.array([0, -10, 0, 0, 0, -3, 0, 0, 0, 0, 0, 0, 0, -10, -10, 0], dtype=np.float32)
 OBS_HIGH = np.array([20, 10, 1, 10, 5, 3, 1, 1, 1, 1, 10, 10, 10, 10, 10, 1], dtype=np.float32)
-REWARD_TERMS = ("reward_track", "reward_energy", "reward_board", "reward_fault")
+REWARD_TERMS = ("reward_track", "reward_energy", "reward_fall", "reward_board", "reward_fault")
 
 
 @dataclass(frozen=True)
@@ -112,7 +112,7 @@ class TankScheduleEnv(gym.Env):
     | 15 | progress through the episode | - | 0-1 |
 
     ## Rewards
-    The reward of a step is the sum of four terms, each in ``info`` under its name:
+    The reward of a step is the sum of five terms, each in ``info`` under its name:
 
     * ``reward_track`` = ``track_weight`` (100) x ``score / N``, where, on a *scored* step
       (past the approach, the planned point over the surface: for a drop-off, the pad wholly
@@ -121,6 +121,10 @@ class TankScheduleEnv(gym.Env):
     * ``reward_energy`` = -``energy_weight`` (10 per J s) x E x 0.01 s: the energy held in the
       tank after the step (what the controller could release at once if contact were lost).
       Holding 200 J for 5 s costs 10,000; holding 5 mJ costs 0.25.
+    * ``reward_fall`` = -``fall_weight`` (100 per J) x the energy the tank paid this step if
+      the pad had touched the surface and is now off it: the energy that feeds a fall after
+      contact loss (0.01-0.05 J a step while falling; the approach before the first touch is
+      free).
     * ``reward_board`` = -``board_penalty`` (100) when the pad touches the board (any 1 kHz
       tick of the step); the episode ends.
     * ``reward_fault`` = -``fault_penalty`` (100) on a step that ends the episode on a fault
@@ -141,7 +145,7 @@ class TankScheduleEnv(gym.Env):
     completed). ``step`` outside an episode raises ``gymnasium.error.ResetNeeded``.
 
     ## Info
-    The four ``reward_*`` terms; ``tank_energy``, ``energy_drawn``, ``energy_injected`` (J),
+    The five ``reward_*`` terms; ``tank_energy``, ``energy_drawn``, ``energy_injected`` (J),
     ``power`` (W), ``valve``, ``contact``, ``normal_force``, ``desired_force`` (N),
     ``valve_closed_steps``, ``scored``, ``tracked`` (this step), ``scored_steps``,
     ``tracked_steps``, ``held_energy_mean`` (J, mean over the episode so far), ``hit_board``,
@@ -160,7 +164,7 @@ class TankScheduleEnv(gym.Env):
     | hold_s | 1.0 | rest after the plan |
     | max_inject_j | 0.05 | injection at action +1 (J per step) |
     | tank_energy_j | 0.001 | the tank at the start |
-    | track_weight, energy_weight, board_penalty, fault_penalty | 100, 10, 100, 100 | reward weights |
+    | track_weight, energy_weight, fall_weight, board_penalty, fault_penalty | 100, 10, 100, 100, 100 | reward weights |
     | width, height | 320, 240 | rendered frame size |
 
     ## Version History
@@ -176,7 +180,7 @@ class TankScheduleEnv(gym.Env):
                  force_range_n=FORCE_RANGE_N, speed_range_m_s=SPEED_RANGE_M_S,
                  wipe_range_s=WIPE_RANGE_S, hold_s: float = HOLD_S,
                  max_inject_j: float = MAX_INJECT_J, tank_energy_j: float = TANK_START_J,
-                 track_weight: float = 100.0, energy_weight: float = 10.0,
+                 track_weight: float = 100.0, energy_weight: float = 10.0, fall_weight: float = 100.0,
                  board_penalty: float = 100.0, fault_penalty: float = 100.0,
                  width: int = 320, height: int = 240):
         if render_mode not in (None, "rgb_array"):
@@ -200,7 +204,8 @@ class TankScheduleEnv(gym.Env):
         self.tank_energy_j = real_arg("tank_energy_j", tank_energy_j, 0.0, None, unit="J")
         self.weights = {name: real_arg(name, value, 0.0, None) for name, value in (
             ("track_weight", track_weight), ("energy_weight", energy_weight),
-            ("board_penalty", board_penalty), ("fault_penalty", fault_penalty))}
+            ("fall_weight", fall_weight), ("board_penalty", board_penalty),
+            ("fault_penalty", fault_penalty))}
         self.render_mode = render_mode
         self._render_size = (int_arg("width", width, 1, 8192), int_arg("height", height, 1, 8192))
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
@@ -322,6 +327,9 @@ class TankScheduleEnv(gym.Env):
         self._k += 1
         ep, k = self.episode, self._k
         fault = info["fault"]
+        # Energy the controller spent with the pad off the surface after it had touched it:
+        # what feeds a fall after contact loss (the approach, before the first touch, is free).
+        falling = self._touched and not info["contact"]
         self._touched = self._touched or info["contact"]
         hit = bool(self.sim.record_ticks and self.sim.last_ticks.on_board.any())
         self._hit = self._hit or hit
@@ -336,6 +344,7 @@ class TankScheduleEnv(gym.Env):
         w = self.weights
         terms = {"reward_track": w["track_weight"] * score / self._n_scored if scored else 0.0,
                  "reward_energy": -w["energy_weight"] * tank * self.sim.control_period_s,
+                 "reward_fall": -w["fall_weight"] * max(info["energy_drawn"], 0.0) if falling else 0.0,
                  "reward_board": -w["board_penalty"] if hit else 0.0,
                  "reward_fault": -w["fault_penalty"] if fault is not None else 0.0}
         terminated = bool(terminated or hit)
