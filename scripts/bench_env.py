@@ -191,11 +191,16 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
 
 
 def main_vector(args) -> None:
+    # Two workers need two idle cores: the load before and after says whether they had them.
+    load_before = os.getloadavg()[0]
     rows = [bench_vector(env_id, args.seconds, args.repeats) for env_id in args.ids]
+    load_after = os.getloadavg()[0]
     if args.json:
-        print(json.dumps({"vector": rows, "cpus": os.cpu_count(),
+        print(json.dumps({"vector": rows, "cpus": os.cpu_count(), "load_before": load_before,
+                          "load_after": load_after,
                           "machine": platform.processor() or platform.machine()}))
         return
+    print(f"{os.cpu_count()} CPUs; 1-min load average {load_before:.2f} before, {load_after:.2f} after")
     print(f"{'id':>26} {'1 env/s':>9} {'2 async/s':>10} {'x':>5} {'2 SB3 subproc/s':>16} {'x':>5}")
     for r in rows:
         sb3 = r["sb3_subproc_steps_per_s"]

@@ -289,9 +289,10 @@ def test_a_schedule_completes_the_skill_and_holds_millijoules():
 def test_the_injection_is_the_documented_map_of_the_action():
     env = _small_tank()
     env.reset(seed=0)
-    for a, expected in ((-1.0, 0.0), (0.0, 0.025), (1.0, 0.05), (3.0, 0.05)):
+    for a, expected in ((-1.0, 0.0), (0.0, 0.05 / 8), (0.5, 0.05 * 0.75 ** 3), (1.0, 0.05), (3.0, 0.05)):
         _, _, _, _, info = env.step(np.array([a], np.float32))
         assert info["energy_injected"] == pytest.approx(expected)
+        assert env.action_for(expected) == pytest.approx(min(a, 1.0))
 
 
 def test_vector_env_steps_both_tasks():

@@ -147,8 +147,8 @@ class SchedulePolicy(Policy):
     """The learned schedule: each step injects what :class:`EnergySchedule` says, from the
     estimator's predicted power of the episode's skill (the paper's tactile-morph execution).
 
-    The tank starts at the valve threshold (the env's default); the injection is clipped to
-    the env's per-step cap (``info["inject_clipped"]`` counts how often).
+    The tank starts at the valve threshold (the env's default); an injection above the env's
+    per-step cap (0.05 J) is clipped to it.
     """
 
     name = "tcn schedule"
@@ -161,13 +161,13 @@ class SchedulePolicy(Policy):
         task = env.unwrapped
         skill = task.skill
         self.schedule = EnergySchedule.from_power(self.predict_power(skill), skill.dt_s, **self.options)
-        self.cap = task.max_inject_j
+        self.task = task
         self.k = 0
 
     def act(self, obs, info):
         self.k += 1
         inject = self.schedule(self.k, info)
-        return np.array([range_to_unit(inject, 0.0, self.cap)], dtype=np.float32)
+        return np.array([self.task.action_for(inject)], dtype=np.float32)
 
 
 def run_episode(env, policy: Policy, seed: int, options: dict | None = None) -> dict:

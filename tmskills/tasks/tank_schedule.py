@@ -19,7 +19,7 @@ from tmskills.skill import Skill
 from tmskills.skills.patterns import PATTERNS
 from tmskills.skills.planner import RAMP_S, line_along_v, plan_on_surface, skill_from_path
 from tmskills.skills.surface_model import scanned_surface
-from tmskills.tasks.base import EpisodeGuard, check_action, pair_arg, reward_total, unit_to_range
+from tmskills.tasks.base import EpisodeGuard, check_action, pair_arg, reward_total
 
 SURFACES = ("planar", "inclined", "curved")
 DROPOFF_PLANNED_ON, DROPOFF_EXECUTED_ON = "planar", "planar_dropoff"
@@ -30,6 +30,10 @@ DROPOFF_MIN_SPEED_M_S = 0.05
 DROPOFF_BEFORE_EDGE = (0.4, 0.7)   # fraction of the line before the edge
 HOLD_S = 1.0                        # at rest on the last pose after the plan ends
 MAX_INJECT_J = 0.05                 # per 10 ms step: 5 W; planned wipes draw <= 0.03 J a step
+# The action's map is cubic: a wipe needs 1-30 mJ a step, which a cubic spreads over
+# a = -0.5 ... 0.7 instead of crowding it against -1, where a Gaussian policy's clipped
+# samples inject more than its mode (measured: PPO's mode starved the tank, its samples did not).
+INJECTION_EXPONENT = 3
 TANK_START_J = 1e-3                 # the valve threshold: open, nothing to spend
 ENERGY_SCALE_J = 0.01               # observation: log1p(E / 10 mJ)
 TRACK_TOLERANCE = 0.5               # |f - f_d| <= 0.5 f_d counts as tracked for completion
@@ -85,9 +89,11 @@ class TankScheduleEnv(gym.Env):
     then cached. Use another ``catalogue_seed`` for held-out skills.
 
     ## Action Space
-    ``Box(-1, 1, (1,), float32)``: the energy injected this step, ``(a + 1) / 2 x
+    ``Box(-1, 1, (1,), float32)``: the energy injected this step, ``((a + 1) / 2)^3 x
     max_inject_j`` = 0 ... 0.05 J (0-5 W), spread over the step's ten 1 kHz ticks. Planned
-    wipes draw 0.001-0.03 J per step; the zero action injects 0.025 J (2.5 W).
+    wipes draw 0.001-0.03 J per step (a = -0.46 ... 0.69); the zero action injects 6.25 mJ
+    (0.625 W). The cubic gives millijoule resolution where a wipe needs it.
+    ``env.unwrapped.injection_j(a)`` and ``action_for(inject_j)`` convert.
 
     ## Observation Space
     ``Box(low, high, (16,), float32)``, scaled for a default MLP and clipped to the bounds:
@@ -320,7 +326,7 @@ class TankScheduleEnv(gym.Env):
     def step(self, action):
         self._guard.check()
         a = check_action(action, self.action_space.shape)
-        inject = unit_to_range(a[0], 0.0, self.max_inject_j)
+        inject = self.injection_j(a[0])
         full = np.zeros(8)
         full[7] = inject
         sim_obs, _, terminated, truncated, info = self.sim.step(full)
@@ -355,6 +361,15 @@ class TankScheduleEnv(gym.Env):
         obs = self._obs(sim_obs, info)
         return obs, reward_total(terms), terminated, truncated, \
             self._info(info, terms, scored, tracked, success)
+
+    def injection_j(self, a: float) -> float:
+        """The energy action ``a`` injects: ``max_inject_j * ((a + 1) / 2) ** 3`` (J)."""
+        return self.max_inject_j * (0.5 * (float(np.clip(a, -1.0, 1.0)) + 1.0)) ** INJECTION_EXPONENT
+
+    def action_for(self, inject_j: float) -> float:
+        """The action that injects ``inject_j`` (clipped to [0, max_inject_j]): the inverse map."""
+        x = float(np.clip(inject_j / self.max_inject_j, 0.0, 1.0))
+        return 2.0 * x ** (1.0 / INJECTION_EXPONENT) - 1.0
 
     # ----------------------------------------------------------------- observation, info
     def _obs(self, sim_obs: np.ndarray, info: dict) -> np.ndarray:
