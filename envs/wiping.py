@@ -14,7 +14,7 @@ from tmskills.cell.ik import solve_ik
 from tmskills.cell.robot import DQ_MAX
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import Surface, get_surface
-from tmskills.control import PeriodStats, Ticks, UficController, UficGains
+from tmskills.control import ContactWatch, PeriodStats, Ticks, UficController, UficGains
 from tmskills.limits import CONTROL_PERIOD_S, MAX_INJECT_J
 from tmskills.skill import Skill
 
@@ -93,6 +93,8 @@ class WipingEnv(gym.Env):
     (without a skill: 5 mm above the surface centre, tool axis along the inward normal),
     at rest, plus uniform joint noise of ``reset_noise_scale`` rad. The tank starts with
     ``tank_energy_j`` (``options["tank_energy_j"]`` overrides it).
+    ``options["contact_watch"]`` (a :class:`tmskills.control.ContactWatch`) runs the contact
+    watch during the episode; without it there is none.
 
     ## Episode End
     Truncated at the end of the skill, or after ``max_episode_s``. Terminated, with
@@ -102,19 +104,36 @@ class WipingEnv(gym.Env):
     F/T sensor read an implausible force (> 500 N), or the pad face went more than 3 cm
     into the surface (the sprung pad presses in a few mm).
 
+    ## Halt
+    :meth:`halt` (or the contact watch, ``options["contact_watch"]``, a
+    :class:`tmskills.control.ContactWatch` run inside the 1 kHz loop) halts the skill from
+    the next tick on: the valve is forced shut, the force integral reset and frozen; gravity
+    compensation and the passive damping ``-D xdot`` brake the arm. The episode goes on
+    (the reference keeps its time) until it ends as usual; ``info["halted"]`` says whether the
+    controller is halted, ``info["halted_at_s"]`` since when (the end of the step in which
+    it halted). Only a reset lifts a halt.
+
     ## Info
     ``tank_energy`` (J), ``energy_drawn`` (J this step), ``energy_injected`` (J),
     ``power`` (mean W this step), ``valve`` (bool), ``contact`` (bool, pad touches the
     surface), ``normal_force`` (N, mean this step), ``time_s``, ``unstable``, ``fault``
-    (None, or why the episode terminated), ``valve_closed_steps``, ``saturated_steps``.
+    (None, or why the episode terminated), ``valve_closed_steps``, ``saturated_steps``,
+    ``halted`` (bool) and ``halted_at_s`` (None, or when it halted; see "Halt").
 
     ## Ticks
     ``info`` holds means over a step, which hide what lasts milliseconds (a rigid impact).
     With ``record_ticks=True``, ``env.last_ticks`` is a :class:`tmskills.control.Ticks` of the
     last step's 1 kHz ticks, recorded inside the compiled loop: ``touch_n`` (the pad's touch
     sensor, N), ``tcp_z_m`` (pad-face height, m), ``on_board`` (the pad touches a geom named
-    "board", which only the drop-off surfaces have), ``valve_open``. ``None`` after ``reset``
-    and without ``record_ticks``. Recording changes nothing the controller computes.
+    "board", which only the drop-off surfaces have), ``valve_open``, ``force_n`` and
+    ``speed_n_m_s`` (what the controller and the contact watch read), ``halted``. ``None``
+    after ``reset`` and without ``record_ticks``. Recording changes nothing the controller
+    computes.
+
+    ## Moving surfaces
+    A surface with a ``drop`` (:class:`tmskills.cell.surfaces.SurfaceDrop`) is a mocap body;
+    at the start of every step the environment lowers it to where the drop puts it at that
+    step's start time, and every reset puts it back.
 
     ## Arguments
     | keyword | default | meaning |
@@ -129,6 +148,7 @@ class WipingEnv(gym.Env):
     | gains | UficGains() | controller gains |
     | reset_noise_scale | 0.0 | joint noise at reset (rad) |
     | record_ticks | False | keep the last step's per-tick record in ``last_ticks`` |
+    | ft_noise_n | 0.0 | std of white noise (N) added at every tick to the normal force the controller and the contact watch read (drawn from the env's ``np_random``) |
     | width, height | 320, 240 | rendered frame size |
 
     ## Version History
@@ -141,7 +161,8 @@ class WipingEnv(gym.Env):
                  render_mode: str | None = None, *, control_period_s: float = CONTROL_PERIOD_S,
                  max_episode_s: float = 30.0, tank_energy_j: float = 200.0, force_n: float = 5.0,
                  gains: UficGains | None = None, reset_noise_scale: float = 0.0,
-                 record_ticks: bool = False, width: int = 320, height: int = 240):
+                 record_ticks: bool = False, ft_noise_n: float = 0.0, width: int = 320,
+                 height: int = 240):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.surface = get_surface(surface)
@@ -158,6 +179,9 @@ class WipingEnv(gym.Env):
         self.default_tank_energy_j = float(tank_energy_j)
         self.default_force_n = float(force_n)
         self.reset_noise_scale = float(reset_noise_scale)
+        self.ft_noise_n = float(ft_noise_n)
+        if not np.isfinite(self.ft_noise_n) or self.ft_noise_n < 0:
+            raise ValueError(f"ft_noise_n must be finite and >= 0, got {ft_noise_n}")
         self.render_mode = render_mode
         self._width, self._height = width, height
         self._renderer = None
@@ -170,6 +194,9 @@ class WipingEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_SIZE,), dtype=np.float64)
 
         self.skill: Skill | None = None
+        self._halted_at_s: float | None = None
+        self._surface_mocap = (int(self.model.body("surface").mocapid[0])
+                               if self.surface.drop is not None else -1)
         self._set_reference(None)
 
     @property
@@ -221,9 +248,14 @@ class WipingEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         options = options or {}
-        unknown = set(options) - {"skill", "tank_energy_j"}
+        unknown = set(options) - {"skill", "tank_energy_j", "contact_watch"}
         if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; use 'skill', 'tank_energy_j'")
+            raise ValueError(f"unknown reset options {sorted(unknown)}; use 'skill', 'tank_energy_j', "
+                             f"'contact_watch'")
+        watch = options.get("contact_watch")
+        if watch is not None and not isinstance(watch, ContactWatch):
+            raise TypeError(f"options['contact_watch'] must be a ContactWatch or None, got "
+                            f"{type(watch).__name__}")
         # Every option is checked before anything changes: a failed reset leaves the env as it was.
         skill = options.get("skill", self.skill)
         if skill is not None and not isinstance(skill, Skill):
@@ -250,6 +282,8 @@ class WipingEnv(gym.Env):
         self.data.ctrl[:7] = self.data.qfrc_bias[self.cell.arm_dofs]
         mujoco.mj_forward(self.model, self.data)
         self.controller.reset(q_posture=q, tank_energy_j=tank)
+        self.controller.set_watch(watch)
+        self._halted_at_s = None
         self._warning_counts = self._warnings()
         self._step_index = 0
         self._offset_pos = np.zeros(3)
@@ -268,9 +302,15 @@ class WipingEnv(gym.Env):
         action = np.clip(action, self.action_space.low, self.action_space.high)
         ref_pos, ref_quat, ref_twist, f_d = self._reference_slice(action)
         self._force_buf[:] = f_d
+        if self._surface_mocap >= 0:
+            self._move_surface(self._time_s())
+        noise = (self.np_random.normal(0.0, self.ft_noise_n, self.substeps)
+                 if self.ft_noise_n > 0 else None)
         stats = self.controller.run(self.data, ref_pos, ref_quat, ref_twist, self._force_buf,
-                                    inject_j=float(action[7]))
+                                    inject_j=float(action[7]), ft_noise=noise)
         self._step_index += 1
+        if stats.halted and self._halted_at_s is None:
+            self._halted_at_s = self._time_s()
         self._desired = (ref_pos[-1].copy(), ref_quat[-1].copy(), f_d)
 
         fault = self._fault()
@@ -283,6 +323,19 @@ class WipingEnv(gym.Env):
         self._last_info = info
         reward = self._reward(obs, f_d, stats.mean_normal_force_n) if not unstable else -100.0
         return obs, reward, unstable, truncated and not unstable, dict(info)
+
+    def halt(self) -> None:
+        """Halt the skill from the next tick on (see "Halt" above); only a reset lifts it."""
+        self.controller.halt()
+
+    def _move_surface(self, t_s: float) -> None:
+        """Put a moving surface where its drop has taken it at ``t_s`` (along its normal)."""
+        s = self.surface
+        self.data.mocap_pos[self._surface_mocap] = (np.asarray(s.center_m)
+                                                    - s.drop.offset_m(t_s) * s.rotation[:, 2])
+
+    def _surface_offset_m(self) -> float:
+        return 0.0 if self.surface.drop is None else self.surface.drop.offset_m(self._time_s())
 
     def _fault(self) -> str | None:
         """Why the state can no longer be trusted, or None (see "Episode End")."""
@@ -303,10 +356,9 @@ class WipingEnv(gym.Env):
         """How far the pad face is below the surface it is over (m; <= 0 above or off it)."""
         s = self.surface
         x, y, z = s.world_to_local(self.data.site_xpos[self.cell.tcp_site])
-        half_x, half_y = s.size_m[0] / 2, s.size_m[1] / 2
-        if abs(x) > half_x or abs(y) > half_y or (s.end_y_m is not None and y > s.end_y_m):
+        if not s.covers(x, y):
             return 0.0
-        return float(s.height(np.float64(x), np.float64(y))) - float(z)
+        return float(s.height(np.float64(x), np.float64(y))) - self._surface_offset_m() - float(z)
 
     def _reference_slice(self, action: np.ndarray):
         """The next control period's 1 kHz reference, with the action's corrections."""
@@ -370,7 +422,8 @@ class WipingEnv(gym.Env):
                 "normal_force": stats.mean_normal_force_n, "time_s": self._time_s(),
                 "unstable": fault is not None, "fault": fault,
                 "valve_closed_steps": stats.valve_closed_steps,
-                "saturated_steps": stats.saturated_steps}
+                "saturated_steps": stats.saturated_steps,
+                "halted": self.controller.halted, "halted_at_s": self._halted_at_s}
 
     def _time_s(self) -> float:
         return self._step_index * self.control_period_s

@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 
 from tmskills import schema
-from tmskills.control import Ticks
+from tmskills.control import ContactWatch, Ticks
 from tmskills.envs.wiping import OBS_SLICES, WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
@@ -51,15 +51,23 @@ class Trace:
     wall_s: float
     ticks: Ticks | None = None   # every 1 kHz tick of the rollout, if the env records ticks
     fault: str | None = None     # why it terminated (WipingEnv's info["fault"]), if it did
+    halted_at_s: float | None = None  # when the controller halted (WipingEnv's "Halt"), if it did
 
 
 def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
-                  injection: Injection | None = None, seed: int | None = 0) -> Trace:
+                  injection: Injection | None = None, seed: int | None = 0,
+                  contact_watch: ContactWatch | None | str = "injection") -> Trace:
     """Run ``skill`` on ``env`` from its start; inject ``injection(k, info)`` J before step k.
 
     Stops where the episode ends: at the skill's end, at the env's ``max_episode_s``, or on a
-    fault (``Trace.steps`` then counts the rows that ran).
+    fault (``Trace.steps`` then counts the rows that ran). ``contact_watch`` runs in the 1 kHz
+    loop (``WipingEnv``'s reset option); by default the injection's own ``contact_watch``
+    attribute (an :class:`tmskills.morph.EnergySchedule` has one), else none.
     """
+    if isinstance(contact_watch, str):
+        if contact_watch != "injection":
+            raise ValueError(f"contact_watch must be a ContactWatch, None or 'injection', got {contact_watch!r}")
+        contact_watch = getattr(injection, "contact_watch", None)
     env = env.unwrapped if hasattr(env, "unwrapped") else env
     if abs(skill.dt_s - env.control_period_s) > 1e-9:
         raise UserError(f"skill is sampled every {skill.dt_s} s but the environment steps every "
@@ -71,7 +79,10 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
     action = np.zeros(env.action_space.shape)
     ticks = []
     wall = time.perf_counter()
-    obs, info = env.reset(seed=seed, options={"skill": skill, "tank_energy_j": tank_energy_j})
+    options = {"skill": skill, "tank_energy_j": tank_energy_j}
+    if contact_watch is not None:
+        options["contact_watch"] = contact_watch
+    obs, info = env.reset(seed=seed, options=options)
     _store(rec, pos, quat, twist, wrench, 0, obs, info)
     steps, fault = 1, None
     for k in range(1, n):
@@ -92,6 +103,7 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
                  steps=steps,
                  wall_s=time.perf_counter() - wall,
                  ticks=Ticks.concatenate(ticks) if env.record_ticks else None,
+                 halted_at_s=info.get("halted_at_s"),
                  **{k: (v.astype(bool) if k in schema.BOOLEAN else v) for k, v in rec.items()})
 
 

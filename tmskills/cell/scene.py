@@ -66,7 +66,9 @@ def _add_surface(spec: mujoco.MjSpec, surface: Surface, friction: float) -> None
     rot = surface.rotation
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, rot.flatten())
-    body = spec.worldbody.add_body(name="surface", pos=surface.center_m, quat=quat)
+    # A surface that moves (surface.drop) is a mocap body: the environment sets its pose.
+    body = spec.worldbody.add_body(name="surface", pos=surface.center_m, quat=quat,
+                                   mocap=surface.drop is not None)
     sx, sy = surface.size_m[0] / 2, surface.size_m[1] / 2
     common = dict(friction=(friction, 0.005, 0.0001), contype=SURFACE_CONTYPE,
                   conaffinity=SURFACE_CONTYPE, rgba=(0.75, 0.6, 0.45, 1))
@@ -74,9 +76,14 @@ def _add_surface(spec: mujoco.MjSpec, surface: Surface, friction: float) -> None
         raise ValueError(f"surface {surface.name}: end_y_m is supported for flat surfaces only")
     if surface.is_flat:
         y_end = sy if surface.end_y_m is None else float(surface.end_y_m)
-        body.add_geom(name="surface", type=mujoco.mjtGeom.mjGEOM_BOX,
-                      size=(sx, (y_end + sy) / 2, SURFACE_THICKNESS_M / 2),
-                      pos=(0, (y_end - sy) / 2, -SURFACE_THICKNESS_M / 2), **common)
+        # One box per rectangle of the patch; the first is named "surface", the others "surface_i".
+        # A hole above a board is a pocket: its walls go down to the board.
+        thick = (float(surface.board_drop_m) if surface.hole_m is not None and surface.board_drop_m
+                 else SURFACE_THICKNESS_M)
+        for i, (x0, x1, y0, y1) in enumerate(_flat_pieces(sx, sy, y_end, surface.hole_m)):
+            body.add_geom(name="surface" if i == 0 else f"surface_{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                          size=((x1 - x0) / 2, (y1 - y0) / 2, thick / 2),
+                          pos=((x0 + x1) / 2, (y0 + y1) / 2, -thick / 2), **common)
     else:
         _, _, z = surface.height_grid()
         z_min, z_max = float(z.min()), float(z.max())
@@ -105,6 +112,16 @@ def _add_surface(spec: mujoco.MjSpec, surface: Surface, friction: float) -> None
                       contype=0, conaffinity=0)
 
 
+def _flat_pieces(sx: float, sy: float, y_end: float, hole) -> list[tuple[float, float, float, float]]:
+    """Rectangles (x0, x1, y0, y1) that cover the patch up to ``y_end``, less the hole."""
+    if hole is None:
+        return [(-sx, sx, -sy, y_end)]
+    x0, x1, y0, y1 = hole
+    pieces = [(-sx, sx, -sy, min(y0, y_end)), (-sx, sx, y1, y_end),    # before and after the hole
+              (-sx, x0, y0, min(y1, y_end)), (x1, sx, y0, min(y1, y_end))]  # beside it
+    return [p for p in pieces if p[1] - p[0] > 1e-9 and p[3] - p[2] > 1e-9]
+
+
 def build_cell(surface: Surface | str, friction: float = 0.4) -> Cell:
     surface = get_surface(surface)
     model = build_spec(surface, friction).compile()
@@ -119,7 +136,8 @@ def build_cell(surface: Surface | str, friction: float = 0.4) -> Cell:
         arm_dofs=np.array([model.jnt_dofadr[j] for j in joint_ids]),
         tcp_site=model.site("tcp").id,
         pad_geom=model.geom("pad").id,
-        surface_geoms=(model.geom("surface").id,),
+        surface_geoms=tuple(g for g in range(model.ngeom)
+                            if model.geom(g).name == "surface" or model.geom(g).name.startswith("surface_")),
         ft_force_adr=int(model.sensor_adr[model.sensor("ft_force").id]),
         touch_adr=int(model.sensor_adr[model.sensor("pad_touch").id]),
         pad_qpos=int(model.jnt_qposadr[model.joint("pad_spring").id]),

@@ -4,6 +4,11 @@ A new surface needs no code in the environment: describe its local height
 ``z = height(x, y)`` (m) over ``size_m``, where it sits (``center_m``), and how it is
 tilted, and register it. The scene compiles flat surfaces to a box and curved ones
 to a MuJoCo height field sampled at ``grid_m``.
+
+Surfaces that make the pad lose contact, for the safety experiments (flat ones only):
+``end_y_m`` (the patch ends there), ``hole_m`` (a rectangle of the patch is missing),
+``board_drop_m`` (a rigid board under the patch) and ``drop`` (the whole patch is lowered
+at a given time: a mocap body the environment moves, :class:`SurfaceDrop`).
 """
 
 from __future__ import annotations
@@ -33,6 +38,29 @@ def door_panel(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class SurfaceDrop:
+    """The surface moves away: lowered by ``depth_m`` along its normal, at constant speed, from
+    ``at_s`` (time since the episode's start) over ``duration_s``; it then stays there.
+
+    The environment moves it at the start of each control step (10 ms), so the surface goes
+    down in steps of ``depth_m * 0.01 / duration_s``.
+    """
+
+    at_s: float
+    depth_m: float
+    duration_s: float = 0.1
+
+    def __post_init__(self):
+        if not (np.isfinite(self.at_s) and self.at_s >= 0 and np.isfinite(self.depth_m)
+                and self.depth_m > 0 and np.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ValueError(f"SurfaceDrop needs at_s >= 0, depth_m > 0 and duration_s > 0, got {self}")
+
+    def offset_m(self, t_s: float) -> float:
+        """How far below its place the surface is at ``t_s`` (m, >= 0)."""
+        return float(self.depth_m * np.clip((t_s - self.at_s) / self.duration_s, 0.0, 1.0))
+
+
+@dataclass(frozen=True)
 class Surface:
     """One wiped surface. Lengths in m, angles in rad, frames: world = robot base.
 
@@ -52,6 +80,32 @@ class Surface:
     # and a rigid board lies ``board_drop_m`` below the surface plane (None: no board).
     end_y_m: float | None = None
     board_drop_m: float | None = None
+    # A missing rectangle of the patch, local (x0, x1, y0, y1) in m (None: no hole); with a
+    # board, the hole is a pocket whose walls go down to the board.
+    hole_m: tuple[float, float, float, float] | None = None
+    # The patch is lowered during the episode (None: it stays where it is).
+    drop: SurfaceDrop | None = None
+
+    def __post_init__(self):
+        if (self.hole_m is not None or self.drop is not None) and not self.is_flat:
+            raise ValueError(f"surface {self.name}: hole_m and drop are supported for flat surfaces only")
+        if self.hole_m is not None:
+            x0, x1, y0, y1 = self.hole_m
+            hx, hy = self.size_m[0] / 2, self.size_m[1] / 2
+            if not (-hx <= x0 < x1 <= hx and -hy <= y0 < y1 <= hy):
+                raise ValueError(f"surface {self.name}: hole_m {self.hole_m} is not inside the patch")
+
+    def covers(self, x_local: float, y_local: float) -> bool:
+        """Whether the surface is there at local (x, y): inside the patch, before its end, not in its hole."""
+        if abs(x_local) > self.size_m[0] / 2 or abs(y_local) > self.size_m[1] / 2:
+            return False
+        if self.end_y_m is not None and y_local > self.end_y_m:
+            return False
+        if self.hole_m is not None:
+            x0, x1, y0, y1 = self.hole_m
+            if x0 < x_local < x1 and y0 < y_local < y1:
+                return False
+        return True
 
     @property
     def rotation(self) -> np.ndarray:
@@ -104,3 +158,14 @@ register_surface(Surface("curved", height=door_panel))
 # The planar patch with its right half gone and a rigid board 12 cm below: a left-to-right
 # wipe planned on "planar" loses contact at y = 0 (the paper's contact-loss experiment).
 register_surface(Surface("planar_dropoff", is_flat=True, end_y_m=0.0, board_drop_m=0.12))
+# The safety experiments' harder cases (tmskills.morph.experiments). The same edge over a
+# board 5 cm and 30 cm down:
+register_surface(Surface("planar_dropoff_5cm", is_flat=True, end_y_m=0.0, board_drop_m=0.05))
+register_surface(Surface("planar_dropoff_30cm", is_flat=True, end_y_m=0.0, board_drop_m=0.30))
+# A 16 x 8 cm hole in the middle of the patch (y from 0 to 8 cm), a pocket 12 cm deep (its
+# walls go down to a board): a line along +y loses contact at y = 0 and would find the
+# surface again at y = 8 cm.
+register_surface(Surface("planar_hole", is_flat=True, hole_m=(-0.08, 0.08, 0.0, 0.08), board_drop_m=0.12))
+# The whole patch is lowered by 3 cm in 0.1 s (0.3 m/s), 2 s into the episode (1.5 s into
+# the wipe of a skill planned with the default 0.5 s approach).
+register_surface(Surface("planar_sinking", is_flat=True, drop=SurfaceDrop(at_s=2.0, depth_m=0.03)))

@@ -2,5 +2,6 @@
 
 from tmskills.control.controller import PeriodStats, Ticks, UficController
 from tmskills.control.ufic import UficGains
+from tmskills.control.watch import ContactWatch
 
-__all__ = ["PeriodStats", "Ticks", "UficController", "UficGains"]
+__all__ = ["ContactWatch", "PeriodStats", "Ticks", "UficController", "UficGains"]

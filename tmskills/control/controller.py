@@ -8,8 +8,9 @@ import mujoco
 import numpy as np
 
 from tmskills.cell import tool
-from tmskills.control import mujoco_c, ufic
+from tmskills.control import mujoco_c, ufic, watch
 from tmskills.control.ufic import UficGains
+from tmskills.control.watch import ContactWatch
 from tmskills.cell.scene import Cell
 
 
@@ -28,6 +29,7 @@ class PeriodStats:
     contact_steps: int
     in_contact: bool
     steps: int
+    halted: bool = False      # the controller is halted (valve forced shut) at the period's end
 
     @classmethod
     def idle(cls, tank_energy_j: float) -> "PeriodStats":
@@ -43,11 +45,16 @@ class Ticks:
     tcp_z_m: np.ndarray     # pad-face (TCP) height (m)
     on_board: np.ndarray    # bool: the pad touches the geom named "board"
     valve_open: np.ndarray  # bool: the valve during the tick
+    force_n: np.ndarray     # normal force the controller read (F/T along the tool axis, + noise), N
+    speed_n_m_s: np.ndarray  # TCP speed along the tool axis, > 0 into the surface (m/s)
+    halted: np.ndarray      # bool: the controller was halted at the end of the tick
 
     @classmethod
     def from_record(cls, record: np.ndarray) -> Ticks:
         return cls(touch_n=record[ufic.T_TOUCH], tcp_z_m=record[ufic.T_TCP_Z],
-                   on_board=record[ufic.T_ON_BOARD] > 0.0, valve_open=record[ufic.T_VALVE] > 0.0)
+                   on_board=record[ufic.T_ON_BOARD] > 0.0, valve_open=record[ufic.T_VALVE] > 0.0,
+                   force_n=record[ufic.T_FORCE], speed_n_m_s=record[ufic.T_SPEED_N],
+                   halted=record[ufic.T_HALTED] > 0.0)
 
     @classmethod
     def concatenate(cls, parts: list[Ticks]) -> Ticks:
@@ -64,6 +71,10 @@ class UficController:
 
     With ``record_ticks`` each :meth:`run` also leaves its per-tick :class:`Ticks` in
     ``last_ticks``, recorded inside the compiled loop (the control law is the same).
+
+    **Halt** (:meth:`halt`, or the contact watch set by :meth:`set_watch`): from the next tick
+    on the valve is forced shut and the force integral is reset and frozen, until
+    :meth:`reset`. ``ft_noise`` in :meth:`run` adds noise to the normal force it reads.
     """
 
     def __init__(self, cell: Cell, gains: UficGains | None = None, record_ticks: bool = False):
@@ -72,6 +83,7 @@ class UficController:
         self.record_ticks = bool(record_ticks)
         self.last_ticks: Ticks | None = None
         self._no_ticks = np.zeros((ufic.N_TICK, 0))
+        self._no_noise = np.zeros(0)
         model = cell.model
         if list(cell.arm_dofs) != list(range(7)) or list(cell.arm_qpos) != list(range(7)):
             raise RuntimeError("the compiled loop expects the arm's joints first in the model")
@@ -89,6 +101,7 @@ class UficController:
         self.state[:] = 0.0
         self.out[:] = 0.0  # no twist or wrench measured yet: nothing leaks from a previous episode
         self.state[ufic.S_TCONTACT] = -1.0
+        self.state[ufic.S_HALT_COUNTDOWN] = -1.0
         self.state[ufic.S_ENERGY] = float(tank_energy_j)
         self.q_posture[:] = q_posture
         self.last_wrench[:] = 0.0
@@ -110,13 +123,37 @@ class UficController:
 
     @property
     def valve_open(self) -> bool:
-        return self.state[ufic.S_ENERGY] >= self.params[ufic.P_EPS]
+        return self.state[ufic.S_ENERGY] >= self.params[ufic.P_EPS] and not self.halted
+
+    @property
+    def halted(self) -> bool:
+        return bool(self.state[ufic.S_HALTED])
+
+    def halt(self) -> None:
+        """Halt from the next tick on: valve shut, force integral reset and frozen, until reset."""
+        self.state[ufic.S_HALTED] = 1.0
+        self.state[ufic.S_FINT] = 0.0
+        self.state[ufic.S_HALT_COUNTDOWN] = -1.0
+
+    def set_watch(self, contact_watch: ContactWatch | None) -> None:
+        """Run ``contact_watch`` at every tick from now on (None: no watch)."""
+        if contact_watch is None:
+            watch.disable(self.params)
+        else:
+            contact_watch.pack(self.params)
 
     def run(self, data: mujoco.MjData, ref_pos, ref_quat, ref_twist, ref_force,
-            inject_j: float = 0.0) -> PeriodStats:
-        """Run one 1 kHz step per reference row, injecting ``inject_j`` over them in equal parts."""
+            inject_j: float = 0.0, ft_noise: np.ndarray | None = None) -> PeriodStats:
+        """Run one 1 kHz step per reference row, injecting ``inject_j`` over them in equal parts.
+
+        ``ft_noise``: N per tick added to the normal force the controller and the watch read.
+        """
         if inject_j < 0 or not np.isfinite(inject_j):
             raise ValueError(f"injected energy must be finite and >= 0, got {inject_j}")
+        if ft_noise is None:
+            ft_noise = self._no_noise
+        elif len(ft_noise) != len(ref_pos):
+            raise ValueError(f"ft_noise needs one value per tick ({len(ref_pos)}), got {len(ft_noise)}")
         self.state[ufic.S_INJECT_TICK] = inject_j / len(ref_pos)
         self.out[:] = 0.0
         ticks = np.zeros((ufic.N_TICK, len(ref_pos))) if self.record_ticks else self._no_ticks
@@ -125,7 +162,8 @@ class UficController:
                           data.site_xpos, data.site_xmat, data.sensordata, data.qfrc_bias, data.ctrl,
                           self.ctrl_max, self.jac, c.tcp_site, c.ft_force_adr, c.touch_adr, ref_pos,
                           ref_quat, ref_twist, ref_force, self.q_posture, self.params, self.state,
-                          self.out, self.last_wrench, c.board_contact_adr, ticks)
+                          self.out, self.last_wrench, c.board_contact_adr, ticks,
+                          np.ascontiguousarray(ft_noise, dtype=float))
         if self.record_ticks:
             self.last_ticks = Ticks.from_record(ticks)
         n = int(self.out[ufic.O_N])
@@ -141,4 +179,5 @@ class UficController:
             contact_steps=int(self.out[ufic.O_CONTACT_STEPS]),
             in_contact=bool(self.out[ufic.O_CONTACT_LAST]),
             steps=n,
+            halted=self.halted,
         )

@@ -24,6 +24,12 @@ Choices, and why (measured; see README "Physics"):
   guarded approach), then ramps ``f_ref`` to ``f_d`` over ``force_ramp_s``. The integral is
   clamped (anti-windup) at ``integral_limit_n``; it still winds up to that clamp after a
   contact loss, which is the hazard the energy tank must catch.
+- **Halt** (``S_HALTED``, persistent until reset): the valve is forced shut (nothing is paid,
+  ``sigma = 0``) and the force integral is reset and frozen; gravity compensation and the
+  passive damping ``-D xdot`` stay, so the arm is braked, not held. Set from Python
+  (``UficController.halt``) or by the contact watch (``_contact_watch``, rule and thresholds
+  in :mod:`tmskills.control.watch`), which runs at every tick when enabled. Without a halt
+  and with the watch off every tick computes exactly what it computed before the hook.
 """
 
 from __future__ import annotations
@@ -43,10 +49,17 @@ from tmskills.control.tank import controller_power, valve
 P_K, P_D = 0, 6
 P_KP, P_KI, P_ILIM, P_KNS, P_DNS, P_EPS, P_FCONTACT, P_RAMP, P_FAPPROACH, P_TOOLWEIGHT, P_DT = range(12, 23)
 P_TOOLCOM = 23  # 3: tool centre of mass in the sensor frame
-N_PARAMS = 26
+# The contact watch (tmskills.control.watch.ContactWatch.pack writes them; all 0: off).
+P_WATCH_ON, P_WATCH_FORCE, P_WATCH_SPEED, P_WATCH_TICKS, P_WATCH_ARM, P_WATCH_LATENCY = range(26, 32)
+P_WATCH_TAU = 32  # time constant of the watch's low-pass filters (s)
+N_PARAMS = 33
 # Layout of the persistent controller state.
 S_FINT, S_ENERGY, S_TCONTACT, S_INJECT_TICK = 0, 1, 2, 3
-N_STATE = 4
+# The halt and the contact watch: halted (0/1), watch armed (0/1), consecutive ticks that met
+# the watch's rule, ticks left before a triggered halt takes effect (-1: none pending), and
+# the watch's low-pass filtered normal force (N) and speed into the surface (m/s).
+S_HALTED, S_WATCH_ARMED, S_WATCH_COUNT, S_HALT_COUNTDOWN, S_WATCH_F, S_WATCH_V = 4, 5, 6, 7, 8, 9
+N_STATE = 10
 # Layout of the per-step accumulators (zeroed before each environment step).
 O_DRAWN, O_FN_SUM, O_N, O_FN_LAST, O_SAT, O_CLOSED, O_CONTACT_STEPS, O_CONTACT_LAST = range(8)
 O_WRENCH = 8    # 6: last load-compensated F/T wrench, tool frame (N, N m)
@@ -54,7 +67,10 @@ O_TWIST = 14    # 6: last TCP twist, world frame
 N_OUT = 20
 # Layout of the optional per-tick record: one row per quantity, one column per 1 kHz tick.
 T_TOUCH, T_TCP_Z, T_ON_BOARD, T_VALVE = range(4)
-N_TICK = 4
+# What the contact watch reads: the normal force the controller measured (F/T, noise added if
+# any), the TCP speed along the tool axis (into the surface > 0), and whether halted.
+T_FORCE, T_SPEED_N, T_HALTED = 4, 5, 6
+N_TICK = 7
 
 
 @dataclass(frozen=True)
@@ -218,7 +234,7 @@ def _force_command(f_ref, f_n, f_d, params, state) -> float:
     if f_d <= 0.0:
         return 0.0
     f_err = f_ref - f_n
-    if state[S_TCONTACT] >= 0.0:
+    if state[S_TCONTACT] >= 0.0 and state[S_HALTED] == 0.0:  # frozen (at 0) once halted
         state[S_FINT] += f_err * params[P_DT]
         lim = params[P_ILIM] / max(params[P_KI], 1e-12)
         state[S_FINT] = min(lim, max(-lim, state[S_FINT]))
@@ -309,6 +325,63 @@ def _tank_tick(state, params, v, f_cntr, qd, tau_null):
 
 
 @njit(cache=True, inline="always")
+def _halted_tick(state):
+    """A halted tick: the injection is stored as usual, the valve is shut, nothing is paid."""
+    state[S_ENERGY] += state[S_INJECT_TICK]
+    return 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _halt(state):
+    state[S_HALTED] = 1.0
+    state[S_FINT] = 0.0
+    state[S_HALT_COUNTDOWN] = -1.0
+
+
+@njit(cache=True, inline="always")
+def _normal_speed(R, v) -> float:
+    """TCP speed along the tool axis (R's third column), > 0 into the surface (m/s)."""
+    return R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
+
+
+@njit(cache=True, inline="always")
+def _contact_watch(f_n, v_n, f_d, params, state):
+    """Halt when the surface is gone: the rule of :class:`tmskills.control.watch.ContactWatch`.
+
+    Low-pass filters f_n and v_n (first order, ``P_WATCH_TAU``). Armed once the force ramp is
+    done and the filtered force has reached ``P_WATCH_ARM * f_d`` (contact established);
+    then ``P_WATCH_TICKS`` consecutive ticks with filtered ``f_n < P_WATCH_FORCE * f_d`` while
+    the filtered speed into the surface exceeds ``P_WATCH_SPEED`` trigger a halt, which takes
+    effect ``P_WATCH_LATENCY`` ticks later (0: this tick). Off while f_d <= 0.
+    """
+    if params[P_WATCH_ON] == 0.0 or state[S_HALTED] > 0.0:
+        return
+    a = 1.0 if params[P_WATCH_TAU] <= params[P_DT] else params[P_DT] / params[P_WATCH_TAU]
+    state[S_WATCH_F] += a * (f_n - state[S_WATCH_F])
+    state[S_WATCH_V] += a * (v_n - state[S_WATCH_V])
+    if f_d <= 0.0:
+        return
+    if state[S_HALT_COUNTDOWN] >= 0.0:
+        state[S_HALT_COUNTDOWN] -= 1.0
+        if state[S_HALT_COUNTDOWN] < 0.0:
+            _halt(state)
+        return
+    if state[S_WATCH_ARMED] == 0.0:
+        if state[S_TCONTACT] >= params[P_RAMP] and state[S_WATCH_F] >= params[P_WATCH_ARM] * f_d:
+            state[S_WATCH_ARMED] = 1.0
+        return
+    if state[S_WATCH_F] < params[P_WATCH_FORCE] * f_d and state[S_WATCH_V] > params[P_WATCH_SPEED]:
+        state[S_WATCH_COUNT] += 1.0
+        if state[S_WATCH_COUNT] >= params[P_WATCH_TICKS]:
+            if params[P_WATCH_LATENCY] <= 0.0:
+                _halt(state)
+            else:
+                state[S_HALT_COUNTDOWN] = params[P_WATCH_LATENCY] - 1.0
+    else:
+        state[S_WATCH_COUNT] = 0.0
+
+
+@njit(cache=True, inline="always")
 def _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl) -> bool:
     """``tau = J^T (sigma f_cntr + f_pass) + sigma tau_null + tau_bias``, saturated at the
     motors' limits; returns whether any joint saturated."""
@@ -328,16 +401,20 @@ def _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
 
 
 @njit(cache=True, inline="always")
-def _record_tick(sensordata, touch_adr, board_adr, tcp_z, sigma, ticks, k):
+def _record_tick(sensordata, touch_adr, board_adr, tcp_z, sigma, f_n, v_n, halted, ticks, k):
     """Column k of the tick record, read after mj_step2.
 
     The touch sensor then holds this tick's contact forces; positions and the pad-board
-    contact count are those mj_step1 computed, which the controller acted on.
+    contact count are those mj_step1 computed, which the controller acted on; ``f_n`` and
+    ``v_n`` are what the controller (and the contact watch) read this tick.
     """
     ticks[T_TOUCH, k] = sensordata[touch_adr]
     ticks[T_TCP_Z, k] = tcp_z
     ticks[T_ON_BOARD, k] = 1.0 if board_adr >= 0 and sensordata[board_adr] > 0.0 else 0.0
     ticks[T_VALVE, k] = sigma
+    ticks[T_FORCE, k] = f_n
+    ticks[T_SPEED_N, k] = v_n
+    ticks[T_HALTED, k] = halted
 
 
 def _source_digest(*modules) -> str:
@@ -363,14 +440,16 @@ def _compile_loop(inlined_sources: str):
     def run_substeps(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
                      qfrc_bias, ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat,
                      ref_twist, ref_force, q_posture, params, state, out, last_wrench,
-                     board_adr, ticks):
+                     board_adr, ticks, ft_noise):
         """Advance the physics by ``len(ref_pos)`` 1 kHz steps under UFIC + tank.
 
         ``fns`` is :data:`mujoco_c.FUNCTIONS`. ``state`` (force integral, tank energy, time
         since first contact) persists across calls; ``out`` accumulates this call's energy
         drawn, force and valve statistics. ``ticks`` (``N_TICK`` rows, one column per tick, or
         none) receives the per-tick record; ``board_adr`` is the pad-board contact sensor's
-        sensordata address, -1 without a board.
+        sensordata address, -1 without a board. ``ft_noise`` (one value per tick, N, or none)
+        is added to the normal force the controller and the contact watch read (a noisy F/T
+        sensor); the observation's wrench stays the simulator's.
         """
         Rd = np.empty((3, 3))
         E = np.empty((3, 3))
@@ -394,15 +473,22 @@ def _compile_loop(inlined_sources: str):
             _twist(J, qd, v)
             _pose_error(site_xpos[tcp_site], R, ref_pos[k], ref_quat[k], Rd, E, e)
             f_n = _load_compensated_wrench(sensordata[ft_adr:ft_adr + 6], R, params, wrench)
+            if ft_noise.shape[0] > 0:
+                f_n += ft_noise[k]
             in_contact = sensordata[touch_adr] > 0.0
+            v_n = _normal_speed(R, v)
 
             f_d = ref_force[k]
+            _contact_watch(f_n, v_n, f_d, params, state)
             f_ref = _force_reference(f_n, f_d, params, state)
             f_cmd = _force_command(f_ref, f_n, f_d, params, state)
             _impedance_wrench(R, e, v, ref_twist[k], params, f_cntr, f_pass)
             _add_normal_force(R, f_cmd, f_cntr)
             _nullspace_torque(J, qpos, qd, q_posture, params, t0, Jt0, JJt, y, tau_null)
-            sigma, drawn = _tank_tick(state, params, v, f_cntr, qd, tau_null)
+            if state[S_HALTED] > 0.0:
+                sigma, drawn = _halted_tick(state)
+            else:
+                sigma, drawn = _tank_tick(state, params, v, f_cntr, qd, tau_null)
             saturated = _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
 
             # This period's statistics.
@@ -422,7 +508,8 @@ def _compile_loop(inlined_sources: str):
                 out[O_TWIST + i] = v[i]
             mjc.mj_step2(fns, model_ptr, data_ptr)
             if ticks.shape[1] > 0:
-                _record_tick(sensordata, touch_adr, board_adr, site_xpos[tcp_site, 2], sigma, ticks, k)
+                _record_tick(sensordata, touch_adr, board_adr, site_xpos[tcp_site, 2], sigma, f_n, v_n,
+                             state[S_HALTED], ticks, k)
 
         inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
 
