@@ -2,13 +2,15 @@
 
 Contents: network weights, architecture, normalisation statistics, input feature names,
 sample period, dataset manifest hash, training configuration, ``tmskills.__version__`` and
-``SCHEMA_VERSION``. Bump ``SCHEMA_VERSION`` whenever a field's meaning changes; loading
+``SCHEMA_VERSION``; optionally ``"calibration"``, the energy bound ``tmskills calibrate``
+wrote (:func:`read_calibration`, :func:`write_calibration`; :mod:`tmskills.morph.calibration`). Bump ``SCHEMA_VERSION`` whenever a field's meaning changes; loading
 then fails with a clear message instead of predicting nonsense. Files are written to a
 temporary name and renamed, so an interrupted run never leaves half a checkpoint.
 """
 
 from __future__ import annotations
 
+import hashlib
 import pickle
 from dataclasses import asdict
 from pathlib import Path
@@ -71,3 +73,41 @@ def load_checkpoint(path) -> dict:
         raise UserError(f"{path}: unknown time-invariant inputs {static}; expected "
                         f"{[STATIC[0]]} or {list(STATIC)}")
     return ckpt
+
+
+# ---------------------------------------------------------------- the optional calibration field
+CALIBRATION = "calibration"
+
+
+def weights_digest(state_dict: dict) -> str:
+    """sha256 of the network weights (names and values): what a calibration belongs to."""
+    h = hashlib.sha256()
+    for name in sorted(state_dict):
+        h.update(name.encode())
+        h.update(state_dict[name].detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def read_calibration(path) -> dict | None:
+    """The checkpoint's calibration (plain dict), or None if it has none.
+
+    Refused (:class:`UserError`) if it was computed for other weights than the file holds.
+    """
+    ckpt = load_checkpoint(path)
+    calibration = ckpt.get(CALIBRATION)
+    if calibration is None:
+        return None
+    if calibration.get("weights_sha256") != weights_digest(ckpt["state_dict"]):
+        raise UserError(f"{path}: the calibration was computed for other weights (the model was "
+                        f"retrained or fine-tuned since); run `tmskills calibrate` again")
+    return dict(calibration)
+
+
+def write_calibration(path, calibration: dict) -> Path:
+    """Store ``calibration`` (plain types only) in the checkpoint at ``path``, atomically.
+
+    Everything else in the file is kept as it was; ``weights_sha256`` is set to its weights.
+    """
+    ckpt = load_checkpoint(path)
+    ckpt[CALIBRATION] = {**calibration, "weights_sha256": weights_digest(ckpt["state_dict"])}
+    return save_checkpoint(path, ckpt)

@@ -1,0 +1,56 @@
+"""Calibrate a trained estimator's energy margin on the validation split; store it in model.pt."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from tmskills.errors import UserError
+from tmskills.limits import check_range
+
+HELP = ("calibrate the schedule's energy margin on the 'val' split (split conformal) and store "
+        "it in the model's checkpoint (for `tmskills safety --margin auto`)")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", required=True, help="training run folder (with model.pt) or a model.pt")
+    p.add_argument("--data", required=True, help="dataset folder (its 'val' split is used; never 'test')")
+    p.add_argument("--level", type=float, default=0.95,
+                   help="fraction of unseen skills the bound must cover (default 0.95)")
+    p.add_argument("--all-frictions", action="store_true",
+                   help="calibrate on the val skills of every friction, not only the model's training friction")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def model_file(path) -> Path:
+    path = Path(path)
+    path = path / "model.pt" if path.is_dir() else path
+    if not path.is_file():
+        raise UserError(f"no trained model at {path} (run `tmskills train` first)")
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    from tmskills.data import load_dataset, manifest_of
+    from tmskills.learn.estimator import EnergyEstimator
+    from tmskills.morph import calibration as cal
+
+    level = check_range("--level", args.level, 0.0, 1.0, low_open=True, high_open=True)
+    path = model_file(args.model)
+    estimator = EnergyEstimator.load(path)
+    df = load_dataset(args.data, splits=(cal.CALIBRATION_SPLIT,))
+    manifest_hash = manifest_of(args.data).get("config_hash")
+    calibration = cal.calibrate(estimator, df, level, all_frictions=args.all_frictions,
+                                manifest_hash=manifest_hash)
+    cal.save_calibration(path, calibration)
+    out = {"model": str(path), "data": str(args.data), **calibration.to_dict()}
+    out.pop("scores")
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"calibrated {path} on {calibration.n_skills} '{calibration.split}' skills "
+              f"({', '.join(calibration.surfaces)}, mu {', '.join(f'{f:g}' for f in calibration.frictions)}): "
+              f"E_true <= {calibration.ratio_bound:.4f} x E_pred for {100 * level:g} % of unseen skills "
+              f"(margin {100 * calibration.margin:+.2f} %)")
+    return 0

@@ -1,0 +1,188 @@
+"""A calibrated energy margin: an upper bound of a skill's energy with a stated confidence.
+
+The schedule (:mod:`tmskills.morph.schedule`) plans to inject ``(1 + margin) * max(e_k, 0)``
+before step ``k``, so over a skill it plans ``(1 + margin) * E_pred`` with
+
+    E_pred = sum_k max(e_k, 0)      (the model's predicted energy per step, clipped at 0)
+
+The margin is calibrated so that a stated fraction ``level`` (default 95 %) of unseen skills
+need no more than that in total: the **split-conformal upper bound** of the ratio
+
+    r = E_true / E_pred        (E_true: the skill's recorded energy, the label's sum)
+
+on the calibration skills (the dataset's "val" split: never seen in training, never the
+test split). With the ``n`` calibration ratios sorted, the bound is the ``k``-th smallest,
+``k = ceil((n + 1) * level)``; for a new skill exchangeable with them,
+``P(r <= bound) >= level`` (Vovk et al.; Angelopoulos & Bates 2021, "split conformal").
+``margin = bound - 1``. ``n`` must be at least ``level / (1 - level)`` (19 for 95 %).
+
+What the bound covers: a skill's *total* energy. Within a skill the energy comes a few steps
+early or late; the schedule's bounded refill on demand serves that. Coverage of unseen
+skills is measured on the test split (``coverage``; ``tmskills safety --data``).
+
+Stored in the checkpoint (``model.pt``'s ``"calibration"``, written atomically by
+``tmskills calibrate``), as plain values: ``method``, ``level``, ``ratio_bound``,
+``margin``, ``scores`` (the sorted calibration ratios: another level is one lookup away),
+``n_skills``, ``split``, ``frictions``, ``surfaces``, ``manifest_hash`` of the dataset and
+``weights_sha256`` of the weights it belongs to (a retrained model must be recalibrated).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pandas as pd
+
+from tmskills.errors import UserError
+from tmskills.learn.checkpoint import read_calibration, write_calibration
+
+METHOD = "split-conformal upper bound of E_true / E_pred (E_pred = sum of max(predicted step energy, 0))"
+CALIBRATION_SPLIT = "val"
+
+
+@dataclass(frozen=True)
+class Calibration:
+    level: float
+    ratio_bound: float
+    scores: tuple[float, ...]
+    split: str = CALIBRATION_SPLIT
+    frictions: tuple[float, ...] = ()
+    surfaces: tuple[str, ...] = ()
+    manifest_hash: str | None = None
+    method: str = METHOD
+
+    @property
+    def margin(self) -> float:
+        """The schedule's margin: ``ratio_bound - 1`` (may be < 0 for a model that over-predicts)."""
+        return self.ratio_bound - 1.0
+
+    @property
+    def n_skills(self) -> int:
+        return len(self.scores)
+
+    def bound_j(self, predicted_j: float) -> float:
+        """Upper bound (J) of a skill's energy whose clipped prediction is ``predicted_j``."""
+        return self.ratio_bound * float(predicted_j)
+
+    def at_level(self, level: float) -> "Calibration":
+        """The same calibration at another confidence level."""
+        return Calibration(level, conformal_bound(np.array(self.scores), level), self.scores,
+                           self.split, self.frictions, self.surfaces, self.manifest_hash, self.method)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.update(scores=[float(x) for x in self.scores], frictions=list(self.frictions),
+                 surfaces=list(self.surfaces), margin=self.margin, n_skills=self.n_skills)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Calibration":
+        return cls(level=float(d["level"]), ratio_bound=float(d["ratio_bound"]),
+                   scores=tuple(float(x) for x in d["scores"]), split=str(d["split"]),
+                   frictions=tuple(float(x) for x in d.get("frictions", ())),
+                   surfaces=tuple(str(x) for x in d.get("surfaces", ())),
+                   manifest_hash=d.get("manifest_hash"), method=str(d.get("method", METHOD)))
+
+
+def conformal_bound(scores: np.ndarray, level: float) -> float:
+    """The split-conformal upper bound: the ceil((n + 1) level)-th smallest score."""
+    scores = np.sort(np.asarray(scores, dtype=float))
+    n = len(scores)
+    if not 0.0 < level < 1.0:
+        raise UserError(f"the confidence level must be in (0, 1), got {level}")
+    k = math.ceil((n + 1) * level)
+    if k > n:
+        need = math.ceil(level / (1.0 - level))
+        raise UserError(f"{n} calibration skills cannot certify a {100 * level:g} % bound "
+                        f"(it needs at least {need}); use more skills or a lower level")
+    return float(scores[k - 1])
+
+
+def energy_ratios(estimator, df: pd.DataFrame) -> pd.DataFrame:
+    """One row per skill of ``df``: true and clipped predicted energy (J), and their ratio."""
+    if df.empty:
+        return pd.DataFrame(columns=["skill_id", "energy_true_j", "energy_pred_j", "ratio"])
+    pred = estimator.predict_power_frame(df)
+    rows = []
+    for skill_id, part in df.groupby("skill_id", sort=True, observed=True):
+        part = part.sort_values("t_s", kind="stable")
+        dt = np.diff(part["t_s"].to_numpy(float))
+        true_j = float(np.sum(part["power_w"].to_numpy(float)[1:] * dt))
+        pred_j = float(np.sum(np.maximum(pred.loc[part.index].to_numpy(float)[1:], 0.0) * dt))
+        rows.append({"skill_id": str(skill_id), "surface": str(part["surface"].iloc[0]),
+                     "friction": float(part["friction"].iloc[0]), "energy_true_j": true_j,
+                     "energy_pred_j": pred_j, "ratio": true_j / max(pred_j, 1e-9)})
+    return pd.DataFrame(rows)
+
+
+def population(df: pd.DataFrame, split: str, frictions, surfaces) -> pd.DataFrame:
+    keep = (df["split"] == split) & df["surface"].isin(list(surfaces))
+    keep &= np.isclose(df["friction"].to_numpy(float)[:, None], np.asarray(frictions)[None]).any(1)
+    return df[keep]
+
+
+def default_population(estimator, df: pd.DataFrame, all_frictions: bool = False):
+    """(frictions, surfaces) a model is calibrated on: its training surface(s), and its
+    training friction (all the dataset's frictions with ``all_frictions`` or a friction-input model)."""
+    train_cfg = estimator.info.get("train_config") or {}
+    mu = train_cfg.get("train_friction")
+    frictions = sorted(set(np.round(df["friction"].astype(float), 6)))
+    if not all_frictions and "friction" not in estimator.static_inputs and mu is not None:
+        frictions = [float(mu)]
+    surfaces = sorted(set(df.loc[df["split"] == CALIBRATION_SPLIT, "surface"].astype(str)))
+    return tuple(float(f) for f in frictions), tuple(surfaces)
+
+
+def calibrate(estimator, df: pd.DataFrame, level: float = 0.95, *, all_frictions: bool = False,
+              manifest_hash: str | None = None) -> Calibration:
+    """Calibrate on ``df``'s "val" split (only): see the module docstring."""
+    if "split" not in df.columns:
+        raise UserError("dataset is missing the column 'split'")
+    frictions, surfaces = default_population(estimator, df, all_frictions)
+    val = population(df, CALIBRATION_SPLIT, frictions, surfaces)
+    if val.empty:
+        raise UserError(f"no '{CALIBRATION_SPLIT}' skills at friction {list(frictions)} to calibrate on")
+    scores = np.sort(energy_ratios(estimator, val)["ratio"].to_numpy(float))
+    return Calibration(level, conformal_bound(scores, level), tuple(float(s) for s in scores),
+                       CALIBRATION_SPLIT, frictions, surfaces, manifest_hash)
+
+
+def coverage(estimator, df: pd.DataFrame, calibration: Calibration, split: str = "test") -> dict:
+    """How many unseen skills (``split``, the calibration's population) the bound covers."""
+    if split == calibration.split:
+        raise UserError(f"coverage must be measured on another split than the calibration's ({split})")
+    ratios = energy_ratios(estimator, population(df, split, calibration.frictions, calibration.surfaces))
+    r = ratios["ratio"].to_numpy(float)
+    levels = [0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 0.975]
+    curve = []
+    for lv in levels:
+        try:
+            curve.append({"level": lv, "bound": calibration.at_level(lv).ratio_bound,
+                          "coverage": float(np.mean(r <= calibration.at_level(lv).ratio_bound)) if r.size else None})
+        except UserError:
+            continue
+    return {"split": split, "n_skills": int(r.size), "level": calibration.level,
+            "ratio_bound": calibration.ratio_bound, "margin": calibration.margin,
+            "coverage": float(np.mean(r <= calibration.ratio_bound)) if r.size else None,
+            "ratios": [float(x) for x in r], "curve": curve}
+
+
+def load_calibration(model_path) -> Calibration | None:
+    d = read_calibration(model_path)
+    return None if d is None else Calibration.from_dict(d)
+
+
+def save_calibration(model_path, calibration: Calibration):
+    return write_calibration(model_path, calibration.to_dict())
+
+
+def require_calibration(model_path) -> Calibration:
+    """The checkpoint's calibration, or a :class:`UserError` saying how to make one."""
+    calibration = load_calibration(model_path)
+    if calibration is None:
+        raise UserError(f"--margin auto needs a calibrated model, but {model_path} has no calibration: "
+                        f"run `tmskills calibrate --model {model_path} --data DIR` first "
+                        f"(or give a fixed margin, e.g. --margin 0.1)")
+    return calibration
