@@ -142,7 +142,8 @@ def test_experiment_summaries_have_the_documented_keys(stub_predictor):
     for row in tracking.summary.values():
         assert {"force_rmse", "contact_ratio", "completed", "force_rmse_std"} <= set(row)
     for row in loss.summary.values():
-        assert {"fall_cm", "peak_force_n", "hit", "fall_cm_std", "hit_rate"} <= set(row)
+        assert {"fall_cm", "fall_beyond_cm", "peak_force_n", "hit", "fall_cm_std", "hit_rate",
+                "halted", "halt_after_loss_ms"} <= set(row)
         assert isinstance(row["hit"], bool)
     assert loss.summary["high"]["fall_cm"] > 5.0          # the ample tank lets the arm fall
     json.dumps({"tracking": tracking.summary, "contact_loss": loss.summary, "paper": ex.PAPER})
@@ -151,17 +152,28 @@ def test_experiment_summaries_have_the_documented_keys(stub_predictor):
 def test_safety_command_prints_one_json_object(monkeypatch, tmp_path, stub_predictor, capsys):
     from tmskills import cli
     from tmskills.learn.estimator import EnergyEstimator
+    from tmskills.morph import calibration as cal
 
     class Stub:
         predict_power = staticmethod(stub_predictor)
 
     monkeypatch.setattr(EnergyEstimator, "load", classmethod(lambda cls, path: Stub()))
+    calibrated = cal.Calibration(0.95, 1.08, tuple(np.linspace(0.9, 1.1, 30)))
+    monkeypatch.setattr(cal, "load_calibration", lambda path: calibrated)
     short = ex.contact_loss_skill
     monkeypatch.setattr(ex, "contact_loss_skill", lambda seed, length_m=0.2: short(seed, LINE_M))
     (tmp_path / "model.pt").write_bytes(b"")
     assert cli.main(["safety", "--model", str(tmp_path), "--seeds", "1", "--duration", "1.5",
-                     "--json"]) == 0
+                     "--scenarios", "dropoff_12cm", "sinking", "--ordinary", "1", "--noise", "1",
+                     "--latency", "10", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out["tracking"]) == set(ex.BUDGETS) and set(out["contact_loss"]) == set(ex.BUDGETS)
+    assert set(out["scenarios"]) == {"dropoff_12cm", "sinking"}
+    assert out["config"]["schedule"]["margin"] == pytest.approx(0.08)   # --margin auto
+    assert out["ordinary"]["learned"]["false_stops"] == 0
+    assert set(out["held_energy_mj"]) == set(ex.BUDGETS)
+    assert out["scenarios"]["sinking"]["learned"]["halted"]
+    assert set(out["watch"]["noise"]["1"]) == {"ordinary", "dropoff_12cm_long", "sinking"}
     assert out["paper"]["contact_loss"]["expert"]["fall_cm"] == 15.20
-    assert (tmp_path / "safety" / "contact_loss.png").is_file()
+    for name in ("contact_loss.png", "contact_loss_fall.png", "fall_sinking.png", "tracking.png"):
+        assert (tmp_path / "safety" / name).is_file()

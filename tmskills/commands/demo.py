@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 HELP = "run the whole pipeline on a small dataset and say where everything was written"
+DEMO_ORDINARY = 8  # ordinary wipes of the safety experiments: the demo's curved test skills at mu = 0.4
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,7 +25,12 @@ def run(args: argparse.Namespace) -> int:
         ("train the TCN", ["train", "--data", str(data), "--out", str(model),
                            "--epochs", str(args.epochs)]),
         ("evaluate (Tables 1 and 2)", ["evaluate", "--model", str(model), "--data", str(data)]),
-        ("safety experiments", ["safety", "--model", str(model), "--seeds", str(args.seeds)]),
+        # The demo's val split is small: calibrate on the val skills of every friction.
+        ("calibrate the margin", ["calibrate", "--model", str(model), "--data", str(data),
+                                  "--all-frictions"]),
+        ("safety experiments", ["safety", "--model", str(model), "--data", str(data),
+                                "--seeds", str(args.seeds), "--ordinary", str(DEMO_ORDINARY),
+                                "--noise", "--latency"]),
         ("energy heat map", ["heatmap", "--model", str(model), "--surface", "curved",
                              "--out", str(out / "heatmap.png")]),
         ("one wipe, plotted", ["rollout", "--surface", "curved", "--plot", str(out / "wipe.png")]),

@@ -30,6 +30,25 @@ in one step after contact loss, and over the rest of the skill it can release no
 the *predicted* energy of the rest of the skill plus the margin, while the passive damping
 ``-D xdot`` (outside the tank) brakes the arm. This limits how fast the arm can fall; it
 does not stop a fall: the schedule keeps paying the planned wipe's power until the plan ends.
+
+**Stopping the fall: the contact watch** (``contact_watch``, on by default; ``None`` for the
+ablation). The schedule carries a :class:`tmskills.control.ContactWatch`, which the
+environment runs inside its 1 kHz loop (``execute_skill`` and :class:`ScheduledTank` pass it
+on): when the measured force has dropped below ``0.3 f_d`` while the pad moves into the
+surface for 3 ms in a row, the controller halts -- valve forced shut, force integral reset
+and frozen -- and from then on the schedule injects nothing (``info["halted"]``). The
+passive damping brakes the arm within millimetres (README, "Safety").
+
+**The margin** is a constant (default +10 %) or calibrated: ``from_power(...,
+calibration=cal)`` takes ``cal.margin`` from :mod:`tmskills.morph.calibration`, the
+split-conformal bound of a skill's true over its predicted energy on the validation split,
+so that the planned injections ``(1 + margin) sum_k max(e_k, 0)`` cover the whole skill's
+energy for a stated fraction (95 %) of unseen skills.
+
+Injected energy, documented bound (tested): before step ``k`` the schedule injects
+``0 <= inject_k <= bound_j(k) - E_k`` (if positive), so the tank after injection holds at
+most ``max(E_k, bound_j(k))``; nothing once halted. ``refilled_j`` / ``refill_steps`` count
+what came from refill on demand in the rollout.
 """
 
 from __future__ import annotations
@@ -38,7 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tmskills.control import UficGains
+from tmskills.control import ContactWatch, UficGains
 from tmskills.errors import UserError
 from tmskills.limits import MAX_INJECT_J
 
@@ -58,13 +77,18 @@ class EnergySchedule:
     refill_cap_j: float = 0.01
     refill_in_contact_only: bool = True
     epsilon_j: float = UficGains().tank_epsilon_j
+    contact_watch: ContactWatch | None = ContactWatch()
 
     def __post_init__(self):
         self.step_energy_j = np.asarray(self.step_energy_j, dtype=float).ravel()
         if not np.all(np.isfinite(self.step_energy_j)):
             raise UserError("predicted energy contains NaN or inf")
-        if min(self.margin, self.refill_factor, self.refill_floor_j, self.refill_cap_j) < 0:
-            raise UserError("margin, refill_factor, refill_floor_j and refill_cap_j must be >= 0")
+        if not np.isfinite(self.margin) or self.margin <= -1.0:
+            raise UserError(f"margin must be finite and > -1 (a factor 1 + margin > 0), got {self.margin}")
+        if min(self.refill_factor, self.refill_floor_j, self.refill_cap_j) < 0:
+            raise UserError("refill_factor, refill_floor_j and refill_cap_j must be >= 0")
+        if self.contact_watch is not None and not isinstance(self.contact_watch, ContactWatch):
+            raise UserError(f"contact_watch must be a ContactWatch or None, got {self.contact_watch!r}")
         if self.lookahead_steps < 1:
             raise UserError(f"lookahead_steps must be at least 1, got {self.lookahead_steps}")
         # e_k: predicted energy of steps k .. k+L-1 (zero past the skill's end).
@@ -73,10 +97,21 @@ class EnergySchedule:
         n = len(self.step_energy_j)
         self.ahead_j = csum[self.lookahead_steps:self.lookahead_steps + n] - csum[:n]
         self._touched = False
+        self._refill_j = 0.0
+        self.refilled_j = 0.0
+        self.refill_steps = 0
 
     @classmethod
-    def from_power(cls, power_w: np.ndarray, dt_s: float, **options) -> "EnergySchedule":
-        """From a predicted power trajectory (W per control step of ``dt_s`` s)."""
+    def from_power(cls, power_w: np.ndarray, dt_s: float, *, calibration=None,
+                   **options) -> "EnergySchedule":
+        """From a predicted power trajectory (W per control step of ``dt_s`` s).
+
+        ``calibration`` (a :class:`tmskills.morph.calibration.Calibration`) sets the margin.
+        """
+        if calibration is not None:
+            if "margin" in options:
+                raise UserError("give a margin or a calibration, not both")
+            options["margin"] = calibration.margin
         return cls(np.asarray(power_w, dtype=float) * float(dt_s), **options)
 
     def predicted_j(self, k: int) -> float:
@@ -86,13 +121,15 @@ class EnergySchedule:
     def target_j(self, k: int, info: dict | None = None) -> float:
         """Tank energy the schedule aims for before step ``k`` (J)."""
         target = (1.0 + self.margin) * self.predicted_j(k) + self.epsilon_j
+        self._refill_j = 0.0
         if info is not None and k >= 1 and self._may_refill(k, info):
             predicted_prev = float(self.step_energy_j[k - 1]) if k - 1 < len(self.step_energy_j) else 0.0
             # A step whose valve shut drew only what it was given: its demand is unknown.
             starved = int(info.get("valve_closed_steps", 0)) > 0
             excess = np.inf if starved else float(info.get("energy_drawn", 0.0)) - predicted_prev
             allowance = min(self.refill_factor * self.predicted_j(k) + self.refill_floor_j, self.refill_cap_j)
-            target += min(max(excess, 0.0), allowance)
+            self._refill_j = min(max(excess, 0.0), allowance)
+            target += self._refill_j
         return target
 
     def _may_refill(self, k: int, info: dict) -> bool:
@@ -113,17 +150,28 @@ class EnergySchedule:
         return (1.0 + self.margin) * e + self.epsilon_j + allowance
 
     def __call__(self, k: int, info: dict) -> float:
+        if k == 1:
+            self.refilled_j, self.refill_steps = 0.0, 0  # a new rollout
+        if info.get("halted", False):
+            return 0.0  # the skill was halted (contact lost): nothing more goes in
         tank_j = float(info["tank_energy"])
-        return float(min(MAX_INJECT_J, max(0.0, self.target_j(k, info) - tank_j)))
+        inject = float(min(MAX_INJECT_J, max(0.0, self.target_j(k, info) - tank_j)))
+        refill = min(inject, self._refill_j)
+        if refill > 0.0:
+            self.refilled_j += refill
+            self.refill_steps += 1
+        return inject
 
 
 @dataclass(frozen=True)
 class Budget:
-    """How a rollout is given its energy: an initial tank and (optionally) a per-step injection."""
+    """How a rollout is given its energy: an initial tank, (optionally) a per-step injection,
+    and (optionally) the contact watch the environment runs."""
 
     name: str
     tank_initial_j: float
     injection: EnergySchedule | None = None
+    contact_watch: ContactWatch | None = None
 
 
 def scalar_budget(name: str, energy_j: float) -> Budget:
@@ -134,5 +182,6 @@ def scalar_budget(name: str, energy_j: float) -> Budget:
 
 
 def scheduled_budget(name: str, schedule: EnergySchedule) -> Budget:
-    """A tank holding only the valve threshold (open, nothing to spend), filled step by step."""
-    return Budget(name, schedule.epsilon_j, schedule)
+    """A tank holding only the valve threshold (open, nothing to spend), filled step by step,
+    with the schedule's contact watch."""
+    return Budget(name, schedule.epsilon_j, schedule, schedule.contact_watch)

@@ -22,7 +22,10 @@ FPS = 25  # every 4th control step of 10 ms
 def render_rollout(env: WipingEnv, skill: Skill, budget: Budget, every: int = 4) -> list[np.ndarray]:
     """RGB frames of ``skill`` executed with ``budget`` (``env`` has ``render_mode="rgb_array"``)."""
     frames = []
-    obs, info = env.reset(options={"skill": skill, "tank_energy_j": budget.tank_initial_j})
+    options = {"skill": skill, "tank_energy_j": budget.tank_initial_j}
+    if budget.contact_watch is not None:
+        options["contact_watch"] = budget.contact_watch
+    obs, info = env.reset(options=options)
     frames.append(env.render())
     action = np.zeros(env.action_space.shape)
     for k in range(1, len(skill)):

@@ -2,8 +2,10 @@
 
 ``ScheduledTank(WipingEnv(...), predict_power)`` wraps :class:`tmskills.envs.InjectionOnly`:
 at every reset it predicts the skill's power, builds an :class:`EnergySchedule`, and from
-then on injects what the schedule says. Nothing is left to choose, so the action space is
-empty: step with ``np.zeros(0)``.
+then on injects what the schedule says; the schedule's contact watch (on by default) runs
+in the environment's 1 kHz loop and halts the skill if the surface is lost
+(``info["halted"]``). Nothing is left to choose, so the action space is empty: step with
+``np.zeros(0)``.
 """
 
 from __future__ import annotations
@@ -25,9 +27,10 @@ class ScheduledTank(gym.Wrapper):
     """Executes the reset's skill with the tank filled step by step from ``predict_power``.
 
     ``predict_power`` is e.g. ``EnergyEstimator.load(path).predict_power``; ``schedule_options``
-    go to :class:`EnergySchedule` (``margin``, ``lookahead_steps``, ``refill_factor``,
-    ``refill_cap_j``). The tank starts empty unless ``options["tank_energy_j"]`` says otherwise.
-    ``info["scheduled_injection"]`` is the energy injected before the step (J).
+    go to :meth:`EnergySchedule.from_power` (``margin`` or ``calibration``, ``lookahead_steps``,
+    ``refill_factor``, ``refill_cap_j``, ``contact_watch``). The tank starts empty unless
+    ``options["tank_energy_j"]`` says otherwise. ``info["scheduled_injection"]`` is the energy
+    injected before the step (J).
     """
 
     def __init__(self, env: gym.Env, predict_power: PowerPredictor, **schedule_options):
@@ -39,12 +42,14 @@ class ScheduledTank(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = {"tank_energy_j": 0.0, **(options or {})}
-        obs, info = self.env.reset(seed=seed, options=options)
-        skill = self.env.unwrapped.skill
+        skill = options.get("skill", self.env.unwrapped.skill)
         if skill is None:
             raise ValueError("ScheduledTank needs a skill: reset(options={'skill': skill})")
         self.schedule = EnergySchedule.from_power(self.predict_power(skill), skill.dt_s,
                                                   **self.schedule_options)
+        if self.schedule.contact_watch is not None:
+            options.setdefault("contact_watch", self.schedule.contact_watch)
+        obs, info = self.env.reset(seed=seed, options=options)
         self._k, self._info = 0, info
         return obs, info
 
