@@ -57,9 +57,12 @@ rollout: setup
 	$(VENV)/bin/tmskills rollout --surface planar --friction 0.4 --force 5 --tank-energy 200 --json
 
 .PHONY: safety
-# The safety experiments on the model `make train` wrote (force tracking, contact loss).
+# The safety experiments on the model `make train` wrote: calibrate its margin on the val split
+# (stored in runs/tcn/model.pt), then tracking, contact loss, ordinary wipes, coverage, the
+# contact watch under noise and latency (JSON on stdout and in runs/tcn/safety/results.json).
 safety: setup
-	$(VENV)/bin/tmskills safety --model runs/tcn --json
+	$(VENV)/bin/tmskills calibrate --model runs/tcn --data data/default
+	$(VENV)/bin/tmskills safety --model runs/tcn --data data/default --json
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

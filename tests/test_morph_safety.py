@@ -212,6 +212,11 @@ def test_split_conformal_bound_is_the_right_order_statistic_and_reads_no_test_sp
     assert c.at_level(0.5).ratio_bound < c.ratio_bound
     with pytest.raises(UserError, match="cannot certify"):
         cal.conformal_bound(scores[:10], 0.95)
+    # Training-conditional: with n = 87 at 95 %, P(coverage < 95 %) is 0.18 for k = 85 and
+    # 0.064 for k = 86, so 90 % confidence needs the 86th smallest score.
+    many = np.arange(87, dtype=float)
+    assert cal.conformal_bound(many, 0.95) == 83.0          # k = ceil(88 * 0.95) = 84
+    assert cal.conformal_bound(many, 0.95, confidence=0.9) == 85.0
 
 
 def _estimator():

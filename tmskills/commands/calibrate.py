@@ -18,6 +18,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="dataset folder (its 'val' split is used; never 'test')")
     p.add_argument("--level", type=float, default=0.95,
                    help="fraction of unseen skills the bound must cover (default 0.95)")
+    p.add_argument("--confidence", type=float, default=None,
+                   help="training-conditional bound: cover --level of unseen skills with this "
+                        "confidence over the calibration draw (e.g. 0.9; default: the plain "
+                        "split-conformal bound, --level on average)")
     p.add_argument("--all-frictions", action="store_true",
                    help="calibrate on the val skills of every friction, not only the model's training friction")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -37,12 +41,14 @@ def run(args: argparse.Namespace) -> int:
     from tmskills.morph import calibration as cal
 
     level = check_range("--level", args.level, 0.0, 1.0, low_open=True, high_open=True)
+    confidence = (None if args.confidence is None else
+                  check_range("--confidence", args.confidence, 0.0, 1.0, low_open=True, high_open=True))
     path = model_file(args.model)
     estimator = EnergyEstimator.load(path)
     df = load_dataset(args.data, splits=(cal.CALIBRATION_SPLIT,))
     manifest_hash = manifest_of(args.data).get("config_hash")
     calibration = cal.calibrate(estimator, df, level, all_frictions=args.all_frictions,
-                                manifest_hash=manifest_hash)
+                                manifest_hash=manifest_hash, confidence=confidence)
     cal.save_calibration(path, calibration)
     out = {"model": str(path), "data": str(args.data), **calibration.to_dict()}
     out.pop("scores")
@@ -51,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"calibrated {path} on {calibration.n_skills} '{calibration.split}' skills "
               f"({', '.join(calibration.surfaces)}, mu {', '.join(f'{f:g}' for f in calibration.frictions)}): "
-              f"E_true <= {calibration.ratio_bound:.4f} x E_pred for {100 * level:g} % of unseen skills "
+              f"E_true <= {calibration.ratio_bound:.4f} x E_pred for {100 * level:g} % of unseen skills"
+              f"{'' if confidence is None else f' with {100 * confidence:g} % confidence'} "
               f"(margin {100 * calibration.margin:+.2f} %)")
     return 0

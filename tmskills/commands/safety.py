@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from tmskills.errors import UserError
+from tmskills.io import atomic_write_json
 from tmskills.limits import WIPE_DURATION_S, check_int, check_range
 
 HELP = ("compare energy budgets (low, high, expert, learned with and without the contact watch) on "
@@ -47,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="F/T noise levels (std, N) for the watch's robustness (default 0.5 1 2; none: skip)")
     p.add_argument("--latency", type=int, nargs="*", default=None, metavar="MS",
                    help="watch latencies in ms for its robustness (default 10 20 50 100; none: skip)")
-    p.add_argument("--out", help="folder for the plots (default RUN/safety)")
+    p.add_argument("--out", help="folder for the plots and results.json (default RUN/safety)")
     p.add_argument("--video", help="write a video of the contact-loss case (high vs learned)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -144,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
     if args.video:
         result["video"] = _video(args, estimator, options)
     result["wall_s"] = time.perf_counter() - started
+    atomic_write_json(out / "results.json", result)
     if args.json:
         print(json.dumps(result))
     else:

@@ -16,6 +16,13 @@ test split). With the ``n`` calibration ratios sorted, the bound is the ``k``-th
 ``P(r <= bound) >= level`` (Vovk et al.; Angelopoulos & Bates 2021, "split conformal").
 ``margin = bound - 1``. ``n`` must be at least ``level / (1 - level)`` (19 for 95 %).
 
+That guarantee holds on average over calibration sets; one calibration set may cover less
+(with n = 87, the coverage a calibration gives has a standard deviation of ~2 points). With
+``confidence`` (e.g. 0.9) the bound is the training-conditional ("PAC") one instead: the
+smallest ``k`` with ``P(Binomial(n, level) >= k) <= 1 - confidence``, so that with that
+confidence over the draw of the calibration set the coverage is at least ``level``
+(Vovk 2012, "Conditional validity of inductive conformal predictors").
+
 What the bound covers: a skill's *total* energy. Within a skill the energy comes a few steps
 early or late; the schedule's bounded refill on demand serves that. Coverage of unseen
 skills is measured on the test split (``coverage``; ``tmskills safety --data``).
@@ -30,7 +37,7 @@ Stored in the checkpoint (``model.pt``'s ``"calibration"``, written atomically b
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -47,6 +54,7 @@ class Calibration:
     level: float
     ratio_bound: float
     scores: tuple[float, ...]
+    confidence: float | None = None
     split: str = CALIBRATION_SPLIT
     frictions: tuple[float, ...] = ()
     surfaces: tuple[str, ...] = ()
@@ -68,8 +76,8 @@ class Calibration:
 
     def at_level(self, level: float) -> "Calibration":
         """The same calibration at another confidence level."""
-        return Calibration(level, conformal_bound(np.array(self.scores), level), self.scores,
-                           self.split, self.frictions, self.surfaces, self.manifest_hash, self.method)
+        return replace(self, level=level,
+                       ratio_bound=conformal_bound(np.array(self.scores), level, self.confidence))
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -79,25 +87,40 @@ class Calibration:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Calibration":
+        confidence = d.get("confidence")
         return cls(level=float(d["level"]), ratio_bound=float(d["ratio_bound"]),
-                   scores=tuple(float(x) for x in d["scores"]), split=str(d["split"]),
+                   scores=tuple(float(x) for x in d["scores"]),
+                   confidence=None if confidence is None else float(confidence), split=str(d["split"]),
                    frictions=tuple(float(x) for x in d.get("frictions", ())),
                    surfaces=tuple(str(x) for x in d.get("surfaces", ())),
                    manifest_hash=d.get("manifest_hash"), method=str(d.get("method", METHOD)))
 
 
-def conformal_bound(scores: np.ndarray, level: float) -> float:
-    """The split-conformal upper bound: the ceil((n + 1) level)-th smallest score."""
+def conformal_bound(scores: np.ndarray, level: float, confidence: float | None = None) -> float:
+    """The split-conformal upper bound: the k-th smallest score, k = ceil((n + 1) level); with
+    ``confidence``, the training-conditional k (module docstring)."""
     scores = np.sort(np.asarray(scores, dtype=float))
     n = len(scores)
     if not 0.0 < level < 1.0:
         raise UserError(f"the confidence level must be in (0, 1), got {level}")
-    k = math.ceil((n + 1) * level)
+    if confidence is None:
+        k = math.ceil((n + 1) * level)
+    else:
+        if not 0.0 < confidence < 1.0:
+            raise UserError(f"the confidence must be in (0, 1), got {confidence}")
+        k = next((j for j in range(1, n + 1) if _binomial_tail(n, level, j) <= 1.0 - confidence), n + 1)
     if k > n:
         need = math.ceil(level / (1.0 - level))
-        raise UserError(f"{n} calibration skills cannot certify a {100 * level:g} % bound "
-                        f"(it needs at least {need}); use more skills or a lower level")
+        raise UserError(f"{n} calibration skills cannot certify a {100 * level:g} % bound"
+                        f"{'' if confidence is None else f' with {100 * confidence:g} % confidence'} "
+                        f"(it needs at least {need}{'' if confidence is None else ' and more'}); "
+                        f"use more skills or a lower level")
     return float(scores[k - 1])
+
+
+def _binomial_tail(n: int, p: float, k: int) -> float:
+    """P(Binomial(n, p) >= k)."""
+    return float(sum(math.comb(n, i) * p ** i * (1 - p) ** (n - i) for i in range(k, n + 1)))
 
 
 def energy_ratios(estimator, df: pd.DataFrame) -> pd.DataFrame:
@@ -136,7 +159,7 @@ def default_population(estimator, df: pd.DataFrame, all_frictions: bool = False)
 
 
 def calibrate(estimator, df: pd.DataFrame, level: float = 0.95, *, all_frictions: bool = False,
-              manifest_hash: str | None = None) -> Calibration:
+              manifest_hash: str | None = None, confidence: float | None = None) -> Calibration:
     """Calibrate on ``df``'s "val" split (only): see the module docstring."""
     if "split" not in df.columns:
         raise UserError("dataset is missing the column 'split'")
@@ -145,8 +168,8 @@ def calibrate(estimator, df: pd.DataFrame, level: float = 0.95, *, all_frictions
     if val.empty:
         raise UserError(f"no '{CALIBRATION_SPLIT}' skills at friction {list(frictions)} to calibrate on")
     scores = np.sort(energy_ratios(estimator, val)["ratio"].to_numpy(float))
-    return Calibration(level, conformal_bound(scores, level), tuple(float(s) for s in scores),
-                       CALIBRATION_SPLIT, frictions, surfaces, manifest_hash)
+    return Calibration(level, conformal_bound(scores, level, confidence), tuple(float(s) for s in scores),
+                       confidence, CALIBRATION_SPLIT, frictions, surfaces, manifest_hash)
 
 
 def coverage(estimator, df: pd.DataFrame, calibration: Calibration, split: str = "test") -> dict:
@@ -164,6 +187,7 @@ def coverage(estimator, df: pd.DataFrame, calibration: Calibration, split: str =
         except UserError:
             continue
     return {"split": split, "n_skills": int(r.size), "level": calibration.level,
+            "confidence": calibration.confidence, "calibration_n_skills": calibration.n_skills,
             "ratio_bound": calibration.ratio_bound, "margin": calibration.margin,
             "coverage": float(np.mean(r <= calibration.ratio_bound)) if r.size else None,
             "ratios": [float(x) for x in r], "curve": curve}

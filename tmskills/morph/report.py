@@ -84,8 +84,10 @@ def markdown_tables(result: dict) -> str:
                          f"ticks meeting the watch's rule: {learned.get('longest_rule_ticks_max')}")
     cal = result.get("calibration")
     if cal:
-        lines += ["", f"Calibrated margin: {100 * cal['level']:g} % bound E_true <= {cal['ratio_bound']:.4f} "
-                      f"E_pred (margin {100 * cal['margin']:+.2f} %), test coverage "
+        conf = "" if not cal.get("confidence") else f" with {100 * cal['confidence']:g} % confidence"
+        lines += ["", f"Calibrated margin: {100 * cal['level']:g} % bound{conf} E_true <= "
+                      f"{cal['ratio_bound']:.4f} E_pred (margin {100 * cal['margin']:+.2f} %) from "
+                      f"{cal.get('calibration_n_skills')} val skills; test coverage "
                       f"{100 * cal['coverage']:.1f} % of {cal['n_skills']} skills"]
         within = result.get("ordinary_within_bound")
         if within:
