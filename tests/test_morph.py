@@ -162,6 +162,8 @@ def test_safety_command_prints_one_json_object(monkeypatch, tmp_path, stub_predi
     monkeypatch.setattr(cal, "load_calibration", lambda path: calibrated)
     short = ex.contact_loss_skill
     monkeypatch.setattr(ex, "contact_loss_skill", lambda seed, length_m=0.2: short(seed, LINE_M))
+    from tmskills.morph import suite
+    monkeypatch.setattr(suite, "ROBUSTNESS_SCENARIOS", ("dropoff_12cm",))
     (tmp_path / "model.pt").write_bytes(b"")
     assert cli.main(["safety", "--model", str(tmp_path), "--seeds", "1", "--duration", "1.5",
                      "--scenarios", "dropoff_12cm", "sinking", "--ordinary", "1", "--noise", "1",
@@ -173,7 +175,8 @@ def test_safety_command_prints_one_json_object(monkeypatch, tmp_path, stub_predi
     assert out["ordinary"]["learned"]["false_stops"] == 0
     assert set(out["held_energy_mj"]) == set(ex.BUDGETS)
     assert out["scenarios"]["sinking"]["learned"]["halted"]
-    assert set(out["watch"]["noise"]["1"]) == {"ordinary", "dropoff_12cm_long", "sinking"}
+    assert set(out["watch"]["noise"]["1"]) == {"ordinary", "dropoff_12cm"}
+    assert out["watch"]["latency"]["10"]["dropoff_12cm"]["high_with_watch"]["halted_rate"] == 1.0
     assert out["paper"]["contact_loss"]["expert"]["fall_cm"] == 15.20
     for name in ("contact_loss.png", "contact_loss_fall.png", "fall_sinking.png", "tracking.png"):
         assert (tmp_path / "safety" / name).is_file()
