@@ -23,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                    "the calibrated margin's coverage (without: planned wipes, no coverage)")
     p.add_argument("--seeds", type=int, default=3, help="wipes per tracking / contact-loss experiment (default 3)")
     p.add_argument("--ordinary", type=int, default=40, help="ordinary wipes for false alarms (default 40; 0: none)")
+    p.add_argument("--ordinary-surface", default="curved", choices=("curved", "planar", "inclined"),
+                   help="surface of the ordinary wipes (default curved: its test split; planar and "
+                        "inclined: their zero-shot split)")
     p.add_argument("--friction", type=float, default=0.4, help="Coulomb friction mu (default 0.4)")
     p.add_argument("--duration", type=float, default=5.0, help="tracking wipe length in s (default 5)")
     p.add_argument("--margin", default="auto",
@@ -123,16 +126,20 @@ def run(args: argparse.Namespace) -> int:
 
     ordinary, source, coverage = [], "", None
     if args.ordinary:
-        ordinary = ex.ordinary_skills(args.ordinary, args.data, args.friction)
-        source = (f"the first {args.ordinary} curved test-split skills of {args.data}, mu = {args.friction:g}"
-                  if args.data else f"{args.ordinary} planned curved wipes (no --data)")
+        surface = args.ordinary_surface
+        ordinary = ex.ordinary_skills(args.ordinary, args.data, args.friction, surface)
+        split = "test" if surface == ex.TRACKING_SURFACE else "zero-shot"
+        source = (f"the first {args.ordinary} {surface} {split}-split skills of {args.data}, "
+                  f"mu = {args.friction:g}" if args.data else
+                  f"{args.ordinary} planned {surface} wipes (no --data)")
     if args.data and calibration is not None:
         from tmskills.data import load_dataset
         coverage = cal.coverage(estimator, load_dataset(args.data, splits=("test",)), calibration)
 
     result = suite.run_suite(estimator.predict_power, seeds=seeds, friction=args.friction,
                              duration_s=args.duration, schedule_options=options, ordinary=ordinary,
-                             ordinary_source=source, coverage=coverage,
+                             ordinary_source=source, ordinary_surface=args.ordinary_surface,
+                             coverage=coverage,
                              calibration=calibration if coverage is not None else None,
                              scenarios=scenarios, noise_n=noise, latency_ms=latency, out=out, log=_log)
     result["paper"] = ex.PAPER

@@ -361,22 +361,25 @@ def run_contact_loss(predict_power: PowerPredictor, seeds=(0, 1, 2), *, friction
                         skill_fn=lambda s: contact_loss_skill(s, length_m))
 
 
-def ordinary_skills(count: int = 40, data=None, friction: float = 0.4) -> list[Skill]:
-    """``count`` ordinary curved wipes: the first ones (by skill id) of a dataset's test split at
-    ``friction``, or without ``data`` planned ones (patterns in turn, seeds 1000 on)."""
+def ordinary_skills(count: int = 40, data=None, friction: float = 0.4,
+                    surface: str = TRACKING_SURFACE) -> list[Skill]:
+    """``count`` ordinary wipes on ``surface``: the first ones (by skill id) of a dataset's test
+    split (the "zeroshot" split for the planar and inclined surfaces) at ``friction``, or
+    without ``data`` planned ones (patterns in turn, seeds 1000 on)."""
     if data is None:
         patterns = ("line", "zigzag", "spiral", "random")
-        return [plan_on_surface(TRACKING_SURFACE, patterns[i % 4], 1000 + i, FORCE_N, 0.05, 4.0)
+        return [plan_on_surface(surface, patterns[i % 4], 1000 + i, FORCE_N, 0.05, 4.0)
                 for i in range(count)]
     from tmskills.data import load_dataset
     from tmskills.data.record import skill_of_rows
+    from tmskills.errors import UserError
 
-    df = load_dataset(data, splits=("test",))
-    df = df[(df["surface"] == TRACKING_SURFACE) & np.isclose(df["friction"], friction)]
+    split = "test" if surface == TRACKING_SURFACE else "zeroshot"
+    df = load_dataset(data, splits=(split,))
+    df = df[(df["surface"] == surface) & np.isclose(df["friction"], friction)]
     ids = sorted(df["skill_id"].astype(str).unique())[:count]
     if len(ids) < count:
-        from tmskills.errors import UserError
-        raise UserError(f"{data}: only {len(ids)} curved test skills at mu = {friction:g}, "
+        raise UserError(f"{data}: only {len(ids)} {surface} {split} skills at mu = {friction:g}, "
                         f"{count} asked for (--ordinary)")
     # The dataset keeps the planned motion, not the end of its approach: the planner's.
     return [replace(skill_of_rows(df[df["skill_id"].astype(str) == i]), contact_start_s=APPROACH_S)
@@ -384,10 +387,10 @@ def ordinary_skills(count: int = 40, data=None, friction: float = 0.4) -> list[S
 
 
 def run_ordinary(predict_power: PowerPredictor, skills: list[Skill], *, friction: float = 0.4,
-                 schedule_options: dict | None = None, names=BUDGETS,
-                 ft_noise_n: float = 0.0) -> ExperimentResult:
+                 schedule_options: dict | None = None, names=BUDGETS, ft_noise_n: float = 0.0,
+                 surface: str = TRACKING_SURFACE) -> ExperimentResult:
     """Experiment 3: ordinary wipes; the watch's false stops and margins ride along."""
-    env = WipingEnv(TRACKING_SURFACE, friction, record_ticks=True, ft_noise_n=ft_noise_n)
+    env = WipingEnv(surface, friction, record_ticks=True, ft_noise_n=ft_noise_n)
 
     def metrics(trace, budget):
         row = tracking_metrics(trace, budget)

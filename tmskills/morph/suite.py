@@ -27,7 +27,8 @@ ROBUSTNESS_SCENARIOS = ("dropoff_12cm_long", "sinking")
 
 def run_suite(predict_power, *, seeds=(0, 1, 2), friction: float = 0.4, duration_s: float = 5.0,
               schedule_options: dict | None = None, ordinary: list | None = None,
-              ordinary_source: str = "", coverage: dict | None = None, calibration=None,
+              ordinary_source: str = "", ordinary_surface: str = ex.TRACKING_SURFACE,
+              coverage: dict | None = None, calibration=None,
               scenarios=tuple(ex.SCENARIOS), noise_n=NOISE_N, latency_ms=LATENCY_MS,
               out: Path | None = None, log: Callable[[str], None] = lambda m: None) -> dict:
     """Run the safety experiments; write the plots under ``out`` (None: no plots)."""
@@ -65,9 +66,11 @@ def run_suite(predict_power, *, seeds=(0, 1, 2), friction: float = 0.4, duration
 
     if ordinary:
         log(f"ordinary wipes: {len(ordinary)} {ordinary_source} ...")
-        ordinary_res = ex.run_ordinary(predict_power, ordinary, friction=friction, schedule_options=options)
+        ordinary_res = ex.run_ordinary(predict_power, ordinary, friction=friction, schedule_options=options,
+                                       surface=ordinary_surface)
         result["ordinary"] = ordinary_res.summary
         result["ordinary_source"] = ordinary_source
+        result["ordinary_surface"] = ordinary_surface
         high = np.array([r["force_rmse"] for r in ordinary_res.per_seed["high"]], float)
         learned = np.array([r["force_rmse"] for r in ordinary_res.per_seed["learned"]], float)
         result["ordinary"]["learned"]["force_rmse_vs_high"] = float(learned.mean() / high.mean())
@@ -82,7 +85,7 @@ def run_suite(predict_power, *, seeds=(0, 1, 2), friction: float = 0.4, duration
 
     if watch is not None and (noise_n or latency_ms):
         result["watch"] = _robustness(predict_power, seeds, friction, options, watch, ordinary,
-                                      noise_n, latency_ms, log)
+                                      ordinary_surface, noise_n, latency_ms, log)
     result["plots"] = [str(p) for p in plots]
     return result
 
@@ -97,14 +100,15 @@ def _within_bound(skills, res, predict_power, calibration) -> dict:
     return {"level": calibration.level, "n_skills": len(inside), "fraction": float(np.mean(inside))}
 
 
-def _robustness(predict_power, seeds, friction, options, watch, ordinary, noise_n, latency_ms, log) -> dict:
+def _robustness(predict_power, seeds, friction, options, watch, ordinary, ordinary_surface, noise_n,
+                latency_ms, log) -> dict:
     out = {"settings": {k: getattr(watch, k) for k in watch.__dataclass_fields__}, "noise": {}, "latency": {}}
     for sigma in noise_n:
         log(f"contact watch with F/T noise {sigma:g} N ...")
         row = {}
         if ordinary:
             res = ex.run_ordinary(predict_power, ordinary, friction=friction, schedule_options=options,
-                                  names=("learned",), ft_noise_n=sigma)
+                                  names=("learned",), ft_noise_n=sigma, surface=ordinary_surface)
             s = res.summary["learned"]
             row["ordinary"] = {k: s.get(k) for k in ("false_stops", "completed_min", "force_rmse",
                                                       "min_force_ratio_min", "longest_rule_ticks_max",
