@@ -1,5 +1,7 @@
 """Issue 13: the contact watch and halt, the harder contact-loss surfaces, the calibrated margin."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -253,12 +255,14 @@ def test_margin_auto_without_a_calibration_is_a_clear_error(tmp_path, capsys):
 def test_calibrate_command_writes_the_bound_into_the_checkpoint(monkeypatch, tmp_path, capsys):
     import tmskills.data as data
     _estimator().save(tmp_path / "model.pt")
-    frame = make_frame(40, 120, splits=("val",)).assign(surface="curved", friction=0.4)
+    frame = make_frame(60, 120, splits=("val", "val", "test")).assign(surface="curved", friction=0.4)
     monkeypatch.setattr(data, "load_dataset", lambda path, splits=None: frame[frame["split"].isin(splits)])
     monkeypatch.setattr(data, "manifest_of", lambda path: {"config_hash": "cafe"})
     monkeypatch.setattr(EnergyEstimator, "predict_power_frame",
                         lambda self, df: df["power_w"] / 1.05)     # ratio 1.05 on every skill
     assert cli.main(["calibrate", "--model", str(tmp_path), "--data", "somewhere", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["test_n_skills"] == 20 and out["test_coverage"] == 1.0   # reported, not fitted on
     c = cal.load_calibration(tmp_path / "model.pt")
     assert c.n_skills == 40 and c.ratio_bound == pytest.approx(1.05) and c.manifest_hash == "cafe"
     assert cli.main(["calibrate", "--model", str(tmp_path), "--data", "x", "--level", "1.5"]) == 2

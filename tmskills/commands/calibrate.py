@@ -52,6 +52,11 @@ def run(args: argparse.Namespace) -> int:
     cal.save_calibration(path, calibration)
     out = {"model": str(path), "data": str(args.data), **calibration.to_dict()}
     out.pop("scores")
+    # Reported, never fitted on: how many test skills the stored bound covers.
+    test = load_dataset(args.data, splits=("test",))
+    coverage = cal.coverage(estimator, test, calibration) if not test.empty else None
+    out["test_coverage"] = None if coverage is None else coverage["coverage"]
+    out["test_n_skills"] = 0 if coverage is None else coverage["n_skills"]
     if args.json:
         print(json.dumps(out))
     else:
@@ -60,4 +65,7 @@ def run(args: argparse.Namespace) -> int:
               f"E_true <= {calibration.ratio_bound:.4f} x E_pred for {100 * level:g} % of unseen skills"
               f"{'' if confidence is None else f' with {100 * confidence:g} % confidence'} "
               f"(margin {100 * calibration.margin:+.2f} %)")
+        if coverage is not None and coverage["n_skills"]:
+            print(f"test split (not used to calibrate): {100 * coverage['coverage']:.1f} % of "
+                  f"{coverage['n_skills']} skills under the bound")
     return 0
