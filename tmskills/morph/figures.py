@@ -29,6 +29,7 @@ def plot_fall(result: ExperimentResult, path: str | Path, plane_z_m: float, boar
 
     fig = Figure(figsize=(8, 5.5), layout="constrained")
     ax_z, ax_f = fig.subplots(2, 1, sharex=True)
+    marked = False
     for name, ticks in result.ticks.items():
         t = np.arange(1, len(ticks["tcp_z_m"]) + 1) * 1e-3
         depth_cm = 100.0 * (ticks["tcp_z_m"] - plane_z_m)
@@ -37,15 +38,18 @@ def plot_fall(result: ExperimentResult, path: str | Path, plane_z_m: float, boar
         halted = np.flatnonzero(ticks.get("halted", np.zeros(0, bool)))
         if halted.size:
             ax_z.plot(t[halted[0]], depth_cm[halted[0]], "o", ms=5, color=line.get_color())
+            marked = True
     if board_drop_m is not None:
         ax_z.axhline(-100.0 * board_drop_m, color="k", ls="--", lw=0.8, label="board")
     if lowered_m is not None:
         ax_z.axhline(-100.0 * lowered_m, color="k", ls=":", lw=0.8, label="lowered surface")
+    if marked:
+        ax_z.plot([], [], "o", ms=5, color="grey", label="the contact watch halts")
     ax_z.set(ylabel="pad face below surface plane (cm)")
     ax_f.set(ylabel="pad touch force, 1 kHz (N)", xlabel="time (s)")
     ax_z.legend(loc="lower left", fontsize=8)
     if title:
-        ax_z.set_title(title + " (o: contact watch halts)")
+        ax_z.set_title(title, fontsize=10)
     return atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
 
 
