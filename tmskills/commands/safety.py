@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         surface = args.ordinary_surface
         ordinary = ex.ordinary_skills(args.ordinary, args.data, args.friction, surface)
         split = "test" if surface == ex.TRACKING_SURFACE else "zero-shot"
-        source = (f"the first {args.ordinary} {surface} {split}-split skills of {args.data}, "
+        source = (f"{args.ordinary} {surface} {split}-split skills of {args.data} (patterns in turn), "
                   f"mu = {args.friction:g}" if args.data else
                   f"{args.ordinary} planned {surface} wipes (no --data)")
     if args.data and calibration is not None:

@@ -26,7 +26,8 @@ ablation) -- execute the same skills (:data:`BUDGETS`):
    ``halt_after_loss_ms`` (the watch's latency from the loss: the first tick after which the
    pad stays off the surface for 30 ms), ``descent_at_end_cm_s`` (how fast the pad still sank
    over the last 0.1 s), ``energy_drawn_j`` and ``energy_after_loss_j``.
-3. **ordinary wipes** (:func:`run_ordinary`): 40 curved wipes of the dataset's test split (or,
+3. **ordinary wipes** (:func:`run_ordinary`): 40 curved wipes of the dataset's test split, ten
+   of each pattern (or,
    without a dataset, planned ones), where the watch must not stop anything; tracking
    metrics, ``held_mj`` per budget, and the watch's margins (:func:`watch_margins`).
 
@@ -37,6 +38,7 @@ the edge and its speed).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -363,9 +365,9 @@ def run_contact_loss(predict_power: PowerPredictor, seeds=(0, 1, 2), *, friction
 
 def ordinary_skills(count: int = 40, data=None, friction: float = 0.4,
                     surface: str = TRACKING_SURFACE) -> list[Skill]:
-    """``count`` ordinary wipes on ``surface``: the first ones (by skill id) of a dataset's test
-    split (the "zeroshot" split for the planar and inclined surfaces) at ``friction``, or
-    without ``data`` planned ones (patterns in turn, seeds 1000 on)."""
+    """``count`` ordinary wipes on ``surface``: from a dataset's test split (the "zeroshot" split
+    for the planar and inclined surfaces) at ``friction``, the patterns in turn, each pattern's
+    skills by skill id; or without ``data`` planned ones (patterns in turn, seeds 1000 on)."""
     if data is None:
         patterns = ("line", "zigzag", "spiral", "random")
         return [plan_on_surface(surface, patterns[i % 4], 1000 + i, FORCE_N, 0.05, 4.0)
@@ -377,7 +379,9 @@ def ordinary_skills(count: int = 40, data=None, friction: float = 0.4,
     split = "test" if surface == TRACKING_SURFACE else "zeroshot"
     df = load_dataset(data, splits=(split,))
     df = df[(df["surface"] == surface) & np.isclose(df["friction"], friction)]
-    ids = sorted(df["skill_id"].astype(str).unique())[:count]
+    by_pattern = {p: sorted(g["skill_id"].astype(str).unique())
+                  for p, g in df.groupby(df["pattern"].astype(str), observed=True)}
+    ids = [i for group in itertools.zip_longest(*by_pattern.values()) for i in group if i is not None][:count]
     if len(ids) < count:
         raise UserError(f"{data}: only {len(ids)} {surface} {split} skills at mu = {friction:g}, "
                         f"{count} asked for (--ordinary)")
