@@ -168,3 +168,21 @@ def test_finetuning_skills_are_drawn_reproducibly_and_never_all():
     assert pick_skills(frame, 2) == pick_skills(frame, 2) and len(set(pick_skills(frame, 2))) == 2
     with pytest.raises(ValueError, match="evaluate on the rest"):
         pick_skills(frame, 5)
+
+
+def test_default_zero_shot_surfaces_are_planned_independently():
+    """Each surface draws its own seeds (so its own paths, f_d, speeds and durations): the
+    planar and inclined rows of Table 2 are two pieces of evidence, not one plan twice. The
+    curved surface keeps seeds 0, 1, ... so its data stays comparable."""
+    from importlib.resources import files
+
+    from tmskills.data.config import jobs_for, load_config
+
+    jobs = [j for j in jobs_for(load_config(files("tmskills.configs") / "collect.toml"))
+            if j.friction == 0.4]
+    seeds = {s: {j.seed for j in jobs if j.surface == s} for s in ("curved", "planar", "inclined")}
+    assert min(seeds["curved"]) == 0
+    assert not seeds["planar"] & seeds["inclined"] and not seeds["curved"] & seeds["planar"]
+    draws = {s: {(j.pattern, j.force_n, j.speed_m_s, j.duration_s) for j in jobs if j.surface == s}
+             for s in ("planar", "inclined")}
+    assert not draws["planar"] & draws["inclined"]

@@ -32,6 +32,7 @@ SPLITS = ("train_val_test", "zeroshot", "train", "val", "test")
 class SurfacePlan:
     skills_per_pattern: int
     split: str
+    seed_offset: int = 0   # skill k uses seed + seed_offset + k: each surface planned on its own
 
 
 @dataclass(frozen=True)
@@ -71,9 +72,9 @@ class CollectConfig:
         if not 0 <= self.val_fraction + self.test_fraction < 1:
             raise UserError("val_fraction + test_fraction must be in [0, 1)")
         for name, plan in self.surfaces.items():
-            if plan.split not in SPLITS or plan.skills_per_pattern < 0:
-                raise UserError(f"surface {name}: split must be one of {SPLITS} and "
-                                f"skills_per_pattern >= 0")
+            if plan.split not in SPLITS or plan.skills_per_pattern < 0 or plan.seed_offset < 0:
+                raise UserError(f"surface {name}: split must be one of {SPLITS}, "
+                                f"skills_per_pattern >= 0 and seed_offset >= 0")
         from tmskills.cell.surfaces import SURFACES
         unknown = sorted(set(self.surfaces) - set(SURFACES))
         if unknown:
@@ -121,7 +122,8 @@ def load_config(path: str | Path, *, preset: str | None = None, **overrides) -> 
         if only is not None and name not in only:
             continue
         count = per_pattern if per_pattern is not None else entry.get("skills_per_pattern", 0)
-        surfaces[name] = SurfacePlan(int(count), entry.get("split", "zeroshot"))
+        surfaces[name] = SurfacePlan(int(count), entry.get("split", "zeroshot"),
+                                     int(entry.get("seed_offset", 0)))
     raw.update({k: v for k, v in overrides.items() if v is not None})
     raw["patterns"] = tuple(raw.get("patterns", PATTERNS))
     raw["frictions"] = tuple(float(mu) for mu in raw.get("frictions", CollectConfig.frictions))
@@ -163,7 +165,7 @@ def jobs_for(config: CollectConfig) -> list[Job]:
             for p_index, pattern in enumerate(config.patterns):
                 splits = _splits(plan, config, p_index)
                 for k in range(plan.skills_per_pattern):
-                    seed = config.seed + k
+                    seed = config.seed + plan.seed_offset + k
                     # Same draw at every friction: the friction study repeats the same skills.
                     rng = np.random.default_rng([seed, p_index, 2024])
                     force, speed, duration = (float(rng.uniform(*r)) for r in
