@@ -142,3 +142,36 @@ def test_constant_inputs_are_centred_not_divided_by_zero():
     scaler = Scaler.fit(np.ones((10, 12)), np.full((10, 1), 5.0), np.linspace(0, 0.3, 10))
     assert np.all(np.isfinite(scaler.features(np.ones((3, 12)))))
     assert np.all(scaler.static(np.array([5.0])) == 0)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_folded_network_predicts_what_the_weight_normed_one_does_to_a_microwatt(kind):
+    """Inference runs on ``folded()``: the same power (W) as the trained network, in float32."""
+    from synthetic_data import make_skill
+    from tmskills.learn import EnergyEstimator
+
+    net = _net(kind)
+    with torch.no_grad():   # move the weights off their initial norm, as training does
+        for p in net.parameters():
+            p.mul_(1.3)
+    rng = np.random.default_rng(0)
+    skills = [make_skill(rng, n, "circle", 5.0, 0.4, str(n)) for n in (300, 1000)]
+    scaler = Scaler([0.0] * len(FEATURES), [0.05] * len(FEATURES), [5.0], [2.0], 1.1, 0.05)
+    est = EnergyEstimator(net, scaler, ("f_d_n",))
+    for skill, fast in zip(skills, est.predict_power(skills)):
+        x = torch.from_numpy(scaler.features(trajectory_features(skill.position_m, skill.quat,
+                                                                 skill.twist)))[None]
+        with torch.no_grad():
+            slow = scaler.decode(net(x, torch.zeros(1, 1)).double())[0].numpy()
+        assert np.abs(fast - slow).max() < 1e-6
+
+
+def test_folding_leaves_the_trained_network_and_its_copies_weight_normed():
+    import copy
+    net = _net()
+    net.folded()
+    twin = copy.deepcopy(net)
+    for m in (net, twin):
+        assert hasattr(m.encoder.network[0].conv1, "parametrizations")
+        # weight norm's g and v per dilated convolution (6) instead of one weight
+        assert len(list(m.parameters())) == len(list(m.folded().parameters())) + 6

@@ -15,14 +15,12 @@ from contextlib import nullcontext
 import numpy as np
 import pandas as pd
 import torch
-from torch.nn.utils import parametrize
 
 from tmskills.errors import UserError
 from tmskills.learn.checkpoint import load_checkpoint, make_checkpoint, save_checkpoint
 from tmskills.learn.features import SkillArrays, frame_arrays, skill_arrays
 from tmskills.learn.model import ModelConfig, PowerNet
 from tmskills.learn.scaling import Scaler
-from tmskills.learn.windows import pad_sequences
 from tmskills.limits import CONTROL_PERIOD_S
 from tmskills.schema import energy_from_power
 from tmskills.skill import Skill
@@ -39,6 +37,9 @@ class EnergyEstimator:
         info: manifest hash, training configuration and the like, saved with the model.
         precision: ``"float32"`` (exact) or ``"bfloat16"`` (autocast; about 1.5-2x faster on CPUs
             with bf16 units, within about 2e-3 W of float32).
+
+    Predictions run on ``model.folded()`` (weight norm folded into the weights), made here
+    once: change ``model`` in place after construction and build a new estimator.
     """
 
     def __init__(self, model: PowerNet, scaler: Scaler, static_inputs, dt_s: float = CONTROL_PERIOD_S,
@@ -46,6 +47,7 @@ class EnergyEstimator:
         if precision not in ("float32", "bfloat16"):
             raise UserError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
         self.model = model.eval()
+        self._inference_model = model.folded()
         self.scaler = scaler
         self.static_inputs = tuple(static_inputs)
         self.dt_s = float(dt_s)
@@ -109,12 +111,15 @@ class EnergyEstimator:
         out: list[np.ndarray | None] = [None] * len(arrays)
         autocast = (torch.autocast(self.device.type, dtype=torch.bfloat16)
                     if self.precision == "bfloat16" else nullcontext())
-        with torch.inference_mode(), parametrize.cached(), autocast:
+        model = self._inference_model
+        with torch.inference_mode(), autocast:
             for start in range(0, len(order), batch_size):
                 idx = order[start:start + batch_size]
-                x, _, _ = pad_sequences([self.scaler.features(arrays[i].features) for i in idx])
-                s = torch.from_numpy(np.stack([self.scaler.static(arrays[i].static) for i in idx]))
-                z = self.model(x.to(self.device), s.to(self.device)).float()
+                x = np.zeros((len(idx), len(arrays[idx[0]]), len(self.scaler.feature_mean)), np.float32)
+                for row, i in enumerate(idx):   # longest first: pad each skill at its end
+                    x[row, :len(arrays[i])] = self.scaler.features(arrays[i].features)
+                s = np.stack([self.scaler.static(arrays[i].static) for i in idx])
+                z = model(torch.from_numpy(x).to(self.device), torch.from_numpy(s).to(self.device))
                 power = self.scaler.decode(z.double()).cpu().numpy()
                 for row, i in enumerate(idx):
                     out[i] = power[row, :len(arrays[i])]

@@ -61,14 +61,17 @@ def rotation_matrices(quat: np.ndarray) -> np.ndarray:
     ], axis=1)
 
 
+def tool_axes(quat: np.ndarray) -> np.ndarray:
+    """(N, 3) tool z axes (third rotation column) of (w, x, y, z) quaternions."""
+    w, x, y, z = (quat / np.linalg.norm(quat, axis=1, keepdims=True)).T
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=1)
+
+
 def trajectory_features(position_m: np.ndarray, quat: np.ndarray, twist: np.ndarray) -> np.ndarray:
     """(N, len(FEATURES)) float32 features of one skill, in the order of ``FEATURES``."""
-    R = rotation_matrices(quat)
-    start = R[0]                     # world <- start frame; row-vector @ start maps world -> start
-    rel = (position_m - position_m[:1]) @ start
-    axis = R[:, :, 2] @ start
-    return np.concatenate([rel, twist[:, :3] @ start, twist[:, 3:] @ start, axis],
-                          axis=1).astype(np.float32)
+    start = rotation_matrices(quat[:1])[0]  # world <- start frame; row-vector @ start: world -> start
+    world = np.concatenate([position_m - position_m[:1], twist, tool_axes(quat)], axis=1)
+    return (world.reshape(-1, 4, 3) @ start).reshape(len(world), -1).astype(np.float32)
 
 
 @dataclass

@@ -15,7 +15,8 @@ nb_filters             64           ``filters``
 kernel_size            4            ``kernel_size``
 nb_stacks              1            one pass over ``dilations`` (a stack repeats the list)
 dilations              [1, 2, 4]    ``dilations``: three residual blocks
-padding                'causal'     left zero-padding by ``(kernel_size - 1) * dilation``
+padding                'causal'     zero-padding by ``(kernel_size - 1) * dilation``; outputs
+                                    past the input's end are dropped (see ``TemporalBlock``)
 dropout_rate           0.05         ``dropout`` (``nn.Dropout1d`` = keras SpatialDropout1D)
 use_weight_norm        True         ``weight_norm`` on every dilated convolution
 activation             'relu'       ReLU after each convolution and after the residual sum
@@ -33,7 +34,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.nn.utils.parametrizations import weight_norm
+from torch.nn.utils.parametrizations import weight_norm as _weight_norm
 
 from tmskills.errors import UserError
 
@@ -46,29 +47,40 @@ def receptive_field(kernel_size: int, dilations, convs_per_block: int = 2) -> in
 
 
 class TemporalBlock(nn.Module):
-    """Two dilated causal convolutions (weight norm, ReLU, dropout) plus a residual path."""
+    """Two dilated causal convolutions (weight norm, ReLU, dropout) plus a residual path.
 
-    def __init__(self, n_in: int, n_out: int, kernel_size: int, dilation: int, dropout: float):
+    Causal without a padded copy of the input: each convolution zero-pads both ends by
+    ``(kernel_size - 1) * dilation``, so output ``t`` sees inputs ``t - pad .. t``; the
+    outputs past the input's end (the only ones that saw the right-hand padding) are
+    dropped after the second convolution. ``weight_norm=False`` builds the plain network
+    that :meth:`PowerNet.folded` fills with the normalised weights.
+    """
+
+    def __init__(self, n_in: int, n_out: int, kernel_size: int, dilation: int, dropout: float,
+                 weight_norm: bool = True):
         super().__init__()
-        self.pad = (kernel_size - 1) * dilation
-        self.conv1 = weight_norm(nn.Conv1d(n_in, n_out, kernel_size, dilation=dilation))
-        self.conv2 = weight_norm(nn.Conv1d(n_out, n_out, kernel_size, dilation=dilation))
+        pad = (kernel_size - 1) * dilation
+        norm = _weight_norm if weight_norm else (lambda conv: conv)
+        self.conv1 = norm(nn.Conv1d(n_in, n_out, kernel_size, dilation=dilation, padding=pad))
+        self.conv2 = norm(nn.Conv1d(n_out, n_out, kernel_size, dilation=dilation, padding=pad))
         self.dropout = nn.Dropout1d(dropout)
         self.residual = nn.Conv1d(n_in, n_out, 1) if n_in != n_out else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (batch, channels, time)
-        y = self.dropout(F.relu(self.conv1(F.pad(x, (self.pad, 0)))))
-        y = self.dropout(F.relu(self.conv2(F.pad(y, (self.pad, 0)))))
+        y = self.dropout(F.relu(self.conv1(x)))                      # T + pad steps, first T causal
+        y = self.dropout(F.relu(self.conv2(y)[:, :, :x.shape[2]]))   # back to T steps
         return F.relu(y + self.residual(x))
 
 
 class TemporalConvNet(nn.Module):
     """One stack of :class:`TemporalBlock` s, one per dilation; (B, T, F) -> (B, T, filters)."""
 
-    def __init__(self, n_inputs: int, filters: int, kernel_size: int, dilations, dropout: float):
+    def __init__(self, n_inputs: int, filters: int, kernel_size: int, dilations, dropout: float,
+                 weight_norm: bool = True):
         super().__init__()
         sizes = [n_inputs] + [filters] * len(dilations)
-        self.network = nn.Sequential(*[TemporalBlock(sizes[i], filters, kernel_size, d, dropout)
+        self.network = nn.Sequential(*[TemporalBlock(sizes[i], filters, kernel_size, d, dropout,
+                                                     weight_norm)
                                        for i, d in enumerate(dilations)])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -103,14 +115,14 @@ class ModelConfig:
 class PowerNet(nn.Module):
     """(features (B, T, F), static (B, S)) -> encoded power (B, T); causal in time."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, weight_norm: bool = True):
         super().__init__()
         if cfg.kind not in KINDS:
             raise UserError(f"model must be one of {KINDS}, got {cfg.kind!r}")
         self.cfg = cfg
         if cfg.kind == "tcn":
             self.encoder = TemporalConvNet(cfg.n_features, cfg.filters, cfg.kernel_size,
-                                           cfg.dilations, cfg.dropout)
+                                           cfg.dilations, cfg.dropout, weight_norm)
         else:
             self.encoder = RecurrentEncoder(cfg.kind, cfg.n_features, cfg.filters)
         self.decoder = nn.Sequential(nn.Linear(cfg.filters + cfg.n_static, cfg.decoder_hidden),
@@ -125,5 +137,22 @@ class PowerNet(nn.Module):
 
     def forward(self, features: torch.Tensor, static: torch.Tensor) -> torch.Tensor:
         h = self.encoder(features)
-        s = static[:, None, :].expand(-1, h.shape[1], -1)
-        return self.decoder(torch.cat([h, s], dim=2)).squeeze(2)
+        # The decoder's first layer on [h, static] at every step, without the broadcast copy:
+        # its static columns give one bias per skill.
+        first, relu, last = self.decoder
+        w_h, w_s = first.weight[:, :h.shape[2]], first.weight[:, h.shape[2]:]
+        z = F.linear(h, w_h) + F.linear(static, w_s, first.bias)[:, None, :]
+        return last(relu(z)).squeeze(2)
+
+    def folded(self) -> "PowerNet":
+        """A copy for inference with weight norm folded into plain weights, ``g v / |v|``.
+
+        Same outputs (to float rounding) without recomputing the normalisation on every
+        call; built fresh rather than by removing the parametrisation, which would also
+        strip it from every deep copy of this network (they share one parametrised class).
+        """
+        plain = PowerNet(self.cfg, weight_norm=False)
+        plain.load_state_dict({name: getattr(self.get_submodule(name.rpartition(".")[0]),
+                                             name.rpartition(".")[2]).detach().clone()
+                               for name in plain.state_dict()})
+        return plain.to(next(self.parameters()).device).eval()

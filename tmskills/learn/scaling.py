@@ -46,6 +46,11 @@ class Scaler:
     label_mean: float   # of log(y + 3)
     label_std: float
 
+    def __post_init__(self):
+        # float32 copies for the hot path (the lists are what the checkpoint stores)
+        self._f = (np.float32(self.feature_mean), np.float32(self.feature_std))
+        self._s = (np.float32(self.static_mean), np.float32(self.static_std))
+
     @classmethod
     def fit(cls, features: np.ndarray, static: np.ndarray, power_w: np.ndarray) -> "Scaler":
         """Statistics over all training rows: features (R, F), static (R, S), power (R,)."""
@@ -55,10 +60,12 @@ class Scaler:
         return cls(fm.tolist(), fs.tolist(), sm.tolist(), ss.tolist(), float(lm), float(ls))
 
     def features(self, x: np.ndarray) -> np.ndarray:
-        return ((x - np.float32(self.feature_mean)) / np.float32(self.feature_std)).astype(np.float32)
+        mean, std = self._f
+        return ((x - mean) / std).astype(np.float32, copy=False)
 
     def static(self, s: np.ndarray) -> np.ndarray:
-        return ((s - np.float32(self.static_mean)) / np.float32(self.static_std)).astype(np.float32)
+        mean, std = self._s
+        return ((s - mean) / std).astype(np.float32, copy=False)
 
     def encode(self, power_w):
         """Label the network is trained on: ``(log(y + 3) - mean) / std``."""
