@@ -12,7 +12,8 @@ from tmskills.learn.train import TrainConfig
 
 HELP = "train the power/energy estimator on a dataset; writes model.pt, history.csv, loss.png"
 DEFAULT_CONFIG = files("tmskills.configs") / "train.toml"
-CHOICES = {"model": ("tcn", "lstm", "gru"), "loss": ("mape", "mse"), "device": ("auto", "cpu", "cuda")}
+CHOICES = {"model": ("tcn", "lstm", "gru"), "loss": ("mape", "mse"), "device": ("auto", "cpu", "cuda"),
+           "lr_schedule": ("constant", "cosine")}
 
 
 def _ints(text: str) -> tuple[int, ...]:
@@ -23,6 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="dataset folder (written by `tmskills collect`)")
     p.add_argument("--out", help="run folder (default runs/MODEL, e.g. runs/tcn)")
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="TOML config (default configs/train.toml)")
+    p.add_argument("--preset", help="a [presets.NAME] table of the config, e.g. 'paper' (the "
+                   "paper's hyper-parameters)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     # One flag per TrainConfig field, so the command line can never miss a setting.
     for f in fields(TrainConfig):
@@ -40,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    return TrainConfig.load(args.config, **{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
+    return TrainConfig.load(args.config, preset=args.preset, **{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
 
 
 def run(args: argparse.Namespace) -> int:

@@ -43,6 +43,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 LOSSES = ("mape", "mse")
+SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -61,6 +62,7 @@ class TrainConfig:
     decoder_hidden: int = 64
     loss: str = "mape"             # mape | mse
     lr: float = 1e-4
+    lr_schedule: str = "constant"  # constant | cosine (per step from lr to 0 over all epochs)
     epochs: int = 20
     batch_size: int = 64
     patience: int = 5              # epochs without a better validation loss before stopping
@@ -73,17 +75,25 @@ class TrainConfig:
             raise UserError(f"model must be one of {KINDS}, got {self.model!r}")
         if self.loss not in LOSSES:
             raise UserError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        if self.lr_schedule not in SCHEDULES:
+            raise UserError(f"lr_schedule must be one of {SCHEDULES}, got {self.lr_schedule!r}")
         for name in ("window", "stride", "epochs", "batch_size", "patience", "filters"):
             if getattr(self, name) < 1:
                 raise UserError(f"{name} must be at least 1, got {getattr(self, name)}")
 
     @classmethod
-    def load(cls, path=None, **overrides) -> "TrainConfig":
-        """Defaults, then the TOML file's keys, then every override that is not None."""
+    def load(cls, path=None, preset: str | None = None, **overrides) -> "TrainConfig":
+        """Defaults, then the TOML file's keys, then its ``[presets.NAME]`` table, then every
+        override that is not None."""
         values = {}
         if path is not None:
             with open(path, "rb") as f:
                 values = tomllib.load(f)
+        presets = values.pop("presets", {})
+        if preset is not None:
+            if preset not in presets:
+                raise UserError(f"no training preset {preset!r}; presets: {sorted(presets)}")
+            values.update(presets[preset])
         values.update({k: v for k, v in overrides.items() if v is not None})
         unknown = sorted(set(values) - {f.name for f in fields(cls)})
         if unknown:
@@ -125,10 +135,22 @@ def training_windows(items, window: int, stride: int, model_config: ModelConfig)
     return WindowSet(items, window, stride, warmup)
 
 
-def train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device) -> float:
+def lr_schedule(optimizer, cfg: TrainConfig, steps_per_epoch: int):
+    """The learning rate per optimiser step: constant, or a cosine from ``lr`` to 0 over all
+    epochs (large steps while far from the optimum, small ones to settle in it)."""
+    if cfg.lr_schedule == "constant":
+        return None
+    total = max(1, cfg.epochs * steps_per_epoch)
+    return torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda step: 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total)))
+
+
+def train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device,
+                schedule=None) -> float:
     """One pass over the windows; the mean batch loss (running on a tqdm bar, if given one).
 
-    The caller puts the model's parts into train or eval mode (fine-tuning freezes some).
+    The caller puts the model's parts into train or eval mode (fine-tuning freezes some);
+    ``schedule`` (a torch LR scheduler) steps after every batch.
     """
     total, n = 0.0, 0
     for x, s, y, m in batches:
@@ -137,6 +159,8 @@ def train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device) ->
         optimizer.zero_grad()
         batch_loss.backward()
         optimizer.step()
+        if schedule is not None:
+            schedule.step()
         total, n = total + batch_loss.item(), n + 1
         if hasattr(batches, "set_postfix"):
             batches.set_postfix(loss=f"{total / n:.4g}")
@@ -205,6 +229,7 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
         model_cfg = cfg.model_config()
         model = PowerNet(model_cfg).to(device)
         optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        schedule = lr_schedule(optimizer, cfg, math.ceil(len(windows) / cfg.batch_size))
         out = Path(out_dir) if out_dir is not None else None
         history, best = [], (math.inf, 0, copy.deepcopy(model.state_dict()))
         t0 = time.perf_counter()
@@ -213,7 +238,7 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
                        total=math.ceil(len(windows) / cfg.batch_size),
                        desc=f"epoch {epoch}/{cfg.epochs}", disable=not progress, leave=False)
             model.train()
-            train_loss = train_epoch(model, optimizer, bar, cfg.loss, scaler, device)
+            train_loss = train_epoch(model, optimizer, bar, cfg.loss, scaler, device, schedule)
             val_loss, val_mae_w = _validate(model, val_items, cfg, scaler, device)
             history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss,
                             "val_mae_w": val_mae_w, "time_s": time.perf_counter() - t0})
