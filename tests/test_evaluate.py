@@ -186,3 +186,22 @@ def test_default_zero_shot_surfaces_are_planned_independently():
     draws = {s: {(j.pattern, j.force_n, j.speed_m_s, j.duration_s) for j in jobs if j.surface == s}
              for s in ("planar", "inclined")}
     assert not draws["planar"] & draws["inclined"]
+
+
+def test_default_friction_repeats_are_the_main_frictions_first_skills_with_their_splits():
+    """Friction transfer compares like with like: the skills at mu = 0.3 / 0.5 are the first
+    skills of each pattern at mu = 0.4 (same seed, draws and split); zero-shot is not repeated."""
+    from importlib.resources import files
+
+    from tmskills.data.config import jobs_for, load_config
+
+    jobs = jobs_for(load_config(files("tmskills.configs") / "collect.toml"))
+    main = {(j.surface, j.pattern, j.seed): j for j in jobs if j.friction == 0.4}
+    for mu in (0.3, 0.5):
+        repeats = [j for j in jobs if j.friction == mu]
+        assert repeats and {j.surface for j in repeats} == {"curved"}
+        for j in repeats:
+            twin = main[(j.surface, j.pattern, j.seed)]
+            assert (twin.split, twin.force_n, twin.speed_m_s, twin.duration_s) == \
+                (j.split, j.force_n, j.speed_m_s, j.duration_s)
+    assert len([j for j in jobs if j.friction == 0.3]) < len([j for j in jobs if j.friction == 0.4])

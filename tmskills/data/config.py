@@ -33,6 +33,14 @@ class SurfacePlan:
     skills_per_pattern: int
     split: str
     seed_offset: int = 0   # skill k uses seed + seed_offset + k: each surface planned on its own
+    repeats_per_pattern: int | None = None  # skills 0..N-1 repeated at the other frictions (None: all)
+
+    @property
+    def repeats(self) -> int:
+        """How many skills of each pattern the frictions after the first repeat."""
+        if self.repeats_per_pattern is None:
+            return self.skills_per_pattern
+        return min(self.repeats_per_pattern, self.skills_per_pattern)
 
 
 @dataclass(frozen=True)
@@ -72,9 +80,10 @@ class CollectConfig:
         if not 0 <= self.val_fraction + self.test_fraction < 1:
             raise UserError("val_fraction + test_fraction must be in [0, 1)")
         for name, plan in self.surfaces.items():
-            if plan.split not in SPLITS or plan.skills_per_pattern < 0 or plan.seed_offset < 0:
+            if (plan.split not in SPLITS or plan.skills_per_pattern < 0 or plan.seed_offset < 0
+                    or plan.repeats < 0):
                 raise UserError(f"surface {name}: split must be one of {SPLITS}, "
-                                f"skills_per_pattern >= 0 and seed_offset >= 0")
+                                f"skills_per_pattern, repeats_per_pattern and seed_offset >= 0")
         from tmskills.cell.surfaces import SURFACES
         unknown = sorted(set(self.surfaces) - set(SURFACES))
         if unknown:
@@ -122,8 +131,10 @@ def load_config(path: str | Path, *, preset: str | None = None, **overrides) -> 
         if only is not None and name not in only:
             continue
         count = per_pattern if per_pattern is not None else entry.get("skills_per_pattern", 0)
+        repeats = entry.get("repeats_per_pattern")
         surfaces[name] = SurfacePlan(int(count), entry.get("split", "zeroshot"),
-                                     int(entry.get("seed_offset", 0)))
+                                     int(entry.get("seed_offset", 0)),
+                                     None if repeats is None else int(repeats))
     raw.update({k: v for k, v in overrides.items() if v is not None})
     raw["patterns"] = tuple(raw.get("patterns", PATTERNS))
     raw["frictions"] = tuple(float(mu) for mu in raw.get("frictions", CollectConfig.frictions))
@@ -158,13 +169,17 @@ class Job:
 
 
 def jobs_for(config: CollectConfig) -> list[Job]:
-    """Every skill of the config, in a fixed order: friction, surface, pattern, index."""
+    """Every skill of the config, in a fixed order: friction, surface, pattern, index.
+
+    The first friction gets ``skills_per_pattern`` skills of each pattern; every other
+    friction repeats the first ``repeats`` of them (same seeds, draws and splits).
+    """
     jobs = []
-    for mu in config.frictions:
+    for i_mu, mu in enumerate(config.frictions):
         for surface, plan in config.surfaces.items():
             for p_index, pattern in enumerate(config.patterns):
                 splits = _splits(plan, config, p_index)
-                for k in range(plan.skills_per_pattern):
+                for k in range(plan.skills_per_pattern if i_mu == 0 else plan.repeats):
                     seed = config.seed + plan.seed_offset + k
                     # Same draw at every friction: the friction study repeats the same skills.
                     rng = np.random.default_rng([seed, p_index, 2024])
