@@ -35,8 +35,10 @@ def run(args: argparse.Namespace) -> int:
     baselines = {}
     for run_dir in args.baselines:
         est = ev.load_estimator(run_dir)
-        key = est.model.cfg.kind if est.model.cfg.kind not in baselines else Path(run_dir).name
-        baselines[key] = est
+        kind = est.model.cfg.kind
+        # A baseline of the model's own kind (e.g. the paper preset's TCN) goes by its folder.
+        clash = kind in baselines or kind == estimator.model.cfg.kind
+        baselines[Path(run_dir).name if clash else kind] = est
     friction_model = ev.load_estimator(args.friction_model) if args.friction_model else None
     df = load_dataset(args.data, splits=("test", "zeroshot"))
     results, skills = ev.evaluate(estimator, df, baselines=baselines, friction_model=friction_model,

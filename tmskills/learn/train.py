@@ -48,11 +48,13 @@ SCHEDULES = ("constant", "cosine")
 
 @dataclass
 class TrainConfig:
-    """Every hyper-parameter of a training run (defaults: the paper's; ``configs/train.toml``)."""
+    """Every hyper-parameter of a training run (defaults: ``configs/train.toml``'s top level;
+    its ``[presets.paper]`` is the paper's recipe)."""
 
     model: str = "tcn"             # tcn | lstm | gru
     friction_input: bool = False   # mu joins f_d as a time-invariant input
     train_friction: float | None = 0.4  # without friction input, train on this mu only (None: all)
+    train_fraction: float = 1.0    # train on this seeded share of the training skills (learning curves)
     window: int = 100              # steps per training window
     stride: int = 10               # steps between window starts
     filters: int = 64              # TCN filters / LSTM, GRU hidden size
@@ -61,11 +63,11 @@ class TrainConfig:
     dropout: float = 0.05
     decoder_hidden: int = 64
     loss: str = "mape"             # mape | mse
-    lr: float = 1e-4
-    lr_schedule: str = "constant"  # constant | cosine (per step from lr to 0 over all epochs)
-    epochs: int = 20
+    lr: float = 2e-3
+    lr_schedule: str = "cosine"    # constant | cosine (per step from lr to 0 over all epochs)
+    epochs: int = 30
     batch_size: int = 64
-    patience: int = 5              # epochs without a better validation loss before stopping
+    patience: int = 30             # epochs without a better validation loss before stopping
     seed: int = 0
     device: str = "auto"           # auto | cpu | cuda
 
@@ -77,6 +79,8 @@ class TrainConfig:
             raise UserError(f"loss must be one of {LOSSES}, got {self.loss!r}")
         if self.lr_schedule not in SCHEDULES:
             raise UserError(f"lr_schedule must be one of {SCHEDULES}, got {self.lr_schedule!r}")
+        if not 0.0 < self.train_fraction <= 1.0:
+            raise UserError(f"train_fraction must be in (0, 1], got {self.train_fraction}")
         for name in ("window", "stride", "epochs", "batch_size", "patience", "filters"):
             if getattr(self, name) < 1:
                 raise UserError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -209,6 +213,10 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
             raise UserError(f"no skills at friction {cfg.train_friction} to train on; pick "
                             f"another --train-friction or use --friction-input")
     train_skills = frame_arrays(df[df["split"] == "train"], names, with_label=True)
+    if cfg.train_fraction < 1.0:
+        keep = np.random.default_rng(cfg.seed).permutation(len(train_skills))
+        train_skills = [train_skills[i] for i in
+                        sorted(keep[:max(1, round(cfg.train_fraction * len(train_skills)))])]
     val_skills = frame_arrays(df[df["split"] == "val"], names, with_label=True)
     if not train_skills or not val_skills:
         raise UserError("training needs skills in both the 'train' and the 'val' split")
