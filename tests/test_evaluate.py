@@ -168,3 +168,40 @@ def test_finetuning_skills_are_drawn_reproducibly_and_never_all():
     assert pick_skills(frame, 2) == pick_skills(frame, 2) and len(set(pick_skills(frame, 2))) == 2
     with pytest.raises(ValueError, match="evaluate on the rest"):
         pick_skills(frame, 5)
+
+
+def test_default_zero_shot_surfaces_are_planned_independently():
+    """Each surface draws its own seeds (so its own paths, f_d, speeds and durations): the
+    planar and inclined rows of Table 2 are two pieces of evidence, not one plan twice. The
+    curved surface keeps seeds 0, 1, ... so its data stays comparable."""
+    from importlib.resources import files
+
+    from tmskills.data.config import jobs_for, load_config
+
+    jobs = [j for j in jobs_for(load_config(files("tmskills.configs") / "collect.toml"))
+            if j.friction == 0.4]
+    seeds = {s: {j.seed for j in jobs if j.surface == s} for s in ("curved", "planar", "inclined")}
+    assert min(seeds["curved"]) == 0
+    assert not seeds["planar"] & seeds["inclined"] and not seeds["curved"] & seeds["planar"]
+    draws = {s: {(j.pattern, j.force_n, j.speed_m_s, j.duration_s) for j in jobs if j.surface == s}
+             for s in ("planar", "inclined")}
+    assert not draws["planar"] & draws["inclined"]
+
+
+def test_default_friction_repeats_are_the_main_frictions_first_skills_with_their_splits():
+    """Friction transfer compares like with like: the skills at mu = 0.3 / 0.5 are the first
+    skills of each pattern at mu = 0.4 (same seed, draws and split); zero-shot is not repeated."""
+    from importlib.resources import files
+
+    from tmskills.data.config import jobs_for, load_config
+
+    jobs = jobs_for(load_config(files("tmskills.configs") / "collect.toml"))
+    main = {(j.surface, j.pattern, j.seed): j for j in jobs if j.friction == 0.4}
+    for mu in (0.3, 0.5):
+        repeats = [j for j in jobs if j.friction == mu]
+        assert repeats and {j.surface for j in repeats} == {"curved"}
+        for j in repeats:
+            twin = main[(j.surface, j.pattern, j.seed)]
+            assert (twin.split, twin.force_n, twin.speed_m_s, twin.duration_s) == \
+                (j.split, j.force_n, j.speed_m_s, j.duration_s)
+    assert len([j for j in jobs if j.friction == 0.3]) < len([j for j in jobs if j.friction == 0.4])

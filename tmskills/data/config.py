@@ -32,6 +32,15 @@ SPLITS = ("train_val_test", "zeroshot", "train", "val", "test")
 class SurfacePlan:
     skills_per_pattern: int
     split: str
+    seed_offset: int = 0   # skill k uses seed + seed_offset + k: each surface planned on its own
+    repeats_per_pattern: int | None = None  # skills 0..N-1 repeated at the other frictions (None: all)
+
+    @property
+    def repeats(self) -> int:
+        """How many skills of each pattern the frictions after the first repeat."""
+        if self.repeats_per_pattern is None:
+            return self.skills_per_pattern
+        return min(self.repeats_per_pattern, self.skills_per_pattern)
 
 
 @dataclass(frozen=True)
@@ -91,6 +100,10 @@ class CollectConfig:
                       plan.skills_per_pattern, 0, 1_000_000)
             if plan.split not in SPLITS:
                 raise UserError(f"surface {name}: split must be one of {SPLITS}")
+            check_int(f"surface {name}: seed_offset", plan.seed_offset, 0, 2**31 - 1)
+            if plan.repeats_per_pattern is not None:
+                check_int(f"surface {name}: repeats_per_pattern", plan.repeats_per_pattern, 0,
+                          1_000_000)
         from tmskills.cell.surfaces import SURFACES
         unknown = sorted(set(self.surfaces) - set(SURFACES))
         if unknown:
@@ -146,7 +159,13 @@ def load_config(path: str | Path, *, preset: str | None = None, **overrides) -> 
         count = per_pattern if per_pattern is not None else entry.get("skills_per_pattern", 0)
         count = check_int(f"surface {name}: skills_per_pattern (--skills-per-pattern)", count, 0,
                           1_000_000)
-        surfaces[name] = SurfacePlan(count, entry.get("split", "zeroshot"))
+        repeats = entry.get("repeats_per_pattern")
+        surfaces[name] = SurfacePlan(count, entry.get("split", "zeroshot"),
+                                     check_int(f"surface {name}: seed_offset",
+                                               entry.get("seed_offset", 0), 0, 2**31 - 1),
+                                     None if repeats is None else
+                                     check_int(f"surface {name}: repeats_per_pattern", repeats, 0,
+                                               1_000_000))
     raw.update({k: v for k, v in overrides.items() if v is not None})
     raw["patterns"] = tuple(raw.get("patterns", PATTERNS))
     raw["frictions"] = tuple(check_range("frictions (--frictions)", mu, 0.0, 2.0, low_open=True)
@@ -182,14 +201,18 @@ class Job:
 
 
 def jobs_for(config: CollectConfig) -> list[Job]:
-    """Every skill of the config, in a fixed order: friction, surface, pattern, index."""
+    """Every skill of the config, in a fixed order: friction, surface, pattern, index.
+
+    The first friction gets ``skills_per_pattern`` skills of each pattern; every other
+    friction repeats the first ``repeats`` of them (same seeds, draws and splits).
+    """
     jobs = []
-    for mu in config.frictions:
+    for i_mu, mu in enumerate(config.frictions):
         for surface, plan in config.surfaces.items():
             for p_index, pattern in enumerate(config.patterns):
                 splits = _splits(plan, config, p_index)
-                for k in range(plan.skills_per_pattern):
-                    seed = config.seed + k
+                for k in range(plan.skills_per_pattern if i_mu == 0 else plan.repeats):
+                    seed = config.seed + plan.seed_offset + k
                     # Same draw at every friction: the friction study repeats the same skills.
                     rng = np.random.default_rng([seed, p_index, 2024])
                     force, speed, duration = (float(rng.uniform(*r)) for r in

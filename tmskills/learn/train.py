@@ -46,15 +46,18 @@ except ModuleNotFoundError:  # Python 3.10
 LOSSES = ("mape", "mse")
 DEVICES = ("auto", "cpu", "cuda")
 RUN_FILES = ("model.pt", "history.csv", "loss.png")  # what a training run writes
+SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
 class TrainConfig:
-    """Every hyper-parameter of a training run (defaults: the paper's; ``configs/train.toml``)."""
+    """Every hyper-parameter of a training run (defaults: ``configs/train.toml``'s top level;
+    its ``[presets.paper]`` is the paper's recipe)."""
 
     model: str = "tcn"             # tcn | lstm | gru
     friction_input: bool = False   # mu joins f_d as a time-invariant input
     train_friction: float | None = 0.4  # without friction input, train on this mu only (None: all)
+    train_fraction: float = 1.0    # train on this seeded share of the training skills (learning curves)
     window: int = 100              # steps per training window
     stride: int = 10               # steps between window starts
     filters: int = 64              # TCN filters / LSTM, GRU hidden size
@@ -63,10 +66,11 @@ class TrainConfig:
     dropout: float = 0.05
     decoder_hidden: int = 64
     loss: str = "mape"             # mape | mse
-    lr: float = 1e-4
-    epochs: int = 20
+    lr: float = 2e-3
+    lr_schedule: str = "cosine"    # constant | cosine (per step from lr to 0 over all epochs)
+    epochs: int = 30
     batch_size: int = 64
-    patience: int = 5              # epochs without a better validation loss before stopping
+    patience: int = 30             # epochs without a better validation loss before stopping
     seed: int = 0
     device: str = "auto"           # auto | cpu | cuda
 
@@ -97,10 +101,14 @@ class TrainConfig:
             raise UserError(f"window ({self.window} steps) must exceed the receptive field "
                             f"({field} steps) of kernel_size {self.kernel_size} and dilations "
                             f"{list(self.dilations)}")
+        if self.lr_schedule not in SCHEDULES:
+            raise UserError(f"lr_schedule must be one of {SCHEDULES}, got {self.lr_schedule!r}")
+        check_range("train_fraction", self.train_fraction, 0.0, 1.0, low_open=True)
 
     @classmethod
-    def load(cls, path=None, **overrides) -> "TrainConfig":
-        """Defaults, then the TOML file's keys, then every override that is not None."""
+    def load(cls, path=None, preset: str | None = None, **overrides) -> "TrainConfig":
+        """Defaults, then the TOML file's keys, then its ``[presets.NAME]`` table, then every
+        override that is not None."""
         values = {}
         if path is not None:
             with open(path, "rb") as f:
@@ -108,6 +116,11 @@ class TrainConfig:
                     values = tomllib.load(f)
                 except tomllib.TOMLDecodeError as exc:
                     raise UserError(f"{path}: not valid TOML ({exc})") from None
+        presets = values.pop("presets", {})
+        if preset is not None:
+            if preset not in presets:
+                raise UserError(f"no training preset {preset!r}; presets: {sorted(presets)}")
+            values.update(presets[preset])
         values.update({k: v for k, v in overrides.items() if v is not None})
         unknown = sorted(set(values) - {f.name for f in fields(cls)})
         if unknown:
@@ -149,10 +162,22 @@ def training_windows(items, window: int, stride: int, model_config: ModelConfig)
     return WindowSet(items, window, stride, warmup)
 
 
-def train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device) -> float:
+def lr_schedule(optimizer, cfg: TrainConfig, steps_per_epoch: int):
+    """The learning rate per optimiser step: constant, or a cosine from ``lr`` to 0 over all
+    epochs (large steps while far from the optimum, small ones to settle in it)."""
+    if cfg.lr_schedule == "constant":
+        return None
+    total = max(1, cfg.epochs * steps_per_epoch)
+    return torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda step: 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total)))
+
+
+def train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device,
+                schedule=None) -> float:
     """One pass over the windows; the mean batch loss (running on a tqdm bar, if given one).
 
-    The caller puts the model's parts into train or eval mode (fine-tuning freezes some).
+    The caller puts the model's parts into train or eval mode (fine-tuning freezes some);
+    ``schedule`` (a torch LR scheduler) steps after every batch.
     """
     total, n = 0.0, 0
     for x, s, y, m in batches:
@@ -161,6 +186,8 @@ def train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device) ->
         optimizer.zero_grad()
         batch_loss.backward()
         optimizer.step()
+        if schedule is not None:
+            schedule.step()
         total, n = total + batch_loss.item(), n + 1
         if hasattr(batches, "set_postfix"):
             batches.set_postfix(loss=f"{total / n:.4g}")
@@ -237,6 +264,10 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
             raise UserError(f"no skills at friction {cfg.train_friction} to train on; pick "
                             f"another --train-friction or use --friction-input")
     train_skills = frame_arrays(df[df["split"] == "train"], names, with_label=True)
+    if cfg.train_fraction < 1.0:
+        keep = np.random.default_rng(cfg.seed).permutation(len(train_skills))
+        train_skills = [train_skills[i] for i in
+                        sorted(keep[:max(1, round(cfg.train_fraction * len(train_skills)))])]
     val_skills = frame_arrays(df[df["split"] == "val"], names, with_label=True)
     if not train_skills or not val_skills:
         raise UserError("training needs skills in both the 'train' and the 'val' split")
@@ -259,6 +290,7 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
         model_cfg = cfg.model_config()
         model = PowerNet(model_cfg).to(device)
         optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        schedule = lr_schedule(optimizer, cfg, math.ceil(len(windows) / cfg.batch_size))
         history, best = [], (math.inf, 0, copy.deepcopy(model.state_dict()))
         t0 = time.perf_counter()
         for epoch in range(1, cfg.epochs + 1):
@@ -266,7 +298,7 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
                        total=math.ceil(len(windows) / cfg.batch_size),
                        desc=f"epoch {epoch}/{cfg.epochs}", disable=not progress, leave=False)
             model.train()
-            train_loss = train_epoch(model, optimizer, bar, cfg.loss, scaler, device)
+            train_loss = train_epoch(model, optimizer, bar, cfg.loss, scaler, device, schedule)
             val_loss, val_mae_w = _validate(model, val_items, cfg, scaler, device)
             if not (math.isfinite(train_loss) and math.isfinite(val_loss)):
                 raise UserError(f"training diverged at epoch {epoch} (train loss {train_loss}, "
