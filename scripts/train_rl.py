@@ -157,7 +157,7 @@ class _Factory:
         self.env_id, self.kwargs = env_id, kwargs
 
     def __call__(self):
-        import tmskills  # noqa: F401
+        import tmskills  # noqa: F401, F811  (a spawned worker registers the ids)
         return gym.make(self.env_id, **self.kwargs)
 
 

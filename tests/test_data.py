@@ -1,6 +1,5 @@
 """Power-label collection: resumable, deterministic across workers, honest about rejections."""
 
-import json
 import os
 import signal
 import subprocess

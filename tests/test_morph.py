@@ -180,3 +180,18 @@ def test_safety_command_prints_one_json_object(monkeypatch, tmp_path, stub_predi
     assert out["paper"]["contact_loss"]["expert"]["fall_cm"] == 15.20
     for name in ("contact_loss.png", "contact_loss_fall.png", "fall_sinking.png", "tracking.png"):
         assert (tmp_path / "safety" / name).is_file()
+
+
+def test_budgets_give_a_friction_input_estimator_the_friction_the_skill_runs_at():
+    seen = []
+
+    def predictor(skill):
+        seen.append(skill.meta.get("friction"))
+        return np.full(len(skill.time_s), 0.5)
+
+    skill = ex.tracking_skill(0, duration_s=1.0)
+    assert "friction" not in skill.meta
+    ex.budgets(skill, 0.3, predictor, names=("learned",))
+    stated = skill.__class__(**{**skill.__dict__, "meta": {**skill.meta, "friction": 0.5}})
+    ex.budgets(stated, 0.3, predictor, names=("learned",))
+    assert seen == [0.3, 0.5]

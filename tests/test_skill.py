@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tmskills.envs.wiping import WipingEnv
-from tmskills.skill import Skill, SkillError
+from tmskills.skill import SkillError
 from tmskills.skills.planner import line_across_centre
 
 

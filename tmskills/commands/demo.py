@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 from tmskills.io import check_writable
 from tmskills.limits import check_int

@@ -88,8 +88,14 @@ class ExperimentResult:
 
 def budgets(skill: Skill, friction: float, predict_power: PowerPredictor,
             schedule_options: dict | None = None, names=BUDGETS) -> list[Budget]:
-    """The budgets of :data:`BUDGETS` for one skill (``schedule_options`` for both learned ones)."""
+    """The budgets of :data:`BUDGETS` for one skill (``schedule_options`` for both learned ones).
+
+    The skill is executed at ``friction``, so that is the mu a friction-input estimator reads
+    (``skill.meta["friction"]``, unless the skill already states one).
+    """
     options = dict(schedule_options or {})
+    if "friction" not in skill.meta:
+        skill = replace(skill, meta={**skill.meta, "friction": friction})
     power = predict_power(skill) if {"learned", "learned_no_detector"} & set(names) else None
     made = {}
     for name in names:
