@@ -40,19 +40,22 @@ collect: setup
 collect-quick: setup
 	$(VENV)/bin/tmskills collect --quick --resume
 
+# --overwrite: `make train` again retrains (tmskills train alone refuses an existing run).
 train: setup
-	$(VENV)/bin/tmskills train --data data/default --model tcn --out runs/tcn
+	$(VENV)/bin/tmskills train --data data/default --model tcn --out runs/tcn --overwrite
 
-# The paper's baselines and our friction-aware variant, for `make evaluate`'s extra tables.
+# The paper's recipe (preset), its LSTM/GRU baselines and our friction-aware variant, for
+# `make evaluate`'s extra rows.
 train-baselines: setup
-	$(VENV)/bin/tmskills train --data data/default --model lstm --out runs/lstm
-	$(VENV)/bin/tmskills train --data data/default --model gru --out runs/gru
-	# Trained on all three frictions (3x the windows per epoch): 7 epochs = the default model's
-	# number of optimiser steps.
-	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --epochs 7 --out runs/tcn_mu
+	$(VENV)/bin/tmskills train --data data/default --preset paper --out runs/tcn_paper --overwrite
+	$(VENV)/bin/tmskills train --data data/default --model lstm --out runs/lstm --overwrite
+	$(VENV)/bin/tmskills train --data data/default --model gru --out runs/gru --overwrite
+	# Trained on all three frictions (the other two repeat half the skills: 2x the windows per
+	# epoch): 15 epochs = the default model's number of optimiser steps.
+	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --epochs 15 --patience 15 --out runs/tcn_mu --overwrite
 
 # Baselines and the friction-input model join the tables when `make train-baselines` made them.
-BASELINES := $(patsubst %/model.pt,%,$(wildcard runs/lstm/model.pt runs/gru/model.pt))
+BASELINES := $(patsubst %/model.pt,%,$(wildcard runs/tcn_paper/model.pt runs/lstm/model.pt runs/gru/model.pt))
 FRICTION_MODEL := $(patsubst %/model.pt,%,$(wildcard runs/tcn_mu/model.pt))
 evaluate: setup
 	$(VENV)/bin/tmskills evaluate --model runs/tcn --data data/default --finetune 10 \

@@ -66,6 +66,16 @@ def int_arg(name: str, value, low: int, high: int) -> int:
     return check_int(name, int(value), low, high)
 
 
+def reset_options(options, allowed: tuple[str, ...]) -> dict:
+    """``reset``'s ``options`` as a dict, refusing anything but a dict or None and unknown keys."""
+    if options is not None and not isinstance(options, dict):
+        raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+    unknown = sorted(set(options or {}) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown reset options {unknown}; use {', '.join(map(repr, allowed))}")
+    return dict(options or {})
+
+
 _WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                               mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)]
 
@@ -314,13 +324,7 @@ class WipingEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         # Every option is checked before anything changes: a failed reset leaves the env as it
         # was (its episode, skill, tank, state and random generator).
-        if options is not None and not isinstance(options, dict):
-            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
-        options = options or {}
-        unknown = set(options) - {"skill", "tank_energy_j", "contact_watch"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; use 'skill', 'tank_energy_j', "
-                             f"'contact_watch'")
+        options = reset_options(options, ("skill", "tank_energy_j", "contact_watch"))
         watch = options.get("contact_watch")
         if watch is not None and not isinstance(watch, ContactWatch):
             raise TypeError(f"options['contact_watch'] must be a ContactWatch or None, got "

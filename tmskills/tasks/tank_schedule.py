@@ -12,7 +12,7 @@ from gymnasium import spaces
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
-from tmskills.envs.wiping import WipingEnv, int_arg, real_arg
+from tmskills.envs.wiping import WipingEnv, int_arg, real_arg, reset_options
 from tmskills.errors import UserError
 from tmskills.expert import expert_energy_j
 from tmskills.skill import Skill
@@ -295,12 +295,7 @@ class TankScheduleEnv(gym.Env):
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if options is not None and not isinstance(options, dict):
-            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
-        options = options or {}
-        unknown = set(options) - {"skill_index", "tank_energy_j"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; use 'skill_index', 'tank_energy_j'")
+        options = reset_options(options, ("skill_index", "tank_energy_j"))
         tank = options.get("tank_energy_j", self.tank_energy_j)
         if not (isinstance(tank, str) and tank == "expert"):
             tank = real_arg("options['tank_energy_j']", tank, 0.0, None, unit="J")

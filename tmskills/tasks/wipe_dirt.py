@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 from tmskills.cell.geometry import mat_to_quat, tool_rotation
 from tmskills.cell.tool import PAD_RADIUS_M
-from tmskills.envs.wiping import WipingEnv, int_arg, real_arg
+from tmskills.envs.wiping import WipingEnv, int_arg, real_arg, reset_options
 from tmskills.errors import UserError
 from tmskills.skill import Skill
 from tmskills.tasks.base import EpisodeGuard, check_action, pair_arg, reward_total, unit_to_range
@@ -244,12 +244,7 @@ class WipeDirtEnv(gym.Env):
 
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        if options is not None and not isinstance(options, dict):
-            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
-        options = options or {}
-        unknown = set(options) - {"dirt", "start_xy"}
-        if unknown:
-            raise ValueError(f"unknown reset options {sorted(unknown)}; use 'dirt', 'start_xy'")
+        options = reset_options(options, ("dirt", "start_xy"))
         dirt = start = None
         if "dirt" in options:
             dirt = np.asarray(options["dirt"])
