@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from synthetic_data import make_force_sweep, make_frame
+from tmskills.errors import UserError
 from tmskills.learn import EnergyEstimator, TrainConfig, energy_from_power, train
 from tmskills.learn.checkpoint import SCHEMA_VERSION, load_checkpoint, save_checkpoint
 from tmskills.learn.features import frame_arrays
@@ -343,3 +344,43 @@ def test_a_diverging_training_stops_with_a_clear_error(monkeypatch, tmp_path):
 def test_impossible_training_settings_are_refused_up_front(bad):
     with pytest.raises(ValueError):
         TrainConfig(**bad)
+
+
+def test_the_paper_preset_is_the_papers_recipe_and_the_default_is_the_tuned_one():
+    config = REPO / "configs" / "train.toml"
+    paper = TrainConfig.load(config, preset="paper")
+    assert (paper.lr, paper.lr_schedule, paper.epochs, paper.patience) == (1e-4, "constant", 20, 5)
+    assert (paper.kernel_size, list(paper.dilations), paper.filters, paper.window) == (4, [1, 2, 4], 64, 100)
+    default = TrainConfig.load(config)
+    assert (default.lr, default.lr_schedule, default.epochs) == (2e-3, "cosine", 30)
+    assert TrainConfig.load(config, preset="paper", lr=3e-4).lr == 3e-4   # a flag still wins
+    with pytest.raises(UserError, match="no training preset 'nope'"):
+        TrainConfig.load(config, preset="nope")
+
+
+def test_the_cosine_schedule_falls_from_the_peak_to_zero_over_all_epochs():
+    from tmskills.learn.train import lr_schedule
+
+    optimizer = torch.optim.Adam([torch.zeros(1, requires_grad=True)], lr=2e-3)
+    cfg = replace(FAST, lr=2e-3, lr_schedule="cosine", epochs=3)
+    schedule = lr_schedule(optimizer, cfg, steps_per_epoch=10)
+    rates = []
+    for _ in range(30):
+        rates.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        schedule.step()
+    assert rates[0] == pytest.approx(2e-3) and optimizer.param_groups[0]["lr"] == pytest.approx(0.0, abs=1e-12)
+    assert all(a >= b for a, b in zip(rates, rates[1:]))
+    assert lr_schedule(optimizer, replace(cfg, lr_schedule="constant"), 10) is None
+
+
+def test_train_fraction_trains_on_a_seeded_share_of_the_skills():
+    frame = make_frame(6, 150)
+    half = replace(FAST, train_fraction=0.5)
+    a = train(frame, half, progress=False).estimator.model.state_dict()
+    b = train(frame, half, progress=False).estimator.model.state_dict()
+    full = train(frame, FAST, progress=False).estimator.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not all(torch.equal(a[k], full[k]) for k in a)
+    with pytest.raises(UserError, match="train_fraction"):
+        replace(FAST, train_fraction=0.0)
