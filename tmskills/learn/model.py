@@ -148,11 +148,17 @@ class PowerNet(nn.Module):
         """A copy for inference with weight norm folded into plain weights, ``g v / |v|``.
 
         Same outputs (to float rounding) without recomputing the normalisation on every
-        call; built fresh rather than by removing the parametrisation, which would also
-        strip it from every deep copy of this network (they share one parametrised class).
+        call, and with denormal weights (below 1.2e-38) set to zero, which an x86 CPU
+        multiplies many times slower; built fresh rather than by removing the
+        parametrisation, which would also strip it from every deep copy of this network
+        (they share one parametrised class).
         """
         plain = PowerNet(self.cfg, weight_norm=False)
-        plain.load_state_dict({name: getattr(self.get_submodule(name.rpartition(".")[0]),
-                                             name.rpartition(".")[2]).detach().clone()
-                               for name in plain.state_dict()})
+        weights = {name: getattr(self.get_submodule(name.rpartition(".")[0]),
+                                 name.rpartition(".")[2]).detach().clone()
+                   for name in plain.state_dict()}
+        for w in weights.values():
+            if w.is_floating_point():
+                w[w.abs() < torch.finfo(w.dtype).tiny] = 0.0
+        plain.load_state_dict(weights)
         return plain.to(next(self.parameters()).device).eval()

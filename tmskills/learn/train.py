@@ -284,6 +284,12 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
     os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS
     was_deterministic = torch.are_deterministic_algorithms_enabled()
     torch.use_deterministic_algorithms(True, warn_only=device.type != "cpu")
+    # Training drives some weight-norm directions below float32's normal range (4,513 of the
+    # default TCN's 90,881 weights by epoch 18); an x86 CPU computes with such denormal numbers
+    # many times slower: epochs grew from 25 to 70 s, and a forward + backward pass on those
+    # weights took 2-8x longer than with denormals flushed to zero, which no float32
+    # prediction can tell apart.
+    torch.set_flush_denormal(True)
     try:
         torch.manual_seed(cfg.seed)
         shuffle = torch.Generator().manual_seed(cfg.seed)
@@ -321,6 +327,7 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
                 break
     finally:
         torch.use_deterministic_algorithms(was_deterministic)
+        torch.set_flush_denormal(False)  # torch's default
     model.load_state_dict(best[2])
     info = {"manifest_hash": manifest_hash, "train_config": _plain(cfg)}
     return TrainResult(EnergyEstimator(model, scaler, names, dt_s, info), pd.DataFrame(history), best[1])
