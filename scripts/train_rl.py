@@ -250,6 +250,15 @@ def table(task: Task, results: dict) -> str:
     return "\n".join(lines)
 
 
+def smoothed(curve: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, returns) of one seed's training episodes, as a running mean over 1/25 of them
+    (only where the window is full: zero padding would bend both ends down)."""
+    x = np.array([r["step"] for r in curve], float)
+    y = np.array([r["return"] for r in curve], float)
+    window = max(1, len(y) // 25)
+    return x[window - 1:], np.convolve(y, np.ones(window) / window, mode="valid")
+
+
 def plot_curves(task: Task, results: dict, path: Path) -> None:
     from matplotlib.figure import Figure
 
@@ -257,23 +266,15 @@ def plot_curves(task: Task, results: dict, path: Path) -> None:
     ax = fig.subplots()
     colours = {"ppo": "tab:blue", "sac": "tab:purple"}
     for algo, curves in results["curves"].items():
-        grid = None
-        for i, curve in enumerate(curves):
-            if not curve:
-                continue
-            x = np.array([r["step"] for r in curve], float)
-            y = np.array([r["return"] for r in curve], float)
-            window = max(1, len(y) // 25)
-            smooth = np.convolve(y, np.ones(window) / window, mode="valid")
-            ax.plot(x[window - 1:], smooth, color=colours.get(algo, "k"), alpha=0.35, lw=1,
+        seeds = [smoothed(curve) for curve in curves if curve]
+        for i, (x, y) in enumerate(seeds):
+            ax.plot(x, y, color=colours.get(algo, "k"), alpha=0.35, lw=1,
                     label=f"{algo.upper()} (per seed)" if i == 0 else None)
-            grid = np.linspace(0, x.max(), 60) if grid is None else grid
-        if grid is not None:
-            interp = [np.interp(grid, [r["step"] for r in c],
-                                np.convolve([r["return"] for r in c], np.ones(max(1, len(c) // 25))
-                                            / max(1, len(c) // 25), mode="same")) for c in curves if c]
-            ax.plot(grid, np.mean(interp, axis=0), color=colours.get(algo, "k"), lw=2,
-                    label=f"{algo.upper()} (mean of {len(interp)} seeds)")
+        if seeds:  # the mean where every seed has a value
+            grid = np.linspace(max(x[0] for x, _ in seeds), min(x[-1] for x, _ in seeds), 60)
+            mean = np.mean([np.interp(grid, x, y) for x, y in seeds], axis=0)
+            ax.plot(grid, mean, color=colours.get(algo, "k"), lw=2,
+                    label=f"{algo.upper()} (mean of {len(seeds)} seeds)")
     styles = ["--", ":", "-.", (0, (5, 1)), (0, (1, 3)), (0, (3, 1, 1, 1))]
     k = 0
     for name, per_seed in results["policies"].items():
