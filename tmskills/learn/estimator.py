@@ -10,7 +10,6 @@ and the skill's energy budget is ``E(t_end)``.
 
 from __future__ import annotations
 
-from contextlib import nullcontext
 
 import numpy as np
 import pandas as pd
@@ -35,8 +34,9 @@ class EnergyEstimator:
         static_inputs: names of the time-invariant inputs, ``("f_d_n",)`` or with ``"friction"``.
         dt_s: sample period the model was trained at; skills must be sampled at it.
         info: manifest hash, training configuration and the like, saved with the model.
-        precision: ``"float32"`` (exact) or ``"bfloat16"`` (autocast; about 1.5-2x faster on CPUs
-            with bf16 units, within about 2e-3 W of float32).
+        precision: ``"float32"`` (exact) or ``"bfloat16"`` (weights and activations in bf16;
+            several times faster on CPUs with bf16 units, within milliwatts of float32: the
+            README's benchmark).
 
     Predictions run on ``model.folded()`` (weight norm folded into the weights), made here
     once: change ``model`` in place after construction and build a new estimator.
@@ -47,7 +47,10 @@ class EnergyEstimator:
         if precision not in ("float32", "bfloat16"):
             raise UserError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
         self.model = model.eval()
-        self._inference_model = model.folded()
+        # bfloat16: weights and activations in bf16 (no autocast, which re-casts every weight
+        # on every call: 2.8x slower than bf16 weights, measured).
+        self._dtype = torch.bfloat16 if precision == "bfloat16" else torch.float32
+        self._inference_model = model.folded().to(self._dtype)
         self.scaler = scaler
         self.static_inputs = tuple(static_inputs)
         self.dt_s = float(dt_s)
@@ -113,17 +116,16 @@ class EnergyEstimator:
             self._check_rate(a)
         order = sorted(range(len(arrays)), key=lambda i: -len(arrays[i]))
         out: list[np.ndarray | None] = [None] * len(arrays)
-        autocast = (torch.autocast(self.device.type, dtype=torch.bfloat16)
-                    if self.precision == "bfloat16" else nullcontext())
-        model = self._inference_model
-        with torch.inference_mode(), autocast:
+        model, dtype = self._inference_model, self._dtype
+        with torch.inference_mode():
             for start in range(0, len(order), batch_size):
                 idx = order[start:start + batch_size]
                 x = np.zeros((len(idx), len(arrays[idx[0]]), len(self.scaler.feature_mean)), np.float32)
                 for row, i in enumerate(idx):   # longest first: pad each skill at its end
                     x[row, :len(arrays[i])] = self.scaler.features(arrays[i].features)
                 s = np.stack([self.scaler.static(arrays[i].static) for i in idx])
-                z = model(torch.from_numpy(x).to(self.device), torch.from_numpy(s).to(self.device))
+                z = model(torch.from_numpy(x).to(self.device, dtype),
+                          torch.from_numpy(s).to(self.device, dtype))
                 power = self.scaler.decode(z.double()).cpu().numpy()
                 for row, i in enumerate(idx):
                     out[i] = power[row, :len(arrays[i])]
