@@ -58,10 +58,14 @@ def _cli(cluster, tmp_path):
             str(tmp_path / "out"), "--backend", "ray", "--address", cluster]
 
 
-def test_a_killed_ray_driver_resumes_to_the_same_result(cluster, local_reference, tmp_path):
-    """SIGKILL the driver after its first shard; the cluster lives on; --resume completes it."""
-    ref, _ = local_reference
-    proc = subprocess.Popen(_cli(cluster, tmp_path) + ["--workers", "1"],  # one shard at a time
+def test_a_killed_ray_driver_resumes_to_the_same_result(cluster, tmp_path):
+    """SIGKILL the driver after its first shard; the cluster lives on; --resume completes it.
+
+    Shards of one skill: after the first of four, three remain, so the kill lands mid-job
+    even when a loaded machine lets the driver write several shards between two polls."""
+    ref = tmp_path / "ref"
+    collect(small_config(ref, shard_size=1), progress=False)
+    proc = subprocess.Popen(_cli(cluster, tmp_path) + ["--workers", "1", "--shard-size", "1"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     first = tmp_path / "out" / "shards" / "shard_00000.json"
     deadline = time.time() + 120
@@ -70,8 +74,9 @@ def test_a_killed_ray_driver_resumes_to_the_same_result(cluster, local_reference
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert first.exists() and not manifest_of(tmp_path / "out")["complete"]
-    manifest = collect(small_config(tmp_path / "out", backend="ray"), resume=True, progress=False)
-    assert manifest["skills_run"] in (0, 2)  # the second shard (0: it was written before the kill)
+    manifest = collect(small_config(tmp_path / "out", backend="ray", shard_size=1), resume=True,
+                       progress=False)
+    assert 0 <= manifest["skills_run"] <= 3  # what the killed driver had not written (0: all, bar the manifest)
     assert shard_bytes(tmp_path / "out") == shard_bytes(ref)
     assert manifest_of(tmp_path / "out")["complete"]
 
