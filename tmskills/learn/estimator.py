@@ -47,8 +47,8 @@ class EnergyEstimator:
         if precision not in ("float32", "bfloat16"):
             raise UserError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
         self.model = model.eval()
-        # bfloat16: weights and activations in bf16 (no autocast, which re-casts every weight
-        # on every call: 2.8x slower than bf16 weights, measured).
+        # bfloat16: a bf16 copy of the weights, cast once (autocast re-casts them on every
+        # call: 40 against 37 ms per batch of 32 ten-second skills on 2 cores, measured).
         self._dtype = torch.bfloat16 if precision == "bfloat16" else torch.float32
         self._inference_model = model.folded().to(self._dtype)
         self.scaler = scaler
