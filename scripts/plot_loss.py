@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from tmskills.io import atomic_write
+from tmskills.learn.train import plot_loss_curves
 
 
 def main(argv=None) -> int:
@@ -18,24 +18,13 @@ def main(argv=None) -> int:
     p.add_argument("runs", nargs="+", help="training run folders (each holds history.csv)")
     p.add_argument("--out", default="loss.png", help="PNG path")
     args = p.parse_args(argv)
-
-    from matplotlib.figure import Figure  # no pyplot: no global backend state
-
-    fig = Figure(figsize=(6, 3.4), layout="constrained")
-    ax = fig.subplots()
-    for i, run in enumerate(args.runs):
+    histories = {}
+    for run in args.runs:
         path = Path(run) / "history.csv"
         if not path.exists():
             raise SystemExit(f"error: {path} not found; is {run} a training run?")
-        history = pd.read_csv(path)
-        ax.plot(history["epoch"], history["train_loss"], color=f"C{i}", ls="--", lw=1,
-                label=f"{Path(run).name}: train")
-        ax.plot(history["epoch"], history["val_loss"], color=f"C{i}", marker="o", ms=3,
-                label=f"{Path(run).name}: validation")
-    ax.set(xlabel="epoch", ylabel="loss (MAPE of P + 3, %)", yscale="log")
-    ax.legend(fontsize=7)
-    atomic_write(args.out, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
-    print(f"wrote {args.out}")
+        histories[Path(run).name] = pd.read_csv(path)
+    print(f"wrote {plot_loss_curves(histories, args.out)}")
     return 0
 
 

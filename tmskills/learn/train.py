@@ -341,15 +341,26 @@ def _plain(cfg: TrainConfig) -> dict:
 
 def write_history(out_dir, history: pd.DataFrame, loss: str = "mape") -> None:
     """``history.csv`` and ``loss.png`` (train and validation loss per epoch), atomically."""
-    from matplotlib.figure import Figure  # no pyplot: no global backend state
-
     out_dir = Path(out_dir)
     atomic_write(out_dir / "history.csv", lambda tmp: history.to_csv(tmp, index=False))
-    fig = Figure(figsize=(5, 3.2), layout="constrained")
+    plot_loss_curves({"": history}, out_dir / "loss.png", loss)
+
+
+def plot_loss_curves(histories: dict, path, loss: str = "mape") -> Path:
+    """Train (dashed when several runs share the axes) and validation loss per epoch of each
+    run in ``histories`` ({name: history frame}; one unnamed run: "train", "validation")."""
+    from matplotlib.figure import Figure  # no pyplot: no global backend state
+
+    fig = Figure(figsize=(5, 3.2) if len(histories) == 1 else (6, 3.4), layout="constrained")
     ax = fig.subplots()
-    ax.plot(history["epoch"], history["train_loss"], marker="o", label="train")
-    ax.plot(history["epoch"], history["val_loss"], marker="o", label="validation")
+    for i, (name, history) in enumerate(histories.items()):
+        prefix = f"{name}: " if name else ""
+        ax.plot(history["epoch"], history["train_loss"], color=f"C{2 * i if name else 0}",
+                **({"ls": "--", "lw": 1} if name else {"marker": "o"}), label=f"{prefix}train")
+        ax.plot(history["epoch"], history["val_loss"], color=f"C{2 * i if name else 1}",
+                marker="o", **({"ms": 3} if name else {}), label=f"{prefix}validation")
     ax.set(xlabel="epoch", ylabel={"mape": "MAPE of P + 3 (%)"}.get(loss, f"{loss} (encoded label)"),
            yscale="log")
-    ax.legend()
-    atomic_write(out_dir / "loss.png", lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    ax.legend(fontsize=7 if len(histories) > 1 else None)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    return Path(path)
