@@ -188,6 +188,21 @@ def test_default_zero_shot_surfaces_are_planned_independently():
     assert not draws["planar"] & draws["inclined"]
 
 
+def test_height_field_zero_shot_sets_repeat_the_box_sets_plans():
+    """planar_hfield / inclined_hfield are a paired comparison: the very plans (seeds and
+    draws) of planar / inclined, on the same patch compiled to a height field."""
+    from importlib.resources import files
+
+    from tmskills.data.config import jobs_for, load_config
+
+    jobs = [j for j in jobs_for(load_config(files("tmskills.configs") / "collect.toml"))
+            if j.friction == 0.4]
+    for box in ("planar", "inclined"):
+        plans = {s: [(j.pattern, j.seed, j.force_n, j.speed_m_s, j.duration_s, j.split)
+                     for j in jobs if j.surface == s] for s in (box, f"{box}_hfield")}
+        assert plans[box] and plans[box] == plans[f"{box}_hfield"]
+
+
 def test_default_friction_repeats_are_the_main_frictions_first_skills_with_their_splits():
     """Friction transfer compares like with like: the skills at mu = 0.3 / 0.5 are the first
     skills of each pattern at mu = 0.4 (same seed, draws and split); zero-shot is not repeated."""

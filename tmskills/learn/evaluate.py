@@ -5,6 +5,9 @@ Sets (all at the main friction mu = 0.4 unless noted; :func:`select`):
 
 * ``test``: curved surface, split "test" (paper, "Performance Evaluation on Test Set");
 * ``planar`` / ``inclined``: split "zeroshot" (paper, "Transferable Test in Zero-Shot Setup");
+* ``planar_hfield`` / ``inclined_hfield``: the same zero-shot plans on the two patches compiled
+  to a height field, the curved surface's contact model (:mod:`tmskills.cell.surfaces`): the
+  new geometry without MuJoCo's box-versus-height-field difference in contact energy;
 * ``friction``: the curved test skills repeated at every other mu of the dataset;
 * ``finetuned``: planar / inclined after :func:`tmskills.learn.finetune.finetune` on K of
   their skills, evaluated on the others (beside the pretrained model on the same others).
@@ -31,8 +34,8 @@ from tmskills.learn.finetune import FinetuneConfig, finetune, pick_skills
 from tmskills.learn.metrics import mape_sum_pct, mean_std, skill_metrics
 
 MAIN_FRICTION = 0.4
-SETS = {"test": ("curved", "test"), "planar": ("planar", "zeroshot"),
-        "inclined": ("inclined", "zeroshot")}
+ZERO_SHOT = ("planar", "inclined", "planar_hfield", "inclined_hfield")
+SETS = {"test": ("curved", "test"), **{name: (name, "zeroshot") for name in ZERO_SHOT}}
 METRICS = ("mse_w2", "mse_encoded", "mape", "mape_active", "mape_sum")
 # The paper's figures (%), for the column beside ours.
 PAPER = {"test": {"model": {"mape": 7.93, "mape_sum": 2.28}, "expert": {"mape_sum": 116.0}},
@@ -47,7 +50,7 @@ def load_estimator(path) -> EnergyEstimator:
 
 
 def select(df: pd.DataFrame, name: str, friction: float = MAIN_FRICTION) -> pd.DataFrame:
-    """The rows of evaluation set ``name`` ("test", "planar", "inclined") at ``friction``."""
+    """The rows of evaluation set ``name`` (a key of ``SETS``) at ``friction``."""
     surface, split = SETS[name]
     keep = (df["surface"] == surface) & (df["split"] == split) & np.isclose(df["friction"], friction)
     return df[keep]
@@ -115,7 +118,7 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
                                                   "friction_model")["model"]
 
     if finetune_k:
-        for name in ("planar", "inclined"):
+        for name in ZERO_SHOT:
             sub = select(df, name)
             if sub.empty:
                 continue
@@ -176,11 +179,11 @@ def markdown_tables(results: dict) -> str:
     if "test" in results:
         out += ["### Table 1 — curved surface, test split, μ = 0.4", "", HEADER,
                 *_rows("test", results["test"], paper["test"], _models(results["test"])), ""]
-    zs = [n for n in ("planar", "inclined") if n in results]
+    zs = [n for n in ZERO_SHOT if n in results]
     if zs:
         out += ["### Table 2 — zero-shot transfer, μ = 0.4", "", HEADER]
         for n in zs:
-            out += _rows(n, results[n], paper[n], _models(results[n]))
+            out += _rows(n, results[n], paper.get(n, {}), _models(results[n]))
         out.append("")
     if "friction" in results:
         out += ["### Friction transfer — curved test skills at other μ", "", HEADER]
