@@ -163,23 +163,6 @@ def test_finetuning_changes_only_the_decoder(estimator):
     assert all(torch.equal(v, before[k]) for k, v in estimator.model.state_dict().items())
 
 
-def test_finetuning_keeps_the_pretrained_decoder_where_fitting_only_hurts(estimator):
-    """Cross-validated epochs: labelled with the model's own predictions, the pretrained decoder
-    is exact, every epoch of fitting moves it away, so 0 epochs is chosen and nothing changes;
-    with labels twice as large, fitting helps on held-out skills and is chosen."""
-    frame = make_frame(6, 150, seed=4).assign(friction=0.4)
-    own = frame.assign(power_w=estimator.predict_power_frame(frame).to_numpy())
-    cfg = FinetuneConfig(epochs=3, lr=1e-2, folds=3)
-    kept = finetune(estimator, own, cfg)
-    assert kept.info["finetune"]["epochs"] == 0
-    assert kept.info["finetune"]["cv_mape_sum"][0] == min(kept.info["finetune"]["cv_mape_sum"])
-    assert all(torch.equal(v, estimator.model.state_dict()[k])
-               for k, v in kept.model.state_dict().items())
-    moved = finetune(estimator, own.assign(power_w=2 * own["power_w"]), cfg)
-    curve = moved.info["finetune"]["cv_mape_sum"]
-    assert moved.info["finetune"]["epochs"] > 0 and min(curve) < curve[0]
-
-
 def test_finetuning_skills_are_drawn_reproducibly_and_never_all():
     frame = make_frame(5, 20)
     assert pick_skills(frame, 2) == pick_skills(frame, 2) and len(set(pick_skills(frame, 2))) == 2

@@ -22,9 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a run trained with --friction-input, scored beside the model at every mu")
     p.add_argument("--finetune", type=int, default=0, metavar="K",
                    help="fine-tune the decoder on K skills of each zero-shot surface (0: skip)")
-    p.add_argument("--finetune-epochs", type=int, default=5,
-                   help="most epochs of fine-tuning (default 5); how many of 0..N is chosen by "
-                        "5-fold cross-validation on the K skills")
+    p.add_argument("--finetune-epochs", type=int, default=5, help="epochs of fine-tuning (default 5)")
     p.add_argument("--out", help="folder for results and pictures (default: the run folder)")
     p.add_argument("--no-plots", action="store_true", help="skip the power-trajectory pictures")
 

@@ -6,11 +6,6 @@ encoder keeps what was learned from the large curved-surface dataset and leaves 
 about 4k parameters (64 filters) to fit, so K skills and a few epochs suffice without overfitting as badly
 as retraining everything would. The checkpoint's scaler is kept too: the decoder must
 answer in the label space the encoder's features were trained for.
-
-How long to fit is chosen by cross-validation on the K skills themselves (``select_epochs``):
-where the pretrained model is already unbiased, ten skills' worth of fitting moved it away
-(measured on the height-field zero-shot sets: MAPE_sum 4.1 -> 7.2 % after 5 epochs), so 0
-epochs, the pretrained decoder, is one of the candidates.
 """
 
 from __future__ import annotations
@@ -24,23 +19,15 @@ import torch
 
 from tmskills.errors import UserError
 from tmskills.learn.estimator import EnergyEstimator
-from tmskills.learn.features import SkillArrays, frame_arrays
-from tmskills.learn.metrics import mape_sum_pct
+from tmskills.learn.features import frame_arrays
 from tmskills.learn.train import encode_skills, train_epoch, training_windows
-from tmskills.schema import energy_from_power
 
 
 @dataclass
 class FinetuneConfig:
-    """Hyper-parameters of a fine-tuning run (windows as in training; a larger rate, few epochs).
-
-    ``epochs`` is the most it fits; with ``select_epochs`` (and at least ``folds`` skills) the
-    number 0..epochs with the lowest held-out MAPE_sum over ``folds`` folds of the skills.
-    """
+    """Hyper-parameters of a fine-tuning run (windows as in training; a larger rate, few epochs)."""
 
     epochs: int = 5
-    select_epochs: bool = True
-    folds: int = 5
     lr: float = 1e-3
     batch_size: int = 32
     window: int = 100
@@ -59,63 +46,26 @@ def finetune(estimator: EnergyEstimator, df: pd.DataFrame,
     skills = frame_arrays(df, estimator.static_inputs, with_label=True)
     if not skills:
         raise UserError("fine-tuning needs at least one skill")
-    curve = None
-    epochs = cfg.epochs
-    if cfg.select_epochs and len(skills) >= cfg.folds >= 2:
-        curve = cross_validated_error(estimator, skills, cfg)
-        epochs = int(np.argmin(curve))   # the first of equals: fewer epochs
-    model = _fit_decoder(estimator, skills, cfg, epochs)
-    info = dict(estimator.info, finetune={"skills": [s.skill_id for s in skills],
-                                          "epochs": epochs, "max_epochs": cfg.epochs,
-                                          "cv_mape_sum": curve, "lr": cfg.lr, "loss": cfg.loss})
-    return EnergyEstimator(model.eval(), estimator.scaler, estimator.static_inputs,
-                           estimator.dt_s, info, estimator.precision)
-
-
-def cross_validated_error(estimator: EnergyEstimator, skills: list[SkillArrays],
-                          cfg: FinetuneConfig) -> list[float]:
-    """Mean held-out MAPE_sum (%) after 0, 1, ..., ``cfg.epochs`` epochs, over ``cfg.folds`` folds."""
-    folds = np.array_split(np.random.default_rng(cfg.seed).permutation(len(skills)), cfg.folds)
-    errors = np.zeros((cfg.folds, cfg.epochs + 1))
-    for f, held in enumerate(folds):
-        held_set = set(held.tolist())
-        fit = [s for i, s in enumerate(skills) if i not in held_set]
-        check = [skills[i] for i in held]
-
-        def score(model, epoch, f=f, check=check):
-            est = EnergyEstimator(model.eval(), estimator.scaler, estimator.static_inputs,
-                                  estimator.dt_s)
-            errors[f, epoch] = np.mean([
-                mape_sum_pct(energy_from_power(p, s.time_s)[-1], energy_from_power(s.power_w, s.time_s)[-1])
-                for p, s in zip(est._predict(check, cfg.batch_size), check)])
-
-        _fit_decoder(estimator, fit, cfg, cfg.epochs, after_epoch=score)
-    return errors.mean(axis=0).tolist()
-
-
-def _fit_decoder(estimator: EnergyEstimator, skills: list[SkillArrays], cfg: FinetuneConfig,
-                 epochs: int, after_epoch=None) -> torch.nn.Module:
-    """A copy of the network whose decoder is fitted ``epochs`` epochs on ``skills``;
-    ``after_epoch(model, epoch)`` is called after 0, 1, ..., ``epochs`` epochs."""
-    scaler, device = estimator.scaler, estimator.device
+    scaler = estimator.scaler
     windows = training_windows(encode_skills(skills, scaler), cfg.window, cfg.stride,
                                estimator.model.cfg)
-    model = copy.deepcopy(estimator.model).to(device)
+
+    model = copy.deepcopy(estimator.model).to(estimator.device)
     model.encoder.requires_grad_(False)
     torch.manual_seed(cfg.seed)
     shuffle = torch.Generator().manual_seed(cfg.seed)
     optimizer = torch.optim.Adam(model.decoder.parameters(), lr=cfg.lr)
-    if after_epoch is not None:
-        after_epoch(model, 0)
-    for epoch in range(1, epochs + 1):
+    device = estimator.device
+    for _ in range(cfg.epochs):
         model.encoder.eval()   # no dropout in the frozen features
         model.decoder.train()
         train_epoch(model, optimizer, windows.batches(cfg.batch_size, shuffle), cfg.loss, scaler,
                     device)
-        if after_epoch is not None:
-            after_epoch(model, epoch)
     model.requires_grad_(True)
-    return model
+    info = dict(estimator.info, finetune={"skills": [s.skill_id for s in skills],
+                                          "epochs": cfg.epochs, "lr": cfg.lr, "loss": cfg.loss})
+    return EnergyEstimator(model.eval(), scaler, estimator.static_inputs, estimator.dt_s, info,
+                           estimator.precision)
 
 
 def pick_skills(df: pd.DataFrame, k: int, seed: int = 0) -> list[str]:
