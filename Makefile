@@ -48,14 +48,17 @@ train: setup
 # `make evaluate`'s extra rows.
 train-baselines: setup
 	$(VENV)/bin/tmskills train --data data/default --preset paper --out runs/tcn_paper --overwrite
-	$(VENV)/bin/tmskills train --data data/default --model lstm --out runs/lstm --overwrite
-	$(VENV)/bin/tmskills train --data data/default --model gru --out runs/gru --overwrite
+	# The recurrent baselines keep the paper's hidden size 64 (the default TCN has 48 filters).
+	$(VENV)/bin/tmskills train --data data/default --model lstm --filters 64 --out runs/lstm --overwrite
+	$(VENV)/bin/tmskills train --data data/default --model gru --filters 64 --out runs/gru --overwrite
+	# The previous default, 64 filters: the ablation's row before the width change.
+	$(VENV)/bin/tmskills train --data data/default --model tcn --filters 64 --out runs/tcn_f64 --overwrite
 	# Trained on all three frictions (the other two repeat half the skills: 2x the windows per
 	# epoch): 15 epochs = the default model's number of optimiser steps.
 	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --epochs 15 --patience 15 --out runs/tcn_mu --overwrite
 
 # Baselines and the friction-input model join the tables when `make train-baselines` made them.
-BASELINES := $(patsubst %/model.pt,%,$(wildcard runs/tcn_paper/model.pt runs/lstm/model.pt runs/gru/model.pt))
+BASELINES := $(patsubst %/model.pt,%,$(wildcard runs/tcn_paper/model.pt runs/tcn_f64/model.pt runs/lstm/model.pt runs/gru/model.pt))
 FRICTION_MODEL := $(patsubst %/model.pt,%,$(wildcard runs/tcn_mu/model.pt))
 evaluate: setup
 	$(VENV)/bin/tmskills evaluate --model runs/tcn --data data/default --finetune 10 \

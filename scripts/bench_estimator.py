@@ -2,12 +2,14 @@
 
 Times ``EnergyEstimator.predict_energy`` (features, normalisation, one forward pass per
 batch, energy integration) on 10-second skills (1000 steps at 100 Hz) with an untrained
-network: the weights do not change the cost.
+network of the training config's architecture (``configs/train.toml``: the default recipe,
+or ``--preset paper``): the weights do not change the cost.
   skills_per_s    -- whole skills budgeted per wall second (target >= 1000, float32)
   steps_per_s     -- control steps predicted per wall second
   ms_per_batch    -- wall time of one batch
 
-    python scripts/bench_estimator.py [--model tcn|lstm|gru] [--skills 1024] [--batch-size 32]
+    python scripts/bench_estimator.py [--model tcn|lstm|gru] [--preset paper] [--filters N]
+                                      [--skills 1024] [--batch-size 32]
                                       [--precision float32|bfloat16] [--threads N] [--json]
 """
 
@@ -23,8 +25,10 @@ import torch
 
 from tmskills.learn import EnergyEstimator
 from tmskills.learn.features import FEATURES
-from tmskills.learn.model import ModelConfig, PowerNet
+from tmskills.learn.model import PowerNet
 from tmskills.learn.scaling import Scaler
+from tmskills.commands.train import DEFAULT_CONFIG
+from tmskills.learn.train import TrainConfig
 from tmskills.skill import Skill
 
 
@@ -42,10 +46,12 @@ def make_skills(n: int, steps: int, seed: int = 0) -> list[Skill]:
     return skills
 
 
-def bench(model: str, n_skills: int, steps: int, batch_size: int, precision: str, repeats: int) -> dict:
+def bench(model: str, n_skills: int, steps: int, batch_size: int, precision: str, repeats: int,
+          preset: str | None = None, filters: int | None = None) -> dict:
     torch.manual_seed(0)
     scaler = Scaler([0.0] * len(FEATURES), [1.0] * len(FEATURES), [5.0], [2.0], 1.1, 0.05)
-    estimator = EnergyEstimator(PowerNet(ModelConfig(kind=model)), scaler, ("f_d_n",), precision=precision)
+    cfg = TrainConfig.load(DEFAULT_CONFIG, preset=preset, model=model, friction_input=False, filters=filters)
+    estimator = EnergyEstimator(PowerNet(cfg.model_config()), scaler, ("f_d_n",), precision=precision)
     skills = make_skills(n_skills, steps)
     estimator.predict_energy(skills[:batch_size], batch_size)  # warm-up
     best = np.inf
@@ -53,7 +59,8 @@ def bench(model: str, n_skills: int, steps: int, batch_size: int, precision: str
         t0 = time.perf_counter()
         estimator.predict_energy(skills, batch_size)
         best = min(best, time.perf_counter() - t0)
-    return {"model": model, "precision": precision, "skills": n_skills, "steps": steps,
+    return {"model": model, "filters": cfg.filters, "preset": preset or "default",
+            "precision": precision, "skills": n_skills, "steps": steps,
             "batch_size": batch_size, "threads": torch.get_num_threads(),
             "skills_per_s": n_skills / best, "steps_per_s": n_skills * steps / best,
             "ms_per_batch": 1000 * best / int(np.ceil(n_skills / batch_size))}
@@ -62,6 +69,8 @@ def bench(model: str, n_skills: int, steps: int, batch_size: int, precision: str
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default="tcn", choices=("tcn", "lstm", "gru"))
+    p.add_argument("--preset", help="a preset of configs/train.toml (e.g. paper); default: the default recipe")
+    p.add_argument("--filters", type=int, help="override the config's TCN filters / RNN hidden size")
     p.add_argument("--skills", type=int, default=1024, help="skills per measurement")
     p.add_argument("--steps", type=int, default=1000, help="steps per skill (1000 = 10 s)")
     p.add_argument("--batch-size", type=int, default=32, help="skills per forward pass")
@@ -72,12 +81,13 @@ def main() -> None:
     args = p.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    r = bench(args.model, args.skills, args.steps, args.batch_size, args.precision, args.repeats)
+    r = bench(args.model, args.skills, args.steps, args.batch_size, args.precision, args.repeats,
+              args.preset, args.filters)
     r["machine"] = platform.processor() or platform.machine()
     if args.json:
         print(json.dumps(r))
         return
-    print(f"{r['model']} {r['precision']}, {r['threads']} threads, batches of {r['batch_size']} "
+    print(f"{r['model']} ({r['filters']} filters, {r['preset']}) {r['precision']}, {r['threads']} threads, batches of {r['batch_size']} "
           f"skills x {r['steps']} steps")
     print(f"  skills/s  {r['skills_per_s']:>12,.0f}   (target >= 1,000)")
     print(f"  steps/s   {r['steps_per_s']:>12,.0f}")

@@ -60,7 +60,7 @@ class TrainConfig:
     train_fraction: float = 1.0    # train on this seeded share of the training skills (learning curves)
     window: int = 100              # steps per training window
     stride: int = 10               # steps between window starts
-    filters: int = 64              # TCN filters / LSTM, GRU hidden size
+    filters: int = 48              # TCN filters / LSTM, GRU hidden size (the paper: 64)
     kernel_size: int = 4
     dilations: tuple[int, ...] = (1, 2, 4)
     dropout: float = 0.05
