@@ -11,6 +11,10 @@ or ``--preset paper``): the weights do not change the cost.
     python scripts/bench_estimator.py [--model tcn|lstm|gru] [--preset paper] [--filters N]
                                       [--skills 1024] [--batch-size 32]
                                       [--precision float32|bfloat16] [--threads N] [--json]
+    python scripts/bench_estimator.py --bf16-error runs/tcn --data data/default
+
+The second form measures what bfloat16 costs in accuracy instead: the largest and the mean
+|P_bf16 - P_f32| (mW) of a trained model over every test and zero-shot step of a dataset.
 """
 
 from __future__ import annotations
@@ -66,6 +70,18 @@ def bench(model: str, n_skills: int, steps: int, batch_size: int, precision: str
             "ms_per_batch": 1000 * best / int(np.ceil(n_skills / batch_size))}
 
 
+def bf16_error(run: str, data: str) -> dict:
+    """Max and mean |bf16 - float32| power (mW) of a trained model over test + zero-shot steps."""
+    from tmskills.data import load_dataset
+
+    frame = load_dataset(data, splits=["test", "zeroshot"])
+    exact = EnergyEstimator.load(f"{run}/model.pt").predict_power_frame(frame).to_numpy()
+    fast = EnergyEstimator.load(f"{run}/model.pt", precision="bfloat16").predict_power_frame(frame).to_numpy()
+    gap_mw = 1000 * np.abs(fast - exact)
+    return {"model": run, "steps": int(len(frame)), "max_mw": float(gap_mw.max()),
+            "mean_mw": float(gap_mw.mean())}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default="tcn", choices=("tcn", "lstm", "gru"))
@@ -78,7 +94,15 @@ def main() -> None:
     p.add_argument("--threads", type=int, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--repeats", type=int, default=3, help="measurements; the fastest counts")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--bf16-error", metavar="RUN", help="a trained run: measure bf16's power error instead")
+    p.add_argument("--data", default="data/default", help="with --bf16-error: the dataset")
     args = p.parse_args()
+    if args.bf16_error:
+        r = bf16_error(args.bf16_error, args.data)
+        print(json.dumps(r) if args.json else
+              f"{r['model']}: bfloat16 within {r['max_mw']:.1f} mW (mean {r['mean_mw']:.2f} mW) "
+              f"of float32 over {r['steps']:,} test and zero-shot steps")
+        return
     if args.threads:
         torch.set_num_threads(args.threads)
     r = bench(args.model, args.skills, args.steps, args.batch_size, args.precision, args.repeats,
