@@ -16,15 +16,16 @@ from __future__ import annotations
 
 import argparse
 import json
+from importlib.resources import files
 
 import mujoco
 import numpy as np
 from tqdm import tqdm
 
 from tmskills.cell.surfaces import Surface, flat, register_surface
+from tmskills.data.config import jobs_for, load_config
 from tmskills.envs import WipingEnv
 from tmskills.schema import energy_from_power
-from tmskills.skills.patterns import PATTERNS
 from tmskills.skills.planner import plan_on_surface
 
 SAMPLE_EVERY = 25  # control steps between contact samples
@@ -60,23 +61,24 @@ def main() -> None:
     p.add_argument("--plans-per-pattern", type=int, default=4)
     p.add_argument("--grids", type=float, nargs="+", default=[0.00625, 0.0125, 0.025, 0.05],
                    help="height-field grid spacings (m); 0.0125 is the curved surface's")
-    p.add_argument("--friction", type=float, default=0.4)
+    p.add_argument("--friction", type=float, default=0.4, help="mu of pad and surface")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     names = ["planar"]
     for grid in args.grids:
         names.append(register_surface(Surface(f"flat_hfield_{grid * 1000:g}mm", height=flat,
                                               grid_m=grid)).name)
-    # Plans of the zero-shot planar set (its seeds, force, speed and duration ranges drawn alike).
+    # The first skills of each pattern of the default dataset's planar zero-shot set: its seeds
+    # and draws of f_d, speed and duration (configs/collect.toml), planned on a noisy scan.
+    config = load_config(files("tmskills.configs") / "collect.toml")
+    jobs = [j for j in jobs_for(config) if j.surface == "planar" and j.friction == config.frictions[0]]
     plans = []
-    for p_index, pattern in enumerate(PATTERNS):
-        for k in range(args.plans_per_pattern):
-            rng = np.random.default_rng([10000 + k, p_index, 2024])
-            force, speed, duration = rng.uniform(3, 8), rng.uniform(0.02, 0.08), rng.uniform(4, 8)
+    for pattern in config.patterns:
+        for job in [j for j in jobs if j.pattern == pattern][:args.plans_per_pattern]:
             try:
-                plans.append(plan_on_surface("planar", pattern, 10000 + k, force, speed, duration,
-                                             scan_noise_m=0.0005))
-            except Exception:  # a path that does not fit the patch, as collect rejects it
+                plans.append(plan_on_surface("planar", pattern, job.seed, job.force_n, job.speed_m_s,
+                                             job.duration_s, scan_noise_m=config.scan_noise_m))
+            except ValueError:  # a path that does not fit the patch: collect rejects it too
                 continue
     results = {}
     for name in names:
