@@ -2,8 +2,8 @@
 
 A new surface needs no code in the environment: describe its local height
 ``z = height(x, y)`` (m) over ``size_m``, where it sits (``center_m``), and how it is
-tilted, and register it. The scene compiles flat surfaces to a box and curved ones
-to a MuJoCo height field sampled at ``grid_m``.
+tilted, and register it. The scene compiles surfaces marked ``is_flat`` to a box and every
+other one to a MuJoCo height field sampled at ``grid_m`` (``planar_hfield``: a flat one).
 
 Surfaces that make the pad lose contact, for the safety experiments (flat ones only):
 ``end_y_m`` (the patch ends there), ``hole_m`` (a rectangle of the patch is missing),
