@@ -120,9 +120,10 @@ def test_evaluation_has_the_paper_tables_friction_and_finetuned_sets(estimator):
     tuned = results["finetuned"]["planar"]
     assert tuned["n_skills"] == 2 and tuned["skills"][0] not in set(
         skills[(skills["set"] == "finetuned-planar")]["skill_id"])   # fitted skills not scored
+    assert tuned["scale"] > 0 and math.isfinite(tuned["scaled"]["mape_sum"]["mean"])
     text = ev.markdown_tables(results)
     for figure in ("Table 1", "Table 2", "7.93", "2.28", "116", "14.98", "11.57", "11.48", "9.53",
-                   "fine-tuning", "μ = 0.3"):
+                   "fine-tuning", "μ = 0.3", "fitted on the K"):
         assert figure in text
     assert json.loads(ev.to_json(results))["paper"]["test"]["model"]["mape"] == 7.93
 
@@ -161,6 +162,18 @@ def test_finetuning_changes_only_the_decoder(estimator):
     assert all(torch.equal(after[k], before[k]) for k in encoder)
     assert all(not torch.equal(after[k], before[k]) for k in decoder)
     assert all(torch.equal(v, before[k]) for k, v in estimator.model.state_dict().items())
+
+
+def test_one_fitted_scale_removes_a_pure_bias(estimator):
+    """Labels 1.3x the model's own predictions on a zero-shot set: the scale fitted on the K
+    skills is 1.3 and the scaled budgets of the others are exact, the pretrained ones 23 % off."""
+    frame = make_frame(6, 150, seed=5).assign(friction=0.4, split="zeroshot", surface="planar")
+    frame["power_w"] = 1.3 * estimator.predict_power_frame(frame).to_numpy()
+    results, _ = ev.evaluate(estimator, frame, finetune_k=2, finetune_config=FinetuneConfig(epochs=1))
+    tuned = results["finetuned"]["planar"]
+    assert tuned["scale"] == pytest.approx(1.3, rel=1e-9)
+    assert tuned["scaled"]["mape_sum"]["mean"] < 1e-6
+    assert tuned["pretrained"]["mape_sum"]["mean"] == pytest.approx(100 * 0.3 / 1.3, rel=1e-6)
 
 
 def test_finetuning_skills_are_drawn_reproducibly_and_never_all():

@@ -10,7 +10,9 @@ Sets (all at the main friction mu = 0.4 unless noted; :func:`select`):
   new geometry without MuJoCo's box-versus-height-field difference in contact energy;
 * ``friction``: the curved test skills repeated at every other mu of the dataset;
 * ``finetuned``: planar / inclined after :func:`tmskills.learn.finetune.finetune` on K of
-  their skills, evaluated on the others (beside the pretrained model on the same others).
+  their skills, evaluated on the others (beside the pretrained model on the same others, and
+  the pretrained model times one scale fitted on the K skills' energies: how much of the
+  transfer error a single factor removes, i.e. how much of it is a bias).
 
 Metrics are those of :mod:`tmskills.learn.metrics`; the expert's budget is
 :func:`tmskills.expert.expert_energy_j` with the skill's own mu (the expert knows it).
@@ -127,9 +129,20 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
             tuned = finetune(estimator, fit, finetune_config)
             entry = score(tuned, rest, f"finetuned-{name}", "finetuned")
             entry["pretrained"] = score(estimator, rest, f"finetuned-{name}", "pretrained")["model"]
+            entry["scale"], entry["scaled"] = _scaled(estimator, fit, rows[-1])
             entry.update(k=int(finetune_k), skills=used)
             results.setdefault("finetuned", {})[name] = entry
     return results, pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
+
+
+def _scaled(estimator: EnergyEstimator, fit: pd.DataFrame, pretrained: pd.DataFrame):
+    """The budget scale ``sum E_true / sum E_pred`` over the ``fit`` skills, and the MAPE_sum of
+    the pretrained budgets on the others (``pretrained``, their per-skill rows) times it."""
+    fitted = per_skill(estimator, fit)
+    scale = float(fitted["energy_true_j"].sum() / fitted["energy_pred_j"].sum())
+    errors = [mape_sum_pct(scale * p, t)
+              for p, t in zip(pretrained["energy_pred_j"], pretrained["energy_true_j"])]
+    return scale, {"mape_sum": mean_std(errors)}
 
 
 # ---------------------------------------------------------------------------- output
@@ -195,8 +208,10 @@ def markdown_tables(results: dict) -> str:
         out += [f"### Table 2 after fine-tuning the decoder on K = {k} skills (evaluated on the rest)",
                 "", HEADER]
         for n, entry in results["finetuned"].items():
-            out += _rows(n, entry, paper.get(n, {}), ["pretrained", "model"], paper_row="pretrained",
-                         labels={"model": "fine-tuned"})
+            out += _rows(n, entry, paper.get(n, {}), ["pretrained", "model", "scaled"],
+                         paper_row="pretrained",
+                         labels={"model": "fine-tuned",
+                                 "scaled": f"pretrained × {entry.get('scale', float('nan')):.3f} (fitted on the K)"})
         out += ["", "(`pretrained`: the same skills before fine-tuning; the paper's zero-shot "
                 "figures stand beside it.)", ""]
     out.append("MAPE of P+3 is the training loss (relative to the 3 W-shifted power); the next "
