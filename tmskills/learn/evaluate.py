@@ -128,8 +128,10 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
             fit, rest = sub[sub["skill_id"].isin(used)], sub[~sub["skill_id"].isin(used)]
             tuned = finetune(estimator, fit, finetune_config)
             entry = score(tuned, rest, f"finetuned-{name}", "finetuned")
-            entry["pretrained"] = score(estimator, rest, f"finetuned-{name}", "pretrained")["model"]
-            entry["scale"], entry["scaled"] = _scaled(estimator, fit, rows[-1])
+            pretrained = per_skill(estimator, rest)
+            rows.append(pretrained.assign(set=f"finetuned-{name}", model="pretrained"))
+            entry["pretrained"] = summarise(pretrained)["model"]
+            entry["scale"], entry["scaled"] = _scaled(estimator, fit, pretrained)
             entry.update(k=int(finetune_k), skills=used)
             results.setdefault("finetuned", {})[name] = entry
     return results, pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
