@@ -10,7 +10,6 @@ and the skill's energy budget is ``E(t_end)``.
 
 from __future__ import annotations
 
-
 import numpy as np
 import pandas as pd
 import torch

@@ -285,8 +285,8 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
     was_deterministic = torch.are_deterministic_algorithms_enabled()
     torch.use_deterministic_algorithms(True, warn_only=device.type != "cpu")
     # Training drives some weight-norm directions below float32's normal range (4,513 of the
-    # default TCN's 90,881 weights by epoch 18); an x86 CPU computes with such denormal numbers
-    # many times slower: epochs grew from 25 to 70 s, and a forward + backward pass on those
+    # 64-filter TCN's 90,881 weights by epoch 18); an x86 CPU computes with such denormal
+    # numbers many times slower: epochs grew from 25 to 70 s, and a forward + backward pass on those
     # weights took 2-8x longer than with denormals flushed to zero, which no float32
     # prediction can tell apart.
     torch.set_flush_denormal(True)
