@@ -6,10 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
-from tmskills.errors import UserError
 from tmskills.io import atomic_write_json
 from tmskills.limits import WIPE_DURATION_S, check_int, check_range
 
@@ -58,13 +56,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tmskills.control import ContactWatch
-    from tmskills.learn.estimator import EnergyEstimator
-    from tmskills.morph import calibration as cal
+    from tmskills.learn.checkpoint import model_file
     from tmskills.morph import experiments as ex
     from tmskills.morph import suite
-    from tmskills.morph.report import markdown_tables, schedule_settings
+    from tmskills.morph.report import markdown_tables
 
-    started = time.perf_counter()
     check_int("--seeds", args.seeds, 1)
     check_int("--ordinary", args.ordinary, 0)
     check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
@@ -73,113 +69,37 @@ def run(args: argparse.Namespace) -> int:
     for flag in ("refill_factor", "refill_floor", "refill_cap"):
         if getattr(args, flag) is not None:
             check_range("--" + flag.replace("_", "-"), getattr(args, flag), 0.0)
-    scenarios = tuple(args.scenarios or ex.SCENARIOS)
-    unknown = sorted(set(scenarios) - set(ex.SCENARIOS))
-    if unknown:
-        raise UserError(f"unknown scenarios {unknown}; known: {list(ex.SCENARIOS)}")
     noise = tuple(suite.NOISE_N if args.noise is None else args.noise)
     latency = tuple(suite.LATENCY_MS if args.latency is None else args.latency)
     for sigma in noise:
         check_range("--noise", sigma, 0.0, 50.0, unit="N")
     for ms in latency:
         check_int("--latency", ms, 0, 1000)
-    watch_options = {}
+    watch = {}
     if args.watch_force is not None:
-        watch_options["force_fraction"] = check_range("--watch-force", args.watch_force, 0.0, 0.8,
-                                                      low_open=True, high_open=True)
+        watch["force_fraction"] = check_range("--watch-force", args.watch_force, 0.0, 0.8,
+                                              low_open=True, high_open=True)
     if args.watch_speed is not None:
-        watch_options["speed_m_s"] = check_range("--watch-speed", args.watch_speed, 0.0, 1.0, unit="m/s")
+        watch["speed_m_s"] = check_range("--watch-speed", args.watch_speed, 0.0, 1.0, unit="m/s")
     if args.watch_ticks is not None:
-        watch_options["ticks"] = check_int("--watch-ticks", args.watch_ticks, 1, 1000)
-
+        watch["ticks"] = check_int("--watch-ticks", args.watch_ticks, 1, 1000)
     auto_margin = str(args.margin).strip().lower() == "auto"
-    fixed_margin = None if auto_margin else check_range("--margin", args.margin, 0.0)
+    config = suite.SafetyConfig(
+        data=args.data, seeds=args.seeds, ordinary=args.ordinary,
+        ordinary_surface=args.ordinary_surface, friction=args.friction, duration_s=args.duration,
+        margin=None if auto_margin else check_range("--margin", args.margin, 0.0),
+        lookahead_steps=args.lookahead, refill_factor=args.refill_factor,
+        refill_floor_j=args.refill_floor, refill_cap_j=args.refill_cap,
+        refill_in_contact_only=not args.refill_after_contact_loss, watch=ContactWatch(**watch),
+        scenarios=tuple(args.scenarios or ex.SCENARIOS), noise_n=noise, latency_ms=latency,
+        video=args.video)
 
-    model_path = Path(args.model)
-    if model_path.is_dir():
-        model_path = model_path / "model.pt"
-    if not model_path.is_file():
-        raise UserError(f"no trained model at {model_path} (run `tmskills train` first)")
-    out = Path(args.out) if args.out else model_path.parent / "safety"
-    estimator = EnergyEstimator.load(model_path)
-    calibration = None
-    if auto_margin:
-        calibration = cal.require_calibration(model_path)
-        margin = calibration.margin
-    else:
-        margin = fixed_margin
-        try:  # for the coverage report, if there is a valid one
-            calibration = cal.load_calibration(model_path)
-        except UserError:
-            calibration = None
-    options = {"margin": margin, "lookahead_steps": args.lookahead,
-               "contact_watch": ContactWatch(**watch_options)}
-    if args.refill_factor is not None:
-        options["refill_factor"] = args.refill_factor
-    if args.refill_floor is not None:
-        options["refill_floor_j"] = args.refill_floor
-    if args.refill_cap is not None:
-        options["refill_cap_j"] = args.refill_cap
-    if args.refill_after_contact_loss:
-        options["refill_in_contact_only"] = False
-    seeds = tuple(range(args.seeds))
-
-    ordinary, source, coverage = [], "", None
-    if args.ordinary:
-        surface = args.ordinary_surface
-        ordinary = ex.ordinary_skills(args.ordinary, args.data, args.friction, surface)
-        split = "test" if surface == ex.TRACKING_SURFACE else "zero-shot"
-        source = (f"{args.ordinary} {surface} {split}-split skills of {args.data} (patterns in turn), "
-                  f"mu = {args.friction:g}" if args.data else
-                  f"{args.ordinary} planned {surface} wipes (no --data)")
-    if args.data and calibration is not None:
-        from tmskills.data import load_dataset
-        coverage = cal.coverage(estimator, load_dataset(args.data, splits=("test",)), calibration)
-
-    result = suite.run_suite(estimator.predict_power, seeds=seeds, friction=args.friction,
-                             duration_s=args.duration, schedule_options=options, ordinary=ordinary,
-                             ordinary_source=source, ordinary_surface=args.ordinary_surface,
-                             coverage=coverage,
-                             calibration=calibration if coverage is not None else None,
-                             scenarios=scenarios, noise_n=noise, latency_ms=latency, out=out, log=_log)
-    result["paper"] = ex.PAPER
-    result["config"] = {"model": str(model_path), "data": args.data, "seeds": args.seeds,
-                        "friction": args.friction, "tracking_duration_s": args.duration,
-                        "margin": "auto" if auto_margin else margin,
-                        "schedule": schedule_settings(options),
-                        "peak_force": "max of the pad's touch sensor over the 1 kHz ticks in which the pad "
-                                      "touched anything more than 1 cm below the wiped plane"}
-    if args.video:
-        result["video"] = _video(args, estimator, options)
-    result["wall_s"] = time.perf_counter() - started
+    model = model_file(args.model)
+    out = Path(args.out) if args.out else model.parent / "safety"
+    result = suite.run_safety(model, config, out=out, log=_log)
     atomic_write_json(out / "results.json", result)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(markdown_tables(result))
+    print(json.dumps(result) if args.json else markdown_tables(result))
     return 0
-
-
-def _video(args, estimator, options) -> str | None:
-    from tmskills.envs.wiping import WipingEnv
-    from tmskills.morph import experiments as ex
-    from tmskills.morph.video import render_rollout, side_by_side, write_video
-
-    skill = ex.contact_loss_skill(0)
-    by_name = {b.name: b for b in ex.budgets(skill, args.friction, estimator.predict_power, options)}
-    try:
-        env = WipingEnv(ex.LOSS_EXECUTED_ON, args.friction, render_mode="rgb_array")
-        clips = [render_rollout(env, skill, by_name[n]) for n in ("high", "learned")]
-        env.close()
-    except Exception as exc:  # no OpenGL context: set MUJOCO_GL=egl before starting
-        _log(f"video skipped: rendering failed ({exc})")
-        return None
-    reason = write_video(side_by_side(*clips), args.video)
-    if reason:
-        _log(f"video skipped: {reason}")
-        return None
-    _log(f"wrote {args.video} (left: high 200 J, right: learned schedule)")
-    return str(args.video)
 
 
 def _log(message: str) -> None:

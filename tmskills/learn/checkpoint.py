@@ -37,6 +37,18 @@ SCHEMA_VERSION = 2   # 2: content_sha256
 REQUIRED = ("model_config", "state_dict", "scaler", "features", "static_inputs", "dt_s")
 
 
+def model_file(run_or_file) -> Path:
+    """The checkpoint of a training run folder (its ``model.pt``), or the file given itself.
+
+    Every command that reads a model takes either; a missing file is one :class:`UserError`.
+    """
+    path = Path(run_or_file)
+    path = path / "model.pt" if path.is_dir() else path
+    if not path.is_file():
+        raise UserError(f"no trained model at {path} (run `tmskills train` first)")
+    return path
+
+
 def make_checkpoint(model_config: ModelConfig, state_dict: dict, scaler: Scaler,
                     static_inputs, dt_s: float, manifest_hash: str | None = None,
                     train_config: dict | None = None) -> dict:
