@@ -86,12 +86,13 @@ def baselines(task: Task, env, estimator) -> list:
 def load_estimator(run: str | None):
     if run is None:
         return None, "no --estimator given: the TCN schedule baseline is skipped"
-    path = Path(run)
-    path = path / "model.pt" if path.is_dir() else path
-    if not path.is_file():
-        return None, f"no trained estimator at {path}: the TCN schedule baseline is skipped " \
-                     f"(train one with `tmskills train`)"
+    from tmskills.errors import UserError
+    from tmskills.learn.checkpoint import model_file
     from tmskills.learn.estimator import EnergyEstimator
+    try:
+        path = model_file(run)
+    except UserError as exc:
+        return None, f"{exc}: the TCN schedule baseline is skipped"
     return EnergyEstimator.load(path), f"TCN schedule from {path}"
 
 

@@ -47,6 +47,19 @@ def test_a_missing_file_is_named_in_one_line(capsys, tmp_path):
     assert str(missing) in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", [["calibrate", "--data", "d"], ["evaluate", "--data", "d"],
+                                     ["heatmap"], ["safety"]])
+def test_every_command_that_reads_a_model_says_the_same_line_when_it_is_missing(capsys, tmp_path,
+                                                                                command):
+    run = tmp_path / "run"
+    run.mkdir()
+    extra = ["--out", str(tmp_path / "map.png")] if command == ["heatmap"] else []
+    assert cli.main([command[0], "--model", str(run), *command[1:], *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"tmskills {command[0]}: error: no trained model at {run / 'model.pt'} "
+                   f"(run `tmskills train` first)")
+
+
 def test_a_bug_inside_the_library_keeps_its_traceback(monkeypatch):
     """A KeyError or ValueError that is not a UserError is not the user's fault: it propagates."""
     def broken(args):

@@ -14,7 +14,7 @@ import torch
 from synthetic_data import make_force_sweep, make_frame
 from tmskills.errors import UserError
 from tmskills.learn import EnergyEstimator, TrainConfig, energy_from_power, train
-from tmskills.learn.checkpoint import SCHEMA_VERSION, load_checkpoint, save_checkpoint
+from tmskills.learn.checkpoint import SCHEMA_VERSION, load_checkpoint, model_file, save_checkpoint
 from tmskills.learn.features import frame_arrays
 from tmskills.learn.model import ModelConfig, PowerNet
 from tmskills.learn.scaling import Scaler
@@ -208,6 +208,24 @@ def test_a_file_that_is_no_checkpoint_is_refused_clearly(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="checkpoint"):
         EnergyEstimator.load(tmp_path / "junk.pt")
+
+
+def test_a_run_folder_and_its_model_pt_name_the_same_checkpoint(tmp_path):
+    (tmp_path / "model.pt").write_bytes(b"")
+    assert model_file(tmp_path) == tmp_path / "model.pt" == model_file(tmp_path / "model.pt")
+    assert model_file(str(tmp_path)) == tmp_path / "model.pt"
+
+
+@pytest.mark.parametrize("where", ["a run folder without model.pt", "no such file"])
+def test_a_missing_checkpoint_is_one_line_saying_how_to_make_one(tmp_path, where):
+    path = tmp_path / "run"
+    if where == "a run folder without model.pt":
+        path.mkdir()
+    with pytest.raises(UserError) as caught:
+        model_file(path)
+    message = str(caught.value)
+    expected = path / "model.pt" if path.is_dir() else path
+    assert message == f"no trained model at {expected} (run `tmskills train` first)"
 
 
 def test_configs_train_toml_holds_the_trainconfig_defaults():

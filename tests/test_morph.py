@@ -149,10 +149,13 @@ def test_experiment_summaries_have_the_documented_keys(stub_predictor):
     json.dumps({"tracking": tracking.summary, "contact_loss": loss.summary, "paper": ex.PAPER})
 
 
-def test_safety_command_prints_one_json_object(monkeypatch, tmp_path, stub_predictor, capsys):
-    from tmskills import cli
+@pytest.fixture
+def stub_run(monkeypatch, tmp_path, stub_predictor):
+    """A run folder whose "model" is the stub predictor, calibrated to a +8 % margin; the
+    contact-loss lines are short and the robustness runs one scenario, to keep it quick."""
     from tmskills.learn.estimator import EnergyEstimator
     from tmskills.morph import calibration as cal
+    from tmskills.morph import suite
 
     class Stub:
         predict_power = staticmethod(stub_predictor)
@@ -162,9 +165,14 @@ def test_safety_command_prints_one_json_object(monkeypatch, tmp_path, stub_predi
     monkeypatch.setattr(cal, "load_calibration", lambda path: calibrated)
     short = ex.contact_loss_skill
     monkeypatch.setattr(ex, "contact_loss_skill", lambda seed, length_m=0.2: short(seed, LINE_M))
-    from tmskills.morph import suite
     monkeypatch.setattr(suite, "ROBUSTNESS_SCENARIOS", ("dropoff_12cm",))
     (tmp_path / "model.pt").write_bytes(b"")
+    return tmp_path
+
+
+def test_safety_command_prints_one_json_object(stub_run, capsys):
+    from tmskills import cli
+    tmp_path = stub_run
     assert cli.main(["safety", "--model", str(tmp_path), "--seeds", "1", "--duration", "1.5",
                      "--scenarios", "dropoff_12cm", "sinking", "--ordinary", "1", "--noise", "1",
                      "--latency", "10", "--json"]) == 0
@@ -180,6 +188,29 @@ def test_safety_command_prints_one_json_object(monkeypatch, tmp_path, stub_predi
     assert out["paper"]["contact_loss"]["expert"]["fall_cm"] == 15.20
     for name in ("contact_loss.png", "contact_loss_fall.png", "fall_sinking.png", "tracking.png"):
         assert (tmp_path / "safety" / name).is_file()
+
+
+def test_the_safety_library_call_returns_what_the_command_prints(stub_run, capsys):
+    from tmskills import cli
+    from tmskills.morph import suite
+    flags = ["--seeds", "1", "--duration", "1.5", "--scenarios", "dropoff_12cm", "--ordinary", "0",
+             "--noise", "--latency", "--margin", "0.1", "--json"]
+    assert cli.main(["safety", "--model", str(stub_run), *flags]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    config = suite.SafetyConfig(seeds=1, duration_s=1.5, scenarios=("dropoff_12cm",), ordinary=0,
+                                noise_n=(), latency_ms=(), margin=0.1)
+    returned = json.loads(json.dumps(suite.run_safety(stub_run, config)))   # no pictures
+    assert returned["plots"] == [] and printed["plots"]
+    assert set(returned) == set(printed)
+    for key in set(printed) - {"plots", "wall_s"}:
+        assert returned[key] == printed[key], key
+
+
+def test_safety_config_refuses_an_unknown_scenario():
+    from tmskills.errors import UserError
+    from tmskills.morph import suite
+    with pytest.raises(UserError, match="unknown scenarios"):
+        suite.SafetyConfig(scenarios=("dropoff_12cm", "cliff"))
 
 
 def test_budgets_give_a_friction_input_estimator_the_friction_the_skill_runs_at():

@@ -175,6 +175,6 @@ register_surface(Surface("planar_dropoff_30cm", is_flat=True, end_y_m=0.0, board
 # walls go down to a board): a line along +y loses contact at y = 0 and would find the
 # surface again at y = 8 cm.
 register_surface(Surface("planar_hole", is_flat=True, hole_m=(-0.08, 0.08, 0.0, 0.08), board_drop_m=0.12))
-# The whole patch is lowered by 3 cm in 0.1 s (0.3 m/s), 2 s into the episode (1.5 s into
-# the wipe of a skill planned with the default 0.5 s approach).
+# The whole patch is lowered by 3 cm in 0.1 s (0.3 m/s), 2 s into the episode (1.4 s into
+# the wipe of a skill planned with the 0.6 s approach, APPROACH_S of tmskills.skills.planner).
 register_surface(Surface("planar_sinking", is_flat=True, drop=SurfaceDrop(at_s=2.0, depth_m=0.03)))

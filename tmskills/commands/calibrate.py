@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
-from tmskills.errors import UserError
 from tmskills.limits import check_range
 
 HELP = ("calibrate the schedule's energy margin on the 'val' split (split conformal) and store "
@@ -27,34 +25,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def model_file(path) -> Path:
-    path = Path(path)
-    path = path / "model.pt" if path.is_dir() else path
-    if not path.is_file():
-        raise UserError(f"no trained model at {path} (run `tmskills train` first)")
-    return path
-
-
 def run(args: argparse.Namespace) -> int:
-    from tmskills.data import load_dataset, manifest_of
-    from tmskills.learn.estimator import EnergyEstimator
+    from tmskills.learn.checkpoint import model_file
     from tmskills.morph import calibration as cal
 
     level = check_range("--level", args.level, 0.0, 1.0, low_open=True, high_open=True)
     confidence = (None if args.confidence is None else
                   check_range("--confidence", args.confidence, 0.0, 1.0, low_open=True, high_open=True))
     path = model_file(args.model)
-    estimator = EnergyEstimator.load(path)
-    df = load_dataset(args.data, splits=(cal.CALIBRATION_SPLIT,))
-    manifest_hash = manifest_of(args.data).get("config_hash")
-    calibration = cal.calibrate(estimator, df, level, all_frictions=args.all_frictions,
-                                manifest_hash=manifest_hash, confidence=confidence)
-    cal.save_calibration(path, calibration)
+    calibration, coverage = cal.calibrate_model(path, args.data, level, all_frictions=args.all_frictions,
+                                                confidence=confidence)
     out = {"model": str(path), "data": str(args.data), **calibration.to_dict()}
     out.pop("scores")
-    # Reported, never fitted on: how many test skills the stored bound covers.
-    test = load_dataset(args.data, splits=("test",))
-    coverage = cal.coverage(estimator, test, calibration) if not test.empty else None
     out["test_coverage"] = None if coverage is None else coverage["coverage"]
     out["test_n_skills"] = 0 if coverage is None else coverage["n_skills"]
     if args.json:

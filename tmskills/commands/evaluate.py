@@ -30,20 +30,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tmskills.data import load_dataset
     from tmskills.learn import evaluate as ev
+    from tmskills.learn.checkpoint import model_file
     from tmskills.learn.finetune import FinetuneConfig
 
     check_int("--finetune", args.finetune, 0)
     check_int("--finetune-epochs", args.finetune_epochs, 1)
-    model_path = Path(args.model)
-    out = Path(args.out) if args.out else (model_path if model_path.is_dir() else model_path.parent)
-    estimator = ev.load_estimator(model_path)
-    baselines = {}
-    for run_dir in args.baselines:
-        est = ev.load_estimator(run_dir)
-        kind = est.model.cfg.kind
-        # A baseline of the model's own kind (e.g. the paper preset's TCN) goes by its folder.
-        clash = kind in baselines or kind == estimator.model.cfg.kind
-        baselines[Path(run_dir).name if clash else kind] = est
+    model = model_file(args.model)
+    out = Path(args.out) if args.out else model.parent
+    estimator = ev.load_estimator(model)
+    baselines = ev.load_baselines(args.baselines, estimator.model.cfg.kind)
     friction_model = ev.load_estimator(args.friction_model) if args.friction_model else None
     if friction_model is not None and "friction" not in friction_model.static_inputs:
         raise UserError(f"--friction-model {args.friction_model} was trained without "
@@ -52,16 +47,10 @@ def run(args: argparse.Namespace) -> int:
     results, skills = ev.evaluate(estimator, df, baselines=baselines, friction_model=friction_model,
                                   finetune_k=args.finetune,
                                   finetune_config=FinetuneConfig(epochs=args.finetune_epochs))
-    results["model_path"], results["data"] = str(model_path), str(args.data)
+    results["model_path"], results["data"] = str(Path(args.model)), str(args.data)
     ev.write_results(out, results, skills)
     if not args.no_plots:
-        for name, (surface, _) in ev.SETS.items():
-            mine = skills[(skills["set"] == name) & (skills["model"] == "model")]
-            if len(mine):
-                which = "test split" if name == "test" else "zero-shot"
-                ev.plot_power_examples(estimator, ev.select(df, name), mine,
-                                       out / "eval" / f"power_{surface}.png",
-                                       title=f"{surface}, {which}, μ = {ev.MAIN_FRICTION}")
+        ev.plot_sets(estimator, df, skills, out / "eval")
     if args.json:
         print(ev.to_json(results))
     else:

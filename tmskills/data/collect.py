@@ -216,22 +216,21 @@ def collect(config: CollectConfig, *, resume: bool = False, progress: bool = Tru
     """Collect the dataset of ``config`` into ``config.out``; returns the manifest.
 
     ``config.backend`` says where the shards run (``local`` or ``ray``; ``address`` joins a
-    running Ray cluster). The returned manifest also holds what this run did:
+    running Ray cluster); ``progress`` draws a bar of the skills done on stderr. The returned manifest also holds what this run did:
     ``wall_seconds`` (of the shards), ``start_seconds`` (before them: the backend, the
     scene hashes, the resume check), ``skills_run``, ``skills_per_s``, ``workers`` (e.g. ``"2 workers"``,
     ``"ray: 16 CPUs on 2 nodes"``) and ``recollected`` (shard -> why it was collected again).
     """
-    from tqdm import tqdm
-    called = time.perf_counter()
+    called_s = time.perf_counter()
     out = Path(config.out)
     if config.backend == "local":
         make_backend("local", config.workers, address)  # refuses bad settings before any work
     with exclusive(out):
-        return _collect_locked(config, out, resume, progress, tqdm, called,
+        return _collect_locked(config, out, resume, progress, called_s,
                                lambda: make_backend(config.backend, config.workers, address))
 
 
-def _collect_locked(config, out, resume, progress, tqdm, called, make) -> dict:
+def _collect_locked(config, out, resume, progress, called_s, open_backend) -> dict:
     shards = out / SHARDS_DIR
     manifest_path = out / MANIFEST
     if manifest_path.exists() and not resume:
@@ -253,16 +252,16 @@ def _collect_locked(config, out, resume, progress, tqdm, called, make) -> dict:
                   key=lambda t: (-sum(j.duration_s + APPROACH_S for j in t.jobs), t.index))
     hashes = scene_hashes(config)
     versions = package_versions()
-    backend = make()  # after the checks: a Ray instance takes seconds to start
+    backend = open_backend()  # after the checks: a Ray instance takes seconds to start
     try:
         return _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, versions,
-                    progress, tqdm, called)
+                    progress, called_s)
     finally:
         backend.close()
 
 
-def _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, versions, progress, tqdm,
-         called) -> dict:
+def _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, versions, progress,
+         called_s) -> dict:
     manifest_path = out / MANIFEST
 
     def write_manifest() -> dict:
@@ -274,8 +273,7 @@ def _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, version
     started = time.perf_counter()
     written = time.monotonic()
     skills_run = 0
-    bar = tqdm(total=len(jobs), initial=sum(len(tasks[i].jobs) for i in records), unit="skill",
-               desc="collect", disable=not progress, dynamic_ncols=True)
+    bar = _progress_bar(len(jobs), sum(len(tasks[i].jobs) for i in records), progress)
     results = backend.run(collect_shard, todo)
     try:
         for result in results:
@@ -291,9 +289,16 @@ def _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, version
         bar.close()
         manifest = write_manifest()
     wall = time.perf_counter() - started
-    manifest.update(wall_seconds=wall, start_seconds=started - called, skills_run=skills_run,
+    manifest.update(wall_seconds=wall, start_seconds=started - called_s, skills_run=skills_run,
                     skills_per_s=skills_run / wall, workers=backend.describe(), recollected=redo)
     return manifest
+
+
+def _progress_bar(total: int, done: int, shown: bool):
+    """The skills' progress on stderr (a bar that draws nothing when not ``shown``)."""
+    from tqdm import tqdm
+    return tqdm(total=total, initial=done, unit="skill", desc="collect", disable=not shown,
+                dynamic_ncols=True)
 
 
 def _check_versions(result: ShardResult, versions: dict) -> None:

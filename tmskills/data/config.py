@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -246,7 +245,3 @@ def _unique(name: str, values) -> None:
         if v in seen:
             raise UserError(f"{name}: {v} is given twice; each value names its own skills")
         seen.add(v)
-
-
-def default_workers() -> int:
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)

@@ -1,5 +1,5 @@
 """Evaluation against the expert estimate: the paper's test table, zero-shot transfer to new
-surfaces, friction transfer and fine-tuning (``tmskills evaluate``, issue 6).
+surfaces, friction transfer and fine-tuning (``tmskills evaluate``).
 
 Sets (all at the main friction mu = 0.4 unless noted; :func:`select`):
 
@@ -31,6 +31,7 @@ from tmskills.data.record import skill_of_rows
 from tmskills.errors import UserError
 from tmskills.expert import expert_energy_j, expert_power_w
 from tmskills.io import atomic_write, atomic_write_text
+from tmskills.learn.checkpoint import model_file
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.finetune import FinetuneConfig, finetune, pick_skills
 from tmskills.learn.metrics import mape_sum_pct, mean_std, skill_metrics
@@ -47,8 +48,22 @@ PAPER = {"test": {"model": {"mape": 7.93, "mape_sum": 2.28}, "expert": {"mape_su
 
 def load_estimator(path) -> EnergyEstimator:
     """An estimator from a run folder (its ``model.pt``) or from a checkpoint file."""
-    path = Path(path)
-    return EnergyEstimator.load(path / "model.pt" if path.is_dir() else path)
+    return EnergyEstimator.load(model_file(path))
+
+
+def load_baselines(runs, model_kind: str) -> dict[str, EnergyEstimator]:
+    """More estimators to score beside the model, named by their kind (``lstm``, ``gru``).
+
+    A baseline of the model's own kind (e.g. the paper preset's TCN), or a second one of a
+    kind, goes by its folder's name instead.
+    """
+    baselines = {}
+    for run in runs:
+        est = load_estimator(run)
+        kind = est.model.cfg.kind
+        clash = kind in baselines or kind == model_kind
+        baselines[Path(run).name if clash else kind] = est
+    return baselines
 
 
 def select(df: pd.DataFrame, name: str, friction: float = MAIN_FRICTION) -> pd.DataFrame:
@@ -241,6 +256,19 @@ def write_results(out_dir, results: dict, skills: pd.DataFrame) -> None:
     out_dir = Path(out_dir)
     atomic_write_text(out_dir / "results.json", to_json(results) + "\n")
     atomic_write(out_dir / "results.csv", lambda tmp: skills.to_csv(tmp, index=False))
+
+
+def plot_sets(estimator: EnergyEstimator, df: pd.DataFrame, skills: pd.DataFrame, out_dir) -> list[Path]:
+    """``power_<surface>.png`` in ``out_dir`` for every set the model was scored on."""
+    paths = []
+    for name, (surface, _) in SETS.items():
+        mine = skills[(skills["set"] == name) & (skills["model"] == "model")]
+        if len(mine):
+            which = "test split" if name == "test" else "zero-shot"
+            paths.append(plot_power_examples(estimator, select(df, name), mine,
+                                             Path(out_dir) / f"power_{surface}.png",
+                                             title=f"{surface}, {which}, μ = {MAIN_FRICTION}"))
+    return paths
 
 
 def plot_power_examples(estimator: EnergyEstimator, df: pd.DataFrame, skills: pd.DataFrame,

@@ -172,6 +172,25 @@ def calibrate(estimator, df: pd.DataFrame, level: float = 0.95, *, all_frictions
                        confidence, CALIBRATION_SPLIT, frictions, surfaces, manifest_hash)
 
 
+def calibrate_model(model_path, data, level: float = 0.95, *, all_frictions: bool = False,
+                    confidence: float | None = None) -> tuple[Calibration, dict | None]:
+    """Calibrate the checkpoint at ``model_path`` on dataset ``data`` and store the bound in it.
+
+    Returns the calibration and, reported but never fitted on, its coverage of the test split
+    (None where the dataset has no test skills).
+    """
+    from tmskills.data import load_dataset, manifest_of
+    from tmskills.learn.estimator import EnergyEstimator
+
+    estimator = EnergyEstimator.load(model_path)
+    df = load_dataset(data, splits=(CALIBRATION_SPLIT,))
+    calibration = calibrate(estimator, df, level, all_frictions=all_frictions,
+                            manifest_hash=manifest_of(data).get("config_hash"), confidence=confidence)
+    save_calibration(model_path, calibration)
+    test = load_dataset(data, splits=("test",))
+    return calibration, None if test.empty else coverage(estimator, test, calibration)
+
+
 def coverage(estimator, df: pd.DataFrame, calibration: Calibration, split: str = "test") -> dict:
     """How many unseen skills (``split``, the calibration's population) the bound covers."""
     if split == calibration.split:
