@@ -70,7 +70,7 @@ demo: setup
 
 # PPO on both tasks, 3 seeds, against the random, zero and scripted baselines (and the TCN
 # schedule when `make train` has written runs/tcn): tables, curves and models in runs/rl/.
-# 42 min on 2 cores (measured); RL_ARGS="--update-readme" also writes the tables into README.md.
+# 42 min on 2 cores (measured); RL_ARGS="--update-readme" also writes the tables into docs/rl.md.
 TCN_RUN := $(patsubst %/model.pt,%,$(wildcard runs/tcn/model.pt))
 rl: setup-rl
 	$(PY) scripts/train_rl.py $(if $(TCN_RUN),--estimator $(TCN_RUN)) --out runs/rl $(RL_ARGS)

@@ -14,7 +14,7 @@ Writes to ``--out`` (default ``runs/rl``): ``results.md`` (the tables, mean ± s
 environment steps, per seed and mean, with the baselines' evaluated returns), the models
 (``<task>/<algo>_seed<N>.zip``) and the per-episode training log (``<task>/<algo>_seed<N>.csv``).
 ``--update-readme`` also copies the curves to ``docs/img/`` and puts the tables into
-README.md between the ``rl-results`` markers.
+``docs/rl.md`` between the ``rl-results`` markers.
 
     pip install -e ".[rl]"
     python scripts/train_rl.py [--quick] [--tasks dirt tank] [--algos ppo] [--seeds 0 1 2]
@@ -45,7 +45,8 @@ from tmskills.tasks.policies import (BudgetPolicy, ConstantPolicy, ModelPolicy, 
                                      SchedulePolicy, ZigzagPolicy, run_episode)
 
 ROOT = Path(__file__).resolve().parents[1]
-README_BEGIN, README_END = "<!-- rl-results:begin -->", "<!-- rl-results:end -->"
+RESULTS_PAGE = ROOT / "docs" / "rl.md"   # --update-readme writes between its markers
+RESULTS_BEGIN, RESULTS_END = "<!-- rl-results:begin -->", "<!-- rl-results:end -->"
 EVAL_SEED_BASE = 100_000   # evaluation episodes: seeds EVAL_SEED_BASE + 1000 * seed + i
 DROPOFF_SHARE = 0.25       # of the tank task's evaluation episodes (the catalogue's share)
 
@@ -295,17 +296,19 @@ def plot_curves(task: Task, results: dict, path: Path) -> None:
     fig.savefig(path)
 
 
-def update_readme(markdown: str, images: list[Path]) -> None:
-    readme = ROOT / "README.md"
-    text = readme.read_text()
-    if README_BEGIN not in text or README_END not in text:
-        raise SystemExit(f"README.md has no {README_BEGIN} ... {README_END} block")
-    (ROOT / "docs" / "img").mkdir(parents=True, exist_ok=True)
+def update_results_page(markdown: str, images: list[Path], page: Path = RESULTS_PAGE) -> None:
+    """Replace the block between the page's markers by the tables and the curves, which are
+    copied to ``img/`` beside the page (the links are relative to it)."""
+    text = page.read_text()
+    if RESULTS_BEGIN not in text or RESULTS_END not in text:
+        raise SystemExit(f"{page} has no {RESULTS_BEGIN} ... {RESULTS_END} block")
+    (page.parent / "img").mkdir(parents=True, exist_ok=True)
     for img in images:
-        shutil.copy(img, ROOT / "docs" / "img" / f"rl_{img.name}")
-    head, rest = text.split(README_BEGIN, 1)
-    _, tail = rest.split(README_END, 1)
-    readme.write_text(head + README_BEGIN + "\n" + markdown + "\n" + README_END + tail)
+        shutil.copy(img, page.parent / "img" / f"rl_{img.name}")
+    pictures = "\n".join(f"![{i.stem}](img/rl_{i.name})" for i in images)
+    head, rest = text.split(RESULTS_BEGIN, 1)
+    _, tail = rest.split(RESULTS_END, 1)
+    page.write_text(head + RESULTS_BEGIN + "\n" + markdown + "\n" + pictures + "\n" + RESULTS_END + tail)
 
 
 # --------------------------------------------------------------------------- main
@@ -322,7 +325,7 @@ def main() -> None:
     p.add_argument("--out", default="runs/rl")
     p.add_argument("--quick", action="store_true", help="a smoke run: one seed, 4k steps, 4 episodes")
     p.add_argument("--no-progress", action="store_true", help="no SB3 progress bar")
-    p.add_argument("--update-readme", action="store_true", help="write the tables into README.md")
+    p.add_argument("--update-readme", action="store_true", help="write the tables and curves into docs/rl.md")
     args = p.parse_args()
     try:
         import stable_baselines3
@@ -399,9 +402,8 @@ def main() -> None:
     print(footer)
     print(f"wrote {out / 'results.md'}, {out / 'results.json'}, " + ", ".join(str(i) for i in images))
     if args.update_readme:
-        update_readme(markdown + "\n" + "\n".join(f"![{i.stem}](docs/img/rl_{i.name})" for i in images),
-                      images)
-        print("updated README.md")
+        update_results_page(markdown, images)
+        print(f"updated {RESULTS_PAGE}")
 
 
 if __name__ == "__main__":

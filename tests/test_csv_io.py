@@ -278,7 +278,7 @@ def test_missing_file(tmp_path):
 
 
 def test_expected_columns_are_documented():
-    """The schema the README shows is the one the loader reads."""
+    """The schema docs/csv_schema.md shows is the one the loader reads."""
     from pathlib import Path
     doc = (Path(__file__).resolve().parents[1] / "docs" / "csv_schema.md").read_text()
     assert ",".join(COLUMNS) in doc

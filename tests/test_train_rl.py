@@ -26,3 +26,34 @@ def test_train_rl_writes_tables_curves_and_models(tmp_path):
     assert report["tasks"]["dirt"]["policies"]["zigzag"]["eval"][0]["episodes"] == 1
     assert (out / "curves_dirt.png").stat().st_size > 0
     assert (out / "dirt" / "ppo_seed0.zip").is_file()
+
+
+def _train_rl_module():
+    """scripts/train_rl.py as a module (its thread settings must not leak into the tests)."""
+    import importlib.util
+    import os
+    from unittest import mock
+    spec = importlib.util.spec_from_file_location("train_rl", ROOT / "scripts" / "train_rl.py")
+    module = importlib.util.module_from_spec(spec)
+    with mock.patch.dict(os.environ), mock.patch.dict(sys.modules, {"train_rl": module}):
+        spec.loader.exec_module(module)
+    return module
+
+
+def test_update_readme_writes_between_the_markers_of_the_rl_page(tmp_path):
+    module = _train_rl_module()
+    begin, end = module.RESULTS_BEGIN, module.RESULTS_END
+    assert module.RESULTS_PAGE == ROOT / "docs" / "rl.md"
+    text = module.RESULTS_PAGE.read_text()
+    assert text.count(begin) == 1 and text.count(end) == 1 and text.index(begin) < text.index(end)
+    page = tmp_path / "docs" / "rl.md"
+    page.parent.mkdir()
+    page.write_text(text)
+    curve = tmp_path / "curves_dirt.png"
+    curve.write_bytes(b"png")
+    module.update_results_page("| new table |", [curve], page)
+    written = page.read_text()
+    assert written.split(begin)[0] == text.split(begin)[0]      # the page around it is kept
+    assert written.split(end)[1] == text.split(end)[1]
+    assert f"{begin}\n| new table |\n![curves_dirt](img/rl_curves_dirt.png)\n{end}" in written
+    assert (page.parent / "img" / "rl_curves_dirt.png").read_bytes() == b"png"

@@ -7,7 +7,7 @@ Per control step (paper, eqs. UFIC and tank):
     f_cntr = f_imp + f_frc                  paid by the tank, gated by the valve sigma
     tau    = J^T (sigma f_cntr - D xdot) + sigma tau_null + tau_bias
 
-Choices, and why (measured; see README "Physics"):
+Choices, and why (measured; see ``docs/physics.md``):
 - K and D are diagonal in the tool frame. The tool-axis stiffness defaults to 0: that
   direction is force-controlled, the usual split in force-impedance control, so the
   normal motion is driven by the force loop alone (and falls when contact is lost).
@@ -29,7 +29,8 @@ Choices, and why (measured; see README "Physics"):
   passive damping ``-D xdot`` stay, so the arm is braked, not held. Set from Python
   (``UficController.halt``) or by the contact watch (``_contact_watch``, rule and thresholds
   in :mod:`tmskills.control.watch`), which runs at every tick when enabled. Without a halt
-  and with the watch off every tick computes exactly what it computed before the hook.
+  and with the watch off, a tick computes exactly what a loop without the watch would: the
+  watch costs nothing to a skill that does not use it.
 """
 
 from __future__ import annotations

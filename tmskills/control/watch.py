@@ -20,7 +20,7 @@ Why both conditions: a pad pressing on a surface does not move into it, whatever
 a pad that lost the surface is pushed into the void by the force loop and its force is
 gone. Either alone happens briefly in an ordinary wipe (a force dip over a crest, a
 normal-velocity transient); together, for ``ticks`` ms, they mean the surface is not there.
-The thresholds' margins are measured by ``tmskills safety`` (README, "Safety"): on the 40
+The thresholds' margins are measured by ``tmskills safety`` (``docs/safety.md``): on the 40
 ordinary curved test wipes the lowest filtered force after arming stays far above
 ``0.3 f_d``, also with noise added to the F/T signal, and after contact loss the watch
 halts within ~15 ms, before the pad has fallen a millimetre.

@@ -34,8 +34,8 @@ class EnergyEstimator:
         dt_s: sample period the model was trained at; skills must be sampled at it.
         info: manifest hash, training configuration and the like, saved with the model.
         precision: ``"float32"`` (exact) or ``"bfloat16"`` (weights and activations in bf16;
-            several times faster on CPUs with bf16 units, within milliwatts of float32: the
-            README's benchmark).
+            several times faster on CPUs with bf16 units, within milliwatts of float32:
+            ``docs/benchmarks.md``).
 
     Predictions run on ``model.folded()`` (weight norm folded into the weights), made here
     once: change ``model`` in place after construction and build a new estimator.

@@ -37,7 +37,7 @@ environment runs inside its 1 kHz loop (``execute_skill`` and :class:`ScheduledT
 on): when the measured force has dropped below ``0.3 f_d`` while the pad moves into the
 surface for 3 ms in a row, the controller halts -- valve forced shut, force integral reset
 and frozen -- and from then on the schedule injects nothing (``info["halted"]``). The
-passive damping brakes the arm within millimetres (README, "Safety").
+passive damping brakes the arm within millimetres (``docs/safety.md``).
 
 **The margin** is a constant (default +10 %) or calibrated: ``from_power(...,
 calibration=cal)`` takes ``cal.margin`` from :mod:`tmskills.morph.calibration`, the
