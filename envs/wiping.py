@@ -23,21 +23,39 @@ from tmskills.errors import UserError
 from tmskills.limits import CONTROL_PERIOD_S, FORCE_N, MAX_INJECT_J, check_int, check_range
 from tmskills.skill import Skill
 
+
+
+def _slices(layout: tuple[tuple[str, int], ...]) -> dict[str, slice]:
+    """Where each ``(name, length)`` entry of a flat vector's layout lies, in order."""
+    slices, start = {}, 0
+    for name, length in layout:
+        slices[name] = slice(start, start + length)
+        start += length
+    return slices
+
+
 OBS_LAYOUT = (
     ("tcp_pos", 3), ("tcp_quat", 4), ("tcp_twist", 6), ("wrench", 6), ("desired_pos", 3),
     ("desired_quat", 4), ("desired_force", 1), ("tank_energy", 1), ("valve", 1),
     ("joint_pos", 7), ("joint_vel", 7),
 )
-OBS_SLICES = {}
-_i = 0
-for _name, _n in OBS_LAYOUT:
-    OBS_SLICES[_name] = slice(_i, _i + _n)
-    _i += _n
-OBS_SIZE = _i
+OBS_SLICES = _slices(OBS_LAYOUT)
+OBS_SIZE = sum(length for _, length in OBS_LAYOUT)
 
 MAX_STEP_POS_M = 0.01      # 1 m/s at 100 Hz, below the Panda's 1.7 m/s
 MAX_STEP_ROT_RAD = 0.025   # 2.5 rad/s at 100 Hz, the Panda's rotational limit
 MAX_FORCE_OFFSET_N = 20.0
+
+# The action corrects the reference (pose increments, force offset) and fills the tank.
+ACTION_LAYOUT = (("position_step", 3), ("rotation_step", 3), ("force_offset", 1), ("inject", 1))
+ACTION_SLICES = _slices(ACTION_LAYOUT)
+ACTION_SIZE = sum(length for _, length in ACTION_LAYOUT)
+ACTION_FORCE = ACTION_SLICES["force_offset"].start   # N added to the reference's f_d
+ACTION_INJECT = ACTION_SLICES["inject"].start        # J into the tank this step
+ACTION_BOUNDS = {"position_step": (-MAX_STEP_POS_M, MAX_STEP_POS_M),          # m
+                 "rotation_step": (-MAX_STEP_ROT_RAD, MAX_STEP_ROT_RAD),      # rad
+                 "force_offset": (-MAX_FORCE_OFFSET_N, MAX_FORCE_OFFSET_N),  # N
+                 "inject": (0.0, MAX_INJECT_J)}                               # J
 START_HEIGHT_M = 0.005     # default start: pad 5 mm above the surface centre
 FAULT_FORCE_N = 500.0      # no wipe presses this hard; a solver blow-up does
 FAULT_PENETRATION_M = 0.03  # the sprung pad presses a few mm in; 3 cm means it went through
@@ -95,17 +113,18 @@ class WipingEnv(gym.Env):
     centre with ``force_n``. The action corrects the reference and fills the tank.
 
     ## Action Space
-    ``Box(8,)``, physical units:
+    ``Box(8,)``, physical units, laid out as ``ACTION_LAYOUT`` (``ACTION_SLICES[name]``;
+    ``ACTION_FORCE`` and ``ACTION_INJECT`` are the indices of the force offset and the injection):
 
-    | index | meaning | min | max | unit |
-    |---|---|---|---|---|
-    | 0-2 | increment of the desired position offset (world x, y, z) | -0.01 | 0.01 | m |
-    | 3-5 | increment of the desired orientation offset (world rotation vector) | -0.025 | 0.025 | rad |
-    | 6 | offset of the desired normal force from the reference's f_d (total clipped at 0) | -20 | 20 | N |
-    | 7 | energy injected into the tank this step (in equal parts at its 1 kHz ticks) | 0 | 1 | J |
+    | index | name | meaning | min | max | unit |
+    |---|---|---|---|---|---|
+    | 0-2 | position_step | increment of the desired position offset (world x, y, z) | -0.01 | 0.01 | m |
+    | 3-5 | rotation_step | increment of the desired orientation offset (world rotation vector) | -0.025 | 0.025 | rad |
+    | 6 | force_offset | offset of the desired normal force from the reference's f_d (total clipped at 0) | -20 | 20 | N |
+    | 7 | inject | energy injected into the tank this step (in equal parts at its 1 kHz ticks) | 0 | 1 | J |
 
     A zero action executes the reference exactly with no injection. :class:`InjectionOnly`
-    narrows the action to index 7 alone.
+    narrows the action to the injection alone.
 
     ## Observation Space
     ``Box(43,)`` float64, world frame unless noted:
@@ -264,9 +283,8 @@ class WipingEnv(gym.Env):
         self.controller = UficController(self.cell, gains, record_ticks=bool(record_ticks))
         self._force_buf = np.zeros(self.substeps)
 
-        high = np.array([MAX_STEP_POS_M] * 3 + [MAX_STEP_ROT_RAD] * 3 + [MAX_FORCE_OFFSET_N])
-        self.action_space = spaces.Box(low=np.append(-high, 0.0), high=np.append(high, MAX_INJECT_J),
-                                       dtype=np.float64)
+        bounds = np.array([ACTION_BOUNDS[name] for name, length in ACTION_LAYOUT for _ in range(length)])
+        self.action_space = spaces.Box(low=bounds[:, 0], high=bounds[:, 1], dtype=np.float64)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_SIZE,), dtype=np.float64)
 
         self.skill: Skill | None = None
@@ -376,7 +394,8 @@ class WipingEnv(gym.Env):
         action = np.clip(action, self.action_space.low, self.action_space.high)
         ref_pos, ref_quat, ref_twist, f_d = self._reference_slice(action)
         self._force_buf[:] = f_d
-        stats, fault = self.advance(ref_pos, ref_quat, ref_twist, self._force_buf, float(action[7]))
+        stats, fault = self.advance(ref_pos, ref_quat, ref_twist, self._force_buf,
+                                   float(action[ACTION_INJECT]))
         unstable = fault is not None
         truncated = bool(self._time_s() >= min(self._ref_end_s, self.max_episode_s) - 1e-9)
         obs = self._get_obs()
@@ -471,11 +490,11 @@ class WipingEnv(gym.Env):
         pos = self._ref_pos[i0:i0 + n]
         quat = self._ref_quat[i0:i0 + n]
         twist = self._ref_twist[i0:i0 + n]
-        f_d = max(0.0, self._ref_force + float(action[6]))
-        if not (self._has_offset or action[:6].any()):
+        f_d = max(0.0, self._ref_force + float(action[ACTION_FORCE]))
+        dpos, drot = action[ACTION_SLICES["position_step"]], action[ACTION_SLICES["rotation_step"]]
+        if not (self._has_offset or dpos.any() or drot.any()):
             return pos, quat, twist, f_d  # the common case: execute the reference as planned
         self._has_offset = True
-        dpos, drot = action[:3], action[3:6]
         ramp = (np.arange(1, n + 1) / n)[:, None]
         if self._offset_pos.any() or dpos.any():
             pos = pos + self._offset_pos + ramp * dpos
@@ -573,9 +592,9 @@ class InjectionOnly(gym.ActionWrapper, RecordConstructorArgs):
     def __init__(self, env: gym.Env):
         RecordConstructorArgs.__init__(self)
         gym.ActionWrapper.__init__(self, env)
-        self.action_space = spaces.Box(0.0, MAX_INJECT_J, shape=(1,), dtype=np.float64)
+        self.action_space = spaces.Box(*ACTION_BOUNDS["inject"], shape=(1,), dtype=np.float64)
 
     def action(self, action):
         full = np.zeros(self.env.action_space.shape)
-        full[7] = float(np.asarray(action).reshape(-1)[0])
+        full[ACTION_INJECT] = float(np.asarray(action).reshape(-1)[0])
         return full

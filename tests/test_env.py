@@ -8,7 +8,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import tmskills  # noqa: F401  (registers tmskills/Wiping-v0)
-from tmskills.envs.wiping import OBS_SLICES, InjectionOnly, WipingEnv
+from tmskills.envs.wiping import (ACTION_FORCE, ACTION_INJECT, ACTION_LAYOUT, ACTION_SLICES, OBS_SLICES,
+                                 InjectionOnly, WipingEnv)
 
 
 @pytest.mark.parametrize("surface", ["planar", "inclined", "curved"])
@@ -86,6 +87,31 @@ def test_observation_reports_tank_and_valve():
     obs, info = env.reset(seed=0, options={"tank_energy_j": 3.5})
     assert obs[OBS_SLICES["tank_energy"]][0] == 3.5 and obs[OBS_SLICES["valve"]][0] == 1.0
     assert info["tank_energy"] == 3.5
+
+
+def test_the_action_space_and_its_docstring_table_follow_the_action_layout():
+    # The table's rows name the layout's entries at their indices, with the space's bounds.
+    env = WipingEnv(surface="planar")
+    doc = WipingEnv.__doc__.split("## Action Space")[1].split("## Observation Space")[0]
+    rows = [[c.strip() for c in line.strip().strip("|").split("|")]
+            for line in doc.splitlines() if line.strip().startswith("| ") and "index" not in line]
+    assert [r[1] for r in rows] == [name for name, _ in ACTION_LAYOUT]
+    for index, name, _, low, high, _ in rows:
+        part = ACTION_SLICES[name]
+        first, _, last = index.partition("-")
+        assert (int(first), int(last or first)) == (part.start, part.stop - 1)
+        assert np.all(env.action_space.low[part] == float(low))
+        assert np.all(env.action_space.high[part] == float(high))
+
+
+def test_the_injection_goes_into_the_tank_and_the_force_offset_onto_f_d():
+    env = WipingEnv(surface="planar")
+    env.reset(seed=0, options={"tank_energy_j": 0.0})
+    action = np.zeros(env.action_space.shape)
+    action[ACTION_INJECT], action[ACTION_FORCE] = 0.25, 2.0
+    obs, _, _, _, info = env.step(action)
+    assert info["energy_injected"] == 0.25
+    assert obs[OBS_SLICES["desired_force"]][0] == env.default_force_n + 2.0
 
 
 def test_injection_only_wrapper_executes_the_reference():

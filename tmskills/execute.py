@@ -15,7 +15,7 @@ import numpy as np
 
 from tmskills import schema
 from tmskills.control import ContactWatch, Ticks
-from tmskills.envs.wiping import OBS_SLICES, WipingEnv
+from tmskills.envs.wiping import ACTION_INJECT, OBS_SLICES, WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
 
@@ -86,7 +86,7 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
     _store(rec, pos, quat, twist, wrench, 0, obs, info)
     steps, fault = 1, None
     for k in range(1, n):
-        action[7] = 0.0 if injection is None else float(injection(k, info))
+        action[ACTION_INJECT] = 0.0 if injection is None else float(injection(k, info))
         obs, _, terminated, truncated, info = env.step(action)
         _store(rec, pos, quat, twist, wrench, k, obs, info)
         f_cntr[k] = env.controller.last_wrench

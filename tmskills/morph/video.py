@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tmskills.envs.wiping import WipingEnv
+from tmskills.envs.wiping import ACTION_INJECT, WipingEnv
 from tmskills.morph.schedule import Budget
 from tmskills.skill import Skill
 
@@ -29,7 +29,7 @@ def render_rollout(env: WipingEnv, skill: Skill, budget: Budget, every: int = 4)
     frames.append(env.render())
     action = np.zeros(env.action_space.shape)
     for k in range(1, len(skill)):
-        action[7] = 0.0 if budget.injection is None else budget.injection(k, info)
+        action[ACTION_INJECT] = 0.0 if budget.injection is None else budget.injection(k, info)
         obs, _, terminated, truncated, info = env.step(action)
         if k % every == 0:
             frames.append(env.render())

@@ -12,7 +12,7 @@ from gymnasium import spaces
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
-from tmskills.envs.wiping import WipingEnv, int_arg, real_arg, reset_options
+from tmskills.envs.wiping import ACTION_INJECT, ACTION_SIZE, WipingEnv, int_arg, real_arg, reset_options
 from tmskills.errors import UserError
 from tmskills.expert import expert_energy_j
 from tmskills.skill import Skill
@@ -322,8 +322,8 @@ class TankScheduleEnv(gym.Env):
         self._guard.check()
         a = check_action(action, self.action_space.shape)
         inject = self.injection_j(a[0])
-        full = np.zeros(8)
-        full[7] = inject
+        full = np.zeros(ACTION_SIZE)
+        full[ACTION_INJECT] = inject
         sim_obs, _, terminated, truncated, info = self.sim.step(full)
         self._k += 1
         ep, k = self.episode, self._k
