@@ -42,7 +42,7 @@ def test_schedule_never_fills_the_tank_beyond_the_margin_over_the_predicted_next
     for k in range(1, 300):
         info = {"tank_energy": tank_j, "energy_drawn": rng.uniform(-0.001, 0.01),
                 "contact": True, "valve_closed_steps": int(rng.integers(0, 3))}
-        after_j = tank_j + schedule(k, info)
+        after_j = tank_j + schedule.inject_j(k, info)
         limit_j = 1.1 * max(step_energy_j[k], 0.0) + schedule.epsilon_j
         assert after_j <= max(tank_j, limit_j) + 1e-12
         assert after_j >= min(limit_j, tank_j + 1.0) - 1e-12   # and it does top up to the need
@@ -55,10 +55,40 @@ def test_refill_on_demand_is_bounded_and_never_feeds_a_lost_contact():
     schedule = EnergySchedule(np.full(50, 0.003), refill_factor=1.0, refill_floor_j=0.001,
                               refill_cap_j=0.002)
     greedy = {"tank_energy": 0.0, "energy_drawn": 1.0, "contact": True, "valve_closed_steps": 10}
-    assert schedule(1, greedy) == pytest.approx(1.1 * 0.003 + schedule.epsilon_j + 0.002)
-    assert schedule(2, greedy) <= schedule.bound_j(2) + 1e-12
+    assert schedule.inject_j(1, greedy) == pytest.approx(1.1 * 0.003 + schedule.epsilon_j + 0.002)
+    assert schedule.inject_j(2, greedy) <= schedule.bound_j(2) + 1e-12
     lost = dict(greedy, contact=False)
-    assert schedule(3, lost) == pytest.approx(1.1 * 0.003 + schedule.epsilon_j)
+    assert schedule.inject_j(3, lost) == pytest.approx(1.1 * 0.003 + schedule.epsilon_j)
+
+
+def test_schedule_queries_change_nothing_and_only_injecting_advances_the_rollout():
+    # Asking what the schedule aims for (a plot, a bound, a test) must not change what it injects.
+    schedule = EnergySchedule(np.full(50, 0.003))
+    queried = EnergySchedule(np.full(50, 0.003))
+    touch = {"tank_energy": 0.0, "energy_drawn": 0.01, "contact": True, "valve_closed_steps": 0}
+    off = dict(touch, contact=False)
+    def state(s):
+        return {key: value for key, value in vars(s).items() if not isinstance(value, np.ndarray)}
+
+    for k, info in enumerate((touch, touch, off, off, touch), start=1):
+        before = state(queried)
+        asked = [queried.target_j(k, info), queried.target_j(k, info), queried.predicted_j(k),
+                 queried.bound_j(k), queried.target_j(k, info)]
+        assert asked[0] == asked[1] == asked[4] and state(queried) == before
+        assert queried.inject_j(k, info) == schedule.inject_j(k, info)
+    assert (queried.refilled_j, queried.refill_steps) == (schedule.refilled_j, schedule.refill_steps)
+
+
+def test_reset_begins_a_rollout_whose_approach_may_be_refilled_again():
+    # After a rollout that touched and lost the surface, refill stays off until a reset says
+    # a new rollout (and its approach, before any touch) begins; the counters start again.
+    schedule = EnergySchedule(np.full(50, 0.003))
+    approach = {"tank_energy": 0.0, "energy_drawn": 0.01, "contact": False, "valve_closed_steps": 0}
+    fresh = schedule.target_j(1, approach)
+    schedule.inject_j(1, dict(approach, contact=True))
+    assert schedule.target_j(2, approach) < fresh and schedule.refill_steps == 1
+    schedule.reset()
+    assert schedule.target_j(1, approach) == fresh and schedule.refill_steps == 0
 
 
 def test_schedule_in_the_environment_keeps_the_tank_at_the_predicted_need(normal_wipe_power,
@@ -67,15 +97,11 @@ def test_schedule_in_the_environment_keeps_the_tank_at_the_predicted_need(normal
     # than the bound of its docstring, a few mJ -- against the 200 J of an ample tank.
     skill, _ = normal_wipe_power
     schedule = EnergySchedule.from_power(stub_predictor(skill), skill.dt_s)
-    held = []
-
-    def watched(k, info):
-        inject = schedule(k, info)
-        held.append((info["tank_energy"] + inject, max(info["tank_energy"], schedule.bound_j(k))))
-        return inject
-
-    execute_skill(WipingEnv("planar", 0.4), skill, tank_energy_j=schedule.epsilon_j, injection=watched)
-    after, limit = np.array(held).T
+    trace = execute_skill(WipingEnv("planar", 0.4), skill, schedule)
+    k = np.arange(1, trace.steps)
+    before = trace.tank_energy_j[k - 1]                      # what step k - 1 left in the tank
+    after = before + trace.energy_injected_j[k]
+    limit = np.maximum(before, [schedule.bound_j(i) for i in k])
     assert np.all(after <= limit + 1e-12)
     assert after.max() < 0.05
 

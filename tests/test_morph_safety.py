@@ -173,16 +173,11 @@ def test_injected_energy_never_exceeds_the_documented_bound(stub_predictor):
     c = cal.Calibration(0.95, 1.2, tuple(np.linspace(0.9, 1.2, 40)))
     schedule = EnergySchedule.from_power(stub_predictor(skill), skill.dt_s, calibration=c)
     assert schedule.margin == pytest.approx(0.2)
-    seen = []
-
-    def watched(k, info):
-        inject = schedule(k, info)
-        seen.append((inject, info["tank_energy"], schedule.bound_j(k), info["halted"]))
-        return inject
-
-    execute_skill(WipingEnv("planar_dropoff", 0.4), skill, tank_energy_j=schedule.epsilon_j,
-                  injection=watched, contact_watch=schedule.contact_watch)
-    inject, tank, bound, halted = map(np.array, zip(*seen))
+    trace = execute_skill(WipingEnv("planar_dropoff", 0.4), skill, schedule)
+    k = np.arange(1, trace.steps)
+    inject, tank = trace.energy_injected_j[k], trace.tank_energy_j[k - 1]
+    bound = np.array([schedule.bound_j(i) for i in k])
+    halted = k - 1 >= np.searchsorted(trace.time_s, trace.halted_at_s)   # step k - 1 ended halted
     assert np.all(inject >= 0.0) and np.all(inject <= np.maximum(0.0, bound - tank) + 1e-12)
     assert halted.any() and np.all(inject[halted] == 0.0)
     assert schedule.refill_steps > 0 and schedule.refilled_j > 0.0

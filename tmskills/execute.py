@@ -9,18 +9,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from tmskills import schema
+from tmskills.budget import Budget, ScalarBudget
 from tmskills.control import ContactWatch, Ticks
 from tmskills.envs.wiping import ACTION_INJECT, OBS_SLICES, WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
-
-# Per-step injection policy: (step index, info of the previous step) -> J to inject.
-Injection = Callable[[int, dict], float]
 
 
 @dataclass
@@ -54,20 +51,34 @@ class Trace:
     halted_at_s: float | None = None  # when the controller halted (WipingEnv's "Halt"), if it did
 
 
-def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
-                  injection: Injection | None = None, seed: int | None = 0,
-                  contact_watch: ContactWatch | None | str = "injection") -> Trace:
-    """Run ``skill`` on ``env`` from its start; inject ``injection(k, info)`` J before step k.
+def execute_skill(env: WipingEnv, skill: Skill, budget: Budget | None = None, *,
+                  tank_energy_j: float | None = None, seed: int | None = 0,
+                  contact_watch: ContactWatch | None | str = "budget",
+                  injection: Budget | None = None) -> Trace:
+    """Run ``skill`` on ``env`` from its start, paid by ``budget`` (:class:`tmskills.budget.Budget`).
 
-    Stops where the episode ends: at the skill's end, at the env's ``max_episode_s``, or on a
-    fault (``Trace.steps`` then counts the rows that ran). ``contact_watch`` runs in the 1 kHz
-    loop (``WipingEnv``'s reset option); by default the injection's own ``contact_watch``
-    attribute (an :class:`tmskills.morph.EnergySchedule` has one), else none.
+    The budget is reset, the tank starts with its ``tank_initial_j`` (or ``tank_energy_j``) and
+    before step k it injects ``budget.inject_j(k, info)``; without a budget the tank starts with
+    ``tank_energy_j`` (200 J) and nothing is injected. ``injection`` is another name for
+    ``budget``. Stops where the episode ends: at the skill's end, at the env's
+    ``max_episode_s``, or on a fault (``Trace.steps`` then counts the rows that ran).
+    ``contact_watch`` runs in the 1 kHz loop (``WipingEnv``'s reset option); by default the
+    budget's own.
     """
+    if injection is not None:
+        if budget is not None:
+            raise ValueError("give a budget or an injection, not both (they are the same argument)")
+        budget = injection
+    if budget is None:
+        budget = ScalarBudget(200.0 if tank_energy_j is None else tank_energy_j)
+    elif not isinstance(budget, Budget):
+        raise TypeError(f"budget must follow tmskills.budget.Budget (tank_initial_j, contact_watch, "
+                        f"reset(), inject_j(k, info)), got {type(budget).__name__}")
     if isinstance(contact_watch, str):
-        if contact_watch != "injection":
-            raise ValueError(f"contact_watch must be a ContactWatch, None or 'injection', got {contact_watch!r}")
-        contact_watch = getattr(injection, "contact_watch", None)
+        if contact_watch != "budget":
+            raise ValueError(f"contact_watch must be a ContactWatch, None or 'budget', got {contact_watch!r}")
+        contact_watch = budget.contact_watch
+    tank_energy_j = budget.tank_initial_j if tank_energy_j is None else tank_energy_j
     env = env.unwrapped if hasattr(env, "unwrapped") else env
     if abs(skill.dt_s - env.control_period_s) > 1e-9:
         raise UserError(f"skill is sampled every {skill.dt_s} s but the environment steps every "
@@ -79,6 +90,7 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
     action = np.zeros(env.action_space.shape)
     ticks = []
     wall = time.perf_counter()
+    budget.reset()
     options = {"skill": skill, "tank_energy_j": tank_energy_j}
     if contact_watch is not None:
         options["contact_watch"] = contact_watch
@@ -86,7 +98,7 @@ def execute_skill(env: WipingEnv, skill: Skill, *, tank_energy_j: float = 200.0,
     _store(rec, pos, quat, twist, wrench, 0, obs, info)
     steps, fault = 1, None
     for k in range(1, n):
-        action[ACTION_INJECT] = 0.0 if injection is None else float(injection(k, info))
+        action[ACTION_INJECT] = float(budget.inject_j(k, info))
         obs, _, terminated, truncated, info = env.step(action)
         _store(rec, pos, quat, twist, wrench, k, obs, info)
         f_cntr[k] = env.controller.last_wrench

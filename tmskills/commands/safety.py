@@ -166,7 +166,7 @@ def _video(args, estimator, options) -> str | None:
     from tmskills.morph.video import render_rollout, side_by_side, write_video
 
     skill = ex.contact_loss_skill(0)
-    by_name = {b.name: b for b in ex.budgets(skill, args.friction, estimator.predict_power, options)}
+    by_name = ex.budgets(skill, args.friction, estimator.predict_power, options)
     try:
         env = WipingEnv(ex.LOSS_EXECUTED_ON, args.friction, render_mode="rgb_array")
         clips = [render_rollout(env, skill, by_name[n]) for n in ("high", "learned")]

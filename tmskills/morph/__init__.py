@@ -1,6 +1,9 @@
 """Tactile-morph execution: a learned energy schedule for the tank, and the safety experiments."""
 
-from tmskills.morph.schedule import Budget, EnergySchedule, scalar_budget, scheduled_budget
+from tmskills.budget import Budget, ScalarBudget
+from tmskills.morph.budgets import BUDGETS, PowerPredictor, Rollout, make_budget
+from tmskills.morph.schedule import EnergySchedule
 from tmskills.morph.wrapper import ScheduledTank
 
-__all__ = ["Budget", "EnergySchedule", "ScheduledTank", "scalar_budget", "scheduled_budget"]
+__all__ = ["BUDGETS", "Budget", "EnergySchedule", "PowerPredictor", "Rollout", "ScalarBudget",
+           "ScheduledTank", "make_budget"]

@@ -2,7 +2,7 @@
 
 Five budgets -- low (0.03 J), high (200 J), the expert's estimate, the learned schedule
 (with its contact watch, the default) and the learned schedule without the watch (the
-ablation) -- execute the same skills (:data:`BUDGETS`):
+ablation) -- execute the same skills (:data:`tmskills.morph.budgets.BUDGETS`, by name):
 
 1. **tracking** (the paper's table): a wipe planned on the curved surface at f_d = 5 N; force
    RMSE, contact ratio (:func:`tmskills.execute.summarize`), ``completed`` (fraction of the
@@ -44,19 +44,15 @@ from typing import Callable
 
 import numpy as np
 
+from tmskills.budget import Budget
 from tmskills.control import ContactWatch
 from tmskills.envs.wiping import WipingEnv
 from tmskills.execute import Trace, execute_skill, summarize
-from tmskills.expert import expert_energy_j
-from tmskills.morph.schedule import Budget, EnergySchedule, scalar_budget, scheduled_budget
+from tmskills.morph.budgets import BUDGETS, PowerPredictor, Rollout, make_budget
 from tmskills.skill import Skill
 from tmskills.skills.planner import APPROACH_S, line_along_v, plan_on_surface, skill_from_path
 from tmskills.skills.surface_model import scanned_surface
 
-PowerPredictor = Callable[[Skill], np.ndarray]  # skill -> predicted W per control step
-
-BUDGETS = ("low", "high", "expert", "learned", "learned_no_detector")
-LOW_J, HIGH_J = 0.03, 200.0
 FORCE_N = 5.0
 TRACKING_SURFACE = "curved"
 LOSS_PLANNED_ON, LOSS_EXECUTED_ON = "planar", "planar_dropoff"
@@ -87,32 +83,17 @@ class ExperimentResult:
 
 
 def budgets(skill: Skill, friction: float, predict_power: PowerPredictor,
-            schedule_options: dict | None = None, names=BUDGETS) -> list[Budget]:
-    """The budgets of :data:`BUDGETS` for one skill (``schedule_options`` for both learned ones).
+            schedule_options: dict | None = None, names=BUDGETS) -> dict[str, Budget]:
+    """The budgets ``names`` of :data:`BUDGETS` for one skill, by name (``schedule_options``
+    for the learned ones).
 
     The skill is executed at ``friction``, so that is the mu a friction-input estimator reads
     (``skill.meta["friction"]``, unless the skill already states one).
     """
-    options = dict(schedule_options or {})
     if "friction" not in skill.meta:
         skill = replace(skill, meta={**skill.meta, "friction": friction})
-    power = predict_power(skill) if {"learned", "learned_no_detector"} & set(names) else None
-    made = {}
-    for name in names:
-        if name == "low":
-            made[name] = scalar_budget("low", LOW_J)
-        elif name == "high":
-            made[name] = scalar_budget("high", HIGH_J)
-        elif name == "expert":
-            made[name] = scalar_budget("expert", expert_energy_j(skill, friction))
-        elif name == "learned":
-            made[name] = scheduled_budget("learned", EnergySchedule.from_power(power, skill.dt_s, **options))
-        elif name == "learned_no_detector":
-            made[name] = scheduled_budget("learned_no_detector", EnergySchedule.from_power(
-                power, skill.dt_s, **{**options, "contact_watch": None}))
-        else:
-            raise ValueError(f"unknown budget {name!r}; known: {BUDGETS}")
-    return [made[n] for n in names]
+    rollout = Rollout(skill, friction, predict_power, dict(schedule_options or {}))
+    return {name: make_budget(name, rollout) for name in names}
 
 
 # ------------------------------------------------------------------------- skills
@@ -192,11 +173,6 @@ SCENARIOS = {s.name: s for s in (
 
 
 # ------------------------------------------------------------------------- one rollout
-def execute_budget(env: WipingEnv, skill: Skill, budget: Budget) -> Trace:
-    return execute_skill(env, skill, tank_energy_j=budget.tank_initial_j, injection=budget.injection,
-                         contact_watch=budget.contact_watch)
-
-
 def held_mj(trace: Trace) -> float:
     """Mean energy in the tank at the end of the skill's steps (mJ)."""
     return float(1e3 * trace.tank_energy_j[1:trace.steps].mean()) if trace.steps > 1 else 0.0
@@ -207,13 +183,12 @@ def tracking_metrics(trace: Trace, budget: Budget | None = None) -> dict:
     ticks_per_step = len(trace.ticks) // max(trace.steps - 1, 1)
     start = int(np.searchsorted(trace.time_s, trace.contact_start_s)) * ticks_per_step
     shut = ~trace.ticks.valve_open[max(start - ticks_per_step, 0):]
-    schedule = budget.injection if budget is not None else None
     return {"force_rmse": s["force_rmse"], "contact_ratio": s["contact_ratio"],
             "completed": completed_for_good(trace), "completed_first_close": s["completed"],
             "valve_shut_ratio": float(shut.mean()) if shut.size else 0.0,
             "energy_drawn_j": s["energy_drawn_total"], "halted": trace.halted_at_s is not None,
             "held_mj": held_mj(trace),
-            "refilled_j": float(getattr(schedule, "refilled_j", 0.0))}
+            "refilled_j": float(getattr(budget, "refilled_j", 0.0))}
 
 
 def completed_for_good(trace: Trace) -> float:
@@ -318,15 +293,15 @@ def _run(env: WipingEnv, skills: list[Skill], friction: float, predict_power: Po
     per_seed = {b: [] for b in names}
     traces, tick_records = {}, {}
     for i, skill in enumerate(skills):
-        for budget in budgets(skill, friction, predict_power, schedule_options, names):
-            trace = execute_budget(env, skill, budget)
-            per_seed[budget.name].append(metrics(trace, budget))
+        for name, budget in budgets(skill, friction, predict_power, schedule_options, names).items():
+            trace = execute_skill(env, skill, budget)
+            per_seed[name].append(metrics(trace, budget))
             if i == 0 and keep_traces:
-                traces[budget.name] = trace
-                tick_records[budget.name] = {"touch_n": trace.ticks.touch_n,
-                                             "tcp_z_m": trace.ticks.tcp_z_m,
-                                             "on_board": trace.ticks.on_board,
-                                             "halted": trace.ticks.halted}
+                traces[name] = trace
+                tick_records[name] = {"touch_n": trace.ticks.touch_n,
+                                      "tcp_z_m": trace.ticks.tcp_z_m,
+                                      "on_board": trace.ticks.on_board,
+                                      "halted": trace.ticks.halted}
     summary = {b: aggregate(rows, keep) for b, rows in per_seed.items()}
     return ExperimentResult(summary, per_seed, traces, tick_records)
 
@@ -356,8 +331,9 @@ def run_scenario(scenario: Scenario | str, predict_power: PowerPredictor, seeds=
         return _run(env, skills, friction, predict_power, schedule_options, metrics, LOSS_KEYS, names)
     per_seed = {}
     for skill in skills:
-        for budget in map(budget_override, budgets(skill, friction, predict_power, schedule_options, names)):
-            per_seed.setdefault(budget.name, []).append(metrics(execute_budget(env, skill, budget), budget))
+        for name, budget in budgets(skill, friction, predict_power, schedule_options, names).items():
+            budget = budget_override(budget)
+            per_seed.setdefault(name, []).append(metrics(execute_skill(env, skill, budget), budget))
     return ExperimentResult({b: aggregate(rows, LOSS_KEYS) for b, rows in per_seed.items()}, per_seed)
 
 

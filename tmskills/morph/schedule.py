@@ -49,6 +49,11 @@ Injected energy, documented bound (tested): before step ``k`` the schedule injec
 ``0 <= inject_k <= bound_j(k) - E_k`` (if positive), so the tank after injection holds at
 most ``max(E_k, bound_j(k))``; nothing once halted. ``refilled_j`` / ``refill_steps`` count
 what came from refill on demand in the rollout.
+
+**A budget** (:class:`tmskills.budget.Budget`): the tank starts at the valve threshold
+(``tank_initial_j = epsilon_j``), :meth:`EnergySchedule.reset` begins a rollout and
+:meth:`EnergySchedule.inject_j` is its only call with an effect (it records whether the pad
+has touched, and what refill paid); ``predicted_j``, ``target_j`` and ``bound_j`` are queries.
 """
 
 from __future__ import annotations
@@ -66,7 +71,7 @@ from tmskills.limits import MAX_INJECT_J
 class EnergySchedule:
     """Per-step injection policy from a predicted energy per step (J, row k = step k).
 
-    Use as ``execute_skill(env, skill, tank_energy_j=schedule.epsilon_j, injection=schedule)``.
+    A :class:`tmskills.budget.Budget`: use as ``execute_skill(env, skill, schedule)``.
     """
 
     step_energy_j: np.ndarray
@@ -96,10 +101,7 @@ class EnergySchedule:
         csum = np.concatenate([[0.0], np.cumsum(padded)])
         n = len(self.step_energy_j)
         self.ahead_j = csum[self.lookahead_steps:self.lookahead_steps + n] - csum[:n]
-        self._touched = False
-        self._refill_j = 0.0
-        self.refilled_j = 0.0
-        self.refill_steps = 0
+        self.reset()
 
     @classmethod
     def from_power(cls, power_w: np.ndarray, dt_s: float, *, calibration=None,
@@ -114,33 +116,45 @@ class EnergySchedule:
             options["margin"] = calibration.margin
         return cls(np.asarray(power_w, dtype=float) * float(dt_s), **options)
 
+    @property
+    def tank_initial_j(self) -> float:
+        """The valve threshold: the tank is open and holds nothing to spend."""
+        return self.epsilon_j
+
+    def reset(self) -> None:
+        """A rollout begins: the pad has not touched a surface, nothing was refilled."""
+        self._touched = False
+        self.refilled_j = 0.0
+        self.refill_steps = 0
+
     def predicted_j(self, k: int) -> float:
         """max(e_k, 0): the predicted energy the schedule pays for before step k (J)."""
         return max(float(self.ahead_j[k]), 0.0) if 0 <= k < len(self.ahead_j) else 0.0
 
     def target_j(self, k: int, info: dict | None = None) -> float:
-        """Tank energy the schedule aims for before step ``k`` (J)."""
+        """Tank energy the schedule aims for before step ``k`` (J), with the refill on demand
+        that ``info`` of step ``k - 1`` earns (none without it)."""
+        return self._target_and_refill_j(k, info)[0]
+
+    def _target_and_refill_j(self, k: int, info: dict | None) -> tuple[float, float]:
         target = (1.0 + self.margin) * self.predicted_j(k) + self.epsilon_j
-        self._refill_j = 0.0
-        if info is not None and k >= 1 and self._may_refill(k, info):
+        refill = 0.0
+        if info is not None and k >= 1 and self._may_refill(info):
             predicted_prev = float(self.step_energy_j[k - 1]) if k - 1 < len(self.step_energy_j) else 0.0
             # A step whose valve shut drew only what it was given: its demand is unknown.
             starved = int(info.get("valve_closed_steps", 0)) > 0
             excess = np.inf if starved else float(info.get("energy_drawn", 0.0)) - predicted_prev
             allowance = min(self.refill_factor * self.predicted_j(k) + self.refill_floor_j, self.refill_cap_j)
-            self._refill_j = min(max(excess, 0.0), allowance)
-            target += self._refill_j
-        return target
+            refill = min(max(excess, 0.0), allowance)
+            target += refill
+        return target, refill
 
-    def _may_refill(self, k: int, info: dict) -> bool:
+    def _may_refill(self, info: dict) -> bool:
         """Refill while the pad is on a surface or has not touched one yet (the approach).
 
         Contact lost after touching is how a fall starts: no refill may feed it.
         """
-        if k == 1:
-            self._touched = False  # a new rollout
         in_contact = bool(info.get("contact", False))
-        self._touched = self._touched or in_contact
         return in_contact or not self._touched or not self.refill_in_contact_only
 
     def bound_j(self, k: int) -> float:
@@ -149,39 +163,20 @@ class EnergySchedule:
         allowance = min(self.refill_factor * e + self.refill_floor_j, self.refill_cap_j)
         return (1.0 + self.margin) * e + self.epsilon_j + allowance
 
-    def __call__(self, k: int, info: dict) -> float:
-        if k == 1:
-            self.refilled_j, self.refill_steps = 0.0, 0  # a new rollout
+    def inject_j(self, k: int, info: dict) -> float:
+        """Energy to inject before step ``k`` (J): up to :meth:`target_j`, nothing once halted.
+
+        Advances the rollout: it notes whether the pad has touched, and what refill paid.
+        """
         if info.get("halted", False):
             return 0.0  # the skill was halted (contact lost): nothing more goes in
         tank_j = float(info["tank_energy"])
-        inject = float(min(MAX_INJECT_J, max(0.0, self.target_j(k, info) - tank_j)))
-        refill = min(inject, self._refill_j)
+        target_j, refill_j = self._target_and_refill_j(k, info)
+        inject = float(min(MAX_INJECT_J, max(0.0, target_j - tank_j)))
+        self._touched = self._touched or bool(info.get("contact", False))
+        refill = min(inject, refill_j)
         if refill > 0.0:
             self.refilled_j += refill
             self.refill_steps += 1
         return inject
 
-
-@dataclass(frozen=True)
-class Budget:
-    """How a rollout is given its energy: an initial tank, (optionally) a per-step injection,
-    and (optionally) the contact watch the environment runs."""
-
-    name: str
-    tank_initial_j: float
-    injection: EnergySchedule | None = None
-    contact_watch: ContactWatch | None = None
-
-
-def scalar_budget(name: str, energy_j: float) -> Budget:
-    """The paper's baselines: the whole budget in the tank at the start, nothing injected."""
-    if not np.isfinite(energy_j) or energy_j < 0:
-        raise UserError(f"energy budget must be finite and >= 0, got {energy_j}")
-    return Budget(name, float(energy_j))
-
-
-def scheduled_budget(name: str, schedule: EnergySchedule) -> Budget:
-    """A tank holding only the valve threshold (open, nothing to spend), filled step by step,
-    with the schedule's contact watch."""
-    return Budget(name, schedule.epsilon_j, schedule, schedule.contact_watch)

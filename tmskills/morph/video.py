@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tmskills.budget import Budget
 from tmskills.envs.wiping import ACTION_INJECT, WipingEnv
-from tmskills.morph.schedule import Budget
 from tmskills.skill import Skill
 
 FPS = 25  # every 4th control step of 10 ms
@@ -22,6 +22,7 @@ FPS = 25  # every 4th control step of 10 ms
 def render_rollout(env: WipingEnv, skill: Skill, budget: Budget, every: int = 4) -> list[np.ndarray]:
     """RGB frames of ``skill`` executed with ``budget`` (``env`` has ``render_mode="rgb_array"``)."""
     frames = []
+    budget.reset()
     options = {"skill": skill, "tank_energy_j": budget.tank_initial_j}
     if budget.contact_watch is not None:
         options["contact_watch"] = budget.contact_watch
@@ -29,7 +30,7 @@ def render_rollout(env: WipingEnv, skill: Skill, budget: Budget, every: int = 4)
     frames.append(env.render())
     action = np.zeros(env.action_space.shape)
     for k in range(1, len(skill)):
-        action[ACTION_INJECT] = 0.0 if budget.injection is None else budget.injection(k, info)
+        action[ACTION_INJECT] = budget.inject_j(k, info)
         obs, _, terminated, truncated, info = env.step(action)
         if k % every == 0:
             frames.append(env.render())

@@ -7,7 +7,11 @@ at an episode's start, then ``act(obs, info) -> action`` every step.
 * :class:`BudgetPolicy`: ``TankSchedule-v0``'s scalar budgets (the paper's baselines: the
   whole budget in the tank at the start, nothing injected).
 * :class:`SchedulePolicy`: ``TankSchedule-v0``'s learned schedule (the paper's method,
-  :class:`tmskills.morph.EnergySchedule` from an estimator's predicted power).
+  :class:`tmskills.morph.EnergySchedule` from an estimator's predicted power), or another
+  schedule of :data:`tmskills.morph.budgets.BUDGETS`.
+
+Both follow a :class:`tmskills.budget.Budget` (:class:`InjectionPolicy`): reset with the
+episode, each step the action that injects what it says.
 
 :func:`run_episode` runs one episode of a policy; :func:`as_policy` wraps a Stable-Baselines3
 model (anything with ``predict(obs, deterministic=True)``).
@@ -15,16 +19,12 @@ model (anything with ``predict(obs, deterministic=True)``).
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 
-from tmskills.morph.schedule import EnergySchedule
-from tmskills.skill import Skill
+from tmskills.budget import Budget, ScalarBudget
+from tmskills.morph.budgets import PowerPredictor, Rollout, make_budget
 from tmskills.tasks.base import range_to_unit
 from tmskills.tasks.wipe_dirt import OBS_SLICES as DIRT_OBS
-
-PowerPredictor = Callable[[Skill], np.ndarray]  # skill -> predicted W per control step
 
 
 class Policy:
@@ -131,7 +131,30 @@ class ZigzagPolicy(Policy):
 
 
 # ----------------------------------------------------------------------- TankSchedule-v0
-class BudgetPolicy(Policy):
+class InjectionPolicy(Policy):
+    """Follows a budget through an episode: ``budget_for`` makes it from the episode's skill
+    at reset, and each step's action injects what its ``inject_j`` says.
+
+    The tank starts as the env's reset sets it (``reset_options``): the skill is drawn in that
+    reset, so the budget's ``tank_initial_j`` cannot go into it.
+    """
+
+    def budget_for(self, task) -> Budget:
+        raise NotImplementedError
+
+    def reset(self, env, obs, info):
+        self.task = env.unwrapped
+        self.budget = self.budget_for(self.task)
+        self.budget.reset()
+        self.k = 0
+
+    def act(self, obs, info):
+        self.k += 1
+        inject = self.budget.inject_j(self.k, info)
+        return np.array([self.task.action_for(inject)], dtype=np.float32)
+
+
+class BudgetPolicy(InjectionPolicy):
     """A scalar budget: the tank starts with ``energy_j`` (or the expert's estimate of the
     episode's skill, ``energy_j="expert"``) and nothing is injected (action -1)."""
 
@@ -139,13 +162,18 @@ class BudgetPolicy(Policy):
         self.name = name
         self.reset_options = {"tank_energy_j": energy_j}
 
-    def act(self, obs, info):
-        return np.array([-1.0], dtype=np.float32)
+    def budget_for(self, task) -> Budget:
+        energy_j = self.reset_options["tank_energy_j"]
+        if energy_j == "expert":
+            return make_budget("expert", Rollout(task.skill, task.friction))
+        return ScalarBudget(energy_j)
 
 
-class SchedulePolicy(Policy):
-    """The learned schedule: each step injects what :class:`EnergySchedule` says, from the
-    estimator's predicted power of the episode's skill (the paper's tactile-morph execution).
+class SchedulePolicy(InjectionPolicy):
+    """The learned schedule: each step injects what :class:`tmskills.morph.EnergySchedule`
+    says, from the estimator's predicted power of the episode's skill (the paper's
+    tactile-morph execution); ``budget`` names another schedule of
+    :data:`tmskills.morph.budgets.BUDGETS`.
 
     The tank starts at the valve threshold (the env's default); an injection above the env's
     per-step cap (0.05 J) is clipped to it.
@@ -153,21 +181,14 @@ class SchedulePolicy(Policy):
 
     name = "tcn schedule"
 
-    def __init__(self, predict_power: PowerPredictor, name: str = "tcn schedule", **schedule_options):
-        self.predict_power, self.name = predict_power, name
+    def __init__(self, predict_power: PowerPredictor, name: str = "tcn schedule",
+                 budget: str = "learned", **schedule_options):
+        self.predict_power, self.name, self.budget_name = predict_power, name, budget
         self.options = schedule_options
 
-    def reset(self, env, obs, info):
-        task = env.unwrapped
-        skill = task.skill
-        self.schedule = EnergySchedule.from_power(self.predict_power(skill), skill.dt_s, **self.options)
-        self.task = task
-        self.k = 0
-
-    def act(self, obs, info):
-        self.k += 1
-        inject = self.schedule(self.k, info)
-        return np.array([self.task.action_for(inject)], dtype=np.float32)
+    def budget_for(self, task) -> Budget:
+        return make_budget(self.budget_name, Rollout(task.skill, task.friction, self.predict_power,
+                                                     self.options))
 
 
 def run_episode(env, policy: Policy, seed: int, options: dict | None = None) -> dict:
@@ -191,5 +212,5 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None) -> 
                     "last_info": info, "infos": infos}
 
 
-__all__ = ["BudgetPolicy", "ConstantPolicy", "ModelPolicy", "Policy", "RandomPolicy",
+__all__ = ["BudgetPolicy", "ConstantPolicy", "InjectionPolicy", "ModelPolicy", "Policy", "RandomPolicy",
            "SchedulePolicy", "ZigzagPolicy", "as_policy", "run_episode"]
