@@ -24,7 +24,6 @@ from tmskills.limits import CONTROL_PERIOD_S, FORCE_N, MAX_INJECT_J, check_int, 
 from tmskills.skill import Skill
 
 
-
 def _slices(layout: tuple[tuple[str, int], ...]) -> dict[str, slice]:
     """Where each ``(name, length)`` entry of a flat vector's layout lies, in order."""
     slices, start = {}, 0
@@ -56,6 +55,7 @@ ACTION_BOUNDS = {"position_step": (-MAX_STEP_POS_M, MAX_STEP_POS_M),          # 
                  "rotation_step": (-MAX_STEP_ROT_RAD, MAX_STEP_ROT_RAD),      # rad
                  "force_offset": (-MAX_FORCE_OFFSET_N, MAX_FORCE_OFFSET_N),  # N
                  "inject": (0.0, MAX_INJECT_J)}                               # J
+
 START_HEIGHT_M = 0.005     # default start: pad 5 mm above the surface centre
 FAULT_FORCE_N = 500.0      # no wipe presses this hard; a solver blow-up does
 FAULT_PENETRATION_M = 0.03  # the sprung pad presses a few mm in; 3 cm means it went through
