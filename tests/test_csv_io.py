@@ -4,13 +4,19 @@ Every bad input must stop with one line that names the file and the problem, bef
 robot could run it.
 """
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from tmskills import cli
+from tmskills import cli, schema
 from tmskills.errors import UserError
-from tmskills.skills.csv_io import COLUMNS, load_skill_csv, save_skill_csv
+from tmskills.skills.csv_io import COLUMNS, V1_COLUMNS, load_skill_csv, save_skill_csv
 from tmskills.skills.planner import plan_on_surface
+
+# Written by tmskills' version 1 writer (main at 93bc3aa) from V1_SKILL's plan.
+V1_FILE = Path(__file__).parent / "data" / "skill_v1.csv"
+V1_SKILL = dict(surface="planar", pattern="line", seed=2, duration_s=1.0)
 
 
 @pytest.fixture(scope="module")
@@ -71,21 +77,87 @@ def _cli_fails(capsys, argv, match):
     return err
 
 
+def _same_skill(a, b):
+    """Bit-identical arrays, force, contact start and meta."""
+    for name in ("time_s", "position_m", "quat", "twist"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert (a.force_n, a.contact_start_s, a.meta) == (b.force_n, b.contact_start_s, b.meta)
+
+
 # ------------------------------------------------------------------------- round trip
 def test_round_trip_is_lossless(skill, good_csv):
     """Plan -> CSV -> load gives bit-identical arrays, force, contact start and meta."""
-    loaded = load_skill_csv(good_csv, surface="planar")
-    for name in ("time_s", "position_m", "quat", "twist"):
-        assert np.array_equal(getattr(loaded, name), getattr(skill, name)), name
-    assert loaded.force_n == skill.force_n and loaded.contact_start_s == skill.contact_start_s
-    assert loaded.meta == skill.meta
+    _same_skill(load_skill_csv(good_csv, surface="planar"), skill)
 
 
 def test_columns_may_come_in_any_order(skill, good_csv):
     """The column names, not their order, say what a number means."""
     def reverse(header, rows):
         return header[::-1], rows[:, ::-1]
-    assert np.array_equal(load_skill_csv(_edit(good_csv, reverse)).position_m, skill.position_m)
+
+    def shuffle(header, rows):
+        order = np.random.default_rng(0).permutation(len(header))
+        return [header[i] for i in order], rows[:, order]
+    _same_skill(load_skill_csv(_edit(good_csv, reverse)), skill)
+    _same_skill(load_skill_csv(_edit(good_csv, shuffle)), skill)
+
+
+def test_the_file_speaks_the_datasets_vocabulary(good_csv):
+    """A v2 file names the planned trajectory as a dataset row does (tmskills.schema.DESIRED)."""
+    lines = good_csv.read_text().splitlines()
+    assert lines[0] == "# tmskills skill v2"
+    assert tuple(lines[3].split(",")) == COLUMNS == schema.DESIRED
+
+
+def test_a_version_1_file_loads_to_the_identical_skill(tmp_path):
+    """A file the v1 writer wrote (x_m, qw, vx_m_s, ...) is the same skill, bit for bit, and
+    written again it becomes a v2 file of that skill."""
+    assert V1_FILE.read_text().splitlines()[:4:3] == ["# tmskills skill v1", ",".join(V1_COLUMNS)]
+    planned = plan_on_surface(V1_SKILL["surface"], V1_SKILL["pattern"], seed=V1_SKILL["seed"],
+                              duration_s=V1_SKILL["duration_s"])
+    loaded = load_skill_csv(V1_FILE)
+    _same_skill(loaded, planned)
+    _same_skill(load_skill_csv(save_skill_csv(loaded, tmp_path / "v2.csv")), planned)
+
+
+def test_a_version_1_header_without_a_format_line_loads_too(tmp_path):
+    """Hand-written v1 files need not state their version: their column names say it."""
+    text = "\n".join(ln for ln in V1_FILE.read_text().splitlines() if not ln.startswith("# tmskills"))
+    bare = tmp_path / "bare.csv"
+    bare.write_text(text + "\n")
+    _same_skill(load_skill_csv(bare), load_skill_csv(V1_FILE))
+
+
+def test_a_version_1_file_is_checked_in_its_own_names(tmp_path):
+    """A v1 file missing qz is told so in v1's words, not the current ones."""
+    lines = V1_FILE.read_text().splitlines()
+    lines[3] = lines[3].replace(",qz,", ",q_z,")
+    bad = tmp_path / "bad_v1.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    _fails(bad, r"missing column\(s\) qz; unexpected column\(s\) q_z \(expected t_s,x_m,")
+
+
+def test_an_unknown_format_version_is_refused(good_csv):
+    """A file from a newer tmskills must not be read with today's names."""
+    bad = _edit(good_csv, edit_text=lambda t: t.replace("# tmskills skill v2", "# tmskills skill v9"))
+    _fails(bad, "line 1: unknown format 'tmskills skill v9'; this tmskills reads v1, v2")
+
+
+def test_a_failed_write_leaves_the_old_file_intact(skill, good_csv, monkeypatch):
+    """The writer goes through tmskills.io: interrupted before the rename, the previous file
+    is untouched and no temporary file is left beside it."""
+    import tmskills.io
+
+    before = good_csv.read_bytes()
+    longer = plan_on_surface("planar", "spiral", seed=2, duration_s=3.0)
+
+    def interrupted(fd):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(tmskills.io.os, "fsync", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        save_skill_csv(longer, good_csv)
+    assert good_csv.read_bytes() == before
+    assert [p.name for p in good_csv.parent.iterdir()] == [good_csv.name]
 
 
 def test_plan_command_writes_loadable_skills_and_a_plot(tmp_path, capsys):
@@ -104,21 +176,21 @@ def test_plan_command_writes_loadable_skills_and_a_plot(tmp_path, capsys):
 
 # ------------------------------------------------------------------------- bad files, through the CLI
 def test_cli_rejects_a_missing_column(good_csv, capsys):
-    """Without qz the orientation is unknown."""
+    """Without qd_z the orientation is unknown."""
     def drop(header, rows):
-        i = header.index("qz")
+        i = header.index("qd_z")
         return header[:i] + header[i + 1:], np.delete(rows, i, axis=1)
-    _cli_fails(capsys, ["plan", "--check", str(_edit(good_csv, drop))], "missing column(s) qz")
+    _cli_fails(capsys, ["plan", "--check", str(_edit(good_csv, drop))], "missing column(s) qd_z")
 
 
 def test_cli_rejects_nan(good_csv, capsys):
     """A NaN position would send the controller anywhere."""
-    _cli_fails(capsys, ["plan", "--check", str(_edit(good_csv, _set("y_m", 5, np.nan)))], "NaN or inf")
+    _cli_fails(capsys, ["plan", "--check", str(_edit(good_csv, _set("xd_y", 5, np.nan)))], "NaN or inf")
 
 
 def test_cli_rejects_a_skill_off_the_surface(good_csv, capsys):
     """3 cm above the planar scan the pad would wipe air."""
-    bad = _edit(good_csv, _shift("z_m", 0.03))
+    bad = _edit(good_csv, _shift("xd_z", 0.03))
     _cli_fails(capsys, ["plan", "--check", str(bad), "--surface", "planar"],
                "mm from the scanned planar surface")
 
@@ -146,9 +218,10 @@ def test_cli_rejects_an_unknown_pattern(tmp_path, capsys):
 
 # ------------------------------------------------------------------------- bad files, through the loader
 def test_misnamed_column(good_csv):
-    """q_w is not qw: a typo must not silently drop the rotation's scalar part."""
-    bad = _edit(good_csv, edit_text=lambda t: t.replace(",qw,", ",q_w,"))
-    _fails(bad, r"missing column\(s\) qw; unexpected column\(s\) q_w")
+    """q_w (the measured orientation's name) is not qd_w: a slip must not silently drop the
+    desired rotation's scalar part."""
+    bad = _edit(good_csv, edit_text=lambda t: t.replace(",qd_w,", ",q_w,"))
+    _fails(bad, r"missing column\(s\) qd_w; unexpected column\(s\) q_w")
 
 
 def test_no_header(good_csv):
@@ -159,7 +232,7 @@ def test_no_header(good_csv):
 
 def test_inf(good_csv):
     """An infinite velocity is not a velocity."""
-    _fails(_edit(good_csv, _set("vx_m_s", 3, np.inf)), "NaN or inf")
+    _fails(_edit(good_csv, _set("vd_x", 3, np.inf)), "NaN or inf")
 
 
 def test_not_a_number(good_csv):
@@ -197,14 +270,14 @@ def test_sampling_step_other_than_the_control_period(good_csv):
 
 def test_position_jump(good_csv):
     """A 5 cm step in 10 ms is 5 m/s, beyond the Panda's 1.7 m/s."""
-    _fails(_edit(good_csv, _set("x_m", 80, 0.55)),
+    _fails(_edit(good_csv, _set("xd_x", 80, 0.55)),
            "position jumps .* beyond the Panda's Cartesian limit of 1.7 m/s")
 
 
 def test_orientation_jump(good_csv):
     """A tool flipped about x between two rows turns at hundreds of rad/s, beyond 2.5 rad/s."""
     def flip(header, rows):
-        i = header.index("qw")
+        i = header.index("qd_w")
         rows[90, i:i + 4] = [1.0, 0.0, 0.0, 0.0]
         return header, rows
     _fails(_edit(good_csv, flip), "orientation jumps .* limit of 2.5 rad/s")
@@ -212,18 +285,18 @@ def test_orientation_jump(good_csv):
 
 def test_twist_beyond_the_speed_limit(good_csv):
     """A desired velocity of 2 m/s is beyond the Panda's 1.7 m/s."""
-    _fails(_edit(good_csv, _set("vy_m_s", 70, 2.0)), "linear twist")
+    _fails(_edit(good_csv, _set("vd_y", 70, 2.0)), "linear twist")
 
 
 def test_angular_twist_beyond_the_limit(good_csv):
     """A desired rotation of 3 rad/s is beyond the Panda's 2.5 rad/s."""
-    _fails(_edit(good_csv, _set("wz_rad_s", 70, 3.0)), "angular twist")
+    _fails(_edit(good_csv, _set("wd_z", 70, 3.0)), "angular twist")
 
 
 def test_non_unit_quaternion(good_csv):
     """A quaternion of norm 1.1 is not a rotation."""
     def scale(header, rows):
-        i = header.index("qw")
+        i = header.index("qd_w")
         rows[:, i:i + 4] *= 1.1
         return header, rows
     _fails(_edit(good_csv, scale), "not a unit quaternion")
@@ -231,23 +304,23 @@ def test_non_unit_quaternion(good_csv):
 
 def test_out_of_reach(good_csv):
     """0.6 m farther away the pad is > 0.85 m from the shoulder: the arm cannot get there."""
-    _fails(_edit(good_csv, _shift("x_m", 0.6)), "beyond the Panda's 0.85 m reach")
+    _fails(_edit(good_csv, _shift("xd_x", 0.6)), "beyond the Panda's 0.85 m reach")
 
 
 def test_below_the_workspace_floor(good_csv):
     """z = 0 m is the robot's mounting plane."""
-    _fails(_edit(good_csv, _shift("z_m", -0.29)), "below the workspace floor")
+    _fails(_edit(good_csv, _shift("xd_z", -0.29)), "below the workspace floor")
 
 
 def test_outside_the_scanned_patch(good_csv):
     """30 cm to the left there is no surface to wipe."""
-    _fails(_edit(good_csv, _shift("y_m", 0.3)), "outside the scanned planar patch")
+    _fails(_edit(good_csv, _shift("xd_y", 0.3)), "outside the scanned planar patch")
 
 
 def test_surface_comes_from_meta_when_not_given(good_csv):
     """Without a surface argument, the file's own meta surface is checked."""
     with pytest.raises(UserError, match="from the scanned planar surface"):
-        load_skill_csv(_edit(good_csv, _shift("z_m", 0.03)))
+        load_skill_csv(_edit(good_csv, _shift("xd_z", 0.03)))
 
 
 def test_negative_force(good_csv):

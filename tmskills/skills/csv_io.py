@@ -2,17 +2,23 @@
 
 File layout (see ``docs/csv_schema.md``)::
 
-    # tmskills skill v1
+    # tmskills skill v2
     # contact_start_s: 0.6
     # meta: {"surface": "curved", "pattern": "zigzag", "seed": 3, ...}
-    t_s,x_m,y_m,z_m,qw,qx,qy,qz,vx_m_s,vy_m_s,vz_m_s,wx_rad_s,wy_rad_s,wz_rad_s,f_d_n
+    t_s,xd_x,xd_y,xd_z,qd_w,qd_x,qd_y,qd_z,vd_x,vd_y,vd_z,wd_x,wd_y,wd_z,f_d_n
     0.0,0.4249...,...
 
-One row per control period (0.01 s), world frame (robot base), SI units; the quaternion
-is (w, x, y, z) of the tool frame whose z axis points into the surface; ``f_d_n`` is the
-one time-invariant desired normal force, repeated on every row. Both comment lines are
-optional (``contact_start_s`` defaults to 0, ``meta`` to ``{}``). Floats are written with
-``repr``, so plan -> CSV -> load gives identical arrays.
+The columns are the dataset's names for the planned trajectory (:data:`tmskills.schema.DESIRED`),
+so a skill is spelled the same in a CSV file and in a dataset row, and they are read by
+name, in any order. One row per control period (0.01 s), world frame (robot base), SI units;
+the quaternion is (w, x, y, z) of the tool frame whose z axis points into the surface;
+``f_d_n`` is the one time-invariant desired normal force, repeated on every row. Both comment
+lines are optional (``contact_start_s`` defaults to 0, ``meta`` to ``{}``). Floats are written
+with ``repr``, so plan -> CSV -> load gives identical arrays. Files are written atomically
+(:mod:`tmskills.io`): an interrupted write leaves the previous file as it was.
+
+Version 1 files (``# tmskills skill v1``, columns ``x_m, qw, vx_m_s, ...``) still load, to
+the same skill: :data:`V1_COLUMNS` are their names for the same quantities.
 
 Every problem found on loading raises :class:`tmskills.errors.UserError` with one line
 that names the file (and line) and what is wrong.
@@ -26,27 +32,35 @@ from pathlib import Path
 
 import numpy as np
 
+from tmskills import schema
 from tmskills.cell.surfaces import Surface
 from tmskills.errors import UserError
+from tmskills.io import atomic_write_text
 from tmskills.skill import Skill, SkillError
 from tmskills.skills.surface_model import SurfaceModel, scanned_surface
 
-COLUMNS = ("t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_m_s", "vy_m_s", "vz_m_s",
-           "wx_rad_s", "wy_rad_s", "wz_rad_s", "f_d_n")
-FORMAT_LINE = "# tmskills skill v1"
+COLUMNS = schema.DESIRED
+# What version 1 called the same columns, in the same order.
+V1_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_m_s", "vy_m_s", "vz_m_s",
+              "wx_rad_s", "wy_rad_s", "wz_rad_s", "f_d_n")
+FORMAT = "tmskills skill"
+VERSION = 2
+FORMAT_LINE = f"# {FORMAT} v{VERSION}"
+VOCABULARIES = {1: V1_COLUMNS, 2: COLUMNS}   # format version -> its column names, in COLUMNS' order
 SURFACE_TOLERANCE_M = 0.02                  # a wipe farther than this from the scan is not a wipe
 
 
 def save_skill_csv(skill: Skill, path: str | Path) -> Path:
-    """Write ``skill`` to ``path`` (floats at full precision); return the path."""
-    path = Path(path)
-    table = np.column_stack([skill.time_s, skill.position_m, skill.quat, skill.twist,
-                             np.full(len(skill), skill.force_n)])
+    """Write ``skill`` to ``path`` atomically (floats at full precision); return the path."""
+    columns = {"t_s": skill.time_s, "f_d_n": np.full(len(skill), skill.force_n)}
+    for names, block in ((schema.DESIRED_POSITION, skill.position_m), (schema.DESIRED_QUAT, skill.quat),
+                         (schema.DESIRED_TWIST, skill.twist)):
+        columns.update(zip(names, block.T))
+    table = np.column_stack([columns[name] for name in COLUMNS])
     lines = [FORMAT_LINE, f"# contact_start_s: {float(skill.contact_start_s)!r}",
              f"# meta: {json.dumps(skill.meta, default=_jsonable)}", ",".join(COLUMNS)]
     lines += [",".join(repr(float(x)) for x in row) for row in table]
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 def load_skill_csv(path: str | Path, surface: str | Surface | SurfaceModel | None = None) -> Skill:
@@ -61,8 +75,8 @@ def load_skill_csv(path: str | Path, surface: str | Surface | SurfaceModel | Non
         text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not a column name
     except (OSError, UnicodeDecodeError) as exc:
         raise UserError(f"{path}: cannot read the skill file ({exc.__class__.__name__}: {exc})") from None
-    header, table, line_numbers = _parse(path, text)
-    skill = _to_skill(path, header, table, line_numbers)
+    header, table, line_numbers, names = _parse(path, text)
+    skill = _to_skill(path, header, table, line_numbers, names)
     with _naming_lines(path, line_numbers):
         skill.check_executable()
     target = surface if surface is not None else skill.meta.get("surface")
@@ -72,12 +86,16 @@ def load_skill_csv(path: str | Path, surface: str | Surface | SurfaceModel | Non
 
 
 def _parse(path: Path, text: str):
-    """Comment header, numeric table (rows x COLUMNS) and each row's line number."""
-    header, rows, line_numbers, names = {}, [], [], None
+    """Comment header, numeric table (rows x COLUMNS), each row's line number, and the file's
+    own names for COLUMNS (its version's), in COLUMNS' order."""
+    header, rows, line_numbers, names, version = {}, [], [], None, None
     for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
         if line.startswith("#"):
+            comment = line[1:].strip()
+            if comment.startswith(FORMAT) and names is None:
+                version = _version(path, number, comment)
             key, sep, value = line[1:].partition(":")
             if sep and key.strip() in ("contact_start_s", "meta"):
                 header[key.strip()] = (value.strip(), number)
@@ -85,8 +103,9 @@ def _parse(path: Path, text: str):
         cells = [c.strip() for c in line.split(",")]
         if names is None:
             names = cells
-            _check_columns(path, names)
-            order = [names.index(c) for c in COLUMNS]
+            expected = _vocabulary(version, names)
+            _check_columns(path, names, expected)
+            order = [names.index(c) for c in expected]
             continue
         if len(cells) != len(names):
             raise UserError(f"{path} line {number}: {len(cells)} values, the header has {len(names)}")
@@ -98,25 +117,49 @@ def _parse(path: Path, text: str):
         rows.append(values)
         line_numbers.append(number)
     if names is None:
-        raise UserError(f"{path}: no header line; expected the columns {','.join(COLUMNS)}")
+        expected = VOCABULARIES[version] if version is not None else COLUMNS
+        raise UserError(f"{path}: no header line; expected the columns {','.join(expected)}")
     if len(rows) < 2:
         raise UserError(f"{path}: {len(rows)} data rows; a skill needs at least 2")
-    return header, np.array(rows), np.array(line_numbers)
+    return header, np.array(rows), np.array(line_numbers), expected
 
 
-def _check_columns(path: Path, names: list[str]) -> None:
-    missing = [c for c in COLUMNS if c not in names]
-    unexpected = [c for c in names if c not in COLUMNS]
+def _version(path: Path, number: int, comment: str) -> int:
+    """The format version a ``tmskills skill vN`` line states."""
+    tag = comment[len(FORMAT):].strip()
+    version = int(tag[1:]) if tag[:1] == "v" and tag[1:].isdigit() else None
+    if version not in VOCABULARIES:
+        known = ", ".join(f"v{v}" for v in VOCABULARIES)
+        raise UserError(f"{path} line {number}: unknown format {comment!r}; this tmskills reads {known}")
+    return version
+
+
+def _vocabulary(version: int | None, names: list[str]) -> tuple[str, ...]:
+    """The column names a file uses: its version's; without a format line, those its header
+    shares most names with (the current ones on a tie)."""
+    if version is not None:
+        return VOCABULARIES[version]
+    return max((COLUMNS, V1_COLUMNS), key=lambda columns: len(set(columns) & set(names)))
+
+
+def _check_columns(path: Path, names: list[str], expected: tuple[str, ...]) -> None:
+    missing = [c for c in expected if c not in names]
+    unexpected = [c for c in names if c not in expected]
     duplicated = sorted({c for c in names if names.count(c) > 1})
     if missing or unexpected or duplicated:
         parts = [f"{label} column(s) {', '.join(cols)}" for label, cols in
                  (("missing", missing), ("unexpected", unexpected), ("duplicated", duplicated)) if cols]
-        raise UserError(f"{path}: {'; '.join(parts)} (expected {','.join(COLUMNS)})")
+        raise UserError(f"{path}: {'; '.join(parts)} (expected {','.join(expected)})")
 
 
-def _to_skill(path: Path, header: dict, table: np.ndarray, lines: np.ndarray) -> Skill:
-    """The file's table as a :class:`Skill`; the skill's own checks name the file's line."""
-    force = table[:, 14]
+def _to_skill(path: Path, header: dict, table: np.ndarray, lines: np.ndarray,
+              names: tuple[str, ...]) -> Skill:
+    """The file's table (columns in COLUMNS' order) as a :class:`Skill`; the skill's own checks
+    name the file's line, and a bad cell is named as the file (``names``) names its column."""
+    def columns(wanted: tuple[str, ...]) -> np.ndarray:
+        return table[:, [COLUMNS.index(name) for name in wanted]]
+
+    force = columns(("f_d_n",))[:, 0]
     if np.all(np.isfinite(force)) and np.any(force != force[0]):
         raise UserError(f"{path}: f_d_n varies from {force.min():g} to {force.max():g} N; a skill has "
                         "one time-invariant desired force")
@@ -134,10 +177,10 @@ def _to_skill(path: Path, header: dict, table: np.ndarray, lines: np.ndarray) ->
         bad = ~np.isfinite(table)
         if bad.any():  # name the column, as the file does
             row, col = np.argwhere(bad)[0]
-            raise SkillError(f"{COLUMNS[col]} is {table[row, col]} (NaN or inf)", int(row))
-        return Skill(time_s=table[:, 0], position_m=table[:, 1:4], quat=table[:, 4:8],
-                     twist=table[:, 8:14], force_n=float(force[0]), contact_start_s=contact_start_s,
-                     meta=meta)
+            raise SkillError(f"{names[col]} is {table[row, col]} (NaN or inf)", int(row))
+        return Skill(time_s=columns(("t_s",))[:, 0], position_m=columns(schema.DESIRED_POSITION),
+                     quat=columns(schema.DESIRED_QUAT), twist=columns(schema.DESIRED_TWIST),
+                     force_n=float(force[0]), contact_start_s=contact_start_s, meta=meta)
 
 
 @contextmanager
