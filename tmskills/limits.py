@@ -1,4 +1,4 @@
-"""The fixed rate and the limits every skill, command and environment is checked against.
+"""The fixed rates and the limits every skill, command and environment is checked against.
 
 One home for each number, so a command-line flag, a config file, a CSV skill and a planner
 call refuse the same values; and one check, :func:`check_range`, that refuses NaN too (a
@@ -11,6 +11,7 @@ import math
 
 from tmskills.errors import UserError
 
+PHYSICS_TICK_S = 0.001           # one physics and UFIC tick: the model's timestep (1 kHz)
 CONTROL_PERIOD_S = 0.01          # one environment step; skills are sampled at this period
 FORCE_N = (0.0, 50.0)            # desired normal force f_d: well inside the pad's spring travel
 SPEED_M_S = (0.0, 0.5)           # wiping speed, above 0 (a skill must move); Panda limit 1.7 m/s

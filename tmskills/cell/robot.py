@@ -14,6 +14,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from tmskills.limits import PHYSICS_TICK_S
+
 JOINT_NAMES = tuple(f"joint{i}" for i in range(1, 8))
 
 # Child-in-parent offsets (pos m, quat w x y z) of link1..link7 (Franka docs, Craig DH).
@@ -131,7 +133,7 @@ def base_spec() -> mujoco.MjSpec:
     spec = mujoco.MjSpec()
     spec.compiler.degree = False
     spec.compiler.autolimits = True
-    spec.option.timestep = 0.001  # 1 kHz, the Panda's torque-control rate
+    spec.option.timestep = PHYSICS_TICK_S  # 1 kHz, the Panda's torque-control rate
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     return spec
 

@@ -48,6 +48,7 @@ from tmskills.control import ContactWatch
 from tmskills.envs.wiping import WipingEnv
 from tmskills.execute import Trace, execute_skill, summarize
 from tmskills.expert import expert_energy_j
+from tmskills.limits import PHYSICS_TICK_S
 from tmskills.morph.schedule import Budget, EnergySchedule, scalar_budget, scheduled_budget
 from tmskills.skill import Skill
 from tmskills.skills.planner import APPROACH_S, line_along_v, plan_on_surface, skill_from_path
@@ -236,7 +237,7 @@ def loss_tick(trace: Trace) -> int | None:
     if len(off) < LOSS_TICKS:
         return None
     runs = np.convolve(off.astype(int), np.ones(LOSS_TICKS, int), "full")[LOSS_TICKS - 1:]
-    first = int(round((trace.contact_start_s + SETTLE_S) / 1e-3))
+    first = int(round((trace.contact_start_s + SETTLE_S) / PHYSICS_TICK_S))
     lost = np.flatnonzero((runs[first:] == LOSS_TICKS))
     return first + int(lost[0]) if lost.size else None
 
@@ -246,7 +247,7 @@ def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
     z, touch = tk.tcp_z_m, tk.touch_n
     depth = plane_z_m - z
     lost = loss_tick(trace)
-    first = int(round((trace.contact_start_s + SETTLE_S) / 1e-3))
+    first = int(round((trace.contact_start_s + SETTLE_S) / PHYSICS_TICK_S))
     pressing = touch[first:lost] > 0.0
     pressing_m = float(np.median(depth[first:lost][pressing])) if pressing.any() else 0.0
     fall_m = max(0.0, float(depth.max()))
@@ -255,14 +256,15 @@ def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
     halt_ms = (float(halted[0] - lost) if halted.size and lost is not None else None)
     step = None if lost is None else lost // max(len(tk) // max(trace.steps - 1, 1), 1) + 1
     drawn = trace.energy_drawn_j[:trace.steps]
+    descent_cm_s = (float(100.0 * (z[-END_WINDOW_TICKS] - z[-1]) / (END_WINDOW_TICKS * PHYSICS_TICK_S))
+                    if len(z) > END_WINDOW_TICKS else 0.0)
     return {"fall_cm": 100.0 * fall_m, "pressing_cm": 100.0 * pressing_m,
             "fall_beyond_cm": 100.0 * max(0.0, fall_m - pressing_m),
             "peak_force_n": float(touch[below].max()) if below.any() else 0.0,
             "hit": bool(below.any()), "on_board": bool(tk.on_board.any()),
             "halted": bool(halted.size), "halt_after_loss_ms": halt_ms,
-            "lost_at_s": None if lost is None else (lost + 1) * 1e-3,
-            "descent_at_end_cm_s": float(100.0 * (z[-END_WINDOW_TICKS] - z[-1]) / (END_WINDOW_TICKS * 1e-3))
-            if len(z) > END_WINDOW_TICKS else 0.0,
+            "lost_at_s": None if lost is None else (lost + 1) * PHYSICS_TICK_S,
+            "descent_at_end_cm_s": descent_cm_s,
             "energy_drawn_j": float(drawn.sum()),
             "energy_after_loss_j": float(drawn[step:].sum()) if step is not None else 0.0,
             "fault": trace.fault}
@@ -280,10 +282,10 @@ def watch_margins(trace: Trace, watch: ContactWatch, gains=None) -> dict:
 
     gains = gains or UficGains()
     tk, f_d = trace.ticks, trace.force_d_n
-    a = min(1.0, 1e-3 / watch.filter_s) if watch.filter_s > 0 else 1.0
+    a = min(1.0, PHYSICS_TICK_S / watch.filter_s) if watch.filter_s > 0 else 1.0
     f, v = _low_pass(tk.force_n, a), _low_pass(tk.speed_n_m_s, a)
     touched = np.flatnonzero(tk.force_n > gains.contact_force_n)
-    start = touched[0] + int(round(gains.force_ramp_s / 1e-3)) if touched.size else len(tk)
+    start = touched[0] + int(round(gains.force_ramp_s / PHYSICS_TICK_S)) if touched.size else len(tk)
     armed = np.flatnonzero(f[start:] >= watch.arm_fraction * f_d)
     if not armed.size or f_d <= 0:
         return {"min_force_ratio": None, "longest_low_force_ticks": 0, "longest_rule_ticks": 0}

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from tmskills.io import atomic_write
+from tmskills.limits import PHYSICS_TICK_S
 from tmskills.morph.experiments import ExperimentResult
 from tmskills.plots import plot_traces
 
@@ -31,7 +32,7 @@ def plot_fall(result: ExperimentResult, path: str | Path, plane_z_m: float, boar
     ax_z, ax_f = fig.subplots(2, 1, sharex=True)
     marked = False
     for name, ticks in result.ticks.items():
-        t = np.arange(1, len(ticks["tcp_z_m"]) + 1) * 1e-3
+        t = np.arange(1, len(ticks["tcp_z_m"]) + 1) * PHYSICS_TICK_S
         depth_cm = 100.0 * (ticks["tcp_z_m"] - plane_z_m)
         line, = ax_z.plot(t, depth_cm, lw=1, label=name)
         ax_f.plot(t, ticks["touch_n"], lw=0.8, label=name, color=line.get_color())
