@@ -176,7 +176,9 @@ class WipingEnv(gym.Env):
     last step's 1 kHz ticks, recorded inside the compiled loop: ``touch_n`` (the pad's touch
     sensor, N), ``tcp_z_m`` (pad-face height, m), ``on_board`` (the pad touches a geom named
     "board", which only the drop-off surfaces have), ``valve_open``, ``force_n`` and
-    ``speed_n_m_s`` (what the controller and the contact watch read), ``halted``. ``None``
+    ``speed_n_m_s`` (what the controller and the contact watch read), ``halted``, and the
+    watch's own view: ``watch_force_n`` and ``watch_speed_m_s`` (its filtered force and speed)
+    and ``watch_armed``. ``None``
     after ``reset`` and without ``record_ticks``. Recording changes nothing the controller
     computes.
 

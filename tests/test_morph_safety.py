@@ -18,6 +18,7 @@ from tmskills.learn import EnergyEstimator
 from tmskills.learn.checkpoint import load_checkpoint, save_checkpoint
 from tmskills.learn.model import ModelConfig, PowerNet
 from tmskills.learn.scaling import Scaler
+from tmskills.limits import PHYSICS_TICK_S
 from tmskills.morph import EnergySchedule
 from tmskills.morph import calibration as cal
 from tmskills.morph import experiments as ex
@@ -121,6 +122,37 @@ def test_watch_latency_is_counted_in_ticks():
         env.step(np.zeros(8))
         halted = np.flatnonzero(env.last_ticks.halted)
         assert halted[0] == watch.ticks - 1 + latency
+
+
+def test_the_watch_margins_are_read_from_the_rule_that_ran():
+    # Physical fact: the margins measure the compiled watch itself. Its record holds the
+    # first-order filter of the force it read, arms once the ramp is done and the filtered
+    # force has reached arm_fraction f_d, and the halt comes on the tick the rule has held
+    # for `ticks` ticks; watch_margins reports exactly those filtered values.
+    watch = ContactWatch()
+    env = WipingEnv("planar_dropoff", 0.4, record_ticks=True)
+    trace = execute_skill(env, ex.contact_loss_skill(0, LINE_M), tank_energy_j=200.0, contact_watch=watch)
+    tk, f_d, gains = trace.ticks, trace.force_d_n, env.controller.gains
+    a = PHYSICS_TICK_S / watch.filter_s
+    filtered, y = [], 0.0
+    for f in tk.force_n.tolist():
+        y += a * (f - y)
+        filtered.append(y)
+    halt = int(np.flatnonzero(tk.halted)[0])
+    assert np.array_equal(tk.watch_force_n[:halt + 1], filtered[:halt + 1])
+    touched = int(np.flatnonzero(tk.force_n > gains.contact_force_n)[0])
+    ramp_done = touched + round(gains.force_ramp_s / PHYSICS_TICK_S)
+    armed = int(np.flatnonzero(tk.watch_armed)[0])
+    reached = np.flatnonzero(tk.watch_force_n[ramp_done:] >= watch.arm_fraction * f_d)
+    assert armed == ramp_done + int(reached[0])
+    rule = (tk.watch_force_n < watch.force_fraction * f_d) & (tk.watch_speed_m_s > watch.speed_m_s)
+    assert rule[halt - watch.ticks + 1:halt + 1].all() and not rule[halt - watch.ticks]
+    margins = ex.watch_margins(trace, watch)
+    assert margins["min_force_ratio"] == tk.watch_force_n[armed:halt].min() / f_d
+    assert margins["longest_rule_ticks"] == watch.ticks - 1        # the last one is the halt's tick
+    unwatched = execute_skill(env, ex.contact_loss_skill(0, LINE_M), tank_energy_j=200.0, contact_watch=None)
+    assert not unwatched.ticks.watch_armed.any()                   # no watch ran: no margins
+    assert ex.watch_margins(unwatched, watch)["min_force_ratio"] is None
 
 
 def test_contact_watch_refuses_nonsense():

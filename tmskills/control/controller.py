@@ -48,13 +48,18 @@ class Ticks:
     force_n: np.ndarray     # normal force the controller read (F/T along the tool axis, + noise), N
     speed_n_m_s: np.ndarray  # TCP speed along the tool axis, > 0 into the surface (m/s)
     halted: np.ndarray      # bool: the controller was halted at the end of the tick
+    # The contact watch's own view at the end of the tick (its filters stop once halted):
+    watch_force_n: np.ndarray     # low-pass filtered force_n (N)
+    watch_speed_m_s: np.ndarray   # low-pass filtered speed_n_m_s (m/s)
+    watch_armed: np.ndarray       # bool: the watch is armed (contact established)
 
     @classmethod
     def from_record(cls, record: np.ndarray) -> Ticks:
         return cls(touch_n=record[ufic.T_TOUCH], tcp_z_m=record[ufic.T_TCP_Z],
                    on_board=record[ufic.T_ON_BOARD] > 0.0, valve_open=record[ufic.T_VALVE] > 0.0,
                    force_n=record[ufic.T_FORCE], speed_n_m_s=record[ufic.T_SPEED_N],
-                   halted=record[ufic.T_HALTED] > 0.0)
+                   halted=record[ufic.T_HALTED] > 0.0, watch_force_n=record[ufic.T_WATCH_F],
+                   watch_speed_m_s=record[ufic.T_WATCH_V], watch_armed=record[ufic.T_WATCH_ARMED] > 0.0)
 
     @classmethod
     def concatenate(cls, parts: list[Ticks]) -> Ticks:
@@ -131,9 +136,7 @@ class UficController:
 
     def halt(self) -> None:
         """Halt from the next tick on: valve shut, force integral reset and frozen, until reset."""
-        self.state[ufic.S_HALTED] = 1.0
-        self.state[ufic.S_FINT] = 0.0
-        self.state[ufic.S_HALT_COUNTDOWN] = -1.0
+        ufic.halt(self.state)
 
     def set_watch(self, contact_watch: ContactWatch | None) -> None:
         """Run ``contact_watch`` at every tick from now on (None: no watch)."""

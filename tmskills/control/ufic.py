@@ -26,9 +26,9 @@ Choices, and why (measured; see README "Physics"):
   contact loss, which is the hazard the energy tank must catch.
 - **Halt** (``S_HALTED``, persistent until reset): the valve is forced shut (nothing is paid,
   ``sigma = 0``) and the force integral is reset and frozen; gravity compensation and the
-  passive damping ``-D xdot`` stay, so the arm is braked, not held. Set from Python
-  (``UficController.halt``) or by the contact watch (``_contact_watch``, rule and thresholds
-  in :mod:`tmskills.control.watch`), which runs at every tick when enabled. Without a halt
+  passive damping ``-D xdot`` stay, so the arm is braked, not held. Set by :func:`halt`, from
+  Python (``UficController.halt``) or by the contact watch (``_contact_watch``, rule and
+  thresholds in :mod:`tmskills.control.watch`), which runs at every tick when enabled. Without a halt
   and with the watch off every tick computes exactly what it computed before the hook.
 """
 
@@ -70,7 +70,11 @@ T_TOUCH, T_TCP_Z, T_ON_BOARD, T_VALVE = range(4)
 # What the contact watch reads: the normal force the controller measured (F/T, noise added if
 # any), the TCP speed along the tool axis (into the surface > 0), and whether halted.
 T_FORCE, T_SPEED_N, T_HALTED = 4, 5, 6
-N_TICK = 7
+# What the contact watch made of it, at the end of the tick: its low-pass filtered force (N)
+# and speed (m/s), and whether it is armed. Read back, not recomputed: the margins of
+# tmskills.morph.experiments.watch_margins are those of the rule that ran.
+T_WATCH_F, T_WATCH_V, T_WATCH_ARMED = 7, 8, 9
+N_TICK = 10
 
 
 @dataclass(frozen=True)
@@ -332,7 +336,8 @@ def _halted_tick(state):
 
 
 @njit(cache=True, inline="always")
-def _halt(state):
+def halt(state):
+    """Halt (module docstring): the one definition, for the watch in the loop and for Python."""
     state[S_HALTED] = 1.0
     state[S_FINT] = 0.0
     state[S_HALT_COUNTDOWN] = -1.0
@@ -364,7 +369,7 @@ def _contact_watch(f_n, v_n, f_d, params, state):
     if state[S_HALT_COUNTDOWN] >= 0.0:
         state[S_HALT_COUNTDOWN] -= 1.0
         if state[S_HALT_COUNTDOWN] < 0.0:
-            _halt(state)
+            halt(state)
         return
     if state[S_WATCH_ARMED] == 0.0:
         if state[S_TCONTACT] >= params[P_RAMP] and state[S_WATCH_F] >= params[P_WATCH_ARM] * f_d:
@@ -374,7 +379,7 @@ def _contact_watch(f_n, v_n, f_d, params, state):
         state[S_WATCH_COUNT] += 1.0
         if state[S_WATCH_COUNT] >= params[P_WATCH_TICKS]:
             if params[P_WATCH_LATENCY] <= 0.0:
-                _halt(state)
+                halt(state)
             else:
                 state[S_HALT_COUNTDOWN] = params[P_WATCH_LATENCY] - 1.0
     else:
@@ -401,12 +406,13 @@ def _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
 
 
 @njit(cache=True, inline="always")
-def _record_tick(sensordata, touch_adr, board_adr, tcp_z, sigma, f_n, v_n, halted, ticks, k):
+def _record_tick(sensordata, touch_adr, board_adr, tcp_z, sigma, f_n, v_n, state, ticks, k):
     """Column k of the tick record, read after mj_step2.
 
     The touch sensor then holds this tick's contact forces; positions and the pad-board
     contact count are those mj_step1 computed, which the controller acted on; ``f_n`` and
-    ``v_n`` are what the controller (and the contact watch) read this tick.
+    ``v_n`` are what the controller (and the contact watch) read this tick; ``state`` is the
+    controller's at the tick's end.
     """
     ticks[T_TOUCH, k] = sensordata[touch_adr]
     ticks[T_TCP_Z, k] = tcp_z
@@ -414,7 +420,10 @@ def _record_tick(sensordata, touch_adr, board_adr, tcp_z, sigma, f_n, v_n, halte
     ticks[T_VALVE, k] = sigma
     ticks[T_FORCE, k] = f_n
     ticks[T_SPEED_N, k] = v_n
-    ticks[T_HALTED, k] = halted
+    ticks[T_HALTED, k] = state[S_HALTED]
+    ticks[T_WATCH_F, k] = state[S_WATCH_F]
+    ticks[T_WATCH_V, k] = state[S_WATCH_V]
+    ticks[T_WATCH_ARMED, k] = state[S_WATCH_ARMED]
 
 
 def _source_digest(*modules) -> str:
@@ -509,7 +518,7 @@ def _compile_loop(inlined_sources: str):
             mjc.mj_step2(fns, model_ptr, data_ptr)
             if ticks.shape[1] > 0:
                 _record_tick(sensordata, touch_adr, board_adr, site_xpos[tcp_site, 2], sigma, f_n, v_n,
-                             state[S_HALTED], ticks, k)
+                             state, ticks, k)
 
         inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
 

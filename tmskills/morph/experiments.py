@@ -270,40 +270,26 @@ def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
             "fault": trace.fault}
 
 
-def watch_margins(trace: Trace, watch: ContactWatch, gains=None) -> dict:
-    """How close the watch's rule came to firing in a rollout (from its 1 kHz record).
+def watch_margins(trace: Trace, watch: ContactWatch) -> dict:
+    """How close the watch's rule came to firing in a rollout it ran in (from its 1 kHz record).
 
-    The rule is recomputed from the recorded force and speed, filtered as the loop filters
-    them. ``min_force_ratio``: the lowest filtered f_n / f_d after the watch armed;
-    ``longest_low_force_ticks``: the longest run of ticks below ``force_fraction * f_d``;
-    ``longest_rule_ticks``: the longest run meeting the whole rule (it fires at ``watch.ticks``).
+    The filtered force and speed, and when the watch armed, are the compiled loop's own
+    (:class:`tmskills.control.Ticks`); here they are only measured against ``watch``'s
+    thresholds. ``min_force_ratio``: the lowest filtered f_n / f_d from the tick the watch
+    armed until it halted; ``longest_low_force_ticks``: the longest run of ticks below
+    ``force_fraction * f_d``; ``longest_rule_ticks``: the longest run meeting the whole rule
+    (it fires at ``watch.ticks``).
     """
-    from tmskills.control import UficGains
-
-    gains = gains or UficGains()
     tk, f_d = trace.ticks, trace.force_d_n
-    a = min(1.0, PHYSICS_TICK_S / watch.filter_s) if watch.filter_s > 0 else 1.0
-    f, v = _low_pass(tk.force_n, a), _low_pass(tk.speed_n_m_s, a)
-    touched = np.flatnonzero(tk.force_n > gains.contact_force_n)
-    start = touched[0] + int(round(gains.force_ramp_s / PHYSICS_TICK_S)) if touched.size else len(tk)
-    armed = np.flatnonzero(f[start:] >= watch.arm_fraction * f_d)
+    armed = np.flatnonzero(tk.watch_armed)
     if not armed.size or f_d <= 0:
         return {"min_force_ratio": None, "longest_low_force_ticks": 0, "longest_rule_ticks": 0}
     end = int(np.flatnonzero(tk.halted)[0]) if tk.halted.any() else len(tk)
-    f, v = f[start + armed[0]:end], v[start + armed[0]:end]
+    f, v = tk.watch_force_n[armed[0]:end], tk.watch_speed_m_s[armed[0]:end]
     low = f < watch.force_fraction * f_d
     return {"min_force_ratio": float(f.min() / f_d) if f.size else None,
             "longest_low_force_ticks": _longest_run(low),
             "longest_rule_ticks": _longest_run(low & (v > watch.speed_m_s))}
-
-
-def _low_pass(x: np.ndarray, a: float) -> np.ndarray:
-    """The loop's first-order filter ``y += a (x - y)`` from y = 0."""
-    y, out = 0.0, np.empty(len(x))
-    for i, value in enumerate(x.tolist()):
-        y += a * (value - y)
-        out[i] = y
-    return out
 
 
 def _longest_run(mask: np.ndarray) -> int:
