@@ -4,13 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-import numbers
-
 import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
-from gymnasium.error import ResetNeeded
 from gymnasium.utils import RecordConstructorArgs
 
 from tmskills.cell.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
@@ -19,8 +16,8 @@ from tmskills.cell.robot import DQ_MAX
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.control import ContactWatch, PeriodStats, Ticks, UficController, UficGains
-from tmskills.errors import UserError
-from tmskills.limits import CONTROL_PERIOD_S, FORCE_N, MAX_INJECT_J, check_int, check_range
+from tmskills.envs.checks import EpisodeGuard, check_action, int_arg, real_arg, reset_options
+from tmskills.limits import CONTROL_PERIOD_S, FORCE_N, MAX_INJECT_J
 from tmskills.skill import Skill
 
 OBS_LAYOUT = (
@@ -41,40 +38,6 @@ MAX_FORCE_OFFSET_N = 20.0
 START_HEIGHT_M = 0.005     # default start: pad 5 mm above the surface centre
 FAULT_FORCE_N = 500.0      # no wipe presses this hard; a solver blow-up does
 FAULT_PENETRATION_M = 0.03  # the sprung pad presses a few mm in; 3 cm means it went through
-
-_NOT_STARTED, _RUNNING, _ENDED = "not started", "running", "ended"
-
-
-def real_arg(name: str, value, low: float | None, high: float | None, *, low_open: bool = False,
-             unit: str = "", allow_inf: bool = False) -> float:
-    """A constructor argument as a float: a real number (not a bool or a string) in range.
-
-    ``ValueError`` (:class:`tmskills.errors.UserError`) naming the argument otherwise;
-    ``allow_inf`` lets +inf through (a time limit that never triggers).
-    """
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise UserError(f"{name} must be a number, got {type(value).__name__} {value!r}")
-    if allow_inf and value == np.inf:
-        return float(value)
-    return check_range(name, value, low, None if high is None else high, low_open=low_open, unit=unit)
-
-
-def int_arg(name: str, value, low: int, high: int) -> int:
-    """A whole-number constructor argument in [low, high] (``ValueError`` naming it otherwise)."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise UserError(f"{name} must be a whole number, got {type(value).__name__} {value!r}")
-    return check_int(name, int(value), low, high)
-
-
-def reset_options(options, allowed: tuple[str, ...]) -> dict:
-    """``reset``'s ``options`` as a dict, refusing anything but a dict or None and unknown keys."""
-    if options is not None and not isinstance(options, dict):
-        raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
-    unknown = sorted(set(options or {}) - set(allowed))
-    if unknown:
-        raise ValueError(f"unknown reset options {unknown}; use {', '.join(map(repr, allowed))}")
-    return dict(options or {})
-
 
 _WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                               mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)]
@@ -259,7 +222,7 @@ class WipingEnv(gym.Env):
         self.render_mode = render_mode
         self._width, self._height = width, height
         self._renderer = None
-        self._episode = _NOT_STARTED
+        self._guard = EpisodeGuard()
         # The offscreen buffer must hold the frame (MuJoCo's default is 640 x 480).
         vis = self.model.vis.global_
         vis.offwidth, vis.offheight = max(vis.offwidth, width), max(vis.offheight, height)
@@ -365,17 +328,12 @@ class WipingEnv(gym.Env):
         self._has_offset = False
         self._desired = (self._ref_pos[0].copy(), self._ref_quat[0].copy(), self._ref_force)
         self._last_info = self._get_info(None)
-        self._episode = _RUNNING
+        self._guard.started()
         return self._get_obs(), dict(self._last_info)
 
     def step(self, action):
         self.check_running()
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ValueError("action contains NaN or inf")
-        action = np.clip(action, self.action_space.low, self.action_space.high)
+        action = check_action(action, self.action_space)
         ref_pos, ref_quat, ref_twist, f_d = self._reference_slice(action)
         self._force_buf[:] = f_d
         stats, fault = self.advance(ref_pos, ref_quat, ref_twist, self._force_buf, float(action[7]))
@@ -388,7 +346,7 @@ class WipingEnv(gym.Env):
         self._last_info = info
         reward = self._reward(obs, f_d, stats.mean_normal_force_n) if not unstable else -100.0
         if unstable or truncated:
-            self._episode = _ENDED
+            self._guard.ended()
         return obs, reward, unstable, truncated and not unstable, dict(info)
 
     def advance(self, ref_pos: np.ndarray, ref_quat: np.ndarray, ref_twist: np.ndarray,
@@ -401,8 +359,7 @@ class WipingEnv(gym.Env):
         applied: the caller owns the episode. Returns the period's :class:`PeriodStats` and
         the fault that ended the episode, or None (see "Episode End").
         """
-        if self._episode == _NOT_STARTED:
-            raise ResetNeeded("call reset() before advance()")
+        self._guard.check_started("advance")
         n = self.substeps
         for name, arr, width in (("ref_pos", ref_pos, 3), ("ref_quat", ref_quat, 4),
                                  ("ref_twist", ref_twist, 6)):
@@ -423,11 +380,7 @@ class WipingEnv(gym.Env):
 
     def check_running(self) -> None:
         """Refuse to step an episode that has not begun or has ended (``ResetNeeded``)."""
-        if self._episode == _NOT_STARTED:
-            raise ResetNeeded("call reset() before step()")
-        if self._episode == _ENDED:
-            raise ResetNeeded("the episode has ended (terminated or truncated); call reset() "
-                              "before stepping again")
+        self._guard.check()
 
     def halt(self) -> None:
         """Halt the skill from the next tick on (see "Halt" above); only a reset lifts it."""

@@ -11,15 +11,16 @@ from gymnasium import spaces
 
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
+from tmskills.envs.checks import EpisodeGuard, check_action, int_arg, pair_arg, real_arg, reset_options
 from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
-from tmskills.envs.wiping import WipingEnv, int_arg, real_arg, reset_options
+from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.expert import expert_energy_j
 from tmskills.skill import Skill
 from tmskills.skills.patterns import PATTERNS
 from tmskills.skills.planner import RAMP_S, line_along_v, plan_on_surface, skill_from_path
 from tmskills.skills.surface_model import scanned_surface
-from tmskills.tasks.base import EpisodeGuard, check_action, pair_arg, reward_total
+from tmskills.tasks.base import reward_total
 
 SURFACES = ("planar", "inclined", "curved")
 DROPOFF_PLANNED_ON, DROPOFF_EXECUTED_ON = "planar", "planar_dropoff"
@@ -320,7 +321,7 @@ class TankScheduleEnv(gym.Env):
 
     def step(self, action):
         self._guard.check()
-        a = check_action(action, self.action_space.shape)
+        a = check_action(action, self.action_space)
         inject = self.injection_j(a[0])
         full = np.zeros(8)
         full[7] = inject

@@ -11,10 +11,11 @@ from gymnasium import spaces
 
 from tmskills.cell.geometry import mat_to_quat, tool_rotation
 from tmskills.cell.tool import PAD_RADIUS_M
-from tmskills.envs.wiping import WipingEnv, int_arg, real_arg, reset_options
+from tmskills.envs.checks import EpisodeGuard, check_action, int_arg, pair_arg, real_arg, reset_options
+from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
-from tmskills.tasks.base import EpisodeGuard, check_action, pair_arg, reward_total, unit_to_range
+from tmskills.tasks.base import reward_total, unit_to_range
 
 POLICY_PERIOD_S = 0.1       # 10 Hz: one action = 10 control periods = 100 UFIC/physics ticks
 EPISODE_S = 15.0            # 150 actions
@@ -305,7 +306,7 @@ class WipeDirtEnv(gym.Env):
 
     def step(self, action):
         self._guard.check()
-        a = check_action(action, self.action_space.shape)
+        a = check_action(action, self.action_space)
         v_cmd = a[:2] * self.speed_max_m_s
         f_cmd = unit_to_range(a[2], *self.force_range_n)
         pos, quat, twist, force = self._reference(v_cmd, f_cmd)

@@ -1,0 +1,100 @@
+"""What every tmskills environment checks of what it is given: constructor arguments, reset
+options, the episode's state and the action.
+
+``tmskills/Wiping-v0`` and the task environments built on it (:mod:`tmskills.tasks`) share
+these, so they refuse the same mistakes with the same words: a bad argument or option is a
+``ValueError`` (:class:`tmskills.errors.UserError`) naming it, an unknown option too, an
+options object that is not a dict a ``TypeError``, and a step outside an episode
+``gymnasium.error.ResetNeeded``.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import ResetNeeded
+
+from tmskills.errors import UserError
+from tmskills.limits import check_int, check_range
+
+
+def real_arg(name: str, value, low: float | None, high: float | None, *, low_open: bool = False,
+             unit: str = "", allow_inf: bool = False) -> float:
+    """A constructor argument as a float: a real number (not a bool or a string) in range.
+
+    ``ValueError`` (:class:`tmskills.errors.UserError`) naming the argument otherwise;
+    ``allow_inf`` lets +inf through (a time limit that never triggers).
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise UserError(f"{name} must be a number, got {type(value).__name__} {value!r}")
+    if allow_inf and value == np.inf:
+        return float(value)
+    return check_range(name, value, low, None if high is None else high, low_open=low_open, unit=unit)
+
+
+def int_arg(name: str, value, low: int, high: int) -> int:
+    """A whole-number constructor argument in [low, high] (``ValueError`` naming it otherwise)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise UserError(f"{name} must be a whole number, got {type(value).__name__} {value!r}")
+    return check_int(name, int(value), low, high)
+
+
+def pair_arg(name: str, value, low: float, high: float, unit: str) -> tuple[float, float]:
+    """A (lo, hi) range argument with low <= lo < hi <= high (``ValueError`` naming it)."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise UserError(f"{name} must be a pair (low, high), got {value!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and low <= lo < hi <= high):
+        raise UserError(f"{name} must satisfy {low:g} <= low < high <= {high:g} {unit}, got {value!r}")
+    return lo, hi
+
+
+def reset_options(options, allowed: tuple[str, ...]) -> dict:
+    """``reset``'s ``options`` as a dict, refusing anything but a dict or None and unknown keys."""
+    if options is not None and not isinstance(options, dict):
+        raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+    unknown = sorted(set(options or {}) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown reset options {unknown}; use {', '.join(map(repr, allowed))}")
+    return dict(options or {})
+
+
+class EpisodeGuard:
+    """Where an environment is in its episode: it refuses a step before the first reset or
+    after the episode ended (``ResetNeeded``), as Gymnasium's API asks."""
+
+    NOT_STARTED, RUNNING, ENDED = "not started", "running", "ended"
+
+    def __init__(self):
+        self.state = self.NOT_STARTED
+
+    def started(self) -> None:
+        self.state = self.RUNNING
+
+    def ended(self) -> None:
+        self.state = self.ENDED
+
+    def check(self, call: str = "step") -> None:
+        """Refuse ``call`` outside an episode."""
+        self.check_started(call)
+        if self.state == self.ENDED:
+            raise ResetNeeded("the episode has ended (terminated or truncated); call reset() "
+                              "before stepping again")
+
+    def check_started(self, call: str) -> None:
+        """Refuse ``call`` before the first reset (after the end it may go on)."""
+        if self.state == self.NOT_STARTED:
+            raise ResetNeeded(f"call reset() before {call}()")
+
+
+def check_action(action, space: spaces.Box) -> np.ndarray:
+    """The action as float64, clipped to ``space``; ``ValueError`` for a wrong shape or NaN."""
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != space.shape:
+        raise ValueError(f"action must have shape {space.shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("action contains NaN or inf")
+    return np.clip(a, space.low, space.high)

@@ -1,0 +1,90 @@
+"""The checks every environment makes (envs/checks.py): Wiping-v0 and both task environments
+refuse the same mistakes with the same exception and the same words."""
+
+import numpy as np
+import pytest
+from gymnasium.error import ResetNeeded
+
+from tmskills.envs import checks, wiping
+from tmskills.envs.wiping import WipingEnv
+from tmskills.errors import UserError
+from tmskills.tasks import TankScheduleEnv, WipeDirtEnv, tank_schedule, wipe_dirt
+
+ENVS = {  # each with a short episode, so the test reaches its end
+    "Wiping-v0": lambda: WipingEnv("planar", 0.4, max_episode_s=0.05),
+    "WipeDirt-v0": lambda: WipeDirtEnv(episode_s=0.2),
+    "TankSchedule-v0": lambda: TankScheduleEnv(n_skills=2, wipe_range_s=(1.0, 1.1), hold_s=0.0),
+}
+SHARED = ("EpisodeGuard", "check_action", "real_arg", "int_arg", "reset_options")
+
+
+def test_all_three_environments_use_the_one_module():
+    """One home: the simulator and both tasks import the checks, none restates them."""
+    for module in (wiping, wipe_dirt, tank_schedule):
+        for name in SHARED:
+            assert getattr(module, name) is getattr(checks, name), (module.__name__, name)
+    for make in ENVS.values():
+        assert isinstance(make()._guard, checks.EpisodeGuard)
+
+
+@pytest.mark.parametrize("name", list(ENVS))
+def test_the_same_mistakes_raise_the_same_errors(name):
+    """Outside an episode a step is refused (ResetNeeded); a bad options object, an unknown
+    option, a wrong action shape or a NaN action are refused with the same words everywhere."""
+    env = ENVS[name]()
+    shape = env.action_space.shape
+    with pytest.raises(ResetNeeded, match=r"^call reset\(\) before step\(\)$"):
+        env.step(np.zeros(shape))
+    with pytest.raises(TypeError, match="^options must be a dict or None, got list$"):
+        env.reset(options=[])
+    with pytest.raises(ValueError, match=r"^unknown reset options \['nope'\]; use "):
+        env.reset(options={"nope": 1})
+    env.reset(seed=0)
+    wrong = rf"^action must have shape \({shape[0]},\), got \({shape[0] + 1},\)$"
+    with pytest.raises(ValueError, match=wrong):
+        env.step(np.zeros(shape[0] + 1))
+    with pytest.raises(ValueError, match="^action contains NaN or inf$"):
+        env.step(np.full(shape, np.nan))
+    while True:
+        _, _, terminated, truncated, _ = env.step(np.zeros(shape))
+        if terminated or truncated:
+            break
+    with pytest.raises(ResetNeeded, match=r"^the episode has ended \(terminated or truncated\); call "
+                                          r"reset\(\) before stepping again$"):
+        env.step(np.zeros(shape))
+
+
+@pytest.mark.parametrize("name", list(ENVS))
+def test_an_action_beyond_the_space_acts_as_its_bound(name):
+    """The action is clipped to the environment's own action space, whatever its units."""
+    env = ENVS[name]()
+    space = env.action_space
+    beyond = np.where(np.arange(space.shape[0]) % 2 == 0, 10.0, -10.0) * np.maximum(np.abs(space.high), 1.0)
+    bound = np.clip(beyond, space.low, space.high)
+    env.reset(seed=0)
+    obs_beyond = env.step(beyond)[0]
+    env.reset(seed=0)
+    assert np.array_equal(env.step(bound)[0], obs_beyond)
+
+
+def test_the_guard_lets_the_simulator_advance_after_an_end_but_never_before_a_reset():
+    """The task environments drive the simulator through advance(), which needs a reset only."""
+    guard = checks.EpisodeGuard()
+    with pytest.raises(ResetNeeded, match=r"^call reset\(\) before advance\(\)$"):
+        guard.check_started("advance")
+    guard.started()
+    guard.ended()
+    guard.check_started("advance")
+    with pytest.raises(ResetNeeded, match="ended"):
+        guard.check()
+
+
+def test_argument_checks_name_the_argument():
+    """A bool is not a number, a float not a whole number, and a pair must be ordered."""
+    with pytest.raises(UserError, match="^friction must be a number, got bool True$"):
+        checks.real_arg("friction", True, 0.0, 2.0)
+    assert checks.real_arg("max_episode_s", np.inf, 0.0, None, allow_inf=True) == np.inf
+    with pytest.raises(UserError, match="^width must be a whole number, got float 3.0$"):
+        checks.int_arg("width", 3.0, 1, 8192)
+    with pytest.raises(UserError, match="^force_range_n must satisfy 0 <= low < high <= 50 N"):
+        checks.pair_arg("force_range_n", (8.0, 3.0), 0.0, 50.0, "N")
