@@ -28,8 +28,9 @@ Choices, and why (measured; see README "Physics"):
   ``sigma = 0``) and the force integral is reset and frozen; gravity compensation and the
   passive damping ``-D xdot`` stay, so the arm is braked, not held. Set by :func:`halt`, from
   Python (``UficController.halt``) or by the contact watch (``_contact_watch``, rule and
-  thresholds in :mod:`tmskills.control.watch`), which runs at every tick when enabled. Without a halt
-  and with the watch off every tick computes exactly what it computed before the hook.
+  thresholds in :mod:`tmskills.control.watch`), which runs at every tick when enabled.
+  Without a halt and with the watch off every tick computes exactly what it computed before
+  the hook.
 """
 
 from __future__ import annotations
