@@ -48,6 +48,7 @@ from tmskills.budget import Budget
 from tmskills.control import ContactWatch
 from tmskills.envs.wiping import WipingEnv
 from tmskills.execute import Trace, execute_skill, summarize
+from tmskills.limits import PHYSICS_TICK_S
 from tmskills.morph.budgets import BUDGETS, PowerPredictor, Rollout, make_budget
 from tmskills.skill import Skill
 from tmskills.skills.planner import APPROACH_S, line_along_v, plan_on_surface, skill_from_path
@@ -211,7 +212,7 @@ def loss_tick(trace: Trace) -> int | None:
     if len(off) < LOSS_TICKS:
         return None
     runs = np.convolve(off.astype(int), np.ones(LOSS_TICKS, int), "full")[LOSS_TICKS - 1:]
-    first = int(round((trace.contact_start_s + SETTLE_S) / 1e-3))
+    first = int(round((trace.contact_start_s + SETTLE_S) / PHYSICS_TICK_S))
     lost = np.flatnonzero((runs[first:] == LOSS_TICKS))
     return first + int(lost[0]) if lost.size else None
 
@@ -221,7 +222,7 @@ def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
     z, touch = tk.tcp_z_m, tk.touch_n
     depth = plane_z_m - z
     lost = loss_tick(trace)
-    first = int(round((trace.contact_start_s + SETTLE_S) / 1e-3))
+    first = int(round((trace.contact_start_s + SETTLE_S) / PHYSICS_TICK_S))
     pressing = touch[first:lost] > 0.0
     pressing_m = float(np.median(depth[first:lost][pressing])) if pressing.any() else 0.0
     fall_m = max(0.0, float(depth.max()))
@@ -230,53 +231,40 @@ def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
     halt_ms = (float(halted[0] - lost) if halted.size and lost is not None else None)
     step = None if lost is None else lost // max(len(tk) // max(trace.steps - 1, 1), 1) + 1
     drawn = trace.energy_drawn_j[:trace.steps]
+    descent_cm_s = (float(100.0 * (z[-END_WINDOW_TICKS] - z[-1]) / (END_WINDOW_TICKS * PHYSICS_TICK_S))
+                    if len(z) > END_WINDOW_TICKS else 0.0)
     return {"fall_cm": 100.0 * fall_m, "pressing_cm": 100.0 * pressing_m,
             "fall_beyond_cm": 100.0 * max(0.0, fall_m - pressing_m),
             "peak_force_n": float(touch[below].max()) if below.any() else 0.0,
             "hit": bool(below.any()), "on_board": bool(tk.on_board.any()),
             "halted": bool(halted.size), "halt_after_loss_ms": halt_ms,
-            "lost_at_s": None if lost is None else (lost + 1) * 1e-3,
-            "descent_at_end_cm_s": float(100.0 * (z[-END_WINDOW_TICKS] - z[-1]) / (END_WINDOW_TICKS * 1e-3))
-            if len(z) > END_WINDOW_TICKS else 0.0,
+            "lost_at_s": None if lost is None else (lost + 1) * PHYSICS_TICK_S,
+            "descent_at_end_cm_s": descent_cm_s,
             "energy_drawn_j": float(drawn.sum()),
             "energy_after_loss_j": float(drawn[step:].sum()) if step is not None else 0.0,
             "fault": trace.fault}
 
 
-def watch_margins(trace: Trace, watch: ContactWatch, gains=None) -> dict:
-    """How close the watch's rule came to firing in a rollout (from its 1 kHz record).
+def watch_margins(trace: Trace, watch: ContactWatch) -> dict:
+    """How close the watch's rule came to firing in a rollout it ran in (from its 1 kHz record).
 
-    The rule is recomputed from the recorded force and speed, filtered as the loop filters
-    them. ``min_force_ratio``: the lowest filtered f_n / f_d after the watch armed;
-    ``longest_low_force_ticks``: the longest run of ticks below ``force_fraction * f_d``;
-    ``longest_rule_ticks``: the longest run meeting the whole rule (it fires at ``watch.ticks``).
+    The filtered force and speed, and when the watch armed, are the compiled loop's own
+    (:class:`tmskills.control.Ticks`); here they are only measured against ``watch``'s
+    thresholds. ``min_force_ratio``: the lowest filtered f_n / f_d from the tick the watch
+    armed until it halted; ``longest_low_force_ticks``: the longest run of ticks below
+    ``force_fraction * f_d``; ``longest_rule_ticks``: the longest run meeting the whole rule
+    (it fires at ``watch.ticks``).
     """
-    from tmskills.control import UficGains
-
-    gains = gains or UficGains()
     tk, f_d = trace.ticks, trace.force_d_n
-    a = min(1.0, 1e-3 / watch.filter_s) if watch.filter_s > 0 else 1.0
-    f, v = _low_pass(tk.force_n, a), _low_pass(tk.speed_n_m_s, a)
-    touched = np.flatnonzero(tk.force_n > gains.contact_force_n)
-    start = touched[0] + int(round(gains.force_ramp_s / 1e-3)) if touched.size else len(tk)
-    armed = np.flatnonzero(f[start:] >= watch.arm_fraction * f_d)
+    armed = np.flatnonzero(tk.watch_armed)
     if not armed.size or f_d <= 0:
         return {"min_force_ratio": None, "longest_low_force_ticks": 0, "longest_rule_ticks": 0}
     end = int(np.flatnonzero(tk.halted)[0]) if tk.halted.any() else len(tk)
-    f, v = f[start + armed[0]:end], v[start + armed[0]:end]
+    f, v = tk.watch_force_n[armed[0]:end], tk.watch_speed_m_s[armed[0]:end]
     low = f < watch.force_fraction * f_d
     return {"min_force_ratio": float(f.min() / f_d) if f.size else None,
             "longest_low_force_ticks": _longest_run(low),
             "longest_rule_ticks": _longest_run(low & (v > watch.speed_m_s))}
-
-
-def _low_pass(x: np.ndarray, a: float) -> np.ndarray:
-    """The loop's first-order filter ``y += a (x - y)`` from y = 0."""
-    y, out = 0.0, np.empty(len(x))
-    for i, value in enumerate(x.tolist()):
-        y += a * (value - y)
-        out[i] = y
-    return out
 
 
 def _longest_run(mask: np.ndarray) -> int:
