@@ -64,7 +64,7 @@ evaluate: setup
 	$(VENV)/bin/tmskills evaluate --model runs/tcn --data data/default --finetune 10 \
 	  $(if $(BASELINES),--baselines $(BASELINES)) $(if $(FRICTION_MODEL),--friction-model $(FRICTION_MODEL))
 
-# The whole method on a small scale (issue 8): collect, train, evaluate, safety, pictures.
+# The whole method on a small scale: collect, train, evaluate, safety, pictures.
 demo: setup
 	$(VENV)/bin/tmskills demo --out runs/demo
 

@@ -143,7 +143,7 @@ def _run_until_fault(env, action, steps=300):
 
 
 def test_a_wild_start_is_a_fault_not_a_silent_episode():
-    """Issue 12: joints thrown at hundreds of rad/s were reported as a normal step before."""
+    """Joints thrown at hundreds of rad/s are a fault, not a normal step."""
     env = WipingEnv(surface="planar", reset_noise_scale=10.0)
     env.reset(seed=0)
     term, info = _run_until_fault(env, np.zeros(8), steps=20)
@@ -239,7 +239,7 @@ def test_tick_record_shows_when_the_valve_shut():
     assert 0 < sum(closed) < 300 * env.substeps
 
 
-# ------------------------------------------------------------------ API (issue 16)
+# ------------------------------------------------------------------ API
 def test_registered_with_a_time_limit():
     assert gym.spec("tmskills/Wiping-v0").max_episode_steps == 3000
 

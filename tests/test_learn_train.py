@@ -281,8 +281,8 @@ def test_validation_loss_is_the_reported_mape_metric():
 
 # ----------------------------------------------------------------- checkpoint and run integrity
 def test_flipped_bytes_in_a_checkpoint_are_refused(run_dir, tmp_path):
-    """Issue 12: 64 flipped bytes changed every metric silently. Now the checksum catches any
-    change to a weight or a field, wherever in the file it lands."""
+    """Flipped bytes would change every metric silently: the checksum catches any change to a
+    weight or a field, wherever in the file it lands."""
     out, _, _ = run_dir
     payload = bytearray((out / "model.pt").read_bytes())
     rng = np.random.default_rng(0)

@@ -1,4 +1,4 @@
-"""Issue 13: the contact watch and halt, the harder contact-loss surfaces, the calibrated margin."""
+"""The contact watch and halt, the harder contact-loss surfaces, the calibrated margin."""
 
 import json
 

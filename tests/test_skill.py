@@ -42,7 +42,7 @@ def test_impossible_values_are_refused_on_construction(skill):
 
 
 def test_a_twist_beyond_the_panda_is_refused_by_the_environment_not_executed(skill):
-    """Issue 12: a Python skill with twist 1e6 drew 11,095 J in its first step before."""
+    """A Python skill with twist 1e6 (it would draw ~11,000 J in its first step) is refused."""
     env = WipingEnv("planar")
     twist = skill.twist.copy()
     twist[10, 1] = 1e6
@@ -54,7 +54,7 @@ def test_a_twist_beyond_the_panda_is_refused_by_the_environment_not_executed(ski
 
 
 def test_a_failed_reset_leaves_the_environment_as_it_was(skill):
-    """A bad option after a good skill must not install the skill half-way (issue 16's API)."""
+    """A bad option after a good skill must not install the skill half-way."""
     env = WipingEnv("planar")
     env.reset(options={"skill": skill})
     before = env.skill

@@ -105,7 +105,7 @@ def test_negative_injection_is_rejected(env):
     np.array([0.01, -0.01, -0.01, 0.025, -0.025, 0.025, 20.0, 0.0]),  # everything at its bound
 ])
 def test_bounded_actions_never_drive_the_tank_below_zero(env, action):
-    """Issue 12: a tick is paid at most what the tank holds, so E >= 0 at every step, and the
+    """A tick is paid at most what the tank holds, so E >= 0 at every step, and the
     accounting stays exact (what was drawn is what the controller released)."""
     e0 = 0.05
     env.reset(seed=0, options={"tank_energy_j": e0})

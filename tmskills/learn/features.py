@@ -18,8 +18,8 @@ Relative positions give the translation invariance the paper credits for its tra
 The start frame adds rotation invariance: gravity is compensated outside the tank, so an
 inclined plane draws the same power as a level one (measured: 2.044 vs 2.047 J per skill
 in the default dataset), and in world axes a 15 degree incline put the tool axis 8
-standard deviations outside the curved training set (zero-shot MAPE_sum 220 % instead of
-ours now). The tool axis is the one part of the orientation that matters to the energy:
+standard deviations outside the curved training set (zero-shot MAPE_sum 220 %, against a few
+percent in the start frame). The tool axis is the one part of the orientation that matters to the energy:
 the pad is round, so the rotation about the axis does not, while the axis relative to the
 start tells how the surface curves under the path. It is free of the q / -q ambiguity.
 
