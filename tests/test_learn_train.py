@@ -14,7 +14,8 @@ import torch
 from synthetic_data import make_force_sweep, make_frame
 from tmskills.errors import UserError
 from tmskills.learn import EnergyEstimator, TrainConfig, energy_from_power, train
-from tmskills.learn.checkpoint import SCHEMA_VERSION, load_checkpoint, model_file, save_checkpoint
+from tmskills.learn.checkpoint import (SCHEMA_VERSION, content_digest, load_checkpoint, model_file,
+                                       save_checkpoint, weights_digest)
 from tmskills.learn.features import frame_arrays
 from tmskills.learn.model import ModelConfig, PowerNet
 from tmskills.learn.scaling import Scaler
@@ -190,11 +191,24 @@ def _tamper(src: Path, dst: Path, **changes) -> Path:
     return dst
 
 
-def test_checkpoint_of_another_schema_version_is_refused_clearly(run_dir, tmp_path):
+@pytest.mark.parametrize("version", [SCHEMA_VERSION - 1, SCHEMA_VERSION + 1])
+def test_checkpoint_of_another_schema_version_is_refused_clearly(run_dir, tmp_path, version):
+    """An older checkpoint (two hashes of the weights) or a newer one: one line naming the fix."""
     out, _, _ = run_dir
-    bad = _tamper(out / "model.pt", tmp_path / "old.pt", schema_version=SCHEMA_VERSION + 1)
-    with pytest.raises(ValueError, match="schema version"):
+    bad = _tamper(out / "model.pt", tmp_path / "old.pt", schema_version=version)
+    with pytest.raises(ValueError, match=f"schema version {version}.*retrain with `tmskills train`"):
         EnergyEstimator.load(bad)
+
+
+def test_the_weights_have_one_hash_that_the_content_hash_and_a_calibration_both_use(run_dir):
+    """Changing one weight changes the weights' hash, and with it the checkpoint's digest."""
+    out, _, _ = run_dir
+    ckpt = load_checkpoint(out / "model.pt")
+    before = (weights_digest(ckpt["state_dict"]), content_digest(ckpt))
+    name = sorted(ckpt["state_dict"])[0]
+    ckpt["state_dict"][name] = ckpt["state_dict"][name] + 1e-6
+    after = (weights_digest(ckpt["state_dict"]), content_digest(ckpt))
+    assert before[0] != after[0] and before[1] != after[1]
 
 
 def test_checkpoint_with_other_input_features_is_refused_clearly(run_dir, tmp_path):

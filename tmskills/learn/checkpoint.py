@@ -8,9 +8,10 @@ wrote (:func:`read_calibration`,
 then fails with a clear message instead of predicting nonsense. Files are written to a
 temporary name and renamed, so an interrupted run never leaves half a checkpoint.
 
-Nothing corrupt goes unnoticed: ``content_sha256`` is a hash of every field and every
-weight's bytes, written by :func:`save_checkpoint` and checked by :func:`load_checkpoint`,
-which also refuses missing fields and non-finite weights. The file's bytes depend only on
+Nothing corrupt goes unnoticed: ``content_sha256`` is a hash of every plain field and of
+:func:`weights_digest` (the one hash of the weights, which a calibration also records), written
+by :func:`save_checkpoint` and checked by :func:`load_checkpoint`, which also refuses missing
+fields and non-finite weights. The file's bytes depend only on
 its content (the archive is built in memory under a fixed name), so two identical
 trainings write identical files.
 """
@@ -33,7 +34,7 @@ from tmskills.learn.features import FEATURES, STATIC
 from tmskills.learn.model import ModelConfig
 from tmskills.learn.scaling import Scaler
 
-SCHEMA_VERSION = 2   # 2: content_sha256
+SCHEMA_VERSION = 3   # 2: content_sha256; 3: one hash of the weights, inside content_sha256
 REQUIRED = ("model_config", "state_dict", "scaler", "features", "static_inputs", "dt_s")
 
 
@@ -69,16 +70,26 @@ def make_checkpoint(model_config: ModelConfig, state_dict: dict, scaler: Scaler,
     }
 
 
+def weights_digest(state_dict: dict) -> str:
+    """sha256 of the network weights: each tensor's name, dtype, shape and bytes, in name order.
+
+    What a calibration belongs to, and the weights' part of ``content_sha256``.
+    """
+    h = hashlib.sha256()
+    for name in sorted(state_dict):
+        tensor = state_dict[name].detach().cpu().contiguous()
+        h.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        h.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
 def content_digest(checkpoint: dict) -> str:
-    """sha256 of every field but the digest itself: plain fields as canonical JSON, then each
-    tensor's name, dtype, shape and bytes in name order."""
+    """sha256 of every field but the digest itself: plain fields as canonical JSON, then the
+    weights' :func:`weights_digest`."""
     h = hashlib.sha256()
     plain = {k: v for k, v in checkpoint.items() if k not in ("state_dict", "content_sha256")}
     h.update(json.dumps(plain, sort_keys=True, default=str).encode())
-    for name in sorted(checkpoint["state_dict"]):
-        tensor = checkpoint["state_dict"][name].detach().cpu().contiguous()
-        h.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
-        h.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    h.update(weights_digest(checkpoint["state_dict"]).encode())
     return h.hexdigest()
 
 
@@ -131,15 +142,6 @@ def load_checkpoint(path) -> dict:
 
 # ---------------------------------------------------------------- the optional calibration field
 CALIBRATION = "calibration"
-
-
-def weights_digest(state_dict: dict) -> str:
-    """sha256 of the network weights (names and values): what a calibration belongs to."""
-    h = hashlib.sha256()
-    for name in sorted(state_dict):
-        h.update(name.encode())
-        h.update(state_dict[name].detach().cpu().contiguous().numpy().tobytes())
-    return h.hexdigest()
 
 
 def read_calibration(path) -> dict | None:
