@@ -83,17 +83,19 @@ def test_schedule_in_the_environment_keeps_the_tank_at_the_predicted_need(normal
 def test_learned_schedule_closes_the_valve_sooner_after_contact_loss_than_the_high_budget(stub_predictor):
     # Physical fact: off the edge the controller's push does work on a falling arm; a tank that
     # holds only the next step's predicted need runs dry within that step, a 200 J tank never.
+    # Contact is lost where the safety experiments say it is (the pad stays off for 30 ms): a
+    # one-tick flicker of the sliding pad's soft contact while still on the board is no loss.
     skill = line_across_centre("planar", 5.0, 0.05, LINE_M)
-    env = WipingEnv("planar_dropoff", 0.4)
+    env = WipingEnv("planar_dropoff", 0.4, record_ticks=True)
     schedule = EnergySchedule.from_power(stub_predictor(skill), skill.dt_s)
     learned = execute_skill(env, skill, tank_energy_j=schedule.epsilon_j, injection=schedule)
     high = execute_skill(env, skill, tank_energy_j=200.0)
     t = learned.time_s
-    lost = (t > skill.contact_start_s + 0.5) & (learned.pos[:, 1] > 0.0) & ~learned.contact
-    t_lost = t[np.argmax(lost)]
+    t_lost = ex.lost_at_s(learned)
+    assert t_lost is not None
     learned_shut = t[(t >= t_lost) & ~learned.valve]
     high_shut = t[(t >= t_lost) & ~high.valve]
-    assert lost.any() and learned_shut.size
+    assert learned_shut.size
     assert learned_shut[0] - t_lost < 0.2
     assert not high_shut.size or high_shut[0] > learned_shut[0]
 

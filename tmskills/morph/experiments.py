@@ -241,6 +241,16 @@ def loss_tick(trace: Trace) -> int | None:
     return first + int(lost[0]) if lost.size else None
 
 
+def lost_at_s(trace: Trace) -> float | None:
+    """When contact was lost (s): the end of :func:`loss_tick`'s tick, or None if it never was.
+
+    A single tick off the surface while sliding is not a loss (the soft contact flickers);
+    staying off for :data:`LOSS_TICKS` is.
+    """
+    lost = loss_tick(trace)
+    return None if lost is None else (lost + 1) * 1e-3
+
+
 def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
     tk = trace.ticks
     z, touch = tk.tcp_z_m, tk.touch_n
@@ -260,7 +270,7 @@ def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
             "peak_force_n": float(touch[below].max()) if below.any() else 0.0,
             "hit": bool(below.any()), "on_board": bool(tk.on_board.any()),
             "halted": bool(halted.size), "halt_after_loss_ms": halt_ms,
-            "lost_at_s": None if lost is None else (lost + 1) * 1e-3,
+            "lost_at_s": lost_at_s(trace),
             "descent_at_end_cm_s": float(100.0 * (z[-END_WINDOW_TICKS] - z[-1]) / (END_WINDOW_TICKS * 1e-3))
             if len(z) > END_WINDOW_TICKS else 0.0,
             "energy_drawn_j": float(drawn.sum()),
