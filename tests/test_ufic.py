@@ -59,21 +59,6 @@ def test_rotation_error_at_pi():
     np.testing.assert_allclose(_rotation_error(R, np.eye(3)), (np.pi - 1e-7) * axis, atol=1e-6)
 
 
-@pytest.mark.parametrize("n", [1, 3, 6])
-def test_cholesky_solve_matches_numpy_on_random_spd_matrices(n):
-    rng = np.random.default_rng(n)
-    for _ in range(20):
-        M = rng.normal(size=(n, n + 2))
-        A = M @ M.T + 1e-3 * np.eye(n)
-        b = rng.normal(size=n)
-        L, x = A.copy(), np.zeros(n)
-        ufic._cholesky_solve(L, b, x)
-        np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9, atol=1e-12)
-        # It leaves the factor in the lower triangle: L L^T = A.
-        low = np.tril(L)
-        np.testing.assert_allclose(low @ low.T, A, rtol=1e-12, atol=1e-12)
-
-
 @pytest.fixture(scope="module")
 def sliding_cell():
     """A real Jacobian: the cell in sliding contact on the plane, away from singularities."""

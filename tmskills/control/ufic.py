@@ -41,6 +41,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from tmskills.cell import linalg
+from tmskills.cell.linalg import cholesky_solve
 from tmskills.control import mujoco_c as mjc
 from tmskills.control import tank
 from tmskills.control.tank import controller_power, valve
@@ -131,32 +133,6 @@ def _rotation_error(R, Rd, E, out):
     out[0] = scale * (E[2, 1] - E[1, 2])
     out[1] = scale * (E[0, 2] - E[2, 0])
     out[2] = scale * (E[1, 0] - E[0, 1])
-
-
-@njit(cache=True)
-def _cholesky_solve(A, b, x):
-    """Solve A x = b for a small symmetric positive-definite A (overwrites A with L)."""
-    n = A.shape[0]
-    for j in range(n):
-        d = A[j, j]
-        for k in range(j):
-            d -= A[j, k] * A[j, k]
-        A[j, j] = np.sqrt(d)
-        for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(j):
-                s -= A[i, k] * A[j, k]
-            A[i, j] = s / A[j, j]
-    for i in range(n):
-        s = b[i]
-        for k in range(i):
-            s -= A[i, k] * x[k]
-        x[i] = s / A[i, i]
-    for i in range(n - 1, -1, -1):
-        s = x[i]
-        for k in range(i + 1, n):
-            s -= A[k, i] * x[k]
-        x[i] = s / A[i, i]
 
 
 @njit(cache=True)
@@ -294,7 +270,7 @@ def _nullspace_torque(J, q, qd, q_posture, params, t0, Jt0, JJt, y, tau_null):
             JJt[i, m] = acc
             JJt[m, i] = acc
         JJt[i, i] += 1e-6
-    _cholesky_solve(JJt, Jt0, y)
+    cholesky_solve(JJt, Jt0, y)
     for j in range(N_ARM):
         acc = 0.0
         for i in range(6):
@@ -426,8 +402,9 @@ def _compile_loop(inlined_sources: str):
 
     numba checks a cached function against its own file only, not against the files whose
     code it compiles in. It does hash a closure's contents into the cache key, so the
-    digest of tank.py and mujoco_c.py enters as ``inlined_sources``: editing either compiles
-    the loop afresh instead of running stale machine code.
+    digest of tank.py, mujoco_c.py and linalg.py (its Cholesky solve) enters as
+    ``inlined_sources``: editing any of them compiles the loop afresh instead of running stale
+    machine code.
 
     Where the cache lives (numba's order, checked with an editable and a plain install):
     NUMBA_CACHE_DIR if set; else ``__pycache__`` beside this file if writable (both installs
@@ -516,4 +493,4 @@ def _compile_loop(inlined_sources: str):
     return run_substeps
 
 
-run_substeps = _compile_loop(_source_digest(tank, mjc))
+run_substeps = _compile_loop(_source_digest(tank, mjc, linalg))
