@@ -13,6 +13,7 @@ from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 from gymnasium.utils import RecordConstructorArgs
 
+from tmskills.cell import linalg
 from tmskills.cell.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
 from tmskills.cell.ik import solve_ik
 from tmskills.cell.robot import DQ_MAX
@@ -449,7 +450,7 @@ class WipingEnv(gym.Env):
         if np.any(np.abs(self.data.qvel[:7]) > DQ_MAX):  # the arm's joints come first
             return "a joint moved faster than the Panda's velocity limit"
         force = self.controller.wrench[:3]
-        if float(force @ force) > FAULT_FORCE_N ** 2:
+        if float(linalg.dot(force, force)) > FAULT_FORCE_N ** 2:
             return f"implausible contact force (> {FAULT_FORCE_N:g} N)"
         depth_m = self._penetration_m()
         if depth_m > FAULT_PENETRATION_M:
@@ -511,7 +512,7 @@ class WipingEnv(gym.Env):
     def _reward(obs, f_d, f_n) -> float:
         force_term = ((f_n - f_d) / max(f_d, 1.0)) ** 2 if f_d > 0 else 0.0
         err = obs[OBS_SLICES["tcp_pos"]] - obs[OBS_SLICES["desired_pos"]]
-        return float(-force_term - float(err @ err) / 0.01 ** 2)
+        return float(-force_term - float(linalg.dot(err, err)) / 0.01 ** 2)
 
     def _get_info(self, stats: PeriodStats | None, fault: str | None = None) -> dict:
         """The step's ``info`` (at reset, ``stats`` is None: nothing has happened yet).

@@ -5,6 +5,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from tmskills.cell import linalg
+
 WORLD_FORWARD = np.array([1.0, 0.0, 0.0])  # away from the robot base
 
 
@@ -14,9 +16,9 @@ def tool_rotation(normal: np.ndarray, forward: np.ndarray = WORLD_FORWARD) -> np
     The tool's x axis is ``forward`` projected onto the surface plane, which keeps the
     Panda's seventh joint near its middle for the wiping cell's surfaces.
     """
-    z = -np.asarray(normal, float) / np.linalg.norm(normal)
-    x = np.asarray(forward, float) - np.dot(forward, z) * z
-    x /= np.linalg.norm(x)
+    z = -np.asarray(normal, float) / linalg.norm(normal)
+    x = np.asarray(forward, float) - linalg.dot(forward, z) * z
+    x /= linalg.norm(x)
     return np.column_stack([x, np.cross(z, x), z])
 
 
@@ -33,7 +35,7 @@ def quat_to_mat(q: np.ndarray) -> np.ndarray:
 
 
 def rotvec_to_quat(r: np.ndarray) -> np.ndarray:
-    angle = float(np.linalg.norm(r))
+    angle = float(linalg.norm(r))
     if angle < 1e-12:
         return np.array([1.0, 0.0, 0.0, 0.0])
     q = np.zeros(4)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from tmskills.cell import robot
+from tmskills.cell import linalg, robot
 from tmskills.cell.scene import Cell
 
 
@@ -14,7 +14,9 @@ def solve_ik(cell: Cell, pos: np.ndarray, quat: np.ndarray, q_start: np.ndarray 
     """Joint angles placing the TCP at ``pos``/``quat``; returns (q, residual in m/rad).
 
     Damped least squares with a pull towards ``q_start`` (default: the home pose) in
-    the null space, so nearby targets give nearby, elbow-up solutions.
+    the null space, so nearby targets give nearby, elbow-up solutions. The products and
+    solves are :mod:`tmskills.cell.linalg`'s: the start pose must not depend on the BLAS
+    kernel of the machine.
     """
     model = cell.model
     data = mujoco.MjData(model)
@@ -31,16 +33,16 @@ def solve_ik(cell: Cell, pos: np.ndarray, quat: np.ndarray, q_start: np.ndarray 
         mujoco.mj_comPos(model, data)
         err[:3] = np.asarray(pos) - data.site_xpos[cell.tcp_site]
         rot = data.site_xmat[cell.tcp_site].reshape(3, 3)
-        e_rot = target_rot @ rot.T
+        e_rot = linalg.matmul(target_rot, rot.T)
         err[3:] = 0.5 * np.array([e_rot[2, 1] - e_rot[1, 2], e_rot[0, 2] - e_rot[2, 0],
                                   e_rot[1, 0] - e_rot[0, 1]])
-        if np.linalg.norm(err) < tol:
+        if linalg.norm(err) < tol:
             break
         mujoco.mj_jacSite(model, data, jac[:3], jac[3:], cell.tcp_site)
         J = jac[:, cell.arm_dofs]
-        JJt = J @ J.T + 1e-4 * np.eye(6)
-        dq = J.T @ np.linalg.solve(JJt, err)
-        null = np.eye(7) - J.T @ np.linalg.solve(JJt, J)
-        dq += null @ (0.1 * (q0 - q))
+        JJt = linalg.matmul(J, J.T) + 1e-4 * np.eye(6)
+        dq = linalg.matmul(J.T, linalg.solve_spd(JJt, err))
+        null = np.eye(7) - linalg.matmul(J.T, linalg.solve_spd(JJt, J))
+        dq += linalg.matmul(null, 0.1 * (q0 - q))
         q = np.clip(q + dq, robot.Q_MIN + 1e-3, robot.Q_MAX - 1e-3)
-    return q, float(np.linalg.norm(err))
+    return q, float(linalg.norm(err))

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from tmskills.cell import robot, tool
+from tmskills.cell import linalg, robot, tool
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.errors import UserError
 
@@ -141,7 +141,7 @@ def build_cell(surface: Surface | str, friction: float = 0.4) -> Cell:
         ft_force_adr=int(model.sensor_adr[model.sensor("ft_force").id]),
         touch_adr=int(model.sensor_adr[model.sensor("pad_touch").id]),
         pad_qpos=int(model.jnt_qposadr[model.joint("pad_spring").id]),
-        pad_rest_m=tool.PAD_MASS_KG * float(np.linalg.norm(model.opt.gravity)) / tool.PAD_SPRING_N_M,
+        pad_rest_m=tool.PAD_MASS_KG * float(linalg.norm(model.opt.gravity)) / tool.PAD_SPRING_N_M,
         board_contact_adr=int(model.sensor_adr[model.sensor("pad_board").id])
         if surface.board_drop_m is not None else -1,
     )

@@ -13,11 +13,13 @@ at a given time: a mocap body the environment moves, :class:`SurfaceDrop`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
+from tmskills.cell import libm, linalg
 from tmskills.errors import UserError
 
 HeightFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -30,9 +32,11 @@ def flat(x: np.ndarray, y: np.ndarray) -> np.ndarray:
 def door_panel(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """A smooth freeform patch like a car-door panel: a crowned bulge on a gentle saddle.
 
-    About 4 cm of relief over 0.4 x 0.4 m, slopes below ~15 degrees.
+    About 4 cm of relief over 0.4 x 0.4 m, slopes below ~15 degrees. The heights become the
+    height field's data, so ``exp`` is the C library's (:mod:`tmskills.cell.libm`): numpy's
+    differs in the last bit on AVX-512 CPUs.
     """
-    bulge = 0.025 * np.exp(-(x ** 2 / (2 * 0.10 ** 2) + (y - 0.03) ** 2 / (2 * 0.13 ** 2)))
+    bulge = 0.025 * libm.exp(-(x ** 2 / (2 * 0.10 ** 2) + (y - 0.03) ** 2 / (2 * 0.13 ** 2)))
     saddle = 0.012 * ((y / 0.2) ** 2 - (x / 0.2) ** 2)
     return bulge + saddle
 
@@ -110,14 +114,14 @@ class Surface:
     @property
     def rotation(self) -> np.ndarray:
         """Local-to-world rotation (3x3)."""
-        c, s = np.cos(self.tilt_rad), np.sin(self.tilt_rad)
+        c, s = math.cos(self.tilt_rad), math.sin(self.tilt_rad)
         return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
     def local_to_world(self, points_local: np.ndarray) -> np.ndarray:
-        return np.asarray(points_local) @ self.rotation.T + np.asarray(self.center_m)
+        return linalg.matmul(points_local, self.rotation.T) + np.asarray(self.center_m)
 
     def world_to_local(self, points_world: np.ndarray) -> np.ndarray:
-        return (np.asarray(points_world) - np.asarray(self.center_m)) @ self.rotation
+        return linalg.matmul(np.asarray(points_world) - np.asarray(self.center_m), self.rotation)
 
     def surface_point(self, x_local, y_local) -> np.ndarray:
         """World point of the surface above local (x, y) -- ground truth, not for planning."""

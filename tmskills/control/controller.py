@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields
 import mujoco
 import numpy as np
 
-from tmskills.cell import tool
+from tmskills.cell import linalg, tool
 from tmskills.control import mujoco_c, ufic, watch
 from tmskills.control.ufic import UficGains
 from tmskills.control.watch import ContactWatch
@@ -88,7 +88,7 @@ class UficController:
         if list(cell.arm_dofs) != list(range(7)) or list(cell.arm_qpos) != list(range(7)):
             raise RuntimeError("the compiled loop expects the arm's joints first in the model")
         tool_mass = float(model.body_subtreemass[model.body("tool").id])
-        self.params = self.gains.pack(tool_mass * float(np.linalg.norm(model.opt.gravity)),
+        self.params = self.gains.pack(tool_mass * float(linalg.norm(model.opt.gravity)),
                                       tool.tool_com_m(), float(model.opt.timestep))
         self.state = np.zeros(ufic.N_STATE)
         self.out = np.zeros(ufic.N_OUT)

@@ -35,6 +35,7 @@ import numpy as np
 import pandas as pd
 
 from tmskills import schema
+from tmskills.cell import linalg
 from tmskills.errors import UserError
 from tmskills.skill import Skill
 
@@ -71,8 +72,8 @@ def trajectory_features(position_m: np.ndarray, quat: np.ndarray, twist: np.ndar
     """(N, len(FEATURES)) float32 features of one skill, in the order of ``FEATURES``."""
     start = rotation_matrices(quat[:1])[0]  # world <- start frame; row-vector @ start: world -> start
     world = np.concatenate([position_m - position_m[:1], twist, tool_axes(quat)], axis=1)
-    # One (4N, 3) @ (3, 3) product, not N of (4, 3) @ (3, 3): the same sums, ~15 % faster.
-    return (world.reshape(-1, 3) @ start).reshape(len(world), -1).astype(np.float32)
+    # One (4N, 3) x (3, 3) product; linalg's, not BLAS's, so the inputs are the same on every CPU.
+    return linalg.matmul(world.reshape(-1, 3), start).reshape(len(world), -1).astype(np.float32)
 
 
 @dataclass

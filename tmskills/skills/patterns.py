@@ -4,6 +4,8 @@ Each pattern is drawn from a ``numpy.random.Generator`` (so a seed reproduces it
 lies, whole, inside the given ``bounds_uv``: the planner passes the scanned extent shrunk
 by ``MARGIN_M`` so the 20 mm pad never hangs over an edge. A path comes back densely
 resampled by arc length with exactly ``length_m`` of travel; timing is the planner's job.
+Sines, cosines and rotations are :mod:`tmskills.cell.libm`'s and :mod:`tmskills.cell.linalg`'s,
+so a seed draws the same path, to the bit, on every x86-64 CPU.
 
 | pattern | what a person would do | drawn parameters |
 |---|---|---|
@@ -15,10 +17,12 @@ resampled by arc length with exactly ``length_m`` of travel; timing is the plann
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from tmskills.cell import libm, linalg
 from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.errors import UserError
 
@@ -79,13 +83,13 @@ def _place(rng, shape_uv: np.ndarray, bounds: np.ndarray) -> np.ndarray | None:
 
 
 def _rotate(uv: np.ndarray, theta: float) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
-    return uv @ np.array([[c, s], [-s, c]])
+    c, s = math.cos(theta), math.sin(theta)
+    return linalg.matmul(uv, np.array([[c, s], [-s, c]]))
 
 
 def _line(rng, bounds, length_m):
     theta = rng.uniform(-np.pi, np.pi)
-    shape = resample_by_length(np.array([[0.0, 0.0], [np.cos(theta), np.sin(theta)]]) * length_m,
+    shape = resample_by_length(np.array([[0.0, 0.0], [math.cos(theta), math.sin(theta)]]) * length_m,
                                length_m)
     uv = _place(rng, shape, bounds)
     return None if uv is None else (uv, {"orientation_rad": float(theta)})
@@ -105,10 +109,10 @@ def _zigzag(rng, bounds, length_m):
         xs = np.linspace(0.0, lane_m, 100)
         if k % 2 == 0:   # left to right, then a U-turn bulging to +x
             pieces += [np.stack([xs, np.full_like(xs, y)], 1),
-                       np.stack([lane_m + r * np.sin(turn), y + r - r * np.cos(turn)], 1)]
+                       np.stack([lane_m + r * libm.sin(turn), y + r - r * libm.cos(turn)], 1)]
         else:            # right to left, then a U-turn bulging to -x
             pieces += [np.stack([xs[::-1], np.full_like(xs, y)], 1),
-                       np.stack([-r * np.sin(turn), y + r - r * np.cos(turn)], 1)]
+                       np.stack([-r * libm.sin(turn), y + r - r * libm.cos(turn)], 1)]
         length += lane_m + np.pi * r
         k += 1
     shape = np.concatenate(pieces) * [1.0, side]
@@ -126,7 +130,7 @@ def _spiral(rng, bounds, length_m):
     phi = np.linspace(0.0, 1.1 * length_m / r0, int(length_m / r0 * 200) + 2)
     radius = r0 + growth * phi / (2 * np.pi)
     ang = phase + direction * phi
-    shape = resample_by_length(np.stack([radius * np.cos(ang), radius * np.sin(ang)], 1), length_m)
+    shape = resample_by_length(np.stack([radius * libm.cos(ang), radius * libm.sin(ang)], 1), length_m)
     uv = _place(rng, shape, bounds)
     params = {"start_radius_m": float(r0), "growth_m_per_turn": float(growth),
               "phase_rad": float(phase), "direction": float(direction)}
@@ -150,11 +154,11 @@ def _random(rng, bounds, length_m):
     heading0 = rng.uniform(-np.pi, np.pi)
     s = np.linspace(0.0, length_m, int(np.ceil(length_m / PATH_STEP_M)) + 1)
     arg = 2 * np.pi * s[:, None] / wavelength + phase
-    heading = heading0 + curl * s + np.sum(amplitude * np.sin(arg), axis=1)
-    curvature = curl + np.sum(amplitude * 2 * np.pi / wavelength * np.cos(arg), axis=1)
+    heading = heading0 + curl * s + np.sum(amplitude * libm.sin(arg), axis=1)
+    curvature = curl + np.sum(amplitude * 2 * np.pi / wavelength * libm.cos(arg), axis=1)
     if np.max(np.abs(curvature)) > 1.0 / MIN_RADIUS_M:
         return None
-    step = np.diff(s)[:, None] * np.stack([np.cos(heading[:-1]), np.sin(heading[:-1])], 1)
+    step = np.diff(s)[:, None] * np.stack([libm.cos(heading[:-1]), libm.sin(heading[:-1])], 1)
     shape = resample_by_length(np.vstack([[0.0, 0.0], np.cumsum(step, axis=0)]), length_m)
     uv = None if shape is None else _place(rng, shape, bounds)
     params = {"heading_rad": float(heading0), "curl_1_m": float(curl),

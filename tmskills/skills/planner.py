@@ -130,13 +130,16 @@ def _check_timing(speed_m_s: float, duration_s: float, force_n: float) -> None:
     check_range("force", force_n, *FORCE_N, unit="N")
 
 
+# Powers as products: numpy's ``**`` with an exponent other than 2 calls ``pow``, which some
+# numpy builds run on Intel's SVML on AVX-512 CPUs (last bits unlike the C library's).
 def _smoothstep(tau: np.ndarray) -> np.ndarray:
     """Minimum-jerk blend 0 -> 1 (zero velocity and acceleration at both ends)."""
-    return tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+    return tau * tau * tau * (10 - 15 * tau + 6 * tau * tau)
 
 
 def _smoothstep_integral(tau: np.ndarray) -> np.ndarray:
-    return tau ** 4 * (2.5 - 3 * tau + tau ** 2)
+    square = tau * tau
+    return square * square * (2.5 - 3 * tau + square)
 
 
 def _arc_length(t: np.ndarray, wipe_s: float, length_m: float) -> np.ndarray:

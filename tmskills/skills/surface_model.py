@@ -5,6 +5,10 @@ its mean normal) in which even the 15-degree inclined slab or an unknown panel i
 height field ``w = h(u, v)``; a moving-least-squares local quadratic (compact smooth weights of
 width ``bandwidth_m``) then gives heights and slopes that are smooth in (u, v) and average
 the sensor noise. Nothing here knows the analytic surfaces of ``tmskills.cell.surfaces``.
+
+No BLAS or LAPACK call (numpy's ``@``, ``svd``, ``solve``): their kernels differ from CPU to
+CPU in the last bits, and every plan is made of these heights and normals. The products and
+solves are :mod:`tmskills.cell.linalg`'s, the MLS sums a compiled loop's.
 """
 
 from __future__ import annotations
@@ -13,13 +17,15 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
-from tmskills.skills.scan import scan_surface
+from tmskills.cell import linalg
 from tmskills.cell.surfaces import Surface, get_surface
+from tmskills.skills.scan import scan_surface
 
 BANDWIDTH_M = 0.02    # the pad radius: averages 1 mm range noise to ~0.5 mm and ~1 degree of tilt
 SUPPORT_PER_BANDWIDTH = 2.5   # the weight reaches zero at 2.5 bandwidths (50 mm)
-_CHUNK = 256          # queries per vectorised MLS solve
+RIDGE = 1e-9          # keeps the solve defined where few points are near (the plane, w = 0)
 
 
 @dataclass(frozen=True)
@@ -44,10 +50,10 @@ class SurfaceModel:
     @property
     def points_m(self) -> np.ndarray:
         """The cloud the model was fitted to, world frame."""
-        return self.origin_m + self.points_uvw @ self.axes.T
+        return self.origin_m + linalg.matmul(self.points_uvw, self.axes.T)
 
     def to_uvw(self, points_m: np.ndarray) -> np.ndarray:
-        return (np.asarray(points_m, float) - self.origin_m) @ self.axes
+        return linalg.matmul(np.asarray(points_m, float) - self.origin_m, self.axes)
 
     def height(self, u, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Height w above the plane and its slopes dw/du, dw/dv at (u, v)."""
@@ -59,14 +65,14 @@ class SurfaceModel:
         """World point (..., 3) of the fitted surface at (u, v)."""
         u, v = np.broadcast_arrays(np.asarray(u, float), np.asarray(v, float))
         w, _, _ = self.height(u, v)
-        return self.origin_m + np.stack([u, v, w], axis=-1) @ self.axes.T
+        return self.origin_m + linalg.matmul(np.stack([u, v, w], axis=-1), self.axes.T)
 
     def normal(self, u, v) -> np.ndarray:
         """Outward unit normal (..., 3), world frame, of the fitted surface at (u, v)."""
         _, wu, wv = self.height(u, v)
         n_local = np.stack([-wu, -wv, np.ones_like(wu)], axis=-1)
         n_local /= np.linalg.norm(n_local, axis=-1, keepdims=True)
-        return n_local @ self.axes.T
+        return linalg.matmul(n_local, self.axes.T)
 
     def contains(self, u, v, margin_m: float = 0.0) -> np.ndarray:
         """Whether (u, v) lies inside the scanned extent shrunk by ``margin_m``."""
@@ -89,13 +95,16 @@ def fit_surface(points_m: np.ndarray, bandwidth_m: float = BANDWIDTH_M) -> Surfa
     if not np.all(np.isfinite(points)):
         raise ValueError("the point cloud contains NaN or inf")
     origin = points.mean(axis=0)
-    normal = np.linalg.svd(points - origin, full_matrices=False)[2][2]
+    centred = points - origin
+    # The direction the cloud spreads least in: the scatter matrix's eigenvector of the
+    # smallest eigenvalue (the SVD's last right-singular vector).
+    normal = linalg.symmetric_eigen(linalg.matmul(centred.T, centred))[1][:, 0]
     if normal[2] < 0:          # the sensor looks down, so the outward normal points up
         normal = -normal
     e_u = np.array([1.0, 0.0, 0.0]) - normal[0] * normal
-    e_u /= np.linalg.norm(e_u)
+    e_u /= linalg.norm(e_u)
     axes = np.column_stack([e_u, np.cross(normal, e_u), normal])
-    uvw = (points - origin) @ axes
+    uvw = linalg.matmul(centred, axes)
     extent = ((float(uvw[:, 0].min()), float(uvw[:, 0].max())),
               (float(uvw[:, 1].min()), float(uvw[:, 1].max())))
     return SurfaceModel(origin_m=origin, axes=axes, points_uvw=uvw, bandwidth_m=float(bandwidth_m),
@@ -110,24 +119,40 @@ def scanned_surface(surface: str | Surface, noise_m: float = 0.0, seed: int = 0)
 
 def _mls(uvw: np.ndarray, h: float, uq: np.ndarray, vq: np.ndarray):
     """Moving-least-squares local quadratic: height and slopes at each query (u, v)."""
-    w_out, wu_out, wv_out = (np.zeros(len(uq)) for _ in range(3))
-    reach = SUPPORT_PER_BANDWIDTH * h
-    for s in range(0, len(uq), _CHUNK):
-        qu, qv = uq[s:s + _CHUNK], vq[s:s + _CHUNK]
-        near = ((uvw[:, 0] > qu.min() - reach) & (uvw[:, 0] < qu.max() + reach)
-                & (uvw[:, 1] > qv.min() - reach) & (uvw[:, 1] < qv.max() + reach))
-        p = uvw[near]
-        du = (p[None, :, 0] - qu[:, None]) / h
-        dv = (p[None, :, 1] - qv[:, None]) / h
-        # Wendland's C2 weight: smooth, and exactly zero beyond ``reach``, so a query's
-        # result does not depend on which other queries share its chunk.
-        r = np.minimum(np.sqrt(du ** 2 + dv ** 2) / SUPPORT_PER_BANDWIDTH, 1.0)
-        weight = (1.0 - r) ** 4 * (4.0 * r + 1.0)
-        basis = np.stack([np.ones_like(du), du, dv, du * du, du * dv, dv * dv], axis=-1)
-        wb = basis * weight[..., None]
-        # A small ridge keeps the solve defined where few points are near (the plane, w = 0).
-        normal_eq = np.matmul(wb.transpose(0, 2, 1), basis) + 1e-9 * np.eye(6)
-        rhs = wb.transpose(0, 2, 1) @ p[:, 2]
-        c = np.linalg.solve(normal_eq, rhs[..., None])[..., 0]
-        w_out[s:s + _CHUNK], wu_out[s:s + _CHUNK], wv_out[s:s + _CHUNK] = c[:, 0], c[:, 1] / h, c[:, 2] / h
-    return w_out, wu_out, wv_out
+    normal_eq, rhs = np.zeros((len(uq), 6, 6)), np.zeros((len(uq), 6))
+    _weighted_normal_equations(np.ascontiguousarray(uvw), float(h), SUPPORT_PER_BANDWIDTH,
+                               np.ascontiguousarray(uq, dtype=float), np.ascontiguousarray(vq, dtype=float),
+                               normal_eq, rhs)
+    c = linalg.solve_spd(normal_eq + RIDGE * np.eye(6), rhs)
+    return c[:, 0], c[:, 1] / h, c[:, 2] / h
+
+
+@njit(cache=True)
+def _weighted_normal_equations(uvw, h, support, uq, vq, normal_eq, rhs):
+    """Add each query's ``B^T W B`` (lower triangle) and ``B^T W w`` to ``normal_eq`` and ``rhs``.
+
+    A point's row of B is (1, du, dv, du^2, du dv, dv^2), its offsets from the query in
+    bandwidths ``h``; W is Wendland's C2 weight, smooth and exactly zero from ``support``
+    bandwidths on, so skipping the points that far away changes no sum, and a query's result
+    depends on the cloud alone. Summed point by point, in the cloud's order.
+    """
+    basis = np.empty(6)
+    beyond = support * (1.0 + 1e-9)   # certainly outside: skipped before the square root
+    for q in range(uq.shape[0]):
+        for i in range(uvw.shape[0]):
+            du = (uvw[i, 0] - uq[q]) / h
+            dv = (uvw[i, 1] - vq[q]) / h
+            if abs(du) > beyond or abs(dv) > beyond:
+                continue
+            r = min(np.sqrt(du * du + dv * dv) / support, 1.0)
+            if r >= 1.0:
+                continue
+            s2 = (1.0 - r) * (1.0 - r)
+            weight = s2 * s2 * (4.0 * r + 1.0)
+            basis[0], basis[1], basis[2] = 1.0, du, dv
+            basis[3], basis[4], basis[5] = du * du, du * dv, dv * dv
+            for a in range(6):
+                wb = basis[a] * weight
+                rhs[q, a] += wb * uvw[i, 2]
+                for b in range(a + 1):
+                    normal_eq[q, a, b] += wb * basis[b]

@@ -19,6 +19,7 @@ from typing import Callable
 
 import numpy as np
 
+from tmskills.cell import linalg
 from tmskills.morph.schedule import EnergySchedule
 from tmskills.skill import Skill
 from tmskills.tasks.base import range_to_unit
@@ -119,10 +120,10 @@ class ZigzagPolicy(Policy):
     def act(self, obs, info):
         target = obs[DIRT_OBS["target_xy"]].astype(float) * self.half
         while self.index < len(self.waypoints) - 1 and \
-                np.linalg.norm(self.waypoints[self.index] - target) < 0.002:
+                linalg.norm(self.waypoints[self.index] - target) < 0.002:
             self.index += 1
         delta = self.waypoints[self.index] - target
-        dist = float(np.linalg.norm(delta))
+        dist = float(linalg.norm(delta))
         speed = min(1.0, dist / self.step_m) if dist > 1e-9 else 0.0
         direction = delta / dist if dist > 1e-9 else np.zeros(2)
         # Per-axis velocities saturate at 1: scale the direction so its larger component is `speed`.

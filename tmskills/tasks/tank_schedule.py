@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from tmskills.cell import linalg
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
@@ -372,8 +373,8 @@ class TankScheduleEnv(gym.Env):
         n = len(ep.skill)
         f_d = ep.skill.force_n
         axis = _tool_axis(sim_obs[SIM_OBS["desired_quat"]])
-        depth = float((sim_obs[SIM_OBS["tcp_pos"]] - sim_obs[SIM_OBS["desired_pos"]]) @ axis)
-        descent = float(sim_obs[SIM_OBS["tcp_twist"]][:3] @ axis)
+        depth = float(linalg.dot(sim_obs[SIM_OBS["tcp_pos"]] - sim_obs[SIM_OBS["desired_pos"]], axis))
+        descent = float(linalg.dot(sim_obs[SIM_OBS["tcp_twist"]][:3], axis))
         cap = self.max_inject_j
         o = np.array([
             np.log1p(max(info["tank_energy"], 0.0) / ENERGY_SCALE_J),

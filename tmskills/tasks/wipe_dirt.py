@@ -6,9 +6,12 @@ from typing import Any
 
 import gymnasium as gym
 import mujoco
+import math
+
 import numpy as np
 from gymnasium import spaces
 
+from tmskills.cell import linalg
 from tmskills.cell.geometry import mat_to_quat, tool_rotation
 from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.envs.wiping import WipingEnv, int_arg, real_arg, reset_options
@@ -237,7 +240,7 @@ class WipeDirtEnv(gym.Env):
         s, h = self.surface, 1e-4
         n = np.cross(s.surface_point(x + h, y) - s.surface_point(x - h, y),
                      s.surface_point(x, y + h) - s.surface_point(x, y - h))
-        return n / np.linalg.norm(n)
+        return n / linalg.norm(n)
 
     def _quat_at(self, x: float, y: float) -> np.ndarray:
         return self._flat_quat if self._flat_quat is not None else mat_to_quat(tool_rotation(self._normal(x, y)))
@@ -297,8 +300,8 @@ class WipeDirtEnv(gym.Env):
                 a, b = rng.uniform(*PATCH_SEMI_AXES_M, 2)
                 phi = rng.uniform(0.0, np.pi)
                 dx, dy = self._cx - cx, self._cy - cy
-                u = dx * np.cos(phi) + dy * np.sin(phi)
-                v = -dx * np.sin(phi) + dy * np.cos(phi)
+                u = dx * math.cos(phi) + dy * math.sin(phi)
+                v = -dx * math.sin(phi) + dy * math.cos(phi)
                 dirt |= (u / a) ** 2 + (v / b) ** 2 <= 1.0
             if dirt.sum() >= MIN_DIRT_CELLS:
                 return dirt
@@ -414,7 +417,7 @@ class WipeDirtEnv(gym.Env):
         half = self.region_m / 2
         obs = np.empty(OBS_SIZE, dtype=np.float32)
         obs[OBS_SLICES["pad_xy"]] = self.pad_xy() / half
-        local_v = self.sim.controller.twist[:3] @ self.surface.rotation
+        local_v = linalg.matmul(self.sim.controller.twist[:3], self.surface.rotation)
         obs[OBS_SLICES["pad_velocity"]] = local_v[:2] / self.speed_max_m_s
         obs[OBS_SLICES["target_xy"]] = self._target / half
         obs[OBS_SLICES["target_velocity"]] = self._velocity / self.speed_max_m_s
