@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -377,7 +378,8 @@ class TankScheduleEnv(gym.Env):
         descent = float(linalg.dot(sim_obs[SIM_OBS["tcp_twist"]][:3], axis))
         cap = self.max_inject_j
         o = np.array([
-            np.log1p(max(info["tank_energy"], 0.0) / ENERGY_SCALE_J),
+            # math, not numpy: numpy runs log1p on SVML in some AVX-512 builds
+            math.log1p(max(info["tank_energy"], 0.0) / ENERGY_SCALE_J),
             info["energy_drawn"] / cap, info["energy_injected"] / cap,
             info["normal_force"] / 10.0, f_d / 10.0,
             np.clip((info["normal_force"] - f_d) / f_d, -3.0, 3.0),
