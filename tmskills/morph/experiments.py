@@ -217,6 +217,16 @@ def loss_tick(trace: Trace) -> int | None:
     return first + int(lost[0]) if lost.size else None
 
 
+def lost_at_s(trace: Trace) -> float | None:
+    """When contact was lost (s): the end of :func:`loss_tick`'s tick, or None if it never was.
+
+    A single tick off the surface while sliding is not a loss (the soft contact flickers);
+    staying off for :data:`LOSS_TICKS` is.
+    """
+    lost = loss_tick(trace)
+    return None if lost is None else (lost + 1) * PHYSICS_TICK_S
+
+
 def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
     tk = trace.ticks
     z, touch = tk.tcp_z_m, tk.touch_n
@@ -238,7 +248,7 @@ def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
             "peak_force_n": float(touch[below].max()) if below.any() else 0.0,
             "hit": bool(below.any()), "on_board": bool(tk.on_board.any()),
             "halted": bool(halted.size), "halt_after_loss_ms": halt_ms,
-            "lost_at_s": None if lost is None else (lost + 1) * PHYSICS_TICK_S,
+            "lost_at_s": lost_at_s(trace),
             "descent_at_end_cm_s": descent_cm_s,
             "energy_drawn_j": float(drawn.sum()),
             "energy_after_loss_j": float(drawn[step:].sum()) if step is not None else 0.0,

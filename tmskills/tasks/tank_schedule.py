@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -9,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from tmskills.cell import linalg
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.envs.checks import EpisodeGuard, check_action, int_arg, pair_arg, real_arg, reset_options
@@ -373,11 +375,12 @@ class TankScheduleEnv(gym.Env):
         n = len(ep.skill)
         f_d = ep.skill.force_n
         axis = _tool_axis(sim_obs[SIM_OBS["desired_quat"]])
-        depth = float((sim_obs[SIM_OBS["tcp_pos"]] - sim_obs[SIM_OBS["desired_pos"]]) @ axis)
-        descent = float(sim_obs[SIM_OBS["tcp_twist"]][:3] @ axis)
+        depth = float(linalg.dot(sim_obs[SIM_OBS["tcp_pos"]] - sim_obs[SIM_OBS["desired_pos"]], axis))
+        descent = float(linalg.dot(sim_obs[SIM_OBS["tcp_twist"]][:3], axis))
         cap = self.max_inject_j
         o = np.array([
-            np.log1p(max(info["tank_energy"], 0.0) / ENERGY_SCALE_J),
+            # math, not numpy: numpy runs log1p on SVML in some AVX-512 builds
+            math.log1p(max(info["tank_energy"], 0.0) / ENERGY_SCALE_J),
             info["energy_drawn"] / cap, info["energy_injected"] / cap,
             info["normal_force"] / 10.0, f_d / 10.0,
             np.clip((info["normal_force"] - f_d) / f_d, -3.0, 3.0),
