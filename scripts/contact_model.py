@@ -1,47 +1,53 @@
-"""How much of a skill's energy is MuJoCo's contact model: the same plans on a box and on flat
-height fields of several grids.
+"""Is the power label physics or discretisation? The same plans on a box and on flat height
+fields of several grids, and the same curved plans on the door panel at several grids.
 
-The curved training surface is a height field; the planar and inclined zero-shot patches are
-boxes. A height field collides with the pad prism by prism (tens of contacts, some on the
-prisms' inner side walls, with tilted normals); a box in a few. A plane is a plane, so any
-difference in the energy the tank pays for the same plan is the contact model's, not the
-geometry's. Prints, per surface: energy relative to the box (mean ± std over the plans),
-contacts of the pad, the lowest |n_z| of their normals, and the summed normal force.
+A plane is a plane: whatever the representation, the same plan should cost the tank the same
+energy. The pad touches a height field through :mod:`tmskills.cell.smooth_contact` (the
+smooth surface through the samples); ``--prisms`` shows MuJoCo's own prism-by-prism contact
+for comparison. Prints, per surface: energy relative to the reference (mean ± std over the
+plans), the pad's contacts, the lowest |n_z| of their normals, the summed normal force, and
+the roughness of the per-step power (rms of its step-to-step change, relative to the
+reference's); for the curved panel also the force tracking (RMSE) and contact ratio.
 
-    python scripts/contact_model.py [--plans-per-pattern 4] [--grids 0.00625 0.0125 0.025 0.05]
-                                    [--friction 0.4] [--json]
+    python scripts/contact_model.py [--plans-per-pattern 2] [--grids 0.00625 0.0125 0.025 0.05]
+        [--curved-grids 0.0125 0.00625 0.003125] [--friction 0.4] [--prisms] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from importlib.resources import files
 
 import mujoco
 import numpy as np
 from tqdm import tqdm
 
-from tmskills.cell.surfaces import Surface, flat, register_surface
+from tmskills.cell.surfaces import Surface, flat, get_surface, register_surface
 from tmskills.data.config import jobs_for, load_config
 from tmskills.envs import WipingEnv
 from tmskills.schema import energy_from_power
 from tmskills.skills.planner import plan_on_surface
 
 SAMPLE_EVERY = 25  # control steps between contact samples
+SETTLED_S = 1.0    # statistics from this long after the first contact on
 
 
 def run(env: WipingEnv, skill) -> dict:
-    """Execute ``skill`` without injection; the tank's energy and contact statistics in contact."""
+    """Execute ``skill`` with an ample tank; the tank's energy and contact statistics."""
     u = env.unwrapped
     obs, info = u.reset(seed=0, options={"skill": skill, "tank_energy_j": 200.0})
-    power, samples, force6 = [info["power"]], [], np.zeros(6)
+    power, samples, force6, forces, contact = [info["power"]], [], np.zeros(6), [], []
     for k in range(1, len(skill)):
         obs, _, terminated, truncated, info = u.step(np.zeros(u.action_space.shape))
         power.append(info["power"])
-        if k % SAMPLE_EVERY == 0 and skill.time_s[k] > skill.contact_start_s + 1.0:
-            pad = [i for i in range(u.data.ncon)
-                   if u.cell.pad_geom in (u.data.contact[i].geom1, u.data.contact[i].geom2)]
+        settled = skill.time_s[k] > skill.contact_start_s + SETTLED_S
+        if settled:
+            forces.append(info["normal_force"])
+            contact.append(info["contact"])
+        if k % SAMPLE_EVERY == 0 and settled:
+            pad = [i for i in range(u.data.ncon) if u.cell.pad_geom in u.data.contact[i].geom]
             normal_n = 0.0
             for i in pad:
                 mujoco.mj_contactForce(u.model, u.data, i, force6)
@@ -50,58 +56,94 @@ def run(env: WipingEnv, skill) -> dict:
                 samples.append((len(pad), min(abs(u.data.contact[i].frame[2]) for i in pad), normal_n))
         if terminated or truncated:
             break
-    energy = float(energy_from_power(np.asarray(power), skill.time_s[:len(power)])[-1])
+    power = np.asarray(power)
+    settled = skill.time_s[:len(power)] > skill.contact_start_s + SETTLED_S
     s = np.array(samples) if samples else np.full((1, 3), np.nan)
-    return {"energy_j": energy, "contacts": float(s[:, 0].mean()), "min_abs_nz": float(s[:, 1].min()),
-            "normal_force_n": float(s[:, 2].mean())}
+    return {"energy_j": float(energy_from_power(power, skill.time_s[:len(power)])[-1]),
+            "contacts": float(s[:, 0].mean()), "min_abs_nz": float(s[:, 1].min()),
+            "normal_force_n": float(s[:, 2].mean()),
+            "roughness_w": float(np.sqrt(np.mean(np.diff(power[settled]) ** 2))),
+            "force_rmse_n": float(np.sqrt(np.mean((np.array(forces) - skill.force_n) ** 2))),
+            "contact_ratio": float(np.mean(contact))}
+
+
+def plans_of(config, surface: str, per_pattern: int) -> list:
+    """The first skills of each pattern of the default dataset's set for ``surface``: its seeds
+    and draws of f_d, speed and duration (configs/collect.toml), planned on a noisy scan."""
+    jobs = [j for j in jobs_for(config) if j.surface == surface and j.friction == config.frictions[0]]
+    plans = []
+    for pattern in config.patterns:
+        for job in [j for j in jobs if j.pattern == pattern][:per_pattern]:
+            try:
+                plans.append(plan_on_surface(surface, pattern, job.seed, job.force_n, job.speed_m_s,
+                                             job.duration_s, scan_noise_m=config.scan_noise_m))
+            except ValueError:  # a path that does not fit the patch: collect rejects it too
+                continue
+    return plans
+
+
+def compare(names: list[str], plans: list, friction: float, prisms: bool) -> dict:
+    """Each surface's statistics over ``plans``, relative to the first surface's."""
+    results = {}
+    for name in names:
+        env = WipingEnv(surface=name, friction=friction)
+        if prisms:  # MuJoCo's own height-field contact: clear the opt-in mark
+            env.model.geom_user[:] = 0.0
+        results[name] = [run(env, skill) for skill in tqdm(plans, desc=name, leave=False)]
+        env.close()
+    ref = results[names[0]]
+    table = {}
+    for name, rows in results.items():
+        ratio = np.array([r["energy_j"] / b["energy_j"] for r, b in zip(rows, ref)])
+        mean = {key: float(np.nanmean([r[key] for r in rows])) for key in rows[0]}
+        table[name] = {"energy_vs_ref_mean": float(ratio.mean()), "energy_vs_ref_std": float(ratio.std()),
+                       **mean, "min_abs_nz": float(np.nanmin([r["min_abs_nz"] for r in rows])),
+                       "roughness_vs_ref": mean["roughness_w"] / np.mean([b["roughness_w"] for b in ref])}
+    return table
+
+
+def print_table(title: str, table: dict) -> None:
+    print(title)
+    print(f"{'surface':22s} {'energy / ref':>15s} {'contacts':>8s} {'min |n_z|':>9s} {'sum f_n (N)':>11s} "
+          f"{'roughness / ref':>15s} {'RMSE (N)':>8s} {'contact':>7s}")
+    for name, t in table.items():
+        print(f"{name:22s} {t['energy_vs_ref_mean']:7.4f} ± {t['energy_vs_ref_std']:.4f} {t['contacts']:8.1f} "
+              f"{t['min_abs_nz']:9.3f} {t['normal_force_n']:11.2f} {t['roughness_vs_ref']:15.3f} "
+              f"{t['force_rmse_n']:8.3f} {t['contact_ratio']:7.4f}")
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--plans-per-pattern", type=int, default=4)
-    p.add_argument("--grids", type=float, nargs="+", default=[0.00625, 0.0125, 0.025, 0.05],
-                   help="height-field grid spacings (m); 0.0125 is the curved surface's")
+    p.add_argument("--plans-per-pattern", type=int, default=2)
+    p.add_argument("--grids", type=float, nargs="*", default=[0.00625, 0.0125, 0.025, 0.05],
+                   help="flat height fields' grid spacings (m), against the box")
+    p.add_argument("--curved-grids", type=float, nargs="*", default=[0.0125, 0.00625, 0.003125],
+                   help="the curved panel's grids (m), against the first (0.0125: the default)")
     p.add_argument("--friction", type=float, default=0.4, help="mu of pad and surface")
+    p.add_argument("--prisms", action="store_true", help="MuJoCo's own prism-by-prism height-field contact")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
-    names = ["planar"]
-    for grid in args.grids:
-        names.append(register_surface(Surface(f"flat_hfield_{grid * 1000:g}mm", height=flat,
-                                              grid_m=grid)).name)
-    # The first skills of each pattern of the default dataset's planar zero-shot set: its seeds
-    # and draws of f_d, speed and duration (configs/collect.toml), planned on a noisy scan.
     config = load_config(files("tmskills.configs") / "collect.toml")
-    jobs = [j for j in jobs_for(config) if j.surface == "planar" and j.friction == config.frictions[0]]
-    plans = []
-    for pattern in config.patterns:
-        for job in [j for j in jobs if j.pattern == pattern][:args.plans_per_pattern]:
-            try:
-                plans.append(plan_on_surface("planar", pattern, job.seed, job.force_n, job.speed_m_s,
-                                             job.duration_s, scan_noise_m=config.scan_noise_m))
-            except ValueError:  # a path that does not fit the patch: collect rejects it too
-                continue
-    results = {}
-    for name in names:
-        env = WipingEnv(surface=name, friction=args.friction)
-        results[name] = [run(env, skill) for skill in tqdm(plans, desc=name, leave=False)]
-        env.close()
-    box = np.array([r["energy_j"] for r in results["planar"]])
-    table = {}
-    for name, rows in results.items():
-        ratio = np.array([r["energy_j"] for r in rows]) / box
-        table[name] = {"energy_vs_box_mean": float(ratio.mean()), "energy_vs_box_std": float(ratio.std()),
-                       "energy_j_mean": float(np.mean([r["energy_j"] for r in rows])),
-                       "contacts": float(np.nanmean([r["contacts"] for r in rows])),
-                       "min_abs_nz": float(np.nanmin([r["min_abs_nz"] for r in rows])),
-                       "normal_force_n": float(np.nanmean([r["normal_force_n"] for r in rows]))}
+    out = {"friction": args.friction, "contact": "prisms" if args.prisms else "smooth"}
+    if args.grids:
+        names = ["planar"] + [register_surface(Surface(f"flat_hfield_{g * 1000:g}mm", height=flat, grid_m=g)).name
+                              for g in args.grids]
+        plans = plans_of(config, "planar", args.plans_per_pattern)
+        out["flat"] = {"plans": len(plans), "surfaces": compare(names, plans, args.friction, args.prisms)}
+    if args.curved_grids:
+        curved = get_surface("curved")
+        names = [register_surface(replace(curved, name=f"curved_{g * 1000:g}mm", grid_m=g)).name
+                 for g in args.curved_grids]
+        plans = plans_of(config, "curved", args.plans_per_pattern)
+        out["curved"] = {"plans": len(plans), "surfaces": compare(names, plans, args.friction, args.prisms)}
     if args.json:
-        print(json.dumps({"plans": len(plans), "friction": args.friction, "surfaces": table}, indent=2))
+        print(json.dumps(out, indent=2))
         return
-    print(f"{len(plans)} plans of the planar zero-shot set, mu = {args.friction}")
-    print(f"{'surface':24s} {'energy / box':>14s} {'contacts':>9s} {'min |n_z|':>10s} {'sum f_n (N)':>12s}")
-    for name, t in table.items():
-        print(f"{name:24s} {t['energy_vs_box_mean']:7.3f} ± {t['energy_vs_box_std']:.3f} "
-              f"{t['contacts']:9.1f} {t['min_abs_nz']:10.3f} {t['normal_force_n']:12.2f}")
+    for key, what in (("flat", "the planar zero-shot set, against the box"),
+                      ("curved", "the curved set, against the 12.5 mm grid")):
+        if key in out:
+            print_table(f"\n{out[key]['plans']} plans of {what}; mu = {args.friction}, {out['contact']} contact",
+                        out[key]["surfaces"])
 
 
 if __name__ == "__main__":

@@ -67,20 +67,6 @@ def test_steady_force_tracking_on_the_plane():
     assert obs[OBS_SLICES["wrench"]][2] == pytest.approx(forces[-1], abs=0.5)
 
 
-def test_the_same_plan_costs_more_on_a_flat_height_field_than_on_a_box():
-    """MuJoCo's contact model, not geometry: a plane compiled to a height field (the curved
-    surface's representation) collides with the pad prism by prism, and the tank pays more
-    for the very same plan than on a box (13 % over the zero-shot plans, scripts/contact_model.py)."""
-    from tmskills.execute import execute_skill
-    from tmskills.skills.planner import line_across_centre
-
-    box, field = line_across_centre("planar"), line_across_centre("planar_hfield")
-    np.testing.assert_allclose(box.position_m, field.position_m, atol=1e-9)
-    energy = {name: float(execute_skill(WipingEnv(surface=name), skill).energy_drawn_j.sum())
-              for name, skill in (("planar", box), ("planar_hfield", field))}
-    assert energy["planar_hfield"] > 1.05 * energy["planar"] > 0
-
-
 def test_observation_reports_tank_and_valve():
     env = WipingEnv(surface="planar")
     obs, info = env.reset(seed=0, options={"tank_energy_j": 3.5})

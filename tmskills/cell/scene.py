@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from tmskills.cell import robot, tool
+from tmskills.cell import robot, smooth_contact, tool
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.errors import UserError
 
@@ -91,8 +91,10 @@ def _add_surface(spec: mujoco.MjSpec, surface: Surface, friction: float) -> None
         hf = spec.add_hfield(name="surface_hf", size=(sx, sy, relief, SURFACE_THICKNESS_M),
                              nrow=z.shape[0], ncol=z.shape[1])
         hf.userdata = ((z - z_min) / relief).flatten().tolist()
-        body.add_geom(name="surface", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="surface_hf",
-                      pos=(0, 0, z_min), **common)
+        geom = body.add_geom(name="surface", type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="surface_hf",
+                             pos=(0, 0, z_min), **common)
+        # The pad touches the smooth surface through the samples, not the prisms between them.
+        smooth_contact.mark(spec, geom)
     if surface.board_drop_m is not None:
         # A rigid board (MuJoCo's default, stiff contact) under the whole patch.
         body.add_geom(name="board", type=mujoco.mjtGeom.mjGEOM_BOX, size=(sx, sy + 0.1, 0.01),
@@ -124,6 +126,7 @@ def _flat_pieces(sx: float, sy: float, y_end: float, hole) -> list[tuple[float, 
 
 def build_cell(surface: Surface | str, friction: float = 0.4) -> Cell:
     surface = get_surface(surface)
+    smooth_contact.install()  # in every process that builds a cell: workers, unpickled envs
     model = build_spec(surface, friction).compile()
     if model.sensor("ft_torque").id != model.sensor("ft_force").id + 1:
         raise RuntimeError("the F/T torque must follow the force in sensordata")

@@ -29,12 +29,20 @@ HOLDER_MASS_KG = 0.73
 HOLDER_COM_M = (0.0, 0.0, 0.03)
 TOOL_MASS_KG = HOLDER_MASS_KG + PAD_MASS_KG
 
-# Soft contact of the felt: a 20 ms time constant, critically damped (solref), and
-# MuJoCo's default impedance curve. Four-dimensional contact adds torsional friction
-# so the disc cannot spin freely on the surface.
+# Soft contact of the felt: a 20 ms time constant, critically damped (solref). Four-dimensional
+# contact adds torsional friction so the disc cannot spin freely on the surface.
 PAD_SOLREF = (0.02, 1.0)
 PAD_CONDIM = 4
 PAD_CONTYPE = 1
+# The felt's impedance (solimp: d from 0.7 at first touch to 0.9 at 1 mm). With MuJoCo's
+# default (0.9 -> 0.95) the pad carried 5 N at 0.09 mm of penetration, and sliding friction
+# (the elliptic cone couples it to the normal force) pushed it out to 0.008 mm, then past 0:
+# the contact vanished for single ticks, every ~60 ms on the box at 5 cm/s and mu 0.4, more
+# the faster and the higher mu. At 0.7 -> 0.9 it sits 0.5 mm deep and slides at 0.47 mm:
+# no dropout from mu 0.3 to 0.5 and 2 to 8 cm/s (scripts/contact_flicker.py).
+PAD_SOLIMP = (0.7, 0.9, 0.001, 0.5, 2.0)
+# The felt decides its contacts' softness, whatever it touches (surface, board).
+PAD_PRIORITY = 1
 
 
 def add_tool(flange: mujoco.MjsBody) -> mujoco.MjsBody:
@@ -67,7 +75,8 @@ def add_tool(flange: mujoco.MjsBody) -> mujoco.MjsBody:
                   damping=PAD_DAMPING_N_S_M)
     pad.add_geom(name="pad", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                  size=(PAD_RADIUS_M, PAD_HALF_THICKNESS_M, 0), rgba=(0.1, 0.4, 0.9, 1),
-                 solref=PAD_SOLREF, condim=PAD_CONDIM, contype=PAD_CONTYPE, conaffinity=PAD_CONTYPE)
+                 solref=PAD_SOLREF, solimp=PAD_SOLIMP, priority=PAD_PRIORITY, condim=PAD_CONDIM,
+                 contype=PAD_CONTYPE, conaffinity=PAD_CONTYPE)
     # The touch sensor's zone: every contact of the pad lies inside this larger disc (with a
     # 2 mm margin, rim contacts of the sliding disc fell outside it now and then and read 0 N).
     pad.add_site(name="pad_touch", type=mujoco.mjtGeom.mjGEOM_CYLINDER,

@@ -8,7 +8,8 @@ import mujoco
 import numpy as np
 
 from tmskills.cell import tool
-from tmskills.control import mujoco_c, ufic, watch
+from tmskills import mujoco_c
+from tmskills.control import ufic, watch
 from tmskills.control.ufic import UficGains
 from tmskills.control.watch import ContactWatch
 from tmskills.cell.scene import Cell

@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from tmskills.control import mujoco_c as mjc
+from tmskills import mujoco_c as mjc
 from tmskills.control import tank
 from tmskills.control.tank import controller_power, valve
 

@@ -1,4 +1,5 @@
-"""MuJoCo's C functions, callable from numba-compiled code that numba can cache on disk.
+"""MuJoCo's C library from numba-compiled code that numba can cache on disk: its functions,
+and the fields of its structs that compiled code reads or writes.
 
 The 1 kHz loop (UFIC + tank + physics) runs entirely in compiled code: numpy's
 per-call overhead would otherwise cost about three times the physics step
@@ -157,3 +158,113 @@ def mj_step2(functions, m, d):
 @njit(cache=True, inline="always")
 def mj_jacSite(functions, m, d, jacp, jacr, site):
     _call_void_ppppi(functions[F_JACSITE], m, d, jacp, jacr, site)
+
+
+# ------------------------------------------------------------- reading and writing C memory
+# For compiled code that MuJoCo calls (the smooth narrow phase, tmskills.cell.smooth_contact):
+# it gets raw mjModel/mjData pointers, so it reads their fields at byte offsets (field_offsets).
+@intrinsic
+def load_f64(typingctx, address):
+    """The double at ``address``."""
+    def codegen(context, builder, signature, args):
+        return builder.load(builder.inttoptr(args[0], ir.DoubleType().as_pointer()))
+    return types.float64(address), codegen
+
+
+@intrinsic
+def load_f32(typingctx, address):
+    """The float at ``address``, widened to a double."""
+    def codegen(context, builder, signature, args):
+        value = builder.load(builder.inttoptr(args[0], ir.FloatType().as_pointer()))
+        return builder.fpext(value, ir.DoubleType())
+    return types.float64(address), codegen
+
+
+@intrinsic
+def load_i32(typingctx, address):
+    """The int at ``address``, widened to 64 bits."""
+    def codegen(context, builder, signature, args):
+        value = builder.load(builder.inttoptr(args[0], ir.IntType(32).as_pointer()))
+        return builder.sext(value, ir.IntType(64))
+    return types.int64(address), codegen
+
+
+@intrinsic
+def load_i64(typingctx, address):
+    """The 64-bit integer (a size or a pointer) at ``address``."""
+    def codegen(context, builder, signature, args):
+        return builder.load(builder.inttoptr(args[0], ir.IntType(64).as_pointer()))
+    return types.int64(address), codegen
+
+
+@intrinsic
+def store_f64(typingctx, address, value):
+    """Write the double ``value`` at ``address``."""
+    def codegen(context, builder, signature, args):
+        builder.store(args[1], builder.inttoptr(args[0], ir.DoubleType().as_pointer()))
+        return context.get_dummy_value()
+    return types.void(address, value), codegen
+
+
+# Sizes of the C types MuJoCo's structs are made of (x86-64 and arm64 alike; mjtNum double).
+_C_SIZES = {"mjtNum": 8, "double": 8, "float": 4, "int": 4, "unsigned int": 4, "mjtSize": 8,
+            "size_t": 8, "uintptr_t": 8, "uint64_t": 8, "mjtByte": 1, "mjtBool": 1, "char": 1,
+            "unsigned char": 1}
+
+
+def _size_and_alignment(t) -> tuple[int, int]:
+    """sizeof and alignof of a type of MuJoCo's introspection module, by C's layout rules."""
+    from mujoco.introspect import enums, structs
+    kind = type(t).__name__
+    if kind == "PointerType":
+        return 8, 8
+    if kind == "ArrayType":
+        size, align = _size_and_alignment(t.inner_type)
+        return size * int(np.prod(t.extents)), align
+    if kind == "AnonymousStructDecl":
+        return _layout_of(t.fields)[1:]
+    if t.name in _C_SIZES:
+        return _C_SIZES[t.name], _C_SIZES[t.name]
+    if t.name in structs.STRUCTS:
+        return _layout_of(structs.STRUCTS[t.name].fields)[1:]
+    if t.name in enums.ENUMS:
+        return 4, 4
+    raise MujocoBoundaryError(f"no C size known for the type {t.name}")
+
+
+def _layout_of(fields) -> tuple[dict[str, int], int, int]:
+    """Offsets of ``fields`` in their struct, the struct's size and its alignment."""
+    offsets, offset, struct_align = {}, 0, 1
+    for field in fields:
+        size, align = _size_and_alignment(field.type)
+        offset = -(-offset // align) * align
+        offsets[field.name] = offset
+        offset += size
+        struct_align = max(struct_align, align)
+    return offsets, -(-offset // struct_align) * struct_align, struct_align
+
+
+def field_offsets(obj, struct: str, names: tuple[str, ...]) -> dict[str, int]:
+    """Byte offsets in ``obj`` (an MjModel or MjData) of the fields ``names`` of ``struct``.
+
+    Computed from MuJoCo's own declarations (``mujoco.introspect``) and checked on ``obj``:
+    a pointer field must hold the address of the array the bindings expose, a size its value.
+    """
+    from mujoco.introspect import structs
+    offsets, _, _ = _layout_of(structs.STRUCTS[struct].fields)
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, np.ndarray):
+            expected = value.ctypes.data
+            actual = ctypes.c_uint64.from_address(obj._address + offsets[name]).value
+        else:
+            expected, actual = int(value), ctypes.c_int64.from_address(obj._address + offsets[name]).value
+        if actual != expected:
+            raise MujocoBoundaryError(f"{struct}.{name} is not where its declaration puts it")
+    return {name: offsets[name] for name in names}
+
+
+def collision_table() -> ctypes.Array:
+    """MuJoCo's narrow-phase table ``mjCOLLISIONFUNC[type1][type2]``, flattened (a data symbol)."""
+    n = int(mujoco.mjtGeom.mjNGEOMTYPES)
+    return (ctypes.c_void_p * (n * n)).in_dll(_lib, "mjCOLLISIONFUNC")
