@@ -7,8 +7,9 @@ from dataclasses import dataclass, fields
 import mujoco
 import numpy as np
 
+from tmskills import mujoco_c
 from tmskills.cell import linalg, tool
-from tmskills.control import mujoco_c, ufic, watch
+from tmskills.control import ufic, watch
 from tmskills.control.ufic import UficGains
 from tmskills.control.watch import ContactWatch
 from tmskills.cell.scene import Cell

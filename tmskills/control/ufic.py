@@ -42,9 +42,9 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from tmskills import mujoco_c as mjc
 from tmskills.cell import linalg
 from tmskills.cell.linalg import cholesky_solve
-from tmskills.control import mujoco_c as mjc
 from tmskills.control import tank
 from tmskills.control.tank import controller_power, valve
 
