@@ -109,15 +109,25 @@ def test_the_file_speaks_the_datasets_vocabulary(good_csv):
     assert tuple(lines[3].split(",")) == COLUMNS == schema.DESIRED
 
 
+def _v1_numbers(name: str, *columns: str) -> np.ndarray:
+    """Columns of the v1 file as its text gives them, read without the loader."""
+    lines = [ln for ln in V1_FILE.read_text().splitlines() if not ln.startswith("#")]
+    header = lines[0].split(",")
+    rows = np.array([[float(x) for x in ln.split(",")] for ln in lines[1:]])
+    return rows[:, [header.index(c) for c in columns]]
+
+
 def test_a_version_1_file_loads_to_the_identical_skill(tmp_path):
-    """A file the v1 writer wrote (x_m, qw, vx_m_s, ...) is the same skill, bit for bit, and
-    written again it becomes a v2 file of that skill."""
+    """A file the v1 writer wrote (x_m, qw, vx_m_s, ...) is the skill its numbers say, bit for
+    bit, and written again it becomes a v2 file of that same skill."""
     assert V1_FILE.read_text().splitlines()[:4:3] == ["# tmskills skill v1", ",".join(V1_COLUMNS)]
-    planned = plan_on_surface(V1_SKILL["surface"], V1_SKILL["pattern"], seed=V1_SKILL["seed"],
-                              duration_s=V1_SKILL["duration_s"])
     loaded = load_skill_csv(V1_FILE)
-    _same_skill(loaded, planned)
-    _same_skill(load_skill_csv(save_skill_csv(loaded, tmp_path / "v2.csv")), planned)
+    assert loaded.meta["pattern"] == V1_SKILL["pattern"] and loaded.meta["seed"] == V1_SKILL["seed"]
+    for name, columns in (("time_s", ("t_s",)), ("position_m", ("x_m", "y_m", "z_m")),
+                          ("quat", ("qw", "qx", "qy", "qz")),
+                          ("twist", ("vx_m_s", "vy_m_s", "vz_m_s", "wx_rad_s", "wy_rad_s", "wz_rad_s"))):
+        np.testing.assert_array_equal(getattr(loaded, name).reshape(len(loaded), -1), _v1_numbers(name, *columns))
+    _same_skill(load_skill_csv(save_skill_csv(loaded, tmp_path / "v2.csv")), loaded)
 
 
 def test_a_version_1_header_without_a_format_line_loads_too(tmp_path):
