@@ -18,6 +18,7 @@ import json
 
 import numpy as np
 
+from tmskills.cell import smooth_contact, tool
 from tmskills.envs import WipingEnv
 from tmskills.execute import execute_skill
 from tmskills.skills.planner import line_across_centre, plan_on_surface
@@ -26,7 +27,6 @@ SLIDE_S = 4.0
 FORCE_N = 5.0
 FROM_CONTACT_S = 0.5
 TOUCH_N = 1.0
-MUJOCO_DEFAULT_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
 
 
 def wipe(surface: str, speed_m_s: float):
@@ -39,8 +39,8 @@ def wipe(surface: str, speed_m_s: float):
 def measure(surface: str, friction: float, speed_m_s: float, old_contact: bool) -> dict:
     env = WipingEnv(surface, friction, record_ticks=True)
     if old_contact:
-        env.model.geom_user[:] = 0.0
-        env.model.geom_solimp[env.cell.pad_geom] = MUJOCO_DEFAULT_SOLIMP
+        smooth_contact.unmark(env.model)
+        env.model.geom_solimp[env.cell.pad_geom] = tool.MUJOCO_SOLIMP
     trace = execute_skill(env, wipe(surface, speed_m_s), tank_energy_j=200.0)
     touch, force = trace.ticks.touch_n, trace.ticks.force_n
     first = int(np.flatnonzero(touch >= TOUCH_N)[0]) + int(FROM_CONTACT_S / env.model.opt.timestep)

@@ -4,13 +4,14 @@ fields of several grids, and the same curved plans on the door panel at several 
 A plane is a plane: whatever the representation, the same plan should cost the tank the same
 energy. The pad touches a height field through :mod:`tmskills.cell.smooth_contact` (the
 smooth surface through the samples); ``--prisms`` shows MuJoCo's own prism-by-prism contact
-for comparison. Prints, per surface: energy relative to the reference (mean ± std over the
+for comparison, ``--old-contact`` the contact before (prisms, and MuJoCo's default impedance
+for the pad instead of the felt's, tmskills.cell.tool.PAD_SOLIMP). Prints, per surface: energy relative to the reference (mean ± std over the
 plans), the pad's contacts, the lowest |n_z| of their normals, the summed normal force, and
 the roughness of the per-step power (rms of its step-to-step change, relative to the
 reference's); for the curved panel also the force tracking (RMSE) and contact ratio.
 
     python scripts/contact_model.py [--plans-per-pattern 2] [--grids 0.00625 0.0125 0.025 0.05]
-        [--curved-grids 0.0125 0.00625 0.003125] [--friction 0.4] [--prisms] [--json]
+        [--curved-grids 0.0125 0.00625 0.003125] [--friction 0.4] [--prisms | --old-contact] [--json]
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import mujoco
 import numpy as np
 from tqdm import tqdm
 
+from tmskills.cell import smooth_contact, tool
 from tmskills.cell.surfaces import Surface, flat, get_surface, register_surface
 from tmskills.data.config import jobs_for, load_config
 from tmskills.envs import WipingEnv
@@ -82,13 +84,15 @@ def plans_of(config, surface: str, per_pattern: int) -> list:
     return plans
 
 
-def compare(names: list[str], plans: list, friction: float, prisms: bool) -> dict:
+def compare(names: list[str], plans: list, friction: float, prisms: bool, old_impedance: bool) -> dict:
     """Each surface's statistics over ``plans``, relative to the first surface's."""
     results = {}
     for name in names:
         env = WipingEnv(surface=name, friction=friction)
-        if prisms:  # MuJoCo's own height-field contact: clear the opt-in mark
-            env.model.geom_user[:] = 0.0
+        if prisms:
+            smooth_contact.unmark(env.model)
+        if old_impedance:
+            env.model.geom_solimp[env.cell.pad_geom] = tool.MUJOCO_SOLIMP
         results[name] = [run(env, skill) for skill in tqdm(plans, desc=name, leave=False)]
         env.close()
     ref = results[names[0]]
@@ -121,21 +125,25 @@ def main() -> None:
                    help="the curved panel's grids (m), against the first (0.0125: the default)")
     p.add_argument("--friction", type=float, default=0.4, help="mu of pad and surface")
     p.add_argument("--prisms", action="store_true", help="MuJoCo's own prism-by-prism height-field contact")
+    p.add_argument("--old-contact", action="store_true",
+                   help="the contact before: prisms and MuJoCo's default impedance for the pad")
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     config = load_config(files("tmskills.configs") / "collect.toml")
-    out = {"friction": args.friction, "contact": "prisms" if args.prisms else "smooth"}
+    prisms, old_impedance = args.prisms or args.old_contact, args.old_contact
+    out = {"friction": args.friction,
+           "contact": "old" if old_impedance else "prisms" if prisms else "smooth"}
     if args.grids:
         names = ["planar"] + [register_surface(Surface(f"flat_hfield_{g * 1000:g}mm", height=flat, grid_m=g)).name
                               for g in args.grids]
         plans = plans_of(config, "planar", args.plans_per_pattern)
-        out["flat"] = {"plans": len(plans), "surfaces": compare(names, plans, args.friction, args.prisms)}
+        out["flat"] = {"plans": len(plans), "surfaces": compare(names, plans, args.friction, prisms, old_impedance)}
     if args.curved_grids:
         curved = get_surface("curved")
         names = [register_surface(replace(curved, name=f"curved_{g * 1000:g}mm", grid_m=g)).name
                  for g in args.curved_grids]
         plans = plans_of(config, "curved", args.plans_per_pattern)
-        out["curved"] = {"plans": len(plans), "surfaces": compare(names, plans, args.friction, args.prisms)}
+        out["curved"] = {"plans": len(plans), "surfaces": compare(names, plans, args.friction, prisms, old_impedance)}
     if args.json:
         print(json.dumps(out, indent=2))
         return

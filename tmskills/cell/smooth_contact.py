@@ -56,6 +56,12 @@ def mark(spec: mujoco.MjSpec, geom: mujoco.MjsGeom) -> None:
     geom.userdata = [SMOOTH_MARK] + [0.0] * (spec.nuser_geom - 1)
 
 
+def unmark(model: mujoco.MjModel) -> None:
+    """Back to MuJoCo's own prism-by-prism contact for every height field of ``model`` (for
+    comparisons: ``scripts/contact_model.py --prisms``)."""
+    model.geom_user[:] = 0.0
+
+
 # ------------------------------------------------------------------------ the layout it reads
 _MODEL_POINTERS = ("geom_user", "geom_dataid", "geom_size", "hfield_size", "hfield_nrow",
                    "hfield_ncol", "hfield_adr", "hfield_data")

@@ -160,12 +160,10 @@ register_surface(Surface("planar", is_flat=True))
 register_surface(Surface("inclined", tilt_rad=np.deg2rad(15.0), is_flat=True))
 register_surface(Surface("curved", height=door_panel))
 # The planar and inclined patches compiled as the curved one is, to a height field (zero
-# relief, the same 12.5 mm grid), instead of to a box. MuJoCo collides the pad with every
-# prism of a height field under it (~22 contacts, some on the prisms' inner side walls with
-# normals down to horizontal), with a box in ~3: the same plans draw ~13 % more energy
-# from the tank on the flat height field than on the box (``scripts/contact_model.py``). A
-# model trained on the curved surface meets that difference on the boxes as well as the new
-# geometry; on these two it meets the new geometry only.
+# relief, the same 12.5 mm grid), instead of to a box: the check that the representation is
+# not part of the label. The pad touches a height field's smooth surface
+# (tmskills.cell.smooth_contact), so the same plans cost the same here as on the boxes
+# (``scripts/contact_model.py``).
 register_surface(Surface("planar_hfield", height=flat))
 register_surface(Surface("inclined_hfield", height=flat, tilt_rad=np.deg2rad(15.0)))
 # The planar patch with its right half gone and a rigid board 12 cm below: a left-to-right

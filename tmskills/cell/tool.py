@@ -41,6 +41,7 @@ PAD_CONTYPE = 1
 # the faster and the higher mu. At 0.7 -> 0.9 it sits 0.5 mm deep and slides at 0.47 mm:
 # no dropout from mu 0.3 to 0.5 and 2 to 8 cm/s (scripts/contact_flicker.py).
 PAD_SOLIMP = (0.7, 0.9, 0.001, 0.5, 2.0)
+MUJOCO_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)  # MuJoCo's default, for comparisons
 # The felt decides its contacts' softness, whatever it touches (surface, board).
 PAD_PRIORITY = 1
 
