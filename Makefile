@@ -48,6 +48,8 @@ train: setup
 # `make evaluate`'s extra rows.
 train-baselines: setup
 	$(VENV)/bin/tmskills train --data data/default --preset paper --out runs/tcn_paper --overwrite
+	# The ablation's first row: the paper's recipe on half the training skills.
+	$(VENV)/bin/tmskills train --data data/default --preset paper --train-fraction 0.5 --out runs/tcn_paper_half --overwrite
 	# The recurrent baselines keep the paper's hidden size 64 (the default TCN has 48 filters).
 	$(VENV)/bin/tmskills train --data data/default --model lstm --filters 64 --out runs/lstm --overwrite
 	$(VENV)/bin/tmskills train --data data/default --model gru --filters 64 --out runs/gru --overwrite
@@ -58,7 +60,7 @@ train-baselines: setup
 	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --epochs 15 --patience 15 --out runs/tcn_mu --overwrite
 
 # Baselines and the friction-input model join the tables when `make train-baselines` made them.
-BASELINES := $(patsubst %/model.pt,%,$(wildcard runs/tcn_paper/model.pt runs/tcn_f64/model.pt runs/lstm/model.pt runs/gru/model.pt))
+BASELINES := $(patsubst %/model.pt,%,$(wildcard runs/tcn_paper/model.pt runs/tcn_paper_half/model.pt runs/tcn_f64/model.pt runs/lstm/model.pt runs/gru/model.pt))
 FRICTION_MODEL := $(patsubst %/model.pt,%,$(wildcard runs/tcn_mu/model.pt))
 evaluate: setup
 	$(VENV)/bin/tmskills evaluate --model runs/tcn --data data/default --finetune 10 \
