@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 
+import mujoco
 import numpy as np
 
 from tmskills.cell import smooth_contact, tool
@@ -36,11 +37,16 @@ def wipe(surface: str, speed_m_s: float):
     return line_across_centre(surface, FORCE_N, speed_m_s, speed_m_s * SLIDE_S)
 
 
-def measure(surface: str, friction: float, speed_m_s: float, old_contact: bool) -> dict:
-    env = WipingEnv(surface, friction, record_ticks=True)
+def make_env(surface: str, friction: float, old_contact: bool, **kwargs) -> WipingEnv:
+    env = WipingEnv(surface, friction, **kwargs)
     if old_contact:
         smooth_contact.unmark(env.model)
         env.model.geom_solimp[env.cell.pad_geom] = tool.MUJOCO_SOLIMP
+    return env
+
+
+def measure(surface: str, friction: float, speed_m_s: float, old_contact: bool) -> dict:
+    env = make_env(surface, friction, old_contact, record_ticks=True)
     trace = execute_skill(env, wipe(surface, speed_m_s), tank_energy_j=200.0)
     touch, force = trace.ticks.touch_n, trace.ticks.force_n
     first = int(np.flatnonzero(touch >= TOUCH_N)[0]) + int(FROM_CONTACT_S / env.model.opt.timestep)
@@ -52,6 +58,55 @@ def measure(surface: str, friction: float, speed_m_s: float, old_contact: bool) 
             "energy_j": float(trace.energy_drawn_j[:trace.steps].sum())}
 
 
+def pad_contacts(env: WipingEnv) -> list[tuple[float, float, float]]:
+    """(depth mm, normal's z, normal force N) of each contact of the pad, now."""
+    m, d, pad = env.model, env.data, env.cell.pad_geom
+    force = np.zeros(6)
+    rows = []
+    for j in range(d.ncon):
+        c = d.contact[j]
+        if pad in (c.geom1, c.geom2):
+            mujoco.mj_contactForce(m, d, j, force)
+            rows.append((1e3 * c.dist, abs(c.frame[2]), force[0]))
+    return rows
+
+
+def show_contacts(surface: str, friction: float, speed_m_s: float, old_contact: bool, drops: int = 4):
+    """The pad's contacts at the end of each control step, two steps either side of a drop:
+    what exists before, during and after one."""
+    env = make_env(surface, friction, old_contact)
+    skill = wipe(surface, speed_m_s)
+    env.reset(seed=0, options={"skill": skill, "tank_energy_j": 200.0})
+    action = np.zeros(env.action_space.shape)
+    steps = []
+    for _ in range(len(skill) - 1):
+        env.step(action)
+        steps.append(pad_contacts(env))
+    touched = [k for k, contacts in enumerate(steps) if contacts]
+    if not touched:
+        print("the pad never touched")
+        return
+    start = touched[0] + int(FROM_CONTACT_S / env.control_period_s)
+    sliding = steps[start:]
+    empty = [k for k in range(start, len(steps)) if not steps[k]]
+    shallowest = [max(depth for depth, _, _ in c) for c in sliding if c]
+    print(f"{surface}, mu {friction}, {100 * speed_m_s:g} cm/s, {len(sliding)} steps from "
+          f"{FROM_CONTACT_S} s after first contact: {len(empty)} end without a pad contact; "
+          f"{min(map(len, sliding))}-{max(map(len, sliding))} contacts a step, the shallowest "
+          f"{min(shallowest):+.3f} .. {max(shallowest):+.3f} mm")
+    empty = empty[:drops]
+    for k in empty:
+        for i in range(k - 2, min(k + 3, len(steps))):
+            contacts = steps[i]
+            text = "-"
+            if contacts:
+                depth, nz, fn = np.array(contacts).T
+                text = (f"depth {depth.min():+.3f} .. {depth.max():+.3f} mm, lowest |n_z| {nz.min():.2f}, "
+                        f"normal force {fn.sum():.2f} N")
+            print(f"  {i * env.control_period_s:6.2f} s: {len(contacts):2d} contacts  {text}")
+        print()
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--surfaces", nargs="+", default=["planar", "curved"])
@@ -59,8 +114,14 @@ def main() -> None:
     p.add_argument("--speeds", type=float, nargs="+", default=[0.02, 0.05, 0.08])
     p.add_argument("--old-contact", action="store_true",
                    help="MuJoCo's default impedance and prism-by-prism height-field contact")
-    p.add_argument("--json", action="store_true")
+    view = p.add_mutually_exclusive_group()
+    view.add_argument("--json", action="store_true")
+    view.add_argument("--contacts", action="store_true",
+                      help="the pad's contacts around the drops of one wipe (the cause)")
     args = p.parse_args()
+    if args.contacts:
+        show_contacts(args.surfaces[0], args.frictions[0], args.speeds[0], args.old_contact)
+        return
     rows = [measure(s, mu, v, args.old_contact)
             for s in args.surfaces for mu in args.frictions for v in args.speeds]
     if args.json:
