@@ -20,7 +20,7 @@ def energy_j(surface, skill, friction=0.4) -> float:
     return float(execute_skill(WipingEnv(surface, friction), skill).energy_drawn_j.sum())
 
 
-def test_a_plane_costs_the_same_as_a_height_field_of_any_grid_as_as_a_box():
+def test_a_flat_height_field_of_any_grid_costs_what_the_box_costs():
     """A plane is a plane: on a flat height field the same plan costs what it costs on the box
     (prism by prism, the pad met the prisms' side walls and paid 6-28 % more, more the finer
     the grid), and every contact's normal is the plane's."""

@@ -20,9 +20,10 @@ def sliding_ticks(surface: str, friction: float, skill):
 @pytest.mark.parametrize("surface", ["planar", "curved"])
 def test_the_sliding_pad_never_loses_contact_for_a_tick(surface):
     """Friction on the cone pushes a sliding soft contact out of the surface; with MuJoCo's
-    default impedance the pad's 0.09 mm of penetration went to zero and it read 0 N for single
-    ticks (12-114 per 4 s at mu 0.4-0.5, the faster the more). The felt's impedance keeps it
-    0.5 mm deep: not one tick below 1 N at the worst case measured, mu 0.5 and 8 cm/s."""
+    default impedance the pad's contacts rose from 0.6 mm deep to zero in a sawtooth and it read
+    0 N for single ticks (up to 114 per 4 s at mu 0.5, the faster the more). The felt's
+    impedance keeps them >= 0.26 mm deep: not one tick below 1 N at the worst case measured,
+    mu 0.5 and 8 cm/s."""
     skill = (line_across_centre("planar", 5.0, 0.08, 0.16) if surface == "planar"
              else plan_on_surface("curved", "line", 1, 5.0, 0.08, 2.0))
     touch, _ = sliding_ticks(surface, 0.5, skill)
