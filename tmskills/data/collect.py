@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import os
 import platform
+import re
+import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -34,10 +35,11 @@ from tmskills.data.dataset import (MANIFEST, SHARDS_DIR, ShardError, ShardResult
                                    shard_name, write_shard)
 from tmskills.data.record import trace_to_frame
 from tmskills.errors import UserError
-from tmskills.io import atomic_write_json, remove_stale_temporaries
+from tmskills.io import atomic_write_json, exclusive_folder, remove_stale_temporaries
 from tmskills.skills.planner import APPROACH_S
 
 LOCK = ".collect.lock"
+_OURS = re.compile(r"shard_\d{5}\.(parquet|json)")  # what the driver writes into shards/
 MANIFEST_EVERY_S = 1.0   # the manifest is rewritten at most this often while shards come in
 
 
@@ -159,28 +161,8 @@ def shard_tasks(config: CollectConfig, jobs: list[Job]) -> list[ShardTask]:
 @contextmanager
 def exclusive(out: Path):
     """Hold an exclusive lock on the dataset folder: one collector at a time writes it."""
-    out.mkdir(parents=True, exist_ok=True)
-    handle = open(out / LOCK, "a+")
-    try:
-        try:
-            import fcntl
-        except ImportError:  # pragma: no cover - not POSIX: no lock
-            fcntl = None
-        if fcntl is not None:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                handle.seek(0)
-                holder = handle.read().strip() or "?"
-                raise UserError(f"{out} is being written by another tmskills collect (pid {holder}); "
-                                f"wait for it to finish or choose another --out") from None
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f"{os.getpid()}\n")
-        handle.flush()
+    with exclusive_folder(out, LOCK, "tmskills collect"):
         yield
-    finally:
-        handle.close()  # releases the lock
 
 
 def _resume_state(shards: Path, tasks: list[ShardTask]) -> tuple[dict[int, dict], dict[str, str]]:
@@ -227,7 +209,8 @@ def collect(config: CollectConfig, *, resume: bool = False, progress: bool = Tru
         make_backend("local", config.workers, address)  # refuses bad settings before any work
     with exclusive(out):
         return _collect_locked(config, out, resume, progress, called_s,
-                               lambda: make_backend(config.backend, config.workers, address))
+                               lambda: make_backend(config.backend, config.workers, address,
+                                                    _say if progress else None))
 
 
 def _collect_locked(config, out, resume, progress, called_s, open_backend) -> dict:
@@ -242,7 +225,8 @@ def _collect_locked(config, out, resume, progress, called_s, open_backend) -> di
             raise UserError(f"{out} was collected with a different config; resume needs the same "
                             f"one (or choose another --out)")
     shards.mkdir(parents=True, exist_ok=True)
-    remove_stale_temporaries(shards)  # leftovers of an interrupted write
+    remove_stale_temporaries(shards, _OURS.fullmatch)  # leftovers of an interrupted write
+    remove_stale_temporaries(out, lambda name: name == MANIFEST)
 
     jobs = jobs_for(config)
     tasks = shard_tasks(config, jobs)
@@ -292,6 +276,10 @@ def _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, version
     manifest.update(wall_seconds=wall, start_seconds=started - called_s, skills_run=skills_run,
                     skills_per_s=skills_run / wall, workers=backend.describe(), recollected=redo)
     return manifest
+
+
+def _say(message: str) -> None:
+    print(f"tmskills collect: {message}", file=sys.stderr, flush=True)
 
 
 def _progress_bar(total: int, done: int, shown: bool):

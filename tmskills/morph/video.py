@@ -2,6 +2,8 @@
 
 Written with whatever is installed: imageio (mp4 needs imageio-ffmpeg), else an ``ffmpeg``
 binary, else Pillow for a ``.gif``. Without any, nothing is written and the reason is returned.
+Each writes a temporary file that is renamed when complete (:func:`tmskills.io.atomic_write`),
+so it is told the format by the path's extension, not the temporary name's.
 """
 
 from __future__ import annotations
@@ -14,9 +16,11 @@ import numpy as np
 
 from tmskills.budget import Budget
 from tmskills.envs.wiping import ACTION_INJECT, WipingEnv
+from tmskills.io import atomic_write
 from tmskills.skill import Skill
 
 FPS = 25  # every 4th control step of 10 ms
+FFMPEG_FORMATS = {".mkv": "matroska", ".m4v": "mp4"}  # ffmpeg's muxer names that are no extension
 
 
 def render_rollout(env: WipingEnv, skill: Skill, budget: Budget, every: int = 4) -> list[np.ndarray]:
@@ -48,22 +52,28 @@ def side_by_side(*clips: list[np.ndarray]) -> list[np.ndarray]:
 def write_video(frames: list[np.ndarray], path: str | Path, fps: int = FPS) -> str | None:
     """Write ``frames``; returns None on success, else why nothing was written."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    suffix = path.suffix.lower()
     try:
         import imageio.v3 as iio
-        iio.imwrite(path, np.stack(frames), fps=fps)
+        atomic_write(path, lambda tmp: iio.imwrite(tmp, np.stack(frames), extension=suffix, fps=fps))
         return None
+    except OSError:
+        raise  # the disk, not the writer: one line naming the path
     except Exception as exc:  # not installed, or no backend for this format
         reason = f"imageio: {exc}"
     if shutil.which("ffmpeg"):
         h, w, _ = frames[0].shape
         cmd = ["ffmpeg", "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
-               "-s", f"{w}x{h}", "-r", str(fps), "-i", "-", "-pix_fmt", "yuv420p", str(path)]
-        subprocess.run(cmd, input=b"".join(f.tobytes() for f in frames), check=True)
+               "-s", f"{w}x{h}", "-r", str(fps), "-i", "-", "-pix_fmt", "yuv420p",
+               "-f", FFMPEG_FORMATS.get(suffix, suffix.lstrip("."))]
+        atomic_write(path, lambda tmp: subprocess.run(
+            [*cmd, str(tmp)], input=b"".join(f.tobytes() for f in frames), check=True))
         return None
-    if path.suffix.lower() == ".gif":
+    if suffix == ".gif":
         from PIL import Image
         images = [Image.fromarray(f) for f in frames]
-        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 // fps, loop=0)
+        atomic_write(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True,
+                                                      append_images=images[1:],
+                                                      duration=1000 // fps, loop=0))
         return None
     return f"no video writer for {path.suffix} ({reason}; no ffmpeg on PATH); a .gif path works with Pillow"
