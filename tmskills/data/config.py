@@ -9,19 +9,15 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
 from tmskills.errors import UserError
-from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_int, check_range
+from tmskills.limits import (EPISODE_S, FORCE_N, MAX_SKILLS, SPEED_M_S, TANK_ENERGY_J,
+                             WIPE_DURATION_S, check_int, check_range)
+from tmskills.settings import check_fields, check_table, in_file, read_toml
 from tmskills.skills.patterns import PATTERNS
 
 SPLITS = ("train_val_test", "zeroshot", "train", "val", "test")
@@ -62,6 +58,12 @@ class CollectConfig:
     surfaces: dict[str, SurfacePlan] = field(default_factory=dict)
 
     def validate(self) -> "CollectConfig":
+        """Refuse a config no collection can run: every field's type (as annotated), then its
+        range; an empty folder name; a skill outlasting the simulator's episode; more skills
+        than :data:`tmskills.limits.MAX_SKILLS`."""
+        check_fields(self)
+        if not self.out.strip():
+            raise UserError("out (--out) is empty; name the dataset folder")
         if not self.surfaces:
             raise UserError("the config names no surfaces")
         bad = sorted(set(self.patterns) - set(PATTERNS))
@@ -84,7 +86,7 @@ class CollectConfig:
         check_int("seed (--seed)", self.seed, 0, 2**31 - 1)
         check_int("workers (--workers)", self.workers, 0, 100_000)  # the backend checks the machine
         check_int("shard_size (--shard-size)", self.shard_size, 1, 10_000)
-        check_range("tank_energy_j (--tank-energy)", self.tank_energy_j, 0.0, None, low_open=True,
+        check_range("tank_energy_j (--tank-energy)", self.tank_energy_j, *TANK_ENERGY_J, low_open=True,
                     unit="J")
         check_range("min_contact_ratio (--min-contact-ratio)", self.min_contact_ratio, 0.0, 1.0)
         check_range("scan_noise_m", self.scan_noise_m, 0.0, 0.01, unit="m")
@@ -107,7 +109,24 @@ class CollectConfig:
         unknown = sorted(set(self.surfaces) - set(SURFACES))
         if unknown:
             raise UserError(f"unknown surfaces {unknown}; known: {sorted(SURFACES)}")
+        from tmskills.skills.planner import APPROACH_S
+        if self.duration_s[1] + APPROACH_S > EPISODE_S:
+            raise UserError(f"duration_s (--duration) reaches {self.duration_s[1]:g} s: with the "
+                            f"{APPROACH_S:g} s approach the skill outlasts the simulator's "
+                            f"{EPISODE_S:g} s episode and would be cut short; at most "
+                            f"{EPISODE_S - APPROACH_S:g} s")
+        planned = self.planned_skills()
+        if planned > MAX_SKILLS:
+            raise UserError(f"the config plans {planned:,} skills, more than the {MAX_SKILLS:,} one "
+                            f"collection may (the default dataset plans 2,880); lower "
+                            f"skills_per_pattern (--skills-per-pattern) or repeats_per_pattern")
         return self
+
+    def planned_skills(self) -> int:
+        """How many skills :func:`jobs_for` plans, counted without planning them."""
+        per_friction = sum(plan.skills_per_pattern for plan in self.surfaces.values())
+        repeated = sum(plan.repeats for plan in self.surfaces.values())
+        return len(self.patterns) * (per_friction + (len(self.frictions) - 1) * repeated)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -117,71 +136,92 @@ class CollectConfig:
 
     def data_hash(self) -> str:
         """Hash of everything that shapes the data (not where it goes, nor where it runs)."""
-        d = self.to_dict()
-        d.pop("out"), d.pop("workers"), d.pop("backend")
-        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+        return config_digest(self.to_dict())
+
+
+def config_digest(config: dict) -> str:
+    """:meth:`CollectConfig.data_hash` of a config as its dict (a manifest's ``config`` block):
+    the JSON of every key but where the data goes and where it runs."""
+    shaping = {k: v for k, v in config.items() if k not in ("out", "workers", "backend")}
+    return hashlib.sha256(json.dumps(shaping, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A ``[presets.NAME]`` table (``--preset NAME``): another folder, other skill counts."""
+
+    out: str | None = None
+    skills_per_pattern: dict[str, int] = field(default_factory=dict)   # surface -> count
+
+
+RANGE = float | tuple[float, float]  # in a file: a fixed value or a [low, high] range
+FILE_KEYS = {"force_n": RANGE, "speed_m_s": RANGE, "duration_s": RANGE, "presets": dict[str, Preset]}
 
 
 def load_config(path: str | Path, *, preset: str | None = None, **overrides) -> CollectConfig:
-    """Read the TOML config, apply a preset (e.g. ``quick``), then the overrides (non-None)."""
-    try:
-        raw = tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise UserError(f"config file {path} not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"{path}: not valid TOML ({exc})") from None
-    presets = raw.pop("presets", {})
-    if preset is not None and preset not in presets:
-        raise UserError(f"{path}: no preset {preset!r}; presets: {sorted(presets)}")
-    surfaces_raw = raw.pop("surfaces", {})
-    known = {f.name for f in dataclasses.fields(CollectConfig)}
-    unknown = sorted(set(raw) - known)
-    if unknown:
-        raise UserError(f"{path}: unknown keys {unknown}")
-    if preset is not None:
-        chosen = presets[preset]
-        raw["out"] = chosen.get("out", raw.get("out"))
-        for name, count in chosen.get("skills_per_pattern", {}).items():
-            surfaces_raw.setdefault(name, {})["skills_per_pattern"] = count
+    """Read the TOML config, apply a preset (e.g. ``quick``), then the overrides (non-None).
+
+    The file, with its preset, must be a valid config on its own: a wrong type, an unknown
+    key (at any level) or a value out of range is one line naming the file and the key,
+    before any override is applied.
+    """
+    raw = read_toml(path)
+    with in_file(path):
+        check_table(raw, CollectConfig, extra=FILE_KEYS)
+        from_file = _file_config(raw, preset)
     per_pattern = overrides.pop("skills_per_pattern", None)
     only = overrides.pop("surfaces", None)
     if only is not None:
         _unique("surfaces (--surfaces)", only)
-        absent = sorted(set(only) - set(surfaces_raw))
+        absent = sorted(set(only) - set(from_file.surfaces))
         if absent:
             raise UserError(f"--surfaces {' '.join(absent)}: not in {path}; it has "
-                            f"{', '.join(surfaces_raw)}")
-    surfaces = {}
-    for name, entry in surfaces_raw.items():
-        if only is not None and name not in only:
-            continue
-        count = per_pattern if per_pattern is not None else entry.get("skills_per_pattern", 0)
-        count = check_int(f"surface {name}: skills_per_pattern (--skills-per-pattern)", count, 0,
-                          1_000_000)
-        repeats = entry.get("repeats_per_pattern")
-        surfaces[name] = SurfacePlan(count, entry.get("split", "zeroshot"),
-                                     check_int(f"surface {name}: seed_offset",
-                                               entry.get("seed_offset", 0), 0, 2**31 - 1),
-                                     None if repeats is None else
-                                     check_int(f"surface {name}: repeats_per_pattern", repeats, 0,
-                                               1_000_000))
-    raw.update({k: v for k, v in overrides.items() if v is not None})
+                            f"{', '.join(from_file.surfaces)}")
+    surfaces = {name: plan if per_pattern is None else dataclasses.replace(plan, skills_per_pattern=per_pattern)
+                for name, plan in from_file.surfaces.items() if only is None or name in only}
+    changed = {k: v for k, v in overrides.items() if v is not None}
+    if "frictions" in changed:
+        changed["frictions"] = _frictions(changed["frictions"])
+    return dataclasses.replace(from_file, surfaces=surfaces, **changed).validate()
+
+
+def _file_config(raw: dict, preset: str | None) -> CollectConfig:
+    """The config a (type-checked) file and its preset say, validated."""
+    raw = dict(raw)
+    presets = raw.pop("presets", {})
+    if preset is not None and preset not in presets:
+        raise UserError(f"no preset {preset!r}; presets: {sorted(presets)}")
+    surfaces_raw = {name: dict(entry) for name, entry in raw.pop("surfaces", {}).items()}
+    for name, table in presets.items():  # every preset, not only the one chosen
+        unknown = sorted(set(table.get("skills_per_pattern", {})) - set(surfaces_raw))
+        if unknown:
+            raise UserError(f"presets.{name}.skills_per_pattern: no surface {unknown[0]!r} in "
+                            f"[surfaces]; it has {', '.join(surfaces_raw)}")
+    if preset is not None:
+        chosen = presets[preset]
+        raw["out"] = chosen.get("out", raw.get("out", CollectConfig.out))
+        for name, count in chosen.get("skills_per_pattern", {}).items():
+            surfaces_raw[name]["skills_per_pattern"] = count
+    surfaces = {name: SurfacePlan(entry.get("skills_per_pattern", 0), entry.get("split", "zeroshot"),
+                                  entry.get("seed_offset", 0), entry.get("repeats_per_pattern"))
+                for name, entry in surfaces_raw.items()}
     raw["patterns"] = tuple(raw.get("patterns", PATTERNS))
-    raw["frictions"] = tuple(check_range("frictions (--frictions)", mu, 0.0, 2.0, low_open=True)
-                             for mu in raw.get("frictions", CollectConfig.frictions))
+    raw["frictions"] = _frictions(raw.get("frictions", CollectConfig.frictions))
     for key in ("force_n", "speed_m_s", "duration_s"):
         if key in raw:
             raw[key] = _as_range(key, raw[key])
     return CollectConfig(surfaces=surfaces, **raw).validate()
 
 
+def _frictions(values) -> tuple[float, ...]:
+    return tuple(check_range("frictions (--frictions)", mu, 0.0, 2.0, low_open=True) for mu in values)
+
+
 def _as_range(key: str, value) -> tuple[float, float]:
     """A number means a fixed value; a two-element list a uniform range."""
     if isinstance(value, (int, float)):
         return (float(value), float(value))
-    if isinstance(value, (list, tuple)) and len(value) == 2:
-        return (float(value[0]), float(value[1]))
-    raise UserError(f"{key} must be a number or a [low, high] pair, got {value!r}")
+    return (float(value[0]), float(value[1]))
 
 
 @dataclass(frozen=True)
