@@ -102,8 +102,17 @@ def test_training_is_deterministic_for_a_seed():
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_early_stopping_ends_training_after_patience_epochs_without_progress():
-    history = train(make_frame(4, 150), replace(FAST, lr=0.0, epochs=10, patience=2), progress=False).history
+def _validation_losses(monkeypatch, losses):
+    """Make the validation pass report ``losses`` in turn (the first: the untrained network's)."""
+    import importlib
+    module = importlib.import_module("tmskills.learn.train")
+    queue = iter(losses)
+    monkeypatch.setattr(module, "_validate", lambda *args, **kwargs: (next(queue), 0.1))
+
+
+def test_early_stopping_ends_training_after_patience_epochs_without_progress(monkeypatch):
+    _validation_losses(monkeypatch, [5.0, 1.0, 1.0, 1.0, 1.0])
+    history = train(make_frame(4, 150), replace(FAST, epochs=10, patience=2), progress=False).history
     assert history["epoch"].tolist() == [1, 2, 3]
 
 
@@ -116,7 +125,8 @@ def test_recurrent_baselines_train_with_the_same_loop(model):
 
 def test_a_run_writes_model_history_and_loss_curve(run_dir):
     out, result, _ = run_dir
-    assert {p.name for p in out.iterdir()} == {"model.pt", "history.csv", "loss.png"}  # no temp files
+    # No temporary file or staging folder is left; the lock stays, as a dataset's does.
+    assert {p.name for p in out.iterdir()} == {"model.pt", "history.csv", "loss.png", ".train.lock"}
     history = pd.read_csv(out / "history.csv")
     assert list(history.columns) == ["epoch", "train_loss", "val_loss", "val_mae_w", "time_s"]
     ckpt = load_checkpoint(out / "model.pt")

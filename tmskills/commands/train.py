@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import sys
 from dataclasses import MISSING, fields
 from importlib.resources import files
 
@@ -28,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "paper's hyper-parameters)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--overwrite", action="store_true",
-                   help="replace the training run already in --out (otherwise refused)")
+                   help="replace the training run already in --out once the new one has succeeded "
+                        "(otherwise refused)")
     # One flag per TrainConfig field, so the command line can never miss a setting.
     for f in fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
@@ -50,11 +52,12 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
 def run(args: argparse.Namespace) -> int:
     from tmskills.data import load_dataset, manifest_of
-    from tmskills.learn.train import prepare_run_folder, train
+    from tmskills.learn.run_folder import check_run_folder
+    from tmskills.learn.train import train
 
     config = config_from_args(args)
-    out = args.out or f"runs/{config.model}"
-    prepare_run_folder(out, args.overwrite)  # before the data is read: fail fast
+    out = f"runs/{config.model}" if args.out is None else args.out
+    check_run_folder(out, args.overwrite)  # before the data is read: fail fast
     frame = load_dataset(args.data)
     manifest = json.dumps(manifest_of(args.data), sort_keys=True).encode()
     result = train(frame, config, out_dir=out, manifest_hash=hashlib.sha256(manifest).hexdigest(),
@@ -63,4 +66,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{config.model}: best epoch {result.best_epoch} of {len(result.history)}, "
           f"val {config.loss} {best['val_loss']:.4g}, val MAE {best['val_mae_w']:.4g} W")
     print(f"wrote model.pt, history.csv and loss.png to {out}")
+    if not result.learned:
+        print(f"tmskills train: warning: the best validation loss {best['val_loss']:.4g} is no better "
+              f"than the untrained network's {result.untrained_val_loss:.4g}: the model learned "
+              f"nothing (check --lr, --epochs and the data)", file=sys.stderr)
     return 0

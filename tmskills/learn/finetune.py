@@ -20,7 +20,10 @@ import torch
 from tmskills.errors import UserError
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import frame_arrays
-from tmskills.learn.train import encode_skills, train_epoch, training_windows
+from tmskills.learn.train import (INT_LIMITS, LOSSES, TORCH_SEED_MAX, encode_skills, train_epoch,
+                                  training_windows)
+from tmskills.limits import MAX_EPOCHS, check_int, check_range
+from tmskills.settings import check_fields
 
 
 @dataclass
@@ -34,6 +37,17 @@ class FinetuneConfig:
     stride: int = 10
     loss: str = "mape"
     seed: int = 0
+
+    def __post_init__(self):
+        """The types as annotated and the ranges of :class:`TrainConfig`'s same settings."""
+        check_fields(self)
+        check_int("epochs (--finetune-epochs)", self.epochs, 1, MAX_EPOCHS)
+        for name in ("batch_size", "window", "stride"):
+            check_int(name, getattr(self, name), 1, INT_LIMITS[name])
+        check_range("lr", self.lr, 0.0, 1.0, low_open=True)
+        check_int("seed", self.seed, 0, TORCH_SEED_MAX)
+        if self.loss not in LOSSES:
+            raise UserError(f"loss must be one of {LOSSES}, got {self.loss!r}")
 
 
 def finetune(estimator: EnergyEstimator, df: pd.DataFrame,

@@ -28,25 +28,32 @@ import torch
 from tqdm import tqdm
 
 from tmskills.errors import UserError
-from tmskills.io import atomic_write, check_writable
+from tmskills.io import atomic_write
 from tmskills.learn.checkpoint import make_checkpoint, save_checkpoint
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import FEATURES, frame_arrays, static_inputs
 from tmskills.learn.metrics import shifted_ape_pct
 from tmskills.learn.model import KINDS, ModelConfig, PowerNet, receptive_field
+from tmskills.learn.run_folder import TrainingFailed, staged_run
 from tmskills.learn.scaling import Scaler
 from tmskills.learn.windows import WindowSet, pad_sequences
-from tmskills.limits import check_int, check_range
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
+from tmskills.limits import CONTROL_PERIOD_S, EPISODE_S, MAX_EPOCHS, check_int, check_range
+from tmskills.settings import check_fields, check_table, in_file, read_toml
 
 LOSSES = ("mape", "mse")
 DEVICES = ("auto", "cpu", "cuda")
-RUN_FILES = ("model.pt", "history.csv", "loss.png")  # what a training run writes
 SCHEDULES = ("constant", "cosine")
+# The largest value of each whole-number setting: far beyond any useful run, short of one that
+# allocates terabytes or never ends (a window of 1e9 steps, 1e9 epochs). No skill is longer
+# than the simulator's episode, so neither is a window.
+SKILL_STEPS_MAX = round(EPISODE_S / CONTROL_PERIOD_S)
+INT_LIMITS = {"window": SKILL_STEPS_MAX, "stride": SKILL_STEPS_MAX, "epochs": MAX_EPOCHS, "batch_size": 65_536,
+              "patience": MAX_EPOCHS, "filters": 4096, "kernel_size": 64, "decoder_hidden": 4096}
+MAX_DILATIONS = 32
+TORCH_SEED_MAX = 2**64 - 1  # torch.manual_seed takes an unsigned 64-bit seed
+# A validation loss this many times the untrained network's has diverged: no training that
+# recovers from there has been seen, and every further epoch is time lost.
+DIVERGED_FACTOR = 100.0
 
 
 @dataclass
@@ -75,7 +82,10 @@ class TrainConfig:
     device: str = "auto"           # auto | cpu | cuda
 
     def __post_init__(self):
-        """Refuse, before any data is read, every setting a run could not train with."""
+        """Refuse, before any data is read, every setting a run could not train with: a value
+        of another type than its field's (no coercion: ``"0.001"`` is no rate), then one out of
+        range (the upper bounds keep a typo from allocating or running for days)."""
+        check_fields(self)
         if self.model not in KINDS:
             raise UserError(f"model must be one of {KINDS}, got {self.model!r}")
         if self.loss not in LOSSES:
@@ -85,15 +95,15 @@ class TrainConfig:
         if self.device == "cuda" and not torch.cuda.is_available():
             raise UserError("device 'cuda' asked for, but this torch build sees no CUDA GPU; "
                             "use --device cpu or auto")
-        for name in ("window", "stride", "epochs", "batch_size", "patience", "filters",
-                     "kernel_size", "decoder_hidden"):
-            check_int(name, getattr(self, name), 1)
-        check_int("seed", self.seed, 0)
-        if isinstance(self.dilations, (int, float)) or not len(self.dilations):
-            raise UserError(f"dilations must be a non-empty list of whole numbers, got {self.dilations!r}")
-        self.dilations = tuple(check_int("dilations", d, 1) for d in self.dilations)
+        for name, high in INT_LIMITS.items():
+            check_int(name, getattr(self, name), 1, high)
+        check_int("seed", self.seed, 0, TORCH_SEED_MAX)
+        if not 1 <= len(self.dilations) <= MAX_DILATIONS:
+            raise UserError(f"dilations must be a list of 1 to {MAX_DILATIONS} whole numbers, got "
+                            f"{list(self.dilations)!r}")
+        self.dilations = tuple(check_int("dilations", d, 1, INT_LIMITS["window"]) for d in self.dilations)
         check_range("dropout", self.dropout, 0.0, 1.0, high_open=True)
-        check_range("lr", self.lr, 0.0, 1.0)
+        check_range("lr", self.lr, 0.0, 1.0, low_open=True)  # at 0 nothing learns
         if self.train_friction is not None:
             check_range("train_friction", self.train_friction, 0.0, 2.0, low_open=True)
         field = receptive_field(self.kernel_size, self.dilations)
@@ -111,16 +121,17 @@ class TrainConfig:
         override that is not None."""
         values = {}
         if path is not None:
-            with open(path, "rb") as f:
-                try:
-                    values = tomllib.load(f)
-                except tomllib.TOMLDecodeError as exc:
-                    raise UserError(f"{path}: not valid TOML ({exc})") from None
+            values = read_toml(path)
+            with in_file(path):  # the file and its preset must be valid on their own
+                check_table(values, cls, extra={"presets": dict[str, cls]})
         presets = values.pop("presets", {})
         if preset is not None:
             if preset not in presets:
                 raise UserError(f"no training preset {preset!r}; presets: {sorted(presets)}")
             values.update(presets[preset])
+        if path is not None:
+            with in_file(path):
+                cls(**values)
         values.update({k: v for k, v in overrides.items() if v is not None})
         unknown = sorted(set(values) - {f.name for f in fields(cls)})
         if unknown:
@@ -139,6 +150,14 @@ class TrainResult:
     estimator: EnergyEstimator     # with the best validation weights
     history: pd.DataFrame          # epoch, train_loss, val_loss, val_mae_w, time_s
     best_epoch: int
+    untrained_val_loss: float = math.nan  # the validation loss before the first step
+
+    @property
+    def learned(self) -> bool:
+        """Whether the best epoch beat the untrained network on the validation skills (a run
+        that did not may still be a few steps on little data; a full one should have)."""
+        best = self.history.loc[self.history["epoch"] == self.best_epoch, "val_loss"]
+        return bool(len(best)) and float(best.iloc[0]) < self.untrained_val_loss
 
 
 def step_loss(kind: str, scaler: Scaler, pred: torch.Tensor, label: torch.Tensor):
@@ -217,20 +236,6 @@ def _device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def prepare_run_folder(out_dir, overwrite: bool = False) -> Path:
-    """The run folder, checked before any work: a folder holding a run is refused unless
-    ``overwrite``, which removes that run's files first (no stale model beside a new history)."""
-    out = check_writable("the run folder", out_dir, directory=True)
-    existing = [name for name in RUN_FILES if (out / name).exists()]
-    if existing and not overwrite:
-        raise UserError(f"{out} already holds a training run ({', '.join(existing)}); pass "
-                        f"--overwrite to replace it, or choose another --out")
-    for name in existing:
-        (out / name).unlink()
-    out.mkdir(parents=True, exist_ok=True)
-    return out
-
-
 def _check_finite(skills, split: str) -> None:
     """Refuse NaN or inf in the inputs or labels before training on them, naming the skills."""
     bad = [s.skill_id for s in skills
@@ -249,11 +254,21 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
     Seeds torch's global generator (weights, dropout) and a private one (window order);
     on the CPU every run with the same seed and data gives the same weights. Returns the
     estimator with the best validation weights; "test" and "zeroshot" rows are not read.
-    ``out_dir`` must not hold another run unless ``overwrite``; a non-finite loss stops
-    training with a :class:`UserError`.
+    ``out_dir`` must not hold another run unless ``overwrite``, and it is replaced only when
+    this run succeeds (:mod:`tmskills.learn.run_folder`). A training that diverges (a
+    non-finite loss, or a validation loss :data:`DIVERGED_FACTOR` times the untrained
+    network's) stops with a :class:`UserError`; one that ends no better than the untrained
+    network says so in :attr:`TrainResult.learned`.
     """
     cfg = cfg or TrainConfig()
-    out = prepare_run_folder(out_dir, overwrite) if out_dir is not None else None
+    if out_dir is None:
+        return _train(df, cfg, None, manifest_hash, progress)
+    with staged_run(out_dir, overwrite) as stage:
+        return _train(df, cfg, stage, manifest_hash, progress)
+
+
+def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: str | None,
+           progress: bool) -> TrainResult:
     names = static_inputs(cfg.friction_input)
     if "split" not in df.columns:
         raise UserError("dataset is missing the column 'split'")
@@ -298,6 +313,7 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
         optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         schedule = lr_schedule(optimizer, cfg, math.ceil(len(windows) / cfg.batch_size))
         history, best = [], (math.inf, 0, copy.deepcopy(model.state_dict()))
+        untrained = _validate(model, val_items, cfg, scaler, device)[0]  # what learning must beat
         t0 = time.perf_counter()
         for epoch in range(1, cfg.epochs + 1):
             bar = tqdm(windows.batches(cfg.batch_size, shuffle),
@@ -306,11 +322,11 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
             model.train()
             train_loss = train_epoch(model, optimizer, bar, cfg.loss, scaler, device, schedule)
             val_loss, val_mae_w = _validate(model, val_items, cfg, scaler, device)
-            if not (math.isfinite(train_loss) and math.isfinite(val_loss)):
-                raise UserError(f"training diverged at epoch {epoch} (train loss {train_loss}, "
-                                f"validation loss {val_loss}); lower --lr. "
-                                + ("The best model so far is kept in the run folder."
-                                   if best[1] else "Nothing was saved."))
+            if not (math.isfinite(train_loss) and math.isfinite(val_loss)
+                    and val_loss <= DIVERGED_FACTOR * untrained):
+                raise TrainingFailed(f"training diverged at epoch {epoch} (train loss {train_loss:.4g}, "
+                                     f"validation loss {val_loss:.4g}, untrained {untrained:.4g}); "
+                                     f"lower --lr", keep=best[0] < untrained)
             history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss,
                             "val_mae_w": val_mae_w, "time_s": time.perf_counter() - t0})
             if progress:
@@ -330,7 +346,8 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
         torch.set_flush_denormal(False)  # torch's default
     model.load_state_dict(best[2])
     info = {"manifest_hash": manifest_hash, "train_config": _plain(cfg)}
-    return TrainResult(EnergyEstimator(model, scaler, names, dt_s, info), pd.DataFrame(history), best[1])
+    return TrainResult(EnergyEstimator(model, scaler, names, dt_s, info), pd.DataFrame(history),
+                       best[1], untrained)
 
 
 def _plain(cfg: TrainConfig) -> dict:
