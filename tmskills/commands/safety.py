@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from tmskills.io import atomic_write_json
-from tmskills.limits import WIPE_DURATION_S, check_int, check_range
+from tmskills.limits import MARGIN_MAX, WIPE_DURATION_S, check_int, check_range
 
 HELP = ("compare energy budgets (low, high, expert, learned with and without the contact watch) on "
         "force tracking, contact loss and ordinary wipes")
@@ -61,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
     from tmskills.morph import suite
     from tmskills.morph.report import markdown_tables
 
-    check_int("--seeds", args.seeds, 1)
-    check_int("--ordinary", args.ordinary, 0)
+    check_int("--seeds", args.seeds, 1, 100)
+    check_int("--ordinary", args.ordinary, 0, 10_000)
     check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
     check_range("--duration", args.duration, *WIPE_DURATION_S, unit="s")
     check_int("--lookahead", args.lookahead, 1)
@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     config = suite.SafetyConfig(
         data=args.data, seeds=args.seeds, ordinary=args.ordinary,
         ordinary_surface=args.ordinary_surface, friction=args.friction, duration_s=args.duration,
-        margin=None if auto_margin else check_range("--margin", args.margin, 0.0),
+        margin=None if auto_margin else check_range("--margin", args.margin, 0.0, MARGIN_MAX),
         lookahead_steps=args.lookahead, refill_factor=args.refill_factor,
         refill_floor_j=args.refill_floor, refill_cap_j=args.refill_cap,
         refill_in_contact_only=not args.refill_after_contact_loss, watch=ContactWatch(**watch),

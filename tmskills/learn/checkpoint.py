@@ -21,7 +21,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import pickle
 from dataclasses import asdict
 from pathlib import Path
 
@@ -33,6 +32,8 @@ from tmskills.io import atomic_write_bytes
 from tmskills.learn.features import FEATURES, STATIC
 from tmskills.learn.model import ModelConfig
 from tmskills.learn.scaling import Scaler
+from tmskills.limits import check_range
+from tmskills.settings import check_value, in_file
 
 SCHEMA_VERSION = 3   # 2: content_sha256; 3: one hash of the weights, inside content_sha256
 REQUIRED = ("model_config", "state_dict", "scaler", "features", "static_inputs", "dt_s")
@@ -107,7 +108,7 @@ def load_checkpoint(path) -> dict:
     payload = Path(path).read_bytes()
     try:
         ckpt = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
-    except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError, KeyError) as exc:
+    except Exception as exc:  # whatever the bytes are, they are no checkpoint: not a bug of ours
         raise UserError(f"{path}: not a readable tmskills estimator checkpoint "
                         f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
     if not isinstance(ckpt, dict) or "schema_version" not in ckpt:
@@ -129,6 +130,8 @@ def load_checkpoint(path) -> dict:
     bad = [k for k, v in ckpt["state_dict"].items() if v.is_floating_point() and not torch.isfinite(v).all()]
     if bad:
         raise UserError(f"{path}: non-finite weights in {bad[:3]}; the training diverged")
+    with in_file(path):
+        _check_fields(ckpt)
     if list(ckpt["features"]) != list(FEATURES):
         raise UserError(
             f"{path}: checkpoint was trained on input features {list(ckpt['features'])}, "
@@ -137,7 +140,36 @@ def load_checkpoint(path) -> dict:
     if static not in ([STATIC[0]], list(STATIC)):
         raise UserError(f"{path}: unknown time-invariant inputs {static}; expected "
                         f"{[STATIC[0]]} or {list(STATIC)}")
+    with in_file(path):
+        _check_scaler(ckpt)
     return ckpt
+
+
+# The type of every plain field (a checkpoint passes its checksum when it was forged whole).
+FIELD_TYPES = {"model_config": dict, "scaler": dict, "features": list, "static_inputs": list,
+               "dt_s": float, "manifest_hash": str | None, "train_config": dict | None,
+               "calibration": dict | None}
+
+
+def _check_fields(ckpt: dict) -> None:
+    """Each field of its type and the sample period sane (then :func:`_check_scaler`: the
+    scaler one a prediction survives)."""
+    for key, hint in FIELD_TYPES.items():
+        check_value(f"checkpoint field {key}", ckpt.get(key), hint)
+    if not all(isinstance(name, str) for name in ckpt["features"] + ckpt["static_inputs"]):
+        raise UserError("checkpoint input names must be strings")
+    check_range("checkpoint field dt_s", ckpt["dt_s"], 0.0, 1.0, low_open=True, unit="s")
+
+
+def _check_scaler(ckpt: dict) -> None:
+    try:
+        scaler = Scaler(**ckpt["scaler"])
+    except TypeError as exc:
+        raise UserError(f"checkpoint scaler does not fit this code ({exc})") from None
+    for name, count in (("feature", len(ckpt["features"])), ("static", len(ckpt["static_inputs"]))):
+        if len(getattr(scaler, f"{name}_mean")) != count:
+            raise UserError(f"checkpoint scaler has {len(getattr(scaler, f'{name}_mean'))} {name} "
+                            f"statistics for {count} inputs")
 
 
 # ---------------------------------------------------------------- the optional calibration field

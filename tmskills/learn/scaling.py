@@ -7,10 +7,13 @@ All statistics come from the training split and travel inside the checkpoint.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
+
+from tmskills.errors import UserError
 
 POWER_SHIFT_W = 3.0
 MIN_SHIFTED_W = 1e-3  # floor of y + 3: keeps the log and a relative error finite (never reached)
@@ -27,6 +30,16 @@ def unlog_shift(logged):
     """Inverse of :func:`log_shift`: ``exp(l) - 3`` (W)."""
     lib = torch if isinstance(logged, torch.Tensor) else np
     return lib.exp(logged) - POWER_SHIFT_W
+
+
+def _check_statistics(name: str, values, positive: bool) -> None:
+    ok = [isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+          and (v > 0 or not positive) for v in values]
+    if not all(ok):
+        i = ok.index(False)
+        need = "a finite number > 0" if positive else "a finite number"
+        raise UserError(f"scaler {name}{f'[{i}]' if len(values) > 1 else ''} is {values[i]!r}; "
+                        f"it must be {need}")
 
 
 def _mean_std(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -47,6 +60,17 @@ class Scaler:
     label_std: float
 
     def __post_init__(self):
+        """Refuse statistics no prediction survives (a checkpoint edited or from elsewhere):
+        equal lengths of means and deviations, every value finite, every deviation > 0 (a
+        deviation of 0 or NaN makes every prediction NaN)."""
+        for name in ("feature", "static"):
+            mean, std = getattr(self, f"{name}_mean"), getattr(self, f"{name}_std")
+            if not (isinstance(mean, list) and isinstance(std, list) and len(mean) == len(std)):
+                raise UserError(f"scaler {name}_mean and {name}_std must be lists of equal length")
+            _check_statistics(f"{name}_mean", mean, positive=False)
+            _check_statistics(f"{name}_std", std, positive=True)
+        _check_statistics("label_mean", [self.label_mean], positive=False)
+        _check_statistics("label_std", [self.label_std], positive=True)
         # float32 copies for the hot path (the lists are what the checkpoint stores)
         self._f = (np.float32(self.feature_mean), np.float32(self.feature_std))
         self._s = (np.float32(self.static_mean), np.float32(self.static_std))

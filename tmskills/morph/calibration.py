@@ -44,6 +44,8 @@ import pandas as pd
 
 from tmskills.errors import UserError
 from tmskills.learn.checkpoint import read_calibration, write_calibration
+from tmskills.limits import MARGIN_MAX, check_range
+from tmskills.settings import check_value, hints, in_file
 
 METHOD = "split-conformal upper bound of E_true / E_pred (E_pred = sum of max(predicted step energy, 0))"
 CALIBRATION_SPLIT = "val"
@@ -60,6 +62,22 @@ class Calibration:
     surfaces: tuple[str, ...] = ()
     manifest_hash: str | None = None
     method: str = METHOD
+
+    def __post_init__(self):
+        """Refuse a bound no schedule should use, wherever it comes from (a calibration just
+        computed, or one read from a checkpoint): the scores finite and positive, the level
+        and confidence in (0, 1), the ratio bound positive and at most ``1 + MARGIN_MAX`` (a
+        model whose skills need more than that is not calibrated but broken)."""
+        check_range("level", self.level, 0.0, 1.0, low_open=True, high_open=True)
+        if self.confidence is not None:
+            check_range("confidence", self.confidence, 0.0, 1.0, low_open=True, high_open=True)
+        if not self.scores or not all(math.isfinite(x) and x > 0 for x in self.scores):
+            raise UserError("the calibration's scores (E_true / E_pred per skill) must be finite and "
+                            "positive")
+        if not (math.isfinite(self.ratio_bound) and 0.0 < self.ratio_bound <= 1.0 + MARGIN_MAX):
+            raise UserError(f"the calibrated bound E_true <= {self.ratio_bound:.4g} x E_pred is beyond "
+                            f"the sane {1 + MARGIN_MAX:g} x: the model does not predict these skills' "
+                            f"energy (retrain it, or check the data)")
 
     @property
     def margin(self) -> float:
@@ -87,13 +105,28 @@ class Calibration:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Calibration":
-        confidence = d.get("confidence")
-        return cls(level=float(d["level"]), ratio_bound=float(d["ratio_bound"]),
-                   scores=tuple(float(x) for x in d["scores"]),
-                   confidence=None if confidence is None else float(confidence), split=str(d["split"]),
-                   frictions=tuple(float(x) for x in d.get("frictions", ())),
-                   surfaces=tuple(str(x) for x in d.get("surfaces", ())),
-                   manifest_hash=d.get("manifest_hash"), method=str(d.get("method", METHOD)))
+        """The calibration a checkpoint stores; :class:`UserError` for a field missing or of the
+        wrong type (no coercion: a level of "high" is not a level)."""
+        if not isinstance(d, dict):
+            raise UserError(f"the calibration is a {type(d).__name__}, not a table of fields")
+        missing = [k for k in ("level", "ratio_bound", "scores", "split") if k not in d]
+        if missing:
+            raise UserError(f"the calibration lacks {missing}; run `tmskills calibrate` again")
+        fields = {"level": d["level"], "ratio_bound": d["ratio_bound"], "scores": d["scores"],
+                  "confidence": d.get("confidence"), "split": d["split"],
+                  "frictions": d.get("frictions", ()), "surfaces": d.get("surfaces", ()),
+                  "manifest_hash": d.get("manifest_hash"), "method": d.get("method", METHOD)}
+        for key, value in fields.items():
+            check_value(f"calibration {key}", value, _HINTS[key])
+        return cls(**{**fields, "level": float(fields["level"]),
+                      "ratio_bound": float(fields["ratio_bound"]),
+                      "scores": tuple(float(x) for x in fields["scores"]),
+                      "confidence": None if fields["confidence"] is None else float(fields["confidence"]),
+                      "frictions": tuple(float(x) for x in fields["frictions"]),
+                      "surfaces": tuple(fields["surfaces"])})
+
+
+_HINTS = hints(Calibration)
 
 
 def conformal_bound(scores: np.ndarray, level: float, confidence: float | None = None) -> float:
@@ -214,7 +247,10 @@ def coverage(estimator, df: pd.DataFrame, calibration: Calibration, split: str =
 
 def load_calibration(model_path) -> Calibration | None:
     d = read_calibration(model_path)
-    return None if d is None else Calibration.from_dict(d)
+    if d is None:
+        return None
+    with in_file(model_path):
+        return Calibration.from_dict(d)
 
 
 def save_calibration(model_path, calibration: Calibration):

@@ -64,7 +64,7 @@ import numpy as np
 
 from tmskills.control import ContactWatch, UficGains
 from tmskills.errors import UserError
-from tmskills.limits import MAX_INJECT_J
+from tmskills.limits import MARGIN_MAX, MAX_INJECT_J
 
 
 @dataclass
@@ -88,8 +88,9 @@ class EnergySchedule:
         self.step_energy_j = np.asarray(self.step_energy_j, dtype=float).ravel()
         if not np.all(np.isfinite(self.step_energy_j)):
             raise UserError("predicted energy contains NaN or inf")
-        if not np.isfinite(self.margin) or self.margin <= -1.0:
-            raise UserError(f"margin must be finite and > -1 (a factor 1 + margin > 0), got {self.margin}")
+        if not (np.isfinite(self.margin) and -1.0 < self.margin <= MARGIN_MAX):
+            raise UserError(f"margin must be in (-1, {MARGIN_MAX:g}] (a factor 1 + margin > 0, at most "
+                            f"{1 + MARGIN_MAX:g}), got {self.margin}")
         if min(self.refill_factor, self.refill_floor_j, self.refill_cap_j) < 0:
             raise UserError("refill_factor, refill_floor_j and refill_cap_j must be >= 0")
         if self.contact_watch is not None and not isinstance(self.contact_watch, ContactWatch):
