@@ -24,6 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from tmskills.cell.robot import DQ_MAX, TAU_MAX
 from tmskills.errors import UserError
 from tmskills.io import atomic_write_bytes, atomic_write_json
 from tmskills.schema import BOOLEAN, COLUMNS, SCHEMA_VERSION
@@ -32,6 +33,9 @@ SHARDS_DIR = "shards"
 MANIFEST = "manifest.json"
 STRINGS = ("skill_id", "split", "surface", "pattern")
 INTEGERS = ("seed",)
+# |power_w| of any real step is below what the joints deliver at their torque and speed limits
+# (0.85 kW); twice that leaves the controller's commanded power its transients.
+POWER_LIMIT_W = 2.0 * float(TAU_MAX @ DQ_MAX)
 
 
 def shard_name(index: int) -> str:
@@ -150,7 +154,35 @@ def check_shard(shards: Path, index: int, record: dict, *, sha256=_UNCHECKED,
     ids = set(table.column("skill_id").unique().to_pylist())
     if ids != set(record["kept"]) or len(ids) != len(record["kept"]):
         raise ShardError(f"{path.name}: holds other skills than its record lists")
+    problem = plausibility_problem(table)
+    if problem:
+        raise ShardError(f"{path.name}: {problem}")
     return table
+
+
+def plausibility_problem(table) -> str | None:
+    """What no recorded skill can hold (None: nothing): a power label that is not finite or
+    beyond :data:`POWER_LIMIT_W`, a time that is not finite or does not increase within a
+    skill, a skill's rows not in one block. A forgery consistent with its hashes still shows here."""
+    import pyarrow.compute as pc
+    power, t, ids = table.column("power_w"), table.column("t_s"), table.column("skill_id")
+    if power.null_count or not pc.all(pc.is_finite(power)).as_py():
+        return "power labels hold NaN or inf"
+    peak = pc.max(pc.abs(power)).as_py()
+    if peak is not None and peak > POWER_LIMIT_W:
+        return (f"a power label of {peak:.4g} W, beyond the {POWER_LIMIT_W:.0f} W the Panda's joints "
+                f"could deliver at their torque and speed limits")
+    if t.null_count or not pc.all(pc.is_finite(t)).as_py():
+        return "t_s holds NaN or inf"
+    n = len(table)
+    if n > 1:
+        same = pc.equal(ids.slice(1), ids.slice(0, n - 1))
+        backwards = pc.and_(same, pc.less_equal(pc.subtract(t.slice(1), t.slice(0, n - 1)), 0.0))
+        if pc.any(backwards).as_py():
+            return "t_s does not increase within a skill (rows out of order or edited)"
+        if 1 + pc.sum(pc.invert(same)).as_py() != len(pc.unique(ids)):
+            return "a skill's rows are not in one block"
+    return None
 
 
 def schema_problem(schema) -> str | None:
@@ -233,6 +265,7 @@ def load_dataset(path: str | Path, *, splits=None, verify: bool = True) -> pd.Da
     if manifest.get("schema_version") != SCHEMA_VERSION:
         raise UserError(f"{path}: dataset schema version {manifest.get('schema_version')} but this "
                         f"tmskills reads version {SCHEMA_VERSION}; collect it again")
+    _check_config_block(path, manifest)
     shards = path / SHARDS_DIR
     if not verify:
         files = sorted(p for p in shards.glob("shard_*.parquet") if p.is_file())
@@ -245,6 +278,19 @@ def load_dataset(path: str | Path, *, splits=None, verify: bool = True) -> pd.Da
     if splits is not None:
         frame = frame[frame["split"].isin(list(splits))].reset_index(drop=True)
     return frame
+
+
+def _check_config_block(path: Path, manifest: dict) -> None:
+    """The manifest's ``config`` block must still hash to its ``config_hash`` (the hash every
+    collection writes, :meth:`CollectConfig.data_hash`): the shards' hashes cover the rows, this
+    covers what the manifest says they are. A manifest without either is not checked."""
+    from tmskills.data.config import config_digest
+    config, digest = manifest.get("config"), manifest.get("config_hash")
+    if config is None or digest is None:
+        return
+    if not isinstance(config, dict) or config_digest(config) != digest:
+        raise UserError(f"{path / MANIFEST}: the config block does not match its config_hash "
+                        f"(edited after collection?); restore the manifest or collect again")
 
 
 def _verified_frame(path: Path, manifest: dict) -> pd.DataFrame:
