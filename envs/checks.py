@@ -11,7 +11,9 @@ options object that is not a dict a ``TypeError``, and a step outside an episode
 from __future__ import annotations
 
 import numbers
+import warnings
 
+import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
@@ -50,6 +52,27 @@ def pair_arg(name: str, value, low: float, high: float, unit: str) -> tuple[floa
     if not (np.isfinite(lo) and np.isfinite(hi) and low <= lo < hi <= high):
         raise UserError(f"{name} must satisfy {low:g} <= low < high <= {high:g} {unit}, got {value!r}")
     return lo, hi
+
+
+def check_seed(seed) -> None:
+    """``reset``'s seed: None or a whole number >= 0 (what Gymnasium's seeding takes), refused
+    before the reset changes anything (Gymnasium's own refusal comes after the options are in)."""
+    if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral)
+                             or seed < 0):
+        raise UserError(f"seed must be None or a whole number >= 0, got {seed!r}")
+
+
+def warn_if_cut(env_id: str, steps: int, what: str) -> None:
+    """Say so when ``gym.make``'s ``TimeLimit`` (the ``max_episode_steps`` ``env_id`` is
+    registered with) would end an episode of ``steps`` steps before the environment does: an
+    episode cut short without a word passes for a complete one. The environment cannot see the
+    wrapper, so a ``max_episode_steps`` given to ``gym.make`` cannot silence it; made
+    directly, there is no limit to warn of."""
+    limit = getattr(gymnasium.registry.get(env_id), "max_episode_steps", None)
+    if limit is not None and steps > limit:
+        warnings.warn(f"{what} is {steps} steps, more than the {limit} that {env_id} is registered "
+                      f"with: made with gym.make, pass max_episode_steps={steps} too, or its "
+                      f"TimeLimit truncates every episode at step {limit}", stacklevel=3)
 
 
 def reset_options(options, allowed: tuple[str, ...]) -> dict:

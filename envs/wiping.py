@@ -17,8 +17,9 @@ from tmskills.cell.robot import DQ_MAX
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.control import ContactWatch, PeriodStats, Ticks, UficController, UficGains
-from tmskills.envs.checks import EpisodeGuard, check_action, int_arg, real_arg, reset_options
-from tmskills.limits import CONTROL_PERIOD_S, FORCE_N, MAX_INJECT_J
+from tmskills.envs.checks import (EpisodeGuard, check_action, check_seed, int_arg, real_arg,
+                                  reset_options, warn_if_cut)
+from tmskills.limits import CONTROL_PERIOD_S, EPISODE_S, FORCE_N, MAX_INJECT_J, TANK_ENERGY_J
 from tmskills.skill import Skill
 
 
@@ -204,7 +205,7 @@ class WipingEnv(gym.Env):
 
     def __init__(self, surface: str | Surface = "planar", friction: float = 0.4,
                  render_mode: str | None = None, *, control_period_s: float = CONTROL_PERIOD_S,
-                 max_episode_s: float = 30.0, tank_energy_j: float = 200.0, force_n: float = 5.0,
+                 max_episode_s: float = EPISODE_S, tank_energy_j: float = 200.0, force_n: float = 5.0,
                  gains: UficGains | None = None, reset_noise_scale: float = 0.0,
                  record_ticks: bool = False, ft_noise_n: float = 0.0, width: int = 320,
                  height: int = 240):
@@ -215,7 +216,7 @@ class WipingEnv(gym.Env):
         control_period_s = real_arg("control_period_s", control_period_s, 0.0, 1.0, low_open=True, unit="s")
         max_episode_s = real_arg("max_episode_s", max_episode_s, 0.0, None, low_open=True, unit="s",
                                  allow_inf=True)
-        tank_energy_j = real_arg("tank_energy_j", tank_energy_j, 0.0, None, unit="J")
+        tank_energy_j = real_arg("tank_energy_j", tank_energy_j, *TANK_ENERGY_J, unit="J")
         force_n = real_arg("force_n", force_n, *FORCE_N, unit="N")
         reset_noise_scale = real_arg("reset_noise_scale", reset_noise_scale, 0.0, None, unit="rad")
         ft_noise_n = real_arg("ft_noise_n", ft_noise_n, 0.0, None, unit="N")
@@ -235,6 +236,9 @@ class WipingEnv(gym.Env):
         self.control_period_s = self.substeps * dt
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_period_s))}
         self.max_episode_s = max_episode_s
+        if np.isfinite(max_episode_s):  # the task environments' simulators run without a limit
+            warn_if_cut("tmskills/Wiping-v0", round(max_episode_s / self.control_period_s),
+                        f"max_episode_s = {max_episode_s:g} s")
         self.default_tank_energy_j = tank_energy_j
         self.default_force_n = force_n
         self.reset_noise_scale = reset_noise_scale
@@ -309,6 +313,7 @@ class WipingEnv(gym.Env):
         # Every option is checked before anything changes: a failed reset leaves the env as it
         # was (its episode, skill, tank, state and random generator).
         options = reset_options(options, ("skill", "tank_energy_j", "contact_watch"))
+        check_seed(seed)
         watch = options.get("contact_watch")
         if watch is not None and not isinstance(watch, ContactWatch):
             raise TypeError(f"options['contact_watch'] must be a ContactWatch or None, got "
@@ -316,10 +321,11 @@ class WipingEnv(gym.Env):
         skill = options.get("skill", self.skill)
         if skill is not None and not isinstance(skill, Skill):
             raise TypeError(f"options['skill'] must be a tmskills Skill, got {type(skill).__name__}")
-        if "skill" in options and skill is not None:
+        if skill is not None:  # the kept skill too: a Skill's arrays can be changed after a reset
             skill.check_executable(self.control_period_s)
+            skill.check_facing(-self.surface.rotation[:, 2])
         tank = real_arg("options['tank_energy_j']", options.get("tank_energy_j", self.default_tank_energy_j),
-                        0.0, None, unit="J")
+                        *TANK_ENERGY_J, unit="J")
         previous = self.skill
         self._set_reference(skill)
         q, residual = solve_ik(self.cell, self._start_pos, self._start_quat)

@@ -129,7 +129,9 @@ def _store(rec, pos, quat, twist, wrench, k, obs, info) -> None:
 
 
 def summarize(trace: Trace) -> dict:
-    """The rollout's headline numbers (JSON-ready). Force figures cover the contact phase."""
+    """The rollout's headline numbers (JSON-ready). Force figures cover the contact phase;
+    ``completed`` is the share of the skill's time done (before the valve closed, or the episode
+    ended: at its time limit or on a fault)."""
     n = trace.steps
     t = trace.time_s[:n]
     phase = t >= trace.contact_start_s
@@ -150,7 +152,10 @@ def summarize(trace: Trace) -> dict:
         "tank_final": final,
         "accounting_error": trace.tank_initial_j + injected - drawn - final,
         "valve_closed_at": float(t[closed[0]]) if closed.size else None,
-        "completed": float(t[closed[0]] / t[-1]) if closed.size else 1.0,
+        # The share of the skill done before the valve first closed, or before the episode
+        # ended (a time limit, a fault): a skill cut short is not complete.
+        "completed": min(float(t[closed[0]] / trace.time_s[-1]) if closed.size else 1.0,
+                         float(t[n - 1] / trace.time_s[-1])),
         "unstable": trace.unstable,
         "fault": trace.fault,
         "sim_seconds": float(t[n - 1]),

@@ -3,9 +3,11 @@
 Plain data (numpy arrays), so every layer above the environment can build, save and
 load skills without depending on how they were planned. A skill checks itself, whatever
 its source (planner, CSV file, Python code): on construction, that its values make sense
-(:meth:`Skill.__post_init__`); before it runs, that the Panda can execute it
-(:meth:`Skill.check_executable`, called by the environment's ``reset`` and the CSV loader).
-Every refusal is a :class:`SkillError` naming the sample it was found at.
+(:meth:`Skill.check_values`); before it runs, that they still do -- plain data can be
+changed after construction -- and that the Panda can execute it (:meth:`Skill.check_executable`,
+called by the environment's every ``reset`` and the CSV loader), and that its tool points into
+the surface (:meth:`Skill.check_facing`). Every refusal is a :class:`SkillError` naming the
+sample it was found at.
 """
 
 from __future__ import annotations
@@ -57,6 +59,9 @@ class Skill:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        self.check_values()
+
+    def check_values(self) -> "Skill":
         """Refuse values no skill can have: wrong shapes, NaN, time not from 0 and increasing,
         non-unit quaternions, f_d outside the force limits, a contact start outside the skill."""
         self.time_s = np.asarray(self.time_s, dtype=float)
@@ -95,14 +100,17 @@ class Skill:
         if not 0.0 <= self.contact_start_s <= t[-1]:
             raise SkillError(f"contact_start_s = {self.contact_start_s:g} s is outside the skill's "
                              f"[0, {t[-1]:g}] s")
+        return self
 
     def check_executable(self, control_period_s: float = CONTROL_PERIOD_S) -> "Skill":
         """Refuse what the Panda must not be asked to do; returns the skill.
 
-        Samples every ``control_period_s``; no position or orientation jump, and no twist,
+        The values first (:meth:`check_values`: they may have changed since construction);
+        samples every ``control_period_s``; no position or orientation jump, and no twist,
         beyond the Panda's Cartesian limits (1.7 m/s, 2.5 rad/s); every point within its
         reach of the shoulder and above the workspace floor.
         """
+        self.check_values()
         step = np.diff(self.time_s)
         off = np.abs(step - control_period_s) > DT_TOLERANCE_S
         if off.any():
@@ -139,6 +147,20 @@ class Skill:
                              f"z = {robot.MIN_Z_M} m", k)
         return self
 
+    def check_facing(self, inward_normal, samples=None) -> "Skill":
+        """Refuse a sample whose tool axis points away from the surface: more than 90 degrees
+        from ``inward_normal`` ((3,), or one per sample of ``samples``, default all). Such a
+        pad would press into the air, and a rollout would report the skill done."""
+        rows = np.arange(len(self)) if samples is None else np.asarray(samples)
+        cos = np.sum(tool_axes(self.quat[rows]) * np.asarray(inward_normal, float), axis=-1)
+        away = ~(cos > 0.0)
+        if away.any():
+            k = int(np.argmax(away))
+            angle = np.degrees(np.arccos(np.clip(cos[k], -1.0, 1.0)))
+            raise SkillError(f"the tool axis points {angle:.0f} degrees away from the surface's inward "
+                             f"normal (upside down?); it must point into the surface", int(rows[k]))
+        return self
+
     @property
     def duration_s(self) -> float:
         return float(self.time_s[-1])
@@ -159,3 +181,10 @@ class Skill:
         quat = np.stack([np.interp(t, self.time_s, q[:, i]) for i in range(4)], axis=1)
         quat /= np.linalg.norm(quat, axis=1, keepdims=True)
         return t, pos, quat, tw
+
+
+def tool_axes(quat: np.ndarray) -> np.ndarray:
+    """The tool's z axis (world) of each (w, x, y, z) unit quaternion: the third column of its
+    rotation matrix."""
+    w, x, y, z = np.moveaxis(np.asarray(quat, float), -1, 0)
+    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], axis=-1)

@@ -6,9 +6,10 @@ import argparse
 import json
 
 from tmskills.envs.wiping import WipingEnv
-from tmskills.io import check_writable
-from tmskills.limits import FORCE_N, SPEED_M_S, check_range
+from tmskills.errors import UserError
 from tmskills.execute import execute_skill, summarize
+from tmskills.io import check_writable
+from tmskills.limits import FORCE_N, SPEED_M_S, TANK_ENERGY_J, check_range
 
 HELP = "execute one wipe and print its summary (force, contact, energy, tank)"
 
@@ -25,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    check_range("--tank-energy", args.tank_energy, 0.0, unit="J")
+    check_range("--tank-energy", args.tank_energy, *TANK_ENERGY_J, unit="J")
     check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
     if args.plot:
         check_writable("--plot", args.plot)
@@ -38,6 +39,9 @@ def run(args: argparse.Namespace) -> int:
         check_range("--speed", args.speed, *SPEED_M_S, low_open=True, unit="m/s")
         skill = line_across_centre(args.surface, force_n=args.force, speed_m_s=args.speed)
     env = WipingEnv(surface=args.surface, friction=args.friction)
+    if skill.duration_s > env.max_episode_s:  # it would be cut short and pass for a whole wipe
+        raise UserError(f"{args.skill}: the skill lasts {skill.duration_s:.2f} s, longer than a "
+                        f"rollout's {env.max_episode_s:g} s episode; plan a shorter one")
     trace = execute_skill(env, skill, tank_energy_j=args.tank_energy)
     summary = {"surface": args.surface, "friction": args.friction, "force_d": skill.force_n,
                **summarize(trace)}

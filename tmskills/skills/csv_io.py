@@ -226,6 +226,8 @@ def _check_on_surface(path: Path, skill: Skill, surface, lines: np.ndarray) -> N
         i = int(np.argmax(gap > SURFACE_TOLERANCE_M))
         raise UserError(f"{path} line {lines[phase[i]]}: position is {gap[i] * 1000:.0f} mm from the "
                         f"scanned {name} surface (limit {SURFACE_TOLERANCE_M * 1000:.0f} mm)")
+    with _naming_lines(path, lines):  # the fitted plane's third axis points out of the surface
+        skill.check_facing(-model.axes[:, 2], samples=phase)
 
 
 def _is_float(text: str) -> bool:

@@ -13,11 +13,13 @@ from gymnasium import spaces
 from tmskills.cell import linalg
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
-from tmskills.envs.checks import EpisodeGuard, check_action, int_arg, pair_arg, real_arg, reset_options
+from tmskills.envs.checks import (EpisodeGuard, check_action, check_seed, int_arg, pair_arg,
+                                  real_arg, reset_options)
 from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
 from tmskills.envs.wiping import ACTION_INJECT, ACTION_SIZE, WipingEnv
 from tmskills.errors import UserError
 from tmskills.expert import expert_energy_j
+from tmskills.limits import TANK_ENERGY_J
 from tmskills.skill import Skill
 from tmskills.skills.patterns import PATTERNS
 from tmskills.skills.planner import RAMP_S, line_along_v, plan_on_surface, skill_from_path
@@ -210,7 +212,7 @@ class TankScheduleEnv(gym.Env):
         self.wipe_range_s = pair_arg("wipe_range_s", wipe_range_s, 1.0, 20.0, "s")
         self.hold_s = real_arg("hold_s", hold_s, 0.0, 10.0, unit="s")
         self.max_inject_j = real_arg("max_inject_j", max_inject_j, 0.0, 1.0, low_open=True, unit="J")
-        self.tank_energy_j = real_arg("tank_energy_j", tank_energy_j, 0.0, None, unit="J")
+        self.tank_energy_j = real_arg("tank_energy_j", tank_energy_j, *TANK_ENERGY_J, unit="J")
         self.weights = {name: real_arg(name, value, 0.0, None) for name, value in (
             ("track_weight", track_weight), ("energy_weight", energy_weight),
             ("fall_weight", fall_weight), ("board_penalty", board_penalty),
@@ -299,9 +301,10 @@ class TankScheduleEnv(gym.Env):
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = reset_options(options, ("skill_index", "tank_energy_j"))
+        check_seed(seed)
         tank = options.get("tank_energy_j", self.tank_energy_j)
         if not (isinstance(tank, str) and tank == "expert"):
-            tank = real_arg("options['tank_energy_j']", tank, 0.0, None, unit="J")
+            tank = real_arg("options['tank_energy_j']", tank, *TANK_ENERGY_J, unit="J")
         if "skill_index" in options:
             int_arg("skill_index", options["skill_index"], 0, self.n_skills - 1)
         super().reset(seed=seed)

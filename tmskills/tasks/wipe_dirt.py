@@ -14,7 +14,8 @@ from gymnasium import spaces
 from tmskills.cell import linalg
 from tmskills.cell.geometry import mat_to_quat, tool_rotation
 from tmskills.cell.tool import PAD_RADIUS_M
-from tmskills.envs.checks import EpisodeGuard, check_action, int_arg, pair_arg, real_arg, reset_options
+from tmskills.envs.checks import (EpisodeGuard, check_action, check_seed, int_arg, pair_arg,
+                                  real_arg, reset_options, warn_if_cut)
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
@@ -223,6 +224,7 @@ class WipeDirtEnv(gym.Env):
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.policy_period_s))}
         self.max_steps = int(np.ceil(self.episode_s / self.policy_period_s - 1e-9))
+        warn_if_cut("tmskills/WipeDirt-v0", self.max_steps, f"episode_s = {self.episode_s:g} s")
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
@@ -249,12 +251,17 @@ class WipeDirtEnv(gym.Env):
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = reset_options(options, ("dirt", "start_xy"))
+        check_seed(seed)
         dirt = start = None
         if "dirt" in options:
             dirt = np.asarray(options["dirt"])
-            if dirt.shape != (self.n_cells, self.n_cells) or not dirt.any():
+            # Only true/false or 0/1: NaN (or 0.5) cast to bool would count as dirt.
+            binary = dirt.dtype == bool or (np.issubdtype(dirt.dtype, np.number)
+                                            and bool(np.isin(dirt, (0, 1)).all()))
+            if dirt.shape != (self.n_cells, self.n_cells) or not binary or not dirt.any():
                 raise ValueError(f"options['dirt'] must be a ({self.n_cells}, {self.n_cells}) mask "
-                                 f"with at least one dirty cell, got shape {dirt.shape}")
+                                 f"of true/false (or 0/1) with at least one dirty cell, got shape "
+                                 f"{dirt.shape}, dtype {dirt.dtype}")
             dirt = dirt.astype(bool)
         if "start_xy" in options:
             start = np.asarray(options["start_xy"], dtype=float)
