@@ -6,7 +6,7 @@ import argparse
 import time
 
 from tmskills.io import check_writable
-from tmskills.limits import check_int
+from tmskills.limits import MAX_EPOCHS, check_int
 
 HELP = "run the whole pipeline on a small dataset and say where everything was written"
 DEMO_ORDINARY = 8  # ordinary wipes of the safety experiments: the demo's curved test skills at mu = 0.4
@@ -20,8 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tmskills.cli import main
-    check_int("--epochs", args.epochs, 1)   # before minutes of collecting, not after
-    check_int("--seeds", args.seeds, 1)
+    check_int("--epochs", args.epochs, 1, MAX_EPOCHS)   # before minutes of collecting, not after
+    check_int("--seeds", args.seeds, 1, 100)
     out = check_writable("--out", args.out, directory=True)
     data, model = out / "data", out / "tcn"
     stages = [

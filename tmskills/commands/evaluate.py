@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from tmskills.errors import UserError
-from tmskills.limits import check_int
+from tmskills.limits import MAX_EPOCHS, check_int
 
 HELP = ("evaluate an estimator: test set, zero-shot surfaces, friction transfer, fine-tuning; "
         "writes results.json, results.csv and eval/power_*.png to the run folder")
@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from tmskills.learn.finetune import FinetuneConfig
 
     check_int("--finetune", args.finetune, 0)
-    check_int("--finetune-epochs", args.finetune_epochs, 1)
+    check_int("--finetune-epochs", args.finetune_epochs, 1, MAX_EPOCHS)
     model = model_file(args.model)
     out = Path(args.out) if args.out else model.parent
     estimator = ev.load_estimator(model)

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
 from tmskills.io import check_writable
-from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_int, check_range
+from tmskills.limits import FORCE_N, SEED_MAX, SPEED_M_S, WIPE_DURATION_S, check_int, check_range
 
 HELP = "energy heat map: predicted energy of skills started across a scanned surface (PNG + .npz)"
 
@@ -50,8 +51,10 @@ def run(args: argparse.Namespace) -> int:
     check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
     check_writable("--out", args.out)
     check_int("--workers", args.workers, 0, 100_000)
+    check_int("--seed", args.seed, 0, SEED_MAX)
     estimator = load_estimator(args.model)
-    backend = make_backend(args.backend, args.workers, args.address)
+    backend = make_backend(args.backend, args.workers, args.address,
+                           lambda message: print(f"tmskills heatmap: {message}", file=sys.stderr))
     try:
         energy_map = EnergyMap.build(estimator, args.surface, args.pattern, tuple(args.grid),
                                      force_n=args.force_n, speed_m_s=args.speed_m_s,

@@ -7,9 +7,10 @@ from pathlib import Path
 
 from tmskills.errors import UserError
 from tmskills.io import check_writable
-from tmskills.limits import FORCE_N, SPEED_M_S, WIPE_DURATION_S, check_int, check_range
+from tmskills.limits import FORCE_N, SEED_MAX, SPEED_M_S, WIPE_DURATION_S, check_int, check_range
 
 HELP = "plan tactile wiping skills on a point-cloud scan and write them as CSV"
+MAX_PLANNED = 10_000  # skills one call plans (and files it writes)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,7 +42,8 @@ def run(args: argparse.Namespace) -> int:
     check_range("--force", args.force, *FORCE_N, unit="N")
     check_range("--speed", args.speed, *SPEED_M_S, low_open=True, unit="m/s")
     check_range("--duration", args.duration, *WIPE_DURATION_S, unit="s")
-    check_int("--count", args.count, 1)
+    check_int("--count", args.count, 1, MAX_PLANNED)
+    check_int("--seed", args.seed, 0, SEED_MAX - args.count + 1)
     check_range("--scan-noise-mm", args.scan_noise_mm, 0.0, 10.0, unit="mm")
     if not args.out and not args.plot:
         raise UserError("nothing to write: give --out (a CSV file or DIR/) and/or --plot PNG")

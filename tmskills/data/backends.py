@@ -12,6 +12,9 @@ parent stops them and says "interrupted") and die with the parent, even on SIGKI
 ``ray``: one Ray task per shard (1 CPU each), retried by Ray up to :data:`RAY_RETRIES`
 times when its worker process or node dies. Results come back through Ray's object store
 to the driver, which alone writes the dataset; at most ``window`` results are in flight.
+An address (``--address`` or ``RAY_ADDRESS``) must answer within
+:data:`RAY_CONNECT_TIMEOUT_S`, or it is one line saying so (Ray itself retries a dead
+address for minutes); the cluster joined is named on the log.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import socket
 import sys
 from typing import Callable, Iterable, Iterator
 
@@ -27,6 +31,7 @@ from tmskills.errors import UserError
 BACKENDS = ("local", "ray")
 RAY_RETRIES = 3
 RAY_INSTALL = 'pip install -e ".[ray]"'
+RAY_CONNECT_TIMEOUT_S = 10.0
 
 
 def local_cpus() -> int:
@@ -82,18 +87,24 @@ class RayBackend:
 
     name = "ray"
 
-    def __init__(self, workers: int = 0, address: str | None = None):
+    def __init__(self, workers: int = 0, address: str | None = None,
+                 log: Callable[[str], None] | None = None):
         try:
             import ray
         except ImportError:
             raise UserError(f"--backend ray needs Ray, an optional extra: {RAY_INSTALL}") from None
         self._ray = ray
         self._started = False
+        source = "--address" if address else "RAY_ADDRESS"
         address = address or os.environ.get("RAY_ADDRESS") or None
         if not ray.is_initialized():
             try:
                 if address:
+                    check_reachable(address, source)
                     ray.init(address=address)
+                    if log is not None:
+                        log(f"ray: joined the cluster at {_gcs_address(ray, address)} ({source} "
+                            f"{address})")
                 else:
                     if workers > local_cpus():
                         raise UserError(f"--workers {workers}: a local Ray instance on this machine "
@@ -159,17 +170,41 @@ class RayBackend:
             self._started = False
 
 
+def check_reachable(address: str, source: str = "--address") -> None:
+    """Refuse, within :data:`RAY_CONNECT_TIMEOUT_S`, an address that is no HOST:PORT or where
+    nothing answers (``auto`` is Ray's to find: it says at once when there is no cluster)."""
+    if address == "auto":
+        return
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise UserError(f"{source} {address!r}: give auto or HOST:PORT (e.g. 10.0.0.1:6379)")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise UserError(f"no Ray cluster answers at {address} ({source}): {exc.strerror or exc}; "
+                        f"start one with `ray start --head`, or check the address") from None
+
+
+def _gcs_address(ray, fallback: str) -> str:
+    """The address of the cluster this process joined (what ``auto`` found)."""
+    try:
+        return str(ray.get_runtime_context().gcs_address)
+    except Exception:  # an older Ray without it: the address as given
+        return fallback
+
+
 def _task_name(task) -> str:
     index = getattr(task, "index", None)
     return f"shard {index}" if index is not None else "a task"
 
 
-def make_backend(name: str, workers: int = 0, address: str | None = None):
-    """The backend called ``name`` (``local`` or ``ray``)."""
+def make_backend(name: str, workers: int = 0, address: str | None = None,
+                 log: Callable[[str], None] | None = None):
+    """The backend called ``name`` (``local`` or ``ray``); ``log`` hears which cluster it joined."""
     if name == "local":
         if address:
             raise UserError("--address needs --backend ray")
         return LocalPool(workers)
     if name == "ray":
-        return RayBackend(workers, address)
+        return RayBackend(workers, address, log)
     raise UserError(f"unknown backend {name!r}; known: {', '.join(BACKENDS)}")
