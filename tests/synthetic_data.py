@@ -9,6 +9,7 @@ when braking), so it lies in about 0 ... 0.3 W.
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -91,3 +92,37 @@ def make_force_sweep(n_motions: int = 3, forces_n=(2.0, 5.0, 8.0), n_steps: int 
             frames.append(skill_rows(skill, split, true_power_w(skill)))
             skills.append(skill)
     return pd.concat(frames, ignore_index=True), skills
+
+
+def save_dataset(frame: pd.DataFrame, out, shard_size: int = 8) -> Path:
+    """``frame`` as a complete dataset folder (shards, records, manifest) that loads and verifies.
+
+    Columns the synthetic frame lacks (measured motion, tank account) are zero, the seed is
+    the skill's index; the manifest names the synthetic skills' surfaces and frictions.
+    """
+    from tmskills.data.config import CollectConfig, SurfacePlan
+    from tmskills.data.dataset import MANIFEST, encode_shard, shard_name, write_shard
+    from tmskills.io import atomic_write_json
+    from tmskills.schema import BOOLEAN, COLUMNS, SCHEMA_VERSION
+
+    out = Path(out)
+    frame = frame.copy()
+    ids = list(pd.unique(frame["skill_id"]))
+    frame["seed"] = frame["skill_id"].map({s: i for i, s in enumerate(ids)}).astype("int64")
+    for column in COLUMNS:
+        if column not in frame.columns:
+            frame[column] = False if column in BOOLEAN else 0.0
+    frame = frame[list(COLUMNS)]
+    records = []
+    for index, start in enumerate(range(0, len(ids), shard_size)):
+        chunk = ids[start:start + shard_size]
+        parts = [frame[frame["skill_id"] == s] for s in chunk]
+        records.append(write_shard(out, encode_shard(index, parts, chunk, {}, 0.0, {})))
+    config = CollectConfig(out=str(out), surfaces={s: SurfacePlan(0, "train_val_test")
+                                                   for s in pd.unique(frame["surface"])})
+    atomic_write_json(out / MANIFEST, {
+        "schema_version": SCHEMA_VERSION, "config": config.to_dict(),
+        "config_hash": config.data_hash(), "n_shards": len(records), "complete": True,
+        "skills_kept": len(ids), "skills_rejected": {},
+        "shard_sha256": {shard_name(r["shard"]): r.get("sha256") for r in records}})
+    return out

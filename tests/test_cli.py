@@ -34,6 +34,23 @@ from tmskills.limits import check_int, check_range
     (["heatmap", "--model", "m", "--force", "-5"], "--force"),
     (["rollout", "--tank-energy", "inf"], "--tank-energy"),
     (["evaluate", "--model", "m", "--data", "d", "--finetune-epochs", "-1"], "--finetune-epochs"),
+    # Seeds numpy or torch cannot take, and counts that would run for days without a word.
+    (["plan", "--seed", "-1", "--out", "x.csv"], "--seed"),
+    (["plan", "--count", "1000000", "--out", "d/"], "--count"),
+    (["heatmap", "--model", "m", "--seed", "-1"], "--seed"),
+    (["train", "--data", "d", "--seed", "18446744073709551616"], "seed"),
+    (["train", "--data", "d", "--epochs", "1000000000"], "epochs"),
+    (["train", "--data", "d", "--lr", "0"], "lr"),
+    (["evaluate", "--model", "m", "--data", "d", "--finetune-epochs", "1000000000"], "--finetune-epochs"),
+    (["demo", "--epochs", "1000000000000"], "--epochs"),
+    (["collect", "--skills-per-pattern", "1000000"], "skills"),
+    (["collect", "--duration", "40"], "episode"),
+    (["collect", "--tank-energy", "1e308"], "--tank-energy"),
+    (["collect", "--out", ""], "--out"),
+    (["train", "--data", "d", "--out", ""], "--out"),
+    (["rollout", "--tank-energy", "1e308"], "--tank-energy"),
+    (["safety", "--model", "m", "--margin", "1e308"], "--margin"),
+    (["safety", "--model", "m", "--seeds", "1000000"], "--seeds"),
 ])
 def test_bad_numbers_are_one_line_and_exit_2(capsys, argv, words):
     assert cli.main(argv) == 2
@@ -111,3 +128,22 @@ def test_a_csv_saved_with_a_byte_order_mark_loads(tmp_path):
     path = save_skill_csv(line_across_centre("planar", length_m=0.1), tmp_path / "s.csv")
     path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
     assert len(load_skill_csv(path, surface="planar")) > 10
+
+
+@pytest.mark.parametrize("address, env, words", [
+    ("bogus", None, "give auto or HOST:PORT"),
+    (None, "garbage:1", "no Ray cluster answers at garbage:1 (RAY_ADDRESS)"),
+    ("127.0.0.1:1", None, "no Ray cluster answers at 127.0.0.1:1 (--address)"),
+])
+def test_a_ray_address_that_does_not_answer_is_one_line_within_seconds(capsys, monkeypatch, tmp_path,
+                                                                       address, env, words):
+    """Ray itself retries a dead address for minutes (RAY_ADDRESS=garbage:1 never returned)."""
+    pytest.importorskip("ray")
+    if env is None:
+        monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    else:
+        monkeypatch.setenv("RAY_ADDRESS", env)
+    argv = ["collect", "--backend", "ray", "--out", str(tmp_path / "d")]
+    assert cli.main(argv + (["--address", address] if address else [])) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err

@@ -79,6 +79,14 @@ def _power_as_text(d):
                                           pc.cast(t["power_w"], pa.string())), rehash=True)
 
 
+def _column(name, change):
+    """Shard 1's column ``name`` through ``change``, every hash rewritten to fit."""
+    def tamper(d):
+        _rewrite(d, 1, lambda t: t.set_column(t.schema.get_field_index(name), name, change(t[name])),
+                 rehash=True)
+    return tamper
+
+
 def _rows_of_shard_0(d):
     _rewrite(d, 1, lambda t: pq.read_table(_shard(d, 0, "parquet")), rehash=True)
 
@@ -122,6 +130,17 @@ CASES = [
      "manifest", "manifest.json: not a tmskills manifest"),
     ("temporary of a write in progress", lambda d: (d / "shards" / ".shard_00000.parquet.x1.tmp").write_bytes(b"x"),
      None, "same"),
+    # Forgeries that pass every hash: only what the rows say gives them away.
+    ("labels of 1e30 W, rehashed", _column("power_w", lambda c: pc.add(pc.multiply(c, 1e30), 1e30)),
+     "shard_00001.parquet: a power label of ", "same"),
+    ("NaN labels, rehashed", _column("power_w", lambda c: pc.divide(c, pa.scalar(0.0))),
+     "shard_00001.parquet: power labels hold NaN or inf", "same"),
+    ("time running backwards, rehashed", _column("t_s", lambda c: pc.negate(c)),
+     "shard_00001.parquet: t_s does not increase within a skill", "same"),
+    ("manifest config block edited", lambda d: _edit_json(d / "manifest.json", lambda m: m["config"].update(
+        frictions=[0.9])), "manifest.json: the config block does not match its config_hash", "same"),
+    ("a user's file in shards/", lambda d: (d / "shards" / "notes.tmp").write_text("mine"),
+     "shards/notes.tmp is not part of this dataset", "notes.tmp is not part of this dataset"),
 ]
 
 
@@ -149,6 +168,18 @@ def test_a_tampered_dataset_is_refused_by_name_and_resume_repairs_it(pristine, t
 def _escaped(text: str) -> str:
     import re
     return re.escape(text)
+
+
+def test_resume_deletes_only_the_temporaries_it_wrote(pristine, tmp_path):
+    """An interrupted write's temporary goes; a user's hidden *.tmp beside it stays."""
+    d = tmp_path / "d"
+    shutil.copytree(pristine, d)
+    ours = d / "shards" / ".shard_00000.parquet.ab12cd_9.tmp"
+    mine = [d / "shards" / ".notes.tmp", d / "shards" / ".shard_notes.tmp", d / ".manifest.json.tmp"]
+    for path in (ours, *mine):
+        path.write_bytes(b"x")
+    collect(small_config(d), resume=True, progress=False)
+    assert not ours.exists() and all(path.read_bytes() == b"x" for path in mine)
 
 
 def test_verify_false_is_the_documented_escape(pristine, tmp_path):

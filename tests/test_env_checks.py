@@ -88,3 +88,83 @@ def test_argument_checks_name_the_argument():
         checks.int_arg("width", 3.0, 1, 8192)
     with pytest.raises(UserError, match="^force_range_n must satisfy 0 <= low < high <= 50 N"):
         checks.pair_arg("force_range_n", (8.0, 3.0), 0.0, 50.0, "N")
+
+
+def _upside_down(skill):
+    """The same skill with the tool turned half a turn about its x axis: z points away."""
+    w, x, y, z = skill.quat.T
+    skill.quat = np.stack([-x, w, z, -y], axis=1)  # q * (0, 1, 0, 0)
+
+
+# What a hostile caller does to a skill before a reset, and the words of the refusal.
+BAD_SKILLS = {
+    "force_n = 1e6 after construction": (lambda s: setattr(s, "force_n", 1e6), "f_d"),
+    "a NaN position after construction": (lambda s: s.position_m.__setitem__((3, 0), np.nan), "NaN"),
+    "a zero quaternion after construction": (lambda s: s.quat.__setitem__(4, 0.0), "unit quaternion"),
+    "the tool pointing away from the surface": (_upside_down, "away from the surface"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_SKILLS))
+@pytest.mark.parametrize("as_option", [True, False], ids=["new skill", "kept skill"])
+def test_a_reset_revalidates_the_skill_and_changes_nothing_when_it_refuses(case, as_option):
+    """A Skill is plain data: changed after it was accepted, it is refused by the next reset,
+    which leaves the episode's skill as it was."""
+    from tmskills.skills.planner import line_across_centre
+    env = WipingEnv("planar", 0.4)
+    good, bad = (line_across_centre("planar", 5.0, 0.05, 0.1) for _ in range(2))
+    env.reset(options={"skill": bad if not as_option else good})
+    edit, words = BAD_SKILLS[case]
+    edit(bad)
+    with pytest.raises(ValueError, match=words):
+        env.reset(options={"skill": bad} if as_option else None)
+    assert env.skill is (good if as_option else bad)
+
+
+@pytest.mark.parametrize("name", list(ENVS))
+@pytest.mark.parametrize("seed", [-1, 1.5, True, "3"])
+def test_a_bad_seed_is_refused_before_the_reset_changes_anything(name, seed):
+    env = ENVS[name]()
+    env.reset(seed=0)
+    before = env.unwrapped.np_random.bit_generator.state
+    with pytest.raises(ValueError, match="seed must be None or a whole number >= 0"):
+        env.reset(seed=seed)
+    assert env.unwrapped.np_random.bit_generator.state == before
+
+
+def test_the_seed_is_checked_before_a_new_skill_replaces_the_old_one():
+    from tmskills.skills.planner import line_across_centre
+    env = WipingEnv("planar", 0.4)
+    a, b = line_across_centre("planar", 5.0, 0.05, 0.1), line_across_centre("planar", 6.0, 0.05, 0.12)
+    env.reset(options={"skill": a})
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=-1, options={"skill": b})
+    assert env.skill is a
+
+
+@pytest.mark.parametrize("make", [lambda t: WipingEnv("planar", tank_energy_j=t),
+                                  lambda t: TankScheduleEnv(n_skills=1, tank_energy_j=t),
+                                  lambda t: WipeDirtEnv(tank_energy_j=t)],
+                         ids=["Wiping-v0", "TankSchedule-v0", "WipeDirt-v0"])
+def test_a_tank_beyond_a_megajoule_is_refused_not_turned_into_an_infinite_reward(make):
+    with pytest.raises(ValueError, match=r"tank_energy_j must be a finite number in \[0, 1e\+06\]"):
+        make(1e308)
+
+
+@pytest.mark.parametrize("mask_value", [np.nan, 0.5, 2.0])
+def test_a_dirt_mask_of_anything_but_zero_and_one_is_refused(mask_value):
+    env = WipeDirtEnv()
+    mask = np.zeros((env.n_cells, env.n_cells))
+    mask[3:6, 3:6] = 1.0
+    mask[0, 0] = mask_value
+    with pytest.raises(ValueError, match="mask of true/false"):
+        env.reset(seed=0, options={"dirt": mask})
+    env.reset(seed=0, options={"dirt": mask == 1.0})  # the same mask as bools is fine
+
+
+@pytest.mark.parametrize("make, steps", [(lambda: WipeDirtEnv(episode_s=30.0), 300),
+                                         (lambda: WipingEnv("planar", max_episode_s=60.0), 6000)])
+def test_an_episode_longer_than_the_registered_time_limit_is_said(make, steps):
+    """gym.make's TimeLimit would truncate it silently at the registered step."""
+    with pytest.warns(UserWarning, match=f"pass max_episode_steps={steps}"):
+        make()

@@ -426,3 +426,39 @@ def test_train_fraction_trains_on_a_seeded_share_of_the_skills():
     assert not all(torch.equal(a[k], full[k]) for k in a)
     with pytest.raises(UserError, match="train_fraction"):
         replace(FAST, train_fraction=0.0)
+
+
+def _scaler_with(ckpt, **changes):
+    scaler = dict(ckpt["scaler"])
+    for key, (index, value) in changes.items():
+        scaler[key] = value if index is None else [*scaler[key][:index], value, *scaler[key][index + 1:]]
+    return scaler
+
+
+# A checkpoint forged whole (its checksum rewritten to fit): field -> value, and the words.
+FORGED = {
+    "feature std 0": (lambda c: {"scaler": _scaler_with(c, feature_std=(0, 0.0))}, "feature_std"),
+    "label std NaN": (lambda c: {"scaler": _scaler_with(c, label_std=(None, float("nan")))}, "label_std"),
+    "static mean inf": (lambda c: {"scaler": _scaler_with(c, static_mean=(0, float("inf")))}, "static_mean"),
+    "scaler of another length": (lambda c: {"scaler": _scaler_with(c, feature_mean=(None, [0.0]),
+                                                                   feature_std=(None, [1.0]))},
+                                 "statistics for"),
+    "scaler fields missing": (lambda c: {"scaler": {"feature_mean": [0.0]}}, "scaler"),
+    "static_inputs a number": (lambda c: {"static_inputs": 5}, "static_inputs must be a list"),
+    "dt_s a string": (lambda c: {"dt_s": "fast"}, "dt_s must be a number"),
+    "dt_s of a minute": (lambda c: {"dt_s": 60.0}, "dt_s"),
+    "model_config a number": (lambda c: {"model_config": 5}, "model_config must be a table"),
+    "calibration a list": (lambda c: {"calibration": [1.0]}, "calibration must be a table"),
+}
+
+
+@pytest.mark.parametrize("case", list(FORGED))
+def test_a_checkpoint_forged_past_its_checksum_is_refused_in_one_line(run_dir, tmp_path, case):
+    """A scaler with std 0 or NaN would make every prediction NaN without a word."""
+    out, _, _ = run_dir
+    change, words = FORGED[case]
+    bad = _tamper(out / "model.pt", tmp_path / "forged.pt",
+                  **change(torch.load(out / "model.pt", weights_only=True)))
+    with pytest.raises(UserError, match=words) as info:
+        EnergyEstimator.load(bad)
+    assert "\n" not in str(info.value) and str(bad) in str(info.value)

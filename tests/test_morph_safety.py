@@ -1,6 +1,7 @@
 """The contact watch and halt, the harder contact-loss surfaces, the calibrated margin."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -293,3 +294,49 @@ def test_calibrate_command_writes_the_bound_into_the_checkpoint(monkeypatch, tmp
     c = cal.load_calibration(tmp_path / "model.pt")
     assert c.n_skills == 40 and c.ratio_bound == pytest.approx(1.05) and c.manifest_hash == "cafe"
     assert cli.main(["calibrate", "--model", str(tmp_path), "--data", "x", "--level", "1.5"]) == 2
+
+
+# A calibration stored in a checkpoint (its checksum rewritten to fit): edit -> the words.
+BAD_CALIBRATIONS = {
+    "a bound of 1e308": (lambda c: c.update(ratio_bound=1e308), "beyond the sane 11 x"),
+    "a NaN bound": (lambda c: c.update(ratio_bound=float("nan")), "beyond the sane"),
+    "a level of the wrong type": (lambda c: c.update(level="high"), "calibration level must be a number"),
+    "the scores missing": (lambda c: c.pop("scores"), r"lacks \['scores'\]"),
+    "a score that is no number": (lambda c: c.update(scores=[1.0, "x"]), r"scores\[1\]"),
+    "a level of 1.5": (lambda c: c.update(level=1.5), "level"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CALIBRATIONS))
+def test_safety_refuses_a_broken_stored_calibration_in_one_line(tmp_path, capsys, case):
+    path = tmp_path / "model.pt"
+    _estimator().save(path)
+    cal.save_calibration(path, cal.Calibration(0.95, 1.05, tuple(np.linspace(0.9, 1.1, 30))))
+    ckpt = load_checkpoint(path)
+    edit, words = BAD_CALIBRATIONS[case]
+    edit(ckpt["calibration"])
+    save_checkpoint(path, ckpt)
+    assert cli.main(["safety", "--model", str(tmp_path), "--seeds", "1", "--ordinary", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(path) in err
+    assert re.search(words, err), err
+
+
+@pytest.mark.parametrize("margin", ["1e308", "11", "inf", "-0.5"])
+def test_a_fixed_margin_beyond_a_thousand_percent_is_refused(capsys, tmp_path, margin):
+    _estimator().save(tmp_path / "model.pt")
+    assert cli.main(["safety", "--model", str(tmp_path), "--margin", margin]) == 2
+    assert "--margin must be a finite number in [0, 10]" in capsys.readouterr().err
+
+
+def test_a_calibration_on_labels_no_model_predicts_is_refused_not_stored(monkeypatch, tmp_path, capsys):
+    """Labels of 1e30 W (beyond any dataset's check) give a bound of 1e30: not a calibration."""
+    import tmskills.data as data
+    _estimator().save(tmp_path / "model.pt")
+    frame = make_frame(60, 120, splits=("val", "val", "test")).assign(surface="curved", friction=0.4)
+    monkeypatch.setattr(data, "load_dataset", lambda path, splits=None: frame[frame["split"].isin(splits)])
+    monkeypatch.setattr(data, "manifest_of", lambda path: {"config_hash": "cafe"})
+    monkeypatch.setattr(EnergyEstimator, "predict_power_frame", lambda self, df: df["power_w"] / 1e30)
+    assert cli.main(["calibrate", "--model", str(tmp_path), "--data", "somewhere"]) == 2
+    assert "beyond the sane" in capsys.readouterr().err
+    assert cal.load_calibration(tmp_path / "model.pt") is None

@@ -39,3 +39,44 @@ def test_negative_tank_energy_is_one_line_error(capsys):
     assert main(["rollout", "--tank-energy", "-1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "tank-energy" in err
+
+
+def _saved(tmp_path, skill, name="skill.csv"):
+    from tmskills.skills.csv_io import save_skill_csv
+    return str(save_skill_csv(skill, tmp_path / name))
+
+
+def test_a_skill_longer_than_the_episode_is_refused_not_reported_complete(capsys, tmp_path):
+    """A 33 s skill would be cut at 30 s and, before, reported with "completed": 1.0."""
+    from tmskills.skills.planner import line_across_centre
+    path = _saved(tmp_path, line_across_centre("planar", 5.0, 0.005, 0.16))
+    assert main(["rollout", "--surface", "planar", "--skill", path, "--json"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "longer than a rollout's 30 s episode" in err
+
+
+def test_an_upside_down_skill_is_refused_naming_its_line(capsys, tmp_path):
+    """Its pad would press into the air; the rollout reported it done with no contact."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from tmskills.skills.planner import line_across_centre
+    skill = line_across_centre("planar", 5.0, 0.05, 0.1)
+    w, x, y, z = skill.quat.T
+    path = _saved(tmp_path, replace(skill, quat=np.stack([-x, w, z, -y], axis=1)))  # q * (0, 1, 0, 0)
+    assert main(["rollout", "--surface", "planar", "--skill", path, "--json"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and " line " in err and "away from the surface" in err
+
+
+def test_a_rollout_cut_short_reports_the_share_it_completed():
+    """Through the Python API an environment may end the episode early (its max_episode_s):
+    the summary says how much of the skill ran, never 1.0."""
+    from tmskills.envs.wiping import WipingEnv
+    from tmskills.execute import execute_skill, summarize
+    from tmskills.skills.planner import line_across_centre
+    skill = line_across_centre("planar", 5.0, 0.05, 0.12)
+    s = summarize(execute_skill(WipingEnv("planar", max_episode_s=1.0), skill))
+    assert s["sim_seconds"] == pytest.approx(1.0)
+    assert s["completed"] == pytest.approx(1.0 / skill.duration_s)
