@@ -135,8 +135,11 @@ class WipingEnv(gym.Env):
     F/T sensor read an implausible force (> 500 N), or the pad face went more than 3 cm
     into the surface (the sprung pad presses in a few mm). ``step`` before the first
     ``reset``, or after an episode ended, raises ``gymnasium.error.ResetNeeded``. A ``reset``
-    that raises (an unknown option, a skill the Panda cannot execute, a negative tank) leaves
-    the environment as it was.
+    that raises (an unknown option, a seed below 0, a skill the Panda cannot execute or whose
+    tool points away from the surface, a tank below 0 or above 1 MJ) leaves the environment as
+    it was; the skill is checked at every reset, the kept one too (a ``Skill``'s arrays can be
+    changed after it was built). A ``max_episode_s`` beyond the registered 3,000 steps warns on
+    construction: ``gym.make``'s ``TimeLimit`` would cut it short without ``max_episode_steps``.
 
     ## Halt
     :meth:`halt` (or the contact watch, ``options["contact_watch"]``, a
@@ -179,7 +182,7 @@ class WipingEnv(gym.Env):
     | render_mode | None | None or "rgb_array" |
     | control_period_s | 0.01 | one environment step (multiple of 1 ms) |
     | max_episode_s | 30.0 | time limit |
-    | tank_energy_j | 200.0 | initial tank energy |
+    | tank_energy_j | 200.0 | initial tank energy (J, at most 1e6) |
     | force_n | 5.0 | f_d of the default (skill-less) reference |
     | gains | UficGains() | controller gains |
     | reset_noise_scale | 0.0 | joint noise at reset (rad) |

@@ -137,14 +137,16 @@ class WipeDirtEnv(gym.Env):
     at rest 5 mm above a point drawn uniformly from the central 80 % of the square, tool axis
     along the inward normal; the tank holds ``tank_energy_j`` (20 J). ``reset(seed=s)``
     draws all of it from ``s``: the same seed gives the same episode.
-    ``options={"dirt": mask, "start_xy": (x, y)}`` sets them instead (a (20, 20) bool mask
-    indexed [x, y], and a start point in m in the local frame inside the square).
+    ``options={"dirt": mask, "start_xy": (x, y)}`` sets them instead (a (20, 20) mask of
+    true/false or 0/1 -- NaN is no dirt -- indexed [x, y], and a start point in m in the local
+    frame inside the square).
 
     ## Episode End
     Terminated when at least ``success_fraction`` (95 %) of the dirt is clean
     (``info["is_success"]``), or on a fault (``info["fault"]`` says which). Truncated after
     ``episode_s`` = 15 s (150 steps; the registered spec's ``max_episode_steps`` is 150, pass
-    ``max_episode_steps`` to ``gym.make`` with a longer ``episode_s``). ``step`` outside an
+    ``max_episode_steps`` to ``gym.make`` with a longer ``episode_s``: a longer one warns on
+    construction, for the ``TimeLimit`` would cut it silently). ``step`` outside an
     episode raises ``gymnasium.error.ResetNeeded``.
 
     ## Info
