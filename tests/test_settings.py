@@ -98,8 +98,8 @@ def test_a_bad_train_config_line_is_one_line_naming_the_file_and_the_key(tmp_pat
 @pytest.mark.parametrize("command, text, key", [
     (["train", "--data", "d", "--preset", "paper"], TRAIN.split("[presets.paper]")[0] + "presets = 5\n",
      "presets"),
-    (["train", "--data", "d", "--preset", "paper"], TRAIN.split("[presets.paper]")[0] + "[presets]\npaper = 5\n",
-     "presets.paper"),
+    (["train", "--data", "d", "--preset", "paper"],
+     TRAIN.split("[presets.paper]")[0] + "[presets]\npaper = 5\n", "presets.paper"),
     (["collect"], COLLECT.split("[surfaces.curved]")[0] + "surfaces = 5\n", "surfaces"),
     (["collect"], COLLECT.split("[surfaces.curved]")[0] + "[surfaces]\ncurved = 300\n", "surfaces.curved"),
     (["collect", "--quick"], "presets = 5\n" + COLLECT.split("# Presets")[0], "presets"),
@@ -153,3 +153,17 @@ def test_the_same_checks_hold_for_configs_built_in_python():
     for bad in (dict(epochs=1.0), dict(lr="0.001"), dict(friction_input="yes"), dict(lr=0.0)):
         with pytest.raises(UserError):
             TrainConfig(**bad)
+
+
+@pytest.mark.parametrize("override", [dict(frictions=0.4), dict(frictions=("0.4",)), dict(patterns="line"),
+                                      dict(force_n="3"), dict(speed_m_s=(0.02, "0.08")),
+                                      dict(duration_s=(4.0, 5.0, 6.0))])
+def test_an_override_of_the_wrong_type_is_refused_not_a_traceback(override):
+    """load_config's overrides (the flags, or a caller in Python) get the file's type checks."""
+    with pytest.raises(UserError, match=next(iter(override))):
+        load_config(ROOT / "configs" / "collect.toml", **override)
+
+
+def test_a_whole_number_friction_is_the_same_config_as_its_float():
+    path = ROOT / "configs" / "collect.toml"
+    assert (load_config(path, frictions=(1,)).data_hash() == load_config(path, frictions=(1.0,)).data_hash())

@@ -17,7 +17,7 @@ import numpy as np
 from tmskills.errors import UserError
 from tmskills.limits import (EPISODE_S, FORCE_N, MAX_SKILLS, SPEED_M_S, TANK_ENERGY_J,
                              WIPE_DURATION_S, check_int, check_range)
-from tmskills.settings import check_fields, check_table, in_file, read_toml
+from tmskills.settings import check_fields, check_table, check_value, in_file, read_toml
 from tmskills.skills.patterns import PATTERNS
 
 SPLITS = ("train_val_test", "zeroshot", "train", "val", "test")
@@ -177,12 +177,11 @@ def load_config(path: str | Path, *, preset: str | None = None, **overrides) -> 
         if absent:
             raise UserError(f"--surfaces {' '.join(absent)}: not in {path}; it has "
                             f"{', '.join(from_file.surfaces)}")
-    surfaces = {name: plan if per_pattern is None else dataclasses.replace(plan, skills_per_pattern=per_pattern)
+    surfaces = {name: plan if per_pattern is None else
+                dataclasses.replace(plan, skills_per_pattern=per_pattern)
                 for name, plan in from_file.surfaces.items() if only is None or name in only}
     changed = {k: v for k, v in overrides.items() if v is not None}
-    if "frictions" in changed:
-        changed["frictions"] = _frictions(changed["frictions"])
-    return dataclasses.replace(from_file, surfaces=surfaces, **changed).validate()
+    return dataclasses.replace(from_file, surfaces=surfaces, **_normalised(changed)).validate()
 
 
 def _file_config(raw: dict, preset: str | None) -> CollectConfig:
@@ -205,23 +204,28 @@ def _file_config(raw: dict, preset: str | None) -> CollectConfig:
     surfaces = {name: SurfacePlan(entry.get("skills_per_pattern", 0), entry.get("split", "zeroshot"),
                                   entry.get("seed_offset", 0), entry.get("repeats_per_pattern"))
                 for name, entry in surfaces_raw.items()}
-    raw["patterns"] = tuple(raw.get("patterns", PATTERNS))
-    raw["frictions"] = _frictions(raw.get("frictions", CollectConfig.frictions))
+    raw.setdefault("patterns", PATTERNS)
+    raw.setdefault("frictions", CollectConfig.frictions)
+    return CollectConfig(surfaces=surfaces, **_normalised(raw)).validate()
+
+
+def _normalised(values: dict) -> dict:
+    """Values as the config holds them: patterns and frictions as tuples (frictions as floats),
+    each range a (low, high) pair of floats (a number means a fixed value)."""
+    values = dict(values)
+    if "patterns" in values:
+        check_value("patterns", values["patterns"], tuple[str, ...])
+        values["patterns"] = tuple(values["patterns"])
+    if "frictions" in values:  # 1 and 1.0 must hash alike: the data hash is of the JSON
+        check_value("frictions (--frictions)", values["frictions"], tuple[float, ...])
+        values["frictions"] = tuple(float(mu) for mu in values["frictions"])
     for key in ("force_n", "speed_m_s", "duration_s"):
-        if key in raw:
-            raw[key] = _as_range(key, raw[key])
-    return CollectConfig(surfaces=surfaces, **raw).validate()
-
-
-def _frictions(values) -> tuple[float, ...]:
-    return tuple(check_range("frictions (--frictions)", mu, 0.0, 2.0, low_open=True) for mu in values)
-
-
-def _as_range(key: str, value) -> tuple[float, float]:
-    """A number means a fixed value; a two-element list a uniform range."""
-    if isinstance(value, (int, float)):
-        return (float(value), float(value))
-    return (float(value[0]), float(value[1]))
+        if key in values:
+            check_value(key, values[key], RANGE)
+            value = values[key]
+            low, high = (value, value) if isinstance(value, (int, float)) else value
+            values[key] = (float(low), float(high))
+    return values
 
 
 @dataclass(frozen=True)

@@ -47,8 +47,9 @@ SCHEDULES = ("constant", "cosine")
 # allocates terabytes or never ends (a window of 1e9 steps, 1e9 epochs). No skill is longer
 # than the simulator's episode, so neither is a window.
 SKILL_STEPS_MAX = round(EPISODE_S / CONTROL_PERIOD_S)
-INT_LIMITS = {"window": SKILL_STEPS_MAX, "stride": SKILL_STEPS_MAX, "epochs": MAX_EPOCHS, "batch_size": 65_536,
-              "patience": MAX_EPOCHS, "filters": 4096, "kernel_size": 64, "decoder_hidden": 4096}
+INT_LIMITS = {"window": SKILL_STEPS_MAX, "stride": SKILL_STEPS_MAX, "epochs": MAX_EPOCHS,
+              "batch_size": 65_536, "patience": MAX_EPOCHS, "filters": 4096, "kernel_size": 64,
+              "decoder_hidden": 4096}
 MAX_DILATIONS = 32
 TORCH_SEED_MAX = 2**64 - 1  # torch.manual_seed takes an unsigned 64-bit seed
 # A validation loss this many times the untrained network's has diverged: no training that
