@@ -3,6 +3,7 @@
 import argparse
 import sys
 import types
+import zipfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,6 +13,7 @@ import pytest
 import torch
 
 from synthetic_data import make_force_sweep, make_frame
+from tmskills import cli
 from tmskills.errors import UserError
 from tmskills.learn import EnergyEstimator, TrainConfig, energy_from_power, train
 from tmskills.learn.checkpoint import (SCHEMA_VERSION, content_digest, load_checkpoint, model_file,
@@ -228,10 +230,27 @@ def test_checkpoint_with_other_input_features_is_refused_clearly(run_dir, tmp_pa
         EnergyEstimator.load(bad)
 
 
-def test_a_file_that_is_no_checkpoint_is_refused_clearly(tmp_path):
-    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="checkpoint"):
-        EnergyEstimator.load(tmp_path / "junk.pt")
+NOT_CHECKPOINTS = {  # what a user may pass as --model by mistake
+    "text": b"not a checkpoint",
+    "a CSV": b"t_s,power_w\n0.0,1.5\n",   # torch.load raised IndexError: a traceback before
+    "random bytes": np.random.default_rng(0).bytes(3000),
+    "an empty file": b"",
+    "a zip of something else": None,
+}
+
+
+@pytest.mark.parametrize("command", ["evaluate", "calibrate"])
+@pytest.mark.parametrize("kind", list(NOT_CHECKPOINTS))
+def test_a_file_that_is_no_checkpoint_is_one_line(tmp_path, capsys, command, kind):
+    path = tmp_path / "junk.pt"
+    if NOT_CHECKPOINTS[kind] is None:
+        with zipfile.ZipFile(path, "w") as archive:
+            archive.writestr("notes.txt", "mine")
+    else:
+        path.write_bytes(NOT_CHECKPOINTS[kind])
+    assert cli.main([command, "--model", str(path), "--data", str(tmp_path / "data")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{path}: not a readable tmskills estimator checkpoint" in err
 
 
 def test_a_run_folder_and_its_model_pt_name_the_same_checkpoint(tmp_path):

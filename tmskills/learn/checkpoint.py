@@ -109,8 +109,9 @@ def load_checkpoint(path) -> dict:
     try:
         ckpt = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
     except Exception as exc:  # whatever the bytes are, they are no checkpoint: not a bug of ours
+        # The error's kind only: torch's text is about pickles and flags, not this file.
         raise UserError(f"{path}: not a readable tmskills estimator checkpoint "
-                        f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from None
+                        f"(torch.load: {type(exc).__name__})") from None
     if not isinstance(ckpt, dict) or "schema_version" not in ckpt:
         raise UserError(f"{path}: not a tmskills estimator checkpoint")
     if ckpt["schema_version"] != SCHEMA_VERSION:
