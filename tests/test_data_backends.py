@@ -1,6 +1,9 @@
 """The backend switch (tmskills.data.backends) beyond collection: the heat map's grid of
 skills planned in parallel is the grid planned here, skill for skill."""
 
+import sys
+import types
+
 import numpy as np
 import pytest
 
@@ -44,3 +47,42 @@ def test_a_worker_with_other_package_versions_is_refused():
     _check_versions(ShardResult(0, None, [], {}, 0.0, 0, same), mine)
     with pytest.raises(UserError, match="a worker runs mujoco 0.0"):
         _check_versions(ShardResult(0, None, [], {}, 0.0, 0, dict(mine, mujoco="0.0")), mine)
+
+
+class FakeRay:
+    """What RayBackend asks of Ray, answered as a cluster of 4 CPUs at 10.0.0.7:6379 would."""
+
+    def __init__(self):
+        self.joined = None
+
+    def is_initialized(self):
+        return self.joined is not None
+
+    def init(self, address=None, **kwargs):
+        self.joined = address
+
+    def get_runtime_context(self):
+        return types.SimpleNamespace(gcs_address="10.0.0.7:6379")
+
+    def cluster_resources(self):
+        return {"CPU": 4.0}
+
+    def nodes(self):
+        return [{"Alive": True}]
+
+
+@pytest.mark.parametrize("address, env, said", [
+    ("auto", None, "ray: joined the cluster at 10.0.0.7:6379 (--address auto)"),
+    (None, "auto", "ray: joined the cluster at 10.0.0.7:6379 (RAY_ADDRESS auto)"),
+])
+def test_joining_a_cluster_says_which_one(monkeypatch, address, env, said):
+    """``auto`` joins whatever cluster it finds: the log names it, so no run waits in silence."""
+    fake = FakeRay()
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    if env is None:
+        monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    else:
+        monkeypatch.setenv("RAY_ADDRESS", env)
+    heard = []
+    backend = make_backend("ray", address=address, log=heard.append)
+    assert fake.joined == "auto" and heard == [said] and backend.describe() == "ray: 4 CPUs on 1 node"

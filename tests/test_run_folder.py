@@ -179,6 +179,8 @@ def _full_disk(monkeypatch):
     (["plan", "--surface", "planar", "--out", "{dir}/existing.csv"], "existing.csv"),
     (["rollout", "--surface", "planar", "--speed", "0.2", "--plot", "{dir}/wipe.png"], "wipe.png"),
     (["train", "--data", "{dir}/data", "--out", "{dir}/run", *TINY], "run"),
+    (["collect", "--surfaces", "planar", "--skills-per-pattern", "1", "--patterns", "line",
+      "--frictions", "0.4", "--workers", "1", "--out", "{dir}/collected"], "collected/manifest.json"),
 ])
 def test_a_full_disk_is_one_line_naming_the_file_and_destroys_nothing(tmp_path, capsys, monkeypatch,
                                                                       command, target):
