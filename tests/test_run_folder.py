@@ -168,11 +168,16 @@ def test_a_run_that_learned_nothing_says_so(tmp_path, capsys, monkeypatch):
 
 def _full_disk(monkeypatch):
     """Every atomic write fails as on a full disk: the system names no file."""
-    io = importlib.import_module("tmskills.io")
-
     def fsync(fd):
         raise OSError(errno.ENOSPC, "No space left on device")
-    monkeypatch.setattr(io.os, "fsync", fsync)
+    monkeypatch.setattr(importlib.import_module("tmskills.io").os, "fsync", fsync)
+
+
+def _no_permission(monkeypatch):
+    """Every rename fails as in a folder made read-only mid-run: the system names the temporary."""
+    def replace(src, dst):
+        raise PermissionError(errno.EACCES, "Permission denied", str(src), None, str(dst))
+    monkeypatch.setattr(importlib.import_module("tmskills.io").os, "replace", replace)
 
 
 @pytest.mark.parametrize("command, target", [
@@ -182,13 +187,16 @@ def _full_disk(monkeypatch):
     (["collect", "--surfaces", "planar", "--skills-per-pattern", "1", "--patterns", "line",
       "--frictions", "0.4", "--workers", "1", "--out", "{dir}/collected"], "collected/manifest.json"),
 ])
-def test_a_full_disk_is_one_line_naming_the_file_and_destroys_nothing(tmp_path, capsys, monkeypatch,
-                                                                      command, target):
+@pytest.mark.parametrize("fail, words", [(_full_disk, "No space left on device"),
+                                         (_no_permission, "Permission denied")],
+                         ids=["full disk", "no permission"])
+def test_a_failed_write_is_one_line_naming_the_file_and_destroys_nothing(tmp_path, capsys, monkeypatch,
+                                                                         command, target, fail, words):
     save_dataset(_frame(), tmp_path / "data")
     (tmp_path / "existing.csv").write_text("the user's file\n")
-    _full_disk(monkeypatch)
+    fail(monkeypatch)
     assert cli.main([a.format(dir=tmp_path) for a in command]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "No space left on device" in err and str(tmp_path / target) in err
+    assert len(err.splitlines()) == 1 and words in err and str(tmp_path / target) in err, err
     assert (tmp_path / "existing.csv").read_text() == "the user's file\n"
     assert not list(tmp_path.rglob(".*.tmp")) and not list(tmp_path.rglob(".train-staging"))
