@@ -174,16 +174,16 @@ def _full_disk(monkeypatch):
 
 
 def _no_permission(monkeypatch):
-    """Every rename fails as in a folder made read-only mid-run: the system names the temporary."""
-    def replace(src, dst):
-        raise PermissionError(errno.EACCES, "Permission denied", str(src), None, str(dst))
-    monkeypatch.setattr(importlib.import_module("tmskills.io").os, "replace", replace)
+    """Every write fails as in a folder made read-only mid-run: the system names the temporary."""
+    def mkstemp(dir, prefix, suffix):
+        raise PermissionError(errno.EACCES, "Permission denied", f"{dir}/{prefix}k3j9x2qa{suffix}")
+    monkeypatch.setattr(importlib.import_module("tmskills.io").tempfile, "mkstemp", mkstemp)
 
 
 @pytest.mark.parametrize("command, target", [
     (["plan", "--surface", "planar", "--out", "{dir}/existing.csv"], "existing.csv"),
     (["rollout", "--surface", "planar", "--speed", "0.2", "--plot", "{dir}/wipe.png"], "wipe.png"),
-    (["train", "--data", "{dir}/data", "--out", "{dir}/run", *TINY], "run"),
+    (["train", "--data", "{dir}/data", "--out", "{dir}/run", *TINY], "run/.train-staging/model.pt"),
     (["collect", "--surfaces", "planar", "--skills-per-pattern", "1", "--patterns", "line",
       "--frictions", "0.4", "--workers", "1", "--out", "{dir}/collected"], "collected/manifest.json"),
 ])
