@@ -3,6 +3,7 @@
 import argparse
 import sys
 import types
+import zipfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,6 +13,7 @@ import pytest
 import torch
 
 from synthetic_data import make_force_sweep, make_frame
+from tmskills import cli
 from tmskills.errors import UserError
 from tmskills.learn import EnergyEstimator, TrainConfig, energy_from_power, train
 from tmskills.learn.checkpoint import (SCHEMA_VERSION, content_digest, load_checkpoint, model_file,
@@ -102,8 +104,17 @@ def test_training_is_deterministic_for_a_seed():
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_early_stopping_ends_training_after_patience_epochs_without_progress():
-    history = train(make_frame(4, 150), replace(FAST, lr=0.0, epochs=10, patience=2), progress=False).history
+def _validation_losses(monkeypatch, losses):
+    """Make the validation pass report ``losses`` in turn (the first: the untrained network's)."""
+    import importlib
+    module = importlib.import_module("tmskills.learn.train")
+    queue = iter(losses)
+    monkeypatch.setattr(module, "_validate", lambda *args, **kwargs: (next(queue), 0.1))
+
+
+def test_early_stopping_ends_training_after_patience_epochs_without_progress(monkeypatch):
+    _validation_losses(monkeypatch, [5.0, 1.0, 1.0, 1.0, 1.0])
+    history = train(make_frame(4, 150), replace(FAST, epochs=10, patience=2), progress=False).history
     assert history["epoch"].tolist() == [1, 2, 3]
 
 
@@ -116,7 +127,8 @@ def test_recurrent_baselines_train_with_the_same_loop(model):
 
 def test_a_run_writes_model_history_and_loss_curve(run_dir):
     out, result, _ = run_dir
-    assert {p.name for p in out.iterdir()} == {"model.pt", "history.csv", "loss.png"}  # no temp files
+    # No temporary file or staging folder is left; the lock stays, as a dataset's does.
+    assert {p.name for p in out.iterdir()} == {"model.pt", "history.csv", "loss.png", ".train.lock"}
     history = pd.read_csv(out / "history.csv")
     assert list(history.columns) == ["epoch", "train_loss", "val_loss", "val_mae_w", "time_s"]
     ckpt = load_checkpoint(out / "model.pt")
@@ -218,10 +230,27 @@ def test_checkpoint_with_other_input_features_is_refused_clearly(run_dir, tmp_pa
         EnergyEstimator.load(bad)
 
 
-def test_a_file_that_is_no_checkpoint_is_refused_clearly(tmp_path):
-    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="checkpoint"):
-        EnergyEstimator.load(tmp_path / "junk.pt")
+NOT_CHECKPOINTS = {  # what a user may pass as --model by mistake
+    "text": b"not a checkpoint",
+    "a CSV": b"t_s,power_w\n0.0,1.5\n",   # torch.load raised IndexError: a traceback before
+    "random bytes": np.random.default_rng(0).bytes(3000),
+    "an empty file": b"",
+    "a zip of something else": None,
+}
+
+
+@pytest.mark.parametrize("command", ["evaluate", "calibrate"])
+@pytest.mark.parametrize("kind", list(NOT_CHECKPOINTS))
+def test_a_file_that_is_no_checkpoint_is_one_line(tmp_path, capsys, command, kind):
+    path = tmp_path / "junk.pt"
+    if NOT_CHECKPOINTS[kind] is None:
+        with zipfile.ZipFile(path, "w") as archive:
+            archive.writestr("notes.txt", "mine")
+    else:
+        path.write_bytes(NOT_CHECKPOINTS[kind])
+    assert cli.main([command, "--model", str(path), "--data", str(tmp_path / "data")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{path}: not a readable tmskills estimator checkpoint" in err
 
 
 def test_a_run_folder_and_its_model_pt_name_the_same_checkpoint(tmp_path):
@@ -416,3 +445,39 @@ def test_train_fraction_trains_on_a_seeded_share_of_the_skills():
     assert not all(torch.equal(a[k], full[k]) for k in a)
     with pytest.raises(UserError, match="train_fraction"):
         replace(FAST, train_fraction=0.0)
+
+
+def _scaler_with(ckpt, **changes):
+    scaler = dict(ckpt["scaler"])
+    for key, (index, value) in changes.items():
+        scaler[key] = value if index is None else [*scaler[key][:index], value, *scaler[key][index + 1:]]
+    return scaler
+
+
+# A checkpoint forged whole (its checksum rewritten to fit): field -> value, and the words.
+FORGED = {
+    "feature std 0": (lambda c: {"scaler": _scaler_with(c, feature_std=(0, 0.0))}, "feature_std"),
+    "label std NaN": (lambda c: {"scaler": _scaler_with(c, label_std=(None, float("nan")))}, "label_std"),
+    "static mean inf": (lambda c: {"scaler": _scaler_with(c, static_mean=(0, float("inf")))}, "static_mean"),
+    "scaler of another length": (lambda c: {"scaler": _scaler_with(c, feature_mean=(None, [0.0]),
+                                                                   feature_std=(None, [1.0]))},
+                                 "statistics for"),
+    "scaler fields missing": (lambda c: {"scaler": {"feature_mean": [0.0]}}, "scaler"),
+    "static_inputs a number": (lambda c: {"static_inputs": 5}, "static_inputs must be a list"),
+    "dt_s a string": (lambda c: {"dt_s": "fast"}, "dt_s must be a number"),
+    "dt_s of a minute": (lambda c: {"dt_s": 60.0}, "dt_s"),
+    "model_config a number": (lambda c: {"model_config": 5}, "model_config must be a table"),
+    "calibration a list": (lambda c: {"calibration": [1.0]}, "calibration must be a table"),
+}
+
+
+@pytest.mark.parametrize("case", list(FORGED))
+def test_a_checkpoint_forged_past_its_checksum_is_refused_in_one_line(run_dir, tmp_path, case):
+    """A scaler with std 0 or NaN would make every prediction NaN without a word."""
+    out, _, _ = run_dir
+    change, words = FORGED[case]
+    bad = _tamper(out / "model.pt", tmp_path / "forged.pt",
+                  **change(torch.load(out / "model.pt", weights_only=True)))
+    with pytest.raises(UserError, match=words) as info:
+        EnergyEstimator.load(bad)
+    assert "\n" not in str(info.value) and str(bad) in str(info.value)
