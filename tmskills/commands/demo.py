@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     for title, seconds in timings:
         print(f"  {title:<28} {seconds:7.1f} s")
     print(f"\nwritten under {out}/:")
-    for path in sorted(p for p in out.rglob("*") if p.is_file() and "shards" not in p.parts):
+    for path in sorted(p for p in out.rglob("*")
+                       if p.is_file() and "shards" not in p.parts and not p.name.startswith(".")):
         print(f"  {path}")
     print(f"  {data}/shards/ ({len(list((data / 'shards').glob('*.parquet')))} Parquet shards)")
     return 0
