@@ -74,18 +74,30 @@ SMALL_TOML = ('shard_size = 2\npatterns = ["line", "zigzag"]\nfrictions = [0.4]\
               '[surfaces.planar]\nskills_per_pattern = 2\nsplit = "train_val_test"\n')
 
 
+# The collection the interruption tests stop after its first shard: enough skills that, on a
+# loaded machine too, the rest is still running when the signal arrives (with 4 skills the
+# collection sometimes ended first, and exited 0).
+INTERRUPTED_SKILLS_PER_PATTERN = 5
+
+
+def interrupted_config(out) -> CollectConfig:
+    return small_config(out, shard_size=1,
+                        surfaces={"planar": SurfacePlan(INTERRUPTED_SKILLS_PER_PATTERN, "train_val_test")})
+
+
 @pytest.fixture(scope="module")
 def reference_1(tmp_path_factory):
-    """The small config in shards of one skill: after the first of 4 shards, 3 are still to come."""
+    """The interrupted collection, uninterrupted: shards of one skill, 10 of them."""
     out = tmp_path_factory.mktemp("data") / "ref1"
-    collect(small_config(out, shard_size=1), progress=False)
+    collect(interrupted_config(out), progress=False)
     return out
 
 
 def _start_collect(tmp_path, *extra):
-    """`tmskills collect` of the small config, shards of 1, in a subprocess (own session)."""
+    """`tmskills collect` of reference_1's config in a subprocess (own session)."""
     cfg = tmp_path / "c.toml"
-    cfg.write_text(SMALL_TOML.replace("shard_size = 2", "shard_size = 1"))
+    cfg.write_text(SMALL_TOML.replace("shard_size = 2", "shard_size = 1")
+                   .replace("skills_per_pattern = 2", f"skills_per_pattern = {INTERRUPTED_SKILLS_PER_PATTERN}"))
     cmd = [sys.executable, "-m", "tmskills.cli", "collect", "--config", str(cfg), "--out",
            str(tmp_path / "out"), *extra]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -120,6 +132,7 @@ def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(refe
     cmd, proc = _start_collect(tmp_path, "--workers", "2")
     out = tmp_path / "out"
     _wait_for(out / "shards" / "shard_00000.json", proc)
+    assert proc.poll() is None, "the collection ended before it could be killed"
     workers = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
     _, err = proc.communicate(timeout=30)  # EOF: every holder of the pipe, the workers too, is gone
@@ -144,12 +157,13 @@ def test_ctrl_c_is_one_line_exit_130_and_resume_continues(reference_1, tmp_path)
     _, proc = _start_collect(tmp_path, "--workers", "2")
     out = tmp_path / "out"
     _wait_for(out / "shards" / "shard_00000.json", proc)
+    assert proc.poll() is None, "the collection ended before it could be interrupted"
     os.killpg(proc.pid, signal.SIGINT)  # what the terminal sends: to the whole process group
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130
     assert err.rstrip().splitlines()[-1] == "tmskills: interrupted"
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
-    collect(small_config(out, shard_size=1), resume=True, progress=False)
+    collect(interrupted_config(out), resume=True, progress=False)
     assert shard_bytes(out) == shard_bytes(ref_out)
 
 
