@@ -75,8 +75,7 @@ SMALL_TOML = ('shard_size = 2\npatterns = ["line", "zigzag"]\nfrictions = [0.4]\
 
 
 # The collection the interruption tests stop after its first shard: enough skills that, on a
-# loaded machine too, the rest is still running when the signal arrives (with 4 skills the
-# collection sometimes ended first, and exited 0).
+# loaded machine too, the rest is still running when the signal arrives.
 INTERRUPTED_SKILLS_PER_PATTERN = 5
 
 
@@ -105,9 +104,12 @@ def _start_collect(tmp_path, *extra):
     return cmd, proc
 
 
-def _wait_for(path: Path, proc, seconds: float = 120) -> None:
+def _wait_for_first_shard(out: Path, proc, seconds: float = 120) -> None:
+    """Until a shard is written. Not shard_00000: the longest shards run first, so the first
+    index can be the last written, a moment before the collection ends."""
     deadline = time.time() + seconds
-    while not path.exists() and time.time() < deadline and proc.poll() is None:
+    while (not any((out / "shards").glob("shard_*.json")) and time.time() < deadline
+           and proc.poll() is None):
         time.sleep(0.01)
 
 
@@ -131,7 +133,7 @@ def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(refe
     ref_out = reference_1
     cmd, proc = _start_collect(tmp_path, "--workers", "2")
     out = tmp_path / "out"
-    _wait_for(out / "shards" / "shard_00000.json", proc)
+    _wait_for_first_shard(out, proc)
     assert proc.poll() is None, "the collection ended before it could be killed"
     workers = _children(proc.pid)
     os.kill(proc.pid, signal.SIGKILL)
@@ -141,7 +143,7 @@ def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(refe
         time.sleep(0.01)
     assert len(workers) == 2 and not any(_alive(w) for w in workers)
     assert "Traceback" not in err and "Error" not in err
-    assert (out / "shards" / "shard_00000.json").exists()
+    assert any((out / "shards").glob("shard_*.json"))
     assert not manifest_of(out)["complete"]
     # A second start without --resume refuses to overwrite.
     args = cmd[cmd.index("collect"):]
@@ -156,7 +158,7 @@ def test_ctrl_c_is_one_line_exit_130_and_resume_continues(reference_1, tmp_path)
     ref_out = reference_1
     _, proc = _start_collect(tmp_path, "--workers", "2")
     out = tmp_path / "out"
-    _wait_for(out / "shards" / "shard_00000.json", proc)
+    _wait_for_first_shard(out, proc)
     assert proc.poll() is None, "the collection ended before it could be interrupted"
     os.killpg(proc.pid, signal.SIGINT)  # what the terminal sends: to the whole process group
     _, err = proc.communicate(timeout=60)
