@@ -74,8 +74,8 @@ SMALL_TOML = ('shard_size = 2\npatterns = ["line", "zigzag"]\nfrictions = [0.4]\
               '[surfaces.planar]\nskills_per_pattern = 2\nsplit = "train_val_test"\n')
 
 
-# The collection the interruption tests stop after its first shard: enough skills that, on a
-# loaded machine too, the rest is still running when the signal arrives.
+# The collection the interruption tests stop after its first shard: enough skills that the
+# rest is still running when the signal arrives, on a loaded machine too.
 INTERRUPTED_SKILLS_PER_PATTERN = 5
 
 
@@ -155,6 +155,10 @@ def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(refe
 
 
 def test_ctrl_c_is_one_line_exit_130_and_resume_continues(reference_1, tmp_path):
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        # Started in the background without job control (`cmd &` in a script): SIGINT is
+        # ignored and every child inherits that, as a shell's background job should.
+        pytest.skip("SIGINT is ignored in this process, so no Ctrl-C can reach the collector")
     ref_out = reference_1
     _, proc = _start_collect(tmp_path, "--workers", "2")
     out = tmp_path / "out"
