@@ -382,6 +382,49 @@ def _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
     return saturated
 
 
+
+
+@njit(cache=True)
+def workspace():
+    """Scratch arrays for :func:`control_tick`, allocated once per loop (or per robot run)."""
+    return (np.empty((3, 3)), np.empty((3, 3)), np.empty(6), np.empty(6), np.empty(N_ARM),
+            np.empty(N_ARM), np.empty(6), np.empty(6), np.empty((6, 6)))
+
+
+@njit(cache=True, inline="always")
+def control_tick(J, qpos, qvel, tcp_pos, R, f_n, ref_pos, ref_quat, ref_twist, f_d, q_posture,
+                 qfrc_bias, ctrl_max, params, state, work, v, f_cntr, ctrl):
+    """One 1 kHz tick of UFIC + tank + valve + contact watch, whatever the plant.
+
+    The plant is read, never touched: ``J`` (6 x 7, world frame, at the TCP), the arm's joint
+    positions and velocities (``qpos``, ``qvel``: the arm's joints first), the TCP's position
+    ``tcp_pos`` and rotation ``R`` (world), and ``f_n``, the pressing force along the tool axis
+    (N, load-compensated). ``qfrc_bias`` is the compensation added to the torque outside the
+    tank (MuJoCo's gravity + Coriolis in simulation; zero on a robot that compensates itself).
+    Writes the joint torques into ``ctrl`` (saturated at ``ctrl_max``), the TCP twist into ``v``
+    and the controller wrench into ``f_cntr``; updates ``state``. ``work`` comes from
+    :func:`workspace`. Returns (sigma, energy drawn J, saturated, speed into the surface m/s).
+    The simulation's loop and the robot back end call this same function.
+    """
+    Rd, E, e, f_pass, tau_null, t0, Jt0, y, JJt = work
+    qd = qvel[:N_ARM]
+    _twist(J, qd, v)
+    _pose_error(tcp_pos, R, ref_pos, ref_quat, Rd, E, e)
+    v_n = _normal_speed(R, v)
+    _contact_watch(f_n, v_n, f_d, params, state)
+    f_ref = _force_reference(f_n, f_d, params, state)
+    f_cmd = _force_command(f_ref, f_n, f_d, params, state)
+    _impedance_wrench(R, e, v, ref_twist, params, f_cntr, f_pass)
+    _add_normal_force(R, f_cmd, f_cntr)
+    _nullspace_torque(J, qpos, qd, q_posture, params, t0, Jt0, JJt, y, tau_null)
+    if state[S_HALTED] > 0.0:
+        sigma, drawn = _halted_tick(state)
+    else:
+        sigma, drawn = _tank_tick(state, params, v, f_cntr, qd, tau_null)
+    saturated = _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
+    return sigma, drawn, saturated, v_n
+
+
 @njit(cache=True, inline="always")
 def _record_tick(sensordata, touch_adr, board_adr, tcp_z, sigma, f_n, v_n, state, ticks, k):
     """Column k of the tick record, read after mj_step2.
@@ -438,45 +481,22 @@ def _compile_loop(inlined_sources: str):
         is added to the normal force the controller and the contact watch read (a noisy F/T
         sensor); the observation's wrench stays the simulator's.
         """
-        Rd = np.empty((3, 3))
-        E = np.empty((3, 3))
-        e = np.empty(6)
+        work = workspace()
         v = np.empty(6)
         f_cntr = np.empty(6)
-        f_pass = np.empty(6)
-        tau_null = np.empty(N_ARM)
-        t0 = np.empty(N_ARM)
-        Jt0 = np.empty(6)
-        y = np.empty(6)
-        JJt = np.empty((6, 6))
         wrench = out[O_WRENCH:O_WRENCH + 6]
         for k in range(ref_pos.shape[0]):
             mjc.mj_step1(fns, model_ptr, data_ptr)
             mjc.mj_jacSite(fns, model_ptr, data_ptr, jac.ctypes.data, jac[3:].ctypes.data, tcp_site)
             J = jac[:, :N_ARM]
-            qd = qvel[:N_ARM]
             R = site_xmat[tcp_site].reshape(3, 3)
-
-            _twist(J, qd, v)
-            _pose_error(site_xpos[tcp_site], R, ref_pos[k], ref_quat[k], Rd, E, e)
             f_n = _load_compensated_wrench(sensordata[ft_adr:ft_adr + 6], R, params, wrench)
             if ft_noise.shape[0] > 0:
                 f_n += ft_noise[k]
             in_contact = sensordata[touch_adr] > 0.0
-            v_n = _normal_speed(R, v)
-
-            f_d = ref_force[k]
-            _contact_watch(f_n, v_n, f_d, params, state)
-            f_ref = _force_reference(f_n, f_d, params, state)
-            f_cmd = _force_command(f_ref, f_n, f_d, params, state)
-            _impedance_wrench(R, e, v, ref_twist[k], params, f_cntr, f_pass)
-            _add_normal_force(R, f_cmd, f_cntr)
-            _nullspace_torque(J, qpos, qd, q_posture, params, t0, Jt0, JJt, y, tau_null)
-            if state[S_HALTED] > 0.0:
-                sigma, drawn = _halted_tick(state)
-            else:
-                sigma, drawn = _tank_tick(state, params, v, f_cntr, qd, tau_null)
-            saturated = _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
+            sigma, drawn, saturated, v_n = control_tick(
+                J, qpos, qvel, site_xpos[tcp_site], R, f_n, ref_pos[k], ref_quat[k], ref_twist[k],
+                ref_force[k], q_posture, qfrc_bias, ctrl_max, params, state, work, v, f_cntr, ctrl)
 
             # This period's statistics.
             out[O_DRAWN] += drawn
