@@ -1,0 +1,259 @@
+"""A simulated Franka to try the robot back end on: franky-sim's FR3, a sprung pad, a box.
+
+franky-sim (``franky_sim``) serves the libfranka protocol from a MuJoCo model of an FR3 on
+a loopback address, so ``franky.Robot(hostname)`` talks to it as to a real robot. Here its
+scene gets two additions before it starts, both built from the numbers of our own tool
+(:mod:`tmskills.cell.tool`): a felt pad on a slide joint under the hand, its face
+:data:`PAD_BELOW_EE_M` below franky-sim's EE frame (so the fingers stay clear of the box),
+and a box whose top sits where the planar cell's surface sits (centre x = 0.52 m,
+top z = 0.30 m), so the same planned skill runs on both.
+
+franky-sim reports no external-force estimate (``O_F_ext_hat_K`` is 0), so the force comes
+from :class:`ContactForce`: the pad's MuJoCo contact forces, read after every physics step.
+
+**Time.** franky-sim's own loop (``SimulationServer.run_async``) steps the physics at wall-clock
+rate whether or not a command came: a late callback leaves the previous torque applied, as a
+real robot would (and libfranka would count the packet lost); runs are then not repeatable.
+``lockstep=True`` (the default) runs :func:`_lockstep` instead: while a motion runs, it steps
+only once the command answering the last state has arrived (or after ``command_timeout_s``,
+counted in :attr:`SimulatedFranka.missed_commands`), and while no motion runs it keeps sending
+the state without stepping. The simulated time then depends on nothing but the commands: the
+same run twice gives the same bits. Slower than real time on a loaded machine, never wrong.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+
+import numpy as np
+
+from tmskills.cell import tool
+from tmskills.errors import UserError
+
+PAD_BELOW_EE_M = 0.03       # pad face below franky-sim's EE frame (its fingertips' TCP)
+PAD_NAME = "tmskills_pad"
+BOX_NAME = "tmskills_box"
+
+
+def require_franky():
+    """Import franky and franky-sim, or say in one line how to get them."""
+    try:
+        import franky  # noqa: F401
+        import franky_sim  # noqa: F401
+    except ImportError as exc:
+        raise UserError(f"the Franka back end needs the [franka] extra: pip install -e '.[franka]' "
+                        f"({exc})") from None
+
+
+@dataclass(frozen=True)
+class Box:
+    """The surface to wipe: an axis-aligned box (world = robot base, m). Default: the planar
+    cell's surface, a 0.4 m square patch centred at (0.52, 0) with its top at z = 0.30 m."""
+
+    centre_xy: tuple[float, float] = (0.52, 0.0)
+    half_size_xy: tuple[float, float] = (0.2, 0.2)
+    top_z: float = 0.30
+    friction: float = 0.4
+
+    def contains(self, x: float, y: float) -> bool:
+        return (abs(x - self.centre_xy[0]) <= self.half_size_xy[0]
+                and abs(y - self.centre_xy[1]) <= self.half_size_xy[1])
+
+
+def _add_pad(scene: ET.Element, robot_prefix: str, friction: float) -> None:
+    """Our tool's sprung felt pad under franky-sim's hand (its body ``<prefix>hand``)."""
+    hand = next((b for b in scene.iter("body") if b.get("name") == f"{robot_prefix}hand"), None)
+    if hand is None:
+        raise RuntimeError("franky-sim's scene has no hand body to mount the pad on")
+    face = tool.PAD_FACE_FROM_FLANGE_M + PAD_BELOW_EE_M
+    pad = ET.SubElement(hand, "body", name=f"{PAD_NAME}_body",
+                        pos=f"0 0 {face - tool.PAD_HALF_THICKNESS_M}")
+    ET.SubElement(pad, "inertial", pos="0 0 0", mass=str(tool.PAD_MASS_KG),
+                  diaginertia="5e-6 5e-6 1e-5")
+    ET.SubElement(pad, "joint", name=f"{PAD_NAME}_spring", type="slide", axis="0 0 1",
+                  range=f"{-tool.PAD_TRAVEL_M} {tool.PAD_TRAVEL_M}", limited="true",
+                  stiffness=str(tool.PAD_SPRING_N_M), damping=str(tool.PAD_DAMPING_N_S_M))
+    ET.SubElement(pad, "geom", name=PAD_NAME, type="cylinder",
+                  size=f"{tool.PAD_RADIUS_M} {tool.PAD_HALF_THICKNESS_M}",
+                  solref=" ".join(map(str, tool.PAD_SOLREF)), solimp=" ".join(map(str, tool.PAD_SOLIMP)),
+                  priority=str(tool.PAD_PRIORITY), condim=str(tool.PAD_CONDIM),
+                  friction=f"{friction} 0.005 0.0001", rgba="0.1 0.4 0.9 1",
+                  contype="1", conaffinity="1")
+    # The pad's own shaft: nothing else of the hand reaches below the fingertips.
+    ET.SubElement(hand, "geom", type="cylinder", size=f"0.012 {PAD_BELOW_EE_M / 2 + 0.01}",
+                  pos=f"0 0 {tool.PAD_FACE_FROM_FLANGE_M + PAD_BELOW_EE_M / 2 - 0.01}",
+                  contype="0", conaffinity="0", rgba="0.5 0.5 0.55 1")
+
+
+def _add_box(worldbody: ET.Element, box: Box) -> None:
+    hx, hy = box.half_size_xy
+    hz = box.top_z / 2
+    body = ET.SubElement(worldbody, "body", name=f"{BOX_NAME}_body",
+                         pos=f"{box.centre_xy[0]} {box.centre_xy[1]} {hz}")
+    ET.SubElement(body, "geom", name=BOX_NAME, type="box", size=f"{hx} {hy} {hz}",
+                  friction=f"{box.friction} 0.005 0.0001", rgba="0.6 0.55 0.5 1")
+
+
+class ContactForce:
+    """Force source of the simulated robot: the wrench the pad exerts on what it touches, from
+    MuJoCo's contact forces (a simulated wrist F/T sensor, load-compensated by construction).
+
+    The simulator calls :meth:`_after_step` after every physics step (its post-step callback, in
+    the server's thread); the lockstep driver stamps that reading with the id of the state it
+    sends next (:meth:`_stamp`; libfranka's ``state.time`` is that id in ms), and the controller
+    reads the reading of the state it was given, so the two threads never share a half-written
+    step. Without stamps (franky-sim's own wall-clock loop) it reads the latest reading.
+    """
+
+    def __init__(self, pad_geom: int, keep: int = 256):
+        import mujoco
+        self._mujoco = mujoco
+        self._pad = pad_geom
+        self._keep = keep
+        self._latest = np.zeros(3)
+        self._stamped = np.zeros((keep, 3))
+        self._stamp_id = np.full(keep, -1, dtype=np.int64)
+        self._f6 = np.zeros(6)
+
+    def _after_step(self, sim) -> None:
+        m, d = sim.model, sim.data
+        total = np.zeros(3)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.geom1 != self._pad and c.geom2 != self._pad:
+                continue
+            self._mujoco.mj_contactForce(m, d, i, self._f6)
+            # The force geom2 exerts on geom1 is -frame^T f (frame rows: normal from geom1 to
+            # geom2, then the tangents); the pad exerts the opposite on what it touches.
+            f = c.frame.reshape(3, 3).T @ self._f6[:3]
+            total += f if c.geom1 == self._pad else -f
+        self._latest = total
+
+    def _stamp(self, message_id: int) -> None:
+        slot = message_id % self._keep
+        self._stamped[slot] = self._latest
+        self._stamp_id[slot] = message_id
+
+    def pad_force_world(self, message_id: int | None = None) -> np.ndarray:
+        """Force the pad exerts on its surroundings (world frame, N) in the state ``message_id``
+        (None, or a state never stamped: the latest reading)."""
+        if message_id is not None:
+            slot = message_id % self._keep
+            if self._stamp_id[slot] == message_id:
+                return self._stamped[slot].copy()
+        return self._latest.copy()
+
+    def wrench(self, state, R: np.ndarray) -> np.ndarray:
+        """The tool-frame wrench (N, N m; the pad's torques are not modelled: 0)."""
+        out = np.zeros(6)
+        out[:3] = R.T @ self.pad_force_world(int(round(state.time.to_sec() * 1000.0)))
+        return out
+
+
+class SimulatedFranka:
+    """franky-sim's FR3 with our pad and a box, served on a loopback address (a context manager).
+
+    ``hostname`` is what ``franky.Robot`` connects to; :attr:`force` is its F/T source;
+    ``lockstep`` chooses how simulated time advances (module docstring).
+    """
+
+    def __init__(self, box: Box | None = Box(), *, lockstep: bool = True,
+                 command_timeout_s: float = 0.05, pad_friction: float | None = None):
+        require_franky()
+        self.box = box
+        self.lockstep = bool(lockstep)
+        self.command_timeout_s = float(command_timeout_s)
+        self.missed_commands = 0
+        self.steps = 0
+        self._pad_friction = (box.friction if box is not None else 0.4) if pad_friction is None \
+            else pad_friction
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._sim = self._server = None
+        self.hostname: str | None = None
+        self.force: ContactForce | None = None
+        self.error: BaseException | None = None
+
+    def __enter__(self) -> "SimulatedFranka":
+        import mujoco
+        from franky_sim import SimulationServer
+        from franky_sim.mujoco_simulator import MujocoSimulator
+        self._sim = MujocoSimulator(enable_visualization=False)
+        self._sim.init()
+        try:
+            robot = self._sim.add_robot()
+            _add_pad(self._sim.scene, "robot0_", self._pad_friction)
+            if self.box is not None:
+                _add_box(self._sim.worldbody, self.box)
+            self._server = SimulationServer(self._sim, hostname_candidates=["127.0.0.1"])
+            self._server.init()
+            pad = mujoco.mj_name2id(self._sim.model, mujoco.mjtObj.mjOBJ_GEOM, PAD_NAME)
+            self.force = ContactForce(pad)
+            self._sim.register_post_step_callback(self.force._after_step)
+            self.hostname = robot.hostname
+            if self.lockstep:
+                self._thread = threading.Thread(target=self._run_lockstep, daemon=True)
+                self._thread.start()
+            else:
+                self._server.run_async()
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if self._server is not None:
+            self._server.cleanup()
+            self._server = None
+        if self._sim is not None and not self._sim.is_cleaned_up:
+            self._sim.cleanup()
+
+    @property
+    def model(self):
+        """The running MuJoCo model (for tests that look inside)."""
+        return self._sim.model
+
+    @property
+    def data(self):
+        return self._sim.data
+
+    def _run_lockstep(self) -> None:
+        try:
+            _lockstep(self)
+        except BaseException as exc:  # keep it for the test or command to report
+            self.error = exc
+
+
+def _lockstep(simulated: SimulatedFranka) -> None:
+    """Step the physics once per command while a motion runs; send states always (module doc)."""
+    server = simulated._server
+    rs = server.robot_servers[0]
+
+    def poll() -> bool:
+        rs.process_commands()
+        return bool(getattr(rs, "_FrankaRobotServer__has_new_command"))
+
+    poll()
+    server.sim.step()  # franky-sim builds its first state from a step
+    while not simulated._stop.is_set():
+        got = poll()
+        if rs.current_motion_id > 0:
+            deadline = time.perf_counter() + simulated.command_timeout_s
+            while not got and time.perf_counter() < deadline and not simulated._stop.is_set():
+                time.sleep(0)
+                got = poll()
+            if not got:
+                simulated.missed_commands += 1
+            server.sim.step()
+            simulated.steps += 1
+        else:
+            time.sleep(0.001)
+        simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
+        rs.send_state()
