@@ -17,9 +17,10 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
-# Stable-Baselines3 (the [rl] extra): scripts/train_rl.py, and the tests that run SB3's check_env.
+# Stable-Baselines3 (the [rl] extra): scripts/train_rl.py, and the tests that run SB3's check_env;
+# franky and franky-sim (the [franka] extra): the robot back end's tests against franky-sim.
 $(VENV)/.rl-installed: $(VENV)/.installed
-	$(PY) -m pip install --quiet -e ".[dev,rl]"
+	$(PY) -m pip install --quiet -e ".[dev,rl,franka]"
 	touch $@
 
 setup-rl: $(VENV)/.rl-installed

@@ -27,6 +27,7 @@ COMMANDS = {  # in the order of the pipeline
     "calibrate": "tmskills.commands.calibrate",
     "safety": "tmskills.commands.safety",
     "demo": "tmskills.commands.demo",
+    "franka": "tmskills.commands.franka",
 }
 
 

@@ -320,9 +320,23 @@ class FrankaSkillRun:
                         timing=Timing(self._compute[:n].copy(), self._missed), fault=self.fault)
 
 
+REST_M_S = 0.002              # the torque loop takes over once the TCP moves slower than this,
+REST_TIMEOUT_S = 2.0          # or after this long (the impedance controller brakes what is left)
+
+
 def move_to_start(robot, q_start, speed_factor: float = 0.1) -> None:
-    """A franky joint motion to the skill's start (``speed_factor`` of the robot's limits)."""
+    """A franky joint motion to the skill's start (``speed_factor`` of the robot's limits), then
+    wait (at most :data:`REST_TIMEOUT_S`) until the arm rests: the torque loop should not inherit
+    a motion's lag (franky-sim's joint PD ends a fast joint motion centimetres behind)."""
     import franky
     motion = franky.JointMotion(franky.JointState(np.asarray(q_start, float)),
                                 relative_dynamics_factor=float(speed_factor))
     robot.move(motion)
+    deadline = time.perf_counter() + REST_TIMEOUT_S
+    def tcp_speed_m_s() -> float:
+        state = robot.state
+        J = robot.model.zero_jacobian(franky.Frame.EndEffector, state)
+        return float(np.linalg.norm(J[:3] @ np.asarray(state.dq)))
+
+    while tcp_speed_m_s() >= REST_M_S and time.perf_counter() < deadline:
+        time.sleep(0.01)

@@ -16,8 +16,8 @@ rate whether or not a command came: a late callback leaves the previous torque a
 real robot would (and libfranka would count the packet lost); runs are then not repeatable.
 ``lockstep=True`` (the default) runs :func:`_lockstep` instead: while a motion runs, it steps
 only once the command answering the last state has arrived (or after ``command_timeout_s``,
-counted in :attr:`SimulatedFranka.missed_commands`), and while no motion runs it keeps sending
-the state without stepping. The simulated time then depends on nothing but the commands: the
+1 s, counted in :attr:`SimulatedFranka.missed_commands`: 0 in every run measured), and while no motion runs it keeps sending
+the state without stepping (after :data:`SETTLE_STEPS` steps that let the arm come to rest). The simulated time then depends on nothing but the commands: the
 same run twice gives the same bits. Slower than real time on a loaded machine, never wrong.
 """
 
@@ -36,6 +36,7 @@ from tmskills.errors import UserError
 PAD_BELOW_EE_M = 0.03       # pad face below franky-sim's EE frame (its fingertips' TCP)
 PAD_NAME = "tmskills_pad"
 BOX_NAME = "tmskills_box"
+SETTLE_STEPS = 500          # physics steps after a motion, for the arm to come to rest
 
 
 def require_franky():
@@ -161,7 +162,7 @@ class SimulatedFranka:
     """
 
     def __init__(self, box: Box | None = Box(), *, lockstep: bool = True,
-                 command_timeout_s: float = 0.05, pad_friction: float | None = None):
+                 command_timeout_s: float = 1.0, pad_friction: float | None = None):
         require_franky()
         self.box = box
         self.lockstep = bool(lockstep)
@@ -231,6 +232,19 @@ class SimulatedFranka:
             self.error = exc
 
 
+def _settle(simulated: SimulatedFranka, poll) -> None:
+    """After a motion, :data:`SETTLE_STEPS` steps under franky-sim's own holding controller:
+    its joint PD lags a joint motion, and a robot frozen while still moving would hand the
+    next motion a moving arm (a real robot ends a joint motion at rest)."""
+    rs = simulated._server.robot_servers[0]
+    for _ in range(SETTLE_STEPS):
+        poll()
+        simulated._server.sim.step()
+        simulated.steps += 1
+        simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
+        rs.send_state()
+
+
 def _lockstep(simulated: SimulatedFranka) -> None:
     """Step the physics once per command while a motion runs; send states always (module doc)."""
     server = simulated._server
@@ -242,9 +256,17 @@ def _lockstep(simulated: SimulatedFranka) -> None:
 
     poll()
     server.sim.step()  # franky-sim builds its first state from a step
+    motion, in_loop = 0, False
     while not simulated._stop.is_set():
         got = poll()
-        if rs.current_motion_id > 0:
+        if rs.current_motion_id != motion:      # a motion began (or ended): wait for its loop
+            if motion > 0 and in_loop:
+                _settle(simulated, poll)
+            motion, in_loop = rs.current_motion_id, False
+        # libfranka starts a motion's loop after states show the new mode: until its first
+        # command, states go out unstepped, as while no motion runs.
+        in_loop = in_loop or (motion > 0 and got)
+        if in_loop:
             deadline = time.perf_counter() + simulated.command_timeout_s
             while not got and time.perf_counter() < deadline and not simulated._stop.is_set():
                 time.sleep(0)

@@ -1,0 +1,126 @@
+"""The robot back end against franky-sim on loopback: the simulation's controller over franky.
+
+Skipped, saying why, where the [franka] extra (franky-control, franky-sim) is not installed.
+Each run is real libfranka traffic to a simulated FR3 (tmskills.hardware.sim): ~2x slower than
+real time on a loaded 2-core machine, so the skills here are a few seconds long.
+"""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("franky", reason="the [franka] extra is not installed (pip install -e '.[franka]')")
+pytest.importorskip("franky_sim", reason="the [franka] extra is not installed (pip install -e '.[franka]')")
+
+from tmskills.budget import ScalarBudget  # noqa: E402
+from tmskills.control import ContactWatch, UficGains  # noqa: E402
+from tmskills.data import load_dataset  # noqa: E402
+from tmskills.execute import summarize  # noqa: E402
+from tmskills.hardware import record, session  # noqa: E402
+from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka  # noqa: E402
+from tmskills.skill import Skill  # noqa: E402
+from tmskills.skills.planner import line_across_centre  # noqa: E402
+
+
+def _part(skill: Skill, seconds: float, *, lift_m: float = 0.0, force_n=None) -> Skill:
+    n = int(round(seconds / skill.dt_s)) + 1
+    pos = skill.position_m[:n].copy()
+    pos[:, 2] += lift_m
+    return Skill(time_s=skill.time_s[:n], position_m=pos, quat=skill.quat[:n], twist=skill.twist[:n],
+                 force_n=skill.force_n if force_n is None else force_n,
+                 contact_start_s=min(skill.contact_start_s, skill.time_s[n - 1]), meta=dict(skill.meta))
+
+
+def _connect(sim):
+    # franky-sim serves one client at a time: one Robot per simulator, for all its runs.
+    return session.connect(sim.hostname, simulated=True, ee_offset_m=PAD_BELOW_EE_M)
+
+
+def _run(sim, robot, skill, budget, **options):
+    reach = session.plan(robot, skill)
+    return session.execute(robot, skill, sim.force, budget, reach, speed_factor=0.5, **options)
+
+
+@pytest.fixture(scope="module")
+def line():
+    return line_across_centre("planar")  # 5 N, 5 cm/s, 20 cm across the box's centre
+
+
+@pytest.fixture(scope="module")
+def on_box(line):
+    """Three runs on one simulated robot over the planar cell's box."""
+    with SimulatedFranka(Box()) as sim:
+        robot = _connect(sim)
+        wipe = _run(sim, robot, _part(line, 3.0), ScalarBudget(200.0, ContactWatch()))
+        dry = _run(sim, robot, _part(line, 1.5), ScalarBudget(0.05, ContactWatch()))
+        # In free space the tool axis is not force-controlled: give it the lateral stiffness.
+        air = _run(sim, robot, _part(line, 1.0, lift_m=0.05, force_n=0.0), ScalarBudget(200.0),
+                   gains=UficGains(stiffness_trans=(1000.0, 1000.0, 1000.0)))
+        assert sim.missed_commands == 0 and sim.error is None
+    return {"wipe": wipe, "dry": dry, "air": air}
+
+
+def test_free_space_skill_is_tracked(on_box, line):
+    """5 cm above the box, f_d = 0: pure impedance tracking; the pad face follows x_d within
+    5 mm (measured: ~3 mm at most, the lag behind a 5 cm/s reference)."""
+    run = on_box["air"]
+    n = run.trace.steps
+    err = np.linalg.norm(run.trace.pos[1:n] - _part(line, 1.0, lift_m=0.05).position_m[1:n], axis=1)
+    assert run.fault is None and n == 101
+    assert err.max() < 0.005, f"pose error up to {err.max() * 1000:.1f} mm"
+    assert not run.trace.contact[:n].any()
+
+
+def test_wipe_tracks_5_n_and_the_tank_accounts_for_every_step(on_box):
+    run = on_box["wipe"]
+    t, s = run.trace, summarize(run.trace)
+    assert run.fault is None and t.steps == 301
+    assert s["force_rmse"] <= 1.0, s
+    assert abs(s["mean_normal_force"] - 5.0) < 0.5, s
+    k = np.arange(1, t.steps)
+    balance = t.tank_energy_j[k - 1] + t.energy_injected_j[k] - t.energy_drawn_j[k] - t.tank_energy_j[k]
+    assert np.abs(balance).max() < 1e-9
+    assert np.allclose(t.power_w[k] * 0.01, t.energy_drawn_j[k], rtol=0, atol=1e-12)
+    assert 0 < s["energy_drawn_total"] < 5.0
+
+
+def test_valve_closes_when_the_tank_runs_dry(on_box):
+    run = on_box["dry"]
+    t = run.trace
+    closed = np.flatnonzero(~t.valve[:t.steps])
+    assert closed.size, "a 0.05 J tank should run dry"
+    assert t.tank_energy_j[closed[0]] < 1e-3
+    assert np.all(t.energy_drawn_j[closed[0] + 1:t.steps] <= 1e-12)  # shut valve, nothing paid
+    assert run.ticks.valve_open[:50].all() and not run.ticks.valve_open[-1]
+
+
+def test_surface_ending_mid_wipe_is_halted_by_the_watch(line):
+    """The box ends at y = 0, halfway along the line: the watch halts before the pad falls far."""
+    with SimulatedFranka(Box(centre_xy=(0.52, -0.1), half_size_xy=(0.2, 0.1))) as sim:
+        run = _run(sim, _connect(sim), _part(line, 3.6), ScalarBudget(200.0, ContactWatch()))
+    t = run.trace
+    assert t.halted_at_s is not None, "the watch should halt when the surface ends"
+    assert 2.0 < t.halted_at_s < 3.6
+    ticks = run.ticks
+    i = int(round(t.halted_at_s * 1000)) - 1
+    assert ticks.halted[i:].all() and not ticks.valve_open[i + 1:].any()
+    assert 0.30 - ticks.tcp_z_m[i:].min() < 0.02  # fell less than 2 cm below the box top
+
+
+def test_record_loads_with_load_dataset_and_writes_the_same_bits_twice(on_box, tmp_path, line):
+    run = on_box["wipe"]
+    a = record.append_run(tmp_path / "a", run, _part(line, 3.0), split="train")
+    record.append_run(a, on_box["dry"], _part(line, 1.5), split="val")
+    frame = load_dataset(a)
+    assert sorted(frame["split"].unique()) == ["train", "val"]
+    assert len(frame) == 301 + 151
+    assert np.allclose(frame[frame.split == "train"].power_w.to_numpy(), run.trace.power_w[:301])
+    b = record.append_run(tmp_path / "b", run, _part(line, 3.0), split="train")
+    for name in ("shards/shard_00000.parquet", "ticks/run_00000.parquet"):
+        assert (a / name).read_bytes() == (b / name).read_bytes()
+
+
+def test_timing_is_measured_per_tick(on_box):
+    timing = on_box["wipe"].timing
+    assert len(timing.compute_s) == len(on_box["wipe"].ticks) == 3000
+    assert timing.missed_ticks == 0          # lockstep: the simulator waits for every torque
+    assert np.median(timing.compute_s) < 1e-3

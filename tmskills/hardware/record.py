@@ -1,0 +1,88 @@
+"""A robot run on disk, as a dataset: ``load_dataset`` reads it and ``tmskills train`` trains on it.
+
+Each run adds one shard to the record folder ``DIR`` (``shards/shard_0000N.parquet`` and its
+``.json``, written by :func:`tmskills.data.dataset.write_shard`, the collector's own writer),
+its 1 kHz ticks as ``ticks/run_0000N.parquet``, and rewrites ``manifest.json`` last, every
+file atomically (:mod:`tmskills.io`). A run cut short (Ctrl-C, a fault, a halt) is recorded up
+to its last complete control period. The skill ids are ``franka-0000N``; the split (``train``
+by default, ``val`` or ``test``) is the caller's: record some runs of each to train on them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from tmskills.control import Ticks
+from tmskills.data.dataset import (MANIFEST, SHARDS_DIR, encode_shard, read_manifest, shard_name,
+                                   write_shard)
+from tmskills.data.record import trace_to_frame
+from tmskills.errors import UserError
+from tmskills.io import atomic_write_bytes, atomic_write_json
+from tmskills.limits import PHYSICS_TICK_S
+from tmskills.schema import SCHEMA_VERSION
+
+SOURCE = "franka"
+TICKS_DIR = "ticks"
+SPLITS = ("train", "val", "test")
+
+
+def ticks_frame(ticks: Ticks) -> pd.DataFrame:
+    cols = {"t_s": np.arange(1, len(ticks) + 1) * PHYSICS_TICK_S}
+    for f in fields(Ticks):
+        cols[f.name] = np.asarray(getattr(ticks, f.name))
+    return pd.DataFrame(cols)
+
+
+def _parquet_bytes(frame: pd.DataFrame) -> bytes:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    sink = pa.BufferOutputStream()
+    pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), sink, compression="zstd")
+    return sink.getvalue().to_pybytes()
+
+
+def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
+               friction: float = float("nan"), source: dict | None = None) -> Path:
+    """Add ``run`` (a :class:`tmskills.hardware.franka.RobotRun`) to the record at ``out``."""
+    if split not in SPLITS:
+        raise UserError(f"--split must be one of {SPLITS}, got {split!r}")
+    out = Path(out)
+    manifest = _existing(out)
+    index = manifest["n_shards"] if manifest else 0
+    skill_id = f"{SOURCE}-{index:05d}"
+    frame = trace_to_frame(run.trace, skill, skill_id=skill_id, split=split, surface=surface,
+                           friction=friction, pattern=str(skill.meta.get("pattern", "csv")), seed=0)
+    contact_s = float(run.trace.contact[:run.trace.steps].sum()) * skill.dt_s
+    record = write_shard(out, encode_shard(index, [frame], [skill_id], {}, contact_s, {}))
+    atomic_write_bytes(out / TICKS_DIR / f"run_{index:05d}.parquet", _parquet_bytes(ticks_frame(run.ticks)))
+    runs = (manifest or {}).get("runs", []) + [{
+        "skill_id": skill_id, "split": split, "steps": int(run.trace.steps),
+        "planned_steps": len(skill), "fault": run.fault, "halted_at_s": run.trace.halted_at_s,
+        "timing": run.timing.summary(), "source": source or {}}]
+    shards = dict((manifest or {}).get("shard_sha256", {}))
+    shards[shard_name(index)] = record.get("sha256")
+    splits = dict((manifest or {}).get("splits", {}))
+    splits[split] = splits.get(split, 0) + 1
+    atomic_write_json(out / MANIFEST, {
+        "schema_version": SCHEMA_VERSION, "source": SOURCE, "n_shards": index + 1,
+        "shards_done": list(range(index + 1)), "complete": True, "skills_planned": index + 1,
+        "skills_kept": index + 1, "skills_rejected": {}, "splits": splits,
+        "contact_hours": (manifest or {}).get("contact_hours", 0.0) + contact_s / 3600.0,
+        "shard_sha256": shards, "runs": runs})
+    return out
+
+
+def _existing(out: Path) -> dict | None:
+    """The record's manifest, None for a new record; refuses a folder that is something else."""
+    if not (out / MANIFEST).exists():
+        if out.exists() and any(p for p in out.iterdir() if p.name not in (SHARDS_DIR, TICKS_DIR)):
+            raise UserError(f"{out} exists and is not a tmskills robot record")
+        return None
+    manifest = read_manifest(out)
+    if manifest.get("source") != SOURCE:
+        raise UserError(f"{out} is a dataset, not a robot record: record into a new folder")
+    return manifest
