@@ -45,18 +45,25 @@ def line():
     return line_across_centre("planar")  # 5 N, 5 cm/s, 20 cm across the box's centre
 
 
+# The planar cell's box, cut at y = 0.03 m: the first 3 s of the line stay on it (the pad's rim
+# ends at y = 0.028 m), the whole line runs off its edge. One simulator for every run: a second
+# franky-sim server in the same process failed here ("Cannot infer tau_J_d" in its state).
+EDGE_BOX = Box(centre_xy=(0.52, -0.085), half_size_xy=(0.2, 0.115))
+
+
 @pytest.fixture(scope="module")
 def on_box(line):
-    """Three runs on one simulated robot over the planar cell's box."""
-    with SimulatedFranka(Box()) as sim:
+    """Four runs on one simulated robot over the box."""
+    with SimulatedFranka(EDGE_BOX) as sim:
         robot = _connect(sim)
         wipe = _run(sim, robot, _part(line, 3.0), ScalarBudget(200.0, ContactWatch()))
         dry = _run(sim, robot, _part(line, 1.5), ScalarBudget(0.05, ContactWatch()))
         # In free space the tool axis is not force-controlled: give it the lateral stiffness.
         air = _run(sim, robot, _part(line, 1.0, lift_m=0.05, force_n=0.0), ScalarBudget(200.0),
                    gains=UficGains(stiffness_trans=(1000.0, 1000.0, 1000.0)))
+        edge = _run(sim, robot, line, ScalarBudget(200.0, ContactWatch()))
         assert sim.missed_commands == 0 and sim.error is None
-    return {"wipe": wipe, "dry": dry, "air": air}
+    return {"wipe": wipe, "dry": dry, "air": air, "edge": edge}
 
 
 def test_free_space_skill_is_tracked(on_box, line):
@@ -93,17 +100,17 @@ def test_valve_closes_when_the_tank_runs_dry(on_box):
     assert run.ticks.valve_open[:50].all() and not run.ticks.valve_open[-1]
 
 
-def test_surface_ending_mid_wipe_is_halted_by_the_watch(line):
-    """The box ends at y = 0, halfway along the line: the watch halts before the pad falls far."""
-    with SimulatedFranka(Box(centre_xy=(0.52, -0.1), half_size_xy=(0.2, 0.1))) as sim:
-        run = _run(sim, _connect(sim), _part(line, 3.6), ScalarBudget(200.0, ContactWatch()))
-    t = run.trace
+def test_surface_ending_mid_wipe_is_halted_by_the_watch(on_box):
+    """The box ends at y = 0.03 m, past the middle of the line: the watch halts the skill before
+    the pad falls far, and the run stops ``BRAKE_S`` later."""
+    run = on_box["edge"]
+    t, ticks = run.trace, run.ticks
     assert t.halted_at_s is not None, "the watch should halt when the surface ends"
-    assert 2.0 < t.halted_at_s < 3.6
-    ticks = run.ticks
+    assert 3.0 < t.halted_at_s < 4.5 and run.fault is None
     i = int(round(t.halted_at_s * 1000)) - 1
     assert ticks.halted[i:].all() and not ticks.valve_open[i + 1:].any()
-    assert 0.30 - ticks.tcp_z_m[i:].min() < 0.02  # fell less than 2 cm below the box top
+    assert 0.30 - ticks.tcp_z_m[i:].min() < 0.01  # the pad fell less than 1 cm below the box top
+    assert len(ticks) == i + 1 + 200               # braked for BRAKE_S, then stopped
 
 
 def test_record_loads_with_load_dataset_and_writes_the_same_bits_twice(on_box, tmp_path, line):

@@ -168,6 +168,7 @@ class SimulatedFranka:
         self.lockstep = bool(lockstep)
         self.command_timeout_s = float(command_timeout_s)
         self.missed_commands = 0
+        self.torque_resets = 0
         self.steps = 0
         self._pad_friction = (box.friction if box is not None else 0.4) if pad_friction is None \
             else pad_friction
@@ -177,6 +178,7 @@ class SimulatedFranka:
         self.hostname: str | None = None
         self.force: ContactForce | None = None
         self.error: BaseException | None = None
+        self.error_traceback = ""
 
     def __enter__(self) -> "SimulatedFranka":
         import mujoco
@@ -229,7 +231,23 @@ class SimulatedFranka:
         try:
             _lockstep(self)
         except BaseException as exc:  # keep it for the test or command to report
+            import traceback
             self.error = exc
+            self.error_traceback = traceback.format_exc()
+
+
+def _step(simulated: SimulatedFranka) -> None:
+    """One physics step. franky-sim refuses to finish a step for which no joint torque was set
+    at the step's time ("Cannot infer tau_J_d"); this happened now and then between franky's
+    motions (cause not found): the server's mode then sets it once more, and it is counted."""
+    rs = simulated._server.robot_servers[0]
+    robot = rs.robot
+    tau = robot._tracked_state_components["tau_J_d"]
+    if not tau.has_explicit_value(getattr(robot, "_BaseRobot__t")):
+        simulated.torque_resets += 1
+        rs._post_process_commands()
+    simulated._server.sim.step()
+    simulated.steps += 1
 
 
 def _settle(simulated: SimulatedFranka, poll) -> None:
@@ -239,8 +257,7 @@ def _settle(simulated: SimulatedFranka, poll) -> None:
     rs = simulated._server.robot_servers[0]
     for _ in range(SETTLE_STEPS):
         poll()
-        simulated._server.sim.step()
-        simulated.steps += 1
+        _step(simulated)
         simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
         rs.send_state()
 
@@ -255,7 +272,7 @@ def _lockstep(simulated: SimulatedFranka) -> None:
         return bool(getattr(rs, "_FrankaRobotServer__has_new_command"))
 
     poll()
-    server.sim.step()  # franky-sim builds its first state from a step
+    _step(simulated)  # franky-sim builds its first state from a step
     motion, in_loop = 0, False
     while not simulated._stop.is_set():
         got = poll()
@@ -273,8 +290,7 @@ def _lockstep(simulated: SimulatedFranka) -> None:
                 got = poll()
             if not got:
                 simulated.missed_commands += 1
-            server.sim.step()
-            simulated.steps += 1
+            _step(simulated)
         else:
             time.sleep(0.001)
         simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
