@@ -23,6 +23,7 @@ same run twice gives the same bits. Slower than real time on a loaded machine, n
 
 from __future__ import annotations
 
+import select
 import threading
 import time
 import xml.etree.ElementTree as ET
@@ -285,8 +286,11 @@ def _lockstep(simulated: SimulatedFranka) -> None:
         in_loop = in_loop or (motion > 0 and got)
         if in_loop:
             deadline = time.perf_counter() + simulated.command_timeout_s
+            udp = getattr(rs, "_FrankaServer__udp_socket")
             while not got and time.perf_counter() < deadline and not simulated._stop.is_set():
-                time.sleep(0)
+                # Wait in select (the GIL released), not in a polling loop: the controller's
+                # callback runs in this process too, and its timing must not pay for ours.
+                select.select([udp], [], [], 0.002)
                 got = poll()
             if not got:
                 simulated.missed_commands += 1
