@@ -62,8 +62,26 @@ def on_box(line):
         air = _run(sim, robot, _part(line, 1.0, lift_m=0.05, force_n=0.0), ScalarBudget(200.0),
                    gains=UficGains(stiffness_trans=(1000.0, 1000.0, 1000.0)))
         edge = _run(sim, robot, line, ScalarBudget(200.0, ContactWatch()))
+        broken = _BrokenSensor(sim.force, after_ticks=700)
+        fault = session.execute(robot, _part(line, 1.5), broken, ScalarBudget(200.0, ContactWatch()),
+                                session.plan(robot, _part(line, 1.5)), speed_factor=0.5)
+        after_fault = session.plan(robot, _part(line, 1.0))   # the robot still answers
         assert sim.missed_commands == 0 and sim.error is None
-    return {"wipe": wipe, "dry": dry, "air": air, "edge": edge}
+    return {"wipe": wipe, "dry": dry, "air": air, "edge": edge, "fault": fault,
+            "after_fault": after_fault}
+
+
+class _BrokenSensor:
+    """An F/T source that fails mid-skill, as a sensor driver might."""
+
+    def __init__(self, source, after_ticks):
+        self.source, self.left = source, after_ticks
+
+    def wrench(self, state, R):
+        self.left -= 1
+        if self.left < 0:
+            raise OSError("F/T sensor unplugged")
+        return self.source.wrench(state, R)
 
 
 def test_free_space_skill_is_tracked(on_box, line):
@@ -131,3 +149,24 @@ def test_timing_is_measured_per_tick(on_box):
     assert len(timing.compute_s) == len(on_box["wipe"].ticks) == 3000
     assert timing.missed_ticks == 0          # lockstep: the simulator waits for every torque
     assert np.median(timing.compute_s) < 1e-3
+
+
+def test_a_controller_fault_stops_the_robot_and_keeps_the_record(on_box, tmp_path, line):
+    run = on_box["fault"]
+    assert run.fault == "controller fault: OSError: F/T sensor unplugged"
+    assert run.trace.steps == 71                      # row 0 and the 70 periods done before tick 701
+    assert on_box["after_fault"].q_start.shape == (7,)
+    out = record.append_run(tmp_path / "rec", run, _part(line, 1.5))
+    frame = load_dataset(out)
+    assert len(frame) == 71 and np.isfinite(frame["power_w"]).all()
+
+
+def test_command_dry_run_on_the_simulator_and_one_line_errors(tmp_path, capsys, line):
+    from tmskills.cli import main
+    from tmskills.skills.csv_io import save_skill_csv
+    csv = save_skill_csv(line, tmp_path / "wipe.csv")
+    assert main(["franka", "--sim", "--skill", str(csv), "--dry-run", "--json"]) == 0
+    assert '"dry_run": true' in capsys.readouterr().out
+    assert main(["franka", "--skill", str(csv)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "give --host HOST (a robot) or --sim" in err
