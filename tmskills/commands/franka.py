@@ -20,6 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                    "(default: the whole --tank-energy at the start)")
     p.add_argument("--tank-energy", type=float, default=200.0,
                    help="initial tank energy in J without --model (default 200)")
+    p.add_argument("--friction", type=float, default=0.4,
+                   help="the surface's Coulomb friction as far as known (default 0.4): recorded with "
+                        "the run, and an input of friction-aware models")
     p.add_argument("--record", help="add the run to this record folder (a dataset: load_dataset, train)")
     p.add_argument("--split", default="train", help="the recorded run's split: train, val or test")
     p.add_argument("--dry-run", action="store_true", help="check reach and limits, print the plan, move nothing")
@@ -39,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     if bool(args.sim) == bool(args.host):
         raise UserError("give --host HOST (a robot) or --sim (franky-sim), not both or neither")
     check_range("--tank-energy", args.tank_energy, *TANK_ENERGY_J, unit="J")
+    check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
     check_range("--speed-factor", args.speed_factor, 0.0, 1.0, low_open=True)
     check_range("--max-delta-tau", args.max_delta_tau, 0.0, 10.0, low_open=True, unit="N m")
     from tmskills.io import check_writable
@@ -49,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     budget = _budget(args, skill)
     offset = args.ee_offset if args.ee_offset is not None else (PAD_BELOW_EE_M if args.sim else 0.0)
     check_range("--ee-offset", offset, -0.3, 0.3, unit="m")
-    with (SimulatedFranka(Box()) if args.sim else nullcontext()) as sim:
+    with (SimulatedFranka(Box(friction=args.friction)) if args.sim else nullcontext()) as sim:
         return _session(args, skill, budget, sim, offset)
 
 
@@ -60,7 +64,7 @@ def _budget(args, skill):
         return ScalarBudget(args.tank_energy, ContactWatch())
     from tmskills.learn.evaluate import load_estimator
     from tmskills.morph.budgets import Rollout, make_budget
-    return make_budget("learned", Rollout(skill, float("nan"), load_estimator(args.model).predict_power))
+    return make_budget("learned", Rollout(skill, args.friction, load_estimator(args.model).predict_power))
 
 
 def _session(args, skill, budget, sim, offset) -> int:
@@ -90,6 +94,7 @@ def _session(args, skill, budget, sim, offset) -> int:
         summary["missed_commands"] = sim.missed_commands
     if args.record:
         summary["record"] = str(record.append_run(args.record, result, skill, split=args.split,
+                                                  friction=args.friction,
                                                   source={"host": args.host or "franky-sim"}))
     if args.json:
         print(json.dumps(summary))

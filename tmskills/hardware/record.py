@@ -46,7 +46,7 @@ def _parquet_bytes(frame: pd.DataFrame) -> bytes:
 
 
 def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
-               friction: float = float("nan"), source: dict | None = None) -> Path:
+               friction: float = 0.4, source: dict | None = None) -> Path:
     """Add ``run`` (a :class:`tmskills.hardware.franka.RobotRun`) to the record at ``out``."""
     if split not in SPLITS:
         raise UserError(f"--split must be one of {SPLITS}, got {split!r}")
