@@ -180,20 +180,21 @@ class FrankaSkillRun:
     def _tick(self, state, dt, rel_t, abs_t, signal) -> None:
         start = time.perf_counter()
         try:
-            self._control(state, rel_t)
+            controlled = self._control(state, rel_t)
         except Exception as exc:  # noqa: BLE001 -- a fault, reported in one line, never a traceback
             self.fault = self.fault or f"controller fault: {type(exc).__name__}: {exc}"
             self._ctrl[:] = 0.0
             self._motion.set_torque(self._ctrl)
             self.done.set()
             return
-        if self._ticks_done <= len(self._compute):
+        if controlled and self._ticks_done <= len(self._compute):
             self._compute[self._ticks_done - 1] = time.perf_counter() - start
 
-    def _control(self, state, rel_t) -> None:
+    def _control(self, state, rel_t) -> bool:
+        """One tick; False once the run is over (the last torque is held until the stop)."""
         if self.done.is_set():
-            self._motion.set_torque(self._ctrl)   # hold the last torque until the stop arrives
-            return
+            self._motion.set_torque(self._ctrl)
+            return False
         now_ms = int(rel_t.to_msec())
         if self._prev_ms is not None and now_ms - self._prev_ms > 1:
             self._missed += now_ms - self._prev_ms - 1
@@ -229,6 +230,7 @@ class FrankaSkillRun:
         if tick >= self._last_tick or (self._halted_tick is not None
                                        and tick - self._halted_tick >= BRAKE_S / PHYSICS_TICK_S):
             self.done.set()
+        return True
 
     def _record_tick(self, i, sigma, f_n, v_n, pos, wrench) -> None:
         if i >= self._tick_record.shape[1]:
