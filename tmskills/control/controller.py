@@ -80,7 +80,7 @@ class UficController:
 
     **Halt** (:meth:`halt`, or the contact watch set by :meth:`set_watch`): from the next tick
     on the valve is forced shut and the force integral is reset and frozen, until
-    :meth:`reset`. ``ft_noise`` in :meth:`run` adds noise to the normal force it reads.
+    :meth:`reset` or :meth:`resume`. ``ft_noise`` in :meth:`run` adds noise to the normal force it reads.
     """
 
     def __init__(self, cell: Cell, gains: UficGains | None = None, record_ticks: bool = False):
@@ -138,6 +138,27 @@ class UficController:
     def halt(self) -> None:
         """Halt from the next tick on: valve shut, force integral reset and frozen, until reset."""
         ufic.halt(self.state)
+
+    def resume(self) -> None:
+        """Lift a halt and begin a new contact phase, keeping the tank and the arm's state.
+
+        The force loop goes back to its guarded approach (no contact yet, integral 0) and the
+        watch to unarmed, as after :meth:`reset`; nothing else changes. A run of several skills
+        (:mod:`tmskills.area`) calls it before each skill and after a recovery.
+        """
+        self.state[ufic.S_FINT] = 0.0
+        self.state[ufic.S_TCONTACT] = -1.0
+        self.state[ufic.S_HALTED] = 0.0
+        self.state[ufic.S_WATCH_ARMED] = 0.0
+        self.state[ufic.S_WATCH_COUNT] = 0.0
+        self.state[ufic.S_HALT_COUNTDOWN] = -1.0
+
+    def set_tool_axis_stiffness(self, stiffness_n_m: float) -> None:
+        """Stiffness along the tool axis (N/m): 0 (the gains' default) while pressing, where
+        that axis is force-controlled; > 0 off the surface, where the pose must be held."""
+        if not np.isfinite(stiffness_n_m) or stiffness_n_m < 0:
+            raise ValueError(f"stiffness must be finite and >= 0, got {stiffness_n_m}")
+        self.params[ufic.P_K + 2] = float(stiffness_n_m)
 
     def set_watch(self, contact_watch: ContactWatch | None) -> None:
         """Run ``contact_watch`` at every tick from now on (None: no watch)."""

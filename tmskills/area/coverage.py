@@ -1,0 +1,187 @@
+"""The coverage grid: which cells of the region the pad has wiped, may reach, must keep out of.
+
+A regular grid of ``CELL_M`` cells over the scanned patch in (u, v) (:mod:`tmskills.area.region`).
+Three masks of pad *centres* and cells, kept apart because they mean different things:
+
+* ``admissible`` -- where the pad centre may go: inside the region, ``MARGIN_M`` inside the
+  scanned patch (the planner's margin: the pad never hangs over the scanned edge) and outside
+  every keep-out mark;
+* ``reachable`` -- cells of the region the pad can wipe: within ``WIPED_RADIUS_M`` of an admissible
+  centre. Coverage is reported over these cells;
+* ``covered`` -- cells the pad face has wiped, from the measured pad position while it pressed.
+
+A **mark** (:meth:`mark_disc`, :meth:`mark_path`) removes pad centres from ``admissible``:
+where contact was lost, where an approach found no surface, or a band given up near a loss.
+The marks are kept as a list (what they are, where), for the report and the picture.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tmskills.area.region import Region
+from tmskills.cell.tool import PAD_RADIUS_M
+from tmskills.skills.patterns import MARGIN_M
+
+CELL_M = 0.005
+WIPED_RADIUS_M = PAD_RADIUS_M - 0.002   # a cell counts as wiped 2 mm inside the pad's rim
+
+
+@dataclass
+class Mark:
+    """A keep-out disc or band for pad centres, and why."""
+
+    kind: str              # "loss" (the watch halted), "miss" (no surface under an approach), "given up"
+    points_uv: np.ndarray  # (K, 2): one point (a disc) or a path (a band)
+    radius_m: float
+
+
+@dataclass
+class CoverageGrid:
+    """Masks over the cells of a patch (see the module docstring); (nu, nv) arrays."""
+
+    u_m: np.ndarray
+    v_m: np.ndarray
+    extent_uv: tuple
+    regions: list[Region] = field(default_factory=list)
+    marks: list[Mark] = field(default_factory=list)
+
+    def __post_init__(self):
+        shape = (len(self.u_m), len(self.v_m))
+        self.uu, self.vv = np.meshgrid(self.u_m, self.v_m, indexing="ij")
+        self.in_region = np.zeros(shape, bool)
+        self.excluded = np.zeros(shape, bool)
+        self.covered = np.zeros(shape, bool)
+        (u0, u1), (v0, v1) = self.extent_uv
+        self.inside_margin = ((self.uu >= u0 + MARGIN_M) & (self.uu <= u1 - MARGIN_M)
+                              & (self.vv >= v0 + MARGIN_M) & (self.vv <= v1 - MARGIN_M))
+        self._disc = _disc_offsets(WIPED_RADIUS_M)
+        for region in list(self.regions):
+            self.in_region |= region.contains(self.uu, self.vv)
+        self._update()
+
+    @classmethod
+    def over(cls, extent_uv, regions: list[Region]) -> "CoverageGrid":
+        (u0, u1), (v0, v1) = extent_uv
+        u = np.arange(u0 + CELL_M / 2, u1, CELL_M)
+        v = np.arange(v0 + CELL_M / 2, v1, CELL_M)
+        return cls(u, v, extent_uv, list(regions))
+
+    def add_region(self, region: Region) -> None:
+        self.regions.append(region)
+        self.in_region |= region.contains(self.uu, self.vv)
+        self._update()
+
+    def _update(self) -> None:
+        self.admissible = self.in_region & self.inside_margin & ~self.excluded
+        self.reachable = self.in_region & _dilate(self.admissible, self._disc)
+
+    # ------------------------------------------------------------------ marks
+    def mark_disc(self, uv, radius_m: float, kind: str) -> Mark:
+        """Keep pad centres out of a disc of ``radius_m`` around ``uv``."""
+        return self.mark_path(np.atleast_2d(np.asarray(uv, float)), radius_m, kind)
+
+    def mark_path(self, points_uv: np.ndarray, radius_m: float, kind: str) -> Mark:
+        """Keep pad centres out of ``radius_m`` around a path's points (a band)."""
+        points = np.atleast_2d(np.asarray(points_uv, float))
+        for p in points:
+            self.excluded |= (self.uu - p[0]) ** 2 + (self.vv - p[1]) ** 2 <= radius_m ** 2
+        mark = Mark(kind, points, float(radius_m))
+        self.marks.append(mark)
+        self._update()
+        return mark
+
+    def in_marks(self, uv, tolerance_m: float = 0.0) -> np.ndarray:
+        """Whether points (..., 2) lie inside a mark (shrunk by ``tolerance_m``)."""
+        uv = np.atleast_2d(np.asarray(uv, float))
+        out = np.zeros(len(uv), bool)
+        for m in self.marks:
+            d = np.min(np.linalg.norm(uv[:, None, :] - m.points_uv[None], axis=2), axis=1)
+            out |= d < m.radius_m - tolerance_m
+        return out
+
+    def distance_to_marks_m(self, uv) -> float:
+        """Distance of a point from the nearest mark's edge (inf without marks; < 0 inside)."""
+        if not self.marks:
+            return np.inf
+        p = np.asarray(uv, float)
+        return float(min(np.min(np.linalg.norm(m.points_uv - p, axis=1)) - m.radius_m for m in self.marks))
+
+    # ------------------------------------------------------------------ cells
+    def index(self, uv) -> tuple[int, int] | None:
+        i = int(np.floor((uv[0] - self.u_m[0]) / CELL_M + 0.5))
+        j = int(np.floor((uv[1] - self.v_m[0]) / CELL_M + 0.5))
+        if 0 <= i < len(self.u_m) and 0 <= j < len(self.v_m):
+            return i, j
+        return None
+
+    def is_admissible(self, uv) -> np.ndarray:
+        """Whether pad centres (K, 2) may go there (nearest cell's verdict; outside: no)."""
+        uv = np.atleast_2d(np.asarray(uv, float))
+        i = np.floor((uv[:, 0] - self.u_m[0]) / CELL_M + 0.5).astype(int)
+        j = np.floor((uv[:, 1] - self.v_m[0]) / CELL_M + 0.5).astype(int)
+        ok = (i >= 0) & (i < len(self.u_m)) & (j >= 0) & (j < len(self.v_m))
+        out = np.zeros(len(uv), bool)
+        out[ok] = self.admissible[i[ok], j[ok]]
+        return out
+
+    def wipe(self, uv) -> int:
+        """Mark the cells under a pad centred at ``uv`` as wiped; returns how many were new."""
+        c = self.index(uv)
+        if c is None:
+            return 0
+        r = int(np.ceil(WIPED_RADIUS_M / CELL_M))
+        i0, i1 = max(c[0] - r, 0), min(c[0] + r + 1, len(self.u_m))
+        j0, j1 = max(c[1] - r, 0), min(c[1] + r + 1, len(self.v_m))
+        near = ((self.uu[i0:i1, j0:j1] - uv[0]) ** 2 + (self.vv[i0:i1, j0:j1] - uv[1]) ** 2
+                <= WIPED_RADIUS_M ** 2)
+        before = int(self.covered[i0:i1, j0:j1].sum())
+        self.covered[i0:i1, j0:j1] |= near
+        return int(self.covered[i0:i1, j0:j1].sum()) - before
+
+    @property
+    def remaining(self) -> np.ndarray:
+        """Reachable cells not wiped yet: what a plan must still cover."""
+        return self.reachable & ~self.covered
+
+    def footprint_cells(self, points_uv: np.ndarray) -> np.ndarray:
+        """Mask of the cells within ``WIPED_RADIUS_M`` of a path's points."""
+        hit = np.zeros(self.uu.shape, bool)
+        for p in np.atleast_2d(points_uv):
+            c = self.index(p)
+            if c is None:
+                continue
+            r = int(np.ceil(WIPED_RADIUS_M / CELL_M))
+            i0, i1 = max(c[0] - r, 0), min(c[0] + r + 1, len(self.u_m))
+            j0, j1 = max(c[1] - r, 0), min(c[1] + r + 1, len(self.v_m))
+            hit[i0:i1, j0:j1] |= ((self.uu[i0:i1, j0:j1] - p[0]) ** 2
+                                  + (self.vv[i0:i1, j0:j1] - p[1]) ** 2 <= WIPED_RADIUS_M ** 2)
+        return hit
+
+    def coverage(self) -> dict:
+        """Fractions (0-1) and areas (cm^2) of the region, what was reachable, what was wiped."""
+        cell_cm2 = (CELL_M * 100) ** 2
+        reach = int(self.reachable.sum())
+        return {"region_cm2": float(self.in_region.sum() * cell_cm2),
+                "reachable_cm2": float(reach * cell_cm2),
+                "wiped_cm2": float((self.covered & self.in_region).sum() * cell_cm2),
+                "coverage_of_reachable": float((self.covered & self.reachable).sum() / max(reach, 1)),
+                "coverage_of_region": float((self.covered & self.in_region).sum()
+                                            / max(int(self.in_region.sum()), 1))}
+
+
+def _disc_offsets(radius_m: float) -> list[tuple[int, int]]:
+    r = int(np.ceil(radius_m / CELL_M))
+    return [(di, dj) for di in range(-r, r + 1) for dj in range(-r, r + 1)
+            if (di * CELL_M) ** 2 + (dj * CELL_M) ** 2 <= radius_m ** 2]
+
+
+def _dilate(mask: np.ndarray, offsets) -> np.ndarray:
+    out = np.zeros_like(mask)
+    n, m = mask.shape
+    for di, dj in offsets:
+        out[max(di, 0):n + min(di, 0), max(dj, 0):m + min(dj, 0)] |= \
+            mask[max(-di, 0):n + min(-di, 0), max(-dj, 0):m + min(-dj, 0)]
+    return out

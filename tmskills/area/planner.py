@@ -1,0 +1,309 @@
+"""Cover what remains of a region with straight strokes, priced by the energy heat map.
+
+A plan is a sequence of **strokes** (one skill each): lanes along u or along v, ``spacing_m``
+apart (below the pad's 40 mm, so neighbouring lanes overlap), cut where pad centres are not
+admissible (:class:`tmskills.area.coverage.CoverageGrid`: outside the region, the scanned
+margin, or a keep-out mark) and trimmed to where they would wipe a cell not wiped yet, so a
+re-plan covers only the remainder. Neighbouring lanes whose ends line up are joined into one
+zigzag stroke by a U-turn (up to ``max_stroke_s``), so the pad stays on the surface between
+them; otherwise a transit (:mod:`tmskills.area.transit`) joins two strokes.
+
+**Choosing with the map.** Every stroke's energy is the heat map's
+(:mod:`tmskills.area.lane_map`): ``energy_at`` at points 1 cm apart along it, per metre; the
+orientation ("auto") is the one whose whole plan -- strokes plus transits -- the map prices
+lowest. No estimator runs here: planning a 40 x 40 cm panel takes milliseconds.
+
+**Order and losses.** Strokes are taken nearest first from where the pad is. A stroke starts
+at the end farther from every mark when one end is within ``suspect_m`` of a mark (an
+approach next to a loss would land in the same hole); a stroke with both ends that close is
+*given up* (the job marks its band and reports it): the surface beyond a loss is unknown.
+
+**Limits.** In order, each stroke is charged its calibrated bound ``(1 + margin) E_map`` and
+the transit before it; the first stroke the remaining energy or time cannot pay for, and all
+after it, are ``undone``: the plan says so, with their area, before any of them runs.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tmskills.area.coverage import CELL_M, WIPED_RADIUS_M, CoverageGrid, _dilate, _disc_offsets
+from tmskills.area.lane_map import LANE_KEYS
+from tmskills.area.transit import transit_bound_j, transit_duration_s
+from tmskills.errors import UserError
+from tmskills.learn.heatmap import EnergyMap
+from tmskills.skills.patterns import PATH_STEP_M
+from tmskills.skills.planner import APPROACH_S, RAMP_S
+
+ORIENTATIONS = ("auto", "u", "v")
+PRICE_STEP_M = 0.01
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    """How strokes are drawn and timed. ``force_n`` and ``speed_m_s`` are the map's."""
+
+    spacing_m: float = 0.035
+    orientation: str = "auto"
+    force_n: float = 5.0
+    speed_m_s: float = 0.05
+    min_stroke_m: float = 0.03
+    max_stroke_s: float = 60.0
+    join_lanes: bool = True
+    suspect_m: float = 0.03
+    margin: float = 0.10     # the calibrated margin of the estimator (Calibration.margin)
+
+    def __post_init__(self):
+        if self.orientation not in ORIENTATIONS:
+            raise UserError(f"orientation must be one of {ORIENTATIONS}, got {self.orientation!r}")
+        if not 0.005 <= self.spacing_m <= 2 * WIPED_RADIUS_M:
+            raise UserError(f"lane spacing must be in [0.005, {2 * WIPED_RADIUS_M:.3f}] m (the wiped "
+                            f"width) or lanes leave gaps, got {self.spacing_m}")
+
+
+@dataclass
+class Stroke:
+    """One skill of a plan: a pad-centre path in (u, v), priced by the map."""
+
+    path_uv: np.ndarray     # (M, 2) at PATH_STEP_M spacing
+    axis: str               # "u" or "v": the lanes' direction
+    lanes: int              # lanes joined into it
+    predicted_j: float      # the map's price
+    duration_s: float       # approach + wipe
+
+    @property
+    def length_m(self) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(self.path_uv, axis=0), axis=1)))
+
+
+@dataclass
+class AreaPlan:
+    """Strokes to run, in order; what the limits leave undone; what was given up; the price."""
+
+    strokes: list[Stroke]
+    undone: list[Stroke] = field(default_factory=list)
+    given_up: list[Stroke] = field(default_factory=list)
+    orientation: str = "v"
+    predicted_j: float = 0.0       # the map's price of the strokes
+    transit_bound_j: float = 0.0   # what the transits before them may spend
+    bound_j: float = 0.0           # the calibrated bound: (1 + margin) strokes + transits
+    time_s: float = 0.0
+    undone_cm2: float = 0.0
+    plan_s: float = 0.0            # wall time the planning took
+
+    def to_dict(self) -> dict:
+        return {"strokes": len(self.strokes), "undone_strokes": len(self.undone),
+                "given_up_strokes": len(self.given_up), "orientation": self.orientation,
+                "predicted_j": self.predicted_j, "transit_bound_j": self.transit_bound_j,
+                "bound_j": self.bound_j, "time_s": self.time_s, "undone_cm2": self.undone_cm2,
+                "plan_ms": 1e3 * self.plan_s}
+
+
+def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: PlanSettings = PlanSettings(),
+              *, energy_left_j: float = np.inf, time_left_s: float = np.inf) -> AreaPlan:
+    """Plan strokes over ``grid.remaining`` from the pad at ``start_uv`` (see the module docstring)."""
+    t0 = time.perf_counter()
+    axes = ("u", "v") if settings.orientation == "auto" else (settings.orientation,)
+    plans = [_plan_axis(grid, energy_map, np.asarray(start_uv, float), settings, a) for a in axes]
+    plan = min(plans, key=lambda p: (p.bound_j, len(p.strokes)))
+    _apply_limits(plan, grid, np.asarray(start_uv, float), settings, energy_left_j, time_left_s)
+    plan.plan_s = time.perf_counter() - t0
+    return plan
+
+
+def _plan_axis(grid, energy_map, start_uv, settings, axis: str) -> AreaPlan:
+    a = "uv".index(axis)                 # along the lanes
+    useful = _dilate(grid.remaining, _disc_offsets(WIPED_RADIUS_M)) & grid.admissible
+    if not useful.any():
+        return AreaPlan([], orientation=axis)
+    along = (grid.u_m, grid.v_m)[a]
+    across = (grid.u_m, grid.v_m)[1 - a]
+    cols = np.flatnonzero(useful.any(axis=a))     # across-indices with something to wipe
+    step = max(int(np.floor(settings.spacing_m / CELL_M + 1e-9)), 1)
+    n = int(np.ceil((cols[-1] - cols[0]) / step)) + 1
+    lanes = np.unique(np.round(np.linspace(cols[0], cols[-1], n)).astype(int))
+    pieces = []   # (lane index, along start index, along end index)
+    for k in lanes:
+        adm = grid.admissible[:, k] if a == 0 else grid.admissible[k, :]
+        use = useful[:, k] if a == 0 else useful[k, :]
+        for i0, i1 in _runs(adm):
+            hits = np.flatnonzero(use[i0:i1 + 1])
+            if hits.size and (hits[-1] - hits[0]) * CELL_M >= settings.min_stroke_m:
+                pieces.append((int(k), i0 + int(hits[0]), i0 + int(hits[-1])))
+            elif hits.size:   # too short a run: stretch it inside its admissible run if it can
+                lo = max(i0, i0 + int(hits[0]) - int(np.ceil(settings.min_stroke_m / CELL_M)))
+                hi = min(i1, lo + int(np.ceil(settings.min_stroke_m / CELL_M)))
+                if (hi - lo) * CELL_M >= settings.min_stroke_m:
+                    pieces.append((int(k), lo, hi))
+
+    def endpoints(piece):
+        k, i0, i1 = piece
+        p0, p1 = np.empty(2), np.empty(2)
+        p0[a], p0[1 - a] = along[i0], across[k]
+        p1[a], p1[1 - a] = along[i1], across[k]
+        return p0, p1
+
+    # Nearest first, each piece either way round, starting away from marks.
+    order, given_up, here = [], [], start_uv
+    left = list(pieces)
+    while left:
+        best = None
+        for idx, piece in enumerate(left):
+            ends = endpoints(piece)
+            safe = [grid.distance_to_marks_m(e) >= settings.suspect_m for e in ends]
+            for d, e in ((0, ends[0]), (1, ends[1])):
+                if not safe[d] and safe[1 - d]:
+                    continue
+                cost = float(np.linalg.norm(e - here)) + (0.0 if safe[d] else 1e3)
+                if best is None or cost < best[0]:
+                    best = (cost, idx, d, all(not s for s in safe))
+        _, idx, d, hopeless = best
+        piece = left.pop(idx)
+        ends = endpoints(piece)
+        if hopeless:
+            given_up.append(_stroke([_line(ends[0], ends[1])], axis, energy_map, settings))
+            continue
+        order.append((piece, ends[d], ends[1 - d]))
+        here = ends[1 - d]
+    strokes = _join(order, axis, a, across, energy_map, grid, settings)
+    plan = AreaPlan(strokes, given_up=given_up, orientation=axis)
+    _price(plan, start_uv, settings)
+    return plan
+
+
+def _join(order, axis, a, across, energy_map, grid, settings) -> list[Stroke]:
+    """Consecutive neighbouring lanes whose facing ends line up become one zigzag stroke."""
+    strokes, chain, duration = [], [], 0.0
+    for (k, _, _), p_start, p_end in order:
+        seg = (k, np.array(p_start), np.array(p_end))
+        if chain and settings.join_lanes:
+            pk, ps, pe = chain[-1]
+            gap = abs(across[k] - across[pk])
+            seg_s = (np.linalg.norm(p_end - p_start) + np.pi * gap / 2) / settings.speed_m_s
+            aligned = (abs(pe[a] - p_start[a]) <= 2 * CELL_M + 1e-9 and gap <= settings.spacing_m + 1e-9
+                       and np.sign(pe[a] - ps[a]) == -np.sign(p_end[a] - p_start[a]))
+            if aligned and duration + seg_s <= settings.max_stroke_s and _turn_ok(chain[-1], seg, a, grid):
+                chain.append(seg)
+                duration += seg_s
+                continue
+        if chain:
+            strokes.append(_chain_stroke(chain, axis, a, energy_map, settings))
+        chain, duration = [seg], np.linalg.norm(p_end - p_start) / settings.speed_m_s
+    if chain:
+        strokes.append(_chain_stroke(chain, axis, a, energy_map, settings))
+    return strokes
+
+
+def _turn_points(prev, seg, a) -> np.ndarray:
+    """A U-turn from the end of ``prev`` to the start of ``seg``: a half circle whose apex is at
+    the lanes' common end, so both lanes are shortened by its radius there."""
+    (_, ps, pe), (_, ss, _) = prev, seg
+    r = abs(ss[1 - a] - pe[1 - a]) / 2
+    out = np.sign(pe[a] - ps[a])
+    end_a = out * min(out * pe[a], out * ss[a])          # the inner of the two ends
+    centre = np.empty(2)
+    centre[a], centre[1 - a] = end_a - out * r, (pe[1 - a] + ss[1 - a]) / 2
+    phi = np.linspace(-np.pi / 2, np.pi / 2, max(int(np.pi * r / PATH_STEP_M), 8))
+    side = np.sign(ss[1 - a] - pe[1 - a])
+    pts = np.empty((len(phi), 2))
+    pts[:, a] = centre[a] + out * r * np.cos(phi)
+    pts[:, 1 - a] = centre[1 - a] + side * r * np.sin(phi)
+    return pts
+
+
+def _turn_ok(prev, seg, a, grid) -> bool:
+    return bool(np.all(grid.is_admissible(_turn_points(prev, seg, a))))
+
+
+def _chain_stroke(chain, axis, a, energy_map, settings) -> Stroke:
+    if len(chain) == 1:
+        _, s, e = chain[0]
+        return _stroke([_line(s, e)], axis, energy_map, settings)
+    parts = []
+    for i, (k, s, e) in enumerate(chain):
+        s, e = s.copy(), e.copy()
+        if i > 0:
+            turn = _turn_points(chain[i - 1], chain[i], a)
+            parts.append(turn)
+            s = turn[-1].copy()
+        if i + 1 < len(chain):
+            e = _turn_points(chain[i], chain[i + 1], a)[0].copy()
+        parts.append(_line(s, e))
+    return _stroke(parts, axis, energy_map, settings, lanes=len(chain))
+
+
+def _line(p0, p1) -> np.ndarray:
+    n = max(int(np.ceil(np.linalg.norm(p1 - p0) / PATH_STEP_M)), 1)
+    return p0 + np.linspace(0.0, 1.0, n + 1)[:, None] * (p1 - p0)
+
+
+def _stroke(parts, axis, energy_map, settings, lanes: int = 1) -> Stroke:
+    """Resample the parts at ``PATH_STEP_M`` and price the stroke on the map."""
+    uv = np.concatenate(parts)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(uv, axis=0), axis=1))])
+    keep = np.concatenate([[True], np.diff(s) > 1e-12])
+    uv, s = uv[keep], s[keep]
+    targets = np.append(np.arange(0.0, s[-1], PATH_STEP_M), s[-1])
+    path = np.stack([np.interp(targets, s, uv[:, 0]), np.interp(targets, s, uv[:, 1])], axis=1)
+    length = float(s[-1])
+    return Stroke(path, axis, lanes, price_path_j(energy_map, path, axis),
+                  APPROACH_S + length / settings.speed_m_s + RAMP_S)
+
+
+def price_path_j(energy_map: EnergyMap, path_uv: np.ndarray, axis: str) -> float:
+    """The map's energy of a pad-centre path: ``energy_at`` per metre, every ``PRICE_STEP_M``."""
+    seg = np.linalg.norm(np.diff(path_uv, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return 0.0
+    probe = np.append(np.arange(0.0, s[-1], PRICE_STEP_M), s[-1])
+    u = np.clip(np.interp(probe, s, path_uv[:, 0]), energy_map.u_m[0], energy_map.u_m[-1])
+    v = np.clip(np.interp(probe, s, path_uv[:, 1]), energy_map.v_m[0], energy_map.v_m[-1])
+    per_m = energy_map.energy_on(u, v, LANE_KEYS[axis]) / energy_map.settings.get("length_m", 0.1)
+    weights = np.diff(probe, prepend=probe[0], append=probe[-1])
+    weights = 0.5 * (weights[:-1] + weights[1:])
+    return float(np.sum(per_m * weights))
+
+
+def _price(plan: AreaPlan, start_uv, settings) -> None:
+    here, predicted, transit_j, t = start_uv, 0.0, 0.0, 0.0
+    for s in plan.strokes:
+        d = float(np.linalg.norm(s.path_uv[0] - here))
+        transit_j += transit_bound_j(d)
+        t += transit_duration_s(d) + s.duration_s
+        predicted += s.predicted_j
+        here = s.path_uv[-1]
+    plan.predicted_j, plan.transit_bound_j, plan.time_s = predicted, transit_j, t
+    plan.bound_j = (1 + max(settings.margin, 0.0)) * predicted + transit_j
+
+
+def _apply_limits(plan, grid, start_uv, settings, energy_left_j, time_left_s) -> None:
+    """Cut the plan where the remaining energy or time runs out (module docstring)."""
+    here, spent_j, spent_s = start_uv, 0.0, 0.0
+    for i, s in enumerate(plan.strokes):
+        d = float(np.linalg.norm(s.path_uv[0] - here))
+        cost_j = (1 + max(settings.margin, 0.0)) * s.predicted_j + transit_bound_j(d)
+        cost_s = transit_duration_s(d) + s.duration_s
+        if spent_j + cost_j > energy_left_j or spent_s + cost_s > time_left_s:
+            plan.undone = plan.strokes[i:]
+            plan.strokes = plan.strokes[:i]
+            break
+        spent_j, spent_s, here = spent_j + cost_j, spent_s + cost_s, s.path_uv[-1]
+    if plan.undone:
+        _price(plan, start_uv, settings)
+        done = np.zeros(grid.uu.shape, bool)
+        for s in plan.strokes:
+            done |= grid.footprint_cells(s.path_uv[::4])
+        left = np.zeros_like(done)
+        for s in plan.undone:
+            left |= grid.footprint_cells(s.path_uv[::4])
+        plan.undone_cm2 = float((left & ~done & grid.remaining).sum() * (CELL_M * 100) ** 2)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index of each run of True."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
