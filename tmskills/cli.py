@@ -24,6 +24,7 @@ COMMANDS = {  # in the order of the pipeline
     "train": "tmskills.commands.train",
     "evaluate": "tmskills.commands.evaluate",
     "heatmap": "tmskills.commands.heatmap",
+    "wipe-area": "tmskills.commands.wipe_area",
     "calibrate": "tmskills.commands.calibrate",
     "safety": "tmskills.commands.safety",
     "demo": "tmskills.commands.demo",

@@ -6,8 +6,9 @@ Three masks of pad *centres* and cells, kept apart because they mean different t
 * ``admissible`` -- where the pad centre may go: inside the region, ``MARGIN_M`` inside the
   scanned patch (the planner's margin: the pad never hangs over the scanned edge) and outside
   every keep-out mark;
-* ``reachable`` -- cells of the region the pad can wipe: within ``WIPED_RADIUS_M`` of an admissible
-  centre. Coverage is reported over these cells;
+* ``reachable`` -- cells of the region the pad can wipe: within ``REACH_RADIUS_M`` of an
+  admissible centre (the pad's radius less ``TRACKING_M``, what the pad may lag its plan by).
+  Coverage is reported over these cells;
 * ``covered`` -- cells the pad face has wiped, from the measured pad position while it pressed.
 
 A **mark** (:meth:`mark_disc`, :meth:`mark_path`) removes pad centres from ``admissible``:
@@ -26,7 +27,9 @@ from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.skills.patterns import MARGIN_M
 
 CELL_M = 0.005
-WIPED_RADIUS_M = PAD_RADIUS_M - 0.002   # a cell counts as wiped 2 mm inside the pad's rim
+WIPED_RADIUS_M = PAD_RADIUS_M   # a cell counts as wiped when it lies under the pressing pad
+TRACKING_M = 0.003
+REACH_RADIUS_M = WIPED_RADIUS_M - TRACKING_M
 
 
 @dataclass
@@ -57,7 +60,7 @@ class CoverageGrid:
         (u0, u1), (v0, v1) = self.extent_uv
         self.inside_margin = ((self.uu >= u0 + MARGIN_M) & (self.uu <= u1 - MARGIN_M)
                               & (self.vv >= v0 + MARGIN_M) & (self.vv <= v1 - MARGIN_M))
-        self._disc = _disc_offsets(WIPED_RADIUS_M)
+        self._disc = _disc_offsets(REACH_RADIUS_M)
         for region in list(self.regions):
             self.in_region |= region.contains(self.uu, self.vv)
         self._update()

@@ -98,9 +98,10 @@ class AreaJob:
         self.frames: list[np.ndarray] = []
         self.video_every = int(video_every)
         self.replan_s: list[float] = []
+        self.plan_history: list[tuple[str, list[np.ndarray]]] = []   # (why, stroke paths) per plan
         self.executed: list[Stroke] = []
         self.energy = {"wipe_j": 0.0, "transit_j": 0.0, "retreat_j": 0.0, "injected_j": 0.0,
-                       "schedule_bound_j": 0.0, "plan_bound_j": 0.0, "map_predicted_j": 0.0,
+                       "schedule_bound_j": 0.0, "plan_bound_j": 0.0, "map_bound_j": 0.0, "map_predicted_j": 0.0,
                        "tcn_predicted_j": 0.0}
         self.hits = 0
         self.halts = 0
@@ -111,7 +112,9 @@ class AreaJob:
         self._started = False
         self._allow_m = 0.0
         self._sim_s = 0.0
-        self._here_uv = np.array(model.centre_uv)
+        # The first stroke starts where the env is reset: plan from the region's near corner.
+        (u0, _), (v0, _) = regions[0].bounds_uv
+        self._here_uv = np.array([u0, v0])
         self.plan = self._replan("start")
         self.initial_plan = self.plan.to_dict()
 
@@ -128,6 +131,7 @@ class AreaJob:
         self.events.append(Event("plan" if reason == "start" else "replan", self._sim_s, None,
                                  {"reason": reason, **plan.to_dict()}))
         self.plan = plan
+        self.plan_history.append((reason, [st.path_uv for st in plan.strokes]))
         return plan
 
     def extend(self, region: Region | None = None, *, energy_j: float | None = None,
@@ -138,6 +142,11 @@ class AreaJob:
         self.limits = JobLimits(self.limits.energy_j if energy_j is None else energy_j,
                                 self.limits.time_s if time_s is None else time_s)
         return self._replan("extension")
+
+    @staticmethod
+    def energy_predicted(power_w: np.ndarray, skill: Skill) -> float:
+        """What the schedule plans to pay for, before its margin: the sum of max(e_k, 0) (J)."""
+        return float(np.sum(np.maximum(power_w[1:], 0.0)) * skill.dt_s)
 
     @property
     def energy_used_j(self) -> float:
@@ -171,7 +180,7 @@ class AreaJob:
 
     def _skill(self, stroke: Stroke) -> Skill:
         path = PatternPath("line" if stroke.lanes == 1 else "zigzag", stroke.path_uv, stroke.length_m, {})
-        return skill_from_path(self.model, path, self.settings.force_n, self.settings.speed_m_s,
+        return skill_from_path(self.model, path, self.settings.force_n, stroke.speed_m_s,
                                meta={"surface": "area", "friction": self.friction})
 
     def _run_stroke(self, stroke: Stroke) -> None:
@@ -188,9 +197,11 @@ class AreaJob:
             self._transit_to(skill)
             if self.ended_by is not None:
                 return
-        self.energy["tcn_predicted_j"] += float(np.sum(np.maximum(power, 0.0)) * skill.dt_s)
+        self.energy["tcn_predicted_j"] += self.energy_predicted(power, skill)
         self.energy["map_predicted_j"] += stroke.predicted_j
-        self.energy["plan_bound_j"] += (1 + max(self.settings.margin, 0.0)) * stroke.predicted_j
+        # The calibrated bound of the chosen skill: (1 + margin) x the TCN's prediction.
+        self.energy["plan_bound_j"] += (1 + max(self.settings.margin, 0.0)) * self.energy_predicted(power, skill)
+        self.energy["map_bound_j"] += (1 + max(self.settings.margin, 0.0)) * stroke.predicted_j
         self.energy["schedule_bound_j"] += float(sum(schedule.bound_j(k) for k in range(1, len(skill))))
         self.executed.append(stroke)
         c = self.env.controller
@@ -269,6 +280,7 @@ class AreaJob:
         c.resume()
         c.set_tool_axis_stiffness(TRANSIT_STIFFNESS_N_M)
         self.energy["plan_bound_j"] += transit_bound_j(float(np.linalg.norm(skill.position_m[0] - tcp)))
+        self.energy["map_bound_j"] += transit_bound_j(float(np.linalg.norm(skill.position_m[0] - tcp)))
         budget = transit_schedule(transit, c.gains)
         self.energy["schedule_bound_j"] += float(sum(budget.bound_j(k) for k in range(1, len(transit))))
         self._drive(transit, budget, "transit")
@@ -282,6 +294,8 @@ class AreaJob:
         c.set_watch(None)
         c.resume()
         c.set_tool_axis_stiffness(TRANSIT_STIFFNESS_N_M)
+        self.energy["plan_bound_j"] += transit_bound_j(0.03)
+        self.energy["map_bound_j"] += transit_bound_j(0.03)
         self._drive(lift, transit_schedule(lift, c.gains), "transit")
         self.ended_by = self.ended_by or "done"
 
@@ -297,6 +311,7 @@ class AreaJob:
         c.resume()
         c.set_tool_axis_stiffness(Retreat.stiffness_n_m)
         self.energy["plan_bound_j"] += retreat.allowance_j
+        self.energy["map_bound_j"] += retreat.allowance_j
         self.energy["schedule_bound_j"] += retreat.allowance_j
         self.retreat_log = []
         steps = int(round(3.0 / self.env.control_period_s))
@@ -362,6 +377,7 @@ class AreaJob:
         e["used_j"] = self.energy_used_j
         e["per_cm2_mj"] = 1e3 * self.energy_used_j / wiped
         e["map_per_cm2_mj"] = 1e3 * (e["map_predicted_j"]) / wiped
+        e["wipe_over_map"] = e["wipe_j"] / e["map_predicted_j"] if e["map_predicted_j"] > 0 else None
         e["within_plan_bound"] = bool(self.energy_used_j <= e["plan_bound_j"])
         return {"coverage": cov, "energy": e, "halts": self.halts, "misses": self.misses,
                 "recoveries": self.recoveries, "hits": self.hits, "ended_by": self.ended_by,

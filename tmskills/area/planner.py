@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tmskills.area.coverage import CELL_M, WIPED_RADIUS_M, CoverageGrid, _dilate, _disc_offsets
-from tmskills.area.lane_map import LANE_KEYS
+from tmskills.area.coverage import CELL_M, REACH_RADIUS_M, WIPED_RADIUS_M, CoverageGrid, _dilate, _disc_offsets
+from tmskills.area.lane_map import lane_key, map_speeds
 from tmskills.area.transit import transit_bound_j, transit_duration_s
 from tmskills.errors import UserError
 from tmskills.learn.heatmap import EnergyMap
@@ -39,19 +39,21 @@ from tmskills.skills.patterns import PATH_STEP_M
 from tmskills.skills.planner import APPROACH_S, RAMP_S
 
 ORIENTATIONS = ("auto", "u", "v")
+TURN_RADIUS_M = 0.004     # 0.6 m/s^2 at 5 cm/s
 PRICE_STEP_M = 0.01
 
 
 @dataclass(frozen=True)
 class PlanSettings:
-    """How strokes are drawn and timed. ``force_n`` and ``speed_m_s`` are the map's."""
+    """How strokes are drawn and timed. ``force_n`` is the map's; ``speed_m_s`` one of the
+    map's speeds, or None to let the planner choose among them."""
 
-    spacing_m: float = 0.035
+    spacing_m: float = 0.034
     orientation: str = "auto"
     force_n: float = 5.0
-    speed_m_s: float = 0.05
+    speed_m_s: float | None = None
     min_stroke_m: float = 0.03
-    max_stroke_s: float = 60.0
+    max_stroke_s: float = 120.0
     join_lanes: bool = True
     suspect_m: float = 0.03
     margin: float = 0.10     # the calibrated margin of the estimator (Calibration.margin)
@@ -70,6 +72,7 @@ class Stroke:
 
     path_uv: np.ndarray     # (M, 2) at PATH_STEP_M spacing
     axis: str               # "u" or "v": the lanes' direction
+    speed_m_s: float
     lanes: int              # lanes joined into it
     predicted_j: float      # the map's price
     duration_s: float       # approach + wipe
@@ -87,6 +90,7 @@ class AreaPlan:
     undone: list[Stroke] = field(default_factory=list)
     given_up: list[Stroke] = field(default_factory=list)
     orientation: str = "v"
+    speed_m_s: float = 0.05
     predicted_j: float = 0.0       # the map's price of the strokes
     transit_bound_j: float = 0.0   # what the transits before them may spend
     bound_j: float = 0.0           # the calibrated bound: (1 + margin) strokes + transits
@@ -97,6 +101,7 @@ class AreaPlan:
     def to_dict(self) -> dict:
         return {"strokes": len(self.strokes), "undone_strokes": len(self.undone),
                 "given_up_strokes": len(self.given_up), "orientation": self.orientation,
+                "speed_m_s": self.speed_m_s,
                 "predicted_j": self.predicted_j, "transit_bound_j": self.transit_bound_j,
                 "bound_j": self.bound_j, "time_s": self.time_s, "undone_cm2": self.undone_cm2,
                 "plan_ms": 1e3 * self.plan_s}
@@ -107,18 +112,25 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
     """Plan strokes over ``grid.remaining`` from the pad at ``start_uv`` (see the module docstring)."""
     t0 = time.perf_counter()
     axes = ("u", "v") if settings.orientation == "auto" else (settings.orientation,)
-    plans = [_plan_axis(grid, energy_map, np.asarray(start_uv, float), settings, a) for a in axes]
-    plan = min(plans, key=lambda p: (p.bound_j, len(p.strokes)))
+    speeds = map_speeds(energy_map) if settings.speed_m_s is None else (settings.speed_m_s,)
+    missing = [s for s in speeds if lane_key(axes[0], s) not in energy_map.energy_j]
+    if missing or not speeds:
+        raise UserError(f"the heat map has no strokes at {missing or 'any speed'} m/s; it was built "
+                        f"for {list(map_speeds(energy_map))} m/s")
+    plans = [_plan_axis(grid, energy_map, np.asarray(start_uv, float), settings, a, s)
+             for a in axes for s in speeds]
+    fitting = [p for p in plans if p.time_s <= time_left_s] or [min(plans, key=lambda p: p.time_s)]
+    plan = min(fitting, key=lambda p: (p.bound_j, len(p.strokes)))
     _apply_limits(plan, grid, np.asarray(start_uv, float), settings, energy_left_j, time_left_s)
     plan.plan_s = time.perf_counter() - t0
     return plan
 
 
-def _plan_axis(grid, energy_map, start_uv, settings, axis: str) -> AreaPlan:
+def _plan_axis(grid, energy_map, start_uv, settings, axis: str, speed: float) -> AreaPlan:
     a = "uv".index(axis)                 # along the lanes
-    useful = _dilate(grid.remaining, _disc_offsets(WIPED_RADIUS_M)) & grid.admissible
+    useful = _dilate(grid.remaining, _disc_offsets(REACH_RADIUS_M)) & grid.admissible
     if not useful.any():
-        return AreaPlan([], orientation=axis)
+        return AreaPlan([], orientation=axis, speed_m_s=speed)
     along = (grid.u_m, grid.v_m)[a]
     across = (grid.u_m, grid.v_m)[1 - a]
     cols = np.flatnonzero(useful.any(axis=a))     # across-indices with something to wipe
@@ -164,17 +176,17 @@ def _plan_axis(grid, energy_map, start_uv, settings, axis: str) -> AreaPlan:
         piece = left.pop(idx)
         ends = endpoints(piece)
         if hopeless:
-            given_up.append(_stroke([_line(ends[0], ends[1])], axis, energy_map, settings))
+            given_up.append(_stroke([_line(ends[0], ends[1])], axis, speed, energy_map))
             continue
         order.append((piece, ends[d], ends[1 - d]))
         here = ends[1 - d]
-    strokes = _join(order, axis, a, across, energy_map, grid, settings)
-    plan = AreaPlan(strokes, given_up=given_up, orientation=axis)
+    strokes = _join(order, axis, speed, a, across, energy_map, grid, settings)
+    plan = AreaPlan(strokes, given_up=given_up, orientation=axis, speed_m_s=speed)
     _price(plan, start_uv, settings)
     return plan
 
 
-def _join(order, axis, a, across, energy_map, grid, settings) -> list[Stroke]:
+def _join(order, axis, speed, a, across, energy_map, grid, settings) -> list[Stroke]:
     """Consecutive neighbouring lanes whose facing ends line up become one zigzag stroke."""
     strokes, chain, duration = [], [], 0.0
     for (k, _, _), p_start, p_end in order:
@@ -182,7 +194,7 @@ def _join(order, axis, a, across, energy_map, grid, settings) -> list[Stroke]:
         if chain and settings.join_lanes:
             pk, ps, pe = chain[-1]
             gap = abs(across[k] - across[pk])
-            seg_s = (np.linalg.norm(p_end - p_start) + np.pi * gap / 2) / settings.speed_m_s
+            seg_s = (np.linalg.norm(p_end - p_start) + 2 * gap) / speed
             aligned = (abs(pe[a] - p_start[a]) <= 2 * CELL_M + 1e-9 and gap <= settings.spacing_m + 1e-9
                        and np.sign(pe[a] - ps[a]) == -np.sign(p_end[a] - p_start[a]))
             if aligned and duration + seg_s <= settings.max_stroke_s and _turn_ok(chain[-1], seg, a, grid):
@@ -190,38 +202,40 @@ def _join(order, axis, a, across, energy_map, grid, settings) -> list[Stroke]:
                 duration += seg_s
                 continue
         if chain:
-            strokes.append(_chain_stroke(chain, axis, a, energy_map, settings))
-        chain, duration = [seg], np.linalg.norm(p_end - p_start) / settings.speed_m_s
+            strokes.append(_chain_stroke(chain, axis, speed, a, energy_map))
+        chain, duration = [seg], np.linalg.norm(p_end - p_start) / speed
     if chain:
-        strokes.append(_chain_stroke(chain, axis, a, energy_map, settings))
+        strokes.append(_chain_stroke(chain, axis, speed, a, energy_map))
     return strokes
 
 
 def _turn_points(prev, seg, a) -> np.ndarray:
-    """A U-turn from the end of ``prev`` to the start of ``seg``: a half circle whose apex is at
-    the lanes' common end, so both lanes are shortened by its radius there."""
+    """The turn from the end of ``prev`` to the start of ``seg``: a quarter circle of
+    ``TURN_RADIUS_M``, a straight step across and another quarter circle, its outer edge at the
+    lanes' common (inner) end, so the lanes run almost to the end and leave no corner unwiped."""
     (_, ps, pe), (_, ss, _) = prev, seg
-    r = abs(ss[1 - a] - pe[1 - a]) / 2
-    out = np.sign(pe[a] - ps[a])
+    gap = ss[1 - a] - pe[1 - a]
+    r = min(TURN_RADIUS_M, abs(gap) / 2)
+    out, side = np.sign(pe[a] - ps[a]), np.sign(gap)
     end_a = out * min(out * pe[a], out * ss[a])          # the inner of the two ends
-    centre = np.empty(2)
-    centre[a], centre[1 - a] = end_a - out * r, (pe[1 - a] + ss[1 - a]) / 2
-    phi = np.linspace(-np.pi / 2, np.pi / 2, max(int(np.pi * r / PATH_STEP_M), 8))
-    side = np.sign(ss[1 - a] - pe[1 - a])
-    pts = np.empty((len(phi), 2))
-    pts[:, a] = centre[a] + out * r * np.cos(phi)
-    pts[:, 1 - a] = centre[1 - a] + side * r * np.sin(phi)
-    return pts
+    phi = np.linspace(0.0, np.pi / 2, 12)
+    first = np.empty((len(phi), 2))                       # turning from "out" to "side"
+    first[:, a] = end_a - out * r + out * r * np.sin(phi)
+    first[:, 1 - a] = pe[1 - a] + side * r * (1 - np.cos(phi))
+    second = np.empty((len(phi), 2))                      # turning from "side" to "back"
+    second[:, a] = end_a - out * r + out * r * np.cos(phi)
+    second[:, 1 - a] = ss[1 - a] - side * r * (1 - np.sin(phi))
+    return np.concatenate([first, second])
 
 
 def _turn_ok(prev, seg, a, grid) -> bool:
     return bool(np.all(grid.is_admissible(_turn_points(prev, seg, a))))
 
 
-def _chain_stroke(chain, axis, a, energy_map, settings) -> Stroke:
+def _chain_stroke(chain, axis, speed, a, energy_map) -> Stroke:
     if len(chain) == 1:
         _, s, e = chain[0]
-        return _stroke([_line(s, e)], axis, energy_map, settings)
+        return _stroke([_line(s, e)], axis, speed, energy_map)
     parts = []
     for i, (k, s, e) in enumerate(chain):
         s, e = s.copy(), e.copy()
@@ -232,7 +246,7 @@ def _chain_stroke(chain, axis, a, energy_map, settings) -> Stroke:
         if i + 1 < len(chain):
             e = _turn_points(chain[i], chain[i + 1], a)[0].copy()
         parts.append(_line(s, e))
-    return _stroke(parts, axis, energy_map, settings, lanes=len(chain))
+    return _stroke(parts, axis, speed, energy_map, lanes=len(chain))
 
 
 def _line(p0, p1) -> np.ndarray:
@@ -240,7 +254,7 @@ def _line(p0, p1) -> np.ndarray:
     return p0 + np.linspace(0.0, 1.0, n + 1)[:, None] * (p1 - p0)
 
 
-def _stroke(parts, axis, energy_map, settings, lanes: int = 1) -> Stroke:
+def _stroke(parts, axis, speed, energy_map, lanes: int = 1) -> Stroke:
     """Resample the parts at ``PATH_STEP_M`` and price the stroke on the map."""
     uv = np.concatenate(parts)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(uv, axis=0), axis=1))])
@@ -249,11 +263,11 @@ def _stroke(parts, axis, energy_map, settings, lanes: int = 1) -> Stroke:
     targets = np.append(np.arange(0.0, s[-1], PATH_STEP_M), s[-1])
     path = np.stack([np.interp(targets, s, uv[:, 0]), np.interp(targets, s, uv[:, 1])], axis=1)
     length = float(s[-1])
-    return Stroke(path, axis, lanes, price_path_j(energy_map, path, axis),
-                  APPROACH_S + length / settings.speed_m_s + RAMP_S)
+    return Stroke(path, axis, speed, lanes, price_path_j(energy_map, path, axis, speed),
+                  APPROACH_S + length / speed + RAMP_S)
 
 
-def price_path_j(energy_map: EnergyMap, path_uv: np.ndarray, axis: str) -> float:
+def price_path_j(energy_map: EnergyMap, path_uv: np.ndarray, axis: str, speed_m_s: float) -> float:
     """The map's energy of a pad-centre path: ``energy_at`` per metre, every ``PRICE_STEP_M``."""
     seg = np.linalg.norm(np.diff(path_uv, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
@@ -262,7 +276,7 @@ def price_path_j(energy_map: EnergyMap, path_uv: np.ndarray, axis: str) -> float
     probe = np.append(np.arange(0.0, s[-1], PRICE_STEP_M), s[-1])
     u = np.clip(np.interp(probe, s, path_uv[:, 0]), energy_map.u_m[0], energy_map.u_m[-1])
     v = np.clip(np.interp(probe, s, path_uv[:, 1]), energy_map.v_m[0], energy_map.v_m[-1])
-    per_m = energy_map.energy_on(u, v, LANE_KEYS[axis]) / energy_map.settings.get("length_m", 0.1)
+    per_m = energy_map.energy_on(u, v, lane_key(axis, speed_m_s)) / energy_map.settings.get("length_m", 0.1)
     weights = np.diff(probe, prepend=probe[0], append=probe[-1])
     weights = 0.5 * (weights[:-1] + weights[1:])
     return float(np.sum(per_m * weights))
