@@ -12,7 +12,9 @@ Three masks of pad *centres* and cells, kept apart because they mean different t
 * ``covered`` -- cells the pad face has wiped, from the measured pad position while it pressed.
 
 A **mark** (:meth:`mark_disc`, :meth:`mark_path`) removes pad centres from ``admissible``:
-where contact was lost, where an approach found no surface, or a band given up near a loss.
+where contact was lost, where an approach found no surface, or a band given up near a loss;
+:meth:`give_up_near_marks` removes cells from ``reachable``: what no stroke can wipe between
+marks (pieces too short for a stroke, among losses).
 The marks are kept as a list (what they are, where), for the report and the picture.
 """
 
@@ -57,10 +59,12 @@ class CoverageGrid:
         self.in_region = np.zeros(shape, bool)
         self.excluded = np.zeros(shape, bool)
         self.covered = np.zeros(shape, bool)
+        self.given_up = np.zeros(shape, bool)
         (u0, u1), (v0, v1) = self.extent_uv
         self.inside_margin = ((self.uu >= u0 + MARGIN_M) & (self.uu <= u1 - MARGIN_M)
                               & (self.vv >= v0 + MARGIN_M) & (self.vv <= v1 - MARGIN_M))
         self._disc = _disc_offsets(REACH_RADIUS_M)
+        self._wiped_disc = _disc_offsets(WIPED_RADIUS_M)
         for region in list(self.regions):
             self.in_region |= region.contains(self.uu, self.vv)
         self._update()
@@ -79,7 +83,7 @@ class CoverageGrid:
 
     def _update(self) -> None:
         self.admissible = self.in_region & self.inside_margin & ~self.excluded
-        self.reachable = self.in_region & _dilate(self.admissible, self._disc)
+        self.reachable = self.in_region & _dilate(self.admissible, self._disc) & ~self.given_up
 
     # ------------------------------------------------------------------ marks
     def mark_disc(self, uv, radius_m: float, kind: str) -> Mark:
@@ -96,11 +100,22 @@ class CoverageGrid:
         self._update()
         return mark
 
+    def give_up_near_marks(self, cells: np.ndarray, distance_m: float) -> int:
+        """Give up the ``cells`` (a mask) that lie within ``distance_m`` of a mark's keep-out:
+        left over between marks, where the surface is in doubt. Returns how many."""
+        near = self.in_region & _dilate(self.excluded, _disc_offsets(distance_m))
+        doubt = cells & near & ~self.given_up
+        if doubt.any():
+            self.given_up |= doubt
+            self.marks.append(Mark("given up", np.stack([self.uu[doubt], self.vv[doubt]], 1), CELL_M / 2))
+            self._update()
+        return int(doubt.sum())
+
     def in_marks(self, uv, tolerance_m: float = 0.0) -> np.ndarray:
         """Whether points (..., 2) lie inside a mark (shrunk by ``tolerance_m``)."""
         uv = np.atleast_2d(np.asarray(uv, float))
         out = np.zeros(len(uv), bool)
-        for m in self.marks:
+        for m in self._keep_out():
             d = np.min(np.linalg.norm(uv[:, None, :] - m.points_uv[None], axis=2), axis=1)
             out |= d < m.radius_m - tolerance_m
         return out
@@ -110,7 +125,14 @@ class CoverageGrid:
         if not self.marks:
             return np.inf
         p = np.asarray(uv, float)
-        return float(min(np.min(np.linalg.norm(m.points_uv - p, axis=1)) - m.radius_m for m in self.marks))
+        marks = self._keep_out()
+        if not marks:
+            return np.inf
+        return float(min(np.min(np.linalg.norm(m.points_uv - p, axis=1)) - m.radius_m for m in marks))
+
+    def _keep_out(self) -> list[Mark]:
+        """The marks that keep pad centres out (not the given-up cells)."""
+        return [m for m in self.marks if m.radius_m > CELL_M / 2]
 
     # ------------------------------------------------------------------ cells
     def index(self, uv) -> tuple[int, int] | None:
@@ -150,18 +172,15 @@ class CoverageGrid:
         return self.reachable & ~self.covered
 
     def footprint_cells(self, points_uv: np.ndarray) -> np.ndarray:
-        """Mask of the cells within ``WIPED_RADIUS_M`` of a path's points."""
-        hit = np.zeros(self.uu.shape, bool)
-        for p in np.atleast_2d(points_uv):
-            c = self.index(p)
-            if c is None:
-                continue
-            r = int(np.ceil(WIPED_RADIUS_M / CELL_M))
-            i0, i1 = max(c[0] - r, 0), min(c[0] + r + 1, len(self.u_m))
-            j0, j1 = max(c[1] - r, 0), min(c[1] + r + 1, len(self.v_m))
-            hit[i0:i1, j0:j1] |= ((self.uu[i0:i1, j0:j1] - p[0]) ** 2
-                                  + (self.vv[i0:i1, j0:j1] - p[1]) ** 2 <= WIPED_RADIUS_M ** 2)
-        return hit
+        """Mask of the cells a pad centred on a path's points would wipe (nearest cell centres,
+        dilated by ``WIPED_RADIUS_M``)."""
+        uv = np.atleast_2d(np.asarray(points_uv, float))
+        i = np.floor((uv[:, 0] - self.u_m[0]) / CELL_M + 0.5).astype(int)
+        j = np.floor((uv[:, 1] - self.v_m[0]) / CELL_M + 0.5).astype(int)
+        ok = (i >= 0) & (i < len(self.u_m)) & (j >= 0) & (j < len(self.v_m))
+        centres = np.zeros(self.uu.shape, bool)
+        centres[i[ok], j[ok]] = True
+        return _dilate(centres, self._wiped_disc)
 
     def coverage(self) -> dict:
         """Fractions (0-1) and areas (cm^2) of the region, what was reachable, what was wiped."""

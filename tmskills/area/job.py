@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tmskills.area.coverage import CoverageGrid
+from tmskills.area.coverage import CELL_M, CoverageGrid
 from tmskills.area.limits import JobLimits
 from tmskills.area.planner import AreaPlan, PlanSettings, Stroke, plan_area
 from tmskills.area.region import Region
@@ -93,6 +93,7 @@ class AreaJob:
         self.env = WipingEnv(surface, friction, record_ticks=True, max_episode_s=np.inf,
                              render_mode="rgb_array" if video_every else None, width=width, height=height)
         self.grid = CoverageGrid.over(model.extent_uv, regions)
+        self.present = self._present_cells()
         self.events: list[Event] = []
         self.trail = Trail()
         self.frames: list[np.ndarray] = []
@@ -119,6 +120,15 @@ class AreaJob:
         self.initial_plan = self.plan.to_dict()
 
     # ------------------------------------------------------------------ planning
+    @staticmethod
+    def plan_only(model: SurfaceModel, energy_map: EnergyMap, region: Region,
+                  settings: PlanSettings = PlanSettings(), limits: JobLimits = JobLimits()) -> AreaPlan:
+        """The plan a job would start with, without a simulator (for a look, or a benchmark)."""
+        grid = CoverageGrid.over(model.extent_uv, [region.check_inside(model.extent_uv)])
+        (u0, _), (v0, _) = region.bounds_uv
+        return plan_area(grid, energy_map, (u0, v0), settings, energy_left_j=limits.energy_j,
+                         time_left_s=limits.time_s)
+
     def _replan(self, reason: str) -> AreaPlan:
         energy_left = self.limits.energy_j - self.energy_used_j
         time_left = self.limits.time_s - self._sim_s
@@ -126,6 +136,8 @@ class AreaJob:
                          energy_left_j=energy_left, time_left_s=time_left)
         for stroke in plan.given_up:   # the band is left alone from now on, and shown as such
             self.grid.mark_path(stroke.path_uv[::10], self.settings.spacing_m / 2, "given up")
+        if plan.left_cells is not None and self.grid.marks:   # leftovers among losses
+            self.grid.give_up_near_marks(plan.left_cells, self.settings.suspect_m + self.mark_radius_m)
         if reason != "start":
             self.replan_s.append(plan.plan_s)
         self.events.append(Event("plan" if reason == "start" else "replan", self._sim_s, None,
@@ -141,7 +153,10 @@ class AreaJob:
             self.grid.add_region(region.check_inside(self.model.extent_uv))
         self.limits = JobLimits(self.limits.energy_j if energy_j is None else energy_j,
                                 self.limits.time_s if time_s is None else time_s)
-        return self._replan("extension")
+        plan = self._replan("extension")
+        if plan.strokes and self.ended_by == "done":
+            self.ended_by = None   # a finished job takes up the new work
+        return plan
 
     @staticmethod
     def energy_predicted(power_w: np.ndarray, skill: Skill) -> float:
@@ -155,8 +170,9 @@ class AreaJob:
 
     # ------------------------------------------------------------------ running
     def run(self, *, until_s: float | None = None, progress: bool = False) -> dict:
-        """Run strokes until the plan is done (or the robot time reaches ``until_s``, or a
-        halt ends a job without recovery); returns :meth:`summary`. Call again to go on."""
+        """Run strokes until the plan is done (or, checked between strokes, the robot time
+        reaches ``until_s``; or a halt ends a job without recovery); returns :meth:`summary`.
+        Call again to go on (after :meth:`extend`, say)."""
         bar = None
         if progress:
             from tqdm import tqdm
@@ -368,9 +384,20 @@ class AreaJob:
         self.trail.phase.append(phase)
         self._here_uv = np.asarray(uv, float)
 
+    def _present_cells(self) -> np.ndarray:
+        """Ground truth, for the report only: cells where the executed surface is really there
+        (not in its hole, not past its edge). The job never reads it."""
+        g, surface = self.grid, self.env.surface
+        local = surface.world_to_local(self.model.point(g.uu.ravel(), g.vv.ravel()))
+        return np.array([surface.covers(x, y) for x, y, _ in local]).reshape(g.uu.shape)
+
     # ------------------------------------------------------------------ report
     def summary(self) -> dict:
         cov = self.grid.coverage()
+        g, truth = self.grid, self.present & self.grid.in_region
+        cov["present_cm2"] = float(truth.sum() * (100 * CELL_M) ** 2)
+        cov["coverage_of_present"] = float((g.covered & truth).sum() / max(int(truth.sum()), 1))
+        cov["wiped_absent_cm2"] = float((g.covered & g.in_region & ~self.present).sum() * (100 * CELL_M) ** 2)
         wiped = max(cov["wiped_cm2"], 1e-9)
         lat = np.array(self.replan_s) * 1e3
         e = dict(self.energy)

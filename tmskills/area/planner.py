@@ -89,6 +89,7 @@ class AreaPlan:
     strokes: list[Stroke]
     undone: list[Stroke] = field(default_factory=list)
     given_up: list[Stroke] = field(default_factory=list)
+    left_cells: np.ndarray | None = None   # remaining cells no stroke of the plan covers
     orientation: str = "v"
     speed_m_s: float = 0.05
     predicted_j: float = 0.0       # the map's price of the strokes
@@ -122,6 +123,10 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
     fitting = [p for p in plans if p.time_s <= time_left_s] or [min(plans, key=lambda p: p.time_s)]
     plan = min(fitting, key=lambda p: (p.bound_j, len(p.strokes)))
     _apply_limits(plan, grid, np.asarray(start_uv, float), settings, energy_left_j, time_left_s)
+    union = np.zeros(grid.uu.shape, bool)
+    for s in plan.strokes + plan.undone:
+        union |= grid.footprint_cells(s.path_uv[::10])
+    plan.left_cells = grid.remaining & ~union
     plan.plan_s = time.perf_counter() - t0
     return plan
 

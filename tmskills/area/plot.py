@@ -41,6 +41,10 @@ def plot_job(job, path, title: str | None = None) -> Path:
     ext = [grid.u_m[0] - CELL_M / 2, grid.u_m[-1] + CELL_M / 2, grid.v_m[0] - CELL_M / 2, grid.v_m[-1] + CELL_M / 2]
     shade = np.where(grid.covered, 2, np.where(grid.reachable, 1, 0)).T
     ax1.imshow(shade, origin="lower", extent=ext, cmap="Greens", vmin=0, vmax=2.5, interpolation="nearest")
+    if grid.given_up.any():
+        ax1.contourf(grid.u_m, grid.v_m, grid.given_up.T.astype(float), levels=[0.5, 1.5], colors="none",
+                     hatches=["////"])
+        ax1.plot([], [], color="gray", lw=4, alpha=0.5, label="given up (hatched)")
     _outline(ax1, grid.reachable, grid, "k", "reachable")
     trail = np.array(job.trail.uv) if job.trail.uv else np.zeros((0, 2))
     phases = np.array(job.trail.phase)
@@ -57,6 +61,8 @@ def plot_job(job, path, title: str | None = None) -> Path:
         ax1.plot([], [], "--", color="tab:brown", lw=0.7, label="re-planned strokes")
     seen = set()
     for m in grid.marks:
+        if m.radius_m <= CELL_M / 2:
+            continue   # given-up cells: hatched above
         color, marker = _MARK_STYLE.get(m.kind, ("k", "o"))
         for p in m.points_uv:
             ax1.add_patch(Circle(p, m.radius_m, fill=False, ec=color, lw=0.8, alpha=0.7))

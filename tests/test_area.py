@@ -1,0 +1,174 @@
+"""Area wiping (tmskills.area): regions and limits, the planner, one continuous run with a
+recovery, the retreat's energy rule, keep-out marks and extension."""
+
+import numpy as np
+import pytest
+
+from tmskills.area import AreaJob, CoverageGrid, JobLimits, PlanSettings, Region, plan_area
+from tmskills.area.lane_map import lane_key
+from tmskills.errors import UserError
+from tmskills.learn.heatmap import EnergyMap
+from tmskills.skills.surface_model import scanned_surface
+
+SPEED = 0.05
+
+
+def _map(model, per_lane_j=(0.6, 0.5)) -> EnergyMap:
+    """A synthetic stroke map: lanes along u cost 6 J/m, along v 5 J/m, everywhere."""
+    u = np.linspace(*model.extent_uv[0], 5)
+    v = np.linspace(*model.extent_uv[1], 5)
+    ones = np.ones((5, 5))
+    return EnergyMap("planar", u, v, {lane_key("u", SPEED): per_lane_j[0] * ones,
+                                      lane_key("v", SPEED): per_lane_j[1] * ones},
+                     model.origin_m, model.axes, {"length_m": 0.1, "speeds_m_s": [SPEED]})
+
+
+def _power(skill):
+    return np.full(len(skill), 0.3)   # W: about what a planar wipe at 5 cm/s draws
+
+
+@pytest.fixture(scope="module")
+def planar():
+    return scanned_surface("planar")
+
+
+# ------------------------------------------------------------------ input
+@pytest.mark.parametrize("vertices, words", [
+    ([[0, 0], [0.1, 0]], "at least 3"),
+    ([[0, 0], [0.1, np.nan], [0, 0.1]], "finite"),
+    ([[0, 0], [0.1, 0.1], [0.1, 0], [0, 0.1]], "crosses itself"),
+    ([[0, 0], [0.001, 0], [0, 0.001]], "area"),
+])
+def test_bad_regions_are_one_line_errors(vertices, words):
+    with pytest.raises(UserError, match=words) as err:
+        Region(np.array(vertices, float))
+    assert "\n" not in str(err.value)
+
+
+def test_region_text_outside_the_patch_or_unreadable_is_refused(planar):
+    with pytest.raises(UserError, match="outside the scanned patch"):
+        Region.parse("1,1;1.1,1;1.1,1.1", planar.extent_uv)
+    with pytest.raises(UserError, match="cannot read region"):
+        Region.parse("0,0;a,b;1,1", planar.extent_uv)
+    with pytest.raises(UserError, match="two numbers"):
+        Region.parse("0,0,0;0.1,0;0,0.1", planar.extent_uv)
+    r = Region.parse("-0.05,-0.05;0.05,-0.05;0.05,0.05;-0.05,0.05", planar.extent_uv)
+    assert r.area_m2 == pytest.approx(0.01)
+    assert r.contains(0.0, 0.0) and not r.contains(0.06, 0.0)
+
+
+@pytest.mark.parametrize("kwargs, words", [({"energy_j": -1}, "energy limit must be > 0"),
+                                           ({"time_s": 0}, "time limit must be > 0"),
+                                           ({"energy_j": float("nan")}, "energy limit"),
+                                           ({"time_s": "soon"}, "must be a number")])
+def test_bad_limits_are_one_line_errors(kwargs, words):
+    with pytest.raises(UserError, match=words) as err:
+        JobLimits(**kwargs)
+    assert "\n" not in str(err.value)
+
+
+# ------------------------------------------------------------------ planner
+def test_plan_covers_the_reachable_region_keeps_out_of_marks_and_prices_with_the_map(planar):
+    grid = CoverageGrid.over(planar.extent_uv, [Region.whole(planar.extent_uv)])
+    assert plan_area(grid, _map(planar), (-0.2, -0.2)).orientation == "v"  # the map's cheaper way
+    assert plan_area(grid, _map(planar, (0.5, 0.6)), (-0.2, -0.2)).orientation == "u"
+    grid.mark_disc((0.0, 0.02), 0.03, "loss")
+    plan = plan_area(grid, _map(planar), (-0.2, -0.2), PlanSettings(join_lanes=False, orientation="v"))
+    assert plan.plan_s < 2.0                               # the whole 40 x 40 cm patch
+    footprint = np.zeros_like(grid.covered)
+    for s in plan.strokes:
+        assert not grid.in_marks(s.path_uv).any()         # never into the keep-out disc
+        assert s.predicted_j == pytest.approx(5.0 * s.length_m, rel=0.02)
+        footprint |= grid.footprint_cells(s.path_uv)
+    assert (footprint & grid.reachable).sum() >= 0.99 * grid.reachable.sum()
+
+
+def test_an_energy_limit_leaves_strokes_undone_and_says_so_before_they_run(planar):
+    grid = CoverageGrid.over(planar.extent_uv, [Region.whole(planar.extent_uv)])
+    full = plan_area(grid, _map(planar), (-0.2, -0.2))
+    cut = plan_area(grid, _map(planar), (-0.2, -0.2), energy_left_j=0.5 * full.bound_j)
+    assert cut.undone and cut.undone_cm2 > 0 and cut.bound_j <= 0.5 * full.bound_j
+    assert len(cut.strokes) + len(cut.undone) == len(full.strokes)
+
+
+# ------------------------------------------------------------------ running
+class _ScriptedHalt(AreaJob):
+    """Halts the controller once, ``at_s`` into the run, while a stroke presses."""
+
+    at_s = 3.0
+
+    def _advance(self, pos, quat, twist, force, inject, account):
+        if account == "wipe_j" and not getattr(self, "_fired", False) and self._sim_s >= self.at_s:
+            self._fired = True
+            self.env.controller.halt()
+        return super()._advance(pos, quat, twist, force, inject, account)
+
+
+@pytest.fixture(scope="module")
+def halted_job(planar):
+    region = Region.rectangle(-0.06, 0.04, -0.06, 0.06)
+    job = _ScriptedHalt("planar", planar, _map(planar), _power, region,
+                        settings=PlanSettings(speed_m_s=SPEED))
+    job.run()
+    return job
+
+
+def test_a_halt_mid_run_is_recovered_and_the_run_completes(halted_job):
+    s = halted_job.summary()
+    assert s["halts"] == 1 and s["recoveries"] == 1 and s["ended_by"] == "done"
+    assert s["hits"] == 0 and s["fault"] is None
+    assert s["coverage"]["coverage_of_reachable"] >= 0.95
+    assert [e.kind for e in halted_job.events].count("replan") == 1
+    assert s["energy"]["used_j"] <= s["energy"]["plan_bound_j"]
+    # One continuous run: the pad never jumps between two control periods.
+    trail = np.array(halted_job.trail.uv)
+    assert np.max(np.linalg.norm(np.diff(trail, axis=0), axis=1)) < 0.005
+
+
+def test_the_keep_out_region_is_never_reentered(halted_job):
+    loss = next(e for e in halted_job.events if e.kind == "loss")
+    mark = halted_job.grid.marks[0]
+    trail = np.array(halted_job.trail.uv)
+    phases = np.array(halted_job.trail.phase)
+    after = np.arange(len(trail)) * halted_job.env.control_period_s > loss.time_s + 1.0
+    on_surface = np.isin(phases, ("wipe", "approach")) & after
+    d = np.linalg.norm(trail[on_surface] - mark.points_uv[0], axis=1)
+    assert on_surface.any() and d.min() >= mark.radius_m - 0.003
+
+
+def test_the_retreat_never_pushes_toward_the_surface(halted_job):
+    """Every period of the retreat: the controller's force has no inward-normal component and the
+    reference stays outside the pad; it spends no more than its allowance."""
+    log = np.array(halted_job.retreat_log)
+    height, outward_force, lead = log.T
+    assert np.all(outward_force >= 0.0) and np.all(lead > 0.0)
+    assert height[-1] >= 0.029
+    assert halted_job.energy["retreat_j"] <= 0.3 + 1e-9
+
+
+def test_extension_replans_only_the_remainder(planar):
+    first = Region.rectangle(-0.08, 0.0, -0.06, 0.02)
+    job = AreaJob("planar", planar, _map(planar), _power, first,
+                  settings=PlanSettings(speed_m_s=SPEED, join_lanes=False))
+    job.run(until_s=2.0)                                 # stopped after its first stroke
+    wiped_before = job.grid.covered.copy()
+    assert job.plan.strokes and job.summary()["ended_by"] is None
+    extra = Region.rectangle(0.04, 0.12, -0.06, 0.06)
+    plan = job.extend(extra, time_s=300.0)
+    assert job.limits.time_s == 300.0 and job.events[-1].detail["reason"] == "extension"
+    remaining = job.grid.remaining
+    assert plan.strokes
+    idle = total = 0
+    for s in plan.strokes:   # every stroke wipes what is left; hardly a sample goes over wiped ground only
+        assert (job.grid.footprint_cells(s.path_uv) & remaining).any()
+        points = s.path_uv[::20]
+        idle += sum(not (job.grid.footprint_cells(p) & remaining).any() for p in points)
+        total += len(points)
+    assert idle <= 0.1 * total
+    union = np.zeros_like(remaining)
+    for s in plan.strokes:
+        union |= job.grid.footprint_cells(s.path_uv)
+    assert (union & remaining).sum() >= 0.95 * remaining.sum()
+    s = job.run()
+    assert s["ended_by"] == "done" and s["coverage"]["coverage_of_reachable"] >= 0.95
+    assert (job.grid.covered & extra.contains(job.grid.uu, job.grid.vv)).any()
