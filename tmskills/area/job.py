@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tmskills.area.coverage import CELL_M, CoverageGrid
+from tmskills.area.coverage import CELL_M, REACH_RADIUS_M, CoverageGrid, _dilate, _disc_offsets
 from tmskills.area.limits import JobLimits
 from tmskills.area.planner import AreaPlan, PlanSettings, Stroke, plan_area
 from tmskills.area.region import Region
@@ -137,7 +137,7 @@ class AreaJob:
         for stroke in plan.given_up:   # the band is left alone from now on, and shown as such
             self.grid.mark_path(stroke.path_uv[::10], self.settings.spacing_m / 2, "given up")
         if plan.left_cells is not None and self.grid.marks:   # leftovers among losses
-            self.grid.give_up_near_marks(plan.left_cells, self.settings.suspect_m + self.mark_radius_m)
+            self.grid.give_up_near_marks(plan.left_cells, self.settings.suspect_m + REACH_RADIUS_M)
         if reason != "start":
             self.replan_s.append(plan.plan_s)
         self.events.append(Event("plan" if reason == "start" else "replan", self._sim_s, None,
@@ -385,11 +385,13 @@ class AreaJob:
         self._here_uv = np.asarray(uv, float)
 
     def _present_cells(self) -> np.ndarray:
-        """Ground truth, for the report only: cells where the executed surface is really there
-        (not in its hole, not past its edge). The job never reads it."""
+        """Ground truth, for the report only: cells within the pad's reach without any mark
+        where the executed surface is really there (not in its hole, not past its edge). The
+        job never reads it."""
         g, surface = self.grid, self.env.surface
         local = surface.world_to_local(self.model.point(g.uu.ravel(), g.vv.ravel()))
-        return np.array([surface.covers(x, y) for x, y, _ in local]).reshape(g.uu.shape)
+        there = np.array([surface.covers(x, y) for x, y, _ in local]).reshape(g.uu.shape)
+        return there & _dilate(g.in_region & g.inside_margin, _disc_offsets(REACH_RADIUS_M))
 
     # ------------------------------------------------------------------ report
     def summary(self) -> dict:

@@ -55,7 +55,7 @@ class PlanSettings:
     min_stroke_m: float = 0.03
     max_stroke_s: float = 120.0
     join_lanes: bool = True
-    suspect_m: float = 0.03
+    suspect_m: float = 0.01
     margin: float = 0.10     # the calibrated margin of the estimator (Calibration.margin)
 
     def __post_init__(self):

@@ -22,7 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "the scan's surface coordinates (m)")
     p.add_argument("--energy-j", type=float, default=float("inf"), help="energy limit (J), default none")
     p.add_argument("--time-s", type=float, default=float("inf"), help="robot-time limit (s), default none")
-    p.add_argument("--spacing", type=float, default=0.035, help="lane spacing (m), default 0.035")
+    p.add_argument("--spacing", type=float, default=0.034, help="lane spacing (m), default 0.034")
     p.add_argument("--orientation", choices=("auto", "u", "v"), default="auto",
                    help="lane direction (default auto: the map's cheapest)")
     p.add_argument("--no-recovery", action="store_true", help="the baseline: the first halt ends the job")
