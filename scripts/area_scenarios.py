@@ -142,15 +142,16 @@ def _line(r) -> str:
 
 def markdown(rows) -> str:
     head = ("| scenario | coverage of reachable | of surface present | halts | misses | recoveries | hits "
-            "| energy (J) | calibrated bound (J) | mJ/cm² | map's mJ/cm² | re-plan p50 / p95 (ms) |")
-    lines = [head, "|" + "---|" * 12]
+            "| energy (J) | calibrated bound (J) | mJ/cm² | map's mJ/cm² | strokes: drawn / map "
+            "| re-plan p50 / p95 (ms) | robot time (s) |")
+    lines = [head, "|" + "---|" * 14]
     for r in rows:
         lat = (f"{r['replan_ms_p50']:.0f} / {r['replan_ms_p95']:.0f}" if r["replan_ms_p50"] is not None
                else "-")
         lines.append(f"| {r['scenario']} | {100 * r['coverage_reachable']:.1f} % | "
                      f"{100 * r['coverage_present']:.1f} % | {r['halts']} | {r['misses']} | {r['recoveries']} | "
                      f"{r['hits']} | {r['energy_j']:.2f} | {r['bound_j']:.2f} | {r['mj_per_cm2']:.1f} | "
-                     f"{r['map_mj_per_cm2']:.1f} | {lat} |")
+                     f"{r['map_mj_per_cm2']:.1f} | {r['wipe_over_map']:.3f} | {lat} | {r['sim_s']:.0f} |")
     return "\n".join(lines)
 
 

@@ -120,15 +120,17 @@ class CoverageGrid:
             out |= d < m.radius_m - tolerance_m
         return out
 
-    def distance_to_marks_m(self, uv) -> float:
-        """Distance of a point from the nearest mark's edge (inf without marks; < 0 inside)."""
-        if not self.marks:
-            return np.inf
-        p = np.asarray(uv, float)
+    def distances_to_marks_m(self, uv: np.ndarray) -> np.ndarray:
+        """Distance of points (K, 2) from the nearest keep-out mark's edge (inf without marks;
+        < 0 inside one)."""
+        uv = np.atleast_2d(np.asarray(uv, float))
         marks = self._keep_out()
         if not marks:
-            return np.inf
-        return float(min(np.min(np.linalg.norm(m.points_uv - p, axis=1)) - m.radius_m for m in marks))
+            return np.full(len(uv), np.inf)
+        pts = np.concatenate([m.points_uv for m in marks])
+        radius = np.concatenate([np.full(len(m.points_uv), m.radius_m) for m in marks])
+        d = np.hypot(uv[:, None, 0] - pts[None, :, 0], uv[:, None, 1] - pts[None, :, 1]) - radius
+        return d.min(axis=1)
 
     def _keep_out(self) -> list[Mark]:
         """The marks that keep pad centres out (not the given-up cells)."""

@@ -118,8 +118,10 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
     if missing or not speeds:
         raise UserError(f"the heat map has no strokes at {missing or 'any speed'} m/s; it was built "
                         f"for {list(map_speeds(energy_map))} m/s")
-    plans = [_plan_axis(grid, energy_map, np.asarray(start_uv, float), settings, a, s)
-             for a in axes for s in speeds]
+    # Pad centres from which something not yet wiped is within reach.
+    useful = _dilate(grid.remaining, _disc_offsets(REACH_RADIUS_M)) & grid.admissible
+    plans = [p for a in axes for p in _plan_axis(grid, useful, energy_map, np.asarray(start_uv, float),
+                                                   settings, a, speeds)]
     fitting = [p for p in plans if p.time_s <= time_left_s] or [min(plans, key=lambda p: p.time_s)]
     plan = min(fitting, key=lambda p: (p.bound_j, len(p.strokes)))
     _apply_limits(plan, grid, np.asarray(start_uv, float), settings, energy_left_j, time_left_s)
@@ -131,11 +133,12 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
     return plan
 
 
-def _plan_axis(grid, energy_map, start_uv, settings, axis: str, speed: float) -> AreaPlan:
+def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds) -> list[AreaPlan]:
+    """The plans of lanes along ``axis``, one per speed: the same strokes, timed and priced
+    at each speed (joined so that the slowest stays within ``max_stroke_s``)."""
     a = "uv".index(axis)                 # along the lanes
-    useful = _dilate(grid.remaining, _disc_offsets(REACH_RADIUS_M)) & grid.admissible
     if not useful.any():
-        return AreaPlan([], orientation=axis, speed_m_s=speed)
+        return [AreaPlan([], orientation=axis, speed_m_s=speed) for speed in speeds]
     along = (grid.u_m, grid.v_m)[a]
     across = (grid.u_m, grid.v_m)[1 - a]
     cols = np.flatnonzero(useful.any(axis=a))     # across-indices with something to wipe
@@ -165,34 +168,44 @@ def _plan_axis(grid, energy_map, start_uv, settings, axis: str, speed: float) ->
 
     # Nearest first, each piece either way round, starting away from marks.
     order, given_up, here = [], [], start_uv
-    left = list(pieces)
+    left = [(piece, endpoints(piece)) for piece in pieces]
+    clear = grid.distances_to_marks_m(np.array([e for _, ends in left for e in ends]).reshape(-1, 2))
+    safe = [[bool(clear[2 * i] >= settings.suspect_m), bool(clear[2 * i + 1] >= settings.suspect_m)]
+            for i in range(len(left))]
     while left:
         best = None
-        for idx, piece in enumerate(left):
-            ends = endpoints(piece)
-            safe = [grid.distance_to_marks_m(e) >= settings.suspect_m for e in ends]
-            for d, e in ((0, ends[0]), (1, ends[1])):
-                if not safe[d] and safe[1 - d]:
+        for idx, (piece, ends) in enumerate(left):
+            ok = safe[idx]
+            for d in (0, 1):
+                if not ok[d] and ok[1 - d]:
                     continue
-                cost = float(np.linalg.norm(e - here)) + (0.0 if safe[d] else 1e3)
+                cost = float(np.hypot(*(ends[d] - here))) + (0.0 if ok[d] else 1e3)
                 if best is None or cost < best[0]:
-                    best = (cost, idx, d, all(not s for s in safe))
+                    best = (cost, idx, d, not (ok[0] or ok[1]))
         _, idx, d, hopeless = best
-        piece = left.pop(idx)
-        ends = endpoints(piece)
+        piece, ends = left.pop(idx)
+        safe.pop(idx)
         if hopeless:
-            given_up.append(_stroke([_line(ends[0], ends[1])], axis, speed, energy_map))
+            given_up.append(_line(ends[0], ends[1]))
             continue
         order.append((piece, ends[d], ends[1 - d]))
         here = ends[1 - d]
-    strokes = _join(order, axis, speed, a, across, energy_map, grid, settings)
-    plan = AreaPlan(strokes, given_up=given_up, orientation=axis, speed_m_s=speed)
-    _price(plan, start_uv, settings)
-    return plan
+    slowest = min(speeds)
+    paths = [(_resample(parts), lanes) for parts, lanes in _join(order, slowest, a, across, grid, settings)]
+    given_up = [_resample([g]) for g in given_up]
+    plans = []
+    for speed in speeds:
+        strokes = [_stroke(path, axis, speed, energy_map, lanes) for path, lanes in paths]
+        plan = AreaPlan(strokes, given_up=[_stroke(g, axis, speed, energy_map) for g in given_up],
+                        orientation=axis, speed_m_s=speed)
+        _price(plan, start_uv, settings)
+        plans.append(plan)
+    return plans
 
 
-def _join(order, axis, speed, a, across, energy_map, grid, settings) -> list[Stroke]:
-    """Consecutive neighbouring lanes whose facing ends line up become one zigzag stroke."""
+def _join(order, speed, a, across, grid, settings) -> list[tuple[list[np.ndarray], int]]:
+    """Consecutive neighbouring lanes whose facing ends line up become one zigzag stroke;
+    returns each stroke's path parts and lane count."""
     strokes, chain, duration = [], [], 0.0
     for (k, _, _), p_start, p_end in order:
         seg = (k, np.array(p_start), np.array(p_end))
@@ -207,10 +220,10 @@ def _join(order, axis, speed, a, across, energy_map, grid, settings) -> list[Str
                 duration += seg_s
                 continue
         if chain:
-            strokes.append(_chain_stroke(chain, axis, speed, a, energy_map))
+            strokes.append(_chain_parts(chain, a))
         chain, duration = [seg], np.linalg.norm(p_end - p_start) / speed
     if chain:
-        strokes.append(_chain_stroke(chain, axis, speed, a, energy_map))
+        strokes.append(_chain_parts(chain, a))
     return strokes
 
 
@@ -237,10 +250,10 @@ def _turn_ok(prev, seg, a, grid) -> bool:
     return bool(np.all(grid.is_admissible(_turn_points(prev, seg, a))))
 
 
-def _chain_stroke(chain, axis, speed, a, energy_map) -> Stroke:
+def _chain_parts(chain, a) -> tuple[list[np.ndarray], int]:
     if len(chain) == 1:
         _, s, e = chain[0]
-        return _stroke([_line(s, e)], axis, speed, energy_map)
+        return [_line(s, e)], 1
     parts = []
     for i, (k, s, e) in enumerate(chain):
         s, e = s.copy(), e.copy()
@@ -251,7 +264,7 @@ def _chain_stroke(chain, axis, speed, a, energy_map) -> Stroke:
         if i + 1 < len(chain):
             e = _turn_points(chain[i], chain[i + 1], a)[0].copy()
         parts.append(_line(s, e))
-    return _stroke(parts, axis, speed, energy_map, lanes=len(chain))
+    return parts, len(chain)
 
 
 def _line(p0, p1) -> np.ndarray:
@@ -259,15 +272,19 @@ def _line(p0, p1) -> np.ndarray:
     return p0 + np.linspace(0.0, 1.0, n + 1)[:, None] * (p1 - p0)
 
 
-def _stroke(parts, axis, speed, energy_map, lanes: int = 1) -> Stroke:
-    """Resample the parts at ``PATH_STEP_M`` and price the stroke on the map."""
+def _resample(parts) -> np.ndarray:
+    """A stroke's parts joined and resampled at ``PATH_STEP_M``."""
     uv = np.concatenate(parts)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(uv, axis=0), axis=1))])
     keep = np.concatenate([[True], np.diff(s) > 1e-12])
     uv, s = uv[keep], s[keep]
     targets = np.append(np.arange(0.0, s[-1], PATH_STEP_M), s[-1])
-    path = np.stack([np.interp(targets, s, uv[:, 0]), np.interp(targets, s, uv[:, 1])], axis=1)
-    length = float(s[-1])
+    return np.stack([np.interp(targets, s, uv[:, 0]), np.interp(targets, s, uv[:, 1])], axis=1)
+
+
+def _stroke(path: np.ndarray, axis, speed, energy_map, lanes: int = 1) -> Stroke:
+    """A resampled path timed at ``speed`` and priced on the map."""
+    length = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
     return Stroke(path, axis, speed, lanes, price_path_j(energy_map, path, axis, speed),
                   APPROACH_S + length / speed + RAMP_S)
 

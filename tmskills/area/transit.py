@@ -31,6 +31,7 @@ MIN_MOVE_S = 0.4
 TRANSIT_STIFFNESS_N_M = 1000.0  # as the gains' other translational axes: isotropic off the surface
 TRANSIT_FLOOR_W = 0.2
 TRANSIT_MARGIN = 0.5
+_GAINS = UficGains()
 
 
 def move_duration_s(distance_m: float) -> float:
@@ -68,7 +69,7 @@ def transit_skill(p0, q0, n0, p1, q1, n1, *, lift_m: float = LIFT_M) -> Skill:
 
 def transit_schedule(skill: Skill, gains: UficGains | None = None) -> EnergySchedule:
     """The analytic schedule of a transit (module docstring); no contact watch (no contact)."""
-    damping = np.asarray((gains or UficGains()).damping_trans, float)
+    damping = np.asarray((gains or _GAINS).damping_trans, float)
     power = np.sum(damping * skill.twist[:, :3] ** 2, axis=1) + TRANSIT_FLOOR_W
     return EnergySchedule.from_power(power, skill.dt_s, margin=TRANSIT_MARGIN,
                                      refill_in_contact_only=False, contact_watch=None)
@@ -77,7 +78,7 @@ def transit_schedule(skill: Skill, gains: UficGains | None = None) -> EnergySche
 def transit_bound_j(distance_m: float, gains: UficGains | None = None) -> float:
     """What the planner sets aside for a transit over ``distance_m`` (J): the schedule's plan,
     ``(1 + margin) * (floor * T + D v^2 integrated)`` for a min-jerk move, without building it."""
-    d = float(np.mean((gains or UficGains()).damping_trans))
+    d = float(np.mean((gains or _GAINS).damping_trans))
     move = move_duration_s(distance_m)
     # A min-jerk move of length L in T: integral of v^2 dt = (10/7) L^2 / T; lift and descent too.
     work = d * (10 / 7) * (distance_m ** 2 / move + 2 * LIFT_M ** 2 / LIFT_S)
