@@ -172,3 +172,15 @@ def test_extension_replans_only_the_remainder(planar):
     s = job.run()
     assert s["ended_by"] == "done" and s["coverage"]["coverage_of_reachable"] >= 0.95
     assert (job.grid.covered & extra.contains(job.grid.uu, job.grid.vv)).any()
+
+
+@pytest.mark.parametrize("flags, words", [(["--region", "0,0;0.1,0"], "at least 3"),
+                                          (["--energy-j", "-5"], "energy limit must be > 0"),
+                                          (["--spacing", "0.5"], "lane spacing"),
+                                          (["--surface", "moon"], "unknown surface")])
+def test_wipe_area_refuses_bad_input_in_one_line(flags, words, tmp_path, capsys):
+    from tmskills.cli import main
+    code = main(["wipe-area", "--model", str(tmp_path / "no_model"), "--out", str(tmp_path / "o"),
+                 "--plan-on", "planar", *flags])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and words in err and "\n" not in err

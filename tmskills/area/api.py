@@ -37,6 +37,9 @@ def area_job(model_path, surface: str, *, plan_on: str | None = None, region: st
     from tmskills.learn.checkpoint import model_file
     from tmskills.morph.calibration import load_calibration
 
+    from tmskills.cell.surfaces import get_surface
+
+    get_surface(surface)   # an unknown name fails here, before anything is loaded
     plan_on = plan_on or surface
     limits = JobLimits(energy_j, time_s)
     model = scanned_surface(plan_on)

@@ -284,15 +284,20 @@ def _resample(parts) -> np.ndarray:
 
 def _stroke(path: np.ndarray, axis, speed, energy_map, lanes: int = 1) -> Stroke:
     """A resampled path timed at ``speed`` and priced on the map."""
-    length = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
-    return Stroke(path, axis, speed, lanes, price_path_j(energy_map, path, axis, speed),
-                  APPROACH_S + length / speed + RAMP_S)
+    s = _arc_length(path)
+    return Stroke(path, axis, speed, lanes, price_path_j(energy_map, path, axis, speed, s),
+                  APPROACH_S + float(s[-1]) / speed + RAMP_S)
 
 
-def price_path_j(energy_map: EnergyMap, path_uv: np.ndarray, axis: str, speed_m_s: float) -> float:
+def _arc_length(path: np.ndarray) -> np.ndarray:
+    d = np.diff(path, axis=0)
+    return np.concatenate([[0.0], np.cumsum(np.hypot(d[:, 0], d[:, 1]))])
+
+
+def price_path_j(energy_map: EnergyMap, path_uv: np.ndarray, axis: str, speed_m_s: float,
+                 arc_length_m: np.ndarray | None = None) -> float:
     """The map's energy of a pad-centre path: ``energy_at`` per metre, every ``PRICE_STEP_M``."""
-    seg = np.linalg.norm(np.diff(path_uv, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+    s = _arc_length(path_uv) if arc_length_m is None else arc_length_m
     if s[-1] <= 0:
         return 0.0
     probe = np.append(np.arange(0.0, s[-1], PRICE_STEP_M), s[-1])
