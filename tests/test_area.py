@@ -184,3 +184,20 @@ def test_wipe_area_refuses_bad_input_in_one_line(flags, words, tmp_path, capsys)
                  "--plan-on", "planar", *flags])
     err = capsys.readouterr().err.strip()
     assert code == 2 and words in err and "\n" not in err
+
+
+def test_resume_lifts_a_halt_and_keeps_the_tank():
+    from tmskills.control import ufic
+    from tmskills.envs.wiping import WipingEnv
+    env = WipingEnv("planar")
+    env.reset(seed=0, options={"tank_energy_j": 1.5})
+    c = env.controller
+    c.halt()
+    assert c.halted and not c.valve_open
+    c.resume()
+    assert not c.halted and c.valve_open and c.tank_energy_j == 1.5
+    assert c.state[ufic.S_TCONTACT] == -1.0 and c.state[ufic.S_WATCH_ARMED] == 0.0
+    c.set_tool_axis_stiffness(1000.0)
+    assert c.params[ufic.P_K + 2] == 1000.0
+    with pytest.raises(ValueError):
+        c.set_tool_axis_stiffness(-1.0)

@@ -31,7 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(default wipe_area)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--plot", action="store_true", help="write OUT/area.png")
-    p.add_argument("--video", action="store_true", help="write OUT/area.mp4 (every 10th period)")
+    p.add_argument("--video", action="store_true", help="write OUT/area.mp4 (or .gif without an mp4 "
+                   "writer; every 10th period; rendering needs MUJOCO_GL=egl or osmesa headless)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -61,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
     if args.video and job.frames:
         from tmskills.morph.video import write_video
         reason = write_video(job.frames, out / "area.mp4", fps=10)
+        if reason:   # no mp4 writer here: a GIF with Pillow
+            reason = write_video(job.frames, out / "area.gif", fps=10)
         if reason:
             print(f"tmskills wipe-area: no video: {reason}")
     if args.json:
