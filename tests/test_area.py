@@ -151,7 +151,6 @@ def test_extension_replans_only_the_remainder(planar):
     job = AreaJob("planar", planar, _map(planar), _power, first,
                   settings=PlanSettings(speed_m_s=SPEED, join_lanes=False))
     job.run(until_s=2.0)                                 # stopped after its first stroke
-    wiped_before = job.grid.covered.copy()
     assert job.plan.strokes and job.summary()["ended_by"] is None
     extra = Region.rectangle(0.04, 0.12, -0.06, 0.06)
     plan = job.extend(extra, time_s=300.0)

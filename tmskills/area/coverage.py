@@ -63,8 +63,8 @@ class CoverageGrid:
         (u0, u1), (v0, v1) = self.extent_uv
         self.inside_margin = ((self.uu >= u0 + MARGIN_M) & (self.uu <= u1 - MARGIN_M)
                               & (self.vv >= v0 + MARGIN_M) & (self.vv <= v1 - MARGIN_M))
-        self._disc = _disc_offsets(REACH_RADIUS_M)
-        self._wiped_disc = _disc_offsets(WIPED_RADIUS_M)
+        self._disc = disc_offsets(REACH_RADIUS_M)
+        self._wiped_disc = disc_offsets(WIPED_RADIUS_M)
         for region in list(self.regions):
             self.in_region |= region.contains(self.uu, self.vv)
         self._update()
@@ -83,7 +83,7 @@ class CoverageGrid:
 
     def _update(self) -> None:
         self.admissible = self.in_region & self.inside_margin & ~self.excluded
-        self.reachable = self.in_region & _dilate(self.admissible, self._disc) & ~self.given_up
+        self.reachable = self.in_region & dilate(self.admissible, self._disc) & ~self.given_up
 
     # ------------------------------------------------------------------ marks
     def mark_disc(self, uv, radius_m: float, kind: str) -> Mark:
@@ -103,7 +103,7 @@ class CoverageGrid:
     def give_up_near_marks(self, cells: np.ndarray, distance_m: float) -> int:
         """Give up the ``cells`` (a mask) that lie within ``distance_m`` of a mark's keep-out:
         left over between marks, where the surface is in doubt. Returns how many."""
-        near = self.in_region & _dilate(self.excluded, _disc_offsets(distance_m))
+        near = self.in_region & dilate(self.excluded, disc_offsets(distance_m))
         doubt = cells & near & ~self.given_up
         if doubt.any():
             self.given_up |= doubt
@@ -182,7 +182,7 @@ class CoverageGrid:
         ok = (i >= 0) & (i < len(self.u_m)) & (j >= 0) & (j < len(self.v_m))
         centres = np.zeros(self.uu.shape, bool)
         centres[i[ok], j[ok]] = True
-        return _dilate(centres, self._wiped_disc)
+        return dilate(centres, self._wiped_disc)
 
     def coverage(self) -> dict:
         """Fractions (0-1) and areas (cm^2) of the region, what was reachable, what was wiped."""
@@ -196,13 +196,15 @@ class CoverageGrid:
                                             / max(int(self.in_region.sum()), 1))}
 
 
-def _disc_offsets(radius_m: float) -> list[tuple[int, int]]:
+def disc_offsets(radius_m: float) -> list[tuple[int, int]]:
+    """Cell offsets (di, dj) within ``radius_m`` of a cell: a disc on the grid."""
     r = int(np.ceil(radius_m / CELL_M))
     return [(di, dj) for di in range(-r, r + 1) for dj in range(-r, r + 1)
             if (di * CELL_M) ** 2 + (dj * CELL_M) ** 2 <= radius_m ** 2]
 
 
-def _dilate(mask: np.ndarray, offsets) -> np.ndarray:
+def dilate(mask: np.ndarray, offsets) -> np.ndarray:
+    """Cells within ``offsets`` (a :func:`disc_offsets` disc) of a True cell of ``mask``."""
     out = np.zeros_like(mask)
     n, m = mask.shape
     for di, dj in offsets:

@@ -28,15 +28,16 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 
-from tmskills.area.coverage import CELL_M, REACH_RADIUS_M, CoverageGrid, _dilate, _disc_offsets
+from tmskills.area.coverage import CELL_M, REACH_RADIUS_M, CoverageGrid, dilate, disc_offsets
 from tmskills.area.limits import JobLimits
 from tmskills.area.planner import AreaPlan, PlanSettings, Stroke, plan_area
 from tmskills.area.region import Region
 from tmskills.area.retreat import Retreat
 from tmskills.area.transit import TRANSIT_STIFFNESS_N_M, transit_bound_j, transit_schedule, transit_skill
-from tmskills.envs.wiping import OBS_SLICES, WipingEnv
+from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.learn.heatmap import EnergyMap
 from tmskills.morph.schedule import EnergySchedule
@@ -358,8 +359,9 @@ class AreaJob:
         return self.env.data.site_xpos[self.env.cell.tcp_site].copy()
 
     def _quat(self) -> np.ndarray:
-        obs = self.env._get_obs()
-        return obs[OBS_SLICES["tcp_quat"]].copy()
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, self.env.data.site_xmat[self.env.cell.tcp_site])
+        return quat
 
     def _uv_depth(self, tcp):
         """(u, v) of the pad centre and how far it is below the scanned surface (m)."""
@@ -391,7 +393,7 @@ class AreaJob:
         g, surface = self.grid, self.env.surface
         local = surface.world_to_local(self.model.point(g.uu.ravel(), g.vv.ravel()))
         there = np.array([surface.covers(x, y) for x, y, _ in local]).reshape(g.uu.shape)
-        return there & _dilate(g.in_region & g.inside_margin, _disc_offsets(REACH_RADIUS_M))
+        return there & dilate(g.in_region & g.inside_margin, disc_offsets(REACH_RADIUS_M))
 
     # ------------------------------------------------------------------ report
     def summary(self) -> dict:

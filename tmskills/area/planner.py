@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tmskills.area.coverage import CELL_M, REACH_RADIUS_M, WIPED_RADIUS_M, CoverageGrid, _dilate, _disc_offsets
+from tmskills.area.coverage import CELL_M, REACH_RADIUS_M, WIPED_RADIUS_M, CoverageGrid, dilate, disc_offsets
 from tmskills.area.lane_map import lane_key, map_speeds
 from tmskills.area.transit import transit_bound_j, transit_duration_s
 from tmskills.errors import UserError
@@ -119,7 +119,7 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
         raise UserError(f"the heat map has no strokes at {missing or 'any speed'} m/s; it was built "
                         f"for {list(map_speeds(energy_map))} m/s")
     # Pad centres from which something not yet wiped is within reach.
-    useful = _dilate(grid.remaining, _disc_offsets(REACH_RADIUS_M)) & grid.admissible
+    useful = dilate(grid.remaining, disc_offsets(REACH_RADIUS_M)) & grid.admissible
     plans = [p for a in axes for p in _plan_axis(grid, useful, energy_map, np.asarray(start_uv, float),
                                                    settings, a, speeds)]
     fitting = [p for p in plans if p.time_s <= time_left_s] or [min(plans, key=lambda p: p.time_s)]
