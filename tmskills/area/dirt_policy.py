@@ -25,7 +25,7 @@ from tmskills.tasks.policies import ZigzagPolicy
 from tmskills.tasks.wipe_dirt import MAP_CELLS
 from tmskills.tasks.wipe_dirt import OBS_SLICES as DIRT_OBS
 
-WAYPOINT_M = 0.01
+SIMPLIFY_M = 0.002   # waypoints: the stroke's corners, within 2 mm of its path
 
 
 class DirtPlanPolicy(ZigzagPolicy):
@@ -56,10 +56,7 @@ class DirtPlanPolicy(ZigzagPolicy):
                          PlanSettings(spacing_m=self.spacing, speed_m_s=speed, min_stroke_m=0.01))
         points, force = [start], [self.travel_a]
         for stroke in plan.strokes:
-            path = stroke.path_uv
-            step = max(int(round(WAYPOINT_M / float(np.linalg.norm(path[1] - path[0])))), 1) \
-                if len(path) > 1 else 1
-            wp = np.vstack([path[::step], path[-1:]])
+            wp = _corners(stroke.path_uv, SIMPLIFY_M)
             points += list(wp)
             force += [self.travel_a] + [self.force_a] * (len(wp) - 1)
         self.waypoints = np.array(points)
@@ -71,6 +68,28 @@ class DirtPlanPolicy(ZigzagPolicy):
         action = super().act(obs, info)
         action[2] = self.forces[min(self.index, len(self.forces) - 1)]
         return action
+
+
+def _corners(path: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """The path's corners (Ramer-Douglas-Peucker): the steering slows at every waypoint, so a
+    straight lane must be one segment, not a point per centimetre."""
+    keep = np.zeros(len(path), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(path) - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j <= i + 1:
+            continue
+        a, b = path[i], path[j]
+        ab = b - a
+        n = np.hypot(*ab)
+        rel = path[i + 1:j] - a
+        d = np.abs(ab[0] * rel[:, 1] - ab[1] * rel[:, 0]) / n if n > 0 else np.hypot(rel[:, 0], rel[:, 1])
+        k = int(np.argmax(d))
+        if d[k] > tolerance_m:
+            keep[i + 1 + k] = True
+            stack += [(i, i + 1 + k), (i + 1 + k, j)]
+    return path[keep]
 
 
 def _flat_map(extent, speed: float) -> EnergyMap:
