@@ -113,8 +113,8 @@ class WipingEnv(gym.Env):
     ``-((f_n - f_d) / max(f_d, 1 N))^2 - (|p - p_d| / 1 cm)^2`` per step, where ``p_d`` is
     the desired position *including* the action's offsets, and -100 on a fault. It is not a
     learning task: the offsets accumulate without a cap. For learning, use the task
-    environments built on this simulator, ``tmskills/WipeDirt-v0`` and
-    ``tmskills/TankSchedule-v0`` (:mod:`tmskills.tasks`), whose actions are normalised and
+    environments built on this simulator, ``tmskills/WipeDirt-v1`` and
+    ``tmskills/TankSchedule-v1`` (:mod:`tmskills.tasks`), whose actions are normalised and
     whose rewards say what the paper cares about.
 
     ## Starting State
@@ -550,7 +550,7 @@ class InjectionOnly(gym.ActionWrapper, RecordConstructorArgs):
     """Narrow the action to the energy injected per step; the reference supplies pose and force.
 
     The action is ``Box(1,)`` in J, [0, 1]: what a tank-scheduling policy decides (a
-    low-level interface with the simulator's reward; ``tmskills/TankSchedule-v0`` is the
+    low-level interface with the simulator's reward; ``tmskills/TankSchedule-v1`` is the
     learning task, with normalised actions and a reward for the schedule).
     """
 

@@ -11,11 +11,14 @@ Measures, on the same compiled cell and the same in-contact state:
 
 With ``--vector`` it measures instead what vectorised training gets, for every registered id
 (``--ids`` to choose): environment steps per second of one env in a plain loop, of two
-workers under ``gymnasium.make_vec(..., vectorization_mode="async")``, and of two workers
-under Stable-Baselines3's ``SubprocVecEnv`` (if installed), with random actions and
-auto-reset; ``scaling`` is two workers' rate over one env's (target >= 1.6 on 2 cores).
+threads of this process (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``,
+tmskills.envs.vector; and its Stable-Baselines3 adapter, if installed), and of two worker
+processes (``vectorization_mode="async"``; SB3's ``SubprocVecEnv``), with random actions and
+auto-reset; ``x`` is two envs' rate over one env's (target >= 1.7 on 2 cores). Beside it,
+``cores``: two processes of a pure-Python loop over one (2.0 when two cores were free; a
+lower figure says the machine was shared and caps every ``x``).
 
-    python scripts/bench_env.py --vector [--ids tmskills/WipeDirt-v0 ...] [--seconds 4] [--json]
+    python scripts/bench_env.py --vector [--ids tmskills/WipeDirt-v1 ...] [--seconds 4] [--json]
 """
 
 from __future__ import annotations
@@ -85,10 +88,10 @@ def bench_surface(surface: str, seconds: float, repeats: int = 5) -> dict:
             "env_steps_per_s": full, "ratio": full / raw, "realtime_factor": full * dt}
 
 
-VECTOR_IDS = ("tmskills/Wiping-v0", "tmskills/WipeDirt-v0", "tmskills/TankSchedule-v0")
+VECTOR_IDS = ("tmskills/Wiping-v0", "tmskills/WipeDirt-v1", "tmskills/TankSchedule-v1")
 # The tank task plans a catalogue entry the first time it is drawn: a small catalogue,
 # planned during the warm-up, measures stepping rather than planning.
-VECTOR_KWARGS = {"tmskills/TankSchedule-v0": {"n_skills": 8}}
+VECTOR_KWARGS = {"tmskills/TankSchedule-v1": {"n_skills": 8}}
 
 
 def _make(env_id: str):
@@ -126,9 +129,33 @@ def _actions(env_id: str, space, rng, n: int) -> np.ndarray:
     return rng.uniform(-1, 1, (n,) + space.shape).astype(space.dtype)
 
 
+def _busy(n: int) -> float:
+    t0 = time.perf_counter()
+    s = 0
+    for i in range(n):
+        s += i * i
+    return time.perf_counter() - t0
+
+
+def free_cores(n: int = 3_000_000) -> float:
+    """Two processes of a pure-Python loop over one: how many cores this machine gave now."""
+    import multiprocessing as mp
+
+    one = _busy(n)
+    with mp.get_context("spawn").Pool(2) as pool:
+        pool.map(_busy, [1000, 1000])
+        t0 = time.perf_counter()
+        pool.map(_busy, [n, n])
+        two = time.perf_counter() - t0
+    return 2 * one / two
+
+
 def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
-    """Env steps/s of one env, and of two workers (Gymnasium async, SB3 SubprocVecEnv)."""
+    """Env steps/s of one env, and of two envs: in two threads (tmskills.envs.vector, Gymnasium
+    and SB3) and in two worker processes (Gymnasium async, SB3 SubprocVecEnv)."""
     import gymnasium as gym
+
+    from tmskills.envs.vector import thread_vec_env
 
     rng = np.random.default_rng(0)
     env = _make(env_id)
@@ -153,60 +180,66 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     env.close()
     row = {"id": env_id, "single_steps_per_s": single}
 
-    vec = gym.vector.AsyncVectorEnv([_Factory(env_id)] * 2)
-    vec.reset(seed=[0, 1])
-    if hasattr(env.unwrapped, "entry"):
-        for i in range(env.unwrapped.n_skills):
-            vec.call("entry", i)
     pairs = pool[:254].reshape((127, 2) + pool.shape[1:])
+    plan = hasattr(env.unwrapped, "entry")
 
     def stepper(venv):
         def step():
             counter[0] += 1
             venv.step(pairs[counter[0] % len(pairs)])
         return step
-    for _ in range(50):
-        stepper(vec)()
-    row["gym_async_steps_per_s"] = _rate(stepper(vec), n // 2, 2, repeats)
-    vec.close()
+
+    def measure(key, venv, gymnasium_api: bool):
+        if gymnasium_api:
+            venv.reset(seed=[0, 1])
+        else:
+            venv.seed(0)
+            venv.reset()
+        if plan:
+            plan_all = venv.call if gymnasium_api else venv.env_method
+            for i in range(env.unwrapped.n_skills):
+                plan_all("entry", i)
+        for _ in range(50):
+            stepper(venv)()
+        row[key] = _rate(stepper(venv), n // 2, 2, repeats)
+        venv.close()
+
+    measure("gym_thread_steps_per_s", gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point",
+                                                   **VECTOR_KWARGS.get(env_id, {})), True)
+    measure("gym_async_steps_per_s", gym.vector.AsyncVectorEnv([_Factory(env_id)] * 2), True)
     try:
         from stable_baselines3.common.vec_env import SubprocVecEnv
     except ImportError:
-        row["sb3_subproc_steps_per_s"] = None
+        row["sb3_thread_steps_per_s"] = row["sb3_subproc_steps_per_s"] = None
     else:
-        sub = SubprocVecEnv([_Factory(env_id)] * 2)
-        sub.seed(0)
-        sub.reset()
-        if hasattr(env.unwrapped, "entry"):
-            for i in range(env.unwrapped.n_skills):
-                sub.env_method("entry", i)
-        for _ in range(50):
-            stepper(sub)()
-        row["sb3_subproc_steps_per_s"] = _rate(stepper(sub), n // 2, 2, repeats)
-        sub.close()
-    row["gym_async_scaling"] = row["gym_async_steps_per_s"] / single
-    row["sb3_subproc_scaling"] = (row["sb3_subproc_steps_per_s"] / single
-                                  if row["sb3_subproc_steps_per_s"] else None)
+        measure("sb3_thread_steps_per_s", thread_vec_env([_Factory(env_id)] * 2), False)
+        measure("sb3_subproc_steps_per_s", SubprocVecEnv([_Factory(env_id)] * 2), False)
+    for key in ("gym_thread", "gym_async", "sb3_thread", "sb3_subproc"):
+        rate = row[f"{key}_steps_per_s"]
+        row[f"{key}_scaling"] = rate / single if rate else None
     return row
 
 
 def main_vector(args) -> None:
     # Two workers need two idle cores: the load before and after says whether they had them.
-    load_before = os.getloadavg()[0]
+    load_before, cores_before = os.getloadavg()[0], free_cores()
     rows = [bench_vector(env_id, args.seconds, args.repeats) for env_id in args.ids]
-    load_after = os.getloadavg()[0]
+    load_after, cores_after = os.getloadavg()[0], free_cores()
     if args.json:
         print(json.dumps({"vector": rows, "cpus": os.cpu_count(), "load_before": load_before,
-                          "load_after": load_after,
+                          "load_after": load_after, "cores_before": cores_before,
+                          "cores_after": cores_after,
                           "machine": platform.processor() or platform.machine()}))
         return
-    print(f"{os.cpu_count()} CPUs; 1-min load average {load_before:.2f} before, {load_after:.2f} after")
-    print(f"{'id':>26} {'1 env/s':>9} {'2 async/s':>10} {'x':>5} {'2 SB3 subproc/s':>16} {'x':>5}")
+    print(f"{os.cpu_count()} CPUs; 1-min load average {load_before:.2f} before, {load_after:.2f} after; "
+          f"cores free (two pure-Python processes over one) {cores_before:.2f} before, {cores_after:.2f} after")
+    cols = (("gym_thread", "2 threads/s"), ("gym_async", "2 async/s"), ("sb3_thread", "SB3 threads/s"),
+            ("sb3_subproc", "SB3 subproc/s"))
+    print(f"{'id':>26} {'1 env/s':>9} " + " ".join(f"{title:>14} {'x':>5}" for _, title in cols))
     for r in rows:
-        sb3 = r["sb3_subproc_steps_per_s"]
-        print(f"{r['id']:>26} {r['single_steps_per_s']:>9,.0f} {r['gym_async_steps_per_s']:>10,.0f} "
-              f"{r['gym_async_scaling']:>5.2f} " + (f"{sb3:>16,.0f} {r['sb3_subproc_scaling']:>5.2f}"
-                                                   if sb3 else f"{'-':>16} {'-':>5}"))
+        cells = [f"{r[k + '_steps_per_s']:>14,.0f} {r[k + '_scaling']:>5.2f}" if r[k + "_steps_per_s"]
+                 else f"{'-':>14} {'-':>5}" for k, _ in cols]
+        print(f"{r['id']:>26} {r['single_steps_per_s']:>9,.0f} " + " ".join(cells))
 
 
 def main() -> None:

@@ -1,8 +1,10 @@
 """Train Stable-Baselines3 agents on the tmskills tasks and compare them with scripted baselines.
 
-For each task (``dirt``: ``tmskills/WipeDirt-v0``; ``tank``: ``tmskills/TankSchedule-v0``) and
+For each task (``dirt``: ``tmskills/WipeDirt-v1``; ``tank``: ``tmskills/TankSchedule-v1``) and
 each seed: train PPO (``MlpPolicy``, SB3's default hyperparameters; SAC with ``--algos ppo
-sac``) on ``--workers`` SubprocVecEnv workers, with SB3's progress bar; then evaluate, on the
+sac``) on ``--workers`` environments stepped in threads of this process
+(:func:`tmskills.envs.vector.thread_vec_env`; ``--processes``: SB3's SubprocVecEnv workers
+instead), with SB3's progress bar; then evaluate, on the
 same held-out episodes per seed, the random policy, the zero action, the scripted baselines
 (dirt: a planned zigzag; tank: the scalar budgets 0.03 J / 200 J / the expert's estimate, and
 the learned TCN schedule if ``--estimator`` names a trained run) and the trained agents
@@ -18,7 +20,7 @@ environment steps, per seed and mean, with the baselines' evaluated returns), th
 
     pip install -e ".[rl]"
     python scripts/train_rl.py [--quick] [--tasks dirt tank] [--algos ppo] [--seeds 0 1 2]
-        [--dirt-steps N] [--tank-steps N] [--eval-episodes N] [--workers 2]
+        [--dirt-steps N] [--tank-steps N] [--eval-episodes N] [--workers 2] [--processes]
         [--estimator runs/tcn] [--out runs/rl] [--update-readme]
 """
 
@@ -63,9 +65,9 @@ class Task:
 
 
 TASKS = {
-    "dirt": Task("dirt", "tmskills/WipeDirt-v0", steps=120_000, quick_steps=4_096,
+    "dirt": Task("dirt", "tmskills/WipeDirt-v1", steps=120_000, quick_steps=4_096,
                  monitor_keys=("cleaned_fraction", "cleaned_cm2", "energy_total", "is_success")),
-    "tank": Task("tank", "tmskills/TankSchedule-v0", steps=250_000, quick_steps=4_096,
+    "tank": Task("tank", "tmskills/TankSchedule-v1", steps=250_000, quick_steps=4_096,
                  eval_kwargs={"catalogue_seed": 1},
                  monitor_keys=("is_success", "held_energy_mean", "hit_board", "dropoff")),
 }
@@ -153,7 +155,7 @@ def evaluate(task: Task, env, policy, seed: int, episodes: int) -> dict:
 
 # --------------------------------------------------------------------------- training
 class _Factory:
-    """Picklable env factory for SubprocVecEnv workers."""
+    """Picklable env factory (SubprocVecEnv workers rebuild the env from it)."""
 
     def __init__(self, env_id: str, kwargs: dict):
         self.env_id, self.kwargs = env_id, kwargs
@@ -164,15 +166,20 @@ class _Factory:
 
 
 def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
-          progress: bool) -> tuple[object, list[dict], float]:
+          progress: bool, processes: bool = False) -> tuple[object, list[dict], float]:
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
+    from tmskills.envs.vector import thread_vec_env
+
     torch.set_num_threads(1)   # a 64 x 64 MLP: one thread is fastest, and leaves a core free
     factories = [_Factory(task.env_id, task.train_kwargs)] * workers
-    venv = SubprocVecEnv(factories) if workers > 1 else DummyVecEnv(factories)
+    if workers == 1:
+        venv = DummyVecEnv(factories)
+    else:
+        venv = SubprocVecEnv(factories) if processes else thread_vec_env(factories)
     venv = VecMonitor(venv, info_keywords=task.monitor_keys)
     curve: list[dict] = []
 
@@ -320,7 +327,9 @@ def main() -> None:
     p.add_argument("--dirt-steps", type=int, default=None, help="training steps per seed (dirt)")
     p.add_argument("--tank-steps", type=int, default=None, help="training steps per seed (tank)")
     p.add_argument("--eval-episodes", type=int, default=None, help="per seed and policy (20)")
-    p.add_argument("--workers", type=int, default=2, help="SubprocVecEnv workers (1: in process)")
+    p.add_argument("--workers", type=int, default=2, help="environments, one thread each (1: no threads)")
+    p.add_argument("--processes", action="store_true",
+                   help="step the environments in SubprocVecEnv worker processes instead of threads")
     p.add_argument("--estimator", default=None, help="trained estimator run for the TCN schedule")
     p.add_argument("--out", default="runs/rl")
     p.add_argument("--quick", action="store_true", help="a smoke run: one seed, 4k steps, 4 episodes")
@@ -363,7 +372,7 @@ def main() -> None:
             for seed in args.seeds:
                 print(f"[{name}] training {algo.upper()} seed {seed} for {steps:,} steps", flush=True)
                 model, curve, wall = train(task, algo, seed, steps, args.workers, out,
-                                           progress=not args.no_progress)
+                                           progress=not args.no_progress, processes=args.processes)
                 evals.append(evaluate(task, eval_env, ModelPolicy(model, algo.upper()), seed, episodes))
                 model.set_random_seed(seed)   # the sampled actions are reproducible too
                 samples.append(evaluate(task, eval_env, ModelPolicy(model, algo.upper(), deterministic=False),

@@ -12,8 +12,8 @@ from tmskills.tasks import TankScheduleEnv, WipeDirtEnv, tank_schedule, wipe_dir
 
 ENVS = {  # each with a short episode, so the test reaches its end
     "Wiping-v0": lambda: WipingEnv("planar", 0.4, max_episode_s=0.05),
-    "WipeDirt-v0": lambda: WipeDirtEnv(episode_s=0.2),
-    "TankSchedule-v0": lambda: TankScheduleEnv(n_skills=2, wipe_range_s=(1.0, 1.1), hold_s=0.0),
+    "WipeDirt-v1": lambda: WipeDirtEnv(episode_s=0.2),
+    "TankSchedule-v1": lambda: TankScheduleEnv(n_skills=2, wipe_range_s=(1.0, 1.1), hold_s=0.0),
 }
 SHARED = ("EpisodeGuard", "check_action", "real_arg", "int_arg", "reset_options")
 
@@ -145,7 +145,7 @@ def test_the_seed_is_checked_before_a_new_skill_replaces_the_old_one():
 @pytest.mark.parametrize("make", [lambda t: WipingEnv("planar", tank_energy_j=t),
                                   lambda t: TankScheduleEnv(n_skills=1, tank_energy_j=t),
                                   lambda t: WipeDirtEnv(tank_energy_j=t)],
-                         ids=["Wiping-v0", "TankSchedule-v0", "WipeDirt-v0"])
+                         ids=["Wiping-v0", "TankSchedule-v1", "WipeDirt-v1"])
 def test_a_tank_beyond_a_megajoule_is_refused_not_turned_into_an_infinite_reward(make):
     with pytest.raises(ValueError, match=r"tank_energy_j must be a finite number in \[0, 1e\+06\]"):
         make(1e308)

@@ -16,7 +16,7 @@ from tmskills.tasks import wipe_dirt as wd
 from tmskills.tasks.policies import (BudgetPolicy, ConstantPolicy, RandomPolicy, SchedulePolicy,
                                      ZigzagPolicy, run_episode)
 
-TASKS = ["tmskills/WipeDirt-v0", "tmskills/TankSchedule-v0"]
+TASKS = ["tmskills/WipeDirt-v1", "tmskills/TankSchedule-v1"]
 
 
 def _small_tank(**kw):
@@ -62,14 +62,49 @@ def test_stable_baselines3_check_env_passes_without_warnings(env_id):
     assert not [str(w.message) for w in caught]
 
 
-def test_the_registered_limit_is_the_dirt_tasks_own_episode_end():
-    env = gym.make("tmskills/WipeDirt-v0")
-    assert env.spec.max_episode_steps == env.unwrapped.max_steps == 150
+def test_the_registered_time_limit_alone_ends_a_dirt_episode():
+    env = gym.make("tmskills/WipeDirt-v1")
+    assert env.spec.max_episode_steps == 150 and env.unwrapped.max_steps is None
+
+
+def _steps_until_the_end(env, action):
+    env.reset(seed=0)
+    k = 0
+    while True:
+        k += 1
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return k, obs, terminated, truncated
+
+
+def test_max_episode_steps_given_to_gym_make_governs_the_dirt_episode():
+    """Longer than the registered 150 steps: the episode runs to it (the time observation
+    counts on), truncated there; shorter: it is cut there."""
+    hold = np.zeros(3, np.float32)  # holds the pad at 8 N: never a success, never a fault
+    for limit in (160, 12):
+        env = gym.make("tmskills/WipeDirt-v1", max_episode_steps=limit)
+        k, obs, terminated, truncated = _steps_until_the_end(env, hold)
+        assert (k, terminated, truncated) == (limit, False, True)
+        assert obs[wd.OBS_SLICES["time"]][0] == pytest.approx(limit * 0.1 / 15.0)
+
+
+def test_the_dirt_tasks_episode_s_ends_its_episodes_when_made_directly():
+    k, _, terminated, truncated = _steps_until_the_end(WipeDirtEnv(episode_s=0.5),
+                                                       np.zeros(3, np.float32))
+    assert (k, terminated, truncated) == (5, False, True)
+
+
+def test_the_v0_ids_are_refused_naming_v1():
+    for name in ("WipeDirt", "TankSchedule"):
+        with pytest.raises(gym.error.DeprecatedEnv, match=f"tmskills/{name}-v1"), \
+                warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            gym.make(f"tmskills/{name}-v0")
 
 
 def test_every_tank_episode_fits_the_registered_limit():
     env = _small_tank()
-    limit = gym.spec("tmskills/TankSchedule-v0").max_episode_steps
+    limit = gym.spec("tmskills/TankSchedule-v1").max_episode_steps
     # The longest skill: the 0.6 s approach, the longest wipe with its 0.5 s slow-down, the hold.
     assert (0.6 + env.wipe_range_s[1] + 0.5 + env.hold_s) / 0.01 < limit
     assert all(len(env.entry(i).skill) <= limit for i in range(env.n_skills))
@@ -221,6 +256,21 @@ def _press_then_slide(force_n: float):
     return env, forces, total
 
 
+def test_the_energy_term_charges_energy_paid_and_never_rewards_a_refund():
+    """Random commands make some control periods return energy to the tank (the net of the
+    step is then negative): the term charges only what the periods paid, never pays out."""
+    env = gym.make("tmskills/WipeDirt-v1")
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    refunds = 0
+    for _ in range(60):
+        *_, info = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
+        assert info["reward_energy"] == pytest.approx(-2.0 * info["energy_paid"]) and info["reward_energy"] <= 0
+        assert info["energy_paid"] >= max(info["energy_drawn"], 0.0)
+        refunds += info["energy_drawn"] < 0
+    assert refunds > 0, "no step returned energy: the test would check nothing"
+
+
 def test_pressing_beyond_the_band_cleans_nothing_and_is_penalised():
     """Sliding over the dirt at 15 N (above the 10 N band) cleans nothing and pays the
     excess-force term; the same slide at 5 N cleans."""
@@ -242,7 +292,7 @@ def test_the_target_never_leaves_the_dirty_square():
 
 
 def test_the_scripted_zigzag_cleans_the_square():
-    env = gym.make("tmskills/WipeDirt-v0")
+    env = gym.make("tmskills/WipeDirt-v1")
     result = run_episode(env, ZigzagPolicy(), seed=0)
     assert result["last_info"]["cleaned_fraction"] >= 0.9
     zero = run_episode(env, ConstantPolicy.zero(env.action_space), seed=0)
@@ -289,10 +339,39 @@ def test_a_schedule_completes_the_skill_and_holds_millijoules():
 def test_the_injection_is_the_documented_map_of_the_action():
     env = _small_tank()
     env.reset(seed=0)
-    for a, expected in ((-1.0, 0.0), (0.0, 0.05 / 8), (0.5, 0.05 * 0.75 ** 3), (1.0, 0.05), (3.0, 0.05)):
+    for a, expected in ((-1.0, 0.0), (-0.3, 0.0), (0.5, 0.05 * 0.5 ** 3), (1.0, 0.05), (3.0, 0.05)):
         _, _, _, _, info = env.step(np.array([a], np.float32))
         assert info["energy_injected"] == pytest.approx(expected)
-        assert env.action_for(expected) == pytest.approx(min(a, 1.0))
+        assert env.action_for(expected) == pytest.approx(float(np.clip(a, 0.0, 1.0)))
+
+
+def test_the_centre_of_the_action_box_injects_nothing():
+    """The zero action (a fresh Gaussian policy's mode) leaves the tank alone: on a drop-off
+    skill the pad does not feed a fall onto the board, and action_for(0) is the centre."""
+    env = _small_tank()
+    env.reset(options={"skill_index": _dropoff_index(env)})
+    injected = 0.0
+    while True:
+        _, _, terminated, truncated, info = env.step(np.zeros(1, np.float32))
+        injected += info["energy_injected"]
+        if terminated or truncated:
+            break
+    assert injected == 0.0 and not info["hit_board"] and env.action_for(0.0) == 0.0
+
+
+def test_the_end_of_the_skill_terminates_the_tank_episode_and_a_time_limit_truncates_it():
+    """The task is over when the skill and its hold have run: terminated (nothing to
+    bootstrap), not truncated; a TimeLimit shorter than the skill truncates."""
+    env = gym.make("tmskills/TankSchedule-v1", n_skills=8)
+    policy = SchedulePolicy(lambda s: 3 * expert_power_w(s, 0.4))
+    policy.reset_options = {"skill_index": _plain_index(env.unwrapped)}
+    result = run_episode(env, policy, seed=0)
+    assert result["last_info"]["is_success"]
+    assert (result["terminated"], result["truncated"]) == (True, False)
+    assert result["steps"] == len(env.unwrapped.skill) - 1
+    short = gym.make("tmskills/TankSchedule-v1", n_skills=8, max_episode_steps=20)
+    k, _, terminated, truncated = _steps_until_the_end(short, np.full(1, 0.5, np.float32))
+    assert (k, terminated, truncated) == (20, False, True)
 
 
 def test_vector_env_steps_both_tasks():

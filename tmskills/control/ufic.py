@@ -423,7 +423,8 @@ def _compile_loop(inlined_sources: str):
     ("cannot cache function ...: no locator available"): set NUMBA_CACHE_DIR.
     """
 
-    @njit(cache=True)
+    # nogil: no Python object inside, so n environments step in n threads (tmskills.envs.vector).
+    @njit(cache=True, nogil=True)
     def run_substeps(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
                      qfrc_bias, ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat,
                      ref_twist, ref_force, q_posture, params, state, out, last_wrench,

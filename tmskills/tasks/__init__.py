@@ -1,8 +1,8 @@
 """Learning tasks on the wiping simulator: Gymnasium environments with normalised actions and
 rewards that say what the paper cares about, and the scripted baselines they are compared with.
 
-* ``tmskills/WipeDirt-v0`` (:class:`WipeDirtEnv`): wipe a dirty surface within a force band.
-* ``tmskills/TankSchedule-v0`` (:class:`TankScheduleEnv`): choose the tank's injection while a
+* ``tmskills/WipeDirt-v1`` (:class:`WipeDirtEnv`): wipe a dirty surface within a force band.
+* ``tmskills/TankSchedule-v1`` (:class:`TankScheduleEnv`): choose the tank's injection while a
   planned skill runs: track the force, hold little energy, never hit the board after a drop-off.
 
 They sit above everything else in the data flow (cell -> control -> env -> skills -> data ->

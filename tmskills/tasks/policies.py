@@ -2,11 +2,11 @@
 at an episode's start, then ``act(obs, info) -> action`` every step.
 
 * :class:`RandomPolicy`, :class:`ConstantPolicy` (the zero action): for both tasks.
-* :class:`ZigzagPolicy`: ``WipeDirt-v0``'s planned zigzag over the whole dirty square,
+* :class:`ZigzagPolicy`: ``WipeDirt-v1``'s planned zigzag over the whole dirty square,
   blind to where the dirt is.
-* :class:`BudgetPolicy`: ``TankSchedule-v0``'s scalar budgets (the paper's baselines: the
+* :class:`BudgetPolicy`: ``TankSchedule-v1``'s scalar budgets (the paper's baselines: the
   whole budget in the tank at the start, nothing injected).
-* :class:`SchedulePolicy`: ``TankSchedule-v0``'s learned schedule (the paper's method,
+* :class:`SchedulePolicy`: ``TankSchedule-v1``'s learned schedule (the paper's method,
   :class:`tmskills.morph.EnergySchedule` from an estimator's predicted power), or another
   schedule of :data:`tmskills.morph.budgets.BUDGETS`.
 
@@ -85,9 +85,9 @@ def as_policy(model, name: str = "trained", deterministic: bool = True) -> Model
     return ModelPolicy(model, name, deterministic)
 
 
-# --------------------------------------------------------------------------- WipeDirt-v0
+# --------------------------------------------------------------------------- WipeDirt-v1
 class ZigzagPolicy(Policy):
-    """``WipeDirt-v0``'s scripted baseline: a raster over the whole dirty square, dirt-blind.
+    """``WipeDirt-v1``'s scripted baseline: a raster over the whole dirty square, dirt-blind.
 
     Lanes along y, ``lane_spacing_m`` apart (below the pad's 40 mm), from the corner nearest
     the start; full speed between waypoints, pressing ``force_n``. It steers the target
@@ -131,7 +131,7 @@ class ZigzagPolicy(Policy):
         return np.array([*(direction / peak * speed), self.force_a], dtype=np.float32)
 
 
-# ----------------------------------------------------------------------- TankSchedule-v0
+# ----------------------------------------------------------------------- TankSchedule-v1
 class InjectionPolicy(Policy):
     """Follows a budget through an episode: ``budget_for`` makes it from the episode's skill
     at reset, and each step's action injects what its ``inject_j`` says.
@@ -210,7 +210,7 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None) -> 
         infos.append(info)
         if terminated or truncated:
             return {"return": total, "terms": terms, "steps": steps, "terminated": bool(terminated),
-                    "last_info": info, "infos": infos}
+                    "truncated": bool(truncated), "last_info": info, "infos": infos}
 
 
 __all__ = ["BudgetPolicy", "ConstantPolicy", "InjectionPolicy", "ModelPolicy", "Policy", "RandomPolicy",

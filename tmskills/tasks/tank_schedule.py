@@ -1,4 +1,4 @@
-"""``tmskills/TankSchedule-v0``: choose the energy tank's injection while a planned skill runs."""
+"""``tmskills/TankSchedule-v1``: choose the energy tank's injection while a planned skill runs."""
 
 from __future__ import annotations
 
@@ -35,9 +35,9 @@ DROPOFF_MIN_SPEED_M_S = 0.05
 DROPOFF_BEFORE_EDGE = (0.4, 0.7)   # fraction of the line before the edge
 HOLD_S = 1.0                        # at rest on the last pose after the plan ends
 MAX_INJECT_J = 0.05                 # per 10 ms step: 5 W; planned wipes draw <= 0.03 J a step
-# The action's map is cubic: a wipe needs 1-30 mJ a step, which a cubic spreads over
-# a = -0.5 ... 0.7 instead of crowding it against -1, where a Gaussian policy's clipped
-# samples inject more than its mode (measured: PPO's mode starved the tank, its samples did not).
+# The action's map is cubic in a > 0 and zero for a <= 0: the Box's centre injects nothing (a
+# fresh Gaussian policy's mode, and the zero action, do not feed a fall), and a wipe's 1-30 mJ
+# a step spread over a = 0.27 ... 0.84 instead of crowding against 0.
 INJECTION_EXPONENT = 3
 TANK_START_J = 1e-3                 # the valve threshold: open, nothing to spend
 ENERGY_SCALE_J = 0.01               # observation: log1p(E / 10 mJ)
@@ -94,10 +94,11 @@ class TankScheduleEnv(gym.Env):
     then cached. Use another ``catalogue_seed`` for held-out skills.
 
     ## Action Space
-    ``Box(-1, 1, (1,), float32)``: the energy injected this step, ``((a + 1) / 2)^3 x
-    max_inject_j`` = 0 ... 0.05 J (0-5 W), spread over the step's ten 1 kHz ticks. Planned
-    wipes draw 0.001-0.03 J per step (a = -0.46 ... 0.69); the zero action injects 6.25 mJ
-    (0.625 W). The cubic gives millijoule resolution where a wipe needs it.
+    ``Box(-1, 1, (1,), float32)``: the energy injected this step, ``max(a, 0)^3 x
+    max_inject_j`` = 0 ... 0.05 J (0-5 W), spread over the step's ten 1 kHz ticks. The centre
+    of the Box and everything below it inject nothing (the zero action, and a fresh Gaussian
+    policy's mode, leave the tank alone). Planned wipes draw 0.001-0.03 J per step (a = 0.27
+    ... 0.84); the cubic gives millijoule resolution where a wipe needs it.
     ``env.unwrapped.injection_j(a)`` and ``action_for(inject_j)`` convert.
 
     ## Observation Space
@@ -149,8 +150,10 @@ class TankScheduleEnv(gym.Env):
     estimate ``∫ mu |f_d| |xdot_d| dt`` of the skill, a scalar-budget baseline).
 
     ## Episode End
-    Truncated at the end of the skill and its hold (at most 6.1 s: the registered
-    ``max_episode_steps`` is 700). Terminated when the pad hits the board or on a fault.
+    Terminated at the end of the skill and its hold (the task is over: nothing is left to
+    bootstrap from; at most 6.1 s, within the registered ``max_episode_steps`` of 700), when
+    the pad hits the board, or on a fault. Truncated only by a ``TimeLimit`` shorter than the
+    skill (``gym.make(..., max_episode_steps=n)``).
     ``info["is_success"]``: the skill ran to its end without either, and the pad was in contact
     with ``|f_n - f_d| <= 0.5 f_d`` on at least 90 % of the scored steps (the skill was
     completed). ``step`` outside an episode raises ``gymnasium.error.ResetNeeded``.
@@ -179,6 +182,9 @@ class TankScheduleEnv(gym.Env):
     | width, height | 320, 240 | rendered frame size |
 
     ## Version History
+    * v1: the end of the skill is ``terminated`` (v0: ``truncated``); the action maps to
+      ``max(a, 0)^3 x max_inject_j`` (v0: ``((a + 1) / 2)^3 x max_inject_j``, whose zero action
+      injected 6.25 mJ a step).
     * v0: initial version.
 
     The environment pickles with its state (renderers are dropped and rebuilt).
@@ -354,23 +360,26 @@ class TankScheduleEnv(gym.Env):
                  "reward_fall": -w["fall_weight"] * max(info["energy_drawn"], 0.0) if falling else 0.0,
                  "reward_board": -w["board_penalty"] if hit else 0.0,
                  "reward_fault": -w["fault_penalty"] if fault is not None else 0.0}
-        terminated = bool(terminated or hit)
-        truncated = bool(truncated and not terminated)
-        if terminated or truncated:
+        # The simulator truncates at the end of the skill (its own time limit is off): for the
+        # task that is the end of the task, not a cut.
+        completed = bool(truncated and not terminated and not hit)
+        terminated = bool(terminated or hit or completed)
+        if terminated:
             self._guard.ended()
-        success = truncated and self._tracked >= COMPLETE_FRACTION * self._n_scored
+        success = completed and self._tracked >= COMPLETE_FRACTION * self._n_scored
         obs = self._obs(sim_obs, info)
-        return obs, reward_total(terms), terminated, truncated, \
+        return obs, reward_total(terms), terminated, False, \
             self._info(info, terms, scored, tracked, success)
 
     def injection_j(self, a: float) -> float:
-        """The energy action ``a`` injects: ``max_inject_j * ((a + 1) / 2) ** 3`` (J)."""
-        return self.max_inject_j * (0.5 * (float(np.clip(a, -1.0, 1.0)) + 1.0)) ** INJECTION_EXPONENT
+        """The energy action ``a`` injects: ``max_inject_j * max(a, 0) ** 3`` (J)."""
+        return self.max_inject_j * float(np.clip(a, 0.0, 1.0)) ** INJECTION_EXPONENT
 
     def action_for(self, inject_j: float) -> float:
-        """The action that injects ``inject_j`` (clipped to [0, max_inject_j]): the inverse map."""
+        """The action that injects ``inject_j`` (clipped to [0, max_inject_j]): the inverse map
+        (0 for nothing, the Box's centre)."""
         x = float(np.clip(inject_j / self.max_inject_j, 0.0, 1.0))
-        return 2.0 * x ** (1.0 / INJECTION_EXPONENT) - 1.0
+        return x ** (1.0 / INJECTION_EXPONENT)
 
     # ----------------------------------------------------------------- observation, info
     def _obs(self, sim_obs: np.ndarray, info: dict) -> np.ndarray:

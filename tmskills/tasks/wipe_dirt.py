@@ -1,4 +1,4 @@
-"""``tmskills/WipeDirt-v0``: wipe the dirt off a surface, pressing within a force band."""
+"""``tmskills/WipeDirt-v1``: wipe the dirt off a surface, pressing within a force band."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from tmskills.skill import Skill
 from tmskills.tasks.base import reward_total, unit_to_range
 
 POLICY_PERIOD_S = 0.1       # 10 Hz: one action = 10 control periods = 100 UFIC/physics ticks
-EPISODE_S = 15.0            # 150 actions
+EPISODE_S = 15.0            # 150 actions: the registered TimeLimit, and the scale of the time observation
 REGION_M = 0.20             # the dirty square's side, centred on the surface
 CELL_M = 0.01               # dirt grid: 1 x 1 cm cells (20 x 20)
 MAP_CELLS = 10              # the observation's coarse map: 10 x 10 blocks of 2 x 2 cells
@@ -38,7 +38,7 @@ FORCE_SCALE_N = 10.0        # observation scale of forces
 
 OBS_LAYOUT = (("pad_xy", 2), ("pad_velocity", 2), ("target_xy", 2), ("target_velocity", 2),
               ("normal_force", 1), ("force_command", 1), ("contact", 1), ("tank", 1),
-              ("time_left", 1), ("cleaned", 1), ("nearest_dirt_direction", 2),
+              ("time", 1), ("cleaned", 1), ("nearest_dirt_direction", 2),
               ("nearest_dirt_distance", 1), ("to_dirt_centroid", 2), ("dirt_map", MAP_CELLS * MAP_CELLS))
 OBS_SLICES: dict[str, slice] = {}
 _i = 0
@@ -49,7 +49,7 @@ OBS_SIZE = _i
 # Bounds of each entry (the observation is clipped to them; only a fault reaches beyond).
 OBS_BOUNDS = {"pad_xy": 2.0, "pad_velocity": 5.0, "target_xy": 1.0, "target_velocity": 1.0,
               "normal_force": 10.0, "force_command": 5.0, "contact": 1.0, "tank": 2.0,
-              "time_left": 1.0, "cleaned": 1.0, "nearest_dirt_direction": 1.0,
+              "time": 40.0, "cleaned": 1.0, "nearest_dirt_direction": 1.0,
               "nearest_dirt_distance": 3.0, "to_dirt_centroid": 2.0, "dirt_map": 1.0}
 OBS_LOW, OBS_HIGH = np.zeros(OBS_SIZE, np.float32), np.zeros(OBS_SIZE, np.float32)
 for _name, _bound in OBS_BOUNDS.items():
@@ -108,7 +108,7 @@ class WipeDirtEnv(gym.Env):
     | 9 | commanded f_d | / 10 N | 0-5 |
     | 10 | contact (fraction of the step's control periods ending in contact) | - | 0-1 |
     | 11 | tank energy | / initial tank energy | 0-2 |
-    | 12 | time left | / episode length | 0-1 |
+    | 12 | time since the reset | / 15 s | 0-40 |
     | 13 | fraction of the dirt cleaned | - | 0-1 |
     | 14-15 | unit vector from the pad to the nearest dirty cell's centre (x, y) | - | ±1 |
     | 16 | distance from the pad to that centre | / (region_m / 2) | 0-3 |
@@ -123,7 +123,10 @@ class WipeDirtEnv(gym.Env):
     * ``reward_clean`` = ``clean_weight`` (100) x the dirt cleaned this step / all the dirt of
       the episode: an episode that cleans everything earns 100 from it.
     * ``reward_energy`` = -``energy_weight`` (2 per J) x the energy the tank paid this step
-      (``info["energy_drawn"]``, J): friction, damping and reorientation cost.
+      (``info["energy_paid"]``, J: the sum over its 10 ms control periods of what each drew
+      from the tank, a period that returned energy counting as zero): friction, damping and
+      reorientation cost. Energy returned to the tank (``info["energy_drawn"]`` is the net,
+      refunds included) never earns reward: a policy cannot farm it by pumping the pad.
     * ``reward_force`` = -``force_weight`` (1) x the mean over the step's control periods of
       ``max(0, f_n - 10 N) / 10 N``: pressing harder than the band.
     * ``reward_contact`` = -``contact_weight`` (1) x the fraction of the step's control periods
@@ -143,15 +146,16 @@ class WipeDirtEnv(gym.Env):
 
     ## Episode End
     Terminated when at least ``success_fraction`` (95 %) of the dirt is clean
-    (``info["is_success"]``), or on a fault (``info["fault"]`` says which). Truncated after
-    ``episode_s`` = 15 s (150 steps; the registered spec's ``max_episode_steps`` is 150, pass
-    ``max_episode_steps`` to ``gym.make`` with a longer ``episode_s``: a longer one warns on
-    construction, for the ``TimeLimit`` would cut it silently). ``step`` outside an
-    episode raises ``gymnasium.error.ResetNeeded``.
+    (``info["is_success"]``), or on a fault (``info["fault"]`` says which). Truncated by the
+    time limit: ``gym.make``'s ``TimeLimit``, 150 steps (15 s) as registered, or
+    ``gym.make(..., max_episode_steps=n)``'s n, which governs (the environment itself sets no
+    limit unless given ``episode_s``; made directly, ``WipeDirtEnv(episode_s=15.0)`` ends its
+    episodes itself). ``step`` outside an episode raises ``gymnasium.error.ResetNeeded``.
 
     ## Info
     The five ``reward_*`` terms; ``cleaned_fraction``, ``cleaned_cm2``, ``dirt_cm2``,
-    ``newly_cleaned_cm2``; ``energy_drawn`` (J this step), ``energy_total`` (J this episode),
+    ``newly_cleaned_cm2``; ``energy_paid`` (J this step, what the reward charges),
+    ``energy_drawn`` (J this step, net of refunds), ``energy_total`` (J this episode, net),
     ``tank_energy`` (J), ``normal_force`` (N, mean of the step), ``force_command`` (N),
     ``contact`` (fraction), ``pad_xy`` (m, local), ``time_s``, ``is_success``, ``fault``.
 
@@ -161,7 +165,7 @@ class WipeDirtEnv(gym.Env):
     | surface | "planar" | "planar", "inclined" or "curved" (ground-truth height, ~2-3x the cost per step) |
     | friction | 0.4 | Coulomb friction of pad and surface |
     | render_mode | None | None or "rgb_array" (dirty cells drawn in brown) |
-    | episode_s | 15.0 | episode length (s) |
+    | episode_s | None | the environment's own time limit (s); None: the ``TimeLimit`` alone ends episodes |
     | policy_period_s | 0.1 | one step (a multiple of 10 ms) |
     | region_m | 0.2 | side of the dirty square (m; a multiple of 2 cm, <= 0.3) |
     | speed_max_m_s | 0.1 | the target speed at |action| = 1 per axis |
@@ -174,6 +178,10 @@ class WipeDirtEnv(gym.Env):
     | width, height | 320, 240 | rendered frame size |
 
     ## Version History
+    * v1: the energy term charges the energy paid, never rewarding a refund (v0: the net,
+      so a step that returned energy earned reward); ``max_episode_steps`` given to
+      ``gym.make`` governs (v0: the environment's own 15 s cut first); observation 12 is the
+      time since the reset / 15 s (v0: the time left / ``episode_s``).
     * v0: initial version.
 
     The environment pickles with its state (the renderer is dropped and rebuilt).
@@ -182,14 +190,15 @@ class WipeDirtEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, surface: str = "planar", friction: float = 0.4, render_mode: str | None = None,
-                 *, episode_s: float = EPISODE_S, policy_period_s: float = POLICY_PERIOD_S,
+                 *, episode_s: float | None = None, policy_period_s: float = POLICY_PERIOD_S,
                  region_m: float = REGION_M, speed_max_m_s: float = SPEED_MAX_M_S,
                  force_range_n=FORCE_RANGE_N, clean_band_n=CLEAN_BAND_N, patches=PATCHES,
                  tank_energy_j: float = TANK_ENERGY_J, clean_weight: float = 100.0,
                  energy_weight: float = 2.0, force_weight: float = 1.0, contact_weight: float = 1.0,
                  fault_penalty: float = 50.0, success_fraction: float = 0.95,
                  width: int = 320, height: int = 240):
-        self.episode_s = real_arg("episode_s", episode_s, 0.0, 600.0, low_open=True, unit="s")
+        self.episode_s = None if episode_s is None else real_arg("episode_s", episode_s, 0.0, 600.0,
+                                                                 low_open=True, unit="s")
         region_m = real_arg("region_m", region_m, 0.02, 0.30, unit="m")
         self.speed_max_m_s = real_arg("speed_max_m_s", speed_max_m_s, 0.0, 0.5, low_open=True, unit="m/s")
         self.force_range_n = pair_arg("force_range_n", force_range_n, 0.0, 50.0, "N")
@@ -225,8 +234,10 @@ class WipeDirtEnv(gym.Env):
         self.policy_period_s = self.repeat * period
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.policy_period_s))}
-        self.max_steps = int(np.ceil(self.episode_s / self.policy_period_s - 1e-9))
-        warn_if_cut("tmskills/WipeDirt-v0", self.max_steps, f"episode_s = {self.episode_s:g} s")
+        self.max_steps = None   # the environment's own limit (steps), if episode_s sets one
+        if self.episode_s is not None:
+            self.max_steps = int(np.ceil(self.episode_s / self.policy_period_s - 1e-9))
+            warn_if_cut("tmskills/WipeDirt-v1", self.max_steps, f"episode_s = {self.episode_s:g} s")
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
@@ -283,7 +294,7 @@ class WipeDirtEnv(gym.Env):
         quat = self._quat_at(*start)
         f0 = unit_to_range(0.0, *self.force_range_n)
         hold = Skill(time_s=[0.0, self.sim.control_period_s], position_m=[pos, pos], quat=[quat, quat],
-                     twist=np.zeros((2, 6)), force_n=f0, meta={"task": "WipeDirt-v0"})
+                     twist=np.zeros((2, 6)), force_n=f0, meta={"task": "WipeDirt-v1"})
         self.sim.reset(options={"skill": hold, "tank_energy_j": self.tank_energy_j})
 
         self._dirt0 = dirt.copy()
@@ -324,7 +335,7 @@ class WipeDirtEnv(gym.Env):
         pos, quat, twist, force = self._reference(v_cmd, f_cmd)
 
         n = self.sim.substeps
-        drawn = excess = 0.0
+        drawn = paid = excess = 0.0
         contact_steps = lost_steps = cleaned = 0
         forces = []
         fault = None
@@ -333,6 +344,7 @@ class WipeDirtEnv(gym.Env):
             sl = slice(c * n, (c + 1) * n)
             stats, fault = self.sim.advance(pos[sl], quat[sl], twist[sl], force[sl])
             drawn += stats.energy_drawn_j
+            paid += max(stats.energy_drawn_j, 0.0)
             f_n = stats.mean_normal_force_n
             forces.append(f_n)
             excess += max(0.0, f_n - hi) / hi
@@ -350,18 +362,18 @@ class WipeDirtEnv(gym.Env):
         w = self.weights
         terms = {
             "reward_clean": w["clean_weight"] * cleaned / self._dirt_total,
-            "reward_energy": -w["energy_weight"] * drawn,
+            "reward_energy": -w["energy_weight"] * paid,
             "reward_force": -w["force_weight"] * excess / done_periods,
             "reward_contact": -w["contact_weight"] * lost_steps / done_periods,
             "reward_fault": -w["fault_penalty"] if fault is not None else 0.0,
         }
         success = self._cleaned_fraction() >= self.success_fraction - 1e-12
         terminated = fault is not None or success
-        truncated = not terminated and self._steps >= self.max_steps
+        truncated = not terminated and self.max_steps is not None and self._steps >= self.max_steps
         if terminated or truncated:
             self._guard.ended()
         obs = self._get_obs()
-        info = self._get_info(terms, cleaned, drawn, fault, float(np.mean(forces)))
+        info = self._get_info(terms, cleaned, drawn, fault, float(np.mean(forces)), paid)
         return obs, reward_total(terms), bool(terminated), bool(truncated), info
 
     def _reference(self, v_cmd: np.ndarray, f_cmd: float):
@@ -435,7 +447,7 @@ class WipeDirtEnv(gym.Env):
         obs[OBS_SLICES["force_command"]] = self._force_cmd / FORCE_SCALE_N
         obs[OBS_SLICES["contact"]] = self._last["contact"]
         obs[OBS_SLICES["tank"]] = self.sim.controller.tank_energy_j / max(self.tank_energy_j, 1e-9)
-        obs[OBS_SLICES["time_left"]] = 1.0 - self._steps / self.max_steps
+        obs[OBS_SLICES["time"]] = self._steps * self.policy_period_s / EPISODE_S
         obs[OBS_SLICES["cleaned"]] = self._cleaned_fraction()
         pad = self.pad_xy()
         if self._dirt.any():
@@ -455,7 +467,7 @@ class WipeDirtEnv(gym.Env):
         return np.clip(np.nan_to_num(obs, nan=0.0), OBS_LOW, OBS_HIGH)
 
     def _get_info(self, terms: dict, cleaned: int, drawn: float, fault: str | None,
-                  normal_force: float | None = None) -> dict:
+                  normal_force: float | None = None, paid: float = 0.0) -> dict:
         cell_cm2 = (CELL_M * 100) ** 2
         fraction = self._cleaned_fraction()
         return {**terms,
@@ -463,7 +475,7 @@ class WipeDirtEnv(gym.Env):
                 "cleaned_cm2": (self._dirt_total - int(self._dirt.sum())) * cell_cm2,
                 "dirt_cm2": self._dirt_total * cell_cm2,
                 "newly_cleaned_cm2": cleaned * cell_cm2,
-                "energy_drawn": drawn, "energy_total": self._energy_total,
+                "energy_paid": paid, "energy_drawn": drawn, "energy_total": self._energy_total,
                 "tank_energy": self.sim.controller.tank_energy_j,
                 "normal_force": self._last["normal_force"] if normal_force is None else normal_force,
                 "force_command": self._force_cmd, "contact": self._last["contact"],

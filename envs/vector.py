@@ -1,0 +1,189 @@
+"""n environments stepped in n threads of one process: no pipes, no pickling.
+
+A step of these environments is a fraction of a millisecond to a few milliseconds of
+compiled code (the 1 kHz loop, ``tmskills.control.ufic.run_substeps``, releases the GIL), less
+than a pipe round trip to a worker process costs: threads of one process are how two cores
+step two environments at twice the rate.
+
+* :class:`ThreadVectorEnv` is a ``gymnasium.vector.VectorEnv`` (Gymnasium's semantics exactly:
+  it is :class:`gymnasium.vector.SyncVectorEnv` with the per-environment work run in a thread
+  pool, so autoreset modes, info merging, ``call``/``get_attr`` and seeding are Gymnasium's).
+  The registered ids reach it through ``gym.make_vec(id, num_envs=n,
+  vectorization_mode="vector_entry_point")``.
+* :class:`ThreadVecEnv` is the same for Stable-Baselines3 (its ``DummyVecEnv`` with the
+  per-environment work in threads: auto-reset, ``terminal_observation`` and
+  ``TimeLimit.truncated`` in the infos as SB3 expects).
+
+Each environment is only ever touched by one thread at a time, and results are gathered in
+environment order, so a run is identical to n single environments with the same seeds.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from copy import deepcopy
+from typing import Any, Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from gymnasium.vector.utils import concatenate, iterate
+
+
+class ThreadVectorEnv(SyncVectorEnv):
+    """``SyncVectorEnv`` whose sub-environments reset and step concurrently, one thread each."""
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], **kwargs):
+        super().__init__(env_fns, **kwargs)
+        self._pool = ThreadPoolExecutor(max_workers=self.num_envs, thread_name_prefix="tmskills-env")
+
+    def _map(self, fn, *columns) -> list:
+        """``[fn(i, *row) for each env i]``, the calls in parallel, the results in env order."""
+        return list(self._pool.map(fn, range(self.num_envs), *columns))
+
+    def reset(self, *, seed: int | list[int | None] | None = None,
+              options: dict[str, Any] | None = None):
+        if seed is None:
+            seed = [None] * self.num_envs
+        elif isinstance(seed, int):
+            seed = [seed + i for i in range(self.num_envs)]
+        if len(seed) != self.num_envs:
+            raise ValueError(f"If seeds are passed as a list the length must match "
+                             f"num_envs={self.num_envs} but got length={len(seed)}.")
+        options = None if options is None else dict(options)
+        if options is not None and "reset_mask" in options:
+            mask = options.pop("reset_mask")
+            # Gymnasium's own checks of the mask, on a throw-away call that resets nothing.
+            if not (isinstance(mask, np.ndarray) and mask.shape == (self.num_envs,)
+                    and mask.dtype == np.bool_ and mask.any()):
+                return super().reset(seed=seed, options={**options, "reset_mask": mask})
+        else:
+            mask = np.ones(self.num_envs, dtype=np.bool_)
+        if mask.all():
+            self._terminations = np.zeros((self.num_envs,), dtype=np.bool_)
+            self._truncations = np.zeros((self.num_envs,), dtype=np.bool_)
+            self._autoreset_envs = np.zeros((self.num_envs,), dtype=np.bool_)
+        else:
+            self._terminations[mask] = self._truncations[mask] = self._autoreset_envs[mask] = False
+
+        def one(i, s, m):
+            return self.envs[i].reset(seed=s, options=options) if m else None
+
+        infos: dict = {}
+        for i, result in enumerate(self._map(one, seed, mask)):
+            if result is not None:
+                self._env_obs[i], info = result
+                infos = self._add_info(infos, info, i)
+        self._observations = concatenate(self.single_observation_space, self._env_obs,
+                                         self._observations)
+        return deepcopy(self._observations) if self.copy else self._observations, infos
+
+    def step(self, actions):
+        mode = self.autoreset_mode
+        restart = self._autoreset_envs.copy()
+
+        def one(i, action):
+            env = self.envs[i]
+            if mode == AutoresetMode.NEXT_STEP and restart[i]:
+                obs, info = env.reset()
+                return obs, 0.0, False, False, info, None
+            if mode == AutoresetMode.DISABLED:
+                assert not restart[i], f"{self._autoreset_envs=}"
+            obs, reward, terminated, truncated, info = env.step(action)
+            final = None
+            if mode == AutoresetMode.SAME_STEP and (terminated or truncated):
+                final = {"final_obs": obs, "final_info": info}
+                obs, info = env.reset()
+            return obs, reward, terminated, truncated, info, final
+
+        infos: dict = {}
+        for i, (obs, reward, terminated, truncated, info, final) in enumerate(
+                self._map(one, list(iterate(self.action_space, actions)))):
+            self._env_obs[i] = obs
+            self._rewards[i], self._terminations[i], self._truncations[i] = reward, terminated, truncated
+            if final is not None:
+                infos = self._add_info(infos, final, i)
+            infos = self._add_info(infos, info, i)
+        self._observations = concatenate(self.single_observation_space, self._env_obs,
+                                         self._observations)
+        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        return (deepcopy(self._observations) if self.copy else self._observations,
+                np.copy(self._rewards), np.copy(self._terminations), np.copy(self._truncations), infos)
+
+    def close_extras(self, **kwargs):
+        self._pool.shutdown(wait=True)
+        super().close_extras(**kwargs)
+
+
+def vector_entry(env_id: str) -> Callable[..., ThreadVectorEnv]:
+    """The ``vector_entry_point`` of ``env_id``: ``gym.make_vec`` calls it with ``num_envs``,
+    the registered (or given) ``max_episode_steps`` and the environment's keyword arguments;
+    each thread's environment is ``gym.make(env_id, ...)``, wrappers and all."""
+
+    def make_vector(num_envs: int = 1, max_episode_steps: int | None = None,
+                    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                    **kwargs) -> ThreadVectorEnv:
+        def make_one():
+            return gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
+        return ThreadVectorEnv([make_one] * int(num_envs), autoreset_mode=autoreset_mode)
+
+    make_vector.__name__ = make_vector.__qualname__ = f"make_vector[{env_id}]"
+    return make_vector
+
+
+# The registered ids' vector entry points (tmskills/__init__.py names them).
+wiping_v0 = vector_entry("tmskills/Wiping-v0")
+wipe_dirt_v1 = vector_entry("tmskills/WipeDirt-v1")
+tank_schedule_v1 = vector_entry("tmskills/TankSchedule-v1")
+
+
+def thread_vec_env(env_fns: Sequence[Callable[[], gym.Env]]):
+    """Stable-Baselines3's ``DummyVecEnv`` with its environments stepped in threads (imported
+    here, not at module level: Stable-Baselines3 is the optional ``[rl]`` extra)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    class ThreadVecEnv(DummyVecEnv):
+        """SB3 semantics (auto-reset, ``terminal_observation``, ``TimeLimit.truncated``),
+        each environment's step and reset on its own thread."""
+
+        def __init__(self, fns):
+            super().__init__(list(fns))
+            self._pool = ThreadPoolExecutor(max_workers=self.num_envs, thread_name_prefix="tmskills-sb3")
+
+        def step_wait(self):
+            def one(i):
+                env = self.envs[i]
+                obs, reward, terminated, truncated, info = env.step(self.actions[i])
+                info["TimeLimit.truncated"] = truncated and not terminated
+                reset_info = None
+                if terminated or truncated:
+                    info["terminal_observation"] = obs
+                    obs, reset_info = env.reset()
+                return obs, reward, terminated or truncated, info, reset_info
+
+            for i, (obs, reward, done, info, reset_info) in enumerate(
+                    self._pool.map(one, range(self.num_envs))):
+                self.buf_rews[i], self.buf_dones[i], self.buf_infos[i] = reward, done, info
+                if reset_info is not None:
+                    self.reset_infos[i] = reset_info
+                self._save_obs(i, obs)
+            return (self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones),
+                    deepcopy(self.buf_infos))
+
+        def reset(self):
+            def one(i):
+                options = {"options": self._options[i]} if self._options[i] else {}
+                return self.envs[i].reset(seed=self._seeds[i], **options)
+
+            for i, (obs, info) in enumerate(self._pool.map(one, range(self.num_envs))):
+                self.reset_infos[i] = info
+                self._save_obs(i, obs)
+            self._reset_seeds()
+            self._reset_options()
+            return self._obs_from_buf()
+
+        def close(self):
+            self._pool.shutdown(wait=True)
+            super().close()
+
+    return ThreadVecEnv(env_fns)

@@ -1,0 +1,122 @@
+"""In-process vector environments (envs/vector.py): threads, Gymnasium's and SB3's semantics,
+and the same results as single environments with the same seeds."""
+
+import threading
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import tmskills  # noqa: F401  (registers the environments)
+from tmskills.control import ufic
+from tmskills.envs.vector import ThreadVectorEnv, thread_vec_env
+from tmskills.envs.wiping import WipingEnv
+
+IDS = ["tmskills/Wiping-v0", "tmskills/WipeDirt-v1", "tmskills/TankSchedule-v1"]
+# Short episodes, so a few dozen steps cross the autoreset; a small tank catalogue.
+KWARGS = {"tmskills/Wiping-v0": {"max_episode_steps": 7},
+          "tmskills/WipeDirt-v1": {"max_episode_steps": 4},
+          "tmskills/TankSchedule-v1": {"max_episode_steps": 9, "n_skills": 3}}
+
+
+def _actions(space, n_steps, n_envs, env_id):
+    if env_id == "tmskills/Wiping-v0":  # physical increments: hold the reference
+        return np.zeros((n_steps, n_envs) + space.shape, space.dtype)
+    return np.random.default_rng(0).uniform(-1, 1, (n_steps, n_envs) + space.shape).astype(space.dtype)
+
+
+def test_the_compiled_loop_releases_the_gil():
+    """While one thread is inside a 3 s (3,000-tick) call of the 1 kHz loop, another runs
+    Python: with the GIL held it could not run a single line until the call returned."""
+    assert ufic.run_substeps.targetoptions.get("nogil") is True
+    env = WipingEnv("planar", 0.4)
+    env.reset(seed=0)
+    ref_pos, ref_quat, ref_twist, f_d = env._reference_slice(np.zeros(8))
+    n = 3000
+    args = (np.repeat(ref_pos[-1:], n, 0), np.repeat(ref_quat[-1:], n, 0), np.zeros((n, 6)),
+            np.full(n, f_d))
+    inside = []
+
+    def worker():
+        env.controller.run(env.data, *args[:3], args[3][:10])  # warm
+        inside.append(time.perf_counter())
+        env.controller.run(env.data, *args)
+        inside.append(time.perf_counter())
+
+    thread = threading.Thread(target=worker)
+    ticks = []
+    thread.start()
+    while thread.is_alive():
+        ticks.append(time.perf_counter())
+    thread.join()
+    start, end = inside
+    margin = 0.1 * (end - start)
+    during = [t for t in ticks if start + margin < t < end - margin]
+    assert len(during) > 100, f"the other thread ran {len(during)} lines during the call"
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_make_vec_reaches_the_threaded_vector_env(env_id):
+    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point",
+                        **({"n_skills": 2} if "Tank" in env_id else {}))
+    assert isinstance(envs, ThreadVectorEnv) and envs.num_envs == 2
+    assert envs.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    assert envs.spec.max_episode_steps == gym.spec(env_id).max_episode_steps
+    limits = envs.call("get_wrapper_attr", "_max_episode_steps")
+    assert limits == (gym.spec(env_id).max_episode_steps,) * 2
+    envs.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_the_threaded_vector_env_equals_single_envs_with_the_same_seeds(env_id):
+    """Every observation, reward and end flag bit for bit, across the autoreset (NEXT_STEP:
+    the step after an end resets that env, reward 0)."""
+    kwargs = KWARGS[env_id]
+    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
+    singles = [gym.make(env_id, **kwargs) for _ in range(2)]
+    obs, _ = envs.reset(seed=[3, 8])
+    single_obs = [e.reset(seed=s)[0] for e, s in zip(singles, (3, 8))]
+    np.testing.assert_array_equal(obs, np.stack(single_obs))
+    done = [False, False]
+    ends = 0
+    for actions in _actions(envs.single_action_space, 14, 2, env_id):
+        obs, reward, terminated, truncated, _ = envs.step(actions)
+        for i, env in enumerate(singles):
+            if done[i]:
+                o, _ = env.reset()
+                r, te, tr = 0.0, False, False
+            else:
+                o, r, te, tr, _ = env.step(actions[i])
+            np.testing.assert_array_equal(obs[i], o)
+            assert (reward[i], terminated[i], truncated[i]) == (r, te, tr)
+            done[i] = te or tr
+            ends += done[i]
+    assert ends >= 2, "no episode ended: the autoreset went untested"
+    envs.close()
+
+
+def test_the_sb3_adapter_equals_sb3s_dummy_vec_env():
+    """Auto-reset, terminal_observation and TimeLimit.truncated as SB3's own DummyVecEnv."""
+    vec_env = pytest.importorskip("stable_baselines3.common.vec_env")
+    env_id = "tmskills/WipeDirt-v1"
+    fns = [lambda: gym.make(env_id, max_episode_steps=4)] * 2
+    threaded, dummy = thread_vec_env(fns), vec_env.DummyVecEnv(fns)
+    for venv in (threaded, dummy):
+        venv.seed(5)
+    np.testing.assert_array_equal(threaded.reset(), dummy.reset())
+    ends = 0
+    for actions in _actions(threaded.action_space, 10, 2, env_id):
+        a, b = threaded.step(actions), dummy.step(actions)
+        for x, y in zip(a[:3], b[:3]):
+            np.testing.assert_array_equal(x, y)
+        for ia, ib in zip(a[3], b[3]):
+            assert ia["TimeLimit.truncated"] == ib["TimeLimit.truncated"]
+            assert ("terminal_observation" in ia) == ("terminal_observation" in ib)
+            if "terminal_observation" in ia:
+                np.testing.assert_array_equal(ia["terminal_observation"], ib["terminal_observation"])
+                ends += 1
+    assert ends >= 2
+    threaded.close()
+    dummy.close()
