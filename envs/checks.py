@@ -11,6 +11,7 @@ options object that is not a dict a ``TypeError``, and a step outside an episode
 from __future__ import annotations
 
 import numbers
+import os
 import warnings
 
 import gymnasium
@@ -52,6 +53,23 @@ def pair_arg(name: str, value, low: float, high: float, unit: str) -> tuple[floa
     if not (np.isfinite(lo) and np.isfinite(hi) and low <= lo < hi <= high):
         raise UserError(f"{name} must satisfy {low:g} <= low < high <= {high:g} {unit}, got {value!r}")
     return lo, hi
+
+
+RENDER_MODES = ("rgb_array", "depth_array", "human")
+
+
+def render_mode_arg(render_mode):
+    """``render_mode``: None, "rgb_array" (RGB frames), "depth_array" (metres along each pixel's
+    ray) or "human" (MuJoCo's viewer window; refused in one line where there is no display,
+    before anything is built, instead of failing at the first frame)."""
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise UserError(f"render_mode must be None or one of {', '.join(map(repr, RENDER_MODES))}, "
+                        f"got {render_mode!r}")
+    if render_mode == "human" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UserError("render_mode='human' needs a display (DISPLAY is not set): render "
+                        "'rgb_array' frames (MUJOCO_GL=egl) and record them with "
+                        "gymnasium.wrappers.RecordVideo")
+    return render_mode
 
 
 def check_seed(seed) -> None:

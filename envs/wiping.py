@@ -17,8 +17,8 @@ from tmskills.cell.robot import DQ_MAX
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.control import ContactWatch, PeriodStats, Ticks, UficController, UficGains
-from tmskills.envs.checks import (EpisodeGuard, check_action, check_seed, int_arg, real_arg,
-                                  reset_options, warn_if_cut)
+from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
+                                  real_arg, render_mode_arg, reset_options, warn_if_cut)
 from tmskills.limits import CONTROL_PERIOD_S, EPISODE_S, FORCE_N, MAX_INJECT_J, TANK_ENERGY_J
 from tmskills.skill import Skill
 
@@ -179,7 +179,7 @@ class WipingEnv(gym.Env):
     |---|---|---|
     | surface | "planar" | name of a registered surface or a `Surface` |
     | friction | 0.4 | Coulomb friction mu of pad and surface |
-    | render_mode | None | None or "rgb_array" |
+    | render_mode | None | None, "rgb_array", "depth_array" (m, float32) or "human" (a viewer window; refused without a display) |
     | control_period_s | 0.01 | one environment step (multiple of 1 ms) |
     | max_episode_s | 30.0 | time limit |
     | tank_energy_j | 200.0 | initial tank energy (J, at most 1e6) |
@@ -204,7 +204,7 @@ class WipingEnv(gym.Env):
       in the spec, picklable after ``render``, :meth:`advance`.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100}
 
     def __init__(self, surface: str | Surface = "planar", friction: float = 0.4,
                  render_mode: str | None = None, *, control_period_s: float = CONTROL_PERIOD_S,
@@ -213,8 +213,7 @@ class WipingEnv(gym.Env):
                  record_ticks: bool = False, ft_noise_n: float = 0.0, width: int = 320,
                  height: int = 240):
         # Every argument is checked before anything is built; each error names its argument.
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        render_mode = render_mode_arg(render_mode)
         friction = real_arg("friction", friction, 0.0, 2.0, low_open=True)
         control_period_s = real_arg("control_period_s", control_period_s, 0.0, 1.0, low_open=True, unit="s")
         max_episode_s = real_arg("max_episode_s", max_episode_s, 0.0, None, low_open=True, unit="s",
@@ -248,7 +247,7 @@ class WipingEnv(gym.Env):
         self.ft_noise_n = ft_noise_n
         self.render_mode = render_mode
         self._width, self._height = width, height
-        self._renderer = None
+        self._renderer = self._viewer = None
         self._guard = EpisodeGuard()
         # The offscreen buffer must hold the frame (MuJoCo's default is 640 x 480).
         vis = self.model.vis.global_
@@ -376,6 +375,8 @@ class WipingEnv(gym.Env):
         reward = self._reward(obs, f_d, stats.mean_normal_force_n) if not unstable else -100.0
         if unstable or truncated:
             self._guard.ended()
+        if self.render_mode == "human":
+            self.render()
         return obs, reward, unstable, truncated and not unstable, dict(info)
 
     def advance(self, ref_pos: np.ndarray, ref_quat: np.ndarray, ref_twist: np.ndarray,
@@ -520,15 +521,25 @@ class WipingEnv(gym.Env):
         return self.data.warning.number[_WARNINGS].copy()
 
     def render(self):
-        if self.render_mode != "rgb_array":
-            return None
         return self.render_frame()
 
-    def render_frame(self, decorate=None) -> np.ndarray:
-        """An RGB frame from the "side" camera; ``decorate(scene)`` may add geoms to the
-        ``mujoco.MjvScene`` before it is drawn (a task's dirt, say)."""
+    def render_frame(self, decorate=None) -> np.ndarray | None:
+        """The frame of ``render_mode`` from the "side" camera: RGB (H, W, 3) uint8, depth
+        (H, W) float32 in metres, or (human) the viewer window brought up to date (None);
+        ``decorate(scene)`` may add geoms to the ``mujoco.MjvScene`` before it is drawn (a
+        task's dirt, say). None without a render mode."""
+        if self.render_mode is None:
+            return None
+        if self.render_mode == "human":
+            if self._viewer is None:
+                from mujoco import viewer
+                self._viewer = viewer.launch_passive(self.model, self.data)
+            self._viewer.sync()
+            return None
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, height=self._height, width=self._width)
+            if self.render_mode == "depth_array":
+                self._renderer.enable_depth_rendering()
         self._renderer.update_scene(self.data, camera="side")
         if decorate is not None:
             decorate(self._renderer.scene)
@@ -538,11 +549,14 @@ class WipingEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
 
     def __getstate__(self):
         # A MuJoCo Renderer holds GL pointers and cannot be pickled; a copy makes its own.
         state = self.__dict__.copy()
-        state["_renderer"] = None
+        state["_renderer"] = state["_viewer"] = None
         return state
 
 

@@ -13,8 +13,8 @@ from gymnasium import spaces
 from tmskills.cell import linalg
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
-from tmskills.envs.checks import (EpisodeGuard, check_action, check_seed, int_arg, pair_arg,
-                                  real_arg, reset_options)
+from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
+                                  pair_arg, real_arg, render_mode_arg, reset_options)
 from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
 from tmskills.envs.wiping import ACTION_INJECT, ACTION_SIZE, WipingEnv
 from tmskills.errors import UserError
@@ -170,7 +170,7 @@ class TankScheduleEnv(gym.Env):
     |---|---|---|
     | surfaces | ("planar", "inclined", "curved") | surfaces of the non-drop-off skills |
     | friction | 0.4 | Coulomb friction of pad and surface |
-    | render_mode | None | None or "rgb_array" |
+    | render_mode | None | None, "rgb_array", "depth_array" (m, float32) or "human" (a viewer window; refused without a display) |
     | dropoff_prob | 0.25 | share of drop-off skills in the catalogue |
     | n_skills | 128 | catalogue size |
     | catalogue_seed | 0 | which catalogue |
@@ -190,7 +190,7 @@ class TankScheduleEnv(gym.Env):
     The environment pickles with its state (renderers are dropped and rebuilt).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100}
 
     def __init__(self, surfaces=SURFACES, friction: float = 0.4, render_mode: str | None = None, *,
                  dropoff_prob: float = 0.25, n_skills: int = 128, catalogue_seed: int = 0,
@@ -200,8 +200,7 @@ class TankScheduleEnv(gym.Env):
                  track_weight: float = 100.0, energy_weight: float = 10.0, fall_weight: float = 100.0,
                  board_penalty: float = 100.0, fault_penalty: float = 100.0,
                  width: int = 320, height: int = 240):
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        render_mode = render_mode_arg(render_mode)
         if isinstance(surfaces, str) or not surfaces:
             raise UserError(f"surfaces must be a non-empty sequence of names, got {surfaces!r}")
         for name in surfaces:
@@ -368,6 +367,8 @@ class TankScheduleEnv(gym.Env):
             self._guard.ended()
         success = completed and self._tracked >= COMPLETE_FRACTION * self._n_scored
         obs = self._obs(sim_obs, info)
+        if self.render_mode == "human":
+            self.render()
         return obs, reward_total(terms), terminated, False, \
             self._info(info, terms, scored, tracked, success)
 
@@ -420,8 +421,6 @@ class TankScheduleEnv(gym.Env):
                 "time_s": info["time_s"], "is_success": bool(success), "fault": info["fault"]}
 
     def render(self):
-        if self.render_mode != "rgb_array":
-            return None
         return self.sim.render_frame()
 
     def close(self):

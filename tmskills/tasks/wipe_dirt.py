@@ -14,8 +14,8 @@ from gymnasium import spaces
 from tmskills.cell import linalg
 from tmskills.cell.geometry import mat_to_quat, tool_rotation
 from tmskills.cell.tool import PAD_RADIUS_M
-from tmskills.envs.checks import (EpisodeGuard, check_action, check_seed, int_arg, pair_arg,
-                                  real_arg, reset_options, warn_if_cut)
+from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
+                                  pair_arg, real_arg, render_mode_arg, reset_options, warn_if_cut)
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
@@ -164,7 +164,7 @@ class WipeDirtEnv(gym.Env):
     |---|---|---|
     | surface | "planar" | "planar", "inclined" or "curved" (ground-truth height, ~2-3x the cost per step) |
     | friction | 0.4 | Coulomb friction of pad and surface |
-    | render_mode | None | None or "rgb_array" (dirty cells drawn in brown) |
+    | render_mode | None | None, "rgb_array" (dirty cells drawn in brown), "depth_array" (m, float32) or "human" (a viewer window; refused without a display) |
     | episode_s | None | the environment's own time limit (s); None: the ``TimeLimit`` alone ends episodes |
     | policy_period_s | 0.1 | one step (a multiple of 10 ms) |
     | region_m | 0.2 | side of the dirty square (m; a multiple of 2 cm, <= 0.3) |
@@ -187,7 +187,7 @@ class WipeDirtEnv(gym.Env):
     The environment pickles with its state (the renderer is dropped and rebuilt).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
 
     def __init__(self, surface: str = "planar", friction: float = 0.4, render_mode: str | None = None,
                  *, episode_s: float | None = None, policy_period_s: float = POLICY_PERIOD_S,
@@ -374,6 +374,8 @@ class WipeDirtEnv(gym.Env):
             self._guard.ended()
         obs = self._get_obs()
         info = self._get_info(terms, cleaned, drawn, fault, float(np.mean(forces)), paid)
+        if self.render_mode == "human":
+            self.render()
         return obs, reward_total(terms), bool(terminated), bool(truncated), info
 
     def _reference(self, v_cmd: np.ndarray, f_cmd: float):
@@ -489,8 +491,6 @@ class WipeDirtEnv(gym.Env):
         return self._dirt.copy()
 
     def render(self):
-        if self.render_mode != "rgb_array":
-            return None
         return self.sim.render_frame(decorate=self._draw_dirt_geoms)
 
     def _draw_dirt_geoms(self, scene: mujoco.MjvScene) -> None:
