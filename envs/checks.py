@@ -55,17 +55,24 @@ def pair_arg(name: str, value, low: float, high: float, unit: str) -> tuple[floa
     return lo, hi
 
 
-RENDER_MODES = ("rgb_array", "depth_array", "human")
+def has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+# "human" is listed only where a window can open: Gymnasium's check_env renders every listed
+# mode, and would fail on a headless machine (made there directly, "human" is refused in one
+# line; through gym.make, Gymnasium's HumanRendering wrapper takes it and needs pygame).
+RENDER_MODES = ("rgb_array", "depth_array") + (("human",) if has_display() else ())
 
 
 def render_mode_arg(render_mode):
     """``render_mode``: None, "rgb_array" (RGB frames), "depth_array" (metres along each pixel's
     ray) or "human" (MuJoCo's viewer window; refused in one line where there is no display,
     before anything is built, instead of failing at the first frame)."""
-    if render_mode is not None and render_mode not in RENDER_MODES:
+    if render_mode is not None and render_mode not in RENDER_MODES + ("human",):
         raise UserError(f"render_mode must be None or one of {', '.join(map(repr, RENDER_MODES))}, "
                         f"got {render_mode!r}")
-    if render_mode == "human" and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    if render_mode == "human" and not has_display():
         raise UserError("render_mode='human' needs a display (DISPLAY is not set): render "
                         "'rgb_array' frames (MUJOCO_GL=egl) and record them with "
                         "gymnasium.wrappers.RecordVideo")

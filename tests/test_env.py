@@ -1,6 +1,5 @@
 """The Gymnasium environment: API conformance, determinism, vector use, force tracking."""
 
-import os
 import warnings
 
 import gymnasium as gym
@@ -302,9 +301,7 @@ def test_wrappers_rebuild_from_their_spec_and_pass_check_env():
                               skill=skill)):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # physical units, unbounded observations: low level
-            # Made without a render mode, check_env would try every listed one, "human" too,
-            # which is refused without a display (test_render_modes covers rendering).
-            check_env(env, skip_render_check=not os.environ.get("DISPLAY"))
+            check_env(env)
         rebuilt = gym.make(env.spec)
         rebuilt.reset(seed=0)
         rebuilt.step(np.zeros(rebuilt.action_space.shape))

@@ -34,8 +34,13 @@ def test_depth_array_renders_metres_per_pixel(env_id):
                     reason="a display exists: 'human' opens a window there")
 @pytest.mark.parametrize("env_id", IDS)
 def test_human_is_refused_at_construction_without_a_display(env_id):
+    """Made directly (gym.make hands an unlisted "human" to Gymnasium's HumanRendering)."""
+    env_class = gym.spec(env_id).entry_point
+    module, name = env_class.split(":")
+    cls = getattr(__import__(module, fromlist=[name]), name)
+    assert "human" not in cls.metadata["render_modes"]  # check_env renders every listed mode
     with pytest.raises(ValueError, match="needs a display.*RecordVideo"):
-        _make(env_id, render_mode="human")
+        cls(render_mode="human", **SMALL.get(env_id, {}))
 
 
 def test_an_unknown_render_mode_is_refused_naming_the_modes():

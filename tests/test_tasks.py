@@ -143,7 +143,8 @@ def test_reward_is_the_sum_of_its_terms_in_info(env_id):
 
 @pytest.mark.parametrize("env_id", TASKS)
 def test_stepping_outside_an_episode_raises(env_id):
-    env = gym.make(env_id).unwrapped
+    # The dirt task ends its own episodes only when given episode_s (else gym.make's TimeLimit does).
+    env = WipeDirtEnv(episode_s=1.0) if "WipeDirt" in env_id else gym.make(env_id).unwrapped
     with pytest.raises(ResetNeeded):
         env.step(np.zeros(env.action_space.shape, np.float32))
     env.reset(seed=0)
