@@ -14,7 +14,9 @@ With ``--vector`` it measures instead what vectorised training gets, for every r
 threads of this process (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``,
 tmskills.envs.vector; and its Stable-Baselines3 adapter, if installed), and of two worker
 processes (``vectorization_mode="async"``; SB3's ``SubprocVecEnv``), with random actions and
-auto-reset; ``x`` is two envs' rate over one env's (target >= 1.7 on 2 cores). Beside it,
+auto-reset; ``x`` is two envs' rate over one env's (target >= 1.7 on 2 cores); ``nogil`` the
+share of one env's step spent in the compiled loop, which runs without the GIL, and ``bound``
+what two threads can give at most with the rest serialised. Beside it,
 ``cores``: two processes of a pure-Python loop over one (2.0 when two cores were free; a
 lower figure says the machine was shared and caps every ``x``).
 
@@ -150,6 +152,27 @@ def free_cores(n: int = 3_000_000) -> float:
     return 2 * one / two
 
 
+def nogil_share(step, n: int) -> float:
+    """The share of ``n`` calls of ``step``'s wall time spent inside the compiled 1 kHz loop,
+    which runs without the GIL (the rest, Python, holds it)."""
+    from tmskills.control import ufic
+
+    inner, inside = ufic.run_substeps, [0.0]
+
+    def timed(*args):
+        t0 = time.perf_counter()
+        inner(*args)
+        inside[0] += time.perf_counter() - t0
+    ufic.run_substeps = timed
+    try:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            step()
+        return inside[0] / (time.perf_counter() - t0)
+    finally:
+        ufic.run_substeps = inner
+
+
 def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     """Env steps/s of one env, and of two envs: in two threads (tmskills.envs.vector, Gymnasium
     and SB3) and in two worker processes (Gymnasium async, SB3 SubprocVecEnv)."""
@@ -177,8 +200,11 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     per_step = (time.perf_counter() - t0) / 50
     n = max(int(seconds / per_step), 20)
     single = _rate(one, n, 1, repeats)
+    share = nogil_share(one, n)
     env.close()
-    row = {"id": env_id, "single_steps_per_s": single}
+    # Amdahl: the share of a step spent outside the nogil loop runs one thread at a time.
+    row = {"id": env_id, "single_steps_per_s": single, "nogil_share": share,
+           "two_thread_bound": 1.0 / ((1.0 - share) + share / 2)}
 
     pairs = pool[:254].reshape((127, 2) + pool.shape[1:])
     plan = hasattr(env.unwrapped, "entry")
@@ -235,11 +261,15 @@ def main_vector(args) -> None:
           f"cores free (two pure-Python processes over one) {cores_before:.2f} before, {cores_after:.2f} after")
     cols = (("gym_thread", "2 threads/s"), ("gym_async", "2 async/s"), ("sb3_thread", "SB3 threads/s"),
             ("sb3_subproc", "SB3 subproc/s"))
-    print(f"{'id':>26} {'1 env/s':>9} " + " ".join(f"{title:>14} {'x':>5}" for _, title in cols))
+    print(f"{'id':>26} {'1 env/s':>9} {'nogil':>6} {'bound':>6} "
+          + " ".join(f"{title:>14} {'x':>5}" for _, title in cols))
     for r in rows:
         cells = [f"{r[k + '_steps_per_s']:>14,.0f} {r[k + '_scaling']:>5.2f}" if r[k + "_steps_per_s"]
                  else f"{'-':>14} {'-':>5}" for k, _ in cols]
-        print(f"{r['id']:>26} {r['single_steps_per_s']:>9,.0f} " + " ".join(cells))
+        print(f"{r['id']:>26} {r['single_steps_per_s']:>9,.0f} {r['nogil_share']:>6.2f} "
+              f"{r['two_thread_bound']:>6.2f} " + " ".join(cells))
+    print("nogil: share of one env's step inside the compiled loop (no GIL); bound: the most two "
+          "threads can give, 1 / ((1 - nogil) + nogil / 2)")
 
 
 def main() -> None:

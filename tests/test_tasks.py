@@ -382,3 +382,34 @@ def test_vector_env_steps_both_tasks():
         obs, r, term, trunc, info = envs.step(np.zeros((2,) + envs.single_action_space.shape, np.float32))
         assert obs.shape == (2,) + envs.single_observation_space.shape and r.shape == (2,)
         envs.close()
+
+
+# ------------------------------------------------------------------ randomisation
+def test_randomisation_draws_each_episode_from_the_seed_after_the_dirt_and_start():
+    """Friction, F/T noise and clean band drawn per episode from reset(seed), within their
+    ranges; the dirt and start are drawn first, so the same seed gives the same ones as
+    without randomisation (the default draws nothing more)."""
+    plain = WipeDirtEnv()
+    env = WipeDirtEnv(friction_range=(0.2, 0.8), ft_noise_range_n=(0.0, 0.5), clean_band_jitter_n=1.0)
+    _, info0 = plain.reset(seed=4)
+    assert (info0["friction"], info0["ft_noise_n"], info0["clean_band_n"]) == (0.4, 0.0, (3.0, 10.0))
+    draws = []
+    for seed in (4, 4, 5):
+        obs, info = env.reset(seed=seed)
+        draws.append((info["friction"], info["ft_noise_n"], info["clean_band_n"]))
+        assert 0.2 <= info["friction"] <= 0.8 and 0.0 <= info["ft_noise_n"] <= 0.5
+        assert all(abs(b - b0) <= 1.0 for b, b0 in zip(info["clean_band_n"], (3.0, 10.0)))
+        assert np.all(env.sim.model.geom_friction[env._friction_geoms, 0] == info["friction"])
+    assert draws[0] == draws[1] and draws[0] != draws[2]
+    env.reset(seed=4)
+    assert np.array_equal(env.dirt, plain.dirt) and np.array_equal(env.pad_xy(), plain.pad_xy())
+
+
+def test_a_drawn_friction_is_the_friction_the_pad_works_against():
+    """The same 3 s of zigzag at 5 N and <= 0.1 m/s on μ ≈ 0.1 and μ ≈ 0.8: sliding friction
+    costs Δμ f v t <= 1.05 J more on the rougher one (damping, the rest, is the same)."""
+    paid = []
+    for mu in (0.1, 0.8):
+        env = WipeDirtEnv(friction_range=(mu, mu + 1e-6), episode_s=3.0)
+        paid.append(run_episode(env, ZigzagPolicy(), seed=0)["last_info"]["energy_total"])
+    assert 0.5 < paid[1] - paid[0] < 1.1

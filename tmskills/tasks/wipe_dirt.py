@@ -140,6 +140,9 @@ class WipeDirtEnv(gym.Env):
     at rest 5 mm above a point drawn uniformly from the central 80 % of the square, tool axis
     along the inward normal; the tank holds ``tank_energy_j`` (20 J). ``reset(seed=s)``
     draws all of it from ``s``: the same seed gives the same episode.
+    With randomisation (``friction_range``, ``ft_noise_range_n``, ``clean_band_jitter_n``), the
+    reset draws this episode's friction, F/T noise and clean band from the same seed (in
+    ``info``); with none (the default) nothing more is drawn.
     ``options={"dirt": mask, "start_xy": (x, y)}`` sets them instead (a (20, 20) mask of
     true/false or 0/1 -- NaN is no dirt -- indexed [x, y], and a start point in m in the local
     frame inside the square).
@@ -175,6 +178,9 @@ class WipeDirtEnv(gym.Env):
     | tank_energy_j | 20.0 | the tank at the start |
     | clean_weight, energy_weight, force_weight, contact_weight, fault_penalty | 100, 2, 1, 1, 50 | reward weights |
     | success_fraction | 0.95 | the clean fraction that ends the episode as a success |
+    | friction_range | None | (low, high): each episode's friction drawn ``U(low, high)`` (replaces ``friction``) |
+    | ft_noise_range_n | None | (low, high) N: each episode's F/T normal-force noise σ drawn ``U(low, high)`` |
+    | clean_band_jitter_n | 0.0 | each episode's clean band: each bound of ``clean_band_n`` moved by ``U(-j, j)`` N |
     | width, height | 320, 240 | rendered frame size |
 
     ## Version History
@@ -196,6 +202,7 @@ class WipeDirtEnv(gym.Env):
                  tank_energy_j: float = TANK_ENERGY_J, clean_weight: float = 100.0,
                  energy_weight: float = 2.0, force_weight: float = 1.0, contact_weight: float = 1.0,
                  fault_penalty: float = 50.0, success_fraction: float = 0.95,
+                 friction_range=None, ft_noise_range_n=None, clean_band_jitter_n: float = 0.0,
                  width: int = 320, height: int = 240):
         self.episode_s = None if episode_s is None else real_arg("episode_s", episode_s, 0.0, 600.0,
                                                                  low_open=True, unit="s")
@@ -219,8 +226,19 @@ class WipeDirtEnv(gym.Env):
         if abs(n_cells * CELL_M - region_m) > 1e-9 or n_cells % MAP_CELLS:
             raise UserError(f"region_m must be a multiple of {MAP_CELLS * CELL_M:g} m, got {region_m}")
         self.region_m, self.n_cells = region_m, n_cells
+        # Randomisation, drawn per episode from reset(seed)'s generator; off by default, and then
+        # nothing is drawn, so the episodes are those of an environment without the options.
+        self.friction_range = None if friction_range is None else \
+            pair_arg("friction_range", friction_range, 0.01, 2.0, "")
+        self.ft_noise_range_n = None if ft_noise_range_n is None else \
+            pair_arg("ft_noise_range_n", ft_noise_range_n, 0.0, 10.0, "N")
+        self.clean_band_jitter_n = real_arg("clean_band_jitter_n", clean_band_jitter_n, 0.0,
+                                            (self.clean_band_n[1] - self.clean_band_n[0]) / 2, unit="N")
         self.sim = WipingEnv(surface, friction, render_mode, max_episode_s=np.inf,
                              tank_energy_j=tank_energy_j, width=width, height=height)
+        model = self.sim.model
+        self._friction_geoms = np.flatnonzero(model.geom_friction[:, 0] == self.sim.cell.friction)
+        self.friction = self.sim.cell.friction
         s = self.sim.surface
         if s.end_y_m is not None or region_m / 2 + PAD_RADIUS_M > min(s.size_m) / 2:
             raise UserError(f"surface {s.name!r} cannot carry a {region_m} m dirty square")
@@ -288,6 +306,7 @@ class WipeDirtEnv(gym.Env):
             dirt = self._draw_dirt(rng)
         if start is None:
             start = rng.uniform(-0.4 * self.region_m, 0.4 * self.region_m, 2)
+        self._randomise(rng)
         # The simulator starts at rest above the start point: a one-sample "hold" skill.
         normal = self._normal(*start)
         pos = self.surface.surface_point(*start) + START_HEIGHT_M * normal
@@ -311,6 +330,19 @@ class WipeDirtEnv(gym.Env):
         self._last = {"normal_force": 0.0, "contact": 0.0}
         self._guard.started()
         return self._get_obs(), self._get_info({t: 0.0 for t in REWARD_TERMS}, 0, 0.0, None)
+
+    def _randomise(self, rng: np.random.Generator) -> None:
+        """This episode's draws of the randomised quantities (none drawn when all are off)."""
+        if self.friction_range is not None:
+            self.friction = float(rng.uniform(*self.friction_range))
+            self.sim.model.geom_friction[self._friction_geoms, 0] = self.friction
+        if self.ft_noise_range_n is not None:
+            self.sim.ft_noise_n = float(rng.uniform(*self.ft_noise_range_n))
+            # The simulator draws the noise itself: seed it from this episode.
+            self.sim.np_random, _ = gym.utils.seeding.np_random(int(rng.integers(2 ** 63)))
+        j = self.clean_band_jitter_n
+        self._clean_band = self.clean_band_n if j == 0.0 else \
+            tuple(float(b + rng.uniform(-j, j)) for b in self.clean_band_n)
 
     def _draw_dirt(self, rng: np.random.Generator) -> np.ndarray:
         half = self.region_m / 2
@@ -339,7 +371,7 @@ class WipeDirtEnv(gym.Env):
         contact_steps = lost_steps = cleaned = 0
         forces = []
         fault = None
-        lo, hi = self.clean_band_n
+        lo, hi = self._clean_band
         for c in range(self.repeat):
             sl = slice(c * n, (c + 1) * n)
             stats, fault = self.sim.advance(pos[sl], quat[sl], twist[sl], force[sl])
@@ -483,7 +515,9 @@ class WipeDirtEnv(gym.Env):
                 "force_command": self._force_cmd, "contact": self._last["contact"],
                 "pad_xy": self.pad_xy(), "time_s": self._steps * self.policy_period_s,
                 "is_success": fraction >= self.success_fraction - 1e-12,
-                "fault": fault, "unstable": fault is not None}
+                "fault": fault, "unstable": fault is not None,
+                "friction": self.friction, "ft_noise_n": self.sim.ft_noise_n,
+                "clean_band_n": self._clean_band}
 
     @property
     def dirt(self) -> np.ndarray:
