@@ -72,10 +72,11 @@ demo: setup
 
 # PPO on both tasks, 3 seeds, against the random, zero and scripted baselines (and the TCN
 # schedule when `make train` has written runs/tcn): tables, curves and models in runs/rl/.
-# 42 min on 2 cores (measured); RL_ARGS="--update-readme" also writes the tables into docs/rl.md.
+# 42 min on 2 cores before --randomise (measured, worker processes; the envs now step in threads);
+# RL_ARGS="--update-readme" also writes the tables into docs/rl.md.
 TCN_RUN := $(patsubst %/model.pt,%,$(wildcard runs/tcn/model.pt))
 rl: setup-rl
-	$(PY) scripts/train_rl.py $(if $(TCN_RUN),--estimator $(TCN_RUN)) --out runs/rl $(RL_ARGS)
+	$(PY) scripts/train_rl.py $(if $(TCN_RUN),--estimator $(TCN_RUN)) --randomise --out runs/rl $(RL_ARGS)
 
 # A smoke run in a few minutes: one seed, 4k steps per task, 4 evaluation episodes.
 rl-quick: setup-rl

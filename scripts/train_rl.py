@@ -8,7 +8,9 @@ instead), with SB3's progress bar; then evaluate, on the
 same held-out episodes per seed, the random policy, the zero action, the scripted baselines
 (dirt: a planned zigzag; tank: the scalar budgets 0.03 J / 200 J / the expert's estimate, and
 the learned TCN schedule if ``--estimator`` names a trained run) and the trained agents
-(deterministic actions). Tank evaluation draws from a held-out skill catalogue
+(their mode action and a sampled one); with ``--randomise`` also PPO trained on the dirt task
+with per-episode friction, F/T noise and clean band, evaluated with and without them. Tank
+evaluation draws from a held-out skill catalogue
 (``catalogue_seed=1``; training uses catalogue 0).
 
 Writes to ``--out`` (default ``runs/rl``): ``results.md`` (the tables, mean ± std over seeds),
@@ -21,6 +23,7 @@ environment steps, per seed and mean, with the baselines' evaluated returns), th
     pip install -e ".[rl]"
     python scripts/train_rl.py [--quick] [--tasks dirt tank] [--algos ppo] [--seeds 0 1 2]
         [--dirt-steps N] [--tank-steps N] [--eval-episodes N] [--workers 2] [--processes]
+        [--randomise]
         [--estimator runs/tcn] [--out runs/rl] [--update-readme]
 """
 
@@ -61,11 +64,14 @@ class Task:
     quick_steps: int
     train_kwargs: dict = field(default_factory=dict)
     eval_kwargs: dict = field(default_factory=dict)
+    randomised_kwargs: dict = field(default_factory=dict)   # --randomise: train (and evaluate) on these
     monitor_keys: tuple = ()
 
 
 TASKS = {
     "dirt": Task("dirt", "tmskills/WipeDirt-v1", steps=120_000, quick_steps=4_096,
+                 randomised_kwargs={"friction_range": (0.2, 0.8), "ft_noise_range_n": (0.0, 0.5),
+                                    "clean_band_jitter_n": 1.0},
                  monitor_keys=("cleaned_fraction", "cleaned_cm2", "energy_total", "is_success")),
     "tank": Task("tank", "tmskills/TankSchedule-v1", steps=250_000, quick_steps=4_096,
                  eval_kwargs={"catalogue_seed": 1},
@@ -166,7 +172,8 @@ class _Factory:
 
 
 def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
-          progress: bool, processes: bool = False) -> tuple[object, list[dict], float]:
+          progress: bool, processes: bool = False, env_kwargs: dict | None = None,
+          tag: str = "") -> tuple[object, list[dict], float]:
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
@@ -175,7 +182,7 @@ def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
     from tmskills.envs.vector import thread_vec_env
 
     torch.set_num_threads(1)   # a 64 x 64 MLP: one thread is fastest, and leaves a core free
-    factories = [_Factory(task.env_id, task.train_kwargs)] * workers
+    factories = [_Factory(task.env_id, task.train_kwargs if env_kwargs is None else env_kwargs)] * workers
     if workers == 1:
         venv = DummyVecEnv(factories)
     else:
@@ -200,8 +207,8 @@ def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
     wall = time.perf_counter() - t0
     venv.close()
     (out / task.name).mkdir(parents=True, exist_ok=True)
-    model.save(out / task.name / f"{algo}_seed{seed}.zip")
-    _write_curve(out / task.name / f"{algo}_seed{seed}.csv", curve)
+    model.save(out / task.name / f"{algo}{tag}_seed{seed}.zip")
+    _write_curve(out / task.name / f"{algo}{tag}_seed{seed}.csv", curve)
     return model, curve, wall
 
 
@@ -328,6 +335,9 @@ def main() -> None:
     p.add_argument("--tank-steps", type=int, default=None, help="training steps per seed (tank)")
     p.add_argument("--eval-episodes", type=int, default=None, help="per seed and policy (20)")
     p.add_argument("--workers", type=int, default=2, help="environments, one thread each (1: no threads)")
+    p.add_argument("--randomise", action="store_true",
+                   help="also train on the randomised dirt task (friction, F/T noise, clean band) "
+                        "and evaluate that agent on the plain and the randomised task")
     p.add_argument("--processes", action="store_true",
                    help="step the environments in SubprocVecEnv worker processes instead of threads")
     p.add_argument("--estimator", default=None, help="trained estimator run for the TCN schedule")
@@ -388,6 +398,24 @@ def main() -> None:
             results["policies"][f"{algo.upper()} ({budget} steps), sampled action"] = \
                 {"eval": samples, "train_wall_s": walls}
             results["curves"][algo] = curves
+            if args.randomise and task.randomised_kwargs:
+                randomised_env = gym.make(task.env_id, **{**task.eval_kwargs, **task.randomised_kwargs})
+                on_plain, on_random, walls = [], [], []
+                for seed in args.seeds:
+                    print(f"[{name}] training {algo.upper()} seed {seed} on the randomised task", flush=True)
+                    model, _, wall = train(task, algo, seed, steps, args.workers, out,
+                                           progress=not args.no_progress, processes=args.processes,
+                                           env_kwargs={**task.train_kwargs, **task.randomised_kwargs},
+                                           tag="_randomised")
+                    policy = ModelPolicy(model, algo.upper())
+                    on_plain.append(evaluate(task, eval_env, policy, seed, episodes))
+                    on_random.append(evaluate(task, randomised_env, policy, seed, episodes))
+                    walls.append(wall)
+                label = f"{algo.upper()} trained randomised ({budget} steps), mode action"
+                results["policies"][f"{label}, on the plain task"] = {"eval": on_plain, "train_wall_s": walls}
+                results["policies"][f"{label}, on the randomised task"] = {"eval": on_random,
+                                                                          "train_wall_s": walls}
+                randomised_env.close()
         eval_env.close()
         results["wall_s"] = time.perf_counter() - t_task
         curve_path = out / f"curves_{name}.png"
