@@ -10,7 +10,7 @@ step two environments at twice the rate.
   pool, so autoreset modes, info merging, ``call``/``get_attr`` and seeding are Gymnasium's).
   The registered ids reach it through ``gym.make_vec(id, num_envs=n,
   vectorization_mode="vector_entry_point")``.
-* :class:`ThreadVecEnv` is the same for Stable-Baselines3 (its ``DummyVecEnv`` with the
+* :func:`thread_vec_env` is the same for Stable-Baselines3 (its ``DummyVecEnv`` with the
   per-environment work in threads: auto-reset, ``terminal_observation`` and
   ``TimeLimit.truncated`` in the infos as SB3 expects).
 
@@ -20,6 +20,7 @@ environment order, so a run is identical to n single environments with the same 
 
 from __future__ import annotations
 
+import functools
 from concurrent.futures import ThreadPoolExecutor
 from copy import deepcopy
 from typing import Any, Callable, Sequence
@@ -138,8 +139,15 @@ tank_schedule_v1 = vector_entry("tmskills/TankSchedule-v1")
 
 
 def thread_vec_env(env_fns: Sequence[Callable[[], gym.Env]]):
-    """Stable-Baselines3's ``DummyVecEnv`` with its environments stepped in threads (imported
-    here, not at module level: Stable-Baselines3 is the optional ``[rl]`` extra)."""
+    """Stable-Baselines3's ``DummyVecEnv`` with its environments stepped in threads: an instance
+    of :func:`thread_vec_env_class`."""
+    return thread_vec_env_class()(env_fns)
+
+
+@functools.cache
+def thread_vec_env_class() -> type:
+    """The SB3 adapter's class, defined on first use (Stable-Baselines3 is the optional ``[rl]``
+    extra: importing this module must not need it)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     class ThreadVecEnv(DummyVecEnv):
@@ -186,4 +194,5 @@ def thread_vec_env(env_fns: Sequence[Callable[[], gym.Env]]):
             self._pool.shutdown(wait=True)
             super().close()
 
-    return ThreadVecEnv(env_fns)
+    ThreadVecEnv.__module__ = __name__
+    return ThreadVecEnv
