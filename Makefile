@@ -30,6 +30,7 @@ test: setup-rl
 bench: setup-rl
 	$(PY) scripts/bench_env.py --surface all
 	$(PY) scripts/bench_env.py --vector
+	$(PY) scripts/bench_env.py --per-sim-second
 	$(PY) scripts/bench_first_step.py
 	$(PY) scripts/bench_estimator.py
 	$(PY) scripts/bench_collect.py --backend ray

@@ -21,6 +21,12 @@ what two threads can give at most with the rest serialised. Beside it,
 lower figure says the machine was shared and caps every ``x``).
 
     python scripts/bench_env.py --vector [--ids tmskills/WipeDirt-v1 ...] [--seconds 4] [--json]
+
+With ``--per-sim-second`` it compares the task ``WipeDirt-v1`` (random actions) with the
+simulator ``Wiping-v0`` (sliding on the planar box) in wall seconds per simulated second
+(target: the task within 1.3x: its dirt bookkeeping costs less than the physics).
+
+    python scripts/bench_env.py --per-sim-second [--seconds 5] [--repeats 5] [--json]
 """
 
 from __future__ import annotations
@@ -246,6 +252,36 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     return row
 
 
+def bench_per_sim_second(seconds: float, repeats: int) -> dict:
+    """Wall s per simulated s of WipeDirt-v1 (random actions) and of Wiping-v0 (sliding)."""
+    from tmskills.tasks import WipeDirtEnv
+
+    task = WipeDirtEnv()
+    actions = np.random.default_rng(0).uniform(-1, 1, (4096, 3)).astype(np.float32)
+    n_task = min(max(int(seconds / task.policy_period_s), 10), len(actions))
+
+    def task_steps():
+        task.reset(seed=0)
+        for a in actions[:n_task]:
+            _, _, terminated, truncated, _ = task.step(a)
+            if terminated or truncated:
+                task.reset()
+    sim = WipingEnv("planar", 0.4)
+    slide = np.array([0, 0.0003, 0, 0, 0, 0, 0, 0.0])
+    n_sim = max(int(seconds / sim.control_period_s), 10)
+
+    def sim_steps():
+        sim.reset(seed=0)
+        for _ in range(n_sim):
+            _, _, terminated, truncated, _ = sim.step(slide)
+            if terminated or truncated:
+                sim.reset(seed=0)
+    task_cost = 1.0 / best_rate(task_steps, n_task, repeats) / task.policy_period_s
+    sim_cost = 1.0 / best_rate(sim_steps, n_sim, repeats) / sim.control_period_s
+    return {"wipe_dirt_wall_s_per_sim_s": task_cost, "wiping_wall_s_per_sim_s": sim_cost,
+            "ratio": task_cost / sim_cost}
+
+
 def main_vector(args) -> None:
     # Two workers need two idle cores: the load before and after says whether they had them.
     load_before, cores_before = os.getloadavg()[0], free_cores()
@@ -281,6 +317,8 @@ def main() -> None:
                    help="measurements per figure, the fastest counts (default 5; with --vector 3)")
     p.add_argument("--vector", action="store_true", help="one env vs two vectorised workers")
     p.add_argument("--ids", nargs="+", default=list(VECTOR_IDS), help="with --vector: env ids")
+    p.add_argument("--per-sim-second", action="store_true",
+                   help="WipeDirt-v1 against Wiping-v0, wall seconds per simulated second")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args()
     if args.vector:
@@ -290,6 +328,14 @@ def main() -> None:
         return
     args.seconds = 5.0 if args.seconds is None else args.seconds
     args.repeats = 5 if args.repeats is None else args.repeats
+    if args.per_sim_second:
+        r = bench_per_sim_second(args.seconds, args.repeats)
+        if args.json:
+            print(json.dumps(r))
+        else:
+            print(f"wall s per simulated s: WipeDirt-v1 {r['wipe_dirt_wall_s_per_sim_s']:.4f}, "
+                  f"Wiping-v0 {r['wiping_wall_s_per_sim_s']:.4f}: {r['ratio']:.2f}x (target <= 1.3)")
+        return
     names = ["planar", "inclined", "curved"] if args.surface == "all" else [args.surface]
     rows = [bench_surface(name, args.seconds, args.repeats) for name in names]
     if args.json:
