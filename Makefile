@@ -73,7 +73,7 @@ demo: setup
 
 # PPO on both tasks, 3 seeds, against the random, zero and scripted baselines (and the TCN
 # schedule when `make train` has written runs/tcn): tables, curves and models in runs/rl/.
-# 42 min on 2 cores before --randomise (measured, worker processes; the envs now step in threads);
+# 42 min on 2 cores before --randomise (measured);
 # RL_ARGS="--update-readme" also writes the tables into docs/rl.md.
 TCN_RUN := $(patsubst %/model.pt,%,$(wildcard runs/tcn/model.pt))
 rl: setup-rl
