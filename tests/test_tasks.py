@@ -266,7 +266,8 @@ def test_the_energy_term_charges_energy_paid_and_never_rewards_a_refund():
     refunds = 0
     for _ in range(60):
         *_, info = env.step(rng.uniform(-1, 1, 3).astype(np.float32))
-        assert info["reward_energy"] == pytest.approx(-2.0 * info["energy_paid"]) and info["reward_energy"] <= 0
+        assert info["reward_energy"] == pytest.approx(-2.0 * info["energy_paid"])
+        assert info["reward_energy"] <= 0
         assert info["energy_paid"] >= max(info["energy_drawn"], 0.0)
         refunds += info["energy_drawn"] < 0
     assert refunds > 0, "no step returned energy: the test would check nothing"
