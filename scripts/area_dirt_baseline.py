@@ -1,4 +1,4 @@
-"""WipeDirt-v0: the area planner's dirt-map policy beside the dirt-blind zigzag baseline.
+"""WipeDirt-v1: the area planner's dirt-map policy beside the dirt-blind zigzag baseline.
 
     python scripts/area_dirt_baseline.py [--episodes 10] [--json]
 
@@ -37,7 +37,7 @@ def evaluate(policy, episodes: int, env_id: str) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=10)
-    ap.add_argument("--env", default="tmskills/WipeDirt-v0")
+    ap.add_argument("--env", default="tmskills/WipeDirt-v1")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     result = {p.name: evaluate(p, args.episodes, args.env) for p in (ZigzagPolicy(), DirtPlanPolicy())}

@@ -9,7 +9,7 @@ executed on the defective one): the planar patch with the hole, the drop-off edg
 sinking surface, and the curved panel with a pocket (``curved_pocket``). Each runs with
 recovery and without (the first halt ends the job). Ordinary surfaces (planar, curved) run
 the planner, the planner held to the zigzag's speed (0.05 m/s), and the zigzag baseline: one
-raster of lanes along v, 34 mm apart, at 0.05 m/s, as ``WipeDirt-v0``'s ZigzagPolicy draws it.
+raster of lanes along v, 34 mm apart, at 0.05 m/s, as ``WipeDirt-v1``'s ZigzagPolicy draws it.
 
 Coverage is of the reachable region (what the job found it could reach: the region less its
 keep-out marks) and of the surface really there (ground truth, which the job never reads);

@@ -6,9 +6,9 @@ sac``) on ``--workers`` SubprocVecEnv workers (``--threads``: the environments s
 threads of this process instead, :func:`tmskills.envs.vector.thread_vec_env`; measured no
 faster under PPO, see docs/benchmarks.md), with SB3's progress bar; then evaluate, on the
 same held-out episodes per seed, the random policy, the zero action, the scripted baselines
-(dirt: a planned zigzag; tank: the scalar budgets 0.03 J / 200 J / the expert's estimate, and
-the learned TCN schedule if ``--estimator`` names a trained run) and the trained agents
-(their mode action and a sampled one); with ``--randomise`` also PPO trained on the dirt task
+(dirt: a planned zigzag and the area planner on the dirt map; tank: the scalar budgets
+0.03 J / 200 J / the expert's estimate, and the learned TCN schedule if ``--estimator`` names
+a trained run) and the trained agents (their mode action and a sampled one); with ``--randomise`` also PPO trained on the dirt task
 with per-episode friction, F/T noise and clean band, evaluated with and without them. Tank
 evaluation draws from a held-out skill catalogue
 (``catalogue_seed=1``; training uses catalogue 0).
@@ -46,6 +46,7 @@ import gymnasium as gym
 import numpy as np
 
 import tmskills  # noqa: F401  (registers the environments)
+from tmskills.area.dirt_policy import DirtPlanPolicy
 from tmskills.tasks.policies import (BudgetPolicy, ConstantPolicy, ModelPolicy, RandomPolicy,
                                      SchedulePolicy, ZigzagPolicy, run_episode)
 
@@ -84,7 +85,7 @@ def baselines(task: Task, env, estimator) -> list:
     space = env.action_space
     common = [RandomPolicy(space, seed=0), ConstantPolicy.zero(space)]
     if task.name == "dirt":
-        return common + [ZigzagPolicy()]
+        return common + [ZigzagPolicy(), DirtPlanPolicy()]
     out = common + [BudgetPolicy("budget 0.03 J", 0.03), BudgetPolicy("budget 200 J", 200.0),
                     BudgetPolicy("budget expert", "expert")]
     if estimator is not None:

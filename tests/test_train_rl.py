@@ -19,7 +19,7 @@ def test_train_rl_writes_tables_curves_and_models(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     table = (out / "results.md").read_text()
-    for row in ("| random |", "| zero |", "| zigzag |", "PPO (64 steps), mode action",
+    for row in ("| random |", "| zero |", "| zigzag |", "| area planner |", "PPO (64 steps), mode action",
                 "PPO (64 steps), sampled action",
                 "PPO trained randomised (64 steps), mode action, on the plain task",
                 "PPO trained randomised (64 steps), mode action, on the randomised task"):
