@@ -20,7 +20,10 @@ setup: $(VENV)/.installed
 # Stable-Baselines3 (the [rl] extra): scripts/train_rl.py, and the tests that run SB3's check_env;
 # franky and franky-sim (the [franka] extra): the robot back end's tests against franky-sim.
 $(VENV)/.rl-installed: $(VENV)/.installed
-	$(PY) -m pip install --quiet -e ".[dev,rl,franka]"
+	$(PY) -m pip install --quiet -e ".[dev,rl]"
+	# franky-control has wheels for CPython 3.11 on glibc >= 2.34 only: elsewhere say so and go on
+	# (tests/test_hardware.py then skips, naming the extra).
+	$(PY) -m pip install --quiet -e ".[franka]" || echo "tmskills: the [franka] extra could not be installed here; the robot tests will skip"
 	touch $@
 
 setup-rl: $(VENV)/.rl-installed
