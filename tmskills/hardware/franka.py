@@ -115,6 +115,10 @@ class FrankaSkillRun:
         self.q_posture = None if q_posture is None else np.asarray(q_posture, float)
         self._work = ufic.workspace()
         self._v, self._f_cntr, self._ctrl = np.zeros(6), np.zeros(6), np.zeros(7)
+        # The plant's inputs are copied into these (franky's arrays may be read-only or strided:
+        # each such variant is another compiled specialisation, compiled inside the callback).
+        self._J, self._q, self._dq = np.zeros((6, 7)), np.zeros(7), np.zeros(7)
+        self._pos, self._R = np.zeros(3), np.eye(3)
         self._bias = np.zeros(7)                   # the robot compensates: nothing added here
         self._ctrl_max = panda.TAU_MAX.copy()
         _, pos, quat, twist = skill.resample(PHYSICS_TICK_S)
@@ -147,7 +151,7 @@ class FrankaSkillRun:
         """Compile (or load from numba's cache) the controller now: a first call inside the
         1 kHz callback would take seconds and trip franky's signal timeout."""
         state, ctrl = self.state.copy(), np.zeros(7)
-        ufic.control_tick(np.eye(6, 7), np.zeros(7), np.zeros(7), self._ref_pos[0], np.eye(3), 0.0,
+        ufic.control_tick(self._J, self._q, self._dq, self._pos, self._R, 0.0,
                           self._ref_pos[0], self._ref_quat[0], self._ref_twist[0], self.skill.force_n,
                           np.zeros(7), self._bias, self._ctrl_max, self.params.copy(), state,
                           self._work, np.zeros(6), np.zeros(6), ctrl)
@@ -200,12 +204,13 @@ class FrankaSkillRun:
             self._missed += now_ms - self._prev_ms - 1
         self._prev_ms = now_ms
         tick = self._ticks_done + 1                           # reference row of this tick
-        q = np.asarray(state.q, dtype=float)
-        dq = np.asarray(state.dq, dtype=float)
+        q, dq, pos, R, J = self._q, self._dq, self._pos, self._R, self._J
+        q[:] = state.q
+        dq[:] = state.dq
         T = state.O_T_EE.matrix
-        R = np.ascontiguousarray(T[:3, :3])
-        pos = np.ascontiguousarray(T[:3, 3])
-        J = np.ascontiguousarray(self.model.zero_jacobian(self._franky.Frame.EndEffector, state))
+        R[:] = T[:3, :3]
+        pos[:] = T[:3, 3]
+        J[:] = self.model.zero_jacobian(self._franky.Frame.EndEffector, state)
         wrench = np.asarray(self.force.wrench(state, R), dtype=float)
         f_n = float(wrench[2])
         row = min(tick, len(self._ref_pos) - 1)
