@@ -12,7 +12,7 @@ pytest.importorskip("franky", reason="the [franka] extra is not installed (pip i
 pytest.importorskip("franky_sim", reason="the [franka] extra is not installed (pip install -e '.[franka]')")
 
 from tmskills.budget import ScalarBudget  # noqa: E402
-from tmskills.control import ContactWatch, UficGains  # noqa: E402
+from tmskills.control import ContactWatch, UficGains, ufic  # noqa: E402
 from tmskills.data import load_dataset  # noqa: E402
 from tmskills.execute import summarize  # noqa: E402
 from tmskills.hardware import record, session  # noqa: E402
@@ -67,6 +67,8 @@ def on_box(line):
                                 session.plan(robot, _part(line, 1.5)), speed_factor=0.5)
         after_fault = session.plan(robot, _part(line, 1.0))   # the robot still answers
         assert sim.missed_commands == 0 and sim.error is None
+    # The callback calls the specialisation the warm-up compiled, none compiled in the 1 kHz loop.
+    assert len(ufic.control_tick.signatures) == 1, ufic.control_tick.signatures
     return {"wipe": wipe, "dry": dry, "air": air, "edge": edge, "fault": fault,
             "after_fault": after_fault}
 
