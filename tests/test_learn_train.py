@@ -387,6 +387,16 @@ def test_nan_labels_stop_training_before_it_starts(tmp_path):
     assert not (tmp_path / "run" / "history.csv").exists()
 
 
+@pytest.mark.parametrize("split", ["train", "val"])
+def test_labels_below_the_log_transforms_domain_stop_training_before_it_starts(tmp_path, split):
+    """A robot record's start transient (-9.5 W) once made training "diverge" on a NaN loss."""
+    frame = make_frame(4, 150)
+    frame.loc[frame.index[frame["split"] == split][3], "power_w"] = -9.5
+    with pytest.raises(ValueError, match=f"1 {split} skill.*-9.5 W.*log"):
+        train(frame, FAST, out_dir=tmp_path / "run", progress=False)
+    assert not (tmp_path / "run" / "history.csv").exists()
+
+
 def test_a_diverging_training_stops_with_a_clear_error(monkeypatch, tmp_path):
     """A NaN loss (as a too-large learning rate gives) stops training; it used to write a NaN
     history and crash later with an IndexError."""

@@ -16,7 +16,7 @@ import torch
 from tmskills.errors import UserError
 
 POWER_SHIFT_W = 3.0
-MIN_SHIFTED_W = 1e-3  # floor of y + 3: keeps the log and a relative error finite (never reached)
+MIN_SHIFTED_W = 1e-3  # floor of y + 3: keeps the log and a relative error finite (training refuses labels below it)
 _MIN_STD = 1e-8  # a constant input (e.g. the tool axis on a flat table) is centred, not scaled
 
 

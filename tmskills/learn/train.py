@@ -35,7 +35,7 @@ from tmskills.learn.features import FEATURES, frame_arrays, static_inputs
 from tmskills.learn.metrics import shifted_ape_pct
 from tmskills.learn.model import KINDS, ModelConfig, PowerNet, receptive_field
 from tmskills.learn.run_folder import TrainingFailed, staged_run
-from tmskills.learn.scaling import Scaler
+from tmskills.learn.scaling import MIN_SHIFTED_W, POWER_SHIFT_W, Scaler
 from tmskills.learn.windows import WindowSet, pad_sequences
 from tmskills.limits import CONTROL_PERIOD_S, EPISODE_S, MAX_EPOCHS, check_int, check_range
 from tmskills.settings import check_fields, check_table, in_file, read_toml
@@ -238,13 +238,22 @@ def _device(name: str) -> torch.device:
 
 
 def _check_finite(skills, split: str) -> None:
-    """Refuse NaN or inf in the inputs or labels before training on them, naming the skills."""
+    """Refuse NaN or inf in the inputs or labels before training on them, naming the skills,
+    and labels the transform ``log(y + 3)`` cannot take (a robot record's start transient can
+    dip below -3 W: trained on, the loss turns NaN and the run reports "diverged")."""
     bad = [s.skill_id for s in skills
            if not (np.isfinite(s.features).all() and np.isfinite(s.static).all()
                    and np.isfinite(s.power_w).all())]
     if bad:
         raise UserError(f"{len(bad)} {split} skill(s) hold NaN or inf in their inputs or power "
                         f"labels (e.g. {', '.join(bad[:3])}); the dataset is damaged")
+    floor_w = MIN_SHIFTED_W - POWER_SHIFT_W
+    low = [(s.skill_id, float(s.power_w.min())) for s in skills if s.power_w.min() < floor_w]
+    if low:
+        worst = min(low, key=lambda item: item[1])
+        raise UserError(f"{len(low)} {split} skill(s) hold power labels below {floor_w:g} W "
+                        f"(e.g. {worst[0]}: {worst[1]:.3g} W), where the label transform "
+                        f"log(y + {POWER_SHIFT_W:g}) is undefined; drop those skills or record them again")
 
 
 def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
