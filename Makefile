@@ -38,6 +38,7 @@ bench: setup-rl
 	$(PY) scripts/bench_first_step.py
 	$(PY) scripts/bench_estimator.py
 	$(PY) scripts/bench_collect.py --backend ray
+	$(PY) scripts/franka_timing.py
 
 collect: setup
 	$(VENV)/bin/tmskills collect --resume

@@ -21,11 +21,13 @@ exception in the callback, franky's own error, Ctrl-C); then :func:`safe_stop`.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from tmskills import schema
 from tmskills.budget import Budget, ScalarBudget
@@ -69,6 +71,23 @@ class RobotRun:
     timing: Timing
     fault: str | None = None
     info: dict = field(default_factory=dict)
+
+
+@njit(cache=True)
+def _record_tick(r, i, wrench, tcp_z, sigma, f_n, v_n, state):
+    """Tick ``i``'s column of the tick record, in the simulation's rows (compiled: in Python
+    these dozen stores cost as much as the controller itself)."""
+    if i >= r.shape[1]:
+        return
+    r[ufic.T_TOUCH, i] = math.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
+    r[ufic.T_TCP_Z, i] = tcp_z
+    r[ufic.T_VALVE, i] = sigma
+    r[ufic.T_FORCE, i] = f_n
+    r[ufic.T_SPEED_N, i] = v_n
+    r[ufic.T_HALTED, i] = state[ufic.S_HALTED]
+    r[ufic.T_WATCH_F, i] = state[ufic.S_WATCH_F]
+    r[ufic.T_WATCH_V, i] = state[ufic.S_WATCH_V]
+    r[ufic.T_WATCH_ARMED, i] = state[ufic.S_WATCH_ARMED]
 
 
 def safe_stop(robot) -> str | None:
@@ -118,7 +137,7 @@ class FrankaSkillRun:
         # The plant's inputs are copied into these (franky's arrays may be read-only or strided:
         # each such variant is another compiled specialisation, compiled inside the callback).
         self._J, self._q, self._dq = np.zeros((6, 7)), np.zeros(7), np.zeros(7)
-        self._pos, self._R = np.zeros(3), np.eye(3)
+        self._pos, self._R, self._wrench = np.zeros(3), np.eye(3), np.zeros(6)
         self._bias = np.zeros(7)                   # the robot compensates: nothing added here
         self._ctrl_max = panda.TAU_MAX.copy()
         _, pos, quat, twist = skill.resample(PHYSICS_TICK_S)
@@ -155,6 +174,8 @@ class FrankaSkillRun:
                           self._ref_pos[0], self._ref_quat[0], self._ref_twist[0], self.skill.force_n,
                           np.zeros(7), self._bias, self._ctrl_max, self.params.copy(), state,
                           self._work, np.zeros(6), np.zeros(6), ctrl)
+        _record_tick(self._tick_record, self._tick_record.shape[1], np.zeros(6), 0.0, 0.0, 0.0, 0.0,
+                     state)
 
     # ------------------------------------------------------------------ set-up
     def halt(self) -> None:
@@ -211,7 +232,8 @@ class FrankaSkillRun:
         R[:] = T[:3, :3]
         pos[:] = T[:3, 3]
         J[:] = self.model.zero_jacobian(self._franky.Frame.EndEffector, state)
-        wrench = np.asarray(self.force.wrench(state, R), dtype=float)
+        wrench = self._wrench
+        wrench[:] = self.force.wrench(state, R)
         f_n = float(wrench[2])
         row = min(tick, len(self._ref_pos) - 1)
         with self._lock:
@@ -219,11 +241,11 @@ class FrankaSkillRun:
                 J, q, dq, pos, R, f_n, self._ref_pos[row], self._ref_quat[row], self._ref_twist[row],
                 self.skill.force_n, self.q_posture, self._bias, self._ctrl_max, self.params,
                 self.state, self._work, self._v, self._f_cntr, self._ctrl)
-        if not np.all(np.isfinite(self._ctrl)):
+        if not math.isfinite(float(self._ctrl.sum())):    # NaN or inf anywhere reaches the sum
             raise FloatingPointError("non-finite joint torque")
         self._motion.set_torque(self._ctrl)
         self._ticks_done = tick
-        self._record_tick(tick - 1, sigma, f_n, v_n, pos, wrench)
+        _record_tick(self._tick_record, tick - 1, wrench, pos[2], sigma, f_n, v_n, self.state)
         p = self._period
         p["drawn"] += drawn
         p["fn_sum"] += f_n
@@ -236,19 +258,6 @@ class FrankaSkillRun:
                                        and tick - self._halted_tick >= BRAKE_S / PHYSICS_TICK_S):
             self.done.set()
         return True
-
-    def _record_tick(self, i, sigma, f_n, v_n, pos, wrench) -> None:
-        if i >= self._tick_record.shape[1]:
-            return
-        r, s = self._tick_record, self.state
-        r[ufic.T_TOUCH, i] = float(np.linalg.norm(wrench[:3]))
-        r[ufic.T_TCP_Z, i] = pos[2]
-        r[ufic.T_VALVE, i] = sigma
-        r[ufic.T_FORCE, i] = f_n
-        r[ufic.T_SPEED_N, i] = v_n
-        r[ufic.T_HALTED, i] = s[ufic.S_HALTED]
-        r[ufic.T_WATCH_F, i], r[ufic.T_WATCH_V, i] = s[ufic.S_WATCH_F], s[ufic.S_WATCH_V]
-        r[ufic.T_WATCH_ARMED, i] = s[ufic.S_WATCH_ARMED]
 
     def _end_period(self, sigma, f_n, T, wrench) -> None:
         """Row k of the record (the period that ends now), then the injection of period k + 1."""
