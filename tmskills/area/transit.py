@@ -22,7 +22,7 @@ from tmskills.control import UficGains
 from tmskills.limits import CONTROL_PERIOD_S as DT_S
 from tmskills.morph.schedule import EnergySchedule
 from tmskills.skill import Skill
-from tmskills.skills.planner import _angular_velocity, _linear_velocity, _smoothstep
+from tmskills.skills.planner import angular_velocity, linear_velocity, smoothstep
 
 LIFT_M = 0.02
 LIFT_S = 0.4
@@ -56,13 +56,13 @@ def transit_skill(p0, q0, n0, p1, q1, n1, *, lift_m: float = LIFT_M) -> Skill:
     pos, quat = [p0[None]], [q0[None]]
     for start, end, duration, qa, qb in phases:
         n = max(int(round(duration / DT_S)), 1)
-        s = _smoothstep(np.arange(1, n + 1) / n)[:, None]
+        s = smoothstep(np.arange(1, n + 1) / n)[:, None]
         pos.append(start + s * (end - start))
         q = qa + s * (qb - qa)
         quat.append(q / np.linalg.norm(q, axis=1, keepdims=True))
     position, quat = np.concatenate(pos), unwrap_quats(np.concatenate(quat))
     t = np.round(np.arange(len(position)) * DT_S, 9)
-    twist = np.hstack([_linear_velocity(position, DT_S), _angular_velocity(quat, DT_S)])
+    twist = np.hstack([linear_velocity(position, DT_S), angular_velocity(quat, DT_S)])
     return Skill(time_s=t, position_m=position, quat=quat, twist=twist, force_n=0.0,
                  contact_start_s=0.0, meta={"pattern": "transit"})
 

@@ -77,10 +77,10 @@ def skill_from_path(model: SurfaceModel, path: PatternPath, force_n: float, spee
     position = model.point(u, v)
     normal = model.normal(u, v)
     # Approach: hover above the first point and descend along its normal, at rest at both ends.
-    lift = APPROACH_HEIGHT_M * (1.0 - _smoothstep(np.clip(t / APPROACH_S, 0.0, 1.0)))
+    lift = APPROACH_HEIGHT_M * (1.0 - smoothstep(np.clip(t / APPROACH_S, 0.0, 1.0)))
     position = position + lift[:, None] * normal[0]
     quat = unwrap_quats(np.array([mat_to_quat(tool_rotation(nrm)) for nrm in normal]))
-    twist = np.hstack([_linear_velocity(position, DT_S), _angular_velocity(quat, DT_S)])
+    twist = np.hstack([linear_velocity(position, DT_S), angular_velocity(quat, DT_S)])
     meta = dict(meta or {})
     meta.update({"pattern": path.pattern, "force_n": float(force_n), "speed_m_s": float(speed_m_s),
                  "duration_s": float(wipe_s), "length_m": float(path.length_m),
@@ -132,7 +132,7 @@ def _check_timing(speed_m_s: float, duration_s: float, force_n: float) -> None:
 
 # Powers as products: numpy's ``**`` with an exponent other than 2 calls ``pow``, which some
 # numpy builds run on Intel's SVML on AVX-512 CPUs (last bits unlike the C library's).
-def _smoothstep(tau: np.ndarray) -> np.ndarray:
+def smoothstep(tau: np.ndarray) -> np.ndarray:
     """Minimum-jerk blend 0 -> 1 (zero velocity and acceleration at both ends)."""
     return tau * tau * tau * (10 - 15 * tau + 6 * tau * tau)
 
@@ -153,13 +153,14 @@ def _arc_length(t: np.ndarray, wipe_s: float, length_m: float) -> np.ndarray:
     return np.clip(s, 0.0, length_m)
 
 
-def _linear_velocity(position: np.ndarray, dt_s: float) -> np.ndarray:
+def linear_velocity(position: np.ndarray, dt_s: float) -> np.ndarray:
+    """Central differences over 2 dt (zero at the ends, where the reference is at rest)."""
     vel = np.zeros_like(position)
     vel[1:-1] = (position[2:] - position[:-2]) / (2 * dt_s)
     return vel
 
 
-def _angular_velocity(quat: np.ndarray, dt_s: float) -> np.ndarray:
+def angular_velocity(quat: np.ndarray, dt_s: float) -> np.ndarray:
     """World-frame angular velocity from q[k+1] * q[k-1]^-1 over 2 dt (zero at the ends)."""
     omega = np.zeros((len(quat), 3))
     inv, rel = np.zeros(4), np.zeros(4)
