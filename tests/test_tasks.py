@@ -406,6 +406,29 @@ def test_randomisation_draws_each_episode_from_the_seed_after_the_dirt_and_start
     assert np.array_equal(env.dirt, plain.dirt) and np.array_equal(env.pad_xy(), plain.pad_xy())
 
 
+def test_the_tank_task_draws_friction_and_ft_noise_per_episode_after_the_skill():
+    """The same options on TankSchedule: drawn from reset(seed) after the skill (the same
+    skills as without randomisation), within their ranges, into the episode's simulator; the
+    expert budget is the expert estimate at the drawn friction."""
+    from tmskills.expert import expert_energy_j
+
+    plain = _small_tank()
+    env = _small_tank(friction_range=(0.2, 0.8), ft_noise_range_n=(0.0, 0.5))
+    _, info0 = plain.reset(seed=3)
+    assert (info0["friction"], info0["ft_noise_n"]) == (0.4, 0.0)
+    draws = []
+    for seed in (3, 3, 6):
+        _, info = env.reset(seed=seed, options={"tank_energy_j": "expert"})
+        draws.append((info["friction"], info["ft_noise_n"]))
+        assert 0.2 <= info["friction"] <= 0.8 and 0.0 <= info["ft_noise_n"] <= 0.5
+        geoms = env._friction_geoms[info["surface"]]
+        assert np.all(env.sim.model.geom_friction[geoms, 0] == info["friction"])
+        assert info["tank_energy"] == pytest.approx(expert_energy_j(env.skill, info["friction"]))
+    assert draws[0] == draws[1] and draws[0] != draws[2]
+    _, info = env.reset(seed=3)
+    assert info["skill_index"] == info0["skill_index"]
+
+
 def test_a_drawn_friction_is_the_friction_the_pad_works_against():
     """The same 3 s of zigzag at 5 N and <= 0.1 m/s on μ ≈ 0.1 and μ ≈ 0.8: sliding friction
     costs Δμ f v t <= 1.05 J more on the rougher one (damping, the rest, is the same)."""

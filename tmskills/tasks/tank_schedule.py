@@ -24,7 +24,7 @@ from tmskills.skill import Skill
 from tmskills.skills.patterns import PATTERNS
 from tmskills.skills.planner import RAMP_S, line_along_v, plan_on_surface, skill_from_path
 from tmskills.skills.surface_model import scanned_surface
-from tmskills.tasks.base import reward_total
+from tmskills.tasks.base import draw_physics, friction_geoms, physics_ranges, reward_total
 
 SURFACES = ("planar", "inclined", "curved")
 DROPOFF_PLANNED_ON, DROPOFF_EXECUTED_ON = "planar", "planar_dropoff"
@@ -163,7 +163,8 @@ class TankScheduleEnv(gym.Env):
     ``power`` (W), ``valve``, ``contact``, ``normal_force``, ``desired_force`` (N),
     ``valve_closed_steps``, ``scored``, ``tracked`` (this step), ``scored_steps``,
     ``tracked_steps``, ``held_energy_mean`` (J, mean over the episode so far), ``hit_board``,
-    ``dropoff``, ``surface``, ``pattern``, ``skill_index``, ``time_s``, ``is_success``, ``fault``.
+    ``dropoff``, ``surface``, ``pattern``, ``skill_index``, ``time_s``, ``is_success``, ``fault``,
+    ``friction`` and ``ft_noise_n`` (this episode's, drawn with randomisation).
 
     ## Arguments
     | keyword | default | meaning |
@@ -180,6 +181,8 @@ class TankScheduleEnv(gym.Env):
     | tank_energy_j | 0.001 | the tank at the start |
     | track_weight, energy_weight, fall_weight, board_penalty, fault_penalty | 100, 10, 100, 100, 100 | reward weights |
     | width, height | 320, 240 | rendered frame size |
+    | friction_range | None | (low, high): each episode's friction drawn ``U(low, high)`` (replaces ``friction``; the expert budget uses it) |
+    | ft_noise_range_n | None | (low, high) N: each episode's F/T normal-force noise σ drawn ``U(low, high)`` |
 
     ## Version History
     * v1: the end of the skill is ``terminated`` (v0: ``truncated``); the action maps to
@@ -199,7 +202,7 @@ class TankScheduleEnv(gym.Env):
                  max_inject_j: float = MAX_INJECT_J, tank_energy_j: float = TANK_START_J,
                  track_weight: float = 100.0, energy_weight: float = 10.0, fall_weight: float = 100.0,
                  board_penalty: float = 100.0, fault_penalty: float = 100.0,
-                 width: int = 320, height: int = 240):
+                 width: int = 320, height: int = 240, friction_range=None, ft_noise_range_n=None):
         render_mode = render_mode_arg(render_mode)
         if isinstance(surfaces, str) or not surfaces:
             raise UserError(f"surfaces must be a non-empty sequence of names, got {surfaces!r}")
@@ -209,6 +212,9 @@ class TankScheduleEnv(gym.Env):
                                 "(drop-off episodes come from dropoff_prob)")
         self.surfaces = tuple(surfaces)
         self.friction = real_arg("friction", friction, 0.0, 2.0, low_open=True)
+        # Randomisation, drawn per episode after the skill; off by default (nothing drawn).
+        self.friction_range, self.ft_noise_range_n = physics_ranges(friction_range, ft_noise_range_n)
+        self.episode_friction = self.friction
         self.dropoff_prob = real_arg("dropoff_prob", dropoff_prob, 0.0, 1.0)
         self.n_skills = int_arg("n_skills", n_skills, 1, 100_000)
         self.catalogue_seed = int_arg("catalogue_seed", catalogue_seed, 0, 2 ** 63 - 1)
@@ -227,6 +233,7 @@ class TankScheduleEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self._sims: dict[str, WipingEnv] = {}
+        self._friction_geoms: dict[str, np.ndarray] = {}
         self._catalogue: dict[int, Episode] = {}
         self._guard = EpisodeGuard()
         self.episode: Episode | None = None
@@ -239,6 +246,7 @@ class TankScheduleEnv(gym.Env):
             self._sims[surface] = WipingEnv(surface, self.friction, self.render_mode,
                                             max_episode_s=np.inf, width=w, height=h,
                                             record_ticks=get_surface(surface).board_drop_m is not None)
+            self._friction_geoms[surface] = friction_geoms(self._sims[surface])
         return self._sims[surface]
 
     def entry(self, index: int) -> Episode:
@@ -315,9 +323,11 @@ class TankScheduleEnv(gym.Env):
         super().reset(seed=seed)
         index = options.get("skill_index", int(self.np_random.integers(self.n_skills)))
         episode = self.entry(index)
-        if tank == "expert":
-            tank = expert_energy_j(episode.skill, self.friction)
         sim = self._sim(episode.surface)
+        self.episode_friction = draw_physics(self.np_random, sim, self._friction_geoms[episode.surface],
+                                             self.friction, self.friction_range, self.ft_noise_range_n)
+        if tank == "expert":
+            tank = expert_energy_j(episode.skill, self.episode_friction)
         obs, info = sim.reset(options={"skill": episode.skill, "tank_energy_j": tank})
         self.sim, self.episode = sim, episode
         self._k = 0
@@ -418,7 +428,8 @@ class TankScheduleEnv(gym.Env):
                 "held_energy_mean": self._held_sum / max(self._k, 1),
                 "hit_board": self._hit, "dropoff": ep.dropoff, "surface": ep.surface,
                 "pattern": ep.skill.meta.get("pattern"), "skill_index": ep.index,
-                "time_s": info["time_s"], "is_success": bool(success), "fault": info["fault"]}
+                "time_s": info["time_s"], "is_success": bool(success), "fault": info["fault"],
+                "friction": self.episode_friction, "ft_noise_n": self.sim.ft_noise_n}
 
     def render(self):
         return self.sim.render_frame()

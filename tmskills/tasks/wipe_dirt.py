@@ -15,11 +15,11 @@ from tmskills.cell import linalg
 from tmskills.cell.geometry import mat_to_quat, tool_rotation
 from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
-                                  pair_arg, real_arg, render_mode_arg, reset_options, warn_if_cut)
+                                  pair_arg, real_arg, reset_options, warn_if_cut)
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
-from tmskills.tasks.base import reward_total, unit_to_range
+from tmskills.tasks.base import draw_physics, friction_geoms, physics_ranges, reward_total, unit_to_range
 
 POLICY_PERIOD_S = 0.1       # 10 Hz: one action = 10 control periods = 100 UFIC/physics ticks
 EPISODE_S = 15.0            # 150 actions: the registered TimeLimit, and the scale of the time observation
@@ -228,16 +228,12 @@ class WipeDirtEnv(gym.Env):
         self.region_m, self.n_cells = region_m, n_cells
         # Randomisation, drawn per episode from reset(seed)'s generator; off by default, and then
         # nothing is drawn, so the episodes are those of an environment without the options.
-        self.friction_range = None if friction_range is None else \
-            pair_arg("friction_range", friction_range, 0.01, 2.0, "")
-        self.ft_noise_range_n = None if ft_noise_range_n is None else \
-            pair_arg("ft_noise_range_n", ft_noise_range_n, 0.0, 10.0, "N")
+        self.friction_range, self.ft_noise_range_n = physics_ranges(friction_range, ft_noise_range_n)
         self.clean_band_jitter_n = real_arg("clean_band_jitter_n", clean_band_jitter_n, 0.0,
                                             (self.clean_band_n[1] - self.clean_band_n[0]) / 2, unit="N")
         self.sim = WipingEnv(surface, friction, render_mode, max_episode_s=np.inf,
                              tank_energy_j=tank_energy_j, width=width, height=height)
-        model = self.sim.model
-        self._friction_geoms = np.flatnonzero(model.geom_friction[:, 0] == self.sim.cell.friction)
+        self._friction_geoms = friction_geoms(self.sim)
         self.friction = self.sim.cell.friction
         s = self.sim.surface
         if s.end_y_m is not None or region_m / 2 + PAD_RADIUS_M > min(s.size_m) / 2:
@@ -333,13 +329,8 @@ class WipeDirtEnv(gym.Env):
 
     def _randomise(self, rng: np.random.Generator) -> None:
         """This episode's draws of the randomised quantities (none drawn when all are off)."""
-        if self.friction_range is not None:
-            self.friction = float(rng.uniform(*self.friction_range))
-            self.sim.model.geom_friction[self._friction_geoms, 0] = self.friction
-        if self.ft_noise_range_n is not None:
-            self.sim.ft_noise_n = float(rng.uniform(*self.ft_noise_range_n))
-            # The simulator draws the noise itself: seed it from this episode.
-            self.sim.np_random, _ = gym.utils.seeding.np_random(int(rng.integers(2 ** 63)))
+        self.friction = draw_physics(rng, self.sim, self._friction_geoms, self.friction,
+                                     self.friction_range, self.ft_noise_range_n)
         j = self.clean_band_jitter_n
         self._clean_band = self.clean_band_n if j == 0.0 else \
             tuple(float(b + rng.uniform(-j, j)) for b in self.clean_band_n)
