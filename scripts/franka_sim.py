@@ -20,6 +20,7 @@ from tmskills.control import ContactWatch
 from tmskills.envs.wiping import WipingEnv
 from tmskills.execute import execute_skill, summarize
 from tmskills.hardware import session
+from tmskills.hardware.franka import Timing
 from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka
 from tmskills.skills.planner import line_across_centre
 
@@ -59,12 +60,7 @@ def main() -> None:
                                                      "fault": run.fault}
                 timing.append(run.timing)
         missed = sim.missed_commands
-    compute = np.concatenate([t.compute_s for t in timing]) * 1e3
-    timing_summary = {"ticks": int(len(compute)), "missed_ticks": int(sum(t.missed_ticks for t in timing)),
-                      "simulator_missed_commands": int(missed),
-                      "compute_ms_median": float(np.median(compute)),
-                      "compute_ms_p99": float(np.percentile(compute, 99)),
-                      "compute_ms_max": float(compute.max())}
+    timing_summary = {**Timing.merged(timing).summary(), "simulator_missed_commands": int(missed)}
     if args.json:
         print(json.dumps({"runs": [{"plant": k[0], "budget": k[1], "repeat": k[2], **v}
                                    for k, v in results.items()], "timing": timing_summary}))

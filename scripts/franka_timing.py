@@ -18,8 +18,6 @@ import argparse
 import json
 import multiprocessing as mp
 
-import numpy as np
-
 
 def _serve(ready, stop) -> None:
     from tmskills.hardware.sim import SimulatedFranka
@@ -38,6 +36,7 @@ def main() -> None:
     from tmskills.control import UficGains
     from tmskills.hardware import session
     from tmskills.hardware.force import ExternalWrenchEstimate
+    from tmskills.hardware.franka import Timing
     from tmskills.hardware.sim import PAD_BELOW_EE_M
     from tmskills.skill import Skill
     from tmskills.skills.planner import line_across_centre
@@ -64,12 +63,8 @@ def main() -> None:
     finally:
         stop.set()
         server.join(timeout=30)
-    compute = np.concatenate([r.timing.compute_s for r in runs]) * 1e3
     out = {"runs": len(runs), "faults": [r.fault for r in runs if r.fault],
-           "ticks": int(len(compute)), "missed_ticks": int(sum(r.timing.missed_ticks for r in runs)),
-           "compute_ms_median": float(np.median(compute)),
-           "compute_ms_p99": float(np.percentile(compute, 99)),
-           "compute_ms_max": float(compute.max())}
+           **Timing.merged([r.timing for r in runs]).summary()}
     if args.json:
         print(json.dumps(out))
         return

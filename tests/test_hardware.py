@@ -15,7 +15,7 @@ from tmskills.budget import ScalarBudget  # noqa: E402
 from tmskills.control import ContactWatch, UficGains, ufic  # noqa: E402
 from tmskills.data import load_dataset  # noqa: E402
 from tmskills.execute import summarize  # noqa: E402
-from tmskills.hardware import franka, record, session  # noqa: E402
+from tmskills.hardware import record, session  # noqa: E402
 from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka  # noqa: E402
 from tmskills.skill import Skill  # noqa: E402
 from tmskills.skills.planner import line_across_centre  # noqa: E402
@@ -69,7 +69,7 @@ def on_box(line):
         assert sim.missed_commands == 0 and sim.error is None
     # The callback calls the specialisation the warm-up compiled, none compiled in the 1 kHz loop.
     assert len(ufic.control_tick.signatures) == 1, ufic.control_tick.signatures
-    assert len(franka._record_tick.signatures) == 1, franka._record_tick.signatures
+    assert len(ufic.record_tick.signatures) == 1, ufic.record_tick.signatures
     return {"wipe": wipe, "dry": dry, "air": air, "edge": edge, "fault": fault,
             "after_fault": after_fault}
 

@@ -203,10 +203,8 @@ class AreaJob:
     def _run_stroke(self, stroke: Stroke) -> None:
         skill = self._skill(stroke).check_executable(self.env.control_period_s)
         power = np.asarray(self.predict_power(skill), float)
-        if self.calibration is not None:
-            schedule = EnergySchedule.from_power(power, skill.dt_s, calibration=self.calibration)
-        else:
-            schedule = EnergySchedule.from_power(power, skill.dt_s, margin=self.settings.margin)
+        # settings.margin is the calibration's where the job has one (see __init__).
+        schedule = EnergySchedule.from_power(power, skill.dt_s, margin=self.settings.margin)
         if not self._started:
             self.env.reset(seed=0, options={"skill": skill, "tank_energy_j": schedule.tank_initial_j})
             self._started = True
@@ -214,11 +212,13 @@ class AreaJob:
             self._transit_to(skill)
             if self.ended_by is not None:
                 return
-        self.energy["tcn_predicted_j"] += self.energy_predicted(power, skill)
+        predicted_j = self.energy_predicted(power, skill)
+        factor = 1 + max(self.settings.margin, 0.0)
+        self.energy["tcn_predicted_j"] += predicted_j
         self.energy["map_predicted_j"] += stroke.predicted_j
         # The calibrated bound of the chosen skill: (1 + margin) x the TCN's prediction.
-        self.energy["plan_bound_j"] += (1 + max(self.settings.margin, 0.0)) * self.energy_predicted(power, skill)
-        self.energy["map_bound_j"] += (1 + max(self.settings.margin, 0.0)) * stroke.predicted_j
+        self.energy["plan_bound_j"] += factor * predicted_j
+        self.energy["map_bound_j"] += factor * stroke.predicted_j
         self.energy["schedule_bound_j"] += float(sum(schedule.bound_j(k) for k in range(1, len(skill))))
         self.executed.append(stroke)
         c = self.env.controller
@@ -296,8 +296,9 @@ class AreaJob:
         c.set_watch(None)
         c.resume()
         c.set_tool_axis_stiffness(TRANSIT_STIFFNESS_N_M)
-        self.energy["plan_bound_j"] += transit_bound_j(float(np.linalg.norm(skill.position_m[0] - tcp)))
-        self.energy["map_bound_j"] += transit_bound_j(float(np.linalg.norm(skill.position_m[0] - tcp)))
+        allowance_j = transit_bound_j(float(np.linalg.norm(skill.position_m[0] - tcp)))
+        self.energy["plan_bound_j"] += allowance_j
+        self.energy["map_bound_j"] += allowance_j
         budget = transit_schedule(transit, c.gains)
         self.energy["schedule_bound_j"] += float(sum(budget.bound_j(k) for k in range(1, len(transit))))
         self._drive(transit, budget, "transit")

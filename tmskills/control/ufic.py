@@ -382,8 +382,6 @@ def _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
     return saturated
 
 
-
-
 @njit(cache=True)
 def workspace():
     """Scratch arrays for :func:`control_tick`, allocated once per loop (or per robot run)."""
@@ -426,17 +424,14 @@ def control_tick(J, qpos, qvel, tcp_pos, R, f_n, ref_pos, ref_quat, ref_twist, f
 
 
 @njit(cache=True, inline="always")
-def _record_tick(sensordata, touch_adr, board_adr, tcp_z, sigma, f_n, v_n, state, ticks, k):
-    """Column k of the tick record, read after mj_step2.
-
-    The touch sensor then holds this tick's contact forces; positions and the pad-board
-    contact count are those mj_step1 computed, which the controller acted on; ``f_n`` and
-    ``v_n`` are what the controller (and the contact watch) read this tick; ``state`` is the
-    controller's at the tick's end.
-    """
-    ticks[T_TOUCH, k] = sensordata[touch_adr]
+def record_tick(ticks, k, touch, on_board, tcp_z, sigma, f_n, v_n, state):
+    """Column k of the tick record (rows ``T_*``), whatever the plant: ``touch`` the pad's
+    contact force, ``on_board`` 1.0 where the pad touches the board, ``f_n`` and ``v_n`` what
+    the controller (and the contact watch) read this tick, ``state`` the controller's at the
+    tick's end. The simulation's loop and the robot back end write their ticks with it."""
+    ticks[T_TOUCH, k] = touch
     ticks[T_TCP_Z, k] = tcp_z
-    ticks[T_ON_BOARD, k] = 1.0 if board_adr >= 0 and sensordata[board_adr] > 0.0 else 0.0
+    ticks[T_ON_BOARD, k] = on_board
     ticks[T_VALVE, k] = sigma
     ticks[T_FORCE, k] = f_n
     ticks[T_SPEED_N, k] = v_n
@@ -516,8 +511,12 @@ def _compile_loop(inlined_sources: str):
                 out[O_TWIST + i] = v[i]
             mjc.mj_step2(fns, model_ptr, data_ptr)
             if ticks.shape[1] > 0:
-                _record_tick(sensordata, touch_adr, board_adr, site_xpos[tcp_site, 2], sigma, f_n, v_n,
-                             state, ticks, k)
+                # Read after mj_step2: the touch sensor then holds this tick's contact forces;
+                # positions and the pad-board contact are those mj_step1 computed, which the
+                # controller acted on.
+                on_board = 1.0 if board_adr >= 0 and sensordata[board_adr] > 0.0 else 0.0
+                record_tick(ticks, k, sensordata[touch_adr], on_board, site_xpos[tcp_site, 2],
+                            sigma, f_n, v_n, state)
 
         inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
 

@@ -27,7 +27,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from tmskills import schema
 from tmskills.budget import Budget, ScalarBudget
@@ -53,6 +52,11 @@ class Timing:
     compute_s: np.ndarray
     missed_ticks: int
 
+    @classmethod
+    def merged(cls, timings) -> "Timing":
+        """Several runs' timing as one (their ticks together, their missed ticks summed)."""
+        return cls(np.concatenate([t.compute_s for t in timings]), sum(t.missed_ticks for t in timings))
+
     def summary(self) -> dict:
         c = self.compute_s * 1e3
         return {"ticks": int(len(c)), "missed_ticks": int(self.missed_ticks),
@@ -71,23 +75,6 @@ class RobotRun:
     timing: Timing
     fault: str | None = None
     info: dict = field(default_factory=dict)
-
-
-@njit(cache=True)
-def _record_tick(r, i, wrench, tcp_z, sigma, f_n, v_n, state):
-    """Tick ``i``'s column of the tick record, in the simulation's rows (compiled: in Python
-    these dozen stores cost as much as the controller itself)."""
-    if i >= r.shape[1]:
-        return
-    r[ufic.T_TOUCH, i] = math.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
-    r[ufic.T_TCP_Z, i] = tcp_z
-    r[ufic.T_VALVE, i] = sigma
-    r[ufic.T_FORCE, i] = f_n
-    r[ufic.T_SPEED_N, i] = v_n
-    r[ufic.T_HALTED, i] = state[ufic.S_HALTED]
-    r[ufic.T_WATCH_F, i] = state[ufic.S_WATCH_F]
-    r[ufic.T_WATCH_V, i] = state[ufic.S_WATCH_V]
-    r[ufic.T_WATCH_ARMED, i] = state[ufic.S_WATCH_ARMED]
 
 
 def safe_stop(robot) -> str | None:
@@ -174,8 +161,7 @@ class FrankaSkillRun:
                           self._ref_pos[0], self._ref_quat[0], self._ref_twist[0], self.skill.force_n,
                           np.zeros(7), self._bias, self._ctrl_max, self.params.copy(), state,
                           self._work, np.zeros(6), np.zeros(6), ctrl)
-        _record_tick(self._tick_record, self._tick_record.shape[1], np.zeros(6), 0.0, 0.0, 0.0, 0.0,
-                     state)
+        ufic.record_tick(np.zeros((ufic.N_TICK, 1)), 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, state)
 
     # ------------------------------------------------------------------ set-up
     def halt(self) -> None:
@@ -245,7 +231,9 @@ class FrankaSkillRun:
             raise FloatingPointError("non-finite joint torque")
         self._motion.set_torque(self._ctrl)
         self._ticks_done = tick
-        _record_tick(self._tick_record, tick - 1, wrench, pos[2], sigma, f_n, v_n, self.state)
+        if tick <= self._tick_record.shape[1]:
+            touch = math.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
+            ufic.record_tick(self._tick_record, tick - 1, touch, 0.0, pos[2], sigma, f_n, v_n, self.state)
         p = self._period
         p["drawn"] += drawn
         p["fn_sum"] += f_n
