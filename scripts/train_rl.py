@@ -30,6 +30,7 @@ environment steps, per seed and mean, with the baselines' evaluated returns), th
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import platform
@@ -46,6 +47,7 @@ import gymnasium as gym
 import numpy as np
 
 import tmskills  # noqa: F401  (registers the environments)
+from tmskills.io import atomic_write, atomic_write_bytes, atomic_write_json
 from tmskills.area.dirt_policy import DirtPlanPolicy
 from tmskills.tasks.policies import (BudgetPolicy, ConstantPolicy, ModelPolicy, RandomPolicy,
                                      SchedulePolicy, ZigzagPolicy, run_episode)
@@ -174,7 +176,7 @@ class _Factory:
 
 def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
           progress: bool, threads: bool = False, env_kwargs: dict | None = None,
-          tag: str = "") -> tuple[object, list[dict], float]:
+          tag: str = "", reuse: bool = True) -> tuple[object, list[dict], float]:
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
@@ -182,8 +184,15 @@ def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
 
     from tmskills.envs.vector import thread_vec_env
 
+    cls = {"ppo": PPO, "sac": SAC}[algo]
+    stem = out / task.name / f"{algo}{tag}_seed{seed}"
+    kwargs = task.train_kwargs if env_kwargs is None else env_kwargs
+    done = finished_training(stem, task.env_id, kwargs, steps) if reuse else None
+    if done is not None:
+        print(f"[{task.name}] {stem.name}: reusing the finished training in {stem}.zip", flush=True)
+        return cls.load(f"{stem}.zip", device="cpu"), _read_curve(f"{stem}.csv"), done["wall_s"]
     torch.set_num_threads(1)   # a 64 x 64 MLP: one thread is fastest, and leaves a core free
-    factories = [_Factory(task.env_id, task.train_kwargs if env_kwargs is None else env_kwargs)] * workers
+    factories = [_Factory(task.env_id, kwargs)] * workers
     if workers == 1:
         venv = DummyVecEnv(factories)
     else:
@@ -201,16 +210,47 @@ def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
                     curve.append(row)
             return True
 
-    cls = {"ppo": PPO, "sac": SAC}[algo]
     model = cls("MlpPolicy", venv, seed=seed, device="cpu", verbose=0)
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps, callback=Curve(), progress_bar=progress)
     wall = time.perf_counter() - t0
     venv.close()
-    (out / task.name).mkdir(parents=True, exist_ok=True)
-    model.save(out / task.name / f"{algo}{tag}_seed{seed}.zip")
-    _write_curve(out / task.name / f"{algo}{tag}_seed{seed}.csv", curve)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    # The model and its log first, the record that they are finished last (all atomic): an
+    # interrupted run leaves no record, and a rerun trains that seed again.
+    buffer = io.BytesIO()
+    model.save(buffer)
+    atomic_write_bytes(f"{stem}.zip", buffer.getvalue())
+    atomic_write(f"{stem}.csv", lambda path: _write_curve(path, curve))
+    atomic_write_json(f"{stem}.json", {"env_id": task.env_id, "env_kwargs": _jsonable(kwargs),
+                                       "steps": steps, "wall_s": wall})
     return model, curve, wall
+
+
+def _jsonable(kwargs: dict) -> dict:
+    return json.loads(json.dumps(kwargs, default=list))
+
+
+def finished_training(stem: Path, env_id: str, env_kwargs: dict, steps: int) -> dict | None:
+    """The record of a finished training of the same task, settings and budget at ``stem``,
+    or None (absent, or made with other settings: trained again)."""
+    try:
+        done = json.loads(Path(f"{stem}.json").read_text())
+    except (OSError, ValueError):
+        return None
+    same = (done.get("env_id") == env_id and done.get("env_kwargs") == _jsonable(env_kwargs)
+            and done.get("steps") == steps)
+    return done if same and Path(f"{stem}.zip").is_file() and Path(f"{stem}.csv").is_file() else None
+
+
+def _read_curve(path: str) -> list[dict]:
+    lines = Path(path).read_text().splitlines()
+    if not lines:
+        return []
+    keys = lines[0].split(",")
+    ints = {"step", "length"}
+    return [{k: (int(v) if k in ints else float(v)) for k, v in zip(keys, line.split(",")) if v != ""}
+            for line in lines[1:]]
 
 
 def _write_curve(path: Path, curve: list[dict]) -> None:
@@ -345,6 +385,9 @@ def main() -> None:
     p.add_argument("--out", default="runs/rl")
     p.add_argument("--quick", action="store_true", help="a smoke run: one seed, 4k steps, 4 episodes")
     p.add_argument("--no-progress", action="store_true", help="no SB3 progress bar")
+    p.add_argument("--retrain", action="store_true",
+                   help="train every seed again (default: reuse a finished training of the same "
+                        "settings in --out, so an interrupted run carries on where it stopped)")
     p.add_argument("--update-readme", action="store_true", help="write the tables and curves into docs/rl.md")
     args = p.parse_args()
     try:
@@ -383,7 +426,8 @@ def main() -> None:
             for seed in args.seeds:
                 print(f"[{name}] training {algo.upper()} seed {seed} for {steps:,} steps", flush=True)
                 model, curve, wall = train(task, algo, seed, steps, args.workers, out,
-                                           progress=not args.no_progress, threads=args.threads)
+                                           progress=not args.no_progress, threads=args.threads,
+                                           reuse=not args.retrain)
                 evals.append(evaluate(task, eval_env, ModelPolicy(model, algo.upper()), seed, episodes))
                 model.set_random_seed(seed)   # the sampled actions are reproducible too
                 samples.append(evaluate(task, eval_env, ModelPolicy(model, algo.upper(), deterministic=False),
@@ -407,7 +451,7 @@ def main() -> None:
                     model, _, wall = train(task, algo, seed, steps, args.workers, out,
                                            progress=not args.no_progress, threads=args.threads,
                                            env_kwargs={**task.train_kwargs, **task.randomised_kwargs},
-                                           tag="_randomised")
+                                           tag="_randomised", reuse=not args.retrain)
                     policy = ModelPolicy(model, algo.upper())
                     on_plain.append(evaluate(task, eval_env, policy, seed, episodes))
                     on_random.append(evaluate(task, randomised_env, policy, seed, episodes))

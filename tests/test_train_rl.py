@@ -10,14 +10,19 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_train_rl_writes_tables_curves_and_models(tmp_path):
-    pytest.importorskip("stable_baselines3")
-    out = tmp_path / "rl"
+def _train_rl(out: Path) -> subprocess.CompletedProcess:
     done = subprocess.run([sys.executable, str(ROOT / "scripts" / "train_rl.py"), "--tasks", "dirt",
                            "--seeds", "0", "--dirt-steps", "64", "--eval-episodes", "1",
                            "--workers", "1", "--randomise", "--no-progress", "--out", str(out)],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
+    return done
+
+
+def test_train_rl_writes_tables_curves_and_models_and_a_rerun_reuses_them(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    out = tmp_path / "rl"
+    _train_rl(out)
     table = (out / "results.md").read_text()
     for row in ("| random |", "| zero |", "| zigzag |", "| area planner |", "PPO (64 steps), mode action",
                 "PPO (64 steps), sampled action",
@@ -29,6 +34,15 @@ def test_train_rl_writes_tables_curves_and_models(tmp_path):
     assert (out / "curves_dirt.png").stat().st_size > 0
     assert (out / "dirt" / "ppo_seed0.zip").is_file()
     assert (out / "dirt" / "ppo_randomised_seed0.zip").is_file()
+    # A second run (as after an interruption) evaluates the finished trainings instead of
+    # training again, and reports the same figures.
+    (out / "dirt" / "ppo_seed0.zip").unlink()            # ... except where the model is missing
+    again = _train_rl(out)
+    assert again.stdout.count("reusing the finished training") == 1
+    assert "ppo_randomised_seed0: reusing" in again.stdout
+    rerun = json.loads((out / "results.json").read_text())
+    name = "PPO trained randomised (64 steps), mode action, on the plain task"
+    assert rerun["tasks"]["dirt"]["policies"][name]["eval"] == report["tasks"]["dirt"]["policies"][name]["eval"]
 
 
 def _train_rl_module():
