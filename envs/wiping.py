@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import gymnasium as gym
@@ -227,7 +228,7 @@ class WipingEnv(gym.Env):
             raise ValueError(f"gains must be a UficGains or None, got {type(gains).__name__}")
         if not isinstance(record_ticks, (bool, np.bool_)):
             raise ValueError(f"record_ticks must be True or False, got {record_ticks!r}")
-        self.surface = get_surface(surface)
+        self.surface = self._registered_surface = get_surface(surface)
         self.cell = build_cell(self.surface, friction)
         self.model = self.cell.model
         self.data = mujoco.MjData(self.model)
@@ -415,6 +416,26 @@ class WipingEnv(gym.Env):
     def halt(self) -> None:
         """Halt the skill from the next tick on (see "Halt" above); only a reset lifts it."""
         self.controller.halt()
+
+    def place_surface(self, shift_m: float = 0.0, tilt_rad: float = 0.0) -> None:
+        """Put the surface ``shift_m`` along its outward normal and ``tilt_rad`` further about
+        its tilt axis (world x, through its centre) from where it is registered, from the next
+        reset on: the world then differs from the scan a skill was planned on (pose
+        randomisation). ``place_surface()`` puts it back. The contact, the watch's ground
+        truth and the faults follow the placed surface."""
+        for name, value in (("shift_m", shift_m), ("tilt_rad", tilt_rad)):
+            if not np.isfinite(value) or abs(value) > 0.2:
+                raise ValueError(f"{name} must be finite and within +-0.2, got {value!r}")
+        registered = self._registered_surface
+        centre = np.asarray(registered.center_m) + float(shift_m) * registered.rotation[:, 2]
+        self.surface = dataclasses.replace(registered, center_m=tuple(float(c) for c in centre),
+                                           tilt_rad=registered.tilt_rad + float(tilt_rad))
+        body = self.model.body("surface").id
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, self.surface.rotation.flatten())
+        # A mocap surface (a drop) takes its pose from these at every mj_resetData.
+        self.model.body_pos[body] = centre
+        self.model.body_quat[body] = quat
 
     def _move_surface(self, t_s: float) -> None:
         """Put a moving surface where its drop has taken it at ``t_s`` (along its normal)."""

@@ -9,7 +9,8 @@ same held-out episodes per seed, the random policy, the zero action, the scripte
 (dirt: a planned zigzag and the area planner on the dirt map; tank: the scalar budgets
 0.03 J / 200 J / the expert's estimate, and the learned TCN schedule if ``--estimator`` names
 a trained run) and the trained agents (their mode action and a sampled one); with ``--randomise`` also PPO trained on the dirt task
-with per-episode friction, F/T noise and clean band, evaluated with and without them. Tank
+with per-episode friction, F/T noise, clean band, surface pose (±2 mm, ±1°) and latency (0-20 ms),
+evaluated with and without them. Tank
 evaluation draws from a held-out skill catalogue
 (``catalogue_seed=1``; training uses catalogue 0).
 
@@ -74,7 +75,8 @@ class Task:
 TASKS = {
     "dirt": Task("dirt", "tmskills/WipeDirt-v1", steps=120_000, quick_steps=4_096,
                  randomised_kwargs={"friction_range": (0.2, 0.8), "ft_noise_range_n": (0.0, 0.5),
-                                    "clean_band_jitter_n": 1.0},
+                                    "clean_band_jitter_n": 1.0, "surface_shift_range_m": (-0.002, 0.002),
+                                    "surface_tilt_range_deg": (-1.0, 1.0), "latency_range_steps": (0, 2)},
                  monitor_keys=("cleaned_fraction", "cleaned_cm2", "energy_total", "is_success")),
     "tank": Task("tank", "tmskills/TankSchedule-v1", steps=250_000, quick_steps=4_096,
                  eval_kwargs={"catalogue_seed": 1},
@@ -377,7 +379,8 @@ def main() -> None:
     p.add_argument("--eval-episodes", type=int, default=None, help="per seed and policy (20)")
     p.add_argument("--workers", type=int, default=2, help="SubprocVecEnv workers (1: in process)")
     p.add_argument("--randomise", action="store_true",
-                   help="also train on the randomised dirt task (friction, F/T noise, clean band) "
+                   help="also train on the randomised dirt task (friction, F/T noise, clean band, "
+                        "surface pose, latency) "
                         "and evaluate that agent on the plain and the randomised task")
     p.add_argument("--threads", action="store_true",
                    help="step the --workers environments in threads of this process, not in workers")

@@ -335,3 +335,30 @@ def test_advance_runs_one_period_on_an_explicit_reference():
     assert np.array_equal(a.data.qpos, b.data.qpos)
     with pytest.raises(ValueError, match="ref_pos"):
         b.advance(pos[:3], quat, twist, np.full(b.substeps, f_d))
+
+
+def test_a_placed_surface_moves_the_contact_and_the_ground_truth_with_it():
+    """place_surface shifts the surface along its normal (and tilts it): the held pad presses
+    on it where it now is, with the same force, and place_surface() puts it back."""
+    env = WipingEnv(surface="planar")
+
+    def held():
+        env.reset(seed=0)
+        for _ in range(100):
+            obs, _, _, _, info = env.step(np.zeros(8))
+        return obs[OBS_SLICES["tcp_pos"]][2], info["normal_force"]
+
+    z0, f0 = held()
+    body = env.model.body("surface").id
+    registered = env.model.body_pos[body].copy()
+    env.place_surface(shift_m=0.004)
+    z1, f1 = held()
+    assert z1 - z0 == pytest.approx(0.004, abs=3e-4) and f1 == pytest.approx(f0, abs=0.3)
+    assert env.surface.center_m[2] == pytest.approx(registered[2] + 0.004)
+    env.place_surface(tilt_rad=np.deg2rad(3.0))
+    _, f2 = held()
+    assert f2 == pytest.approx(f0, abs=0.3) and env.surface.tilt_rad == pytest.approx(np.deg2rad(3.0))
+    env.place_surface()
+    assert np.array_equal(env.model.body_pos[body], registered) and held()[0] == pytest.approx(z0, abs=1e-9)
+    with pytest.raises(ValueError, match="shift_m"):
+        env.place_surface(shift_m=np.nan)

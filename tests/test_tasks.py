@@ -10,6 +10,8 @@ from gymnasium.error import ResetNeeded
 from gymnasium.utils.env_checker import check_env
 
 import tmskills  # noqa: F401  (registers the environments)
+from tmskills.cell.surfaces import get_surface
+from tmskills.errors import UserError
 from tmskills.expert import expert_power_w
 from tmskills.tasks import TankScheduleEnv, WipeDirtEnv
 from tmskills.tasks import wipe_dirt as wd
@@ -437,3 +439,37 @@ def test_a_drawn_friction_is_the_friction_the_pad_works_against():
         env = WipeDirtEnv(friction_range=(mu, mu + 1e-6), episode_s=3.0)
         paid.append(run_episode(env, ZigzagPolicy(), seed=0)["last_info"]["energy_total"])
     assert 0.5 < paid[1] - paid[0] < 1.1
+
+
+def test_surface_pose_and_latency_are_drawn_per_episode_and_act():
+    """Surface shift/tilt and latency drawn from reset(seed) within their ranges into the
+    simulator; an action acts `latency_steps` steps late (nothing is injected before it)."""
+    env = _small_tank(surface_shift_range_m=(-0.003, 0.003), surface_tilt_range_deg=(-2.0, 2.0),
+                      latency_range_steps=(0, 3))
+    draws = []
+    for seed in (3, 3, 6):
+        _, info = env.reset(seed=seed)
+        draws.append((info["surface_shift_m"], info["surface_tilt_deg"], info["latency_steps"]))
+        assert abs(info["surface_shift_m"]) <= 0.003 and abs(info["surface_tilt_deg"]) <= 2.0
+        assert info["latency_steps"] in (0, 1, 2, 3)
+        registered = get_surface(env.episode.surface)
+        placed = env.sim.surface
+        normal = registered.rotation[:, 2]
+        assert np.dot(np.subtract(placed.center_m, registered.center_m), normal) == \
+            pytest.approx(info["surface_shift_m"], abs=1e-12)
+        assert np.rad2deg(placed.tilt_rad - registered.tilt_rad) == pytest.approx(info["surface_tilt_deg"])
+    assert draws[0] == draws[1] and draws[0] != draws[2]
+    late = _small_tank(latency_range_steps=(2, 2))
+    late.reset(seed=0)
+    injected = [late.step(np.ones(1, dtype=np.float32))[4]["energy_injected"] for _ in range(3)]
+    assert injected[:2] == [0.0, 0.0] and injected[2] == pytest.approx(late.max_inject_j)
+    dirt = WipeDirtEnv(latency_range_steps=(1, 1), surface_shift_range_m=(0.002, 0.0021))
+    _, info = dirt.reset(seed=0)
+    assert info["latency_steps"] == 1 and 0.002 <= info["surface_shift_m"] <= 0.0021
+    plain = WipeDirtEnv()
+    plain.reset(seed=0)
+    assert np.array_equal(dirt.dirt, plain.dirt)        # drawn after the dirt and the start
+    for bad in ({"latency_range_steps": (0.5, 2)}, {"latency_range_steps": (3, 1)},
+                {"surface_shift_range_m": (0.0, 0.5)}, {"surface_tilt_range_deg": (-10, 10)}):
+        with pytest.raises(UserError, match=next(iter(bad))):
+            _small_tank(**bad)

@@ -24,7 +24,7 @@ from tmskills.skill import Skill
 from tmskills.skills.patterns import PATTERNS
 from tmskills.skills.planner import RAMP_S, line_along_v, plan_on_surface, skill_from_path
 from tmskills.skills.surface_model import scanned_surface
-from tmskills.tasks.base import draw_physics, friction_geoms, physics_ranges, reward_total
+from tmskills.tasks.base import ActionDelay, Randomisation, friction_geoms, reward_total
 
 SURFACES = ("planar", "inclined", "curved")
 DROPOFF_PLANNED_ON, DROPOFF_EXECUTED_ON = "planar", "planar_dropoff"
@@ -164,7 +164,8 @@ class TankScheduleEnv(gym.Env):
     ``valve_closed_steps``, ``scored``, ``tracked`` (this step), ``scored_steps``,
     ``tracked_steps``, ``held_energy_mean`` (J, mean over the episode so far), ``hit_board``,
     ``dropoff``, ``surface``, ``pattern``, ``skill_index``, ``time_s``, ``is_success``, ``fault``,
-    ``friction`` and ``ft_noise_n`` (this episode's, drawn with randomisation).
+    ``friction``, ``ft_noise_n``, ``surface_shift_m``, ``surface_tilt_deg`` and ``latency_steps``
+    (this episode's world: :class:`tmskills.tasks.base.Randomisation`; the plain task's without).
 
     ## Arguments
     | keyword | default | meaning |
@@ -183,6 +184,9 @@ class TankScheduleEnv(gym.Env):
     | width, height | 320, 240 | rendered frame size |
     | friction_range | None | (low, high): each episode's friction drawn ``U(low, high)`` (replaces ``friction``; the expert budget uses it) |
     | ft_noise_range_n | None | (low, high) N: each episode's F/T normal-force noise σ drawn ``U(low, high)`` |
+    | surface_shift_range_m | None | (low, high) m, within ±0.02: the surface moved along its normal from the scan the skills are planned on |
+    | surface_tilt_range_deg | None | (low, high) deg, within ±5: the surface turned about its tilt axis (world x) |
+    | latency_range_steps | None | (low, high) whole steps, 0-10: each action acts that many 10 ms steps late (nothing is injected until the first arrives) |
 
     ## Version History
     * v1: the end of the skill is ``terminated`` (v0: ``truncated``); the action maps to
@@ -202,7 +206,8 @@ class TankScheduleEnv(gym.Env):
                  max_inject_j: float = MAX_INJECT_J, tank_energy_j: float = TANK_START_J,
                  track_weight: float = 100.0, energy_weight: float = 10.0, fall_weight: float = 100.0,
                  board_penalty: float = 100.0, fault_penalty: float = 100.0,
-                 width: int = 320, height: int = 240, friction_range=None, ft_noise_range_n=None):
+                 width: int = 320, height: int = 240, friction_range=None, ft_noise_range_n=None,
+                 surface_shift_range_m=None, surface_tilt_range_deg=None, latency_range_steps=None):
         render_mode = render_mode_arg(render_mode)
         if isinstance(surfaces, str) or not surfaces:
             raise UserError(f"surfaces must be a non-empty sequence of names, got {surfaces!r}")
@@ -213,8 +218,10 @@ class TankScheduleEnv(gym.Env):
         self.surfaces = tuple(surfaces)
         self.friction = real_arg("friction", friction, 0.0, 2.0, low_open=True)
         # Randomisation, drawn per episode after the skill; off by default (nothing drawn).
-        self.friction_range, self.ft_noise_range_n = physics_ranges(friction_range, ft_noise_range_n)
-        self.episode_friction = self.friction
+        self.randomisation = Randomisation(friction_range, ft_noise_range_n, surface_shift_range_m,
+                                           surface_tilt_range_deg, latency_range_steps)
+        self.physics: dict = {}
+        self._delay = ActionDelay()
         self.dropoff_prob = real_arg("dropoff_prob", dropoff_prob, 0.0, 1.0)
         self.n_skills = int_arg("n_skills", n_skills, 1, 100_000)
         self.catalogue_seed = int_arg("catalogue_seed", catalogue_seed, 0, 2 ** 63 - 1)
@@ -324,10 +331,11 @@ class TankScheduleEnv(gym.Env):
         index = options.get("skill_index", int(self.np_random.integers(self.n_skills)))
         episode = self.entry(index)
         sim = self._sim(episode.surface)
-        self.episode_friction = draw_physics(self.np_random, sim, self._friction_geoms[episode.surface],
-                                             self.friction, self.friction_range, self.ft_noise_range_n)
+        self.physics = self.randomisation.draw(self.np_random, sim, self._friction_geoms[episode.surface],
+                                               self.friction)
+        self._delay.reset(self.physics["latency_steps"], idle=np.zeros(1, dtype=np.float32))
         if tank == "expert":
-            tank = expert_energy_j(episode.skill, self.episode_friction)
+            tank = expert_energy_j(episode.skill, self.physics["friction"])
         obs, info = sim.reset(options={"skill": episode.skill, "tank_energy_j": tank})
         self.sim, self.episode = sim, episode
         self._k = 0
@@ -341,7 +349,7 @@ class TankScheduleEnv(gym.Env):
 
     def step(self, action):
         self._guard.check()
-        a = check_action(action, self.action_space)
+        a = self._delay(check_action(action, self.action_space))
         inject = self.injection_j(a[0])
         full = np.zeros(ACTION_SIZE)
         full[ACTION_INJECT] = inject
@@ -429,7 +437,7 @@ class TankScheduleEnv(gym.Env):
                 "hit_board": self._hit, "dropoff": ep.dropoff, "surface": ep.surface,
                 "pattern": ep.skill.meta.get("pattern"), "skill_index": ep.index,
                 "time_s": info["time_s"], "is_success": bool(success), "fault": info["fault"],
-                "friction": self.episode_friction, "ft_noise_n": self.sim.ft_noise_n}
+                **self.physics}
 
     def render(self):
         return self.sim.render_frame()

@@ -19,7 +19,8 @@ from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, chec
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
-from tmskills.tasks.base import draw_physics, friction_geoms, physics_ranges, reward_total, unit_to_range
+from tmskills.tasks.base import (ActionDelay, Randomisation, friction_geoms, reward_total,
+                                 unit_to_range)
 
 POLICY_PERIOD_S = 0.1       # 10 Hz: one action = 10 control periods = 100 UFIC/physics ticks
 EPISODE_S = 15.0            # 150 actions: the registered TimeLimit, and the scale of the time observation
@@ -140,9 +141,10 @@ class WipeDirtEnv(gym.Env):
     at rest 5 mm above a point drawn uniformly from the central 80 % of the square, tool axis
     along the inward normal; the tank holds ``tank_energy_j`` (20 J). ``reset(seed=s)``
     draws all of it from ``s``: the same seed gives the same episode.
-    With randomisation (``friction_range``, ``ft_noise_range_n``, ``clean_band_jitter_n``), the
-    reset draws this episode's friction, F/T noise and clean band from the same seed (in
-    ``info``); with none (the default) nothing more is drawn.
+    With randomisation (``friction_range``, ``ft_noise_range_n``, ``clean_band_jitter_n``,
+    ``surface_shift_range_m``, ``surface_tilt_range_deg``, ``latency_range_steps``), the reset
+    draws this episode's friction, F/T noise, clean band, surface pose and latency from the
+    same seed (in ``info``); with none (the default) nothing more is drawn.
     ``options={"dirt": mask, "start_xy": (x, y)}`` sets them instead (a (20, 20) mask of
     true/false or 0/1 -- NaN is no dirt -- indexed [x, y], and a start point in m in the local
     frame inside the square).
@@ -181,6 +183,9 @@ class WipeDirtEnv(gym.Env):
     | friction_range | None | (low, high): each episode's friction drawn ``U(low, high)`` (replaces ``friction``) |
     | ft_noise_range_n | None | (low, high) N: each episode's F/T normal-force noise σ drawn ``U(low, high)`` |
     | clean_band_jitter_n | 0.0 | each episode's clean band: each bound of ``clean_band_n`` moved by ``U(-j, j)`` N |
+    | surface_shift_range_m | None | (low, high) m, within ±0.02: the surface moved along its normal (the reference still follows the registered surface) |
+    | surface_tilt_range_deg | None | (low, high) deg, within ±5: the surface turned about its tilt axis (world x) |
+    | latency_range_steps | None | (low, high) whole steps, 0-10: each action acts that many steps late (the Box's centre acts until the first arrives) |
     | width, height | 320, 240 | rendered frame size |
 
     ## Version History
@@ -203,6 +208,7 @@ class WipeDirtEnv(gym.Env):
                  energy_weight: float = 2.0, force_weight: float = 1.0, contact_weight: float = 1.0,
                  fault_penalty: float = 50.0, success_fraction: float = 0.95,
                  friction_range=None, ft_noise_range_n=None, clean_band_jitter_n: float = 0.0,
+                 surface_shift_range_m=None, surface_tilt_range_deg=None, latency_range_steps=None,
                  width: int = 320, height: int = 240):
         self.episode_s = None if episode_s is None else real_arg("episode_s", episode_s, 0.0, 600.0,
                                                                  low_open=True, unit="s")
@@ -228,7 +234,10 @@ class WipeDirtEnv(gym.Env):
         self.region_m, self.n_cells = region_m, n_cells
         # Randomisation, drawn per episode from reset(seed)'s generator; off by default, and then
         # nothing is drawn, so the episodes are those of an environment without the options.
-        self.friction_range, self.ft_noise_range_n = physics_ranges(friction_range, ft_noise_range_n)
+        self.randomisation = Randomisation(friction_range, ft_noise_range_n, surface_shift_range_m,
+                                           surface_tilt_range_deg, latency_range_steps)
+        self._delay = ActionDelay()
+        self.physics: dict = {}
         self.clean_band_jitter_n = real_arg("clean_band_jitter_n", clean_band_jitter_n, 0.0,
                                             (self.clean_band_n[1] - self.clean_band_n[0]) / 2, unit="N")
         self.sim = WipingEnv(surface, friction, render_mode, max_episode_s=np.inf,
@@ -329,8 +338,9 @@ class WipeDirtEnv(gym.Env):
 
     def _randomise(self, rng: np.random.Generator) -> None:
         """This episode's draws of the randomised quantities (none drawn when all are off)."""
-        self.friction = draw_physics(rng, self.sim, self._friction_geoms, self.friction,
-                                     self.friction_range, self.ft_noise_range_n)
+        self.physics = self.randomisation.draw(rng, self.sim, self._friction_geoms, self.sim.cell.friction)
+        self.friction = self.physics["friction"]
+        self._delay.reset(self.physics["latency_steps"], idle=np.zeros(3, dtype=np.float32))
         j = self.clean_band_jitter_n
         self._clean_band = self.clean_band_n if j == 0.0 else \
             tuple(float(b + rng.uniform(-j, j)) for b in self.clean_band_n)
@@ -352,7 +362,7 @@ class WipeDirtEnv(gym.Env):
 
     def step(self, action):
         self._guard.check()
-        a = check_action(action, self.action_space)
+        a = self._delay(check_action(action, self.action_space))
         v_cmd = a[:2] * self.speed_max_m_s
         f_cmd = unit_to_range(a[2], *self.force_range_n)
         pos, quat, twist, force = self._reference(v_cmd, f_cmd)
@@ -507,8 +517,7 @@ class WipeDirtEnv(gym.Env):
                 "pad_xy": self.pad_xy(), "time_s": self._steps * self.policy_period_s,
                 "is_success": fraction >= self.success_fraction - 1e-12,
                 "fault": fault, "unstable": fault is not None,
-                "friction": self.friction, "ft_noise_n": self.sim.ft_noise_n,
-                "clean_band_n": self._clean_band}
+                **self.physics, "clean_band_n": self._clean_band}
 
     @property
     def dirt(self) -> np.ndarray:
