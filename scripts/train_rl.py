@@ -382,6 +382,8 @@ def main() -> None:
                    help="also train on the randomised dirt task (friction, F/T noise, clean band, "
                         "surface pose, latency) "
                         "and evaluate that agent on the plain and the randomised task")
+    p.add_argument("--randomised-seeds", nargs="+", type=int, default=None,
+                   help="with --randomise: the seeds of the randomised agent (default: --seeds)")
     p.add_argument("--threads", action="store_true",
                    help="step the --workers environments in threads of this process, not in workers")
     p.add_argument("--estimator", default=None, help="trained estimator run for the TCN schedule")
@@ -449,7 +451,8 @@ def main() -> None:
             if args.randomise and task.randomised_kwargs:
                 randomised_env = gym.make(task.env_id, **{**task.eval_kwargs, **task.randomised_kwargs})
                 on_plain, on_random, walls = [], [], []
-                for seed in args.seeds:
+                seeds = args.randomised_seeds or args.seeds
+                for seed in seeds:
                     print(f"[{name}] training {algo.upper()} seed {seed} on the randomised task", flush=True)
                     model, _, wall = train(task, algo, seed, steps, args.workers, out,
                                            progress=not args.no_progress, threads=args.threads,
@@ -459,7 +462,8 @@ def main() -> None:
                     on_plain.append(evaluate(task, eval_env, policy, seed, episodes))
                     on_random.append(evaluate(task, randomised_env, policy, seed, episodes))
                     walls.append(wall)
-                label = f"{algo.upper()} trained randomised ({budget} steps), mode action"
+                count = "" if seeds == args.seeds else f", {len(seeds)} seed{'s' * (len(seeds) > 1)}"
+                label = f"{algo.upper()} trained randomised ({budget} steps{count}), mode action"
                 results["policies"][f"{label}, on the plain task"] = {"eval": on_plain, "train_wall_s": walls}
                 results["policies"][f"{label}, on the randomised task"] = {"eval": on_random,
                                                                           "train_wall_s": walls}
