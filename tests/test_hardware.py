@@ -12,10 +12,10 @@ pytest.importorskip("franky", reason="the [franka] extra is not installed (pip i
 pytest.importorskip("franky_sim", reason="the [franka] extra is not installed (pip install -e '.[franka]')")
 
 from tmskills.budget import ScalarBudget  # noqa: E402
-from tmskills.control import ContactWatch, UficGains, ufic  # noqa: E402
+from tmskills.control import ContactWatch, UficGains  # noqa: E402
 from tmskills.data import load_dataset  # noqa: E402
 from tmskills.execute import summarize  # noqa: E402
-from tmskills.hardware import record, session  # noqa: E402
+from tmskills.hardware import record, session, tick  # noqa: E402
 from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka  # noqa: E402
 from tmskills.skill import Skill  # noqa: E402
 from tmskills.skills.planner import line_across_centre  # noqa: E402
@@ -68,8 +68,7 @@ def on_box(line):
         after_fault = session.plan(robot, _part(line, 1.0))   # the robot still answers
         assert sim.missed_commands == 0 and sim.error is None
     # The callback calls the specialisation the warm-up compiled, none compiled in the 1 kHz loop.
-    assert len(ufic.control_tick.signatures) == 1, ufic.control_tick.signatures
-    assert len(ufic.record_tick.signatures) == 1, ufic.record_tick.signatures
+    assert len(tick.robot_tick.signatures) == 1, tick.robot_tick.signatures
     return {"wipe": wipe, "dry": dry, "air": air, "edge": edge, "fault": fault,
             "after_fault": after_fault}
 
@@ -79,12 +78,13 @@ class _BrokenSensor:
 
     def __init__(self, source, after_ticks):
         self.source, self.left = source, after_ticks
+        self.in_base_frame = source.in_base_frame
 
-    def wrench(self, state, R):
+    def read(self, state, out):
         self.left -= 1
         if self.left < 0:
             raise OSError("F/T sensor unplugged")
-        return self.source.wrench(state, R)
+        self.source.read(state, out)
 
 
 def test_free_space_skill_is_tracked(on_box, line):

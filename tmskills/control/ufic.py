@@ -441,7 +441,8 @@ def record_tick(ticks, k, touch, on_board, tcp_z, sigma, f_n, v_n, state):
     ticks[T_WATCH_ARMED, k] = state[S_WATCH_ARMED]
 
 
-def _source_digest(*modules) -> str:
+def source_digest(*modules) -> str:
+    """A digest of the source files whose code a cached compiled loop inlines (see below)."""
     return hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in modules)).hexdigest()
 
 
@@ -523,4 +524,4 @@ def _compile_loop(inlined_sources: str):
     return run_substeps
 
 
-run_substeps = _compile_loop(_source_digest(tank, mjc, linalg))
+run_substeps = _compile_loop(source_digest(tank, mjc, linalg))

@@ -148,11 +148,12 @@ class ContactForce:
                 return self._stamped[slot].copy()
         return self._latest.copy()
 
-    def wrench(self, state, R: np.ndarray) -> np.ndarray:
-        """The tool-frame wrench (N, N m; the pad's torques are not modelled: 0)."""
-        out = np.zeros(6)
-        out[:3] = R.T @ self.pad_force_world(int(round(state.time.to_sec() * 1000.0)))
-        return out
+    in_base_frame = True
+
+    def read(self, state, out: np.ndarray) -> None:
+        """The force the pad exerts (base frame, N) in this state; its torques are not modelled: 0."""
+        out[:3] = self.pad_force_world(int(round(state.time.to_sec() * 1000.0)))
+        out[3:] = 0.0
 
 
 class SimulatedFranka:
