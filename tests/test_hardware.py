@@ -5,6 +5,8 @@ Each run is real libfranka traffic to a simulated FR3 (tmskills.hardware.sim): ~
 real time on a loaded 2-core machine, so the skills here are a few seconds long.
 """
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -15,7 +17,8 @@ from tmskills.budget import ScalarBudget  # noqa: E402
 from tmskills.control import ContactWatch, UficGains  # noqa: E402
 from tmskills.data import load_dataset  # noqa: E402
 from tmskills.execute import summarize  # noqa: E402
-from tmskills.hardware import record, session, tick  # noqa: E402
+from tmskills.errors import UserError  # noqa: E402
+from tmskills.hardware import kinematics, record, session, tick  # noqa: E402
 from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka  # noqa: E402
 from tmskills.skill import Skill  # noqa: E402
 from tmskills.skills.planner import line_across_centre  # noqa: E402
@@ -66,11 +69,36 @@ def on_box(line):
         fault = session.execute(robot, _part(line, 1.5), broken, ScalarBudget(200.0, ContactWatch()),
                                 session.plan(robot, _part(line, 1.5)), speed_factor=0.5)
         after_fault = session.plan(robot, _part(line, 1.0))   # the robot still answers
+        state = robot.state
+        rng = np.random.default_rng(0)
+        kin_diffs = [kinematics.model_difference(robot.model, rng.uniform(Q_MIN, Q_MAX), state.F_T_EE,
+                                                 state.EE_T_K) for _ in range(20)]
+        with pytest.raises(UserError) as refused:
+            kinematics.check_against_model(_ShiftedModel(robot.model, 0.002), state)
         assert sim.missed_commands == 0 and sim.error is None
     # The callback calls the specialisation the warm-up compiled, none compiled in the 1 kHz loop.
     assert len(tick.robot_tick.signatures) == 1, tick.robot_tick.signatures
     return {"wipe": wipe, "dry": dry, "air": air, "edge": edge, "fault": fault,
-            "after_fault": after_fault}
+            "after_fault": after_fault, "kin_diffs": np.array(kin_diffs), "refused": str(refused.value)}
+
+
+Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])  # Franka's
+Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])        # joint limits
+
+
+class _ShiftedModel:
+    """franky's model with its EE pose moved along x: an end effector our kinematics get wrong."""
+
+    def __init__(self, model, dx_m):
+        self.model, self.dx_m = model, dx_m
+
+    def pose(self, *args):
+        T = np.array(self.model.pose(*args).matrix)
+        T[0, 3] += self.dx_m
+        return SimpleNamespace(matrix=T)
+
+    def zero_jacobian(self, *args):
+        return self.model.zero_jacobian(*args)
 
 
 class _BrokenSensor:
@@ -96,6 +124,15 @@ def test_free_space_skill_is_tracked(on_box, line):
     assert run.fault is None and n == 101
     assert err.max() < 0.005, f"pose error up to {err.max() * 1000:.1f} mm"
     assert not run.trace.contact[:n].any()
+
+
+def test_our_kinematics_are_frankys_model_and_a_different_one_refuses_to_run(on_box):
+    """EE pose and zero Jacobian from Franka's DH table and the robot's F_T_EE, against
+    franky's model at 20 random joint configurations: equal to machine precision (measured
+    4e-16 m, rotation and Jacobian entries 1.8e-15). A model 2 mm off refuses in one line."""
+    assert on_box["kin_diffs"].max() < 1e-12, on_box["kin_diffs"].max(axis=0)
+    message = on_box["refused"]
+    assert "\n" not in message and "not starting" in message and "EE position 2 mm" in message
 
 
 def test_wipe_tracks_5_n_and_the_tank_accounts_for_every_step(on_box):
