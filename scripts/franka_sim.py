@@ -55,7 +55,7 @@ def main() -> None:
             for k in range(args.repeats):
                 reach = session.plan(robot, skill)
                 run = session.execute(robot, skill, sim.force, ScalarBudget(energy, ContactWatch()),
-                                      reach, speed_factor=0.5)
+                                      reach, speed_factor=0.5, pacer=sim)
                 results[("franky-sim", label, k)] = {**row(summarize(run.trace), run.trace),
                                                      "fault": run.fault}
                 timing.append(run.timing)

@@ -40,7 +40,7 @@ def _connect(sim):
 
 def _run(sim, robot, skill, budget, **options):
     reach = session.plan(robot, skill)
-    return session.execute(robot, skill, sim.force, budget, reach, speed_factor=0.5, **options)
+    return session.execute(robot, skill, sim.force, budget, reach, speed_factor=0.5, pacer=sim, **options)
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +67,7 @@ def on_box(line):
         edge = _run(sim, robot, line, ScalarBudget(200.0, ContactWatch()))
         broken = _BrokenSensor(sim.force, after_ticks=700)
         fault = session.execute(robot, _part(line, 1.5), broken, ScalarBudget(200.0, ContactWatch()),
-                                session.plan(robot, _part(line, 1.5)), speed_factor=0.5)
+                                session.plan(robot, _part(line, 1.5)), speed_factor=0.5, pacer=sim)
         after_fault = session.plan(robot, _part(line, 1.0))   # the robot still answers
         state = robot.state
         rng = np.random.default_rng(0)
@@ -182,6 +182,45 @@ def test_record_loads_with_load_dataset_and_writes_the_same_bits_twice(on_box, t
     b = record.append_run(tmp_path / "b", run, _part(line, 3.0), split="train")
     for name in ("shards/shard_00000.parquet", "ticks/run_00000.parquet"):
         assert (a / name).read_bytes() == (b / name).read_bytes()
+
+
+# One 1 s wipe on a fresh simulator, its record written to argv[1] (a child process: a second
+# franky-sim server in one process fails, and a fresh one starts from the same physics).
+_ONE_RUN = """
+import sys
+from tmskills.budget import ScalarBudget
+from tmskills.control import ContactWatch
+from tmskills.hardware import record, session
+from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka
+from tmskills.skills.planner import line_across_centre
+from tmskills.skill import Skill
+line = line_across_centre("planar")
+n = int(round(1.0 / line.dt_s)) + 1
+skill = Skill(time_s=line.time_s[:n], position_m=line.position_m[:n], quat=line.quat[:n],
+              twist=line.twist[:n], force_n=line.force_n, contact_start_s=line.contact_start_s,
+              meta=dict(line.meta))
+with SimulatedFranka(Box()) as sim:
+    robot = session.connect(sim.hostname, simulated=True, ee_offset_m=PAD_BELOW_EE_M)
+    run = session.execute(robot, skill, sim.force, ScalarBudget(200.0, ContactWatch()),
+                          session.plan(robot, skill), speed_factor=0.5, pacer=sim)
+    assert run.fault is None and sim.error is None, (run.fault, sim.error)
+    assert sim.missed_commands == sim.missed_answers == 0
+record.append_run(sys.argv[1], run, skill, split="train")
+"""
+
+
+def test_the_same_run_twice_records_the_same_bits(tmp_path):
+    """Lockstep with the controller as pacer: each physics step waits for the torque answering
+    the last state, so two runs on fresh simulators record the same bytes (without the pacer,
+    measured: every run differs, the energy drawn by ~1 %)."""
+    import subprocess
+    import sys
+    for name in ("a", "b"):
+        done = subprocess.run([sys.executable, "-c", _ONE_RUN, str(tmp_path / name)],
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+    for name in ("shards/shard_00000.parquet", "ticks/run_00000.parquet"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
 
 
 def test_timing_is_measured_per_tick(on_box):

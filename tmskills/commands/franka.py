@@ -87,8 +87,9 @@ def _session(args, skill, budget, sim, offset) -> int:
                               "min_manipulability": reach.min_manipulability}))
         return 0
     force = sim.force if sim else ExternalWrenchEstimate()
+    pacer = sim if sim is not None and sim.lockstep else None   # the same run twice: same bits
     result = session.execute(robot, skill, force, budget, reach, speed_factor=args.speed_factor,
-                             max_delta_tau_nm=args.max_delta_tau)
+                             max_delta_tau_nm=args.max_delta_tau, pacer=pacer)
     summary = {**summarize(result.trace), **result.timing.summary()}
     if sim is not None:
         summary["missed_commands"] = sim.missed_commands

@@ -102,7 +102,7 @@ class FrankaSkillRun:
 
     def __init__(self, robot, skill: Skill, force, budget: Budget | None = None, *,
                  gains: UficGains | None = None, max_delta_tau_nm: float = MAX_DELTA_TAU_NM,
-                 q_posture=None):
+                 q_posture=None, pacer=None):
         import franky
         self._franky = franky
         self.robot, self.skill, self.force = robot, skill, force
@@ -120,6 +120,9 @@ class FrankaSkillRun:
         self.state[ufic.S_TCONTACT] = -1.0
         self.state[ufic.S_HALT_COUNTDOWN] = -1.0
         self.q_posture = None if q_posture is None else np.asarray(q_posture, float)
+        # A simulator that waits for each tick's torque (tmskills.hardware.sim's lockstep):
+        # begin() before the torque loop starts, answered(state) after each published torque.
+        self.pacer = pacer
         self._work, self._kin = ufic.workspace(), kinematics.workspace()
         self._plant = tick.plant_arrays()
         self._ctrl = np.zeros(7)
@@ -188,9 +191,11 @@ class FrankaSkillRun:
         """franky's callback: the state into arrays, the force, one compiled call, the torque.
         Local names only: each attribute or dict lookup here is paid 1,000 times a second."""
         start = time.perf_counter()
-        ctrl = self._ctrl
+        ctrl, pacer = self._ctrl, self.pacer
         if self.done.is_set():
             self._motion.set_torque(ctrl)            # held until the stop
+            if pacer is not None:
+                pacer.answered(state)
             return
         c = self._c
         try:
@@ -214,10 +219,14 @@ class FrankaSkillRun:
             ctrl[:] = 0.0
             self._motion.set_torque(ctrl)
             self.done.set()
+            if pacer is not None:
+                pacer.answered(state)
             return
         n = int(c[tick.C_TICK])
         if n <= len(self._compute):
             self._compute[n - 1] = time.perf_counter() - start
+        if pacer is not None:
+            pacer.answered(state)
 
     def _end_period(self) -> None:
         """The budget's injection for the next period, from what the one that ended did."""
@@ -249,6 +258,8 @@ class FrankaSkillRun:
         self._motion = franky.SimpleTorqueMotion(signal_timeout=SIGNAL_TIMEOUT_S, compensate_coriolis=True,
                                                  max_delta_tau=self.max_delta_tau_nm)
         self._motion.register_callback(self._tick)
+        if self.pacer is not None:
+            self.pacer.begin()
         wall = time.perf_counter()
         try:
             self.robot.move(self._motion, asynchronous=True)

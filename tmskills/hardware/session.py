@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from tmskills.budget import Budget
+from tmskills.hardware import kinematics
 from tmskills.hardware.franka import FrankaSkillRun, RobotRun, move_to_start, safe_stop
 from tmskills.hardware.reach import ReachPlan, check_reach
 from tmskills.skill import Skill
@@ -33,7 +34,10 @@ def connect(host: str, *, simulated: bool, ee_offset_m: float = 0.0):
 
 
 def plan(robot, skill: Skill) -> ReachPlan:
+    """The skill's start and its checks (:func:`check_reach`), once the robot's model is the
+    kinematics the torque loop computes itself (:func:`kinematics.check_against_model`)."""
     state = robot.state
+    kinematics.check_against_model(robot.model, state)
     return check_reach(robot.model, skill, state.q, state.F_T_EE, state.EE_T_K)
 
 

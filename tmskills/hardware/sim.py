@@ -38,6 +38,7 @@ PAD_BELOW_EE_M = 0.03       # pad face below franky-sim's EE frame (its fingerti
 PAD_NAME = "tmskills_pad"
 BOX_NAME = "tmskills_box"
 SETTLE_STEPS = 500          # physics steps after a motion, for the arm to come to rest
+RESEND_S = 0.005            # a motion's first state is sent again if unanswered this long
 
 
 def require_franky():
@@ -170,7 +171,12 @@ class SimulatedFranka:
         self.lockstep = bool(lockstep)
         self.command_timeout_s = float(command_timeout_s)
         self.missed_commands = 0
+        self.missed_answers = 0
+        self.resent_states = 0
         self.torque_resets = 0
+        self._pace_next = False                 # begin() was called: pace the next motion
+        self._answered_id = -1                  # the last state whose torque was published
+        self._answer = threading.Event()
         self.steps = 0
         self._pad_friction = (box.friction if box is not None else 0.4) if pad_friction is None \
             else pad_friction
@@ -220,6 +226,25 @@ class SimulatedFranka:
         if self._sim is not None and not self._sim.is_cleaned_up:
             self._sim.cleanup()
 
+    # ---- the pacer protocol of tmskills.hardware.franka.FrankaSkillRun (lockstep only)
+    def begin(self) -> None:
+        """The next motion is a torque loop that answers every state (see :func:`_lockstep`)."""
+        self._pace_next = True
+
+    def answered(self, state) -> None:
+        """The controller published its torque for ``state`` (called in franky's callback)."""
+        self._answered_id = int(round(state.time.to_sec() * 1000.0))
+        self._answer.set()
+
+    def _wait_for_answer(self, state_id: int) -> None:
+        deadline = time.perf_counter() + self.command_timeout_s
+        while self._answered_id < state_id and not self._stop.is_set():
+            if time.perf_counter() >= deadline:
+                self.missed_answers += 1
+                return
+            self._answer.wait(0.002)
+            self._answer.clear()
+
     @property
     def model(self):
         """The running MuJoCo model (for tests that look inside)."""
@@ -252,13 +277,16 @@ def _step(simulated: SimulatedFranka) -> None:
     simulated.steps += 1
 
 
-def _settle(simulated: SimulatedFranka, poll) -> None:
+def _settle(simulated: SimulatedFranka) -> None:
     """After a motion, :data:`SETTLE_STEPS` steps under franky-sim's own holding controller:
     its joint PD lags a joint motion, and a robot frozen while still moving would hand the
-    next motion a moving arm (a real robot ends a joint motion at rest)."""
+    next motion a moving arm (a real robot ends a joint motion at rest). The sockets are not
+    read meanwhile: a next motion's start read mid-settle would switch the controller at a
+    step that depends on the client's timing (measured: runs then differed from there on)."""
     rs = simulated._server.robot_servers[0]
     for _ in range(SETTLE_STEPS):
-        poll()
+        rs._pre_process_commands()
+        rs._post_process_commands()        # the holding controller's target for this step
         _step(simulated)
         simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
         rs.send_state()
@@ -269,34 +297,63 @@ def _lockstep(simulated: SimulatedFranka) -> None:
     server = simulated._server
     rs = server.robot_servers[0]
 
+    def wait_for_udp() -> None:
+        # Wait in select (the GIL released), not in a polling loop: the controller's
+        # callback runs in this process too, and its timing must not pay for ours.
+        select.select([getattr(rs, "_FrankaServer__udp_socket")], [], [], 0.002)
+
     def poll() -> bool:
         rs.process_commands()
         return bool(getattr(rs, "_FrankaRobotServer__has_new_command"))
 
+    def answered(state_id: int) -> bool:
+        """The latest command answers the state ``state_id`` (libfranka echoes its id)."""
+        return getattr(rs, "_FrankaRobotServer__current_control_command").message_id >= state_id
+
+    def send() -> int:
+        state_id = getattr(rs, "_FrankaServer__message_id")
+        simulated.force._stamp(state_id)
+        rs.send_state()
+        return state_id
+
     poll()
     _step(simulated)  # franky-sim builds its first state from a step
-    motion, in_loop = 0, False
+    motion, in_loop, paced, sent, sent_at = 0, False, False, -1, None
     while not simulated._stop.is_set():
         got = poll()
-        if rs.current_motion_id != motion:      # a motion began (or ended): wait for its loop
+        if rs.current_motion_id != motion:      # a motion began (or ended)
             if motion > 0 and in_loop:
-                _settle(simulated, poll)
-            motion, in_loop = rs.current_motion_id, False
-        # libfranka starts a motion's loop after states show the new mode: until its first
-        # command, states go out unstepped, as while no motion runs.
-        in_loop = in_loop or (motion > 0 and got)
-        if in_loop:
-            deadline = time.perf_counter() + simulated.command_timeout_s
-            udp = getattr(rs, "_FrankaServer__udp_socket")
-            while not got and time.perf_counter() < deadline and not simulated._stop.is_set():
-                # Wait in select (the GIL released), not in a polling loop: the controller's
-                # callback runs in this process too, and its timing must not pay for ours.
-                select.select([udp], [], [], 0.002)
-                got = poll()
-            if not got:
-                simulated.missed_commands += 1
-            _step(simulated)
-        else:
+                _settle(simulated)
+            motion, in_loop, sent_at = rs.current_motion_id, False, None
+            paced, simulated._pace_next = motion > 0 and simulated._pace_next, False
+        if motion == 0:                         # no motion: states go out unstepped
             time.sleep(0.001)
-        simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
-        rs.send_state()
+            sent = send()
+            continue
+        if not in_loop:
+            # libfranka starts a motion's loop on the first state that shows the new mode and
+            # answers it. One state out at a time, so that exactly one is answered: a second
+            # one, unstepped, would be a second controller tick on the same physics.
+            if got and sent_at is not None and answered(sent):
+                in_loop = True
+            else:
+                if sent_at is None or time.perf_counter() - sent_at > RESEND_S:
+                    simulated.resent_states += sent_at is not None
+                    sent, sent_at = send(), time.perf_counter()
+                wait_for_udp()
+                continue
+        deadline = time.perf_counter() + simulated.command_timeout_s
+        while not (got and answered(sent)) and time.perf_counter() < deadline \
+                and not simulated._stop.is_set():
+            wait_for_udp()
+            got = poll() or got
+        if rs.current_motion_id != motion:      # the motion's last command: no step for it
+            continue
+        if not (got and answered(sent)):
+            simulated.missed_commands += 1
+        _step(simulated)
+        if paced:
+            # franky hands each state to the callback asynchronously and sends the torque
+            # published last: wait for this state's torque, so the next command carries it.
+            simulated._wait_for_answer(sent)
+        sent = send()

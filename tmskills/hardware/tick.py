@@ -90,6 +90,11 @@ def _compile(inlined_sources: str):
             total += ctrl[i]
         if not np.isfinite(total):                  # NaN or inf anywhere reaches the sum
             return NON_FINITE
+        if tick == 1:                               # row 0: the pose the torque loop starts from
+            for i in range(3):
+                rows[0, R_POS + i] = pos[i]
+                for j in range(3):
+                    rows[0, R_ROT + 3 * i + j] = R[i, j]
         if tick <= ticks.shape[1]:
             touch = np.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
             ufic.record_tick(ticks, tick - 1, touch, 0.0, pos[2], sigma, f_n, v_n, state)
