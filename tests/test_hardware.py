@@ -210,9 +210,11 @@ record.append_run(sys.argv[1], run, skill, split="train")
 
 
 def test_the_same_run_twice_records_the_same_bits(tmp_path):
-    """Lockstep with the controller as pacer: each physics step waits for the torque answering
-    the last state, so two runs on fresh simulators record the same bytes (without the pacer,
-    measured: every run differs, the energy drawn by ~1 %)."""
+    """Lockstep with the controller as pacer: each physics step waits for the command answering
+    the last state, and the next state for the callback's torque, so two runs on fresh
+    simulators record the same bytes (before the lockstep's fixes -- the settle read the
+    sockets, several states went out at a motion's start -- 4 runs differed by up to 1.7 % in
+    energy drawn)."""
     import subprocess
     import sys
     for name in ("a", "b"):
