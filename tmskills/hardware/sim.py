@@ -14,11 +14,24 @@ from :class:`ContactForce`: the pad's MuJoCo contact forces, read after every ph
 **Time.** franky-sim's own loop (``SimulationServer.run_async``) steps the physics at wall-clock
 rate whether or not a command came: a late callback leaves the previous torque applied, as a
 real robot would (and libfranka would count the packet lost); runs are then not repeatable.
-``lockstep=True`` (the default) runs :func:`_lockstep` instead: while a motion runs, it steps
-only once the command answering the last state has arrived (or after ``command_timeout_s``,
-1 s, counted in :attr:`SimulatedFranka.missed_commands`: 0 in every run measured), and while no motion runs it keeps sending
-the state without stepping (after :data:`SETTLE_STEPS` steps that let the arm come to rest). The simulated time then depends on nothing but the commands: the
-same run twice gives the same bits. Slower than real time on a loaded machine, never wrong.
+``lockstep=True`` (the default) runs :func:`_lockstep` instead, so that the simulated time
+depends on nothing but the commands:
+
+- while a motion runs, one state is out at a time: the physics steps once the command
+  answering it has arrived (libfranka echoes the state's id; after ``command_timeout_s``, 1 s,
+  it steps anyway, counted in :attr:`SimulatedFranka.missed_commands`), and the next state
+  goes out after the step. At a motion's start the first state is sent again every
+  :data:`RESEND_S` until answered (libfranka reads one to see the new mode): states answered
+  twice would be two controller ticks on the same physics;
+- with a pacer (``FrankaSkillRun(pacer=sim)``: :meth:`begin` before the torque loop,
+  :meth:`answered` after each published torque) the next state also waits until the callback
+  has published its torque for the last one: franky hands states to the Python callback
+  asynchronously and sends whatever torque was published last;
+- after a motion, :data:`SETTLE_STEPS` steps under franky-sim's holding controller, without
+  reading the sockets; while no motion runs, states go out without stepping.
+
+The same run twice then records the same bytes (``tests/test_hardware.py``). Slower than real
+time on a loaded machine, never wrong.
 """
 
 from __future__ import annotations
@@ -38,6 +51,14 @@ PAD_BELOW_EE_M = 0.03       # pad face below franky-sim's EE frame (its fingerti
 PAD_NAME = "tmskills_pad"
 BOX_NAME = "tmskills_box"
 SETTLE_STEPS = 500          # physics steps after a motion, for the arm to come to rest
+# franky-sim's joint PD (its joint motions and its holding controller) with the wrist's damping
+# lowered from its 200 to 20 N m s/rad (joints 5-7): at 200 the FR3's light wrist rang at 1 kHz,
+# joint 7 at its 12 N m limit and 0.08 rad/s when the torque loop took over, and franky ramps
+# the first torques from that at max_delta_tau: 12 ms of a wrist torque not the controller's,
+# braked by its rotational impedance (-0.1 ... -8.6 W in the first 50 ms). At 20: 0 N m,
+# 0.003 rad/s, +0.005 ... +0.020 W (docs/franka.md, the start transient).
+HOLD_KP = (4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0)
+HOLD_KV = (450.0, 450.0, 350.0, 350.0, 20.0, 20.0, 20.0)
 RESEND_S = 0.005            # a motion's first state is sent again if unanswered this long
 
 
@@ -177,6 +198,7 @@ class SimulatedFranka:
         self._pace_next = False                 # begin() was called: pace the next motion
         self._answered_id = -1                  # the last state whose torque was published
         self._answer = threading.Event()
+        self._idle = threading.Event()          # no motion runs, none settles
         self.steps = 0
         self._pad_friction = (box.friction if box is not None else 0.4) if pad_friction is None \
             else pad_friction
@@ -195,7 +217,7 @@ class SimulatedFranka:
         self._sim = MujocoSimulator(enable_visualization=False)
         self._sim.init()
         try:
-            robot = self._sim.add_robot()
+            robot = self._sim.add_robot(kp=HOLD_KP, kv=HOLD_KV)
             _add_pad(self._sim.scene, "robot0_", self._pad_friction)
             if self.box is not None:
                 _add_box(self._sim.worldbody, self.box)
@@ -228,7 +250,10 @@ class SimulatedFranka:
 
     # ---- the pacer protocol of tmskills.hardware.franka.FrankaSkillRun (lockstep only)
     def begin(self) -> None:
-        """The next motion is a torque loop that answers every state (see :func:`_lockstep`)."""
+        """The next motion is a torque loop that answers every state (see :func:`_lockstep`);
+        returns once the last motion's settle is over."""
+        if not self._idle.wait(self.command_timeout_s * 10):
+            raise RuntimeError("franky-sim did not come to rest after the last motion")
         self._pace_next = True
 
     def answered(self, state) -> None:
@@ -236,7 +261,10 @@ class SimulatedFranka:
         self._answered_id = int(round(state.time.to_sec() * 1000.0))
         self._answer.set()
 
-    def _wait_for_answer(self, state_id: int) -> None:
+    def _wait_for_answer(self, state_id: int, poll, motion: int) -> None:
+        """Until the callback answered ``state_id``, the motion ended (its last command needs no
+        answer: libfranka waits for a state then, and gives up after 1 s), or the timeout."""
+        rs = self._server.robot_servers[0]
         deadline = time.perf_counter() + self.command_timeout_s
         while self._answered_id < state_id and not self._stop.is_set():
             if time.perf_counter() >= deadline:
@@ -244,6 +272,9 @@ class SimulatedFranka:
                 return
             self._answer.wait(0.002)
             self._answer.clear()
+            poll()
+            if rs.current_motion_id != motion:
+                return
 
     @property
     def model(self):
@@ -277,16 +308,17 @@ def _step(simulated: SimulatedFranka) -> None:
     simulated.steps += 1
 
 
-def _settle(simulated: SimulatedFranka) -> None:
+def _settle(simulated: SimulatedFranka, poll) -> None:
     """After a motion, :data:`SETTLE_STEPS` steps under franky-sim's own holding controller:
     its joint PD lags a joint motion, and a robot frozen while still moving would hand the
-    next motion a moving arm (a real robot ends a joint motion at rest). The sockets are not
-    read meanwhile: a next motion's start read mid-settle would switch the controller at a
-    step that depends on the client's timing (measured: runs then differed from there on)."""
+    next motion a moving arm (a real robot ends a joint motion at rest). The sockets are read
+    meanwhile (libfranka gives up on a TCP command unanswered for 1 s); a paced run's torque
+    loop starts only after the settle (:meth:`SimulatedFranka.begin` waits), since a motion
+    started mid-settle switches franky-sim's controller at a step that depends on the
+    client's timing (measured: runs then differed from there on)."""
     rs = simulated._server.robot_servers[0]
     for _ in range(SETTLE_STEPS):
-        rs._pre_process_commands()
-        rs._post_process_commands()        # the holding controller's target for this step
+        poll()
         _step(simulated)
         simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
         rs.send_state()
@@ -322,11 +354,13 @@ def _lockstep(simulated: SimulatedFranka) -> None:
     while not simulated._stop.is_set():
         got = poll()
         if rs.current_motion_id != motion:      # a motion began (or ended)
+            simulated._idle.clear()
             if motion > 0 and in_loop:
-                _settle(simulated)
+                _settle(simulated, poll)
             motion, in_loop, sent_at = rs.current_motion_id, False, None
             paced, simulated._pace_next = motion > 0 and simulated._pace_next, False
         if motion == 0:                         # no motion: states go out unstepped
+            simulated._idle.set()
             time.sleep(0.001)
             sent = send()
             continue
@@ -355,5 +389,5 @@ def _lockstep(simulated: SimulatedFranka) -> None:
         if paced:
             # franky hands each state to the callback asynchronously and sends the torque
             # published last: wait for this state's torque, so the next command carries it.
-            simulated._wait_for_answer(sent)
+            simulated._wait_for_answer(sent, poll, motion)
         sent = send()
