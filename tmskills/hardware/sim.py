@@ -51,14 +51,14 @@ PAD_BELOW_EE_M = 0.03       # pad face below franky-sim's EE frame (its fingerti
 PAD_NAME = "tmskills_pad"
 BOX_NAME = "tmskills_box"
 SETTLE_STEPS = 500          # physics steps after a motion, for the arm to come to rest
-# franky-sim's joint PD (its joint motions and its holding controller) with the wrist's damping
-# lowered from its 200 to 20 N m s/rad (joints 5-7): at 200 the FR3's light wrist rang at 1 kHz,
-# joint 7 at its 12 N m limit and 0.08 rad/s when the torque loop took over, and franky ramps
-# the first torques from that at max_delta_tau: 12 ms of a wrist torque not the controller's,
-# braked by its rotational impedance (-0.1 ... -8.6 W in the first 50 ms). At 20: 0 N m,
-# 0.003 rad/s, +0.005 ... +0.020 W (docs/franka.md, the start transient).
-HOLD_KP = (4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0)
-HOLD_KV = (450.0, 450.0, 350.0, 350.0, 20.0, 20.0, 20.0)
+# franky-sim's holding controller (a joint PD) during the settle, with the wrist's damping
+# lowered from franky-sim's 200 to 20 N m s/rad (joints 5-7): at 200 the FR3's light wrist rang
+# at 1 kHz, joint 7 at its 12 N m limit and 0.08 rad/s when the torque loop took over, and
+# franky ramps the first torques from that at max_delta_tau: 12 ms of a wrist torque not the
+# controller's, braked by its rotational impedance (-0.1 ... -8.6 W in the first 50 ms). At
+# 20: 0 N m, 0.003 rad/s, +0.005 ... +0.020 W (docs/franka.md, the start transient). Joint
+# motions keep franky-sim's gains (with these, their first motion often timed out).
+SETTLE_KV = (450.0, 450.0, 350.0, 350.0, 20.0, 20.0, 20.0)
 RESEND_S = 0.005            # a motion's first state is sent again if unanswered this long
 
 
@@ -217,7 +217,7 @@ class SimulatedFranka:
         self._sim = MujocoSimulator(enable_visualization=False)
         self._sim.init()
         try:
-            robot = self._sim.add_robot(kp=HOLD_KP, kv=HOLD_KV)
+            robot = self._sim.add_robot()
             _add_pad(self._sim.scene, "robot0_", self._pad_friction)
             if self.box is not None:
                 _add_box(self._sim.worldbody, self.box)
@@ -317,11 +317,16 @@ def _settle(simulated: SimulatedFranka, poll) -> None:
     started mid-settle switches franky-sim's controller at a step that depends on the
     client's timing (measured: runs then differed from there on)."""
     rs = simulated._server.robot_servers[0]
-    for _ in range(SETTLE_STEPS):
-        poll()
-        _step(simulated)
-        simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
-        rs.send_state()
+    gains = rs.robot.kv
+    rs.robot.kv = np.array(SETTLE_KV)
+    try:
+        for _ in range(SETTLE_STEPS):
+            poll()
+            _step(simulated)
+            simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
+            rs.send_state()
+    finally:
+        rs.robot.kv = gains
 
 
 def _lockstep(simulated: SimulatedFranka) -> None:
