@@ -6,8 +6,8 @@ figure is the simulator's as much as ours. Here the simulator runs in a child pr
 robot runs on its own controller) and this process holds only franky and the callback, as on
 a robot's PC. The skill is the planar line lifted 5 cm into free space with f_d = 0 and the
 robot's own external-wrench estimate as the force source (franky-sim reports 0), so the
-callback's work is what it is on a robot with no F/T sensor: plant read, ``control_tick``,
-the record, ``set_torque``.
+callback's work is what it is on a robot with no F/T sensor: the state copy, the force, the
+compiled tick (``tmskills.hardware.tick``), ``set_torque``.
 
     python scripts/franka_timing.py [--runs 3] [--json]
 """

@@ -47,8 +47,8 @@ SIGNAL_TIMEOUT_S = 0.05        # franky stops the motion if no torque comes for 
 
 @dataclass
 class Timing:
-    """The callback's own cost (s per tick: plant read + control_tick + set_torque) and the
-    ticks the robot ran without a new torque from us (libfranka's time jumped by > 1 ms)."""
+    """The callback's own cost (s per tick: state copy, force, the compiled tick, set_torque)
+    and the ticks the robot ran without a new torque from us (libfranka's time jumped > 1 ms)."""
 
     compute_s: np.ndarray
     missed_ticks: int
@@ -157,7 +157,7 @@ class FrankaSkillRun:
         c = self._c.copy()
         c[tick.C_LAST_TICK] = 1e9
         tick.robot_tick(0, self._q, self._dq, self._raw, self._F_T_EE, self._ref_pos, self._ref_quat,
-                        self._ref_twist, self.skill.force_n, np.zeros(7), self._bias, self._ctrl_max,
+                        self._ref_twist, self._f_d, np.zeros(7), self._bias, self._ctrl_max,
                         self.params.copy(), self.state.copy(), self._work, self._kin,
                         tick.plant_arrays(), np.zeros(7), np.zeros((ufic.N_TICK, 1)),
                         np.zeros((2, tick.N_ROW)), c)
