@@ -5,6 +5,8 @@ Each run is real libfranka traffic to a simulated FR3 (tmskills.hardware.sim): ~
 real time on a loaded 2-core machine, so the skills here are a few seconds long.
 """
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -12,10 +14,11 @@ pytest.importorskip("franky", reason="the [franka] extra is not installed (pip i
 pytest.importorskip("franky_sim", reason="the [franka] extra is not installed (pip install -e '.[franka]')")
 
 from tmskills.budget import ScalarBudget  # noqa: E402
-from tmskills.control import ContactWatch, UficGains, ufic  # noqa: E402
+from tmskills.control import ContactWatch, UficGains  # noqa: E402
 from tmskills.data import load_dataset  # noqa: E402
 from tmskills.execute import summarize  # noqa: E402
-from tmskills.hardware import record, session  # noqa: E402
+from tmskills.errors import UserError  # noqa: E402
+from tmskills.hardware import kinematics, record, session, tick  # noqa: E402
 from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka  # noqa: E402
 from tmskills.skill import Skill  # noqa: E402
 from tmskills.skills.planner import line_across_centre  # noqa: E402
@@ -37,7 +40,7 @@ def _connect(sim):
 
 def _run(sim, robot, skill, budget, **options):
     reach = session.plan(robot, skill)
-    return session.execute(robot, skill, sim.force, budget, reach, speed_factor=0.5, **options)
+    return session.execute(robot, skill, sim.force, budget, reach, speed_factor=0.5, pacer=sim, **options)
 
 
 @pytest.fixture(scope="module")
@@ -64,14 +67,38 @@ def on_box(line):
         edge = _run(sim, robot, line, ScalarBudget(200.0, ContactWatch()))
         broken = _BrokenSensor(sim.force, after_ticks=700)
         fault = session.execute(robot, _part(line, 1.5), broken, ScalarBudget(200.0, ContactWatch()),
-                                session.plan(robot, _part(line, 1.5)), speed_factor=0.5)
+                                session.plan(robot, _part(line, 1.5)), speed_factor=0.5, pacer=sim)
         after_fault = session.plan(robot, _part(line, 1.0))   # the robot still answers
+        state = robot.state
+        rng = np.random.default_rng(0)
+        kin_diffs = [kinematics.model_difference(robot.model, rng.uniform(Q_MIN, Q_MAX), state.F_T_EE,
+                                                 state.EE_T_K) for _ in range(20)]
+        with pytest.raises(UserError) as refused:
+            kinematics.check_against_model(_ShiftedModel(robot.model, 0.002), state)
         assert sim.missed_commands == 0 and sim.error is None
     # The callback calls the specialisation the warm-up compiled, none compiled in the 1 kHz loop.
-    assert len(ufic.control_tick.signatures) == 1, ufic.control_tick.signatures
-    assert len(ufic.record_tick.signatures) == 1, ufic.record_tick.signatures
+    assert len(tick.robot_tick.signatures) == 1, tick.robot_tick.signatures
     return {"wipe": wipe, "dry": dry, "air": air, "edge": edge, "fault": fault,
-            "after_fault": after_fault}
+            "after_fault": after_fault, "kin_diffs": np.array(kin_diffs), "refused": str(refused.value)}
+
+
+Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])  # Franka's
+Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])        # joint limits
+
+
+class _ShiftedModel:
+    """franky's model with its EE pose moved along x: an end effector our kinematics get wrong."""
+
+    def __init__(self, model, dx_m):
+        self.model, self.dx_m = model, dx_m
+
+    def pose(self, *args):
+        T = np.array(self.model.pose(*args).matrix)
+        T[0, 3] += self.dx_m
+        return SimpleNamespace(matrix=T)
+
+    def zero_jacobian(self, *args):
+        return self.model.zero_jacobian(*args)
 
 
 class _BrokenSensor:
@@ -79,12 +106,13 @@ class _BrokenSensor:
 
     def __init__(self, source, after_ticks):
         self.source, self.left = source, after_ticks
+        self.in_base_frame = source.in_base_frame
 
-    def wrench(self, state, R):
+    def read(self, state, out):
         self.left -= 1
         if self.left < 0:
             raise OSError("F/T sensor unplugged")
-        return self.source.wrench(state, R)
+        self.source.read(state, out)
 
 
 def test_free_space_skill_is_tracked(on_box, line):
@@ -96,6 +124,15 @@ def test_free_space_skill_is_tracked(on_box, line):
     assert run.fault is None and n == 101
     assert err.max() < 0.005, f"pose error up to {err.max() * 1000:.1f} mm"
     assert not run.trace.contact[:n].any()
+
+
+def test_our_kinematics_are_frankys_model_and_a_different_one_refuses_to_run(on_box):
+    """EE pose and zero Jacobian from Franka's DH table and the robot's F_T_EE, against
+    franky's model at 20 random joint configurations: equal to machine precision (measured
+    4e-16 m, rotation and Jacobian entries 1.8e-15). A model 2 mm off refuses in one line."""
+    assert on_box["kin_diffs"].max() < 1e-12, on_box["kin_diffs"].max(axis=0)
+    message = on_box["refused"]
+    assert "\n" not in message and "not starting" in message and "EE position 2 mm" in message
 
 
 def test_wipe_tracks_5_n_and_the_tank_accounts_for_every_step(on_box):
@@ -145,6 +182,47 @@ def test_record_loads_with_load_dataset_and_writes_the_same_bits_twice(on_box, t
     b = record.append_run(tmp_path / "b", run, _part(line, 3.0), split="train")
     for name in ("shards/shard_00000.parquet", "ticks/run_00000.parquet"):
         assert (a / name).read_bytes() == (b / name).read_bytes()
+
+
+# One 1 s wipe on a fresh simulator, its record written to argv[1] (a child process: a second
+# franky-sim server in one process fails, and a fresh one starts from the same physics).
+_ONE_RUN = """
+import sys
+from tmskills.budget import ScalarBudget
+from tmskills.control import ContactWatch
+from tmskills.hardware import record, session
+from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka
+from tmskills.skills.planner import line_across_centre
+from tmskills.skill import Skill
+line = line_across_centre("planar")
+n = int(round(1.0 / line.dt_s)) + 1
+skill = Skill(time_s=line.time_s[:n], position_m=line.position_m[:n], quat=line.quat[:n],
+              twist=line.twist[:n], force_n=line.force_n, contact_start_s=line.contact_start_s,
+              meta=dict(line.meta))
+with SimulatedFranka(Box()) as sim:
+    robot = session.connect(sim.hostname, simulated=True, ee_offset_m=PAD_BELOW_EE_M)
+    run = session.execute(robot, skill, sim.force, ScalarBudget(200.0, ContactWatch()),
+                          session.plan(robot, skill), speed_factor=0.5, pacer=sim)
+    assert run.fault is None and sim.error is None, (run.fault, sim.error)
+    assert sim.missed_commands == sim.missed_answers == 0
+record.append_run(sys.argv[1], run, skill, split="train")
+"""
+
+
+def test_the_same_run_twice_records_the_same_bits(tmp_path):
+    """Lockstep with the controller as pacer: each physics step waits for the command answering
+    the last state, and the next state for the callback's torque, so two runs on fresh
+    simulators record the same bytes (before the lockstep's fixes -- the settle read the
+    sockets, several states went out at a motion's start -- 4 runs differed by up to 1.7 % in
+    energy drawn)."""
+    import subprocess
+    import sys
+    for name in ("a", "b"):
+        done = subprocess.run([sys.executable, "-c", _ONE_RUN, str(tmp_path / name)],
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr[-2000:]
+    for name in ("shards/shard_00000.parquet", "ticks/run_00000.parquet"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
 
 
 def test_timing_is_measured_per_tick(on_box):

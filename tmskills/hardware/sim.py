@@ -14,11 +14,24 @@ from :class:`ContactForce`: the pad's MuJoCo contact forces, read after every ph
 **Time.** franky-sim's own loop (``SimulationServer.run_async``) steps the physics at wall-clock
 rate whether or not a command came: a late callback leaves the previous torque applied, as a
 real robot would (and libfranka would count the packet lost); runs are then not repeatable.
-``lockstep=True`` (the default) runs :func:`_lockstep` instead: while a motion runs, it steps
-only once the command answering the last state has arrived (or after ``command_timeout_s``,
-1 s, counted in :attr:`SimulatedFranka.missed_commands`: 0 in every run measured), and while no motion runs it keeps sending
-the state without stepping (after :data:`SETTLE_STEPS` steps that let the arm come to rest). The simulated time then depends on nothing but the commands: the
-same run twice gives the same bits. Slower than real time on a loaded machine, never wrong.
+``lockstep=True`` (the default) runs :func:`_lockstep` instead, so that the simulated time
+depends on nothing but the commands:
+
+- while a motion runs, one state is out at a time: the physics steps once the command
+  answering it has arrived (libfranka echoes the state's id; after ``command_timeout_s``, 1 s,
+  it steps anyway, counted in :attr:`SimulatedFranka.missed_commands`), and the next state
+  goes out after the step. At a motion's start the first state is sent again every
+  :data:`RESEND_S` until answered (libfranka reads one to see the new mode): states answered
+  twice would be two controller ticks on the same physics;
+- with a pacer (``FrankaSkillRun(pacer=sim)``: :meth:`begin` before the torque loop,
+  :meth:`answered` after each published torque) the next state also waits until the callback
+  has published its torque for the last one: franky hands states to the Python callback
+  asynchronously and sends whatever torque was published last;
+- after a motion, :data:`SETTLE_STEPS` steps under franky-sim's holding controller, without
+  reading the sockets; while no motion runs, states go out without stepping.
+
+The same run twice then records the same bytes (``tests/test_hardware.py``). Slower than real
+time on a loaded machine, never wrong.
 """
 
 from __future__ import annotations
@@ -38,6 +51,15 @@ PAD_BELOW_EE_M = 0.03       # pad face below franky-sim's EE frame (its fingerti
 PAD_NAME = "tmskills_pad"
 BOX_NAME = "tmskills_box"
 SETTLE_STEPS = 500          # physics steps after a motion, for the arm to come to rest
+# franky-sim's holding controller (a joint PD) during the settle, with the wrist's damping
+# lowered from franky-sim's 200 to 20 N m s/rad (joints 5-7): at 200 the FR3's light wrist rang
+# at 1 kHz, joint 7 at its 12 N m limit and 0.08 rad/s when the torque loop took over, and
+# franky ramps the first torques from that at max_delta_tau: 12 ms of a wrist torque not the
+# controller's, braked by its rotational impedance (-0.1 ... -8.6 W in the first 50 ms). At
+# 20: 0 N m, 0.003 rad/s, +0.005 ... +0.020 W (docs/franka.md, the start transient). Joint
+# motions keep franky-sim's gains (with these, their first motion often timed out).
+SETTLE_KV = (450.0, 450.0, 350.0, 350.0, 20.0, 20.0, 20.0)
+RESEND_S = 0.005            # a motion's first state is sent again if unanswered this long
 
 
 def require_franky():
@@ -148,11 +170,12 @@ class ContactForce:
                 return self._stamped[slot].copy()
         return self._latest.copy()
 
-    def wrench(self, state, R: np.ndarray) -> np.ndarray:
-        """The tool-frame wrench (N, N m; the pad's torques are not modelled: 0)."""
-        out = np.zeros(6)
-        out[:3] = R.T @ self.pad_force_world(int(round(state.time.to_sec() * 1000.0)))
-        return out
+    in_base_frame = True
+
+    def read(self, state, out: np.ndarray) -> None:
+        """The force the pad exerts (base frame, N) in this state; its torques are not modelled: 0."""
+        out[:3] = self.pad_force_world(int(round(state.time.to_sec() * 1000.0)))
+        out[3:] = 0.0
 
 
 class SimulatedFranka:
@@ -169,7 +192,13 @@ class SimulatedFranka:
         self.lockstep = bool(lockstep)
         self.command_timeout_s = float(command_timeout_s)
         self.missed_commands = 0
+        self.missed_answers = 0
+        self.resent_states = 0
         self.torque_resets = 0
+        self._pace_next = False                 # begin() was called: pace the next motion
+        self._answered_id = -1                  # the last state whose torque was published
+        self._answer = threading.Event()
+        self._idle = threading.Event()          # no motion runs, none settles
         self.steps = 0
         self._pad_friction = (box.friction if box is not None else 0.4) if pad_friction is None \
             else pad_friction
@@ -219,6 +248,34 @@ class SimulatedFranka:
         if self._sim is not None and not self._sim.is_cleaned_up:
             self._sim.cleanup()
 
+    # ---- the pacer protocol of tmskills.hardware.franka.FrankaSkillRun (lockstep only)
+    def begin(self) -> None:
+        """The next motion is a torque loop that answers every state (see :func:`_lockstep`);
+        returns once the last motion's settle is over."""
+        if not self._idle.wait(self.command_timeout_s * 10):
+            raise RuntimeError("franky-sim did not come to rest after the last motion")
+        self._pace_next = True
+
+    def answered(self, state) -> None:
+        """The controller published its torque for ``state`` (called in franky's callback)."""
+        self._answered_id = int(round(state.time.to_sec() * 1000.0))
+        self._answer.set()
+
+    def _wait_for_answer(self, state_id: int, poll, motion: int) -> None:
+        """Until the callback answered ``state_id``, the motion ended (its last command needs no
+        answer: libfranka waits for a state then, and gives up after 1 s), or the timeout."""
+        rs = self._server.robot_servers[0]
+        deadline = time.perf_counter() + self.command_timeout_s
+        while self._answered_id < state_id and not self._stop.is_set():
+            if time.perf_counter() >= deadline:
+                self.missed_answers += 1
+                return
+            self._answer.wait(0.002)
+            self._answer.clear()
+            poll()
+            if rs.current_motion_id != motion:
+                return
+
     @property
     def model(self):
         """The running MuJoCo model (for tests that look inside)."""
@@ -254,13 +311,22 @@ def _step(simulated: SimulatedFranka) -> None:
 def _settle(simulated: SimulatedFranka, poll) -> None:
     """After a motion, :data:`SETTLE_STEPS` steps under franky-sim's own holding controller:
     its joint PD lags a joint motion, and a robot frozen while still moving would hand the
-    next motion a moving arm (a real robot ends a joint motion at rest)."""
+    next motion a moving arm (a real robot ends a joint motion at rest). The sockets are read
+    meanwhile (libfranka gives up on a TCP command unanswered for 1 s); a paced run's torque
+    loop starts only after the settle (:meth:`SimulatedFranka.begin` waits), since a motion
+    started mid-settle switches franky-sim's controller at a step that depends on the
+    client's timing (measured: runs then differed from there on)."""
     rs = simulated._server.robot_servers[0]
-    for _ in range(SETTLE_STEPS):
-        poll()
-        _step(simulated)
-        simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
-        rs.send_state()
+    gains = rs.robot.kv
+    rs.robot.kv = np.array(SETTLE_KV)
+    try:
+        for _ in range(SETTLE_STEPS):
+            poll()
+            _step(simulated)
+            simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
+            rs.send_state()
+    finally:
+        rs.robot.kv = gains
 
 
 def _lockstep(simulated: SimulatedFranka) -> None:
@@ -268,34 +334,65 @@ def _lockstep(simulated: SimulatedFranka) -> None:
     server = simulated._server
     rs = server.robot_servers[0]
 
+    def wait_for_udp() -> None:
+        # Wait in select (the GIL released), not in a polling loop: the controller's
+        # callback runs in this process too, and its timing must not pay for ours.
+        select.select([getattr(rs, "_FrankaServer__udp_socket")], [], [], 0.002)
+
     def poll() -> bool:
         rs.process_commands()
         return bool(getattr(rs, "_FrankaRobotServer__has_new_command"))
 
+    def answered(state_id: int) -> bool:
+        """The latest command answers the state ``state_id`` (libfranka echoes its id)."""
+        return getattr(rs, "_FrankaRobotServer__current_control_command").message_id >= state_id
+
+    def send() -> int:
+        state_id = getattr(rs, "_FrankaServer__message_id")
+        simulated.force._stamp(state_id)
+        rs.send_state()
+        return state_id
+
     poll()
     _step(simulated)  # franky-sim builds its first state from a step
-    motion, in_loop = 0, False
+    motion, in_loop, paced, sent, sent_at = 0, False, False, -1, None
     while not simulated._stop.is_set():
         got = poll()
-        if rs.current_motion_id != motion:      # a motion began (or ended): wait for its loop
+        if rs.current_motion_id != motion:      # a motion began (or ended)
+            simulated._idle.clear()
             if motion > 0 and in_loop:
                 _settle(simulated, poll)
-            motion, in_loop = rs.current_motion_id, False
-        # libfranka starts a motion's loop after states show the new mode: until its first
-        # command, states go out unstepped, as while no motion runs.
-        in_loop = in_loop or (motion > 0 and got)
-        if in_loop:
-            deadline = time.perf_counter() + simulated.command_timeout_s
-            udp = getattr(rs, "_FrankaServer__udp_socket")
-            while not got and time.perf_counter() < deadline and not simulated._stop.is_set():
-                # Wait in select (the GIL released), not in a polling loop: the controller's
-                # callback runs in this process too, and its timing must not pay for ours.
-                select.select([udp], [], [], 0.002)
-                got = poll()
-            if not got:
-                simulated.missed_commands += 1
-            _step(simulated)
-        else:
+            motion, in_loop, sent_at = rs.current_motion_id, False, None
+            paced, simulated._pace_next = motion > 0 and simulated._pace_next, False
+        if motion == 0:                         # no motion: states go out unstepped
+            simulated._idle.set()
             time.sleep(0.001)
-        simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
-        rs.send_state()
+            sent = send()
+            continue
+        if not in_loop:
+            # libfranka starts a motion's loop on the first state that shows the new mode and
+            # answers it. One state out at a time, so that exactly one is answered: a second
+            # one, unstepped, would be a second controller tick on the same physics.
+            if got and sent_at is not None and answered(sent):
+                in_loop = True
+            else:
+                if sent_at is None or time.perf_counter() - sent_at > RESEND_S:
+                    simulated.resent_states += sent_at is not None
+                    sent, sent_at = send(), time.perf_counter()
+                wait_for_udp()
+                continue
+        deadline = time.perf_counter() + simulated.command_timeout_s
+        while not (got and answered(sent)) and time.perf_counter() < deadline \
+                and not simulated._stop.is_set():
+            wait_for_udp()
+            got = poll() or got
+        if rs.current_motion_id != motion:      # the motion's last command: no step for it
+            continue
+        if not (got and answered(sent)):
+            simulated.missed_commands += 1
+        _step(simulated)
+        if paced:
+            # franky hands each state to the callback asynchronously and sends the torque
+            # published last: wait for this state's torque, so the next command carries it.
+            simulated._wait_for_answer(sent, poll, motion)
+        sent = send()
