@@ -215,11 +215,19 @@ def test_the_same_run_twice_records_the_same_bits(tmp_path):
     simulators record the same bytes (before the lockstep's fixes -- the settle read the
     sockets, several states went out at a motion's start -- 4 runs differed by up to 1.7 % in
     energy drawn)."""
+    import shutil
     import subprocess
     import sys
     for name in ("a", "b"):
-        done = subprocess.run([sys.executable, "-c", _ONE_RUN, str(tmp_path / name)],
-                              capture_output=True, text=True, timeout=300)
+        # A fresh server's first joint motion now and then times out in libfranka ("UDP
+        # receive: Timeout", cause not found; see docs/franka.md): that run is started again
+        # from scratch, once. What is compared is two runs that both completed.
+        for attempt in range(2):
+            shutil.rmtree(tmp_path / name, ignore_errors=True)
+            done = subprocess.run([sys.executable, "-c", _ONE_RUN, str(tmp_path / name)],
+                                  capture_output=True, text=True, timeout=300)
+            if done.returncode == 0 or "UDP receive: Timeout" not in done.stderr:
+                break
         assert done.returncode == 0, done.stderr[-2000:]
     for name in ("shards/shard_00000.parquet", "ticks/run_00000.parquet"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
