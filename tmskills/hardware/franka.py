@@ -33,6 +33,7 @@ from tmskills.budget import Budget, ScalarBudget
 from tmskills.cell import robot as panda
 from tmskills.cell.geometry import mat_to_quat
 from tmskills.control import Ticks, ufic, watch
+from tmskills.control.tank import valve
 from tmskills.control.ufic import UficGains
 from tmskills.execute import Trace
 from tmskills.hardware import kinematics, tick
@@ -254,7 +255,7 @@ class FrankaSkillRun:
         row = self._rows[0]
         row[tick.R_POS:tick.R_POS + 3], row[tick.R_ROT:tick.R_ROT + 9] = pos, R.ravel()
         row[tick.R_TANK + schema.TANK.index("tank_energy_j")] = tank
-        row[tick.R_TANK + schema.TANK.index("valve")] = float(tank >= self.params[ufic.P_EPS])
+        row[tick.R_TANK + schema.TANK.index("valve")] = valve(tank, self.params[ufic.P_EPS])
         self._motion = franky.SimpleTorqueMotion(signal_timeout=SIGNAL_TIMEOUT_S, compensate_coriolis=True,
                                                  max_delta_tau=self.max_delta_tau_nm)
         self._motion.register_callback(self._tick)

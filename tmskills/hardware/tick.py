@@ -113,8 +113,8 @@ def _compile(inlined_sources: str):
             rows[k, _TANK] = state[ufic.S_ENERGY]
             rows[k, _FORCE] = c[C_FN_SUM] / n
             rows[k, _CONTACT] = 1.0 if f_n > params[ufic.P_FCONTACT] else 0.0
-            rows[k, _VALVE] = 1.0 if (state[ufic.S_ENERGY] >= params[ufic.P_EPS]
-                                      and state[ufic.S_HALTED] == 0.0) else 0.0
+            rows[k, _VALVE] = (tank.valve(state[ufic.S_ENERGY], params[ufic.P_EPS])
+                               if state[ufic.S_HALTED] == 0.0 else 0.0)
             for i in range(3):
                 rows[k, R_POS + i] = pos[i]
                 for j in range(3):
