@@ -143,6 +143,7 @@ def check_action(action, space: spaces.Box) -> np.ndarray:
     a = np.asarray(action, dtype=np.float64)
     if a.shape != space.shape:
         raise ValueError(f"action must have shape {space.shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ValueError("action contains NaN or inf")
-    return np.clip(a, space.low, space.high)
+    # np.clip's result, without its Python-level dispatch (a few microseconds a step).
+    return np.minimum(np.maximum(a, space.low), space.high)

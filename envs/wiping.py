@@ -18,6 +18,7 @@ from tmskills.cell.robot import DQ_MAX
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.control import ContactWatch, PeriodStats, Ticks, UficController, UficGains
+from tmskills.envs import faults
 from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
                                   real_arg, render_mode_arg, reset_options, warn_if_cut)
 from tmskills.limits import CONTROL_PERIOD_S, EPISODE_S, FORCE_N, MAX_INJECT_J, TANK_ENERGY_J
@@ -59,9 +60,13 @@ ACTION_BOUNDS = {"position_step": (-MAX_STEP_POS_M, MAX_STEP_POS_M),          # 
 START_HEIGHT_M = 0.005     # default start: pad 5 mm above the surface centre
 FAULT_FORCE_N = 500.0      # no wipe presses this hard; a solver blow-up does
 FAULT_PENETRATION_M = 0.03  # the sprung pad presses a few mm in; 3 cm means it went through
+IK_CACHE_SIZE = 256        # start poses whose IK solution an environment keeps
 
-_WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
-                              mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)]
+_WARNINGS = np.array([int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+                                        mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)])
+_FAULTS = {faults.UNSTABLE: "numerical instability",
+           faults.JOINT_SPEED: "a joint moved faster than the Panda's velocity limit",
+           faults.FORCE: f"implausible contact force (> {FAULT_FORCE_N:g} N)"}
 
 
 class WipingEnv(gym.Env):
@@ -255,15 +260,20 @@ class WipingEnv(gym.Env):
         vis.offwidth, vis.offheight = max(vis.offwidth, width), max(vis.offheight, height)
         self.controller = UficController(self.cell, gains, record_ticks=bool(record_ticks))
         self._force_buf = np.zeros(self.substeps)
+        self._quat_buf = np.zeros(4)
+        self._ik_cache: dict[bytes, tuple[np.ndarray, float]] = {}
 
         bounds = np.array([ACTION_BOUNDS[name] for name, length in ACTION_LAYOUT for _ in range(length)])
         self.action_space = spaces.Box(low=bounds[:, 0], high=bounds[:, 1], dtype=np.float64)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_SIZE,), dtype=np.float64)
 
         self.skill: Skill | None = None
+        self.last_stats: PeriodStats | None = None
         self._halted_at_s: float | None = None
         self._surface_mocap = (int(self.model.body("surface").mocapid[0])
                                if self.surface.drop is not None else -1)
+        self._height_bound = faults.height_bound(self.surface, self.surface.grid_m)
+        self._place_fault_limits()
         self._set_reference(None)
 
     @property
@@ -307,6 +317,18 @@ class WipingEnv(gym.Env):
                           s.surface_point(0.0, h) - s.surface_point(0.0, -h))
         return s.surface_point(0.0, 0.0), mat_to_quat(tool_rotation(normal))
 
+    def _start_joints(self) -> tuple[np.ndarray, float]:
+        """The reference's start pose solved by IK, once per pose: a task resets the same few
+        skills thousands of times, and the IK (deterministic: from the home pose) took 70 us
+        of every TankSchedule step on average."""
+        key = self._start_pos.tobytes() + self._start_quat.tobytes()
+        if key not in self._ik_cache:
+            if len(self._ik_cache) >= IK_CACHE_SIZE:
+                self._ik_cache.pop(next(iter(self._ik_cache)))  # the oldest
+            self._ik_cache[key] = solve_ik(self.cell, self._start_pos, self._start_quat)
+        q, residual = self._ik_cache[key]
+        return q.copy(), residual
+
     @staticmethod
     def _tool_axis(quat: np.ndarray) -> np.ndarray:
         return quat_to_mat(quat)[:, 2]
@@ -331,7 +353,7 @@ class WipingEnv(gym.Env):
                         *TANK_ENERGY_J, unit="J")
         previous = self.skill
         self._set_reference(skill)
-        q, residual = solve_ik(self.cell, self._start_pos, self._start_quat)
+        q, residual = self._start_joints()
         if residual > 1e-3:
             self._set_reference(previous)
             raise ValueError(f"the reference's start pose is out of reach (IK residual {residual:.4f})")
@@ -349,6 +371,7 @@ class WipingEnv(gym.Env):
         self.controller.reset(q_posture=q, tank_energy_j=tank)
         self.controller.set_watch(watch)
         self._halted_at_s = None
+        self.last_stats: PeriodStats | None = None  # the last control period's, None before the first
         self._warning_counts = self._warnings()
         self._step_index = 0
         self._offset_pos = np.zeros(3)
@@ -364,8 +387,8 @@ class WipingEnv(gym.Env):
         action = check_action(action, self.action_space)
         ref_pos, ref_quat, ref_twist, f_d = self._reference_slice(action)
         self._force_buf[:] = f_d
-        stats, fault = self.advance(ref_pos, ref_quat, ref_twist, self._force_buf,
-                                   float(action[ACTION_INJECT]))
+        stats, fault = self._advance(ref_pos, ref_quat, ref_twist, self._force_buf,
+                                    float(action[ACTION_INJECT]))
         unstable = fault is not None
         truncated = bool(self._time_s() >= min(self._ref_end_s, self.max_episode_s) - 1e-9)
         obs = self._get_obs()
@@ -398,15 +421,20 @@ class WipingEnv(gym.Env):
                 raise ValueError(f"{name} must have shape ({n}, {width}), got {np.shape(arr)}")
         if np.shape(ref_force_n) != (n,):
             raise ValueError(f"ref_force_n must have shape ({n},), got {np.shape(ref_force_n)}")
+        return self._advance(ref_pos, ref_quat, ref_twist, ref_force_n, float(inject_j))
+
+    def _advance(self, ref_pos, ref_quat, ref_twist, ref_force_n, inject_j: float):
+        """:meth:`advance` on a reference known to have the right shapes."""
         if self._surface_mocap >= 0:
             self._move_surface(self._time_s())
-        noise = (self.np_random.normal(0.0, self.ft_noise_n, n) if self.ft_noise_n > 0 else None)
+        noise = (self.np_random.normal(0.0, self.ft_noise_n, self.substeps) if self.ft_noise_n > 0 else None)
         stats = self.controller.run(self.data, ref_pos, ref_quat, ref_twist, ref_force_n,
-                                    inject_j=float(inject_j), ft_noise=noise)
+                                    inject_j=inject_j, ft_noise=noise)
         self._step_index += 1
+        self.last_stats = stats
         if stats.halted and self._halted_at_s is None:
             self._halted_at_s = self._time_s()
-        self._desired = (np.array(ref_pos[-1]), np.array(ref_quat[-1]), float(ref_force_n[-1]))
+        self._desired = (ref_pos[-1].copy(), ref_quat[-1].copy(), float(ref_force_n[-1]))
         return stats, self._fault()
 
     def check_running(self) -> None:
@@ -436,6 +464,11 @@ class WipingEnv(gym.Env):
         # A mocap surface (a drop) takes its pose from these at every mj_resetData.
         self.model.body_pos[body] = centre
         self.model.body_quat[body] = quat
+        self._place_fault_limits()
+
+    def _place_fault_limits(self) -> None:
+        self._fault_limits = faults.limits(self.surface, DQ_MAX, FAULT_FORCE_N, FAULT_PENETRATION_M,
+                                           self.surface.grid_m)
 
     def _move_surface(self, t_s: float) -> None:
         """Put a moving surface where its drop has taken it at ``t_s`` (along its normal)."""
@@ -450,13 +483,14 @@ class WipingEnv(gym.Env):
         """Why the state can no longer be trusted, or None (see "Episode End")."""
         # MuJoCo checks every step for NaN/huge positions, velocities, accelerations and
         # controls, warns and resets the state: a new warning means the rollout blew up.
-        if (self._warnings() != self._warning_counts).any():
-            return "numerical instability"
-        if np.any(np.abs(self.data.qvel[:7]) > DQ_MAX):  # the arm's joints come first
-            return "a joint moved faster than the Panda's velocity limit"
-        force = self.controller.wrench[:3]
-        if float(linalg.dot(force, force)) > FAULT_FORCE_N ** 2:
-            return f"implausible contact force (> {FAULT_FORCE_N:g} N)"
+        code = faults.fault_code(self.data.qvel, self.data.warning.number, _WARNINGS,
+                                 self._warning_counts, self.controller.wrench,
+                                 self.data.site_xpos[self.cell.tcp_site], self._fault_limits,
+                                 self._height_bound, self._surface_offset_m())
+        if code == faults.NO_FAULT:
+            return None
+        if code != faults.MAYBE_INSIDE:
+            return _FAULTS[code]
         depth_m = self._penetration_m()
         if depth_m > FAULT_PENETRATION_M:
             return f"the pad is {100 * depth_m:.1f} cm inside the surface"
@@ -497,27 +531,20 @@ class WipingEnv(gym.Env):
         return pos, quat, twist, f_d
 
     def _get_obs(self) -> np.ndarray:
-        d, c = self.data, self.cell
-        obs = np.empty(OBS_SIZE)
-        # Pose, twist and wrench are those the controller saw in its last 1 kHz step.
-        obs[OBS_SLICES["tcp_pos"]] = d.site_xpos[c.tcp_site]
-        mujoco.mju_mat2Quat(obs[OBS_SLICES["tcp_quat"]], d.site_xmat[c.tcp_site])
-        obs[OBS_SLICES["tcp_twist"]] = self.controller.twist
-        obs[OBS_SLICES["wrench"]] = self.controller.wrench
-        obs[OBS_SLICES["desired_pos"]] = self._desired[0]
-        obs[OBS_SLICES["desired_quat"]] = self._desired[1]
-        obs[OBS_SLICES["desired_force"]] = self._desired[2]
-        obs[OBS_SLICES["tank_energy"]] = self.controller.tank_energy_j
-        obs[OBS_SLICES["valve"]] = float(self.controller.valve_open)
-        obs[OBS_SLICES["joint_pos"]] = d.qpos[c.arm_qpos]
-        obs[OBS_SLICES["joint_vel"]] = d.qvel[c.arm_dofs]
-        return obs
+        d, tcp, ctl = self.data, self.cell.tcp_site, self.controller
+        mujoco.mju_mat2Quat(self._quat_buf, d.site_xmat[tcp])
+        pos, quat, force = self._desired
+        # Pose, twist and wrench are those the controller saw in its last 1 kHz step; the arm's
+        # joints come first in qpos and qvel (UficController checks). In OBS_LAYOUT's order:
+        return np.concatenate((d.site_xpos[tcp], self._quat_buf, ctl.twist, ctl.wrench, pos, quat,
+                               (force, ctl.tank_energy_j, float(ctl.valve_open)), d.qpos[:7],
+                               d.qvel[:7]))
 
     @staticmethod
     def _reward(obs, f_d, f_n) -> float:
         force_term = ((f_n - f_d) / max(f_d, 1.0)) ** 2 if f_d > 0 else 0.0
-        err = obs[OBS_SLICES["tcp_pos"]] - obs[OBS_SLICES["desired_pos"]]
-        return float(-force_term - float(linalg.dot(err, err)) / 0.01 ** 2)
+        e0, e1, e2 = (obs[OBS_SLICES["tcp_pos"]] - obs[OBS_SLICES["desired_pos"]]).tolist()
+        return float(-force_term - (e0 * e0 + e1 * e1 + e2 * e2) / 0.01 ** 2)
 
     def _get_info(self, stats: PeriodStats | None, fault: str | None = None) -> dict:
         """The step's ``info`` (at reset, ``stats`` is None: nothing has happened yet).

@@ -158,6 +158,25 @@ def test_the_pad_deep_inside_a_surface_is_a_fault():
     assert "inside the surface" in env._fault()
 
 
+def test_the_compiled_fault_check_finds_the_exact_depth_on_a_curved_surface():
+    """The compiled check's per-cell height bound never hides a pad deeper than the limit, and
+    a pad above it is no fault: the curved panel's own heights decide, everywhere on the patch."""
+    env = WipingEnv(surface="curved")
+    env.reset(seed=0)
+    env.step(np.zeros(8))
+    s, rng = env.surface, np.random.default_rng(0)
+    x = rng.uniform(-s.size_m[0] / 2, s.size_m[0] / 2, 400)
+    y = rng.uniform(-s.size_m[1] / 2, s.size_m[1] / 2, 400)
+    depth = rng.uniform(0.0, 0.06, 400)
+    deep = []
+    for xi, yi, di in zip(x, y, depth):
+        local = np.array([xi, yi, float(s.height(np.float64(xi), np.float64(yi))) - di])
+        env.data.site_xpos[env.cell.tcp_site] = s.local_to_world(local)
+        deep.append("inside the surface" in (env._fault() or ""))
+    assert deep == list(depth > 0.03)
+    assert 100 < sum(deep) < 300
+
+
 def test_an_ordinary_hold_has_no_fault():
     env = WipingEnv(surface="curved")
     env.reset(seed=0)

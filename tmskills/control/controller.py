@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import mujoco
@@ -31,6 +32,7 @@ class PeriodStats:
     in_contact: bool
     steps: int
     halted: bool = False      # the controller is halted (valve forced shut) at the period's end
+    board_steps: int = 0      # ticks in which the pad touched the board under the surface
 
     @classmethod
     def idle(cls, tank_energy_j: float) -> "PeriodStats":
@@ -102,6 +104,7 @@ class UficController:
         self.last_wrench = np.zeros(6)
         self.ctrl_max = model.actuator_ctrlrange[:7, 1].copy()
         self.q_posture = np.zeros(7)
+        self._dt = float(self.params[ufic.P_DT])
 
     def reset(self, q_posture: np.ndarray, tank_energy_j: float) -> None:
         self.state[:] = 0.0
@@ -173,36 +176,41 @@ class UficController:
 
         ``ft_noise``: N per tick added to the normal force the controller and the watch read.
         """
-        if inject_j < 0 or not np.isfinite(inject_j):
+        if not (inject_j >= 0 and math.isfinite(inject_j)):
             raise ValueError(f"injected energy must be finite and >= 0, got {inject_j}")
+        n_ref = len(ref_pos)
         if ft_noise is None:
             ft_noise = self._no_noise
-        elif len(ft_noise) != len(ref_pos):
-            raise ValueError(f"ft_noise needs one value per tick ({len(ref_pos)}), got {len(ft_noise)}")
-        self.state[ufic.S_INJECT_TICK] = inject_j / len(ref_pos)
+        elif len(ft_noise) != n_ref:
+            raise ValueError(f"ft_noise needs one value per tick ({n_ref}), got {len(ft_noise)}")
+        else:
+            ft_noise = np.ascontiguousarray(ft_noise, dtype=float)
+        self.state[ufic.S_INJECT_TICK] = inject_j / n_ref
         self.out[:] = 0.0
-        ticks = np.zeros((ufic.N_TICK, len(ref_pos))) if self.record_ticks else self._no_ticks
+        ticks = np.zeros((ufic.N_TICK, n_ref)) if self.record_ticks else self._no_ticks
         m, c = self.cell.model, self.cell
         ufic.run_substeps(mujoco_c.FUNCTIONS, m._address, data._address, data.qpos, data.qvel,
                           data.site_xpos, data.site_xmat, data.sensordata, data.qfrc_bias, data.ctrl,
                           self.ctrl_max, self.jac, c.tcp_site, c.ft_force_adr, c.touch_adr, ref_pos,
                           ref_quat, ref_twist, ref_force, self.q_posture, self.params, self.state,
-                          self.out, self.last_wrench, c.board_contact_adr, ticks,
-                          np.ascontiguousarray(ft_noise, dtype=float))
+                          self.out, self.last_wrench, c.board_contact_adr, ticks, ft_noise)
         if self.record_ticks:
             self.last_ticks = Ticks.from_record(ticks)
-        n = int(self.out[ufic.O_N])
+        out = self.out.tolist()  # Python floats: one conversion, not one per field
+        n = int(out[ufic.O_N])
+        drawn = out[ufic.O_DRAWN]
         return PeriodStats(
-            energy_drawn_j=float(self.out[ufic.O_DRAWN]),
+            energy_drawn_j=drawn,
             energy_injected_j=float(inject_j),
             tank_energy_j=self.tank_energy_j,
-            mean_power_w=float(self.out[ufic.O_DRAWN]) / max(n * self.params[ufic.P_DT], 1e-12),
-            mean_normal_force_n=float(self.out[ufic.O_FN_SUM]) / max(n, 1),
-            last_normal_force_n=float(self.out[ufic.O_FN_LAST]),
-            valve_closed_steps=int(self.out[ufic.O_CLOSED]),
-            saturated_steps=int(self.out[ufic.O_SAT]),
-            contact_steps=int(self.out[ufic.O_CONTACT_STEPS]),
-            in_contact=bool(self.out[ufic.O_CONTACT_LAST]),
+            mean_power_w=drawn / max(n * self._dt, 1e-12),
+            mean_normal_force_n=out[ufic.O_FN_SUM] / max(n, 1),
+            last_normal_force_n=out[ufic.O_FN_LAST],
+            valve_closed_steps=int(out[ufic.O_CLOSED]),
+            saturated_steps=int(out[ufic.O_SAT]),
+            contact_steps=int(out[ufic.O_CONTACT_STEPS]),
+            in_contact=bool(out[ufic.O_CONTACT_LAST]),
             steps=n,
             halted=self.halted,
+            board_steps=int(out[ufic.O_BOARD_STEPS]),
         )

@@ -67,7 +67,8 @@ N_STATE = 10
 O_DRAWN, O_FN_SUM, O_N, O_FN_LAST, O_SAT, O_CLOSED, O_CONTACT_STEPS, O_CONTACT_LAST = range(8)
 O_WRENCH = 8    # 6: last load-compensated F/T wrench, tool frame (N, N m)
 O_TWIST = 14    # 6: last TCP twist, world frame
-N_OUT = 20
+O_BOARD_STEPS = 20  # ticks in which the pad touched the board under the surface (if any)
+N_OUT = 21
 # Layout of the optional per-tick record: one row per quantity, one column per 1 kHz tick.
 T_TOUCH, T_TCP_Z, T_ON_BOARD, T_VALVE = range(4)
 # What the contact watch reads: the normal force the controller measured (F/T, noise added if
@@ -511,11 +512,12 @@ def _compile_loop(inlined_sources: str):
                 last_wrench[i] = sigma * f_cntr[i]
                 out[O_TWIST + i] = v[i]
             mjc.mj_step2(fns, model_ptr, data_ptr)
+            # Read after mj_step2: the touch sensor then holds this tick's contact forces;
+            # positions and the pad-board contact are those mj_step1 computed, which the
+            # controller acted on.
+            on_board = 1.0 if board_adr >= 0 and sensordata[board_adr] > 0.0 else 0.0
+            out[O_BOARD_STEPS] += on_board
             if ticks.shape[1] > 0:
-                # Read after mj_step2: the touch sensor then holds this tick's contact forces;
-                # positions and the pad-board contact are those mj_step1 computed, which the
-                # controller acted on.
-                on_board = 1.0 if board_adr >= 0 and sensordata[board_adr] > 0.0 else 0.0
                 record_tick(ticks, k, sensordata[touch_adr], on_board, site_xpos[tcp_site, 2],
                             sigma, f_n, v_n, state)
 
