@@ -10,7 +10,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from tmskills.cell import linalg
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
@@ -251,8 +250,7 @@ class TankScheduleEnv(gym.Env):
         if surface not in self._sims:
             w, h = self._render_size
             self._sims[surface] = WipingEnv(surface, self.friction, self.render_mode,
-                                            max_episode_s=np.inf, width=w, height=h,
-                                            record_ticks=get_surface(surface).board_drop_m is not None)
+                                            max_episode_s=np.inf, width=w, height=h)
             self._friction_geoms[surface] = friction_geoms(self._sims[surface])
         return self._sims[surface]
 
@@ -361,7 +359,7 @@ class TankScheduleEnv(gym.Env):
         # what feeds a fall after contact loss (the approach, before the first touch, is free).
         falling = self._touched and not info["contact"]
         self._touched = self._touched or info["contact"]
-        hit = bool(self.sim.record_ticks and self.sim.last_ticks.on_board.any())
+        hit = self.sim.last_stats.board_steps > 0
         self._hit = self._hit or hit
         scored = bool(ep.scored[k]) if k < len(ep.scored) else False
         f_d, f_n = ep.skill.force_n, info["normal_force"]
@@ -405,23 +403,25 @@ class TankScheduleEnv(gym.Env):
         ep, k = self.episode, self._k
         n = len(ep.skill)
         f_d = ep.skill.force_n
-        axis = _tool_axis(sim_obs[SIM_OBS["desired_quat"]])
-        depth = float(linalg.dot(sim_obs[SIM_OBS["tcp_pos"]] - sim_obs[SIM_OBS["desired_pos"]], axis))
-        descent = float(linalg.dot(sim_obs[SIM_OBS["tcp_twist"]][:3], axis))
-        cap = self.max_inject_j
-        o = np.array([
-            # math, not numpy: numpy runs log1p on SVML in some AVX-512 builds
+        # Python floats, not numpy scalars: a step's observation costs microseconds, not tens.
+        s = sim_obs.tolist()
+        w, x, y, z = s[SIM_OBS["desired_quat"]]
+        axis = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))  # the tool's z
+        pos, desired, twist = s[SIM_OBS["tcp_pos"]], s[SIM_OBS["desired_pos"]], s[SIM_OBS["tcp_twist"]]
+        depth = (pos[0] - desired[0]) * axis[0] + (pos[1] - desired[1]) * axis[1] + (pos[2] - desired[2]) * axis[2]
+        descent = twist[0] * axis[0] + twist[1] * axis[1] + twist[2] * axis[2]
+        cap, f_n, now = self.max_inject_j, info["normal_force"], min(k, n - 1)
+        o = [
             math.log1p(max(info["tank_energy"], 0.0) / ENERGY_SCALE_J),
             info["energy_drawn"] / cap, info["energy_injected"] / cap,
-            info["normal_force"] / 10.0, f_d / 10.0,
-            np.clip((info["normal_force"] - f_d) / f_d, -3.0, 3.0),
+            f_n / 10.0, f_d / 10.0, min(max((f_n - f_d) / f_d, -3.0), 3.0),
             float(info["contact"]), float(info["valve"]), float(self._touched),
-            float(ep.skill.time_s[min(k, n - 1)] >= ep.skill.contact_start_s),
-            ep.speed_m_s[min(k, n - 1)] / 0.1, ep.speed_m_s[min(k + 10, n - 1)] / 0.1,
-            ep.turn_rad_s[min(k, n - 1)],
-            descent / 0.1, depth / 0.01, k / (n - 1),
-        ], dtype=np.float32)
-        return np.clip(np.nan_to_num(o, nan=0.0), OBS_LOW, OBS_HIGH)
+            float(ep.skill.time_s[now] >= ep.skill.contact_start_s),
+            float(ep.speed_m_s[now]) / 0.1, float(ep.speed_m_s[min(k + 10, n - 1)]) / 0.1,
+            float(ep.turn_rad_s[now]), descent / 0.1, depth / 0.01, k / (n - 1),
+        ]
+        o = np.array([0.0 if v != v else v for v in o], dtype=np.float32)  # NaN -> 0
+        return np.minimum(np.maximum(o, OBS_LOW), OBS_HIGH)
 
     def _info(self, info: dict, terms: dict, scored: bool, tracked: bool, success: bool) -> dict:
         ep = self.episode
@@ -459,7 +459,3 @@ def with_hold(skill: Skill, hold_s: float) -> Skill:
                  twist=np.vstack([skill.twist, np.zeros((n, 6))]), force_n=skill.force_n,
                  contact_start_s=skill.contact_start_s, meta={**skill.meta, "hold_s": float(hold_s)})
 
-
-def _tool_axis(quat: np.ndarray) -> np.ndarray:
-    w, x, y, z = quat
-    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
