@@ -19,6 +19,7 @@ from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, chec
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
+from tmskills.tasks import dirt_grid
 from tmskills.tasks.base import (ActionDelay, Randomisation, friction_geoms, reward_total,
                                  unit_to_range)
 
@@ -270,6 +271,10 @@ class WipeDirtEnv(gym.Env):
         self._frac = np.arange(1, self._ticks + 1) / self._ticks
         centres = (np.arange(n_cells) + 0.5) * CELL_M - region_m / 2
         self._cx, self._cy = np.meshgrid(centres, centres, indexing="ij")
+        self._centre, self._rotation = np.asarray(s.center_m, dtype=float), s.rotation
+        self._local = np.zeros(3)
+        self._features = np.zeros(dirt_grid.N_FEATURES)
+        self._blocks = np.zeros((MAP_CELLS, MAP_CELLS))
         self._flat_quat = None if not s.is_flat else mat_to_quat(tool_rotation(self._normal(0.0, 0.0)))
         self._guard = EpisodeGuard()
 
@@ -454,13 +459,13 @@ class WipeDirtEnv(gym.Env):
 
     def _clean(self) -> int:
         """Clean the dirty cells under the pad now; returns how many."""
-        x, y, _ = self.surface.world_to_local(self.sim.data.site_xpos[self.sim.cell.tcp_site])
-        under = (self._cx - x) ** 2 + (self._cy - y) ** 2 <= PAD_RADIUS_M ** 2
-        newly = self._dirt & under
-        count = int(newly.sum())
-        if count:
-            self._dirt[newly] = False
-        return count
+        x, y = self._pad_local()
+        return dirt_grid.clean_under(self._dirt, self._cx, self._cy, x, y, PAD_RADIUS_M)
+
+    def _pad_local(self) -> tuple[float, float]:
+        dirt_grid.to_local(self.sim.data.site_xpos[self.sim.cell.tcp_site], self._centre,
+                           self._rotation, self._local)
+        return float(self._local[0]), float(self._local[1])
 
     def _cleaned_fraction(self) -> float:
         return 1.0 - self._dirt.sum() / self._dirt_total
@@ -468,38 +473,29 @@ class WipeDirtEnv(gym.Env):
     # ----------------------------------------------------------------- observation, info
     def pad_xy(self) -> np.ndarray:
         """The pad-face centre in the surface's local (x, y), m."""
-        return self.surface.world_to_local(self.sim.data.site_xpos[self.sim.cell.tcp_site])[:2]
+        return np.array(self._pad_local())
 
     def _get_obs(self) -> np.ndarray:
         half = self.region_m / 2
-        obs = np.empty(OBS_SIZE, dtype=np.float32)
-        obs[OBS_SLICES["pad_xy"]] = self.pad_xy() / half
-        local_v = linalg.matmul(self.sim.controller.twist[:3], self.surface.rotation)
-        obs[OBS_SLICES["pad_velocity"]] = local_v[:2] / self.speed_max_m_s
-        obs[OBS_SLICES["target_xy"]] = self._target / half
-        obs[OBS_SLICES["target_velocity"]] = self._velocity / self.speed_max_m_s
-        obs[OBS_SLICES["normal_force"]] = self._last["normal_force"] / FORCE_SCALE_N
-        obs[OBS_SLICES["force_command"]] = self._force_cmd / FORCE_SCALE_N
-        obs[OBS_SLICES["contact"]] = self._last["contact"]
-        obs[OBS_SLICES["tank"]] = self.sim.controller.tank_energy_j / max(self.tank_energy_j, 1e-9)
-        obs[OBS_SLICES["time"]] = self._steps * self.policy_period_s / EPISODE_S
-        obs[OBS_SLICES["cleaned"]] = self._cleaned_fraction()
-        pad = self.pad_xy()
-        if self._dirt.any():
-            dx, dy = self._cx[self._dirt] - pad[0], self._cy[self._dirt] - pad[1]
-            d2 = dx * dx + dy * dy
-            k = int(np.argmin(d2))
-            dist = float(np.sqrt(d2[k]))
-            obs[OBS_SLICES["nearest_dirt_direction"]] = (dx[k] / dist, dy[k] / dist) if dist > 1e-9 else 0.0
-            obs[OBS_SLICES["nearest_dirt_distance"]] = dist / half
-            obs[OBS_SLICES["to_dirt_centroid"]] = (dx.mean() / half, dy.mean() / half)
-        else:
-            obs[OBS_SLICES["nearest_dirt_direction"]] = obs[OBS_SLICES["nearest_dirt_distance"]] = 0.0
-            obs[OBS_SLICES["to_dirt_centroid"]] = 0.0
-        b = self.n_cells // MAP_CELLS
-        blocks = self._dirt.reshape(MAP_CELLS, b, MAP_CELLS, b).mean(axis=(1, 3))
-        obs[OBS_SLICES["dirt_map"]] = blocks.ravel()
-        return np.clip(np.nan_to_num(obs, nan=0.0), OBS_LOW, OBS_HIGH)
+        x, y = self._pad_local()
+        f = self._features
+        dirt_grid.summarise(self._dirt, self._cx, self._cy, x, y, self.n_cells // MAP_CELLS, f, self._blocks)
+        v = self.sim.controller.twist  # world; the pad's velocity along the surface is local x, y
+        r = self._rotation
+        vx = (v[0] * r[0, 0] + v[1] * r[1, 0]) + v[2] * r[2, 0]
+        vy = (v[0] * r[0, 1] + v[1] * r[1, 1]) + v[2] * r[2, 1]
+        vmax, target, velocity = self.speed_max_m_s, self._target, self._velocity
+        head = [x / half, y / half, vx / vmax, vy / vmax, target[0] / half, target[1] / half,
+                velocity[0] / vmax, velocity[1] / vmax, self._last["normal_force"] / FORCE_SCALE_N,
+                self._force_cmd / FORCE_SCALE_N, self._last["contact"],
+                self.sim.controller.tank_energy_j / max(self.tank_energy_j, 1e-9),
+                self._steps * self.policy_period_s / EPISODE_S,
+                1.0 - f[dirt_grid.F_LEFT] / self._dirt_total,
+                f[dirt_grid.F_DIRECTION], f[dirt_grid.F_DIRECTION + 1], f[dirt_grid.F_DISTANCE] / half,
+                f[dirt_grid.F_CENTROID] / half, f[dirt_grid.F_CENTROID + 1] / half]
+        obs = np.concatenate((np.array(head, dtype=np.float32), self._blocks.ravel().astype(np.float32)))
+        obs[np.isnan(obs)] = 0.0
+        return np.minimum(np.maximum(obs, OBS_LOW), OBS_HIGH)
 
     def _get_info(self, terms: dict, cleaned: int, drawn: float, fault: str | None,
                   normal_force: float | None = None, paid: float = 0.0) -> dict:
