@@ -30,6 +30,18 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.vector.utils import concatenate, iterate
 
+# Values deepcopy returns as they are: the infos' floats, flags, counts, names and Nones.
+_IMMUTABLE = frozenset({int, float, bool, str, type(None), np.float64, np.float32, np.int64,
+                        np.int32, np.bool_})
+
+
+def copy_infos(infos: list[dict]) -> list[dict]:
+    """``copy.deepcopy(infos)`` for a list of flat info dicts, at a fraction of the cost: the
+    immutable values are shared (deepcopy shares them too), the rest deep-copied with one memo."""
+    memo: dict = {}
+    return [{key: value if type(value) in _IMMUTABLE else deepcopy(value, memo)
+             for key, value in info.items()} for info in infos]
+
 
 class ThreadVectorEnv(SyncVectorEnv):
     """``SyncVectorEnv`` whose sub-environments reset and step concurrently, one thread each."""
@@ -176,7 +188,7 @@ def thread_vec_env_class() -> type:
                     self.reset_infos[i] = reset_info
                 self._save_obs(i, obs)
             return (self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones),
-                    deepcopy(self.buf_infos))
+                    copy_infos(self.buf_infos))
 
         def reset(self):
             def one(i):

@@ -189,9 +189,9 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     rng = np.random.default_rng(0)
     env = _make(env_id)
     env.reset(seed=0)
-    if hasattr(env.unwrapped, "entry"):
+    if hasattr(env.unwrapped, "entry"):  # plan every skill and solve its start pose's IK once
         for i in range(env.unwrapped.n_skills):
-            env.unwrapped.entry(i)
+            env.reset(options={"skill_index": i})
     pool = _actions(env_id, env.action_space, rng, 256)
     counter = [0]
 
@@ -222,15 +222,18 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
         return step
 
     def measure(key, venv, gymnasium_api: bool):
+        for i in range(env.unwrapped.n_skills if plan else 0):  # plan, and solve each start's IK
+            if gymnasium_api:
+                venv.reset(options={"skill_index": i})
+            else:
+                venv.set_options({"skill_index": i})
+                venv.reset()
+                venv.set_options(None)
         if gymnasium_api:
             venv.reset(seed=[0, 1])
         else:
             venv.seed(0)
             venv.reset()
-        if plan:
-            plan_all = venv.call if gymnasium_api else venv.env_method
-            for i in range(env.unwrapped.n_skills):
-                plan_all("entry", i)
         for _ in range(50):
             stepper(venv)()
         row[key] = _rate(stepper(venv), n // 2, 2, repeats)

@@ -120,3 +120,19 @@ def test_the_sb3_adapter_equals_sb3s_dummy_vec_env():
     assert ends >= 2
     threaded.close()
     dummy.close()
+
+
+def test_the_sb3_adapters_info_copy_is_a_deep_copy():
+    from copy import deepcopy
+
+    from tmskills.envs.vector import copy_infos
+
+    shared = np.arange(3.0)
+    infos = [{"a": 1.0, "b": None, "c": "x", "d": shared, "e": [shared], "f": np.float64(2)}, {"d": shared}]
+    copied = copy_infos(infos)
+    assert copied == [{"a": 1.0, "b": None, "c": "x", "d": copied[0]["d"], "e": [copied[0]["d"]],
+                       "f": 2.0}, {"d": copied[0]["d"]}]
+    assert copied[0]["d"] is not shared and copied[0]["e"][0] is copied[0]["d"]  # deepcopy's aliasing
+    np.testing.assert_array_equal(copied[0]["d"], deepcopy(infos)[0]["d"])
+    shared[0] = 7.0
+    assert copied[0]["d"][0] == 0.0
