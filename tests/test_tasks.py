@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env
 import tmskills  # noqa: F401  (registers the environments)
 from tmskills.cell.surfaces import get_surface
 from tmskills.errors import UserError
-from tmskills.expert import expert_power_w
+from tmskills.expert import expert_energy_j, expert_power_w
 from tmskills.tasks import TankScheduleEnv, WipeDirtEnv
 from tmskills.tasks import wipe_dirt as wd
 from tmskills.tasks.policies import (BudgetPolicy, ConstantPolicy, RandomPolicy, SchedulePolicy,
@@ -311,6 +311,21 @@ def test_a_dry_tank_starves_the_controller():
     env = _small_tank()
     result = run_episode(env, BudgetPolicy("none", 1e-3), seed=0)
     assert result["terms"]["reward_track"] < 30 and not result["last_info"]["is_success"]
+
+
+def test_the_scripted_budgets_use_the_episodes_drawn_friction():
+    """On a task with randomised friction the expert budget is the estimate at the friction the
+    episode drew (the tank the env starts with), not at the constructor's nominal one."""
+    env = TankScheduleEnv(surfaces=("planar",), n_skills=2, friction_range=(0.3, 0.5))
+    policy = BudgetPolicy("expert", "expert")
+    frictions = []
+    for seed in range(3):
+        obs, info = env.reset(seed=seed, options=policy.reset_options)
+        policy.reset(env, obs, info)
+        frictions.append(info["friction"])
+        assert policy.budget.tank_initial_j == pytest.approx(info["tank_energy"], rel=1e-12)
+        assert policy.budget.tank_initial_j == pytest.approx(expert_energy_j(env.skill, info["friction"]))
+    assert len(set(frictions)) == 3 and 0.4 not in frictions
 
 
 def test_an_ample_budget_falls_onto_the_board_after_the_drop_off():

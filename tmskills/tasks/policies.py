@@ -157,7 +157,8 @@ class InjectionPolicy(Policy):
 
 class BudgetPolicy(InjectionPolicy):
     """A scalar budget: the tank starts with ``energy_j`` (or the expert's estimate of the
-    episode's skill, ``energy_j="expert"``) and nothing is injected (action -1)."""
+    episode's skill at the episode's friction, ``energy_j="expert"``) and nothing is injected
+    (action -1)."""
 
     def __init__(self, name: str, energy_j: float | str):
         self.name = name
@@ -166,7 +167,7 @@ class BudgetPolicy(InjectionPolicy):
     def budget_for(self, task) -> Budget:
         energy_j = self.reset_options["tank_energy_j"]
         if energy_j == "expert":
-            return make_budget("expert", Rollout(task.skill, task.friction))
+            return make_budget("expert", Rollout(task.skill, task.physics["friction"]))
         return ScalarBudget(energy_j)
 
 
@@ -188,8 +189,8 @@ class SchedulePolicy(InjectionPolicy):
         self.options = schedule_options
 
     def budget_for(self, task) -> Budget:
-        return make_budget(self.budget_name, Rollout(task.skill, task.friction, self.predict_power,
-                                                     self.options))
+        return make_budget(self.budget_name, Rollout(task.skill, task.physics["friction"],
+                                                     self.predict_power, self.options))
 
 
 def run_episode(env, policy: Policy, seed: int, options: dict | None = None) -> dict:
