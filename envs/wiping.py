@@ -18,7 +18,10 @@ from tmskills.cell.robot import DQ_MAX
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.control import ContactWatch, PeriodStats, Ticks, UficController, UficGains
-from tmskills.envs import faults
+from tmskills import mujoco_c
+from tmskills.control import ufic
+from tmskills.control.controller import period_stats
+from tmskills.envs import faults, periods
 from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
                                   real_arg, render_mode_arg, reset_options, warn_if_cut)
 from tmskills.limits import CONTROL_PERIOD_S, EPISODE_S, FORCE_N, MAX_INJECT_J, TANK_ENERGY_J
@@ -423,6 +426,73 @@ class WipingEnv(gym.Env):
             raise ValueError(f"ref_force_n must have shape ({n},), got {np.shape(ref_force_n)}")
         return self._advance(ref_pos, ref_quat, ref_twist, ref_force_n, float(inject_j))
 
+    def advance_periods(self, ref_pos: np.ndarray, ref_quat: np.ndarray, ref_twist: np.ndarray,
+                        ref_force_n: np.ndarray, n_periods: int) -> tuple[list[PeriodStats], np.ndarray, str | None]:
+        """:meth:`advance` ``n_periods`` times, nothing injected, on a reference of
+        ``n_periods * substeps`` rows, stopping after a period with a fault: one compiled call
+        without the GIL (:mod:`tmskills.envs.periods`), for tasks whose step is many periods.
+
+        Returns each period's :class:`PeriodStats`, the pad face's position (world, m) at the end
+        of each (``(k, 3)``), and the fault or None. The physics is :meth:`advance`'s to the bit;
+        the F/T noise of all ``n_periods`` is drawn up front (after a fault, the generator has
+        gone further than period by period).
+        """
+        self._guard.check_started("advance_periods")
+        n = self.substeps * int_arg("n_periods", n_periods, 1, 10**6)
+        for name, arr, width in (("ref_pos", ref_pos, 3), ("ref_quat", ref_quat, 4),
+                                 ("ref_twist", ref_twist, 6)):
+            if np.shape(arr) != (n, width):
+                raise ValueError(f"{name} must have shape ({n}, {width}), got {np.shape(arr)}")
+        if np.shape(ref_force_n) != (n,):
+            raise ValueError(f"ref_force_n must have shape ({n},), got {np.shape(ref_force_n)}")
+        if self._surface_mocap >= 0 or self.record_ticks:
+            # A moving surface moves between periods, and ticks are recorded period by period.
+            return self._advance_one_by_one(ref_pos, ref_quat, ref_twist, ref_force_n, n_periods)
+        ctl, d, c = self.controller, self.data, self.cell
+        per = (n_periods, self.substeps)
+        noise = (self.np_random.normal(0.0, self.ft_noise_n, n).reshape(per) if self.ft_noise_n > 0
+                 else np.zeros((n_periods, 0)))
+        ref_pos, ref_quat = np.ascontiguousarray(ref_pos, float), np.ascontiguousarray(ref_quat, float)
+        ref_twist = np.ascontiguousarray(ref_twist, float)
+        ref_force_n = np.ascontiguousarray(ref_force_n, float)
+        ctl.state[ufic.S_INJECT_TICK] = 0.0
+        rows = np.zeros((n_periods, periods.N_ROW))
+        first, fault = 0, None
+        while first < n_periods:
+            first = periods.run_periods(
+                mujoco_c.FUNCTIONS, self.model._address, d._address, d.qpos, d.qvel, d.site_xpos,
+                d.site_xmat, d.sensordata, d.qfrc_bias, d.ctrl, ctl.ctrl_max, ctl.jac, c.tcp_site,
+                c.ft_force_adr, c.touch_adr, ref_pos.reshape(*per, 3), ref_quat.reshape(*per, 4),
+                ref_twist.reshape(*per, 6), ref_force_n.reshape(per), ctl.q_posture,
+                ctl.params, ctl.state, ctl.out, ctl.last_wrench, c.board_contact_adr, noise,
+                d.warning.number, _WARNINGS, self._warning_counts, self._fault_limits,
+                self._height_bound, 0.0, first, rows)
+            fault = self._fault_message(int(rows[first - 1, periods.R_FAULT]))
+            if fault is not None:
+                break
+        done = rows[:first].tolist()
+        stats = [period_stats(row, 0.0, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl._dt)
+                 for row in done]
+        for period in stats:
+            self._step_index += 1
+            if period.halted and self._halted_at_s is None:
+                self._halted_at_s = self._time_s()
+        self.last_stats = stats[-1]
+        end = first * self.substeps - 1
+        self._desired = (ref_pos[end].copy(), ref_quat[end].copy(), float(ref_force_n[end]))
+        return stats, rows[:first, periods.R_TCP:periods.R_TCP + 3], fault
+
+    def _advance_one_by_one(self, ref_pos, ref_quat, ref_twist, ref_force_n, n_periods: int):
+        stats, pads, fault, n = [], [], None, self.substeps
+        for k in range(n_periods):
+            sl = slice(k * n, (k + 1) * n)
+            period, fault = self._advance(ref_pos[sl], ref_quat[sl], ref_twist[sl], ref_force_n[sl], 0.0)
+            stats.append(period)
+            pads.append(self.data.site_xpos[self.cell.tcp_site].copy())
+            if fault is not None:
+                break
+        return stats, np.array(pads), fault
+
     def _advance(self, ref_pos, ref_quat, ref_twist, ref_force_n, inject_j: float):
         """:meth:`advance` on a reference known to have the right shapes."""
         if self._surface_mocap >= 0:
@@ -487,6 +557,11 @@ class WipingEnv(gym.Env):
                                  self._warning_counts, self.controller.wrench,
                                  self.data.site_xpos[self.cell.tcp_site], self._fault_limits,
                                  self._height_bound, self._surface_offset_m())
+        return self._fault_message(code)
+
+    def _fault_message(self, code: int) -> str | None:
+        """The fault that code of :func:`faults.fault_code` stands for (the depth measured
+        exactly where the compiled check could not rule it out), or None."""
         if code == faults.NO_FAULT:
             return None
         if code != faults.MAYBE_INSIDE:

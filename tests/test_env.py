@@ -177,6 +177,48 @@ def test_the_compiled_fault_check_finds_the_exact_depth_on_a_curved_surface():
     assert 100 < sum(deep) < 300
 
 
+def _periods_both_ways(make, n_periods, slide_m):
+    """advance_periods on one env, advance period by period on a twin: what each gives."""
+    one, twin = make(), make()
+    for env in (one, twin):
+        env.reset(seed=3)
+    n = one.substeps * n_periods
+    ramp = np.linspace(0.0, slide_m, n)[:, None] * np.array([0.0, 1.0, 0.0])
+    pos = np.repeat(one._ref_pos[:1], n, axis=0) + ramp
+    quat = np.repeat(one._ref_quat[:1], n, axis=0)
+    twist = np.zeros((n, 6))
+    force = np.full(n, 6.0)
+    stats, pads, fault = one.advance_periods(pos, quat, twist, force, n_periods)
+    twin_stats, twin_pads, twin_fault = [], [], None
+    for k in range(n_periods):
+        sl = slice(k * twin.substeps, (k + 1) * twin.substeps)
+        period, twin_fault = twin.advance(pos[sl], quat[sl], twist[sl], force[sl])
+        twin_stats.append(period)
+        twin_pads.append(twin.data.site_xpos[twin.cell.tcp_site].copy())
+        if twin_fault is not None:
+            break
+    return (one, stats, pads, fault), (twin, twin_stats, np.array(twin_pads), twin_fault)
+
+
+def test_periods_in_one_compiled_call_are_the_periods_one_by_one():
+    """advance_periods is advance's physics to the bit (a noisy F/T sensor included): the same
+    statistics, pad positions, state, observation and time; and it stops at the same fault."""
+    (a, stats, pads, fault), (b, twin_stats, twin_pads, twin_fault) = _periods_both_ways(
+        lambda: WipingEnv(surface="curved", ft_noise_n=0.3), 30, 0.03)
+    assert fault is twin_fault is None and len(stats) == 30
+    assert stats == twin_stats and any(s.in_contact for s in stats)
+    np.testing.assert_array_equal(pads, twin_pads)
+    np.testing.assert_array_equal(a.data.qpos, b.data.qpos)
+    np.testing.assert_array_equal(a._get_obs(), b._get_obs())
+    assert a._time_s() == b._time_s() and a.last_stats == b.last_stats
+
+    (a, stats, _, fault), (b, twin_stats, _, twin_fault) = _periods_both_ways(
+        lambda: WipingEnv(surface="planar", reset_noise_scale=10.0), 20, 0.0)
+    assert fault is not None and fault == twin_fault and stats == twin_stats and len(stats) < 20
+    with pytest.raises(ValueError, match="ref_pos must have shape"):
+        a.advance_periods(np.zeros((5, 3)), np.zeros((10, 4)), np.zeros((10, 6)), np.zeros(10), 1)
+
+
 def test_an_ordinary_hold_has_no_fault():
     env = WipingEnv(surface="curved")
     env.reset(seed=0)

@@ -74,6 +74,29 @@ class Ticks:
         return len(self.touch_n)
 
 
+def period_stats(out: list[float], inject_j: float, tank_energy_j: float, halted: bool,
+                 dt_s: float) -> PeriodStats:
+    """A period's :class:`PeriodStats` from the loop's accumulators ``out`` (``ufic.O_*``, as
+    Python floats: one conversion, not one per field) and the state it ended in."""
+    n = int(out[ufic.O_N])
+    drawn = out[ufic.O_DRAWN]
+    return PeriodStats(
+        energy_drawn_j=drawn,
+        energy_injected_j=inject_j,
+        tank_energy_j=tank_energy_j,
+        mean_power_w=drawn / max(n * dt_s, 1e-12),
+        mean_normal_force_n=out[ufic.O_FN_SUM] / max(n, 1),
+        last_normal_force_n=out[ufic.O_FN_LAST],
+        valve_closed_steps=int(out[ufic.O_CLOSED]),
+        saturated_steps=int(out[ufic.O_SAT]),
+        contact_steps=int(out[ufic.O_CONTACT_STEPS]),
+        in_contact=bool(out[ufic.O_CONTACT_LAST]),
+        steps=n,
+        halted=bool(halted),
+        board_steps=int(out[ufic.O_BOARD_STEPS]),
+    )
+
+
 class UficController:
     """Runs UFIC + tank on a cell's ``MjData`` for a slice of the desired trajectory.
 
@@ -196,21 +219,4 @@ class UficController:
                           self.out, self.last_wrench, c.board_contact_adr, ticks, ft_noise)
         if self.record_ticks:
             self.last_ticks = Ticks.from_record(ticks)
-        out = self.out.tolist()  # Python floats: one conversion, not one per field
-        n = int(out[ufic.O_N])
-        drawn = out[ufic.O_DRAWN]
-        return PeriodStats(
-            energy_drawn_j=drawn,
-            energy_injected_j=float(inject_j),
-            tank_energy_j=self.tank_energy_j,
-            mean_power_w=drawn / max(n * self._dt, 1e-12),
-            mean_normal_force_n=out[ufic.O_FN_SUM] / max(n, 1),
-            last_normal_force_n=out[ufic.O_FN_LAST],
-            valve_closed_steps=int(out[ufic.O_CLOSED]),
-            saturated_steps=int(out[ufic.O_SAT]),
-            contact_steps=int(out[ufic.O_CONTACT_STEPS]),
-            in_contact=bool(out[ufic.O_CONTACT_LAST]),
-            steps=n,
-            halted=self.halted,
-            board_steps=int(out[ufic.O_BOARD_STEPS]),
-        )
+        return period_stats(self.out.tolist(), float(inject_j), self.tank_energy_j, self.halted, self._dt)

@@ -372,15 +372,14 @@ class WipeDirtEnv(gym.Env):
         f_cmd = unit_to_range(a[2], *self.force_range_n)
         pos, quat, twist, force = self._reference(v_cmd, f_cmd)
 
-        n = self.sim.substeps
         drawn = paid = excess = 0.0
         contact_steps = lost_steps = cleaned = 0
         forces = []
-        fault = None
         lo, hi = self._clean_band
-        for c in range(self.repeat):
-            sl = slice(c * n, (c + 1) * n)
-            stats, fault = self.sim.advance(pos[sl], quat[sl], twist[sl], force[sl])
+        # The step's control periods in one compiled call; the dirt is cleaned after it, period
+        # by period, where the pad was at the end of each (the bookkeeping moves no physics).
+        periods, pads, fault = self.sim.advance_periods(pos, quat, twist, force, self.repeat)
+        for stats, pad in zip(periods, pads):
             drawn += stats.energy_drawn_j
             paid += max(stats.energy_drawn_j, 0.0)
             f_n = stats.mean_normal_force_n
@@ -390,9 +389,7 @@ class WipeDirtEnv(gym.Env):
             contact_steps += stats.in_contact
             lost_steps += self._touched and not stats.in_contact
             if stats.in_contact and lo <= f_n <= hi:
-                cleaned += self._clean()
-            if fault is not None:
-                break
+                cleaned += self._clean(pad)
         done_periods = len(forces)
         self._steps += 1
         self._energy_total += drawn
@@ -457,14 +454,16 @@ class WipeDirtEnv(gym.Env):
             xy[k] = p
         return xy
 
-    def _clean(self) -> int:
-        """Clean the dirty cells under the pad now; returns how many."""
-        x, y = self._pad_local()
+    def _clean(self, pad_world: np.ndarray) -> int:
+        """Clean the dirty cells under the pad at ``pad_world``; returns how many."""
+        x, y = self._pad_local(pad_world)
         return dirt_grid.clean_under(self._dirt, self._cx, self._cy, x, y, PAD_RADIUS_M)
 
-    def _pad_local(self) -> tuple[float, float]:
-        dirt_grid.to_local(self.sim.data.site_xpos[self.sim.cell.tcp_site], self._centre,
-                           self._rotation, self._local)
+    def _pad_local(self, pad_world: np.ndarray | None = None) -> tuple[float, float]:
+        """The pad face's local (x, y) (m), now or at ``pad_world``."""
+        if pad_world is None:
+            pad_world = self.sim.data.site_xpos[self.sim.cell.tcp_site]
+        dirt_grid.to_local(pad_world, self._centre, self._rotation, self._local)
         return float(self._local[0]), float(self._local[1])
 
     def _cleaned_fraction(self) -> float:

@@ -1,0 +1,70 @@
+"""Several control periods in one compiled call, stopping at the first fault.
+
+A step of ``WipeDirt-v1`` is 10 control periods. Run one at a time, each period went back to
+Python for its statistics and fault checks, ~30 us with the GIL held per period, a tenth of the
+step in which another environment's thread could not run. Here the periods, their
+statistics (``ufic``'s accumulators, one row per period) and the fault checks of
+:mod:`tmskills.envs.faults` run in one ``nogil`` call: the same arithmetic in the same order as
+:meth:`tmskills.envs.WipingEnv.advance` period by period, so the same bits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from tmskills import mujoco_c
+from tmskills.cell import linalg
+from tmskills.control import tank, ufic
+from tmskills.envs import faults
+
+# One row per period: ufic's accumulators (its O_* layout), then what the period ended with.
+R_FAULT = ufic.N_OUT           # the fault code (tmskills.envs.faults)
+R_TCP = ufic.N_OUT + 1         # 3: the pad face's position (world)
+R_TANK = ufic.N_OUT + 4        # tank energy (J)
+R_HALTED = ufic.N_OUT + 5      # 1.0 when halted
+N_ROW = ufic.N_OUT + 6
+
+
+def _compile(inlined_sources: str):
+    """Cached like ``ufic.run_substeps`` (see there), keyed by the files whose code it runs."""
+
+    run_substeps, fault_code = ufic.run_substeps, faults.fault_code
+
+    @njit(cache=True, nogil=True)
+    def run_periods(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
+                    qfrc_bias, ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat,
+                    ref_twist, ref_force, q_posture, params, state, out, last_wrench, board_adr,
+                    ft_noise, warnings, watched, warning_base, limits, bound, offset_m, first, rows):
+        """Run periods ``first``, ``first + 1``, ... of ``rows.shape[0]``, filling their rows;
+        returns the index after the last period run (it stops after a period with a fault).
+
+        The references and the noise come one period per leading index (``ref_pos`` is
+        ``(periods, ticks, 3)``, ``ft_noise`` ``(periods, ticks or 0)``): a period is then a
+        contiguous array, as ``run_substeps`` gets it from Python, and runs as fast.
+        """
+        no_ticks = np.zeros((ufic.N_TICK, 0))
+        for c in range(first, rows.shape[0]):
+            out[:] = 0.0
+            run_substeps(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
+                         qfrc_bias, ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos[c],
+                         ref_quat[c], ref_twist[c], ref_force[c], q_posture, params, state, out,
+                         last_wrench, board_adr, no_ticks, ft_noise[c])
+            for i in range(ufic.N_OUT):
+                rows[c, i] = out[i]
+            code = fault_code(qvel, warnings, watched, warning_base, out[ufic.O_WRENCH:ufic.O_WRENCH + 6],
+                              site_xpos[tcp_site], limits, bound, offset_m)
+            rows[c, R_FAULT] = code
+            for i in range(3):
+                rows[c, R_TCP + i] = site_xpos[tcp_site, i]
+            rows[c, R_TANK] = state[ufic.S_ENERGY]
+            rows[c, R_HALTED] = state[ufic.S_HALTED]
+            if code != faults.NO_FAULT:
+                return c + 1
+        inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
+        return rows.shape[0]
+
+    return run_periods
+
+
+run_periods = _compile(ufic.source_digest(ufic, tank, mujoco_c, linalg, faults))
