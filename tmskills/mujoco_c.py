@@ -41,8 +41,10 @@ SIGNATURES = {
     "mj_step1": [_P, _P],                             # (const mjModel*, mjData*)
     "mj_step2": [_P, _P],                             # (const mjModel*, mjData*)
     "mj_jacSite": [_P, _P, _P, _P, ctypes.c_int],     # (m, d, jacp, jacr, int site)
+    "mj_kinematics": [_P, _P],                        # (const mjModel*, mjData*)
+    "mj_comPos": [_P, _P],                            # (const mjModel*, mjData*)
 }
-F_STEP1, F_STEP2, F_JACSITE = range(3)                # rows of FUNCTIONS
+F_STEP1, F_STEP2, F_JACSITE, F_KINEMATICS, F_COMPOS = range(5)  # rows of FUNCTIONS
 
 
 class MujocoBoundaryError(ImportError):
@@ -158,6 +160,16 @@ def mj_step2(functions, m, d):
 @njit(cache=True, inline="always")
 def mj_jacSite(functions, m, d, jacp, jacr, site):
     _call_void_ppppi(functions[F_JACSITE], m, d, jacp, jacr, site)
+
+
+@njit(cache=True, inline="always")
+def mj_kinematics(functions, m, d):
+    _call_void_pp(functions[F_KINEMATICS], m, d)
+
+
+@njit(cache=True, inline="always")
+def mj_comPos(functions, m, d):
+    _call_void_pp(functions[F_COMPOS], m, d)
 
 
 # ------------------------------------------------------------- reading and writing C memory
