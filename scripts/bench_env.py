@@ -15,7 +15,8 @@ threads of this process (``gymnasium.make_vec(..., vectorization_mode="vector_en
 tmskills.envs.vector; and its Stable-Baselines3 adapter, if installed), and of two worker
 processes (``vectorization_mode="async"``; SB3's ``SubprocVecEnv``), with random actions and
 auto-reset; ``x`` is two envs' rate over one env's (target >= 1.7 on 2 cores); ``nogil`` the
-share of one env's step spent in the compiled loop, which runs without the GIL, and ``bound``
+share of one env's step spent in compiled code that runs without the GIL (the 1 kHz loop, the
+fault checks, the IK, the dirt grid), and ``bound``
 what two threads can give at most with the rest serialised. Beside it,
 ``cores``: two processes of a pure-Python loop over one (2.0 when two cores were free; a
 lower figure says the machine was shared and caps every ``x``).
@@ -158,25 +159,42 @@ def free_cores(n: int = 3_000_000) -> float:
     return 2 * one / two
 
 
-def nogil_share(step, n: int) -> float:
-    """The share of ``n`` calls of ``step``'s wall time spent inside the compiled 1 kHz loop,
-    which runs without the GIL (the rest, Python, holds it)."""
+def _nogil_entries():
+    """The compiled functions a step calls from Python that run without the GIL."""
+    from tmskills.cell import ik
     from tmskills.control import ufic
+    from tmskills.envs import faults, periods
+    from tmskills.tasks import dirt_grid
+    return [(ufic, "run_substeps"), (periods, "run_periods"), (faults, "fault_code"),
+            (ik, "_damped_least_squares"), (dirt_grid, "clean_under"), (dirt_grid, "summarise"),
+            (dirt_grid, "to_local")]
 
-    inner, inside = ufic.run_substeps, [0.0]
 
-    def timed(*args):
-        t0 = time.perf_counter()
-        inner(*args)
-        inside[0] += time.perf_counter() - t0
-    ufic.run_substeps = timed
+def nogil_share(step, n: int) -> float:
+    """The share of ``n`` calls of ``step``'s wall time spent inside compiled functions that
+    run without the GIL (the 1 kHz loop, the fault checks, the IK, the dirt grid; the rest,
+    Python, holds it)."""
+    entries = _nogil_entries()
+    originals = [getattr(module, name) for module, name in entries]
+    inside = [0.0]
+
+    def timed(inner):
+        def call(*args):
+            t0 = time.perf_counter()
+            result = inner(*args)
+            inside[0] += time.perf_counter() - t0
+            return result
+        return call
+    for (module, name), inner in zip(entries, originals):
+        setattr(module, name, timed(inner))
     try:
         t0 = time.perf_counter()
         for _ in range(n):
             step()
         return inside[0] / (time.perf_counter() - t0)
     finally:
-        ufic.run_substeps = inner
+        for (module, name), inner in zip(entries, originals):
+            setattr(module, name, inner)
 
 
 def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
@@ -308,8 +326,8 @@ def main_vector(args) -> None:
                  else f"{'-':>14} {'-':>5}" for k, _ in cols]
         print(f"{r['id']:>26} {r['single_steps_per_s']:>9,.0f} {r['nogil_share']:>6.2f} "
               f"{r['two_thread_bound']:>6.2f} " + " ".join(cells))
-    print("nogil: share of one env's step inside the compiled loop (no GIL); bound: the most two "
-          "threads can give, 1 / ((1 - nogil) + nogil / 2)")
+    print("nogil: share of one env's step inside compiled code that runs without the GIL; "
+          "bound: the most two threads can give, 1 / ((1 - nogil) + nogil / 2)")
 
 
 def main() -> None:

@@ -30,7 +30,12 @@ def _actions(space, n_steps, n_envs, env_id):
 def test_the_compiled_loop_releases_the_gil():
     """While one thread is inside a 3 s (3,000-tick) call of the 1 kHz loop, another runs
     Python: with the GIL held it could not run a single line until the call returned."""
-    assert ufic.run_substeps.targetoptions.get("nogil") is True
+    from tmskills.cell import ik
+    from tmskills.envs import faults, periods
+    from tmskills.tasks import dirt_grid
+    for compiled in (ufic.run_substeps, periods.run_periods, faults.fault_code, ik._damped_least_squares,
+                     dirt_grid.clean_under, dirt_grid.summarise, dirt_grid.to_local):
+        assert compiled.targetoptions.get("nogil") is True, compiled
     env = WipingEnv("planar", 0.4)
     env.reset(seed=0)
     ref_pos, ref_quat, ref_twist, f_d = env._reference_slice(np.zeros(8))

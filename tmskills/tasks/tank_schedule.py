@@ -390,7 +390,7 @@ class TankScheduleEnv(gym.Env):
 
     def injection_j(self, a: float) -> float:
         """The energy action ``a`` injects: ``max_inject_j * max(a, 0) ** 3`` (J)."""
-        return self.max_inject_j * float(np.clip(a, 0.0, 1.0)) ** INJECTION_EXPONENT
+        return self.max_inject_j * min(max(float(a), 0.0), 1.0) ** INJECTION_EXPONENT
 
     def action_for(self, inject_j: float) -> float:
         """The action that injects ``inject_j`` (clipped to [0, max_inject_j]): the inverse map
