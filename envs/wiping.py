@@ -11,15 +11,13 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
-from tmskills.cell import linalg
+from tmskills import mujoco_c
 from tmskills.cell.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
 from tmskills.cell.ik import solve_ik
 from tmskills.cell.robot import DQ_MAX
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import Surface, get_surface
-from tmskills.control import ContactWatch, PeriodStats, Ticks, UficController, UficGains
-from tmskills import mujoco_c
-from tmskills.control import ufic
+from tmskills.control import ContactWatch, PeriodStats, Ticks, UficController, UficGains, ufic
 from tmskills.control.controller import period_stats
 from tmskills.envs import faults, periods
 from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
@@ -70,6 +68,16 @@ _WARNINGS = np.array([int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.
 _FAULTS = {faults.UNSTABLE: "numerical instability",
            faults.JOINT_SPEED: "a joint moved faster than the Panda's velocity limit",
            faults.FORCE: f"implausible contact force (> {FAULT_FORCE_N:g} N)"}
+
+
+def _check_reference(n: int, ref_pos, ref_quat, ref_twist, ref_force_n) -> None:
+    """Refuse a 1 kHz reference that is not ``n`` rows of pose, twist and force."""
+    for name, arr, width in (("ref_pos", ref_pos, 3), ("ref_quat", ref_quat, 4),
+                             ("ref_twist", ref_twist, 6)):
+        if np.shape(arr) != (n, width):
+            raise ValueError(f"{name} must have shape ({n}, {width}), got {np.shape(arr)}")
+    if np.shape(ref_force_n) != (n,):
+        raise ValueError(f"ref_force_n must have shape ({n},), got {np.shape(ref_force_n)}")
 
 
 class WipingEnv(gym.Env):
@@ -210,7 +218,8 @@ class WipingEnv(gym.Env):
     ## Version History
     * v0: initial version. Later in v0, with no change to the dynamics or the reward:
       arguments validated, ``ResetNeeded`` on a step outside an episode, ``max_episode_steps``
-      in the spec, picklable after ``render``, :meth:`advance`.
+      in the spec, picklable after ``render``, :meth:`advance`; :meth:`advance_periods` and
+      ``last_stats``, the fault checks and the start pose's IK compiled (the same bits).
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100}
@@ -271,7 +280,7 @@ class WipingEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_SIZE,), dtype=np.float64)
 
         self.skill: Skill | None = None
-        self.last_stats: PeriodStats | None = None
+        self.last_stats: PeriodStats | None = None  # the last control period's, None before the first
         self._halted_at_s: float | None = None
         self._surface_mocap = (int(self.model.body("surface").mocapid[0])
                                if self.surface.drop is not None else -1)
@@ -321,9 +330,8 @@ class WipingEnv(gym.Env):
         return s.surface_point(0.0, 0.0), mat_to_quat(tool_rotation(normal))
 
     def _start_joints(self) -> tuple[np.ndarray, float]:
-        """The reference's start pose solved by IK, once per pose: a task resets the same few
-        skills thousands of times, and the IK (deterministic: from the home pose) took 70 us
-        of every TankSchedule step on average."""
+        """The reference's start pose solved by IK, once per pose (deterministic: from the home
+        pose): a task resets the same few skills thousands of times."""
         key = self._start_pos.tobytes() + self._start_quat.tobytes()
         if key not in self._ik_cache:
             if len(self._ik_cache) >= IK_CACHE_SIZE:
@@ -374,7 +382,7 @@ class WipingEnv(gym.Env):
         self.controller.reset(q_posture=q, tank_energy_j=tank)
         self.controller.set_watch(watch)
         self._halted_at_s = None
-        self.last_stats: PeriodStats | None = None  # the last control period's, None before the first
+        self.last_stats = None
         self._warning_counts = self._warnings()
         self._step_index = 0
         self._offset_pos = np.zeros(3)
@@ -417,13 +425,7 @@ class WipingEnv(gym.Env):
         the fault that ended the episode, or None (see "Episode End").
         """
         self._guard.check_started("advance")
-        n = self.substeps
-        for name, arr, width in (("ref_pos", ref_pos, 3), ("ref_quat", ref_quat, 4),
-                                 ("ref_twist", ref_twist, 6)):
-            if np.shape(arr) != (n, width):
-                raise ValueError(f"{name} must have shape ({n}, {width}), got {np.shape(arr)}")
-        if np.shape(ref_force_n) != (n,):
-            raise ValueError(f"ref_force_n must have shape ({n},), got {np.shape(ref_force_n)}")
+        _check_reference(self.substeps, ref_pos, ref_quat, ref_twist, ref_force_n)
         return self._advance(ref_pos, ref_quat, ref_twist, ref_force_n, float(inject_j))
 
     def advance_periods(self, ref_pos: np.ndarray, ref_quat: np.ndarray, ref_twist: np.ndarray,
@@ -439,12 +441,7 @@ class WipingEnv(gym.Env):
         """
         self._guard.check_started("advance_periods")
         n = self.substeps * int_arg("n_periods", n_periods, 1, 10**6)
-        for name, arr, width in (("ref_pos", ref_pos, 3), ("ref_quat", ref_quat, 4),
-                                 ("ref_twist", ref_twist, 6)):
-            if np.shape(arr) != (n, width):
-                raise ValueError(f"{name} must have shape ({n}, {width}), got {np.shape(arr)}")
-        if np.shape(ref_force_n) != (n,):
-            raise ValueError(f"ref_force_n must have shape ({n},), got {np.shape(ref_force_n)}")
+        _check_reference(n, ref_pos, ref_quat, ref_twist, ref_force_n)
         if self._surface_mocap >= 0 or self.record_ticks:
             # A moving surface moves between periods, and ticks are recorded period by period.
             return self._advance_one_by_one(ref_pos, ref_quat, ref_twist, ref_force_n, n_periods)
@@ -471,7 +468,7 @@ class WipingEnv(gym.Env):
             if fault is not None:
                 break
         done = rows[:first].tolist()
-        stats = [period_stats(row, 0.0, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl._dt)
+        stats = [period_stats(row, 0.0, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl.dt_s)
                  for row in done]
         for period in stats:
             self._step_index += 1

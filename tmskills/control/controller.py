@@ -127,7 +127,7 @@ class UficController:
         self.last_wrench = np.zeros(6)
         self.ctrl_max = model.actuator_ctrlrange[:7, 1].copy()
         self.q_posture = np.zeros(7)
-        self._dt = float(self.params[ufic.P_DT])
+        self.dt_s = float(self.params[ufic.P_DT])  # the physics' tick
 
     def reset(self, q_posture: np.ndarray, tank_energy_j: float) -> None:
         self.state[:] = 0.0
@@ -219,4 +219,4 @@ class UficController:
                           self.out, self.last_wrench, c.board_contact_adr, ticks, ft_noise)
         if self.record_ticks:
             self.last_ticks = Ticks.from_record(ticks)
-        return period_stats(self.out.tolist(), float(inject_j), self.tank_energy_j, self.halted, self._dt)
+        return period_stats(self.out.tolist(), float(inject_j), self.tank_energy_j, self.halted, self.dt_s)
