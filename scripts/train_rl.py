@@ -2,9 +2,9 @@
 
 For each task (``dirt``: ``tmskills/WipeDirt-v1``; ``tank``: ``tmskills/TankSchedule-v1``) and
 each seed: train PPO (``MlpPolicy``, SB3's default hyperparameters; SAC with ``--algos ppo
-sac``) on ``--workers`` SubprocVecEnv workers (``--threads``: the environments stepped in
-threads of this process instead, :func:`tmskills.envs.vector.thread_vec_env`; measured no
-faster under PPO, see docs/benchmarks.md), with SB3's progress bar; then evaluate, on the
+sac``) on ``--workers`` environments stepped in threads of this process
+(:func:`tmskills.envs.vector.thread_vec_env`; ``--processes``: in SubprocVecEnv workers, the
+same results, slower: docs/benchmarks.md), with SB3's progress bar; then evaluate, on the
 same held-out episodes per seed, the random policy, the zero action, the scripted baselines
 (dirt: a planned zigzag and the area planner on the dirt map; tank: the scalar budgets
 0.03 J / 200 J / the expert's estimate, and the learned TCN schedule if ``--estimator`` names
@@ -23,7 +23,7 @@ environment steps, per seed and mean, with the baselines' evaluated returns), th
 
     pip install -e ".[rl]"
     python scripts/train_rl.py [--quick] [--tasks dirt tank] [--algos ppo] [--seeds 0 1 2]
-        [--dirt-steps N] [--tank-steps N] [--eval-episodes N] [--workers 2] [--threads]
+        [--dirt-steps N] [--tank-steps N] [--eval-episodes N] [--workers 2] [--processes]
         [--randomise]
         [--estimator runs/tcn] [--out runs/rl] [--update-readme]
 """
@@ -177,7 +177,7 @@ class _Factory:
 
 
 def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
-          progress: bool, threads: bool = False, env_kwargs: dict | None = None,
+          progress: bool, threads: bool = True, env_kwargs: dict | None = None,
           tag: str = "", reuse: bool = True) -> tuple[object, list[dict], float]:
     import torch
     from stable_baselines3 import PPO, SAC
@@ -377,15 +377,19 @@ def main() -> None:
     p.add_argument("--dirt-steps", type=int, default=None, help="training steps per seed (dirt)")
     p.add_argument("--tank-steps", type=int, default=None, help="training steps per seed (tank)")
     p.add_argument("--eval-episodes", type=int, default=None, help="per seed and policy (20)")
-    p.add_argument("--workers", type=int, default=2, help="SubprocVecEnv workers (1: in process)")
+    p.add_argument("--workers", type=int, default=2,
+                   help="environments stepped side by side (1: one, in the main thread)")
     p.add_argument("--randomise", action="store_true",
                    help="also train on the randomised dirt task (friction, F/T noise, clean band, "
                         "surface pose, latency) "
                         "and evaluate that agent on the plain and the randomised task")
     p.add_argument("--randomised-seeds", nargs="+", type=int, default=None,
                    help="with --randomise: the seeds of the randomised agent (default: --seeds)")
-    p.add_argument("--threads", action="store_true",
-                   help="step the --workers environments in threads of this process, not in workers")
+    stepping = p.add_mutually_exclusive_group()
+    stepping.add_argument("--threads", dest="processes", action="store_false", default=False,
+                          help="step the --workers environments in threads of this process (the default)")
+    stepping.add_argument("--processes", action="store_true",
+                          help="step them in SubprocVecEnv worker processes instead")
     p.add_argument("--estimator", default=None, help="trained estimator run for the TCN schedule")
     p.add_argument("--out", default="runs/rl")
     p.add_argument("--quick", action="store_true", help="a smoke run: one seed, 4k steps, 4 episodes")
@@ -431,7 +435,7 @@ def main() -> None:
             for seed in args.seeds:
                 print(f"[{name}] training {algo.upper()} seed {seed} for {steps:,} steps", flush=True)
                 model, curve, wall = train(task, algo, seed, steps, args.workers, out,
-                                           progress=not args.no_progress, threads=args.threads,
+                                           progress=not args.no_progress, threads=not args.processes,
                                            reuse=not args.retrain)
                 evals.append(evaluate(task, eval_env, ModelPolicy(model, algo.upper()), seed, episodes))
                 model.set_random_seed(seed)   # the sampled actions are reproducible too
@@ -455,7 +459,7 @@ def main() -> None:
                 for seed in seeds:
                     print(f"[{name}] training {algo.upper()} seed {seed} on the randomised task", flush=True)
                     model, _, wall = train(task, algo, seed, steps, args.workers, out,
-                                           progress=not args.no_progress, threads=args.threads,
+                                           progress=not args.no_progress, threads=not args.processes,
                                            env_kwargs={**task.train_kwargs, **task.randomised_kwargs},
                                            tag="_randomised", reuse=not args.retrain)
                     policy = ModelPolicy(model, algo.upper())
