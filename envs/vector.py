@@ -6,8 +6,10 @@ than a pipe round trip to a worker process costs: threads of one process are how
 step two environments at twice the rate.
 
 * :class:`ThreadVectorEnv` is a ``gymnasium.vector.VectorEnv`` (Gymnasium's semantics exactly:
-  it is :class:`gymnasium.vector.SyncVectorEnv` with the per-environment work run in a thread
-  pool, so autoreset modes, info merging, ``call``/``get_attr`` and seeding are Gymnasium's).
+  it is :class:`gymnasium.vector.SyncVectorEnv` with the per-environment work run side by side,
+  environment 0 on the calling thread and each other on a persistent thread of its own
+  (:class:`Workers`), so autoreset modes, info merging, ``call``/``get_attr`` and seeding are
+  Gymnasium's).
   The registered ids reach it through ``gym.make_vec(id, num_envs=n,
   vectorization_mode="vector_entry_point")``.
 * :func:`thread_vec_env` is the same for Stable-Baselines3 (its ``DummyVecEnv`` with the
@@ -21,7 +23,8 @@ environment order, so a run is identical to n single environments with the same 
 from __future__ import annotations
 
 import functools
-from concurrent.futures import ThreadPoolExecutor
+import queue
+import threading
 from copy import deepcopy
 from typing import Any, Callable, Sequence
 
@@ -43,16 +46,70 @@ def copy_infos(infos: list[dict]) -> list[dict]:
              for key, value in info.items()} for info in infos]
 
 
+class Workers:
+    """Run ``fn(0), ..., fn(n - 1)`` side by side: ``fn(0)`` on the calling thread, each other
+    on a persistent thread of its own; the results in order.
+
+    A step of a short-period environment is a quarter of a millisecond, so the hand-off counts:
+    ``ThreadPoolExecutor.map`` of two calls that do nothing took 55 us, these queues 13 us
+    (and a vector step of two do-nothing environments 110-124 us through the pool against
+    17 us without threads). An exception in any call is raised after all have returned, so no
+    environment is left in the middle of a step.
+    """
+
+    def __init__(self, n: int, name: str):
+        self._lanes = [(queue.SimpleQueue(), queue.SimpleQueue()) for _ in range(n - 1)]
+        self._threads = [threading.Thread(target=self._serve, args=lane, name=f"{name}-{i + 1}",
+                                          daemon=True) for i, lane in enumerate(self._lanes)]
+        for thread in self._threads:
+            thread.start()
+
+    @staticmethod
+    def _serve(inbox: queue.SimpleQueue, outbox: queue.SimpleQueue) -> None:
+        while (task := inbox.get()) is not None:
+            fn, i = task
+            try:
+                outbox.put((True, fn(i)))
+            except BaseException as error:  # noqa: BLE001 -- handed to the caller, raised there
+                outbox.put((False, error))
+
+    def map(self, fn: Callable[[int], Any]) -> list:
+        for i, (inbox, _) in enumerate(self._lanes, start=1):
+            inbox.put((fn, i))
+        results: list = [None] * (len(self._lanes) + 1)
+        error = None
+        try:
+            results[0] = fn(0)
+        except BaseException as caught:  # noqa: BLE001 -- raised once every lane has returned
+            error = caught
+        for i, (_, outbox) in enumerate(self._lanes, start=1):
+            ok, value = outbox.get()
+            if ok:
+                results[i] = value
+            elif error is None:
+                error = value
+        if error is not None:
+            raise error
+        return results
+
+    def close(self) -> None:
+        for inbox, _ in self._lanes:
+            inbox.put(None)
+        for thread in self._threads:
+            thread.join()
+        self._lanes, self._threads = [], []
+
+
 class ThreadVectorEnv(SyncVectorEnv):
     """``SyncVectorEnv`` whose sub-environments reset and step concurrently, one thread each."""
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], **kwargs):
         super().__init__(env_fns, **kwargs)
-        self._pool = ThreadPoolExecutor(max_workers=self.num_envs, thread_name_prefix="tmskills-env")
+        self._workers = Workers(self.num_envs, "tmskills-env")
 
     def _map(self, fn, *columns) -> list:
         """``[fn(i, *row) for each env i]``, the calls in parallel, the results in env order."""
-        return list(self._pool.map(fn, range(self.num_envs), *columns))
+        return self._workers.map(lambda i: fn(i, *(column[i] for column in columns)))
 
     def reset(self, *, seed: int | list[int | None] | None = None,
               options: dict[str, Any] | None = None):
@@ -124,7 +181,7 @@ class ThreadVectorEnv(SyncVectorEnv):
                 np.copy(self._rewards), np.copy(self._terminations), np.copy(self._truncations), infos)
 
     def close_extras(self, **kwargs):
-        self._pool.shutdown(wait=True)
+        self._workers.close()
         super().close_extras(**kwargs)
 
 
@@ -168,7 +225,7 @@ def thread_vec_env_class() -> type:
 
         def __init__(self, fns):
             super().__init__(list(fns))
-            self._pool = ThreadPoolExecutor(max_workers=self.num_envs, thread_name_prefix="tmskills-sb3")
+            self._workers = Workers(self.num_envs, "tmskills-sb3")
 
         def step_wait(self):
             def one(i):
@@ -182,7 +239,7 @@ def thread_vec_env_class() -> type:
                 return obs, reward, terminated or truncated, info, reset_info
 
             for i, (obs, reward, done, info, reset_info) in enumerate(
-                    self._pool.map(one, range(self.num_envs))):
+                    self._workers.map(one)):
                 self.buf_rews[i], self.buf_dones[i], self.buf_infos[i] = reward, done, info
                 if reset_info is not None:
                     self.reset_infos[i] = reset_info
@@ -195,7 +252,7 @@ def thread_vec_env_class() -> type:
                 options = {"options": self._options[i]} if self._options[i] else {}
                 return self.envs[i].reset(seed=self._seeds[i], **options)
 
-            for i, (obs, info) in enumerate(self._pool.map(one, range(self.num_envs))):
+            for i, (obs, info) in enumerate(self._workers.map(one)):
                 self.reset_infos[i] = info
                 self._save_obs(i, obs)
             self._reset_seeds()
@@ -203,7 +260,7 @@ def thread_vec_env_class() -> type:
             return self._obs_from_buf()
 
         def close(self):
-            self._pool.shutdown(wait=True)
+            self._workers.close()
             super().close()
 
     ThreadVecEnv.__module__ = __name__

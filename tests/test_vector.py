@@ -141,3 +141,24 @@ def test_the_sb3_adapters_info_copy_is_a_deep_copy():
     np.testing.assert_array_equal(copied[0]["d"], deepcopy(infos)[0]["d"])
     shared[0] = 7.0
     assert copied[0]["d"][0] == 0.0
+
+
+def test_workers_return_in_order_and_raise_after_every_call_has_returned():
+    from tmskills.envs.vector import Workers
+
+    workers = Workers(3, "test")
+    assert workers.map(lambda i: (i, threading.current_thread().name)) == [
+        (0, threading.current_thread().name), (1, "test-1"), (2, "test-2")]
+    finished = []
+
+    def fail_on_one(i):
+        if i == 1:
+            raise KeyError("lane 1")
+        time.sleep(0.05)
+        finished.append(i)
+        return i
+    with pytest.raises(KeyError, match="lane 1"):
+        workers.map(fail_on_one)
+    assert sorted(finished) == [0, 2]         # the others ran to their end before the raise
+    assert workers.map(lambda i: i * i) == [0, 1, 4]  # and the lanes still serve
+    workers.close()
