@@ -19,7 +19,8 @@ share of one env's step spent in compiled code that runs without the GIL (the 1 
 fault checks, the IK, the dirt grid), and ``bound``
 what two threads can give at most with the rest serialised. Beside it,
 ``cores``: two processes of a pure-Python loop over one (2.0 when two cores were free; a
-lower figure says the machine was shared and caps every ``x``).
+lower figure says the machine was shared and caps every ``x``); and what a vector step of two
+do-nothing environments costs, in one thread and in threads (the hand-offs' price).
 
     python scripts/bench_env.py --vector [--ids tmskills/WipeDirt-v1 ...] [--seconds 4] [--json]
 
@@ -304,15 +305,57 @@ def bench_per_sim_second(seconds: float, repeats: int) -> dict:
             "ratio": task_cost / sim_cost}
 
 
+class _DoNothing:
+    """An environment whose step costs nothing: what is left is the vector env's own cost."""
+
+    def __new__(cls):
+        import gymnasium as gym
+
+        class DoNothing(gym.Env):
+            observation_space = gym.spaces.Box(-1.0, 1.0, (42,), np.float64)
+            action_space = gym.spaces.Box(-1.0, 1.0, (8,), np.float64)
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                return np.zeros(42), {"power": 0.0}
+
+            def step(self, action):
+                return np.zeros(42), 0.0, False, False, {"power": 0.0}
+        return DoNothing()
+
+
+def handoff_us(steps: int = 3000, repeats: int = 5) -> dict:
+    """µs per vector step of two do-nothing envs: in one thread (Gymnasium's SyncVectorEnv,
+    SB3's DummyVecEnv) and in threads (tmskills.envs.vector): the price of the hand-offs."""
+    from gymnasium.vector import SyncVectorEnv
+
+    from tmskills.envs.vector import ThreadVectorEnv, thread_vec_env
+    venvs = {"gym_sync": (SyncVectorEnv([_DoNothing] * 2), True),
+             "gym_thread": (ThreadVectorEnv([_DoNothing] * 2), True)}
+    try:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+        venvs.update(sb3_dummy=(DummyVecEnv([_DoNothing] * 2), False),
+                     sb3_thread=(thread_vec_env([_DoNothing] * 2), False))
+    except ImportError:
+        pass
+    actions, out = np.zeros((2, 8)), {}
+    for key, (venv, gymnasium_api) in venvs.items():
+        venv.reset(seed=0) if gymnasium_api else venv.reset()
+        out[key] = 1e6 / _rate(lambda: venv.step(actions), steps, 1, repeats)
+        venv.close()
+    return out
+
+
 def main_vector(args) -> None:
     # Two workers need two idle cores: the load before and after says whether they had them.
     load_before, cores_before = os.getloadavg()[0], free_cores()
     rows = [bench_vector(env_id, args.seconds, args.repeats) for env_id in args.ids]
+    handoff = handoff_us()
     load_after, cores_after = os.getloadavg()[0], free_cores()
     if args.json:
         print(json.dumps({"vector": rows, "cpus": os.cpu_count(), "load_before": load_before,
                           "load_after": load_after, "cores_before": cores_before,
-                          "cores_after": cores_after,
+                          "cores_after": cores_after, "handoff_us": handoff,
                           "machine": platform.processor() or platform.machine()}))
         return
     print(f"{os.cpu_count()} CPUs; 1-min load average {load_before:.2f} before, {load_after:.2f} after; "
@@ -328,6 +371,8 @@ def main_vector(args) -> None:
               f"{r['two_thread_bound']:>6.2f} " + " ".join(cells))
     print("nogil: share of one env's step inside compiled code that runs without the GIL; "
           "bound: the most two threads can give, 1 / ((1 - nogil) + nogil / 2)")
+    print("a vector step of two do-nothing envs (us): "
+          + ", ".join(f"{key} {us:.1f}" for key, us in handoff.items()))
 
 
 def main() -> None:
