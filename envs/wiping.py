@@ -470,13 +470,9 @@ class WipingEnv(gym.Env):
         done = rows[:first].tolist()
         stats = [period_stats(row, 0.0, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl.dt_s)
                  for row in done]
-        for period in stats:
-            self._step_index += 1
-            if period.halted and self._halted_at_s is None:
-                self._halted_at_s = self._time_s()
-        self.last_stats = stats[-1]
-        end = first * self.substeps - 1
-        self._desired = (ref_pos[end].copy(), ref_quat[end].copy(), float(ref_force_n[end]))
+        for k, period in enumerate(stats):
+            end = (k + 1) * self.substeps - 1  # the period's last tick
+            self._period_done(period, ref_pos[end], ref_quat[end], ref_force_n[end])
         return stats, rows[:first, periods.R_TCP:periods.R_TCP + 3], fault
 
     def _advance_one_by_one(self, ref_pos, ref_quat, ref_twist, ref_force_n, n_periods: int):
@@ -497,12 +493,17 @@ class WipingEnv(gym.Env):
         noise = (self.np_random.normal(0.0, self.ft_noise_n, self.substeps) if self.ft_noise_n > 0 else None)
         stats = self.controller.run(self.data, ref_pos, ref_quat, ref_twist, ref_force_n,
                                     inject_j=inject_j, ft_noise=noise)
+        self._period_done(stats, ref_pos[-1], ref_quat[-1], ref_force_n[-1])
+        return stats, self._fault()
+
+    def _period_done(self, stats: PeriodStats, pos: np.ndarray, quat: np.ndarray, force_n: float) -> None:
+        """What the end of a control period records: its time, stats, a halt's time, and the
+        desired pose and force it ended on (the observation's)."""
         self._step_index += 1
         self.last_stats = stats
         if stats.halted and self._halted_at_s is None:
             self._halted_at_s = self._time_s()
-        self._desired = (ref_pos[-1].copy(), ref_quat[-1].copy(), float(ref_force_n[-1]))
-        return stats, self._fault()
+        self._desired = (pos.copy(), quat.copy(), float(force_n))
 
     def check_running(self) -> None:
         """Refuse to step an episode that has not begun or has ended (``ResetNeeded``)."""

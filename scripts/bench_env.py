@@ -24,6 +24,12 @@ do-nothing environments costs, in one thread and in threads (the hand-offs' pric
 
     python scripts/bench_env.py --vector [--ids tmskills/WipeDirt-v1 ...] [--seconds 4] [--json]
 
+``--single`` prints only the first of those figures, one env's steps/s per id; it needs
+nothing but the registered ids, so it also measures an older checkout put first on
+``PYTHONPATH`` (a before/after on one machine, alternating the two).
+
+    python scripts/bench_env.py --single [--ids ...] [--seconds 4] [--json]
+
 With ``--per-sim-second`` it compares the task ``WipeDirt-v1`` (random actions) with the
 simulator ``Wiping-v0`` (sliding on the planar box) in wall seconds per simulated second
 (target: the task within 1.3x: its dirt bookkeeping costs less than the physics).
@@ -198,20 +204,16 @@ def nogil_share(step, n: int) -> float:
             setattr(module, name, inner)
 
 
-def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
-    """Env steps/s of one env, and of two envs: in two threads (tmskills.envs.vector, Gymnasium
-    and SB3) and in two worker processes (Gymnasium async, SB3 SubprocVecEnv)."""
-    import gymnasium as gym
-
-    from tmskills.envs.vector import thread_vec_env
-
-    rng = np.random.default_rng(0)
+def _one_env(env_id: str, seconds: float):
+    """One env of ``env_id`` stepping random actions with auto-reset, warmed up (every tank
+    skill planned and its start pose solved once): (env, actions, step function, steps that
+    take about ``seconds``)."""
     env = _make(env_id)
     env.reset(seed=0)
     if hasattr(env.unwrapped, "entry"):  # plan every skill and solve its start pose's IK once
         for i in range(env.unwrapped.n_skills):
             env.reset(options={"skill_index": i})
-    pool = _actions(env_id, env.action_space, rng, 256)
+    pool = _actions(env_id, env.action_space, np.random.default_rng(0), 256)
     counter = [0]
 
     def one():
@@ -223,7 +225,29 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     for _ in range(50):
         one()
     per_step = (time.perf_counter() - t0) / 50
-    n = max(int(seconds / per_step), 20)
+    return env, pool, one, max(int(seconds / per_step), 20)
+
+
+def bench_single(ids, seconds: float, repeats: int) -> dict:
+    """One env's steps/s per id, as ``bench_vector``'s first column, and nothing else: it runs
+    on any tmskills with these ids (an older checkout on PYTHONPATH, for a before/after)."""
+    rates = {}
+    for env_id in ids:
+        env, _, one, n = _one_env(env_id, seconds)
+        rates[env_id] = _rate(one, n, 1, repeats)
+        env.close()
+    return rates
+
+
+def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
+    """Env steps/s of one env, and of two envs: in two threads (tmskills.envs.vector, Gymnasium
+    and SB3) and in two worker processes (Gymnasium async, SB3 SubprocVecEnv)."""
+    import gymnasium as gym
+
+    from tmskills.envs.vector import thread_vec_env
+
+    env, pool, one, n = _one_env(env_id, seconds)
+    counter = [0]
     single = _rate(one, n, 1, repeats)
     share = nogil_share(one, n)
     env.close()
@@ -305,23 +329,21 @@ def bench_per_sim_second(seconds: float, repeats: int) -> dict:
             "ratio": task_cost / sim_cost}
 
 
-class _DoNothing:
+def _do_nothing_env():
     """An environment whose step costs nothing: what is left is the vector env's own cost."""
+    import gymnasium as gym
 
-    def __new__(cls):
-        import gymnasium as gym
+    class DoNothing(gym.Env):
+        observation_space = gym.spaces.Box(-1.0, 1.0, (42,), np.float64)
+        action_space = gym.spaces.Box(-1.0, 1.0, (8,), np.float64)
 
-        class DoNothing(gym.Env):
-            observation_space = gym.spaces.Box(-1.0, 1.0, (42,), np.float64)
-            action_space = gym.spaces.Box(-1.0, 1.0, (8,), np.float64)
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            return np.zeros(42), {"power": 0.0}
 
-            def reset(self, *, seed=None, options=None):
-                super().reset(seed=seed)
-                return np.zeros(42), {"power": 0.0}
-
-            def step(self, action):
-                return np.zeros(42), 0.0, False, False, {"power": 0.0}
-        return DoNothing()
+        def step(self, action):
+            return np.zeros(42), 0.0, False, False, {"power": 0.0}
+    return DoNothing()
 
 
 def handoff_us(steps: int = 3000, repeats: int = 5) -> dict:
@@ -330,12 +352,12 @@ def handoff_us(steps: int = 3000, repeats: int = 5) -> dict:
     from gymnasium.vector import SyncVectorEnv
 
     from tmskills.envs.vector import ThreadVectorEnv, thread_vec_env
-    venvs = {"gym_sync": (SyncVectorEnv([_DoNothing] * 2), True),
-             "gym_thread": (ThreadVectorEnv([_DoNothing] * 2), True)}
+    venvs = {"gym_sync": (SyncVectorEnv([_do_nothing_env] * 2), True),
+             "gym_thread": (ThreadVectorEnv([_do_nothing_env] * 2), True)}
     try:
         from stable_baselines3.common.vec_env import DummyVecEnv
-        venvs.update(sb3_dummy=(DummyVecEnv([_DoNothing] * 2), False),
-                     sb3_thread=(thread_vec_env([_DoNothing] * 2), False))
+        venvs.update(sb3_dummy=(DummyVecEnv([_do_nothing_env] * 2), False),
+                     sb3_thread=(thread_vec_env([_do_nothing_env] * 2), False))
     except ImportError:
         pass
     actions, out = np.zeros((2, 8)), {}
@@ -379,19 +401,26 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--surface", default="planar", help="planar, inclined, curved or all")
     p.add_argument("--seconds", type=float, default=None,
-                   help="simulated seconds per measurement (default 5); with --vector, wall seconds (4)")
+                   help="simulated seconds per measurement (default 5); with --vector or --single, wall seconds (4)")
     p.add_argument("--repeats", type=int, default=None,
-                   help="measurements per figure, the fastest counts (default 5; with --vector 3)")
+                   help="measurements per figure, the fastest counts (default 5; with --vector or --single 3)")
     p.add_argument("--vector", action="store_true", help="one env vs two vectorised workers")
-    p.add_argument("--ids", nargs="+", default=list(VECTOR_IDS), help="with --vector: env ids")
+    p.add_argument("--single", action="store_true",
+                   help="only one env's steps/s per id (--vector's first column)")
+    p.add_argument("--ids", nargs="+", default=list(VECTOR_IDS), help="with --vector or --single: env ids")
     p.add_argument("--per-sim-second", action="store_true",
                    help="WipeDirt-v1 against Wiping-v0, wall seconds per simulated second")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args()
-    if args.vector:
+    if args.vector or args.single:
         args.seconds = 4.0 if args.seconds is None else args.seconds
         args.repeats = 3 if args.repeats is None else args.repeats
-        main_vector(args)
+        if args.vector:
+            main_vector(args)
+            return
+        rates = bench_single(args.ids, args.seconds, args.repeats)
+        print(json.dumps(rates) if args.json else
+              "\n".join(f"{env_id:>26} {rate:>9,.0f} steps/s" for env_id, rate in rates.items()))
         return
     args.seconds = 5.0 if args.seconds is None else args.seconds
     args.repeats = 5 if args.repeats is None else args.repeats
