@@ -23,6 +23,7 @@ environment order, so a run is identical to n single environments with the same 
 from __future__ import annotations
 
 import functools
+import os
 import queue
 import threading
 from copy import deepcopy
@@ -46,51 +47,72 @@ def copy_infos(infos: list[dict]) -> list[dict]:
              for key, value in info.items()} for info in infos]
 
 
+def default_threads() -> int:
+    """The cores this process may run on (its CPU affinity), which is how many threads step."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 class Workers:
-    """Run ``fn(0), ..., fn(n - 1)`` side by side: ``fn(0)`` on the calling thread, each other
-    on a persistent thread of its own; the results in order.
+    """Run ``fn(0), ..., fn(n - 1)`` side by side on ``threads`` lanes (default: one per core,
+    at most n): lane 0 is the calling thread, each other a persistent thread of its own; call i
+    runs on lane ``i % lanes``, a lane's calls one after another; the results in order.
 
     A step of a short-period environment is a quarter of a millisecond, so the hand-off counts:
     ``ThreadPoolExecutor.map`` of two calls that do nothing took 55 us, these queues 13 us
     (and a vector step of two do-nothing environments 110-124 us through the pool against
-    17 us without threads). An exception in any call is raised after all have returned, so no
-    environment is left in the middle of a step.
+    17 us without threads). More threads than cores only contend for the GIL: 8 envs of
+    ``Wiping-v0`` in 8 threads stepped 1.11x one env, in 2 lanes of 4 (docs/benchmarks.md).
+    An exception in any call is raised after all calls have returned, so no environment is
+    left in the middle of a step.
     """
 
-    def __init__(self, n: int, name: str):
-        self._lanes = [(queue.SimpleQueue(), queue.SimpleQueue()) for _ in range(n - 1)]
+    def __init__(self, n: int, name: str, threads: int | None = None):
+        n = int(n)
+        if threads is not None and int(threads) < 1:
+            raise ValueError(f"threads must be >= 1, got {threads}")
+        lanes = max(1, min(n, default_threads() if threads is None else int(threads)))
+        self._n = n
+        self._lanes = [(queue.SimpleQueue(), queue.SimpleQueue()) for _ in range(lanes - 1)]
         self._threads = [threading.Thread(target=self._serve, args=lane, name=f"{name}-{i + 1}",
                                           daemon=True) for i, lane in enumerate(self._lanes)]
         for thread in self._threads:
             thread.start()
 
+    @property
+    def n_lanes(self) -> int:
+        return len(self._lanes) + 1
+
     @staticmethod
-    def _serve(inbox: queue.SimpleQueue, outbox: queue.SimpleQueue) -> None:
-        while (task := inbox.get()) is not None:
-            fn, i = task
+    def _run(fn: Callable[[int], Any], calls: range) -> list:
+        """``(ok, result or exception)`` of each call, every call run whatever the others do."""
+        done = []
+        for i in calls:
             try:
-                outbox.put((True, fn(i)))
+                done.append((True, fn(i)))
             except BaseException as error:  # noqa: BLE001 -- handed to the caller, raised there
-                outbox.put((False, error))
+                done.append((False, error))
+        return done
+
+    @classmethod
+    def _serve(cls, inbox: queue.SimpleQueue, outbox: queue.SimpleQueue) -> None:
+        while (task := inbox.get()) is not None:
+            outbox.put(cls._run(*task))
 
     def map(self, fn: Callable[[int], Any]) -> list:
-        for i, (inbox, _) in enumerate(self._lanes, start=1):
-            inbox.put((fn, i))
-        results: list = [None] * (len(self._lanes) + 1)
-        error = None
-        try:
-            results[0] = fn(0)
-        except BaseException as caught:  # noqa: BLE001 -- raised once every lane has returned
-            error = caught
-        for i, (_, outbox) in enumerate(self._lanes, start=1):
-            ok, value = outbox.get()
-            if ok:
-                results[i] = value
-            elif error is None:
-                error = value
-        if error is not None:
-            raise error
-        return results
+        step = self.n_lanes
+        for lane, (inbox, _) in enumerate(self._lanes, start=1):
+            inbox.put((fn, range(lane, self._n, step)))
+        done: list = [None] * self._n
+        done[0::step] = self._run(fn, range(0, self._n, step))
+        for lane, (_, outbox) in enumerate(self._lanes, start=1):
+            done[lane::step] = outbox.get()
+        for ok, value in done:
+            if not ok:
+                raise value
+        return [value for _, value in done]
 
     def close(self) -> None:
         for inbox, _ in self._lanes:
@@ -101,11 +123,12 @@ class Workers:
 
 
 class ThreadVectorEnv(SyncVectorEnv):
-    """``SyncVectorEnv`` whose sub-environments reset and step concurrently, one thread each."""
+    """``SyncVectorEnv`` whose sub-environments reset and step concurrently on ``threads``
+    threads (default: one per core; :class:`Workers`)."""
 
-    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], **kwargs):
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], threads: int | None = None, **kwargs):
         super().__init__(env_fns, **kwargs)
-        self._workers = Workers(self.num_envs, "tmskills-env")
+        self._workers = Workers(self.num_envs, "tmskills-env", threads)
 
     def _map(self, fn, *columns) -> list:
         """``[fn(i, *row) for each env i]``, the calls in parallel, the results in env order."""
@@ -192,10 +215,10 @@ def vector_entry(env_id: str) -> Callable[..., ThreadVectorEnv]:
 
     def make_vector(num_envs: int = 1, max_episode_steps: int | None = None,
                     autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                    **kwargs) -> ThreadVectorEnv:
+                    threads: int | None = None, **kwargs) -> ThreadVectorEnv:
         def make_one():
             return gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
-        return ThreadVectorEnv([make_one] * int(num_envs), autoreset_mode=autoreset_mode)
+        return ThreadVectorEnv([make_one] * int(num_envs), threads=threads, autoreset_mode=autoreset_mode)
 
     make_vector.__name__ = make_vector.__qualname__ = f"make_vector[{env_id}]"
     return make_vector
@@ -207,10 +230,10 @@ wipe_dirt_v1 = vector_entry("tmskills/WipeDirt-v1")
 tank_schedule_v1 = vector_entry("tmskills/TankSchedule-v1")
 
 
-def thread_vec_env(env_fns: Sequence[Callable[[], gym.Env]]):
-    """Stable-Baselines3's ``DummyVecEnv`` with its environments stepped in threads: an instance
-    of :func:`thread_vec_env_class`."""
-    return thread_vec_env_class()(env_fns)
+def thread_vec_env(env_fns: Sequence[Callable[[], gym.Env]], threads: int | None = None):
+    """Stable-Baselines3's ``DummyVecEnv`` with its environments stepped on ``threads`` threads
+    (default: one per core): an instance of :func:`thread_vec_env_class`."""
+    return thread_vec_env_class()(env_fns, threads)
 
 
 @functools.cache
@@ -223,9 +246,9 @@ def thread_vec_env_class() -> type:
         """SB3 semantics (auto-reset, ``terminal_observation``, ``TimeLimit.truncated``),
         each environment's step and reset on its own thread."""
 
-        def __init__(self, fns):
+        def __init__(self, fns, threads: int | None = None):
             super().__init__(list(fns))
-            self._workers = Workers(self.num_envs, "tmskills-sb3")
+            self._workers = Workers(self.num_envs, "tmskills-sb3", threads)
 
         def step_wait(self):
             def one(i):

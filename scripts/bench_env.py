@@ -13,8 +13,9 @@ With ``--vector`` it measures instead what vectorised training gets, for every r
 (``--ids`` to choose): environment steps per second of one env in a plain loop, of two
 threads of this process (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``,
 tmskills.envs.vector; and its Stable-Baselines3 adapter, if installed), and of two worker
-processes (``vectorization_mode="async"``; SB3's ``SubprocVecEnv``), with random actions and
-auto-reset; ``x`` is two envs' rate over one env's (target >= 1.7 on 2 cores); ``nogil`` the
+processes (``vectorization_mode="async"``; SB3's ``SubprocVecEnv``), and of eight envs in
+threads, one per core (Gymnasium and SB3, ``8``), with random actions and auto-reset; ``x`` is
+that rate over one env's (target for two envs >= 1.7 on 2 cores); ``nogil`` the
 share of one env's step spent in compiled code that runs without the GIL (the 1 kHz loop, the
 fault checks, the IK, the dirt grid), and ``bound``
 what two threads can give at most with the rest serialised. Beside it,
@@ -241,7 +242,11 @@ def bench_single(ids, seconds: float, repeats: int) -> dict:
 
 def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     """Env steps/s of one env, and of two envs: in two threads (tmskills.envs.vector, Gymnasium
-    and SB3) and in two worker processes (Gymnasium async, SB3 SubprocVecEnv)."""
+    and SB3) and in two worker processes (Gymnasium async, SB3 SubprocVecEnv); and of eight
+    envs in threads, one thread per core (``*8``: more envs than cores, so that one env's
+    Python runs while another's compiled loop does). One env is measured before and after the
+    others and its faster figure counts, so a machine that slows down mid-run does not
+    flatter the ratios."""
     import gymnasium as gym
 
     from tmskills.envs.vector import thread_vec_env
@@ -250,21 +255,19 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     counter = [0]
     single = _rate(one, n, 1, repeats)
     share = nogil_share(one, n)
-    env.close()
     # Amdahl: the share of a step spent outside the nogil loop runs one thread at a time.
-    row = {"id": env_id, "single_steps_per_s": single, "nogil_share": share,
-           "two_thread_bound": 1.0 / ((1.0 - share) + share / 2)}
-
-    pairs = pool[:254].reshape((127, 2) + pool.shape[1:])
+    row = {"id": env_id, "nogil_share": share, "two_thread_bound": 1.0 / ((1.0 - share) + share / 2)}
     plan = hasattr(env.unwrapped, "entry")
 
-    def stepper(venv):
+    def stepper(venv, k):
+        groups = pool[:len(pool) // k * k].reshape((-1, k) + pool.shape[1:])
+
         def step():
             counter[0] += 1
-            venv.step(pairs[counter[0] % len(pairs)])
+            venv.step(groups[counter[0] % len(groups)])
         return step
 
-    def measure(key, venv, gymnasium_api: bool):
+    def measure(key, venv, gymnasium_api: bool, k: int = 2):
         for i in range(env.unwrapped.n_skills if plan else 0):  # plan, and solve each start's IK
             if gymnasium_api:
                 venv.reset(options={"skill_index": i})
@@ -273,29 +276,41 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
                 venv.reset()
                 venv.set_options(None)
         if gymnasium_api:
-            venv.reset(seed=[0, 1])
+            venv.reset(seed=list(range(k)))
         else:
             venv.seed(0)
             venv.reset()
         for _ in range(50):
-            stepper(venv)()
-        row[key] = _rate(stepper(venv), n // 2, 2, repeats)
+            stepper(venv, k)()
+        row[key] = _rate(stepper(venv, k), max(n // k, 20), k, repeats)
         venv.close()
 
+    kwargs = VECTOR_KWARGS.get(env_id, {})
     measure("gym_thread_steps_per_s", gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point",
-                                                   **VECTOR_KWARGS.get(env_id, {})), True)
+                                                   **kwargs), True)
     measure("gym_async_steps_per_s", gym.vector.AsyncVectorEnv([_Factory(env_id)] * 2), True)
+    measure("gym_thread8_steps_per_s", gym.make_vec(env_id, num_envs=8, vectorization_mode="vector_entry_point",
+                                                    **kwargs), True, 8)
     try:
         from stable_baselines3.common.vec_env import SubprocVecEnv
     except ImportError:
-        row["sb3_thread_steps_per_s"] = row["sb3_subproc_steps_per_s"] = None
+        row["sb3_thread_steps_per_s"] = row["sb3_subproc_steps_per_s"] = row["sb3_thread8_steps_per_s"] = None
     else:
         measure("sb3_thread_steps_per_s", thread_vec_env([_Factory(env_id)] * 2), False)
         measure("sb3_subproc_steps_per_s", SubprocVecEnv([_Factory(env_id)] * 2), False)
-    for key in ("gym_thread", "gym_async", "sb3_thread", "sb3_subproc"):
+        measure("sb3_thread8_steps_per_s", thread_vec_env([_Factory(env_id)] * 8), False, 8)
+    row["single_steps_per_s"] = single = max(single, _rate(one, n, 1, repeats))
+    env.close()
+    for key in VECTOR_COLUMNS:
         rate = row[f"{key}_steps_per_s"]
         row[f"{key}_scaling"] = rate / single if rate else None
     return row
+
+
+# bench_vector's columns: key, title.
+VECTOR_COLUMNS = {"gym_thread": "2 threads/s", "gym_async": "2 async/s", "sb3_thread": "SB3 threads/s",
+                  "sb3_subproc": "SB3 subproc/s", "gym_thread8": "8 in threads/s",
+                  "sb3_thread8": "SB3 8 thr./s"}
 
 
 def bench_per_sim_second(seconds: float, repeats: int) -> dict:
@@ -382,8 +397,7 @@ def main_vector(args) -> None:
         return
     print(f"{os.cpu_count()} CPUs; 1-min load average {load_before:.2f} before, {load_after:.2f} after; "
           f"cores free (two pure-Python processes over one) {cores_before:.2f} before, {cores_after:.2f} after")
-    cols = (("gym_thread", "2 threads/s"), ("gym_async", "2 async/s"), ("sb3_thread", "SB3 threads/s"),
-            ("sb3_subproc", "SB3 subproc/s"))
+    cols = VECTOR_COLUMNS.items()
     print(f"{'id':>26} {'1 env/s':>9} {'nogil':>6} {'bound':>6} "
           + " ".join(f"{title:>14} {'x':>5}" for _, title in cols))
     for r in rows:

@@ -146,7 +146,7 @@ def test_the_sb3_adapters_info_copy_is_a_deep_copy():
 def test_workers_return_in_order_and_raise_after_every_call_has_returned():
     from tmskills.envs.vector import Workers
 
-    workers = Workers(3, "test")
+    workers = Workers(3, "test", threads=3)
     assert workers.map(lambda i: (i, threading.current_thread().name)) == [
         (0, threading.current_thread().name), (1, "test-1"), (2, "test-2")]
     finished = []
@@ -162,3 +162,27 @@ def test_workers_return_in_order_and_raise_after_every_call_has_returned():
     assert sorted(finished) == [0, 2]         # the others ran to their end before the raise
     assert workers.map(lambda i: i * i) == [0, 1, 4]  # and the lanes still serve
     workers.close()
+
+
+def test_workers_spread_more_calls_than_threads_over_lanes_in_order():
+    from tmskills.envs.vector import Workers
+
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        Workers(2, "test", threads=0)
+    workers = Workers(5, "lane", threads=2)
+    assert workers.n_lanes == 2
+    me = threading.current_thread().name
+    assert workers.map(lambda i: (i, threading.current_thread().name)) == [
+        (0, me), (1, "lane-1"), (2, me), (3, "lane-1"), (4, me)]
+    ran = []
+
+    def fail_on_two(i):
+        ran.append(i)
+        if i == 2:
+            raise KeyError("call 2")
+        return i
+    with pytest.raises(KeyError, match="call 2"):
+        workers.map(fail_on_two)
+    assert sorted(ran) == [0, 1, 2, 3, 4]     # the lane went on past the failing call
+    workers.close()
+    assert Workers(3, "one", threads=1).map(lambda i: threading.current_thread().name) == [me] * 3
