@@ -244,20 +244,23 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     """Env steps/s of one env, and of two envs: in two threads (tmskills.envs.vector, Gymnasium
     and SB3) and in two worker processes (Gymnasium async, SB3 SubprocVecEnv); and of eight
     envs in threads, one thread per core (``*8``: more envs than cores, so that one env's
-    Python runs while another's compiled loop does). One env is measured before and after the
-    others and its faster figure counts, so a machine that slows down mid-run does not
-    flatter the ratios."""
+    Python runs while another's compiled loop does).
+
+    The shared machine's free cores come and go within seconds, so every configuration is
+    measured in ``4 * repeats`` short windows taken in turn (one env, then each vector env, then
+    again), and the fastest window of each counts: every figure then comes from the moments
+    the machine was least disturbed, in the same minutes for all.
+    """
     import gymnasium as gym
 
     from tmskills.envs.vector import thread_vec_env
 
     env, pool, one, n = _one_env(env_id, seconds)
-    counter = [0]
-    single = _rate(one, n, 1, repeats)
     share = nogil_share(one, n)
     # Amdahl: the share of a step spent outside the nogil loop runs one thread at a time.
     row = {"id": env_id, "nogil_share": share, "two_thread_bound": 1.0 / ((1.0 - share) + share / 2)}
     plan = hasattr(env.unwrapped, "entry")
+    counter = [0]
 
     def stepper(venv, k):
         groups = pool[:len(pool) // k * k].reshape((-1, k) + pool.shape[1:])
@@ -267,7 +270,7 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
             venv.step(groups[counter[0] % len(groups)])
         return step
 
-    def measure(key, venv, gymnasium_api: bool, k: int = 2):
+    def ready(venv, gymnasium_api: bool, k: int):
         for i in range(env.unwrapped.n_skills if plan else 0):  # plan, and solve each start's IK
             if gymnasium_api:
                 venv.reset(options={"skill_index": i})
@@ -280,27 +283,36 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
         else:
             venv.seed(0)
             venv.reset()
+        step = stepper(venv, k)
         for _ in range(50):
-            stepper(venv, k)()
-        row[key] = _rate(stepper(venv, k), max(n // k, 20), k, repeats)
-        venv.close()
+            step()
+        return venv, step, k
 
     kwargs = VECTOR_KWARGS.get(env_id, {})
-    measure("gym_thread_steps_per_s", gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point",
-                                                   **kwargs), True)
-    measure("gym_async_steps_per_s", gym.vector.AsyncVectorEnv([_Factory(env_id)] * 2), True)
-    measure("gym_thread8_steps_per_s", gym.make_vec(env_id, num_envs=8, vectorization_mode="vector_entry_point",
-                                                    **kwargs), True, 8)
+    runs = {"single": (env, one, 1),
+            "gym_thread": ready(gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point",
+                                             **kwargs), True, 2),
+            "gym_async": ready(gym.vector.AsyncVectorEnv([_Factory(env_id)] * 2), True, 2),
+            "gym_thread8": ready(gym.make_vec(env_id, num_envs=8, vectorization_mode="vector_entry_point",
+                                              **kwargs), True, 8)}
     try:
         from stable_baselines3.common.vec_env import SubprocVecEnv
     except ImportError:
         row["sb3_thread_steps_per_s"] = row["sb3_subproc_steps_per_s"] = row["sb3_thread8_steps_per_s"] = None
     else:
-        measure("sb3_thread_steps_per_s", thread_vec_env([_Factory(env_id)] * 2), False)
-        measure("sb3_subproc_steps_per_s", SubprocVecEnv([_Factory(env_id)] * 2), False)
-        measure("sb3_thread8_steps_per_s", thread_vec_env([_Factory(env_id)] * 8), False, 8)
-    row["single_steps_per_s"] = single = max(single, _rate(one, n, 1, repeats))
-    env.close()
+        runs.update(sb3_thread=ready(thread_vec_env([_Factory(env_id)] * 2), False, 2),
+                    sb3_subproc=ready(SubprocVecEnv([_Factory(env_id)] * 2), False, 2),
+                    sb3_thread8=ready(thread_vec_env([_Factory(env_id)] * 8), False, 8))
+    windows = 4 * repeats
+    best = dict.fromkeys(runs, 0.0)
+    for _ in range(windows):
+        for key, (_, step, k) in runs.items():
+            best[key] = max(best[key], _rate(step, max(n // windows // k, 10), k, 1))
+    for venv, _, _ in runs.values():
+        venv.close()
+    row["single_steps_per_s"] = single = best.pop("single")
+    for key, rate in best.items():
+        row[f"{key}_steps_per_s"] = rate
     for key in VECTOR_COLUMNS:
         rate = row[f"{key}_steps_per_s"]
         row[f"{key}_scaling"] = rate / single if rate else None

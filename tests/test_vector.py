@@ -186,3 +186,38 @@ def test_workers_spread_more_calls_than_threads_over_lanes_in_order():
     assert sorted(ran) == [0, 1, 2, 3, 4]     # the lane went on past the failing call
     workers.close()
     assert Workers(3, "one", threads=1).map(lambda i: threading.current_thread().name) == [me] * 3
+
+
+def _assert_infos_equal(a: dict, b: dict):
+    assert list(sorted(a)) == list(sorted(b))
+    for key, value in a.items():
+        if isinstance(value, dict):
+            _assert_infos_equal(value, b[key])
+        else:
+            assert value.dtype == b[key].dtype and value.shape == b[key].shape, key
+            for x, y in zip(value, b[key]):
+                np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_more_envs_than_threads_equal_gymnasiums_sync_vector_env(mode):
+    """Five envs on two threads: observations, rewards, end flags and infos (final ones too)
+    as SyncVectorEnv steps them one after another."""
+    from gymnasium.vector import SyncVectorEnv
+
+    fns = [lambda: gym.make("tmskills/Wiping-v0", max_episode_steps=3)] * 5
+    threaded = ThreadVectorEnv(fns, threads=2, autoreset_mode=mode)
+    sync = SyncVectorEnv(fns, autoreset_mode=mode)
+    a, b = threaded.reset(seed=4), sync.reset(seed=4)
+    np.testing.assert_array_equal(a[0], b[0])
+    _assert_infos_equal(a[1], b[1])
+    finals = 0
+    for actions in _actions(threaded.single_action_space, 7, 5, "tmskills/Wiping-v0"):
+        a, b = threaded.step(actions), sync.step(actions)
+        for x, y in zip(a[:4], b[:4]):
+            np.testing.assert_array_equal(x, y)
+        _assert_infos_equal(a[4], b[4])
+        finals += "final_info" in a[4]
+    assert finals >= 1 if mode == AutoresetMode.SAME_STEP else finals == 0
+    threaded.close()
+    sync.close()
