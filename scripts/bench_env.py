@@ -31,6 +31,11 @@ nothing but the registered ids, so it also measures an older checkout put first 
 
     python scripts/bench_env.py --single [--ids ...] [--seconds 4] [--json]
 
+``--anatomy`` times the parts of a vector step of two envs in two threads (the SB3 adapter):
+when each env's step, Python, compiled loop and Python again begin and end (median us).
+
+    python scripts/bench_env.py --anatomy [--ids tmskills/Wiping-v0 ...] [--json]
+
 With ``--per-sim-second`` it compares the task ``WipeDirt-v1`` (random actions) with the
 simulator ``Wiping-v0`` (sliding on the planar box) in wall seconds per simulated second
 (target: the task within 1.3x: its dirt bookkeeping costs less than the physics).
@@ -165,6 +170,44 @@ def free_cores(n: int = 3_000_000) -> float:
         pool.map(_busy, [n, n])
         two = time.perf_counter() - t0
     return 2 * one / two
+
+
+class _LoopPair:
+    """The ceiling of every thread scaling: the compiled 1 kHz loop alone (no Python between
+    its calls) on one env, and on two envs in two threads at once. On a machine whose cores
+    are free, two threads run it at 2.0x; a shared machine's cores slow each other down."""
+
+    TICKS = 100
+
+    def __init__(self):
+        self.envs = [WipingEnv("planar", 0.4) for _ in range(2)]
+        self.refs = []
+        for env in self.envs:
+            env.reset(seed=0)
+            pos, quat, _, f_d = env._reference_slice(np.zeros(env.action_space.shape))
+            n = self.TICKS
+            self.refs.append((np.repeat(pos[-1:], n, 0), np.repeat(quat[-1:], n, 0), np.zeros((n, 6)),
+                              np.full(n, f_d)))
+
+    def _loop(self, i: int, calls: int) -> None:
+        env, ref = self.envs[i], self.refs[i]
+        for _ in range(calls):
+            env.controller.run(env.data, *ref)
+
+    def one(self, calls: int) -> float:
+        t0 = time.perf_counter()
+        self._loop(0, calls)
+        return calls / (time.perf_counter() - t0)
+
+    def two(self, calls: int) -> float:
+        import threading
+
+        other = threading.Thread(target=self._loop, args=(1, calls))
+        t0 = time.perf_counter()
+        other.start()
+        self._loop(0, calls)
+        other.join()
+        return 2 * calls / (time.perf_counter() - t0)
 
 
 def _nogil_entries():
@@ -305,11 +348,15 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
                     sb3_thread8=ready(thread_vec_env([_Factory(env_id)] * 8), False, 8))
     windows = 4 * repeats
     best = dict.fromkeys(runs, 0.0)
+    loops, loop_best = _LoopPair(), [0.0, 0.0]
+    loop_calls = max(int(seconds / windows / (_LoopPair.TICKS * 2e-5)), 5)  # ~20 us a tick
     for _ in range(windows):
         for key, (_, step, k) in runs.items():
             best[key] = max(best[key], _rate(step, max(n // windows // k, 10), k, 1))
+        loop_best = [max(loop_best[0], loops.one(loop_calls)), max(loop_best[1], loops.two(loop_calls))]
     for venv, _, _ in runs.values():
         venv.close()
+    row["loop_cores"] = loop_best[1] / loop_best[0]
     row["single_steps_per_s"] = single = best.pop("single")
     for key, rate in best.items():
         row[f"{key}_steps_per_s"] = rate
@@ -395,6 +442,63 @@ def handoff_us(steps: int = 3000, repeats: int = 5) -> dict:
     return out
 
 
+def vector_step_anatomy(env_id: str = "tmskills/Wiping-v0", steps: int = 2000) -> dict:
+    """Where a vector step of two envs in two threads (the SB3 adapter) goes, median us from
+    the step's start: when each env's step begins, its compiled loop begins and ends, and its
+    step ends; and when the vector step returns. Python before and after each loop holds the
+    GIL, so only the loops overlap."""
+    import threading
+
+    from tmskills.control import ufic
+    from tmskills.envs.vector import thread_vec_env
+
+    venv = thread_vec_env([_Factory(env_id)] * 2)
+    venv.seed(0)
+    venv.reset()
+    marks: list = []
+    clock, inner = time.perf_counter_ns, ufic.run_substeps
+
+    def loop(*args):
+        t0 = clock()
+        inner(*args)
+        marks.append(("loop", threading.get_ident(), t0, clock()))
+
+    def timed_step(step):
+        def call(action):
+            t0 = clock()
+            result = step(action)
+            marks.append(("step", threading.get_ident(), t0, clock()))
+            return result
+        return call
+    for env in venv.envs:
+        env.step = timed_step(env.step)
+    actions = _actions(env_id, venv.action_space, np.random.default_rng(0), 2)
+    ufic.run_substeps = loop
+    try:
+        for _ in range(200):
+            venv.step(actions)
+        marks.clear()
+        spans = []
+        for _ in range(steps):
+            t0 = clock()
+            venv.step(actions)
+            spans.append((t0, clock()))
+    finally:
+        ufic.run_substeps = inner
+        venv.close()
+    main, rows = threading.get_ident(), []
+    for start, end in spans:
+        inside = [m for m in marks if start <= m[2] <= end]
+        by = {(kind, ident == main): (t0 - start, t1 - start) for kind, ident, t0, t1 in inside}
+        if len(inside) == 4 and len(by) == 4:
+            rows.append([*by["step", True], *by["loop", True], *by["step", False], *by["loop", False],
+                         end - start])
+    med = np.median(np.array(rows), axis=0) / 1000
+    keys = ("step_start", "step_end", "loop_start", "loop_end")
+    return {"id": env_id, "steps": len(rows), "vector_step": med[8],
+            "env_0": dict(zip(keys, med[0:4])), "env_1": dict(zip(keys, med[4:8]))}
+
+
 def main_vector(args) -> None:
     # Two workers need two idle cores: the load before and after says whether they had them.
     load_before, cores_before = os.getloadavg()[0], free_cores()
@@ -410,15 +514,16 @@ def main_vector(args) -> None:
     print(f"{os.cpu_count()} CPUs; 1-min load average {load_before:.2f} before, {load_after:.2f} after; "
           f"cores free (two pure-Python processes over one) {cores_before:.2f} before, {cores_after:.2f} after")
     cols = VECTOR_COLUMNS.items()
-    print(f"{'id':>26} {'1 env/s':>9} {'nogil':>6} {'bound':>6} "
+    print(f"{'id':>26} {'1 env/s':>9} {'nogil':>6} {'bound':>6} {'cores':>6} "
           + " ".join(f"{title:>14} {'x':>5}" for _, title in cols))
     for r in rows:
         cells = [f"{r[k + '_steps_per_s']:>14,.0f} {r[k + '_scaling']:>5.2f}" if r[k + "_steps_per_s"]
                  else f"{'-':>14} {'-':>5}" for k, _ in cols]
         print(f"{r['id']:>26} {r['single_steps_per_s']:>9,.0f} {r['nogil_share']:>6.2f} "
-              f"{r['two_thread_bound']:>6.2f} " + " ".join(cells))
+              f"{r['two_thread_bound']:>6.2f} {r['loop_cores']:>6.2f} " + " ".join(cells))
     print("nogil: share of one env's step inside compiled code that runs without the GIL; "
-          "bound: the most two threads can give, 1 / ((1 - nogil) + nogil / 2)")
+          "bound: the most two threads can give, 1 / ((1 - nogil) + nogil / 2); cores: the compiled "
+          "loop alone in two threads over one, in the same minutes (2.00 on two free cores)")
     print("a vector step of two do-nothing envs (us): "
           + ", ".join(f"{key} {us:.1f}" for key, us in handoff.items()))
 
@@ -434,10 +539,26 @@ def main() -> None:
     p.add_argument("--single", action="store_true",
                    help="only one env's steps/s per id (--vector's first column)")
     p.add_argument("--ids", nargs="+", default=list(VECTOR_IDS), help="with --vector or --single: env ids")
+    p.add_argument("--anatomy", action="store_true",
+                   help="where a vector step of two envs in two threads goes (one-loop ids: Wiping-v0, TankSchedule-v1)")
     p.add_argument("--per-sim-second", action="store_true",
                    help="WipeDirt-v1 against Wiping-v0, wall seconds per simulated second")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args()
+    if args.anatomy:
+        ids = [i for i in args.ids if i != "tmskills/WipeDirt-v1"]  # its periods run in one call
+        rows = [vector_step_anatomy(env_id) for env_id in ids]
+        if args.json:
+            print(json.dumps(rows))
+            return
+        for r in rows:
+            print(f"{r['id']}: a vector step of two envs, median of {r['steps']}: {r['vector_step']:.0f} us")
+            for env in ("env_0", "env_1"):
+                e = r[env]
+                print(f"  {env} ({'calling thread' if env == 'env_0' else 'worker thread'}): step starts at "
+                      f"{e['step_start']:.0f}, Python to {e['loop_start']:.0f}, compiled loop to {e['loop_end']:.0f}, "
+                      f"Python to {e['step_end']:.0f} us")
+        return
     if args.vector or args.single:
         args.seconds = 4.0 if args.seconds is None else args.seconds
         args.repeats = 3 if args.repeats is None else args.repeats
