@@ -1,17 +1,16 @@
-"""n environments stepped in n threads of one process: no pipes, no pickling.
+"""n environments stepped on one thread per core of one process: no pipes, no pickling.
 
 A step of these environments is a fraction of a millisecond to a few milliseconds of
 compiled code (the 1 kHz loop, ``tmskills.control.ufic.run_substeps``, releases the GIL), less
 than a pipe round trip to a worker process costs: threads of one process are how two cores
-step two environments at twice the rate.
+step environments at up to twice the rate.
 
 * :class:`ThreadVectorEnv` is a ``gymnasium.vector.VectorEnv`` (Gymnasium's semantics exactly:
-  it is :class:`gymnasium.vector.SyncVectorEnv` with the per-environment work run side by side,
-  environment 0 on the calling thread and each other on a persistent thread of its own
-  (:class:`Workers`), so autoreset modes, info merging, ``call``/``get_attr`` and seeding are
-  Gymnasium's).
+  it is :class:`gymnasium.vector.SyncVectorEnv` with the per-environment work run side by side
+  on ``threads`` lanes, one per core by default, lane 0 the calling thread (:class:`Workers`),
+  so autoreset modes, info merging, ``call``/``get_attr`` and seeding are Gymnasium's).
   The registered ids reach it through ``gym.make_vec(id, num_envs=n,
-  vectorization_mode="vector_entry_point")``.
+  vectorization_mode="vector_entry_point")`` (``threads=k`` as a keyword to choose the lanes).
 * :func:`thread_vec_env` is the same for Stable-Baselines3 (its ``DummyVecEnv`` with the
   per-environment work in threads: auto-reset, ``terminal_observation`` and
   ``TimeLimit.truncated`` in the infos as SB3 expects).
@@ -63,8 +62,10 @@ class Workers:
     A step of a short-period environment is a quarter of a millisecond, so the hand-off counts:
     ``ThreadPoolExecutor.map`` of two calls that do nothing took 55 us, these queues 13 us
     (and a vector step of two do-nothing environments 110-124 us through the pool against
-    17 us without threads). More threads than cores only contend for the GIL: 8 envs of
-    ``Wiping-v0`` in 8 threads stepped 1.11x one env, in 2 lanes of 4 (docs/benchmarks.md).
+    17 us without threads). More threads than cores only contend for the GIL (8 envs of
+    ``Wiping-v0`` in 8 threads on 2 cores: 0.9-1.1x one env's steps/s), while more envs than
+    lanes keep the cores busy: one env's Python runs while another lane's compiled loop does
+    (docs/benchmarks.md).
     An exception in any call is raised after all calls have returned, so no environment is
     left in the middle of a step.
     """

@@ -221,3 +221,14 @@ def test_more_envs_than_threads_equal_gymnasiums_sync_vector_env(mode):
     assert finals >= 1 if mode == AutoresetMode.SAME_STEP else finals == 0
     threaded.close()
     sync.close()
+
+
+def test_make_vec_passes_the_thread_count_and_defaults_to_one_lane_per_core():
+    from tmskills.envs.vector import default_threads
+
+    one = gym.make_vec("tmskills/Wiping-v0", num_envs=3, vectorization_mode="vector_entry_point", threads=1)
+    cores = gym.make_vec("tmskills/Wiping-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    assert one._workers.n_lanes == 1
+    assert cores._workers.n_lanes == min(3, default_threads())
+    one.close()
+    cores.close()
