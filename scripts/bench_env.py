@@ -14,7 +14,8 @@ With ``--vector`` it measures instead what vectorised training gets, for every r
 threads of this process (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``,
 tmskills.envs.vector; and its Stable-Baselines3 adapter, if installed), and of two worker
 processes (``vectorization_mode="async"``; SB3's ``SubprocVecEnv``), and of eight envs in
-threads, one per core (Gymnasium and SB3, ``8``), with random actions and auto-reset; ``x`` is
+threads, one per core (Gymnasium and SB3, ``8``; and SB3's with a thread per env, ``8 in 8``),
+with random actions and auto-reset; ``x`` is
 that rate over one env's (target for two envs >= 1.7 on 2 cores); ``nogil`` the
 share of one env's step spent in compiled code that runs without the GIL (the 1 kHz loop, the
 fault checks, the IK, the dirt grid), and ``bound``
@@ -287,7 +288,8 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     """Env steps/s of one env, and of two envs: in two threads (tmskills.envs.vector, Gymnasium
     and SB3) and in two worker processes (Gymnasium async, SB3 SubprocVecEnv); and of eight
     envs in threads, one thread per core (``*8``: more envs than cores, so that one env's
-    Python runs while another's compiled loop does).
+    Python runs while another's compiled loop does), and for comparison one thread per env
+    (``sb3_thread8x8``).
 
     The shared machine's free cores come and go within seconds, so every configuration is
     measured in ``4 * repeats`` short windows taken in turn (one env, then each vector env, then
@@ -341,11 +343,13 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     try:
         from stable_baselines3.common.vec_env import SubprocVecEnv
     except ImportError:
-        row["sb3_thread_steps_per_s"] = row["sb3_subproc_steps_per_s"] = row["sb3_thread8_steps_per_s"] = None
+        for key in ("sb3_thread", "sb3_subproc", "sb3_thread8", "sb3_thread8x8"):
+            row[f"{key}_steps_per_s"] = None
     else:
         runs.update(sb3_thread=ready(thread_vec_env([_Factory(env_id)] * 2), False, 2),
                     sb3_subproc=ready(SubprocVecEnv([_Factory(env_id)] * 2), False, 2),
-                    sb3_thread8=ready(thread_vec_env([_Factory(env_id)] * 8), False, 8))
+                    sb3_thread8=ready(thread_vec_env([_Factory(env_id)] * 8), False, 8),
+                    sb3_thread8x8=ready(thread_vec_env([_Factory(env_id)] * 8, threads=8), False, 8))
     windows = 4 * repeats
     best = dict.fromkeys(runs, 0.0)
     loops, loop_best = _LoopPair(), [0.0, 0.0]
@@ -369,7 +373,7 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
 # bench_vector's columns: key, title.
 VECTOR_COLUMNS = {"gym_thread": "2 threads/s", "gym_async": "2 async/s", "sb3_thread": "SB3 threads/s",
                   "sb3_subproc": "SB3 subproc/s", "gym_thread8": "8 in threads/s",
-                  "sb3_thread8": "SB3 8 thr./s"}
+                  "sb3_thread8": "SB3 8 thr./s", "sb3_thread8x8": "SB3 8 in 8/s"}
 
 
 def bench_per_sim_second(seconds: float, repeats: int) -> dict:
