@@ -62,11 +62,10 @@ class Workers:
     A step of a short-period environment is a quarter of a millisecond, so the hand-off counts:
     ``ThreadPoolExecutor.map`` of two calls that do nothing took 55 us, these queues 13 us
     (and a vector step of two do-nothing environments 110-124 us through the pool against
-    17 us without threads). More threads than cores only contend for the GIL (8 envs of
-    ``Wiping-v0`` in 8 threads on 2 cores: 0.9-1.1x one env's steps/s), while more envs than
-    lanes keep the cores busy: one env's Python runs while another lane's compiled loop does
-    (docs/benchmarks.md).
-    An exception in any call is raised after all calls have returned, so no environment is
+    17 us without threads). More envs than lanes keep the cores busy (one env's Python runs
+    while another lane's compiled loop does), more threads than cores only contend for the
+    GIL: 8 envs of ``Wiping-v0`` on 2 cores stepped about 0.8x as fast in 8 threads as in 2
+    lanes (docs/benchmarks.md). An exception in any call is raised after all calls have returned, so no environment is
     left in the middle of a step.
     """
 
@@ -244,8 +243,8 @@ def thread_vec_env_class() -> type:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     class ThreadVecEnv(DummyVecEnv):
-        """SB3 semantics (auto-reset, ``terminal_observation``, ``TimeLimit.truncated``),
-        each environment's step and reset on its own thread."""
+        """SB3 semantics (auto-reset, ``terminal_observation``, ``TimeLimit.truncated``), the
+        environments' steps and resets side by side on :class:`Workers` lanes."""
 
         def __init__(self, fns, threads: int | None = None):
             super().__init__(list(fns))

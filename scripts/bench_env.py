@@ -15,13 +15,14 @@ threads of this process (``gymnasium.make_vec(..., vectorization_mode="vector_en
 tmskills.envs.vector; and its Stable-Baselines3 adapter, if installed), and of two worker
 processes (``vectorization_mode="async"``; SB3's ``SubprocVecEnv``), and of eight envs in
 threads, one per core (Gymnasium and SB3, ``8``; and SB3's with a thread per env, ``8 in 8``),
-with random actions and auto-reset; ``x`` is
-that rate over one env's (target for two envs >= 1.7 on 2 cores); ``nogil`` the
+with random actions and auto-reset; ``x`` is that rate over one env's (target for two envs
+>= 1.7 on 2 cores); ``cores`` the compiled loop alone in two threads over one, measured in the
+same minutes (2.0 on two free cores: the ceiling of every ``x``); ``nogil`` the
 share of one env's step spent in compiled code that runs without the GIL (the 1 kHz loop, the
 fault checks, the IK, the dirt grid), and ``bound``
-what two threads can give at most with the rest serialised. Beside it,
-``cores``: two processes of a pure-Python loop over one (2.0 when two cores were free; a
-lower figure says the machine was shared and caps every ``x``); and what a vector step of two
+what two threads can give at most with the rest serialised. Before and after the table,
+``cores free``: two processes of a pure-Python loop over one (2.0 when two cores were free; a
+lower figure says the machine was shared); and what a vector step of two
 do-nothing environments costs, in one thread and in threads (the hand-offs' price).
 
     python scripts/bench_env.py --vector [--ids tmskills/WipeDirt-v1 ...] [--seconds 4] [--json]
