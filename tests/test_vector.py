@@ -232,3 +232,26 @@ def test_make_vec_passes_the_thread_count_and_defaults_to_one_lane_per_core():
     assert cores._workers.n_lanes == min(3, default_threads())
     one.close()
     cores.close()
+
+
+def test_the_info_merge_is_gymnasiums():
+    """Keys only some envs have, a first value that fixes an array's type, None, arrays, numpy
+    scalars, nested dicts and final observations: the threaded env's merge gives Gymnasium's
+    arrays, dtypes and masks."""
+    from gymnasium.vector import VectorEnv
+
+    threaded = ThreadVectorEnv([lambda: gym.make("tmskills/Wiping-v0")] * 5, threads=1)
+    infos = [{"a": 1.0, "b": None, "v": np.arange(3.0), "n": np.float32(2)},
+             {"a": 2.5, "odd": 7, "c": 1, "final_obs": np.ones(2), "final_info": {"x": 1.0}},
+             {"a": 3.0, "b": 0.5, "c": 0.5, "v": np.ones(3), "flag": np.bool_(True)},
+             {"b": 2, "odd": 9, "final_obs": np.zeros(2), "final_info": {"x": 2.0, "y": True}},
+             {"a": 4.0, "halted_at_s": 0.3, "fault": "a fault"}]
+    ours: dict = {}
+    gymnasiums: dict = {}
+    for i, info in enumerate(infos):
+        ours = threaded._add_info(ours, info, i)
+        gymnasiums = VectorEnv._add_info(threaded, gymnasiums, info, i)
+    _assert_infos_equal(ours, gymnasiums)
+    assert ours["c"].dtype == np.int64 and ours["c"][2] == 0  # env 1's int truncates env 2's 0.5
+    assert ours["b"].dtype == object and ours["flag"].dtype == object
+    threaded.close()
