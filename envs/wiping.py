@@ -11,7 +11,6 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
-from tmskills import mujoco_c
 from tmskills.cell.geometry import mat_to_quat, quat_mul, quat_to_mat, rotvec_to_quat, tool_rotation
 from tmskills.cell.ik import solve_ik
 from tmskills.cell.robot import DQ_MAX
@@ -445,7 +444,7 @@ class WipingEnv(gym.Env):
         if self._surface_mocap >= 0 or self.record_ticks:
             # A moving surface moves between periods, and ticks are recorded period by period.
             return self._advance_one_by_one(ref_pos, ref_quat, ref_twist, ref_force_n, n_periods)
-        ctl, d, c = self.controller, self.data, self.cell
+        ctl, d = self.controller, self.data
         per = (n_periods, self.substeps)
         noise = (self.np_random.normal(0.0, self.ft_noise_n, n).reshape(per) if self.ft_noise_n > 0
                  else np.zeros((n_periods, 0)))
@@ -454,16 +453,13 @@ class WipingEnv(gym.Env):
         ref_force_n = np.ascontiguousarray(ref_force_n, float)
         ctl.state[ufic.S_INJECT_TICK] = 0.0
         rows = np.zeros((n_periods, periods.N_ROW))
+        arm, own = ctl.loop_args(d)
         first, fault = 0, None
         while first < n_periods:
             first = periods.run_periods(
-                mujoco_c.FUNCTIONS, self.model._address, d._address, d.qpos, d.qvel, d.site_xpos,
-                d.site_xmat, d.sensordata, d.qfrc_bias, d.ctrl, ctl.ctrl_max, ctl.jac, c.tcp_site,
-                c.ft_force_adr, c.touch_adr, ref_pos.reshape(*per, 3), ref_quat.reshape(*per, 4),
-                ref_twist.reshape(*per, 6), ref_force_n.reshape(per), ctl.q_posture,
-                ctl.params, ctl.state, ctl.out, ctl.last_wrench, c.board_contact_adr, noise,
-                d.warning.number, _WARNINGS, self._warning_counts, self._fault_limits,
-                self._height_bound, 0.0, first, rows)
+                *arm, ref_pos.reshape(*per, 3), ref_quat.reshape(*per, 4), ref_twist.reshape(*per, 6),
+                ref_force_n.reshape(per), *own, noise, d.warning.number, _WARNINGS,
+                self._warning_counts, self._fault_limits, self._height_bound, 0.0, first, rows)
             fault = self._fault_message(int(rows[first - 1, periods.R_FAULT]))
             if fault is not None:
                 break

@@ -193,6 +193,18 @@ class UficController:
         else:
             contact_watch.pack(self.params)
 
+    def loop_args(self, data: mujoco.MjData) -> tuple[tuple, tuple]:
+        """``ufic.run_substeps``'s arguments around the reference, which every driver of the
+        compiled loop passes (:meth:`run`, :mod:`tmskills.envs.periods`): the C functions, the
+        model, ``data``'s arrays and the cell's addresses before it; this controller's buffers
+        and the board sensor's address after it."""
+        m, c = self.cell.model, self.cell
+        arm = (mujoco_c.FUNCTIONS, m._address, data._address, data.qpos, data.qvel, data.site_xpos,
+               data.site_xmat, data.sensordata, data.qfrc_bias, data.ctrl, self.ctrl_max, self.jac,
+               c.tcp_site, c.ft_force_adr, c.touch_adr)
+        own = (self.q_posture, self.params, self.state, self.out, self.last_wrench, c.board_contact_adr)
+        return arm, own
+
     def run(self, data: mujoco.MjData, ref_pos, ref_quat, ref_twist, ref_force,
             inject_j: float = 0.0, ft_noise: np.ndarray | None = None) -> PeriodStats:
         """Run one 1 kHz step per reference row, injecting ``inject_j`` over them in equal parts.
@@ -211,12 +223,8 @@ class UficController:
         self.state[ufic.S_INJECT_TICK] = inject_j / n_ref
         self.out[:] = 0.0
         ticks = np.zeros((ufic.N_TICK, n_ref)) if self.record_ticks else self._no_ticks
-        m, c = self.cell.model, self.cell
-        ufic.run_substeps(mujoco_c.FUNCTIONS, m._address, data._address, data.qpos, data.qvel,
-                          data.site_xpos, data.site_xmat, data.sensordata, data.qfrc_bias, data.ctrl,
-                          self.ctrl_max, self.jac, c.tcp_site, c.ft_force_adr, c.touch_adr, ref_pos,
-                          ref_quat, ref_twist, ref_force, self.q_posture, self.params, self.state,
-                          self.out, self.last_wrench, c.board_contact_adr, ticks, ft_noise)
+        arm, own = self.loop_args(data)
+        ufic.run_substeps(*arm, ref_pos, ref_quat, ref_twist, ref_force, *own, ticks, ft_noise)
         if self.record_ticks:
             self.last_ticks = Ticks.from_record(ticks)
         return period_stats(self.out.tolist(), float(inject_j), self.tank_energy_j, self.halted, self.dt_s)

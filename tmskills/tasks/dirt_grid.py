@@ -16,8 +16,7 @@ from numba import njit
 F_DIRECTION = 0   # 2: unit vector from the pad to the nearest dirty cell (0 if on it / none)
 F_DISTANCE = 2    # distance to it (m; 0 if none)
 F_CENTROID = 3    # 2: from the pad to the dirty cells' centroid (m; 0 if none)
-F_LEFT = 5        # dirty cells left
-N_FEATURES = 6
+N_FEATURES = 5
 
 
 @njit(cache=True, nogil=True)
@@ -61,7 +60,6 @@ def summarise(dirt, cx, cy, x, y, block, features, blocks):
                 blocks[i // block, j // block] += 1.0
     blocks /= block * block
     features[:] = 0.0
-    features[F_LEFT] = n
     if n > 0:
         dist = np.sqrt(best)
         if dist > 1e-9:

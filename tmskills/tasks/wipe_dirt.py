@@ -489,7 +489,7 @@ class WipeDirtEnv(gym.Env):
                 self._force_cmd / FORCE_SCALE_N, self._last["contact"],
                 self.sim.controller.tank_energy_j / max(self.tank_energy_j, 1e-9),
                 self._steps * self.policy_period_s / EPISODE_S,
-                1.0 - f[dirt_grid.F_LEFT] / self._dirt_total,
+                self._cleaned_fraction(),
                 f[dirt_grid.F_DIRECTION], f[dirt_grid.F_DIRECTION + 1], f[dirt_grid.F_DISTANCE] / half,
                 f[dirt_grid.F_CENTROID] / half, f[dirt_grid.F_CENTROID + 1] / half]
         obs = np.concatenate((np.array(head, dtype=np.float32), self._blocks.ravel().astype(np.float32)))
