@@ -121,6 +121,18 @@ def test_a_binary_empty_or_broken_config_file_is_one_line(tmp_path, capsys, comm
     assert status == 2 and str(path) in _one_line(capsys)
 
 
+@pytest.mark.parametrize("command", [["collect"], ["train", "--data", "d"]])
+@pytest.mark.parametrize("nested", ["x = " + "[" * 1000 + "]" * 1000, "x = " + "{a = " * 1000 + "1" + "}" * 1000])
+def test_a_config_nested_a_thousand_levels_deep_is_one_line(tmp_path, capsys, command, nested):
+    """tomllib parses nested arrays and inline tables recursively: its RecursionError is the
+    file's fault, one line naming it, not a traceback."""
+    path = tmp_path / "config.toml"
+    path.write_text(nested + "\n")
+    status = cli.main([*command, "--config", str(path), "--out", str(tmp_path / "out")])
+    assert status == 2 and "nested too deeply" in _one_line(capsys)
+    assert not (tmp_path / "out").exists()
+
+
 def test_the_shipped_configs_and_presets_load_as_before():
     """The schema accepts every file the project ships, with every preset."""
     for preset in (None, "quick", "demo"):

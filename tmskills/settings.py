@@ -47,6 +47,9 @@ def read_toml(path) -> dict:
         raise UserError(f"{path}: not a TOML file (not UTF-8 text)") from None
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise UserError(f"{path}: nested too deeply to read (arrays or inline tables inside one "
+                        f"another hundreds of levels deep); no config needs more than a few") from None
 
 
 @contextmanager
