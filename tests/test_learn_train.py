@@ -127,8 +127,8 @@ def test_recurrent_baselines_train_with_the_same_loop(model):
 
 def test_a_run_writes_model_history_and_loss_curve(run_dir):
     out, result, _ = run_dir
-    # No temporary file or staging folder is left; the lock stays, as a dataset's does.
-    assert {p.name for p in out.iterdir()} == {"model.pt", "history.csv", "loss.png", ".train.lock"}
+    # No temporary file, staging folder or lock (the run ended cleanly) is left.
+    assert {p.name for p in out.iterdir()} == {"model.pt", "history.csv", "loss.png"}
     history = pd.read_csv(out / "history.csv")
     assert list(history.columns) == ["epoch", "train_loss", "val_loss", "val_mae_w", "time_s"]
     ckpt = load_checkpoint(out / "model.pt")
@@ -469,6 +469,14 @@ FORGED = {
     "feature std 0": (lambda c: {"scaler": _scaler_with(c, feature_std=(0, 0.0))}, "feature_std"),
     "label std NaN": (lambda c: {"scaler": _scaler_with(c, label_std=(None, float("nan")))}, "label_std"),
     "static mean inf": (lambda c: {"scaler": _scaler_with(c, static_mean=(0, float("inf")))}, "static_mean"),
+    "label std 1e-300": (lambda c: {"scaler": _scaler_with(c, label_std=(None, 1e-300))},
+                         "scaler.label_std is 1e-300"),
+    "label mean 1e300": (lambda c: {"scaler": _scaler_with(c, label_mean=(None, 1e300))},
+                         "scaler.label_mean is 1e"),
+    "feature std 1e300": (lambda c: {"scaler": _scaler_with(c, feature_std=(3, 1e300))},
+                          r"scaler.feature_std\[3\] is 1e"),
+    "static std 1e-300": (lambda c: {"scaler": _scaler_with(c, static_std=(0, 1e-300))},
+                          "scaler.static_std is 1e-300"),
     "scaler of another length": (lambda c: {"scaler": _scaler_with(c, feature_mean=(None, [0.0]),
                                                                    feature_std=(None, [1.0]))},
                                  "statistics for"),

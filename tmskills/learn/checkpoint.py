@@ -21,9 +21,11 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import torch
 
 import tmskills
@@ -31,7 +33,7 @@ from tmskills.errors import UserError
 from tmskills.io import atomic_write_bytes
 from tmskills.learn.features import FEATURES, STATIC
 from tmskills.learn.model import ModelConfig
-from tmskills.learn.scaling import Scaler
+from tmskills.learn.scaling import _MIN_STD, MIN_SHIFTED_W, POWER_SHIFT_W, Scaler
 from tmskills.limits import check_range
 from tmskills.settings import check_value, in_file
 
@@ -162,15 +164,37 @@ def _check_fields(ckpt: dict) -> None:
     check_range("checkpoint field dt_s", ckpt["dt_s"], 0.0, 1.0, low_open=True, unit="s")
 
 
+# What a scaler fitted by training can hold. Inputs: metres, m/s, rad/s, unit axes, f_d (N) and
+# mu, all far below 1e3 in size; a deviation is never below _MIN_STD (smaller ones are set to 1).
+# The label log(y + 3) of any storable power (MIN_SHIFTED_W - 3 ... 1e4 W) lies in LABEL_LOG, so
+# its mean does and its deviation is at most half that span. A value outside (1e300, 1e-300:
+# finite and positive, passing the scaler's own check) turns every prediction into inf or NaN.
+INPUT_LIMIT = 1e3
+LABEL_LOG = (math.log(MIN_SHIFTED_W), math.log(POWER_SHIFT_W + 1e4))
+
+
 def _check_scaler(ckpt: dict) -> None:
     try:
-        scaler = Scaler(**ckpt["scaler"])
+        with np.errstate(over="ignore"):  # a 1e300 is refused below, not warned about on the way
+            scaler = Scaler(**ckpt["scaler"])
     except TypeError as exc:
         raise UserError(f"checkpoint scaler does not fit this code ({exc})") from None
     for name, count in (("feature", len(ckpt["features"])), ("static", len(ckpt["static_inputs"]))):
         if len(getattr(scaler, f"{name}_mean")) != count:
             raise UserError(f"checkpoint scaler has {len(getattr(scaler, f'{name}_mean'))} {name} "
                             f"statistics for {count} inputs")
+    bounds = {"feature_mean": (-INPUT_LIMIT, INPUT_LIMIT), "feature_std": (_MIN_STD, INPUT_LIMIT),
+              "static_mean": (-INPUT_LIMIT, INPUT_LIMIT), "static_std": (_MIN_STD, INPUT_LIMIT),
+              "label_mean": LABEL_LOG, "label_std": (_MIN_STD, (LABEL_LOG[1] - LABEL_LOG[0]) / 2)}
+    for name, (low, high) in bounds.items():
+        values = getattr(scaler, name)
+        values = values if isinstance(values, list) else [values]
+        for i, v in enumerate(values):
+            if not low <= v <= high:
+                where = f"[{i}]" if len(values) > 1 else ""
+                raise UserError(f"checkpoint field scaler.{name}{where} is {v:g}, outside the "
+                                f"{low:g} ... {high:g} any training fits; the checkpoint was edited "
+                                f"or damaged (retrain, or restore it)")
 
 
 # ---------------------------------------------------------------- the optional calibration field
