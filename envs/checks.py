@@ -79,12 +79,15 @@ def render_mode_arg(render_mode):
     return render_mode
 
 
-def check_seed(seed) -> None:
-    """``reset``'s seed: None or a whole number >= 0 (what Gymnasium's seeding takes), refused
-    before the reset changes anything (Gymnasium's own refusal comes after the options are in)."""
+def check_seed(seed) -> int | None:
+    """``reset``'s seed as Gymnasium's seeding takes it: None or a Python int >= 0. A numpy
+    integer (``np.int64(3)``, what arrays of seeds hold) is converted; anything else is refused.
+    Called before the reset changes anything: Gymnasium's own refusal of a numpy integer came
+    after the options (a new skill) were in, and left a broken episode behind."""
     if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral)
                              or seed < 0):
         raise UserError(f"seed must be None or a whole number >= 0, got {seed!r}")
+    return None if seed is None else int(seed)
 
 
 def warn_if_cut(env_id: str, steps: int, what: str) -> None:

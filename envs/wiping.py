@@ -348,7 +348,7 @@ class WipingEnv(gym.Env):
         # Every option is checked before anything changes: a failed reset leaves the env as it
         # was (its episode, skill, tank, state and random generator).
         options = reset_options(options, ("skill", "tank_energy_j", "contact_watch"))
-        check_seed(seed)
+        seed = check_seed(seed)
         watch = options.get("contact_watch")
         if watch is not None and not isinstance(watch, ContactWatch):
             raise TypeError(f"options['contact_watch'] must be a ContactWatch or None, got "

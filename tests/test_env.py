@@ -325,6 +325,24 @@ def test_a_failed_reset_leaves_the_env_as_it_was():
     assert env.np_random.random() == twin.np_random.random(), "the generator was not reseeded"
 
 
+def test_a_numpy_integer_seed_with_a_new_skill_starts_that_episode():
+    """The issue's case: ``reset(seed=np.int64(3), options={"skill": other})`` put the skill in,
+    then Gymnasium refused the numpy seed, and the next plain reset ran the failed call's skill.
+    The seed is converted before anything changes: the same episode as ``seed=3``."""
+    from tmskills.skills.planner import line_across_centre
+    skill = line_across_centre("planar")
+    env, twin = WipingEnv(surface="planar"), WipingEnv(surface="planar")
+    env.reset(seed=0)
+    obs, _ = env.reset(seed=np.int64(3), options={"skill": skill})
+    ref, _ = twin.reset(seed=3, options={"skill": skill})
+    assert np.array_equal(obs, ref) and env.skill is skill
+    assert np.array_equal(env.step(np.zeros(8))[0], twin.step(np.zeros(8))[0])
+    for bad in (3.0, -1, np.int64(-2), True, "3"):
+        with pytest.raises(ValueError, match="seed"):
+            env.reset(seed=bad, options={"skill": None})
+    assert env.skill is skill, "a refused seed changed the skill"
+
+
 @pytest.mark.parametrize("kwargs, name", [
     ({"max_episode_s": float("nan")}, "max_episode_s"), ({"max_episode_s": 0}, "max_episode_s"),
     ({"max_episode_s": -1}, "max_episode_s"), ({"force_n": -1}, "force_n"),

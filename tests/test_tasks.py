@@ -446,6 +446,34 @@ def test_the_tank_task_draws_friction_and_ft_noise_per_episode_after_the_skill()
     assert info["skill_index"] == info0["skill_index"]
 
 
+@pytest.mark.parametrize("friction", [0.4, 1.0])
+def test_randomised_friction_changes_pad_and_surface_only(friction):
+    """The issue's case: with ``friction=1.0`` (MuJoCo's default, the robot links' value) the
+    geoms chosen by friction value included the arm's links. Chosen by identity, the drawn
+    friction reaches the pad and the surface (a drop-off's board too) and nothing else."""
+    for env, sim in ((WipeDirtEnv(friction=friction, friction_range=(0.2, 0.3)), None),
+                     (_small_tank(friction=friction, friction_range=(0.2, 0.3)), "planar_dropoff")):
+        sim = env.sim if sim is None else env._sim(sim)
+        before = sim.model.geom_friction[:, 0].copy()
+        geoms = env._friction_geoms if isinstance(env, WipeDirtEnv) else env._friction_geoms["planar_dropoff"]
+        names = sorted(sim.model.geom(int(i)).name for i in geoms)
+        assert names == (["pad", "surface"] if isinstance(env, WipeDirtEnv) else ["board", "pad", "surface"])
+        sim.model.geom_friction[geoms, 0] = 0.25
+        changed = np.flatnonzero(sim.model.geom_friction[:, 0] != before)
+        assert set(changed) == set(geoms)
+
+
+def test_a_wipe_range_beyond_the_registered_limit_warns_on_construction():
+    """The issue's case: ``wipe_range_s=(10, 20)`` draws skills up to ~20 s that the registered
+    700-step TimeLimit cut at 7 s without a word; the construction now says so (the default
+    range fits, and is silent)."""
+    with pytest.warns(UserWarning, match="max_episode_steps=2210"):
+        _small_tank(wipe_range_s=(10, 20))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _small_tank()
+
+
 def test_a_drawn_friction_is_the_friction_the_pad_works_against():
     """The same 3 s of zigzag at 5 N and <= 0.1 m/s on μ ≈ 0.1 and μ ≈ 0.8: sliding friction
     costs Δμ f v t <= 1.05 J more on the rougher one (damping, the rest, is the same)."""

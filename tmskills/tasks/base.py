@@ -110,5 +110,11 @@ class ActionDelay:
 
 
 def friction_geoms(sim) -> np.ndarray:
-    """The geoms whose friction is the cell's (pad and surface), read when ``sim`` is built."""
-    return np.flatnonzero(sim.model.geom_friction[:, 0] == sim.cell.friction)
+    """The geoms that carry the cell's friction: the pad and the surface's colliding geoms
+    (``surface``, ``surface_i``, a drop-off's ``board``), chosen by name, not by friction value
+    (with ``friction=1.0`` the robot's links, at MuJoCo's default 1.0, would be chosen too)."""
+    model = sim.model
+    surface = model.body("surface").id
+    return np.array([i for i in range(model.ngeom)
+                     if model.geom(i).name == "pad"
+                     or (model.geom_bodyid[i] == surface and model.geom_contype[i] != 0)], dtype=int)

@@ -13,15 +13,16 @@ from gymnasium import spaces
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
-                                  pair_arg, real_arg, render_mode_arg, reset_options)
+                                  pair_arg, real_arg, render_mode_arg, reset_options,
+                                  warn_if_cut)
 from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
 from tmskills.envs.wiping import ACTION_INJECT, ACTION_SIZE, WipingEnv
 from tmskills.errors import UserError
 from tmskills.expert import expert_energy_j
-from tmskills.limits import TANK_ENERGY_J
+from tmskills.limits import CONTROL_PERIOD_S, TANK_ENERGY_J
 from tmskills.skill import Skill
 from tmskills.skills.patterns import PATTERNS
-from tmskills.skills.planner import RAMP_S, line_along_v, plan_on_surface, skill_from_path
+from tmskills.skills.planner import APPROACH_S, RAMP_S, line_along_v, plan_on_surface, skill_from_path
 from tmskills.skills.surface_model import scanned_surface
 from tmskills.tasks.base import ActionDelay, Randomisation, friction_geoms, reward_total
 
@@ -228,6 +229,12 @@ class TankScheduleEnv(gym.Env):
         self.speed_range_m_s = pair_arg("speed_range_m_s", speed_range_m_s, 0.005, 0.1, "m/s")
         self.wipe_range_s = pair_arg("wipe_range_s", wipe_range_s, 1.0, 20.0, "s")
         self.hold_s = real_arg("hold_s", hold_s, 0.0, 10.0, unit="s")
+        # The longest skill the catalogue can draw: approach, wipe (the planner may lengthen it
+        # by up to a ramp), hold. Beyond the registered TimeLimit it would be cut without a word.
+        longest_s = APPROACH_S + self.wipe_range_s[1] + RAMP_S + self.hold_s
+        warn_if_cut("tmskills/TankSchedule-v1", math.ceil(longest_s / CONTROL_PERIOD_S - 1e-9),
+                    f"the longest skill of wipe_range_s = {self.wipe_range_s} and hold_s = "
+                    f"{self.hold_s:g} s ({longest_s:.1f} s)")
         self.max_inject_j = real_arg("max_inject_j", max_inject_j, 0.0, 1.0, low_open=True, unit="J")
         self.tank_energy_j = real_arg("tank_energy_j", tank_energy_j, *TANK_ENERGY_J, unit="J")
         self.weights = {name: real_arg(name, value, 0.0, None) for name, value in (
@@ -319,7 +326,7 @@ class TankScheduleEnv(gym.Env):
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = reset_options(options, ("skill_index", "tank_energy_j"))
-        check_seed(seed)
+        seed = check_seed(seed)
         tank = options.get("tank_energy_j", self.tank_energy_j)
         if not (isinstance(tank, str) and tank == "expert"):
             tank = real_arg("options['tank_energy_j']", tank, *TANK_ENERGY_J, unit="J")

@@ -292,7 +292,7 @@ class WipeDirtEnv(gym.Env):
     # ----------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = reset_options(options, ("dirt", "start_xy"))
-        check_seed(seed)
+        seed = check_seed(seed)
         dirt = start = None
         if "dirt" in options:
             dirt = np.asarray(options["dirt"])
