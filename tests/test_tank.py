@@ -122,3 +122,45 @@ def test_bounded_actions_never_drive_the_tank_below_zero(env, action):
     assert lowest >= 0.0
     assert drawn > 0.05, "the test must actually empty the tank"
     assert abs(e0 + injected - drawn - info["tank_energy"]) < 1e-12
+
+
+def test_a_tank_pushed_above_its_ceiling_stays_there_and_counts_what_it_refused():
+    """E <= E_max: injections beyond the ceiling are not stored; E(0) + injected - drawn -
+    refused = E(T), and the tank holds exactly E_max while it is pushed against it."""
+    env = WipingEnv(surface="planar", friction=0.4, gains=UficGains(tank_max_j=0.5))
+    try:
+        env.reset(seed=0, options={"tank_energy_j": 0.1})
+        assert env.controller.tank_max_j == 0.5
+        injected = drawn = 0.0
+        action = np.zeros(8)
+        action[7] = 0.2                       # 0.2 J a step: over the ceiling after two steps
+        for _ in range(20):
+            _, _, _, _, info = env.step(action)
+            injected += info["energy_injected"]
+            drawn += info["energy_drawn"]
+        refused = env.controller.energy_refused_j
+        assert info["tank_energy"] == 0.5
+        assert refused > 3.0                  # 4 J injected, 0.4 J room, little drawn
+        assert abs(0.1 + injected - drawn - refused - info["tank_energy"]) < 1e-12
+        # A new episode starts with nothing refused; a start above the ceiling is its ceiling.
+        env.reset(seed=0, options={"tank_energy_j": 2.0})
+        assert env.controller.energy_refused_j == 0.0 and env.controller.tank_max_j == 2.0
+    finally:
+        env.close()
+
+
+def test_energy_pushed_back_into_a_full_tank_is_refused():
+    """Negative power (the environment does work on the controller) fills the tank up to its
+    ceiling, never beyond: the compiled tick on its own, with a twist against f_cntr."""
+    from tmskills.control import ufic
+    params = UficGains(tank_max_j=1.0).pack(0.0, (0.0, 0.0, 0.0), 0.001)
+    state = np.zeros(ufic.N_STATE)
+    state[ufic.S_ENERGY] = 0.999
+    v, f_cntr = np.array([-1.0, 0, 0, 0, 0, 0]), np.array([5.0, 0, 0, 0, 0, 0])  # -5 W
+    qd, tau_null = np.zeros(7), np.zeros(7)
+    sigma, drawn = ufic._tank_tick(state, params, v, f_cntr, qd, tau_null)
+    assert sigma == 1.0 and drawn == pytest.approx(-0.005)
+    assert state[ufic.S_ENERGY] == 1.0 and state[ufic.S_REFUSED] == pytest.approx(0.004)
+    state[ufic.S_ENERGY] = 0.5                # below the ceiling: nothing refused, all stored
+    ufic._tank_tick(state, params, v, f_cntr, qd, tau_null)
+    assert state[ufic.S_ENERGY] == pytest.approx(0.505) and state[ufic.S_REFUSED] == pytest.approx(0.004)

@@ -135,6 +135,8 @@ class UficController:
         self.state[ufic.S_TCONTACT] = -1.0
         self.state[ufic.S_HALT_COUNTDOWN] = -1.0
         self.state[ufic.S_ENERGY] = float(tank_energy_j)
+        # The ceiling (tmskills.control.tank): never below what the tank was filled with.
+        self.params[ufic.P_EMAX] = max(self.gains.tank_max_j, float(tank_energy_j))
         self.q_posture[:] = q_posture
         self.last_wrench[:] = 0.0
         self.last_ticks = None
@@ -142,6 +144,16 @@ class UficController:
     @property
     def tank_energy_j(self) -> float:
         return float(self.state[ufic.S_ENERGY])
+
+    @property
+    def energy_refused_j(self) -> float:
+        """Energy the tank's ceiling did not store since the reset (J; tmskills.control.tank)."""
+        return float(self.state[ufic.S_REFUSED])
+
+    @property
+    def tank_max_j(self) -> float:
+        """The tank's ceiling in this episode (J): the gains' ``tank_max_j`` or the start, if higher."""
+        return float(self.params[ufic.P_EMAX])
 
     @property
     def wrench(self) -> np.ndarray:

@@ -6,6 +6,13 @@ valve ``sigma = 1 if E >= eps else 0`` switching the controller off when the tan
 These functions are compiled with numba and called inside the 1 kHz loop; the
 power label the data collector records and the energy the tank reports are both
 the ``drawn_j`` computed here, so there is one definition of each.
+
+**Ceiling.** ``E <= E_max`` (:data:`TANK_MAX_J` unless the gains say otherwise,
+``UficGains.tank_max_j``): energy the environment pushes back (negative power) or an
+injection beyond the ceiling is not stored but counted as refused (:func:`over_ceiling`),
+as in the bounded energy tanks of Ferraguti et al. and Schindlbeck & Haddadin, so a tank
+cannot later release what it gathered. A tank filled above it at the start keeps its start
+as its ceiling (the ceiling is ``max(E_max, E(0))``). Why 1000 J: docs/physics.md, the tank.
 """
 
 from __future__ import annotations
@@ -17,6 +24,19 @@ from numba import njit
 def valve(energy_j: float, epsilon_j: float) -> float:
     """sigma: 1.0 while the tank holds at least epsilon, else 0.0."""
     return 1.0 if energy_j >= epsilon_j else 0.0
+
+
+# The default ceiling (J): five times the 200 J tank every default run starts with (collection,
+# the safety experiments' scalar budget, tmskills franka), so that no wipe of the default
+# dataset reaches it (docs/physics.md), and far below what a wrong tool offset gathered on
+# franky-sim (200 -> 1,641 J).
+TANK_MAX_J = 1000.0
+
+
+@njit(cache=True, inline="always")
+def over_ceiling(energy_j: float, max_j: float) -> float:
+    """Energy above the ceiling (J, 0 while ``energy_j <= max_j``): not stored, refused."""
+    return energy_j - max_j if energy_j > max_j else 0.0
 
 
 @njit(cache=True, inline="always")

@@ -55,14 +55,16 @@ P_TOOLCOM = 23  # 3: tool centre of mass in the sensor frame
 # The contact watch (tmskills.control.watch.ContactWatch.pack writes them; all 0: off).
 P_WATCH_ON, P_WATCH_FORCE, P_WATCH_SPEED, P_WATCH_TICKS, P_WATCH_ARM, P_WATCH_LATENCY = range(26, 32)
 P_WATCH_TAU = 32  # time constant of the watch's low-pass filters (s)
-N_PARAMS = 33
+P_EMAX = 33       # the tank's ceiling (J): tank.over_ceiling
+N_PARAMS = 34
 # Layout of the persistent controller state.
 S_FINT, S_ENERGY, S_TCONTACT, S_INJECT_TICK = 0, 1, 2, 3
 # The halt and the contact watch: halted (0/1), watch armed (0/1), consecutive ticks that met
 # the watch's rule, ticks left before a triggered halt takes effect (-1: none pending), and
 # the watch's low-pass filtered normal force (N) and speed into the surface (m/s).
 S_HALTED, S_WATCH_ARMED, S_WATCH_COUNT, S_HALT_COUNTDOWN, S_WATCH_F, S_WATCH_V = 4, 5, 6, 7, 8, 9
-N_STATE = 10
+S_REFUSED = 10    # energy the tank's ceiling refused since the reset (J)
+N_STATE = 11
 # Layout of the per-step accumulators (zeroed before each environment step).
 O_DRAWN, O_FN_SUM, O_N, O_FN_LAST, O_SAT, O_CLOSED, O_CONTACT_STEPS, O_CONTACT_LAST = range(8)
 O_WRENCH = 8    # 6: last load-compensated F/T wrench, tool frame (N, N m)
@@ -102,6 +104,7 @@ class UficGains:
     contact_force_n: float = 1.0
     force_ramp_s: float = 0.3
     approach_force_n: float = 2.0
+    tank_max_j: float = tank.TANK_MAX_J
 
     def __post_init__(self):
         for f in fields(self):
@@ -119,6 +122,7 @@ class UficGains:
         p[P_RAMP], p[P_FAPPROACH] = self.force_ramp_s, self.approach_force_n
         p[P_TOOLWEIGHT], p[P_DT] = tool_weight_n, dt_s
         p[P_TOOLCOM:P_TOOLCOM + 3] = tool_com_m
+        p[P_EMAX] = self.tank_max_j
         return p
 
 
@@ -294,7 +298,8 @@ def _tank_tick(state, params, v, f_cntr, qd, tau_null):
     The tank never goes below zero: a tick that would draw more than the tank holds is paid
     only what is left, and the controller's paid part acts scaled by the same fraction
     (its power is linear in sigma), so the energy drawn is exactly the energy released. The
-    tank then holds 0 and the valve shuts from the next tick on.
+    tank then holds 0 and the valve shuts from the next tick on. Nor above its ceiling
+    (:func:`_tank_ceiling`).
     """
     state[S_ENERGY] += state[S_INJECT_TICK]
     sigma = valve(state[S_ENERGY], params[P_EPS])
@@ -303,13 +308,25 @@ def _tank_tick(state, params, v, f_cntr, qd, tau_null):
         sigma *= state[S_ENERGY] / drawn
         drawn = state[S_ENERGY]
     state[S_ENERGY] -= drawn
+    _tank_ceiling(state, params)
     return sigma, drawn
 
 
 @njit(cache=True, inline="always")
-def _halted_tick(state):
+def _tank_ceiling(state, params):
+    """``E <= E_max`` (:mod:`tmskills.control.tank`): what is above is not stored, it is counted
+    in ``S_REFUSED``. One comparison a tick while the tank is below its ceiling."""
+    refused = tank.over_ceiling(state[S_ENERGY], params[P_EMAX])
+    if refused > 0.0:
+        state[S_REFUSED] += refused
+        state[S_ENERGY] = params[P_EMAX]
+
+
+@njit(cache=True, inline="always")
+def _halted_tick(state, params):
     """A halted tick: the injection is stored as usual, the valve is shut, nothing is paid."""
     state[S_ENERGY] += state[S_INJECT_TICK]
+    _tank_ceiling(state, params)
     return 0.0, 0.0
 
 
@@ -417,7 +434,7 @@ def control_tick(J, qpos, qvel, tcp_pos, R, f_n, ref_pos, ref_quat, ref_twist, f
     _add_normal_force(R, f_cmd, f_cntr)
     _nullspace_torque(J, qpos, qd, q_posture, params, t0, Jt0, JJt, y, tau_null)
     if state[S_HALTED] > 0.0:
-        sigma, drawn = _halted_tick(state)
+        sigma, drawn = _halted_tick(state, params)
     else:
         sigma, drawn = _tank_tick(state, params, v, f_cntr, qd, tau_null)
     saturated = _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
