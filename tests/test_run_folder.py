@@ -5,6 +5,7 @@ import errno
 import hashlib
 import importlib
 import json
+import os
 
 import pytest
 
@@ -101,7 +102,8 @@ def test_a_successful_overwrite_replaces_the_run_and_leaves_no_staging(tmp_path,
     assert cli.main(["train", "--data", str(data), "--out", str(run), "--overwrite", *TINY]) == 0
     after = _digests(run)
     assert all(after[n] != before[n] for n in RUN_FILES)
-    assert sorted(p.name for p in run.iterdir()) == sorted([*RUN_FILES, LOCK])
+    # The run ended cleanly: no lock file (holding a pid that is gone) is left behind.
+    assert sorted(p.name for p in run.iterdir()) == sorted(RUN_FILES)
 
 
 def test_a_second_train_into_a_folder_being_written_is_refused_at_once(tmp_path, capsys):
@@ -200,3 +202,21 @@ def test_a_failed_write_is_one_line_naming_the_file_and_destroys_nothing(tmp_pat
     assert len(err.splitlines()) == 1 and words in err and str(tmp_path / target) in err, err
     assert (tmp_path / "existing.csv").read_text() == "the user's file\n"
     assert not list(tmp_path.rglob(".*.tmp")) and not list(tmp_path.rglob(".train-staging"))
+
+
+def test_a_writer_that_finished_leaves_no_lock_and_a_lock_it_removed_is_not_shared(tmp_path):
+    folder = tmp_path / "run"
+    with exclusive_folder(folder, LOCK, "tmskills train"):
+        assert (folder / LOCK).read_text().strip() == str(os.getpid())
+    assert not (folder / LOCK).exists()
+    # A writer that opened the lock file before its holder removed it must not take the
+    # folder: the new file (of a newer writer) is the lock now.
+    with exclusive_folder(folder, LOCK, "tmskills train"):
+        stale = open(folder / LOCK, "a+b", buffering=0)
+    try:
+        import fcntl
+        fcntl.flock(stale, fcntl.LOCK_EX | fcntl.LOCK_NB)  # free: its holder is done
+        from tmskills.io import _still_named
+        assert not _still_named(stale, folder / LOCK)
+    finally:
+        stale.close()

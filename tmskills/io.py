@@ -105,6 +105,10 @@ def exclusive_folder(folder, lock_name: str, writer: str):
         if fcntl is not None:
             try:
                 fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                if not _still_named(handle, folder / lock_name):
+                    # The holder removed the file as it finished, after we opened it: the lock
+                    # we hold is on a file no one else sees; the folder may have a new writer.
+                    raise BlockingIOError
             except BlockingIOError:
                 handle.seek(0)
                 holder = handle.read().decode(errors="replace").strip() or "?"
@@ -115,8 +119,18 @@ def exclusive_folder(folder, lock_name: str, writer: str):
             handle.truncate()
             handle.write(f"{os.getpid()}\n".encode())
         yield
+        # Still holding the lock: a finished writer leaves no lock file (with a dead pid) behind.
+        (folder / lock_name).unlink(missing_ok=True)
     finally:
         handle.close()  # releases the lock
+
+
+def _still_named(handle, path: Path) -> bool:
+    """Whether ``path`` still names the file ``handle`` has open."""
+    try:
+        return os.stat(path).st_ino == os.fstat(handle.fileno()).st_ino
+    except FileNotFoundError:
+        return False
 
 
 def check_writable(name: str, path, *, directory: bool = False) -> Path:
