@@ -55,5 +55,10 @@ def run(args: argparse.Namespace) -> int:
     for path in sorted(p for p in out.rglob("*")
                        if p.is_file() and "shards" not in p.parts and not p.name.startswith(".")):
         print(f"  {path}")
-    print(f"  {data}/shards/ ({len(list((data / 'shards').glob('*.parquet')))} Parquet shards)")
+    shards = data / "shards"
+    print(f"  {shards}/ ({len(list(shards.glob('*.parquet')))} Parquet shards, "
+          f"{len(list(shards.glob('*.json')))} shard summaries .json)")
+    hidden = sorted(p for p in out.rglob(".*") if p.is_file())
+    for path in hidden:  # a crashed stage's lock or temporary: say so rather than hide it
+        print(f"  {path} (left by an interrupted write)")
     return 0
