@@ -137,6 +137,10 @@ CASES = [
      "shard_00001.parquet: power labels hold NaN or inf", "same"),
     ("time running backwards, rehashed", _column("t_s", lambda c: pc.negate(c)),
      "shard_00001.parquet: t_s does not increase within a skill", "same"),
+    ("an unknown split, rehashed", _column("split", lambda c: pc.replace_substring(c, "train", "trian")),
+     "shard_00001.parquet: column split holds 'trian' for skill(s) ", "same"),
+    ("NaN friction, rehashed", _column("friction", lambda c: pc.divide(c, pa.scalar(0.0))),
+     "shard_00001.parquet: column friction holds NaN, inf or a value <= 0 for skill(s) ", "same"),
     ("manifest config block edited", lambda d: _edit_json(d / "manifest.json", lambda m: m["config"].update(
         frictions=[0.9])), "manifest.json: the config block does not match its config_hash", "same"),
     ("a user's file in shards/", lambda d: (d / "shards" / "notes.tmp").write_text("mine"),

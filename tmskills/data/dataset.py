@@ -33,6 +33,10 @@ SHARDS_DIR = "shards"
 MANIFEST = "manifest.json"
 STRINGS = ("skill_id", "split", "surface", "pattern")
 INTEGERS = ("seed",)
+# The splits a row can be in (a collection config's train_val_test splits into the first three;
+# a robot record's runs are train, val or test). Training reads train and val, evaluation test and
+# zeroshot: a row in any other would silently be in none of them.
+ROW_SPLITS = ("train", "val", "test", "zeroshot")
 # |power_w| of any real step is below what the joints deliver at their torque and speed limits
 # (0.85 kW); twice that leaves the controller's commanded power its transients.
 POWER_LIMIT_W = 2.0 * float(TAU_MAX @ DQ_MAX)
@@ -174,6 +178,9 @@ def plausibility_problem(table) -> str | None:
                 f"could deliver at their torque and speed limits")
     if t.null_count or not pc.all(pc.is_finite(t)).as_py():
         return "t_s holds NaN or inf"
+    problem = _split_and_friction_problem(table)
+    if problem:
+        return problem
     n = len(table)
     if n > 1:
         same = pc.equal(ids.slice(1), ids.slice(0, n - 1))
@@ -183,6 +190,32 @@ def plausibility_problem(table) -> str | None:
         if 1 + pc.sum(pc.invert(same)).as_py() != len(pc.unique(ids)):
             return "a skill's rows are not in one block"
     return None
+
+
+def _split_and_friction_problem(table) -> str | None:
+    """A split no command reads, or a friction that is not a positive number: the skills would
+    drop out of training and evaluation without a word (a friction of NaN matches none)."""
+    import pyarrow.compute as pc
+    ids = table.column("skill_id")
+    split = table.column("split")
+    odd = pc.invert(pc.fill_null(pc.is_in(split, value_set=pa_strings(ROW_SPLITS)), False))
+    if pc.any(odd).as_py():
+        names = sorted(set(pc.filter(split, odd).to_pylist()), key=str)
+        skills = sorted(set(pc.filter(ids, odd).to_pylist()))
+        return (f"column split holds {', '.join(map(repr, names))} for skill(s) {', '.join(skills[:3])}"
+                f"{' ...' if len(skills) > 3 else ''}; a split is one of {', '.join(ROW_SPLITS)}")
+    mu = table.column("friction")
+    bad = pc.invert(pc.fill_null(pc.and_(pc.is_finite(mu), pc.greater(mu, 0.0)), False))
+    if pc.any(bad).as_py():
+        skills = sorted(set(pc.filter(ids, bad).to_pylist()))
+        return (f"column friction holds NaN, inf or a value <= 0 for skill(s) {', '.join(skills[:3])}"
+                f"{' ...' if len(skills) > 3 else ''}")
+    return None
+
+
+def pa_strings(values):
+    import pyarrow as pa
+    return pa.array(list(values), pa.string())
 
 
 def schema_problem(schema) -> str | None:
