@@ -135,6 +135,7 @@ def test_evaluate_command_prints_json_and_writes_results_and_pictures(estimator,
     frame = _evaluation_frame()
     fake = types.ModuleType("tmskills.data")
     fake.load_dataset = lambda path, splits=None: frame[frame["split"].isin(list(splits))]
+    fake.manifest_of = lambda path: {}
     monkeypatch.setitem(sys.modules, "tmskills.data", fake)
     parser = argparse.ArgumentParser()
     command.add_arguments(parser)
@@ -147,6 +148,116 @@ def test_evaluate_command_prints_json_and_writes_results_and_pictures(estimator,
     per_skill = pd.read_csv(tmp_path / "results.csv")
     assert per_skill.groupby("set")["skill_id"].nunique().to_dict() == {
         "test": 3, "planar": 3, "inclined": 3, "friction": 3}
+
+
+# --------------------------------------------------------------------------- any dataset's splits
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+@pytest.fixture
+def model_dir(estimator, tmp_path):
+    estimator.save(tmp_path / "run" / "model.pt")
+    return tmp_path / "run"
+
+
+def test_a_robot_records_test_split_is_scored_with_its_own_table_and_picture(model_dir, tmp_path,
+                                                                              capsys):
+    """A record (one plant, one friction, no zero-shot surface, no curved test split) is scored
+    on its test runs: a set named after it, every test skill in it, a picture, exit 0."""
+    from synthetic_record import make_record_frame, record_ids, save_record
+    from tmskills.cli import main
+    frame = make_record_frame()
+    data = save_record(frame, tmp_path / "rec")
+    assert main(["evaluate", "--model", str(model_dir), "--data", str(data)]) == 0
+    out = capsys.readouterr().out
+    assert "robot-test (μ = 0.4)" in out and "Table 1" not in out
+    results = json.loads((model_dir / "results.json").read_text())
+    assert results["sets"] == {"robot-test": {"surface": "robot", "split": "test", "friction": 0.4}}
+    assert results["robot-test"]["n_skills"] == len(record_ids(frame, "test")) == 3
+    assert all(math.isfinite(results["robot-test"]["model"][k]["mean"]) for k in ("mape", "mape_sum"))
+    per_skill = pd.read_csv(model_dir / "results.csv")
+    assert sorted(per_skill["skill_id"]) == record_ids(frame, "test")   # never a train run
+    assert {p.name for p in (model_dir / "eval").iterdir()} == {"power_robot-test.png"}
+
+
+def test_a_record_at_two_frictions_is_one_set_per_friction(estimator):
+    from synthetic_record import make_record_frame
+    frame = make_record_frame(8, splits=("test",))
+    frame.loc[frame["skill_id"].str[-1].astype(int) % 2 == 1, "friction"] = 0.6
+    results, skills = ev.evaluate(estimator, frame)
+    assert set(results["sets"]) == {"robot-test-mu0.4", "robot-test-mu0.6"}
+    assert results["robot-test-mu0.4"]["n_skills"] + results["robot-test-mu0.6"]["n_skills"] == 8
+
+
+def test_a_dataset_with_nothing_to_score_is_one_line_and_writes_nothing(model_dir, tmp_path, capsys):
+    """Only train and val runs: no table at all is the answer, exit 2 (it wrote empty tables
+    and crashed in plot_sets, or exited 0 with --no-plots)."""
+    from synthetic_record import make_record_frame, save_record
+    from tmskills.cli import main
+    data = save_record(make_record_frame(4, splits=("train", "val")), tmp_path / "rec")
+    for extra in ([], ["--no-plots"], ["--finetune", "2"]):
+        assert main(["evaluate", "--model", str(model_dir), "--data", str(data), *extra]) == 2
+        err = _one_line(capsys)
+        assert "no 'test' or 'zeroshot' skills" in err and "2 train, 2 val" in err
+    assert sorted(p.name for p in model_dir.iterdir()) == ["model.pt"]
+
+
+def test_finetune_on_a_record_fits_its_train_runs_and_scores_all_its_test_runs(model_dir, tmp_path,
+                                                                                capsys):
+    from synthetic_record import make_record_frame, record_ids, save_record
+    from tmskills.cli import main
+    frame = make_record_frame()
+    data = save_record(frame, tmp_path / "rec")
+    assert main(["evaluate", "--model", str(model_dir), "--data", str(data), "--finetune", "3",
+                 "--finetune-epochs", "1", "--no-plots"]) == 0
+    tuned = json.loads((model_dir / "results.json").read_text())["finetuned"]["robot-test"]
+    assert tuned["k"] == 3 and set(tuned["skills"]) <= set(record_ids(frame, "train"))
+    assert len(tuned["skills"]) == 3 and tuned["n_skills"] == len(record_ids(frame, "test"))
+    assert "Table 2 after fine-tuning" in capsys.readouterr().out
+    # More than the record's six train runs: one line, nothing (re)written.
+    (model_dir / "results.json").unlink()
+    assert main(["evaluate", "--model", str(model_dir), "--data", str(data), "--finetune", "7",
+                 "--no-plots"]) == 2
+    assert "cannot fine-tune on 7 skills: the data has 6 'train' skills on robot" in _one_line(capsys)
+    assert not (model_dir / "results.json").exists()
+
+
+def test_finetune_with_nothing_to_finetune_for_and_friction_model_without_repeats_are_one_line(estimator):
+    curved = _evaluation_frame()
+    curved = curved[curved["surface"] == "curved"]
+    with pytest.raises(ValueError, match="no zero-shot surface and no test split"):
+        ev.evaluate(estimator, curved, finetune_k=1)
+    from synthetic_record import make_record_frame
+    with pytest.raises(ValueError, match=r"--friction-model .* \(a robot record holds one friction\)"):
+        ev.evaluate(estimator, make_record_frame(4, splits=("test",)), friction_model=estimator)
+
+
+def test_a_model_that_predicts_inf_is_refused_not_scored_as_null(estimator):
+    """A scaler built in Python past the checkpoint's checks (label mean 1e300): no metric is
+    a number, so there is no table to write."""
+    broken = ev.EnergyEstimator(estimator.model, Scaler(**{**estimator.scaler.to_dict(), "label_mean": 1e300}),
+                                estimator.static_inputs, estimator.dt_s)
+    with pytest.raises(ValueError, match="predicts NaN or inf power for 3 skill"):
+        ev.evaluate(broken, _evaluation_frame())
+
+
+def test_a_checkpoint_with_a_scaler_of_1e300_is_refused_by_evaluate_in_one_line(model_dir, tmp_path,
+                                                                                 capsys):
+    from synthetic_record import make_record_frame, save_record
+    from tmskills.cli import main
+    from tmskills.learn.checkpoint import load_checkpoint, save_checkpoint
+    ckpt = load_checkpoint(model_dir / "model.pt")
+    for field, value in (("label_std", 1e300), ("label_std", 1e-300)):
+        save_checkpoint(tmp_path / "bad.pt", {**ckpt, "scaler": {**ckpt["scaler"], field: value}})
+        data = save_record(make_record_frame(4), tmp_path / f"rec{value:g}")
+        assert main(["evaluate", "--model", str(tmp_path / "bad.pt"), "--data", str(data)]) == 2
+        err = _one_line(capsys)
+        assert str(tmp_path / "bad.pt") in err and f"scaler.{field} is {value:g}" in err
+    assert not (tmp_path / "results.json").exists()
 
 
 # --------------------------------------------------------------------------- fine-tuning

@@ -21,14 +21,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--friction-model", metavar="RUN",
                    help="a run trained with --friction-input, scored beside the model at every mu")
     p.add_argument("--finetune", type=int, default=0, metavar="K",
-                   help="fine-tune the decoder on K skills of each zero-shot surface (0: skip)")
+                   help="fine-tune the decoder on K skills of each zero-shot surface, scored on the "
+                        "rest; for a test split of the data's own (a robot record's), on K of its "
+                        "train skills, scored on all its test skills (0: skip)")
     p.add_argument("--finetune-epochs", type=int, default=5, help="epochs of fine-tuning (default 5)")
     p.add_argument("--out", help="folder for results and pictures (default: the run folder)")
     p.add_argument("--no-plots", action="store_true", help="skip the power-trajectory pictures")
 
 
 def run(args: argparse.Namespace) -> int:
-    from tmskills.data import load_dataset
+    from tmskills.data import load_dataset, manifest_of
     from tmskills.learn import evaluate as ev
     from tmskills.learn.checkpoint import model_file
     from tmskills.learn.finetune import FinetuneConfig
@@ -43,7 +45,14 @@ def run(args: argparse.Namespace) -> int:
     if friction_model is not None and "friction" not in friction_model.static_inputs:
         raise UserError(f"--friction-model {args.friction_model} was trained without "
                         f"--friction-input; give a model that takes mu as an input")
-    df = load_dataset(args.data, splits=("test", "zeroshot"))
+    # The train split only for fine-tuning on a record's train runs (never scored).
+    df = load_dataset(args.data, splits=ev.SCORED_SPLITS + (("train",) if args.finetune else ()))
+    if not df["split"].isin(ev.SCORED_SPLITS).any():
+        splits = manifest_of(args.data).get("splits") or {}
+        held = ", ".join(f"{n} {name}" for name, n in sorted(splits.items()) if n) or "none"
+        raise UserError(f"--data {args.data} has no 'test' or 'zeroshot' skills to score (it holds "
+                        f"{held}); evaluation never scores the splits a model trains on: record "
+                        f"test runs (tmskills franka ... --record DIR --split test) or collect some")
     results, skills = ev.evaluate(estimator, df, baselines=baselines, friction_model=friction_model,
                                   finetune_k=args.finetune,
                                   finetune_config=FinetuneConfig(epochs=args.finetune_epochs))

@@ -14,6 +14,13 @@ Sets (all at the main friction mu = 0.4 unless noted; :func:`select`):
   the pretrained model times one scale fitted on the K skills' energies: how much of the
   transfer error a single factor removes, i.e. how much of it is a bias).
 
+Any other test or zero-shot split of the dataset is a set of its own (:func:`dataset_sets`): a
+robot record's test runs (surface ``robot``, split "test") are ``robot-test``, scored like the
+others at the friction(s) they were recorded at (one set per friction: ``robot-test-mu0.5``).
+With ``finetune_k``, a test set of that kind is fine-tuned on K skills of the same surface's
+"train" split (a robot record's train runs) and scored on all of its skills; a zero-shot one
+on K of its own skills and scored on the rest. A dataset with nothing to score is refused.
+
 Metrics are those of :mod:`tmskills.learn.metrics`; the expert's budget is
 :func:`tmskills.expert.expert_energy_j` with the skill's own mu (the expert knows it).
 """
@@ -66,16 +73,50 @@ def load_baselines(runs, model_kind: str) -> dict[str, EnergyEstimator]:
     return baselines
 
 
+SCORED_SPLITS = ("test", "zeroshot")  # never a split a model trains or stops early on
+
+
 def select(df: pd.DataFrame, name: str, friction: float = MAIN_FRICTION) -> pd.DataFrame:
     """The rows of evaluation set ``name`` (a key of ``SETS``) at ``friction``."""
     surface, split = SETS[name]
+    return _rows_of(df, surface, split, friction)
+
+
+def _rows_of(df: pd.DataFrame, surface: str, split: str, friction: float) -> pd.DataFrame:
     keep = (df["surface"] == surface) & (df["split"] == split) & np.isclose(df["friction"], friction)
     return df[keep]
+
+
+def dataset_sets(df: pd.DataFrame) -> dict[str, tuple[str, str, float]]:
+    """The test and zero-shot sets of ``df`` beyond the paper's (``SETS``): name -> (surface,
+    split, friction), one per surface, split and friction the data holds, in sorted order.
+
+    ``robot-test`` for a robot record's test runs at one friction; with several frictions each
+    is its own set (``robot-test-mu0.5``). Pairs of ``SETS`` (the curved test split, the four
+    zero-shot patches) are left out: they are the paper's tables and the friction transfer.
+    """
+    known = set(SETS.values())
+    scored = df[df["split"].isin(SCORED_SPLITS)]
+    pairs = scored[["surface", "split"]].drop_duplicates()
+    out = {}
+    for surface, split in sorted(map(tuple, pairs.to_numpy())):
+        if (surface, split) in known:
+            continue
+        part = scored[(scored["surface"] == surface) & (scored["split"] == split)]
+        frictions = sorted(set(np.round(part["friction"].to_numpy(float), 6)))
+        for mu in frictions:
+            name = f"{surface}-{split}" + (f"-mu{mu:g}" if len(frictions) > 1 else "")
+            out[name] = (str(surface), str(split), float(mu))
+    return out
 
 
 def per_skill(estimator: EnergyEstimator, df: pd.DataFrame) -> pd.DataFrame:
     """One row per skill: every metric of the model, and the expert's budget and MAPE_sum."""
     pred = estimator.predict_power_frame(df)
+    bad = df.loc[~np.isfinite(pred.to_numpy(float)), "skill_id"].unique()
+    if len(bad):  # no table of nulls: a model that cannot predict these skills is refused
+        raise UserError(f"the model predicts NaN or inf power for {len(bad)} skill(s) (e.g. "
+                        f"{', '.join(map(str, bad[:3]))}); its weights or scaler are unusable")
     out = []
     for skill_id, rows in df.groupby("skill_id", sort=False, observed=True):
         rows = rows.sort_values("t_s", kind="stable")
@@ -106,6 +147,11 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
     if len(bad):  # a skill without a label cannot be scored, and must not vanish from the count
         raise UserError(f"{len(bad)} skill(s) have NaN or inf power labels (e.g. "
                         f"{', '.join(map(str, bad[:3]))}); the dataset is damaged")
+    curved = df[(df["surface"] == "curved") & (df["split"] == "test")]
+    if friction_model is not None and not (set(curved["friction"].round(6)) - {MAIN_FRICTION}):
+        raise UserError("--friction-model is scored on the curved test skills repeated at another "
+                        "friction, and the data has none (a robot record holds one friction): "
+                        "drop --friction-model, or give a dataset with friction repeats")
     results: dict = {"paper": PAPER, "model_kind": estimator.model.cfg.kind}
     rows = []
 
@@ -114,15 +160,25 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
         rows.append(table)
         return summarise(table)
 
-    for name in SETS:
-        sub = select(df, name)
+    extra = dataset_sets(df)
+    if extra:
+        results["sets"] = {name: {"surface": surface, "split": split, "friction": mu}
+                           for name, (surface, split, mu) in extra.items()}
+    named = {**{name: select(df, name) for name in SETS},
+             **{name: _rows_of(df, *where) for name, where in extra.items()}}
+    for name, sub in named.items():
         if sub.empty:
             continue
         results[name] = score(estimator, sub, name, "model")
         for kind, est in (baselines or {}).items():
             results[name][kind] = score(est, sub, name, kind)["model"]
+    if not rows:
+        present = ", ".join(f"{k} {v}" for k, v in df.drop_duplicates("skill_id")["split"]
+                            .value_counts().sort_index().items()) or "none"
+        raise UserError(f"nothing to score: the data has no 'test' or 'zeroshot' skills (skills "
+                        f"by split: {present}); evaluation never scores the splits a model trains "
+                        f"on: record or collect test skills")
 
-    curved = df[(df["surface"] == "curved") & (df["split"] == "test")]
     for mu in sorted(set(curved["friction"].round(6)) - {MAIN_FRICTION}):
         sub = select(df, "test", mu)
         entry = score(estimator, sub, "friction", "model")
@@ -135,12 +191,23 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
                                                   "friction_model")["model"]
 
     if finetune_k:
-        for name in ZERO_SHOT:
-            sub = select(df, name)
-            if sub.empty:
-                continue
-            used = pick_skills(sub, finetune_k)
-            fit, rest = sub[sub["skill_id"].isin(used)], sub[~sub["skill_id"].isin(used)]
+        tunable = [(name, select(df, name), None, "") for name in ZERO_SHOT]
+        for name, (surface, split, mu) in extra.items():
+            # A test split of its own (a robot record's): fitted on the same surface's train
+            # skills, scored on every test skill. A zero-shot one: K of its skills, the rest scored.
+            pool = _rows_of(df, surface, "train", mu) if split == "test" else None
+            tunable.append((name, named[name], pool, f"'train' skills on {surface} at μ = {mu:g}"))
+        tunable = [t for t in tunable if not t[1].empty]
+        if not tunable:
+            raise UserError(f"--finetune {finetune_k}: the data has no zero-shot surface and no "
+                            f"test split besides the training surface's to fine-tune for")
+        for name, sub, pool, what in tunable:
+            if pool is None:
+                used = pick_skills(sub, finetune_k)
+                fit, rest = sub[sub["skill_id"].isin(used)], sub[~sub["skill_id"].isin(used)]
+            else:
+                used = pick_skills(pool, finetune_k, leave_rest=False, what=what)
+                fit, rest = pool[pool["skill_id"].isin(used)], sub
             tuned = finetune(estimator, fit, finetune_config)
             entry = score(tuned, rest, f"finetuned-{name}", "finetuned")
             pretrained = per_skill(estimator, rest)
@@ -215,6 +282,13 @@ def markdown_tables(results: dict) -> str:
         for n in zs:
             out += _rows(n, results[n], paper.get(n, {}), _models(results[n]))
         out.append("")
+    extra = [n for n in results.get("sets", {}) if n in results]
+    if extra:
+        out += ["### The dataset's other test sets (its own splits)", "", HEADER]
+        for n in extra:
+            where = results["sets"][n]
+            out += _rows(f"{n} (μ = {where['friction']:g})", results[n], {}, _models(results[n]))
+        out.append("")
     if "friction" in results:
         out += ["### Friction transfer — curved test skills at other μ", "", HEADER]
         for mu, entry in results["friction"].items():
@@ -230,7 +304,8 @@ def markdown_tables(results: dict) -> str:
                          labels={"model": "fine-tuned",
                                  "scaled": f"pretrained × {entry.get('scale', float('nan')):.3f} (fitted on the K)"})
         out += ["", "(`pretrained`: the same skills before fine-tuning; the paper's zero-shot "
-                "figures stand beside it.)", ""]
+                "figures stand beside it. A set of the dataset's own test split is fitted on K of "
+                "its surface's train skills and scored on all its test skills.)", ""]
     out.append("MAPE of P+3 is the training loss (relative to the 3 W-shifted power); the next "
                "column is the relative error of the raw power where it exceeds 0.05 W.")
     return "\n".join(out)
@@ -259,15 +334,20 @@ def write_results(out_dir, results: dict, skills: pd.DataFrame) -> None:
 
 
 def plot_sets(estimator: EnergyEstimator, df: pd.DataFrame, skills: pd.DataFrame, out_dir) -> list[Path]:
-    """``power_<surface>.png`` in ``out_dir`` for every set the model was scored on."""
+    """``power_<surface>.png`` in ``out_dir`` for every set of ``SETS`` the model was scored
+    on, ``power_<set>.png`` for each of :func:`dataset_sets` (``power_robot-test.png``)."""
     paths = []
-    for name, (surface, _) in SETS.items():
+    if skills.empty:
+        return paths
+    sets = {name: (surface, split, MAIN_FRICTION, surface) for name, (surface, split) in SETS.items()}
+    sets.update({name: (*where, name) for name, where in dataset_sets(df).items()})
+    for name, (surface, split, mu, file) in sets.items():
         mine = skills[(skills["set"] == name) & (skills["model"] == "model")]
         if len(mine):
-            which = "test split" if name == "test" else "zero-shot"
-            paths.append(plot_power_examples(estimator, select(df, name), mine,
-                                             Path(out_dir) / f"power_{surface}.png",
-                                             title=f"{surface}, {which}, μ = {MAIN_FRICTION}"))
+            which = {"test": "test split", "zeroshot": "zero-shot"}.get(split, split)
+            paths.append(plot_power_examples(estimator, _rows_of(df, surface, split, mu), mine,
+                                             Path(out_dir) / f"power_{file}.png",
+                                             title=f"{surface}, {which}, μ = {mu:g}"))
     return paths
 
 

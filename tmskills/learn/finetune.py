@@ -82,10 +82,17 @@ def finetune(estimator: EnergyEstimator, df: pd.DataFrame,
                            estimator.precision)
 
 
-def pick_skills(df: pd.DataFrame, k: int, seed: int = 0) -> list[str]:
-    """``k`` skill ids of ``df`` drawn without replacement (seeded), in order of appearance."""
+def pick_skills(df: pd.DataFrame, k: int, seed: int = 0, *, leave_rest: bool = True,
+                what: str = "skills") -> list[str]:
+    """``k`` skill ids of ``df`` drawn without replacement (seeded), in order of appearance.
+
+    ``leave_rest``: some must be left to evaluate on (the skills are drawn from the set scored);
+    otherwise all ``k`` may be taken. ``what`` names the skills in the refusal.
+    """
     ids = pd.unique(df["skill_id"])
-    if not 0 < k < len(ids):
+    if leave_rest and not 0 < k < len(ids):
         raise UserError(f"cannot fine-tune on {k} of {len(ids)} skills and evaluate on the rest")
+    if not leave_rest and not 0 < k <= len(ids):
+        raise UserError(f"cannot fine-tune on {k} skills: the data has {len(ids)} {what}")
     chosen = set(np.random.default_rng(seed).choice(len(ids), size=k, replace=False).tolist())
     return [str(s) for i, s in enumerate(ids) if i in chosen]

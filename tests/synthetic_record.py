@@ -1,0 +1,51 @@
+"""A small synthetic robot record: what ``tmskills franka --record`` writes, for tests.
+
+The skills are :mod:`synthetic_data`'s, on surface ``robot`` at one friction, their power
+``gain`` times the synthetic label (another plant draws more: franky-sim's FR3 drew 1.51x the
+simulator's energy on the same plans). The manifest is a record's (``source: franka``, one run
+per skill, no collection config); ``plan_identity=False`` leaves the runs without the plan
+identity (pattern, seed, f_d, speed, duration, CSV sha256), as older records are.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from synthetic_data import make_frame, save_dataset
+from tmskills.data.dataset import MANIFEST
+
+
+def make_record_frame(n_skills: int = 12, n_steps: int = 150, seed: int = 7,
+                      splits=("train", "test", "train", "val"), gain: float = 1.5, friction: float = 0.4):
+    frame = make_frame(n_skills, n_steps, seed=seed, splits=splits)
+    frame["skill_id"] = frame["skill_id"].str.replace("synthetic", "franka", regex=False)
+    frame = frame.assign(surface="robot", friction=friction)
+    frame["power_w"] = gain * frame["power_w"]
+    return frame
+
+
+def save_record(frame, out, *, plan_identity: bool = False) -> Path:
+    """``frame`` as a robot record folder that ``load_dataset`` verifies (one shard per run)."""
+    out = save_dataset(frame, out, shard_size=1)
+    manifest = json.loads((out / MANIFEST).read_text())
+    skills = frame.drop_duplicates("skill_id")
+    runs = []
+    for _, row in skills.iterrows():
+        run = {"skill_id": row["skill_id"], "split": row["split"], "steps": int((frame["skill_id"] == row["skill_id"]).sum()),
+               "fault": None, "source": {"host": "franky-sim"}}
+        if plan_identity:
+            run["plan"] = {"pattern": row["pattern"], "seed": 0, "f_d_n": float(row["f_d_n"])}
+        runs.append(run)
+    splits = {s: int(n) for s, n in skills["split"].value_counts().items()}
+    manifest = {k: v for k, v in manifest.items() if k not in ("config", "config_hash")}
+    manifest.update(source="franka", splits=splits, runs=runs, skills_planned=len(runs),
+                    shards_done=list(range(manifest["n_shards"])), contact_hours=0.0)
+    (out / MANIFEST).write_text(json.dumps(manifest))
+    return out
+
+
+def record_ids(frame, split: str) -> list[str]:
+    return list(np.unique(frame.loc[frame["split"] == split, "skill_id"]))
