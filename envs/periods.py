@@ -68,3 +68,52 @@ def _compile(inlined_sources: str):
 
 
 run_periods = _compile(ufic.source_digest(ufic, tank, mujoco_c, linalg, faults))
+
+
+class PeriodsJob:
+    """Control periods of one simulator (a :class:`tmskills.envs.WipingEnv`) set up to run in
+    one compiled call: the reference, F/T noise and result rows in buffers kept from step to
+    step (the pool, :mod:`tmskills.envs.pool`, points compiled code at them once), and the
+    call's arguments around them. :func:`job_for` keeps one per simulator, period count and
+    noise."""
+
+    def __init__(self, sim, n_periods: int, noisy: bool, watched: np.ndarray):
+        ticks = sim.substeps
+        self.sim, self.n_periods, self.watched = sim, int(n_periods), watched
+        self.ref_pos = np.zeros((n_periods, ticks, 3))
+        self.ref_quat = np.zeros((n_periods, ticks, 4))
+        self.ref_twist = np.zeros((n_periods, ticks, 6))
+        self.ref_force = np.zeros((n_periods, ticks))
+        self.noise = np.zeros((n_periods, ticks if noisy else 0))
+        self.rows = np.zeros((n_periods, N_ROW))
+        self.warning_base = np.zeros(len(watched), dtype=np.int32)
+        self.limits = np.zeros(faults.N_LIMITS)
+        self.inject_j = 0.0
+        self.arm, self.own = sim.controller.loop_args(sim.data)
+        self.pool_row = None  # the pool's table row for this job (tmskills.envs.pool)
+
+    def load(self, ref_pos, ref_quat, ref_twist, ref_force, warning_base, limits) -> None:
+        """This call's reference (``n_periods * ticks`` rows, as advance_periods takes it), the
+        episode's warning counts and the surface's fault limits."""
+        self.ref_pos[:] = np.reshape(ref_pos, self.ref_pos.shape)
+        self.ref_quat[:] = np.reshape(ref_quat, self.ref_quat.shape)
+        self.ref_twist[:] = np.reshape(ref_twist, self.ref_twist.shape)
+        self.ref_force[:] = np.reshape(ref_force, self.ref_force.shape)
+        self.warning_base[:] = warning_base
+        self.limits[:] = limits
+
+    def run(self, first: int = 0) -> int:
+        """Run periods ``first, ...`` here, in this thread; the index after the last one run."""
+        sim = self.sim
+        return run_periods(*self.arm, self.ref_pos, self.ref_quat, self.ref_twist, self.ref_force,
+                           *self.own, self.noise, sim.data.warning.number, self.watched,
+                           self.warning_base, self.limits, sim._height_bound, 0.0, first, self.rows)
+
+
+def job_for(sim, n_periods: int, noisy: bool, watched: np.ndarray) -> PeriodsJob:
+    """The simulator's :class:`PeriodsJob` for ``n_periods`` periods, with or without noise."""
+    jobs = sim.__dict__.setdefault("_period_jobs", {})
+    key = (int(n_periods), bool(noisy))
+    if key not in jobs:
+        jobs[key] = PeriodsJob(sim, n_periods, noisy, watched)
+    return jobs[key]

@@ -393,12 +393,25 @@ class WipingEnv(gym.Env):
         return self._get_obs(), dict(self._last_info)
 
     def step(self, action):
+        ref_pos, ref_quat, ref_twist, inject_j = self._step_begin(action)
+        stats, fault = self._advance(ref_pos, ref_quat, ref_twist, self._force_buf, inject_j)
+        return self._step_end(stats, fault)
+
+    # A step in two halves around its physics: the pool (tmskills.envs.pool) runs the halves
+    # here, and the physics of many environments at once on its threads in between.
+    def _step_begin(self, action):
+        """The Python before a step's physics: checks, and the period's reference (the force in
+        ``_force_buf``); returns the reference's pose and twist rows and the injection (J)."""
         self.check_running()
         action = check_action(action, self.action_space)
         ref_pos, ref_quat, ref_twist, f_d = self._reference_slice(action)
         self._force_buf[:] = f_d
-        stats, fault = self._advance(ref_pos, ref_quat, ref_twist, self._force_buf,
-                                    float(action[ACTION_INJECT]))
+        self._step_f_d = f_d
+        return ref_pos, ref_quat, ref_twist, float(action[ACTION_INJECT])
+
+    def _step_end(self, stats: PeriodStats, fault: str | None):
+        """The Python after a step's physics: the end flags, observation, reward and info."""
+        f_d = self._step_f_d
         unstable = fault is not None
         truncated = bool(self._time_s() >= min(self._ref_end_s, self.max_episode_s) - 1e-9)
         obs = self._get_obs()
@@ -439,37 +452,45 @@ class WipingEnv(gym.Env):
         gone further than period by period).
         """
         self._guard.check_started("advance_periods")
-        n = self.substeps * int_arg("n_periods", n_periods, 1, 10**6)
-        _check_reference(n, ref_pos, ref_quat, ref_twist, ref_force_n)
-        if self._surface_mocap >= 0 or self.record_ticks:
+        n_periods = int_arg("n_periods", n_periods, 1, 10**6)
+        _check_reference(self.substeps * n_periods, ref_pos, ref_quat, ref_twist, ref_force_n)
+        job = self._periods_job(ref_pos, ref_quat, ref_twist, ref_force_n, n_periods, 0.0)
+        if job is None:
             # A moving surface moves between periods, and ticks are recorded period by period.
             return self._advance_one_by_one(ref_pos, ref_quat, ref_twist, ref_force_n, n_periods)
-        ctl, d = self.controller, self.data
-        per = (n_periods, self.substeps)
-        noise = (self.np_random.normal(0.0, self.ft_noise_n, n).reshape(per) if self.ft_noise_n > 0
-                 else np.zeros((n_periods, 0)))
-        ref_pos, ref_quat = np.ascontiguousarray(ref_pos, float), np.ascontiguousarray(ref_quat, float)
-        ref_twist = np.ascontiguousarray(ref_twist, float)
-        ref_force_n = np.ascontiguousarray(ref_force_n, float)
-        ctl.state[ufic.S_INJECT_TICK] = 0.0
-        rows = np.zeros((n_periods, periods.N_ROW))
-        arm, own = ctl.loop_args(d)
-        first, fault = 0, None
-        while first < n_periods:
-            first = periods.run_periods(
-                *arm, ref_pos.reshape(*per, 3), ref_quat.reshape(*per, 4), ref_twist.reshape(*per, 6),
-                ref_force_n.reshape(per), *own, noise, d.warning.number, _WARNINGS,
-                self._warning_counts, self._fault_limits, self._height_bound, 0.0, first, rows)
+        return self._periods_finish(job, job.run())
+
+    def _periods_job(self, ref_pos, ref_quat, ref_twist, ref_force_n, n_periods: int,
+                     inject_j: float) -> periods.PeriodsJob | None:
+        """``n_periods`` control periods on a checked reference as a :class:`periods.PeriodsJob`
+        (``inject_j`` J injected in each period, spread over its ticks), its F/T noise drawn; None where they cannot run in one compiled call (a moving surface, ticks
+        recorded)."""
+        if self._surface_mocap >= 0 or self.record_ticks:
+            return None
+        ctl = self.controller
+        job = periods.job_for(self, n_periods, self.ft_noise_n > 0, _WARNINGS)
+        if self.ft_noise_n > 0:
+            job.noise[:] = self.np_random.normal(0.0, self.ft_noise_n, n_periods * self.substeps).reshape(
+                job.noise.shape)
+        job.load(ref_pos, ref_quat, ref_twist, ref_force_n, self._warning_counts, self._fault_limits)
+        ctl.state[ufic.S_INJECT_TICK] = inject_j / self.substeps
+        job.inject_j = inject_j
+        return job
+
+    def _periods_finish(self, job: periods.PeriodsJob, first: int):
+        """What :meth:`advance_periods` returns once ``job`` has run its periods up to ``first``
+        (the periods after a false alarm of the compiled depth check run here)."""
+        ctl, rows, n_periods = self.controller, job.rows, job.n_periods
+        fault = self._fault_message(int(rows[first - 1, periods.R_FAULT]))
+        while fault is None and first < n_periods:
+            first = job.run(first)
             fault = self._fault_message(int(rows[first - 1, periods.R_FAULT]))
-            if fault is not None:
-                break
         done = rows[:first].tolist()
-        stats = [period_stats(row, 0.0, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl.dt_s)
+        stats = [period_stats(row, job.inject_j, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl.dt_s)
                  for row in done]
         for k, period in enumerate(stats):
-            end = (k + 1) * self.substeps - 1  # the period's last tick
-            self._period_done(period, ref_pos[end], ref_quat[end], ref_force_n[end])
-        return stats, rows[:first, periods.R_TCP:periods.R_TCP + 3], fault
+            self._period_done(period, job.ref_pos[k, -1], job.ref_quat[k, -1], job.ref_force[k, -1])
+        return stats, rows[:first, periods.R_TCP:periods.R_TCP + 3].copy(), fault
 
     def _advance_one_by_one(self, ref_pos, ref_quat, ref_twist, ref_force_n, n_periods: int):
         stats, pads, fault, n = [], [], None, self.substeps
@@ -674,6 +695,7 @@ class WipingEnv(gym.Env):
         # A MuJoCo Renderer holds GL pointers and cannot be pickled; a copy makes its own.
         state = self.__dict__.copy()
         state["_renderer"] = state["_viewer"] = None
+        state.pop("_period_jobs", None)  # they hold this copy's raw MuJoCo addresses
         return state
 
 

@@ -366,19 +366,28 @@ class WipeDirtEnv(gym.Env):
                 return dirt
 
     def step(self, action):
+        pos, quat, twist, force = self._step_begin(action)
+        # The step's control periods in one compiled call; the dirt is cleaned after it, period
+        # by period, where the pad was at the end of each (the bookkeeping moves no physics).
+        return self._step_end(*self.sim.advance_periods(pos, quat, twist, force, self.repeat))
+
+    # A step in two halves around its physics (the pool, tmskills.envs.pool, runs the physics
+    # of many environments at once in between).
+    def _step_begin(self, action):
+        """Checks and the step's 1 kHz reference (pose, twist, force rows of ``repeat`` periods)."""
         self._guard.check()
         a = self._delay(check_action(action, self.action_space))
         v_cmd = a[:2] * self.speed_max_m_s
         f_cmd = unit_to_range(a[2], *self.force_range_n)
-        pos, quat, twist, force = self._reference(v_cmd, f_cmd)
+        return self._reference(v_cmd, f_cmd)
 
+    def _step_end(self, periods, pads, fault):
+        """The step's bookkeeping once its periods have run (:meth:`WipingEnv.advance_periods`'s
+        results): dirt, reward terms, end flags, observation, info."""
         drawn = paid = excess = 0.0
         contact_steps = lost_steps = cleaned = 0
         forces = []
         lo, hi = self._clean_band
-        # The step's control periods in one compiled call; the dirt is cleaned after it, period
-        # by period, where the pad was at the end of each (the bookkeeping moves no physics).
-        periods, pads, fault = self.sim.advance_periods(pos, quat, twist, force, self.repeat)
         for stats, pad in zip(periods, pads):
             drawn += stats.energy_drawn_j
             paid += max(stats.energy_drawn_j, 0.0)
