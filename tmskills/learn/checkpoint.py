@@ -2,7 +2,7 @@
 
 Contents: network weights, architecture, normalisation statistics, input feature names,
 sample period, dataset manifest hash, training configuration, ``tmskills.__version__`` and
-``SCHEMA_VERSION``; optionally ``"calibration"``, the energy bound ``tmskills calibrate``
+``SCHEMA_VERSION``; a fine-tuned model's ``"finetune"`` (what it was adapted from and on); optionally ``"calibration"``, the energy bound ``tmskills calibrate``
 wrote (:func:`read_calibration`,
 :func:`write_calibration`; :mod:`tmskills.morph.calibration`). Bump ``SCHEMA_VERSION`` whenever a field's meaning changes; loading
 then fails with a clear message instead of predicting nonsense. Files are written to a
@@ -55,10 +55,15 @@ def model_file(run_or_file) -> Path:
 
 def make_checkpoint(model_config: ModelConfig, state_dict: dict, scaler: Scaler,
                     static_inputs, dt_s: float, manifest_hash: str | None = None,
-                    train_config: dict | None = None) -> dict:
-    """The dictionary ``model.pt`` holds (plain types and tensors only: loads weights-only)."""
+                    train_config: dict | None = None, finetune: dict | None = None) -> dict:
+    """The dictionary ``model.pt`` holds (plain types and tensors only: loads weights-only).
+
+    ``finetune``: a fine-tuned model's provenance (the base model, the data, the skills; written
+    by ``tmskills finetune``), absent from a trained model's file.
+    """
     arch = asdict(model_config)
     arch["dilations"] = list(arch["dilations"])
+    extra = {} if finetune is None else {"finetune": finetune}
     return {
         "schema_version": SCHEMA_VERSION,
         "tmskills_version": tmskills.__version__,
@@ -70,6 +75,7 @@ def make_checkpoint(model_config: ModelConfig, state_dict: dict, scaler: Scaler,
         "dt_s": float(dt_s),
         "manifest_hash": manifest_hash,
         "train_config": train_config,
+        **extra,
     }
 
 
@@ -151,7 +157,7 @@ def load_checkpoint(path) -> dict:
 # The type of every plain field (a checkpoint passes its checksum when it was forged whole).
 FIELD_TYPES = {"model_config": dict, "scaler": dict, "features": list, "static_inputs": list,
                "dt_s": float, "manifest_hash": str | None, "train_config": dict | None,
-               "calibration": dict | None}
+               "calibration": dict | None, "finetune": dict | None}
 
 
 def _check_fields(ckpt: dict) -> None:

@@ -71,12 +71,14 @@ class EnergyEstimator:
             raise UserError(f"{path}: the checkpoint does not fit this model code ({first})") from None
         info = {"manifest_hash": ckpt.get("manifest_hash"), "train_config": ckpt.get("train_config"),
                 "tmskills_version": ckpt.get("tmskills_version")}
+        if ckpt.get("finetune") is not None:
+            info["finetune"] = ckpt["finetune"]
         return cls(model.to(device), scaler, ckpt["static_inputs"], ckpt["dt_s"], info, precision)
 
     def save(self, path) -> None:
         save_checkpoint(path, make_checkpoint(
             self.model.cfg, self.model.state_dict(), self.scaler, self.static_inputs, self.dt_s,
-            self.info.get("manifest_hash"), self.info.get("train_config")))
+            self.info.get("manifest_hash"), self.info.get("train_config"), self.info.get("finetune")))
 
     @property
     def device(self) -> torch.device:

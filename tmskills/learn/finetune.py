@@ -20,10 +20,13 @@ import torch
 from tmskills.errors import UserError
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import frame_arrays
-from tmskills.learn.train import (INT_LIMITS, LOSSES, TORCH_SEED_MAX, encode_skills, train_epoch,
-                                  training_windows)
+from tmskills.learn.train import (INT_LIMITS, LOSSES, TORCH_SEED_MAX, _check_finite, encode_skills,
+                                  train_epoch, training_windows)
 from tmskills.limits import MAX_EPOCHS, check_int, check_range
 from tmskills.settings import check_fields
+
+
+ADAPT = ("decoder", "all")
 
 
 @dataclass
@@ -37,6 +40,7 @@ class FinetuneConfig:
     stride: int = 10
     loss: str = "mape"
     seed: int = 0
+    adapt: str = "decoder"   # decoder (the encoder frozen) | all (every weight, from the model's)
 
     def __post_init__(self):
         """The types as annotated and the ranges of :class:`TrainConfig`'s same settings."""
@@ -48,36 +52,50 @@ class FinetuneConfig:
         check_int("seed", self.seed, 0, TORCH_SEED_MAX)
         if self.loss not in LOSSES:
             raise UserError(f"loss must be one of {LOSSES}, got {self.loss!r}")
+        if self.adapt not in ADAPT:
+            raise UserError(f"adapt must be one of {ADAPT}, got {self.adapt!r}")
 
 
 def finetune(estimator: EnergyEstimator, df: pd.DataFrame,
-             cfg: FinetuneConfig | None = None) -> EnergyEstimator:
+             cfg: FinetuneConfig | None = None, on_epoch=None) -> EnergyEstimator:
     """A copy of ``estimator`` whose decoder is fitted to every skill in ``df`` (any split).
 
-    The encoder's weights are bit-identical to the original's; ``estimator`` is not changed.
+    The encoder's weights are bit-identical to the original's (with ``cfg.adapt == "all"``
+    every weight moves, from the original's); ``estimator`` is not changed. ``on_epoch(epoch,
+    model, train_loss)`` is called after each epoch (the model in eval mode; the caller may
+    validate it).
     """
     cfg = cfg or FinetuneConfig()
     skills = frame_arrays(df, estimator.static_inputs, with_label=True)
     if not skills:
         raise UserError("fine-tuning needs at least one skill")
+    _check_finite(skills, "fine-tuning")
     scaler = estimator.scaler
     windows = training_windows(encode_skills(skills, scaler), cfg.window, cfg.stride,
                                estimator.model.cfg)
 
     model = copy.deepcopy(estimator.model).to(estimator.device)
-    model.encoder.requires_grad_(False)
+    frozen = cfg.adapt == "decoder"
+    model.encoder.requires_grad_(not frozen)
     torch.manual_seed(cfg.seed)
     shuffle = torch.Generator().manual_seed(cfg.seed)
-    optimizer = torch.optim.Adam(model.decoder.parameters(), lr=cfg.lr)
+    optimizer = torch.optim.Adam((model.decoder if frozen else model).parameters(), lr=cfg.lr)
     device = estimator.device
-    for _ in range(cfg.epochs):
-        model.encoder.eval()   # no dropout in the frozen features
-        model.decoder.train()
-        train_epoch(model, optimizer, windows.batches(cfg.batch_size, shuffle), cfg.loss, scaler,
-                    device)
+    for epoch in range(1, cfg.epochs + 1):
+        model.train()
+        if frozen:
+            model.encoder.eval()   # no dropout in the frozen features
+        loss = train_epoch(model, optimizer, windows.batches(cfg.batch_size, shuffle), cfg.loss,
+                           scaler, device)
+        if on_epoch is not None:
+            model.eval()
+            on_epoch(epoch, model, loss)
     model.requires_grad_(True)
-    info = dict(estimator.info, finetune={"skills": [s.skill_id for s in skills],
-                                          "epochs": cfg.epochs, "lr": cfg.lr, "loss": cfg.loss})
+    tuned = {"skills": [s.skill_id for s in skills], "epochs": cfg.epochs, "lr": cfg.lr,
+             "loss": cfg.loss}
+    if not frozen:
+        tuned["adapt"] = cfg.adapt
+    info = dict(estimator.info, finetune=tuned)
     return EnergyEstimator(model.eval(), scaler, estimator.static_inputs, estimator.dt_s, info,
                            estimator.precision)
 
