@@ -22,6 +22,7 @@ COMMANDS = {  # in the order of the pipeline
     "plan": "tmskills.commands.plan",
     "collect": "tmskills.commands.collect",
     "train": "tmskills.commands.train",
+    "finetune": "tmskills.commands.finetune",
     "evaluate": "tmskills.commands.evaluate",
     "heatmap": "tmskills.commands.heatmap",
     "wipe-area": "tmskills.commands.wipe_area",
