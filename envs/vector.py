@@ -118,6 +118,19 @@ class Workers:
                 raise value
         return [value for _, value in done]
 
+    def each_lane(self, fn: Callable[[int], Any]) -> list:
+        """``fn(0), ..., fn(lanes - 1)``, call k on lane k, side by side; the results in order
+        (an exception raised after every call has returned, as in :meth:`map`)."""
+        for lane, (inbox, _) in enumerate(self._lanes, start=1):
+            inbox.put((fn, range(lane, lane + 1)))
+        done = self._run(fn, range(0, 1))
+        for _, outbox in self._lanes:
+            done += outbox.get()
+        for ok, value in done:
+            if not ok:
+                raise value
+        return [value for _, value in done]
+
     def close(self) -> None:
         for inbox, _ in self._lanes:
             inbox.put(None)

@@ -7,7 +7,8 @@ __version__ = "0.1.0"
 # The simulator (bring your own reward) and the learning tasks built on it (tmskills.tasks).
 # Entry points are strings: nothing heavy is imported until an environment is made. Each id
 # also has a vector entry point: ``gym.make_vec(id, num_envs=n, vectorization_mode=
-# "vector_entry_point")`` steps n copies in n threads of this process (tmskills.envs.vector).
+# "vector_entry_point")`` steps n copies in a pool, their physics on one thread per core
+# (tmskills.envs.pool; ``backend="threads"``: tmskills.envs.vector.ThreadVectorEnv).
 # The task ids are -v1 (see their Version History): Gymnasium answers a -v0 with
 # ``DeprecatedEnv`` naming -v1.
 _ENVS = {
@@ -21,4 +22,4 @@ _ENVS = {
 for _id, (_entry, _vector, _steps) in _ENVS.items():
     if _id not in gymnasium.registry:
         gymnasium.register(id=_id, entry_point=_entry, max_episode_steps=_steps,
-                           vector_entry_point=f"tmskills.envs.vector:{_vector}")
+                           vector_entry_point=f"tmskills.envs.pool:{_vector}")

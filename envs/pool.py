@@ -1,0 +1,523 @@
+"""A pool that steps N environments in one call: the physics of all of them at once, on one
+thread per core, with no Python between one environment's physics and the next.
+
+EnvPool's design (a thread pool that steps a batch of environments per call and hands back
+arrays) on this project's compiled loop. One vector step is three phases:
+
+1. **begin**, in the calling thread, per environment: its checks and the step's reference
+   (the environment's own ``_step_begin``, the same Python as a single ``step``), loaded into
+   buffers kept per simulator (:class:`tmskills.envs.periods.PeriodsJob`);
+2. **physics**, on every lane at once: one compiled ``nogil`` call per lane (:func:`run_lane`)
+   runs the control periods of all its environments, reading where each environment's
+   buffers and MuJoCo state are from one table of addresses (:data:`ROW_FIELDS`), with the
+   fault checks inside (:func:`tmskills.envs.periods.run_periods`, the same call and so the
+   same bits as a single environment);
+3. **end**, in the calling thread, per environment: statistics, observation, reward and
+   info (the environment's own ``_step_end``), the time limit, and the autoreset.
+
+Each environment's results are those of a single environment with the same seed and actions,
+to the bit, across resets (``tests/test_pool.py``, all three registered ids): only the place
+where the physics runs differs. :class:`PoolVectorEnv` is Gymnasium's face (``gym.make_vec(id,
+n, vectorization_mode="vector_entry_point")``), :func:`pool_vec_env` Stable-Baselines3's.
+
+Faults stay with their environment: an unstable simulation ends that environment's episode
+(``info["fault"]``) and the autoreset starts its next one; an action with NaN or inf ends that
+environment's episode as a fault (reward 0, ``info["fault"] = "action contains NaN or inf"``)
+without stepping it. A wrong action shape or dtype is one ``ValueError`` naming the env index,
+raised before anything is stepped. An interrupted step (Ctrl-C) closes the pool: no thread is
+left running, and a closed pool refuses to step.
+
+What still runs in Python per environment and step is phases 1 and 3: the serial share of a
+pooled step, which ``scripts/bench_env.py --vector`` measures (:attr:`PoolCore.timing`).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.error import ClosedEnvironmentError
+from gymnasium.vector import AutoresetMode
+from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
+from numba import carray, njit, types
+from numba.extending import intrinsic
+
+from tmskills import mujoco_c
+from tmskills.cell import linalg
+from tmskills.control import tank, ufic
+from tmskills.envs import faults, periods
+from tmskills.envs.vector import ThreadVectorEnv, default_threads, thread_vec_env_class
+from tmskills.envs.wiping import WipingEnv
+
+MAX_ENVS = 4096        # a bound on num_envs: each environment is a MuJoCo model and its buffers
+NAN_ACTION = "action contains NaN or inf"
+
+# ------------------------------------------------------------------ the table of addresses
+# One int64 row per environment: where compiled code finds its simulator's state and this
+# step's buffers (addresses of arrays the Python objects own and keep alive), and their sizes.
+ROW_FIELDS = ("active", "model", "data", "qpos", "nq", "qvel", "nv", "site_xpos", "nsite",
+              "site_xmat", "sensordata", "nsensordata", "qfrc_bias", "ctrl", "nu", "ctrl_max",
+              "jac", "tcp_site", "ft_adr", "touch_adr", "ref_pos", "ref_quat", "ref_twist",
+              "ref_force", "periods", "ticks", "q_posture", "params", "nparams", "state", "nstate",
+              "out", "nout", "last_wrench", "board_adr", "noise", "noise_cols", "warnings", "nwarnings",
+              "watched", "nwatched", "warning_base", "limits", "bound", "bound_ny", "bound_nx", "rows")
+(F_ACTIVE, F_MODEL, F_DATA, F_QPOS, F_NQ, F_QVEL, F_NV, F_SITE_XPOS, F_NSITE, F_SITE_XMAT,
+ F_SENSOR, F_NSENSOR, F_QFRC_BIAS, F_CTRL, F_NU, F_CTRL_MAX, F_JAC, F_TCP, F_FT, F_TOUCH,
+ F_REF_POS, F_REF_QUAT, F_REF_TWIST, F_REF_FORCE, F_PERIODS, F_TICKS, F_POSTURE, F_PARAMS,
+ F_NPARAMS, F_STATE, F_NSTATE, F_OUT, F_NOUT, F_LAST_WRENCH, F_BOARD, F_NOISE, F_NOISE_COLS,
+ F_WARNINGS, F_NWARNINGS, F_WATCHED, F_NWATCHED, F_WARNING_BASE, F_LIMITS, F_BOUND, F_BOUND_NY,
+ F_BOUND_NX, F_ROWS) = range(len(ROW_FIELDS))
+N_FIELDS = len(ROW_FIELDS)
+
+
+def _address(array: np.ndarray) -> int:
+    if not array.flags.c_contiguous:
+        raise RuntimeError("the pool reads only C-contiguous arrays")
+    return array.ctypes.data
+
+
+def row_for(job: periods.PeriodsJob) -> np.ndarray:
+    """``job``'s row of the table (kept on the job: every address in it is stable while the
+    simulator lives). The arguments are those of ``UficController.loop_args``, in its order."""
+    if job.pool_row is not None:
+        return job.pool_row
+    sim = job.sim
+    (_, model, data, qpos, qvel, site_xpos, site_xmat, sensordata, qfrc_bias, ctrl, ctrl_max, jac,
+     tcp_site, ft_adr, touch_adr) = job.arm
+    q_posture, params, state, out, last_wrench, board_adr = job.own
+    # MuJoCo's warning counters are an array of {int lastinfo; int number}: compiled code reads
+    # them as one int32 array, ``number`` of warning w at 2 w + 1.
+    warnings = sim.data.warning
+    if warnings.number.ctypes.data - warnings.lastinfo.ctypes.data != 4 or warnings.number.strides != (8,):
+        raise RuntimeError("MuJoCo's mjWarningStat is not {int lastinfo; int number}")
+    job.watched_flat = np.ascontiguousarray(2 * job.watched + 1, dtype=np.int64)
+    bound = job.bound = np.ascontiguousarray(sim._height_bound)
+    row = np.zeros(N_FIELDS, dtype=np.int64)
+    values = {
+        F_MODEL: model, F_DATA: data, F_QPOS: _address(qpos), F_NQ: qpos.shape[0],
+        F_QVEL: _address(qvel), F_NV: qvel.shape[0], F_SITE_XPOS: _address(site_xpos),
+        F_NSITE: site_xpos.shape[0], F_SITE_XMAT: _address(site_xmat), F_SENSOR: _address(sensordata),
+        F_NSENSOR: sensordata.shape[0], F_QFRC_BIAS: _address(qfrc_bias), F_CTRL: _address(ctrl),
+        F_NU: ctrl.shape[0], F_CTRL_MAX: _address(ctrl_max), F_JAC: _address(jac), F_TCP: tcp_site,
+        F_FT: ft_adr, F_TOUCH: touch_adr, F_REF_POS: _address(job.ref_pos),
+        F_REF_QUAT: _address(job.ref_quat), F_REF_TWIST: _address(job.ref_twist),
+        F_REF_FORCE: _address(job.ref_force), F_PERIODS: job.n_periods, F_TICKS: job.ref_pos.shape[1],
+        F_POSTURE: _address(q_posture), F_PARAMS: _address(params), F_NPARAMS: params.shape[0],
+        F_STATE: _address(state), F_NSTATE: state.shape[0], F_OUT: _address(out),
+        F_NOUT: out.shape[0], F_LAST_WRENCH: _address(last_wrench), F_BOARD: board_adr,
+        F_NOISE: _address(job.noise), F_NOISE_COLS: job.noise.shape[1],
+        F_WARNINGS: warnings.lastinfo.ctypes.data, F_NWARNINGS: 2 * warnings.number.shape[0],
+        F_WATCHED: _address(job.watched_flat), F_NWATCHED: job.watched_flat.shape[0],
+        F_WARNING_BASE: _address(job.warning_base), F_LIMITS: _address(job.limits),
+        F_BOUND: _address(bound), F_BOUND_NY: bound.shape[0], F_BOUND_NX: bound.shape[1],
+        F_ROWS: _address(job.rows)}
+    if job.noise.shape[1] == 0:
+        values[F_NOISE] = _address(job.rows)  # never read: no noise
+    if len(ctrl_max) != ufic.N_ARM or len(q_posture) != ufic.N_ARM or len(last_wrench) != 6:
+        raise RuntimeError("the pool's table expects the arm's 7 joints")
+    for field, value in values.items():
+        row[field] = int(value)
+    row[F_ACTIVE] = 1
+    job.pool_row = row
+    return row
+
+
+@intrinsic
+def _f64_at(typingctx, address):
+    """A ``double *`` at an address held as an integer."""
+    if not isinstance(address, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
+
+    return types.CPointer(types.float64)(address), codegen
+
+
+@intrinsic
+def _i64_at(typingctx, address):
+    if not isinstance(address, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.int64)))
+
+    return types.CPointer(types.int64)(address), codegen
+
+
+@intrinsic
+def _i32_at(typingctx, address):
+    if not isinstance(address, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.int32)))
+
+    return types.CPointer(types.int32)(address), codegen
+
+
+def _compile(inlined_sources: str):
+    """Cached like ``ufic.run_substeps`` (see there), keyed by the files whose code it runs."""
+
+    run_periods = periods.run_periods
+
+    @njit(cache=True, nogil=True)
+    def run_lane(fns, table, lane, firsts):
+        """The control periods of environments ``lane`` (rows of ``table`` whose ``active``
+        field is 1), one after another, without the GIL; ``firsts[i]``: the index after env
+        i's last period run (``run_periods``'s result: it stops after a period with a fault)."""
+        for k in range(lane.shape[0]):
+            i = lane[k]
+            r = table[i]
+            if r[F_ACTIVE] == 0:
+                continue
+            p, t, nsite = r[F_PERIODS], r[F_TICKS], r[F_NSITE]
+            firsts[i] = run_periods(
+                fns, r[F_MODEL], r[F_DATA], carray(_f64_at(r[F_QPOS]), (r[F_NQ],)),
+                carray(_f64_at(r[F_QVEL]), (r[F_NV],)), carray(_f64_at(r[F_SITE_XPOS]), (nsite, 3)),
+                carray(_f64_at(r[F_SITE_XMAT]), (nsite, 9)),
+                carray(_f64_at(r[F_SENSOR]), (r[F_NSENSOR],)),
+                carray(_f64_at(r[F_QFRC_BIAS]), (r[F_NV],)), carray(_f64_at(r[F_CTRL]), (r[F_NU],)),
+                carray(_f64_at(r[F_CTRL_MAX]), (7,)), carray(_f64_at(r[F_JAC]), (6, r[F_NV])),
+                r[F_TCP], r[F_FT], r[F_TOUCH],
+                carray(_f64_at(r[F_REF_POS]), (p, t, 3)), carray(_f64_at(r[F_REF_QUAT]), (p, t, 4)),
+                carray(_f64_at(r[F_REF_TWIST]), (p, t, 6)), carray(_f64_at(r[F_REF_FORCE]), (p, t)),
+                carray(_f64_at(r[F_POSTURE]), (7,)), carray(_f64_at(r[F_PARAMS]), (r[F_NPARAMS],)),
+                carray(_f64_at(r[F_STATE]), (r[F_NSTATE],)), carray(_f64_at(r[F_OUT]), (r[F_NOUT],)),
+                carray(_f64_at(r[F_LAST_WRENCH]), (6,)), r[F_BOARD],
+                carray(_f64_at(r[F_NOISE]), (p, r[F_NOISE_COLS])),
+                carray(_i32_at(r[F_WARNINGS]), (r[F_NWARNINGS],)),
+                carray(_i64_at(r[F_WATCHED]), (r[F_NWATCHED],)),
+                carray(_i32_at(r[F_WARNING_BASE]), (r[F_NWATCHED],)),
+                carray(_f64_at(r[F_LIMITS]), (faults.N_LIMITS,)),
+                carray(_f64_at(r[F_BOUND]), (r[F_BOUND_NY], r[F_BOUND_NX])), 0.0, 0,
+                carray(_f64_at(r[F_ROWS]), (p, periods.N_ROW)))
+        inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
+
+    return run_lane
+
+
+run_lane = _compile(ufic.source_digest(ufic, tank, mujoco_c, linalg, faults, periods))
+
+
+# ------------------------------------------------------------------ each id's two halves
+def _physics_of(env) -> tuple[Callable, Callable]:
+    """How the pool steps ``env`` (unwrapped): ``begin(action) -> (job, done)`` (job None: the
+    physics ran in Python and ``done`` is the step's result) and ``end(job, first)``."""
+    from tmskills.tasks.tank_schedule import TankScheduleEnv
+    from tmskills.tasks.wipe_dirt import WipeDirtEnv
+
+    if isinstance(env, WipeDirtEnv):
+        def begin(action):
+            pos, quat, twist, force = env._step_begin(action)
+            sim = env.sim
+            job = sim._periods_job(pos, quat, twist, force, env.repeat, 0.0)
+            if job is None:
+                return None, env._step_end(*sim.advance_periods(pos, quat, twist, force, env.repeat))
+            return job, None
+
+        def end(job, first):
+            return env._step_end(*job.sim._periods_finish(job, first))
+        return begin, end
+
+    if isinstance(env, (WipingEnv, TankScheduleEnv)):
+        task = isinstance(env, TankScheduleEnv)
+
+        def begin(action):
+            pos, quat, twist, inject_j = env._step_begin(action)
+            sim = env.sim if task else env
+            job = sim._periods_job(pos, quat, twist, sim._force_buf, 1, inject_j)
+            if job is None:
+                done = sim._step_end(*sim._advance(pos, quat, twist, sim._force_buf, inject_j))
+                return None, env._step_end(done) if task else done
+            return job, None
+
+        def end(job, first):
+            sim = job.sim
+            stats, _, fault = sim._periods_finish(job, first)
+            done = sim._step_end(stats[0], fault)
+            return env._step_end(done) if task else done
+        return begin, end
+
+    raise ValueError(f"the pool steps tmskills/Wiping-v0, WipeDirt-v1 and TankSchedule-v1 "
+                     f"environments, got {type(env).__name__}: use tmskills.envs.vector.ThreadVectorEnv")
+
+
+_PASSED = (OrderEnforcing, PassiveEnvChecker)  # wrappers whose step the pool may skip
+
+
+def _time_limit(env: gym.Env) -> TimeLimit | None:
+    """``env``'s TimeLimit, refusing any wrapper whose step the pool would skip."""
+    limit, e = None, env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, TimeLimit):
+            limit = e
+        elif not isinstance(e, _PASSED):
+            raise ValueError(f"the pool steps the environment itself, so the wrapper {type(e).__name__} "
+                             f"would be skipped: wrap the vector env instead, or use ThreadVectorEnv")
+        e = e.env
+    return limit
+
+
+def check_counts(num_envs, threads) -> tuple[int, int | None]:
+    """``num_envs`` in [1, MAX_ENVS] and ``threads`` None or >= 1, each refused in one line."""
+    for name, value, low in (("num_envs", num_envs, 1), ("threads", threads, 1)):
+        if value is None and name == "threads":
+            continue
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+            raise ValueError(f"{name} must be a whole number, got {value!r}")
+        high = MAX_ENVS if name == "num_envs" else None
+        if value < low or (high is not None and value > high):
+            bound = f"in [{low}, {high}]" if high is not None else f">= {low}"
+            raise ValueError(f"{name} must be {bound}, got {value}")
+    return int(num_envs), None if threads is None else int(threads)
+
+
+class PoolCore:
+    """The three phases of a pooled step (module docstring) for ``envs`` (each as ``gym.make``
+    gives it: TimeLimit, OrderEnforcing and PassiveEnvChecker are allowed, and the pool counts
+    the TimeLimit's steps itself), the physics on ``workers``' lanes."""
+
+    def __init__(self, envs: Sequence[gym.Env], workers):
+        self.envs = list(envs)
+        self.limits = [_time_limit(env) for env in self.envs]
+        self.halves = [_physics_of(env.unwrapped) for env in self.envs]
+        n, lanes = len(self.envs), workers.n_lanes
+        self._workers = workers
+        self.table = np.zeros((n, N_FIELDS), dtype=np.int64)
+        self.firsts = np.zeros(n, dtype=np.int64)
+        self._lanes = [np.arange(k, n, lanes, dtype=np.int64) for k in range(lanes)]
+        self._lane_s = np.zeros(lanes)
+        self._jobs: list = [None] * n
+        # steps, wall time of the pooled steps, of their physics phase, and the physics' own
+        # time summed over lanes (what one core would take): the serial share is measured.
+        self.timing = {"steps": 0, "step_s": 0.0, "physics_wall_s": 0.0, "physics_work_s": 0.0}
+
+    def _lane(self, k: int) -> None:
+        start = time.perf_counter()
+        run_lane(mujoco_c.FUNCTIONS, self.table, self._lanes[k], self.firsts)
+        self._lane_s[k] = time.perf_counter() - start
+
+    def step(self, actions: np.ndarray, which: Sequence[int]) -> dict[int, tuple]:
+        """Step envs ``which`` with their rows of ``actions`` (checked: see :func:`check_actions`);
+        ``{i: (obs, reward, terminated, truncated, info)}``. An env whose action holds NaN or inf
+        is not stepped: its episode ends as a fault."""
+        start = time.perf_counter()
+        results: dict[int, tuple] = {}
+        table, jobs = self.table, self._jobs
+        table[:, F_ACTIVE] = 0
+        for i in which:
+            action = actions[i]
+            if not np.isfinite(action).all():
+                self.envs[i].unwrapped._guard.ended()
+                results[i] = (None, 0.0, True, False, {"fault": NAN_ACTION, "unstable": True})
+                continue
+            job, done = self.halves[i][0](action)
+            if job is None:
+                results[i] = done
+                continue
+            jobs[i] = job
+            row = row_for(job)
+            table[i] = row
+        physics = time.perf_counter()
+        if table[:, F_ACTIVE].any():
+            self._lane_s[:] = 0.0
+            self._workers.each_lane(self._lane)
+        after = time.perf_counter()
+        for i in which:
+            if table[i, F_ACTIVE]:
+                results[i] = self.halves[i][1](jobs[i], int(self.firsts[i]))
+        for i in which:
+            limit = self.limits[i]
+            if limit is not None:
+                limit._elapsed_steps += 1
+                obs, reward, terminated, truncated, info = results[i]
+                if limit._elapsed_steps >= limit._max_episode_steps and not truncated:
+                    results[i] = (obs, reward, terminated, True, info)
+        t = self.timing
+        t["steps"] += 1
+        t["step_s"] += time.perf_counter() - start
+        t["physics_wall_s"] += after - physics
+        t["physics_work_s"] += float(self._lane_s.sum())
+        return results
+
+
+def check_actions(actions, space: gym.spaces.Box, n: int) -> np.ndarray:
+    """The batch of actions as an (n, *shape) real array; one ``ValueError`` naming the first
+    env whose action has the wrong shape or dtype."""
+    shape = space.shape
+    if isinstance(actions, (list, tuple)):
+        if len(actions) != n:
+            raise ValueError(f"actions must hold one action per env ({n}), got {len(actions)}")
+        rows = []
+        for i, a in enumerate(actions):
+            a = np.asarray(a)
+            if a.shape != shape or a.dtype.kind not in "fiu":
+                raise ValueError(f"env {i}'s action must be real numbers of shape {shape}, "
+                                 f"got {a.dtype} of shape {a.shape}")
+            rows.append(a)
+        return np.stack(rows).astype(np.float64)
+    a = np.asarray(actions)
+    if a.dtype.kind not in "fiu" or a.shape != (n, *shape):
+        i = 0 if a.ndim == 0 or a.shape[:1] != (n,) else next(
+            (k for k in range(n) if np.asarray(a[k]).shape != shape), 0)
+        raise ValueError(f"env {i}'s action must be real numbers of shape {shape} (actions: "
+                         f"{(n, *shape)}, one row per env), got {a.dtype} of shape {a.shape}")
+    return a
+
+
+class PoolVectorEnv(ThreadVectorEnv):
+    """Gymnasium's ``VectorEnv`` over a :class:`PoolCore`: ``gym.make_vec(id, num_envs=n,
+    vectorization_mode="vector_entry_point")`` for the three registered ids. Resets, infos,
+    ``call``/``get_attr`` and the autoreset modes are :class:`ThreadVectorEnv`'s (resets in its
+    lanes); a step is the pool's (module docstring)."""
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], threads: int | None = None, **kwargs):
+        check_counts(len(env_fns), threads)
+        super().__init__(env_fns, threads=threads, **kwargs)
+        try:
+            self.core = PoolCore(self.envs, self._workers)
+        except BaseException:
+            super().close()
+            raise
+
+    def step(self, actions):
+        if self.closed:
+            raise ClosedEnvironmentError("step() on a closed pool: make a new one")
+        actions = check_actions(actions, self.single_action_space, self.num_envs)
+        mode = self.autoreset_mode
+        ended = self._autoreset_envs
+        restart = ended.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros_like(ended)
+        if mode == AutoresetMode.DISABLED and ended.any():
+            raise gym.error.ResetNeeded(f"env {int(np.flatnonzero(ended)[0])}'s episode has ended: "
+                                        "reset it (reset_mask) before stepping")
+        try:
+            infos = self._step(actions, restart, mode)
+        except BaseException:
+            self.close()  # an interrupted step (Ctrl-C): no lane left running, the pool closed
+            raise
+        return (np.copy(self._observations) if self.copy else self._observations,
+                np.copy(self._rewards), np.copy(self._terminations), np.copy(self._truncations), infos)
+
+    def _step(self, actions, restart, mode) -> dict:
+        n = self.num_envs
+        infos: dict = {}
+        stepped = [i for i in range(n) if not restart[i]]
+        results = self.core.step(actions, stepped)
+        for i in range(n):
+            if restart[i]:
+                obs, info = self.envs[i].reset()
+                reward, terminated, truncated = 0.0, False, False
+            else:
+                obs, reward, terminated, truncated, info = results[i]
+                if obs is None:  # an action with NaN or inf: the episode ends where it was
+                    obs = self._env_obs[i]
+                if mode == AutoresetMode.SAME_STEP and (terminated or truncated):
+                    infos = self._add_info(infos, {"final_obs": obs, "final_info": info}, i)
+                    obs, info = self.envs[i].reset()
+            self._env_obs[i] = obs
+            self._rewards[i], self._terminations[i], self._truncations[i] = reward, terminated, truncated
+            infos = self._add_info(infos, info, i)
+        self._observations = gym.vector.utils.concatenate(self.single_observation_space, self._env_obs,
+                                                          self._observations)
+        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        return infos
+
+
+def pool_vector_entry(env_id: str):
+    """The ``vector_entry_point`` of ``env_id``: :class:`PoolVectorEnv` of ``num_envs``
+    ``gym.make(env_id, ...)`` environments on ``threads`` lanes (default: one per core)."""
+
+    def make_vector(num_envs: int = 1, max_episode_steps: int | None = None,
+                    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                    threads: int | None = None, backend: str = "pool", **kwargs) -> ThreadVectorEnv:
+        num_envs, threads = check_counts(num_envs, threads)
+        if backend not in ("pool", "threads"):
+            raise ValueError(f"backend must be 'pool' (the physics of all envs in one call per "
+                             f"lane) or 'threads' (each env's whole step in a lane), got {backend!r}")
+
+        def make_one():
+            return gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
+        cls = PoolVectorEnv if backend == "pool" else ThreadVectorEnv
+        return cls([make_one] * num_envs, threads=threads, autoreset_mode=autoreset_mode)
+
+    make_vector.__name__ = make_vector.__qualname__ = f"make_vector[{env_id}]"
+    return make_vector
+
+
+def pool_vec_env(env_fns: Sequence[Callable[[], gym.Env]], threads: int | None = None):
+    """Stable-Baselines3's ``VecEnv`` over a :class:`PoolCore` (SB3's semantics: auto-reset in
+    the step, ``terminal_observation``, ``TimeLimit.truncated``), equal to its ``DummyVecEnv``
+    over the same factories."""
+    check_counts(len(env_fns), threads)
+    return _pool_vec_env_class()(env_fns, threads)
+
+
+_SB3_CLASS: list = []
+
+
+def _pool_vec_env_class() -> type:
+    if _SB3_CLASS:
+        return _SB3_CLASS[0]
+    base = thread_vec_env_class()
+
+    class PoolVecEnv(base):
+        """SB3's ``DummyVecEnv`` whose steps are the pool's (resets in :class:`Workers` lanes)."""
+
+        def __init__(self, fns, threads: int | None = None):
+            super().__init__(fns, threads)
+            try:
+                self.core = PoolCore(self.envs, self._workers)
+            except BaseException:
+                base.close(self)
+                raise
+            self.closed = False
+
+        def step_async(self, actions):
+            if self.closed:
+                raise ClosedEnvironmentError("step() on a closed pool: make a new one")
+            self.actions = check_actions(actions, self.action_space, self.num_envs)
+
+        def step_wait(self):
+            try:
+                results = self.core.step(self.actions, range(self.num_envs))
+                for i in range(self.num_envs):
+                    obs, reward, terminated, truncated, info = results[i]
+                    if obs is None:  # an action with NaN or inf
+                        obs = self._last_obs(i)
+                    info["TimeLimit.truncated"] = truncated and not terminated
+                    done = terminated or truncated
+                    if done:
+                        info["terminal_observation"] = obs
+                        obs, self.reset_infos[i] = self.envs[i].reset()
+                    self.buf_rews[i], self.buf_dones[i], self.buf_infos[i] = reward, done, info
+                    self._save_obs(i, obs)
+            except BaseException:
+                self.close()
+                raise
+            from tmskills.envs.vector import copy_infos
+            return (self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones),
+                    copy_infos(self.buf_infos))
+
+        def _last_obs(self, i):
+            return np.copy(self.buf_obs[None][i])  # the ids' observations are Boxes
+
+        def close(self):
+            if self.closed:
+                return
+            self.closed = True
+            base.close(self)
+
+    PoolVecEnv.__module__ = __name__
+    _SB3_CLASS.append(PoolVecEnv)
+    return PoolVecEnv
+
+
+# The registered ids' vector entry points (tmskills/__init__.py names them).
+wiping_v0 = pool_vector_entry("tmskills/Wiping-v0")
+wipe_dirt_v1 = pool_vector_entry("tmskills/WipeDirt-v1")
+tank_schedule_v1 = pool_vector_entry("tmskills/TankSchedule-v1")
+
+__all__ = ["PoolCore", "PoolVectorEnv", "pool_vec_env", "default_threads", "MAX_ENVS"]

@@ -1,0 +1,197 @@
+"""The pool (envs/pool.py): N environments stepped in one call, their physics on every lane
+at once, with the same results as N single environments with the same seeds."""
+
+import _thread
+import threading
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.error import ClosedEnvironmentError
+from gymnasium.vector import AutoresetMode
+
+import tmskills  # noqa: F401  (registers the environments)
+from tmskills.envs import pool
+from tmskills.envs.pool import MAX_ENVS, NAN_ACTION, PoolVectorEnv, pool_vec_env
+
+IDS = ["tmskills/Wiping-v0", "tmskills/WipeDirt-v1", "tmskills/TankSchedule-v1"]
+# Short episodes, so a few dozen steps cross the autoreset; F/T noise and latency drawn per
+# episode on the tasks (the generator's draws must follow the single env's exactly).
+KWARGS = {"tmskills/Wiping-v0": {"max_episode_steps": 7, "ft_noise_n": 0.2},
+          "tmskills/WipeDirt-v1": {"max_episode_steps": 4, "ft_noise_range_n": (0.0, 0.5),
+                                   "latency_range_steps": (0, 1)},
+          "tmskills/TankSchedule-v1": {"max_episode_steps": 9, "n_skills": 3,
+                                       "ft_noise_range_n": (0.0, 0.5)}}
+
+
+def _actions(space, n_steps, n_envs, env_id):
+    rng = np.random.default_rng(0)
+    if env_id == "tmskills/Wiping-v0":  # physical units: small pose increments and injections
+        a = np.zeros((n_steps, n_envs) + space.shape)
+        a[..., :3] = rng.uniform(-1e-3, 1e-3, (n_steps, n_envs, 3))
+        a[..., 7] = rng.uniform(0, 0.02, (n_steps, n_envs))
+        return a
+    return rng.uniform(-1, 1, (n_steps, n_envs) + space.shape).astype(space.dtype)
+
+
+def _pool(env_id, n=3, **kwargs):
+    return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
+                        **{**KWARGS[env_id], **kwargs})
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("env_id", IDS)
+def test_the_pool_equals_single_envs_with_the_same_seeds(env_id, mode):
+    """Three envs on two lanes: every observation, reward, end flag and info number bit for bit
+    against three single envs, across the autoreset of either mode."""
+    envs = _pool(env_id, threads=2, autoreset_mode=mode)
+    assert isinstance(envs, PoolVectorEnv) and envs.core._workers.n_lanes == 2
+    singles = [gym.make(env_id, **KWARGS[env_id]) for _ in range(3)]
+    obs, _ = envs.reset(seed=[3, 8, 11])
+    np.testing.assert_array_equal(obs, np.stack([e.reset(seed=s)[0] for e, s in zip(singles, (3, 8, 11))]))
+    restart, ends = [False] * 3, 0
+    for actions in _actions(envs.single_action_space, 14, 3, env_id):
+        obs, reward, terminated, truncated, infos = envs.step(actions)
+        for i, env in enumerate(singles):
+            if restart[i]:
+                o, info = env.reset()
+                r, te, tr = 0.0, False, False
+            else:
+                o, r, te, tr, info = env.step(actions[i])
+                if mode == AutoresetMode.SAME_STEP and (te or tr):
+                    np.testing.assert_array_equal(infos["final_obs"][i], o)
+                    assert infos["final_info"]["energy_drawn"][i] == info["energy_drawn"]
+                    o, info = env.reset()
+            np.testing.assert_array_equal(obs[i], o)
+            assert (reward[i], terminated[i], truncated[i]) == (r, te, tr)
+            assert infos["tank_energy"][i] == info["tank_energy"]
+            assert infos["energy_drawn"][i] == info["energy_drawn"]
+            restart[i] = (te or tr) and mode == AutoresetMode.NEXT_STEP
+            ends += te or tr
+    assert ends >= 3, "no episode ended: the autoreset went untested"
+    timing = envs.core.timing
+    assert timing["steps"] > 0 and 0 < timing["physics_wall_s"] < timing["step_s"]
+    envs.close()
+
+
+def test_the_sb3_adapter_equals_sb3s_dummy_vec_env():
+    """SB3 semantics (auto-reset in the step, terminal_observation, TimeLimit.truncated) and the
+    same numbers as its own DummyVecEnv over the same factories."""
+    vec_env = pytest.importorskip("stable_baselines3.common.vec_env")
+    env_id = "tmskills/TankSchedule-v1"
+    fns = [lambda: gym.make(env_id, **KWARGS[env_id])] * 3
+    pooled, dummy = pool_vec_env(fns, threads=2), vec_env.DummyVecEnv(fns)
+    for venv in (pooled, dummy):
+        venv.seed(5)
+    np.testing.assert_array_equal(pooled.reset(), dummy.reset())
+    ends = 0
+    for actions in _actions(pooled.action_space, 20, 3, env_id):
+        a, b = pooled.step(actions), dummy.step(actions)
+        for x, y in zip(a[:3], b[:3]):
+            np.testing.assert_array_equal(x, y)
+        for ia, ib in zip(a[3], b[3]):
+            assert ia["TimeLimit.truncated"] == ib["TimeLimit.truncated"]
+            assert ia["tank_energy"] == ib["tank_energy"]
+            assert ("terminal_observation" in ia) == ("terminal_observation" in ib)
+            if "terminal_observation" in ia:
+                np.testing.assert_array_equal(ia["terminal_observation"], ib["terminal_observation"])
+                ends += 1
+    assert ends >= 3
+    pooled.close()
+    pooled.close()  # closing twice is harmless
+    with pytest.raises(ClosedEnvironmentError, match="closed pool"):
+        pooled.step(np.zeros((3, 1), np.float32))
+    dummy.close()
+
+
+def test_a_fault_ends_only_its_envs_episode_and_the_autoreset_starts_the_next():
+    """Env 1's arm given an impossible joint speed: its step ends on the fault, the others step
+    on as their single twins do; the next step resets env 1. A NaN action ends env 2's episode
+    as a fault without stepping it."""
+    env_id = "tmskills/Wiping-v0"
+    envs = _pool(env_id, threads=2)
+    twin = gym.make(env_id, **KWARGS[env_id])
+    envs.reset(seed=[0, 1, 2])
+    twin.reset(seed=0)
+    envs.envs[1].unwrapped.data.qvel[0] = 50.0
+    actions = np.zeros((3, 8))
+    actions[2, 7] = np.nan
+    obs, reward, terminated, truncated, infos = envs.step(actions)
+    assert list(terminated) == [False, True, True] and not truncated.any()
+    assert infos["fault"][1] == "a joint moved faster than the Panda's velocity limit"
+    assert infos["fault"][2] == NAN_ACTION and reward[2] == 0.0 and reward[1] == -100.0
+    o, r, *_ = twin.step(actions[0])
+    np.testing.assert_array_equal(obs[0], o)
+    obs, reward, terminated, _, infos = envs.step(np.zeros((3, 8)))
+    assert list(reward[1:]) == [0.0, 0.0] and not terminated.any()  # reset
+    assert infos["time_s"][1] == 0.0 and infos["time_s"][0] == pytest.approx(0.02)
+    envs.close()
+
+
+@pytest.mark.parametrize("actions, match", [
+    (np.zeros((3, 7)), "env 0's action must be real numbers of shape \\(8,\\)"),
+    (np.zeros((2, 8)), "env 0's action"),
+    ([np.zeros(8), np.zeros(8), np.zeros(3)], "env 2's action"),
+    (np.full((3, 8), "0"), "env 0's action .* got <U1"),
+])
+def test_a_bad_action_batch_is_one_value_error_naming_the_env(actions, match):
+    envs = _pool("tmskills/Wiping-v0", threads=1)
+    envs.reset(seed=0)
+    with pytest.raises(ValueError, match=match):
+        envs.step(actions)
+    envs.step(np.zeros((3, 8)))  # nothing was stepped: the pool goes on
+    envs.close()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"num_envs": 0}, "num_envs must be in \\[1, 4096\\], got 0"),
+    ({"num_envs": -2}, "num_envs must be in"),
+    ({"num_envs": MAX_ENVS + 1}, "num_envs must be in"),
+    ({"num_envs": 2.5}, "num_envs must be a whole number"),
+    ({"num_envs": 2, "threads": 0}, "threads must be >= 1, got 0"),
+    ({"num_envs": 2, "threads": -1}, "threads must be >= 1"),
+])
+def test_counts_are_refused_in_one_line(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make_vec("tmskills/Wiping-v0", vectorization_mode="vector_entry_point", **kwargs)
+
+
+def test_closing_twice_and_stepping_after_close():
+    envs = _pool("tmskills/Wiping-v0", n=2)
+    envs.reset(seed=0)
+    envs.close()
+    envs.close()
+    with pytest.raises(ClosedEnvironmentError, match="closed pool"):
+        envs.step(np.zeros((2, 8)))
+
+
+def test_a_wrapper_the_pool_would_skip_is_refused():
+    from gymnasium.wrappers import ClipAction
+    with pytest.raises(ValueError, match="ClipAction would be skipped"):
+        PoolVectorEnv([lambda: ClipAction(gym.make("tmskills/Wiping-v0"))] * 2)
+
+
+def test_ctrl_c_during_a_pooled_step_leaves_no_thread_running():
+    """KeyboardInterrupt raised in the main thread while the lanes run: the step raises it, the
+    pool closes, and no lane thread is left."""
+    envs = _pool("tmskills/WipeDirt-v1", n=4, threads=2)
+    envs.reset(seed=0)
+    lanes = [t for t in threading.enumerate() if t.name.startswith("tmskills-env")]
+    assert lanes
+    original = pool.run_lane
+
+    def interrupted(*args):
+        _thread.interrupt_main()
+        return original(*args)
+
+    pool.run_lane = interrupted
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            for _ in range(3):
+                envs.step(np.zeros((4, 3), np.float32))
+    finally:
+        pool.run_lane = original
+    assert envs.closed
+    assert not any(t.is_alive() for t in lanes)
+    with pytest.raises(ClosedEnvironmentError):
+        envs.step(np.zeros((4, 3), np.float32))
