@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from tmskills.limits import check_range
 
@@ -13,7 +14,9 @@ HELP = ("calibrate the schedule's energy margin on the 'val' split (split confor
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="training run folder (with model.pt) or a model.pt")
-    p.add_argument("--data", required=True, help="dataset folder (its 'val' split is used; never 'test')")
+    p.add_argument("--data", required=True,
+                   help="dataset folder or robot record (its 'val' split is used, never 'test'; "
+                        "without val skills, the train skills of data the model was not trained on)")
     p.add_argument("--level", type=float, default=0.95,
                    help="fraction of unseen skills the bound must cover (default 0.95)")
     p.add_argument("--confidence", type=float, default=None,
@@ -33,8 +36,11 @@ def run(args: argparse.Namespace) -> int:
     confidence = (None if args.confidence is None else
                   check_range("--confidence", args.confidence, 0.0, 1.0, low_open=True, high_open=True))
     path = model_file(args.model)
+    notes: list[str] = []
     calibration, coverage = cal.calibrate_model(path, args.data, level, all_frictions=args.all_frictions,
-                                                confidence=confidence)
+                                                confidence=confidence, notes=notes)
+    for note in notes:
+        print(f"tmskills calibrate: note: {note}", file=sys.stderr)
     out = {"model": str(path), "data": str(args.data), **calibration.to_dict()}
     out.pop("scores")
     out["test_coverage"] = None if coverage is None else coverage["coverage"]

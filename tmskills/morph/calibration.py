@@ -11,7 +11,9 @@ need no more than that in total: the **split-conformal upper bound** of the rati
     r = E_true / E_pred        (E_true: the skill's recorded energy, the label's sum)
 
 on the calibration skills (the dataset's "val" split: never seen in training, never the
-test split). With the ``n`` calibration ratios sorted, the bound is the ``k``-th smallest,
+test split; a dataset the model was not trained on that has no val skills, e.g. a robot record
+of train runs for a model trained in simulation, lends its train skills the model was not
+fine-tuned on, and the calibration's ``split`` says "train"). With the ``n`` calibration ratios sorted, the bound is the ``k``-th smallest,
 ``k = ceil((n + 1) * level)``; for a new skill exchangeable with them,
 ``P(r <= bound) >= level`` (Vovk et al.; Angelopoulos & Bates 2021, "split conformal").
 ``margin = bound - 1``. ``n`` must be at least ``level / (1 - level)`` (19 for 95 %).
@@ -49,6 +51,7 @@ from tmskills.settings import check_value, hints, in_file
 
 METHOD = "split-conformal upper bound of E_true / E_pred (E_pred = sum of max(predicted step energy, 0))"
 CALIBRATION_SPLIT = "val"
+FALLBACK_SPLIT = "train"  # of data the model was not trained on, where it has no val skills
 
 
 @dataclass(frozen=True)
@@ -179,46 +182,92 @@ def population(df: pd.DataFrame, split: str, frictions, surfaces) -> pd.DataFram
     return df[keep]
 
 
-def default_population(estimator, df: pd.DataFrame, all_frictions: bool = False):
-    """(frictions, surfaces) a model is calibrated on: its training surface(s), and its
-    training friction (all the dataset's frictions with ``all_frictions`` or a friction-input model)."""
+def default_population(estimator, df: pd.DataFrame, all_frictions: bool = False,
+                       split: str = CALIBRATION_SPLIT, notes: list | None = None):
+    """(frictions, surfaces) a model is calibrated on: the surface(s) of ``df``'s ``split``, and
+    the model's training friction (all the frictions of that split with ``all_frictions`` or a
+    friction-input model). Where the split holds no skill at the training friction (a robot
+    record at the μ it was recorded with) its own frictions are used, and ``notes`` says so."""
     train_cfg = estimator.info.get("train_config") or {}
     mu = train_cfg.get("train_friction")
-    frictions = sorted(set(np.round(df["friction"].astype(float), 6)))
+    rows = df[df["split"] == split]
+    frictions = sorted(set(np.round(rows["friction"].astype(float), 6)))
     if not all_frictions and "friction" not in estimator.static_inputs and mu is not None:
-        frictions = [float(mu)]
-    surfaces = sorted(set(df.loc[df["split"] == CALIBRATION_SPLIT, "surface"].astype(str)))
+        if frictions and not np.isclose(frictions, float(mu)).any():
+            if notes is not None:
+                notes.append(f"the data's '{split}' skills hold no friction {float(mu):g} (the "
+                             f"model's training friction); calibrating at the one(s) they hold, "
+                             f"{', '.join(f'{f:g}' for f in frictions)}")
+        else:
+            frictions = [float(mu)]
+    surfaces = sorted(set(rows["surface"].astype(str)))
     return tuple(float(f) for f in frictions), tuple(surfaces)
 
 
+def unseen_train_skills(estimator, df: pd.DataFrame) -> pd.DataFrame:
+    """``df``'s "train" rows less the skills a fine-tuned ``estimator`` was fitted on: the
+    fallback calibration set of data the model was not trained on (a robot record without val
+    runs, for a model trained in simulation)."""
+    fitted = set((estimator.info.get("finetune") or {}).get("skills", []))
+    return df[(df["split"] == FALLBACK_SPLIT) & ~df["skill_id"].isin(fitted)]
+
+
 def calibrate(estimator, df: pd.DataFrame, level: float = 0.95, *, all_frictions: bool = False,
-              manifest_hash: str | None = None, confidence: float | None = None) -> Calibration:
-    """Calibrate on ``df``'s "val" split (only): see the module docstring."""
+              manifest_hash: str | None = None, confidence: float | None = None,
+              train_is_unseen: bool = False, notes: list | None = None) -> Calibration:
+    """Calibrate on ``df``'s "val" split: see the module docstring.
+
+    Where ``df`` has no "val" skills and ``train_is_unseen`` (the model was not trained on this
+    data: the caller knows, :func:`calibrate_model` compares the manifests), its "train" skills
+    the model was not fine-tuned on stand in, and ``notes`` says so.
+    """
     if "split" not in df.columns:
         raise UserError("dataset is missing the column 'split'")
-    frictions, surfaces = default_population(estimator, df, all_frictions)
-    val = population(df, CALIBRATION_SPLIT, frictions, surfaces)
+    split, rows = CALIBRATION_SPLIT, df
+    if not (df["split"] == CALIBRATION_SPLIT).any():
+        fallback = unseen_train_skills(estimator, df) if train_is_unseen else df.iloc[:0]
+        if fallback.empty:
+            why = ("and the model was trained on its 'train' skills" if not train_is_unseen else
+                   "and no 'train' skill the model was not fine-tuned on")
+            raise UserError(f"the data has no '{CALIBRATION_SPLIT}' skills to calibrate on, {why}: "
+                            f"record or collect val skills (tmskills franka ... --split val)")
+        split, rows = FALLBACK_SPLIT, fallback
+        if notes is not None:
+            notes.append(f"the data has no '{CALIBRATION_SPLIT}' skills: calibrating on its "
+                         f"{fallback['skill_id'].nunique()} 'train' skills, which this model was "
+                         f"never trained{' or fine-tuned' if estimator.info.get('finetune') else ''} on")
+    frictions, surfaces = default_population(estimator, rows, all_frictions, split, notes)
+    val = population(rows, split, frictions, surfaces)
     if val.empty:
-        raise UserError(f"no '{CALIBRATION_SPLIT}' skills at friction {list(frictions)} to calibrate on")
+        raise UserError(f"no '{split}' skills at friction {list(frictions)} to calibrate on")
     scores = np.sort(energy_ratios(estimator, val)["ratio"].to_numpy(float))
     return Calibration(level, conformal_bound(scores, level, confidence), tuple(float(s) for s in scores),
-                       confidence, CALIBRATION_SPLIT, frictions, surfaces, manifest_hash)
+                       confidence, split, frictions, surfaces, manifest_hash)
 
 
 def calibrate_model(model_path, data, level: float = 0.95, *, all_frictions: bool = False,
-                    confidence: float | None = None) -> tuple[Calibration, dict | None]:
+                    confidence: float | None = None, notes: list | None = None
+                    ) -> tuple[Calibration, dict | None]:
     """Calibrate the checkpoint at ``model_path`` on dataset ``data`` and store the bound in it.
 
     Returns the calibration and, reported but never fitted on, its coverage of the test split
-    (None where the dataset has no test skills).
+    (None where the dataset has no test skills). A dataset without val skills that the model
+    was not trained on (its manifest is not the one the checkpoint names: a robot record for a
+    model trained in simulation) is calibrated on its train skills (:func:`calibrate`).
     """
+    import hashlib
+    import json
+
     from tmskills.data import load_dataset, manifest_of
     from tmskills.learn.estimator import EnergyEstimator
 
     estimator = EnergyEstimator.load(model_path)
-    df = load_dataset(data, splits=(CALIBRATION_SPLIT,))
+    df = load_dataset(data, splits=(CALIBRATION_SPLIT, FALLBACK_SPLIT))
+    manifest = manifest_of(data)
+    digest = hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()
     calibration = calibrate(estimator, df, level, all_frictions=all_frictions,
-                            manifest_hash=manifest_of(data).get("config_hash"), confidence=confidence)
+                            manifest_hash=manifest.get("config_hash"), confidence=confidence,
+                            train_is_unseen=digest != estimator.info.get("manifest_hash"), notes=notes)
     save_calibration(model_path, calibration)
     test = load_dataset(data, splits=("test",))
     return calibration, None if test.empty else coverage(estimator, test, calibration)

@@ -1,0 +1,98 @@
+"""Robot records as data for the learning loop: `tmskills calibrate` on a record (its val runs,
+or the train runs of a record the model never saw, at the frictions it holds) and the learning
+curve script."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+
+from synthetic_data import make_frame
+from synthetic_record import make_record_frame, save_record
+from tmskills.cli import main
+from tmskills.errors import UserError
+from tmskills.learn import EnergyEstimator, TrainConfig, train
+from tmskills.morph import calibration as cal
+
+torch.set_num_threads(2)
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    """A tiny TCN trained one epoch in "simulation" at mu = 0.4 (train_friction 0.4)."""
+    out = tmp_path_factory.mktemp("base")
+    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16)
+    train(make_frame(6, 150).assign(friction=0.4), cfg, out_dir=out, progress=False)
+    return out
+
+
+def _run(tmp_path, base):
+    """A copy of the base run (calibrate writes into the checkpoint)."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "model.pt").write_bytes((base / "model.pt").read_bytes())
+    return run
+
+
+def test_a_record_without_val_runs_is_calibrated_on_its_train_runs_with_a_note(base, tmp_path, capsys):
+    """It said "no 'val' skills at friction [0.4]" (and "at friction []" with --all-frictions)."""
+    data = save_record(make_record_frame(12, splits=("train", "test")), tmp_path / "rec")
+    run = _run(tmp_path, base)
+    for extra in ([], ["--all-frictions"]):
+        assert main(["calibrate", "--model", str(run), "--data", str(data), "--level", "0.8", "--json",
+                     *extra]) == 0
+        captured = capsys.readouterr()
+        assert "note: the data has no 'val' skills: calibrating on its 6 'train' skills" in captured.err
+        out = json.loads(captured.out)
+        assert (out["split"], out["n_skills"], out["frictions"], out["surfaces"]) == ("train", 6, [0.4], ["robot"])
+        assert out["test_n_skills"] == 6     # the test runs: coverage, never calibration
+    assert cal.load_calibration(run / "model.pt").split == "train"
+
+
+def test_a_fine_tuned_model_is_never_calibrated_on_the_runs_it_was_fitted_on(base, tmp_path, capsys):
+    data = save_record(make_record_frame(12, splits=("train", "test")), tmp_path / "rec")
+    assert main(["finetune", "--model", str(base), "--data", str(data), "--skills", "3", "--quiet",
+                 "--epochs", "1", "--out", str(tmp_path / "ft")]) == 0
+    fitted = EnergyEstimator.load(tmp_path / "ft" / "model.pt").info["finetune"]["skills"]
+    capsys.readouterr()
+    assert main(["calibrate", "--model", str(tmp_path / "ft"), "--data", str(data), "--level", "0.7",
+                 "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "its 3 'train' skills, which this model was never trained or fine-tuned on" in captured.err
+    frame = make_record_frame(12, splits=("train", "test"))
+    scored = cal.unseen_train_skills(EnergyEstimator.load(tmp_path / "ft" / "model.pt"), frame)
+    assert set(scored["skill_id"]).isdisjoint(fitted) and scored["skill_id"].nunique() == 3
+    assert json.loads(captured.out)["n_skills"] == 3
+
+
+def test_a_record_at_another_friction_is_calibrated_at_its_own_with_a_note(base, tmp_path, capsys):
+    data = save_record(make_record_frame(12, friction=0.6), tmp_path / "rec")   # 3 val runs
+    run = _run(tmp_path, base)
+    assert main(["calibrate", "--model", str(run), "--data", str(data), "--level", "0.5", "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "hold no friction 0.4 (the model's training friction); calibrating at the one(s) they hold, 0.6" \
+        in captured.err
+    out = json.loads(captured.out)
+    assert (out["split"], out["frictions"], out["n_skills"]) == ("val", [0.6], 3)
+
+
+def test_data_the_model_was_trained_on_never_lends_its_train_skills():
+    """Without val skills, the train skills of the model's own training data are no calibration
+    set (they are fitted): refused, as is a record of test runs only."""
+    class Stub:
+        static_inputs, info = ("f_d_n",), {"train_config": {"train_friction": 0.4}}
+
+        def predict_power_frame(self, df):
+            return df["power_w"]
+
+    frame = make_record_frame(8, splits=("train", "test"))
+    with pytest.raises(UserError, match="no 'val' skills to calibrate on, and the model was trained on"):
+        cal.calibrate(Stub(), frame, 0.5)
+    with pytest.raises(UserError, match="and no 'train' skill the model was not fine-tuned on"):
+        cal.calibrate(Stub(), make_record_frame(4, splits=("test",)), 0.5, train_is_unseen=True)
+    assert cal.calibrate(Stub(), frame, 0.5, train_is_unseen=True).split == "train"
