@@ -70,7 +70,8 @@ class Surface:
 
     The local frame has its origin at ``center_m`` (the patch centre at height 0),
     x pointing away from the robot, and is rotated by ``tilt_rad`` about world x
-    (so an inclined surface rises from the robot's right to its left).
+    (so an inclined surface rises from the robot's right to its left), or, with
+    ``tilt_axis_rad`` != 0, about the horizontal axis that far from world x (towards +y).
     """
 
     name: str
@@ -89,6 +90,8 @@ class Surface:
     hole_m: tuple[float, float, float, float] | None = None
     # The patch is lowered during the episode (None: it stays where it is).
     drop: SurfaceDrop | None = None
+    # The direction of the tilt's axis in the horizontal plane, from world x towards +y (rad).
+    tilt_axis_rad: float = 0.0
 
     def __post_init__(self):
         if (self.hole_m is not None or self.drop is not None) and not self.is_flat:
@@ -115,7 +118,13 @@ class Surface:
     def rotation(self) -> np.ndarray:
         """Local-to-world rotation (3x3)."""
         c, s = math.cos(self.tilt_rad), math.sin(self.tilt_rad)
-        return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+        about_x = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+        if self.tilt_axis_rad == 0.0:
+            return about_x
+        # Rz(axis) Rx(tilt) Rz(-axis): the tilt about the horizontal axis (cos a, sin a, 0).
+        ca, sa = math.cos(self.tilt_axis_rad), math.sin(self.tilt_axis_rad)
+        turn = np.array([[ca, -sa, 0.0], [sa, ca, 0.0], [0.0, 0.0, 1.0]])
+        return linalg.matmul(linalg.matmul(turn, about_x), turn.T)
 
     def local_to_world(self, points_local: np.ndarray) -> np.ndarray:
         return linalg.matmul(points_local, self.rotation.T) + np.asarray(self.center_m)
@@ -148,12 +157,28 @@ def register_surface(surface: Surface) -> Surface:
 
 
 def get_surface(name_or_surface: str | Surface) -> Surface:
+    """The surface of that name: a registered one, or a procedural one (``waves-0007``,
+    :mod:`tmskills.cell.procedural`), which the name alone determines (built on first use, not
+    registered)."""
     if isinstance(name_or_surface, Surface):
         return name_or_surface
     try:
         return SURFACES[name_or_surface]
-    except KeyError:
-        raise UserError(f"unknown surface {name_or_surface!r}; known: {sorted(SURFACES)}") from None
+    except (KeyError, TypeError):
+        pass
+    from tmskills.cell import procedural  # it builds on Surface
+    surface = procedural.from_name(name_or_surface) if isinstance(name_or_surface, str) else None
+    if surface is None:
+        raise UserError(f"unknown surface {name_or_surface!r}; known: {sorted(SURFACES)}, or a "
+                        f"procedural one named FAMILY-SEED (families {', '.join(procedural.FAMILIES)}; "
+                        f"e.g. waves-0007)")
+    return surface
+
+
+def surface_exists(name: str) -> bool:
+    """Whether :func:`get_surface` knows ``name`` (registered, or a procedural surface's name)."""
+    from tmskills.cell import procedural
+    return name in SURFACES or procedural.is_procedural(name)
 
 
 register_surface(Surface("planar", is_flat=True))

@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import json
 import platform
 import re
 import sys
 import time
+from collections import OrderedDict
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,24 +46,53 @@ MANIFEST_EVERY_S = 1.0   # the manifest is rewritten at most this often while sh
 
 
 # --------------------------------------------------------------------------- worker side
-_WORKER_CACHE: dict = {}
+# A worker keeps its last environments and surface scans (built once, reused by the next skills
+# on the same surface); a varied collection visits many surfaces, so the oldest go.
+_WORKER_CACHE: OrderedDict = OrderedDict()
+CACHE_LIMIT = 32
 
 
-def _env(surface: str, friction: float):
-    from tmskills.envs.wiping import WipingEnv
-    key = ("env", surface, friction)
-    if key not in _WORKER_CACHE:
-        _WORKER_CACHE[key] = WipingEnv(surface=surface, friction=friction)
+def _cached(key, build):
+    if key in _WORKER_CACHE:
+        _WORKER_CACHE.move_to_end(key)
+    else:
+        _WORKER_CACHE[key] = build()
+        while len(_WORKER_CACHE) > CACHE_LIMIT:
+            _WORKER_CACHE.popitem(last=False)
     return _WORKER_CACHE[key]
+
+
+def _env(surface: str, friction: float, drawn: bool = False):
+    """The environment of a surface and friction. ``drawn``: one whose model the skills'
+    dynamics draws are written into (with its nominal values), never one of the others."""
+    from tmskills.envs.wiping import WipingEnv
+
+    def build():
+        env = WipingEnv(surface=surface, friction=friction)
+        if drawn:
+            from tmskills.cell.variety import nominal_of
+            env.nominal_dynamics = nominal_of(env.model)
+        return env
+    return _cached(("env", surface, friction, drawn), build)
 
 
 def _planner(surface: str, noise_m: float):
     """The surface as the planner knows it: a fitted model of one seeded point-cloud scan."""
-    from tmskills.skills.surface_model import scanned_surface
-    key = ("scan", surface, noise_m)
-    if key not in _WORKER_CACHE:
-        _WORKER_CACHE[key] = scanned_surface(surface, noise_m=noise_m, seed=0)
-    return _WORKER_CACHE[key]
+    from tmskills.skills.surface_model import fit_surface
+    from tmskills.skills.scan import scan_surface
+    return _cached(("scan", surface, noise_m),
+                   lambda: fit_surface(scan_surface(surface, noise_m=noise_m, seed=0)))
+
+
+def job_draws(job: Job) -> str:
+    """What a varied collection records of the skill's draws (JSON, the ``draws`` column):
+    the procedural surface's parameters (None for a registered surface) and the plant's
+    dynamics (None when not drawn)."""
+    from tmskills.cell.procedural import describe
+    from tmskills.cell.surfaces import get_surface
+    dynamics = None if job.dynamics is None else job.dynamics.to_dict()
+    return json.dumps({"surface": describe(get_surface(job.surface)), "dynamics": dynamics},
+                      sort_keys=True)
 
 
 def run_job(job: Job, config: CollectConfig) -> tuple[pd.DataFrame | None, str | None, float]:
@@ -74,9 +105,12 @@ def run_job(job: Job, config: CollectConfig) -> tuple[pd.DataFrame | None, str |
                            surface_name=job.surface)
     except ValueError as exc:
         return None, f"planning failed: {exc}", 0.0
+    env = _env(job.surface, job.friction, job.dynamics is not None)
+    if job.dynamics is not None:
+        job.dynamics.apply(env.model, env.nominal_dynamics)
+        env.ft_noise_n = job.dynamics.ft_noise_n
     try:
-        trace = execute_skill(_env(job.surface, job.friction), skill,
-                              tank_energy_j=config.tank_energy_j, seed=job.seed)
+        trace = execute_skill(env, skill, tank_energy_j=config.tank_energy_j, seed=job.seed)
     except ValueError as exc:
         return None, f"execution failed: {exc}", 0.0
     summary = summarize(trace)
@@ -89,7 +123,7 @@ def run_job(job: Job, config: CollectConfig) -> tuple[pd.DataFrame | None, str |
         return None, f"tank ran dry at t = {summary['valve_closed_at']:.2f} s", 0.0
     frame = trace_to_frame(trace, skill, skill_id=job.skill_id, split=job.split,
                            surface=job.surface, friction=job.friction, pattern=job.pattern,
-                           seed=job.seed)
+                           seed=job.seed, draws=job_draws(job) if config.varied else None)
     contact_s = float(trace.contact[:trace.steps].sum()) * skill.dt_s
     return frame, None, contact_s
 

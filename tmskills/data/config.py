@@ -39,6 +39,27 @@ class SurfacePlan:
 
 
 @dataclass(frozen=True)
+class ProceduralPlan:
+    """A ``[procedural.NAME]`` table: ``count`` procedural surfaces of each family
+    (:mod:`tmskills.cell.procedural`; seeds ``first_seed`` on), each with its own skills.
+
+    It becomes one :class:`SurfacePlan` per surface (named ``FAMILY-SEED``), in the order of
+    ``families`` then seeds. Surface ``i`` of the table plans its skills from seed
+    ``seed + seed_offset + i * skills_per_pattern``, so no two surfaces share a plan.
+    ``split = "train_val_test"`` splits whole surfaces (``val_fraction``, ``test_fraction``):
+    a validation or test surface is never trained on.
+    """
+
+    families: tuple[str, ...] = ("waves", "bumps")
+    count: int = 0
+    first_seed: int = 0
+    skills_per_pattern: int = 2
+    repeats_per_pattern: int | None = None
+    split: str = "train_val_test"
+    seed_offset: int = 0
+
+
+@dataclass(frozen=True)
 class CollectConfig:
     out: str = "data/default"
     seed: int = 0
@@ -56,6 +77,18 @@ class CollectConfig:
     val_fraction: float = 0.15
     test_fraction: float = 0.15
     surfaces: dict[str, SurfacePlan] = field(default_factory=dict)
+    # Variety (docs/data.md): robot and tool dynamics drawn per skill ("none" or "published",
+    # the ranges of tmskills.cell.variety), and the procedural surface tables the surfaces
+    # above were expanded from (procedural_surfaces). Neither is in the data hash while off.
+    dynamics: str = "none"
+    procedural: dict[str, ProceduralPlan] = field(default_factory=dict)
+
+    @property
+    def varied(self) -> bool:
+        """Whether the skills record their draws (a ``draws`` column): dynamics drawn, or a
+        procedural surface among the surfaces."""
+        from tmskills.cell.procedural import is_procedural
+        return self.dynamics != "none" or any(is_procedural(name) for name in self.surfaces)
 
     def validate(self) -> "CollectConfig":
         """Refuse a config no collection can run: every field's type (as annotated), then its
@@ -105,10 +138,16 @@ class CollectConfig:
             if plan.repeats_per_pattern is not None:
                 check_int(f"surface {name}: repeats_per_pattern", plan.repeats_per_pattern, 0,
                           1_000_000)
-        from tmskills.cell.surfaces import SURFACES
-        unknown = sorted(set(self.surfaces) - set(SURFACES))
+        from tmskills.cell.variety import DYNAMICS_CHOICES
+        if self.dynamics not in DYNAMICS_CHOICES:
+            raise UserError(f"dynamics must be one of {list(DYNAMICS_CHOICES)}, got {self.dynamics!r}")
+        for name, table in self.procedural.items():
+            _check_procedural(name, table)
+        from tmskills.cell.surfaces import SURFACES, surface_exists
+        unknown = sorted(name for name in self.surfaces if not surface_exists(name))
         if unknown:
-            raise UserError(f"unknown surfaces {unknown}; known: {sorted(SURFACES)}")
+            raise UserError(f"unknown surfaces {unknown}; known: {sorted(SURFACES)}, or procedural "
+                            f"ones named FAMILY-SEED ([procedural] tables)")
         from tmskills.skills.planner import APPROACH_S
         if self.duration_s[1] + APPROACH_S > EPISODE_S:
             raise UserError(f"duration_s (--duration) reaches {self.duration_s[1]:g} s: with the "
@@ -132,6 +171,14 @@ class CollectConfig:
         d = dataclasses.asdict(self)
         for key in ("patterns", "frictions", "force_n", "speed_m_s", "duration_s"):
             d[key] = list(d[key])
+        # Variety off: the dict (and so the data hash) of a config without it is as it always was.
+        if d["dynamics"] == "none":
+            del d["dynamics"]
+        if not d["procedural"]:
+            del d["procedural"]
+        else:
+            for table in d["procedural"].values():
+                table["families"] = list(table["families"])
         return d
 
     def data_hash(self) -> str:
@@ -152,6 +199,9 @@ class Preset:
 
     out: str | None = None
     skills_per_pattern: dict[str, int] = field(default_factory=dict)   # surface -> count
+    repeats_per_pattern: dict[str, int] = field(default_factory=dict)  # surface -> repeats
+    # [procedural.NAME] table -> its keys to change (count, skills_per_pattern, repeats_per_pattern)
+    procedural: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 RANGE = float | tuple[float, float]  # in a file: a fixed value or a [low, high] range
@@ -192,21 +242,98 @@ def _file_config(raw: dict, preset: str | None) -> CollectConfig:
         raise UserError(f"no preset {preset!r}; presets: {sorted(presets)}")
     surfaces_raw = {name: dict(entry) for name, entry in raw.pop("surfaces", {}).items()}
     for name, table in presets.items():  # every preset, not only the one chosen
-        unknown = sorted(set(table.get("skills_per_pattern", {})) - set(surfaces_raw))
-        if unknown:
-            raise UserError(f"presets.{name}.skills_per_pattern: no surface {unknown[0]!r} in "
-                            f"[surfaces]; it has {', '.join(surfaces_raw)}")
+        for key in ("skills_per_pattern", "repeats_per_pattern"):
+            unknown = sorted(set(table.get(key, {})) - set(surfaces_raw))
+            if unknown:
+                raise UserError(f"presets.{name}.{key}: no surface {unknown[0]!r} in "
+                                f"[surfaces]; it has {', '.join(surfaces_raw)}")
+    procedural_raw = {name: dict(entry) for name, entry in raw.pop("procedural", {}).items()}
+    for name, table in presets.items():
+        for key, changes in table.get("procedural", {}).items():
+            if key not in procedural_raw:
+                raise UserError(f"presets.{name}.procedural: no table {key!r} in [procedural]; it has "
+                                f"{', '.join(procedural_raw) or 'none'}")
+            bad = sorted(set(changes) - PRESET_PROCEDURAL_KEYS)
+            if bad:
+                raise UserError(f"presets.{name}.procedural.{key}: {bad[0]} cannot be changed by a "
+                                f"preset; it may change {', '.join(sorted(PRESET_PROCEDURAL_KEYS))}")
     if preset is not None:
         chosen = presets[preset]
         raw["out"] = chosen.get("out", raw.get("out", CollectConfig.out))
         for name, count in chosen.get("skills_per_pattern", {}).items():
             surfaces_raw[name]["skills_per_pattern"] = count
+        for name, count in chosen.get("repeats_per_pattern", {}).items():
+            surfaces_raw[name]["repeats_per_pattern"] = count
+        for name, changes in chosen.get("procedural", {}).items():
+            procedural_raw[name].update(changes)
     surfaces = {name: SurfacePlan(entry.get("skills_per_pattern", 0), entry.get("split", "zeroshot"),
                                   entry.get("seed_offset", 0), entry.get("repeats_per_pattern"))
                 for name, entry in surfaces_raw.items()}
+    procedural = {name: ProceduralPlan(**{**entry, "families": tuple(entry.get(
+        "families", ProceduralPlan.families))}) for name, entry in procedural_raw.items()}
+    for name, table in procedural.items():
+        _check_procedural(name, table)
+    for name, plan in procedural_surfaces(procedural, raw.get("seed", CollectConfig.seed),
+                                          raw.get("val_fraction", CollectConfig.val_fraction),
+                                          raw.get("test_fraction", CollectConfig.test_fraction)).items():
+        if name in surfaces:
+            raise UserError(f"surface {name} is in [surfaces] and drawn by a [procedural] table; "
+                            f"name it once")
+        surfaces[name] = plan
     raw.setdefault("patterns", PATTERNS)
     raw.setdefault("frictions", CollectConfig.frictions)
-    return CollectConfig(surfaces=surfaces, **_normalised(raw)).validate()
+    return CollectConfig(surfaces=surfaces, procedural=procedural, **_normalised(raw)).validate()
+
+
+PRESET_PROCEDURAL_KEYS = {"count", "skills_per_pattern", "repeats_per_pattern"}
+
+
+def _check_procedural(name: str, table: ProceduralPlan) -> None:
+    from tmskills.cell.procedural import FAMILIES
+    where = f"procedural.{name}"
+    check_fields(table, where)
+    if not table.families:
+        raise UserError(f"{where}.families: give at least one of {list(FAMILIES)}")
+    bad = sorted(set(table.families) - set(FAMILIES))
+    if bad:
+        raise UserError(f"{where}.families: unknown family {bad[0]!r}; known: {list(FAMILIES)}")
+    _unique(f"{where}.families", table.families)
+    check_int(f"{where}.count", table.count, 0, 10_000)
+    check_int(f"{where}.first_seed", table.first_seed, 0, 10 ** 9 - 10_001)
+    check_int(f"{where}.skills_per_pattern", table.skills_per_pattern, 0, 1_000_000)
+    if table.repeats_per_pattern is not None:
+        check_int(f"{where}.repeats_per_pattern", table.repeats_per_pattern, 0, 1_000_000)
+    if table.split not in SPLITS:
+        raise UserError(f"{where}.split must be one of {SPLITS}")
+    check_int(f"{where}.seed_offset", table.seed_offset, 0, 2**31 - 1)
+
+
+def procedural_surfaces(tables: dict[str, ProceduralPlan], seed: int, val_fraction: float,
+                        test_fraction: float) -> dict[str, SurfacePlan]:
+    """The surfaces (name -> plan) the ``[procedural]`` tables draw, in table order.
+
+    A ``train_val_test`` table splits its surfaces by a permutation seeded by ``seed`` and the
+    table's first seed: ``val_fraction`` of them (at least one of three or more) feed ``val``,
+    ``test_fraction`` ``test``, the rest ``train``.
+    """
+    from tmskills.cell.procedural import surface_name
+    plans = {}
+    for table in tables.values():
+        names = [surface_name(f, table.first_seed + k) for f in table.families for k in range(table.count)]
+        splits = [table.split] * len(names)
+        if table.split == "train_val_test":
+            n = len(names)
+            order = np.random.default_rng([seed, table.first_seed, 36]).permutation(n)
+            n_val, n_test = int(round(val_fraction * n)), int(round(test_fraction * n))
+            if n >= 3:
+                n_val, n_test = max(n_val, 1), max(n_test, 1)
+            for rank, i in enumerate(order):
+                splits[i] = "val" if rank < n_val else "test" if rank < n_val + n_test else "train"
+        for i, (name, split) in enumerate(zip(names, splits)):
+            plans[name] = SurfacePlan(table.skills_per_pattern, split,
+                                      table.seed_offset + i * table.skills_per_pattern,
+                                      table.repeats_per_pattern)
+    return plans
 
 
 def _normalised(values: dict) -> dict:
@@ -241,14 +368,20 @@ class Job:
     force_n: float
     speed_m_s: float
     duration_s: float
+    dynamics: object = None   # a tmskills.cell.variety.Dynamics when the config draws them
 
 
 def jobs_for(config: CollectConfig) -> list[Job]:
     """Every skill of the config, in a fixed order: friction, surface, pattern, index.
 
     The first friction gets ``skills_per_pattern`` skills of each pattern; every other
-    friction repeats the first ``repeats`` of them (same seeds, draws and splits).
+    friction repeats the first ``repeats`` of them (same seeds, draws and splits). With
+    ``dynamics`` on, each skill also draws its plant (:func:`tmskills.cell.variety.draw_dynamics`)
+    from its own stream, the same at every friction; the other draws are those without it.
     """
+    draw = None
+    if config.dynamics != "none":
+        from tmskills.cell.variety import draw_dynamics as draw
     jobs = []
     for i_mu, mu in enumerate(config.frictions):
         for surface, plan in config.surfaces.items():
@@ -260,9 +393,10 @@ def jobs_for(config: CollectConfig) -> list[Job]:
                     rng = np.random.default_rng([seed, p_index, 2024])
                     force, speed, duration = (float(rng.uniform(*r)) for r in
                                               (config.force_n, config.speed_m_s, config.duration_s))
+                    dynamics = None if draw is None else draw(np.random.default_rng([seed, p_index, 2024, 1]))
                     jobs.append(Job(f"{surface}-mu{mu:.2f}-{pattern}-{seed:05d}", surface, mu,
                                     pattern, seed, splits[k], round(force, 3), round(speed, 4),
-                                    round(duration, 2)))
+                                    round(duration, 2), dynamics))
     return jobs
 
 

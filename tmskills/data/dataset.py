@@ -31,7 +31,7 @@ from tmskills.schema import BOOLEAN, COLUMNS, SCHEMA_VERSION
 
 SHARDS_DIR = "shards"
 MANIFEST = "manifest.json"
-STRINGS = ("skill_id", "split", "surface", "pattern")
+STRINGS = ("skill_id", "split", "surface", "pattern", "draws")
 INTEGERS = ("seed",)
 # The splits a row can be in (a collection config's train_val_test splits into the first three;
 # a robot record's runs are train, val or test). Training reads train and val, evaluation test and
@@ -222,6 +222,8 @@ def schema_problem(schema) -> str | None:
     """What is wrong with a shard's columns and types (None: the schema of tmskills.schema)."""
     import pyarrow as pa
     names = list(schema.names)
+    if names == [*COLUMNS, "draws"]:   # a varied collection's skill draws (tmskills.data.record)
+        names = names[:-1]
     if names != list(COLUMNS):
         missing = [c for c in COLUMNS if c not in names]
         extra = [c for c in names if c not in COLUMNS]

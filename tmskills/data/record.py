@@ -10,9 +10,13 @@ from tmskills.execute import Trace
 from tmskills.skill import Skill
 
 
+DRAWS = "draws"  # the optional last column: a varied collection's draws of the skill (JSON)
+
+
 def trace_to_frame(trace: Trace, skill: Skill, *, skill_id: str, split: str, surface: str,
-                   friction: float, pattern: str, seed: int) -> pd.DataFrame:
-    """The rows of one executed skill, in the order of :data:`tmskills.schema.COLUMNS`."""
+                   friction: float, pattern: str, seed: int, draws: str | None = None) -> pd.DataFrame:
+    """The rows of one executed skill, in the order of :data:`tmskills.schema.COLUMNS`, then
+    ``draws`` (the same JSON string in every row of the skill) when given."""
     n = trace.steps
     cols: dict[str, np.ndarray | object] = {
         "skill_id": skill_id, "split": split, "surface": surface, "friction": float(friction),
@@ -32,7 +36,10 @@ def trace_to_frame(trace: Trace, skill: Skill, *, skill_id: str, split: str, sur
         cols[name] = getattr(trace, name)[:n]
     frame = pd.DataFrame(cols)
     frame["seed"] = frame["seed"].astype("int64")
-    return frame[list(schema.COLUMNS)]
+    if draws is None:
+        return frame[list(schema.COLUMNS)]
+    frame[DRAWS] = draws
+    return frame[[*schema.COLUMNS, DRAWS]]
 
 
 def skill_of_rows(rows: pd.DataFrame) -> Skill:
