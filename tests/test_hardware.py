@@ -5,6 +5,10 @@ Each run is real libfranka traffic to a simulated FR3 (tmskills.hardware.sim): ~
 real time on a loaded 2-core machine, so the skills here are a few seconds long.
 """
 
+import json
+import os
+import signal
+import socket
 from types import SimpleNamespace
 
 import numpy as np
@@ -69,6 +73,14 @@ def on_box(line):
         fault = session.execute(robot, _part(line, 1.5), broken, ScalarBudget(200.0, ContactWatch()),
                                 session.plan(robot, _part(line, 1.5)), speed_factor=0.5, pacer=sim)
         after_fault = session.plan(robot, _part(line, 1.0))   # the robot still answers
+        # SIGTERM mid-wipe, sent from the callback's thread to this process.
+        term = session.execute(robot, _part(line, 1.5), _Signal(sim.force, 800, signal.SIGTERM),
+                               ScalarBudget(200.0, ContactWatch()), session.plan(robot, _part(line, 1.5)),
+                               speed_factor=0.5, pacer=sim)
+        # A wrong EE frame: the pad face 17 cm above where the controller thinks it is.
+        _set_ee_offset(robot, 0.2)
+        above = _run(sim, robot, _part(line, 2.0), ScalarBudget(200.0, ContactWatch()))
+        _set_ee_offset(robot, PAD_BELOW_EE_M)
         state = robot.state
         rng = np.random.default_rng(0)
         kin_diffs = [kinematics.model_difference(robot.model, rng.uniform(Q_MIN, Q_MAX), state.F_T_EE,
@@ -78,7 +90,7 @@ def on_box(line):
         assert sim.missed_commands == 0 and sim.error is None
     # The callback calls the specialisation the warm-up compiled, none compiled in the 1 kHz loop.
     assert len(tick.robot_tick.signatures) == 1, tick.robot_tick.signatures
-    return {"wipe": wipe, "dry": dry, "air": air, "edge": edge, "fault": fault,
+    return {"wipe": wipe, "dry": dry, "air": air, "edge": edge, "fault": fault, "term": term, "above": above,
             "after_fault": after_fault, "kin_diffs": np.array(kin_diffs), "refused": str(refused.value)}
 
 
@@ -99,6 +111,28 @@ class _ShiftedModel:
 
     def zero_jacobian(self, *args):
         return self.model.zero_jacobian(*args)
+
+
+def _set_ee_offset(robot, offset_m):
+    import time
+    ne_t_ee = np.eye(4)
+    ne_t_ee[2, 3] = offset_m
+    robot.set_ee(ne_t_ee.flatten(order="F").tolist())
+    time.sleep(0.05)
+
+
+class _Signal:
+    """A force source that sends this process ``signum`` after some ticks (a user's kill)."""
+
+    def __init__(self, source, after_ticks, signum):
+        self.source, self.left, self.signum = source, after_ticks, signum
+        self.in_base_frame = source.in_base_frame
+
+    def read(self, state, out):
+        self.left -= 1
+        if self.left == 0:
+            os.kill(os.getpid(), self.signum)
+        self.source.read(state, out)
 
 
 class _BrokenSensor:
@@ -259,3 +293,166 @@ def test_command_dry_run_on_the_simulator_and_one_line_errors(tmp_path, capsys, 
     assert main(["franka", "--skill", str(csv)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "give --host HOST (a robot) or --sim" in err
+
+
+def test_sigterm_in_the_torque_loop_stops_safely_and_keeps_a_loadable_record(on_box, tmp_path, line):
+    """SIGTERM takes Ctrl-C's way (tmskills.hardware.franka.stop_signals): the run ends in
+    safe_stop with one line, the periods done before it are kept, the record loads."""
+    run = on_box["term"]
+    assert run.fault == "interrupted (SIGTERM)"
+    assert 75 <= run.trace.steps <= 100          # the signal came at tick 800, the run ended soon after
+    frame = load_dataset(record.append_run(tmp_path / "rec", run, _part(line, 1.5)))
+    assert len(frame) == run.trace.steps and np.isfinite(frame["power_w"]).all()
+
+
+def test_sighup_is_a_stop_signal_too_and_only_once():
+    import time
+    from tmskills.hardware.franka import StopSignal, stop_signals
+    before = signal.getsignal(signal.SIGHUP)
+    with pytest.raises(StopSignal) as stop:
+        with stop_signals():
+            os.kill(os.getpid(), signal.SIGHUP)
+            time.sleep(1.0)
+    assert stop.value.name == "SIGHUP" and isinstance(stop.value, KeyboardInterrupt)
+    assert signal.getsignal(signal.SIGHUP) is before      # the handlers are put back
+
+
+def test_a_pad_that_never_touches_ends_in_a_fault_not_a_completed_run(on_box):
+    """--ee-offset 0.2 (pad face 17 cm above the controller's TCP): measured before the limits,
+    the run drew 0.65 J, never touched and reported completed 1.0. Now the contact check ends it
+    1 s after the plan's contact phase began, and the summary says so."""
+    from tmskills.commands.franka import _summary
+    run = on_box["above"]
+    assert run.fault.startswith("no contact 1 s after the plan's contact at 0.60 s") and "--ee-offset" in run.fault
+    assert run.info["limit_fault"] == tick.F_NO_CONTACT and run.trace.steps == 161
+    s = _summary(run, None, None)
+    assert s["ended_by"] == "fault" and not s["halted"]
+    assert s["completed"] == pytest.approx(1.6 / 2.0)      # the share of the skill's time it ran
+    assert s["peak_force"] == 0.0 and s["energy_refused_total"] == 0.0
+
+
+def test_limits_and_halts_in_the_summary_of_runs_that_went_well(on_box):
+    from tmskills.commands.franka import _summary
+    wipe, edge = _summary(on_box["wipe"], None, None), _summary(on_box["edge"], None, None)
+    assert wipe["ended_by"] == "end" and wipe["completed"] == 1.0 and not wipe["halted"]
+    assert 5.0 < wipe["peak_force"] < wipe["force_limit"] == 15.0      # measured 7.3 N
+    assert edge["halted"] and edge["halted_by"] == "contact watch" and edge["ended_by"] == "halt"
+    assert edge["completed"] < 0.9 and edge["halted_at_s"] == on_box["edge"].trace.halted_at_s
+
+
+# The command on a fresh simulator in a child process: the pad face 8 cm below where the
+# controller thinks it is (--ee-offset -0.05 on franky-sim, whose pad is 3 cm below its EE).
+def test_command_with_a_wrong_ee_offset_stops_at_the_force_limit_and_records_the_plan(tmp_path, line):
+    import hashlib
+    import subprocess
+    import sys
+    from tmskills.skills.csv_io import save_skill_csv
+    csv = save_skill_csv(_part(line, 1.5), tmp_path / "wipe.csv")
+    rec = tmp_path / "rec"
+    for attempt in range(2):   # a fresh server's first motion may time out once (see above)
+        done = subprocess.run([sys.executable, "-m", "tmskills.cli", "franka", "--sim", "--skill", str(csv),
+                               "--ee-offset", "-0.05", "--speed-factor", "0.5", "--record", str(rec),
+                               "--json"], capture_output=True, text=True, timeout=300)
+        if "UDP receive: Timeout" not in done.stderr:
+            break
+    assert done.returncode == 1, done.stderr[-2000:]
+    err = done.stderr.strip()
+    assert err.count("\n") == 0 and err.startswith("tmskills franka: stopped safely: force limit:"), err
+    summary = json.loads(done.stdout)
+    assert summary["ended_by"] == "fault" and summary["completed"] < 1.0 and summary["peak_force"] > 15.0
+    plans = record.run_plans(rec)
+    assert plans[0]["csv_sha256"] == hashlib.sha256(csv.read_bytes()).hexdigest()
+    assert plans[0]["pattern"] == "line" and plans[0]["force_n"] == 5.0
+    assert len(load_dataset(rec)) == summary["ticks"] // 10 + 1
+
+
+def test_older_records_without_plans_load_with_a_warning(on_box, tmp_path, line):
+    out = record.append_run(tmp_path / "old", on_box["fault"], _part(line, 1.5))
+    manifest = json.loads((out / "manifest.json").read_text())
+    del manifest["runs"][0]["plan"]                       # as a record of the previous version
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.warns(UserWarning, match="1 of 1 runs were recorded without their plan"):
+        assert record.run_plans(out) == [None]
+    assert len(load_dataset(out)) == 71
+
+
+def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_path, capsys, line,
+                                                                          monkeypatch):
+    """Nothing starts (the simulator would: its start is made to fail the test) and nothing is
+    written: each case is one line, exit 2, naming the flag or the condition."""
+    import franky
+    from tmskills.cli import main
+    from tmskills.hardware import sim as sim_module
+    from tmskills.skills.csv_io import save_skill_csv
+    csv = str(save_skill_csv(line, tmp_path / "wipe.csv"))
+    dataset = tmp_path / "dataset"
+    dataset.mkdir()
+    (dataset / "manifest.json").write_text(json.dumps({"schema_version": 1, "config": {}}))
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    monkeypatch.setattr(sim_module.SimulatedFranka, "__enter__",
+                        lambda self: pytest.fail("the simulator started"))
+    cases = [
+        (["--split", "bogus"], "--split must be one of train, val, test"),
+        (["--split", "bogus", "--record", str(tmp_path / "new")], "--split must be one of"),
+        (["--split", "val"], "--split names the recorded run's split: give --record"),
+        (["--record", str(dataset)], "--record " + str(dataset) + " is a dataset"),
+        (["--record", str(other)], "is not a tmskills robot record"),
+        (["--record", str(tmp_path / "new"), "--dry-run"], "--record with --dry-run"),
+        (["--speed-factor", "1e-9"], "--speed-factor must be a finite number in [0.01, 1]"),
+        (["--tank-energy", "2000", "--tank-max", "1000"], "above the tank's ceiling --tank-max"),
+        (["--force-limit", "2"], "--force-limit"),
+        (["--depth-limit", "0"], "--depth-limit"),
+    ]
+    for extra, expected in cases:
+        assert main(["franka", "--sim", "--skill", csv, *extra]) == 2, extra
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and expected in err, (extra, err)
+    assert not (tmp_path / "new").exists() and sorted(p.name for p in other.iterdir()) == ["notes.txt"]
+
+    # 127.0.0.1:1337 taken (by this socket, or by a simulator beside this test).
+    with socket.socket() as held:
+        held.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # past a test's TIME_WAIT
+        try:
+            held.bind(("127.0.0.1", 1337))
+            held.listen()
+        except OSError:
+            pass
+        assert main(["franka", "--sim", "--skill", csv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "127.0.0.1:1337 is taken" in err
+
+    # A desktop kernel: libfranka's RealtimeException, as franky raises it on connecting.
+    def no_realtime(*args, **kwargs):
+        raise franky.RealtimeException("libfranka: Running kernel does not have realtime capabilities.")
+    monkeypatch.setattr(session, "connect", no_realtime)
+    assert main(["franka", "--host", "10.255.255.1", "--skill", csv, "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "PREEMPT_RT" in err and "docs/franka.md" in err
+
+
+def test_a_udp_timeout_in_the_move_to_the_start_is_retried_once(monkeypatch):
+    calls, stops = [], []
+
+    def move(robot, q, speed):
+        calls.append(q)
+        if len(calls) <= robot.failures:
+            raise RuntimeError("libfranka: UDP receive: Timeout")
+
+    class _Run:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def run(self):
+            return "ran"
+    monkeypatch.setattr(session, "move_to_start", move)
+    monkeypatch.setattr(session, "safe_stop", lambda robot: stops.append(robot))
+    monkeypatch.setattr(session, "FrankaSkillRun", _Run)
+    reach = SimpleNamespace(q_start=np.zeros(7))
+    assert session.execute(SimpleNamespace(failures=1), None, None, None, reach) == "ran"
+    assert len(calls) == 2 and len(stops) == 1
+    calls.clear()
+    with pytest.raises(RuntimeError, match="UDP receive: Timeout"):
+        session.execute(SimpleNamespace(failures=2), None, None, None, reach)
+    assert len(calls) == 2

@@ -1,82 +1,191 @@
-"""Run a planned skill on a Franka (or franky-sim with --sim) with the simulation's controller."""
+"""Run a planned skill on a Franka (or franky-sim with --sim) with the simulation's controller.
+
+Everything a run needs is checked before the robot moves (flags, the skill, the record folder,
+the model and its calibration, the simulator's port); what can only go wrong while it moves
+(a limit, a halt, a signal, franky's errors) ends in a safe stop and one line.
+"""
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import socket
 import sys
 from contextlib import nullcontext
+from pathlib import Path
 
 from tmskills.errors import UserError
 from tmskills.limits import TANK_ENERGY_J, check_range
 
 HELP = "run a CSV skill on a Franka through franky (--sim: on franky-sim, --dry-run: check only)"
 
+SPEED_FACTOR_MIN = 0.01     # 1 % of the robot's limits: slower reaches no start in reasonable
+                            # time, and near 1e-9 franky's motion planner fails (error -101)
+DEFAULT_MARGIN = 0.10       # --model without a stored calibration: the schedule's +10 %
+REALTIME_DOCS = "docs/franka.md, 'On a real robot: what to do first'"
+SIM_PORT = 1337             # libfranka's command port, which franky-sim binds on 127.0.0.1
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", help="the robot's address (FCI enabled in Desk); not with --sim")
     p.add_argument("--skill", required=True, help="the CSV skill to run (tmskills plan writes them)")
-    p.add_argument("--model", help="a training run: inject the learned energy schedule "
-                                   "(default: the whole --tank-energy at the start)")
+    p.add_argument("--model", help="a training run: inject the learned energy schedule, with the "
+                                   "margin of its stored calibration (tmskills calibrate; without "
+                                   "one +10 %%) (default: the whole --tank-energy at the start)")
     p.add_argument("--tank-energy", type=float, default=200.0,
                    help="initial tank energy in J without --model (default 200)")
+    p.add_argument("--tank-max", type=float, default=None,
+                   help="the tank's ceiling in J: energy beyond it is not stored (default 1000)")
     p.add_argument("--friction", type=float, default=0.4,
                    help="the surface's Coulomb friction as far as known (default 0.4): recorded with "
                         "the run, and an input of friction-aware models")
     p.add_argument("--record", help="add the run to this record folder (a dataset: load_dataset, train)")
-    p.add_argument("--split", default="train", help="the recorded run's split: train, val or test")
+    p.add_argument("--split", default=None, help="the recorded run's split: train (default), val or "
+                                                 "test; only with --record")
     p.add_argument("--dry-run", action="store_true", help="check reach and limits, print the plan, move nothing")
     p.add_argument("--sim", action="store_true", help="start franky-sim on 127.0.0.1 with a box to wipe")
     p.add_argument("--speed-factor", type=float, default=0.1,
-                   help="the joint motion to the start, as a fraction of the robot's limits (default 0.1)")
+                   help="the joint motion to the start, as a fraction of the robot's limits "
+                        f"({SPEED_FACTOR_MIN:g}-1, default 0.1)")
     p.add_argument("--max-delta-tau", type=float, default=1.0,
                    help="franky's torque-rate limit in N m per tick (default 1)")
     p.add_argument("--ee-offset", type=float, default=None,
                    help="pad face below the configured EE frame, m (default 0; --sim: its pad's 0.03)")
+    p.add_argument("--force-limit", type=float, default=None,
+                   help="stop when the pad pushes harder than this, N (default: 3 x f_d, at least "
+                        "f_d + 10, at most 100)")
+    p.add_argument("--depth-limit", type=float, default=None,
+                   help="stop when the pad face is this far beyond (or, touching, short of) the "
+                        "planned surface, m (default 0.02)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:
+    from tmskills.hardware.franka import DEPTH_LIMIT_M, RunLimits
     from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka, require_franky
     require_franky()
     if bool(args.sim) == bool(args.host):
         raise UserError("give --host HOST (a robot) or --sim (franky-sim), not both or neither")
     check_range("--tank-energy", args.tank_energy, *TANK_ENERGY_J, unit="J")
     check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
-    check_range("--speed-factor", args.speed_factor, 0.0, 1.0, low_open=True)
+    check_range("--speed-factor", args.speed_factor, SPEED_FACTOR_MIN, 1.0)
     check_range("--max-delta-tau", args.max_delta_tau, 0.0, 10.0, low_open=True, unit="N m")
+    tank_max = _tank_max(args)
+    split = _split(args)
     from tmskills.io import check_writable
     from tmskills.skills.csv_io import load_skill_csv
     skill = load_skill_csv(args.skill)
+    force_limit = None
+    if args.force_limit is not None:
+        force_limit = check_range("--force-limit", args.force_limit, skill.force_n, 1000.0,
+                                  low_open=True, unit="N")
+    depth = DEPTH_LIMIT_M if args.depth_limit is None else check_range(
+        "--depth-limit", args.depth_limit, 0.0, 0.3, low_open=True, unit="m")
+    limits = RunLimits(force_n=force_limit, depth_m=depth)
     if args.record:
+        if args.dry_run:
+            raise UserError("--record with --dry-run: a dry run moves and records nothing; drop one")
+        from tmskills.hardware import record
         check_writable("--record", args.record, directory=True)
-    budget = _budget(args, skill)
+        try:
+            record.check_target(args.record)
+        except UserError as exc:
+            raise UserError(f"--record {exc}") from None
+    budget, margin = _budget(args, skill)
     offset = args.ee_offset if args.ee_offset is not None else (PAD_BELOW_EE_M if args.sim else 0.0)
     check_range("--ee-offset", offset, -0.3, 0.3, unit="m")
-    with (SimulatedFranka(Box(friction=args.friction)) if args.sim else nullcontext()) as sim:
-        return _session(args, skill, budget, sim, offset)
+    if args.sim:
+        _check_sim_port()
+    run_args = dict(split=split, tank_max=tank_max, limits=limits, margin=margin)
+    try:
+        simulator = SimulatedFranka(Box(friction=args.friction)) if args.sim else nullcontext()
+        with simulator as sim:
+            return _session(args, skill, budget, sim, offset, **run_args)
+    except OSError as exc:
+        if "available hostname" in str(exc):
+            raise UserError(f"--sim: 127.0.0.1:{SIM_PORT} is taken (another franky-sim or libfranka "
+                            f"server runs here): stop it or wait for it to end") from None
+        raise
+
+
+def _tank_max(args) -> float:
+    from tmskills.control.tank import TANK_MAX_J
+    if args.tank_max is None:
+        tank_max = max(TANK_MAX_J, args.tank_energy)
+    else:
+        tank_max = check_range("--tank-max", args.tank_max, 0.0, TANK_ENERGY_J[1], low_open=True, unit="J")
+    if args.tank_energy > tank_max:
+        raise UserError(f"--tank-energy {args.tank_energy:g} J is above the tank's ceiling --tank-max "
+                        f"{tank_max:g} J: lower --tank-energy or raise --tank-max")
+    return tank_max
+
+
+def _split(args) -> str:
+    from tmskills.hardware.record import SPLITS
+    if args.split is None:
+        return "train"
+    if args.split not in SPLITS:
+        raise UserError(f"--split must be one of {', '.join(SPLITS)}, got {args.split!r}")
+    if not args.record:
+        raise UserError("--split names the recorded run's split: give --record DIR too")
+    if args.dry_run:
+        raise UserError("--split with --dry-run: a dry run records nothing")
+    return args.split
+
+
+def _check_sim_port() -> None:
+    """franky-sim binds 127.0.0.1:1337; a second one fails deep inside with an OSError."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.2)
+        taken = s.connect_ex(("127.0.0.1", SIM_PORT)) == 0
+    if taken:
+        raise UserError(f"--sim: 127.0.0.1:{SIM_PORT} is taken (another franky-sim or libfranka "
+                        f"server runs here): stop it or wait for it to end")
 
 
 def _budget(args, skill):
+    """The run's budget and, with --model, the schedule's margin and where it came from."""
     from tmskills.budget import ScalarBudget
     from tmskills.control import ContactWatch
     if not args.model:
-        return ScalarBudget(args.tank_energy, ContactWatch())
+        return ScalarBudget(args.tank_energy, ContactWatch()), None
+    from tmskills.learn.checkpoint import model_file
     from tmskills.learn.evaluate import load_estimator
     from tmskills.morph.budgets import Rollout, make_budget
-    return make_budget("learned", Rollout(skill, args.friction, load_estimator(args.model).predict_power))
+    from tmskills.morph.calibration import load_calibration
+    path = model_file(args.model)
+    estimator = load_estimator(path)
+    calibration = load_calibration(path)
+    if calibration is None:
+        margin = {"margin": DEFAULT_MARGIN, "source": "default (the model has no calibration)"}
+        print(f"tmskills franka: note: {path} has no calibration (tmskills calibrate): the schedule "
+              f"uses the default +{100 * DEFAULT_MARGIN:g} % margin", file=sys.stderr)
+    else:
+        margin = {"margin": float(calibration.margin), "source": "calibration"}
+    rollout = Rollout(skill, args.friction, estimator.predict_power,
+                      schedule_options={"margin": margin["margin"]})
+    return make_budget("learned", rollout), margin
 
 
-def _session(args, skill, budget, sim, offset) -> int:
+def _connect(args, sim, offset):
     import franky
-    from tmskills.execute import summarize
+    from tmskills.hardware import session
+    host = sim.hostname if sim else args.host
+    try:
+        return session.connect(host, simulated=sim is not None, ee_offset_m=offset)
+    except franky.RealtimeException as exc:
+        raise UserError(f"--host {host}: libfranka needs a real-time kernel (PREEMPT_RT) and the rights "
+                        f"to use it; this one has none ({exc}); see {REALTIME_DOCS}") from None
+    except franky.NetworkException as exc:
+        raise UserError(f"cannot reach the robot at {host}: {exc}") from None
+
+
+def _session(args, skill, budget, sim, offset, *, split, tank_max, limits, margin) -> int:
+    from tmskills.control import UficGains
     from tmskills.hardware import record, session
     from tmskills.hardware.force import ExternalWrenchEstimate
-    try:
-        robot = session.connect(sim.hostname if sim else args.host, simulated=sim is not None,
-                                ee_offset_m=offset)
-    except franky.NetworkException as exc:
-        raise UserError(f"cannot reach the robot at {args.host or sim.hostname}: {exc}") from None
+    robot = _connect(args, sim, offset)
     reach = session.plan(robot, skill)
     say = (lambda text: None) if args.json else print
     say(f"skill: {len(skill)} steps, {skill.duration_s:.2f} s, f_d {skill.force_n:g} N; {reach.describe()}")
@@ -88,15 +197,33 @@ def _session(args, skill, budget, sim, offset) -> int:
         return 0
     force = sim.force if sim else ExternalWrenchEstimate()
     pacer = sim if sim is not None and sim.lockstep else None   # the same run twice: same bits
-    result = session.execute(robot, skill, force, budget, reach, speed_factor=args.speed_factor,
-                             max_delta_tau_nm=args.max_delta_tau, pacer=pacer)
-    summary = {**summarize(result.trace), **result.timing.summary()}
+    try:
+        result = session.execute(robot, skill, force, budget, reach, speed_factor=args.speed_factor,
+                                 max_delta_tau_nm=args.max_delta_tau, pacer=pacer, limits=limits,
+                                 gains=UficGains(tank_max_j=tank_max))
+    except KeyboardInterrupt as exc:       # before the torque loop: nothing ran to record
+        name = getattr(exc, "name", "Ctrl-C")
+        print(f"tmskills franka: stopped safely ({name}) during the move to the start; nothing recorded",
+              file=sys.stderr)
+        return 128 + getattr(exc, "signum", 2)
+    except Exception as exc:  # noqa: BLE001 -- franky's errors in the move to the start: one line
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if "Motion planner failed" in text:
+            raise UserError(f"--speed-factor {args.speed_factor:g}: franky's motion planner refused the "
+                            f"move to the start ({text}); try 0.1") from None
+        if session.UDP_TIMEOUT in text:
+            raise UserError(f"the move to the start timed out twice in libfranka ({text}): check the "
+                            f"network link (a direct cable, no other traffic) and try again") from None
+        raise UserError(f"the move to the start failed, the robot is stopped: {type(exc).__name__}: "
+                        f"{text}") from None
+    summary = _summary(result, skill, margin)
     if sim is not None:
         summary["missed_commands"] = sim.missed_commands
     if args.record:
-        summary["record"] = str(record.append_run(args.record, result, skill, split=args.split,
+        summary["record"] = str(record.append_run(args.record, result, skill, split=split,
                                                   friction=args.friction,
-                                                  source={"host": args.host or "franky-sim"}))
+                                                  source={"host": args.host or "franky-sim"},
+                                                  plan=plan_identity(args.skill, skill)))
     if args.json:
         print(json.dumps(summary))
     else:
@@ -104,5 +231,42 @@ def _session(args, skill, budget, sim, offset) -> int:
             print(f"{key:>22}: {value}")
     if result.fault:
         print(f"tmskills franka: stopped safely: {result.fault}", file=sys.stderr)
-        return 130 if "interrupted" in result.fault else 1
+        if result.fault.startswith("interrupted"):
+            return {"interrupted (SIGTERM)": 143, "interrupted (SIGHUP)": 129}.get(result.fault, 130)
+        return 1
     return 0
+
+
+def _summary(result, skill, margin) -> dict:
+    """The simulator's rollout summary (:func:`tmskills.execute.summarize`), with completion and
+    halts as the safety experiments count them, the run's limits, the tank's ceiling and timing."""
+    from tmskills.execute import summarize
+    from tmskills.morph.experiments import completed_for_good
+    trace, info = result.trace, result.info
+    summary = summarize(trace)
+    refused = info.get("energy_refused_j", 0.0)
+    summary["accounting_error"] -= refused
+    summary["completed_first_close"] = summary["completed"]
+    # The skill's progress: the share done before the valve shut for good, a halt or a fault
+    # (a valve that shuts and opens again, as a schedule's does, is not the end of the skill).
+    summary["completed"] = completed_for_good(trace)
+    summary.update({
+        "halted": trace.halted_at_s is not None, "halted_at_s": trace.halted_at_s,
+        "halted_by": "contact watch" if trace.halted_at_s is not None else None,
+        "ended_by": ("fault" if result.fault else "halt" if trace.halted_at_s is not None else "end"),
+        "peak_force": info.get("peak_force_n"), "force_limit": info.get("force_limit_n"),
+        "energy_refused_total": refused, "tank_max": info.get("tank_max_j"),
+    })
+    if margin is not None:
+        summary["margin"], summary["margin_source"] = margin["margin"], margin["source"]
+    summary.update(result.timing.summary())
+    return summary
+
+
+def plan_identity(csv_path, skill) -> dict:
+    """What identifies the plan a run executed: the CSV's hash and its planner's meta."""
+    meta = skill.meta
+    return {"csv": Path(csv_path).name, "csv_sha256": hashlib.sha256(Path(csv_path).read_bytes()).hexdigest(),
+            "pattern": meta.get("pattern"), "seed": meta.get("seed"), "surface": meta.get("surface"),
+            "force_n": float(skill.force_n), "speed_m_s": meta.get("speed_m_s"),
+            "duration_s": float(skill.duration_s)}

@@ -17,13 +17,16 @@ The skill runs as the environment runs it: the tank starts with the budget's
 in equal parts per tick; row k of the record is what period k did, in
 :mod:`tmskills.schema`'s layout. A run ends at the skill's end, :data:`BRAKE_S` after a halt
 (the watch's or :meth:`FrankaSkillRun.halt`), or at once on a fault (a non-finite torque, an
-exception in the callback, franky's own error, Ctrl-C); then :func:`safe_stop`.
+exception in the callback, one of the run's limits (:class:`RunLimits`: force, depth, contact),
+franky's own error, Ctrl-C, SIGTERM or SIGHUP); then :func:`safe_stop`.
 """
 
 from __future__ import annotations
 
+import signal
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +47,73 @@ from tmskills.skill import Skill
 BRAKE_S = 0.2                  # the halted controller brakes this long before the robot stops
 MAX_DELTA_TAU_NM = 1.0         # franky's default torque-rate limit, N m per tick
 SIGNAL_TIMEOUT_S = 0.05        # franky stops the motion if no torque comes for this long
+
+# The run's limits (RunLimits' defaults): a force far beyond f_d, a pad face pressed past the
+# planned surface, no contact long after the plan's: what a wrong --ee-offset, a far too low
+# --max-delta-tau or a surface not where the plan has it do. Measured on franky-sim with the
+# 5 N line (docs/franka.md): a right offset peaks at 7.3 N and sits 1.5-2.2 mm beyond the
+# plan; --ee-offset -0.05 touched 3-6 cm short of it at 14-47 N (285 N peak).
+FORCE_LIMIT_FACTOR = 3.0       # the force limit: 3 x f_d, at least f_d + 10 N, at most 100 N
+FORCE_LIMIT_MARGIN_N = 10.0
+FORCE_LIMIT_CAP_N = 100.0
+DEPTH_LIMIT_M = 0.02           # twice the pad's 10 mm spring travel
+CONTACT_WITHIN_S = 1.0         # contact must come within this long after the contact phase begins
+
+
+def force_limit_n(f_d_n: float) -> float:
+    """The default force limit for a skill pressing ``f_d_n``: ``min(100, max(3 f_d, f_d + 10))`` N."""
+    return min(FORCE_LIMIT_CAP_N, max(FORCE_LIMIT_FACTOR * f_d_n, f_d_n + FORCE_LIMIT_MARGIN_N))
+
+
+@dataclass(frozen=True)
+class RunLimits:
+    """What ends a run as a fault, checked in the compiled tick (:mod:`tmskills.hardware.tick`):
+    the force the pad exerts above ``force_n`` (None: :func:`force_limit_n` of the skill's f_d)
+    for 3 ms; the TCP more than ``depth_m`` beyond the planned surface, or in contact more than
+    that short of it; no contact ``contact_within_s`` after the contact phase began. 0 (or
+    None for ``contact_within_s``) turns a check off."""
+
+    force_n: float | None = None
+    depth_m: float = DEPTH_LIMIT_M
+    contact_within_s: float | None = CONTACT_WITHIN_S
+
+    def __post_init__(self):
+        for name in ("force_n", "depth_m", "contact_within_s"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"RunLimits.{name} must be finite and >= 0, got {value}")
+
+
+class StopSignal(KeyboardInterrupt):
+    """SIGTERM or SIGHUP during a run: taken as Ctrl-C is (a safe stop, the record kept)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+        self.name = signal.Signals(signum).name
+
+
+@contextmanager
+def stop_signals():
+    """SIGTERM and SIGHUP raise :class:`StopSignal` in the main thread while the block runs
+    (elsewhere, or where signals cannot be set, nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired = []
+
+    def handler(signum, frame):
+        if not fired:                 # once: a second signal must not cut the safe stop short
+            fired.append(signum)
+            raise StopSignal(signum)
+    previous = {}
+    try:
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            previous[sig] = signal.signal(sig, handler)
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 @dataclass
@@ -103,7 +173,7 @@ class FrankaSkillRun:
 
     def __init__(self, robot, skill: Skill, force, budget: Budget | None = None, *,
                  gains: UficGains | None = None, max_delta_tau_nm: float = MAX_DELTA_TAU_NM,
-                 q_posture=None, pacer=None):
+                 q_posture=None, pacer=None, limits: RunLimits | None = None):
         import franky
         self._franky = franky
         self.robot, self.skill, self.force = robot, skill, force
@@ -146,7 +216,14 @@ class FrankaSkillRun:
         self._tick_record = np.zeros((ufic.N_TICK, n_ticks))
         self._compute = np.zeros(n_ticks)
         self._rows = np.zeros((self._n_rows, tick.N_ROW))
-        self._c = tick.counters(last_tick, brake_ticks, getattr(force, "in_base_frame", False))
+        self.limits = limits if limits is not None else RunLimits()
+        lim = self.limits
+        self.force_limit_n = force_limit_n(self._f_d) if lim.force_n is None else float(lim.force_n)
+        contact_tick = int(round(skill.contact_start_s / PHYSICS_TICK_S))
+        contact_by = 0 if not lim.contact_within_s else contact_tick + round(lim.contact_within_s / PHYSICS_TICK_S)
+        self._c = tick.counters(last_tick, brake_ticks, getattr(force, "in_base_frame", False),
+                                force_max_n=self.force_limit_n, depth_max_m=lim.depth_m,
+                                contact_tick=contact_tick, contact_by_tick=contact_by)
         self._info: dict = {}
         self.fault: str | None = None
         self.done = threading.Event()
@@ -172,6 +249,8 @@ class FrankaSkillRun:
     def _reset(self, tank_energy_j: float, q_now) -> None:
         self.budget.reset()
         self.state[ufic.S_ENERGY] = float(tank_energy_j)
+        # The tank's ceiling (tmskills.control.tank): never below what it starts with.
+        self.params[ufic.P_EMAX] = max(self.gains.tank_max_j, float(tank_energy_j))
         if self.q_posture is None:
             self.q_posture = np.asarray(q_now, float).copy()
         self._info = {"tank_energy": float(tank_energy_j), "energy_drawn": 0.0,
@@ -210,6 +289,8 @@ class FrankaSkillRun:
                                    self._tick_record, self._rows, c)
             if bits & tick.NON_FINITE:
                 raise FloatingPointError("non-finite joint torque")
+            if bits & tick.FAULT:
+                self.fault = self.fault or self._limit_fault()
             self._motion.set_torque(ctrl)
             if bits & tick.PERIOD_END:
                 self._end_period()
@@ -228,6 +309,27 @@ class FrankaSkillRun:
             self._compute[n - 1] = time.perf_counter() - start
         if pacer is not None:
             pacer.answered(state)
+
+    def _limit_fault(self) -> str:
+        """The one line of a limit's fault (:mod:`tmskills.hardware.tick`), once, after the run's
+        last tick: it builds a string."""
+        c = self._c
+        code, value, t = int(c[tick.C_FAULT]), float(c[tick.C_FAULT_VALUE]), c[tick.C_FAULT_TICK] * PHYSICS_TICK_S
+        offset = "check the EE frame (--ee-offset: the pad face's distance below it)"
+        if code == tick.F_FORCE:
+            when = (f"as the torque loop began (the move to the start pressed it into the surface)"
+                    if c[tick.C_FAULT_TICK] <= tick.FORCE_TICKS else f"at t = {t:.2f} s")
+            return (f"force limit: the pad pushed {value:.1f} N {when}, above the limit of "
+                    f"{self.force_limit_n:g} N for f_d = {self._f_d:g} N; {offset} and f_d")
+        if code == tick.F_DEEP:
+            return (f"depth limit: the pad face went {100 * value:.1f} cm beyond the planned surface at "
+                    f"t = {t:.2f} s (limit {100 * self.limits.depth_m:g} cm); {offset}")
+        if code == tick.F_SHORT:
+            return (f"depth limit: the pad touched {100 * -value:.1f} cm short of the planned surface at "
+                    f"t = {t:.2f} s (limit {100 * self.limits.depth_m:g} cm); {offset}")
+        return (f"no contact {self.limits.contact_within_s:g} s after the plan's contact at "
+                f"{self.skill.contact_start_s:.2f} s (t = {t:.2f} s); {offset}, the surface's "
+                f"position and --max-delta-tau")
 
     def _end_period(self) -> None:
         """The budget's injection for the next period, from what the one that ended did."""
@@ -268,6 +370,8 @@ class FrankaSkillRun:
                 if not self.robot.is_in_control and self._c[tick.C_TICK] > 0:
                     self.fault = self.fault or "the robot left torque control (a reflex or an error)"
                     break
+        except StopSignal as exc:
+            self.fault = self.fault or f"interrupted ({exc.name})"
         except KeyboardInterrupt:
             self.fault = self.fault or "interrupted (Ctrl-C)"
         except Exception as exc:  # noqa: BLE001 -- franky's errors end in a safe stop
@@ -296,8 +400,13 @@ class FrankaSkillRun:
                       contact_start_s=self.skill.contact_start_s, unstable=self.fault is not None,
                       steps=steps, wall_s=wall_s, fault=self.fault, halted_at_s=halted_at, **rows)
         n = min(int(c[tick.C_TICK]), self._tick_record.shape[1])
+        info = {"energy_refused_j": float(self.state[ufic.S_REFUSED]),
+                "tank_max_j": float(self.params[ufic.P_EMAX]), "peak_force_n": float(c[tick.C_PEAK_N]),
+                "force_limit_n": self.force_limit_n,
+                "limit_fault": int(c[tick.C_FAULT]) or None}
         return RobotRun(trace=trace, ticks=Ticks.from_record(self._tick_record[:, :n].copy()),
-                        timing=Timing(self._compute[:n].copy(), int(c[tick.C_MISSED])), fault=self.fault)
+                        timing=Timing(self._compute[:n].copy(), int(c[tick.C_MISSED])), fault=self.fault,
+                        info=info)
 
 
 REST_M_S = 0.002              # the torque loop takes over once the TCP moves slower than this,

@@ -6,10 +6,14 @@ its 1 kHz ticks as ``ticks/run_0000N.parquet``, and rewrites ``manifest.json`` l
 file atomically (:mod:`tmskills.io`). A run cut short (Ctrl-C, a fault, a halt) is recorded up
 to its last complete control period. The skill ids are ``franka-0000N``; the split (``train``
 by default, ``val`` or ``test``) is the caller's: record some runs of each to train on them.
+Each run's entry in the manifest keeps the plan it executed (``plan``: pattern, seed, f_d,
+speed, duration, the CSV's sha256; :func:`run_plans`); the shard's ``seed`` is the plan's.
+Records written before plans were kept load as they are; :func:`run_plans` warns for them.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import fields
 from pathlib import Path
 
@@ -45,24 +49,40 @@ def _parquet_bytes(frame: pd.DataFrame) -> bytes:
     return sink.getvalue().to_pybytes()
 
 
+def check_target(out) -> None:
+    """Refuse, before anything runs, a record folder that is a dataset or holds other files."""
+    _existing(Path(out))
+
+
 def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
-               friction: float = 0.4, source: dict | None = None) -> Path:
-    """Add ``run`` (a :class:`tmskills.hardware.franka.RobotRun`) to the record at ``out``."""
+               friction: float = 0.4, source: dict | None = None, plan: dict | None = None) -> Path:
+    """Add ``run`` (a :class:`tmskills.hardware.franka.RobotRun`) to the record at ``out``;
+    ``plan`` identifies the plan it executed (the command's ``plan_identity``; None: the
+    skill's own meta, without the CSV's hash)."""
     if split not in SPLITS:
         raise UserError(f"--split must be one of {SPLITS}, got {split!r}")
     out = Path(out)
     manifest = _existing(out)
     index = manifest["n_shards"] if manifest else 0
     skill_id = f"{SOURCE}-{index:05d}"
+    if plan is None:
+        plan = {"csv": None, "csv_sha256": None, "pattern": skill.meta.get("pattern"),
+                "seed": skill.meta.get("seed"), "surface": skill.meta.get("surface"),
+                "force_n": float(skill.force_n), "speed_m_s": skill.meta.get("speed_m_s"),
+                "duration_s": float(skill.duration_s)}
+    seed = plan.get("seed")
     frame = trace_to_frame(run.trace, skill, skill_id=skill_id, split=split, surface=surface,
-                           friction=friction, pattern=str(skill.meta.get("pattern", "csv")), seed=0)
+                           friction=friction, pattern=str(skill.meta.get("pattern", "csv")),
+                           seed=int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0)
     contact_s = float(run.trace.contact[:run.trace.steps].sum()) * skill.dt_s
     record = write_shard(out, encode_shard(index, [frame], [skill_id], {}, contact_s, {}))
     atomic_write_bytes(out / TICKS_DIR / f"run_{index:05d}.parquet", _parquet_bytes(ticks_frame(run.ticks)))
     runs = (manifest or {}).get("runs", []) + [{
         "skill_id": skill_id, "split": split, "steps": int(run.trace.steps),
         "planned_steps": len(skill), "fault": run.fault, "halted_at_s": run.trace.halted_at_s,
-        "timing": run.timing.summary(), "source": source or {}}]
+        "timing": run.timing.summary(), "source": source or {}, "plan": plan,
+        "energy_refused_j": run.info.get("energy_refused_j", 0.0),
+        "peak_force_n": run.info.get("peak_force_n")}]
     shards = dict((manifest or {}).get("shard_sha256", {}))
     shards[shard_name(index)] = record.get("sha256")
     splits = dict((manifest or {}).get("splits", {}))
@@ -76,11 +96,27 @@ def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
     return out
 
 
+def run_plans(out) -> list[dict | None]:
+    """Each recorded run's plan identity, in order (None for a run recorded before plans were
+    kept: one warning names how many)."""
+    manifest = _existing(Path(out))
+    if manifest is None:
+        raise UserError(f"{out} is not a tmskills robot record (no {MANIFEST})")
+    plans = [r.get("plan") for r in manifest.get("runs", [])]
+    missing = sum(p is None for p in plans)
+    if missing:
+        warnings.warn(f"{out}: {missing} of {len(plans)} runs were recorded without their plan "
+                      f"(pattern, seed, f_d, speed, duration, CSV hash); their plan is None",
+                      stacklevel=2)
+    return plans
+
+
 def _existing(out: Path) -> dict | None:
     """The record's manifest, None for a new record; refuses a folder that is something else."""
     if not (out / MANIFEST).exists():
         if out.exists() and any(p for p in out.iterdir() if p.name not in (SHARDS_DIR, TICKS_DIR)):
-            raise UserError(f"{out} exists and is not a tmskills robot record")
+            raise UserError(f"{out} exists and is not a tmskills robot record: record into a new "
+                            f"(or empty) folder")
         return None
     manifest = read_manifest(out)
     if manifest.get("source") != SOURCE:

@@ -13,7 +13,7 @@ import numpy as np
 
 from tmskills.budget import Budget
 from tmskills.hardware import kinematics
-from tmskills.hardware.franka import FrankaSkillRun, RobotRun, move_to_start, safe_stop
+from tmskills.hardware.franka import FrankaSkillRun, RobotRun, move_to_start, safe_stop, stop_signals
 from tmskills.hardware.reach import ReachPlan, check_reach
 from tmskills.skill import Skill
 
@@ -43,10 +43,23 @@ def plan(robot, skill: Skill) -> ReachPlan:
 
 def execute(robot, skill: Skill, force, budget: Budget, reach: ReachPlan, *,
             speed_factor: float = 0.1, **options) -> RobotRun:
-    """Move to the start, run the skill in the torque loop, stop safely whatever happens."""
-    try:
-        move_to_start(robot, reach.q_start, speed_factor)
-    except BaseException:
-        safe_stop(robot)
-        raise
-    return FrankaSkillRun(robot, skill, force, budget, q_posture=reach.q_start, **options).run()
+    """Move to the start, run the skill in the torque loop, stop safely whatever happens.
+
+    SIGTERM and SIGHUP take Ctrl-C's way (:func:`stop_signals`): during the torque loop a safe
+    stop and a run whose record is kept, during the move to the start a safe stop and
+    :class:`StopSignal`. libfranka's "UDP receive: Timeout" in the move to the start (seen now
+    and then on a fresh franky-sim under load) is retried once after error recovery."""
+    with stop_signals():
+        for attempt in range(2):
+            try:
+                move_to_start(robot, reach.q_start, speed_factor)
+                break
+            except BaseException as exc:
+                safe_stop(robot)
+                if attempt == 0 and UDP_TIMEOUT in str(exc) and not isinstance(exc, KeyboardInterrupt):
+                    continue
+                raise
+        return FrankaSkillRun(robot, skill, force, budget, q_posture=reach.q_start, **options).run()
+
+
+UDP_TIMEOUT = "UDP receive: Timeout"

@@ -5,9 +5,19 @@ Each Python-to-C crossing in the 1 kHz callback costs microseconds, tens of them
 needs no Python happens in :func:`robot_tick`: the EE pose and Jacobian from q
 (:mod:`tmskills.hardware.kinematics`), the tool-frame wrench, :func:`ufic.control_tick` (the
 simulation's own controller), the finite check, :func:`ufic.record_tick`, the per-period sums,
-the step record's row at a period's end, missed-tick counting and the end of the run. What is
-left to Python is reading franky's state into arrays, the force source, ``set_torque``, and
+the step record's row at a period's end, missed-tick counting, the run's limits (below) and
+the end of the run. What is left to Python is reading franky's state into arrays, the force source, ``set_torque``, and
 once per period the budget's injection (a Python object, maybe a learned schedule).
+
+**Limits** (a few comparisons a tick; :class:`tmskills.hardware.franka.RunLimits` sets them,
+0 turns one off), each a fault that ends the run at once (:data:`FAULT`, its code in
+``c[C_FAULT]``): the force the pad exerts above ``c[C_FORCE_MAX]`` for :data:`FORCE_TICKS`
+ticks in a row (:data:`F_FORCE`); for a pressing skill (f_d > 0), the TCP more than
+``c[C_DEPTH_MAX]`` beyond the planned surface along the tool axis (:data:`F_DEEP`) or, in
+contact during the contact phase, more than that short of it (:data:`F_SHORT`), both from a
+wrong EE frame (``--ee-offset``); and no contact by tick ``c[C_CONTACT_BY]``
+(:data:`F_NO_CONTACT`). "The planned surface" is the reference at the tick, or before the
+contact phase the reference where it begins (the plan's first surface point).
 """
 
 from __future__ import annotations
@@ -39,17 +49,28 @@ _POWER, _DRAWN, _INJECTED, _TANK, _FORCE, _CONTACT, _VALVE = (
 # The run's counters (one float array, so the call takes one argument for all of them).
 C_TICK, C_ROW, C_DRAWN, C_FN_SUM, C_N, C_INJECT, C_PREV_MS, C_MISSED, C_HALTED_TICK = range(9)
 C_LAST_TICK, C_BRAKE_TICKS, C_FORCE_IN_BASE = 9, 10, 11
-N_COUNTERS = 12
+# The limits (module docstring) and what they saw: the force limit (N), the depth limit (m),
+# the tick the contact phase begins and the tick by which contact must have come (0: off),
+# ticks over the force limit in a row, the fault's code, value and tick, the largest force.
+C_FORCE_MAX, C_DEPTH_MAX, C_CONTACT_TICK, C_CONTACT_BY = 12, 13, 14, 15
+C_OVER, C_FAULT, C_FAULT_VALUE, C_FAULT_TICK, C_PEAK_N = 16, 17, 18, 19, 20
+N_COUNTERS = 21
+FORCE_TICKS = 3             # ticks in a row above the force limit that make a fault (3 ms)
+F_FORCE, F_DEEP, F_SHORT, F_NO_CONTACT = 1, 2, 3, 4
 
 # What robot_tick returns (bits): a period ended (ask the budget), the run is over, and a
-# non-finite torque (nothing to send: a fault).
-PERIOD_END, DONE, NON_FINITE = 1, 2, 4
+# non-finite torque (nothing to send: a fault), a limit's fault (the torque is zero: the robot
+# holds the arm against gravity until the stop).
+PERIOD_END, DONE, NON_FINITE, FAULT = 1, 2, 4, 8
 
 
-def counters(last_tick: int, brake_ticks: int, force_in_base: bool) -> np.ndarray:
+def counters(last_tick: int, brake_ticks: int, force_in_base: bool, *, force_max_n: float = 0.0,
+             depth_max_m: float = 0.0, contact_tick: int = 0, contact_by_tick: int = 0) -> np.ndarray:
     c = np.zeros(N_COUNTERS)
-    c[C_PREV_MS], c[C_HALTED_TICK] = -1.0, -1.0
+    c[C_PREV_MS], c[C_HALTED_TICK], c[C_FAULT_TICK] = -1.0, -1.0, -1.0
     c[C_LAST_TICK], c[C_BRAKE_TICKS], c[C_FORCE_IN_BASE] = last_tick, brake_ticks, float(force_in_base)
+    c[C_FORCE_MAX], c[C_DEPTH_MAX] = force_max_n, depth_max_m
+    c[C_CONTACT_TICK], c[C_CONTACT_BY] = contact_tick, contact_by_tick
     return c
 
 
@@ -90,13 +111,15 @@ def _compile(inlined_sources: str):
             total += ctrl[i]
         if not np.isfinite(total):                  # NaN or inf anywhere reaches the sum
             return NON_FINITE
+        touch = np.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
+        if touch > c[C_PEAK_N]:
+            c[C_PEAK_N] = touch
         if tick == 1:                               # row 0: the pose the torque loop starts from
             for i in range(3):
                 rows[0, R_POS + i] = pos[i]
                 for j in range(3):
                     rows[0, R_ROT + 3 * i + j] = R[i, j]
         if tick <= ticks.shape[1]:
-            touch = np.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
             ufic.record_tick(ticks, tick - 1, touch, 0.0, pos[2], sigma, f_n, v_n, state)
         c[C_DRAWN] += drawn
         c[C_FN_SUM] += f_n
@@ -125,6 +148,31 @@ def _compile(inlined_sources: str):
                 rows[k, R_FCNTR + i] = sigma * f_cntr[i]
             c[C_DRAWN], c[C_FN_SUM], c[C_N] = 0.0, 0.0, 0.0
             out |= PERIOD_END
+        fault, value = 0, 0.0
+        if c[C_FORCE_MAX] > 0.0 and touch > c[C_FORCE_MAX]:
+            c[C_OVER] += 1.0
+            if c[C_OVER] >= FORCE_TICKS:
+                fault, value = F_FORCE, touch
+        else:
+            c[C_OVER] = 0.0
+        if f_d > 0.0 and c[C_DEPTH_MAX] > 0.0:
+            surface = ref_pos[min(max(tick, int(c[C_CONTACT_TICK])), ref_pos.shape[0] - 1)]
+            depth = (R[0, 2] * (pos[0] - surface[0]) + R[1, 2] * (pos[1] - surface[1])
+                     + R[2, 2] * (pos[2] - surface[2]))
+            if depth > c[C_DEPTH_MAX]:
+                fault, value = F_DEEP, depth
+            elif (depth < -c[C_DEPTH_MAX] and tick >= c[C_CONTACT_TICK]
+                  and f_n > params[ufic.P_FCONTACT]):
+                fault, value = F_SHORT, depth
+        if f_d > 0.0 and c[C_CONTACT_BY] > 0.0 and tick >= c[C_CONTACT_BY] \
+                and state[ufic.S_TCONTACT] < 0.0:
+            fault, value = F_NO_CONTACT, 0.0
+        if fault > 0:
+            c[C_FAULT], c[C_FAULT_VALUE], c[C_FAULT_TICK] = fault, value, tick
+            ufic.halt(state)                        # nothing more is paid
+            for i in range(ctrl.shape[0]):
+                ctrl[i] = 0.0
+            return out | FAULT | DONE
         if tick >= c[C_LAST_TICK] or (c[C_HALTED_TICK] >= 0.0
                                       and tick - c[C_HALTED_TICK] >= c[C_BRAKE_TICKS]):
             out |= DONE
