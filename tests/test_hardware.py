@@ -456,3 +456,25 @@ def test_a_udp_timeout_in_the_move_to_the_start_is_retried_once(monkeypatch):
     with pytest.raises(RuntimeError, match="UDP receive: Timeout"):
         session.execute(SimpleNamespace(failures=2), None, None, None, reach)
     assert len(calls) == 2
+
+
+def test_model_runs_take_the_margin_of_the_stored_calibration(tmp_path, capsys, line):
+    """--model: the schedule's margin is the checkpoint's calibration (tmskills calibrate); a
+    model without one falls back to +10 % and says so."""
+    import torch
+    from tmskills.commands.franka import _budget
+    from tmskills.learn import EnergyEstimator
+    from tmskills.learn.model import ModelConfig, PowerNet
+    from tmskills.learn.scaling import Scaler
+    from tmskills.morph import calibration as cal
+    torch.manual_seed(0)
+    path = tmp_path / "model.pt"
+    EnergyEstimator(PowerNet(ModelConfig(n_static=1)), Scaler([0.0] * 12, [1.0] * 12, [5.0], [2.0], 1.1, 0.05),
+                    ("f_d_n",)).save(path)
+    args = SimpleNamespace(model=str(tmp_path), friction=0.4, tank_energy=200.0)
+    budget, margin = _budget(args, line)
+    assert margin == {"margin": 0.10, "source": "default (the model has no calibration)"}
+    assert budget.margin == 0.10 and "has no calibration" in capsys.readouterr().err
+    cal.save_calibration(path, cal.Calibration(0.95, 1.0745, tuple(np.linspace(0.9, 1.1, 30))))
+    budget, margin = _budget(args, line)
+    assert margin["source"] == "calibration" and budget.margin == pytest.approx(0.0745)
