@@ -132,3 +132,30 @@ def test_an_older_record_without_plan_identity_loads_and_fine_tunes(base, tmp_pa
     assert "plan" not in json.loads((data / "manifest.json").read_text())["runs"][0]
     assert main(["finetune", "--model", str(base), "--data", str(data), "--out", str(tmp_path / "ft"),
                  "--quiet", "--epochs", "1"]) == 0
+
+
+# --------------------------------------------------------------------------- train --init-from
+
+def test_train_init_from_starts_at_the_models_weights_and_keeps_its_scaler(base, record, tmp_path, capsys):
+    """At a learning rate of 1e-12 one epoch leaves the weights where they started: the base's,
+    not a random draw; the scaler is the base's (not the record's statistics); the provenance
+    names the start."""
+    _, data = record
+    out = tmp_path / "init"
+    assert main(["train", "--data", str(data), "--out", str(out), "--init-from", str(base), "--quiet",
+                 "--epochs", "1", "--lr", "1e-12", "--filters", "16", "--decoder-hidden", "16",
+                 "--device", "cpu", "--batch-size", "32", "--lr-schedule", "constant"]) == 0
+    ckpt, start = load_checkpoint(out / "model.pt"), load_checkpoint(base / "model.pt")
+    assert ckpt["scaler"] == start["scaler"]
+    assert ckpt["train_config"]["init_from"] == {"model": str(base),
+                                                 "weights_sha256": weights_digest(start["state_dict"])}
+    assert all(torch.allclose(v, start["state_dict"][k], atol=1e-6) for k, v in ckpt["state_dict"].items())
+
+
+def test_train_init_from_a_model_of_another_network_is_one_line(base, record, tmp_path, capsys):
+    _, data = record
+    out = tmp_path / "init"
+    assert main(["train", "--data", str(data), "--out", str(out), "--init-from", str(base),
+                 "--epochs", "1"]) == 2
+    assert "its network differs in filters 16 (this run: 48)" in _one_line(capsys)
+    assert not out.exists() or not any(out.iterdir())

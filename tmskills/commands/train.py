@@ -28,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", help="a [presets.NAME] table of the config, e.g. 'paper' (the "
                    "paper's hyper-parameters)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--init-from", metavar="RUN",
+                   help="start from this run's (or model.pt's) weights and scaler instead of random "
+                        "ones (its network must match: same --model, --filters, ...)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the training run already in --out once the new one has succeeded "
                         "(otherwise refused)")
@@ -58,10 +61,18 @@ def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     out = f"runs/{config.model}" if args.out is None else args.out
     check_run_folder(out, args.overwrite)  # before the data is read: fail fast
+    init = None
+    if args.init_from is not None:
+        from tmskills.learn.checkpoint import model_file
+        from tmskills.learn.estimator import EnergyEstimator
+        from tmskills.learn.train import _check_init
+        init = EnergyEstimator.load(model_file(args.init_from))
+        _check_init(init, config, args.init_from)
     frame = load_dataset(args.data)
     manifest = json.dumps(manifest_of(args.data), sort_keys=True).encode()
     result = train(frame, config, out_dir=out, manifest_hash=hashlib.sha256(manifest).hexdigest(),
-                   progress=not args.quiet, overwrite=args.overwrite)
+                   progress=not args.quiet, overwrite=args.overwrite, init=init,
+                   init_name=args.init_from)
     best = result.history.loc[result.history["epoch"] == result.best_epoch].iloc[0]
     print(f"{config.model}: best epoch {result.best_epoch} of {len(result.history)}, "
           f"val {config.loss} {best['val_loss']:.4g}, val MAE {best['val_mae_w']:.4g} W")

@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from tmskills.errors import UserError
 from tmskills.io import atomic_write
-from tmskills.learn.checkpoint import make_checkpoint, save_checkpoint
+from tmskills.learn.checkpoint import make_checkpoint, save_checkpoint, weights_digest
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import FEATURES, frame_arrays, static_inputs
 from tmskills.learn.metrics import shifted_ape_pct
@@ -258,7 +258,8 @@ def _check_finite(skills, split: str) -> None:
 
 def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
           manifest_hash: str | None = None, progress: bool = True,
-          overwrite: bool = False) -> TrainResult:
+          overwrite: bool = False, init: EnergyEstimator | None = None,
+          init_name: str | None = None) -> TrainResult:
     """Fit the estimator on ``df``'s "train" skills, stopping early on its "val" skills.
 
     Seeds torch's global generator (weights, dropout) and a private one (window order);
@@ -269,17 +270,39 @@ def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
     non-finite loss, or a validation loss :data:`DIVERGED_FACTOR` times the untrained
     network's) stops with a :class:`UserError`; one that ends no better than the untrained
     network says so in :attr:`TrainResult.learned`.
+
+    ``init`` (``--init-from``): start from that estimator's weights and keep its scaler (the
+    weights were fitted for its statistics) instead of random weights and statistics of ``df``;
+    its network must be the one ``cfg`` describes. ``train_config["init_from"]`` records it
+    (``init_name`` and the weights' sha256).
     """
     cfg = cfg or TrainConfig()
+    if init is not None:
+        _check_init(init, cfg, init_name)
     if out_dir is None:
-        return _train(df, cfg, None, manifest_hash, progress)
+        return _train(df, cfg, None, manifest_hash, progress, init, init_name)
     with staged_run(out_dir, overwrite) as stage:
-        return _train(df, cfg, stage, manifest_hash, progress)
+        return _train(df, cfg, stage, manifest_hash, progress, init, init_name)
+
+
+def _check_init(init: EnergyEstimator, cfg: TrainConfig, name: str | None) -> None:
+    """The starting model's network must be this run's: the same kind, sizes and inputs."""
+    mine, theirs = asdict(cfg.model_config()), asdict(init.model.cfg)
+    mine["dilations"], theirs["dilations"] = list(mine["dilations"]), list(theirs["dilations"])
+    differ = [f"{k} {theirs.get(k)} (this run: {mine[k]})" for k in mine if mine[k] != theirs.get(k)]
+    if differ:
+        raise UserError(f"--init-from {name or 'the model'}: its network differs in "
+                        f"{', '.join(differ)}; train with its settings (its train_config) or "
+                        f"without --init-from")
 
 
 def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: str | None,
-           progress: bool) -> TrainResult:
+           progress: bool, init: EnergyEstimator | None = None,
+           init_name: str | None = None) -> TrainResult:
     names = static_inputs(cfg.friction_input)
+    plain = _plain(cfg)
+    if init is not None:
+        plain["init_from"] = {"model": init_name, "weights_sha256": weights_digest(init.model.state_dict())}
     if "split" not in df.columns:
         raise UserError("dataset is missing the column 'split'")
     if not cfg.friction_input and cfg.train_friction is not None and "friction" in df.columns:
@@ -298,9 +321,10 @@ def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: 
         raise UserError("training needs skills in both the 'train' and the 'val' split")
     _check_finite(train_skills, "train")
     _check_finite(val_skills, "val")
-    scaler = Scaler.fit(np.concatenate([s.features for s in train_skills]),
-                        np.concatenate([np.repeat(s.static[None], len(s), 0) for s in train_skills]),
-                        np.concatenate([s.power_w for s in train_skills]))
+    scaler = init.scaler if init is not None else Scaler.fit(
+        np.concatenate([s.features for s in train_skills]),
+        np.concatenate([np.repeat(s.static[None], len(s), 0) for s in train_skills]),
+        np.concatenate([s.power_w for s in train_skills]))
     dt_s = float(np.median(np.concatenate([np.diff(s.time_s) for s in train_skills])))
     train_items, val_items = encode_skills(train_skills, scaler), encode_skills(val_skills, scaler)
     windows = training_windows(train_items, cfg.window, cfg.stride, cfg.model_config())
@@ -320,6 +344,8 @@ def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: 
         shuffle = torch.Generator().manual_seed(cfg.seed)
         model_cfg = cfg.model_config()
         model = PowerNet(model_cfg).to(device)
+        if init is not None:
+            model.load_state_dict(init.model.state_dict())
         optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         schedule = lr_schedule(optimizer, cfg, math.ceil(len(windows) / cfg.batch_size))
         history, best = [], (math.inf, 0, copy.deepcopy(model.state_dict()))
@@ -346,7 +372,7 @@ def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: 
                 best = (val_loss, epoch, copy.deepcopy(model.state_dict()))
                 if out is not None:
                     save_checkpoint(out / "model.pt", make_checkpoint(
-                        model_cfg, best[2], scaler, names, dt_s, manifest_hash, _plain(cfg)))
+                        model_cfg, best[2], scaler, names, dt_s, manifest_hash, plain))
             if out is not None:
                 write_history(out, pd.DataFrame(history), cfg.loss)
             if epoch - best[1] >= cfg.patience:
@@ -355,7 +381,7 @@ def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: 
         torch.use_deterministic_algorithms(was_deterministic)
         torch.set_flush_denormal(False)  # torch's default
     model.load_state_dict(best[2])
-    info = {"manifest_hash": manifest_hash, "train_config": _plain(cfg)}
+    info = {"manifest_hash": manifest_hash, "train_config": plain}
     return TrainResult(EnergyEstimator(model, scaler, names, dt_s, info), pd.DataFrame(history),
                        best[1], untrained)
 
