@@ -96,3 +96,44 @@ def test_data_the_model_was_trained_on_never_lends_its_train_skills():
     with pytest.raises(UserError, match="and no 'train' skill the model was not fine-tuned on"):
         cal.calibrate(Stub(), make_record_frame(4, splits=("test",)), 0.5, train_is_unseen=True)
     assert cal.calibrate(Stub(), frame, 0.5, train_is_unseen=True).split == "train"
+
+
+# --------------------------------------------------------------------------- the learning curve
+
+def _learning_curve():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("learning_curve", REPO / "scripts" / "learning_curve.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_learning_curve_fits_k_train_runs_and_scores_every_test_run(base, tmp_path, capsys):
+    """K = 0 is the model as it is, "all" every train run, a K above them left out with a note;
+    a record without plan identities (an older one) is read with a warning; more skills fitted,
+    a lower MAPE_sum on this plant that draws 1.5x."""
+    data = save_record(make_record_frame(16, splits=("train", "test")), tmp_path / "rec")
+    out = tmp_path / "curve"
+    assert _learning_curve().main(["--model", str(base), "--data", str(data), "--out", str(out),
+                                   "--ks", "0", "2", "20", "all", "--lr", "1e-2", "--draws", "2"]) == 0
+    captured = capsys.readouterr()
+    assert "K = 20 left out: the data has 8 'train' skills" in captured.err
+    assert "16 of 16 runs were recorded without their plan identity" in captured.err
+    rows = pd.read_csv(out / "learning_curve.csv")
+    assert list(rows["k"]) == [0, 2, 2, 8] and set(rows["n_test"]) == {8}
+    train_ids = set(make_record_frame(16, splits=("train", "test")).query("split == 'train'")["skill_id"])
+    assert all(set(s.split()) <= train_ids for s in rows["skills"].fillna(""))
+    assert rows.loc[rows["k"] == 2, "skills"].nunique() == 2          # two draws, two sets of skills
+    by_k = rows.groupby("k")["mape_sum"].mean()
+    assert by_k[8] < by_k[0], by_k
+    assert (out / "learning_curve.png").stat().st_size > 0 and "| 8 | 1 |" in captured.out
+
+
+def test_the_learning_curve_without_test_runs_is_one_line_exit_2(base, tmp_path, capsys):
+    data = save_record(make_record_frame(4, splits=("train", "val")), tmp_path / "rec")
+    result = subprocess.run([sys.executable, str(REPO / "scripts" / "learning_curve.py"), "--model",
+                             str(base), "--data", str(data), "--out", str(tmp_path / "c")],
+                            capture_output=True, text=True, cwd=REPO)
+    assert result.returncode == 2 and result.stderr.strip().count("\n") == 0, result.stderr
+    assert not (tmp_path / "c").exists()
+    assert "learning_curve.py: error: --data" in result.stderr and "no 'test' skills" in result.stderr
