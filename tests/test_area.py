@@ -218,3 +218,86 @@ def test_the_dirt_map_planner_cleans_as_much_as_the_zigzag_on_less_energy():
     assert plan["cleaned_fraction"] >= 0.9
     assert plan["cleaned_fraction"] >= zigzag["cleaned_fraction"] - 0.02
     assert plan["energy_total"] < zigzag["energy_total"]
+
+
+# ------------------------------------------------------------------ what the scan shows
+def test_the_scan_shows_the_hole_and_the_pocket_and_nothing_on_ordinary_surfaces():
+    """Absent cells are where the surface is not (the hole's 16 x 8 cm, the pocket's 8 x 6 cm,
+    to a cell); an ordinary surface's scan shows none and keeps its model as it was."""
+    import tmskills.area.surfaces  # noqa: F401  (registers curved_pocket)
+    from tmskills.area.job import AreaJob
+    from tmskills.cell.surfaces import get_surface
+    for name in ("planar", "curved", "inclined", "planar_dropoff"):
+        model = scanned_surface(name)
+        grid, scan = AreaJob.see(model, [Region.whole(model.extent_uv)])
+        assert not scan.absent.any() and scan.model is model and not grid.off_surface.any(), name
+    for name, kind, area_cm2 in (("planar_hole", "unseen", 128.0), ("curved_pocket", "below", 48.0)):
+        model = scanned_surface(name)
+        grid, scan = AreaJob.see(model, [Region.whole(model.extent_uv)])
+        surface = get_surface(name)
+        local = surface.world_to_local(model.point(grid.uu.ravel(), grid.vv.ravel()))
+        there = np.array([surface.covers(x, y) for x, y, _ in local]).reshape(grid.uu.shape)
+        if name == "curved_pocket":
+            from tmskills.area.surfaces import panel_with_pocket
+            from tmskills.cell.surfaces import door_panel
+            there = np.isclose(panel_with_pocket(local[:, 0], local[:, 1]),
+                               door_panel(local[:, 0], local[:, 1])).reshape(grid.uu.shape)
+        assert [d["kind"] for d in scan.defects] == [kind]
+        assert 0.8 * area_cm2 <= scan.to_dict()["absent_cm2"] <= area_cm2
+        from tmskills.area.coverage import CELL_M, dilate, disc_offsets
+        assert not (scan.absent & ~dilate(~there, disc_offsets(CELL_M))).any()   # to a cell
+        assert not (grid.reachable & ~there).any()              # nothing reachable is missing
+        assert len(scan.model.points_uvw) < len(model.points_uvw)
+
+
+def test_strokes_planned_on_the_scan_of_a_hole_stay_on_the_surface_and_are_executable():
+    """The whole planar_hole patch: the plan the command refused before (the fitted surface
+    dipped into the hole: 'position jumps at 1.75 m/s') keeps every pad centre 25 mm from the
+    hole (the pad's rim 5 mm from its edge) and every stroke passes the executability check."""
+    from tmskills.area.job import AreaJob
+    model = scanned_surface("planar_hole")
+    region = Region.whole(model.extent_uv)
+    plan = AreaJob.plan_only(model, _map(model), region, PlanSettings(speed_m_s=SPEED))
+    _, scan = AreaJob.see(model, [region])
+    job = AreaJob.__new__(AreaJob)
+    job.model, job.settings, job.friction = scan.model, PlanSettings(speed_m_s=SPEED), 0.4
+    x0, x1, y0, y1 = (-0.08, 0.08, 0.0, 0.08)          # the hole, surface-local (u, v) up to the origin
+    for stroke in plan.strokes:
+        skill = job._skill(stroke).check_executable()
+        u, v = stroke.path_uv.T
+        local = model.origin_m[:2] + u[:, None] * model.axes[:2, 0] + v[:, None] * model.axes[:2, 1]
+        x, y = local[:, 0] - 0.52, local[:, 1]
+        dx = np.maximum(np.maximum(x0 - x, x - x1), 0.0)
+        dy = np.maximum(np.maximum(y0 - y, y - y1), 0.0)
+        assert np.all(np.hypot(dx, dy) >= 0.025 - 1e-3)
+        assert np.ptp(skill.position_m[:, 2]) < 0.01           # a flat patch: no dip
+    assert sum(s.length_m for s in plan.strokes) > 2.0
+
+
+class _RefusedOnce(AreaJob):
+    """Its first stroke's skill jumps 5 cm at one sample: the check refuses it."""
+
+    def _skill(self, stroke):
+        skill = super()._skill(stroke)
+        if not getattr(self, "_spoiled", False):
+            self._spoiled = True
+            skill.position_m[len(skill) // 2, 2] += 0.05
+        return skill
+
+
+def test_a_refused_stroke_is_planned_around_reported_and_the_job_completes(planar, capsys):
+    region = Region.rectangle(-0.06, 0.04, -0.06, 0.06)
+    job = _RefusedOnce("planar", planar, _map(planar), _power, region, settings=PlanSettings(speed_m_s=SPEED))
+    s = job.run(progress=True)
+    assert s["ended_by"] == "done" and s["fault"] is None and s["hits"] == 0
+    assert len(s["refusals"]) == 1 and "position jumps" in s["refusals"][0]["reason"]
+    assert s["left"]["refused_strokes"] == 1 and any(m["kind"] == "refused" for m in s["marks"])
+    assert [e.kind for e in job.events].count("replan") == 1
+    c = s["coverage"]
+    assert c["wiped_cm2"] <= c["reachable_cm2"] and c["coverage_of_reachable"] >= 0.9
+    assert c["coverage_of_reachable"] == pytest.approx(c["wiped_cm2"] / c["reachable_cm2"])
+    # The bar ends at what the summary counts: wiped reachable cells of the reachable ones.
+    import re
+    last = re.findall(r"(\d+)/(\d+) \[", capsys.readouterr().err)[-1]
+    cell_cm2 = 0.25
+    assert (int(last[0]) * cell_cm2, int(last[1]) * cell_cm2) == (c["wiped_cm2"], c["reachable_cm2"])

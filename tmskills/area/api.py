@@ -2,25 +2,91 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 from tmskills.area.job import AreaJob
-from tmskills.area.lane_map import build_lane_map
+from tmskills.area.lane_map import SPEEDS_M_S, build_lane_map
 from tmskills.area.limits import JobLimits
 from tmskills.area.planner import PlanSettings
 from tmskills.area.region import Region
+from tmskills.errors import UserError
 from tmskills.learn.heatmap import EnergyMap
 from tmskills.skills.surface_model import scanned_surface
 
 
-def lane_map_for(estimator, surface: str, path=None, grid=(8, 8), **options) -> EnergyMap:
-    """The stroke heat map of ``surface``: loaded from ``path`` if it is there, else built
-    (one batched estimator run) and saved there."""
-    if path is not None and Path(path).exists():
+def model_digest(model_path) -> str:
+    """sha256 of the estimator's checkpoint file: what a lane map is keyed by."""
+    from tmskills.learn.checkpoint import model_file
+
+    h = hashlib.sha256()
+    with open(model_file(model_path), "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_lane_map(path) -> EnergyMap:
+    """A lane map file, or :class:`UserError` naming it (not a readable map)."""
+    try:
         emap = EnergyMap.load(path)
-        if emap.surface == surface and emap.settings.get("kind") == "lanes":
+    except OSError:
+        raise
+    except Exception as exc:   # a CSV, a truncated or foreign .npz, JSON that is not a map's
+        raise UserError(f"{path} is not a readable heat map ({type(exc).__name__}: {exc})") from None
+    return emap
+
+
+def lane_map_problem(emap: EnergyMap, surface: str, want: dict) -> str | None:
+    """Why ``emap`` is not the lane map ``want`` describes (None if it is)."""
+    settings = emap.settings if isinstance(emap.settings, dict) else {}
+    if settings.get("kind") != "lanes":
+        return f"a heat map of {settings.get('kind') or 'random skills'}, not a lane map"
+    if emap.surface != surface:
+        return f"the lane map of {emap.surface!r}, not of {surface!r}"
+    if want.get("model_sha256") and settings.get("model_sha256") != want["model_sha256"]:
+        made = settings.get("model_sha256")
+        return (f"a lane map built with another model (sha256 {made[:12]}...)" if made
+                else "a lane map that does not record which model built it")
+    for key in ("force_n", "friction", "speeds_m_s"):
+        if key in want and settings.get(key) != want[key]:
+            return f"a lane map built with {key} {settings.get(key)}, not {want[key]}"
+    return None
+
+
+def lane_map_for(estimator, surface: str, path=None, grid=(8, 8), *, model_sha256: str | None = None,
+                 cache: bool = True, note=None, **options) -> EnergyMap:
+    """The stroke heat map of ``surface`` for the estimator whose checkpoint hashes to
+    ``model_sha256``: loaded from ``path`` if that holds this map, else built (one batched
+    estimator run) and saved there.
+
+    A ``path`` that holds something else -- not a map, a heat map of random skills, another
+    surface's lane map, one of another model or settings -- is rebuilt over when it is the
+    job's own cache (``cache``; ``note`` is told why), and refused when the user named it:
+    a :class:`UserError`, the file left as it is.
+    """
+    want = {"model_sha256": model_sha256, "force_n": float(options.get("force_n", 5.0)),
+            "friction": float(options.get("friction", 0.4)),
+            "speeds_m_s": [float(x) for x in options.get("speeds_m_s", SPEEDS_M_S)]}
+    if path is not None and Path(path).exists():
+        try:
+            emap = read_lane_map(path)
+            problem = lane_map_problem(emap, surface, want)
+        except UserError as exc:
+            if not cache:
+                raise UserError(f"--map {exc}; give this surface's lane map (.npz) or a new file "
+                                f"to build one") from None
+            problem = "a file that is not a readable map"
+        if problem is None:
             return emap
+        if not cache:
+            raise UserError(f"--map {path} holds {problem}; give {surface}'s lane map for this model, "
+                            f"or a new file name to build one")
+        if note is not None:
+            note(f"{path} holds {problem}: building the lane map again")
     emap = build_lane_map(estimator, surface, grid, **options)
+    if model_sha256:
+        emap.settings["model_sha256"] = model_sha256
     if path is not None:
         emap.save(path)
     return emap
@@ -29,10 +95,12 @@ def lane_map_for(estimator, surface: str, path=None, grid=(8, 8), **options) -> 
 def area_job(model_path, surface: str, *, plan_on: str | None = None, region: str | Region = "all",
              energy_j: float = float("inf"), time_s: float = float("inf"), recover: bool = True,
              map_path=None, settings: PlanSettings | None = None, friction: float = 0.4,
-             video_every: int = 0) -> AreaJob:
+             video_every: int = 0, map_is_cache: bool = False, note=None) -> AreaJob:
     """A job wiping ``region`` of ``surface`` with the estimator of ``model_path`` (its
     calibration, if it has one, sets the margin), planned on the scan of ``plan_on``
-    (default: ``surface`` itself; name an ordinary surface to leave the defect unseen)."""
+    (default: ``surface`` itself; name an ordinary surface to leave the defect unseen).
+    ``map_path``: the lane map to load (or build and save); ``map_is_cache``: it is the job's
+    own file, rebuilt over if it holds another map (see :func:`lane_map_for`)."""
     from tmskills.learn.evaluate import load_estimator
     from tmskills.learn.checkpoint import model_file
     from tmskills.morph.calibration import load_calibration
@@ -45,10 +113,12 @@ def area_job(model_path, surface: str, *, plan_on: str | None = None, region: st
     model = scanned_surface(plan_on)
     if isinstance(region, str):
         region = Region.parse(region, model.extent_uv)
+    AreaJob.see(model, [region])   # a region with no surface to press on fails here, before any work
     estimator = load_estimator(model_path)
     calibration = load_calibration(model_file(model_path))
     settings = settings or PlanSettings()
-    emap = lane_map_for(estimator, plan_on, map_path, force_n=settings.force_n, friction=friction)
+    emap = lane_map_for(estimator, plan_on, map_path, model_sha256=model_digest(model_path),
+                        cache=map_is_cache, note=note, force_n=settings.force_n, friction=friction)
     return AreaJob(surface, model, emap, estimator.predict_power, region, limits=limits,
                    settings=settings, calibration=calibration, friction=friction, recover=recover,
                    video_every=video_every)

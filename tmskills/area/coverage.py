@@ -9,7 +9,14 @@ Three masks of pad *centres* and cells, kept apart because they mean different t
 * ``reachable`` -- cells of the region the pad can wipe: within ``REACH_RADIUS_M`` of an
   admissible centre (the pad's radius less ``TRACKING_M``, what the pad may lag its plan by).
   Coverage is reported over these cells;
-* ``covered`` -- cells the pad face has wiped, from the measured pad position while it pressed.
+* ``covered`` -- cells the pad face has wiped, from the measured pad position while it pressed;
+* ``absent`` -- cells where the scan shows no surface (a hole, a pocket, a step:
+  :mod:`tmskills.area.scan_view`, :meth:`set_absent`); pad centres keep a clearance from them,
+  so they are never reachable.
+
+:meth:`coverage` is the one account of these areas: the report, the command's line and the
+progress bar (:meth:`wiped_reachable_cells`) all read it, and ``wiped`` there is the wiped
+part of ``reachable``, never more than it.
 
 A **mark** (:meth:`mark_disc`, :meth:`mark_path`) removes pad centres from ``admissible``:
 where contact was lost, where an approach found no surface, or a band given up near a loss;
@@ -60,6 +67,8 @@ class CoverageGrid:
         self.excluded = np.zeros(shape, bool)
         self.covered = np.zeros(shape, bool)
         self.given_up = np.zeros(shape, bool)
+        self.absent = np.zeros(shape, bool)
+        self.off_surface = np.zeros(shape, bool)   # pad centres too near an absent cell
         (u0, u1), (v0, v1) = self.extent_uv
         self.inside_margin = ((self.uu >= u0 + MARGIN_M) & (self.uu <= u1 - MARGIN_M)
                               & (self.vv >= v0 + MARGIN_M) & (self.vv <= v1 - MARGIN_M))
@@ -82,8 +91,14 @@ class CoverageGrid:
         self._update()
 
     def _update(self) -> None:
-        self.admissible = self.in_region & self.inside_margin & ~self.excluded
-        self.reachable = self.in_region & dilate(self.admissible, self._disc) & ~self.given_up
+        self.admissible = self.in_region & self.inside_margin & ~self.excluded & ~self.off_surface
+        self.reachable = self.in_region & dilate(self.admissible, self._disc) & ~self.given_up & ~self.absent
+
+    def set_absent(self, absent: np.ndarray, clearance_m: float) -> None:
+        """Cells the scan shows no surface in: pad centres stay ``clearance_m`` from each."""
+        self.absent = np.asarray(absent, bool).copy()
+        self.off_surface = dilate(self.absent, disc_offsets(clearance_m))
+        self._update()
 
     # ------------------------------------------------------------------ marks
     def mark_disc(self, uv, radius_m: float, kind: str) -> Mark:
@@ -184,14 +199,23 @@ class CoverageGrid:
         centres[i[ok], j[ok]] = True
         return dilate(centres, self._wiped_disc)
 
+    def wiped_reachable_cells(self) -> int:
+        """How many reachable cells are wiped: what the progress bar counts, of ``reachable``."""
+        return int((self.covered & self.reachable).sum())
+
     def coverage(self) -> dict:
-        """Fractions (0-1) and areas (cm^2) of the region, what was reachable, what was wiped."""
+        """Fractions (0-1) and areas (cm^2): the region; its reachable cells; the wiped part of
+        those (``wiped_cm2`` <= ``reachable_cm2``); what was wiped outside them (beyond a mark,
+        given up, over an absent cell); and what the scan shows absent."""
         cell_cm2 = (CELL_M * 100) ** 2
         reach = int(self.reachable.sum())
+        wiped = self.wiped_reachable_cells()
         return {"region_cm2": float(self.in_region.sum() * cell_cm2),
                 "reachable_cm2": float(reach * cell_cm2),
-                "wiped_cm2": float((self.covered & self.in_region).sum() * cell_cm2),
-                "coverage_of_reachable": float((self.covered & self.reachable).sum() / max(reach, 1)),
+                "wiped_cm2": float(wiped * cell_cm2),
+                "wiped_outside_cm2": float((self.covered & self.in_region & ~self.reachable).sum() * cell_cm2),
+                "absent_cm2": float((self.absent & self.in_region).sum() * cell_cm2),
+                "coverage_of_reachable": float(wiped / max(reach, 1)),
                 "coverage_of_region": float((self.covered & self.in_region).sum()
                                             / max(int(self.in_region.sum()), 1))}
 

@@ -36,12 +36,13 @@ from tmskills.area.limits import JobLimits
 from tmskills.area.planner import AreaPlan, PlanSettings, Stroke, plan_area
 from tmskills.area.region import Region
 from tmskills.area.retreat import Retreat
+from tmskills.area.scan_view import CLEARANCE_M, ScanView, read_scan
 from tmskills.area.transit import TRANSIT_STIFFNESS_N_M, transit_bound_j, transit_schedule, transit_skill
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.learn.heatmap import EnergyMap
 from tmskills.morph.schedule import EnergySchedule
-from tmskills.skill import Skill, tool_axes
+from tmskills.skill import Skill, SkillError, tool_axes
 from tmskills.skills.patterns import PatternPath
 from tmskills.skills.planner import skill_from_path
 from tmskills.skills.surface_model import SurfaceModel
@@ -51,6 +52,8 @@ APPROACH_TIMEOUT_S = 2.0  # ... or that has not touched this long after its appr
 MARK_RADIUS_M = 0.03
 HIT_BELOW_M = 0.01
 WIPING_FORCE_FRACTION = 0.5  # a period counts as wiping when the mean force reaches this x f_d
+REFUSED_RADIUS_M = 0.01   # pad centres keep out of this disc around a sample the check refused
+MAX_REFUSALS = 100        # a plan that keeps making refused strokes is given up, with a summary
 
 
 @dataclass
@@ -88,14 +91,18 @@ class AreaJob:
             r.check_inside(model.extent_uv)
         if not isinstance(limits, JobLimits):
             raise UserError(f"limits must be a JobLimits, got {type(limits).__name__}")
+        self.grid, self.scan = self.see(model, regions)
+        model = self.scan.model
         self.model, self.energy_map, self.predict_power = model, energy_map, predict_power
         self.settings, self.limits, self.calibration = settings, limits, calibration
         self.friction, self.recover, self.mark_radius_m = float(friction), bool(recover), float(mark_radius_m)
         self.env = WipingEnv(surface, friction, record_ticks=True, max_episode_s=np.inf,
                              render_mode="rgb_array" if video_every else None, width=width, height=height)
-        self.grid = CoverageGrid.over(model.extent_uv, regions)
         self.present = self._present_cells()
         self.events: list[Event] = []
+        if self.scan.defects:
+            self.events.append(Event("scan", 0.0, None, self.scan.to_dict()))
+        self.refusals: list[dict] = []
         self.trail = Trail()
         self.frames: list[np.ndarray] = []
         self.video_every = int(video_every)
@@ -122,10 +129,24 @@ class AreaJob:
 
     # ------------------------------------------------------------------ planning
     @staticmethod
+    def see(model: SurfaceModel, regions: list[Region]) -> tuple[CoverageGrid, ScanView]:
+        """The coverage grid of ``regions`` with what the scan shows absent made its boundary
+        (:mod:`tmskills.area.scan_view`), and the scan's reading (its model: the one to plan on)."""
+        grid = CoverageGrid.over(model.extent_uv, regions)
+        scan = read_scan(model, grid.u_m, grid.v_m)
+        if scan.absent.any():
+            grid.set_absent(scan.absent, CLEARANCE_M)
+        if not grid.reachable.any():
+            raise UserError("the region leaves the pad nowhere to press on the surface the scan shows "
+                            "(it lies in or next to a hole, a pocket or a step, or is narrower than the "
+                            "pad); give a region on the surface")
+        return grid, scan
+
+    @staticmethod
     def plan_only(model: SurfaceModel, energy_map: EnergyMap, region: Region,
                   settings: PlanSettings = PlanSettings(), limits: JobLimits = JobLimits()) -> AreaPlan:
         """The plan a job would start with, without a simulator (for a look, or a benchmark)."""
-        grid = CoverageGrid.over(model.extent_uv, [region.check_inside(model.extent_uv)])
+        grid, _ = AreaJob.see(model, [region.check_inside(model.extent_uv)])
         (u0, _), (v0, _) = region.bounds_uv
         return plan_area(grid, energy_map, (u0, v0), settings, energy_left_j=limits.energy_j,
                          time_left_s=limits.time_s)
@@ -145,6 +166,8 @@ class AreaJob:
                                  {"reason": reason, **plan.to_dict()}))
         self.plan = plan
         self.plan_history.append((reason, [st.path_uv for st in plan.strokes]))
+        if getattr(self, "_bar", None) is not None:
+            self._show_progress()
         return plan
 
     def extend(self, region: Region | None = None, *, energy_j: float | None = None,
@@ -178,7 +201,7 @@ class AreaJob:
         if progress:
             from tqdm import tqdm
             bar = tqdm(total=int(self.grid.reachable.sum()), unit="cell", desc="wipe-area",
-                       initial=int((self.grid.covered & self.grid.reachable).sum()))
+                       initial=self.grid.wiped_reachable_cells())
         self._bar = bar
         wall = time.perf_counter()
         try:
@@ -191,7 +214,9 @@ class AreaJob:
                 self._finish()
         finally:
             if bar is not None:
+                self._show_progress()
                 bar.close()
+            self._bar = None
         self._wall_s = getattr(self, "_wall_s", 0.0) + time.perf_counter() - wall
         return self.summary()
 
@@ -201,7 +226,11 @@ class AreaJob:
                                meta={"surface": "area", "friction": self.friction})
 
     def _run_stroke(self, stroke: Stroke) -> None:
-        skill = self._skill(stroke).check_executable(self.env.control_period_s)
+        try:
+            skill = self._skill(stroke).check_executable(self.env.control_period_s)
+        except SkillError as err:
+            self._refuse(stroke, err)
+            return
         power = np.asarray(self.predict_power(skill), float)
         # settings.margin is the calibration's where the job has one (see __init__).
         schedule = EnergySchedule.from_power(power, skill.dt_s, margin=self.settings.margin)
@@ -228,6 +257,40 @@ class AreaJob:
         lost = self._drive(skill, schedule, "wipe")
         if lost is not None:
             self._recover(*lost)
+
+    def _refuse(self, stroke: Stroke, err: SkillError) -> None:
+        """A stroke the executability check refuses is not run: the pad keeps out of a small
+        disc around the refused sample (or, without one, the stroke's band), the rest is
+        re-planned around it (so the stroke is split where it can be), and the report says so.
+        After ``MAX_REFUSALS`` the job ends, with its summary."""
+        path = stroke.path_uv
+        at = None
+        if err.row is not None:
+            skill = self._skill(stroke)
+            row = min(max(int(err.row), 0), len(skill) - 1)
+            uv = self.model.to_uvw(skill.position_m[row][None])[0, :2]
+            at = path[int(np.argmin(np.linalg.norm(path - uv, axis=1)))]
+        refusal = {"reason": str(err), "uv": None if at is None else [float(at[0]), float(at[1])],
+                   "stroke_start_uv": path[0].tolist(), "stroke_end_uv": path[-1].tolist(),
+                   "length_m": stroke.length_m}
+        self.refusals.append(refusal)
+        self.events.append(Event("refused", self._sim_s, None if at is None else tuple(refusal["uv"]),
+                                 refusal))
+        if at is None:
+            self.grid.mark_path(path[::10], self.settings.spacing_m / 2, "refused")
+        else:
+            self.grid.mark_disc(at, REFUSED_RADIUS_M, "refused")
+        if len(self.refusals) >= MAX_REFUSALS:
+            self.ended_by = f"{len(self.refusals)} strokes refused"
+            return
+        self._replan("refused")
+
+    def _show_progress(self) -> None:
+        """The bar counts wiped reachable cells of the reachable total (both as they are now)."""
+        if self._bar is not None:
+            self._bar.total = int(self.grid.reachable.sum())
+            self._bar.n = self.grid.wiped_reachable_cells()
+            self._bar.update(0)   # shown at tqdm's own pace
 
     def _drive(self, skill: Skill, budget: EnergySchedule, phase: str):
         """Run a skill's steps; returns (kind, uv) when the pad lost the surface, else None."""
@@ -261,10 +324,8 @@ class AreaJob:
             self._count_hits()
             wiping = pressing and stats.mean_normal_force_n >= WIPING_FORCE_FRACTION * skill.force_n
             self._trail(uv, "wipe" if wiping else "approach")
-            if wiping:
-                new = self.grid.wipe(uv)
-                if self._bar is not None and new:
-                    self._bar.update(new)
+            if wiping and self.grid.wipe(uv):
+                self._show_progress()
             if stats.halted:
                 self.halts += 1
                 return "loss", uv
@@ -389,12 +450,12 @@ class AreaJob:
 
     def _present_cells(self) -> np.ndarray:
         """Ground truth, for the report only: cells within the pad's reach without any mark
-        where the executed surface is really there (not in its hole, not past its edge). The
-        job never reads it."""
+        where the executed surface is really there (not in its hole, not past its edge);
+        ``self.there``: every cell where it is there. The job never reads either."""
         g, surface = self.grid, self.env.surface
         local = surface.world_to_local(self.model.point(g.uu.ravel(), g.vv.ravel()))
-        there = np.array([surface.covers(x, y) for x, y, _ in local]).reshape(g.uu.shape)
-        return there & dilate(g.in_region & g.inside_margin, disc_offsets(REACH_RADIUS_M))
+        self.there = np.array([surface.covers(x, y) for x, y, _ in local]).reshape(g.uu.shape)
+        return self.there & dilate(g.in_region & g.inside_margin, disc_offsets(REACH_RADIUS_M))
 
     # ------------------------------------------------------------------ report
     def summary(self) -> dict:
@@ -402,8 +463,14 @@ class AreaJob:
         g, truth = self.grid, self.present & self.grid.in_region
         cov["present_cm2"] = float(truth.sum() * (100 * CELL_M) ** 2)
         cov["coverage_of_present"] = float((g.covered & truth).sum() / max(int(truth.sum()), 1))
-        cov["wiped_absent_cm2"] = float((g.covered & g.in_region & ~self.present).sum() * (100 * CELL_M) ** 2)
+        cell_cm2 = (100 * CELL_M) ** 2
+        cov["wiped_absent_cm2"] = float((g.covered & g.in_region & ~self.there).sum() * cell_cm2)
         wiped = max(cov["wiped_cm2"], 1e-9)
+        left = {"unwiped_reachable_cm2": cov["reachable_cm2"] - cov["wiped_cm2"],
+                "undone_by_limits_cm2": float(self.plan.undone_cm2),
+                "absent_in_scan_cm2": cov["absent_cm2"],
+                "kept_out_cm2": float((g.in_region & ~g.reachable & ~g.absent).sum() * cell_cm2),
+                "refused_strokes": len(self.refusals)}
         lat = np.array(self.replan_s) * 1e3
         e = dict(self.energy)
         e["used_j"] = self.energy_used_j
@@ -413,7 +480,8 @@ class AreaJob:
         e["within_plan_bound"] = bool(self.energy_used_j <= e["plan_bound_j"])
         return {"coverage": cov, "energy": e, "halts": self.halts, "misses": self.misses,
                 "recoveries": self.recoveries, "hits": self.hits, "ended_by": self.ended_by,
-                "fault": self.fault, "strokes_run": len(self.executed),
+                "fault": self.fault, "strokes_run": len(self.executed), "left": left,
+                "scan": self.scan.to_dict(), "refusals": self.refusals,
                 "marks": [{"kind": m.kind, "uv": m.points_uv[0].tolist(), "radius_m": m.radius_m,
                            "points": len(m.points_uv)} for m in self.grid.marks],
                 "plan": self.initial_plan, "remaining_plan": self.plan.to_dict(),

@@ -13,6 +13,10 @@ them; otherwise a transit (:mod:`tmskills.area.transit`) joins two strokes.
 orientation ("auto") is the one whose whole plan -- strokes plus transits -- the map prices
 lowest. No estimator runs here: planning a 40 x 40 cm panel takes milliseconds.
 
+**Around defects.** Where the chosen lanes leave more than ``CROSS_PASS_SHARE`` of what
+remains -- pieces between a hole (or a mark) and the region's edge too short for a lane --
+lanes along the other axis cover them (orientation "auto" only).
+
 **Order and losses.** Strokes are taken nearest first from where the pad is. A stroke starts
 at the end farther from every mark when one end is within ``suspect_m`` of a mark (an
 approach next to a loss would land in the same hole); a stroke with both ends that close is
@@ -41,6 +45,7 @@ from tmskills.skills.planner import APPROACH_S, RAMP_S
 ORIENTATIONS = ("auto", "u", "v")
 TURN_RADIUS_M = 0.004     # 0.6 m/s^2 at 5 cm/s
 PRICE_STEP_M = 0.01
+CROSS_PASS_SHARE = 0.01   # lanes across the chosen ones when these leave more than this share
 
 
 @dataclass(frozen=True)
@@ -124,6 +129,8 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
                                                    settings, a, speeds)]
     fitting = [p for p in plans if p.time_s <= time_left_s] or [min(plans, key=lambda p: p.time_s)]
     plan = min(fitting, key=lambda p: (p.bound_j, len(p.strokes)))
+    if settings.orientation == "auto":
+        _cross_pass(plan, grid, energy_map, np.asarray(start_uv, float), settings)
     _apply_limits(plan, grid, np.asarray(start_uv, float), settings, energy_left_j, time_left_s)
     union = np.zeros(grid.uu.shape, bool)
     for s in plan.strokes + plan.undone:
@@ -131,6 +138,29 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
     plan.left_cells = grid.remaining & ~union
     plan.plan_s = time.perf_counter() - t0
     return plan
+
+
+def _cross_pass(plan: AreaPlan, grid, energy_map, start_uv, settings) -> None:
+    """Lanes across the chosen ones for what those leave: the pieces between a defect (or a
+    mark) and the region's edge that are too short for a lane along the chosen axis. Only when
+    they leave more than ``CROSS_PASS_SHARE`` of what remains (an ordinary patch leaves its
+    corners, ~0.4 %, and is planned as before)."""
+    if not plan.strokes:
+        return
+    union = np.zeros(grid.uu.shape, bool)
+    for s in plan.strokes:
+        union |= grid.footprint_cells(s.path_uv[::10])
+    left = grid.remaining & ~union
+    if left.sum() <= CROSS_PASS_SHARE * grid.remaining.sum():
+        return
+    other = "v" if plan.orientation == "u" else "u"
+    useful = dilate(left, disc_offsets(REACH_RADIUS_M)) & grid.admissible
+    extra = _plan_axis(grid, useful, energy_map, plan.strokes[-1].path_uv[-1], settings, other,
+                       (plan.speed_m_s,))[0]
+    new = [s for s in extra.strokes if (grid.footprint_cells(s.path_uv[::10]) & left).any()]
+    if new:
+        plan.strokes += new
+        _price(plan, start_uv, settings)
 
 
 def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds) -> list[AreaPlan]:

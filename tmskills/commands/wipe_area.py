@@ -4,29 +4,38 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from tmskills.io import atomic_write, check_writable
+from tmskills.errors import UserError
+from tmskills.io import atomic_write, check_writable, exclusive_folder
 
 HELP = "wipe an area: plan strokes from the energy heat map, run them continuously, recover from halts"
+LOCK = ".wipe_area.lock"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    # A value that starts with a minus and a digit is a value, not a flag (this command has no
+    # flag of that shape): --region "-0.05,-0.05;..." as well as --region=-0.05,...
+    p._negative_number_matcher = re.compile(r"^-\.?\d")
     p.add_argument("--model", required=True, help="run folder (or model.pt) of the estimator")
     p.add_argument("--surface", default="curved", help="surface the robot wipes (default curved)")
     p.add_argument("--plan-on", help="surface whose scan the plan is made on (default --surface; "
                    "name the ordinary one, e.g. planar for planar_hole, to leave the defect unseen)")
     p.add_argument("--region", default="all", help="'all' (default) or a polygon 'u,v;u,v;u,v' in "
-                   "the scan's surface coordinates (m)")
+                   "the scan's surface coordinates (m); a first coordinate may be negative")
     p.add_argument("--energy-j", type=float, default=float("inf"), help="energy limit (J), default none")
     p.add_argument("--time-s", type=float, default=float("inf"), help="robot-time limit (s), default none")
     p.add_argument("--spacing", type=float, default=0.034, help="lane spacing (m), default 0.034")
     p.add_argument("--orientation", choices=("auto", "u", "v"), default="auto",
                    help="lane direction (default auto: the map's cheapest)")
     p.add_argument("--no-recovery", action="store_true", help="the baseline: the first halt ends the job")
-    p.add_argument("--map", help="stroke heat map (.npz) to load, or to save after building it")
+    p.add_argument("--map", help="stroke heat map (.npz) to load, or to save after building it "
+                   "(a file that is not this surface's lane map for this model is refused); default "
+                   "OUT/lane_map_SURFACE.npz, rebuilt when it is another model's")
     p.add_argument("--out", default="wipe_area", help="folder for summary.json, plot and video "
                    "(default wipe_area)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -37,45 +46,102 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_writable("--out", args.out, directory=True)
+    out = Path(args.out)
+    check_writable("--out", out / "summary.json")
+    if args.map is not None:
+        check_writable("--map", args.map)
+        if Path(args.map).suffix.lower() != ".npz":
+            raise UserError(f"--map {args.map}: a lane map is a .npz file; give a name ending in .npz")
+    existed = out.exists()
+    try:
+        with exclusive_folder(out, LOCK, "tmskills wipe-area"):
+            try:
+                return _run_locked(args, out)
+            except BaseException:
+                (out / LOCK).unlink(missing_ok=True)   # still ours: no lock left behind
+                raise
+    except BaseException:
+        if not existed and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()   # a refused job leaves no folder it made
+        raise
+
+
+def _run_locked(args: argparse.Namespace, out: Path) -> int:
     from tmskills.area import PlanSettings
     from tmskills.area.api import area_job
     from tmskills.area.plot import plot_job
 
-    out = Path(args.out)
-    check_writable("--out", out / "summary.json")
     settings = PlanSettings(spacing_m=args.spacing, orientation=args.orientation)
-    job = area_job(args.model, args.surface, plan_on=args.plan_on, region=args.region,
+    plan_on = args.plan_on or args.surface
+    job = area_job(args.model, args.surface, plan_on=plan_on, region=args.region,
                    energy_j=args.energy_j, time_s=args.time_s, recover=not args.no_recovery,
-                   map_path=args.map or out / f"lane_map_{args.plan_on or args.surface}.npz",
-                   settings=settings, video_every=10 if args.video else 0)
+                   map_path=args.map or out / f"lane_map_{plan_on}.npz", map_is_cache=args.map is None,
+                   note=_say, settings=settings, video_every=10 if args.video else 0)
     plan = job.plan
+    for defect in job.scan.defects:
+        (u0, u1), (v0, v1) = defect["u_m"], defect["v_m"]
+        _say(f"the scan shows {defect['area_cm2']:.0f} cm^2 {_DEFECT[defect['kind']]} at u {u0:.3f}..{u1:.3f}, "
+             f"v {v0:.3f}..{v1:.3f} m: planned around")
     if plan.undone:
-        print(f"tmskills wipe-area: the limits leave {len(plan.undone)} strokes undone "
-              f"({plan.undone_cm2:.0f} cm^2 of the region) before the job starts")
-    summary = job.run(progress=not args.no_progress)
-    summary.update({"surface": args.surface, "plan_on": args.plan_on or args.surface,
-                    "region": args.region, "model": str(args.model)})
+        _say(f"the limits leave {len(plan.undone)} strokes undone ({plan.undone_cm2:.0f} cm^2 of the "
+             f"region) before the job starts")
+    try:
+        summary = job.run(progress=not args.no_progress)
+        code = 0
+    except KeyboardInterrupt:   # what was done is kept: the summary says where it stopped
+        job.ended_by = "interrupted"
+        summary, code = job.summary(), 130
+    summary.update({"surface": args.surface, "plan_on": plan_on, "region": args.region,
+                    "model": str(args.model)})
     text = json.dumps(summary, indent=2, default=_plain)
     atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(text))
     if args.plot:
-        plot_job(job, out / "area.png", title=f"{args.surface} (planned on {args.plan_on or args.surface})")
+        plot_job(job, out / "area.png", title=f"{args.surface} (planned on {plan_on})")
     if args.video and job.frames:
         from tmskills.morph.video import write_video
         reason = write_video(job.frames, out / "area.mp4", fps=10)
         if reason:   # no mp4 writer here: a GIF with Pillow
             reason = write_video(job.frames, out / "area.gif", fps=10)
         if reason:
-            print(f"tmskills wipe-area: no video: {reason}")
+            _say(f"no video: {reason}")
     if args.json:
         print(text)
     else:
-        c, e = summary["coverage"], summary["energy"]
-        print(f"{args.surface}: wiped {100 * c['coverage_of_reachable']:.1f} % of the reachable region "
-              f"({c['wiped_cm2']:.0f} of {c['reachable_cm2']:.0f} cm^2), {summary['halts']} halts, "
-              f"{summary['misses']} misses, {summary['recoveries']} recoveries, {summary['hits']} hits; "
-              f"energy {e['used_j']:.2f} J (plan bound {e['plan_bound_j']:.2f} J), ended: {summary['ended_by']}; "
-              f"wrote {out}")
-    return 0
+        print(report_line(args.surface, summary, out))
+    return code
+
+
+_DEFECT = {"unseen": "where it sees no surface", "below": "below the surface (a pocket, a hole's floor)",
+           "above": "above the surface (a step)"}
+
+
+def report_line(surface: str, summary: dict, out) -> str:
+    """The command's one line: the figures of ``summary`` (one account: wiped <= reachable)."""
+    c, e, left = summary["coverage"], summary["energy"], summary["left"]
+    parts = [f"{surface}: wiped {100 * c['coverage_of_reachable']:.1f} % of the reachable region "
+             f"({c['wiped_cm2']:.0f} of {c['reachable_cm2']:.0f} cm^2)",
+             f"{summary['halts']} halts, {summary['misses']} misses, {summary['recoveries']} recoveries, "
+             f"{summary['hits']} hits",
+             f"energy {e['used_j']:.2f} J (plan bound {e['plan_bound_j']:.2f} J)"]
+    why = [f"{v:.0f} cm^2 {k}" for k, v in (("absent in the scan", left["absent_in_scan_cm2"]),
+                                             ("kept out (marks, clearances, given up)", left["kept_out_cm2"]),
+                                             ("undone by the limits", left["undone_by_limits_cm2"]))
+           if v >= 0.5]
+    if left["refused_strokes"]:
+        why.append(f"{left['refused_strokes']} strokes refused by the executability check "
+                   f"(first: {summary['refusals'][0]['reason']})")
+    if why:
+        parts.append("left: " + ", ".join(why))
+    ended = summary["ended_by"]
+    if summary.get("fault"):
+        ended = f"{ended} ({summary['fault']})"
+    parts.append(f"ended: {ended}; wrote {out}")
+    return "; ".join(parts)
+
+
+def _say(message: str) -> None:
+    print(f"tmskills wipe-area: {message}", file=sys.stderr)
 
 
 def _plain(x):

@@ -1,0 +1,177 @@
+"""What the scan shows: the surface that is there, and the holes, pockets and steps it does not cover.
+
+The planner's fitted surface (:class:`tmskills.skills.surface_model.SurfaceModel`) is smooth
+by construction: its moving-least-squares fit blends every point within 5 cm, so a hole's
+walls, a pocket's floor or the top of a step pull the fitted heights and normals down (or
+up) far around the defect. A stroke planned across it dips and tilts so fast that the
+executability check (:meth:`tmskills.skill.Skill.check_executable`) refuses it, or the arm
+outruns its joint limits. Before planning, the cloud is therefore read on the coverage
+grid's 5 mm cells:
+
+* each cell's **top** height: the highest point that falls in it (a wall seen from above
+  adds lower points to the cells at its rim; the top is the rim's);
+* neighbouring cells are **one surface** where their tops differ by less than ``STEP_M``
+  (45 degrees over a cell: the surfaces here slope below 15 degrees, a wall or a step is
+  far steeper);
+* the **surface** is the largest such piece; small gaps between sampled rays are closed
+  (``GAP_CELLS``);
+* every other cell inside the scanned patch is **absent**: not seen at all (a hole whose
+  floor the sensor does not see), seen below the surface (a pocket's floor, a board under a
+  hole) or above it (a step).
+
+The job keeps pad centres ``CLEARANCE_M`` from absent cells (the pad's rim 5 mm inside the
+surface that is there, as :data:`tmskills.skills.patterns.MARGIN_M` keeps it inside the scanned
+patch) and plans on a model fitted to the surface's own points only, in the scan's frame
+(the same (u, v) a region is given in). A scan with nothing absent leaves the model as it
+was: the plan on an ordinary surface does not change.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from tmskills.area.coverage import CELL_M, dilate, disc_offsets
+from tmskills.skills.patterns import MARGIN_M
+from tmskills.skills.surface_model import SurfaceModel
+
+STEP_M = 0.005        # tops of neighbouring 5 mm cells further apart than this: a wall, not a slope
+REACH_CELLS = 2      # cells this far apart are neighbours: one row of cells no ray fell in joins nothing apart
+GAP_CELLS = 1         # gaps of up to this many cells between rays are surface, not a hole
+MIN_DEFECT_CM2 = 1.0  # smaller absent pieces are sampling, not a defect
+# Pad centres keep this far from an absent cell's centre: a cell with one point on the rim
+# counts as surface, so the real edge may lie up to a cell beyond (a cell's diagonal at a
+# corner); the pad's rim then stays 5 mm inside what is there, as MARGIN_M keeps it inside
+# the scanned patch.
+CLEARANCE_M = MARGIN_M + float(np.hypot(CELL_M, CELL_M))
+
+
+@dataclass
+class ScanView:
+    """The scan read on a coverage grid (module docstring)."""
+
+    present: np.ndarray                  # (nu, nv) cells where the scan sees the surface
+    absent: np.ndarray                   # (nu, nv) cells inside the patch where it does not
+    model: SurfaceModel                  # fitted to the surface's own points (the input if none is absent)
+    defects: list[dict] = field(default_factory=list)   # one per absent piece: kind, area, where
+
+    def to_dict(self) -> dict:
+        return {"absent_cm2": float(self.absent.sum() * CELL_CM2), "defects": self.defects}
+
+
+CELL_CM2 = (100 * CELL_M) ** 2
+
+
+def read_scan(model: SurfaceModel, u_m: np.ndarray, v_m: np.ndarray) -> ScanView:
+    """Read ``model``'s cloud on the cells centred at ``u_m`` x ``v_m`` (module docstring)."""
+    cell = float(u_m[1] - u_m[0]) if len(u_m) > 1 else 0.005
+    pts = model.points_uvw
+    i = np.floor((pts[:, 0] - u_m[0]) / cell + 0.5).astype(int)
+    j = np.floor((pts[:, 1] - v_m[0]) / cell + 0.5).astype(int)
+    shape = (len(u_m), len(v_m))
+    inside = (i >= 0) & (i < shape[0]) & (j >= 0) & (j < shape[1])
+    top = np.full(shape, -np.inf)
+    np.maximum.at(top, (i[inside], j[inside]), pts[inside, 2])
+    seen = np.isfinite(top)
+    surface = _largest_piece(top, seen)
+    present = _close(surface, GAP_CELLS) | surface
+    # The outermost ring of cells lies partly outside the patch: its gaps are the patch's
+    # edge (the planner's margin keeps the pad off it), not a hole.
+    ring = np.zeros(shape, bool)
+    ring[[0, -1], :] = ring[:, [0, -1]] = True
+    absent = ~present & ~(ring & ~seen)
+    defects = []
+    for piece in _pieces(absent):
+        area = float(piece.sum() * CELL_CM2)
+        if area < MIN_DEFECT_CM2:
+            absent &= ~piece
+            continue
+        defects.append(_describe(piece, seen, top, surface, u_m, v_m, area))
+    if not absent.any():
+        return ScanView(present | ~absent, absent, model, [])
+    keep = inside.copy()
+    keep[inside] = present[i[inside], j[inside]] & (pts[inside, 2] >= top[i[inside], j[inside]] - STEP_M)
+    return ScanView(~absent, absent, replace(model, points_uvw=pts[keep]), defects)
+
+
+def _largest_piece(top: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """The largest piece of seen cells joined through neighbours up to ``REACH_CELLS`` apart
+    (across a row the rays happened to miss) whose tops differ by less than ``STEP_M`` per cell."""
+    label = np.full(top.shape, -1, int)
+    sizes = []
+    n, m = top.shape
+    steps = [(da, db, STEP_M * float(np.hypot(da, db)))
+             for da in range(-REACH_CELLS, REACH_CELLS + 1) for db in range(-REACH_CELLS, REACH_CELLS + 1)
+             if 0 < da * da + db * db <= REACH_CELLS * REACH_CELLS]
+    for start in zip(*np.nonzero(seen)):
+        if label[start] >= 0:
+            continue
+        k, size = len(sizes), 0
+        label[start] = k
+        queue = deque([start])
+        while queue:
+            a, b = queue.popleft()
+            size += 1
+            for da, db, step in steps:
+                c, d = a + da, b + db
+                if 0 <= c < n and 0 <= d < m and seen[c, d] and label[c, d] < 0 \
+                        and abs(top[c, d] - top[a, b]) < step:
+                    label[c, d] = k
+                    queue.append((c, d))
+        sizes.append(size)
+    if not sizes:
+        return np.zeros(top.shape, bool)
+    return label == int(np.argmax(sizes))
+
+
+def _close(mask: np.ndarray, r: int) -> np.ndarray:
+    """Morphological closing with a (2r+1)-square: fills gaps up to ``2r`` cells wide."""
+    def shift_any(x, op):
+        out = x.copy()
+        for da in range(-r, r + 1):
+            for db in range(-r, r + 1):
+                s = np.zeros_like(x) if op == "or" else np.ones_like(x)
+                n, m = x.shape
+                s[max(da, 0):n + min(da, 0), max(db, 0):m + min(db, 0)] = \
+                    x[max(-da, 0):n + min(-da, 0), max(-db, 0):m + min(-db, 0)]
+                out = (out | s) if op == "or" else (out & s)
+        return out
+    return shift_any(shift_any(mask, "or"), "and")
+
+
+def _pieces(mask: np.ndarray) -> list[np.ndarray]:
+    """The 4-connected pieces of ``mask``, each as a mask."""
+    label = np.full(mask.shape, -1, int)
+    out = []
+    n, m = mask.shape
+    for start in zip(*np.nonzero(mask)):
+        if label[start] >= 0:
+            continue
+        k = len(out)
+        label[start] = k
+        queue = deque([start])
+        while queue:
+            a, b = queue.popleft()
+            for c, d in ((a + 1, b), (a - 1, b), (a, b + 1), (a, b - 1)):
+                if 0 <= c < n and 0 <= d < m and mask[c, d] and label[c, d] < 0:
+                    label[c, d] = k
+                    queue.append((c, d))
+        out.append(label == k)
+    return out
+
+
+def _describe(piece, seen, top, surface, u_m, v_m, area_cm2) -> dict:
+    """What an absent piece is: not seen, seen below the surface around it, or above it."""
+    uu, vv = np.meshgrid(u_m, v_m, indexing="ij")
+    inner = piece & seen
+    if inner.sum() < 0.5 * piece.sum():
+        kind = "unseen"
+    else:
+        rim = dilate(piece, disc_offsets(0.015)) & surface & ~piece
+        rim = rim if rim.any() else surface
+        kind = "below" if np.median(top[inner]) < np.median(top[rim]) else "above"
+    return {"kind": kind, "area_cm2": area_cm2,
+            "u_m": [float(uu[piece].min()), float(uu[piece].max())],
+            "v_m": [float(vv[piece].min()), float(vv[piece].max())]}
