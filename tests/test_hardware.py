@@ -403,7 +403,11 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
         (["--speed-factor", "1e-9"], "--speed-factor must be a finite number in [0.01, 1]"),
         (["--tank-energy", "2000", "--tank-max", "1000"], "above the tank's ceiling --tank-max"),
         (["--force-limit", "2"], "--force-limit"),
-        (["--depth-limit", "0"], "--depth-limit"),
+        (["--depth-limit", "-1"], "--depth-limit"),
+        (["--box-size", "0.4"], "--box-size takes two numbers"),
+        (["--box-centre", "0.1,0"], "into the robot's base"),
+        (["--board-drop", "0.5"], "--board-drop must be a finite number in (0, 0.3)"),
+        (["--model", str(tmp_path), "--tank-energy", "5"], "--tank-energy is the scalar budget's"),
     ]
     for extra, expected in cases:
         assert main(["franka", "--sim", "--skill", csv, *extra]) == 2, extra
@@ -422,6 +426,9 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
         assert main(["franka", "--sim", "--skill", csv]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "127.0.0.1:1337 is taken" in err
+
+    assert main(["franka", "--host", "10.255.255.1", "--skill", csv, "--board-drop", "0.12"]) == 2
+    assert "--board-drop shapes franky-sim's scene: give --sim" in capsys.readouterr().err
 
     # A desktop kernel: libfranka's RealtimeException, as franky raises it on connecting.
     def no_realtime(*args, **kwargs):

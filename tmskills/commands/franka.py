@@ -57,7 +57,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "f_d + 10, at most 100)")
     p.add_argument("--depth-limit", type=float, default=None,
                    help="stop when the pad face is this far beyond (or, touching, short of) the "
-                        "planned surface, m (default 0.02)")
+                        "planned surface, m (default 0.02; 0: off, for contact-loss experiments)")
+    p.add_argument("--no-watch", action="store_true",
+                   help="run without the contact watch (the safety experiments' baseline)")
+    p.add_argument("--box-centre", default=None, metavar="X,Y",
+                   help="--sim: the box's centre, m (default 0.52,0)")
+    p.add_argument("--box-size", default=None, metavar="SX,SY",
+                   help="--sim: the box's size, m (default 0.4,0.4); an edge the skill crosses is a drop-off")
+    p.add_argument("--board-drop", type=float, default=None, metavar="M",
+                   help="--sim: a board this far below the box's top, 0.3 m past its y edges (e.g. 0.12)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -81,8 +89,12 @@ def run(args: argparse.Namespace) -> int:
         force_limit = check_range("--force-limit", args.force_limit, skill.force_n, 1000.0,
                                   low_open=True, unit="N")
     depth = DEPTH_LIMIT_M if args.depth_limit is None else check_range(
-        "--depth-limit", args.depth_limit, 0.0, 0.3, low_open=True, unit="m")
+        "--depth-limit", args.depth_limit, 0.0, 0.3, unit="m")
+    box = _box(args, Box)
     limits = RunLimits(force_n=force_limit, depth_m=depth)
+    if args.model and args.tank_energy != 200.0:
+        raise UserError("--tank-energy is the scalar budget's; with --model the learned schedule "
+                        "fills the tank: drop one")
     if args.record:
         if args.dry_run:
             raise UserError("--record with --dry-run: a dry run moves and records nothing; drop one")
@@ -99,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         _check_sim_port()
     run_args = dict(split=split, tank_max=tank_max, limits=limits, margin=margin)
     try:
-        simulator = SimulatedFranka(Box(friction=args.friction)) if args.sim else nullcontext()
+        simulator = SimulatedFranka(box) if args.sim else nullcontext()
         with simulator as sim:
             return _session(args, skill, budget, sim, offset, **run_args)
     except OSError as exc:
@@ -119,6 +131,33 @@ def _tank_max(args) -> float:
         raise UserError(f"--tank-energy {args.tank_energy:g} J is above the tank's ceiling --tank-max "
                         f"{tank_max:g} J: lower --tank-energy or raise --tank-max")
     return tank_max
+
+
+def _box(args, Box):
+    """franky-sim's box from --box-centre, --box-size and --board-drop (only with --sim)."""
+    given = [f for f, v in (("--box-centre", args.box_centre), ("--box-size", args.box_size),
+                            ("--board-drop", args.board_drop)) if v is not None]
+    if given and not args.sim:
+        raise UserError(f"{given[0]} shapes franky-sim's scene: give --sim, or leave it out for a robot")
+    default = Box(friction=args.friction)
+    centre = default.centre_xy if args.box_centre is None else _pair("--box-centre", args.box_centre, -1.0, 1.0)
+    size = ((2 * default.half_size_xy[0], 2 * default.half_size_xy[1]) if args.box_size is None
+            else _pair("--box-size", args.box_size, 0.0, 1.0, low_open=True))
+    drop = None if args.board_drop is None else check_range("--board-drop", args.board_drop, 0.0,
+                                                            default.top_z, low_open=True, high_open=True,
+                                                            unit="m")
+    if centre[0] - size[0] / 2 < 0.15:
+        raise UserError(f"--box-centre/--box-size: the box reaches x = {centre[0] - size[0] / 2:.2f} m, "
+                        f"into the robot's base (keep x - SX/2 >= 0.15 m)")
+    return Box(centre_xy=centre, half_size_xy=(size[0] / 2, size[1] / 2), friction=args.friction,
+               board_drop_m=drop)
+
+
+def _pair(name: str, text: str, low: float, high: float, **bounds) -> tuple[float, float]:
+    parts = str(text).split(",")
+    if len(parts) != 2:
+        raise UserError(f"{name} takes two numbers separated by a comma (e.g. 0.52,0), got {text!r}")
+    return tuple(check_range(name, p.strip(), low, high, unit="m", **bounds) for p in parts)
 
 
 def _split(args) -> str:
@@ -149,7 +188,7 @@ def _budget(args, skill):
     from tmskills.budget import ScalarBudget
     from tmskills.control import ContactWatch
     if not args.model:
-        return ScalarBudget(args.tank_energy, ContactWatch()), None
+        return ScalarBudget(args.tank_energy, None if args.no_watch else ContactWatch()), None
     from tmskills.learn.checkpoint import model_file
     from tmskills.learn.evaluate import load_estimator
     from tmskills.morph.budgets import Rollout, make_budget
@@ -165,7 +204,7 @@ def _budget(args, skill):
         margin = {"margin": float(calibration.margin), "source": "calibration"}
     rollout = Rollout(skill, args.friction, estimator.predict_power,
                       schedule_options={"margin": margin["margin"]})
-    return make_budget("learned", rollout), margin
+    return make_budget("learned_no_detector" if args.no_watch else "learned", rollout), margin
 
 
 def _connect(args, sim, offset):
@@ -256,11 +295,21 @@ def _summary(result, skill, margin) -> dict:
         "ended_by": ("fault" if result.fault else "halt" if trace.halted_at_s is not None else "end"),
         "peak_force": info.get("peak_force_n"), "force_limit": info.get("force_limit_n"),
         "energy_refused_total": refused, "tank_max": info.get("tank_max_j"),
+        "deepest_beyond_plan_m": _deepest_beyond_plan_m(trace),
     })
     if margin is not None:
         summary["margin"], summary["margin_source"] = margin["margin"], margin["source"]
     summary.update(result.timing.summary())
     return summary
+
+
+def _deepest_beyond_plan_m(trace) -> float:
+    """How far the TCP went beyond the planned pose along the tool axis (m, > 0 deeper), at
+    the recorded 10 ms rows: a fall after contact loss, or a pad pressed too deep."""
+    from tmskills.cell.geometry import quat_to_mat
+    n = trace.steps
+    depth = [float((trace.pos[k] - trace.desired_pos[k]) @ quat_to_mat(trace.quat[k])[:, 2]) for k in range(n)]
+    return max(depth) if depth else 0.0
 
 
 def plan_identity(csv_path, skill) -> dict:

@@ -323,7 +323,8 @@ class FrankaSkillRun:
                     f"{self.force_limit_n:g} N for f_d = {self._f_d:g} N; {offset} and f_d")
         if code == tick.F_DEEP:
             return (f"depth limit: the pad face went {100 * value:.1f} cm beyond the planned surface at "
-                    f"t = {t:.2f} s (limit {100 * self.limits.depth_m:g} cm); {offset}")
+                    f"t = {t:.2f} s (limit {100 * self.limits.depth_m:g} cm): the surface is not where "
+                    f"the plan has it (an edge, a hole) or the EE frame is wrong (--ee-offset)")
         if code == tick.F_SHORT:
             return (f"depth limit: the pad touched {100 * -value:.1f} cm short of the planned surface at "
                     f"t = {t:.2f} s (limit {100 * self.limits.depth_m:g} cm); {offset}")

@@ -75,12 +75,16 @@ def require_franky():
 @dataclass(frozen=True)
 class Box:
     """The surface to wipe: an axis-aligned box (world = robot base, m). Default: the planar
-    cell's surface, a 0.4 m square patch centred at (0.52, 0) with its top at z = 0.30 m."""
+    cell's surface, a 0.4 m square patch centred at (0.52, 0) with its top at z = 0.30 m.
+    ``board_drop_m``: a rigid board that far below the box's top, as long as the box in x and
+    0.3 m past each of its y edges (the paper's contact-loss experiment: a skill that runs off
+    the box's edge falls onto it; not beyond its x edges, where the robot's base stands)."""
 
     centre_xy: tuple[float, float] = (0.52, 0.0)
     half_size_xy: tuple[float, float] = (0.2, 0.2)
     top_z: float = 0.30
     friction: float = 0.4
+    board_drop_m: float | None = None
 
     def contains(self, x: float, y: float) -> bool:
         return (abs(x - self.centre_xy[0]) <= self.half_size_xy[0]
@@ -119,6 +123,12 @@ def _add_box(worldbody: ET.Element, box: Box) -> None:
                          pos=f"{box.centre_xy[0]} {box.centre_xy[1]} {hz}")
     ET.SubElement(body, "geom", name=BOX_NAME, type="box", size=f"{hx} {hy} {hz}",
                   friction=f"{box.friction} 0.005 0.0001", rgba="0.6 0.55 0.5 1")
+    if box.board_drop_m is not None:
+        thick = 0.005
+        ET.SubElement(worldbody, "geom", name=f"{BOX_NAME}_board", type="box",
+                      size=f"{hx} {hy + 0.3} {thick}",
+                      pos=f"{box.centre_xy[0]} {box.centre_xy[1]} {box.top_z - box.board_drop_m - thick}",
+                      friction=f"{box.friction} 0.005 0.0001", rgba="0.35 0.3 0.3 1")
 
 
 class ContactForce:
