@@ -3,6 +3,7 @@ surfaces vs the zigzag baseline.
 
     flock /work/heavy.lock python scripts/area_scenarios.py --model runs/tcn [--quick] [--json]
                                                              [--out runs/area] [--plot]
+                                                             [--groups unseen seen ordinary]
 
 Scenarios with something the scan did not show (each planned on the ordinary surface's scan,
 executed on the defective one): the planar patch with the hole, the drop-off edge, the
@@ -10,6 +11,9 @@ sinking surface, and the curved panel with a pocket (``curved_pocket``). Each ru
 recovery and without (the first halt ends the job). Ordinary surfaces (planar, curved) run
 the planner, the planner held to the zigzag's speed (0.05 m/s), and the zigzag baseline: one
 raster of lanes along v, 34 mm apart, at 0.05 m/s, as ``WipeDirt-v1``'s ZigzagPolicy draws it.
+The same defects planned on their own scans (``seen``: the hole, the drop-off edge, the pocket;
+a sinking surface cannot be seen ahead) run with recovery: what the scan shows is the
+region's boundary before planning (:mod:`tmskills.area.scan_view`).
 
 Coverage is of the reachable region (what the job found it could reach: the region less its
 keep-out marks) and of the surface really there (ground truth, which the job never reads);
@@ -28,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from tmskills.area import AreaJob, JobLimits, PlanSettings, Region
-from tmskills.area.api import lane_map_for
+import tmskills.area.surfaces  # noqa: F401  (registers curved_pocket)
+from tmskills.area.api import lane_map_for, model_digest
 from tmskills.io import atomic_write
 from tmskills.learn.checkpoint import model_file
 from tmskills.learn.evaluate import load_estimator
@@ -37,7 +42,9 @@ from tmskills.skills.surface_model import scanned_surface
 
 LOSS = [("hole", "planar_hole", "planar"), ("drop-off edge", "planar_dropoff", "planar"),
         ("sinking surface", "planar_sinking", "planar"), ("curved pocket", "curved_pocket", "curved")]
+SEEN = [("hole", "planar_hole"), ("drop-off edge", "planar_dropoff"), ("curved pocket", "curved_pocket")]
 ORDINARY = [("planar", "planar"), ("curved", "curved")]
+GROUPS = ("unseen", "seen", "ordinary")
 ZIGZAG = PlanSettings(spacing_m=0.034, orientation="v", speed_m_s=0.05)
 
 
@@ -68,7 +75,8 @@ def row(name, s, job, reference=None):
             "replan_ms_p50": s["replan_ms_p50"], "replan_ms_p95": s["replan_ms_p95"],
             "plan_ms": s["plan"]["plan_ms"], "speed_m_s": s["plan"]["speed_m_s"],
             "orientation": s["plan"]["orientation"], "sim_s": s["sim_s"], "wall_s": s["wall_s"],
-            "ended_by": s["ended_by"]}
+            "ended_by": s["ended_by"], "refused": len(s["refusals"]), "fault": s["fault"],
+            "reachable_cm2": c["reachable_cm2"], "absent_cm2": c["absent_cm2"]}
 
 
 def main(argv=None) -> int:
@@ -78,19 +86,32 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a 20 x 20 cm region (a few minutes less)")
     ap.add_argument("--plot", action="store_true", help="a picture per job in OUT")
     ap.add_argument("--json", action="store_true", help="print the table as JSON")
+    ap.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS),
+                    help="which rows: unseen defects, seen defects, ordinary surfaces (default all)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     est = load_estimator(args.model)
     cal = load_calibration(model_file(args.model))
     region = "-0.1,-0.1;0.1,-0.1;0.1,0.1;-0.1,0.1" if args.quick else "all"
-    maps = {}
-    for plan_on in ("planar", "curved"):
+    maps, digest = {}, model_digest(args.model)
+    scans = ({"planar", "curved"} if {"unseen", "ordinary"} & set(args.groups) else set()) | \
+        ({s for _, s in SEEN} if "seen" in args.groups else set())
+    for plan_on in sorted(scans):
         t = time.perf_counter()
-        maps[plan_on] = lane_map_for(est, plan_on, out / f"lane_map_{plan_on}.npz")
+        maps[plan_on] = lane_map_for(est, plan_on, out / f"lane_map_{plan_on}.npz", model_sha256=digest,
+                                     note=print)
         print(f"stroke map of {plan_on}: {time.perf_counter() - t:.1f} s")
     rows, latencies = [], []
-    for name, surface, plan_on in LOSS:
+    for name, surface in SEEN if "seen" in args.groups else []:
+        job, s = run_job(surface, surface, maps[surface], est, cal, region)
+        rows.append(row(f"{name}, seen in the scan: recovery", s, job))
+        latencies += [1e3 * x for x in job.replan_s]
+        if args.plot:
+            from tmskills.area.plot import plot_job
+            plot_job(job, out / f"{surface}_seen.png", title=f"{name}: {surface}, planned on its own scan")
+        print(_line(rows[-1]), flush=True)
+    for name, surface, plan_on in LOSS if "unseen" in args.groups else []:
         job, s = run_job(surface, plan_on, maps[plan_on], est, cal, region)
         base_job, b = run_job(surface, plan_on, maps[plan_on], est, cal, region, recover=False)
         rows += [row(f"{name}: recovery", s, job), row(f"{name}: first halt ends it", b, base_job, job)]
@@ -99,7 +120,7 @@ def main(argv=None) -> int:
             from tmskills.area.plot import plot_job
             plot_job(job, out / f"{surface}.png", title=f"{name}: {surface}, planned on {plan_on}")
         print(_line(rows[-2]), _line(rows[-1]), sep="\n", flush=True)
-    for name, surface in ORDINARY:
+    for name, surface in ORDINARY if "ordinary" in args.groups else []:
         for label, settings in (("planner", PlanSettings()),
                                 ("planner at 0.05 m/s", PlanSettings(speed_m_s=0.05)),
                                 ("zigzag baseline", ZIGZAG)):
@@ -109,21 +130,22 @@ def main(argv=None) -> int:
                 from tmskills.area.plot import plot_job
                 plot_job(job, out / f"{surface}.png", title=f"{name}: planner")
             print(_line(rows[-1]), flush=True)
-    # Planning the whole 40 x 40 cm curved panel from scratch, best of 5; re-plan latencies.
-    model = scanned_surface("curved")
+    # Planning the whole 40 x 40 cm panel from scratch, best of 5; re-plan latencies.
+    panel = "curved" if "curved" in maps else sorted(maps)[0]
+    model = scanned_surface(panel)
     whole = []
     for _ in range(5):
         t = time.perf_counter()
-        AreaJob.plan_only(model, maps["curved"], Region.whole(model.extent_uv), PlanSettings())
+        AreaJob.plan_only(model, maps[panel], Region.whole(model.extent_uv), PlanSettings())
         whole.append(time.perf_counter() - t)
     lat = np.array(latencies)
-    result = {"model": str(args.model), "region": region, "rows": rows,
+    result = {"model": str(args.model), "region": region, "rows": rows, "panel_planned": panel,
               "whole_panel_plan_s_best": min(whole),
               "replan_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
               "replan_ms_p95": float(np.percentile(lat, 95)) if lat.size else None,
               "replans": int(lat.size)}
     atomic_write(out / "area_scenarios.json", lambda tmp: Path(tmp).write_text(json.dumps(result, indent=2)))
-    print(f"whole 40 x 40 cm panel planned in {min(whole) * 1e3:.0f} ms (best of 5); "
+    print(f"whole 40 x 40 cm {panel} panel planned in {min(whole) * 1e3:.0f} ms (best of 5); "
           f"re-plan latency p50 {result['replan_ms_p50']} ms, p95 {result['replan_ms_p95']} ms "
           f"over {lat.size} re-plans")
     print(markdown(rows))
@@ -137,7 +159,8 @@ def _line(r) -> str:
             f"{100 * r['coverage_present']:.1f} % of present; halts {r['halts']} misses {r['misses']} "
             f"recoveries {r['recoveries']} hits {r['hits']}; energy {r['energy_j']:.2f} J / bound "
             f"{r['bound_j']:.2f} J; {r['mj_per_cm2']:.1f} mJ/cm2 (map {r['map_mj_per_cm2']:.1f}); "
-            f"sim {r['sim_s']:.0f} s, wall {r['wall_s']:.0f} s; {r['ended_by']}")
+            f"{r['refused']} refused; sim {r['sim_s']:.0f} s, wall {r['wall_s']:.0f} s; {r['ended_by']}"
+            f"{' (' + r['fault'] + ')' if r['fault'] else ''}")
 
 
 def markdown(rows) -> str:

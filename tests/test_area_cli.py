@@ -154,3 +154,11 @@ def test_a_video_is_written_as_mp4_where_imageio_ffmpeg_is_installed(tmp_path):
     back = iio.imread(tmp_path / "v.mp4")
     assert back.shape[0] == 6 and back.shape[1:3] == (32, 48)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["v.mp4"]   # no temporary left
+
+
+def test_limits_that_pay_for_no_stroke_are_refused_before_anything_runs(model_dir, tmp_path, capsys):
+    out = tmp_path / "o"
+    code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar", "--region", SQUARE,
+                              "--time-s", "0.5", "--out", str(out))
+    assert code == 2 and "pay for none of the" in err and "--time-s" in err and "\n" not in err
+    assert not out.exists()                         # not even the lane map it built

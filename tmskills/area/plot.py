@@ -10,7 +10,8 @@ from tmskills.area.coverage import CELL_M
 from tmskills.area.lane_map import lane_key
 from tmskills.io import atomic_write
 
-_MARK_STYLE = {"loss": ("tab:red", "x"), "miss": ("tab:purple", "v"), "given up": ("tab:gray", None)}
+_MARK_STYLE = {"loss": ("tab:red", "x"), "miss": ("tab:purple", "v"), "given up": ("tab:gray", None),
+               "refused": ("tab:olive", "s")}
 
 
 def plot_job(job, path, title: str | None = None) -> Path:
@@ -45,6 +46,9 @@ def plot_job(job, path, title: str | None = None) -> Path:
         ax1.contourf(grid.u_m, grid.v_m, grid.given_up.T.astype(float), levels=[0.5, 1.5], colors="none",
                      hatches=["////"])
         ax1.plot([], [], color="gray", lw=4, alpha=0.5, label="given up (hatched)")
+    if grid.absent.any():   # what the scan shows absent: a boundary of the region before planning
+        ax1.contourf(grid.u_m, grid.v_m, grid.absent.T.astype(float), levels=[0.5, 1.5], colors=["0.55"])
+        ax1.plot([], [], color="0.55", lw=4, label="absent in the scan")
     _outline(ax1, grid.reachable, grid, "k", "reachable")
     trail = np.array(job.trail.uv) if job.trail.uv else np.zeros((0, 2))
     phases = np.array(job.trail.phase)

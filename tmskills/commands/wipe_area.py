@@ -74,10 +74,18 @@ def _run_locked(args: argparse.Namespace, out: Path) -> int:
 
     settings = PlanSettings(spacing_m=args.spacing, orientation=args.orientation)
     plan_on = args.plan_on or args.surface
-    job = area_job(args.model, args.surface, plan_on=plan_on, region=args.region,
-                   energy_j=args.energy_j, time_s=args.time_s, recover=not args.no_recovery,
-                   map_path=args.map or out / f"lane_map_{plan_on}.npz", map_is_cache=args.map is None,
-                   note=_say, settings=settings, video_every=10 if args.video else 0)
+    map_path = Path(args.map) if args.map else out / f"lane_map_{plan_on}.npz"
+    map_is_new = not map_path.exists()
+    try:
+        job = area_job(args.model, args.surface, plan_on=plan_on, region=args.region,
+                       energy_j=args.energy_j, time_s=args.time_s, recover=not args.no_recovery,
+                       map_path=map_path, map_is_cache=args.map is None, note=_say, settings=settings,
+                       video_every=10 if args.video else 0)
+        _check_startable(job, args)
+    except BaseException:
+        if map_is_new:   # a refused job leaves nothing behind, not even the map it built
+            map_path.unlink(missing_ok=True)
+        raise
     plan = job.plan
     for defect in job.scan.defects:
         (u0, u1), (v0, v1) = defect["u_m"], defect["v_m"]
@@ -110,6 +118,26 @@ def _run_locked(args: argparse.Namespace, out: Path) -> int:
     else:
         print(report_line(args.surface, summary, out))
     return code
+
+
+def _check_startable(job, args) -> None:
+    """Refuse, before anything moves, a job that could do nothing or would fail on its way."""
+    plan = job.plan
+    if not plan.strokes:
+        if plan.undone:
+            first = plan.undone[0]
+            raise UserError(f"the limits (--energy-j {args.energy_j:g} J, --time-s {args.time_s:g} s) pay for "
+                            f"none of the {len(plan.undone)} strokes (the first alone takes "
+                            f"{first.duration_s:.1f} s and ~{(1 + job.settings.margin) * first.predicted_j:.2f} J); "
+                            f"raise them")
+        raise UserError("no stroke fits the region (the pad needs a 4 cm wide piece of surface); give a "
+                        "larger --region")
+    if args.video:
+        try:
+            job.env.render()
+        except Exception as exc:   # no OpenGL: MuJoCo's FatalError, before the job, not after it
+            raise UserError(f"--video: cannot render ({type(exc).__name__}: {exc}); headless, set "
+                            f"MUJOCO_GL=egl or osmesa") from None
 
 
 _DEFECT = {"unseen": "where it sees no surface", "below": "below the surface (a pocket, a hole's floor)",
