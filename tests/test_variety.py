@@ -170,7 +170,7 @@ def test_the_default_config_hashes_as_before_and_variety_changes_the_hash():
     assert len(hashes) == 4 and varied.varied
     # One more procedural surface is another dataset.
     table = dict(varied.procedural)
-    table["train"] = dataclasses.replace(table["train"], count=61)
+    table["train"] = dataclasses.replace(table["train"], count=table["train"].count + 1)
     assert dataclasses.replace(varied, procedural=table).data_hash() != varied.data_hash()
 
 
