@@ -91,6 +91,7 @@ class PeriodsJob:
         self.inject_j = 0.0
         self.arm, self.own = sim.controller.loop_args(sim.data)
         self.pool_row = None  # the pool's table row for this job (tmskills.envs.pool)
+        self.warning_source = self.limits_source = None  # what warning_base, limits were copied from
 
     def load(self, ref_pos, ref_quat, ref_twist, ref_force, warning_base, limits) -> None:
         """This call's reference (``n_periods * ticks`` rows, as advance_periods takes it), the

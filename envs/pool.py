@@ -33,6 +33,8 @@ pooled step, which ``scripts/bench_env.py --vector`` measures (:attr:`PoolCore.t
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import time
 from typing import Any, Callable, Sequence
 
@@ -47,7 +49,9 @@ from numba.extending import intrinsic
 from tmskills import mujoco_c
 from tmskills.cell import linalg
 from tmskills.control import tank, ufic
-from tmskills.envs import faults, periods
+from llvmlite import ir
+
+from tmskills.envs import faults, periods, wiping
 from tmskills.envs.vector import ThreadVectorEnv, default_threads, thread_vec_env_class
 from tmskills.envs.wiping import WipingEnv
 
@@ -62,14 +66,37 @@ ROW_FIELDS = ("active", "model", "data", "qpos", "nq", "qvel", "nv", "site_xpos"
               "jac", "tcp_site", "ft_adr", "touch_adr", "ref_pos", "ref_quat", "ref_twist",
               "ref_force", "periods", "ticks", "q_posture", "params", "nparams", "state", "nstate",
               "out", "nout", "last_wrench", "board_adr", "noise", "noise_cols", "warnings", "nwarnings",
-              "watched", "nwatched", "warning_base", "limits", "bound", "bound_ny", "bound_nx", "rows")
+              "watched", "nwatched", "warning_base", "limits", "bound", "bound_ny", "bound_nx", "rows",
+              # The whole step of Wiping-v0 (kind 1): the action, the episode's state, the
+              # reference, the action's bounds and where the observation and info numbers go.
+              "kind", "action", "ep", "all_pos", "all_quat", "all_twist", "ref_len", "low", "high",
+              "obs", "info")
 (F_ACTIVE, F_MODEL, F_DATA, F_QPOS, F_NQ, F_QVEL, F_NV, F_SITE_XPOS, F_NSITE, F_SITE_XMAT,
  F_SENSOR, F_NSENSOR, F_QFRC_BIAS, F_CTRL, F_NU, F_CTRL_MAX, F_JAC, F_TCP, F_FT, F_TOUCH,
  F_REF_POS, F_REF_QUAT, F_REF_TWIST, F_REF_FORCE, F_PERIODS, F_TICKS, F_POSTURE, F_PARAMS,
  F_NPARAMS, F_STATE, F_NSTATE, F_OUT, F_NOUT, F_LAST_WRENCH, F_BOARD, F_NOISE, F_NOISE_COLS,
  F_WARNINGS, F_NWARNINGS, F_WATCHED, F_NWATCHED, F_WARNING_BASE, F_LIMITS, F_BOUND, F_BOUND_NY,
- F_BOUND_NX, F_ROWS) = range(len(ROW_FIELDS))
+ F_BOUND_NX, F_ROWS, F_KIND, F_ACTION, F_EP, F_ALL_POS, F_ALL_QUAT, F_ALL_TWIST, F_REF_LEN,
+ F_LOW, F_HIGH, F_OBS, F_INFO) = range(len(ROW_FIELDS))
 N_FIELDS = len(ROW_FIELDS)
+KIND_PERIODS, KIND_WIPING = 0, 1
+
+# The numbers of a compiled Wiping-v0 step (one float64 row per env): its info, reward and ends.
+INFO_FIELDS = ("tank_energy", "energy_drawn", "energy_injected", "power", "valve", "contact",
+               "normal_force", "time_s", "code", "valve_closed_steps", "saturated_steps", "halted",
+               "halted_at_s", "reward", "terminated", "truncated")
+(I_TANK, I_DRAWN, I_INJECTED, I_POWER, I_VALVE, I_CONTACT, I_FORCE, I_TIME, I_CODE, I_CLOSED,
+ I_SATURATED, I_HALTED, I_HALTED_AT, I_REWARD, I_TERMINATED, I_TRUNCATED) = range(len(INFO_FIELDS))
+N_INFO = len(INFO_FIELDS)
+
+# C functions the compiled step calls (addresses read at run time, as tmskills.mujoco_c does):
+# MuJoCo's mju_mat2Quat (the observation's quaternion, as WipingEnv computes it) and the C
+# library's pow (Python's ``x ** 2`` is pow(x, 2.0), which differs from x * x in the last bit
+# about once in a thousand).
+C_MAT2QUAT, C_POW = range(2)
+C_FUNCTIONS = np.array([ctypes.cast(mujoco_c._lib.mju_mat2Quat, ctypes.c_void_p).value,
+                        ctypes.cast(ctypes.CDLL(ctypes.util.find_library("m")).pow, ctypes.c_void_p).value],
+                       dtype=np.uint64)
 
 
 def _address(array: np.ndarray) -> int:
@@ -158,48 +185,208 @@ def _i32_at(typingctx, address):
     return types.CPointer(types.int32)(address), codegen
 
 
+@intrinsic
+def _call_d_dd(typingctx, address, x, y):
+    """``double f(double x, double y)`` at ``address`` (an integer)."""
+    if not isinstance(address, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        fn_type = ir.FunctionType(ir.DoubleType(), [ir.DoubleType(), ir.DoubleType()])
+        return builder.call(builder.inttoptr(args[0], fn_type.as_pointer()), [args[1], args[2]])
+
+    return types.float64(address, types.float64, types.float64), codegen
+
+
+@njit(cache=True)
+def _call_pow(cfns, x):
+    """``x ** 2`` as the compiled step computes it (tested against Python's); ``cfns`` is
+    :data:`C_FUNCTIONS` (an argument: a global array would be cached with this process's address)."""
+    return _call_d_dd(cfns[C_POW], abs(x), 2.0)
+
+
+# Where WipingEnv's observation keeps each part (OBS_LAYOUT) and the episode state its fields.
+_O_POS, _O_QUAT, _O_TWIST, _O_WRENCH, _O_DPOS, _O_DQUAT, _O_DFORCE, _O_TANK, _O_VALVE, _O_Q, _O_QD = (
+    wiping.OBS_SLICES[name].start for name in ("tcp_pos", "tcp_quat", "tcp_twist", "wrench",
+                                                "desired_pos", "desired_quat", "desired_force",
+                                                "tank_energy", "valve", "joint_pos", "joint_vel"))
+_POS_SCALE2 = 0.01 ** 2     # WipingEnv._reward's 1 cm, squared as Python squares it
+_FAULT_REWARD = -100.0
+
+
+@njit(cache=True, nogil=True)
+def _wiping_begin(a, low, high, ep, all_pos, all_quat, all_twist, ref_pos, ref_quat, ref_twist,
+                  ref_force, state):
+    """``WipingEnv._step_begin`` and ``_periods_job``'s loading, for an action without rotation
+    steps and no rotation offset (the pool checks): the action clipped, the period's reference
+    with the position offset (``_reference_slice``'s arithmetic in its order), the injection.
+    Returns f_d."""
+    for j in range(a.shape[0]):
+        a[j] = min(max(a[j], low[j]), high[j])
+    n = ref_pos.shape[1]
+    i0 = min(int(ep[wiping.E_STEP]) * n + 1, all_pos.shape[0] - n)
+    f_d = max(0.0, ep[wiping.E_REF_FORCE] + a[wiping.ACTION_FORCE])
+    dpos_any = a[0] != 0.0 or a[1] != 0.0 or a[2] != 0.0
+    off = ep[wiping.E_OFFSET_POS:wiping.E_OFFSET_POS + 3]
+    shift = False
+    if ep[wiping.E_HAS_OFFSET] != 0.0 or dpos_any:
+        ep[wiping.E_HAS_OFFSET] = 1.0
+        shift = off[0] != 0.0 or off[1] != 0.0 or off[2] != 0.0 or dpos_any
+    period = ep[wiping.E_PERIOD]
+    for k in range(n):
+        ramp = (k + 1) / n
+        for j in range(3):
+            if shift:
+                ref_pos[0, k, j] = (all_pos[i0 + k, j] + off[j]) + ramp * a[j]
+                ref_twist[0, k, j] = all_twist[i0 + k, j] + a[j] / period
+            else:
+                ref_pos[0, k, j] = all_pos[i0 + k, j]
+                ref_twist[0, k, j] = all_twist[i0 + k, j]
+            ref_twist[0, k, 3 + j] = all_twist[i0 + k, 3 + j]
+        for j in range(4):
+            ref_quat[0, k, j] = all_quat[i0 + k, j]
+        ref_force[0, k] = f_d
+    if shift:
+        for j in range(3):
+            off[j] = off[j] + a[j]
+    state[ufic.S_INJECT_TICK] = a[wiping.ACTION_INJECT] / n
+    return f_d
+
+
+@njit(cache=True, nogil=True)
+def _wiping_end(cfns, f_d, a, ep, rows, ref_pos, ref_quat, ref_force, params, state, out, qpos, qvel,
+                tcp_pos, tcp_mat, obs, info):
+    """``WipingEnv._periods_finish`` and ``_step_end`` for one period: the episode's state, the
+    observation, reward, end flags and info numbers (the fault code as a number; a pad that may
+    be inside the surface is measured by the pool in Python, as WipingEnv does)."""
+    code = rows[0, periods.R_FAULT]
+    ep[wiping.E_STEP] += 1.0
+    time_s = ep[wiping.E_STEP] * ep[wiping.E_PERIOD]
+    halted = rows[0, periods.R_HALTED] > 0
+    if halted and ep[wiping.E_HALTED_AT] != ep[wiping.E_HALTED_AT]:
+        ep[wiping.E_HALTED_AT] = time_s
+    n = ref_pos.shape[1]
+    for j in range(3):
+        ep[wiping.E_DESIRED_POS + j] = ref_pos[0, n - 1, j]
+    for j in range(4):
+        ep[wiping.E_DESIRED_QUAT + j] = ref_quat[0, n - 1, j]
+    ep[wiping.E_DESIRED_FORCE] = ref_force[0, n - 1]
+    unstable = code != faults.NO_FAULT and code != faults.MAYBE_INSIDE
+    truncated = time_s >= min(ep[wiping.E_REF_END], ep[wiping.E_MAX_EPISODE]) - 1e-9
+    energy = state[ufic.S_ENERGY]
+    valve = 1.0 if energy >= params[ufic.P_EPS] and state[ufic.S_HALTED] == 0.0 else 0.0
+    for j in range(3):
+        obs[_O_POS + j] = tcp_pos[j]
+        obs[_O_DPOS + j] = ep[wiping.E_DESIRED_POS + j]
+    mujoco_c._call_void_pp(cfns[C_MAT2QUAT], obs[_O_QUAT:].ctypes.data, tcp_mat.ctypes.data)
+    for j in range(6):
+        obs[_O_TWIST + j] = out[ufic.O_TWIST + j]
+        obs[_O_WRENCH + j] = out[ufic.O_WRENCH + j]
+    for j in range(4):
+        obs[_O_DQUAT + j] = ep[wiping.E_DESIRED_QUAT + j]
+    obs[_O_DFORCE] = ep[wiping.E_DESIRED_FORCE]
+    obs[_O_TANK] = energy
+    obs[_O_VALVE] = valve
+    for j in range(7):
+        obs[_O_Q + j] = qpos[j]
+        obs[_O_QD + j] = qvel[j]
+    steps = out[ufic.O_N]
+    f_n = out[ufic.O_FN_SUM] / max(steps, 1.0)
+    if unstable:
+        for j in range(obs.shape[0]):
+            if not np.isfinite(obs[j]):
+                obs[j] = 0.0
+        reward = _FAULT_REWARD
+    else:
+        force_term = 0.0
+        if f_d > 0:
+            force_term = _call_d_dd(cfns[C_POW], abs((f_n - f_d) / max(f_d, 1.0)), 2.0)
+        e0, e1, e2 = obs[_O_POS] - obs[_O_DPOS], obs[_O_POS + 1] - obs[_O_DPOS + 1], obs[_O_POS + 2] - obs[_O_DPOS + 2]
+        reward = -force_term - (e0 * e0 + e1 * e1 + e2 * e2) / _POS_SCALE2
+    drawn = out[ufic.O_DRAWN]
+    info[I_TANK] = rows[0, periods.R_TANK]
+    info[I_DRAWN] = drawn
+    info[I_INJECTED] = a[wiping.ACTION_INJECT]
+    info[I_POWER] = drawn / max(steps * params[ufic.P_DT], 1e-12)
+    info[I_VALVE] = valve
+    info[I_CONTACT] = out[ufic.O_CONTACT_LAST]
+    info[I_FORCE] = f_n
+    info[I_TIME] = time_s
+    info[I_CODE] = code
+    info[I_CLOSED] = out[ufic.O_CLOSED]
+    info[I_SATURATED] = out[ufic.O_SAT]
+    info[I_HALTED] = 1.0 if halted else 0.0
+    info[I_HALTED_AT] = ep[wiping.E_HALTED_AT]
+    info[I_REWARD] = reward
+    info[I_TERMINATED] = 1.0 if unstable else 0.0
+    info[I_TRUNCATED] = 1.0 if truncated and not unstable else 0.0
+
+
 def _compile(inlined_sources: str):
     """Cached like ``ufic.run_substeps`` (see there), keyed by the files whose code it runs."""
 
     run_periods = periods.run_periods
 
     @njit(cache=True, nogil=True)
-    def run_lane(fns, table, lane, firsts):
-        """The control periods of environments ``lane`` (rows of ``table`` whose ``active``
-        field is 1), one after another, without the GIL; ``firsts[i]``: the index after env
-        i's last period run (``run_periods``'s result: it stops after a period with a fault)."""
+    def run_lane(fns, cfns, table, lane, firsts):
+        """The steps of environments ``lane`` (rows of ``table`` whose ``active`` field is 1),
+        one after another, without the GIL: the control periods of each (kind 0), or the whole
+        step of a Wiping-v0 env (kind 1: begin, periods, end). ``firsts[i]``: the index after
+        env i's last period run (``run_periods``'s result: it stops after a period with a fault)."""
         for k in range(lane.shape[0]):
             i = lane[k]
             r = table[i]
             if r[F_ACTIVE] == 0:
                 continue
             p, t, nsite = r[F_PERIODS], r[F_TICKS], r[F_NSITE]
+            qpos, qvel = carray(_f64_at(r[F_QPOS]), (r[F_NQ],)), carray(_f64_at(r[F_QVEL]), (r[F_NV],))
+            site_xpos = carray(_f64_at(r[F_SITE_XPOS]), (nsite, 3))
+            site_xmat = carray(_f64_at(r[F_SITE_XMAT]), (nsite, 9))
+            ref_pos = carray(_f64_at(r[F_REF_POS]), (p, t, 3))
+            ref_quat = carray(_f64_at(r[F_REF_QUAT]), (p, t, 4))
+            ref_twist = carray(_f64_at(r[F_REF_TWIST]), (p, t, 6))
+            ref_force = carray(_f64_at(r[F_REF_FORCE]), (p, t))
+            params = carray(_f64_at(r[F_PARAMS]), (r[F_NPARAMS],))
+            state = carray(_f64_at(r[F_STATE]), (r[F_NSTATE],))
+            out = carray(_f64_at(r[F_OUT]), (r[F_NOUT],))
+            rows = carray(_f64_at(r[F_ROWS]), (p, periods.N_ROW))
+            f_d = 0.0
+            if r[F_KIND] == KIND_WIPING:
+                a = carray(_f64_at(r[F_ACTION]), (wiping.ACTION_SIZE,))
+                ep = carray(_f64_at(r[F_EP]), (wiping.N_EP,))
+                n_ref = r[F_REF_LEN]
+                f_d = _wiping_begin(
+                    a, carray(_f64_at(r[F_LOW]), (wiping.ACTION_SIZE,)),
+                    carray(_f64_at(r[F_HIGH]), (wiping.ACTION_SIZE,)), ep,
+                    carray(_f64_at(r[F_ALL_POS]), (n_ref, 3)), carray(_f64_at(r[F_ALL_QUAT]), (n_ref, 4)),
+                    carray(_f64_at(r[F_ALL_TWIST]), (n_ref, 6)), ref_pos, ref_quat, ref_twist,
+                    ref_force, state)
             firsts[i] = run_periods(
-                fns, r[F_MODEL], r[F_DATA], carray(_f64_at(r[F_QPOS]), (r[F_NQ],)),
-                carray(_f64_at(r[F_QVEL]), (r[F_NV],)), carray(_f64_at(r[F_SITE_XPOS]), (nsite, 3)),
-                carray(_f64_at(r[F_SITE_XMAT]), (nsite, 9)),
+                fns, r[F_MODEL], r[F_DATA], qpos, qvel, site_xpos, site_xmat,
                 carray(_f64_at(r[F_SENSOR]), (r[F_NSENSOR],)),
                 carray(_f64_at(r[F_QFRC_BIAS]), (r[F_NV],)), carray(_f64_at(r[F_CTRL]), (r[F_NU],)),
                 carray(_f64_at(r[F_CTRL_MAX]), (7,)), carray(_f64_at(r[F_JAC]), (6, r[F_NV])),
-                r[F_TCP], r[F_FT], r[F_TOUCH],
-                carray(_f64_at(r[F_REF_POS]), (p, t, 3)), carray(_f64_at(r[F_REF_QUAT]), (p, t, 4)),
-                carray(_f64_at(r[F_REF_TWIST]), (p, t, 6)), carray(_f64_at(r[F_REF_FORCE]), (p, t)),
-                carray(_f64_at(r[F_POSTURE]), (7,)), carray(_f64_at(r[F_PARAMS]), (r[F_NPARAMS],)),
-                carray(_f64_at(r[F_STATE]), (r[F_NSTATE],)), carray(_f64_at(r[F_OUT]), (r[F_NOUT],)),
+                r[F_TCP], r[F_FT], r[F_TOUCH], ref_pos, ref_quat, ref_twist, ref_force,
+                carray(_f64_at(r[F_POSTURE]), (7,)), params, state, out,
                 carray(_f64_at(r[F_LAST_WRENCH]), (6,)), r[F_BOARD],
                 carray(_f64_at(r[F_NOISE]), (p, r[F_NOISE_COLS])),
                 carray(_i32_at(r[F_WARNINGS]), (r[F_NWARNINGS],)),
                 carray(_i64_at(r[F_WATCHED]), (r[F_NWATCHED],)),
                 carray(_i32_at(r[F_WARNING_BASE]), (r[F_NWATCHED],)),
                 carray(_f64_at(r[F_LIMITS]), (faults.N_LIMITS,)),
-                carray(_f64_at(r[F_BOUND]), (r[F_BOUND_NY], r[F_BOUND_NX])), 0.0, 0,
-                carray(_f64_at(r[F_ROWS]), (p, periods.N_ROW)))
+                carray(_f64_at(r[F_BOUND]), (r[F_BOUND_NY], r[F_BOUND_NX])), 0.0, 0, rows)
+            if r[F_KIND] == KIND_WIPING:
+                _wiping_end(cfns, f_d, carray(_f64_at(r[F_ACTION]), (wiping.ACTION_SIZE,)),
+                            carray(_f64_at(r[F_EP]), (wiping.N_EP,)), rows, ref_pos, ref_quat, ref_force,
+                            params, state, out, qpos, qvel, site_xpos[r[F_TCP]], site_xmat[r[F_TCP]],
+                            carray(_f64_at(r[F_OBS]), (wiping.OBS_SIZE,)),
+                            carray(_f64_at(r[F_INFO]), (N_INFO,)))
         inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
 
     return run_lane
 
 
-run_lane = _compile(ufic.source_digest(ufic, tank, mujoco_c, linalg, faults, periods))
+run_lane = _compile(ufic.source_digest(ufic, tank, mujoco_c, linalg, faults, periods, wiping))
 
 
 # ------------------------------------------------------------------ each id's two halves
@@ -278,7 +465,12 @@ def check_counts(num_envs, threads) -> tuple[int, int | None]:
 class PoolCore:
     """The three phases of a pooled step (module docstring) for ``envs`` (each as ``gym.make``
     gives it: TimeLimit, OrderEnforcing and PassiveEnvChecker are allowed, and the pool counts
-    the TimeLimit's steps itself), the physics on ``workers``' lanes."""
+    the TimeLimit's steps itself), the physics on ``workers``' lanes.
+
+    A ``Wiping-v0`` env's whole step is compiled (kind 1: :func:`_wiping_begin`, the periods,
+    :func:`_wiping_end`), its observation and info numbers written into :attr:`obs` and
+    :attr:`info`; the step of an env with a rotation offset, a moving surface, recorded ticks
+    or a viewer window, and the task envs' halves, run in Python around the compiled periods."""
 
     def __init__(self, envs: Sequence[gym.Env], workers):
         self.envs = list(envs)
@@ -291,57 +483,188 @@ class PoolCore:
         self._lanes = [np.arange(k, n, lanes, dtype=np.int64) for k in range(lanes)]
         self._lane_s = np.zeros(lanes)
         self._jobs: list = [None] * n
+        self._row_keys: list = [None] * n
+        # Envs whose whole step can be compiled (a plain WipingEnv: no moving surface, no tick
+        # record, no viewer); per step, a rotation offset sends one to Python.
+        self.fast = np.array([type(env.unwrapped) is WipingEnv and env.unwrapped._surface_mocap < 0
+                              and not env.unwrapped.record_ticks and env.unwrapped.render_mode != "human"
+                              for env in self.envs])
+        self.actions = np.zeros((n, wiping.ACTION_SIZE))
+        self.obs = np.zeros((n, wiping.OBS_SIZE))
+        self.info = np.zeros((n, N_INFO))
+        self.faults: list = [None] * n  # the fault text of each compiled step (None: none)
         # steps, wall time of the pooled steps, of their physics phase, and the physics' own
         # time summed over lanes (what one core would take): the serial share is measured.
-        self.timing = {"steps": 0, "step_s": 0.0, "physics_wall_s": 0.0, "physics_work_s": 0.0}
+        self.timing = {"steps": 0, "step_s": 0.0, "physics_wall_s": 0.0, "physics_work_s": 0.0,
+                       "compiled_steps": 0}
 
     def _lane(self, k: int) -> None:
         start = time.perf_counter()
-        run_lane(mujoco_c.FUNCTIONS, self.table, self._lanes[k], self.firsts)
+        run_lane(mujoco_c.FUNCTIONS, C_FUNCTIONS, self.table, self._lanes[k], self.firsts)
         self._lane_s[k] = time.perf_counter() - start
 
-    def step(self, actions: np.ndarray, which: Sequence[int]) -> dict[int, tuple]:
-        """Step envs ``which`` with their rows of ``actions`` (checked: see :func:`check_actions`);
-        ``{i: (obs, reward, terminated, truncated, info)}``. An env whose action holds NaN or inf
-        is not stepped: its episode ends as a fault."""
+    def _compiled_row(self, i: int, env: WipingEnv, job: periods.PeriodsJob) -> None:
+        """Point env i's table row at ``job`` and at the env's reference and episode state."""
+        key = (id(job), env.reference_version)
+        if self._row_keys[i] != key:
+            row = row_for(job).copy()
+            row[F_KIND] = KIND_WIPING
+            row[F_ACTION] = _address(self.actions) + i * self.actions.strides[0]
+            row[F_EP] = _address(env._ep)
+            row[F_ALL_POS], row[F_ALL_QUAT] = _address(env._ref_pos), _address(env._ref_quat)
+            row[F_ALL_TWIST], row[F_REF_LEN] = _address(env._ref_twist), env._ref_pos.shape[0]
+            row[F_LOW], row[F_HIGH] = _address(env.action_space.low), _address(env.action_space.high)
+            row[F_OBS] = _address(self.obs) + i * self.obs.strides[0]
+            row[F_INFO] = _address(self.info) + i * self.info.strides[0]
+            self.table[i] = row
+            self._row_keys[i] = key
+        self.table[i, F_ACTIVE] = 1
+
+    def _begin_compiled(self, i: int, env: WipingEnv, action) -> bool:
+        """Set up env i's compiled step; False where it must run in Python."""
+        ep = env._ep
+        if env._guard.state != env._guard.RUNNING or (ep[wiping.E_HAS_OFFSET] and (
+                ep[wiping.E_OFFSET_ROT:wiping.E_OFFSET_ROT + 3].any() or action[3:6].any())) \
+                or (not ep[wiping.E_HAS_OFFSET] and action[3:6].any()):
+            return False
+        noisy = env.ft_noise_n > 0
+        job = periods.job_for(env, 1, noisy, wiping._WARNINGS)
+        if noisy:
+            job.noise[:] = env.np_random.normal(0.0, env.ft_noise_n, env.substeps).reshape(job.noise.shape)
+        if job.warning_source is not env._warning_counts:
+            job.warning_base[:] = job.warning_source = env._warning_counts
+        if job.limits_source is not env._fault_limits:
+            job.limits[:] = job.limits_source = env._fault_limits
+        self._jobs[i] = job
+        self._compiled_row(i, env, job)
+        return True
+
+    def _end_compiled(self, i: int, env: WipingEnv) -> None:
+        """The Python left of a compiled step: a pad maybe inside the surface measured exactly,
+        the episode's end, the stats built when asked for."""
+        info = self.info[i]
+        code = int(info[I_CODE])
+        fault = None if code == faults.NO_FAULT else env._fault_message(code)
+        if code == faults.MAYBE_INSIDE and fault is not None:
+            self.obs[i] = np.nan_to_num(self.obs[i], nan=0.0, posinf=0.0, neginf=0.0)
+            info[I_REWARD], info[I_TERMINATED], info[I_TRUNCATED] = _FAULT_REWARD, 1.0, 0.0
+        self.faults[i] = fault
+        if info[I_TERMINATED] or info[I_TRUNCATED]:
+            env._guard.ended()
+        env._last_stats, env._stats_job = None, (self._jobs[i], self.info[:, I_INJECTED], i)
+
+    def info_of(self, i: int) -> dict:
+        """Env i's info of its last compiled step, as ``WipingEnv.step`` returns it."""
+        row = self.info[i].tolist()
+        fault, halted_at = self.faults[i], row[I_HALTED_AT]
+        return {"tank_energy": row[I_TANK], "energy_drawn": row[I_DRAWN],
+                "energy_injected": row[I_INJECTED], "power": row[I_POWER], "valve": bool(row[I_VALVE]),
+                "contact": bool(row[I_CONTACT]), "normal_force": row[I_FORCE], "time_s": row[I_TIME],
+                "unstable": fault is not None, "fault": fault,
+                "valve_closed_steps": int(row[I_CLOSED]), "saturated_steps": int(row[I_SATURATED]),
+                "halted": bool(row[I_HALTED]), "halted_at_s": None if halted_at != halted_at else halted_at}
+
+    def result_of(self, i: int) -> tuple:
+        """Env i's compiled step as ``step`` returns it: (obs, reward, terminated, truncated, info)."""
+        row = self.info[i]
+        return (self.obs[i].copy(), float(row[I_REWARD]), bool(row[I_TERMINATED]),
+                bool(row[I_TRUNCATED]), self.info_of(i))
+
+    def step(self, actions: np.ndarray, which: Sequence[int]) -> tuple[dict[int, tuple], list[int]]:
+        """Step envs ``which`` with their rows of ``actions`` (checked: see :func:`check_actions`).
+        Returns ``{i: (obs, reward, terminated, truncated, info)}`` of the envs stepped in
+        Python and the envs whose compiled step left its results in :attr:`obs` and :attr:`info`
+        (:meth:`result_of`). An env whose action holds NaN or inf is not stepped: its episode
+        ends as a fault (obs None)."""
         start = time.perf_counter()
         results: dict[int, tuple] = {}
-        table, jobs = self.table, self._jobs
+        compiled: list[int] = []
+        table, jobs, fast = self.table, self._jobs, self.fast
         table[:, F_ACTIVE] = 0
+        if fast.any():
+            self.actions[:] = actions if actions.shape == self.actions.shape else 0.0
         for i in which:
             action = actions[i]
             if not np.isfinite(action).all():
                 self.envs[i].unwrapped._guard.ended()
                 results[i] = (None, 0.0, True, False, {"fault": NAN_ACTION, "unstable": True})
                 continue
+            env = self.envs[i].unwrapped
+            if fast[i] and self._begin_compiled(i, env, action):
+                compiled.append(i)
+                continue
             job, done = self.halves[i][0](action)
             if job is None:
                 results[i] = done
                 continue
             jobs[i] = job
-            row = row_for(job)
-            table[i] = row
+            table[i] = row_for(job)
+            self._row_keys[i] = None
         physics = time.perf_counter()
         if table[:, F_ACTIVE].any():
             self._lane_s[:] = 0.0
             self._workers.each_lane(self._lane)
         after = time.perf_counter()
+        for i in compiled:
+            self._end_compiled(i, self.envs[i].unwrapped)
+        done = set(compiled)
         for i in which:
-            if table[i, F_ACTIVE]:
+            if i not in results and i not in done:
                 results[i] = self.halves[i][1](jobs[i], int(self.firsts[i]))
         for i in which:
             limit = self.limits[i]
             if limit is not None:
                 limit._elapsed_steps += 1
-                obs, reward, terminated, truncated, info = results[i]
-                if limit._elapsed_steps >= limit._max_episode_steps and not truncated:
-                    results[i] = (obs, reward, terminated, True, info)
+                if limit._elapsed_steps >= limit._max_episode_steps:
+                    if i in results:
+                        obs, reward, terminated, _, info = results[i]
+                        results[i] = (obs, reward, terminated, True, info)
+                    else:
+                        self.info[i, I_TRUNCATED] = 1.0
         t = self.timing
         t["steps"] += 1
         t["step_s"] += time.perf_counter() - start
         t["physics_wall_s"] += after - physics
         t["physics_work_s"] += float(self._lane_s.sum())
-        return results
+        t["compiled_steps"] += len(compiled)
+        return results, compiled
+
+    def merge_infos(self, infos: dict, compiled: Sequence[int], mixed: bool) -> dict:
+        """Gymnasium's batched infos of the ``compiled`` envs' steps, from :attr:`info`: an array
+        and a mask per key, as ``VectorEnv._add_info`` builds them from each env's dict (other
+        envs' infos are added to the same arrays after). ``mixed``: other envs' infos follow."""
+        n, idx = len(self.envs), np.asarray(compiled, dtype=np.int64)
+        rows = self.info[idx]
+        mask = np.zeros(n, dtype=np.bool_)
+        mask[idx] = True
+        columns = (("tank_energy", I_TANK, np.float64), ("energy_drawn", I_DRAWN, np.float64),
+                   ("energy_injected", I_INJECTED, np.float64), ("power", I_POWER, np.float64),
+                   ("valve", I_VALVE, np.bool_), ("contact", I_CONTACT, np.bool_),
+                   ("normal_force", I_FORCE, np.float64), ("time_s", I_TIME, np.float64))
+        for key, column, dtype in columns:
+            infos[key] = np.zeros(n, dtype=dtype)
+            infos[key][idx] = rows[:, column]
+            infos[f"_{key}"] = mask.copy()
+        texts = [self.faults[i] for i in compiled]
+        infos["unstable"] = np.zeros(n, dtype=np.bool_)
+        infos["unstable"][idx] = [t is not None for t in texts]
+        infos["fault"] = np.full(n, None, dtype=object)
+        infos["fault"][idx] = texts
+        for key, column in (("valve_closed_steps", I_CLOSED), ("saturated_steps", I_SATURATED)):
+            infos[key] = np.zeros(n, dtype=np.int64)
+            infos[key][idx] = rows[:, column]
+        infos["halted"] = np.zeros(n, dtype=np.bool_)
+        infos["halted"][idx] = rows[:, I_HALTED] > 0
+        halted_at = rows[:, I_HALTED_AT]
+        if mixed or np.isnan(halted_at).any():  # None where not halted: an object array
+            infos["halted_at_s"] = np.full(n, None, dtype=object)
+            infos["halted_at_s"][idx] = [None if v != v else v for v in halted_at.tolist()]
+        else:
+            infos["halted_at_s"] = np.zeros(n)
+            infos["halted_at_s"][idx] = halted_at
+        for key in ("unstable", "fault", "valve_closed_steps", "saturated_steps", "halted", "halted_at_s"):
+            infos[f"_{key}"] = mask.copy()
+        return infos
 
 
 def check_actions(actions, space: gym.spaces.Box, n: int) -> np.ndarray:
@@ -402,26 +725,42 @@ class PoolVectorEnv(ThreadVectorEnv):
                 np.copy(self._rewards), np.copy(self._terminations), np.copy(self._truncations), infos)
 
     def _step(self, actions, restart, mode) -> dict:
-        n = self.num_envs
-        infos: dict = {}
+        n, core = self.num_envs, self.core
         stepped = [i for i in range(n) if not restart[i]]
-        results = self.core.step(actions, stepped)
+        results, compiled = core.step(actions, stepped)
+        observations = self._observations
+        if compiled:
+            idx = np.asarray(compiled, dtype=np.int64)
+            rows = core.info[idx]
+            observations[idx] = core.obs[idx]
+            self._rewards[idx] = rows[:, I_REWARD]
+            self._terminations[idx] = rows[:, I_TERMINATED] > 0
+            self._truncations[idx] = rows[:, I_TRUNCATED] > 0
+        ended = [i for i in compiled if self._terminations[i] or self._truncations[i]]
+        if mode == AutoresetMode.SAME_STEP and ended:  # their infos are the resets'
+            for i in ended:
+                results[i] = core.result_of(i)
+            compiled = [i for i in compiled if i not in results]
+        infos: dict = {}
+        if compiled:
+            infos = core.merge_infos(infos, compiled, mixed=len(compiled) < n)
+        done = set(compiled)
         for i in range(n):
+            if i in done:
+                continue
             if restart[i]:
                 obs, info = self.envs[i].reset()
                 reward, terminated, truncated = 0.0, False, False
             else:
                 obs, reward, terminated, truncated, info = results[i]
                 if obs is None:  # an action with NaN or inf: the episode ends where it was
-                    obs = self._env_obs[i]
+                    obs = observations[i].copy()
                 if mode == AutoresetMode.SAME_STEP and (terminated or truncated):
                     infos = self._add_info(infos, {"final_obs": obs, "final_info": info}, i)
                     obs, info = self.envs[i].reset()
-            self._env_obs[i] = obs
+            observations[i] = obs
             self._rewards[i], self._terminations[i], self._truncations[i] = reward, terminated, truncated
             infos = self._add_info(infos, info, i)
-        self._observations = gym.vector.utils.concatenate(self.single_observation_space, self._env_obs,
-                                                          self._observations)
         self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
         return infos
 
@@ -482,7 +821,9 @@ def _pool_vec_env_class() -> type:
 
         def step_wait(self):
             try:
-                results = self.core.step(self.actions, range(self.num_envs))
+                results, compiled = self.core.step(self.actions, range(self.num_envs))
+                for i in compiled:
+                    results[i] = self.core.result_of(i)
                 for i in range(self.num_envs):
                     obs, reward, terminated, truncated, info = results[i]
                     if obs is None:  # an action with NaN or inf

@@ -57,6 +57,12 @@ ACTION_BOUNDS = {"position_step": (-MAX_STEP_POS_M, MAX_STEP_POS_M),          # 
                  "force_offset": (-MAX_FORCE_OFFSET_N, MAX_FORCE_OFFSET_N),  # N
                  "inject": (0.0, MAX_INJECT_J)}                               # J
 
+# The episode's state between steps, in one float array (``WipingEnv._ep``) that the compiled
+# step of the pool (tmskills.envs.pool) reads and writes as this class's Python does.
+(E_STEP, E_HAS_OFFSET, E_OFFSET_POS, E_OFFSET_ROT, E_DESIRED_POS, E_DESIRED_QUAT, E_DESIRED_FORCE,
+ E_HALTED_AT, E_REF_FORCE, E_REF_END, E_MAX_EPISODE, E_PERIOD) = (0, 1, 2, 5, 8, 11, 15, 16, 17, 18, 19, 20)
+N_EP = 21
+
 START_HEIGHT_M = 0.005     # default start: pad 5 mm above the surface centre
 FAULT_FORCE_N = 500.0      # no wipe presses this hard; a solver blow-up does
 FAULT_PENETRATION_M = 0.03  # the sprung pad presses a few mm in; 3 cm means it went through
@@ -278,14 +284,105 @@ class WipingEnv(gym.Env):
         self.action_space = spaces.Box(low=bounds[:, 0], high=bounds[:, 1], dtype=np.float64)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_SIZE,), dtype=np.float64)
 
+        self._ep = np.zeros(N_EP)
+        self._ep[E_HALTED_AT] = np.nan
+        self._ep[E_MAX_EPISODE], self._ep[E_PERIOD] = self.max_episode_s, self.control_period_s
+        self.reference_version = 0  # counts the references set (the pool's table follows them)
         self.skill: Skill | None = None
         self.last_stats: PeriodStats | None = None  # the last control period's, None before the first
-        self._halted_at_s: float | None = None
         self._surface_mocap = (int(self.model.body("surface").mocapid[0])
                                if self.surface.drop is not None else -1)
         self._height_bound = faults.height_bound(self.surface, self.surface.grid_m)
         self._place_fault_limits()
         self._set_reference(None)
+
+    # The episode's state, kept in ``_ep`` (see E_*).
+    @property
+    def _step_index(self) -> int:
+        return int(self._ep[E_STEP])
+
+    @_step_index.setter
+    def _step_index(self, value: int) -> None:
+        self._ep[E_STEP] = value
+
+    @property
+    def _has_offset(self) -> bool:
+        return bool(self._ep[E_HAS_OFFSET])
+
+    @_has_offset.setter
+    def _has_offset(self, value: bool) -> None:
+        self._ep[E_HAS_OFFSET] = bool(value)
+
+    @property
+    def _offset_pos(self) -> np.ndarray:
+        return self._ep[E_OFFSET_POS:E_OFFSET_POS + 3].copy()
+
+    @_offset_pos.setter
+    def _offset_pos(self, value) -> None:
+        self._ep[E_OFFSET_POS:E_OFFSET_POS + 3] = value
+
+    @property
+    def _offset_rot(self) -> np.ndarray:
+        return self._ep[E_OFFSET_ROT:E_OFFSET_ROT + 3].copy()
+
+    @_offset_rot.setter
+    def _offset_rot(self, value) -> None:
+        self._ep[E_OFFSET_ROT:E_OFFSET_ROT + 3] = value
+
+    @property
+    def _desired(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """The desired pose and force the last period ended on (the observation's)."""
+        ep = self._ep
+        return (ep[E_DESIRED_POS:E_DESIRED_POS + 3].copy(), ep[E_DESIRED_QUAT:E_DESIRED_QUAT + 4].copy(),
+                float(ep[E_DESIRED_FORCE]))
+
+    @_desired.setter
+    def _desired(self, value) -> None:
+        pos, quat, force = value
+        self._ep[E_DESIRED_POS:E_DESIRED_POS + 3] = pos
+        self._ep[E_DESIRED_QUAT:E_DESIRED_QUAT + 4] = quat
+        self._ep[E_DESIRED_FORCE] = force
+
+    @property
+    def _halted_at_s(self) -> float | None:
+        value = float(self._ep[E_HALTED_AT])
+        return None if value != value else value
+
+    @_halted_at_s.setter
+    def _halted_at_s(self, value: float | None) -> None:
+        self._ep[E_HALTED_AT] = np.nan if value is None else value
+
+    @property
+    def _ref_force(self) -> float:
+        return float(self._ep[E_REF_FORCE])
+
+    @_ref_force.setter
+    def _ref_force(self, value: float) -> None:
+        self._ep[E_REF_FORCE] = value
+
+    @property
+    def _ref_end_s(self) -> float:
+        return float(self._ep[E_REF_END])
+
+    @_ref_end_s.setter
+    def _ref_end_s(self, value: float) -> None:
+        self._ep[E_REF_END] = value
+
+    @property
+    def last_stats(self) -> PeriodStats | None:
+        """The last control period's :class:`PeriodStats` (None before the first)."""
+        if self._last_stats is None and self._stats_job is not None:
+            # A compiled step's (tmskills.envs.pool), built when asked for: the job's row and
+            # the injection, held until this env's next step.
+            (job, injected, i), self._stats_job = self._stats_job, None
+            row = job.rows[0].tolist()
+            self._last_stats = period_stats(row, float(injected[i]), row[periods.R_TANK],
+                                            row[periods.R_HALTED] > 0, self.controller.dt_s)
+        return self._last_stats
+
+    @last_stats.setter
+    def last_stats(self, value: PeriodStats | None) -> None:
+        self._last_stats, self._stats_job = value, None
 
     @property
     def record_ticks(self) -> bool:
@@ -320,6 +417,7 @@ class WipingEnv(gym.Env):
             self._ref_end_s = skill.duration_s
         self._start_quat = self._ref_quat[0]
         self.skill = skill
+        self.reference_version += 1
 
     def _surface_centre_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Pad on the surface centre, tool axis along the inward normal (ground truth)."""
@@ -693,6 +791,7 @@ class WipingEnv(gym.Env):
 
     def __getstate__(self):
         # A MuJoCo Renderer holds GL pointers and cannot be pickled; a copy makes its own.
+        self.last_stats  # noqa: B018 -- a pooled step's stats, built before the job is dropped
         state = self.__dict__.copy()
         state["_renderer"] = state["_viewer"] = None
         state.pop("_period_jobs", None)  # they hold this copy's raw MuJoCo addresses

@@ -34,6 +34,17 @@ def _actions(space, n_steps, n_envs, env_id):
     return rng.uniform(-1, 1, (n_steps, n_envs) + space.shape).astype(space.dtype)
 
 
+def _assert_info_equal(infos, i, info):
+    """Env i's entries of the batched infos are the single env's info, key by key."""
+    for key, value in info.items():
+        assert infos[f"_{key}"][i], key
+        got = infos[key][i]
+        if isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(got, value)
+        else:
+            assert got == value and type(got == value) in (bool, np.bool_), (key, got, value)
+
+
 def _pool(env_id, n=3, **kwargs):
     return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
                         **{**KWARGS[env_id], **kwargs})
@@ -64,14 +75,54 @@ def test_the_pool_equals_single_envs_with_the_same_seeds(env_id, mode):
                     o, info = env.reset()
             np.testing.assert_array_equal(obs[i], o)
             assert (reward[i], terminated[i], truncated[i]) == (r, te, tr)
-            assert infos["tank_energy"][i] == info["tank_energy"]
-            assert infos["energy_drawn"][i] == info["energy_drawn"]
+            _assert_info_equal(infos, i, info)
             restart[i] = (te or tr) and mode == AutoresetMode.NEXT_STEP
             ends += te or tr
     assert ends >= 3, "no episode ended: the autoreset went untested"
     timing = envs.core.timing
     assert timing["steps"] > 0 and 0 < timing["physics_wall_s"] < timing["step_s"]
+    # Wiping-v0's whole step ran compiled (no rotation offsets here); the tasks' halves in Python.
+    assert (timing["compiled_steps"] > 0) == (env_id == "tmskills/Wiping-v0")
     envs.close()
+
+
+def test_compiled_and_python_steps_mix_and_equal_single_envs():
+    """Wiping-v0 with rotation steps on some envs and steps (those run in Python) and halts and
+    pose offsets on others (compiled): the same bits as single envs, the stats asked for after
+    a compiled step those of the single env's step."""
+    env_id = "tmskills/Wiping-v0"
+    envs = _pool(env_id, n=4, threads=2)
+    singles = [gym.make(env_id, **KWARGS[env_id]) for _ in range(4)]
+    envs.reset(seed=[1, 2, 3, 4])
+    for e, s in zip(singles, (1, 2, 3, 4)):
+        e.reset(seed=s)
+    rng = np.random.default_rng(3)
+    for step in range(6):
+        actions = np.zeros((4, 8))
+        actions[:, :3] = rng.uniform(-2e-3, 2e-3, (4, 3))
+        actions[:, 6] = rng.uniform(-3, 3, 4)
+        actions[1, 3:6] = rng.uniform(-0.01, 0.01, 3) if step % 2 else 0.0
+        if step == 2:
+            envs.envs[2].unwrapped.halt()
+            singles[2].unwrapped.halt()
+        obs, reward, terminated, truncated, infos = envs.step(actions)
+        for i, env in enumerate(singles):
+            o, r, te, tr, info = env.step(actions[i])
+            np.testing.assert_array_equal(obs[i], o)
+            assert (reward[i], terminated[i], truncated[i]) == (r, te, tr)
+            _assert_info_equal(infos, i, info)
+            assert envs.envs[i].unwrapped.last_stats == env.unwrapped.last_stats
+    assert infos["halted"][2] and infos["halted_at_s"][2] == pytest.approx(0.03)
+    assert 0 < envs.core.timing["compiled_steps"] < 24
+    envs.close()
+
+
+def test_the_compiled_square_is_pythons():
+    """Python's ``x ** 2`` (the reward's force term) is the C library's pow, which differs from
+    x * x in the last bit now and then: the compiled step calls that pow."""
+    x = np.random.default_rng(0).uniform(-30, 30, 20000)
+    assert any(v ** 2 != v * v for v in x.tolist()), "no case where pow and x * x differ"
+    assert all(pool._call_pow(pool.C_FUNCTIONS, v) == v ** 2 for v in x.tolist())
 
 
 def test_the_sb3_adapter_equals_sb3s_dummy_vec_env():
