@@ -338,6 +338,15 @@ def test_limits_and_halts_in_the_summary_of_runs_that_went_well(on_box):
     assert 5.0 < wipe["peak_force"] < wipe["force_limit"] == 15.0      # measured 7.3 N
     assert edge["halted"] and edge["halted_by"] == "contact watch" and edge["ended_by"] == "halt"
     assert edge["completed"] < 0.9 and edge["halted_at_s"] == on_box["edge"].trace.halted_at_s
+    # A schedule's valve that shuts for a few steps during the approach and opens again: the
+    # skill still ran to its end (completed 1.0; before, the summary said 0.035).
+    import dataclasses
+    run = on_box["wipe"]
+    valve = run.trace.valve.copy()
+    valve[3:6] = False
+    briefly = dataclasses.replace(run, trace=dataclasses.replace(run.trace, valve=valve))
+    s = _summary(briefly, None, None)
+    assert s["completed"] == 1.0 and s["completed_first_close"] == pytest.approx(0.01)
 
 
 # The command on a fresh simulator in a child process: the pad face 8 cm below where the
@@ -478,7 +487,7 @@ def test_model_runs_take_the_margin_of_the_stored_calibration(tmp_path, capsys, 
     path = tmp_path / "model.pt"
     EnergyEstimator(PowerNet(ModelConfig(n_static=1)), Scaler([0.0] * 12, [1.0] * 12, [5.0], [2.0], 1.1, 0.05),
                     ("f_d_n",)).save(path)
-    args = SimpleNamespace(model=str(tmp_path), friction=0.4, tank_energy=200.0)
+    args = SimpleNamespace(model=str(tmp_path), friction=0.4, tank_energy=200.0, no_watch=False)
     budget, margin = _budget(args, line)
     assert margin == {"margin": 0.10, "source": "default (the model has no calibration)"}
     assert budget.margin == 0.10 and "has no calibration" in capsys.readouterr().err
