@@ -99,8 +99,10 @@ def main(argv=None) -> int:
         ({s for _, s in SEEN} if "seen" in args.groups else set())
     for plan_on in sorted(scans):
         t = time.perf_counter()
+        scan = scanned_surface(plan_on)
+        seen = AreaJob.see(scan, [Region.whole(scan.extent_uv)])[1].model   # as a job plans it
         maps[plan_on] = lane_map_for(est, plan_on, out / f"lane_map_{plan_on}.npz", model_sha256=digest,
-                                     note=print)
+                                     note=print, model=seen)
         print(f"stroke map of {plan_on}: {time.perf_counter() - t:.1f} s")
     rows, latencies = [], []
     for name, surface in SEEN if "seen" in args.groups else []:

@@ -48,7 +48,7 @@ def lane_map_problem(emap: EnergyMap, surface: str, want: dict) -> str | None:
         made = settings.get("model_sha256")
         return (f"a lane map built with another model (sha256 {made[:12]}...)" if made
                 else "a lane map that does not record which model built it")
-    for key in ("force_n", "friction", "speeds_m_s"):
+    for key in ("force_n", "friction", "speeds_m_s", "scan_points"):
         if key in want and settings.get(key) != want[key]:
             return f"a lane map built with {key} {settings.get(key)}, not {want[key]}"
     return None
@@ -68,6 +68,8 @@ def lane_map_for(estimator, surface: str, path=None, grid=(8, 8), *, model_sha25
     want = {"model_sha256": model_sha256, "force_n": float(options.get("force_n", 5.0)),
             "friction": float(options.get("friction", 0.4)),
             "speeds_m_s": [float(x) for x in options.get("speeds_m_s", SPEEDS_M_S)]}
+    if options.get("model") is not None:   # the points the strokes were planned on
+        want["scan_points"] = len(options["model"].points_uvw)
     if path is not None and Path(path).exists():
         try:
             emap = read_lane_map(path)
@@ -87,6 +89,8 @@ def lane_map_for(estimator, surface: str, path=None, grid=(8, 8), *, model_sha25
     emap = build_lane_map(estimator, surface, grid, **options)
     if model_sha256:
         emap.settings["model_sha256"] = model_sha256
+    if "scan_points" in want:
+        emap.settings["scan_points"] = want["scan_points"]
     if path is not None:
         emap.save(path)
     return emap
@@ -113,12 +117,13 @@ def area_job(model_path, surface: str, *, plan_on: str | None = None, region: st
     model = scanned_surface(plan_on)
     if isinstance(region, str):
         region = Region.parse(region, model.extent_uv)
-    AreaJob.see(model, [region])   # a region with no surface to press on fails here, before any work
+    _, scan = AreaJob.see(model, [region])   # a region with no surface to press on fails here
     estimator = load_estimator(model_path)
     calibration = load_calibration(model_file(model_path))
     settings = settings or PlanSettings()
     emap = lane_map_for(estimator, plan_on, map_path, model_sha256=model_digest(model_path),
-                        cache=map_is_cache, note=note, force_n=settings.force_n, friction=friction)
+                        cache=map_is_cache, note=note, force_n=settings.force_n, friction=friction,
+                        model=scan.model)
     return AreaJob(surface, model, emap, estimator.predict_power, region, limits=limits,
                    settings=settings, calibration=calibration, friction=friction, recover=recover,
                    video_every=video_every)

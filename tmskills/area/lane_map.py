@@ -45,9 +45,12 @@ def lane_path(start_uv, axis: int, length_m: float, sign: float = 1.0) -> Patter
 
 def build_lane_map(estimator, surface_name: str, grid: tuple[int, int] = (8, 8), *,
                    force_n: float = 5.0, speeds_m_s=SPEEDS_M_S, friction: float = 0.4,
-                   batch_size: int = 64) -> EnergyMap:
-    """Predict the strokes' energy at every grid point of the scanned surface (one batch run)."""
-    model = scanned_surface(surface_name)
+                   batch_size: int = 64, model=None) -> EnergyMap:
+    """Predict the strokes' energy at every grid point of the scanned surface (one batch run).
+    ``model``: the fitted surface to plan the strokes on (default the scan's; a job passes the
+    one fitted to the surface's own points, :mod:`tmskills.area.scan_view`, so a stroke over a
+    hole is priced as the surface around it, not as a dive into it)."""
+    model = scanned_surface(surface_name) if model is None else model
     (u0, u1), (v0, v1) = model.extent_uv
     lo = np.array([u0 + MARGIN_M, v0 + MARGIN_M])
     hi = np.array([u1 - MARGIN_M, v1 - MARGIN_M])

@@ -14,8 +14,10 @@ orientation ("auto") is the one whose whole plan -- strokes plus transits -- the
 lowest. No estimator runs here: planning a 40 x 40 cm panel takes milliseconds.
 
 **Around defects.** Where the chosen lanes leave more than ``CROSS_PASS_SHARE`` of what
-remains -- pieces between a hole (or a mark) and the region's edge too short for a lane --
-lanes along the other axis cover them (orientation "auto" only).
+remains -- pieces between a hole (or a mark) and the region's edge too short for a lane, a
+band beside a hole the evenly spread lanes pass at a distance -- more lanes cover them,
+across the chosen ones and then along them, each placed where it wipes the most of what is
+left (orientation "auto" only). Lanes are spread over each band of the region apart.
 
 **Order and losses.** Strokes are taken nearest first from where the pad is. A stroke starts
 at the end farther from every mark when one end is within ``suspect_m`` of a mark (an
@@ -46,6 +48,7 @@ ORIENTATIONS = ("auto", "u", "v")
 TURN_RADIUS_M = 0.004     # 0.6 m/s^2 at 5 cm/s
 PRICE_STEP_M = 0.01
 CROSS_PASS_SHARE = 0.01   # lanes across the chosen ones when these leave more than this share
+COVER_SLACK = 0.02        # plans within this share of the best coverage compete on price
 
 
 @dataclass(frozen=True)
@@ -128,9 +131,13 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
     plans = [p for a in axes for p in _plan_axis(grid, useful, energy_map, np.asarray(start_uv, float),
                                                    settings, a, speeds)]
     fitting = [p for p in plans if p.time_s <= time_left_s] or [min(plans, key=lambda p: p.time_s)]
+    # The cheapest of the plans that cover (nearly) the most: lanes along one axis may find no
+    # piece long enough between defects where the other axis does, and cost nothing for it.
+    covers = [_covered(p, grid) for p in fitting]
+    fitting = [p for p, n in zip(fitting, covers) if n >= max(covers) - COVER_SLACK * grid.remaining.sum()]
     plan = min(fitting, key=lambda p: (p.bound_j, len(p.strokes)))
     if settings.orientation == "auto":
-        _cross_pass(plan, grid, energy_map, np.asarray(start_uv, float), settings)
+        _fill_pass(plan, grid, energy_map, np.asarray(start_uv, float), settings)
     _apply_limits(plan, grid, np.asarray(start_uv, float), settings, energy_left_j, time_left_s)
     union = np.zeros(grid.uu.shape, bool)
     for s in plan.strokes + plan.undone:
@@ -140,41 +147,89 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
     return plan
 
 
-def _cross_pass(plan: AreaPlan, grid, energy_map, start_uv, settings) -> None:
-    """Lanes across the chosen ones for what those leave: the pieces between a defect (or a
-    mark) and the region's edge that are too short for a lane along the chosen axis. Only when
-    they leave more than ``CROSS_PASS_SHARE`` of what remains (an ordinary patch leaves its
-    corners, ~0.4 %, and is planned as before)."""
-    if not plan.strokes:
-        return
+def _covered(plan: AreaPlan, grid) -> int:
+    """How many remaining cells the plan's strokes would wipe."""
     union = np.zeros(grid.uu.shape, bool)
     for s in plan.strokes:
         union |= grid.footprint_cells(s.path_uv[::10])
-    left = grid.remaining & ~union
-    if left.sum() <= CROSS_PASS_SHARE * grid.remaining.sum():
+    return int((union & grid.remaining).sum())
+
+
+def _fill_pass(plan: AreaPlan, grid, energy_map, start_uv, settings) -> None:
+    """Lanes for what the chosen ones leave: the pieces between a defect (or a mark) and the
+    region's edge too short for a lane along the chosen axis, and bands beside a defect that
+    the evenly spread lanes pass at a distance. Lanes across the chosen ones first, then along
+    them, each lane placed where it wipes most of what is left (:func:`_greedy_lanes`). Only
+    when more than ``CROSS_PASS_SHARE`` of what remains is left (an ordinary patch leaves its
+    corners, ~0.4 %, and is planned as before)."""
+    if not plan.strokes:
         return
     other = "v" if plan.orientation == "u" else "u"
-    useful = dilate(left, disc_offsets(REACH_RADIUS_M)) & grid.admissible
-    extra = _plan_axis(grid, useful, energy_map, plan.strokes[-1].path_uv[-1], settings, other,
-                       (plan.speed_m_s,))[0]
-    new = [s for s in extra.strokes if (grid.footprint_cells(s.path_uv[::10]) & left).any()]
-    if new:
-        plan.strokes += new
-        _price(plan, start_uv, settings)
+    for axis in (other, plan.orientation):
+        union = np.zeros(grid.uu.shape, bool)
+        for s in plan.strokes:
+            union |= grid.footprint_cells(s.path_uv[::10])
+        left = grid.remaining & ~union
+        if left.sum() <= CROSS_PASS_SHARE * grid.remaining.sum():
+            return
+        useful = dilate(left, disc_offsets(REACH_RADIUS_M)) & grid.admissible
+        lanes = _greedy_lanes(left, useful, "uv".index(axis))
+        if not lanes:
+            continue
+        extra = _plan_axis(grid, useful, energy_map, plan.strokes[-1].path_uv[-1], settings, axis,
+                           (plan.speed_m_s,), lanes=lanes)[0]
+        new = [s for s in extra.strokes if (grid.footprint_cells(s.path_uv[::10]) & left).any()]
+        if new:
+            plan.strokes += new
+            _price(plan, start_uv, settings)
 
 
-def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds) -> list[AreaPlan]:
+def _greedy_lanes(left: np.ndarray, useful: np.ndarray, a: int, min_cells: int = 4,
+                  most: int = 40) -> list[int]:
+    """Across-indices of lanes along axis ``a`` chosen one by one, each the lane whose useful
+    pad centres would wipe the most ``left`` cells not yet claimed (a band of the reach on
+    either side), until none would wipe ``min_cells``."""
+    left = left.copy() if a == 0 else left.T.copy()
+    use = useful if a == 0 else useful.T
+    r = int(np.floor(REACH_RADIUS_M / CELL_M))
+    reach = np.zeros_like(use)                   # along-cells within r of a useful centre, per lane
+    n = use.shape[0]
+    for d in range(-r, r + 1):
+        reach[max(d, 0):n + min(d, 0)] |= use[max(-d, 0):n + min(-d, 0)]
+    m = use.shape[1]
+    chosen = []
+    for _ in range(most):
+        gain = np.zeros(m, int)
+        for d in range(-r, r + 1):
+            k = np.arange(max(-d, 0), m - max(d, 0))
+            gain[k] += (left[:, k + d] & reach[:, k]).sum(axis=0)
+        k = int(np.argmax(gain))
+        if gain[k] < min_cells:
+            break
+        chosen.append(k)
+        left[:, max(k - r, 0):k + r + 1] &= ~reach[:, [k]]
+    return sorted(chosen)
+
+
+def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds,
+               lanes=None) -> list[AreaPlan]:
     """The plans of lanes along ``axis``, one per speed: the same strokes, timed and priced
-    at each speed (joined so that the slowest stays within ``max_stroke_s``)."""
+    at each speed (joined so that the slowest stays within ``max_stroke_s``). ``lanes``:
+    the lanes' across-indices (default: spread evenly, ``spacing_m`` at most, per band)."""
     a = "uv".index(axis)                 # along the lanes
     if not useful.any():
         return [AreaPlan([], orientation=axis, speed_m_s=speed) for speed in speeds]
     along = (grid.u_m, grid.v_m)[a]
     across = (grid.u_m, grid.v_m)[1 - a]
-    cols = np.flatnonzero(useful.any(axis=a))     # across-indices with something to wipe
     step = max(int(np.floor(settings.spacing_m / CELL_M + 1e-9)), 1)
-    n = int(np.ceil((cols[-1] - cols[0]) / step)) + 1
-    lanes = np.unique(np.round(np.linspace(cols[0], cols[-1], n)).astype(int))
+    # Lanes spread evenly over each band of across-indices with something to wipe (bands apart
+    # when a defect spans the region: each its own first and last lane, none in the gap).
+    if lanes is None:
+        lanes = []
+        for c0, c1 in _runs(useful.any(axis=a)):
+            n = int(np.ceil((c1 - c0) / step)) + 1
+            lanes += np.round(np.linspace(c0, c1, n)).astype(int).tolist()
+    lanes = np.unique(lanes)
     pieces = []   # (lane index, along start index, along end index)
     for k in lanes:
         adm = grid.admissible[:, k] if a == 0 else grid.admissible[k, :]
