@@ -221,6 +221,7 @@ def _connect(args, sim, offset):
 
 
 def _session(args, skill, budget, sim, offset, *, split, tank_max, limits, margin) -> int:
+    import franky
     from tmskills.control import UficGains
     from tmskills.hardware import record, session
     from tmskills.hardware.force import ExternalWrenchEstimate
@@ -245,7 +246,7 @@ def _session(args, skill, budget, sim, offset, *, split, tank_max, limits, margi
         print(f"tmskills franka: stopped safely ({name}) during the move to the start; nothing recorded",
               file=sys.stderr)
         return 128 + getattr(exc, "signum", 2)
-    except Exception as exc:  # noqa: BLE001 -- franky's errors in the move to the start: one line
+    except (franky.Exception, RuntimeError) as exc:   # franky's errors in the move to the start
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         if "Motion planner failed" in text:
             raise UserError(f"--speed-factor {args.speed_factor:g}: franky's motion planner refused the "
