@@ -52,7 +52,7 @@ from tmskills.control import tank, ufic
 from llvmlite import ir
 
 from tmskills.envs import faults, periods, wiping
-from tmskills.envs.vector import ThreadVectorEnv, default_threads, thread_vec_env_class
+from tmskills.envs.vector import ThreadVectorEnv, copy_infos, default_threads, thread_vec_env_class
 from tmskills.envs.wiping import WipingEnv
 
 MAX_ENVS = 4096        # a bound on num_envs: each environment is a MuJoCo model and its buffers
@@ -486,22 +486,42 @@ class PoolCore:
         self._row_keys: list = [None] * n
         # Envs whose whole step can be compiled (a plain WipingEnv: no moving surface, no tick
         # record, no viewer); per step, a rotation offset sends one to Python.
-        self.fast = np.array([type(env.unwrapped) is WipingEnv and env.unwrapped._surface_mocap < 0
-                              and not env.unwrapped.record_ticks and env.unwrapped.render_mode != "human"
-                              for env in self.envs])
+        self.units = [env.unwrapped for env in self.envs]
+        self.fast = [type(env) is WipingEnv and env._surface_mocap < 0 and not env.record_ticks
+                     and env.render_mode != "human" for env in self.units]
+        self.any_fast = any(self.fast)
+        self.faulted = False
         self.actions = np.zeros((n, wiping.ACTION_SIZE))
         self.obs = np.zeros((n, wiping.OBS_SIZE))
         self.info = np.zeros((n, N_INFO))
         self.faults: list = [None] * n  # the fault text of each compiled step (None: none)
         # steps, wall time of the pooled steps, of their physics phase, and the physics' own
         # time summed over lanes (what one core would take): the serial share is measured.
+        # ``serial_cpu_s``: CPU time of the calling thread in the vector steps less its own lane's
+        # physics (the GIL-held share, measured on a thread's clock: a shared machine's waits
+        # do not count); ``physics_cpu_s``: the lanes' physics, on their threads' clocks.
         self.timing = {"steps": 0, "step_s": 0.0, "physics_wall_s": 0.0, "physics_work_s": 0.0,
-                       "compiled_steps": 0}
+                       "serial_cpu_s": 0.0, "physics_cpu_s": 0.0, "compiled_steps": 0}
+        self._lane_cpu = np.zeros(lanes)
+        self._clock = (0.0, 0.0)
 
     def _lane(self, k: int) -> None:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time()
         run_lane(mujoco_c.FUNCTIONS, C_FUNCTIONS, self.table, self._lanes[k], self.firsts)
+        self._lane_cpu[k] = time.thread_time() - cpu
         self._lane_s[k] = time.perf_counter() - start
+
+    def start_clock(self) -> None:
+        """Start timing a vector step (its adapter's whole call: :attr:`timing`)."""
+        self._lane_cpu[:] = 0.0
+        self._clock = (time.perf_counter(), time.thread_time())
+
+    def stop_clock(self) -> None:
+        wall, cpu = self._clock
+        t = self.timing
+        t["step_s"] += time.perf_counter() - wall
+        t["serial_cpu_s"] += time.thread_time() - cpu - float(self._lane_cpu[0])
+        t["physics_cpu_s"] += float(self._lane_cpu.sum())
 
     def _compiled_row(self, i: int, env: WipingEnv, job: periods.PeriodsJob) -> None:
         """Point env i's table row at ``job`` and at the env's reference and episode state."""
@@ -518,17 +538,20 @@ class PoolCore:
             row[F_INFO] = _address(self.info) + i * self.info.strides[0]
             self.table[i] = row
             self._row_keys[i] = key
+            env._stats_job = (job, self.info[:, I_INJECTED], i)  # its last_stats, when asked for
         self.table[i, F_ACTIVE] = 1
 
-    def _begin_compiled(self, i: int, env: WipingEnv, action) -> bool:
-        """Set up env i's compiled step; False where it must run in Python."""
+    def _begin_compiled(self, i: int, env: WipingEnv, rotating: bool) -> bool:
+        """Set up env i's compiled step; False where it must run in Python (a rotation step or
+        offset: ``_reference_slice`` turns each tick's quaternion, which is not compiled)."""
         ep = env._ep
-        if env._guard.state != env._guard.RUNNING or (ep[wiping.E_HAS_OFFSET] and (
-                ep[wiping.E_OFFSET_ROT:wiping.E_OFFSET_ROT + 3].any() or action[3:6].any())) \
-                or (not ep[wiping.E_HAS_OFFSET] and action[3:6].any()):
+        if rotating or env._guard.state != env._guard.RUNNING or (
+                ep[wiping.E_HAS_OFFSET] and ep[wiping.E_OFFSET_ROT:wiping.E_OFFSET_ROT + 3].any()):
             return False
         noisy = env.ft_noise_n > 0
-        job = periods.job_for(env, 1, noisy, wiping._WARNINGS)
+        job = self._jobs[i]
+        if job is None or job.sim is not env or job.n_periods != 1 or (job.noise.shape[1] > 0) != noisy:
+            job = periods.job_for(env, 1, noisy, wiping._WARNINGS)
         if noisy:
             job.noise[:] = env.np_random.normal(0.0, env.ft_noise_n, env.substeps).reshape(job.noise.shape)
         if job.warning_source is not env._warning_counts:
@@ -539,24 +562,31 @@ class PoolCore:
         self._compiled_row(i, env, job)
         return True
 
-    def _end_compiled(self, i: int, env: WipingEnv) -> None:
-        """The Python left of a compiled step: a pad maybe inside the surface measured exactly,
-        the episode's end, the stats built when asked for."""
-        info = self.info[i]
-        code = int(info[I_CODE])
-        fault = None if code == faults.NO_FAULT else env._fault_message(code)
-        if code == faults.MAYBE_INSIDE and fault is not None:
-            self.obs[i] = np.nan_to_num(self.obs[i], nan=0.0, posinf=0.0, neginf=0.0)
-            info[I_REWARD], info[I_TERMINATED], info[I_TRUNCATED] = _FAULT_REWARD, 1.0, 0.0
-        self.faults[i] = fault
-        if info[I_TERMINATED] or info[I_TRUNCATED]:
-            env._guard.ended()
-        env._last_stats, env._stats_job = None, (self._jobs[i], self.info[:, I_INJECTED], i)
+    def _end_compiled(self, compiled: list[int]) -> None:
+        """The Python left of the compiled steps: a pad maybe inside the surface measured
+        exactly, the episodes' ends, the stats built when asked for."""
+        idx = np.asarray(compiled, dtype=np.int64)
+        units, faults_ = self.units, self.faults
+        self.faulted = False  # whether a compiled step of this call ended on a fault
+        for k in np.flatnonzero(self.info[idx, I_CODE] != faults.NO_FAULT).tolist():
+            i = compiled[k]
+            info, code = self.info[i], int(self.info[i, I_CODE])
+            fault = faults_[i] = units[i]._fault_message(code)
+            self.faulted = self.faulted or fault is not None
+            if code == faults.MAYBE_INSIDE and fault is not None:
+                self.obs[i] = np.nan_to_num(self.obs[i], nan=0.0, posinf=0.0, neginf=0.0)
+                info[I_REWARD], info[I_TERMINATED], info[I_TRUNCATED] = _FAULT_REWARD, 1.0, 0.0
+        for k in np.flatnonzero((self.info[idx, I_TERMINATED] + self.info[idx, I_TRUNCATED]) > 0).tolist():
+            units[compiled[k]]._guard.ended()
+
+    def fault_texts(self, compiled: Sequence[int]) -> list:
+        """The compiled steps' fault texts (None: no fault)."""
+        return [self.faults[i] if self.info[i, I_CODE] != faults.NO_FAULT else None for i in compiled]
 
     def info_of(self, i: int) -> dict:
         """Env i's info of its last compiled step, as ``WipingEnv.step`` returns it."""
         row = self.info[i].tolist()
-        fault, halted_at = self.faults[i], row[I_HALTED_AT]
+        fault, halted_at = self.fault_texts([i])[0], row[I_HALTED_AT]
         return {"tank_energy": row[I_TANK], "energy_drawn": row[I_DRAWN],
                 "energy_injected": row[I_INJECTED], "power": row[I_POWER], "valve": bool(row[I_VALVE]),
                 "contact": bool(row[I_CONTACT]), "normal_force": row[I_FORCE], "time_s": row[I_TIME],
@@ -576,24 +606,25 @@ class PoolCore:
         Python and the envs whose compiled step left its results in :attr:`obs` and :attr:`info`
         (:meth:`result_of`). An env whose action holds NaN or inf is not stepped: its episode
         ends as a fault (obs None)."""
-        start = time.perf_counter()
         results: dict[int, tuple] = {}
         compiled: list[int] = []
-        table, jobs, fast = self.table, self._jobs, self.fast
+        table, jobs, fast, units = self.table, self._jobs, self.fast, self.units
         table[:, F_ACTIVE] = 0
-        if fast.any():
-            self.actions[:] = actions if actions.shape == self.actions.shape else 0.0
+        n = len(units)
+        finite = np.isfinite(actions.reshape(n, -1)).all(axis=1).tolist()
+        if self.any_fast:
+            self.actions[:] = actions
+            rotating = self.actions[:, 3:6].any(axis=1).tolist()
         for i in which:
-            action = actions[i]
-            if not np.isfinite(action).all():
-                self.envs[i].unwrapped._guard.ended()
+            env = units[i]
+            if not finite[i]:
+                env._guard.ended()
                 results[i] = (None, 0.0, True, False, {"fault": NAN_ACTION, "unstable": True})
                 continue
-            env = self.envs[i].unwrapped
-            if fast[i] and self._begin_compiled(i, env, action):
+            if fast[i] and self._begin_compiled(i, env, rotating[i]):
                 compiled.append(i)
                 continue
-            job, done = self.halves[i][0](action)
+            job, done = self.halves[i][0](actions[i])
             if job is None:
                 results[i] = done
                 continue
@@ -601,12 +632,12 @@ class PoolCore:
             table[i] = row_for(job)
             self._row_keys[i] = None
         physics = time.perf_counter()
-        if table[:, F_ACTIVE].any():
+        if len(results) < len(which):
             self._lane_s[:] = 0.0
             self._workers.each_lane(self._lane)
         after = time.perf_counter()
-        for i in compiled:
-            self._end_compiled(i, self.envs[i].unwrapped)
+        if compiled:
+            self._end_compiled(compiled)
         done = set(compiled)
         for i in which:
             if i not in results and i not in done:
@@ -623,7 +654,6 @@ class PoolCore:
                         self.info[i, I_TRUNCATED] = 1.0
         t = self.timing
         t["steps"] += 1
-        t["step_s"] += time.perf_counter() - start
         t["physics_wall_s"] += after - physics
         t["physics_work_s"] += float(self._lane_s.sum())
         t["compiled_steps"] += len(compiled)
@@ -633,37 +663,45 @@ class PoolCore:
         """Gymnasium's batched infos of the ``compiled`` envs' steps, from :attr:`info`: an array
         and a mask per key, as ``VectorEnv._add_info`` builds them from each env's dict (other
         envs' infos are added to the same arrays after). ``mixed``: other envs' infos follow."""
-        n, idx = len(self.envs), np.asarray(compiled, dtype=np.int64)
-        rows = self.info[idx]
-        mask = np.zeros(n, dtype=np.bool_)
+        n = len(self.envs)
+        whole = len(compiled) == n
+        idx = slice(None) if whole else np.asarray(compiled, dtype=np.int64)
+        rows = self.info if whole else self.info[idx]
+        mask = np.ones(n, dtype=np.bool_) if whole else np.zeros(n, dtype=np.bool_)
         mask[idx] = True
         columns = (("tank_energy", I_TANK, np.float64), ("energy_drawn", I_DRAWN, np.float64),
                    ("energy_injected", I_INJECTED, np.float64), ("power", I_POWER, np.float64),
                    ("valve", I_VALVE, np.bool_), ("contact", I_CONTACT, np.bool_),
-                   ("normal_force", I_FORCE, np.float64), ("time_s", I_TIME, np.float64))
+                   ("normal_force", I_FORCE, np.float64), ("time_s", I_TIME, np.float64),
+                   ("unstable", I_TERMINATED, np.bool_), ("fault", None, object),
+                   ("valve_closed_steps", I_CLOSED, np.int64), ("saturated_steps", I_SATURATED, np.int64),
+                   ("halted", I_HALTED, np.bool_), ("halted_at_s", I_HALTED_AT, None))
         for key, column, dtype in columns:
-            infos[key] = np.zeros(n, dtype=dtype)
-            infos[key][idx] = rows[:, column]
-            infos[f"_{key}"] = mask.copy()
-        texts = [self.faults[i] for i in compiled]
-        infos["unstable"] = np.zeros(n, dtype=np.bool_)
-        infos["unstable"][idx] = [t is not None for t in texts]
-        infos["fault"] = np.full(n, None, dtype=object)
-        infos["fault"][idx] = texts
-        for key, column in (("valve_closed_steps", I_CLOSED), ("saturated_steps", I_SATURATED)):
-            infos[key] = np.zeros(n, dtype=np.int64)
-            infos[key][idx] = rows[:, column]
-        infos["halted"] = np.zeros(n, dtype=np.bool_)
-        infos["halted"][idx] = rows[:, I_HALTED] > 0
-        halted_at = rows[:, I_HALTED_AT]
-        if mixed or np.isnan(halted_at).any():  # None where not halted: an object array
-            infos["halted_at_s"] = np.full(n, None, dtype=object)
-            infos["halted_at_s"][idx] = [None if v != v else v for v in halted_at.tolist()]
-        else:
-            infos["halted_at_s"] = np.zeros(n)
-            infos["halted_at_s"][idx] = halted_at
-        for key in ("unstable", "fault", "valve_closed_steps", "saturated_steps", "halted", "halted_at_s"):
-            infos[f"_{key}"] = mask.copy()
+            if key == "fault":
+                array = np.full(n, None, dtype=object)
+                if self.faulted:
+                    array[idx] = self.fault_texts(compiled)
+            elif key == "unstable" and self.faulted:
+                array = np.zeros(n, dtype=np.bool_)
+                array[idx] = [t is not None for t in self.fault_texts(compiled)]
+            elif key == "halted_at_s":
+                values = rows[:, column]
+                nan = np.isnan(values)
+                if mixed or nan.any():  # None where not halted: an object array
+                    array = np.full(n, None, dtype=object)
+                    if not nan.all():
+                        array[idx] = [None if v != v else v for v in values.tolist()]
+                else:
+                    array = values.copy() if whole else np.zeros(n)
+                    if not whole:
+                        array[idx] = values
+            elif whole:
+                array = rows[:, column].astype(dtype)
+            else:
+                array = np.zeros(n, dtype=dtype)
+                array[idx] = rows[:, column]
+            # One mask for every key where no other env's info follows (it would set its own).
+            infos[key], infos[f"_{key}"] = array, mask if whole else mask.copy()
         return infos
 
 
@@ -709,6 +747,7 @@ class PoolVectorEnv(ThreadVectorEnv):
     def step(self, actions):
         if self.closed:
             raise ClosedEnvironmentError("step() on a closed pool: make a new one")
+        self.core.start_clock()
         actions = check_actions(actions, self.single_action_space, self.num_envs)
         mode = self.autoreset_mode
         ended = self._autoreset_envs
@@ -721,8 +760,10 @@ class PoolVectorEnv(ThreadVectorEnv):
         except BaseException:
             self.close()  # an interrupted step (Ctrl-C): no lane left running, the pool closed
             raise
-        return (np.copy(self._observations) if self.copy else self._observations,
-                np.copy(self._rewards), np.copy(self._terminations), np.copy(self._truncations), infos)
+        result = (np.copy(self._observations) if self.copy else self._observations,
+                  np.copy(self._rewards), np.copy(self._terminations), np.copy(self._truncations), infos)
+        self.core.stop_clock()
+        return result
 
     def _step(self, actions, restart, mode) -> dict:
         n, core = self.num_envs, self.core
@@ -817,6 +858,7 @@ def _pool_vec_env_class() -> type:
         def step_async(self, actions):
             if self.closed:
                 raise ClosedEnvironmentError("step() on a closed pool: make a new one")
+            self.core.start_clock()
             self.actions = check_actions(actions, self.action_space, self.num_envs)
 
         def step_wait(self):
@@ -838,9 +880,10 @@ def _pool_vec_env_class() -> type:
             except BaseException:
                 self.close()
                 raise
-            from tmskills.envs.vector import copy_infos
-            return (self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones),
-                    copy_infos(self.buf_infos))
+            result = (self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones),
+                      copy_infos(self.buf_infos))
+            self.core.stop_clock()
+            return result
 
         def _last_obs(self, i):
             return np.copy(self.buf_obs[None][i])  # the ids' observations are Boxes

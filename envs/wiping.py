@@ -288,6 +288,7 @@ class WipingEnv(gym.Env):
         self._ep[E_HALTED_AT] = np.nan
         self._ep[E_MAX_EPISODE], self._ep[E_PERIOD] = self.max_episode_s, self.control_period_s
         self.reference_version = 0  # counts the references set (the pool's table follows them)
+        self._stats_job = None       # where a pool's compiled steps leave their stats
         self.skill: Skill | None = None
         self.last_stats: PeriodStats | None = None  # the last control period's, None before the first
         self._surface_mocap = (int(self.model.body("surface").mocapid[0])
@@ -371,18 +372,18 @@ class WipingEnv(gym.Env):
     @property
     def last_stats(self) -> PeriodStats | None:
         """The last control period's :class:`PeriodStats` (None before the first)."""
-        if self._last_stats is None and self._stats_job is not None:
-            # A compiled step's (tmskills.envs.pool), built when asked for: the job's row and
-            # the injection, held until this env's next step.
-            (job, injected, i), self._stats_job = self._stats_job, None
+        if self._stats_job is not None and self._stats_at != self._ep[E_STEP]:
+            # A step compiled in a pool (tmskills.envs.pool) since: built when asked for, from
+            # the pool's job row and the injection (``_stats_job``: job, array, index).
+            job, injected, i = self._stats_job
             row = job.rows[0].tolist()
-            self._last_stats = period_stats(row, float(injected[i]), row[periods.R_TANK],
-                                            row[periods.R_HALTED] > 0, self.controller.dt_s)
+            self.last_stats = period_stats(row, float(injected[i]), row[periods.R_TANK],
+                                           row[periods.R_HALTED] > 0, self.controller.dt_s)
         return self._last_stats
 
     @last_stats.setter
     def last_stats(self, value: PeriodStats | None) -> None:
-        self._last_stats, self._stats_job = value, None
+        self._last_stats, self._stats_at = value, self._ep[E_STEP]
 
     @property
     def record_ticks(self) -> bool:
@@ -795,6 +796,7 @@ class WipingEnv(gym.Env):
         state = self.__dict__.copy()
         state["_renderer"] = state["_viewer"] = None
         state.pop("_period_jobs", None)  # they hold this copy's raw MuJoCo addresses
+        state["_stats_job"] = None
         return state
 
 
