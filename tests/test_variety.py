@@ -13,7 +13,8 @@ from tmskills.cell import procedural, variety
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.cli import main
-from tmskills.data import collect, load_dataset
+from tmskills.data import COLUMNS, collect, load_dataset
+from tmskills.data.collect import run_job
 from tmskills.data.config import (CollectConfig, ProceduralPlan, SurfacePlan, jobs_for, load_config,
                                   procedural_surfaces)
 from tmskills.envs.wiping import WipingEnv
@@ -236,3 +237,19 @@ def test_each_skills_draws_are_recorded_and_survive_resume(tmp_path):
     (shards / "shard_00001.parquet").unlink()
     collect(config, resume=True, progress=False)
     assert {p.name: p.read_bytes() for p in shards.iterdir()} == before
+
+
+def test_a_drawn_plant_never_leaks_into_the_skills_of_the_nominal_one():
+    """In one worker, a skill on the nominal plant gives the same rows (no draws column)
+    before and after skills on drawn plants of the same surface and friction ran there."""
+    plain = CollectConfig(out="unused", patterns=("line",), frictions=(0.4,), duration_s=(1.5, 1.5),
+                          surfaces={"planar": SurfacePlan(1, "train", 900)}).validate()
+    drawn = dataclasses.replace(plain, dynamics="published").validate()
+    job, = jobs_for(plain)
+    before, _, _ = run_job(job, plain)
+    varied_job, = jobs_for(drawn)
+    varied_rows, _, _ = run_job(varied_job, drawn)
+    after, _, _ = run_job(job, plain)
+    assert list(before.columns) == list(COLUMNS)
+    assert before.equals(after)
+    assert not np.array_equal(varied_rows["power_w"], before["power_w"])   # the draw did change the plant
