@@ -301,3 +301,29 @@ def test_a_refused_stroke_is_planned_around_reported_and_the_job_completes(plana
     last = re.findall(r"(\d+)/(\d+) \[", capsys.readouterr().err)[-1]
     cell_cm2 = 0.25
     assert (int(last[0]) * cell_cm2, int(last[1]) * cell_cm2) == (c["wiped_cm2"], c["reachable_cm2"])
+
+
+def test_a_transit_the_check_refuses_is_run_slower_and_never_refused_silently(planar, monkeypatch):
+    """A transit whose turn is too fast at its own pace is tried at half of it; one refused at
+    every pace is not run: its stroke is refused and reported, and the job goes on."""
+    import tmskills.area.job as job_module
+    real = job_module.transit_skill
+    paces = []
+
+    def fast_at_first(*args, slow=1.0, **kwargs):
+        paces.append(slow)
+        skill = real(*args, slow=slow, **kwargs)
+        if slow < 2.0 or never_ok:
+            skill.position_m[len(skill) // 2] += 0.05   # a jump: 5 m/s for one period
+        return skill
+
+    monkeypatch.setattr(job_module, "transit_skill", fast_at_first)
+    region = Region.rectangle(-0.08, 0.0, -0.06, 0.02)
+    settings = PlanSettings(speed_m_s=SPEED, join_lanes=False)
+    never_ok = False
+    s = AreaJob("planar", planar, _map(planar), _power, region, settings=settings).run()
+    assert s["ended_by"] == "done" and not s["refusals"] and 2.0 in paces and s["strokes_run"] >= 2
+    never_ok = True
+    s = AreaJob("planar", planar, _map(planar), _power, region, settings=settings).run()
+    assert s["refusals"] and all("the transit to it" in r["reason"] for r in s["refusals"])
+    assert s["ended_by"] in ("done", "100 strokes refused") and s["strokes_run"] >= 1 and s["hits"] == 0

@@ -238,7 +238,10 @@ class AreaJob:
             self.env.reset(seed=0, options={"skill": skill, "tank_energy_j": schedule.tank_initial_j})
             self._started = True
         else:
-            self._transit_to(skill)
+            refused = self._transit_to(skill)
+            if refused is not None:
+                self._refuse(stroke, refused, row=0)
+                return
             if self.ended_by is not None:
                 return
         predicted_j = self.energy_predicted(power, skill)
@@ -258,16 +261,17 @@ class AreaJob:
         if lost is not None:
             self._recover(*lost)
 
-    def _refuse(self, stroke: Stroke, err: SkillError) -> None:
+    def _refuse(self, stroke: Stroke, err: SkillError, row: int | None = None) -> None:
         """A stroke the executability check refuses is not run: the pad keeps out of a small
         disc around the refused sample (or, without one, the stroke's band), the rest is
         re-planned around it (so the stroke is split where it can be), and the report says so.
         After ``MAX_REFUSALS`` the job ends, with its summary."""
         path = stroke.path_uv
         at = None
-        if err.row is not None:
+        row = err.row if row is None else row
+        if row is not None:
             skill = self._skill(stroke)
-            row = min(max(int(err.row), 0), len(skill) - 1)
+            row = min(max(int(row), 0), len(skill) - 1)
             uv = self.model.to_uvw(skill.position_m[row][None])[0, :2]
             at = path[int(np.argmin(np.linalg.norm(path - uv, axis=1)))]
         refusal = {"reason": str(err), "uv": None if at is None else [float(at[0]), float(at[1])],
@@ -348,11 +352,21 @@ class AreaJob:
             return None
         return stats
 
-    def _transit_to(self, skill: Skill) -> None:
+    def _transit_to(self, skill: Skill) -> SkillError | None:
+        """Move to ``skill``'s hover pose; a transit the executability check refuses is tried
+        at half and a quarter of its pace, and if still refused not run (returned)."""
         tcp, q = self._tcp(), self._quat()
         n0 = -tool_axes(q)
         n1 = -tool_axes(skill.quat[0])
-        transit = transit_skill(tcp, q, n0, skill.position_m[0], skill.quat[0], n1)
+        for slow in (1.0, 2.0, 4.0):
+            transit = transit_skill(tcp, q, n0, skill.position_m[0], skill.quat[0], n1, slow=slow)
+            try:
+                transit.check_executable(self.env.control_period_s)
+                break
+            except SkillError as err:
+                refused = SkillError(f"the transit to it: {err}", None)
+        else:
+            return refused
         c = self.env.controller
         c.set_watch(None)
         c.resume()
@@ -363,6 +377,7 @@ class AreaJob:
         budget = transit_schedule(transit, c.gains)
         self.energy["schedule_bound_j"] += float(sum(budget.bound_j(k) for k in range(1, len(transit))))
         self._drive(transit, budget, "transit")
+        return None
 
     def _finish(self) -> None:
         """Lift the pad off the surface at the end (a transit straight up)."""

@@ -43,16 +43,18 @@ def transit_duration_s(distance_m: float) -> float:
     return 2 * LIFT_S + move_duration_s(distance_m)
 
 
-def transit_skill(p0, q0, n0, p1, q1, n1, *, lift_m: float = LIFT_M) -> Skill:
+def transit_skill(p0, q0, n0, p1, q1, n1, *, lift_m: float = LIFT_M, slow: float = 1.0) -> Skill:
     """From pose (p0, q0) to (p1, q1) through points ``lift_m`` out along the outward normals
-    n0 at the start and n1 at the end; at rest at both ends."""
+    n0 at the start and n1 at the end; at rest at both ends. ``slow`` stretches every phase's
+    time (a turn the executability check finds too fast is tried again slower)."""
     p0, p1, n0, n1 = (np.asarray(x, float) for x in (p0, p1, n0, n1))
     a, b = p0 + lift_m * n0, p1 + lift_m * n1
     q0 = np.asarray(q0, float)
     q1 = np.asarray(q1, float) * (1.0 if np.dot(q0, q1) >= 0 else -1.0)
     # (from, to, duration, orientation at the phase's start and end): turning on the move only.
-    phases = [(p0, a, LIFT_S, q0, q0), (a, b, move_duration_s(float(np.linalg.norm(b - a))), q0, q1),
-              (b, p1, LIFT_S, q1, q1)]
+    phases = [(p0, a, slow * LIFT_S, q0, q0),
+              (a, b, slow * move_duration_s(float(np.linalg.norm(b - a))), q0, q1),
+              (b, p1, slow * LIFT_S, q1, q1)]
     pos, quat = [p0[None]], [q0[None]]
     for start, end, duration, qa, qb in phases:
         n = max(int(round(duration / DT_S)), 1)
