@@ -52,7 +52,7 @@ from tmskills.control import tank, ufic
 from llvmlite import ir
 
 from tmskills.envs import faults, periods, wiping
-from tmskills.envs.vector import ThreadVectorEnv, copy_infos, default_threads, thread_vec_env_class
+from tmskills.envs.vector import ThreadVectorEnv, Workers, copy_infos, default_threads, thread_vec_env_class
 from tmskills.envs.wiping import WipingEnv
 
 MAX_ENVS = 4096        # a bound on num_envs: each environment is a MuJoCo model and its buffers
@@ -487,8 +487,7 @@ class PoolCore:
         # Envs whose whole step can be compiled (a plain WipingEnv: no moving surface, no tick
         # record, no viewer); per step, a rotation offset sends one to Python.
         self.units = [env.unwrapped for env in self.envs]
-        self.fast = [type(env) is WipingEnv and env._surface_mocap < 0 and not env.record_ticks
-                     and env.render_mode != "human" for env in self.units]
+        self.fast = [self.compiles(env) for env in self.units]
         self.any_fast = any(self.fast)
         self.faulted = False
         self.actions = np.zeros((n, wiping.ACTION_SIZE))
@@ -504,6 +503,14 @@ class PoolCore:
                        "serial_cpu_s": 0.0, "physics_cpu_s": 0.0, "compiled_steps": 0}
         self._lane_cpu = np.zeros(lanes)
         self._clock = (0.0, 0.0)
+
+    @staticmethod
+    def compiles(env) -> bool:
+        """Whether ``env``'s whole step can be compiled: a plain ``WipingEnv`` (not a subclass,
+        whose methods the compiled step would skip) without a moving surface, a tick record or a
+        viewer."""
+        return (type(env) is WipingEnv and env._surface_mocap < 0 and not env.record_ticks
+                and env.render_mode != "human")
 
     def _lane(self, k: int) -> None:
         start, cpu = time.perf_counter(), time.thread_time()
@@ -703,6 +710,25 @@ class PoolCore:
             # One mask for every key where no other env's info follows (it would set its own).
             infos[key], infos[f"_{key}"] = array, mask if whole else mask.copy()
         return infos
+
+
+class Solo:
+    """One ``WipingEnv``'s compiled step, which its :meth:`WipingEnv.step` takes where it can
+    (a pool of one env, no threads): ``step`` returns None where the Python step must run
+    instead (an action it would refuse: that step raises the error)."""
+
+    def __init__(self, env: WipingEnv):
+        self.core = PoolCore([env], Workers(1, "tmskills-solo", 1))
+
+    def step(self, action):
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            return None
+        if a.shape != (wiping.ACTION_SIZE,) or not np.isfinite(a).all():
+            return None
+        results, compiled = self.core.step(a[None], (0,))
+        return self.core.result_of(0) if compiled else results[0]
 
 
 def check_actions(actions, space: gym.spaces.Box, n: int) -> np.ndarray:

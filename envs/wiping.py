@@ -289,6 +289,7 @@ class WipingEnv(gym.Env):
         self._ep[E_MAX_EPISODE], self._ep[E_PERIOD] = self.max_episode_s, self.control_period_s
         self.reference_version = 0  # counts the references set (the pool's table follows them)
         self._stats_job = None       # where a pool's compiled steps leave their stats
+        self._solo = None            # this env's compiled step (tmskills.envs.pool.Solo); False: none
         self.skill: Skill | None = None
         self.last_stats: PeriodStats | None = None  # the last control period's, None before the first
         self._surface_mocap = (int(self.model.body("surface").mocapid[0])
@@ -492,6 +493,13 @@ class WipingEnv(gym.Env):
         return self._get_obs(), dict(self._last_info)
 
     def step(self, action):
+        if self._solo is None:  # the whole step compiled where it can be (the same bits)
+            from tmskills.envs.pool import PoolCore, Solo
+            self._solo = Solo(self) if PoolCore.compiles(self) else False
+        if self._solo:
+            result = self._solo.step(action)
+            if result is not None:
+                return result
         ref_pos, ref_quat, ref_twist, inject_j = self._step_begin(action)
         stats, fault = self._advance(ref_pos, ref_quat, ref_twist, self._force_buf, inject_j)
         return self._step_end(stats, fault)
@@ -796,7 +804,7 @@ class WipingEnv(gym.Env):
         state = self.__dict__.copy()
         state["_renderer"] = state["_viewer"] = None
         state.pop("_period_jobs", None)  # they hold this copy's raw MuJoCo addresses
-        state["_stats_job"] = None
+        state["_stats_job"] = state["_solo"] = None
         return state
 
 

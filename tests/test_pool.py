@@ -117,6 +117,38 @@ def test_compiled_and_python_steps_mix_and_equal_single_envs():
     envs.close()
 
 
+@pytest.mark.parametrize("surface, noise", [("planar", 0.0), ("inclined", 0.3), ("curved", 0.0)])
+def test_the_compiled_step_is_the_python_step(surface, noise):
+    """``WipingEnv.step`` (its compiled step, :class:`pool.Solo`) against the same env's step
+    in Python (``_step_begin``, ``_advance``, ``_step_end``): pose offsets, force offsets,
+    injections, rotation steps (which run in Python), a halt, F/T noise and a dry tank, every
+    observation, reward, flag, info value and the stats, bit for bit."""
+    from tmskills.envs.wiping import WipingEnv
+    from tmskills.skills.planner import line_across_centre
+    skill = line_across_centre(surface)
+    fast, slow = (WipingEnv(surface, ft_noise_n=noise) for _ in range(2))
+    for env in (fast, slow):
+        env.reset(seed=4, options={"skill": skill, "tank_energy_j": 0.05})
+    rng = np.random.default_rng(2)
+    for step in range(40):
+        a = np.zeros(8)
+        a[:3] = rng.uniform(-1e-3, 1e-3, 3) if step % 3 else 0.0
+        a[3:6] = rng.uniform(-0.01, 0.01, 3) if step in (30, 31) else 0.0
+        a[6], a[7] = rng.uniform(-3, 3), rng.uniform(0, 0.002) if step % 4 else 0.0
+        if step == 25:
+            fast.halt()
+            slow.halt()
+        got = fast.step(a)
+        want = slow._step_end(*slow._advance(*slow._step_begin(a)[:3], slow._force_buf, float(np.clip(a[7], 0, 1))))
+        np.testing.assert_array_equal(got[0], want[0])
+        assert got[1:4] == want[1:4] and got[4] == want[4], step
+        assert fast.last_stats == slow.last_stats
+        assert fast._time_s() == slow._time_s()
+        if got[2] or got[3]:
+            break
+    assert fast._solo and fast._solo.core.timing["compiled_steps"] >= 30
+
+
 def test_the_compiled_square_is_pythons():
     """Python's ``x ** 2`` (the reward's force term) is the C library's pow, which differs from
     x * x in the last bit now and then: the compiled step calls that pow."""
