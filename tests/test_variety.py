@@ -20,7 +20,7 @@ from tmskills.data.config import (CollectConfig, ProceduralPlan, SurfacePlan, jo
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.execute import execute_skill, summarize
-from tmskills.skills.planner import plan_skill
+from tmskills.skills.planner import line_across_centre, plan_skill
 from tmskills.skills.surface_model import scanned_surface
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -253,3 +253,20 @@ def test_a_drawn_plant_never_leaks_into_the_skills_of_the_nominal_one():
     assert list(before.columns) == list(COLUMNS)
     assert before.equals(after)
     assert not np.array_equal(varied_rows["power_w"], before["power_w"])   # the draw did change the plant
+
+
+def test_the_drawn_tool_mass_is_the_force_bias_the_controller_does_not_see():
+    """The controller compensates the nominal tool load: on a tool 50 g heavier (lighter) the pad
+    presses ft_bias_n = 0.49 N harder (softer) than the F/T reading the force loop holds at f_d."""
+    env = WipingEnv("planar", 0.4, record_ticks=True)
+    nominal = variety.nominal_of(env.model)
+    base = variety.draw_dynamics(np.random.default_rng(0))
+    skill = line_across_centre("planar", 5.0, 0.05, 0.1)
+    for mass in variety.TOOL_MASS_RANGE_KG:
+        plant = dataclasses.replace(base, tool_mass_kg=mass, ft_noise_n=0.0)
+        plant.apply(env.model, nominal)
+        ticks = execute_skill(env, skill, tank_energy_j=200.0).ticks
+        steady = slice(int(np.flatnonzero(ticks.touch_n > 1.0)[0]) + 800, None)
+        read, true = ticks.force_n[steady].mean(), ticks.touch_n[steady].mean()
+        assert abs(read - 5.0) < 0.05
+        assert abs((true - read) - plant.ft_bias_n) < 0.03 and abs(plant.ft_bias_n) > 0.48

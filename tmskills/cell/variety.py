@@ -21,7 +21,8 @@ Menagerie as restated in the shared Panda facts sheet):
   links 1-7; 17.8 kg quoted for the whole arm), and Gaz's is the identified, feasible set.
 * **Tool mass** (the holder, kg): 0.73 +- 0.05. The two published hand masses (with fingers)
   are 0.76 and 0.71 kg. The controller compensates the nominal tool load, so the difference
-  is the F/T **bias** it sees: ``(m - 0.73) g`` along gravity, up to +-0.49 N.
+  is an F/T **bias**: ``(m - 0.73) g`` along gravity, up to +-0.49 N (with the tool pointing
+  down, the pad presses that much harder than the reading the force loop holds at f_d).
 * **F/T noise** (N, std of white noise on the normal force the controller reads, per 1 ms
   tick): uniform in [0, 0.2] (assumed; a wrist sensor's resolution is of order 0.05 N).
 * **Pad spring and damper**: stiffness log-uniform in [1000, 4000] N/m, damping in
