@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import math
 import time
 from typing import Any, Callable, Sequence
 
@@ -572,10 +573,12 @@ class PoolCore:
     def _end_compiled(self, compiled: list[int]) -> None:
         """The Python left of the compiled steps: a pad maybe inside the surface measured
         exactly, the episodes' ends, the stats built when asked for."""
-        idx = np.asarray(compiled, dtype=np.int64)
+        whole = len(compiled) == len(self.units)
+        idx = slice(None) if whole else np.asarray(compiled, dtype=np.int64)
         units, faults_ = self.units, self.faults
         self.faulted = False  # whether a compiled step of this call ended on a fault
-        for k in np.flatnonzero(self.info[idx, I_CODE] != faults.NO_FAULT).tolist():
+        codes = self.info[idx, I_CODE]
+        for k in (np.flatnonzero(codes != faults.NO_FAULT).tolist() if codes.any() else ()):
             i = compiled[k]
             info, code = self.info[i], int(self.info[i, I_CODE])
             fault = faults_[i] = units[i]._fault_message(code)
@@ -583,7 +586,8 @@ class PoolCore:
             if code == faults.MAYBE_INSIDE and fault is not None:
                 self.obs[i] = np.nan_to_num(self.obs[i], nan=0.0, posinf=0.0, neginf=0.0)
                 info[I_REWARD], info[I_TERMINATED], info[I_TRUNCATED] = _FAULT_REWARD, 1.0, 0.0
-        for k in np.flatnonzero((self.info[idx, I_TERMINATED] + self.info[idx, I_TRUNCATED]) > 0).tolist():
+        ends = self.info[idx, I_TERMINATED] + self.info[idx, I_TRUNCATED]
+        for k in (np.flatnonzero(ends).tolist() if ends.any() else ()):
             units[compiled[k]]._guard.ended()
 
     def fault_texts(self, compiled: Sequence[int]) -> list:
@@ -725,10 +729,21 @@ class Solo:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):
             return None
-        if a.shape != (wiping.ACTION_SIZE,) or not np.isfinite(a).all():
+        if a.shape != (wiping.ACTION_SIZE,):
             return None
-        results, compiled = self.core.step(a[None], (0,))
-        return self.core.result_of(0) if compiled else results[0]
+        values = a.tolist()
+        if not all(math.isfinite(v) for v in values):
+            return None
+        core = self.core
+        rotating = values[3] != 0.0 or values[4] != 0.0 or values[5] != 0.0
+        if not core._begin_compiled(0, core.units[0], rotating):
+            return None
+        core.actions[0] = a
+        run_lane(mujoco_c.FUNCTIONS, C_FUNCTIONS, core.table, core._lanes[0], core.firsts)
+        core._end_compiled(self._all)
+        return core.result_of(0)
+
+    _all = [0]
 
 
 def check_actions(actions, space: gym.spaces.Box, n: int) -> np.ndarray:
