@@ -175,6 +175,18 @@ def test_the_default_config_hashes_as_before_and_variety_changes_the_hash():
     assert dataclasses.replace(varied, procedural=table).data_hash() != varied.data_hash()
 
 
+def test_a_preset_changes_procedural_tables_and_repeats_and_names_only_what_exists(tmp_path):
+    quick, full = load_config(VARIED, preset="quick"), load_config(VARIED)
+    assert quick.procedural["train"].count == 2 and full.procedural["train"].count == 50
+    assert quick.surfaces["curved"].repeats == 1 and full.surfaces["curved"].repeats == 25
+    assert sum(procedural.is_procedural(n) for n in quick.surfaces) == 4
+    path = tmp_path / "c.toml"
+    path.write_text(VARIED.read_text().replace("repeats_per_pattern = { curved = 1 }",
+                                               "repeats_per_pattern = { door = 1 }"))
+    with pytest.raises(UserError, match="presets.quick.repeats_per_pattern: no surface 'door'"):
+        load_config(path)
+
+
 def test_procedural_tables_split_whole_surfaces_and_give_each_its_own_seeds():
     plans = procedural_surfaces({"t": ProceduralPlan(("waves", "bumps"), 10, 0, 3, 1, "train_val_test", 500)},
                                 0, 0.15, 0.15)
