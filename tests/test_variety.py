@@ -15,6 +15,7 @@ from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.cli import main
 from tmskills.data import COLUMNS, collect, load_dataset
 from tmskills.data.collect import run_job
+from tmskills.data.record import draws_table
 from tmskills.data.config import (CollectConfig, ProceduralPlan, SurfacePlan, jobs_for, load_config,
                                   procedural_surfaces)
 from tmskills.envs.wiping import WipingEnv
@@ -242,6 +243,13 @@ def test_each_skills_draws_are_recorded_and_survive_resume(tmp_path):
         surface = get_surface(jobs[skill_id].surface)
         assert draws["surface"] == procedural.describe(surface)
     assert json.loads(frame[frame.surface == "planar"]["draws"].iloc[0])["surface"] is None
+    table = draws_table(frame)
+    ridge = next(j for j in jobs.values() if j.surface == "ridges-0001")
+    assert table.loc[ridge.skill_id, "surface_family"] == "ridges"
+    assert table.loc[ridge.skill_id, "joint_damping_n_m_s_j4"] == pytest.approx(ridge.dynamics.joint_damping_n_m_s[3], rel=1e-5)
+    assert table.loc[ridge.skill_id, "ft_bias_n"] == pytest.approx(ridge.dynamics.ft_bias_n, rel=1e-5)
+    with pytest.raises(UserError, match="records no draws"):
+        draws_table(frame.drop(columns="draws"))
     # Resume: a shard lost is collected again to the same bytes.
     shards = Path(config.out) / "shards"
     before = {p.name: p.read_bytes() for p in shards.iterdir()}

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 
 from tmskills import schema
+from tmskills.errors import UserError
 from tmskills.execute import Trace
 from tmskills.skill import Skill
 
@@ -53,3 +56,27 @@ def skill_of_rows(rows: pd.DataFrame) -> Skill:
                  force_n=float(first["f_d_n"]),
                  meta={k: first[k] for k in ("skill_id", "surface", "friction", "pattern")
                        if k in rows.columns})
+
+
+def draws_table(frame: pd.DataFrame) -> pd.DataFrame:
+    """One row per skill of a varied dataset (index ``skill_id``): its draws as columns.
+
+    The procedural surface's draws as ``surface_KEY`` (``surface_family``, ``surface_tilt_deg``,
+    ...; empty for a registered surface), the plant's as ``KEY`` (``tool_mass_kg``,
+    ``ft_bias_n``, ...), per-joint values as ``KEY_j1`` ... ``KEY_j7`` (empty when not drawn).
+    """
+    if DRAWS not in frame.columns:
+        raise UserError("the dataset records no draws (collected without variety: dynamics "
+                        "\"none\" and no [procedural] table)")
+    rows = []
+    for skill_id, text in frame.groupby("skill_id", sort=False)[DRAWS].first().items():
+        draws, row = json.loads(text), {"skill_id": skill_id}
+        for key, value in (draws.get("surface") or {}).items():
+            row[f"surface_{key}"] = value
+        for key, value in (draws.get("dynamics") or {}).items():
+            if isinstance(value, list):
+                row.update({f"{key}_j{i + 1}": v for i, v in enumerate(value)})
+            else:
+                row[key] = value
+        rows.append(row)
+    return pd.DataFrame(rows).set_index("skill_id")
