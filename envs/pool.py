@@ -723,6 +723,7 @@ class Solo:
 
     def __init__(self, env: WipingEnv):
         self.core = PoolCore([env], Workers(1, "tmskills-solo", 1))
+        self.steps = 0  # steps taken compiled
 
     def step(self, action):
         try:
@@ -741,6 +742,7 @@ class Solo:
         core.actions[0] = a
         run_lane(mujoco_c.FUNCTIONS, C_FUNCTIONS, core.table, core._lanes[0], core.firsts)
         core._end_compiled(self._all)
+        self.steps += 1
         return core.result_of(0)
 
     _all = [0]

@@ -146,7 +146,7 @@ def test_the_compiled_step_is_the_python_step(surface, noise):
         assert fast._time_s() == slow._time_s()
         if got[2] or got[3]:
             break
-    assert fast._solo and fast._solo.core.timing["compiled_steps"] >= 30
+    assert fast._solo and fast._solo.steps >= 30
 
 
 def test_the_compiled_square_is_pythons():
