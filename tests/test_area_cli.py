@@ -98,14 +98,10 @@ def test_the_job_cache_of_another_model_is_rebuilt_with_a_note_not_used(tmp_path
     """A second --model into the same --out: the cached lane map is keyed by the checkpoint's
     digest; the first model's map is built again, and the user told so."""
 
-    class Flat:   # an estimator whose every stroke costs 2 J
-        def predict_energy(self, skills, batch_size):
-            return None, np.full(len(skills), 2.0)
-
     path = tmp_path / "lane_map_planar.npz"
     _lane_map(model_sha256="a" * 64).save(path)
     notes = []
-    emap = lane_map_for(Flat(), "planar", path, grid=(2, 2), model_sha256="b" * 64, note=notes.append)
+    emap = lane_map_for(_Flat(), "planar", path, grid=(2, 2), model_sha256="b" * 64, note=notes.append)
     assert notes and "another model" in notes[0]
     assert emap.settings["model_sha256"] == "b" * 64
     assert np.all(emap.energy_j[lane_key("u", 0.05)] == 2.0)
@@ -156,9 +152,51 @@ def test_a_video_is_written_as_mp4_where_imageio_ffmpeg_is_installed(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["v.mp4"]   # no temporary left
 
 
+class _Flat:
+    """An estimator whose every stroke costs 2 J: a lane map in no time."""
+
+    def predict_energy(self, skills, batch_size):
+        return None, np.full(len(skills), 2.0)
+
+
+@pytest.fixture(scope="module")
+def planar_map(model_dir, tmp_path_factory):
+    """model_dir's lane map of planar, as the command would key it (priced by _Flat)."""
+    from tmskills.skills.surface_model import scanned_surface
+    path = tmp_path_factory.mktemp("maps") / "lanes.npz"
+    lane_map_for(_Flat(), "planar", path, grid=(2, 2), model_sha256=model_digest(model_dir),
+                 model=scanned_surface("planar"), force_n=5.0, friction=0.4)
+    return path
+
+
 def test_limits_that_pay_for_no_stroke_are_refused_before_anything_runs(model_dir, tmp_path, capsys):
     out = tmp_path / "o"
     code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar", "--region", SQUARE,
                               "--time-s", "0.5", "--out", str(out))
     assert code == 2 and "pay for none of the" in err and "--time-s" in err and "\n" not in err
     assert not out.exists()                         # not even the lane map it built
+
+
+def test_ctrl_c_mid_job_keeps_what_was_done(model_dir, planar_map, tmp_path, capsys, monkeypatch):
+    """Ctrl-C 3 s into the first stroke: the summary is written (ended_by 'interrupted', the
+    wiped area in it), exit 130, the lock gone and the user's map as it was."""
+    import json
+
+    from tmskills.area.job import AreaJob
+    real = AreaJob._advance
+
+    def ctrl_c_at_3_s(self, *args):
+        if self._sim_s >= 3.0:
+            raise KeyboardInterrupt
+        return real(self, *args)
+
+    monkeypatch.setattr(AreaJob, "_advance", ctrl_c_at_3_s)
+    before = planar_map.read_bytes()
+    out = tmp_path / "o"
+    code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar", "--region", SQUARE,
+                              "--map", str(planar_map), "--no-progress", "--out", str(out))
+    summary = json.loads((out / "summary.json").read_text())
+    assert code == 130 and summary["ended_by"] == "interrupted" and summary["strokes_run"] == 1
+    assert 0 < summary["coverage"]["wiped_cm2"] <= summary["coverage"]["reachable_cm2"]
+    assert not (out / LOCK).exists()
+    assert planar_map.read_bytes() == before

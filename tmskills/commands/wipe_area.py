@@ -100,10 +100,11 @@ def _run_locked(args: argparse.Namespace, out: Path) -> int:
     except KeyboardInterrupt:   # what was done is kept: the summary says where it stopped
         job.ended_by = "interrupted"
         summary, code = job.summary(), 130
-    summary.update({"surface": args.surface, "plan_on": plan_on, "region": args.region,
-                    "model": str(args.model)})
-    text = json.dumps(summary, indent=2, default=_plain)
-    atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(text))
+    except Exception as exc:    # not expected once running; still, what was done is kept first
+        job.ended_by = f"error: {type(exc).__name__}: {exc}"
+        _write_summary(job.summary(), args, plan_on, out)
+        raise
+    text = _write_summary(summary, args, plan_on, out)
     if args.plot:
         plot_job(job, out / "area.png", title=f"{args.surface} (planned on {plan_on})")
     if args.video and job.frames:
@@ -118,6 +119,14 @@ def _run_locked(args: argparse.Namespace, out: Path) -> int:
     else:
         print(report_line(args.surface, summary, out))
     return code
+
+
+def _write_summary(summary: dict, args, plan_on: str, out: Path) -> str:
+    summary.update({"surface": args.surface, "plan_on": plan_on, "region": args.region,
+                    "model": str(args.model)})
+    text = json.dumps(summary, indent=2, default=_plain)
+    atomic_write(out / "summary.json", lambda tmp: Path(tmp).write_text(text))
+    return text
 
 
 def _check_startable(job, args) -> None:
