@@ -193,6 +193,27 @@ def test_a_record_at_two_frictions_is_one_set_per_friction(estimator):
     assert results["robot-test-mu0.4"]["n_skills"] + results["robot-test-mu0.6"]["n_skills"] == 8
 
 
+def test_procedural_surfaces_are_one_set_per_family_and_a_collections_test_split_is_not_refitted(estimator):
+    """Held-out families of many surfaces (ridges-5000, ridges-5001, ...) are one table each, not
+    one per surface; a collection's own test split is scored, and fine-tuned only for a record
+    (a collection's train skills are what the model was trained on)."""
+    from tmskills.cell.procedural import FAMILIES
+    assert tuple(FAMILIES) == ev._FAMILIES
+    frame = make_frame(12, 150, seed=2, splits=("zeroshot",)).assign(friction=0.4)
+    index = frame["skill_id"].str[-3:].astype(int)
+    frame["surface"] = [f"ridges-{5000 + i % 3}" if i < 6 else f"waves-{i:04d}" for i in index]
+    frame.loc[index >= 9, "split"] = "test"
+    frame.loc[(index >= 6) & (index < 9), "split"] = "train"
+    results, _ = ev.evaluate(estimator, frame, finetune_k=2, finetune_config=FinetuneConfig(epochs=1),
+                             finetune_on_train=False)
+    assert set(results["sets"]) == {"ridges-zeroshot", "waves-test"}
+    assert results["ridges-zeroshot"]["n_skills"] == 6 and results["waves-test"]["n_skills"] == 3
+    assert set(results["finetuned"]) == {"ridges-zeroshot"}
+    assert results["finetuned"]["ridges-zeroshot"]["n_skills"] == 4
+    refit, _ = ev.evaluate(estimator, frame, finetune_k=2, finetune_config=FinetuneConfig(epochs=1))
+    assert set(refit["finetuned"]) == {"ridges-zeroshot", "waves-test"}
+
+
 def test_a_dataset_with_nothing_to_score_is_one_line_and_writes_nothing(model_dir, tmp_path, capsys):
     """Only train and val runs: no table at all is the answer, exit 2 (it wrote empty tables
     and crashed in plot_sets, or exited 0 with --no-plots)."""

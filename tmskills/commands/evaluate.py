@@ -53,9 +53,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--data {args.data} has no 'test' or 'zeroshot' skills to score (it holds "
                         f"{held}); evaluation never scores the splits a model trains on: record "
                         f"test runs (tmskills franka ... --record DIR --split test) or collect some")
+    record = manifest_of(args.data).get("source") == "franka"  # a robot record: fit its train runs
     results, skills = ev.evaluate(estimator, df, baselines=baselines, friction_model=friction_model,
                                   finetune_k=args.finetune,
-                                  finetune_config=FinetuneConfig(epochs=args.finetune_epochs))
+                                  finetune_config=FinetuneConfig(epochs=args.finetune_epochs),
+                                  finetune_on_train=record)
     results["model_path"], results["data"] = str(Path(args.model)), str(args.data)
     ev.write_results(out, results, skills)
     if not args.no_plots:

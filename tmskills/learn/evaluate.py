@@ -74,6 +74,8 @@ def load_baselines(runs, model_kind: str) -> dict[str, EnergyEstimator]:
 
 
 SCORED_SPLITS = ("test", "zeroshot")  # never a split a model trains or stops early on
+_FAMILIES = ("waves", "bumps", "ridges")  # tmskills.cell.procedural.FAMILIES: surfaces FAMILY-SEED
+_PROCEDURAL = rf"^({'|'.join(_FAMILIES)})-\d{{4,9}}$"
 
 
 def select(df: pd.DataFrame, name: str, friction: float = MAIN_FRICTION) -> pd.DataFrame:
@@ -83,8 +85,17 @@ def select(df: pd.DataFrame, name: str, friction: float = MAIN_FRICTION) -> pd.D
 
 
 def _rows_of(df: pd.DataFrame, surface: str, split: str, friction: float) -> pd.DataFrame:
-    keep = (df["surface"] == surface) & (df["split"] == split) & np.isclose(df["friction"], friction)
+    """The rows of ``surface`` (or of every procedural surface of family ``surface``)."""
+    keep = (df["split"] == split) & np.isclose(df["friction"], friction)
+    keep &= (df["surface"] == surface) if surface not in _FAMILIES else (_groups(df["surface"]) == surface)
     return df[keep]
+
+
+def _groups(surfaces: pd.Series) -> pd.Series:
+    """A surface's group: its family for a procedural surface (``waves-0012`` -> ``waves``),
+    itself otherwise."""
+    family = surfaces.astype(str).str.extract(_PROCEDURAL, expand=False)
+    return family.fillna(surfaces.astype(str))
 
 
 def dataset_sets(df: pd.DataFrame) -> dict[str, tuple[str, str, float]]:
@@ -92,17 +103,19 @@ def dataset_sets(df: pd.DataFrame) -> dict[str, tuple[str, str, float]]:
     split, friction), one per surface, split and friction the data holds, in sorted order.
 
     ``robot-test`` for a robot record's test runs at one friction; with several frictions each
-    is its own set (``robot-test-mu0.5``). Pairs of ``SETS`` (the curved test split, the four
+    is its own set (``robot-test-mu0.5``). Procedural surfaces are grouped by family
+    (``ridges-zeroshot``: every ``ridges-NNNN`` surface's zero-shot skills). Pairs of ``SETS`` (the curved test split, the four
     zero-shot patches) are left out: they are the paper's tables and the friction transfer.
     """
     known = set(SETS.values())
     scored = df[df["split"].isin(SCORED_SPLITS)]
-    pairs = scored[["surface", "split"]].drop_duplicates()
+    scored = scored.assign(group=_groups(scored["surface"]))
+    pairs = scored[["group", "split"]].drop_duplicates()
     out = {}
     for surface, split in sorted(map(tuple, pairs.to_numpy())):
         if (surface, split) in known:
             continue
-        part = scored[(scored["surface"] == surface) & (scored["split"] == split)]
+        part = scored[(scored["group"] == surface) & (scored["split"] == split)]
         frictions = sorted(set(np.round(part["friction"].to_numpy(float), 6)))
         for mu in frictions:
             name = f"{surface}-{split}" + (f"-mu{mu:g}" if len(frictions) > 1 else "")
@@ -141,8 +154,13 @@ def summarise(skills: pd.DataFrame) -> dict:
 def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
              baselines: dict[str, EnergyEstimator] | None = None,
              friction_model: EnergyEstimator | None = None, finetune_k: int = 0,
-             finetune_config: FinetuneConfig | None = None) -> tuple[dict, pd.DataFrame]:
-    """All results (the JSON object) and every per-skill row behind them (the CSV)."""
+             finetune_config: FinetuneConfig | None = None,
+             finetune_on_train: bool = True) -> tuple[dict, pd.DataFrame]:
+    """All results (the JSON object) and every per-skill row behind them (the CSV).
+
+    ``finetune_on_train``: fine-tune a set of the data's own test split on its surface's train
+    skills (a robot record's; ``tmskills evaluate`` passes it for records only, since a
+    collection's train skills are what the model was trained on)."""
     bad = df.loc[~np.isfinite(df["power_w"].to_numpy(float)), "skill_id"].unique()
     if len(bad):  # a skill without a label cannot be scored, and must not vanish from the count
         raise UserError(f"{len(bad)} skill(s) have NaN or inf power labels (e.g. "
@@ -195,6 +213,8 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
         for name, (surface, split, mu) in extra.items():
             # A test split of its own (a robot record's): fitted on the same surface's train
             # skills, scored on every test skill. A zero-shot one: K of its skills, the rest scored.
+            if split == "test" and not finetune_on_train:
+                continue
             pool = _rows_of(df, surface, "train", mu) if split == "test" else None
             tunable.append((name, named[name], pool, f"'train' skills on {surface} at μ = {mu:g}"))
         tunable = [t for t in tunable if not t[1].empty]
