@@ -336,6 +336,7 @@ def test_limits_and_halts_in_the_summary_of_runs_that_went_well(on_box):
     wipe, edge = _summary(on_box["wipe"], None, None), _summary(on_box["edge"], None, None)
     assert wipe["ended_by"] == "end" and wipe["completed"] == 1.0 and not wipe["halted"]
     assert 5.0 < wipe["peak_force"] < wipe["force_limit"] == 15.0      # measured 7.3 N
+    assert wipe["tank_max"] == 1000.0 and wipe["energy_refused_total"] == 0.0
     assert edge["halted"] and edge["halted_by"] == "contact watch" and edge["ended_by"] == "halt"
     assert edge["completed"] < 0.9 and edge["halted_at_s"] == on_box["edge"].trace.halted_at_s
     # A schedule's valve that shuts for a few steps during the approach and opens again: the
@@ -371,7 +372,7 @@ def test_command_with_a_wrong_ee_offset_stops_at_the_force_limit_and_records_the
     assert summary["ended_by"] == "fault" and summary["completed"] < 1.0 and summary["peak_force"] > 15.0
     plans = record.run_plans(rec)
     assert plans[0]["csv_sha256"] == hashlib.sha256(csv.read_bytes()).hexdigest()
-    assert plans[0]["pattern"] == "line" and plans[0]["force_n"] == 5.0
+    assert plans[0]["pattern"] == "line" and plans[0]["f_d_n"] == 5.0
     assert len(load_dataset(rec)) == summary["ticks"] // 10 + 1
 
 

@@ -318,5 +318,5 @@ def plan_identity(csv_path, skill) -> dict:
     meta = skill.meta
     return {"csv": Path(csv_path).name, "csv_sha256": hashlib.sha256(Path(csv_path).read_bytes()).hexdigest(),
             "pattern": meta.get("pattern"), "seed": meta.get("seed"), "surface": meta.get("surface"),
-            "force_n": float(skill.force_n), "speed_m_s": meta.get("speed_m_s"),
+            "f_d_n": float(skill.force_n), "speed_m_s": meta.get("speed_m_s"),
             "duration_s": float(skill.duration_s)}

@@ -68,7 +68,7 @@ def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
     if plan is None:
         plan = {"csv": None, "csv_sha256": None, "pattern": skill.meta.get("pattern"),
                 "seed": skill.meta.get("seed"), "surface": skill.meta.get("surface"),
-                "force_n": float(skill.force_n), "speed_m_s": skill.meta.get("speed_m_s"),
+                "f_d_n": float(skill.force_n), "speed_m_s": skill.meta.get("speed_m_s"),
                 "duration_s": float(skill.duration_s)}
     seed = plan.get("seed")
     frame = trace_to_frame(run.trace, skill, skill_id=skill_id, split=split, surface=surface,
