@@ -4,20 +4,26 @@ Measures, on the same compiled cell and the same in-contact state:
   raw_steps_per_s   -- bare ``mujoco.mj_step`` (constant torques)
   loop_steps_per_s  -- the compiled UFIC + tank + physics loop alone
   env_steps_per_s   -- physics steps per second through ``WipingEnv.step`` (everything)
-  ratio             -- env / raw (1.0 = the controller is free; target >= 0.5)
+  ratio             -- env / raw (1.0 = the controller is free)
+  rollout_ratio     -- the ceiling beside it: ``mujoco.rollout`` of the same model and state on
+                       one thread over raw (no Python per step at all), in the same minutes
   realtime_factor   -- simulated seconds per wall second through the environment (target >= 50)
 
     python scripts/bench_env.py [--surface planar|inclined|curved|all] [--seconds 5] [--repeats 5] [--json]
 
 With ``--vector`` it measures instead what vectorised training gets, for every registered id
-(``--ids`` to choose): environment steps per second of one env in a plain loop, of two
-threads of this process (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``,
-tmskills.envs.vector; and its Stable-Baselines3 adapter, if installed), and of two worker
-processes (``vectorization_mode="async"``; SB3's ``SubprocVecEnv``), and of eight envs in
-threads, one per core (Gymnasium and SB3, ``8``; and SB3's with a thread per env, ``8 in 8``),
-with random actions and auto-reset; ``x`` is that rate over one env's (target for two envs
->= 1.7 on 2 cores); ``cores`` the compiled loop alone in two threads over one, measured in the
-same minutes (2.0 on two free cores: the ceiling of every ``x``); ``nogil`` the
+(``--ids`` to choose): environment steps per second of one env in a plain loop, of two envs in
+the pool (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``,
+tmskills.envs.pool, and its Stable-Baselines3 adapter, if installed), in two threads
+(``backend="threads"``, tmskills.envs.vector), and in two worker processes
+(``vectorization_mode="async"``; SB3's ``SubprocVecEnv``), and of eight envs in the pool and
+in threads, one per core (Gymnasium and SB3, ``8``; and SB3's with a thread per env, ``8 in
+8``), with random actions and auto-reset; ``x`` is that rate over one env's, ``/ceil`` that
+over the physical ceiling measured in the same windows (``roll 2`` and ``roll 8``:
+``mujoco.rollout`` of the same model, 2 states on 2 threads and 8 on 2, over 1 on 1);
+``serial`` the GIL-held share of the 8-env pool's steps and ``16 cores`` the Amdahl projection
+it gives; ``cores`` the compiled loop alone in two threads over one, measured in the
+same minutes (2.0 on two free cores); ``nogil`` the
 share of one env's step spent in compiled code that runs without the GIL (the 1 kHz loop, the
 fault checks, the IK, the dirt grid), and ``bound``
 what two threads can give at most with the rest serialised. Before and after the table,
@@ -104,12 +110,38 @@ def bench_surface(surface: str, seconds: float, repeats: int = 5) -> dict:
         for _ in range(n_env):
             env.step(slide)
 
+    ceiling = Rollout(env.model, start)
     raw = best_rate(raw_steps, physics_steps, repeats)
     loop = best_rate(loop_steps, physics_steps, repeats)
     full = best_rate(env_steps, physics_steps, repeats, setup=lambda: env.reset(seed=0))
+    rollout = max(ceiling.rate(1, 1, physics_steps) for _ in range(repeats))
     dt = float(env.model.opt.timestep)
     return {"surface": surface, "raw_steps_per_s": raw, "loop_steps_per_s": loop,
-            "env_steps_per_s": full, "ratio": full / raw, "realtime_factor": full * dt}
+            "env_steps_per_s": full, "ratio": full / raw, "realtime_factor": full * dt,
+            "rollout_steps_per_s": rollout, "rollout_ratio": rollout / raw}
+
+
+class Rollout:
+    """The physical ceiling of stepping a model on this machine: ``mujoco.rollout`` of the same
+    model from the same state (its C++ threads, no Python per step), k states on t threads."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData):
+        from mujoco import rollout
+        self.model, self._rollout = model, rollout
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        self.state = np.zeros(mujoco.mj_stateSize(model, spec))
+        mujoco.mj_getState(model, data, self.state, spec)
+        self.ctrl = data.ctrl.copy()
+        self._datas = [mujoco.MjData(model) for _ in range(8)]
+
+    def rate(self, states: int, threads: int, steps: int) -> float:
+        """Physics steps per second of ``states`` rollouts of ``steps // states`` steps each."""
+        nstep = max(steps // states, 10)
+        initial = np.repeat(self.state[None], states, axis=0)
+        control = np.broadcast_to(self.ctrl, (states, nstep, len(self.ctrl))).copy()
+        t0 = time.perf_counter()
+        self._rollout.rollout(self.model, self._datas[:threads], initial, control)
+        return states * nstep / (time.perf_counter() - t0)
 
 
 VECTOR_IDS = ("tmskills/Wiping-v0", "tmskills/WipeDirt-v1", "tmskills/TankSchedule-v1")
@@ -216,11 +248,11 @@ def _nogil_entries():
     """The compiled functions a step calls from Python that run without the GIL."""
     from tmskills.cell import ik
     from tmskills.control import ufic
-    from tmskills.envs import faults, periods
+    from tmskills.envs import faults, periods, pool
     from tmskills.tasks import dirt_grid
     return [(ufic, "run_substeps"), (periods, "run_periods"), (faults, "fault_code"),
             (ik, "_damped_least_squares"), (dirt_grid, "clean_under"), (dirt_grid, "summarise"),
-            (dirt_grid, "to_local")]
+            (dirt_grid, "to_local"), (pool, "run_lane")]
 
 
 def nogil_share(step, n: int) -> float:
@@ -334,46 +366,73 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
             step()
         return venv, step, k
 
+    from tmskills.envs.pool import pool_vec_env
+
+    def make_vec(k, backend):
+        return gym.make_vec(env_id, num_envs=k, vectorization_mode="vector_entry_point",
+                            backend=backend, **kwargs)
+
     kwargs = VECTOR_KWARGS.get(env_id, {})
     runs = {"single": (env, one, 1),
-            "gym_thread": ready(gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point",
-                                             **kwargs), True, 2),
+            "gym_pool": ready(make_vec(2, "pool"), True, 2),
+            "gym_thread": ready(make_vec(2, "threads"), True, 2),
             "gym_async": ready(gym.vector.AsyncVectorEnv([_Factory(env_id)] * 2), True, 2),
-            "gym_thread8": ready(gym.make_vec(env_id, num_envs=8, vectorization_mode="vector_entry_point",
-                                              **kwargs), True, 8)}
+            "gym_pool8": ready(make_vec(8, "pool"), True, 8),
+            "gym_thread8": ready(make_vec(8, "threads"), True, 8)}
     try:
         from stable_baselines3.common.vec_env import SubprocVecEnv
     except ImportError:
-        for key in ("sb3_thread", "sb3_subproc", "sb3_thread8", "sb3_thread8x8"):
+        for key in ("sb3_pool", "sb3_thread", "sb3_subproc", "sb3_pool8", "sb3_thread8", "sb3_thread8x8"):
             row[f"{key}_steps_per_s"] = None
     else:
-        runs.update(sb3_thread=ready(thread_vec_env([_Factory(env_id)] * 2), False, 2),
+        runs.update(sb3_pool=ready(pool_vec_env([_Factory(env_id)] * 2), False, 2),
+                    sb3_thread=ready(thread_vec_env([_Factory(env_id)] * 2), False, 2),
                     sb3_subproc=ready(SubprocVecEnv([_Factory(env_id)] * 2), False, 2),
+                    sb3_pool8=ready(pool_vec_env([_Factory(env_id)] * 8), False, 8),
                     sb3_thread8=ready(thread_vec_env([_Factory(env_id)] * 8), False, 8),
                     sb3_thread8x8=ready(thread_vec_env([_Factory(env_id)] * 8, threads=8), False, 8))
+    pooled = runs["gym_pool8"][0].core
+    for key in pooled.timing:  # the serial share: from the timed windows only
+        pooled.timing[key] = 0
+    # The physical ceiling, in the same windows: mujoco.rollout of this id's model from the
+    # state its env is in, 1 state on 1 thread, 2 on 2, 8 on 2.
+    sim = env.unwrapped if isinstance(env.unwrapped, WipingEnv) else env.unwrapped.sim
+    ceiling, roll_steps = Rollout(sim.model, sim.data), 4000
     windows = 4 * repeats
     best = dict.fromkeys(runs, 0.0)
+    roll_best = {"1": 0.0, "2": 0.0, "8": 0.0}
     loops, loop_best = _LoopPair(), [0.0, 0.0]
     loop_calls = max(int(seconds / windows / (_LoopPair.TICKS * 2e-5)), 5)  # ~20 us a tick
     for _ in range(windows):
         for key, (_, step, k) in runs.items():
             best[key] = max(best[key], _rate(step, max(n // windows // k, 10), k, 1))
         loop_best = [max(loop_best[0], loops.one(loop_calls)), max(loop_best[1], loops.two(loop_calls))]
+        for key, (states, threads) in (("1", (1, 1)), ("2", (2, 2)), ("8", (8, 2))):
+            roll_best[key] = max(roll_best[key], ceiling.rate(states, threads, roll_steps))
     for venv, _, _ in runs.values():
         venv.close()
     row["loop_cores"] = loop_best[1] / loop_best[0]
+    row["rollout_2_threads"] = roll_best["2"] / roll_best["1"]
+    row["rollout_8_on_2"] = roll_best["8"] / roll_best["1"]
+    t = pooled.timing
+    serial = t["serial_cpu_s"] / max(t["serial_cpu_s"] + t["physics_cpu_s"], 1e-12)
+    row["pool_serial_share"] = serial
+    row["amdahl_16"] = 1.0 / (serial + (1.0 - serial) / 16)
     row["single_steps_per_s"] = single = best.pop("single")
     for key, rate in best.items():
         row[f"{key}_steps_per_s"] = rate
     for key in VECTOR_COLUMNS:
         rate = row[f"{key}_steps_per_s"]
         row[f"{key}_scaling"] = rate / single if rate else None
+        ceiling_x = row["rollout_8_on_2" if key.endswith(("8", "8x8")) else "rollout_2_threads"]
+        row[f"{key}_of_ceiling"] = rate / single / ceiling_x if rate else None
     return row
 
 
 # bench_vector's columns: key, title.
-VECTOR_COLUMNS = {"gym_thread": "2 threads/s", "gym_async": "2 async/s", "sb3_thread": "SB3 threads/s",
-                  "sb3_subproc": "SB3 subproc/s", "gym_thread8": "8 in threads/s",
+VECTOR_COLUMNS = {"gym_pool": "2 in pool/s", "gym_thread": "2 threads/s", "gym_async": "2 async/s",
+                  "sb3_pool": "SB3 pool/s", "sb3_thread": "SB3 threads/s", "sb3_subproc": "SB3 subproc/s",
+                  "gym_pool8": "8 in pool/s", "gym_thread8": "8 in threads/s", "sb3_pool8": "SB3 8 pool/s",
                   "sb3_thread8": "SB3 8 thr./s", "sb3_thread8x8": "SB3 8 in 8/s"}
 
 
@@ -519,16 +578,25 @@ def main_vector(args) -> None:
     print(f"{os.cpu_count()} CPUs; 1-min load average {load_before:.2f} before, {load_after:.2f} after; "
           f"cores free (two pure-Python processes over one) {cores_before:.2f} before, {cores_after:.2f} after")
     cols = VECTOR_COLUMNS.items()
-    print(f"{'id':>26} {'1 env/s':>9} {'nogil':>6} {'bound':>6} {'cores':>6} "
-          + " ".join(f"{title:>14} {'x':>5}" for _, title in cols))
+    print(f"{'id':>26} {'1 env/s':>9} {'nogil':>6} {'bound':>6} {'cores':>6} {'roll 2':>6} {'roll 8':>6} "
+          f"{'serial':>6} {'16 cores':>8}")
     for r in rows:
-        cells = [f"{r[k + '_steps_per_s']:>14,.0f} {r[k + '_scaling']:>5.2f}" if r[k + "_steps_per_s"]
-                 else f"{'-':>14} {'-':>5}" for k, _ in cols]
         print(f"{r['id']:>26} {r['single_steps_per_s']:>9,.0f} {r['nogil_share']:>6.2f} "
-              f"{r['two_thread_bound']:>6.2f} {r['loop_cores']:>6.2f} " + " ".join(cells))
+              f"{r['two_thread_bound']:>6.2f} {r['loop_cores']:>6.2f} {r['rollout_2_threads']:>6.2f} "
+              f"{r['rollout_8_on_2']:>6.2f} {r['pool_serial_share']:>6.3f} {r['amdahl_16']:>8.1f}")
+    print(f"{'id':>26} " + " ".join(f"{title:>14} {'x':>5} {'/ceil':>5}" for _, title in cols))
+    for r in rows:
+        cells = [f"{r[k + '_steps_per_s']:>14,.0f} {r[k + '_scaling']:>5.2f} {r[k + '_of_ceiling']:>5.2f}"
+                 if r[k + "_steps_per_s"] else f"{'-':>14} {'-':>5} {'-':>5}" for k, _ in cols]
+        print(f"{r['id']:>26} " + " ".join(cells))
     print("nogil: share of one env's step inside compiled code that runs without the GIL; "
           "bound: the most two threads can give, 1 / ((1 - nogil) + nogil / 2); cores: the compiled "
-          "loop alone in two threads over one, in the same minutes (2.00 on two free cores)")
+          "loop alone in two threads over one, in the same minutes (2.00 on two free cores); "
+          "roll 2 / roll 8: mujoco.rollout of the same model, 2 states on 2 threads / 8 on 2, over "
+          "1 on 1, in the same windows (the physical ceiling); x: over one env; /ceil: x over "
+          "roll 2 (2 envs) or roll 8 (8 envs); serial: the GIL-held share of the 8-env pool's steps "
+          "(CPU time of the calling thread outside its lane over all CPU time); 16 cores: Amdahl's "
+          "1 / (serial + (1 - serial) / 16)")
     print("a vector step of two do-nothing envs (us): "
           + ", ".join(f"{key} {us:.1f}" for key, us in handoff.items()))
 
@@ -591,10 +659,14 @@ def main() -> None:
         result["machine"] = platform.processor() or platform.machine()
         print(json.dumps(result))
         return
-    print(f"{'surface':>9} {'raw mj_step/s':>14} {'loop/s':>10} {'env/s':>10} {'ratio':>6} {'x real time':>12}")
+    print(f"{'surface':>9} {'raw mj_step/s':>14} {'loop/s':>10} {'env/s':>10} {'ratio':>6} "
+          f"{'ceiling':>8} {'x real time':>12}")
     for r in rows:
         print(f"{r['surface']:>9} {r['raw_steps_per_s']:>14,.0f} {r['loop_steps_per_s']:>10,.0f} "
-              f"{r['env_steps_per_s']:>10,.0f} {r['ratio']:>6.2f} {r['realtime_factor']:>12.1f}")
+              f"{r['env_steps_per_s']:>10,.0f} {r['ratio']:>6.2f} {r['rollout_ratio']:>8.2f} "
+              f"{r['realtime_factor']:>12.1f}")
+    print("ratio: env / raw mj_step; ceiling: mujoco.rollout of the same model and state on one "
+          "thread / raw mj_step, in the same minutes (no Python per step at all)")
 
 
 if __name__ == "__main__":
