@@ -159,3 +159,30 @@ def test_train_init_from_a_model_of_another_network_is_one_line(base, record, tm
                  "--epochs", "1"]) == 2
     assert "its network differs in filters 16 (this run: 48)" in _one_line(capsys)
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_a_model_without_friction_input_adapts_on_its_training_friction(base, tmp_path, capsys):
+    """As training does: a record of runs at 0.4 and 0.6 fine-tunes the mu = 0.4 model on the
+    0.4 runs; a record at 0.6 only, on those, with a note."""
+    frame = make_record_frame(8, splits=("train",))
+    frame.loc[frame["skill_id"].str[-1].astype(int) >= 4, "friction"] = 0.6
+    data = save_record(frame, tmp_path / "mixed")
+    assert main(["finetune", "--model", str(base), "--data", str(data), "--out", str(tmp_path / "a"),
+                 "--quiet", "--epochs", "1"]) == 0
+    at_04 = set(frame.loc[frame["friction"] == 0.4, "skill_id"])
+    assert set(load_checkpoint(tmp_path / "a" / "model.pt")["finetune"]["skills"]) == at_04
+    assert main(["finetune", "--model", str(base), "--data", str(data), "--out", str(tmp_path / "b"),
+                 "--skills", "5"]) == 2
+    assert "has only 4 'train' skills at the model's training friction" in _one_line(capsys)
+    only_06 = save_record(make_record_frame(4, splits=("train",), friction=0.6), tmp_path / "r06")
+    assert main(["finetune", "--model", str(base), "--data", str(only_06), "--out", str(tmp_path / "c"),
+                 "--quiet", "--epochs", "1"]) == 0
+    assert "hold no friction 0.4 (the model's training friction); fine-tuning at the one(s) they hold, 0.6" \
+        in capsys.readouterr().err
+
+
+def test_finetune_without_a_model_says_what_every_command_says(tmp_path, capsys):
+    (tmp_path / "run").mkdir()
+    assert main(["finetune", "--model", str(tmp_path / "run"), "--data", "d", "--out", str(tmp_path / "o")]) == 2
+    assert _one_line(capsys) == (f"tmskills finetune: error: no trained model at {tmp_path / 'run' / 'model.pt'} "
+                                 f"(run `tmskills train` first)")

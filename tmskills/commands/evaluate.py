@@ -45,15 +45,15 @@ def run(args: argparse.Namespace) -> int:
     if friction_model is not None and "friction" not in friction_model.static_inputs:
         raise UserError(f"--friction-model {args.friction_model} was trained without "
                         f"--friction-input; give a model that takes mu as an input")
+    record = manifest_of(args.data).get("source") == "franka"  # a robot record: fit its train runs
     # The train split only for fine-tuning on a record's train runs (never scored).
-    df = load_dataset(args.data, splits=ev.SCORED_SPLITS + (("train",) if args.finetune else ()))
+    df = load_dataset(args.data, splits=ev.SCORED_SPLITS + (("train",) if args.finetune and record else ()))
     if not df["split"].isin(ev.SCORED_SPLITS).any():
         splits = manifest_of(args.data).get("splits") or {}
         held = ", ".join(f"{n} {name}" for name, n in sorted(splits.items()) if n) or "none"
         raise UserError(f"--data {args.data} has no 'test' or 'zeroshot' skills to score (it holds "
                         f"{held}); evaluation never scores the splits a model trains on: record "
                         f"test runs (tmskills franka ... --record DIR --split test) or collect some")
-    record = manifest_of(args.data).get("source") == "franka"  # a robot record: fit its train runs
     results, skills = ev.evaluate(estimator, df, baselines=baselines, friction_model=friction_model,
                                   finetune_k=args.finetune,
                                   finetune_config=FinetuneConfig(epochs=args.finetune_epochs),

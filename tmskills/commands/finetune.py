@@ -6,6 +6,7 @@ import argparse
 import hashlib
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -35,6 +36,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no per-epoch lines")
 
 
+def _at_training_friction(estimator, pool):
+    """A model without friction input adapts on its training friction's skills, as it was
+    trained; where the data holds none (a record at the friction it was recorded with), on
+    all of them, with a note."""
+    import numpy as np
+    mu = (estimator.info.get("train_config") or {}).get("train_friction")
+    if "friction" in estimator.static_inputs or mu is None or pool.empty:
+        return pool
+    at_mu = pool[np.isclose(pool["friction"].to_numpy(float), float(mu))]
+    if at_mu.empty:
+        held = ", ".join(f"{f:g}" for f in sorted(set(np.round(pool["friction"].astype(float), 6))))
+        print(f"tmskills finetune: note: the 'train' skills hold no friction {float(mu):g} (the "
+              f"model's training friction); fine-tuning at the one(s) they hold, {held}", file=sys.stderr)
+        return pool
+    return at_mu
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
     import pandas as pd
@@ -58,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
                         f"fine-tuned model to a new folder (the original stays what it was)")
     estimator = EnergyEstimator.load(base)
     df = load_dataset(args.data, splits=("train", "val"))
-    pool = df[df["split"] == "train"]
+    pool = _at_training_friction(estimator, df[df["split"] == "train"])
     n = pool["skill_id"].nunique()
     if n == 0:
         splits = manifest_of(args.data).get("splits") or {}
@@ -67,8 +85,10 @@ def run(args: argparse.Namespace) -> int:
                         f"{held}); record runs with --split train")
     k = n if args.skills is None else args.skills
     if k > n:
-        raise UserError(f"--skills {k}: --data {args.data} has only {n} 'train' skills; ask for "
-                        f"at most {n}, or record more")
+        where = "" if n == df.loc[df["split"] == "train", "skill_id"].nunique() else \
+            " at the model's training friction"
+        raise UserError(f"--skills {k}: --data {args.data} has only {n} 'train' skills{where}; "
+                        f"ask for at most {n}, or record more")
     used = pick_skills(pool, k, args.seed, leave_rest=False, what="'train' skills")
     fit = pool[pool["skill_id"].isin(used)]
     val_skills = frame_arrays(df[df["split"] == "val"], estimator.static_inputs, with_label=True)
