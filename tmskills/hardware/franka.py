@@ -328,6 +328,10 @@ class FrankaSkillRun:
         if code == tick.F_SHORT:
             return (f"depth limit: the pad touched {100 * -value:.1f} cm short of the planned surface at "
                     f"t = {t:.2f} s (limit {100 * self.limits.depth_m:g} cm); {offset}")
+        if self.state[ufic.S_ENERGY] < self.params[ufic.P_EPS]:
+            return (f"no contact {self.limits.contact_within_s:g} s after the plan's contact at "
+                    f"{self.skill.contact_start_s:.2f} s (t = {t:.2f} s): the tank ran dry before the "
+                    f"pad reached the surface; give it more (--tank-energy)")
         return (f"no contact {self.limits.contact_within_s:g} s after the plan's contact at "
                 f"{self.skill.contact_start_s:.2f} s (t = {t:.2f} s); {offset}, the surface's "
                 f"position and --max-delta-tau")
