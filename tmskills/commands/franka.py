@@ -243,7 +243,7 @@ def _session(args, skill, budget, sim, offset, *, split, tank_max, limits, margi
                                  gains=UficGains(tank_max_j=tank_max))
     except KeyboardInterrupt as exc:       # before the torque loop: nothing ran to record
         name = getattr(exc, "name", "Ctrl-C")
-        print(f"tmskills franka: stopped safely ({name}) during the move to the start; nothing recorded",
+        print(f"tmskills franka: stopped safely ({name}) before the torque loop began; nothing recorded",
               file=sys.stderr)
         return 128 + getattr(exc, "signum", 2)
     except (franky.Exception, RuntimeError) as exc:   # franky's errors in the move to the start

@@ -59,7 +59,12 @@ def execute(robot, skill: Skill, force, budget: Budget, reach: ReachPlan, *,
                 if attempt == 0 and UDP_TIMEOUT in str(exc) and not isinstance(exc, KeyboardInterrupt):
                     continue
                 raise
-        return FrankaSkillRun(robot, skill, force, budget, q_posture=reach.q_start, **options).run()
+        try:
+            run = FrankaSkillRun(robot, skill, force, budget, q_posture=reach.q_start, **options)
+        except BaseException:             # a signal or an error before the torque loop
+            safe_stop(robot)
+            raise
+        return run.run()                  # its own way out passes safe_stop
 
 
 UDP_TIMEOUT = "UDP receive: Timeout"
