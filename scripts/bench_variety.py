@@ -13,7 +13,12 @@ Spread: the energy each timed skill drew (J, and J per simulated second) by surf
 a paired comparison: the same curved-panel plans (seeds, f_d, speed, duration, friction) on the
 nominal plant and on each skill's drawn plant, the ratio of their energies.
 
-    python scripts/bench_variety.py [--shards 6] [--paired 16] [--json]
+Sensitivity (``--sensitivity N``): N curved-panel plans on the nominal plant written as a draw
+(it must cost what the undrawn plant costs), then with one group of draws at the low and at the
+high end of its range, the others nominal, and with every group at the end that costs more:
+the envelope of what the ranges can do to a label.
+
+    python scripts/bench_variety.py [--shards 6] [--paired 16] [--sensitivity 0] [--json]
 """
 
 from __future__ import annotations
@@ -124,12 +129,74 @@ def paired(n: int) -> dict:
             "ratio_min": round(min(ratios), 3), "ratio_max": round(max(ratios), 3)}
 
 
+def nominal_plant():
+    from tmskills.cell import robot, tool, variety
+    return variety.Dynamics(tuple(float(v) for v in robot.JOINT_COULOMB),
+                            tuple(float(v) for v in robot.JOINT_VISCOUS), (robot.ARMATURE,) * 7,
+                            (1.0,) * 7, tool.HOLDER_MASS_KG, 0.0, tool.PAD_SPRING_N_M,
+                            tool.PAD_DAMPING_N_S_M)
+
+
+def sensitivity(n: int) -> dict:
+    from tmskills.cell import variety as v
+    varied = load_config(CONFIGS["varied"])
+    jobs = [j for j in jobs_for(varied) if j.surface == "curved" and j.friction == 0.4]
+    jobs = [jobs[int(i)] for i in np.linspace(0, len(jobs) - 1, n).round()]
+    nominal = nominal_plant()
+    groups = {
+        "joint_frictionloss_n_m": lambda end: tuple(r[end] for r in v.COULOMB_RANGE_N_M),
+        "joint_damping_n_m_s": lambda end: tuple(r[end] for r in v.VISCOUS_RANGE_N_M_S),
+        "armature_kg_m2": lambda end: (v.ARMATURE_RANGE[end],) * 7,
+        "link_scale": lambda end: (v.LINK_SCALE_RANGE[end],) * 7,
+        "tool_mass_kg": lambda end: v.TOOL_MASS_RANGE_KG[end],
+        "ft_noise_n": lambda end: v.FT_NOISE_RANGE_N[end],
+        "pad_stiffness_n_m": lambda end: v.PAD_STIFFNESS_RANGE_N_M[end],
+        "pad_damping_n_s_m": lambda end: v.PAD_DAMPING_RANGE_N_S_M[end],
+    }
+
+    def energy(job, plant):
+        frame, why, _ = run_job(dataclasses.replace(job, dynamics=plant), varied)
+        return None if frame is None else float(frame["energy_drawn_j"].sum())
+    base = {j.skill_id: energy(j, None) for j in jobs}
+    jobs = [j for j in jobs if base[j.skill_id] is not None]
+    as_draw = [energy(j, nominal) / base[j.skill_id] for j in jobs]
+    report = {"skills": len(jobs), "nominal_as_draw_ratio": [round(min(as_draw), 6), round(max(as_draw), 6)]}
+    worst = {}
+    for key, at in groups.items():
+        ratios = {}
+        for end, label in ((0, "low"), (1, "high")):
+            plant = dataclasses.replace(nominal, **{key: at(end)})
+            r = [energy(j, plant) / base[j.skill_id] for j in jobs]
+            ratios[label] = round(statistics.fmean(r), 4)
+        report[key] = ratios
+        worst[key] = at(1 if ratios["high"] >= ratios["low"] else 0)
+    r = [energy(j, dataclasses.replace(nominal, **worst)) / base[j.skill_id] for j in jobs]
+    report["all_at_the_costlier_end"] = {"mean": round(statistics.fmean(r), 4),
+                                         "min": round(min(r), 4), "max": round(max(r), 4)}
+    return report
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--shards", type=int, default=6)
     parser.add_argument("--paired", type=int, default=16)
+    parser.add_argument("--sensitivity", type=int, default=0, help="only this: N curved plans, one "
+                        "group of draws at a time at each end of its range")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    if args.sensitivity:
+        report = sensitivity(args.sensitivity)
+        if args.json:
+            print(json.dumps(report, indent=1))
+            return
+        print(f"{report['skills']} curved plans; the nominal plant as a draw costs "
+              f"{report['nominal_as_draw_ratio']} x the undrawn plant")
+        for key, value in report.items():
+            if isinstance(value, dict) and "low" in value:
+                print(f"  {key:24s} low end {value['low']:.4f}x   high end {value['high']:.4f}x")
+        a = report["all_at_the_costlier_end"]
+        print(f"  every group at its costlier end: {a['mean']}x ({a['min']} - {a['max']})")
+        return
     report, frame = timed_shards(args.shards)
     report["energy"] = energy_table(frame)
     report["paired_curved"] = paired(args.paired)
