@@ -52,6 +52,10 @@ def test_a_record_without_val_runs_is_calibrated_on_its_train_runs_with_a_note(b
         assert (out["split"], out["n_skills"], out["frictions"], out["surfaces"]) == ("train", 6, [0.4], ["robot"])
         assert out["test_n_skills"] == 6     # the test runs: coverage, never calibration
     assert cal.load_calibration(run / "model.pt").split == "train"
+    assert main(["calibrate", "--model", str(run), "--data", str(data)]) == 2   # 6 skills for 95 %
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "cannot certify" in err
+    assert "(the data's 'train' skills, for want of 'val' skills)" in err
 
 
 def test_a_fine_tuned_model_is_never_calibrated_on_the_runs_it_was_fitted_on(base, tmp_path, capsys):

@@ -241,7 +241,14 @@ def calibrate(estimator, df: pd.DataFrame, level: float = 0.95, *, all_frictions
     if val.empty:
         raise UserError(f"no '{split}' skills at friction {list(frictions)} to calibrate on")
     scores = np.sort(energy_ratios(estimator, val)["ratio"].to_numpy(float))
-    return Calibration(level, conformal_bound(scores, level, confidence), tuple(float(s) for s in scores),
+    try:
+        bound = conformal_bound(scores, level, confidence)
+    except UserError as exc:
+        if split == CALIBRATION_SPLIT:
+            raise
+        raise UserError(f"{exc} (the data's '{split}' skills, for want of '{CALIBRATION_SPLIT}' "
+                        f"skills)") from None
+    return Calibration(level, bound, tuple(float(s) for s in scores),
                        confidence, split, frictions, surfaces, manifest_hash)
 
 
