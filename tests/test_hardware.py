@@ -449,30 +449,30 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
     assert err.count("\n") == 0 and "PREEMPT_RT" in err and "docs/franka.md" in err
 
 
-def test_a_udp_timeout_in_the_move_to_the_start_is_retried_once(monkeypatch):
-    calls, stops = [], []
+def test_a_udp_timeout_in_the_move_to_the_start_connects_again_once(tmp_path, capsys, line, monkeypatch):
+    """libfranka's "UDP receive: Timeout" in the move to the start leaves a dead connection: the
+    command connects again (a fresh simulator with --sim) and tries once more, then one line."""
+    from tmskills.cli import main
+    from tmskills.skills.csv_io import save_skill_csv
+    csv = str(save_skill_csv(line, tmp_path / "wipe.csv"))
+    connects, outcomes = [], []
+    reach = SimpleNamespace(q_start=np.zeros(7), describe=lambda: "start q = ...")
 
-    def move(robot, q, speed):
-        calls.append(q)
-        if len(calls) <= robot.failures:
-            raise RuntimeError("libfranka: UDP receive: Timeout")
-
-    class _Run:
-        def __init__(self, *args, **kwargs):
-            pass
-
-        def run(self):
-            return "ran"
-    monkeypatch.setattr(session, "move_to_start", move)
-    monkeypatch.setattr(session, "safe_stop", lambda robot: stops.append(robot))
-    monkeypatch.setattr(session, "FrankaSkillRun", _Run)
-    reach = SimpleNamespace(q_start=np.zeros(7))
-    assert session.execute(SimpleNamespace(failures=1), None, None, None, reach) == "ran"
-    assert len(calls) == 2 and len(stops) == 1
-    calls.clear()
-    with pytest.raises(RuntimeError, match="UDP receive: Timeout"):
-        session.execute(SimpleNamespace(failures=2), None, None, None, reach)
-    assert len(calls) == 2
+    def execute(*args, **kwargs):
+        raise outcomes.pop(0)
+    monkeypatch.setattr(session, "connect", lambda host, **kw: connects.append(host) or object())
+    monkeypatch.setattr(session, "plan", lambda robot, skill: reach)
+    monkeypatch.setattr(session, "execute", execute)
+    timeout = RuntimeError("libfranka: UDP receive: Timeout")
+    outcomes[:] = [timeout, timeout]
+    assert main(["franka", "--host", "172.16.0.2", "--skill", csv, "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(connects) == 2 and "connecting again" in err[0]
+    assert err[1].startswith("tmskills franka: error: the move to the start timed out twice") and len(err) == 2
+    connects.clear()
+    outcomes[:] = [timeout, KeyboardInterrupt()]     # the second try got as far as Ctrl-C
+    assert main(["franka", "--host", "172.16.0.2", "--skill", csv, "--json"]) == 130
+    assert len(connects) == 2 and "nothing recorded" in capsys.readouterr().err
 
 
 def test_model_runs_take_the_margin_of_the_stored_calibration(tmp_path, capsys, line):

@@ -109,16 +109,28 @@ def run(args: argparse.Namespace) -> int:
     check_range("--ee-offset", offset, -0.3, 0.3, unit="m")
     if args.sim:
         _check_sim_port()
-    run_args = dict(split=split, tank_max=tank_max, limits=limits, margin=margin)
-    try:
-        simulator = SimulatedFranka(box) if args.sim else nullcontext()
-        with simulator as sim:
-            return _session(args, skill, budget, sim, offset, **run_args)
-    except OSError as exc:
-        if "available hostname" in str(exc):
-            raise UserError(f"--sim: 127.0.0.1:{SIM_PORT} is taken (another franky-sim or libfranka "
-                            f"server runs here): stop it or wait for it to end") from None
-        raise
+    run_args = {"split": split, "tank_max": tank_max, "limits": limits, "margin": margin}
+    for attempt in range(2):
+        try:
+            simulator = SimulatedFranka(box) if args.sim else nullcontext()
+            with simulator as sim:
+                return _session(args, skill, budget, sim, offset, **run_args)
+        except _MoveTimedOut as exc:
+            if attempt == 0:      # the connection is dead: a fresh one (and a fresh simulator)
+                print(f"tmskills franka: note: the move to the start timed out in libfranka ({exc}); "
+                      f"connecting again", file=sys.stderr)
+                continue
+            raise UserError(f"the move to the start timed out twice in libfranka ({exc}): check the "
+                            f"network link (a direct cable, no other traffic) and try again") from None
+        except OSError as exc:
+            if "available hostname" in str(exc):
+                raise UserError(f"--sim: 127.0.0.1:{SIM_PORT} is taken (another franky-sim or libfranka "
+                                f"server runs here): stop it or wait for it to end") from None
+            raise
+
+
+class _MoveTimedOut(Exception):
+    """libfranka's "UDP receive: Timeout" in the move to the start: nothing ran, connect again."""
 
 
 def _tank_max(args) -> float:
@@ -252,8 +264,7 @@ def _session(args, skill, budget, sim, offset, *, split, tank_max, limits, margi
             raise UserError(f"--speed-factor {args.speed_factor:g}: franky's motion planner refused the "
                             f"move to the start ({text}); try 0.1") from None
         if session.UDP_TIMEOUT in text:
-            raise UserError(f"the move to the start timed out twice in libfranka ({text}): check the "
-                            f"network link (a direct cable, no other traffic) and try again") from None
+            raise _MoveTimedOut(text) from None
         raise UserError(f"the move to the start failed, the robot is stopped: {type(exc).__name__}: "
                         f"{text}") from None
     summary = _summary(result, skill, margin)

@@ -46,19 +46,17 @@ def execute(robot, skill: Skill, force, budget: Budget, reach: ReachPlan, *,
     """Move to the start, run the skill in the torque loop, stop safely whatever happens.
 
     SIGTERM and SIGHUP take Ctrl-C's way (:func:`stop_signals`): during the torque loop a safe
-    stop and a run whose record is kept, during the move to the start a safe stop and
-    :class:`StopSignal`. libfranka's "UDP receive: Timeout" in the move to the start (seen now
-    and then on a fresh franky-sim under load) is retried once after error recovery."""
+    stop and a run whose record is kept, before it a safe stop and :class:`StopSignal`. An error
+    in the move to the start is raised after the safe stop; after libfranka's "UDP receive:
+    Timeout" (:data:`UDP_TIMEOUT`, seen now and then on a fresh franky-sim under load) do not
+    retry on the same connection (a retry that way failed in a test run with "TCP send bytes:
+    I/O error"): connect again (the command does, once)."""
     with stop_signals():
-        for attempt in range(2):
-            try:
-                move_to_start(robot, reach.q_start, speed_factor)
-                break
-            except BaseException as exc:
-                safe_stop(robot)
-                if attempt == 0 and UDP_TIMEOUT in str(exc) and not isinstance(exc, KeyboardInterrupt):
-                    continue
-                raise
+        try:
+            move_to_start(robot, reach.q_start, speed_factor)
+        except BaseException:
+            safe_stop(robot)
+            raise
         try:
             run = FrankaSkillRun(robot, skill, force, budget, q_posture=reach.q_start, **options)
         except BaseException:             # a signal or an error before the torque loop
