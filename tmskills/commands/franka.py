@@ -249,6 +249,7 @@ def _session(args, skill, budget, sim, offset, *, split, tank_max, limits, margi
         return 0
     force = sim.force if sim else ExternalWrenchEstimate()
     pacer = sim if sim is not None and sim.lockstep else None   # the same run twice: same bits
+    timed_out = None
     try:
         result = session.execute(robot, skill, force, budget, reach, speed_factor=args.speed_factor,
                                  max_delta_tau_nm=args.max_delta_tau, pacer=pacer, limits=limits,
@@ -263,10 +264,13 @@ def _session(args, skill, budget, sim, offset, *, split, tank_max, limits, margi
         if "Motion planner failed" in text:
             raise UserError(f"--speed-factor {args.speed_factor:g}: franky's motion planner refused the "
                             f"move to the start ({text}); try 0.1") from None
-        if session.UDP_TIMEOUT in text:
-            raise _MoveTimedOut(text) from None
-        raise UserError(f"the move to the start failed, the robot is stopped: {type(exc).__name__}: "
-                        f"{text}") from None
+        if session.UDP_TIMEOUT not in text:
+            raise UserError(f"the move to the start failed, the robot is stopped: {type(exc).__name__}: "
+                            f"{text}") from None
+        timed_out = text
+    if timed_out is not None:
+        robot = None    # the dead connection goes before the simulator does (the caller retries)
+        raise _MoveTimedOut(timed_out)
     summary = _summary(result, skill, margin)
     if sim is not None:
         summary["missed_commands"] = sim.missed_commands
