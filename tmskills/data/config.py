@@ -11,6 +11,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,6 +20,9 @@ from tmskills.limits import (EPISODE_S, FORCE_N, MAX_SKILLS, SPEED_M_S, TANK_ENE
                              WIPE_DURATION_S, check_int, check_range)
 from tmskills.settings import check_fields, check_table, check_value, in_file, read_toml
 from tmskills.skills.patterns import PATTERNS
+
+if TYPE_CHECKING:
+    from tmskills.cell.variety import Dynamics
 
 SPLITS = ("train_val_test", "zeroshot", "train", "val", "test")
 
@@ -368,7 +372,7 @@ class Job:
     force_n: float
     speed_m_s: float
     duration_s: float
-    dynamics: object = None   # a tmskills.cell.variety.Dynamics when the config draws them
+    dynamics: Dynamics | None = None   # the skill's plant, when the config draws them
 
 
 def jobs_for(config: CollectConfig) -> list[Job]:
