@@ -489,7 +489,12 @@ class PoolCore:
         # record, no viewer); per step, a rotation offset sends one to Python.
         self.units = [env.unwrapped for env in self.envs]
         self.fast = [self.compiles(env) for env in self.units]
-        self.any_fast = any(self.fast)
+        # A TankSchedule-v1 env's simulator step is compiled too where it can be (its own
+        # bookkeeping stays Python): env i's simulator this step, and whether it is a task's.
+        from tmskills.tasks.tank_schedule import TankScheduleEnv
+        self.tasks = [type(env) is TankScheduleEnv for env in self.units]
+        self.sims = list(self.units)
+        self.any_wiping = any(self.fast)
         self.faulted = False
         self.actions = np.zeros((n, wiping.ACTION_SIZE))
         self.obs = np.zeros((n, wiping.OBS_SIZE))
@@ -575,7 +580,7 @@ class PoolCore:
         exactly, the episodes' ends, the stats built when asked for."""
         whole = len(compiled) == len(self.units)
         idx = slice(None) if whole else np.asarray(compiled, dtype=np.int64)
-        units, faults_ = self.units, self.faults
+        units, faults_ = self.sims, self.faults
         self.faulted = False  # whether a compiled step of this call ended on a fault
         codes = self.info[idx, I_CODE]
         for k in (np.flatnonzero(codes != faults.NO_FAULT).tolist() if codes.any() else ()):
@@ -623,9 +628,10 @@ class PoolCore:
         table[:, F_ACTIVE] = 0
         n = len(units)
         finite = np.isfinite(actions.reshape(n, -1)).all(axis=1).tolist()
-        if self.any_fast:
+        if self.any_wiping:
             self.actions[:] = actions
             rotating = self.actions[:, 3:6].any(axis=1).tolist()
+        tasks, sims, tasked = self.tasks, self.sims, []
         for i in which:
             env = units[i]
             if not finite[i]:
@@ -635,6 +641,16 @@ class PoolCore:
             if fast[i] and self._begin_compiled(i, env, rotating[i]):
                 compiled.append(i)
                 continue
+            if tasks[i]:
+                sim = sims[i] = env.sim
+                if self.compiles(sim):
+                    self.actions[i] = env._task_begin(actions[i])
+                    if self._begin_compiled(i, sim, False):
+                        compiled.append(i)
+                        tasked.append(i)
+                        continue
+                    results[i] = env._step_end(sim.step(self.actions[i]))  # raises ResetNeeded
+                    continue
             job, done = self.halves[i][0](actions[i])
             if job is None:
                 results[i] = done
@@ -647,8 +663,13 @@ class PoolCore:
             self._lane_s[:] = 0.0
             self._workers.each_lane(self._lane)
         after = time.perf_counter()
+        n_compiled = len(compiled)
         if compiled:
             self._end_compiled(compiled)
+        for i in tasked:  # the tasks' own halves after their simulators' compiled steps
+            results[i] = units[i]._step_end(self.result_of(i))
+        if tasked:
+            compiled = [i for i in compiled if i not in results]
         done = set(compiled)
         for i in which:
             if i not in results and i not in done:
@@ -667,7 +688,7 @@ class PoolCore:
         t["steps"] += 1
         t["physics_wall_s"] += after - physics
         t["physics_work_s"] += float(self._lane_s.sum())
-        t["compiled_steps"] += len(compiled)
+        t["compiled_steps"] += n_compiled
         return results, compiled
 
     def merge_infos(self, infos: dict, compiled: Sequence[int], mixed: bool) -> dict:

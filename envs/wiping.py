@@ -481,9 +481,9 @@ class WipingEnv(gym.Env):
         self.controller.reset(q_posture=q, tank_energy_j=tank)
         self.controller.set_watch(watch)
         self._halted_at_s = None
-        self.last_stats = None
         self._warning_counts = self._warnings()
         self._step_index = 0
+        self.last_stats = None  # after the step count: a compiled step's stats follow the count
         self._offset_pos = np.zeros(3)
         self._offset_rot = np.zeros(3)
         self._has_offset = False

@@ -81,8 +81,9 @@ def test_the_pool_equals_single_envs_with_the_same_seeds(env_id, mode):
     assert ends >= 3, "no episode ended: the autoreset went untested"
     timing = envs.core.timing
     assert timing["steps"] > 0 and 0 < timing["physics_wall_s"] < timing["step_s"]
-    # Wiping-v0's whole step ran compiled (no rotation offsets here); the tasks' halves in Python.
-    assert (timing["compiled_steps"] > 0) == (env_id == "tmskills/Wiping-v0")
+    # Wiping-v0's whole step ran compiled (no rotation offsets here), and TankSchedule-v1's
+    # simulator step; the dirt task's halves run in Python around its compiled periods.
+    assert (timing["compiled_steps"] > 0) == (env_id != "tmskills/WipeDirt-v1")
     envs.close()
 
 
@@ -147,6 +148,17 @@ def test_the_compiled_step_is_the_python_step(surface, noise):
         if got[2] or got[3]:
             break
     assert fast._solo and fast._solo.steps >= 30
+
+
+def test_a_compiled_steps_stats_follow_a_reset():
+    """The stats of a compiled step are built from the step count: after an episode of one
+    step and a reset, the next step's stats are there (not the reset's None)."""
+    from tmskills.envs.wiping import WipingEnv
+    env = WipingEnv()
+    for _ in range(2):
+        env.reset(seed=0)
+        env.step(np.zeros(8))
+        assert env.last_stats is not None and env.last_stats.steps == env.substeps
 
 
 def test_the_compiled_square_is_pythons():

@@ -353,21 +353,22 @@ class TankScheduleEnv(gym.Env):
         return self._obs(obs, info), self._info(info, {t: 0.0 for t in REWARD_TERMS}, False, False, None)
 
     def step(self, action):
-        ref_pos, ref_quat, ref_twist, inject_j = self._step_begin(action)
-        sim = self.sim
-        return self._step_end(sim._step_end(*sim._advance(ref_pos, ref_quat, ref_twist, sim._force_buf,
-                                                          inject_j)))
+        return self._step_end(self.sim.step(self._task_begin(action)))
 
     # A step in two halves around the simulator's (the pool, tmskills.envs.pool, runs the
-    # physics of many environments at once in between).
-    def _step_begin(self, action):
-        """Checks, the injection, and the simulator's half before its physics
-        (:meth:`WipingEnv._step_begin`'s reference and injection)."""
+    # simulator's steps of many environments at once in between).
+    def _task_begin(self, action) -> np.ndarray:
+        """Checks and the injection: the simulator's action for this step."""
         self._guard.check()
         a = self._delay(check_action(action, self.action_space))
         full = np.zeros(ACTION_SIZE)
         full[ACTION_INJECT] = self.injection_j(a[0])
-        return self.sim._step_begin(full)
+        return full
+
+    def _step_begin(self, action):
+        """:meth:`_task_begin`, and the simulator's half before its physics
+        (:meth:`WipingEnv._step_begin`'s reference and injection)."""
+        return self.sim._step_begin(self._task_begin(action))
 
     def _step_end(self, sim_step):
         """The task's step from the simulator's (``WipingEnv.step``'s five results)."""
