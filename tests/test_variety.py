@@ -15,9 +15,9 @@ from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.cli import main
 from tmskills.data import COLUMNS, collect, load_dataset
 from tmskills.data.collect import run_job
-from tmskills.data.record import draws_table
 from tmskills.data.config import (CollectConfig, ProceduralPlan, SurfacePlan, jobs_for, load_config,
                                   procedural_surfaces)
+from tmskills.data.record import draws_table
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.execute import execute_skill, summarize
@@ -37,7 +37,7 @@ def test_a_procedural_surface_is_its_name_and_smooth_within_the_stated_bounds(fa
         name = procedural.surface_name(family, seed)
         a, b = procedural.procedural_surface(family, seed), get_surface(name)
         assert a.name == b.name == name
-        xs, ys, za = a.height_grid()
+        za = a.height_grid()[2]
         assert np.array_equal(za, b.height_grid()[2])
         relief, slope, curvature = procedural.slope_and_curvature(a.height, grid_m=0.0025)
         assert slope <= procedural.MAX_SLOPE * 1.02 and curvature <= procedural.MAX_CURVATURE_1_M * 1.05

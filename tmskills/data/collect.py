@@ -78,8 +78,8 @@ def _env(surface: str, friction: float, drawn: bool = False):
 
 def _planner(surface: str, noise_m: float):
     """The surface as the planner knows it: a fitted model of one seeded point-cloud scan."""
-    from tmskills.skills.surface_model import fit_surface
     from tmskills.skills.scan import scan_surface
+    from tmskills.skills.surface_model import fit_surface
     return _cached(("scan", surface, noise_m),
                    lambda: fit_surface(scan_surface(surface, noise_m=noise_m, seed=0)))
 
