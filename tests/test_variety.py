@@ -3,6 +3,7 @@
 
 import dataclasses
 import json
+import pickle
 from pathlib import Path
 
 import mujoco
@@ -46,6 +47,8 @@ def test_a_procedural_surface_is_its_name_and_smooth_within_the_stated_bounds(fa
         lo, hi = procedural.RANGES["tilt_deg"]
         assert lo <= np.degrees(a.tilt_rad) <= hi and params["tilt_deg"] == pytest.approx(np.degrees(a.tilt_rad), rel=1e-5)
         assert 0 < params["scale"] <= 1
+    # Plain numbers: a worker, a Ray task or an unpickled environment gets the same surface.
+    assert np.array_equal(pickle.loads(pickle.dumps(a)).height_grid()[2], za)
     other = procedural.procedural_surface(family, 4).height_grid()[2]
     assert not np.allclose(other - other.mean(), za - za.mean(), atol=1e-4)
 
