@@ -293,3 +293,16 @@ def test_the_drawn_tool_mass_is_the_force_bias_the_controller_does_not_see():
         read, true = ticks.force_n[steady].mean(), ticks.touch_n[steady].mean()
         assert abs(read - 5.0) < 0.05
         assert abs((true - read) - plant.ft_bias_n) < 0.03 and abs(plant.ft_bias_n) > 0.48
+
+
+def test_the_drawn_ft_noise_reaches_the_force_loop_of_a_collected_skill():
+    """A collection's environment steps without tick records (the compiled step): the noise set
+    per skill changes what the force loop does, and the same seed repeats it exactly."""
+    env = WipingEnv("planar", 0.4)
+    skill = line_across_centre("planar", 5.0, 0.05, 0.1)
+    labels = []
+    for noise in (0.0, 0.2, 0.2, 0.0):
+        env.ft_noise_n = noise
+        labels.append(execute_skill(env, skill, tank_energy_j=200.0, seed=1).power_w)
+    assert np.array_equal(labels[0], labels[3]) and np.array_equal(labels[1], labels[2])
+    assert not np.array_equal(labels[0], labels[1])
