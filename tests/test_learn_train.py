@@ -1,6 +1,7 @@
 """Training, windows, checkpoints and the query API (tmskills.learn.train, windows, estimator)."""
 
 import argparse
+import re
 import sys
 import types
 import zipfile
@@ -385,6 +386,20 @@ def test_nan_labels_stop_training_before_it_starts(tmp_path):
     with pytest.raises(ValueError, match="NaN or inf"):
         train(frame, FAST, out_dir=tmp_path / "run", progress=False)
     assert not (tmp_path / "run" / "history.csv").exists()
+
+
+@pytest.mark.parametrize("column, value, words", [
+    ("split", "trian", "column split holds 'trian' for 1 skill(s) (synthetic-001)"),
+    ("friction", np.nan, "column friction holds NaN, inf or a value <= 0 for 1 skill(s) (synthetic-001)"),
+])
+def test_an_unknown_split_or_a_nan_friction_is_refused_not_dropped(tmp_path, column, value, words):
+    """A frame built in Python (load_dataset refuses such rows by shard): skill 1 would have
+    left training without a word, in no split or at no friction."""
+    frame = make_frame(4, 150)
+    frame.loc[frame["skill_id"] == "synthetic-001", column] = value
+    with pytest.raises(ValueError, match=re.escape(words)):
+        train(frame, TrainConfig(epochs=1, device="cpu"), out_dir=tmp_path / "run", progress=False)
+    assert not (tmp_path / "run" / "model.pt").exists()
 
 
 @pytest.mark.parametrize("split", ["train", "val"])

@@ -256,6 +256,27 @@ def _check_finite(skills, split: str) -> None:
                         f"log(y + {POWER_SHIFT_W:g}) is undefined; drop those skills or record them again")
 
 
+def _check_rows(df: pd.DataFrame) -> None:
+    """Rows no selection below would take and none would report (a frame built in Python or
+    read with ``verify=False``; ``load_dataset`` refuses them in a shard): a split that is not
+    one of train, val, test, zeroshot, or a friction that is NaN or not positive."""
+    from tmskills.data.dataset import ROW_SPLITS
+    odd = ~df["split"].isin(ROW_SPLITS)
+    if odd.any():
+        names = sorted(map(str, df.loc[odd, "split"].unique()))
+        skills = sorted(map(str, df.loc[odd, "skill_id"].unique()))
+        raise UserError(f"column split holds {', '.join(map(repr, names))} for {len(skills)} skill(s) "
+                        f"({', '.join(skills[:3])}{' ...' if len(skills) > 3 else ''}); a split is one "
+                        f"of {', '.join(ROW_SPLITS)}")
+    if "friction" in df.columns:
+        mu = df["friction"].to_numpy(float)
+        bad = ~(np.isfinite(mu) & (mu > 0))
+        if bad.any():
+            skills = sorted(map(str, df.loc[bad, "skill_id"].unique()))
+            raise UserError(f"column friction holds NaN, inf or a value <= 0 for {len(skills)} skill(s) "
+                            f"({', '.join(skills[:3])}{' ...' if len(skills) > 3 else ''})")
+
+
 def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
           manifest_hash: str | None = None, progress: bool = True,
           overwrite: bool = False, init: EnergyEstimator | None = None,
@@ -305,6 +326,7 @@ def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: 
         plain["init_from"] = {"model": init_name, "weights_sha256": weights_digest(init.model.state_dict())}
     if "split" not in df.columns:
         raise UserError("dataset is missing the column 'split'")
+    _check_rows(df)
     if not cfg.friction_input and cfg.train_friction is not None and "friction" in df.columns:
         # The paper's inputs carry no friction, so its model is trained at one friction.
         df = df[np.isclose(df["friction"], cfg.train_friction)]
