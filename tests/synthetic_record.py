@@ -13,18 +13,35 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-from synthetic_data import make_frame, save_dataset
+from synthetic_data import DT_S, make_frame, save_dataset
 from tmskills.data.dataset import MANIFEST
 
 
 def make_record_frame(n_skills: int = 12, n_steps: int = 150, seed: int = 7,
-                      splits=("train", "test", "train", "val"), gain: float = 1.5, friction: float = 0.4):
+                      splits=("train", "test", "train", "val"), gain: float = 1.5, friction: float = 0.4,
+                      plant: dict | None = None):
+    """``plant`` instead of ``gain``: a plant that differs in shape too, the label
+    ``friction_gain * mu f_d |v| + 0.5 |a| + mass_kg v.a + idle_w`` (synthetic_data's with
+    friction_gain 1, mass_kg 8, idle_w 0), e.g. ``{"friction_gain": 1.5, "mass_kg": 12.0,
+    "idle_w": 0.05}`` (docs/estimator.md's measurement of what fine-tuning adapts)."""
     frame = make_frame(n_skills, n_steps, seed=seed, splits=splits)
     frame["skill_id"] = frame["skill_id"].str.replace("synthetic", "franka", regex=False)
     frame = frame.assign(surface="robot", friction=friction)
-    frame["power_w"] = gain * frame["power_w"]
-    return frame
+    if plant is None:
+        frame["power_w"] = gain * frame["power_w"]
+        return frame
+    parts = []
+    for _, rows in frame.groupby("skill_id", sort=False):
+        v = rows[["vd_x", "vd_y", "vd_z"]].to_numpy()
+        a = np.vstack([np.zeros((1, 3)), np.diff(v, axis=0) / DT_S])
+        power = (plant.get("friction_gain", 1.0) * friction * rows["f_d_n"].to_numpy() * np.linalg.norm(v, axis=1)
+                 + 0.5 * np.linalg.norm(a, axis=1) + plant.get("mass_kg", 8.0) * np.sum(v * a, axis=1)
+                 + plant.get("idle_w", 0.0))
+        power[0] = 0.0
+        parts.append(rows.assign(power_w=power))
+    return pd.concat(parts, ignore_index=True)
 
 
 def save_record(frame, out, *, plan_identity: bool = False) -> Path:
