@@ -17,7 +17,9 @@ lowest. No estimator runs here: planning a 40 x 40 cm panel takes milliseconds.
 remains -- pieces between a hole (or a mark) and the region's edge too short for a lane, a
 band beside a hole the evenly spread lanes pass at a distance -- more lanes cover them,
 across the chosen ones and then along them, each placed where it wipes the most of what is
-left (orientation "auto" only). Lanes are spread over each band of the region apart.
+left (orientation "auto" only). Lanes are spread over each band of the region apart. A
+re-plan after a loss keeps to evenly spread lanes over the whole remainder: fill lanes beside a
+loss mark would only find the same unseen hole again.
 
 **Order and losses.** Strokes are taken nearest first from where the pad is. A stroke starts
 at the end farther from every mark when one end is within ``suspect_m`` of a mark (an
@@ -128,15 +130,18 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
                         f"for {list(map_speeds(energy_map))} m/s")
     # Pad centres from which something not yet wiped is within reach.
     useful = dilate(grid.remaining, disc_offsets(REACH_RADIUS_M)) & grid.admissible
+    # Around what the scan shows, lanes per band and fill lanes; after a loss the re-plan stays
+    # as it was (fill lanes beside a loss mark only find the same hole again: more halts).
+    seen = not any(m.kind in ("loss", "miss") for m in grid.marks)
     plans = [p for a in axes for p in _plan_axis(grid, useful, energy_map, np.asarray(start_uv, float),
-                                                   settings, a, speeds)]
+                                                   settings, a, speeds, bands=seen)]
     fitting = [p for p in plans if p.time_s <= time_left_s] or [min(plans, key=lambda p: p.time_s)]
     # The cheapest of the plans that cover (nearly) the most: lanes along one axis may find no
     # piece long enough between defects where the other axis does, and cost nothing for it.
     covers = [_covered(p, grid) for p in fitting]
     fitting = [p for p, n in zip(fitting, covers) if n >= max(covers) - COVER_SLACK * grid.remaining.sum()]
     plan = min(fitting, key=lambda p: (p.bound_j, len(p.strokes)))
-    if settings.orientation == "auto":
+    if settings.orientation == "auto" and seen:
         _fill_pass(plan, grid, energy_map, np.asarray(start_uv, float), settings)
     _apply_limits(plan, grid, np.asarray(start_uv, float), settings, energy_left_j, time_left_s)
     union = np.zeros(grid.uu.shape, bool)
@@ -212,10 +217,11 @@ def _greedy_lanes(left: np.ndarray, useful: np.ndarray, a: int, min_cells: int =
 
 
 def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds,
-               lanes=None) -> list[AreaPlan]:
+               lanes=None, bands: bool = True) -> list[AreaPlan]:
     """The plans of lanes along ``axis``, one per speed: the same strokes, timed and priced
     at each speed (joined so that the slowest stays within ``max_stroke_s``). ``lanes``:
-    the lanes' across-indices (default: spread evenly, ``spacing_m`` at most, per band)."""
+    the lanes' across-indices (default: spread evenly, ``spacing_m`` at most, per band of
+    across-indices with something to wipe, or over all of them without ``bands``)."""
     a = "uv".index(axis)                 # along the lanes
     if not useful.any():
         return [AreaPlan([], orientation=axis, speed_m_s=speed) for speed in speeds]
@@ -226,7 +232,9 @@ def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds,
     # when a defect spans the region: each its own first and last lane, none in the gap).
     if lanes is None:
         lanes = []
-        for c0, c1 in _runs(useful.any(axis=a)):
+        across_useful = useful.any(axis=a)
+        spans = _runs(across_useful) if bands else [tuple(np.flatnonzero(across_useful)[[0, -1]])]
+        for c0, c1 in spans:
             n = int(np.ceil((c1 - c0) / step)) + 1
             lanes += np.round(np.linspace(c0, c1, n)).astype(int).tolist()
     lanes = np.unique(lanes)
