@@ -595,8 +595,17 @@ class WipingEnv(gym.Env):
         done = rows[:first].tolist()
         stats = [period_stats(row, job.inject_j, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl.dt_s)
                  for row in done]
-        for k, period in enumerate(stats):
-            self._period_done(period, job.ref_pos[k, -1], job.ref_quat[k, -1], job.ref_force[k, -1])
+        # _period_done of each period in turn, said once: the count, a halt's time (its first
+        # period's end), and the stats and desired pose of the last period.
+        start = self._step_index
+        if self._halted_at_s is None:
+            halted = next((k for k, period in enumerate(stats) if period.halted), None)
+            if halted is not None:
+                self._halted_at_s = (start + halted + 1) * self.control_period_s
+        self._step_index = start + first
+        self.last_stats = stats[-1]
+        last = first - 1
+        self._desired = (job.ref_pos[last, -1], job.ref_quat[last, -1], float(job.ref_force[last, -1]))
         return stats, rows[:first, periods.R_TCP:periods.R_TCP + 3].copy(), fault
 
     def _advance_one_by_one(self, ref_pos, ref_quat, ref_twist, ref_force_n, n_periods: int):

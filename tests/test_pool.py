@@ -161,6 +161,26 @@ def test_a_compiled_steps_stats_follow_a_reset():
         assert env.last_stats is not None and env.last_stats.steps == env.substeps
 
 
+def test_advance_periods_after_a_halt_records_the_halt_as_period_by_period():
+    """advance_periods' bookkeeping said once for its periods: the halt's time, the count, the
+    desired pose and the stats are those of advance period by period."""
+    from tmskills.envs.wiping import WipingEnv
+    one, twin = WipingEnv(), WipingEnv()
+    for env in (one, twin):
+        env.reset(seed=1)
+        env.step(np.zeros(8))
+        env.halt()
+    n = one.substeps * 4
+    ref = (np.repeat(one._ref_pos[:1], n, 0), np.repeat(one._ref_quat[:1], n, 0), np.zeros((n, 6)),
+           np.full(n, 5.0))
+    stats, _, _ = one.advance_periods(*ref, 4)
+    twin_stats = [twin.advance(*(r[k * 10:(k + 1) * 10] for r in ref))[0] for k in range(4)]
+    assert stats == twin_stats and one.last_stats == twin.last_stats
+    assert one._halted_at_s == twin._halted_at_s == pytest.approx(0.02)
+    assert one._time_s() == twin._time_s()
+    np.testing.assert_array_equal(one._get_obs(), twin._get_obs())
+
+
 def test_the_compiled_square_is_pythons():
     """Python's ``x ** 2`` (the reward's force term) is the C library's pow, which differs from
     x * x in the last bit now and then: the compiled step calls that pow."""
