@@ -98,32 +98,40 @@ def read_scan(model: SurfaceModel, u_m: np.ndarray, v_m: np.ndarray) -> ScanView
 
 def _largest_piece(top: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """The largest piece of seen cells joined through neighbours up to ``REACH_CELLS`` apart
-    (across a row the rays happened to miss) whose tops differ by less than ``STEP_M`` per cell."""
-    label = np.full(top.shape, -1, int)
-    sizes = []
+    (across a row the rays happened to miss) whose tops differ by less than ``STEP_M`` per cell.
+    Union-find over the links, vectorised: hook each link's larger root under its smaller, then
+    compress paths, until no link joins two roots."""
     n, m = top.shape
-    steps = [(da, db, STEP_M * float(np.hypot(da, db)))
-             for da in range(-REACH_CELLS, REACH_CELLS + 1) for db in range(-REACH_CELLS, REACH_CELLS + 1)
-             if 0 < da * da + db * db <= REACH_CELLS * REACH_CELLS]
-    for start in zip(*np.nonzero(seen)):
-        if label[start] >= 0:
-            continue
-        k, size = len(sizes), 0
-        label[start] = k
-        queue = deque([start])
-        while queue:
-            a, b = queue.popleft()
-            size += 1
-            for da, db, step in steps:
-                c, d = a + da, b + db
-                if 0 <= c < n and 0 <= d < m and seen[c, d] and label[c, d] < 0 \
-                        and abs(top[c, d] - top[a, b]) < step:
-                    label[c, d] = k
-                    queue.append((c, d))
-        sizes.append(size)
-    if not sizes:
+    flat = np.arange(n * m).reshape(n, m)
+    top = np.where(seen, top, 0.0)   # unseen cells link to nothing; no inf - inf
+    a_idx, b_idx = [], []
+    for da in range(0, REACH_CELLS + 1):
+        for db in range(-REACH_CELLS, REACH_CELLS + 1):
+            if (da == 0 and db <= 0) or da * da + db * db > REACH_CELLS * REACH_CELLS:
+                continue   # each link once
+            a = (slice(0, n - da), slice(max(-db, 0), m - max(db, 0)))
+            b = (slice(da, n), slice(max(db, 0), m - max(-db, 0)))
+            link = seen[a] & seen[b] & (np.abs(top[a] - top[b]) < STEP_M * np.hypot(da, db))
+            a_idx.append(flat[a][link])
+            b_idx.append(flat[b][link])
+    a_idx, b_idx = np.concatenate(a_idx), np.concatenate(b_idx)
+    parent = np.arange(n * m)
+    while True:
+        pa, pb = parent[a_idx], parent[b_idx]
+        apart = pa != pb
+        if not apart.any():
+            break
+        np.minimum.at(parent, np.maximum(pa, pb)[apart], np.minimum(pa, pb)[apart])
+        while True:
+            up = parent[parent]
+            if np.array_equal(up, parent):
+                break
+            parent = up
+    roots = parent.reshape(n, m)
+    if not seen.any():
         return np.zeros(top.shape, bool)
-    return label == int(np.argmax(sizes))
+    size = np.bincount(roots[seen], minlength=n * m)
+    return seen & (roots == int(np.argmax(size)))
 
 
 def _close(mask: np.ndarray, r: int) -> np.ndarray:
