@@ -17,9 +17,11 @@ lowest. No estimator runs here: planning a 40 x 40 cm panel takes milliseconds.
 remains -- pieces between a hole (or a mark) and the region's edge too short for a lane, a
 band beside a hole the evenly spread lanes pass at a distance -- more lanes cover them,
 across the chosen ones and then along them, each placed where it wipes the most of what is
-left (orientation "auto" only). Lanes are spread over each band of the region apart. A
-re-plan after a loss keeps to evenly spread lanes over the whole remainder: fill lanes beside a
-loss mark would only find the same unseen hole again.
+left (orientation "auto" only). Lanes are spread over each band of the region apart, and of
+the plans along u and v the cheapest among those that cover (nearly) the most is taken. A
+re-plan after a loss keeps to the cheapest plan (with any stroke) of lanes spread evenly over
+the whole remainder: lanes pressed toward a loss mark would only find the same unseen hole
+again.
 
 **Order and losses.** Strokes are taken nearest first from where the pad is. A stroke starts
 at the end farther from every mark when one end is within ``suspect_m`` of a mark (an
@@ -130,16 +132,20 @@ def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: Pla
                         f"for {list(map_speeds(energy_map))} m/s")
     # Pad centres from which something not yet wiped is within reach.
     useful = dilate(grid.remaining, disc_offsets(REACH_RADIUS_M)) & grid.admissible
-    # Around what the scan shows, lanes per band and fill lanes; after a loss the re-plan stays
-    # as it was (fill lanes beside a loss mark only find the same hole again: more halts).
+    # Around what the scan shows: lanes per band, the plan that covers most, fill lanes. After
+    # a loss the re-plan keeps to the cheapest plan of evenly spread lanes (lanes pressed toward
+    # a loss mark only find the same unseen hole again: more halts, more energy).
     seen = not any(m.kind in ("loss", "miss") for m in grid.marks)
     plans = [p for a in axes for p in _plan_axis(grid, useful, energy_map, np.asarray(start_uv, float),
                                                    settings, a, speeds, bands=seen)]
     fitting = [p for p in plans if p.time_s <= time_left_s] or [min(plans, key=lambda p: p.time_s)]
     # The cheapest of the plans that cover (nearly) the most: lanes along one axis may find no
     # piece long enough between defects where the other axis does, and cost nothing for it.
-    covers = [_covered(p, grid) for p in fitting]
-    fitting = [p for p, n in zip(fitting, covers) if n >= max(covers) - COVER_SLACK * grid.remaining.sum()]
+    if seen:
+        covers = [_covered(p, grid) for p in fitting]
+        fitting = [p for p, n in zip(fitting, covers) if n >= max(covers) - COVER_SLACK * grid.remaining.sum()]
+    else:   # after a loss as before, but never a plan of no strokes beside one that has some
+        fitting = [p for p in fitting if p.strokes] or fitting
     plan = min(fitting, key=lambda p: (p.bound_j, len(p.strokes)))
     if settings.orientation == "auto" and seen:
         _fill_pass(plan, grid, energy_map, np.asarray(start_uv, float), settings)
