@@ -62,11 +62,14 @@ def test_the_compiled_loop_releases_the_gil():
     assert len(during) > 100, f"the other thread ran {len(during)} lines during the call"
 
 
+@pytest.mark.parametrize("backend", ["pool", "threads"])
 @pytest.mark.parametrize("env_id", IDS)
-def test_make_vec_reaches_the_threaded_vector_env(env_id):
-    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point",
+def test_make_vec_reaches_the_pool_or_the_threaded_vector_env(env_id, backend):
+    from tmskills.envs.pool import PoolVectorEnv
+    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", backend=backend,
                         **({"n_skills": 2} if "Tank" in env_id else {}))
-    assert isinstance(envs, ThreadVectorEnv) and envs.num_envs == 2
+    assert isinstance(envs, PoolVectorEnv if backend == "pool" else ThreadVectorEnv) and envs.num_envs == 2
+    assert (type(envs) is ThreadVectorEnv) == (backend == "threads")
     assert envs.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
     assert envs.spec.max_episode_steps == gym.spec(env_id).max_episode_steps
     limits = envs.call("get_wrapper_attr", "_max_episode_steps")
@@ -79,7 +82,8 @@ def test_the_threaded_vector_env_equals_single_envs_with_the_same_seeds(env_id):
     """Every observation, reward and end flag bit for bit, across the autoreset (NEXT_STEP:
     the step after an end resets that env, reward 0)."""
     kwargs = KWARGS[env_id]
-    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
+    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", backend="threads",
+                        **kwargs)
     singles = [gym.make(env_id, **kwargs) for _ in range(2)]
     obs, _ = envs.reset(seed=[3, 8])
     single_obs = [e.reset(seed=s)[0] for e, s in zip(singles, (3, 8))]
