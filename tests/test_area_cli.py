@@ -175,6 +175,10 @@ def test_limits_that_pay_for_no_stroke_are_refused_before_anything_runs(model_di
                               "--time-s", "0.5", "--out", str(out))
     assert code == 2 and "pay for none of the" in err and "--time-s" in err and "\n" not in err
     assert not out.exists()                         # not even the lane map it built
+    code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar", "--region", SQUARE,
+                              "--time-s", "0.5", "--map", str(tmp_path / "new" / "maps" / "m.npz"),
+                              "--out", str(out))
+    assert code == 2 and not (tmp_path / "new").exists() and not out.exists()   # nor the folders for it
 
 
 def test_ctrl_c_mid_job_keeps_what_was_done(model_dir, planar_map, tmp_path, capsys, monkeypatch):

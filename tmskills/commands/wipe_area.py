@@ -76,6 +76,11 @@ def _run_locked(args: argparse.Namespace, out: Path) -> int:
     plan_on = args.plan_on or args.surface
     map_path = Path(args.map) if args.map else out / f"lane_map_{plan_on}.npz"
     map_is_new = not map_path.exists()
+    made = None                       # the first folder saving the map would create
+    if not map_path.parent.exists():
+        made = map_path.parent
+        while not made.parent.exists():
+            made = made.parent
     try:
         job = area_job(args.model, args.surface, plan_on=plan_on, region=args.region,
                        energy_j=args.energy_j, time_s=args.time_s, recover=not args.no_recovery,
@@ -85,6 +90,8 @@ def _run_locked(args: argparse.Namespace, out: Path) -> int:
     except BaseException:
         if map_is_new:   # a refused job leaves nothing behind, not even the map it built
             map_path.unlink(missing_ok=True)
+            if made is not None:
+                _remove_empty(map_path.parent, made)
         raise
     plan = job.plan
     for defect in job.scan.defects:
@@ -119,6 +126,17 @@ def _run_locked(args: argparse.Namespace, out: Path) -> int:
     else:
         print(report_line(args.surface, summary, out))
     return code
+
+
+def _remove_empty(folder: Path, top: Path) -> None:
+    """Remove ``folder`` and its parents up to ``top`` (folders the job made) while they are empty."""
+    if folder != top and top not in folder.parents:
+        return
+    while folder.is_dir() and not any(folder.iterdir()):
+        folder.rmdir()
+        if folder == top:
+            break
+        folder = folder.parent
 
 
 def _write_summary(summary: dict, args, plan_on: str, out: Path) -> str:
