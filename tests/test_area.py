@@ -327,3 +327,26 @@ def test_a_transit_the_check_refuses_is_run_slower_and_never_refused_silently(pl
     s = AreaJob("planar", planar, _map(planar), _power, region, settings=settings).run()
     assert s["refusals"] and all("the transit to it" in r["reason"] for r in s["refusals"])
     assert s["ended_by"] in ("done", "100 strokes refused") and s["strokes_run"] >= 1 and s["hits"] == 0
+
+
+def test_a_step_the_scan_shows_is_kept_off_and_transits_pass_over_it(monkeypatch):
+    """A 6 x 6 cm block 3 cm high on a flat patch: the scan shows it above the surface, the pad
+    keeps off it, and a transit across it goes 1 cm over its top (beside it: 2 cm, as always)."""
+    from tmskills.area.job import AreaJob
+    from tmskills.area.transit import LIFT_M
+    from tmskills.cell.surfaces import SURFACES, Surface
+
+    def block(x, y):
+        return 0.03 * ((np.abs(x) < 0.03) & (np.abs(y) < 0.03))
+
+    monkeypatch.setitem(SURFACES, "area_test_step", Surface("area_test_step", height=block, grid_m=0.005))
+    model = scanned_surface("area_test_step")
+    grid, scan = AreaJob.see(model, [Region.whole(model.extent_uv)])
+    assert [d["kind"] for d in scan.defects] == ["above"] and 30 <= scan.to_dict()["absent_cm2"] <= 40
+    centre = model.to_uvw(np.array([[0.52, 0.0, 0.3]]))[0]          # the patch centre, world (x, y)
+    assert not grid.admissible[np.hypot(grid.uu - centre[0], grid.vv - centre[1]) < 0.03 + 0.025].any()
+    w = float(np.median(scan.model.points_uvw[:, 2]))
+    across = scan.transit_lift_m([centre[0] - 0.1, centre[1], w], [centre[0] + 0.1, centre[1], w], LIFT_M)
+    beside = scan.transit_lift_m([centre[0] - 0.1, centre[1] + 0.1, w], [centre[0] + 0.1, centre[1] + 0.1, w],
+                                 LIFT_M)
+    assert across == pytest.approx(0.04, abs=0.002) and beside == LIFT_M

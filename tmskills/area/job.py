@@ -37,7 +37,8 @@ from tmskills.area.planner import AreaPlan, PlanSettings, Stroke, plan_area
 from tmskills.area.region import Region
 from tmskills.area.retreat import Retreat
 from tmskills.area.scan_view import CLEARANCE_M, ScanView, read_scan
-from tmskills.area.transit import TRANSIT_STIFFNESS_N_M, transit_bound_j, transit_schedule, transit_skill
+from tmskills.area.transit import (LIFT_M, TRANSIT_STIFFNESS_N_M, transit_bound_j, transit_schedule,
+                                   transit_skill)
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.learn.heatmap import EnergyMap
@@ -358,8 +359,11 @@ class AreaJob:
         tcp, q = self._tcp(), self._quat()
         n0 = -tool_axes(q)
         n1 = -tool_axes(skill.quat[0])
+        ends = self.model.to_uvw(np.stack([tcp, skill.position_m[0]]))
+        lift_m = self.scan.transit_lift_m(ends[0], ends[1], LIFT_M)   # over a step the scan shows
         for slow in (1.0, 2.0, 4.0):
-            transit = transit_skill(tcp, q, n0, skill.position_m[0], skill.quat[0], n1, slow=slow)
+            transit = transit_skill(tcp, q, n0, skill.position_m[0], skill.quat[0], n1, lift_m=lift_m,
+                                    slow=slow)
             try:
                 transit.check_executable(self.env.control_period_s)
                 break

@@ -23,7 +23,8 @@ The job keeps pad centres ``CLEARANCE_M`` from absent cells (the pad's rim 5 mm 
 surface that is there, as :data:`tmskills.skills.patterns.MARGIN_M` keeps it inside the scanned
 patch) and plans on a model fitted to the surface's own points only, in the scan's frame
 (the same (u, v) a region is given in). A scan with nothing absent leaves the model as it
-was: the plan on an ordinary surface does not change.
+was: the plan on an ordinary surface does not change. A transit passes what the scan shows
+above the surface (a step) ``RAISED_CLEARANCE_M`` over its top (:meth:`ScanView.transit_lift_m`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from tmskills.area.coverage import CELL_M, dilate, disc_offsets
+from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.skills.patterns import MARGIN_M
 from tmskills.skills.surface_model import SurfaceModel
 
@@ -56,12 +58,30 @@ class ScanView:
     absent: np.ndarray                   # (nu, nv) cells inside the patch where it does not
     model: SurfaceModel                  # fitted to the surface's own points (the input if none is absent)
     defects: list[dict] = field(default_factory=list)   # one per absent piece: kind, area, where
+    raised_uvw: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   # points above the surface
+
+    def transit_lift_m(self, p0_uvw, p1_uvw, lift_m: float) -> float:
+        """How far out a transit from ``p0_uvw`` to ``p1_uvw`` (pad centres, the scan's frame)
+        must go so that its straight move clears every raised point within the pad's radius
+        and ``RAISED_CLEARANCE_M`` of its path by ``RAISED_CLEARANCE_M``: ``lift_m`` at least."""
+        if not len(self.raised_uvw):
+            return lift_m
+        p0, p1 = np.asarray(p0_uvw, float), np.asarray(p1_uvw, float)
+        d = p1[:2] - p0[:2]
+        t = np.clip((self.raised_uvw[:, :2] - p0[:2]) @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
+        off = np.linalg.norm(self.raised_uvw[:, :2] - (p0[:2] + t[:, None] * d), axis=1)
+        near = off < PAD_RADIUS_M + RAISED_CLEARANCE_M
+        if not near.any():
+            return lift_m
+        below = self.raised_uvw[near, 2] - (p0[2] + t[near] * (p1[2] - p0[2]))
+        return max(lift_m, float(below.max()) + RAISED_CLEARANCE_M)
 
     def to_dict(self) -> dict:
         return {"absent_cm2": float(self.absent.sum() * CELL_CM2), "defects": self.defects}
 
 
 CELL_CM2 = (100 * CELL_M) ** 2
+RAISED_CLEARANCE_M = 0.01   # a transit passes a step this far above it (and this far beside the pad)
 
 
 def read_scan(model: SurfaceModel, u_m: np.ndarray, v_m: np.ndarray) -> ScanView:
@@ -82,18 +102,25 @@ def read_scan(model: SurfaceModel, u_m: np.ndarray, v_m: np.ndarray) -> ScanView
     ring = np.zeros(shape, bool)
     ring[[0, -1], :] = ring[:, [0, -1]] = True
     absent = ~present & ~(ring & ~seen)
-    defects = []
+    defects, kept_pieces = [], []
     for piece in _pieces(absent):
         area = float(piece.sum() * CELL_CM2)
         if area < MIN_DEFECT_CM2:
             absent &= ~piece
             continue
         defects.append(_describe(piece, seen, top, surface, u_m, v_m, area))
+        kept_pieces.append(piece)
     if not absent.any():
         return ScanView(present | ~absent, absent, model, [])
     keep = inside.copy()
     keep[inside] = present[i[inside], j[inside]] & (pts[inside, 2] >= top[i[inside], j[inside]] - STEP_M)
-    return ScanView(~absent, absent, replace(model, points_uvw=pts[keep]), defects)
+    raised = np.zeros(shape, bool)
+    for piece, defect in zip(kept_pieces, defects):
+        if defect["kind"] == "above":
+            raised |= piece
+    up = inside.copy()
+    up[inside] = raised[i[inside], j[inside]]
+    return ScanView(~absent, absent, replace(model, points_uvw=pts[keep]), defects, pts[up])
 
 
 def _largest_piece(top: np.ndarray, seen: np.ndarray) -> np.ndarray:
