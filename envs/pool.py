@@ -849,7 +849,7 @@ class PoolVectorEnv(ThreadVectorEnv):
         infos: dict = {}
         if compiled:
             infos = core.merge_infos(infos, compiled, mixed=len(compiled) < n)
-        done = set(compiled)
+        done, pairs = set(compiled), []
         for i in range(n):
             if i in done:
                 continue
@@ -865,8 +865,82 @@ class PoolVectorEnv(ThreadVectorEnv):
                     obs, info = self.envs[i].reset()
             observations[i] = obs
             self._rewards[i], self._terminations[i], self._truncations[i] = reward, terminated, truncated
-            infos = self._add_info(infos, info, i)
+            pairs.append((i, info))
+        infos = self._merge_infos(infos, pairs)
         self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        return infos
+
+    def _merge_infos(self, infos: dict, pairs: list) -> dict:
+        """``_add_info(infos, info, i)`` for every ``(i, info)`` of ``pairs`` in turn, key by key
+        instead of env by env (one array operation per key where the values are numbers or
+        arrays): the same arrays, dtypes and masks (an array's dtype is that of the first env's
+        value, as Gymnasium's)."""
+        if len(pairs) < 2:
+            for i, info in pairs:
+                infos = self._add_info(infos, info, i)
+            return infos
+        n = self.num_envs
+        first_keys = pairs[0][1].keys()
+        if not infos and len(pairs) == n and all(info.keys() == first_keys for _, info in pairs):
+            return self._merge_alike(infos, [info for _, info in pairs])
+        keys: dict = {}
+        for _, info in pairs:
+            keys.update(dict.fromkeys(info))
+        for key in keys:
+            present = [(i, info[key]) for i, info in pairs if key in info]
+            first = present[0][1]
+            if key == "final_obs" or isinstance(first, dict):
+                for i, info in pairs:
+                    if key in info:
+                        infos = self._add_info(infos, {key: info[key]}, i)
+                continue
+            idx = [i for i, _ in present]
+            array = infos.get(key)
+            kind = type(first)
+            numeric = kind in (int, float, bool) or issubclass(kind, np.number)
+            if array is None:
+                if numeric:
+                    array = np.zeros(n, dtype=kind)
+                elif isinstance(first, np.ndarray):
+                    array = np.zeros((n, *first.shape), dtype=first.dtype)
+                else:
+                    array = np.full(n, fill_value=None, dtype=object)
+            if array.dtype != object and (numeric or isinstance(first, np.ndarray)):
+                values = [v for _, v in present]
+                array[idx] = np.stack(values) if isinstance(first, np.ndarray) else values
+            else:
+                for i, value in present:
+                    array[i] = value
+            mask = infos.get(f"_{key}")
+            if mask is None:
+                mask = np.zeros(n, dtype=np.bool_)
+            mask[idx] = True
+            infos[key], infos[f"_{key}"] = array, mask
+        return infos
+
+    def _merge_alike(self, infos: dict, dicts: list[dict]) -> dict:
+        """:meth:`_merge_infos` where every env has an info with the same keys (the common
+        case): one array per key straight from its column, one mask for all keys."""
+        n = len(dicts)
+        keys = list(dicts[0])
+        mask = np.ones(n, dtype=np.bool_)
+        for key, column in zip(keys, zip(*(tuple(info.values()) for info in dicts))):
+            first = column[0]
+            kind = type(first)
+            if key == "final_obs" or isinstance(first, dict):
+                for i, info in enumerate(dicts):
+                    infos = self._add_info(infos, {key: info[key]}, i)
+                continue
+            if kind in (int, float, bool) or issubclass(kind, np.number):
+                array = np.array(column, dtype=kind)
+            elif isinstance(first, np.ndarray) and all(
+                    isinstance(v, np.ndarray) and v.shape == first.shape for v in column):
+                array = np.stack(column).astype(first.dtype, copy=False)
+            else:
+                array = np.full(n, fill_value=None, dtype=object)
+                for i, value in enumerate(column):
+                    array[i] = value
+            infos[key], infos[f"_{key}"] = array, mask
         return infos
 
 

@@ -181,6 +181,30 @@ def test_advance_periods_after_a_halt_records_the_halt_as_period_by_period():
     np.testing.assert_array_equal(one._get_obs(), twin._get_obs())
 
 
+@pytest.mark.parametrize("env_id", ["tmskills/WipeDirt-v1", "tmskills/TankSchedule-v1"])
+def test_the_pools_info_merge_is_gymnasiums_env_by_env(env_id):
+    """The pool merges its envs' infos key by key; Gymnasium's _add_info env by env: the same
+    keys, arrays, dtypes and masks (an env with fewer keys, a NaN action's, among them)."""
+    envs = _pool(env_id, n=4, threads=1)
+    envs.reset(seed=0)
+    singles = [gym.make(env_id, **KWARGS[env_id]) for _ in range(4)]
+    full = [(i, e.reset(seed=i)[1]) for i, e in enumerate(singles)]
+    for i, e in enumerate(singles[:2]):  # infos of a step, beside those of a reset
+        full[i] = (i, e.step(e.action_space.sample() * 0)[4])
+    mixed = full[:3] + [(3, {"fault": pool.NAN_ACTION, "unstable": True})]
+    for pairs in (full, mixed):  # every env alike (one column per key), and not
+        merged, reference = envs._merge_infos({}, pairs), {}
+        for i, info in pairs:
+            reference = gym.vector.VectorEnv._add_info(envs, reference, info, i)
+        assert merged.keys() == reference.keys()
+        for key, want in reference.items():
+            got = merged[key]
+            assert got.dtype == want.dtype and got.shape == want.shape, key
+            assert all(np.array_equal(g, w) if isinstance(w, np.ndarray) else g == w
+                       for g, w in zip(got, want)), key
+    envs.close()
+
+
 def test_the_compiled_square_is_pythons():
     """Python's ``x ** 2`` (the reward's force term) is the C library's pow, which differs from
     x * x in the last bit now and then: the compiled step calls that pow."""
