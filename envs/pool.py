@@ -37,21 +37,20 @@ import ctypes
 import ctypes.util
 import math
 import time
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.error import ClosedEnvironmentError
 from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
+from llvmlite import ir
 from numba import carray, njit, types
 from numba.extending import intrinsic
 
 from tmskills import mujoco_c
 from tmskills.cell import linalg
 from tmskills.control import tank, ufic
-from llvmlite import ir
-
 from tmskills.envs import faults, periods, wiping
 from tmskills.envs.vector import ThreadVectorEnv, Workers, copy_infos, default_threads, thread_vec_env_class
 from tmskills.envs.wiping import WipingEnv
@@ -766,7 +765,7 @@ class Solo:
         self.steps += 1
         return core.result_of(0)
 
-    _all = [0]
+    _all = (0,)
 
 
 def check_actions(actions, space: gym.spaces.Box, n: int) -> np.ndarray:
@@ -1042,4 +1041,4 @@ wiping_v0 = pool_vector_entry("tmskills/Wiping-v0")
 wipe_dirt_v1 = pool_vector_entry("tmskills/WipeDirt-v1")
 tank_schedule_v1 = pool_vector_entry("tmskills/TankSchedule-v1")
 
-__all__ = ["PoolCore", "PoolVectorEnv", "pool_vec_env", "default_threads", "MAX_ENVS"]
+__all__ = ["MAX_ENVS", "PoolCore", "PoolVectorEnv", "Solo", "default_threads", "pool_vec_env"]
