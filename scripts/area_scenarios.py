@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tmskills.area import AreaJob, JobLimits, PlanSettings, Region
 import tmskills.area.surfaces  # noqa: F401  (registers curved_pocket)
+from tmskills.area import AreaJob, JobLimits, PlanSettings, Region
 from tmskills.area.api import lane_map_for, model_digest
 from tmskills.io import atomic_write
 from tmskills.learn.checkpoint import model_file

@@ -197,8 +197,8 @@ def test_ctrl_c_mid_job_keeps_what_was_done(model_dir, planar_map, tmp_path, cap
     monkeypatch.setattr(AreaJob, "_advance", ctrl_c_at_3_s)
     before = planar_map.read_bytes()
     out = tmp_path / "o"
-    code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar", "--region", SQUARE,
-                              "--map", str(planar_map), "--no-progress", "--out", str(out))
+    code, _, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar", "--region", SQUARE,
+                            "--map", str(planar_map), "--no-progress", "--out", str(out))
     summary = json.loads((out / "summary.json").read_text())
     assert code == 130 and summary["ended_by"] == "interrupted" and summary["strokes_run"] == 1
     assert 0 < summary["coverage"]["wiped_cm2"] <= summary["coverage"]["reachable_cm2"]

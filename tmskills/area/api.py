@@ -105,11 +105,10 @@ def area_job(model_path, surface: str, *, plan_on: str | None = None, region: st
     (default: ``surface`` itself; name an ordinary surface to leave the defect unseen).
     ``map_path``: the lane map to load (or build and save); ``map_is_cache``: it is the job's
     own file, rebuilt over if it holds another map (see :func:`lane_map_for`)."""
-    from tmskills.learn.evaluate import load_estimator
-    from tmskills.learn.checkpoint import model_file
-    from tmskills.morph.calibration import load_calibration
-
     from tmskills.cell.surfaces import get_surface
+    from tmskills.learn.checkpoint import model_file
+    from tmskills.learn.evaluate import load_estimator
+    from tmskills.morph.calibration import load_calibration
 
     get_surface(surface)   # an unknown name fails here, before anything is loaded
     plan_on = plan_on or surface

@@ -132,7 +132,7 @@ def _largest_piece(top: np.ndarray, seen: np.ndarray) -> np.ndarray:
     flat = np.arange(n * m).reshape(n, m)
     top = np.where(seen, top, 0.0)   # unseen cells link to nothing; no inf - inf
     a_idx, b_idx = [], []
-    for da in range(0, REACH_CELLS + 1):
+    for da in range(REACH_CELLS + 1):
         for db in range(-REACH_CELLS, REACH_CELLS + 1):
             if (da == 0 and db <= 0) or da * da + db * db > REACH_CELLS * REACH_CELLS:
                 continue   # each link once

@@ -174,10 +174,10 @@ _DEFECT = {"unseen": "where it sees no surface", "below": "below the surface (a 
 def report_line(surface: str, summary: dict, out) -> str:
     """The command's one line: the figures of ``summary`` (one account: wiped <= reachable)."""
     c, e, left = summary["coverage"], summary["energy"], summary["left"]
-    parts = [f"{surface}: wiped {100 * c['coverage_of_reachable']:.1f} % of the reachable region "
-             f"({c['wiped_cm2']:.0f} of {c['reachable_cm2']:.0f} cm^2)",
-             f"{summary['halts']} halts, {summary['misses']} misses, {summary['recoveries']} recoveries, "
-             f"{summary['hits']} hits",
+    parts = [(f"{surface}: wiped {100 * c['coverage_of_reachable']:.1f} % of the reachable region "
+              f"({c['wiped_cm2']:.0f} of {c['reachable_cm2']:.0f} cm^2)"),
+             (f"{summary['halts']} halts, {summary['misses']} misses, {summary['recoveries']} recoveries, "
+              f"{summary['hits']} hits"),
              f"energy {e['used_j']:.2f} J (plan bound {e['plan_bound_j']:.2f} J)"]
     why = [f"{v:.0f} cm^2 {k}" for k, v in (("absent in the scan", left["absent_in_scan_cm2"]),
                                              ("kept out (marks, clearances, given up)", left["kept_out_cm2"]),
