@@ -26,10 +26,14 @@ R_HALTED = ufic.N_OUT + 5      # 1.0 when halted
 N_ROW = ufic.N_OUT + 6
 
 
+# Globals, not closure variables: numba keys a cached function on its closure's contents, and a
+# dispatcher's (its uuid) differs in every process, so the cache was never hit (every process
+# compiled run_periods afresh, seconds on its first call).
+_run_substeps, _fault_code = ufic.run_substeps, faults.fault_code
+
+
 def _compile(inlined_sources: str):
     """Cached like ``ufic.run_substeps`` (see there), keyed by the files whose code it runs."""
-
-    run_substeps, fault_code = ufic.run_substeps, faults.fault_code
 
     @njit(cache=True, nogil=True)
     def run_periods(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
@@ -46,13 +50,13 @@ def _compile(inlined_sources: str):
         no_ticks = np.zeros((ufic.N_TICK, 0))
         for c in range(first, rows.shape[0]):
             out[:] = 0.0
-            run_substeps(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
+            _run_substeps(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
                          qfrc_bias, ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos[c],
                          ref_quat[c], ref_twist[c], ref_force[c], q_posture, params, state, out,
                          last_wrench, board_adr, no_ticks, ft_noise[c])
             for i in range(ufic.N_OUT):
                 rows[c, i] = out[i]
-            code = fault_code(qvel, warnings, watched, warning_base, out[ufic.O_WRENCH:ufic.O_WRENCH + 6],
+            code = _fault_code(qvel, warnings, watched, warning_base, out[ufic.O_WRENCH:ufic.O_WRENCH + 6],
                               site_xpos[tcp_site], limits, bound, offset_m)
             rows[c, R_FAULT] = code
             for i in range(3):

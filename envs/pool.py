@@ -322,10 +322,13 @@ def _wiping_end(cfns, f_d, a, ep, rows, ref_pos, ref_quat, ref_force, params, st
     info[I_TRUNCATED] = 1.0 if truncated and not unstable else 0.0
 
 
+# A global, not a closure variable: numba keys a cached function on its closure's contents,
+# and a dispatcher's (its uuid) differs in every process, so the cache would never be hit.
+_run_periods = periods.run_periods
+
+
 def _compile(inlined_sources: str):
     """Cached like ``ufic.run_substeps`` (see there), keyed by the files whose code it runs."""
-
-    run_periods = periods.run_periods
 
     @njit(cache=True, nogil=True)
     def run_lane(fns, cfns, table, lane, firsts):
@@ -361,7 +364,7 @@ def _compile(inlined_sources: str):
                     carray(_f64_at(r[F_ALL_POS]), (n_ref, 3)), carray(_f64_at(r[F_ALL_QUAT]), (n_ref, 4)),
                     carray(_f64_at(r[F_ALL_TWIST]), (n_ref, 6)), ref_pos, ref_quat, ref_twist,
                     ref_force, state)
-            firsts[i] = run_periods(
+            firsts[i] = _run_periods(
                 fns, r[F_MODEL], r[F_DATA], qpos, qvel, site_xpos, site_xmat,
                 carray(_f64_at(r[F_SENSOR]), (r[F_NSENSOR],)),
                 carray(_f64_at(r[F_QFRC_BIAS]), (r[F_NV],)), carray(_f64_at(r[F_CTRL]), (r[F_NU],)),

@@ -205,6 +205,22 @@ def test_the_pools_info_merge_is_gymnasiums_env_by_env(env_id):
     envs.close()
 
 
+def test_a_new_process_loads_the_compiled_steps_from_numbas_cache():
+    """The pool's lane and advance_periods' call come from numba's disk cache in a new process
+    (they were compiled afresh in every process while they held a dispatcher in their closure,
+    whose cache key changes from process to process: seconds on every first step)."""
+    import subprocess
+    import sys
+    code = ("import numpy as np; from tmskills.envs import periods, pool; from tmskills.tasks import WipeDirtEnv; "
+            "from tmskills.envs.wiping import WipingEnv; e = WipeDirtEnv(); e.reset(seed=0); "
+            "e.step(np.zeros(3, np.float32)); w = WipingEnv(); w.reset(seed=0); w.step(np.zeros(8)); "
+            "print(sum(periods.run_periods.stats.cache_misses.values()) + "
+            "sum(pool.run_lane.stats.cache_misses.values()))")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+            for _ in range(2)]
+    assert runs[1].stdout.split()[-1] == "0", runs[1].stdout
+
+
 def test_the_compiled_square_is_pythons():
     """Python's ``x ** 2`` (the reward's force term) is the C library's pow, which differs from
     x * x in the last bit now and then: the compiled step calls that pow."""
