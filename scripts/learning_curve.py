@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -130,7 +131,9 @@ def main(argv=None) -> int:
         raise UserError(f"--draws must be at least 1, got {args.draws}")
     cfg = FinetuneConfig(epochs=args.epochs, lr=args.lr, adapt=args.adapt, seed=args.seed)
     estimator = load_estimator(args.model)
-    df = load_dataset(args.data, splits=("train", "test"))
+    with warnings.catch_warnings():   # an older record's missing plans: said below, once
+        warnings.filterwarnings("ignore", message=".*runs were recorded without their plan")
+        df = load_dataset(args.data, splits=("train", "test"))
     train, test = df[df["split"] == "train"], df[df["split"] == "test"]
     if test.empty or train.empty:
         missing = " and ".join(s for s, part in (("'train'", train), ("'test'", test)) if part.empty)

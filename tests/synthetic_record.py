@@ -4,7 +4,8 @@ The skills are :mod:`synthetic_data`'s, on surface ``robot`` at one friction, th
 ``gain`` times the synthetic label (another plant draws more: franky-sim's FR3 drew 1.51x the
 simulator's energy on the same plans). The manifest is a record's (``source: franka``, one run
 per skill, no collection config); ``plan_identity=False`` leaves the runs without the plan
-identity (pattern, seed, f_d, speed, duration, CSV sha256), as older records are.
+identity (pattern, seed, f_d, speed, duration, CSV sha256), as older records are (``load_dataset``
+warns for them).
 """
 
 from __future__ import annotations

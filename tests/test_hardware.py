@@ -383,7 +383,35 @@ def test_older_records_without_plans_load_with_a_warning(on_box, tmp_path, line)
     (out / "manifest.json").write_text(json.dumps(manifest))
     with pytest.warns(UserWarning, match="1 of 1 runs were recorded without their plan"):
         assert record.run_plans(out) == [None]
-    assert len(load_dataset(out)) == 71
+    with pytest.warns(UserWarning, match=f"{out}: 1 of 1 runs were recorded without their plan") as caught:
+        assert len(load_dataset(out)) == 71
+    assert len(caught) == 1                               # once, naming the folder
+
+
+def test_a_collections_faulted_and_halted_runs_are_rejected_with_their_reason_not_labels(on_box, tmp_path, line):
+    """A collection records every run; one that faulted (no contact: the pad never touched) or was
+    halted (the surface ended) is a rejected skill with its reason, no rows; the record loads
+    with the good run only, and is complete once the planned count ran."""
+    from tmskills.commands.franka import DEFAULT_ROBOT_CONFIG
+    from tmskills.data import load_config
+    from tmskills.data.config import jobs_for
+    from tmskills.hardware import collection
+    config = load_config(str(DEFAULT_ROBOT_CONFIG), preset="quick", out=str(tmp_path / "rec"))
+    jobs = jobs_for(config)
+    block = collection.collection_block(config, jobs)
+    runs = [("wipe", _part(line, 3.0)), ("above", _part(line, 2.0)), ("edge", line)]
+    for (name, skill), job in zip(runs, jobs):
+        why = collection.rejection(on_box[name], config)
+        out = record.append_run(tmp_path / "rec", on_box[name], skill, split=job.split,
+                                skill_id=collection.skill_id(job), rejected=why, collection=block)
+    manifest = json.loads((out / "manifest.json").read_text())
+    rejected = manifest["skills_rejected"]
+    assert sorted(rejected) == [collection.skill_id(j) for j in jobs[1:]]
+    assert rejected[collection.skill_id(jobs[1])].startswith("no contact 1 s after the plan's contact")
+    assert rejected[collection.skill_id(jobs[2])].startswith("halted by the contact watch at t = 3.")
+    assert manifest["complete"] and manifest["skills_kept"] == 1 and manifest["splits"] == {jobs[0].split: 1}
+    frame = load_dataset(out)
+    assert list(frame["skill_id"].unique()) == [collection.skill_id(jobs[0])] and len(frame) == 301
 
 
 def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_path, capsys, line,
@@ -495,3 +523,84 @@ def test_model_runs_take_the_margin_of_the_stored_calibration(tmp_path, capsys, 
     cal.save_calibration(path, cal.Calibration(0.95, 1.0745, tuple(np.linspace(0.9, 1.1, 30))))
     budget, margin = _budget(args, line)
     assert margin["source"] == "calibration" and budget.margin == pytest.approx(0.0745)
+
+
+def _collect(out, *extra):
+    """``tmskills franka collect --sim --quick`` in a child process (one franky-sim per process)."""
+    import subprocess
+    import sys
+    return subprocess.Popen([sys.executable, "-m", "tmskills.cli", "franka", "collect", "--sim", "--quick",
+                             "--out", str(out), "--speed-factor", "0.5", "--no-progress", "--json", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_collect_records_a_config_resumes_after_sigterm_and_its_data_feeds_the_learning_loop(tmp_path, capsys):
+    """`tmskills franka collect --sim --quick`: the config's three planned 2 s lines (one per
+    split), stopped by SIGTERM after the first run and resumed; the record has the config's
+    hash, each run's plan identity (its CSV's sha256, seed, f_d, speed, duration as planned),
+    loads with load_dataset, and evaluate, finetune and calibrate take it."""
+    import hashlib
+    import time
+    from synthetic_data import make_frame
+    from tmskills.cli import main
+    from tmskills.commands.franka import DEFAULT_ROBOT_CONFIG
+    from tmskills.data import load_config
+    from tmskills.data.config import jobs_for
+    from tmskills.learn import TrainConfig, train
+    out = tmp_path / "rec"
+    child = _collect(out)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and child.poll() is None:   # SIGTERM once a run is recorded
+        if (out / "manifest.json").exists() and json.loads((out / "manifest.json").read_text())["runs"]:
+            child.send_signal(signal.SIGTERM)
+            break
+        time.sleep(0.1)
+    stdout, stderr = child.communicate(timeout=240)
+    assert child.returncode == 143, stderr[-2000:]
+    first = json.loads(stdout)
+    assert first["stopped_by"] == "SIGTERM" and 1 <= first["runs_done"] < 3 and not first["complete"]
+    assert "stopped safely (SIGTERM)" in stderr and "--resume" in stderr
+    with pytest.raises(UserError, match="incomplete robot collection"):
+        load_dataset(out)
+    # Refused before anything moves (nothing starts: exit 2, one line): no --resume, another config.
+    assert main(["franka", "collect", "--sim", "--quick", "--out", str(out)]) == 2
+    assert "already holds a robot collection; pass --resume" in capsys.readouterr().err
+    assert main(["franka", "collect", "--sim", "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "recorded with a different config" in err
+
+    stdout, stderr = _collect(out, "--resume").communicate(timeout=300)
+    done = json.loads(stdout)
+    assert done["complete"] and done["runs_done"] == 3 and done["runs_recorded_now"] == 3 - first["runs_done"]
+    config = load_config(str(DEFAULT_ROBOT_CONFIG), preset="quick", out=str(out))
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config_hash"] == config.data_hash() == done["config_hash"]
+    jobs = jobs_for(config)
+    assert [r["skill_id"] for r in manifest["runs"]] == [f"franka-{j.skill_id}" for j in jobs]
+    for run, job in zip(manifest["runs"], jobs):
+        plan = run["plan"]
+        csv = out / "plans" / plan["csv"]
+        assert plan["csv_sha256"] == hashlib.sha256(csv.read_bytes()).hexdigest()
+        assert (plan["seed"], plan["pattern"], plan["f_d_n"], plan["speed_m_s"], run["split"]) == \
+            (job.seed, job.pattern, job.force_n, job.speed_m_s, job.split)
+        assert plan["duration_s"] == pytest.approx(job.duration_s + 0.6, abs=0.02)   # with the approach
+        assert run["timing"]["missed_ticks"] == 0
+    assert sorted(r["split"] for r in manifest["runs"]) == ["test", "train", "val"]
+    assert not manifest["skills_rejected"], manifest["skills_rejected"]   # 2 s lines all keep contact
+    frame = load_dataset(out)
+    assert sorted(frame["split"].unique()) == ["test", "train", "val"] and frame["power_w"].notna().all()
+
+    # The learning loop on it: a tiny model "trained in simulation" (the synthetic frame).
+    base = tmp_path / "base"
+    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16)
+    train(make_frame(6, 150).assign(friction=0.4), cfg, out_dir=base, progress=False)
+    assert main(["evaluate", "--model", str(base), "--data", str(out), "--no-plots", "--json",
+                 "--out", str(tmp_path / "eval")]) == 0
+    assert json.loads(capsys.readouterr().out)["robot-test"]["n_skills"] == 1
+    assert main(["finetune", "--model", str(base), "--data", str(out), "--skills", "1", "--epochs", "1",
+                 "--quiet", "--out", str(tmp_path / "ft")]) == 0
+    assert "on 1 of 1 'train' skills" in capsys.readouterr().out
+    assert main(["calibrate", "--model", str(tmp_path / "ft"), "--data", str(out), "--level", "0.5",
+                 "--json"]) == 0
+    calibrated = json.loads(capsys.readouterr().out)
+    assert (calibrated["split"], calibrated["n_skills"], calibrated["test_n_skills"]) == ("val", 1, 1)

@@ -8,12 +8,11 @@ the model and its calibration, the simulator's port); what can only go wrong whi
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import socket
 import sys
 from contextlib import nullcontext
-from pathlib import Path
+from importlib.resources import files
 
 from tmskills.errors import UserError
 from tmskills.limits import TANK_ENERGY_J, check_range
@@ -29,7 +28,7 @@ SIM_PORT = 1337             # libfranka's command port, which franky-sim binds o
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", help="the robot's address (FCI enabled in Desk); not with --sim")
-    p.add_argument("--skill", required=True, help="the CSV skill to run (tmskills plan writes them)")
+    p.add_argument("--skill", help="the CSV skill to run (tmskills plan writes them)")
     p.add_argument("--model", help="a training run: inject the learned energy schedule, with the "
                                    "margin of its stored calibration (tmskills calibrate; without "
                                    "one +10 %%) (default: the whole --tank-energy at the start)")
@@ -67,14 +66,43 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--board-drop", type=float, default=None, metavar="M",
                    help="--sim: a board this far below the box's top, 0.3 m past its y edges (e.g. 0.12)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    actions = p.add_subparsers(dest="franka_action", metavar="collect",
+                               description="tmskills franka collect ...: record a collection config")
+    c = actions.add_parser("collect", help=COLLECT_HELP, description=COLLECT_HELP)
+    c.add_argument("--host", help="the robot's address (FCI enabled in Desk); not with --sim")
+    c.add_argument("--sim", action="store_true", help="on franky-sim (127.0.0.1, its box)")
+    c.add_argument("--config", default=str(DEFAULT_ROBOT_CONFIG),
+                   help="the collection config (TOML, as tmskills collect's; default "
+                        "configs/collect_robot.toml)")
+    c.add_argument("--quick", action="store_true", help="= --preset quick: three short runs")
+    c.add_argument("--preset", help="a preset of the config (quick)")
+    c.add_argument("--out", help="the record folder (default: the config's out)")
+    c.add_argument("--resume", action="store_true",
+                   help="continue an interrupted collection with its next planned skill")
+    c.add_argument("--speed-factor", type=float, default=0.1,
+                   help=f"the joint motion to each start ({SPEED_FACTOR_MIN:g}-1, default 0.1)")
+    c.add_argument("--ee-offset", type=float, default=None,
+                   help="pad face below the configured EE frame, m (default 0; --sim: its pad's 0.03)")
+    c.add_argument("--no-progress", action="store_true", help="no progress bar")
+    c.add_argument("--json", action="store_true", help="print the outcome as one JSON object")
+
+
+COLLECT_HELP = ("record a whole collection config on a Franka or franky-sim (--sim): planned skills, "
+                "splits from the config, resumable, a dataset with its manifest")
+DEFAULT_ROBOT_CONFIG = files("tmskills.configs") / "collect_robot.toml"
 
 
 def run(args: argparse.Namespace) -> int:
     from tmskills.hardware.franka import DEPTH_LIMIT_M, RunLimits
     from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka, require_franky
+    if getattr(args, "franka_action", None) == "collect":
+        return run_collect(args)
     require_franky()
     if bool(args.sim) == bool(args.host):
         raise UserError("give --host HOST (a robot) or --sim (franky-sim), not both or neither")
+    if not args.skill:
+        raise UserError("give --skill F.csv (the skill to run), or record a collection config "
+                        "with tmskills franka collect")
     check_range("--tank-energy", args.tank_energy, *TANK_ENERGY_J, unit="J")
     check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
     check_range("--speed-factor", args.speed_factor, SPEED_FACTOR_MIN, 1.0)
@@ -278,7 +306,7 @@ def _session(args, skill, budget, sim, offset, *, split, tank_max, limits, margi
         summary["record"] = str(record.append_run(args.record, result, skill, split=split,
                                                   friction=args.friction,
                                                   source={"host": args.host or "franky-sim"},
-                                                  plan=plan_identity(args.skill, skill)))
+                                                  plan=record.plan_identity(args.skill, skill)))
     if args.json:
         print(json.dumps(summary))
     else:
@@ -328,10 +356,125 @@ def _deepest_beyond_plan_m(trace) -> float:
     return max(depth) if depth else 0.0
 
 
-def plan_identity(csv_path, skill) -> dict:
-    """What identifies the plan a run executed: the CSV's hash and its planner's meta."""
-    meta = skill.meta
-    return {"csv": Path(csv_path).name, "csv_sha256": hashlib.sha256(Path(csv_path).read_bytes()).hexdigest(),
-            "pattern": meta.get("pattern"), "seed": meta.get("seed"), "surface": meta.get("surface"),
-            "f_d_n": float(skill.force_n), "speed_m_s": meta.get("speed_m_s"),
-            "duration_s": float(skill.duration_s)}
+# --------------------------------------------------------------------------- franka collect
+def run_collect(args: argparse.Namespace) -> int:
+    """``tmskills franka collect``: every check first, then one connection for all the runs
+    (:func:`tmskills.hardware.collection.record_collection`)."""
+    from tmskills.data import load_config
+    from tmskills.hardware import collection
+    from tmskills.hardware.sim import PAD_BELOW_EE_M, require_franky
+    from tmskills.io import check_writable
+    require_franky()
+    if bool(args.sim) == bool(args.host):
+        raise UserError("give --host HOST (a robot) or --sim (franky-sim), not both or neither")
+    if args.quick and args.preset and args.preset != "quick":
+        raise UserError(f"--quick is --preset quick; drop one (got --preset {args.preset})")
+    config = load_config(args.config, preset="quick" if args.quick else args.preset, out=args.out)
+    collection.check_config(config, simulated=args.sim)
+    check_range("--speed-factor", args.speed_factor, SPEED_FACTOR_MIN, 1.0)
+    offset = args.ee_offset if args.ee_offset is not None else (PAD_BELOW_EE_M if args.sim else 0.0)
+    check_range("--ee-offset", offset, -0.3, 0.3, unit="m")
+    out = check_writable("--out", config.out, directory=True)
+    from tmskills.data.config import jobs_for
+    collection.runs_done(out, config, jobs_for(config), args.resume)   # refused here, not later
+    if args.sim:
+        _check_sim_port()
+    runner = _Runner(args, config, offset)
+    outcome = collection.record_collection(config, out, runner, resume=args.resume,
+                                           progress=not args.no_progress,
+                                           source={"host": args.host or "franky-sim"})
+    m = outcome.manifest
+    done = len(m.get("runs", []))
+    report = {"out": str(out), "config_hash": config.data_hash(), "runs_recorded_now": outcome.recorded,
+              "runs_done": done, "skills_planned": outcome.planned, "complete": bool(m.get("complete")),
+              "skills_kept": m.get("skills_kept", 0), "skills_rejected": m.get("skills_rejected", {}),
+              "splits": m.get("splits", {}), "stopped_by": outcome.stopped_by,
+              "missed_commands": runner.missed_commands}
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"runs {done} of {outcome.planned} planned ({outcome.recorded} now): kept "
+              f"{report['skills_kept']}, rejected {len(report['skills_rejected'])}; splits {report['splits']}")
+        for sid, why in report["skills_rejected"].items():
+            print(f"  rejected {sid}: {why}")
+        print(f"wrote {out}" + ("" if report["complete"] else " (incomplete: --resume continues it)"))
+    if outcome.stopped_by is not None:
+        print(f"tmskills franka collect: stopped safely ({outcome.stopped_by}); {done} of "
+              f"{outcome.planned} runs recorded, the one cut short is not: --resume continues with it",
+              file=sys.stderr)
+        return {"SIGTERM": 143, "SIGHUP": 129}.get(outcome.stopped_by, 130)
+    return 0
+
+
+class _Runner:
+    """The collection's robot: one connection (and with --sim one franky-sim) for every run;
+    each run as ``tmskills franka --skill`` runs one (the config's tank energy, the contact
+    watch, the default limits). After libfranka's UDP timeout in a move to the start it
+    connects again (a fresh simulator) and tries the skill once more, as the command does."""
+
+    def __init__(self, args, config, offset):
+        self.args, self.config, self.offset = args, config, offset
+        self.sim = self.robot = None
+        self.missed_commands = 0
+
+    def open(self, skills) -> None:
+        self._start()
+        from tmskills.hardware import session
+        for skill in skills:          # every start in reach and within the limits: nothing moves
+            try:
+                session.plan(self.robot, skill)
+            except UserError as exc:
+                raise UserError(f"skill of seed {skill.meta.get('seed')} ({skill.meta.get('pattern')}): "
+                                f"{exc}") from None
+
+    def _start(self) -> None:
+        from tmskills.hardware.sim import Box, SimulatedFranka
+        if self.args.sim:
+            self.sim = SimulatedFranka(Box(friction=self.config.frictions[0]))
+            try:
+                self.sim.__enter__()
+            except OSError as exc:
+                self.sim = None
+                if "available hostname" in str(exc):
+                    raise UserError(f"--sim: 127.0.0.1:{SIM_PORT} is taken (another franky-sim or "
+                                    f"libfranka server runs here): stop it or wait for it to end") from None
+                raise
+        self.robot = _connect(self.args, self.sim, self.offset)
+
+    def close(self) -> None:
+        self.robot = None            # the connection goes before the simulator does
+        if self.sim is not None:
+            self.missed_commands += self.sim.missed_commands
+            sim, self.sim = self.sim, None
+            sim.__exit__(None, None, None)
+
+    def run(self, skill):
+        import franky
+        from tmskills.budget import ScalarBudget
+        from tmskills.control import ContactWatch, UficGains
+        from tmskills.control.tank import TANK_MAX_J
+        from tmskills.hardware import session
+        from tmskills.hardware.force import ExternalWrenchEstimate
+        from tmskills.hardware.franka import RunLimits
+        energy = self.config.tank_energy_j
+        for attempt in range(2):
+            force = self.sim.force if self.sim else ExternalWrenchEstimate()
+            pacer = self.sim if self.sim is not None and self.sim.lockstep else None
+            try:
+                return session.execute(self.robot, skill, force, ScalarBudget(energy, ContactWatch()),
+                                       session.plan(self.robot, skill), speed_factor=self.args.speed_factor,
+                                       pacer=pacer, limits=RunLimits(),
+                                       gains=UficGains(tank_max_j=max(TANK_MAX_J, energy)))
+            except (franky.Exception, RuntimeError) as exc:
+                text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                if session.UDP_TIMEOUT not in text:
+                    raise UserError(f"the move to the start failed, the robot is stopped: "
+                                    f"{type(exc).__name__}: {text}; the runs before are kept "
+                                    f"(--resume)") from None
+                if attempt == 1:
+                    raise UserError(f"the move to the start timed out twice in libfranka ({text}): check "
+                                    f"the network link and --resume") from None
+                print(f"tmskills franka collect: note: the move to the start timed out in libfranka "
+                      f"({text}); connecting again", file=sys.stderr)
+                self.close()
+                self._start()

@@ -95,14 +95,35 @@ def job_draws(job: Job) -> str:
                       sort_keys=True)
 
 
+def plan_job(job: Job, config: CollectConfig):
+    """The skill ``job`` plans on its surface's scan (a ValueError where the planner cannot);
+    a robot collection (:mod:`tmskills.hardware.collection`) plans its skills here too."""
+    from tmskills.skills.planner import plan_skill
+    return plan_skill(_planner(job.surface, config.scan_noise_m), job.pattern, seed=job.seed,
+                      force_n=job.force_n, speed_m_s=job.speed_m_s, duration_s=job.duration_s,
+                      surface_name=job.surface)
+
+
+def label_problem(trace, config: CollectConfig) -> str | None:
+    """Why a rollout's trace is no power label (None: it is one): a fault, contact lost, the
+    tank run dry. A robot collection rejects its runs by the same rules."""
+    from tmskills.execute import summarize
+    summary = summarize(trace)
+    if trace.unstable:
+        return f"{trace.fault} at t = {summary['sim_seconds']:.2f} s"
+    if summary["contact_ratio"] < config.min_contact_ratio:
+        return (f"lost contact: in contact {summary['contact_ratio']:.1%} of the contact phase "
+                f"(< {config.min_contact_ratio:.0%})")
+    if summary["valve_closed_at"] is not None:
+        return f"tank ran dry at t = {summary['valve_closed_at']:.2f} s"
+    return None
+
+
 def run_job(job: Job, config: CollectConfig) -> tuple[pd.DataFrame | None, str | None, float]:
     """Plan and execute one skill. Returns (rows or None, rejection reason, contact seconds)."""
-    from tmskills.execute import execute_skill, summarize
-    from tmskills.skills.planner import plan_skill
+    from tmskills.execute import execute_skill
     try:
-        skill = plan_skill(_planner(job.surface, config.scan_noise_m), job.pattern, seed=job.seed,
-                           force_n=job.force_n, speed_m_s=job.speed_m_s, duration_s=job.duration_s,
-                           surface_name=job.surface)
+        skill = plan_job(job, config)
     except ValueError as exc:
         return None, f"planning failed: {exc}", 0.0
     env = _env(job.surface, job.friction, job.dynamics is not None)
@@ -113,14 +134,9 @@ def run_job(job: Job, config: CollectConfig) -> tuple[pd.DataFrame | None, str |
         trace = execute_skill(env, skill, tank_energy_j=config.tank_energy_j, seed=job.seed)
     except ValueError as exc:
         return None, f"execution failed: {exc}", 0.0
-    summary = summarize(trace)
-    if trace.unstable:
-        return None, f"{trace.fault} at t = {summary['sim_seconds']:.2f} s", 0.0
-    if summary["contact_ratio"] < config.min_contact_ratio:
-        return None, (f"lost contact: in contact {summary['contact_ratio']:.1%} of the contact phase "
-                      f"(< {config.min_contact_ratio:.0%})"), 0.0
-    if summary["valve_closed_at"] is not None:
-        return None, f"tank ran dry at t = {summary['valve_closed_at']:.2f} s", 0.0
+    problem = label_problem(trace, config)
+    if problem is not None:
+        return None, problem, 0.0
     frame = trace_to_frame(trace, skill, skill_id=job.skill_id, split=job.split,
                            surface=job.surface, friction=job.friction, pattern=job.pattern,
                            seed=job.seed, draws=job_draws(job) if config.varied else None)

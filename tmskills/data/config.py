@@ -206,6 +206,9 @@ class Preset:
     repeats_per_pattern: dict[str, int] = field(default_factory=dict)  # surface -> repeats
     # [procedural.NAME] table -> its keys to change (count, skills_per_pattern, repeats_per_pattern)
     procedural: dict[str, dict[str, int]] = field(default_factory=dict)
+    # Shorter runs for a smoke test (a robot collection's quick preset): other patterns, durations.
+    patterns: tuple[str, ...] | None = None
+    duration_s: float | tuple[float, float] | None = None
 
 
 RANGE = float | tuple[float, float]  # in a file: a fixed value or a [low, high] range
@@ -270,6 +273,9 @@ def _file_config(raw: dict, preset: str | None) -> CollectConfig:
             surfaces_raw[name]["repeats_per_pattern"] = count
         for name, changes in chosen.get("procedural", {}).items():
             procedural_raw[name].update(changes)
+        for key in ("patterns", "duration_s"):
+            if key in chosen:
+                raw[key] = chosen[key]
     surfaces = {name: SurfacePlan(entry.get("skills_per_pattern", 0), entry.get("split", "zeroshot"),
                                   entry.get("seed_offset", 0), entry.get("repeats_per_pattern"))
                 for name, entry in surfaces_raw.items()}

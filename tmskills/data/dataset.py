@@ -301,6 +301,7 @@ def load_dataset(path: str | Path, *, splits=None, verify: bool = True) -> pd.Da
         raise UserError(f"{path}: dataset schema version {manifest.get('schema_version')} but this "
                         f"tmskills reads version {SCHEMA_VERSION}; collect it again")
     _check_config_block(path, manifest)
+    _warn_of_runs_without_plans(path, manifest)
     shards = path / SHARDS_DIR
     if not verify:
         files = sorted(p for p in shards.glob("shard_*.parquet") if p.is_file())
@@ -328,12 +329,31 @@ def _check_config_block(path: Path, manifest: dict) -> None:
                         f"(edited after collection?); restore the manifest or collect again")
 
 
+def _warn_of_runs_without_plans(path: Path, manifest: dict) -> None:
+    """A robot record from before runs kept their plan (pattern, seed, f_d, speed, duration, the
+    CSV's sha256) loads as it is, with one warning naming the folder."""
+    runs = manifest.get("runs")
+    if manifest.get("source") != "franka" or not isinstance(runs, list):
+        return
+    missing = sum(1 for r in runs if not isinstance(r, dict) or r.get("plan") is None)
+    if missing:
+        import warnings
+        warnings.warn(f"{path}: {missing} of {len(runs)} runs were recorded without their plan "
+                      f"(pattern, seed, f_d, speed, duration, CSV hash), as records of older "
+                      f"versions are; their rows load, their plans are unknown", stacklevel=3)
+
+
 def _verified_frame(path: Path, manifest: dict) -> pd.DataFrame:
     import pyarrow as pa
     shards = path / SHARDS_DIR
     n_shards, hashes = manifest.get("n_shards"), manifest.get("shard_sha256")
     if not isinstance(n_shards, int) or not isinstance(hashes, dict):
         raise UserError(f"{path / MANIFEST}: no shard list (n_shards, shard_sha256)")
+    planned = manifest.get("skills_planned")
+    if (manifest.get("source") == "franka" and manifest.get("complete") is not True
+            and isinstance(planned, int)):
+        raise UserError(f"{path}: incomplete robot collection ({n_shards} of {planned} planned runs); "
+                        f"finish it with tmskills franka collect --resume (or load_dataset(verify=False))")
     if manifest.get("complete") is not True or len(hashes) != n_shards:
         raise UserError(f"{path}: incomplete collection ({len(hashes)} of {n_shards} shards); "
                         f"finish it with tmskills collect --resume (or load_dataset(verify=False))")
