@@ -9,6 +9,7 @@ import json
 import os
 import signal
 import socket
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -604,3 +605,43 @@ def test_collect_records_a_config_resumes_after_sigterm_and_its_data_feeds_the_l
                  "--json"]) == 0
     calibrated = json.loads(capsys.readouterr().out)
     assert (calibrated["split"], calibrated["n_skills"], calibrated["test_n_skills"]) == ("val", 1, 1)
+
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+def test_collect_refuses_bad_flags_configs_and_folders_before_anything_moves(tmp_path, capsys, monkeypatch):
+    """Each case one line, exit 2, naming the flag, the config key or the folder; the simulator
+    never starts and nothing is written."""
+    from tmskills.cli import main
+    from tmskills.hardware import sim as sim_module
+    monkeypatch.setattr(sim_module.SimulatedFranka, "__enter__", lambda self: pytest.fail("the simulator started"))
+    dataset, other, single = tmp_path / "dataset", tmp_path / "other", tmp_path / "single"
+    for folder, manifest in ((dataset, {"schema_version": 1, "config": {}}),
+                             (single, {"schema_version": 1, "source": "franka", "runs": []})):
+        folder.mkdir()
+        (folder / "manifest.json").write_text(json.dumps(manifest))
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    two = tmp_path / "two.toml"
+    two.write_text('frictions = [0.4, 0.3]\n[surfaces.planar]\nskills_per_pattern = 1\nsplit = "test"\n')
+    new = str(tmp_path / "new")
+    cases = [
+        (["--sim", "--host", "172.16.0.2", "--out", new], "give --host HOST (a robot) or --sim"),
+        (["--sim", "--quick", "--preset", "demo", "--out", new], "--quick is --preset quick"),
+        (["--sim", "--preset", "nope", "--out", new], "no preset 'nope'"),
+        (["--sim", "--config", str(CONFIGS / "collect.toml"), "--out", new], "franky-sim's box is the 'planar' surface"),
+        (["--sim", "--config", str(two), "--out", new], "franky-sim's box has one friction"),
+        (["--host", "172.16.0.2", "--config", str(CONFIGS / "collect_varied.toml"), "--out", new],
+         "a robot has its own"),
+        (["--sim", "--quick", "--speed-factor", "2", "--out", new], "--speed-factor must be a finite number"),
+        (["--sim", "--quick", "--out", str(dataset)], "is a dataset, not a robot record"),
+        (["--sim", "--quick", "--out", str(other)], "is not a tmskills robot record"),
+        (["--sim", "--quick", "--out", str(single)], "a record of single runs"),
+    ]
+    for argv, expected in cases:
+        assert main(["franka", "collect", *argv]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and expected in err, (argv, err)
+    assert not (tmp_path / "new").exists() and sorted(p.name for p in other.iterdir()) == ["notes.txt"]
+    assert sorted(p.name for p in single.iterdir()) == ["manifest.json"]
