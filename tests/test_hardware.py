@@ -576,6 +576,7 @@ def test_collect_records_a_config_resumes_after_sigterm_and_its_data_feeds_the_l
     config = load_config(str(DEFAULT_ROBOT_CONFIG), preset="quick", out=str(out))
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["config_hash"] == config.data_hash() == done["config_hash"]
+    assert manifest["config"] == config.to_dict() and manifest["versions"]["franky-sim"]
     jobs = jobs_for(config)
     assert [r["skill_id"] for r in manifest["runs"]] == [f"franka-{j.skill_id}" for j in jobs]
     for run, job in zip(manifest["runs"], jobs):

@@ -57,9 +57,20 @@ def check_config(config: CollectConfig, *, simulated: bool, where: str = "--conf
 
 
 def collection_block(config: CollectConfig, jobs: list[Job]) -> dict:
-    """What the record's manifest says of the collection (:func:`record.append_run`)."""
+    """What the record's manifest says of the collection (:func:`record.append_run`): the
+    config, its hash, the skills planned, their seeds, and the package versions (the
+    simulator's collection's, with franky's and franky-sim's)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from tmskills.data.collect import package_versions
+    versions = package_versions()
+    for name in ("franky-control", "franky-sim"):
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = None
     return {"config": config.to_dict(), "config_hash": config.data_hash(),
-            "skills_planned": len(jobs), "seeds": sorted({j.seed for j in jobs})}
+            "skills_planned": len(jobs), "seeds": sorted({j.seed for j in jobs}), "versions": versions}
 
 
 def runs_done(out: Path, config: CollectConfig, jobs: list[Job], resume: bool) -> int:

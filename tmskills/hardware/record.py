@@ -73,7 +73,7 @@ def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
 
     A collection's run (:mod:`tmskills.hardware.collection`) also gives its ``skill_id``,
     ``rejected`` (why the run is no label: its shard holds no rows) and ``collection`` (the
-    manifest's ``config``, ``config_hash``, ``skills_planned`` and ``seeds``)."""
+    manifest's ``config``, ``config_hash``, ``skills_planned``, ``seeds`` and ``versions``)."""
     if split not in SPLITS:
         raise UserError(f"--split must be one of {SPLITS}, got {split!r}")
     out = Path(out)
@@ -114,9 +114,8 @@ def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
     if rejected:
         refused[skill_id] = rejected
     planned = index + 1 if collection is None else int(collection["skills_planned"])
-    head = {} if collection is None else {"config": collection["config"],
-                                          "config_hash": collection["config_hash"],
-                                          "seeds": collection["seeds"]}
+    head = {} if collection is None else {key: collection[key] for key in
+                                          ("config", "config_hash", "seeds", "versions")}
     atomic_write_json(out / MANIFEST, {
         "schema_version": SCHEMA_VERSION, "source": SOURCE, **head, "n_shards": index + 1,
         "shards_done": list(range(index + 1)), "complete": index + 1 >= planned,
