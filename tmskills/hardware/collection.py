@@ -169,8 +169,8 @@ def record_collection(config: CollectConfig, out, runner, *, resume: bool = Fals
                     runner.open(skills)
                 for job, csv, skill in zip(todo, csvs, skills):
                     run = runner.run(skill)
-                    if run.fault is not None and run.fault.startswith("interrupted"):
-                        stopped = run.fault[len("interrupted ("):-1]
+                    if run.fault is not None and run.fault.startswith("interrupted ("):
+                        stopped = run.fault[len("interrupted ("):].split(")", 1)[0]   # Ctrl-C, SIGTERM
                         break
                     why = rejection(run, config)
                     record.append_run(out, run, skill, split=job.split, friction=job.friction,
