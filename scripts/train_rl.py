@@ -2,9 +2,9 @@
 
 For each task (``dirt``: ``tmskills/WipeDirt-v1``; ``tank``: ``tmskills/TankSchedule-v1``) and
 each seed: train PPO (``MlpPolicy``, SB3's default hyperparameters; SAC with ``--algos ppo
-sac``) on ``--workers`` environments stepped in threads of this process
-(:func:`tmskills.envs.vector.thread_vec_env`; ``--processes``: in SubprocVecEnv workers, the
-same results, slower: docs/benchmarks.md), with SB3's progress bar; then evaluate, on the
+sac``) on ``--workers`` environments stepped in one pool of this process
+(:func:`tmskills.envs.pool.pool_vec_env`; ``--threads``: a thread per lane of envs,
+``--processes``: in SubprocVecEnv workers; the same results, slower: docs/benchmarks.md), with SB3's progress bar; then evaluate, on the
 same held-out episodes per seed, the random policy, the zero action, the scripted baselines
 (dirt: a planned zigzag and the area planner on the dirt map; tank: the scalar budgets
 0.03 J / 200 J / the expert's estimate, and the learned TCN schedule if ``--estimator`` names
@@ -177,13 +177,14 @@ class _Factory:
 
 
 def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
-          progress: bool, threads: bool = True, env_kwargs: dict | None = None,
+          progress: bool, backend: str = "pool", env_kwargs: dict | None = None,
           tag: str = "", reuse: bool = True) -> tuple[object, list[dict], float]:
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
+    from tmskills.envs.pool import pool_vec_env
     from tmskills.envs.vector import thread_vec_env
 
     cls = {"ppo": PPO, "sac": SAC}[algo]
@@ -198,7 +199,8 @@ def train(task: Task, algo: str, seed: int, steps: int, workers: int, out: Path,
     if workers == 1:
         venv = DummyVecEnv(factories)
     else:
-        venv = thread_vec_env(factories) if threads else SubprocVecEnv(factories)
+        make = {"pool": pool_vec_env, "threads": thread_vec_env, "processes": SubprocVecEnv}[backend]
+        venv = make(factories)
     venv = VecMonitor(venv, info_keywords=task.monitor_keys)
     curve: list[dict] = []
 
@@ -386,9 +388,12 @@ def main() -> None:
     p.add_argument("--randomised-seeds", nargs="+", type=int, default=None,
                    help="with --randomise: the seeds of the randomised agent (default: --seeds)")
     stepping = p.add_mutually_exclusive_group()
-    stepping.add_argument("--threads", dest="processes", action="store_false", default=False,
-                          help="step the --workers environments in threads of this process (the default)")
-    stepping.add_argument("--processes", action="store_true",
+    stepping.add_argument("--pool", dest="backend", action="store_const", const="pool", default="pool",
+                          help="step the --workers environments in one pool of this process, "
+                               "one call a vector step (the default)")
+    stepping.add_argument("--threads", dest="backend", action="store_const", const="threads",
+                          help="step them in threads of this process (ThreadVectorEnv's lanes)")
+    stepping.add_argument("--processes", dest="backend", action="store_const", const="processes",
                           help="step them in SubprocVecEnv worker processes instead")
     p.add_argument("--estimator", default=None, help="trained estimator run for the TCN schedule")
     p.add_argument("--out", default="runs/rl")
@@ -435,7 +440,7 @@ def main() -> None:
             for seed in args.seeds:
                 print(f"[{name}] training {algo.upper()} seed {seed} for {steps:,} steps", flush=True)
                 model, curve, wall = train(task, algo, seed, steps, args.workers, out,
-                                           progress=not args.no_progress, threads=not args.processes,
+                                           progress=not args.no_progress, backend=args.backend,
                                            reuse=not args.retrain)
                 evals.append(evaluate(task, eval_env, ModelPolicy(model, algo.upper()), seed, episodes))
                 model.set_random_seed(seed)   # the sampled actions are reproducible too
@@ -459,7 +464,7 @@ def main() -> None:
                 for seed in seeds:
                     print(f"[{name}] training {algo.upper()} seed {seed} on the randomised task", flush=True)
                     model, _, wall = train(task, algo, seed, steps, args.workers, out,
-                                           progress=not args.no_progress, threads=not args.processes,
+                                           progress=not args.no_progress, backend=args.backend,
                                            env_kwargs={**task.train_kwargs, **task.randomised_kwargs},
                                            tag="_randomised", reuse=not args.retrain)
                     policy = ModelPolicy(model, algo.upper())
