@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
-.PHONY: setup setup-rl test bench rollout collect collect-quick train train-baselines evaluate demo rl rl-quick clean
+.PHONY: setup setup-rl lint test bench rollout collect collect-quick train train-baselines evaluate demo rl rl-quick clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,10 @@ $(VENV)/.rl-installed: $(VENV)/.installed
 	touch $@
 
 setup-rl: $(VENV)/.rl-installed
+
+# ruff over the code, the scripts and the tests (settings and why: pyproject.toml, [tool.ruff]).
+lint: setup
+	$(VENV)/bin/ruff check tmskills envs scripts tests
 
 test: setup-rl
 	$(PY) -m pytest -q

@@ -25,8 +25,9 @@ import functools
 import os
 import queue
 import threading
+from collections.abc import Callable, Sequence
 from copy import deepcopy
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np

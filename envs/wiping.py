@@ -19,8 +19,17 @@ from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.control import ContactWatch, PeriodStats, Ticks, UficController, UficGains, ufic
 from tmskills.control.controller import period_stats
 from tmskills.envs import faults, periods
-from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
-                                  real_arg, render_mode_arg, reset_options, warn_if_cut)
+from tmskills.envs.checks import (
+    RENDER_MODES,
+    EpisodeGuard,
+    check_action,
+    check_seed,
+    int_arg,
+    real_arg,
+    render_mode_arg,
+    reset_options,
+    warn_if_cut,
+)
 from tmskills.limits import CONTROL_PERIOD_S, EPISODE_S, FORCE_N, MAX_INJECT_J, TANK_ENERGY_J
 from tmskills.skill import Skill
 
@@ -570,8 +579,8 @@ class WipingEnv(gym.Env):
     def _periods_job(self, ref_pos, ref_quat, ref_twist, ref_force_n, n_periods: int,
                      inject_j: float) -> periods.PeriodsJob | None:
         """``n_periods`` control periods on a checked reference as a :class:`periods.PeriodsJob`
-        (``inject_j`` J injected in each period, spread over its ticks), its F/T noise drawn; None where they cannot run in one compiled call (a moving surface, ticks
-        recorded)."""
+        (``inject_j`` J injected in each period, spread over its ticks), its F/T noise drawn;
+        None where they cannot run in one compiled call (a moving surface, ticks recorded)."""
         if self._surface_mocap >= 0 or self.record_ticks:
             return None
         ctl = self.controller

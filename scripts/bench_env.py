@@ -501,7 +501,7 @@ def handoff_us(steps: int = 3000, repeats: int = 5) -> dict:
     actions, out = np.zeros((2, 8)), {}
     for key, (venv, gymnasium_api) in venvs.items():
         venv.reset(seed=0) if gymnasium_api else venv.reset()
-        out[key] = 1e6 / _rate(lambda: venv.step(actions), steps, 1, repeats)
+        out[key] = 1e6 / _rate(lambda venv=venv: venv.step(actions), steps, 1, repeats)
         venv.close()
     return out
 
@@ -613,7 +613,8 @@ def main() -> None:
                    help="only one env's steps/s per id (--vector's first column)")
     p.add_argument("--ids", nargs="+", default=list(VECTOR_IDS), help="with --vector or --single: env ids")
     p.add_argument("--anatomy", action="store_true",
-                   help="where a vector step of two envs in two threads goes (one-loop ids: Wiping-v0, TankSchedule-v1)")
+                   help="where a vector step of two envs in two threads goes "
+                        "(one-loop ids: Wiping-v0, TankSchedule-v1)")
     p.add_argument("--per-sim-second", action="store_true",
                    help="WipeDirt-v1 against Wiping-v0, wall seconds per simulated second")
     p.add_argument("--json", action="store_true", help="print one JSON object")

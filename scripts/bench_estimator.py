@@ -27,11 +27,11 @@ import time
 import numpy as np
 import torch
 
+from tmskills.commands.train import DEFAULT_CONFIG
 from tmskills.learn import EnergyEstimator
 from tmskills.learn.features import FEATURES
 from tmskills.learn.model import PowerNet
 from tmskills.learn.scaling import Scaler
-from tmskills.commands.train import DEFAULT_CONFIG
 from tmskills.learn.train import TrainConfig
 from tmskills.skill import Skill
 
@@ -111,8 +111,8 @@ def main() -> None:
     if args.json:
         print(json.dumps(r))
         return
-    print(f"{r['model']} ({r['filters']} filters, {r['preset']}) {r['precision']}, {r['threads']} threads, batches of {r['batch_size']} "
-          f"skills x {r['steps']} steps")
+    print(f"{r['model']} ({r['filters']} filters, {r['preset']}) {r['precision']}, {r['threads']} threads, "
+          f"batches of {r['batch_size']} skills x {r['steps']} steps")
     print(f"  skills/s  {r['skills_per_s']:>12,.0f}   (target >= 1,000)")
     print(f"  steps/s   {r['steps_per_s']:>12,.0f}")
     print(f"  ms/batch  {r['ms_per_batch']:>12.1f}")

@@ -40,8 +40,9 @@ from tmskills.data.config import jobs_for, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = {"default": ROOT / "configs" / "collect.toml", "varied": ROOT / "configs" / "collect_varied.toml"}
-DEFAULT_FULL_WALL_S = 8.3 * 60
-collect_mod = importlib.import_module("tmskills.data.collect")   # the module (the package exports the function)   # make collect, 2,880 skills, quiet 2-core machine (README)
+DEFAULT_FULL_WALL_S = 8.3 * 60   # make collect, 2,880 skills, quiet 2-core machine (README)
+# The module (the package exports the function).
+collect_mod = importlib.import_module("tmskills.data.collect")
 
 
 def kind(surface: str) -> str:

@@ -5,10 +5,11 @@ A plane is a plane: whatever the representation, the same plan should cost the t
 energy. The pad touches a height field through :mod:`tmskills.cell.smooth_contact` (the
 smooth surface through the samples); ``--prisms`` shows MuJoCo's own prism-by-prism contact
 for comparison, ``--old-contact`` the contact before (prisms, and MuJoCo's default impedance
-for the pad instead of the felt's, tmskills.cell.tool.PAD_SOLIMP). Prints, per surface: energy relative to the reference (mean ± std over the
-plans), the pad's contacts, the lowest |n_z| of their normals, the summed normal force, and
-the roughness of the per-step power (rms of its step-to-step change, relative to the
-reference's); for the curved panel also the force tracking (RMSE) and contact ratio.
+for the pad instead of the felt's, tmskills.cell.tool.PAD_SOLIMP). Prints, per surface: energy
+relative to the reference (mean ± std over the plans), the pad's contacts, the lowest |n_z| of
+their normals, the summed normal force, and the roughness of the per-step power (rms of its
+step-to-step change, relative to the reference's); for the curved panel also the force tracking
+(RMSE) and contact ratio.
 
     python scripts/contact_model.py [--plans-per-pattern 2] [--grids 0.00625 0.0125 0.025 0.05]
         [--curved-grids 0.0125 0.00625 0.003125] [--friction 0.4] [--prisms | --old-contact] [--json]

@@ -33,7 +33,8 @@ def main() -> None:
     args = p.parse_args()
     df = load_dataset(args.data)
     df = df[np.isclose(df["friction"], 0.4)]
-    print(f"{'box':10s} {'height field':16s} {'pairs':>5s} {'energy ratio (field / box)':>30s} {'mean J (box, field)':>20s}")
+    print(f"{'box':10s} {'height field':16s} {'pairs':>5s} {'energy ratio (field / box)':>30s} "
+          f"{'mean J (box, field)':>20s}")
     for box in ("planar", "inclined"):
         a, b = skill_energies(df, box), skill_energies(df, f"{box}_hfield")
         seeds = sorted(set(a) & set(b))

@@ -4,14 +4,14 @@ For each task (``dirt``: ``tmskills/WipeDirt-v1``; ``tank``: ``tmskills/TankSche
 each seed: train PPO (``MlpPolicy``, SB3's default hyperparameters; SAC with ``--algos ppo
 sac``) on ``--workers`` environments stepped in one pool of this process
 (:func:`tmskills.envs.pool.pool_vec_env`; ``--threads``: a thread per lane of envs,
-``--processes``: in SubprocVecEnv workers; the same results, slower: docs/benchmarks.md), with SB3's progress bar; then evaluate, on the
-same held-out episodes per seed, the random policy, the zero action, the scripted baselines
-(dirt: a planned zigzag and the area planner on the dirt map; tank: the scalar budgets
-0.03 J / 200 J / the expert's estimate, and the learned TCN schedule if ``--estimator`` names
-a trained run) and the trained agents (their mode action and a sampled one); with ``--randomise`` also PPO trained on the dirt task
-with per-episode friction, F/T noise, clean band, surface pose (±2 mm, ±1°) and latency (0-20 ms),
-evaluated with and without them. Tank
-evaluation draws from a held-out skill catalogue
+``--processes``: in SubprocVecEnv workers; the same results, slower: docs/benchmarks.md),
+with SB3's progress bar; then evaluate, on the same held-out episodes per seed, the random
+policy, the zero action, the scripted baselines (dirt: a planned zigzag and the area planner on
+the dirt map; tank: the scalar budgets 0.03 J / 200 J / the expert's estimate, and the learned
+TCN schedule if ``--estimator`` names a trained run) and the trained agents (their mode action
+and a sampled one); with ``--randomise`` also PPO trained on the dirt task with per-episode
+friction, F/T noise, clean band, surface pose (±2 mm, ±1°) and latency (0-20 ms), evaluated
+with and without them. Tank evaluation draws from a held-out skill catalogue
 (``catalogue_seed=1``; training uses catalogue 0).
 
 Writes to ``--out`` (default ``runs/rl``): ``results.md`` (the tables, mean ± std over seeds),
@@ -48,10 +48,17 @@ import gymnasium as gym
 import numpy as np
 
 import tmskills  # noqa: F401  (registers the environments)
-from tmskills.io import atomic_write, atomic_write_bytes, atomic_write_json
 from tmskills.area.dirt_policy import DirtPlanPolicy
-from tmskills.tasks.policies import (BudgetPolicy, ConstantPolicy, ModelPolicy, RandomPolicy,
-                                     SchedulePolicy, ZigzagPolicy, run_episode)
+from tmskills.io import atomic_write, atomic_write_bytes, atomic_write_json
+from tmskills.tasks.policies import (
+    BudgetPolicy,
+    ConstantPolicy,
+    ModelPolicy,
+    RandomPolicy,
+    SchedulePolicy,
+    ZigzagPolicy,
+    run_episode,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_PAGE = ROOT / "docs" / "rl.md"   # --update-readme writes between its markers
@@ -296,7 +303,7 @@ def table(task: Task, results: dict) -> str:
                   "|---|---|---|---|---|---|---|---|"]
     for name, per_seed in results["policies"].items():
         ev = per_seed["eval"]
-        g = lambda k: mean_std([e[k] for e in ev])  # noqa: E731
+        g = lambda k, ev=ev: mean_std([e[k] for e in ev])  # noqa: E731
         wall = mean_std([w / 60 for w in per_seed.get("train_wall_s", [])]) if per_seed.get("train_wall_s") else None
         if task.name == "dirt":
             lines.append(f"| {name} | {fmt(g('return'))} | {fmt(g('cleaned_fraction'), pct=True)} | "
@@ -433,7 +440,8 @@ def main() -> None:
             t0 = time.perf_counter()
             results["policies"][policy.name] = {"eval": [evaluate(task, eval_env, policy, s, episodes)
                                                          for s in args.seeds]}
-            print(f"[{name}] {policy.name}: return {np.mean([e['return'] for e in results['policies'][policy.name]['eval']]):.2f} "
+            mean_return = np.mean([e['return'] for e in results['policies'][policy.name]['eval']])
+            print(f"[{name}] {policy.name}: return {mean_return:.2f} "
                   f"({time.perf_counter() - t0:.0f} s)", flush=True)
         for algo in args.algos:
             evals, samples, walls, curves = [], [], [], []

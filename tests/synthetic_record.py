@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-
 from synthetic_data import DT_S, make_frame, save_dataset
+
 from tmskills.data.dataset import MANIFEST
 
 
@@ -52,8 +52,9 @@ def save_record(frame, out, *, plan_identity: bool = False) -> Path:
     skills = frame.drop_duplicates("skill_id")
     runs = []
     for _, row in skills.iterrows():
-        run = {"skill_id": row["skill_id"], "split": row["split"], "steps": int((frame["skill_id"] == row["skill_id"]).sum()),
-               "fault": None, "source": {"host": "franky-sim"}}
+        run = {"skill_id": row["skill_id"], "split": row["split"],
+               "steps": int((frame["skill_id"] == row["skill_id"]).sum()), "fault": None,
+               "source": {"host": "franky-sim"}}
         if plan_identity:
             run["plan"] = {"pattern": row["pattern"], "seed": 0, "f_d_n": float(row["f_d_n"])}
         runs.append(run)

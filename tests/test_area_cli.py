@@ -5,8 +5,8 @@ written or overwritten; the lane map keyed by the model that built it; one job p
 import numpy as np
 import pytest
 import torch
-
 from synthetic_data import make_frame
+
 from tmskills.area.api import lane_map_for, model_digest
 from tmskills.area.lane_map import lane_key
 from tmskills.cli import main

@@ -10,14 +10,13 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
+from test_data import shard_bytes, small_config
 
 from tmskills.cli import main
 from tmskills.data import collect, load_dataset
 from tmskills.data.collect import exclusive
 from tmskills.data.config import SurfacePlan
 from tmskills.errors import UserError
-
-from test_data import shard_bytes, small_config
 
 
 @pytest.fixture(scope="module")
@@ -212,9 +211,8 @@ def test_a_dataset_of_rejected_skills_only_has_no_rows(tmp_path):
 
 def test_a_second_collector_of_the_same_folder_is_refused(tmp_path):
     out = tmp_path / "busy"
-    with exclusive(out):
-        with pytest.raises(UserError, match="being written by another tmskills collect"):
-            collect(small_config(out), progress=False)
+    with exclusive(out), pytest.raises(UserError, match="being written by another tmskills collect"):
+        collect(small_config(out), progress=False)
     assert not (out / "manifest.json").exists()
 
 

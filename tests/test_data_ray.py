@@ -14,9 +14,9 @@ import pytest
 
 ray = pytest.importorskip("ray", reason='the Ray extra: pip install -e ".[ray]"')
 
-from tmskills.data import collect, manifest_of  # noqa: E402
-
 from test_data import SMALL_TOML, shard_bytes, small_config  # noqa: E402
+
+from tmskills.data import collect, manifest_of  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -111,9 +111,9 @@ def test_a_worker_killed_mid_shard_is_retried_and_its_shard_written_once(cluster
 
 
 def test_heat_map_planned_by_ray_tasks_is_the_serial_one(cluster):
-    from tmskills.data.backends import RayBackend
-
     from test_data_backends import heat_map
+
+    from tmskills.data.backends import RayBackend
     serial, on_ray = heat_map(), heat_map(RayBackend())
     for name in ("line", "random"):
         np.testing.assert_array_equal(on_ray.energy_j[name], serial.energy_j[name])

@@ -8,8 +8,15 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import tmskills  # noqa: F401  (registers tmskills/Wiping-v0)
-from tmskills.envs.wiping import (ACTION_FORCE, ACTION_INJECT, ACTION_LAYOUT, ACTION_SLICES, OBS_SLICES,
-                                 InjectionOnly, WipingEnv)
+from tmskills.envs.wiping import (
+    ACTION_FORCE,
+    ACTION_INJECT,
+    ACTION_LAYOUT,
+    ACTION_SLICES,
+    OBS_SLICES,
+    InjectionOnly,
+    WipingEnv,
+)
 
 
 @pytest.mark.parametrize("surface", ["planar", "inclined", "curved"])

@@ -11,14 +11,21 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-
 from synthetic_data import make_frame, skill_rows
+
 from tmskills.data.record import skill_of_rows
 from tmskills.learn import TrainConfig, train
 from tmskills.learn import evaluate as ev
 from tmskills.learn.finetune import FinetuneConfig, finetune, pick_skills
-from tmskills.learn.metrics import (mape_active_pct, mape_shifted_pct, mape_sum_pct, mean_std,
-                                    mse_encoded, mse_w2, skill_metrics)
+from tmskills.learn.metrics import (
+    mape_active_pct,
+    mape_shifted_pct,
+    mape_sum_pct,
+    mean_std,
+    mse_encoded,
+    mse_w2,
+    skill_metrics,
+)
 from tmskills.learn.scaling import Scaler
 from tmskills.skill import Skill
 
@@ -169,6 +176,7 @@ def test_a_robot_records_test_split_is_scored_with_its_own_table_and_picture(mod
     """A record (one plant, one friction, no zero-shot surface, no curved test split) is scored
     on its test runs: a set named after it, every test skill in it, a picture, exit 0."""
     from synthetic_record import make_record_frame, record_ids, save_record
+
     from tmskills.cli import main
     frame = make_record_frame()
     data = save_record(frame, tmp_path / "rec")
@@ -218,6 +226,7 @@ def test_a_dataset_with_nothing_to_score_is_one_line_and_writes_nothing(model_di
     """Only train and val runs: no table at all is the answer, exit 2 (it wrote empty tables
     and crashed in plot_sets, or exited 0 with --no-plots)."""
     from synthetic_record import make_record_frame, save_record
+
     from tmskills.cli import main
     data = save_record(make_record_frame(4, splits=("train", "val")), tmp_path / "rec")
     for extra in ([], ["--no-plots"], ["--finetune", "2"]):
@@ -230,6 +239,7 @@ def test_a_dataset_with_nothing_to_score_is_one_line_and_writes_nothing(model_di
 def test_finetune_on_a_record_fits_its_train_runs_and_scores_all_its_test_runs(model_dir, tmp_path,
                                                                                 capsys):
     from synthetic_record import make_record_frame, record_ids, save_record
+
     from tmskills.cli import main
     frame = make_record_frame()
     data = save_record(frame, tmp_path / "rec")
@@ -269,6 +279,7 @@ def test_a_model_that_predicts_inf_is_refused_not_scored_as_null(estimator):
 def test_a_checkpoint_with_a_scaler_of_1e300_is_refused_by_evaluate_in_one_line(model_dir, tmp_path,
                                                                                  capsys):
     from synthetic_record import make_record_frame, save_record
+
     from tmskills.cli import main
     from tmskills.learn.checkpoint import load_checkpoint, save_checkpoint
     ckpt = load_checkpoint(model_dir / "model.pt")

@@ -6,9 +6,9 @@ import json
 import pandas as pd
 import pytest
 import torch
-
 from synthetic_data import make_frame
 from synthetic_record import make_record_frame, record_ids, save_record
+
 from tmskills.cli import main
 from tmskills.learn import EnergyEstimator, TrainConfig, train
 from tmskills.learn import evaluate as ev

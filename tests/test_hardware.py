@@ -21,8 +21,8 @@ pytest.importorskip("franky_sim", reason="the [franka] extra is not installed (p
 from tmskills.budget import ScalarBudget  # noqa: E402
 from tmskills.control import ContactWatch, UficGains  # noqa: E402
 from tmskills.data import load_dataset  # noqa: E402
-from tmskills.execute import summarize  # noqa: E402
 from tmskills.errors import UserError  # noqa: E402
+from tmskills.execute import summarize  # noqa: E402
 from tmskills.hardware import kinematics, record, session, tick  # noqa: E402
 from tmskills.hardware.sim import PAD_BELOW_EE_M, Box, SimulatedFranka  # noqa: E402
 from tmskills.skill import Skill  # noqa: E402
@@ -257,7 +257,7 @@ def test_the_same_run_twice_records_the_same_bits(tmp_path):
         # A fresh server's first joint motion now and then times out in libfranka ("UDP
         # receive: Timeout", cause not found; see docs/franka.md): that run is started again
         # from scratch, once. What is compared is two runs that both completed.
-        for attempt in range(2):
+        for _attempt in range(2):
             shutil.rmtree(tmp_path / name, ignore_errors=True)
             done = subprocess.run([sys.executable, "-c", _ONE_RUN, str(tmp_path / name)],
                                   capture_output=True, text=True, timeout=300)
@@ -308,12 +308,12 @@ def test_sigterm_in_the_torque_loop_stops_safely_and_keeps_a_loadable_record(on_
 
 def test_sighup_is_a_stop_signal_too_and_only_once():
     import time
+
     from tmskills.hardware.franka import StopSignal, stop_signals
     before = signal.getsignal(signal.SIGHUP)
-    with pytest.raises(StopSignal) as stop:
-        with stop_signals():
-            os.kill(os.getpid(), signal.SIGHUP)
-            time.sleep(1.0)
+    with pytest.raises(StopSignal) as stop, stop_signals():
+        os.kill(os.getpid(), signal.SIGHUP)
+        time.sleep(1.0)
     assert stop.value.name == "SIGHUP" and isinstance(stop.value, KeyboardInterrupt)
     assert signal.getsignal(signal.SIGHUP) is before      # the handlers are put back
 
@@ -357,10 +357,11 @@ def test_command_with_a_wrong_ee_offset_stops_at_the_force_limit_and_records_the
     import hashlib
     import subprocess
     import sys
+
     from tmskills.skills.csv_io import save_skill_csv
     csv = save_skill_csv(_part(line, 1.5), tmp_path / "wipe.csv")
     rec = tmp_path / "rec"
-    for attempt in range(2):   # a fresh server's first motion may time out once (see above)
+    for _attempt in range(2):   # a fresh server's first motion may time out once (see above)
         done = subprocess.run([sys.executable, "-m", "tmskills.cli", "franka", "--sim", "--skill", str(csv),
                                "--ee-offset", "-0.05", "--speed-factor", "0.5", "--record", str(rec),
                                "--json"], capture_output=True, text=True, timeout=300)
@@ -420,6 +421,7 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
     """Nothing starts (the simulator would: its start is made to fail the test) and nothing is
     written: each case is one line, exit 2, naming the flag or the condition."""
     import franky
+
     from tmskills.cli import main
     from tmskills.hardware import sim as sim_module
     from tmskills.skills.csv_io import save_skill_csv
@@ -508,6 +510,7 @@ def test_model_runs_take_the_margin_of_the_stored_calibration(tmp_path, capsys, 
     """--model: the schedule's margin is the checkpoint's calibration (tmskills calibrate); a
     model without one falls back to +10 % and says so."""
     import torch
+
     from tmskills.commands.franka import _budget
     from tmskills.learn import EnergyEstimator
     from tmskills.learn.model import ModelConfig, PowerNet
@@ -542,7 +545,9 @@ def test_collect_records_a_config_resumes_after_sigterm_and_its_data_feeds_the_l
     loads with load_dataset, and evaluate, finetune and calibrate take it."""
     import hashlib
     import time
+
     from synthetic_data import make_frame
+
     from tmskills.cli import main
     from tmskills.commands.franka import DEFAULT_ROBOT_CONFIG
     from tmskills.data import load_config
@@ -631,7 +636,8 @@ def test_collect_refuses_bad_flags_configs_and_folders_before_anything_moves(tmp
         (["--sim", "--host", "172.16.0.2", "--out", new], "give --host HOST (a robot) or --sim"),
         (["--sim", "--quick", "--preset", "demo", "--out", new], "--quick is --preset quick"),
         (["--sim", "--preset", "nope", "--out", new], "no preset 'nope'"),
-        (["--sim", "--config", str(CONFIGS / "collect.toml"), "--out", new], "franky-sim's box is the 'planar' surface"),
+        (["--sim", "--config", str(CONFIGS / "collect.toml"), "--out", new],
+         "franky-sim's box is the 'planar' surface"),
         (["--sim", "--config", str(two), "--out", new], "franky-sim's box has one friction"),
         (["--host", "172.16.0.2", "--config", str(CONFIGS / "collect_varied.toml"), "--out", new],
          "a robot has its own"),

@@ -6,8 +6,8 @@ import time
 import numpy as np
 import pytest
 import torch
-
 from synthetic_data import make_frame
+
 from tmskills.learn import TrainConfig, train
 from tmskills.learn.heatmap import EnergyMap, _fitting
 

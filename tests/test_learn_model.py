@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-
 from synthetic_data import make_frame
+
 from tmskills.learn.features import FEATURES, frame_arrays, static_inputs, trajectory_features
 from tmskills.learn.model import KINDS, ModelConfig, PowerNet, receptive_field
 from tmskills.learn.scaling import Scaler, log_shift, unlog_shift
@@ -148,6 +148,7 @@ def test_constant_inputs_are_centred_not_divided_by_zero():
 def test_folded_network_predicts_what_the_weight_normed_one_does_to_a_microwatt(kind):
     """Inference runs on ``folded()``: the same power (W) as the trained network, in float32."""
     from synthetic_data import make_skill
+
     from tmskills.learn import EnergyEstimator
 
     net = _net(kind)

@@ -10,9 +10,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
-
 from synthetic_data import make_frame
 from synthetic_record import make_record_frame, save_record
+
 from tmskills.cli import main
 from tmskills.errors import UserError
 from tmskills.learn import EnergyEstimator, TrainConfig, train

@@ -12,13 +12,19 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-
 from synthetic_data import make_force_sweep, make_frame
+
 from tmskills import cli
 from tmskills.errors import UserError
 from tmskills.learn import EnergyEstimator, TrainConfig, energy_from_power, train
-from tmskills.learn.checkpoint import (SCHEMA_VERSION, content_digest, load_checkpoint, model_file,
-                                       save_checkpoint, weights_digest)
+from tmskills.learn.checkpoint import (
+    SCHEMA_VERSION,
+    content_digest,
+    load_checkpoint,
+    model_file,
+    save_checkpoint,
+    weights_digest,
+)
 from tmskills.learn.features import frame_arrays
 from tmskills.learn.model import ModelConfig, PowerNet
 from tmskills.learn.scaling import Scaler

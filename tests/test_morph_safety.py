@@ -6,8 +6,8 @@ import re
 import numpy as np
 import pytest
 import torch
-
 from synthetic_data import make_frame
+
 from tmskills import cli
 from tmskills.cell.scene import build_cell
 from tmskills.cell.surfaces import get_surface

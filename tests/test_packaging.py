@@ -1,8 +1,9 @@
 """The package list in pyproject.toml names every subpackage: a plain (non-editable) install
 copies only what it names, so a missing entry works in the checkout and breaks for users."""
 
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 

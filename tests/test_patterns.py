@@ -3,12 +3,11 @@
 import numpy as np
 import pytest
 
+from tmskills.cell.geometry import quat_to_mat
 from tmskills.envs.wiping import WipingEnv
 from tmskills.execute import execute_skill, summarize
-from tmskills.cell.geometry import quat_to_mat
 from tmskills.skills.patterns import MARGIN_M, PATTERNS, sample_path
-from tmskills.skills.planner import (APPROACH_HEIGHT_M, APPROACH_S, line_across_centre,
-                                     plan_on_surface, plan_skill)
+from tmskills.skills.planner import APPROACH_HEIGHT_M, APPROACH_S, line_across_centre, plan_on_surface, plan_skill
 from tmskills.skills.surface_model import scanned_surface
 
 SURFACES = ("planar", "inclined", "curved")

@@ -18,7 +18,7 @@ def _rollout(capsys, *args):
 
 def test_ample_tank_wipe_tracks_the_force_and_accounts_exactly(capsys, tmp_path):
     s = _rollout(capsys, "--tank-energy", "200", "--plot", str(tmp_path / "wipe.png"))
-    assert KEYS <= set(s)
+    assert set(s) >= KEYS
     assert s["valve_closed_at"] is None
     assert abs(s["mean_normal_force"] - 5.0) < 0.5 and s["force_rmse"] < 1.0
     assert s["contact_ratio"] > 0.95

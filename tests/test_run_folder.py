@@ -8,8 +8,8 @@ import json
 import os
 
 import pytest
-
 from synthetic_data import make_frame, save_dataset
+
 from tmskills import cli
 from tmskills.io import exclusive_folder
 from tmskills.learn.run_folder import LOCK, RUN_FILES
@@ -212,7 +212,7 @@ def test_a_writer_that_finished_leaves_no_lock_and_a_lock_it_removed_is_not_shar
     # A writer that opened the lock file before its holder removed it must not take the
     # folder: the new file (of a newer writer) is the lock now.
     with exclusive_folder(folder, LOCK, "tmskills train"):
-        stale = open(folder / LOCK, "a+b", buffering=0)
+        stale = open(folder / LOCK, "a+b", buffering=0)  # noqa: SIM115  must outlive the block: the lock is removed first
     try:
         import fcntl
         fcntl.flock(stale, fcntl.LOCK_EX | fcntl.LOCK_NB)  # free: its holder is done

@@ -6,9 +6,9 @@ import pytest
 
 from tmskills.cell import robot
 from tmskills.cell.scene import build_cell
+from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.skills.scan import SENSOR_POS_M, scan_cell, scan_surface
 from tmskills.skills.surface_model import fit_surface
-from tmskills.cell.surfaces import Surface, get_surface
 
 SURFACES = ("planar", "inclined", "curved")
 # A surface no planner has seen: 10 degrees of tilt and a 1 cm ripple.

@@ -15,8 +15,14 @@ from tmskills.errors import UserError
 from tmskills.expert import expert_energy_j, expert_power_w
 from tmskills.tasks import TankScheduleEnv, WipeDirtEnv
 from tmskills.tasks import wipe_dirt as wd
-from tmskills.tasks.policies import (BudgetPolicy, ConstantPolicy, RandomPolicy, SchedulePolicy,
-                                     ZigzagPolicy, run_episode)
+from tmskills.tasks.policies import (
+    BudgetPolicy,
+    ConstantPolicy,
+    RandomPolicy,
+    SchedulePolicy,
+    ZigzagPolicy,
+    run_episode,
+)
 
 TASKS = ["tmskills/WipeDirt-v1", "tmskills/TankSchedule-v1"]
 

@@ -16,8 +16,7 @@ from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.cli import main
 from tmskills.data import COLUMNS, collect, load_dataset
 from tmskills.data.collect import run_job
-from tmskills.data.config import (CollectConfig, ProceduralPlan, SurfacePlan, jobs_for, load_config,
-                                  procedural_surfaces)
+from tmskills.data.config import CollectConfig, ProceduralPlan, SurfacePlan, jobs_for, load_config, procedural_surfaces
 from tmskills.data.record import draws_table
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
@@ -45,7 +44,8 @@ def test_a_procedural_surface_is_its_name_and_smooth_within_the_stated_bounds(fa
         assert 0.002 < relief < 0.08      # real relief, and no cliff
         params = procedural.describe(a)
         lo, hi = procedural.RANGES["tilt_deg"]
-        assert lo <= np.degrees(a.tilt_rad) <= hi and params["tilt_deg"] == pytest.approx(np.degrees(a.tilt_rad), rel=1e-5)
+        assert lo <= np.degrees(a.tilt_rad) <= hi
+        assert params["tilt_deg"] == pytest.approx(np.degrees(a.tilt_rad), rel=1e-5)
         assert 0 < params["scale"] <= 1
     # Plain numbers: a worker, a Ray task or an unpickled environment gets the same surface.
     assert np.array_equal(pickle.loads(pickle.dumps(a)).height_grid()[2], za)
@@ -249,7 +249,8 @@ def test_each_skills_draws_are_recorded_and_survive_resume(tmp_path):
     table = draws_table(frame)
     ridge = next(j for j in jobs.values() if j.surface == "ridges-0001")
     assert table.loc[ridge.skill_id, "surface_family"] == "ridges"
-    assert table.loc[ridge.skill_id, "joint_damping_n_m_s_j4"] == pytest.approx(ridge.dynamics.joint_damping_n_m_s[3], rel=1e-5)
+    assert table.loc[ridge.skill_id, "joint_damping_n_m_s_j4"] == pytest.approx(
+        ridge.dynamics.joint_damping_n_m_s[3], rel=1e-5)
     assert table.loc[ridge.skill_id, "ft_bias_n"] == pytest.approx(ridge.dynamics.ft_bias_n, rel=1e-5)
     with pytest.raises(UserError, match="records no draws"):
         draws_table(frame.drop(columns="draws"))

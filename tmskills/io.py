@@ -17,9 +17,9 @@ import json
 import os
 import re
 import tempfile
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable
 
 TMP_SUFFIX = ".tmp"
 # The temporary name of an atomic write: ".<destination name>.<mkstemp's 8 characters>.tmp".
@@ -96,7 +96,8 @@ def exclusive_folder(folder, lock_name: str, writer: str):
     folder = Path(folder)
     with _naming(folder / lock_name):
         folder.mkdir(parents=True, exist_ok=True)
-        handle = open(folder / lock_name, "a+b", buffering=0)  # unbuffered: close() writes nothing
+        # Unbuffered: close() writes nothing. The handle outlives the block: it holds the lock until the finally.
+        handle = open(folder / lock_name, "a+b", buffering=0)  # noqa: SIM115
     try:
         try:
             import fcntl

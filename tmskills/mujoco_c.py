@@ -82,7 +82,8 @@ def check_boundary(lib: ctypes.CDLL) -> None:
     # C library must be what the bindings compute.
     model = mujoco.MjModel.from_xml_string(
         '<mujoco><worldbody><body><joint type="hinge" axis="0 1 0"/>'
-        '<geom type="capsule" size=".05" fromto="0 0 0 0 0 -1"/><site name="tip" pos="0 0 -1"/></body></worldbody></mujoco>')
+        '<geom type="capsule" size=".05" fromto="0 0 0 0 0 -1"/><site name="tip" pos="0 0 -1"/>'
+        '</body></worldbody></mujoco>')
     data = mujoco.MjData(model)
     data.qpos[0] = 0.5
     jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))

@@ -61,7 +61,7 @@ class Skill:
     def __post_init__(self):
         self.check_values()
 
-    def check_values(self) -> "Skill":
+    def check_values(self) -> Skill:
         """Refuse values no skill can have: wrong shapes, NaN, time not from 0 and increasing,
         non-unit quaternions, f_d outside the force limits, a contact start outside the skill."""
         self.time_s = np.asarray(self.time_s, dtype=float)
@@ -102,7 +102,7 @@ class Skill:
                              f"[0, {t[-1]:g}] s")
         return self
 
-    def check_executable(self, control_period_s: float = CONTROL_PERIOD_S) -> "Skill":
+    def check_executable(self, control_period_s: float = CONTROL_PERIOD_S) -> Skill:
         """Refuse what the Panda must not be asked to do; returns the skill.
 
         The values first (:meth:`check_values`: they may have changed since construction);
@@ -147,7 +147,7 @@ class Skill:
                              f"z = {robot.MIN_Z_M} m", k)
         return self
 
-    def check_facing(self, inward_normal, samples=None) -> "Skill":
+    def check_facing(self, inward_normal, samples=None) -> Skill:
         """Refuse a sample whose tool axis points away from the surface: more than 90 degrees
         from ``inward_normal`` ((3,), or one per sample of ``samples``, default all). Such a
         pad would press into the air, and a rollout would report the skill done."""

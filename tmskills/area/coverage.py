@@ -79,7 +79,7 @@ class CoverageGrid:
         self._update()
 
     @classmethod
-    def over(cls, extent_uv, regions: list[Region]) -> "CoverageGrid":
+    def over(cls, extent_uv, regions: list[Region]) -> CoverageGrid:
         (u0, u1), (v0, v1) = extent_uv
         u = np.arange(u0 + CELL_M / 2, u1, CELL_M)
         v = np.arange(v0 + CELL_M / 2, v1, CELL_M)

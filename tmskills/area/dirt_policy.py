@@ -42,7 +42,8 @@ class DirtPlanPolicy(ZigzagPolicy):
         super().reset(env, obs, info)     # the task's scales, and the zigzag's force
         task = env.unwrapped
         half, edge = self.half, self.half - self.inset
-        self.travel_a = self.force_a if self.press_between else range_to_unit(task.force_range_n[0], *task.force_range_n)
+        self.travel_a = (self.force_a if self.press_between
+                         else range_to_unit(task.force_range_n[0], *task.force_range_n))
         # Pad centres may go up to the zigzag's inset from the square's edge.
         extent = ((-edge - MARGIN_M, edge + MARGIN_M), (-edge - MARGIN_M, edge + MARGIN_M))
         grid = CoverageGrid.over(extent, [Region.rectangle(-half, half, -half, half)])

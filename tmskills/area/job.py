@@ -37,8 +37,7 @@ from tmskills.area.planner import AreaPlan, PlanSettings, Stroke, plan_area
 from tmskills.area.region import Region
 from tmskills.area.retreat import Retreat
 from tmskills.area.scan_view import CLEARANCE_M, ScanView, read_scan
-from tmskills.area.transit import (LIFT_M, TRANSIT_STIFFNESS_N_M, transit_bound_j, transit_schedule,
-                                   transit_skill)
+from tmskills.area.transit import LIFT_M, TRANSIT_STIFFNESS_N_M, transit_bound_j, transit_schedule, transit_skill
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.learn.heatmap import EnergyMap

@@ -273,7 +273,7 @@ def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds,
             for i in range(len(left))]
     while left:
         best = None
-        for idx, (piece, ends) in enumerate(left):
+        for idx, (_piece, ends) in enumerate(left):
             ok = safe[idx]
             for d in (0, 1):
                 if not ok[d] and ok[1 - d]:
@@ -354,7 +354,7 @@ def _chain_parts(chain, a) -> tuple[list[np.ndarray], int]:
         _, s, e = chain[0]
         return [_line(s, e)], 1
     parts = []
-    for i, (k, s, e) in enumerate(chain):
+    for i, (_k, s, e) in enumerate(chain):
         s, e = s.copy(), e.copy()
         if i > 0:
             turn = _turn_points(chain[i - 1], chain[i], a)

@@ -36,8 +36,8 @@ def plot_job(job, path, title: str | None = None) -> Path:
         ax0.plot(*p[0], "wo", ms=4)
         ax0.annotate(str(i + 1), p[0], color="w", fontsize=8, xytext=(3, 3), textcoords="offset points")
     _outline(ax0, grid.in_region, grid, "w", "region")
-    ax0.set(title=f"plan: {len(job.plan_history[0][1])} strokes along {axis} at {speed:g} m/s", xlabel="u (m)", ylabel="v (m)",
-            aspect="equal")
+    ax0.set(title=f"plan: {len(job.plan_history[0][1])} strokes along {axis} at {speed:g} m/s",
+            xlabel="u (m)", ylabel="v (m)", aspect="equal")
 
     ext = [grid.u_m[0] - CELL_M / 2, grid.u_m[-1] + CELL_M / 2, grid.v_m[0] - CELL_M / 2, grid.v_m[-1] + CELL_M / 2]
     shade = np.where(grid.covered, 2, np.where(grid.reachable, 1, 0)).T
@@ -58,7 +58,7 @@ def plot_job(job, path, title: str | None = None) -> Path:
         pts = np.where((phases == phase)[:, None], trail, np.nan) if len(trail) else trail
         if len(pts):
             ax1.plot(pts[:, 0], pts[:, 1], label=phase, **style)
-    for reason, paths in job.plan_history[1:]:
+    for _reason, paths in job.plan_history[1:]:
         for p in paths:
             ax1.plot(p[:, 0], p[:, 1], "--", color="tab:brown", lw=0.7, alpha=0.6)
     if len(job.plan_history) > 1:

@@ -40,19 +40,19 @@ class Region:
         object.__setattr__(self, "vertices_uv", v)
 
     @classmethod
-    def rectangle(cls, u0: float, u1: float, v0: float, v1: float) -> "Region":
+    def rectangle(cls, u0: float, u1: float, v0: float, v1: float) -> Region:
         if not (u1 > u0 and v1 > v0):
             raise UserError(f"a rectangle needs u0 < u1 and v0 < v1, got u {u0}..{u1}, v {v0}..{v1}")
         return cls(np.array([[u0, v0], [u1, v0], [u1, v1], [u0, v1]]))
 
     @classmethod
-    def whole(cls, extent_uv) -> "Region":
+    def whole(cls, extent_uv) -> Region:
         """The whole scanned patch (a model's ``extent_uv``)."""
         (u0, u1), (v0, v1) = extent_uv
         return cls.rectangle(u0, u1, v0, v1)
 
     @classmethod
-    def parse(cls, text: str, extent_uv) -> "Region":
+    def parse(cls, text: str, extent_uv) -> Region:
         """``"all"`` (the whole patch) or ``"u,v;u,v;u,v[;...]"`` (m), as the command line takes it."""
         text = text.strip()
         if text.lower() in ("all", "whole", ""):
@@ -89,7 +89,7 @@ class Region:
             inside ^= crosses & (u < u_cross)
         return inside
 
-    def check_inside(self, extent_uv) -> "Region":
+    def check_inside(self, extent_uv) -> Region:
         """Refuse a region that does not overlap the scanned patch at all."""
         (u0, u1), (v0, v1) = extent_uv
         (a0, a1), (b0, b1) = self.bounds_uv

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+
 def dot(a, b):
     """Dot products along the last axis (``a @ b`` for two vectors; broadcasts)."""
     return (np.asarray(a, dtype=float) * np.asarray(b, dtype=float)).sum(axis=-1)

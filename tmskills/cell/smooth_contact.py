@@ -26,7 +26,6 @@ cylinder lying on its side is not a pad and is not modelled.
 
 from __future__ import annotations
 
-
 import llvmlite.binding as llvm
 import mujoco
 import numpy as np

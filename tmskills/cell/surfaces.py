@@ -14,8 +14,8 @@ at a given time: a mocap body the environment moves, :class:`SurfaceDrop`).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

@@ -249,6 +249,7 @@ def _budget(args, skill):
 
 def _connect(args, sim, offset):
     import franky
+
     from tmskills.hardware import session
     host = sim.hostname if sim else args.host
     try:
@@ -262,6 +263,7 @@ def _connect(args, sim, offset):
 
 def _session(args, skill, budget, sim, offset, *, split, tank_max, limits, margin) -> int:
     import franky
+
     from tmskills.control import UficGains
     from tmskills.hardware import record, session
     from tmskills.hardware.force import ExternalWrenchEstimate
@@ -450,6 +452,7 @@ class _Runner:
 
     def run(self, skill):
         import franky
+
         from tmskills.budget import ScalarBudget
         from tmskills.control import ContactWatch, UficGains
         from tmskills.control.tank import TANK_MAX_J

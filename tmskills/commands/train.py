@@ -50,7 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    return TrainConfig.load(args.config, preset=args.preset, **{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
+    return TrainConfig.load(args.config, preset=args.preset,
+                            **{f.name: getattr(args, f.name) for f in fields(TrainConfig)})
 
 
 def run(args: argparse.Namespace) -> int:

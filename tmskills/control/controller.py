@@ -10,10 +10,10 @@ import numpy as np
 
 from tmskills import mujoco_c
 from tmskills.cell import linalg, tool
+from tmskills.cell.scene import Cell
 from tmskills.control import ufic, watch
 from tmskills.control.ufic import UficGains
 from tmskills.control.watch import ContactWatch
-from tmskills.cell.scene import Cell
 
 
 @dataclass(slots=True)
@@ -35,7 +35,7 @@ class PeriodStats:
     board_steps: int = 0      # ticks in which the pad touched the board under the surface
 
     @classmethod
-    def idle(cls, tank_energy_j: float) -> "PeriodStats":
+    def idle(cls, tank_energy_j: float) -> PeriodStats:
         """A period in which nothing ran (an episode's start): zeros and the tank as it is."""
         return cls(0.0, 0.0, float(tank_energy_j), 0.0, 0.0, 0.0, 0, 0, 0, False, 0)
 

@@ -24,7 +24,7 @@ import os
 import signal
 import socket
 import sys
-from typing import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 
 from tmskills.errors import UserError
 

@@ -32,9 +32,19 @@ import pandas as pd
 import tmskills
 from tmskills.data.backends import make_backend
 from tmskills.data.config import CollectConfig, Job, jobs_for
-from tmskills.data.dataset import (MANIFEST, SHARDS_DIR, ShardError, ShardResult, build_manifest,
-                                   check_shard, encode_shard, read_manifest, read_record,
-                                   shard_name, write_shard)
+from tmskills.data.dataset import (
+    MANIFEST,
+    SHARDS_DIR,
+    ShardError,
+    ShardResult,
+    build_manifest,
+    check_shard,
+    encode_shard,
+    read_manifest,
+    read_record,
+    shard_name,
+    write_shard,
+)
 from tmskills.data.record import trace_to_frame
 from tmskills.errors import UserError
 from tmskills.io import atomic_write_json, exclusive_folder, remove_stale_temporaries
@@ -186,7 +196,7 @@ def scene_hashes(config: CollectConfig) -> dict[str, str]:
     return hashes
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _versions() -> tuple:
     import gymnasium
     import mujoco
@@ -248,7 +258,8 @@ def collect(config: CollectConfig, *, resume: bool = False, progress: bool = Tru
     """Collect the dataset of ``config`` into ``config.out``; returns the manifest.
 
     ``config.backend`` says where the shards run (``local`` or ``ray``; ``address`` joins a
-    running Ray cluster); ``progress`` draws a bar of the skills done on stderr. The returned manifest also holds what this run did:
+    running Ray cluster); ``progress`` draws a bar of the skills done on stderr. The returned
+    manifest also holds what this run did:
     ``wall_seconds`` (of the shards), ``start_seconds`` (before them: the backend, the
     scene hashes, the resume check), ``skills_run``, ``skills_per_s``, ``workers`` (e.g. ``"2 workers"``,
     ``"ray: 16 CPUs on 2 nodes"``) and ``recollected`` (shard -> why it was collected again).

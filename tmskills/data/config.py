@@ -16,8 +16,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from tmskills.errors import UserError
-from tmskills.limits import (EPISODE_S, FORCE_N, MAX_SKILLS, SPEED_M_S, TANK_ENERGY_J,
-                             WIPE_DURATION_S, check_int, check_range)
+from tmskills.limits import (
+    EPISODE_S,
+    FORCE_N,
+    MAX_SKILLS,
+    SPEED_M_S,
+    TANK_ENERGY_J,
+    WIPE_DURATION_S,
+    check_int,
+    check_range,
+)
 from tmskills.settings import check_fields, check_table, check_value, in_file, read_toml
 from tmskills.skills.patterns import PATTERNS
 
@@ -94,7 +102,7 @@ class CollectConfig:
         from tmskills.cell.procedural import is_procedural
         return self.dynamics != "none" or any(is_procedural(name) for name in self.surfaces)
 
-    def validate(self) -> "CollectConfig":
+    def validate(self) -> CollectConfig:
         """Refuse a config no collection can run: every field's type (as annotated), then its
         range; an empty folder name; a skill outlasting the simulator's episode; more skills
         than :data:`tmskills.limits.MAX_SKILLS`."""

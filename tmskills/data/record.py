@@ -12,7 +12,6 @@ from tmskills.errors import UserError
 from tmskills.execute import Trace
 from tmskills.skill import Skill
 
-
 DRAWS = "draws"  # the optional last column: a varied collection's draws of the skill (JSON)
 
 

@@ -11,7 +11,8 @@ this tick). The callback's compiled tick rotates it (one Python call per tick, n
 
 from __future__ import annotations
 
-from typing import Callable, Protocol
+from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,7 +125,7 @@ class Timing:
     missed_ticks: int
 
     @classmethod
-    def merged(cls, timings) -> "Timing":
+    def merged(cls, timings) -> Timing:
         """Several runs' timing as one (their ticks together, their missed ticks summed)."""
         return cls(np.concatenate([t.compute_s for t in timings]), sum(t.missed_ticks for t in timings))
 
@@ -156,10 +156,8 @@ def safe_stop(robot) -> str | None:
         robot.stop()
     except Exception as exc:  # noqa: BLE001 -- a stop must not raise
         problem = f"robot.stop() failed: {exc}"
-    try:
+    with suppress(Exception):  # "Move command preempted" is the expected answer
         robot.join_motion(timeout=2.0)
-    except Exception:  # noqa: BLE001 -- "Move command preempted" is the expected answer
-        pass
     try:
         if robot.has_errors:
             robot.recover_from_errors()
@@ -317,7 +315,7 @@ class FrankaSkillRun:
         code, value, t = int(c[tick.C_FAULT]), float(c[tick.C_FAULT_VALUE]), c[tick.C_FAULT_TICK] * PHYSICS_TICK_S
         offset = "check the EE frame (--ee-offset: the pad face's distance below it)"
         if code == tick.F_FORCE:
-            when = (f"as the torque loop began (the move to the start pressed it into the surface)"
+            when = ("as the torque loop began (the move to the start pressed it into the surface)"
                     if c[tick.C_FAULT_TICK] <= tick.FORCE_TICKS else f"at t = {t:.2f} s")
             return (f"force limit: the pad pushed {value:.1f} N {when}, above the limit of "
                     f"{self.force_limit_n:g} N for f_d = {self._f_d:g} N; {offset} and f_d")

@@ -29,8 +29,7 @@ import numpy as np
 import pandas as pd
 
 from tmskills.control import Ticks
-from tmskills.data.dataset import (MANIFEST, SHARDS_DIR, encode_shard, read_manifest, shard_name,
-                                   write_shard)
+from tmskills.data.dataset import MANIFEST, SHARDS_DIR, encode_shard, read_manifest, shard_name, write_shard
 from tmskills.data.record import trace_to_frame
 from tmskills.errors import UserError
 from tmskills.io import atomic_write_bytes, atomic_write_json

@@ -220,7 +220,7 @@ class SimulatedFranka:
         self.error: BaseException | None = None
         self.error_traceback = ""
 
-    def __enter__(self) -> "SimulatedFranka":
+    def __enter__(self) -> SimulatedFranka:
         import mujoco
         from franky_sim import SimulationServer
         from franky_sim.mujoco_simulator import MujocoSimulator
@@ -311,7 +311,7 @@ def _step(simulated: SimulatedFranka) -> None:
     rs = simulated._server.robot_servers[0]
     robot = rs.robot
     tau = robot._tracked_state_components["tau_J_d"]
-    if not tau.has_explicit_value(getattr(robot, "_BaseRobot__t")):
+    if not tau.has_explicit_value(robot._BaseRobot__t):
         simulated.torque_resets += 1
         rs._post_process_commands()
     simulated._server.sim.step()
@@ -333,7 +333,7 @@ def _settle(simulated: SimulatedFranka, poll) -> None:
         for _ in range(SETTLE_STEPS):
             poll()
             _step(simulated)
-            simulated.force._stamp(getattr(rs, "_FrankaServer__message_id"))
+            simulated.force._stamp(rs._FrankaServer__message_id)
             rs.send_state()
     finally:
         rs.robot.kv = gains
@@ -347,18 +347,18 @@ def _lockstep(simulated: SimulatedFranka) -> None:
     def wait_for_udp() -> None:
         # Wait in select (the GIL released), not in a polling loop: the controller's
         # callback runs in this process too, and its timing must not pay for ours.
-        select.select([getattr(rs, "_FrankaServer__udp_socket")], [], [], 0.002)
+        select.select([rs._FrankaServer__udp_socket], [], [], 0.002)
 
     def poll() -> bool:
         rs.process_commands()
-        return bool(getattr(rs, "_FrankaRobotServer__has_new_command"))
+        return bool(rs._FrankaRobotServer__has_new_command)
 
     def answered(state_id: int) -> bool:
         """The latest command answers the state ``state_id`` (libfranka echoes its id)."""
-        return getattr(rs, "_FrankaRobotServer__current_control_command").message_id >= state_id
+        return rs._FrankaRobotServer__current_control_command.message_id >= state_id
 
     def send() -> int:
-        state_id = getattr(rs, "_FrankaServer__message_id")
+        state_id = rs._FrankaServer__message_id
         simulated.force._stamp(state_id)
         rs.send_state()
         return state_id

@@ -2,11 +2,12 @@
 
 Contents: network weights, architecture, normalisation statistics, input feature names,
 sample period, dataset manifest hash, training configuration, ``tmskills.__version__`` and
-``SCHEMA_VERSION``; a fine-tuned model's ``"finetune"`` (what it was adapted from and on); optionally ``"calibration"``, the energy bound ``tmskills calibrate``
-wrote (:func:`read_calibration`,
-:func:`write_calibration`; :mod:`tmskills.morph.calibration`). Bump ``SCHEMA_VERSION`` whenever a field's meaning changes; loading
-then fails with a clear message instead of predicting nonsense. Files are written to a
-temporary name and renamed, so an interrupted run never leaves half a checkpoint.
+``SCHEMA_VERSION``; a fine-tuned model's ``"finetune"`` (what it was adapted from and on);
+optionally ``"calibration"``, the energy bound ``tmskills calibrate`` wrote
+(:func:`read_calibration`, :func:`write_calibration`; :mod:`tmskills.morph.calibration`).
+Bump ``SCHEMA_VERSION`` whenever a field's meaning changes; loading then fails with a clear
+message instead of predicting nonsense. Files are written to a temporary name and renamed, so
+an interrupted run never leaves half a checkpoint.
 
 Nothing corrupt goes unnoticed: ``content_sha256`` is a hash of every plain field and of
 :func:`weights_digest` (the one hash of the weights, which a calibration also records), written

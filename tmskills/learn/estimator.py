@@ -58,7 +58,7 @@ class EnergyEstimator:
 
     @classmethod
     def load(cls, path, device: str | torch.device = "cpu", precision: str = "float32"
-             ) -> "EnergyEstimator":
+             ) -> EnergyEstimator:
         """Rebuild from ``model.pt``; :class:`UserError` for a damaged or incompatible checkpoint."""
         ckpt = load_checkpoint(path)
         try:

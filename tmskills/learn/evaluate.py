@@ -104,8 +104,9 @@ def dataset_sets(df: pd.DataFrame) -> dict[str, tuple[str, str, float]]:
 
     ``robot-test`` for a robot record's test runs at one friction; with several frictions each
     is its own set (``robot-test-mu0.5``). Procedural surfaces are grouped by family
-    (``ridges-zeroshot``: every ``ridges-NNNN`` surface's zero-shot skills). Pairs of ``SETS`` (the curved test split, the four
-    zero-shot patches) are left out: they are the paper's tables and the friction transfer.
+    (``ridges-zeroshot``: every ``ridges-NNNN`` surface's zero-shot skills). Pairs of ``SETS``
+    (the curved test split, the four zero-shot patches) are left out: they are the paper's
+    tables and the friction transfer.
     """
     known = set(SETS.values())
     scored = df[df["split"].isin(SCORED_SPLITS)]

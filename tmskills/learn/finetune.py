@@ -20,11 +20,17 @@ import torch
 from tmskills.errors import UserError
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import frame_arrays
-from tmskills.learn.train import (INT_LIMITS, LOSSES, TORCH_SEED_MAX, _check_finite, encode_skills,
-                                  train_epoch, training_windows)
+from tmskills.learn.train import (
+    INT_LIMITS,
+    LOSSES,
+    TORCH_SEED_MAX,
+    _check_finite,
+    encode_skills,
+    train_epoch,
+    training_windows,
+)
 from tmskills.limits import MAX_EPOCHS, check_int, check_range
 from tmskills.settings import check_fields
-
 
 ADAPT = ("decoder", "all")
 

@@ -59,7 +59,7 @@ class EnergyMap:
     def build(cls, estimator, surface_name: str, pattern: str | tuple[str, ...] = "random",
               grid: tuple[int, int] = GRID, *, force_n: float = 5.0, speed_m_s: float = 0.05,
               duration_s: float = 3.0, skills_per_point: int = 2, friction: float = 0.4,
-              seed: int = 0, batch_size: int = 64, backend=None) -> "EnergyMap":
+              seed: int = 0, batch_size: int = 64, backend=None) -> EnergyMap:
         """Plan the skills at every grid point and predict their energy in batches.
 
         ``friction`` is the mu written into each skill (read only by an estimator trained
@@ -146,7 +146,7 @@ class EnergyMap:
         return atomic_write(path, write)
 
     @classmethod
-    def load(cls, path) -> "EnergyMap":
+    def load(cls, path) -> EnergyMap:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             energy = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith("energy_j/")}

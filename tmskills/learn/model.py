@@ -146,7 +146,7 @@ class PowerNet(nn.Module):
         z = F.linear(h, w_h) + F.linear(static, w_s, first.bias)[:, None, :]
         return last(relu(z)).squeeze(2)
 
-    def folded(self) -> "PowerNet":
+    def folded(self) -> PowerNet:
         """A copy for inference with weight norm folded into plain weights, ``g v / |v|``.
 
         Same outputs (to float rounding) without recomputing the normalisation on every

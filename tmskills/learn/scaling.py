@@ -76,7 +76,7 @@ class Scaler:
         self._s = (np.float32(self.static_mean), np.float32(self.static_std))
 
     @classmethod
-    def fit(cls, features: np.ndarray, static: np.ndarray, power_w: np.ndarray) -> "Scaler":
+    def fit(cls, features: np.ndarray, static: np.ndarray, power_w: np.ndarray) -> Scaler:
         """Statistics over all training rows: features (R, F), static (R, S), power (R,)."""
         fm, fs = _mean_std(features)
         sm, ss = _mean_std(static)

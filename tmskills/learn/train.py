@@ -117,7 +117,7 @@ class TrainConfig:
         check_range("train_fraction", self.train_fraction, 0.0, 1.0, low_open=True)
 
     @classmethod
-    def load(cls, path=None, preset: str | None = None, **overrides) -> "TrainConfig":
+    def load(cls, path=None, preset: str | None = None, **overrides) -> TrainConfig:
         """Defaults, then the TOML file's keys, then its ``[presets.NAME]`` table, then every
         override that is not None."""
         values = {}

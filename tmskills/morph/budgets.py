@@ -9,9 +9,9 @@ A new schedule is a class that follows the protocol and one line in :data:`BUDGE
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Callable
 
 import numpy as np
 

@@ -13,7 +13,8 @@ need no more than that in total: the **split-conformal upper bound** of the rati
 on the calibration skills (the dataset's "val" split: never seen in training, never the
 test split; a dataset the model was not trained on that has no val skills, e.g. a robot record
 of train runs for a model trained in simulation, lends its train skills the model was not
-fine-tuned on, and the calibration's ``split`` says "train"). With the ``n`` calibration ratios sorted, the bound is the ``k``-th smallest,
+fine-tuned on, and the calibration's ``split`` says "train"). With the ``n`` calibration
+ratios sorted, the bound is the ``k``-th smallest,
 ``k = ceil((n + 1) * level)``; for a new skill exchangeable with them,
 ``P(r <= bound) >= level`` (Vovk et al.; Angelopoulos & Bates 2021, "split conformal").
 ``margin = bound - 1``. ``n`` must be at least ``level / (1 - level)`` (19 for 95 %).
@@ -95,7 +96,7 @@ class Calibration:
         """Upper bound (J) of a skill's energy whose clipped prediction is ``predicted_j``."""
         return self.ratio_bound * float(predicted_j)
 
-    def at_level(self, level: float) -> "Calibration":
+    def at_level(self, level: float) -> Calibration:
         """The same calibration at another confidence level."""
         return replace(self, level=level,
                        ratio_bound=conformal_bound(np.array(self.scores), level, self.confidence))
@@ -107,7 +108,7 @@ class Calibration:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Calibration":
+    def from_dict(cls, d: dict) -> Calibration:
         """The calibration a checkpoint stores; :class:`UserError` for a field missing or of the
         wrong type (no coercion: a level of "high" is not a level)."""
         if not isinstance(d, dict):

@@ -39,8 +39,8 @@ the edge and its speed).
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable
 
 import numpy as np
 
@@ -213,7 +213,7 @@ def loss_tick(trace: Trace) -> int | None:
         return None
     runs = np.convolve(off.astype(int), np.ones(LOSS_TICKS, int), "full")[LOSS_TICKS - 1:]
     first = int(round((trace.contact_start_s + SETTLE_S) / PHYSICS_TICK_S))
-    lost = np.flatnonzero((runs[first:] == LOSS_TICKS))
+    lost = np.flatnonzero(runs[first:] == LOSS_TICKS)
     return first + int(lost[0]) if lost.size else None
 
 

@@ -96,7 +96,8 @@ def markdown_tables(result: dict) -> str:
     watch = result.get("watch")
     if watch:
         lines += ["", "Contact watch under F/T noise (learned schedule):", "",
-                  "| noise std (N) | false stops | lowest f_n/f_d | fall beyond (cm) [max] | halted after loss (ms) [max] |",
+                  "| noise std (N) | false stops | lowest f_n/f_d | fall beyond (cm) [max] "
+                  "| halted after loss (ms) [max] |",
                   "|---|---|---|---|---|"]
         for sigma, row in watch["noise"].items():
             o = row.get("ordinary", {})

@@ -106,7 +106,7 @@ class EnergySchedule:
 
     @classmethod
     def from_power(cls, power_w: np.ndarray, dt_s: float, *, calibration=None,
-                   **options) -> "EnergySchedule":
+                   **options) -> EnergySchedule:
         """From a predicted power trajectory (W per control step of ``dt_s`` s).
 
         ``calibration`` (a :class:`tmskills.morph.calibration.Calibration`) sets the margin.

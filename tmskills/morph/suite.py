@@ -10,9 +10,9 @@ dict (keys in :func:`run_suite`); :mod:`tmskills.morph.report` turns it into the
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -254,7 +254,7 @@ def _robustness(predict_power, seeds, friction, options, watch, ordinary, ordina
             res = ex.run_scenario(name, predict_power, seeds, friction=friction,
                                   schedule_options={**options, "contact_watch": slow},
                                   names=("high", "learned"),
-                                  budget_override=lambda b: replace(b, contact_watch=slow))
+                                  budget_override=lambda b, slow=slow: replace(b, contact_watch=slow))
             row[name] = {"learned": _loss_row(res.summary["learned"]),
                          "high_with_watch": _loss_row(res.summary["high"])}
         out["latency"][str(ms)] = row

@@ -62,7 +62,7 @@ class ConstantPolicy(Policy):
         self.name = name
 
     @classmethod
-    def zero(cls, action_space) -> "ConstantPolicy":
+    def zero(cls, action_space) -> ConstantPolicy:
         return cls(np.zeros(action_space.shape, dtype=np.float32), "zero")
 
     def act(self, obs, info):

@@ -12,11 +12,20 @@ from gymnasium import spaces
 
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
-from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
-                                  pair_arg, real_arg, render_mode_arg, reset_options,
-                                  warn_if_cut)
-from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
+from tmskills.envs.checks import (
+    RENDER_MODES,
+    EpisodeGuard,
+    check_action,
+    check_seed,
+    int_arg,
+    pair_arg,
+    real_arg,
+    render_mode_arg,
+    reset_options,
+    warn_if_cut,
+)
 from tmskills.envs.wiping import ACTION_INJECT, ACTION_SIZE, WipingEnv
+from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
 from tmskills.errors import UserError
 from tmskills.expert import expert_energy_j
 from tmskills.limits import CONTROL_PERIOD_S, TANK_ENERGY_J

@@ -2,26 +2,33 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
 import mujoco
-import math
-
 import numpy as np
 from gymnasium import spaces
 
 from tmskills.cell import linalg
 from tmskills.cell.geometry import mat_to_quat, tool_rotation
 from tmskills.cell.tool import PAD_RADIUS_M
-from tmskills.envs.checks import (RENDER_MODES, EpisodeGuard, check_action, check_seed, int_arg,
-                                  pair_arg, real_arg, reset_options, warn_if_cut)
+from tmskills.envs.checks import (
+    RENDER_MODES,
+    EpisodeGuard,
+    check_action,
+    check_seed,
+    int_arg,
+    pair_arg,
+    real_arg,
+    reset_options,
+    warn_if_cut,
+)
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
 from tmskills.tasks import dirt_grid
-from tmskills.tasks.base import (ActionDelay, Randomisation, friction_geoms, reward_total,
-                                 unit_to_range)
+from tmskills.tasks.base import ActionDelay, Randomisation, friction_geoms, reward_total, unit_to_range
 
 POLICY_PERIOD_S = 0.1       # 10 Hz: one action = 10 control periods = 100 UFIC/physics ticks
 EPISODE_S = 15.0            # 150 actions: the registered TimeLimit, and the scale of the time observation
