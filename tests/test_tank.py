@@ -164,3 +164,25 @@ def test_energy_pushed_back_into_a_full_tank_is_refused():
     state[ufic.S_ENERGY] = 0.5                # below the ceiling: nothing refused, all stored
     ufic._tank_tick(state, params, v, f_cntr, qd, tau_null)
     assert state[ufic.S_ENERGY] == pytest.approx(0.505) and state[ufic.S_REFUSED] == pytest.approx(0.004)
+
+
+def test_a_rollouts_summary_counts_what_the_ceiling_refused_and_still_balances():
+    """execute_skill + summarize: a budget that injects past the ceiling leaves the tank at
+    E_max, the summary names the refused energy and the ceiling, and the balance closes."""
+    from tmskills.budget import ScalarBudget
+    from tmskills.execute import execute_skill, summarize
+    from tmskills.skills.planner import line_across_centre
+
+    class Flooding(ScalarBudget):
+        def inject_j(self, k, info):
+            return 0.2                      # 0.2 J a step: over a 1 J ceiling within a few steps
+
+    env = WipingEnv(surface="planar", friction=0.4, gains=UficGains(tank_max_j=1.0))
+    try:
+        skill = line_across_centre("planar", length_m=0.05)
+        s = summarize(execute_skill(env, skill, Flooding(0.5), contact_watch=None))
+    finally:
+        env.close()
+    assert s["tank_max"] == 1.0 and s["tank_final"] <= 1.0
+    assert s["energy_refused_total"] > 0.5 * s["energy_injected_total"]
+    assert abs(s["accounting_error"]) < 1e-9

@@ -49,6 +49,8 @@ class Trace:
     ticks: Ticks | None = None   # every 1 kHz tick of the rollout, if the env records ticks
     fault: str | None = None     # why it terminated (WipingEnv's info["fault"]), if it did
     halted_at_s: float | None = None  # when the controller halted (WipingEnv's "Halt"), if it did
+    energy_refused_j: float = 0.0     # what the tank's ceiling did not store (J)
+    tank_max_j: float | None = None   # the tank's ceiling in this rollout (J)
 
 
 def execute_skill(env: WipingEnv, skill: Skill, budget: Budget | None = None, *,
@@ -116,6 +118,7 @@ def execute_skill(env: WipingEnv, skill: Skill, budget: Budget | None = None, *,
                  wall_s=time.perf_counter() - wall,
                  ticks=Ticks.concatenate(ticks) if env.record_ticks else None,
                  halted_at_s=info.get("halted_at_s"),
+                 energy_refused_j=env.controller.energy_refused_j, tank_max_j=env.controller.tank_max_j,
                  **{k: (v.astype(bool) if k in schema.BOOLEAN else v) for k, v in rec.items()})
 
 
@@ -150,7 +153,10 @@ def summarize(trace: Trace) -> dict:
         "energy_injected_total": injected,
         "tank_initial": trace.tank_initial_j,
         "tank_final": final,
-        "accounting_error": trace.tank_initial_j + injected - drawn - final,
+        # What the tank's ceiling refused was neither stored nor drawn: it closes the balance.
+        "energy_refused_total": trace.energy_refused_j,
+        "tank_max": trace.tank_max_j,
+        "accounting_error": trace.tank_initial_j + injected - drawn - trace.energy_refused_j - final,
         "valve_closed_at": float(t[closed[0]]) if closed.size else None,
         # The share of the skill done before the valve first closed, or before the episode
         # ended (a time limit, a fault): a skill cut short is not complete.
