@@ -68,3 +68,15 @@ def save_record(frame, out, *, plan_identity: bool = False) -> Path:
 
 def record_ids(frame, split: str) -> list[str]:
     return list(np.unique(frame.loc[frame["split"] == split, "skill_id"]))
+
+
+def train_tiny_model(out):
+    """A tiny TCN trained one epoch in "simulation" (the synthetic plant at mu = 0.4, its
+    training friction): the base model the robot-data tests adapt and score."""
+    from synthetic_data import make_frame
+
+    from tmskills.learn import TrainConfig, train
+
+    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16)
+    train(make_frame(6, 150).assign(friction=0.4), cfg, out_dir=out, progress=False)
+    return out

@@ -10,12 +10,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import torch
-from synthetic_data import make_frame
-from synthetic_record import make_record_frame, save_record
+from synthetic_record import make_record_frame, save_record, train_tiny_model
 
 from tmskills.cli import main
 from tmskills.errors import UserError
-from tmskills.learn import EnergyEstimator, TrainConfig, train
+from tmskills.learn import EnergyEstimator
 from tmskills.morph import calibration as cal
 
 torch.set_num_threads(2)
@@ -24,11 +23,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory):
-    """A tiny TCN trained one epoch in "simulation" at mu = 0.4 (train_friction 0.4)."""
-    out = tmp_path_factory.mktemp("base")
-    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16)
-    train(make_frame(6, 150).assign(friction=0.4), cfg, out_dir=out, progress=False)
-    return out
+    return train_tiny_model(tmp_path_factory.mktemp("base"))
 
 
 def _run(tmp_path, base):
