@@ -52,7 +52,15 @@ from tmskills import mujoco_c
 from tmskills.cell import linalg
 from tmskills.control import tank, ufic
 from tmskills.envs import faults, periods, wiping
-from tmskills.envs.vector import ThreadVectorEnv, Workers, copy_infos, default_threads, thread_vec_env_class
+from tmskills.envs.vector import (
+    ThreadVectorEnv,
+    Workers,
+    copy_infos,
+    default_threads,
+    empty_info_array,
+    is_numeric_info,
+    thread_vec_env_class,
+)
 from tmskills.envs.wiping import WipingEnv
 
 MAX_ENVS = 4096        # a bound on num_envs: each environment is a MuJoCo model and its buffers
@@ -898,15 +906,9 @@ class PoolVectorEnv(ThreadVectorEnv):
                 continue
             idx = [i for i, _ in present]
             array = infos.get(key)
-            kind = type(first)
-            numeric = kind in (int, float, bool) or issubclass(kind, np.number)
+            numeric = is_numeric_info(first)
             if array is None:
-                if numeric:
-                    array = np.zeros(n, dtype=kind)
-                elif isinstance(first, np.ndarray):
-                    array = np.zeros((n, *first.shape), dtype=first.dtype)
-                else:
-                    array = np.full(n, fill_value=None, dtype=object)
+                array = empty_info_array(first, n)
             if array.dtype != object and (numeric or isinstance(first, np.ndarray)):
                 values = [v for _, v in present]
                 array[idx] = np.stack(values) if isinstance(first, np.ndarray) else values
@@ -928,13 +930,12 @@ class PoolVectorEnv(ThreadVectorEnv):
         mask = np.ones(n, dtype=np.bool_)
         for key, column in zip(keys, zip(*(tuple(info.values()) for info in dicts))):
             first = column[0]
-            kind = type(first)
             if key == "final_obs" or isinstance(first, dict):
                 for i, info in enumerate(dicts):
                     infos = self._add_info(infos, {key: info[key]}, i)
                 continue
-            if kind in (int, float, bool) or issubclass(kind, np.number):
-                array = np.array(column, dtype=kind)
+            if is_numeric_info(first):
+                array = np.array(column, dtype=type(first))
             elif isinstance(first, np.ndarray) and all(
                     isinstance(v, np.ndarray) and v.shape == first.shape for v in column):
                 array = np.stack(column).astype(first.dtype, copy=False)

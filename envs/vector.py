@@ -43,6 +43,21 @@ _IMMUTABLE = frozenset({int, float, bool, str, type(None), np.float64, np.float3
 _SCALAR_INFO = (int, float, bool)
 
 
+def is_numeric_info(value) -> bool:
+    """Whether Gymnasium's ``_add_info`` keeps ``value``'s key in an array of the value's type."""
+    kind = type(value)
+    return kind in _SCALAR_INFO or issubclass(kind, np.number)
+
+
+def empty_info_array(value, n: int) -> np.ndarray:
+    """The array Gymnasium's ``_add_info`` starts for a key whose first value is ``value``."""
+    if is_numeric_info(value):
+        return np.zeros(n, dtype=type(value))
+    if isinstance(value, np.ndarray):
+        return np.zeros((n, *value.shape), dtype=value.dtype)
+    return np.full(n, fill_value=None, dtype=object)
+
+
 def copy_infos(infos: list[dict]) -> list[dict]:
     """``copy.deepcopy(infos)`` for a list of flat info dicts, at a fraction of the cost: the
     immutable values are shared (deepcopy shares them too), the rest deep-copied with one memo."""
@@ -165,13 +180,7 @@ class ThreadVectorEnv(SyncVectorEnv):
             else:
                 array = vector_infos.get(key)
                 if array is None:
-                    kind = type(value)
-                    if kind in _SCALAR_INFO or issubclass(kind, np.number):
-                        array = np.zeros(n, dtype=kind)
-                    elif isinstance(value, np.ndarray):
-                        array = np.zeros((n, *value.shape), dtype=value.dtype)
-                    else:
-                        array = np.full(n, fill_value=None, dtype=object)
+                    array = empty_info_array(value, n)
                 array[env_num] = value
             mask = vector_infos.get(f"_{key}")
             if mask is None:

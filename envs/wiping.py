@@ -84,6 +84,27 @@ _FAULTS = {faults.UNSTABLE: "numerical instability",
            faults.FORCE: f"implausible contact force (> {FAULT_FORCE_N:g} N)"}
 
 
+class _EpisodeField:
+    """An attribute of :class:`WipingEnv` that lives in its episode array ``_ep``: one number
+    (read as ``kind``) or, with ``size``, a copy of ``size`` numbers from ``index`` on."""
+
+    def __init__(self, index: int, kind: type = float, size: int = 0):
+        self.index, self.kind, self.size = index, kind, size
+
+    def __get__(self, env, owner=None):
+        if env is None:
+            return self
+        if self.size:
+            return env._ep[self.index:self.index + self.size].copy()
+        return self.kind(env._ep[self.index])
+
+    def __set__(self, env, value) -> None:
+        if self.size:
+            env._ep[self.index:self.index + self.size] = value
+        else:
+            env._ep[self.index] = self.kind(value)
+
+
 def _check_reference(n: int, ref_pos, ref_quat, ref_twist, ref_force_n) -> None:
     """Refuse a 1 kHz reference that is not ``n`` rows of pose, twist and force."""
     for name, arr, width in (("ref_pos", ref_pos, 3), ("ref_quat", ref_quat, 4),
@@ -307,38 +328,11 @@ class WipingEnv(gym.Env):
         self._place_fault_limits()
         self._set_reference(None)
 
-    # The episode's state, kept in ``_ep`` (see E_*).
-    @property
-    def _step_index(self) -> int:
-        return int(self._ep[E_STEP])
-
-    @_step_index.setter
-    def _step_index(self, value: int) -> None:
-        self._ep[E_STEP] = value
-
-    @property
-    def _has_offset(self) -> bool:
-        return bool(self._ep[E_HAS_OFFSET])
-
-    @_has_offset.setter
-    def _has_offset(self, value: bool) -> None:
-        self._ep[E_HAS_OFFSET] = bool(value)
-
-    @property
-    def _offset_pos(self) -> np.ndarray:
-        return self._ep[E_OFFSET_POS:E_OFFSET_POS + 3].copy()
-
-    @_offset_pos.setter
-    def _offset_pos(self, value) -> None:
-        self._ep[E_OFFSET_POS:E_OFFSET_POS + 3] = value
-
-    @property
-    def _offset_rot(self) -> np.ndarray:
-        return self._ep[E_OFFSET_ROT:E_OFFSET_ROT + 3].copy()
-
-    @_offset_rot.setter
-    def _offset_rot(self, value) -> None:
-        self._ep[E_OFFSET_ROT:E_OFFSET_ROT + 3] = value
+    # The episode's state, kept in ``_ep`` (see E_*) where the compiled step reads and writes it.
+    _step_index = _EpisodeField(E_STEP, int)
+    _has_offset = _EpisodeField(E_HAS_OFFSET, bool)
+    _offset_pos = _EpisodeField(E_OFFSET_POS, size=3)
+    _offset_rot = _EpisodeField(E_OFFSET_ROT, size=3)
 
     @property
     def _desired(self) -> tuple[np.ndarray, np.ndarray, float]:
@@ -363,21 +357,8 @@ class WipingEnv(gym.Env):
     def _halted_at_s(self, value: float | None) -> None:
         self._ep[E_HALTED_AT] = np.nan if value is None else value
 
-    @property
-    def _ref_force(self) -> float:
-        return float(self._ep[E_REF_FORCE])
-
-    @_ref_force.setter
-    def _ref_force(self, value: float) -> None:
-        self._ep[E_REF_FORCE] = value
-
-    @property
-    def _ref_end_s(self) -> float:
-        return float(self._ep[E_REF_END])
-
-    @_ref_end_s.setter
-    def _ref_end_s(self, value: float) -> None:
-        self._ep[E_REF_END] = value
+    _ref_force = _EpisodeField(E_REF_FORCE, float)
+    _ref_end_s = _EpisodeField(E_REF_END, float)
 
     @property
     def last_stats(self) -> PeriodStats | None:

@@ -328,9 +328,7 @@ def _summary(result, skill, margin) -> dict:
     from tmskills.execute import summarize
     from tmskills.morph.experiments import completed_for_good
     trace, info = result.trace, result.info
-    summary = summarize(trace)
-    refused = info.get("energy_refused_j", 0.0)
-    summary["accounting_error"] -= refused
+    summary = summarize(trace)   # the ceiling's refused energy and E_max are the Trace's
     summary["completed_first_close"] = summary["completed"]
     # The skill's progress: the share done before the valve shut for good, a halt or a fault
     # (a valve that shuts and opens again, as a schedule's does, is not the end of the skill).
@@ -340,7 +338,6 @@ def _summary(result, skill, margin) -> dict:
         "halted_by": "contact watch" if trace.halted_at_s is not None else None,
         "ended_by": ("fault" if result.fault else "halt" if trace.halted_at_s is not None else "end"),
         "peak_force": info.get("peak_force_n"), "force_limit": info.get("force_limit_n"),
-        "energy_refused_total": refused, "tank_max": info.get("tank_max_j"),
         "deepest_beyond_plan_m": _deepest_beyond_plan_m(trace),
     })
     if margin is not None:

@@ -401,10 +401,11 @@ class FrankaSkillRun:
                       wrench=table[:, tick.R_WRENCH:tick.R_WRENCH + 6].copy(),
                       f_cntr=table[:, tick.R_FCNTR:tick.R_FCNTR + 6].copy(), tank_initial_j=tank_j,
                       contact_start_s=self.skill.contact_start_s, unstable=self.fault is not None,
-                      steps=steps, wall_s=wall_s, fault=self.fault, halted_at_s=halted_at, **rows)
+                      steps=steps, wall_s=wall_s, fault=self.fault, halted_at_s=halted_at,
+                      energy_refused_j=float(self.state[ufic.S_REFUSED]),
+                      tank_max_j=float(self.params[ufic.P_EMAX]), **rows)
         n = min(int(c[tick.C_TICK]), self._tick_record.shape[1])
-        info = {"energy_refused_j": float(self.state[ufic.S_REFUSED]),
-                "tank_max_j": float(self.params[ufic.P_EMAX]), "peak_force_n": float(c[tick.C_PEAK_N]),
+        info = {"peak_force_n": float(c[tick.C_PEAK_N]),
                 "force_limit_n": self.force_limit_n,
                 "limit_fault": int(c[tick.C_FAULT]) or None}
         return RobotRun(trace=trace, ticks=Ticks.from_record(self._tick_record[:, :n].copy()),

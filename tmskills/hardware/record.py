@@ -99,7 +99,7 @@ def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
         "skill_id": skill_id, "split": split, "steps": int(run.trace.steps),
         "planned_steps": len(skill), "fault": run.fault, "halted_at_s": run.trace.halted_at_s,
         "timing": run.timing.summary(), "source": source or {}, "plan": plan,
-        "energy_refused_j": run.info.get("energy_refused_j", 0.0),
+        "energy_refused_j": run.trace.energy_refused_j,
         "peak_force_n": run.info.get("peak_force_n")}
     if rejected:
         entry["rejected"] = rejected
