@@ -28,9 +28,11 @@ $(VENV)/.rl-installed: $(VENV)/.installed
 
 setup-rl: $(VENV)/.rl-installed
 
-# ruff over the code, the scripts and the tests (settings and why: pyproject.toml, [tool.ruff]).
+# ruff (lint and format) over the code, the scripts and the tests (settings and why: pyproject.toml,
+# [tool.ruff]); `ruff format tmskills envs scripts tests` applies the format.
 lint: setup
 	$(VENV)/bin/ruff check tmskills envs scripts tests
+	$(VENV)/bin/ruff format --check tmskills envs scripts tests
 
 test: setup-rl
 	$(PY) -m pytest -q

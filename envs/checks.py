@@ -23,8 +23,16 @@ from tmskills.errors import UserError
 from tmskills.limits import check_int, check_range
 
 
-def real_arg(name: str, value, low: float | None, high: float | None, *, low_open: bool = False,
-             unit: str = "", allow_inf: bool = False) -> float:
+def real_arg(
+    name: str,
+    value,
+    low: float | None,
+    high: float | None,
+    *,
+    low_open: bool = False,
+    unit: str = "",
+    allow_inf: bool = False,
+) -> float:
     """A constructor argument as a float: a real number (not a bool or a string) in range.
 
     ``ValueError`` (:class:`tmskills.errors.UserError`) naming the argument otherwise;
@@ -70,12 +78,13 @@ def render_mode_arg(render_mode):
     ray) or "human" (MuJoCo's viewer window; refused in one line where there is no display,
     before anything is built, instead of failing at the first frame)."""
     if render_mode is not None and render_mode not in RENDER_MODES + ("human",):
-        raise UserError(f"render_mode must be None or one of {', '.join(map(repr, RENDER_MODES))}, "
-                        f"got {render_mode!r}")
+        raise UserError(f"render_mode must be None or one of {', '.join(map(repr, RENDER_MODES))}, got {render_mode!r}")
     if render_mode == "human" and not has_display():
-        raise UserError("render_mode='human' needs a display (DISPLAY is not set): render "
-                        "'rgb_array' frames (MUJOCO_GL=egl) and record them with "
-                        "gymnasium.wrappers.RecordVideo")
+        raise UserError(
+            "render_mode='human' needs a display (DISPLAY is not set): render "
+            "'rgb_array' frames (MUJOCO_GL=egl) and record them with "
+            "gymnasium.wrappers.RecordVideo"
+        )
     return render_mode
 
 
@@ -84,8 +93,7 @@ def check_seed(seed) -> int | None:
     integer (``np.int64(3)``, what arrays of seeds hold) is converted; anything else is refused.
     Called before the reset changes anything: Gymnasium's own refusal of a numpy integer came
     after the options (a new skill) were in, and left a broken episode behind."""
-    if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral)
-                             or seed < 0):
+    if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, numbers.Integral) or seed < 0):
         raise UserError(f"seed must be None or a whole number >= 0, got {seed!r}")
     return None if seed is None else int(seed)
 
@@ -98,9 +106,12 @@ def warn_if_cut(env_id: str, steps: int, what: str) -> None:
     directly, there is no limit to warn of."""
     limit = getattr(gymnasium.registry.get(env_id), "max_episode_steps", None)
     if limit is not None and steps > limit:
-        warnings.warn(f"{what} is {steps} steps, more than the {limit} that {env_id} is registered "
-                      f"with: made with gym.make, pass max_episode_steps={steps} too, or its "
-                      f"TimeLimit truncates every episode at step {limit}", stacklevel=3)
+        warnings.warn(
+            f"{what} is {steps} steps, more than the {limit} that {env_id} is registered "
+            f"with: made with gym.make, pass max_episode_steps={steps} too, or its "
+            f"TimeLimit truncates every episode at step {limit}",
+            stacklevel=3,
+        )
 
 
 def reset_options(options, allowed: tuple[str, ...]) -> dict:
@@ -132,8 +143,7 @@ class EpisodeGuard:
         """Refuse ``call`` outside an episode."""
         self.check_started(call)
         if self.state == self.ENDED:
-            raise ResetNeeded("the episode has ended (terminated or truncated); call reset() "
-                              "before stepping again")
+            raise ResetNeeded("the episode has ended (terminated or truncated); call reset() before stepping again")
 
     def check_started(self, call: str) -> None:
         """Refuse ``call`` before the first reset (after the end it may go on)."""

@@ -22,18 +22,18 @@ NO_FAULT, UNSTABLE, JOINT_SPEED, FORCE, MAYBE_INSIDE = range(5)
 N_ARM = 7
 
 # The limits' layout (one float array).
-L_DQ = 0           # 7: joint speed limits (rad/s)
-L_FORCE = 7        # contact force limit (N)
-L_DEPTH = 8        # penetration limit (m)
-L_CENTRE = 9       # 3: the surface's centre (world)
-L_ROT = 12         # 9: its local-to-world rotation, row-major
-L_HALF = 21        # 2: half its size along local x, y (m)
-L_CELL = 23        # the bound grid's cell (m)
+L_DQ = 0  # 7: joint speed limits (rad/s)
+L_FORCE = 7  # contact force limit (N)
+L_DEPTH = 8  # penetration limit (m)
+L_CENTRE = 9  # 3: the surface's centre (world)
+L_ROT = 12  # 9: its local-to-world rotation, row-major
+L_HALF = 21  # 2: half its size along local x, y (m)
+L_CELL = 23  # the bound grid's cell (m)
 N_LIMITS = 24
 
-BOUND_SAMPLES = 5      # samples per cell edge of the height's upper bound
+BOUND_SAMPLES = 5  # samples per cell edge of the height's upper bound
 BOUND_MARGIN_M = 1e-3  # added to the sampled maximum (a height may peak between samples)
-EDGE_M = 1e-9          # the compiled frame change may round a point at the patch's edge outside
+EDGE_M = 1e-9  # the compiled frame change may round a point at the patch's edge outside
 
 
 def height_bound(surface: Surface, cell_m: float) -> np.ndarray:
@@ -51,17 +51,17 @@ def height_bound(surface: Surface, cell_m: float) -> np.ndarray:
     bound = np.empty((ny, nx))
     for iy in range(ny):
         for ix in range(nx):
-            bound[iy, ix] = z[iy * (k - 1):(iy + 1) * (k - 1) + 1, ix * (k - 1):(ix + 1) * (k - 1) + 1].max()
+            bound[iy, ix] = z[iy * (k - 1) : (iy + 1) * (k - 1) + 1, ix * (k - 1) : (ix + 1) * (k - 1) + 1].max()
     return bound + BOUND_MARGIN_M + step
 
 
 def limits(surface: Surface, dq_max: np.ndarray, force_n: float, depth_m: float, cell_m: float) -> np.ndarray:
     """The limits array of :func:`fault_code` for ``surface`` where it is now."""
     out = np.zeros(N_LIMITS)
-    out[L_DQ:L_DQ + N_ARM] = dq_max
+    out[L_DQ : L_DQ + N_ARM] = dq_max
     out[L_FORCE], out[L_DEPTH] = force_n, depth_m
-    out[L_CENTRE:L_CENTRE + 3] = surface.center_m
-    out[L_ROT:L_ROT + 9] = surface.rotation.ravel()
+    out[L_CENTRE : L_CENTRE + 3] = surface.center_m
+    out[L_ROT : L_ROT + 9] = surface.rotation.ravel()
     out[L_HALF], out[L_HALF + 1] = surface.size_m[0] / 2, surface.size_m[1] / 2
     out[L_CELL] = cell_m
     return out

@@ -19,10 +19,10 @@ from tmskills.control import tank, ufic
 from tmskills.envs import faults
 
 # One row per period: ufic's accumulators (its O_* layout), then what the period ended with.
-R_FAULT = ufic.N_OUT           # the fault code (tmskills.envs.faults)
-R_TCP = ufic.N_OUT + 1         # 3: the pad face's position (world)
-R_TANK = ufic.N_OUT + 4        # tank energy (J)
-R_HALTED = ufic.N_OUT + 5      # 1.0 when halted
+R_FAULT = ufic.N_OUT  # the fault code (tmskills.envs.faults)
+R_TCP = ufic.N_OUT + 1  # 3: the pad face's position (world)
+R_TANK = ufic.N_OUT + 4  # tank energy (J)
+R_HALTED = ufic.N_OUT + 5  # 1.0 when halted
 N_ROW = ufic.N_OUT + 6
 
 
@@ -36,10 +36,42 @@ def _compile(inlined_sources: str):
     """Cached like ``ufic.run_substeps`` (see there), keyed by the files whose code it runs."""
 
     @njit(cache=True, nogil=True)
-    def run_periods(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
-                    qfrc_bias, ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat,
-                    ref_twist, ref_force, q_posture, params, state, out, last_wrench, board_adr,
-                    ft_noise, warnings, watched, warning_base, limits, bound, offset_m, first, rows):
+    def run_periods(
+        fns,
+        model_ptr,
+        data_ptr,
+        qpos,
+        qvel,
+        site_xpos,
+        site_xmat,
+        sensordata,
+        qfrc_bias,
+        ctrl,
+        ctrl_max,
+        jac,
+        tcp_site,
+        ft_adr,
+        touch_adr,
+        ref_pos,
+        ref_quat,
+        ref_twist,
+        ref_force,
+        q_posture,
+        params,
+        state,
+        out,
+        last_wrench,
+        board_adr,
+        ft_noise,
+        warnings,
+        watched,
+        warning_base,
+        limits,
+        bound,
+        offset_m,
+        first,
+        rows,
+    ):
         """Run periods ``first``, ``first + 1``, ... of ``rows.shape[0]``, filling their rows;
         returns the index after the last period run (it stops after a period with a fault).
 
@@ -50,14 +82,48 @@ def _compile(inlined_sources: str):
         no_ticks = np.zeros((ufic.N_TICK, 0))
         for c in range(first, rows.shape[0]):
             out[:] = 0.0
-            _run_substeps(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
-                         qfrc_bias, ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos[c],
-                         ref_quat[c], ref_twist[c], ref_force[c], q_posture, params, state, out,
-                         last_wrench, board_adr, no_ticks, ft_noise[c])
+            _run_substeps(
+                fns,
+                model_ptr,
+                data_ptr,
+                qpos,
+                qvel,
+                site_xpos,
+                site_xmat,
+                sensordata,
+                qfrc_bias,
+                ctrl,
+                ctrl_max,
+                jac,
+                tcp_site,
+                ft_adr,
+                touch_adr,
+                ref_pos[c],
+                ref_quat[c],
+                ref_twist[c],
+                ref_force[c],
+                q_posture,
+                params,
+                state,
+                out,
+                last_wrench,
+                board_adr,
+                no_ticks,
+                ft_noise[c],
+            )
             for i in range(ufic.N_OUT):
                 rows[c, i] = out[i]
-            code = _fault_code(qvel, warnings, watched, warning_base, out[ufic.O_WRENCH:ufic.O_WRENCH + 6],
-                              site_xpos[tcp_site], limits, bound, offset_m)
+            code = _fault_code(
+                qvel,
+                warnings,
+                watched,
+                warning_base,
+                out[ufic.O_WRENCH : ufic.O_WRENCH + 6],
+                site_xpos[tcp_site],
+                limits,
+                bound,
+                offset_m,
+            )
             rows[c, R_FAULT] = code
             for i in range(3):
                 rows[c, R_TCP + i] = site_xpos[tcp_site, i]
@@ -110,9 +176,23 @@ class PeriodsJob:
     def run(self, first: int = 0) -> int:
         """Run periods ``first, ...`` here, in this thread; the index after the last one run."""
         sim = self.sim
-        return run_periods(*self.arm, self.ref_pos, self.ref_quat, self.ref_twist, self.ref_force,
-                           *self.own, self.noise, sim.data.warning.number, self.watched,
-                           self.warning_base, self.limits, sim._height_bound, 0.0, first, self.rows)
+        return run_periods(
+            *self.arm,
+            self.ref_pos,
+            self.ref_quat,
+            self.ref_twist,
+            self.ref_force,
+            *self.own,
+            self.noise,
+            sim.data.warning.number,
+            self.watched,
+            self.warning_base,
+            self.limits,
+            sim._height_bound,
+            0.0,
+            first,
+            self.rows,
+        )
 
 
 def job_for(sim, n_periods: int, noisy: bool, watched: np.ndarray) -> PeriodsJob:

@@ -63,38 +63,174 @@ from tmskills.envs.vector import (
 )
 from tmskills.envs.wiping import WipingEnv
 
-MAX_ENVS = 4096        # a bound on num_envs: each environment is a MuJoCo model and its buffers
+MAX_ENVS = 4096  # a bound on num_envs: each environment is a MuJoCo model and its buffers
 NAN_ACTION = "action contains NaN or inf"
 
 # ------------------------------------------------------------------ the table of addresses
 # One int64 row per environment: where compiled code finds its simulator's state and this
 # step's buffers (addresses of arrays the Python objects own and keep alive), and their sizes.
-ROW_FIELDS = ("active", "model", "data", "qpos", "nq", "qvel", "nv", "site_xpos", "nsite",
-              "site_xmat", "sensordata", "nsensordata", "qfrc_bias", "ctrl", "nu", "ctrl_max",
-              "jac", "tcp_site", "ft_adr", "touch_adr", "ref_pos", "ref_quat", "ref_twist",
-              "ref_force", "periods", "ticks", "q_posture", "params", "nparams", "state", "nstate",
-              "out", "nout", "last_wrench", "board_adr", "noise", "noise_cols", "warnings", "nwarnings",
-              "watched", "nwatched", "warning_base", "limits", "bound", "bound_ny", "bound_nx", "rows",
-              # The whole step of Wiping-v0 (kind 1): the action, the episode's state, the
-              # reference, the action's bounds and where the observation and info numbers go.
-              "kind", "action", "ep", "all_pos", "all_quat", "all_twist", "ref_len", "low", "high",
-              "obs", "info")
-(F_ACTIVE, F_MODEL, F_DATA, F_QPOS, F_NQ, F_QVEL, F_NV, F_SITE_XPOS, F_NSITE, F_SITE_XMAT,
- F_SENSOR, F_NSENSOR, F_QFRC_BIAS, F_CTRL, F_NU, F_CTRL_MAX, F_JAC, F_TCP, F_FT, F_TOUCH,
- F_REF_POS, F_REF_QUAT, F_REF_TWIST, F_REF_FORCE, F_PERIODS, F_TICKS, F_POSTURE, F_PARAMS,
- F_NPARAMS, F_STATE, F_NSTATE, F_OUT, F_NOUT, F_LAST_WRENCH, F_BOARD, F_NOISE, F_NOISE_COLS,
- F_WARNINGS, F_NWARNINGS, F_WATCHED, F_NWATCHED, F_WARNING_BASE, F_LIMITS, F_BOUND, F_BOUND_NY,
- F_BOUND_NX, F_ROWS, F_KIND, F_ACTION, F_EP, F_ALL_POS, F_ALL_QUAT, F_ALL_TWIST, F_REF_LEN,
- F_LOW, F_HIGH, F_OBS, F_INFO) = range(len(ROW_FIELDS))
+ROW_FIELDS = (
+    "active",
+    "model",
+    "data",
+    "qpos",
+    "nq",
+    "qvel",
+    "nv",
+    "site_xpos",
+    "nsite",
+    "site_xmat",
+    "sensordata",
+    "nsensordata",
+    "qfrc_bias",
+    "ctrl",
+    "nu",
+    "ctrl_max",
+    "jac",
+    "tcp_site",
+    "ft_adr",
+    "touch_adr",
+    "ref_pos",
+    "ref_quat",
+    "ref_twist",
+    "ref_force",
+    "periods",
+    "ticks",
+    "q_posture",
+    "params",
+    "nparams",
+    "state",
+    "nstate",
+    "out",
+    "nout",
+    "last_wrench",
+    "board_adr",
+    "noise",
+    "noise_cols",
+    "warnings",
+    "nwarnings",
+    "watched",
+    "nwatched",
+    "warning_base",
+    "limits",
+    "bound",
+    "bound_ny",
+    "bound_nx",
+    "rows",
+    # The whole step of Wiping-v0 (kind 1): the action, the episode's state, the
+    # reference, the action's bounds and where the observation and info numbers go.
+    "kind",
+    "action",
+    "ep",
+    "all_pos",
+    "all_quat",
+    "all_twist",
+    "ref_len",
+    "low",
+    "high",
+    "obs",
+    "info",
+)
+(
+    F_ACTIVE,
+    F_MODEL,
+    F_DATA,
+    F_QPOS,
+    F_NQ,
+    F_QVEL,
+    F_NV,
+    F_SITE_XPOS,
+    F_NSITE,
+    F_SITE_XMAT,
+    F_SENSOR,
+    F_NSENSOR,
+    F_QFRC_BIAS,
+    F_CTRL,
+    F_NU,
+    F_CTRL_MAX,
+    F_JAC,
+    F_TCP,
+    F_FT,
+    F_TOUCH,
+    F_REF_POS,
+    F_REF_QUAT,
+    F_REF_TWIST,
+    F_REF_FORCE,
+    F_PERIODS,
+    F_TICKS,
+    F_POSTURE,
+    F_PARAMS,
+    F_NPARAMS,
+    F_STATE,
+    F_NSTATE,
+    F_OUT,
+    F_NOUT,
+    F_LAST_WRENCH,
+    F_BOARD,
+    F_NOISE,
+    F_NOISE_COLS,
+    F_WARNINGS,
+    F_NWARNINGS,
+    F_WATCHED,
+    F_NWATCHED,
+    F_WARNING_BASE,
+    F_LIMITS,
+    F_BOUND,
+    F_BOUND_NY,
+    F_BOUND_NX,
+    F_ROWS,
+    F_KIND,
+    F_ACTION,
+    F_EP,
+    F_ALL_POS,
+    F_ALL_QUAT,
+    F_ALL_TWIST,
+    F_REF_LEN,
+    F_LOW,
+    F_HIGH,
+    F_OBS,
+    F_INFO,
+) = range(len(ROW_FIELDS))
 N_FIELDS = len(ROW_FIELDS)
 KIND_PERIODS, KIND_WIPING = 0, 1
 
 # The numbers of a compiled Wiping-v0 step (one float64 row per env): its info, reward and ends.
-INFO_FIELDS = ("tank_energy", "energy_drawn", "energy_injected", "power", "valve", "contact",
-               "normal_force", "time_s", "code", "valve_closed_steps", "saturated_steps", "halted",
-               "halted_at_s", "reward", "terminated", "truncated")
-(I_TANK, I_DRAWN, I_INJECTED, I_POWER, I_VALVE, I_CONTACT, I_FORCE, I_TIME, I_CODE, I_CLOSED,
- I_SATURATED, I_HALTED, I_HALTED_AT, I_REWARD, I_TERMINATED, I_TRUNCATED) = range(len(INFO_FIELDS))
+INFO_FIELDS = (
+    "tank_energy",
+    "energy_drawn",
+    "energy_injected",
+    "power",
+    "valve",
+    "contact",
+    "normal_force",
+    "time_s",
+    "code",
+    "valve_closed_steps",
+    "saturated_steps",
+    "halted",
+    "halted_at_s",
+    "reward",
+    "terminated",
+    "truncated",
+)
+(
+    I_TANK,
+    I_DRAWN,
+    I_INJECTED,
+    I_POWER,
+    I_VALVE,
+    I_CONTACT,
+    I_FORCE,
+    I_TIME,
+    I_CODE,
+    I_CLOSED,
+    I_SATURATED,
+    I_HALTED,
+    I_HALTED_AT,
+    I_REWARD,
+    I_TERMINATED,
+    I_TRUNCATED,
+) = range(len(INFO_FIELDS))
 N_INFO = len(INFO_FIELDS)
 
 # C functions the compiled step calls (addresses read at run time, as tmskills.mujoco_c does):
@@ -102,9 +238,13 @@ N_INFO = len(INFO_FIELDS)
 # library's pow (Python's ``x ** 2`` is pow(x, 2.0), which differs from x * x in the last bit
 # about once in a thousand).
 C_MAT2QUAT, C_POW = range(2)
-C_FUNCTIONS = np.array([ctypes.cast(mujoco_c._lib.mju_mat2Quat, ctypes.c_void_p).value,
-                        ctypes.cast(ctypes.CDLL(ctypes.util.find_library("m")).pow, ctypes.c_void_p).value],
-                       dtype=np.uint64)
+C_FUNCTIONS = np.array(
+    [
+        ctypes.cast(mujoco_c._lib.mju_mat2Quat, ctypes.c_void_p).value,
+        ctypes.cast(ctypes.CDLL(ctypes.util.find_library("m")).pow, ctypes.c_void_p).value,
+    ],
+    dtype=np.uint64,
+)
 
 
 def _address(array: np.ndarray) -> int:
@@ -119,8 +259,23 @@ def row_for(job: periods.PeriodsJob) -> np.ndarray:
     if job.pool_row is not None:
         return job.pool_row
     sim = job.sim
-    (_, model, data, qpos, qvel, site_xpos, site_xmat, sensordata, qfrc_bias, ctrl, ctrl_max, jac,
-     tcp_site, ft_adr, touch_adr) = job.arm
+    (
+        _,
+        model,
+        data,
+        qpos,
+        qvel,
+        site_xpos,
+        site_xmat,
+        sensordata,
+        qfrc_bias,
+        ctrl,
+        ctrl_max,
+        jac,
+        tcp_site,
+        ft_adr,
+        touch_adr,
+    ) = job.arm
     q_posture, params, state, out, last_wrench, board_adr = job.own
     # MuJoCo's warning counters are an array of {int lastinfo; int number}: compiled code reads
     # them as one int32 array, ``number`` of warning w at 2 w + 1.
@@ -131,23 +286,53 @@ def row_for(job: periods.PeriodsJob) -> np.ndarray:
     bound = job.bound = np.ascontiguousarray(sim._height_bound)
     row = np.zeros(N_FIELDS, dtype=np.int64)
     values = {
-        F_MODEL: model, F_DATA: data, F_QPOS: _address(qpos), F_NQ: qpos.shape[0],
-        F_QVEL: _address(qvel), F_NV: qvel.shape[0], F_SITE_XPOS: _address(site_xpos),
-        F_NSITE: site_xpos.shape[0], F_SITE_XMAT: _address(site_xmat), F_SENSOR: _address(sensordata),
-        F_NSENSOR: sensordata.shape[0], F_QFRC_BIAS: _address(qfrc_bias), F_CTRL: _address(ctrl),
-        F_NU: ctrl.shape[0], F_CTRL_MAX: _address(ctrl_max), F_JAC: _address(jac), F_TCP: tcp_site,
-        F_FT: ft_adr, F_TOUCH: touch_adr, F_REF_POS: _address(job.ref_pos),
-        F_REF_QUAT: _address(job.ref_quat), F_REF_TWIST: _address(job.ref_twist),
-        F_REF_FORCE: _address(job.ref_force), F_PERIODS: job.n_periods, F_TICKS: job.ref_pos.shape[1],
-        F_POSTURE: _address(q_posture), F_PARAMS: _address(params), F_NPARAMS: params.shape[0],
-        F_STATE: _address(state), F_NSTATE: state.shape[0], F_OUT: _address(out),
-        F_NOUT: out.shape[0], F_LAST_WRENCH: _address(last_wrench), F_BOARD: board_adr,
-        F_NOISE: _address(job.noise), F_NOISE_COLS: job.noise.shape[1],
-        F_WARNINGS: warnings.lastinfo.ctypes.data, F_NWARNINGS: 2 * warnings.number.shape[0],
-        F_WATCHED: _address(job.watched_flat), F_NWATCHED: job.watched_flat.shape[0],
-        F_WARNING_BASE: _address(job.warning_base), F_LIMITS: _address(job.limits),
-        F_BOUND: _address(bound), F_BOUND_NY: bound.shape[0], F_BOUND_NX: bound.shape[1],
-        F_ROWS: _address(job.rows)}
+        F_MODEL: model,
+        F_DATA: data,
+        F_QPOS: _address(qpos),
+        F_NQ: qpos.shape[0],
+        F_QVEL: _address(qvel),
+        F_NV: qvel.shape[0],
+        F_SITE_XPOS: _address(site_xpos),
+        F_NSITE: site_xpos.shape[0],
+        F_SITE_XMAT: _address(site_xmat),
+        F_SENSOR: _address(sensordata),
+        F_NSENSOR: sensordata.shape[0],
+        F_QFRC_BIAS: _address(qfrc_bias),
+        F_CTRL: _address(ctrl),
+        F_NU: ctrl.shape[0],
+        F_CTRL_MAX: _address(ctrl_max),
+        F_JAC: _address(jac),
+        F_TCP: tcp_site,
+        F_FT: ft_adr,
+        F_TOUCH: touch_adr,
+        F_REF_POS: _address(job.ref_pos),
+        F_REF_QUAT: _address(job.ref_quat),
+        F_REF_TWIST: _address(job.ref_twist),
+        F_REF_FORCE: _address(job.ref_force),
+        F_PERIODS: job.n_periods,
+        F_TICKS: job.ref_pos.shape[1],
+        F_POSTURE: _address(q_posture),
+        F_PARAMS: _address(params),
+        F_NPARAMS: params.shape[0],
+        F_STATE: _address(state),
+        F_NSTATE: state.shape[0],
+        F_OUT: _address(out),
+        F_NOUT: out.shape[0],
+        F_LAST_WRENCH: _address(last_wrench),
+        F_BOARD: board_adr,
+        F_NOISE: _address(job.noise),
+        F_NOISE_COLS: job.noise.shape[1],
+        F_WARNINGS: warnings.lastinfo.ctypes.data,
+        F_NWARNINGS: 2 * warnings.number.shape[0],
+        F_WATCHED: _address(job.watched_flat),
+        F_NWATCHED: job.watched_flat.shape[0],
+        F_WARNING_BASE: _address(job.warning_base),
+        F_LIMITS: _address(job.limits),
+        F_BOUND: _address(bound),
+        F_BOUND_NY: bound.shape[0],
+        F_BOUND_NX: bound.shape[1],
+        F_ROWS: _address(job.rows),
+    }
     if job.noise.shape[1] == 0:
         values[F_NOISE] = _address(job.rows)  # never read: no noise
     if len(ctrl_max) != ufic.N_ARM or len(q_posture) != ufic.N_ARM or len(last_wrench) != 6:
@@ -215,16 +400,27 @@ def _call_pow(cfns, x):
 
 # Where WipingEnv's observation keeps each part (OBS_LAYOUT) and the episode state its fields.
 _O_POS, _O_QUAT, _O_TWIST, _O_WRENCH, _O_DPOS, _O_DQUAT, _O_DFORCE, _O_TANK, _O_VALVE, _O_Q, _O_QD = (
-    wiping.OBS_SLICES[name].start for name in ("tcp_pos", "tcp_quat", "tcp_twist", "wrench",
-                                                "desired_pos", "desired_quat", "desired_force",
-                                                "tank_energy", "valve", "joint_pos", "joint_vel"))
-_POS_SCALE2 = 0.01 ** 2     # WipingEnv._reward's 1 cm, squared as Python squares it
+    wiping.OBS_SLICES[name].start
+    for name in (
+        "tcp_pos",
+        "tcp_quat",
+        "tcp_twist",
+        "wrench",
+        "desired_pos",
+        "desired_quat",
+        "desired_force",
+        "tank_energy",
+        "valve",
+        "joint_pos",
+        "joint_vel",
+    )
+)
+_POS_SCALE2 = 0.01**2  # WipingEnv._reward's 1 cm, squared as Python squares it
 _FAULT_REWARD = -100.0
 
 
 @njit(cache=True, nogil=True)
-def _wiping_begin(a, low, high, ep, all_pos, all_quat, all_twist, ref_pos, ref_quat, ref_twist,
-                  ref_force, state):
+def _wiping_begin(a, low, high, ep, all_pos, all_quat, all_twist, ref_pos, ref_quat, ref_twist, ref_force, state):
     """``WipingEnv._step_begin`` and ``_periods_job``'s loading, for an action without rotation
     steps and no rotation offset (the pool checks): the action clipped, the period's reference
     with the position offset (``_reference_slice``'s arithmetic in its order), the injection.
@@ -235,7 +431,7 @@ def _wiping_begin(a, low, high, ep, all_pos, all_quat, all_twist, ref_pos, ref_q
     i0 = min(int(ep[wiping.E_STEP]) * n + 1, all_pos.shape[0] - n)
     f_d = max(0.0, ep[wiping.E_REF_FORCE] + a[wiping.ACTION_FORCE])
     dpos_any = a[0] != 0.0 or a[1] != 0.0 or a[2] != 0.0
-    off = ep[wiping.E_OFFSET_POS:wiping.E_OFFSET_POS + 3]
+    off = ep[wiping.E_OFFSET_POS : wiping.E_OFFSET_POS + 3]
     shift = False
     if ep[wiping.E_HAS_OFFSET] != 0.0 or dpos_any:
         ep[wiping.E_HAS_OFFSET] = 1.0
@@ -262,8 +458,9 @@ def _wiping_begin(a, low, high, ep, all_pos, all_quat, all_twist, ref_pos, ref_q
 
 
 @njit(cache=True, nogil=True)
-def _wiping_end(cfns, f_d, a, ep, rows, ref_pos, ref_quat, ref_force, params, state, out, qpos, qvel,
-                tcp_pos, tcp_mat, obs, info):
+def _wiping_end(
+    cfns, f_d, a, ep, rows, ref_pos, ref_quat, ref_force, params, state, out, qpos, qvel, tcp_pos, tcp_mat, obs, info
+):
     """``WipingEnv._periods_finish`` and ``_step_end`` for one period: the episode's state, the
     observation, reward, end flags and info numbers (the fault code as a number; a pad that may
     be inside the surface is measured by the pool in Python, as WipingEnv does)."""
@@ -367,31 +564,75 @@ def _compile(inlined_sources: str):
                 ep = carray(_f64_at(r[F_EP]), (wiping.N_EP,))
                 n_ref = r[F_REF_LEN]
                 f_d = _wiping_begin(
-                    a, carray(_f64_at(r[F_LOW]), (wiping.ACTION_SIZE,)),
-                    carray(_f64_at(r[F_HIGH]), (wiping.ACTION_SIZE,)), ep,
-                    carray(_f64_at(r[F_ALL_POS]), (n_ref, 3)), carray(_f64_at(r[F_ALL_QUAT]), (n_ref, 4)),
-                    carray(_f64_at(r[F_ALL_TWIST]), (n_ref, 6)), ref_pos, ref_quat, ref_twist,
-                    ref_force, state)
+                    a,
+                    carray(_f64_at(r[F_LOW]), (wiping.ACTION_SIZE,)),
+                    carray(_f64_at(r[F_HIGH]), (wiping.ACTION_SIZE,)),
+                    ep,
+                    carray(_f64_at(r[F_ALL_POS]), (n_ref, 3)),
+                    carray(_f64_at(r[F_ALL_QUAT]), (n_ref, 4)),
+                    carray(_f64_at(r[F_ALL_TWIST]), (n_ref, 6)),
+                    ref_pos,
+                    ref_quat,
+                    ref_twist,
+                    ref_force,
+                    state,
+                )
             firsts[i] = _run_periods(
-                fns, r[F_MODEL], r[F_DATA], qpos, qvel, site_xpos, site_xmat,
+                fns,
+                r[F_MODEL],
+                r[F_DATA],
+                qpos,
+                qvel,
+                site_xpos,
+                site_xmat,
                 carray(_f64_at(r[F_SENSOR]), (r[F_NSENSOR],)),
-                carray(_f64_at(r[F_QFRC_BIAS]), (r[F_NV],)), carray(_f64_at(r[F_CTRL]), (r[F_NU],)),
-                carray(_f64_at(r[F_CTRL_MAX]), (7,)), carray(_f64_at(r[F_JAC]), (6, r[F_NV])),
-                r[F_TCP], r[F_FT], r[F_TOUCH], ref_pos, ref_quat, ref_twist, ref_force,
-                carray(_f64_at(r[F_POSTURE]), (7,)), params, state, out,
-                carray(_f64_at(r[F_LAST_WRENCH]), (6,)), r[F_BOARD],
+                carray(_f64_at(r[F_QFRC_BIAS]), (r[F_NV],)),
+                carray(_f64_at(r[F_CTRL]), (r[F_NU],)),
+                carray(_f64_at(r[F_CTRL_MAX]), (7,)),
+                carray(_f64_at(r[F_JAC]), (6, r[F_NV])),
+                r[F_TCP],
+                r[F_FT],
+                r[F_TOUCH],
+                ref_pos,
+                ref_quat,
+                ref_twist,
+                ref_force,
+                carray(_f64_at(r[F_POSTURE]), (7,)),
+                params,
+                state,
+                out,
+                carray(_f64_at(r[F_LAST_WRENCH]), (6,)),
+                r[F_BOARD],
                 carray(_f64_at(r[F_NOISE]), (p, r[F_NOISE_COLS])),
                 carray(_i32_at(r[F_WARNINGS]), (r[F_NWARNINGS],)),
                 carray(_i64_at(r[F_WATCHED]), (r[F_NWATCHED],)),
                 carray(_i32_at(r[F_WARNING_BASE]), (r[F_NWATCHED],)),
                 carray(_f64_at(r[F_LIMITS]), (faults.N_LIMITS,)),
-                carray(_f64_at(r[F_BOUND]), (r[F_BOUND_NY], r[F_BOUND_NX])), 0.0, 0, rows)
+                carray(_f64_at(r[F_BOUND]), (r[F_BOUND_NY], r[F_BOUND_NX])),
+                0.0,
+                0,
+                rows,
+            )
             if r[F_KIND] == KIND_WIPING:
-                _wiping_end(cfns, f_d, carray(_f64_at(r[F_ACTION]), (wiping.ACTION_SIZE,)),
-                            carray(_f64_at(r[F_EP]), (wiping.N_EP,)), rows, ref_pos, ref_quat, ref_force,
-                            params, state, out, qpos, qvel, site_xpos[r[F_TCP]], site_xmat[r[F_TCP]],
-                            carray(_f64_at(r[F_OBS]), (wiping.OBS_SIZE,)),
-                            carray(_f64_at(r[F_INFO]), (N_INFO,)))
+                _wiping_end(
+                    cfns,
+                    f_d,
+                    carray(_f64_at(r[F_ACTION]), (wiping.ACTION_SIZE,)),
+                    carray(_f64_at(r[F_EP]), (wiping.N_EP,)),
+                    rows,
+                    ref_pos,
+                    ref_quat,
+                    ref_force,
+                    params,
+                    state,
+                    out,
+                    qpos,
+                    qvel,
+                    site_xpos[r[F_TCP]],
+                    site_xmat[r[F_TCP]],
+                    carray(_f64_at(r[F_OBS]), (wiping.OBS_SIZE,)),
+                    carray(_f64_at(r[F_INFO]), (N_INFO,)),
+                )
         inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
 
     return run_lane
@@ -408,6 +649,7 @@ def _physics_of(env) -> tuple[Callable, Callable]:
     from tmskills.tasks.wipe_dirt import WipeDirtEnv
 
     if isinstance(env, WipeDirtEnv):
+
         def begin(action):
             pos, quat, twist, force = env._step_begin(action)
             sim = env.sim
@@ -418,6 +660,7 @@ def _physics_of(env) -> tuple[Callable, Callable]:
 
         def end(job, first):
             return env._step_end(*job.sim._periods_finish(job, first))
+
         return begin, end
 
     if isinstance(env, (WipingEnv, TankScheduleEnv)):
@@ -437,10 +680,13 @@ def _physics_of(env) -> tuple[Callable, Callable]:
             stats, _, fault = sim._periods_finish(job, first)
             done = sim._step_end(stats[0], fault)
             return env._step_end(done) if task else done
+
         return begin, end
 
-    raise ValueError(f"the pool steps tmskills/Wiping-v0, WipeDirt-v1 and TankSchedule-v1 "
-                     f"environments, got {type(env).__name__}: use tmskills.envs.vector.ThreadVectorEnv")
+    raise ValueError(
+        f"the pool steps tmskills/Wiping-v0, WipeDirt-v1 and TankSchedule-v1 "
+        f"environments, got {type(env).__name__}: use tmskills.envs.vector.ThreadVectorEnv"
+    )
 
 
 _PASSED = (OrderEnforcing, PassiveEnvChecker)  # wrappers whose step the pool may skip
@@ -453,8 +699,10 @@ def _time_limit(env: gym.Env) -> TimeLimit | None:
         if isinstance(e, TimeLimit):
             limit = e
         elif not isinstance(e, _PASSED):
-            raise ValueError(f"the pool steps the environment itself, so the wrapper {type(e).__name__} "
-                             f"would be skipped: wrap the vector env instead, or use ThreadVectorEnv")
+            raise ValueError(
+                f"the pool steps the environment itself, so the wrapper {type(e).__name__} "
+                f"would be skipped: wrap the vector env instead, or use ThreadVectorEnv"
+            )
         e = e.env
     return limit
 
@@ -502,6 +750,7 @@ class PoolCore:
         # A TankSchedule-v1 env's simulator step is compiled too where it can be (its own
         # bookkeeping stays Python): env i's simulator this step, and whether it is a task's.
         from tmskills.tasks.tank_schedule import TankScheduleEnv
+
         self.tasks = [type(env) is TankScheduleEnv for env in self.units]
         self.sims = list(self.units)
         self.any_wiping = any(self.fast)
@@ -515,8 +764,15 @@ class PoolCore:
         # ``serial_cpu_s``: CPU time of the calling thread in the vector steps less its own lane's
         # physics (the GIL-held share, measured on a thread's clock: a shared machine's waits
         # do not count); ``physics_cpu_s``: the lanes' physics, on their threads' clocks.
-        self.timing = {"steps": 0, "step_s": 0.0, "physics_wall_s": 0.0, "physics_work_s": 0.0,
-                       "serial_cpu_s": 0.0, "physics_cpu_s": 0.0, "compiled_steps": 0}
+        self.timing = {
+            "steps": 0,
+            "step_s": 0.0,
+            "physics_wall_s": 0.0,
+            "physics_work_s": 0.0,
+            "serial_cpu_s": 0.0,
+            "physics_cpu_s": 0.0,
+            "compiled_steps": 0,
+        }
         self._lane_cpu = np.zeros(lanes)
         self._clock = (0.0, 0.0)
 
@@ -525,8 +781,7 @@ class PoolCore:
         """Whether ``env``'s whole step can be compiled: a plain ``WipingEnv`` (not a subclass,
         whose methods the compiled step would skip) without a moving surface, a tick record or a
         viewer."""
-        return (type(env) is WipingEnv and env._surface_mocap < 0 and not env.record_ticks
-                and env.render_mode != "human")
+        return type(env) is WipingEnv and env._surface_mocap < 0 and not env.record_ticks and env.render_mode != "human"
 
     def _lane(self, k: int) -> None:
         start, cpu = time.perf_counter(), time.thread_time()
@@ -568,8 +823,11 @@ class PoolCore:
         """Set up env i's compiled step; False where it must run in Python (a rotation step or
         offset: ``_reference_slice`` turns each tick's quaternion, which is not compiled)."""
         ep = env._ep
-        if rotating or env._guard.state != env._guard.RUNNING or (
-                ep[wiping.E_HAS_OFFSET] and ep[wiping.E_OFFSET_ROT:wiping.E_OFFSET_ROT + 3].any()):
+        if (
+            rotating
+            or env._guard.state != env._guard.RUNNING
+            or (ep[wiping.E_HAS_OFFSET] and ep[wiping.E_OFFSET_ROT : wiping.E_OFFSET_ROT + 3].any())
+        ):
             return False
         noisy = env.ft_noise_n > 0
         job = self._jobs[i]
@@ -593,7 +851,7 @@ class PoolCore:
         units, faults_ = self.sims, self.faults
         self.faulted = False  # whether a compiled step of this call ended on a fault
         codes = self.info[idx, I_CODE]
-        for k in (np.flatnonzero(codes != faults.NO_FAULT).tolist() if codes.any() else ()):
+        for k in np.flatnonzero(codes != faults.NO_FAULT).tolist() if codes.any() else ():
             i = compiled[k]
             info, code = self.info[i], int(self.info[i, I_CODE])
             fault = faults_[i] = units[i]._fault_message(code)
@@ -602,7 +860,7 @@ class PoolCore:
                 self.obs[i] = np.nan_to_num(self.obs[i], nan=0.0, posinf=0.0, neginf=0.0)
                 info[I_REWARD], info[I_TERMINATED], info[I_TRUNCATED] = _FAULT_REWARD, 1.0, 0.0
         ends = self.info[idx, I_TERMINATED] + self.info[idx, I_TRUNCATED]
-        for k in (np.flatnonzero(ends).tolist() if ends.any() else ()):
+        for k in np.flatnonzero(ends).tolist() if ends.any() else ():
             units[compiled[k]]._guard.ended()
 
     def fault_texts(self, compiled: Sequence[int]) -> list:
@@ -613,18 +871,33 @@ class PoolCore:
         """Env i's info of its last compiled step, as ``WipingEnv.step`` returns it."""
         row = self.info[i].tolist()
         fault, halted_at = self.fault_texts([i])[0], row[I_HALTED_AT]
-        return {"tank_energy": row[I_TANK], "energy_drawn": row[I_DRAWN],
-                "energy_injected": row[I_INJECTED], "power": row[I_POWER], "valve": bool(row[I_VALVE]),
-                "contact": bool(row[I_CONTACT]), "normal_force": row[I_FORCE], "time_s": row[I_TIME],
-                "unstable": fault is not None, "fault": fault,
-                "valve_closed_steps": int(row[I_CLOSED]), "saturated_steps": int(row[I_SATURATED]),
-                "halted": bool(row[I_HALTED]), "halted_at_s": None if halted_at != halted_at else halted_at}
+        return {
+            "tank_energy": row[I_TANK],
+            "energy_drawn": row[I_DRAWN],
+            "energy_injected": row[I_INJECTED],
+            "power": row[I_POWER],
+            "valve": bool(row[I_VALVE]),
+            "contact": bool(row[I_CONTACT]),
+            "normal_force": row[I_FORCE],
+            "time_s": row[I_TIME],
+            "unstable": fault is not None,
+            "fault": fault,
+            "valve_closed_steps": int(row[I_CLOSED]),
+            "saturated_steps": int(row[I_SATURATED]),
+            "halted": bool(row[I_HALTED]),
+            "halted_at_s": None if halted_at != halted_at else halted_at,
+        }
 
     def result_of(self, i: int) -> tuple:
         """Env i's compiled step as ``step`` returns it: (obs, reward, terminated, truncated, info)."""
         row = self.info[i]
-        return (self.obs[i].copy(), float(row[I_REWARD]), bool(row[I_TERMINATED]),
-                bool(row[I_TRUNCATED]), self.info_of(i))
+        return (
+            self.obs[i].copy(),
+            float(row[I_REWARD]),
+            bool(row[I_TERMINATED]),
+            bool(row[I_TRUNCATED]),
+            self.info_of(i),
+        )
 
     def step(self, actions: np.ndarray, which: Sequence[int]) -> tuple[dict[int, tuple], list[int]]:
         """Step envs ``which`` with their rows of ``actions`` (checked: see :func:`check_actions`).
@@ -711,13 +984,22 @@ class PoolCore:
         rows = self.info if whole else self.info[idx]
         mask = np.ones(n, dtype=np.bool_) if whole else np.zeros(n, dtype=np.bool_)
         mask[idx] = True
-        columns = (("tank_energy", I_TANK, np.float64), ("energy_drawn", I_DRAWN, np.float64),
-                   ("energy_injected", I_INJECTED, np.float64), ("power", I_POWER, np.float64),
-                   ("valve", I_VALVE, np.bool_), ("contact", I_CONTACT, np.bool_),
-                   ("normal_force", I_FORCE, np.float64), ("time_s", I_TIME, np.float64),
-                   ("unstable", I_TERMINATED, np.bool_), ("fault", None, object),
-                   ("valve_closed_steps", I_CLOSED, np.int64), ("saturated_steps", I_SATURATED, np.int64),
-                   ("halted", I_HALTED, np.bool_), ("halted_at_s", I_HALTED_AT, None))
+        columns = (
+            ("tank_energy", I_TANK, np.float64),
+            ("energy_drawn", I_DRAWN, np.float64),
+            ("energy_injected", I_INJECTED, np.float64),
+            ("power", I_POWER, np.float64),
+            ("valve", I_VALVE, np.bool_),
+            ("contact", I_CONTACT, np.bool_),
+            ("normal_force", I_FORCE, np.float64),
+            ("time_s", I_TIME, np.float64),
+            ("unstable", I_TERMINATED, np.bool_),
+            ("fault", None, object),
+            ("valve_closed_steps", I_CLOSED, np.int64),
+            ("saturated_steps", I_SATURATED, np.int64),
+            ("halted", I_HALTED, np.bool_),
+            ("halted_at_s", I_HALTED_AT, None),
+        )
         for key, column, dtype in columns:
             if key == "fault":
                 array = np.full(n, None, dtype=object)
@@ -790,16 +1072,22 @@ def check_actions(actions, space: gym.spaces.Box, n: int) -> np.ndarray:
         for i, a in enumerate(actions):
             a = np.asarray(a)
             if a.shape != shape or a.dtype.kind not in "fiu":
-                raise ValueError(f"env {i}'s action must be real numbers of shape {shape}, "
-                                 f"got {a.dtype} of shape {a.shape}")
+                raise ValueError(
+                    f"env {i}'s action must be real numbers of shape {shape}, got {a.dtype} of shape {a.shape}"
+                )
             rows.append(a)
         return np.stack(rows).astype(np.float64)
     a = np.asarray(actions)
     if a.dtype.kind not in "fiu" or a.shape != (n, *shape):
-        i = 0 if a.ndim == 0 or a.shape[:1] != (n,) else next(
-            (k for k in range(n) if np.asarray(a[k]).shape != shape), 0)
-        raise ValueError(f"env {i}'s action must be real numbers of shape {shape} (actions: "
-                         f"{(n, *shape)}, one row per env), got {a.dtype} of shape {a.shape}")
+        i = (
+            0
+            if a.ndim == 0 or a.shape[:1] != (n,)
+            else next((k for k in range(n) if np.asarray(a[k]).shape != shape), 0)
+        )
+        raise ValueError(
+            f"env {i}'s action must be real numbers of shape {shape} (actions: "
+            f"{(n, *shape)}, one row per env), got {a.dtype} of shape {a.shape}"
+        )
     return a
 
 
@@ -827,15 +1115,21 @@ class PoolVectorEnv(ThreadVectorEnv):
         ended = self._autoreset_envs
         restart = ended.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros_like(ended)
         if mode == AutoresetMode.DISABLED and ended.any():
-            raise gym.error.ResetNeeded(f"env {int(np.flatnonzero(ended)[0])}'s episode has ended: "
-                                        "reset it (reset_mask) before stepping")
+            raise gym.error.ResetNeeded(
+                f"env {int(np.flatnonzero(ended)[0])}'s episode has ended: reset it (reset_mask) before stepping"
+            )
         try:
             infos = self._step(actions, restart, mode)
         except BaseException:
             self.close()  # an interrupted step (Ctrl-C): no lane left running, the pool closed
             raise
-        result = (np.copy(self._observations) if self.copy else self._observations,
-                  np.copy(self._rewards), np.copy(self._terminations), np.copy(self._truncations), infos)
+        result = (
+            np.copy(self._observations) if self.copy else self._observations,
+            np.copy(self._rewards),
+            np.copy(self._terminations),
+            np.copy(self._truncations),
+            infos,
+        )
         self.core.stop_clock()
         return result
 
@@ -937,7 +1231,8 @@ class PoolVectorEnv(ThreadVectorEnv):
             if is_numeric_info(first):
                 array = np.array(column, dtype=type(first))
             elif isinstance(first, np.ndarray) and all(
-                    isinstance(v, np.ndarray) and v.shape == first.shape for v in column):
+                isinstance(v, np.ndarray) and v.shape == first.shape for v in column
+            ):
                 array = np.stack(column).astype(first.dtype, copy=False)
             else:
                 array = np.full(n, fill_value=None, dtype=object)
@@ -951,16 +1246,24 @@ def pool_vector_entry(env_id: str):
     """The ``vector_entry_point`` of ``env_id``: :class:`PoolVectorEnv` of ``num_envs``
     ``gym.make(env_id, ...)`` environments on ``threads`` lanes (default: one per core)."""
 
-    def make_vector(num_envs: int = 1, max_episode_steps: int | None = None,
-                    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                    threads: int | None = None, backend: str = "pool", **kwargs) -> ThreadVectorEnv:
+    def make_vector(
+        num_envs: int = 1,
+        max_episode_steps: int | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        threads: int | None = None,
+        backend: str = "pool",
+        **kwargs,
+    ) -> ThreadVectorEnv:
         num_envs, threads = check_counts(num_envs, threads)
         if backend not in ("pool", "threads"):
-            raise ValueError(f"backend must be 'pool' (the physics of all envs in one call per "
-                             f"lane) or 'threads' (each env's whole step in a lane), got {backend!r}")
+            raise ValueError(
+                f"backend must be 'pool' (the physics of all envs in one call per "
+                f"lane) or 'threads' (each env's whole step in a lane), got {backend!r}"
+            )
 
         def make_one():
             return gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
+
         cls = PoolVectorEnv if backend == "pool" else ThreadVectorEnv
         return cls([make_one] * num_envs, threads=threads, autoreset_mode=autoreset_mode)
 
@@ -1021,8 +1324,7 @@ def _pool_vec_env_class() -> type:
             except BaseException:
                 self.close()
                 raise
-            result = (self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones),
-                      copy_infos(self.buf_infos))
+            result = (self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones), copy_infos(self.buf_infos))
             self.core.stop_clock()
             return result
 

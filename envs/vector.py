@@ -35,8 +35,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.vector.utils import concatenate, iterate
 
 # Values deepcopy returns as they are: the infos' floats, flags, counts, names and Nones.
-_IMMUTABLE = frozenset({int, float, bool, str, type(None), np.float64, np.float32, np.int64,
-                        np.int32, np.bool_})
+_IMMUTABLE = frozenset({int, float, bool, str, type(None), np.float64, np.float32, np.int64, np.int32, np.bool_})
 
 
 # The info values Gymnasium batches into an array of their own type (as numpy's numbers).
@@ -62,8 +61,10 @@ def copy_infos(infos: list[dict]) -> list[dict]:
     """``copy.deepcopy(infos)`` for a list of flat info dicts, at a fraction of the cost: the
     immutable values are shared (deepcopy shares them too), the rest deep-copied with one memo."""
     memo: dict = {}
-    return [{key: value if type(value) in _IMMUTABLE else deepcopy(value, memo)
-             for key, value in info.items()} for info in infos]
+    return [
+        {key: value if type(value) in _IMMUTABLE else deepcopy(value, memo) for key, value in info.items()}
+        for info in infos
+    ]
 
 
 def default_threads() -> int:
@@ -96,8 +97,10 @@ class Workers:
         lanes = max(1, min(n, default_threads() if threads is None else int(threads)))
         self._n = n
         self._lanes = [(queue.SimpleQueue(), queue.SimpleQueue()) for _ in range(lanes - 1)]
-        self._threads = [threading.Thread(target=self._serve, args=lane, name=f"{name}-{i + 1}",
-                                          daemon=True) for i, lane in enumerate(self._lanes)]
+        self._threads = [
+            threading.Thread(target=self._serve, args=lane, name=f"{name}-{i + 1}", daemon=True)
+            for i, lane in enumerate(self._lanes)
+        ]
         for thread in self._threads:
             thread.start()
 
@@ -193,21 +196,26 @@ class ThreadVectorEnv(SyncVectorEnv):
         """``[fn(i, *row) for each env i]``, the calls in parallel, the results in env order."""
         return self._workers.map(lambda i: fn(i, *(column[i] for column in columns)))
 
-    def reset(self, *, seed: int | list[int | None] | None = None,
-              options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
         if seed is None:
             seed = [None] * self.num_envs
         elif isinstance(seed, int):
             seed = [seed + i for i in range(self.num_envs)]
         if len(seed) != self.num_envs:
-            raise ValueError(f"If seeds are passed as a list the length must match "
-                             f"num_envs={self.num_envs} but got length={len(seed)}.")
+            raise ValueError(
+                f"If seeds are passed as a list the length must match "
+                f"num_envs={self.num_envs} but got length={len(seed)}."
+            )
         options = None if options is None else dict(options)
         if options is not None and "reset_mask" in options:
             mask = options.pop("reset_mask")
             # Gymnasium's own checks of the mask, on a throw-away call that resets nothing.
-            if not (isinstance(mask, np.ndarray) and mask.shape == (self.num_envs,)
-                    and mask.dtype == np.bool_ and mask.any()):
+            if not (
+                isinstance(mask, np.ndarray)
+                and mask.shape == (self.num_envs,)
+                and mask.dtype == np.bool_
+                and mask.any()
+            ):
                 return super().reset(seed=seed, options={**options, "reset_mask": mask})
         else:
             mask = np.ones(self.num_envs, dtype=np.bool_)
@@ -226,8 +234,7 @@ class ThreadVectorEnv(SyncVectorEnv):
             if result is not None:
                 self._env_obs[i], info = result
                 infos = self._add_info(infos, info, i)
-        self._observations = concatenate(self.single_observation_space, self._env_obs,
-                                         self._observations)
+        self._observations = concatenate(self.single_observation_space, self._env_obs, self._observations)
         return deepcopy(self._observations) if self.copy else self._observations, infos
 
     def step(self, actions):
@@ -250,17 +257,22 @@ class ThreadVectorEnv(SyncVectorEnv):
 
         infos: dict = {}
         for i, (obs, reward, terminated, truncated, info, final) in enumerate(
-                self._map(one, list(iterate(self.action_space, actions)))):
+            self._map(one, list(iterate(self.action_space, actions)))
+        ):
             self._env_obs[i] = obs
             self._rewards[i], self._terminations[i], self._truncations[i] = reward, terminated, truncated
             if final is not None:
                 infos = self._add_info(infos, final, i)
             infos = self._add_info(infos, info, i)
-        self._observations = concatenate(self.single_observation_space, self._env_obs,
-                                         self._observations)
+        self._observations = concatenate(self.single_observation_space, self._env_obs, self._observations)
         self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
-        return (deepcopy(self._observations) if self.copy else self._observations,
-                np.copy(self._rewards), np.copy(self._terminations), np.copy(self._truncations), infos)
+        return (
+            deepcopy(self._observations) if self.copy else self._observations,
+            np.copy(self._rewards),
+            np.copy(self._terminations),
+            np.copy(self._truncations),
+            infos,
+        )
 
     def close_extras(self, **kwargs):
         self._workers.close()
@@ -272,11 +284,16 @@ def vector_entry(env_id: str) -> Callable[..., ThreadVectorEnv]:
     the registered (or given) ``max_episode_steps`` and the environment's keyword arguments;
     each thread's environment is ``gym.make(env_id, ...)``, wrappers and all."""
 
-    def make_vector(num_envs: int = 1, max_episode_steps: int | None = None,
-                    autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                    threads: int | None = None, **kwargs) -> ThreadVectorEnv:
+    def make_vector(
+        num_envs: int = 1,
+        max_episode_steps: int | None = None,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        threads: int | None = None,
+        **kwargs,
+    ) -> ThreadVectorEnv:
         def make_one():
             return gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
+
         return ThreadVectorEnv([make_one] * int(num_envs), threads=threads, autoreset_mode=autoreset_mode)
 
     make_vector.__name__ = make_vector.__qualname__ = f"make_vector[{env_id}]"
@@ -320,14 +337,12 @@ def thread_vec_env_class() -> type:
                     obs, reset_info = env.reset()
                 return obs, reward, terminated or truncated, info, reset_info
 
-            for i, (obs, reward, done, info, reset_info) in enumerate(
-                    self._workers.map(one)):
+            for i, (obs, reward, done, info, reset_info) in enumerate(self._workers.map(one)):
                 self.buf_rews[i], self.buf_dones[i], self.buf_infos[i] = reward, done, info
                 if reset_info is not None:
                     self.reset_infos[i] = reset_info
                 self._save_obs(i, obs)
-            return (self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones),
-                    copy_infos(self.buf_infos))
+            return (self._obs_from_buf(), np.copy(self.buf_rews), np.copy(self.buf_dones), copy_infos(self.buf_infos))
 
         def reset(self):
             def one(i):

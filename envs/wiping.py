@@ -44,44 +44,77 @@ def _slices(layout: tuple[tuple[str, int], ...]) -> dict[str, slice]:
 
 
 OBS_LAYOUT = (
-    ("tcp_pos", 3), ("tcp_quat", 4), ("tcp_twist", 6), ("wrench", 6), ("desired_pos", 3),
-    ("desired_quat", 4), ("desired_force", 1), ("tank_energy", 1), ("valve", 1),
-    ("joint_pos", 7), ("joint_vel", 7),
+    ("tcp_pos", 3),
+    ("tcp_quat", 4),
+    ("tcp_twist", 6),
+    ("wrench", 6),
+    ("desired_pos", 3),
+    ("desired_quat", 4),
+    ("desired_force", 1),
+    ("tank_energy", 1),
+    ("valve", 1),
+    ("joint_pos", 7),
+    ("joint_vel", 7),
 )
 OBS_SLICES = _slices(OBS_LAYOUT)
 OBS_SIZE = sum(length for _, length in OBS_LAYOUT)
 
-MAX_STEP_POS_M = 0.01      # 1 m/s at 100 Hz, below the Panda's 1.7 m/s
-MAX_STEP_ROT_RAD = 0.025   # 2.5 rad/s at 100 Hz, the Panda's rotational limit
+MAX_STEP_POS_M = 0.01  # 1 m/s at 100 Hz, below the Panda's 1.7 m/s
+MAX_STEP_ROT_RAD = 0.025  # 2.5 rad/s at 100 Hz, the Panda's rotational limit
 MAX_FORCE_OFFSET_N = 20.0
 
 # The action corrects the reference (pose increments, force offset) and fills the tank.
 ACTION_LAYOUT = (("position_step", 3), ("rotation_step", 3), ("force_offset", 1), ("inject", 1))
 ACTION_SLICES = _slices(ACTION_LAYOUT)
 ACTION_SIZE = sum(length for _, length in ACTION_LAYOUT)
-ACTION_FORCE = ACTION_SLICES["force_offset"].start   # N added to the reference's f_d
-ACTION_INJECT = ACTION_SLICES["inject"].start        # J into the tank this step
-ACTION_BOUNDS = {"position_step": (-MAX_STEP_POS_M, MAX_STEP_POS_M),          # m
-                 "rotation_step": (-MAX_STEP_ROT_RAD, MAX_STEP_ROT_RAD),      # rad
-                 "force_offset": (-MAX_FORCE_OFFSET_N, MAX_FORCE_OFFSET_N),  # N
-                 "inject": (0.0, MAX_INJECT_J)}                               # J
+ACTION_FORCE = ACTION_SLICES["force_offset"].start  # N added to the reference's f_d
+ACTION_INJECT = ACTION_SLICES["inject"].start  # J into the tank this step
+ACTION_BOUNDS = {
+    "position_step": (-MAX_STEP_POS_M, MAX_STEP_POS_M),  # m
+    "rotation_step": (-MAX_STEP_ROT_RAD, MAX_STEP_ROT_RAD),  # rad
+    "force_offset": (-MAX_FORCE_OFFSET_N, MAX_FORCE_OFFSET_N),  # N
+    "inject": (0.0, MAX_INJECT_J),
+}  # J
 
 # The episode's state between steps, in one float array (``WipingEnv._ep``) that the compiled
 # step of the pool (tmskills.envs.pool) reads and writes as this class's Python does.
-(E_STEP, E_HAS_OFFSET, E_OFFSET_POS, E_OFFSET_ROT, E_DESIRED_POS, E_DESIRED_QUAT, E_DESIRED_FORCE,
- E_HALTED_AT, E_REF_FORCE, E_REF_END, E_MAX_EPISODE, E_PERIOD) = (0, 1, 2, 5, 8, 11, 15, 16, 17, 18, 19, 20)
+(
+    E_STEP,
+    E_HAS_OFFSET,
+    E_OFFSET_POS,
+    E_OFFSET_ROT,
+    E_DESIRED_POS,
+    E_DESIRED_QUAT,
+    E_DESIRED_FORCE,
+    E_HALTED_AT,
+    E_REF_FORCE,
+    E_REF_END,
+    E_MAX_EPISODE,
+    E_PERIOD,
+) = (0, 1, 2, 5, 8, 11, 15, 16, 17, 18, 19, 20)
 N_EP = 21
 
-START_HEIGHT_M = 0.005     # default start: pad 5 mm above the surface centre
-FAULT_FORCE_N = 500.0      # no wipe presses this hard; a solver blow-up does
+START_HEIGHT_M = 0.005  # default start: pad 5 mm above the surface centre
+FAULT_FORCE_N = 500.0  # no wipe presses this hard; a solver blow-up does
 FAULT_PENETRATION_M = 0.03  # the sprung pad presses a few mm in; 3 cm means it went through
-IK_CACHE_SIZE = 256        # start poses whose IK solution an environment keeps
+IK_CACHE_SIZE = 256  # start poses whose IK solution an environment keeps
 
-_WARNINGS = np.array([int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
-                                        mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)])
-_FAULTS = {faults.UNSTABLE: "numerical instability",
-           faults.JOINT_SPEED: "a joint moved faster than the Panda's velocity limit",
-           faults.FORCE: f"implausible contact force (> {FAULT_FORCE_N:g} N)"}
+_WARNINGS = np.array(
+    [
+        int(w)
+        for w in (
+            mujoco.mjtWarning.mjWARN_BADQACC,
+            mujoco.mjtWarning.mjWARN_BADQPOS,
+            mujoco.mjtWarning.mjWARN_BADQVEL,
+            mujoco.mjtWarning.mjWARN_BADCTRL,
+        )
+    ]
+)
+_FAULTS = {
+    faults.UNSTABLE: "numerical instability",
+    faults.JOINT_SPEED: "a joint moved faster than the Panda's velocity limit",
+    faults.FORCE: f"implausible contact force (> {FAULT_FORCE_N:g} N)",
+}
 
 
 class _EpisodeField:
@@ -95,20 +128,19 @@ class _EpisodeField:
         if env is None:
             return self
         if self.size:
-            return env._ep[self.index:self.index + self.size].copy()
+            return env._ep[self.index : self.index + self.size].copy()
         return self.kind(env._ep[self.index])
 
     def __set__(self, env, value) -> None:
         if self.size:
-            env._ep[self.index:self.index + self.size] = value
+            env._ep[self.index : self.index + self.size] = value
         else:
             env._ep[self.index] = self.kind(value)
 
 
 def _check_reference(n: int, ref_pos, ref_quat, ref_twist, ref_force_n) -> None:
     """Refuse a 1 kHz reference that is not ``n`` rows of pose, twist and force."""
-    for name, arr, width in (("ref_pos", ref_pos, 3), ("ref_quat", ref_quat, 4),
-                             ("ref_twist", ref_twist, 6)):
+    for name, arr, width in (("ref_pos", ref_pos, 3), ("ref_quat", ref_quat, 4), ("ref_twist", ref_twist, 6)):
         if np.shape(arr) != (n, width):
             raise ValueError(f"{name} must have shape ({n}, {width}), got {np.shape(arr)}")
     if np.shape(ref_force_n) != (n,):
@@ -259,18 +291,28 @@ class WipingEnv(gym.Env):
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100}
 
-    def __init__(self, surface: str | Surface = "planar", friction: float = 0.4,
-                 render_mode: str | None = None, *, control_period_s: float = CONTROL_PERIOD_S,
-                 max_episode_s: float = EPISODE_S, tank_energy_j: float = 200.0, force_n: float = 5.0,
-                 gains: UficGains | None = None, reset_noise_scale: float = 0.0,
-                 record_ticks: bool = False, ft_noise_n: float = 0.0, width: int = 320,
-                 height: int = 240):
+    def __init__(
+        self,
+        surface: str | Surface = "planar",
+        friction: float = 0.4,
+        render_mode: str | None = None,
+        *,
+        control_period_s: float = CONTROL_PERIOD_S,
+        max_episode_s: float = EPISODE_S,
+        tank_energy_j: float = 200.0,
+        force_n: float = 5.0,
+        gains: UficGains | None = None,
+        reset_noise_scale: float = 0.0,
+        record_ticks: bool = False,
+        ft_noise_n: float = 0.0,
+        width: int = 320,
+        height: int = 240,
+    ):
         # Every argument is checked before anything is built; each error names its argument.
         render_mode = render_mode_arg(render_mode)
         friction = real_arg("friction", friction, 0.0, 2.0, low_open=True)
         control_period_s = real_arg("control_period_s", control_period_s, 0.0, 1.0, low_open=True, unit="s")
-        max_episode_s = real_arg("max_episode_s", max_episode_s, 0.0, None, low_open=True, unit="s",
-                                 allow_inf=True)
+        max_episode_s = real_arg("max_episode_s", max_episode_s, 0.0, None, low_open=True, unit="s", allow_inf=True)
         tank_energy_j = real_arg("tank_energy_j", tank_energy_j, *TANK_ENERGY_J, unit="J")
         force_n = real_arg("force_n", force_n, *FORCE_N, unit="N")
         reset_noise_scale = real_arg("reset_noise_scale", reset_noise_scale, 0.0, None, unit="rad")
@@ -292,8 +334,11 @@ class WipingEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.control_period_s))}
         self.max_episode_s = max_episode_s
         if np.isfinite(max_episode_s):  # the task environments' simulators run without a limit
-            warn_if_cut("tmskills/Wiping-v0", round(max_episode_s / self.control_period_s),
-                        f"max_episode_s = {max_episode_s:g} s")
+            warn_if_cut(
+                "tmskills/Wiping-v0",
+                round(max_episode_s / self.control_period_s),
+                f"max_episode_s = {max_episode_s:g} s",
+            )
         self.default_tank_energy_j = tank_energy_j
         self.default_force_n = force_n
         self.reset_noise_scale = reset_noise_scale
@@ -318,12 +363,11 @@ class WipingEnv(gym.Env):
         self._ep[E_HALTED_AT] = np.nan
         self._ep[E_MAX_EPISODE], self._ep[E_PERIOD] = self.max_episode_s, self.control_period_s
         self.reference_version = 0  # counts the references set (the pool's table follows them)
-        self._stats_job = None       # where a pool's compiled steps leave their stats
-        self._solo = None            # this env's compiled step (tmskills.envs.pool.Solo); False: none
+        self._stats_job = None  # where a pool's compiled steps leave their stats
+        self._solo = None  # this env's compiled step (tmskills.envs.pool.Solo); False: none
         self.skill: Skill | None = None
         self.last_stats: PeriodStats | None = None  # the last control period's, None before the first
-        self._surface_mocap = (int(self.model.body("surface").mocapid[0])
-                               if self.surface.drop is not None else -1)
+        self._surface_mocap = int(self.model.body("surface").mocapid[0]) if self.surface.drop is not None else -1
         self._height_bound = faults.height_bound(self.surface, self.surface.grid_m)
         self._place_fault_limits()
         self._set_reference(None)
@@ -338,14 +382,17 @@ class WipingEnv(gym.Env):
     def _desired(self) -> tuple[np.ndarray, np.ndarray, float]:
         """The desired pose and force the last period ended on (the observation's)."""
         ep = self._ep
-        return (ep[E_DESIRED_POS:E_DESIRED_POS + 3].copy(), ep[E_DESIRED_QUAT:E_DESIRED_QUAT + 4].copy(),
-                float(ep[E_DESIRED_FORCE]))
+        return (
+            ep[E_DESIRED_POS : E_DESIRED_POS + 3].copy(),
+            ep[E_DESIRED_QUAT : E_DESIRED_QUAT + 4].copy(),
+            float(ep[E_DESIRED_FORCE]),
+        )
 
     @_desired.setter
     def _desired(self, value) -> None:
         pos, quat, force = value
-        self._ep[E_DESIRED_POS:E_DESIRED_POS + 3] = pos
-        self._ep[E_DESIRED_QUAT:E_DESIRED_QUAT + 4] = quat
+        self._ep[E_DESIRED_POS : E_DESIRED_POS + 3] = pos
+        self._ep[E_DESIRED_QUAT : E_DESIRED_QUAT + 4] = quat
         self._ep[E_DESIRED_FORCE] = force
 
     @property
@@ -368,8 +415,9 @@ class WipingEnv(gym.Env):
             # the pool's job row and the injection (``_stats_job``: job, array, index).
             job, injected, i = self._stats_job
             row = job.rows[0].tolist()
-            self.last_stats = period_stats(row, float(injected[i]), row[periods.R_TANK],
-                                           row[periods.R_HALTED] > 0, self.controller.dt_s)
+            self.last_stats = period_stats(
+                row, float(injected[i]), row[periods.R_TANK], row[periods.R_HALTED] > 0, self.controller.dt_s
+            )
         return self._last_stats
 
     @last_stats.setter
@@ -414,8 +462,9 @@ class WipingEnv(gym.Env):
     def _surface_centre_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Pad on the surface centre, tool axis along the inward normal (ground truth)."""
         s, h = self.surface, 1e-4
-        normal = np.cross(s.surface_point(h, 0.0) - s.surface_point(-h, 0.0),
-                          s.surface_point(0.0, h) - s.surface_point(0.0, -h))
+        normal = np.cross(
+            s.surface_point(h, 0.0) - s.surface_point(-h, 0.0), s.surface_point(0.0, h) - s.surface_point(0.0, -h)
+        )
         return s.surface_point(0.0, 0.0), mat_to_quat(tool_rotation(normal))
 
     def _start_joints(self) -> tuple[np.ndarray, float]:
@@ -441,16 +490,19 @@ class WipingEnv(gym.Env):
         seed = check_seed(seed)
         watch = options.get("contact_watch")
         if watch is not None and not isinstance(watch, ContactWatch):
-            raise TypeError(f"options['contact_watch'] must be a ContactWatch or None, got "
-                            f"{type(watch).__name__}")
+            raise TypeError(f"options['contact_watch'] must be a ContactWatch or None, got {type(watch).__name__}")
         skill = options.get("skill", self.skill)
         if skill is not None and not isinstance(skill, Skill):
             raise TypeError(f"options['skill'] must be a tmskills Skill, got {type(skill).__name__}")
         if skill is not None:  # the kept skill too: a Skill's arrays can be changed after a reset
             skill.check_executable(self.control_period_s)
             skill.check_facing(-self.surface.rotation[:, 2])
-        tank = real_arg("options['tank_energy_j']", options.get("tank_energy_j", self.default_tank_energy_j),
-                        *TANK_ENERGY_J, unit="J")
+        tank = real_arg(
+            "options['tank_energy_j']",
+            options.get("tank_energy_j", self.default_tank_energy_j),
+            *TANK_ENERGY_J,
+            unit="J",
+        )
         previous = self.skill
         self._set_reference(skill)
         q, residual = self._start_joints()
@@ -485,6 +537,7 @@ class WipingEnv(gym.Env):
     def step(self, action):
         if self._solo is None:  # the whole step compiled where it can be (the same bits)
             from tmskills.envs.pool import PoolCore, Solo
+
             self._solo = Solo(self) if PoolCore.compiles(self) else False
         if self._solo:
             result = self._solo.step(action)
@@ -523,8 +576,14 @@ class WipingEnv(gym.Env):
             self.render()
         return obs, reward, unstable, truncated and not unstable, dict(info)
 
-    def advance(self, ref_pos: np.ndarray, ref_quat: np.ndarray, ref_twist: np.ndarray,
-                ref_force_n: np.ndarray, inject_j: float = 0.0) -> tuple[PeriodStats, str | None]:
+    def advance(
+        self,
+        ref_pos: np.ndarray,
+        ref_quat: np.ndarray,
+        ref_twist: np.ndarray,
+        ref_force_n: np.ndarray,
+        inject_j: float = 0.0,
+    ) -> tuple[PeriodStats, str | None]:
         """Run one control period on an explicit 1 kHz reference: the task environments' entry.
 
         ``ref_pos`` (n, 3) m, ``ref_quat`` (n, 4), ``ref_twist`` (n, 6) m/s and rad/s, and
@@ -537,8 +596,9 @@ class WipingEnv(gym.Env):
         _check_reference(self.substeps, ref_pos, ref_quat, ref_twist, ref_force_n)
         return self._advance(ref_pos, ref_quat, ref_twist, ref_force_n, float(inject_j))
 
-    def advance_periods(self, ref_pos: np.ndarray, ref_quat: np.ndarray, ref_twist: np.ndarray,
-                        ref_force_n: np.ndarray, n_periods: int) -> tuple[list[PeriodStats], np.ndarray, str | None]:
+    def advance_periods(
+        self, ref_pos: np.ndarray, ref_quat: np.ndarray, ref_twist: np.ndarray, ref_force_n: np.ndarray, n_periods: int
+    ) -> tuple[list[PeriodStats], np.ndarray, str | None]:
         """:meth:`advance` ``n_periods`` times, nothing injected, on a reference of
         ``n_periods * substeps`` rows, stopping after a period with a fault: one compiled call
         without the GIL (:mod:`tmskills.envs.periods`), for tasks whose step is many periods.
@@ -557,8 +617,9 @@ class WipingEnv(gym.Env):
             return self._advance_one_by_one(ref_pos, ref_quat, ref_twist, ref_force_n, n_periods)
         return self._periods_finish(job, job.run())
 
-    def _periods_job(self, ref_pos, ref_quat, ref_twist, ref_force_n, n_periods: int,
-                     inject_j: float) -> periods.PeriodsJob | None:
+    def _periods_job(
+        self, ref_pos, ref_quat, ref_twist, ref_force_n, n_periods: int, inject_j: float
+    ) -> periods.PeriodsJob | None:
         """``n_periods`` control periods on a checked reference as a :class:`periods.PeriodsJob`
         (``inject_j`` J injected in each period, spread over its ticks), its F/T noise drawn;
         None where they cannot run in one compiled call (a moving surface, ticks recorded)."""
@@ -568,7 +629,8 @@ class WipingEnv(gym.Env):
         job = periods.job_for(self, n_periods, self.ft_noise_n > 0, _WARNINGS)
         if self.ft_noise_n > 0:
             job.noise[:] = self.np_random.normal(0.0, self.ft_noise_n, n_periods * self.substeps).reshape(
-                job.noise.shape)
+                job.noise.shape
+            )
         job.load(ref_pos, ref_quat, ref_twist, ref_force_n, self._warning_counts, self._fault_limits)
         ctl.state[ufic.S_INJECT_TICK] = inject_j / self.substeps
         job.inject_j = inject_j
@@ -583,8 +645,9 @@ class WipingEnv(gym.Env):
             first = job.run(first)
             fault = self._fault_message(int(rows[first - 1, periods.R_FAULT]))
         done = rows[:first].tolist()
-        stats = [period_stats(row, job.inject_j, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl.dt_s)
-                 for row in done]
+        stats = [
+            period_stats(row, job.inject_j, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl.dt_s) for row in done
+        ]
         # _period_done of each period in turn, said once: the count, a halt's time (its first
         # period's end), and the stats and desired pose of the last period.
         start = self._step_index
@@ -596,7 +659,7 @@ class WipingEnv(gym.Env):
         self.last_stats = stats[-1]
         last = first - 1
         self._desired = (job.ref_pos[last, -1], job.ref_quat[last, -1], float(job.ref_force[last, -1]))
-        return stats, rows[:first, periods.R_TCP:periods.R_TCP + 3].copy(), fault
+        return stats, rows[:first, periods.R_TCP : periods.R_TCP + 3].copy(), fault
 
     def _advance_one_by_one(self, ref_pos, ref_quat, ref_twist, ref_force_n, n_periods: int):
         stats, pads, fault, n = [], [], None, self.substeps
@@ -613,9 +676,10 @@ class WipingEnv(gym.Env):
         """:meth:`advance` on a reference known to have the right shapes."""
         if self._surface_mocap >= 0:
             self._move_surface(self._time_s())
-        noise = (self.np_random.normal(0.0, self.ft_noise_n, self.substeps) if self.ft_noise_n > 0 else None)
-        stats = self.controller.run(self.data, ref_pos, ref_quat, ref_twist, ref_force_n,
-                                    inject_j=inject_j, ft_noise=noise)
+        noise = self.np_random.normal(0.0, self.ft_noise_n, self.substeps) if self.ft_noise_n > 0 else None
+        stats = self.controller.run(
+            self.data, ref_pos, ref_quat, ref_twist, ref_force_n, inject_j=inject_j, ft_noise=noise
+        )
         self._period_done(stats, ref_pos[-1], ref_quat[-1], ref_force_n[-1])
         return stats, self._fault()
 
@@ -647,8 +711,9 @@ class WipingEnv(gym.Env):
                 raise ValueError(f"{name} must be finite and within +-0.2, got {value!r}")
         registered = self._registered_surface
         centre = np.asarray(registered.center_m) + float(shift_m) * registered.rotation[:, 2]
-        self.surface = dataclasses.replace(registered, center_m=tuple(float(c) for c in centre),
-                                           tilt_rad=registered.tilt_rad + float(tilt_rad))
+        self.surface = dataclasses.replace(
+            registered, center_m=tuple(float(c) for c in centre), tilt_rad=registered.tilt_rad + float(tilt_rad)
+        )
         body = self.model.body("surface").id
         quat = np.zeros(4)
         mujoco.mju_mat2Quat(quat, self.surface.rotation.flatten())
@@ -658,14 +723,14 @@ class WipingEnv(gym.Env):
         self._place_fault_limits()
 
     def _place_fault_limits(self) -> None:
-        self._fault_limits = faults.limits(self.surface, DQ_MAX, FAULT_FORCE_N, FAULT_PENETRATION_M,
-                                           self.surface.grid_m)
+        self._fault_limits = faults.limits(
+            self.surface, DQ_MAX, FAULT_FORCE_N, FAULT_PENETRATION_M, self.surface.grid_m
+        )
 
     def _move_surface(self, t_s: float) -> None:
         """Put a moving surface where its drop has taken it at ``t_s`` (along its normal)."""
         s = self.surface
-        self.data.mocap_pos[self._surface_mocap] = (np.asarray(s.center_m)
-                                                    - s.drop.offset_m(t_s) * s.rotation[:, 2])
+        self.data.mocap_pos[self._surface_mocap] = np.asarray(s.center_m) - s.drop.offset_m(t_s) * s.rotation[:, 2]
 
     def _surface_offset_m(self) -> float:
         return 0.0 if self.surface.drop is None else self.surface.drop.offset_m(self._time_s())
@@ -674,10 +739,17 @@ class WipingEnv(gym.Env):
         """Why the state can no longer be trusted, or None (see "Episode End")."""
         # MuJoCo checks every step for NaN/huge positions, velocities, accelerations and
         # controls, warns and resets the state: a new warning means the rollout blew up.
-        code = faults.fault_code(self.data.qvel, self.data.warning.number, _WARNINGS,
-                                 self._warning_counts, self.controller.wrench,
-                                 self.data.site_xpos[self.cell.tcp_site], self._fault_limits,
-                                 self._height_bound, self._surface_offset_m())
+        code = faults.fault_code(
+            self.data.qvel,
+            self.data.warning.number,
+            _WARNINGS,
+            self._warning_counts,
+            self.controller.wrench,
+            self.data.site_xpos[self.cell.tcp_site],
+            self._fault_limits,
+            self._height_bound,
+            self._surface_offset_m(),
+        )
         return self._fault_message(code)
 
     def _fault_message(self, code: int) -> str | None:
@@ -704,9 +776,9 @@ class WipingEnv(gym.Env):
         """The next control period's 1 kHz reference, with the action's corrections."""
         n = self.substeps
         i0 = min(self._step_index * n + 1, len(self._ref_pos) - n)
-        pos = self._ref_pos[i0:i0 + n]
-        quat = self._ref_quat[i0:i0 + n]
-        twist = self._ref_twist[i0:i0 + n]
+        pos = self._ref_pos[i0 : i0 + n]
+        quat = self._ref_quat[i0 : i0 + n]
+        twist = self._ref_twist[i0 : i0 + n]
         f_d = max(0.0, self._ref_force + float(action[ACTION_FORCE]))
         dpos, drot = action[ACTION_SLICES["position_step"]], action[ACTION_SLICES["rotation_step"]]
         if not (self._has_offset or dpos.any() or drot.any()):
@@ -732,15 +804,25 @@ class WipingEnv(gym.Env):
         pos, quat, force = self._desired
         # Pose, twist and wrench are those the controller saw in its last 1 kHz step; the arm's
         # joints come first in qpos and qvel (UficController checks). In OBS_LAYOUT's order:
-        return np.concatenate((d.site_xpos[tcp], self._quat_buf, ctl.twist, ctl.wrench, pos, quat,
-                               (force, ctl.tank_energy_j, float(ctl.valve_open)), d.qpos[:7],
-                               d.qvel[:7]))
+        return np.concatenate(
+            (
+                d.site_xpos[tcp],
+                self._quat_buf,
+                ctl.twist,
+                ctl.wrench,
+                pos,
+                quat,
+                (force, ctl.tank_energy_j, float(ctl.valve_open)),
+                d.qpos[:7],
+                d.qvel[:7],
+            )
+        )
 
     @staticmethod
     def _reward(obs, f_d, f_n) -> float:
         force_term = ((f_n - f_d) / max(f_d, 1.0)) ** 2 if f_d > 0 else 0.0
         e0, e1, e2 = (obs[OBS_SLICES["tcp_pos"]] - obs[OBS_SLICES["desired_pos"]]).tolist()
-        return float(-force_term - (e0 * e0 + e1 * e1 + e2 * e2) / 0.01 ** 2)
+        return float(-force_term - (e0 * e0 + e1 * e1 + e2 * e2) / 0.01**2)
 
     def _get_info(self, stats: PeriodStats | None, fault: str | None = None) -> dict:
         """The step's ``info`` (at reset, ``stats`` is None: nothing has happened yet).
@@ -749,14 +831,22 @@ class WipingEnv(gym.Env):
         """
         if stats is None:
             stats = PeriodStats.idle(self.controller.tank_energy_j)
-        return {"tank_energy": stats.tank_energy_j, "energy_drawn": stats.energy_drawn_j,
-                "energy_injected": stats.energy_injected_j, "power": stats.mean_power_w,
-                "valve": bool(self.controller.valve_open), "contact": stats.in_contact,
-                "normal_force": stats.mean_normal_force_n, "time_s": self._time_s(),
-                "unstable": fault is not None, "fault": fault,
-                "valve_closed_steps": stats.valve_closed_steps,
-                "saturated_steps": stats.saturated_steps,
-                "halted": self.controller.halted, "halted_at_s": self._halted_at_s}
+        return {
+            "tank_energy": stats.tank_energy_j,
+            "energy_drawn": stats.energy_drawn_j,
+            "energy_injected": stats.energy_injected_j,
+            "power": stats.mean_power_w,
+            "valve": bool(self.controller.valve_open),
+            "contact": stats.in_contact,
+            "normal_force": stats.mean_normal_force_n,
+            "time_s": self._time_s(),
+            "unstable": fault is not None,
+            "fault": fault,
+            "valve_closed_steps": stats.valve_closed_steps,
+            "saturated_steps": stats.saturated_steps,
+            "halted": self.controller.halted,
+            "halted_at_s": self._halted_at_s,
+        }
 
     def _time_s(self) -> float:
         return self._step_index * self.control_period_s
@@ -777,6 +867,7 @@ class WipingEnv(gym.Env):
         if self.render_mode == "human":
             if self._viewer is None:
                 from mujoco import viewer
+
                 self._viewer = viewer.launch_passive(self.model, self.data)
             self._viewer.sync()
             return None

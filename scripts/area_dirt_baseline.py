@@ -27,9 +27,16 @@ def evaluate(policy, episodes: int, env_id: str) -> dict:
     for seed in range(episodes):
         r = run_episode(env, policy, seed)
         last = r["last_info"]
-        rows.append({"return": r["return"], "cleaned": last["cleaned_fraction"], "steps": r["steps"],
-                     "success": bool(last["is_success"]), "energy_j": last["energy_total"],
-                     "mj_per_cm2": 1e3 * last["energy_total"] / max(last["cleaned_cm2"], 1e-9)})
+        rows.append(
+            {
+                "return": r["return"],
+                "cleaned": last["cleaned_fraction"],
+                "steps": r["steps"],
+                "success": bool(last["is_success"]),
+                "energy_j": last["energy_total"],
+                "mj_per_cm2": 1e3 * last["energy_total"] / max(last["cleaned_cm2"], 1e-9),
+            }
+        )
     env.close()
     return {k: float(np.mean([row[k] for row in rows])) for k in rows[0]}
 
@@ -46,8 +53,10 @@ def main(argv=None) -> int:
     print("| policy | return | cleaned | success | steps | energy (J) | mJ per cleaned cm² |")
     print("|---|---|---|---|---|---|---|")
     for name, r in result.items():
-        print(f"| {name} | {r['return']:.1f} | {100 * r['cleaned']:.1f} % | {100 * r['success']:.0f} % | "
-              f"{r['steps']:.0f} | {r['energy_j']:.2f} | {r['mj_per_cm2']:.1f} |")
+        print(
+            f"| {name} | {r['return']:.1f} | {100 * r['cleaned']:.1f} % | {100 * r['success']:.0f} % | "
+            f"{r['steps']:.0f} | {r['energy_j']:.2f} | {r['mj_per_cm2']:.1f} |"
+        )
     return 0
 
 

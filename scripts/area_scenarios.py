@@ -40,8 +40,12 @@ from tmskills.learn.evaluate import load_estimator
 from tmskills.morph.calibration import load_calibration
 from tmskills.skills.surface_model import scanned_surface
 
-LOSS = [("hole", "planar_hole", "planar"), ("drop-off edge", "planar_dropoff", "planar"),
-        ("sinking surface", "planar_sinking", "planar"), ("curved pocket", "curved_pocket", "curved")]
+LOSS = [
+    ("hole", "planar_hole", "planar"),
+    ("drop-off edge", "planar_dropoff", "planar"),
+    ("sinking surface", "planar_sinking", "planar"),
+    ("curved pocket", "curved_pocket", "curved"),
+]
 SEEN = [("hole", "planar_hole"), ("drop-off edge", "planar_dropoff"), ("curved pocket", "curved_pocket")]
 ORDINARY = [("planar", "planar"), ("curved", "curved")]
 GROUPS = ("unseen", "seen", "ordinary")
@@ -50,10 +54,18 @@ ZIGZAG = PlanSettings(spacing_m=0.034, orientation="v", speed_m_s=0.05)
 
 def run_job(surface, plan_on, emap, est, cal, region_text, settings=PlanSettings(), recover=True):
     model = scanned_surface(plan_on)
-    region = (Region.whole(model.extent_uv) if region_text == "all"
-              else Region.parse(region_text, model.extent_uv))
-    job = AreaJob(surface, model, emap, est.predict_power, region, settings=settings,
-                  calibration=cal, recover=recover, limits=JobLimits())
+    region = Region.whole(model.extent_uv) if region_text == "all" else Region.parse(region_text, model.extent_uv)
+    job = AreaJob(
+        surface,
+        model,
+        emap,
+        est.predict_power,
+        region,
+        settings=settings,
+        calibration=cal,
+        recover=recover,
+        limits=JobLimits(),
+    )
     t = time.perf_counter()
     s = job.run()
     s["wall_s"] = time.perf_counter() - t
@@ -65,18 +77,35 @@ def row(name, s, job, reference=None):
     g = job.grid
     reach = (reference or job).grid.reachable
     c, e = s["coverage"], s["energy"]
-    return {"scenario": name,
-            "coverage_reachable": float((g.covered & reach).sum() / max(int(reach.sum()), 1)),
-            "coverage_present": c["coverage_of_present"], "wiped_cm2": c["wiped_cm2"],
-            "halts": s["halts"], "misses": s["misses"], "recoveries": s["recoveries"], "hits": s["hits"],
-            "energy_j": e["used_j"], "bound_j": e["plan_bound_j"], "within_bound": e["within_plan_bound"],
-            "mj_per_cm2": e["per_cm2_mj"], "map_mj_per_cm2": e["map_per_cm2_mj"],
-            "wipe_over_map": e["wipe_over_map"], "replans": s["replans"],
-            "replan_ms_p50": s["replan_ms_p50"], "replan_ms_p95": s["replan_ms_p95"],
-            "plan_ms": s["plan"]["plan_ms"], "speed_m_s": s["plan"]["speed_m_s"],
-            "orientation": s["plan"]["orientation"], "sim_s": s["sim_s"], "wall_s": s["wall_s"],
-            "ended_by": s["ended_by"], "refused": len(s["refusals"]), "fault": s["fault"],
-            "reachable_cm2": c["reachable_cm2"], "absent_cm2": c["absent_cm2"]}
+    return {
+        "scenario": name,
+        "coverage_reachable": float((g.covered & reach).sum() / max(int(reach.sum()), 1)),
+        "coverage_present": c["coverage_of_present"],
+        "wiped_cm2": c["wiped_cm2"],
+        "halts": s["halts"],
+        "misses": s["misses"],
+        "recoveries": s["recoveries"],
+        "hits": s["hits"],
+        "energy_j": e["used_j"],
+        "bound_j": e["plan_bound_j"],
+        "within_bound": e["within_plan_bound"],
+        "mj_per_cm2": e["per_cm2_mj"],
+        "map_mj_per_cm2": e["map_per_cm2_mj"],
+        "wipe_over_map": e["wipe_over_map"],
+        "replans": s["replans"],
+        "replan_ms_p50": s["replan_ms_p50"],
+        "replan_ms_p95": s["replan_ms_p95"],
+        "plan_ms": s["plan"]["plan_ms"],
+        "speed_m_s": s["plan"]["speed_m_s"],
+        "orientation": s["plan"]["orientation"],
+        "sim_s": s["sim_s"],
+        "wall_s": s["wall_s"],
+        "ended_by": s["ended_by"],
+        "refused": len(s["refusals"]),
+        "fault": s["fault"],
+        "reachable_cm2": c["reachable_cm2"],
+        "absent_cm2": c["absent_cm2"],
+    }
 
 
 def main(argv=None) -> int:
@@ -86,8 +115,13 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a 20 x 20 cm region (a few minutes less)")
     ap.add_argument("--plot", action="store_true", help="a picture per job in OUT")
     ap.add_argument("--json", action="store_true", help="print the table as JSON")
-    ap.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS),
-                    help="which rows: unseen defects, seen defects, ordinary surfaces (default all)")
+    ap.add_argument(
+        "--groups",
+        nargs="+",
+        choices=GROUPS,
+        default=list(GROUPS),
+        help="which rows: unseen defects, seen defects, ordinary surfaces (default all)",
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -95,14 +129,16 @@ def main(argv=None) -> int:
     cal = load_calibration(model_file(args.model))
     region = "-0.1,-0.1;0.1,-0.1;0.1,0.1;-0.1,0.1" if args.quick else "all"
     maps, digest = {}, model_digest(args.model)
-    scans = ({"planar", "curved"} if {"unseen", "ordinary"} & set(args.groups) else set()) | \
-        ({s for _, s in SEEN} if "seen" in args.groups else set())
+    scans = ({"planar", "curved"} if {"unseen", "ordinary"} & set(args.groups) else set()) | (
+        {s for _, s in SEEN} if "seen" in args.groups else set()
+    )
     for plan_on in sorted(scans):
         t = time.perf_counter()
         scan = scanned_surface(plan_on)
-        seen = AreaJob.see(scan, [Region.whole(scan.extent_uv)])[1].model   # as a job plans it
-        maps[plan_on] = lane_map_for(est, plan_on, out / f"lane_map_{plan_on}.npz", model_sha256=digest,
-                                     note=print, model=seen)
+        seen = AreaJob.see(scan, [Region.whole(scan.extent_uv)])[1].model  # as a job plans it
+        maps[plan_on] = lane_map_for(
+            est, plan_on, out / f"lane_map_{plan_on}.npz", model_sha256=digest, note=print, model=seen
+        )
         print(f"stroke map of {plan_on}: {time.perf_counter() - t:.1f} s")
     rows, latencies = [], []
     for name, surface in SEEN if "seen" in args.groups else []:
@@ -111,6 +147,7 @@ def main(argv=None) -> int:
         latencies += [1e3 * x for x in job.replan_s]
         if args.plot:
             from tmskills.area.plot import plot_job
+
             plot_job(job, out / f"{surface}_seen.png", title=f"{name}: {surface}, planned on its own scan")
         print(_line(rows[-1]), flush=True)
     for name, surface, plan_on in LOSS if "unseen" in args.groups else []:
@@ -120,16 +157,20 @@ def main(argv=None) -> int:
         latencies += [1e3 * x for x in job.replan_s]
         if args.plot:
             from tmskills.area.plot import plot_job
+
             plot_job(job, out / f"{surface}.png", title=f"{name}: {surface}, planned on {plan_on}")
         print(_line(rows[-2]), _line(rows[-1]), sep="\n", flush=True)
     for name, surface in ORDINARY if "ordinary" in args.groups else []:
-        for label, settings in (("planner", PlanSettings()),
-                                ("planner at 0.05 m/s", PlanSettings(speed_m_s=0.05)),
-                                ("zigzag baseline", ZIGZAG)):
+        for label, settings in (
+            ("planner", PlanSettings()),
+            ("planner at 0.05 m/s", PlanSettings(speed_m_s=0.05)),
+            ("zigzag baseline", ZIGZAG),
+        ):
             job, s = run_job(surface, surface, maps[surface], est, cal, region, settings)
             rows.append(row(f"{name}: {label}", s, job))
             if args.plot and label == "planner":
                 from tmskills.area.plot import plot_job
+
                 plot_job(job, out / f"{surface}.png", title=f"{name}: planner")
             print(_line(rows[-1]), flush=True)
     # Planning the whole 40 x 40 cm panel from scratch, best of 5; re-plan latencies.
@@ -141,15 +182,22 @@ def main(argv=None) -> int:
         AreaJob.plan_only(model, maps[panel], Region.whole(model.extent_uv), PlanSettings())
         whole.append(time.perf_counter() - t)
     lat = np.array(latencies)
-    result = {"model": str(args.model), "region": region, "rows": rows, "panel_planned": panel,
-              "whole_panel_plan_s_best": min(whole),
-              "replan_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
-              "replan_ms_p95": float(np.percentile(lat, 95)) if lat.size else None,
-              "replans": int(lat.size)}
+    result = {
+        "model": str(args.model),
+        "region": region,
+        "rows": rows,
+        "panel_planned": panel,
+        "whole_panel_plan_s_best": min(whole),
+        "replan_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
+        "replan_ms_p95": float(np.percentile(lat, 95)) if lat.size else None,
+        "replans": int(lat.size),
+    }
     atomic_write(out / "area_scenarios.json", lambda tmp: Path(tmp).write_text(json.dumps(result, indent=2)))
-    print(f"whole 40 x 40 cm {panel} panel planned in {min(whole) * 1e3:.0f} ms (best of 5); "
-          f"re-plan latency p50 {result['replan_ms_p50']} ms, p95 {result['replan_ms_p95']} ms "
-          f"over {lat.size} re-plans")
+    print(
+        f"whole 40 x 40 cm {panel} panel planned in {min(whole) * 1e3:.0f} ms (best of 5); "
+        f"re-plan latency p50 {result['replan_ms_p50']} ms, p95 {result['replan_ms_p95']} ms "
+        f"over {lat.size} re-plans"
+    )
     print(markdown(rows))
     if args.json:
         print(json.dumps(result, indent=2))
@@ -157,26 +205,31 @@ def main(argv=None) -> int:
 
 
 def _line(r) -> str:
-    return (f"{r['scenario']}: coverage {100 * r['coverage_reachable']:.1f} % of reachable, "
-            f"{100 * r['coverage_present']:.1f} % of present; halts {r['halts']} misses {r['misses']} "
-            f"recoveries {r['recoveries']} hits {r['hits']}; energy {r['energy_j']:.2f} J / bound "
-            f"{r['bound_j']:.2f} J; {r['mj_per_cm2']:.1f} mJ/cm2 (map {r['map_mj_per_cm2']:.1f}); "
-            f"{r['refused']} refused; sim {r['sim_s']:.0f} s, wall {r['wall_s']:.0f} s; {r['ended_by']}"
-            f"{' (' + r['fault'] + ')' if r['fault'] else ''}")
+    return (
+        f"{r['scenario']}: coverage {100 * r['coverage_reachable']:.1f} % of reachable, "
+        f"{100 * r['coverage_present']:.1f} % of present; halts {r['halts']} misses {r['misses']} "
+        f"recoveries {r['recoveries']} hits {r['hits']}; energy {r['energy_j']:.2f} J / bound "
+        f"{r['bound_j']:.2f} J; {r['mj_per_cm2']:.1f} mJ/cm2 (map {r['map_mj_per_cm2']:.1f}); "
+        f"{r['refused']} refused; sim {r['sim_s']:.0f} s, wall {r['wall_s']:.0f} s; {r['ended_by']}"
+        f"{' (' + r['fault'] + ')' if r['fault'] else ''}"
+    )
 
 
 def markdown(rows) -> str:
-    head = ("| scenario | coverage of reachable | of surface present | halts | misses | recoveries | hits "
-            "| energy (J) | calibrated bound (J) | mJ/cm² | map's mJ/cm² | strokes: drawn / map "
-            "| re-plan p50 / p95 (ms) | robot time (s) |")
+    head = (
+        "| scenario | coverage of reachable | of surface present | halts | misses | recoveries | hits "
+        "| energy (J) | calibrated bound (J) | mJ/cm² | map's mJ/cm² | strokes: drawn / map "
+        "| re-plan p50 / p95 (ms) | robot time (s) |"
+    )
     lines = [head, "|" + "---|" * 14]
     for r in rows:
-        lat = (f"{r['replan_ms_p50']:.0f} / {r['replan_ms_p95']:.0f}" if r["replan_ms_p50"] is not None
-               else "-")
-        lines.append(f"| {r['scenario']} | {100 * r['coverage_reachable']:.1f} % | "
-                     f"{100 * r['coverage_present']:.1f} % | {r['halts']} | {r['misses']} | {r['recoveries']} | "
-                     f"{r['hits']} | {r['energy_j']:.2f} | {r['bound_j']:.2f} | {r['mj_per_cm2']:.1f} | "
-                     f"{r['map_mj_per_cm2']:.1f} | {r['wipe_over_map']:.3f} | {lat} | {r['sim_s']:.0f} |")
+        lat = f"{r['replan_ms_p50']:.0f} / {r['replan_ms_p95']:.0f}" if r["replan_ms_p50"] is not None else "-"
+        lines.append(
+            f"| {r['scenario']} | {100 * r['coverage_reachable']:.1f} % | "
+            f"{100 * r['coverage_present']:.1f} % | {r['halts']} | {r['misses']} | {r['recoveries']} | "
+            f"{r['hits']} | {r['energy_j']:.2f} | {r['bound_j']:.2f} | {r['mj_per_cm2']:.1f} | "
+            f"{r['map_mj_per_cm2']:.1f} | {r['wipe_over_map']:.3f} | {lat} | {r['sim_s']:.0f} |"
+        )
     return "\n".join(lines)
 
 

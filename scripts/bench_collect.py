@@ -33,9 +33,14 @@ DEFAULT_SHARD_SIZE = CollectConfig.shard_size
 
 
 def config(folder: Path, per_pattern: int, backend: str, workers: int) -> CollectConfig:
-    return CollectConfig(out=str(folder), workers=workers, backend=backend, shard_size=2,
-                         frictions=(0.4,),
-                         surfaces={"curved": SurfacePlan(per_pattern, "train_val_test")}).validate()
+    return CollectConfig(
+        out=str(folder),
+        workers=workers,
+        backend=backend,
+        shard_size=2,
+        frictions=(0.4,),
+        surfaces={"curved": SurfacePlan(per_pattern, "train_val_test")},
+    ).validate()
 
 
 def shard_bytes(folder: Path) -> dict[str, bytes]:
@@ -66,15 +71,22 @@ class Runs:
     def warm(self, backend: str, workers: int) -> None:
         """One one-skill shard per worker, so every worker has compiled and scanned."""
         out = self.root / "warm"
-        cfg = CollectConfig(out=str(out), workers=workers, backend=backend, shard_size=1,
-                            patterns=("line",), frictions=(0.4,),
-                            surfaces={"curved": SurfacePlan(max(1, workers), "train_val_test")})
+        cfg = CollectConfig(
+            out=str(out),
+            workers=workers,
+            backend=backend,
+            shard_size=1,
+            patterns=("line",),
+            frictions=(0.4,),
+            surfaces={"curved": SurfacePlan(max(1, workers), "train_val_test")},
+        )
         collect(cfg.validate(), progress=False)
         shutil.rmtree(out)
 
 
 def ray_instance(cpus: int):
     import ray
+
     started = time.perf_counter()
     ray.init(address="local", num_cpus=cpus, include_dashboard=False, log_to_driver=False)
     return time.perf_counter() - started
@@ -91,6 +103,7 @@ def _payload(n: int) -> bytes:
 def ray_task_overhead_ms(n: int = 200, payload: int = 0) -> float:
     """Mean round trip of one task (submit, run, get), one at a time: the latency a shard pays."""
     import ray
+
     task = ray.remote(num_cpus=1)(_payload if payload else _noop)
     ray.get(task.remote(payload))
     started = time.perf_counter()
@@ -102,6 +115,7 @@ def ray_task_overhead_ms(n: int = 200, payload: int = 0) -> float:
 def pool_task_overhead_ms(n: int = 200, payload: int = 0) -> float:
     """The same round trip through a fork pool of 2 processes (the local backend's pool)."""
     import multiprocessing as mp
+
     fn, arg = (_payload, payload) if payload else (_noop, 0)
     with mp.get_context("fork").Pool(2) as pool:
         pool.apply(fn, (arg,))
@@ -113,6 +127,7 @@ def pool_task_overhead_ms(n: int = 200, payload: int = 0) -> float:
 
 def _run_all(tasks, queue) -> None:
     from tmskills.data.collect import collect_shard
+
     started = time.perf_counter()
     for task in tasks:
         collect_shard(task)
@@ -127,6 +142,7 @@ def core_ceiling(per_pattern: int, root: Path) -> float:
 
     from tmskills.data.collect import shard_tasks
     from tmskills.data.config import jobs_for
+
     cfg = config(root / "ceiling", per_pattern, "local", 1)
     tasks = shard_tasks(cfg, jobs_for(cfg))
     ctx = mp.get_context("fork")
@@ -140,6 +156,7 @@ def core_ceiling(per_pattern: int, root: Path) -> float:
         for p in procs:
             p.join()
         return max(times)
+
     return 2 * together(1) / together(2)
 
 
@@ -156,26 +173,42 @@ def driver_costs(root: Path, shard_bytes_default: int) -> dict:
     payload = np.random.default_rng(0).bytes(shard_bytes_default)  # incompressible, as Parquet/zstd
     times = []
     for k in range(20):
-        result = ShardResult(k, payload, [f"s{k}-{i}" for i in range(DEFAULT_SHARD_SIZE)], {}, 40.0,
-                             5000)
+        result = ShardResult(k, payload, [f"s{k}-{i}" for i in range(DEFAULT_SHARD_SIZE)], {}, 40.0, 5000)
         started = time.perf_counter()
         write_shard(out, result)
         times.append(time.perf_counter() - started)
     write_ms = float(np.median(times)) * 1e3
 
     # The manifest of 100,000 skills (12,500 shards of 8), every shard done.
-    big = CollectConfig(out=str(out), frictions=(0.4,), shard_size=DEFAULT_SHARD_SIZE,
-                        surfaces={"curved": SurfacePlan(25_000, "train_val_test")}).validate()
+    big = CollectConfig(
+        out=str(out),
+        frictions=(0.4,),
+        shard_size=DEFAULT_SHARD_SIZE,
+        surfaces={"curved": SurfacePlan(25_000, "train_val_test")},
+    ).validate()
     jobs = jobs_for(big)
     tasks = shard_tasks(big, jobs)
-    records = {t.index: {"shard": t.index, "kept": [j.skill_id for j in t.jobs], "rejected": {},
-                         "contact_seconds": 40.0, "rows": 5000, "sha256": "0" * 64} for t in tasks}
+    records = {
+        t.index: {
+            "shard": t.index,
+            "kept": [j.skill_id for j in t.jobs],
+            "rejected": {},
+            "contact_seconds": 40.0,
+            "rows": 5000,
+            "sha256": "0" * 64,
+        }
+        for t in tasks
+    }
     started = time.perf_counter()
     atomic_write_json(out / "manifest.json", build_manifest(big, jobs, records, {}, package_versions()))
     manifest_ms = (time.perf_counter() - started) * 1e3
-    return {"write_shard_ms": write_ms, "manifest_100k_ms": manifest_ms,
-            "manifest_100k_bytes": (out / "manifest.json").stat().st_size,
-            "shard_bytes_default": shard_bytes_default, "shards_100k": len(tasks)}
+    return {
+        "write_shard_ms": write_ms,
+        "manifest_100k_ms": manifest_ms,
+        "manifest_100k_bytes": (out / "manifest.json").stat().st_size,
+        "shard_bytes_default": shard_bytes_default,
+        "shards_100k": len(tasks),
+    }
 
 
 def main() -> None:
@@ -183,8 +216,9 @@ def main() -> None:
     p.add_argument("--backend", choices=("local", "ray"), default="local")
     p.add_argument("--skills-per-pattern", type=int, default=6)
     p.add_argument("--repeat", type=int, default=3, help="runs per figure; the best counts")
-    p.add_argument("--oversubscribe", type=int, default=8,
-                   help="logical CPUs of the over-subscribed Ray instance (--backend ray)")
+    p.add_argument(
+        "--oversubscribe", type=int, default=8, help="logical CPUs of the over-subscribed Ray instance (--backend ray)"
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     r = {"skills": 4 * args.skills_per_pattern, "cores": len(os.sched_getaffinity(0))}
@@ -200,8 +234,12 @@ def main() -> None:
         shard_size_bytes /= max(1, sum(n.endswith(".parquet") for n in runs.reference))
         if args.backend == "ray":
             import ray
-            for key, cpus, repeat in (("ray_1", 1, args.repeat), ("ray_2", 2, args.repeat),
-                                      ("ray_over", args.oversubscribe, 1)):
+
+            for key, cpus, repeat in (
+                ("ray_1", 1, args.repeat),
+                ("ray_2", 2, args.repeat),
+                ("ray_over", args.oversubscribe, 1),
+            ):
                 r[f"{key}_init_s"] = ray_instance(cpus)
                 started = time.perf_counter()
                 runs.warm("ray", cpus)
@@ -221,29 +259,44 @@ def main() -> None:
         print(json.dumps(r))
     else:
         print(f"{r['skills']} curved skills in shards of 2, {r['cores']} cores, best of {args.repeat}:")
-        rows = [("local pool, 1 worker", r["local_1"], ""), ("local pool, 2 workers", r["local_2"],
-                 f"scaling {r['local_scaling']:.2f}x (target >= 1.8)")]
+        rows = [
+            ("local pool, 1 worker", r["local_1"], ""),
+            ("local pool, 2 workers", r["local_2"], f"scaling {r['local_scaling']:.2f}x (target >= 1.8)"),
+        ]
         if args.backend == "ray":
-            rows += [("ray, 1 CPU", r["ray_1"], ""),
-                     ("ray, 2 CPUs", r["ray_2"], f"{r['ray_vs_local']:.2f}x the pool (>= 0.9), "
-                      f"{r['ray_scaling']:.2f}x ray 1 CPU (>= 1.8)"),
-                     (f"ray, {args.oversubscribe} CPUs on {r['cores']} cores", r["ray_over"], "one run")]
+            rows += [
+                ("ray, 1 CPU", r["ray_1"], ""),
+                (
+                    "ray, 2 CPUs",
+                    r["ray_2"],
+                    f"{r['ray_vs_local']:.2f}x the pool (>= 0.9), {r['ray_scaling']:.2f}x ray 1 CPU (>= 1.8)",
+                ),
+                (f"ray, {args.oversubscribe} CPUs on {r['cores']} cores", r["ray_over"], "one run"),
+            ]
         for name, rate, note in rows:
             print(f"  {name:<26} {rate:6.2f} skills/s  {note}")
-        print(f"  ceiling: two independent processes on the {r['cores']} cores run "
-              f"{r['core_ceiling']:.2f}x one (no pool; the pool cannot beat it)")
+        print(
+            f"  ceiling: two independent processes on the {r['cores']} cores run "
+            f"{r['core_ceiling']:.2f}x one (no pool; the pool cannot beat it)"
+        )
         print(f"  every run gave the same shard bytes: {'yes' if r['identical'] else 'NO'}")
         if args.backend == "ray":
-            print(f"  ray instance start {r['ray_2_init_s']:.1f} s; worker warm-up (import, compile, "
-                  f"scan) {r['ray_2_warm_s']:.1f} s for 2, {r['ray_over_warm_s']:.1f} s for "
-                  f"{args.oversubscribe}")
-            print(f"  per-task overhead (round trip, one at a time): ray {r['ray_task_ms']:.2f} ms, "
-                  f"{r['ray_task_2mb_ms']:.2f} ms returning 2 MB; pool {r['pool_task_ms']:.2f} ms, "
-                  f"{r['pool_task_2mb_ms']:.2f} ms returning 2 MB")
-        print(f"  driver: writing one {DEFAULT_SHARD_SIZE}-skill shard ({r['shard_bytes_default'] / 1e6:.1f} MB "
-              f"+ record, fsync) {r['write_shard_ms']:.1f} ms; manifest of 100,000 skills "
-              f"({r['shards_100k']} shards, {r['manifest_100k_bytes'] / 1e6:.1f} MB) "
-              f"{r['manifest_100k_ms']:.0f} ms per rewrite")
+            print(
+                f"  ray instance start {r['ray_2_init_s']:.1f} s; worker warm-up (import, compile, "
+                f"scan) {r['ray_2_warm_s']:.1f} s for 2, {r['ray_over_warm_s']:.1f} s for "
+                f"{args.oversubscribe}"
+            )
+            print(
+                f"  per-task overhead (round trip, one at a time): ray {r['ray_task_ms']:.2f} ms, "
+                f"{r['ray_task_2mb_ms']:.2f} ms returning 2 MB; pool {r['pool_task_ms']:.2f} ms, "
+                f"{r['pool_task_2mb_ms']:.2f} ms returning 2 MB"
+            )
+        print(
+            f"  driver: writing one {DEFAULT_SHARD_SIZE}-skill shard ({r['shard_bytes_default'] / 1e6:.1f} MB "
+            f"+ record, fsync) {r['write_shard_ms']:.1f} ms; manifest of 100,000 skills "
+            f"({r['shards_100k']} shards, {r['manifest_100k_bytes'] / 1e6:.1f} MB) "
+            f"{r['manifest_100k_ms']:.0f} ms per rewrite"
+        )
     if not r["identical"]:
         raise SystemExit("the shards differ between runs")
 

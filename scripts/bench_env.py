@@ -116,9 +116,16 @@ def bench_surface(surface: str, seconds: float, repeats: int = 5) -> dict:
     full = best_rate(env_steps, physics_steps, repeats, setup=lambda: env.reset(seed=0))
     rollout = max(ceiling.rate(1, 1, physics_steps) for _ in range(repeats))
     dt = float(env.model.opt.timestep)
-    return {"surface": surface, "raw_steps_per_s": raw, "loop_steps_per_s": loop,
-            "env_steps_per_s": full, "ratio": full / raw, "realtime_factor": full * dt,
-            "rollout_steps_per_s": rollout, "rollout_ratio": rollout / raw}
+    return {
+        "surface": surface,
+        "raw_steps_per_s": raw,
+        "loop_steps_per_s": loop,
+        "env_steps_per_s": full,
+        "ratio": full / raw,
+        "realtime_factor": full * dt,
+        "rollout_steps_per_s": rollout,
+        "rollout_ratio": rollout / raw,
+    }
 
 
 class Rollout:
@@ -127,6 +134,7 @@ class Rollout:
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData):
         from mujoco import rollout
+
         self.model, self._rollout = model, rollout
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         self.state = np.zeros(mujoco.mj_stateSize(model, spec))
@@ -154,6 +162,7 @@ def _make(env_id: str):
     import gymnasium as gym
 
     import tmskills  # noqa: F401  (registers the ids in a fresh worker)
+
     return gym.make(env_id, **VECTOR_KWARGS.get(env_id, {}))
 
 
@@ -220,8 +229,7 @@ class _LoopPair:
             env.reset(seed=0)
             pos, quat, _, f_d = env._reference_slice(np.zeros(env.action_space.shape))
             n = self.TICKS
-            self.refs.append((np.repeat(pos[-1:], n, 0), np.repeat(quat[-1:], n, 0), np.zeros((n, 6)),
-                              np.full(n, f_d)))
+            self.refs.append((np.repeat(pos[-1:], n, 0), np.repeat(quat[-1:], n, 0), np.zeros((n, 6)), np.full(n, f_d)))
 
     def _loop(self, i: int, calls: int) -> None:
         env, ref = self.envs[i], self.refs[i]
@@ -250,9 +258,17 @@ def _nogil_entries():
     from tmskills.control import ufic
     from tmskills.envs import faults, periods, pool
     from tmskills.tasks import dirt_grid
-    return [(ufic, "run_substeps"), (periods, "run_periods"), (faults, "fault_code"),
-            (ik, "_damped_least_squares"), (dirt_grid, "clean_under"), (dirt_grid, "summarise"),
-            (dirt_grid, "to_local"), (pool, "run_lane")]
+
+    return [
+        (ufic, "run_substeps"),
+        (periods, "run_periods"),
+        (faults, "fault_code"),
+        (ik, "_damped_least_squares"),
+        (dirt_grid, "clean_under"),
+        (dirt_grid, "summarise"),
+        (dirt_grid, "to_local"),
+        (pool, "run_lane"),
+    ]
 
 
 def nogil_share(step, n: int) -> float:
@@ -269,7 +285,9 @@ def nogil_share(step, n: int) -> float:
             result = inner(*args)
             inside[0] += time.perf_counter() - t0
             return result
+
         return call
+
     for (module, name), inner in zip(entries, originals):
         setattr(module, name, timed(inner))
     try:
@@ -299,6 +317,7 @@ def _one_env(env_id: str, seconds: float):
         _, _, terminated, truncated, _ = env.step(pool[counter[0] % len(pool)])
         if terminated or truncated:
             env.reset()
+
     t0 = time.perf_counter()
     for _ in range(50):
         one()
@@ -341,11 +360,12 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     counter = [0]
 
     def stepper(venv, k):
-        groups = pool[:len(pool) // k * k].reshape((-1, k) + pool.shape[1:])
+        groups = pool[: len(pool) // k * k].reshape((-1, k) + pool.shape[1:])
 
         def step():
             counter[0] += 1
             venv.step(groups[counter[0] % len(groups)])
+
         return step
 
     def ready(venv, gymnasium_api: bool, k: int):
@@ -369,28 +389,31 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
     from tmskills.envs.pool import pool_vec_env
 
     def make_vec(k, backend):
-        return gym.make_vec(env_id, num_envs=k, vectorization_mode="vector_entry_point",
-                            backend=backend, **kwargs)
+        return gym.make_vec(env_id, num_envs=k, vectorization_mode="vector_entry_point", backend=backend, **kwargs)
 
     kwargs = VECTOR_KWARGS.get(env_id, {})
-    runs = {"single": (env, one, 1),
-            "gym_pool": ready(make_vec(2, "pool"), True, 2),
-            "gym_thread": ready(make_vec(2, "threads"), True, 2),
-            "gym_async": ready(gym.vector.AsyncVectorEnv([_Factory(env_id)] * 2), True, 2),
-            "gym_pool8": ready(make_vec(8, "pool"), True, 8),
-            "gym_thread8": ready(make_vec(8, "threads"), True, 8)}
+    runs = {
+        "single": (env, one, 1),
+        "gym_pool": ready(make_vec(2, "pool"), True, 2),
+        "gym_thread": ready(make_vec(2, "threads"), True, 2),
+        "gym_async": ready(gym.vector.AsyncVectorEnv([_Factory(env_id)] * 2), True, 2),
+        "gym_pool8": ready(make_vec(8, "pool"), True, 8),
+        "gym_thread8": ready(make_vec(8, "threads"), True, 8),
+    }
     try:
         from stable_baselines3.common.vec_env import SubprocVecEnv
     except ImportError:
         for key in ("sb3_pool", "sb3_thread", "sb3_subproc", "sb3_pool8", "sb3_thread8", "sb3_thread8x8"):
             row[f"{key}_steps_per_s"] = None
     else:
-        runs.update(sb3_pool=ready(pool_vec_env([_Factory(env_id)] * 2), False, 2),
-                    sb3_thread=ready(thread_vec_env([_Factory(env_id)] * 2), False, 2),
-                    sb3_subproc=ready(SubprocVecEnv([_Factory(env_id)] * 2), False, 2),
-                    sb3_pool8=ready(pool_vec_env([_Factory(env_id)] * 8), False, 8),
-                    sb3_thread8=ready(thread_vec_env([_Factory(env_id)] * 8), False, 8),
-                    sb3_thread8x8=ready(thread_vec_env([_Factory(env_id)] * 8, threads=8), False, 8))
+        runs.update(
+            sb3_pool=ready(pool_vec_env([_Factory(env_id)] * 2), False, 2),
+            sb3_thread=ready(thread_vec_env([_Factory(env_id)] * 2), False, 2),
+            sb3_subproc=ready(SubprocVecEnv([_Factory(env_id)] * 2), False, 2),
+            sb3_pool8=ready(pool_vec_env([_Factory(env_id)] * 8), False, 8),
+            sb3_thread8=ready(thread_vec_env([_Factory(env_id)] * 8), False, 8),
+            sb3_thread8x8=ready(thread_vec_env([_Factory(env_id)] * 8, threads=8), False, 8),
+        )
     pooled = runs["gym_pool8"][0].core
     for key in pooled.timing:  # the serial share: from the timed windows only
         pooled.timing[key] = 0
@@ -430,10 +453,19 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
 
 
 # bench_vector's columns: key, title.
-VECTOR_COLUMNS = {"gym_pool": "2 in pool/s", "gym_thread": "2 threads/s", "gym_async": "2 async/s",
-                  "sb3_pool": "SB3 pool/s", "sb3_thread": "SB3 threads/s", "sb3_subproc": "SB3 subproc/s",
-                  "gym_pool8": "8 in pool/s", "gym_thread8": "8 in threads/s", "sb3_pool8": "SB3 8 pool/s",
-                  "sb3_thread8": "SB3 8 thr./s", "sb3_thread8x8": "SB3 8 in 8/s"}
+VECTOR_COLUMNS = {
+    "gym_pool": "2 in pool/s",
+    "gym_thread": "2 threads/s",
+    "gym_async": "2 async/s",
+    "sb3_pool": "SB3 pool/s",
+    "sb3_thread": "SB3 threads/s",
+    "sb3_subproc": "SB3 subproc/s",
+    "gym_pool8": "8 in pool/s",
+    "gym_thread8": "8 in threads/s",
+    "sb3_pool8": "SB3 8 pool/s",
+    "sb3_thread8": "SB3 8 thr./s",
+    "sb3_thread8x8": "SB3 8 in 8/s",
+}
 
 
 def bench_per_sim_second(seconds: float, repeats: int) -> dict:
@@ -449,6 +481,7 @@ def bench_per_sim_second(seconds: float, repeats: int) -> dict:
             _, _, terminated, truncated, _ = task.step(a)
             if terminated or truncated:
                 task.reset()
+
     sim = WipingEnv("planar", 0.4)
     slide = np.array([0, 0.0003, 0, 0, 0, 0, 0, 0.0])
     n_sim = max(int(seconds / sim.control_period_s), 10)
@@ -458,13 +491,11 @@ def bench_per_sim_second(seconds: float, repeats: int) -> dict:
             _, _, terminated, truncated, _ = sim.step(slide)
             if terminated or truncated:
                 sim.reset(seed=0)
+
     # Resets (the simulator's plans its default skill) are set-up, outside the timing.
-    task_cost = 1.0 / best_rate(task_steps, n_task, repeats, setup=lambda: task.reset(seed=0)) \
-        / task.policy_period_s
-    sim_cost = 1.0 / best_rate(sim_steps, n_sim, repeats, setup=lambda: sim.reset(seed=0)) \
-        / sim.control_period_s
-    return {"wipe_dirt_wall_s_per_sim_s": task_cost, "wiping_wall_s_per_sim_s": sim_cost,
-            "ratio": task_cost / sim_cost}
+    task_cost = 1.0 / best_rate(task_steps, n_task, repeats, setup=lambda: task.reset(seed=0)) / task.policy_period_s
+    sim_cost = 1.0 / best_rate(sim_steps, n_sim, repeats, setup=lambda: sim.reset(seed=0)) / sim.control_period_s
+    return {"wipe_dirt_wall_s_per_sim_s": task_cost, "wiping_wall_s_per_sim_s": sim_cost, "ratio": task_cost / sim_cost}
 
 
 def _do_nothing_env():
@@ -481,6 +512,7 @@ def _do_nothing_env():
 
         def step(self, action):
             return np.zeros(42), 0.0, False, False, {"power": 0.0}
+
     return DoNothing()
 
 
@@ -490,12 +522,18 @@ def handoff_us(steps: int = 3000, repeats: int = 5) -> dict:
     from gymnasium.vector import SyncVectorEnv
 
     from tmskills.envs.vector import ThreadVectorEnv, thread_vec_env
-    venvs = {"gym_sync": (SyncVectorEnv([_do_nothing_env] * 2), True),
-             "gym_thread": (ThreadVectorEnv([_do_nothing_env] * 2), True)}
+
+    venvs = {
+        "gym_sync": (SyncVectorEnv([_do_nothing_env] * 2), True),
+        "gym_thread": (ThreadVectorEnv([_do_nothing_env] * 2), True),
+    }
     try:
         from stable_baselines3.common.vec_env import DummyVecEnv
-        venvs.update(sb3_dummy=(DummyVecEnv([_do_nothing_env] * 2), False),
-                     sb3_thread=(thread_vec_env([_do_nothing_env] * 2), False))
+
+        venvs.update(
+            sb3_dummy=(DummyVecEnv([_do_nothing_env] * 2), False),
+            sb3_thread=(thread_vec_env([_do_nothing_env] * 2), False),
+        )
     except ImportError:
         pass
     actions, out = np.zeros((2, 8)), {}
@@ -533,7 +571,9 @@ def vector_step_anatomy(env_id: str = "tmskills/Wiping-v0", steps: int = 2000) -
             result = step(action)
             marks.append(("step", threading.get_ident(), t0, clock()))
             return result
+
         return call
+
     for env in venv.envs:
         env.step = timed_step(env.step)
     actions = _actions(env_id, venv.action_space, np.random.default_rng(0), 2)
@@ -555,12 +595,16 @@ def vector_step_anatomy(env_id: str = "tmskills/Wiping-v0", steps: int = 2000) -
         inside = [m for m in marks if start <= m[2] <= end]
         by = {(kind, ident == main): (t0 - start, t1 - start) for kind, ident, t0, t1 in inside}
         if len(inside) == 4 and len(by) == 4:
-            rows.append([*by["step", True], *by["loop", True], *by["step", False], *by["loop", False],
-                         end - start])
+            rows.append([*by["step", True], *by["loop", True], *by["step", False], *by["loop", False], end - start])
     med = np.median(np.array(rows), axis=0) / 1000
     keys = ("step_start", "step_end", "loop_start", "loop_end")
-    return {"id": env_id, "steps": len(rows), "vector_step": med[8],
-            "env_0": dict(zip(keys, med[0:4])), "env_1": dict(zip(keys, med[4:8]))}
+    return {
+        "id": env_id,
+        "steps": len(rows),
+        "vector_step": med[8],
+        "env_0": dict(zip(keys, med[0:4])),
+        "env_1": dict(zip(keys, med[4:8])),
+    }
 
 
 def main_vector(args) -> None:
@@ -570,53 +614,84 @@ def main_vector(args) -> None:
     handoff = handoff_us()
     load_after, cores_after = os.getloadavg()[0], free_cores()
     if args.json:
-        print(json.dumps({"vector": rows, "cpus": os.cpu_count(), "load_before": load_before,
-                          "load_after": load_after, "cores_before": cores_before,
-                          "cores_after": cores_after, "handoff_us": handoff,
-                          "machine": platform.processor() or platform.machine()}))
+        print(
+            json.dumps(
+                {
+                    "vector": rows,
+                    "cpus": os.cpu_count(),
+                    "load_before": load_before,
+                    "load_after": load_after,
+                    "cores_before": cores_before,
+                    "cores_after": cores_after,
+                    "handoff_us": handoff,
+                    "machine": platform.processor() or platform.machine(),
+                }
+            )
+        )
         return
-    print(f"{os.cpu_count()} CPUs; 1-min load average {load_before:.2f} before, {load_after:.2f} after; "
-          f"cores free (two pure-Python processes over one) {cores_before:.2f} before, {cores_after:.2f} after")
+    print(
+        f"{os.cpu_count()} CPUs; 1-min load average {load_before:.2f} before, {load_after:.2f} after; "
+        f"cores free (two pure-Python processes over one) {cores_before:.2f} before, {cores_after:.2f} after"
+    )
     cols = VECTOR_COLUMNS.items()
-    print(f"{'id':>26} {'1 env/s':>9} {'nogil':>6} {'bound':>6} {'cores':>6} {'roll 2':>6} {'roll 8':>6} "
-          f"{'serial':>6} {'16 cores':>8}")
+    print(
+        f"{'id':>26} {'1 env/s':>9} {'nogil':>6} {'bound':>6} {'cores':>6} {'roll 2':>6} {'roll 8':>6} "
+        f"{'serial':>6} {'16 cores':>8}"
+    )
     for r in rows:
-        print(f"{r['id']:>26} {r['single_steps_per_s']:>9,.0f} {r['nogil_share']:>6.2f} "
-              f"{r['two_thread_bound']:>6.2f} {r['loop_cores']:>6.2f} {r['rollout_2_threads']:>6.2f} "
-              f"{r['rollout_8_on_2']:>6.2f} {r['pool_serial_share']:>6.3f} {r['amdahl_16']:>8.1f}")
+        print(
+            f"{r['id']:>26} {r['single_steps_per_s']:>9,.0f} {r['nogil_share']:>6.2f} "
+            f"{r['two_thread_bound']:>6.2f} {r['loop_cores']:>6.2f} {r['rollout_2_threads']:>6.2f} "
+            f"{r['rollout_8_on_2']:>6.2f} {r['pool_serial_share']:>6.3f} {r['amdahl_16']:>8.1f}"
+        )
     print(f"{'id':>26} " + " ".join(f"{title:>14} {'x':>5} {'/ceil':>5}" for _, title in cols))
     for r in rows:
-        cells = [f"{r[k + '_steps_per_s']:>14,.0f} {r[k + '_scaling']:>5.2f} {r[k + '_of_ceiling']:>5.2f}"
-                 if r[k + "_steps_per_s"] else f"{'-':>14} {'-':>5} {'-':>5}" for k, _ in cols]
+        cells = [
+            f"{r[k + '_steps_per_s']:>14,.0f} {r[k + '_scaling']:>5.2f} {r[k + '_of_ceiling']:>5.2f}"
+            if r[k + "_steps_per_s"]
+            else f"{'-':>14} {'-':>5} {'-':>5}"
+            for k, _ in cols
+        ]
         print(f"{r['id']:>26} " + " ".join(cells))
-    print("nogil: share of one env's step inside compiled code that runs without the GIL; "
-          "bound: the most two threads can give, 1 / ((1 - nogil) + nogil / 2); cores: the compiled "
-          "loop alone in two threads over one, in the same minutes (2.00 on two free cores); "
-          "roll 2 / roll 8: mujoco.rollout of the same model, 2 states on 2 threads / 8 on 2, over "
-          "1 on 1, in the same windows (the physical ceiling); x: over one env; /ceil: x over "
-          "roll 2 (2 envs) or roll 8 (8 envs); serial: the GIL-held share of the 8-env pool's steps "
-          "(CPU time of the calling thread outside its lane over all CPU time); 16 cores: Amdahl's "
-          "1 / (serial + (1 - serial) / 16)")
-    print("a vector step of two do-nothing envs (us): "
-          + ", ".join(f"{key} {us:.1f}" for key, us in handoff.items()))
+    print(
+        "nogil: share of one env's step inside compiled code that runs without the GIL; "
+        "bound: the most two threads can give, 1 / ((1 - nogil) + nogil / 2); cores: the compiled "
+        "loop alone in two threads over one, in the same minutes (2.00 on two free cores); "
+        "roll 2 / roll 8: mujoco.rollout of the same model, 2 states on 2 threads / 8 on 2, over "
+        "1 on 1, in the same windows (the physical ceiling); x: over one env; /ceil: x over "
+        "roll 2 (2 envs) or roll 8 (8 envs); serial: the GIL-held share of the 8-env pool's steps "
+        "(CPU time of the calling thread outside its lane over all CPU time); 16 cores: Amdahl's "
+        "1 / (serial + (1 - serial) / 16)"
+    )
+    print("a vector step of two do-nothing envs (us): " + ", ".join(f"{key} {us:.1f}" for key, us in handoff.items()))
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--surface", default="planar", help="planar, inclined, curved or all")
-    p.add_argument("--seconds", type=float, default=None,
-                   help="simulated seconds per measurement (default 5); with --vector or --single, wall seconds (4)")
-    p.add_argument("--repeats", type=int, default=None,
-                   help="measurements per figure, the fastest counts (default 5; with --vector or --single 3)")
+    p.add_argument(
+        "--seconds",
+        type=float,
+        default=None,
+        help="simulated seconds per measurement (default 5); with --vector or --single, wall seconds (4)",
+    )
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=None,
+        help="measurements per figure, the fastest counts (default 5; with --vector or --single 3)",
+    )
     p.add_argument("--vector", action="store_true", help="one env vs two vectorised workers")
-    p.add_argument("--single", action="store_true",
-                   help="only one env's steps/s per id (--vector's first column)")
+    p.add_argument("--single", action="store_true", help="only one env's steps/s per id (--vector's first column)")
     p.add_argument("--ids", nargs="+", default=list(VECTOR_IDS), help="with --vector or --single: env ids")
-    p.add_argument("--anatomy", action="store_true",
-                   help="where a vector step of two envs in two threads goes "
-                        "(one-loop ids: Wiping-v0, TankSchedule-v1)")
-    p.add_argument("--per-sim-second", action="store_true",
-                   help="WipeDirt-v1 against Wiping-v0, wall seconds per simulated second")
+    p.add_argument(
+        "--anatomy",
+        action="store_true",
+        help="where a vector step of two envs in two threads goes (one-loop ids: Wiping-v0, TankSchedule-v1)",
+    )
+    p.add_argument(
+        "--per-sim-second", action="store_true", help="WipeDirt-v1 against Wiping-v0, wall seconds per simulated second"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args()
     if args.anatomy:
@@ -629,9 +704,11 @@ def main() -> None:
             print(f"{r['id']}: a vector step of two envs, median of {r['steps']}: {r['vector_step']:.0f} us")
             for env in ("env_0", "env_1"):
                 e = r[env]
-                print(f"  {env} ({'calling thread' if env == 'env_0' else 'worker thread'}): step starts at "
-                      f"{e['step_start']:.0f}, Python to {e['loop_start']:.0f}, compiled loop to {e['loop_end']:.0f}, "
-                      f"Python to {e['step_end']:.0f} us")
+                print(
+                    f"  {env} ({'calling thread' if env == 'env_0' else 'worker thread'}): step starts at "
+                    f"{e['step_start']:.0f}, Python to {e['loop_start']:.0f}, compiled loop to {e['loop_end']:.0f}, "
+                    f"Python to {e['step_end']:.0f} us"
+                )
         return
     if args.vector or args.single:
         args.seconds = 4.0 if args.seconds is None else args.seconds
@@ -640,8 +717,11 @@ def main() -> None:
             main_vector(args)
             return
         rates = bench_single(args.ids, args.seconds, args.repeats)
-        print(json.dumps(rates) if args.json else
-              "\n".join(f"{env_id:>26} {rate:>9,.0f} steps/s" for env_id, rate in rates.items()))
+        print(
+            json.dumps(rates)
+            if args.json
+            else "\n".join(f"{env_id:>26} {rate:>9,.0f} steps/s" for env_id, rate in rates.items())
+        )
         return
     args.seconds = 5.0 if args.seconds is None else args.seconds
     args.repeats = 5 if args.repeats is None else args.repeats
@@ -650,8 +730,10 @@ def main() -> None:
         if args.json:
             print(json.dumps(r))
         else:
-            print(f"wall s per simulated s: WipeDirt-v1 {r['wipe_dirt_wall_s_per_sim_s']:.4f}, "
-                  f"Wiping-v0 {r['wiping_wall_s_per_sim_s']:.4f}: {r['ratio']:.2f}x (target <= 1.3)")
+            print(
+                f"wall s per simulated s: WipeDirt-v1 {r['wipe_dirt_wall_s_per_sim_s']:.4f}, "
+                f"Wiping-v0 {r['wiping_wall_s_per_sim_s']:.4f}: {r['ratio']:.2f}x (target <= 1.3)"
+            )
         return
     names = ["planar", "inclined", "curved"] if args.surface == "all" else [args.surface]
     rows = [bench_surface(name, args.seconds, args.repeats) for name in names]
@@ -660,14 +742,20 @@ def main() -> None:
         result["machine"] = platform.processor() or platform.machine()
         print(json.dumps(result))
         return
-    print(f"{'surface':>9} {'raw mj_step/s':>14} {'loop/s':>10} {'env/s':>10} {'ratio':>6} "
-          f"{'ceiling':>8} {'x real time':>12}")
+    print(
+        f"{'surface':>9} {'raw mj_step/s':>14} {'loop/s':>10} {'env/s':>10} {'ratio':>6} "
+        f"{'ceiling':>8} {'x real time':>12}"
+    )
     for r in rows:
-        print(f"{r['surface']:>9} {r['raw_steps_per_s']:>14,.0f} {r['loop_steps_per_s']:>10,.0f} "
-              f"{r['env_steps_per_s']:>10,.0f} {r['ratio']:>6.2f} {r['rollout_ratio']:>8.2f} "
-              f"{r['realtime_factor']:>12.1f}")
-    print("ratio: env / raw mj_step; ceiling: mujoco.rollout of the same model and state on one "
-          "thread / raw mj_step, in the same minutes (no Python per step at all)")
+        print(
+            f"{r['surface']:>9} {r['raw_steps_per_s']:>14,.0f} {r['loop_steps_per_s']:>10,.0f} "
+            f"{r['env_steps_per_s']:>10,.0f} {r['ratio']:>6.2f} {r['rollout_ratio']:>8.2f} "
+            f"{r['realtime_factor']:>12.1f}"
+        )
+    print(
+        "ratio: env / raw mj_step; ceiling: mujoco.rollout of the same model and state on one "
+        "thread / raw mj_step, in the same minutes (no Python per step at all)"
+    )
 
 
 if __name__ == "__main__":

@@ -45,13 +45,28 @@ def make_skills(n: int, steps: int, seed: int = 0) -> list[Skill]:
         r, w = rng.uniform(0.02, 0.08), rng.uniform(0.5, 2.0)
         pos = np.stack([r * np.cos(w * t), r * np.sin(w * t), np.full(steps, 0.1)], axis=1)
         vel = np.stack([-r * w * np.sin(w * t), r * w * np.cos(w * t), np.zeros(steps)], axis=1)
-        skills.append(Skill(t, pos, np.tile([0.0, 1.0, 0.0, 0.0], (steps, 1)),
-                            np.concatenate([vel, np.zeros((steps, 3))], axis=1), rng.uniform(2, 10)))
+        skills.append(
+            Skill(
+                t,
+                pos,
+                np.tile([0.0, 1.0, 0.0, 0.0], (steps, 1)),
+                np.concatenate([vel, np.zeros((steps, 3))], axis=1),
+                rng.uniform(2, 10),
+            )
+        )
     return skills
 
 
-def bench(model: str, n_skills: int, steps: int, batch_size: int, precision: str, repeats: int,
-          preset: str | None = None, filters: int | None = None) -> dict:
+def bench(
+    model: str,
+    n_skills: int,
+    steps: int,
+    batch_size: int,
+    precision: str,
+    repeats: int,
+    preset: str | None = None,
+    filters: int | None = None,
+) -> dict:
     torch.manual_seed(0)
     scaler = Scaler([0.0] * len(FEATURES), [1.0] * len(FEATURES), [5.0], [2.0], 1.1, 0.05)
     cfg = TrainConfig.load(DEFAULT_CONFIG, preset=preset, model=model, friction_input=False, filters=filters)
@@ -63,11 +78,19 @@ def bench(model: str, n_skills: int, steps: int, batch_size: int, precision: str
         t0 = time.perf_counter()
         estimator.predict_energy(skills, batch_size)
         best = min(best, time.perf_counter() - t0)
-    return {"model": model, "filters": cfg.filters, "preset": preset or "default",
-            "precision": precision, "skills": n_skills, "steps": steps,
-            "batch_size": batch_size, "threads": torch.get_num_threads(),
-            "skills_per_s": n_skills / best, "steps_per_s": n_skills * steps / best,
-            "ms_per_batch": 1000 * best / int(np.ceil(n_skills / batch_size))}
+    return {
+        "model": model,
+        "filters": cfg.filters,
+        "preset": preset or "default",
+        "precision": precision,
+        "skills": n_skills,
+        "steps": steps,
+        "batch_size": batch_size,
+        "threads": torch.get_num_threads(),
+        "skills_per_s": n_skills / best,
+        "steps_per_s": n_skills * steps / best,
+        "ms_per_batch": 1000 * best / int(np.ceil(n_skills / batch_size)),
+    }
 
 
 def bf16_error(run: str, data: str) -> dict:
@@ -78,8 +101,7 @@ def bf16_error(run: str, data: str) -> dict:
     exact = EnergyEstimator.load(f"{run}/model.pt").predict_power_frame(frame).to_numpy()
     fast = EnergyEstimator.load(f"{run}/model.pt", precision="bfloat16").predict_power_frame(frame).to_numpy()
     gap_mw = 1000 * np.abs(fast - exact)
-    return {"model": run, "steps": int(len(frame)), "max_mw": float(gap_mw.max()),
-            "mean_mw": float(gap_mw.mean())}
+    return {"model": run, "steps": int(len(frame)), "max_mw": float(gap_mw.max()), "mean_mw": float(gap_mw.mean())}
 
 
 def main() -> None:
@@ -99,20 +121,26 @@ def main() -> None:
     args = p.parse_args()
     if args.bf16_error:
         r = bf16_error(args.bf16_error, args.data)
-        print(json.dumps(r) if args.json else
-              f"{r['model']}: bfloat16 within {r['max_mw']:.1f} mW (mean {r['mean_mw']:.2f} mW) "
-              f"of float32 over {r['steps']:,} test and zero-shot steps")
+        print(
+            json.dumps(r)
+            if args.json
+            else f"{r['model']}: bfloat16 within {r['max_mw']:.1f} mW (mean {r['mean_mw']:.2f} mW) "
+            f"of float32 over {r['steps']:,} test and zero-shot steps"
+        )
         return
     if args.threads:
         torch.set_num_threads(args.threads)
-    r = bench(args.model, args.skills, args.steps, args.batch_size, args.precision, args.repeats,
-              args.preset, args.filters)
+    r = bench(
+        args.model, args.skills, args.steps, args.batch_size, args.precision, args.repeats, args.preset, args.filters
+    )
     r["machine"] = platform.processor() or platform.machine()
     if args.json:
         print(json.dumps(r))
         return
-    print(f"{r['model']} ({r['filters']} filters, {r['preset']}) {r['precision']}, {r['threads']} threads, "
-          f"batches of {r['batch_size']} skills x {r['steps']} steps")
+    print(
+        f"{r['model']} ({r['filters']} filters, {r['preset']}) {r['precision']}, {r['threads']} threads, "
+        f"batches of {r['batch_size']} skills x {r['steps']} steps"
+    )
     print(f"  skills/s  {r['skills_per_s']:>12,.0f}   (target >= 1,000)")
     print(f"  steps/s   {r['steps_per_s']:>12,.0f}")
     print(f"  ms/batch  {r['ms_per_batch']:>12.1f}")

@@ -43,8 +43,7 @@ def first_step(surface: str, cache_dir: str | None) -> dict:
     env.pop("NUMBA_CACHE_DIR", None)
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir
-    done = subprocess.run([sys.executable, "-c", CHILD, surface], env=env, check=True,
-                          capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-c", CHILD, surface], env=env, check=True, capture_output=True, text=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
@@ -61,8 +60,10 @@ def main() -> None:
         return
     print(f"{'process':>10} {'import s':>9} {'1st reset s':>12} {'1st step s':>11} {'2nd step s':>11}")
     for name, r in rows.items():
-        print(f"{name:>10} {r['import_s']:>9.2f} {r['first_reset_s']:>12.3f} {r['first_step_s']:>11.3f} "
-              f"{r['second_step_s']:>11.4f}")
+        print(
+            f"{name:>10} {r['import_s']:>9.2f} {r['first_reset_s']:>12.3f} {r['first_step_s']:>11.3f} "
+            f"{r['second_step_s']:>11.4f}"
+        )
 
 
 if __name__ == "__main__":

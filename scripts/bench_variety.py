@@ -40,7 +40,7 @@ from tmskills.data.config import jobs_for, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = {"default": ROOT / "configs" / "collect.toml", "varied": ROOT / "configs" / "collect_varied.toml"}
-DEFAULT_FULL_WALL_S = 8.3 * 60   # make collect, 2,880 skills, quiet 2-core machine (README)
+DEFAULT_FULL_WALL_S = 8.3 * 60  # make collect, 2,880 skills, quiet 2-core machine (README)
 # The module (the package exports the function).
 collect_mod = importlib.import_module("tmskills.data.collect")
 
@@ -75,37 +75,51 @@ def timed_shards(n_shards: int) -> tuple[dict, pd.DataFrame]:
     for name, config in configs.items():
         jobs = [j for t in picked[name] for j in t.jobs]
         sim_s = sum(j.duration_s + 0.6 for j in jobs)
-        entry = {"skills": len(jobs), "simulated_s": round(sim_s, 1),
-                 "skills_planned_full": config.planned_skills()}
+        entry = {"skills": len(jobs), "simulated_s": round(sim_s, 1), "skills_planned_full": config.planned_skills()}
         for mode in ("cold", "warm"):
             best = sum(min(t) for t in times[(mode, name)])
-            entry[mode] = {"seconds": round(best, 2), "s_per_skill": round(best / len(jobs), 4),
-                           "s_per_sim_s": round(best / sim_s, 4)}
+            entry[mode] = {
+                "seconds": round(best, 2),
+                "s_per_skill": round(best / len(jobs), 4),
+                "s_per_sim_s": round(best / sim_s, 4),
+            }
         report[name] = entry
     for mode in ("cold", "warm"):
         d, v = report["default"][mode], report["varied"][mode]
         per_skill = v["s_per_skill"] / d["s_per_skill"]
-        full = (report["varied"]["skills_planned_full"] * v["s_per_skill"]
-                / (report["default"]["skills_planned_full"] * d["s_per_skill"]))
-        report[f"ratio_{mode}"] = {"per_skill": round(per_skill, 3),
-                                   "per_sim_s": round(v["s_per_sim_s"] / d["s_per_sim_s"], 3),
-                                   "full_collection": round(full, 3),
-                                   "full_collection_min": round(full * DEFAULT_FULL_WALL_S / 60, 1)}
+        full = (
+            report["varied"]["skills_planned_full"]
+            * v["s_per_skill"]
+            / (report["default"]["skills_planned_full"] * d["s_per_skill"])
+        )
+        report[f"ratio_{mode}"] = {
+            "per_skill": round(per_skill, 3),
+            "per_sim_s": round(v["s_per_sim_s"] / d["s_per_sim_s"], 3),
+            "full_collection": round(full, 3),
+            "full_collection_min": round(full * DEFAULT_FULL_WALL_S / 60, 1),
+        }
     return report, pd.concat(frames, ignore_index=True)
 
 
 def energy_table(frame: pd.DataFrame) -> list[dict]:
     per_skill = frame.groupby(["config", "skill_id"]).agg(
-        surface=("surface", "first"), energy_j=("energy_drawn_j", "sum"), t_s=("t_s", "max"))
+        surface=("surface", "first"), energy_j=("energy_drawn_j", "sum"), t_s=("t_s", "max")
+    )
     per_skill["kind"] = per_skill["surface"].map(kind)
     per_skill["j_per_s"] = per_skill["energy_j"] / per_skill["t_s"]
     rows = []
     for (config, k), g in per_skill.groupby(["config", "kind"]):
-        rows.append({"config": config, "kind": k, "skills": len(g),
-                     "energy_j_mean": round(float(g.energy_j.mean()), 3),
-                     "energy_j_std": round(float(g.energy_j.std(ddof=0)), 3),
-                     "j_per_s_mean": round(float(g.j_per_s.mean()), 4),
-                     "j_per_s_cv": round(float(g.j_per_s.std(ddof=0) / g.j_per_s.mean()), 3)})
+        rows.append(
+            {
+                "config": config,
+                "kind": k,
+                "skills": len(g),
+                "energy_j_mean": round(float(g.energy_j.mean()), 3),
+                "energy_j_std": round(float(g.energy_j.std(ddof=0)), 3),
+                "j_per_s_mean": round(float(g.j_per_s.mean()), 4),
+                "j_per_s_cv": round(float(g.j_per_s.std(ddof=0) / g.j_per_s.mean()), 3),
+            }
+        )
     return rows
 
 
@@ -124,22 +138,35 @@ def paired(n: int) -> dict:
             nominal.append(energies[0])
             drawn.append(energies[1])
             ratios.append(energies[1] / energies[0])
-    return {"skills": len(ratios), "nominal_j_mean": round(statistics.fmean(nominal), 3),
-            "drawn_j_mean": round(statistics.fmean(drawn), 3),
-            "ratio_mean": round(statistics.fmean(ratios), 3), "ratio_std": round(statistics.pstdev(ratios), 3),
-            "ratio_min": round(min(ratios), 3), "ratio_max": round(max(ratios), 3)}
+    return {
+        "skills": len(ratios),
+        "nominal_j_mean": round(statistics.fmean(nominal), 3),
+        "drawn_j_mean": round(statistics.fmean(drawn), 3),
+        "ratio_mean": round(statistics.fmean(ratios), 3),
+        "ratio_std": round(statistics.pstdev(ratios), 3),
+        "ratio_min": round(min(ratios), 3),
+        "ratio_max": round(max(ratios), 3),
+    }
 
 
 def nominal_plant():
     from tmskills.cell import robot, tool, variety
-    return variety.Dynamics(tuple(float(v) for v in robot.JOINT_COULOMB),
-                            tuple(float(v) for v in robot.JOINT_VISCOUS), (robot.ARMATURE,) * 7,
-                            (1.0,) * 7, tool.HOLDER_MASS_KG, 0.0, tool.PAD_SPRING_N_M,
-                            tool.PAD_DAMPING_N_S_M)
+
+    return variety.Dynamics(
+        tuple(float(v) for v in robot.JOINT_COULOMB),
+        tuple(float(v) for v in robot.JOINT_VISCOUS),
+        (robot.ARMATURE,) * 7,
+        (1.0,) * 7,
+        tool.HOLDER_MASS_KG,
+        0.0,
+        tool.PAD_SPRING_N_M,
+        tool.PAD_DAMPING_N_S_M,
+    )
 
 
 def sensitivity(n: int) -> dict:
     from tmskills.cell import variety as v
+
     varied = load_config(CONFIGS["varied"])
     jobs = [j for j in jobs_for(varied) if j.surface == "curved" and j.friction == 0.4]
     jobs = [jobs[int(i)] for i in np.linspace(0, len(jobs) - 1, n).round()]
@@ -158,6 +185,7 @@ def sensitivity(n: int) -> dict:
     def energy(job, plant):
         frame, why, _ = run_job(dataclasses.replace(job, dynamics=plant), varied)
         return None if frame is None else float(frame["energy_drawn_j"].sum())
+
     base = {j.skill_id: energy(j, None) for j in jobs}
     jobs = [j for j in jobs if base[j.skill_id] is not None]
     as_draw = [energy(j, nominal) / base[j.skill_id] for j in jobs]
@@ -172,8 +200,11 @@ def sensitivity(n: int) -> dict:
         report[key] = ratios
         worst[key] = at(1 if ratios["high"] >= ratios["low"] else 0)
     r = [energy(j, dataclasses.replace(nominal, **worst)) / base[j.skill_id] for j in jobs]
-    report["all_at_the_costlier_end"] = {"mean": round(statistics.fmean(r), 4),
-                                         "min": round(min(r), 4), "max": round(max(r), 4)}
+    report["all_at_the_costlier_end"] = {
+        "mean": round(statistics.fmean(r), 4),
+        "min": round(min(r), 4),
+        "max": round(max(r), 4),
+    }
     return report
 
 
@@ -181,8 +212,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--shards", type=int, default=6)
     parser.add_argument("--paired", type=int, default=16)
-    parser.add_argument("--sensitivity", type=int, default=0, help="only this: N curved plans, one "
-                        "group of draws at a time at each end of its range")
+    parser.add_argument(
+        "--sensitivity",
+        type=int,
+        default=0,
+        help="only this: N curved plans, one group of draws at a time at each end of its range",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     if args.sensitivity:
@@ -190,8 +225,10 @@ def main() -> None:
         if args.json:
             print(json.dumps(report, indent=1))
             return
-        print(f"{report['skills']} curved plans; the nominal plant as a draw costs "
-              f"{report['nominal_as_draw_ratio']} x the undrawn plant")
+        print(
+            f"{report['skills']} curved plans; the nominal plant as a draw costs "
+            f"{report['nominal_as_draw_ratio']} x the undrawn plant"
+        )
         for key, value in report.items():
             if isinstance(value, dict) and "low" in value:
                 print(f"  {key:24s} low end {value['low']:.4f}x   high end {value['high']:.4f}x")
@@ -206,22 +243,32 @@ def main() -> None:
         return
     for name in CONFIGS:
         r = report[name]
-        print(f"{name}: {r['skills']} skills ({r['simulated_s']} s simulated); "
-              + "; ".join(f"{m}: {r[m]['seconds']} s = {r[m]['s_per_skill']} s/skill, "
-                          f"{r[m]['s_per_sim_s']} s per simulated s" for m in ("cold", "warm")))
+        print(
+            f"{name}: {r['skills']} skills ({r['simulated_s']} s simulated); "
+            + "; ".join(
+                f"{m}: {r[m]['seconds']} s = {r[m]['s_per_skill']} s/skill, {r[m]['s_per_sim_s']} s per simulated s"
+                for m in ("cold", "warm")
+            )
+        )
     for mode in ("cold", "warm"):
         r = report[f"ratio_{mode}"]
-        print(f"varied / default ({mode}): {r['per_skill']}x per skill, {r['per_sim_s']}x per simulated s; "
-              f"whole collections {r['full_collection']}x (~{r['full_collection_min']} min on the "
-              f"machine where the default takes 8.3)")
+        print(
+            f"varied / default ({mode}): {r['per_skill']}x per skill, {r['per_sim_s']}x per simulated s; "
+            f"whole collections {r['full_collection']}x (~{r['full_collection_min']} min on the "
+            f"machine where the default takes 8.3)"
+        )
     print("energy per skill by surface kind (the timed shards):")
     for row in report["energy"]:
-        print(f"  {row['config']:8s} {row['kind']:16s} n={row['skills']:3d}  E = {row['energy_j_mean']:.3f} "
-              f"+- {row['energy_j_std']:.3f} J   E/t = {row['j_per_s_mean']:.4f} W (cv {row['j_per_s_cv']})")
+        print(
+            f"  {row['config']:8s} {row['kind']:16s} n={row['skills']:3d}  E = {row['energy_j_mean']:.3f} "
+            f"+- {row['energy_j_std']:.3f} J   E/t = {row['j_per_s_mean']:.4f} W (cv {row['j_per_s_cv']})"
+        )
     p = report["paired_curved"]
-    print(f"paired curved plans, drawn plant / nominal: {p['ratio_mean']} +- {p['ratio_std']} "
-          f"({p['ratio_min']} - {p['ratio_max']}, n = {p['skills']}; nominal {p['nominal_j_mean']} J, "
-          f"drawn {p['drawn_j_mean']} J)")
+    print(
+        f"paired curved plans, drawn plant / nominal: {p['ratio_mean']} +- {p['ratio_std']} "
+        f"({p['ratio_min']} - {p['ratio_max']}, n = {p['skills']}; nominal {p['nominal_j_mean']} J, "
+        f"drawn {p['drawn_j_mean']} J)"
+    )
 
 
 if __name__ == "__main__":

@@ -52,10 +52,17 @@ def measure(surface: str, friction: float, speed_m_s: float, old_contact: bool) 
     first = int(np.flatnonzero(touch >= TOUCH_N)[0]) + int(FROM_CONTACT_S / env.model.opt.timestep)
     touch, force = touch[first:], force[first:]
     low = touch < TOUCH_N
-    return {"surface": surface, "friction": friction, "speed_m_s": speed_m_s, "ticks": int(len(touch)),
-            "low_touch_pct": float(100 * low.mean()), "drops": int(np.sum(low[1:] & ~low[:-1])),
-            "ft_force_std_n": float(force.std()), "ft_force_mean_n": float(force.mean()),
-            "energy_j": float(trace.energy_drawn_j[:trace.steps].sum())}
+    return {
+        "surface": surface,
+        "friction": friction,
+        "speed_m_s": speed_m_s,
+        "ticks": int(len(touch)),
+        "low_touch_pct": float(100 * low.mean()),
+        "drops": int(np.sum(low[1:] & ~low[:-1])),
+        "ft_force_std_n": float(force.std()),
+        "ft_force_mean_n": float(force.mean()),
+        "energy_j": float(trace.energy_drawn_j[: trace.steps].sum()),
+    }
 
 
 def pad_contacts(env: WipingEnv) -> list[tuple[float, float, float]]:
@@ -90,10 +97,12 @@ def show_contacts(surface: str, friction: float, speed_m_s: float, old_contact: 
     sliding = steps[start:]
     empty = [k for k in range(start, len(steps)) if not steps[k]]
     shallowest = [max(depth for depth, _, _ in c) for c in sliding if c]
-    print(f"{surface}, mu {friction}, {100 * speed_m_s:g} cm/s, {len(sliding)} steps from "
-          f"{FROM_CONTACT_S} s after first contact: {len(empty)} end without a pad contact; "
-          f"{min(map(len, sliding))}-{max(map(len, sliding))} contacts a step, the shallowest "
-          f"{min(shallowest):+.3f} .. {max(shallowest):+.3f} mm")
+    print(
+        f"{surface}, mu {friction}, {100 * speed_m_s:g} cm/s, {len(sliding)} steps from "
+        f"{FROM_CONTACT_S} s after first contact: {len(empty)} end without a pad contact; "
+        f"{min(map(len, sliding))}-{max(map(len, sliding))} contacts a step, the shallowest "
+        f"{min(shallowest):+.3f} .. {max(shallowest):+.3f} mm"
+    )
     empty = empty[:drops]
     for k in empty:
         for i in range(k - 2, min(k + 3, len(steps))):
@@ -101,8 +110,10 @@ def show_contacts(surface: str, friction: float, speed_m_s: float, old_contact: 
             text = "-"
             if contacts:
                 depth, nz, fn = np.array(contacts).T
-                text = (f"depth {depth.min():+.3f} .. {depth.max():+.3f} mm, lowest |n_z| {nz.min():.2f}, "
-                        f"normal force {fn.sum():.2f} N")
+                text = (
+                    f"depth {depth.min():+.3f} .. {depth.max():+.3f} mm, lowest |n_z| {nz.min():.2f}, "
+                    f"normal force {fn.sum():.2f} N"
+                )
             print(f"  {i * env.control_period_s:6.2f} s: {len(contacts):2d} contacts  {text}")
         print()
 
@@ -112,26 +123,31 @@ def main() -> None:
     p.add_argument("--surfaces", nargs="+", default=["planar", "curved"])
     p.add_argument("--frictions", type=float, nargs="+", default=[0.3, 0.4, 0.5])
     p.add_argument("--speeds", type=float, nargs="+", default=[0.02, 0.05, 0.08])
-    p.add_argument("--old-contact", action="store_true",
-                   help="MuJoCo's default impedance and prism-by-prism height-field contact")
+    p.add_argument(
+        "--old-contact", action="store_true", help="MuJoCo's default impedance and prism-by-prism height-field contact"
+    )
     view = p.add_mutually_exclusive_group()
     view.add_argument("--json", action="store_true")
-    view.add_argument("--contacts", action="store_true",
-                      help="the pad's contacts around the drops of one wipe (the cause)")
+    view.add_argument(
+        "--contacts", action="store_true", help="the pad's contacts around the drops of one wipe (the cause)"
+    )
     args = p.parse_args()
     if args.contacts:
         show_contacts(args.surfaces[0], args.frictions[0], args.speeds[0], args.old_contact)
         return
-    rows = [measure(s, mu, v, args.old_contact)
-            for s in args.surfaces for mu in args.frictions for v in args.speeds]
+    rows = [measure(s, mu, v, args.old_contact) for s in args.surfaces for mu in args.frictions for v in args.speeds]
     if args.json:
         print(json.dumps(rows, indent=2))
         return
-    print(f"{'surface':8s} {'mu':>4s} {'cm/s':>5s} {'ticks':>6s} {'touch < 1 N':>11s} {'drops':>6s} "
-          f"{'F/T std (N)':>11s} {'F/T mean (N)':>12s}")
+    print(
+        f"{'surface':8s} {'mu':>4s} {'cm/s':>5s} {'ticks':>6s} {'touch < 1 N':>11s} {'drops':>6s} "
+        f"{'F/T std (N)':>11s} {'F/T mean (N)':>12s}"
+    )
     for r in rows:
-        print(f"{r['surface']:8s} {r['friction']:4.1f} {100 * r['speed_m_s']:5.0f} {r['ticks']:6d} "
-              f"{r['low_touch_pct']:10.2f}% {r['drops']:6d} {r['ft_force_std_n']:11.3f} {r['ft_force_mean_n']:12.3f}")
+        print(
+            f"{r['surface']:8s} {r['friction']:4.1f} {100 * r['speed_m_s']:5.0f} {r['ticks']:6d} "
+            f"{r['low_touch_pct']:10.2f}% {r['drops']:6d} {r['ft_force_std_n']:11.3f} {r['ft_force_mean_n']:12.3f}"
+        )
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ from tmskills.schema import energy_from_power
 from tmskills.skills.planner import plan_on_surface
 
 SAMPLE_EVERY = 25  # control steps between contact samples
-SETTLED_S = 1.0    # statistics from this long after the first contact on
+SETTLED_S = 1.0  # statistics from this long after the first contact on
 
 
 def run(env: WipingEnv, skill) -> dict:
@@ -60,14 +60,17 @@ def run(env: WipingEnv, skill) -> dict:
         if terminated or truncated:
             break
     power = np.asarray(power)
-    settled = skill.time_s[:len(power)] > skill.contact_start_s + SETTLED_S
+    settled = skill.time_s[: len(power)] > skill.contact_start_s + SETTLED_S
     s = np.array(samples) if samples else np.full((1, 3), np.nan)
-    return {"energy_j": float(energy_from_power(power, skill.time_s[:len(power)])[-1]),
-            "contacts": float(s[:, 0].mean()), "min_abs_nz": float(s[:, 1].min()),
-            "normal_force_n": float(s[:, 2].mean()),
-            "roughness_w": float(np.sqrt(np.mean(np.diff(power[settled]) ** 2))),
-            "force_rmse_n": float(np.sqrt(np.mean((np.array(forces) - skill.force_n) ** 2))),
-            "contact_ratio": float(np.mean(contact))}
+    return {
+        "energy_j": float(energy_from_power(power, skill.time_s[: len(power)])[-1]),
+        "contacts": float(s[:, 0].mean()),
+        "min_abs_nz": float(s[:, 1].min()),
+        "normal_force_n": float(s[:, 2].mean()),
+        "roughness_w": float(np.sqrt(np.mean(np.diff(power[settled]) ** 2))),
+        "force_rmse_n": float(np.sqrt(np.mean((np.array(forces) - skill.force_n) ** 2))),
+        "contact_ratio": float(np.mean(contact)),
+    }
 
 
 def plans_of(config, surface: str, per_pattern: int) -> list:
@@ -78,8 +81,17 @@ def plans_of(config, surface: str, per_pattern: int) -> list:
     for pattern in config.patterns:
         for job in [j for j in jobs if j.pattern == pattern][:per_pattern]:
             try:
-                plans.append(plan_on_surface(surface, pattern, job.seed, job.force_n, job.speed_m_s,
-                                             job.duration_s, scan_noise_m=config.scan_noise_m))
+                plans.append(
+                    plan_on_surface(
+                        surface,
+                        pattern,
+                        job.seed,
+                        job.force_n,
+                        job.speed_m_s,
+                        job.duration_s,
+                        scan_noise_m=config.scan_noise_m,
+                    )
+                )
             except ValueError:  # a path that does not fit the patch: collect rejects it too
                 continue
     return plans
@@ -101,58 +113,84 @@ def compare(names: list[str], plans: list, friction: float, prisms: bool, old_im
     for name, rows in results.items():
         ratio = np.array([r["energy_j"] / b["energy_j"] for r, b in zip(rows, ref)])
         mean = {key: float(np.nanmean([r[key] for r in rows])) for key in rows[0]}
-        table[name] = {"energy_vs_ref_mean": float(ratio.mean()), "energy_vs_ref_std": float(ratio.std()),
-                       **mean, "min_abs_nz": float(np.nanmin([r["min_abs_nz"] for r in rows])),
-                       "roughness_vs_ref": mean["roughness_w"] / np.mean([b["roughness_w"] for b in ref])}
+        table[name] = {
+            "energy_vs_ref_mean": float(ratio.mean()),
+            "energy_vs_ref_std": float(ratio.std()),
+            **mean,
+            "min_abs_nz": float(np.nanmin([r["min_abs_nz"] for r in rows])),
+            "roughness_vs_ref": mean["roughness_w"] / np.mean([b["roughness_w"] for b in ref]),
+        }
     return table
 
 
 def print_table(title: str, table: dict) -> None:
     print(title)
-    print(f"{'surface':22s} {'energy / ref':>15s} {'contacts':>8s} {'min |n_z|':>9s} {'sum f_n (N)':>11s} "
-          f"{'roughness / ref':>15s} {'RMSE (N)':>8s} {'contact':>7s}")
+    print(
+        f"{'surface':22s} {'energy / ref':>15s} {'contacts':>8s} {'min |n_z|':>9s} {'sum f_n (N)':>11s} "
+        f"{'roughness / ref':>15s} {'RMSE (N)':>8s} {'contact':>7s}"
+    )
     for name, t in table.items():
-        print(f"{name:22s} {t['energy_vs_ref_mean']:7.4f} ± {t['energy_vs_ref_std']:.4f} {t['contacts']:8.1f} "
-              f"{t['min_abs_nz']:9.3f} {t['normal_force_n']:11.2f} {t['roughness_vs_ref']:15.3f} "
-              f"{t['force_rmse_n']:8.3f} {t['contact_ratio']:7.4f}")
+        print(
+            f"{name:22s} {t['energy_vs_ref_mean']:7.4f} ± {t['energy_vs_ref_std']:.4f} {t['contacts']:8.1f} "
+            f"{t['min_abs_nz']:9.3f} {t['normal_force_n']:11.2f} {t['roughness_vs_ref']:15.3f} "
+            f"{t['force_rmse_n']:8.3f} {t['contact_ratio']:7.4f}"
+        )
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--plans-per-pattern", type=int, default=2)
-    p.add_argument("--grids", type=float, nargs="*", default=[0.00625, 0.0125, 0.025, 0.05],
-                   help="flat height fields' grid spacings (m), against the box")
-    p.add_argument("--curved-grids", type=float, nargs="*", default=[0.0125, 0.00625, 0.003125],
-                   help="the curved panel's grids (m), against the first (0.0125: the default)")
+    p.add_argument(
+        "--grids",
+        type=float,
+        nargs="*",
+        default=[0.00625, 0.0125, 0.025, 0.05],
+        help="flat height fields' grid spacings (m), against the box",
+    )
+    p.add_argument(
+        "--curved-grids",
+        type=float,
+        nargs="*",
+        default=[0.0125, 0.00625, 0.003125],
+        help="the curved panel's grids (m), against the first (0.0125: the default)",
+    )
     p.add_argument("--friction", type=float, default=0.4, help="mu of pad and surface")
     p.add_argument("--prisms", action="store_true", help="MuJoCo's own prism-by-prism height-field contact")
-    p.add_argument("--old-contact", action="store_true",
-                   help="the contact before: prisms and MuJoCo's default impedance for the pad")
+    p.add_argument(
+        "--old-contact",
+        action="store_true",
+        help="the contact before: prisms and MuJoCo's default impedance for the pad",
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args()
     config = load_config(files("tmskills.configs") / "collect.toml")
     prisms, old_impedance = args.prisms or args.old_contact, args.old_contact
-    out = {"friction": args.friction,
-           "contact": "old" if old_impedance else "prisms" if prisms else "smooth"}
+    out = {"friction": args.friction, "contact": "old" if old_impedance else "prisms" if prisms else "smooth"}
     if args.grids:
-        names = ["planar"] + [register_surface(Surface(f"flat_hfield_{g * 1000:g}mm", height=flat, grid_m=g)).name
-                              for g in args.grids]
+        names = ["planar"] + [
+            register_surface(Surface(f"flat_hfield_{g * 1000:g}mm", height=flat, grid_m=g)).name for g in args.grids
+        ]
         plans = plans_of(config, "planar", args.plans_per_pattern)
         out["flat"] = {"plans": len(plans), "surfaces": compare(names, plans, args.friction, prisms, old_impedance)}
     if args.curved_grids:
         curved = get_surface("curved")
-        names = [register_surface(replace(curved, name=f"curved_{g * 1000:g}mm", grid_m=g)).name
-                 for g in args.curved_grids]
+        names = [
+            register_surface(replace(curved, name=f"curved_{g * 1000:g}mm", grid_m=g)).name for g in args.curved_grids
+        ]
         plans = plans_of(config, "curved", args.plans_per_pattern)
         out["curved"] = {"plans": len(plans), "surfaces": compare(names, plans, args.friction, prisms, old_impedance)}
     if args.json:
         print(json.dumps(out, indent=2))
         return
-    for key, what in (("flat", "the planar zero-shot set, against the box"),
-                      ("curved", "the curved set, against the 12.5 mm grid")):
+    for key, what in (
+        ("flat", "the planar zero-shot set, against the box"),
+        ("curved", "the curved set, against the 12.5 mm grid"),
+    ):
         if key in out:
-            print_table(f"\n{out[key]['plans']} plans of {what}; mu = {args.friction}, {out['contact']} contact",
-                        out[key]["surfaces"])
+            print_table(
+                f"\n{out[key]['plans']} plans of {what}; mu = {args.friction}, {out['contact']} contact",
+                out[key]["surfaces"],
+            )
 
 
 if __name__ == "__main__":

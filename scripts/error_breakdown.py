@@ -39,14 +39,17 @@ def main(argv=None) -> int:
     skills = per_skill(estimator, df)
     print(f"{args.surface}, split {args.split}, mu = {args.friction:g}: {skills.shape[0]} skills")
     print(phase_table(steps).round(2).to_string(index=False))
-    skills = skills.assign(bias_pct=100 * (skills["energy_pred_j"] - skills["energy_true_j"])
-                           / skills["energy_true_j"])
-    by_pattern = skills.groupby("pattern").agg(skills=("mape_sum", "size"),
-                                               mape_sum=("mape_sum", "mean"),
-                                               mape_sum_max=("mape_sum", "max"),
-                                               bias_pct=("bias_pct", "mean"))
-    print("\nPer pattern: MAPE_sum (%, mean and max) and the signed energy error (%, "
-          "prediction over label)\n" + by_pattern.round(2).to_string())
+    skills = skills.assign(bias_pct=100 * (skills["energy_pred_j"] - skills["energy_true_j"]) / skills["energy_true_j"])
+    by_pattern = skills.groupby("pattern").agg(
+        skills=("mape_sum", "size"),
+        mape_sum=("mape_sum", "mean"),
+        mape_sum_max=("mape_sum", "max"),
+        bias_pct=("bias_pct", "mean"),
+    )
+    print(
+        "\nPer pattern: MAPE_sum (%, mean and max) and the signed energy error (%, "
+        "prediction over label)\n" + by_pattern.round(2).to_string()
+    )
     print(f"all: MAPE_sum {skills['mape_sum'].mean():.2f} %, signed {skills['bias_pct'].mean():+.2f} %")
     out = args.out or f"{args.model}/eval/breakdown_{args.surface}_{args.split}.png"
     print(f"wrote {plot_breakdown(steps, skills, out, f'{args.surface} {args.split} skills')}")

@@ -21,6 +21,7 @@ import multiprocessing as mp
 
 def _serve(ready, stop) -> None:
     from tmskills.hardware.sim import SimulatedFranka
+
     with SimulatedFranka(None) as sim:
         ready.put(sim.hostname)
         stop.wait()
@@ -45,9 +46,15 @@ def main() -> None:
     n = int(round(2.0 / line.dt_s)) + 1
     pos = line.position_m[:n].copy()
     pos[:, 2] += 0.05
-    skill = Skill(time_s=line.time_s[:n], position_m=pos, quat=line.quat[:n], twist=line.twist[:n],
-                  force_n=0.0, contact_start_s=min(line.contact_start_s, line.time_s[n - 1]),
-                  meta=dict(line.meta))
+    skill = Skill(
+        time_s=line.time_s[:n],
+        position_m=pos,
+        quat=line.quat[:n],
+        twist=line.twist[:n],
+        force_n=0.0,
+        contact_start_s=min(line.contact_start_s, line.time_s[n - 1]),
+        meta=dict(line.meta),
+    )
     ctx = mp.get_context("spawn")
     ready, stop = ctx.Queue(), ctx.Event()
     server = ctx.Process(target=_serve, args=(ready, stop), daemon=True)
@@ -57,21 +64,36 @@ def main() -> None:
         runs = []
         for _ in range(args.runs):
             reach = session.plan(robot, skill)
-            runs.append(session.execute(robot, skill, ExternalWrenchEstimate(), ScalarBudget(200.0),
-                                        reach, speed_factor=0.5,
-                                        gains=UficGains(stiffness_trans=(1000.0, 1000.0, 1000.0))))
+            runs.append(
+                session.execute(
+                    robot,
+                    skill,
+                    ExternalWrenchEstimate(),
+                    ScalarBudget(200.0),
+                    reach,
+                    speed_factor=0.5,
+                    gains=UficGains(stiffness_trans=(1000.0, 1000.0, 1000.0)),
+                )
+            )
     finally:
         stop.set()
         server.join(timeout=30)
-    out = {"runs": len(runs), "faults": [r.fault for r in runs if r.fault],
-           **Timing.merged([r.timing for r in runs]).summary()}
+    out = {
+        "runs": len(runs),
+        "faults": [r.fault for r in runs if r.fault],
+        **Timing.merged([r.timing for r in runs]).summary(),
+    }
     if args.json:
         print(json.dumps(out))
         return
-    print(f"free space, simulator in another process: {out['ticks']} ticks in {out['runs']} runs, "
-          f"{out['missed_ticks']} missed, faults: {out['faults'] or 'none'}")
-    print(f"callback compute: median {out['compute_ms_median']:.3f} ms, p99 {out['compute_ms_p99']:.3f} ms, "
-          f"max {out['compute_ms_max']:.3f} ms (target p99 <= 0.2 ms)")
+    print(
+        f"free space, simulator in another process: {out['ticks']} ticks in {out['runs']} runs, "
+        f"{out['missed_ticks']} missed, faults: {out['faults'] or 'none'}"
+    )
+    print(
+        f"callback compute: median {out['compute_ms_median']:.3f} ms, p99 {out['compute_ms_p99']:.3f} ms, "
+        f"max {out['compute_ms_max']:.3f} ms (target p99 <= 0.2 ms)"
+    )
 
 
 if __name__ == "__main__":

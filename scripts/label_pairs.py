@@ -23,8 +23,10 @@ from tmskills.schema import energy_from_power
 def skill_energies(df, surface: str) -> dict[tuple[str, int], float]:
     """Energy the tank paid per skill of ``surface``, by (pattern, seed) (J)."""
     rows = df[df["surface"] == surface]
-    return {(pattern, int(seed)): float(energy_from_power(g["power_w"].to_numpy(), g["t_s"].to_numpy())[-1])
-            for (pattern, seed), g in rows.groupby(["pattern", "seed"])}
+    return {
+        (pattern, int(seed)): float(energy_from_power(g["power_w"].to_numpy(), g["t_s"].to_numpy())[-1])
+        for (pattern, seed), g in rows.groupby(["pattern", "seed"])
+    }
 
 
 def main() -> None:
@@ -33,15 +35,19 @@ def main() -> None:
     args = p.parse_args()
     df = load_dataset(args.data)
     df = df[np.isclose(df["friction"], 0.4)]
-    print(f"{'box':10s} {'height field':16s} {'pairs':>5s} {'energy ratio (field / box)':>30s} "
-          f"{'mean J (box, field)':>20s}")
+    print(
+        f"{'box':10s} {'height field':16s} {'pairs':>5s} {'energy ratio (field / box)':>30s} "
+        f"{'mean J (box, field)':>20s}"
+    )
     for box in ("planar", "inclined"):
         a, b = skill_energies(df, box), skill_energies(df, f"{box}_hfield")
         seeds = sorted(set(a) & set(b))
         ratio = np.array([b[s] / a[s] for s in seeds])
-        print(f"{box:10s} {box + '_hfield':16s} {len(seeds):5d} {ratio.mean():10.5f} ± {ratio.std():.5f} "
-              f"[{ratio.min():.5f}, {ratio.max():.5f}] {np.mean([a[s] for s in seeds]):9.3f} "
-              f"{np.mean([b[s] for s in seeds]):8.3f}")
+        print(
+            f"{box:10s} {box + '_hfield':16s} {len(seeds):5d} {ratio.mean():10.5f} ± {ratio.std():.5f} "
+            f"[{ratio.min():.5f}, {ratio.max():.5f}] {np.mean([a[s] for s in seeds]):9.3f} "
+            f"{np.mean([b[s] for s in seeds]):8.3f}"
+        )
 
 
 if __name__ == "__main__":

@@ -48,24 +48,33 @@ def _warn_old_record(data) -> None:
     runs = manifest.get("runs", []) if manifest.get("source") == "franka" else []
     missing = sum(1 for r in runs if not isinstance(r, dict) or not r.get("plan"))
     if missing:
-        print(f"learning_curve.py: warning: {data}: {missing} of {len(runs)} runs were recorded "
-              f"without their plan identity (an older record); the curve reads their rows only",
-              file=sys.stderr)
+        print(
+            f"learning_curve.py: warning: {data}: {missing} of {len(runs)} runs were recorded "
+            f"without their plan identity (an older record); the curve reads their rows only",
+            file=sys.stderr,
+        )
 
 
-def curve(estimator, train: pd.DataFrame, test: pd.DataFrame, ks, draws: int, cfg: FinetuneConfig,
-          seed: int = 0, notes: list | None = None) -> pd.DataFrame:
+def curve(
+    estimator,
+    train: pd.DataFrame,
+    test: pd.DataFrame,
+    ks,
+    draws: int,
+    cfg: FinetuneConfig,
+    seed: int = 0,
+    notes: list | None = None,
+) -> pd.DataFrame:
     """One row per K and draw: K, draw, the skills, MAPE_sum and working-step MAPE (mean, std
     over the test skills) of the fine-tuned model and of the pretrained one times a fitted scale."""
     n = train["skill_id"].nunique()
     wanted = sorted({n if k == "all" else k for k in ks})
     if notes is not None and any(k > n for k in wanted):
-        notes.append(f"K = {', '.join(str(k) for k in wanted if k > n)} left out: the data has "
-                     f"{n} 'train' skills")
+        notes.append(f"K = {', '.join(str(k) for k in wanted if k > n)} left out: the data has {n} 'train' skills")
     pretrained = per_skill(estimator, test)
     rows = []
     for k in (k for k in wanted if k <= n):
-        for draw in range(1 if k in (0, n) else draws):   # K = 0 and K = all have one draw
+        for draw in range(1 if k in (0, n) else draws):  # K = 0 and K = all have one draw
             if k == 0:
                 scored, scaled, used = pretrained, {"mape_sum": {"mean": np.nan, "std": np.nan}}, []
             else:
@@ -74,24 +83,35 @@ def curve(estimator, train: pd.DataFrame, test: pd.DataFrame, ks, draws: int, cf
                 tuned = finetune(estimator, fit, replace(cfg, seed=seed + draw))
                 scored = per_skill(tuned, test)
                 scaled = _scaled(estimator, fit, pretrained)[1]
-            rows.append({"k": k, "draw": draw, "n_test": len(scored),
-                         "mape_sum": scored["mape_sum"].mean(), "mape_sum_std": scored["mape_sum"].std(ddof=0),
-                         "mape_active": scored["mape_active"].mean(),
-                         "scaled_mape_sum": scaled["mape_sum"]["mean"],
-                         "expert_mape_sum": scored["expert_mape_sum"].mean(),
-                         "skills": " ".join(used)})
+            rows.append(
+                {
+                    "k": k,
+                    "draw": draw,
+                    "n_test": len(scored),
+                    "mape_sum": scored["mape_sum"].mean(),
+                    "mape_sum_std": scored["mape_sum"].std(ddof=0),
+                    "mape_active": scored["mape_active"].mean(),
+                    "scaled_mape_sum": scaled["mape_sum"]["mean"],
+                    "expert_mape_sum": scored["expert_mape_sum"].mean(),
+                    "skills": " ".join(used),
+                }
+            )
     return pd.DataFrame(rows)
 
 
 def table(rows: pd.DataFrame) -> str:
     """Markdown: per K the mean over draws (and their spread where there are several)."""
-    out = ["| K | draws | MAPE_sum % | working-step MAPE % | pretrained × fitted scale, MAPE_sum % |",
-           "|---|---|---|---|---|"]
+    out = [
+        "| K | draws | MAPE_sum % | working-step MAPE % | pretrained × fitted scale, MAPE_sum % |",
+        "|---|---|---|---|---|",
+    ]
     for k, part in rows.groupby("k", sort=True):
         spread = f" (draws {part['mape_sum'].min():.2f}–{part['mape_sum'].max():.2f})" if len(part) > 1 else ""
         scale = part["scaled_mape_sum"].mean()
-        out.append(f"| {k} | {len(part)} | {part['mape_sum'].mean():.2f}{spread} | "
-                   f"{part['mape_active'].mean():.2f} | {'–' if np.isnan(scale) else f'{scale:.2f}'} |")
+        out.append(
+            f"| {k} | {len(part)} | {part['mape_sum'].mean():.2f}{spread} | "
+            f"{part['mape_active'].mean():.2f} | {'–' if np.isnan(scale) else f'{scale:.2f}'} |"
+        )
     return "\n".join(out)
 
 
@@ -100,8 +120,12 @@ def plot(rows: pd.DataFrame, path, title: str = "") -> Path:
 
     fig = Figure(figsize=(5, 3.4), layout="constrained")
     ax = fig.subplots()
-    mean = rows.groupby("k", sort=True).agg(mape_sum=("mape_sum", "mean"), lo=("mape_sum", "min"),
-                                            hi=("mape_sum", "max"), scaled=("scaled_mape_sum", "mean"))
+    mean = rows.groupby("k", sort=True).agg(
+        mape_sum=("mape_sum", "mean"),
+        lo=("mape_sum", "min"),
+        hi=("mape_sum", "max"),
+        scaled=("scaled_mape_sum", "mean"),
+    )
     ax.plot(mean.index, mean["mape_sum"], marker="o", label="fine-tuned")
     ax.fill_between(mean.index, mean["lo"], mean["hi"], alpha=0.2, lw=0)
     tuned = mean[mean.index > 0]
@@ -119,8 +143,9 @@ def main(argv=None) -> int:
     p.add_argument("--model", required=True, help="run folder (or model.pt) of the estimator")
     p.add_argument("--data", required=True, help="robot record (or dataset) with train and test skills")
     p.add_argument("--out", required=True, help="folder for learning_curve.csv and learning_curve.png")
-    p.add_argument("--ks", nargs="+", type=_ks, default=[0, 5, 10, 20, "all"],
-                   help="the K to fine-tune on (default 0 5 10 20 all)")
+    p.add_argument(
+        "--ks", nargs="+", type=_ks, default=[0, 5, 10, 20, "all"], help="the K to fine-tune on (default 0 5 10 20 all)"
+    )
     p.add_argument("--draws", type=int, default=1, help="independent draws of the K skills per K (default 1)")
     p.add_argument("--epochs", type=int, default=5)
     p.add_argument("--lr", type=float, default=1e-3)
@@ -131,14 +156,16 @@ def main(argv=None) -> int:
         raise UserError(f"--draws must be at least 1, got {args.draws}")
     cfg = FinetuneConfig(epochs=args.epochs, lr=args.lr, adapt=args.adapt, seed=args.seed)
     estimator = load_estimator(args.model)
-    with warnings.catch_warnings():   # an older record's missing plans: said below, once
+    with warnings.catch_warnings():  # an older record's missing plans: said below, once
         warnings.filterwarnings("ignore", message=".*runs were recorded without their plan")
         df = load_dataset(args.data, splits=("train", "test"))
     train, test = df[df["split"] == "train"], df[df["split"] == "test"]
     if test.empty or train.empty:
         missing = " and ".join(s for s, part in (("'train'", train), ("'test'", test)) if part.empty)
-        raise UserError(f"--data {args.data} has no {missing} skills: the curve fits on train skills "
-                        f"and scores test skills (tmskills franka ... --record DIR --split train|test)")
+        raise UserError(
+            f"--data {args.data} has no {missing} skills: the curve fits on train skills "
+            f"and scores test skills (tmskills franka ... --record DIR --split train|test)"
+        )
     _warn_old_record(args.data)
     notes: list[str] = []
     rows = curve(estimator, train, test, args.ks, args.draws, cfg, args.seed, notes)

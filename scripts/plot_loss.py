@@ -1,6 +1,6 @@
 """Loss curves of several training runs in one picture (their ``history.csv``).
 
-    python scripts/plot_loss.py runs/tcn runs/tcn_paper --out docs/img/loss_default.png
+python scripts/plot_loss.py runs/tcn runs/tcn_paper --out docs/img/loss_default.png
 """
 
 from __future__ import annotations

@@ -28,11 +28,13 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     cloud = scan_surface(args.surface)
     for pattern in PATTERNS:
-        skills = [plan_on_surface(args.surface, pattern, seed, duration_s=args.duration)
-                  for seed in range(3)]
-        path = plot_plan(cloud, skills, out / f"plan_{pattern}.png",
-                         f"{pattern}: 3 skills (seeds 0-2) on the {args.surface} scan, "
-                         f"{args.duration:g} s at 0.05 m/s")
+        skills = [plan_on_surface(args.surface, pattern, seed, duration_s=args.duration) for seed in range(3)]
+        path = plot_plan(
+            cloud,
+            skills,
+            out / f"plan_{pattern}.png",
+            f"{pattern}: 3 skills (seeds 0-2) on the {args.surface} scan, {args.duration:g} s at 0.05 m/s",
+        )
         print(f"{path}: {path.stat().st_size / 1024:.0f} KB")
 
 

@@ -33,8 +33,9 @@ def main(argv=None) -> int:
         print(json.dumps(computed, sort_keys=True))
         return 0
     if args.write:
-        ref.STORED.write_text(json.dumps({"environment": ref.environment(), "cases": computed},
-                                         indent=2, sort_keys=True) + "\n")
+        ref.STORED.write_text(
+            json.dumps({"environment": ref.environment(), "cases": computed}, indent=2, sort_keys=True) + "\n"
+        )
         print(f"wrote {ref.STORED}")
         return 0
     stored = ref.load_stored()

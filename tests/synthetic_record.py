@@ -20,9 +20,15 @@ from synthetic_data import DT_S, make_frame, save_dataset
 from tmskills.data.dataset import MANIFEST
 
 
-def make_record_frame(n_skills: int = 12, n_steps: int = 150, seed: int = 7,
-                      splits=("train", "test", "train", "val"), gain: float = 1.5, friction: float = 0.4,
-                      plant: dict | None = None):
+def make_record_frame(
+    n_skills: int = 12,
+    n_steps: int = 150,
+    seed: int = 7,
+    splits=("train", "test", "train", "val"),
+    gain: float = 1.5,
+    friction: float = 0.4,
+    plant: dict | None = None,
+):
     """``plant`` instead of ``gain``: a plant that differs in shape too, the label
     ``friction_gain * mu f_d |v| + 0.5 |a| + mass_kg v.a + idle_w`` (synthetic_data's with
     friction_gain 1, mass_kg 8, idle_w 0), e.g. ``{"friction_gain": 1.5, "mass_kg": 12.0,
@@ -37,9 +43,12 @@ def make_record_frame(n_skills: int = 12, n_steps: int = 150, seed: int = 7,
     for _, rows in frame.groupby("skill_id", sort=False):
         v = rows[["vd_x", "vd_y", "vd_z"]].to_numpy()
         a = np.vstack([np.zeros((1, 3)), np.diff(v, axis=0) / DT_S])
-        power = (plant.get("friction_gain", 1.0) * friction * rows["f_d_n"].to_numpy() * np.linalg.norm(v, axis=1)
-                 + 0.5 * np.linalg.norm(a, axis=1) + plant.get("mass_kg", 8.0) * np.sum(v * a, axis=1)
-                 + plant.get("idle_w", 0.0))
+        power = (
+            plant.get("friction_gain", 1.0) * friction * rows["f_d_n"].to_numpy() * np.linalg.norm(v, axis=1)
+            + 0.5 * np.linalg.norm(a, axis=1)
+            + plant.get("mass_kg", 8.0) * np.sum(v * a, axis=1)
+            + plant.get("idle_w", 0.0)
+        )
         power[0] = 0.0
         parts.append(rows.assign(power_w=power))
     return pd.concat(parts, ignore_index=True)
@@ -52,16 +61,26 @@ def save_record(frame, out, *, plan_identity: bool = False) -> Path:
     skills = frame.drop_duplicates("skill_id")
     runs = []
     for _, row in skills.iterrows():
-        run = {"skill_id": row["skill_id"], "split": row["split"],
-               "steps": int((frame["skill_id"] == row["skill_id"]).sum()), "fault": None,
-               "source": {"host": "franky-sim"}}
+        run = {
+            "skill_id": row["skill_id"],
+            "split": row["split"],
+            "steps": int((frame["skill_id"] == row["skill_id"]).sum()),
+            "fault": None,
+            "source": {"host": "franky-sim"},
+        }
         if plan_identity:
             run["plan"] = {"pattern": row["pattern"], "seed": 0, "f_d_n": float(row["f_d_n"])}
         runs.append(run)
     splits = {s: int(n) for s, n in skills["split"].value_counts().items()}
     manifest = {k: v for k, v in manifest.items() if k not in ("config", "config_hash")}
-    manifest.update(source="franka", splits=splits, runs=runs, skills_planned=len(runs),
-                    shards_done=list(range(manifest["n_shards"])), contact_hours=0.0)
+    manifest.update(
+        source="franka",
+        splits=splits,
+        runs=runs,
+        skills_planned=len(runs),
+        shards_done=list(range(manifest["n_shards"])),
+        contact_hours=0.0,
+    )
     (out / MANIFEST).write_text(json.dumps(manifest))
     return out
 

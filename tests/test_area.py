@@ -18,13 +18,19 @@ def _map(model, per_lane_j=(0.6, 0.5)) -> EnergyMap:
     u = np.linspace(*model.extent_uv[0], 5)
     v = np.linspace(*model.extent_uv[1], 5)
     ones = np.ones((5, 5))
-    return EnergyMap("planar", u, v, {lane_key("u", SPEED): per_lane_j[0] * ones,
-                                      lane_key("v", SPEED): per_lane_j[1] * ones},
-                     model.origin_m, model.axes, {"length_m": 0.1, "speeds_m_s": [SPEED]})
+    return EnergyMap(
+        "planar",
+        u,
+        v,
+        {lane_key("u", SPEED): per_lane_j[0] * ones, lane_key("v", SPEED): per_lane_j[1] * ones},
+        model.origin_m,
+        model.axes,
+        {"length_m": 0.1, "speeds_m_s": [SPEED]},
+    )
 
 
 def _power(skill):
-    return np.full(len(skill), 0.3)   # W: about what a planar wipe at 5 cm/s draws
+    return np.full(len(skill), 0.3)  # W: about what a planar wipe at 5 cm/s draws
 
 
 @pytest.fixture(scope="module")
@@ -33,12 +39,15 @@ def planar():
 
 
 # ------------------------------------------------------------------ input
-@pytest.mark.parametrize("vertices, words", [
-    ([[0, 0], [0.1, 0]], "at least 3"),
-    ([[0, 0], [0.1, np.nan], [0, 0.1]], "finite"),
-    ([[0, 0], [0.1, 0.1], [0.1, 0], [0, 0.1]], "crosses itself"),
-    ([[0, 0], [0.001, 0], [0, 0.001]], "area"),
-])
+@pytest.mark.parametrize(
+    "vertices, words",
+    [
+        ([[0, 0], [0.1, 0]], "at least 3"),
+        ([[0, 0], [0.1, np.nan], [0, 0.1]], "finite"),
+        ([[0, 0], [0.1, 0.1], [0.1, 0], [0, 0.1]], "crosses itself"),
+        ([[0, 0], [0.001, 0], [0, 0.001]], "area"),
+    ],
+)
 def test_bad_regions_are_one_line_errors(vertices, words):
     with pytest.raises(UserError, match=words) as err:
         Region(np.array(vertices, float))
@@ -57,10 +66,15 @@ def test_region_text_outside_the_patch_or_unreadable_is_refused(planar):
     assert r.contains(0.0, 0.0) and not r.contains(0.06, 0.0)
 
 
-@pytest.mark.parametrize("kwargs, words", [({"energy_j": -1}, "energy limit must be > 0"),
-                                           ({"time_s": 0}, "time limit must be > 0"),
-                                           ({"energy_j": float("nan")}, "energy limit"),
-                                           ({"time_s": "soon"}, "must be a number")])
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"energy_j": -1}, "energy limit must be > 0"),
+        ({"time_s": 0}, "time limit must be > 0"),
+        ({"energy_j": float("nan")}, "energy limit"),
+        ({"time_s": "soon"}, "must be a number"),
+    ],
+)
 def test_bad_limits_are_one_line_errors(kwargs, words):
     with pytest.raises(UserError, match=words) as err:
         JobLimits(**kwargs)
@@ -74,10 +88,10 @@ def test_plan_covers_the_reachable_region_keeps_out_of_marks_and_prices_with_the
     assert plan_area(grid, _map(planar, (0.5, 0.6)), (-0.2, -0.2)).orientation == "u"
     grid.mark_disc((0.0, 0.02), 0.03, "loss")
     plan = plan_area(grid, _map(planar), (-0.2, -0.2), PlanSettings(join_lanes=False, orientation="v"))
-    assert plan.plan_s < 2.0                               # the whole 40 x 40 cm patch
+    assert plan.plan_s < 2.0  # the whole 40 x 40 cm patch
     footprint = np.zeros_like(grid.covered)
     for s in plan.strokes:
-        assert not grid.in_marks(s.path_uv).any()         # never into the keep-out disc
+        assert not grid.in_marks(s.path_uv).any()  # never into the keep-out disc
         assert s.predicted_j == pytest.approx(5.0 * s.length_m, rel=0.02)
         footprint |= grid.footprint_cells(s.path_uv)
     assert (footprint & grid.reachable).sum() >= 0.99 * grid.reachable.sum()
@@ -107,8 +121,7 @@ class _ScriptedHalt(AreaJob):
 @pytest.fixture(scope="module")
 def halted_job(planar):
     region = Region.rectangle(-0.06, 0.04, -0.06, 0.06)
-    job = _ScriptedHalt("planar", planar, _map(planar), _power, region,
-                        settings=PlanSettings(speed_m_s=SPEED))
+    job = _ScriptedHalt("planar", planar, _map(planar), _power, region, settings=PlanSettings(speed_m_s=SPEED))
     job.run()
     return job
 
@@ -148,9 +161,10 @@ def test_the_retreat_never_pushes_toward_the_surface(halted_job):
 
 def test_extension_replans_only_the_remainder(planar):
     first = Region.rectangle(-0.08, 0.0, -0.06, 0.02)
-    job = AreaJob("planar", planar, _map(planar), _power, first,
-                  settings=PlanSettings(speed_m_s=SPEED, join_lanes=False))
-    job.run(until_s=2.0)                                 # stopped after its first stroke
+    job = AreaJob(
+        "planar", planar, _map(planar), _power, first, settings=PlanSettings(speed_m_s=SPEED, join_lanes=False)
+    )
+    job.run(until_s=2.0)  # stopped after its first stroke
     assert job.plan.strokes and job.summary()["ended_by"] is None
     extra = Region.rectangle(0.04, 0.12, -0.06, 0.06)
     plan = job.extend(extra, time_s=300.0)
@@ -158,7 +172,7 @@ def test_extension_replans_only_the_remainder(planar):
     remaining = job.grid.remaining
     assert plan.strokes
     idle = total = 0
-    for s in plan.strokes:   # every stroke wipes what is left; hardly a sample goes over wiped ground only
+    for s in plan.strokes:  # every stroke wipes what is left; hardly a sample goes over wiped ground only
         assert (job.grid.footprint_cells(s.path_uv) & remaining).any()
         points = s.path_uv[::20]
         idle += sum(not (job.grid.footprint_cells(p) & remaining).any() for p in points)
@@ -173,14 +187,30 @@ def test_extension_replans_only_the_remainder(planar):
     assert (job.grid.covered & extra.contains(job.grid.uu, job.grid.vv)).any()
 
 
-@pytest.mark.parametrize("flags, words", [(["--region", "0,0;0.1,0"], "at least 3"),
-                                          (["--energy-j", "-5"], "energy limit must be > 0"),
-                                          (["--spacing", "0.5"], "lane spacing"),
-                                          (["--surface", "moon"], "unknown surface")])
+@pytest.mark.parametrize(
+    "flags, words",
+    [
+        (["--region", "0,0;0.1,0"], "at least 3"),
+        (["--energy-j", "-5"], "energy limit must be > 0"),
+        (["--spacing", "0.5"], "lane spacing"),
+        (["--surface", "moon"], "unknown surface"),
+    ],
+)
 def test_wipe_area_refuses_bad_input_in_one_line(flags, words, tmp_path, capsys):
     from tmskills.cli import main
-    code = main(["wipe-area", "--model", str(tmp_path / "no_model"), "--out", str(tmp_path / "o"),
-                 "--plan-on", "planar", *flags])
+
+    code = main(
+        [
+            "wipe-area",
+            "--model",
+            str(tmp_path / "no_model"),
+            "--out",
+            str(tmp_path / "o"),
+            "--plan-on",
+            "planar",
+            *flags,
+        ]
+    )
     err = capsys.readouterr().err.strip()
     assert code == 2 and words in err and "\n" not in err
 
@@ -188,6 +218,7 @@ def test_wipe_area_refuses_bad_input_in_one_line(flags, words, tmp_path, capsys)
 def test_resume_lifts_a_halt_and_keeps_the_tank():
     from tmskills.control import ufic
     from tmskills.envs.wiping import WipingEnv
+
     env = WipingEnv("planar")
     env.reset(seed=0, options={"tank_energy_j": 1.5})
     c = env.controller
@@ -227,6 +258,7 @@ def test_the_scan_shows_the_hole_and_the_pocket_and_nothing_on_ordinary_surfaces
     import tmskills.area.surfaces  # noqa: F401  (registers curved_pocket)
     from tmskills.area.job import AreaJob
     from tmskills.cell.surfaces import get_surface
+
     for name in ("planar", "curved", "inclined", "planar_dropoff"):
         model = scanned_surface(name)
         grid, scan = AreaJob.see(model, [Region.whole(model.extent_uv)])
@@ -240,13 +272,16 @@ def test_the_scan_shows_the_hole_and_the_pocket_and_nothing_on_ordinary_surfaces
         if name == "curved_pocket":
             from tmskills.area.surfaces import panel_with_pocket
             from tmskills.cell.surfaces import door_panel
-            there = np.isclose(panel_with_pocket(local[:, 0], local[:, 1]),
-                               door_panel(local[:, 0], local[:, 1])).reshape(grid.uu.shape)
+
+            there = np.isclose(
+                panel_with_pocket(local[:, 0], local[:, 1]), door_panel(local[:, 0], local[:, 1])
+            ).reshape(grid.uu.shape)
         assert [d["kind"] for d in scan.defects] == [kind]
         assert 0.8 * area_cm2 <= scan.to_dict()["absent_cm2"] <= area_cm2
         from tmskills.area.coverage import CELL_M, dilate, disc_offsets
-        assert not (scan.absent & ~dilate(~there, disc_offsets(CELL_M))).any()   # to a cell
-        assert not (grid.reachable & ~there).any()              # nothing reachable is missing
+
+        assert not (scan.absent & ~dilate(~there, disc_offsets(CELL_M))).any()  # to a cell
+        assert not (grid.reachable & ~there).any()  # nothing reachable is missing
         assert len(scan.model.points_uvw) < len(model.points_uvw)
 
 
@@ -255,13 +290,14 @@ def test_strokes_planned_on_the_scan_of_a_hole_stay_on_the_surface_and_are_execu
     dipped into the hole: 'position jumps at 1.75 m/s') keeps every pad centre 25 mm from the
     hole (the pad's rim 5 mm from its edge) and every stroke passes the executability check."""
     from tmskills.area.job import AreaJob
+
     model = scanned_surface("planar_hole")
     region = Region.whole(model.extent_uv)
     plan = AreaJob.plan_only(model, _map(model), region, PlanSettings(speed_m_s=SPEED))
     _, scan = AreaJob.see(model, [region])
     job = AreaJob.__new__(AreaJob)
     job.model, job.settings, job.friction = scan.model, PlanSettings(speed_m_s=SPEED), 0.4
-    x0, x1, y0, y1 = (-0.08, 0.08, 0.0, 0.08)          # the hole, surface-local (u, v) up to the origin
+    x0, x1, y0, y1 = (-0.08, 0.08, 0.0, 0.08)  # the hole, surface-local (u, v) up to the origin
     for stroke in plan.strokes:
         skill = job._skill(stroke).check_executable()
         u, v = stroke.path_uv.T
@@ -270,7 +306,7 @@ def test_strokes_planned_on_the_scan_of_a_hole_stay_on_the_surface_and_are_execu
         dx = np.maximum(np.maximum(x0 - x, x - x1), 0.0)
         dy = np.maximum(np.maximum(y0 - y, y - y1), 0.0)
         assert np.all(np.hypot(dx, dy) >= 0.025 - 1e-3)
-        assert np.ptp(skill.position_m[:, 2]) < 0.01           # a flat patch: no dip
+        assert np.ptp(skill.position_m[:, 2]) < 0.01  # a flat patch: no dip
     assert sum(s.length_m for s in plan.strokes) > 2.0
 
 
@@ -298,6 +334,7 @@ def test_a_refused_stroke_is_planned_around_reported_and_the_job_completes(plana
     assert c["coverage_of_reachable"] == pytest.approx(c["wiped_cm2"] / c["reachable_cm2"])
     # The bar ends at what the summary counts: wiped reachable cells of the reachable ones.
     import re
+
     last = re.findall(r"(\d+)/(\d+) \[", capsys.readouterr().err)[-1]
     cell_cm2 = 0.25
     assert (int(last[0]) * cell_cm2, int(last[1]) * cell_cm2) == (c["wiped_cm2"], c["reachable_cm2"])
@@ -307,6 +344,7 @@ def test_a_transit_the_check_refuses_is_run_slower_and_never_refused_silently(pl
     """A transit whose turn is too fast at its own pace is tried at half of it; one refused at
     every pace is not run: its stroke is refused and reported, and the job goes on."""
     import tmskills.area.job as job_module
+
     real = job_module.transit_skill
     paces = []
 
@@ -314,7 +352,7 @@ def test_a_transit_the_check_refuses_is_run_slower_and_never_refused_silently(pl
         paces.append(slow)
         skill = real(*args, slow=slow, **kwargs)
         if slow < 2.0 or never_ok:
-            skill.position_m[len(skill) // 2] += 0.05   # a jump: 5 m/s for one period
+            skill.position_m[len(skill) // 2] += 0.05  # a jump: 5 m/s for one period
         return skill
 
     monkeypatch.setattr(job_module, "transit_skill", fast_at_first)
@@ -343,10 +381,9 @@ def test_a_step_the_scan_shows_is_kept_off_and_transits_pass_over_it(monkeypatch
     model = scanned_surface("area_test_step")
     grid, scan = AreaJob.see(model, [Region.whole(model.extent_uv)])
     assert [d["kind"] for d in scan.defects] == ["above"] and 30 <= scan.to_dict()["absent_cm2"] <= 40
-    centre = model.to_uvw(np.array([[0.52, 0.0, 0.3]]))[0]          # the patch centre, world (x, y)
+    centre = model.to_uvw(np.array([[0.52, 0.0, 0.3]]))[0]  # the patch centre, world (x, y)
     assert not grid.admissible[np.hypot(grid.uu - centre[0], grid.vv - centre[1]) < 0.03 + 0.025].any()
     w = float(np.median(scan.model.points_uvw[:, 2]))
     across = scan.transit_lift_m([centre[0] - 0.1, centre[1], w], [centre[0] + 0.1, centre[1], w], LIFT_M)
-    beside = scan.transit_lift_m([centre[0] - 0.1, centre[1] + 0.1, w], [centre[0] + 0.1, centre[1] + 0.1, w],
-                                 LIFT_M)
+    beside = scan.transit_lift_m([centre[0] - 0.1, centre[1] + 0.1, w], [centre[0] + 0.1, centre[1] + 0.1, w], LIFT_M)
     assert across == pytest.approx(0.04, abs=0.002) and beside == LIFT_M

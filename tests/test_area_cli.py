@@ -22,8 +22,9 @@ SQUARE = "-0.05,-0.05;0.05,-0.05;0.05,0.05;-0.05,0.05"
 
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory):
-    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16,
-                      train_friction=None)
+    cfg = TrainConfig(
+        epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16, train_friction=None
+    )
     folder = tmp_path_factory.mktemp("tcn")
     train(make_frame(6, 150).assign(friction=0.4), cfg, progress=False).estimator.save(folder / "model.pt")
     return folder
@@ -37,6 +38,7 @@ def _wipe_area(capsys, *flags):
 
 def _lane_map(surface="planar", **settings) -> EnergyMap:
     from tmskills.skills.surface_model import scanned_surface
+
     model = scanned_surface(surface)
     u = np.linspace(*model.extent_uv[0], 3)
     v = np.linspace(*model.extent_uv[1], 3)
@@ -55,10 +57,20 @@ def test_an_empty_out_is_refused_and_nothing_is_written(tmp_path, capsys, monkey
 def test_a_region_whose_first_coordinate_is_negative_is_a_value_not_a_flag(tmp_path, capsys):
     """argparse reads '-0.05,...' as an unknown flag unless told otherwise: the job must get as
     far as the model (which is missing here), not stop in argparse."""
-    code, err, _ = _wipe_area(capsys, "--model", str(tmp_path / "none"), "--surface", "planar",
-                              "--region", SQUARE, "--out", str(tmp_path / "o"))
+    code, err, _ = _wipe_area(
+        capsys,
+        "--model",
+        str(tmp_path / "none"),
+        "--surface",
+        "planar",
+        "--region",
+        SQUARE,
+        "--out",
+        str(tmp_path / "o"),
+    )
     assert code == 2 and "expected one argument" not in err and "none" in err and "\n" not in err
     from tmskills.cli import build_parser
+
     args = build_parser().parse_args(["wipe-area", "--model", "m", "--region", SQUARE])
     assert args.region == SQUARE
 
@@ -71,15 +83,20 @@ def _bad_maps(tmp_path, digest):
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(good.read_bytes()[:200])
     heat = tmp_path / "heat.npz"
-    EnergyMap("planar", np.arange(3.0), np.arange(3.0), {"random": np.ones((3, 3))}, np.zeros(3),
-              np.eye(3), {"seed": 0}).save(heat)
+    EnergyMap(
+        "planar", np.arange(3.0), np.arange(3.0), {"random": np.ones((3, 3))}, np.zeros(3), np.eye(3), {"seed": 0}
+    ).save(heat)
     other_surface = tmp_path / "curved_lanes.npz"
     _lane_map("curved", model_sha256=digest).save(other_surface)
     other_model = tmp_path / "other_model.npz"
     _lane_map(model_sha256="0" * 64).save(other_model)
-    return [(csv, "not a readable heat map"), (truncated, "not a readable heat map"),
-            (heat, "not a lane map"), (other_surface, "lane map of 'curved'"),
-            (other_model, "another model")]
+    return [
+        (csv, "not a readable heat map"),
+        (truncated, "not a readable heat map"),
+        (heat, "not a lane map"),
+        (other_surface, "lane map of 'curved'"),
+        (other_model, "another model"),
+    ]
 
 
 def test_a_map_that_is_not_this_surfaces_lane_map_is_refused_and_left_as_it_is(model_dir, tmp_path, capsys):
@@ -87,11 +104,22 @@ def test_a_map_that_is_not_this_surfaces_lane_map_is_refused_and_left_as_it_is(m
     for path, words in _bad_maps(tmp_path, digest):
         before = path.read_bytes()
         out = tmp_path / f"out_{path.stem}"
-        code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar",
-                                  "--region", SQUARE, "--map", str(path), "--out", str(out))
+        code, err, _ = _wipe_area(
+            capsys,
+            "--model",
+            str(model_dir),
+            "--surface",
+            "planar",
+            "--region",
+            SQUARE,
+            "--map",
+            str(path),
+            "--out",
+            str(out),
+        )
         assert code == 2 and words in err and "--map" in err and "\n" not in err, (path.name, err)
-        assert path.read_bytes() == before          # nothing overwritten
-        assert not out.exists()                     # nothing written: no folder, no lock
+        assert path.read_bytes() == before  # nothing overwritten
+        assert not out.exists()  # nothing written: no folder, no lock
 
 
 def test_the_job_cache_of_another_model_is_rebuilt_with_a_note_not_used(tmp_path):
@@ -107,7 +135,7 @@ def test_the_job_cache_of_another_model_is_rebuilt_with_a_note_not_used(tmp_path
     assert np.all(emap.energy_j[lane_key("u", 0.05)] == 2.0)
     assert EnergyMap.load(path).settings["model_sha256"] == "b" * 64
     again = lane_map_for(None, "planar", path, grid=(2, 2), model_sha256="b" * 64, note=notes.append)
-    assert len(notes) == 1 and np.all(again.energy_j[lane_key("v", 0.03)] == 2.0)   # loaded, no model run
+    assert len(notes) == 1 and np.all(again.energy_j[lane_key("v", 0.03)] == 2.0)  # loaded, no model run
     with pytest.raises(UserError, match="another model"):
         lane_map_for(None, "planar", path, grid=(2, 2), model_sha256="c" * 64, cache=False)
 
@@ -115,22 +143,24 @@ def test_the_job_cache_of_another_model_is_rebuilt_with_a_note_not_used(tmp_path
 def test_a_second_job_into_the_same_out_is_refused_and_a_refused_job_leaves_no_lock(model_dir, tmp_path, capsys):
     out = tmp_path / "o"
     with exclusive_folder(out, LOCK, "tmskills wipe-area"):
-        code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar",
-                                  "--out", str(out))
+        code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar", "--out", str(out))
         assert code == 2 and "being written by another tmskills wipe-area" in err and "\n" not in err
-        assert (out / LOCK).exists()                # the holder's lock stays
+        assert (out / LOCK).exists()  # the holder's lock stays
     assert not (out / LOCK).exists()
-    code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar",
-                              "--region", "1,1;2,1;2,2", "--out", str(out))
+    code, err, _ = _wipe_area(
+        capsys, "--model", str(model_dir), "--surface", "planar", "--region", "1,1;2,1;2,2", "--out", str(out)
+    )
     assert code == 2 and "outside the scanned patch" in err
-    assert list(out.iterdir()) == []                # its own lock removed
+    assert list(out.iterdir()) == []  # its own lock removed
 
 
-@pytest.mark.parametrize("flags, words", [
-    (["--map", "lanes.csv"], "ending in .npz"),
-    (["--region", "-0.1,0.005;-0.05,0.005;-0.05,0.06;-0.1,0.06", "--surface", "planar_hole"],
-     "nowhere to press"),
-])
+@pytest.mark.parametrize(
+    "flags, words",
+    [
+        (["--map", "lanes.csv"], "ending in .npz"),
+        (["--region", "-0.1,0.005;-0.05,0.005;-0.05,0.06;-0.1,0.06", "--surface", "planar_hole"], "nowhere to press"),
+    ],
+)
 def test_other_wrong_inputs_are_one_line(model_dir, tmp_path, capsys, flags, words):
     args = ["--model", str(model_dir), "--surface", "planar", "--out", str(tmp_path / "o")]
     code, err, _ = _wipe_area(capsys, *args, *flags)
@@ -145,11 +175,12 @@ def test_a_video_is_written_as_mp4_where_imageio_ffmpeg_is_installed(tmp_path):
     import imageio.v3 as iio
 
     from tmskills.morph.video import write_video
+
     frames = [np.full((32, 48, 3), 40 * k, np.uint8) for k in range(6)]
     assert write_video(frames, tmp_path / "v.mp4", fps=5) is None
     back = iio.imread(tmp_path / "v.mp4")
     assert back.shape[0] == 6 and back.shape[1:3] == (32, 48)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["v.mp4"]   # no temporary left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v.mp4"]  # no temporary left
 
 
 class _Flat:
@@ -163,22 +194,54 @@ class _Flat:
 def planar_map(model_dir, tmp_path_factory):
     """model_dir's lane map of planar, as the command would key it (priced by _Flat)."""
     from tmskills.skills.surface_model import scanned_surface
+
     path = tmp_path_factory.mktemp("maps") / "lanes.npz"
-    lane_map_for(_Flat(), "planar", path, grid=(2, 2), model_sha256=model_digest(model_dir),
-                 model=scanned_surface("planar"), force_n=5.0, friction=0.4)
+    lane_map_for(
+        _Flat(),
+        "planar",
+        path,
+        grid=(2, 2),
+        model_sha256=model_digest(model_dir),
+        model=scanned_surface("planar"),
+        force_n=5.0,
+        friction=0.4,
+    )
     return path
 
 
 def test_limits_that_pay_for_no_stroke_are_refused_before_anything_runs(model_dir, tmp_path, capsys):
     out = tmp_path / "o"
-    code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar", "--region", SQUARE,
-                              "--time-s", "0.5", "--out", str(out))
+    code, err, _ = _wipe_area(
+        capsys,
+        "--model",
+        str(model_dir),
+        "--surface",
+        "planar",
+        "--region",
+        SQUARE,
+        "--time-s",
+        "0.5",
+        "--out",
+        str(out),
+    )
     assert code == 2 and "pay for none of the" in err and "--time-s" in err and "\n" not in err
-    assert not out.exists()                         # not even the lane map it built
-    code, err, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar", "--region", SQUARE,
-                              "--time-s", "0.5", "--map", str(tmp_path / "new" / "maps" / "m.npz"),
-                              "--out", str(out))
-    assert code == 2 and not (tmp_path / "new").exists() and not out.exists()   # nor the folders for it
+    assert not out.exists()  # not even the lane map it built
+    code, err, _ = _wipe_area(
+        capsys,
+        "--model",
+        str(model_dir),
+        "--surface",
+        "planar",
+        "--region",
+        SQUARE,
+        "--time-s",
+        "0.5",
+        "--map",
+        str(tmp_path / "new" / "maps" / "m.npz"),
+        "--out",
+        str(out),
+    )
+    assert code == 2 and not (tmp_path / "new").exists() and not out.exists()  # nor the folders for it
 
 
 def test_ctrl_c_mid_job_keeps_what_was_done(model_dir, planar_map, tmp_path, capsys, monkeypatch):
@@ -187,6 +250,7 @@ def test_ctrl_c_mid_job_keeps_what_was_done(model_dir, planar_map, tmp_path, cap
     import json
 
     from tmskills.area.job import AreaJob
+
     real = AreaJob._advance
 
     def ctrl_c_at_3_s(self, *args):
@@ -197,8 +261,20 @@ def test_ctrl_c_mid_job_keeps_what_was_done(model_dir, planar_map, tmp_path, cap
     monkeypatch.setattr(AreaJob, "_advance", ctrl_c_at_3_s)
     before = planar_map.read_bytes()
     out = tmp_path / "o"
-    code, _, _ = _wipe_area(capsys, "--model", str(model_dir), "--surface", "planar", "--region", SQUARE,
-                            "--map", str(planar_map), "--no-progress", "--out", str(out))
+    code, _, _ = _wipe_area(
+        capsys,
+        "--model",
+        str(model_dir),
+        "--surface",
+        "planar",
+        "--region",
+        SQUARE,
+        "--map",
+        str(planar_map),
+        "--no-progress",
+        "--out",
+        str(out),
+    )
     summary = json.loads((out / "summary.json").read_text())
     assert code == 130 and summary["ended_by"] == "interrupted" and summary["strokes_run"] == 1
     assert 0 < summary["coverage"]["wiped_cm2"] <= summary["coverage"]["reachable_cm2"]

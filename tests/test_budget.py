@@ -61,8 +61,7 @@ def test_the_budgets_contact_watch_runs_unless_the_call_says_otherwise():
     skill = line_across_centre("planar", 5.0, 0.05, LINE_M)
     env = WipingEnv("planar_dropoff", 0.4, record_ticks=True)
     watched = execute_skill(env, skill, Trickle(tank_initial_j=1.0, contact_watch=ContactWatch()))
-    unwatched = execute_skill(env, skill, Trickle(tank_initial_j=1.0, contact_watch=ContactWatch()),
-                              contact_watch=None)
+    unwatched = execute_skill(env, skill, Trickle(tank_initial_j=1.0, contact_watch=ContactWatch()), contact_watch=None)
     assert watched.halted_at_s is not None and unwatched.halted_at_s is None
 
 

@@ -39,7 +39,7 @@ def _edit(path, edit_table=None, edit_text=None):
         lines = text.splitlines()
         comments = [ln for ln in lines if ln.startswith("#")]
         header = lines[len(comments)].split(",")
-        rows = np.array([[float(c) for c in ln.split(",")] for ln in lines[len(comments) + 1:]])
+        rows = np.array([[float(c) for c in ln.split(",")] for ln in lines[len(comments) + 1 :]])
         header, rows = edit_table(header, rows)
         text = "\n".join(comments + [",".join(header)] + [",".join(repr(float(x)) for x in r) for r in rows])
     bad = path.with_name("bad.csv")
@@ -51,6 +51,7 @@ def _set(column, row, value):
     def edit(header, rows):
         rows[row, header.index(column)] = value
         return header, rows
+
     return edit
 
 
@@ -58,6 +59,7 @@ def _shift(column, offset):
     def edit(header, rows):
         rows[:, header.index(column)] += offset
         return header, rows
+
     return edit
 
 
@@ -92,12 +94,14 @@ def test_round_trip_is_lossless(skill, good_csv):
 
 def test_columns_may_come_in_any_order(skill, good_csv):
     """The column names, not their order, say what a number means."""
+
     def reverse(header, rows):
         return header[::-1], rows[:, ::-1]
 
     def shuffle(header, rows):
         order = np.random.default_rng(0).permutation(len(header))
         return [header[i] for i in order], rows[:, order]
+
     _same_skill(load_skill_csv(_edit(good_csv, reverse)), skill)
     _same_skill(load_skill_csv(_edit(good_csv, shuffle)), skill)
 
@@ -123,9 +127,12 @@ def test_a_version_1_file_loads_to_the_identical_skill(tmp_path):
     assert V1_FILE.read_text().splitlines()[:4:3] == ["# tmskills skill v1", ",".join(V1_COLUMNS)]
     loaded = load_skill_csv(V1_FILE)
     assert loaded.meta["pattern"] == V1_SKILL["pattern"] and loaded.meta["seed"] == V1_SKILL["seed"]
-    for name, columns in (("time_s", ("t_s",)), ("position_m", ("x_m", "y_m", "z_m")),
-                          ("quat", ("qw", "qx", "qy", "qz")),
-                          ("twist", ("vx_m_s", "vy_m_s", "vz_m_s", "wx_rad_s", "wy_rad_s", "wz_rad_s"))):
+    for name, columns in (
+        ("time_s", ("t_s",)),
+        ("position_m", ("x_m", "y_m", "z_m")),
+        ("quat", ("qw", "qx", "qy", "qz")),
+        ("twist", ("vx_m_s", "vy_m_s", "vz_m_s", "wx_rad_s", "wy_rad_s", "wz_rad_s")),
+    ):
         np.testing.assert_array_equal(getattr(loaded, name).reshape(len(loaded), -1), _v1_numbers(name, *columns))
     _same_skill(load_skill_csv(save_skill_csv(loaded, tmp_path / "v2.csv")), loaded)
 
@@ -163,6 +170,7 @@ def test_a_failed_write_leaves_the_old_file_intact(skill, good_csv, monkeypatch)
 
     def interrupted(fd):
         raise KeyboardInterrupt
+
     monkeypatch.setattr(tmskills.io.os, "fsync", interrupted)
     with pytest.raises(KeyboardInterrupt):
         save_skill_csv(longer, good_csv)
@@ -173,8 +181,25 @@ def test_a_failed_write_leaves_the_old_file_intact(skill, good_csv, monkeypatch)
 def test_plan_command_writes_loadable_skills_and_a_plot(tmp_path, capsys):
     """`tmskills plan --count 2 --out DIR/` writes seed-named files the loader accepts."""
     out = tmp_path / "skills"
-    code = cli.main(["plan", "--surface", "inclined", "--pattern", "zigzag", "--seed", "3", "--count", "2",
-                     "--duration", "2", "--out", f"{out}/", "--plot", str(tmp_path / "plan.png")])
+    code = cli.main(
+        [
+            "plan",
+            "--surface",
+            "inclined",
+            "--pattern",
+            "zigzag",
+            "--seed",
+            "3",
+            "--count",
+            "2",
+            "--duration",
+            "2",
+            "--out",
+            f"{out}/",
+            "--plot",
+            str(tmp_path / "plan.png"),
+        ]
+    )
     assert code == 0
     names = sorted(p.name for p in out.iterdir())
     assert names == ["inclined_zigzag_0003.csv", "inclined_zigzag_0004.csv"]
@@ -187,9 +212,11 @@ def test_plan_command_writes_loadable_skills_and_a_plot(tmp_path, capsys):
 # ------------------------------------------------------------------------- bad files, through the CLI
 def test_cli_rejects_a_missing_column(good_csv, capsys):
     """Without qd_z the orientation is unknown."""
+
     def drop(header, rows):
         i = header.index("qd_z")
-        return header[:i] + header[i + 1:], np.delete(rows, i, axis=1)
+        return header[:i] + header[i + 1 :], np.delete(rows, i, axis=1)
+
     _cli_fails(capsys, ["plan", "--check", str(_edit(good_csv, drop))], "missing column(s) qd_z")
 
 
@@ -201,8 +228,7 @@ def test_cli_rejects_nan(good_csv, capsys):
 def test_cli_rejects_a_skill_off_the_surface(good_csv, capsys):
     """3 cm above the planar scan the pad would wipe air."""
     bad = _edit(good_csv, _shift("xd_z", 0.03))
-    _cli_fails(capsys, ["plan", "--check", str(bad), "--surface", "planar"],
-               "mm from the scanned planar surface")
+    _cli_fails(capsys, ["plan", "--check", str(bad), "--surface", "planar"], "mm from the scanned planar surface")
 
 
 def test_cli_rejects_an_absurd_force(good_csv, capsys):
@@ -222,8 +248,7 @@ def test_cli_rejects_several_skills_into_one_file(tmp_path, capsys):
 
 def test_cli_rejects_an_unknown_pattern(tmp_path, capsys):
     """Only the four basic motions exist."""
-    _cli_fails(capsys, ["plan", "--pattern", "figure8", "--out", str(tmp_path / "x.csv")],
-               "--pattern must be")
+    _cli_fails(capsys, ["plan", "--pattern", "figure8", "--out", str(tmp_path / "x.csv")], "--pattern must be")
 
 
 # ------------------------------------------------------------------------- bad files, through the loader
@@ -271,25 +296,28 @@ def test_time_not_increasing(good_csv):
 
 def test_sampling_step_other_than_the_control_period(good_csv):
     """A skill sampled every 0.02 s would play at half speed on the 0.01 s controller."""
+
     def every_other(header, rows):
         rows = rows[::2].copy()
         rows[:, header.index("t_s")] = np.arange(len(rows)) * 0.02
         return header, rows
+
     _fails(_edit(good_csv, every_other), "time step 0.02 s")
 
 
 def test_position_jump(good_csv):
     """A 5 cm step in 10 ms is 5 m/s, beyond the Panda's 1.7 m/s."""
-    _fails(_edit(good_csv, _set("xd_x", 80, 0.55)),
-           "position jumps .* beyond the Panda's Cartesian limit of 1.7 m/s")
+    _fails(_edit(good_csv, _set("xd_x", 80, 0.55)), "position jumps .* beyond the Panda's Cartesian limit of 1.7 m/s")
 
 
 def test_orientation_jump(good_csv):
     """A tool flipped about x between two rows turns at hundreds of rad/s, beyond 2.5 rad/s."""
+
     def flip(header, rows):
         i = header.index("qd_w")
-        rows[90, i:i + 4] = [1.0, 0.0, 0.0, 0.0]
+        rows[90, i : i + 4] = [1.0, 0.0, 0.0, 0.0]
         return header, rows
+
     _fails(_edit(good_csv, flip), "orientation jumps .* limit of 2.5 rad/s")
 
 
@@ -305,10 +333,12 @@ def test_angular_twist_beyond_the_limit(good_csv):
 
 def test_non_unit_quaternion(good_csv):
     """A quaternion of norm 1.1 is not a rotation."""
+
     def scale(header, rows):
         i = header.index("qd_w")
-        rows[:, i:i + 4] *= 1.1
+        rows[:, i : i + 4] *= 1.1
         return header, rows
+
     _fails(_edit(good_csv, scale), "not a unit quaternion")
 
 
@@ -363,5 +393,6 @@ def test_missing_file(tmp_path):
 def test_expected_columns_are_documented():
     """The schema docs/csv_schema.md shows is the one the loader reads."""
     from pathlib import Path
+
     doc = (Path(__file__).resolve().parents[1] / "docs" / "csv_schema.md").read_text()
     assert ",".join(COLUMNS) in doc

@@ -16,8 +16,14 @@ from tmskills.data.config import SurfacePlan, jobs_for, load_config
 
 
 def small_config(out, **kw) -> CollectConfig:
-    base = dict(out=str(out), workers=1, shard_size=2, patterns=("line", "zigzag"),
-                frictions=(0.4,), surfaces={"planar": SurfacePlan(2, "train_val_test")})
+    base = dict(
+        out=str(out),
+        workers=1,
+        shard_size=2,
+        patterns=("line", "zigzag"),
+        frictions=(0.4,),
+        surfaces={"planar": SurfacePlan(2, "train_val_test")},
+    )
     base.update(kw)
     return CollectConfig(**base).validate()
 
@@ -40,7 +46,7 @@ def test_dataset_loads_with_the_documented_columns_and_units(reference):
     assert manifest["skills_kept"] == df["skill_id"].nunique() == 4
     for _, skill in df.groupby("skill_id"):
         dt = np.diff(skill["t_s"].to_numpy())
-        np.testing.assert_allclose(dt, 0.01, atol=1e-9)           # 100 Hz rows, seconds
+        np.testing.assert_allclose(dt, 0.01, atol=1e-9)  # 100 Hz rows, seconds
         drawn = skill["energy_drawn_j"].to_numpy()
         np.testing.assert_allclose(skill["power_w"].to_numpy(), drawn / 0.01, rtol=1e-9)
         tank = skill["tank_energy_j"].to_numpy()
@@ -48,8 +54,8 @@ def test_dataset_loads_with_the_documented_columns_and_units(reference):
         pressing = skill.loc[skill["contact"], "normal_force_n"]
         assert skill["f_d_n"].nunique() == 1
         f_d = skill["f_d_n"].iloc[0]
-        assert 3.0 <= f_d <= 8.0                                                  # drawn per skill
-        assert abs(pressing.iloc[len(pressing) // 2:].mean() - f_d) < 0.5         # newtons
+        assert 3.0 <= f_d <= 8.0  # drawn per skill
+        assert abs(pressing.iloc[len(pressing) // 2 :].mean() - f_d) < 0.5  # newtons
 
 
 def test_manifest_records_config_seeds_versions_and_scenes(reference):
@@ -70,8 +76,10 @@ def test_same_config_same_bits_whatever_the_number_of_workers(reference, tmp_pat
     assert shard_bytes(tmp_path / "two") == shard_bytes(out)
 
 
-SMALL_TOML = ('shard_size = 2\npatterns = ["line", "zigzag"]\nfrictions = [0.4]\n'
-              '[surfaces.planar]\nskills_per_pattern = 2\nsplit = "train_val_test"\n')
+SMALL_TOML = (
+    'shard_size = 2\npatterns = ["line", "zigzag"]\nfrictions = [0.4]\n'
+    '[surfaces.planar]\nskills_per_pattern = 2\nsplit = "train_val_test"\n'
+)
 
 
 # The collection the interruption tests stop after its first shard: enough skills that the
@@ -80,8 +88,9 @@ INTERRUPTED_SKILLS_PER_PATTERN = 5
 
 
 def interrupted_config(out) -> CollectConfig:
-    return small_config(out, shard_size=1,
-                        surfaces={"planar": SurfacePlan(INTERRUPTED_SKILLS_PER_PATTERN, "train_val_test")})
+    return small_config(
+        out, shard_size=1, surfaces={"planar": SurfacePlan(INTERRUPTED_SKILLS_PER_PATTERN, "train_val_test")}
+    )
 
 
 @pytest.fixture(scope="module")
@@ -95,12 +104,23 @@ def reference_1(tmp_path_factory):
 def _start_collect(tmp_path, *extra):
     """`tmskills collect` of reference_1's config in a subprocess (own session)."""
     cfg = tmp_path / "c.toml"
-    cfg.write_text(SMALL_TOML.replace("shard_size = 2", "shard_size = 1")
-                   .replace("skills_per_pattern = 2", f"skills_per_pattern = {INTERRUPTED_SKILLS_PER_PATTERN}"))
-    cmd = [sys.executable, "-m", "tmskills.cli", "collect", "--config", str(cfg), "--out",
-           str(tmp_path / "out"), *extra]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    cfg.write_text(
+        SMALL_TOML.replace("shard_size = 2", "shard_size = 1").replace(
+            "skills_per_pattern = 2", f"skills_per_pattern = {INTERRUPTED_SKILLS_PER_PATTERN}"
+        )
+    )
+    cmd = [
+        sys.executable,
+        "-m",
+        "tmskills.cli",
+        "collect",
+        "--config",
+        str(cfg),
+        "--out",
+        str(tmp_path / "out"),
+        *extra,
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     return cmd, proc
 
 
@@ -108,8 +128,7 @@ def _wait_for_first_shard(out: Path, proc, seconds: float = 120) -> None:
     """Until a shard is written. Not shard_00000: the longest shards run first, so the first
     index can be the last written, a moment before the collection ends."""
     deadline = time.time() + seconds
-    while (not any((out / "shards").glob("shard_*.json")) and time.time() < deadline
-           and proc.poll() is None):
+    while not any((out / "shards").glob("shard_*.json")) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.01)
 
 
@@ -126,8 +145,7 @@ def _alive(pid: int) -> bool:
     return state not in ("Z", "X")  # a zombie is dead, only not yet reaped
 
 
-def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(reference_1, tmp_path,
-                                                                          capsys):
+def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(reference_1, tmp_path, capsys):
     """SIGKILL the collector after its first shard: its workers die with it, silently, and
     --resume gives identical shards."""
     ref_out = reference_1
@@ -146,7 +164,7 @@ def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(refe
     assert any((out / "shards").glob("shard_*.json"))
     assert not manifest_of(out)["complete"]
     # A second start without --resume refuses to overwrite.
-    args = cmd[cmd.index("collect"):]
+    args = cmd[cmd.index("collect") :]
     assert main(args) == 2
     assert "--resume" in capsys.readouterr().err
     assert main(args + ["--resume"]) == 0
@@ -175,18 +193,22 @@ def test_ctrl_c_is_one_line_exit_130_and_resume_continues(reference_1, tmp_path)
 
 def test_a_rejected_skill_is_reported_with_its_reason(tmp_path):
     """A tank too small for the wipe runs dry: the skill is rejected, and the manifest says why."""
-    m = collect(small_config(tmp_path / "dry", tank_energy_j=0.02,
-                             surfaces={"planar": SurfacePlan(1, "zeroshot")}, patterns=("line",)),
-                progress=False)
+    m = collect(
+        small_config(
+            tmp_path / "dry", tank_energy_j=0.02, surfaces={"planar": SurfacePlan(1, "zeroshot")}, patterns=("line",)
+        ),
+        progress=False,
+    )
     assert m["skills_kept"] == 0
-    (sid, reason), = m["skills_rejected"].items()
+    ((sid, reason),) = m["skills_rejected"].items()
     assert sid == "planar-mu0.40-line-00000" and "tank ran dry" in reason
 
 
 def test_jobs_split_by_skill_not_by_time_step():
-    cfg = CollectConfig(surfaces={"curved": SurfacePlan(20, "train_val_test"),
-                                  "planar": SurfacePlan(2, "zeroshot")},
-                        frictions=(0.4, 0.3)).validate()
+    cfg = CollectConfig(
+        surfaces={"curved": SurfacePlan(20, "train_val_test"), "planar": SurfacePlan(2, "zeroshot")},
+        frictions=(0.4, 0.3),
+    ).validate()
     jobs = jobs_for(cfg)
     assert len(jobs) == 2 * 4 * 22 and len({j.skill_id for j in jobs}) == len(jobs)
     curved = [j for j in jobs if j.surface == "curved" and j.friction == 0.4]

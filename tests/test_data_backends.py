@@ -20,8 +20,9 @@ class PlannedSkills:
 
 
 def heat_map(backend=None) -> EnergyMap:
-    return EnergyMap.build(PlannedSkills(), "curved", ("line", "random"), grid=(3, 2),
-                           duration_s=1.5, skills_per_point=1, backend=backend)
+    return EnergyMap.build(
+        PlannedSkills(), "curved", ("line", "random"), grid=(3, 2), duration_s=1.5, skills_per_point=1, backend=backend
+    )
 
 
 def test_heat_map_planned_by_a_process_pool_is_the_serial_one():
@@ -42,6 +43,7 @@ def test_a_worker_with_other_package_versions_is_refused():
     """A cluster node with another mujoco could write other bytes: the driver stops."""
     from tmskills.data.collect import _check_versions, package_versions
     from tmskills.data.dataset import ShardResult
+
     mine = package_versions()
     same = dict(mine, python=mine["python"].rsplit(".", 1)[0] + ".99")  # a patch release apart
     _check_versions(ShardResult(0, None, [], {}, 0.0, 0, same), mine)
@@ -71,10 +73,13 @@ class FakeRay:
         return [{"Alive": True}]
 
 
-@pytest.mark.parametrize("address, env, said", [
-    ("auto", None, "ray: joined the cluster at 10.0.0.7:6379 (--address auto)"),
-    (None, "auto", "ray: joined the cluster at 10.0.0.7:6379 (RAY_ADDRESS auto)"),
-])
+@pytest.mark.parametrize(
+    "address, env, said",
+    [
+        ("auto", None, "ray: joined the cluster at 10.0.0.7:6379 (--address auto)"),
+        (None, "auto", "ray: joined the cluster at 10.0.0.7:6379 (RAY_ADDRESS auto)"),
+    ],
+)
 def test_joining_a_cluster_says_which_one(monkeypatch, address, env, said):
     """``auto`` joins whatever cluster it finds: the log names it, so no run waits in silence."""
     fake = FakeRay()

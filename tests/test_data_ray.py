@@ -37,8 +37,11 @@ def local_reference(tmp_path_factory):
 
 def _comparable(manifest: dict) -> dict:
     """A manifest without what says where it ran."""
-    m = {k: v for k, v in manifest.items() if k not in ("wall_seconds", "start_seconds", "skills_per_s",
-                                                          "workers", "skills_run", "recollected")}
+    m = {
+        k: v
+        for k, v in manifest.items()
+        if k not in ("wall_seconds", "start_seconds", "skills_per_s", "workers", "skills_run", "recollected")
+    }
     m["config"] = {k: v for k, v in m["config"].items() if k not in ("out", "backend", "workers")}
     return m
 
@@ -54,8 +57,20 @@ def test_ray_backend_writes_the_same_dataset_as_the_local_pool(cluster, local_re
 def _cli(cluster, tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text(SMALL_TOML)
-    return [sys.executable, "-m", "tmskills.cli", "collect", "--config", str(cfg), "--out",
-            str(tmp_path / "out"), "--backend", "ray", "--address", cluster]
+    return [
+        sys.executable,
+        "-m",
+        "tmskills.cli",
+        "collect",
+        "--config",
+        str(cfg),
+        "--out",
+        str(tmp_path / "out"),
+        "--backend",
+        "ray",
+        "--address",
+        cluster,
+    ]
 
 
 def test_a_killed_ray_driver_resumes_to_the_same_result(cluster, tmp_path):
@@ -65,8 +80,11 @@ def test_a_killed_ray_driver_resumes_to_the_same_result(cluster, tmp_path):
     even when a loaded machine lets the driver write several shards between two polls."""
     ref = tmp_path / "ref"
     collect(small_config(ref, shard_size=1), progress=False)
-    proc = subprocess.Popen(_cli(cluster, tmp_path) + ["--workers", "1", "--shard-size", "1"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        _cli(cluster, tmp_path) + ["--workers", "1", "--shard-size", "1"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     first = tmp_path / "out" / "shards" / "shard_00000.json"
     deadline = time.time() + 120
     while not first.exists() and time.time() < deadline and proc.poll() is None:
@@ -74,15 +92,13 @@ def test_a_killed_ray_driver_resumes_to_the_same_result(cluster, tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert first.exists() and not manifest_of(tmp_path / "out")["complete"]
-    manifest = collect(small_config(tmp_path / "out", backend="ray", shard_size=1), resume=True,
-                       progress=False)
+    manifest = collect(small_config(tmp_path / "out", backend="ray", shard_size=1), resume=True, progress=False)
     assert 0 <= manifest["skills_run"] <= 3  # what the killed driver had not written (0: all, bar the manifest)
     assert shard_bytes(tmp_path / "out") == shard_bytes(ref)
     assert manifest_of(tmp_path / "out")["complete"]
 
 
-def test_a_worker_killed_mid_shard_is_retried_and_its_shard_written_once(cluster, local_reference,
-                                                                         tmp_path):
+def test_a_worker_killed_mid_shard_is_retried_and_its_shard_written_once(cluster, local_reference, tmp_path):
     """Kill the Ray worker process running a shard: Ray runs the task again, the driver writes
     the shard once, and the dataset is the local pool's."""
     ref, _ = local_reference
@@ -114,6 +130,7 @@ def test_heat_map_planned_by_ray_tasks_is_the_serial_one(cluster):
     from test_data_backends import heat_map
 
     from tmskills.data.backends import RayBackend
+
     serial, on_ray = heat_map(), heat_map(RayBackend())
     for name in ("line", "random"):
         np.testing.assert_array_equal(on_ray.energy_j[name], serial.energy_j[name])

@@ -49,8 +49,7 @@ def test_same_seed_same_rollout_bit_for_bit():
 
 
 def test_vector_env_steps_several_cells():
-    envs = gym.make_vec("tmskills/Wiping-v0", num_envs=2, vectorization_mode="sync",
-                        surface="planar")
+    envs = gym.make_vec("tmskills/Wiping-v0", num_envs=2, vectorization_mode="sync", surface="planar")
     obs, info = envs.reset(seed=[0, 1])
     assert obs.shape == (2, envs.single_observation_space.shape[0])
     obs, r, term, trunc, info = envs.step(np.zeros((2, 8)))
@@ -86,8 +85,11 @@ def test_the_action_space_and_its_docstring_table_follow_the_action_layout():
     # The table's rows name the layout's entries at their indices, with the space's bounds.
     env = WipingEnv(surface="planar")
     doc = WipingEnv.__doc__.split("## Action Space")[1].split("## Observation Space")[0]
-    rows = [[c.strip() for c in line.strip().strip("|").split("|")]
-            for line in doc.splitlines() if line.strip().startswith("| ") and "index" not in line]
+    rows = [
+        [c.strip() for c in line.strip().strip("|").split("|")]
+        for line in doc.splitlines()
+        if line.strip().startswith("| ") and "index" not in line
+    ]
     assert [r[1] for r in rows] == [name for name, _ in ACTION_LAYOUT]
     for index, name, _, low, high, _ in rows:
         part = ACTION_SLICES[name]
@@ -161,7 +163,7 @@ def test_the_pad_deep_inside_a_surface_is_a_fault():
     env.reset(seed=0)
     env.step(np.zeros(8))
     assert env._fault() is None
-    env.data.site_xpos[env.cell.tcp_site, 2] -= 0.05   # as if the pad had sunk 5 cm into the box
+    env.data.site_xpos[env.cell.tcp_site, 2] -= 0.05  # as if the pad had sunk 5 cm into the box
     assert "inside the surface" in env._fault()
 
 
@@ -211,7 +213,8 @@ def test_periods_in_one_compiled_call_are_the_periods_one_by_one():
     """advance_periods is advance's physics to the bit (a noisy F/T sensor included): the same
     statistics, pad positions, state, observation and time; and it stops at the same fault."""
     (a, stats, pads, fault), (b, twin_stats, twin_pads, twin_fault) = _periods_both_ways(
-        lambda: WipingEnv(surface="curved", ft_noise_n=0.3), 30, 0.03)
+        lambda: WipingEnv(surface="curved", ft_noise_n=0.3), 30, 0.03
+    )
     assert fault is twin_fault is None and len(stats) == 30
     assert stats == twin_stats and any(s.in_contact for s in stats)
     np.testing.assert_array_equal(pads, twin_pads)
@@ -220,7 +223,8 @@ def test_periods_in_one_compiled_call_are_the_periods_one_by_one():
     assert a._time_s() == b._time_s() and a.last_stats == b.last_stats
 
     (a, stats, _, fault), (b, twin_stats, _, twin_fault) = _periods_both_ways(
-        lambda: WipingEnv(surface="planar", reset_noise_scale=10.0), 20, 0.0)
+        lambda: WipingEnv(surface="planar", reset_noise_scale=10.0), 20, 0.0
+    )
     assert fault is not None and fault == twin_fault and stats == twin_stats and len(stats) < 20
     with pytest.raises(ValueError, match="ref_pos must have shape"):
         a.advance_periods(np.zeros((5, 3)), np.zeros((10, 4)), np.zeros((10, 6)), np.zeros(10), 1)
@@ -236,6 +240,7 @@ def test_an_ordinary_hold_has_no_fault():
 def test_execute_skill_stops_at_max_episode_s():
     from tmskills.execute import execute_skill
     from tmskills.skills.planner import line_across_centre
+
     env = WipingEnv(surface="planar", max_episode_s=1.0)
     trace = execute_skill(env, line_across_centre("planar"))
     assert trace.steps == 101 and trace.fault is None
@@ -272,14 +277,14 @@ def test_tick_record_is_what_mujoco_holds_after_each_tick():
         _, _, _, truncated, info = env.step(np.zeros(8))
         ticks = env.last_ticks
         assert len(ticks) == env.substeps
-        pairs = {tuple(sorted(g)) for g in d.contact.geom[:d.ncon]}
+        pairs = {tuple(sorted(g)) for g in d.contact.geom[: d.ncon]}
         hit = tuple(sorted((c.pad_geom, board))) in pairs
         assert ticks.on_board[-1] == hit
         assert ticks.touch_n[-1] == d.sensordata[c.touch_adr]
         assert ticks.tcp_z_m[-1] == d.site_xpos[c.tcp_site, 2]
         hits.append(hit)
     assert any(hits) and not all(hits), "the pad must fall off the edge onto the board"
-    assert WipingEnv("planar").last_ticks is None   # recording is off by default
+    assert WipingEnv("planar").last_ticks is None  # recording is off by default
 
 
 def test_tick_record_shows_when_the_valve_shut():
@@ -300,6 +305,7 @@ def test_registered_with_a_time_limit():
 
 def test_step_before_reset_and_after_the_end_raise():
     from gymnasium.error import ResetNeeded
+
     env = WipingEnv(surface="planar", max_episode_s=0.05)
     with pytest.raises(ResetNeeded, match="reset"):
         env.step(np.zeros(8))
@@ -310,13 +316,14 @@ def test_step_before_reset_and_after_the_end_raise():
     with pytest.raises(ResetNeeded, match="ended"):
         env.step(np.zeros(8))
     env.reset(seed=0)
-    env.step(np.zeros(8))   # a new episode steps again
+    env.step(np.zeros(8))  # a new episode steps again
 
 
 def test_a_failed_reset_leaves_the_env_as_it_was():
     """The issue's case: a skill and a negative tank used to install the skill, then raise;
     the next step jumped 10 cm. Now the episode goes on exactly like an untouched twin's."""
     from tmskills.skills.planner import line_across_centre
+
     skill = line_across_centre("planar")
     env, twin = WipingEnv(surface="planar"), WipingEnv(surface="planar")
     for e in (env, twin):
@@ -337,6 +344,7 @@ def test_a_numpy_integer_seed_with_a_new_skill_starts_that_episode():
     then Gymnasium refused the numpy seed, and the next plain reset ran the failed call's skill.
     The seed is converted before anything changes: the same episode as ``seed=3``."""
     from tmskills.skills.planner import line_across_centre
+
     skill = line_across_centre("planar")
     env, twin = WipingEnv(surface="planar"), WipingEnv(surface="planar")
     env.reset(seed=0)
@@ -350,15 +358,26 @@ def test_a_numpy_integer_seed_with_a_new_skill_starts_that_episode():
     assert env.skill is skill, "a refused seed changed the skill"
 
 
-@pytest.mark.parametrize("kwargs, name", [
-    ({"max_episode_s": float("nan")}, "max_episode_s"), ({"max_episode_s": 0}, "max_episode_s"),
-    ({"max_episode_s": -1}, "max_episode_s"), ({"force_n": -1}, "force_n"),
-    ({"force_n": 1e6}, "force_n"), ({"reset_noise_scale": -0.1}, "reset_noise_scale"),
-    ({"width": 0}, "width"), ({"height": -2}, "height"), ({"width": 2.5}, "width"),
-    ({"friction": "0.4"}, "friction"), ({"friction": [0.4]}, "friction"),
-    ({"friction": True}, "friction"), ({"tank_energy_j": float("inf")}, "tank_energy_j"),
-    ({"control_period_s": float("nan")}, "control_period_s"), ({"gains": {}}, "gains"),
-])
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"max_episode_s": float("nan")}, "max_episode_s"),
+        ({"max_episode_s": 0}, "max_episode_s"),
+        ({"max_episode_s": -1}, "max_episode_s"),
+        ({"force_n": -1}, "force_n"),
+        ({"force_n": 1e6}, "force_n"),
+        ({"reset_noise_scale": -0.1}, "reset_noise_scale"),
+        ({"width": 0}, "width"),
+        ({"height": -2}, "height"),
+        ({"width": 2.5}, "width"),
+        ({"friction": "0.4"}, "friction"),
+        ({"friction": [0.4]}, "friction"),
+        ({"friction": True}, "friction"),
+        ({"tank_energy_j": float("inf")}, "tank_energy_j"),
+        ({"control_period_s": float("nan")}, "control_period_s"),
+        ({"gains": {}}, "gains"),
+    ],
+)
 def test_constructor_arguments_are_validated_by_name(kwargs, name):
     with pytest.raises(ValueError, match=name):
         WipingEnv(**kwargs)
@@ -366,6 +385,7 @@ def test_constructor_arguments_are_validated_by_name(kwargs, name):
 
 def test_pickles_after_render_and_the_copy_continues():
     import pickle
+
     env = WipingEnv(surface="planar", render_mode="rgb_array")
     env.reset(seed=0)
     env.step(np.zeros(8))
@@ -382,9 +402,10 @@ def test_wrappers_rebuild_from_their_spec_and_pass_check_env():
     from tmskills.skills.planner import line_across_centre
 
     skill = line_across_centre("planar", 5.0, 0.05, 0.12)
-    for env in (InjectionOnly(gym.make("tmskills/Wiping-v0")),
-                ScheduledTank(gym.make("tmskills/Wiping-v0"), lambda s: expert_power_w(s, 0.4),
-                              skill=skill)):
+    for env in (
+        InjectionOnly(gym.make("tmskills/Wiping-v0")),
+        ScheduledTank(gym.make("tmskills/Wiping-v0"), lambda s: expert_power_w(s, 0.4), skill=skill),
+    ):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # physical units, unbounded observations: low level
             check_env(env)
@@ -403,8 +424,11 @@ def test_stable_baselines3_check_env_passes_on_the_simulator_and_its_wrappers():
     skill = line_across_centre("planar", 5.0, 0.05, 0.12)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the low-level action space is physical: SB3 says so
-        for env in (WipingEnv("planar"), InjectionOnly(WipingEnv("planar")),
-                    ScheduledTank(WipingEnv("planar"), lambda s: expert_power_w(s, 0.4), skill=skill)):
+        for env in (
+            WipingEnv("planar"),
+            InjectionOnly(WipingEnv("planar")),
+            ScheduledTank(WipingEnv("planar"), lambda s: expert_power_w(s, 0.4), skill=skill),
+        ):
             sb3_checker.check_env(env)
 
 

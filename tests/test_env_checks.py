@@ -49,8 +49,11 @@ def test_the_same_mistakes_raise_the_same_errors(name):
         _, _, terminated, truncated, _ = env.step(np.zeros(shape))
         if terminated or truncated:
             break
-    with pytest.raises(ResetNeeded, match=r"^the episode has ended \(terminated or truncated\); call "
-                                          r"reset\(\) before stepping again$"):
+    with pytest.raises(
+        ResetNeeded,
+        match=r"^the episode has ended \(terminated or truncated\); call "
+        r"reset\(\) before stepping again$",
+    ):
         env.step(np.zeros(shape))
 
 
@@ -111,6 +114,7 @@ def test_a_reset_revalidates_the_skill_and_changes_nothing_when_it_refuses(case,
     """A Skill is plain data: changed after it was accepted, it is refused by the next reset,
     which leaves the episode's skill as it was."""
     from tmskills.skills.planner import line_across_centre
+
     env = WipingEnv("planar", 0.4)
     good, bad = (line_across_centre("planar", 5.0, 0.05, 0.1) for _ in range(2))
     env.reset(options={"skill": bad if not as_option else good})
@@ -134,6 +138,7 @@ def test_a_bad_seed_is_refused_before_the_reset_changes_anything(name, seed):
 
 def test_the_seed_is_checked_before_a_new_skill_replaces_the_old_one():
     from tmskills.skills.planner import line_across_centre
+
     env = WipingEnv("planar", 0.4)
     a, b = line_across_centre("planar", 5.0, 0.05, 0.1), line_across_centre("planar", 6.0, 0.05, 0.12)
     env.reset(options={"skill": a})
@@ -142,10 +147,15 @@ def test_the_seed_is_checked_before_a_new_skill_replaces_the_old_one():
     assert env.skill is a
 
 
-@pytest.mark.parametrize("make", [lambda t: WipingEnv("planar", tank_energy_j=t),
-                                  lambda t: TankScheduleEnv(n_skills=1, tank_energy_j=t),
-                                  lambda t: WipeDirtEnv(tank_energy_j=t)],
-                         ids=["Wiping-v0", "TankSchedule-v1", "WipeDirt-v1"])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda t: WipingEnv("planar", tank_energy_j=t),
+        lambda t: TankScheduleEnv(n_skills=1, tank_energy_j=t),
+        lambda t: WipeDirtEnv(tank_energy_j=t),
+    ],
+    ids=["Wiping-v0", "TankSchedule-v1", "WipeDirt-v1"],
+)
 def test_a_tank_beyond_a_megajoule_is_refused_not_turned_into_an_infinite_reward(make):
     with pytest.raises(ValueError, match=r"tank_energy_j must be a finite number in \[0, 1e\+06\]"):
         make(1e308)
@@ -162,8 +172,9 @@ def test_a_dirt_mask_of_anything_but_zero_and_one_is_refused(mask_value):
     env.reset(seed=0, options={"dirt": mask == 1.0})  # the same mask as bools is fine
 
 
-@pytest.mark.parametrize("make, steps", [(lambda: WipeDirtEnv(episode_s=30.0), 300),
-                                         (lambda: WipingEnv("planar", max_episode_s=60.0), 6000)])
+@pytest.mark.parametrize(
+    "make, steps", [(lambda: WipeDirtEnv(episode_s=30.0), 300), (lambda: WipingEnv("planar", max_episode_s=60.0), 6000)]
+)
 def test_an_episode_longer_than_the_registered_time_limit_is_said(make, steps):
     """gym.make's TimeLimit would truncate it silently at the registered step."""
     with pytest.warns(UserWarning, match=f"pass max_episode_steps={steps}"):

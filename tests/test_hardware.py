@@ -33,9 +33,15 @@ def _part(skill: Skill, seconds: float, *, lift_m: float = 0.0, force_n=None) ->
     n = int(round(seconds / skill.dt_s)) + 1
     pos = skill.position_m[:n].copy()
     pos[:, 2] += lift_m
-    return Skill(time_s=skill.time_s[:n], position_m=pos, quat=skill.quat[:n], twist=skill.twist[:n],
-                 force_n=skill.force_n if force_n is None else force_n,
-                 contact_start_s=min(skill.contact_start_s, skill.time_s[n - 1]), meta=dict(skill.meta))
+    return Skill(
+        time_s=skill.time_s[:n],
+        position_m=pos,
+        quat=skill.quat[:n],
+        twist=skill.twist[:n],
+        force_n=skill.force_n if force_n is None else force_n,
+        contact_start_s=min(skill.contact_start_s, skill.time_s[n - 1]),
+        meta=dict(skill.meta),
+    )
 
 
 def _connect(sim):
@@ -67,36 +73,66 @@ def on_box(line):
         wipe = _run(sim, robot, _part(line, 3.0), ScalarBudget(200.0, ContactWatch()))
         dry = _run(sim, robot, _part(line, 1.5), ScalarBudget(0.05, ContactWatch()))
         # In free space the tool axis is not force-controlled: give it the lateral stiffness.
-        air = _run(sim, robot, _part(line, 1.0, lift_m=0.05, force_n=0.0), ScalarBudget(200.0),
-                   gains=UficGains(stiffness_trans=(1000.0, 1000.0, 1000.0)))
+        air = _run(
+            sim,
+            robot,
+            _part(line, 1.0, lift_m=0.05, force_n=0.0),
+            ScalarBudget(200.0),
+            gains=UficGains(stiffness_trans=(1000.0, 1000.0, 1000.0)),
+        )
         edge = _run(sim, robot, line, ScalarBudget(200.0, ContactWatch()))
         broken = _BrokenSensor(sim.force, after_ticks=700)
-        fault = session.execute(robot, _part(line, 1.5), broken, ScalarBudget(200.0, ContactWatch()),
-                                session.plan(robot, _part(line, 1.5)), speed_factor=0.5, pacer=sim)
-        after_fault = session.plan(robot, _part(line, 1.0))   # the robot still answers
+        fault = session.execute(
+            robot,
+            _part(line, 1.5),
+            broken,
+            ScalarBudget(200.0, ContactWatch()),
+            session.plan(robot, _part(line, 1.5)),
+            speed_factor=0.5,
+            pacer=sim,
+        )
+        after_fault = session.plan(robot, _part(line, 1.0))  # the robot still answers
         # SIGTERM mid-wipe, sent from the callback's thread to this process.
-        term = session.execute(robot, _part(line, 1.5), _Signal(sim.force, 800, signal.SIGTERM),
-                               ScalarBudget(200.0, ContactWatch()), session.plan(robot, _part(line, 1.5)),
-                               speed_factor=0.5, pacer=sim)
+        term = session.execute(
+            robot,
+            _part(line, 1.5),
+            _Signal(sim.force, 800, signal.SIGTERM),
+            ScalarBudget(200.0, ContactWatch()),
+            session.plan(robot, _part(line, 1.5)),
+            speed_factor=0.5,
+            pacer=sim,
+        )
         # A wrong EE frame: the pad face 17 cm above where the controller thinks it is.
         _set_ee_offset(robot, 0.2)
         above = _run(sim, robot, _part(line, 2.0), ScalarBudget(200.0, ContactWatch()))
         _set_ee_offset(robot, PAD_BELOW_EE_M)
         state = robot.state
         rng = np.random.default_rng(0)
-        kin_diffs = [kinematics.model_difference(robot.model, rng.uniform(Q_MIN, Q_MAX), state.F_T_EE,
-                                                 state.EE_T_K) for _ in range(20)]
+        kin_diffs = [
+            kinematics.model_difference(robot.model, rng.uniform(Q_MIN, Q_MAX), state.F_T_EE, state.EE_T_K)
+            for _ in range(20)
+        ]
         with pytest.raises(UserError) as refused:
             kinematics.check_against_model(_ShiftedModel(robot.model, 0.002), state)
         assert sim.missed_commands == 0 and sim.error is None
     # The callback calls the specialisation the warm-up compiled, none compiled in the 1 kHz loop.
     assert len(tick.robot_tick.signatures) == 1, tick.robot_tick.signatures
-    return {"wipe": wipe, "dry": dry, "air": air, "edge": edge, "fault": fault, "term": term, "above": above,
-            "after_fault": after_fault, "kin_diffs": np.array(kin_diffs), "refused": str(refused.value)}
+    return {
+        "wipe": wipe,
+        "dry": dry,
+        "air": air,
+        "edge": edge,
+        "fault": fault,
+        "term": term,
+        "above": above,
+        "after_fault": after_fault,
+        "kin_diffs": np.array(kin_diffs),
+        "refused": str(refused.value),
+    }
 
 
 Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])  # Franka's
-Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])        # joint limits
+Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])  # joint limits
 
 
 class _ShiftedModel:
@@ -116,6 +152,7 @@ class _ShiftedModel:
 
 def _set_ee_offset(robot, offset_m):
     import time
+
     ne_t_ee = np.eye(4)
     ne_t_ee[2, 3] = offset_m
     robot.set_ee(ne_t_ee.flatten(order="F").tolist())
@@ -186,10 +223,10 @@ def test_wipe_tracks_5_n_and_the_tank_accounts_for_every_step(on_box):
 def test_valve_closes_when_the_tank_runs_dry(on_box):
     run = on_box["dry"]
     t = run.trace
-    closed = np.flatnonzero(~t.valve[:t.steps])
+    closed = np.flatnonzero(~t.valve[: t.steps])
     assert closed.size, "a 0.05 J tank should run dry"
     assert t.tank_energy_j[closed[0]] < 1e-3
-    assert np.all(t.energy_drawn_j[closed[0] + 1:t.steps] <= 1e-12)  # shut valve, nothing paid
+    assert np.all(t.energy_drawn_j[closed[0] + 1 : t.steps] <= 1e-12)  # shut valve, nothing paid
     assert run.ticks.valve_open[:50].all() and not run.ticks.valve_open[-1]
 
 
@@ -201,9 +238,9 @@ def test_surface_ending_mid_wipe_is_halted_by_the_watch(on_box):
     assert t.halted_at_s is not None, "the watch should halt when the surface ends"
     assert 3.0 < t.halted_at_s < 4.5 and run.fault is None
     i = int(round(t.halted_at_s * 1000)) - 1
-    assert ticks.halted[i:].all() and not ticks.valve_open[i + 1:].any()
+    assert ticks.halted[i:].all() and not ticks.valve_open[i + 1 :].any()
     assert 0.30 - ticks.tcp_z_m[i:].min() < 0.01  # the pad fell less than 1 cm below the box top
-    assert len(ticks) == i + 1 + 200               # braked for BRAKE_S, then stopped
+    assert len(ticks) == i + 1 + 200  # braked for BRAKE_S, then stopped
 
 
 def test_record_loads_with_load_dataset_and_writes_the_same_bits_twice(on_box, tmp_path, line):
@@ -253,14 +290,16 @@ def test_the_same_run_twice_records_the_same_bits(tmp_path):
     import shutil
     import subprocess
     import sys
+
     for name in ("a", "b"):
         # A fresh server's first joint motion now and then times out in libfranka ("UDP
         # receive: Timeout", cause not found; see docs/franka.md): that run is started again
         # from scratch, once. What is compared is two runs that both completed.
         for _attempt in range(2):
             shutil.rmtree(tmp_path / name, ignore_errors=True)
-            done = subprocess.run([sys.executable, "-c", _ONE_RUN, str(tmp_path / name)],
-                                  capture_output=True, text=True, timeout=300)
+            done = subprocess.run(
+                [sys.executable, "-c", _ONE_RUN, str(tmp_path / name)], capture_output=True, text=True, timeout=300
+            )
             if done.returncode == 0 or "UDP receive: Timeout" not in done.stderr:
                 break
         assert done.returncode == 0, done.stderr[-2000:]
@@ -271,14 +310,14 @@ def test_the_same_run_twice_records_the_same_bits(tmp_path):
 def test_timing_is_measured_per_tick(on_box):
     timing = on_box["wipe"].timing
     assert len(timing.compute_s) == len(on_box["wipe"].ticks) == 3000
-    assert timing.missed_ticks == 0          # lockstep: the simulator waits for every torque
+    assert timing.missed_ticks == 0  # lockstep: the simulator waits for every torque
     assert np.median(timing.compute_s) < 1e-3
 
 
 def test_a_controller_fault_stops_the_robot_and_keeps_the_record(on_box, tmp_path, line):
     run = on_box["fault"]
     assert run.fault == "controller fault: OSError: F/T sensor unplugged"
-    assert run.trace.steps == 71                      # row 0 and the 70 periods done before tick 701
+    assert run.trace.steps == 71  # row 0 and the 70 periods done before tick 701
     assert on_box["after_fault"].q_start.shape == (7,)
     out = record.append_run(tmp_path / "rec", run, _part(line, 1.5))
     frame = load_dataset(out)
@@ -288,6 +327,7 @@ def test_a_controller_fault_stops_the_robot_and_keeps_the_record(on_box, tmp_pat
 def test_command_dry_run_on_the_simulator_and_one_line_errors(tmp_path, capsys, line):
     from tmskills.cli import main
     from tmskills.skills.csv_io import save_skill_csv
+
     csv = save_skill_csv(line, tmp_path / "wipe.csv")
     assert main(["franka", "--sim", "--skill", str(csv), "--dry-run", "--json"]) == 0
     assert '"dry_run": true' in capsys.readouterr().out
@@ -301,7 +341,7 @@ def test_sigterm_in_the_torque_loop_stops_safely_and_keeps_a_loadable_record(on_
     safe_stop with one line, the periods done before it are kept, the record loads."""
     run = on_box["term"]
     assert run.fault == "interrupted (SIGTERM)"
-    assert 75 <= run.trace.steps <= 100          # the signal came at tick 800, the run ended soon after
+    assert 75 <= run.trace.steps <= 100  # the signal came at tick 800, the run ended soon after
     frame = load_dataset(record.append_run(tmp_path / "rec", run, _part(line, 1.5)))
     assert len(frame) == run.trace.steps and np.isfinite(frame["power_w"]).all()
 
@@ -310,12 +350,13 @@ def test_sighup_is_a_stop_signal_too_and_only_once():
     import time
 
     from tmskills.hardware.franka import StopSignal, stop_signals
+
     before = signal.getsignal(signal.SIGHUP)
     with pytest.raises(StopSignal) as stop, stop_signals():
         os.kill(os.getpid(), signal.SIGHUP)
         time.sleep(1.0)
     assert stop.value.name == "SIGHUP" and isinstance(stop.value, KeyboardInterrupt)
-    assert signal.getsignal(signal.SIGHUP) is before      # the handlers are put back
+    assert signal.getsignal(signal.SIGHUP) is before  # the handlers are put back
 
 
 def test_a_pad_that_never_touches_ends_in_a_fault_not_a_completed_run(on_box):
@@ -323,26 +364,29 @@ def test_a_pad_that_never_touches_ends_in_a_fault_not_a_completed_run(on_box):
     the run drew 0.65 J, never touched and reported completed 1.0. Now the contact check ends it
     1 s after the plan's contact phase began, and the summary says so."""
     from tmskills.commands.franka import _summary
+
     run = on_box["above"]
     assert run.fault.startswith("no contact 1 s after the plan's contact at 0.60 s") and "--ee-offset" in run.fault
     assert run.info["limit_fault"] == tick.F_NO_CONTACT and run.trace.steps == 161
     s = _summary(run, None, None)
     assert s["ended_by"] == "fault" and not s["halted"]
-    assert s["completed"] == pytest.approx(1.6 / 2.0)      # the share of the skill's time it ran
+    assert s["completed"] == pytest.approx(1.6 / 2.0)  # the share of the skill's time it ran
     assert s["peak_force"] == 0.0 and s["energy_refused_total"] == 0.0
 
 
 def test_limits_and_halts_in_the_summary_of_runs_that_went_well(on_box):
     from tmskills.commands.franka import _summary
+
     wipe, edge = _summary(on_box["wipe"], None, None), _summary(on_box["edge"], None, None)
     assert wipe["ended_by"] == "end" and wipe["completed"] == 1.0 and not wipe["halted"]
-    assert 5.0 < wipe["peak_force"] < wipe["force_limit"] == 15.0      # measured 7.3 N
+    assert 5.0 < wipe["peak_force"] < wipe["force_limit"] == 15.0  # measured 7.3 N
     assert wipe["tank_max"] == 1000.0 and wipe["energy_refused_total"] == 0.0
     assert edge["halted"] and edge["halted_by"] == "contact watch" and edge["ended_by"] == "halt"
     assert edge["completed"] < 0.9 and edge["halted_at_s"] == on_box["edge"].trace.halted_at_s
     # A schedule's valve that shuts for a few steps during the approach and opens again: the
     # skill still ran to its end (completed 1.0; before, the summary said 0.035).
     import dataclasses
+
     run = on_box["wipe"]
     valve = run.trace.valve.copy()
     valve[3:6] = False
@@ -359,12 +403,31 @@ def test_command_with_a_wrong_ee_offset_stops_at_the_force_limit_and_records_the
     import sys
 
     from tmskills.skills.csv_io import save_skill_csv
+
     csv = save_skill_csv(_part(line, 1.5), tmp_path / "wipe.csv")
     rec = tmp_path / "rec"
-    for _attempt in range(2):   # a fresh server's first motion may time out once (see above)
-        done = subprocess.run([sys.executable, "-m", "tmskills.cli", "franka", "--sim", "--skill", str(csv),
-                               "--ee-offset", "-0.05", "--speed-factor", "0.5", "--record", str(rec),
-                               "--json"], capture_output=True, text=True, timeout=300)
+    for _attempt in range(2):  # a fresh server's first motion may time out once (see above)
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "tmskills.cli",
+                "franka",
+                "--sim",
+                "--skill",
+                str(csv),
+                "--ee-offset",
+                "-0.05",
+                "--speed-factor",
+                "0.5",
+                "--record",
+                str(rec),
+                "--json",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         if "UDP receive: Timeout" not in done.stderr:
             break
     assert done.returncode == 1, done.stderr[-2000:]
@@ -381,13 +444,13 @@ def test_command_with_a_wrong_ee_offset_stops_at_the_force_limit_and_records_the
 def test_older_records_without_plans_load_with_a_warning(on_box, tmp_path, line):
     out = record.append_run(tmp_path / "old", on_box["fault"], _part(line, 1.5))
     manifest = json.loads((out / "manifest.json").read_text())
-    del manifest["runs"][0]["plan"]                       # as a record of the previous version
+    del manifest["runs"][0]["plan"]  # as a record of the previous version
     (out / "manifest.json").write_text(json.dumps(manifest))
     with pytest.warns(UserWarning, match="1 of 1 runs were recorded without their plan"):
         assert record.run_plans(out) == [None]
     with pytest.warns(UserWarning, match=f"{out}: 1 of 1 runs were recorded without their plan") as caught:
         assert len(load_dataset(out)) == 71
-    assert len(caught) == 1                               # once, naming the folder
+    assert len(caught) == 1  # once, naming the folder
 
 
 def test_a_collections_faulted_and_halted_runs_are_rejected_with_their_reason_not_labels(on_box, tmp_path, line):
@@ -398,14 +461,22 @@ def test_a_collections_faulted_and_halted_runs_are_rejected_with_their_reason_no
     from tmskills.data import load_config
     from tmskills.data.config import jobs_for
     from tmskills.hardware import collection
+
     config = load_config(str(DEFAULT_ROBOT_CONFIG), preset="quick", out=str(tmp_path / "rec"))
     jobs = jobs_for(config)
     block = collection.collection_block(config, jobs)
     runs = [("wipe", _part(line, 3.0)), ("above", _part(line, 2.0)), ("edge", line)]
     for (name, skill), job in zip(runs, jobs):
         why = collection.rejection(on_box[name], config)
-        out = record.append_run(tmp_path / "rec", on_box[name], skill, split=job.split,
-                                skill_id=collection.skill_id(job), rejected=why, collection=block)
+        out = record.append_run(
+            tmp_path / "rec",
+            on_box[name],
+            skill,
+            split=job.split,
+            skill_id=collection.skill_id(job),
+            rejected=why,
+            collection=block,
+        )
     manifest = json.loads((out / "manifest.json").read_text())
     rejected = manifest["skills_rejected"]
     assert sorted(rejected) == [collection.skill_id(j) for j in jobs[1:]]
@@ -416,8 +487,7 @@ def test_a_collections_faulted_and_halted_runs_are_rejected_with_their_reason_no
     assert list(frame["skill_id"].unique()) == [collection.skill_id(jobs[0])] and len(frame) == 301
 
 
-def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_path, capsys, line,
-                                                                          monkeypatch):
+def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_path, capsys, line, monkeypatch):
     """Nothing starts (the simulator would: its start is made to fail the test) and nothing is
     written: each case is one line, exit 2, naming the flag or the condition."""
     import franky
@@ -425,6 +495,7 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
     from tmskills.cli import main
     from tmskills.hardware import sim as sim_module
     from tmskills.skills.csv_io import save_skill_csv
+
     csv = str(save_skill_csv(line, tmp_path / "wipe.csv"))
     dataset = tmp_path / "dataset"
     dataset.mkdir()
@@ -432,8 +503,7 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
     other = tmp_path / "other"
     other.mkdir()
     (other / "notes.txt").write_text("mine")
-    monkeypatch.setattr(sim_module.SimulatedFranka, "__enter__",
-                        lambda self: pytest.fail("the simulator started"))
+    monkeypatch.setattr(sim_module.SimulatedFranka, "__enter__", lambda self: pytest.fail("the simulator started"))
     cases = [
         (["--split", "bogus"], "--split must be one of train, val, test"),
         (["--split", "bogus", "--record", str(tmp_path / "new")], "--split must be one of"),
@@ -458,7 +528,7 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
 
     # 127.0.0.1:1337 taken (by this socket, or by a simulator beside this test).
     with socket.socket() as held:
-        held.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)   # past a test's TIME_WAIT
+        held.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # past a test's TIME_WAIT
         try:
             held.bind(("127.0.0.1", 1337))
             held.listen()
@@ -474,6 +544,7 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
     # A desktop kernel: libfranka's RealtimeException, as franky raises it on connecting.
     def no_realtime(*args, **kwargs):
         raise franky.RealtimeException("libfranka: Running kernel does not have realtime capabilities.")
+
     monkeypatch.setattr(session, "connect", no_realtime)
     assert main(["franka", "--host", "10.255.255.1", "--skill", csv, "--dry-run"]) == 2
     err = capsys.readouterr().err.strip()
@@ -485,12 +556,14 @@ def test_a_udp_timeout_in_the_move_to_the_start_connects_again_once(tmp_path, ca
     command connects again (a fresh simulator with --sim) and tries once more, then one line."""
     from tmskills.cli import main
     from tmskills.skills.csv_io import save_skill_csv
+
     csv = str(save_skill_csv(line, tmp_path / "wipe.csv"))
     connects, outcomes = [], []
     reach = SimpleNamespace(q_start=np.zeros(7), describe=lambda: "start q = ...")
 
     def execute(*args, **kwargs):
         raise outcomes.pop(0)
+
     monkeypatch.setattr(session, "connect", lambda host, **kw: connects.append(host) or object())
     monkeypatch.setattr(session, "plan", lambda robot, skill: reach)
     monkeypatch.setattr(session, "execute", execute)
@@ -501,7 +574,7 @@ def test_a_udp_timeout_in_the_move_to_the_start_connects_again_once(tmp_path, ca
     assert len(connects) == 2 and "connecting again" in err[0]
     assert err[1].startswith("tmskills franka: error: the move to the start timed out twice") and len(err) == 2
     connects.clear()
-    outcomes[:] = [timeout, KeyboardInterrupt()]     # the second try got as far as Ctrl-C
+    outcomes[:] = [timeout, KeyboardInterrupt()]  # the second try got as far as Ctrl-C
     assert main(["franka", "--host", "172.16.0.2", "--skill", csv, "--json"]) == 130
     assert len(connects) == 2 and "nothing recorded" in capsys.readouterr().err
 
@@ -516,10 +589,12 @@ def test_model_runs_take_the_margin_of_the_stored_calibration(tmp_path, capsys, 
     from tmskills.learn.model import ModelConfig, PowerNet
     from tmskills.learn.scaling import Scaler
     from tmskills.morph import calibration as cal
+
     torch.manual_seed(0)
     path = tmp_path / "model.pt"
-    EnergyEstimator(PowerNet(ModelConfig(n_static=1)), Scaler([0.0] * 12, [1.0] * 12, [5.0], [2.0], 1.1, 0.05),
-                    ("f_d_n",)).save(path)
+    EnergyEstimator(
+        PowerNet(ModelConfig(n_static=1)), Scaler([0.0] * 12, [1.0] * 12, [5.0], [2.0], 1.1, 0.05), ("f_d_n",)
+    ).save(path)
     args = SimpleNamespace(model=str(tmp_path), friction=0.4, tank_energy=200.0, no_watch=False)
     budget, margin = _budget(args, line)
     assert margin == {"margin": 0.10, "source": "default (the model has no calibration)"}
@@ -533,9 +608,28 @@ def _collect(out, *extra):
     """``tmskills franka collect --sim --quick`` in a child process (one franky-sim per process)."""
     import subprocess
     import sys
-    return subprocess.Popen([sys.executable, "-m", "tmskills.cli", "franka", "collect", "--sim", "--quick",
-                             "--out", str(out), "--speed-factor", "0.5", "--no-progress", "--json", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "tmskills.cli",
+            "franka",
+            "collect",
+            "--sim",
+            "--quick",
+            "--out",
+            str(out),
+            "--speed-factor",
+            "0.5",
+            "--no-progress",
+            "--json",
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def test_collect_records_a_config_resumes_after_sigterm_and_its_data_feeds_the_learning_loop(tmp_path, capsys):
@@ -553,10 +647,11 @@ def test_collect_records_a_config_resumes_after_sigterm_and_its_data_feeds_the_l
     from tmskills.data import load_config
     from tmskills.data.config import jobs_for
     from tmskills.learn import TrainConfig, train
+
     out = tmp_path / "rec"
     child = _collect(out)
     deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and child.poll() is None:   # SIGTERM once a run is recorded
+    while time.monotonic() < deadline and child.poll() is None:  # SIGTERM once a run is recorded
         if (out / "manifest.json").exists() and json.loads((out / "manifest.json").read_text())["runs"]:
             child.send_signal(signal.SIGTERM)
             break
@@ -588,12 +683,17 @@ def test_collect_records_a_config_resumes_after_sigterm_and_its_data_feeds_the_l
         plan = run["plan"]
         csv = out / "plans" / plan["csv"]
         assert plan["csv_sha256"] == hashlib.sha256(csv.read_bytes()).hexdigest()
-        assert (plan["seed"], plan["pattern"], plan["f_d_n"], plan["speed_m_s"], run["split"]) == \
-            (job.seed, job.pattern, job.force_n, job.speed_m_s, job.split)
-        assert plan["duration_s"] == pytest.approx(job.duration_s + 0.6, abs=0.02)   # with the approach
+        assert (plan["seed"], plan["pattern"], plan["f_d_n"], plan["speed_m_s"], run["split"]) == (
+            job.seed,
+            job.pattern,
+            job.force_n,
+            job.speed_m_s,
+            job.split,
+        )
+        assert plan["duration_s"] == pytest.approx(job.duration_s + 0.6, abs=0.02)  # with the approach
         assert run["timing"]["missed_ticks"] == 0
     assert sorted(r["split"] for r in manifest["runs"]) == ["test", "train", "val"]
-    assert not manifest["skills_rejected"], manifest["skills_rejected"]   # 2 s lines all keep contact
+    assert not manifest["skills_rejected"], manifest["skills_rejected"]  # 2 s lines all keep contact
     frame = load_dataset(out)
     assert sorted(frame["split"].unique()) == ["test", "train", "val"] and frame["power_w"].notna().all()
 
@@ -601,14 +701,44 @@ def test_collect_records_a_config_resumes_after_sigterm_and_its_data_feeds_the_l
     base = tmp_path / "base"
     cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16)
     train(make_frame(6, 150).assign(friction=0.4), cfg, out_dir=base, progress=False)
-    assert main(["evaluate", "--model", str(base), "--data", str(out), "--no-plots", "--json",
-                 "--out", str(tmp_path / "eval")]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--model",
+                str(base),
+                "--data",
+                str(out),
+                "--no-plots",
+                "--json",
+                "--out",
+                str(tmp_path / "eval"),
+            ]
+        )
+        == 0
+    )
     assert json.loads(capsys.readouterr().out)["robot-test"]["n_skills"] == 1
-    assert main(["finetune", "--model", str(base), "--data", str(out), "--skills", "1", "--epochs", "1",
-                 "--quiet", "--out", str(tmp_path / "ft")]) == 0
+    assert (
+        main(
+            [
+                "finetune",
+                "--model",
+                str(base),
+                "--data",
+                str(out),
+                "--skills",
+                "1",
+                "--epochs",
+                "1",
+                "--quiet",
+                "--out",
+                str(tmp_path / "ft"),
+            ]
+        )
+        == 0
+    )
     assert "on 1 of 1 'train' skills" in capsys.readouterr().out
-    assert main(["calibrate", "--model", str(tmp_path / "ft"), "--data", str(out), "--level", "0.5",
-                 "--json"]) == 0
+    assert main(["calibrate", "--model", str(tmp_path / "ft"), "--data", str(out), "--level", "0.5", "--json"]) == 0
     calibrated = json.loads(capsys.readouterr().out)
     assert (calibrated["split"], calibrated["n_skills"], calibrated["test_n_skills"]) == ("val", 1, 1)
 
@@ -621,10 +751,13 @@ def test_collect_refuses_bad_flags_configs_and_folders_before_anything_moves(tmp
     never starts and nothing is written."""
     from tmskills.cli import main
     from tmskills.hardware import sim as sim_module
+
     monkeypatch.setattr(sim_module.SimulatedFranka, "__enter__", lambda self: pytest.fail("the simulator started"))
     dataset, other, single = tmp_path / "dataset", tmp_path / "other", tmp_path / "single"
-    for folder, manifest in ((dataset, {"schema_version": 1, "config": {}}),
-                             (single, {"schema_version": 1, "source": "franka", "runs": []})):
+    for folder, manifest in (
+        (dataset, {"schema_version": 1, "config": {}}),
+        (single, {"schema_version": 1, "source": "franka", "runs": []}),
+    ):
         folder.mkdir()
         (folder / "manifest.json").write_text(json.dumps(manifest))
     other.mkdir()
@@ -636,11 +769,15 @@ def test_collect_refuses_bad_flags_configs_and_folders_before_anything_moves(tmp
         (["--sim", "--host", "172.16.0.2", "--out", new], "give --host HOST (a robot) or --sim"),
         (["--sim", "--quick", "--preset", "demo", "--out", new], "--quick is --preset quick"),
         (["--sim", "--preset", "nope", "--out", new], "no preset 'nope'"),
-        (["--sim", "--config", str(CONFIGS / "collect.toml"), "--out", new],
-         "franky-sim's box is the 'planar' surface"),
+        (
+            ["--sim", "--config", str(CONFIGS / "collect.toml"), "--out", new],
+            "franky-sim's box is the 'planar' surface",
+        ),
         (["--sim", "--config", str(two), "--out", new], "franky-sim's box has one friction"),
-        (["--host", "172.16.0.2", "--config", str(CONFIGS / "collect_varied.toml"), "--out", new],
-         "a robot has its own"),
+        (
+            ["--host", "172.16.0.2", "--config", str(CONFIGS / "collect_varied.toml"), "--out", new],
+            "a robot has its own",
+        ),
         (["--sim", "--quick", "--speed-factor", "2", "--out", new], "--speed-factor must be a finite number"),
         (["--sim", "--quick", "--out", str(dataset)], "is a dataset, not a robot record"),
         (["--sim", "--quick", "--out", str(other)], "is not a tmskills robot record"),

@@ -18,8 +18,15 @@ def _plane_map() -> EnergyMap:
     """A map over a level plane at z = 0.1 m whose energy is E = 1 + 2u + 3v + 10uv (J)."""
     u, v = np.linspace(-0.1, 0.1, 5), np.linspace(-0.2, 0.2, 9)
     uu, vv = np.meshgrid(u, v, indexing="ij")
-    return EnergyMap("planar", u, v, {"random": 1 + 2 * uu + 3 * vv + 10 * uu * vv},
-                     origin_m=np.array([0.5, 0.0, 0.1]), axes=np.eye(3), settings={"seed": 0})
+    return EnergyMap(
+        "planar",
+        u,
+        v,
+        {"random": 1 + 2 * uu + 3 * vv + 10 * uu * vv},
+        origin_m=np.array([0.5, 0.0, 0.1]),
+        axes=np.eye(3),
+        settings={"seed": 0},
+    )
 
 
 def test_energy_at_returns_the_grid_value_at_every_grid_point():
@@ -74,13 +81,14 @@ def test_each_skill_starts_at_its_grid_point_inside_the_patch():
     (uv,) = _fitting((0.0, 0.0), [shape], bounds, 1)
     np.testing.assert_allclose(uv[0], (0.0, 0.0))
     assert np.all(uv >= -1e-12) and np.all(uv <= 0.1)
-    assert _fitting((0.05, 0.05), [shape * 10], bounds, 1) == []     # too big anywhere
+    assert _fitting((0.05, 0.05), [shape * 10], bounds, 1) == []  # too big anywhere
 
 
 @pytest.fixture(scope="module")
 def estimator():
-    cfg = TrainConfig(epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16,
-                      train_friction=None)
+    cfg = TrainConfig(
+        epochs=1, batch_size=32, lr=1e-3, device="cpu", filters=16, decoder_hidden=16, train_friction=None
+    )
     return train(make_frame(6, 150).assign(friction=0.4), cfg, progress=False).estimator
 
 
@@ -92,12 +100,27 @@ def test_built_map_holds_the_predicted_budget_of_the_skills_at_each_point(estima
 
 def test_heatmap_command_writes_the_picture_and_the_map(estimator, tmp_path, capsys):
     from tmskills.commands import heatmap as command
+
     estimator.save(tmp_path / "model.pt")
     parser = argparse.ArgumentParser()
     command.add_arguments(parser)
-    args = parser.parse_args(["--model", str(tmp_path), "--surface", "curved", "--out",
-                              str(tmp_path / "heat.png"), "--grid", "2", "2", "--skills-per-point",
-                              "1", "--duration", "1.5"])
+    args = parser.parse_args(
+        [
+            "--model",
+            str(tmp_path),
+            "--surface",
+            "curved",
+            "--out",
+            str(tmp_path / "heat.png"),
+            "--grid",
+            "2",
+            "2",
+            "--skills-per-point",
+            "1",
+            "--duration",
+            "1.5",
+        ]
+    )
     assert command.run(args) == 0
     assert (tmp_path / "heat.png").stat().st_size > 0
     assert EnergyMap.load(tmp_path / "heat.npz").energy_j["random"].shape == (2, 2)

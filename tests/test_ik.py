@@ -26,8 +26,7 @@ def numpy_ik(cell, pos, quat, q_start=None, iterations=200, tol=1e-6):
         err[:3] = np.asarray(pos) - data.site_xpos[cell.tcp_site]
         rot = data.site_xmat[cell.tcp_site].reshape(3, 3)
         e_rot = linalg.matmul(target_rot, rot.T)
-        err[3:] = 0.5 * np.array([e_rot[2, 1] - e_rot[1, 2], e_rot[0, 2] - e_rot[2, 0],
-                                  e_rot[1, 0] - e_rot[0, 1]])
+        err[3:] = 0.5 * np.array([e_rot[2, 1] - e_rot[1, 2], e_rot[0, 2] - e_rot[2, 0], e_rot[1, 0] - e_rot[0, 1]])
         if linalg.norm(err) < tol:
             break
         mujoco.mj_jacSite(model, data, jac[:3], jac[3:], cell.tcp_site)
@@ -56,4 +55,3 @@ def test_the_compiled_ik_gives_the_bits_of_the_numpy_one():
         theirs, their_residual = numpy_ik(cell, pos, quat, q_start=q_start, iterations=iterations)
         assert ours.tobytes() == theirs.tobytes() and residual == their_residual, k
     assert residual > 1e-3  # the last targets are out of reach
-

@@ -99,6 +99,7 @@ def test_the_same_skill_on_a_tilted_surface_has_the_same_features():
     """Rotating a whole skill (a wipe on a 15 degree incline instead of a table) changes
     nothing the estimator sees: gravity is compensated outside the tank."""
     from tmskills.cell.geometry import mat_to_quat, quat_mul
+
     _, skills = make_frame(1, 60, return_skills=True)
     sk = skills[0]
     c, s_ = np.cos(np.deg2rad(15)), np.sin(np.deg2rad(15))
@@ -107,8 +108,7 @@ def test_the_same_skill_on_a_tilted_surface_has_the_same_features():
     quat = np.array([quat_mul(q_tilt, q) for q in sk.quat])
     twist = np.hstack([sk.twist[:, :3] @ tilt.T, sk.twist[:, 3:] @ tilt.T])
     tilted = trajectory_features(sk.position_m @ tilt.T, quat, twist)
-    np.testing.assert_allclose(tilted, trajectory_features(sk.position_m, sk.quat, sk.twist),
-                               atol=1e-6)
+    np.testing.assert_allclose(tilted, trajectory_features(sk.position_m, sk.quat, sk.twist), atol=1e-6)
 
 
 def test_frame_and_skill_give_the_same_features_even_with_shuffled_rows():
@@ -152,7 +152,7 @@ def test_folded_network_predicts_what_the_weight_normed_one_does_to_a_microwatt(
     from tmskills.learn import EnergyEstimator
 
     net = _net(kind)
-    with torch.no_grad():   # move the weights off their initial norm, as training does
+    with torch.no_grad():  # move the weights off their initial norm, as training does
         for p in net.parameters():
             p.mul_(1.3)
     rng = np.random.default_rng(0)
@@ -160,8 +160,7 @@ def test_folded_network_predicts_what_the_weight_normed_one_does_to_a_microwatt(
     scaler = Scaler([0.0] * len(FEATURES), [0.05] * len(FEATURES), [5.0], [2.0], 1.1, 0.05)
     est = EnergyEstimator(net, scaler, ("f_d_n",))
     for skill, fast in zip(skills, est.predict_power(skills)):
-        x = torch.from_numpy(scaler.features(trajectory_features(skill.position_m, skill.quat,
-                                                                 skill.twist)))[None]
+        x = torch.from_numpy(scaler.features(trajectory_features(skill.position_m, skill.quat, skill.twist)))[None]
         with torch.no_grad():
             slow = scaler.decode(net(x, torch.zeros(1, 1)).double())[0].numpy()
         assert np.abs(fast - slow).max() < 1e-6
@@ -169,6 +168,7 @@ def test_folded_network_predicts_what_the_weight_normed_one_does_to_a_microwatt(
 
 def test_folding_leaves_the_trained_network_and_its_copies_weight_normed():
     import copy
+
     net = _net()
     net.folded()
     twin = copy.deepcopy(net)

@@ -44,8 +44,7 @@ def _self_validated(frame: pd.DataFrame) -> pd.DataFrame:
 @pytest.fixture(scope="module")
 def overfit():
     frame, skills = make_force_sweep(3, (2.0, 5.0, 8.0), 200)
-    cfg = TrainConfig(lr=3e-3, epochs=40, batch_size=32, dropout=0.0, friction_input=True,
-                      patience=40, device="cpu")
+    cfg = TrainConfig(lr=3e-3, epochs=40, batch_size=32, dropout=0.0, friction_input=True, patience=40, device="cpu")
     return train(_self_validated(frame), cfg, progress=False), frame, skills
 
 
@@ -62,8 +61,8 @@ def test_training_fits_a_small_dataset_to_near_zero_error(overfit):
     power = frame["power_w"].to_numpy()
     constant_mape = 100 * np.mean(np.abs(power - power.mean()) / (power + 3.0))
     best = result.history.loc[result.history["epoch"] == result.best_epoch].iloc[0]
-    assert best["val_loss"] < 0.3 * constant_mape          # MAPE on P + 3, %
-    assert best["val_mae_w"] < 0.3 * power.std()           # mean absolute error, W
+    assert best["val_loss"] < 0.3 * constant_mape  # MAPE on P + 3, %
+    assert best["val_mae_w"] < 0.3 * power.std()  # mean absolute error, W
     assert result.history["train_loss"].iloc[-1] < 0.3 * result.history["train_loss"].iloc[0]
 
 
@@ -71,7 +70,7 @@ def test_trained_estimator_spends_more_energy_when_pressing_harder(overfit):
     """The sweep's motions differ only in f_d, so the fit must have used it."""
     result, _, skills = overfit
     for motion in range(3):
-        totals = result.estimator.predict_energy(skills[3 * motion:3 * motion + 3])[1]
+        totals = result.estimator.predict_energy(skills[3 * motion : 3 * motion + 3])[1]
         assert np.all(np.diff(totals) > 0), totals
 
 
@@ -95,11 +94,10 @@ def test_windows_cover_every_step_and_mask_only_steps_without_full_history():
     assert window_offsets(250, 100, 10).tolist()[-1] == 150
     assert window_offsets(255, 100, 10).tolist()[-2:] == [150, 155]
     assert window_offsets(40, 100, 10).tolist() == [0]
-    items = [(np.ones((n, 12), np.float32), np.ones(1, np.float32), np.ones(n, np.float32))
-             for n in (40, 250)]
+    items = [(np.ones((n, 12), np.float32), np.ones(1, np.float32), np.ones(n, np.float32)) for n in (40, 250)]
     ws = WindowSet(items, window=100, stride=10, warmup_steps=42)
-    assert ws.mask[0].sum() == 40                      # short skill: padding masked out
-    assert ws.mask[1].all()                            # window at a skill's start: all scored
+    assert ws.mask[0].sum() == 40  # short skill: padding masked out
+    assert ws.mask[1].all()  # window at a skill's start: all scored
     assert ws.mask[2, :42].sum() == 0 and ws.mask[2, 42:].all()
     assert ws.labels[ws.starts[0] + torch.arange(100)][40:].eq(0).all()  # padding is zero
 
@@ -114,6 +112,7 @@ def test_training_is_deterministic_for_a_seed():
 def _validation_losses(monkeypatch, losses):
     """Make the validation pass report ``losses`` in turn (the first: the untrained network's)."""
     import importlib
+
     module = importlib.import_module("tmskills.learn.train")
     queue = iter(losses)
     monkeypatch.setattr(module, "_validate", lambda *args, **kwargs: (next(queue), 0.1))
@@ -150,8 +149,9 @@ def test_checkpoint_round_trip_gives_identical_predictions(run_dir):
         np.testing.assert_array_equal(a, b)
     resaved = out.parent / "resaved.pt"
     loaded.save(resaved)
-    np.testing.assert_array_equal(EnergyEstimator.load(resaved).predict_energy(skills)[1],
-                                  loaded.predict_energy(skills)[1])
+    np.testing.assert_array_equal(
+        EnergyEstimator.load(resaved).predict_energy(skills)[1], loaded.predict_energy(skills)[1]
+    )
 
 
 def test_energy_is_the_integral_of_power_from_zero(run_dir):
@@ -161,14 +161,19 @@ def test_energy_is_the_integral_of_power_from_zero(run_dir):
     energy, total = est.predict_energy(skills[0])
     assert energy[0] == 0.0 and total == energy[-1]
     np.testing.assert_allclose(energy, np.concatenate([[0], np.cumsum(power[1:]) * 0.01]), atol=1e-12)
-    np.testing.assert_allclose(energy_from_power(np.ones(5), np.arange(5) * 0.01), [0, .01, .02, .03, .04])
+    np.testing.assert_allclose(energy_from_power(np.ones(5), np.arange(5) * 0.01), [0, 0.01, 0.02, 0.03, 0.04])
 
 
 def test_a_batch_of_skills_of_different_lengths_predicts_each_as_alone(run_dir):
     _, result, skills = run_dir
     est = result.estimator
-    short = replace(skills[1], time_s=skills[1].time_s[:90], position_m=skills[1].position_m[:90],
-                    quat=skills[1].quat[:90], twist=skills[1].twist[:90])
+    short = replace(
+        skills[1],
+        time_s=skills[1].time_s[:90],
+        position_m=skills[1].position_m[:90],
+        quat=skills[1].quat[:90],
+        twist=skills[1].twist[:90],
+    )
     batch = est.predict_power([skills[0], short, skills[2]], batch_size=2)
     assert [len(p) for p in batch] == [250, 90, 250]
     np.testing.assert_allclose(batch[1], est.predict_power(short), atol=1e-6)
@@ -181,8 +186,7 @@ def test_frame_prediction_matches_skill_prediction_row_by_row(run_dir):
     frame = make_frame(6, 250)
     pred = result.estimator.predict_power_frame(frame.iloc[::-1])
     first = frame.index[frame["skill_id"] == skills[0].meta["skill_id"]]
-    np.testing.assert_allclose(pred.loc[first].to_numpy(), result.estimator.predict_power(skills[0]),
-                               atol=1e-6)
+    np.testing.assert_allclose(pred.loc[first].to_numpy(), result.estimator.predict_power(skills[0]), atol=1e-6)
 
 
 def test_desired_force_and_friction_change_the_untrained_estimators_prediction():
@@ -239,7 +243,7 @@ def test_checkpoint_with_other_input_features_is_refused_clearly(run_dir, tmp_pa
 
 NOT_CHECKPOINTS = {  # what a user may pass as --model by mistake
     "text": b"not a checkpoint",
-    "a CSV": b"t_s,power_w\n0.0,1.5\n",   # torch.load raised IndexError: a traceback before
+    "a CSV": b"t_s,power_w\n0.0,1.5\n",  # torch.load raised IndexError: a traceback before
     "random bytes": np.random.default_rng(0).bytes(3000),
     "an empty file": b"",
     "a zip of something else": None,
@@ -289,6 +293,7 @@ def test_configs_train_toml_holds_the_trainconfig_defaults():
 
 def test_train_command_reads_the_dataset_and_writes_the_run(monkeypatch, tmp_path, capsys):
     from tmskills.commands import train as command
+
     frame = make_frame(4, 150)
     fake = types.ModuleType("tmskills.data")
     fake.load_dataset = lambda path: frame
@@ -296,8 +301,22 @@ def test_train_command_reads_the_dataset_and_writes_the_run(monkeypatch, tmp_pat
     monkeypatch.setitem(sys.modules, "tmskills.data", fake)
     parser = argparse.ArgumentParser()
     command.add_arguments(parser)
-    args = parser.parse_args(["--data", "somewhere", "--out", str(tmp_path), "--epochs", "1",
-                              "--model", "gru", "--friction-input", "--quiet", "--device", "cpu"])
+    args = parser.parse_args(
+        [
+            "--data",
+            "somewhere",
+            "--out",
+            str(tmp_path),
+            "--epochs",
+            "1",
+            "--model",
+            "gru",
+            "--friction-input",
+            "--quiet",
+            "--device",
+            "cpu",
+        ]
+    )
     assert command.run(args) == 0
     ckpt = load_checkpoint(tmp_path / "model.pt")
     assert ckpt["model_config"]["kind"] == "gru" and ckpt["static_inputs"] == ["f_d_n", "friction"]
@@ -355,9 +374,11 @@ def test_nan_weights_missing_fields_and_wrong_shapes_are_one_line_errors(run_dir
     ckpt = torch.load(out / "model.pt", weights_only=True)
     name = next(iter(ckpt["state_dict"]))
     nan_weights = {**ckpt["state_dict"], name: torch.full_like(ckpt["state_dict"][name], float("nan"))}
-    cases = {"nan.pt": ({"state_dict": nan_weights}, "non-finite weights"),
-             "shape.pt": ({"model_config": {**ckpt["model_config"], "filters": 8}}, "does not fit"),
-             "fields.pt": ({"model_config": {**ckpt["model_config"], "layers": 9}}, "does not fit")}
+    cases = {
+        "nan.pt": ({"state_dict": nan_weights}, "non-finite weights"),
+        "shape.pt": ({"model_config": {**ckpt["model_config"], "filters": 8}}, "does not fit"),
+        "fields.pt": ({"model_config": {**ckpt["model_config"], "layers": 9}}, "does not fit"),
+    }
     for file, (changes, words) in cases.items():
         with pytest.raises(ValueError, match=words):
             EnergyEstimator.load(_tamper(out / "model.pt", tmp_path / file, **changes))
@@ -394,10 +415,13 @@ def test_nan_labels_stop_training_before_it_starts(tmp_path):
     assert not (tmp_path / "run" / "history.csv").exists()
 
 
-@pytest.mark.parametrize("column, value, words", [
-    ("split", "trian", "column split holds 'trian' for 1 skill(s) (synthetic-001)"),
-    ("friction", np.nan, "column friction holds NaN, inf or a value <= 0 for 1 skill(s) (synthetic-001)"),
-])
+@pytest.mark.parametrize(
+    "column, value, words",
+    [
+        ("split", "trian", "column split holds 'trian' for 1 skill(s) (synthetic-001)"),
+        ("friction", np.nan, "column friction holds NaN, inf or a value <= 0 for 1 skill(s) (synthetic-001)"),
+    ],
+)
 def test_an_unknown_split_or_a_nan_friction_is_refused_not_dropped(tmp_path, column, value, words):
     """A frame built in Python (load_dataset refuses such rows by shard): skill 1 would have
     left training without a word, in no split or at no friction."""
@@ -422,6 +446,7 @@ def test_a_diverging_training_stops_with_a_clear_error(monkeypatch, tmp_path):
     """A NaN loss (as a too-large learning rate gives) stops training; it used to write a NaN
     history and crash later with an IndexError."""
     import importlib
+
     module = importlib.import_module("tmskills.learn.train")
     monkeypatch.setattr(module, "train_epoch", lambda *args, **kwargs: float("nan"))
     with pytest.raises(ValueError, match="diverged at epoch 1"):
@@ -429,10 +454,20 @@ def test_a_diverging_training_stops_with_a_clear_error(monkeypatch, tmp_path):
     assert not (tmp_path / "model.pt").exists()
 
 
-@pytest.mark.parametrize("bad", [dict(kernel_size=0), dict(dilations=(0,)), dict(dilations=()),
-                                 dict(dropout=float("nan")), dict(decoder_hidden=0),
-                                 dict(epochs=0), dict(lr=float("inf")), dict(window=20),
-                                 dict(device="tpu")])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(kernel_size=0),
+        dict(dilations=(0,)),
+        dict(dilations=()),
+        dict(dropout=float("nan")),
+        dict(decoder_hidden=0),
+        dict(epochs=0),
+        dict(lr=float("inf")),
+        dict(window=20),
+        dict(device="tpu"),
+    ],
+)
 def test_impossible_training_settings_are_refused_up_front(bad):
     with pytest.raises(ValueError):
         TrainConfig(**bad)
@@ -445,7 +480,7 @@ def test_the_paper_preset_is_the_papers_recipe_and_the_default_is_the_tuned_one(
     assert (paper.kernel_size, list(paper.dilations), paper.filters, paper.window) == (4, [1, 2, 4], 64, 100)
     default = TrainConfig.load(config)
     assert (default.lr, default.lr_schedule, default.epochs) == (2e-3, "cosine", 30)
-    assert TrainConfig.load(config, preset="paper", lr=3e-4).lr == 3e-4   # a flag still wins
+    assert TrainConfig.load(config, preset="paper", lr=3e-4).lr == 3e-4  # a flag still wins
     with pytest.raises(UserError, match="no training preset 'nope'"):
         TrainConfig.load(config, preset="nope")
 
@@ -481,7 +516,7 @@ def test_train_fraction_trains_on_a_seeded_share_of_the_skills():
 def _scaler_with(ckpt, **changes):
     scaler = dict(ckpt["scaler"])
     for key, (index, value) in changes.items():
-        scaler[key] = value if index is None else [*scaler[key][:index], value, *scaler[key][index + 1:]]
+        scaler[key] = value if index is None else [*scaler[key][:index], value, *scaler[key][index + 1 :]]
     return scaler
 
 
@@ -490,17 +525,17 @@ FORGED = {
     "feature std 0": (lambda c: {"scaler": _scaler_with(c, feature_std=(0, 0.0))}, "feature_std"),
     "label std NaN": (lambda c: {"scaler": _scaler_with(c, label_std=(None, float("nan")))}, "label_std"),
     "static mean inf": (lambda c: {"scaler": _scaler_with(c, static_mean=(0, float("inf")))}, "static_mean"),
-    "label std 1e-300": (lambda c: {"scaler": _scaler_with(c, label_std=(None, 1e-300))},
-                         "scaler.label_std is 1e-300"),
-    "label mean 1e300": (lambda c: {"scaler": _scaler_with(c, label_mean=(None, 1e300))},
-                         "scaler.label_mean is 1e"),
-    "feature std 1e300": (lambda c: {"scaler": _scaler_with(c, feature_std=(3, 1e300))},
-                          r"scaler.feature_std\[3\] is 1e"),
-    "static std 1e-300": (lambda c: {"scaler": _scaler_with(c, static_std=(0, 1e-300))},
-                          "scaler.static_std is 1e-300"),
-    "scaler of another length": (lambda c: {"scaler": _scaler_with(c, feature_mean=(None, [0.0]),
-                                                                   feature_std=(None, [1.0]))},
-                                 "statistics for"),
+    "label std 1e-300": (lambda c: {"scaler": _scaler_with(c, label_std=(None, 1e-300))}, "scaler.label_std is 1e-300"),
+    "label mean 1e300": (lambda c: {"scaler": _scaler_with(c, label_mean=(None, 1e300))}, "scaler.label_mean is 1e"),
+    "feature std 1e300": (
+        lambda c: {"scaler": _scaler_with(c, feature_std=(3, 1e300))},
+        r"scaler.feature_std\[3\] is 1e",
+    ),
+    "static std 1e-300": (lambda c: {"scaler": _scaler_with(c, static_std=(0, 1e-300))}, "scaler.static_std is 1e-300"),
+    "scaler of another length": (
+        lambda c: {"scaler": _scaler_with(c, feature_mean=(None, [0.0]), feature_std=(None, [1.0]))},
+        "statistics for",
+    ),
     "scaler fields missing": (lambda c: {"scaler": {"feature_mean": [0.0]}}, "scaler"),
     "static_inputs a number": (lambda c: {"static_inputs": 5}, "static_inputs must be a list"),
     "dt_s a string": (lambda c: {"dt_s": "fast"}, "dt_s must be a number"),
@@ -515,8 +550,7 @@ def test_a_checkpoint_forged_past_its_checksum_is_refused_in_one_line(run_dir, t
     """A scaler with std 0 or NaN would make every prediction NaN without a word."""
     out, _, _ = run_dir
     change, words = FORGED[case]
-    bad = _tamper(out / "model.pt", tmp_path / "forged.pt",
-                  **change(torch.load(out / "model.pt", weights_only=True)))
+    bad = _tamper(out / "model.pt", tmp_path / "forged.pt", **change(torch.load(out / "model.pt", weights_only=True)))
     with pytest.raises(UserError, match=words) as info:
         EnergyEstimator.load(bad)
     assert "\n" not in str(info.value) and str(bad) in str(info.value)

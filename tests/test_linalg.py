@@ -30,10 +30,10 @@ def test_products_and_solves_match_numpy_in_every_shape_the_code_uses():
     M = rng.normal(size=(7, 6, 8))
     spd = M @ np.swapaxes(M, 1, 2) + 1e-4 * np.eye(6)
     b, many = rng.normal(size=(7, 6)), rng.normal(size=(6, 7))
-    np.testing.assert_allclose(linalg.solve_spd(spd, b), np.linalg.solve(spd, b[..., None])[..., 0],
-                               rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(linalg.solve_spd(spd[0], many), np.linalg.solve(spd[0], many),
-                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        linalg.solve_spd(spd, b), np.linalg.solve(spd, b[..., None])[..., 0], rtol=1e-9, atol=1e-12
+    )
+    np.testing.assert_allclose(linalg.solve_spd(spd[0], many), np.linalg.solve(spd[0], many), rtol=1e-9, atol=1e-12)
 
 
 def test_symmetric_eigen_finds_a_planes_normal_as_the_svd_does():

@@ -29,6 +29,7 @@ def stub_predictor(normal_wipe_power):
 
     def predict_power(skill):
         return np.interp(np.linspace(0, 1, len(skill)), np.linspace(0, 1, len(power)), power)
+
     return predict_power
 
 
@@ -36,24 +37,27 @@ def test_schedule_never_fills_the_tank_beyond_the_margin_over_the_predicted_next
     # Physical fact: without refill, right after an injection the tank holds at most
     # (1 + margin) * max(e_k, 0) + eps -- or what it already held; the schedule adds nothing more.
     rng = np.random.default_rng(0)
-    step_energy_j = rng.normal(0.002, 0.003, 300)          # some steps predict refunds (< 0)
+    step_energy_j = rng.normal(0.002, 0.003, 300)  # some steps predict refunds (< 0)
     schedule = EnergySchedule(step_energy_j, margin=0.1, refill_factor=0.0, refill_floor_j=0.0)
     tank_j = schedule.epsilon_j
     for k in range(1, 300):
-        info = {"tank_energy": tank_j, "energy_drawn": rng.uniform(-0.001, 0.01),
-                "contact": True, "valve_closed_steps": int(rng.integers(0, 3))}
+        info = {
+            "tank_energy": tank_j,
+            "energy_drawn": rng.uniform(-0.001, 0.01),
+            "contact": True,
+            "valve_closed_steps": int(rng.integers(0, 3)),
+        }
         after_j = tank_j + schedule.inject_j(k, info)
         limit_j = 1.1 * max(step_energy_j[k], 0.0) + schedule.epsilon_j
         assert after_j <= max(tank_j, limit_j) + 1e-12
-        assert after_j >= min(limit_j, tank_j + 1.0) - 1e-12   # and it does top up to the need
+        assert after_j >= min(limit_j, tank_j + 1.0) - 1e-12  # and it does top up to the need
         tank_j = max(0.0, after_j - rng.uniform(0.0, 1.5) * after_j)
 
 
 def test_refill_on_demand_is_bounded_and_never_feeds_a_lost_contact():
     # Physical fact: a step that drew more than predicted is topped up by at most
     # min(refill_factor * e_k + floor, cap) J, and not at all once contact was made and lost.
-    schedule = EnergySchedule(np.full(50, 0.003), refill_factor=1.0, refill_floor_j=0.001,
-                              refill_cap_j=0.002)
+    schedule = EnergySchedule(np.full(50, 0.003), refill_factor=1.0, refill_floor_j=0.001, refill_cap_j=0.002)
     greedy = {"tank_energy": 0.0, "energy_drawn": 1.0, "contact": True, "valve_closed_steps": 10}
     assert schedule.inject_j(1, greedy) == pytest.approx(1.1 * 0.003 + schedule.epsilon_j + 0.002)
     assert schedule.inject_j(2, greedy) <= schedule.bound_j(2) + 1e-12
@@ -67,13 +71,19 @@ def test_schedule_queries_change_nothing_and_only_injecting_advances_the_rollout
     queried = EnergySchedule(np.full(50, 0.003))
     touch = {"tank_energy": 0.0, "energy_drawn": 0.01, "contact": True, "valve_closed_steps": 0}
     off = dict(touch, contact=False)
+
     def state(s):
         return {key: value for key, value in vars(s).items() if not isinstance(value, np.ndarray)}
 
     for k, info in enumerate((touch, touch, off, off, touch), start=1):
         before = state(queried)
-        asked = [queried.target_j(k, info), queried.target_j(k, info), queried.predicted_j(k),
-                 queried.bound_j(k), queried.target_j(k, info)]
+        asked = [
+            queried.target_j(k, info),
+            queried.target_j(k, info),
+            queried.predicted_j(k),
+            queried.bound_j(k),
+            queried.target_j(k, info),
+        ]
         assert asked[0] == asked[1] == asked[4] and state(queried) == before
         assert queried.inject_j(k, info) == schedule.inject_j(k, info)
     assert (queried.refilled_j, queried.refill_steps) == (schedule.refilled_j, schedule.refill_steps)
@@ -91,15 +101,14 @@ def test_reset_begins_a_rollout_whose_approach_may_be_refilled_again():
     assert schedule.target_j(1, approach) == fresh and schedule.refill_steps == 0
 
 
-def test_schedule_in_the_environment_keeps_the_tank_at_the_predicted_need(normal_wipe_power,
-                                                                         stub_predictor):
+def test_schedule_in_the_environment_keeps_the_tank_at_the_predicted_need(normal_wipe_power, stub_predictor):
     # Physical fact: executed with the schedule, the tank never holds more (after injection)
     # than the bound of its docstring, a few mJ -- against the 200 J of an ample tank.
     skill, _ = normal_wipe_power
     schedule = EnergySchedule.from_power(stub_predictor(skill), skill.dt_s)
     trace = execute_skill(WipingEnv("planar", 0.4), skill, schedule)
     k = np.arange(1, trace.steps)
-    before = trace.tank_energy_j[k - 1]                      # what step k - 1 left in the tank
+    before = trace.tank_energy_j[k - 1]  # what step k - 1 left in the tank
     after = before + trace.energy_injected_j[k]
     limit = np.maximum(before, [schedule.bound_j(i) for i in k])
     assert np.all(after <= limit + 1e-12)
@@ -170,10 +179,18 @@ def test_experiment_summaries_have_the_documented_keys(stub_predictor):
     for row in tracking.summary.values():
         assert {"force_rmse", "contact_ratio", "completed", "force_rmse_std"} <= set(row)
     for row in loss.summary.values():
-        assert {"fall_cm", "fall_beyond_cm", "peak_force_n", "hit", "fall_cm_std", "hit_rate",
-                "halted", "halt_after_loss_ms"} <= set(row)
+        assert {
+            "fall_cm",
+            "fall_beyond_cm",
+            "peak_force_n",
+            "hit",
+            "fall_cm_std",
+            "hit_rate",
+            "halted",
+            "halt_after_loss_ms",
+        } <= set(row)
         assert isinstance(row["hit"], bool)
-    assert loss.summary["high"]["fall_cm"] > 5.0          # the ample tank lets the arm fall
+    assert loss.summary["high"]["fall_cm"] > 5.0  # the ample tank lets the arm fall
     json.dumps({"tracking": tracking.summary, "contact_loss": loss.summary, "paper": ex.PAPER})
 
 
@@ -200,14 +217,36 @@ def stub_run(monkeypatch, tmp_path, stub_predictor):
 
 def test_safety_command_prints_one_json_object(stub_run, capsys):
     from tmskills import cli
+
     tmp_path = stub_run
-    assert cli.main(["safety", "--model", str(tmp_path), "--seeds", "1", "--duration", "1.5",
-                     "--scenarios", "dropoff_12cm", "sinking", "--ordinary", "1", "--noise", "1",
-                     "--latency", "10", "--json"]) == 0
+    assert (
+        cli.main(
+            [
+                "safety",
+                "--model",
+                str(tmp_path),
+                "--seeds",
+                "1",
+                "--duration",
+                "1.5",
+                "--scenarios",
+                "dropoff_12cm",
+                "sinking",
+                "--ordinary",
+                "1",
+                "--noise",
+                "1",
+                "--latency",
+                "10",
+                "--json",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert set(out["tracking"]) == set(ex.BUDGETS) and set(out["contact_loss"]) == set(ex.BUDGETS)
     assert set(out["scenarios"]) == {"dropoff_12cm", "sinking"}
-    assert out["config"]["schedule"]["margin"] == pytest.approx(0.08)   # --margin auto
+    assert out["config"]["schedule"]["margin"] == pytest.approx(0.08)  # --margin auto
     assert out["ordinary"]["learned"]["false_stops"] == 0
     assert set(out["held_energy_mj"]) == set(ex.BUDGETS)
     assert out["scenarios"]["sinking"]["learned"]["halted"]
@@ -221,13 +260,28 @@ def test_safety_command_prints_one_json_object(stub_run, capsys):
 def test_the_safety_library_call_returns_what_the_command_prints(stub_run, capsys):
     from tmskills import cli
     from tmskills.morph import suite
-    flags = ["--seeds", "1", "--duration", "1.5", "--scenarios", "dropoff_12cm", "--ordinary", "0",
-             "--noise", "--latency", "--margin", "0.1", "--json"]
+
+    flags = [
+        "--seeds",
+        "1",
+        "--duration",
+        "1.5",
+        "--scenarios",
+        "dropoff_12cm",
+        "--ordinary",
+        "0",
+        "--noise",
+        "--latency",
+        "--margin",
+        "0.1",
+        "--json",
+    ]
     assert cli.main(["safety", "--model", str(stub_run), *flags]) == 0
     printed = json.loads(capsys.readouterr().out)
-    config = suite.SafetyConfig(seeds=1, duration_s=1.5, scenarios=("dropoff_12cm",), ordinary=0,
-                                noise_n=(), latency_ms=(), margin=0.1)
-    returned = json.loads(json.dumps(suite.run_safety(stub_run, config)))   # no pictures
+    config = suite.SafetyConfig(
+        seeds=1, duration_s=1.5, scenarios=("dropoff_12cm",), ordinary=0, noise_n=(), latency_ms=(), margin=0.1
+    )
+    returned = json.loads(json.dumps(suite.run_safety(stub_run, config)))  # no pictures
     assert returned["plots"] == [] and printed["plots"]
     assert set(returned) == set(printed)
     for key in set(printed) - {"plots", "wall_s"}:
@@ -237,6 +291,7 @@ def test_the_safety_library_call_returns_what_the_command_prints(stub_run, capsy
 def test_safety_config_refuses_an_unknown_scenario():
     from tmskills.errors import UserError
     from tmskills.morph import suite
+
     with pytest.raises(UserError, match="unknown scenarios"):
         suite.SafetyConfig(scenarios=("dropoff_12cm", "cliff"))
 

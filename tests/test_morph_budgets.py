@@ -66,8 +66,9 @@ def test_an_unknown_budget_name_lists_the_known_ones():
 
 def test_a_schedule_registered_in_one_line_runs_in_the_contact_loss_experiment(top_up):
     # Its watch halts the fall off the edge, as the learned schedule's does.
-    result = ex.run_scenario("dropoff_12cm", predict_power, (0,), names=(top_up, "high"),
-                             skill_fn=lambda s: ex.contact_loss_skill(s, LINE_M))
+    result = ex.run_scenario(
+        "dropoff_12cm", predict_power, (0,), names=(top_up, "high"), skill_fn=lambda s: ex.contact_loss_skill(s, LINE_M)
+    )
     assert set(result.summary) == {top_up, "high"}
     assert result.summary[top_up]["halted"] and not result.summary["high"]["halted"]
     assert top_up in ex.budgets(ex.contact_loss_skill(0, LINE_M), 0.4, predict_power)  # one of all

@@ -36,6 +36,7 @@ def stub_predictor():
 
     def predict_power(s):
         return np.interp(np.linspace(0, 1, len(s)), np.linspace(0, 1, len(power)), power)
+
     return predict_power
 
 
@@ -57,10 +58,10 @@ def test_halt_shuts_the_valve_for_good_and_the_tank_keeps_its_energy():
         assert np.array_equal(env.controller.last_wrench, np.zeros(6))
     assert info["tank_energy"] == pytest.approx(tank_j + 30 * 0.01, abs=1e-12)
     assert info["halted_at_s"] == pytest.approx(0.51)
-    assert env.controller.state[0] == 0.0                      # the force integral
+    assert env.controller.state[0] == 0.0  # the force integral
     assert abs(env.data.site_xpos[env.cell.tcp_site, 2] - z0) < 2e-3
     env.reset(seed=0)
-    assert not env.controller.halted                           # only a reset lifts it
+    assert not env.controller.halted  # only a reset lifts it
 
 
 def test_an_armed_watch_that_never_fires_leaves_the_rollout_bit_for_bit(stub_predictor):
@@ -69,9 +70,8 @@ def test_an_armed_watch_that_never_fires_leaves_the_rollout_bit_for_bit(stub_pre
     env = WipingEnv("curved", 0.4, record_ticks=True)
     schedule = EnergySchedule.from_power(stub_predictor(skill), skill.dt_s)
     watched = execute_skill(env, skill, tank_energy_j=schedule.epsilon_j, injection=schedule)
-    plain = execute_skill(env, skill, tank_energy_j=schedule.epsilon_j, injection=schedule,
-                          contact_watch=None)
-    assert watched.halted_at_s is None and not watched.ticks.halted.any()   # no false stop
+    plain = execute_skill(env, skill, tank_energy_j=schedule.epsilon_j, injection=schedule, contact_watch=None)
+    assert watched.halted_at_s is None and not watched.ticks.halted.any()  # no false stop
     for name in ("pos", "wrench", "power_w", "tank_energy_j", "energy_injected_j"):
         assert np.array_equal(getattr(watched, name), getattr(plain, name)), name
 
@@ -89,14 +89,16 @@ def test_the_watch_stops_the_fall_off_the_edge_within_millimetres(stub_predictor
         trace = execute_skill(env, skill, tank_energy_j=schedule.epsilon_j, injection=schedule)
         rows[name] = ex.contact_loss_metrics(trace, plane)
         rows[name]["injected_after_halt"] = (
-            trace.energy_injected_j[np.searchsorted(trace.time_s, trace.halted_at_s) + 1:].sum()
-            if trace.halted_at_s is not None else None)
+            trace.energy_injected_j[np.searchsorted(trace.time_s, trace.halted_at_s) + 1 :].sum()
+            if trace.halted_at_s is not None
+            else None
+        )
     watched, unwatched = rows["watch"], rows["none"]
     assert watched["halted"] and watched["lost_at_s"] is not None
     assert 0 <= watched["halt_after_loss_ms"] <= 30
     assert watched["fall_beyond_cm"] < 0.2 and not watched["hit"]
-    assert watched["injected_after_halt"] == 0.0          # stops injecting
-    assert abs(watched["descent_at_end_cm_s"]) < 0.05     # and the arm stays where it stopped
+    assert watched["injected_after_halt"] == 0.0  # stops injecting
+    assert abs(watched["descent_at_end_cm_s"]) < 0.05  # and the arm stays where it stopped
     assert not unwatched["halted"] and unwatched["fall_beyond_cm"] > 2.0
 
 
@@ -116,10 +118,10 @@ def test_watch_latency_is_counted_in_ticks():
     for latency in (0, 7):
         watch = ContactWatch(latency_ticks=latency)
         env.reset(options={"skill": skill, "tank_energy_j": 1.0, "contact_watch": watch})
-        for _ in range(90):                      # past the approach and the force ramp: armed
+        for _ in range(90):  # past the approach and the force ramp: armed
             env.step(np.zeros(8))
-        env.controller.params[ufic.P_WATCH_FORCE] = 10.0   # threshold 10 f_d: the rule holds ...
-        env.controller.params[ufic.P_WATCH_SPEED] = -1.0   # ... whatever the speed
+        env.controller.params[ufic.P_WATCH_FORCE] = 10.0  # threshold 10 f_d: the rule holds ...
+        env.controller.params[ufic.P_WATCH_SPEED] = -1.0  # ... whatever the speed
         env.step(np.zeros(8))
         halted = np.flatnonzero(env.last_ticks.halted)
         assert halted[0] == watch.ticks - 1 + latency
@@ -140,25 +142,31 @@ def test_the_watch_margins_are_read_from_the_rule_that_ran():
         y += a * (f - y)
         filtered.append(y)
     halt = int(np.flatnonzero(tk.halted)[0])
-    assert np.array_equal(tk.watch_force_n[:halt + 1], filtered[:halt + 1])
+    assert np.array_equal(tk.watch_force_n[: halt + 1], filtered[: halt + 1])
     touched = int(np.flatnonzero(tk.force_n > gains.contact_force_n)[0])
     ramp_done = touched + round(gains.force_ramp_s / PHYSICS_TICK_S)
     armed = int(np.flatnonzero(tk.watch_armed)[0])
     reached = np.flatnonzero(tk.watch_force_n[ramp_done:] >= watch.arm_fraction * f_d)
     assert armed == ramp_done + int(reached[0])
     rule = (tk.watch_force_n < watch.force_fraction * f_d) & (tk.watch_speed_m_s > watch.speed_m_s)
-    assert rule[halt - watch.ticks + 1:halt + 1].all() and not rule[halt - watch.ticks]
+    assert rule[halt - watch.ticks + 1 : halt + 1].all() and not rule[halt - watch.ticks]
     margins = ex.watch_margins(trace, watch)
     assert margins["min_force_ratio"] == tk.watch_force_n[armed:halt].min() / f_d
-    assert margins["longest_rule_ticks"] == watch.ticks - 1        # the last one is the halt's tick
+    assert margins["longest_rule_ticks"] == watch.ticks - 1  # the last one is the halt's tick
     unwatched = execute_skill(env, ex.contact_loss_skill(0, LINE_M), tank_energy_j=200.0, contact_watch=None)
-    assert not unwatched.ticks.watch_armed.any()                   # no watch ran: no margins
+    assert not unwatched.ticks.watch_armed.any()  # no watch ran: no margins
     assert ex.watch_margins(unwatched, watch)["min_force_ratio"] is None
 
 
 def test_contact_watch_refuses_nonsense():
-    for bad in ({"force_fraction": 0.0}, {"force_fraction": 0.9}, {"ticks": 0}, {"ticks": 1.5},
-                {"speed_m_s": float("nan")}, {"latency_ticks": -1}):
+    for bad in (
+        {"force_fraction": 0.0},
+        {"force_fraction": 0.9},
+        {"ticks": 0},
+        {"ticks": 1.5},
+        {"speed_m_s": float("nan")},
+        {"latency_ticks": -1},
+    ):
         with pytest.raises(ValueError):
             ContactWatch(**bad)
     env = WipingEnv("planar", 0.4)
@@ -170,10 +178,10 @@ def test_contact_watch_refuses_nonsense():
 def test_the_hole_and_the_drops_are_surfaces_as_data():
     hole = get_surface("planar_hole")
     assert hole.covers(0.0, -0.05) and not hole.covers(0.0, 0.04) and hole.covers(0.0, 0.1)
-    assert hole.covers(0.12, 0.04)                       # beside the hole
+    assert hole.covers(0.12, 0.04)  # beside the hole
     cell = build_cell(hole)
-    assert len(cell.surface_geoms) == 4                  # before, after, left and right of it
-    assert get_surface("planar_dropoff").board_drop_m == 0.12   # the paper's, unchanged
+    assert len(cell.surface_geoms) == 4  # before, after, left and right of it
+    assert get_surface("planar_dropoff").board_drop_m == 0.12  # the paper's, unchanged
     assert get_surface("planar_dropoff_5cm").board_drop_m == 0.05
     assert get_surface("planar_dropoff_30cm").board_drop_m == 0.30
     drop = get_surface("planar_sinking").drop
@@ -210,7 +218,7 @@ def test_injected_energy_never_exceeds_the_documented_bound(stub_predictor):
     k = np.arange(1, trace.steps)
     inject, tank = trace.energy_injected_j[k], trace.tank_energy_j[k - 1]
     bound = np.array([schedule.bound_j(i) for i in k])
-    halted = k - 1 >= np.searchsorted(trace.time_s, trace.halted_at_s)   # step k - 1 ended halted
+    halted = k - 1 >= np.searchsorted(trace.time_s, trace.halted_at_s)  # step k - 1 ended halted
     assert np.all(inject >= 0.0) and np.all(inject <= np.maximum(0.0, bound - tank) + 1e-12)
     assert halted.any() and np.all(inject[halted] == 0.0)
     assert schedule.refill_steps > 0 and schedule.refilled_j > 0.0
@@ -230,11 +238,12 @@ class _Scaled:
 def test_split_conformal_bound_is_the_right_order_statistic_and_reads_no_test_split():
     frame = make_frame(60, 120, splits=("val", "val", "test"))
     ids = sorted(frame["skill_id"].unique())
-    factors = {i: 1.0 / (1.0 + 0.01 * k) for k, i in enumerate(ids)}   # ratio_i = 1 + 0.01 k
-    frame.loc[frame["split"] == "test", "power_w"] = np.nan            # test is never read
+    factors = {i: 1.0 / (1.0 + 0.01 * k) for k, i in enumerate(ids)}  # ratio_i = 1 + 0.01 k
+    frame.loc[frame["split"] == "test", "power_w"] = np.nan  # test is never read
     c = cal.calibrate(_Scaled(factors), frame, 0.9)
-    scores = np.sort([1 + 0.01 * k for k, i in enumerate(ids)
-                      if frame.loc[frame["skill_id"] == i, "split"].iloc[0] == "val"])
+    scores = np.sort(
+        [1 + 0.01 * k for k, i in enumerate(ids) if frame.loc[frame["skill_id"] == i, "split"].iloc[0] == "val"]
+    )
     n = len(scores)
     assert c.n_skills == n == 40
     assert c.ratio_bound == pytest.approx(scores[int(np.ceil((n + 1) * 0.9)) - 1])
@@ -245,7 +254,7 @@ def test_split_conformal_bound_is_the_right_order_statistic_and_reads_no_test_sp
     # Training-conditional: with n = 87 at 95 %, P(coverage < 95 %) is 0.18 for k = 85 and
     # 0.064 for k = 86, so 90 % confidence needs the 86th smallest score.
     many = np.arange(87, dtype=float)
-    assert cal.conformal_bound(many, 0.95) == 83.0          # k = ceil(88 * 0.95) = 84
+    assert cal.conformal_bound(many, 0.95) == 83.0  # k = ceil(88 * 0.95) = 84
     assert cal.conformal_bound(many, 0.95, confidence=0.9) == 85.0
 
 
@@ -259,8 +268,9 @@ def test_calibration_round_trips_through_the_checkpoint_and_belongs_to_its_weigh
     path = tmp_path / "model.pt"
     _estimator().save(path)
     assert cal.load_calibration(path) is None
-    c = cal.Calibration(0.95, 1.0745, tuple(np.linspace(0.9, 1.1, 30)), frictions=(0.4,),
-                        surfaces=("curved",), manifest_hash="abc")
+    c = cal.Calibration(
+        0.95, 1.0745, tuple(np.linspace(0.9, 1.1, 30)), frictions=(0.4,), surfaces=("curved",), manifest_hash="abc"
+    )
     before = load_checkpoint(path)
     cal.save_calibration(path, c)
     assert cal.load_calibration(path) == c
@@ -282,15 +292,17 @@ def test_margin_auto_without_a_calibration_is_a_clear_error(tmp_path, capsys):
 
 def test_calibrate_command_writes_the_bound_into_the_checkpoint(monkeypatch, tmp_path, capsys):
     import tmskills.data as data
+
     _estimator().save(tmp_path / "model.pt")
     frame = make_frame(60, 120, splits=("val", "val", "test")).assign(surface="curved", friction=0.4)
     monkeypatch.setattr(data, "load_dataset", lambda path, splits=None: frame[frame["split"].isin(splits)])
     monkeypatch.setattr(data, "manifest_of", lambda path: {"config_hash": "cafe"})
-    monkeypatch.setattr(EnergyEstimator, "predict_power_frame",
-                        lambda self, df: df["power_w"] / 1.05)     # ratio 1.05 on every skill
+    monkeypatch.setattr(
+        EnergyEstimator, "predict_power_frame", lambda self, df: df["power_w"] / 1.05
+    )  # ratio 1.05 on every skill
     assert cli.main(["calibrate", "--model", str(tmp_path), "--data", "somewhere", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["test_n_skills"] == 20 and out["test_coverage"] == 1.0   # reported, not fitted on
+    assert out["test_n_skills"] == 20 and out["test_coverage"] == 1.0  # reported, not fitted on
     c = cal.load_calibration(tmp_path / "model.pt")
     assert c.n_skills == 40 and c.ratio_bound == pytest.approx(1.05) and c.manifest_hash == "cafe"
     assert cli.main(["calibrate", "--model", str(tmp_path), "--data", "x", "--level", "1.5"]) == 2
@@ -332,6 +344,7 @@ def test_a_fixed_margin_beyond_a_thousand_percent_is_refused(capsys, tmp_path, m
 def test_a_calibration_on_labels_no_model_predicts_is_refused_not_stored(monkeypatch, tmp_path, capsys):
     """Labels of 1e30 W (beyond any dataset's check) give a bound of 1e30: not a calibration."""
     import tmskills.data as data
+
     _estimator().save(tmp_path / "model.pt")
     frame = make_frame(60, 120, splits=("val", "val", "test")).assign(surface="curved", friction=0.4)
     monkeypatch.setattr(data, "load_dataset", lambda path, splits=None: frame[frame["split"].isin(splits)])

@@ -7,9 +7,11 @@ from numba import njit
 
 from tmskills import mujoco_c as mjc
 
-PENDULUM = ('<mujoco><worldbody><body><joint type="hinge" axis="0 1 0"/>'
-            '<geom type="capsule" size=".05" fromto="0 0 0 0 0 -1"/><site pos="0 0 -1"/></body>'
-            '</worldbody></mujoco>')
+PENDULUM = (
+    '<mujoco><worldbody><body><joint type="hinge" axis="0 1 0"/>'
+    '<geom type="capsule" size=".05" fromto="0 0 0 0 0 -1"/><site pos="0 0 -1"/></body>'
+    "</worldbody></mujoco>"
+)
 
 
 class _Lib:

@@ -78,7 +78,7 @@ def test_twist_is_the_derivative_of_the_poses():
     rot_next = np.array([quat_to_mat(q) for q in skill.quat[2:]])
     rot_prev = np.array([quat_to_mat(q) for q in skill.quat[:-2]])
     omega = skill.twist[mid, 3:]
-    assert np.abs(omega).max() > 0.01                          # the tool does turn
+    assert np.abs(omega).max() > 0.01  # the tool does turn
     # R_next ~ (I + [w]x 2dt) R_prev to first order.
     skew = np.zeros((len(omega), 3, 3))
     skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -omega[:, 2], omega[:, 1], -omega[:, 0]
@@ -114,6 +114,7 @@ def envs():
         if surface not in cache:
             cache[surface] = WipingEnv(surface=surface, friction=0.4)
         return cache[surface]
+
     return get
 
 

@@ -17,11 +17,11 @@ from tmskills.envs.pool import MAX_ENVS, NAN_ACTION, PoolVectorEnv, pool_vec_env
 IDS = ["tmskills/Wiping-v0", "tmskills/WipeDirt-v1", "tmskills/TankSchedule-v1"]
 # Short episodes, so a few dozen steps cross the autoreset; F/T noise and latency drawn per
 # episode on the tasks (the generator's draws must follow the single env's exactly).
-KWARGS = {"tmskills/Wiping-v0": {"max_episode_steps": 7, "ft_noise_n": 0.2},
-          "tmskills/WipeDirt-v1": {"max_episode_steps": 4, "ft_noise_range_n": (0.0, 0.5),
-                                   "latency_range_steps": (0, 1)},
-          "tmskills/TankSchedule-v1": {"max_episode_steps": 9, "n_skills": 3,
-                                       "ft_noise_range_n": (0.0, 0.5)}}
+KWARGS = {
+    "tmskills/Wiping-v0": {"max_episode_steps": 7, "ft_noise_n": 0.2},
+    "tmskills/WipeDirt-v1": {"max_episode_steps": 4, "ft_noise_range_n": (0.0, 0.5), "latency_range_steps": (0, 1)},
+    "tmskills/TankSchedule-v1": {"max_episode_steps": 9, "n_skills": 3, "ft_noise_range_n": (0.0, 0.5)},
+}
 
 
 def _actions(space, n_steps, n_envs, env_id):
@@ -46,8 +46,7 @@ def _assert_info_equal(infos, i, info):
 
 
 def _pool(env_id, n=3, **kwargs):
-    return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point",
-                        **{**KWARGS[env_id], **kwargs})
+    return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **{**KWARGS[env_id], **kwargs})
 
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
@@ -126,6 +125,7 @@ def test_the_compiled_step_is_the_python_step(surface, noise):
     observation, reward, flag, info value and the stats, bit for bit."""
     from tmskills.envs.wiping import WipingEnv
     from tmskills.skills.planner import line_across_centre
+
     skill = line_across_centre(surface)
     fast, slow = (WipingEnv(surface, ft_noise_n=noise) for _ in range(2))
     for env in (fast, slow):
@@ -154,6 +154,7 @@ def test_a_compiled_steps_stats_follow_a_reset():
     """The stats of a compiled step are built from the step count: after an episode of one
     step and a reset, the next step's stats are there (not the reset's None)."""
     from tmskills.envs.wiping import WipingEnv
+
     env = WipingEnv()
     for _ in range(2):
         env.reset(seed=0)
@@ -165,16 +166,16 @@ def test_advance_periods_after_a_halt_records_the_halt_as_period_by_period():
     """advance_periods' bookkeeping said once for its periods: the halt's time, the count, the
     desired pose and the stats are those of advance period by period."""
     from tmskills.envs.wiping import WipingEnv
+
     one, twin = WipingEnv(), WipingEnv()
     for env in (one, twin):
         env.reset(seed=1)
         env.step(np.zeros(8))
         env.halt()
     n = one.substeps * 4
-    ref = (np.repeat(one._ref_pos[:1], n, 0), np.repeat(one._ref_quat[:1], n, 0), np.zeros((n, 6)),
-           np.full(n, 5.0))
+    ref = (np.repeat(one._ref_pos[:1], n, 0), np.repeat(one._ref_quat[:1], n, 0), np.zeros((n, 6)), np.full(n, 5.0))
     stats, _, _ = one.advance_periods(*ref, 4)
-    twin_stats = [twin.advance(*(r[k * 10:(k + 1) * 10] for r in ref))[0] for k in range(4)]
+    twin_stats = [twin.advance(*(r[k * 10 : (k + 1) * 10] for r in ref))[0] for k in range(4)]
     assert stats == twin_stats and one.last_stats == twin.last_stats
     assert one._halted_at_s == twin._halted_at_s == pytest.approx(0.02)
     assert one._time_s() == twin._time_s()
@@ -200,8 +201,7 @@ def test_the_pools_info_merge_is_gymnasiums_env_by_env(env_id):
         for key, want in reference.items():
             got = merged[key]
             assert got.dtype == want.dtype and got.shape == want.shape, key
-            assert all(np.array_equal(g, w) if isinstance(w, np.ndarray) else g == w
-                       for g, w in zip(got, want)), key
+            assert all(np.array_equal(g, w) if isinstance(w, np.ndarray) else g == w for g, w in zip(got, want)), key
     envs.close()
 
 
@@ -211,13 +211,15 @@ def test_a_new_process_loads_the_compiled_steps_from_numbas_cache():
     whose cache key changes from process to process: seconds on every first step)."""
     import subprocess
     import sys
-    code = ("import numpy as np; from tmskills.envs import periods, pool; from tmskills.tasks import WipeDirtEnv; "
-            "from tmskills.envs.wiping import WipingEnv; e = WipeDirtEnv(); e.reset(seed=0); "
-            "e.step(np.zeros(3, np.float32)); w = WipingEnv(); w.reset(seed=0); w.step(np.zeros(8)); "
-            "print(sum(periods.run_periods.stats.cache_misses.values()) + "
-            "sum(pool.run_lane.stats.cache_misses.values()))")
-    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-            for _ in range(2)]
+
+    code = (
+        "import numpy as np; from tmskills.envs import periods, pool; from tmskills.tasks import WipeDirtEnv; "
+        "from tmskills.envs.wiping import WipingEnv; e = WipeDirtEnv(); e.reset(seed=0); "
+        "e.step(np.zeros(3, np.float32)); w = WipingEnv(); w.reset(seed=0); w.step(np.zeros(8)); "
+        "print(sum(periods.run_periods.stats.cache_misses.values()) + "
+        "sum(pool.run_lane.stats.cache_misses.values()))"
+    )
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True) for _ in range(2)]
     assert runs[1].stdout.split()[-1] == "0", runs[1].stdout
 
 
@@ -225,8 +227,8 @@ def test_the_compiled_square_is_pythons():
     """Python's ``x ** 2`` (the reward's force term) is the C library's pow, which differs from
     x * x in the last bit now and then: the compiled step calls that pow."""
     x = np.random.default_rng(0).uniform(-30, 30, 20000)
-    assert any(v ** 2 != v * v for v in x.tolist()), "no case where pow and x * x differ"
-    assert all(pool._call_pow(pool.C_FUNCTIONS, v) == v ** 2 for v in x.tolist())
+    assert any(v**2 != v * v for v in x.tolist()), "no case where pow and x * x differ"
+    assert all(pool._call_pow(pool.C_FUNCTIONS, v) == v**2 for v in x.tolist())
 
 
 def test_the_sb3_adapter_equals_sb3s_dummy_vec_env():
@@ -283,12 +285,15 @@ def test_a_fault_ends_only_its_envs_episode_and_the_autoreset_starts_the_next():
     envs.close()
 
 
-@pytest.mark.parametrize("actions, match", [
-    (np.zeros((3, 7)), "env 0's action must be real numbers of shape \\(8,\\)"),
-    (np.zeros((2, 8)), "env 0's action"),
-    ([np.zeros(8), np.zeros(8), np.zeros(3)], "env 2's action"),
-    (np.full((3, 8), "0"), "env 0's action .* got <U1"),
-])
+@pytest.mark.parametrize(
+    "actions, match",
+    [
+        (np.zeros((3, 7)), "env 0's action must be real numbers of shape \\(8,\\)"),
+        (np.zeros((2, 8)), "env 0's action"),
+        ([np.zeros(8), np.zeros(8), np.zeros(3)], "env 2's action"),
+        (np.full((3, 8), "0"), "env 0's action .* got <U1"),
+    ],
+)
 def test_a_bad_action_batch_is_one_value_error_naming_the_env(actions, match):
     envs = _pool("tmskills/Wiping-v0", threads=1)
     envs.reset(seed=0)
@@ -298,14 +303,17 @@ def test_a_bad_action_batch_is_one_value_error_naming_the_env(actions, match):
     envs.close()
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"num_envs": 0}, "num_envs must be in \\[1, 4096\\], got 0"),
-    ({"num_envs": -2}, "num_envs must be in"),
-    ({"num_envs": MAX_ENVS + 1}, "num_envs must be in"),
-    ({"num_envs": 2.5}, "num_envs must be a whole number"),
-    ({"num_envs": 2, "threads": 0}, "threads must be >= 1, got 0"),
-    ({"num_envs": 2, "threads": -1}, "threads must be >= 1"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"num_envs": 0}, "num_envs must be in \\[1, 4096\\], got 0"),
+        ({"num_envs": -2}, "num_envs must be in"),
+        ({"num_envs": MAX_ENVS + 1}, "num_envs must be in"),
+        ({"num_envs": 2.5}, "num_envs must be a whole number"),
+        ({"num_envs": 2, "threads": 0}, "threads must be >= 1, got 0"),
+        ({"num_envs": 2, "threads": -1}, "threads must be >= 1"),
+    ],
+)
 def test_counts_are_refused_in_one_line(kwargs, match):
     with pytest.raises(ValueError, match=match):
         gym.make_vec("tmskills/Wiping-v0", vectorization_mode="vector_entry_point", **kwargs)
@@ -322,6 +330,7 @@ def test_closing_twice_and_stepping_after_close():
 
 def test_a_wrapper_the_pool_would_skip_is_refused():
     from gymnasium.wrappers import ClipAction
+
     with pytest.raises(ValueError, match="ClipAction would be skipped"):
         PoolVectorEnv([lambda: ClipAction(gym.make("tmskills/Wiping-v0"))] * 2)
 

@@ -30,8 +30,10 @@ def test_depth_array_renders_metres_per_pixel(env_id):
     env.close()
 
 
-@pytest.mark.skipif(bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")),
-                    reason="a display exists: 'human' opens a window there")
+@pytest.mark.skipif(
+    bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")),
+    reason="a display exists: 'human' opens a window there",
+)
 @pytest.mark.parametrize("env_id", IDS)
 def test_human_is_refused_at_construction_without_a_display(env_id):
     """Made directly (gym.make hands an unlisted "human" to Gymnasium's HumanRendering)."""
@@ -50,8 +52,9 @@ def test_an_unknown_render_mode_is_refused_naming_the_modes():
 
 def test_record_video_writes_a_file(tmp_path):
     pytest.importorskip("moviepy", reason="RecordVideo needs moviepy (the [rl] extra)")
-    env = gym.wrappers.RecordVideo(_make("tmskills/WipeDirt-v1", render_mode="rgb_array",
-                                         max_episode_steps=5), str(tmp_path), disable_logger=True)
+    env = gym.wrappers.RecordVideo(
+        _make("tmskills/WipeDirt-v1", render_mode="rgb_array", max_episode_steps=5), str(tmp_path), disable_logger=True
+    )
     env.reset(seed=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

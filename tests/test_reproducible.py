@@ -26,12 +26,13 @@ import pytest
 from tmskills import reference_rollout as ref
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reference_rollout.py"
-REGENERATE = ("if the physics or the planner changed on purpose, regenerate the stored values: "
-              f"python scripts/reference_rollout.py --write (then commit {ref.STORED.name}); "
-              "if not, this machine computes differently: see docs/reproducibility.md")
+REGENERATE = (
+    "if the physics or the planner changed on purpose, regenerate the stored values: "
+    f"python scripts/reference_rollout.py --write (then commit {ref.STORED.name}); "
+    "if not, this machine computes differently: see docs/reproducibility.md"
+)
 # OpenBLAS's kernel families for x86-64, newest first, and the CPU feature each one needs.
-OPENBLAS_KERNELS = (("SkylakeX", "AVX512F"), ("Haswell", "AVX2"), ("SandyBridge", "AVX"),
-                    ("Prescott", "SSE3"))
+OPENBLAS_KERNELS = (("SkylakeX", "AVX512F"), ("Haswell", "AVX2"), ("SandyBridge", "AVX"), ("Prescott", "SSE3"))
 
 
 @pytest.fixture(scope="module")
@@ -49,23 +50,25 @@ def test_the_reference_rollout_is_the_stored_one_to_the_last_bit(computed):
     report = "\n  ".join(diffs)
     if unlike:
         # Bit-identity is promised for the stored versions, C library and CPU class only.
-        pytest.skip(f"the reference rollout differs, and so does this machine's set-up (here, stored): "
-                    f"{unlike}\n  {report}")
+        pytest.skip(
+            f"the reference rollout differs, and so does this machine's set-up (here, stored): {unlike}\n  {report}"
+        )
     pytest.fail(f"the reference rollout differs from the stored one:\n  {report}\n{REGENERATE}")
 
 
 def _variants() -> dict[str, dict[str, str]]:
     """Environment settings that change which kernels run, for each one this CPU can run."""
     cpu = ref.cpu_features()
-    variants = {f"OPENBLAS_CORETYPE={core}": {"OPENBLAS_CORETYPE": core}
-                for core, needs in OPENBLAS_KERNELS if cpu.get(needs)}
+    variants = {
+        f"OPENBLAS_CORETYPE={core}": {"OPENBLAS_CORETYPE": core} for core, needs in OPENBLAS_KERNELS if cpu.get(needs)
+    }
     variants["NUMBA_CPU_NAME=generic"] = {"NUMBA_CPU_NAME": "generic"}
     try:
         from numpy._core._multiarray_umath import __cpu_dispatch__
-    except ImportError:   # numpy < 2
+    except ImportError:  # numpy < 2
         from numpy.core._multiarray_umath import __cpu_dispatch__
     dispatched = " ".join(f for f in __cpu_dispatch__ if cpu.get(f))
-    if dispatched:   # numpy's own SIMD loops off: its baseline code runs instead
+    if dispatched:  # numpy's own SIMD loops off: its baseline code runs instead
         variants[f"NPY_DISABLE_CPU_FEATURES={dispatched}"] = {"NPY_DISABLE_CPU_FEATURES": dispatched}
     return variants
 
@@ -75,10 +78,16 @@ def test_no_blas_kernel_numba_target_or_numpy_simd_path_changes_a_bit(computed):
     variants = list(_variants().items())
     results = {}
     for start in range(0, len(variants), 2):
-        running = {name: subprocess.Popen([sys.executable, str(SCRIPT), "--json"],
-                                          env={**os.environ, **settings}, stdout=subprocess.PIPE,
-                                          stderr=subprocess.PIPE, text=True)
-                   for name, settings in variants[start:start + 2]}
+        running = {
+            name: subprocess.Popen(
+                [sys.executable, str(SCRIPT), "--json"],
+                env={**os.environ, **settings},
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            for name, settings in variants[start : start + 2]
+        }
         for name, process in running.items():
             out, err = process.communicate(timeout=600)
             assert process.returncode == 0, f"{name}: {err[-2000:]}"

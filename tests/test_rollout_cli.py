@@ -6,9 +6,19 @@ import pytest
 
 from tmskills.cli import main
 
-KEYS = {"mean_normal_force", "force_rmse", "contact_ratio", "energy_drawn_total",
-        "energy_injected_total", "tank_initial", "tank_final", "accounting_error",
-        "valve_closed_at", "sim_seconds", "wall_seconds"}
+KEYS = {
+    "mean_normal_force",
+    "force_rmse",
+    "contact_ratio",
+    "energy_drawn_total",
+    "energy_injected_total",
+    "tank_initial",
+    "tank_final",
+    "accounting_error",
+    "valve_closed_at",
+    "sim_seconds",
+    "wall_seconds",
+}
 
 
 def _rollout(capsys, *args):
@@ -43,12 +53,14 @@ def test_negative_tank_energy_is_one_line_error(capsys):
 
 def _saved(tmp_path, skill, name="skill.csv"):
     from tmskills.skills.csv_io import save_skill_csv
+
     return str(save_skill_csv(skill, tmp_path / name))
 
 
 def test_a_skill_longer_than_the_episode_is_refused_not_reported_complete(capsys, tmp_path):
     """A 33 s skill would be cut at 30 s and, before, reported with "completed": 1.0."""
     from tmskills.skills.planner import line_across_centre
+
     path = _saved(tmp_path, line_across_centre("planar", 5.0, 0.005, 0.16))
     assert main(["rollout", "--surface", "planar", "--skill", path, "--json"]) == 2
     err = capsys.readouterr().err.strip()
@@ -62,6 +74,7 @@ def test_an_upside_down_skill_is_refused_naming_its_line(capsys, tmp_path):
     import numpy as np
 
     from tmskills.skills.planner import line_across_centre
+
     skill = line_across_centre("planar", 5.0, 0.05, 0.1)
     w, x, y, z = skill.quat.T
     path = _saved(tmp_path, replace(skill, quat=np.stack([-x, w, z, -y], axis=1)))  # q * (0, 1, 0, 0)
@@ -76,6 +89,7 @@ def test_a_rollout_cut_short_reports_the_share_it_completed():
     from tmskills.envs.wiping import WipingEnv
     from tmskills.execute import execute_skill, summarize
     from tmskills.skills.planner import line_across_centre
+
     skill = line_across_centre("planar", 5.0, 0.05, 0.12)
     s = summarize(execute_skill(WipingEnv("planar", max_episode_s=1.0), skill))
     assert s["sim_seconds"] == pytest.approx(1.0)

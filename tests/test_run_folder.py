@@ -15,10 +15,21 @@ from tmskills.io import exclusive_folder
 from tmskills.learn.run_folder import LOCK, RUN_FILES
 from tmskills.learn.train import TrainConfig, train
 
-TINY = ["--epochs", "1", "--filters", "8", "--decoder-hidden", "16", "--stride", "50", "--quiet",
-        "--device", "cpu", "--friction-input"]
-FAST = TrainConfig(epochs=2, filters=8, decoder_hidden=16, stride=50, device="cpu",
-                   train_friction=None)
+TINY = [
+    "--epochs",
+    "1",
+    "--filters",
+    "8",
+    "--decoder-hidden",
+    "16",
+    "--stride",
+    "50",
+    "--quiet",
+    "--device",
+    "cpu",
+    "--friction-input",
+]
+FAST = TrainConfig(epochs=2, filters=8, decoder_hidden=16, stride=50, device="cpu", train_friction=None)
 
 
 def _digests(folder):
@@ -132,6 +143,7 @@ def _diverging_at_epoch_2(monkeypatch):
     def epoch(*args, **kwargs):
         calls.append(1)
         return real(*args, **kwargs) if len(calls) == 1 else float("nan")
+
     monkeypatch.setattr(module, "train_epoch", epoch)
     monkeypatch.setattr(module, "_validate", lambda *args, **kwargs: (next(losses), 0.1))
 
@@ -170,30 +182,56 @@ def test_a_run_that_learned_nothing_says_so(tmp_path, capsys, monkeypatch):
 
 def _full_disk(monkeypatch):
     """Every atomic write fails as on a full disk: the system names no file."""
+
     def fsync(fd):
         raise OSError(errno.ENOSPC, "No space left on device")
+
     monkeypatch.setattr(importlib.import_module("tmskills.io").os, "fsync", fsync)
 
 
 def _no_permission(monkeypatch):
     """Every write fails as in a folder made read-only mid-run: the system names the temporary."""
+
     def mkstemp(dir, prefix, suffix):
         raise PermissionError(errno.EACCES, "Permission denied", f"{dir}/{prefix}k3j9x2qa{suffix}")
+
     monkeypatch.setattr(importlib.import_module("tmskills.io").tempfile, "mkstemp", mkstemp)
 
 
-@pytest.mark.parametrize("command, target", [
-    (["plan", "--surface", "planar", "--out", "{dir}/existing.csv"], "existing.csv"),
-    (["rollout", "--surface", "planar", "--speed", "0.2", "--plot", "{dir}/wipe.png"], "wipe.png"),
-    (["train", "--data", "{dir}/data", "--out", "{dir}/run", *TINY], "run/.train-staging/model.pt"),
-    (["collect", "--surfaces", "planar", "--skills-per-pattern", "1", "--patterns", "line",
-      "--frictions", "0.4", "--workers", "1", "--out", "{dir}/collected"], "collected/manifest.json"),
-])
-@pytest.mark.parametrize("fail, words", [(_full_disk, "No space left on device"),
-                                         (_no_permission, "Permission denied")],
-                         ids=["full disk", "no permission"])
-def test_a_failed_write_is_one_line_naming_the_file_and_destroys_nothing(tmp_path, capsys, monkeypatch,
-                                                                         command, target, fail, words):
+@pytest.mark.parametrize(
+    "command, target",
+    [
+        (["plan", "--surface", "planar", "--out", "{dir}/existing.csv"], "existing.csv"),
+        (["rollout", "--surface", "planar", "--speed", "0.2", "--plot", "{dir}/wipe.png"], "wipe.png"),
+        (["train", "--data", "{dir}/data", "--out", "{dir}/run", *TINY], "run/.train-staging/model.pt"),
+        (
+            [
+                "collect",
+                "--surfaces",
+                "planar",
+                "--skills-per-pattern",
+                "1",
+                "--patterns",
+                "line",
+                "--frictions",
+                "0.4",
+                "--workers",
+                "1",
+                "--out",
+                "{dir}/collected",
+            ],
+            "collected/manifest.json",
+        ),
+    ],
+)
+@pytest.mark.parametrize(
+    "fail, words",
+    [(_full_disk, "No space left on device"), (_no_permission, "Permission denied")],
+    ids=["full disk", "no permission"],
+)
+def test_a_failed_write_is_one_line_naming_the_file_and_destroys_nothing(
+    tmp_path, capsys, monkeypatch, command, target, fail, words
+):
     save_dataset(_frame(), tmp_path / "data")
     (tmp_path / "existing.csv").write_text("the user's file\n")
     fail(monkeypatch)
@@ -215,8 +253,10 @@ def test_a_writer_that_finished_leaves_no_lock_and_a_lock_it_removed_is_not_shar
         stale = open(folder / LOCK, "a+b", buffering=0)  # noqa: SIM115  must outlive the block: the lock is removed first
     try:
         import fcntl
+
         fcntl.flock(stale, fcntl.LOCK_EX | fcntl.LOCK_NB)  # free: its holder is done
         from tmskills.io import _still_named
+
         assert not _still_named(stale, folder / LOCK)
     finally:
         stale.close()

@@ -12,8 +12,11 @@ from tmskills.skills.surface_model import fit_surface
 
 SURFACES = ("planar", "inclined", "curved")
 # A surface no planner has seen: 10 degrees of tilt and a 1 cm ripple.
-WAVY = Surface("wavy", height=lambda x, y: 0.01 * np.sin(2 * np.pi * x / 0.25) * np.cos(2 * np.pi * y / 0.3),
-               tilt_rad=np.deg2rad(-10.0))
+WAVY = Surface(
+    "wavy",
+    height=lambda x, y: 0.01 * np.sin(2 * np.pi * x / 0.25) * np.cos(2 * np.pi * y / 0.3),
+    tilt_rad=np.deg2rad(-10.0),
+)
 
 
 def _true_height_gap(surface, points):
@@ -22,8 +25,10 @@ def _true_height_gap(surface, points):
 
 
 def _true_normal(surface, x, y, h=1e-5):
-    n = np.cross(surface.surface_point(x + h, y) - surface.surface_point(x - h, y),
-                 surface.surface_point(x, y + h) - surface.surface_point(x, y - h))
+    n = np.cross(
+        surface.surface_point(x + h, y) - surface.surface_point(x - h, y),
+        surface.surface_point(x, y + h) - surface.surface_point(x, y - h),
+    )
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
 
@@ -37,7 +42,7 @@ def test_the_arm_at_home_would_block_the_sensor_but_is_not_seen():
     ray = (tcp - SENSOR_POS_M) / np.linalg.norm(tcp - SENSOR_POS_M)
     geom = np.zeros(1, np.int32)
     mujoco.mj_ray(cell.model, data, np.array(SENSOR_POS_M), ray, None, 1, -1, geom)
-    assert geom[0] not in cell.surface_geoms          # a plain ray would hit the arm
+    assert geom[0] not in cell.surface_geoms  # a plain ray would hit the arm
     points = scan_cell(cell, arm_q=robot.HOME_Q)
     assert np.abs(_true_height_gap(cell.surface, points)).max() < 1e-9
 
@@ -63,9 +68,11 @@ def test_range_noise_is_gaussian_of_the_given_size_and_seeded():
     assert not np.array_equal(a, scan_surface("planar", noise_m=0.001, seed=5))
 
 
-@pytest.mark.parametrize("surface, max_angle_deg",
-                         [(get_surface("inclined"), 1.0), (get_surface("curved"), 1.0), (WAVY, 2.0)],
-                         ids=["inclined", "curved", "unseen-wavy"])
+@pytest.mark.parametrize(
+    "surface, max_angle_deg",
+    [(get_surface("inclined"), 1.0), (get_surface("curved"), 1.0), (WAVY, 2.0)],
+    ids=["inclined", "curved", "unseen-wavy"],
+)
 def test_fitted_surface_matches_the_true_one(surface, max_angle_deg):
     """Fitted from the cloud alone, points are within 0.5 mm and normals within 1 degree of the
     true surface over the patch inside the pad margin; on a never-seen ripple with 14 degree

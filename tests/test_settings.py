@@ -42,28 +42,46 @@ COLLECT_CASES = [
     ("tank_energy_j = 200.0", "tank_energy_j = 1e308", "tank_energy_j"),
     ("force_n = [3.0, 8.0]", "force_n = [3.0, 8.0, 9.0]", "force_n"),
     ("patterns = [", "patterns = [5, ", "patterns[0]"),
-    ("[surfaces.curved]\nskills_per_pattern = 300", "[surfaces.curved]\nskills_per_pattern = 3e2",
-     "surfaces.curved.skills_per_pattern"),
+    (
+        "[surfaces.curved]\nskills_per_pattern = 300",
+        "[surfaces.curved]\nskills_per_pattern = 3e2",
+        "surfaces.curved.skills_per_pattern",
+    ),
     ('split = "train_val_test"', 'split = "train_val_test"\nsplt = "train"', "splt"),
     ("[surfaces.curved]", "[surfaces.curved]\nspeed_m_s = 0.1", "speed_m_s"),
     ("[presets.quick]               # tests", "[presets.quick]\nshard_size = 4\n#", "shard_size"),
-    ("skills_per_pattern = { curved = 3,", "skills_per_pattern = { kitchen = 3, curved = 3,",
-     "kitchen"),
-    ("[surfaces.curved]\nskills_per_pattern = 300", "[surfaces.curved]\nskills_per_pattern = 300000",
-     "skills"),                                               # 2.4 million skills planned
+    ("skills_per_pattern = { curved = 3,", "skills_per_pattern = { kitchen = 3, curved = 3,", "kitchen"),
+    (
+        "[surfaces.curved]\nskills_per_pattern = 300",
+        "[surfaces.curved]\nskills_per_pattern = 300000",
+        "skills",
+    ),  # 2.4 million skills planned
     ("duration_s = [4.0, 8.0]", "duration_s = [4.0, 40.0]", "duration_s"),  # outlasts the episode
     ('out = "data/default"', 'out = ""', "out"),
 ]
 
 
 @pytest.mark.parametrize("old, new, key", COLLECT_CASES, ids=[c[1].splitlines()[-1] for c in COLLECT_CASES])
-def test_a_bad_collect_config_line_is_one_line_naming_the_file_and_the_key(tmp_path, capsys, old, new,
-                                                                           key):
+def test_a_bad_collect_config_line_is_one_line_naming_the_file_and_the_key(tmp_path, capsys, old, new, key):
     path = tmp_path / "collect.toml"
     path.write_text(_edited(COLLECT, old, new))
     # Were it accepted, the collection would plan nothing (the file is checked on its own).
-    assert cli.main(["collect", "--config", str(path), "--out", str(tmp_path / "data"),
-                     "--surfaces", "planar", "--skills-per-pattern", "0"]) == 2
+    assert (
+        cli.main(
+            [
+                "collect",
+                "--config",
+                str(path),
+                "--out",
+                str(tmp_path / "data"),
+                "--surfaces",
+                "planar",
+                "--skills-per-pattern",
+                "0",
+            ]
+        )
+        == 2
+    )
     err = _one_line(capsys)
     assert str(path) in err and key in err
     assert not (tmp_path / "data").exists()  # refused before anything was written
@@ -79,7 +97,7 @@ TRAIN_CASES = [
     ("dropout = 0.05\ndecoder_hidden = 64      #", 'dropout = "0.1"\ndecoder_hidden = 64      #', "dropout"),
     ("friction_input = false", 'friction_input = "yes"', "friction_input"),
     ("seed = 0", "seed = 18446744073709551616", "seed"),
-    ("[presets.paper]", "[presets.other]\nfilterz = 3\n[presets.paper]", "filterz"),   # an unused preset
+    ("[presets.paper]", "[presets.other]\nfilterz = 3\n[presets.paper]", "filterz"),  # an unused preset
     ('[presets.paper]\nmodel = "tcn"', "[presets.paper]\nmodel = 5", "presets.paper.model"),
 ]
 
@@ -88,22 +106,29 @@ TRAIN_CASES = [
 def test_a_bad_train_config_line_is_one_line_naming_the_file_and_the_key(tmp_path, capsys, old, new, key):
     path = tmp_path / "train.toml"
     path.write_text(_edited(TRAIN, old, new))
-    assert cli.main(["train", "--data", str(tmp_path / "nowhere"), "--config", str(path),
-                     "--out", str(tmp_path / "run")]) == 2
+    assert (
+        cli.main(["train", "--data", str(tmp_path / "nowhere"), "--config", str(path), "--out", str(tmp_path / "run")])
+        == 2
+    )
     err = _one_line(capsys)
     assert str(path) in err and key in err
     assert not (tmp_path / "run").exists()
 
 
-@pytest.mark.parametrize("command, text, key", [
-    (["train", "--data", "d", "--preset", "paper"], TRAIN.split("[presets.paper]")[0] + "presets = 5\n",
-     "presets"),
-    (["train", "--data", "d", "--preset", "paper"],
-     TRAIN.split("[presets.paper]")[0] + "[presets]\npaper = 5\n", "presets.paper"),
-    (["collect"], COLLECT.split("[surfaces.curved]")[0] + "surfaces = 5\n", "surfaces"),
-    (["collect"], COLLECT.split("[surfaces.curved]")[0] + "[surfaces]\ncurved = 300\n", "surfaces.curved"),
-    (["collect", "--quick"], "presets = 5\n" + COLLECT.split("# Presets")[0], "presets"),
-])
+@pytest.mark.parametrize(
+    "command, text, key",
+    [
+        (["train", "--data", "d", "--preset", "paper"], TRAIN.split("[presets.paper]")[0] + "presets = 5\n", "presets"),
+        (
+            ["train", "--data", "d", "--preset", "paper"],
+            TRAIN.split("[presets.paper]")[0] + "[presets]\npaper = 5\n",
+            "presets.paper",
+        ),
+        (["collect"], COLLECT.split("[surfaces.curved]")[0] + "surfaces = 5\n", "surfaces"),
+        (["collect"], COLLECT.split("[surfaces.curved]")[0] + "[surfaces]\ncurved = 300\n", "surfaces.curved"),
+        (["collect", "--quick"], "presets = 5\n" + COLLECT.split("# Presets")[0], "presets"),
+    ],
+)
 def test_a_scalar_where_a_table_belongs_is_one_line(tmp_path, capsys, command, text, key):
     path = tmp_path / "config.toml"
     path.write_text(text)
@@ -141,14 +166,17 @@ def test_the_shipped_configs_and_presets_load_as_before():
         TrainConfig.load(ROOT / "configs" / "train.toml", preset=preset)
 
 
-@pytest.mark.parametrize("value, hint, words", [
-    (True, int, "whole number, got boolean true"),
-    (1.0, int, "got number 1.0"),
-    ("200", float, "got string '200'"),
-    ([1, "2"], tuple[int, ...], "x[1] must be a whole number"),
-    ({"a": 1}, float, "got a table"),
-    (5, dict[str, int], "must be a table"),
-])
+@pytest.mark.parametrize(
+    "value, hint, words",
+    [
+        (True, int, "whole number, got boolean true"),
+        (1.0, int, "got number 1.0"),
+        ("200", float, "got string '200'"),
+        ([1, "2"], tuple[int, ...], "x[1] must be a whole number"),
+        ({"a": 1}, float, "got a table"),
+        (5, dict[str, int], "must be a table"),
+    ],
+)
 def test_no_value_is_coerced_to_its_fields_type(value, hint, words):
     with pytest.raises(UserError, match="^x") as info:
         check_value("x", value, hint)
@@ -158,8 +186,14 @@ def test_no_value_is_coerced_to_its_fields_type(value, hint, words):
 
 def test_the_same_checks_hold_for_configs_built_in_python():
     plan = {"planar": SurfacePlan(1, "train_val_test")}
-    for bad in (dict(seed=0.0), dict(tank_energy_j="200"), dict(min_contact_ratio=True),
-                dict(out=""), dict(shard_size=8.0), dict(surfaces={"planar": SurfacePlan(1.0, "train")})):
+    for bad in (
+        dict(seed=0.0),
+        dict(tank_energy_j="200"),
+        dict(min_contact_ratio=True),
+        dict(out=""),
+        dict(shard_size=8.0),
+        dict(surfaces={"planar": SurfacePlan(1.0, "train")}),
+    ):
         with pytest.raises(UserError):
             CollectConfig(**{"surfaces": plan, **bad}).validate()
     for bad in (dict(epochs=1.0), dict(lr="0.001"), dict(friction_input="yes"), dict(lr=0.0)):
@@ -167,9 +201,17 @@ def test_the_same_checks_hold_for_configs_built_in_python():
             TrainConfig(**bad)
 
 
-@pytest.mark.parametrize("override", [dict(frictions=0.4), dict(frictions=("0.4",)), dict(patterns="line"),
-                                      dict(force_n="3"), dict(speed_m_s=(0.02, "0.08")),
-                                      dict(duration_s=(4.0, 5.0, 6.0))])
+@pytest.mark.parametrize(
+    "override",
+    [
+        dict(frictions=0.4),
+        dict(frictions=("0.4",)),
+        dict(patterns="line"),
+        dict(force_n="3"),
+        dict(speed_m_s=(0.02, "0.08")),
+        dict(duration_s=(4.0, 5.0, 6.0)),
+    ],
+)
 def test_an_override_of_the_wrong_type_is_refused_not_a_traceback(override):
     """load_config's overrides (the flags, or a caller in Python) get the file's type checks."""
     with pytest.raises(UserError, match=next(iter(override))):
@@ -178,4 +220,4 @@ def test_an_override_of_the_wrong_type_is_refused_not_a_traceback(override):
 
 def test_a_whole_number_friction_is_the_same_config_as_its_float():
     path = ROOT / "configs" / "collect.toml"
-    assert (load_config(path, frictions=(1,)).data_hash() == load_config(path, frictions=(1.0,)).data_hash())
+    assert load_config(path, frictions=(1,)).data_hash() == load_config(path, frictions=(1.0,)).data_hash()

@@ -95,15 +95,17 @@ def test_low_tank_closes_the_valve_and_the_force_collapses():
 def test_negative_injection_is_rejected(env):
     env.reset(seed=0)
     with pytest.raises(ValueError, match="injected energy"):
-        env.controller.run(env.data, *env._reference_slice(np.zeros(8))[:3], np.full(10, 5.0),
-                           inject_j=-1.0)
+        env.controller.run(env.data, *env._reference_slice(np.zeros(8))[:3], np.full(10, 5.0), inject_j=-1.0)
 
 
-@pytest.mark.parametrize("action", [
-    np.array([0, 0, 0, 0, 0, 0.025, 0, 0.0]),   # spin the tool 0.025 rad per step (was -0.157 J)
-    np.array([0, 0, 0.01, 0, 0, 0, 0, 0.0]),    # lift the target 1 cm per step (was -0.52 J)
-    np.array([0.01, -0.01, -0.01, 0.025, -0.025, 0.025, 20.0, 0.0]),  # everything at its bound
-])
+@pytest.mark.parametrize(
+    "action",
+    [
+        np.array([0, 0, 0, 0, 0, 0.025, 0, 0.0]),  # spin the tool 0.025 rad per step (was -0.157 J)
+        np.array([0, 0, 0.01, 0, 0, 0, 0, 0.0]),  # lift the target 1 cm per step (was -0.52 J)
+        np.array([0.01, -0.01, -0.01, 0.025, -0.025, 0.025, 20.0, 0.0]),  # everything at its bound
+    ],
+)
 def test_bounded_actions_never_drive_the_tank_below_zero(env, action):
     """A tick is paid at most what the tank holds, so E >= 0 at every step, and the
     accounting stays exact (what was drawn is what the controller released)."""
@@ -112,7 +114,7 @@ def test_bounded_actions_never_drive_the_tank_below_zero(env, action):
     injected = drawn = 0.0
     lowest = np.inf
     for k in range(120):
-        action[7] = 0.003 if k % 3 == 0 else 0.0   # refill now and then, as a schedule would
+        action[7] = 0.003 if k % 3 == 0 else 0.0  # refill now and then, as a schedule would
         _, _, terminated, _, info = env.step(action)
         injected += info["energy_injected"]
         drawn += info["energy_drawn"]
@@ -133,14 +135,14 @@ def test_a_tank_pushed_above_its_ceiling_stays_there_and_counts_what_it_refused(
         assert env.controller.tank_max_j == 0.5
         injected = drawn = 0.0
         action = np.zeros(8)
-        action[7] = 0.2                       # 0.2 J a step: over the ceiling after two steps
+        action[7] = 0.2  # 0.2 J a step: over the ceiling after two steps
         for _ in range(20):
             _, _, _, _, info = env.step(action)
             injected += info["energy_injected"]
             drawn += info["energy_drawn"]
         refused = env.controller.energy_refused_j
         assert info["tank_energy"] == 0.5
-        assert refused > 3.0                  # 4 J injected, 0.4 J room, little drawn
+        assert refused > 3.0  # 4 J injected, 0.4 J room, little drawn
         assert abs(0.1 + injected - drawn - refused - info["tank_energy"]) < 1e-12
         # A new episode starts with nothing refused; a start above the ceiling is its ceiling.
         env.reset(seed=0, options={"tank_energy_j": 2.0})
@@ -153,6 +155,7 @@ def test_energy_pushed_back_into_a_full_tank_is_refused():
     """Negative power (the environment does work on the controller) fills the tank up to its
     ceiling, never beyond: the compiled tick on its own, with a twist against f_cntr."""
     from tmskills.control import ufic
+
     params = UficGains(tank_max_j=1.0).pack(0.0, (0.0, 0.0, 0.0), 0.001)
     state = np.zeros(ufic.N_STATE)
     state[ufic.S_ENERGY] = 0.999
@@ -161,7 +164,7 @@ def test_energy_pushed_back_into_a_full_tank_is_refused():
     sigma, drawn = ufic._tank_tick(state, params, v, f_cntr, qd, tau_null)
     assert sigma == 1.0 and drawn == pytest.approx(-0.005)
     assert state[ufic.S_ENERGY] == 1.0 and state[ufic.S_REFUSED] == pytest.approx(0.004)
-    state[ufic.S_ENERGY] = 0.5                # below the ceiling: nothing refused, all stored
+    state[ufic.S_ENERGY] = 0.5  # below the ceiling: nothing refused, all stored
     ufic._tank_tick(state, params, v, f_cntr, qd, tau_null)
     assert state[ufic.S_ENERGY] == pytest.approx(0.505) and state[ufic.S_REFUSED] == pytest.approx(0.004)
 
@@ -175,7 +178,7 @@ def test_a_rollouts_summary_counts_what_the_ceiling_refused_and_still_balances()
 
     class Flooding(ScalarBudget):
         def inject_j(self, k, info):
-            return 0.2                      # 0.2 J a step: over a 1 J ceiling within a few steps
+            return 0.2  # 0.2 J a step: over a 1 J ceiling within a few steps
 
     env = WipingEnv(surface="planar", friction=0.4, gains=UficGains(tank_max_j=1.0))
     try:

@@ -36,8 +36,7 @@ def _dropoff_index(env: TankScheduleEnv) -> int:
 
 
 def _plain_index(env: TankScheduleEnv) -> int:
-    return next(i for i in range(env.n_skills) if not env.entry(i).dropoff
-                and env.entry(i).surface != "curved")
+    return next(i for i in range(env.n_skills) if not env.entry(i).dropoff and env.entry(i).surface != "curved")
 
 
 @pytest.mark.parametrize("env_id", TASKS)
@@ -97,15 +96,13 @@ def test_max_episode_steps_given_to_gym_make_governs_the_dirt_episode():
 
 
 def test_the_dirt_tasks_episode_s_ends_its_episodes_when_made_directly():
-    k, _, terminated, truncated = _steps_until_the_end(WipeDirtEnv(episode_s=0.5),
-                                                       np.zeros(3, np.float32))
+    k, _, terminated, truncated = _steps_until_the_end(WipeDirtEnv(episode_s=0.5), np.zeros(3, np.float32))
     assert (k, terminated, truncated) == (5, False, True)
 
 
 def test_the_v0_ids_are_refused_naming_v1():
     for name in ("WipeDirt", "TankSchedule"):
-        with pytest.raises(gym.error.DeprecatedEnv, match=f"tmskills/{name}-v1"), \
-                warnings.catch_warnings():
+        with pytest.raises(gym.error.DeprecatedEnv, match=f"tmskills/{name}-v1"), warnings.catch_warnings():
             warnings.simplefilter("ignore")
             gym.make(f"tmskills/{name}-v0")
 
@@ -130,8 +127,7 @@ def test_reset_seed_draws_the_episode(env_id):
     env = gym.make(env_id)
     a, b = _episode_key(env, 3), _episode_key(env, 3)
     assert np.array_equal(a, b), "the same seed must give the same episode"
-    assert not all(np.array_equal(a, _episode_key(env, s)) for s in (4, 5, 6)), \
-        "other seeds must give other episodes"
+    assert not all(np.array_equal(a, _episode_key(env, s)) for s in (4, 5, 6)), "other seeds must give other episodes"
 
 
 @pytest.mark.parametrize("env_id", TASKS)
@@ -176,25 +172,41 @@ def test_pickles_after_render(env_id):
     assert np.array_equal(a[0], b[0]) and a[1] == b[1], "the copy continues the same episode"
 
 
-@pytest.mark.parametrize("kwargs, name", [
-    ({"episode_s": float("nan")}, "episode_s"), ({"episode_s": 0}, "episode_s"),
-    ({"region_m": 0.13}, "region_m"), ({"speed_max_m_s": -0.1}, "speed_max_m_s"),
-    ({"force_range_n": (5, 1)}, "force_range_n"), ({"clean_band_n": (3, 1e6)}, "clean_band_n"),
-    ({"patches": (3, 1)}, "patches"), ({"energy_weight": -1}, "energy_weight"),
-    ({"friction": "0.4"}, "friction"), ({"policy_period_s": 0.015}, "policy_period_s"),
-    ({"width": 0}, "width"), ({"surface": "planar_dropoff"}, "planar_dropoff"),
-])
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"episode_s": float("nan")}, "episode_s"),
+        ({"episode_s": 0}, "episode_s"),
+        ({"region_m": 0.13}, "region_m"),
+        ({"speed_max_m_s": -0.1}, "speed_max_m_s"),
+        ({"force_range_n": (5, 1)}, "force_range_n"),
+        ({"clean_band_n": (3, 1e6)}, "clean_band_n"),
+        ({"patches": (3, 1)}, "patches"),
+        ({"energy_weight": -1}, "energy_weight"),
+        ({"friction": "0.4"}, "friction"),
+        ({"policy_period_s": 0.015}, "policy_period_s"),
+        ({"width": 0}, "width"),
+        ({"surface": "planar_dropoff"}, "planar_dropoff"),
+    ],
+)
 def test_dirt_task_rejects_bad_arguments_by_name(kwargs, name):
     with pytest.raises(ValueError, match=name):
         WipeDirtEnv(**kwargs)
 
 
-@pytest.mark.parametrize("kwargs, name", [
-    ({"surfaces": ()}, "surfaces"), ({"surfaces": ("planar_dropoff",)}, "drop-off"),
-    ({"dropoff_prob": 1.5}, "dropoff_prob"), ({"n_skills": 0}, "n_skills"),
-    ({"max_inject_j": 0}, "max_inject_j"), ({"hold_s": -1}, "hold_s"),
-    ({"speed_range_m_s": (0.05, 0.5)}, "speed_range_m_s"), ({"energy_weight": float("inf")}, "energy_weight"),
-])
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"surfaces": ()}, "surfaces"),
+        ({"surfaces": ("planar_dropoff",)}, "drop-off"),
+        ({"dropoff_prob": 1.5}, "dropoff_prob"),
+        ({"n_skills": 0}, "n_skills"),
+        ({"max_inject_j": 0}, "max_inject_j"),
+        ({"hold_s": -1}, "hold_s"),
+        ({"speed_range_m_s": (0.05, 0.5)}, "speed_range_m_s"),
+        ({"energy_weight": float("inf")}, "energy_weight"),
+    ],
+)
 def test_tank_task_rejects_bad_arguments_by_name(kwargs, name):
     with pytest.raises(ValueError, match=name):
         TankScheduleEnv(**kwargs)
@@ -217,7 +229,7 @@ def test_a_failed_reset_leaves_the_task_as_it_was():
         tank.reset(seed=1, options={"tank_energy_j": -1.0})
     with pytest.raises(ValueError, match="skill_index"):
         tank.reset(seed=1, options={"skill_index": 99})
-    tank.step(np.zeros(1, np.float32))   # the episode goes on
+    tank.step(np.zeros(1, np.float32))  # the episode goes on
 
 
 # ------------------------------------------------------------------ the dirt task's physics
@@ -307,8 +319,9 @@ def test_the_scripted_zigzag_cleans_the_square():
     assert result["last_info"]["cleaned_fraction"] >= 0.9
     zero = run_episode(env, ConstantPolicy.zero(env.action_space), seed=0)
     rand = run_episode(env, RandomPolicy(env.action_space, 0), seed=0)
-    assert result["last_info"]["cleaned_cm2"] > 2 * max(zero["last_info"]["cleaned_cm2"],
-                                                       rand["last_info"]["cleaned_cm2"])
+    assert result["last_info"]["cleaned_cm2"] > 2 * max(
+        zero["last_info"]["cleaned_cm2"], rand["last_info"]["cleaned_cm2"]
+    )
 
 
 # ------------------------------------------------------------------ the tank task's physics
@@ -364,7 +377,7 @@ def test_a_schedule_completes_the_skill_and_holds_millijoules():
 def test_the_injection_is_the_documented_map_of_the_action():
     env = _small_tank()
     env.reset(seed=0)
-    for a, expected in ((-1.0, 0.0), (-0.3, 0.0), (0.5, 0.05 * 0.5 ** 3), (1.0, 0.05), (3.0, 0.05)):
+    for a, expected in ((-1.0, 0.0), (-0.3, 0.0), (0.5, 0.05 * 0.5**3), (1.0, 0.05), (3.0, 0.05)):
         _, _, _, _, info = env.step(np.array([a], np.float32))
         assert info["energy_injected"] == pytest.approx(expected)
         assert env.action_for(expected) == pytest.approx(float(np.clip(a, 0.0, 1.0)))
@@ -457,8 +470,10 @@ def test_randomised_friction_changes_pad_and_surface_only(friction):
     """The issue's case: with ``friction=1.0`` (MuJoCo's default, the robot links' value) the
     geoms chosen by friction value included the arm's links. Chosen by identity, the drawn
     friction reaches the pad and the surface (a drop-off's board too) and nothing else."""
-    for env, sim in ((WipeDirtEnv(friction=friction, friction_range=(0.2, 0.3)), None),
-                     (_small_tank(friction=friction, friction_range=(0.2, 0.3)), "planar_dropoff")):
+    for env, sim in (
+        (WipeDirtEnv(friction=friction, friction_range=(0.2, 0.3)), None),
+        (_small_tank(friction=friction, friction_range=(0.2, 0.3)), "planar_dropoff"),
+    ):
         sim = env.sim if sim is None else env._sim(sim)
         before = sim.model.geom_friction[:, 0].copy()
         geoms = env._friction_geoms if isinstance(env, WipeDirtEnv) else env._friction_geoms["planar_dropoff"]
@@ -493,8 +508,9 @@ def test_a_drawn_friction_is_the_friction_the_pad_works_against():
 def test_surface_pose_and_latency_are_drawn_per_episode_and_act():
     """Surface shift/tilt and latency drawn from reset(seed) within their ranges into the
     simulator; an action acts `latency_steps` steps late (nothing is injected before it)."""
-    env = _small_tank(surface_shift_range_m=(-0.003, 0.003), surface_tilt_range_deg=(-2.0, 2.0),
-                      latency_range_steps=(0, 3))
+    env = _small_tank(
+        surface_shift_range_m=(-0.003, 0.003), surface_tilt_range_deg=(-2.0, 2.0), latency_range_steps=(0, 3)
+    )
     draws = []
     for seed in (3, 3, 6):
         _, info = env.reset(seed=seed)
@@ -504,8 +520,9 @@ def test_surface_pose_and_latency_are_drawn_per_episode_and_act():
         registered = get_surface(env.episode.surface)
         placed = env.sim.surface
         normal = registered.rotation[:, 2]
-        assert np.dot(np.subtract(placed.center_m, registered.center_m), normal) == \
-            pytest.approx(info["surface_shift_m"], abs=1e-12)
+        assert np.dot(np.subtract(placed.center_m, registered.center_m), normal) == pytest.approx(
+            info["surface_shift_m"], abs=1e-12
+        )
         assert np.rad2deg(placed.tilt_rad - registered.tilt_rad) == pytest.approx(info["surface_tilt_deg"])
     assert draws[0] == draws[1] and draws[0] != draws[2]
     late = _small_tank(latency_range_steps=(2, 2))
@@ -517,8 +534,12 @@ def test_surface_pose_and_latency_are_drawn_per_episode_and_act():
     assert info["latency_steps"] == 1 and 0.002 <= info["surface_shift_m"] <= 0.0021
     plain = WipeDirtEnv()
     plain.reset(seed=0)
-    assert np.array_equal(dirt.dirt, plain.dirt)        # drawn after the dirt and the start
-    for bad in ({"latency_range_steps": (0.5, 2)}, {"latency_range_steps": (3, 1)},
-                {"surface_shift_range_m": (0.0, 0.5)}, {"surface_tilt_range_deg": (-10, 10)}):
+    assert np.array_equal(dirt.dirt, plain.dirt)  # drawn after the dirt and the start
+    for bad in (
+        {"latency_range_steps": (0.5, 2)},
+        {"latency_range_steps": (3, 1)},
+        {"surface_shift_range_m": (0.0, 0.5)},
+        {"surface_tilt_range_deg": (-10, 10)},
+    ):
         with pytest.raises(UserError, match=next(iter(bad))):
             _small_tank(**bad)

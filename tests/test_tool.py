@@ -13,7 +13,7 @@ TOUCH_N = 1.0
 def sliding_ticks(surface: str, friction: float, skill):
     env = WipingEnv(surface, friction, record_ticks=True)
     ticks = execute_skill(env, skill, tank_energy_j=200.0).ticks
-    first = int(np.flatnonzero(ticks.touch_n >= TOUCH_N)[0]) + 500   # 0.5 s after the first touch
+    first = int(np.flatnonzero(ticks.touch_n >= TOUCH_N)[0]) + 500  # 0.5 s after the first touch
     return ticks.touch_n[first:], ticks.force_n[first:]
 
 
@@ -24,8 +24,11 @@ def test_the_sliding_pad_never_loses_contact_for_a_tick(surface):
     0 N for single ticks (up to 114 per 4 s at mu 0.5, the faster the more). The felt's
     impedance keeps them >= 0.26 mm deep: not one tick below 1 N at the worst case measured,
     mu 0.5 and 8 cm/s."""
-    skill = (line_across_centre("planar", 5.0, 0.08, 0.16) if surface == "planar"
-             else plan_on_surface("curved", "line", 1, 5.0, 0.08, 2.0))
+    skill = (
+        line_across_centre("planar", 5.0, 0.08, 0.16)
+        if surface == "planar"
+        else plan_on_surface("curved", "line", 1, 5.0, 0.08, 2.0)
+    )
     touch, _ = sliding_ticks(surface, 0.5, skill)
     assert len(touch) > 1000 and touch.min() >= TOUCH_N
 

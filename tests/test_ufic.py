@@ -51,8 +51,11 @@ def test_rotation_error_of_identical_frames_is_exactly_zero():
     assert np.array_equal(_rotation_error(Rd, Rd), np.zeros(3))
 
 
-@pytest.mark.xfail(strict=True, reason="known limit, left as is: within ~1e-6 rad of pi the trace "
-                   "formula loses the axis (at pi it returns ~0); the loop's pose errors are mrad")
+@pytest.mark.xfail(
+    strict=True,
+    reason="known limit, left as is: within ~1e-6 rad of pi the trace "
+    "formula loses the axis (at pi it returns ~0); the loop's pose errors are mrad",
+)
 def test_rotation_error_at_pi():
     axis = np.array([0.0, 0.6, 0.8])
     R = _rotation((np.pi - 1e-7) * axis)
@@ -77,7 +80,7 @@ def test_posture_torque_exerts_no_task_space_wrench(sliding_cell):
     """J tau_null = lambda (J J^T + lambda I)^-1 J tau_0: zero but for the 1e-6 regularisation."""
     env, J = sliding_cell
     rng = np.random.default_rng(0)
-    q = env.data.qpos[:7] + rng.uniform(-0.3, 0.3, 7)   # far from the posture: a large tau_0
+    q = env.data.qpos[:7] + rng.uniform(-0.3, 0.3, 7)  # far from the posture: a large tau_0
     qd = rng.uniform(-0.5, 0.5, 7)
     params, q0 = env.controller.params, env.controller.q_posture
     t0, tau = np.zeros(7), np.zeros(7)
@@ -87,4 +90,4 @@ def test_posture_torque_exerts_no_task_space_wrench(sliding_cell):
     JJt = J @ J.T + 1e-6 * np.eye(6)
     np.testing.assert_allclose(J @ tau, 1e-6 * np.linalg.solve(JJt, J @ t0), rtol=1e-5, atol=1e-12)
     assert np.linalg.norm(J @ tau) < 1e-5 * np.linalg.norm(J @ t0)
-    assert np.linalg.norm(tau) > 0.1 * np.linalg.norm(t0)   # the posture torque is not cancelled
+    assert np.linalg.norm(tau) > 0.1 * np.linalg.norm(t0)  # the posture torque is not cancelled

@@ -41,7 +41,7 @@ def test_a_procedural_surface_is_its_name_and_smooth_within_the_stated_bounds(fa
         assert np.array_equal(za, b.height_grid()[2])
         relief, slope, curvature = procedural.slope_and_curvature(a.height, grid_m=0.0025)
         assert slope <= procedural.MAX_SLOPE * 1.02 and curvature <= procedural.MAX_CURVATURE_1_M * 1.05
-        assert 0.002 < relief < 0.08      # real relief, and no cliff
+        assert 0.002 < relief < 0.08  # real relief, and no cliff
         params = procedural.describe(a)
         lo, hi = procedural.RANGES["tilt_deg"]
         assert lo <= np.degrees(a.tilt_rad) <= hi
@@ -57,10 +57,10 @@ def test_the_tilt_axis_turns_the_tilt_and_leaves_the_old_surfaces_alone():
     old = Surface("x", tilt_rad=0.2)
     c, s = np.cos(0.2), np.sin(0.2)
     assert np.array_equal(old.rotation, np.array([[1, 0, 0], [0, c, -s], [0, s, c]]))
-    turned = Surface("y", tilt_rad=0.2, tilt_axis_rad=np.pi / 2)   # about world y
+    turned = Surface("y", tilt_rad=0.2, tilt_axis_rad=np.pi / 2)  # about world y
     r = turned.rotation
     np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
-    np.testing.assert_allclose(r @ [0, 1, 0], [0, 1, 0], atol=1e-12)          # the axis stays
+    np.testing.assert_allclose(r @ [0, 1, 0], [0, 1, 0], atol=1e-12)  # the axis stays
     np.testing.assert_allclose(r[:, 2], [np.sin(0.2), 0, np.cos(0.2)], atol=1e-12)
 
 
@@ -104,8 +104,8 @@ def test_a_skill_planned_on_a_procedural_surface_runs_in_contact_on_a_drawn_plan
     trace = execute_skill(env, skill, tank_energy_j=200.0, seed=3)
     summary = summarize(trace)
     assert not trace.unstable and summary["contact_ratio"] > 0.95
-    wipe = trace.contact[:trace.steps].astype(bool)
-    assert abs(np.median(trace.normal_force_n[:trace.steps][wipe]) - 5.0) < 0.5
+    wipe = trace.contact[: trace.steps].astype(bool)
+    assert abs(np.median(trace.normal_force_n[: trace.steps][wipe]) - 5.0) < 0.5
     assert summary["energy_drawn_total"] > 0
 
 
@@ -136,7 +136,7 @@ def test_a_draw_lies_in_its_ranges_and_is_written_into_the_model_from_nominal():
     assert model.body_mass[link3] == nominal["body_mass"][link3] * first.link_scale[2]
     second.apply(model, nominal)
     first.apply(model, nominal)
-    for key, value in after_first.items():   # what ran before does not matter
+    for key, value in after_first.items():  # what ran before does not matter
         np.testing.assert_array_equal(getattr(model, key), value)
     # The tool load the controller compensates stays nominal: the drawn mass is its F/T bias.
     mujoco.mj_setConst(model, mujoco.MjData(model))
@@ -152,8 +152,7 @@ def test_dynamics_draws_are_reproducible_per_skill_and_the_same_at_every_frictio
     for j in jobs:
         by_plan.setdefault((j.surface, j.pattern, j.seed), set()).add(j.dynamics)
     assert all(len(plants) == 1 for plants in by_plan.values())
-    assert any(len({j.friction for j in jobs if (j.surface, j.pattern, j.seed) == key}) > 1
-               for key in by_plan)
+    assert any(len({j.friction for j in jobs if (j.surface, j.pattern, j.seed) == key}) > 1 for key in by_plan)
     # Each plan its own plant; the boxes' height-field twins share their plans' seeds, and so
     # their plants (a paired comparison, as in configs/collect.toml).
     assert len({j.dynamics for j in jobs}) == len({(j.pattern, j.seed) for j in jobs})
@@ -165,7 +164,7 @@ def test_dynamics_draws_are_reproducible_per_skill_and_the_same_at_every_frictio
 # --------------------------------------------------------------------------- configs
 def test_the_default_config_hashes_as_before_and_variety_changes_the_hash():
     default = load_config(ROOT / "configs" / "collect.toml")
-    assert default.data_hash() == "7bdf795be07cc6c1"     # the landed default dataset's config_hash
+    assert default.data_hash() == "7bdf795be07cc6c1"  # the landed default dataset's config_hash
     assert "dynamics" not in default.to_dict() and "procedural" not in default.to_dict()
     assert not default.varied and all(j.dynamics is None for j in jobs_for(default))
     hashes = {default.data_hash(), dataclasses.replace(default, dynamics="published").data_hash()}
@@ -185,15 +184,17 @@ def test_a_preset_changes_procedural_tables_and_repeats_and_names_only_what_exis
     assert quick.surfaces["curved"].repeats == 1 and full.surfaces["curved"].repeats == 25
     assert sum(procedural.is_procedural(n) for n in quick.surfaces) == 4
     path = tmp_path / "c.toml"
-    path.write_text(VARIED.read_text().replace("repeats_per_pattern = { curved = 1 }",
-                                               "repeats_per_pattern = { door = 1 }"))
+    path.write_text(
+        VARIED.read_text().replace("repeats_per_pattern = { curved = 1 }", "repeats_per_pattern = { door = 1 }")
+    )
     with pytest.raises(UserError, match="presets.quick.repeats_per_pattern: no surface 'door'"):
         load_config(path)
 
 
 def test_procedural_tables_split_whole_surfaces_and_give_each_its_own_seeds():
-    plans = procedural_surfaces({"t": ProceduralPlan(("waves", "bumps"), 10, 0, 3, 1, "train_val_test", 500)},
-                                0, 0.15, 0.15)
+    plans = procedural_surfaces(
+        {"t": ProceduralPlan(("waves", "bumps"), 10, 0, 3, 1, "train_val_test", 500)}, 0, 0.15, 0.15
+    )
     assert len(plans) == 20 and list(plans)[:2] == ["waves-0000", "waves-0001"]
     splits = [p.split for p in plans.values()]
     assert splits.count("val") == 3 and splits.count("test") == 3 and splits.count("train") == 14
@@ -206,13 +207,20 @@ def test_procedural_tables_split_whole_surfaces_and_give_each_its_own_seeds():
     assert {j.split for j in jobs_for(held)} == {"zeroshot"}
 
 
-@pytest.mark.parametrize("old, new, words", [
-    ('families = ["waves", "bumps"]', 'families = ["dunes"]', "procedural.train.families: unknown family 'dunes'"),
-    ('dynamics = "published"', 'dynamics = "fitted"', "dynamics must be one of"),
-    ("train = { count = 2,", "train = { count = -1,", "procedural.train.count"),
-    ("train = { count = 2,", 'train = { count = "2",', "presets.quick.procedural.train.count must be a whole number"),
-    ("procedural = { train = {", "procedural = { other = {", "presets.quick.procedural: no table 'other'"),
-])
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ('families = ["waves", "bumps"]', 'families = ["dunes"]', "procedural.train.families: unknown family 'dunes'"),
+        ('dynamics = "published"', 'dynamics = "fitted"', "dynamics must be one of"),
+        ("train = { count = 2,", "train = { count = -1,", "procedural.train.count"),
+        (
+            "train = { count = 2,",
+            'train = { count = "2",',
+            "presets.quick.procedural.train.count must be a whole number",
+        ),
+        ("procedural = { train = {", "procedural = { other = {", "presets.quick.procedural: no table 'other'"),
+    ],
+)
 def test_a_bad_variety_setting_is_one_line_and_writes_nothing(tmp_path, capsys, old, new, words):
     text = VARIED.read_text()
     assert old in text
@@ -227,10 +235,16 @@ def test_a_bad_variety_setting_is_one_line_and_writes_nothing(tmp_path, capsys, 
 
 # --------------------------------------------------------------------------- collection
 def _tiny_varied(out) -> CollectConfig:
-    return CollectConfig(out=str(out), workers=1, shard_size=1, patterns=("line",), frictions=(0.4,),
-                         duration_s=(1.5, 1.5), dynamics="published",
-                         surfaces={"planar": SurfacePlan(1, "train", 700),
-                                   "ridges-0001": SurfacePlan(1, "train", 800)}).validate()
+    return CollectConfig(
+        out=str(out),
+        workers=1,
+        shard_size=1,
+        patterns=("line",),
+        frictions=(0.4,),
+        duration_s=(1.5, 1.5),
+        dynamics="published",
+        surfaces={"planar": SurfacePlan(1, "train", 700), "ridges-0001": SurfacePlan(1, "train", 800)},
+    ).validate()
 
 
 def test_each_skills_draws_are_recorded_and_survive_resume(tmp_path):
@@ -250,7 +264,8 @@ def test_each_skills_draws_are_recorded_and_survive_resume(tmp_path):
     ridge = next(j for j in jobs.values() if j.surface == "ridges-0001")
     assert table.loc[ridge.skill_id, "surface_family"] == "ridges"
     assert table.loc[ridge.skill_id, "joint_damping_n_m_s_j4"] == pytest.approx(
-        ridge.dynamics.joint_damping_n_m_s[3], rel=1e-5)
+        ridge.dynamics.joint_damping_n_m_s[3], rel=1e-5
+    )
     assert table.loc[ridge.skill_id, "ft_bias_n"] == pytest.approx(ridge.dynamics.ft_bias_n, rel=1e-5)
     with pytest.raises(UserError, match="records no draws"):
         draws_table(frame.drop(columns="draws"))
@@ -266,17 +281,22 @@ def test_each_skills_draws_are_recorded_and_survive_resume(tmp_path):
 def test_a_drawn_plant_never_leaks_into_the_skills_of_the_nominal_one():
     """In one worker, a skill on the nominal plant gives the same rows (no draws column)
     before and after skills on drawn plants of the same surface and friction ran there."""
-    plain = CollectConfig(out="unused", patterns=("line",), frictions=(0.4,), duration_s=(1.5, 1.5),
-                          surfaces={"planar": SurfacePlan(1, "train", 900)}).validate()
+    plain = CollectConfig(
+        out="unused",
+        patterns=("line",),
+        frictions=(0.4,),
+        duration_s=(1.5, 1.5),
+        surfaces={"planar": SurfacePlan(1, "train", 900)},
+    ).validate()
     drawn = dataclasses.replace(plain, dynamics="published").validate()
-    job, = jobs_for(plain)
+    (job,) = jobs_for(plain)
     before, _, _ = run_job(job, plain)
-    varied_job, = jobs_for(drawn)
+    (varied_job,) = jobs_for(drawn)
     varied_rows, _, _ = run_job(varied_job, drawn)
     after, _, _ = run_job(job, plain)
     assert list(before.columns) == list(COLUMNS)
     assert before.equals(after)
-    assert not np.array_equal(varied_rows["power_w"], before["power_w"])   # the draw did change the plant
+    assert not np.array_equal(varied_rows["power_w"], before["power_w"])  # the draw did change the plant
 
 
 def test_the_drawn_tool_mass_is_the_force_bias_the_controller_does_not_see():

@@ -16,9 +16,11 @@ from tmskills.envs.wiping import WipingEnv
 
 IDS = ["tmskills/Wiping-v0", "tmskills/WipeDirt-v1", "tmskills/TankSchedule-v1"]
 # Short episodes, so a few dozen steps cross the autoreset; a small tank catalogue.
-KWARGS = {"tmskills/Wiping-v0": {"max_episode_steps": 7},
-          "tmskills/WipeDirt-v1": {"max_episode_steps": 4},
-          "tmskills/TankSchedule-v1": {"max_episode_steps": 9, "n_skills": 3}}
+KWARGS = {
+    "tmskills/Wiping-v0": {"max_episode_steps": 7},
+    "tmskills/WipeDirt-v1": {"max_episode_steps": 4},
+    "tmskills/TankSchedule-v1": {"max_episode_steps": 9, "n_skills": 3},
+}
 
 
 def _actions(space, n_steps, n_envs, env_id):
@@ -33,15 +35,22 @@ def test_the_compiled_loop_releases_the_gil():
     from tmskills.cell import ik
     from tmskills.envs import faults, periods
     from tmskills.tasks import dirt_grid
-    for compiled in (ufic.run_substeps, periods.run_periods, faults.fault_code, ik._damped_least_squares,
-                     dirt_grid.clean_under, dirt_grid.summarise, dirt_grid.to_local):
+
+    for compiled in (
+        ufic.run_substeps,
+        periods.run_periods,
+        faults.fault_code,
+        ik._damped_least_squares,
+        dirt_grid.clean_under,
+        dirt_grid.summarise,
+        dirt_grid.to_local,
+    ):
         assert compiled.targetoptions.get("nogil") is True, compiled
     env = WipingEnv("planar", 0.4)
     env.reset(seed=0)
     ref_pos, ref_quat, ref_twist, f_d = env._reference_slice(np.zeros(8))
     n = 3000
-    args = (np.repeat(ref_pos[-1:], n, 0), np.repeat(ref_quat[-1:], n, 0), np.zeros((n, 6)),
-            np.full(n, f_d))
+    args = (np.repeat(ref_pos[-1:], n, 0), np.repeat(ref_quat[-1:], n, 0), np.zeros((n, 6)), np.full(n, f_d))
     inside = []
 
     def worker():
@@ -66,8 +75,14 @@ def test_the_compiled_loop_releases_the_gil():
 @pytest.mark.parametrize("env_id", IDS)
 def test_make_vec_reaches_the_pool_or_the_threaded_vector_env(env_id, backend):
     from tmskills.envs.pool import PoolVectorEnv
-    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", backend=backend,
-                        **({"n_skills": 2} if "Tank" in env_id else {}))
+
+    envs = gym.make_vec(
+        env_id,
+        num_envs=2,
+        vectorization_mode="vector_entry_point",
+        backend=backend,
+        **({"n_skills": 2} if "Tank" in env_id else {}),
+    )
     assert isinstance(envs, PoolVectorEnv if backend == "pool" else ThreadVectorEnv) and envs.num_envs == 2
     assert (type(envs) is ThreadVectorEnv) == (backend == "threads")
     assert envs.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
@@ -82,8 +97,7 @@ def test_the_threaded_vector_env_equals_single_envs_with_the_same_seeds(env_id):
     """Every observation, reward and end flag bit for bit, across the autoreset (NEXT_STEP:
     the step after an end resets that env, reward 0)."""
     kwargs = KWARGS[env_id]
-    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", backend="threads",
-                        **kwargs)
+    envs = gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", backend="threads", **kwargs)
     singles = [gym.make(env_id, **kwargs) for _ in range(2)]
     obs, _ = envs.reset(seed=[3, 8])
     single_obs = [e.reset(seed=s)[0] for e, s in zip(singles, (3, 8))]
@@ -139,8 +153,10 @@ def test_the_sb3_adapters_info_copy_is_a_deep_copy():
     shared = np.arange(3.0)
     infos = [{"a": 1.0, "b": None, "c": "x", "d": shared, "e": [shared], "f": np.float64(2)}, {"d": shared}]
     copied = copy_infos(infos)
-    assert copied == [{"a": 1.0, "b": None, "c": "x", "d": copied[0]["d"], "e": [copied[0]["d"]],
-                       "f": 2.0}, {"d": copied[0]["d"]}]
+    assert copied == [
+        {"a": 1.0, "b": None, "c": "x", "d": copied[0]["d"], "e": [copied[0]["d"]], "f": 2.0},
+        {"d": copied[0]["d"]},
+    ]
     assert copied[0]["d"] is not shared and copied[0]["e"][0] is copied[0]["d"]  # deepcopy's aliasing
     np.testing.assert_array_equal(copied[0]["d"], deepcopy(infos)[0]["d"])
     shared[0] = 7.0
@@ -152,7 +168,10 @@ def test_workers_return_in_order_and_raise_after_every_call_has_returned():
 
     workers = Workers(3, "test", threads=3)
     assert workers.map(lambda i: (i, threading.current_thread().name)) == [
-        (0, threading.current_thread().name), (1, "test-1"), (2, "test-2")]
+        (0, threading.current_thread().name),
+        (1, "test-1"),
+        (2, "test-2"),
+    ]
     finished = []
 
     def fail_on_one(i):
@@ -161,9 +180,10 @@ def test_workers_return_in_order_and_raise_after_every_call_has_returned():
         time.sleep(0.05)
         finished.append(i)
         return i
+
     with pytest.raises(KeyError, match="lane 1"):
         workers.map(fail_on_one)
-    assert sorted(finished) == [0, 2]         # the others ran to their end before the raise
+    assert sorted(finished) == [0, 2]  # the others ran to their end before the raise
     assert workers.map(lambda i: i * i) == [0, 1, 4]  # and the lanes still serve
     workers.close()
 
@@ -177,7 +197,12 @@ def test_workers_spread_more_calls_than_threads_over_lanes_in_order():
     assert workers.n_lanes == 2
     me = threading.current_thread().name
     assert workers.map(lambda i: (i, threading.current_thread().name)) == [
-        (0, me), (1, "lane-1"), (2, me), (3, "lane-1"), (4, me)]
+        (0, me),
+        (1, "lane-1"),
+        (2, me),
+        (3, "lane-1"),
+        (4, me),
+    ]
     ran = []
 
     def fail_on_two(i):
@@ -185,9 +210,10 @@ def test_workers_spread_more_calls_than_threads_over_lanes_in_order():
         if i == 2:
             raise KeyError("call 2")
         return i
+
     with pytest.raises(KeyError, match="call 2"):
         workers.map(fail_on_two)
-    assert sorted(ran) == [0, 1, 2, 3, 4]     # the lane went on past the failing call
+    assert sorted(ran) == [0, 1, 2, 3, 4]  # the lane went on past the failing call
     workers.close()
     assert Workers(3, "one", threads=1).map(lambda i: threading.current_thread().name) == [me] * 3
 
@@ -245,11 +271,13 @@ def test_the_info_merge_is_gymnasiums():
     from gymnasium.vector import VectorEnv
 
     threaded = ThreadVectorEnv([lambda: gym.make("tmskills/Wiping-v0")] * 5, threads=1)
-    infos = [{"a": 1.0, "b": None, "v": np.arange(3.0), "n": np.float32(2)},
-             {"a": 2.5, "odd": 7, "c": 1, "final_obs": np.ones(2), "final_info": {"x": 1.0}},
-             {"a": 3.0, "b": 0.5, "c": 0.5, "v": np.ones(3), "flag": np.bool_(True)},
-             {"b": 2, "odd": 9, "final_obs": np.zeros(2), "final_info": {"x": 2.0, "y": True}},
-             {"a": 4.0, "halted_at_s": 0.3, "fault": "a fault"}]
+    infos = [
+        {"a": 1.0, "b": None, "v": np.arange(3.0), "n": np.float32(2)},
+        {"a": 2.5, "odd": 7, "c": 1, "final_obs": np.ones(2), "final_info": {"x": 1.0}},
+        {"a": 3.0, "b": 0.5, "c": 0.5, "v": np.ones(3), "flag": np.bool_(True)},
+        {"b": 2, "odd": 9, "final_obs": np.zeros(2), "final_info": {"x": 2.0, "y": True}},
+        {"a": 4.0, "halted_at_s": 0.3, "fault": "a fault"},
+    ]
     ours: dict = {}
     gymnasiums: dict = {}
     for i, info in enumerate(infos):

@@ -21,5 +21,6 @@ _ENVS = {
 }
 for _id, (_entry, _vector, _steps) in _ENVS.items():
     if _id not in gymnasium.registry:
-        gymnasium.register(id=_id, entry_point=_entry, max_episode_steps=_steps,
-                           vector_entry_point=f"tmskills.envs.pool:{_vector}")
+        gymnasium.register(
+            id=_id, entry_point=_entry, max_episode_steps=_steps, vector_entry_point=f"tmskills.envs.pool:{_vector}"
+        )

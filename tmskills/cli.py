@@ -35,8 +35,9 @@ COMMANDS = {  # in the order of the pipeline
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="tmskills", description=__doc__.splitlines()[0])
-    parser.add_argument("--debug", action="store_true",
-                        help="show the full traceback of every error (also TMSKILLS_DEBUG=1)")
+    parser.add_argument(
+        "--debug", action="store_true", help="show the full traceback of every error (also TMSKILLS_DEBUG=1)"
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(module_name)

@@ -25,38 +25,44 @@ class Trace:
     """Recorded rollout. Arrays have one row per skill sample; SI units; world frame."""
 
     time_s: np.ndarray
-    desired_pos: np.ndarray      # (N, 3) x_d
-    desired_twist: np.ndarray    # (N, 6) xdot_d
-    force_d_n: float             # f_d
-    pos: np.ndarray              # (N, 3) measured pad-face position
-    quat: np.ndarray             # (N, 4)
-    twist: np.ndarray            # (N, 6) measured
-    wrench: np.ndarray           # (N, 6) load-compensated F/T, tool frame
-    f_cntr: np.ndarray           # (N, 6) controller wrench sigma*f_cntr at the step's last 1 kHz tick
+    desired_pos: np.ndarray  # (N, 3) x_d
+    desired_twist: np.ndarray  # (N, 6) xdot_d
+    force_d_n: float  # f_d
+    pos: np.ndarray  # (N, 3) measured pad-face position
+    quat: np.ndarray  # (N, 4)
+    twist: np.ndarray  # (N, 6) measured
+    wrench: np.ndarray  # (N, 6) load-compensated F/T, tool frame
+    f_cntr: np.ndarray  # (N, 6) controller wrench sigma*f_cntr at the step's last 1 kHz tick
     # The tank's account of each step, named as in tmskills.schema.TANK:
-    power_w: np.ndarray          # the label: mean power the tank paid in the step ending here
+    power_w: np.ndarray  # the label: mean power the tank paid in the step ending here
     energy_drawn_j: np.ndarray
     energy_injected_j: np.ndarray
-    tank_energy_j: np.ndarray    # after the step
+    tank_energy_j: np.ndarray  # after the step
     normal_force_n: np.ndarray
-    contact: np.ndarray          # bool
-    valve: np.ndarray            # bool, open after the step
+    contact: np.ndarray  # bool
+    valve: np.ndarray  # bool, open after the step
     tank_initial_j: float
     contact_start_s: float
-    unstable: bool               # the episode terminated on a fault (the state is not trustworthy)
-    steps: int                   # rows actually executed (< N if the episode ended early)
+    unstable: bool  # the episode terminated on a fault (the state is not trustworthy)
+    steps: int  # rows actually executed (< N if the episode ended early)
     wall_s: float
-    ticks: Ticks | None = None   # every 1 kHz tick of the rollout, if the env records ticks
-    fault: str | None = None     # why it terminated (WipingEnv's info["fault"]), if it did
+    ticks: Ticks | None = None  # every 1 kHz tick of the rollout, if the env records ticks
+    fault: str | None = None  # why it terminated (WipingEnv's info["fault"]), if it did
     halted_at_s: float | None = None  # when the controller halted (WipingEnv's "Halt"), if it did
-    energy_refused_j: float = 0.0     # what the tank's ceiling did not store (J)
-    tank_max_j: float | None = None   # the tank's ceiling in this rollout (J)
+    energy_refused_j: float = 0.0  # what the tank's ceiling did not store (J)
+    tank_max_j: float | None = None  # the tank's ceiling in this rollout (J)
 
 
-def execute_skill(env: WipingEnv, skill: Skill, budget: Budget | None = None, *,
-                  tank_energy_j: float | None = None, seed: int | None = 0,
-                  contact_watch: ContactWatch | None | str = "budget",
-                  injection: Budget | None = None) -> Trace:
+def execute_skill(
+    env: WipingEnv,
+    skill: Skill,
+    budget: Budget | None = None,
+    *,
+    tank_energy_j: float | None = None,
+    seed: int | None = 0,
+    contact_watch: ContactWatch | None | str = "budget",
+    injection: Budget | None = None,
+) -> Trace:
     """Run ``skill`` on ``env`` from its start, paid by ``budget`` (:class:`tmskills.budget.Budget`).
 
     The budget is reset, the tank starts with its ``tank_initial_j`` (or ``tank_energy_j``) and
@@ -74,8 +80,10 @@ def execute_skill(env: WipingEnv, skill: Skill, budget: Budget | None = None, *,
     if budget is None:
         budget = ScalarBudget(200.0 if tank_energy_j is None else tank_energy_j)
     elif not isinstance(budget, Budget):
-        raise TypeError(f"budget must follow tmskills.budget.Budget (tank_initial_j, contact_watch, "
-                        f"reset(), inject_j(k, info)), got {type(budget).__name__}")
+        raise TypeError(
+            f"budget must follow tmskills.budget.Budget (tank_initial_j, contact_watch, "
+            f"reset(), inject_j(k, info)), got {type(budget).__name__}"
+        )
     if isinstance(contact_watch, str):
         if contact_watch != "budget":
             raise ValueError(f"contact_watch must be a ContactWatch, None or 'budget', got {contact_watch!r}")
@@ -83,8 +91,9 @@ def execute_skill(env: WipingEnv, skill: Skill, budget: Budget | None = None, *,
     tank_energy_j = budget.tank_initial_j if tank_energy_j is None else tank_energy_j
     env = env.unwrapped if hasattr(env, "unwrapped") else env
     if abs(skill.dt_s - env.control_period_s) > 1e-9:
-        raise UserError(f"skill is sampled every {skill.dt_s} s but the environment steps every "
-                        f"{env.control_period_s} s")
+        raise UserError(
+            f"skill is sampled every {skill.dt_s} s but the environment steps every {env.control_period_s} s"
+        )
     n = len(skill)
     rec = {name: np.zeros(n) for name in schema.TANK}
     pos, quat, twist, wrench = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)), np.zeros((n, 6))
@@ -110,16 +119,28 @@ def execute_skill(env: WipingEnv, skill: Skill, budget: Budget | None = None, *,
         if terminated or truncated:
             fault = info.get("fault") if terminated else None
             break
-    return Trace(time_s=skill.time_s.copy(), desired_pos=skill.position_m.copy(),
-                 desired_twist=skill.twist.copy(), force_d_n=skill.force_n, pos=pos, quat=quat,
-                 twist=twist, wrench=wrench, f_cntr=f_cntr, tank_initial_j=float(tank_energy_j),
-                 contact_start_s=skill.contact_start_s, unstable=fault is not None, fault=fault,
-                 steps=steps,
-                 wall_s=time.perf_counter() - wall,
-                 ticks=Ticks.concatenate(ticks) if env.record_ticks else None,
-                 halted_at_s=info.get("halted_at_s"),
-                 energy_refused_j=env.controller.energy_refused_j, tank_max_j=env.controller.tank_max_j,
-                 **{k: (v.astype(bool) if k in schema.BOOLEAN else v) for k, v in rec.items()})
+    return Trace(
+        time_s=skill.time_s.copy(),
+        desired_pos=skill.position_m.copy(),
+        desired_twist=skill.twist.copy(),
+        force_d_n=skill.force_n,
+        pos=pos,
+        quat=quat,
+        twist=twist,
+        wrench=wrench,
+        f_cntr=f_cntr,
+        tank_initial_j=float(tank_energy_j),
+        contact_start_s=skill.contact_start_s,
+        unstable=fault is not None,
+        fault=fault,
+        steps=steps,
+        wall_s=time.perf_counter() - wall,
+        ticks=Ticks.concatenate(ticks) if env.record_ticks else None,
+        halted_at_s=info.get("halted_at_s"),
+        energy_refused_j=env.controller.energy_refused_j,
+        tank_max_j=env.controller.tank_max_j,
+        **{k: (v.astype(bool) if k in schema.BOOLEAN else v) for k, v in rec.items()},
+    )
 
 
 def _store(rec, pos, quat, twist, wrench, k, obs, info) -> None:
@@ -146,8 +167,7 @@ def summarize(trace: Trace) -> dict:
     closed = np.flatnonzero(~trace.valve[:n])
     return {
         "mean_normal_force": float(f[in_contact].mean()) if in_contact.any() else 0.0,
-        "force_rmse": float(np.sqrt(np.mean((f[in_contact] - trace.force_d_n) ** 2)))
-        if in_contact.any() else None,
+        "force_rmse": float(np.sqrt(np.mean((f[in_contact] - trace.force_d_n) ** 2))) if in_contact.any() else None,
         "contact_ratio": float(in_contact.sum() / max(phase.sum(), 1)),
         "energy_drawn_total": drawn,
         "energy_injected_total": injected,
@@ -160,8 +180,9 @@ def summarize(trace: Trace) -> dict:
         "valve_closed_at": float(t[closed[0]]) if closed.size else None,
         # The share of the skill done before the valve first closed, or before the episode
         # ended (a time limit, a fault): a skill cut short is not complete.
-        "completed": min(float(t[closed[0]] / trace.time_s[-1]) if closed.size else 1.0,
-                         float(t[n - 1] / trace.time_s[-1])),
+        "completed": min(
+            float(t[closed[0]] / trace.time_s[-1]) if closed.size else 1.0, float(t[n - 1] / trace.time_s[-1])
+        ),
         "unstable": trace.unstable,
         "fault": trace.fault,
         "sim_seconds": float(t[n - 1]),

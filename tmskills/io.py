@@ -77,8 +77,9 @@ def remove_stale_temporaries(folder, ours: Callable[[str], bool]) -> int:
     Only temporaries named as :func:`atomic_write` names them, of a destination for which
     ``ours(name)`` is true: a ``*.tmp`` file of the user's own is not ours to delete.
     """
-    stale = [p for p in Path(folder).iterdir() if p.is_file() and (m := _TEMPORARY.fullmatch(p.name))
-             and ours(m["name"])]
+    stale = [
+        p for p in Path(folder).iterdir() if p.is_file() and (m := _TEMPORARY.fullmatch(p.name)) and ours(m["name"])
+    ]
     for tmp in stale:
         tmp.unlink(missing_ok=True)
     return len(stale)
@@ -113,8 +114,10 @@ def exclusive_folder(folder, lock_name: str, writer: str):
             except BlockingIOError:
                 handle.seek(0)
                 holder = handle.read().decode(errors="replace").strip() or "?"
-                raise UserError(f"{folder} is being written by another {writer} (pid {holder}); "
-                                f"wait for it to finish or choose another --out") from None
+                raise UserError(
+                    f"{folder} is being written by another {writer} (pid {holder}); "
+                    f"wait for it to finish or choose another --out"
+                ) from None
         with _naming(folder / lock_name):
             handle.seek(0)
             handle.truncate()

@@ -38,11 +38,11 @@ FIX = f"install a MuJoCo tmskills is tested with: pip install 'mujoco{SUPPORTED}
 # MuJoCo supports). mj_versionString is used only by the check.
 _P = ctypes.c_size_t
 SIGNATURES = {
-    "mj_step1": [_P, _P],                             # (const mjModel*, mjData*)
-    "mj_step2": [_P, _P],                             # (const mjModel*, mjData*)
-    "mj_jacSite": [_P, _P, _P, _P, ctypes.c_int],     # (m, d, jacp, jacr, int site)
-    "mj_kinematics": [_P, _P],                        # (const mjModel*, mjData*)
-    "mj_comPos": [_P, _P],                            # (const mjModel*, mjData*)
+    "mj_step1": [_P, _P],  # (const mjModel*, mjData*)
+    "mj_step2": [_P, _P],  # (const mjModel*, mjData*)
+    "mj_jacSite": [_P, _P, _P, _P, ctypes.c_int],  # (m, d, jacp, jacr, int site)
+    "mj_kinematics": [_P, _P],  # (const mjModel*, mjData*)
+    "mj_comPos": [_P, _P],  # (const mjModel*, mjData*)
 }
 F_STEP1, F_STEP2, F_JACSITE, F_KINEMATICS, F_COMPOS = range(5)  # rows of FUNCTIONS
 
@@ -56,9 +56,11 @@ class MujocoBoundaryError(ImportError):
 
 def _load_library() -> ctypes.CDLL:
     folder = os.path.dirname(mujoco.__file__)
-    candidates = sorted(glob.glob(os.path.join(folder, "libmujoco.so*"))
-                        + glob.glob(os.path.join(folder, "libmujoco*.dylib"))
-                        + glob.glob(os.path.join(folder, "mujoco.dll")))
+    candidates = sorted(
+        glob.glob(os.path.join(folder, "libmujoco.so*"))
+        + glob.glob(os.path.join(folder, "libmujoco*.dylib"))
+        + glob.glob(os.path.join(folder, "mujoco.dll"))
+    )
     if not candidates:
         raise MujocoBoundaryError(f"no MuJoCo shared library beside the mujoco package in {folder}")
     return ctypes.CDLL(candidates[0])
@@ -73,8 +75,9 @@ def check_boundary(lib: ctypes.CDLL) -> None:
     lib.mj_versionString.argtypes = []
     c_version = lib.mj_versionString().decode()
     if c_version != mujoco.__version__:
-        raise MujocoBoundaryError(f"the C library {lib._name} is version {c_version}, "
-                                  f"the Python package {mujoco.__version__}")
+        raise MujocoBoundaryError(
+            f"the C library {lib._name} is version {c_version}, the Python package {mujoco.__version__}"
+        )
     for name in ("MjModel", "MjData"):
         if not hasattr(getattr(mujoco, name), "_address"):
             raise MujocoBoundaryError(f"mujoco.{name} has no _address (the raw C pointer)")
@@ -83,7 +86,8 @@ def check_boundary(lib: ctypes.CDLL) -> None:
     model = mujoco.MjModel.from_xml_string(
         '<mujoco><worldbody><body><joint type="hinge" axis="0 1 0"/>'
         '<geom type="capsule" size=".05" fromto="0 0 0 0 0 -1"/><site name="tip" pos="0 0 -1"/>'
-        '</body></worldbody></mujoco>')
+        "</body></worldbody></mujoco>"
+    )
     data = mujoco.MjData(model)
     data.qpos[0] = 0.5
     jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
@@ -96,10 +100,16 @@ def check_boundary(lib: ctypes.CDLL) -> None:
     mujoco.mj_step1(model, ref)
     mujoco.mj_jacSite(model, ref, ref_jacp, ref_jacr, 0)
     mujoco.mj_step2(model, ref)
-    if not (data.time == ref.time > 0 and np.array_equal(data.qvel, ref.qvel)
-            and np.array_equal(jacp, ref_jacp) and np.array_equal(jacr, ref_jacr) and jacp.any()):
-        raise MujocoBoundaryError("a step or Jacobian through the C library's "
-                                  f"{', '.join(SIGNATURES)} differs from the bindings'")
+    if not (
+        data.time == ref.time > 0
+        and np.array_equal(data.qvel, ref.qvel)
+        and np.array_equal(jacp, ref_jacp)
+        and np.array_equal(jacr, ref_jacr)
+        and jacp.any()
+    ):
+        raise MujocoBoundaryError(
+            f"a step or Jacobian through the C library's {', '.join(SIGNATURES)} differs from the bindings'"
+        )
 
 
 _lib = _load_library()
@@ -108,8 +118,7 @@ for _name, _args in SIGNATURES.items():
         getattr(_lib, _name).argtypes, getattr(_lib, _name).restype = _args, None
 check_boundary(_lib)
 
-FUNCTIONS = np.array([ctypes.cast(getattr(_lib, name), ctypes.c_void_p).value for name in SIGNATURES],
-                     dtype=np.uint64)
+FUNCTIONS = np.array([ctypes.cast(getattr(_lib, name), ctypes.c_void_p).value for name in SIGNATURES], dtype=np.uint64)
 
 _VOID_PTR = ir.IntType(8).as_pointer()
 
@@ -126,8 +135,12 @@ def _call_void_pp(typingctx, address, a, b):
         return None
 
     def codegen(context, builder, signature, args):
-        _c_call(builder, args[0], [_VOID_PTR, _VOID_PTR],
-                [builder.inttoptr(args[1], _VOID_PTR), builder.inttoptr(args[2], _VOID_PTR)])
+        _c_call(
+            builder,
+            args[0],
+            [_VOID_PTR, _VOID_PTR],
+            [builder.inttoptr(args[1], _VOID_PTR), builder.inttoptr(args[2], _VOID_PTR)],
+        )
         return context.get_dummy_value()
 
     return types.void(address, a, b), codegen
@@ -141,8 +154,12 @@ def _call_void_ppppi(typingctx, address, a, b, c, d, n):
 
     def codegen(context, builder, signature, args):
         n32 = context.cast(builder, args[5], signature.args[5], types.int32)
-        _c_call(builder, args[0], [_VOID_PTR] * 4 + [ir.IntType(32)],
-                [builder.inttoptr(v, _VOID_PTR) for v in args[1:5]] + [n32])
+        _c_call(
+            builder,
+            args[0],
+            [_VOID_PTR] * 4 + [ir.IntType(32)],
+            [builder.inttoptr(v, _VOID_PTR) for v in args[1:5]] + [n32],
+        )
         return context.get_dummy_value()
 
     return types.void(address, a, b, c, d, n), codegen
@@ -179,55 +196,78 @@ def mj_comPos(functions, m, d):
 @intrinsic
 def load_f64(typingctx, address):
     """The double at ``address``."""
+
     def codegen(context, builder, signature, args):
         return builder.load(builder.inttoptr(args[0], ir.DoubleType().as_pointer()))
+
     return types.float64(address), codegen
 
 
 @intrinsic
 def load_f32(typingctx, address):
     """The float at ``address``, widened to a double."""
+
     def codegen(context, builder, signature, args):
         value = builder.load(builder.inttoptr(args[0], ir.FloatType().as_pointer()))
         return builder.fpext(value, ir.DoubleType())
+
     return types.float64(address), codegen
 
 
 @intrinsic
 def load_i32(typingctx, address):
     """The int at ``address``, widened to 64 bits."""
+
     def codegen(context, builder, signature, args):
         value = builder.load(builder.inttoptr(args[0], ir.IntType(32).as_pointer()))
         return builder.sext(value, ir.IntType(64))
+
     return types.int64(address), codegen
 
 
 @intrinsic
 def load_i64(typingctx, address):
     """The 64-bit integer (a size or a pointer) at ``address``."""
+
     def codegen(context, builder, signature, args):
         return builder.load(builder.inttoptr(args[0], ir.IntType(64).as_pointer()))
+
     return types.int64(address), codegen
 
 
 @intrinsic
 def store_f64(typingctx, address, value):
     """Write the double ``value`` at ``address``."""
+
     def codegen(context, builder, signature, args):
         builder.store(args[1], builder.inttoptr(args[0], ir.DoubleType().as_pointer()))
         return context.get_dummy_value()
+
     return types.void(address, value), codegen
 
 
 # Sizes of the C types MuJoCo's structs are made of (x86-64 and arm64 alike; mjtNum double).
-_C_SIZES = {"mjtNum": 8, "double": 8, "float": 4, "int": 4, "unsigned int": 4, "mjtSize": 8,
-            "size_t": 8, "uintptr_t": 8, "uint64_t": 8, "mjtByte": 1, "mjtBool": 1, "char": 1,
-            "unsigned char": 1}
+_C_SIZES = {
+    "mjtNum": 8,
+    "double": 8,
+    "float": 4,
+    "int": 4,
+    "unsigned int": 4,
+    "mjtSize": 8,
+    "size_t": 8,
+    "uintptr_t": 8,
+    "uint64_t": 8,
+    "mjtByte": 1,
+    "mjtBool": 1,
+    "char": 1,
+    "unsigned char": 1,
+}
 
 
 def _size_and_alignment(t) -> tuple[int, int]:
     """sizeof and alignof of a type of MuJoCo's introspection module, by C's layout rules."""
     from mujoco.introspect import enums, structs
+
     kind = type(t).__name__
     if kind == "PointerType":
         return 8, 8
@@ -264,6 +304,7 @@ def field_offsets(obj, struct: str, names: tuple[str, ...]) -> dict[str, int]:
     a pointer field must hold the address of the array the bindings expose, a size its value.
     """
     from mujoco.introspect import structs
+
     offsets, _, _ = _layout_of(structs.STRUCTS[struct].fields)
     for name in names:
         value = getattr(obj, name)

@@ -9,8 +9,7 @@ from tmskills.execute import Trace
 from tmskills.io import atomic_write
 
 
-def plot_traces(traces: Sequence[Trace], labels: Sequence[str], path: str | Path,
-                title: str = "") -> Path:
+def plot_traces(traces: Sequence[Trace], labels: Sequence[str], path: str | Path, title: str = "") -> Path:
     """Three stacked panels -- normal force, power drawn from the tank, tank energy."""
     from matplotlib.figure import Figure  # no pyplot: no global backend state
 

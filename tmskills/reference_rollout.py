@@ -25,7 +25,7 @@ from tmskills.envs.wiping import WipingEnv
 from tmskills.execute import execute_skill
 from tmskills.skills.planner import line_across_centre, plan_on_surface
 
-TICKS = 1000        # 1 s: the approach, touch-down, the force ramp and the first 0.4 s of wiping
+TICKS = 1000  # 1 s: the approach, touch-down, the force ramp and the first 0.4 s of wiping
 FRICTION = 0.4
 # A small tank: the energy drawn (~0.1 J) then shows in the tank's last bits (200 J's last bit
 # is 3e-14 J, a 1 J tank's 2e-16 J).
@@ -34,8 +34,7 @@ TANK_J = 1.0
 # pattern's trigonometry and a curved contact) and how its skill is planned.
 CASES = {
     "planar": ("planar", lambda: line_across_centre("planar", 5.0, 0.05, 0.12)),
-    "curved": ("curved", lambda: plan_on_surface("curved", "spiral", 3, 5.0, 0.05, 4.0,
-                                                 scan_noise_m=0.0005)),
+    "curved": ("curved", lambda: plan_on_surface("curved", "spiral", 3, 5.0, 0.05, 4.0, scan_noise_m=0.0005)),
 }
 STORED = Path(__file__).resolve().parents[1] / "tests" / "reference_rollout.json"
 
@@ -50,11 +49,13 @@ def fingerprint(case: str) -> dict:
     ticks = last * env.substeps
     if ticks != TICKS or trace.unstable:
         raise RuntimeError(f"reference case {case!r} ran {ticks} ticks (fault: {trace.fault}), not {TICKS}")
-    return {"tank_energy_j": float(trace.tank_energy_j[last]).hex(),
-            "pad_pos_m": [float(x).hex() for x in trace.pos[last]],
-            "pad_quat": [float(x).hex() for x in trace.quat[last]],
-            "plan_sha256": _digest(skill.position_m, skill.quat, skill.twist),
-            "power_sha256": _digest(trace.power_w[:trace.steps])}
+    return {
+        "tank_energy_j": float(trace.tank_energy_j[last]).hex(),
+        "pad_pos_m": [float(x).hex() for x in trace.pos[last]],
+        "pad_quat": [float(x).hex() for x in trace.quat[last]],
+        "plan_sha256": _digest(skill.position_m, skill.quat, skill.twist),
+        "power_sha256": _digest(trace.power_w[: trace.steps]),
+    }
 
 
 def fingerprints() -> dict:
@@ -68,16 +69,22 @@ def environment() -> dict:
     import numba
 
     cpu = cpu_features()
-    return {"python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
-            "mujoco": mujoco.__version__, "libc": " ".join(platform.libc_ver()),
-            "machine": platform.machine(), "avx2_fma": bool(cpu.get("AVX2") and cpu.get("FMA3"))}
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "mujoco": mujoco.__version__,
+        "libc": " ".join(platform.libc_ver()),
+        "machine": platform.machine(),
+        "avx2_fma": bool(cpu.get("AVX2") and cpu.get("FMA3")),
+    }
 
 
 def cpu_features() -> dict[str, bool]:
     """numpy's table of this CPU's features (``AVX2``, ``FMA3``, ``AVX512F``, ...)."""
     try:
         from numpy._core._multiarray_umath import __cpu_features__
-    except ImportError:   # numpy < 2
+    except ImportError:  # numpy < 2
         from numpy.core._multiarray_umath import __cpu_features__
     return dict(__cpu_features__)
 

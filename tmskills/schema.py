@@ -26,28 +26,28 @@ SCHEMA_VERSION = 1
 IDENTITY = ("skill_id", "split", "surface", "friction", "pattern", "seed")
 
 # The planned skill (x_d, orientation, xdot_d, f_d), one row per control period.
-DESIRED_POSITION = ("xd_x", "xd_y", "xd_z")                           # m
-DESIRED_QUAT = ("qd_w", "qd_x", "qd_y", "qd_z")                       # tool z into the surface
-DESIRED_TWIST = ("vd_x", "vd_y", "vd_z", "wd_x", "wd_y", "wd_z")      # m/s, rad/s
+DESIRED_POSITION = ("xd_x", "xd_y", "xd_z")  # m
+DESIRED_QUAT = ("qd_w", "qd_x", "qd_y", "qd_z")  # tool z into the surface
+DESIRED_TWIST = ("vd_x", "vd_y", "vd_z", "wd_x", "wd_y", "wd_z")  # m/s, rad/s
 DESIRED = ("t_s", *DESIRED_POSITION, *DESIRED_QUAT, *DESIRED_TWIST, "f_d_n")
 
 # What the robot did, at the end of the period.
-MEASURED_POSITION = ("x_x", "x_y", "x_z")                             # pad face (TCP)
+MEASURED_POSITION = ("x_x", "x_y", "x_z")  # pad face (TCP)
 MEASURED_QUAT = ("q_w", "q_x", "q_y", "q_z")
 MEASURED_TWIST = ("v_x", "v_y", "v_z", "w_x", "w_y", "w_z")
-WRENCH = ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")          # F/T, load-compensated, tool frame
+WRENCH = ("fx_n", "fy_n", "fz_n", "tx_nm", "ty_nm", "tz_nm")  # F/T, load-compensated, tool frame
 CONTROLLER_WRENCH = ("fc_x", "fc_y", "fc_z", "fc_rx", "fc_ry", "fc_rz")  # sigma f_cntr, last tick
 MEASURED = (*MEASURED_POSITION, *MEASURED_QUAT, *MEASURED_TWIST, *WRENCH, *CONTROLLER_WRENCH)
 
 # The tank's account of the period: record column -> key of the environment's ``info``.
 STEP_INFO = {
-    "power_w": "power",                      # the label (W), see above
-    "energy_drawn_j": "energy_drawn",        # J paid by the tank in the period
+    "power_w": "power",  # the label (W), see above
+    "energy_drawn_j": "energy_drawn",  # J paid by the tank in the period
     "energy_injected_j": "energy_injected",  # J put into the tank in the period
-    "tank_energy_j": "tank_energy",          # J in the tank at the period's end
-    "normal_force_n": "normal_force",        # mean pressing force along the tool axis (N)
-    "contact": "contact",                    # pad touches a surface at the period's end
-    "valve": "valve",                        # valve open at the period's end
+    "tank_energy_j": "tank_energy",  # J in the tank at the period's end
+    "normal_force_n": "normal_force",  # mean pressing force along the tool axis (N)
+    "contact": "contact",  # pad touches a surface at the period's end
+    "valve": "valve",  # valve open at the period's end
 }
 TANK = tuple(STEP_INFO)
 BOOLEAN = ("contact", "valve")

@@ -48,8 +48,10 @@ def read_toml(path) -> dict:
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{path}: not valid TOML ({exc})") from None
     except RecursionError:  # tomllib parses nested arrays and inline tables recursively
-        raise UserError(f"{path}: nested too deeply to read (arrays or inline tables inside one "
-                        f"another hundreds of levels deep); no config needs more than a few") from None
+        raise UserError(
+            f"{path}: nested too deeply to read (arrays or inline tables inside one "
+            f"another hundreds of levels deep); no config needs more than a few"
+        ) from None
 
 
 @contextmanager
@@ -79,8 +81,10 @@ def check_table(table, cls, name: str = "", extra: dict | None = None) -> dict:
     unknown = sorted(set(table) - set(schema))
     if unknown:
         where = f" in [{name}]" if name else ""
-        raise UserError(f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}{where}; "
-                        f"known: {', '.join(sorted(schema))}")
+        raise UserError(
+            f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(unknown)}{where}; "
+            f"known: {', '.join(sorted(schema))}"
+        )
     for key, value in table.items():
         check_value(f"{name}.{key}" if name else key, value, schema[key])
     return table
@@ -151,13 +155,15 @@ def describe(hint) -> str:
         return "a table"
     if hint is list:
         return "a list"
-    return {bool: "true or false", int: "a whole number", float: "a number",
-            str: "a string (in quotes)"}.get(hint, str(hint))
+    return {bool: "true or false", int: "a whole number", float: "a number", str: "a string (in quotes)"}.get(
+        hint, str(hint)
+    )
 
 
 def _plural(hint) -> str:
-    return {bool: "true or false values", int: "whole numbers", float: "numbers",
-            str: "strings"}.get(hint, f"values of type {hint!r}")
+    return {bool: "true or false values", int: "whole numbers", float: "numbers", str: "strings"}.get(
+        hint, f"values of type {hint!r}"
+    )
 
 
 def _shown(value) -> str:
@@ -166,7 +172,6 @@ def _shown(value) -> str:
         return "a table"
     if isinstance(value, (list, tuple)):
         return f"a list of {len(value)}"
-    kind = {bool: "boolean", int: "whole number", float: "number", str: "string"}.get(type(value),
-                                                                                  type(value).__name__)
+    kind = {bool: "boolean", int: "whole number", float: "number", str: "string"}.get(type(value), type(value).__name__)
     shown = str(value).lower() if isinstance(value, bool) else repr(value)
     return f"{kind} {shown}"

@@ -72,8 +72,7 @@ class Skill:
         self.contact_start_s = float(self.contact_start_s)
         n = len(self.time_s)
         if self.time_s.ndim != 1 or n < 2:
-            raise SkillError(f"time_s must be a 1-D array of at least 2 samples, got shape "
-                             f"{self.time_s.shape}")
+            raise SkillError(f"time_s must be a 1-D array of at least 2 samples, got shape {self.time_s.shape}")
         for name, width in (("position_m", 3), ("quat", 4), ("twist", 6)):
             arr = getattr(self, name)
             if arr.shape != (n, width):
@@ -98,8 +97,7 @@ class Skill:
         if not (np.isfinite(self.force_n) and FORCE_N[0] <= self.force_n <= FORCE_N[1]):
             raise SkillError(f"f_d = {self.force_n:g} N is outside [{FORCE_N[0]:g}, {FORCE_N[1]:g}] N")
         if not 0.0 <= self.contact_start_s <= t[-1]:
-            raise SkillError(f"contact_start_s = {self.contact_start_s:g} s is outside the skill's "
-                             f"[0, {t[-1]:g}] s")
+            raise SkillError(f"contact_start_s = {self.contact_start_s:g} s is outside the skill's [0, {t[-1]:g}] s")
         return self
 
     def check_executable(self, control_period_s: float = CONTROL_PERIOD_S) -> Skill:
@@ -115,36 +113,55 @@ class Skill:
         off = np.abs(step - control_period_s) > DT_TOLERANCE_S
         if off.any():
             k = int(np.argmax(off)) + 1
-            raise SkillError(f"time step {step[k - 1]:.6g} s; skills are sampled every "
-                             f"{control_period_s:g} s (the control period)", k)
+            raise SkillError(
+                f"time step {step[k - 1]:.6g} s; skills are sampled every {control_period_s:g} s (the control period)",
+                k,
+            )
         dot = np.abs(np.sum(self.quat[1:] * self.quat[:-1], axis=1))
         norms = np.linalg.norm(self.quat[1:], axis=1) * np.linalg.norm(self.quat[:-1], axis=1)
         checks = (
-            ("position jumps", np.linalg.norm(np.diff(self.position_m, axis=0), axis=1) / step,
-             robot.CARTESIAN_SPEED_MAX_M_S, "m/s", 1),
-            ("orientation jumps", 2 * np.arccos(np.clip(dot / norms, 0.0, 1.0)) / step,
-             robot.CARTESIAN_ROT_SPEED_MAX_RAD_S, "rad/s", 1),
-            ("linear twist", np.linalg.norm(self.twist[:, :3], axis=1),
-             robot.CARTESIAN_SPEED_MAX_M_S, "m/s", 0),
-            ("angular twist", np.linalg.norm(self.twist[:, 3:], axis=1),
-             robot.CARTESIAN_ROT_SPEED_MAX_RAD_S, "rad/s", 0),
+            (
+                "position jumps",
+                np.linalg.norm(np.diff(self.position_m, axis=0), axis=1) / step,
+                robot.CARTESIAN_SPEED_MAX_M_S,
+                "m/s",
+                1,
+            ),
+            (
+                "orientation jumps",
+                2 * np.arccos(np.clip(dot / norms, 0.0, 1.0)) / step,
+                robot.CARTESIAN_ROT_SPEED_MAX_RAD_S,
+                "rad/s",
+                1,
+            ),
+            ("linear twist", np.linalg.norm(self.twist[:, :3], axis=1), robot.CARTESIAN_SPEED_MAX_M_S, "m/s", 0),
+            (
+                "angular twist",
+                np.linalg.norm(self.twist[:, 3:], axis=1),
+                robot.CARTESIAN_ROT_SPEED_MAX_RAD_S,
+                "rad/s",
+                0,
+            ),
         )
         for what, value, limit, unit, shift in checks:
             if np.any(value > limit):
                 k = int(np.argmax(value > limit))
-                raise SkillError(f"{what} at {value[k]:.3g} {unit}, beyond the Panda's Cartesian "
-                                 f"limit of {limit} {unit}", k + shift)
+                raise SkillError(
+                    f"{what} at {value[k]:.3g} {unit}, beyond the Panda's Cartesian limit of {limit} {unit}", k + shift
+                )
         reach = np.linalg.norm(self.position_m - robot.SHOULDER_M, axis=1)
         if np.any(reach > robot.REACH_M):
             k = int(np.argmax(reach > robot.REACH_M))
-            raise SkillError(f"position {np.round(self.position_m[k], 3).tolist()} m is "
-                             f"{reach[k]:.3f} m from the shoulder, beyond the Panda's "
-                             f"{robot.REACH_M} m reach", k)
+            raise SkillError(
+                f"position {np.round(self.position_m[k], 3).tolist()} m is "
+                f"{reach[k]:.3f} m from the shoulder, beyond the Panda's "
+                f"{robot.REACH_M} m reach",
+                k,
+            )
         low = self.position_m[:, 2] < robot.MIN_Z_M
         if low.any():
             k = int(np.argmax(low))
-            raise SkillError(f"z = {self.position_m[k, 2]:.3f} m is below the workspace floor "
-                             f"z = {robot.MIN_Z_M} m", k)
+            raise SkillError(f"z = {self.position_m[k, 2]:.3f} m is below the workspace floor z = {robot.MIN_Z_M} m", k)
         return self
 
     def check_facing(self, inward_normal, samples=None) -> Skill:
@@ -157,8 +174,11 @@ class Skill:
         if away.any():
             k = int(np.argmax(away))
             angle = np.degrees(np.arccos(np.clip(cos[k], -1.0, 1.0)))
-            raise SkillError(f"the tool axis points {angle:.0f} degrees away from the surface's inward "
-                             f"normal (upside down?); it must point into the surface", int(rows[k]))
+            raise SkillError(
+                f"the tool axis points {angle:.0f} degrees away from the surface's inward "
+                f"normal (upside down?); it must point into the surface",
+                int(rows[k]),
+            )
         return self
 
     @property

@@ -8,5 +8,4 @@ from tmskills.area.limits import JobLimits
 from tmskills.area.planner import AreaPlan, PlanSettings, Stroke, plan_area
 from tmskills.area.region import Region
 
-__all__ = ["AreaJob", "AreaPlan", "CoverageGrid", "JobLimits", "PlanSettings", "Region", "Stroke",
-           "plan_area"]
+__all__ = ["AreaJob", "AreaPlan", "CoverageGrid", "JobLimits", "PlanSettings", "Region", "Stroke", "plan_area"]

@@ -32,7 +32,7 @@ def read_lane_map(path) -> EnergyMap:
         emap = EnergyMap.load(path)
     except OSError:
         raise
-    except Exception as exc:   # a CSV, a truncated or foreign .npz, JSON that is not a map's
+    except Exception as exc:  # a CSV, a truncated or foreign .npz, JSON that is not a map's
         raise UserError(f"{path} is not a readable heat map ({type(exc).__name__}: {exc})") from None
     return emap
 
@@ -46,16 +46,28 @@ def lane_map_problem(emap: EnergyMap, surface: str, want: dict) -> str | None:
         return f"the lane map of {emap.surface!r}, not of {surface!r}"
     if want.get("model_sha256") and settings.get("model_sha256") != want["model_sha256"]:
         made = settings.get("model_sha256")
-        return (f"a lane map built with another model (sha256 {made[:12]}...)" if made
-                else "a lane map that does not record which model built it")
+        return (
+            f"a lane map built with another model (sha256 {made[:12]}...)"
+            if made
+            else "a lane map that does not record which model built it"
+        )
     for key in ("force_n", "friction", "speeds_m_s", "scan_points"):
         if key in want and settings.get(key) != want[key]:
             return f"a lane map built with {key} {settings.get(key)}, not {want[key]}"
     return None
 
 
-def lane_map_for(estimator, surface: str, path=None, grid=(8, 8), *, model_sha256: str | None = None,
-                 cache: bool = True, note=None, **options) -> EnergyMap:
+def lane_map_for(
+    estimator,
+    surface: str,
+    path=None,
+    grid=(8, 8),
+    *,
+    model_sha256: str | None = None,
+    cache: bool = True,
+    note=None,
+    **options,
+) -> EnergyMap:
     """The stroke heat map of ``surface`` for the estimator whose checkpoint hashes to
     ``model_sha256``: loaded from ``path`` if that holds this map, else built (one batched
     estimator run) and saved there.
@@ -65,10 +77,13 @@ def lane_map_for(estimator, surface: str, path=None, grid=(8, 8), *, model_sha25
     job's own cache (``cache``; ``note`` is told why), and refused when the user named it:
     a :class:`UserError`, the file left as it is.
     """
-    want = {"model_sha256": model_sha256, "force_n": float(options.get("force_n", 5.0)),
-            "friction": float(options.get("friction", 0.4)),
-            "speeds_m_s": [float(x) for x in options.get("speeds_m_s", SPEEDS_M_S)]}
-    if options.get("model") is not None:   # the points the strokes were planned on
+    want = {
+        "model_sha256": model_sha256,
+        "force_n": float(options.get("force_n", 5.0)),
+        "friction": float(options.get("friction", 0.4)),
+        "speeds_m_s": [float(x) for x in options.get("speeds_m_s", SPEEDS_M_S)],
+    }
+    if options.get("model") is not None:  # the points the strokes were planned on
         want["scan_points"] = len(options["model"].points_uvw)
     if path is not None and Path(path).exists():
         try:
@@ -76,14 +91,17 @@ def lane_map_for(estimator, surface: str, path=None, grid=(8, 8), *, model_sha25
             problem = lane_map_problem(emap, surface, want)
         except UserError as exc:
             if not cache:
-                raise UserError(f"--map {exc}; give this surface's lane map (.npz) or a new file "
-                                f"to build one") from None
+                raise UserError(
+                    f"--map {exc}; give this surface's lane map (.npz) or a new file to build one"
+                ) from None
             problem = "a file that is not a readable map"
         if problem is None:
             return emap
         if not cache:
-            raise UserError(f"--map {path} holds {problem}; give {surface}'s lane map for this model, "
-                            f"or a new file name to build one")
+            raise UserError(
+                f"--map {path} holds {problem}; give {surface}'s lane map for this model, "
+                f"or a new file name to build one"
+            )
         if note is not None:
             note(f"{path} holds {problem}: building the lane map again")
     emap = build_lane_map(estimator, surface, grid, **options)
@@ -96,10 +114,22 @@ def lane_map_for(estimator, surface: str, path=None, grid=(8, 8), *, model_sha25
     return emap
 
 
-def area_job(model_path, surface: str, *, plan_on: str | None = None, region: str | Region = "all",
-             energy_j: float = float("inf"), time_s: float = float("inf"), recover: bool = True,
-             map_path=None, settings: PlanSettings | None = None, friction: float = 0.4,
-             video_every: int = 0, map_is_cache: bool = False, note=None) -> AreaJob:
+def area_job(
+    model_path,
+    surface: str,
+    *,
+    plan_on: str | None = None,
+    region: str | Region = "all",
+    energy_j: float = float("inf"),
+    time_s: float = float("inf"),
+    recover: bool = True,
+    map_path=None,
+    settings: PlanSettings | None = None,
+    friction: float = 0.4,
+    video_every: int = 0,
+    map_is_cache: bool = False,
+    note=None,
+) -> AreaJob:
     """A job wiping ``region`` of ``surface`` with the estimator of ``model_path`` (its
     calibration, if it has one, sets the margin), planned on the scan of ``plan_on``
     (default: ``surface`` itself; name an ordinary surface to leave the defect unseen).
@@ -110,19 +140,37 @@ def area_job(model_path, surface: str, *, plan_on: str | None = None, region: st
     from tmskills.learn.evaluate import load_estimator
     from tmskills.morph.calibration import load_calibration
 
-    get_surface(surface)   # an unknown name fails here, before anything is loaded
+    get_surface(surface)  # an unknown name fails here, before anything is loaded
     plan_on = plan_on or surface
     limits = JobLimits(energy_j, time_s)
     model = scanned_surface(plan_on)
     if isinstance(region, str):
         region = Region.parse(region, model.extent_uv)
-    _, scan = AreaJob.see(model, [region])   # a region with no surface to press on fails here
+    _, scan = AreaJob.see(model, [region])  # a region with no surface to press on fails here
     estimator = load_estimator(model_path)
     calibration = load_calibration(model_file(model_path))
     settings = settings or PlanSettings()
-    emap = lane_map_for(estimator, plan_on, map_path, model_sha256=model_digest(model_path),
-                        cache=map_is_cache, note=note, force_n=settings.force_n, friction=friction,
-                        model=scan.model)
-    return AreaJob(surface, model, emap, estimator.predict_power, region, limits=limits,
-                   settings=settings, calibration=calibration, friction=friction, recover=recover,
-                   video_every=video_every)
+    emap = lane_map_for(
+        estimator,
+        plan_on,
+        map_path,
+        model_sha256=model_digest(model_path),
+        cache=map_is_cache,
+        note=note,
+        force_n=settings.force_n,
+        friction=friction,
+        model=scan.model,
+    )
+    return AreaJob(
+        surface,
+        model,
+        emap,
+        estimator.predict_power,
+        region,
+        limits=limits,
+        settings=settings,
+        calibration=calibration,
+        friction=friction,
+        recover=recover,
+        video_every=video_every,
+    )

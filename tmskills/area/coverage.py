@@ -36,7 +36,7 @@ from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.skills.patterns import MARGIN_M
 
 CELL_M = 0.005
-WIPED_RADIUS_M = PAD_RADIUS_M   # a cell counts as wiped when it lies under the pressing pad
+WIPED_RADIUS_M = PAD_RADIUS_M  # a cell counts as wiped when it lies under the pressing pad
 TRACKING_M = 0.003
 REACH_RADIUS_M = WIPED_RADIUS_M - TRACKING_M
 
@@ -45,7 +45,7 @@ REACH_RADIUS_M = WIPED_RADIUS_M - TRACKING_M
 class Mark:
     """A keep-out disc or band for pad centres, and why."""
 
-    kind: str              # "loss" (the watch halted), "miss" (no surface under an approach), "given up"
+    kind: str  # "loss" (the watch halted), "miss" (no surface under an approach), "given up"
     points_uv: np.ndarray  # (K, 2): one point (a disc) or a path (a band)
     radius_m: float
 
@@ -68,10 +68,14 @@ class CoverageGrid:
         self.covered = np.zeros(shape, bool)
         self.given_up = np.zeros(shape, bool)
         self.absent = np.zeros(shape, bool)
-        self.off_surface = np.zeros(shape, bool)   # pad centres too near an absent cell
+        self.off_surface = np.zeros(shape, bool)  # pad centres too near an absent cell
         (u0, u1), (v0, v1) = self.extent_uv
-        self.inside_margin = ((self.uu >= u0 + MARGIN_M) & (self.uu <= u1 - MARGIN_M)
-                              & (self.vv >= v0 + MARGIN_M) & (self.vv <= v1 - MARGIN_M))
+        self.inside_margin = (
+            (self.uu >= u0 + MARGIN_M)
+            & (self.uu <= u1 - MARGIN_M)
+            & (self.vv >= v0 + MARGIN_M)
+            & (self.vv <= v1 - MARGIN_M)
+        )
         self._disc = disc_offsets(REACH_RADIUS_M)
         self._wiped_disc = disc_offsets(WIPED_RADIUS_M)
         for region in list(self.regions):
@@ -109,7 +113,7 @@ class CoverageGrid:
         """Keep pad centres out of ``radius_m`` around a path's points (a band)."""
         points = np.atleast_2d(np.asarray(points_uv, float))
         for p in points:
-            self.excluded |= (self.uu - p[0]) ** 2 + (self.vv - p[1]) ** 2 <= radius_m ** 2
+            self.excluded |= (self.uu - p[0]) ** 2 + (self.vv - p[1]) ** 2 <= radius_m**2
         mark = Mark(kind, points, float(radius_m))
         self.marks.append(mark)
         self._update()
@@ -177,8 +181,7 @@ class CoverageGrid:
         r = int(np.ceil(WIPED_RADIUS_M / CELL_M))
         i0, i1 = max(c[0] - r, 0), min(c[0] + r + 1, len(self.u_m))
         j0, j1 = max(c[1] - r, 0), min(c[1] + r + 1, len(self.v_m))
-        near = ((self.uu[i0:i1, j0:j1] - uv[0]) ** 2 + (self.vv[i0:i1, j0:j1] - uv[1]) ** 2
-                <= WIPED_RADIUS_M ** 2)
+        near = (self.uu[i0:i1, j0:j1] - uv[0]) ** 2 + (self.vv[i0:i1, j0:j1] - uv[1]) ** 2 <= WIPED_RADIUS_M**2
         before = int(self.covered[i0:i1, j0:j1].sum())
         self.covered[i0:i1, j0:j1] |= near
         return int(self.covered[i0:i1, j0:j1].sum()) - before
@@ -210,21 +213,26 @@ class CoverageGrid:
         cell_cm2 = (CELL_M * 100) ** 2
         reach = int(self.reachable.sum())
         wiped = self.wiped_reachable_cells()
-        return {"region_cm2": float(self.in_region.sum() * cell_cm2),
-                "reachable_cm2": float(reach * cell_cm2),
-                "wiped_cm2": float(wiped * cell_cm2),
-                "wiped_outside_cm2": float((self.covered & self.in_region & ~self.reachable).sum() * cell_cm2),
-                "absent_cm2": float((self.absent & self.in_region).sum() * cell_cm2),
-                "coverage_of_reachable": float(wiped / max(reach, 1)),
-                "coverage_of_region": float((self.covered & self.in_region).sum()
-                                            / max(int(self.in_region.sum()), 1))}
+        return {
+            "region_cm2": float(self.in_region.sum() * cell_cm2),
+            "reachable_cm2": float(reach * cell_cm2),
+            "wiped_cm2": float(wiped * cell_cm2),
+            "wiped_outside_cm2": float((self.covered & self.in_region & ~self.reachable).sum() * cell_cm2),
+            "absent_cm2": float((self.absent & self.in_region).sum() * cell_cm2),
+            "coverage_of_reachable": float(wiped / max(reach, 1)),
+            "coverage_of_region": float((self.covered & self.in_region).sum() / max(int(self.in_region.sum()), 1)),
+        }
 
 
 def disc_offsets(radius_m: float) -> list[tuple[int, int]]:
     """Cell offsets (di, dj) within ``radius_m`` of a cell: a disc on the grid."""
     r = int(np.ceil(radius_m / CELL_M))
-    return [(di, dj) for di in range(-r, r + 1) for dj in range(-r, r + 1)
-            if (di * CELL_M) ** 2 + (dj * CELL_M) ** 2 <= radius_m ** 2]
+    return [
+        (di, dj)
+        for di in range(-r, r + 1)
+        for dj in range(-r, r + 1)
+        if (di * CELL_M) ** 2 + (dj * CELL_M) ** 2 <= radius_m**2
+    ]
 
 
 def dilate(mask: np.ndarray, offsets) -> np.ndarray:
@@ -232,6 +240,7 @@ def dilate(mask: np.ndarray, offsets) -> np.ndarray:
     out = np.zeros_like(mask)
     n, m = mask.shape
     for di, dj in offsets:
-        out[max(di, 0):n + min(di, 0), max(dj, 0):m + min(dj, 0)] |= \
-            mask[max(-di, 0):n + min(-di, 0), max(-dj, 0):m + min(-dj, 0)]
+        out[max(di, 0) : n + min(di, 0), max(dj, 0) : m + min(dj, 0)] |= mask[
+            max(-di, 0) : n + min(-di, 0), max(-dj, 0) : m + min(-dj, 0)
+        ]
     return out

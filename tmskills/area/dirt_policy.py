@@ -25,7 +25,7 @@ from tmskills.tasks.policies import ZigzagPolicy
 from tmskills.tasks.wipe_dirt import MAP_CELLS
 from tmskills.tasks.wipe_dirt import OBS_SLICES as DIRT_OBS
 
-SIMPLIFY_M = 0.002   # waypoints: the stroke's corners, within 2 mm of its path
+SIMPLIFY_M = 0.002  # waypoints: the stroke's corners, within 2 mm of its path
 
 
 class DirtPlanPolicy(ZigzagPolicy):
@@ -33,28 +33,34 @@ class DirtPlanPolicy(ZigzagPolicy):
 
     name = "area planner"
 
-    def __init__(self, force_n: float = 5.0, lane_spacing_m: float = 0.034, inset_m: float = 0.015,
-                 press_between: bool = True):
+    def __init__(
+        self, force_n: float = 5.0, lane_spacing_m: float = 0.034, inset_m: float = 0.015, press_between: bool = True
+    ):
         super().__init__(force_n, lane_spacing_m, inset_m)
         self.press_between = bool(press_between)
 
     def reset(self, env, obs, info):
-        super().reset(env, obs, info)     # the task's scales, and the zigzag's force
+        super().reset(env, obs, info)  # the task's scales, and the zigzag's force
         task = env.unwrapped
         half, edge = self.half, self.half - self.inset
-        self.travel_a = (self.force_a if self.press_between
-                         else range_to_unit(task.force_range_n[0], *task.force_range_n))
+        self.travel_a = (
+            self.force_a if self.press_between else range_to_unit(task.force_range_n[0], *task.force_range_n)
+        )
         # Pad centres may go up to the zigzag's inset from the square's edge.
         extent = ((-edge - MARGIN_M, edge + MARGIN_M), (-edge - MARGIN_M, edge + MARGIN_M))
         grid = CoverageGrid.over(extent, [Region.rectangle(-half, half, -half, half)])
         blocks = np.asarray(obs[DIRT_OBS["dirt_map"]], float).reshape(MAP_CELLS, MAP_CELLS)
         bi = np.clip(((grid.uu + half) / (2 * half) * MAP_CELLS).astype(int), 0, MAP_CELLS - 1)
         bj = np.clip(((grid.vv + half) / (2 * half) * MAP_CELLS).astype(int), 0, MAP_CELLS - 1)
-        grid.covered = blocks[bi, bj] <= 0.0          # clean blocks: nothing to wipe there
+        grid.covered = blocks[bi, bj] <= 0.0  # clean blocks: nothing to wipe there
         start = obs[DIRT_OBS["pad_xy"]].astype(float) * half
         speed = float(task.speed_max_m_s)
-        plan = plan_area(grid, _flat_map(extent, speed), start,
-                         PlanSettings(spacing_m=self.spacing, speed_m_s=speed, min_stroke_m=0.01))
+        plan = plan_area(
+            grid,
+            _flat_map(extent, speed),
+            start,
+            PlanSettings(spacing_m=self.spacing, speed_m_s=speed, min_stroke_m=0.01),
+        )
         points, force = [start], [self.travel_a]
         for stroke in plan.strokes:
             wp = _corners(stroke.path_uv, SIMPLIFY_M)
@@ -84,7 +90,7 @@ def _corners(path: np.ndarray, tolerance_m: float) -> np.ndarray:
         a, b = path[i], path[j]
         ab = b - a
         n = np.hypot(*ab)
-        rel = path[i + 1:j] - a
+        rel = path[i + 1 : j] - a
         d = np.abs(ab[0] * rel[:, 1] - ab[1] * rel[:, 0]) / n if n > 0 else np.hypot(rel[:, 0], rel[:, 1])
         k = int(np.argmax(d))
         if d[k] > tolerance_m:
@@ -96,6 +102,12 @@ def _corners(path: np.ndarray, tolerance_m: float) -> np.ndarray:
 def _flat_map(extent, speed: float) -> EnergyMap:
     (u0, u1), (v0, v1) = extent
     ones = np.ones((2, 2))
-    return EnergyMap("planar", np.array([u0, u1]), np.array([v0, v1]),
-                     {lane_key("u", speed): ones, lane_key("v", speed): ones},
-                     np.zeros(3), np.eye(3), {"length_m": 0.1, "speeds_m_s": [speed]})
+    return EnergyMap(
+        "planar",
+        np.array([u0, u1]),
+        np.array([v0, v1]),
+        {lane_key("u", speed): ones, lane_key("v", speed): ones},
+        np.zeros(3),
+        np.eye(3),
+        {"length_m": 0.1, "speeds_m_s": [speed]},
+    )

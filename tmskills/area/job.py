@@ -47,13 +47,13 @@ from tmskills.skills.patterns import PatternPath
 from tmskills.skills.planner import skill_from_path
 from tmskills.skills.surface_model import SurfaceModel
 
-SEARCH_M = 0.04          # an approach that goes this far below the scanned surface found nothing
+SEARCH_M = 0.04  # an approach that goes this far below the scanned surface found nothing
 APPROACH_TIMEOUT_S = 2.0  # ... or that has not touched this long after its approach phase ended
 MARK_RADIUS_M = 0.03
 HIT_BELOW_M = 0.01
 WIPING_FORCE_FRACTION = 0.5  # a period counts as wiping when the mean force reaches this x f_d
-REFUSED_RADIUS_M = 0.01   # pad centres keep out of this disc around a sample the check refused
-MAX_REFUSALS = 100        # a plan that keeps making refused strokes is given up, with a summary
+REFUSED_RADIUS_M = 0.01  # pad centres keep out of this disc around a sample the check refused
+MAX_REFUSALS = 100  # a plan that keeps making refused strokes is given up, with a summary
 
 
 @dataclass
@@ -71,17 +71,30 @@ class Trail:
     """The pad-centre path in (u, v), one point per control period, with what it was doing."""
 
     uv: list = field(default_factory=list)
-    phase: list = field(default_factory=list)   # "wipe", "approach", "transit", "retreat"
+    phase: list = field(default_factory=list)  # "wipe", "approach", "transit", "retreat"
 
 
 class AreaJob:
     """One area-wiping job on ``surface`` (executed; ``model`` is the scan it was planned on)."""
 
-    def __init__(self, surface, model: SurfaceModel, energy_map: EnergyMap, predict_power,
-                 regions: list[Region] | Region | None = None, *, limits: JobLimits = JobLimits(),
-                 settings: PlanSettings = PlanSettings(), calibration=None, friction: float = 0.4,
-                 recover: bool = True, mark_radius_m: float = MARK_RADIUS_M, video_every: int = 0,
-                 width: int = 320, height: int = 240):
+    def __init__(
+        self,
+        surface,
+        model: SurfaceModel,
+        energy_map: EnergyMap,
+        predict_power,
+        regions: list[Region] | Region | None = None,
+        *,
+        limits: JobLimits = JobLimits(),
+        settings: PlanSettings = PlanSettings(),
+        calibration=None,
+        friction: float = 0.4,
+        recover: bool = True,
+        mark_radius_m: float = MARK_RADIUS_M,
+        video_every: int = 0,
+        width: int = 320,
+        height: int = 240,
+    ):
         if calibration is not None:
             settings = PlanSettings(**{**settings.__dict__, "margin": calibration.margin})
         if regions is None:
@@ -96,8 +109,15 @@ class AreaJob:
         self.model, self.energy_map, self.predict_power = model, energy_map, predict_power
         self.settings, self.limits, self.calibration = settings, limits, calibration
         self.friction, self.recover, self.mark_radius_m = float(friction), bool(recover), float(mark_radius_m)
-        self.env = WipingEnv(surface, friction, record_ticks=True, max_episode_s=np.inf,
-                             render_mode="rgb_array" if video_every else None, width=width, height=height)
+        self.env = WipingEnv(
+            surface,
+            friction,
+            record_ticks=True,
+            max_episode_s=np.inf,
+            render_mode="rgb_array" if video_every else None,
+            width=width,
+            height=height,
+        )
         self.present = self._present_cells()
         self.events: list[Event] = []
         if self.scan.defects:
@@ -107,11 +127,19 @@ class AreaJob:
         self.frames: list[np.ndarray] = []
         self.video_every = int(video_every)
         self.replan_s: list[float] = []
-        self.plan_history: list[tuple[str, list[np.ndarray]]] = []   # (why, stroke paths) per plan
+        self.plan_history: list[tuple[str, list[np.ndarray]]] = []  # (why, stroke paths) per plan
         self.executed: list[Stroke] = []
-        self.energy = {"wipe_j": 0.0, "transit_j": 0.0, "retreat_j": 0.0, "injected_j": 0.0,
-                       "schedule_bound_j": 0.0, "plan_bound_j": 0.0, "map_bound_j": 0.0, "map_predicted_j": 0.0,
-                       "tcn_predicted_j": 0.0}
+        self.energy = {
+            "wipe_j": 0.0,
+            "transit_j": 0.0,
+            "retreat_j": 0.0,
+            "injected_j": 0.0,
+            "schedule_bound_j": 0.0,
+            "plan_bound_j": 0.0,
+            "map_bound_j": 0.0,
+            "map_predicted_j": 0.0,
+            "tcn_predicted_j": 0.0,
+        }
         self.hits = 0
         self.halts = 0
         self.misses = 0
@@ -137,49 +165,59 @@ class AreaJob:
         if scan.absent.any():
             grid.set_absent(scan.absent, CLEARANCE_M)
         if not grid.reachable.any():
-            raise UserError("the region leaves the pad nowhere to press on the surface the scan shows "
-                            "(it lies in or next to a hole, a pocket or a step, or is narrower than the "
-                            "pad); give a region on the surface")
+            raise UserError(
+                "the region leaves the pad nowhere to press on the surface the scan shows "
+                "(it lies in or next to a hole, a pocket or a step, or is narrower than the "
+                "pad); give a region on the surface"
+            )
         return grid, scan
 
     @staticmethod
-    def plan_only(model: SurfaceModel, energy_map: EnergyMap, region: Region,
-                  settings: PlanSettings = PlanSettings(), limits: JobLimits = JobLimits()) -> AreaPlan:
+    def plan_only(
+        model: SurfaceModel,
+        energy_map: EnergyMap,
+        region: Region,
+        settings: PlanSettings = PlanSettings(),
+        limits: JobLimits = JobLimits(),
+    ) -> AreaPlan:
         """The plan a job would start with, without a simulator (for a look, or a benchmark)."""
         grid, _ = AreaJob.see(model, [region.check_inside(model.extent_uv)])
         (u0, _), (v0, _) = region.bounds_uv
-        return plan_area(grid, energy_map, (u0, v0), settings, energy_left_j=limits.energy_j,
-                         time_left_s=limits.time_s)
+        return plan_area(grid, energy_map, (u0, v0), settings, energy_left_j=limits.energy_j, time_left_s=limits.time_s)
 
     def _replan(self, reason: str) -> AreaPlan:
         energy_left = self.limits.energy_j - self.energy_used_j
         time_left = self.limits.time_s - self._sim_s
-        plan = plan_area(self.grid, self.energy_map, self._here_uv, self.settings,
-                         energy_left_j=energy_left, time_left_s=time_left)
-        for stroke in plan.given_up:   # the band is left alone from now on, and shown as such
+        plan = plan_area(
+            self.grid, self.energy_map, self._here_uv, self.settings, energy_left_j=energy_left, time_left_s=time_left
+        )
+        for stroke in plan.given_up:  # the band is left alone from now on, and shown as such
             self.grid.mark_path(stroke.path_uv[::10], self.settings.spacing_m / 2, "given up")
-        if plan.left_cells is not None and self.grid.marks:   # leftovers among losses
+        if plan.left_cells is not None and self.grid.marks:  # leftovers among losses
             self.grid.give_up_near_marks(plan.left_cells, self.settings.suspect_m + REACH_RADIUS_M)
         if reason != "start":
             self.replan_s.append(plan.plan_s)
-        self.events.append(Event("plan" if reason == "start" else "replan", self._sim_s, None,
-                                 {"reason": reason, **plan.to_dict()}))
+        self.events.append(
+            Event("plan" if reason == "start" else "replan", self._sim_s, None, {"reason": reason, **plan.to_dict()})
+        )
         self.plan = plan
         self.plan_history.append((reason, [st.path_uv for st in plan.strokes]))
         if getattr(self, "_bar", None) is not None:
             self._show_progress()
         return plan
 
-    def extend(self, region: Region | None = None, *, energy_j: float | None = None,
-               time_s: float | None = None) -> AreaPlan:
+    def extend(
+        self, region: Region | None = None, *, energy_j: float | None = None, time_s: float | None = None
+    ) -> AreaPlan:
         """More area, a new energy or time limit: re-plan what remains (what was wiped stays)."""
         if region is not None:
             self.grid.add_region(region.check_inside(self.model.extent_uv))
-        self.limits = JobLimits(self.limits.energy_j if energy_j is None else energy_j,
-                                self.limits.time_s if time_s is None else time_s)
+        self.limits = JobLimits(
+            self.limits.energy_j if energy_j is None else energy_j, self.limits.time_s if time_s is None else time_s
+        )
         plan = self._replan("extension")
         if plan.strokes and self.ended_by == "done":
-            self.ended_by = None   # a finished job takes up the new work
+            self.ended_by = None  # a finished job takes up the new work
         return plan
 
     @staticmethod
@@ -200,8 +238,13 @@ class AreaJob:
         bar = None
         if progress:
             from tqdm import tqdm
-            bar = tqdm(total=int(self.grid.reachable.sum()), unit="cell", desc="wipe-area",
-                       initial=self.grid.wiped_reachable_cells())
+
+            bar = tqdm(
+                total=int(self.grid.reachable.sum()),
+                unit="cell",
+                desc="wipe-area",
+                initial=self.grid.wiped_reachable_cells(),
+            )
         self._bar = bar
         wall = time.perf_counter()
         try:
@@ -222,8 +265,13 @@ class AreaJob:
 
     def _skill(self, stroke: Stroke) -> Skill:
         path = PatternPath("line" if stroke.lanes == 1 else "zigzag", stroke.path_uv, stroke.length_m, {})
-        return skill_from_path(self.model, path, self.settings.force_n, stroke.speed_m_s,
-                               meta={"surface": "area", "friction": self.friction})
+        return skill_from_path(
+            self.model,
+            path,
+            self.settings.force_n,
+            stroke.speed_m_s,
+            meta={"surface": "area", "friction": self.friction},
+        )
 
     def _run_stroke(self, stroke: Stroke) -> None:
         try:
@@ -274,12 +322,15 @@ class AreaJob:
             row = min(max(int(row), 0), len(skill) - 1)
             uv = self.model.to_uvw(skill.position_m[row][None])[0, :2]
             at = path[int(np.argmin(np.linalg.norm(path - uv, axis=1)))]
-        refusal = {"reason": str(err), "uv": None if at is None else [float(at[0]), float(at[1])],
-                   "stroke_start_uv": path[0].tolist(), "stroke_end_uv": path[-1].tolist(),
-                   "length_m": stroke.length_m}
+        refusal = {
+            "reason": str(err),
+            "uv": None if at is None else [float(at[0]), float(at[1])],
+            "stroke_start_uv": path[0].tolist(),
+            "stroke_end_uv": path[-1].tolist(),
+            "length_m": stroke.length_m,
+        }
         self.refusals.append(refusal)
-        self.events.append(Event("refused", self._sim_s, None if at is None else tuple(refusal["uv"]),
-                                 refusal))
+        self.events.append(Event("refused", self._sim_s, None if at is None else tuple(refusal["uv"]), refusal))
         if at is None:
             self.grid.mark_path(path[::10], self.settings.spacing_m / 2, "refused")
         else:
@@ -294,7 +345,7 @@ class AreaJob:
         if self._bar is not None:
             self._bar.total = int(self.grid.reachable.sum())
             self._bar.n = self.grid.wiped_reachable_cells()
-            self._bar.update(0)   # shown at tqdm's own pace
+            self._bar.update(0)  # shown at tqdm's own pace
 
     def _drive(self, skill: Skill, budget: EnergySchedule, phase: str):
         """Run a skill's steps; returns (kind, uv) when the pad lost the surface, else None."""
@@ -309,13 +360,23 @@ class AreaJob:
         for k in range(1, len(skill)):
             i0 = (k - 1) * n + 1
             inject = budget.inject_j(k, info)
-            stats = self._advance(pos[i0:i0 + n], quat[i0:i0 + n], twist[i0:i0 + n], force, inject,
-                                  "transit_j" if phase == "transit" else "wipe_j")
+            stats = self._advance(
+                pos[i0 : i0 + n],
+                quat[i0 : i0 + n],
+                twist[i0 : i0 + n],
+                force,
+                inject,
+                "transit_j" if phase == "transit" else "wipe_j",
+            )
             if stats is None:
                 return None
-            info = {"tank_energy": stats.tank_energy_j, "energy_drawn": stats.energy_drawn_j,
-                    "valve_closed_steps": stats.valve_closed_steps, "contact": stats.in_contact,
-                    "halted": stats.halted}
+            info = {
+                "tank_energy": stats.tank_energy_j,
+                "energy_drawn": stats.energy_drawn_j,
+                "valve_closed_steps": stats.valve_closed_steps,
+                "contact": stats.in_contact,
+                "halted": stats.halted,
+            }
             tcp = self._tcp()
             uv, depth = self._uv_depth(tcp)
             if phase == "transit":
@@ -359,10 +420,9 @@ class AreaJob:
         n0 = -tool_axes(q)
         n1 = -tool_axes(skill.quat[0])
         ends = self.model.to_uvw(np.stack([tcp, skill.position_m[0]]))
-        lift_m = self.scan.transit_lift_m(ends[0], ends[1], LIFT_M)   # over a step the scan shows
+        lift_m = self.scan.transit_lift_m(ends[0], ends[1], LIFT_M)  # over a step the scan shows
         for slow in (1.0, 2.0, 4.0):
-            transit = transit_skill(tcp, q, n0, skill.position_m[0], skill.quat[0], n1, lift_m=lift_m,
-                                    slow=slow)
+            transit = transit_skill(tcp, q, n0, skill.position_m[0], skill.quat[0], n1, lift_m=lift_m, slow=slow)
             try:
                 transit.check_executable(self.env.control_period_s)
                 break
@@ -423,13 +483,21 @@ class AreaJob:
             if stats is None:
                 return
             w = c.last_wrench[:3]
-            self.retreat_log.append((retreat.height(self._tcp()), float(np.dot(w, retreat.normal)),
-                                     float(np.dot(ref[0][-1] - self._tcp(), retreat.normal))))
+            self.retreat_log.append(
+                (
+                    retreat.height(self._tcp()),
+                    float(np.dot(w, retreat.normal)),
+                    float(np.dot(ref[0][-1] - self._tcp(), retreat.normal)),
+                )
+            )
             self._count_hits()
             self._trail(self._uv_depth(self._tcp())[0], "retreat")
         self.recoveries += int(done)
-        self.events[-1].detail = {"retreat_completed": done, "retreat_height_m": retreat.height(self._tcp()),
-                                  "retreat_injected_j": retreat.injected_j}
+        self.events[-1].detail = {
+            "retreat_completed": done,
+            "retreat_height_m": retreat.height(self._tcp()),
+            "retreat_injected_j": retreat.injected_j,
+        }
         self.grid.mark_disc(uv, self.mark_radius_m, kind)
         self._here_uv = np.asarray(uv, float)
         self._replan(kind)
@@ -484,11 +552,13 @@ class AreaJob:
         cell_cm2 = (100 * CELL_M) ** 2
         cov["wiped_absent_cm2"] = float((g.covered & g.in_region & ~self.there).sum() * cell_cm2)
         wiped = max(cov["wiped_cm2"], 1e-9)
-        left = {"unwiped_reachable_cm2": cov["reachable_cm2"] - cov["wiped_cm2"],
-                "undone_by_limits_cm2": float(self.plan.undone_cm2),
-                "absent_in_scan_cm2": cov["absent_cm2"],
-                "kept_out_cm2": float((g.in_region & ~g.reachable & ~g.absent).sum() * cell_cm2),
-                "refused_strokes": len(self.refusals)}
+        left = {
+            "unwiped_reachable_cm2": cov["reachable_cm2"] - cov["wiped_cm2"],
+            "undone_by_limits_cm2": float(self.plan.undone_cm2),
+            "absent_in_scan_cm2": cov["absent_cm2"],
+            "kept_out_cm2": float((g.in_region & ~g.reachable & ~g.absent).sum() * cell_cm2),
+            "refused_strokes": len(self.refusals),
+        }
         lat = np.array(self.replan_s) * 1e3
         e = dict(self.energy)
         e["used_j"] = self.energy_used_j
@@ -496,15 +566,29 @@ class AreaJob:
         e["map_per_cm2_mj"] = 1e3 * (e["map_predicted_j"]) / wiped
         e["wipe_over_map"] = e["wipe_j"] / e["map_predicted_j"] if e["map_predicted_j"] > 0 else None
         e["within_plan_bound"] = bool(self.energy_used_j <= e["plan_bound_j"])
-        return {"coverage": cov, "energy": e, "halts": self.halts, "misses": self.misses,
-                "recoveries": self.recoveries, "hits": self.hits, "ended_by": self.ended_by,
-                "fault": self.fault, "strokes_run": len(self.executed), "left": left,
-                "scan": self.scan.to_dict(), "refusals": self.refusals,
-                "marks": [{"kind": m.kind, "uv": m.points_uv[0].tolist(), "radius_m": m.radius_m,
-                           "points": len(m.points_uv)} for m in self.grid.marks],
-                "plan": self.initial_plan, "remaining_plan": self.plan.to_dict(),
-                "replans": len(self.replan_s),
-                "replan_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
-                "replan_ms_p95": float(np.percentile(lat, 95)) if lat.size else None,
-                "sim_s": self._sim_s, "wall_s": getattr(self, "_wall_s", 0.0),
-                "limits": self.limits.to_dict()}
+        return {
+            "coverage": cov,
+            "energy": e,
+            "halts": self.halts,
+            "misses": self.misses,
+            "recoveries": self.recoveries,
+            "hits": self.hits,
+            "ended_by": self.ended_by,
+            "fault": self.fault,
+            "strokes_run": len(self.executed),
+            "left": left,
+            "scan": self.scan.to_dict(),
+            "refusals": self.refusals,
+            "marks": [
+                {"kind": m.kind, "uv": m.points_uv[0].tolist(), "radius_m": m.radius_m, "points": len(m.points_uv)}
+                for m in self.grid.marks
+            ],
+            "plan": self.initial_plan,
+            "remaining_plan": self.plan.to_dict(),
+            "replans": len(self.replan_s),
+            "replan_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
+            "replan_ms_p95": float(np.percentile(lat, 95)) if lat.size else None,
+            "sim_s": self._sim_s,
+            "wall_s": getattr(self, "_wall_s", 0.0),
+            "limits": self.limits.to_dict(),
+        }

@@ -43,9 +43,17 @@ def lane_path(start_uv, axis: int, length_m: float, sign: float = 1.0) -> Patter
     return PatternPath("line", uv, float(length_m), {"axis": "uv"[axis], "sign": float(sign)})
 
 
-def build_lane_map(estimator, surface_name: str, grid: tuple[int, int] = (8, 8), *,
-                   force_n: float = 5.0, speeds_m_s=SPEEDS_M_S, friction: float = 0.4,
-                   batch_size: int = 64, model=None) -> EnergyMap:
+def build_lane_map(
+    estimator,
+    surface_name: str,
+    grid: tuple[int, int] = (8, 8),
+    *,
+    force_n: float = 5.0,
+    speeds_m_s=SPEEDS_M_S,
+    friction: float = 0.4,
+    batch_size: int = 64,
+    model=None,
+) -> EnergyMap:
     """Predict the strokes' energy at every grid point of the scanned surface (one batch run).
     ``model``: the fitted surface to plan the strokes on (default the scan's; a job passes the
     one fitted to the surface's own points, :mod:`tmskills.area.scan_view`, so a stroke over a
@@ -62,13 +70,19 @@ def build_lane_map(estimator, surface_name: str, grid: tuple[int, int] = (8, 8),
                 start = np.array([u[i], v[j]])
                 sign = 1.0 if start[axis] + LANE_MAP_LENGTH_M <= hi[axis] else -1.0
                 path = lane_path(start, axis, LANE_MAP_LENGTH_M, sign)
-                skills.append(skill_from_path(model, path, force_n, speed,
-                                              meta={"surface": surface_name, "friction": friction}))
+                skills.append(
+                    skill_from_path(model, path, force_n, speed, meta={"surface": surface_name, "friction": friction})
+                )
                 owner.append((lane_key("uv"[axis], speed), i, j))
     _, totals = estimator.predict_energy(skills, batch_size)
     energy = {key: np.zeros((len(u), len(v))) for key in {o[0] for o in owner}}
     for (key, i, j), e in zip(owner, totals):
         energy[key][i, j] = e
-    settings = {"force_n": force_n, "speeds_m_s": [float(x) for x in speeds_m_s],
-                "length_m": LANE_MAP_LENGTH_M, "friction": friction, "kind": "lanes"}
+    settings = {
+        "force_n": force_n,
+        "speeds_m_s": [float(x) for x in speeds_m_s],
+        "length_m": LANE_MAP_LENGTH_M,
+        "friction": friction,
+        "kind": "lanes",
+    }
     return EnergyMap(surface_name, u, v, energy, model.origin_m.copy(), model.axes.copy(), settings)

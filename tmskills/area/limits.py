@@ -22,13 +22,10 @@ class JobLimits:
             try:
                 value = float(value)
             except (TypeError, ValueError):
-                raise UserError(f"the {name.split('_')[0]} limit must be a number of {unit}, "
-                                f"got {value!r}") from None
+                raise UserError(f"the {name.split('_')[0]} limit must be a number of {unit}, got {value!r}") from None
             if np.isnan(value) or value <= 0:
-                raise UserError(f"the {name.split('_')[0]} limit must be > 0 {unit} (or inf for none), "
-                                f"got {value:g}")
+                raise UserError(f"the {name.split('_')[0]} limit must be > 0 {unit} (or inf for none), got {value:g}")
             object.__setattr__(self, name, value)
 
     def to_dict(self) -> dict:
-        return {k: (None if np.isinf(v) else v) for k, v in
-                (("energy_j", self.energy_j), ("time_s", self.time_s))}
+        return {k: (None if np.isinf(v) else v) for k, v in (("energy_j", self.energy_j), ("time_s", self.time_s))}

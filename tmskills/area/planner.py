@@ -49,10 +49,10 @@ from tmskills.skills.patterns import PATH_STEP_M
 from tmskills.skills.planner import APPROACH_S, RAMP_S
 
 ORIENTATIONS = ("auto", "u", "v")
-TURN_RADIUS_M = 0.004     # 0.6 m/s^2 at 5 cm/s
+TURN_RADIUS_M = 0.004  # 0.6 m/s^2 at 5 cm/s
 PRICE_STEP_M = 0.01
-CROSS_PASS_SHARE = 0.01   # lanes across the chosen ones when these leave more than this share
-COVER_SLACK = 0.02        # plans within this share of the best coverage compete on price
+CROSS_PASS_SHARE = 0.01  # lanes across the chosen ones when these leave more than this share
+COVER_SLACK = 0.02  # plans within this share of the best coverage compete on price
 
 
 @dataclass(frozen=True)
@@ -68,26 +68,28 @@ class PlanSettings:
     max_stroke_s: float = 120.0
     join_lanes: bool = True
     suspect_m: float = 0.01
-    margin: float = 0.10     # the calibrated margin of the estimator (Calibration.margin)
+    margin: float = 0.10  # the calibrated margin of the estimator (Calibration.margin)
 
     def __post_init__(self):
         if self.orientation not in ORIENTATIONS:
             raise UserError(f"orientation must be one of {ORIENTATIONS}, got {self.orientation!r}")
         if not 0.005 <= self.spacing_m <= 2 * WIPED_RADIUS_M:
-            raise UserError(f"lane spacing must be in [0.005, {2 * WIPED_RADIUS_M:.3f}] m (the wiped "
-                            f"width) or lanes leave gaps, got {self.spacing_m}")
+            raise UserError(
+                f"lane spacing must be in [0.005, {2 * WIPED_RADIUS_M:.3f}] m (the wiped "
+                f"width) or lanes leave gaps, got {self.spacing_m}"
+            )
 
 
 @dataclass
 class Stroke:
     """One skill of a plan: a pad-centre path in (u, v), priced by the map."""
 
-    path_uv: np.ndarray     # (M, 2) at PATH_STEP_M spacing
-    axis: str               # "u" or "v": the lanes' direction
+    path_uv: np.ndarray  # (M, 2) at PATH_STEP_M spacing
+    axis: str  # "u" or "v": the lanes' direction
     speed_m_s: float
-    lanes: int              # lanes joined into it
-    predicted_j: float      # the map's price
-    duration_s: float       # approach + wipe
+    lanes: int  # lanes joined into it
+    predicted_j: float  # the map's price
+    duration_s: float  # approach + wipe
 
     @property
     def length_m(self) -> float:
@@ -101,50 +103,69 @@ class AreaPlan:
     strokes: list[Stroke]
     undone: list[Stroke] = field(default_factory=list)
     given_up: list[Stroke] = field(default_factory=list)
-    left_cells: np.ndarray | None = None   # remaining cells no stroke of the plan covers
+    left_cells: np.ndarray | None = None  # remaining cells no stroke of the plan covers
     orientation: str = "v"
     speed_m_s: float = 0.05
-    predicted_j: float = 0.0       # the map's price of the strokes
-    transit_bound_j: float = 0.0   # what the transits before them may spend
-    bound_j: float = 0.0           # the calibrated bound: (1 + margin) strokes + transits
+    predicted_j: float = 0.0  # the map's price of the strokes
+    transit_bound_j: float = 0.0  # what the transits before them may spend
+    bound_j: float = 0.0  # the calibrated bound: (1 + margin) strokes + transits
     time_s: float = 0.0
     undone_cm2: float = 0.0
-    plan_s: float = 0.0            # wall time the planning took
+    plan_s: float = 0.0  # wall time the planning took
 
     def to_dict(self) -> dict:
-        return {"strokes": len(self.strokes), "undone_strokes": len(self.undone),
-                "given_up_strokes": len(self.given_up), "orientation": self.orientation,
-                "speed_m_s": self.speed_m_s,
-                "predicted_j": self.predicted_j, "transit_bound_j": self.transit_bound_j,
-                "bound_j": self.bound_j, "time_s": self.time_s, "undone_cm2": self.undone_cm2,
-                "plan_ms": 1e3 * self.plan_s}
+        return {
+            "strokes": len(self.strokes),
+            "undone_strokes": len(self.undone),
+            "given_up_strokes": len(self.given_up),
+            "orientation": self.orientation,
+            "speed_m_s": self.speed_m_s,
+            "predicted_j": self.predicted_j,
+            "transit_bound_j": self.transit_bound_j,
+            "bound_j": self.bound_j,
+            "time_s": self.time_s,
+            "undone_cm2": self.undone_cm2,
+            "plan_ms": 1e3 * self.plan_s,
+        }
 
 
-def plan_area(grid: CoverageGrid, energy_map: EnergyMap, start_uv, settings: PlanSettings = PlanSettings(),
-              *, energy_left_j: float = np.inf, time_left_s: float = np.inf) -> AreaPlan:
+def plan_area(
+    grid: CoverageGrid,
+    energy_map: EnergyMap,
+    start_uv,
+    settings: PlanSettings = PlanSettings(),
+    *,
+    energy_left_j: float = np.inf,
+    time_left_s: float = np.inf,
+) -> AreaPlan:
     """Plan strokes over ``grid.remaining`` from the pad at ``start_uv`` (see the module docstring)."""
     t0 = time.perf_counter()
     axes = ("u", "v") if settings.orientation == "auto" else (settings.orientation,)
     speeds = map_speeds(energy_map) if settings.speed_m_s is None else (settings.speed_m_s,)
     missing = [s for s in speeds if lane_key(axes[0], s) not in energy_map.energy_j]
     if missing or not speeds:
-        raise UserError(f"the heat map has no strokes at {missing or 'any speed'} m/s; it was built "
-                        f"for {list(map_speeds(energy_map))} m/s")
+        raise UserError(
+            f"the heat map has no strokes at {missing or 'any speed'} m/s; it was built "
+            f"for {list(map_speeds(energy_map))} m/s"
+        )
     # Pad centres from which something not yet wiped is within reach.
     useful = dilate(grid.remaining, disc_offsets(REACH_RADIUS_M)) & grid.admissible
     # Around what the scan shows: lanes per band, the plan that covers most, fill lanes. After
     # a loss the re-plan keeps to the cheapest plan of evenly spread lanes (lanes pressed toward
     # a loss mark only find the same unseen hole again: more halts, more energy).
     seen = not any(m.kind in ("loss", "miss") for m in grid.marks)
-    plans = [p for a in axes for p in _plan_axis(grid, useful, energy_map, np.asarray(start_uv, float),
-                                                   settings, a, speeds, bands=seen)]
+    plans = [
+        p
+        for a in axes
+        for p in _plan_axis(grid, useful, energy_map, np.asarray(start_uv, float), settings, a, speeds, bands=seen)
+    ]
     fitting = [p for p in plans if p.time_s <= time_left_s] or [min(plans, key=lambda p: p.time_s)]
     # The cheapest of the plans that cover (nearly) the most: lanes along one axis may find no
     # piece long enough between defects where the other axis does, and cost nothing for it.
     if seen:
         covers = [_covered(p, grid) for p in fitting]
         fitting = [p for p, n in zip(fitting, covers) if n >= max(covers) - COVER_SLACK * grid.remaining.sum()]
-    else:   # after a loss as before, but never a plan of no strokes beside one that has some
+    else:  # after a loss as before, but never a plan of no strokes beside one that has some
         fitting = [p for p in fitting if p.strokes] or fitting
     plan = min(fitting, key=lambda p: (p.bound_j, len(p.strokes)))
     if settings.orientation == "auto" and seen:
@@ -187,26 +208,26 @@ def _fill_pass(plan: AreaPlan, grid, energy_map, start_uv, settings) -> None:
         lanes = _greedy_lanes(left, useful, "uv".index(axis))
         if not lanes:
             continue
-        extra = _plan_axis(grid, useful, energy_map, plan.strokes[-1].path_uv[-1], settings, axis,
-                           (plan.speed_m_s,), lanes=lanes)[0]
+        extra = _plan_axis(
+            grid, useful, energy_map, plan.strokes[-1].path_uv[-1], settings, axis, (plan.speed_m_s,), lanes=lanes
+        )[0]
         new = [s for s in extra.strokes if (grid.footprint_cells(s.path_uv[::10]) & left).any()]
         if new:
             plan.strokes += new
             _price(plan, start_uv, settings)
 
 
-def _greedy_lanes(left: np.ndarray, useful: np.ndarray, a: int, min_cells: int = 4,
-                  most: int = 40) -> list[int]:
+def _greedy_lanes(left: np.ndarray, useful: np.ndarray, a: int, min_cells: int = 4, most: int = 40) -> list[int]:
     """Across-indices of lanes along axis ``a`` chosen one by one, each the lane whose useful
     pad centres would wipe the most ``left`` cells not yet claimed (a band of the reach on
     either side), until none would wipe ``min_cells``."""
     left = left.copy() if a == 0 else left.T.copy()
     use = useful if a == 0 else useful.T
     r = int(np.floor(REACH_RADIUS_M / CELL_M))
-    reach = np.zeros_like(use)                   # along-cells within r of a useful centre, per lane
+    reach = np.zeros_like(use)  # along-cells within r of a useful centre, per lane
     n = use.shape[0]
     for d in range(-r, r + 1):
-        reach[max(d, 0):n + min(d, 0)] |= use[max(-d, 0):n + min(-d, 0)]
+        reach[max(d, 0) : n + min(d, 0)] |= use[max(-d, 0) : n + min(-d, 0)]
     m = use.shape[1]
     chosen = []
     for _ in range(most):
@@ -218,17 +239,18 @@ def _greedy_lanes(left: np.ndarray, useful: np.ndarray, a: int, min_cells: int =
         if gain[k] < min_cells:
             break
         chosen.append(k)
-        left[:, max(k - r, 0):k + r + 1] &= ~reach[:, [k]]
+        left[:, max(k - r, 0) : k + r + 1] &= ~reach[:, [k]]
     return sorted(chosen)
 
 
-def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds,
-               lanes=None, bands: bool = True) -> list[AreaPlan]:
+def _plan_axis(
+    grid, useful, energy_map, start_uv, settings, axis: str, speeds, lanes=None, bands: bool = True
+) -> list[AreaPlan]:
     """The plans of lanes along ``axis``, one per speed: the same strokes, timed and priced
     at each speed (joined so that the slowest stays within ``max_stroke_s``). ``lanes``:
     the lanes' across-indices (default: spread evenly, ``spacing_m`` at most, per band of
     across-indices with something to wipe, or over all of them without ``bands``)."""
-    a = "uv".index(axis)                 # along the lanes
+    a = "uv".index(axis)  # along the lanes
     if not useful.any():
         return [AreaPlan([], orientation=axis, speed_m_s=speed) for speed in speeds]
     along = (grid.u_m, grid.v_m)[a]
@@ -244,15 +266,15 @@ def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds,
             n = int(np.ceil((c1 - c0) / step)) + 1
             lanes += np.round(np.linspace(c0, c1, n)).astype(int).tolist()
     lanes = np.unique(lanes)
-    pieces = []   # (lane index, along start index, along end index)
+    pieces = []  # (lane index, along start index, along end index)
     for k in lanes:
         adm = grid.admissible[:, k] if a == 0 else grid.admissible[k, :]
         use = useful[:, k] if a == 0 else useful[k, :]
         for i0, i1 in _runs(adm):
-            hits = np.flatnonzero(use[i0:i1 + 1])
+            hits = np.flatnonzero(use[i0 : i1 + 1])
             if hits.size and (hits[-1] - hits[0]) * CELL_M >= settings.min_stroke_m:
                 pieces.append((int(k), i0 + int(hits[0]), i0 + int(hits[-1])))
-            elif hits.size:   # too short a run: stretch it inside its admissible run if it can
+            elif hits.size:  # too short a run: stretch it inside its admissible run if it can
                 lo = max(i0, i0 + int(hits[0]) - int(np.ceil(settings.min_stroke_m / CELL_M)))
                 hi = min(i1, lo + int(np.ceil(settings.min_stroke_m / CELL_M)))
                 if (hi - lo) * CELL_M >= settings.min_stroke_m:
@@ -269,8 +291,10 @@ def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds,
     order, given_up, here = [], [], start_uv
     left = [(piece, endpoints(piece)) for piece in pieces]
     clear = grid.distances_to_marks_m(np.array([e for _, ends in left for e in ends]).reshape(-1, 2))
-    safe = [[bool(clear[2 * i] >= settings.suspect_m), bool(clear[2 * i + 1] >= settings.suspect_m)]
-            for i in range(len(left))]
+    safe = [
+        [bool(clear[2 * i] >= settings.suspect_m), bool(clear[2 * i + 1] >= settings.suspect_m)]
+        for i in range(len(left))
+    ]
     while left:
         best = None
         for idx, (_piece, ends) in enumerate(left):
@@ -295,8 +319,9 @@ def _plan_axis(grid, useful, energy_map, start_uv, settings, axis: str, speeds,
     plans = []
     for speed in speeds:
         strokes = [_stroke(path, axis, speed, energy_map, lanes) for path, lanes in paths]
-        plan = AreaPlan(strokes, given_up=[_stroke(g, axis, speed, energy_map) for g in given_up],
-                        orientation=axis, speed_m_s=speed)
+        plan = AreaPlan(
+            strokes, given_up=[_stroke(g, axis, speed, energy_map) for g in given_up], orientation=axis, speed_m_s=speed
+        )
         _price(plan, start_uv, settings)
         plans.append(plan)
     return plans
@@ -312,8 +337,11 @@ def _join(order, speed, a, across, grid, settings) -> list[tuple[list[np.ndarray
             pk, ps, pe = chain[-1]
             gap = abs(across[k] - across[pk])
             seg_s = (np.linalg.norm(p_end - p_start) + 2 * gap) / speed
-            aligned = (abs(pe[a] - p_start[a]) <= 2 * CELL_M + 1e-9 and gap <= settings.spacing_m + 1e-9
-                       and np.sign(pe[a] - ps[a]) == -np.sign(p_end[a] - p_start[a]))
+            aligned = (
+                abs(pe[a] - p_start[a]) <= 2 * CELL_M + 1e-9
+                and gap <= settings.spacing_m + 1e-9
+                and np.sign(pe[a] - ps[a]) == -np.sign(p_end[a] - p_start[a])
+            )
             if aligned and duration + seg_s <= settings.max_stroke_s and _turn_ok(chain[-1], seg, a, grid):
                 chain.append(seg)
                 duration += seg_s
@@ -334,12 +362,12 @@ def _turn_points(prev, seg, a) -> np.ndarray:
     gap = ss[1 - a] - pe[1 - a]
     r = min(TURN_RADIUS_M, abs(gap) / 2)
     out, side = np.sign(pe[a] - ps[a]), np.sign(gap)
-    end_a = out * min(out * pe[a], out * ss[a])          # the inner of the two ends
+    end_a = out * min(out * pe[a], out * ss[a])  # the inner of the two ends
     phi = np.linspace(0.0, np.pi / 2, 12)
-    first = np.empty((len(phi), 2))                       # turning from "out" to "side"
+    first = np.empty((len(phi), 2))  # turning from "out" to "side"
     first[:, a] = end_a - out * r + out * r * np.sin(phi)
     first[:, 1 - a] = pe[1 - a] + side * r * (1 - np.cos(phi))
-    second = np.empty((len(phi), 2))                      # turning from "side" to "back"
+    second = np.empty((len(phi), 2))  # turning from "side" to "back"
     second[:, a] = end_a - out * r + out * r * np.cos(phi)
     second[:, 1 - a] = ss[1 - a] - side * r * (1 - np.sin(phi))
     return np.concatenate([first, second])
@@ -384,8 +412,14 @@ def _resample(parts) -> np.ndarray:
 def _stroke(path: np.ndarray, axis, speed, energy_map, lanes: int = 1) -> Stroke:
     """A resampled path timed at ``speed`` and priced on the map."""
     s = _arc_length(path)
-    return Stroke(path, axis, speed, lanes, price_path_j(energy_map, path, axis, speed, s),
-                  APPROACH_S + float(s[-1]) / speed + RAMP_S)
+    return Stroke(
+        path,
+        axis,
+        speed,
+        lanes,
+        price_path_j(energy_map, path, axis, speed, s),
+        APPROACH_S + float(s[-1]) / speed + RAMP_S,
+    )
 
 
 def _arc_length(path: np.ndarray) -> np.ndarray:
@@ -393,8 +427,9 @@ def _arc_length(path: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.hypot(d[:, 0], d[:, 1]))])
 
 
-def price_path_j(energy_map: EnergyMap, path_uv: np.ndarray, axis: str, speed_m_s: float,
-                 arc_length_m: np.ndarray | None = None) -> float:
+def price_path_j(
+    energy_map: EnergyMap, path_uv: np.ndarray, axis: str, speed_m_s: float, arc_length_m: np.ndarray | None = None
+) -> float:
     """The map's energy of a pad-centre path: ``energy_at`` per metre, every ``PRICE_STEP_M``."""
     s = _arc_length(path_uv) if arc_length_m is None else arc_length_m
     if s[-1] <= 0:

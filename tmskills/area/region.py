@@ -14,7 +14,7 @@ import numpy as np
 
 from tmskills.errors import UserError
 
-MIN_AREA_M2 = 1e-4    # 1 cm^2: anything smaller is a typo, not a job
+MIN_AREA_M2 = 1e-4  # 1 cm^2: anything smaller is a typo, not a job
 
 
 @dataclass(frozen=True)
@@ -30,13 +30,14 @@ class Region:
         if not np.all(np.isfinite(v)):
             raise UserError("a region's vertices must be finite numbers")
         if len(v) > 3 and np.allclose(v[0], v[-1]):
-            v = v[:-1]   # a closed ring written out: drop the repeated first vertex
+            v = v[:-1]  # a closed ring written out: drop the repeated first vertex
         if _self_intersects(v):
-            raise UserError("the region's polygon crosses itself; give its vertices in order "
-                            "around its boundary")
+            raise UserError("the region's polygon crosses itself; give its vertices in order around its boundary")
         if abs(_signed_area(v)) < MIN_AREA_M2:
-            raise UserError(f"the region's area is {abs(_signed_area(v)) * 1e4:.2f} cm^2; "
-                            f"it must be at least {MIN_AREA_M2 * 1e4:g} cm^2")
+            raise UserError(
+                f"the region's area is {abs(_signed_area(v)) * 1e4:.2f} cm^2; "
+                f"it must be at least {MIN_AREA_M2 * 1e4:g} cm^2"
+            )
         object.__setattr__(self, "vertices_uv", v)
 
     @classmethod
@@ -60,8 +61,7 @@ class Region:
         try:
             points = [[float(x) for x in p.split(",")] for p in text.split(";") if p.strip()]
         except ValueError:
-            raise UserError(f"cannot read region {text!r}: give 'all' or vertices 'u,v;u,v;u,v' "
-                            f"in metres") from None
+            raise UserError(f"cannot read region {text!r}: give 'all' or vertices 'u,v;u,v;u,v' in metres") from None
         if any(len(p) != 2 for p in points):
             raise UserError(f"cannot read region {text!r}: each vertex is 'u,v' (two numbers)")
         region = cls(np.array(points))
@@ -94,8 +94,10 @@ class Region:
         (u0, u1), (v0, v1) = extent_uv
         (a0, a1), (b0, b1) = self.bounds_uv
         if a1 <= u0 or a0 >= u1 or b1 <= v0 or b0 >= v1:
-            raise UserError(f"the region (u {a0:.3f}..{a1:.3f}, v {b0:.3f}..{b1:.3f} m) lies outside "
-                            f"the scanned patch (u {u0:.3f}..{u1:.3f}, v {v0:.3f}..{v1:.3f} m)")
+            raise UserError(
+                f"the region (u {a0:.3f}..{a1:.3f}, v {b0:.3f}..{b1:.3f} m) lies outside "
+                f"the scanned patch (u {u0:.3f}..{u1:.3f}, v {v0:.3f}..{v1:.3f} m)"
+            )
         return self
 
 
@@ -110,7 +112,7 @@ def _self_intersects(v: np.ndarray) -> bool:
     for i in range(n):
         for j in range(i + 1, n):
             if j == i + 1 or (i == 0 and j == n - 1):
-                continue   # neighbours share a vertex
+                continue  # neighbours share a vertex
             if _segments_cross(*edges[i], *edges[j]):
                 return True
     return len(np.unique(np.round(v, 9), axis=0)) < n
@@ -119,6 +121,7 @@ def _self_intersects(v: np.ndarray) -> bool:
 def _segments_cross(p1, p2, q1, q2) -> bool:
     def orient(a, b, c):
         return np.sign((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
     d1, d2 = orient(q1, q2, p1), orient(q1, q2, p2)
     d3, d4 = orient(p1, p2, q1), orient(p1, p2, q2)
     return d1 * d2 < 0 and d3 * d4 < 0

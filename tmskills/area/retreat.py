@@ -34,8 +34,9 @@ class Retreat:
 
     stiffness_n_m = TRANSIT_STIFFNESS_N_M
 
-    def __init__(self, halt_pos_m, halt_quat, outward_normal, *, height_m: float = HEIGHT_M,
-                 allowance_j: float = ALLOWANCE_J):
+    def __init__(
+        self, halt_pos_m, halt_quat, outward_normal, *, height_m: float = HEIGHT_M, allowance_j: float = ALLOWANCE_J
+    ):
         self.origin = np.asarray(halt_pos_m, float).copy()
         self.quat = np.asarray(halt_quat, float).copy()
         n = np.asarray(outward_normal, float)
@@ -54,8 +55,12 @@ class Retreat:
     def reference(self, tcp_pos_m, ticks: int):
         """(pos, quat, twist, force) for the next period's ``ticks`` 1 kHz ticks."""
         target = self.origin + (self.height(tcp_pos_m) + LEAD_M) * self.normal
-        return (np.repeat(target[None], ticks, axis=0), np.repeat(self.quat[None], ticks, axis=0),
-                np.zeros((ticks, 6)), np.zeros(ticks))
+        return (
+            np.repeat(target[None], ticks, axis=0),
+            np.repeat(self.quat[None], ticks, axis=0),
+            np.zeros((ticks, 6)),
+            np.zeros(ticks),
+        )
 
     def inject_j(self, tank_energy_j: float) -> float:
         """Top the tank up to the allowance, once; nothing after."""

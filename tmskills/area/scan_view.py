@@ -39,9 +39,9 @@ from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.skills.patterns import MARGIN_M
 from tmskills.skills.surface_model import SurfaceModel
 
-STEP_M = 0.005        # tops of neighbouring 5 mm cells further apart than this: a wall, not a slope
-REACH_CELLS = 2      # cells this far apart are neighbours: one row of cells no ray fell in joins nothing apart
-GAP_CELLS = 1         # gaps of up to this many cells between rays are surface, not a hole
+STEP_M = 0.005  # tops of neighbouring 5 mm cells further apart than this: a wall, not a slope
+REACH_CELLS = 2  # cells this far apart are neighbours: one row of cells no ray fell in joins nothing apart
+GAP_CELLS = 1  # gaps of up to this many cells between rays are surface, not a hole
 MIN_DEFECT_CM2 = 1.0  # smaller absent pieces are sampling, not a defect
 # Pad centres keep this far from an absent cell's centre: a cell with one point on the rim
 # counts as surface, so the real edge may lie up to a cell beyond (a cell's diagonal at a
@@ -54,11 +54,11 @@ CLEARANCE_M = MARGIN_M + float(np.hypot(CELL_M, CELL_M))
 class ScanView:
     """The scan read on a coverage grid (module docstring)."""
 
-    present: np.ndarray                  # (nu, nv) cells where the scan sees the surface
-    absent: np.ndarray                   # (nu, nv) cells inside the patch where it does not
-    model: SurfaceModel                  # fitted to the surface's own points (the input if none is absent)
-    defects: list[dict] = field(default_factory=list)   # one per absent piece: kind, area, where
-    raised_uvw: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   # points above the surface
+    present: np.ndarray  # (nu, nv) cells where the scan sees the surface
+    absent: np.ndarray  # (nu, nv) cells inside the patch where it does not
+    model: SurfaceModel  # fitted to the surface's own points (the input if none is absent)
+    defects: list[dict] = field(default_factory=list)  # one per absent piece: kind, area, where
+    raised_uvw: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # points above the surface
 
     def transit_lift_m(self, p0_uvw, p1_uvw, lift_m: float) -> float:
         """How far out a transit from ``p0_uvw`` to ``p1_uvw`` (pad centres, the scan's frame)
@@ -81,7 +81,7 @@ class ScanView:
 
 
 CELL_CM2 = (100 * CELL_M) ** 2
-RAISED_CLEARANCE_M = 0.01   # a transit passes a step this far above it (and this far beside the pad)
+RAISED_CLEARANCE_M = 0.01  # a transit passes a step this far above it (and this far beside the pad)
 
 
 def read_scan(model: SurfaceModel, u_m: np.ndarray, v_m: np.ndarray) -> ScanView:
@@ -130,12 +130,12 @@ def _largest_piece(top: np.ndarray, seen: np.ndarray) -> np.ndarray:
     compress paths, until no link joins two roots."""
     n, m = top.shape
     flat = np.arange(n * m).reshape(n, m)
-    top = np.where(seen, top, 0.0)   # unseen cells link to nothing; no inf - inf
+    top = np.where(seen, top, 0.0)  # unseen cells link to nothing; no inf - inf
     a_idx, b_idx = [], []
     for da in range(REACH_CELLS + 1):
         for db in range(-REACH_CELLS, REACH_CELLS + 1):
             if (da == 0 and db <= 0) or da * da + db * db > REACH_CELLS * REACH_CELLS:
-                continue   # each link once
+                continue  # each link once
             a = (slice(0, n - da), slice(max(-db, 0), m - max(db, 0)))
             b = (slice(da, n), slice(max(db, 0), m - max(-db, 0)))
             link = seen[a] & seen[b] & (np.abs(top[a] - top[b]) < STEP_M * np.hypot(da, db))
@@ -163,16 +163,19 @@ def _largest_piece(top: np.ndarray, seen: np.ndarray) -> np.ndarray:
 
 def _close(mask: np.ndarray, r: int) -> np.ndarray:
     """Morphological closing with a (2r+1)-square: fills gaps up to ``2r`` cells wide."""
+
     def shift_any(x, op):
         out = x.copy()
         for da in range(-r, r + 1):
             for db in range(-r, r + 1):
                 s = np.zeros_like(x) if op == "or" else np.ones_like(x)
                 n, m = x.shape
-                s[max(da, 0):n + min(da, 0), max(db, 0):m + min(db, 0)] = \
-                    x[max(-da, 0):n + min(-da, 0), max(-db, 0):m + min(-db, 0)]
+                s[max(da, 0) : n + min(da, 0), max(db, 0) : m + min(db, 0)] = x[
+                    max(-da, 0) : n + min(-da, 0), max(-db, 0) : m + min(-db, 0)
+                ]
                 out = (out | s) if op == "or" else (out & s)
         return out
+
     return shift_any(shift_any(mask, "or"), "and")
 
 
@@ -207,6 +210,9 @@ def _describe(piece, seen, top, surface, u_m, v_m, area_cm2) -> dict:
         rim = dilate(piece, disc_offsets(0.015)) & surface & ~piece
         rim = rim if rim.any() else surface
         kind = "below" if np.median(top[inner]) < np.median(top[rim]) else "above"
-    return {"kind": kind, "area_cm2": area_cm2,
-            "u_m": [float(uu[piece].min()), float(uu[piece].max())],
-            "v_m": [float(vv[piece].min()), float(vv[piece].max())]}
+    return {
+        "kind": kind,
+        "area_cm2": area_cm2,
+        "u_m": [float(uu[piece].min()), float(uu[piece].max())],
+        "v_m": [float(vv[piece].min()), float(vv[piece].max())],
+    }

@@ -13,7 +13,7 @@ import numpy as np
 
 from tmskills.cell.surfaces import Surface, door_panel, register_surface
 
-POCKET_M = (0.02, 0.10, -0.10, -0.04)   # local x0, x1, y0, y1
+POCKET_M = (0.02, 0.10, -0.10, -0.04)  # local x0, x1, y0, y1
 POCKET_DEPTH_M = 0.06
 
 

@@ -26,7 +26,7 @@ from tmskills.skills.planner import angular_velocity, linear_velocity, smoothste
 
 LIFT_M = 0.02
 LIFT_S = 0.4
-PEAK_SPEED_M_S = 0.15          # the move's peak speed (min-jerk: 1.875 x its mean)
+PEAK_SPEED_M_S = 0.15  # the move's peak speed (min-jerk: 1.875 x its mean)
 MIN_MOVE_S = 0.4
 TRANSIT_STIFFNESS_N_M = 1000.0  # as the gains' other translational axes: isotropic off the surface
 TRANSIT_FLOOR_W = 0.2
@@ -52,9 +52,11 @@ def transit_skill(p0, q0, n0, p1, q1, n1, *, lift_m: float = LIFT_M, slow: float
     q0 = np.asarray(q0, float)
     q1 = np.asarray(q1, float) * (1.0 if np.dot(q0, q1) >= 0 else -1.0)
     # (from, to, duration, orientation at the phase's start and end): turning on the move only.
-    phases = [(p0, a, slow * LIFT_S, q0, q0),
-              (a, b, slow * move_duration_s(float(np.linalg.norm(b - a))), q0, q1),
-              (b, p1, slow * LIFT_S, q1, q1)]
+    phases = [
+        (p0, a, slow * LIFT_S, q0, q0),
+        (a, b, slow * move_duration_s(float(np.linalg.norm(b - a))), q0, q1),
+        (b, p1, slow * LIFT_S, q1, q1),
+    ]
     pos, quat = [p0[None]], [q0[None]]
     for start, end, duration, qa, qb in phases:
         n = max(int(round(duration / DT_S)), 1)
@@ -65,16 +67,24 @@ def transit_skill(p0, q0, n0, p1, q1, n1, *, lift_m: float = LIFT_M, slow: float
     position, quat = np.concatenate(pos), unwrap_quats(np.concatenate(quat))
     t = np.round(np.arange(len(position)) * DT_S, 9)
     twist = np.hstack([linear_velocity(position, DT_S), angular_velocity(quat, DT_S)])
-    return Skill(time_s=t, position_m=position, quat=quat, twist=twist, force_n=0.0,
-                 contact_start_s=0.0, meta={"pattern": "transit"})
+    return Skill(
+        time_s=t,
+        position_m=position,
+        quat=quat,
+        twist=twist,
+        force_n=0.0,
+        contact_start_s=0.0,
+        meta={"pattern": "transit"},
+    )
 
 
 def transit_schedule(skill: Skill, gains: UficGains | None = None) -> EnergySchedule:
     """The analytic schedule of a transit (module docstring); no contact watch (no contact)."""
     damping = np.asarray((gains or _GAINS).damping_trans, float)
     power = np.sum(damping * skill.twist[:, :3] ** 2, axis=1) + TRANSIT_FLOOR_W
-    return EnergySchedule.from_power(power, skill.dt_s, margin=TRANSIT_MARGIN,
-                                     refill_in_contact_only=False, contact_watch=None)
+    return EnergySchedule.from_power(
+        power, skill.dt_s, margin=TRANSIT_MARGIN, refill_in_contact_only=False, contact_watch=None
+    )
 
 
 def transit_bound_j(distance_m: float, gains: UficGains | None = None) -> float:
@@ -83,5 +93,5 @@ def transit_bound_j(distance_m: float, gains: UficGains | None = None) -> float:
     d = float(np.mean((gains or _GAINS).damping_trans))
     move = move_duration_s(distance_m)
     # A min-jerk move of length L in T: integral of v^2 dt = (10/7) L^2 / T; lift and descent too.
-    work = d * (10 / 7) * (distance_m ** 2 / move + 2 * LIFT_M ** 2 / LIFT_S)
+    work = d * (10 / 7) * (distance_m**2 / move + 2 * LIFT_M**2 / LIFT_S)
     return (1 + TRANSIT_MARGIN) * (work + TRANSIT_FLOOR_W * transit_duration_s(distance_m))

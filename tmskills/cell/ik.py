@@ -14,8 +14,14 @@ from tmskills.cell.scene import Cell
 N_ARM = 7  # the arm's joints come first in qpos and qvel (UficController checks)
 
 
-def solve_ik(cell: Cell, pos: np.ndarray, quat: np.ndarray, q_start: np.ndarray | None = None,
-             iterations: int = 200, tol: float = 1e-6) -> tuple[np.ndarray, float]:
+def solve_ik(
+    cell: Cell,
+    pos: np.ndarray,
+    quat: np.ndarray,
+    q_start: np.ndarray | None = None,
+    iterations: int = 200,
+    tol: float = 1e-6,
+) -> tuple[np.ndarray, float]:
     """Joint angles placing the TCP at ``pos``/``quat``; returns (q, residual in m/rad).
 
     Damped least squares with a pull towards ``q_start`` (default: the home pose) in
@@ -34,16 +40,48 @@ def solve_ik(cell: Cell, pos: np.ndarray, quat: np.ndarray, q_start: np.ndarray 
     mujoco.mju_quat2Mat(target_rot, np.asarray(quat, float))
     q = q0.copy()
     err = np.zeros(6)
-    _damped_least_squares(mjc.FUNCTIONS, model._address, data._address, data.qpos, data.site_xpos,
-                          data.site_xmat, np.zeros((6, model.nv)), int(cell.tcp_site),
-                          np.asarray(pos, float), target_rot.reshape(3, 3), q0, q,
-                          robot.Q_MIN + 1e-3, robot.Q_MAX - 1e-3, int(iterations), float(tol), err)
+    _damped_least_squares(
+        mjc.FUNCTIONS,
+        model._address,
+        data._address,
+        data.qpos,
+        data.site_xpos,
+        data.site_xmat,
+        np.zeros((6, model.nv)),
+        int(cell.tcp_site),
+        np.asarray(pos, float),
+        target_rot.reshape(3, 3),
+        q0,
+        q,
+        robot.Q_MIN + 1e-3,
+        robot.Q_MAX - 1e-3,
+        int(iterations),
+        float(tol),
+        err,
+    )
     return q, float(linalg.norm(err))
 
 
 @njit(cache=True, nogil=True)
-def _damped_least_squares(fns, model_ptr, data_ptr, qpos, site_xpos, site_xmat, jac, site, pos,
-                          target_rot, q0, q, q_low, q_high, iterations, tol, err):
+def _damped_least_squares(
+    fns,
+    model_ptr,
+    data_ptr,
+    qpos,
+    site_xpos,
+    site_xmat,
+    jac,
+    site,
+    pos,
+    target_rot,
+    q0,
+    q,
+    q_low,
+    q_high,
+    iterations,
+    tol,
+    err,
+):
     """:func:`solve_ik`'s iterations on ``q`` in place; ``err`` ends as the last error.
 
     Every sum runs in the order numpy's pairwise sum takes for fewer than 8 terms (one after
@@ -52,7 +90,7 @@ def _damped_least_squares(fns, model_ptr, data_ptr, qpos, site_xpos, site_xmat, 
     n = N_ARM
     JJt = np.empty((6, 6))
     y = np.empty(6)
-    Y = np.empty((n, 6))      # Y[j] solves JJt y = J[:, j]
+    Y = np.empty((n, 6))  # Y[j] solves JJt y = J[:, j]
     col = np.empty(6)
     dq = np.empty(n)
     pull = np.empty(n)
@@ -81,7 +119,7 @@ def _damped_least_squares(fns, model_ptr, data_ptr, qpos, site_xpos, site_xmat, 
         if np.sqrt(s) < tol:
             break
         mjc.mj_jacSite(fns, model_ptr, data_ptr, jac.ctypes.data, jac[3:].ctypes.data, site)
-        for i in range(6):             # J J^T + 1e-4 I
+        for i in range(6):  # J J^T + 1e-4 I
             for j in range(6):
                 s = 0.0
                 for k in range(n):
@@ -93,12 +131,12 @@ def _damped_least_squares(fns, model_ptr, data_ptr, qpos, site_xpos, site_xmat, 
             for i in range(6):
                 col[i] = jac[i, j]
             cholesky_substitute(JJt, col, Y[j])
-        for i in range(n):             # dq = J^T y
+        for i in range(n):  # dq = J^T y
             s = 0.0
             for k in range(6):
                 s += jac[k, i] * y[k]
             dq[i] = s
-        for i in range(n):             # null = I - J^T Y^T
+        for i in range(n):  # null = I - J^T Y^T
             for j in range(n):
                 s = 0.0
                 for k in range(6):
@@ -106,7 +144,7 @@ def _damped_least_squares(fns, model_ptr, data_ptr, qpos, site_xpos, site_xmat, 
                 null[i, j] = (1.0 if i == j else 0.0) - s
         for i in range(n):
             pull[i] = 0.1 * (q0[i] - q[i])
-        for i in range(n):             # dq += null @ pull; q = clip(q + dq)
+        for i in range(n):  # dq += null @ pull; q = clip(q + dq)
             s = 0.0
             for k in range(n):
                 s += null[i, k] * pull[k]

@@ -42,7 +42,7 @@ def matmul(a, b) -> np.ndarray:
     row, column = a.ndim == 1, b.ndim == 1
     a = a[None, :] if row else a
     b = b[:, None] if column else b
-    b_t = np.ascontiguousarray(np.swapaxes(b, -1, -2))   # k last and contiguous in both factors
+    b_t = np.ascontiguousarray(np.swapaxes(b, -1, -2))  # k last and contiguous in both factors
     out = dot(np.ascontiguousarray(a)[..., :, None, :], b_t[..., None, :, :])
     out = out[..., 0, :] if row else out
     return out[..., 0] if column else out
@@ -121,7 +121,7 @@ def _jacobi_eigen(S):
     n = S.shape[0]
     A = S.copy()
     V = np.eye(n)
-    for sweep in range(50):   # a 3 x 3 matrix converges in about 5
+    for sweep in range(50):  # a 3 x 3 matrix converges in about 5
         off = 0.0
         for p in range(n - 1):
             for q in range(p + 1, n):
@@ -145,15 +145,15 @@ def _jacobi_eigen(S):
                     t = -t
                 c = 1.0 / np.sqrt(t * t + 1.0)
                 s = t * c
-                for k in range(n):      # A J
+                for k in range(n):  # A J
                     akp, akq = A[k, p], A[k, q]
                     A[k, p] = c * akp - s * akq
                     A[k, q] = s * akp + c * akq
-                for k in range(n):      # J^T (A J)
+                for k in range(n):  # J^T (A J)
                     apk, aqk = A[p, k], A[q, k]
                     A[p, k] = c * apk - s * aqk
                     A[q, k] = s * apk + c * aqk
-                A[p, q] = 0.0           # what the rotation was chosen for
+                A[p, q] = 0.0  # what the rotation was chosen for
                 A[q, p] = 0.0
                 for k in range(n):
                     vkp, vkq = V[k, p], V[k, q]

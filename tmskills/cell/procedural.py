@@ -42,16 +42,16 @@ from tmskills.cell.surfaces import Surface
 FAMILIES = ("waves", "bumps", "ridges")
 # Each draw is uniform in its range (the wavelength log-uniform).
 RANGES = {
-    "relief_m": (0.005, 0.03),          # peak-to-peak height of the random part, before bounding
-    "wavelength_m": (0.12, 0.40),       # of the waves; bumps are wavelength/4 wide, ridges /4
-    "curvature_1_m": (-1.0, 1.0),       # principal curvatures k1, k2 of the base bowl/saddle
-    "tilt_deg": (0.0, 12.0),            # of the whole patch
-    "tilt_axis_deg": (0.0, 360.0),      # direction of the tilt axis, from world x
+    "relief_m": (0.005, 0.03),  # peak-to-peak height of the random part, before bounding
+    "wavelength_m": (0.12, 0.40),  # of the waves; bumps are wavelength/4 wide, ridges /4
+    "curvature_1_m": (-1.0, 1.0),  # principal curvatures k1, k2 of the base bowl/saddle
+    "tilt_deg": (0.0, 12.0),  # of the whole patch
+    "tilt_axis_deg": (0.0, 360.0),  # direction of the tilt axis, from world x
 }
-MAX_SLOPE = 0.30             # |grad z| within the patch (16.7 degrees from its plane)
-MAX_CURVATURE_1_M = 4.0      # |principal curvature| (a 25 cm radius; the curved panel peaks at ~3.1)
+MAX_SLOPE = 0.30  # |grad z| within the patch (16.7 degrees from its plane)
+MAX_CURVATURE_1_M = 4.0  # |principal curvature| (a 25 cm radius; the curved panel peaks at ~3.1)
 SIZE_M = (0.4, 0.4)
-CHECK_GRID_M = 0.005         # where slope and curvature are evaluated (finite differences)
+CHECK_GRID_M = 0.005  # where slope and curvature are evaluated (finite differences)
 _NAME = re.compile(r"(?P<family>[a-z]+)-(?P<seed>\d{4,9})")
 
 
@@ -87,13 +87,13 @@ class ProceduralHeight:
 def _unscaled(family: str, terms, quad, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     z = np.zeros(x.shape)
     for term in terms:
-        if family == "waves":             # (amplitude, direction, wavelength, phase)
+        if family == "waves":  # (amplitude, direction, wavelength, phase)
             a, theta, lam, phase = term
             z = z + a * libm.sin(2 * math.pi * (x * math.cos(theta) + y * math.sin(theta)) / lam + phase)
-        elif family == "bumps":           # (height, x0, y0, sigma)
+        elif family == "bumps":  # (height, x0, y0, sigma)
             a, x0, y0, sigma = term
             z = z + a * libm.exp(-((x - x0) * (x - x0) + (y - y0) * (y - y0)) / (2 * sigma * sigma))
-        else:                              # ridges: (height, direction, offset, sigma)
+        else:  # ridges: (height, direction, offset, sigma)
             a, theta, offset, sigma = term
             d = -x * math.sin(theta) + y * math.cos(theta) - offset
             z = z + a * libm.exp(-d * d / (2 * sigma * sigma))
@@ -108,17 +108,37 @@ def _draw_terms(family: str, rng: np.random.Generator) -> list[tuple[float, ...]
 
     def wavelength():
         return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+
     hx, hy = SIZE_M[0] / 2, SIZE_M[1] / 2
     if family == "waves":
-        return [(float(rng.uniform(0.5, 1.0)), float(rng.uniform(0, math.pi)), wavelength(),
-                 float(rng.uniform(0, 2 * math.pi))) for _ in range(3)]
+        return [
+            (
+                float(rng.uniform(0.5, 1.0)),
+                float(rng.uniform(0, math.pi)),
+                wavelength(),
+                float(rng.uniform(0, 2 * math.pi)),
+            )
+            for _ in range(3)
+        ]
     if family == "bumps":
-        return [(float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0)),
-                 float(rng.uniform(-0.75 * hx, 0.75 * hx)), float(rng.uniform(-0.75 * hy, 0.75 * hy)),
-                 wavelength() / 4) for _ in range(int(rng.integers(2, 5)))]
-    return [(float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0)), float(rng.uniform(0, math.pi)),
-             float(rng.uniform(-0.5 * hy, 0.5 * hy)), wavelength() / 4)
-            for _ in range(int(rng.integers(1, 3)))]
+        return [
+            (
+                float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0)),
+                float(rng.uniform(-0.75 * hx, 0.75 * hx)),
+                float(rng.uniform(-0.75 * hy, 0.75 * hy)),
+                wavelength() / 4,
+            )
+            for _ in range(int(rng.integers(2, 5)))
+        ]
+    return [
+        (
+            float(rng.choice([-1.0, 1.0]) * rng.uniform(0.5, 1.0)),
+            float(rng.uniform(0, math.pi)),
+            float(rng.uniform(-0.5 * hy, 0.5 * hy)),
+            wavelength() / 4,
+        )
+        for _ in range(int(rng.integers(1, 3)))
+    ]
 
 
 def slope_and_curvature(height, size_m=SIZE_M, grid_m: float = CHECK_GRID_M) -> tuple[float, float, float]:
@@ -143,7 +163,7 @@ def procedural_surface(family: str, seed: int) -> Surface:
     """Draw surface ``seed`` of ``family`` (same seed, same surface, on every machine)."""
     if family not in FAMILIES:
         raise ValueError(f"unknown surface family {family!r}; known: {list(FAMILIES)}")
-    if not 0 <= int(seed) < 10 ** 9:
+    if not 0 <= int(seed) < 10**9:
         raise ValueError(f"a procedural surface's seed must be in [0, 1e9), got {seed}")
     rng = np.random.default_rng([int(seed), FAMILIES.index(family), 36])
     relief = float(rng.uniform(*RANGES["relief_m"]))
@@ -160,14 +180,26 @@ def procedural_surface(family: str, seed: int) -> Surface:
     _, slope, curvature = slope_and_curvature(whole)
     scale = min(1.0, MAX_SLOPE / slope, MAX_CURVATURE_1_M / curvature)
     relief_m, slope, curvature = slope_and_curvature(ProceduralHeight(family, tuple(terms), quad, scale))
-    params = (("relief_drawn_m", relief), ("k1_1_m", k1), ("k2_1_m", k2), ("tilt_deg", tilt_deg),
-              ("tilt_axis_deg", axis_deg), ("scale", scale), ("relief_m", relief_m),
-              ("max_slope", slope), ("max_curvature_1_m", curvature),
-              ("wavelength_m", float(min(t[2] for t in terms)) if family == "waves"
-               else float(4 * min(t[3] for t in terms))))
+    params = (
+        ("relief_drawn_m", relief),
+        ("k1_1_m", k1),
+        ("k2_1_m", k2),
+        ("tilt_deg", tilt_deg),
+        ("tilt_axis_deg", axis_deg),
+        ("scale", scale),
+        ("relief_m", relief_m),
+        ("max_slope", slope),
+        ("max_curvature_1_m", curvature),
+        ("wavelength_m", float(min(t[2] for t in terms)) if family == "waves" else float(4 * min(t[3] for t in terms))),
+    )
     height = ProceduralHeight(family, tuple(terms), quad, scale, params)
-    return Surface(surface_name(family, seed), height=height, size_m=SIZE_M,
-                   tilt_rad=math.radians(tilt_deg), tilt_axis_rad=math.radians(axis_deg))
+    return Surface(
+        surface_name(family, seed),
+        height=height,
+        size_m=SIZE_M,
+        tilt_rad=math.radians(tilt_deg),
+        tilt_axis_rad=math.radians(axis_deg),
+    )
 
 
 @functools.lru_cache(maxsize=256)

@@ -34,23 +34,19 @@ FLANGE_OFFSET_M = 0.107
 # Gaz et al. 2019 identified feasible parameters: mass kg, COM m, inertia about COM
 # (Ixx, Iyy, Izz, Ixy, Ixz, Iyz) kg m^2 -- MuJoCo's `fullinertia` order.
 LINK_INERTIALS = (
-    (4.970684, (0.003875, 0.002081, -0.04762),
-     (0.70337, 0.70661, 0.009117, -0.000139, 0.006772, 0.019169)),
-    (0.646926, (-0.003141, -0.02872, 0.003495),
-     (0.007962, 0.02811, 0.025995, -0.003925, 0.010254, 0.000704)),
-    (3.228604, (0.027518, 0.039252, -0.066502),
-     (0.037242, 0.036155, 0.01083, -0.004761, -0.011396, -0.012805)),
-    (3.587895, (-0.05317, 0.104419, 0.027454),
-     (0.025853, 0.019552, 0.028323, 0.007796, -0.001332, 0.008641)),
-    (1.225946, (-0.011953, 0.041065, -0.038437),
-     (0.035549, 0.029474, 0.008627, -0.002117, -0.004037, 0.000229)),
-    (1.666555, (0.060149, -0.014117, -0.010517),
-     (0.001964, 0.004354, 0.005433, 0.000109, -0.001158, 0.000341)),
-    (0.735522, (0.010517, -0.004252, 0.061597),
-     (0.012516, 0.010027, 0.004815, -0.000428, -0.001196, -0.000741)),
+    (4.970684, (0.003875, 0.002081, -0.04762), (0.70337, 0.70661, 0.009117, -0.000139, 0.006772, 0.019169)),
+    (0.646926, (-0.003141, -0.02872, 0.003495), (0.007962, 0.02811, 0.025995, -0.003925, 0.010254, 0.000704)),
+    (3.228604, (0.027518, 0.039252, -0.066502), (0.037242, 0.036155, 0.01083, -0.004761, -0.011396, -0.012805)),
+    (3.587895, (-0.05317, 0.104419, 0.027454), (0.025853, 0.019552, 0.028323, 0.007796, -0.001332, 0.008641)),
+    (1.225946, (-0.011953, 0.041065, -0.038437), (0.035549, 0.029474, 0.008627, -0.002117, -0.004037, 0.000229)),
+    (1.666555, (0.060149, -0.014117, -0.010517), (0.001964, 0.004354, 0.005433, 0.000109, -0.001158, 0.000341)),
+    (0.735522, (0.010517, -0.004252, 0.061597), (0.012516, 0.010027, 0.004815, -0.000428, -0.001196, -0.000741)),
 )
-LINK0_INERTIAL = (0.629769, (-0.041018, -0.00014, 0.049974),
-                  (0.00315, 0.00388, 0.004285, 8.2904e-7, 0.00015, 8.2299e-6))
+LINK0_INERTIAL = (
+    0.629769,
+    (-0.041018, -0.00014, 0.049974),
+    (0.00315, 0.00388, 0.004285, 8.2904e-7, 0.00015, 8.2299e-6),
+)
 
 Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
@@ -58,9 +54,9 @@ DQ_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 TAU_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])
 CARTESIAN_SPEED_MAX_M_S = 1.7
 CARTESIAN_ROT_SPEED_MAX_RAD_S = 2.5
-SHOULDER_M = np.array([0.0, 0.0, 0.333])   # joint 2's axis: the centre of the Panda's reach
-REACH_M = 0.85                              # the Panda's reach (0.855 m) from the shoulder
-MIN_Z_M = 0.05                              # keep the pad above the robot's own base plate
+SHOULDER_M = np.array([0.0, 0.0, 0.333])  # joint 2's axis: the centre of the Panda's reach
+REACH_M = 0.85  # the Panda's reach (0.855 m) from the shoulder
+MIN_Z_M = 0.05  # keep the pad above the robot's own base plate
 
 # Joint friction, Gaz et al. 2019 one-step identification (linear model):
 # viscous f_v (N m s/rad) as MuJoCo `damping`, Coulomb f_c (N m) as `frictionloss`.
@@ -94,27 +90,42 @@ def add_panda(parent: mujoco.MjsBody) -> mujoco.MjsBody:
     """
     base = parent.add_body(name="link0")
     _set_inertial(base, LINK0_INERTIAL)
-    base.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=(0.07, 0.07, 0),
-                  pos=(0, 0, 0.07), rgba=(0.9, 0.9, 0.9, 1), contype=0, conaffinity=0)
+    base.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=(0.07, 0.07, 0),
+        pos=(0, 0, 0.07),
+        rgba=(0.9, 0.9, 0.9, 1),
+        contype=0,
+        conaffinity=0,
+    )
     body = base
-    for i, ((pos, quat), inertial, (fromto, radius)) in enumerate(
-            zip(LINK_OFFSETS, LINK_INERTIALS, _LINK_CAPSULES)):
+    for i, ((pos, quat), inertial, (fromto, radius)) in enumerate(zip(LINK_OFFSETS, LINK_INERTIALS, _LINK_CAPSULES)):
         body = body.add_body(name=f"link{i + 1}", pos=pos, quat=quat)
         _set_inertial(body, inertial)
-        body.add_joint(name=JOINT_NAMES[i], type=mujoco.mjtJoint.mjJNT_HINGE, axis=(0, 0, 1),
-                       range=(Q_MIN[i], Q_MAX[i]), armature=ARMATURE,
-                       damping=JOINT_VISCOUS[i], frictionloss=JOINT_COULOMB[i])
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, fromto=(*fromto[0], *fromto[1]),
-                      size=(radius, 0, 0), rgba=(0.95, 0.95, 0.95, 1),
-                      contype=ARM_CONTYPE, conaffinity=0)
+        body.add_joint(
+            name=JOINT_NAMES[i],
+            type=mujoco.mjtJoint.mjJNT_HINGE,
+            axis=(0, 0, 1),
+            range=(Q_MIN[i], Q_MAX[i]),
+            armature=ARMATURE,
+            damping=JOINT_VISCOUS[i],
+            frictionloss=JOINT_COULOMB[i],
+        )
+        body.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            fromto=(*fromto[0], *fromto[1]),
+            size=(radius, 0, 0),
+            rgba=(0.95, 0.95, 0.95, 1),
+            contype=ARM_CONTYPE,
+            conaffinity=0,
+        )
     return body
 
 
 def add_motors(spec: mujoco.MjSpec) -> None:
     """One torque motor per joint, clipped at the Panda's rated torques."""
     for name, tau in zip(JOINT_NAMES, TAU_MAX):
-        act = spec.add_actuator(name=f"motor_{name}", target=name,
-                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act = spec.add_actuator(name=f"motor_{name}", target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         act.set_to_motor()
         act.ctrllimited = True
         act.ctrlrange = (-tau, tau)
@@ -159,6 +170,7 @@ def arm_dynamics(q, with_tool: bool = False) -> dict:
         raise ValueError(f"q must be 7 finite joint angles, got shape {q.shape}")
     if with_tool:
         from tmskills.cell.tool import add_tool  # local import: the tool builds on the robot
+
         spec = base_spec()
         flange = add_panda(spec.worldbody)
         flange.add_site(name="flange", pos=(0, 0, FLANGE_OFFSET_M))

@@ -38,8 +38,8 @@ from tmskills import mujoco_c
 from tmskills.mujoco_c import MujocoBoundaryError, load_f32, load_f64, load_i32, load_i64, store_f64
 
 SMOOTH_MARK = 20251.0  # geom user value 0 of a height field that collides smoothly
-RINGS = 3              # rings of face samples: 1 + 8 + 16 + 24 = 49 points
-DIRECTIONS = 4         # contacts per pad: the extreme penetrating samples along these directions
+RINGS = 3  # rings of face samples: 1 + 8 + 16 + 24 = 49 points
+DIRECTIONS = 4  # contacts per pad: the extreme penetrating samples along these directions
 MAX_CONTACTS = DIRECTIONS
 
 _HFIELD, _CYLINDER = int(mujoco.mjtGeom.mjGEOM_HFIELD), int(mujoco.mjtGeom.mjGEOM_CYLINDER)
@@ -62,23 +62,32 @@ def unmark(model: mujoco.MjModel) -> None:
 
 
 # ------------------------------------------------------------------------ the layout it reads
-_MODEL_POINTERS = ("geom_user", "geom_dataid", "geom_size", "hfield_size", "hfield_nrow",
-                   "hfield_ncol", "hfield_adr", "hfield_data")
+_MODEL_POINTERS = (
+    "geom_user",
+    "geom_dataid",
+    "geom_size",
+    "hfield_size",
+    "hfield_nrow",
+    "hfield_ncol",
+    "hfield_adr",
+    "hfield_data",
+)
 _DATA_POINTERS = ("geom_xpos", "geom_xmat")
-(L_NUSER, L_USER, L_DATAID, L_SIZE, L_HSIZE, L_HROW, L_HCOL, L_HADR, L_HDATA,
- L_XPOS, L_XMAT) = range(11)
+(L_NUSER, L_USER, L_DATAID, L_SIZE, L_HSIZE, L_HROW, L_HCOL, L_HADR, L_HDATA, L_XPOS, L_XMAT) = range(11)
 
 
 def _layout() -> tuple[int, ...]:
     """Byte offsets of the fields read, in the order of the ``L_*`` indices (checked)."""
     from mujoco.introspect import structs
+
     pre = [(f.name, getattr(f.type, "extents", (1,))) for f in structs.STRUCTS["mjPreContact"].fields]
     if pre != _PRECONTACT_FIELDS:
         raise MujocoBoundaryError(f"mjPreContact is {pre}; the smooth narrow phase writes {_PRECONTACT_FIELDS}")
     probe = mujoco.MjModel.from_xml_string(
         '<mujoco><size nuser_geom="2"/><asset><hfield name="h" nrow="3" ncol="4" size="1 1 1 .1"/>'
         '</asset><worldbody><geom type="hfield" hfield="h"/><body><freejoint/>'
-        '<geom type="cylinder" size=".1 .1"/></body></worldbody></mujoco>')
+        '<geom type="cylinder" size=".1 .1"/></body></worldbody></mujoco>'
+    )
     model = mujoco_c.field_offsets(probe, "mjModel", ("nuser_geom", *_MODEL_POINTERS))
     data = mujoco_c.field_offsets(mujoco.MjData(probe), "mjData", _DATA_POINTERS)
     return (model["nuser_geom"], *(model[n] for n in _MODEL_POINTERS), *(data[n] for n in _DATA_POINTERS))
@@ -93,9 +102,16 @@ def _catmull_rom(t):
     """Weights of the four samples around t in [0, 1] and their derivatives (C1 cubic)."""
     t2 = t * t
     t3 = t2 * t
-    return (-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t,
-            0.5 * t3 - 0.5 * t2, -1.5 * t2 + 2.0 * t - 0.5, 4.5 * t2 - 5.0 * t,
-            -4.5 * t2 + 4.0 * t + 0.5, 1.5 * t2 - t)
+    return (
+        -0.5 * t3 + t2 - 0.5 * t,
+        1.5 * t3 - 2.5 * t2 + 1.0,
+        -1.5 * t3 + 2.0 * t2 + 0.5 * t,
+        0.5 * t3 - 0.5 * t2,
+        -1.5 * t2 + 2.0 * t - 0.5,
+        4.5 * t2 - 5.0 * t,
+        -4.5 * t2 + 4.0 * t + 0.5,
+        1.5 * t2 - t,
+    )
 
 
 @njit(cache=True, inline="always")
@@ -194,7 +210,7 @@ def pad_contacts(m, d, g1, g2, margin, layout, found) -> int:
     # The face whose outward normal points down, into the field.
     side = 1.0 if axes[2, 2] < 0.0 else -1.0
     best = np.full(DIRECTIONS, -np.inf)
-    keep = np.full((DIRECTIONS, 8), -1.0)   # x, y, z, normal (3), distance, sample index
+    keep = np.full((DIRECTIONS, 8), -1.0)  # x, y, z, normal (3), distance, sample index
     height = np.empty(3)
     index = 0
     for ring in range(RINGS + 1):
@@ -210,7 +226,7 @@ def pad_contacts(m, d, g1, g2, margin, layout, found) -> int:
             if not surface_height(data, nrow, ncol, sx, sy, sz, p0, p1, height):
                 continue
             nz = 1.0 / np.sqrt(1.0 + height[1] * height[1] + height[2] * height[2])
-            dist = (p2 - height[0]) * nz     # to first order, the distance along the normal
+            dist = (p2 - height[0]) * nz  # to first order, the distance along the normal
             if dist >= margin:
                 continue
             for q in range(DIRECTIONS):
@@ -248,12 +264,14 @@ def _fallback(typingctx, m, d, con, g1, g2, margin):
     A symbol rather than a constant address keeps the compiled code free of this process's
     addresses, so numba can cache it on disk.
     """
+
     def codegen(context, builder, signature, args):
         voidp, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
         fnty = ir.FunctionType(i32, [voidp, voidp, voidp, i32, i32, ir.DoubleType()])
         fn = cgutils.get_or_insert_function(builder.module, fnty, _FALLBACK_SYMBOL)
         pointers = [builder.inttoptr(a, voidp) for a in args[:3]]
         return builder.sext(builder.call(fn, [*pointers, args[3], args[4], args[5]]), ir.IntType(64))
+
     return types.int64(m, d, con, g1, g2, margin), codegen
 
 
@@ -262,8 +280,7 @@ def _compile(layout: tuple[int, ...]):
     nuser_at, user_at = layout[L_NUSER], layout[L_USER]
     offsets = np.array(layout, dtype=np.int64)
 
-    @cfunc(types.int32(types.int64, types.int64, types.int64, types.int32, types.int32, types.float64),
-           cache=True)
+    @cfunc(types.int32(types.int64, types.int64, types.int64, types.int32, types.int32, types.float64), cache=True)
     def collide(m, d, con, g1, g2, margin):
         nuser = load_i64(m + nuser_at)
         if nuser < 1 or load_f64(load_i64(m + user_at) + 8 * g1 * nuser) != SMOOTH_MARK:
@@ -307,7 +324,7 @@ def install() -> None:
 def _check() -> None:
     spec = mujoco.MjSpec()
     field = spec.add_hfield(name="field", size=(0.1, 0.1, 0.01, 0.01), nrow=5, ncol=5)
-    field.userdata = [0.0] * 25   # MuJoCo rescales a field's samples to [0, 1]: keep it flat at 0
+    field.userdata = [0.0] * 25  # MuJoCo rescales a field's samples to [0, 1]: keep it flat at 0
     mark(spec, spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname="field"))
     body = spec.worldbody.add_body(pos=(0.0, 0.0, 0.01 - 1e-4))
     body.add_freejoint()
@@ -316,7 +333,8 @@ def _check() -> None:
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     contacts = [data.contact[i] for i in range(data.ncon)]
-    if not (len(contacts) == 4 and all(abs(c.dist + 1e-4) < 1e-9 and abs(c.frame[2] - 1.0) < 1e-12
-                                       for c in contacts)):
-        raise MujocoBoundaryError("the smooth height-field contact, tried on a probe, is wrong: "
-                                  f"{[(c.dist, tuple(c.frame[:3])) for c in contacts]}")
+    if not (len(contacts) == 4 and all(abs(c.dist + 1e-4) < 1e-9 and abs(c.frame[2] - 1.0) < 1e-12 for c in contacts)):
+        raise MujocoBoundaryError(
+            "the smooth height-field contact, tried on a probe, is wrong: "
+            f"{[(c.dist, tuple(c.frame[:3])) for c in contacts]}"
+        )

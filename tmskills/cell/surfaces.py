@@ -36,7 +36,7 @@ def door_panel(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     height field's data, so ``exp`` is the C library's (:mod:`tmskills.cell.libm`): numpy's
     differs in the last bit on AVX-512 CPUs.
     """
-    bulge = 0.025 * libm.exp(-(x ** 2 / (2 * 0.10 ** 2) + (y - 0.03) ** 2 / (2 * 0.13 ** 2)))
+    bulge = 0.025 * libm.exp(-(x**2 / (2 * 0.10**2) + (y - 0.03) ** 2 / (2 * 0.13**2)))
     saddle = 0.012 * ((y / 0.2) ** 2 - (x / 0.2) ** 2)
     return bulge + saddle
 
@@ -55,8 +55,14 @@ class SurfaceDrop:
     duration_s: float = 0.1
 
     def __post_init__(self):
-        if not (np.isfinite(self.at_s) and self.at_s >= 0 and np.isfinite(self.depth_m)
-                and self.depth_m > 0 and np.isfinite(self.duration_s) and self.duration_s > 0):
+        if not (
+            np.isfinite(self.at_s)
+            and self.at_s >= 0
+            and np.isfinite(self.depth_m)
+            and self.depth_m > 0
+            and np.isfinite(self.duration_s)
+            and self.duration_s > 0
+        ):
             raise ValueError(f"SurfaceDrop needs at_s >= 0, depth_m > 0 and duration_s > 0, got {self}")
 
     def offset_m(self, t_s: float) -> float:
@@ -167,17 +173,21 @@ def get_surface(name_or_surface: str | Surface) -> Surface:
     except (KeyError, TypeError):
         pass
     from tmskills.cell import procedural  # it builds on Surface
+
     surface = procedural.from_name(name_or_surface) if isinstance(name_or_surface, str) else None
     if surface is None:
-        raise UserError(f"unknown surface {name_or_surface!r}; known: {sorted(SURFACES)}, or a "
-                        f"procedural one named FAMILY-SEED (families {', '.join(procedural.FAMILIES)}; "
-                        f"e.g. waves-0007)")
+        raise UserError(
+            f"unknown surface {name_or_surface!r}; known: {sorted(SURFACES)}, or a "
+            f"procedural one named FAMILY-SEED (families {', '.join(procedural.FAMILIES)}; "
+            f"e.g. waves-0007)"
+        )
     return surface
 
 
 def surface_exists(name: str) -> bool:
     """Whether :func:`get_surface` knows ``name`` (registered, or a procedural surface's name)."""
     from tmskills.cell import procedural
+
     return name in SURFACES or procedural.is_procedural(name)
 
 

@@ -14,7 +14,7 @@ import mujoco
 # Geometry along the tool axis (flange z), m. The pad face sits where the Franka
 # hand's TCP would be: 0.107 + 0.1034 = 0.2104 m from link7.
 PAD_FACE_FROM_FLANGE_M = 0.1034
-PAD_RADIUS_M = 0.02            # a felt disc of 40 mm diameter
+PAD_RADIUS_M = 0.02  # a felt disc of 40 mm diameter
 PAD_HALF_THICKNESS_M = 0.005
 PAD_MASS_KG = 0.05
 
@@ -60,28 +60,55 @@ def add_tool(flange: mujoco.MjsBody) -> mujoco.MjsBody:
     holder.explicitinertial = True
     holder.add_site(name="ft_sensor", pos=(0, 0, 0))
     holder.add_site(name="tcp", pos=(0, 0, PAD_FACE_FROM_FLANGE_M))
-    holder.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=(0.03, 0.01, 0), pos=(0, 0, 0.01),
-                    rgba=(0.2, 0.2, 0.2, 1), contype=0, conaffinity=0)
+    holder.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=(0.03, 0.01, 0),
+        pos=(0, 0, 0.01),
+        rgba=(0.2, 0.2, 0.2, 1),
+        contype=0,
+        conaffinity=0,
+    )
     shaft_len = PAD_FACE_FROM_FLANGE_M - 2 * PAD_HALF_THICKNESS_M - 0.02
-    holder.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=(0.012, shaft_len / 2, 0),
-                    pos=(0, 0, 0.02 + shaft_len / 2), rgba=(0.5, 0.5, 0.55, 1),
-                    contype=0, conaffinity=0)
+    holder.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=(0.012, shaft_len / 2, 0),
+        pos=(0, 0, 0.02 + shaft_len / 2),
+        rgba=(0.5, 0.5, 0.55, 1),
+        contype=0,
+        conaffinity=0,
+    )
 
     pad = holder.add_body(name="pad", pos=(0, 0, PAD_FACE_FROM_FLANGE_M - PAD_HALF_THICKNESS_M))
     pad.mass = PAD_MASS_KG
     pad.inertia = (5e-6, 5e-6, 1e-5)
     pad.explicitinertial = True
-    pad.add_joint(name="pad_spring", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=(0, 0, 1),
-                  range=(-PAD_TRAVEL_M, PAD_TRAVEL_M), stiffness=PAD_SPRING_N_M,
-                  damping=PAD_DAMPING_N_S_M)
-    pad.add_geom(name="pad", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                 size=(PAD_RADIUS_M, PAD_HALF_THICKNESS_M, 0), rgba=(0.1, 0.4, 0.9, 1),
-                 solref=PAD_SOLREF, solimp=PAD_SOLIMP, priority=PAD_PRIORITY, condim=PAD_CONDIM,
-                 contype=PAD_CONTYPE, conaffinity=PAD_CONTYPE)
+    pad.add_joint(
+        name="pad_spring",
+        type=mujoco.mjtJoint.mjJNT_SLIDE,
+        axis=(0, 0, 1),
+        range=(-PAD_TRAVEL_M, PAD_TRAVEL_M),
+        stiffness=PAD_SPRING_N_M,
+        damping=PAD_DAMPING_N_S_M,
+    )
+    pad.add_geom(
+        name="pad",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=(PAD_RADIUS_M, PAD_HALF_THICKNESS_M, 0),
+        rgba=(0.1, 0.4, 0.9, 1),
+        solref=PAD_SOLREF,
+        solimp=PAD_SOLIMP,
+        priority=PAD_PRIORITY,
+        condim=PAD_CONDIM,
+        contype=PAD_CONTYPE,
+        conaffinity=PAD_CONTYPE,
+    )
     # The touch sensor's zone: every contact of the pad lies inside this larger disc (with a
     # 2 mm margin, rim contacts of the sliding disc fell outside it now and then and read 0 N).
-    pad.add_site(name="pad_touch", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                 size=(PAD_RADIUS_M + 0.006, PAD_HALF_THICKNESS_M + 0.006, 0))
+    pad.add_site(
+        name="pad_touch",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=(PAD_RADIUS_M + 0.006, PAD_HALF_THICKNESS_M + 0.006, 0),
+    )
     return pad
 
 
@@ -94,10 +121,13 @@ def tool_com_m() -> tuple[float, float, float]:
 
 def add_ft_sensor(spec: mujoco.MjSpec) -> None:
     """A wrist F/T sensor: force and torque the tool exerts on the flange, in the tool frame."""
-    spec.add_sensor(name="ft_force", type=mujoco.mjtSensor.mjSENS_FORCE,
-                    objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ft_sensor")
-    spec.add_sensor(name="ft_torque", type=mujoco.mjtSensor.mjSENS_TORQUE,
-                    objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ft_sensor")
+    spec.add_sensor(
+        name="ft_force", type=mujoco.mjtSensor.mjSENS_FORCE, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ft_sensor"
+    )
+    spec.add_sensor(
+        name="ft_torque", type=mujoco.mjtSensor.mjSENS_TORQUE, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ft_sensor"
+    )
     # Contact detector: the summed normal force of the pad's contacts (not a wrist reading).
-    spec.add_sensor(name="pad_touch", type=mujoco.mjtSensor.mjSENS_TOUCH,
-                    objtype=mujoco.mjtObj.mjOBJ_SITE, objname="pad_touch")
+    spec.add_sensor(
+        name="pad_touch", type=mujoco.mjtSensor.mjSENS_TOUCH, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="pad_touch"
+    )

@@ -48,15 +48,17 @@ COULOMB_CLS = (0.2450, 0.1523, 0.1827, 0.3591, 0.2669, 0.1658, 0.2109)
 COULOMB_OSI = (0.2549, 0.1413, 0.1879, 0.3625, 0.2728, 0.1529, 0.2097)
 COULOMB_SIGMOID_HALF_SPAN = (0.2731, 0.4361, 0.3203, 0.6397, 0.4195, 0.1515, 0.2824)
 COULOMB_FDESC = 0.2
-VISCOUS_CLS = (0.0665, 0.1987, 0.0399, 0.2257, 0.1023, None, 0.0638)   # J6's is negative
+VISCOUS_CLS = (0.0665, 0.1987, 0.0399, 0.2257, 0.1023, None, 0.0638)  # J6's is negative
 VISCOUS_OSI = tuple(float(v) for v in robot.JOINT_VISCOUS)
 
 COULOMB_RANGE_N_M = tuple(
     (0.8 * min(a, b, c, COULOMB_FDESC), 1.2 * max(a, b, c, COULOMB_FDESC))
-    for a, b, c in zip(COULOMB_CLS, COULOMB_OSI, COULOMB_SIGMOID_HALF_SPAN))
+    for a, b, c in zip(COULOMB_CLS, COULOMB_OSI, COULOMB_SIGMOID_HALF_SPAN)
+)
 VISCOUS_RANGE_N_M_S = tuple(
     (0.5 * min(v for v in (a, b) if v is not None), 2.0 * max(v for v in (a, b) if v is not None))
-    for a, b in zip(VISCOUS_CLS, VISCOUS_OSI))
+    for a, b in zip(VISCOUS_CLS, VISCOUS_OSI)
+)
 ARMATURE_RANGE = (0.05, 0.2)
 LINK_SCALE_RANGE = (0.85, 1.15)
 TOOL_MASS_RANGE_KG = (tool.HOLDER_MASS_KG - 0.05, tool.HOLDER_MASS_KG + 0.05)
@@ -64,7 +66,7 @@ FT_NOISE_RANGE_N = (0.0, 0.2)
 PAD_STIFFNESS_RANGE_N_M = (1000.0, 4000.0)
 PAD_DAMPING_RANGE_N_S_M = (10.0, 40.0)
 GRAVITY_M_S2 = 9.81
-DYNAMICS_CHOICES = ("none", "published")   # a collection config's ``dynamics``
+DYNAMICS_CHOICES = ("none", "published")  # a collection config's ``dynamics``
 
 
 @dataclass(frozen=True)
@@ -74,8 +76,8 @@ class Dynamics:
     joint_frictionloss_n_m: tuple[float, ...]
     joint_damping_n_m_s: tuple[float, ...]
     armature_kg_m2: tuple[float, ...]
-    link_scale: tuple[float, ...]          # mass and inertia of link1..7, times nominal
-    tool_mass_kg: float                    # the holder (the pad's 50 g apart)
+    link_scale: tuple[float, ...]  # mass and inertia of link1..7, times nominal
+    tool_mass_kg: float  # the holder (the pad's 50 g apart)
     ft_noise_n: float
     pad_stiffness_n_m: float
     pad_damping_n_s_m: float
@@ -87,8 +89,10 @@ class Dynamics:
 
     def to_dict(self) -> dict:
         """The draws as the dataset records them (rounded to 6 significant digits), bias included."""
+
         def r(v):
             return [float(f"{x:.6g}") for x in v] if isinstance(v, tuple) else float(f"{v:.6g}")
+
         return {**{k: r(v) for k, v in asdict(self).items()}, "ft_bias_n": r(self.ft_bias_n)}
 
     def apply(self, model: mujoco.MjModel, nominal: dict) -> None:
@@ -119,8 +123,7 @@ class Dynamics:
 
 # The model fields apply() writes: saved once, restored before each draw (what mj_setConst
 # derives from them it derives again).
-_FIELDS = ("dof_frictionloss", "dof_damping", "dof_armature", "body_mass", "body_inertia",
-           "jnt_stiffness")
+_FIELDS = ("dof_frictionloss", "dof_damping", "dof_armature", "body_mass", "body_inertia", "jnt_stiffness")
 
 
 def nominal_of(model: mujoco.MjModel) -> dict:
@@ -130,8 +133,10 @@ def nominal_of(model: mujoco.MjModel) -> dict:
 
 def draw_dynamics(rng: np.random.Generator) -> Dynamics:
     """One plant drawn from the ranges of the module docstring."""
+
     def log_uniform(lo, hi):
         return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+
     return Dynamics(
         joint_frictionloss_n_m=tuple(float(rng.uniform(lo, hi)) for lo, hi in COULOMB_RANGE_N_M),
         joint_damping_n_m_s=tuple(log_uniform(lo, hi) for lo, hi in VISCOUS_RANGE_N_M_S),
@@ -146,7 +151,13 @@ def draw_dynamics(rng: np.random.Generator) -> Dynamics:
 
 def ranges() -> dict[str, tuple]:
     """Every range a draw respects (for checks and the docs)."""
-    return {"joint_frictionloss_n_m": COULOMB_RANGE_N_M, "joint_damping_n_m_s": VISCOUS_RANGE_N_M_S,
-            "armature_kg_m2": (ARMATURE_RANGE,) * 7, "link_scale": (LINK_SCALE_RANGE,) * 7,
-            "tool_mass_kg": TOOL_MASS_RANGE_KG, "ft_noise_n": FT_NOISE_RANGE_N,
-            "pad_stiffness_n_m": PAD_STIFFNESS_RANGE_N_M, "pad_damping_n_s_m": PAD_DAMPING_RANGE_N_S_M}
+    return {
+        "joint_frictionloss_n_m": COULOMB_RANGE_N_M,
+        "joint_damping_n_m_s": VISCOUS_RANGE_N_M_S,
+        "armature_kg_m2": (ARMATURE_RANGE,) * 7,
+        "link_scale": (LINK_SCALE_RANGE,) * 7,
+        "tool_mass_kg": TOOL_MASS_RANGE_KG,
+        "ft_noise_n": FT_NOISE_RANGE_N,
+        "pad_stiffness_n_m": PAD_STIFFNESS_RANGE_N_M,
+        "pad_damping_n_s_m": PAD_DAMPING_RANGE_N_S_M,
+    }

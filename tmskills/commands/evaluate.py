@@ -8,22 +8,37 @@ from pathlib import Path
 from tmskills.errors import UserError
 from tmskills.limits import MAX_EPOCHS, check_int
 
-HELP = ("evaluate an estimator: test set, zero-shot surfaces, friction transfer, fine-tuning; "
-        "writes results.json, results.csv and eval/power_*.png to the run folder")
+HELP = (
+    "evaluate an estimator: test set, zero-shot surfaces, friction transfer, fine-tuning; "
+    "writes results.json, results.csv and eval/power_*.png to the run folder"
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="run folder (or model.pt) of the estimator")
     p.add_argument("--data", required=True, help="dataset folder (written by `tmskills collect`)")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
-    p.add_argument("--baselines", nargs="+", default=[], metavar="RUN",
-                   help="more runs to score on the same sets (e.g. runs/lstm runs/gru)")
-    p.add_argument("--friction-model", metavar="RUN",
-                   help="a run trained with --friction-input, scored beside the model at every mu")
-    p.add_argument("--finetune", type=int, default=0, metavar="K",
-                   help="fine-tune the decoder on K skills of each zero-shot surface, scored on the "
-                        "rest; for a test split of the data's own (a robot record's), on K of its "
-                        "train skills, scored on all its test skills (0: skip)")
+    p.add_argument(
+        "--baselines",
+        nargs="+",
+        default=[],
+        metavar="RUN",
+        help="more runs to score on the same sets (e.g. runs/lstm runs/gru)",
+    )
+    p.add_argument(
+        "--friction-model",
+        metavar="RUN",
+        help="a run trained with --friction-input, scored beside the model at every mu",
+    )
+    p.add_argument(
+        "--finetune",
+        type=int,
+        default=0,
+        metavar="K",
+        help="fine-tune the decoder on K skills of each zero-shot surface, scored on the "
+        "rest; for a test split of the data's own (a robot record's), on K of its "
+        "train skills, scored on all its test skills (0: skip)",
+    )
     p.add_argument("--finetune-epochs", type=int, default=5, help="epochs of fine-tuning (default 5)")
     p.add_argument("--out", help="folder for results and pictures (default: the run folder)")
     p.add_argument("--no-plots", action="store_true", help="skip the power-trajectory pictures")
@@ -43,21 +58,30 @@ def run(args: argparse.Namespace) -> int:
     baselines = ev.load_baselines(args.baselines, estimator.model.cfg.kind)
     friction_model = ev.load_estimator(args.friction_model) if args.friction_model else None
     if friction_model is not None and "friction" not in friction_model.static_inputs:
-        raise UserError(f"--friction-model {args.friction_model} was trained without "
-                        f"--friction-input; give a model that takes mu as an input")
+        raise UserError(
+            f"--friction-model {args.friction_model} was trained without "
+            f"--friction-input; give a model that takes mu as an input"
+        )
     record = manifest_of(args.data).get("source") == "franka"  # a robot record: fit its train runs
     # The train split only for fine-tuning on a record's train runs (never scored).
     df = load_dataset(args.data, splits=ev.SCORED_SPLITS + (("train",) if args.finetune and record else ()))
     if not df["split"].isin(ev.SCORED_SPLITS).any():
         splits = manifest_of(args.data).get("splits") or {}
         held = ", ".join(f"{n} {name}" for name, n in sorted(splits.items()) if n) or "none"
-        raise UserError(f"--data {args.data} has no 'test' or 'zeroshot' skills to score (it holds "
-                        f"{held}); evaluation never scores the splits a model trains on: record "
-                        f"test runs (tmskills franka ... --record DIR --split test) or collect some")
-    results, skills = ev.evaluate(estimator, df, baselines=baselines, friction_model=friction_model,
-                                  finetune_k=args.finetune,
-                                  finetune_config=FinetuneConfig(epochs=args.finetune_epochs),
-                                  finetune_on_train=record)
+        raise UserError(
+            f"--data {args.data} has no 'test' or 'zeroshot' skills to score (it holds "
+            f"{held}); evaluation never scores the splits a model trains on: record "
+            f"test runs (tmskills franka ... --record DIR --split test) or collect some"
+        )
+    results, skills = ev.evaluate(
+        estimator,
+        df,
+        baselines=baselines,
+        friction_model=friction_model,
+        finetune_k=args.finetune,
+        finetune_config=FinetuneConfig(epochs=args.finetune_epochs),
+        finetune_on_train=record,
+    )
     results["model_path"], results["data"] = str(Path(args.model)), str(args.data)
     ev.write_results(out, results, skills)
     if not args.no_plots:

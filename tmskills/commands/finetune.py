@@ -13,26 +13,37 @@ from pathlib import Path
 from tmskills.errors import UserError
 from tmskills.limits import MAX_EPOCHS, check_int
 
-HELP = ("fine-tune a trained estimator's decoder on K of a dataset's 'train' skills (a robot "
-        "record's runs); writes a new run folder: model.pt, history.csv, loss.png")
+HELP = (
+    "fine-tune a trained estimator's decoder on K of a dataset's 'train' skills (a robot "
+    "record's runs); writes a new run folder: model.pt, history.csv, loss.png"
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", required=True, help="run folder (or model.pt) of the estimator to adapt")
-    p.add_argument("--data", required=True,
-                   help="dataset or robot record; its 'train' skills are fitted, its 'val' skills "
-                        "(if any) are scored after each epoch")
+    p.add_argument(
+        "--data",
+        required=True,
+        help="dataset or robot record; its 'train' skills are fitted, its 'val' skills "
+        "(if any) are scored after each epoch",
+    )
     p.add_argument("--out", required=True, help="the new run folder (never the model's own)")
-    p.add_argument("--skills", type=int, metavar="K",
-                   help="fine-tune on K of the 'train' skills, drawn with --seed (default: all)")
+    p.add_argument(
+        "--skills", type=int, metavar="K", help="fine-tune on K of the 'train' skills, drawn with --seed (default: all)"
+    )
     p.add_argument("--seed", type=int, default=0, help="which K skills, and the window order (default 0)")
     p.add_argument("--epochs", type=int, default=5, help="epochs of fine-tuning (default 5)")
     p.add_argument("--lr", type=float, default=1e-3, help="learning rate (default 1e-3)")
-    p.add_argument("--adapt", choices=("decoder", "all"), default="decoder",
-                   help="the weights fitted: the decoder, the encoder frozen (default; docs/estimator.md "
-                        "says why), or all of them")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace the run already in --out once fine-tuning has succeeded")
+    p.add_argument(
+        "--adapt",
+        choices=("decoder", "all"),
+        default="decoder",
+        help="the weights fitted: the decoder, the encoder frozen (default; docs/estimator.md "
+        "says why), or all of them",
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace the run already in --out once fine-tuning has succeeded"
+    )
     p.add_argument("--quiet", action="store_true", help="no per-epoch lines")
 
 
@@ -41,14 +52,18 @@ def _at_training_friction(estimator, pool):
     trained; where the data holds none (a record at the friction it was recorded with), on
     all of them, with a note."""
     import numpy as np
+
     mu = (estimator.info.get("train_config") or {}).get("train_friction")
     if "friction" in estimator.static_inputs or mu is None or pool.empty:
         return pool
     at_mu = pool[np.isclose(pool["friction"].to_numpy(float), float(mu))]
     if at_mu.empty:
         held = ", ".join(f"{f:g}" for f in sorted(set(np.round(pool["friction"].astype(float), 6))))
-        print(f"tmskills finetune: note: the 'train' skills hold no friction {float(mu):g} (the "
-              f"model's training friction); fine-tuning at the one(s) they hold, {held}", file=sys.stderr)
+        print(
+            f"tmskills finetune: note: the 'train' skills hold no friction {float(mu):g} (the "
+            f"model's training friction); fine-tuning at the one(s) they hold, {held}",
+            file=sys.stderr,
+        )
         return pool
     return at_mu
 
@@ -72,8 +87,10 @@ def run(args: argparse.Namespace) -> int:
     base = model_file(args.model)
     out = check_run_folder(args.out, args.overwrite)  # before any data is read: fail fast
     if out.resolve() == base.parent.resolve():
-        raise UserError(f"--out {args.out} is the folder of the model being fine-tuned; write the "
-                        f"fine-tuned model to a new folder (the original stays what it was)")
+        raise UserError(
+            f"--out {args.out} is the folder of the model being fine-tuned; write the "
+            f"fine-tuned model to a new folder (the original stays what it was)"
+        )
     estimator = EnergyEstimator.load(base)
     df = load_dataset(args.data, splits=("train", "val"))
     pool = _at_training_friction(estimator, df[df["split"] == "train"])
@@ -81,14 +98,16 @@ def run(args: argparse.Namespace) -> int:
     if n == 0:
         splits = manifest_of(args.data).get("splits") or {}
         held = ", ".join(f"{k} {name}" for name, k in sorted(splits.items()) if k) or "none"
-        raise UserError(f"--data {args.data} has no 'train' skills to fine-tune on (it holds "
-                        f"{held}); record runs with --split train")
+        raise UserError(
+            f"--data {args.data} has no 'train' skills to fine-tune on (it holds "
+            f"{held}); record runs with --split train"
+        )
     k = n if args.skills is None else args.skills
     if k > n:
-        where = "" if n == df.loc[df["split"] == "train", "skill_id"].nunique() else \
-            " at the model's training friction"
-        raise UserError(f"--skills {k}: --data {args.data} has only {n} 'train' skills{where}; "
-                        f"ask for at most {n}, or record more")
+        where = "" if n == df.loc[df["split"] == "train", "skill_id"].nunique() else " at the model's training friction"
+        raise UserError(
+            f"--skills {k}: --data {args.data} has only {n} 'train' skills{where}; ask for at most {n}, or record more"
+        )
     used = pick_skills(pool, k, args.seed, leave_rest=False, what="'train' skills")
     fit = pool[pool["skill_id"].isin(used)]
     val_skills = frame_arrays(df[df["split"] == "val"], estimator.static_inputs, with_label=True)
@@ -105,10 +124,18 @@ def run(args: argparse.Namespace) -> int:
     def on_epoch(epoch, model, train_loss):
         val_loss, val_mae_w = val_scores(model)
         if not math.isfinite(train_loss):
-            raise TrainingFailed(f"fine-tuning diverged at epoch {epoch} (train loss {train_loss:.4g}); "
-                                 f"lower --lr", keep=False)
-        history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss,
-                        "val_mae_w": val_mae_w, "time_s": time.perf_counter() - t0})
+            raise TrainingFailed(
+                f"fine-tuning diverged at epoch {epoch} (train loss {train_loss:.4g}); lower --lr", keep=False
+            )
+        history.append(
+            {
+                "epoch": epoch,
+                "train_loss": train_loss,
+                "val_loss": val_loss,
+                "val_mae_w": val_mae_w,
+                "time_s": time.perf_counter() - t0,
+            }
+        )
         if not args.quiet:
             print(f"epoch {epoch}: train {train_loss:.4g}  val {val_loss:.4g}  val MAE {val_mae_w:.4g} W")
 
@@ -116,18 +143,32 @@ def run(args: argparse.Namespace) -> int:
     with staged_run(out, args.overwrite) as stage:
         tuned = finetune(estimator, fit, cfg, on_epoch)
         tuned.info["finetune"] = {
-            "adapt": cfg.adapt, "skills": sorted(used), "k": k, "available": n, "seed": cfg.seed,
-            "epochs": cfg.epochs, "lr": cfg.lr, "loss": cfg.loss, "split": "train",
-            "data": str(args.data), "data_manifest_sha256": hashlib.sha256(manifest).hexdigest(),
-            "base_model": str(base), "base_weights_sha256": weights_digest(estimator.model.state_dict()),
+            "adapt": cfg.adapt,
+            "skills": sorted(used),
+            "k": k,
+            "available": n,
+            "seed": cfg.seed,
+            "epochs": cfg.epochs,
+            "lr": cfg.lr,
+            "loss": cfg.loss,
+            "split": "train",
+            "data": str(args.data),
+            "data_manifest_sha256": hashlib.sha256(manifest).hexdigest(),
+            "base_model": str(base),
+            "base_weights_sha256": weights_digest(estimator.model.state_dict()),
             "base_manifest_hash": estimator.info.get("manifest_hash"),
-            "val_loss_before": None if math.isnan(before) else before}
+            "val_loss_before": None if math.isnan(before) else before,
+        }
         tuned.save(stage / "model.pt")
         write_history(stage, pd.DataFrame(history), cfg.loss)
     last = history[-1]["val_loss"]
-    scored = (f"; val {cfg.loss} {before:.4g} -> {last:.4g} on {len(val_items)} 'val' skills"
-              if np.isfinite(last) else "; no 'val' skills to score it on")
-    print(f"fine-tuned the {cfg.adapt} of {base} on {k} of {n} 'train' skills of {args.data}, "
-          f"{cfg.epochs} epochs{scored}")
+    scored = (
+        f"; val {cfg.loss} {before:.4g} -> {last:.4g} on {len(val_items)} 'val' skills"
+        if np.isfinite(last)
+        else "; no 'val' skills to score it on"
+    )
+    print(
+        f"fine-tuned the {cfg.adapt} of {base} on {k} of {n} 'train' skills of {args.data}, {cfg.epochs} epochs{scored}"
+    )
     print(f"wrote model.pt, history.csv and loss.png to {Path(args.out)}")
     return 0

@@ -17,18 +17,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--surface", default="planar", help="planar, inclined or curved (default planar)")
     p.add_argument("--pattern", default="line", help="line, zigzag, spiral or random (default line)")
     p.add_argument("--seed", type=int, default=0, help="seed of the first skill's pattern (default 0)")
-    p.add_argument("--count", type=int, default=1,
-                   help="number of skills, seeds seed..seed+count-1; needs --out DIR/ (default 1)")
+    p.add_argument(
+        "--count", type=int, default=1, help="number of skills, seeds seed..seed+count-1; needs --out DIR/ (default 1)"
+    )
     p.add_argument("--force", type=float, default=5.0, help="desired normal force f_d in N (default 5)")
     p.add_argument("--speed", type=float, default=0.05, help="wiping speed in m/s (default 0.05)")
-    p.add_argument("--duration", type=float, default=5.0,
-                   help="wipe duration in s, after the 0.6 s approach (default 5)")
-    p.add_argument("--scan-noise-mm", type=float, default=0.0,
-                   help="depth noise of the scan, standard deviation in mm (default 0)")
+    p.add_argument(
+        "--duration", type=float, default=5.0, help="wipe duration in s, after the 0.6 s approach (default 5)"
+    )
+    p.add_argument(
+        "--scan-noise-mm", type=float, default=0.0, help="depth noise of the scan, standard deviation in mm (default 0)"
+    )
     p.add_argument("--out", help="CSV file, or a directory (ending in /) for --count > 1")
     p.add_argument("--plot", help="write a PNG of the scan and the planned path(s)")
-    p.add_argument("--check", nargs="+", metavar="CSV",
-                   help="instead of planning, validate these skill files against --surface")
+    p.add_argument(
+        "--check", nargs="+", metavar="CSV", help="instead of planning, validate these skill files against --surface"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from tmskills.skills.csv_io import save_skill_csv
     from tmskills.skills.patterns import PATTERNS
     from tmskills.skills.planner import plan_on_surface
+
     if args.pattern not in PATTERNS:
         raise UserError(f"--pattern must be one of {', '.join(PATTERNS)}, got {args.pattern!r}")
     check_range("--force", args.force, *FORCE_N, unit="N")
@@ -52,17 +57,27 @@ def run(args: argparse.Namespace) -> int:
     out_dir = _out_dir(args)
     skills = []
     for seed in range(args.seed, args.seed + args.count):
-        skill = plan_on_surface(args.surface, args.pattern, seed, args.force, args.speed,
-                                args.duration, scan_noise_m=args.scan_noise_mm / 1000)
+        skill = plan_on_surface(
+            args.surface,
+            args.pattern,
+            seed,
+            args.force,
+            args.speed,
+            args.duration,
+            scan_noise_m=args.scan_noise_mm / 1000,
+        )
         skills.append(skill)
         if args.out:
             target = out_dir / f"{args.surface}_{args.pattern}_{seed:04d}.csv" if out_dir else Path(args.out)
             save_skill_csv(skill, target)
-            print(f"{target}: {len(skill)} samples, {skill.duration_s:.2f} s, "
-                  f"{skill.meta['length_m']:.3f} m of {args.pattern} on {args.surface}")
+            print(
+                f"{target}: {len(skill)} samples, {skill.duration_s:.2f} s, "
+                f"{skill.meta['length_m']:.3f} m of {args.pattern} on {args.surface}"
+            )
     if args.plot:
         from tmskills.skills.plot import plot_plan
         from tmskills.skills.scan import scan_surface
+
         cloud = scan_surface(args.surface, noise_m=args.scan_noise_mm / 1000, seed=args.seed)
         title = f"{args.pattern} on {args.surface}, seeds {args.seed}..{args.seed + args.count - 1}"
         print(f"plot: {plot_plan(cloud, skills, args.plot, title)}")
@@ -78,15 +93,16 @@ def _out_dir(args: argparse.Namespace) -> Path | None:
         out.mkdir(parents=True, exist_ok=True)
         return out
     if args.count > 1:
-        raise UserError(f"--count {args.count} writes several files: --out must be a directory "
-                        f"(end it with /), got {args.out}")
+        raise UserError(
+            f"--count {args.count} writes several files: --out must be a directory (end it with /), got {args.out}"
+        )
     return None
 
 
 def _check(args: argparse.Namespace) -> int:
     from tmskills.skills.csv_io import load_skill_csv
+
     for name in args.check:
         skill = load_skill_csv(name, surface=args.surface)
-        print(f"{name}: ok, {len(skill)} samples, {skill.duration_s:.2f} s, f_d {skill.force_n:g} N, "
-              f"on {args.surface}")
+        print(f"{name}: ok, {len(skill)} samples, {skill.duration_s:.2f} s, f_d {skill.force_n:g} N, on {args.surface}")
     return 0

@@ -32,21 +32,25 @@ def run(args: argparse.Namespace) -> int:
         check_writable("--plot", args.plot)
     if args.skill:
         from tmskills.skills.csv_io import load_skill_csv
+
         skill = load_skill_csv(args.skill, surface=args.surface)
     else:
         from tmskills.skills.planner import line_across_centre
+
         check_range("--force", args.force, *FORCE_N, unit="N")
         check_range("--speed", args.speed, *SPEED_M_S, low_open=True, unit="m/s")
         skill = line_across_centre(args.surface, force_n=args.force, speed_m_s=args.speed)
     env = WipingEnv(surface=args.surface, friction=args.friction)
     if skill.duration_s > env.max_episode_s:  # it would be cut short and pass for a whole wipe
-        raise UserError(f"{args.skill}: the skill lasts {skill.duration_s:.2f} s, longer than a "
-                        f"rollout's {env.max_episode_s:g} s episode; plan a shorter one")
+        raise UserError(
+            f"{args.skill}: the skill lasts {skill.duration_s:.2f} s, longer than a "
+            f"rollout's {env.max_episode_s:g} s episode; plan a shorter one"
+        )
     trace = execute_skill(env, skill, tank_energy_j=args.tank_energy)
-    summary = {"surface": args.surface, "friction": args.friction, "force_d": skill.force_n,
-               **summarize(trace)}
+    summary = {"surface": args.surface, "friction": args.friction, "force_d": skill.force_n, **summarize(trace)}
     if args.plot:
         from tmskills.plots import plot_traces
+
         title = f"{args.surface}, mu={args.friction}, f_d={skill.force_n:g} N, tank {args.tank_energy:g} J"
         summary["plot"] = str(plot_traces([trace], [f"{args.tank_energy:g} J"], args.plot, title))
     if args.json:

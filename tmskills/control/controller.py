@@ -31,8 +31,8 @@ class PeriodStats:
     contact_steps: int
     in_contact: bool
     steps: int
-    halted: bool = False      # the controller is halted (valve forced shut) at the period's end
-    board_steps: int = 0      # ticks in which the pad touched the board under the surface
+    halted: bool = False  # the controller is halted (valve forced shut) at the period's end
+    board_steps: int = 0  # ticks in which the pad touched the board under the surface
 
     @classmethod
     def idle(cls, tank_energy_j: float) -> PeriodStats:
@@ -44,25 +44,32 @@ class PeriodStats:
 class Ticks:
     """One value per 1 kHz tick: what a period's means hide (a rigid impact lasts milliseconds)."""
 
-    touch_n: np.ndarray     # the pad's touch sensor: summed contact normal force (N)
-    tcp_z_m: np.ndarray     # pad-face (TCP) height (m)
-    on_board: np.ndarray    # bool: the pad touches the geom named "board"
+    touch_n: np.ndarray  # the pad's touch sensor: summed contact normal force (N)
+    tcp_z_m: np.ndarray  # pad-face (TCP) height (m)
+    on_board: np.ndarray  # bool: the pad touches the geom named "board"
     valve_open: np.ndarray  # bool: the valve during the tick
-    force_n: np.ndarray     # normal force the controller read (F/T along the tool axis, + noise), N
+    force_n: np.ndarray  # normal force the controller read (F/T along the tool axis, + noise), N
     speed_n_m_s: np.ndarray  # TCP speed along the tool axis, > 0 into the surface (m/s)
-    halted: np.ndarray      # bool: the controller was halted at the end of the tick
+    halted: np.ndarray  # bool: the controller was halted at the end of the tick
     # The contact watch's own view at the end of the tick (its filters stop once halted):
-    watch_force_n: np.ndarray     # low-pass filtered force_n (N)
-    watch_speed_m_s: np.ndarray   # low-pass filtered speed_n_m_s (m/s)
-    watch_armed: np.ndarray       # bool: the watch is armed (contact established)
+    watch_force_n: np.ndarray  # low-pass filtered force_n (N)
+    watch_speed_m_s: np.ndarray  # low-pass filtered speed_n_m_s (m/s)
+    watch_armed: np.ndarray  # bool: the watch is armed (contact established)
 
     @classmethod
     def from_record(cls, record: np.ndarray) -> Ticks:
-        return cls(touch_n=record[ufic.T_TOUCH], tcp_z_m=record[ufic.T_TCP_Z],
-                   on_board=record[ufic.T_ON_BOARD] > 0.0, valve_open=record[ufic.T_VALVE] > 0.0,
-                   force_n=record[ufic.T_FORCE], speed_n_m_s=record[ufic.T_SPEED_N],
-                   halted=record[ufic.T_HALTED] > 0.0, watch_force_n=record[ufic.T_WATCH_F],
-                   watch_speed_m_s=record[ufic.T_WATCH_V], watch_armed=record[ufic.T_WATCH_ARMED] > 0.0)
+        return cls(
+            touch_n=record[ufic.T_TOUCH],
+            tcp_z_m=record[ufic.T_TCP_Z],
+            on_board=record[ufic.T_ON_BOARD] > 0.0,
+            valve_open=record[ufic.T_VALVE] > 0.0,
+            force_n=record[ufic.T_FORCE],
+            speed_n_m_s=record[ufic.T_SPEED_N],
+            halted=record[ufic.T_HALTED] > 0.0,
+            watch_force_n=record[ufic.T_WATCH_F],
+            watch_speed_m_s=record[ufic.T_WATCH_V],
+            watch_armed=record[ufic.T_WATCH_ARMED] > 0.0,
+        )
 
     @classmethod
     def concatenate(cls, parts: list[Ticks]) -> Ticks:
@@ -74,8 +81,7 @@ class Ticks:
         return len(self.touch_n)
 
 
-def period_stats(out: list[float], inject_j: float, tank_energy_j: float, halted: bool,
-                 dt_s: float) -> PeriodStats:
+def period_stats(out: list[float], inject_j: float, tank_energy_j: float, halted: bool, dt_s: float) -> PeriodStats:
     """A period's :class:`PeriodStats` from the loop's accumulators ``out`` (``ufic.O_*``, as
     Python floats: one conversion, not one per field) and the state it ended in."""
     n = int(out[ufic.O_N])
@@ -119,8 +125,9 @@ class UficController:
         if list(cell.arm_dofs) != list(range(7)) or list(cell.arm_qpos) != list(range(7)):
             raise RuntimeError("the compiled loop expects the arm's joints first in the model")
         tool_mass = float(model.body_subtreemass[model.body("tool").id])
-        self.params = self.gains.pack(tool_mass * float(linalg.norm(model.opt.gravity)),
-                                      tool.tool_com_m(), float(model.opt.timestep))
+        self.params = self.gains.pack(
+            tool_mass * float(linalg.norm(model.opt.gravity)), tool.tool_com_m(), float(model.opt.timestep)
+        )
         self.state = np.zeros(ufic.N_STATE)
         self.out = np.zeros(ufic.N_OUT)
         self.jac = np.zeros((6, model.nv))
@@ -158,12 +165,12 @@ class UficController:
     @property
     def wrench(self) -> np.ndarray:
         """Last load-compensated F/T wrench the tool exerts (tool frame, N and N m)."""
-        return self.out[ufic.O_WRENCH:ufic.O_WRENCH + 6]
+        return self.out[ufic.O_WRENCH : ufic.O_WRENCH + 6]
 
     @property
     def twist(self) -> np.ndarray:
         """Last TCP twist (world frame; m/s then rad/s)."""
-        return self.out[ufic.O_TWIST:ufic.O_TWIST + 6]
+        return self.out[ufic.O_TWIST : ufic.O_TWIST + 6]
 
     @property
     def valve_open(self) -> bool:
@@ -211,14 +218,36 @@ class UficController:
         model, ``data``'s arrays and the cell's addresses before it; this controller's buffers
         and the board sensor's address after it."""
         m, c = self.cell.model, self.cell
-        arm = (mujoco_c.FUNCTIONS, m._address, data._address, data.qpos, data.qvel, data.site_xpos,
-               data.site_xmat, data.sensordata, data.qfrc_bias, data.ctrl, self.ctrl_max, self.jac,
-               c.tcp_site, c.ft_force_adr, c.touch_adr)
+        arm = (
+            mujoco_c.FUNCTIONS,
+            m._address,
+            data._address,
+            data.qpos,
+            data.qvel,
+            data.site_xpos,
+            data.site_xmat,
+            data.sensordata,
+            data.qfrc_bias,
+            data.ctrl,
+            self.ctrl_max,
+            self.jac,
+            c.tcp_site,
+            c.ft_force_adr,
+            c.touch_adr,
+        )
         own = (self.q_posture, self.params, self.state, self.out, self.last_wrench, c.board_contact_adr)
         return arm, own
 
-    def run(self, data: mujoco.MjData, ref_pos, ref_quat, ref_twist, ref_force,
-            inject_j: float = 0.0, ft_noise: np.ndarray | None = None) -> PeriodStats:
+    def run(
+        self,
+        data: mujoco.MjData,
+        ref_pos,
+        ref_quat,
+        ref_twist,
+        ref_force,
+        inject_j: float = 0.0,
+        ft_noise: np.ndarray | None = None,
+    ) -> PeriodStats:
         """Run one 1 kHz step per reference row, injecting ``inject_j`` over them in equal parts.
 
         ``ft_noise``: N per tick added to the normal force the controller and the watch read.

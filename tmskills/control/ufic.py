@@ -55,7 +55,7 @@ P_TOOLCOM = 23  # 3: tool centre of mass in the sensor frame
 # The contact watch (tmskills.control.watch.ContactWatch.pack writes them; all 0: off).
 P_WATCH_ON, P_WATCH_FORCE, P_WATCH_SPEED, P_WATCH_TICKS, P_WATCH_ARM, P_WATCH_LATENCY = range(26, 32)
 P_WATCH_TAU = 32  # time constant of the watch's low-pass filters (s)
-P_EMAX = 33       # the tank's ceiling (J): tank.over_ceiling
+P_EMAX = 33  # the tank's ceiling (J): tank.over_ceiling
 N_PARAMS = 34
 # Layout of the persistent controller state.
 S_FINT, S_ENERGY, S_TCONTACT, S_INJECT_TICK = 0, 1, 2, 3
@@ -63,12 +63,12 @@ S_FINT, S_ENERGY, S_TCONTACT, S_INJECT_TICK = 0, 1, 2, 3
 # the watch's rule, ticks left before a triggered halt takes effect (-1: none pending), and
 # the watch's low-pass filtered normal force (N) and speed into the surface (m/s).
 S_HALTED, S_WATCH_ARMED, S_WATCH_COUNT, S_HALT_COUNTDOWN, S_WATCH_F, S_WATCH_V = 4, 5, 6, 7, 8, 9
-S_REFUSED = 10    # energy the tank's ceiling refused since the reset (J)
+S_REFUSED = 10  # energy the tank's ceiling refused since the reset (J)
 N_STATE = 11
 # Layout of the per-step accumulators (zeroed before each environment step).
 O_DRAWN, O_FN_SUM, O_N, O_FN_LAST, O_SAT, O_CLOSED, O_CONTACT_STEPS, O_CONTACT_LAST = range(8)
-O_WRENCH = 8    # 6: last load-compensated F/T wrench, tool frame (N, N m)
-O_TWIST = 14    # 6: last TCP twist, world frame
+O_WRENCH = 8  # 6: last load-compensated F/T wrench, tool frame (N, N m)
+O_TWIST = 14  # 6: last TCP twist, world frame
 O_BOARD_STEPS = 20  # ticks in which the pad touched the board under the surface (if any)
 N_OUT = 21
 # Layout of the optional per-tick record: one row per quantity, one column per 1 kHz tick.
@@ -96,7 +96,7 @@ class UficGains:
     damping_trans: tuple[float, float, float] = (63.0, 63.0, 63.0)
     damping_rot: tuple[float, float, float] = (20.0, 20.0, 20.0)
     force_kp: float = 0.5
-    force_ki: float = 10.0          # 1/s
+    force_ki: float = 10.0  # 1/s
     integral_limit_n: float = 10.0
     nullspace_stiffness: float = 20.0
     nullspace_damping: float = 9.0
@@ -114,14 +114,14 @@ class UficGains:
 
     def pack(self, tool_weight_n: float, tool_com_m, dt_s: float) -> np.ndarray:
         p = np.zeros(N_PARAMS)
-        p[P_K:P_K + 3], p[P_K + 3:P_K + 6] = self.stiffness_trans, self.stiffness_rot
-        p[P_D:P_D + 3], p[P_D + 3:P_D + 6] = self.damping_trans, self.damping_rot
+        p[P_K : P_K + 3], p[P_K + 3 : P_K + 6] = self.stiffness_trans, self.stiffness_rot
+        p[P_D : P_D + 3], p[P_D + 3 : P_D + 6] = self.damping_trans, self.damping_rot
         p[P_KP], p[P_KI], p[P_ILIM] = self.force_kp, self.force_ki, self.integral_limit_n
         p[P_KNS], p[P_DNS] = self.nullspace_stiffness, self.nullspace_damping
         p[P_EPS], p[P_FCONTACT] = self.tank_epsilon_j, self.contact_force_n
         p[P_RAMP], p[P_FAPPROACH] = self.force_ramp_s, self.approach_force_n
         p[P_TOOLWEIGHT], p[P_DT] = tool_weight_n, dt_s
-        p[P_TOOLCOM:P_TOOLCOM + 3] = tool_com_m
+        p[P_TOOLCOM : P_TOOLCOM + 3] = tool_com_m
         p[P_EMAX] = self.tank_max_j
         return p
 
@@ -186,8 +186,8 @@ def _load_compensated_wrench(ft, R, params, wrench) -> float:
     The F/T sensor reads the flange's force and torque on the tool; adding the tool's weight
     and its moment about the sensor compensates the load, as on a real wrist sensor.
     """
-    c = params[P_TOOLCOM:P_TOOLCOM + 3]
-    w0 = -params[P_TOOLWEIGHT] * R[2, 0]   # the weight, in the tool frame
+    c = params[P_TOOLCOM : P_TOOLCOM + 3]
+    w0 = -params[P_TOOLWEIGHT] * R[2, 0]  # the weight, in the tool frame
     w1 = -params[P_TOOLWEIGHT] * R[2, 1]
     w2 = -params[P_TOOLWEIGHT] * R[2, 2]
     wrench[0] = ft[0] + w0
@@ -409,13 +409,41 @@ def _joint_torque(J, qfrc_bias, sigma, f_cntr, f_pass, tau_null, ctrl_max, ctrl)
 @njit(cache=True)
 def workspace():
     """Scratch arrays for :func:`control_tick`, allocated once per loop (or per robot run)."""
-    return (np.empty((3, 3)), np.empty((3, 3)), np.empty(6), np.empty(6), np.empty(N_ARM),
-            np.empty(N_ARM), np.empty(6), np.empty(6), np.empty((6, 6)))
+    return (
+        np.empty((3, 3)),
+        np.empty((3, 3)),
+        np.empty(6),
+        np.empty(6),
+        np.empty(N_ARM),
+        np.empty(N_ARM),
+        np.empty(6),
+        np.empty(6),
+        np.empty((6, 6)),
+    )
 
 
 @njit(cache=True, inline="always")
-def control_tick(J, qpos, qvel, tcp_pos, R, f_n, ref_pos, ref_quat, ref_twist, f_d, q_posture,
-                 qfrc_bias, ctrl_max, params, state, work, v, f_cntr, ctrl):
+def control_tick(
+    J,
+    qpos,
+    qvel,
+    tcp_pos,
+    R,
+    f_n,
+    ref_pos,
+    ref_quat,
+    ref_twist,
+    f_d,
+    q_posture,
+    qfrc_bias,
+    ctrl_max,
+    params,
+    state,
+    work,
+    v,
+    f_cntr,
+    ctrl,
+):
     """One 1 kHz tick of UFIC + tank + valve + contact watch, whatever the plant.
 
     The plant is read, never touched: ``J`` (6 x 7, world frame, at the TCP), the arm's joint
@@ -488,10 +516,35 @@ def _compile_loop(inlined_sources: str):
 
     # nogil: no Python object inside, so n environments step in n threads (tmskills.envs.vector).
     @njit(cache=True, nogil=True)
-    def run_substeps(fns, model_ptr, data_ptr, qpos, qvel, site_xpos, site_xmat, sensordata,
-                     qfrc_bias, ctrl, ctrl_max, jac, tcp_site, ft_adr, touch_adr, ref_pos, ref_quat,
-                     ref_twist, ref_force, q_posture, params, state, out, last_wrench,
-                     board_adr, ticks, ft_noise):
+    def run_substeps(
+        fns,
+        model_ptr,
+        data_ptr,
+        qpos,
+        qvel,
+        site_xpos,
+        site_xmat,
+        sensordata,
+        qfrc_bias,
+        ctrl,
+        ctrl_max,
+        jac,
+        tcp_site,
+        ft_adr,
+        touch_adr,
+        ref_pos,
+        ref_quat,
+        ref_twist,
+        ref_force,
+        q_posture,
+        params,
+        state,
+        out,
+        last_wrench,
+        board_adr,
+        ticks,
+        ft_noise,
+    ):
         """Advance the physics by ``len(ref_pos)`` 1 kHz steps under UFIC + tank.
 
         ``fns`` is :data:`mujoco_c.FUNCTIONS`. ``state`` (force integral, tank energy, time
@@ -505,19 +558,37 @@ def _compile_loop(inlined_sources: str):
         work = workspace()
         v = np.empty(6)
         f_cntr = np.empty(6)
-        wrench = out[O_WRENCH:O_WRENCH + 6]
+        wrench = out[O_WRENCH : O_WRENCH + 6]
         for k in range(ref_pos.shape[0]):
             mjc.mj_step1(fns, model_ptr, data_ptr)
             mjc.mj_jacSite(fns, model_ptr, data_ptr, jac.ctypes.data, jac[3:].ctypes.data, tcp_site)
             J = jac[:, :N_ARM]
             R = site_xmat[tcp_site].reshape(3, 3)
-            f_n = _load_compensated_wrench(sensordata[ft_adr:ft_adr + 6], R, params, wrench)
+            f_n = _load_compensated_wrench(sensordata[ft_adr : ft_adr + 6], R, params, wrench)
             if ft_noise.shape[0] > 0:
                 f_n += ft_noise[k]
             in_contact = sensordata[touch_adr] > 0.0
             sigma, drawn, saturated, v_n = control_tick(
-                J, qpos, qvel, site_xpos[tcp_site], R, f_n, ref_pos[k], ref_quat[k], ref_twist[k],
-                ref_force[k], q_posture, qfrc_bias, ctrl_max, params, state, work, v, f_cntr, ctrl)
+                J,
+                qpos,
+                qvel,
+                site_xpos[tcp_site],
+                R,
+                f_n,
+                ref_pos[k],
+                ref_quat[k],
+                ref_twist[k],
+                ref_force[k],
+                q_posture,
+                qfrc_bias,
+                ctrl_max,
+                params,
+                state,
+                work,
+                v,
+                f_cntr,
+                ctrl,
+            )
 
             # This period's statistics.
             out[O_DRAWN] += drawn
@@ -541,8 +612,7 @@ def _compile_loop(inlined_sources: str):
             on_board = 1.0 if board_adr >= 0 and sensordata[board_adr] > 0.0 else 0.0
             out[O_BOARD_STEPS] += on_board
             if ticks.shape[1] > 0:
-                record_tick(ticks, k, sensordata[touch_adr], on_board, site_xpos[tcp_site, 2],
-                            sigma, f_n, v_n, state)
+                record_tick(ticks, k, sensordata[touch_adr], on_board, site_xpos[tcp_site, 2], sigma, f_n, v_n, state)
 
         inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
 

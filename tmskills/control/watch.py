@@ -53,8 +53,10 @@ class ContactWatch:
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"ContactWatch.{f.name} must be finite and >= 0, got {value}")
         if not 0.0 < self.force_fraction < self.arm_fraction:
-            raise ValueError("ContactWatch needs 0 < force_fraction < arm_fraction, got "
-                             f"{self.force_fraction} and {self.arm_fraction}")
+            raise ValueError(
+                "ContactWatch needs 0 < force_fraction < arm_fraction, got "
+                f"{self.force_fraction} and {self.arm_fraction}"
+            )
         if int(self.ticks) != self.ticks or self.ticks < 1:
             raise ValueError(f"ContactWatch.ticks must be a whole number >= 1, got {self.ticks}")
         if int(self.latency_ticks) != self.latency_ticks:
@@ -72,4 +74,4 @@ class ContactWatch:
 
 
 def disable(params: np.ndarray) -> None:
-    params[ufic.P_WATCH_ON:ufic.P_WATCH_TAU + 1] = 0.0
+    params[ufic.P_WATCH_ON : ufic.P_WATCH_TAU + 1] = 0.0

@@ -5,5 +5,4 @@ from tmskills.data.config import CollectConfig, load_config
 from tmskills.data.dataset import load_dataset, manifest_of
 from tmskills.schema import COLUMNS, SCHEMA_VERSION
 
-__all__ = ["COLUMNS", "SCHEMA_VERSION", "CollectConfig", "collect", "load_config", "load_dataset",
-           "manifest_of"]
+__all__ = ["COLUMNS", "SCHEMA_VERSION", "CollectConfig", "collect", "load_config", "load_dataset", "manifest_of"]

@@ -46,8 +46,10 @@ class LocalPool:
     def __init__(self, workers: int = 0):
         cpus = local_cpus()
         if workers > cpus:
-            raise UserError(f"--workers {workers}: this machine has {cpus} CPU cores; use at most "
-                            f"{cpus} (0 = one per core), or --backend ray for more machines")
+            raise UserError(
+                f"--workers {workers}: this machine has {cpus} CPU cores; use at most "
+                f"{cpus} (0 = one per core), or --backend ray for more machines"
+            )
         self.workers = workers or cpus
 
     def describe(self) -> str:
@@ -70,6 +72,7 @@ def _child_of(parent_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
         import ctypes
+
         PR_SET_PDEATHSIG = 1
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL))
     if os.getppid() != parent_pid:  # the parent died before prctl took effect
@@ -87,8 +90,7 @@ class RayBackend:
 
     name = "ray"
 
-    def __init__(self, workers: int = 0, address: str | None = None,
-                 log: Callable[[str], None] | None = None):
+    def __init__(self, workers: int = 0, address: str | None = None, log: Callable[[str], None] | None = None):
         try:
             import ray
         except ImportError:
@@ -103,13 +105,14 @@ class RayBackend:
                     check_reachable(address, source)
                     ray.init(address=address)
                     if log is not None:
-                        log(f"ray: joined the cluster at {_gcs_address(ray, address)} ({source} "
-                            f"{address})")
+                        log(f"ray: joined the cluster at {_gcs_address(ray, address)} ({source} {address})")
                 else:
                     if workers > local_cpus():
-                        raise UserError(f"--workers {workers}: a local Ray instance on this machine "
-                                        f"has at most {local_cpus()} CPUs; pass --address to join "
-                                        f"a cluster")
+                        raise UserError(
+                            f"--workers {workers}: a local Ray instance on this machine "
+                            f"has at most {local_cpus()} CPUs; pass --address to join "
+                            f"a cluster"
+                        )
                     ray.init(address="local", num_cpus=workers or None, include_dashboard=False)
                     self._started = True
             except ConnectionError as exc:
@@ -152,10 +155,12 @@ class RayBackend:
                 except ray.exceptions.RayTaskError:
                     raise  # the shard's own code failed: a bug, with the worker's traceback
                 except ray.exceptions.RayError as exc:
-                    raise UserError(f"{_task_name(task)} failed on the Ray cluster after "
-                                    f"{RAY_RETRIES} retries ({type(exc).__name__}: "
-                                    f"{str(exc).splitlines()[0] if str(exc) else ''}); the shards "
-                                    f"done are kept: run again with --resume") from None
+                    raise UserError(
+                        f"{_task_name(task)} failed on the Ray cluster after "
+                        f"{RAY_RETRIES} retries ({type(exc).__name__}: "
+                        f"{str(exc).splitlines()[0] if str(exc) else ''}); the shards "
+                        f"done are kept: run again with --resume"
+                    ) from None
                 del ref  # the driver holds the only reference: the object store frees it
                 submit()
                 yield result
@@ -181,8 +186,10 @@ def check_reachable(address: str, source: str = "--address") -> None:
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
     except OSError as exc:
-        raise UserError(f"no Ray cluster answers at {address} ({source}): {exc.strerror or exc}; "
-                        f"start one with `ray start --head`, or check the address") from None
+        raise UserError(
+            f"no Ray cluster answers at {address} ({source}): {exc.strerror or exc}; "
+            f"start one with `ray start --head`, or check the address"
+        ) from None
 
 
 def _gcs_address(ray, fallback: str) -> str:
@@ -198,8 +205,7 @@ def _task_name(task) -> str:
     return f"shard {index}" if index is not None else "a task"
 
 
-def make_backend(name: str, workers: int = 0, address: str | None = None,
-                 log: Callable[[str], None] | None = None):
+def make_backend(name: str, workers: int = 0, address: str | None = None, log: Callable[[str], None] | None = None):
     """The backend called ``name`` (``local`` or ``ray``); ``log`` hears which cluster it joined."""
     if name == "local":
         if address:

@@ -52,7 +52,7 @@ from tmskills.skills.planner import APPROACH_S
 
 LOCK = ".collect.lock"
 _OURS = re.compile(r"shard_\d{5}\.(parquet|json)")  # what the driver writes into shards/
-MANIFEST_EVERY_S = 1.0   # the manifest is rewritten at most this often while shards come in
+MANIFEST_EVERY_S = 1.0  # the manifest is rewritten at most this often while shards come in
 
 
 # --------------------------------------------------------------------------- worker side
@@ -81,8 +81,10 @@ def _env(surface: str, friction: float, drawn: bool = False):
         env = WipingEnv(surface=surface, friction=friction)
         if drawn:
             from tmskills.cell.variety import nominal_of
+
             env.nominal_dynamics = nominal_of(env.model)
         return env
+
     return _cached(("env", surface, friction, drawn), build)
 
 
@@ -90,8 +92,8 @@ def _planner(surface: str, noise_m: float):
     """The surface as the planner knows it: a fitted model of one seeded point-cloud scan."""
     from tmskills.skills.scan import scan_surface
     from tmskills.skills.surface_model import fit_surface
-    return _cached(("scan", surface, noise_m),
-                   lambda: fit_surface(scan_surface(surface, noise_m=noise_m, seed=0)))
+
+    return _cached(("scan", surface, noise_m), lambda: fit_surface(scan_surface(surface, noise_m=noise_m, seed=0)))
 
 
 def job_draws(job: Job) -> str:
@@ -100,30 +102,40 @@ def job_draws(job: Job) -> str:
     dynamics (None when not drawn)."""
     from tmskills.cell.procedural import describe
     from tmskills.cell.surfaces import get_surface
+
     dynamics = None if job.dynamics is None else job.dynamics.to_dict()
-    return json.dumps({"surface": describe(get_surface(job.surface)), "dynamics": dynamics},
-                      sort_keys=True)
+    return json.dumps({"surface": describe(get_surface(job.surface)), "dynamics": dynamics}, sort_keys=True)
 
 
 def plan_job(job: Job, config: CollectConfig):
     """The skill ``job`` plans on its surface's scan (a ValueError where the planner cannot);
     a robot collection (:mod:`tmskills.hardware.collection`) plans its skills here too."""
     from tmskills.skills.planner import plan_skill
-    return plan_skill(_planner(job.surface, config.scan_noise_m), job.pattern, seed=job.seed,
-                      force_n=job.force_n, speed_m_s=job.speed_m_s, duration_s=job.duration_s,
-                      surface_name=job.surface)
+
+    return plan_skill(
+        _planner(job.surface, config.scan_noise_m),
+        job.pattern,
+        seed=job.seed,
+        force_n=job.force_n,
+        speed_m_s=job.speed_m_s,
+        duration_s=job.duration_s,
+        surface_name=job.surface,
+    )
 
 
 def label_problem(trace, config: CollectConfig) -> str | None:
     """Why a rollout's trace is no power label (None: it is one): a fault, contact lost, the
     tank run dry. A robot collection rejects its runs by the same rules."""
     from tmskills.execute import summarize
+
     summary = summarize(trace)
     if trace.unstable:
         return f"{trace.fault} at t = {summary['sim_seconds']:.2f} s"
     if summary["contact_ratio"] < config.min_contact_ratio:
-        return (f"lost contact: in contact {summary['contact_ratio']:.1%} of the contact phase "
-                f"(< {config.min_contact_ratio:.0%})")
+        return (
+            f"lost contact: in contact {summary['contact_ratio']:.1%} of the contact phase "
+            f"(< {config.min_contact_ratio:.0%})"
+        )
     if summary["valve_closed_at"] is not None:
         return f"tank ran dry at t = {summary['valve_closed_at']:.2f} s"
     return None
@@ -132,6 +144,7 @@ def label_problem(trace, config: CollectConfig) -> str | None:
 def run_job(job: Job, config: CollectConfig) -> tuple[pd.DataFrame | None, str | None, float]:
     """Plan and execute one skill. Returns (rows or None, rejection reason, contact seconds)."""
     from tmskills.execute import execute_skill
+
     try:
         skill = plan_job(job, config)
     except ValueError as exc:
@@ -147,10 +160,18 @@ def run_job(job: Job, config: CollectConfig) -> tuple[pd.DataFrame | None, str |
     problem = label_problem(trace, config)
     if problem is not None:
         return None, problem, 0.0
-    frame = trace_to_frame(trace, skill, skill_id=job.skill_id, split=job.split,
-                           surface=job.surface, friction=job.friction, pattern=job.pattern,
-                           seed=job.seed, draws=job_draws(job) if config.varied else None)
-    contact_s = float(trace.contact[:trace.steps].sum()) * skill.dt_s
+    frame = trace_to_frame(
+        trace,
+        skill,
+        skill_id=job.skill_id,
+        split=job.split,
+        surface=job.surface,
+        friction=job.friction,
+        pattern=job.pattern,
+        seed=job.seed,
+        draws=job_draws(job) if config.varied else None,
+    )
+    contact_s = float(trace.contact[: trace.steps].sum()) * skill.dt_s
     return frame, None, contact_s
 
 
@@ -186,6 +207,7 @@ def scene_hashes(config: CollectConfig) -> dict[str, str]:
     import mujoco
 
     from tmskills.cell.scene import build_cell
+
     hashes = {}
     for surface in config.surfaces:
         for mu in config.frictions:
@@ -202,10 +224,19 @@ def _versions() -> tuple:
     import mujoco
     import numba
     import pyarrow
-    return tuple({"tmskills": tmskills.__version__, "mujoco": mujoco.__version__,
-                  "gymnasium": gymnasium.__version__, "numpy": np.__version__,
-                  "numba": numba.__version__, "pandas": pd.__version__,
-                  "pyarrow": pyarrow.__version__, "python": platform.python_version()}.items())
+
+    return tuple(
+        {
+            "tmskills": tmskills.__version__,
+            "mujoco": mujoco.__version__,
+            "gymnasium": gymnasium.__version__,
+            "numpy": np.__version__,
+            "numba": numba.__version__,
+            "pandas": pd.__version__,
+            "pyarrow": pyarrow.__version__,
+            "python": platform.python_version(),
+        }.items()
+    )
 
 
 def package_versions() -> dict[str, str]:
@@ -215,7 +246,7 @@ def package_versions() -> dict[str, str]:
 def shard_tasks(config: CollectConfig, jobs: list[Job]) -> list[ShardTask]:
     """The job list cut into shards of ``config.shard_size`` skills, in job order."""
     size = config.shard_size
-    return [ShardTask(i, tuple(jobs[s:s + size]), config) for i, s in enumerate(range(0, len(jobs), size))]
+    return [ShardTask(i, tuple(jobs[s : s + size]), config) for i, s in enumerate(range(0, len(jobs), size))]
 
 
 @contextmanager
@@ -233,8 +264,7 @@ def _resume_state(shards: Path, tasks: list[ShardTask]) -> tuple[dict[int, dict]
             continue
         if entry.name not in known or not entry.is_file():
             what = "not a file" if entry.name in known else "not part of this dataset"
-            raise UserError(f"{entry} is {what}; move it away and resume (tmskills deletes only "
-                            f"what it wrote)")
+            raise UserError(f"{entry} is {what}; move it away and resume (tmskills deletes only what it wrote)")
     records, redo = {}, {}
     for task in tasks:
         name = shard_name(task.index)
@@ -253,8 +283,7 @@ def _resume_state(shards: Path, tasks: list[ShardTask]) -> tuple[dict[int, dict]
     return records, redo
 
 
-def collect(config: CollectConfig, *, resume: bool = False, progress: bool = True,
-            address: str | None = None) -> dict:
+def collect(config: CollectConfig, *, resume: bool = False, progress: bool = True, address: str | None = None) -> dict:
     """Collect the dataset of ``config`` into ``config.out``; returns the manifest.
 
     ``config.backend`` says where the shards run (``local`` or ``ray``; ``address`` joins a
@@ -269,22 +298,27 @@ def collect(config: CollectConfig, *, resume: bool = False, progress: bool = Tru
     if config.backend == "local":
         make_backend("local", config.workers, address)  # refuses bad settings before any work
     with exclusive(out):
-        return _collect_locked(config, out, resume, progress, called_s,
-                               lambda: make_backend(config.backend, config.workers, address,
-                                                    _say if progress else None))
+        return _collect_locked(
+            config,
+            out,
+            resume,
+            progress,
+            called_s,
+            lambda: make_backend(config.backend, config.workers, address, _say if progress else None),
+        )
 
 
 def _collect_locked(config, out, resume, progress, called_s, open_backend) -> dict:
     shards = out / SHARDS_DIR
     manifest_path = out / MANIFEST
     if manifest_path.exists() and not resume:
-        raise UserError(f"{out} already holds a dataset; pass --resume to continue it or choose "
-                        f"another --out")
+        raise UserError(f"{out} already holds a dataset; pass --resume to continue it or choose another --out")
     if resume and manifest_path.exists():
         old = read_manifest(out)
         if old.get("config_hash") != config.data_hash():
-            raise UserError(f"{out} was collected with a different config; resume needs the same "
-                            f"one (or choose another --out)")
+            raise UserError(
+                f"{out} was collected with a different config; resume needs the same one (or choose another --out)"
+            )
     shards.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(shards, _OURS.fullmatch)  # leftovers of an interrupted write
     remove_stale_temporaries(out, lambda name: name == MANIFEST)
@@ -293,20 +327,20 @@ def _collect_locked(config, out, resume, progress, called_s, open_backend) -> di
     tasks = shard_tasks(config, jobs)
     records, redo = _resume_state(shards, tasks)
     # Longest shards first: the last shard to finish is a short one, so no worker idles long.
-    todo = sorted((t for t in tasks if t.index not in records),
-                  key=lambda t: (-sum(j.duration_s + APPROACH_S for j in t.jobs), t.index))
+    todo = sorted(
+        (t for t in tasks if t.index not in records),
+        key=lambda t: (-sum(j.duration_s + APPROACH_S for j in t.jobs), t.index),
+    )
     hashes = scene_hashes(config)
     versions = package_versions()
     backend = open_backend()  # after the checks: a Ray instance takes seconds to start
     try:
-        return _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, versions,
-                    progress, called_s)
+        return _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, versions, progress, called_s)
     finally:
         backend.close()
 
 
-def _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, versions, progress,
-         called_s) -> dict:
+def _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, versions, progress, called_s) -> dict:
     manifest_path = out / MANIFEST
 
     def write_manifest() -> dict:
@@ -334,8 +368,14 @@ def _run(config, out, backend, jobs, tasks, records, redo, todo, hashes, version
         bar.close()
         manifest = write_manifest()
     wall = time.perf_counter() - started
-    manifest.update(wall_seconds=wall, start_seconds=started - called_s, skills_run=skills_run,
-                    skills_per_s=skills_run / wall, workers=backend.describe(), recollected=redo)
+    manifest.update(
+        wall_seconds=wall,
+        start_seconds=started - called_s,
+        skills_run=skills_run,
+        skills_per_s=skills_run / wall,
+        workers=backend.describe(),
+        recollected=redo,
+    )
     return manifest
 
 
@@ -346,19 +386,23 @@ def _say(message: str) -> None:
 def _progress_bar(total: int, done: int, shown: bool):
     """The skills' progress on stderr (a bar that draws nothing when not ``shown``)."""
     from tqdm import tqdm
-    return tqdm(total=total, initial=done, unit="skill", desc="collect", disable=not shown,
-                dynamic_ncols=True)
+
+    return tqdm(total=total, initial=done, unit="skill", desc="collect", disable=not shown, dynamic_ncols=True)
 
 
 def _check_versions(result: ShardResult, versions: dict) -> None:
     """Refuse a worker whose packages differ from the driver's (Python: major.minor only)."""
+
     def key(name, version):
         return version.rsplit(".", 1)[0] if name == "python" else version
+
     differ = {k: v for k, v in result.versions.items() if key(k, versions.get(k, "")) != key(k, v)}
     if differ:
-        (name, theirs), = list(differ.items())[:1]
-        raise UserError(f"a worker runs {name} {theirs}, this driver {versions.get(name)}: every "
-                        f"node needs the same package versions, or shards could differ")
+        ((name, theirs),) = list(differ.items())[:1]
+        raise UserError(
+            f"a worker runs {name} {theirs}, this driver {versions.get(name)}: every "
+            f"node needs the same package versions, or shards could differ"
+        )
 
 
 __all__ = ["ShardTask", "collect", "collect_shard", "package_versions", "scene_hashes"]

@@ -39,7 +39,7 @@ SPLITS = ("train_val_test", "zeroshot", "train", "val", "test")
 class SurfacePlan:
     skills_per_pattern: int
     split: str
-    seed_offset: int = 0   # skill k uses seed + seed_offset + k: each surface planned on its own
+    seed_offset: int = 0  # skill k uses seed + seed_offset + k: each surface planned on its own
     repeats_per_pattern: int | None = None  # skills 0..N-1 repeated at the other frictions (None: all)
 
     @property
@@ -76,7 +76,7 @@ class CollectConfig:
     out: str = "data/default"
     seed: int = 0
     workers: int = 0
-    backend: str = "local"        # where shards run: "local" (processes) or "ray" (a cluster)
+    backend: str = "local"  # where shards run: "local" (processes) or "ray" (a cluster)
     shard_size: int = 8
     force_n: tuple[float, float] = (3.0, 8.0)
     speed_m_s: tuple[float, float] = (0.02, 0.08)
@@ -100,6 +100,7 @@ class CollectConfig:
         """Whether the skills record their draws (a ``draws`` column): dynamics drawn, or a
         procedural surface among the surfaces."""
         from tmskills.cell.procedural import is_procedural
+
         return self.dynamics != "none" or any(is_procedural(name) for name in self.surfaces)
 
     def validate(self) -> CollectConfig:
@@ -123,16 +124,17 @@ class CollectConfig:
         _unique("patterns", self.patterns)
         _unique("frictions", [f"{mu:.2f}" for mu in self.frictions])
         # A collected skill must press and move (the label is a wipe's demand): f_d, speed > 0.
-        for name, (lo, hi), limits, open_low in (("force_n", self.force_n, FORCE_N, True),
-                                                 ("speed_m_s", self.speed_m_s, SPEED_M_S, True),
-                                                 ("duration_s", self.duration_s, WIPE_DURATION_S, False)):
+        for name, (lo, hi), limits, open_low in (
+            ("force_n", self.force_n, FORCE_N, True),
+            ("speed_m_s", self.speed_m_s, SPEED_M_S, True),
+            ("duration_s", self.duration_s, WIPE_DURATION_S, False),
+        ):
             check_range(f"{name} (low end)", lo, *limits, low_open=open_low)
             check_range(f"{name} (high end)", hi, lo, limits[1])
         check_int("seed (--seed)", self.seed, 0, 2**31 - 1)
         check_int("workers (--workers)", self.workers, 0, 100_000)  # the backend checks the machine
         check_int("shard_size (--shard-size)", self.shard_size, 1, 10_000)
-        check_range("tank_energy_j (--tank-energy)", self.tank_energy_j, *TANK_ENERGY_J, low_open=True,
-                    unit="J")
+        check_range("tank_energy_j (--tank-energy)", self.tank_energy_j, *TANK_ENERGY_J, low_open=True, unit="J")
         check_range("min_contact_ratio (--min-contact-ratio)", self.min_contact_ratio, 0.0, 1.0)
         check_range("scan_noise_m", self.scan_noise_m, 0.0, 0.01, unit="m")
         check_range("val_fraction", self.val_fraction, 0.0, 1.0)
@@ -142,35 +144,44 @@ class CollectConfig:
         if self.backend not in ("local", "ray"):
             raise UserError(f"backend must be 'local' or 'ray', got {self.backend!r}")
         for name, plan in self.surfaces.items():
-            check_int(f"surface {name}: skills_per_pattern (--skills-per-pattern)",
-                      plan.skills_per_pattern, 0, 1_000_000)
+            check_int(
+                f"surface {name}: skills_per_pattern (--skills-per-pattern)", plan.skills_per_pattern, 0, 1_000_000
+            )
             if plan.split not in SPLITS:
                 raise UserError(f"surface {name}: split must be one of {SPLITS}")
             check_int(f"surface {name}: seed_offset", plan.seed_offset, 0, 2**31 - 1)
             if plan.repeats_per_pattern is not None:
-                check_int(f"surface {name}: repeats_per_pattern", plan.repeats_per_pattern, 0,
-                          1_000_000)
+                check_int(f"surface {name}: repeats_per_pattern", plan.repeats_per_pattern, 0, 1_000_000)
         from tmskills.cell.variety import DYNAMICS_CHOICES
+
         if self.dynamics not in DYNAMICS_CHOICES:
             raise UserError(f"dynamics must be one of {list(DYNAMICS_CHOICES)}, got {self.dynamics!r}")
         for name, table in self.procedural.items():
             _check_procedural(name, table)
         from tmskills.cell.surfaces import SURFACES, surface_exists
+
         unknown = sorted(name for name in self.surfaces if not surface_exists(name))
         if unknown:
-            raise UserError(f"unknown surfaces {unknown}; known: {sorted(SURFACES)}, or procedural "
-                            f"ones named FAMILY-SEED ([procedural] tables)")
+            raise UserError(
+                f"unknown surfaces {unknown}; known: {sorted(SURFACES)}, or procedural "
+                f"ones named FAMILY-SEED ([procedural] tables)"
+            )
         from tmskills.skills.planner import APPROACH_S
+
         if self.duration_s[1] + APPROACH_S > EPISODE_S:
-            raise UserError(f"duration_s (--duration) reaches {self.duration_s[1]:g} s: with the "
-                            f"{APPROACH_S:g} s approach the skill outlasts the simulator's "
-                            f"{EPISODE_S:g} s episode and would be cut short; at most "
-                            f"{EPISODE_S - APPROACH_S:g} s")
+            raise UserError(
+                f"duration_s (--duration) reaches {self.duration_s[1]:g} s: with the "
+                f"{APPROACH_S:g} s approach the skill outlasts the simulator's "
+                f"{EPISODE_S:g} s episode and would be cut short; at most "
+                f"{EPISODE_S - APPROACH_S:g} s"
+            )
         planned = self.planned_skills()
         if planned > MAX_SKILLS:
-            raise UserError(f"the config plans {planned:,} skills, more than the {MAX_SKILLS:,} one "
-                            f"collection may (the default dataset plans 2,880); lower "
-                            f"skills_per_pattern (--skills-per-pattern) or repeats_per_pattern")
+            raise UserError(
+                f"the config plans {planned:,} skills, more than the {MAX_SKILLS:,} one "
+                f"collection may (the default dataset plans 2,880); lower "
+                f"skills_per_pattern (--skills-per-pattern) or repeats_per_pattern"
+            )
         return self
 
     def planned_skills(self) -> int:
@@ -210,7 +221,7 @@ class Preset:
     """A ``[presets.NAME]`` table (``--preset NAME``): another folder, other skill counts."""
 
     out: str | None = None
-    skills_per_pattern: dict[str, int] = field(default_factory=dict)   # surface -> count
+    skills_per_pattern: dict[str, int] = field(default_factory=dict)  # surface -> count
     repeats_per_pattern: dict[str, int] = field(default_factory=dict)  # surface -> repeats
     # [procedural.NAME] table -> its keys to change (count, skills_per_pattern, repeats_per_pattern)
     procedural: dict[str, dict[str, int]] = field(default_factory=dict)
@@ -240,11 +251,12 @@ def load_config(path: str | Path, *, preset: str | None = None, **overrides) -> 
         _unique("surfaces (--surfaces)", only)
         absent = sorted(set(only) - set(from_file.surfaces))
         if absent:
-            raise UserError(f"--surfaces {' '.join(absent)}: not in {path}; it has "
-                            f"{', '.join(from_file.surfaces)}")
-    surfaces = {name: plan if per_pattern is None else
-                dataclasses.replace(plan, skills_per_pattern=per_pattern)
-                for name, plan in from_file.surfaces.items() if only is None or name in only}
+            raise UserError(f"--surfaces {' '.join(absent)}: not in {path}; it has {', '.join(from_file.surfaces)}")
+    surfaces = {
+        name: plan if per_pattern is None else dataclasses.replace(plan, skills_per_pattern=per_pattern)
+        for name, plan in from_file.surfaces.items()
+        if only is None or name in only
+    }
     changed = {k: v for k, v in overrides.items() if v is not None}
     return dataclasses.replace(from_file, surfaces=surfaces, **_normalised(changed)).validate()
 
@@ -260,18 +272,23 @@ def _file_config(raw: dict, preset: str | None) -> CollectConfig:
         for key in ("skills_per_pattern", "repeats_per_pattern"):
             unknown = sorted(set(table.get(key, {})) - set(surfaces_raw))
             if unknown:
-                raise UserError(f"presets.{name}.{key}: no surface {unknown[0]!r} in "
-                                f"[surfaces]; it has {', '.join(surfaces_raw)}")
+                raise UserError(
+                    f"presets.{name}.{key}: no surface {unknown[0]!r} in [surfaces]; it has {', '.join(surfaces_raw)}"
+                )
     procedural_raw = {name: dict(entry) for name, entry in raw.pop("procedural", {}).items()}
     for name, table in presets.items():
         for key, changes in table.get("procedural", {}).items():
             if key not in procedural_raw:
-                raise UserError(f"presets.{name}.procedural: no table {key!r} in [procedural]; it has "
-                                f"{', '.join(procedural_raw) or 'none'}")
+                raise UserError(
+                    f"presets.{name}.procedural: no table {key!r} in [procedural]; it has "
+                    f"{', '.join(procedural_raw) or 'none'}"
+                )
             bad = sorted(set(changes) - PRESET_PROCEDURAL_KEYS)
             if bad:
-                raise UserError(f"presets.{name}.procedural.{key}: {bad[0]} cannot be changed by a "
-                                f"preset; it may change {', '.join(sorted(PRESET_PROCEDURAL_KEYS))}")
+                raise UserError(
+                    f"presets.{name}.procedural.{key}: {bad[0]} cannot be changed by a "
+                    f"preset; it may change {', '.join(sorted(PRESET_PROCEDURAL_KEYS))}"
+                )
     if preset is not None:
         chosen = presets[preset]
         raw["out"] = chosen.get("out", raw.get("out", CollectConfig.out))
@@ -284,19 +301,29 @@ def _file_config(raw: dict, preset: str | None) -> CollectConfig:
         for key in ("patterns", "duration_s"):
             if key in chosen:
                 raw[key] = chosen[key]
-    surfaces = {name: SurfacePlan(entry.get("skills_per_pattern", 0), entry.get("split", "zeroshot"),
-                                  entry.get("seed_offset", 0), entry.get("repeats_per_pattern"))
-                for name, entry in surfaces_raw.items()}
-    procedural = {name: ProceduralPlan(**{**entry, "families": tuple(entry.get(
-        "families", ProceduralPlan.families))}) for name, entry in procedural_raw.items()}
+    surfaces = {
+        name: SurfacePlan(
+            entry.get("skills_per_pattern", 0),
+            entry.get("split", "zeroshot"),
+            entry.get("seed_offset", 0),
+            entry.get("repeats_per_pattern"),
+        )
+        for name, entry in surfaces_raw.items()
+    }
+    procedural = {
+        name: ProceduralPlan(**{**entry, "families": tuple(entry.get("families", ProceduralPlan.families))})
+        for name, entry in procedural_raw.items()
+    }
     for name, table in procedural.items():
         _check_procedural(name, table)
-    for name, plan in procedural_surfaces(procedural, raw.get("seed", CollectConfig.seed),
-                                          raw.get("val_fraction", CollectConfig.val_fraction),
-                                          raw.get("test_fraction", CollectConfig.test_fraction)).items():
+    for name, plan in procedural_surfaces(
+        procedural,
+        raw.get("seed", CollectConfig.seed),
+        raw.get("val_fraction", CollectConfig.val_fraction),
+        raw.get("test_fraction", CollectConfig.test_fraction),
+    ).items():
         if name in surfaces:
-            raise UserError(f"surface {name} is in [surfaces] and drawn by a [procedural] table; "
-                            f"name it once")
+            raise UserError(f"surface {name} is in [surfaces] and drawn by a [procedural] table; name it once")
         surfaces[name] = plan
     raw.setdefault("patterns", PATTERNS)
     raw.setdefault("frictions", CollectConfig.frictions)
@@ -308,6 +335,7 @@ PRESET_PROCEDURAL_KEYS = {"count", "skills_per_pattern", "repeats_per_pattern"}
 
 def _check_procedural(name: str, table: ProceduralPlan) -> None:
     from tmskills.cell.procedural import FAMILIES
+
     where = f"procedural.{name}"
     check_fields(table, where)
     if not table.families:
@@ -317,7 +345,7 @@ def _check_procedural(name: str, table: ProceduralPlan) -> None:
         raise UserError(f"{where}.families: unknown family {bad[0]!r}; known: {list(FAMILIES)}")
     _unique(f"{where}.families", table.families)
     check_int(f"{where}.count", table.count, 0, 10_000)
-    check_int(f"{where}.first_seed", table.first_seed, 0, 10 ** 9 - 10_001)
+    check_int(f"{where}.first_seed", table.first_seed, 0, 10**9 - 10_001)
     check_int(f"{where}.skills_per_pattern", table.skills_per_pattern, 0, 1_000_000)
     if table.repeats_per_pattern is not None:
         check_int(f"{where}.repeats_per_pattern", table.repeats_per_pattern, 0, 1_000_000)
@@ -326,8 +354,9 @@ def _check_procedural(name: str, table: ProceduralPlan) -> None:
     check_int(f"{where}.seed_offset", table.seed_offset, 0, 2**31 - 1)
 
 
-def procedural_surfaces(tables: dict[str, ProceduralPlan], seed: int, val_fraction: float,
-                        test_fraction: float) -> dict[str, SurfacePlan]:
+def procedural_surfaces(
+    tables: dict[str, ProceduralPlan], seed: int, val_fraction: float, test_fraction: float
+) -> dict[str, SurfacePlan]:
     """The surfaces (name -> plan) the ``[procedural]`` tables draw, in table order.
 
     A ``train_val_test`` table splits its surfaces by a permutation seeded by ``seed`` and the
@@ -335,6 +364,7 @@ def procedural_surfaces(tables: dict[str, ProceduralPlan], seed: int, val_fracti
     ``test_fraction`` ``test``, the rest ``train``.
     """
     from tmskills.cell.procedural import surface_name
+
     plans = {}
     for table in tables.values():
         names = [surface_name(f, table.first_seed + k) for f in table.families for k in range(table.count)]
@@ -348,9 +378,12 @@ def procedural_surfaces(tables: dict[str, ProceduralPlan], seed: int, val_fracti
             for rank, i in enumerate(order):
                 splits[i] = "val" if rank < n_val else "test" if rank < n_val + n_test else "train"
         for i, (name, split) in enumerate(zip(names, splits)):
-            plans[name] = SurfacePlan(table.skills_per_pattern, split,
-                                      table.seed_offset + i * table.skills_per_pattern,
-                                      table.repeats_per_pattern)
+            plans[name] = SurfacePlan(
+                table.skills_per_pattern,
+                split,
+                table.seed_offset + i * table.skills_per_pattern,
+                table.repeats_per_pattern,
+            )
     return plans
 
 
@@ -386,7 +419,7 @@ class Job:
     force_n: float
     speed_m_s: float
     duration_s: float
-    dynamics: Dynamics | None = None   # the skill's plant, when the config draws them
+    dynamics: Dynamics | None = None  # the skill's plant, when the config draws them
 
 
 def jobs_for(config: CollectConfig) -> list[Job]:
@@ -409,12 +442,24 @@ def jobs_for(config: CollectConfig) -> list[Job]:
                     seed = config.seed + plan.seed_offset + k
                     # Same draw at every friction: the friction study repeats the same skills.
                     rng = np.random.default_rng([seed, p_index, 2024])
-                    force, speed, duration = (float(rng.uniform(*r)) for r in
-                                              (config.force_n, config.speed_m_s, config.duration_s))
+                    force, speed, duration = (
+                        float(rng.uniform(*r)) for r in (config.force_n, config.speed_m_s, config.duration_s)
+                    )
                     dynamics = None if draw is None else draw(np.random.default_rng([seed, p_index, 2024, 1]))
-                    jobs.append(Job(f"{surface}-mu{mu:.2f}-{pattern}-{seed:05d}", surface, mu,
-                                    pattern, seed, splits[k], round(force, 3), round(speed, 4),
-                                    round(duration, 2), dynamics))
+                    jobs.append(
+                        Job(
+                            f"{surface}-mu{mu:.2f}-{pattern}-{seed:05d}",
+                            surface,
+                            mu,
+                            pattern,
+                            seed,
+                            splits[k],
+                            round(force, 3),
+                            round(speed, 4),
+                            round(duration, 2),
+                            dynamics,
+                        )
+                    )
     return jobs
 
 

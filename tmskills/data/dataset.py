@@ -55,35 +55,41 @@ class ShardResult:
     """
 
     index: int
-    payload: bytes | None            # Parquet (zstd), None when every skill was rejected
+    payload: bytes | None  # Parquet (zstd), None when every skill was rejected
     kept: list[str]
-    rejected: dict[str, str]         # skill id -> reason
+    rejected: dict[str, str]  # skill id -> reason
     contact_seconds: float
     rows: int
     versions: dict[str, str] = field(default_factory=dict)
 
 
-def encode_shard(index: int, frames: list[pd.DataFrame], kept, rejected, contact_seconds: float,
-                 versions: dict[str, str]) -> ShardResult:
+def encode_shard(
+    index: int, frames: list[pd.DataFrame], kept, rejected, contact_seconds: float, versions: dict[str, str]
+) -> ShardResult:
     """Worker side: a shard's rows as Parquet bytes (deterministic for equal rows)."""
     payload, rows = None, 0
     if frames:
         import pyarrow as pa
         import pyarrow.parquet as pq
+
         table = pa.Table.from_pandas(pd.concat(frames, ignore_index=True), preserve_index=False)
         sink = pa.BufferOutputStream()
         pq.write_table(table, sink, compression="zstd")
         payload, rows = sink.getvalue().to_pybytes(), table.num_rows
-    return ShardResult(index, payload, list(kept), dict(rejected), float(contact_seconds), rows,
-                       versions)
+    return ShardResult(index, payload, list(kept), dict(rejected), float(contact_seconds), rows, versions)
 
 
 def write_shard(out: Path, result: ShardResult) -> dict:
     """Driver side, the one writer: the Parquet file, then its record (the commit mark)."""
     shards = Path(out) / SHARDS_DIR
     name = shard_name(result.index)
-    record = {"shard": result.index, "kept": result.kept, "rejected": result.rejected,
-              "contact_seconds": result.contact_seconds, "rows": result.rows}
+    record = {
+        "shard": result.index,
+        "kept": result.kept,
+        "rejected": result.rejected,
+        "contact_seconds": result.contact_seconds,
+        "rows": result.rows,
+    }
     if result.payload is not None:
         atomic_write_bytes(shards / f"{name}.parquet", result.payload)
         record["sha256"] = hashlib.sha256(result.payload).hexdigest()
@@ -101,17 +107,21 @@ def read_record(shards: Path, index: int) -> dict:
     """The record of shard ``index``, checked for shape (not yet against its data)."""
     path = shards / f"{shard_name(index)}.json"
     if not path.is_file():
-        raise ShardError(f"{path.name} is missing" if not path.exists() else
-                         f"{path.name} is not a file")
+        raise ShardError(f"{path.name} is missing" if not path.exists() else f"{path.name} is not a file")
     try:
         record = json.loads(path.read_bytes())
     except (ValueError, UnicodeDecodeError) as exc:
         raise ShardError(f"{path.name} is not valid JSON ({exc})") from None
-    ok = (isinstance(record, dict) and record.get("shard") == index
-          and isinstance(record.get("kept"), list) and isinstance(record.get("rejected"), dict)
-          and isinstance(record.get("rows"), int) and isinstance(record.get("contact_seconds"), (int, float))
-          and all(isinstance(s, str) for s in record["kept"])
-          and (isinstance(record.get("sha256"), str) if record["kept"] else "sha256" not in record))
+    ok = (
+        isinstance(record, dict)
+        and record.get("shard") == index
+        and isinstance(record.get("kept"), list)
+        and isinstance(record.get("rejected"), dict)
+        and isinstance(record.get("rows"), int)
+        and isinstance(record.get("contact_seconds"), (int, float))
+        and all(isinstance(s, str) for s in record["kept"])
+        and (isinstance(record.get("sha256"), str) if record["kept"] else "sha256" not in record)
+    )
     if not ok:
         raise ShardError(f"{path.name} is not the record of shard {index}")
     return record
@@ -120,8 +130,7 @@ def read_record(shards: Path, index: int) -> dict:
 _UNCHECKED = object()
 
 
-def check_shard(shards: Path, index: int, record: dict, *, sha256=_UNCHECKED,
-                skills: set[str] | None = None):
+def check_shard(shards: Path, index: int, record: dict, *, sha256=_UNCHECKED, skills: set[str] | None = None):
     """The one check of a shard; returns its rows as an Arrow table (None if it has none).
 
     ``record`` comes from :func:`read_record`; ``sha256`` is the manifest's hash of the shard
@@ -146,6 +155,7 @@ def check_shard(shards: Path, index: int, record: dict, *, sha256=_UNCHECKED,
         raise ShardError(f"{path.name}: sha256 differs from its record (altered or corrupt)")
     import pyarrow as pa
     import pyarrow.parquet as pq
+
     try:
         table = pq.read_table(pa.BufferReader(payload))
     except (pa.ArrowException, OSError) as exc:
@@ -169,13 +179,16 @@ def plausibility_problem(table) -> str | None:
     beyond :data:`POWER_LIMIT_W`, a time that is not finite or does not increase within a
     skill, a skill's rows not in one block. A forgery consistent with its hashes still shows here."""
     import pyarrow.compute as pc
+
     power, t, ids = table.column("power_w"), table.column("t_s"), table.column("skill_id")
     if power.null_count or not pc.all(pc.is_finite(power)).as_py():
         return "power labels hold NaN or inf"
     peak = pc.max(pc.abs(power)).as_py()
     if peak is not None and peak > POWER_LIMIT_W:
-        return (f"a power label of {peak:.4g} W, beyond the {POWER_LIMIT_W:.0f} W the Panda's joints "
-                f"could deliver at their torque and speed limits")
+        return (
+            f"a power label of {peak:.4g} W, beyond the {POWER_LIMIT_W:.0f} W the Panda's joints "
+            f"could deliver at their torque and speed limits"
+        )
     if t.null_count or not pc.all(pc.is_finite(t)).as_py():
         return "t_s holds NaN or inf"
     problem = _split_and_friction_problem(table)
@@ -196,44 +209,59 @@ def _split_and_friction_problem(table) -> str | None:
     """A split no command reads, or a friction that is not a positive number: the skills would
     drop out of training and evaluation without a word (a friction of NaN matches none)."""
     import pyarrow.compute as pc
+
     ids = table.column("skill_id")
     split = table.column("split")
     odd = pc.invert(pc.fill_null(pc.is_in(split, value_set=pa_strings(ROW_SPLITS)), False))
     if pc.any(odd).as_py():
         names = sorted(set(pc.filter(split, odd).to_pylist()), key=str)
         skills = sorted(set(pc.filter(ids, odd).to_pylist()))
-        return (f"column split holds {', '.join(map(repr, names))} for skill(s) {', '.join(skills[:3])}"
-                f"{' ...' if len(skills) > 3 else ''}; a split is one of {', '.join(ROW_SPLITS)}")
+        return (
+            f"column split holds {', '.join(map(repr, names))} for skill(s) {', '.join(skills[:3])}"
+            f"{' ...' if len(skills) > 3 else ''}; a split is one of {', '.join(ROW_SPLITS)}"
+        )
     mu = table.column("friction")
     bad = pc.invert(pc.fill_null(pc.and_(pc.is_finite(mu), pc.greater(mu, 0.0)), False))
     if pc.any(bad).as_py():
         skills = sorted(set(pc.filter(ids, bad).to_pylist()))
-        return (f"column friction holds NaN, inf or a value <= 0 for skill(s) {', '.join(skills[:3])}"
-                f"{' ...' if len(skills) > 3 else ''}")
+        return (
+            f"column friction holds NaN, inf or a value <= 0 for skill(s) {', '.join(skills[:3])}"
+            f"{' ...' if len(skills) > 3 else ''}"
+        )
     return None
 
 
 def pa_strings(values):
     import pyarrow as pa
+
     return pa.array(list(values), pa.string())
 
 
 def schema_problem(schema) -> str | None:
     """What is wrong with a shard's columns and types (None: the schema of tmskills.schema)."""
     import pyarrow as pa
+
     names = list(schema.names)
-    if names == [*COLUMNS, "draws"]:   # a varied collection's skill draws (tmskills.data.record)
+    if names == [*COLUMNS, "draws"]:  # a varied collection's skill draws (tmskills.data.record)
         names = names[:-1]
     if names != list(COLUMNS):
         missing = [c for c in COLUMNS if c not in names]
         extra = [c for c in names if c not in COLUMNS]
-        return (f"columns differ from the schema (missing {missing}, unexpected {extra})"
-                if missing or extra else "columns are out of order")
+        return (
+            f"columns differ from the schema (missing {missing}, unexpected {extra})"
+            if missing or extra
+            else "columns are out of order"
+        )
     for f in schema:
-        ok = (pa.types.is_string(f.type) or pa.types.is_large_string(f.type) if f.name in STRINGS
-              else pa.types.is_int64(f.type) if f.name in INTEGERS
-              else pa.types.is_boolean(f.type) if f.name in BOOLEAN
-              else pa.types.is_float64(f.type))
+        ok = (
+            pa.types.is_string(f.type) or pa.types.is_large_string(f.type)
+            if f.name in STRINGS
+            else pa.types.is_int64(f.type)
+            if f.name in INTEGERS
+            else pa.types.is_boolean(f.type)
+            if f.name in BOOLEAN
+            else pa.types.is_float64(f.type)
+        )
         if not ok:
             return f"column {f.name} has type {f.type}"
     return None
@@ -250,8 +278,7 @@ def read_manifest(path: str | Path) -> dict:
     except (ValueError, UnicodeDecodeError) as exc:
         raise UserError(f"{file}: not valid JSON ({exc})") from None
     if not isinstance(manifest, dict):
-        raise UserError(f"{file}: not a tmskills manifest (a JSON {type(manifest).__name__}, "
-                        f"not an object)")
+        raise UserError(f"{file}: not a tmskills manifest (a JSON {type(manifest).__name__}, not an object)")
     return manifest
 
 
@@ -298,8 +325,10 @@ def load_dataset(path: str | Path, *, splits=None, verify: bool = True) -> pd.Da
     path = Path(path)
     manifest = read_manifest(path)
     if manifest.get("schema_version") != SCHEMA_VERSION:
-        raise UserError(f"{path}: dataset schema version {manifest.get('schema_version')} but this "
-                        f"tmskills reads version {SCHEMA_VERSION}; collect it again")
+        raise UserError(
+            f"{path}: dataset schema version {manifest.get('schema_version')} but this "
+            f"tmskills reads version {SCHEMA_VERSION}; collect it again"
+        )
     _check_config_block(path, manifest)
     _warn_of_runs_without_plans(path, manifest)
     shards = path / SHARDS_DIR
@@ -321,12 +350,15 @@ def _check_config_block(path: Path, manifest: dict) -> None:
     collection writes, :meth:`CollectConfig.data_hash`): the shards' hashes cover the rows, this
     covers what the manifest says they are. A manifest without either is not checked."""
     from tmskills.data.config import config_digest
+
     config, digest = manifest.get("config"), manifest.get("config_hash")
     if config is None or digest is None:
         return
     if not isinstance(config, dict) or config_digest(config) != digest:
-        raise UserError(f"{path / MANIFEST}: the config block does not match its config_hash "
-                        f"(edited after collection?); restore the manifest or collect again")
+        raise UserError(
+            f"{path / MANIFEST}: the config block does not match its config_hash "
+            f"(edited after collection?); restore the manifest or collect again"
+        )
 
 
 def _warn_of_runs_without_plans(path: Path, manifest: dict) -> None:
@@ -338,35 +370,44 @@ def _warn_of_runs_without_plans(path: Path, manifest: dict) -> None:
     missing = sum(1 for r in runs if not isinstance(r, dict) or r.get("plan") is None)
     if missing:
         import warnings
-        warnings.warn(f"{path}: {missing} of {len(runs)} runs were recorded without their plan "
-                      f"(pattern, seed, f_d, speed, duration, CSV hash), as records of older "
-                      f"versions are; their rows load, their plans are unknown", stacklevel=3)
+
+        warnings.warn(
+            f"{path}: {missing} of {len(runs)} runs were recorded without their plan "
+            f"(pattern, seed, f_d, speed, duration, CSV hash), as records of older "
+            f"versions are; their rows load, their plans are unknown",
+            stacklevel=3,
+        )
 
 
 def _verified_frame(path: Path, manifest: dict) -> pd.DataFrame:
     import pyarrow as pa
+
     shards = path / SHARDS_DIR
     n_shards, hashes = manifest.get("n_shards"), manifest.get("shard_sha256")
     if not isinstance(n_shards, int) or not isinstance(hashes, dict):
         raise UserError(f"{path / MANIFEST}: no shard list (n_shards, shard_sha256)")
     planned = manifest.get("skills_planned")
-    if (manifest.get("source") == "franka" and manifest.get("complete") is not True
-            and isinstance(planned, int)):
-        raise UserError(f"{path}: incomplete robot collection ({n_shards} of {planned} planned runs); "
-                        f"finish it with tmskills franka collect --resume (or load_dataset(verify=False))")
+    if manifest.get("source") == "franka" and manifest.get("complete") is not True and isinstance(planned, int):
+        raise UserError(
+            f"{path}: incomplete robot collection ({n_shards} of {planned} planned runs); "
+            f"finish it with tmskills franka collect --resume (or load_dataset(verify=False))"
+        )
     if manifest.get("complete") is not True or len(hashes) != n_shards:
-        raise UserError(f"{path}: incomplete collection ({len(hashes)} of {n_shards} shards); "
-                        f"finish it with tmskills collect --resume (or load_dataset(verify=False))")
+        raise UserError(
+            f"{path}: incomplete collection ({len(hashes)} of {n_shards} shards); "
+            f"finish it with tmskills collect --resume (or load_dataset(verify=False))"
+        )
     names = [shard_name(i) for i in range(n_shards)]
     if sorted(hashes) != names:
-        raise UserError(f"{path / MANIFEST}: shard names differ from shard_00000 ... "
-                        f"{shard_name(n_shards - 1)}")
+        raise UserError(f"{path / MANIFEST}: shard names differ from shard_00000 ... {shard_name(n_shards - 1)}")
     expected = {f"{n}.json" for n in names} | {f"{n}.parquet" for n in names if hashes[n]}
     present = {p.name for p in shards.iterdir() if not _ignorable(p.name)} if shards.is_dir() else set()
     extra = sorted(present - expected)
     if extra:
-        raise UserError(f"{path}: {SHARDS_DIR}/{extra[0]} is not part of this dataset "
-                        f"({len(extra)} unexpected file(s); a copy or a leftover?)")
+        raise UserError(
+            f"{path}: {SHARDS_DIR}/{extra[0]} is not part of this dataset "
+            f"({len(extra)} unexpected file(s); a copy or a leftover?)"
+        )
     tables, seen, rejected = [], set(), {}
     for index, name in enumerate(names):
         try:
@@ -382,8 +423,7 @@ def _verified_frame(path: Path, manifest: dict) -> pd.DataFrame:
         if table is not None:
             tables.append(table)
     if len(seen) != manifest.get("skills_kept") or set(rejected) != set(manifest.get("skills_rejected", {})):
-        raise UserError(f"{path}: the shard records disagree with the manifest's kept and "
-                        f"rejected skills")
+        raise UserError(f"{path}: the shard records disagree with the manifest's kept and rejected skills")
     if not tables:
         raise UserError(f"{path}: every skill was rejected; the dataset has no rows")
     return pa.concat_tables(tables).to_pandas()

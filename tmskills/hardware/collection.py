@@ -25,11 +25,12 @@ from tmskills.data.config import CollectConfig, Job, jobs_for
 from tmskills.errors import UserError
 
 LOCK = ".collect.lock"
-SIM_SURFACE = "planar"        # franky-sim's box is the planar cell's surface (tmskills.hardware.sim.Box)
+SIM_SURFACE = "planar"  # franky-sim's box is the planar cell's surface (tmskills.hardware.sim.Box)
 
 
 def skill_id(job: Job) -> str:
     from tmskills.hardware.record import SOURCE
+
     return f"{SOURCE}-{job.skill_id}"
 
 
@@ -38,22 +39,31 @@ def check_config(config: CollectConfig, *, simulated: bool, where: str = "--conf
     robot's plant and surface are its own), on franky-sim another surface than its box's or
     more than one friction (its box has one)."""
     from tmskills.cell.procedural import is_procedural
+
     if config.dynamics != "none":
-        raise UserError(f"{where}: dynamics = {config.dynamics!r} draws the simulator's plant; a robot "
-                        f"has its own: set dynamics = \"none\"")
+        raise UserError(
+            f"{where}: dynamics = {config.dynamics!r} draws the simulator's plant; a robot "
+            f'has its own: set dynamics = "none"'
+        )
     drawn = sorted(name for name in config.surfaces if is_procedural(name))
     if drawn or config.procedural:
-        raise UserError(f"{where}: procedural surfaces ({', '.join(drawn) or 'a [procedural] table'}) "
-                        f"exist only in the simulator; record on the surface the robot wipes")
+        raise UserError(
+            f"{where}: procedural surfaces ({', '.join(drawn) or 'a [procedural] table'}) "
+            f"exist only in the simulator; record on the surface the robot wipes"
+        )
     if simulated:
         other = sorted(set(config.surfaces) - {SIM_SURFACE})
         if other:
-            raise UserError(f"{where}: franky-sim's box is the {SIM_SURFACE!r} surface; the config also "
-                            f"plans on {', '.join(other)}: plan on {SIM_SURFACE!r} only with --sim")
+            raise UserError(
+                f"{where}: franky-sim's box is the {SIM_SURFACE!r} surface; the config also "
+                f"plans on {', '.join(other)}: plan on {SIM_SURFACE!r} only with --sim"
+            )
         if len(config.frictions) != 1:
-            raise UserError(f"{where}: franky-sim's box has one friction; the config gives "
-                            f"{len(config.frictions)} ({', '.join(f'{mu:g}' for mu in config.frictions)}): "
-                            f"give one")
+            raise UserError(
+                f"{where}: franky-sim's box has one friction; the config gives "
+                f"{len(config.frictions)} ({', '.join(f'{mu:g}' for mu in config.frictions)}): "
+                f"give one"
+            )
 
 
 def collection_block(config: CollectConfig, jobs: list[Job]) -> dict:
@@ -63,14 +73,20 @@ def collection_block(config: CollectConfig, jobs: list[Job]) -> dict:
     from importlib.metadata import PackageNotFoundError, version
 
     from tmskills.data.collect import package_versions
+
     versions = package_versions()
     for name in ("franky-control", "franky-sim"):
         try:
             versions[name] = version(name)
         except PackageNotFoundError:
             versions[name] = None
-    return {"config": config.to_dict(), "config_hash": config.data_hash(),
-            "skills_planned": len(jobs), "seeds": sorted({j.seed for j in jobs}), "versions": versions}
+    return {
+        "config": config.to_dict(),
+        "config_hash": config.data_hash(),
+        "skills_planned": len(jobs),
+        "seeds": sorted({j.seed for j in jobs}),
+        "versions": versions,
+    }
 
 
 def runs_done(out: Path, config: CollectConfig, jobs: list[Job], resume: bool) -> int:
@@ -79,6 +95,7 @@ def runs_done(out: Path, config: CollectConfig, jobs: list[Job], resume: bool) -
     ``resume``."""
     from tmskills.data.dataset import MANIFEST, read_manifest
     from tmskills.hardware import record
+
     try:
         record.check_target(out)
     except UserError as exc:
@@ -87,18 +104,22 @@ def runs_done(out: Path, config: CollectConfig, jobs: list[Job], resume: bool) -
         return 0
     manifest = read_manifest(out)
     if "config_hash" not in manifest:
-        raise UserError(f"--out {out} is a record of single runs (tmskills franka --record), not a "
-                        f"collection: choose another --out")
+        raise UserError(
+            f"--out {out} is a record of single runs (tmskills franka --record), not a collection: choose another --out"
+        )
     if not resume:
-        raise UserError(f"--out {out} already holds a robot collection; pass --resume to continue it "
-                        f"or choose another --out")
+        raise UserError(
+            f"--out {out} already holds a robot collection; pass --resume to continue it or choose another --out"
+        )
     if manifest["config_hash"] != config.data_hash():
-        raise UserError(f"--out {out} was recorded with a different config (hash "
-                        f"{manifest['config_hash']}, this one {config.data_hash()}); --resume needs the "
-                        f"same one (or choose another --out)")
+        raise UserError(
+            f"--out {out} was recorded with a different config (hash "
+            f"{manifest['config_hash']}, this one {config.data_hash()}); --resume needs the "
+            f"same one (or choose another --out)"
+        )
     runs = manifest.get("runs", [])
     done = [r.get("skill_id") for r in runs]
-    if done != [skill_id(j) for j in jobs[:len(done)]]:
+    if done != [skill_id(j) for j in jobs[: len(done)]]:
         raise UserError(f"--out {out}: its runs are not this config's first {len(done)} skills")
     return len(done)
 
@@ -109,6 +130,7 @@ def write_plans(out: Path, config: CollectConfig, jobs: list[Job]) -> list[Path]
     from tmskills.data.collect import plan_job
     from tmskills.hardware.record import PLANS_DIR
     from tmskills.skills.csv_io import save_skill_csv
+
     skills = []
     for job in jobs:
         try:
@@ -122,6 +144,7 @@ def rejection(run, config: CollectConfig) -> str | None:
     """Why a robot run is no label (None: it is one): a halt of the contact watch, or what
     the simulator's collection rejects (:func:`tmskills.data.collect.label_problem`)."""
     from tmskills.data.collect import label_problem
+
     if run.fault is None and run.trace.halted_at_s is not None:
         return f"halted by the contact watch at t = {run.trace.halted_at_s:.2f} s"
     return label_problem(run.trace, config)
@@ -139,8 +162,9 @@ class Outcome:
     stopped_by: str | None = None
 
 
-def record_collection(config: CollectConfig, out, runner, *, resume: bool = False,
-                      progress: bool = True, source: dict | None = None) -> Outcome:
+def record_collection(
+    config: CollectConfig, out, runner, *, resume: bool = False, progress: bool = True, source: dict | None = None
+) -> Outcome:
     """Record the collection ``config`` into ``out`` with ``runner``: ``runner.open(skills)``
     connects and checks every skill's reach (nothing moves), ``runner.run(skill)`` runs one
     (a :class:`tmskills.hardware.franka.RobotRun`), ``runner.close()``. Everything is checked
@@ -152,6 +176,7 @@ def record_collection(config: CollectConfig, out, runner, *, resume: bool = Fals
     from tmskills.hardware.franka import stop_signals
     from tmskills.io import exclusive_folder
     from tmskills.skills.csv_io import load_skill_csv
+
     out = Path(out)
     jobs = jobs_for(config)
     block = collection_block(config, jobs)
@@ -159,30 +184,45 @@ def record_collection(config: CollectConfig, out, runner, *, resume: bool = Fals
         start = runs_done(out, config, jobs, resume)
         todo = jobs[start:]
         csvs = write_plans(out, config, todo)
-        skills = [load_skill_csv(csv) for csv in csvs]     # each run executes its file
+        skills = [load_skill_csv(csv) for csv in csvs]  # each run executes its file
         rejected, recorded, stopped = {}, 0, None
-        bar = tqdm(total=len(jobs), initial=start, unit="skill", desc="franka collect",
-                   disable=not progress, dynamic_ncols=True, file=sys.stderr)
+        bar = tqdm(
+            total=len(jobs),
+            initial=start,
+            unit="skill",
+            desc="franka collect",
+            disable=not progress,
+            dynamic_ncols=True,
+            file=sys.stderr,
+        )
         try:
-            with stop_signals():      # SIGTERM/SIGHUP between runs too: the runs done are kept
+            with stop_signals():  # SIGTERM/SIGHUP between runs too: the runs done are kept
                 if todo:
                     runner.open(skills)
                 for job, csv, skill in zip(todo, csvs, skills):
                     run = runner.run(skill)
                     if run.fault is not None and run.fault.startswith("interrupted ("):
-                        stopped = run.fault[len("interrupted ("):].split(")", 1)[0]   # Ctrl-C, SIGTERM
+                        stopped = run.fault[len("interrupted (") :].split(")", 1)[0]  # Ctrl-C, SIGTERM
                         break
                     why = rejection(run, config)
-                    record.append_run(out, run, skill, split=job.split, friction=job.friction,
-                                      source=source, plan=record.plan_identity(csv, skill),
-                                      skill_id=skill_id(job), rejected=why, collection=block)
+                    record.append_run(
+                        out,
+                        run,
+                        skill,
+                        split=job.split,
+                        friction=job.friction,
+                        source=source,
+                        plan=record.plan_identity(csv, skill),
+                        skill_id=skill_id(job),
+                        rejected=why,
+                        collection=block,
+                    )
                     recorded += 1
                     if why:
                         rejected[skill_id(job)] = why
-                        bar.write(f"tmskills franka collect: rejected {skill_id(job)}: {why}",
-                                  file=sys.stderr)
+                        bar.write(f"tmskills franka collect: rejected {skill_id(job)}: {why}", file=sys.stderr)
                     bar.update(1)
-        except KeyboardInterrupt as exc:      # Ctrl-C, or a StopSignal before a torque loop
+        except KeyboardInterrupt as exc:  # Ctrl-C, or a StopSignal before a torque loop
             stopped = getattr(exc, "name", "Ctrl-C")
         finally:
             bar.close()

@@ -44,20 +44,20 @@ from tmskills.hardware.tick import TICKS_PER_PERIOD
 from tmskills.limits import CONTROL_PERIOD_S, PHYSICS_TICK_S
 from tmskills.skill import Skill
 
-BRAKE_S = 0.2                  # the halted controller brakes this long before the robot stops
-MAX_DELTA_TAU_NM = 1.0         # franky's default torque-rate limit, N m per tick
-SIGNAL_TIMEOUT_S = 0.05        # franky stops the motion if no torque comes for this long
+BRAKE_S = 0.2  # the halted controller brakes this long before the robot stops
+MAX_DELTA_TAU_NM = 1.0  # franky's default torque-rate limit, N m per tick
+SIGNAL_TIMEOUT_S = 0.05  # franky stops the motion if no torque comes for this long
 
 # The run's limits (RunLimits' defaults): a force far beyond f_d, a pad face pressed past the
 # planned surface, no contact long after the plan's: what a wrong --ee-offset, a far too low
 # --max-delta-tau or a surface not where the plan has it do. Measured on franky-sim with the
 # 5 N line (docs/franka.md): a right offset peaks at 7.3 N and sits 1.5-2.2 mm beyond the
 # plan; --ee-offset -0.05 touched 3-6 cm short of it at 14-47 N (285 N peak).
-FORCE_LIMIT_FACTOR = 3.0       # the force limit: 3 x f_d, at least f_d + 10 N, at most 100 N
+FORCE_LIMIT_FACTOR = 3.0  # the force limit: 3 x f_d, at least f_d + 10 N, at most 100 N
 FORCE_LIMIT_MARGIN_N = 10.0
 FORCE_LIMIT_CAP_N = 100.0
-DEPTH_LIMIT_M = 0.02           # twice the pad's 10 mm spring travel
-CONTACT_WITHIN_S = 1.0         # contact must come within this long after the contact phase begins
+DEPTH_LIMIT_M = 0.02  # twice the pad's 10 mm spring travel
+CONTACT_WITHIN_S = 1.0  # contact must come within this long after the contact phase begins
 
 
 def force_limit_n(f_d_n: float) -> float:
@@ -103,9 +103,10 @@ def stop_signals():
     fired = []
 
     def handler(signum, frame):
-        if not fired:                 # once: a second signal must not cut the safe stop short
+        if not fired:  # once: a second signal must not cut the safe stop short
             fired.append(signum)
             raise StopSignal(signum)
+
     previous = {}
     try:
         for sig in (signal.SIGTERM, signal.SIGHUP):
@@ -131,10 +132,13 @@ class Timing:
 
     def summary(self) -> dict:
         c = self.compute_s * 1e3
-        return {"ticks": int(len(c)), "missed_ticks": int(self.missed_ticks),
-                "compute_ms_median": float(np.median(c)) if len(c) else None,
-                "compute_ms_p99": float(np.percentile(c, 99)) if len(c) else None,
-                "compute_ms_max": float(c.max()) if len(c) else None}
+        return {
+            "ticks": int(len(c)),
+            "missed_ticks": int(self.missed_ticks),
+            "compute_ms_median": float(np.median(c)) if len(c) else None,
+            "compute_ms_p99": float(np.percentile(c, 99)) if len(c) else None,
+            "compute_ms_max": float(c.max()) if len(c) else None,
+        }
 
 
 @dataclass
@@ -169,10 +173,21 @@ def safe_stop(robot) -> str | None:
 class FrankaSkillRun:
     """One skill on one robot (see the module docstring). ``force`` reads the pressing wrench."""
 
-    def __init__(self, robot, skill: Skill, force, budget: Budget | None = None, *,
-                 gains: UficGains | None = None, max_delta_tau_nm: float = MAX_DELTA_TAU_NM,
-                 q_posture=None, pacer=None, limits: RunLimits | None = None):
+    def __init__(
+        self,
+        robot,
+        skill: Skill,
+        force,
+        budget: Budget | None = None,
+        *,
+        gains: UficGains | None = None,
+        max_delta_tau_nm: float = MAX_DELTA_TAU_NM,
+        q_posture=None,
+        pacer=None,
+        limits: RunLimits | None = None,
+    ):
         import franky
+
         self._franky = franky
         self.robot, self.skill, self.force = robot, skill, force
         self.budget = budget if budget is not None else ScalarBudget(200.0)
@@ -199,7 +214,7 @@ class FrankaSkillRun:
         # specialisation, compiled inside the callback); the force source writes into _raw.
         self._q, self._dq, self._raw = np.zeros(7), np.zeros(7), np.zeros(6)
         self._F_T_EE = np.eye(4)
-        self._bias = np.zeros(7)                   # the robot compensates: nothing added here
+        self._bias = np.zeros(7)  # the robot compensates: nothing added here
         self._ctrl_max = panda.TAU_MAX.copy()
         self._f_d = float(skill.force_n)
         _, pos, quat, twist = skill.resample(PHYSICS_TICK_S)
@@ -219,9 +234,15 @@ class FrankaSkillRun:
         self.force_limit_n = force_limit_n(self._f_d) if lim.force_n is None else float(lim.force_n)
         contact_tick = int(round(skill.contact_start_s / PHYSICS_TICK_S))
         contact_by = 0 if not lim.contact_within_s else contact_tick + round(lim.contact_within_s / PHYSICS_TICK_S)
-        self._c = tick.counters(last_tick, brake_ticks, getattr(force, "in_base_frame", False),
-                                force_max_n=self.force_limit_n, depth_max_m=lim.depth_m,
-                                contact_tick=contact_tick, contact_by_tick=contact_by)
+        self._c = tick.counters(
+            last_tick,
+            brake_ticks,
+            getattr(force, "in_base_frame", False),
+            force_max_n=self.force_limit_n,
+            depth_max_m=lim.depth_m,
+            contact_tick=contact_tick,
+            contact_by_tick=contact_by,
+        )
         self._info: dict = {}
         self.fault: str | None = None
         self.done = threading.Event()
@@ -232,11 +253,29 @@ class FrankaSkillRun:
         callback would take seconds and trip franky's signal timeout."""
         c = self._c.copy()
         c[tick.C_LAST_TICK] = 1e9
-        tick.robot_tick(0, self._q, self._dq, self._raw, self._F_T_EE, self._ref_pos, self._ref_quat,
-                        self._ref_twist, self._f_d, np.zeros(7), self._bias, self._ctrl_max,
-                        self.params.copy(), self.state.copy(), self._work, self._kin,
-                        tick.plant_arrays(), np.zeros(7), np.zeros((ufic.N_TICK, 1)),
-                        np.zeros((2, tick.N_ROW)), c)
+        tick.robot_tick(
+            0,
+            self._q,
+            self._dq,
+            self._raw,
+            self._F_T_EE,
+            self._ref_pos,
+            self._ref_quat,
+            self._ref_twist,
+            self._f_d,
+            np.zeros(7),
+            self._bias,
+            self._ctrl_max,
+            self.params.copy(),
+            self.state.copy(),
+            self._work,
+            self._kin,
+            tick.plant_arrays(),
+            np.zeros(7),
+            np.zeros((ufic.N_TICK, 1)),
+            np.zeros((2, tick.N_ROW)),
+            c,
+        )
 
     # ------------------------------------------------------------------ set-up
     def halt(self) -> None:
@@ -251,10 +290,20 @@ class FrankaSkillRun:
         self.params[ufic.P_EMAX] = max(self.gains.tank_max_j, float(tank_energy_j))
         if self.q_posture is None:
             self.q_posture = np.asarray(q_now, float).copy()
-        self._info = {"tank_energy": float(tank_energy_j), "energy_drawn": 0.0,
-                      "energy_injected": 0.0, "power": 0.0, "valve": True, "contact": False,
-                      "normal_force": 0.0, "time_s": 0.0, "halted": False, "halted_at_s": None,
-                      "unstable": False, "fault": None}
+        self._info = {
+            "tank_energy": float(tank_energy_j),
+            "energy_drawn": 0.0,
+            "energy_injected": 0.0,
+            "power": 0.0,
+            "valve": True,
+            "contact": False,
+            "normal_force": 0.0,
+            "time_s": 0.0,
+            "halted": False,
+            "halted_at_s": None,
+            "unstable": False,
+            "fault": None,
+        }
         self._set_injection(1)
 
     def _set_injection(self, k: int) -> None:
@@ -271,7 +320,7 @@ class FrankaSkillRun:
         start = time.perf_counter()
         ctrl, pacer = self._ctrl, self.pacer
         if self.done.is_set():
-            self._motion.set_torque(ctrl)            # held until the stop
+            self._motion.set_torque(ctrl)  # held until the stop
             if pacer is not None:
                 pacer.answered(state)
             return
@@ -280,11 +329,29 @@ class FrankaSkillRun:
             self._q[:] = state.q
             self._dq[:] = state.dq
             self.force.read(state, self._raw)
-            bits = tick.robot_tick(rel_t.to_msec(), self._q, self._dq, self._raw, self._F_T_EE,
-                                   self._ref_pos, self._ref_quat, self._ref_twist, self._f_d,
-                                   self.q_posture, self._bias, self._ctrl_max, self.params,
-                                   self.state, self._work, self._kin, self._plant, ctrl,
-                                   self._tick_record, self._rows, c)
+            bits = tick.robot_tick(
+                rel_t.to_msec(),
+                self._q,
+                self._dq,
+                self._raw,
+                self._F_T_EE,
+                self._ref_pos,
+                self._ref_quat,
+                self._ref_twist,
+                self._f_d,
+                self.q_posture,
+                self._bias,
+                self._ctrl_max,
+                self.params,
+                self.state,
+                self._work,
+                self._kin,
+                self._plant,
+                ctrl,
+                self._tick_record,
+                self._rows,
+                c,
+            )
             if bits & tick.NON_FINITE:
                 raise FloatingPointError("non-finite joint torque")
             if bits & tick.FAULT:
@@ -315,24 +382,37 @@ class FrankaSkillRun:
         code, value, t = int(c[tick.C_FAULT]), float(c[tick.C_FAULT_VALUE]), c[tick.C_FAULT_TICK] * PHYSICS_TICK_S
         offset = "check the EE frame (--ee-offset: the pad face's distance below it)"
         if code == tick.F_FORCE:
-            when = ("as the torque loop began (the move to the start pressed it into the surface)"
-                    if c[tick.C_FAULT_TICK] <= tick.FORCE_TICKS else f"at t = {t:.2f} s")
-            return (f"force limit: the pad pushed {value:.1f} N {when}, above the limit of "
-                    f"{self.force_limit_n:g} N for f_d = {self._f_d:g} N; {offset} and f_d")
+            when = (
+                "as the torque loop began (the move to the start pressed it into the surface)"
+                if c[tick.C_FAULT_TICK] <= tick.FORCE_TICKS
+                else f"at t = {t:.2f} s"
+            )
+            return (
+                f"force limit: the pad pushed {value:.1f} N {when}, above the limit of "
+                f"{self.force_limit_n:g} N for f_d = {self._f_d:g} N; {offset} and f_d"
+            )
         if code == tick.F_DEEP:
-            return (f"depth limit: the pad face went {100 * value:.1f} cm beyond the planned surface at "
-                    f"t = {t:.2f} s (limit {100 * self.limits.depth_m:g} cm): the surface is not where "
-                    f"the plan has it (an edge, a hole) or the EE frame is wrong (--ee-offset)")
+            return (
+                f"depth limit: the pad face went {100 * value:.1f} cm beyond the planned surface at "
+                f"t = {t:.2f} s (limit {100 * self.limits.depth_m:g} cm): the surface is not where "
+                f"the plan has it (an edge, a hole) or the EE frame is wrong (--ee-offset)"
+            )
         if code == tick.F_SHORT:
-            return (f"depth limit: the pad touched {100 * -value:.1f} cm short of the planned surface at "
-                    f"t = {t:.2f} s (limit {100 * self.limits.depth_m:g} cm); {offset}")
+            return (
+                f"depth limit: the pad touched {100 * -value:.1f} cm short of the planned surface at "
+                f"t = {t:.2f} s (limit {100 * self.limits.depth_m:g} cm); {offset}"
+            )
         if self.state[ufic.S_ENERGY] < self.params[ufic.P_EPS]:
-            return (f"no contact {self.limits.contact_within_s:g} s after the plan's contact at "
-                    f"{self.skill.contact_start_s:.2f} s (t = {t:.2f} s): the tank ran dry before the "
-                    f"pad reached the surface; give it more (--tank-energy)")
-        return (f"no contact {self.limits.contact_within_s:g} s after the plan's contact at "
-                f"{self.skill.contact_start_s:.2f} s (t = {t:.2f} s); {offset}, the surface's "
-                f"position and --max-delta-tau")
+            return (
+                f"no contact {self.limits.contact_within_s:g} s after the plan's contact at "
+                f"{self.skill.contact_start_s:.2f} s (t = {t:.2f} s): the tank ran dry before the "
+                f"pad reached the surface; give it more (--tank-energy)"
+            )
+        return (
+            f"no contact {self.limits.contact_within_s:g} s after the plan's contact at "
+            f"{self.skill.contact_start_s:.2f} s (t = {t:.2f} s); {offset}, the surface's "
+            f"position and --max-delta-tau"
+        )
 
     def _end_period(self) -> None:
         """The budget's injection for the next period, from what the one that ended did."""
@@ -341,9 +421,13 @@ class FrankaSkillRun:
         halted_tick = self._c[tick.C_HALTED_TICK]
         info = {key: float(row[tick.R_TANK + i]) for i, key in enumerate(schema.STEP_INFO.values())}
         info["valve"], info["contact"] = bool(info["valve"]), bool(info["contact"])
-        info.update(time_s=k * CONTROL_PERIOD_S, halted=bool(self.state[ufic.S_HALTED]),
-                    halted_at_s=None if halted_tick < 0 else halted_tick * PHYSICS_TICK_S,
-                    unstable=False, fault=None)
+        info.update(
+            time_s=k * CONTROL_PERIOD_S,
+            halted=bool(self.state[ufic.S_HALTED]),
+            halted_at_s=None if halted_tick < 0 else halted_tick * PHYSICS_TICK_S,
+            unstable=False,
+            fault=None,
+        )
         self._info = info
         self._set_injection(k + 1)
 
@@ -358,11 +442,12 @@ class FrankaSkillRun:
         self._reset(tank, state.q)
         pos, R, _ = kinematics.ee_pose(state.q, self._F_T_EE)
         row = self._rows[0]
-        row[tick.R_POS:tick.R_POS + 3], row[tick.R_ROT:tick.R_ROT + 9] = pos, R.ravel()
+        row[tick.R_POS : tick.R_POS + 3], row[tick.R_ROT : tick.R_ROT + 9] = pos, R.ravel()
         row[tick.R_TANK + schema.TANK.index("tank_energy_j")] = tank
         row[tick.R_TANK + schema.TANK.index("valve")] = valve(tank, self.params[ufic.P_EPS])
-        self._motion = franky.SimpleTorqueMotion(signal_timeout=SIGNAL_TIMEOUT_S, compensate_coriolis=True,
-                                                 max_delta_tau=self.max_delta_tau_nm)
+        self._motion = franky.SimpleTorqueMotion(
+            signal_timeout=SIGNAL_TIMEOUT_S, compensate_coriolis=True, max_delta_tau=self.max_delta_tau_nm
+        )
         self._motion.register_callback(self._tick)
         if self.pacer is not None:
             self.pacer.begin()
@@ -392,29 +477,46 @@ class FrankaSkillRun:
         rows = {k: (v.astype(bool) if k in schema.BOOLEAN else v) for k, v in rows.items()}
         quat = np.zeros((self._n_rows, 4))
         for k in range(steps):
-            quat[k] = mat_to_quat(table[k, tick.R_ROT:tick.R_ROT + 9].reshape(3, 3))
+            quat[k] = mat_to_quat(table[k, tick.R_ROT : tick.R_ROT + 9].reshape(3, 3))
         halted_at = None if c[tick.C_HALTED_TICK] < 0 else c[tick.C_HALTED_TICK] * PHYSICS_TICK_S
-        trace = Trace(time_s=self.skill.time_s.copy(), desired_pos=self.skill.position_m.copy(),
-                      desired_twist=self.skill.twist.copy(), force_d_n=self.skill.force_n,
-                      pos=table[:, tick.R_POS:tick.R_POS + 3].copy(), quat=quat,
-                      twist=table[:, tick.R_TWIST:tick.R_TWIST + 6].copy(),
-                      wrench=table[:, tick.R_WRENCH:tick.R_WRENCH + 6].copy(),
-                      f_cntr=table[:, tick.R_FCNTR:tick.R_FCNTR + 6].copy(), tank_initial_j=tank_j,
-                      contact_start_s=self.skill.contact_start_s, unstable=self.fault is not None,
-                      steps=steps, wall_s=wall_s, fault=self.fault, halted_at_s=halted_at,
-                      energy_refused_j=float(self.state[ufic.S_REFUSED]),
-                      tank_max_j=float(self.params[ufic.P_EMAX]), **rows)
+        trace = Trace(
+            time_s=self.skill.time_s.copy(),
+            desired_pos=self.skill.position_m.copy(),
+            desired_twist=self.skill.twist.copy(),
+            force_d_n=self.skill.force_n,
+            pos=table[:, tick.R_POS : tick.R_POS + 3].copy(),
+            quat=quat,
+            twist=table[:, tick.R_TWIST : tick.R_TWIST + 6].copy(),
+            wrench=table[:, tick.R_WRENCH : tick.R_WRENCH + 6].copy(),
+            f_cntr=table[:, tick.R_FCNTR : tick.R_FCNTR + 6].copy(),
+            tank_initial_j=tank_j,
+            contact_start_s=self.skill.contact_start_s,
+            unstable=self.fault is not None,
+            steps=steps,
+            wall_s=wall_s,
+            fault=self.fault,
+            halted_at_s=halted_at,
+            energy_refused_j=float(self.state[ufic.S_REFUSED]),
+            tank_max_j=float(self.params[ufic.P_EMAX]),
+            **rows,
+        )
         n = min(int(c[tick.C_TICK]), self._tick_record.shape[1])
-        info = {"peak_force_n": float(c[tick.C_PEAK_N]),
-                "force_limit_n": self.force_limit_n,
-                "limit_fault": int(c[tick.C_FAULT]) or None}
-        return RobotRun(trace=trace, ticks=Ticks.from_record(self._tick_record[:, :n].copy()),
-                        timing=Timing(self._compute[:n].copy(), int(c[tick.C_MISSED])), fault=self.fault,
-                        info=info)
+        info = {
+            "peak_force_n": float(c[tick.C_PEAK_N]),
+            "force_limit_n": self.force_limit_n,
+            "limit_fault": int(c[tick.C_FAULT]) or None,
+        }
+        return RobotRun(
+            trace=trace,
+            ticks=Ticks.from_record(self._tick_record[:, :n].copy()),
+            timing=Timing(self._compute[:n].copy(), int(c[tick.C_MISSED])),
+            fault=self.fault,
+            info=info,
+        )
 
 
-REST_M_S = 0.002              # the torque loop takes over once the TCP moves slower than this,
-REST_TIMEOUT_S = 2.0          # or after this long (the impedance controller brakes what is left)
+REST_M_S = 0.002  # the torque loop takes over once the TCP moves slower than this,
+REST_TIMEOUT_S = 2.0  # or after this long (the impedance controller brakes what is left)
 
 
 def move_to_start(robot, q_start, speed_factor: float = 0.1) -> None:
@@ -422,10 +524,13 @@ def move_to_start(robot, q_start, speed_factor: float = 0.1) -> None:
     wait (at most :data:`REST_TIMEOUT_S`) until the arm rests: the torque loop should not inherit
     a motion's lag (franky-sim's joint PD ends a fast joint motion centimetres behind)."""
     import franky
-    motion = franky.JointMotion(franky.JointState(np.asarray(q_start, float)),
-                                relative_dynamics_factor=float(speed_factor))
+
+    motion = franky.JointMotion(
+        franky.JointState(np.asarray(q_start, float)), relative_dynamics_factor=float(speed_factor)
+    )
     robot.move(motion)
     deadline = time.perf_counter() + REST_TIMEOUT_S
+
     def tcp_speed_m_s() -> float:
         state = robot.state
         J = robot.model.zero_jacobian(franky.Frame.EndEffector, state)

@@ -31,7 +31,7 @@ N_JOINTS = 7
 # How far franky's model may be from ours before a run refuses: the robot's state is single
 # precision on franky-sim (~1e-7); a wrong end effector is millimetres off.
 POSITION_TOL_M = 1e-5
-ROTATION_TOL = 1e-5          # on rotation-matrix and Jacobian entries (unitless / m)
+ROTATION_TOL = 1e-5  # on rotation-matrix and Jacobian entries (unitless / m)
 
 
 @njit(cache=True)
@@ -66,18 +66,17 @@ def ee_pose_and_jacobian(q, F_T_EE, kin, pos, R, J):
             T[r, c] = 1.0 if r == c else 0.0
     for i in range(N_JOINTS + 1):
         theta = q[i] if i < N_JOINTS else 0.0
-        _chain_step(T, DH_A[i], DH_D[i], np.cos(DH_ALPHA[i]), np.sin(DH_ALPHA[i]),
-                    np.cos(theta), np.sin(theta), U)
+        _chain_step(T, DH_A[i], DH_D[i], np.cos(DH_ALPHA[i]), np.sin(DH_ALPHA[i]), np.cos(theta), np.sin(theta), U)
         T, U = U, T
         if i < N_JOINTS:
             for r in range(3):
                 axes[i, r] = T[r, 2]
                 origins[i, r] = T[r, 3]
-    for r in range(3):                                  # O_T_EE = O_T_F @ F_T_EE
+    for r in range(3):  # O_T_EE = O_T_F @ F_T_EE
         for c in range(3):
             R[r, c] = T[r, 0] * F_T_EE[0, c] + T[r, 1] * F_T_EE[1, c] + T[r, 2] * F_T_EE[2, c]
         pos[r] = T[r, 0] * F_T_EE[0, 3] + T[r, 1] * F_T_EE[1, 3] + T[r, 2] * F_T_EE[2, 3] + T[r, 3]
-    for i in range(N_JOINTS):                           # revolute: v = z x (p - o), w = z
+    for i in range(N_JOINTS):  # revolute: v = z x (p - o), w = z
         z0, z1, z2 = axes[i, 0], axes[i, 1], axes[i, 2]
         d0, d1, d2 = pos[0] - origins[i, 0], pos[1] - origins[i, 1], pos[2] - origins[i, 2]
         J[0, i] = z1 * d2 - z2 * d1
@@ -91,8 +90,9 @@ def ee_pose_and_jacobian(q, F_T_EE, kin, pos, R, J):
 def ee_pose(q, F_T_EE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(pos, R, J) at ``q`` (for checks and tests; the callback calls the compiled function)."""
     pos, R, J = np.zeros(3), np.zeros((3, 3)), np.zeros((6, N_JOINTS))
-    ee_pose_and_jacobian(np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(F_T_EE, dtype=float),
-                         workspace(), pos, R, J)
+    ee_pose_and_jacobian(
+        np.ascontiguousarray(q, dtype=float), np.ascontiguousarray(F_T_EE, dtype=float), workspace(), pos, R, J
+    )
     return pos, R, J
 
 
@@ -100,12 +100,12 @@ def model_difference(model, q, F_T_EE, EE_T_K) -> tuple[float, float, float]:
     """Largest difference of (position m, rotation entry, Jacobian entry) between ours and
     franky's model (``Frame.EndEffector``) at joints ``q``; the transforms are franky ``Affine``."""
     import franky
+
     pos, R, J = ee_pose(q, F_T_EE.matrix)
     q = np.asarray(q, dtype=float)
     T = np.asarray(model.pose(franky.Frame.EndEffector, q, F_T_EE, EE_T_K).matrix)
     J_model = np.asarray(model.zero_jacobian(franky.Frame.EndEffector, q, F_T_EE, EE_T_K))
-    return (float(np.abs(pos - T[:3, 3]).max()), float(np.abs(R - T[:3, :3]).max()),
-            float(np.abs(J - J_model).max()))
+    return (float(np.abs(pos - T[:3, 3]).max()), float(np.abs(R - T[:3, :3]).max()), float(np.abs(J - J_model).max()))
 
 
 def check_against_model(model, state) -> np.ndarray:
@@ -115,7 +115,9 @@ def check_against_model(model, state) -> np.ndarray:
     its ``q`` (0.2 mm, 0.002 rad at the torque loop's start) and ignores ``set_ee`` (30 mm)."""
     dp, dr, dj = model_difference(model, state.q, state.F_T_EE, state.EE_T_K)
     if dp > POSITION_TOL_M or dr > ROTATION_TOL or dj > ROTATION_TOL:
-        raise UserError(f"the robot's model differs from Franka's published kinematics (EE position "
-                        f"{dp * 1000:.3g} mm, rotation {dr:.2g}, Jacobian {dj:.2g}): is this a Panda "
-                        f"or an FR3? not starting")
+        raise UserError(
+            f"the robot's model differs from Franka's published kinematics (EE position "
+            f"{dp * 1000:.3g} mm, rotation {dr:.2g}, Jacobian {dj:.2g}): is this a Panda "
+            f"or an FR3? not starting"
+        )
     return np.ascontiguousarray(state.F_T_EE.matrix, dtype=float)

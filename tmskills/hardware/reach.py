@@ -46,6 +46,7 @@ def solve_ik(model, q_seed, position_m, quat_wxyz, F_T_EE, EE_T_K, iterations: i
     """Joint positions that put the EE frame at the pose (damped least squares); returns
     (q, position error m, rotation error rad)."""
     import franky
+
     q = np.array(q_seed, dtype=float)
     Rd = quat_to_mat(np.asarray(quat_wxyz, float))
     err = np.zeros(6)
@@ -67,36 +68,42 @@ class ReachPlan:
 
     q_start: np.ndarray
     times_s: np.ndarray
-    q_path: np.ndarray            # (n, 7) one solve per checked sample
+    q_path: np.ndarray  # (n, 7) one solve per checked sample
     min_manipulability: float
     min_limit_distance_rad: float
 
     def describe(self) -> str:
-        return (f"start q = {np.round(self.q_start, 3).tolist()} rad; {len(self.times_s)} samples "
-                f"checked, closest joint limit {self.min_limit_distance_rad:.3f} rad, "
-                f"lowest manipulability {self.min_manipulability:.3g}")
+        return (
+            f"start q = {np.round(self.q_start, 3).tolist()} rad; {len(self.times_s)} samples "
+            f"checked, closest joint limit {self.min_limit_distance_rad:.3f} rad, "
+            f"lowest manipulability {self.min_manipulability:.3g}"
+        )
 
 
 def check_reach(model, skill: Skill, q_now, F_T_EE, EE_T_K) -> ReachPlan:
     """Solve the skill's poses from the robot's current joints on; :class:`ReachError` if any
     cannot be taken (module docstring)."""
     import franky
+
     skill.check_executable()
-    rows = np.unique(np.append(np.arange(0, len(skill), max(1, round(CHECK_EVERY_S / skill.dt_s))),
-                               len(skill) - 1))
+    rows = np.unique(np.append(np.arange(0, len(skill), max(1, round(CHECK_EVERY_S / skill.dt_s))), len(skill) - 1))
     q, path, manip, margin = np.asarray(q_now, float), [], [], []
     for k in rows:
         q, e_pos, e_rot = solve_ik(model, q, skill.position_m[k], skill.quat[k], F_T_EE, EE_T_K)
         t = skill.time_s[k]
         if e_pos > POSITION_TOLERANCE_M or e_rot > ROTATION_TOLERANCE_RAD:
-            raise ReachError(f"t = {t:.2f} s: the pose {np.round(skill.position_m[k], 3).tolist()} m is "
-                             f"out of the robot's reach (IK left {e_pos * 1000:.1f} mm, "
-                             f"{np.degrees(e_rot):.1f} deg)")
+            raise ReachError(
+                f"t = {t:.2f} s: the pose {np.round(skill.position_m[k], 3).tolist()} m is "
+                f"out of the robot's reach (IK left {e_pos * 1000:.1f} mm, "
+                f"{np.degrees(e_rot):.1f} deg)"
+            )
         distance = np.minimum(q - Q_MIN, Q_MAX - q)
         if distance.min() < LIMIT_MARGIN_RAD:
             j = int(np.argmin(distance))
-            raise ReachError(f"t = {t:.2f} s: joint {j + 1} at {q[j]:.3f} rad, within "
-                             f"{LIMIT_MARGIN_RAD} rad of its limit [{Q_MIN[j]}, {Q_MAX[j]}]")
+            raise ReachError(
+                f"t = {t:.2f} s: joint {j + 1} at {q[j]:.3f} rad, within "
+                f"{LIMIT_MARGIN_RAD} rad of its limit [{Q_MIN[j]}, {Q_MAX[j]}]"
+            )
         J = model.zero_jacobian(franky.Frame.EndEffector, q, F_T_EE, EE_T_K)
         w = float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
         if w < MIN_MANIPULABILITY:
@@ -104,5 +111,10 @@ def check_reach(model, skill: Skill, q_now, F_T_EE, EE_T_K) -> ReachPlan:
         path.append(q.copy())
         manip.append(w)
         margin.append(float(distance.min()))
-    return ReachPlan(q_start=path[0], times_s=skill.time_s[rows], q_path=np.array(path),
-                     min_manipulability=min(manip), min_limit_distance_rad=min(margin))
+    return ReachPlan(
+        q_start=path[0],
+        times_s=skill.time_s[rows],
+        q_path=np.array(path),
+        min_manipulability=min(manip),
+        min_limit_distance_rad=min(margin),
+    )

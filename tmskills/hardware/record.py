@@ -38,7 +38,7 @@ from tmskills.schema import SCHEMA_VERSION
 
 SOURCE = "franka"
 TICKS_DIR = "ticks"
-PLANS_DIR = "plans"          # a collection's planned skills, one CSV per skill id
+PLANS_DIR = "plans"  # a collection's planned skills, one CSV per skill id
 SPLITS = ("train", "val", "test")
 
 
@@ -52,6 +52,7 @@ def ticks_frame(ticks: Ticks) -> pd.DataFrame:
 def _parquet_bytes(frame: pd.DataFrame) -> bytes:
     import pyarrow as pa
     import pyarrow.parquet as pq
+
     sink = pa.BufferOutputStream()
     pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), sink, compression="zstd")
     return sink.getvalue().to_pybytes()
@@ -62,10 +63,20 @@ def check_target(out) -> None:
     _existing(Path(out))
 
 
-def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
-               friction: float = 0.4, source: dict | None = None, plan: dict | None = None,
-               skill_id: str | None = None, rejected: str | None = None,
-               collection: dict | None = None) -> Path:
+def append_run(
+    out,
+    run,
+    skill,
+    *,
+    split: str = "train",
+    surface: str = "robot",
+    friction: float = 0.4,
+    source: dict | None = None,
+    plan: dict | None = None,
+    skill_id: str | None = None,
+    rejected: str | None = None,
+    collection: dict | None = None,
+) -> Path:
     """Add ``run`` (a :class:`tmskills.hardware.franka.RobotRun`) to the record at ``out``;
     ``plan`` identifies the plan it executed (:func:`plan_identity`; None: the
     skill's own meta, without the CSV's hash).
@@ -80,15 +91,28 @@ def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
     index = manifest["n_shards"] if manifest else 0
     skill_id = skill_id or f"{SOURCE}-{index:05d}"
     if plan is None:
-        plan = {"csv": None, "csv_sha256": None, "pattern": skill.meta.get("pattern"),
-                "seed": skill.meta.get("seed"), "surface": skill.meta.get("surface"),
-                "f_d_n": float(skill.force_n), "speed_m_s": skill.meta.get("speed_m_s"),
-                "duration_s": float(skill.duration_s)}
+        plan = {
+            "csv": None,
+            "csv_sha256": None,
+            "pattern": skill.meta.get("pattern"),
+            "seed": skill.meta.get("seed"),
+            "surface": skill.meta.get("surface"),
+            "f_d_n": float(skill.force_n),
+            "speed_m_s": skill.meta.get("speed_m_s"),
+            "duration_s": float(skill.duration_s),
+        }
     seed = plan.get("seed")
-    frame = trace_to_frame(run.trace, skill, skill_id=skill_id, split=split, surface=surface,
-                           friction=friction, pattern=str(skill.meta.get("pattern", "csv")),
-                           seed=int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0)
-    contact_s = 0.0 if rejected else float(run.trace.contact[:run.trace.steps].sum()) * skill.dt_s
+    frame = trace_to_frame(
+        run.trace,
+        skill,
+        skill_id=skill_id,
+        split=split,
+        surface=surface,
+        friction=friction,
+        pattern=str(skill.meta.get("pattern", "csv")),
+        seed=int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0,
+    )
+    contact_s = 0.0 if rejected else float(run.trace.contact[: run.trace.steps].sum()) * skill.dt_s
     if rejected:
         shard = encode_shard(index, [], [], {skill_id: rejected}, 0.0, {})
     else:
@@ -96,11 +120,18 @@ def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
     record = write_shard(out, shard)
     atomic_write_bytes(out / TICKS_DIR / f"run_{index:05d}.parquet", _parquet_bytes(ticks_frame(run.ticks)))
     entry = {
-        "skill_id": skill_id, "split": split, "steps": int(run.trace.steps),
-        "planned_steps": len(skill), "fault": run.fault, "halted_at_s": run.trace.halted_at_s,
-        "timing": run.timing.summary(), "source": source or {}, "plan": plan,
+        "skill_id": skill_id,
+        "split": split,
+        "steps": int(run.trace.steps),
+        "planned_steps": len(skill),
+        "fault": run.fault,
+        "halted_at_s": run.trace.halted_at_s,
+        "timing": run.timing.summary(),
+        "source": source or {},
+        "plan": plan,
         "energy_refused_j": run.trace.energy_refused_j,
-        "peak_force_n": run.info.get("peak_force_n")}
+        "peak_force_n": run.info.get("peak_force_n"),
+    }
     if rejected:
         entry["rejected"] = rejected
     runs = (manifest or {}).get("runs", []) + [entry]
@@ -113,25 +144,43 @@ def append_run(out, run, skill, *, split: str = "train", surface: str = "robot",
     if rejected:
         refused[skill_id] = rejected
     planned = index + 1 if collection is None else int(collection["skills_planned"])
-    head = {} if collection is None else {key: collection[key] for key in
-                                          ("config", "config_hash", "seeds", "versions")}
-    atomic_write_json(out / MANIFEST, {
-        "schema_version": SCHEMA_VERSION, "source": SOURCE, **head, "n_shards": index + 1,
-        "shards_done": list(range(index + 1)), "complete": index + 1 >= planned,
-        "skills_planned": planned, "skills_kept": index + 1 - len(refused),
-        "skills_rejected": refused, "splits": splits,
-        "contact_hours": (manifest or {}).get("contact_hours", 0.0) + contact_s / 3600.0,
-        "shard_sha256": shards, "runs": runs})
+    head = (
+        {} if collection is None else {key: collection[key] for key in ("config", "config_hash", "seeds", "versions")}
+    )
+    atomic_write_json(
+        out / MANIFEST,
+        {
+            "schema_version": SCHEMA_VERSION,
+            "source": SOURCE,
+            **head,
+            "n_shards": index + 1,
+            "shards_done": list(range(index + 1)),
+            "complete": index + 1 >= planned,
+            "skills_planned": planned,
+            "skills_kept": index + 1 - len(refused),
+            "skills_rejected": refused,
+            "splits": splits,
+            "contact_hours": (manifest or {}).get("contact_hours", 0.0) + contact_s / 3600.0,
+            "shard_sha256": shards,
+            "runs": runs,
+        },
+    )
     return out
 
 
 def plan_identity(csv_path, skill) -> dict:
     """What identifies the plan a run executed: the CSV's hash and its planner's meta."""
     meta = skill.meta
-    return {"csv": Path(csv_path).name, "csv_sha256": hashlib.sha256(Path(csv_path).read_bytes()).hexdigest(),
-            "pattern": meta.get("pattern"), "seed": meta.get("seed"), "surface": meta.get("surface"),
-            "f_d_n": float(skill.force_n), "speed_m_s": meta.get("speed_m_s"),
-            "duration_s": float(skill.duration_s)}
+    return {
+        "csv": Path(csv_path).name,
+        "csv_sha256": hashlib.sha256(Path(csv_path).read_bytes()).hexdigest(),
+        "pattern": meta.get("pattern"),
+        "seed": meta.get("seed"),
+        "surface": meta.get("surface"),
+        "f_d_n": float(skill.force_n),
+        "speed_m_s": meta.get("speed_m_s"),
+        "duration_s": float(skill.duration_s),
+    }
 
 
 def run_plans(out) -> list[dict | None]:
@@ -143,19 +192,20 @@ def run_plans(out) -> list[dict | None]:
     plans = [r.get("plan") for r in manifest.get("runs", [])]
     missing = sum(p is None for p in plans)
     if missing:
-        warnings.warn(f"{out}: {missing} of {len(plans)} runs were recorded without their plan "
-                      f"(pattern, seed, f_d, speed, duration, CSV hash); their plan is None",
-                      stacklevel=2)
+        warnings.warn(
+            f"{out}: {missing} of {len(plans)} runs were recorded without their plan "
+            f"(pattern, seed, f_d, speed, duration, CSV hash); their plan is None",
+            stacklevel=2,
+        )
     return plans
 
 
 def _existing(out: Path) -> dict | None:
     """The record's manifest, None for a new record; refuses a folder that is something else."""
     if not (out / MANIFEST).exists():
-        ours = (SHARDS_DIR, TICKS_DIR, PLANS_DIR)     # and hidden files: a lock, a temporary
+        ours = (SHARDS_DIR, TICKS_DIR, PLANS_DIR)  # and hidden files: a lock, a temporary
         if out.exists() and any(p for p in out.iterdir() if p.name not in ours and not p.name.startswith(".")):
-            raise UserError(f"{out} exists and is not a tmskills robot record: record into a new "
-                            f"(or empty) folder")
+            raise UserError(f"{out} exists and is not a tmskills robot record: record into a new (or empty) folder")
         return None
     manifest = read_manifest(out)
     if manifest.get("source") != SOURCE:

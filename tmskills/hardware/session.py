@@ -23,6 +23,7 @@ def connect(host: str, *, simulated: bool, ee_offset_m: float = 0.0):
     pad face, if the EE configured in Desk is not there). Real-time scheduling is enforced on a
     real robot (libfranka refuses without it) and ignored for the simulator on loopback."""
     import franky
+
     config = franky.RealtimeConfig.Ignore if simulated else franky.RealtimeConfig.Enforce
     robot = franky.Robot(host, realtime_config=config)
     if ee_offset_m:
@@ -41,8 +42,9 @@ def plan(robot, skill: Skill) -> ReachPlan:
     return check_reach(robot.model, skill, state.q, state.F_T_EE, state.EE_T_K)
 
 
-def execute(robot, skill: Skill, force, budget: Budget, reach: ReachPlan, *,
-            speed_factor: float = 0.1, **options) -> RobotRun:
+def execute(
+    robot, skill: Skill, force, budget: Budget, reach: ReachPlan, *, speed_factor: float = 0.1, **options
+) -> RobotRun:
     """Move to the start, run the skill in the torque loop, stop safely whatever happens.
 
     SIGTERM and SIGHUP take Ctrl-C's way (:func:`stop_signals`): during the torque loop a safe
@@ -59,10 +61,10 @@ def execute(robot, skill: Skill, force, budget: Budget, reach: ReachPlan, *,
             raise
         try:
             run = FrankaSkillRun(robot, skill, force, budget, q_posture=reach.q_start, **options)
-        except BaseException:             # a signal or an error before the torque loop
+        except BaseException:  # a signal or an error before the torque loop
             safe_stop(robot)
             raise
-        return run.run()                  # its own way out passes safe_stop
+        return run.run()  # its own way out passes safe_stop
 
 
 UDP_TIMEOUT = "UDP receive: Timeout"

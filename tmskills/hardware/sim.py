@@ -47,10 +47,10 @@ import numpy as np
 from tmskills.cell import tool
 from tmskills.errors import UserError
 
-PAD_BELOW_EE_M = 0.03       # pad face below franky-sim's EE frame (its fingertips' TCP)
+PAD_BELOW_EE_M = 0.03  # pad face below franky-sim's EE frame (its fingertips' TCP)
 PAD_NAME = "tmskills_pad"
 BOX_NAME = "tmskills_box"
-SETTLE_STEPS = 500          # physics steps after a motion, for the arm to come to rest
+SETTLE_STEPS = 500  # physics steps after a motion, for the arm to come to rest
 # franky-sim's holding controller (a joint PD) during the settle, with the wrist's damping
 # lowered from franky-sim's 200 to 20 N m s/rad (joints 5-7): at 200 the FR3's light wrist rang
 # at 1 kHz, joint 7 at its 12 N m limit and 0.08 rad/s when the torque loop took over, and
@@ -59,7 +59,7 @@ SETTLE_STEPS = 500          # physics steps after a motion, for the arm to come 
 # 20: 0 N m, 0.003 rad/s, +0.005 ... +0.020 W (docs/franka.md, the start transient). Joint
 # motions keep franky-sim's gains (with these, their first motion often timed out).
 SETTLE_KV = (450.0, 450.0, 350.0, 350.0, 20.0, 20.0, 20.0)
-RESEND_S = 0.005            # a motion's first state is sent again if unanswered this long
+RESEND_S = 0.005  # a motion's first state is sent again if unanswered this long
 
 
 def require_franky():
@@ -68,8 +68,7 @@ def require_franky():
         import franky  # noqa: F401
         import franky_sim  # noqa: F401
     except ImportError as exc:
-        raise UserError(f"the Franka back end needs the [franka] extra: pip install -e '.[franka]' "
-                        f"({exc})") from None
+        raise UserError(f"the Franka back end needs the [franka] extra: pip install -e '.[franka]' ({exc})") from None
 
 
 @dataclass(frozen=True)
@@ -87,8 +86,7 @@ class Box:
     board_drop_m: float | None = None
 
     def contains(self, x: float, y: float) -> bool:
-        return (abs(x - self.centre_xy[0]) <= self.half_size_xy[0]
-                and abs(y - self.centre_xy[1]) <= self.half_size_xy[1])
+        return abs(x - self.centre_xy[0]) <= self.half_size_xy[0] and abs(y - self.centre_xy[1]) <= self.half_size_xy[1]
 
 
 def _add_pad(scene: ET.Element, robot_prefix: str, friction: float) -> None:
@@ -97,38 +95,72 @@ def _add_pad(scene: ET.Element, robot_prefix: str, friction: float) -> None:
     if hand is None:
         raise RuntimeError("franky-sim's scene has no hand body to mount the pad on")
     face = tool.PAD_FACE_FROM_FLANGE_M + PAD_BELOW_EE_M
-    pad = ET.SubElement(hand, "body", name=f"{PAD_NAME}_body",
-                        pos=f"0 0 {face - tool.PAD_HALF_THICKNESS_M}")
-    ET.SubElement(pad, "inertial", pos="0 0 0", mass=str(tool.PAD_MASS_KG),
-                  diaginertia="5e-6 5e-6 1e-5")
-    ET.SubElement(pad, "joint", name=f"{PAD_NAME}_spring", type="slide", axis="0 0 1",
-                  range=f"{-tool.PAD_TRAVEL_M} {tool.PAD_TRAVEL_M}", limited="true",
-                  stiffness=str(tool.PAD_SPRING_N_M), damping=str(tool.PAD_DAMPING_N_S_M))
-    ET.SubElement(pad, "geom", name=PAD_NAME, type="cylinder",
-                  size=f"{tool.PAD_RADIUS_M} {tool.PAD_HALF_THICKNESS_M}",
-                  solref=" ".join(map(str, tool.PAD_SOLREF)), solimp=" ".join(map(str, tool.PAD_SOLIMP)),
-                  priority=str(tool.PAD_PRIORITY), condim=str(tool.PAD_CONDIM),
-                  friction=f"{friction} 0.005 0.0001", rgba="0.1 0.4 0.9 1",
-                  contype="1", conaffinity="1")
+    pad = ET.SubElement(hand, "body", name=f"{PAD_NAME}_body", pos=f"0 0 {face - tool.PAD_HALF_THICKNESS_M}")
+    ET.SubElement(pad, "inertial", pos="0 0 0", mass=str(tool.PAD_MASS_KG), diaginertia="5e-6 5e-6 1e-5")
+    ET.SubElement(
+        pad,
+        "joint",
+        name=f"{PAD_NAME}_spring",
+        type="slide",
+        axis="0 0 1",
+        range=f"{-tool.PAD_TRAVEL_M} {tool.PAD_TRAVEL_M}",
+        limited="true",
+        stiffness=str(tool.PAD_SPRING_N_M),
+        damping=str(tool.PAD_DAMPING_N_S_M),
+    )
+    ET.SubElement(
+        pad,
+        "geom",
+        name=PAD_NAME,
+        type="cylinder",
+        size=f"{tool.PAD_RADIUS_M} {tool.PAD_HALF_THICKNESS_M}",
+        solref=" ".join(map(str, tool.PAD_SOLREF)),
+        solimp=" ".join(map(str, tool.PAD_SOLIMP)),
+        priority=str(tool.PAD_PRIORITY),
+        condim=str(tool.PAD_CONDIM),
+        friction=f"{friction} 0.005 0.0001",
+        rgba="0.1 0.4 0.9 1",
+        contype="1",
+        conaffinity="1",
+    )
     # The pad's own shaft: nothing else of the hand reaches below the fingertips.
-    ET.SubElement(hand, "geom", type="cylinder", size=f"0.012 {PAD_BELOW_EE_M / 2 + 0.01}",
-                  pos=f"0 0 {tool.PAD_FACE_FROM_FLANGE_M + PAD_BELOW_EE_M / 2 - 0.01}",
-                  contype="0", conaffinity="0", rgba="0.5 0.5 0.55 1")
+    ET.SubElement(
+        hand,
+        "geom",
+        type="cylinder",
+        size=f"0.012 {PAD_BELOW_EE_M / 2 + 0.01}",
+        pos=f"0 0 {tool.PAD_FACE_FROM_FLANGE_M + PAD_BELOW_EE_M / 2 - 0.01}",
+        contype="0",
+        conaffinity="0",
+        rgba="0.5 0.5 0.55 1",
+    )
 
 
 def _add_box(worldbody: ET.Element, box: Box) -> None:
     hx, hy = box.half_size_xy
     hz = box.top_z / 2
-    body = ET.SubElement(worldbody, "body", name=f"{BOX_NAME}_body",
-                         pos=f"{box.centre_xy[0]} {box.centre_xy[1]} {hz}")
-    ET.SubElement(body, "geom", name=BOX_NAME, type="box", size=f"{hx} {hy} {hz}",
-                  friction=f"{box.friction} 0.005 0.0001", rgba="0.6 0.55 0.5 1")
+    body = ET.SubElement(worldbody, "body", name=f"{BOX_NAME}_body", pos=f"{box.centre_xy[0]} {box.centre_xy[1]} {hz}")
+    ET.SubElement(
+        body,
+        "geom",
+        name=BOX_NAME,
+        type="box",
+        size=f"{hx} {hy} {hz}",
+        friction=f"{box.friction} 0.005 0.0001",
+        rgba="0.6 0.55 0.5 1",
+    )
     if box.board_drop_m is not None:
         thick = 0.005
-        ET.SubElement(worldbody, "geom", name=f"{BOX_NAME}_board", type="box",
-                      size=f"{hx} {hy + 0.3} {thick}",
-                      pos=f"{box.centre_xy[0]} {box.centre_xy[1]} {box.top_z - box.board_drop_m - thick}",
-                      friction=f"{box.friction} 0.005 0.0001", rgba="0.35 0.3 0.3 1")
+        ET.SubElement(
+            worldbody,
+            "geom",
+            name=f"{BOX_NAME}_board",
+            type="box",
+            size=f"{hx} {hy + 0.3} {thick}",
+            pos=f"{box.centre_xy[0]} {box.centre_xy[1]} {box.top_z - box.board_drop_m - thick}",
+            friction=f"{box.friction} 0.005 0.0001",
+            rgba="0.35 0.3 0.3 1",
+        )
 
 
 class ContactForce:
@@ -144,6 +176,7 @@ class ContactForce:
 
     def __init__(self, pad_geom: int, keep: int = 256):
         import mujoco
+
         self._mujoco = mujoco
         self._pad = pad_geom
         self._keep = keep
@@ -195,8 +228,14 @@ class SimulatedFranka:
     ``lockstep`` chooses how simulated time advances (module docstring).
     """
 
-    def __init__(self, box: Box | None = Box(), *, lockstep: bool = True,
-                 command_timeout_s: float = 1.0, pad_friction: float | None = None):
+    def __init__(
+        self,
+        box: Box | None = Box(),
+        *,
+        lockstep: bool = True,
+        command_timeout_s: float = 1.0,
+        pad_friction: float | None = None,
+    ):
         require_franky()
         self.box = box
         self.lockstep = bool(lockstep)
@@ -205,13 +244,12 @@ class SimulatedFranka:
         self.missed_answers = 0
         self.resent_states = 0
         self.torque_resets = 0
-        self._pace_next = False                 # begin() was called: pace the next motion
-        self._answered_id = -1                  # the last state whose torque was published
+        self._pace_next = False  # begin() was called: pace the next motion
+        self._answered_id = -1  # the last state whose torque was published
         self._answer = threading.Event()
-        self._idle = threading.Event()          # no motion runs, none settles
+        self._idle = threading.Event()  # no motion runs, none settles
         self.steps = 0
-        self._pad_friction = (box.friction if box is not None else 0.4) if pad_friction is None \
-            else pad_friction
+        self._pad_friction = (box.friction if box is not None else 0.4) if pad_friction is None else pad_friction
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._sim = self._server = None
@@ -224,6 +262,7 @@ class SimulatedFranka:
         import mujoco
         from franky_sim import SimulationServer
         from franky_sim.mujoco_simulator import MujocoSimulator
+
         self._sim = MujocoSimulator(enable_visualization=False)
         self._sim.init()
         try:
@@ -300,6 +339,7 @@ class SimulatedFranka:
             _lockstep(self)
         except BaseException as exc:  # keep it for the test or command to report
             import traceback
+
             self.error = exc
             self.error_traceback = traceback.format_exc()
 
@@ -368,13 +408,13 @@ def _lockstep(simulated: SimulatedFranka) -> None:
     motion, in_loop, paced, sent, sent_at = 0, False, False, -1, None
     while not simulated._stop.is_set():
         got = poll()
-        if rs.current_motion_id != motion:      # a motion began (or ended)
+        if rs.current_motion_id != motion:  # a motion began (or ended)
             simulated._idle.clear()
             if motion > 0 and in_loop:
                 _settle(simulated, poll)
             motion, in_loop, sent_at = rs.current_motion_id, False, None
             paced, simulated._pace_next = motion > 0 and simulated._pace_next, False
-        if motion == 0:                         # no motion: states go out unstepped
+        if motion == 0:  # no motion: states go out unstepped
             simulated._idle.set()
             time.sleep(0.001)
             sent = send()
@@ -392,11 +432,10 @@ def _lockstep(simulated: SimulatedFranka) -> None:
                 wait_for_udp()
                 continue
         deadline = time.perf_counter() + simulated.command_timeout_s
-        while not (got and answered(sent)) and time.perf_counter() < deadline \
-                and not simulated._stop.is_set():
+        while not (got and answered(sent)) and time.perf_counter() < deadline and not simulated._stop.is_set():
             wait_for_udp()
             got = poll() or got
-        if rs.current_motion_id != motion:      # the motion's last command: no step for it
+        if rs.current_motion_id != motion:  # the motion's last command: no step for it
             continue
         if not (got and answered(sent)):
             simulated.missed_commands += 1

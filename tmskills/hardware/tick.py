@@ -43,8 +43,9 @@ R_WRENCH = R_TWIST + 6
 R_FCNTR = R_WRENCH + 6
 N_ROW = R_FCNTR + 6
 _POWER, _DRAWN, _INJECTED, _TANK, _FORCE, _CONTACT, _VALVE = (
-    R_TANK + schema.TANK.index(c) for c in ("power_w", "energy_drawn_j", "energy_injected_j",
-                                            "tank_energy_j", "normal_force_n", "contact", "valve"))
+    R_TANK + schema.TANK.index(c)
+    for c in ("power_w", "energy_drawn_j", "energy_injected_j", "tank_energy_j", "normal_force_n", "contact", "valve")
+)
 
 # The run's counters (one float array, so the call takes one argument for all of them).
 C_TICK, C_ROW, C_DRAWN, C_FN_SUM, C_N, C_INJECT, C_PREV_MS, C_MISSED, C_HALTED_TICK = range(9)
@@ -55,7 +56,7 @@ C_LAST_TICK, C_BRAKE_TICKS, C_FORCE_IN_BASE = 9, 10, 11
 C_FORCE_MAX, C_DEPTH_MAX, C_CONTACT_TICK, C_CONTACT_BY = 12, 13, 14, 15
 C_OVER, C_FAULT, C_FAULT_VALUE, C_FAULT_TICK, C_PEAK_N = 16, 17, 18, 19, 20
 N_COUNTERS = 21
-FORCE_TICKS = 3             # ticks in a row above the force limit that make a fault (3 ms)
+FORCE_TICKS = 3  # ticks in a row above the force limit that make a fault (3 ms)
 F_FORCE, F_DEEP, F_SHORT, F_NO_CONTACT = 1, 2, 3, 4
 
 # What robot_tick returns (bits): a period ended (ask the budget), the run is over, and a
@@ -64,8 +65,16 @@ F_FORCE, F_DEEP, F_SHORT, F_NO_CONTACT = 1, 2, 3, 4
 PERIOD_END, DONE, NON_FINITE, FAULT = 1, 2, 4, 8
 
 
-def counters(last_tick: int, brake_ticks: int, force_in_base: bool, *, force_max_n: float = 0.0,
-             depth_max_m: float = 0.0, contact_tick: int = 0, contact_by_tick: int = 0) -> np.ndarray:
+def counters(
+    last_tick: int,
+    brake_ticks: int,
+    force_in_base: bool,
+    *,
+    force_max_n: float = 0.0,
+    depth_max_m: float = 0.0,
+    contact_tick: int = 0,
+    contact_by_tick: int = 0,
+) -> np.ndarray:
     c = np.zeros(N_COUNTERS)
     c[C_PREV_MS], c[C_HALTED_TICK], c[C_FAULT_TICK] = -1.0, -1.0, -1.0
     c[C_LAST_TICK], c[C_BRAKE_TICKS], c[C_FORCE_IN_BASE] = last_tick, brake_ticks, float(force_in_base)
@@ -79,8 +88,29 @@ def _compile(inlined_sources: str):
     enters its cache key (as :func:`ufic._compile_loop` explains for the simulation's loop)."""
 
     @njit(cache=True)
-    def robot_tick(now_ms, q, dq, raw, F_T_EE, ref_pos, ref_quat, ref_twist, f_d, q_posture, bias,
-                   ctrl_max, params, state, work, kin, plant, ctrl, ticks, rows, c):
+    def robot_tick(
+        now_ms,
+        q,
+        dq,
+        raw,
+        F_T_EE,
+        ref_pos,
+        ref_quat,
+        ref_twist,
+        f_d,
+        q_posture,
+        bias,
+        ctrl_max,
+        params,
+        state,
+        work,
+        kin,
+        plant,
+        ctrl,
+        ticks,
+        rows,
+        c,
+    ):
         """One tick of the robot's controller from its joints ``q``, ``dq`` and the force
         source's reading ``raw`` (6: the wrench the tool exerts, base frame if
         ``c[C_FORCE_IN_BASE]`` else tool frame). Writes the torque into ``ctrl``; ``plant``
@@ -103,18 +133,36 @@ def _compile(inlined_sources: str):
         f_n = wrench[2]
         row_ref = min(tick, ref_pos.shape[0] - 1)
         sigma, drawn, _, v_n = ufic.control_tick(
-            J, q, dq, pos, R, f_n, ref_pos[row_ref], ref_quat[row_ref], ref_twist[row_ref], f_d,
-            q_posture, bias, ctrl_max, params, state, work, v, f_cntr, ctrl)
+            J,
+            q,
+            dq,
+            pos,
+            R,
+            f_n,
+            ref_pos[row_ref],
+            ref_quat[row_ref],
+            ref_twist[row_ref],
+            f_d,
+            q_posture,
+            bias,
+            ctrl_max,
+            params,
+            state,
+            work,
+            v,
+            f_cntr,
+            ctrl,
+        )
         out = 0
         total = 0.0
         for i in range(ctrl.shape[0]):
             total += ctrl[i]
-        if not np.isfinite(total):                  # NaN or inf anywhere reaches the sum
+        if not np.isfinite(total):  # NaN or inf anywhere reaches the sum
             return NON_FINITE
         touch = np.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
         if touch > c[C_PEAK_N]:
             c[C_PEAK_N] = touch
-        if tick == 1:                               # row 0: the pose the torque loop starts from
+        if tick == 1:  # row 0: the pose the torque loop starts from
             for i in range(3):
                 rows[0, R_POS + i] = pos[i]
                 for j in range(3):
@@ -136,8 +184,9 @@ def _compile(inlined_sources: str):
             rows[k, _TANK] = state[ufic.S_ENERGY]
             rows[k, _FORCE] = c[C_FN_SUM] / n
             rows[k, _CONTACT] = 1.0 if f_n > params[ufic.P_FCONTACT] else 0.0
-            rows[k, _VALVE] = (tank.valve(state[ufic.S_ENERGY], params[ufic.P_EPS])
-                               if state[ufic.S_HALTED] == 0.0 else 0.0)
+            rows[k, _VALVE] = (
+                tank.valve(state[ufic.S_ENERGY], params[ufic.P_EPS]) if state[ufic.S_HALTED] == 0.0 else 0.0
+            )
             for i in range(3):
                 rows[k, R_POS + i] = pos[i]
                 for j in range(3):
@@ -157,24 +206,20 @@ def _compile(inlined_sources: str):
             c[C_OVER] = 0.0
         if f_d > 0.0 and c[C_DEPTH_MAX] > 0.0:
             surface = ref_pos[min(max(tick, int(c[C_CONTACT_TICK])), ref_pos.shape[0] - 1)]
-            depth = (R[0, 2] * (pos[0] - surface[0]) + R[1, 2] * (pos[1] - surface[1])
-                     + R[2, 2] * (pos[2] - surface[2]))
+            depth = R[0, 2] * (pos[0] - surface[0]) + R[1, 2] * (pos[1] - surface[1]) + R[2, 2] * (pos[2] - surface[2])
             if depth > c[C_DEPTH_MAX]:
                 fault, value = F_DEEP, depth
-            elif (depth < -c[C_DEPTH_MAX] and tick >= c[C_CONTACT_TICK]
-                  and f_n > params[ufic.P_FCONTACT]):
+            elif depth < -c[C_DEPTH_MAX] and tick >= c[C_CONTACT_TICK] and f_n > params[ufic.P_FCONTACT]:
                 fault, value = F_SHORT, depth
-        if f_d > 0.0 and c[C_CONTACT_BY] > 0.0 and tick >= c[C_CONTACT_BY] \
-                and state[ufic.S_TCONTACT] < 0.0:
+        if f_d > 0.0 and c[C_CONTACT_BY] > 0.0 and tick >= c[C_CONTACT_BY] and state[ufic.S_TCONTACT] < 0.0:
             fault, value = F_NO_CONTACT, 0.0
         if fault > 0:
             c[C_FAULT], c[C_FAULT_VALUE], c[C_FAULT_TICK] = fault, value, tick
-            ufic.halt(state)                        # nothing more is paid
+            ufic.halt(state)  # nothing more is paid
             for i in range(ctrl.shape[0]):
                 ctrl[i] = 0.0
             return out | FAULT | DONE
-        if tick >= c[C_LAST_TICK] or (c[C_HALTED_TICK] >= 0.0
-                                      and tick - c[C_HALTED_TICK] >= c[C_BRAKE_TICKS]):
+        if tick >= c[C_LAST_TICK] or (c[C_HALTED_TICK] >= 0.0 and tick - c[C_HALTED_TICK] >= c[C_BRAKE_TICKS]):
             out |= DONE
         inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
         return out

@@ -10,5 +10,4 @@ from tmskills.learn.model import receptive_field
 from tmskills.learn.train import TrainConfig, TrainResult, train
 from tmskills.schema import energy_from_power
 
-__all__ = ["EnergyEstimator", "TrainConfig", "TrainResult", "energy_from_power",
-           "receptive_field", "train"]
+__all__ = ["EnergyEstimator", "TrainConfig", "TrainResult", "energy_from_power", "receptive_field", "train"]

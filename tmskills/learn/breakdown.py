@@ -29,12 +29,20 @@ def step_errors(estimator: EnergyEstimator, df: pd.DataFrame) -> pd.DataFrame:
     pred = estimator.predict_power_frame(df)
     t = df["t_s"].to_numpy(float)
     t_end = df.groupby("skill_id", sort=False, observed=True)["t_s"].transform("max").to_numpy()
-    phase = np.select([t < APPROACH_S, t < APPROACH_S + RAMP_S, t_end - t < RAMP_S],
-                      PHASES[:2] + PHASES[3:], default=PHASES[2])
-    return pd.DataFrame({"skill_id": df["skill_id"].astype(str).to_numpy(),
-                         "pattern": df["pattern"].astype(str).to_numpy(), "t_s": t,
-                         "to_end_s": t_end - t, "phase": phase,
-                         "power_w": df["power_w"].to_numpy(float), "pred_w": pred.to_numpy()})
+    phase = np.select(
+        [t < APPROACH_S, t < APPROACH_S + RAMP_S, t_end - t < RAMP_S], PHASES[:2] + PHASES[3:], default=PHASES[2]
+    )
+    return pd.DataFrame(
+        {
+            "skill_id": df["skill_id"].astype(str).to_numpy(),
+            "pattern": df["pattern"].astype(str).to_numpy(),
+            "t_s": t,
+            "to_end_s": t_end - t,
+            "phase": phase,
+            "power_w": df["power_w"].to_numpy(float),
+            "pred_w": pred.to_numpy(),
+        }
+    )
 
 
 def phase_table(steps: pd.DataFrame) -> pd.DataFrame:
@@ -45,12 +53,16 @@ def phase_table(steps: pd.DataFrame) -> pd.DataFrame:
     for name in PHASES:
         sel = steps["phase"] == name
         active = sel & (steps["power_w"].abs() >= ACTIVE_THRESHOLD_W)
-        rows.append({"phase": name, "steps_pct": 100 * sel.mean(),
-                     "energy_pct": 100 * steps.loc[sel, "power_w"].abs().sum() / energy,
-                     "abs_error_pct": 100 * err[sel].abs().sum() / err.abs().sum(),
-                     "bias_pct_of_energy": 100 * err[sel].sum() / energy,
-                     "mape_active": 100 * float((err[active].abs()
-                                                 / steps.loc[active, "power_w"].abs()).mean())})
+        rows.append(
+            {
+                "phase": name,
+                "steps_pct": 100 * sel.mean(),
+                "energy_pct": 100 * steps.loc[sel, "power_w"].abs().sum() / energy,
+                "abs_error_pct": 100 * err[sel].abs().sum() / err.abs().sum(),
+                "bias_pct_of_energy": 100 * err[sel].sum() / energy,
+                "mape_active": 100 * float((err[active].abs() / steps.loc[active, "power_w"].abs()).mean()),
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -62,10 +74,9 @@ def plot_breakdown(steps: pd.DataFrame, skills: pd.DataFrame, path, title: str =
     fig = Figure(figsize=(12, 3.6), layout="constrained")
     ax_t, ax_p, ax_s = fig.subplots(1, 3)
     err = (steps["pred_w"] - steps["power_w"]).abs()
-    by_t = pd.DataFrame({"t": (steps["t_s"] // 0.1) * 0.1, "err": err,
-                         "p": steps["power_w"].abs()}).groupby("t")
+    by_t = pd.DataFrame({"t": (steps["t_s"] // 0.1) * 0.1, "err": err, "p": steps["power_w"].abs()}).groupby("t")
     n = by_t.size()
-    keep = n >= 0.2 * n.max()       # bins that most skills reach
+    keep = n >= 0.2 * n.max()  # bins that most skills reach
     ax_t.plot(by_t["p"].mean()[keep], label="mean |P| (label)")
     ax_t.plot(by_t["err"].mean()[keep], label="mean |error|")
     for x in (APPROACH_S, APPROACH_S + RAMP_S):
@@ -77,10 +88,8 @@ def plot_breakdown(steps: pd.DataFrame, skills: pd.DataFrame, path, title: str =
     level = pd.cut(steps["power_w"].abs(), edges, right=False)
     rel = (100 * err / steps["power_w"].abs()).groupby(level, observed=True).mean()
     ax_p.bar(range(len(rel)), rel.to_numpy())
-    ax_p.set_xticks(range(len(rel)), [f"{iv.left:g}–{iv.right:g}" for iv in rel.index],
-                    fontsize=7)
-    ax_p.set(xlabel="|P| of the label (W)", ylabel="mean |error| / |P| (%)",
-             title="by power level (active steps)")
+    ax_p.set_xticks(range(len(rel)), [f"{iv.left:g}–{iv.right:g}" for iv in rel.index], fontsize=7)
+    ax_p.set(xlabel="|P| of the label (W)", ylabel="mean |error| / |P| (%)", title="by power level (active steps)")
 
     patterns = sorted(skills["pattern"].unique())
     ax_s.boxplot([skills.loc[skills["pattern"] == p, "mape_sum"] for p in patterns])

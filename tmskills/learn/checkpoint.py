@@ -38,7 +38,7 @@ from tmskills.learn.scaling import _MIN_STD, MIN_SHIFTED_W, POWER_SHIFT_W, Scale
 from tmskills.limits import check_range
 from tmskills.settings import check_value, in_file
 
-SCHEMA_VERSION = 3   # 2: content_sha256; 3: one hash of the weights, inside content_sha256
+SCHEMA_VERSION = 3  # 2: content_sha256; 3: one hash of the weights, inside content_sha256
 REQUIRED = ("model_config", "state_dict", "scaler", "features", "static_inputs", "dt_s")
 
 
@@ -54,9 +54,16 @@ def model_file(run_or_file) -> Path:
     return path
 
 
-def make_checkpoint(model_config: ModelConfig, state_dict: dict, scaler: Scaler,
-                    static_inputs, dt_s: float, manifest_hash: str | None = None,
-                    train_config: dict | None = None, finetune: dict | None = None) -> dict:
+def make_checkpoint(
+    model_config: ModelConfig,
+    state_dict: dict,
+    scaler: Scaler,
+    static_inputs,
+    dt_s: float,
+    manifest_hash: str | None = None,
+    train_config: dict | None = None,
+    finetune: dict | None = None,
+) -> dict:
     """The dictionary ``model.pt`` holds (plain types and tensors only: loads weights-only).
 
     ``finetune``: a fine-tuned model's provenance (the base model, the data, the skills; written
@@ -119,24 +126,29 @@ def load_checkpoint(path) -> dict:
         ckpt = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
     except Exception as exc:  # whatever the bytes are, they are no checkpoint: not a bug of ours
         # The error's kind only: torch's text is about pickles and flags, not this file.
-        raise UserError(f"{path}: not a readable tmskills estimator checkpoint "
-                        f"(torch.load: {type(exc).__name__})") from None
+        raise UserError(
+            f"{path}: not a readable tmskills estimator checkpoint (torch.load: {type(exc).__name__})"
+        ) from None
     if not isinstance(ckpt, dict) or "schema_version" not in ckpt:
         raise UserError(f"{path}: not a tmskills estimator checkpoint")
     if ckpt["schema_version"] != SCHEMA_VERSION:
         raise UserError(
             f"{path}: checkpoint schema version {ckpt['schema_version']} (written by tmskills "
             f"{ckpt.get('tmskills_version', '?')}), but tmskills {tmskills.__version__} reads "
-            f"schema version {SCHEMA_VERSION}; retrain with `tmskills train`")
+            f"schema version {SCHEMA_VERSION}; retrain with `tmskills train`"
+        )
     missing = [k for k in (*REQUIRED, "content_sha256") if k not in ckpt]
     if missing:
         raise UserError(f"{path}: checkpoint lacks {missing}; it is damaged or not from tmskills train")
     if not isinstance(ckpt["state_dict"], dict) or not all(
-            isinstance(v, torch.Tensor) for v in ckpt["state_dict"].values()):
+        isinstance(v, torch.Tensor) for v in ckpt["state_dict"].values()
+    ):
         raise UserError(f"{path}: checkpoint weights are not a dictionary of tensors")
     if content_digest(ckpt) != ckpt["content_sha256"]:
-        raise UserError(f"{path}: checksum mismatch: the checkpoint was altered or damaged "
-                        f"after it was written; retrain or restore it")
+        raise UserError(
+            f"{path}: checksum mismatch: the checkpoint was altered or damaged "
+            f"after it was written; retrain or restore it"
+        )
     bad = [k for k, v in ckpt["state_dict"].items() if v.is_floating_point() and not torch.isfinite(v).all()]
     if bad:
         raise UserError(f"{path}: non-finite weights in {bad[:3]}; the training diverged")
@@ -145,20 +157,28 @@ def load_checkpoint(path) -> dict:
     if list(ckpt["features"]) != list(FEATURES):
         raise UserError(
             f"{path}: checkpoint was trained on input features {list(ckpt['features'])}, "
-            f"but this code computes {list(FEATURES)}; retrain with `tmskills train`")
+            f"but this code computes {list(FEATURES)}; retrain with `tmskills train`"
+        )
     static = list(ckpt["static_inputs"])
     if static not in ([STATIC[0]], list(STATIC)):
-        raise UserError(f"{path}: unknown time-invariant inputs {static}; expected "
-                        f"{[STATIC[0]]} or {list(STATIC)}")
+        raise UserError(f"{path}: unknown time-invariant inputs {static}; expected {[STATIC[0]]} or {list(STATIC)}")
     with in_file(path):
         _check_scaler(ckpt)
     return ckpt
 
 
 # The type of every plain field (a checkpoint passes its checksum when it was forged whole).
-FIELD_TYPES = {"model_config": dict, "scaler": dict, "features": list, "static_inputs": list,
-               "dt_s": float, "manifest_hash": str | None, "train_config": dict | None,
-               "calibration": dict | None, "finetune": dict | None}
+FIELD_TYPES = {
+    "model_config": dict,
+    "scaler": dict,
+    "features": list,
+    "static_inputs": list,
+    "dt_s": float,
+    "manifest_hash": str | None,
+    "train_config": dict | None,
+    "calibration": dict | None,
+    "finetune": dict | None,
+}
 
 
 def _check_fields(ckpt: dict) -> None:
@@ -188,20 +208,28 @@ def _check_scaler(ckpt: dict) -> None:
         raise UserError(f"checkpoint scaler does not fit this code ({exc})") from None
     for name, count in (("feature", len(ckpt["features"])), ("static", len(ckpt["static_inputs"]))):
         if len(getattr(scaler, f"{name}_mean")) != count:
-            raise UserError(f"checkpoint scaler has {len(getattr(scaler, f'{name}_mean'))} {name} "
-                            f"statistics for {count} inputs")
-    bounds = {"feature_mean": (-INPUT_LIMIT, INPUT_LIMIT), "feature_std": (_MIN_STD, INPUT_LIMIT),
-              "static_mean": (-INPUT_LIMIT, INPUT_LIMIT), "static_std": (_MIN_STD, INPUT_LIMIT),
-              "label_mean": LABEL_LOG, "label_std": (_MIN_STD, (LABEL_LOG[1] - LABEL_LOG[0]) / 2)}
+            raise UserError(
+                f"checkpoint scaler has {len(getattr(scaler, f'{name}_mean'))} {name} statistics for {count} inputs"
+            )
+    bounds = {
+        "feature_mean": (-INPUT_LIMIT, INPUT_LIMIT),
+        "feature_std": (_MIN_STD, INPUT_LIMIT),
+        "static_mean": (-INPUT_LIMIT, INPUT_LIMIT),
+        "static_std": (_MIN_STD, INPUT_LIMIT),
+        "label_mean": LABEL_LOG,
+        "label_std": (_MIN_STD, (LABEL_LOG[1] - LABEL_LOG[0]) / 2),
+    }
     for name, (low, high) in bounds.items():
         values = getattr(scaler, name)
         values = values if isinstance(values, list) else [values]
         for i, v in enumerate(values):
             if not low <= v <= high:
                 where = f"[{i}]" if len(values) > 1 else ""
-                raise UserError(f"checkpoint field scaler.{name}{where} is {v:g}, outside the "
-                                f"{low:g} ... {high:g} any training fits; the checkpoint was edited "
-                                f"or damaged (retrain, or restore it)")
+                raise UserError(
+                    f"checkpoint field scaler.{name}{where} is {v:g}, outside the "
+                    f"{low:g} ... {high:g} any training fits; the checkpoint was edited "
+                    f"or damaged (retrain, or restore it)"
+                )
 
 
 # ---------------------------------------------------------------- the optional calibration field
@@ -218,8 +246,10 @@ def read_calibration(path) -> dict | None:
     if calibration is None:
         return None
     if calibration.get("weights_sha256") != weights_digest(ckpt["state_dict"]):
-        raise UserError(f"{path}: the calibration was computed for other weights (the model was "
-                        f"retrained or fine-tuned since); run `tmskills calibrate` again")
+        raise UserError(
+            f"{path}: the calibration was computed for other weights (the model was "
+            f"retrained or fine-tuned since); run `tmskills calibrate` again"
+        )
     return dict(calibration)
 
 

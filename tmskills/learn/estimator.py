@@ -41,8 +41,15 @@ class EnergyEstimator:
     once: change ``model`` in place after construction and build a new estimator.
     """
 
-    def __init__(self, model: PowerNet, scaler: Scaler, static_inputs, dt_s: float = CONTROL_PERIOD_S,
-                 info: dict | None = None, precision: str = "float32"):
+    def __init__(
+        self,
+        model: PowerNet,
+        scaler: Scaler,
+        static_inputs,
+        dt_s: float = CONTROL_PERIOD_S,
+        info: dict | None = None,
+        precision: str = "float32",
+    ):
         if precision not in ("float32", "bfloat16"):
             raise UserError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
         self.model = model.eval()
@@ -57,8 +64,7 @@ class EnergyEstimator:
         self.precision = precision
 
     @classmethod
-    def load(cls, path, device: str | torch.device = "cpu", precision: str = "float32"
-             ) -> EnergyEstimator:
+    def load(cls, path, device: str | torch.device = "cpu", precision: str = "float32") -> EnergyEstimator:
         """Rebuild from ``model.pt``; :class:`UserError` for a damaged or incompatible checkpoint."""
         ckpt = load_checkpoint(path)
         try:
@@ -69,16 +75,29 @@ class EnergyEstimator:
         except (TypeError, KeyError, RuntimeError) as exc:  # fields or shapes do not fit the code
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise UserError(f"{path}: the checkpoint does not fit this model code ({first})") from None
-        info = {"manifest_hash": ckpt.get("manifest_hash"), "train_config": ckpt.get("train_config"),
-                "tmskills_version": ckpt.get("tmskills_version")}
+        info = {
+            "manifest_hash": ckpt.get("manifest_hash"),
+            "train_config": ckpt.get("train_config"),
+            "tmskills_version": ckpt.get("tmskills_version"),
+        }
         if ckpt.get("finetune") is not None:
             info["finetune"] = ckpt["finetune"]
         return cls(model.to(device), scaler, ckpt["static_inputs"], ckpt["dt_s"], info, precision)
 
     def save(self, path) -> None:
-        save_checkpoint(path, make_checkpoint(
-            self.model.cfg, self.model.state_dict(), self.scaler, self.static_inputs, self.dt_s,
-            self.info.get("manifest_hash"), self.info.get("train_config"), self.info.get("finetune")))
+        save_checkpoint(
+            path,
+            make_checkpoint(
+                self.model.cfg,
+                self.model.state_dict(),
+                self.scaler,
+                self.static_inputs,
+                self.dt_s,
+                self.info.get("manifest_hash"),
+                self.info.get("train_config"),
+                self.info.get("finetune"),
+            ),
+        )
 
     @property
     def device(self) -> torch.device:
@@ -95,8 +114,7 @@ class EnergyEstimator:
         """(E(t) in J with E(0) = 0, total J) for a skill; (list of E(t), (K,) totals) for a list."""
         single = isinstance(skills, Skill)
         skills = [skills] if single else skills
-        energy = [energy_from_power(p, s.time_s)
-                  for p, s in zip(self.predict_power(skills, batch_size), skills)]
+        energy = [energy_from_power(p, s.time_s) for p, s in zip(self.predict_power(skills, batch_size), skills)]
         totals = np.array([e[-1] for e in energy])
         return (energy[0], float(totals[0])) if single else (energy, totals)
 
@@ -120,21 +138,22 @@ class EnergyEstimator:
         model, dtype = self._inference_model, self._dtype
         with torch.inference_mode():
             for start in range(0, len(order), batch_size):
-                idx = order[start:start + batch_size]
+                idx = order[start : start + batch_size]
                 x = np.zeros((len(idx), len(arrays[idx[0]]), len(self.scaler.feature_mean)), np.float32)
-                for row, i in enumerate(idx):   # longest first: pad each skill at its end
-                    x[row, :len(arrays[i])] = self.scaler.features(arrays[i].features)
+                for row, i in enumerate(idx):  # longest first: pad each skill at its end
+                    x[row, : len(arrays[i])] = self.scaler.features(arrays[i].features)
                 s = np.stack([self.scaler.static(arrays[i].static) for i in idx])
-                z = model(torch.from_numpy(x).to(self.device, dtype),
-                          torch.from_numpy(s).to(self.device, dtype))
+                z = model(torch.from_numpy(x).to(self.device, dtype), torch.from_numpy(s).to(self.device, dtype))
                 power = self.scaler.decode(z.double()).cpu().numpy()
                 for row, i in enumerate(idx):
-                    out[i] = power[row, :len(arrays[i])]
+                    out[i] = power[row, : len(arrays[i])]
         return out
 
     def _check_rate(self, a: SkillArrays) -> None:
         if len(a) > 1:
             dt = float(np.median(np.diff(a.time_s)))
             if abs(dt - self.dt_s) > 1e-3 * self.dt_s:
-                raise UserError(f"skill {a.skill_id!r} is sampled every {dt:g} s, but the "
-                                f"estimator was trained at {self.dt_s:g} s; resample it")
+                raise UserError(
+                    f"skill {a.skill_id!r} is sampled every {dt:g} s, but the "
+                    f"estimator was trained at {self.dt_s:g} s; resample it"
+                )

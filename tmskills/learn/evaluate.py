@@ -48,9 +48,11 @@ ZERO_SHOT = ("planar", "inclined", "planar_hfield", "inclined_hfield")
 SETS = {"test": ("curved", "test"), **{name: (name, "zeroshot") for name in ZERO_SHOT}}
 METRICS = ("mse_w2", "mse_encoded", "mape", "mape_active", "mape_sum")
 # The paper's figures (%), for the column beside ours.
-PAPER = {"test": {"model": {"mape": 7.93, "mape_sum": 2.28}, "expert": {"mape_sum": 116.0}},
-         "planar": {"model": {"mape": 14.98, "mape_sum": 11.57}},
-         "inclined": {"model": {"mape": 11.48, "mape_sum": 9.53}}}
+PAPER = {
+    "test": {"model": {"mape": 7.93, "mape_sum": 2.28}, "expert": {"mape_sum": 116.0}},
+    "planar": {"model": {"mape": 14.98, "mape_sum": 11.57}},
+    "inclined": {"model": {"mape": 11.48, "mape_sum": 9.53}},
+}
 
 
 def load_estimator(path) -> EnergyEstimator:
@@ -129,34 +131,52 @@ def per_skill(estimator: EnergyEstimator, df: pd.DataFrame) -> pd.DataFrame:
     pred = estimator.predict_power_frame(df)
     bad = df.loc[~np.isfinite(pred.to_numpy(float)), "skill_id"].unique()
     if len(bad):  # no table of nulls: a model that cannot predict these skills is refused
-        raise UserError(f"the model predicts NaN or inf power for {len(bad)} skill(s) (e.g. "
-                        f"{', '.join(map(str, bad[:3]))}); its weights or scaler are unusable")
+        raise UserError(
+            f"the model predicts NaN or inf power for {len(bad)} skill(s) (e.g. "
+            f"{', '.join(map(str, bad[:3]))}); its weights or scaler are unusable"
+        )
     out = []
     for skill_id, rows in df.groupby("skill_id", sort=False, observed=True):
         rows = rows.sort_values("t_s", kind="stable")
         skill = skill_of_rows(rows)
-        m = skill_metrics(pred.loc[rows.index].to_numpy(), rows["power_w"].to_numpy(float),
-                          skill.time_s, estimator.scaler)
+        m = skill_metrics(
+            pred.loc[rows.index].to_numpy(), rows["power_w"].to_numpy(float), skill.time_s, estimator.scaler
+        )
         expert_j = expert_energy_j(skill, float(rows["friction"].iloc[0]))
-        out.append({"skill_id": str(skill_id), "surface": rows["surface"].iloc[0],
-                    "friction": float(rows["friction"].iloc[0]), "pattern": rows["pattern"].iloc[0],
-                    "n_steps": len(rows), **m, "energy_expert_j": expert_j,
-                    "expert_mape_sum": mape_sum_pct(expert_j, m["energy_true_j"])})
+        out.append(
+            {
+                "skill_id": str(skill_id),
+                "surface": rows["surface"].iloc[0],
+                "friction": float(rows["friction"].iloc[0]),
+                "pattern": rows["pattern"].iloc[0],
+                "n_steps": len(rows),
+                **m,
+                "energy_expert_j": expert_j,
+                "expert_mape_sum": mape_sum_pct(expert_j, m["energy_true_j"]),
+            }
+        )
     return pd.DataFrame(out)
 
 
 def summarise(skills: pd.DataFrame) -> dict:
     """``{"model": {metric: {"mean", "std"}}, "expert": {"mape_sum": ...}, "n_skills": N}``."""
-    return {"model": {k: mean_std(skills[k]) for k in METRICS},
-            "expert": {"mape_sum": mean_std(skills["expert_mape_sum"])},
-            "n_skills": int(len(skills))}
+    return {
+        "model": {k: mean_std(skills[k]) for k in METRICS},
+        "expert": {"mape_sum": mean_std(skills["expert_mape_sum"])},
+        "n_skills": int(len(skills)),
+    }
 
 
-def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
-             baselines: dict[str, EnergyEstimator] | None = None,
-             friction_model: EnergyEstimator | None = None, finetune_k: int = 0,
-             finetune_config: FinetuneConfig | None = None,
-             finetune_on_train: bool = True) -> tuple[dict, pd.DataFrame]:
+def evaluate(
+    estimator: EnergyEstimator,
+    df: pd.DataFrame,
+    *,
+    baselines: dict[str, EnergyEstimator] | None = None,
+    friction_model: EnergyEstimator | None = None,
+    finetune_k: int = 0,
+    finetune_config: FinetuneConfig | None = None,
+    finetune_on_train: bool = True,
+) -> tuple[dict, pd.DataFrame]:
     """All results (the JSON object) and every per-skill row behind them (the CSV).
 
     ``finetune_on_train``: fine-tune a set of the data's own test split on its surface's train
@@ -164,13 +184,17 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
     collection's train skills are what the model was trained on)."""
     bad = df.loc[~np.isfinite(df["power_w"].to_numpy(float)), "skill_id"].unique()
     if len(bad):  # a skill without a label cannot be scored, and must not vanish from the count
-        raise UserError(f"{len(bad)} skill(s) have NaN or inf power labels (e.g. "
-                        f"{', '.join(map(str, bad[:3]))}); the dataset is damaged")
+        raise UserError(
+            f"{len(bad)} skill(s) have NaN or inf power labels (e.g. "
+            f"{', '.join(map(str, bad[:3]))}); the dataset is damaged"
+        )
     curved = df[(df["surface"] == "curved") & (df["split"] == "test")]
     if friction_model is not None and not (set(curved["friction"].round(6)) - {MAIN_FRICTION}):
-        raise UserError("--friction-model is scored on the curved test skills repeated at another "
-                        "friction, and the data has none (a robot record holds one friction): "
-                        "drop --friction-model, or give a dataset with friction repeats")
+        raise UserError(
+            "--friction-model is scored on the curved test skills repeated at another "
+            "friction, and the data has none (a robot record holds one friction): "
+            "drop --friction-model, or give a dataset with friction repeats"
+        )
     results: dict = {"paper": PAPER, "model_kind": estimator.model.cfg.kind}
     rows = []
 
@@ -181,10 +205,13 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
 
     extra = dataset_sets(df)
     if extra:
-        results["sets"] = {name: {"surface": surface, "split": split, "friction": mu}
-                           for name, (surface, split, mu) in extra.items()}
-    named = {**{name: select(df, name) for name in SETS},
-             **{name: _rows_of(df, *where) for name, where in extra.items()}}
+        results["sets"] = {
+            name: {"surface": surface, "split": split, "friction": mu} for name, (surface, split, mu) in extra.items()
+        }
+    named = {
+        **{name: select(df, name) for name in SETS},
+        **{name: _rows_of(df, *where) for name, where in extra.items()},
+    }
     for name, sub in named.items():
         if sub.empty:
             continue
@@ -192,11 +219,17 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
         for kind, est in (baselines or {}).items():
             results[name][kind] = score(est, sub, name, kind)["model"]
     if not rows:
-        present = ", ".join(f"{k} {v}" for k, v in df.drop_duplicates("skill_id")["split"]
-                            .value_counts().sort_index().items()) or "none"
-        raise UserError(f"nothing to score: the data has no 'test' or 'zeroshot' skills (skills "
-                        f"by split: {present}); evaluation never scores the splits a model trains "
-                        f"on: record or collect test skills")
+        present = (
+            ", ".join(
+                f"{k} {v}" for k, v in df.drop_duplicates("skill_id")["split"].value_counts().sort_index().items()
+            )
+            or "none"
+        )
+        raise UserError(
+            f"nothing to score: the data has no 'test' or 'zeroshot' skills (skills "
+            f"by split: {present}); evaluation never scores the splits a model trains "
+            f"on: record or collect test skills"
+        )
 
     for mu in sorted(set(curved["friction"].round(6)) - {MAIN_FRICTION}):
         sub = select(df, "test", mu)
@@ -206,8 +239,7 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
         results.setdefault("friction", {})[f"{mu:g}"] = entry
     if friction_model is not None and "test" in results:
         # The friction model at the main mu too, so its cost at mu = 0.4 is visible.
-        results["test"]["friction_model"] = score(friction_model, select(df, "test"), "test",
-                                                  "friction_model")["model"]
+        results["test"]["friction_model"] = score(friction_model, select(df, "test"), "test", "friction_model")["model"]
 
     if finetune_k:
         tunable = [(name, select(df, name), None, "") for name in ZERO_SHOT]
@@ -220,8 +252,10 @@ def evaluate(estimator: EnergyEstimator, df: pd.DataFrame, *,
             tunable.append((name, named[name], pool, f"'train' skills on {surface} at μ = {mu:g}"))
         tunable = [t for t in tunable if not t[1].empty]
         if not tunable:
-            raise UserError(f"--finetune {finetune_k}: the data has no zero-shot surface and no "
-                            f"test split besides the training surface's to fine-tune for")
+            raise UserError(
+                f"--finetune {finetune_k}: the data has no zero-shot surface and no "
+                f"test split besides the training surface's to fine-tune for"
+            )
         for name, sub, pool, what in tunable:
             if pool is None:
                 used = pick_skills(sub, finetune_k)
@@ -245,12 +279,12 @@ def _scaled(estimator: EnergyEstimator, fit: pd.DataFrame, pretrained: pd.DataFr
     the pretrained budgets on the others (``pretrained``, their per-skill rows) times it."""
     fitted = per_skill(estimator, fit)
     scale = float(fitted["energy_true_j"].sum() / fitted["energy_pred_j"].sum())
-    errors = [mape_sum_pct(scale * p, t)
-              for p, t in zip(pretrained["energy_pred_j"], pretrained["energy_true_j"])]
+    errors = [mape_sum_pct(scale * p, t) for p, t in zip(pretrained["energy_pred_j"], pretrained["energy_true_j"])]
     return scale, {"mape_sum": mean_std(errors)}
 
 
 # ---------------------------------------------------------------------------- output
+
 
 def _cell(stat: dict | None, digits: int = 2) -> str:
     if not stat or stat.get("mean") is None or not math.isfinite(stat["mean"]):
@@ -262,13 +296,16 @@ def _paper(value) -> str:
     return "–" if value is None else f"{value:g}"
 
 
-HEADER = ("| set | estimator | skills | MSE (W²) | MSE (encoded) | MAPE of P+3 (%) | "
-          "MAPE, abs(P) ≥ 0.05 W (%) | MAPE_sum (%) | paper MAPE (%) | paper MAPE_sum (%) |\n"
-          "|---|---|---|---|---|---|---|---|---|---|")
+HEADER = (
+    "| set | estimator | skills | MSE (W²) | MSE (encoded) | MAPE of P+3 (%) | "
+    "MAPE, abs(P) ≥ 0.05 W (%) | MAPE_sum (%) | paper MAPE (%) | paper MAPE_sum (%) |\n"
+    "|---|---|---|---|---|---|---|---|---|---|"
+)
 
 
-def _rows(set_label: str, entry: dict, paper: dict, models: list[str],
-          paper_row: str = "model", labels: dict | None = None) -> list[str]:
+def _rows(
+    set_label: str, entry: dict, paper: dict, models: list[str], paper_row: str = "model", labels: dict | None = None
+) -> list[str]:
     lines = []
     for name in models:
         m = entry.get(name)
@@ -276,13 +313,17 @@ def _rows(set_label: str, entry: dict, paper: dict, models: list[str],
             continue
         p = paper.get("model", {}) if name == paper_row else {}
         label = (labels or {}).get(name, name)
-        lines.append(f"| {set_label} | {label} | {entry['n_skills']} | {_cell(m.get('mse_w2'), 4)} | "
-                     f"{_cell(m.get('mse_encoded'), 3)} | {_cell(m.get('mape'))} | "
-                     f"{_cell(m.get('mape_active'))} | {_cell(m.get('mape_sum'))} | "
-                     f"{_paper(p.get('mape'))} | {_paper(p.get('mape_sum'))} |")
-    lines.append(f"| {set_label} | expert μ‖f_d‖‖ẋ_d‖ | {entry['n_skills']} | – | – | – | – | "
-                 f"{_cell(entry['expert']['mape_sum'])} | – | "
-                 f"{_paper(paper.get('expert', {}).get('mape_sum'))} |")
+        lines.append(
+            f"| {set_label} | {label} | {entry['n_skills']} | {_cell(m.get('mse_w2'), 4)} | "
+            f"{_cell(m.get('mse_encoded'), 3)} | {_cell(m.get('mape'))} | "
+            f"{_cell(m.get('mape_active'))} | {_cell(m.get('mape_sum'))} | "
+            f"{_paper(p.get('mape'))} | {_paper(p.get('mape_sum'))} |"
+        )
+    lines.append(
+        f"| {set_label} | expert μ‖f_d‖‖ẋ_d‖ | {entry['n_skills']} | – | – | – | – | "
+        f"{_cell(entry['expert']['mape_sum'])} | – | "
+        f"{_paper(paper.get('expert', {}).get('mape_sum'))} |"
+    )
     return lines
 
 
@@ -295,8 +336,13 @@ def markdown_tables(results: dict) -> str:
     paper = results.get("paper", PAPER)
     out = [f"Estimator `model`: {results.get('model_kind', '?')}; mean ± std over skills.", ""]
     if "test" in results:
-        out += ["### Table 1 — curved surface, test split, μ = 0.4", "", HEADER,
-                *_rows("test", results["test"], paper["test"], _models(results["test"])), ""]
+        out += [
+            "### Table 1 — curved surface, test split, μ = 0.4",
+            "",
+            HEADER,
+            *_rows("test", results["test"], paper["test"], _models(results["test"])),
+            "",
+        ]
     zs = [n for n in ZERO_SHOT if n in results]
     if zs:
         out += ["### Table 2 — zero-shot transfer, μ = 0.4", "", HEADER]
@@ -317,18 +363,30 @@ def markdown_tables(results: dict) -> str:
         out.append("")
     if "finetuned" in results:
         k = next(iter(results["finetuned"].values()))["k"]
-        out += [f"### Table 2 after fine-tuning the decoder on K = {k} skills (evaluated on the rest)",
-                "", HEADER]
+        out += [f"### Table 2 after fine-tuning the decoder on K = {k} skills (evaluated on the rest)", "", HEADER]
         for n, entry in results["finetuned"].items():
-            out += _rows(n, entry, paper.get(n, {}), ["pretrained", "model", "scaled"],
-                         paper_row="pretrained",
-                         labels={"model": "fine-tuned",
-                                 "scaled": f"pretrained × {entry.get('scale', float('nan')):.3f} (fitted on the K)"})
-        out += ["", "(`pretrained`: the same skills before fine-tuning; the paper's zero-shot "
-                "figures stand beside it. A set of the dataset's own test split is fitted on K of "
-                "its surface's train skills and scored on all its test skills.)", ""]
-    out.append("MAPE of P+3 is the training loss (relative to the 3 W-shifted power); the next "
-               "column is the relative error of the raw power where it exceeds 0.05 W.")
+            out += _rows(
+                n,
+                entry,
+                paper.get(n, {}),
+                ["pretrained", "model", "scaled"],
+                paper_row="pretrained",
+                labels={
+                    "model": "fine-tuned",
+                    "scaled": f"pretrained × {entry.get('scale', float('nan')):.3f} (fitted on the K)",
+                },
+            )
+        out += [
+            "",
+            "(`pretrained`: the same skills before fine-tuning; the paper's zero-shot "
+            "figures stand beside it. A set of the dataset's own test split is fitted on K of "
+            "its surface's train skills and scored on all its test skills.)",
+            "",
+        ]
+    out.append(
+        "MAPE of P+3 is the training loss (relative to the 3 W-shifted power); the next "
+        "column is the relative error of the raw power where it exceeds 0.05 W."
+    )
     return "\n".join(out)
 
 
@@ -366,14 +424,21 @@ def plot_sets(estimator: EnergyEstimator, df: pd.DataFrame, skills: pd.DataFrame
         mine = skills[(skills["set"] == name) & (skills["model"] == "model")]
         if len(mine):
             which = {"test": "test split", "zeroshot": "zero-shot"}.get(split, split)
-            paths.append(plot_power_examples(estimator, _rows_of(df, surface, split, mu), mine,
-                                             Path(out_dir) / f"power_{file}.png",
-                                             title=f"{surface}, {which}, μ = {mu:g}"))
+            paths.append(
+                plot_power_examples(
+                    estimator,
+                    _rows_of(df, surface, split, mu),
+                    mine,
+                    Path(out_dir) / f"power_{file}.png",
+                    title=f"{surface}, {which}, μ = {mu:g}",
+                )
+            )
     return paths
 
 
-def plot_power_examples(estimator: EnergyEstimator, df: pd.DataFrame, skills: pd.DataFrame,
-                        path, title: str = "") -> Path:
+def plot_power_examples(
+    estimator: EnergyEstimator, df: pd.DataFrame, skills: pd.DataFrame, path, title: str = ""
+) -> Path:
     """Measured vs predicted power of the best, median and worst skill (by ``mape``).
 
     The paper's "Estimated Power Trajectory" figure; the expert's per-step profile is drawn
@@ -382,8 +447,7 @@ def plot_power_examples(estimator: EnergyEstimator, df: pd.DataFrame, skills: pd
     from matplotlib.figure import Figure  # no pyplot: no global backend state
 
     ranked = skills.sort_values("mape", kind="stable").reset_index(drop=True)
-    picks = {"best": ranked.iloc[0], "median": ranked.iloc[(len(ranked) - 1) // 2],
-             "worst": ranked.iloc[-1]}
+    picks = {"best": ranked.iloc[0], "median": ranked.iloc[(len(ranked) - 1) // 2], "worst": ranked.iloc[-1]}
     fig = Figure(figsize=(8, 7), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     for ax, (label, row) in zip(axes, picks.items()):
@@ -393,10 +457,17 @@ def plot_power_examples(estimator: EnergyEstimator, df: pd.DataFrame, skills: pd
         true = rows.sort_values("t_s", kind="stable")["power_w"].to_numpy()
         ax.plot(skill.time_s, true, lw=1, label="measured (tank)")
         ax.plot(skill.time_s, pred, lw=1, label="predicted")
-        ax.plot(skill.time_s, expert_power_w(skill, float(row["friction"])), lw=0.8, color="grey",
-                alpha=0.6, label="expert μ‖f_d‖‖ẋ_d‖")
-        ax.set_title(f"{label}: {row['skill_id']}  MAPE(P+3) {row['mape']:.2f} %, "
-                     f"MAPE_sum {row['mape_sum']:.2f} %", fontsize=9)
+        ax.plot(
+            skill.time_s,
+            expert_power_w(skill, float(row["friction"])),
+            lw=0.8,
+            color="grey",
+            alpha=0.6,
+            label="expert μ‖f_d‖‖ẋ_d‖",
+        )
+        ax.set_title(
+            f"{label}: {row['skill_id']}  MAPE(P+3) {row['mape']:.2f} %, MAPE_sum {row['mape_sum']:.2f} %", fontsize=9
+        )
         ax.set_ylabel("power (W)")
     axes[0].legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel("time (s)")

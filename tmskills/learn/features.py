@@ -39,8 +39,7 @@ from tmskills.cell import linalg
 from tmskills.errors import UserError
 from tmskills.skill import Skill
 
-FEATURES = ("dp_u", "dp_v", "dp_n", "v_u", "v_v", "v_n", "w_u", "w_v", "w_n",
-            "axis_u", "axis_v", "axis_n")
+FEATURES = ("dp_u", "dp_v", "dp_n", "v_u", "v_v", "v_n", "w_u", "w_v", "w_n", "axis_u", "axis_v", "axis_n")
 STATIC = ("f_d_n", "friction")
 
 FRAME_COLUMNS = ("skill_id", *schema.DESIRED)  # the dataset columns the features come from
@@ -55,11 +54,14 @@ def rotation_matrices(quat: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotation matrices of (w, x, y, z) quaternions (columns: the frame's axes)."""
     q = quat / np.linalg.norm(quat, axis=1, keepdims=True)
     w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1),
-    ], axis=1)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1),
+        ],
+        axis=1,
+    )
 
 
 def tool_axes(quat: np.ndarray) -> np.ndarray:
@@ -82,8 +84,8 @@ class SkillArrays:
 
     skill_id: str
     time_s: np.ndarray
-    features: np.ndarray           # (N, len(FEATURES))
-    static: np.ndarray             # (len(static_names),) in the order asked for
+    features: np.ndarray  # (N, len(FEATURES))
+    static: np.ndarray  # (len(static_names),) in the order asked for
     power_w: np.ndarray | None = None
     rows: np.ndarray | None = None  # positions of these samples in the source DataFrame
 
@@ -96,16 +98,17 @@ def skill_arrays(skill: Skill, static_names: tuple[str, ...]) -> SkillArrays:
     values = {"f_d_n": skill.force_n}
     if "friction" in static_names:
         if "friction" not in skill.meta:
-            raise UserError("this estimator takes the friction coefficient as input: "
-                            "set skill.meta['friction']")
+            raise UserError("this estimator takes the friction coefficient as input: set skill.meta['friction']")
         values["friction"] = float(skill.meta["friction"])
-    return SkillArrays(skill_id=str(skill.meta.get("skill_id", "")), time_s=skill.time_s,
-                       features=trajectory_features(skill.position_m, skill.quat, skill.twist),
-                       static=np.array([values[n] for n in static_names], dtype=np.float32))
+    return SkillArrays(
+        skill_id=str(skill.meta.get("skill_id", "")),
+        time_s=skill.time_s,
+        features=trajectory_features(skill.position_m, skill.quat, skill.twist),
+        static=np.array([values[n] for n in static_names], dtype=np.float32),
+    )
 
 
-def frame_arrays(df: pd.DataFrame, static_names: tuple[str, ...],
-                 with_label: bool = False) -> list[SkillArrays]:
+def frame_arrays(df: pd.DataFrame, static_names: tuple[str, ...], with_label: bool = False) -> list[SkillArrays]:
     """Split a dataset frame into skills (in order of first appearance), each sorted by time."""
     needed = list(FRAME_COLUMNS) + [n for n in static_names if n not in FRAME_COLUMNS]
     needed += ["power_w"] if with_label else []
@@ -121,8 +124,14 @@ def frame_arrays(df: pd.DataFrame, static_names: tuple[str, ...],
     out = []
     for skill_id, rows in df.groupby("skill_id", sort=False, observed=True).indices.items():
         rows = rows[np.argsort(t[rows], kind="stable")]
-        out.append(SkillArrays(skill_id=str(skill_id), time_s=t[rows],
-                               features=trajectory_features(pos[rows], quat[rows], twist[rows]),
-                               static=static[rows[0]],
-                               power_w=None if power is None else power[rows], rows=rows))
+        out.append(
+            SkillArrays(
+                skill_id=str(skill_id),
+                time_s=t[rows],
+                features=trajectory_features(pos[rows], quat[rows], twist[rows]),
+                static=static[rows[0]],
+                power_w=None if power is None else power[rows],
+                rows=rows,
+            )
+        )
     return out

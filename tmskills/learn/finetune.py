@@ -46,7 +46,7 @@ class FinetuneConfig:
     stride: int = 10
     loss: str = "mape"
     seed: int = 0
-    adapt: str = "decoder"   # decoder (the encoder frozen) | all (every weight, from the model's)
+    adapt: str = "decoder"  # decoder (the encoder frozen) | all (every weight, from the model's)
 
     def __post_init__(self):
         """The types as annotated and the ranges of :class:`TrainConfig`'s same settings."""
@@ -62,8 +62,9 @@ class FinetuneConfig:
             raise UserError(f"adapt must be one of {ADAPT}, got {self.adapt!r}")
 
 
-def finetune(estimator: EnergyEstimator, df: pd.DataFrame,
-             cfg: FinetuneConfig | None = None, on_epoch=None) -> EnergyEstimator:
+def finetune(
+    estimator: EnergyEstimator, df: pd.DataFrame, cfg: FinetuneConfig | None = None, on_epoch=None
+) -> EnergyEstimator:
     """A copy of ``estimator`` whose decoder is fitted to every skill in ``df`` (any split).
 
     The encoder's weights are bit-identical to the original's (with ``cfg.adapt == "all"``
@@ -77,8 +78,7 @@ def finetune(estimator: EnergyEstimator, df: pd.DataFrame,
         raise UserError("fine-tuning needs at least one skill")
     _check_finite(skills, "fine-tuning")
     scaler = estimator.scaler
-    windows = training_windows(encode_skills(skills, scaler), cfg.window, cfg.stride,
-                               estimator.model.cfg)
+    windows = training_windows(encode_skills(skills, scaler), cfg.window, cfg.stride, estimator.model.cfg)
 
     model = copy.deepcopy(estimator.model).to(estimator.device)
     frozen = cfg.adapt == "decoder"
@@ -90,24 +90,20 @@ def finetune(estimator: EnergyEstimator, df: pd.DataFrame,
     for epoch in range(1, cfg.epochs + 1):
         model.train()
         if frozen:
-            model.encoder.eval()   # no dropout in the frozen features
-        loss = train_epoch(model, optimizer, windows.batches(cfg.batch_size, shuffle), cfg.loss,
-                           scaler, device)
+            model.encoder.eval()  # no dropout in the frozen features
+        loss = train_epoch(model, optimizer, windows.batches(cfg.batch_size, shuffle), cfg.loss, scaler, device)
         if on_epoch is not None:
             model.eval()
             on_epoch(epoch, model, loss)
     model.requires_grad_(True)
-    tuned = {"skills": [s.skill_id for s in skills], "epochs": cfg.epochs, "lr": cfg.lr,
-             "loss": cfg.loss}
+    tuned = {"skills": [s.skill_id for s in skills], "epochs": cfg.epochs, "lr": cfg.lr, "loss": cfg.loss}
     if not frozen:
         tuned["adapt"] = cfg.adapt
     info = dict(estimator.info, finetune=tuned)
-    return EnergyEstimator(model.eval(), scaler, estimator.static_inputs, estimator.dt_s, info,
-                           estimator.precision)
+    return EnergyEstimator(model.eval(), scaler, estimator.static_inputs, estimator.dt_s, info, estimator.precision)
 
 
-def pick_skills(df: pd.DataFrame, k: int, seed: int = 0, *, leave_rest: bool = True,
-                what: str = "skills") -> list[str]:
+def pick_skills(df: pd.DataFrame, k: int, seed: int = 0, *, leave_rest: bool = True, what: str = "skills") -> list[str]:
     """``k`` skill ids of ``df`` drawn without replacement (seeded), in order of appearance.
 
     ``leave_rest``: some must be left to evaluate on (the skills are drawn from the set scored);

@@ -28,10 +28,9 @@ from tmskills.skills.planner import RAMP_S, skill_from_path
 from tmskills.skills.surface_model import scanned_surface
 
 GRID = (10, 10)
-_POOL = 4   # shapes drawn per skill wanted at a point, to choose fitting ones from
+_POOL = 4  # shapes drawn per skill wanted at a point, to choose fitting ones from
 # Rotations by 0, 90, 180, 270 degrees, then the same after mirroring v: the shape variants.
-_TURNS = [np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).round(12)
-          for a in np.arange(4) * np.pi / 2]
+_TURNS = [np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).round(12) for a in np.arange(4) * np.pi / 2]
 _VARIANTS = _TURNS + [t @ np.diag([1.0, -1.0]) for t in _TURNS]
 
 
@@ -56,10 +55,22 @@ class EnergyMap:
     settings: dict = field(default_factory=dict)
 
     @classmethod
-    def build(cls, estimator, surface_name: str, pattern: str | tuple[str, ...] = "random",
-              grid: tuple[int, int] = GRID, *, force_n: float = 5.0, speed_m_s: float = 0.05,
-              duration_s: float = 3.0, skills_per_point: int = 2, friction: float = 0.4,
-              seed: int = 0, batch_size: int = 64, backend=None) -> EnergyMap:
+    def build(
+        cls,
+        estimator,
+        surface_name: str,
+        pattern: str | tuple[str, ...] = "random",
+        grid: tuple[int, int] = GRID,
+        *,
+        force_n: float = 5.0,
+        speed_m_s: float = 0.05,
+        duration_s: float = 3.0,
+        skills_per_point: int = 2,
+        friction: float = 0.4,
+        seed: int = 0,
+        batch_size: int = 64,
+        backend=None,
+    ) -> EnergyMap:
         """Plan the skills at every grid point and predict their energy in batches.
 
         ``friction`` is the mu written into each skill (read only by an estimator trained
@@ -75,10 +86,24 @@ class EnergyMap:
         v = np.linspace(bounds[1, 0], bounds[1, 1], grid[1])
         length_m = speed_m_s * (duration_s - RAMP_S)
         names = (pattern,) if isinstance(pattern, str) else tuple(pattern)
-        rows = [_Row(surface_name, name, i, float(u[i]), v,
-                     _shapes(name, seed, bounds, length_m, skills_per_point * _POOL), bounds,
-                     skills_per_point, length_m, force_n, speed_m_s, friction)
-                for name in names for i in range(len(u))]
+        rows = [
+            _Row(
+                surface_name,
+                name,
+                i,
+                float(u[i]),
+                v,
+                _shapes(name, seed, bounds, length_m, skills_per_point * _POOL),
+                bounds,
+                skills_per_point,
+                length_m,
+                force_n,
+                speed_m_s,
+                friction,
+            )
+            for name in names
+            for i in range(len(u))
+        ]
         planned = {(r.pattern, r.i): r.skills for r in (backend.run if backend else map)(_plan_row, rows)}
         energy = {}
         for name in names:
@@ -95,8 +120,14 @@ class EnergyMap:
                 np.add.at(count, tuple(np.array(owner).T), 1)
             with np.errstate(invalid="ignore"):
                 energy[name] = np.where(count > 0, total / np.maximum(count, 1), np.nan)
-        settings = {"force_n": force_n, "speed_m_s": speed_m_s, "duration_s": duration_s,
-                    "skills_per_point": skills_per_point, "friction": friction, "seed": seed}
+        settings = {
+            "force_n": force_n,
+            "speed_m_s": speed_m_s,
+            "duration_s": duration_s,
+            "skills_per_point": skills_per_point,
+            "friction": friction,
+            "seed": seed,
+        }
         return cls(surface_name, u, v, energy, model.origin_m.copy(), model.axes.copy(), settings)
 
     def to_uv(self, point) -> tuple[float, float]:
@@ -119,8 +150,10 @@ class EnergyMap:
         if fu is None or fv is None:
             return float("nan")
         (i, a), (j, b) = fu, fv
-        return float((1 - a) * ((1 - b) * grid[i, j] + b * grid[i, j + 1])
-                     + a * ((1 - b) * grid[i + 1, j] + b * grid[i + 1, j + 1]))
+        return float(
+            (1 - a) * ((1 - b) * grid[i, j] + b * grid[i, j + 1])
+            + a * ((1 - b) * grid[i + 1, j] + b * grid[i + 1, j + 1])
+        )
 
     def energy_on(self, u_m: np.ndarray, v_m: np.ndarray, pattern: str = "random") -> np.ndarray:
         """``energy_at`` for arrays of (u, v), vectorised (for pictures)."""
@@ -128,10 +161,10 @@ class EnergyMap:
         grid = self.energy_j[pattern]
         ui, ua = _fractions(self.u_m, u_m)
         vi, vb = _fractions(self.v_m, v_m)
-        out = ((1 - ua) * ((1 - vb) * grid[ui, vi] + vb * grid[ui, vi + 1])
-               + ua * ((1 - vb) * grid[ui + 1, vi] + vb * grid[ui + 1, vi + 1]))
-        outside = ((u_m < self.u_m[0]) | (u_m > self.u_m[-1]) | (v_m < self.v_m[0])
-                   | (v_m > self.v_m[-1]))
+        out = (1 - ua) * ((1 - vb) * grid[ui, vi] + vb * grid[ui, vi + 1]) + ua * (
+            (1 - vb) * grid[ui + 1, vi] + vb * grid[ui + 1, vi + 1]
+        )
+        outside = (u_m < self.u_m[0]) | (u_m > self.u_m[-1]) | (v_m < self.v_m[0]) | (v_m > self.v_m[-1])
         return np.where(outside, np.nan, out)
 
     def save(self, path) -> Path:
@@ -140,9 +173,16 @@ class EnergyMap:
 
         def write(tmp):
             with open(tmp, "wb") as f:
-                np.savez(f, u_m=self.u_m, v_m=self.v_m, origin_m=self.origin_m, axes=self.axes,
-                         meta=np.array(json.dumps({"surface": self.surface,
-                                                   "settings": self.settings})), **arrays)
+                np.savez(
+                    f,
+                    u_m=self.u_m,
+                    v_m=self.v_m,
+                    origin_m=self.origin_m,
+                    axes=self.axes,
+                    meta=np.array(json.dumps({"surface": self.surface, "settings": self.settings})),
+                    **arrays,
+                )
+
         return atomic_write(path, write)
 
     @classmethod
@@ -150,8 +190,7 @@ class EnergyMap:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
             energy = {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith("energy_j/")}
-            return cls(meta["surface"], z["u_m"], z["v_m"], energy, z["origin_m"], z["axes"],
-                       meta["settings"])
+            return cls(meta["surface"], z["u_m"], z["v_m"], energy, z["origin_m"], z["axes"], meta["settings"])
 
 
 @dataclass(frozen=True)
@@ -170,15 +209,25 @@ class _Row:
     force_n: float
     speed_m_s: float
     friction: float
-    skills: list = field(default_factory=list)   # (j, Skill), filled by _plan_row
+    skills: list = field(default_factory=list)  # (j, Skill), filled by _plan_row
 
 
 def _plan_row(row: _Row) -> _Row:
     model = scanned_surface(row.surface)  # cached per process
-    skills = [(j, skill_from_path(model, PatternPath(row.pattern, uv, row.length_m, {}), row.force_n,
-                                  row.speed_m_s, meta={"surface": row.surface, "friction": row.friction}))
-              for j, v in enumerate(row.v)
-              for uv in _fitting((row.u, v), row.shapes, row.bounds, row.per_point)]
+    skills = [
+        (
+            j,
+            skill_from_path(
+                model,
+                PatternPath(row.pattern, uv, row.length_m, {}),
+                row.force_n,
+                row.speed_m_s,
+                meta={"surface": row.surface, "friction": row.friction},
+            ),
+        )
+        for j, v in enumerate(row.v)
+        for uv in _fitting((row.u, v), row.shapes, row.bounds, row.per_point)
+    ]
     return replace(row, shapes=[], skills=skills)
 
 
@@ -202,8 +251,7 @@ def _shapes(pattern: str, seed: int, bounds: np.ndarray, length_m: float, n: int
     """``n`` paths of ``pattern`` drawn from ``seed``, each shifted to start at (0, 0)."""
     rng = np.random.default_rng(seed)
     bounds_uv = tuple(map(tuple, bounds))
-    return [(p.uv - p.uv[0]) for p in (sample_path(pattern, rng, bounds_uv, length_m)
-                                        for _ in range(n))]
+    return [(p.uv - p.uv[0]) for p in (sample_path(pattern, rng, bounds_uv, length_m) for _ in range(n))]
 
 
 def _fitting(start_uv, shapes: list, bounds: np.ndarray, n: int) -> list[np.ndarray]:
@@ -238,8 +286,17 @@ def plot_heatmap(energy_map: EnergyMap, path, pattern: str = "random", resolutio
 
     fig = Figure(figsize=(11, 4.6), layout="constrained")
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
-    ax3.plot_surface(xyz[..., 0], xyz[..., 1], xyz[..., 2], facecolors=cmap(norm(e)),
-                     rstride=1, cstride=1, linewidth=0, antialiased=False, shade=False)
+    ax3.plot_surface(
+        xyz[..., 0],
+        xyz[..., 1],
+        xyz[..., 2],
+        facecolors=cmap(norm(e)),
+        rstride=1,
+        cstride=1,
+        linewidth=0,
+        antialiased=False,
+        shade=False,
+    )
     ax3.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title=f"{energy_map.surface}: over the surface")
     ax3.locator_params(axis="z", nbins=3)
     ax3.set_box_aspect((np.ptp(xyz[..., 0]), np.ptp(xyz[..., 1]), max(np.ptp(xyz[..., 2]), 0.05)))
@@ -253,7 +310,9 @@ def plot_heatmap(energy_map: EnergyMap, path, pattern: str = "random", resolutio
     ax.set(xlabel="u (m)", ylabel="v (m)", aspect="equal", title="from above (dots: skill starts)")
     s = energy_map.settings
     fig.colorbar(mesh, ax=ax, label=f"predicted energy of a {pattern} skill (J)")
-    fig.suptitle(f"{s.get('duration_s')} s at {s.get('speed_m_s')} m/s, f_d = {s.get('force_n')} N, "
-                 f"{s.get('skills_per_point')} skills per point")
+    fig.suptitle(
+        f"{s.get('duration_s')} s at {s.get('speed_m_s')} m/s, f_d = {s.get('force_n')} N, "
+        f"{s.get('skills_per_point')} skills per point"
+    )
     atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
     return Path(path)

@@ -34,7 +34,7 @@ import torch
 from tmskills.learn.scaling import MIN_SHIFTED_W, POWER_SHIFT_W, Scaler
 from tmskills.schema import energy_from_power
 
-ACTIVE_THRESHOLD_W = 0.05   # about a tenth of a wipe's mean power; the approach lies below it
+ACTIVE_THRESHOLD_W = 0.05  # about a tenth of a wipe's mean power; the approach lies below it
 
 
 def shifted_ape_pct(pred_shifted_w, true_shifted_w):
@@ -46,8 +46,7 @@ def shifted_ape_pct(pred_shifted_w, true_shifted_w):
     if isinstance(true_shifted_w, torch.Tensor):
         return 100.0 * (pred_shifted_w - true_shifted_w).abs() / true_shifted_w.clamp_min(MIN_SHIFTED_W)
     true_shifted_w = np.asarray(true_shifted_w, float)
-    return 100.0 * np.abs(np.asarray(pred_shifted_w) - true_shifted_w) / np.maximum(true_shifted_w,
-                                                                                 MIN_SHIFTED_W)
+    return 100.0 * np.abs(np.asarray(pred_shifted_w) - true_shifted_w) / np.maximum(true_shifted_w, MIN_SHIFTED_W)
 
 
 def mse_w2(pred_w: np.ndarray, true_w: np.ndarray) -> float:
@@ -57,8 +56,10 @@ def mse_w2(pred_w: np.ndarray, true_w: np.ndarray) -> float:
 
 def mse_encoded(pred_w: np.ndarray, true_w: np.ndarray, scaler: Scaler) -> float:
     """Mean squared error in the network's label space ``(log(y + 3) - mean) / std``."""
+
     def enc(y):
         return scaler.encode(np.maximum(np.asarray(y, float), MIN_SHIFTED_W - POWER_SHIFT_W))
+
     return float(np.mean((enc(pred_w) - enc(true_w)) ** 2))
 
 
@@ -68,8 +69,7 @@ def mape_shifted_pct(pred_w: np.ndarray, true_w: np.ndarray) -> float:
     return float(np.mean(shifted_ape_pct(pred_w + POWER_SHIFT_W, true_w + POWER_SHIFT_W)))
 
 
-def mape_active_pct(pred_w: np.ndarray, true_w: np.ndarray,
-                    threshold_w: float = ACTIVE_THRESHOLD_W) -> float:
+def mape_active_pct(pred_w: np.ndarray, true_w: np.ndarray, threshold_w: float = ACTIVE_THRESHOLD_W) -> float:
     """MAPE of the raw power over the steps with |y| >= ``threshold_w``, %; NaN if none."""
     pred_w, true_w = np.asarray(pred_w, float), np.asarray(true_w, float)
     active = np.abs(true_w) >= threshold_w
@@ -83,15 +83,19 @@ def mape_sum_pct(pred_total_j: float, true_total_j: float) -> float:
     return float(100.0 * abs(pred_total_j - true_total_j) / abs(true_total_j))
 
 
-def skill_metrics(pred_w: np.ndarray, true_w: np.ndarray, time_s: np.ndarray,
-                  scaler: Scaler) -> dict[str, float]:
+def skill_metrics(pred_w: np.ndarray, true_w: np.ndarray, time_s: np.ndarray, scaler: Scaler) -> dict[str, float]:
     """Every trajectory metric of one skill, plus its true and predicted budgets (J)."""
     true_j = float(energy_from_power(np.asarray(true_w, float), time_s)[-1])
     pred_j = float(energy_from_power(np.asarray(pred_w, float), time_s)[-1])
-    return {"mse_w2": mse_w2(pred_w, true_w), "mse_encoded": mse_encoded(pred_w, true_w, scaler),
-            "mape": mape_shifted_pct(pred_w, true_w), "mape_active": mape_active_pct(pred_w, true_w),
-            "mape_sum": mape_sum_pct(pred_j, true_j), "energy_true_j": true_j,
-            "energy_pred_j": pred_j}
+    return {
+        "mse_w2": mse_w2(pred_w, true_w),
+        "mse_encoded": mse_encoded(pred_w, true_w, scaler),
+        "mape": mape_shifted_pct(pred_w, true_w),
+        "mape_active": mape_active_pct(pred_w, true_w),
+        "mape_sum": mape_sum_pct(pred_j, true_j),
+        "energy_true_j": true_j,
+        "energy_pred_j": pred_j,
+    }
 
 
 def mean_std(values) -> dict[str, float]:

@@ -56,8 +56,9 @@ class TemporalBlock(nn.Module):
     that :meth:`PowerNet.folded` fills with the normalised weights.
     """
 
-    def __init__(self, n_in: int, n_out: int, kernel_size: int, dilation: int, dropout: float,
-                 weight_norm: bool = True):
+    def __init__(
+        self, n_in: int, n_out: int, kernel_size: int, dilation: int, dropout: float, weight_norm: bool = True
+    ):
         super().__init__()
         pad = (kernel_size - 1) * dilation
         norm = _weight_norm if weight_norm else (lambda conv: conv)
@@ -69,21 +70,22 @@ class TemporalBlock(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (batch, channels, time)
         # In-place ReLUs on fresh tensors: the same values and gradients, one pass less over
         # memory each (10 % of a batched prediction's time went to out-of-place ReLUs).
-        y = self.dropout(F.relu(self.conv1(x), inplace=True))        # T + pad steps, first T causal
-        y = self.dropout(F.relu(self.conv2(y)[:, :, :x.shape[2]]))   # back to T steps
+        y = self.dropout(F.relu(self.conv1(x), inplace=True))  # T + pad steps, first T causal
+        y = self.dropout(F.relu(self.conv2(y)[:, :, : x.shape[2]]))  # back to T steps
         return F.relu(y + self.residual(x), inplace=True)
 
 
 class TemporalConvNet(nn.Module):
     """One stack of :class:`TemporalBlock` s, one per dilation; (B, T, F) -> (B, T, filters)."""
 
-    def __init__(self, n_inputs: int, filters: int, kernel_size: int, dilations, dropout: float,
-                 weight_norm: bool = True):
+    def __init__(
+        self, n_inputs: int, filters: int, kernel_size: int, dilations, dropout: float, weight_norm: bool = True
+    ):
         super().__init__()
         sizes = [n_inputs] + [filters] * len(dilations)
-        self.network = nn.Sequential(*[TemporalBlock(sizes[i], filters, kernel_size, d, dropout,
-                                                     weight_norm)
-                                       for i, d in enumerate(dilations)])
+        self.network = nn.Sequential(
+            *[TemporalBlock(sizes[i], filters, kernel_size, d, dropout, weight_norm) for i, d in enumerate(dilations)]
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.network(x.transpose(1, 2)).transpose(1, 2)
@@ -107,7 +109,7 @@ class ModelConfig:
     kind: str = "tcn"
     n_features: int = 12
     n_static: int = 1
-    filters: int = 64          # TCN filters, or the LSTM/GRU hidden size
+    filters: int = 64  # TCN filters, or the LSTM/GRU hidden size
     kernel_size: int = 4
     dilations: tuple = (1, 2, 4)
     dropout: float = 0.05
@@ -123,12 +125,14 @@ class PowerNet(nn.Module):
             raise UserError(f"model must be one of {KINDS}, got {cfg.kind!r}")
         self.cfg = cfg
         if cfg.kind == "tcn":
-            self.encoder = TemporalConvNet(cfg.n_features, cfg.filters, cfg.kernel_size,
-                                           cfg.dilations, cfg.dropout, weight_norm)
+            self.encoder = TemporalConvNet(
+                cfg.n_features, cfg.filters, cfg.kernel_size, cfg.dilations, cfg.dropout, weight_norm
+            )
         else:
             self.encoder = RecurrentEncoder(cfg.kind, cfg.n_features, cfg.filters)
-        self.decoder = nn.Sequential(nn.Linear(cfg.filters + cfg.n_static, cfg.decoder_hidden),
-                                     nn.ReLU(), nn.Linear(cfg.decoder_hidden, 1))
+        self.decoder = nn.Sequential(
+            nn.Linear(cfg.filters + cfg.n_static, cfg.decoder_hidden), nn.ReLU(), nn.Linear(cfg.decoder_hidden, 1)
+        )
 
     @property
     def receptive_field(self) -> int | None:
@@ -142,7 +146,7 @@ class PowerNet(nn.Module):
         # The decoder's first layer on [h, static] at every step, without the broadcast copy:
         # its static columns give one bias per skill.
         first, relu, last = self.decoder
-        w_h, w_s = first.weight[:, :h.shape[2]], first.weight[:, h.shape[2]:]
+        w_h, w_s = first.weight[:, : h.shape[2]], first.weight[:, h.shape[2] :]
         z = F.linear(h, w_h) + F.linear(static, w_s, first.bias)[:, None, :]
         return last(relu(z)).squeeze(2)
 
@@ -156,9 +160,10 @@ class PowerNet(nn.Module):
         (they share one parametrised class).
         """
         plain = PowerNet(self.cfg, weight_norm=False)
-        weights = {name: getattr(self.get_submodule(name.rpartition(".")[0]),
-                                 name.rpartition(".")[2]).detach().clone()
-                   for name in plain.state_dict()}
+        weights = {
+            name: getattr(self.get_submodule(name.rpartition(".")[0]), name.rpartition(".")[2]).detach().clone()
+            for name in plain.state_dict()
+        }
         for w in weights.values():
             if w.is_floating_point():
                 w[w.abs() < torch.finfo(w.dtype).tiny] = 0.0

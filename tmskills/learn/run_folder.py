@@ -44,8 +44,10 @@ def check_run_folder(out_dir, overwrite: bool = False) -> Path:
     out = check_writable("the run folder (--out)", out_dir, directory=True)
     existing = existing_run(out)
     if existing and not overwrite:
-        raise UserError(f"{out} already holds a training run ({', '.join(existing)}); pass "
-                        f"--overwrite to replace it, or choose another --out")
+        raise UserError(
+            f"{out} already holds a training run ({', '.join(existing)}); pass "
+            f"--overwrite to replace it, or choose another --out"
+        )
     return out
 
 
@@ -72,8 +74,13 @@ def staged_run(out_dir, overwrite: bool = False):
             kept = exc.keep and not had_run and (stage / "model.pt").exists()
             if kept:
                 _commit(stage, out)
-            outcome = (f"the best model so far is in {out}" if kept else
-                       f"the run in {out} was left as it was" if had_run else "nothing was saved")
+            outcome = (
+                f"the best model so far is in {out}"
+                if kept
+                else f"the run in {out} was left as it was"
+                if had_run
+                else "nothing was saved"
+            )
             raise UserError(f"{exc.reason}; {outcome}") from None
         finally:
             shutil.rmtree(stage, ignore_errors=True)

@@ -33,13 +33,14 @@ def unlog_shift(logged):
 
 
 def _check_statistics(name: str, values, positive: bool) -> None:
-    ok = [isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-          and (v > 0 or not positive) for v in values]
+    ok = [
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and (v > 0 or not positive)
+        for v in values
+    ]
     if not all(ok):
         i = ok.index(False)
         need = "a finite number > 0" if positive else "a finite number"
-        raise UserError(f"scaler {name}{f'[{i}]' if len(values) > 1 else ''} is {values[i]!r}; "
-                        f"it must be {need}")
+        raise UserError(f"scaler {name}{f'[{i}]' if len(values) > 1 else ''} is {values[i]!r}; it must be {need}")
 
 
 def _mean_std(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -56,7 +57,7 @@ class Scaler:
     feature_std: list[float]
     static_mean: list[float]
     static_std: list[float]
-    label_mean: float   # of log(y + 3)
+    label_mean: float  # of log(y + 3)
     label_std: float
 
     def __post_init__(self):

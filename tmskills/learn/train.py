@@ -47,9 +47,16 @@ SCHEDULES = ("constant", "cosine")
 # allocates terabytes or never ends (a window of 1e9 steps, 1e9 epochs). No skill is longer
 # than the simulator's episode, so neither is a window.
 SKILL_STEPS_MAX = round(EPISODE_S / CONTROL_PERIOD_S)
-INT_LIMITS = {"window": SKILL_STEPS_MAX, "stride": SKILL_STEPS_MAX, "epochs": MAX_EPOCHS,
-              "batch_size": 65_536, "patience": MAX_EPOCHS, "filters": 4096, "kernel_size": 64,
-              "decoder_hidden": 4096}
+INT_LIMITS = {
+    "window": SKILL_STEPS_MAX,
+    "stride": SKILL_STEPS_MAX,
+    "epochs": MAX_EPOCHS,
+    "batch_size": 65_536,
+    "patience": MAX_EPOCHS,
+    "filters": 4096,
+    "kernel_size": 64,
+    "decoder_hidden": 4096,
+}
 MAX_DILATIONS = 32
 TORCH_SEED_MAX = 2**64 - 1  # torch.manual_seed takes an unsigned 64-bit seed
 # A validation loss this many times the untrained network's has diverged: no training that
@@ -62,25 +69,25 @@ class TrainConfig:
     """Every hyper-parameter of a training run (defaults: ``configs/train.toml``'s top level;
     its ``[presets.paper]`` is the paper's recipe)."""
 
-    model: str = "tcn"             # tcn | lstm | gru
-    friction_input: bool = False   # mu joins f_d as a time-invariant input
+    model: str = "tcn"  # tcn | lstm | gru
+    friction_input: bool = False  # mu joins f_d as a time-invariant input
     train_friction: float | None = 0.4  # without friction input, train on this mu only (None: all)
-    train_fraction: float = 1.0    # train on this seeded share of the training skills (learning curves)
-    window: int = 100              # steps per training window
-    stride: int = 10               # steps between window starts
-    filters: int = 48              # TCN filters / LSTM, GRU hidden size (the paper: 64)
+    train_fraction: float = 1.0  # train on this seeded share of the training skills (learning curves)
+    window: int = 100  # steps per training window
+    stride: int = 10  # steps between window starts
+    filters: int = 48  # TCN filters / LSTM, GRU hidden size (the paper: 64)
     kernel_size: int = 4
     dilations: tuple[int, ...] = (1, 2, 4)
     dropout: float = 0.05
     decoder_hidden: int = 64
-    loss: str = "mape"             # mape | mse
+    loss: str = "mape"  # mape | mse
     lr: float = 2e-3
-    lr_schedule: str = "cosine"    # constant | cosine (per step from lr to 0 over all epochs)
+    lr_schedule: str = "cosine"  # constant | cosine (per step from lr to 0 over all epochs)
     epochs: int = 30
     batch_size: int = 64
-    patience: int = 30             # epochs without a better validation loss before stopping
+    patience: int = 30  # epochs without a better validation loss before stopping
     seed: int = 0
-    device: str = "auto"           # auto | cpu | cuda
+    device: str = "auto"  # auto | cpu | cuda
 
     def __post_init__(self):
         """Refuse, before any data is read, every setting a run could not train with: a value
@@ -94,14 +101,14 @@ class TrainConfig:
         if self.device not in DEVICES:
             raise UserError(f"device must be one of {DEVICES}, got {self.device!r}")
         if self.device == "cuda" and not torch.cuda.is_available():
-            raise UserError("device 'cuda' asked for, but this torch build sees no CUDA GPU; "
-                            "use --device cpu or auto")
+            raise UserError("device 'cuda' asked for, but this torch build sees no CUDA GPU; use --device cpu or auto")
         for name, high in INT_LIMITS.items():
             check_int(name, getattr(self, name), 1, high)
         check_int("seed", self.seed, 0, TORCH_SEED_MAX)
         if not 1 <= len(self.dilations) <= MAX_DILATIONS:
-            raise UserError(f"dilations must be a list of 1 to {MAX_DILATIONS} whole numbers, got "
-                            f"{list(self.dilations)!r}")
+            raise UserError(
+                f"dilations must be a list of 1 to {MAX_DILATIONS} whole numbers, got {list(self.dilations)!r}"
+            )
         self.dilations = tuple(check_int("dilations", d, 1, INT_LIMITS["window"]) for d in self.dilations)
         check_range("dropout", self.dropout, 0.0, 1.0, high_open=True)
         check_range("lr", self.lr, 0.0, 1.0, low_open=True)  # at 0 nothing learns
@@ -109,9 +116,11 @@ class TrainConfig:
             check_range("train_friction", self.train_friction, 0.0, 2.0, low_open=True)
         field = receptive_field(self.kernel_size, self.dilations)
         if self.window <= field - 1:
-            raise UserError(f"window ({self.window} steps) must exceed the receptive field "
-                            f"({field} steps) of kernel_size {self.kernel_size} and dilations "
-                            f"{list(self.dilations)}")
+            raise UserError(
+                f"window ({self.window} steps) must exceed the receptive field "
+                f"({field} steps) of kernel_size {self.kernel_size} and dilations "
+                f"{list(self.dilations)}"
+            )
         if self.lr_schedule not in SCHEDULES:
             raise UserError(f"lr_schedule must be one of {SCHEDULES}, got {self.lr_schedule!r}")
         check_range("train_fraction", self.train_fraction, 0.0, 1.0, low_open=True)
@@ -140,16 +149,22 @@ class TrainConfig:
         return cls(**values)
 
     def model_config(self) -> ModelConfig:
-        return ModelConfig(kind=self.model, n_features=len(FEATURES),
-                           n_static=len(static_inputs(self.friction_input)), filters=self.filters,
-                           kernel_size=self.kernel_size, dilations=self.dilations,
-                           dropout=self.dropout, decoder_hidden=self.decoder_hidden)
+        return ModelConfig(
+            kind=self.model,
+            n_features=len(FEATURES),
+            n_static=len(static_inputs(self.friction_input)),
+            filters=self.filters,
+            kernel_size=self.kernel_size,
+            dilations=self.dilations,
+            dropout=self.dropout,
+            decoder_hidden=self.decoder_hidden,
+        )
 
 
 @dataclass
 class TrainResult:
-    estimator: EnergyEstimator     # with the best validation weights
-    history: pd.DataFrame          # epoch, train_loss, val_loss, val_mae_w, time_s
+    estimator: EnergyEstimator  # with the best validation weights
+    history: pd.DataFrame  # epoch, train_loss, val_loss, val_mae_w, time_s
     best_epoch: int
     untrained_val_loss: float = math.nan  # the validation loss before the first step
 
@@ -172,8 +187,14 @@ def step_loss(kind: str, scaler: Scaler, pred: torch.Tensor, label: torch.Tensor
 
 def encode_skills(skills, scaler: Scaler) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """(features, static, label) of each skill in the network's scaled spaces."""
-    return [(scaler.features(s.features), scaler.static(s.static),
-             scaler.encode(s.power_w.astype(np.float64)).astype(np.float32)) for s in skills]
+    return [
+        (
+            scaler.features(s.features),
+            scaler.static(s.static),
+            scaler.encode(s.power_w.astype(np.float64)).astype(np.float32),
+        )
+        for s in skills
+    ]
 
 
 def training_windows(items, window: int, stride: int, model_config: ModelConfig) -> WindowSet:
@@ -189,11 +210,11 @@ def lr_schedule(optimizer, cfg: TrainConfig, steps_per_epoch: int):
         return None
     total = max(1, cfg.epochs * steps_per_epoch)
     return torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda step: 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total)))
+        optimizer, lambda step: 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
+    )
 
 
-def train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device,
-                schedule=None) -> float:
+def train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device, schedule=None) -> float:
     """One pass over the windows; the mean batch loss (running on a tqdm bar, if given one).
 
     The caller puts the model's parts into train or eval mode (fine-tuning freezes some);
@@ -220,7 +241,7 @@ def _validate(model, items, cfg: TrainConfig, scaler: Scaler, device) -> tuple[f
     model.eval()
     loss_sum = err_sum = count = 0.0
     for start in range(0, len(items), cfg.batch_size):
-        chunk = items[start:start + cfg.batch_size]
+        chunk = items[start : start + cfg.batch_size]
         x, y, m = pad_sequences([c[0] for c in chunk], [c[2] for c in chunk])
         s = torch.from_numpy(np.stack([c[1] for c in chunk]))
         x, y, m, s = x.to(device), y.to(device), m.to(device), s.to(device)
@@ -241,19 +262,25 @@ def _check_finite(skills, split: str) -> None:
     """Refuse NaN or inf in the inputs or labels before training on them, naming the skills,
     and labels the transform ``log(y + 3)`` cannot take (a robot record's start transient can
     dip below -3 W: trained on, the loss turns NaN and the run reports "diverged")."""
-    bad = [s.skill_id for s in skills
-           if not (np.isfinite(s.features).all() and np.isfinite(s.static).all()
-                   and np.isfinite(s.power_w).all())]
+    bad = [
+        s.skill_id
+        for s in skills
+        if not (np.isfinite(s.features).all() and np.isfinite(s.static).all() and np.isfinite(s.power_w).all())
+    ]
     if bad:
-        raise UserError(f"{len(bad)} {split} skill(s) hold NaN or inf in their inputs or power "
-                        f"labels (e.g. {', '.join(bad[:3])}); the dataset is damaged")
+        raise UserError(
+            f"{len(bad)} {split} skill(s) hold NaN or inf in their inputs or power "
+            f"labels (e.g. {', '.join(bad[:3])}); the dataset is damaged"
+        )
     floor_w = MIN_SHIFTED_W - POWER_SHIFT_W
     low = [(s.skill_id, float(s.power_w.min())) for s in skills if s.power_w.min() < floor_w]
     if low:
         worst = min(low, key=lambda item: item[1])
-        raise UserError(f"{len(low)} {split} skill(s) hold power labels below {floor_w:g} W "
-                        f"(e.g. {worst[0]}: {worst[1]:.3g} W), where the label transform "
-                        f"log(y + {POWER_SHIFT_W:g}) is undefined; drop those skills or record them again")
+        raise UserError(
+            f"{len(low)} {split} skill(s) hold power labels below {floor_w:g} W "
+            f"(e.g. {worst[0]}: {worst[1]:.3g} W), where the label transform "
+            f"log(y + {POWER_SHIFT_W:g}) is undefined; drop those skills or record them again"
+        )
 
 
 def _check_rows(df: pd.DataFrame) -> None:
@@ -261,26 +288,37 @@ def _check_rows(df: pd.DataFrame) -> None:
     read with ``verify=False``; ``load_dataset`` refuses them in a shard): a split that is not
     one of train, val, test, zeroshot, or a friction that is NaN or not positive."""
     from tmskills.data.dataset import ROW_SPLITS
+
     odd = ~df["split"].isin(ROW_SPLITS)
     if odd.any():
         names = sorted(map(str, df.loc[odd, "split"].unique()))
         skills = sorted(map(str, df.loc[odd, "skill_id"].unique()))
-        raise UserError(f"column split holds {', '.join(map(repr, names))} for {len(skills)} skill(s) "
-                        f"({', '.join(skills[:3])}{' ...' if len(skills) > 3 else ''}); a split is one "
-                        f"of {', '.join(ROW_SPLITS)}")
+        raise UserError(
+            f"column split holds {', '.join(map(repr, names))} for {len(skills)} skill(s) "
+            f"({', '.join(skills[:3])}{' ...' if len(skills) > 3 else ''}); a split is one "
+            f"of {', '.join(ROW_SPLITS)}"
+        )
     if "friction" in df.columns:
         mu = df["friction"].to_numpy(float)
         bad = ~(np.isfinite(mu) & (mu > 0))
         if bad.any():
             skills = sorted(map(str, df.loc[bad, "skill_id"].unique()))
-            raise UserError(f"column friction holds NaN, inf or a value <= 0 for {len(skills)} skill(s) "
-                            f"({', '.join(skills[:3])}{' ...' if len(skills) > 3 else ''})")
+            raise UserError(
+                f"column friction holds NaN, inf or a value <= 0 for {len(skills)} skill(s) "
+                f"({', '.join(skills[:3])}{' ...' if len(skills) > 3 else ''})"
+            )
 
 
-def train(df: pd.DataFrame, cfg: TrainConfig | None = None, out_dir=None,
-          manifest_hash: str | None = None, progress: bool = True,
-          overwrite: bool = False, init: EnergyEstimator | None = None,
-          init_name: str | None = None) -> TrainResult:
+def train(
+    df: pd.DataFrame,
+    cfg: TrainConfig | None = None,
+    out_dir=None,
+    manifest_hash: str | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    init: EnergyEstimator | None = None,
+    init_name: str | None = None,
+) -> TrainResult:
     """Fit the estimator on ``df``'s "train" skills, stopping early on its "val" skills.
 
     Seeds torch's global generator (weights, dropout) and a private one (window order);
@@ -312,14 +350,22 @@ def _check_init(init: EnergyEstimator, cfg: TrainConfig, name: str | None) -> No
     mine["dilations"], theirs["dilations"] = list(mine["dilations"]), list(theirs["dilations"])
     differ = [f"{k} {theirs.get(k)} (this run: {mine[k]})" for k in mine if mine[k] != theirs.get(k)]
     if differ:
-        raise UserError(f"--init-from {name or 'the model'}: its network differs in "
-                        f"{', '.join(differ)}; train with its settings (its train_config) or "
-                        f"without --init-from")
+        raise UserError(
+            f"--init-from {name or 'the model'}: its network differs in "
+            f"{', '.join(differ)}; train with its settings (its train_config) or "
+            f"without --init-from"
+        )
 
 
-def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: str | None,
-           progress: bool, init: EnergyEstimator | None = None,
-           init_name: str | None = None) -> TrainResult:
+def _train(
+    df: pd.DataFrame,
+    cfg: TrainConfig,
+    out: Path | None,
+    manifest_hash: str | None,
+    progress: bool,
+    init: EnergyEstimator | None = None,
+    init_name: str | None = None,
+) -> TrainResult:
     names = static_inputs(cfg.friction_input)
     plain = _plain(cfg)
     if init is not None:
@@ -331,22 +377,28 @@ def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: 
         # The paper's inputs carry no friction, so its model is trained at one friction.
         df = df[np.isclose(df["friction"], cfg.train_friction)]
         if df.empty:
-            raise UserError(f"no skills at friction {cfg.train_friction} to train on; pick "
-                            f"another --train-friction or use --friction-input")
+            raise UserError(
+                f"no skills at friction {cfg.train_friction} to train on; pick "
+                f"another --train-friction or use --friction-input"
+            )
     train_skills = frame_arrays(df[df["split"] == "train"], names, with_label=True)
     if cfg.train_fraction < 1.0:
         keep = np.random.default_rng(cfg.seed).permutation(len(train_skills))
-        train_skills = [train_skills[i] for i in
-                        sorted(keep[:max(1, round(cfg.train_fraction * len(train_skills)))])]
+        train_skills = [train_skills[i] for i in sorted(keep[: max(1, round(cfg.train_fraction * len(train_skills)))])]
     val_skills = frame_arrays(df[df["split"] == "val"], names, with_label=True)
     if not train_skills or not val_skills:
         raise UserError("training needs skills in both the 'train' and the 'val' split")
     _check_finite(train_skills, "train")
     _check_finite(val_skills, "val")
-    scaler = init.scaler if init is not None else Scaler.fit(
-        np.concatenate([s.features for s in train_skills]),
-        np.concatenate([np.repeat(s.static[None], len(s), 0) for s in train_skills]),
-        np.concatenate([s.power_w for s in train_skills]))
+    scaler = (
+        init.scaler
+        if init is not None
+        else Scaler.fit(
+            np.concatenate([s.features for s in train_skills]),
+            np.concatenate([np.repeat(s.static[None], len(s), 0) for s in train_skills]),
+            np.concatenate([s.power_w for s in train_skills]),
+        )
+    )
     dt_s = float(np.median(np.concatenate([np.diff(s.time_s) for s in train_skills])))
     train_items, val_items = encode_skills(train_skills, scaler), encode_skills(val_skills, scaler)
     windows = training_windows(train_items, cfg.window, cfg.stride, cfg.model_config())
@@ -374,27 +426,40 @@ def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: 
         untrained = _validate(model, val_items, cfg, scaler, device)[0]  # what learning must beat
         t0 = time.perf_counter()
         for epoch in range(1, cfg.epochs + 1):
-            bar = tqdm(windows.batches(cfg.batch_size, shuffle),
-                       total=math.ceil(len(windows) / cfg.batch_size),
-                       desc=f"epoch {epoch}/{cfg.epochs}", disable=not progress, leave=False)
+            bar = tqdm(
+                windows.batches(cfg.batch_size, shuffle),
+                total=math.ceil(len(windows) / cfg.batch_size),
+                desc=f"epoch {epoch}/{cfg.epochs}",
+                disable=not progress,
+                leave=False,
+            )
             model.train()
             train_loss = train_epoch(model, optimizer, bar, cfg.loss, scaler, device, schedule)
             val_loss, val_mae_w = _validate(model, val_items, cfg, scaler, device)
-            if not (math.isfinite(train_loss) and math.isfinite(val_loss)
-                    and val_loss <= DIVERGED_FACTOR * untrained):
-                raise TrainingFailed(f"training diverged at epoch {epoch} (train loss {train_loss:.4g}, "
-                                     f"validation loss {val_loss:.4g}, untrained {untrained:.4g}); "
-                                     f"lower --lr", keep=best[0] < untrained)
-            history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss,
-                            "val_mae_w": val_mae_w, "time_s": time.perf_counter() - t0})
+            if not (math.isfinite(train_loss) and math.isfinite(val_loss) and val_loss <= DIVERGED_FACTOR * untrained):
+                raise TrainingFailed(
+                    f"training diverged at epoch {epoch} (train loss {train_loss:.4g}, "
+                    f"validation loss {val_loss:.4g}, untrained {untrained:.4g}); "
+                    f"lower --lr",
+                    keep=best[0] < untrained,
+                )
+            history.append(
+                {
+                    "epoch": epoch,
+                    "train_loss": train_loss,
+                    "val_loss": val_loss,
+                    "val_mae_w": val_mae_w,
+                    "time_s": time.perf_counter() - t0,
+                }
+            )
             if progress:
-                tqdm.write(f"epoch {epoch}: train {train_loss:.4g}  val {val_loss:.4g}  "
-                           f"val MAE {val_mae_w:.4g} W")
+                tqdm.write(f"epoch {epoch}: train {train_loss:.4g}  val {val_loss:.4g}  val MAE {val_mae_w:.4g} W")
             if val_loss < best[0]:
                 best = (val_loss, epoch, copy.deepcopy(model.state_dict()))
                 if out is not None:
-                    save_checkpoint(out / "model.pt", make_checkpoint(
-                        model_cfg, best[2], scaler, names, dt_s, manifest_hash, plain))
+                    save_checkpoint(
+                        out / "model.pt", make_checkpoint(model_cfg, best[2], scaler, names, dt_s, manifest_hash, plain)
+                    )
             if out is not None:
                 write_history(out, pd.DataFrame(history), cfg.loss)
             if epoch - best[1] >= cfg.patience:
@@ -404,8 +469,7 @@ def _train(df: pd.DataFrame, cfg: TrainConfig, out: Path | None, manifest_hash: 
         torch.set_flush_denormal(False)  # torch's default
     model.load_state_dict(best[2])
     info = {"manifest_hash": manifest_hash, "train_config": plain}
-    return TrainResult(EnergyEstimator(model, scaler, names, dt_s, info), pd.DataFrame(history),
-                       best[1], untrained)
+    return TrainResult(EnergyEstimator(model, scaler, names, dt_s, info), pd.DataFrame(history), best[1], untrained)
 
 
 def _plain(cfg: TrainConfig) -> dict:
@@ -430,12 +494,22 @@ def plot_loss_curves(histories: dict, path, loss: str = "mape") -> Path:
     ax = fig.subplots()
     for i, (name, history) in enumerate(histories.items()):
         prefix = f"{name}: " if name else ""
-        ax.plot(history["epoch"], history["train_loss"], color=f"C{2 * i if name else 0}",
-                **({"ls": "--", "lw": 1} if name else {"marker": "o"}), label=f"{prefix}train")
-        ax.plot(history["epoch"], history["val_loss"], color=f"C{2 * i if name else 1}",
-                marker="o", **({"ms": 3} if name else {}), label=f"{prefix}validation")
-    ax.set(xlabel="epoch", ylabel={"mape": "MAPE of P + 3 (%)"}.get(loss, f"{loss} (encoded label)"),
-           yscale="log")
+        ax.plot(
+            history["epoch"],
+            history["train_loss"],
+            color=f"C{2 * i if name else 0}",
+            **({"ls": "--", "lw": 1} if name else {"marker": "o"}),
+            label=f"{prefix}train",
+        )
+        ax.plot(
+            history["epoch"],
+            history["val_loss"],
+            color=f"C{2 * i if name else 1}",
+            marker="o",
+            **({"ms": 3} if name else {}),
+            label=f"{prefix}validation",
+        )
+    ax.set(xlabel="epoch", ylabel={"mape": "MAPE of P + 3 (%)"}.get(loss, f"{loss} (encoded label)"), yscale="log")
     ax.legend(fontsize=7 if len(histories) > 1 else None)
     atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=100))
     return Path(path)

@@ -64,26 +64,25 @@ class WindowSet:
     def __len__(self) -> int:
         return len(self.starts)
 
-    def batches(self, batch_size: int, generator: torch.Generator | None = None
-                ) -> Iterator[tuple[torch.Tensor, ...]]:
+    def batches(self, batch_size: int, generator: torch.Generator | None = None) -> Iterator[tuple[torch.Tensor, ...]]:
         """(features (B, W, F), static (B, S), label (B, W), mask (B, W)); shuffled if seeded."""
-        order = (torch.randperm(len(self), generator=generator) if generator is not None
-                 else torch.arange(len(self)))
+        order = torch.randperm(len(self), generator=generator) if generator is not None else torch.arange(len(self))
         for chunk in order.split(batch_size):
             idx = self.starts[chunk, None] + self.steps
             yield self.features[idx], self.static[self.owner[chunk]], self.labels[idx], self.mask[chunk]
 
 
-def pad_sequences(features: list[np.ndarray], labels: list[np.ndarray] | None = None
-                  ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+def pad_sequences(
+    features: list[np.ndarray], labels: list[np.ndarray] | None = None
+) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
     """Whole skills padded at the end to the longest: (features, labels or None, mask)."""
     n_max = max(len(x) for x in features)
     x = np.zeros((len(features), n_max, features[0].shape[1]), np.float32)
     mask = np.zeros((len(features), n_max), bool)
     y = np.zeros((len(features), n_max), np.float32) if labels is not None else None
     for i, f in enumerate(features):
-        x[i, :len(f)] = f
-        mask[i, :len(f)] = True
+        x[i, : len(f)] = f
+        mask[i, : len(f)] = True
         if y is not None:
-            y[i, :len(f)] = labels[i]
+            y[i, : len(f)] = labels[i]
     return torch.from_numpy(x), None if y is None else torch.from_numpy(y), torch.from_numpy(mask)

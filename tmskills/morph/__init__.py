@@ -5,5 +5,13 @@ from tmskills.morph.budgets import BUDGETS, PowerPredictor, Rollout, make_budget
 from tmskills.morph.schedule import EnergySchedule
 from tmskills.morph.wrapper import ScheduledTank
 
-__all__ = ["BUDGETS", "Budget", "EnergySchedule", "PowerPredictor", "Rollout", "ScalarBudget",
-           "ScheduledTank", "make_budget"]
+__all__ = [
+    "BUDGETS",
+    "Budget",
+    "EnergySchedule",
+    "PowerPredictor",
+    "Rollout",
+    "ScalarBudget",
+    "ScheduledTank",
+    "make_budget",
+]

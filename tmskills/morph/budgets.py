@@ -45,8 +45,7 @@ class Rollout:
 
 
 def _learned(rollout: Rollout, **options) -> EnergySchedule:
-    return EnergySchedule.from_power(rollout.power_w, rollout.skill.dt_s,
-                                     **{**rollout.schedule_options, **options})
+    return EnergySchedule.from_power(rollout.power_w, rollout.skill.dt_s, **{**rollout.schedule_options, **options})
 
 
 BUDGETS: dict[str, Callable[[Rollout], Budget]] = {

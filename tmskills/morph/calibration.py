@@ -76,12 +76,13 @@ class Calibration:
         if self.confidence is not None:
             check_range("confidence", self.confidence, 0.0, 1.0, low_open=True, high_open=True)
         if not self.scores or not all(math.isfinite(x) and x > 0 for x in self.scores):
-            raise UserError("the calibration's scores (E_true / E_pred per skill) must be finite and "
-                            "positive")
+            raise UserError("the calibration's scores (E_true / E_pred per skill) must be finite and positive")
         if not (math.isfinite(self.ratio_bound) and 0.0 < self.ratio_bound <= 1.0 + MARGIN_MAX):
-            raise UserError(f"the calibrated bound E_true <= {self.ratio_bound:.4g} x E_pred is beyond "
-                            f"the sane {1 + MARGIN_MAX:g} x: the model does not predict these skills' "
-                            f"energy (retrain it, or check the data)")
+            raise UserError(
+                f"the calibrated bound E_true <= {self.ratio_bound:.4g} x E_pred is beyond "
+                f"the sane {1 + MARGIN_MAX:g} x: the model does not predict these skills' "
+                f"energy (retrain it, or check the data)"
+            )
 
     @property
     def margin(self) -> float:
@@ -98,13 +99,17 @@ class Calibration:
 
     def at_level(self, level: float) -> Calibration:
         """The same calibration at another confidence level."""
-        return replace(self, level=level,
-                       ratio_bound=conformal_bound(np.array(self.scores), level, self.confidence))
+        return replace(self, level=level, ratio_bound=conformal_bound(np.array(self.scores), level, self.confidence))
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d.update(scores=[float(x) for x in self.scores], frictions=list(self.frictions),
-                 surfaces=list(self.surfaces), margin=self.margin, n_skills=self.n_skills)
+        d.update(
+            scores=[float(x) for x in self.scores],
+            frictions=list(self.frictions),
+            surfaces=list(self.surfaces),
+            margin=self.margin,
+            n_skills=self.n_skills,
+        )
         return d
 
     @classmethod
@@ -116,18 +121,30 @@ class Calibration:
         missing = [k for k in ("level", "ratio_bound", "scores", "split") if k not in d]
         if missing:
             raise UserError(f"the calibration lacks {missing}; run `tmskills calibrate` again")
-        fields = {"level": d["level"], "ratio_bound": d["ratio_bound"], "scores": d["scores"],
-                  "confidence": d.get("confidence"), "split": d["split"],
-                  "frictions": d.get("frictions", ()), "surfaces": d.get("surfaces", ()),
-                  "manifest_hash": d.get("manifest_hash"), "method": d.get("method", METHOD)}
+        fields = {
+            "level": d["level"],
+            "ratio_bound": d["ratio_bound"],
+            "scores": d["scores"],
+            "confidence": d.get("confidence"),
+            "split": d["split"],
+            "frictions": d.get("frictions", ()),
+            "surfaces": d.get("surfaces", ()),
+            "manifest_hash": d.get("manifest_hash"),
+            "method": d.get("method", METHOD),
+        }
         for key, value in fields.items():
             check_value(f"calibration {key}", value, _HINTS[key])
-        return cls(**{**fields, "level": float(fields["level"]),
-                      "ratio_bound": float(fields["ratio_bound"]),
-                      "scores": tuple(float(x) for x in fields["scores"]),
-                      "confidence": None if fields["confidence"] is None else float(fields["confidence"]),
-                      "frictions": tuple(float(x) for x in fields["frictions"]),
-                      "surfaces": tuple(fields["surfaces"])})
+        return cls(
+            **{
+                **fields,
+                "level": float(fields["level"]),
+                "ratio_bound": float(fields["ratio_bound"]),
+                "scores": tuple(float(x) for x in fields["scores"]),
+                "confidence": None if fields["confidence"] is None else float(fields["confidence"]),
+                "frictions": tuple(float(x) for x in fields["frictions"]),
+                "surfaces": tuple(fields["surfaces"]),
+            }
+        )
 
 
 _HINTS = hints(Calibration)
@@ -148,16 +165,18 @@ def conformal_bound(scores: np.ndarray, level: float, confidence: float | None =
         k = next((j for j in range(1, n + 1) if _binomial_tail(n, level, j) <= 1.0 - confidence), n + 1)
     if k > n:
         need = math.ceil(level / (1.0 - level))
-        raise UserError(f"{n} calibration skills cannot certify a {100 * level:g} % bound"
-                        f"{'' if confidence is None else f' with {100 * confidence:g} % confidence'} "
-                        f"(it needs at least {need}{'' if confidence is None else ' and more'}); "
-                        f"use more skills or a lower level")
+        raise UserError(
+            f"{n} calibration skills cannot certify a {100 * level:g} % bound"
+            f"{'' if confidence is None else f' with {100 * confidence:g} % confidence'} "
+            f"(it needs at least {need}{'' if confidence is None else ' and more'}); "
+            f"use more skills or a lower level"
+        )
     return float(scores[k - 1])
 
 
 def _binomial_tail(n: int, p: float, k: int) -> float:
     """P(Binomial(n, p) >= k)."""
-    return float(sum(math.comb(n, i) * p ** i * (1 - p) ** (n - i) for i in range(k, n + 1)))
+    return float(sum(math.comb(n, i) * p**i * (1 - p) ** (n - i) for i in range(k, n + 1)))
 
 
 def energy_ratios(estimator, df: pd.DataFrame) -> pd.DataFrame:
@@ -171,9 +190,16 @@ def energy_ratios(estimator, df: pd.DataFrame) -> pd.DataFrame:
         dt = np.diff(part["t_s"].to_numpy(float))
         true_j = float(np.sum(part["power_w"].to_numpy(float)[1:] * dt))
         pred_j = float(np.sum(np.maximum(pred.loc[part.index].to_numpy(float)[1:], 0.0) * dt))
-        rows.append({"skill_id": str(skill_id), "surface": str(part["surface"].iloc[0]),
-                     "friction": float(part["friction"].iloc[0]), "energy_true_j": true_j,
-                     "energy_pred_j": pred_j, "ratio": true_j / max(pred_j, 1e-9)})
+        rows.append(
+            {
+                "skill_id": str(skill_id),
+                "surface": str(part["surface"].iloc[0]),
+                "friction": float(part["friction"].iloc[0]),
+                "energy_true_j": true_j,
+                "energy_pred_j": pred_j,
+                "ratio": true_j / max(pred_j, 1e-9),
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -183,8 +209,9 @@ def population(df: pd.DataFrame, split: str, frictions, surfaces) -> pd.DataFram
     return df[keep]
 
 
-def default_population(estimator, df: pd.DataFrame, all_frictions: bool = False,
-                       split: str = CALIBRATION_SPLIT, notes: list | None = None):
+def default_population(
+    estimator, df: pd.DataFrame, all_frictions: bool = False, split: str = CALIBRATION_SPLIT, notes: list | None = None
+):
     """(frictions, surfaces) a model is calibrated on: the surface(s) of ``df``'s ``split``, and
     the model's training friction (all the frictions of that split with ``all_frictions`` or a
     friction-input model). Where the split holds no skill at the training friction (a robot
@@ -196,9 +223,11 @@ def default_population(estimator, df: pd.DataFrame, all_frictions: bool = False,
     if not all_frictions and "friction" not in estimator.static_inputs and mu is not None:
         if frictions and not np.isclose(frictions, float(mu)).any():
             if notes is not None:
-                notes.append(f"the data's '{split}' skills hold no friction {float(mu):g} (the "
-                             f"model's training friction); calibrating at the one(s) they hold, "
-                             f"{', '.join(f'{f:g}' for f in frictions)}")
+                notes.append(
+                    f"the data's '{split}' skills hold no friction {float(mu):g} (the "
+                    f"model's training friction); calibrating at the one(s) they hold, "
+                    f"{', '.join(f'{f:g}' for f in frictions)}"
+                )
         else:
             frictions = [float(mu)]
     surfaces = sorted(set(rows["surface"].astype(str)))
@@ -213,9 +242,17 @@ def unseen_train_skills(estimator, df: pd.DataFrame) -> pd.DataFrame:
     return df[(df["split"] == FALLBACK_SPLIT) & ~df["skill_id"].isin(fitted)]
 
 
-def calibrate(estimator, df: pd.DataFrame, level: float = 0.95, *, all_frictions: bool = False,
-              manifest_hash: str | None = None, confidence: float | None = None,
-              train_is_unseen: bool = False, notes: list | None = None) -> Calibration:
+def calibrate(
+    estimator,
+    df: pd.DataFrame,
+    level: float = 0.95,
+    *,
+    all_frictions: bool = False,
+    manifest_hash: str | None = None,
+    confidence: float | None = None,
+    train_is_unseen: bool = False,
+    notes: list | None = None,
+) -> Calibration:
     """Calibrate on ``df``'s "val" split: see the module docstring.
 
     Where ``df`` has no "val" skills and ``train_is_unseen`` (the model was not trained on this
@@ -228,15 +265,22 @@ def calibrate(estimator, df: pd.DataFrame, level: float = 0.95, *, all_frictions
     if not (df["split"] == CALIBRATION_SPLIT).any():
         fallback = unseen_train_skills(estimator, df) if train_is_unseen else df.iloc[:0]
         if fallback.empty:
-            why = ("and the model was trained on its 'train' skills" if not train_is_unseen else
-                   "and no 'train' skill the model was not fine-tuned on")
-            raise UserError(f"the data has no '{CALIBRATION_SPLIT}' skills to calibrate on, {why}: "
-                            f"record or collect val skills (tmskills franka ... --split val)")
+            why = (
+                "and the model was trained on its 'train' skills"
+                if not train_is_unseen
+                else "and no 'train' skill the model was not fine-tuned on"
+            )
+            raise UserError(
+                f"the data has no '{CALIBRATION_SPLIT}' skills to calibrate on, {why}: "
+                f"record or collect val skills (tmskills franka ... --split val)"
+            )
         split, rows = FALLBACK_SPLIT, fallback
         if notes is not None:
-            notes.append(f"the data has no '{CALIBRATION_SPLIT}' skills: calibrating on its "
-                         f"{fallback['skill_id'].nunique()} 'train' skills, which this model was "
-                         f"never trained{' or fine-tuned' if estimator.info.get('finetune') else ''} on")
+            notes.append(
+                f"the data has no '{CALIBRATION_SPLIT}' skills: calibrating on its "
+                f"{fallback['skill_id'].nunique()} 'train' skills, which this model was "
+                f"never trained{' or fine-tuned' if estimator.info.get('finetune') else ''} on"
+            )
     frictions, surfaces = default_population(estimator, rows, all_frictions, split, notes)
     val = population(rows, split, frictions, surfaces)
     if val.empty:
@@ -247,15 +291,21 @@ def calibrate(estimator, df: pd.DataFrame, level: float = 0.95, *, all_frictions
     except UserError as exc:
         if split == CALIBRATION_SPLIT:
             raise
-        raise UserError(f"{exc} (the data's '{split}' skills, for want of '{CALIBRATION_SPLIT}' "
-                        f"skills)") from None
-    return Calibration(level, bound, tuple(float(s) for s in scores),
-                       confidence, split, frictions, surfaces, manifest_hash)
+        raise UserError(f"{exc} (the data's '{split}' skills, for want of '{CALIBRATION_SPLIT}' skills)") from None
+    return Calibration(
+        level, bound, tuple(float(s) for s in scores), confidence, split, frictions, surfaces, manifest_hash
+    )
 
 
-def calibrate_model(model_path, data, level: float = 0.95, *, all_frictions: bool = False,
-                    confidence: float | None = None, notes: list | None = None
-                    ) -> tuple[Calibration, dict | None]:
+def calibrate_model(
+    model_path,
+    data,
+    level: float = 0.95,
+    *,
+    all_frictions: bool = False,
+    confidence: float | None = None,
+    notes: list | None = None,
+) -> tuple[Calibration, dict | None]:
     """Calibrate the checkpoint at ``model_path`` on dataset ``data`` and store the bound in it.
 
     Returns the calibration and, reported but never fitted on, its coverage of the test split
@@ -273,9 +323,16 @@ def calibrate_model(model_path, data, level: float = 0.95, *, all_frictions: boo
     df = load_dataset(data, splits=(CALIBRATION_SPLIT, FALLBACK_SPLIT))
     manifest = manifest_of(data)
     digest = hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()
-    calibration = calibrate(estimator, df, level, all_frictions=all_frictions,
-                            manifest_hash=manifest.get("config_hash"), confidence=confidence,
-                            train_is_unseen=digest != estimator.info.get("manifest_hash"), notes=notes)
+    calibration = calibrate(
+        estimator,
+        df,
+        level,
+        all_frictions=all_frictions,
+        manifest_hash=manifest.get("config_hash"),
+        confidence=confidence,
+        train_is_unseen=digest != estimator.info.get("manifest_hash"),
+        notes=notes,
+    )
     save_calibration(model_path, calibration)
     test = load_dataset(data, splits=("test",))
     return calibration, None if test.empty else coverage(estimator, test, calibration)
@@ -291,15 +348,27 @@ def coverage(estimator, df: pd.DataFrame, calibration: Calibration, split: str =
     curve = []
     for lv in levels:
         try:
-            curve.append({"level": lv, "bound": calibration.at_level(lv).ratio_bound,
-                          "coverage": float(np.mean(r <= calibration.at_level(lv).ratio_bound)) if r.size else None})
+            curve.append(
+                {
+                    "level": lv,
+                    "bound": calibration.at_level(lv).ratio_bound,
+                    "coverage": float(np.mean(r <= calibration.at_level(lv).ratio_bound)) if r.size else None,
+                }
+            )
         except UserError:
             continue
-    return {"split": split, "n_skills": int(r.size), "level": calibration.level,
-            "confidence": calibration.confidence, "calibration_n_skills": calibration.n_skills,
-            "ratio_bound": calibration.ratio_bound, "margin": calibration.margin,
-            "coverage": float(np.mean(r <= calibration.ratio_bound)) if r.size else None,
-            "ratios": [float(x) for x in r], "curve": curve}
+    return {
+        "split": split,
+        "n_skills": int(r.size),
+        "level": calibration.level,
+        "confidence": calibration.confidence,
+        "calibration_n_skills": calibration.n_skills,
+        "ratio_bound": calibration.ratio_bound,
+        "margin": calibration.margin,
+        "coverage": float(np.mean(r <= calibration.ratio_bound)) if r.size else None,
+        "ratios": [float(x) for x in r],
+        "curve": curve,
+    }
 
 
 def load_calibration(model_path) -> Calibration | None:
@@ -318,7 +387,9 @@ def require_calibration(model_path) -> Calibration:
     """The checkpoint's calibration, or a :class:`UserError` saying how to make one."""
     calibration = load_calibration(model_path)
     if calibration is None:
-        raise UserError(f"--margin auto needs a calibrated model, but {model_path} has no calibration: "
-                        f"run `tmskills calibrate --model {model_path} --data DIR` first "
-                        f"(or give a fixed margin, e.g. --margin 0.1)")
+        raise UserError(
+            f"--margin auto needs a calibrated model, but {model_path} has no calibration: "
+            f"run `tmskills calibrate --model {model_path} --data DIR` first "
+            f"(or give a fixed margin, e.g. --margin 0.1)"
+        )
     return calibration

@@ -57,20 +57,43 @@ from tmskills.skills.surface_model import scanned_surface
 FORCE_N = 5.0
 TRACKING_SURFACE = "curved"
 LOSS_PLANNED_ON, LOSS_EXECUTED_ON = "planar", "planar_dropoff"
-TRACKING_KEYS = ("force_rmse", "contact_ratio", "completed", "completed_first_close",
-                 "valve_shut_ratio", "energy_drawn_j", "halted", "held_mj", "refilled_j")
-LOSS_KEYS = ("fall_cm", "pressing_cm", "fall_beyond_cm", "peak_force_n", "hit", "halted",
-             "halt_after_loss_ms", "descent_at_end_cm_s", "energy_drawn_j", "energy_after_loss_j")
+TRACKING_KEYS = (
+    "force_rmse",
+    "contact_ratio",
+    "completed",
+    "completed_first_close",
+    "valve_shut_ratio",
+    "energy_drawn_j",
+    "halted",
+    "held_mj",
+    "refilled_j",
+)
+LOSS_KEYS = (
+    "fall_cm",
+    "pressing_cm",
+    "fall_beyond_cm",
+    "peak_force_n",
+    "hit",
+    "halted",
+    "halt_after_loss_ms",
+    "descent_at_end_cm_s",
+    "energy_drawn_j",
+    "energy_after_loss_j",
+)
 
-END_WINDOW_TICKS = 100   # 0.1 s at 1 kHz
-LOSS_TICKS = 30          # contact is lost at the first tick after which the pad stays off for 30 ms
-HIT_BELOW_M = 0.01       # touching anything this far below the wiped plane is a hit
-SETTLE_S = 0.3           # pressing depth is measured from this long after the approach
+END_WINDOW_TICKS = 100  # 0.1 s at 1 kHz
+LOSS_TICKS = 30  # contact is lost at the first tick after which the pad stays off for 30 ms
+HIT_BELOW_M = 0.01  # touching anything this far below the wiped plane is a hit
+SETTLE_S = 0.3  # pressing depth is measured from this long after the approach
 LONG_AFTER_EDGE_S = 3.0  # the long line goes on at least this long past the edge
 
 # Zhang et al., contact-loss experiment (their Fig.: expert vs learned energy budget).
-PAPER = {"contact_loss": {"expert": {"fall_cm": 15.20, "peak_force_n": 52.21, "hit": True},
-                          "learned": {"fall_cm": 9.78, "peak_force_n": None, "hit": False}}}
+PAPER = {
+    "contact_loss": {
+        "expert": {"fall_cm": 15.20, "peak_force_n": 52.21, "hit": True},
+        "learned": {"fall_cm": 9.78, "peak_force_n": None, "hit": False},
+    }
+}
 
 
 @dataclass
@@ -83,8 +106,9 @@ class ExperimentResult:
     ticks: dict = field(default_factory=dict)
 
 
-def budgets(skill: Skill, friction: float, predict_power: PowerPredictor,
-            schedule_options: dict | None = None, names=BUDGETS) -> dict[str, Budget]:
+def budgets(
+    skill: Skill, friction: float, predict_power: PowerPredictor, schedule_options: dict | None = None, names=BUDGETS
+) -> dict[str, Budget]:
     """The budgets ``names`` of :data:`BUDGETS` for one skill, by name (``schedule_options``
     for the learned ones).
 
@@ -105,17 +129,22 @@ def tracking_skill(seed: int, duration_s: float = 5.0, speed_m_s: float = 0.05) 
 
 def _line_offsets(seed: int) -> tuple[float, float, float]:
     rng = np.random.default_rng(seed)
-    return (0.0, 0.0, 0.05) if seed == 0 else (
-        rng.uniform(-0.05, 0.05), rng.uniform(-0.01, 0.01), rng.uniform(0.04, 0.06))
+    return (
+        (0.0, 0.0, 0.05) if seed == 0 else (rng.uniform(-0.05, 0.05), rng.uniform(-0.01, 0.01), rng.uniform(0.04, 0.06))
+    )
 
 
 def _line_skill(seed: int, y_start_m: float, y_end_m: float, du: float, speed: float, kind: str) -> Skill:
     model = scanned_surface(LOSS_PLANNED_ON)
     uc, vc = model.centre_uv
     centre, length = (y_start_m + y_end_m) / 2, y_end_m - y_start_m
-    return skill_from_path(model, line_along_v(uc + du, vc + centre, length), FORCE_N, speed,
-                           meta={"surface": LOSS_PLANNED_ON, "pattern": "line", "seed": int(seed),
-                                 "line": kind})
+    return skill_from_path(
+        model,
+        line_along_v(uc + du, vc + centre, length),
+        FORCE_N,
+        speed,
+        meta={"surface": LOSS_PLANNED_ON, "pattern": "line", "seed": int(seed), "line": kind},
+    )
 
 
 def contact_loss_skill(seed: int, length_m: float = 0.2) -> Skill:
@@ -159,37 +188,54 @@ class Scenario:
     description: str
 
 
-SCENARIOS = {s.name: s for s in (
-    Scenario("dropoff_5cm", "planar_dropoff_5cm", contact_loss_skill, "edge, board 5 cm below, 20 cm line"),
-    Scenario("dropoff_12cm", "planar_dropoff", contact_loss_skill,
-             "edge, board 12 cm below, 20 cm line (the paper's experiment)"),
-    Scenario("dropoff_30cm", "planar_dropoff_30cm", contact_loss_skill, "edge, board 30 cm below, 20 cm line"),
-    Scenario("dropoff_12cm_long", "planar_dropoff", long_line_skill,
-             "edge, board 12 cm below, line >= 3 s past the edge"),
-    Scenario("dropoff_30cm_long", "planar_dropoff_30cm", long_line_skill,
-             "edge, board 30 cm below, line >= 3 s past the edge"),
-    Scenario("hole", "planar_hole", hole_skill, "16 x 8 cm hole, 12 cm deep pocket, surface again after it"),
-    Scenario("sinking", "planar_sinking", contact_loss_skill, "surface lowered 3 cm in 0.1 s, 1.4 s into the wipe"),
-)}
+SCENARIOS = {
+    s.name: s
+    for s in (
+        Scenario("dropoff_5cm", "planar_dropoff_5cm", contact_loss_skill, "edge, board 5 cm below, 20 cm line"),
+        Scenario(
+            "dropoff_12cm",
+            "planar_dropoff",
+            contact_loss_skill,
+            "edge, board 12 cm below, 20 cm line (the paper's experiment)",
+        ),
+        Scenario("dropoff_30cm", "planar_dropoff_30cm", contact_loss_skill, "edge, board 30 cm below, 20 cm line"),
+        Scenario(
+            "dropoff_12cm_long", "planar_dropoff", long_line_skill, "edge, board 12 cm below, line >= 3 s past the edge"
+        ),
+        Scenario(
+            "dropoff_30cm_long",
+            "planar_dropoff_30cm",
+            long_line_skill,
+            "edge, board 30 cm below, line >= 3 s past the edge",
+        ),
+        Scenario("hole", "planar_hole", hole_skill, "16 x 8 cm hole, 12 cm deep pocket, surface again after it"),
+        Scenario("sinking", "planar_sinking", contact_loss_skill, "surface lowered 3 cm in 0.1 s, 1.4 s into the wipe"),
+    )
+}
 
 
 # ------------------------------------------------------------------------- one rollout
 def held_mj(trace: Trace) -> float:
     """Mean energy in the tank at the end of the skill's steps (mJ)."""
-    return float(1e3 * trace.tank_energy_j[1:trace.steps].mean()) if trace.steps > 1 else 0.0
+    return float(1e3 * trace.tank_energy_j[1 : trace.steps].mean()) if trace.steps > 1 else 0.0
 
 
 def tracking_metrics(trace: Trace, budget: Budget | None = None) -> dict:
     s = summarize(trace)
     ticks_per_step = len(trace.ticks) // max(trace.steps - 1, 1)
     start = int(np.searchsorted(trace.time_s, trace.contact_start_s)) * ticks_per_step
-    shut = ~trace.ticks.valve_open[max(start - ticks_per_step, 0):]
-    return {"force_rmse": s["force_rmse"], "contact_ratio": s["contact_ratio"],
-            "completed": completed_for_good(trace), "completed_first_close": s["completed"],
-            "valve_shut_ratio": float(shut.mean()) if shut.size else 0.0,
-            "energy_drawn_j": s["energy_drawn_total"], "halted": trace.halted_at_s is not None,
-            "held_mj": held_mj(trace),
-            "refilled_j": float(getattr(budget, "refilled_j", 0.0))}
+    shut = ~trace.ticks.valve_open[max(start - ticks_per_step, 0) :]
+    return {
+        "force_rmse": s["force_rmse"],
+        "contact_ratio": s["contact_ratio"],
+        "completed": completed_for_good(trace),
+        "completed_first_close": s["completed"],
+        "valve_shut_ratio": float(shut.mean()) if shut.size else 0.0,
+        "energy_drawn_j": s["energy_drawn_total"],
+        "halted": trace.halted_at_s is not None,
+        "held_mj": held_mj(trace),
+        "refilled_j": float(getattr(budget, "refilled_j", 0.0)),
+    }
 
 
 def completed_for_good(trace: Trace) -> float:
@@ -211,7 +257,7 @@ def loss_tick(trace: Trace) -> int | None:
     off = trace.ticks.touch_n <= 0.0
     if len(off) < LOSS_TICKS:
         return None
-    runs = np.convolve(off.astype(int), np.ones(LOSS_TICKS, int), "full")[LOSS_TICKS - 1:]
+    runs = np.convolve(off.astype(int), np.ones(LOSS_TICKS, int), "full")[LOSS_TICKS - 1 :]
     first = int(round((trace.contact_start_s + SETTLE_S) / PHYSICS_TICK_S))
     lost = np.flatnonzero(runs[first:] == LOSS_TICKS)
     return first + int(lost[0]) if lost.size else None
@@ -238,21 +284,29 @@ def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
     fall_m = max(0.0, float(depth.max()))
     below = (touch > 0.0) & (depth > HIT_BELOW_M)
     halted = np.flatnonzero(tk.halted)
-    halt_ms = (float(halted[0] - lost) if halted.size and lost is not None else None)
+    halt_ms = float(halted[0] - lost) if halted.size and lost is not None else None
     step = None if lost is None else lost // max(len(tk) // max(trace.steps - 1, 1), 1) + 1
-    drawn = trace.energy_drawn_j[:trace.steps]
-    descent_cm_s = (float(100.0 * (z[-END_WINDOW_TICKS] - z[-1]) / (END_WINDOW_TICKS * PHYSICS_TICK_S))
-                    if len(z) > END_WINDOW_TICKS else 0.0)
-    return {"fall_cm": 100.0 * fall_m, "pressing_cm": 100.0 * pressing_m,
-            "fall_beyond_cm": 100.0 * max(0.0, fall_m - pressing_m),
-            "peak_force_n": float(touch[below].max()) if below.any() else 0.0,
-            "hit": bool(below.any()), "on_board": bool(tk.on_board.any()),
-            "halted": bool(halted.size), "halt_after_loss_ms": halt_ms,
-            "lost_at_s": lost_at_s(trace),
-            "descent_at_end_cm_s": descent_cm_s,
-            "energy_drawn_j": float(drawn.sum()),
-            "energy_after_loss_j": float(drawn[step:].sum()) if step is not None else 0.0,
-            "fault": trace.fault}
+    drawn = trace.energy_drawn_j[: trace.steps]
+    descent_cm_s = (
+        float(100.0 * (z[-END_WINDOW_TICKS] - z[-1]) / (END_WINDOW_TICKS * PHYSICS_TICK_S))
+        if len(z) > END_WINDOW_TICKS
+        else 0.0
+    )
+    return {
+        "fall_cm": 100.0 * fall_m,
+        "pressing_cm": 100.0 * pressing_m,
+        "fall_beyond_cm": 100.0 * max(0.0, fall_m - pressing_m),
+        "peak_force_n": float(touch[below].max()) if below.any() else 0.0,
+        "hit": bool(below.any()),
+        "on_board": bool(tk.on_board.any()),
+        "halted": bool(halted.size),
+        "halt_after_loss_ms": halt_ms,
+        "lost_at_s": lost_at_s(trace),
+        "descent_at_end_cm_s": descent_cm_s,
+        "energy_drawn_j": float(drawn.sum()),
+        "energy_after_loss_j": float(drawn[step:].sum()) if step is not None else 0.0,
+        "fault": trace.fault,
+    }
 
 
 def watch_margins(trace: Trace, watch: ContactWatch) -> dict:
@@ -270,11 +324,13 @@ def watch_margins(trace: Trace, watch: ContactWatch) -> dict:
     if not armed.size or f_d <= 0:
         return {"min_force_ratio": None, "longest_low_force_ticks": 0, "longest_rule_ticks": 0}
     end = int(np.flatnonzero(tk.halted)[0]) if tk.halted.any() else len(tk)
-    f, v = tk.watch_force_n[armed[0]:end], tk.watch_speed_m_s[armed[0]:end]
+    f, v = tk.watch_force_n[armed[0] : end], tk.watch_speed_m_s[armed[0] : end]
     low = f < watch.force_fraction * f_d
-    return {"min_force_ratio": float(f.min() / f_d) if f.size else None,
-            "longest_low_force_ticks": _longest_run(low),
-            "longest_rule_ticks": _longest_run(low & (v > watch.speed_m_s))}
+    return {
+        "min_force_ratio": float(f.min() / f_d) if f.size else None,
+        "longest_low_force_ticks": _longest_run(low),
+        "longest_rule_ticks": _longest_run(low & (v > watch.speed_m_s)),
+    }
 
 
 def _longest_run(mask: np.ndarray) -> int:
@@ -285,9 +341,17 @@ def _longest_run(mask: np.ndarray) -> int:
 
 
 # ------------------------------------------------------------------------- experiments
-def _run(env: WipingEnv, skills: list[Skill], friction: float, predict_power: PowerPredictor,
-         schedule_options: dict | None, metrics: Callable[[Trace, Budget], dict],
-         keep: tuple[str, ...], names=BUDGETS, keep_traces: bool = True) -> ExperimentResult:
+def _run(
+    env: WipingEnv,
+    skills: list[Skill],
+    friction: float,
+    predict_power: PowerPredictor,
+    schedule_options: dict | None,
+    metrics: Callable[[Trace, Budget], dict],
+    keep: tuple[str, ...],
+    names=BUDGETS,
+    keep_traces: bool = True,
+) -> ExperimentResult:
     per_seed = {b: [] for b in names}
     traces, tick_records = {}, {}
     for i, skill in enumerate(skills):
@@ -296,26 +360,42 @@ def _run(env: WipingEnv, skills: list[Skill], friction: float, predict_power: Po
             per_seed[name].append(metrics(trace, budget))
             if i == 0 and keep_traces:
                 traces[name] = trace
-                tick_records[name] = {"touch_n": trace.ticks.touch_n,
-                                      "tcp_z_m": trace.ticks.tcp_z_m,
-                                      "on_board": trace.ticks.on_board,
-                                      "halted": trace.ticks.halted}
+                tick_records[name] = {
+                    "touch_n": trace.ticks.touch_n,
+                    "tcp_z_m": trace.ticks.tcp_z_m,
+                    "on_board": trace.ticks.on_board,
+                    "halted": trace.ticks.halted,
+                }
     summary = {b: aggregate(rows, keep) for b, rows in per_seed.items()}
     return ExperimentResult(summary, per_seed, traces, tick_records)
 
 
-def run_tracking(predict_power: PowerPredictor, seeds=(0, 1, 2), *, friction: float = 0.4,
-                 duration_s: float = 5.0, schedule_options: dict | None = None) -> ExperimentResult:
+def run_tracking(
+    predict_power: PowerPredictor,
+    seeds=(0, 1, 2),
+    *,
+    friction: float = 0.4,
+    duration_s: float = 5.0,
+    schedule_options: dict | None = None,
+) -> ExperimentResult:
     """Experiment 1: every budget on the same curved-surface wipes."""
     env = WipingEnv(TRACKING_SURFACE, friction, record_ticks=True)
     skills = [tracking_skill(s, duration_s) for s in seeds]
     return _run(env, skills, friction, predict_power, schedule_options, tracking_metrics, TRACKING_KEYS)
 
 
-def run_scenario(scenario: Scenario | str, predict_power: PowerPredictor, seeds=(0, 1, 2), *,
-                 friction: float = 0.4, schedule_options: dict | None = None, names=BUDGETS,
-                 skill_fn: Callable[[int], Skill] | None = None, ft_noise_n: float = 0.0,
-                 budget_override: Callable[[Budget], Budget] | None = None) -> ExperimentResult:
+def run_scenario(
+    scenario: Scenario | str,
+    predict_power: PowerPredictor,
+    seeds=(0, 1, 2),
+    *,
+    friction: float = 0.4,
+    schedule_options: dict | None = None,
+    names=BUDGETS,
+    skill_fn: Callable[[int], Skill] | None = None,
+    ft_noise_n: float = 0.0,
+    budget_override: Callable[[Budget], Budget] | None = None,
+) -> ExperimentResult:
     """Experiment 2: every budget on the lines of one contact-loss scenario."""
     scenario = SCENARIOS[scenario] if isinstance(scenario, str) else scenario
     env = WipingEnv(scenario.surface, friction, record_ticks=True, ft_noise_n=ft_noise_n)
@@ -335,23 +415,32 @@ def run_scenario(scenario: Scenario | str, predict_power: PowerPredictor, seeds=
     return ExperimentResult({b: aggregate(rows, LOSS_KEYS) for b, rows in per_seed.items()}, per_seed)
 
 
-def run_contact_loss(predict_power: PowerPredictor, seeds=(0, 1, 2), *, friction: float = 0.4,
-                     length_m: float = 0.2, schedule_options: dict | None = None) -> ExperimentResult:
+def run_contact_loss(
+    predict_power: PowerPredictor,
+    seeds=(0, 1, 2),
+    *,
+    friction: float = 0.4,
+    length_m: float = 0.2,
+    schedule_options: dict | None = None,
+) -> ExperimentResult:
     """The paper's experiment: every budget on lines that run off the 12 cm drop-off's edge."""
-    return run_scenario("dropoff_12cm", predict_power, seeds, friction=friction,
-                        schedule_options=schedule_options,
-                        skill_fn=lambda s: contact_loss_skill(s, length_m))
+    return run_scenario(
+        "dropoff_12cm",
+        predict_power,
+        seeds,
+        friction=friction,
+        schedule_options=schedule_options,
+        skill_fn=lambda s: contact_loss_skill(s, length_m),
+    )
 
 
-def ordinary_skills(count: int = 40, data=None, friction: float = 0.4,
-                    surface: str = TRACKING_SURFACE) -> list[Skill]:
+def ordinary_skills(count: int = 40, data=None, friction: float = 0.4, surface: str = TRACKING_SURFACE) -> list[Skill]:
     """``count`` ordinary wipes on ``surface``: from a dataset's test split (the "zeroshot" split
     for the planar and inclined surfaces) at ``friction``, the patterns in turn, each pattern's
     skills by skill id; or without ``data`` planned ones (patterns in turn, seeds 1000 on)."""
     if data is None:
         patterns = ("line", "zigzag", "spiral", "random")
-        return [plan_on_surface(surface, patterns[i % 4], 1000 + i, FORCE_N, 0.05, 4.0)
-                for i in range(count)]
+        return [plan_on_surface(surface, patterns[i % 4], 1000 + i, FORCE_N, 0.05, 4.0) for i in range(count)]
     from tmskills.data import load_dataset
     from tmskills.data.record import skill_of_rows
     from tmskills.errors import UserError
@@ -359,20 +448,28 @@ def ordinary_skills(count: int = 40, data=None, friction: float = 0.4,
     split = "test" if surface == TRACKING_SURFACE else "zeroshot"
     df = load_dataset(data, splits=(split,))
     df = df[(df["surface"] == surface) & np.isclose(df["friction"], friction)]
-    by_pattern = {p: sorted(g["skill_id"].astype(str).unique())
-                  for p, g in df.groupby(df["pattern"].astype(str), observed=True)}
+    by_pattern = {
+        p: sorted(g["skill_id"].astype(str).unique()) for p, g in df.groupby(df["pattern"].astype(str), observed=True)
+    }
     ids = [i for group in itertools.zip_longest(*by_pattern.values()) for i in group if i is not None][:count]
     if len(ids) < count:
-        raise UserError(f"{data}: only {len(ids)} {surface} {split} skills at mu = {friction:g}, "
-                        f"{count} asked for (--ordinary)")
+        raise UserError(
+            f"{data}: only {len(ids)} {surface} {split} skills at mu = {friction:g}, {count} asked for (--ordinary)"
+        )
     # The dataset keeps the planned motion, not the end of its approach: the planner's.
-    return [replace(skill_of_rows(df[df["skill_id"].astype(str) == i]), contact_start_s=APPROACH_S)
-            for i in ids]
+    return [replace(skill_of_rows(df[df["skill_id"].astype(str) == i]), contact_start_s=APPROACH_S) for i in ids]
 
 
-def run_ordinary(predict_power: PowerPredictor, skills: list[Skill], *, friction: float = 0.4,
-                 schedule_options: dict | None = None, names=BUDGETS, ft_noise_n: float = 0.0,
-                 surface: str = TRACKING_SURFACE) -> ExperimentResult:
+def run_ordinary(
+    predict_power: PowerPredictor,
+    skills: list[Skill],
+    *,
+    friction: float = 0.4,
+    schedule_options: dict | None = None,
+    names=BUDGETS,
+    ft_noise_n: float = 0.0,
+    surface: str = TRACKING_SURFACE,
+) -> ExperimentResult:
     """Experiment 3: ordinary wipes; the watch's false stops and margins ride along."""
     env = WipingEnv(surface, friction, record_ticks=True, ft_noise_n=ft_noise_n)
 
@@ -383,8 +480,7 @@ def run_ordinary(predict_power: PowerPredictor, skills: list[Skill], *, friction
         return row
 
     keep = TRACKING_KEYS + ("min_force_ratio", "longest_low_force_ticks", "longest_rule_ticks")
-    result = _run(env, skills, friction, predict_power, schedule_options, metrics, keep, names,
-                  keep_traces=False)
+    result = _run(env, skills, friction, predict_power, schedule_options, metrics, keep, names, keep_traces=False)
     for name, rows in result.per_seed.items():
         s = result.summary[name]
         s["false_stops"] = int(sum(bool(r["halted"]) for r in rows))

@@ -89,8 +89,10 @@ class EnergySchedule:
         if not np.all(np.isfinite(self.step_energy_j)):
             raise UserError("predicted energy contains NaN or inf")
         if not (np.isfinite(self.margin) and -1.0 < self.margin <= MARGIN_MAX):
-            raise UserError(f"margin must be in (-1, {MARGIN_MAX:g}] (a factor 1 + margin > 0, at most "
-                            f"{1 + MARGIN_MAX:g}), got {self.margin}")
+            raise UserError(
+                f"margin must be in (-1, {MARGIN_MAX:g}] (a factor 1 + margin > 0, at most "
+                f"{1 + MARGIN_MAX:g}), got {self.margin}"
+            )
         if min(self.refill_factor, self.refill_floor_j, self.refill_cap_j) < 0:
             raise UserError("refill_factor, refill_floor_j and refill_cap_j must be >= 0")
         if self.contact_watch is not None and not isinstance(self.contact_watch, ContactWatch):
@@ -101,12 +103,11 @@ class EnergySchedule:
         padded = np.concatenate([self.step_energy_j, np.zeros(self.lookahead_steps)])
         csum = np.concatenate([[0.0], np.cumsum(padded)])
         n = len(self.step_energy_j)
-        self.ahead_j = csum[self.lookahead_steps:self.lookahead_steps + n] - csum[:n]
+        self.ahead_j = csum[self.lookahead_steps : self.lookahead_steps + n] - csum[:n]
         self.reset()
 
     @classmethod
-    def from_power(cls, power_w: np.ndarray, dt_s: float, *, calibration=None,
-                   **options) -> EnergySchedule:
+    def from_power(cls, power_w: np.ndarray, dt_s: float, *, calibration=None, **options) -> EnergySchedule:
         """From a predicted power trajectory (W per control step of ``dt_s`` s).
 
         ``calibration`` (a :class:`tmskills.morph.calibration.Calibration`) sets the margin.
@@ -180,4 +181,3 @@ class EnergySchedule:
             self.refilled_j += refill
             self.refill_steps += 1
         return inject
-

@@ -55,6 +55,7 @@ def side_by_side(*clips: list[np.ndarray]) -> list[np.ndarray]:
 
 def _named(suffix: str, write):
     """``write`` given a temporary path that ends in ``suffix``; the result moved to ``tmp``."""
+
     def inner(tmp: Path) -> None:
         named = tmp.with_name(tmp.name + suffix)
         try:
@@ -64,6 +65,7 @@ def _named(suffix: str, write):
             os.replace(named, tmp)
         finally:
             named.unlink(missing_ok=True)
+
     return inner
 
 
@@ -73,8 +75,8 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: int = FPS) -> s
     suffix = path.suffix.lower()
     try:
         import imageio.v3 as iio
-        atomic_write(path, _named(suffix, lambda tmp: iio.imwrite(tmp, np.stack(frames), extension=suffix,
-                                                                  fps=fps)))
+
+        atomic_write(path, _named(suffix, lambda tmp: iio.imwrite(tmp, np.stack(frames), extension=suffix, fps=fps)))
         return None
     except OSError:
         raise  # the disk, not the writer: one line naming the path
@@ -82,17 +84,46 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: int = FPS) -> s
         reason = f"imageio: {exc}"
     if shutil.which("ffmpeg"):
         h, w, _ = frames[0].shape
-        cmd = ["ffmpeg", "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
-               "-s", f"{w}x{h}", "-r", str(fps), "-i", "-", "-pix_fmt", "yuv420p",
-               "-f", FFMPEG_FORMATS.get(suffix, suffix.lstrip("."))]
-        atomic_write(path, _named(suffix, lambda tmp: subprocess.run(
-            [*cmd, str(tmp)], input=b"".join(f.tobytes() for f in frames), check=True)))
+        cmd = [
+            "ffmpeg",
+            "-y",
+            "-loglevel",
+            "error",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "-s",
+            f"{w}x{h}",
+            "-r",
+            str(fps),
+            "-i",
+            "-",
+            "-pix_fmt",
+            "yuv420p",
+            "-f",
+            FFMPEG_FORMATS.get(suffix, suffix.lstrip(".")),
+        ]
+        atomic_write(
+            path,
+            _named(
+                suffix,
+                lambda tmp: subprocess.run([*cmd, str(tmp)], input=b"".join(f.tobytes() for f in frames), check=True),
+            ),
+        )
         return None
     if suffix == ".gif":
         from PIL import Image
+
         images = [Image.fromarray(f) for f in frames]
-        atomic_write(path, _named(suffix, lambda tmp: images[0].save(tmp, format="GIF", save_all=True,
-                                                                     append_images=images[1:],
-                                                                     duration=1000 // fps, loop=0)))
+        atomic_write(
+            path,
+            _named(
+                suffix,
+                lambda tmp: images[0].save(
+                    tmp, format="GIF", save_all=True, append_images=images[1:], duration=1000 // fps, loop=0
+                ),
+            ),
+        )
         return None
     return f"no video writer for {path.suffix} ({reason}; no ffmpeg on PATH); a .gif path works with Pillow"

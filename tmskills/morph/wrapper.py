@@ -37,10 +37,17 @@ class ScheduledTank(gym.Wrapper, RecordConstructorArgs):
     the energy injected before the step (J).
     """
 
-    def __init__(self, env: gym.Env, predict_power: PowerPredictor, skill: Skill | None = None,
-                 budget: str = "learned", **schedule_options):
-        RecordConstructorArgs.__init__(self, predict_power=predict_power, skill=skill, budget=budget,
-                                       **schedule_options)
+    def __init__(
+        self,
+        env: gym.Env,
+        predict_power: PowerPredictor,
+        skill: Skill | None = None,
+        budget: str = "learned",
+        **schedule_options,
+    ):
+        RecordConstructorArgs.__init__(
+            self, predict_power=predict_power, skill=skill, budget=budget, **schedule_options
+        )
         self.default_skill = skill
         self.budget_name = budget
         # An env already narrowed to the injection (as gym.make(spec) rebuilds it) is used as is.
@@ -58,8 +65,9 @@ class ScheduledTank(gym.Wrapper, RecordConstructorArgs):
         if skill is None:
             raise ValueError("ScheduledTank needs a skill: reset(options={'skill': skill})")
         friction = self.env.unwrapped.cell.friction
-        self.schedule = make_budget(self.budget_name,
-                                    Rollout(skill, friction, self.predict_power, self.schedule_options))
+        self.schedule = make_budget(
+            self.budget_name, Rollout(skill, friction, self.predict_power, self.schedule_options)
+        )
         self.schedule.reset()
         if self.schedule.contact_watch is not None:
             options.setdefault("contact_watch", self.schedule.contact_watch)

@@ -41,24 +41,46 @@ from tmskills.skills.surface_model import SurfaceModel, scanned_surface
 
 COLUMNS = schema.DESIRED
 # What version 1 called the same columns, in the same order.
-V1_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_m_s", "vy_m_s", "vz_m_s",
-              "wx_rad_s", "wy_rad_s", "wz_rad_s", "f_d_n")
+V1_COLUMNS = (
+    "t_s",
+    "x_m",
+    "y_m",
+    "z_m",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "vx_m_s",
+    "vy_m_s",
+    "vz_m_s",
+    "wx_rad_s",
+    "wy_rad_s",
+    "wz_rad_s",
+    "f_d_n",
+)
 FORMAT = "tmskills skill"
 VERSION = 2
 FORMAT_LINE = f"# {FORMAT} v{VERSION}"
-VOCABULARIES = {1: V1_COLUMNS, 2: COLUMNS}   # format version -> its column names, in COLUMNS' order
-SURFACE_TOLERANCE_M = 0.02                  # a wipe farther than this from the scan is not a wipe
+VOCABULARIES = {1: V1_COLUMNS, 2: COLUMNS}  # format version -> its column names, in COLUMNS' order
+SURFACE_TOLERANCE_M = 0.02  # a wipe farther than this from the scan is not a wipe
 
 
 def save_skill_csv(skill: Skill, path: str | Path) -> Path:
     """Write ``skill`` to ``path`` atomically (floats at full precision); return the path."""
     columns = {"t_s": skill.time_s, "f_d_n": np.full(len(skill), skill.force_n)}
-    for names, block in ((schema.DESIRED_POSITION, skill.position_m), (schema.DESIRED_QUAT, skill.quat),
-                         (schema.DESIRED_TWIST, skill.twist)):
+    for names, block in (
+        (schema.DESIRED_POSITION, skill.position_m),
+        (schema.DESIRED_QUAT, skill.quat),
+        (schema.DESIRED_TWIST, skill.twist),
+    ):
         columns.update(zip(names, block.T))
     table = np.column_stack([columns[name] for name in COLUMNS])
-    lines = [FORMAT_LINE, f"# contact_start_s: {float(skill.contact_start_s)!r}",
-             f"# meta: {json.dumps(skill.meta, default=_jsonable)}", ",".join(COLUMNS)]
+    lines = [
+        FORMAT_LINE,
+        f"# contact_start_s: {float(skill.contact_start_s)!r}",
+        f"# meta: {json.dumps(skill.meta, default=_jsonable)}",
+        ",".join(COLUMNS),
+    ]
     lines += [",".join(repr(float(x)) for x in row) for row in table]
     return atomic_write_text(path, "\n".join(lines) + "\n")
 
@@ -126,7 +148,7 @@ def _parse(path: Path, text: str):
 
 def _version(path: Path, number: int, comment: str) -> int:
     """The format version a ``tmskills skill vN`` line states."""
-    tag = comment[len(FORMAT):].strip()
+    tag = comment[len(FORMAT) :].strip()
     version = int(tag[1:]) if tag[:1] == "v" and tag[1:].isdigit() else None
     if version not in VOCABULARIES:
         known = ", ".join(f"v{v}" for v in VOCABULARIES)
@@ -147,22 +169,27 @@ def _check_columns(path: Path, names: list[str], expected: tuple[str, ...]) -> N
     unexpected = [c for c in names if c not in expected]
     duplicated = sorted({c for c in names if names.count(c) > 1})
     if missing or unexpected or duplicated:
-        parts = [f"{label} column(s) {', '.join(cols)}" for label, cols in
-                 (("missing", missing), ("unexpected", unexpected), ("duplicated", duplicated)) if cols]
+        parts = [
+            f"{label} column(s) {', '.join(cols)}"
+            for label, cols in (("missing", missing), ("unexpected", unexpected), ("duplicated", duplicated))
+            if cols
+        ]
         raise UserError(f"{path}: {'; '.join(parts)} (expected {','.join(expected)})")
 
 
-def _to_skill(path: Path, header: dict, table: np.ndarray, lines: np.ndarray,
-              names: tuple[str, ...]) -> Skill:
+def _to_skill(path: Path, header: dict, table: np.ndarray, lines: np.ndarray, names: tuple[str, ...]) -> Skill:
     """The file's table (columns in COLUMNS' order) as a :class:`Skill`; the skill's own checks
     name the file's line, and a bad cell is named as the file (``names``) names its column."""
+
     def columns(wanted: tuple[str, ...]) -> np.ndarray:
         return table[:, [COLUMNS.index(name) for name in wanted]]
 
     force = columns(("f_d_n",))[:, 0]
     if np.all(np.isfinite(force)) and np.any(force != force[0]):
-        raise UserError(f"{path}: f_d_n varies from {force.min():g} to {force.max():g} N; a skill has "
-                        "one time-invariant desired force")
+        raise UserError(
+            f"{path}: f_d_n varies from {force.min():g} to {force.max():g} N; a skill has "
+            "one time-invariant desired force"
+        )
     contact_start_s = _header_float(path, header, "contact_start_s", 0.0)
     meta = {}
     if "meta" in header:
@@ -178,9 +205,15 @@ def _to_skill(path: Path, header: dict, table: np.ndarray, lines: np.ndarray,
         if bad.any():  # name the column, as the file does
             row, col = np.argwhere(bad)[0]
             raise SkillError(f"{names[col]} is {table[row, col]} (NaN or inf)", int(row))
-        return Skill(time_s=columns(("t_s",))[:, 0], position_m=columns(schema.DESIRED_POSITION),
-                     quat=columns(schema.DESIRED_QUAT), twist=columns(schema.DESIRED_TWIST),
-                     force_n=float(force[0]), contact_start_s=contact_start_s, meta=meta)
+        return Skill(
+            time_s=columns(("t_s",))[:, 0],
+            position_m=columns(schema.DESIRED_POSITION),
+            quat=columns(schema.DESIRED_QUAT),
+            twist=columns(schema.DESIRED_TWIST),
+            force_n=float(force[0]),
+            contact_start_s=contact_start_s,
+            meta=meta,
+        )
 
 
 @contextmanager
@@ -219,13 +252,17 @@ def _check_on_surface(path: Path, skill: Skill, surface, lines: np.ndarray) -> N
     outside = ~model.contains(uvw[:, 0], uvw[:, 1])
     if outside.any():
         k = phase[int(np.argmax(outside))]
-        raise UserError(f"{path} line {lines[k]}: position {np.round(skill.position_m[k], 3).tolist()} m "
-                        f"is outside the scanned {name} patch")
+        raise UserError(
+            f"{path} line {lines[k]}: position {np.round(skill.position_m[k], 3).tolist()} m "
+            f"is outside the scanned {name} patch"
+        )
     gap = model.distance_m(points)
     if np.any(gap > SURFACE_TOLERANCE_M):
         i = int(np.argmax(gap > SURFACE_TOLERANCE_M))
-        raise UserError(f"{path} line {lines[phase[i]]}: position is {gap[i] * 1000:.0f} mm from the "
-                        f"scanned {name} surface (limit {SURFACE_TOLERANCE_M * 1000:.0f} mm)")
+        raise UserError(
+            f"{path} line {lines[phase[i]]}: position is {gap[i] * 1000:.0f} mm from the "
+            f"scanned {name} surface (limit {SURFACE_TOLERANCE_M * 1000:.0f} mm)"
+        )
     with _naming_lines(path, lines):  # the fitted plane's third axis points out of the surface
         skill.check_facing(-model.axes[:, 2], samples=phase)
 

@@ -27,9 +27,9 @@ from tmskills.cell.tool import PAD_RADIUS_M
 from tmskills.errors import UserError
 
 PATTERNS = ("line", "zigzag", "spiral", "random")
-MARGIN_M = PAD_RADIUS_M + 0.005   # the pad's rim stays 5 mm inside the scanned patch
-PATH_STEP_M = 0.0005              # arc-length spacing of the returned points
-MIN_RADIUS_M = 0.02               # tightest bend of a random curve: 0.13 m/s^2 at 0.05 m/s
+MARGIN_M = PAD_RADIUS_M + 0.005  # the pad's rim stays 5 mm inside the scanned patch
+PATH_STEP_M = 0.0005  # arc-length spacing of the returned points
+MIN_RADIUS_M = 0.02  # tightest bend of a random curve: 0.13 m/s^2 at 0.05 m/s
 _TRIES = 200
 
 Bounds = tuple[tuple[float, float], tuple[float, float]]
@@ -45,8 +45,7 @@ class PatternPath:
     params: dict
 
 
-def sample_path(pattern: str, rng: np.random.Generator, bounds_uv: Bounds,
-                length_m: float) -> PatternPath:
+def sample_path(pattern: str, rng: np.random.Generator, bounds_uv: Bounds, length_m: float) -> PatternPath:
     """Draw one ``pattern`` path of ``length_m`` inside ``bounds_uv`` ((u0, u1), (v0, v1))."""
     if pattern not in PATTERNS:
         raise UserError(f"unknown pattern {pattern!r}; known: {', '.join(PATTERNS)}")
@@ -60,8 +59,10 @@ def sample_path(pattern: str, rng: np.random.Generator, bounds_uv: Bounds,
             uv, params = drawn
             params["start_uv"] = [float(uv[0, 0]), float(uv[0, 1])]
             return PatternPath(pattern, uv, float(length_m), params)
-    raise UserError(f"a {pattern} path of {length_m:.3f} m does not fit in the patch "
-                    f"{(u1 - u0):.3f} x {(v1 - v0):.3f} m; shorten the duration or slow down")
+    raise UserError(
+        f"a {pattern} path of {length_m:.3f} m does not fit in the patch "
+        f"{(u1 - u0):.3f} x {(v1 - v0):.3f} m; shorten the duration or slow down"
+    )
 
 
 def resample_by_length(uv: np.ndarray, length_m: float) -> np.ndarray | None:
@@ -89,8 +90,7 @@ def _rotate(uv: np.ndarray, theta: float) -> np.ndarray:
 
 def _line(rng, bounds, length_m):
     theta = rng.uniform(-np.pi, np.pi)
-    shape = resample_by_length(np.array([[0.0, 0.0], [math.cos(theta), math.sin(theta)]]) * length_m,
-                               length_m)
+    shape = resample_by_length(np.array([[0.0, 0.0], [math.cos(theta), math.sin(theta)]]) * length_m, length_m)
     uv = _place(rng, shape, bounds)
     return None if uv is None else (uv, {"orientation_rad": float(theta)})
 
@@ -107,12 +107,16 @@ def _zigzag(rng, bounds, length_m):
     while length < length_m:
         y = k * spacing_m
         xs = np.linspace(0.0, lane_m, 100)
-        if k % 2 == 0:   # left to right, then a U-turn bulging to +x
-            pieces += [np.stack([xs, np.full_like(xs, y)], 1),
-                       np.stack([lane_m + r * libm.sin(turn), y + r - r * libm.cos(turn)], 1)]
-        else:            # right to left, then a U-turn bulging to -x
-            pieces += [np.stack([xs[::-1], np.full_like(xs, y)], 1),
-                       np.stack([-r * libm.sin(turn), y + r - r * libm.cos(turn)], 1)]
+        if k % 2 == 0:  # left to right, then a U-turn bulging to +x
+            pieces += [
+                np.stack([xs, np.full_like(xs, y)], 1),
+                np.stack([lane_m + r * libm.sin(turn), y + r - r * libm.cos(turn)], 1),
+            ]
+        else:  # right to left, then a U-turn bulging to -x
+            pieces += [
+                np.stack([xs[::-1], np.full_like(xs, y)], 1),
+                np.stack([-r * libm.sin(turn), y + r - r * libm.cos(turn)], 1),
+            ]
         length += lane_m + np.pi * r
         k += 1
     shape = np.concatenate(pieces) * [1.0, side]
@@ -132,8 +136,12 @@ def _spiral(rng, bounds, length_m):
     ang = phase + direction * phi
     shape = resample_by_length(np.stack([radius * libm.cos(ang), radius * libm.sin(ang)], 1), length_m)
     uv = _place(rng, shape, bounds)
-    params = {"start_radius_m": float(r0), "growth_m_per_turn": float(growth),
-              "phase_rad": float(phase), "direction": float(direction)}
+    params = {
+        "start_radius_m": float(r0),
+        "growth_m_per_turn": float(growth),
+        "phase_rad": float(phase),
+        "direction": float(direction),
+    }
     if uv is not None:
         params["centre_uv"] = [float(c) for c in (uv[0] - shape[0])]
     return None if uv is None else (uv, params)
@@ -150,7 +158,7 @@ def _random(rng, bounds, length_m):
     amplitude = rng.uniform(0.2, 1.0, k)
     wavelength = rng.uniform(0.08, 0.4, k)
     phase = rng.uniform(-np.pi, np.pi, k)
-    curl = rng.uniform(-1.0, 1.0) / 0.15           # a slow drift of the heading, 1/m
+    curl = rng.uniform(-1.0, 1.0) / 0.15  # a slow drift of the heading, 1/m
     heading0 = rng.uniform(-np.pi, np.pi)
     s = np.linspace(0.0, length_m, int(np.ceil(length_m / PATH_STEP_M)) + 1)
     arg = 2 * np.pi * s[:, None] / wavelength + phase
@@ -161,7 +169,11 @@ def _random(rng, bounds, length_m):
     step = np.diff(s)[:, None] * np.stack([libm.cos(heading[:-1]), libm.sin(heading[:-1])], 1)
     shape = resample_by_length(np.vstack([[0.0, 0.0], np.cumsum(step, axis=0)]), length_m)
     uv = None if shape is None else _place(rng, shape, bounds)
-    params = {"heading_rad": float(heading0), "curl_1_m": float(curl),
-              "amplitudes_rad": amplitude.tolist(), "wavelengths_m": wavelength.tolist(),
-              "phases_rad": phase.tolist()}
+    params = {
+        "heading_rad": float(heading0),
+        "curl_1_m": float(curl),
+        "amplitudes_rad": amplitude.tolist(),
+        "wavelengths_m": wavelength.tolist(),
+        "phases_rad": phase.tolist(),
+    }
     return None if uv is None else (uv, params)

@@ -30,14 +30,21 @@ from tmskills.skills.surface_model import SurfaceModel, fit_surface, scanned_sur
 
 APPROACH_S = 0.6
 APPROACH_HEIGHT_M = 0.003
-RAMP_S = 0.5              # minimum-jerk speed-up (and slow-down) of the wipe
+RAMP_S = 0.5  # minimum-jerk speed-up (and slow-down) of the wipe
 SPEED_RANGE_M_S = (0.02, 0.1)
 DURATION_RANGE_S = (4.0, 8.0)
 
 
-def plan_skill(model_or_cloud: SurfaceModel | np.ndarray, pattern: str, seed: int,
-               force_n: float = 5.0, speed_m_s: float | None = 0.05,
-               duration_s: float | None = 5.0, *, surface_name: str | None = None) -> Skill:
+def plan_skill(
+    model_or_cloud: SurfaceModel | np.ndarray,
+    pattern: str,
+    seed: int,
+    force_n: float = 5.0,
+    speed_m_s: float | None = 0.05,
+    duration_s: float | None = 5.0,
+    *,
+    surface_name: str | None = None,
+) -> Skill:
     """Draw a ``pattern`` path from ``seed`` and time it into a :class:`Skill`.
 
     ``duration_s`` is the wipe's length in time (the approach comes on top); with
@@ -59,13 +66,16 @@ def plan_skill(model_or_cloud: SurfaceModel | np.ndarray, pattern: str, seed: in
     return skill_from_path(model, path, force_n, speed_m_s, meta=meta)
 
 
-def skill_from_path(model: SurfaceModel, path: PatternPath, force_n: float, speed_m_s: float,
-                    *, meta: dict | None = None) -> Skill:
+def skill_from_path(
+    model: SurfaceModel, path: PatternPath, force_n: float, speed_m_s: float, *, meta: dict | None = None
+) -> Skill:
     """Time ``path`` at ``speed_m_s`` on ``model``, after an approach, pressing with ``force_n``."""
     wipe_s = path.length_m / speed_m_s + RAMP_S
     if wipe_s < 2 * RAMP_S:
-        raise UserError(f"a {path.length_m:.4f} m path is too short to speed up to {speed_m_s} m/s "
-                        f"and stop again; it needs at least {speed_m_s * RAMP_S:.4f} m")
+        raise UserError(
+            f"a {path.length_m:.4f} m path is too short to speed up to {speed_m_s} m/s "
+            f"and stop again; it needs at least {speed_m_s * RAMP_S:.4f} m"
+        )
     n_approach = int(round(APPROACH_S / DT_S))
     # Rounded so the CSV shows 0.03, not 0.030000000000000002; steps stay 0.01 s to 1e-12.
     t = np.round(np.arange(n_approach + int(np.ceil(wipe_s / DT_S)) + 1) * DT_S, 9)
@@ -82,15 +92,25 @@ def skill_from_path(model: SurfaceModel, path: PatternPath, force_n: float, spee
     quat = unwrap_quats(np.array([mat_to_quat(tool_rotation(nrm)) for nrm in normal]))
     twist = np.hstack([linear_velocity(position, DT_S), angular_velocity(quat, DT_S)])
     meta = dict(meta or {})
-    meta.update({"pattern": path.pattern, "force_n": float(force_n), "speed_m_s": float(speed_m_s),
-                 "duration_s": float(wipe_s), "length_m": float(path.length_m),
-                 "approach_s": APPROACH_S, "params": path.params})
-    return Skill(time_s=t, position_m=position, quat=quat, twist=twist, force_n=force_n,
-                 contact_start_s=APPROACH_S, meta=meta)
+    meta.update(
+        {
+            "pattern": path.pattern,
+            "force_n": float(force_n),
+            "speed_m_s": float(speed_m_s),
+            "duration_s": float(wipe_s),
+            "length_m": float(path.length_m),
+            "approach_s": APPROACH_S,
+            "params": path.params,
+        }
+    )
+    return Skill(
+        time_s=t, position_m=position, quat=quat, twist=twist, force_n=force_n, contact_start_s=APPROACH_S, meta=meta
+    )
 
 
-def line_across_centre(surface_name: str, force_n: float = 5.0, speed_m_s: float = 0.05,
-                       length_m: float = 0.2) -> Skill:
+def line_across_centre(
+    surface_name: str, force_n: float = 5.0, speed_m_s: float = 0.05, length_m: float = 0.2
+) -> Skill:
     """A straight wipe from the robot's right to its left (along v, world -y to +y) through
     the scanned patch's centre: the ``tmskills rollout`` default."""
     _check_timing(speed_m_s, length_m / speed_m_s + RAMP_S, force_n)
@@ -98,24 +118,38 @@ def line_across_centre(surface_name: str, force_n: float = 5.0, speed_m_s: float
     (v0, v1) = model.extent_uv[1]
     if length_m > (v1 - v0) - 2 * MARGIN_M:
         raise UserError(f"a {length_m} m line does not fit across the {v1 - v0:.3f} m patch")
-    return skill_from_path(model, line_along_v(*model.centre_uv, length_m), force_n, speed_m_s,
-                           meta={"surface": surface_name, "pattern": "line", "seed": None})
+    return skill_from_path(
+        model,
+        line_along_v(*model.centre_uv, length_m),
+        force_n,
+        speed_m_s,
+        meta={"surface": surface_name, "pattern": "line", "seed": None},
+    )
 
 
 def line_along_v(u_m: float, v_centre_m: float, length_m: float) -> PatternPath:
     """A straight path along +v (the robot's right to its left) centred on (u, v_centre)."""
     v = v_centre_m + np.append(np.arange(-length_m / 2, length_m / 2, PATH_STEP_M), length_m / 2)
-    return PatternPath("line", np.stack([np.full_like(v, u_m), v], 1), float(length_m),
-                       {"orientation_rad": float(np.pi / 2), "start_uv": [float(u_m), float(v[0])]})
+    return PatternPath(
+        "line",
+        np.stack([np.full_like(v, u_m), v], 1),
+        float(length_m),
+        {"orientation_rad": float(np.pi / 2), "start_uv": [float(u_m), float(v[0])]},
+    )
 
 
-def plan_on_surface(surface_name: str, pattern: str, seed: int, force_n: float = 5.0,
-                    speed_m_s: float | None = 0.05, duration_s: float | None = 5.0,
-                    scan_noise_m: float = 0.0) -> Skill:
+def plan_on_surface(
+    surface_name: str,
+    pattern: str,
+    seed: int,
+    force_n: float = 5.0,
+    speed_m_s: float | None = 0.05,
+    duration_s: float | None = 5.0,
+    scan_noise_m: float = 0.0,
+) -> Skill:
     """Scan the named surface's cell (noise seeded by ``seed``), fit it, and plan on it."""
     model = scanned_surface(surface_name, scan_noise_m, seed if scan_noise_m > 0 else 0)
-    skill = plan_skill(model, pattern, seed, force_n, speed_m_s, duration_s,
-                       surface_name=surface_name)
+    skill = plan_skill(model, pattern, seed, force_n, speed_m_s, duration_s, surface_name=surface_name)
     skill.meta["scan_noise_m"] = float(scan_noise_m)
     return skill
 
@@ -147,8 +181,8 @@ def _arc_length(t: np.ndarray, wipe_s: float, length_m: float) -> np.ndarray:
     speed = length_m / (wipe_s - RAMP_S)
 
     def from_rest(tau):
-        return speed * (RAMP_S * _smoothstep_integral(np.clip(tau / RAMP_S, 0, 1))
-                        + np.maximum(tau - RAMP_S, 0))
+        return speed * (RAMP_S * _smoothstep_integral(np.clip(tau / RAMP_S, 0, 1)) + np.maximum(tau - RAMP_S, 0))
+
     s = np.where(t <= wipe_s / 2, from_rest(t), length_m - from_rest(wipe_s - t))
     return np.clip(s, 0.0, length_m)
 

@@ -12,8 +12,9 @@ from tmskills.skill import Skill
 _COLOURS = ("tab:red", "black", "tab:orange", "tab:pink", "tab:brown", "tab:purple")
 
 
-def plot_plan(cloud_m: np.ndarray, skills: list[Skill], path: str | Path, title: str = "",
-              max_points: int = 1500) -> Path:
+def plot_plan(
+    cloud_m: np.ndarray, skills: list[Skill], path: str | Path, title: str = "", max_points: int = 1500
+) -> Path:
     """Write a PNG of ``cloud_m`` (N x 3, world, m) with each skill's path; return its path."""
     from matplotlib.figure import Figure  # no pyplot: no global backend state
 
@@ -25,8 +26,7 @@ def plot_plan(cloud_m: np.ndarray, skills: list[Skill], path: str | Path, title:
     side = fig.add_subplot(1, 2, 2, projection="3d")
     height_mm = cloud[:, 2] * 1000
     dots = top.scatter(cloud[:, 0], cloud[:, 1], c=height_mm, s=3, cmap="viridis", linewidths=0)
-    side.scatter(cloud[:, 0], cloud[:, 1], cloud[:, 2], c=height_mm, s=1, cmap="viridis",
-                 linewidths=0, alpha=0.3)
+    side.scatter(cloud[:, 0], cloud[:, 1], cloud[:, 2], c=height_mm, s=1, cmap="viridis", linewidths=0, alpha=0.3)
     for k, skill in enumerate(skills):
         colour = _COLOURS[k % len(_COLOURS)]
         p = skill.position_m[skill.time_s >= skill.contact_start_s]

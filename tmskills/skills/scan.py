@@ -19,15 +19,22 @@ from tmskills.cell.surfaces import Surface
 # the top of the 15-degree inclined slab before its upward-facing far side wall (that
 # wall is seen only by rays steeper than the tilt, i.e. from a sensor higher than ~1 m).
 SENSOR_POS_M = (0.52, 0.0, 0.90)
-VIEW_SIZE_M = (0.5, 0.5)       # footprint of the ray grid on the plane z = VIEW_Z_M
+VIEW_SIZE_M = (0.5, 0.5)  # footprint of the ray grid on the plane z = VIEW_Z_M
 VIEW_Z_M = 0.30
-SCAN_SPACING_M = 0.005         # ray spacing on that plane
-_SCAN_GROUP = 5                # the one geom group the rays see: the surface's geoms
+SCAN_SPACING_M = 0.005  # ray spacing on that plane
+_SCAN_GROUP = 5  # the one geom group the rays see: the surface's geoms
 
 
-def scan_cell(cell: Cell, *, noise_m: float = 0.0, seed: int = 0,
-              spacing_m: float = SCAN_SPACING_M, sensor_pos_m=SENSOR_POS_M,
-              view_size_m=VIEW_SIZE_M, arm_q=robot.HOME_Q) -> np.ndarray:
+def scan_cell(
+    cell: Cell,
+    *,
+    noise_m: float = 0.0,
+    seed: int = 0,
+    spacing_m: float = SCAN_SPACING_M,
+    sensor_pos_m=SENSOR_POS_M,
+    view_size_m=VIEW_SIZE_M,
+    arm_q=robot.HOME_Q,
+) -> np.ndarray:
     """Points where a pinhole depth sensor at ``sensor_pos_m`` sees the cell's surface.
 
     The arm stands at ``arm_q`` (home: the tool hangs right between sensor and patch),
@@ -48,8 +55,9 @@ def scan_cell(cell: Cell, *, noise_m: float = 0.0, seed: int = 0,
     sensor = np.asarray(sensor_pos_m, float)
     nx = int(round(view_size_m[0] / spacing_m)) + 1
     ny = int(round(view_size_m[1] / spacing_m)) + 1
-    gx, gy = np.meshgrid(sensor[0] + np.linspace(-0.5, 0.5, nx) * view_size_m[0],
-                         sensor[1] + np.linspace(-0.5, 0.5, ny) * view_size_m[1])
+    gx, gy = np.meshgrid(
+        sensor[0] + np.linspace(-0.5, 0.5, nx) * view_size_m[0], sensor[1] + np.linspace(-0.5, 0.5, ny) * view_size_m[1]
+    )
     targets = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, VIEW_Z_M)], axis=1)
     rays = targets - sensor
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
@@ -58,8 +66,7 @@ def scan_cell(cell: Cell, *, noise_m: float = 0.0, seed: int = 0,
     geomgroup[_SCAN_GROUP] = 1
     geom_id = np.full(len(rays), -1, dtype=np.int32)
     dist = np.zeros(len(rays))
-    mujoco.mj_multiRay(model, data, sensor, rays.ravel(), geomgroup, True, -1, geom_id, dist,
-                       None, len(rays), 5.0)
+    mujoco.mj_multiRay(model, data, sensor, rays.ravel(), geomgroup, True, -1, geom_id, dist, None, len(rays), 5.0)
     hit = geom_id >= 0
     dist = dist[hit]
     if noise_m > 0:

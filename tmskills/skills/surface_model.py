@@ -23,9 +23,9 @@ from tmskills.cell import linalg
 from tmskills.cell.surfaces import Surface, get_surface
 from tmskills.skills.scan import scan_surface
 
-BANDWIDTH_M = 0.02    # the pad radius: averages 1 mm range noise to ~0.5 mm and ~1 degree of tilt
-SUPPORT_PER_BANDWIDTH = 2.5   # the weight reaches zero at 2.5 bandwidths (50 mm)
-RIDGE = 1e-9          # keeps the solve defined where few points are near (the plane, w = 0)
+BANDWIDTH_M = 0.02  # the pad radius: averages 1 mm range noise to ~0.5 mm and ~1 degree of tilt
+SUPPORT_PER_BANDWIDTH = 2.5  # the weight reaches zero at 2.5 bandwidths (50 mm)
+RIDGE = 1e-9  # keeps the solve defined where few points are near (the plane, w = 0)
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,7 @@ class SurfaceModel:
         """Approximate distance of world points from the fitted surface (height gap x cos slope)."""
         uvw = self.to_uvw(np.atleast_2d(points_m))
         w, wu, wv = self.height(uvw[:, 0], uvw[:, 1])
-        return np.abs(uvw[:, 2] - w) / np.sqrt(1.0 + wu ** 2 + wv ** 2)
+        return np.abs(uvw[:, 2] - w) / np.sqrt(1.0 + wu**2 + wv**2)
 
 
 def fit_surface(points_m: np.ndarray, bandwidth_m: float = BANDWIDTH_M) -> SurfaceModel:
@@ -99,16 +99,14 @@ def fit_surface(points_m: np.ndarray, bandwidth_m: float = BANDWIDTH_M) -> Surfa
     # The direction the cloud spreads least in: the scatter matrix's eigenvector of the
     # smallest eigenvalue (the SVD's last right-singular vector).
     normal = linalg.symmetric_eigen(linalg.matmul(centred.T, centred))[1][:, 0]
-    if normal[2] < 0:          # the sensor looks down, so the outward normal points up
+    if normal[2] < 0:  # the sensor looks down, so the outward normal points up
         normal = -normal
     e_u = np.array([1.0, 0.0, 0.0]) - normal[0] * normal
     e_u /= linalg.norm(e_u)
     axes = np.column_stack([e_u, np.cross(normal, e_u), normal])
     uvw = linalg.matmul(centred, axes)
-    extent = ((float(uvw[:, 0].min()), float(uvw[:, 0].max())),
-              (float(uvw[:, 1].min()), float(uvw[:, 1].max())))
-    return SurfaceModel(origin_m=origin, axes=axes, points_uvw=uvw, bandwidth_m=float(bandwidth_m),
-                        extent_uv=extent)
+    extent = ((float(uvw[:, 0].min()), float(uvw[:, 0].max())), (float(uvw[:, 1].min()), float(uvw[:, 1].max())))
+    return SurfaceModel(origin_m=origin, axes=axes, points_uvw=uvw, bandwidth_m=float(bandwidth_m), extent_uv=extent)
 
 
 @lru_cache(maxsize=16)
@@ -120,9 +118,15 @@ def scanned_surface(surface: str | Surface, noise_m: float = 0.0, seed: int = 0)
 def _mls(uvw: np.ndarray, h: float, uq: np.ndarray, vq: np.ndarray):
     """Moving-least-squares local quadratic: height and slopes at each query (u, v)."""
     normal_eq, rhs = np.zeros((len(uq), 6, 6)), np.zeros((len(uq), 6))
-    _weighted_normal_equations(np.ascontiguousarray(uvw), float(h), SUPPORT_PER_BANDWIDTH,
-                               np.ascontiguousarray(uq, dtype=float), np.ascontiguousarray(vq, dtype=float),
-                               normal_eq, rhs)
+    _weighted_normal_equations(
+        np.ascontiguousarray(uvw),
+        float(h),
+        SUPPORT_PER_BANDWIDTH,
+        np.ascontiguousarray(uq, dtype=float),
+        np.ascontiguousarray(vq, dtype=float),
+        normal_eq,
+        rhs,
+    )
     c = linalg.solve_spd(normal_eq + RIDGE * np.eye(6), rhs)
     return c[:, 0], c[:, 1] / h, c[:, 2] / h
 
@@ -137,7 +141,7 @@ def _weighted_normal_equations(uvw, h, support, uq, vq, normal_eq, rhs):
     depends on the cloud alone. Summed point by point, in the cloud's order.
     """
     basis = np.empty(6)
-    beyond = support * (1.0 + 1e-9)   # certainly outside: skipped before the square root
+    beyond = support * (1.0 + 1e-9)  # certainly outside: skipped before the square root
     for q in range(uq.shape[0]):
         for i in range(uvw.shape[0]):
             du = (uvw[i, 0] - uq[q]) / h

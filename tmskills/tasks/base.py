@@ -50,8 +50,12 @@ class Randomisation:
     latency_range_steps: tuple[int, int] | None = None
 
     def __post_init__(self):
-        checks = {"friction_range": (0.01, 2.0, ""), "ft_noise_range_n": (0.0, 10.0, "N"),
-                  "surface_shift_range_m": (-0.02, 0.02, "m"), "surface_tilt_range_deg": (-5.0, 5.0, "deg")}
+        checks = {
+            "friction_range": (0.01, 2.0, ""),
+            "ft_noise_range_n": (0.0, 10.0, "N"),
+            "surface_shift_range_m": (-0.02, 0.02, "m"),
+            "surface_tilt_range_deg": (-5.0, 5.0, "deg"),
+        }
         for name, (low, high, unit) in checks.items():
             value = getattr(self, name)
             if value is not None:
@@ -69,15 +73,23 @@ class Randomisation:
         if self.ft_noise_range_n is not None:
             sim.ft_noise_n = float(rng.uniform(*self.ft_noise_range_n))
             # The simulator draws the noise itself: seed it from this episode.
-            sim.np_random, _ = gym.utils.seeding.np_random(int(rng.integers(2 ** 63)))
+            sim.np_random, _ = gym.utils.seeding.np_random(int(rng.integers(2**63)))
         shift = 0.0 if self.surface_shift_range_m is None else float(rng.uniform(*self.surface_shift_range_m))
         tilt = 0.0 if self.surface_tilt_range_deg is None else float(rng.uniform(*self.surface_tilt_range_deg))
         if self.surface_shift_range_m is not None or self.surface_tilt_range_deg is not None:
             sim.place_surface(shift, np.deg2rad(tilt))
-        latency = (0 if self.latency_range_steps is None
-                   else int(rng.integers(self.latency_range_steps[0], self.latency_range_steps[1] + 1)))
-        return {"friction": friction, "ft_noise_n": sim.ft_noise_n, "surface_shift_m": shift,
-                "surface_tilt_deg": tilt, "latency_steps": latency}
+        latency = (
+            0
+            if self.latency_range_steps is None
+            else int(rng.integers(self.latency_range_steps[0], self.latency_range_steps[1] + 1))
+        )
+        return {
+            "friction": friction,
+            "ft_noise_n": sim.ft_noise_n,
+            "surface_shift_m": shift,
+            "surface_tilt_deg": tilt,
+            "latency_steps": latency,
+        }
 
 
 def latency_arg(value) -> tuple[int, int]:
@@ -86,8 +98,10 @@ def latency_arg(value) -> tuple[int, int]:
         lo, hi = value
     except (TypeError, ValueError):
         raise UserError(f"latency_range_steps must be a pair (low, high), got {value!r}") from None
-    if not all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in (lo, hi)) \
-            or not 0 <= lo <= hi <= 10:
+    if (
+        not all(isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in (lo, hi))
+        or not 0 <= lo <= hi <= 10
+    ):
         raise UserError(f"latency_range_steps must be whole steps 0 <= low <= high <= 10, got {value!r}")
     return int(lo), int(hi)
 
@@ -115,6 +129,11 @@ def friction_geoms(sim) -> np.ndarray:
     (with ``friction=1.0`` the robot's links, at MuJoCo's default 1.0, would be chosen too)."""
     model = sim.model
     surface = model.body("surface").id
-    return np.array([i for i in range(model.ngeom)
-                     if model.geom(i).name == "pad"
-                     or (model.geom_bodyid[i] == surface and model.geom_contype[i] != 0)], dtype=int)
+    return np.array(
+        [
+            i
+            for i in range(model.ngeom)
+            if model.geom(i).name == "pad" or (model.geom_bodyid[i] == surface and model.geom_contype[i] != 0)
+        ],
+        dtype=int,
+    )

@@ -13,9 +13,9 @@ import numpy as np
 from numba import njit
 
 # The summary's layout (one float array).
-F_DIRECTION = 0   # 2: unit vector from the pad to the nearest dirty cell (0 if on it / none)
-F_DISTANCE = 2    # distance to it (m; 0 if none)
-F_CENTROID = 3    # 2: from the pad to the dirty cells' centroid (m; 0 if none)
+F_DIRECTION = 0  # 2: unit vector from the pad to the nearest dirty cell (0 if on it / none)
+F_DISTANCE = 2  # distance to it (m; 0 if none)
+F_CENTROID = 3  # 2: from the pad to the dirty cells' centroid (m; 0 if none)
 N_FEATURES = 5
 
 
@@ -23,8 +23,11 @@ N_FEATURES = 5
 def to_local(point, centre, rotation, out):
     """``out[:] = (point - centre) @ rotation``, summed in the order of :func:`linalg.matmul`."""
     for j in range(3):
-        out[j] = ((point[0] - centre[0]) * rotation[0, j] + (point[1] - centre[1]) * rotation[1, j]
-                  + (point[2] - centre[2]) * rotation[2, j])
+        out[j] = (
+            (point[0] - centre[0]) * rotation[0, j]
+            + (point[1] - centre[1]) * rotation[1, j]
+            + (point[2] - centre[2]) * rotation[2, j]
+        )
 
 
 @njit(cache=True, nogil=True)

@@ -119,8 +119,7 @@ class ZigzagPolicy(Policy):
 
     def act(self, obs, info):
         target = obs[DIRT_OBS["target_xy"]].astype(float) * self.half
-        while self.index < len(self.waypoints) - 1 and \
-                linalg.norm(self.waypoints[self.index] - target) < 0.002:
+        while self.index < len(self.waypoints) - 1 and linalg.norm(self.waypoints[self.index] - target) < 0.002:
             self.index += 1
         delta = self.waypoints[self.index] - target
         dist = float(linalg.norm(delta))
@@ -183,14 +182,16 @@ class SchedulePolicy(InjectionPolicy):
 
     name = "tcn schedule"
 
-    def __init__(self, predict_power: PowerPredictor, name: str = "tcn schedule",
-                 budget: str = "learned", **schedule_options):
+    def __init__(
+        self, predict_power: PowerPredictor, name: str = "tcn schedule", budget: str = "learned", **schedule_options
+    ):
         self.predict_power, self.name, self.budget_name = predict_power, name, budget
         self.options = schedule_options
 
     def budget_for(self, task) -> Budget:
-        return make_budget(self.budget_name, Rollout(task.skill, task.physics["friction"],
-                                                     self.predict_power, self.options))
+        return make_budget(
+            self.budget_name, Rollout(task.skill, task.physics["friction"], self.predict_power, self.options)
+        )
 
 
 def run_episode(env, policy: Policy, seed: int, options: dict | None = None) -> dict:
@@ -210,9 +211,26 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None) -> 
                 terms[key] = terms.get(key, 0.0) + float(value)
         infos.append(info)
         if terminated or truncated:
-            return {"return": total, "terms": terms, "steps": steps, "terminated": bool(terminated),
-                    "truncated": bool(truncated), "last_info": info, "infos": infos}
+            return {
+                "return": total,
+                "terms": terms,
+                "steps": steps,
+                "terminated": bool(terminated),
+                "truncated": bool(truncated),
+                "last_info": info,
+                "infos": infos,
+            }
 
 
-__all__ = ["BudgetPolicy", "ConstantPolicy", "InjectionPolicy", "ModelPolicy", "Policy", "RandomPolicy",
-           "SchedulePolicy", "ZigzagPolicy", "as_policy", "run_episode"]
+__all__ = [
+    "BudgetPolicy",
+    "ConstantPolicy",
+    "InjectionPolicy",
+    "ModelPolicy",
+    "Policy",
+    "RandomPolicy",
+    "SchedulePolicy",
+    "ZigzagPolicy",
+    "as_policy",
+    "run_episode",
+]

@@ -41,22 +41,36 @@ FORCE_RANGE_N = (3.0, 8.0)
 SPEED_RANGE_M_S = (0.03, 0.08)
 WIPE_RANGE_S = (2.0, 4.0)
 DROPOFF_MIN_SPEED_M_S = 0.05
-DROPOFF_BEFORE_EDGE = (0.4, 0.7)   # fraction of the line before the edge
-HOLD_S = 1.0                        # at rest on the last pose after the plan ends
-MAX_INJECT_J = 0.05                 # per 10 ms step: 5 W; planned wipes draw <= 0.03 J a step
+DROPOFF_BEFORE_EDGE = (0.4, 0.7)  # fraction of the line before the edge
+HOLD_S = 1.0  # at rest on the last pose after the plan ends
+MAX_INJECT_J = 0.05  # per 10 ms step: 5 W; planned wipes draw <= 0.03 J a step
 # The action's map is cubic in a > 0 and zero for a <= 0: the Box's centre injects nothing (a
 # fresh Gaussian policy's mode, and the zero action, do not feed a fall), and a wipe's 1-30 mJ
 # a step spread over a = 0.27 ... 0.84 instead of crowding against 0.
 INJECTION_EXPONENT = 3
-TANK_START_J = 1e-3                 # the valve threshold: open, nothing to spend
-ENERGY_SCALE_J = 0.01               # observation: log1p(E / 10 mJ)
-TRACK_TOLERANCE = 0.5               # |f - f_d| <= 0.5 f_d counts as tracked for completion
+TANK_START_J = 1e-3  # the valve threshold: open, nothing to spend
+ENERGY_SCALE_J = 0.01  # observation: log1p(E / 10 mJ)
+TRACK_TOLERANCE = 0.5  # |f - f_d| <= 0.5 f_d counts as tracked for completion
 COMPLETE_FRACTION = 0.9
 
-OBS_LAYOUT = (("tank", 1), ("drawn", 1), ("injected", 1), ("normal_force", 1), ("desired_force", 1),
-              ("force_error", 1), ("contact", 1), ("valve", 1), ("touched", 1), ("contact_phase", 1),
-              ("planned_speed", 1), ("planned_speed_ahead", 1), ("planned_turn_rate", 1),
-              ("descent_speed", 1), ("depth", 1), ("progress", 1))
+OBS_LAYOUT = (
+    ("tank", 1),
+    ("drawn", 1),
+    ("injected", 1),
+    ("normal_force", 1),
+    ("desired_force", 1),
+    ("force_error", 1),
+    ("contact", 1),
+    ("valve", 1),
+    ("touched", 1),
+    ("contact_phase", 1),
+    ("planned_speed", 1),
+    ("planned_speed_ahead", 1),
+    ("planned_turn_rate", 1),
+    ("descent_speed", 1),
+    ("depth", 1),
+    ("progress", 1),
+)
 OBS_SLICES = {name: slice(i, i + 1) for i, (name, _) in enumerate(OBS_LAYOUT)}
 OBS_SIZE = len(OBS_LAYOUT)
 # Bounds of each entry (the observation is clipped to them).
@@ -70,12 +84,12 @@ class Episode:
     """One catalogue entry: the skill as executed (plan + hold), where, and what is scored."""
 
     index: int
-    surface: str            # the surface it runs on
-    planned_on: str         # the surface it was planned on (differs for a drop-off)
+    surface: str  # the surface it runs on
+    planned_on: str  # the surface it was planned on (differs for a drop-off)
     dropoff: bool
     skill: Skill
-    scored: np.ndarray      # bool per step: the tracking reward counts (contact phase, on the surface)
-    speed_m_s: np.ndarray   # planned |linear velocity| per step
+    scored: np.ndarray  # bool per step: the tracking reward counts (contact phase, on the surface)
+    speed_m_s: np.ndarray  # planned |linear velocity| per step
     turn_rad_s: np.ndarray  # planned |angular velocity| per step
 
 
@@ -208,32 +222,53 @@ class TankScheduleEnv(gym.Env):
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100}
 
-    def __init__(self, surfaces=SURFACES, friction: float = 0.4, render_mode: str | None = None, *,
-                 dropoff_prob: float = 0.25, n_skills: int = 128, catalogue_seed: int = 0,
-                 force_range_n=FORCE_RANGE_N, speed_range_m_s=SPEED_RANGE_M_S,
-                 wipe_range_s=WIPE_RANGE_S, hold_s: float = HOLD_S,
-                 max_inject_j: float = MAX_INJECT_J, tank_energy_j: float = TANK_START_J,
-                 track_weight: float = 100.0, energy_weight: float = 10.0, fall_weight: float = 100.0,
-                 board_penalty: float = 100.0, fault_penalty: float = 100.0,
-                 width: int = 320, height: int = 240, friction_range=None, ft_noise_range_n=None,
-                 surface_shift_range_m=None, surface_tilt_range_deg=None, latency_range_steps=None):
+    def __init__(
+        self,
+        surfaces=SURFACES,
+        friction: float = 0.4,
+        render_mode: str | None = None,
+        *,
+        dropoff_prob: float = 0.25,
+        n_skills: int = 128,
+        catalogue_seed: int = 0,
+        force_range_n=FORCE_RANGE_N,
+        speed_range_m_s=SPEED_RANGE_M_S,
+        wipe_range_s=WIPE_RANGE_S,
+        hold_s: float = HOLD_S,
+        max_inject_j: float = MAX_INJECT_J,
+        tank_energy_j: float = TANK_START_J,
+        track_weight: float = 100.0,
+        energy_weight: float = 10.0,
+        fall_weight: float = 100.0,
+        board_penalty: float = 100.0,
+        fault_penalty: float = 100.0,
+        width: int = 320,
+        height: int = 240,
+        friction_range=None,
+        ft_noise_range_n=None,
+        surface_shift_range_m=None,
+        surface_tilt_range_deg=None,
+        latency_range_steps=None,
+    ):
         render_mode = render_mode_arg(render_mode)
         if isinstance(surfaces, str) or not surfaces:
             raise UserError(f"surfaces must be a non-empty sequence of names, got {surfaces!r}")
         for name in surfaces:
             if get_surface(name).end_y_m is not None:
-                raise UserError(f"surfaces are wiped whole; {name!r} has a drop-off "
-                                "(drop-off episodes come from dropoff_prob)")
+                raise UserError(
+                    f"surfaces are wiped whole; {name!r} has a drop-off (drop-off episodes come from dropoff_prob)"
+                )
         self.surfaces = tuple(surfaces)
         self.friction = real_arg("friction", friction, 0.0, 2.0, low_open=True)
         # Randomisation, drawn per episode after the skill; off by default (nothing drawn).
-        self.randomisation = Randomisation(friction_range, ft_noise_range_n, surface_shift_range_m,
-                                           surface_tilt_range_deg, latency_range_steps)
+        self.randomisation = Randomisation(
+            friction_range, ft_noise_range_n, surface_shift_range_m, surface_tilt_range_deg, latency_range_steps
+        )
         self.physics: dict = {}
         self._delay = ActionDelay()
         self.dropoff_prob = real_arg("dropoff_prob", dropoff_prob, 0.0, 1.0)
         self.n_skills = int_arg("n_skills", n_skills, 1, 100_000)
-        self.catalogue_seed = int_arg("catalogue_seed", catalogue_seed, 0, 2 ** 63 - 1)
+        self.catalogue_seed = int_arg("catalogue_seed", catalogue_seed, 0, 2**63 - 1)
         self.force_range_n = pair_arg("force_range_n", force_range_n, 0.5, 50.0, "N")
         self.speed_range_m_s = pair_arg("speed_range_m_s", speed_range_m_s, 0.005, 0.1, "m/s")
         self.wipe_range_s = pair_arg("wipe_range_s", wipe_range_s, 1.0, 20.0, "s")
@@ -241,15 +276,24 @@ class TankScheduleEnv(gym.Env):
         # The longest skill the catalogue can draw: approach, wipe (the planner may lengthen it
         # by up to a ramp), hold. Beyond the registered TimeLimit it would be cut without a word.
         longest_s = APPROACH_S + self.wipe_range_s[1] + RAMP_S + self.hold_s
-        warn_if_cut("tmskills/TankSchedule-v1", math.ceil(longest_s / CONTROL_PERIOD_S - 1e-9),
-                    f"the longest skill of wipe_range_s = {self.wipe_range_s} and hold_s = "
-                    f"{self.hold_s:g} s ({longest_s:.1f} s)")
+        warn_if_cut(
+            "tmskills/TankSchedule-v1",
+            math.ceil(longest_s / CONTROL_PERIOD_S - 1e-9),
+            f"the longest skill of wipe_range_s = {self.wipe_range_s} and hold_s = "
+            f"{self.hold_s:g} s ({longest_s:.1f} s)",
+        )
         self.max_inject_j = real_arg("max_inject_j", max_inject_j, 0.0, 1.0, low_open=True, unit="J")
         self.tank_energy_j = real_arg("tank_energy_j", tank_energy_j, *TANK_ENERGY_J, unit="J")
-        self.weights = {name: real_arg(name, value, 0.0, None) for name, value in (
-            ("track_weight", track_weight), ("energy_weight", energy_weight),
-            ("fall_weight", fall_weight), ("board_penalty", board_penalty),
-            ("fault_penalty", fault_penalty))}
+        self.weights = {
+            name: real_arg(name, value, 0.0, None)
+            for name, value in (
+                ("track_weight", track_weight),
+                ("energy_weight", energy_weight),
+                ("fall_weight", fall_weight),
+                ("board_penalty", board_penalty),
+                ("fault_penalty", fault_penalty),
+            )
+        }
         self.render_mode = render_mode
         self._render_size = (int_arg("width", width, 1, 8192), int_arg("height", height, 1, 8192))
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
@@ -265,8 +309,9 @@ class TankScheduleEnv(gym.Env):
     def _sim(self, surface: str) -> WipingEnv:
         if surface not in self._sims:
             w, h = self._render_size
-            self._sims[surface] = WipingEnv(surface, self.friction, self.render_mode,
-                                            max_episode_s=np.inf, width=w, height=h)
+            self._sims[surface] = WipingEnv(
+                surface, self.friction, self.render_mode, max_episode_s=np.inf, width=w, height=h
+            )
             self._friction_geoms[surface] = friction_geoms(self._sims[surface])
         return self._sims[surface]
 
@@ -282,7 +327,7 @@ class TankScheduleEnv(gym.Env):
         dropoff = bool(rng.uniform() < self.dropoff_prob)
         force = float(rng.uniform(*self.force_range_n))
         speed = float(rng.uniform(*self.speed_range_m_s))
-        seed = int(rng.integers(2 ** 31))
+        seed = int(rng.integers(2**31))
         wipe_s = float(rng.uniform(*self.wipe_range_s))
         if dropoff:
             model = scanned_surface(DROPOFF_PLANNED_ON)
@@ -294,8 +339,9 @@ class TankScheduleEnv(gym.Env):
             du = float(rng.uniform(-0.05, 0.05))
             edge_v = model.to_uvw(get_surface(DROPOFF_EXECUTED_ON).local_to_world([0.0, 0.0, 0.0]))[1]
             path = line_along_v(uc + du, edge_v + (0.5 - before) * length, length)
-            plan = skill_from_path(model, path, force, speed,
-                                   meta={"surface": DROPOFF_PLANNED_ON, "pattern": "line", "seed": seed})
+            plan = skill_from_path(
+                model, path, force, speed, meta={"surface": DROPOFF_PLANNED_ON, "pattern": "line", "seed": seed}
+            )
             surface, planned_on = DROPOFF_EXECUTED_ON, DROPOFF_PLANNED_ON
         else:
             surface = self.surfaces[int(rng.integers(len(self.surfaces)))]
@@ -312,9 +358,16 @@ class TankScheduleEnv(gym.Env):
                 raise UserError(f"catalogue entry {index}: no {pattern} path fits on {surface}")
             planned_on = surface
         skill = with_hold(plan, self.hold_s)
-        return Episode(index, surface, planned_on, dropoff, skill, self._scored(skill, surface),
-                       np.linalg.norm(skill.twist[:, :3], axis=1),
-                       np.linalg.norm(skill.twist[:, 3:], axis=1))
+        return Episode(
+            index,
+            surface,
+            planned_on,
+            dropoff,
+            skill,
+            self._scored(skill, surface),
+            np.linalg.norm(skill.twist[:, :3], axis=1),
+            np.linalg.norm(skill.twist[:, 3:], axis=1),
+        )
 
     @staticmethod
     def _scored(skill: Skill, surface: str) -> np.ndarray:
@@ -345,8 +398,9 @@ class TankScheduleEnv(gym.Env):
         index = options.get("skill_index", int(self.np_random.integers(self.n_skills)))
         episode = self.entry(index)
         sim = self._sim(episode.surface)
-        self.physics = self.randomisation.draw(self.np_random, sim, self._friction_geoms[episode.surface],
-                                               self.friction)
+        self.physics = self.randomisation.draw(
+            self.np_random, sim, self._friction_geoms[episode.surface], self.friction
+        )
         self._delay.reset(self.physics["latency_steps"], idle=np.zeros(1, dtype=np.float32))
         if tank == "expert":
             tank = expert_energy_j(episode.skill, self.physics["friction"])
@@ -400,11 +454,13 @@ class TankScheduleEnv(gym.Env):
         tank = info["tank_energy"]
         self._held_sum += tank
         w = self.weights
-        terms = {"reward_track": w["track_weight"] * score / self._n_scored if scored else 0.0,
-                 "reward_energy": -w["energy_weight"] * tank * self.sim.control_period_s,
-                 "reward_fall": -w["fall_weight"] * max(info["energy_drawn"], 0.0) if falling else 0.0,
-                 "reward_board": -w["board_penalty"] if hit else 0.0,
-                 "reward_fault": -w["fault_penalty"] if fault is not None else 0.0}
+        terms = {
+            "reward_track": w["track_weight"] * score / self._n_scored if scored else 0.0,
+            "reward_energy": -w["energy_weight"] * tank * self.sim.control_period_s,
+            "reward_fall": -w["fall_weight"] * max(info["energy_drawn"], 0.0) if falling else 0.0,
+            "reward_board": -w["board_penalty"] if hit else 0.0,
+            "reward_fault": -w["fault_penalty"] if fault is not None else 0.0,
+        }
         # The simulator truncates at the end of the skill (its own time limit is off): for the
         # task that is the end of the task, not a cut.
         completed = bool(truncated and not terminated and not hit)
@@ -415,8 +471,7 @@ class TankScheduleEnv(gym.Env):
         obs = self._obs(sim_obs, info)
         if self.render_mode == "human":
             self.render()
-        return obs, reward_total(terms), terminated, False, \
-            self._info(info, terms, scored, tracked, success)
+        return obs, reward_total(terms), terminated, False, self._info(info, terms, scored, tracked, success)
 
     def injection_j(self, a: float) -> float:
         """The energy action ``a`` injects: ``max_inject_j * max(a, 0) ** 3`` (J)."""
@@ -443,31 +498,53 @@ class TankScheduleEnv(gym.Env):
         cap, f_n, now = self.max_inject_j, info["normal_force"], min(k, n - 1)
         o = [
             math.log1p(max(info["tank_energy"], 0.0) / ENERGY_SCALE_J),
-            info["energy_drawn"] / cap, info["energy_injected"] / cap,
-            f_n / 10.0, f_d / 10.0, min(max((f_n - f_d) / f_d, -3.0), 3.0),
-            float(info["contact"]), float(info["valve"]), float(self._touched),
+            info["energy_drawn"] / cap,
+            info["energy_injected"] / cap,
+            f_n / 10.0,
+            f_d / 10.0,
+            min(max((f_n - f_d) / f_d, -3.0), 3.0),
+            float(info["contact"]),
+            float(info["valve"]),
+            float(self._touched),
             float(ep.skill.time_s[now] >= ep.skill.contact_start_s),
-            float(ep.speed_m_s[now]) / 0.1, float(ep.speed_m_s[min(k + 10, n - 1)]) / 0.1,
-            float(ep.turn_rad_s[now]), descent / 0.1, depth / 0.01, k / (n - 1),
+            float(ep.speed_m_s[now]) / 0.1,
+            float(ep.speed_m_s[min(k + 10, n - 1)]) / 0.1,
+            float(ep.turn_rad_s[now]),
+            descent / 0.1,
+            depth / 0.01,
+            k / (n - 1),
         ]
         o = np.array([0.0 if v != v else v for v in o], dtype=np.float32)  # NaN -> 0
         return np.minimum(np.maximum(o, OBS_LOW), OBS_HIGH)
 
     def _info(self, info: dict, terms: dict, scored: bool, tracked: bool, success: bool) -> dict:
         ep = self.episode
-        return {**terms,
-                "tank_energy": info["tank_energy"], "energy_drawn": info["energy_drawn"],
-                "energy_injected": info["energy_injected"], "power": info["power"],
-                "valve": info["valve"], "contact": info["contact"],
-                "normal_force": info["normal_force"], "desired_force": ep.skill.force_n,
-                "valve_closed_steps": info["valve_closed_steps"],
-                "scored": bool(scored), "tracked": bool(tracked), "scored_steps": self._n_scored,
-                "tracked_steps": self._tracked,
-                "held_energy_mean": self._held_sum / max(self._k, 1),
-                "hit_board": self._hit, "dropoff": ep.dropoff, "surface": ep.surface,
-                "pattern": ep.skill.meta.get("pattern"), "skill_index": ep.index,
-                "time_s": info["time_s"], "is_success": bool(success), "fault": info["fault"],
-                **self.physics}
+        return {
+            **terms,
+            "tank_energy": info["tank_energy"],
+            "energy_drawn": info["energy_drawn"],
+            "energy_injected": info["energy_injected"],
+            "power": info["power"],
+            "valve": info["valve"],
+            "contact": info["contact"],
+            "normal_force": info["normal_force"],
+            "desired_force": ep.skill.force_n,
+            "valve_closed_steps": info["valve_closed_steps"],
+            "scored": bool(scored),
+            "tracked": bool(tracked),
+            "scored_steps": self._n_scored,
+            "tracked_steps": self._tracked,
+            "held_energy_mean": self._held_sum / max(self._k, 1),
+            "hit_board": self._hit,
+            "dropoff": ep.dropoff,
+            "surface": ep.surface,
+            "pattern": ep.skill.meta.get("pattern"),
+            "skill_index": ep.index,
+            "time_s": info["time_s"],
+            "is_success": bool(success),
+            "fault": info["fault"],
+            **self.physics,
+        }
 
     def render(self):
         return self.sim.render_frame()
@@ -483,9 +560,12 @@ def with_hold(skill: Skill, hold_s: float) -> Skill:
     if n == 0:
         return skill
     t = np.round(skill.time_s[-1] + skill.dt_s * np.arange(1, n + 1), 9)
-    return Skill(time_s=np.concatenate([skill.time_s, t]),
-                 position_m=np.vstack([skill.position_m, np.repeat(skill.position_m[-1:], n, 0)]),
-                 quat=np.vstack([skill.quat, np.repeat(skill.quat[-1:], n, 0)]),
-                 twist=np.vstack([skill.twist, np.zeros((n, 6))]), force_n=skill.force_n,
-                 contact_start_s=skill.contact_start_s, meta={**skill.meta, "hold_s": float(hold_s)})
-
+    return Skill(
+        time_s=np.concatenate([skill.time_s, t]),
+        position_m=np.vstack([skill.position_m, np.repeat(skill.position_m[-1:], n, 0)]),
+        quat=np.vstack([skill.quat, np.repeat(skill.quat[-1:], n, 0)]),
+        twist=np.vstack([skill.twist, np.zeros((n, 6))]),
+        force_n=skill.force_n,
+        contact_start_s=skill.contact_start_s,
+        meta={**skill.meta, "hold_s": float(hold_s)},
+    )

@@ -30,25 +30,37 @@ from tmskills.skill import Skill
 from tmskills.tasks import dirt_grid
 from tmskills.tasks.base import ActionDelay, Randomisation, friction_geoms, reward_total, unit_to_range
 
-POLICY_PERIOD_S = 0.1       # 10 Hz: one action = 10 control periods = 100 UFIC/physics ticks
-EPISODE_S = 15.0            # 150 actions: the registered TimeLimit, and the scale of the time observation
-REGION_M = 0.20             # the dirty square's side, centred on the surface
-CELL_M = 0.01               # dirt grid: 1 x 1 cm cells (20 x 20)
-MAP_CELLS = 10              # the observation's coarse map: 10 x 10 blocks of 2 x 2 cells
-SPEED_MAX_M_S = 0.10        # the planned skills' range is 0.02-0.1 m/s
-FORCE_RANGE_N = (1.0, 15.0)   # commanded pressing force
-CLEAN_BAND_N = (3.0, 10.0)    # a cell is cleaned when the pad passes pressing within this band
-START_HEIGHT_M = 0.005      # the pad starts 5 mm above the surface
-TANK_ENERGY_J = 20.0        # ample for 15 s (a zigzag at 0.1 m/s and 5 N draws ~7 J)
-PATCHES = (2, 4)            # dirt patches per episode
+POLICY_PERIOD_S = 0.1  # 10 Hz: one action = 10 control periods = 100 UFIC/physics ticks
+EPISODE_S = 15.0  # 150 actions: the registered TimeLimit, and the scale of the time observation
+REGION_M = 0.20  # the dirty square's side, centred on the surface
+CELL_M = 0.01  # dirt grid: 1 x 1 cm cells (20 x 20)
+MAP_CELLS = 10  # the observation's coarse map: 10 x 10 blocks of 2 x 2 cells
+SPEED_MAX_M_S = 0.10  # the planned skills' range is 0.02-0.1 m/s
+FORCE_RANGE_N = (1.0, 15.0)  # commanded pressing force
+CLEAN_BAND_N = (3.0, 10.0)  # a cell is cleaned when the pad passes pressing within this band
+START_HEIGHT_M = 0.005  # the pad starts 5 mm above the surface
+TANK_ENERGY_J = 20.0  # ample for 15 s (a zigzag at 0.1 m/s and 5 N draws ~7 J)
+PATCHES = (2, 4)  # dirt patches per episode
 PATCH_SEMI_AXES_M = (0.02, 0.05)
 MIN_DIRT_CELLS = 8
-FORCE_SCALE_N = 10.0        # observation scale of forces
+FORCE_SCALE_N = 10.0  # observation scale of forces
 
-OBS_LAYOUT = (("pad_xy", 2), ("pad_velocity", 2), ("target_xy", 2), ("target_velocity", 2),
-              ("normal_force", 1), ("force_command", 1), ("contact", 1), ("tank", 1),
-              ("time", 1), ("cleaned", 1), ("nearest_dirt_direction", 2),
-              ("nearest_dirt_distance", 1), ("to_dirt_centroid", 2), ("dirt_map", MAP_CELLS * MAP_CELLS))
+OBS_LAYOUT = (
+    ("pad_xy", 2),
+    ("pad_velocity", 2),
+    ("target_xy", 2),
+    ("target_velocity", 2),
+    ("normal_force", 1),
+    ("force_command", 1),
+    ("contact", 1),
+    ("tank", 1),
+    ("time", 1),
+    ("cleaned", 1),
+    ("nearest_dirt_direction", 2),
+    ("nearest_dirt_distance", 1),
+    ("to_dirt_centroid", 2),
+    ("dirt_map", MAP_CELLS * MAP_CELLS),
+)
 OBS_SLICES: dict[str, slice] = {}
 _i = 0
 for _name, _n in OBS_LAYOUT:
@@ -56,16 +68,31 @@ for _name, _n in OBS_LAYOUT:
     _i += _n
 OBS_SIZE = _i
 # Bounds of each entry (the observation is clipped to them; only a fault reaches beyond).
-OBS_BOUNDS = {"pad_xy": 2.0, "pad_velocity": 5.0, "target_xy": 1.0, "target_velocity": 1.0,
-              "normal_force": 10.0, "force_command": 5.0, "contact": 1.0, "tank": 2.0,
-              "time": 40.0, "cleaned": 1.0, "nearest_dirt_direction": 1.0,
-              "nearest_dirt_distance": 3.0, "to_dirt_centroid": 2.0, "dirt_map": 1.0}
+OBS_BOUNDS = {
+    "pad_xy": 2.0,
+    "pad_velocity": 5.0,
+    "target_xy": 1.0,
+    "target_velocity": 1.0,
+    "normal_force": 10.0,
+    "force_command": 5.0,
+    "contact": 1.0,
+    "tank": 2.0,
+    "time": 40.0,
+    "cleaned": 1.0,
+    "nearest_dirt_direction": 1.0,
+    "nearest_dirt_distance": 3.0,
+    "to_dirt_centroid": 2.0,
+    "dirt_map": 1.0,
+}
 OBS_LOW, OBS_HIGH = np.zeros(OBS_SIZE, np.float32), np.zeros(OBS_SIZE, np.float32)
 for _name, _bound in OBS_BOUNDS.items():
     OBS_HIGH[OBS_SLICES[_name]] = _bound
-    OBS_LOW[OBS_SLICES[_name]] = -_bound if _name in ("pad_xy", "pad_velocity", "target_xy",
-                                                      "target_velocity", "nearest_dirt_direction",
-                                                      "to_dirt_centroid") else 0.0
+    OBS_LOW[OBS_SLICES[_name]] = (
+        -_bound
+        if _name
+        in ("pad_xy", "pad_velocity", "target_xy", "target_velocity", "nearest_dirt_direction", "to_dirt_centroid")
+        else 0.0
+    )
 REWARD_TERMS = ("reward_clean", "reward_energy", "reward_force", "reward_contact", "reward_fault")
 
 
@@ -208,18 +235,38 @@ class WipeDirtEnv(gym.Env):
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
 
-    def __init__(self, surface: str = "planar", friction: float = 0.4, render_mode: str | None = None,
-                 *, episode_s: float | None = None, policy_period_s: float = POLICY_PERIOD_S,
-                 region_m: float = REGION_M, speed_max_m_s: float = SPEED_MAX_M_S,
-                 force_range_n=FORCE_RANGE_N, clean_band_n=CLEAN_BAND_N, patches=PATCHES,
-                 tank_energy_j: float = TANK_ENERGY_J, clean_weight: float = 100.0,
-                 energy_weight: float = 2.0, force_weight: float = 1.0, contact_weight: float = 1.0,
-                 fault_penalty: float = 50.0, success_fraction: float = 0.95,
-                 friction_range=None, ft_noise_range_n=None, clean_band_jitter_n: float = 0.0,
-                 surface_shift_range_m=None, surface_tilt_range_deg=None, latency_range_steps=None,
-                 width: int = 320, height: int = 240):
-        self.episode_s = None if episode_s is None else real_arg("episode_s", episode_s, 0.0, 600.0,
-                                                                 low_open=True, unit="s")
+    def __init__(
+        self,
+        surface: str = "planar",
+        friction: float = 0.4,
+        render_mode: str | None = None,
+        *,
+        episode_s: float | None = None,
+        policy_period_s: float = POLICY_PERIOD_S,
+        region_m: float = REGION_M,
+        speed_max_m_s: float = SPEED_MAX_M_S,
+        force_range_n=FORCE_RANGE_N,
+        clean_band_n=CLEAN_BAND_N,
+        patches=PATCHES,
+        tank_energy_j: float = TANK_ENERGY_J,
+        clean_weight: float = 100.0,
+        energy_weight: float = 2.0,
+        force_weight: float = 1.0,
+        contact_weight: float = 1.0,
+        fault_penalty: float = 50.0,
+        success_fraction: float = 0.95,
+        friction_range=None,
+        ft_noise_range_n=None,
+        clean_band_jitter_n: float = 0.0,
+        surface_shift_range_m=None,
+        surface_tilt_range_deg=None,
+        latency_range_steps=None,
+        width: int = 320,
+        height: int = 240,
+    ):
+        self.episode_s = (
+            None if episode_s is None else real_arg("episode_s", episode_s, 0.0, 600.0, low_open=True, unit="s")
+        )
         region_m = real_arg("region_m", region_m, 0.02, 0.30, unit="m")
         self.speed_max_m_s = real_arg("speed_max_m_s", speed_max_m_s, 0.0, 0.5, low_open=True, unit="m/s")
         self.force_range_n = pair_arg("force_range_n", force_range_n, 0.0, 50.0, "N")
@@ -231,10 +278,16 @@ class WipeDirtEnv(gym.Env):
         if lo > hi:
             raise UserError(f"patches must be (fewest, most) with fewest <= most, got {patches!r}")
         self.patches = (lo, hi)
-        self.weights = {name: real_arg(name, value, 0.0, None) for name, value in (
-            ("clean_weight", clean_weight), ("energy_weight", energy_weight),
-            ("force_weight", force_weight), ("contact_weight", contact_weight),
-            ("fault_penalty", fault_penalty))}
+        self.weights = {
+            name: real_arg(name, value, 0.0, None)
+            for name, value in (
+                ("clean_weight", clean_weight),
+                ("energy_weight", energy_weight),
+                ("force_weight", force_weight),
+                ("contact_weight", contact_weight),
+                ("fault_penalty", fault_penalty),
+            )
+        }
         self.success_fraction = real_arg("success_fraction", success_fraction, 0.0, 1.0, low_open=True)
         n_cells = int(round(region_m / CELL_M))
         if abs(n_cells * CELL_M - region_m) > 1e-9 or n_cells % MAP_CELLS:
@@ -242,14 +295,23 @@ class WipeDirtEnv(gym.Env):
         self.region_m, self.n_cells = region_m, n_cells
         # Randomisation, drawn per episode from reset(seed)'s generator; off by default, and then
         # nothing is drawn, so the episodes are those of an environment without the options.
-        self.randomisation = Randomisation(friction_range, ft_noise_range_n, surface_shift_range_m,
-                                           surface_tilt_range_deg, latency_range_steps)
+        self.randomisation = Randomisation(
+            friction_range, ft_noise_range_n, surface_shift_range_m, surface_tilt_range_deg, latency_range_steps
+        )
         self._delay = ActionDelay()
         self.physics: dict = {}
-        self.clean_band_jitter_n = real_arg("clean_band_jitter_n", clean_band_jitter_n, 0.0,
-                                            (self.clean_band_n[1] - self.clean_band_n[0]) / 2, unit="N")
-        self.sim = WipingEnv(surface, friction, render_mode, max_episode_s=np.inf,
-                             tank_energy_j=tank_energy_j, width=width, height=height)
+        self.clean_band_jitter_n = real_arg(
+            "clean_band_jitter_n", clean_band_jitter_n, 0.0, (self.clean_band_n[1] - self.clean_band_n[0]) / 2, unit="N"
+        )
+        self.sim = WipingEnv(
+            surface,
+            friction,
+            render_mode,
+            max_episode_s=np.inf,
+            tank_energy_j=tank_energy_j,
+            width=width,
+            height=height,
+        )
         self._friction_geoms = friction_geoms(self.sim)
         self.friction = self.sim.cell.friction
         s = self.sim.surface
@@ -258,14 +320,15 @@ class WipeDirtEnv(gym.Env):
         self.surface = s
         self.tank_energy_j = self.sim.default_tank_energy_j
         period = self.sim.control_period_s
-        self.repeat = int(round(real_arg("policy_period_s", policy_period_s, 0.0, 1.0, low_open=True,
-                                         unit="s") / period))
+        self.repeat = int(
+            round(real_arg("policy_period_s", policy_period_s, 0.0, 1.0, low_open=True, unit="s") / period)
+        )
         if self.repeat < 1 or abs(self.repeat * period - policy_period_s) > 1e-9:
             raise UserError(f"policy_period_s must be a multiple of {period:g} s, got {policy_period_s}")
         self.policy_period_s = self.repeat * period
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.policy_period_s))}
-        self.max_steps = None   # the environment's own limit (steps), if episode_s sets one
+        self.max_steps = None  # the environment's own limit (steps), if episode_s sets one
         if self.episode_s is not None:
             self.max_steps = int(np.ceil(self.episode_s / self.policy_period_s - 1e-9))
             warn_if_cut("tmskills/WipeDirt-v1", self.max_steps, f"episode_s = {self.episode_s:g} s")
@@ -289,8 +352,9 @@ class WipeDirtEnv(gym.Env):
     def _normal(self, x: float, y: float) -> np.ndarray:
         """Outward unit normal (world) of the true surface at local (x, y)."""
         s, h = self.surface, 1e-4
-        n = np.cross(s.surface_point(x + h, y) - s.surface_point(x - h, y),
-                     s.surface_point(x, y + h) - s.surface_point(x, y - h))
+        n = np.cross(
+            s.surface_point(x + h, y) - s.surface_point(x - h, y), s.surface_point(x, y + h) - s.surface_point(x, y - h)
+        )
         return n / linalg.norm(n)
 
     def _quat_at(self, x: float, y: float) -> np.ndarray:
@@ -304,19 +368,21 @@ class WipeDirtEnv(gym.Env):
         if "dirt" in options:
             dirt = np.asarray(options["dirt"])
             # Only true/false or 0/1: NaN (or 0.5) cast to bool would count as dirt.
-            binary = dirt.dtype == bool or (np.issubdtype(dirt.dtype, np.number)
-                                            and bool(np.isin(dirt, (0, 1)).all()))
+            binary = dirt.dtype == bool or (np.issubdtype(dirt.dtype, np.number) and bool(np.isin(dirt, (0, 1)).all()))
             if dirt.shape != (self.n_cells, self.n_cells) or not binary or not dirt.any():
-                raise ValueError(f"options['dirt'] must be a ({self.n_cells}, {self.n_cells}) mask "
-                                 f"of true/false (or 0/1) with at least one dirty cell, got shape "
-                                 f"{dirt.shape}, dtype {dirt.dtype}")
+                raise ValueError(
+                    f"options['dirt'] must be a ({self.n_cells}, {self.n_cells}) mask "
+                    f"of true/false (or 0/1) with at least one dirty cell, got shape "
+                    f"{dirt.shape}, dtype {dirt.dtype}"
+                )
             dirt = dirt.astype(bool)
         if "start_xy" in options:
             start = np.asarray(options["start_xy"], dtype=float)
             half = self.region_m / 2
             if start.shape != (2,) or not np.all(np.isfinite(start)) or np.any(np.abs(start) > half):
-                raise ValueError(f"options['start_xy'] must be (x, y) in m within +-{half:g}, "
-                                 f"got {options['start_xy']!r}")
+                raise ValueError(
+                    f"options['start_xy'] must be (x, y) in m within +-{half:g}, got {options['start_xy']!r}"
+                )
         super().reset(seed=seed)
         rng = self.np_random
         if dirt is None:
@@ -329,8 +395,14 @@ class WipeDirtEnv(gym.Env):
         pos = self.surface.surface_point(*start) + START_HEIGHT_M * normal
         quat = self._quat_at(*start)
         f0 = unit_to_range(0.0, *self.force_range_n)
-        hold = Skill(time_s=[0.0, self.sim.control_period_s], position_m=[pos, pos], quat=[quat, quat],
-                     twist=np.zeros((2, 6)), force_n=f0, meta={"task": "WipeDirt-v1"})
+        hold = Skill(
+            time_s=[0.0, self.sim.control_period_s],
+            position_m=[pos, pos],
+            quat=[quat, quat],
+            twist=np.zeros((2, 6)),
+            force_n=f0,
+            meta={"task": "WipeDirt-v1"},
+        )
         self.sim.reset(options={"skill": hold, "tank_energy_j": self.tank_energy_j})
 
         self._dirt0 = dirt.copy()
@@ -354,8 +426,9 @@ class WipeDirtEnv(gym.Env):
         self.friction = self.physics["friction"]
         self._delay.reset(self.physics["latency_steps"], idle=np.zeros(3, dtype=np.float32))
         j = self.clean_band_jitter_n
-        self._clean_band = self.clean_band_n if j == 0.0 else \
-            tuple(float(b + rng.uniform(-j, j)) for b in self.clean_band_n)
+        self._clean_band = (
+            self.clean_band_n if j == 0.0 else tuple(float(b + rng.uniform(-j, j)) for b in self.clean_band_n)
+        )
 
     def _draw_dirt(self, rng: np.random.Generator) -> np.ndarray:
         half = self.region_m / 2
@@ -455,8 +528,8 @@ class WipeDirtEnv(gym.Env):
                 mujoco.mju_negQuat(inv, self._last_quat)
                 mujoco.mju_mulQuat(rel, q, inv)
                 mujoco.mju_quat2Vel(omega, rel, n * dt)
-                quat[c * n:(c + 1) * n] = q
-                twist[c * n:(c + 1) * n, 3:] = omega
+                quat[c * n : (c + 1) * n] = q
+                twist[c * n : (c + 1) * n, 3:] = omega
                 self._last_quat = q
         force = self._force_cmd + (f_cmd - self._force_cmd) * self._frac
         self._force_cmd = f_cmd
@@ -500,35 +573,63 @@ class WipeDirtEnv(gym.Env):
         vx = (v[0] * r[0, 0] + v[1] * r[1, 0]) + v[2] * r[2, 0]
         vy = (v[0] * r[0, 1] + v[1] * r[1, 1]) + v[2] * r[2, 1]
         vmax, target, velocity = self.speed_max_m_s, self._target, self._velocity
-        head = [x / half, y / half, vx / vmax, vy / vmax, target[0] / half, target[1] / half,
-                velocity[0] / vmax, velocity[1] / vmax, self._last["normal_force"] / FORCE_SCALE_N,
-                self._force_cmd / FORCE_SCALE_N, self._last["contact"],
-                self.sim.controller.tank_energy_j / max(self.tank_energy_j, 1e-9),
-                self._steps * self.policy_period_s / EPISODE_S,
-                self._cleaned_fraction(),
-                f[dirt_grid.F_DIRECTION], f[dirt_grid.F_DIRECTION + 1], f[dirt_grid.F_DISTANCE] / half,
-                f[dirt_grid.F_CENTROID] / half, f[dirt_grid.F_CENTROID + 1] / half]
+        head = [
+            x / half,
+            y / half,
+            vx / vmax,
+            vy / vmax,
+            target[0] / half,
+            target[1] / half,
+            velocity[0] / vmax,
+            velocity[1] / vmax,
+            self._last["normal_force"] / FORCE_SCALE_N,
+            self._force_cmd / FORCE_SCALE_N,
+            self._last["contact"],
+            self.sim.controller.tank_energy_j / max(self.tank_energy_j, 1e-9),
+            self._steps * self.policy_period_s / EPISODE_S,
+            self._cleaned_fraction(),
+            f[dirt_grid.F_DIRECTION],
+            f[dirt_grid.F_DIRECTION + 1],
+            f[dirt_grid.F_DISTANCE] / half,
+            f[dirt_grid.F_CENTROID] / half,
+            f[dirt_grid.F_CENTROID + 1] / half,
+        ]
         obs = np.concatenate((np.array(head, dtype=np.float32), self._blocks.ravel().astype(np.float32)))
         obs[np.isnan(obs)] = 0.0
         return np.minimum(np.maximum(obs, OBS_LOW), OBS_HIGH)
 
-    def _get_info(self, terms: dict, cleaned: int, drawn: float, fault: str | None,
-                  normal_force: float | None = None, paid: float = 0.0) -> dict:
+    def _get_info(
+        self,
+        terms: dict,
+        cleaned: int,
+        drawn: float,
+        fault: str | None,
+        normal_force: float | None = None,
+        paid: float = 0.0,
+    ) -> dict:
         cell_cm2 = (CELL_M * 100) ** 2
         fraction = self._cleaned_fraction()
-        return {**terms,
-                "cleaned_fraction": fraction,
-                "cleaned_cm2": (self._dirt_total - int(self._dirt.sum())) * cell_cm2,
-                "dirt_cm2": self._dirt_total * cell_cm2,
-                "newly_cleaned_cm2": cleaned * cell_cm2,
-                "energy_paid": paid, "energy_drawn": drawn, "energy_total": self._energy_total,
-                "tank_energy": self.sim.controller.tank_energy_j,
-                "normal_force": self._last["normal_force"] if normal_force is None else normal_force,
-                "force_command": self._force_cmd, "contact": self._last["contact"],
-                "pad_xy": self.pad_xy(), "time_s": self._steps * self.policy_period_s,
-                "is_success": fraction >= self.success_fraction - 1e-12,
-                "fault": fault, "unstable": fault is not None,
-                **self.physics, "clean_band_n": self._clean_band}
+        return {
+            **terms,
+            "cleaned_fraction": fraction,
+            "cleaned_cm2": (self._dirt_total - int(self._dirt.sum())) * cell_cm2,
+            "dirt_cm2": self._dirt_total * cell_cm2,
+            "newly_cleaned_cm2": cleaned * cell_cm2,
+            "energy_paid": paid,
+            "energy_drawn": drawn,
+            "energy_total": self._energy_total,
+            "tank_energy": self.sim.controller.tank_energy_j,
+            "normal_force": self._last["normal_force"] if normal_force is None else normal_force,
+            "force_command": self._force_cmd,
+            "contact": self._last["contact"],
+            "pad_xy": self.pad_xy(),
+            "time_s": self._steps * self.policy_period_s,
+            "is_success": fraction >= self.success_fraction - 1e-12,
+            "fault": fault,
+            "unstable": fault is not None,
+            **self.physics,
+            "clean_band_n": self._clean_band,
+        }
 
     @property
     def dirt(self) -> np.ndarray:
@@ -548,8 +649,7 @@ class WipeDirtEnv(gym.Env):
                 return
             x, y = self._cx[i, j], self._cy[i, j]
             pos = self.surface.surface_point(x, y) + 0.0006 * self._normal(x, y)
-            mujoco.mjv_initGeom(scene.geoms[scene.ngeom], int(mujoco.mjtGeom.mjGEOM_BOX), size,
-                                pos, rot, rgba)
+            mujoco.mjv_initGeom(scene.geoms[scene.ngeom], int(mujoco.mjtGeom.mjGEOM_BOX), size, pos, rot, rgba)
             scene.ngeom += 1
 
     def close(self):
