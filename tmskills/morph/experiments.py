@@ -45,7 +45,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from tmskills.budget import Budget
-from tmskills.control import ContactWatch
+from tmskills.control import ContactWatch, Ticks
 from tmskills.envs.wiping import WipingEnv
 from tmskills.execute import Trace, execute_skill, summarize
 from tmskills.limits import PHYSICS_TICK_S
@@ -215,6 +215,13 @@ SCENARIOS = {
 
 
 # ------------------------------------------------------------------------- one rollout
+def _ticks(trace: Trace) -> Ticks:
+    """The rollout's 1 kHz record: the experiments run their envs with ``record_ticks=True``."""
+    if trace.ticks is None:
+        raise ValueError("this metric needs the 1 kHz record: run the env with record_ticks=True")
+    return trace.ticks
+
+
 def held_mj(trace: Trace) -> float:
     """Mean energy in the tank at the end of the skill's steps (mJ)."""
     return float(1e3 * trace.tank_energy_j[1 : trace.steps].mean()) if trace.steps > 1 else 0.0
@@ -222,9 +229,10 @@ def held_mj(trace: Trace) -> float:
 
 def tracking_metrics(trace: Trace, budget: Budget | None = None) -> dict:
     s = summarize(trace)
-    ticks_per_step = len(trace.ticks) // max(trace.steps - 1, 1)
+    tk = _ticks(trace)
+    ticks_per_step = len(tk) // max(trace.steps - 1, 1)
     start = int(np.searchsorted(trace.time_s, trace.contact_start_s)) * ticks_per_step
-    shut = ~trace.ticks.valve_open[max(start - ticks_per_step, 0) :]
+    shut = ~tk.valve_open[max(start - ticks_per_step, 0) :]
     return {
         "force_rmse": s["force_rmse"],
         "contact_ratio": s["contact_ratio"],
@@ -254,7 +262,7 @@ def completed_for_good(trace: Trace) -> float:
 
 def loss_tick(trace: Trace) -> int | None:
     """The first tick (after the approach and settling) from which the pad stays off for 30 ms."""
-    off = trace.ticks.touch_n <= 0.0
+    off = _ticks(trace).touch_n <= 0.0
     if len(off) < LOSS_TICKS:
         return None
     runs = np.convolve(off.astype(int), np.ones(LOSS_TICKS, int), "full")[LOSS_TICKS - 1 :]
@@ -274,7 +282,7 @@ def lost_at_s(trace: Trace) -> float | None:
 
 
 def contact_loss_metrics(trace: Trace, plane_z_m: float) -> dict:
-    tk = trace.ticks
+    tk = _ticks(trace)
     z, touch = tk.tcp_z_m, tk.touch_n
     depth = plane_z_m - z
     lost = loss_tick(trace)
@@ -319,7 +327,7 @@ def watch_margins(trace: Trace, watch: ContactWatch) -> dict:
     ``force_fraction * f_d``; ``longest_rule_ticks``: the longest run meeting the whole rule
     (it fires at ``watch.ticks``).
     """
-    tk, f_d = trace.ticks, trace.force_d_n
+    tk, f_d = _ticks(trace), trace.force_d_n
     armed = np.flatnonzero(tk.watch_armed)
     if not armed.size or f_d <= 0:
         return {"min_force_ratio": None, "longest_low_force_ticks": 0, "longest_rule_ticks": 0}
@@ -352,7 +360,7 @@ def _run(
     names=BUDGETS,
     keep_traces: bool = True,
 ) -> ExperimentResult:
-    per_seed = {b: [] for b in names}
+    per_seed: dict[str, list[dict]] = {b: [] for b in names}
     traces, tick_records = {}, {}
     for i, skill in enumerate(skills):
         for name, budget in budgets(skill, friction, predict_power, schedule_options, names).items():
@@ -360,11 +368,12 @@ def _run(
             per_seed[name].append(metrics(trace, budget))
             if i == 0 and keep_traces:
                 traces[name] = trace
+                tk = _ticks(trace)
                 tick_records[name] = {
-                    "touch_n": trace.ticks.touch_n,
-                    "tcp_z_m": trace.ticks.tcp_z_m,
-                    "on_board": trace.ticks.on_board,
-                    "halted": trace.ticks.halted,
+                    "touch_n": tk.touch_n,
+                    "tcp_z_m": tk.tcp_z_m,
+                    "on_board": tk.on_board,
+                    "halted": tk.halted,
                 }
     summary = {b: aggregate(rows, keep) for b, rows in per_seed.items()}
     return ExperimentResult(summary, per_seed, traces, tick_records)
@@ -407,7 +416,7 @@ def run_scenario(
 
     if budget_override is None:
         return _run(env, skills, friction, predict_power, schedule_options, metrics, LOSS_KEYS, names)
-    per_seed = {}
+    per_seed: dict[str, list[dict]] = {}
     for skill in skills:
         for name, budget in budgets(skill, friction, predict_power, schedule_options, names).items():
             budget = budget_override(budget)
@@ -496,7 +505,7 @@ def run_ordinary(
 def aggregate(rows: list[dict], keys: tuple[str, ...]) -> dict:
     """Mean and ``<key>_std`` over seeds; a bool is True if any seed was, with ``<key>_rate``;
     ``<key>_max`` too for numbers."""
-    out = {}
+    out: dict[str, float | int | bool | None] = {}
     for key in keys:
         present = [r[key] for r in rows if r.get(key) is not None]
         values = np.array([float(v) for v in present])

@@ -9,10 +9,12 @@ dict (keys in :func:`run_suite`); :mod:`tmskills.morph.report` turns it into the
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -95,6 +97,7 @@ def run_safety(
     started = time.perf_counter()
     model_path = model_file(model)
     estimator = EnergyEstimator.load(model_path)
+    calibration: cal.Calibration | None
     if config.margin is None:
         calibration = cal.require_calibration(model_path)
         margin = calibration.margin
@@ -245,7 +248,7 @@ def run_suite(
                         "contact loss: pad height and touch force at 1 kHz, seed 0",
                     )
                 )
-    result = {
+    result: dict[str, Any] = {
         "tracking": tracking.summary,
         "contact_loss": results["dropoff_12cm"].summary if "dropoff_12cm" in results else None,
         "scenarios": {n: r.summary for n, r in results.items()},
@@ -344,7 +347,7 @@ def _robustness(
                 friction=friction,
                 schedule_options={**options, "contact_watch": slow},
                 names=("high", "learned"),
-                budget_override=lambda b, slow=slow: replace(b, contact_watch=slow),
+                budget_override=functools.partial(replace, contact_watch=slow),
             )
             row[name] = {
                 "learned": _loss_row(res.summary["learned"]),

@@ -19,7 +19,7 @@ from gymnasium import spaces
 from gymnasium.utils import RecordConstructorArgs
 
 from tmskills.budget import Budget
-from tmskills.envs.wiping import InjectionOnly
+from tmskills.envs.wiping import InjectionOnly, WipingEnv
 from tmskills.morph.budgets import PowerPredictor, Rollout, make_budget
 from tmskills.skill import Skill
 
@@ -59,12 +59,13 @@ class ScheduledTank(gym.Wrapper, RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = {"tank_energy_j": 0.0, **(options or {})}
-        if "skill" not in options and self.env.unwrapped.skill is None and self.default_skill is not None:
+        sim: WipingEnv = self.env.unwrapped
+        if "skill" not in options and sim.skill is None and self.default_skill is not None:
             options["skill"] = self.default_skill
-        skill = options.get("skill", self.env.unwrapped.skill)
+        skill = options.get("skill", sim.skill)
         if skill is None:
             raise ValueError("ScheduledTank needs a skill: reset(options={'skill': skill})")
-        friction = self.env.unwrapped.cell.friction
+        friction = sim.cell.friction
         self.schedule = make_budget(
             self.budget_name, Rollout(skill, friction, self.predict_power, self.schedule_options)
         )
