@@ -199,6 +199,7 @@ INFO_FIELDS = (
     "tank_energy",
     "energy_drawn",
     "energy_injected",
+    "energy_refused",
     "power",
     "valve",
     "contact",
@@ -217,6 +218,7 @@ INFO_FIELDS = (
     I_TANK,
     I_DRAWN,
     I_INJECTED,
+    I_REFUSED,
     I_POWER,
     I_VALVE,
     I_CONTACT,
@@ -512,6 +514,9 @@ def _wiping_end(
     info[I_TANK] = rows[0, periods.R_TANK]
     info[I_DRAWN] = drawn
     info[I_INJECTED] = a[wiping.ACTION_INJECT]
+    refused = state[ufic.S_REFUSED]  # WipingEnv.refused_step_j: the count less the last step's
+    info[I_REFUSED] = refused - ep[wiping.E_REFUSED]
+    ep[wiping.E_REFUSED] = refused
     info[I_POWER] = drawn / max(steps * params[ufic.P_DT], 1e-12)
     info[I_VALVE] = valve
     info[I_CONTACT] = out[ufic.O_CONTACT_LAST]
@@ -875,6 +880,7 @@ class PoolCore:
             "tank_energy": row[I_TANK],
             "energy_drawn": row[I_DRAWN],
             "energy_injected": row[I_INJECTED],
+            "energy_refused": row[I_REFUSED],
             "power": row[I_POWER],
             "valve": bool(row[I_VALVE]),
             "contact": bool(row[I_CONTACT]),
@@ -988,6 +994,7 @@ class PoolCore:
             ("tank_energy", I_TANK, np.float64),
             ("energy_drawn", I_DRAWN, np.float64),
             ("energy_injected", I_INJECTED, np.float64),
+            ("energy_refused", I_REFUSED, np.float64),
             ("power", I_POWER, np.float64),
             ("valve", I_VALVE, np.bool_),
             ("contact", I_CONTACT, np.bool_),

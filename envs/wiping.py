@@ -91,8 +91,9 @@ ACTION_BOUNDS = {
     E_REF_END,
     E_MAX_EPISODE,
     E_PERIOD,
-) = (0, 1, 2, 5, 8, 11, 15, 16, 17, 18, 19, 20)
-N_EP = 21
+    E_REFUSED,
+) = (0, 1, 2, 5, 8, 11, 15, 16, 17, 18, 19, 20, 21)
+N_EP = 22  # E_REFUSED: the tank ceiling's refused energy (J) counted up to the last step's end
 
 START_HEIGHT_M = 0.005  # default start: pad 5 mm above the surface centre
 FAULT_FORCE_N = 500.0  # no wipe presses this hard; a solver blow-up does
@@ -236,7 +237,8 @@ class WipingEnv(gym.Env):
 
     ## Info
     ``tank_energy`` (J), ``energy_drawn`` (J this step), ``energy_injected`` (J),
-    ``power`` (mean W this step), ``valve`` (bool), ``contact`` (bool, pad touches the
+    ``energy_refused`` (J this step: injected energy the tank's ceiling, ``gains.tank_max_j``,
+    did not store; 0 while the tank stays below it), ``power`` (mean W this step), ``valve`` (bool), ``contact`` (bool, pad touches the
     surface), ``normal_force`` (N, mean this step), ``time_s``, ``unstable``, ``fault``
     (None, or why the episode terminated), ``valve_closed_steps``, ``saturated_steps``,
     ``halted`` (bool) and ``halted_at_s`` (None, or when it halted; see "Halt").
@@ -286,7 +288,8 @@ class WipingEnv(gym.Env):
     * v0: initial version. Later in v0, with no change to the dynamics or the reward:
       arguments validated, ``ResetNeeded`` on a step outside an episode, ``max_episode_steps``
       in the spec, picklable after ``render``, :meth:`advance`; :meth:`advance_periods` and
-      ``last_stats``, the fault checks and the start pose's IK compiled (the same bits).
+      ``last_stats``, the fault checks and the start pose's IK compiled (the same bits);
+      ``info["energy_refused"]``.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 100}
@@ -523,6 +526,7 @@ class WipingEnv(gym.Env):
         self.controller.reset(q_posture=q, tank_energy_j=tank)
         self.controller.set_watch(watch)
         self._halted_at_s = None
+        self._ep[E_REFUSED] = 0.0  # the controller's count starts again at its reset
         self._warning_counts = self._warnings()
         self._step_index = 0
         self.last_stats = None  # after the step count: a compiled step's stats follow the count
@@ -830,11 +834,14 @@ class WipingEnv(gym.Env):
         The tank's keys are those :data:`tmskills.schema.STEP_INFO` records.
         """
         if stats is None:
-            stats = PeriodStats.idle(self.controller.tank_energy_j)
+            stats, refused = PeriodStats.idle(self.controller.tank_energy_j), 0.0
+        else:
+            refused = self.refused_step_j()
         return {
             "tank_energy": stats.tank_energy_j,
             "energy_drawn": stats.energy_drawn_j,
             "energy_injected": stats.energy_injected_j,
+            "energy_refused": refused,
             "power": stats.mean_power_w,
             "valve": bool(self.controller.valve_open),
             "contact": stats.in_contact,
@@ -847,6 +854,15 @@ class WipingEnv(gym.Env):
             "halted": self.controller.halted,
             "halted_at_s": self._halted_at_s,
         }
+
+    def refused_step_j(self) -> float:
+        """The energy the tank's ceiling refused since the last call (J; since the reset at the
+        first): the controller's count less what it was then. A step's ``info["energy_refused"]``;
+        the pool's compiled step computes it the same way."""
+        total = self.controller.state[ufic.S_REFUSED]
+        step = float(total - self._ep[E_REFUSED])
+        self._ep[E_REFUSED] = total
+        return step
 
     def _time_s(self) -> float:
         return self._step_index * self.control_period_s

@@ -109,6 +109,34 @@ def test_the_injection_goes_into_the_tank_and_the_force_offset_onto_f_d():
     assert obs[OBS_SLICES["desired_force"]][0] == env.default_force_n + 2.0
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_refused_energy_in_info_is_the_ceilings_count_step_by_step(compiled):
+    """Below the tank's ceiling nothing is refused; above it each step's
+    ``info["energy_refused"]`` is exactly what the controller's count grew by, they add up to
+    that count, and the tank never holds more than the ceiling (compiled and Python steps)."""
+    from tmskills.control import UficGains
+
+    for ceiling, expect_refusal in ((0.1, True), (1000.0, False)):
+        env = WipingEnv(surface="planar", tank_energy_j=0.02, gains=UficGains(tank_max_j=ceiling))
+        env.reset(seed=0)
+        ctl, total = env.controller, 0.0
+        action = np.zeros(env.action_space.shape)
+        action[ACTION_INJECT] = 0.03
+        if not compiled:
+            action[ACTION_SLICES["rotation_step"]] = 1e-4  # a rotation step runs in Python
+        for _ in range(12):
+            before = ctl.energy_refused_j
+            _, _, _, _, info = env.step(action)
+            assert info["energy_refused"] == ctl.energy_refused_j - before
+            assert info["tank_energy"] <= ceiling
+            total += info["energy_refused"]
+        assert total == pytest.approx(ctl.energy_refused_j, rel=1e-12, abs=0.0)
+        assert (ctl.energy_refused_j > 0.1) == expect_refusal and (total == 0.0) != expect_refusal
+        assert (env._solo.steps > 0) == compiled
+        _, info = env.reset(seed=0)
+        assert info["energy_refused"] == 0.0 and ctl.energy_refused_j == 0.0
+
+
 def test_injection_only_wrapper_executes_the_reference():
     env = InjectionOnly(WipingEnv(surface="planar"))
     assert env.action_space.shape == (1,)

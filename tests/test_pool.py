@@ -117,6 +117,34 @@ def test_compiled_and_python_steps_mix_and_equal_single_envs():
     envs.close()
 
 
+def test_the_pools_refused_energy_is_the_python_steps():
+    """A tank filled past its ceiling: the compiled steps on the lanes report each step's
+    refused energy (``info["energy_refused"]``) to the bit as single envs' Python steps do."""
+    from tmskills.control import UficGains
+
+    kwargs = {"tank_energy_j": 0.02, "gains": UficGains(tank_max_j=0.05)}
+    envs = gym.make_vec("tmskills/Wiping-v0", num_envs=2, vectorization_mode="vector_entry_point", threads=2, **kwargs)
+    singles = [gym.make("tmskills/Wiping-v0", **kwargs) for _ in range(2)]
+    envs.reset(seed=[0, 1])
+    for env, seed in zip(singles, (0, 1)):
+        env.reset(seed=seed)
+        env.unwrapped._solo = False  # the single envs' steps in Python
+    refused = 0.0
+    for k in range(8):
+        actions = np.zeros((2, 8))
+        actions[:, 7] = [0.02, 0.01 * (k % 3)]
+        obs, reward, _, _, infos = envs.step(actions)
+        for i, env in enumerate(singles):
+            o, r, _, _, info = env.step(actions[i])
+            np.testing.assert_array_equal(obs[i], o)
+            assert reward[i] == r
+            _assert_info_equal(infos, i, info)
+        refused += infos["energy_refused"].sum()
+    assert refused > 0.05 and envs.core.timing["compiled_steps"] == 16
+    assert refused == pytest.approx(sum(e.unwrapped.controller.energy_refused_j for e in singles), rel=1e-12)
+    envs.close()
+
+
 @pytest.mark.parametrize("surface, noise", [("planar", 0.0), ("inclined", 0.3), ("curved", 0.0)])
 def test_the_compiled_step_is_the_python_step(surface, noise):
     """``WipingEnv.step`` (its compiled step, :class:`pool.Solo`) against the same env's step

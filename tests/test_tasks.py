@@ -543,3 +543,29 @@ def test_surface_pose_and_latency_are_drawn_per_episode_and_act():
     ):
         with pytest.raises(UserError, match=next(iter(bad))):
             _small_tank(**bad)
+
+
+@pytest.mark.parametrize("task", ["tank", "dirt"])
+def test_the_tasks_info_carries_the_tanks_refused_energy(task):
+    """Each task step's ``info["energy_refused"]`` is what the simulator's tank ceiling refused
+    in it: 0 while the tank stays below the ceiling, and with the ceiling set just above the
+    start the steps' values add up to the controller's count."""
+    from tmskills.control import ufic
+
+    env = _small_tank() if task == "tank" else WipeDirtEnv()
+    _, info = env.reset(seed=0)
+    assert info["energy_refused"] == 0.0
+    ctl = env.sim.controller
+    ctl.params[ufic.P_EMAX] = ctl.tank_energy_j + 0.01  # a low ceiling from this step on
+    action = np.ones(1, np.float32) if task == "tank" else np.array([0.5, 0.0, 0.0], np.float32)
+    total = 0.0
+    for _ in range(20):
+        before = ctl.energy_refused_j
+        _, _, terminated, truncated, info = env.step(action)
+        assert info["energy_refused"] == ctl.energy_refused_j - before >= 0.0
+        total += info["energy_refused"]
+        if terminated or truncated:
+            break
+    assert total == pytest.approx(ctl.energy_refused_j, rel=1e-12, abs=0.0)
+    if task == "tank":  # 0.05 J a step into a tank 10 mJ below its ceiling
+        assert total > 0.5

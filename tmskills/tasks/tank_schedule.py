@@ -182,8 +182,8 @@ class TankScheduleEnv(gym.Env):
     completed). ``step`` outside an episode raises ``gymnasium.error.ResetNeeded``.
 
     ## Info
-    The five ``reward_*`` terms; ``tank_energy``, ``energy_drawn``, ``energy_injected`` (J),
-    ``power`` (W), ``valve``, ``contact``, ``normal_force``, ``desired_force`` (N),
+    The five ``reward_*`` terms; ``tank_energy``, ``energy_drawn``, ``energy_injected``,
+    ``energy_refused`` (J this step: what the tank's ceiling did not store), ``power`` (W), ``valve``, ``contact``, ``normal_force``, ``desired_force`` (N),
     ``valve_closed_steps``, ``scored``, ``tracked`` (this step), ``scored_steps``,
     ``tracked_steps``, ``held_energy_mean`` (J, mean over the episode so far), ``hit_board``,
     ``dropoff``, ``surface``, ``pattern``, ``skill_index``, ``time_s``, ``is_success``, ``fault``,
@@ -524,6 +524,7 @@ class TankScheduleEnv(gym.Env):
             "tank_energy": info["tank_energy"],
             "energy_drawn": info["energy_drawn"],
             "energy_injected": info["energy_injected"],
+            "energy_refused": info["energy_refused"],
             "power": info["power"],
             "valve": info["valve"],
             "contact": info["contact"],

@@ -196,6 +196,7 @@ class WipeDirtEnv(gym.Env):
     The five ``reward_*`` terms; ``cleaned_fraction``, ``cleaned_cm2``, ``dirt_cm2``,
     ``newly_cleaned_cm2``; ``energy_paid`` (J this step, what the reward charges),
     ``energy_drawn`` (J this step, net of refunds), ``energy_total`` (J this episode, net),
+    ``energy_refused`` (J this step: what the tank's ceiling did not store),
     ``tank_energy`` (J), ``normal_force`` (N, mean of the step), ``force_command`` (N),
     ``contact`` (fraction), ``pad_xy`` (m, local), ``time_s``, ``is_success``, ``fault``.
 
@@ -497,7 +498,7 @@ class WipeDirtEnv(gym.Env):
         if terminated or truncated:
             self._guard.ended()
         obs = self._get_obs()
-        info = self._get_info(terms, cleaned, drawn, fault, float(np.mean(forces)), paid)
+        info = self._get_info(terms, cleaned, drawn, fault, float(np.mean(forces)), paid, self.sim.refused_step_j())
         if self.render_mode == "human":
             self.render()
         return obs, reward_total(terms), bool(terminated), bool(truncated), info
@@ -606,6 +607,7 @@ class WipeDirtEnv(gym.Env):
         fault: str | None,
         normal_force: float | None = None,
         paid: float = 0.0,
+        refused: float = 0.0,
     ) -> dict:
         cell_cm2 = (CELL_M * 100) ** 2
         fraction = self._cleaned_fraction()
@@ -618,6 +620,7 @@ class WipeDirtEnv(gym.Env):
             "energy_paid": paid,
             "energy_drawn": drawn,
             "energy_total": self._energy_total,
+            "energy_refused": refused,
             "tank_energy": self.sim.controller.tank_energy_j,
             "normal_force": self._last["normal_force"] if normal_force is None else normal_force,
             "force_command": self._force_cmd,
