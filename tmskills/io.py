@@ -26,8 +26,9 @@ TMP_SUFFIX = ".tmp"
 _TEMPORARY = re.compile(r"\.(?P<name>.+)\.[a-z0-9_]{8}" + re.escape(TMP_SUFFIX))
 
 
-def atomic_write(path, write: Callable[[Path], None]) -> Path:
-    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``."""
+def atomic_write(path, write: Callable[[Path], object]) -> Path:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``
+    (what ``write`` returns is ignored)."""
     path = Path(path)
     with _naming(path):
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -103,7 +104,7 @@ def exclusive_folder(folder, lock_name: str, writer: str):
         try:
             import fcntl
         except ImportError:  # pragma: no cover - not POSIX: no lock
-            fcntl = None
+            fcntl = None  # type: ignore[assignment]  # no lock where the module does not exist
         if fcntl is not None:
             try:
                 fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)

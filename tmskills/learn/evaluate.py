@@ -415,7 +415,7 @@ def write_results(out_dir, results: dict, skills: pd.DataFrame) -> None:
 def plot_sets(estimator: EnergyEstimator, df: pd.DataFrame, skills: pd.DataFrame, out_dir) -> list[Path]:
     """``power_<surface>.png`` in ``out_dir`` for every set of ``SETS`` the model was scored
     on, ``power_<set>.png`` for each of :func:`dataset_sets` (``power_robot-test.png``)."""
-    paths = []
+    paths: list[Path] = []
     if skills.empty:
         return paths
     sets = {name: (surface, split, MAIN_FRICTION, surface) for name, (surface, split) in SETS.items()}

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -169,7 +170,7 @@ class EnergyMap:
 
     def save(self, path) -> Path:
         """One ``.npz`` file (no pickles)."""
-        arrays = {f"energy_j/{k}": g for k, g in self.energy_j.items()}
+        arrays: dict[str, Any] = {f"energy_j/{k}": g for k, g in self.energy_j.items()}
 
         def write(tmp):
             with open(tmp, "wb") as f:
@@ -250,7 +251,7 @@ def _fractions(grid: np.ndarray, x: np.ndarray):
 def _shapes(pattern: str, seed: int, bounds: np.ndarray, length_m: float, n: int) -> list:
     """``n`` paths of ``pattern`` drawn from ``seed``, each shifted to start at (0, 0)."""
     rng = np.random.default_rng(seed)
-    bounds_uv = tuple(map(tuple, bounds))
+    bounds_uv = cast("tuple[tuple[float, float], tuple[float, float]]", tuple(map(tuple, bounds)))
     return [(p.uv - p.uv[0]) for p in (sample_path(pattern, rng, bounds_uv, length_m) for _ in range(n))]
 
 

@@ -30,6 +30,7 @@ Receptive field: ``receptive_field(4, (1, 2, 4)) == 43`` steps (0.43 s at 100 Hz
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 import torch.nn.functional as F
@@ -124,6 +125,7 @@ class PowerNet(nn.Module):
         if cfg.kind not in KINDS:
             raise UserError(f"model must be one of {KINDS}, got {cfg.kind!r}")
         self.cfg = cfg
+        self.encoder: nn.Module
         if cfg.kind == "tcn":
             self.encoder = TemporalConvNet(
                 cfg.n_features, cfg.filters, cfg.kernel_size, cfg.dilations, cfg.dropout, weight_norm
@@ -146,8 +148,9 @@ class PowerNet(nn.Module):
         # The decoder's first layer on [h, static] at every step, without the broadcast copy:
         # its static columns give one bias per skill.
         first, relu, last = self.decoder
-        w_h, w_s = first.weight[:, : h.shape[2]], first.weight[:, h.shape[2] :]
-        z = F.linear(h, w_h) + F.linear(static, w_s, first.bias)[:, None, :]
+        weight, bias = cast(torch.Tensor, first.weight), cast(torch.Tensor, first.bias)
+        w_h, w_s = weight[:, : h.shape[2]], weight[:, h.shape[2] :]
+        z = F.linear(h, w_h) + F.linear(static, w_s, bias)[:, None, :]
         return last(relu(z)).squeeze(2)
 
     def folded(self) -> PowerNet:

@@ -73,8 +73,8 @@ class Scaler:
         _check_statistics("label_mean", [self.label_mean], positive=False)
         _check_statistics("label_std", [self.label_std], positive=True)
         # float32 copies for the hot path (the lists are what the checkpoint stores)
-        self._f = (np.float32(self.feature_mean), np.float32(self.feature_std))
-        self._s = (np.float32(self.static_mean), np.float32(self.static_std))
+        self._f = (np.asarray(self.feature_mean, np.float32), np.asarray(self.feature_std, np.float32))
+        self._s = (np.asarray(self.static_mean, np.float32), np.asarray(self.static_std, np.float32))
 
     @classmethod
     def fit(cls, features: np.ndarray, static: np.ndarray, power_w: np.ndarray) -> Scaler:

@@ -133,7 +133,7 @@ class TrainConfig:
         if path is not None:
             values = read_toml(path)
             with in_file(path):  # the file and its preset must be valid on their own
-                check_table(values, cls, extra={"presets": dict[str, cls]})
+                check_table(values, cls, extra={"presets": dict[str, cls]})  # type: ignore[valid-type]  # a value check_table reads
         presets = values.pop("presets", {})
         if preset is not None:
             if preset not in presets:
@@ -506,7 +506,7 @@ def plot_loss_curves(histories: dict, path, loss: str = "mape") -> Path:
             history["val_loss"],
             color=f"C{2 * i if name else 1}",
             marker="o",
-            **({"ms": 3} if name else {}),
+            **({"ms": 3} if name else {}),  # type: ignore[arg-type]  # matplotlib's own keyword
             label=f"{prefix}validation",
         )
     ax.set(xlabel="epoch", ylabel={"mape": "MAPE of P + 3 (%)"}.get(loss, f"{loss} (encoded label)"), yscale="log")

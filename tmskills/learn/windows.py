@@ -17,6 +17,7 @@ Python call per window.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import overload
 
 import numpy as np
 import torch
@@ -72,6 +73,12 @@ class WindowSet:
             yield self.features[idx], self.static[self.owner[chunk]], self.labels[idx], self.mask[chunk]
 
 
+@overload
+def pad_sequences(
+    features: list[np.ndarray], labels: list[np.ndarray]
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]: ...
+@overload
+def pad_sequences(features: list[np.ndarray], labels: None = None) -> tuple[torch.Tensor, None, torch.Tensor]: ...
 def pad_sequences(
     features: list[np.ndarray], labels: list[np.ndarray] | None = None
 ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
@@ -83,6 +90,6 @@ def pad_sequences(
     for i, f in enumerate(features):
         x[i, : len(f)] = f
         mask[i, : len(f)] = True
-        if y is not None:
+        if y is not None and labels is not None:  # y exists where labels do
             y[i, : len(f)] = labels[i]
     return torch.from_numpy(x), None if y is None else torch.from_numpy(y), torch.from_numpy(mask)
