@@ -44,6 +44,17 @@ when each env's step, Python, compiled loop and Python again begin and end (medi
 
     python scripts/bench_env.py --anatomy [--ids tmskills/Wiping-v0 ...] [--json]
 
+``--serial`` measures only the serial (GIL-held) share of eight envs in the pool (Gymnasium's
+vector env, ``--threads`` lanes, default one per core), per id: the calling thread's CPU time
+outside its lane over all CPU time of the steps, the Python and the compiled step per env step
+(us, on the threads' own clocks) and the Amdahl projection for 16 cores; it is a ratio of CPU
+times in one run, so a loaded machine moves it less than wall figures. ``--profile`` adds where
+the serial time goes: ``cProfile`` of the calling thread over the same steps (on one lane, so
+the profile holds every env's Python), the functions with the most time of their own, each as a
+share of the profiled Python (the profiler's own cost inflates every figure alike).
+
+    python scripts/bench_env.py --serial [--profile] [--ids ...] [--steps 400] [--threads k] [--json]
+
 With ``--per-sim-second`` it compares the task ``WipeDirt-v1`` (random actions) with the
 simulator ``Wiping-v0`` (sliding on the planar box) in wall seconds per simulated second
 (target: the task within 1.3x: its dirt bookkeeping costs less than the physics).
@@ -607,6 +618,115 @@ def vector_step_anatomy(env_id: str = "tmskills/Wiping-v0", steps: int = 2000) -
     }
 
 
+def bench_serial(env_id: str, steps: int, threads: int | None, profile: bool, top: int = 14) -> dict:
+    """The serial share of ``steps`` vector steps of eight envs in the pool (module docstring)."""
+    import cProfile
+    import pstats
+
+    import gymnasium as gym
+
+    n = 8
+    venv = gym.make_vec(
+        env_id, num_envs=n, vectorization_mode="vector_entry_point", threads=threads, **VECTOR_KWARGS.get(env_id, {})
+    )
+    plan = hasattr(venv.envs[0].unwrapped, "entry")
+    for i in range(venv.envs[0].unwrapped.n_skills if plan else 0):  # plan, and solve each start's IK
+        venv.reset(options={"skill_index": i})
+    venv.reset(seed=list(range(n)))
+    rng = np.random.default_rng(0)
+    batches = [_actions(env_id, venv.single_action_space, rng, n) for _ in range(steps)]
+    for a in batches[:50]:
+        venv.step(a)
+    core = venv.core
+    for key in core.timing:
+        core.timing[key] = 0
+    for a in batches:
+        venv.step(a)
+    t = core.timing
+    serial = t["serial_cpu_s"] / max(t["serial_cpu_s"] + t["physics_cpu_s"], 1e-12)
+    row = {
+        "id": env_id,
+        "envs": n,
+        "lanes": core._workers.n_lanes,
+        "steps": steps,
+        "serial_share": serial,
+        "serial_us_per_env_step": 1e6 * t["serial_cpu_s"] / (n * steps),
+        "compiled_us_per_env_step": 1e6 * t["physics_cpu_s"] / (n * steps),
+        "amdahl_16": 1.0 / (serial + (1.0 - serial) / 16),
+    }
+    venv.close()
+    if profile:
+        # One lane: every env's compiled step then runs in the profiled thread, and is left out.
+        venv = gym.make_vec(
+            env_id, num_envs=n, vectorization_mode="vector_entry_point", threads=1, **VECTOR_KWARGS.get(env_id, {})
+        )
+        for i in range(venv.envs[0].unwrapped.n_skills if plan else 0):
+            venv.reset(options={"skill_index": i})
+        venv.reset(seed=list(range(n)))
+        for a in batches[:50]:
+            venv.step(a)
+        profiler = cProfile.Profile()
+        profiler.enable()
+        for a in batches:
+            venv.step(a)
+        profiler.disable()
+        venv.close()
+        stats = pstats.Stats(profiler).stats
+        # The compiled steps' time is left out of every caller's cumulative time too.
+        lanes = [func for func in stats if func[2] == "run_lane"]
+        compiled_s = sum(stats[func][3] for func in lanes)
+        callers, seen = list(lanes), set()
+        while callers:
+            func = callers.pop()
+            for caller in stats.get(func, (None,) * 5)[4] or ():
+                if caller not in seen:
+                    seen.add(caller)
+                    callers.append(caller)
+        own = {
+            f"{os.path.relpath(f, os.getcwd()) if f.startswith('/') else f}:{line}({name})": (
+                tt,
+                ct - compiled_s if (f, line, name) in seen else ct,
+                calls,
+            )
+            for (f, line, name), (calls, _, tt, ct, _) in stats.items()
+            if name != "run_lane"
+        }
+        python_s = sum(tt for tt, _, _ in own.values())
+        ranked = sorted(own.items(), key=lambda kv: -kv[1][0])[:top]
+        row["profile"] = [
+            {"function": key, "own_share": tt / python_s, "cumulative_share": ct / python_s, "calls": calls}
+            for key, (tt, ct, calls) in ranked
+        ]
+    return row
+
+
+def main_serial(args) -> None:
+    load_before = os.getloadavg()[0]
+    rows = [bench_serial(env_id, args.steps, args.threads, args.profile) for env_id in args.ids]
+    load_after = os.getloadavg()[0]
+    if args.json:
+        result = {"serial": rows, "cpus": os.cpu_count(), "load_before": load_before, "load_after": load_after}
+        print(json.dumps(result))
+        return
+    print(f"{os.cpu_count()} CPUs; 1-min load average {load_before:.2f} before, {load_after:.2f} after")
+    print(f"{'id':>26} {'envs':>4} {'lanes':>5} {'serial':>7} {'Python us':>9} {'compiled us':>11} {'16 cores':>8}")
+    for r in rows:
+        print(
+            f"{r['id']:>26} {r['envs']:>4} {r['lanes']:>5} {r['serial_share']:>7.3f} "
+            f"{r['serial_us_per_env_step']:>9.1f} {r['compiled_us_per_env_step']:>11.1f} {r['amdahl_16']:>8.1f}"
+        )
+    for r in rows:
+        if "profile" not in r:
+            continue
+        print(f"\n{r['id']}: the calling thread's Python, functions by their own time (share of the profiled Python)")
+        for p in r["profile"]:
+            print(f"  {p['own_share']:>6.1%} own {p['cumulative_share']:>6.1%} with callees  {p['function']}")
+    print(
+        "serial: CPU time of the calling thread outside its lane over all CPU time of the pooled steps; "
+        "Python / compiled us: per env step; 16 cores: Amdahl's 1 / (serial + (1 - serial) / 16)"
+    )
+
+
 def main_vector(args) -> None:
     # Two workers need two idle cores: the load before and after says whether they had them.
     load_before, cores_before = os.getloadavg()[0], free_cores()
@@ -692,8 +812,21 @@ def main() -> None:
     p.add_argument(
         "--per-sim-second", action="store_true", help="WipeDirt-v1 against Wiping-v0, wall seconds per simulated second"
     )
+    p.add_argument("--serial", action="store_true", help="only the serial share of eight envs in the pool, per id")
+    p.add_argument("--profile", action="store_true", help="with --serial: where the serial time goes (cProfile)")
+    p.add_argument("--steps", type=int, default=400, help="with --serial: vector steps timed (default 400)")
+    p.add_argument("--threads", type=int, default=None, help="with --serial: lanes (default one per core)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args()
+    if args.profile and not args.serial:
+        p.error("--profile goes with --serial")
+    if args.steps < 1:
+        p.error(f"--steps must be >= 1, got {args.steps}")
+    if args.threads is not None and args.threads < 1:
+        p.error(f"--threads must be >= 1, got {args.threads}")
+    if args.serial:
+        main_serial(args)
+        return
     if args.anatomy:
         ids = [i for i in args.ids if i != "tmskills/WipeDirt-v1"]  # its periods run in one call
         rows = [vector_step_anatomy(env_id) for env_id in ids]
