@@ -1,0 +1,349 @@
+"""Generated blocks of the docs: tables written from result files, each stamped with where it came from.
+
+A block is the text between two markers in a markdown page::
+
+    <!-- gen:results-table1:begin dataset_config=7bdf795be07cc6c1 dataset=… model=… commit=… labels=… content=… -->
+    | estimator | MAPE_sum % | … |
+    <!-- gen:results-table1:end -->
+
+The begin marker carries the block's **stamp**: the dataset's config hash (``dataset_config``,
+the manifest's ``config_hash``), the dataset's digest (``dataset``: sha256 of its manifest, which
+holds every shard's sha256; the ``manifest_hash`` a trained model records), the model's digest
+(``model``: sha256 of its weights, :func:`tmskills.learn.checkpoint.weights_digest`, unchanged by
+a calibration), the tmskills commit that wrote it, the hash of the label-affecting sources the
+labels were made with (``labels``, :data:`LABEL_SOURCES`) and the hash of the block's own content
+(``content``). A block whose origin is not known says ``provenance=unknown`` (and ``from="…"``,
+what is known of it). Digests are the first 16 hex digits of the sha256.
+
+:func:`write_block` replaces a block's content and stamp (the page written atomically; the
+markers must already be there: a page's layout is the author's). :func:`check_blocks` says what
+is wrong with a page's stamps, one line each; :data:`GROUPS` declares which blocks must come from
+the same dataset and model. ``tests/test_docs_provenance.py`` runs the checks on the README and
+docs/ (reads stamps only, runs nothing); ``tmskills reproduce`` writes the blocks.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+from tmskills.errors import UserError
+from tmskills.io import atomic_write_text
+
+ROOT = Path(__file__).resolve().parents[1]
+DIGITS = 16  # hex digits of a digest in a stamp
+
+# The sources whose code decides a power label (and so every figure made from one): the
+# simulated cell and its contact, the controller and tank that pay the label, the planner
+# that makes the skills, and the recording of a rollout (the collection's config is hashed
+# separately, as the manifest's config_hash). The expert estimate is in the tables beside it.
+LABEL_SOURCES = (
+    "tmskills/cell",
+    "tmskills/control",
+    "tmskills/skills",
+    "tmskills/mujoco_c.py",
+    "tmskills/execute.py",
+    "tmskills/skill.py",
+    "tmskills/expert.py",
+    "tmskills/data/record.py",
+    "tmskills/data/config.py",
+)
+
+# Stamp fields that blocks of one group must share (the commit may differ: a table regenerated
+# by a later commit from the same dataset and model is of the same generation).
+SHARED_FIELDS = ("dataset_config", "dataset", "model", "labels")
+# Blocks that must come from the same dataset and model: the default dataset (`make collect`)
+# and the default model (`make train`, runs/tcn), and everything measured with that model.
+GROUPS: dict[str, tuple[str, ...]] = {
+    "the default dataset and model (data/default, runs/tcn)": (
+        "readme-table1",
+        "results-table1",
+        "results-table2",
+        "results-friction",
+        "results-ablation",
+        "safety-tracking",
+        "safety-contact-loss",
+        "safety-scenarios",
+        "safety-ordinary",
+        "safety-robustness",
+        "area-scenarios",
+        "area-seen",
+        "rl-results",
+    ),
+}
+
+_BEGIN = re.compile(r"^<!-- gen:(?P<name>[a-z0-9][a-z0-9_-]*):begin(?P<stamp>(?: [^\n]*?)?) -->[ \t]*$", re.M)
+_END = "<!-- gen:{name}:end -->"
+_ANY_END = re.compile(r"^<!-- gen:(?P<name>[a-z0-9][a-z0-9_-]*):end -->[ \t]*$", re.M)
+_PAIR = re.compile(r'(?P<key>[a-z_]+)=(?:"(?P<quoted>[^"]*)"|(?P<bare>[^\s"]+))')
+UNKNOWN = "unknown"
+
+
+@dataclass(frozen=True)
+class Block:
+    """One generated block of a page: its name, stamp, content, and the line of its begin marker."""
+
+    page: str
+    name: str
+    stamp: dict
+    content: str
+    line: int
+
+
+def digest(data: bytes | str) -> str:
+    """The first :data:`DIGITS` hex digits of the sha256 of ``data``."""
+    return hashlib.sha256(data.encode() if isinstance(data, str) else data).hexdigest()[:DIGITS]
+
+
+def _normalised(content: str) -> str:
+    return "\n".join(line.rstrip() for line in content.strip("\n").splitlines())
+
+
+def content_hash(content: str) -> str:
+    """The hash a stamp records of its block's content (trailing spaces and outer blank lines ignored)."""
+    return digest(_normalised(content))
+
+
+def files_of(paths, root: Path = ROOT) -> list[Path]:
+    """The ``.py`` files under each path (a folder, recursively) or the file itself, sorted."""
+    found = []
+    for rel in paths:
+        path = Path(root) / rel
+        if path.is_dir():
+            found += [p for p in path.rglob("*.py") if "__pycache__" not in p.parts]
+        elif path.exists():
+            found.append(path)
+    return sorted(set(found))
+
+
+def sources_hash(paths, root: Path = ROOT) -> str:
+    """One hash of the named sources: each file's path (relative to ``root``) and bytes."""
+    h = hashlib.sha256()
+    for file in files_of(paths, root):
+        h.update(file.relative_to(root).as_posix().encode() + b"\0" + file.read_bytes() + b"\0")
+    return h.hexdigest()[:DIGITS]
+
+
+def label_sources_hash(root: Path = ROOT) -> str:
+    """The hash of :data:`LABEL_SOURCES` in the code at ``root``."""
+    return sources_hash(LABEL_SOURCES, root)
+
+
+def commit(root: Path = ROOT) -> str:
+    """The short commit of the checkout at ``root`` (``+dirty`` when tracked code differs), or ``unknown``."""
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True, timeout=30
+        )
+        if head.returncode != 0:
+            return UNKNOWN
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "tmskills", "envs", "scripts", "configs"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return UNKNOWN
+
+
+def dataset_digest(data_dir) -> str:
+    """The dataset's digest: sha256 of its manifest as canonical JSON (the ``manifest_hash`` a model records)."""
+    from tmskills.data import manifest_of
+
+    return digest(json.dumps(manifest_of(data_dir), sort_keys=True))
+
+
+def model_digest(run) -> str:
+    """The model's digest: sha256 of its weights (a calibration written into model.pt leaves it as it is)."""
+    from tmskills.learn.checkpoint import load_checkpoint, model_file, weights_digest
+
+    return weights_digest(load_checkpoint(model_file(run))["state_dict"])[:DIGITS]
+
+
+# --------------------------------------------------------------------------- stamps
+
+
+def format_stamp(stamp: dict) -> str:
+    parts = []
+    for key, value in stamp.items():
+        value = str(value)
+        if not re.fullmatch(r"[a-z_]+", key) or '"' in value or "-->" in value or "\n" in value:
+            raise ValueError(f"stamp field {key}={value!r} cannot be written into a marker")
+        parts.append(f'{key}="{value}"' if (not value or re.search(r"\s", value)) else f"{key}={value}")
+    return " ".join(parts)
+
+
+def parse_stamp(text: str) -> dict:
+    return {m["key"]: m["quoted"] if m["quoted"] is not None else m["bare"] for m in _PAIR.finditer(text)}
+
+
+def begin_marker(name: str, stamp: dict) -> str:
+    stamp = {k: v for k, v in stamp.items() if k != "content"}
+    return f"<!-- gen:{name}:begin {format_stamp(stamp)} -->".replace("begin  -->", "begin -->")
+
+
+def unknown_stamp(content: str, known: str) -> dict:
+    """The stamp of a block whose origin is not known: ``known`` says what is (one line, no quotes)."""
+    return {"provenance": UNKNOWN, "from": known, "content": content_hash(content)}
+
+
+# --------------------------------------------------------------------------- pages
+
+
+def read_blocks(page, text: str | None = None) -> list[Block]:
+    """Every generated block of ``page``; a marker without its partner, a nested or repeated block is a UserError."""
+    page = Path(page)
+    text = page.read_text() if text is None else text
+    blocks, names = [], set()
+    pos = 0
+    while True:
+        begin = _BEGIN.search(text, pos)
+        stray_end = _ANY_END.search(text, pos)
+        if begin is None:
+            if stray_end is not None:
+                raise UserError(
+                    f"{page}: line {_line(text, stray_end.start())}: {stray_end.group(0)} has no begin marker"
+                )
+            return blocks
+        if stray_end is not None and stray_end.start() < begin.start():
+            raise UserError(f"{page}: line {_line(text, stray_end.start())}: {stray_end.group(0)} has no begin marker")
+        name = begin["name"]
+        end = text.find(_END.format(name=name), begin.end())
+        if end < 0:
+            raise UserError(
+                f"{page}: line {_line(text, begin.start())}: block {name!r} has no {_END.format(name=name)}"
+            )
+        inner = _BEGIN.search(text, begin.end(), end)
+        if inner is not None:
+            raise UserError(f"{page}: line {_line(text, inner.start())}: block {inner['name']!r} inside block {name!r}")
+        if name in names:
+            raise UserError(f"{page}: line {_line(text, begin.start())}: a second block named {name!r}")
+        names.add(name)
+        content = text[begin.end() : end].strip("\n")
+        blocks.append(Block(str(page), name, parse_stamp(begin["stamp"]), content, _line(text, begin.start())))
+        pos = end + len(_END.format(name=name))
+
+
+def _line(text: str, index: int) -> int:
+    return text.count("\n", 0, index) + 1
+
+
+def write_block(page, name: str, content: str, stamp: dict) -> str | None:
+    """Replace block ``name`` of ``page`` by ``content`` under ``stamp`` (its content hash added).
+
+    Returns the block's previous content. The page must already hold the block's markers.
+    """
+    page = Path(page)
+    text = page.read_text()
+    old = {b.name: b for b in read_blocks(page, text)}.get(name)
+    if old is None:
+        raise UserError(
+            f"{page}: no generated block {name!r} (add the markers <!-- gen:{name}:begin --> and "
+            f"{_END.format(name=name)} where the table belongs)"
+        )
+    content = _normalised(content)
+    stamp = {**{k: v for k, v in stamp.items() if k != "content"}, "content": content_hash(content)}
+    begin = _BEGIN.search(text, _offset_of_line(text, old.line))
+    end = text.find(_END.format(name=name), begin.end())
+    new = text[: begin.start()] + f"<!-- gen:{name}:begin {format_stamp(stamp)} -->\n{content}\n" + text[end:]
+    if new != text:
+        atomic_write_text(page, new)
+    return old.content
+
+
+def _offset_of_line(text: str, line: int) -> int:
+    offset = 0
+    for _ in range(line - 1):
+        offset = text.index("\n", offset) + 1
+    return offset
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def check_block(block: Block, labels: str | None = None) -> list[str]:
+    """What is wrong with one block's stamp, one line each (``labels``: the current label-sources hash)."""
+    where = f"{Path(block.page).name}: block {block.name!r}"
+    problems = []
+    recorded = block.stamp.get("content")
+    if recorded is None:
+        problems.append(f"{where} has no content hash in its stamp")
+    elif recorded != content_hash(block.content):
+        problems.append(
+            f"{where} was edited by hand: its content no longer matches its stamp "
+            f"(regenerate it with `tmskills reproduce`, or undo the edit)"
+        )
+    if block.stamp.get("provenance") == UNKNOWN:
+        known = block.stamp.get("from")
+        problems.append(f"{where} has unknown provenance{f' ({known})' if known else ''}")
+    elif labels is not None and block.stamp.get("labels") not in (None, labels):
+        problems.append(
+            f"{where} was made with other label-affecting sources (labels={block.stamp.get('labels')}, "
+            f"the code's {labels}): its figures are of another generation"
+        )
+    return problems
+
+
+def check_groups(blocks, groups: dict[str, tuple[str, ...]] | None = None) -> list[str]:
+    """Blocks of one group whose stamps name different datasets, models or label sources."""
+    groups = GROUPS if groups is None else groups
+    by_name = {b.name: b for b in blocks}
+    problems = []
+    for group, names in groups.items():
+        members = [by_name[n] for n in names if n in by_name and by_name[n].stamp.get("provenance") != UNKNOWN]
+        for field in SHARED_FIELDS:
+            values = {}
+            for b in members:
+                if field in b.stamp:
+                    values.setdefault(b.stamp[field], []).append(f"{Path(b.page).name}:{b.name}")
+            if len(values) > 1:
+                seen = "; ".join(f"{v} in {', '.join(where)}" for v, where in values.items())
+                problems.append(f"{group}: the blocks carry different {field} ({seen})")
+    return problems
+
+
+def check_blocks(blocks, labels: str | None = None, groups=None) -> list[str]:
+    """Every problem of ``blocks``: each block's own, then the groups'."""
+    return [p for b in blocks for p in check_block(b, labels)] + check_groups(blocks, groups)
+
+
+# --------------------------------------------------------------------------- what moved
+
+_NUMBER = re.compile(r"[-−]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?")
+
+
+def _rows(content: str) -> dict[str, list[str]]:
+    rows = {}
+    for line in content.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if not line.lstrip().startswith("|") or all(set(c) <= set("-: ") for c in cells):
+            continue
+        key = cells[0]
+        numbers = [n for c in cells[1:] for n in _NUMBER.findall(c)]
+        rows[key if key not in rows else f"{key} ({len(rows)})"] = numbers
+    return rows
+
+
+def moved_figures(old: str | None, new: str) -> list[str]:
+    """The table rows whose figures differ between two versions of a block, one line each ("row: a → b")."""
+    if old is None:
+        return []
+    before, after = _rows(old), _rows(new)
+    moved = []
+    for key, numbers in after.items():
+        if key not in before:
+            moved.append(f"{key}: new row ({' / '.join(numbers)})")
+        elif before[key] != numbers:
+            pairs = [f"{a} → {b}" for a, b in zip(before[key], numbers) if a != b]
+            if len(before[key]) != len(numbers):
+                pairs.append(f"{len(before[key])} → {len(numbers)} figures")
+            moved.append(f"{key}: {', '.join(pairs)}")
+    moved += [f"{key}: row removed" for key in before if key not in after]
+    return moved

@@ -1,0 +1,357 @@
+"""The stages of ``make reproduce``: every published figure, in dependency order.
+
+Each stage runs what the Makefile's target runs (``make collect``, ``make train``, the runs of
+``make train-baselines``, ``make evaluate`` with all of them, ``make safety``'s two commands,
+the area scenarios, ``make rl``, the benchmark's control-loop table, the pictures); the
+``docs-*`` stages write the generated docs blocks from those stages' result files
+(:mod:`tmskills.reproduce_tables`). What a stage's skipping keys on:
+
+- **configs**: the TOML files it reads (``configs/collect.toml``, ``configs/train.toml``);
+- **upstream outputs**: the digests of what the stages before it wrote (the dataset's manifest,
+  the models' weights, the calibration, the result files);
+- **sources**: the code that decides its outputs. Collection: :data:`LABEL_SOURCES` (cell,
+  control, skills, the recording) and the dataset's writer, not the CLI or the backends (a
+  dataset is the same whatever the backend or worker count). Training: the learning code but
+  evaluation. Evaluation: the metrics, evaluation and fine-tuning. Safety, area and RL: the
+  physics, the schedule and their own code. Docs stages: the table writers;
+- **commands**: its own argument lists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+from pathlib import Path
+
+from tmskills.docs_blocks import LABEL_SOURCES
+from tmskills.reproduce import Output, Stage
+
+T, PY = "{tmskills}", "{python}"
+DATA = "data/default"
+LEARN = (
+    "tmskills/learn/model.py",
+    "tmskills/learn/train.py",
+    "tmskills/learn/windows.py",
+    "tmskills/learn/features.py",
+    "tmskills/learn/scaling.py",
+    "tmskills/learn/checkpoint.py",
+    "tmskills/learn/estimator.py",
+    "tmskills/commands/train.py",
+)
+EVALUATE = (
+    "tmskills/learn/evaluate.py",
+    "tmskills/learn/metrics.py",
+    "tmskills/learn/finetune.py",
+    "tmskills/learn/breakdown.py",
+    "tmskills/commands/evaluate.py",
+)
+RUNTIME = (*LABEL_SOURCES, "envs", "tmskills/morph", "tmskills/learn/estimator.py", "tmskills/learn/features.py")
+TABLES = ("tmskills/reproduce_tables.py", "tmskills/docs_blocks.py")
+
+
+# --------------------------------------------------------------------------- adoption
+
+
+def adopt_dataset(root: Path, config: str = "configs/collect.toml", data: str = DATA) -> str | None:
+    """Why ``data`` may be adopted: complete, and its manifest's config hash is the config's now."""
+    from tmskills.data import load_config, manifest_of
+    from tmskills.errors import UserError
+
+    try:
+        manifest = manifest_of(Path(root) / data)
+        wanted = load_config(Path(root) / config).data_hash()
+    except (UserError, OSError):
+        return None
+    if manifest.get("complete") and manifest.get("config_hash") == wanted:
+        return f"{data}/manifest.json records the config hash of {config} ({wanted}) and is complete"
+    return None
+
+
+def _train_args(command: tuple[str, ...]) -> argparse.Namespace:
+    from tmskills.commands import train
+
+    parser = argparse.ArgumentParser(add_help=False)
+    train.add_arguments(parser)
+    return parser.parse_args(list(command[2:]))  # past "{tmskills} train"
+
+
+def adopt_model(command: tuple[str, ...]):
+    """An adoption check for a training stage: the run's checkpoint records the digest of the
+    dataset there now and the very training settings ``command`` gives."""
+
+    def check(root: Path) -> str | None:
+        from tmskills.commands.train import config_from_args
+        from tmskills.data import manifest_of
+        from tmskills.errors import UserError
+        from tmskills.learn.checkpoint import load_checkpoint, model_file
+        from tmskills.learn.train import _plain
+
+        args = _train_args(command)
+        try:
+            ckpt = load_checkpoint(model_file(Path(root) / args.out))
+            manifest = json.dumps(manifest_of(Path(root) / args.data), sort_keys=True).encode()
+            with _in(root):
+                wanted = _plain(config_from_args(args))
+        except (UserError, OSError):
+            return None
+        recorded = dict(ckpt.get("train_config") or {})
+        if ckpt.get("manifest_hash") != hashlib.sha256(manifest).hexdigest():
+            return None
+        if recorded != wanted:
+            return None
+        return f"{args.out}/model.pt records the digest of {args.data} and the training settings of its command"
+
+    return check
+
+
+class _in:
+    """Run with the working directory at ``root`` (a config path in the args is relative to it)."""
+
+    def __init__(self, root):
+        self.root = Path(root)
+
+    def __enter__(self):
+        import os
+
+        self.old = os.getcwd()
+        os.chdir(self.root)
+
+    def __exit__(self, *exc):
+        import os
+
+        os.chdir(self.old)
+
+
+# --------------------------------------------------------------------------- stages
+
+
+def _train(name: str, out: str, *flags: str, help: str) -> Stage:
+    command = (T, "train", "--data", DATA, *flags, "--out", out, "--overwrite")
+    return Stage(
+        name,
+        help,
+        commands=(command,),
+        outputs=(Output(out, "model"),),
+        after=("collect",),
+        configs=("configs/train.toml",),
+        sources=LEARN,
+        adopt=adopt_model(command),
+    )
+
+
+def _publish(name: str):
+    def publish(root: Path) -> dict:
+        from tmskills import reproduce_tables
+
+        return getattr(reproduce_tables, f"publish_{name}")(root)
+
+    return publish
+
+
+BASELINES = ("runs/tcn_paper", "runs/tcn_paper_half", "runs/tcn_f64", "runs/lstm", "runs/gru")
+
+STAGES: list[Stage] = [
+    Stage(
+        "collect",
+        "the default dataset (make collect)",
+        commands=((T, "collect", "--resume"),),
+        outputs=(Output(DATA, "dataset"),),
+        configs=("configs/collect.toml",),
+        sources=(*LABEL_SOURCES, "tmskills/data/collect.py", "tmskills/data/dataset.py"),
+        adopt=adopt_dataset,
+        label_sources=True,
+    ),
+    _train("train", "runs/tcn", "--model", "tcn", help="the default model (make train)"),
+    _train("train-tcn_paper", "runs/tcn_paper", "--preset", "paper", help="the paper's recipe"),
+    _train(
+        "train-tcn_paper_half",
+        "runs/tcn_paper_half",
+        "--preset",
+        "paper",
+        "--train-fraction",
+        "0.5",
+        help="the ablation's first row: the paper's recipe on half the training skills",
+    ),
+    _train("train-lstm", "runs/lstm", "--model", "lstm", "--filters", "64", help="the LSTM baseline (hidden 64)"),
+    _train("train-gru", "runs/gru", "--model", "gru", "--filters", "64", help="the GRU baseline (hidden 64)"),
+    _train(
+        "train-tcn_f64",
+        "runs/tcn_f64",
+        "--model",
+        "tcn",
+        "--filters",
+        "64",
+        help="the ablation's 64-filter row (the default recipe at 64 filters)",
+    ),
+    _train(
+        "train-tcn_mu",
+        "runs/tcn_mu",
+        "--model",
+        "tcn",
+        "--friction-input",
+        "--epochs",
+        "15",
+        "--patience",
+        "15",
+        help="the friction-input model (trained on all three frictions)",
+    ),
+    Stage(
+        "evaluate",
+        "Table 1, Table 2, friction transfer, fine-tuning, baselines (make evaluate)",
+        commands=(
+            (
+                T,
+                "evaluate",
+                "--model",
+                "runs/tcn",
+                "--data",
+                DATA,
+                "--finetune",
+                "10",
+                "--baselines",
+                *BASELINES,
+                "--friction-model",
+                "runs/tcn_mu",
+            ),
+        ),
+        outputs=(Output("runs/tcn/results.json"), Output("runs/tcn/results.csv")),
+        after=("collect", "train", *(f"train-{Path(b).name}" for b in BASELINES), "train-tcn_mu"),
+        sources=EVALUATE,
+    ),
+    Stage(
+        "calibrate",
+        "the calibrated margin, stored in runs/tcn/model.pt (make safety, first command)",
+        commands=((T, "calibrate", "--model", "runs/tcn", "--data", DATA),),
+        outputs=(Output("runs/tcn", "calibration"),),
+        after=("collect", "train"),
+        sources=("tmskills/morph/calibration.py", "tmskills/commands/calibrate.py", "tmskills/learn/estimator.py"),
+    ),
+    Stage(
+        "safety",
+        "the safety experiments (make safety, second command)",
+        commands=((T, "safety", "--model", "runs/tcn", "--data", DATA, "--json"),),
+        outputs=(Output("runs/tcn/safety/results.json"),),
+        after=("collect", "train", "calibrate"),
+        sources=(*RUNTIME, "tmskills/commands/safety.py"),
+    ),
+    Stage(
+        "area",
+        "the area scenarios (docs/area.md)",
+        commands=((PY, "scripts/area_scenarios.py", "--model", "runs/tcn", "--out", "runs/area", "--plot"),),
+        outputs=(Output("runs/area/area_scenarios.json"),),
+        after=("train", "calibrate"),
+        sources=(*RUNTIME, "tmskills/area", "scripts/area_scenarios.py"),
+    ),
+    Stage(
+        "rl",
+        "PPO on both tasks, 3 seeds, against the baselines (make rl RL_ARGS=--update-readme): docs/rl.md",
+        commands=(
+            (
+                PY,
+                "scripts/train_rl.py",
+                "--estimator",
+                "runs/tcn",
+                "--randomise",
+                "--out",
+                "runs/rl",
+                "--no-progress",
+                "--update-readme",
+            ),
+        ),
+        outputs=(Output("runs/rl/results.json"), Output("docs/rl.md#rl-results", "block")),
+        after=("train",),
+        sources=(*RUNTIME, "tmskills/tasks", "tmskills/area/dirt_policy.py", "scripts/train_rl.py", *TABLES),
+    ),
+    Stage(
+        "bench",
+        "the control-loop speed table (make bench's first command; a quiet machine's figures)",
+        commands=((PY, "scripts/bench_env.py", "--surface", "all", "--json"),),
+        outputs=(Output("runs/bench/control_loop.json"),),
+        sources=(*LABEL_SOURCES, "envs", "scripts/bench_env.py"),
+        stdout="runs/bench/control_loop.json",
+    ),
+    Stage(
+        "pictures",
+        "the docs' pictures of the default model: loss curves, error breakdowns",
+        commands=(
+            (PY, "scripts/plot_loss.py", "runs/tcn", "runs/tcn_paper", "--out", "docs/img/loss_default.png"),
+            (
+                PY,
+                "scripts/error_breakdown.py",
+                "--model",
+                "runs/tcn",
+                "--data",
+                DATA,
+                "--split",
+                "test",
+                "--out",
+                "docs/img/breakdown_curved_test.png",
+            ),
+            (
+                PY,
+                "scripts/error_breakdown.py",
+                "--model",
+                "runs/tcn",
+                "--data",
+                DATA,
+                "--split",
+                "zeroshot",
+                "--surface",
+                "planar",
+                "--out",
+                "docs/img/breakdown_planar_zeroshot.png",
+            ),
+            (
+                PY,
+                "scripts/error_breakdown.py",
+                "--model",
+                "runs/tcn",
+                "--data",
+                DATA,
+                "--split",
+                "zeroshot",
+                "--surface",
+                "planar_hfield",
+                "--out",
+                "docs/img/breakdown_planar_hfield_zeroshot.png",
+            ),
+        ),
+        outputs=(
+            Output("docs/img/loss_default.png"),
+            Output("docs/img/breakdown_curved_test.png"),
+            Output("docs/img/breakdown_planar_zeroshot.png"),
+            Output("docs/img/breakdown_planar_hfield_zeroshot.png"),
+        ),
+        after=("collect", "train", "train-tcn_paper"),
+        sources=("scripts/plot_loss.py", "scripts/error_breakdown.py", "tmskills/learn/breakdown.py"),
+    ),
+    Stage(
+        "docs-results",
+        "docs/results.md's tables and the README's Table 1, from runs/tcn/results.json",
+        outputs=tuple(
+            Output(f"docs/results.md#{b}", "block")
+            for b in ("results-table1", "results-table2", "results-friction", "results-ablation")
+        )
+        + (Output("README.md#readme-table1", "block"),),
+        after=("collect", "train", "evaluate"),
+        sources=TABLES,
+        publish=_publish("results"),
+    ),
+    Stage(
+        "docs-area",
+        "docs/area.md's scenario tables, from runs/area/area_scenarios.json",
+        outputs=(Output("docs/area.md#area-scenarios", "block"), Output("docs/area.md#area-seen", "block")),
+        after=("collect", "train", "area"),
+        sources=(*TABLES, "scripts/area_scenarios.py"),
+        publish=_publish("area"),
+    ),
+    Stage(
+        "docs-bench",
+        "docs/benchmarks.md's control-loop table, from runs/bench/control_loop.json",
+        outputs=(Output("docs/benchmarks.md#bench-control-loop", "block"),),
+        after=("bench",),
+        sources=TABLES,
+        publish=_publish("bench"),
+    ),
+]
