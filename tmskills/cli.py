@@ -30,6 +30,7 @@ COMMANDS = {  # in the order of the pipeline
     "safety": "tmskills.commands.safety",
     "demo": "tmskills.commands.demo",
     "franka": "tmskills.commands.franka",
+    "reproduce": "tmskills.commands.reproduce",
 }
 
 
