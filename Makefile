@@ -105,5 +105,14 @@ safety: setup
 	$(VENV)/bin/tmskills calibrate --model runs/tcn --data data/default
 	$(VENV)/bin/tmskills safety --model runs/tcn --data data/default --json
 
+.PHONY: reproduce
+# Every published figure from scratch, in dependency order: collect, train, the baselines' runs,
+# evaluate, calibrate, safety, area scenarios, RL, the control-loop benchmark, pictures and the
+# docs' generated tables; a stage whose inputs are unchanged is skipped, an interrupted run
+# resumes where it stopped (docs/reproducibility.md). REPRODUCE_ARGS: --list, --dry-run,
+# --skip STAGE..., --only STAGE..., --until STAGE, --adopt STAGE...
+reproduce: setup-rl
+	$(VENV)/bin/tmskills reproduce $(REPRODUCE_ARGS)
+
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -303,3 +303,22 @@ def test_the_real_stage_table_is_in_dependency_order_and_lists_every_stage():
         assert must in names
     evaluate = next(s for s in STAGES if s.name == "evaluate")
     assert "--finetune" in evaluate.commands[0] and "--friction-model" in evaluate.commands[0]
+
+
+def test_a_model_is_adopted_when_its_checkpoint_records_the_dataset_and_the_command_settings(tmp_path, monkeypatch):
+    sys.path.insert(0, str(ROOT / "tests"))
+    from synthetic_data import make_frame, save_dataset
+
+    from tmskills import cli
+    from tmskills.reproduce_stages import adopt_model
+
+    save_dataset(make_frame(4, 120).assign(friction=0.4), tmp_path / "data" / "default")
+    monkeypatch.chdir(tmp_path)
+    flags = ("--model", "tcn", "--epochs", "1", "--filters", "8", "--batch-size", "32", "--quiet")
+    command = ("{tmskills}", "train", "--data", "data/default", *flags, "--out", "runs/tiny", "--overwrite")
+    assert cli.main(list(command[1:])) == 0
+    assert "records the digest of data/default" in adopt_model(command)(tmp_path)
+    other = tuple("2" if a == "1" else a for a in command)  # --epochs 2: other settings
+    assert adopt_model(other)(tmp_path) is None
+    save_dataset(make_frame(5, 120).assign(friction=0.4), tmp_path / "data" / "default")  # another dataset
+    assert adopt_model(command)(tmp_path) is None
