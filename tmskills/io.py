@@ -72,7 +72,7 @@ def atomic_write_json(path, obj) -> Path:
     return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
 
 
-def remove_stale_temporaries(folder, ours: Callable[[str], bool]) -> int:
+def remove_stale_temporaries(folder, ours: Callable[[str], object]) -> int:
     """Delete what interrupted atomic writes of ours left in ``folder``; returns how many files.
 
     Only temporaries named as :func:`atomic_write` names them, of a destination for which

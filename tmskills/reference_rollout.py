@@ -83,9 +83,9 @@ def environment() -> dict:
 def cpu_features() -> dict[str, bool]:
     """numpy's table of this CPU's features (``AVX2``, ``FMA3``, ``AVX512F``, ...)."""
     try:
-        from numpy._core._multiarray_umath import __cpu_features__
+        from numpy._core._multiarray_umath import __cpu_features__  # type: ignore[import-not-found]  # compiled, no stub
     except ImportError:  # numpy < 2
-        from numpy.core._multiarray_umath import __cpu_features__
+        from numpy.core._multiarray_umath import __cpu_features__  # type: ignore[no-redef]  # numpy 1's name of it
     return dict(__cpu_features__)
 
 

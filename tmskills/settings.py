@@ -131,7 +131,7 @@ def _fits(value, hint, name: str) -> bool:
         for key, item in value.items():
             check_value(f"{name}.{key}", item, args[1])
         return True
-    if dataclasses.is_dataclass(hint):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         if isinstance(value, hint):
             check_fields(value, name)
             return True

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -430,7 +431,7 @@ def jobs_for(config: CollectConfig) -> list[Job]:
     ``dynamics`` on, each skill also draws its plant (:func:`tmskills.cell.variety.draw_dynamics`)
     from its own stream, the same at every friction; the other draws are those without it.
     """
-    draw = None
+    draw: Callable[[np.random.Generator], Dynamics] | None = None
     if config.dynamics != "none":
         from tmskills.cell.variety import draw_dynamics as draw
     jobs = []

@@ -408,7 +408,8 @@ def _verified_frame(path: Path, manifest: dict) -> pd.DataFrame:
             f"{path}: {SHARDS_DIR}/{extra[0]} is not part of this dataset "
             f"({len(extra)} unexpected file(s); a copy or a leftover?)"
         )
-    tables, seen, rejected = [], set(), {}
+    tables, rejected = [], {}
+    seen: set[str] = set()
     for index, name in enumerate(names):
         try:
             record = read_record(shards, index)

@@ -74,8 +74,11 @@ def resample_by_length(uv: np.ndarray, length_m: float) -> np.ndarray | None:
     return np.stack([np.interp(targets, s, uv[:, 0]), np.interp(targets, s, uv[:, 1])], axis=1)
 
 
-def _place(rng, shape_uv: np.ndarray, bounds: np.ndarray) -> np.ndarray | None:
-    """Shift a shape to a uniformly drawn position where it fits in ``bounds`` (None if nowhere)."""
+def _place(rng, shape_uv: np.ndarray | None, bounds: np.ndarray) -> np.ndarray | None:
+    """Shift a shape to a uniformly drawn position where it fits in ``bounds`` (None if nowhere,
+    or if there is no shape: :func:`resample_by_length` found it too short)."""
+    if shape_uv is None:
+        return None
     low = bounds[:, 0] - shape_uv.min(axis=0)
     high = bounds[:, 1] - shape_uv.max(axis=0)
     if np.any(low > high):
@@ -136,13 +139,13 @@ def _spiral(rng, bounds, length_m):
     ang = phase + direction * phi
     shape = resample_by_length(np.stack([radius * libm.cos(ang), radius * libm.sin(ang)], 1), length_m)
     uv = _place(rng, shape, bounds)
-    params = {
+    params: dict[str, float | list[float]] = {
         "start_radius_m": float(r0),
         "growth_m_per_turn": float(growth),
         "phase_rad": float(phase),
         "direction": float(direction),
     }
-    if uv is not None:
+    if uv is not None and shape is not None:  # (a placed path had a shape)
         params["centre_uv"] = [float(c) for c in (uv[0] - shape[0])]
     return None if uv is None else (uv, params)
 
