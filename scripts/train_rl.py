@@ -48,6 +48,7 @@ import gymnasium as gym
 import numpy as np
 
 import tmskills  # noqa: F401  (registers the environments)
+from tmskills import docs_blocks, reproduce_tables
 from tmskills.area.dirt_policy import DirtPlanPolicy
 from tmskills.io import atomic_write, atomic_write_bytes, atomic_write_json
 from tmskills.tasks.policies import (
@@ -62,7 +63,8 @@ from tmskills.tasks.policies import (
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS_PAGE = ROOT / "docs" / "rl.md"  # --update-readme writes between its markers
-RESULTS_BEGIN, RESULTS_END = "<!-- rl-results:begin -->", "<!-- rl-results:end -->"
+RESULTS_BLOCK = "rl-results"  # a generated block (tmskills.docs_blocks): its begin marker carries the stamp
+RESULTS_BEGIN, RESULTS_END = f"<!-- gen:{RESULTS_BLOCK}:begin", f"<!-- gen:{RESULTS_BLOCK}:end -->"
 EVAL_SEED_BASE = 100_000  # evaluation episodes: seeds EVAL_SEED_BASE + 1000 * seed + i
 DROPOFF_SHARE = 0.25  # of the tank task's evaluation episodes (the catalogue's share)
 
@@ -429,9 +431,13 @@ def plot_curves(task: Task, results: dict, path: Path) -> None:
     fig.savefig(path)
 
 
-def update_results_page(markdown: str, images: list[Path], page: Path = RESULTS_PAGE) -> None:
+def update_results_page(
+    markdown: str, images: list[Path], page: Path = RESULTS_PAGE, stamp: dict | None = None
+) -> None:
     """Replace the block between the page's markers by the tables and the curves, which are
-    copied to ``img/`` beside the page (the links are relative to it)."""
+    copied to ``img/`` beside the page (the links are relative to it); ``stamp``: the block's
+    provenance (:func:`tmskills.reproduce_tables.provenance` of the estimator; without one, the
+    code's commit and label-sources hash)."""
     text = page.read_text()
     if RESULTS_BEGIN not in text or RESULTS_END not in text:
         raise SystemExit(f"{page} has no {RESULTS_BEGIN} ... {RESULTS_END} block")
@@ -439,9 +445,16 @@ def update_results_page(markdown: str, images: list[Path], page: Path = RESULTS_
     for img in images:
         shutil.copy(img, page.parent / "img" / f"rl_{img.name}")
     pictures = "\n".join(f"![{i.stem}](img/rl_{i.name})" for i in images)
-    head, rest = text.split(RESULTS_BEGIN, 1)
-    _, tail = rest.split(RESULTS_END, 1)
-    page.write_text(head + RESULTS_BEGIN + "\n" + markdown + "\n" + pictures + "\n" + RESULTS_END + tail)
+    if stamp is None:
+        stamp = {"commit": docs_blocks.commit(ROOT), "labels": docs_blocks.label_sources_hash(ROOT)}
+    docs_blocks.write_block(page, RESULTS_BLOCK, markdown + "\n" + pictures, stamp)
+
+
+def results_stamp(estimator: str | None) -> dict:
+    """The provenance of the tables: the TCN schedule's model and the dataset it was trained on."""
+    if estimator is None:
+        return reproduce_tables.provenance(ROOT, data=None, model=None)
+    return reproduce_tables.provenance(ROOT, model=str(Path(estimator).resolve()))
 
 
 # --------------------------------------------------------------------------- main
@@ -638,7 +651,7 @@ def main() -> None:
     print(footer)
     print(f"wrote {out / 'results.md'}, {out / 'results.json'}, " + ", ".join(str(i) for i in images))
     if args.update_readme:
-        update_results_page(markdown, images)
+        update_results_page(markdown, images, stamp=results_stamp(args.estimator))
         print(f"updated {RESULTS_PAGE}")
 
 

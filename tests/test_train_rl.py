@@ -98,5 +98,7 @@ def test_update_readme_writes_between_the_markers_of_the_rl_page(tmp_path):
     written = page.read_text()
     assert written.split(begin)[0] == text.split(begin)[0]  # the page around it is kept
     assert written.split(end)[1] == text.split(end)[1]
-    assert f"{begin}\n| new table |\n![curves_dirt](img/rl_curves_dirt.png)\n{end}" in written
+    assert "| new table |\n![curves_dirt](img/rl_curves_dirt.png)\n" + end in written
+    (block,) = module.docs_blocks.read_blocks(page)  # stamped: the content hash matches, no provenance unknown
+    assert block.name == "rl-results" and module.docs_blocks.check_block(block) == []
     assert (page.parent / "img" / "rl_curves_dirt.png").read_bytes() == b"png"

@@ -39,7 +39,14 @@ def provenance(root: Path, data: str | None = DATA, model: str | None = MODEL) -
         dataset = docs_blocks.dataset_digest(root / data)
         stamp["dataset"] = dataset
     if model is not None:
-        stamp["model"] = docs_blocks.model_digest(root / model)
+        from tmskills.learn.checkpoint import load_checkpoint, model_file, weights_digest
+
+        ckpt = load_checkpoint(model_file(root / model))
+        stamp["model"] = weights_digest(ckpt["state_dict"])[: docs_blocks.DIGITS]
+        trained_on = (ckpt.get("manifest_hash") or docs_blocks.UNKNOWN)[: docs_blocks.DIGITS]
+        if trained_on != dataset:  # the model was not trained on `data`: name what it was trained on
+            stamp["dataset_config"], stamp["dataset"] = docs_blocks.UNKNOWN, trained_on
+            dataset = trained_on
     stamp["commit"] = docs_blocks.commit(root)
     stamp["labels"] = _labels_of(root, dataset)
     return stamp
