@@ -233,8 +233,8 @@ def _greedy_lanes(left: np.ndarray, useful: np.ndarray, a: int, min_cells: int =
     for _ in range(most):
         gain = np.zeros(m, int)
         for d in range(-r, r + 1):
-            k = np.arange(max(-d, 0), m - max(d, 0))
-            gain[k] += (left[:, k + d] & reach[:, k]).sum(axis=0)
+            ks = np.arange(max(-d, 0), m - max(d, 0))
+            gain[ks] += (left[:, ks + d] & reach[:, ks]).sum(axis=0)
         k = int(np.argmax(gain))
         if gain[k] < min_cells:
             break
@@ -305,6 +305,7 @@ def _plan_axis(
                 cost = float(np.hypot(*(ends[d] - here))) + (0.0 if ok[d] else 1e3)
                 if best is None or cost < best[0]:
                     best = (cost, idx, d, not (ok[0] or ok[1]))
+        assert best is not None  # each piece can be taken one way round at least
         _, idx, d, hopeless = best
         piece, ends = left.pop(idx)
         safe.pop(idx)
@@ -330,7 +331,8 @@ def _plan_axis(
 def _join(order, speed, a, across, grid, settings) -> list[tuple[list[np.ndarray], int]]:
     """Consecutive neighbouring lanes whose facing ends line up become one zigzag stroke;
     returns each stroke's path parts and lane count."""
-    strokes, chain, duration = [], [], 0.0
+    strokes, duration = [], 0.0
+    chain: list[tuple[int, np.ndarray, np.ndarray]] = []
     for (k, _, _), p_start, p_end in order:
         seg = (k, np.array(p_start), np.array(p_end))
         if chain and settings.join_lanes:

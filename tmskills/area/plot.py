@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -48,7 +49,7 @@ def plot_job(job, path, title: str | None = None) -> Path:
         aspect="equal",
     )
 
-    ext = [grid.u_m[0] - CELL_M / 2, grid.u_m[-1] + CELL_M / 2, grid.v_m[0] - CELL_M / 2, grid.v_m[-1] + CELL_M / 2]
+    ext = (grid.u_m[0] - CELL_M / 2, grid.u_m[-1] + CELL_M / 2, grid.v_m[0] - CELL_M / 2, grid.v_m[-1] + CELL_M / 2)
     shade = np.where(grid.covered, 2, np.where(grid.reachable, 1, 0)).T
     ax1.imshow(shade, origin="lower", extent=ext, cmap="Greens", vmin=0, vmax=2.5, interpolation="nearest")
     if grid.given_up.any():
@@ -62,12 +63,13 @@ def plot_job(job, path, title: str | None = None) -> Path:
     _outline(ax1, grid.reachable, grid, "k", "reachable")
     trail = np.array(job.trail.uv) if job.trail.uv else np.zeros((0, 2))
     phases = np.array(job.trail.phase)
-    for phase, style in (
+    styles: tuple[tuple[str, dict[str, Any]], ...] = (
         ("wipe", dict(color="tab:blue", lw=0.6)),
         ("approach", dict(color="tab:cyan", lw=0.8)),
         ("transit", dict(color="tab:orange", lw=0.6, ls=":")),
         ("retreat", dict(color="tab:red", lw=1.5)),
-    ):
+    )
+    for phase, style in styles:
         pts = np.where((phases == phase)[:, None], trail, np.nan) if len(trail) else trail
         if len(pts):
             ax1.plot(pts[:, 0], pts[:, 1], label=phase, **style)

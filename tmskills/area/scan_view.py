@@ -131,7 +131,8 @@ def _largest_piece(top: np.ndarray, seen: np.ndarray) -> np.ndarray:
     n, m = top.shape
     flat = np.arange(n * m).reshape(n, m)
     top = np.where(seen, top, 0.0)  # unseen cells link to nothing; no inf - inf
-    a_idx, b_idx = [], []
+    a_parts: list[np.ndarray] = []
+    b_parts: list[np.ndarray] = []
     for da in range(REACH_CELLS + 1):
         for db in range(-REACH_CELLS, REACH_CELLS + 1):
             if (da == 0 and db <= 0) or da * da + db * db > REACH_CELLS * REACH_CELLS:
@@ -139,9 +140,9 @@ def _largest_piece(top: np.ndarray, seen: np.ndarray) -> np.ndarray:
             a = (slice(0, n - da), slice(max(-db, 0), m - max(db, 0)))
             b = (slice(da, n), slice(max(db, 0), m - max(-db, 0)))
             link = seen[a] & seen[b] & (np.abs(top[a] - top[b]) < STEP_M * np.hypot(da, db))
-            a_idx.append(flat[a][link])
-            b_idx.append(flat[b][link])
-    a_idx, b_idx = np.concatenate(a_idx), np.concatenate(b_idx)
+            a_parts.append(flat[a][link])
+            b_parts.append(flat[b][link])
+    a_idx, b_idx = np.concatenate(a_parts), np.concatenate(b_parts)
     parent = np.arange(n * m)
     while True:
         pa, pb = parent[a_idx], parent[b_idx]
@@ -182,7 +183,7 @@ def _close(mask: np.ndarray, r: int) -> np.ndarray:
 def _pieces(mask: np.ndarray) -> list[np.ndarray]:
     """The 4-connected pieces of ``mask``, each as a mask."""
     label = np.full(mask.shape, -1, int)
-    out = []
+    out: list[np.ndarray] = []
     n, m = mask.shape
     for start in zip(*np.nonzero(mask)):
         if label[start] >= 0:

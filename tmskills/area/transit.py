@@ -57,14 +57,14 @@ def transit_skill(p0, q0, n0, p1, q1, n1, *, lift_m: float = LIFT_M, slow: float
         (a, b, slow * move_duration_s(float(np.linalg.norm(b - a))), q0, q1),
         (b, p1, slow * LIFT_S, q1, q1),
     ]
-    pos, quat = [p0[None]], [q0[None]]
+    pos, quats = [p0[None]], [q0[None]]
     for start, end, duration, qa, qb in phases:
         n = max(int(round(duration / DT_S)), 1)
         s = smoothstep(np.arange(1, n + 1) / n)[:, None]
         pos.append(start + s * (end - start))
         q = qa + s * (qb - qa)
-        quat.append(q / np.linalg.norm(q, axis=1, keepdims=True))
-    position, quat = np.concatenate(pos), unwrap_quats(np.concatenate(quat))
+        quats.append(q / np.linalg.norm(q, axis=1, keepdims=True))
+    position, quat = np.concatenate(pos), unwrap_quats(np.concatenate(quats))
     t = np.round(np.arange(len(position)) * DT_S, 9)
     twist = np.hstack([linear_velocity(position, DT_S), angular_velocity(quat, DT_S)])
     return Skill(
