@@ -333,9 +333,9 @@ def _rows(content: str) -> dict[str, list[str]]:
 
 def moved_figures(old: str | None, new: str) -> list[str]:
     """The table rows whose figures differ between two versions of a block, one line each ("row: a → b")."""
-    if old is None:
+    before, after = _rows(old or ""), _rows(new)
+    if not before:  # written for the first time: nothing to compare with
         return []
-    before, after = _rows(old), _rows(new)
     moved = []
     for key, numbers in after.items():
         if key not in before:

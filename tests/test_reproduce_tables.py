@@ -1,0 +1,170 @@
+"""tmskills.reproduce_tables: the docs' tables written from result files, in the pages' own formats.
+
+Results dictionaries shaped as `tmskills evaluate` writes them (runs/tcn/results.json), with the
+figures the docs printed: the generated tables read as the hand-written ones did, a friction-input
+model and the 64-filter run add their column and row, and publishing writes stamped blocks and
+names the figures that moved.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from tmskills import docs_blocks, reproduce_tables
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _s(mean, std=0.0):
+    return {"mean": mean, "std": std}
+
+
+def _m(mape, active, total, std=0.0):
+    return {"mape": _s(mape, 0.28), "mape_active": _s(active, 1.90), "mape_sum": _s(total, std)}
+
+
+def _results():
+    test = {
+        "model": _m(0.47, 4.98, 1.06, 0.96),
+        "expert": {"mape_sum": _s(75.5, 8.2)},
+        "n_skills": 177,
+        "tcn_paper": _m(0.64, 6.48, 1.61, 1.51),
+        "tcn_paper_half": _m(0.9, 7.95, 2.47, 2.20),
+        "lstm": _m(0.40, 4.18, 0.95, 0.96),
+    }
+    planar = {"model": _m(0.71, 8.07, 4.04, 2.68), "expert": {"mape_sum": _s(69.5, 7.8)}, "n_skills": 120}
+    planar["tcn_paper"] = _m(0.82, 9.66, 4.72, 3.65)
+    planar["tcn_paper_half"] = _m(0.9, 9.9, 6.22)
+    tuned = {
+        "model": _m(0.66, 7.42, 2.56, 2.02),
+        "pretrained": _m(0.7, 8.0, 4.01),
+        "scale": 0.9643,
+        "scaled": {"mape_sum": _s(2.54, 1.91)},
+        "expert": {"mape_sum": _s(69.0)},
+        "n_skills": 110,
+        "k": 10,
+        "skills": [],
+    }
+    friction = {"0.3": {"model": {"mape_sum": _s(5.66, 2.65)}, "expert": {"mape_sum": _s(79.9)}, "n_skills": 85}}
+    return {
+        "paper": {
+            "test": {"model": {"mape": 7.93, "mape_sum": 2.28}, "expert": {"mape_sum": 116.0}},
+            "planar": {"model": {"mape": 14.98, "mape_sum": 11.57}},
+        },
+        "model_kind": "tcn",
+        "test": test,
+        "planar": planar,
+        "friction": friction,
+        "finetuned": {"planar": tuned},
+    }
+
+
+def test_table1_reads_as_the_docs_printed_it():
+    assert reproduce_tables.table1(_results(), 48).splitlines() == [
+        "| estimator | MAPE(P+3) % | MAPE(\\|P\\|≥0.05 W) % | MAPE_sum % | paper MAPE % | paper MAPE_sum % |",
+        "|---|---|---|---|---|---|",
+        "| TCN, default recipe (48 filters) | 0.47 ± 0.28 | 4.98 ± 1.90 | **1.06 ± 0.96** | 7.93 | 2.28 |",
+        "| TCN, `--preset paper` | 0.64 ± 0.28 | 6.48 ± 1.90 | 1.61 ± 1.51 | – | – |",
+        "| LSTM (same inputs, decoder, recipe; hidden 64) | 0.40 ± 0.28 | 4.18 ± 1.90 | 0.95 ± 0.96 | – | – |",
+        "| expert `∫μ‖f_d‖‖ẋ_d‖dt` | – | – | 75.5 ± 8.2 | – | 116 |",
+    ]
+
+
+def test_table2_has_the_fine_tuned_and_scaled_rows_and_bolds_the_boxes_default():
+    lines = reproduce_tables.table2(_results()).splitlines()
+    assert lines[2] == "| planar (120) | TCN, default recipe | 0.71 | 8.07 | **4.04 ± 2.68** | 14.98 / 11.57 |"
+    assert lines[3] == "| planar | TCN, `--preset paper` | 0.82 | 9.66 | 4.72 ± 3.65 | – |"
+    assert lines[4] == (
+        "| planar | TCN, decoder fine-tuned on 10 skills (scored on the other 110) | 0.66 | 7.42 | "
+        "**2.56 ± 2.02** (was 4.01) | – |"
+    )
+    assert lines[5] == (
+        "| planar | TCN × 0.964, one scale fitted on the same 10 skills' energies | – | – | 2.54 ± 1.91 | – |"
+    )
+    assert lines[6] == "| planar | expert | – | – | 69.5 ± 7.8 | – |" and len(lines) == 7
+
+
+def test_the_friction_table_gains_the_friction_input_models_column_when_it_was_evaluated():
+    results = _results()
+    assert reproduce_tables.friction_table(results).splitlines()[2] == "| 0.3 | 85 | 5.66 ± 2.65 | 79.9 |"
+    results["friction"]["0.3"]["friction_model"] = {"mape_sum": _s(1.4, 0.9)}
+    lines = reproduce_tables.friction_table(results).splitlines()
+    assert "`--friction-input`" in lines[0] and lines[2] == "| 0.3 | 85 | 5.66 ± 2.65 | 1.40 ± 0.90 | 79.9 |"
+
+
+def test_the_ablation_gets_the_64_filter_row_between_the_papers_recipe_and_the_default():
+    results = _results()
+    lines = reproduce_tables.ablation_table(results).splitlines()
+    assert [line.split(" | ")[0] for line in lines[2:]] == [
+        "| `--preset paper` (Adam 1e-4, 20 epochs, patience 5, 64 filters)",
+        "| `--preset paper`",
+        "| + cosine from 2e-3 over 30 epochs, 48 filters (**the default**)",
+        "| default, + decoder fine-tuned on 10 skills of the new surface",
+    ]
+    results["test"]["tcn_f64"] = _m(0.5, 5.3, 1.20, 1.0)
+    lines = reproduce_tables.ablation_table(results).splitlines()
+    assert lines[4].startswith(
+        "| + cosine from 2e-3 over 30 epochs, 64 filters (`runs/tcn_f64`) | all | 5.30 | 1.20 ± 1.00 |"
+    )
+    assert lines[5].startswith("| + 48 filters (**the default**) | all | **4.98** | **1.06 ± 0.96** | **4.04** |")
+
+
+def test_publishing_writes_stamped_blocks_and_names_the_figures_that_moved(tmp_path, monkeypatch):
+    stamp = {"dataset_config": "c" * 16, "dataset": "d" * 16, "model": "m" * 16, "commit": "abc", "labels": "l" * 16}
+    monkeypatch.setattr(reproduce_tables, "provenance", lambda root: stamp)
+    monkeypatch.setattr(reproduce_tables, "_filters", lambda root, model: 48)
+    (tmp_path / "runs" / "tcn").mkdir(parents=True)
+    (tmp_path / "runs" / "tcn" / "results.json").write_text(json.dumps(_results()))
+    (tmp_path / "docs").mkdir()
+    names = ("results-table1", "results-table2", "results-friction", "results-ablation")
+    (tmp_path / "docs" / "results.md").write_text(
+        "".join(f"<!-- gen:{n}:begin -->\n<!-- gen:{n}:end -->\n" for n in names)
+    )
+    old_table1 = reproduce_tables.table1(_results(), 48).replace("1.06 ± 0.96", "1.00 ± 0.96")
+    (tmp_path / "README.md").write_text(
+        f"<!-- gen:readme-table1:begin -->\n{old_table1}\n<!-- gen:readme-table1:end -->\n"
+    )
+    moved = reproduce_tables.publish_results(tmp_path)
+    assert moved["README.md#readme-table1"] == ["TCN, default recipe (48 filters): 1.00 → 1.06"]
+    assert moved["docs/results.md#results-table1"] == []  # a block written for the first time moved nothing
+    blocks = docs_blocks.read_blocks(tmp_path / "docs" / "results.md") + docs_blocks.read_blocks(tmp_path / "README.md")
+    assert [b.name for b in blocks] == [*names, "readme-table1"]
+    assert docs_blocks.check_blocks(blocks, labels="l" * 16) == []
+    assert all(b.stamp["model"] == "m" * 16 for b in blocks)
+
+
+def test_the_control_loop_table_reads_as_the_benchmark_page_printed_it():
+    row = {
+        "surface": "planar",
+        "raw_steps_per_s": 79147.2,
+        "loop_steps_per_s": 88271.0,
+        "env_steps_per_s": 54880.4,
+        "ratio": 0.6934,
+        "realtime_factor": 54.88,
+    }
+    assert reproduce_tables.bench_table({"surfaces": [row]}).splitlines()[2] == (
+        "| planar | 79,147 | 88,271 | 54,880 | 0.69 | 54.9 |"
+    )
+
+
+def test_the_seen_in_the_scan_table_reads_as_the_area_page_printed_it():
+    row = {
+        "scenario": "hole, seen in the scan: recovery",
+        "coverage_reachable": 0.997,
+        "coverage_present": 0.955,
+        "halts": 0,
+        "misses": 0,
+        "recoveries": 0,
+        "hits": 0,
+        "energy_j": 37.93,
+        "bound_j": 62.75,
+        "mj_per_cm2": 30.4,
+        "map_mj_per_cm2": 15.4,
+        "wipe_over_map": 1.353,
+        "refused": 0,
+        "sim_s": 192.2,
+    }
+    assert reproduce_tables.area_seen_table([row]).splitlines()[2] == (
+        "| hole, seen in the scan | 99.7 % | 95.5 % | 0 | 0 | 0 | 0 | 37.93 | 62.75 | 30.4 | 15.4 | 1.353 | 0 | 192 |"
+    )
