@@ -387,3 +387,84 @@ def test_a_step_the_scan_shows_is_kept_off_and_transits_pass_over_it(monkeypatch
     across = scan.transit_lift_m([centre[0] - 0.1, centre[1], w], [centre[0] + 0.1, centre[1], w], LIFT_M)
     beside = scan.transit_lift_m([centre[0] - 0.1, centre[1] + 0.1, w], [centre[0] + 0.1, centre[1] + 0.1, w], LIFT_M)
     assert across == pytest.approx(0.04, abs=0.002) and beside == LIFT_M
+
+
+def _turn_about_the_tool_axis(skill, rate_rad_s=2.3, span_s=1.0):
+    """The skill turned about its own tool axis at ``rate_rad_s`` for ``span_s`` up to its middle
+    and back: within the Cartesian limit (2.5 rad/s), but joint 7 alone does the turn."""
+    import mujoco
+
+    from tmskills.skills.planner import angular_velocity
+
+    t = skill.time_s
+    mid = t[len(skill) // 2]
+    angle = -rate_rad_s * (np.clip(t - (mid - span_s), 0, span_s) - np.clip(t - mid, 0, span_s))
+    for k in range(len(skill)):
+        out = np.zeros(4)
+        mujoco.mju_mulQuat(out, skill.quat[k], np.array([np.cos(angle[k] / 2), 0, 0, np.sin(angle[k] / 2)]))
+        skill.quat[k] = out
+    skill.twist[:, 3:] = angular_velocity(skill.quat, skill.dt_s)
+    return skill
+
+
+class _JointFastOnce(AreaJob):
+    """Its first stroke turns about the tool axis at 2.3 rad/s: Cartesian-executable, too fast for joint 7."""
+
+    def _skill(self, stroke):
+        skill = super()._skill(stroke)
+        if not getattr(self, "_spoiled", False):
+            self._spoiled = True
+            _turn_about_the_tool_axis(skill)
+        return skill
+
+
+def test_a_stroke_too_fast_for_a_joint_is_refused_before_it_runs_and_planned_around(planar):
+    """The Panda's joint 7 turns at most 2.61 rad/s; the joint check follows the stroke's poses
+    with the arm's IK and refuses one that asks for more than 80 % of it (a fault mid-job
+    otherwise), naming the joint; the job plans around it and ends done, without a fault."""
+    from tmskills.area.joints import JointCheck
+    from tmskills.cell.ik import solve_ik
+    from tmskills.skill import SkillError
+
+    region = Region.rectangle(-0.06, 0.04, -0.06, 0.06)
+    job = _JointFastOnce("planar", planar, _map(planar), _power, region, settings=PlanSettings(speed_m_s=SPEED))
+    plain = AreaJob._skill(job, job.plan.strokes[0])
+    q0 = solve_ik(job.env.cell, plain.position_m[0], plain.quat[0])[0]
+    end = JointCheck(job.env.cell, q0).follow(plain, q0)  # the plain stroke passes, within the limits
+    assert np.all(end > -2.9) and np.all(end < 3.8)
+    fast = _turn_about_the_tool_axis(plain)
+    fast.check_executable()  # the Cartesian check lets it through
+    with pytest.raises(SkillError, match="joint 7 would turn at 2.[2-4]. rad/s") as err:
+        JointCheck(job.env.cell, q0).follow(fast, q0)
+    assert fast.time_s[err.value.row] > fast.time_s[len(fast) // 2] - 1.0
+    s = job.run()
+    assert s["ended_by"] == "done" and s["fault"] is None and s["hits"] == 0
+    assert len(s["refusals"]) == 1 and "joint 7 would turn" in s["refusals"][0]["reason"]
+    assert s["coverage"]["coverage_of_reachable"] >= 0.9
+
+
+def test_a_transit_too_fast_for_a_joint_is_run_slower_or_refused_never_run(planar, monkeypatch):
+    """A transit whose poses ask joint 7 for 2.3 rad/s at its own pace (Cartesian-executable) is
+    run at half of it; one that asks for it at every pace is not run: its stroke is refused."""
+    import tmskills.area.job as job_module
+
+    real = job_module.transit_skill
+    paces = []
+
+    def turning(*args, slow=1.0, **kwargs):
+        paces.append(slow)
+        skill = real(*args, slow=slow, **kwargs)
+        if slow < 2.0 or always:
+            _turn_about_the_tool_axis(skill, span_s=0.3)
+        return skill
+
+    monkeypatch.setattr(job_module, "transit_skill", turning)
+    region = Region.rectangle(-0.08, 0.0, -0.06, 0.02)
+    settings = PlanSettings(speed_m_s=SPEED, join_lanes=False)
+    always = False
+    s = AreaJob("planar", planar, _map(planar), _power, region, settings=settings).run()
+    assert s["ended_by"] == "done" and not s["refusals"] and 2.0 in paces and s["fault"] is None
+    always = True
+    s = AreaJob("planar", planar, _map(planar), _power, region, settings=settings).run()
+    assert s["refusals"] and all("joint 7 would turn" in r["reason"] for r in s["refusals"])
+    assert s["fault"] is None and s["hits"] == 0

@@ -32,12 +32,14 @@ import mujoco
 import numpy as np
 
 from tmskills.area.coverage import CELL_M, REACH_RADIUS_M, CoverageGrid, dilate, disc_offsets
+from tmskills.area.joints import JointCheck
 from tmskills.area.limits import JobLimits
 from tmskills.area.planner import AreaPlan, PlanSettings, Stroke, plan_area
 from tmskills.area.region import Region
 from tmskills.area.retreat import Retreat
 from tmskills.area.scan_view import CLEARANCE_M, ScanView, read_scan
 from tmskills.area.transit import LIFT_M, TRANSIT_STIFFNESS_N_M, transit_bound_j, transit_schedule, transit_skill
+from tmskills.cell.ik import solve_ik
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.learn.heatmap import EnergyMap
@@ -273,9 +275,17 @@ class AreaJob:
             meta={"surface": "area", "friction": self.friction},
         )
 
+    def _joint_check(self) -> JointCheck:
+        return JointCheck(self.env.cell, self.env.controller.q_posture)
+
     def _run_stroke(self, stroke: Stroke) -> None:
         try:
             skill = self._skill(stroke).check_executable(self.env.control_period_s)
+            if self._started:
+                self._joint_check().follow(skill, self._joints())
+            else:  # the reset's start joints (the env's IK from home) are the posture
+                q0 = solve_ik(self.env.cell, skill.position_m[0], skill.quat[0])[0]
+                JointCheck(self.env.cell, q0).follow(skill, q0)
         except SkillError as err:
             self._refuse(stroke, err)
             return
@@ -425,6 +435,7 @@ class AreaJob:
             transit = transit_skill(tcp, q, n0, skill.position_m[0], skill.quat[0], n1, lift_m=lift_m, slow=slow)
             try:
                 transit.check_executable(self.env.control_period_s)
+                self._joint_check().follow(transit, self._joints())
                 break
             except SkillError as err:
                 refused = SkillError(f"the transit to it: {err}", None)
@@ -503,6 +514,9 @@ class AreaJob:
         self._replan(kind)
 
     # ------------------------------------------------------------------ measurements
+    def _joints(self) -> np.ndarray:
+        return self.env.data.qpos[self.env.cell.arm_qpos].copy()
+
     def _tcp(self) -> np.ndarray:
         return self.env.data.site_xpos[self.env.cell.tcp_site].copy()
 
