@@ -157,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(
             "give --skill F.csv (the skill to run), or record a collection config with tmskills franka collect"
         )
+    _refuse_empty(args, "record", "model")
     check_range("--tank-energy", args.tank_energy, *TANK_ENERGY_J, unit="J")
     check_range("--friction", args.friction, 0.0, 2.0, low_open=True)
     check_range("--speed-factor", args.speed_factor, SPEED_FACTOR_MIN, 1.0)
@@ -220,6 +221,17 @@ def run(args: argparse.Namespace) -> int:
                     f"server runs here): stop it or wait for it to end"
                 ) from None
             raise
+
+
+def _refuse_empty(args, *names: str) -> None:
+    """A flag given as "" (an unset shell variable, say) is refused, not read as left out:
+    ``--record ""`` would otherwise run the robot and record nothing, ``--model ""`` run the
+    scalar budget instead of the model asked for."""
+    for name in names:
+        value = getattr(args, name, None)
+        if value is not None and not str(value).strip():
+            flag, what = "--" + name.replace("_", "-"), "training run" if name == "model" else "folder"
+            raise UserError(f"{flag} is empty; give a {what} or leave {flag} out")
 
 
 class _MoveTimedOut(Exception):
