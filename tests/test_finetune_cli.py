@@ -40,7 +40,10 @@ def test_finetune_writes_a_run_of_trains_layout_with_its_provenance(base, record
     out = tmp_path / "ft"
     assert (
         main(
-            ["finetune", "--model", str(base), "--data", str(data), "--skills", "4", "--out", str(out), "--epochs", "2"]
+            [
+                *("finetune", "--model", str(base), "--data", str(data), "--skills", "4", "--out", str(out)),
+                *("--epochs", "2", "--adapt", "decoder"),
+            ]
         )
         == 0
     )
@@ -81,6 +84,8 @@ def test_finetuning_on_the_records_train_runs_lowers_the_error_on_its_test_runs(
                 str(tmp_path / "ft"),
                 "--lr",
                 "1e-2",
+                "--adapt",
+                "decoder",
                 "--quiet",
             ]
         )
@@ -94,7 +99,7 @@ def test_finetuning_on_the_records_train_runs_lowers_the_error_on_its_test_runs(
 
 def test_the_same_finetune_twice_writes_the_same_bytes_and_the_seed_draws_the_skills(base, record, tmp_path):
     _, data = record
-    args = ["finetune", "--model", str(base), "--data", str(data), "--skills", "3", "--quiet", "--epochs", "1"]
+    args = ["finetune", "--model", str(base), "--data", str(data), "--skills", "3", "--quiet", "--adapt", "decoder"]
     for name, seed in (("a", "0"), ("b", "0"), ("c", "5")):
         assert main([*args, "--seed", seed, "--out", str(tmp_path / name)]) == 0
     assert (tmp_path / "a" / "model.pt").read_bytes() == (tmp_path / "b" / "model.pt").read_bytes()
@@ -254,8 +259,6 @@ def test_a_model_without_friction_input_adapts_on_its_training_friction(base, tm
                 "--out",
                 str(tmp_path / "a"),
                 "--quiet",
-                "--epochs",
-                "1",
             ]
         )
         == 0
@@ -279,8 +282,6 @@ def test_a_model_without_friction_input_adapts_on_its_training_friction(base, tm
                 "--out",
                 str(tmp_path / "c"),
                 "--quiet",
-                "--epochs",
-                "1",
             ]
         )
         == 0

@@ -14,9 +14,12 @@ from tmskills.errors import UserError
 from tmskills.limits import MAX_EPOCHS, check_int
 
 HELP = (
-    "fine-tune a trained estimator's decoder on K of a dataset's 'train' skills (a robot "
-    "record's runs); writes a new run folder: model.pt, history.csv, loss.png"
+    "adapt a trained estimator to a new robot on K of a dataset's 'train' skills (a robot "
+    "record's runs): a fitted plant layer (--adapt scale, the default) or fine-tuned weights; "
+    "writes a new run folder (model.pt; history.csv and loss.png for fine-tuned weights)"
 )
+LAYERS = ("scale", "coulomb", "speed")  # tmskills.learn.plant_layer.FORMS
+WEIGHTS = ("decoder", "all")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,14 +35,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--skills", type=int, metavar="K", help="fine-tune on K of the 'train' skills, drawn with --seed (default: all)"
     )
     p.add_argument("--seed", type=int, default=0, help="which K skills, and the window order (default 0)")
-    p.add_argument("--epochs", type=int, default=5, help="epochs of fine-tuning (default 5)")
-    p.add_argument("--lr", type=float, default=1e-3, help="learning rate (default 1e-3)")
+    p.add_argument("--epochs", type=int, help="epochs of fine-tuning, --adapt decoder|all only (default 5)")
+    p.add_argument("--lr", type=float, help="learning rate, --adapt decoder|all only (default 1e-3)")
     p.add_argument(
         "--adapt",
-        choices=("decoder", "all"),
-        default="decoder",
-        help="the weights fitted: the decoder, the encoder frozen (default; docs/estimator.md "
-        "says why), or all of them",
+        choices=LAYERS + WEIGHTS,
+        default="scale",
+        help="what is fitted: a plant layer on the network's power, 'scale' (one factor; the "
+        "default: the most accurate on a new robot, docs/results.md 'Transfer'), 'coulomb' (and "
+        "the joint Coulomb friction's power of the plan's joint speeds) or 'speed' (and a term in "
+        "the tool speed); or the weights by gradient steps: 'decoder' (the encoder frozen) or 'all'",
     )
     p.add_argument(
         "--overwrite", action="store_true", help="replace the run already in --out once fine-tuning has succeeded"
@@ -82,8 +87,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.skills is not None:
         check_int("--skills", args.skills, 1)
-    check_int("--epochs", args.epochs, 1, MAX_EPOCHS)
-    cfg = FinetuneConfig(epochs=args.epochs, lr=args.lr, seed=args.seed, adapt=args.adapt)
+    layer = args.adapt in LAYERS
+    epochs = 5 if args.epochs is None else args.epochs
+    check_int("--epochs", epochs, 1, MAX_EPOCHS)
+    cfg = FinetuneConfig(epochs=epochs, lr=1e-3 if args.lr is None else args.lr, seed=args.seed, adapt=args.adapt)
     base = model_file(args.model)
     out = check_run_folder(args.out, args.overwrite)  # before any data is read: fail fast
     if out.resolve() == base.parent.resolve():
@@ -140,8 +147,18 @@ def run(args: argparse.Namespace) -> int:
             print(f"epoch {epoch}: train {train_loss:.4g}  val {val_loss:.4g}  val MAE {val_mae_w:.4g} W")
 
     manifest = json.dumps(manifest_of(args.data), sort_keys=True).encode()
+    if layer and (args.epochs is not None or args.lr is not None):
+        flags = " and ".join(f for f, v in (("--epochs", args.epochs), ("--lr", args.lr)) if v is not None)
+        print(
+            f"tmskills finetune: note: {flags} set the gradient steps of --adapt decoder|all; --adapt "
+            f"{args.adapt} fits a plant layer without them (they are not used)",
+            file=sys.stderr,
+        )
+    if layer:
+        return _fit_layer(args, estimator, base, out, fit, used, k, n, df[df["split"] == "val"], manifest)
     with staged_run(out, args.overwrite) as stage:
         tuned = finetune(estimator, fit, cfg, on_epoch)
+        tuned.info.pop("plant_layer", None)  # fitted on the old weights' power: not theirs
         tuned.info["finetune"] = {
             "adapt": cfg.adapt,
             "skills": sorted(used),
@@ -172,3 +189,40 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"wrote model.pt, history.csv and loss.png to {Path(args.out)}")
     return 0
+
+
+def _fit_layer(args, estimator, base, out, fit, used, k, n, val, manifest) -> int:
+    """``--adapt scale|coulomb|speed``: the plant layer fitted on the K skills, the weights kept;
+    the 'val' skills' MAPE_sum before and after, if the data has any."""
+    import numpy as np
+
+    from tmskills.learn.checkpoint import weights_digest
+    from tmskills.learn.evaluate import per_skill
+    from tmskills.learn.finetune import fit_plant_layer
+    from tmskills.learn.run_folder import staged_run
+
+    tuned = fit_plant_layer(estimator, fit, args.adapt)
+    scored = ""
+    if not val.empty:
+        before, after = (float(per_skill(e, val)["mape_sum"].mean()) for e in (estimator, tuned))
+        scored = f"; val MAPE_sum {before:.2f} -> {after:.2f} % on {val['skill_id'].nunique()} 'val' skills"
+    layer = tuned.plant_layer
+    tuned.info["finetune"] = {
+        "adapt": args.adapt,
+        "skills": sorted(used),
+        "k": k,
+        "available": n,
+        "seed": args.seed,
+        "split": "train",
+        "data": str(args.data),
+        "data_manifest_sha256": hashlib.sha256(manifest).hexdigest(),
+        "base_model": str(base),
+        "base_weights_sha256": weights_digest(estimator.model.state_dict()),
+        "base_manifest_hash": estimator.info.get("manifest_hash"),
+    }
+    with staged_run(out, args.overwrite) as stage:
+        tuned.save(stage / "model.pt")
+    coef = ", ".join(f"{t} {c:.4g}" for t, c in zip(layer.terms, layer.coef) if c or t == "p_tcn")
+    print(f"fitted a plant layer ({args.adapt}: {coef}) to {base} on {k} of {n} 'train' skills of {args.data}{scored}")
+    print(f"wrote model.pt to {Path(args.out)}")
+    return 0 if np.isfinite(layer.coef).all() else 1

@@ -3,7 +3,8 @@
 Contents: network weights, architecture, normalisation statistics, input feature names,
 sample period, dataset manifest hash, training configuration, ``tmskills.__version__`` and
 ``SCHEMA_VERSION``; a fine-tuned model's ``"finetune"`` (what it was adapted from and on);
-optionally ``"calibration"``, the energy bound ``tmskills calibrate`` wrote
+optionally ``"plant_layer"``, a plant layer fitted on a new robot's wipes
+(:mod:`tmskills.learn.plant_layer`); optionally ``"calibration"``, the energy bound ``tmskills calibrate`` wrote
 (:func:`read_calibration`, :func:`write_calibration`; :mod:`tmskills.morph.calibration`).
 Bump ``SCHEMA_VERSION`` whenever a field's meaning changes; loading then fails with a clear
 message instead of predicting nonsense. Files are written to a temporary name and renamed, so
@@ -63,15 +64,20 @@ def make_checkpoint(
     manifest_hash: str | None = None,
     train_config: dict | None = None,
     finetune: dict | None = None,
+    plant_layer: dict | None = None,
 ) -> dict:
     """The dictionary ``model.pt`` holds (plain types and tensors only: loads weights-only).
 
     ``finetune``: a fine-tuned model's provenance (the base model, the data, the skills; written
-    by ``tmskills finetune``), absent from a trained model's file.
+    by ``tmskills finetune``), absent from a trained model's file. ``plant_layer``: the
+    plant layer ``tmskills finetune --adapt scale|coulomb|speed`` fitted
+    (:class:`tmskills.learn.plant_layer.PlantLayer`), absent otherwise.
     """
     arch = asdict(model_config)
     arch["dilations"] = list(arch["dilations"])
     extra = {} if finetune is None else {"finetune": finetune}
+    if plant_layer is not None:
+        extra["plant_layer"] = plant_layer
     return {
         "schema_version": SCHEMA_VERSION,
         "tmskills_version": tmskills.__version__,
@@ -178,6 +184,7 @@ FIELD_TYPES = {
     "train_config": dict | None,
     "calibration": dict | None,
     "finetune": dict | None,
+    "plant_layer": dict | None,
 }
 
 

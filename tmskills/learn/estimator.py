@@ -18,6 +18,7 @@ from tmskills.errors import UserError
 from tmskills.learn.checkpoint import load_checkpoint, make_checkpoint, save_checkpoint
 from tmskills.learn.features import SkillArrays, frame_arrays, skill_arrays
 from tmskills.learn.model import ModelConfig, PowerNet
+from tmskills.learn.plant_layer import PlantLayer
 from tmskills.learn.scaling import Scaler
 from tmskills.limits import CONTROL_PERIOD_S
 from tmskills.schema import energy_from_power
@@ -39,6 +40,10 @@ class EnergyEstimator:
 
     Predictions run on ``model.folded()`` (weight norm folded into the weights), made here
     once: change ``model`` in place after construction and build a new estimator.
+
+    ``info["plant_layer"]`` (a :class:`tmskills.learn.plant_layer.PlantLayer`'s dict, written by
+    ``tmskills finetune --adapt scale|coulomb|speed``) maps the network's power to a new
+    plant's in every prediction; without it the network's power is returned as it is.
     """
 
     def __init__(
@@ -62,6 +67,8 @@ class EnergyEstimator:
         self.dt_s = float(dt_s)
         self.info = dict(info or {})
         self.precision = precision
+        layer = self.info.get("plant_layer")
+        self.plant_layer = None if layer is None else PlantLayer.from_dict(layer)
 
     @classmethod
     def load(cls, path, device: str | torch.device = "cpu", precision: str = "float32") -> EnergyEstimator:
@@ -82,6 +89,8 @@ class EnergyEstimator:
         }
         if ckpt.get("finetune") is not None:
             info["finetune"] = ckpt["finetune"]
+        if ckpt.get("plant_layer") is not None:
+            info["plant_layer"] = ckpt["plant_layer"]
         return cls(model.to(device), scaler, ckpt["static_inputs"], ckpt["dt_s"], info, precision)
 
     def save(self, path) -> None:
@@ -96,6 +105,7 @@ class EnergyEstimator:
                 self.info.get("manifest_hash"),
                 self.info.get("train_config"),
                 self.info.get("finetune"),
+                self.info.get("plant_layer"),
             ),
         )
 
@@ -147,7 +157,16 @@ class EnergyEstimator:
                 power = self.scaler.decode(z.double()).cpu().numpy()
                 for row, i in enumerate(idx):
                     out[i] = power[row, : len(arrays[i])]
+        if self.plant_layer is not None:
+            out = [self._adapted(a, p) for a, p in zip(arrays, out)]
         return out
+
+    def _adapted(self, a: SkillArrays, power: np.ndarray) -> np.ndarray:
+        """The plant layer on one skill's network power (the plan's poses where it needs them)."""
+        layer = self.plant_layer
+        if layer.needs_plan and a.position_m is None:
+            raise UserError(f"skill {a.skill_id!r}: the plant layer needs the planned poses, and none were given")
+        return layer.apply(power, a.position_m, a.quat, a.twist, a.time_s)
 
     def _check_rate(self, a: SkillArrays) -> None:
         if len(a) > 1:

@@ -88,6 +88,10 @@ class SkillArrays:
     static: np.ndarray  # (len(static_names),) in the order asked for
     power_w: np.ndarray | None = None
     rows: np.ndarray | None = None  # positions of these samples in the source DataFrame
+    # The plan itself (world frame), for a plant layer that needs it (tmskills.learn.plant_layer).
+    position_m: np.ndarray | None = None
+    quat: np.ndarray | None = None
+    twist: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -105,6 +109,9 @@ def skill_arrays(skill: Skill, static_names: tuple[str, ...]) -> SkillArrays:
         time_s=skill.time_s,
         features=trajectory_features(skill.position_m, skill.quat, skill.twist),
         static=np.array([values[n] for n in static_names], dtype=np.float32),
+        position_m=skill.position_m,
+        quat=skill.quat,
+        twist=skill.twist,
     )
 
 
@@ -132,6 +139,9 @@ def frame_arrays(df: pd.DataFrame, static_names: tuple[str, ...], with_label: bo
                 static=static[rows[0]],
                 power_w=None if power is None else power[rows],
                 rows=rows,
+                position_m=pos[rows],
+                quat=quat[rows],
+                twist=twist[rows],
             )
         )
     return out

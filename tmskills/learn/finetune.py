@@ -6,6 +6,11 @@ encoder keeps what was learned from the large curved-surface dataset and leaves 
 about 4k parameters (64 filters) to fit, so K skills and a few epochs suffice without overfitting as badly
 as retraining everything would. The checkpoint's scaler is kept too: the decoder must
 answer in the label space the encoder's features were trained for.
+
+For a new robot, :func:`fit_plant_layer` leaves every weight as it is and fits a plant layer
+on the network's power instead (:mod:`tmskills.learn.plant_layer`: one scale, or a scale and
+terms of the plan's joint or tool speeds): docs/results.md ("Transfer") measures it against
+the decoder's fine-tuning on franky-sim and on the simulator's held-out plants.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import torch
 from tmskills.errors import UserError
 from tmskills.learn.estimator import EnergyEstimator
 from tmskills.learn.features import frame_arrays
+from tmskills.learn.plant_layer import FORMS, fit_layer
 from tmskills.learn.train import (
     INT_LIMITS,
     LOSSES,
@@ -32,7 +38,8 @@ from tmskills.learn.train import (
 from tmskills.limits import MAX_EPOCHS, check_int, check_range
 from tmskills.settings import check_fields
 
-ADAPT = ("decoder", "all")
+ADAPT = ("decoder", "all")  # what gradient steps fit
+LAYER_FORMS = tuple(FORMS)  # what a plant layer fits (no gradient steps): scale, coulomb, speed
 
 
 @dataclass
@@ -58,8 +65,8 @@ class FinetuneConfig:
         check_int("seed", self.seed, 0, TORCH_SEED_MAX)
         if self.loss not in LOSSES:
             raise UserError(f"loss must be one of {LOSSES}, got {self.loss!r}")
-        if self.adapt not in ADAPT:
-            raise UserError(f"adapt must be one of {ADAPT}, got {self.adapt!r}")
+        if self.adapt not in ADAPT + LAYER_FORMS:
+            raise UserError(f"adapt must be one of {ADAPT + LAYER_FORMS}, got {self.adapt!r}")
 
 
 def finetune(
@@ -101,6 +108,42 @@ def finetune(
         tuned["adapt"] = cfg.adapt
     info = dict(estimator.info, finetune=tuned)
     return EnergyEstimator(model.eval(), scaler, estimator.static_inputs, estimator.dt_s, info, estimator.precision)
+
+
+def fit_plant_layer(estimator: EnergyEstimator, df: pd.DataFrame, form: str = "scale") -> EnergyEstimator:
+    """A copy of ``estimator`` with a plant layer of ``form`` fitted on every skill in ``df``.
+
+    The layer is fitted on the network's own power (a layer the estimator already carries is
+    replaced, not stacked); the weights, scaler and everything else are the original's.
+    """
+    if form not in LAYER_FORMS:
+        raise UserError(f"plant layer form must be one of {LAYER_FORMS}, got {form!r}")
+    skills = frame_arrays(df, estimator.static_inputs, with_label=True)
+    if not skills:
+        raise UserError("fitting a plant layer needs at least one skill")
+    _check_finite(skills, "the plant layer's")
+    info = {k: v for k, v in estimator.info.items() if k != "plant_layer"}
+    bare = EnergyEstimator(estimator.model, estimator.scaler, estimator.static_inputs, estimator.dt_s, info)
+    power = bare._predict(skills, 32)
+    layer = fit_layer(
+        form,
+        [
+            {
+                "skill_id": a.skill_id,
+                "time_s": a.time_s,
+                "power_w": a.power_w,
+                "p_tcn": p,
+                "position_m": a.position_m,
+                "quat": a.quat,
+                "twist": a.twist,
+            }
+            for a, p in zip(skills, power)
+        ],
+    )
+    info = dict(info, plant_layer=layer.to_dict())
+    return EnergyEstimator(
+        estimator.model, estimator.scaler, estimator.static_inputs, estimator.dt_s, info, estimator.precision
+    )
 
 
 def pick_skills(df: pd.DataFrame, k: int, seed: int = 0, *, leave_rest: bool = True, what: str = "skills") -> list[str]:
