@@ -519,6 +519,8 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
         (["--box-centre", "0.1,0"], "into the robot's base"),
         (["--board-drop", "0.5"], "--board-drop must be a finite number in (0, 0.3)"),
         (["--model", str(tmp_path), "--tank-energy", "5"], "--tank-energy is the scalar budget's"),
+        (["--record", ""], "--record is empty"),  # not read as no --record: a run with no record
+        (["--model", ""], "--model is empty"),  # not read as no --model: the scalar budget instead
     ]
     for extra, expected in cases:
         assert main(["franka", "--sim", "--skill", csv, *extra]) == 2, extra
