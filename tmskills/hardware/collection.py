@@ -74,7 +74,7 @@ def collection_block(config: CollectConfig, jobs: list[Job]) -> dict:
 
     from tmskills.data.collect import package_versions
 
-    versions = package_versions()
+    versions: dict[str, str | None] = {**package_versions()}
     for name in ("franky-control", "franky-sim"):
         try:
             versions[name] = version(name)

@@ -100,7 +100,7 @@ def stop_signals():
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    fired = []
+    fired: list[int] = []
 
     def handler(signum, frame):
         if not fired:  # once: a second signal must not cut the safe stop short
@@ -419,7 +419,7 @@ class FrankaSkillRun:
         k = int(self._c[tick.C_ROW])
         row = self._rows[k]
         halted_tick = self._c[tick.C_HALTED_TICK]
-        info = {key: float(row[tick.R_TANK + i]) for i, key in enumerate(schema.STEP_INFO.values())}
+        info: dict[str, object] = {key: float(row[tick.R_TANK + i]) for i, key in enumerate(schema.STEP_INFO.values())}
         info["valve"], info["contact"] = bool(info["valve"]), bool(info["contact"])
         info.update(
             time_s=k * CONTROL_PERIOD_S,

@@ -41,6 +41,7 @@ import threading
 import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -252,7 +253,9 @@ class SimulatedFranka:
         self._pad_friction = (box.friction if box is not None else 0.4) if pad_friction is None else pad_friction
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._sim = self._server = None
+        # franky-sim's MujocoSimulator and SimulationServer (the package carries no annotations)
+        self._sim: Any = None
+        self._server: Any = None
         self.hostname: str | None = None
         self.force: ContactForce | None = None
         self.error: BaseException | None = None
@@ -367,13 +370,15 @@ def _settle(simulated: SimulatedFranka, poll) -> None:
     started mid-settle switches franky-sim's controller at a step that depends on the
     client's timing (measured: runs then differed from there on)."""
     rs = simulated._server.robot_servers[0]
+    force = simulated.force
+    assert force is not None  # made by __enter__, before any motion
     gains = rs.robot.kv
     rs.robot.kv = np.array(SETTLE_KV)
     try:
         for _ in range(SETTLE_STEPS):
             poll()
             _step(simulated)
-            simulated.force._stamp(rs._FrankaServer__message_id)
+            force._stamp(rs._FrankaServer__message_id)
             rs.send_state()
     finally:
         rs.robot.kv = gains
@@ -383,6 +388,8 @@ def _lockstep(simulated: SimulatedFranka) -> None:
     """Step the physics once per command while a motion runs; send states always (module doc)."""
     server = simulated._server
     rs = server.robot_servers[0]
+    force = simulated.force
+    assert force is not None  # made by __enter__, before the thread starts
 
     def wait_for_udp() -> None:
         # Wait in select (the GIL released), not in a polling loop: the controller's
@@ -399,7 +406,7 @@ def _lockstep(simulated: SimulatedFranka) -> None:
 
     def send() -> int:
         state_id = rs._FrankaServer__message_id
-        simulated.force._stamp(state_id)
+        force._stamp(state_id)
         rs.send_state()
         return state_id
 
