@@ -221,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
                     f"server runs here): stop it or wait for it to end"
                 ) from None
             raise
+    raise AssertionError("not reached: the second attempt returns or raises")
 
 
 def _refuse_empty(args, *names: str) -> None:
@@ -290,7 +291,8 @@ def _pair(name: str, text: str, low: float, high: float, **bounds) -> tuple[floa
     parts = str(text).split(",")
     if len(parts) != 2:
         raise UserError(f"{name} takes two numbers separated by a comma (e.g. 0.52,0), got {text!r}")
-    return tuple(check_range(name, p.strip(), low, high, unit="m", **bounds) for p in parts)
+    first, second = (check_range(name, p.strip(), low, high, unit="m", **bounds) for p in parts)
+    return first, second
 
 
 def _split(args) -> str:

@@ -7,6 +7,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from tmskills.io import atomic_write_json
 from tmskills.limits import MARGIN_MAX, WIPE_DURATION_S, check_int, check_range
@@ -115,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         check_range("--noise", sigma, 0.0, 50.0, unit="N")
     for ms in latency:
         check_int("--latency", ms, 0, 1000)
-    watch = {}
+    watch: dict[str, Any] = {}  # ContactWatch's keywords (floats and the int ticks)
     if args.watch_force is not None:
         watch["force_fraction"] = check_range(
             "--watch-force", args.watch_force, 0.0, 0.8, low_open=True, high_open=True
