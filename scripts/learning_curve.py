@@ -1,16 +1,20 @@
 """The few-shot learning curve on a robot: MAPE_sum on its test runs after fine-tuning on K runs.
 
     python scripts/learning_curve.py --model runs/tcn --data records/fr3 --out runs/tcn/curve \
-        [--ks 0 5 10 20 all] [--draws 3] [--epochs 5] [--lr 1e-3] [--adapt decoder|all] [--seed 0]
+        [--ks 0 5 10 20 all] [--draws 3] [--epochs 5] [--lr 1e-3] [--adapt decoder|all] [--seed 0] \
+        [--layers scale coulomb speed]
 
-For each K, :func:`tmskills.learn.finetune.finetune` (what ``tmskills finetune`` runs) adapts
+For each K, :func:`tmskills.learn.finetune.finetune` (``tmskills finetune --adapt decoder``) adapts
 the model on K of the data's "train" skills (drawn with ``--seed``; ``--draws`` independent
 draws per K, the spread over them reported), and every "test" skill is scored
 (:func:`tmskills.learn.evaluate.per_skill`): MAPE_sum and the working-step MAPE, beside one
-scale fitted on the same K (``sum E_true / sum E_pred``: how much of the gap a bias is). K = 0
-is the model as it is; ``all`` every train skill. A K above the skills there are is left out
-with a note. Writes ``DIR/learning_curve.csv`` (one row per K and draw), ``learning_curve.png``
-and prints the table. The test skills are never fitted on.
+scale fitted on the same K (``sum E_true / sum E_pred``: how much of the gap a bias is) and
+each plant layer of ``--layers`` fitted on the same K (:func:`tmskills.learn.finetune.
+fit_plant_layer`, what ``tmskills finetune --adapt scale|coulomb|speed`` fits; ``scale`` is that
+fitted scale as a layer, with its working-step MAPE). K = 0 is the model as it is; ``all``
+every train skill. A K above the skills there are is left out with a note. Writes
+``DIR/learning_curve.csv`` (one row per K and draw), ``learning_curve.png`` and prints the
+table. The test skills are never fitted on.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from tmskills.data import load_dataset, manifest_of
 from tmskills.errors import UserError
 from tmskills.io import atomic_write
 from tmskills.learn.evaluate import _scaled, load_estimator, per_skill
-from tmskills.learn.finetune import FinetuneConfig, finetune, pick_skills
+from tmskills.learn.finetune import LAYER_FORMS, FinetuneConfig, finetune, fit_plant_layer, pick_skills
 
 
 def _ks(text: str):
@@ -64,9 +68,12 @@ def curve(
     cfg: FinetuneConfig,
     seed: int = 0,
     notes: list | None = None,
+    layers=(),
 ) -> pd.DataFrame:
     """One row per K and draw: K, draw, the skills, MAPE_sum and working-step MAPE (mean, std
-    over the test skills) of the fine-tuned model and of the pretrained one times a fitted scale."""
+    over the test skills) of the fine-tuned model, of the pretrained one times a fitted scale,
+    and of the pretrained one with each plant layer of ``layers`` fitted on the same skills
+    (``FORM_mape_sum``, ``FORM_mape_active``)."""
     n = train["skill_id"].nunique()
     wanted = sorted({n if k == "all" else k for k in ks})
     if notes is not None and any(k > n for k in wanted):
@@ -77,12 +84,18 @@ def curve(
         for draw in range(1 if k in (0, n) else draws):  # K = 0 and K = all have one draw
             if k == 0:
                 scored, scaled, used = pretrained, {"mape_sum": {"mean": np.nan, "std": np.nan}}, []
+                adapted = dict.fromkeys(layers, pretrained)
             else:
                 used = pick_skills(train, k, seed + draw, leave_rest=False, what="'train' skills")
                 fit = train[train["skill_id"].isin(used)]
                 tuned = finetune(estimator, fit, replace(cfg, seed=seed + draw))
                 scored = per_skill(tuned, test)
                 scaled = _scaled(estimator, fit, pretrained)[1]
+                adapted = {form: per_skill(fit_plant_layer(estimator, fit, form), test) for form in layers}
+            by_layer = {}
+            for form, part in adapted.items():
+                by_layer[f"{form}_mape_sum"] = part["mape_sum"].mean()
+                by_layer[f"{form}_mape_active"] = part["mape_active"].mean()
             rows.append(
                 {
                     "k": k,
@@ -93,24 +106,35 @@ def curve(
                     "mape_active": scored["mape_active"].mean(),
                     "scaled_mape_sum": scaled["mape_sum"]["mean"],
                     "expert_mape_sum": scored["expert_mape_sum"].mean(),
+                    **by_layer,
                     "skills": " ".join(used),
                 }
             )
     return pd.DataFrame(rows)
 
 
+def _layers_of(rows: pd.DataFrame) -> list[str]:
+    return [c[: -len("_mape_sum")] for c in rows.columns if c.endswith("_mape_sum") and c != "scaled_mape_sum"]
+
+
 def table(rows: pd.DataFrame) -> str:
-    """Markdown: per K the mean over draws (and their spread where there are several)."""
+    """Markdown: per K the mean over draws (and their spread where there are several); the
+    plant layers' MAPE_sum (working-step MAPE) beside the fine-tuned model's."""
+    layers = [f for f in _layers_of(rows) if f != "expert"]
     out = [
-        "| K | draws | MAPE_sum % | working-step MAPE % | pretrained × fitted scale, MAPE_sum % |",
-        "|---|---|---|---|---|",
+        "| K | draws | fine-tuned MAPE_sum % | working-step MAPE % | pretrained × fitted scale, MAPE_sum % |"
+        + "".join(f" layer {f}, MAPE_sum % (working-step) |" for f in layers),
+        "|---|---|---|---|---|" + "---|" * len(layers),
     ]
     for k, part in rows.groupby("k", sort=True):
         spread = f" (draws {part['mape_sum'].min():.2f}–{part['mape_sum'].max():.2f})" if len(part) > 1 else ""
         scale = part["scaled_mape_sum"].mean()
+        cells = "".join(
+            f" {part[f'{f}_mape_sum'].mean():.2f} ({part[f'{f}_mape_active'].mean():.2f}) |" for f in layers
+        )
         out.append(
             f"| {k} | {len(part)} | {part['mape_sum'].mean():.2f}{spread} | "
-            f"{part['mape_active'].mean():.2f} | {'–' if np.isnan(scale) else f'{scale:.2f}'} |"
+            f"{part['mape_active'].mean():.2f} | {'–' if np.isnan(scale) else f'{scale:.2f}'} |{cells}"
         )
     return "\n".join(out)
 
@@ -129,7 +153,13 @@ def plot(rows: pd.DataFrame, path, title: str = "") -> Path:
     ax.plot(mean.index, mean["mape_sum"], marker="o", label="fine-tuned")
     ax.fill_between(mean.index, mean["lo"], mean["hi"], alpha=0.2, lw=0)
     tuned = mean[mean.index > 0]
-    ax.plot(tuned.index, tuned["scaled"], marker="s", ls="--", lw=1, label="pretrained × fitted scale")
+    layers = [f for f in _layers_of(rows) if f != "expert"]
+    if "scale" not in layers:
+        ax.plot(tuned.index, tuned["scaled"], marker="s", ls="--", lw=1, label="pretrained × fitted scale")
+    for form, marker in zip(layers, "sD^v"):
+        curve_ = rows.groupby("k", sort=True)[f"{form}_mape_sum"].agg(["mean", "min", "max"])
+        label = "plant layer: one scale" if form == "scale" else f"plant layer: {form}"
+        ax.plot(curve_.index, curve_["mean"], marker=marker, ls="--", lw=1, label=label)
     ax.set(xlabel="K (train skills fitted on)", ylabel="MAPE_sum on the test skills (%)", ylim=(0, None))
     ax.legend(fontsize=8)
     if title:
@@ -151,6 +181,13 @@ def main(argv=None) -> int:
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--adapt", choices=("decoder", "all"), default="decoder")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--layers",
+        nargs="*",
+        choices=LAYER_FORMS,
+        default=list(LAYER_FORMS),
+        help="plant layers fitted on the same K (default: all; none: --layers with no value)",
+    )
     args = p.parse_args(argv)
     if args.draws < 1:
         raise UserError(f"--draws must be at least 1, got {args.draws}")
@@ -168,7 +205,7 @@ def main(argv=None) -> int:
         )
     _warn_old_record(args.data)
     notes: list[str] = []
-    rows = curve(estimator, train, test, args.ks, args.draws, cfg, args.seed, notes)
+    rows = curve(estimator, train, test, args.ks, args.draws, cfg, args.seed, notes, tuple(args.layers))
     for note in notes:
         print(f"learning_curve.py: note: {note}", file=sys.stderr)
     out = Path(args.out)

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch
@@ -165,6 +166,13 @@ def test_the_learning_curve_fits_k_train_runs_and_scores_every_test_run(base, tm
     by_k = rows.groupby("k")["mape_sum"].mean()
     assert by_k[8] < by_k[0], by_k
     assert (out / "learning_curve.png").stat().st_size > 0 and "| 8 | 1 |" in captured.out
+    # The plant layers on the same K: the scale layer is the fitted scale (the same MAPE_sum),
+    # and every layer at K = 0 is the model as it is.
+    fitted = rows[rows["k"] > 0]
+    assert np.allclose(fitted["scale_mape_sum"], fitted["scaled_mape_sum"], rtol=1e-6)
+    for form in ("scale", "coulomb", "speed"):
+        assert rows.loc[rows["k"] == 0, f"{form}_mape_sum"].iloc[0] == rows.loc[rows["k"] == 0, "mape_sum"].iloc[0]
+        assert rows[f"{form}_mape_active"].notna().all()
 
 
 def test_the_learning_curve_without_test_runs_is_one_line_exit_2(base, tmp_path, capsys):
