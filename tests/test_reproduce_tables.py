@@ -168,3 +168,73 @@ def test_the_seen_in_the_scan_table_reads_as_the_area_page_printed_it():
     assert reproduce_tables.area_seen_table([row]).splitlines()[2] == (
         "| hole, seen in the scan | 99.7 % | 95.5 % | 0 | 0 | 0 | 0 | 37.93 | 62.75 | 30.4 | 15.4 | 1.353 | 0 | 192 |"
     )
+
+
+def _agg(**values):
+    """A budget's summary as tmskills.morph.experiments.aggregate writes it (mean, _std, _max)."""
+    out = {"seeds": 3}
+    for key, value in values.items():
+        if isinstance(value, bool):
+            out[key], out[f"{key}_rate"] = value, float(value)
+        else:
+            out[key], out[f"{key}_std"], out[f"{key}_max"] = value, 0.0, value
+    return out
+
+
+def _safety():
+    loss = {
+        "high": _agg(fall_cm=13.34, fall_beyond_cm=13.07, peak_force_n=30.51, hit=True, halt_after_loss_ms=None),
+        "learned": _agg(fall_cm=0.33, fall_beyond_cm=0.07, peak_force_n=0.0, hit=False, halt_after_loss_ms=6.7),
+    }
+    falls = {"learned": {"fall_beyond_cm": 0.14, "fall_beyond_cm_max": 0.15, "halt_after_loss_ms": 6.7}}
+    return {
+        "tracking": {
+            "low": _agg(
+                force_rmse=4.73, contact_ratio=1.0, completed=0.17, energy_drawn_j=0.03, held_mj=3.3, halted=False
+            ),
+            "high": _agg(force_rmse=0.15, contact_ratio=1.0, completed=1.0, energy_drawn_j=1.99, held_mj=199120.0),
+        },
+        "contact_loss": loss,
+        "scenarios": {"dropoff_12cm": loss, "sinking": loss},
+        "ordinary": {
+            "high": {**_agg(force_rmse=0.21, completed=1.0, held_mj=198737.0), "completed_min": 1.0, "false_stops": 0},
+            "learned": {
+                **_agg(force_rmse=0.20, completed=1.0, held_mj=1.29),
+                "completed_min": 0.998,
+                "false_stops": 0,
+                "force_rmse_vs_high": 0.992,
+                "min_force_ratio_min": 0.74,
+            },
+        },
+        "watch": {
+            "noise": {
+                "0.5": {"ordinary": {"false_stops": 0, "min_force_ratio_min": 0.67}, "sinking": falls["learned"]}
+            },
+            "latency": {"10": {"sinking": {"learned": falls["learned"], "high_with_watch": falls["learned"]}}},
+        },
+        "paper": {"contact_loss": {"learned": {"fall_cm": 9.78, "peak_force_n": None, "hit": False}}},
+    }
+
+
+def test_the_safety_tables_carry_each_budgets_figures():
+    result = _safety()
+    tracking = reproduce_tables.safety_tracking_table(result).splitlines()
+    assert tracking[2] == "| low 0.03 J | 4.73 ± 0.00 | 1.00 | 0.17 | 0.03 | 3.3 | 0 |"
+    assert tracking[3] == "| high 200 J | 0.15 ± 0.00 | 1.00 | 1.00 | 1.99 | 199,120 | 0 |"
+    loss = reproduce_tables.safety_contact_loss_table(result).splitlines()
+    assert loss[2] == "| high 200 J | 13.34 ± 0.00 | 13.07 ± 0.00 | 30.51 ± 0.00 | yes | – | – |"
+    assert loss[3] == (
+        "| learned (watch) | **0.33 ± 0.00** | **0.07 ± 0.00** | **0** | **no** | 6.7 ± 0.0 | 9.78 cm, no hit |"
+    )
+    scenarios = reproduce_tables.safety_scenarios_table(result).split("\n\n")
+    assert scenarios[0].splitlines()[2] == "| edge, board 12 cm | 13.07 ± 0.00 [13.07] | **0.07 ± 0.00 [0.07]** |"
+    assert scenarios[1].splitlines()[3] == "| surface lowered 3 cm in 0.1 s | 30.5 / 1 | **0 / 0** |"
+    ordinary = reproduce_tables.safety_ordinary_table(result).splitlines()
+    assert ordinary[3] == (
+        "| **learned (watch)** | **0 / 3** | **1.00 (0.998)** | **0.20 ± 0.00 (0.992 × high)** | "
+        "**1.29** (154,060× less than the 200 J tank) |"
+    )
+    robustness = reproduce_tables.safety_robustness_table(result).splitlines()
+    assert robustness[2] == "| 0 | 0 | 0.74 | 0.07 [0.07] | 6.7 [7] |"
+    assert robustness[3] == "| 0.5 | 0 | 0.67 | 0.14 [0.15] | 6.7 [7] |"
+    assert robustness[-1] == "| 10 | 0.14 [0.15] | 0.14 [0.15] |"

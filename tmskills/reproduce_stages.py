@@ -339,6 +339,23 @@ STAGES: list[Stage] = [
         publish=_publish("results"),
     ),
     Stage(
+        "docs-safety",
+        "docs/safety.md's tables, from runs/tcn/safety/results.json",
+        outputs=tuple(
+            Output(f"docs/safety.md#{b}", "block")
+            for b in (
+                "safety-tracking",
+                "safety-contact-loss",
+                "safety-scenarios",
+                "safety-ordinary",
+                "safety-robustness",
+            )
+        ),
+        after=("collect", "train", "calibrate", "safety"),
+        sources=TABLES,
+        publish=_publish("safety"),
+    ),
+    Stage(
         "docs-area",
         "docs/area.md's scenario tables, from runs/area/area_scenarios.json",
         outputs=(Output("docs/area.md#area-scenarios", "block"), Output("docs/area.md#area-seen", "block")),

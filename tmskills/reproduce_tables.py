@@ -342,3 +342,204 @@ def publish_bench(root: Path) -> dict:
     result = json.loads(lines[-1])
     stamp = {"commit": docs_blocks.commit(root), "labels": docs_blocks.label_sources_hash(root)}
     return _write(root, "docs/benchmarks.md", {"bench-control-loop": bench_table(result)}, stamp)
+
+
+# --------------------------------------------------------------------------- safety.md
+
+SAFETY = "runs/tcn/safety/results.json"
+SCENARIO_LABELS = {
+    "dropoff_5cm": "edge, board 5 cm",
+    "dropoff_12cm": "edge, board 12 cm",
+    "dropoff_30cm": "edge, board 30 cm",
+    "dropoff_12cm_long": "edge, 12 cm, long line",
+    "dropoff_30cm_long": "edge, 30 cm, long line",
+    "hole": "hole (16 × 8 cm, 12 cm pocket)",
+    "sinking": "surface lowered 3 cm in 0.1 s",
+}
+BUDGET_ORDER = ("low", "high", "expert", "learned", "learned_no_detector")
+SCENARIO_BUDGETS = {
+    "low": "low",
+    "high": "high 200 J",
+    "expert": "expert",
+    "learned": "**learned (watch)**",
+    "learned_no_detector": "learned, no watch",
+}
+
+
+def _num(row, key, digits=2, std=True, brackets_max=False) -> str:
+    if not row or row.get(key) is None:
+        return NONE
+    text = f"{row[key]:.{digits}f}"
+    if std and row.get(f"{key}_std") is not None:
+        text += f" ± {row[f'{key}_std']:.{digits}f}"
+    if brackets_max and row.get(f"{key}_max") is not None:
+        text += f" [{row[f'{key}_max']:.{digits}f}]"
+    return text
+
+
+def _held(mj, digits=1) -> str:
+    return NONE if mj is None else (f"{mj:,.0f}" if mj >= 100 else f"{mj:.{digits}f}")
+
+
+def _budgets(table: dict) -> list[str]:
+    return [b for b in BUDGET_ORDER if b in table] + [b for b in table if b not in BUDGET_ORDER]
+
+
+def safety_tracking_table(result: dict) -> str:
+    tracking = result["tracking"]
+    labels = {
+        "low": "low 0.03 J",
+        "high": "high 200 J",
+        "learned": "learned (watch, margin auto)",
+        "learned_no_detector": "learned, no watch",
+    }
+    if "expert" in tracking and tracking["expert"].get("energy_drawn_j") is not None:
+        labels["expert"] = f"expert (≈ {tracking['expert']['energy_drawn_j']:.2f} J)"
+    lines = [
+        "| budget | force RMSE (N) | contact ratio | completed | energy drawn (J) | held in tank (mJ) | halted |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name in _budgets(tracking):
+        row = tracking[name]
+        halted = round((row.get("halted_rate") or 0.0) * row.get("seeds", 0))
+        lines.append(
+            f"| {labels.get(name, name)} | {_num(row, 'force_rmse')} | {_num(row, 'contact_ratio', std=False)} | "
+            f"{_num(row, 'completed', std=False)} | {_num(row, 'energy_drawn_j', std=False)} | "
+            f"{_held(row.get('held_mj'))} | {halted} |"
+        )
+    return "\n".join(lines)
+
+
+def _hit(row) -> str:
+    rate = row.get("hit_rate") or 0.0
+    return "no" if rate == 0 else "yes" if rate == 1 else f"{rate:.2f} of seeds"
+
+
+def safety_contact_loss_table(result: dict) -> str:
+    loss, paper = result["contact_loss"], result.get("paper", {}).get("contact_loss", {})
+    lines = [
+        "| budget | fall (cm) | beyond pressing (cm) | peak force on the board (N) | hit | halted after loss (ms) "
+        "| paper |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name in _budgets(loss):
+        row, p = loss[name], paper.get(name)
+        ref = NONE
+        if p is not None:
+            force = "" if p.get("peak_force_n") is None else f"{p['peak_force_n']:.2f} N, "
+            ref = f"{p['fall_cm']:.2f} cm, {force}{'hit' if p.get('hit') else 'no hit'}"
+        peak = "0" if not row.get("peak_force_n") else _num(row, "peak_force_n")
+        bold = name == "learned"
+        cells = [_num(row, "fall_cm"), _num(row, "fall_beyond_cm"), peak, _hit(row)]
+        lines.append(
+            f"| {SCENARIO_BUDGETS.get(name, name).strip('*')} | "
+            + " | ".join(_bold(c, bold) for c in cells)
+            + f" | {_num(row, 'halt_after_loss_ms', 1)} | {ref} |"
+        )
+    return "\n".join(lines)
+
+
+def safety_scenarios_table(result: dict) -> str:
+    scenarios = result["scenarios"]
+    budgets = _budgets(next(iter(scenarios.values())))
+    head = "| {} | " + " | ".join(SCENARIO_BUDGETS.get(b, b) for b in budgets) + " |"
+    rule = "|---" * (len(budgets) + 1) + "|"
+    fall = [head.format("scenario"), rule]
+    force = [head.format("peak force (N) / hit rate"), rule]
+    for name, rows in scenarios.items():
+        label = SCENARIO_LABELS.get(name, name)
+        cells = [_bold(_num(rows[b], "fall_beyond_cm", brackets_max=True), b == "learned") for b in budgets]
+        fall.append(f"| {label} | " + " | ".join(cells) + " |")
+        peaks = []
+        for b in budgets:
+            peak = rows[b].get("peak_force_n") or 0.0
+            text = f"{'0' if peak == 0 else f'{peak:.1f}'} / {rows[b].get('hit_rate') or 0:g}"
+            peaks.append(_bold(text, b == "learned"))
+        force.append(f"| {label.split(' (')[0]} | " + " | ".join(peaks) + " |")
+    return "\n".join(fall) + "\n\n" + "\n".join(force)
+
+
+def safety_ordinary_table(result: dict) -> str:
+    ordinary = result["ordinary"]
+    high = (ordinary.get("high") or {}).get("held_mj")
+    lines = [
+        "| budget | stopped by the watch | completed (min) | force RMSE (N) | held in tank, mean (mJ) |",
+        "|---|---|---|---|---|",
+    ]
+    for name in _budgets(ordinary):
+        row = ordinary[name]
+        watched = name == "learned"
+        stops = f"{row.get('false_stops', 0)} / {row.get('seeds')}" if watched else NONE
+        done = f"{_num(row, 'completed', std=False)} ({row.get('completed_min', float('nan')):.3f})"
+        rmse = _num(row, "force_rmse")
+        held = _held(row.get("held_mj"), 2)
+        if watched and row.get("force_rmse_vs_high") is not None:
+            rmse += f" ({row['force_rmse_vs_high']:.3f} × high)"
+        cells = [stops, done, rmse, held]
+        if watched:
+            cells = [_bold(c) for c in cells]
+            if high and row.get("held_mj"):
+                cells[3] += f" ({high / row['held_mj']:,.0f}× less than the 200 J tank)"
+        lines.append(f"| {SCENARIO_BUDGETS.get(name, name)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _fall_pair(rows: dict, names) -> str:
+    return " / ".join(
+        f"{rows[n]['fall_beyond_cm']:.2f} [{rows[n]['fall_beyond_cm_max']:.2f}]" if n in rows else NONE for n in names
+    )
+
+
+def _halt_pair(rows: dict, names) -> str:
+    out = []
+    for n in names:
+        r = rows.get(n) or {}
+        ms = r.get("halt_after_loss_ms")
+        out.append(NONE if ms is None else f"{ms:.1f} [{r.get('halt_after_loss_ms_max', ms):.0f}]")
+    return " / ".join(out)
+
+
+def safety_robustness_table(result: dict) -> str:
+    watch = result["watch"]
+    names = [n for n in ("dropoff_12cm_long", "sinking") if n in result.get("scenarios", {})]
+    lines = [
+        "| F/T noise (N, 1 kHz) | false stops, ordinary wipes | lowest filtered f_n / f_d | fall beyond pressing (cm) "
+        "| halted after loss (ms), mean [max] |",
+        "|---|---|---|---|---|",
+    ]
+    learned = (result.get("ordinary") or {}).get("learned", {})
+    base = {n: result["scenarios"][n]["learned"] for n in names}
+    low = learned.get("min_force_ratio_min")
+    lines.append(
+        f"| 0 | {learned.get('false_stops', NONE)} | {NONE if low is None else f'{low:.2f}'} | "
+        f"{_fall_pair(base, names)} | {_halt_pair(base, names)} |"
+    )
+    for sigma, row in watch.get("noise", {}).items():
+        o = row.get("ordinary", {})
+        low = o.get("min_force_ratio_min")
+        lines.append(
+            f"| {float(sigma):g} | {o.get('false_stops', NONE)} | {NONE if low is None else f'{low:.2f}'} | "
+            f"{_fall_pair(row, names)} | {_halt_pair(row, names)} |"
+        )
+    lines += ["", "| latency (ms) | learned schedule + watch | 200 J tank + watch |", "|---|---|---|"]
+    for ms, row in watch.get("latency", {}).items():
+        learned_rows = {n: r["learned"] for n, r in row.items()}
+        high_rows = {n: r["high_with_watch"] for n, r in row.items()}
+        lines.append(f"| {ms} | {_fall_pair(learned_rows, names)} | {_fall_pair(high_rows, names)} |")
+    return "\n".join(lines)
+
+
+def publish_safety(root: Path) -> dict:
+    """docs/safety.md's tables: tracking, contact loss, the scenarios, ordinary wipes, robustness."""
+    root = Path(root)
+    result = _read_json(root / SAFETY)
+    blocks = {"safety-tracking": safety_tracking_table(result)}
+    if result.get("contact_loss"):
+        blocks["safety-contact-loss"] = safety_contact_loss_table(result)
+    if result.get("scenarios"):
+        blocks["safety-scenarios"] = safety_scenarios_table(result)
+    if result.get("ordinary"):
+        blocks["safety-ordinary"] = safety_ordinary_table(result)
+    if result.get("watch") and result.get("scenarios"):
+        blocks["safety-robustness"] = safety_robustness_table(result)
+    return _write(root, "docs/safety.md", blocks, provenance(root))
