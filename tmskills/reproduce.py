@@ -331,8 +331,8 @@ def write_stamp(root: Path, stage: Stage, a: Assessment, status: str, wall_s: fl
 # --------------------------------------------------------------------------- running
 
 
-class Interrupted(Exception):
-    """SIGINT or SIGTERM while a stage ran."""
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C is: the running stage is stopped and reported."""
 
 
 def _raise_interrupted(signum, frame):
