@@ -130,6 +130,18 @@ ROW_FIELDS = (
     "high",
     "obs",
     "info",
+    # TankSchedule-v1's own halves around its simulator's step (kind 2): its action, its state
+    # between steps, its parameters, the episode's per-step rows, the observation's bounds and
+    # where its observation and info numbers go.
+    "task_action",
+    "task_state",
+    "task_params",
+    "task_rows",
+    "task_len",
+    "task_low",
+    "task_high",
+    "task_obs",
+    "task_info",
 )
 (
     F_ACTIVE,
@@ -190,9 +202,89 @@ ROW_FIELDS = (
     F_HIGH,
     F_OBS,
     F_INFO,
+    F_TASK_ACTION,
+    F_TASK_STATE,
+    F_TASK_PARAMS,
+    F_TASK_ROWS,
+    F_TASK_LEN,
+    F_TASK_LOW,
+    F_TASK_HIGH,
+    F_TASK_OBS,
+    F_TASK_INFO,
 ) = range(len(ROW_FIELDS))
 N_FIELDS = len(ROW_FIELDS)
-KIND_PERIODS, KIND_WIPING = 0, 1
+KIND_PERIODS, KIND_WIPING, KIND_TANK = 0, 1, 2
+
+# TankSchedule-v1's numbers for its compiled halves (tmskills.tasks.tank_schedule keeps its
+# episode's state in ``TankScheduleEnv._ts`` and its parameters in ``_tp`` in these layouts).
+# State between steps: the step count, touched yet, tracked and scored steps so far, the held
+# energy summed (J), the board hit yet, the scored steps of the episode.
+TS_STEP, TS_TOUCHED, TS_TRACKED, TS_SCORED, TS_HELD, TS_HIT, TS_N_SCORED = range(7)
+N_TS = 7
+# Parameters: the skill's f_d (N), the injection cap (J), the control period (s), the five
+# reward weights (REWARD_TERMS' order), the observation's energy scale (J), the tracking
+# tolerance, the completion fraction, the injection map's exponent, the action's bounds.
+(
+    TP_FORCE,
+    TP_CAP,
+    TP_PERIOD,
+    TP_W_TRACK,
+    TP_W_ENERGY,
+    TP_W_FALL,
+    TP_W_BOARD,
+    TP_W_FAULT,
+    TP_ENERGY_SCALE,
+    TP_TOLERANCE,
+    TP_COMPLETE,
+    TP_EXPONENT,
+    TP_LOW,
+    TP_HIGH,
+) = range(14)
+N_TP = 14
+# The episode's rows, one column per skill step: scored (0/1), in the contact phase (0/1), the
+# planned speed (m/s) and turn rate (rad/s).
+ER_SCORED, ER_CONTACT_PHASE, ER_SPEED, ER_TURN = range(4)
+N_ER = 4
+# A compiled task step's numbers (one float64 row per env): the five reward terms in
+# REWARD_TERMS' order, the reward, the end flags, this step's scored and tracked, the episode's
+# tracked steps, held-energy mean and board hit so far, success; ``deferred``: the task's half
+# was left to Python (a pad maybe inside the surface, measured in Python first).
+TASK_INFO_FIELDS = (
+    "reward_track",
+    "reward_energy",
+    "reward_fall",
+    "reward_board",
+    "reward_fault",
+    "reward",
+    "terminated",
+    "truncated",
+    "scored",
+    "tracked",
+    "tracked_steps",
+    "held_energy_mean",
+    "hit_board",
+    "is_success",
+    "deferred",
+)
+(
+    TI_TRACK,
+    TI_ENERGY,
+    TI_FALL,
+    TI_BOARD,
+    TI_FAULT,
+    TI_REWARD,
+    TI_TERMINATED,
+    TI_TRUNCATED,
+    TI_SCORED,
+    TI_TRACKED,
+    TI_TRACKED_STEPS,
+    TI_HELD_MEAN,
+    TI_HIT,
+    TI_SUCCESS,
+    TI_DEFERRED,
+) = range(len(TASK_INFO_FIELDS))
+N_TI = len(TASK_INFO_FIELDS)
+TASK_OBS_SIZE = 16
 
 # The numbers of a compiled Wiping-v0 step (one float64 row per env): its info, reward and ends.
 INFO_FIELDS = (
@@ -356,6 +448,17 @@ def _f64_at(typingctx, address):
         return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
 
     return types.CPointer(types.float64)(address), codegen
+
+
+@intrinsic
+def _f32_at(typingctx, address):
+    if not isinstance(address, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float32)))
+
+    return types.CPointer(types.float32)(address), codegen
 
 
 @intrinsic
@@ -532,6 +635,122 @@ def _wiping_end(
     info[I_TRUNCATED] = 1.0 if truncated and not unstable else 0.0
 
 
+@njit(cache=True, nogil=True)
+def _py_max(a, b):
+    """Python's ``max(a, b)`` of two floats: ``a`` unless ``b > a`` (NaN and signed zeros as Python)."""
+    return b if b > a else a
+
+
+@njit(cache=True, nogil=True)
+def _py_min(a, b):
+    return b if b < a else a
+
+
+@njit(cache=True, nogil=True)
+def _tank_begin(cfns, x, tp, a):
+    """``TankScheduleEnv._task_begin`` for an action that acts at once (no latency queue): the
+    action clipped to its Box (``check_action``'s ``np.minimum(np.maximum(...))``), the
+    injection ``max_inject_j * min(max(a, 0), 1) ** 3`` (C's pow, as Python's ``**``), and the
+    simulator's action, zeros but the injection."""
+    if not x >= tp[TP_LOW]:
+        x = tp[TP_LOW]
+    if not x <= tp[TP_HIGH]:
+        x = tp[TP_HIGH]
+    unit = _py_min(_py_max(x, 0.0), 1.0)
+    for j in range(a.shape[0]):
+        a[j] = 0.0
+    a[wiping.ACTION_INJECT] = tp[TP_CAP] * _call_d_dd(cfns[C_POW], unit, tp[TP_EXPONENT])
+
+
+@njit(cache=True, nogil=True)
+def _tank_end(sim_obs, sim_info, board_steps, ts, tp, er, low, high, obs, ti):
+    """``TankScheduleEnv._step_end`` and ``_obs`` after its simulator's compiled step, in the
+    same arithmetic and order: the episode's state, the reward terms and their sum, the end
+    flags and the observation (float32, clipped to its bounds). A pad that may be inside the
+    surface is left to Python (``deferred``): the fault is measured there first."""
+    code = sim_info[I_CODE]
+    if code == faults.MAYBE_INSIDE:
+        ti[TI_DEFERRED] = 1.0
+        return
+    ti[TI_DEFERRED] = 0.0
+    ts[TS_STEP] += 1.0
+    k = int(ts[TS_STEP])
+    n = er.shape[1]
+    contact = sim_info[I_CONTACT] > 0.0
+    fault = code != faults.NO_FAULT
+    touched = ts[TS_TOUCHED] > 0.0
+    falling = touched and not contact
+    touched = touched or contact
+    ts[TS_TOUCHED] = 1.0 if touched else 0.0
+    hit = board_steps > 0.0
+    if hit:
+        ts[TS_HIT] = 1.0
+    scored = er[ER_SCORED, k] > 0.0 if k < n else False
+    f_d, f_n = tp[TP_FORCE], sim_info[I_FORCE]
+    score = (1.0 if contact else 0.0) * _py_max(0.0, 1.0 - abs(f_n - f_d) / f_d)
+    tracked = scored and contact and abs(f_n - f_d) <= tp[TP_TOLERANCE] * f_d
+    if tracked:
+        ts[TS_TRACKED] += 1.0
+    if scored:
+        ts[TS_SCORED] += 1.0
+    tank_j, drawn = sim_info[I_TANK], sim_info[I_DRAWN]
+    ts[TS_HELD] += tank_j
+    n_scored = ts[TS_N_SCORED]
+    ti[TI_TRACK] = tp[TP_W_TRACK] * score / n_scored if scored else 0.0
+    ti[TI_ENERGY] = -tp[TP_W_ENERGY] * tank_j * tp[TP_PERIOD]
+    ti[TI_FALL] = -tp[TP_W_FALL] * _py_max(drawn, 0.0) if falling else 0.0
+    ti[TI_BOARD] = -tp[TP_W_BOARD] if hit else 0.0
+    ti[TI_FAULT] = -tp[TP_W_FAULT] if fault else 0.0
+    reward = 0.0
+    for j in range(TI_TRACK, TI_FAULT + 1):  # reward_total: the terms summed in their order
+        reward += ti[j]
+    ti[TI_REWARD] = reward
+    completed = sim_info[I_TRUNCATED] > 0.0 and not sim_info[I_TERMINATED] > 0.0 and not hit
+    terminated = sim_info[I_TERMINATED] > 0.0 or hit or completed
+    ti[TI_TERMINATED] = 1.0 if terminated else 0.0
+    ti[TI_TRUNCATED] = 0.0
+    ti[TI_SCORED] = 1.0 if scored else 0.0
+    ti[TI_TRACKED] = 1.0 if tracked else 0.0
+    ti[TI_TRACKED_STEPS] = ts[TS_TRACKED]
+    ti[TI_HELD_MEAN] = ts[TS_HELD] / max(k, 1)
+    ti[TI_HIT] = ts[TS_HIT]
+    ti[TI_SUCCESS] = 1.0 if completed and ts[TS_TRACKED] >= tp[TP_COMPLETE] * n_scored else 0.0
+    # The observation (TankScheduleEnv._obs), from the simulator's.
+    w, x, y, z = sim_obs[_O_DQUAT], sim_obs[_O_DQUAT + 1], sim_obs[_O_DQUAT + 2], sim_obs[_O_DQUAT + 3]
+    ax0, ax1, ax2 = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+    depth = (
+        (sim_obs[_O_POS] - sim_obs[_O_DPOS]) * ax0
+        + (sim_obs[_O_POS + 1] - sim_obs[_O_DPOS + 1]) * ax1
+        + (sim_obs[_O_POS + 2] - sim_obs[_O_DPOS + 2]) * ax2
+    )
+    descent = sim_obs[_O_TWIST] * ax0 + sim_obs[_O_TWIST + 1] * ax1 + sim_obs[_O_TWIST + 2] * ax2
+    cap, now = tp[TP_CAP], min(k, n - 1)
+    o = np.empty(TASK_OBS_SIZE)
+    o[0] = math.log1p(_py_max(tank_j, 0.0) / tp[TP_ENERGY_SCALE])
+    o[1] = drawn / cap
+    o[2] = sim_info[I_INJECTED] / cap
+    o[3] = f_n / 10.0
+    o[4] = f_d / 10.0
+    o[5] = _py_min(_py_max((f_n - f_d) / f_d, -3.0), 3.0)
+    o[6] = 1.0 if contact else 0.0
+    o[7] = sim_info[I_VALVE]
+    o[8] = 1.0 if touched else 0.0
+    o[9] = er[ER_CONTACT_PHASE, now]
+    o[10] = er[ER_SPEED, now] / 0.1
+    o[11] = er[ER_SPEED, min(k + 10, n - 1)] / 0.1
+    o[12] = er[ER_TURN, now]
+    o[13] = descent / 0.1
+    o[14] = depth / 0.01
+    o[15] = k / (n - 1)
+    for j in range(TASK_OBS_SIZE):  # NaN -> 0, float32, np.minimum(np.maximum(o, low), high)
+        v = np.float32(0.0 if o[j] != o[j] else o[j])
+        if not v >= low[j]:
+            v = low[j]
+        if not v <= high[j]:
+            v = high[j]
+        obs[j] = v
+
+
 # A global, not a closure variable: numba keys a cached function on its closure's contents,
 # and a dispatcher's (its uuid) differs in every process, so the cache would never be hit.
 _run_periods = periods.run_periods
@@ -564,7 +783,15 @@ def _compile(inlined_sources: str):
             out = carray(_f64_at(r[F_OUT]), (r[F_NOUT],))
             rows = carray(_f64_at(r[F_ROWS]), (p, periods.N_ROW))
             f_d = 0.0
-            if r[F_KIND] == KIND_WIPING:
+            kind = r[F_KIND]
+            if kind == KIND_TANK:
+                _tank_begin(
+                    cfns,
+                    carray(_f64_at(r[F_TASK_ACTION]), (1,))[0],
+                    carray(_f64_at(r[F_TASK_PARAMS]), (N_TP,)),
+                    carray(_f64_at(r[F_ACTION]), (wiping.ACTION_SIZE,)),
+                )
+            if kind != KIND_PERIODS:
                 a = carray(_f64_at(r[F_ACTION]), (wiping.ACTION_SIZE,))
                 ep = carray(_f64_at(r[F_EP]), (wiping.N_EP,))
                 n_ref = r[F_REF_LEN]
@@ -618,7 +845,7 @@ def _compile(inlined_sources: str):
                 0,
                 rows,
             )
-            if r[F_KIND] == KIND_WIPING:
+            if kind != KIND_PERIODS:
                 _wiping_end(
                     cfns,
                     f_d,
@@ -638,12 +865,52 @@ def _compile(inlined_sources: str):
                     carray(_f64_at(r[F_OBS]), (wiping.OBS_SIZE,)),
                     carray(_f64_at(r[F_INFO]), (N_INFO,)),
                 )
+            if kind == KIND_TANK:
+                _tank_end(
+                    carray(_f64_at(r[F_OBS]), (wiping.OBS_SIZE,)),
+                    carray(_f64_at(r[F_INFO]), (N_INFO,)),
+                    rows[0, ufic.O_BOARD_STEPS],
+                    carray(_f64_at(r[F_TASK_STATE]), (N_TS,)),
+                    carray(_f64_at(r[F_TASK_PARAMS]), (N_TP,)),
+                    carray(_f64_at(r[F_TASK_ROWS]), (N_ER, r[F_TASK_LEN])),
+                    carray(_f32_at(r[F_TASK_LOW]), (TASK_OBS_SIZE,)),
+                    carray(_f32_at(r[F_TASK_HIGH]), (TASK_OBS_SIZE,)),
+                    carray(_f32_at(r[F_TASK_OBS]), (TASK_OBS_SIZE,)),
+                    carray(_f64_at(r[F_TASK_INFO]), (N_TI,)),
+                )
         inlined_sources  # noqa: B018 -- referenced, so that it is part of the cache key
 
     return run_lane
 
 
 run_lane = _compile(ufic.source_digest(ufic, tank, mujoco_c, linalg, faults, periods, wiping))
+
+
+# TankSchedule-v1's info keys read from the simulator's compiled info row and the task's own
+# (tmskills.tasks.tank_schedule.TankScheduleEnv._info); the others stay the same through the
+# episode (``episode_info``), but ``fault``.
+_TASK_SIM_COLUMNS = {
+    "tank_energy": I_TANK,
+    "energy_drawn": I_DRAWN,
+    "energy_injected": I_INJECTED,
+    "energy_refused": I_REFUSED,
+    "power": I_POWER,
+    "valve": I_VALVE,
+    "contact": I_CONTACT,
+    "normal_force": I_FORCE,
+    "valve_closed_steps": I_CLOSED,
+    "time_s": I_TIME,
+}
+_TASK_TERMS = TASK_INFO_FIELDS[TI_TRACK : TI_FAULT + 1]
+_TASK_COLUMNS = {
+    **{key: TI_TRACK + k for k, key in enumerate(_TASK_TERMS)},
+    "scored": TI_SCORED,
+    "tracked": TI_TRACKED,
+    "tracked_steps": TI_TRACKED_STEPS,
+    "held_energy_mean": TI_HELD_MEAN,
+    "hit_board": TI_HIT,
+    "is_success": TI_SUCCESS,
+}
 
 
 # ------------------------------------------------------------------ each id's two halves
@@ -757,6 +1024,7 @@ class PoolCore:
         from tmskills.tasks.tank_schedule import TankScheduleEnv
 
         self.tasks = [type(env) is TankScheduleEnv for env in self.units]
+        self.task_fast = [task and self.task_fits(env) for task, env in zip(self.tasks, self.units)]
         self.sims = list(self.units)
         self.any_wiping = any(self.fast)
         self.faulted = False
@@ -764,6 +1032,14 @@ class PoolCore:
         self.obs = np.zeros((n, wiping.OBS_SIZE))
         self.info = np.zeros((n, N_INFO))
         self.faults: list = [None] * n  # the fault text of each compiled step (None: none)
+        # TankSchedule-v1's whole step compiled (kind 2): its action, observation and numbers,
+        # and the envs whose last step left their results there (:meth:`task_result_of`).
+        self.task_actions = np.zeros((n, 1))
+        self.task_obs = np.zeros((n, TASK_OBS_SIZE), dtype=np.float32)
+        self.task_info = np.zeros((n, N_TI))
+        self.task_compiled: list[int] = []
+        self._task_fields: list = [None] * n
+        self._task_keys: tuple | None = None
         # steps, wall time of the pooled steps, of their physics phase, and the physics' own
         # time summed over lanes (what one core would take): the serial share is measured.
         # ``serial_cpu_s``: CPU time of the calling thread in the vector steps less its own lane's
@@ -920,7 +1196,7 @@ class PoolCore:
         if self.any_wiping:
             self.actions[:] = actions
             rotating = self.actions[:, 3:6].any(axis=1).tolist()
-        tasks, sims, tasked = self.tasks, self.sims, []
+        tasks, sims, tasked, task_compiled = self.tasks, self.sims, [], []
         for i in which:
             env = units[i]
             if not finite[i]:
@@ -933,6 +1209,11 @@ class PoolCore:
             if tasks[i]:
                 sim = sims[i] = env.sim
                 if self.compiles(sim):
+                    if self.task_fast[i] and self._task_compiles(env) and self._begin_compiled(i, sim, False):
+                        self._task_row(i, env, actions[i])
+                        compiled.append(i)
+                        task_compiled.append(i)
+                        continue
                     self.actions[i] = env._task_begin(actions[i])
                     if self._begin_compiled(i, sim, False):
                         compiled.append(i)
@@ -957,9 +1238,18 @@ class PoolCore:
             self._end_compiled(compiled)
         for i in tasked:  # the tasks' own halves after their simulators' compiled steps
             results[i] = units[i]._step_end(self.result_of(i))
-        if tasked:
-            compiled = [i for i in compiled if i not in results]
+        task_info = self.task_info
+        for i in task_compiled:
+            if task_info[i, TI_DEFERRED]:  # the pad maybe inside: the task's half in Python
+                results[i] = units[i]._step_end(self.result_of(i))
+            elif task_info[i, TI_TERMINATED]:
+                units[i]._guard.ended()
+        self.task_compiled = task_compiled = [i for i in task_compiled if i not in results]
+        if tasked or task_compiled:
+            done_tasks = set(task_compiled)
+            compiled = [i for i in compiled if i not in results and i not in done_tasks]
         done = set(compiled)
+        done.update(task_compiled)
         for i in which:
             if i not in results and i not in done:
                 results[i] = self.halves[i][1](jobs[i], int(self.firsts[i]))
@@ -971,6 +1261,8 @@ class PoolCore:
                     if i in results:
                         obs, reward, terminated, _, info = results[i]
                         results[i] = (obs, reward, terminated, True, info)
+                    elif tasks[i]:
+                        task_info[i, TI_TRUNCATED] = 1.0
                     else:
                         self.info[i, I_TRUNCATED] = 1.0
         t = self.timing
@@ -979,6 +1271,128 @@ class PoolCore:
         t["physics_work_s"] += float(self._lane_s.sum())
         t["compiled_steps"] += n_compiled
         return results, compiled
+
+    @staticmethod
+    def _task_compiles(env) -> bool:
+        """Whether a ``TankScheduleEnv``'s own halves can run compiled this step: its episode
+        running, its action acting at once (no latency queue) and its episode's rows made."""
+        return env._guard.state == env._guard.RUNNING and not env._delay._queue and env.episode_rows is not None
+
+    @staticmethod
+    def task_fits(env) -> bool:
+        """Whether a ``TankScheduleEnv``'s observation is the compiled step's (16 float32s)."""
+        space = env.observation_space
+        return space.shape == (TASK_OBS_SIZE,) and space.low.dtype == np.float32 and space.low.flags.c_contiguous
+
+    def _task_row(self, i: int, env, action) -> None:
+        """Env i's row as a TankSchedule-v1 step (kind 2) on its simulator's compiled row."""
+        rows = env.episode_rows
+        fields = self._task_fields[i]
+        if fields is None or fields[0] is not rows:
+            values = (
+                _address(self.task_actions) + i * self.task_actions.strides[0],
+                _address(env._ts),
+                _address(env._tp),
+                _address(rows),
+                rows.shape[1],
+                _address(env.observation_space.low),
+                _address(env.observation_space.high),
+                _address(self.task_obs) + i * self.task_obs.strides[0],
+                _address(self.task_info) + i * self.task_info.strides[0],
+            )
+            fields = self._task_fields[i] = (rows, np.array(values, dtype=np.int64))
+        self.table[i, F_TASK_ACTION:] = fields[1]
+        self.table[i, F_KIND] = KIND_TANK
+        self.task_actions[i, 0] = action[0]
+
+    def task_info_of(self, i: int) -> dict:
+        """Env i's info of its last compiled TankSchedule-v1 step, as its ``step`` returns it."""
+        t = self.task_info[i].tolist()
+        terms = dict(zip(_TASK_TERMS, t[TI_TRACK : TI_FAULT + 1]))
+        return self.units[i]._info(self.info_of(i), terms, bool(t[TI_SCORED]), bool(t[TI_TRACKED]), bool(t[TI_SUCCESS]))
+
+    def task_result_of(self, i: int) -> tuple:
+        """Env i's compiled TankSchedule-v1 step as ``step`` returns it."""
+        t = self.task_info[i]
+        return (
+            self.task_obs[i].copy(),
+            float(t[TI_REWARD]),
+            bool(t[TI_TERMINATED]),
+            bool(t[TI_TRUNCATED]),
+            self.task_info_of(i),
+        )
+
+    def merge_task_infos(self, infos: dict, which: Sequence[int]) -> dict:
+        """Gymnasium's batched infos of the ``which`` envs' compiled TankSchedule-v1 steps: the
+        same arrays, dtypes and masks as ``VectorEnv._add_info`` env by env, built per vector
+        step by a few array operations on :attr:`info` and :attr:`task_info` (one block of
+        columns per source and type), and the episode's own values (each env's
+        ``episode_info``, the same through an episode) kept between steps until an env's
+        episode changes."""
+        n = len(self.envs)
+        if self._task_keys is None:
+            self._task_keys = self._task_plan(self.task_info_of(which[0]))
+        blocks, episode_keys, cache = self._task_keys
+        whole = len(which) == n
+        idx = slice(None) if whole else np.asarray(which, dtype=np.int64)
+        mask = np.ones(n, dtype=np.bool_) if whole else np.zeros(n, dtype=np.bool_)
+        mask[idx] = True
+        merged: dict = {}
+        for source, kind, keys, columns in blocks:
+            rows = (self.info if source == "sim" else self.task_info)[idx][:, columns]
+            block = np.zeros((len(keys), n), dtype=kind)
+            block[:, idx] = rows.T != 0.0 if kind is np.bool_ else rows.T
+            for key, array in zip(keys, block):
+                merged[key] = array
+        fault = np.full(n, None, dtype=object)
+        if self.faulted:
+            fault[idx] = self.fault_texts(which)
+        merged["fault"] = fault
+        units = self.units
+        stamp = (tuple(which), tuple(id(units[i].episode_info) for i in which))
+        if cache.get("stamp") != stamp:  # an episode changed: its values again, key by key
+            cache.clear()
+            cache["stamp"] = stamp
+            for key in episode_keys:
+                values = [units[i].episode_info[key] for i in which]
+                array = empty_info_array(values[0], n)
+                if array.dtype != object and is_numeric_info(values[0]):
+                    array[idx] = values
+                else:
+                    for i, value in zip(which, values):
+                        array[i] = value
+                cache[key] = array
+        for key in episode_keys:
+            merged[key] = cache[key].copy()
+        for key in self._task_order:
+            array = merged[key]
+            old = infos.get(key)
+            if old is not None:  # another source's values for other envs (not in practice)
+                old[idx] = array[idx]
+                infos[f"_{key}"][idx] = True
+                continue
+            infos[key], infos[f"_{key}"] = array, mask if whole else mask.copy()
+        return infos
+
+    def _task_plan(self, prototype: dict) -> tuple:
+        """How :meth:`merge_task_infos` builds each key of a TankSchedule-v1 info like
+        ``prototype``: blocks of (source, dtype, keys, columns), the episode's keys, a cache."""
+        groups: dict = {}
+        episode_keys = []
+        for key, value in prototype.items():
+            kind = {bool: np.bool_, int: np.int64, float: np.float64}.get(type(value))
+            if key in _TASK_SIM_COLUMNS and kind is not None:
+                groups.setdefault(("sim", kind), []).append((key, _TASK_SIM_COLUMNS[key]))
+            elif key in _TASK_COLUMNS and kind is not None:
+                groups.setdefault(("task", kind), []).append((key, _TASK_COLUMNS[key]))
+            elif key != "fault":
+                episode_keys.append(key)
+        blocks = [
+            (source, kind, [k for k, _ in pairs], np.array([c for _, c in pairs], dtype=np.int64))
+            for (source, kind), pairs in groups.items()
+        ]
+        self._task_order = tuple(prototype)
+        return blocks, tuple(episode_keys), {}
 
     def merge_infos(self, infos: dict, compiled: Sequence[int], mixed: bool) -> dict:
         """Gymnasium's batched infos of the ``compiled`` envs' steps, from :attr:`info`: an array
@@ -1152,15 +1566,32 @@ class PoolVectorEnv(ThreadVectorEnv):
             self._rewards[idx] = rows[:, I_REWARD]
             self._terminations[idx] = rows[:, I_TERMINATED] > 0
             self._truncations[idx] = rows[:, I_TRUNCATED] > 0
-        ended = [i for i in compiled if self._terminations[i] or self._truncations[i]]
-        if mode == AutoresetMode.SAME_STEP and ended:  # their infos are the resets'
+        tasks = core.task_compiled
+        if tasks:
+            idx = np.asarray(tasks, dtype=np.int64)
+            rows = core.task_info[idx]
+            observations[idx] = core.task_obs[idx]
+            self._rewards[idx] = rows[:, TI_REWARD]
+            self._terminations[idx] = rows[:, TI_TERMINATED] > 0
+            self._truncations[idx] = rows[:, TI_TRUNCATED] > 0
+        if mode == AutoresetMode.SAME_STEP:  # the ended envs' infos are the resets'
+            ended = [i for i in compiled if self._terminations[i] or self._truncations[i]]
             for i in ended:
                 results[i] = core.result_of(i)
-            compiled = [i for i in compiled if i not in results]
+            ended_tasks = [i for i in tasks if self._terminations[i] or self._truncations[i]]
+            for i in ended_tasks:
+                results[i] = core.task_result_of(i)
+            if ended:
+                compiled = [i for i in compiled if i not in results]
+            if ended_tasks:
+                tasks = [i for i in tasks if i not in results]
         infos: dict = {}
         if compiled:
             infos = core.merge_infos(infos, compiled, mixed=len(compiled) < n)
+        if tasks:
+            infos = core.merge_task_infos(infos, tasks)
         done, pairs = set(compiled), []
+        done.update(tasks)
         for i in range(n):
             if i in done:
                 continue
@@ -1317,6 +1748,8 @@ def _pool_vec_env_class() -> type:
                 results, compiled = self.core.step(self.actions, range(self.num_envs))
                 for i in compiled:
                     results[i] = self.core.result_of(i)
+                for i in self.core.task_compiled:
+                    results[i] = self.core.task_result_of(i)
                 for i in range(self.num_envs):
                     obs, reward, terminated, truncated, info = results[i]
                     if obs is None:  # an action with NaN or inf

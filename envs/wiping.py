@@ -119,24 +119,25 @@ _FAULTS = {
 
 
 class _EpisodeField:
-    """An attribute of :class:`WipingEnv` that lives in its episode array ``_ep``: one number
-    (read as ``kind``) or, with ``size``, a copy of ``size`` numbers from ``index`` on."""
+    """An attribute of :class:`WipingEnv` that lives in its episode array ``_ep`` (or the
+    float array named ``array``: a task's state, which compiled code reads and writes too): one
+    number (read as ``kind``) or, with ``size``, a copy of ``size`` numbers from ``index`` on."""
 
-    def __init__(self, index: int, kind: type = float, size: int = 0):
-        self.index, self.kind, self.size = index, kind, size
+    def __init__(self, index: int, kind: type = float, size: int = 0, array: str = "_ep"):
+        self.index, self.kind, self.size, self.array = index, kind, size, array
 
     def __get__(self, env, owner=None):
         if env is None:
             return self
         if self.size:
-            return env._ep[self.index : self.index + self.size].copy()
-        return self.kind(env._ep[self.index])
+            return getattr(env, self.array)[self.index : self.index + self.size].copy()
+        return self.kind(getattr(env, self.array)[self.index])
 
     def __set__(self, env, value) -> None:
         if self.size:
-            env._ep[self.index : self.index + self.size] = value
+            getattr(env, self.array)[self.index : self.index + self.size] = value
         else:
-            env._ep[self.index] = self.kind(value)
+            getattr(env, self.array)[self.index] = self.kind(value)
 
 
 def _check_reference(n: int, ref_pos, ref_quat, ref_twist, ref_force_n) -> None:

@@ -289,6 +289,76 @@ def test_the_sb3_adapter_equals_sb3s_dummy_vec_env():
     dummy.close()
 
 
+@pytest.mark.parametrize("latency", [None, (0, 2)])
+def test_the_tank_tasks_compiled_step_is_its_python_step(latency):
+    """TankSchedule-v1's whole step compiled on the lanes (its injection map, scoring, reward
+    terms, ends and observation beside its simulator's step): every number and every info key,
+    dtype and mask as single envs' Python steps batched by Gymnasium's _add_info, and all of it
+    per env through the SB3 adapter. An action still waiting in a latency queue (and the step
+    that follows a reset into one) runs the Python step instead, with the same bits."""
+    env_id = "tmskills/TankSchedule-v1"
+    kwargs = {**KWARGS[env_id], "max_episode_steps": 12}
+    if latency:
+        kwargs["latency_range_steps"] = latency
+    envs = _pool(env_id, n=4, threads=2, **kwargs)
+    singles = [gym.make(env_id, **kwargs) for _ in range(4)]
+    seeds = [2, 5, 7, 9]
+    envs.reset(seed=seeds)
+    for env, seed in zip(singles, seeds):
+        env.reset(seed=seed)
+    restart, compiled_steps, all_compiled = [False] * 4, 0, 0
+    for actions in _actions(envs.single_action_space, 30, 4, env_id):
+        obs, reward, terminated, truncated, infos = envs.step(actions)
+        compiled_steps += len(envs.core.task_compiled)
+        reference: dict = {}
+        for i, env in enumerate(singles):
+            if restart[i]:
+                o, info = env.reset()
+                r, te, tr = 0.0, False, False
+            else:
+                o, r, te, tr, info = env.step(actions[i])
+            np.testing.assert_array_equal(obs[i], o)
+            assert obs[i].tobytes() == o.tobytes() and (reward[i], terminated[i], truncated[i]) == (r, te, tr)
+            reference = gym.vector.VectorEnv._add_info(envs, reference, info, i)
+            restart[i] = te or tr
+        all_compiled += len(envs.core.task_compiled) == 4
+        assert infos.keys() == reference.keys()
+        for key, want in reference.items():
+            got = infos[key]
+            assert got.dtype == want.dtype and got.shape == want.shape, key
+            assert all(g == w for g, w in zip(got, want)), key
+    assert compiled_steps > (40 if latency else 80) and (all_compiled > 0) == (latency is None)
+    envs.close()
+
+
+def test_the_sb3_adapters_compiled_tank_steps_are_dummy_vec_envs():
+    """The SB3 adapter over compiled TankSchedule-v1 steps: each env's info dict is the one its
+    own step gives under SB3's DummyVecEnv, key by key and type by type."""
+    vec_env = pytest.importorskip("stable_baselines3.common.vec_env")
+    env_id = "tmskills/TankSchedule-v1"
+    fns = [lambda: gym.make(env_id, **KWARGS[env_id])] * 2
+    pooled, dummy = pool_vec_env(fns, threads=2), vec_env.DummyVecEnv(fns)
+    for venv in (pooled, dummy):
+        venv.seed(3)
+    pooled.reset(), dummy.reset()
+    compiled = 0
+    for actions in _actions(pooled.action_space, 12, 2, env_id):
+        a, b = pooled.step(actions), dummy.step(actions)
+        compiled += len(pooled.core.task_compiled)
+        for x, y in zip(a[:3], b[:3]):
+            assert x.tobytes() == y.tobytes()
+        for ia, ib in zip(a[3], b[3]):
+            assert ia.keys() == ib.keys()
+            for key, value in ib.items():
+                if isinstance(value, np.ndarray):
+                    np.testing.assert_array_equal(ia[key], value)
+                else:
+                    assert ia[key] == value and type(ia[key]) is type(value), key
+    assert compiled >= 18
+    pooled.close()
+    dummy.close()
+
+
 def test_a_fault_ends_only_its_envs_episode_and_the_autoreset_starts_the_next():
     """Env 1's arm given an impossible joint speed: its step ends on the fault, the others step
     on as their single twins do; the next step resets env 1. A NaN action ends env 2's episode

@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from tmskills.cell.surfaces import get_surface
 from tmskills.cell.tool import PAD_RADIUS_M
+from tmskills.envs import pool
 from tmskills.envs.checks import (
     RENDER_MODES,
     EpisodeGuard,
@@ -24,7 +25,7 @@ from tmskills.envs.checks import (
     reset_options,
     warn_if_cut,
 )
-from tmskills.envs.wiping import ACTION_INJECT, ACTION_SIZE, WipingEnv
+from tmskills.envs.wiping import ACTION_INJECT, ACTION_SIZE, WipingEnv, _EpisodeField
 from tmskills.envs.wiping import OBS_SLICES as SIM_OBS
 from tmskills.errors import UserError
 from tmskills.expert import expert_energy_j
@@ -77,6 +78,8 @@ OBS_SIZE = len(OBS_LAYOUT)
 OBS_LOW = np.array([0, -10, 0, 0, 0, -3, 0, 0, 0, 0, 0, 0, 0, -10, -10, 0], dtype=np.float32)
 OBS_HIGH = np.array([20, 10, 1, 10, 5, 3, 1, 1, 1, 1, 10, 10, 10, 10, 10, 1], dtype=np.float32)
 REWARD_TERMS = ("reward_track", "reward_energy", "reward_fall", "reward_board", "reward_fault")
+# The info keys whose values stay the same through an episode (and the drawn world's).
+EPISODE_INFO = ("desired_force", "scored_steps", "dropoff", "surface", "pattern", "skill_index")
 
 
 @dataclass(frozen=True)
@@ -303,6 +306,30 @@ class TankScheduleEnv(gym.Env):
         self._catalogue: dict[int, Episode] = {}
         self._guard = EpisodeGuard()
         self.episode: Episode | None = None
+        # The episode's state and the task's parameters in the layouts of tmskills.envs.pool
+        # (TS_*, TP_*), and the episode's rows (ER_*): the pool's compiled step reads and
+        # writes them as this class's Python does.
+        self._ts = np.zeros(pool.N_TS)
+        self._tp = np.zeros(pool.N_TP)
+        w = self.weights
+        for index, value in (
+            (pool.TP_CAP, self.max_inject_j),
+            (pool.TP_W_TRACK, w["track_weight"]),
+            (pool.TP_W_ENERGY, w["energy_weight"]),
+            (pool.TP_W_FALL, w["fall_weight"]),
+            (pool.TP_W_BOARD, w["board_penalty"]),
+            (pool.TP_W_FAULT, w["fault_penalty"]),
+            (pool.TP_ENERGY_SCALE, ENERGY_SCALE_J),
+            (pool.TP_TOLERANCE, TRACK_TOLERANCE),
+            (pool.TP_COMPLETE, COMPLETE_FRACTION),
+            (pool.TP_EXPONENT, INJECTION_EXPONENT),
+            (pool.TP_LOW, float(self.action_space.low[0])),
+            (pool.TP_HIGH, float(self.action_space.high[0])),
+        ):
+            self._tp[index] = value
+        self._episode_rows: dict[int, np.ndarray | None] = {}
+        self.episode_rows: np.ndarray | None = None
+        self.episode_info: dict = {}  # the info values that stay the same through the episode
         self.sim = self._sim(self.surfaces[0])
 
     # ----------------------------------------------------------------- catalogue
@@ -380,6 +407,26 @@ class TankScheduleEnv(gym.Env):
         scored[0] = False  # row 0 is the start, not a step
         return scored
 
+    _k = _EpisodeField(pool.TS_STEP, int, array="_ts")
+    _touched = _EpisodeField(pool.TS_TOUCHED, bool, array="_ts")
+    _tracked = _EpisodeField(pool.TS_TRACKED, int, array="_ts")
+    _scored_so_far = _EpisodeField(pool.TS_SCORED, int, array="_ts")
+    _held_sum = _EpisodeField(pool.TS_HELD, float, array="_ts")
+    _hit = _EpisodeField(pool.TS_HIT, bool, array="_ts")
+    _n_scored = _EpisodeField(pool.TS_N_SCORED, int, array="_ts")
+
+    def _rows_of(self, ep: Episode) -> np.ndarray | None:
+        """The episode's per-step rows for the pool's compiled step (``pool.ER_*``), or None
+        where its arrays differ in length (the pool then runs this class's Python)."""
+        if ep.index not in self._episode_rows:
+            time_s = ep.skill.time_s
+            columns = (ep.scored, time_s >= ep.skill.contact_start_s, ep.speed_m_s, ep.turn_rad_s)
+            same = len({len(c) for c in columns}) == 1 and len(time_s) >= 2
+            self._episode_rows[ep.index] = (
+                np.ascontiguousarray(np.stack([np.asarray(c, dtype=np.float64) for c in columns])) if same else None
+            )
+        return self._episode_rows[ep.index]
+
     @property
     def skill(self) -> Skill | None:
         """The skill the current episode executes (plan + hold)."""
@@ -412,8 +459,12 @@ class TankScheduleEnv(gym.Env):
         self._held_sum = 0.0
         self._touched = False
         self._hit = False
+        self._tp[pool.TP_FORCE], self._tp[pool.TP_PERIOD] = episode.skill.force_n, sim.control_period_s
+        self.episode_rows = self._rows_of(episode)
+        task_info = self._info(info, {t: 0.0 for t in REWARD_TERMS}, False, False, None)
+        self.episode_info = {key: task_info[key] for key in EPISODE_INFO + tuple(self.physics)}
         self._guard.started()
-        return self._obs(obs, info), self._info(info, {t: 0.0 for t in REWARD_TERMS}, False, False, None)
+        return self._obs(obs, info), task_info
 
     def step(self, action):
         return self._step_end(self.sim.step(self._task_begin(action)))
