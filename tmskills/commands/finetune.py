@@ -207,6 +207,7 @@ def _fit_layer(args, estimator, base, out, fit, used, k, n, val, manifest) -> in
         before, after = (float(per_skill(e, val)["mape_sum"].mean()) for e in (estimator, tuned))
         scored = f"; val MAPE_sum {before:.2f} -> {after:.2f} % on {val['skill_id'].nunique()} 'val' skills"
     layer = tuned.plant_layer
+    assert layer is not None  # fit_plant_layer stores the layer it fitted
     tuned.info["finetune"] = {
         "adapt": args.adapt,
         "skills": sorted(used),

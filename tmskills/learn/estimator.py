@@ -10,6 +10,8 @@ and the skill's energy budget is ``E(t_end)``.
 
 from __future__ import annotations
 
+from typing import Any, cast
+
 import numpy as np
 import pandas as pd
 import torch
@@ -75,7 +77,7 @@ class EnergyEstimator:
         """Rebuild from ``model.pt``; :class:`UserError` for a damaged or incompatible checkpoint."""
         ckpt = load_checkpoint(path)
         try:
-            arch = dict(ckpt["model_config"], dilations=tuple(ckpt["model_config"]["dilations"]))
+            arch: dict[str, Any] = dict(ckpt["model_config"], dilations=tuple(ckpt["model_config"]["dilations"]))
             model = PowerNet(ModelConfig(**arch))
             model.load_state_dict(ckpt["state_dict"])
             scaler = Scaler(**ckpt["scaler"])
@@ -116,15 +118,16 @@ class EnergyEstimator:
     def predict_power(self, skills: Skill | list[Skill], batch_size: int = 32):
         """Power (W) per control step: an (N,) array, or a list of them for a list of skills."""
         single = isinstance(skills, Skill)
-        arrays = [skill_arrays(s, self.static_inputs) for s in ([skills] if single else skills)]
+        batch = [skills] if isinstance(skills, Skill) else skills
+        arrays = [skill_arrays(s, self.static_inputs) for s in batch]
         power = self._predict(arrays, batch_size)
         return power[0] if single else power
 
     def predict_energy(self, skills: Skill | list[Skill], batch_size: int = 32):
         """(E(t) in J with E(0) = 0, total J) for a skill; (list of E(t), (K,) totals) for a list."""
         single = isinstance(skills, Skill)
-        skills = [skills] if single else skills
-        energy = [energy_from_power(p, s.time_s) for p, s in zip(self.predict_power(skills, batch_size), skills)]
+        batch = [skills] if isinstance(skills, Skill) else skills
+        energy = [energy_from_power(p, s.time_s) for p, s in zip(self.predict_power(batch, batch_size), batch)]
         totals = np.array([e[-1] for e in energy])
         return (energy[0], float(totals[0])) if single else (energy, totals)
 
@@ -157,13 +160,15 @@ class EnergyEstimator:
                 power = self.scaler.decode(z.double()).cpu().numpy()
                 for row, i in enumerate(idx):
                     out[i] = power[row, : len(arrays[i])]
+        done = cast("list[np.ndarray]", out)  # every skill's row was written above
         if self.plant_layer is not None:
-            out = [self._adapted(a, p) for a, p in zip(arrays, out)]
-        return out
+            done = [self._adapted(a, p) for a, p in zip(arrays, done)]
+        return done
 
     def _adapted(self, a: SkillArrays, power: np.ndarray) -> np.ndarray:
         """The plant layer on one skill's network power (the plan's poses where it needs them)."""
         layer = self.plant_layer
+        assert layer is not None  # _predict adapts only with a layer
         if layer.needs_plan and a.position_m is None:
             raise UserError(f"skill {a.skill_id!r}: the plant layer needs the planned poses, and none were given")
         return layer.apply(power, a.position_m, a.quat, a.twist, a.time_s)

@@ -21,6 +21,7 @@ import os
 import time
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -39,6 +40,9 @@ from tmskills.learn.scaling import MIN_SHIFTED_W, POWER_SHIFT_W, Scaler
 from tmskills.learn.windows import WindowSet, pad_sequences
 from tmskills.limits import CONTROL_PERIOD_S, EPISODE_S, MAX_EPOCHS, check_int, check_range
 from tmskills.settings import check_fields, check_table, in_file, read_toml
+
+if TYPE_CHECKING:
+    from tmskills.learn.finetune import FinetuneConfig
 
 LOSSES = ("mape", "mse")
 DEVICES = ("auto", "cpu", "cuda")
@@ -236,8 +240,9 @@ def train_epoch(model, optimizer, batches, loss: str, scaler: Scaler, device, sc
 
 
 @torch.no_grad()
-def _validate(model, items, cfg: TrainConfig, scaler: Scaler, device) -> tuple[float, float]:
-    """Mean loss and mean absolute error (W) over every step of the whole skills."""
+def _validate(model, items, cfg: TrainConfig | FinetuneConfig, scaler: Scaler, device) -> tuple[float, float]:
+    """Mean loss and mean absolute error (W) over every step of the whole skills (``cfg``: its
+    ``loss`` and ``batch_size``)."""
     model.eval()
     loss_sum = err_sum = count = 0.0
     for start in range(0, len(items), cfg.batch_size):
