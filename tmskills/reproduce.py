@@ -145,8 +145,10 @@ class Digests:
         path = self.root / output.path.split("#")[0]
         if output.kind == "dataset" and (path / "manifest.json").is_file():
             return "is not a complete dataset (its collection has not finished)"
-        if output.kind == "calibration" and path.exists():
-            return "holds no calibration"
+        if output.kind == "calibration" and (path / "model.pt").is_file():
+            return "holds no calibration (tmskills calibrate has not run on it)"
+        if output.kind in ("model", "calibration") and path.is_dir():
+            return "has no model.pt (its training has not finished)"
         if output.kind == "block" and path.is_file():
             return "has no generated block of known provenance by that name"
         return "does not exist"

@@ -26,6 +26,7 @@ from pathlib import Path
 
 from tmskills.docs_blocks import LABEL_SOURCES
 from tmskills.reproduce import Output, Stage
+from tmskills.reproduce_tables import PICTURES
 
 T, PY = "{tmskills}", "{python}"
 DATA = "data/default"
@@ -325,6 +326,31 @@ STAGES: list[Stage] = [
         ),
         after=("collect", "train", "train-tcn_paper"),
         sources=("scripts/plot_loss.py", "scripts/error_breakdown.py", "tmskills/learn/breakdown.py"),
+    ),
+    Stage(
+        "plans",
+        "one example plan per pattern on the curved scan (the README's pictures)",
+        commands=((PY, "scripts/plot_patterns.py", "--out", "docs/img"),),
+        outputs=tuple(Output(f"docs/img/plan_{p}.png") for p in ("line", "zigzag", "spiral", "random")),
+        sources=("tmskills/skills", "tmskills/cell", "scripts/plot_patterns.py"),
+    ),
+    Stage(
+        "heatmap",
+        "the energy heat map over the curved panel (docs/results.md)",
+        commands=(
+            (T, "heatmap", "--model", "runs/tcn", "--surface", "curved", "--out", "runs/heatmap/heatmap_curved.png"),
+        ),
+        outputs=(Output("runs/heatmap/heatmap_curved.png"),),
+        after=("train",),
+        sources=(*LABEL_SOURCES, "tmskills/learn/heatmap.py", "tmskills/commands/heatmap.py"),
+    ),
+    Stage(
+        "docs-pictures",
+        "the docs' copies of the pictures evaluate, safety and the area scenarios drew",
+        outputs=tuple(Output(dst) for dst in PICTURES),
+        after=("evaluate", "safety", "area", "heatmap"),
+        sources=TABLES,
+        publish=_publish("pictures"),
     ),
     Stage(
         "docs-results",

@@ -543,3 +543,35 @@ def publish_safety(root: Path) -> dict:
     if result.get("watch") and result.get("scenarios"):
         blocks["safety-robustness"] = safety_robustness_table(result)
     return _write(root, "docs/safety.md", blocks, provenance(root))
+
+
+# --------------------------------------------------------------------------- pictures
+
+PICTURES = {  # docs/img/NAME: the run's picture it is a copy of
+    "docs/img/power_curved.png": "runs/tcn/eval/power_curved.png",
+    "docs/img/power_planar.png": "runs/tcn/eval/power_planar.png",
+    "docs/img/contact_loss_fall.png": "runs/tcn/safety/contact_loss_fall.png",
+    "docs/img/fall_dropoff_30cm_long.png": "runs/tcn/safety/fall_dropoff_30cm_long.png",
+    "docs/img/fall_hole.png": "runs/tcn/safety/fall_hole.png",
+    "docs/img/coverage.png": "runs/tcn/safety/coverage.png",
+    "docs/img/area_planar_hole.png": "runs/area/planar_hole.png",
+    "docs/img/area_curved_pocket.png": "runs/area/curved_pocket.png",
+    "docs/img/area_planar_hole_seen.png": "runs/area/planar_hole_seen.png",
+    "docs/img/area_curved_pocket_seen.png": "runs/area/curved_pocket_seen.png",
+    "docs/img/heatmap_curved.png": "runs/heatmap/heatmap_curved.png",
+}
+
+
+def publish_pictures(root: Path) -> dict:
+    """Copy the pictures the docs show from the runs that drew them (evaluate, safety, area)."""
+    import shutil
+
+    from tmskills.io import atomic_write
+
+    root = Path(root)
+    absent = [src for src in PICTURES.values() if not (root / src).is_file()]
+    if absent:
+        raise UserError(f"{', '.join(absent)} not drawn (the stage that draws it did not run with its pictures)")
+    for dst, src in PICTURES.items():
+        atomic_write(root / dst, lambda tmp, src=src: shutil.copyfile(root / src, tmp))
+    return {}
