@@ -65,6 +65,8 @@ def test_the_plans_joint_speeds_move_the_pad_along_the_plan():
             data.qpos[:7] = q
             mujoco.mj_kinematics(cell.model, data)
             assert np.linalg.norm(data.site_xpos[cell.tcp_site] - pos[k]) < 1e-4, k
+    with pytest.raises(UserError, match="out of the Panda's reach"):
+        plan_joint_velocity(pos + [2.0, 0.0, 0.0], quat, t)
     still = plan_joint_velocity(np.repeat(pos[:1], 20, 0), np.repeat(quat[:1], 20, 0), t[:20])
     assert np.abs(still).max() < 1e-4
 

@@ -38,6 +38,7 @@ FORMS = {
     "speed": ("p_tcn", "speed"),
 }
 IK_ITERATIONS = 10  # per step, from the previous step's joints: converged to < 1e-4 m on the records
+IK_REACH_M = 5e-3  # a pose the IK misses by more is out of the arm's reach: no joint speeds for it
 
 
 @dataclass(frozen=True)
@@ -153,6 +154,12 @@ def plan_joint_velocity(position_m, quat, time_s) -> np.ndarray:
             err,
         )
         qs[k] = q
+        if k and float(np.linalg.norm(err)) > IK_REACH_M:
+            raise UserError(
+                f"planned pose {k} ({', '.join(f'{x:.3f}' for x in position_m[k])} m) is out of the "
+                f"Panda's reach (IK misses it by {np.linalg.norm(err):.3g} m): the joint-speed terms need "
+                f"plans in the robot's base frame; use --adapt scale"
+            )
     dt = np.diff(np.asarray(time_s, float))
     out = np.zeros((n, 7))
     out[1:] = np.diff(qs, axis=0) / np.where(dt > 0, dt, np.inf)[:, None]
