@@ -296,7 +296,7 @@ def test_the_real_stage_table_is_in_dependency_order_and_lists_every_stage():
 
     seen = set()
     for stage in STAGES:
-        assert set(stage.after) <= seen, f"{stage.name} comes before {set(stage.after) - seen}"
+        assert set(stage.after + stage.optional) <= seen, f"{stage.name} comes before {set(stage.after) - seen}"
         seen.add(stage.name)
     names = [s.name for s in STAGES]
     for must in ("collect", "train", "train-tcn_mu", "train-tcn_f64", "evaluate", "calibrate", "safety", "area", "rl"):
@@ -322,3 +322,21 @@ def test_a_model_is_adopted_when_its_checkpoint_records_the_dataset_and_the_comm
     assert adopt_model(other)(tmp_path) is None
     save_dataset(make_frame(5, 120).assign(friction=0.4), tmp_path / "data" / "default")  # another dataset
     assert adopt_model(command)(tmp_path) is None
+
+
+def test_a_stage_goes_without_an_optional_input_that_is_missing_and_reruns_once_it_exists(tree):
+    def build(available):
+        return (_writer("out/d.txt", "with c" if "third" in available else "alone", "n_fourth"),)
+
+    fourth = Stage(
+        "fourth", "uses c.txt when there is one", outputs=(Output("out/d.txt"),), optional=("third",), build=build
+    )
+    stages = [*_stages(), fourth]
+    status, r, _ = _run(stages, tree, skip=["third"])
+    assert r["third"].outcome == "missing" and r["fourth"].outcome == "regenerated"
+    assert "without third (missing)" in r["fourth"].reason and (tree / "out/d.txt").read_text() == "alone"
+    status, r, _ = _run(stages, tree)
+    assert r["third"].outcome == "regenerated" and r["fourth"].outcome == "regenerated"
+    assert (tree / "out/d.txt").read_text() == "with c"
+    status, r, _ = _run(stages, tree)
+    assert r["fourth"].outcome == "reused"

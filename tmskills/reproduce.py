@@ -81,7 +81,9 @@ class Stage:
     returns ``{block: [figures that moved]}``; ``label_sources``: the stage makes the power labels
     (its stamp records the hash of :data:`tmskills.docs_blocks.LABEL_SOURCES`); ``stdout``: a
     file (relative to the root) that receives the commands' standard output instead of the log,
-    written only when they all succeed.
+    written only when they all succeed; ``optional``: upstream stages whose outputs it uses where
+    they exist and their stage is not missing in the run (``build`` makes the commands from the
+    set of those available; which were used is an input, so a later run with more reruns it).
     """
 
     name: str
@@ -95,6 +97,12 @@ class Stage:
     publish: Callable[[Path], dict] | None = None
     label_sources: bool = False
     stdout: str | None = None
+    optional: tuple[str, ...] = ()
+    build: Callable[[set], tuple] | None = None
+
+    def commands_for(self, available: set) -> tuple[tuple[str, ...], ...]:
+        """The commands, given which ``optional`` upstream stages are available in this run."""
+        return self.commands if self.build is None else self.build(set(available))
 
 
 @dataclass
@@ -107,6 +115,8 @@ class Assessment:
     inputs: dict | None = None
     outputs: dict | None = None
     files: dict | None = None
+    commands: tuple = ()
+    unused: tuple = ()  # optional upstream stages not available
 
 
 @dataclass
@@ -239,11 +249,16 @@ def source_files(stage: Stage, root: Path) -> dict[str, str]:
     }
 
 
-def fingerprints(stage: Stage, stages: dict[str, Stage], root: Path, digests: Digests):
-    """The stage's input fingerprints and its source files' digests; raises LookupError naming an
-    upstream output that does not exist."""
+def fingerprints(stage: Stage, stages: dict[str, Stage], root: Path, digests: Digests, absent=frozenset()):
+    """The stage's input fingerprints, its source files' digests, its commands and the optional
+    upstream stages it goes without (those in ``absent`` or without outputs); raises LookupError
+    naming a required upstream output that does not exist."""
     root = Path(root)
-    inputs = {"commands": docs_blocks.digest(json.dumps([list(c) for c in stage.commands]))}
+    unused = tuple(
+        up for up in stage.optional if up in absent or any(digests.of(o) is None for o in stages[up].outputs)
+    )
+    commands = stage.commands_for(set(stage.optional) - set(unused))
+    inputs = {"commands": docs_blocks.digest(json.dumps([list(c) for c in commands]))}
     for config in stage.configs:
         path = root / config
         inputs[f"config {config}"] = docs_blocks.digest(path.read_bytes()) if path.is_file() else "absent"
@@ -253,9 +268,12 @@ def fingerprints(stage: Stage, stages: dict[str, Stage], root: Path, digests: Di
             if value is None:
                 raise LookupError(f"needs {up}: {out.path} {digests.absent(out)}")
             inputs[f"{up}: {out.path}"] = value
+    for up in stage.optional:
+        for out in stages[up].outputs:
+            inputs[f"{up}: {out.path}"] = "not used" if up in unused else digests.of(out)
     files = source_files(stage, root)
     inputs["sources"] = docs_blocks.digest(json.dumps(files, sort_keys=True))
-    return inputs, files
+    return inputs, files, commands, unused
 
 
 def _changes(stamp: dict, inputs: dict, files: dict) -> list[str]:
@@ -284,32 +302,35 @@ def _changes(stamp: dict, inputs: dict, files: dict) -> list[str]:
     return reasons
 
 
-def assess(stage: Stage, stages: dict[str, Stage], root: Path, digests: Digests) -> Assessment:
-    """The stage's state: fresh, stale, missing, adoptable or blocked, with the reasons."""
+def assess(stage: Stage, stages: dict[str, Stage], root: Path, digests: Digests, absent=frozenset()) -> Assessment:
+    """The stage's state: fresh, stale, missing, adoptable or blocked, with the reasons (``absent``:
+    the stages missing in this run, which an optional input goes without)."""
     try:
-        inputs, files = fingerprints(stage, stages, root, digests)
+        inputs, files, commands, unused = fingerprints(stage, stages, root, digests, absent)
     except LookupError as exc:
         return Assessment("blocked", [str(exc)])
     outputs = {o.path: digests.of(o) for o in stage.outputs}
-    absent = [o for o in stage.outputs if outputs[o.path] is None]
-    if absent:
-        return Assessment("missing", [f"{o.path} {digests.absent(o)}" for o in absent], inputs, outputs, files)
+    gone = [o for o in stage.outputs if outputs[o.path] is None]
+    extra = dict(commands=commands, unused=unused)
+    if gone:
+        return Assessment("missing", [f"{o.path} {digests.absent(o)}" for o in gone], inputs, outputs, files, **extra)
     stamp = read_stamp(root, stage.name)
     if stamp is None:
         why = stage.adopt(Path(root)) if stage.adopt is not None else None
         if why:
-            return Assessment("adoptable", [why], inputs, outputs, files)
+            return Assessment("adoptable", [why], inputs, outputs, files, **extra)
         return Assessment(
             "stale",
             [f"no stamp (made outside `tmskills reproduce`; `--adopt {stage.name}` keeps it)"],
             inputs,
             outputs,
             files,
+            **extra,
         )
     reasons = _changes(stamp, inputs, files)
     recorded = stamp.get("outputs", {})
     reasons += [f"{p} changed since its stamp" for p, d in outputs.items() if recorded.get(p) != d]
-    return Assessment("stale" if reasons else "fresh", reasons, inputs, outputs, files)
+    return Assessment("stale" if reasons else "fresh", reasons, inputs, outputs, files, **extra)
 
 
 def write_stamp(root: Path, stage: Stage, a: Assessment, status: str, wall_s: float, note: str = "") -> None:
@@ -341,8 +362,10 @@ def _raise_interrupted(signum, frame):
     raise Interrupted(signal.Signals(signum).name)
 
 
-def run_commands(stage: Stage, root: Path, env: dict) -> int:
-    """Run the stage's commands, output to its log; the first non-zero status, or 0."""
+def run_commands(stage: Stage, root: Path, env: dict, commands=None) -> int:
+    """Run the stage's commands (``commands``: as built for this run), output to its log; the
+    first non-zero status, or 0."""
+    commands = stage.commands if commands is None else commands
     log = log_path(root, stage.name)
     log.parent.mkdir(parents=True, exist_ok=True)
     target = None if stage.stdout is None else Path(root) / stage.stdout
@@ -353,7 +376,7 @@ def run_commands(stage: Stage, root: Path, env: dict) -> int:
         out = fh if partial is None else open(partial, "w")  # noqa: SIM115 (closed in the finally)
         done = False
         try:
-            for command in stage.commands:
+            for command in commands:
                 fh.write(f"$ {shown(command)}" + (f" > {stage.stdout}" if partial is not None else "") + "\n")
                 fh.flush()
                 proc = subprocess.Popen(
@@ -466,6 +489,10 @@ def _run(stages, table, root, digests, chosen, skipped, adopt, note, env):
     results: list[Result] = []
     outcome: dict[str, str] = {}
     total = len(stages)
+
+    def absent():
+        return frozenset(n for n, o in outcome.items() if o in (MISSING, FAILED, INTERRUPTED))
+
     for i, stage in enumerate(stages, 1):
         head = f"[{i}/{total}] {stage.name}"
         up = _missing_upstream(stage, outcome)
@@ -474,7 +501,7 @@ def _run(stages, table, root, digests, chosen, skipped, adopt, note, env):
         elif up is not None:
             results.append(Result(stage.name, MISSING, f"not run: it needs {up}, which is {outcome[up]} in this run"))
         else:
-            a = assess(stage, table, root, digests)
+            a = assess(stage, table, root, digests, absent())
             made = (read_stamp(root, stage.name) or {}).get("wall_s")
             if a.state == "fresh":
                 results.append(Result(stage.name, REUSED, "inputs unchanged", made_s=made))
@@ -487,9 +514,9 @@ def _run(stages, table, root, digests, chosen, skipped, adopt, note, env):
                 write_stamp(root, stage, a, ADOPTED, 0.0, why)
                 results.append(Result(stage.name, ADOPTED, why))
             else:
-                why = "; ".join(a.reasons)
+                why = "; ".join(a.reasons) + (f"; without {', '.join(a.unused)} (missing)" if a.unused else "")
                 note(f"{head}: running ({why}); log {log_path(root, stage.name).relative_to(root)}")
-                results.append(_run_stage(stage, table, root, digests, env, why, note, head))
+                results.append(_run_stage(stage, table, root, digests, env, why, note, head, a, absent()))
         outcome[stage.name] = results[-1].outcome
         if results[-1].outcome != REGENERATED:
             note(f"{head}: {results[-1].outcome}" + (f" ({results[-1].reason})" if results[-1].reason else ""))
@@ -500,13 +527,13 @@ def _run(stages, table, root, digests, chosen, skipped, adopt, note, env):
     return 0, results
 
 
-def _run_stage(stage, table, root, digests, env, why, note, head) -> Result:
+def _run_stage(stage, table, root, digests, env, why, note, head, before: Assessment, absent) -> Result:
     log = log_path(root, stage.name)
     rel_log = log.relative_to(root).as_posix()
     stamp_path(root, stage.name).unlink(missing_ok=True)  # an interrupted stage is never taken for done
     start = time.perf_counter()
     try:
-        status = run_commands(stage, root, env)
+        status = run_commands(stage, root, env, before.commands)
     except (KeyboardInterrupt, Interrupted):
         wall = time.perf_counter() - start
         return Result(
@@ -516,7 +543,7 @@ def _run_stage(stage, table, root, digests, env, why, note, head) -> Result:
     if status != 0:
         return Result(stage.name, FAILED, f"exited with status {status}: see {rel_log}", wall, rel_log)
     digests.forget()
-    a = assess(stage, table, root, digests)
+    a = assess(stage, table, root, digests, absent)
     if a.state in ("missing", "blocked") and stage.publish is None:
         return Result(stage.name, FAILED, f"finished but {'; '.join(a.reasons)}: see {rel_log}", wall, rel_log)
     moved = {}
@@ -528,7 +555,7 @@ def _run_stage(stage, table, root, digests, env, why, note, head) -> Result:
                 fh.write(f"\n[tmskills reproduce: writing the docs blocks failed: {exc}]\n")
             return Result(stage.name, FAILED, f"writing its docs blocks failed: {exc}", wall, rel_log)
         digests.forget()
-        a = assess(stage, table, root, digests)
+        a = assess(stage, table, root, digests, absent)
         if a.state in ("missing", "blocked"):
             return Result(stage.name, FAILED, f"published, but {'; '.join(a.reasons)}", wall, rel_log)
     wall = time.perf_counter() - start
@@ -542,18 +569,18 @@ def _dry_run(stages, table, root, digests, chosen, skipped, adopt, note) -> list
     results, outcome = [], {}
     for stage in stages:
         up = _missing_upstream(stage, outcome)
-        upstream_runs = any(outcome.get(u) == WOULD_RUN for u in stage.after)
+        upstream_runs = any(outcome.get(u) == WOULD_RUN for u in stage.after + stage.optional)
         if stage.name in skipped:
             r = Result(stage.name, MISSING, "skipped (--skip)")
         elif up is not None:
             r = Result(stage.name, MISSING, f"not run: it needs {up}, which would be {outcome[up]}")
         elif upstream_runs and stage.name in chosen:
-            ups = [u for u in stage.after if outcome.get(u) == WOULD_RUN]
+            ups = [u for u in stage.after + stage.optional if outcome.get(u) == WOULD_RUN]
             r = Result(stage.name, WOULD_RUN, f"once {', '.join(ups)} {'has' if len(ups) == 1 else 'have'} run")
         elif upstream_runs:
             r = Result(stage.name, MISSING, "not selected; its inputs would change")
         else:
-            a = assess(stage, table, root, digests)
+            a = assess(stage, table, root, digests, frozenset(n for n, o in outcome.items() if o == MISSING))
             if a.state == "fresh":
                 r = Result(stage.name, REUSED, "inputs unchanged")
             elif stage.name not in chosen:
@@ -563,12 +590,15 @@ def _dry_run(stages, table, root, digests, chosen, skipped, adopt, note) -> list
             elif a.state == "adoptable" or (stage.name in adopt and a.state in ("stale", "adoptable")):
                 r = Result(stage.name, ADOPTED, a.reasons[0] if a.state == "adoptable" else "--adopt")
             else:
-                r = Result(stage.name, WOULD_RUN, "; ".join(a.reasons))
+                unused = f"; without {', '.join(a.unused)} (missing)" if a.unused else ""
+                r = Result(stage.name, WOULD_RUN, "; ".join(a.reasons) + unused)
         outcome[stage.name] = r.outcome
         results.append(r)
         note(f"{stage.name}: {r.outcome} ({r.reason})")
         if r.outcome == WOULD_RUN:
-            for command in stage.commands:
+            skipped_now = frozenset(n for n, o in outcome.items() if o == MISSING)
+            available = {u for u in stage.optional if u not in skipped_now}
+            for command in stage.commands_for(available):
                 note(f"    $ {shown(command)}")
             if stage.publish is not None:
                 note(

@@ -30,6 +30,7 @@ from tmskills.reproduce_tables import PICTURES
 
 T, PY = "{tmskills}", "{python}"
 DATA = "data/default"
+IMG = "docs/img"
 LEARN = (
     "tmskills/learn/model.py",
     "tmskills/learn/train.py",
@@ -151,6 +152,37 @@ def _publish(name: str):
 
 
 BASELINES = ("runs/tcn_paper", "runs/tcn_paper_half", "runs/tcn_f64", "runs/lstm", "runs/gru")
+OPTIONAL_RUNS = (*(f"train-{Path(b).name}" for b in BASELINES), "train-tcn_mu")
+
+
+def _evaluate(available: set) -> tuple[str, ...]:
+    """make evaluate's command with the baselines and the friction-input model that exist (as the
+    Makefile's wildcard does): a run missing in this pipeline run is left out, and its rows with it."""
+    baselines = [b for b in BASELINES if f"train-{Path(b).name}" in available]
+    command = [T, "evaluate", "--model", "runs/tcn", "--data", DATA, "--finetune", "10"]
+    command += ["--baselines", *baselines] if baselines else []
+    command += ["--friction-model", "runs/tcn_mu"] if "train-tcn_mu" in available else []
+    return tuple(command)
+
+
+def _pictures(available: set) -> tuple[tuple[str, ...], ...]:
+    """The loss curves (the paper preset's beside the default's where it was trained) and the error breakdowns."""
+    runs = ["runs/tcn"] + (["runs/tcn_paper"] if "train-tcn_paper" in available else [])
+    breakdown = (PY, "scripts/error_breakdown.py", "--model", "runs/tcn", "--data", DATA, "--split")
+    return (
+        (PY, "scripts/plot_loss.py", *runs, "--out", "docs/img/loss_default.png"),
+        (*breakdown, "test", "--out", "docs/img/breakdown_curved_test.png"),
+        (*breakdown, "zeroshot", "--surface", "planar", "--out", "docs/img/breakdown_planar_zeroshot.png"),
+        (
+            *breakdown,
+            "zeroshot",
+            "--surface",
+            "planar_hfield",
+            "--out",
+            "docs/img/breakdown_planar_hfield_zeroshot.png",
+        ),
+    )
+
 
 STAGES: list[Stage] = [
     Stage(
@@ -199,25 +231,12 @@ STAGES: list[Stage] = [
     ),
     Stage(
         "evaluate",
-        "Table 1, Table 2, friction transfer, fine-tuning, baselines (make evaluate)",
-        commands=(
-            (
-                T,
-                "evaluate",
-                "--model",
-                "runs/tcn",
-                "--data",
-                DATA,
-                "--finetune",
-                "10",
-                "--baselines",
-                *BASELINES,
-                "--friction-model",
-                "runs/tcn_mu",
-            ),
-        ),
+        "Table 1, Table 2, friction transfer, fine-tuning, with every baseline trained (make evaluate)",
+        commands=(_evaluate(set(OPTIONAL_RUNS)),),
+        build=lambda available: (_evaluate(available),),
         outputs=(Output("runs/tcn/results.json"), Output("runs/tcn/results.csv")),
-        after=("collect", "train", *(f"train-{Path(b).name}" for b in BASELINES), "train-tcn_mu"),
+        after=("collect", "train"),
+        optional=OPTIONAL_RUNS,
         sources=EVALUATE,
     ),
     Stage(
@@ -275,56 +294,16 @@ STAGES: list[Stage] = [
     Stage(
         "pictures",
         "the docs' pictures of the default model: loss curves, error breakdowns",
-        commands=(
-            (PY, "scripts/plot_loss.py", "runs/tcn", "runs/tcn_paper", "--out", "docs/img/loss_default.png"),
-            (
-                PY,
-                "scripts/error_breakdown.py",
-                "--model",
-                "runs/tcn",
-                "--data",
-                DATA,
-                "--split",
-                "test",
-                "--out",
-                "docs/img/breakdown_curved_test.png",
-            ),
-            (
-                PY,
-                "scripts/error_breakdown.py",
-                "--model",
-                "runs/tcn",
-                "--data",
-                DATA,
-                "--split",
-                "zeroshot",
-                "--surface",
-                "planar",
-                "--out",
-                "docs/img/breakdown_planar_zeroshot.png",
-            ),
-            (
-                PY,
-                "scripts/error_breakdown.py",
-                "--model",
-                "runs/tcn",
-                "--data",
-                DATA,
-                "--split",
-                "zeroshot",
-                "--surface",
-                "planar_hfield",
-                "--out",
-                "docs/img/breakdown_planar_hfield_zeroshot.png",
-            ),
-        ),
+        commands=_pictures({"train-tcn_paper"}),
+        build=_pictures,
         outputs=(
             Output("docs/img/loss_default.png"),
             Output("docs/img/breakdown_curved_test.png"),
             Output("docs/img/breakdown_planar_zeroshot.png"),
             Output("docs/img/breakdown_planar_hfield_zeroshot.png"),
         ),
-        after=("collect", "train", "train-tcn_paper"),
+        after=("collect", "train"),
+        optional=("train-tcn_paper",),
         sources=("scripts/plot_loss.py", "scripts/error_breakdown.py", "tmskills/learn/breakdown.py"),
     ),
     Stage(
