@@ -201,7 +201,8 @@ def read_blocks(page, text: str | None = None) -> list[Block]:
     """Every generated block of ``page``; a marker without its partner, a nested or repeated block is a UserError."""
     page = Path(page)
     text = page.read_text() if text is None else text
-    blocks, names = [], set()
+    blocks: list[Block] = []
+    names: set[str] = set()
     pos = 0
     while True:
         begin = _BEGIN.search(text, pos)
@@ -251,6 +252,7 @@ def write_block(page, name: str, content: str, stamp: dict) -> str | None:
     content = _normalised(content)
     stamp = {**{k: v for k, v in stamp.items() if k != "content"}, "content": content_hash(content)}
     begin = _BEGIN.search(text, _offset_of_line(text, old.line))
+    assert begin is not None  # read_blocks found it on that line
     end = text.find(_END.format(name=name), begin.end())
     new = text[: begin.start()] + f"<!-- gen:{name}:begin {format_stamp(stamp)} -->\n{content}\n" + text[end:]
     if new != text:
@@ -299,7 +301,7 @@ def check_groups(blocks, groups: dict[str, tuple[str, ...]] | None = None) -> li
     for group, names in groups.items():
         members = [by_name[n] for n in names if n in by_name and by_name[n].stamp.get("provenance") != UNKNOWN]
         for field in SHARED_FIELDS:
-            values = {}
+            values: dict[str, list[str]] = {}
             for b in members:
                 if field in b.stamp:
                     values.setdefault(b.stamp[field], []).append(f"{Path(b.page).name}:{b.name}")
@@ -320,7 +322,7 @@ _NUMBER = re.compile(r"[-−]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?")
 
 
 def _rows(content: str) -> dict[str, list[str]]:
-    rows = {}
+    rows: dict[str, list[str]] = {}
     for line in content.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if not line.lstrip().startswith("|") or all(set(c) <= set("-: ") for c in cells):

@@ -270,7 +270,7 @@ def fingerprints(stage: Stage, stages: dict[str, Stage], root: Path, digests: Di
             inputs[f"{up}: {out.path}"] = value
     for up in stage.optional:
         for out in stages[up].outputs:
-            inputs[f"{up}: {out.path}"] = "not used" if up in unused else digests.of(out)
+            inputs[f"{up}: {out.path}"] = "not used" if up in unused else str(digests.of(out))
     files = source_files(stage, root)
     inputs["sources"] = docs_blocks.digest(json.dumps(files, sort_keys=True))
     return inputs, files, commands, unused
@@ -395,7 +395,7 @@ def run_commands(stage: Stage, root: Path, env: dict, commands=None) -> int:
         finally:
             if partial is not None:
                 out.close()
-                if done:
+                if done and target is not None:
                     os.replace(partial, target)
                 else:
                     partial.unlink(missing_ok=True)
@@ -546,7 +546,7 @@ def _run_stage(stage, table, root, digests, env, why, note, head, before: Assess
     a = assess(stage, table, root, digests, absent)
     if a.state in ("missing", "blocked") and stage.publish is None:
         return Result(stage.name, FAILED, f"finished but {'; '.join(a.reasons)}: see {rel_log}", wall, rel_log)
-    moved = {}
+    moved: dict = {}
     if stage.publish is not None:
         try:
             moved = stage.publish(Path(root)) or {}
@@ -566,7 +566,8 @@ def _run_stage(stage, table, root, digests, env, why, note, head, before: Assess
 
 def _dry_run(stages, table, root, digests, chosen, skipped, adopt, note) -> list[Result]:
     """What a run would do, without running or writing anything."""
-    results, outcome = [], {}
+    results: list[Result] = []
+    outcome: dict[str, str] = {}
     for stage in stages:
         up = _missing_upstream(stage, outcome)
         upstream_runs = any(outcome.get(u) == WOULD_RUN for u in stage.after + stage.optional)
@@ -634,7 +635,7 @@ def _duration(seconds: float | None) -> str:
 
 
 def report_markdown(results: list[Result]) -> str:
-    counts = {}
+    counts: dict[str, int] = {}
     for r in results:
         counts[r.outcome] = counts.get(r.outcome, 0) + 1
     total = sum(r.wall_s for r in results)

@@ -275,6 +275,8 @@ def publish_results(root: Path) -> dict:
 def _area_script(root: Path):
     path = Path(root) / "scripts" / "area_scenarios.py"
     spec = importlib.util.spec_from_file_location("_area_scenarios", path)
+    if spec is None or spec.loader is None:
+        raise UserError(f"{path}: cannot be loaded as a Python module")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -573,5 +575,9 @@ def publish_pictures(root: Path) -> dict:
     if absent:
         raise UserError(f"{', '.join(absent)} not drawn (the stage that draws it did not run with its pictures)")
     for dst, src in PICTURES.items():
-        atomic_write(root / dst, lambda tmp, src=src: shutil.copyfile(root / src, tmp))
+
+        def copy(tmp: Path, src: str = src) -> None:
+            shutil.copyfile(root / src, tmp)
+
+        atomic_write(root / dst, copy)
     return {}
