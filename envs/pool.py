@@ -886,6 +886,35 @@ def _compile(inlined_sources: str):
 run_lane = _compile(ufic.source_digest(ufic, tank, mujoco_c, linalg, faults, periods, wiping))
 
 
+# Wiping-v0's info keys in WipingEnv._get_info's order, and those that are numbers of its
+# compiled info row, by dtype: PoolCore.merge_infos builds each dtype's arrays at once.
+_WIPING_COLUMNS = (
+    ("tank_energy", I_TANK, np.float64),
+    ("energy_drawn", I_DRAWN, np.float64),
+    ("energy_injected", I_INJECTED, np.float64),
+    ("energy_refused", I_REFUSED, np.float64),
+    ("power", I_POWER, np.float64),
+    ("valve", I_VALVE, np.bool_),
+    ("contact", I_CONTACT, np.bool_),
+    ("normal_force", I_FORCE, np.float64),
+    ("time_s", I_TIME, np.float64),
+    ("unstable", I_TERMINATED, np.bool_),
+    ("fault", None, object),
+    ("valve_closed_steps", I_CLOSED, np.int64),
+    ("saturated_steps", I_SATURATED, np.int64),
+    ("halted", I_HALTED, np.bool_),
+    ("halted_at_s", I_HALTED_AT, None),
+)
+_WIPING_KEYS = tuple(key for key, _, _ in _WIPING_COLUMNS)
+_WIPING_BLOCKS = tuple(
+    (
+        kind,
+        tuple(key for key, _, k in _WIPING_COLUMNS if k is kind),
+        np.array([c for _, c, k in _WIPING_COLUMNS if k is kind], dtype=np.int64),
+    )
+    for kind in (np.float64, np.bool_, np.int64)
+)
+
 # TankSchedule-v1's info keys read from the simulator's compiled info row and the task's own
 # (tmskills.tasks.tank_schedule.TankScheduleEnv._info); the others stay the same through the
 # episode (``episode_info``), but ``fault``.
@@ -1055,6 +1084,10 @@ class PoolCore:
             "compiled_steps": 0,
         }
         self._lane_cpu = np.zeros(lanes)
+        # The threads' CPU clocks (serial_cpu_s, physics_cpu_s) cost a system call each (two per
+        # lane and two more per vector step): read only where the serial share is measured
+        # (scripts/bench_env.py turns them on).
+        self.cpu_clocks = False
         self._clock = (0.0, 0.0)
 
     @staticmethod
@@ -1065,22 +1098,28 @@ class PoolCore:
         return type(env) is WipingEnv and env._surface_mocap < 0 and not env.record_ticks and env.render_mode != "human"
 
     def _lane(self, k: int) -> None:
-        start, cpu = time.perf_counter(), time.thread_time()
-        run_lane(mujoco_c.FUNCTIONS, C_FUNCTIONS, self.table, self._lanes[k], self.firsts)
-        self._lane_cpu[k] = time.thread_time() - cpu
+        start = time.perf_counter()
+        if self.cpu_clocks:
+            cpu = time.thread_time()
+            run_lane(mujoco_c.FUNCTIONS, C_FUNCTIONS, self.table, self._lanes[k], self.firsts)
+            self._lane_cpu[k] = time.thread_time() - cpu
+        else:
+            run_lane(mujoco_c.FUNCTIONS, C_FUNCTIONS, self.table, self._lanes[k], self.firsts)
         self._lane_s[k] = time.perf_counter() - start
 
     def start_clock(self) -> None:
         """Start timing a vector step (its adapter's whole call: :attr:`timing`)."""
-        self._lane_cpu[:] = 0.0
-        self._clock = (time.perf_counter(), time.thread_time())
+        if self.cpu_clocks:
+            self._lane_cpu[:] = 0.0
+        self._clock = (time.perf_counter(), time.thread_time() if self.cpu_clocks else 0.0)
 
     def stop_clock(self) -> None:
         wall, cpu = self._clock
         t = self.timing
         t["step_s"] += time.perf_counter() - wall
-        t["serial_cpu_s"] += time.thread_time() - cpu - float(self._lane_cpu[0])
-        t["physics_cpu_s"] += float(self._lane_cpu.sum())
+        if self.cpu_clocks:
+            t["serial_cpu_s"] += time.thread_time() - cpu - float(self._lane_cpu[0])
+            t["physics_cpu_s"] += float(self._lane_cpu.sum())
 
     def _compiled_row(self, i: int, env: WipingEnv, job: periods.PeriodsJob) -> None:
         """Point env i's table row at ``job`` and at the env's reference and episode state."""
@@ -1404,24 +1443,14 @@ class PoolCore:
         rows = self.info if whole else self.info[idx]
         mask = np.ones(n, dtype=np.bool_) if whole else np.zeros(n, dtype=np.bool_)
         mask[idx] = True
-        columns = (
-            ("tank_energy", I_TANK, np.float64),
-            ("energy_drawn", I_DRAWN, np.float64),
-            ("energy_injected", I_INJECTED, np.float64),
-            ("energy_refused", I_REFUSED, np.float64),
-            ("power", I_POWER, np.float64),
-            ("valve", I_VALVE, np.bool_),
-            ("contact", I_CONTACT, np.bool_),
-            ("normal_force", I_FORCE, np.float64),
-            ("time_s", I_TIME, np.float64),
-            ("unstable", I_TERMINATED, np.bool_),
-            ("fault", None, object),
-            ("valve_closed_steps", I_CLOSED, np.int64),
-            ("saturated_steps", I_SATURATED, np.int64),
-            ("halted", I_HALTED, np.bool_),
-            ("halted_at_s", I_HALTED_AT, None),
-        )
-        for key, column, dtype in columns:
+        # One block per dtype of the columns that are plain numbers (one array operation each).
+        arrays = {}
+        for kind, keys, cols in _WIPING_BLOCKS:
+            block = rows[:, cols].T.astype(kind, order="C") if whole else np.zeros((len(keys), n), dtype=kind)
+            if not whole:
+                block[:, idx] = rows[:, cols].T
+            arrays.update(zip(keys, block))
+        for key in _WIPING_KEYS:
             if key == "fault":
                 array = np.full(n, None, dtype=object)
                 if self.faulted:
@@ -1430,7 +1459,7 @@ class PoolCore:
                 array = np.zeros(n, dtype=np.bool_)
                 array[idx] = [t is not None for t in self.fault_texts(compiled)]
             elif key == "halted_at_s":
-                values = rows[:, column]
+                values = rows[:, I_HALTED_AT]
                 nan = np.isnan(values)
                 if mixed or nan.any():  # None where not halted: an object array
                     array = np.full(n, None, dtype=object)
@@ -1440,11 +1469,8 @@ class PoolCore:
                     array = values.copy() if whole else np.zeros(n)
                     if not whole:
                         array[idx] = values
-            elif whole:
-                array = rows[:, column].astype(dtype)
             else:
-                array = np.zeros(n, dtype=dtype)
-                array[idx] = rows[:, column]
+                array = arrays[key]
             # One mask for every key where no other env's info follows (it would set its own).
             infos[key], infos[f"_{key}"] = array, mask if whole else mask.copy()
         return infos

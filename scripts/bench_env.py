@@ -426,6 +426,7 @@ def bench_vector(env_id: str, seconds: float, repeats: int = 3) -> dict:
             sb3_thread8x8=ready(thread_vec_env([_Factory(env_id)] * 8, threads=8), False, 8),
         )
     pooled = runs["gym_pool8"][0].core
+    pooled.cpu_clocks = True  # the threads' CPU clocks, read only where measured
     for key in pooled.timing:  # the serial share: from the timed windows only
         pooled.timing[key] = 0
     # The physical ceiling, in the same windows: mujoco.rollout of this id's model from the
@@ -638,6 +639,7 @@ def bench_serial(env_id: str, steps: int, threads: int | None, profile: bool, to
     for a in batches[:50]:
         venv.step(a)
     core = venv.core
+    core.cpu_clocks = True  # the threads' CPU clocks (their reading counts as serial time)
     for key in core.timing:
         core.timing[key] = 0
     for a in batches:
