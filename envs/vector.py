@@ -96,7 +96,9 @@ class Workers:
             raise ValueError(f"threads must be >= 1, got {threads}")
         lanes = max(1, min(n, default_threads() if threads is None else int(threads)))
         self._n = n
-        self._lanes = [(queue.SimpleQueue(), queue.SimpleQueue()) for _ in range(lanes - 1)]
+        self._lanes: list[tuple[queue.SimpleQueue, queue.SimpleQueue]] = [
+            (queue.SimpleQueue(), queue.SimpleQueue()) for _ in range(lanes - 1)
+        ]
         self._threads = [
             threading.Thread(target=self._serve, args=lane, name=f"{name}-{i + 1}", daemon=True)
             for i, lane in enumerate(self._lanes)

@@ -349,7 +349,9 @@ class WipingEnv(gym.Env):
         self.ft_noise_n = ft_noise_n
         self.render_mode = render_mode
         self._width, self._height = width, height
-        self._renderer = self._viewer = None
+        # mujoco's Renderer and passive viewer (mujoco carries no annotations)
+        self._renderer: Any = None
+        self._viewer: Any = None
         self._guard = EpisodeGuard()
         # The offscreen buffer must hold the frame (MuJoCo's default is 640 x 480).
         vis = self.model.vis.global_
@@ -368,7 +370,7 @@ class WipingEnv(gym.Env):
         self._ep[E_MAX_EPISODE], self._ep[E_PERIOD] = self.max_episode_s, self.control_period_s
         self.reference_version = 0  # counts the references set (the pool's table follows them)
         self._stats_job = None  # where a pool's compiled steps leave their stats
-        self._solo = None  # this env's compiled step (tmskills.envs.pool.Solo); False: none
+        self._solo: Any = None  # this env's compiled step (tmskills.envs.pool.Solo); False: none
         self.skill: Skill | None = None
         self.last_stats: PeriodStats | None = None  # the last control period's, None before the first
         self._surface_mocap = int(self.model.body("surface").mocapid[0]) if self.surface.drop is not None else -1
@@ -717,7 +719,9 @@ class WipingEnv(gym.Env):
         registered = self._registered_surface
         centre = np.asarray(registered.center_m) + float(shift_m) * registered.rotation[:, 2]
         self.surface = dataclasses.replace(
-            registered, center_m=tuple(float(c) for c in centre), tilt_rad=registered.tilt_rad + float(tilt_rad)
+            registered,
+            center_m=(float(centre[0]), float(centre[1]), float(centre[2])),
+            tilt_rad=registered.tilt_rad + float(tilt_rad),
         )
         body = self.model.body("surface").id
         quat = np.zeros(4)
@@ -735,6 +739,7 @@ class WipingEnv(gym.Env):
     def _move_surface(self, t_s: float) -> None:
         """Put a moving surface where its drop has taken it at ``t_s`` (along its normal)."""
         s = self.surface
+        assert s.drop is not None  # a surface has a mocap body only when it drops
         self.data.mocap_pos[self._surface_mocap] = np.asarray(s.center_m) - s.drop.offset_m(t_s) * s.rotation[:, 2]
 
     def _surface_offset_m(self) -> float:
@@ -929,6 +934,6 @@ class InjectionOnly(gym.ActionWrapper, RecordConstructorArgs):
         self.action_space = spaces.Box(*ACTION_BOUNDS["inject"], shape=(1,), dtype=np.float64)
 
     def action(self, action):
-        full = np.zeros(self.env.action_space.shape)
+        full = np.zeros(self.env.action_space.shape)  # type: ignore[type-var]  # a Box's shape is a tuple
         full[ACTION_INJECT] = float(np.asarray(action).reshape(-1)[0])
         return full

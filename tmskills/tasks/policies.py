@@ -161,7 +161,7 @@ class BudgetPolicy(InjectionPolicy):
 
     def __init__(self, name: str, energy_j: float | str):
         self.name = name
-        self.reset_options = {"tank_energy_j": energy_j}
+        self.reset_options: dict = {"tank_energy_j": energy_j}
 
     def budget_for(self, task) -> Budget:
         energy_j = self.reset_options["tank_energy_j"]
@@ -200,7 +200,8 @@ def run_episode(env, policy: Policy, seed: int, options: dict | None = None) -> 
     merged = {**(options or {}), **(policy.reset_options or {})}
     obs, info = env.reset(seed=seed, options=merged or None)
     policy.reset(env, obs, info)
-    total, terms, steps = 0.0, {}, 0
+    total, steps = 0.0, 0
+    terms: dict[str, float] = {}
     infos = []
     while True:
         obs, reward, terminated, truncated, info = env.step(policy.act(obs, info))

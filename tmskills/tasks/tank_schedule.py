@@ -364,7 +364,7 @@ class TankScheduleEnv(gym.Env):
             length = speed * (wipe_s - RAMP_S)
             before = float(rng.uniform(*DROPOFF_BEFORE_EDGE))
             du = float(rng.uniform(-0.05, 0.05))
-            edge_v = model.to_uvw(get_surface(DROPOFF_EXECUTED_ON).local_to_world([0.0, 0.0, 0.0]))[1]
+            edge_v = model.to_uvw(get_surface(DROPOFF_EXECUTED_ON).local_to_world(np.zeros(3)))[1]
             path = line_along_v(uc + du, edge_v + (0.5 - before) * length, length)
             plan = skill_from_path(
                 model, path, force, speed, meta={"surface": DROPOFF_PLANNED_ON, "pattern": "line", "seed": seed}
@@ -373,17 +373,17 @@ class TankScheduleEnv(gym.Env):
         else:
             surface = self.surfaces[int(rng.integers(len(self.surfaces)))]
             pattern = PATTERNS[int(rng.integers(len(PATTERNS)))]
-            plan = None
+            fitted: Skill | None = None
             for _ in range(20):  # a long path may not fit its pattern: shorten it
                 try:
-                    plan = plan_on_surface(surface, pattern, seed, force, speed, wipe_s)
+                    fitted = plan_on_surface(surface, pattern, seed, force, speed, wipe_s)
                     break
                 except UserError:
                     wipe_s = max(self.wipe_range_s[0], 0.8 * wipe_s)
                     seed += 1
-            if plan is None:
+            if fitted is None:
                 raise UserError(f"catalogue entry {index}: no {pattern} path fits on {surface}")
-            planned_on = surface
+            plan, planned_on = fitted, surface
         skill = with_hold(plan, self.hold_s)
         return Episode(
             index,
@@ -489,6 +489,7 @@ class TankScheduleEnv(gym.Env):
         sim_obs, _, terminated, truncated, info = sim_step
         self._k += 1
         ep, k = self.episode, self._k
+        assert ep is not None  # reset made it
         fault = info["fault"]
         # Energy the controller spent with the pad off the surface after it had touched it:
         # what feeds a fall after contact loss (the approach, before the first touch, is free).
@@ -537,6 +538,7 @@ class TankScheduleEnv(gym.Env):
     # ----------------------------------------------------------------- observation, info
     def _obs(self, sim_obs: np.ndarray, info: dict) -> np.ndarray:
         ep, k = self.episode, self._k
+        assert ep is not None  # reset made it
         n = len(ep.skill)
         f_d = ep.skill.force_n
         # Python floats, not numpy scalars: a step's observation costs microseconds, not tens.
@@ -565,11 +567,12 @@ class TankScheduleEnv(gym.Env):
             depth / 0.01,
             k / (n - 1),
         ]
-        o = np.array([0.0 if v != v else v for v in o], dtype=np.float32)  # NaN -> 0
-        return np.minimum(np.maximum(o, OBS_LOW), OBS_HIGH)
+        obs = np.array([0.0 if v != v else v for v in o], dtype=np.float32)  # NaN -> 0
+        return np.minimum(np.maximum(obs, OBS_LOW), OBS_HIGH)
 
-    def _info(self, info: dict, terms: dict, scored: bool, tracked: bool, success: bool) -> dict:
+    def _info(self, info: dict, terms: dict, scored: bool, tracked: bool, success: bool | None) -> dict:
         ep = self.episode
+        assert ep is not None  # reset made it
         return {
             **terms,
             "tank_energy": info["tank_energy"],

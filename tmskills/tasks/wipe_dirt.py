@@ -397,9 +397,9 @@ class WipeDirtEnv(gym.Env):
         quat = self._quat_at(*start)
         f0 = unit_to_range(0.0, *self.force_range_n)
         hold = Skill(
-            time_s=[0.0, self.sim.control_period_s],
-            position_m=[pos, pos],
-            quat=[quat, quat],
+            time_s=np.array([0.0, self.sim.control_period_s]),
+            position_m=np.array([pos, pos]),
+            quat=np.array([quat, quat]),
             twist=np.zeros((2, 6)),
             force_n=f0,
             meta={"task": "WipeDirt-v1"},
