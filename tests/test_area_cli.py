@@ -159,6 +159,10 @@ def test_a_second_job_into_the_same_out_is_refused_and_a_refused_job_leaves_no_l
     [
         (["--map", "lanes.csv"], "ending in .npz"),
         (["--region", "-0.1,0.005;-0.05,0.005;-0.05,0.06;-0.1,0.06", "--surface", "planar_hole"], "nowhere to press"),
+        # Planned on another surface's scan: every stroke 1-2 cm into the executed one (it ran,
+        # with 7,623 hits, exit 0, "wiped 99.6 %").
+        (["--plan-on", "curved"], "--plan-on curved: its scan lies 12 mm (median) from planar's surface"),
+        (["--plan-on", "inclined"], "not the same surface"),
     ],
 )
 def test_other_wrong_inputs_are_one_line(model_dir, tmp_path, capsys, flags, words):

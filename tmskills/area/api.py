@@ -5,6 +5,8 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+import numpy as np
+
 from tmskills.area.job import AreaJob
 from tmskills.area.lane_map import SPEEDS_M_S, build_lane_map
 from tmskills.area.limits import JobLimits
@@ -114,6 +116,32 @@ def lane_map_for(
     return emap
 
 
+PLAN_ON_GAP_M = 0.003  # the scan of --plan-on lies this far (median) from the surface: another surface
+
+
+def check_plan_on(surface: str, plan_on: str, model) -> None:
+    """Refuse a plan made on the scan of another surface than the one run: ``--plan-on`` names
+    the ordinary surface of a defective one (``planar`` for ``planar_hole``), whose scan is the
+    executed surface wherever that is there. One that is not (``curved`` for ``planar``) would
+    plan every stroke centimetres into or above it: the job presses through it, with thousands
+    of hits, and reports the area wiped. The median is taken where the executed surface is
+    there, so a hole or a drop-off does not count, and a sinking surface starts where it was scanned."""
+    from tmskills.cell.surfaces import get_surface
+
+    executed = get_surface(surface)
+    local = executed.world_to_local(model.points_m)
+    there = np.array([executed.covers(x, y) for x, y, _ in local])
+    if not there.any():
+        raise UserError(f"--plan-on {plan_on}: its scan lies nowhere over {surface}; name {surface}'s ordinary surface")
+    gap = float(np.median(np.abs(local[there, 2] - executed.height(local[there, 0], local[there, 1]))))
+    if gap > PLAN_ON_GAP_M:
+        raise UserError(
+            f"--plan-on {plan_on}: its scan lies {1e3 * gap:.0f} mm (median) from {surface}'s surface, "
+            f"not the same surface; leave --plan-on out to plan on {surface}'s own scan, or name its "
+            f"ordinary surface (planar for planar_hole)"
+        )
+
+
 def area_job(
     model_path,
     surface: str,
@@ -144,6 +172,8 @@ def area_job(
     plan_on = plan_on or surface
     limits = JobLimits(energy_j, time_s)
     model = scanned_surface(plan_on)
+    if plan_on != surface:
+        check_plan_on(surface, plan_on, model)
     if isinstance(region, str):
         region = Region.parse(region, model.extent_uv)
     _, scan = AreaJob.see(model, [region])  # a region with no surface to press on fails here
