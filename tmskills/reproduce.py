@@ -271,9 +271,23 @@ def fingerprints(stage: Stage, stages: dict[str, Stage], root: Path, digests: Di
     for up in stage.optional:
         for out in stages[up].outputs:
             inputs[f"{up}: {out.path}"] = "not used" if up in unused else str(digests.of(out))
+    if stage.publish is not None:  # the label-sources hash its blocks' stamps carry
+        inputs["label sources of the labels"] = recorded_labels(root)
     files = source_files(stage, root)
     inputs["sources"] = docs_blocks.digest(json.dumps(files, sort_keys=True))
     return inputs, files, commands, unused
+
+
+def recorded_labels(root: Path) -> str:
+    """The label-sources hash the labelling stage's stamp recorded (``unknown`` without one)."""
+    for path in sorted((Path(root) / STATE_DIR).glob("*.json")):
+        try:
+            stamp = json.loads(path.read_bytes())
+        except (OSError, ValueError):
+            continue
+        if isinstance(stamp, dict) and "label_sources" in stamp:
+            return str(stamp["label_sources"])
+    return docs_blocks.UNKNOWN
 
 
 def _changes(stamp: dict, inputs: dict, files: dict) -> list[str]:
