@@ -340,3 +340,26 @@ def test_a_stage_goes_without_an_optional_input_that_is_missing_and_reruns_once_
     assert (tree / "out/d.txt").read_text() == "with c"
     status, r, _ = _run(stages, tree)
     assert r["fourth"].outcome == "reused"
+
+
+def test_a_dry_run_of_the_real_pipeline_lists_every_stage_and_writes_nothing():
+    from tmskills.reproduce_stages import STAGES
+
+    state = ROOT / reproduce.STATE_DIR
+    before = sorted((p.name, p.stat().st_mtime_ns) for p in state.rglob("*")) if state.exists() else None
+    out = subprocess.run(
+        [sys.executable, "-m", "tmskills.cli", "reproduce", "--dry-run"], cwd=ROOT, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert [line.split(":")[0] for line in lines if not line.startswith(" ")][:-1] == [s.name for s in STAGES]
+    assert lines[-1].startswith("dry run (nothing ran, nothing written): ")
+    after = sorted((p.name, p.stat().st_mtime_ns) for p in state.rglob("*")) if state.exists() else None
+    assert after == before
+    out = subprocess.run(
+        [sys.executable, "-m", "tmskills.cli", "reproduce", "--list", "--skip", "rl"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 2 and out.stderr.strip() == "tmskills reproduce: error: --list runs nothing: give it alone"
