@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -574,7 +575,7 @@ class AreaJob:
             "refused_strokes": len(self.refusals),
         }
         lat = np.array(self.replan_s) * 1e3
-        e = dict(self.energy)
+        e: dict[str, Any] = dict(self.energy)  # and the ratios (None where undefined) and a bool
         e["used_j"] = self.energy_used_j
         e["per_cm2_mj"] = 1e3 * self.energy_used_j / wiped
         e["map_per_cm2_mj"] = 1e3 * (e["map_predicted_j"]) / wiped

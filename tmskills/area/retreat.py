@@ -52,7 +52,7 @@ class Retreat:
     def done(self, tcp_pos_m) -> bool:
         return self.height(tcp_pos_m) >= self.height_m
 
-    def reference(self, tcp_pos_m, ticks: int):
+    def reference(self, tcp_pos_m, ticks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(pos, quat, twist, force) for the next period's ``ticks`` 1 kHz ticks."""
         target = self.origin + (self.height(tcp_pos_m) + LEAD_M) * self.normal
         return (
