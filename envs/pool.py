@@ -38,6 +38,7 @@ import ctypes.util
 import math
 import time
 from collections.abc import Callable, Sequence
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -969,7 +970,7 @@ def _physics_of(env) -> tuple[Callable, Callable]:
 
         def begin(action):
             pos, quat, twist, inject_j = env._step_begin(action)
-            sim = env.sim if task else env
+            sim: WipingEnv = env.sim if task else env
             job = sim._periods_job(pos, quat, twist, sim._force_buf, 1, inject_j)
             if job is None:
                 done = sim._step_end(*sim._advance(pos, quat, twist, sim._force_buf, inject_j))
@@ -1046,7 +1047,8 @@ class PoolCore:
         self._row_keys: list = [None] * n
         # Envs whose whole step can be compiled (a plain WipingEnv: no moving surface, no tick
         # record, no viewer); per step, a rotation offset sends one to Python.
-        self.units = [env.unwrapped for env in self.envs]
+        # WipingEnv and the task envs: the pool reads their private halves (_step_end, _guard, ...)
+        self.units: list[Any] = [env.unwrapped for env in self.envs]
         self.fast = [self.compiles(env) for env in self.units]
         # A TankSchedule-v1 env's simulator step is compiled too where it can be (its own
         # bookkeeping stays Python): env i's simulator this step, and whether it is a task's.
@@ -1163,7 +1165,7 @@ class PoolCore:
         self._compiled_row(i, env, job)
         return True
 
-    def _end_compiled(self, compiled: list[int]) -> None:
+    def _end_compiled(self, compiled: Sequence[int]) -> None:
         """The Python left of the compiled steps: a pad maybe inside the surface measured
         exactly, the episodes' ends, the stats built when asked for."""
         whole = len(compiled) == len(self.units)
@@ -1234,7 +1236,7 @@ class PoolCore:
         finite = np.isfinite(actions.reshape(n, -1)).all(axis=1).tolist()
         if self.any_wiping:
             self.actions[:] = actions
-            rotating = self.actions[:, 3:6].any(axis=1).tolist()
+            rotating = cast("list[bool]", self.actions[:, 3:6].any(axis=1).tolist())
         tasks, sims, tasked, task_compiled = self.tasks, self.sims, [], []
         for i in which:
             env = units[i]
@@ -1295,8 +1297,9 @@ class PoolCore:
         for i in which:
             limit = self.limits[i]
             if limit is not None:
-                limit._elapsed_steps += 1
-                if limit._elapsed_steps >= limit._max_episode_steps:
+                # gymnasium's TimeLimit declares its counter None (until its reset): an int here
+                limit._elapsed_steps += 1  # type: ignore[operator, assignment]
+                if limit._elapsed_steps >= limit._max_episode_steps:  # type: ignore[operator]
                     if i in results:
                         obs, reward, terminated, _, info = results[i]
                         results[i] = (obs, reward, terminated, True, info)
@@ -1444,7 +1447,7 @@ class PoolCore:
         mask = np.ones(n, dtype=np.bool_) if whole else np.zeros(n, dtype=np.bool_)
         mask[idx] = True
         # One block per dtype of the columns that are plain numbers (one array operation each).
-        arrays = {}
+        arrays: dict[str, np.ndarray] = {}
         for kind, keys, cols in _WIPING_BLOCKS:
             block = rows[:, cols].T.astype(kind, order="C") if whole else np.zeros((len(keys), n), dtype=kind)
             if not whole:
@@ -1751,7 +1754,7 @@ def _pool_vec_env_class() -> type:
         return _SB3_CLASS[0]
     base = thread_vec_env_class()
 
-    class PoolVecEnv(base):
+    class PoolVecEnv(base):  # type: ignore[misc, valid-type]  # SB3's class, made on first use
         """SB3's ``DummyVecEnv`` whose steps are the pool's (resets in :class:`Workers` lanes)."""
 
         def __init__(self, fns, threads: int | None = None):
