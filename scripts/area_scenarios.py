@@ -20,12 +20,17 @@ keep-out marks) and of the surface really there (ground truth, which the job nev
 a baseline's is measured on the recovery run's reachable region. Energy is what the tank
 paid, against the calibrated bound of the strokes the job ran (``(1 + margin)`` x the TCN's
 prediction, plus transit and retreat allowances). ``--quick`` wipes a 20 x 20 cm region.
+
+Every row goes to ``OUT/area_scenarios.json`` as soon as it is measured, with the command that
+measured it; rows of other scenarios that an earlier run wrote there for the same model (its
+sha256) and region are kept, so ``--groups seen`` and then ``--groups unseen`` make one file.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -50,6 +55,7 @@ SEEN = [("hole", "planar_hole"), ("drop-off edge", "planar_dropoff"), ("curved p
 ORDINARY = [("planar", "planar"), ("curved", "curved")]
 GROUPS = ("unseen", "seen", "ordinary")
 ZIGZAG = PlanSettings(spacing_m=0.034, orientation="v", speed_m_s=0.05)
+RESULTS = "area_scenarios.json"  # OUT/RESULTS: every row measured, with the command that measured it
 
 
 def run_job(surface, plan_on, emap, est, cal, region_text, settings=PlanSettings(), recover=True):
@@ -72,13 +78,14 @@ def run_job(surface, plan_on, emap, est, cal, region_text, settings=PlanSettings
     return job, s
 
 
-def row(name, s, job, reference=None):
+def row(name, s, job, reference=None, group=None):
     """The table's figures; ``reference``: the job whose reachable region a baseline is scored on."""
     g = job.grid
     reach = (reference or job).grid.reachable
     c, e = s["coverage"], s["energy"]
     return {
         "scenario": name,
+        "group": group,
         "coverage_reachable": float((g.covered & reach).sum() / max(int(reach.sum()), 1)),
         "coverage_present": c["coverage_of_present"],
         "wiped_cm2": c["wiped_cm2"],
@@ -141,9 +148,28 @@ def main(argv=None) -> int:
         )
         print(f"stroke map of {plan_on}: {time.perf_counter() - t:.1f} s")
     rows, latencies = [], []
+    results = out / RESULTS
+    command = "python scripts/area_scenarios.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    kept = _kept_rows(results, digest, region)
+
+    def save(rows, **extra):
+        """The results file after every row (a run cut short keeps what it measured): this run's
+        rows, and the rows of other scenarios an earlier run of the same model and region wrote."""
+        mine = {r["scenario"] for r in rows}
+        result = {
+            "model": str(args.model),
+            "model_sha256": digest,
+            "region": region,
+            "rows": [r for r in kept if r["scenario"] not in mine] + [{**r, "command": command} for r in rows],
+            **extra,
+        }
+        atomic_write(results, lambda tmp: Path(tmp).write_text(json.dumps(result, indent=2)))
+        return result
+
     for name, surface in SEEN if "seen" in args.groups else []:
         job, s = run_job(surface, surface, maps[surface], est, cal, region)
-        rows.append(row(f"{name}, seen in the scan: recovery", s, job))
+        rows.append(row(f"{name}, seen in the scan: recovery", s, job, group="seen"))
+        save(rows)
         latencies += [1e3 * x for x in job.replan_s]
         if args.plot:
             from tmskills.area.plot import plot_job
@@ -153,7 +179,11 @@ def main(argv=None) -> int:
     for name, surface, plan_on in LOSS if "unseen" in args.groups else []:
         job, s = run_job(surface, plan_on, maps[plan_on], est, cal, region)
         base_job, b = run_job(surface, plan_on, maps[plan_on], est, cal, region, recover=False)
-        rows += [row(f"{name}: recovery", s, job), row(f"{name}: first halt ends it", b, base_job, job)]
+        rows += [
+            row(f"{name}: recovery", s, job, group="unseen"),
+            row(f"{name}: first halt ends it", b, base_job, job, group="unseen"),
+        ]
+        save(rows)
         latencies += [1e3 * x for x in job.replan_s]
         if args.plot:
             from tmskills.area.plot import plot_job
@@ -167,7 +197,8 @@ def main(argv=None) -> int:
             ("zigzag baseline", ZIGZAG),
         ):
             job, s = run_job(surface, surface, maps[surface], est, cal, region, settings)
-            rows.append(row(f"{name}: {label}", s, job))
+            rows.append(row(f"{name}: {label}", s, job, group="ordinary"))
+            save(rows)
             if args.plot and label == "planner":
                 from tmskills.area.plot import plot_job
 
@@ -182,26 +213,34 @@ def main(argv=None) -> int:
         AreaJob.plan_only(model, maps[panel], Region.whole(model.extent_uv), PlanSettings())
         whole.append(time.perf_counter() - t)
     lat = np.array(latencies)
-    result = {
-        "model": str(args.model),
-        "region": region,
-        "rows": rows,
-        "panel_planned": panel,
-        "whole_panel_plan_s_best": min(whole),
-        "replan_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
-        "replan_ms_p95": float(np.percentile(lat, 95)) if lat.size else None,
-        "replans": int(lat.size),
-    }
-    atomic_write(out / "area_scenarios.json", lambda tmp: Path(tmp).write_text(json.dumps(result, indent=2)))
+    result = save(
+        rows,
+        panel_planned=panel,
+        whole_panel_plan_s_best=min(whole),
+        replan_ms_p50=float(np.percentile(lat, 50)) if lat.size else None,
+        replan_ms_p95=float(np.percentile(lat, 95)) if lat.size else None,
+        replans=int(lat.size),
+    )
     print(
         f"whole 40 x 40 cm {panel} panel planned in {min(whole) * 1e3:.0f} ms (best of 5); "
         f"re-plan latency p50 {result['replan_ms_p50']} ms, p95 {result['replan_ms_p95']} ms "
         f"over {lat.size} re-plans"
     )
-    print(markdown(rows))
+    print(markdown(result["rows"]))
     if args.json:
         print(json.dumps(result, indent=2))
     return 0
+
+
+def _kept_rows(results: Path, digest: str, region: str) -> list[dict]:
+    """The rows an earlier run wrote to ``results`` for the same model (by its sha256) and region."""
+    try:
+        old = json.loads(results.read_text())
+    except (OSError, ValueError):
+        return []
+    if not isinstance(old, dict) or old.get("model_sha256") != digest or old.get("region") != region:
+        return []
+    return [r for r in old.get("rows", []) if isinstance(r, dict) and "scenario" in r]
 
 
 def _line(r) -> str:
@@ -219,16 +258,17 @@ def markdown(rows) -> str:
     head = (
         "| scenario | coverage of reachable | of surface present | halts | misses | recoveries | hits "
         "| energy (J) | calibrated bound (J) | mJ/cm² | map's mJ/cm² | strokes: drawn / map "
-        "| re-plan p50 / p95 (ms) | robot time (s) |"
+        "| refused | re-plan p50 / p95 (ms) | robot time (s) |"
     )
-    lines = [head, "|" + "---|" * 14]
+    lines = [head, "|" + "---|" * 15]
     for r in rows:
         lat = f"{r['replan_ms_p50']:.0f} / {r['replan_ms_p95']:.0f}" if r["replan_ms_p50"] is not None else "-"
+        ratio = "-" if r["wipe_over_map"] is None else f"{r['wipe_over_map']:.3f}"
         lines.append(
             f"| {r['scenario']} | {100 * r['coverage_reachable']:.1f} % | "
             f"{100 * r['coverage_present']:.1f} % | {r['halts']} | {r['misses']} | {r['recoveries']} | "
             f"{r['hits']} | {r['energy_j']:.2f} | {r['bound_j']:.2f} | {r['mj_per_cm2']:.1f} | "
-            f"{r['map_mj_per_cm2']:.1f} | {r['wipe_over_map']:.3f} | {lat} | {r['sim_s']:.0f} |"
+            f"{r['map_mj_per_cm2']:.1f} | {ratio} | {r['refused']} | {lat} | {r['sim_s']:.0f} |"
         )
     return "\n".join(lines)
 
