@@ -28,11 +28,14 @@ $(VENV)/.rl-installed: $(VENV)/.installed
 
 setup-rl: $(VENV)/.rl-installed
 
-# ruff (lint and format) over the code, the scripts and the tests (settings and why: pyproject.toml,
-# [tool.ruff]); `ruff format tmskills envs scripts tests` applies the format.
+# ruff (lint and format) over the code, the scripts and the tests, then mypy over tmskills/ and
+# envs/ (settings and why: pyproject.toml, [tool.ruff] and [tool.mypy]);
+# `ruff format tmskills envs scripts tests` applies the format. `pre-commit install` runs the same
+# before each commit (.pre-commit-config.yaml).
 lint: setup
 	$(VENV)/bin/ruff check tmskills envs scripts tests
 	$(VENV)/bin/ruff format --check tmskills envs scripts tests
+	$(VENV)/bin/mypy
 
 test: setup-rl
 	$(PY) -m pytest -q
