@@ -1585,24 +1585,22 @@ class PoolVectorEnv(ThreadVectorEnv):
 
     def _step(self, actions, restart, mode) -> dict:
         n, core = self.num_envs, self.core
-        stepped = [i for i in range(n) if not restart[i]]
+        stepped = np.flatnonzero(~restart).tolist() if restart.any() else range(n)
         results, compiled = core.step(actions, stepped)
         observations = self._observations
-        if compiled:
-            idx = np.asarray(compiled, dtype=np.int64)
-            rows = core.info[idx]
-            observations[idx] = core.obs[idx]
-            self._rewards[idx] = rows[:, I_REWARD]
-            self._terminations[idx] = rows[:, I_TERMINATED] > 0
-            self._truncations[idx] = rows[:, I_TRUNCATED] > 0
         tasks = core.task_compiled
-        if tasks:
-            idx = np.asarray(tasks, dtype=np.int64)
-            rows = core.task_info[idx]
-            observations[idx] = core.task_obs[idx]
-            self._rewards[idx] = rows[:, TI_REWARD]
-            self._terminations[idx] = rows[:, TI_TERMINATED] > 0
-            self._truncations[idx] = rows[:, TI_TRUNCATED] > 0
+        for which, obs, rows, (reward, terminated, truncated) in (
+            (compiled, core.obs, core.info, (I_REWARD, I_TERMINATED, I_TRUNCATED)),
+            (tasks, core.task_obs, core.task_info, (TI_REWARD, TI_TERMINATED, TI_TRUNCATED)),
+        ):
+            if not which:
+                continue
+            idx = slice(None) if len(which) == n else np.asarray(which, dtype=np.int64)  # every env: no copy
+            rows = rows[idx]
+            observations[idx] = obs[idx]
+            self._rewards[idx] = rows[:, reward]
+            self._terminations[idx] = rows[:, terminated] > 0
+            self._truncations[idx] = rows[:, truncated] > 0
         if mode == AutoresetMode.SAME_STEP:  # the ended envs' infos are the resets'
             ended = [i for i in compiled if self._terminations[i] or self._truncations[i]]
             for i in ended:
