@@ -347,7 +347,7 @@ def assess(stage: Stage, stages: dict[str, Stage], root: Path, digests: Digests,
     return Assessment("stale" if reasons else "fresh", reasons, inputs, outputs, files, **extra)
 
 
-def write_stamp(root: Path, stage: Stage, a: Assessment, status: str, wall_s: float, note: str = "") -> None:
+def write_stamp(root: Path, stage: Stage, a: Assessment, status: str, wall_s: float | None, note: str = "") -> None:
     stamp = {
         "version": STAMP_VERSION,
         "stage": stage.name,
@@ -356,7 +356,7 @@ def write_stamp(root: Path, stage: Stage, a: Assessment, status: str, wall_s: fl
         "inputs": a.inputs,
         "source_files": a.files,
         "outputs": a.outputs,
-        "wall_s": round(wall_s, 3),
+        "wall_s": None if wall_s is None else round(wall_s, 3),  # None: adopted, made outside
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "commit": docs_blocks.commit(Path(root)),
     }
@@ -525,7 +525,7 @@ def _run(stages, table, root, digests, chosen, skipped, adopt, note, env):
                 results.append(Result(stage.name, MISSING, f"blocked: {'; '.join(a.reasons)}"))
             elif a.state == "adoptable" or (stage.name in adopt and a.state in ("stale", "adoptable")):
                 why = a.reasons[0] if a.state == "adoptable" else "adopted by hand (--adopt): existing outputs kept"
-                write_stamp(root, stage, a, ADOPTED, 0.0, why)
+                write_stamp(root, stage, a, ADOPTED, None, why)
                 results.append(Result(stage.name, ADOPTED, why))
             else:
                 why = "; ".join(a.reasons) + (f"; without {', '.join(a.unused)} (missing)" if a.unused else "")
