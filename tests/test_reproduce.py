@@ -363,3 +363,14 @@ def test_a_dry_run_of_the_real_pipeline_lists_every_stage_and_writes_nothing():
         text=True,
     )
     assert out.returncode == 2 and out.stderr.strip() == "tmskills reproduce: error: --list runs nothing: give it alone"
+
+
+def test_the_figures_that_moved_in_a_block_a_command_writes_itself_are_reported(tree):
+    (tree / "page.md").write_text("<!-- gen:t:begin provenance=unknown -->\n| row | 2.0 |\n<!-- gen:t:end -->\n")
+    writes = _py(
+        "from tmskills import docs_blocks; "
+        "docs_blocks.write_block('page.md', 't', '| row | 2.5 |', {'commit': 'abc', 'labels': 'x'})"
+    )
+    stage = Stage("rl", "writes its own block", commands=(writes,), outputs=(Output("page.md#t", "block"),))
+    status, r, _ = _run([stage], tree)
+    assert status == 0 and r["rl"].moved == {"page.md#t": ["row: 2.0 → 2.5"]}

@@ -545,6 +545,7 @@ def _run_stage(stage, table, root, digests, env, why, note, head, before: Assess
     log = log_path(root, stage.name)
     rel_log = log.relative_to(root).as_posix()
     stamp_path(root, stage.name).unlink(missing_ok=True)  # an interrupted stage is never taken for done
+    blocks_before = _block_contents(root, stage)
     start = time.perf_counter()
     try:
         status = run_commands(stage, root, env, before.commands)
@@ -572,10 +573,30 @@ def _run_stage(stage, table, root, digests, env, why, note, head, before: Assess
         a = assess(stage, table, root, digests, absent)
         if a.state in ("missing", "blocked"):
             return Result(stage.name, FAILED, f"published, but {'; '.join(a.reasons)}", wall, rel_log)
+    after = _block_contents(root, stage)
+    for key, old in blocks_before.items():  # blocks a command wrote itself (train_rl.py --update-readme)
+        if key not in moved and key in after:
+            moved[key] = docs_blocks.moved_figures(old, after[key])
     wall = time.perf_counter() - start
     write_stamp(root, stage, a, REGENERATED, wall, why)
     note(f"{head}: regenerated in {_duration(wall)}")
     return Result(stage.name, REGENERATED, why, wall, rel_log, moved)
+
+
+def _block_contents(root: Path, stage: Stage) -> dict[str, str]:
+    """The current content of the stage's docs-block outputs, by ``PAGE#NAME``."""
+    out = {}
+    for o in stage.outputs:
+        if o.kind != "block":
+            continue
+        page, name = o.path.split("#", 1)
+        try:
+            blocks = {b.name: b.content for b in docs_blocks.read_blocks(Path(root) / page)}
+        except (OSError, UserError):
+            continue
+        if name in blocks:
+            out[o.path] = blocks[name]
+    return out
 
 
 def _dry_run(stages, table, root, digests, chosen, skipped, adopt, note) -> list[Result]:
