@@ -1,0 +1,127 @@
+"""Few-shot plant adaptation measured in the simulator: calibration wipes on each held-out plant.
+
+    python scripts/plant_layer_sim.py --model runs/tcn_varied --data data/heldout \
+        --calibration configs/collect_calibration.toml --per-group 12 --out runs/tcn_varied/plant_layer_sim
+
+Every skill of a held-out set ran on its own drawn plant, recorded in its ``draws`` column. For
+a subset (``--per-group`` skills of each surface group, drawn with ``--seed``) the plant is
+rebuilt (:class:`tmskills.cell.variety.Dynamics` from the draws, applied as the collector
+applies it) and the calibration config's wipes are run on it (:func:`tmskills.data.collect.
+run_job`). Each plant layer form of :mod:`tmskills.learn.plant_layer` is fitted on the first K
+of those wipes (K = 1 .. all) and the held-out skill is scored with it: MAPE_sum and the
+working-step MAPE, beside the model as it is (zero-shot). Writes ``DIR/plant_layer_sim.csv``
+(one row per skill, form and K) and prints the table (mean over the skills).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from tmskills import schema
+from tmskills.cell.variety import Dynamics
+from tmskills.data import load_dataset
+from tmskills.data.collect import run_job
+from tmskills.data.config import jobs_for, load_config
+from tmskills.errors import UserError
+from tmskills.io import atomic_write
+from tmskills.learn.evaluate import _groups, load_estimator
+from tmskills.learn.metrics import mape_active_pct, mape_sum_pct
+from tmskills.learn.plant_layer import FORMS, fit_layer
+
+
+def skill_dict(rows: pd.DataFrame, p_tcn: np.ndarray) -> dict:
+    rows = rows.sort_values("t_s", kind="stable")
+    return {
+        "skill_id": str(rows["skill_id"].iloc[0]),
+        "time_s": rows["t_s"].to_numpy(float),
+        "power_w": rows["power_w"].to_numpy(float),
+        "position_m": rows[list(schema.DESIRED_POSITION)].to_numpy(float),
+        "quat": rows[list(schema.DESIRED_QUAT)].to_numpy(float),
+        "twist": rows[list(schema.DESIRED_TWIST)].to_numpy(float),
+        "p_tcn": p_tcn,
+    }
+
+
+def plant_of(draws_json: str) -> Dynamics:
+    d = dict(json.loads(draws_json)["dynamics"])
+    d.pop("ft_bias_n", None)
+    return Dynamics(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def scores(pred: np.ndarray, s: dict) -> tuple[float, float]:
+    t = s["time_s"]
+    e = lambda p: float(np.sum(np.asarray(p)[1:] * np.diff(t)))  # noqa: E731
+    return mape_sum_pct(e(pred), e(s["power_w"])), mape_active_pct(pred, s["power_w"])
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", required=True)
+    p.add_argument("--data", required=True, help="a varied dataset's held-out skills (with draws)")
+    p.add_argument("--calibration", default="configs/collect_calibration.toml")
+    p.add_argument("--per-group", type=int, default=12, help="held-out skills per surface group")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+    est = load_estimator(args.model)
+    df = load_dataset(args.data)
+    if "draws" not in df.columns:
+        raise UserError(f"--data {args.data} records no draws: it was not collected on drawn plants")
+    config = load_config(args.calibration)
+    cal_jobs = jobs_for(config)
+    firsts = df.drop_duplicates("skill_id").assign(group=lambda f: _groups(f["surface"]))
+    rng = np.random.default_rng(args.seed)
+    picked = []
+    for _, g in firsts.groupby("group", sort=True):
+        picked += list(rng.choice(g["skill_id"].to_numpy(), size=min(args.per_group, len(g)), replace=False))
+    sub = df[df["skill_id"].isin(picked)]
+    sub_pred = est.predict_power_frame(sub)
+    rows, t0 = [], time.perf_counter()
+    for i, (sid, r) in enumerate(sub.groupby("skill_id", sort=False)):
+        target = skill_dict(r, sub_pred.loc[r.sort_values("t_s", kind="stable").index].to_numpy())
+        plant = plant_of(r["draws"].iloc[0])
+        cal = []
+        for job in cal_jobs:
+            frame, why, _ = run_job(dataclasses.replace(job, dynamics=plant), config)
+            if frame is None:
+                raise RuntimeError(f"calibration wipe {job.skill_id} failed on {sid}'s plant: {why}")
+            cal.append(skill_dict(frame, est.predict_power_frame(frame).loc[frame.sort_values("t_s").index].to_numpy()))
+        group = _groups(pd.Series([r["surface"].iloc[0]])).iloc[0]
+        base = {"skill_id": sid, "group": group}
+        ms, ma = scores(target["p_tcn"], target)
+        rows.append({**base, "form": "none", "k": 0, "mape_sum": ms, "mape_active": ma})
+        for form in FORMS:
+            for k in range(1, len(cal) + 1):
+                layer = fit_layer(form, cal[:k])
+                ms, ma = scores(
+                    layer.apply(
+                        target["p_tcn"], target["position_m"], target["quat"], target["twist"], target["time_s"]
+                    ),
+                    target,
+                )
+                rows.append({**base, "form": form, "k": k, "mape_sum": ms, "mape_active": ma, "coef": list(layer.coef)})
+        print(f"{i + 1}/{len(picked)} {sid}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    out = pd.DataFrame(rows)
+    atomic_write(Path(args.out) / "plant_layer_sim.csv", lambda tmp: out.to_csv(tmp, index=False))
+    table = out.groupby(["form", "k"]).agg(
+        mape_sum=("mape_sum", "mean"), mape_active=("mape_active", "mean"), n=("mape_sum", "size")
+    )
+    print(table.round(2).to_string())
+    print(out.groupby(["form", "k", "group"])["mape_sum"].mean().unstack().round(2).to_string())
+    return 0
+
+
+if __name__ == "__main__":
+    try:
+        raise SystemExit(main())
+    except UserError as exc:
+        print(f"plant_layer_sim.py: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
