@@ -961,7 +961,7 @@ def _physics_of(env) -> tuple[Callable, Callable]:
             return job, None
 
         def end(job, first):
-            return env._step_end(*job.sim._periods_finish(job, first))
+            return env._step_end_rows(*job.sim._periods_rows(job, first))
 
         return begin, end
 

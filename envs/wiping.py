@@ -646,27 +646,36 @@ class WipingEnv(gym.Env):
     def _periods_finish(self, job: periods.PeriodsJob, first: int):
         """What :meth:`advance_periods` returns once ``job`` has run its periods up to ``first``
         (the periods after a false alarm of the compiled depth check run here)."""
+        done, pads, fault = self._periods_rows(job, first)
+        dt_s, inject_j = self.controller.dt_s, job.inject_j
+        stats = [
+            period_stats(row, inject_j, row[periods.R_TANK], row[periods.R_HALTED] > 0, dt_s) for row in done.tolist()
+        ]
+        return stats, pads, fault
+
+    def _periods_rows(self, job: periods.PeriodsJob, first: int):
+        """:meth:`_periods_finish` with each period's numbers as its row (``periods.R_*``, a
+        copy) instead of a :class:`PeriodStats` (the last period's is kept in ``last_stats``):
+        the rows, the pad face's position at the end of each and the fault, or None."""
         ctl, rows, n_periods = self.controller, job.rows, job.n_periods
         fault = self._fault_message(int(rows[first - 1, periods.R_FAULT]))
         while fault is None and first < n_periods:
             first = job.run(first)
             fault = self._fault_message(int(rows[first - 1, periods.R_FAULT]))
-        done = rows[:first].tolist()
-        stats = [
-            period_stats(row, job.inject_j, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl.dt_s) for row in done
-        ]
+        done = rows[:first].copy()
         # _period_done of each period in turn, said once: the count, a halt's time (its first
         # period's end), and the stats and desired pose of the last period.
         start = self._step_index
         if self._halted_at_s is None:
-            halted = next((k for k, period in enumerate(stats) if period.halted), None)
-            if halted is not None:
-                self._halted_at_s = (start + halted + 1) * self.control_period_s
+            halted = np.flatnonzero(done[:, periods.R_HALTED] > 0)
+            if len(halted):
+                self._halted_at_s = (start + int(halted[0]) + 1) * self.control_period_s
         self._step_index = start + first
-        self.last_stats = stats[-1]
+        row = done[first - 1].tolist()
+        self.last_stats = period_stats(row, job.inject_j, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl.dt_s)
         last = first - 1
         self._desired = (job.ref_pos[last, -1], job.ref_quat[last, -1], float(job.ref_force[last, -1]))
-        return stats, rows[:first, periods.R_TCP : periods.R_TCP + 3].copy(), fault
+        return done, done[:, periods.R_TCP : periods.R_TCP + 3].copy(), fault
 
     def _advance_one_by_one(self, ref_pos, ref_quat, ref_twist, ref_force_n, n_periods: int):
         stats, pads, fault, n = [], [], None, self.substeps

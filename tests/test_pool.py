@@ -359,6 +359,32 @@ def test_the_sb3_adapters_compiled_tank_steps_are_dummy_vec_envs():
     dummy.close()
 
 
+def test_the_dirt_tasks_compiled_period_loop_cleans_as_its_python_step():
+    """WipeDirt-v1 in the pool sums its ten periods and cleans under the pad in one compiled
+    call (dirt_grid.clean_periods): while it wipes, the same dirt, rewards and infos to the bit
+    as single envs' Python loop over PeriodStats."""
+    env_id = "tmskills/WipeDirt-v1"
+    envs = _pool(env_id, n=2, threads=2, max_episode_steps=60)
+    singles = [gym.make(env_id, **{**KWARGS[env_id], "max_episode_steps": 60}) for _ in range(2)]
+    envs.reset(seed=[4, 6])
+    for env, seed in zip(singles, (4, 6)):
+        env.reset(seed=seed)
+    rng = np.random.default_rng(1)
+    cleaned = 0.0
+    for _ in range(40):
+        actions = np.stack([[rng.uniform(-1, 1), rng.uniform(-1, 1), 0.0] for _ in range(2)]).astype(np.float32)
+        obs, reward, terminated, truncated, infos = envs.step(actions)
+        for i, env in enumerate(singles):
+            o, r, te, tr, info = env.step(actions[i])
+            assert obs[i].tobytes() == o.tobytes() and (reward[i], terminated[i], truncated[i]) == (r, te, tr)
+            _assert_info_equal(infos, i, info)
+            np.testing.assert_array_equal(envs.envs[i].unwrapped.dirt, env.unwrapped.dirt)
+            assert not (te or tr)
+        cleaned += infos["newly_cleaned_cm2"].sum()
+    assert cleaned > 1.0, "nothing was cleaned: the compiled cleaning went untested"
+    envs.close()
+
+
 def test_a_fault_ends_only_its_envs_episode_and_the_autoreset_starts_the_next():
     """Env 1's arm given an impossible joint speed: its step ends on the fault, the others step
     on as their single twins do; the next step resets env 1. A NaN action ends env 2's episode

@@ -69,3 +69,53 @@ def summarise(dirt, cx, cy, x, y, block, features, blocks):
             features[F_DIRECTION], features[F_DIRECTION + 1] = bdx / dist, bdy / dist
         features[F_DISTANCE] = dist
         features[F_CENTROID], features[F_CENTROID + 1] = sx / n, sy / n
+
+
+@njit(cache=True, nogil=True)
+def clean_periods(
+    rows,
+    o_drawn,
+    o_fn_sum,
+    o_n,
+    o_contact,
+    r_tcp,
+    dirt,
+    cx,
+    cy,
+    centre,
+    rotation,
+    local,
+    radius_m,
+    lo,
+    hi,
+    touched,
+    sums,
+    forces,
+):
+    """``WipeDirtEnv._step_end``'s loop over a step's control periods, from their rows
+    (``tmskills.envs.periods``: the accumulators at ``o_*``, the pad at ``r_tcp``), in its
+    arithmetic and order: the energy drawn (net) and paid (the periods that drew), the force's
+    excess over ``hi``, the periods in contact and those lost after the first touch, the cells
+    cleaned under the pad after each period in contact within [lo, hi]. ``sums`` gets (drawn,
+    paid, excess, contact periods, lost periods, cleaned), ``forces`` each period's mean normal
+    force; returns whether the pad has touched the surface."""
+    drawn = paid = excess = 0.0
+    contact_steps = lost_steps = cleaned = 0
+    for k in range(rows.shape[0]):
+        e = rows[k, o_drawn]
+        drawn += e
+        paid += 0.0 if e < 0.0 else e
+        f_n = rows[k, o_fn_sum] / max(int(rows[k, o_n]), 1)
+        forces[k] = f_n
+        over = f_n - hi
+        excess += (over if over > 0.0 else 0.0) / hi
+        in_contact = rows[k, o_contact] != 0.0
+        touched = touched or in_contact
+        contact_steps += in_contact
+        lost_steps += touched and not in_contact
+        if in_contact and lo <= f_n <= hi:
+            to_local(rows[k, r_tcp : r_tcp + 3], centre, rotation, local)
+            cleaned += clean_under(dirt, cx, cy, local[0], local[1], radius_m)
+    sums[0], sums[1], sums[2] = drawn, paid, excess
+    sums[3], sums[4], sums[5] = contact_steps, lost_steps, cleaned
+    return touched

@@ -13,6 +13,8 @@ from gymnasium import spaces
 from tmskills.cell import linalg
 from tmskills.cell.geometry import mat_to_quat, tool_rotation
 from tmskills.cell.tool import PAD_RADIUS_M
+from tmskills.control import ufic
+from tmskills.envs import periods
 from tmskills.envs.checks import (
     RENDER_MODES,
     EpisodeGuard,
@@ -344,6 +346,7 @@ class WipeDirtEnv(gym.Env):
         self._cx, self._cy = np.meshgrid(centres, centres, indexing="ij")
         self._centre, self._rotation = np.asarray(s.center_m, dtype=float), s.rotation
         self._local = np.zeros(3)
+        self._sums = np.zeros(6)  # dirt_grid.clean_periods' sums of a step
         self._features = np.zeros(dirt_grid.N_FEATURES)
         self._blocks = np.zeros((MAP_CELLS, MAP_CELLS))
         self._flat_quat = None if not s.is_flat else mat_to_quat(tool_rotation(self._normal(0.0, 0.0)))
@@ -480,6 +483,41 @@ class WipeDirtEnv(gym.Env):
             lost_steps += self._touched and not stats.in_contact
             if stats.in_contact and lo <= f_n <= hi:
                 cleaned += self._clean(pad)
+        return self._step_tail(drawn, paid, excess, contact_steps, lost_steps, cleaned, forces, fault)
+
+    def _step_end_rows(self, rows, pads, fault):
+        """:meth:`_step_end` from the periods' rows (``WipingEnv._periods_rows``, as the pool
+        runs it): the loop over the periods in one compiled call
+        (:func:`dirt_grid.clean_periods`), the same arithmetic in the same order."""
+        sums, forces = self._sums, np.empty(len(rows))
+        lo, hi = self._clean_band
+        self._touched = dirt_grid.clean_periods(
+            rows,
+            ufic.O_DRAWN,
+            ufic.O_FN_SUM,
+            ufic.O_N,
+            ufic.O_CONTACT_LAST,
+            periods.R_TCP,
+            self._dirt,
+            self._cx,
+            self._cy,
+            self._centre,
+            self._rotation,
+            self._local,
+            PAD_RADIUS_M,
+            lo,
+            hi,
+            self._touched,
+            sums,
+            forces,
+        )
+        drawn, paid, excess, contact_steps, lost_steps, cleaned = sums.tolist()
+        return self._step_tail(
+            drawn, paid, excess, int(contact_steps), int(lost_steps), int(cleaned), forces.tolist(), fault
+        )
+
+    def _step_tail(self, drawn, paid, excess, contact_steps, lost_steps, cleaned, forces, fault):
+        """The step's end after its periods' sums: reward terms, end flags, observation, info."""
         done_periods = len(forces)
         self._steps += 1
         self._energy_total += drawn
