@@ -1589,7 +1589,7 @@ class PoolVectorEnv(ThreadVectorEnv):
         results, compiled = core.step(actions, stepped)
         observations = self._observations
         tasks = core.task_compiled
-        for which, obs, rows, (reward, terminated, truncated) in (
+        for which, obs, rows, (reward_col, terminated_col, truncated_col) in (
             (compiled, core.obs, core.info, (I_REWARD, I_TERMINATED, I_TRUNCATED)),
             (tasks, core.task_obs, core.task_info, (TI_REWARD, TI_TERMINATED, TI_TRUNCATED)),
         ):
@@ -1598,9 +1598,9 @@ class PoolVectorEnv(ThreadVectorEnv):
             idx = slice(None) if len(which) == n else np.asarray(which, dtype=np.int64)  # every env: no copy
             rows = rows[idx]
             observations[idx] = obs[idx]
-            self._rewards[idx] = rows[:, reward]
-            self._terminations[idx] = rows[:, terminated] > 0
-            self._truncations[idx] = rows[:, truncated] > 0
+            self._rewards[idx] = rows[:, reward_col]
+            self._terminations[idx] = rows[:, terminated_col] > 0
+            self._truncations[idx] = rows[:, truncated_col] > 0
         if mode == AutoresetMode.SAME_STEP:  # the ended envs' infos are the resets'
             ended = [i for i in compiled if self._terminations[i] or self._truncations[i]]
             for i in ended:
