@@ -446,3 +446,26 @@ def test_default_friction_repeats_are_the_main_frictions_first_skills_with_their
                 j.duration_s,
             )
     assert len([j for j in jobs if j.friction == 0.3]) < len([j for j in jobs if j.friction == 0.4])
+
+
+def test_evaluating_other_data_into_the_run_folder_is_refused_not_overwriting_its_results(model_dir, tmp_path, capsys):
+    """The run folder's results.json is one dataset's evaluation: another dataset without --out
+    would replace it (docs/franka.md's robot record after make evaluate). Refused in one line,
+    the results left as they were; --out takes it, and the same data again is re-evaluated."""
+    from synthetic_record import make_record_frame, save_record
+
+    from tmskills.cli import main
+
+    first = save_record(make_record_frame(), tmp_path / "rec")
+    other = save_record(make_record_frame(), tmp_path / "rec2")
+    assert main(["evaluate", "--model", str(model_dir), "--data", str(first), "--no-plots"]) == 0
+    capsys.readouterr()
+    before = (model_dir / "results.json").read_bytes()
+    assert main(["evaluate", "--model", str(model_dir), "--data", str(other), "--no-plots"]) == 2
+    err = _one_line(capsys)
+    assert f"holds the evaluation on {first}" in err and "--out" in err
+    assert (model_dir / "results.json").read_bytes() == before
+    out = tmp_path / "eval_rec2"
+    assert main(["evaluate", "--model", str(model_dir), "--data", str(other), "--out", str(out), "--no-plots"]) == 0
+    assert json.loads((out / "results.json").read_text())["data"] == str(other)
+    assert main(["evaluate", "--model", str(model_dir), "--data", str(first), "--no-plots"]) == 0

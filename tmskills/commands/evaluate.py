@@ -54,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
     check_int("--finetune-epochs", args.finetune_epochs, 1, MAX_EPOCHS)
     model = model_file(args.model)
     out = Path(args.out) if args.out else model.parent
+    if not args.out:
+        _check_not_another_datas(out, args.data)
     estimator = ev.load_estimator(model)
     baselines = ev.load_baselines(args.baselines, estimator.model.cfg.kind)
     friction_model = ev.load_estimator(args.friction_model) if args.friction_model else None
@@ -93,3 +95,20 @@ def run(args: argparse.Namespace) -> int:
         pictures = "" if args.no_plots else " and eval/power_*.png"
         print(f"\nwrote results.json, results.csv{pictures} to {out}")
     return 0
+
+
+def _check_not_another_datas(out: Path, data) -> None:
+    """The run folder's results.json is one dataset's evaluation (``make evaluate``'s of the
+    default data): evaluating another one into it would replace those results. Refused before
+    any work unless --out names a folder for it; the same data again is re-evaluated."""
+    import json
+
+    try:
+        before = json.loads((out / "results.json").read_text()).get("data")
+    except (OSError, ValueError, AttributeError):
+        return
+    if before and Path(before).resolve() != Path(data).resolve():
+        raise UserError(
+            f"--data {data}: {out / 'results.json'} holds the evaluation on {before}, which this would "
+            f"replace; give --out DIR for this one (e.g. --out {out / ('eval_' + Path(data).name)})"
+        )
