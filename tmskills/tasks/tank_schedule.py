@@ -311,8 +311,18 @@ class TankScheduleEnv(gym.Env):
         # writes them as this class's Python does.
         self._ts = np.zeros(pool.N_TS)
         self._tp = np.zeros(pool.N_TP)
+        self._episode_rows: dict[int, np.ndarray | None] = {}
+        self.episode_rows: np.ndarray | None = None
+        self.episode_info: dict = {}  # the info values that stay the same through the episode
+        self.sim = self._sim(self.surfaces[0])
+
+    def _fill_params(self, episode: Episode) -> None:
+        """``_tp`` for ``episode``: its f_d and period, the weights, the map and the bounds
+        (read again at every reset, as the Python step reads them at every step)."""
         w = self.weights
         for index, value in (
+            (pool.TP_FORCE, episode.skill.force_n),
+            (pool.TP_PERIOD, self.sim.control_period_s),
             (pool.TP_CAP, self.max_inject_j),
             (pool.TP_W_TRACK, w["track_weight"]),
             (pool.TP_W_ENERGY, w["energy_weight"]),
@@ -327,10 +337,6 @@ class TankScheduleEnv(gym.Env):
             (pool.TP_HIGH, float(self.action_space.high[0])),
         ):
             self._tp[index] = value
-        self._episode_rows: dict[int, np.ndarray | None] = {}
-        self.episode_rows: np.ndarray | None = None
-        self.episode_info: dict = {}  # the info values that stay the same through the episode
-        self.sim = self._sim(self.surfaces[0])
 
     # ----------------------------------------------------------------- catalogue
     def _sim(self, surface: str) -> WipingEnv:
@@ -459,7 +465,7 @@ class TankScheduleEnv(gym.Env):
         self._held_sum = 0.0
         self._touched = False
         self._hit = False
-        self._tp[pool.TP_FORCE], self._tp[pool.TP_PERIOD] = episode.skill.force_n, sim.control_period_s
+        self._fill_params(episode)
         self.episode_rows = self._rows_of(episode)
         task_info = self._info(info, {t: 0.0 for t in REWARD_TERMS}, False, False, None)
         self.episode_info = {key: task_info[key] for key in EPISODE_INFO + tuple(self.physics)}
