@@ -15,6 +15,12 @@ arrays) on this project's compiled loop. One vector step is three phases:
 3. **end**, in the calling thread, per environment: statistics, observation, reward and
    info (the environment's own ``_step_end``), the time limit, and the autoreset.
 
+The whole step of ``Wiping-v0`` and of ``TankSchedule-v1`` runs in phase 2 (kinds 1 and 2 of
+:func:`run_lane`: the action's map, the reference, the periods, the observation, the reward
+terms and the info numbers, written into preallocated arrays), so phases 1 and 3 shrink to the
+checks, the batched infos built from those arrays and the time limit; ``WipeDirt-v1``'s
+reference and observation stay Python around its compiled periods and cleaning.
+
 Each environment's results are those of a single environment with the same seed and actions,
 to the bit, across resets (``tests/test_pool.py``, all three registered ids): only the place
 where the physics runs differs. :class:`PoolVectorEnv` is Gymnasium's face (``gym.make_vec(id,
@@ -1030,8 +1036,11 @@ class PoolCore:
 
     A ``Wiping-v0`` env's whole step is compiled (kind 1: :func:`_wiping_begin`, the periods,
     :func:`_wiping_end`), its observation and info numbers written into :attr:`obs` and
-    :attr:`info`; the step of an env with a rotation offset, a moving surface, recorded ticks
-    or a viewer window, and the task envs' halves, run in Python around the compiled periods."""
+    :attr:`info`; a ``TankSchedule-v1`` env's too (kind 2: :func:`_tank_begin` before its
+    simulator's, :func:`_tank_end` after, into :attr:`task_obs` and :attr:`task_info`). The step
+    of an env with a rotation offset, a moving surface, recorded ticks or a viewer window, a
+    task action waiting in a latency queue, and ``WipeDirt-v1``'s halves, run in Python around
+    the compiled periods."""
 
     def __init__(self, envs: Sequence[gym.Env], workers):
         self.envs = list(envs)
