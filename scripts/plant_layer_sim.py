@@ -9,8 +9,13 @@ rebuilt (:class:`tmskills.cell.variety.Dynamics` from the draws, applied as the 
 applies it) and the calibration config's wipes are run on it (:func:`tmskills.data.collect.
 run_job`). Each plant layer form of :mod:`tmskills.learn.plant_layer` is fitted on the first K
 of those wipes (K = 1 .. all) and the held-out skill is scored with it: MAPE_sum and the
-working-step MAPE, beside the model as it is (zero-shot). Writes ``DIR/plant_layer_sim.csv``
-(one row per skill, form and K) and prints the table (mean over the skills).
+working-step MAPE, beside the model as it is (zero-shot). ``reference`` (with
+``--reference-plants M``): the plant's factor against the simulator's own plants instead of
+against the network, ``a = sum E_plant / sum E_reference`` over the K wipes, with
+``E_reference`` the same wipes' mean energy on M plants drawn from the training ranges (seeds
+``[777, m]``): the network's own error on the box's wipes then stays out of the factor. Writes
+``DIR/plant_layer_sim.csv`` (one row per skill, form and K, with the wipes' energies) and prints
+the table (mean over the skills).
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from tmskills import schema
-from tmskills.cell.variety import Dynamics
+from tmskills.cell.variety import Dynamics, draw_dynamics
 from tmskills.data import load_dataset
 from tmskills.data.collect import run_job
 from tmskills.data.config import jobs_for, load_config
@@ -69,6 +74,7 @@ def main(argv=None) -> int:
     p.add_argument("--calibration", default="configs/collect_calibration.toml")
     p.add_argument("--per-group", type=int, default=12, help="held-out skills per surface group")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--reference-plants", type=int, default=16, help="plants for the 'reference' form (0: none)")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     est = load_estimator(args.model)
@@ -85,17 +91,36 @@ def main(argv=None) -> int:
     sub = df[df["skill_id"].isin(picked)]
     sub_pred = est.predict_power_frame(sub)
     rows, t0 = [], time.perf_counter()
-    for i, (sid, r) in enumerate(sub.groupby("skill_id", sort=False)):
-        target = skill_dict(r, sub_pred.loc[r.sort_values("t_s", kind="stable").index].to_numpy())
-        plant = plant_of(r["draws"].iloc[0])
-        cal = []
+
+    def wipes(plant) -> list[dict]:
+        out = []
         for job in cal_jobs:
             frame, why, _ = run_job(dataclasses.replace(job, dynamics=plant), config)
             if frame is None:
-                raise RuntimeError(f"calibration wipe {job.skill_id} failed on {sid}'s plant: {why}")
-            cal.append(skill_dict(frame, est.predict_power_frame(frame).loc[frame.sort_values("t_s").index].to_numpy()))
+                raise RuntimeError(f"calibration wipe {job.skill_id} failed: {why}")
+            frame = frame.sort_values("t_s", kind="stable")
+            out.append(skill_dict(frame, est.predict_power_frame(frame).to_numpy()))
+        return out
+
+    def energy(s: dict, key: str = "power_w") -> float:
+        return float(np.sum(np.asarray(s[key])[1:] * np.diff(s["time_s"])))
+
+    reference = [
+        [energy(w) for w in wipes(draw_dynamics(np.random.default_rng([777, m])))] for m in range(args.reference_plants)
+    ]
+    e_ref = np.mean(reference, axis=0) if reference else None
+    if e_ref is not None:
+        print(f"reference plants: {args.reference_plants}, wipes' mean energy {np.round(e_ref, 4)} J", file=sys.stderr)
+    for i, (sid, r) in enumerate(sub.groupby("skill_id", sort=False)):
+        target = skill_dict(r, sub_pred.loc[r.sort_values("t_s", kind="stable").index].to_numpy())
+        cal = wipes(plant_of(r["draws"].iloc[0]))
         group = _groups(pd.Series([r["surface"].iloc[0]])).iloc[0]
-        base = {"skill_id": sid, "group": group}
+        base = {
+            "skill_id": sid,
+            "group": group,
+            **{f"wipe{j + 1}_j": energy(w) for j, w in enumerate(cal)},
+            **{f"wipe{j + 1}_pred_j": energy(w, "p_tcn") for j, w in enumerate(cal)},
+        }
         ms, ma = scores(target["p_tcn"], target)
         rows.append({**base, "form": "none", "k": 0, "mape_sum": ms, "mape_active": ma})
         for form in FORMS:
@@ -108,6 +133,10 @@ def main(argv=None) -> int:
                     target,
                 )
                 rows.append({**base, "form": form, "k": k, "mape_sum": ms, "mape_active": ma, "coef": list(layer.coef)})
+        for k in range(1, len(cal) + 1) if e_ref is not None else ():
+            a = sum(energy(w) for w in cal[:k]) / float(np.sum(e_ref[:k]))
+            ms, ma = scores(a * target["p_tcn"], target)
+            rows.append({**base, "form": "reference", "k": k, "mape_sum": ms, "mape_active": ma, "coef": [a]})
         print(f"{i + 1}/{len(picked)} {sid}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     out = pd.DataFrame(rows)
     atomic_write(Path(args.out) / "plant_layer_sim.csv", lambda tmp: out.to_csv(tmp, index=False))
