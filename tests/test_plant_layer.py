@@ -16,7 +16,7 @@ from tmskills.learn import EnergyEstimator
 from tmskills.learn import evaluate as ev
 from tmskills.learn.checkpoint import load_checkpoint
 from tmskills.learn.features import frame_arrays
-from tmskills.learn.finetune import fit_plant_layer
+from tmskills.learn.finetune import FinetuneConfig, finetune, fit_plant_layer
 from tmskills.learn.plant_layer import PlantLayer, _ik_cell, fit_layer, nnls, plan_joint_velocity
 
 torch.set_num_threads(2)
@@ -130,6 +130,9 @@ def test_an_estimator_carries_its_layer_and_one_without_predicts_as_before(base,
     # A layer fitted on a model that has one replaces it (fitted on the network's own power).
     twice = fit_plant_layer(again, frame, "speed")
     assert twice.plant_layer.coef == pytest.approx(again.plant_layer.coef, rel=1e-9)
+    # Fine-tuning the weights drops it: it was fitted on the old weights' power.
+    tuned_weights = finetune(again, frame, FinetuneConfig(epochs=1))
+    assert tuned_weights.plant_layer is None and "plant_layer" not in tuned_weights.info
 
 
 def _one_line(capsys) -> str:

@@ -158,7 +158,6 @@ def run(args: argparse.Namespace) -> int:
         return _fit_layer(args, estimator, base, out, fit, used, k, n, df[df["split"] == "val"], manifest)
     with staged_run(out, args.overwrite) as stage:
         tuned = finetune(estimator, fit, cfg, on_epoch)
-        tuned.info.pop("plant_layer", None)  # fitted on the old weights' power: not theirs
         tuned.info["finetune"] = {
             "adapt": cfg.adapt,
             "skills": sorted(used),

@@ -106,7 +106,8 @@ def finetune(
     tuned = {"skills": [s.skill_id for s in skills], "epochs": cfg.epochs, "lr": cfg.lr, "loss": cfg.loss}
     if not frozen:
         tuned["adapt"] = cfg.adapt
-    info = dict(estimator.info, finetune=tuned)
+    # A plant layer was fitted on the old weights' power: the new weights answer for the plant.
+    info = {k: v for k, v in dict(estimator.info, finetune=tuned).items() if k != "plant_layer"}
     return EnergyEstimator(model.eval(), scaler, estimator.static_inputs, estimator.dt_s, info, estimator.precision)
 
 
