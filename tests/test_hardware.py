@@ -528,6 +528,13 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
         assert err.count("\n") == 0 and expected in err, (extra, err)
     assert not (tmp_path / "new").exists() and sorted(p.name for p in other.iterdir()) == ["notes.txt"]
 
+    # A skill planned on another surface than franky-sim's planar box (an inclined line's start
+    # lies inside the box: the move to the start pressed the pad in at 141 N).
+    inclined = str(save_skill_csv(line_across_centre("inclined"), tmp_path / "inclined.csv"))
+    assert main(["franka", "--sim", "--skill", inclined]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "was planned on 'inclined'; franky-sim's box is the 'planar'" in err
+
     # 127.0.0.1:1337 taken (by this socket, or by a simulator beside this test).
     with socket.socket() as held:
         held.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # past a test's TIME_WAIT

@@ -168,6 +168,8 @@ def run(args: argparse.Namespace) -> int:
     from tmskills.skills.csv_io import load_skill_csv
 
     skill = load_skill_csv(args.skill)
+    if args.sim:
+        _check_sim_surface(args.skill, skill)
     force_limit = None
     if args.force_limit is not None:
         force_limit = check_range("--force-limit", args.force_limit, skill.force_n, 1000.0, low_open=True, unit="N")
@@ -222,6 +224,20 @@ def run(args: argparse.Namespace) -> int:
                 ) from None
             raise
     raise AssertionError("not reached: the second attempt returns or raises")
+
+
+def _check_sim_surface(path, skill) -> None:
+    """franky-sim's box is the planar cell's surface: a skill planned on another one (its CSV's
+    meta says which) starts inside or above the box (an inclined line: the move to the start
+    pressed the pad in at 141 N) and its record would label the box's energy as that surface's."""
+    from tmskills.hardware.collection import SIM_SURFACE
+
+    planned_on = skill.meta.get("surface")
+    if planned_on is not None and planned_on != SIM_SURFACE:
+        raise UserError(
+            f"--skill {path} was planned on {planned_on!r}; franky-sim's box is the {SIM_SURFACE!r} "
+            f"surface: plan it there (tmskills plan --surface {SIM_SURFACE})"
+        )
 
 
 def _refuse_empty(args, *names: str) -> None:
