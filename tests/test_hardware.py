@@ -521,6 +521,9 @@ def test_command_refuses_every_bad_flag_and_target_before_anything_moves(tmp_pat
         (["--model", str(tmp_path), "--tank-energy", "5"], "--tank-energy is the scalar budget's"),
         (["--record", ""], "--record is empty"),  # not read as no --record: a run with no record
         (["--model", ""], "--model is empty"),  # not read as no --model: the scalar budget instead
+        # A ceiling below the scalar budget's default 200 J is no conflict with --model (which
+        # refuses --tank-energy): the model is what is wrong here, not --tank-energy.
+        (["--model", str(tmp_path / "none"), "--tank-max", "50"], "no trained model at"),
     ]
     for extra, expected in cases:
         assert main(["franka", "--sim", "--skill", csv, *extra]) == 2, extra

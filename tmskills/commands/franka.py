@@ -262,7 +262,7 @@ def _tank_max(args) -> float:
         tank_max = max(TANK_MAX_J, args.tank_energy)
     else:
         tank_max = check_range("--tank-max", args.tank_max, 0.0, TANK_ENERGY_J[1], low_open=True, unit="J")
-    if args.tank_energy > tank_max:
+    if args.tank_energy > tank_max and not args.model:  # with --model the schedule fills the tank
         raise UserError(
             f"--tank-energy {args.tank_energy:g} J is above the tank's ceiling --tank-max "
             f"{tank_max:g} J: lower --tank-energy or raise --tank-max"
