@@ -147,6 +147,11 @@ class PeriodsJob:
     call's arguments around them. :func:`job_for` keeps one per simulator, period count and
     noise."""
 
+    # Set by the pool when it points compiled code at the job (tmskills.envs.pool.row_for).
+    watched_flat: np.ndarray
+    bound: np.ndarray
+    pool_row: np.ndarray | None
+
     def __init__(self, sim, n_periods: int, noisy: bool, watched: np.ndarray):
         ticks = sim.substeps
         self.sim, self.n_periods, self.watched = sim, int(n_periods), watched

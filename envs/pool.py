@@ -973,21 +973,22 @@ def _physics_of(env) -> tuple[Callable, Callable]:
 
     if isinstance(env, (WipingEnv, TankScheduleEnv)):
         task = isinstance(env, TankScheduleEnv)
+        owner: Any = env  # the task (its _step_end takes the simulator's result) or the simulator
 
         def begin(action):
-            pos, quat, twist, inject_j = env._step_begin(action)
-            sim: WipingEnv = env.sim if task else env
+            pos, quat, twist, inject_j = owner._step_begin(action)
+            sim: WipingEnv = owner.sim if task else owner
             job = sim._periods_job(pos, quat, twist, sim._force_buf, 1, inject_j)
             if job is None:
                 done = sim._step_end(*sim._advance(pos, quat, twist, sim._force_buf, inject_j))
-                return None, env._step_end(done) if task else done
+                return None, owner._step_end(done) if task else done
             return job, None
 
         def end(job, first):
             sim = job.sim
             stats, _, fault = sim._periods_finish(job, first)
             done = sim._step_end(stats[0], fault)
-            return env._step_end(done) if task else done
+            return owner._step_end(done) if task else done
 
         return begin, end
 
@@ -1556,6 +1557,8 @@ class PoolVectorEnv(ThreadVectorEnv):
     ``call``/``get_attr`` and the autoreset modes are :class:`ThreadVectorEnv`'s (resets in its
     lanes); a step is the pool's (module docstring)."""
 
+    single_action_space: gym.spaces.Box  # the three ids' actions are Boxes
+
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], threads: int | None = None, **kwargs):
         check_counts(len(env_fns), threads)
         super().__init__(env_fns, threads=threads, **kwargs)
@@ -1759,9 +1762,9 @@ _SB3_CLASS: list = []
 def _pool_vec_env_class() -> type:
     if _SB3_CLASS:
         return _SB3_CLASS[0]
-    base = thread_vec_env_class()
+    base: Any = thread_vec_env_class()  # SB3's class, made on first use
 
-    class PoolVecEnv(base):  # type: ignore[misc, valid-type]  # SB3's class, made on first use
+    class PoolVecEnv(base):
         """SB3's ``DummyVecEnv`` whose steps are the pool's (resets in :class:`Workers` lanes)."""
 
         def __init__(self, fns, threads: int | None = None):

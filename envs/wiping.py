@@ -362,14 +362,14 @@ class WipingEnv(gym.Env):
         self._ik_cache: dict[bytes, tuple[np.ndarray, float]] = {}
 
         bounds = np.array([ACTION_BOUNDS[name] for name, length in ACTION_LAYOUT for _ in range(length)])
-        self.action_space = spaces.Box(low=bounds[:, 0], high=bounds[:, 1], dtype=np.float64)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(OBS_SIZE,), dtype=np.float64)
+        self.action_space: spaces.Box = spaces.Box(low=bounds[:, 0], high=bounds[:, 1], dtype=np.float64)
+        self.observation_space: spaces.Box = spaces.Box(-np.inf, np.inf, shape=(OBS_SIZE,), dtype=np.float64)
 
         self._ep = np.zeros(N_EP)
         self._ep[E_HALTED_AT] = np.nan
         self._ep[E_MAX_EPISODE], self._ep[E_PERIOD] = self.max_episode_s, self.control_period_s
         self.reference_version = 0  # counts the references set (the pool's table follows them)
-        self._stats_job = None  # where a pool's compiled steps leave their stats
+        self._stats_job: tuple | None = None  # where a pool's compiled steps leave their stats
         self._solo: Any = None  # this env's compiled step (tmskills.envs.pool.Solo); False: none
         self.skill: Skill | None = None
         self.last_stats: PeriodStats | None = None  # the last control period's, None before the first
@@ -688,7 +688,7 @@ class WipingEnv(gym.Env):
                 break
         return stats, np.array(pads), fault
 
-    def _advance(self, ref_pos, ref_quat, ref_twist, ref_force_n, inject_j: float):
+    def _advance(self, ref_pos, ref_quat, ref_twist, ref_force_n, inject_j: float) -> tuple[PeriodStats, str | None]:
         """:meth:`advance` on a reference known to have the right shapes."""
         if self._surface_mocap >= 0:
             self._move_surface(self._time_s())

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -89,7 +90,7 @@ def execute_skill(
             raise ValueError(f"contact_watch must be a ContactWatch, None or 'budget', got {contact_watch!r}")
         contact_watch = budget.contact_watch
     tank_energy_j = budget.tank_initial_j if tank_energy_j is None else tank_energy_j
-    env = env.unwrapped if hasattr(env, "unwrapped") else env
+    env = cast(WipingEnv, env.unwrapped) if hasattr(env, "unwrapped") else env
     if abs(skill.dt_s - env.control_period_s) > 1e-9:
         raise UserError(
             f"skill is sampled every {skill.dt_s} s but the environment steps every {env.control_period_s} s"
@@ -99,7 +100,7 @@ def execute_skill(
     pos, quat, twist, wrench = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 6)), np.zeros((n, 6))
     f_cntr = np.zeros((n, 6))
     action = np.zeros(env.action_space.shape)
-    ticks = []
+    ticks: list[Ticks] = []
     wall = time.perf_counter()
     budget.reset()
     options = {"skill": skill, "tank_energy_j": tank_energy_j}
@@ -114,7 +115,9 @@ def execute_skill(
         _store(rec, pos, quat, twist, wrench, k, obs, info)
         f_cntr[k] = env.controller.last_wrench
         if env.record_ticks:
-            ticks.append(env.last_ticks)
+            tick = env.last_ticks
+            assert tick is not None  # the step just recorded them
+            ticks.append(tick)
         steps = k + 1
         if terminated or truncated:
             fault = info.get("fault") if terminated else None

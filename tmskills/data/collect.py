@@ -82,7 +82,7 @@ def _env(surface: str, friction: float, drawn: bool = False):
         if drawn:
             from tmskills.cell.variety import nominal_of
 
-            env.nominal_dynamics = nominal_of(env.model)
+            env.nominal_dynamics = nominal_of(env.model)  # type: ignore[attr-defined]  # the collector's note on its cached env
         return env
 
     return _cached(("env", surface, friction, drawn), build)

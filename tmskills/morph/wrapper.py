@@ -11,7 +11,7 @@ runs in the environment's 1 kHz loop and halts the skill if the surface is lost
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -59,7 +59,7 @@ class ScheduledTank(gym.Wrapper, RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = {"tank_energy_j": 0.0, **(options or {})}
-        sim: WipingEnv = self.env.unwrapped
+        sim = cast(WipingEnv, self.env.unwrapped)
         if "skill" not in options and sim.skill is None and self.default_skill is not None:
             options["skill"] = self.default_skill
         skill = options.get("skill", sim.skill)

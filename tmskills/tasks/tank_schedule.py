@@ -299,8 +299,8 @@ class TankScheduleEnv(gym.Env):
         }
         self.render_mode = render_mode
         self._render_size = (int_arg("width", width, 1, 8192), int_arg("height", height, 1, 8192))
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
+        self.action_space: spaces.Box = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space: spaces.Box = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
         self._sims: dict[str, WipingEnv] = {}
         self._friction_geoms: dict[str, np.ndarray] = {}
         self._catalogue: dict[int, Episode] = {}
@@ -501,7 +501,9 @@ class TankScheduleEnv(gym.Env):
         # what feeds a fall after contact loss (the approach, before the first touch, is free).
         falling = self._touched and not info["contact"]
         self._touched = self._touched or info["contact"]
-        hit = self.sim.last_stats.board_steps > 0
+        stats = self.sim.last_stats
+        assert stats is not None  # the step just ran
+        hit = stats.board_steps > 0
         self._hit = self._hit or hit
         scored = bool(ep.scored[k]) if k < len(ep.scored) else False
         f_d, f_n = ep.skill.force_n, info["normal_force"]

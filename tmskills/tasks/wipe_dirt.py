@@ -336,7 +336,7 @@ class WipeDirtEnv(gym.Env):
             self.max_steps = int(np.ceil(self.episode_s / self.policy_period_s - 1e-9))
             warn_if_cut("tmskills/WipeDirt-v1", self.max_steps, f"episode_s = {self.episode_s:g} s")
 
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        self.action_space: spaces.Box = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.observation_space = spaces.Box(OBS_LOW, OBS_HIGH, dtype=np.float32)
 
         self._tick_s = float(self.sim.model.opt.timestep)
