@@ -3,7 +3,8 @@ picture points at a file; every ``tmskills`` command and sub-command they name e
 ``--help`` runs), every flag they give it is one of its own, the commands of their bash blocks
 parse as written; every ``make`` target is in the Makefile; every script exists and takes the
 flags given to it; every repository file they name exists; every ``runs/demo/...`` path starts
-with a folder or file that ``make demo`` writes (read from the demo's stages, not by running it).
+with a folder or file that ``make demo`` writes (read from the demo's stages, not by running it);
+no page names a path of the machine it was written on or narrates history (CHANGELOG.md does).
 
 Commands are read from the pages' shell and text blocks (a synopsis's continuation lines joined
 to their command) and from inline code that starts with ``tmskills``, ``make`` or ``python``.
@@ -355,6 +356,33 @@ def test_the_demo_paths_the_docs_name_are_what_the_demo_writes(tmp_path, monkeyp
             if top and top not in written:
                 findings.append(f"{page.name}: runs/demo{rest}: make demo writes only {sorted(written)} there")
     assert not findings, "\n".join(findings)
+
+
+# ------------------------------------------------------------------------------ any machine, this version
+# History belongs in CHANGELOG.md; a page says what is true of this version.
+HISTORY = re.compile(r"\b(?:this|last|previous|next|earlier|later) round(?:'s)?\b", re.I)
+# A path or lock file of the machine a figure was measured on runs nowhere else.
+MACHINE = re.compile(r"(?<![\w.~])/(?:work|tmp|home|root|Users)/[\w.-]+|\bheavy\.lock\b")
+
+
+def machine_and_history_findings(page: str, text: str) -> list[str]:
+    findings = []
+    for number, line in enumerate(text.splitlines(), 1):
+        findings += [f"{page}:{number}: names a machine's own path {m!r}" for m in MACHINE.findall(line)]
+        findings += [f"{page}:{number}: narrates history ({m!r}): CHANGELOG.md takes it" for m in HISTORY.findall(line)]
+    return findings
+
+
+def test_the_docs_name_no_machine_specific_path_and_narrate_no_history():
+    findings = [
+        f for page in PAGES for f in machine_and_history_findings(page.relative_to(ROOT).as_posix(), page.read_text())
+    ]
+    assert not findings, "\n".join(findings)
+    caught = machine_and_history_findings("p.md", "`flock /work/heavy.lock make train`, as last round; a round trip")
+    assert caught == [
+        "p.md:1: names a machine's own path '/work/heavy.lock'",
+        "p.md:1: narrates history ('last round'): CHANGELOG.md takes it",
+    ]
 
 
 # ------------------------------------------------------------------------------ links
