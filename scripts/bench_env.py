@@ -44,8 +44,8 @@ when each env's step, Python, compiled loop and Python again begin and end (medi
 
     python scripts/bench_env.py --anatomy [--ids tmskills/Wiping-v0 ...] [--json]
 
-``--serial`` measures only the serial (GIL-held) share of eight envs in the pool (Gymnasium's
-vector env, ``--threads`` lanes, default one per core), per id: the calling thread's CPU time
+``--serial`` measures only the serial (GIL-held) share of eight envs (``--envs``) in the pool
+(Gymnasium's vector env, ``--threads`` lanes, default one per core), per id: the calling thread's CPU time
 outside its lane over all CPU time of the steps, the Python and the compiled step per env step
 (us, on the threads' own clocks) and the Amdahl projection for 16 cores; it is a ratio of CPU
 times in one run, so a loaded machine moves it less than wall figures. ``--profile`` adds where
@@ -53,7 +53,7 @@ the serial time goes: ``cProfile`` of the calling thread over the same steps (on
 the profile holds every env's Python), the functions with the most time of their own, each as a
 share of the profiled Python (the profiler's own cost inflates every figure alike).
 
-    python scripts/bench_env.py --serial [--profile] [--ids ...] [--steps 400] [--threads k] [--json]
+    python scripts/bench_env.py --serial [--profile] [--ids ...] [--steps 400] [--envs 8] [--threads k] [--json]
 
 With ``--per-sim-second`` it compares the task ``WipeDirt-v1`` (random actions) with the
 simulator ``Wiping-v0`` (sliding on the planar box) in wall seconds per simulated second
@@ -619,14 +619,13 @@ def vector_step_anatomy(env_id: str = "tmskills/Wiping-v0", steps: int = 2000) -
     }
 
 
-def bench_serial(env_id: str, steps: int, threads: int | None, profile: bool, top: int = 14) -> dict:
-    """The serial share of ``steps`` vector steps of eight envs in the pool (module docstring)."""
+def bench_serial(env_id: str, steps: int, threads: int | None, profile: bool, n: int = 8, top: int = 14) -> dict:
+    """The serial share of ``steps`` vector steps of ``n`` envs in the pool (module docstring)."""
     import cProfile
     import pstats
 
     import gymnasium as gym
 
-    n = 8
     venv = gym.make_vec(
         env_id, num_envs=n, vectorization_mode="vector_entry_point", threads=threads, **VECTOR_KWARGS.get(env_id, {})
     )
@@ -704,7 +703,7 @@ def bench_serial(env_id: str, steps: int, threads: int | None, profile: bool, to
 
 def main_serial(args) -> None:
     load_before = os.getloadavg()[0]
-    rows = [bench_serial(env_id, args.steps, args.threads, args.profile) for env_id in args.ids]
+    rows = [bench_serial(env_id, args.steps, args.threads, args.profile, args.envs) for env_id in args.ids]
     load_after = os.getloadavg()[0]
     if args.json:
         result = {"serial": rows, "cpus": os.cpu_count(), "load_before": load_before, "load_after": load_after}
@@ -818,6 +817,7 @@ def main() -> None:
     p.add_argument("--profile", action="store_true", help="with --serial: where the serial time goes (cProfile)")
     p.add_argument("--steps", type=int, default=400, help="with --serial: vector steps timed (default 400)")
     p.add_argument("--threads", type=int, default=None, help="with --serial: lanes (default one per core)")
+    p.add_argument("--envs", type=int, default=8, help="with --serial: envs in the pool (default 8)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args()
     if args.profile and not args.serial:
@@ -826,6 +826,8 @@ def main() -> None:
         p.error(f"--steps must be >= 1, got {args.steps}")
     if args.threads is not None and args.threads < 1:
         p.error(f"--threads must be >= 1, got {args.threads}")
+    if not 1 <= args.envs <= 4096:
+        p.error(f"--envs must be in [1, 4096], got {args.envs}")
     if args.serial:
         main_serial(args)
         return
