@@ -1391,11 +1391,15 @@ class PoolCore:
         mask[idx] = True
         merged: dict = {}
         for source, kind, keys, columns in blocks:
-            rows = (self.info if source == "sim" else self.task_info)[idx][:, columns]
-            block = np.zeros((len(keys), n), dtype=kind)
-            block[:, idx] = rows.T != 0.0 if kind is np.bool_ else rows.T
-            for key, array in zip(keys, block):
-                merged[key] = array
+            rows = (self.info if source == "sim" else self.task_info)[idx][:, columns].T
+            if kind is np.bool_:
+                rows = rows != 0.0
+            if whole:
+                block = rows.astype(kind, order="C")
+            else:
+                block = np.zeros((len(keys), n), dtype=kind)
+                block[:, idx] = rows
+            merged.update(zip(keys, block))
         fault = np.full(n, None, dtype=object)
         if self.faulted:
             fault[idx] = self.fault_texts(which)
@@ -1416,6 +1420,10 @@ class PoolCore:
                 cache[key] = array
         for key in episode_keys:
             merged[key] = cache[key].copy()
+        if not infos and whole:  # the common case: every key's array new, one mask for all
+            for key in self._task_order:
+                infos[key], infos[f"_{key}"] = merged[key], mask
+            return infos
         for key in self._task_order:
             array = merged[key]
             old = infos.get(key)
