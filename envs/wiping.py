@@ -239,10 +239,11 @@ class WipingEnv(gym.Env):
     ## Info
     ``tank_energy`` (J), ``energy_drawn`` (J this step), ``energy_injected`` (J),
     ``energy_refused`` (J this step: injected energy the tank's ceiling, ``gains.tank_max_j``,
-    did not store; 0 while the tank stays below it), ``power`` (mean W this step), ``valve`` (bool), ``contact`` (bool, pad touches the
-    surface), ``normal_force`` (N, mean this step), ``time_s``, ``unstable``, ``fault``
-    (None, or why the episode terminated), ``valve_closed_steps``, ``saturated_steps``,
-    ``halted`` (bool) and ``halted_at_s`` (None, or when it halted; see "Halt").
+    did not store; 0 while the tank stays below it), ``power`` (mean W this step), ``valve``
+    (bool), ``contact`` (bool, pad touches the surface), ``normal_force`` (N, mean this step),
+    ``time_s``, ``unstable``, ``fault`` (None, or why the episode terminated),
+    ``valve_closed_steps``, ``saturated_steps``, ``halted`` (bool) and ``halted_at_s`` (None, or
+    when it halted; see "Halt").
 
     ## Ticks
     ``info`` holds means over a step, which hide what lasts milliseconds (a rigid impact).

@@ -186,12 +186,14 @@ class TankScheduleEnv(gym.Env):
 
     ## Info
     The five ``reward_*`` terms; ``tank_energy``, ``energy_drawn``, ``energy_injected``,
-    ``energy_refused`` (J this step: what the tank's ceiling did not store), ``power`` (W), ``valve``, ``contact``, ``normal_force``, ``desired_force`` (N),
-    ``valve_closed_steps``, ``scored``, ``tracked`` (this step), ``scored_steps``,
-    ``tracked_steps``, ``held_energy_mean`` (J, mean over the episode so far), ``hit_board``,
-    ``dropoff``, ``surface``, ``pattern``, ``skill_index``, ``time_s``, ``is_success``, ``fault``,
-    ``friction``, ``ft_noise_n``, ``surface_shift_m``, ``surface_tilt_deg`` and ``latency_steps``
-    (this episode's world: :class:`tmskills.tasks.base.Randomisation`; the plain task's without).
+    ``energy_refused`` (J this step: what the tank's ceiling did not store), ``power`` (W),
+    ``valve``, ``contact``, ``normal_force``, ``desired_force`` (N), ``valve_closed_steps``,
+    ``scored``, ``tracked`` (this step), ``scored_steps``, ``tracked_steps``,
+    ``held_energy_mean`` (J, mean over the episode so far), ``hit_board``, ``dropoff``,
+    ``surface``, ``pattern``, ``skill_index``, ``time_s``, ``is_success``, ``fault``,
+    ``friction``, ``ft_noise_n``, ``surface_shift_m``, ``surface_tilt_deg`` and
+    ``latency_steps`` (this episode's world: :class:`tmskills.tasks.base.Randomisation`; the
+    plain task's without).
 
     ## Arguments
     | keyword | default | meaning |
