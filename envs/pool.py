@@ -913,6 +913,7 @@ _WIPING_COLUMNS = (
     ("halted_at_s", I_HALTED_AT, None),
 )
 _WIPING_KEYS = tuple(key for key, _, _ in _WIPING_COLUMNS)
+_WIPING_MASKS = tuple(f"_{key}" for key in _WIPING_KEYS)
 _WIPING_BLOCKS = tuple(
     (
         kind,
@@ -921,6 +922,19 @@ _WIPING_BLOCKS = tuple(
     )
     for kind in (np.float64, np.bool_, np.int64)
 )
+
+
+def _halted_at_array(values: np.ndarray) -> np.ndarray:
+    """Gymnasium's batched ``halted_at_s`` of every env's compiled step (NaN: not halted, None in
+    an env's info): its dtype is the first env's value's, so floats (None becoming NaN) where
+    env 0 has halted, else objects (None where not halted)."""
+    if values[0] == values[0]:
+        return values.copy()
+    array = np.full(len(values), None, dtype=object)
+    if (values == values).any():
+        array[:] = [None if v != v else v for v in values.tolist()]
+    return array
+
 
 # TankSchedule-v1's info keys read from the simulator's compiled info row and the task's own
 # (tmskills.tasks.tank_schedule.TankScheduleEnv._info); the others stay the same through the
@@ -1460,6 +1474,14 @@ class PoolCore:
         envs' infos are added to the same arrays after). ``mixed``: other envs' infos follow."""
         n = len(self.envs)
         whole = len(compiled) == n
+        if whole and not self.faulted and not mixed:  # the common case, said once
+            rows, mask = self.info, np.ones(n, dtype=np.bool_)
+            for kind, keys, cols in _WIPING_BLOCKS:
+                infos.update(zip(keys, rows[:, cols].T.astype(kind, order="C")))
+            infos["fault"] = np.full(n, None, dtype=object)
+            infos["halted_at_s"] = _halted_at_array(rows[:, I_HALTED_AT])
+            infos.update(dict.fromkeys(_WIPING_MASKS, mask))
+            return infos
         idx = slice(None) if whole else np.asarray(compiled, dtype=np.int64)
         rows = self.info if whole else self.info[idx]
         mask = np.ones(n, dtype=np.bool_) if whole else np.zeros(n, dtype=np.bool_)
@@ -1479,6 +1501,8 @@ class PoolCore:
             elif key == "unstable" and self.faulted:
                 array = np.zeros(n, dtype=np.bool_)
                 array[idx] = [t is not None for t in self.fault_texts(compiled)]
+            elif key == "halted_at_s" and whole and not mixed:
+                array = _halted_at_array(rows[:, I_HALTED_AT])
             elif key == "halted_at_s":
                 values = rows[:, I_HALTED_AT]
                 nan = np.isnan(values)

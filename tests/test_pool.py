@@ -117,6 +117,36 @@ def test_compiled_and_python_steps_mix_and_equal_single_envs():
     envs.close()
 
 
+@pytest.mark.parametrize("halted", [0, 1])
+def test_a_halt_among_compiled_steps_gives_gymnasiums_halted_at_array(halted):
+    """Every env compiled, one of them halted: ``halted_at_s`` is the array Gymnasium's merge
+    makes of the single envs' infos, of the first env's type (the first halted: floats, the
+    other's None a NaN; the second: objects, None and the halt's time), every other info too."""
+    env_id = "tmskills/Wiping-v0"
+    envs = _pool(env_id, n=2, threads=2, max_episode_steps=50)
+    singles = [gym.make(env_id, **{**KWARGS[env_id], "max_episode_steps": 50}) for _ in range(2)]
+    envs.reset(seed=[0, 1])
+    for env, seed in zip(singles, (0, 1)):
+        env.reset(seed=seed)
+    for step in range(4):
+        if step == 1:
+            envs.envs[halted].unwrapped.halt()
+            singles[halted].unwrapped.halt()
+        _, _, _, _, infos = envs.step(np.zeros((2, 8)))
+        reference: dict = {}
+        for i, env in enumerate(singles):
+            reference = gym.vector.VectorEnv._add_info(envs, reference, env.step(np.zeros(8))[4], i)
+        assert envs.core.timing["compiled_steps"] == 2 * (step + 1)
+        assert infos.keys() == reference.keys()
+        for key, want in reference.items():
+            assert infos[key].dtype == want.dtype, key
+            np.testing.assert_array_equal(infos[key], want, err_msg=key)
+    at = infos["halted_at_s"]
+    assert at[halted] == pytest.approx(0.02)
+    assert np.isnan(at[1]) if halted == 0 else (at.dtype == object and at[0] is None)
+    envs.close()
+
+
 def test_the_pools_refused_energy_is_the_python_steps():
     """A tank filled past its ceiling: the compiled steps on the lanes report each step's
     refused energy (``info["energy_refused"]``) to the bit as single envs' Python steps do."""
