@@ -321,15 +321,25 @@ def check_blocks(blocks, labels: str | None = None, groups=None) -> list[str]:
 _NUMBER = re.compile(r"[-−]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?")
 
 
-def _rows(content: str) -> dict[str, list[str]]:
-    rows: dict[str, list[str]] = {}
+def _rows(content: str) -> dict[str, tuple[str, list[str]]]:
+    """Each table row's label and figures, by the label with its numbers blanked (a row whose label
+    holds a count or a fitted scale is the same row in the next run): the first cell, or the first
+    two where the first repeats."""
+    table = []
     for line in content.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if not line.lstrip().startswith("|") or all(set(c) <= set("-: ") for c in cells):
             continue
-        key = cells[0]
-        numbers = [n for c in cells[1:] for n in _NUMBER.findall(c)]
-        rows[key if key not in rows else f"{key} ({len(rows)})"] = numbers
+        table.append(cells)
+    firsts = [_NUMBER.sub("#", cells[0]) for cells in table]
+    rows: dict[str, tuple[str, list[str]]] = {}
+    for first, cells in zip(firsts, table):
+        two = firsts.count(first) > 1 and len(cells) > 1
+        label, figures = (f"{cells[0]} | {cells[1]}", cells[2:]) if two else (cells[0], cells[1:])
+        key = _NUMBER.sub("#", label)
+        while key in rows:
+            key += " (again)"
+        rows[key] = (label, [n for c in figures for n in _NUMBER.findall(c)])
     return rows
 
 
@@ -339,13 +349,17 @@ def moved_figures(old: str | None, new: str) -> list[str]:
     if not before:  # written for the first time: nothing to compare with
         return []
     moved = []
-    for key, numbers in after.items():
+    for key, (label, numbers) in after.items():
         if key not in before:
-            moved.append(f"{key}: new row ({' / '.join(numbers)})")
-        elif before[key] != numbers:
-            pairs = [f"{a} → {b}" for a, b in zip(before[key], numbers) if a != b]
-            if len(before[key]) != len(numbers):
-                pairs.append(f"{len(before[key])} → {len(numbers)} figures")
-            moved.append(f"{key}: {', '.join(pairs)}")
-    moved += [f"{key}: row removed" for key in before if key not in after]
+            moved.append(f"{label}: new row ({' / '.join(numbers)})")
+            continue
+        old_label, old_numbers = before[key]
+        pairs = [f"{a} → {b}" for a, b in zip(old_numbers, numbers) if a != b]
+        if len(old_numbers) != len(numbers):
+            pairs.append(f"{len(old_numbers)} → {len(numbers)} figures")
+        if old_label != label:
+            pairs.insert(0, f"was “{old_label}”")
+        if pairs:
+            moved.append(f"{label}: {', '.join(pairs)}")
+    moved += [f"{label}: row removed" for key, (label, _) in before.items() if key not in after]
     return moved
