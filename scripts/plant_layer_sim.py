@@ -15,7 +15,9 @@ against the network, ``a = sum E_plant / sum E_reference`` over the K wipes, wit
 ``E_reference`` the same wipes' mean energy on M plants drawn from the training ranges (seeds
 ``[777, m]``): the network's own error on the box's wipes then stays out of the factor. Writes
 ``DIR/plant_layer_sim.csv`` (one row per skill, form and K, with the wipes' energies) and prints
-the table (mean over the skills).
+the table (mean over the skills). ``--robot-calibration REC --robot-data REC2``: the same
+``reference`` and ``scale`` factors from a robot's recorded calibration wipes (the calibration
+config's skills, matched by pattern), scored on the robot record's test runs.
 """
 
 from __future__ import annotations
@@ -67,6 +69,27 @@ def scores(pred: np.ndarray, s: dict) -> tuple[float, float]:
     return mape_sum_pct(e(pred), e(s["power_w"])), mape_active_pct(pred, s["power_w"])
 
 
+def robot_factors(est, calibration, data, patterns, e_ref) -> None:
+    """Print MAPE_sum on ``data``'s test runs with the 'reference' and 'scale' factors from the
+    first K of the robot's calibration wipes (in the calibration config's pattern order)."""
+    from tmskills.learn.evaluate import per_skill
+
+    cal = per_skill(est, load_dataset(calibration)).set_index("pattern")
+    record = load_dataset(data)
+    test = per_skill(est, record[record["split"] == "test"])
+    for k in range(1, len(patterns) + 1):
+        used = cal.loc[patterns[:k]]
+        for name, a in (
+            ("reference", used["energy_true_j"].sum() / float(np.sum(e_ref[:k]))),
+            ("scale", used["energy_true_j"].sum() / used["energy_pred_j"].sum()),
+        ):
+            errors = [mape_sum_pct(a * p, t) for p, t in zip(test["energy_pred_j"], test["energy_true_j"])]
+            print(
+                f"robot: {name} from {k} wipe(s) ({', '.join(patterns[:k])}): factor {a:.4f}, MAPE_sum on "
+                f"{len(test)} test runs {np.mean(errors):.2f} %"
+            )
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", required=True)
@@ -75,6 +98,8 @@ def main(argv=None) -> int:
     p.add_argument("--per-group", type=int, default=12, help="held-out skills per surface group")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--reference-plants", type=int, default=16, help="plants for the 'reference' form (0: none)")
+    p.add_argument("--robot-calibration", help="a robot record of the calibration config's wipes")
+    p.add_argument("--robot-data", help="a robot record whose test runs the robot's factors are scored on")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     est = load_estimator(args.model)
@@ -138,6 +163,10 @@ def main(argv=None) -> int:
             ms, ma = scores(a * target["p_tcn"], target)
             rows.append({**base, "form": "reference", "k": k, "mape_sum": ms, "mape_active": ma, "coef": [a]})
         print(f"{i + 1}/{len(picked)} {sid}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    if args.robot_calibration and args.robot_data and e_ref is not None:
+        robot_factors(est, args.robot_calibration, args.robot_data, [j.pattern for j in cal_jobs], e_ref)
+    if not rows:
+        return 0
     out = pd.DataFrame(rows)
     atomic_write(Path(args.out) / "plant_layer_sim.csv", lambda tmp: out.to_csv(tmp, index=False))
     table = out.groupby(["form", "k"]).agg(
