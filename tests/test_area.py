@@ -468,3 +468,13 @@ def test_a_transit_too_fast_for_a_joint_is_run_slower_or_refused_never_run(plana
     s = AreaJob("planar", planar, _map(planar), _power, region, settings=settings).run()
     assert s["refusals"] and all("joint 7 would turn" in r["reason"] for r in s["refusals"])
     assert s["fault"] is None and s["hits"] == 0
+
+
+def test_an_approach_that_finds_a_sunken_surface_is_not_a_hit(planar):
+    """planar_sinking drops 3 cm at 2 s: the watch halts, the job recovers, and the next stroke's
+    approach finds the surface 3 cm below the scan. Its first touch, however light, is where the
+    stroke found the surface (the approach searches 4 cm), not a hit."""
+    region = Region.rectangle(-0.06, 0.04, -0.06, 0.06)
+    s = AreaJob("planar_sinking", planar, _map(planar), _power, region, settings=PlanSettings(speed_m_s=SPEED)).run()
+    assert s["halts"] == 1 and s["recoveries"] == 1 and s["ended_by"] == "done" and s["fault"] is None
+    assert s["hits"] == 0 and s["coverage"]["coverage_of_reachable"] >= 0.9

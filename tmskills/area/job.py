@@ -396,6 +396,10 @@ class AreaJob:
                 continue
             if not touched and stats.in_contact:
                 touched, self._allow_m = True, max(depth, 0.0)  # where this stroke found the surface
+            elif not touched and c.last_ticks is not None and c.last_ticks.touch_n.max() > 0.0:
+                # The approach's first light touch (a period not yet "in contact") is where it
+                # finds the surface too, not a hit: a surface that sank 3 cm was counted as one.
+                self._allow_m = max(self._allow_m, depth)
             pressing = touched and not stats.halted
             self._count_hits()
             wiping = pressing and stats.mean_normal_force_n >= WIPING_FORCE_FRACTION * skill.force_n
