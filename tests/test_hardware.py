@@ -801,3 +801,16 @@ def test_collect_refuses_bad_flags_configs_and_folders_before_anything_moves(tmp
         assert err.count("\n") == 0 and expected in err, (argv, err)
     assert not (tmp_path / "new").exists() and sorted(p.name for p in other.iterdir()) == ["notes.txt"]
     assert sorted(p.name for p in single.iterdir()) == ["manifest.json"]
+
+    # Refused while connecting (a desktop kernel): nothing ran, so nothing is left behind, not
+    # the plans it wrote, nor its lock, nor the folder (they were before).
+    import franky
+
+    def no_realtime(*args, **kwargs):
+        raise franky.RealtimeException("libfranka: Running kernel does not have realtime capabilities.")
+
+    monkeypatch.setattr(session, "connect", no_realtime)
+    assert main(["franka", "collect", "--host", "10.255.255.1", "--quick", "--out", new, "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "PREEMPT_RT" in err
+    assert not (tmp_path / "new").exists()

@@ -140,6 +140,22 @@ def write_plans(out: Path, config: CollectConfig, jobs: list[Job]) -> list[Path]
     return [save_skill_csv(skill, out / PLANS_DIR / f"{skill_id(job)}.csv") for job, skill in zip(jobs, skills)]
 
 
+def _undo_start(out: Path, new_plans: list[Path], existed: bool) -> None:
+    """A collection refused while connecting (a kernel without real time, an unreachable robot,
+    a skill out of reach) ran nothing: remove the plans it wrote, its lock, and the folder if it
+    made it, so the refused command changed nothing."""
+    from tmskills.hardware.record import PLANS_DIR
+
+    for csv in new_plans:
+        Path(csv).unlink(missing_ok=True)
+    plans = out / PLANS_DIR
+    if plans.is_dir() and not any(plans.iterdir()):
+        plans.rmdir()
+    (out / LOCK).unlink(missing_ok=True)  # still ours (held until the caller's block ends)
+    if not existed and out.is_dir() and not any(out.iterdir()):
+        out.rmdir()
+
+
 def rejection(run, config: CollectConfig) -> str | None:
     """Why a robot run is no label (None: it is one): a halt of the contact watch, or what
     the simulator's collection rejects (:func:`tmskills.data.collect.label_problem`)."""
@@ -180,9 +196,11 @@ def record_collection(
     out = Path(out)
     jobs = jobs_for(config)
     block = collection_block(config, jobs)
+    existed = out.exists()
     with exclusive_folder(out, LOCK, "tmskills franka collect"):
         start = runs_done(out, config, jobs, resume)
         todo = jobs[start:]
+        before = set((out / record.PLANS_DIR).glob("*.csv"))
         csvs = write_plans(out, config, todo)
         skills = [load_skill_csv(csv) for csv in csvs]  # each run executes its file
         rejected, recorded, stopped = {}, 0, None
@@ -198,7 +216,11 @@ def record_collection(
         try:
             with stop_signals():  # SIGTERM/SIGHUP between runs too: the runs done are kept
                 if todo:
-                    runner.open(skills)
+                    try:
+                        runner.open(skills)
+                    except BaseException:  # nothing moved: leave the folder as it was
+                        _undo_start(out, [c for c in csvs if Path(c) not in before], existed)
+                        raise
                 for job, csv, skill in zip(todo, csvs, skills):
                     run = runner.run(skill)
                     if run.fault is not None and run.fault.startswith("interrupted ("):
