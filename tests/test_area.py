@@ -206,6 +206,8 @@ def test_wipe_area_refuses_bad_input_in_one_line(flags, words, tmp_path, capsys)
             str(tmp_path / "no_model"),
             "--out",
             str(tmp_path / "o"),
+            "--surface",
+            "planar_hole",  # planned on the ordinary surface's scan (a later --surface wins)
             "--plan-on",
             "planar",
             *flags,
