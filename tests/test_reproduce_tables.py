@@ -148,28 +148,6 @@ def test_the_control_loop_table_reads_as_the_benchmark_page_printed_it():
     )
 
 
-def test_the_seen_in_the_scan_table_reads_as_the_area_page_printed_it():
-    row = {
-        "scenario": "hole, seen in the scan: recovery",
-        "coverage_reachable": 0.997,
-        "coverage_present": 0.955,
-        "halts": 0,
-        "misses": 0,
-        "recoveries": 0,
-        "hits": 0,
-        "energy_j": 37.93,
-        "bound_j": 62.75,
-        "mj_per_cm2": 30.4,
-        "map_mj_per_cm2": 15.4,
-        "wipe_over_map": 1.353,
-        "refused": 0,
-        "sim_s": 192.2,
-    }
-    assert reproduce_tables.area_seen_table([row]).splitlines()[2] == (
-        "| hole, seen in the scan | 99.7 % | 95.5 % | 0 | 0 | 0 | 0 | 37.93 | 62.75 | 30.4 | 15.4 | 1.353 | 0 | 192 |"
-    )
-
-
 def _agg(**values):
     """A budget's summary as tmskills.morph.experiments.aggregate writes it (mean, _std, _max)."""
     out = {"seeds": 3}

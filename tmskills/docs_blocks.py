@@ -71,7 +71,6 @@ GROUPS: dict[str, tuple[str, ...]] = {
         "safety-ordinary",
         "safety-robustness",
         "area-scenarios",
-        "area-seen",
         "rl-results",
     ),
 }

@@ -363,7 +363,7 @@ STAGES: list[Stage] = [
     Stage(
         "docs-area",
         "docs/area.md's scenario tables, from runs/area/area_scenarios.json",
-        outputs=(Output("docs/area.md#area-scenarios", "block"), Output("docs/area.md#area-seen", "block")),
+        outputs=(Output("docs/area.md#area-scenarios", "block"),),
         after=("collect", "train", "area"),
         sources=(*TABLES, "scripts/area_scenarios.py"),
         publish=_publish("area"),

@@ -282,36 +282,14 @@ def _area_script(root: Path):
     return module
 
 
-SEEN = ", seen in the scan"
-
-
-def area_seen_table(rows) -> str:
-    lines = [
-        "| scenario | coverage of reachable | of surface present | halts | misses | recoveries | hits | energy (J) "
-        "| calibrated bound (J) | mJ/cm² | map's mJ/cm² | strokes: drawn / map | refused | robot time (s) |",
-        "|" + "---|" * 14,
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['scenario'].split(':')[0]} | {100 * r['coverage_reachable']:.1f} % | "
-            f"{100 * r['coverage_present']:.1f} % | {r['halts']} | {r['misses']} | {r['recoveries']} | "
-            f"{r['hits']} | {r['energy_j']:.2f} | {r['bound_j']:.2f} | {r['mj_per_cm2']:.1f} | "
-            f"{r['map_mj_per_cm2']:.1f} | {r['wipe_over_map']:.3f} | {r['refused']} | {r['sim_s']:.0f} |"
-        )
-    return "\n".join(lines)
-
-
 def publish_area(root: Path) -> dict:
-    """The scenario table and the seen-in-the-scan table of docs/area.md."""
+    """docs/area.md's scenario table (seen defects, unseen defects, ordinary panels), as the script prints it."""
     root = Path(root)
     result = _read_json(root / "runs" / "area" / "area_scenarios.json")
     rows = result.get("rows") or []
-    seen = [r for r in rows if SEEN in r["scenario"]]
-    unseen = [r for r in rows if SEEN not in r["scenario"]]
-    blocks = {"area-scenarios": _area_script(root).markdown(unseen)}
-    if seen:
-        blocks["area-seen"] = area_seen_table(seen)
-    return _write(root, "docs/area.md", blocks, provenance(root))
+    if not rows:
+        raise UserError(f"{root / 'runs/area/area_scenarios.json'} holds no rows (the scenarios did not run)")
+    return _write(root, "docs/area.md", {"area-scenarios": _area_script(root).markdown(rows)}, provenance(root))
 
 
 # --------------------------------------------------------------------------- benchmarks.md
