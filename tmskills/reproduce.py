@@ -656,7 +656,11 @@ def list_stages(stages: list[Stage], root: Path) -> str:
     width = max(len(s.name) for s, _ in rows)
     lines = [f"{'stage':<{width}}  {'state':<9}  why", f"{'-' * width}  {'-' * 9}  ---"]
     for stage, a in rows:
-        why = "; ".join(a.reasons) if a.reasons else "inputs and outputs as stamped"
+        why = "; ".join(a.reasons)
+        if a.state == "fresh":
+            stamp = read_stamp(root, stage.name) or {}
+            made = "" if stamp.get("wall_s") is None else f" in {_duration(stamp['wall_s'])}"
+            why = f"inputs and outputs as stamped: {stamp.get('status')} {stamp.get('finished_utc')}{made}"
         lines.append(f"{stage.name:<{width}}  {a.state:<9}  {why}")
     return "\n".join(lines)
 
