@@ -713,8 +713,11 @@ def report_markdown(results: list[Result]) -> str:
 
 
 def write_report(root: Path, results: list[Result]) -> None:
+    """``report.md`` and ``report.json`` of this run, and a copy of the markdown under ``reports/`` (one per run)."""
     state = Path(root) / STATE_DIR
-    atomic_write_text(state / "report.md", report_markdown(results))
+    text = report_markdown(results)
+    atomic_write_text(state / "report.md", text)
+    atomic_write_text(state / "reports" / time.strftime("%Y%m%dT%H%M%SZ.md", time.gmtime()), text)
     atomic_write_json(
         state / "report.json",
         {
