@@ -55,6 +55,7 @@ SEEN = [("hole", "planar_hole"), ("drop-off edge", "planar_dropoff"), ("curved p
 ORDINARY = [("planar", "planar"), ("curved", "curved")]
 GROUPS = ("unseen", "seen", "ordinary")
 ZIGZAG = PlanSettings(spacing_m=0.034, orientation="v", speed_m_s=0.05)
+TABLE_ORDER = ("seen", "unseen", "ordinary")  # the rows' order in the results file and the table
 RESULTS = "area_scenarios.json"  # OUT/RESULTS: every row measured, with the command that measured it
 
 
@@ -160,7 +161,10 @@ def main(argv=None) -> int:
             "model": str(args.model),
             "model_sha256": digest,
             "region": region,
-            "rows": [r for r in kept if r["scenario"] not in mine] + [{**r, "command": command} for r in rows],
+            "rows": sorted(
+                [r for r in kept if r["scenario"] not in mine] + [{**r, "command": command} for r in rows],
+                key=lambda r: TABLE_ORDER.index(r.get("group")) if r.get("group") in TABLE_ORDER else len(TABLE_ORDER),
+            ),
             **extra,
         }
         atomic_write(results, lambda tmp: Path(tmp).write_text(json.dumps(result, indent=2)))
