@@ -284,3 +284,24 @@ def test_ctrl_c_mid_job_keeps_what_was_done(model_dir, planar_map, tmp_path, cap
     assert 0 < summary["coverage"]["wiped_cm2"] <= summary["coverage"]["reachable_cm2"]
     assert not (out / LOCK).exists()
     assert planar_map.read_bytes() == before
+
+
+def test_a_calibration_keeps_the_models_lane_maps_other_weights_do_not(model_dir, tmp_path):
+    """tmskills calibrate rewrites the checkpoint (a margin) but not the network's predictions,
+    which are all a lane map is: its maps stay this model's. Other weights are another model."""
+    import shutil
+
+    from tmskills.learn.checkpoint import write_calibration
+
+    copy = tmp_path / "run"
+    shutil.copytree(model_dir, copy)
+    before, file_bytes = model_digest(copy), (copy / "model.pt").read_bytes()
+    write_calibration(copy / "model.pt", {"margin": 0.05, "level": 0.95})
+    assert (copy / "model.pt").read_bytes() != file_bytes and model_digest(copy) == before
+    ckpt = torch.load(copy / "model.pt", weights_only=True)
+    name = sorted(ckpt["state_dict"])[0]
+    ckpt["state_dict"][name] = ckpt["state_dict"][name] + 1.0
+    from tmskills.learn.checkpoint import save_checkpoint
+
+    save_checkpoint(copy / "model.pt", ckpt)
+    assert model_digest(copy) != before

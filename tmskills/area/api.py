@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -18,14 +17,14 @@ from tmskills.skills.surface_model import scanned_surface
 
 
 def model_digest(model_path) -> str:
-    """sha256 of the estimator's checkpoint file: what a lane map is keyed by."""
-    from tmskills.learn.checkpoint import model_file
+    """What a lane map is keyed by: the sha256 of the estimator's checkpoint without its
+    calibration (:func:`tmskills.learn.checkpoint.content_digest` of the rest: weights, scalers,
+    features). The map is the network's predictions; ``tmskills calibrate`` rewrites the file
+    (a new margin) but not them, so a calibrated model keeps its maps."""
+    from tmskills.learn.checkpoint import CALIBRATION, content_digest, load_checkpoint, model_file
 
-    h = hashlib.sha256()
-    with open(model_file(model_path), "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    ckpt = load_checkpoint(model_file(model_path))
+    return content_digest({k: v for k, v in ckpt.items() if k != CALIBRATION})
 
 
 def read_lane_map(path) -> EnergyMap:
