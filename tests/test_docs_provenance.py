@@ -167,7 +167,7 @@ def test_broken_markers_and_a_missing_block_are_one_line_errors(tmp_path):
 def test_moved_figures_name_the_rows_whose_numbers_changed():
     old = "| set | a | b |\n|---|---|---|\n| test | 1.06 ± 0.96 | 4.98 |\n| planar | 4.04 | 8.07 |"
     new = "| set | a | b |\n|---|---|---|\n| test | 1.10 ± 0.96 | 4.98 |\n| planar | 4.04 | 8.07 |\n| x | 1 | 2 |"
-    assert docs_blocks.moved_figures(old, new) == ["test: 1.06 → 1.10", "x: new row (1 / 2)"]
+    assert docs_blocks.moved_figures(old, new) == ["test: a 1.06 → 1.10", "x: new row (1 / 2)"]
     assert docs_blocks.moved_figures(new, new) == []
 
 
@@ -176,6 +176,6 @@ def test_a_row_whose_label_holds_a_count_or_a_fitted_scale_is_compared_with_its_
     old = head + "| planar (120) | TCN | 4.04 |\n| planar | GRU | 3.4 |\n| planar | TCN × 0.964, fitted | 2.54 |"
     new = head + "| planar (118) | TCN | 4.64 |\n| planar | GRU | 3.4 |\n| planar | TCN × 0.945, fitted | 2.54 |"
     assert docs_blocks.moved_figures(old, new) == [
-        "planar (118): was “planar (120)”, 4.04 → 4.64",
+        "planar (118): was “planar (120)”; m 4.04 → 4.64",
         "planar | TCN × 0.945, fitted: was “planar | TCN × 0.964, fitted”",
     ]

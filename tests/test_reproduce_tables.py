@@ -126,7 +126,7 @@ def test_publishing_writes_stamped_blocks_and_names_the_figures_that_moved(tmp_p
         f"<!-- gen:readme-table1:begin -->\n{old_table1}\n<!-- gen:readme-table1:end -->\n"
     )
     moved = reproduce_tables.publish_results(tmp_path)
-    assert moved["README.md#readme-table1"] == ["TCN, default recipe (48 filters): 1.00 → 1.06"]
+    assert moved["README.md#readme-table1"] == ["TCN, default recipe (48 filters): MAPE_sum % 1.00 → 1.06"]
     assert moved["docs/results.md#results-table1"] == []  # a block written for the first time moved nothing
     blocks = docs_blocks.read_blocks(tmp_path / "docs" / "results.md") + docs_blocks.read_blocks(tmp_path / "README.md")
     assert [b.name for b in blocks] == [*names, "readme-table1"]

@@ -320,45 +320,94 @@ def check_blocks(blocks, labels: str | None = None, groups=None) -> list[str]:
 _NUMBER = re.compile(r"[-−]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?")
 
 
-def _rows(content: str) -> dict[str, tuple[str, list[str]]]:
-    """Each table row's label and figures, by the label with its numbers blanked (a row whose label
-    holds a count or a fitted scale is the same row in the next run): the first cell, or the first
-    two where the first repeats."""
-    table = []
-    for line in content.splitlines():
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if not line.lstrip().startswith("|") or all(set(c) <= set("-: ") for c in cells):
+_CELL_SPLIT = re.compile(r"(?<!\\)\|")  # a table's cell separator (an escaped \| is inside a cell)
+
+
+def _tables(content: str) -> list[tuple[list[str], list[list[str]]]]:
+    """The markdown tables of a block: each one's header cells and its rows' cells."""
+    tables: list[tuple[list[str], list[list[str]]]] = []
+    lines = content.splitlines()
+    i = 0
+    while i < len(lines):
+        if not lines[i].lstrip().startswith("|"):
+            i += 1
             continue
-        table.append(cells)
-    firsts = [_NUMBER.sub("#", cells[0]) for cells in table]
-    rows: dict[str, tuple[str, list[str]]] = {}
-    for first, cells in zip(firsts, table):
-        two = firsts.count(first) > 1 and len(cells) > 1
-        label, figures = (f"{cells[0]} | {cells[1]}", cells[2:]) if two else (cells[0], cells[1:])
-        key = _NUMBER.sub("#", label)
-        while key in rows:
-            key += " (again)"
-        rows[key] = (label, [n for c in figures for n in _NUMBER.findall(c)])
+        header: list[str] = []
+        if i + 1 < len(lines) and lines[i + 1].strip().startswith("|") and set(lines[i + 1].strip()) <= set("|-: "):
+            header, i = _cells(lines[i]), i + 2  # a header row and its rule
+        rows = []
+        while i < len(lines) and lines[i].lstrip().startswith("|"):
+            rows.append(_cells(lines[i]))
+            i += 1
+        tables.append((header, rows))
+    return tables
+
+
+def _cells(line: str) -> list[str]:
+    return [c.strip() for c in _CELL_SPLIT.split(line.strip().strip("|"))]
+
+
+def _key(label: str) -> str:
+    """A row label with its numbers blanked (a count or a fitted scale in a label is the same row in
+    the next run), unless the label is a number itself (μ, a noise level, a latency)."""
+    return label if _NUMBER.fullmatch(label.strip("* ")) else _NUMBER.sub("#", label)
+
+
+def _rows(content: str) -> dict[str, tuple[str, dict[str, list[str]]]]:
+    """Each table row's label and its figures by column, keyed by :func:`_key` of the label: the
+    first cell, or the first two where the first repeats in its table (prefixed by the table's
+    number where the block holds more than one)."""
+    tables = _tables(content)
+    rows: dict[str, tuple[str, dict[str, list[str]]]] = {}
+    for index, (header, table) in enumerate(tables, 1):
+        blanked = [_key(cells[0]) for cells in table]
+        exact = [cells[0] for cells in table]
+        for cells in table:
+            n, key = 1, _key(cells[0])
+            if blanked.count(key) > 1:  # rows that differ only by a number ("edge, board 5 cm", "... 12 cm")
+                key = cells[0]
+                if exact.count(key) > 1 and len(cells) > 1:  # a repeated first cell ("planar" and its estimators)
+                    n, key = 2, f"{_key(cells[0])} | {_key(cells[1])}"
+            label = " | ".join(cells[:n])
+            key = (f"table {index}: " if len(tables) > 1 else "") + key
+            while key in rows:
+                key += " (again)"
+            # A column without a header is named by its place, which the report leaves out.
+            names = [header[j] if j < len(header) and header[j] else f"\0{j}" for j in range(len(cells))]
+            figures = {names[j]: _NUMBER.findall(cells[j]) for j in range(n, len(cells))}
+            rows[key] = (label, figures)
     return rows
 
 
 def moved_figures(old: str | None, new: str) -> list[str]:
-    """The table rows whose figures differ between two versions of a block, one line each ("row: a → b")."""
+    """The table rows whose figures differ between two versions of a block, one line each
+    ("row: column a → b"), columns matched by their header."""
     before, after = _rows(old or ""), _rows(new)
     if not before:  # written for the first time: nothing to compare with
         return []
     moved = []
-    for key, (label, numbers) in after.items():
+    for key, (label, figures) in after.items():
         if key not in before:
-            moved.append(f"{label}: new row ({' / '.join(numbers)})")
+            shown = " / ".join(n for numbers in figures.values() for n in numbers)
+            moved.append(f"{label}: new row ({shown})")
             continue
-        old_label, old_numbers = before[key]
-        pairs = [f"{a} → {b}" for a, b in zip(old_numbers, numbers) if a != b]
-        if len(old_numbers) != len(numbers):
-            pairs.append(f"{len(old_numbers)} → {len(numbers)} figures")
-        if old_label != label:
-            pairs.insert(0, f"was “{old_label}”")
-        if pairs:
-            moved.append(f"{label}: {', '.join(pairs)}")
+        old_label, old_figures = before[key]
+        changes = [f"was “{old_label}”"] if old_label != label else []
+        for column, numbers in figures.items():
+            if column not in old_figures:
+                if numbers:
+                    changes.append(
+                        f"{'a new column' if column.startswith(chr(0)) else column} new: {' '.join(numbers)}"
+                    )
+                continue
+            was = old_figures[column]
+            if was != numbers:
+                if len(was) == len(numbers):
+                    pairs = ", ".join(f"{a} → {b}" for a, b in zip(was, numbers) if a != b)
+                else:  # the cell's layout changed (a ± or a [max] added): the whole cell
+                    pairs = f"{' '.join(was) or '–'} → {' '.join(numbers) or '–'}"
+                changes.append(pairs if column.startswith("\0") else f"{column} {pairs}")
+        if changes:
+            moved.append(f"{label}: {'; '.join(changes)}")
     moved += [f"{label}: row removed" for key, (label, _) in before.items() if key not in after]
     return moved

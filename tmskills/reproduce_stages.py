@@ -281,7 +281,7 @@ STAGES: list[Stage] = [
         ),
         outputs=(Output("runs/rl/results.json"), Output("docs/rl.md#rl-results", "block")),
         after=("train",),
-        sources=(*RUNTIME, "tmskills/tasks", "tmskills/area/dirt_policy.py", "scripts/train_rl.py", *TABLES),
+        sources=(*RUNTIME, "tmskills/tasks", "tmskills/area/dirt_policy.py", "scripts/train_rl.py"),
     ),
     Stage(
         "bench",
