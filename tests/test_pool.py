@@ -492,9 +492,10 @@ def test_a_wrapper_the_pool_would_skip_is_refused():
 def test_ctrl_c_during_a_pooled_step_leaves_no_thread_running():
     """KeyboardInterrupt raised in the main thread while the lanes run: the step raises it, the
     pool closes, and no lane thread is left."""
+    before = set(threading.enumerate())  # lanes of other tests' pools not yet collected are not this pool's
     envs = _pool("tmskills/WipeDirt-v1", n=4, threads=2)
     envs.reset(seed=0)
-    lanes = [t for t in threading.enumerate() if t.name.startswith("tmskills-env")]
+    lanes = [t for t in threading.enumerate() if t.name.startswith("tmskills-env") and t not in before]
     assert lanes
     original = pool.run_lane
 
