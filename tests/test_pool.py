@@ -2,6 +2,7 @@
 at once, with the same results as N single environments with the same seeds."""
 
 import _thread
+import signal
 import threading
 
 import gymnasium as gym
@@ -504,12 +505,16 @@ def test_ctrl_c_during_a_pooled_step_leaves_no_thread_running():
         return original(*args)
 
     pool.run_lane = interrupted
+    # A shell's background job starts with SIGINT ignored, and interrupt_main() then does nothing:
+    # Python's own handler, as in an interactive session, for the length of the test.
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with pytest.raises(KeyboardInterrupt):
             for _ in range(3):
                 envs.step(np.zeros((4, 3), np.float32))
     finally:
         pool.run_lane = original
+        signal.signal(signal.SIGINT, handler)
     assert envs.closed
     assert not any(t.is_alive() for t in lanes)
     with pytest.raises(ClosedEnvironmentError):
