@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from tmskills.data import load_dataset, manifest_of
-    from tmskills.learn.checkpoint import model_file, weights_digest
+    from tmskills.learn.checkpoint import model_file
     from tmskills.learn.estimator import EnergyEstimator
     from tmskills.learn.features import frame_arrays
     from tmskills.learn.finetune import FinetuneConfig, finetune, pick_skills
@@ -159,20 +159,10 @@ def run(args: argparse.Namespace) -> int:
     with staged_run(out, args.overwrite) as stage:
         tuned = finetune(estimator, fit, cfg, on_epoch)
         tuned.info["finetune"] = {
-            "adapt": cfg.adapt,
-            "skills": sorted(used),
-            "k": k,
-            "available": n,
-            "seed": cfg.seed,
+            **_provenance(args, cfg.adapt, cfg.seed, estimator, base, used, k, n, manifest),
             "epochs": cfg.epochs,
             "lr": cfg.lr,
             "loss": cfg.loss,
-            "split": "train",
-            "data": str(args.data),
-            "data_manifest_sha256": hashlib.sha256(manifest).hexdigest(),
-            "base_model": str(base),
-            "base_weights_sha256": weights_digest(estimator.model.state_dict()),
-            "base_manifest_hash": estimator.info.get("manifest_hash"),
             "val_loss_before": None if math.isnan(before) else before,
         }
         tuned.save(stage / "model.pt")
@@ -190,12 +180,31 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _provenance(args, adapt, seed, estimator, base, used, k, n, manifest) -> dict:
+    """What a fine-tuned run records of how it was made, the same for a weight fine-tune and a
+    plant layer: the skills used, the data and the base model it started from."""
+    from tmskills.learn.checkpoint import weights_digest
+
+    return {
+        "adapt": adapt,
+        "skills": sorted(used),
+        "k": k,
+        "available": n,
+        "seed": seed,
+        "split": "train",
+        "data": str(args.data),
+        "data_manifest_sha256": hashlib.sha256(manifest).hexdigest(),
+        "base_model": str(base),
+        "base_weights_sha256": weights_digest(estimator.model.state_dict()),
+        "base_manifest_hash": estimator.info.get("manifest_hash"),
+    }
+
+
 def _fit_layer(args, estimator, base, out, fit, used, k, n, val, manifest) -> int:
     """``--adapt scale|coulomb|speed``: the plant layer fitted on the K skills, the weights kept;
     the 'val' skills' MAPE_sum before and after, if the data has any."""
     import numpy as np
 
-    from tmskills.learn.checkpoint import weights_digest
     from tmskills.learn.evaluate import per_skill
     from tmskills.learn.finetune import fit_plant_layer
     from tmskills.learn.run_folder import staged_run
@@ -207,19 +216,7 @@ def _fit_layer(args, estimator, base, out, fit, used, k, n, val, manifest) -> in
         scored = f"; val MAPE_sum {before:.2f} -> {after:.2f} % on {val['skill_id'].nunique()} 'val' skills"
     layer = tuned.plant_layer
     assert layer is not None  # fit_plant_layer stores the layer it fitted
-    tuned.info["finetune"] = {
-        "adapt": args.adapt,
-        "skills": sorted(used),
-        "k": k,
-        "available": n,
-        "seed": args.seed,
-        "split": "train",
-        "data": str(args.data),
-        "data_manifest_sha256": hashlib.sha256(manifest).hexdigest(),
-        "base_model": str(base),
-        "base_weights_sha256": weights_digest(estimator.model.state_dict()),
-        "base_manifest_hash": estimator.info.get("manifest_hash"),
-    }
+    tuned.info["finetune"] = _provenance(args, args.adapt, args.seed, estimator, base, used, k, n, manifest)
     with staged_run(out, args.overwrite) as stage:
         tuned.save(stage / "model.pt")
     coef = ", ".join(f"{t} {c:.4g}" for t, c in zip(layer.terms, layer.coef) if c or t == "p_tcn")
