@@ -109,6 +109,22 @@ def test_training_is_deterministic_for_a_seed():
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_training_runs_on_the_recipes_thread_count_and_gives_the_callers_back(monkeypatch):
+    """The weights depend on torch's thread count, so the recipe sets it (and records it), not
+    the machine; the caller's own setting is restored afterwards."""
+    import importlib
+
+    module = importlib.import_module("tmskills.learn.train")
+    seen, epoch = [], module.train_epoch
+    monkeypatch.setattr(
+        module, "train_epoch", lambda *a, **k: (seen.append(torch.get_num_threads()), epoch(*a, **k))[1]
+    )
+    before = torch.get_num_threads()
+    result = train(make_frame(4, 150), replace(FAST, threads=1), progress=False)
+    assert seen == [1, 1] and torch.get_num_threads() == before
+    assert result.estimator.info["train_config"]["threads"] == 1
+
+
 def _validation_losses(monkeypatch, losses):
     """Make the validation pass report ``losses`` in turn (the first: the untrained network's)."""
     import importlib
@@ -466,6 +482,7 @@ def test_a_diverging_training_stops_with_a_clear_error(monkeypatch, tmp_path):
         dict(lr=float("inf")),
         dict(window=20),
         dict(device="tpu"),
+        dict(threads=0),
     ],
 )
 def test_impossible_training_settings_are_refused_up_front(bad):

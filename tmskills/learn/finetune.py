@@ -54,12 +54,13 @@ class FinetuneConfig:
     loss: str = "mape"
     seed: int = 0
     adapt: str = "decoder"  # decoder (the encoder frozen) | all (every weight, from the model's)
+    threads: int = 2  # torch CPU threads: the weights depend on them, as in TrainConfig
 
     def __post_init__(self):
         """The types as annotated and the ranges of :class:`TrainConfig`'s same settings."""
         check_fields(self)
         check_int("epochs (--finetune-epochs)", self.epochs, 1, MAX_EPOCHS)
-        for name in ("batch_size", "window", "stride"):
+        for name in ("batch_size", "window", "stride", "threads"):
             check_int(name, getattr(self, name), 1, INT_LIMITS[name])
         check_range("lr", self.lr, 0.0, 1.0, low_open=True)
         check_int("seed", self.seed, 0, TORCH_SEED_MAX)
@@ -94,16 +95,27 @@ def finetune(
     shuffle = torch.Generator().manual_seed(cfg.seed)
     optimizer = torch.optim.Adam((model.decoder if frozen else model).parameters(), lr=cfg.lr)
     device = estimator.device
-    for epoch in range(1, cfg.epochs + 1):
-        model.train()
-        if frozen:
-            model.encoder.eval()  # no dropout in the frozen features
-        loss = train_epoch(model, optimizer, windows.batches(cfg.batch_size, shuffle), cfg.loss, scaler, device)
-        if on_epoch is not None:
-            model.eval()
-            on_epoch(epoch, model, loss)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
+    try:
+        for epoch in range(1, cfg.epochs + 1):
+            model.train()
+            if frozen:
+                model.encoder.eval()  # no dropout in the frozen features
+            loss = train_epoch(model, optimizer, windows.batches(cfg.batch_size, shuffle), cfg.loss, scaler, device)
+            if on_epoch is not None:
+                model.eval()
+                on_epoch(epoch, model, loss)
+    finally:
+        torch.set_num_threads(threads)
     model.requires_grad_(True)
-    tuned = {"skills": [s.skill_id for s in skills], "epochs": cfg.epochs, "lr": cfg.lr, "loss": cfg.loss}
+    tuned = {
+        "skills": [s.skill_id for s in skills],
+        "epochs": cfg.epochs,
+        "lr": cfg.lr,
+        "loss": cfg.loss,
+        "threads": cfg.threads,
+    }
     if not frozen:
         tuned["adapt"] = cfg.adapt
     # A plant layer was fitted on the old weights' power: the new weights answer for the plant.

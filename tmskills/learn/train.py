@@ -60,6 +60,7 @@ INT_LIMITS = {
     "filters": 4096,
     "kernel_size": 64,
     "decoder_hidden": 4096,
+    "threads": 1024,
 }
 MAX_DILATIONS = 32
 TORCH_SEED_MAX = 2**64 - 1  # torch.manual_seed takes an unsigned 64-bit seed
@@ -92,6 +93,11 @@ class TrainConfig:
     patience: int = 30  # epochs without a better validation loss before stopping
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
+    # torch's CPU threads: part of the recipe, because a reduction's summing order (and so
+    # every weight) depends on how many threads share it; a 16-core default would train
+    # another model than the published one (runs/tcn with 1 thread: zero-shot 4.64 / 5.15 %
+    # instead of 4.04 / 4.81 %, docs/reproducibility.md).
+    threads: int = 2
 
     def __post_init__(self):
         """Refuse, before any data is read, every setting a run could not train with: a value
@@ -418,6 +424,8 @@ def _train(
     # weights took 2-8x longer than with denormals flushed to zero, which no float32
     # prediction can tell apart.
     torch.set_flush_denormal(True)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.threads)
     try:
         torch.manual_seed(cfg.seed)
         shuffle = torch.Generator().manual_seed(cfg.seed)
@@ -472,6 +480,7 @@ def _train(
     finally:
         torch.use_deterministic_algorithms(was_deterministic)
         torch.set_flush_denormal(False)  # torch's default
+        torch.set_num_threads(threads)
     model.load_state_dict(best[2])
     info = {"manifest_hash": manifest_hash, "train_config": plain}
     return TrainResult(EnergyEstimator(model, scaler, names, dt_s, info), pd.DataFrame(history), best[1], untrained)
