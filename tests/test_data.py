@@ -120,8 +120,23 @@ def _start_collect(tmp_path, *extra):
         str(tmp_path / "out"),
         *extra,
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=_as_in_a_terminal,
+    )
     return cmd, proc
+
+
+def _as_in_a_terminal() -> None:
+    """The child's SIGINT as a terminal's foreground job has it. A shell's background job
+    (`make test &` in a script, as CI harnesses run it) starts with SIGINT ignored and every
+    child inherits that, so no Ctrl-C could reach the collector (Python installs its
+    KeyboardInterrupt handler only where SIGINT is not ignored at start-up)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _wait_for_first_shard(out: Path, proc, seconds: float = 120) -> None:
@@ -173,10 +188,6 @@ def test_killed_collection_stops_its_workers_and_resumes_to_the_same_result(refe
 
 
 def test_ctrl_c_is_one_line_exit_130_and_resume_continues(reference_1, tmp_path):
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        # Started in the background without job control (`cmd &` in a script): SIGINT is
-        # ignored and every child inherits that, as a shell's background job should.
-        pytest.skip("SIGINT is ignored in this process, so no Ctrl-C can reach the collector")
     ref_out = reference_1
     _, proc = _start_collect(tmp_path, "--workers", "2")
     out = tmp_path / "out"
