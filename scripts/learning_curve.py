@@ -2,7 +2,7 @@
 
     python scripts/learning_curve.py --model runs/tcn --data records/fr3 --out runs/tcn/curve \
         [--ks 0 5 10 20 all] [--draws 3] [--epochs 5] [--lr 1e-3] [--adapt decoder|all] [--seed 0] \
-        [--layers scale coulomb speed]
+        [--layers scale coulomb speed lag]
 
 For each K, :func:`tmskills.learn.finetune.finetune` (``tmskills finetune --adapt decoder``) adapts
 the model on K of the data's "train" skills (drawn with ``--seed``; ``--draws`` independent
@@ -10,7 +10,7 @@ draws per K, the spread over them reported), and every "test" skill is scored
 (:func:`tmskills.learn.evaluate.per_skill`): MAPE_sum and the working-step MAPE, beside one
 scale fitted on the same K (``sum E_true / sum E_pred``: how much of the gap a bias is) and
 each plant layer of ``--layers`` fitted on the same K (:func:`tmskills.learn.finetune.
-fit_plant_layer`, what ``tmskills finetune --adapt scale|coulomb|speed`` fits; ``scale`` is that
+fit_plant_layer`, what ``tmskills finetune --adapt scale|coulomb|speed|lag`` fits; ``scale`` is that
 fitted scale as a layer, with its working-step MAPE). K = 0 is the model as it is; ``all``
 every train skill. A K above the skills there are is left out with a note. Writes
 ``DIR/learning_curve.csv`` (one row per K and draw), ``learning_curve.png`` and prints the

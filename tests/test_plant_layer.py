@@ -1,5 +1,5 @@
 """The plant layer (tmskills.learn.plant_layer): the plan's joint speeds, the fit, the estimator
-applying it, and `tmskills finetune --adapt scale|coulomb|speed` writing a run evaluate scores."""
+applying it, and `tmskills finetune --adapt scale|coulomb|speed|lag` writing a run evaluate scores."""
 
 import json
 
@@ -17,7 +17,17 @@ from tmskills.learn import evaluate as ev
 from tmskills.learn.checkpoint import load_checkpoint
 from tmskills.learn.features import frame_arrays
 from tmskills.learn.finetune import FinetuneConfig, finetune, fit_plant_layer
-from tmskills.learn.plant_layer import PlantLayer, _ik_cell, fit_layer, nnls, plan_joint_velocity
+from tmskills.learn.metrics import mape_active_pct
+from tmskills.learn.plant_layer import (
+    FORMS,
+    LAG_STEP_S,
+    PlantLayer,
+    _ik_cell,
+    fit_layer,
+    nnls,
+    plan_joint_velocity,
+    tracking_kernel,
+)
 
 torch.set_num_threads(2)
 
@@ -193,3 +203,97 @@ def test_finetune_layer_bad_input_is_one_line_and_writes_nothing(base, tmp_path,
     ok = save_record(make_record_frame(8), tmp_path / "ok")
     assert main(["finetune", "--model", str(base), "--data", str(ok), "--epochs", "3", "--out", str(out)]) == 0
     assert "--epochs set the gradient steps of --adapt decoder|all" in capsys.readouterr().err
+
+
+def test_the_tracking_kernel_is_a_causal_delay_and_a_first_order_lag():
+    """A step through the kernel: held until the delay, then 1 - exp(-t / tau); unit gain."""
+    dt, n = 0.01, 400
+    step = np.r_[np.zeros(50), np.ones(n - 50)]
+    out = tracking_kernel(step, 0.2, 0.1, dt)
+    assert np.array_equal(out[:70], np.zeros(70))  # 0.5 s step + 0.2 s delay
+    k = np.arange(70, n) - 69  # steps since the delayed step reached the lag
+    assert np.allclose(out[70:], 1 - np.exp(-k * dt / 0.1), atol=1e-12)
+    assert np.array_equal(tracking_kernel(step, 0.0, 0.0, dt), step)
+    rows = np.stack([step, 2 * step])
+    assert np.allclose(tracking_kernel(rows, 0.2, 0.1, dt), np.stack([out, 2 * out]), atol=1e-15)
+
+
+def test_the_lag_layer_recovers_a_known_delay_and_lag_and_beats_the_scale(base):
+    """Labels made as 1.3 h_{d,tau} * P_tcn (d 0.2 s, tau 0.1 s): the fit finds d and tau within
+    the grid step, and on skills it was not fitted on it predicts the per-step power far
+    better than one scale (which fits the energy alone)."""
+    est = EnergyEstimator.load(base / "model.pt")
+    skills = _skills(make_record_frame(12, n_steps=200), est)
+    for s in skills:
+        s["power_w"] = 1.3 * tracking_kernel(s["p_tcn"], 0.2, 0.1, 0.01)
+    fit, held = skills[:4], skills[4:]
+    layer = fit_layer("lag", fit)
+    assert abs(layer.delay_s - 0.2) <= LAG_STEP_S and abs(layer.tau_s - 0.1) <= LAG_STEP_S, layer
+    assert layer.coef[0] == pytest.approx(1.3, rel=0.05) and layer.skills == tuple(s["skill_id"] for s in fit)
+    scale = fit_layer("scale", fit)
+
+    def working_step_mape(lay):
+        return np.mean([mape_active_pct(lay.apply(s["p_tcn"], time_s=s["time_s"]), s["power_w"]) for s in held])
+
+    lagged, scaled = working_step_mape(layer), working_step_mape(scale)
+    assert lagged < 0.2 * scaled, (lagged, scaled)
+    # Power without a lag: the grid's first point, d = tau = 0, which is the scale.
+    for s in skills:
+        s["power_w"] = 1.3 * s["p_tcn"]
+    plain = fit_layer("lag", fit)
+    assert (plain.delay_s, plain.tau_s) == (0.0, 0.0) and plain.coef == pytest.approx(fit_layer("scale", fit).coef)
+
+
+def test_a_lag_layer_survives_the_checkpoint_and_the_cli_lists_every_form(base, tmp_path, capsys):
+    from tmskills.commands import finetune as finetune_command
+
+    assert tuple(FORMS) == finetune_command.LAYERS  # the parser's choices are every form
+    est = EnergyEstimator.load(base / "model.pt")
+    frame = make_record_frame(4, n_steps=120)
+    before = est.predict_power_frame(frame)
+    tuned = fit_plant_layer(est, frame, "lag")
+    assert not tuned.plant_layer.needs_plan  # the network's power and the sample times only
+    tuned.save(tmp_path / "model.pt")
+    stored = load_checkpoint(tmp_path / "model.pt")["plant_layer"]
+    assert set(stored) == {"form", "terms", "coef", "skills", "delay_s", "tau_s"} and stored["form"] == "lag"
+    again = EnergyEstimator.load(tmp_path / "model.pt")
+    assert again.plant_layer == tuned.plant_layer
+    layer, after = again.plant_layer, again.predict_power_frame(frame)
+    for _, rows in frame.groupby("skill_id", sort=False):
+        want = layer.coef[0] * tracking_kernel(before[rows.index].to_numpy(), layer.delay_s, layer.tau_s, 0.01)
+        assert np.allclose(after[rows.index].to_numpy(), want, rtol=0, atol=1e-12)
+    # The CLI fits it, says the kernel, and evaluate scores the run.
+    frame = make_record_frame()
+    data = save_record(frame, tmp_path / "rec")
+    out = tmp_path / "lag"
+    assert main(["finetune", "--model", str(base), "--data", str(data), "--adapt", "lag", "--out", str(out)]) == 0
+    assert "fitted a plant layer (lag: p_tcn " in capsys.readouterr().out
+    ckpt = load_checkpoint(out / "model.pt")
+    assert ckpt["finetune"]["adapt"] == "lag" and ckpt["plant_layer"]["form"] == "lag"
+    assert main(["evaluate", "--model", str(out), "--data", str(data), "--no-plots", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["robot-test"]["n_skills"] == 3
+
+
+def test_a_bad_lag_layer_is_one_line(base, tmp_path, capsys):
+    with pytest.raises(UserError, match="delay_s must be finite and within 0..10 s"):
+        PlantLayer("lag", (1.0,), delay_s=-0.1)
+    with pytest.raises(UserError, match="tau_s must be finite"):
+        PlantLayer("lag", (1.0,), tau_s=float("nan"))
+    with pytest.raises(UserError, match="'scale' has no tracking kernel"):
+        PlantLayer("scale", (1.0,), delay_s=0.2)
+    with pytest.raises(UserError, match="malformed"):
+        PlantLayer.from_dict({"form": "lag", "coef": [1.0], "delay_s": "soon"})
+    with pytest.raises(UserError, match="needs the skill's sample times"):
+        PlantLayer("lag", (1.0,), delay_s=0.1).apply(np.ones(10))
+    est = EnergyEstimator.load(base / "model.pt")
+    skills = _skills(make_record_frame(2, n_steps=60), est)
+    skills[0]["power_w"] = np.zeros_like(skills[0]["power_w"])
+    with pytest.raises(UserError, match="drew 0 J: a plant layer fits on skills that draw energy"):
+        fit_layer("lag", skills)
+    # A checkpoint whose stored kernel is out of range: evaluate refuses it in one line.
+    tuned = fit_plant_layer(est, make_record_frame(4, n_steps=120), "lag")
+    tuned.info["plant_layer"]["tau_s"] = 1e6
+    tuned.save(tmp_path / "model.pt")
+    data = save_record(make_record_frame(), tmp_path / "rec")
+    assert main(["evaluate", "--model", str(tmp_path), "--data", str(data), "--no-plots", "--json"]) == 2
+    assert "tau_s must be finite and within 0..10 s" in _one_line(capsys)

@@ -18,7 +18,9 @@ HELP = (
     "record's runs): a fitted plant layer (--adapt scale, the default) or fine-tuned weights; "
     "writes a new run folder (model.pt; history.csv and loss.png for fine-tuned weights)"
 )
-LAYERS = ("scale", "coulomb", "speed")  # tmskills.learn.plant_layer.FORMS
+# tmskills.learn.plant_layer.FORMS, spelled out so that the parser (built for every command)
+# does not import numpy; tests/test_plant_layer.py holds the two equal.
+LAYERS = ("scale", "coulomb", "speed", "lag")
 WEIGHTS = ("decoder", "all")
 
 
@@ -43,8 +45,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="scale",
         help="what is fitted: a plant layer on the network's power, 'scale' (one factor; the "
         "default: the most accurate on a new robot, docs/results.md 'Transfer'), 'coulomb' (and "
-        "the joint Coulomb friction's power of the plan's joint speeds) or 'speed' (and a term in "
-        "the tool speed); or the weights by gradient steps: 'decoder' (the encoder frozen) or 'all'",
+        "the joint Coulomb friction's power of the plan's joint speeds), 'speed' (and a term in "
+        "the tool speed) or 'lag' (one factor on the power through a fitted delay and first-order "
+        "lag: a robot that tracks its plan later); or the weights by gradient steps: 'decoder' "
+        "(the encoder frozen) or 'all'",
     )
     p.add_argument(
         "--overwrite", action="store_true", help="replace the run already in --out once fine-tuning has succeeded"
@@ -201,12 +205,13 @@ def _provenance(args, adapt, seed, estimator, base, used, k, n, manifest) -> dic
 
 
 def _fit_layer(args, estimator, base, out, fit, used, k, n, val, manifest) -> int:
-    """``--adapt scale|coulomb|speed``: the plant layer fitted on the K skills, the weights kept;
+    """``--adapt scale|coulomb|speed|lag``: the plant layer fitted on the K skills, the weights kept;
     the 'val' skills' MAPE_sum before and after, if the data has any."""
     import numpy as np
 
     from tmskills.learn.evaluate import per_skill
     from tmskills.learn.finetune import fit_plant_layer
+    from tmskills.learn.plant_layer import LAG_FORMS
     from tmskills.learn.run_folder import staged_run
 
     tuned = fit_plant_layer(estimator, fit, args.adapt)
@@ -220,6 +225,8 @@ def _fit_layer(args, estimator, base, out, fit, used, k, n, val, manifest) -> in
     with staged_run(out, args.overwrite) as stage:
         tuned.save(stage / "model.pt")
     coef = ", ".join(f"{t} {c:.4g}" for t, c in zip(layer.terms, layer.coef) if c or t == "p_tcn")
+    if layer.form in LAG_FORMS:
+        coef += f", delay {layer.delay_s:g} s, lag {layer.tau_s:g} s"
     print(f"fitted a plant layer ({args.adapt}: {coef}) to {base} on {k} of {n} 'train' skills of {args.data}{scored}")
     print(f"wrote model.pt to {Path(args.out)}")
     return 0 if np.isfinite(layer.coef).all() else 1
