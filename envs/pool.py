@@ -33,8 +33,16 @@ without stepping it. A wrong action shape or dtype is one ``ValueError`` naming 
 raised before anything is stepped. An interrupted step (Ctrl-C) closes the pool: no thread is
 left running, and a closed pool refuses to step.
 
-What still runs in Python per environment and step is phases 1 and 3: the serial share of a
-pooled step, which ``scripts/bench_env.py --vector`` measures (:attr:`PoolCore.timing`).
+The common step (every env's row set up by its last step, nothing changed since but the state
+arrays the compiled code keeps) is the **steady step** (:meth:`PoolCore.step_steady`): no Python
+per env but a check that each env's row still holds (a few attribute reads), the action batch
+checked and copied, the faults and ends found and the batched results gathered by one compiled
+call each, and the infos a :class:`tmskills.envs.lazy_infos.LazyInfos` whose arrays are built
+from a copy of the step's info rows when a key is read. Anything else (a reset, an end, a
+rotation, F/T noise, a fault's autoreset) takes the full step once, which sets the rows up again.
+
+What still runs in Python per step is the serial share of a pooled step, which
+``scripts/bench_env.py --serial [--profile]`` measures (:attr:`PoolCore.timing`).
 """
 
 from __future__ import annotations
@@ -59,6 +67,8 @@ from tmskills import mujoco_c
 from tmskills.cell import linalg
 from tmskills.control import tank, ufic
 from tmskills.envs import faults, periods, wiping
+from tmskills.envs.checks import EpisodeGuard
+from tmskills.envs.lazy_infos import LazyInfos
 from tmskills.envs.vector import (
     ThreadVectorEnv,
     Workers,
@@ -758,6 +768,82 @@ def _tank_end(sim_obs, sim_info, board_steps, ts, tp, er, low, high, obs, ti):
         obs[j] = v
 
 
+# The steady step's few whole-batch operations (PoolCore.step_steady), each one compiled call
+# where numpy took one call per check (a microsecond or two each, with the GIL held).
+@njit(cache=True)
+def _take_actions(actions, into, rotation):
+    """Copy the batch of actions into the pool's rows ``into`` and return True, where every
+    number is finite and (``rotation``) no action steps the rotation (columns 3-5); else
+    False, nothing copied."""
+    n, m = actions.shape
+    for i in range(n):
+        for j in range(m):
+            v = actions[i, j]
+            if v - v != 0:  # NaN or inf (NaN is unequal to everything)
+                return False
+            if rotation and 3 <= j < 6 and v != 0:
+                return False
+    for i in range(n):
+        for j in range(m):
+            into[i, j] = actions[i, j]
+    return True
+
+
+SCAN_FAULT, SCAN_END, SCAN_DEFERRED, SCAN_TASK_END = 1, 2, 4, 8
+
+
+@njit(cache=True)
+def _scan(info, task_info, tasks):
+    """What the Python after a steady step must see to: a fault code or an end among the
+    simulators' rows, a deferred or ended task among ``task_info`` (``tasks``), as SCAN_* bits."""
+    flags = 0
+    for i in range(info.shape[0]):
+        if info[i, I_CODE] != faults.NO_FAULT:
+            flags |= SCAN_FAULT
+        if info[i, I_TERMINATED] + info[i, I_TRUNCATED] != 0.0:
+            flags |= SCAN_END
+        if tasks:
+            if task_info[i, TI_DEFERRED] != 0.0:
+                flags |= SCAN_DEFERRED
+            elif task_info[i, TI_TERMINATED] != 0.0:
+                flags |= SCAN_TASK_END
+    return flags
+
+
+@njit(cache=True)
+def _gather(
+    rows,
+    obs,
+    reward_col,
+    terminated_col,
+    truncated_col,
+    same_step,
+    observations,
+    rewards,
+    terminations,
+    truncations,
+    ended,
+):
+    """The batched results of a step every env of which was compiled: ``observations``,
+    ``rewards``, the end flags and ``ended`` (either) from ``obs`` and ``rows``. Returns how
+    many episodes ended, or -1, nothing written, where ``same_step`` and an episode ended (the
+    general path's case)."""
+    n = rows.shape[0]
+    if same_step:
+        for i in range(n):
+            if rows[i, terminated_col] > 0 or rows[i, truncated_col] > 0:
+                return -1
+    count = 0
+    for i in range(n):
+        for j in range(obs.shape[1]):
+            observations[i, j] = obs[i, j]
+        rewards[i] = rows[i, reward_col]
+        te, tr = rows[i, terminated_col] > 0, rows[i, truncated_col] > 0
+        terminations[i], truncations[i], ended[i] = te, tr, te or tr
+        count += te or tr
+    return count
+
+
 # A global, not a closure variable: numba keys a cached function on its closure's contents,
 # and a dispatcher's (its uuid) differs in every process, so the cache would never be hit.
 _run_periods = periods.run_periods
@@ -936,6 +1022,72 @@ def _halted_at_array(values: np.ndarray) -> np.ndarray:
     return array
 
 
+def _shared_mask(snapshot: list, key: str) -> np.ndarray:
+    """Every key's mask of a step where every env has every key: one array, as the eager merge."""
+    if snapshot[1] is None:
+        snapshot[1] = np.ones(len(snapshot[0]), dtype=np.bool_)
+    return snapshot[1]
+
+
+def _wiping_value(snapshot: list, key: str) -> np.ndarray:
+    """Key ``key`` of :meth:`PoolCore.merge_infos` (every env compiled, none faulted) from the
+    step's info rows ``snapshot[0]``."""
+    column, kind = _WIPING_SPEC[key]
+    rows = snapshot[0]
+    if kind is object:  # fault: None for every env
+        return np.full(len(rows), None, dtype=object)
+    if kind is None:
+        return _halted_at_array(rows[:, I_HALTED_AT])
+    return rows[:, column].astype(kind)
+
+
+_WIPING_SPEC = {key: (column, kind) for key, column, kind in _WIPING_COLUMNS}
+# The eager merge's key order: the number blocks, fault, halted_at_s, then the masks.
+_WIPING_LAZY = {
+    **{key: _wiping_value for _, keys, _ in _WIPING_BLOCKS for key in keys},
+    "fault": _wiping_value,
+    "halted_at_s": _wiping_value,
+    **dict.fromkeys(_WIPING_MASKS, _shared_mask),
+}
+_WIPING_ORDER = tuple(_WIPING_LAZY)
+
+
+def _task_value(snapshot: list, key: str) -> np.ndarray:
+    """Key ``key`` of :meth:`PoolCore.merge_task_infos` (every env compiled, none faulted) from
+    the step's rows: ``snapshot`` is [simulator rows, task rows, mask, the envs' episode infos,
+    the pool]."""
+    core: PoolCore = snapshot[4]
+    source, column, kind = core._task_spec[key]
+    n = len(snapshot[0])
+    if source == "fault":
+        return np.full(n, None, dtype=object)
+    if source == "episode":
+        episodes, cache = snapshot[3], core._episode_cache
+        held = cache["episodes"]
+        if held is None or any(a is not b for a, b in zip(held, episodes)):  # an episode changed
+            cache.clear()
+            cache["episodes"] = episodes
+        array = cache.get(key)
+        if array is None:
+            values = [episode[key] for episode in episodes]
+            array = empty_info_array(values[0], n)
+            if array.dtype != object and is_numeric_info(values[0]):
+                array[:] = values
+            else:
+                for i, value in enumerate(values):
+                    array[i] = value
+            cache[key] = array
+        return array.copy()
+    values = snapshot[0 if source == "sim" else 1][:, column]
+    return (values != 0.0) if kind is np.bool_ else values.astype(kind)
+
+
+def _task_mask(snapshot: list, key: str) -> np.ndarray:
+    if snapshot[2] is None:
+        snapshot[2] = np.ones(len(snapshot[0]), dtype=np.bool_)
+    return snapshot[2]
+
+
 # TankSchedule-v1's info keys read from the simulator's compiled info row and the task's own
 # (tmskills.tasks.tank_schedule.TankScheduleEnv._info); the others stay the same through the
 # episode (``episode_info``), but ``fault``.
@@ -1066,7 +1218,7 @@ class PoolCore:
         self.table = np.zeros((n, N_FIELDS), dtype=np.int64)
         self.firsts = np.zeros(n, dtype=np.int64)
         self._lanes = [np.arange(k, n, lanes, dtype=np.int64) for k in range(lanes)]
-        self._lane_s = np.zeros(lanes)
+        self._lane_s = [0.0] * lanes  # lists, not arrays: a small array's sum is microseconds
         self._jobs: list = [None] * n
         self._row_keys: list = [None] * n
         # Envs whose whole step can be compiled (a plain WipingEnv: no moving surface, no tick
@@ -1108,13 +1260,25 @@ class PoolCore:
             "serial_cpu_s": 0.0,
             "physics_cpu_s": 0.0,
             "compiled_steps": 0,
+            "steady_steps": 0,  # vector steps taken by step_steady
         }
-        self._lane_cpu = np.zeros(lanes)
+        self._lane_cpu = [0.0] * lanes
         # The threads' CPU clocks (serial_cpu_s, physics_cpu_s) cost a system call each (two per
         # lane and two more per vector step): read only where the serial share is measured
         # (scripts/bench_env.py turns them on).
         self.cpu_clocks = False
         self._clock = (0.0, 0.0)
+        # The steady step (:meth:`step_steady`): what each env's compiled row was set up under
+        # (None: not set up, or stepped otherwise since), every env of one compiled kind.
+        self._steady: list = [None] * n
+        self._all_active = False  # every row's active field 1 (as the steady step leaves them)
+        self.uniform = "wiping" if all(self.fast) else "task" if all(self.task_fast) else None
+        self._every = list(range(n))
+        self._timed = [(i, limit) for i, limit in enumerate(self.limits) if limit is not None]
+        self._task_lazy: dict | None = None  # TankSchedule-v1's lazy info builders, per key
+        self._task_spec: dict = {}
+        self._task_lazy_order: tuple = ()
+        self._episode_cache: dict = {"episodes": None}
 
     @staticmethod
     def compiles(env) -> bool:
@@ -1136,7 +1300,7 @@ class PoolCore:
     def start_clock(self) -> None:
         """Start timing a vector step (its adapter's whole call: :attr:`timing`)."""
         if self.cpu_clocks:
-            self._lane_cpu[:] = 0.0
+            self._lane_cpu[:] = [0.0] * len(self._lane_cpu)
         self._clock = (time.perf_counter(), time.thread_time() if self.cpu_clocks else 0.0)
 
     def stop_clock(self) -> None:
@@ -1144,8 +1308,8 @@ class PoolCore:
         t = self.timing
         t["step_s"] += time.perf_counter() - wall
         if self.cpu_clocks:
-            t["serial_cpu_s"] += time.thread_time() - cpu - float(self._lane_cpu[0])
-            t["physics_cpu_s"] += float(self._lane_cpu.sum())
+            t["serial_cpu_s"] += time.thread_time() - cpu - self._lane_cpu[0]
+            t["physics_cpu_s"] += sum(self._lane_cpu)
 
     def _compiled_row(self, i: int, env: WipingEnv, job: periods.PeriodsJob) -> None:
         """Point env i's table row at ``job`` and at the env's reference and episode state."""
@@ -1256,20 +1420,25 @@ class PoolCore:
         compiled: list[int] = []
         table, jobs, fast, units = self.table, self._jobs, self.fast, self.units
         table[:, F_ACTIVE] = 0
+        self._all_active = False
         n = len(units)
         finite = np.isfinite(actions.reshape(n, -1)).all(axis=1).tolist()
         if self.any_wiping:
             self.actions[:] = actions
             rotating = cast("list[bool]", self.actions[:, 3:6].any(axis=1).tolist())
         tasks, sims, tasked, task_compiled = self.tasks, self.sims, [], []
+        steady = self._steady
         for i in which:
             env = units[i]
+            steady[i] = None
             if not finite[i]:
                 env._guard.ended()
                 results[i] = (None, 0.0, True, False, {"fault": NAN_ACTION, "unstable": True})
                 continue
             if fast[i] and self._begin_compiled(i, env, rotating[i]):
                 compiled.append(i)
+                if not env.ft_noise_n > 0:
+                    steady[i] = (env, env._warning_counts, env._fault_limits)
                 continue
             if tasks[i]:
                 sim = sims[i] = env.sim
@@ -1278,6 +1447,8 @@ class PoolCore:
                         self._task_row(i, env, actions[i])
                         compiled.append(i)
                         task_compiled.append(i)
+                        if not sim.ft_noise_n > 0:
+                            steady[i] = (sim, sim._warning_counts, sim._fault_limits)
                         continue
                     self.actions[i] = env._task_begin(actions[i])
                     if self._begin_compiled(i, sim, False):
@@ -1295,7 +1466,7 @@ class PoolCore:
             self._row_keys[i] = None
         physics = time.perf_counter()
         if len(results) < len(which):
-            self._lane_s[:] = 0.0
+            self._lane_s[:] = [0.0] * len(self._lane_s)
             self._workers.each_lane(self._lane)
         after = time.perf_counter()
         n_compiled = len(compiled)
@@ -1334,9 +1505,84 @@ class PoolCore:
         t = self.timing
         t["steps"] += 1
         t["physics_wall_s"] += after - physics
-        t["physics_work_s"] += float(self._lane_s.sum())
+        t["physics_work_s"] += sum(self._lane_s)
         t["compiled_steps"] += n_compiled
         return results, compiled
+
+    def step_steady(self, actions: np.ndarray) -> tuple[dict[int, tuple], list[int]] | None:
+        """:meth:`step` of every env where nothing has changed since each env's last step but
+        its state arrays (the common step: no reset, end, rotation, noise or fault between),
+        with no Python per env before the physics but a check that its compiled row still
+        holds; None, nothing done, where any env needs :meth:`step`. The same results.
+
+        The check: the env (a task's simulator) is the one the row was set up for, its episode
+        still running, no F/T noise (drawn in Python), and the fault limits and warning counts
+        the row copied still the env's (every reset makes new ones: a reset, which may change
+        the reference, the skill, the simulator's episode and a task's latency, is seen so)."""
+        kind = self.uniform
+        if kind is None:
+            return None
+        task = kind == "task"
+        if not _take_actions(actions, self.task_actions if task else self.actions, not task):
+            return None
+        running = EpisodeGuard.RUNNING
+        for env, s in zip(self.units, self._steady):
+            sim = env.sim if task else env
+            if (
+                s is None
+                or s[0] is not sim
+                or s[1] is not sim._warning_counts
+                or s[2] is not sim._fault_limits
+                or env._guard.state != running
+                or sim.ft_noise_n > 0
+            ):
+                return None
+        if not self._all_active:
+            self.table[:, F_ACTIVE] = 1
+            self._all_active = True
+        physics = time.perf_counter()
+        self._workers.each_lane(self._lane)
+        after = time.perf_counter()
+        every = self._every
+        flags = _scan(self.info, self.task_info, task)
+        self.faulted = False
+        if flags & (SCAN_FAULT | SCAN_END):
+            self._end_compiled(every)
+        results: dict[int, tuple] = {}
+        compiled: list[int] = every
+        if task:
+            if flags & (SCAN_DEFERRED | SCAN_TASK_END):
+                units, task_info = self.units, self.task_info
+                for i in every:
+                    if task_info[i, TI_DEFERRED]:  # the pad maybe inside: the task's half in Python
+                        results[i] = units[i]._step_end(self.result_of(i))
+                    elif task_info[i, TI_TERMINATED]:
+                        units[i]._guard.ended()
+            self.task_compiled = [i for i in every if i not in results] if results else every
+            compiled = []
+        self._count_limits(results, self.task_info if task else None)
+        t = self.timing
+        t["steps"] += 1
+        t["physics_wall_s"] += after - physics
+        t["physics_work_s"] += sum(self._lane_s)
+        t["compiled_steps"] += len(every)
+        t["steady_steps"] += 1
+        return results, compiled
+
+    def _count_limits(self, results: dict, task_info: np.ndarray | None) -> None:
+        """Every env's TimeLimit counts the step (the pool steps the env under it): one that
+        reaches its limit truncates (in ``results`` or the compiled rows)."""
+        for i, limit in self._timed:
+            # gymnasium's TimeLimit declares its counter None (until its reset): an int here
+            limit._elapsed_steps += 1  # type: ignore[operator, assignment]
+            if limit._elapsed_steps >= limit._max_episode_steps:  # type: ignore[operator]
+                if i in results:
+                    obs, reward, terminated, _, info = results[i]
+                    results[i] = (obs, reward, terminated, True, info)
+                elif task_info is not None:
+                    task_info[i, TI_TRUNCATED] = 1.0
+                else:
+                    self.info[i, I_TRUNCATED] = 1.0
 
     @staticmethod
     def _task_compiles(env) -> bool:
@@ -1468,6 +1714,32 @@ class PoolCore:
         self._task_order = tuple(prototype)
         return blocks, tuple(episode_keys), {}
 
+    def lazy_infos(self) -> LazyInfos:
+        """``merge_infos({}, every env, mixed=False)`` of a step where every env's whole step was
+        compiled and none faulted, each key's array built when it is read (from a copy of
+        :attr:`info`: the next step does not change it)."""
+        return LazyInfos(_WIPING_LAZY, [self.info.copy(), None], _WIPING_ORDER)
+
+    def lazy_task_infos(self) -> LazyInfos:
+        """``merge_task_infos({}, every env)`` of a step where every env's TankSchedule-v1 step
+        was compiled and none faulted, each key's array built when it is read."""
+        if self._task_lazy is None:
+            if self._task_keys is None:
+                self._task_keys = self._task_plan(self.task_info_of(0))
+            blocks, episode_keys, _ = self._task_keys
+            spec: dict = {key: ("episode", None, None) for key in episode_keys}
+            spec["fault"] = ("fault", None, object)
+            for source, kind, keys, columns in blocks:
+                spec.update({key: (source, int(c), kind) for key, c in zip(keys, columns.tolist())})
+            self._task_spec = spec
+            self._task_lazy = {}
+            for key in self._task_order:
+                self._task_lazy[key], self._task_lazy[f"_{key}"] = _task_value, _task_mask
+            self._task_lazy_order = tuple(self._task_lazy)
+        episodes = tuple([env.episode_info for env in self.units])
+        snapshot = [self.info.copy(), self.task_info.copy(), None, episodes, self]
+        return LazyInfos(self._task_lazy, snapshot, self._task_lazy_order)
+
     def merge_infos(self, infos: dict, compiled: Sequence[int], mixed: bool) -> dict:
         """Gymnasium's batched infos of the ``compiled`` envs' steps, from :attr:`info`: an array
         and a mask per key, as ``VectorEnv._add_info`` builds them from each env's dict (other
@@ -1594,6 +1866,8 @@ class PoolVectorEnv(ThreadVectorEnv):
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], threads: int | None = None, **kwargs):
         check_counts(len(env_fns), threads)
         super().__init__(env_fns, threads=threads, **kwargs)
+        self._batch_shape = (self.num_envs, *self.single_action_space.shape)
+        self._clear: np.ndarray | None = None  # _autoreset_envs while it is known to be all False
         try:
             self.core = PoolCore(self.envs, self._workers)
         except BaseException:
@@ -1604,24 +1878,28 @@ class PoolVectorEnv(ThreadVectorEnv):
         if self.closed:
             raise ClosedEnvironmentError("step() on a closed pool: make a new one")
         self.core.start_clock()
-        actions = check_actions(actions, self.single_action_space, self.num_envs)
+        if not (type(actions) is np.ndarray and actions.shape == self._batch_shape and actions.dtype.kind in "fiu"):
+            actions = check_actions(actions, self.single_action_space, self.num_envs)
         mode = self.autoreset_mode
         ended = self._autoreset_envs
-        restart = ended.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros_like(ended)
-        if mode == AutoresetMode.DISABLED and ended.any():
-            raise gym.error.ResetNeeded(
-                f"env {int(np.flatnonzero(ended)[0])}'s episode has ended: reset it (reset_mask) before stepping"
-            )
+        restart = None  # no env restarts this step
+        if ended is not self._clear and ended.any():
+            if mode == AutoresetMode.DISABLED:
+                raise gym.error.ResetNeeded(
+                    f"env {int(np.flatnonzero(ended)[0])}'s episode has ended: reset it (reset_mask) before stepping"
+                )
+            if mode == AutoresetMode.NEXT_STEP:
+                restart = ended.copy()
         try:
             infos = self._step(actions, restart, mode)
         except BaseException:
             self.close()  # an interrupted step (Ctrl-C): no lane left running, the pool closed
             raise
         result = (
-            np.copy(self._observations) if self.copy else self._observations,
-            np.copy(self._rewards),
-            np.copy(self._terminations),
-            np.copy(self._truncations),
+            self._observations.copy() if self.copy else self._observations,
+            self._rewards.copy(),
+            self._terminations.copy(),
+            self._truncations.copy(),
             infos,
         )
         self.core.stop_clock()
@@ -1629,8 +1907,18 @@ class PoolVectorEnv(ThreadVectorEnv):
 
     def _step(self, actions, restart, mode) -> dict:
         n, core = self.num_envs, self.core
-        stepped = np.flatnonzero(~restart).tolist() if restart.any() else range(n)
-        results, compiled = core.step(actions, stepped)
+        steady = None if restart is not None else core.step_steady(actions)
+        if steady is not None:
+            results, compiled = steady
+        else:
+            stepped = np.flatnonzero(~restart).tolist() if restart is not None else range(n)
+            results, compiled = core.step(actions, stepped)
+        if not results and not core.faulted:
+            whole = self._step_whole(compiled, mode)
+            if whole is not None:
+                return whole
+        if restart is None:
+            restart = np.zeros(n, dtype=np.bool_)
         observations = self._observations
         tasks = core.task_compiled
         for which, obs, rows, (reward_col, terminated_col, truncated_col) in (
@@ -1682,6 +1970,38 @@ class PoolVectorEnv(ThreadVectorEnv):
         infos = self._merge_infos(infos, pairs)
         self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
         return infos
+
+    def _step_whole(self, compiled: list, mode) -> dict | None:
+        """The batched results of a step where every env's whole step was compiled and none
+        faulted, the infos lazily (:class:`LazyInfos`); None where the general path must
+        assemble them (a same-step autoreset of an env whose episode ended)."""
+        core, n = self.core, self.num_envs
+        wiping_ = len(compiled) == n
+        obs: np.ndarray
+        if wiping_:
+            obs, rows, columns = core.obs, core.info, (I_REWARD, I_TERMINATED, I_TRUNCATED)
+        elif len(core.task_compiled) == n:
+            obs, rows, columns = core.task_obs, core.task_info, (TI_REWARD, TI_TERMINATED, TI_TRUNCATED)
+        else:
+            return None
+        ended = self._autoreset_envs
+        self._clear = None
+        count = _gather(
+            rows,
+            obs,
+            *columns,
+            mode == AutoresetMode.SAME_STEP,
+            self._observations,
+            self._rewards,
+            self._terminations,
+            self._truncations,
+            ended,
+        )
+        if count < 0:
+            return None
+        if count == 0:
+            self._clear = ended  # no env ended: the next step need not look
+        return core.lazy_infos() if wiping_ else core.lazy_task_infos()
 
     def _merge_infos(self, infos: dict, pairs: list) -> dict:
         """``_add_info(infos, info, i)`` for every ``(i, info)`` of ``pairs`` in turn, key by key
@@ -1816,7 +2136,8 @@ def _pool_vec_env_class() -> type:
 
         def step_wait(self):
             try:
-                results, compiled = self.core.step(self.actions, range(self.num_envs))
+                steady = self.core.step_steady(self.actions)
+                results, compiled = steady if steady is not None else self.core.step(self.actions, range(self.num_envs))
                 for i in compiled:
                     results[i] = self.core.result_of(i)
                 for i in self.core.task_compiled:

@@ -13,6 +13,7 @@ from gymnasium.vector import AutoresetMode
 
 import tmskills  # noqa: F401  (registers the environments)
 from tmskills.envs import pool
+from tmskills.envs.lazy_infos import LazyInfos
 from tmskills.envs.pool import MAX_ENVS, NAN_ACTION, PoolVectorEnv, pool_vec_env
 
 IDS = ["tmskills/Wiping-v0", "tmskills/WipeDirt-v1", "tmskills/TankSchedule-v1"]
@@ -519,3 +520,144 @@ def test_ctrl_c_during_a_pooled_step_leaves_no_thread_running():
     assert not any(t.is_alive() for t in lanes)
     with pytest.raises(ClosedEnvironmentError):
         envs.step(np.zeros((4, 3), np.float32))
+
+
+# ------------------------------------------------------------------ the steady step
+# No F/T noise (drawn in Python each step), episodes long enough for runs of steady steps.
+STEADY = {
+    "tmskills/Wiping-v0": {"max_episode_steps": 12},
+    "tmskills/TankSchedule-v1": {"max_episode_steps": 14, "n_skills": 3},
+}
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("env_id", list(STEADY))
+def test_the_steady_step_and_its_lazy_infos_equal_single_envs(env_id, mode):
+    """Noise-free envs, most steps taken by PoolCore.step_steady with their infos lazy: every
+    observation, reward and end flag bit for bit against single envs, across the autoreset, and
+    every step's infos Gymnasium's merge of the single envs' infos (keys, dtypes, values)."""
+    kwargs = STEADY[env_id]
+    envs = gym.make_vec(
+        env_id, num_envs=3, vectorization_mode="vector_entry_point", threads=2, autoreset_mode=mode, **kwargs
+    )
+    singles = [gym.make(env_id, **kwargs) for _ in range(3)]
+    envs.reset(seed=[3, 8, 11])
+    for env, seed in zip(singles, (3, 8, 11)):
+        env.reset(seed=seed)
+    restart, ends, lazy = [False] * 3, 0, 0
+    for actions in _actions(envs.single_action_space, 34, 3, env_id):
+        obs, reward, terminated, truncated, infos = envs.step(actions)
+        lazy += isinstance(infos, LazyInfos)
+        reference: dict = {}
+        for i, env in enumerate(singles):
+            if restart[i]:
+                o, info = env.reset()
+                r, te, tr = 0.0, False, False
+            else:
+                o, r, te, tr, info = env.step(actions[i])
+                if mode == AutoresetMode.SAME_STEP and (te or tr):
+                    reference = gym.vector.VectorEnv._add_info(envs, reference, {"final_obs": o, "final_info": info}, i)
+                    o, info = env.reset()
+            reference = gym.vector.VectorEnv._add_info(envs, reference, info, i)
+            np.testing.assert_array_equal(obs[i], o)
+            assert (reward[i], terminated[i], truncated[i]) == (r, te, tr)
+            restart[i] = (te or tr) and mode == AutoresetMode.NEXT_STEP
+            ends += te or tr
+        assert set(infos) == set(reference)
+        for key, want in reference.items():
+            if key in ("final_obs", "final_info"):
+                continue
+            got = infos[key]
+            assert got.dtype == want.dtype and got.shape == want.shape, key
+            assert all(g == w or (g != g and w != w) for g, w in zip(got.tolist(), want.tolist())), key
+    assert ends >= 3, "no episode ended: the autoreset went untested"
+    assert envs.core.timing["steady_steps"] > 20 and lazy > 20
+    envs.close()
+
+
+def test_a_change_between_steady_steps_sends_the_env_through_the_full_step():
+    """What the steady step's check must see, each against a single twin: one env reset by
+    hand, the surface placed anew, a rotation step, a NaN action and F/T noise switched on
+    send every env through the full step; a fault, which arises in the physics, the steady
+    step sees to itself (and the autoreset after it is a full step)."""
+    env_id = "tmskills/Wiping-v0"
+    kwargs = {"max_episode_steps": 200}
+    envs = gym.make_vec(env_id, num_envs=3, vectorization_mode="vector_entry_point", threads=2, **kwargs)
+    singles = [gym.make(env_id, **kwargs) for _ in range(3)]
+    envs.reset(seed=[0, 1, 2])
+    for env, seed in zip(singles, (0, 1, 2)):
+        env.reset(seed=seed)
+
+    def both(change):
+        change(envs.envs)
+        change(singles)
+
+    changes = {
+        3: lambda es: es[1].reset(seed=5),
+        6: lambda es: es[2].unwrapped.place_surface(shift_m=0.002),
+        9: lambda es: es[1].unwrapped.data.qvel.__setitem__(0, 50.0),
+        19: lambda es: setattr(es[2].unwrapped, "ft_noise_n", 0.3),
+        21: lambda es: setattr(es[2].unwrapped, "ft_noise_n", 0.0),
+    }
+    restart = [False] * 3
+    for step in range(27):
+        if step in changes:
+            both(changes[step])
+            if step == 3:  # the vector env's autoreset flags do not know of env 1's reset
+                envs._autoreset_envs[1] = False
+        actions = np.zeros((3, 8))
+        actions[:, 7] = 0.01
+        if step == 14:
+            actions[0, 7] = np.nan
+        if step == 24:
+            actions[2, 3] = 0.001  # a rotation step: its offset keeps env 2's steps in Python
+        steady_before = envs.core.timing["steady_steps"]
+        obs, reward, terminated, truncated, infos = envs.step(actions)
+        took_steady = envs.core.timing["steady_steps"] > steady_before
+        if step == 9:
+            assert terminated[1] and infos["fault"][1] == "a joint moved faster than the Panda's velocity limit"
+        # A fault arises in the physics: the steady step itself sees to it (step 9); a step
+        # after an autoreset, or after an env was last stepped otherwise, sets up its row.
+        assert took_steady == (step not in (0, 3, 6, 10, 11, 14, 15, 16, 19, 20, 21, 24, 25, 26)), step
+        for i, env in enumerate(singles):
+            if restart[i]:
+                o, info = env.reset()
+                r, te, tr = 0.0, False, False
+            elif step == 14 and i == 0:
+                o, r, te, tr, info = obs[0], 0.0, True, False, {"fault": NAN_ACTION, "unstable": True}
+                env.unwrapped._guard.ended()
+            else:
+                o, r, te, tr, info = env.step(actions[i])
+            np.testing.assert_array_equal(obs[i], o)
+            assert (reward[i], terminated[i], truncated[i]) == (r, te, tr), (step, i)
+            _assert_info_equal(infos, i, info)
+            restart[i] = te or tr
+    envs.close()
+
+
+@pytest.mark.parametrize("env_id", list(STEADY))
+def test_the_sb3_adapters_steady_steps_are_dummy_vec_envs(env_id):
+    """The SB3 adapter over steady steps (noise-free envs): each env's observation, reward,
+    done and info dict (key by key, type by type) those of SB3's DummyVecEnv, across resets."""
+    vec_env = pytest.importorskip("stable_baselines3.common.vec_env")
+    fns = [lambda: gym.make(env_id, **STEADY[env_id])] * 3
+    pooled, dummy = pool_vec_env(fns, threads=2), vec_env.DummyVecEnv(fns)
+    for venv in (pooled, dummy):
+        venv.seed(4)
+    pooled.reset(), dummy.reset()
+    ends = 0
+    for actions in _actions(pooled.action_space, 30, 3, env_id):
+        a, b = pooled.step(actions), dummy.step(actions)
+        for x, y in zip(a[:3], b[:3]):
+            assert x.tobytes() == y.tobytes()
+        for ia, ib in zip(a[3], b[3]):
+            assert ia.keys() == ib.keys()
+            ends += "terminal_observation" in ib
+            for key, value in ib.items():
+                if isinstance(value, np.ndarray):
+                    np.testing.assert_array_equal(ia[key], value)
+                else:
+                    assert ia[key] == value and type(ia[key]) is type(value), key
+    assert ends >= 3 and pooled.core.timing["steady_steps"] > 15
+    pooled.close()
+    dummy.close()
