@@ -151,27 +151,28 @@ def _one_line(capsys) -> str:
     return err
 
 
-def test_finetune_adapt_scale_is_the_default_and_evaluate_scores_its_run(base, tmp_path, capsys):
-    """A plant drawing 1.5x the base model's power: the layer's scale is the fitted skills'
-    energy ratio (1.5), the weights are the base's, and evaluate scores the test runs with it
-    (33 % off before, exact after)."""
+def test_finetune_adapt_lag_is_the_default_and_evaluate_scores_its_run(base, tmp_path, capsys):
+    """A plant drawing 1.5x the base model's power, in step with it: the default layer (lag)
+    fits no delay and no lag, so it is the fitted skills' energy ratio (1.5) alone, the weights
+    are the base's, and evaluate scores the test runs with it (33 % off before, exact after)."""
     frame = make_record_frame()
     frame["power_w"] = 1.5 * EnergyEstimator.load(base / "model.pt").predict_power_frame(frame).to_numpy()
     data = save_record(frame, tmp_path / "rec")
     out = tmp_path / "ft"
     assert main(["finetune", "--model", str(base), "--data", str(data), "--skills", "4", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "fitted a plant layer (scale: p_tcn " in printed and "on 4 of 6 'train' skills" in printed
+    assert "fitted a plant layer (lag: p_tcn " in printed and "on 4 of 6 'train' skills" in printed
     assert "val MAPE_sum" in printed
     assert sorted(p.name for p in out.iterdir()) == ["model.pt"]
     ckpt, start = load_checkpoint(out / "model.pt"), load_checkpoint(base / "model.pt")
     assert all(torch.equal(v, start["state_dict"][k]) for k, v in ckpt["state_dict"].items())
     used = ckpt["finetune"]["skills"]
-    assert ckpt["finetune"]["adapt"] == "scale" and len(used) == 4 and set(used) <= set(record_ids(frame, "train"))
+    assert ckpt["finetune"]["adapt"] == "lag" and len(used) == 4 and set(used) <= set(record_ids(frame, "train"))
     est = EnergyEstimator.load(base / "model.pt")
     fitted = ev.per_skill(est, frame[frame["skill_id"].isin(used)])
     scale = fitted["energy_true_j"].sum() / fitted["energy_pred_j"].sum()
     assert ckpt["plant_layer"]["coef"] == [pytest.approx(scale, rel=1e-6)] and scale == pytest.approx(1.5, rel=1e-6)
+    assert ckpt["plant_layer"]["delay_s"] == 0 and ckpt["plant_layer"]["tau_s"] == 0
     test = frame[frame["split"] == "test"]
     before = ev.per_skill(est, test)["mape_sum"].mean()
     after = ev.per_skill(EnergyEstimator.load(out / "model.pt"), test)["mape_sum"].mean()

@@ -15,7 +15,7 @@ from tmskills.limits import MAX_EPOCHS, check_int
 
 HELP = (
     "adapt a trained estimator to a new robot on K of a dataset's 'train' skills (a robot "
-    "record's runs): a fitted plant layer (--adapt scale, the default) or fine-tuned weights; "
+    "record's runs): a fitted plant layer (--adapt lag, the default) or fine-tuned weights; "
     "writes a new run folder (model.pt; history.csv and loss.png for fine-tuned weights)"
 )
 # tmskills.learn.plant_layer.FORMS, spelled out so that the parser (built for every command)
@@ -42,12 +42,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--adapt",
         choices=LAYERS + WEIGHTS,
-        default="scale",
-        help="what is fitted: a plant layer on the network's power, 'scale' (one factor; the "
-        "default: the most accurate on a new robot, docs/results.md 'Transfer'), 'coulomb' (and "
-        "the joint Coulomb friction's power of the plan's joint speeds), 'speed' (and a term in "
-        "the tool speed) or 'lag' (one factor on the power through a fitted delay and first-order "
-        "lag: a robot that tracks its plan later); or the weights by gradient steps: 'decoder' "
+        default="lag",
+        help="what is fitted: a plant layer on the network's power, 'lag' (the default: one "
+        "factor on the power through a fitted delay and first-order lag, a robot that tracks its "
+        "plan later; as accurate in energy as 'scale' and the most accurate per step on a new "
+        "robot, docs/results.md 'Transfer'), 'scale' (one factor), 'coulomb' (and the joint "
+        "Coulomb friction's power of the plan's joint speeds), 'speed' (and a term in the tool "
+        "speed); or the weights by gradient steps: 'decoder' "
         "(the encoder frozen) or 'all'",
     )
     p.add_argument(
