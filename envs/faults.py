@@ -7,7 +7,8 @@ environment's thread could not run (``scripts/bench_env.py --vector``); compiled
 The checks and their order are those of "Episode End" in :class:`tmskills.envs.WipingEnv`:
 MuJoCo's instability warnings, the arm's joint speeds, the contact force, and the pad inside
 the surface. The last needs the surface's own height function, which is Python (any
-registered surface); the compiled check rules it out against an upper bound of the height per
+registered surface); the compiled check rules it out where the surface is not (off the patch,
+past its end, in its hole, as ``Surface.covers``) and against an upper bound of the height per
 grid cell, and only a pad that may be deeper than the limit is measured exactly, in Python.
 """
 
@@ -29,7 +30,9 @@ L_CENTRE = 9  # 3: the surface's centre (world)
 L_ROT = 12  # 9: its local-to-world rotation, row-major
 L_HALF = 21  # 2: half its size along local x, y (m)
 L_CELL = 23  # the bound grid's cell (m)
-N_LIMITS = 24
+L_END_Y = 24  # where the surface ends along local y (m; inf: it does not)
+L_HOLE = 25  # 4: its hole's x0, x1, y0, y1 (m; an empty one where it has none)
+N_LIMITS = 29
 
 BOUND_SAMPLES = 5  # samples per cell edge of the height's upper bound
 BOUND_MARGIN_M = 1e-3  # added to the sampled maximum (a height may peak between samples)
@@ -64,6 +67,8 @@ def limits(surface: Surface, dq_max: np.ndarray, force_n: float, depth_m: float,
     out[L_ROT : L_ROT + 9] = surface.rotation.ravel()
     out[L_HALF], out[L_HALF + 1] = surface.size_m[0] / 2, surface.size_m[1] / 2
     out[L_CELL] = cell_m
+    out[L_END_Y] = np.inf if surface.end_y_m is None else surface.end_y_m
+    out[L_HOLE : L_HOLE + 4] = (0.0, 0.0, 0.0, 0.0) if surface.hole_m is None else surface.hole_m
     return out
 
 
@@ -90,6 +95,13 @@ def fault_code(qvel, warnings, watched, warning_base, force, tcp_pos, limits, bo
             local[j] += (tcp_pos[i] - limits[L_CENTRE + i]) * limits[L_ROT + 3 * i + j]
     hx, hy, cell = limits[L_HALF], limits[L_HALF + 1], limits[L_CELL]
     if abs(local[0]) > hx + EDGE_M or abs(local[1]) > hy + EDGE_M:
+        return NO_FAULT
+    # Where the surface is not (past its end, in its hole: ``Surface.covers``) the pad is over
+    # nothing, as the exact measurement would find: a pad fallen off a drop-off edge is no fault.
+    if local[1] > limits[L_END_Y] + EDGE_M:
+        return NO_FAULT
+    x0, x1, y0, y1 = limits[L_HOLE], limits[L_HOLE + 1], limits[L_HOLE + 2], limits[L_HOLE + 3]
+    if x0 + EDGE_M < local[0] < x1 - EDGE_M and y0 + EDGE_M < local[1] < y1 - EDGE_M:
         return NO_FAULT
     ix = min(max(int((local[0] + hx) / cell), 0), bound.shape[1] - 1)
     iy = min(max(int((local[1] + hy) / cell), 0), bound.shape[0] - 1)

@@ -1480,8 +1480,9 @@ class PoolCore:
                 results[i] = units[i]._step_end(self.result_of(i))
             elif task_info[i, TI_TERMINATED]:
                 units[i]._guard.ended()
+        stepped_tasks = bool(tasked or task_compiled)
         self.task_compiled = task_compiled = [i for i in task_compiled if i not in results]
-        if tasked or task_compiled:
+        if stepped_tasks:  # (before the filter: every task's half may have gone to Python)
             done_tasks = set(task_compiled)
             compiled = [i for i in compiled if i not in results and i not in done_tasks]
         done = set(compiled)
@@ -1554,8 +1555,8 @@ class PoolCore:
             if flags & (SCAN_DEFERRED | SCAN_TASK_END):
                 units, task_info = self.units, self.task_info
                 for i in every:
-                    if task_info[i, TI_DEFERRED]:  # the pad maybe inside: the task's half in Python
-                        results[i] = units[i]._step_end(self.result_of(i))
+                    if task_info[i, TI_DEFERRED] and not self._false_alarm_task_end(i):
+                        results[i] = units[i]._step_end(self.result_of(i))  # a fault: the task's half in Python
                     elif task_info[i, TI_TERMINATED]:
                         units[i]._guard.ended()
             self.task_compiled = [i for i in every if i not in results] if results else every
@@ -1568,6 +1569,31 @@ class PoolCore:
         t["compiled_steps"] += len(every)
         t["steady_steps"] += 1
         return results, compiled
+
+    def _false_alarm_task_end(self, i: int) -> bool:
+        """Env i's task half compiled after all, where its simulator's step left it to Python
+        (a pad maybe inside the surface) and the depth, measured exactly by
+        :meth:`_end_compiled`, ruled the fault out: :func:`_tank_end` on the simulator's row as
+        it reads without the alarm (the task's Python half, ``_step_end``, then sees no fault
+        either). False, nothing done, where the fault is real."""
+        if self.faults[i] is not None:
+            return False
+        env, row = self.units[i], self.info[i].copy()
+        row[I_CODE] = faults.NO_FAULT
+        space = env.observation_space
+        _tank_end(
+            self.obs[i],
+            row,
+            self._jobs[i].rows[0, ufic.O_BOARD_STEPS],
+            env._ts,
+            env._tp,
+            env.episode_rows,
+            space.low,
+            space.high,
+            self.task_obs[i],
+            self.task_info[i],
+        )
+        return True
 
     def _count_limits(self, results: dict, task_info: np.ndarray | None) -> None:
         """Every env's TimeLimit counts the step (the pool steps the env under it): one that

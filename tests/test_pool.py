@@ -12,7 +12,7 @@ from gymnasium.error import ClosedEnvironmentError
 from gymnasium.vector import AutoresetMode
 
 import tmskills  # noqa: F401  (registers the environments)
-from tmskills.envs import pool
+from tmskills.envs import faults, pool
 from tmskills.envs.lazy_infos import LazyInfos
 from tmskills.envs.pool import MAX_ENVS, NAN_ACTION, PoolVectorEnv, pool_vec_env
 
@@ -530,22 +530,20 @@ STEADY = {
 }
 
 
-@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-@pytest.mark.parametrize("env_id", list(STEADY))
-def test_the_steady_step_and_its_lazy_infos_equal_single_envs(env_id, mode):
-    """Noise-free envs, most steps taken by PoolCore.step_steady with their infos lazy: every
-    observation, reward and end flag bit for bit against single envs, across the autoreset, and
-    every step's infos Gymnasium's merge of the single envs' infos (keys, dtypes, values)."""
-    kwargs = STEADY[env_id]
+def _steady_run(env_id, mode, kwargs, n_steps, seeds=(3, 8, 11)):
+    """The pool (two lanes) and single envs stepped alike: every observation, reward and end
+    flag bit for bit, every step's infos Gymnasium's merge of the single envs' infos (keys,
+    dtypes, values). Returns the pool (open), the episodes ended and the lazy infos seen."""
+    n = len(seeds)
     envs = gym.make_vec(
-        env_id, num_envs=3, vectorization_mode="vector_entry_point", threads=2, autoreset_mode=mode, **kwargs
+        env_id, num_envs=n, vectorization_mode="vector_entry_point", threads=2, autoreset_mode=mode, **kwargs
     )
-    singles = [gym.make(env_id, **kwargs) for _ in range(3)]
-    envs.reset(seed=[3, 8, 11])
-    for env, seed in zip(singles, (3, 8, 11)):
+    singles = [gym.make(env_id, **kwargs) for _ in range(n)]
+    envs.reset(seed=list(seeds))
+    for env, seed in zip(singles, seeds):
         env.reset(seed=seed)
-    restart, ends, lazy = [False] * 3, 0, 0
-    for actions in _actions(envs.single_action_space, 34, 3, env_id):
+    restart, ends, lazy = [False] * n, 0, 0
+    for actions in _actions(envs.single_action_space, n_steps, n, env_id):
         obs, reward, terminated, truncated, infos = envs.step(actions)
         lazy += isinstance(infos, LazyInfos)
         reference: dict = {}
@@ -570,8 +568,37 @@ def test_the_steady_step_and_its_lazy_infos_equal_single_envs(env_id, mode):
             got = infos[key]
             assert got.dtype == want.dtype and got.shape == want.shape, key
             assert all(g == w or (g != g and w != w) for g, w in zip(got.tolist(), want.tolist())), key
+    return envs, ends, lazy
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("env_id", list(STEADY))
+def test_the_steady_step_and_its_lazy_infos_equal_single_envs(env_id, mode):
+    """Noise-free envs, most steps taken by PoolCore.step_steady with their infos lazy: the
+    same as single envs (_steady_run), across the autoreset of either mode."""
+    envs, ends, lazy = _steady_run(env_id, mode, STEADY[env_id], 34)
     assert ends >= 3, "no episode ended: the autoreset went untested"
     assert envs.core.timing["steady_steps"] > 20 and lazy > 20
+    envs.close()
+
+
+def test_a_false_alarm_of_the_depth_check_keeps_the_task_step_compiled(monkeypatch):
+    """TankSchedule-v1 with the compiled depth check's height bound a metre too high (as a
+    surface whose bound is loose would have it): the check cannot rule out a pad inside the
+    surface, the depth measured in Python rules it out, and the task's half then runs compiled
+    in the steady step, with the single envs' bits."""
+    calls: list = []
+    original, bound = pool.PoolCore._false_alarm_task_end, faults.height_bound
+
+    def counted(self, i):
+        calls.append(i)
+        return original(self, i)
+
+    monkeypatch.setattr(pool.PoolCore, "_false_alarm_task_end", counted)
+    monkeypatch.setattr(faults, "height_bound", lambda surface, cell_m: bound(surface, cell_m) + 1.0)
+    env_id = "tmskills/TankSchedule-v1"
+    envs, _, lazy = _steady_run(env_id, AutoresetMode.NEXT_STEP, STEADY[env_id], 30)
+    assert len(calls) >= 30 and lazy > 20
     envs.close()
 
 
