@@ -361,6 +361,8 @@ class WipingEnv(gym.Env):
         self._force_buf = np.zeros(self.substeps)
         self._quat_buf = np.zeros(4)
         self._ik_cache: dict[bytes, tuple[np.ndarray, float]] = {}
+        # Skills checked and resampled by an earlier reset, by id (see _prepared_skill).
+        self._prepared: dict[int, tuple] = {}
 
         bounds = np.array([ACTION_BOUNDS[name] for name, length in ACTION_LAYOUT for _ in range(length)])
         self.action_space: spaces.Box = spaces.Box(low=bounds[:, 0], high=bounds[:, 1], dtype=np.float64)
@@ -441,7 +443,9 @@ class WipingEnv(gym.Env):
         return self.controller.last_ticks
 
     # ----------------------------------------------------------------- reference
-    def _set_reference(self, skill: Skill | None) -> None:
+    def _set_reference(self, skill: Skill | None, checked: bool = False) -> None:
+        """The episode's 1 kHz reference from ``skill`` (None: hold over the surface centre);
+        ``checked``: the skill's checks have just passed (its rows may then be kept)."""
         dt = float(self.model.opt.timestep)
         if skill is None:
             pos, quat = self._surface_centre_pose()
@@ -453,18 +457,66 @@ class WipingEnv(gym.Env):
             self._start_pos = pos - START_HEIGHT_M * self._tool_axis(quat)
             self._ref_end_s = np.inf
         else:
-            _, pos, quat, twist = skill.resample(dt)
-            # Past the end the reference holds its last pose at rest.
-            hold = self.substeps
-            self._ref_pos = np.concatenate([pos, np.repeat(pos[-1:], hold, axis=0)])
-            self._ref_quat = np.concatenate([quat, np.repeat(quat[-1:], hold, axis=0)])
-            self._ref_twist = np.concatenate([twist, np.zeros((hold, 6))])
+            prepared = self._prepared_skill(skill)
+            if prepared is None:
+                _, pos, quat, twist = skill.resample(dt)
+                # Past the end the reference holds its last pose at rest.
+                hold = self.substeps
+                prepared = (
+                    np.concatenate([pos, np.repeat(pos[-1:], hold, axis=0)]),
+                    np.concatenate([quat, np.repeat(quat[-1:], hold, axis=0)]),
+                    np.concatenate([twist, np.zeros((hold, 6))]),
+                )
+                if checked:
+                    self._prepare_skill(skill, prepared)
+            self._ref_pos, self._ref_quat, self._ref_twist = prepared  # read only, shared by episodes
             self._ref_force = skill.force_n
             self._start_pos = self._ref_pos[0]
             self._ref_end_s = skill.duration_s
         self._start_quat = self._ref_quat[0]
         self.skill = skill
         self.reference_version += 1
+
+    def _skill_state(self, skill: Skill) -> tuple | None:
+        """What a skill's checks and resampling read (its four arrays as they are now, its two
+        numbers) and what they depend on here (the control period, the tick, the surface's
+        normal), the numbers bit for bit (``float.hex``: -0.0 is not 0.0); None where the
+        skill's values are not yet the float64 arrays and floats its checks make them."""
+        arrays = (skill.time_s, skill.position_m, skill.quat, skill.twist)
+        if any(type(a) is not np.ndarray or a.dtype != np.float64 for a in arrays):
+            return None
+        if type(skill.force_n) is not float or type(skill.contact_start_s) is not float:
+            return None
+        numbers = (skill.force_n, skill.contact_start_s, self.control_period_s, float(self.model.opt.timestep))
+        return (*arrays, tuple(float(x).hex() for x in numbers), self.surface.rotation[:, 2].tobytes())
+
+    def _prepared_skill(self, skill: Skill) -> tuple | None:
+        """The reference rows an earlier reset made of ``skill`` after checking it, where the
+        skill is still what it was then, bit for bit, and so passes the same checks and gives
+        the same rows: a reset of a skill seen before (the task envs draw their episodes from a
+        few planned skills) skips a millisecond of checks and resampling. None where it must be
+        checked and resampled."""
+        entry = self._prepared.get(id(skill))
+        if entry is None or entry[0] is not skill:
+            return None
+        now, then = self._skill_state(skill), entry[1]
+        if now is None or now[4:] != then[4:]:
+            return None
+        for a, b in zip(now[:4], then[:4]):
+            if a.shape != b.shape or not np.array_equal(a.view(np.int64), b.view(np.int64)):
+                return None
+        return entry[2]
+
+    def _prepare_skill(self, skill: Skill, rows: tuple) -> None:
+        """Keep ``skill``'s reference rows for its next reset (see _prepared_skill), with a copy
+        of what they were made from; only after its checks have passed on these values."""
+        state = self._skill_state(skill)
+        if state is None:
+            return
+        if len(self._prepared) >= IK_CACHE_SIZE:
+            self._prepared.pop(next(iter(self._prepared)))
+        copies = tuple(a.copy() for a in state[:4])
+        self._prepared[id(skill)] = (skill, copies + state[4:], rows)
 
     def _surface_centre_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Pad on the surface centre, tool axis along the inward normal (ground truth)."""
@@ -501,7 +553,8 @@ class WipingEnv(gym.Env):
         skill = options.get("skill", self.skill)
         if skill is not None and not isinstance(skill, Skill):
             raise TypeError(f"options['skill'] must be a tmskills Skill, got {type(skill).__name__}")
-        if skill is not None:  # the kept skill too: a Skill's arrays can be changed after a reset
+        if skill is not None and self._prepared_skill(skill) is None:
+            # The kept skill too: a Skill's arrays can be changed after a reset.
             skill.check_executable(self.control_period_s)
             skill.check_facing(-self.surface.rotation[:, 2])
         tank = real_arg(
@@ -511,7 +564,7 @@ class WipingEnv(gym.Env):
             unit="J",
         )
         previous = self.skill
-        self._set_reference(skill)
+        self._set_reference(skill, checked=True)
         q, residual = self._start_joints()
         if residual > 1e-3:
             self._set_reference(previous)
@@ -927,6 +980,7 @@ class WipingEnv(gym.Env):
         state["_renderer"] = state["_viewer"] = None
         state.pop("_period_jobs", None)  # they hold this copy's raw MuJoCo addresses
         state["_stats_job"] = state["_solo"] = None
+        state["_prepared"] = {}  # keyed by the skills' ids, which a copy's skills do not have
         return state
 
 

@@ -500,3 +500,33 @@ def test_a_placed_surface_moves_the_contact_and_the_ground_truth_with_it():
     assert np.array_equal(env.model.body_pos[body], registered) and held()[0] == pytest.approx(z0, abs=1e-9)
     with pytest.raises(ValueError, match="shift_m"):
         env.place_surface(shift_m=np.nan)
+
+
+def test_a_skill_seen_before_resets_as_a_fresh_one_and_a_changed_one_is_checked_again():
+    """A reset keeps the checked skill's resampled reference for its next reset: an episode of
+    it is bit for bit a fresh env's; a skill changed in place after a reset (a sample moved out
+    of reach, a zero's sign flipped) is checked and resampled again, as on its first reset."""
+    from tmskills.skill import SkillError
+    from tmskills.skills.planner import line_across_centre
+
+    skill = line_across_centre("planar")
+    env = WipingEnv(surface="planar")
+
+    def episode(e, seed):
+        obs = [e.reset(seed=seed, options={"skill": skill})[0]]
+        return obs + [e.step(np.zeros(8))[0] for _ in range(5)]
+
+    first = episode(env, 1)
+    assert id(skill) in env._prepared
+    again, fresh = episode(env, 1), episode(WipingEnv(surface="planar"), 1)
+    for a, b, c in zip(first, again, fresh):
+        assert a.tobytes() == b.tobytes() == c.tobytes()
+    rows = env._ref_pos
+    flat = skill.twist.reshape(-1)  # a view
+    k = int(np.flatnonzero(flat == 0.0)[0])
+    flat[k] = -flat[k]  # 0.0 becomes -0.0: equal, but not the same bits
+    env.reset(seed=1, options={"skill": skill})
+    assert env._ref_pos is not rows, "a changed sign of zero is a changed skill"
+    skill.position_m[7] += 5.0  # a jump of 5 m
+    with pytest.raises(SkillError, match="sample 7: position jumps"):
+        env.reset(seed=1, options={"skill": skill})
