@@ -789,6 +789,12 @@ def _take_actions(actions, into, rotation):
     return True
 
 
+# The action dtypes _take_actions reads as they are (numba's; the others are cast first).
+_TAKE_DTYPES = frozenset(
+    np.dtype(t)
+    for t in (np.float64, np.float32, np.int64, np.int32, np.int16, np.int8, np.uint64, np.uint32, np.uint16, np.uint8)
+)
+
 SCAN_FAULT, SCAN_END, SCAN_DEFERRED, SCAN_TASK_END = 1, 2, 4, 8
 
 
@@ -1524,6 +1530,8 @@ class PoolCore:
         if kind is None:
             return None
         task = kind == "task"
+        if actions.dtype not in _TAKE_DTYPES:  # float16, longdouble, another byte order: as numpy casts
+            actions = actions.astype(np.float64)
         if not _take_actions(actions, self.task_actions if task else self.actions, not task):
             return None
         running = EpisodeGuard.RUNNING

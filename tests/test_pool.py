@@ -688,3 +688,24 @@ def test_the_sb3_adapters_steady_steps_are_dummy_vec_envs(env_id):
     assert ends >= 3 and pooled.core.timing["steady_steps"] > 15
     pooled.close()
     dummy.close()
+
+
+@pytest.mark.parametrize("dtype", [np.float16, np.longdouble, np.dtype(">f8"), np.int64, np.float32])
+def test_the_steady_step_takes_any_real_action_dtype_as_numpy_casts_it(dtype):
+    """Actions of any real dtype (half floats, another byte order, integers): the steady step's
+    results are those of the same actions as float64, bit for bit."""
+    env_id = "tmskills/TankSchedule-v1"
+    pools = [
+        gym.make_vec(env_id, num_envs=2, vectorization_mode="vector_entry_point", threads=2, **STEADY[env_id])
+        for _ in range(2)
+    ]
+    for envs in pools:
+        envs.reset(seed=[1, 2])
+    for step, actions in enumerate(_actions(pools[0].single_action_space, 8, 2, env_id)):
+        a = (actions * 4).astype(dtype)
+        got, want = pools[0].step(a), pools[1].step(a.astype(np.float64))
+        for x, y in zip(got[:4], want[:4]):
+            assert x.tobytes() == y.tobytes(), step
+    assert pools[0].core.timing["steady_steps"] >= 6
+    for envs in pools:
+        envs.close()
