@@ -1444,7 +1444,7 @@ class PoolCore:
             if fast[i] and self._begin_compiled(i, env, rotating[i]):
                 compiled.append(i)
                 if not env.ft_noise_n > 0:
-                    steady[i] = (env, env._warning_counts, env._fault_limits)
+                    steady[i] = (env, env._warning_counts, env._fault_limits, env._guard)
                 continue
             if tasks[i]:
                 sim = sims[i] = env.sim
@@ -1454,7 +1454,7 @@ class PoolCore:
                         compiled.append(i)
                         task_compiled.append(i)
                         if not sim.ft_noise_n > 0:
-                            steady[i] = (sim, sim._warning_counts, sim._fault_limits)
+                            steady[i] = (sim, sim._warning_counts, sim._fault_limits, env._guard)
                         continue
                     self.actions[i] = env._task_begin(actions[i])
                     if self._begin_compiled(i, sim, False):
@@ -1535,17 +1535,31 @@ class PoolCore:
         if not _take_actions(actions, self.task_actions if task else self.actions, not task):
             return None
         running = EpisodeGuard.RUNNING
-        for env, s in zip(self.units, self._steady):
-            sim = env.sim if task else env
-            if (
-                s is None
-                or s[0] is not sim
-                or s[1] is not sim._warning_counts
-                or s[2] is not sim._fault_limits
-                or env._guard.state != running
-                or sim.ft_noise_n > 0
-            ):
-                return None
+        if task:
+            for env, s in zip(self.units, self._steady):
+                if s is None:
+                    return None
+                sim, counts, limits, guard = s
+                if (
+                    env.sim is not sim
+                    or sim._warning_counts is not counts
+                    or sim._fault_limits is not limits
+                    or guard.state != running
+                    or sim.ft_noise_n > 0
+                ):
+                    return None
+        else:
+            for s in self._steady:
+                if s is None:
+                    return None
+                env, counts, limits, guard = s  # a Wiping-v0 env is its own simulator
+                if (
+                    env._warning_counts is not counts
+                    or env._fault_limits is not limits
+                    or guard.state != running
+                    or env.ft_noise_n > 0
+                ):
+                    return None
         if not self._all_active:
             self.table[:, F_ACTIVE] = 1
             self._all_active = True
@@ -1608,8 +1622,8 @@ class PoolCore:
         reaches its limit truncates (in ``results`` or the compiled rows)."""
         for i, limit in self._timed:
             # gymnasium's TimeLimit declares its counter None (until its reset): an int here
-            limit._elapsed_steps += 1  # type: ignore[operator, assignment]
-            if limit._elapsed_steps >= limit._max_episode_steps:  # type: ignore[operator]
+            elapsed = limit._elapsed_steps = limit._elapsed_steps + 1  # type: ignore[operator, assignment]
+            if elapsed >= limit._max_episode_steps:
                 if i in results:
                     obs, reward, terminated, _, info = results[i]
                     results[i] = (obs, reward, terminated, True, info)
