@@ -22,7 +22,6 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 # them (stamped) from its result files. Remove an entry once its block is regenerated.
 AWAITING = {
     "rl-results": "PPO's TankSchedule-v1 rows are of an earlier run than the baselines beside them; the rl stage",
-    "bench-control-loop": "the idle-machine table is of the code before the contact change; the bench stage",
 }
 
 
