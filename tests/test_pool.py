@@ -363,6 +363,24 @@ def test_the_tank_tasks_compiled_step_is_its_python_step(latency):
     envs.close()
 
 
+def _assert_same_sb3_step(pooled_step, dummy_step) -> int:
+    """One SB3 ``VecEnv.step`` of the pool's adapter and of DummyVecEnv: observations, rewards
+    and dones the same to the byte, each env's info dict the same key by key and type by type.
+    Returns how many envs ended (a terminal observation in their info)."""
+    for x, y in zip(pooled_step[:3], dummy_step[:3]):
+        assert x.tobytes() == y.tobytes()
+    ends = 0
+    for ia, ib in zip(pooled_step[3], dummy_step[3]):
+        assert ia.keys() == ib.keys()
+        ends += "terminal_observation" in ib
+        for key, value in ib.items():
+            if isinstance(value, np.ndarray):
+                np.testing.assert_array_equal(ia[key], value)
+            else:
+                assert ia[key] == value and type(ia[key]) is type(value), key
+    return ends
+
+
 def test_the_sb3_adapters_compiled_tank_steps_are_dummy_vec_envs():
     """The SB3 adapter over compiled TankSchedule-v1 steps: each env's info dict is the one its
     own step gives under SB3's DummyVecEnv, key by key and type by type."""
@@ -377,15 +395,7 @@ def test_the_sb3_adapters_compiled_tank_steps_are_dummy_vec_envs():
     for actions in _actions(pooled.action_space, 12, 2, env_id):
         a, b = pooled.step(actions), dummy.step(actions)
         compiled += len(pooled.core.task_compiled)
-        for x, y in zip(a[:3], b[:3]):
-            assert x.tobytes() == y.tobytes()
-        for ia, ib in zip(a[3], b[3]):
-            assert ia.keys() == ib.keys()
-            for key, value in ib.items():
-                if isinstance(value, np.ndarray):
-                    np.testing.assert_array_equal(ia[key], value)
-                else:
-                    assert ia[key] == value and type(ia[key]) is type(value), key
+        _assert_same_sb3_step(a, b)
     assert compiled >= 18
     pooled.close()
     dummy.close()
@@ -675,16 +685,7 @@ def test_the_sb3_adapters_steady_steps_are_dummy_vec_envs(env_id):
     ends = 0
     for actions in _actions(pooled.action_space, 30, 3, env_id):
         a, b = pooled.step(actions), dummy.step(actions)
-        for x, y in zip(a[:3], b[:3]):
-            assert x.tobytes() == y.tobytes()
-        for ia, ib in zip(a[3], b[3]):
-            assert ia.keys() == ib.keys()
-            ends += "terminal_observation" in ib
-            for key, value in ib.items():
-                if isinstance(value, np.ndarray):
-                    np.testing.assert_array_equal(ia[key], value)
-                else:
-                    assert ia[key] == value and type(ia[key]) is type(value), key
+        ends += _assert_same_sb3_step(a, b)
     assert ends >= 3 and pooled.core.timing["steady_steps"] > 15
     pooled.close()
     dummy.close()
