@@ -5,7 +5,7 @@ through both plants with one controller (:func:`tmskills.control.ufic.control_ti
 prints a side-by-side table and the robot back end's per-tick timing. Each franky-sim run is
 repeated (``--repeats``) to show how far two runs of the same skill differ there.
 
-    flock /work/heavy.lock .venv/bin/python scripts/franka_sim.py [--repeats 2] [--json]
+    .venv/bin/python scripts/franka_sim.py [--repeats 2] [--json]
 """
 
 from __future__ import annotations

@@ -393,6 +393,13 @@ def test_limits_and_halts_in_the_summary_of_runs_that_went_well(on_box):
     briefly = dataclasses.replace(run, trace=dataclasses.replace(run.trace, valve=valve))
     s = _summary(briefly, None, None)
     assert s["completed"] == 1.0 and s["completed_first_close"] == pytest.approx(0.01)
+    # The share of contact-phase ticks with the valve shut: none with the ample tank, the rest
+    # from the watch's halt to the robot's stop (measured 0.056), and a few ticks shut mid-wipe.
+    assert wipe["valve_shut_ratio"] == 0.0 and 0.01 < edge["valve_shut_ratio"] < 0.3
+    open_ticks = run.ticks.valve_open.copy()
+    open_ticks[2000:2050] = False
+    shut = _summary(dataclasses.replace(run, ticks=dataclasses.replace(run.ticks, valve_open=open_ticks)), None, None)
+    assert 0.0 < shut["valve_shut_ratio"] < 0.05 and shut["completed"] == 1.0
 
 
 # The command on a fresh simulator in a child process: the pad face 8 cm below where the

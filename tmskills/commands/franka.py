@@ -475,8 +475,10 @@ def _session(args, skill, budget, sim, offset, *, split, tank_max, limits, margi
 def _summary(result, skill, margin) -> dict:
     """The simulator's rollout summary (:func:`tmskills.execute.summarize`), with completion and
     halts as the safety experiments count them, the run's limits, the tank's ceiling and timing."""
+    from dataclasses import replace
+
     from tmskills.execute import summarize
-    from tmskills.morph.experiments import completed_for_good
+    from tmskills.morph.experiments import completed_for_good, tracking_metrics
 
     trace, info = result.trace, result.info
     summary = summarize(trace)  # the ceiling's refused energy and E_max are the Trace's
@@ -484,6 +486,12 @@ def _summary(result, skill, margin) -> dict:
     # The skill's progress: the share done before the valve shut for good, a halt or a fault
     # (a valve that shuts and opens again, as a schedule's does, is not the end of the skill).
     summary["completed"] = completed_for_good(trace)
+    # The 1 kHz ticks with the valve shut, over the contact phase, as the safety experiments
+    # count them: a schedule that shuts the valve briefly and reopens it still completes.
+    if len(result.ticks):
+        summary["valve_shut_ratio"] = tracking_metrics(replace(trace, ticks=result.ticks))["valve_shut_ratio"]
+    else:
+        summary["valve_shut_ratio"] = None
     summary.update(
         {
             "halted": trace.halted_at_s is not None,
