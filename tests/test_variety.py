@@ -207,6 +207,30 @@ def test_procedural_tables_split_whole_surfaces_and_give_each_its_own_seeds():
     assert {j.split for j in jobs_for(held)} == {"zeroshot"}
 
 
+def test_the_surface_variety_configs_share_the_default_skills_and_hold_out_the_heldout_surfaces():
+    """configs/collect_surfaces.toml is compared with the default model on the default's own
+    curved test split and zero-shot boxes: the same skills, same splits, one plant; its held-out
+    twin is configs/collect_heldout.toml on the nominal plant."""
+    default = [j for j in jobs_for(load_config(ROOT / "configs" / "collect.toml")) if j.friction == 0.4]
+    surfaces = load_config(ROOT / "configs" / "collect_surfaces.toml")
+    mine = jobs_for(surfaces)
+    assert surfaces.dynamics == "none" and all(j.dynamics is None for j in mine)
+    named = [j for j in mine if not procedural.is_procedural(j.surface)]
+    assert named == default
+    assert {j.surface for j in mine if procedural.is_procedural(j.surface)} == {
+        procedural.surface_name(family, seed) for family in ("waves", "bumps") for seed in range(50)
+    }
+    held_out, varied_held_out = (
+        load_config(ROOT / "configs" / name) for name in ("collect_heldout_surfaces.toml", "collect_heldout.toml")
+    )
+    held = jobs_for(held_out)
+    assert held_out.dynamics == "none" and {j.split for j in held} == {"zeroshot"}
+    assert [dataclasses.replace(j, dynamics=None) for j in jobs_for(varied_held_out)] == held
+    trained = {j.surface for j in mine if j.split == "train"}
+    assert not trained & {j.surface for j in held if procedural.is_procedural(j.surface)}
+    assert {j.seed for j in held}.isdisjoint({j.seed for j in mine})
+
+
 @pytest.mark.parametrize(
     "old, new, words",
     [
