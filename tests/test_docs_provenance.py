@@ -20,9 +20,7 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 # The blocks whose figures are not yet of this version's generation: `make reproduce` rewrites
 # them (stamped) from its result files. Remove an entry once its block is regenerated.
-AWAITING = {
-    "rl-results": "PPO's TankSchedule-v1 rows are of an earlier run than the baselines beside them; the rl stage",
-}
+AWAITING: dict[str, str] = {}
 
 
 def _blocks():
