@@ -136,21 +136,20 @@ def main() -> None:
     learned = [r for r in results["runs"] if r["budget"] == "learned"]
     scalar = [r for r in results["runs"] if r["budget"] != "learned"]
     shut = max(r["valve_shut_ratio"] for r in learned)
+    mean_shut = sum(r["valve_shut_ratio"] for r in learned) / len(learned)
     pairs = zip(learned, scalar, strict=True)
     ratios = [a["force_rmse"] / b["force_rmse"] for a, b in pairs if a["force_rmse"] and b["force_rmse"]]
     deepest = edge["deepest_beyond_plan_m"]
     hit = deepest >= BOARD_DROP_M
     results["targets"] = {
         "valve_shut_ratio_max": shut,
+        "valve_shut_ratio_mean": mean_shut,
         "force_rmse_ratio_mean": sum(ratios) / len(ratios),
         "force_rmse_ratio_max": max(ratios),
         "edge_deepest_beyond_plan_m": deepest,
         "edge_halted": edge["halted"],
         "edge_hit_board": hit,
     }
-    store.write_text(json.dumps(results, indent=1))
-    mean_shut = sum(r["valve_shut_ratio"] for r in learned) / len(learned)
-    results["targets"]["valve_shut_ratio_mean"] = mean_shut
     store.write_text(json.dumps(results, indent=1))
     print(
         f"\nlearned schedule (margin {learned[0].get('margin')}, {learned[0].get('margin_source')}): valve shut on "
