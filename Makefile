@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 export MUJOCO_GL ?= egl
 
-.PHONY: setup setup-rl lint test bench rollout collect collect-quick train train-baselines evaluate demo rl rl-quick clean
+.PHONY: setup setup-rl lint test bench rollout collect collect-quick collect-paper train train-baselines evaluate demo rl rl-quick clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -55,27 +55,33 @@ collect: setup
 collect-quick: setup
 	$(VENV)/bin/tmskills collect --quick --resume
 
+# The paper's protocol: the curved panel and the boxes only (data/paper), for the paper's rows.
+collect-paper: setup
+	$(VENV)/bin/tmskills collect --preset paper --resume
+
 # --overwrite: `make train` again retrains (tmskills train alone refuses an existing run).
 train: setup
 	$(VENV)/bin/tmskills train --data data/default --model tcn --out runs/tcn --overwrite
 
-# The paper's recipe (preset), its LSTM/GRU baselines and our friction-aware variant, for
-# `make evaluate`'s extra rows.
-train-baselines: setup
-	$(VENV)/bin/tmskills train --data data/default --preset paper --out runs/tcn_paper --overwrite
+# The paper's recipe on the paper's data (preset), the default recipe on the paper's data, the
+# LSTM/GRU baselines and our friction-aware variant, for `make evaluate`'s extra rows.
+train-baselines: setup collect-paper
+	$(VENV)/bin/tmskills train --data data/paper --preset paper --out runs/tcn_paper --overwrite
 	# The ablation's first row: the paper's recipe on half the training skills.
-	$(VENV)/bin/tmskills train --data data/default --preset paper --train-fraction 0.5 --out runs/tcn_paper_half --overwrite
+	$(VENV)/bin/tmskills train --data data/paper --preset paper --train-fraction 0.5 --out runs/tcn_paper_half --overwrite
+	# The default recipe on the paper's data (30 epochs there are the default's optimiser steps):
+	# what the procedural surfaces change; at 64 filters, the ablation's row before the width change.
+	$(VENV)/bin/tmskills train --data data/paper --model tcn --epochs 30 --patience 30 --out runs/tcn_curved --overwrite
+	$(VENV)/bin/tmskills train --data data/paper --model tcn --filters 64 --epochs 30 --patience 30 --out runs/tcn_f64 --overwrite
 	# The recurrent baselines keep the paper's hidden size 64 (the default TCN has 48 filters).
 	$(VENV)/bin/tmskills train --data data/default --model lstm --filters 64 --out runs/lstm --overwrite
 	$(VENV)/bin/tmskills train --data data/default --model gru --filters 64 --out runs/gru --overwrite
-	# The previous default, 64 filters: the ablation's row before the width change.
-	$(VENV)/bin/tmskills train --data data/default --model tcn --filters 64 --out runs/tcn_f64 --overwrite
-	# Trained on all three frictions (the other two repeat half the skills: 2x the windows per
-	# epoch): 15 epochs = the default model's number of optimiser steps.
-	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --epochs 15 --patience 15 --out runs/tcn_mu --overwrite
+	# Trained on all three frictions (the other two repeat the curved panel's skills: 1.67x the
+	# windows per epoch): 9 epochs ~ the default model's number of optimiser steps.
+	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --epochs 9 --patience 9 --out runs/tcn_mu --overwrite
 
 # Baselines and the friction-input model join the tables when `make train-baselines` made them.
-BASELINES := $(patsubst %/model.pt,%,$(wildcard runs/tcn_paper/model.pt runs/tcn_paper_half/model.pt runs/tcn_f64/model.pt runs/lstm/model.pt runs/gru/model.pt))
+BASELINES := $(patsubst %/model.pt,%,$(wildcard runs/tcn_paper/model.pt runs/tcn_paper_half/model.pt runs/tcn_f64/model.pt runs/tcn_curved/model.pt runs/lstm/model.pt runs/gru/model.pt))
 FRICTION_MODEL := $(patsubst %/model.pt,%,$(wildcard runs/tcn_mu/model.pt))
 evaluate: setup
 	$(VENV)/bin/tmskills evaluate --model runs/tcn --data data/default --finetune 10 \

@@ -65,7 +65,7 @@ def test_table1_reads_as_the_docs_printed_it():
         "| estimator | MAPE(P+3) % | MAPE(\\|P\\|≥0.05 W) % | MAPE_sum % | paper MAPE % | paper MAPE_sum % |",
         "|---|---|---|---|---|---|",
         "| TCN, default recipe (48 filters) | 0.47 ± 0.28 | 4.98 ± 1.90 | **1.06 ± 0.96** | 7.93 | 2.28 |",
-        "| TCN, `--preset paper` | 0.64 ± 0.28 | 6.48 ± 1.90 | 1.61 ± 1.51 | – | – |",
+        "| TCN, `--preset paper` (the paper's recipe and data) | 0.64 ± 0.28 | 6.48 ± 1.90 | 1.61 ± 1.51 | – | – |",
         "| LSTM (same inputs, decoder, recipe; hidden 64) | 0.40 ± 0.28 | 4.18 ± 1.90 | 0.95 ± 0.96 | – | – |",
         "| expert `∫μ‖f_d‖‖ẋ_d‖dt` | – | – | 75.5 ± 8.2 | – | 116 |",
     ]
@@ -93,21 +93,26 @@ def test_the_friction_table_gains_the_friction_input_models_column_when_it_was_e
     assert "`--friction-input`" in lines[0] and lines[2] == "| 0.3 | 85 | 5.66 ± 2.65 | 1.40 ± 0.90 | 79.9 |"
 
 
-def test_the_ablation_gets_the_64_filter_row_between_the_papers_recipe_and_the_default():
+def test_the_ablation_adds_one_change_per_row_and_spells_out_a_row_whose_predecessor_is_missing():
     results = _results()
     lines = reproduce_tables.ablation_table(results).splitlines()
     assert [line.split(" | ")[0] for line in lines[2:]] == [
         "| `--preset paper` (Adam 1e-4, 20 epochs, patience 5, 64 filters)",
         "| `--preset paper`",
-        "| + cosine from 2e-3 over 30 epochs, 48 filters (**the default**)",
+        "| + cosine from 2e-3 over 17 epochs, 48 filters (**the default**)",
         "| default, + decoder fine-tuned on 10 skills of the new surface",
     ]
+    results["test"]["tcn_curved"] = _m(0.45, 4.9, 1.05, 0.9)
+    lines = reproduce_tables.ablation_table(results).splitlines()
+    assert lines[4].startswith("| + cosine from 2e-3 over 30 epochs, 48 filters (`runs/tcn_curved`) | the curved panel's |")
+    assert lines[5].startswith("| 17 epochs (**the default**) | + 100 procedural surfaces (the default dataset) | **4.98** |")
     results["test"]["tcn_f64"] = _m(0.5, 5.3, 1.20, 1.0)
     lines = reproduce_tables.ablation_table(results).splitlines()
     assert lines[4].startswith(
-        "| + cosine from 2e-3 over 30 epochs, 64 filters (`runs/tcn_f64`) | all | 5.30 | 1.20 ± 1.00 |"
+        "| + cosine from 2e-3 over 30 epochs, 64 filters (`runs/tcn_f64`) | the curved panel's | 5.30 | 1.20 ± 1.00 |"
     )
-    assert lines[5].startswith("| + 48 filters (**the default**) | all | **4.98** | **1.06 ± 0.96** | **4.04** |")
+    assert lines[5].startswith("| + 48 filters (`runs/tcn_curved`) | the curved panel's | 4.90 | 1.05 ± 0.90 |")
+    assert lines[6].startswith("| 17 epochs (**the default**) |")
 
 
 def test_publishing_writes_stamped_blocks_and_names_the_figures_that_moved(tmp_path, monkeypatch):

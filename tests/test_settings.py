@@ -88,7 +88,7 @@ def test_a_bad_collect_config_line_is_one_line_naming_the_file_and_the_key(tmp_p
 
 
 TRAIN_CASES = [
-    ("epochs = 30", "epochs = 1.0", "epochs"),
+    ("epochs = 17", "epochs = 1.0", "epochs"),
     ("window = 100 ", "window = 1e9 ", "window"),
     ("window = 100 ", "window = 1000000000 ", "window"),
     ("filters = 48 ", "filters = 8.0 ", "filters"),

@@ -162,16 +162,18 @@ def test_dynamics_draws_are_reproducible_per_skill_and_the_same_at_every_frictio
 
 
 # --------------------------------------------------------------------------- configs
-def test_the_default_config_hashes_as_before_and_variety_changes_the_hash():
+def test_the_paper_preset_hashes_as_the_earlier_default_and_variety_changes_the_hash():
+    paper = load_config(ROOT / "configs" / "collect.toml", preset="paper")
+    assert paper.data_hash() == "7bdf795be07cc6c1"  # the earlier default dataset's config_hash
+    assert "dynamics" not in paper.to_dict() and "procedural" not in paper.to_dict()
+    assert not paper.varied and all(j.dynamics is None for j in jobs_for(paper))
     default = load_config(ROOT / "configs" / "collect.toml")
-    assert default.data_hash() == "7bdf795be07cc6c1"  # the landed default dataset's config_hash
-    assert "dynamics" not in default.to_dict() and "procedural" not in default.to_dict()
-    assert not default.varied and all(j.dynamics is None for j in jobs_for(default))
-    hashes = {default.data_hash(), dataclasses.replace(default, dynamics="published").data_hash()}
+    assert "dynamics" not in default.to_dict() and all(j.dynamics is None for j in jobs_for(default))
+    hashes = {paper.data_hash(), default.data_hash(), dataclasses.replace(default, dynamics="published").data_hash()}
     varied = load_config(VARIED)
     quick = load_config(VARIED, preset="quick")
     hashes |= {varied.data_hash(), quick.data_hash()}
-    assert len(hashes) == 4 and varied.varied
+    assert len(hashes) == 5 and varied.varied
     # One more procedural surface is another dataset.
     table = dict(varied.procedural)
     table["train"] = dataclasses.replace(table["train"], count=table["train"].count + 1)
@@ -208,15 +210,17 @@ def test_procedural_tables_split_whole_surfaces_and_give_each_its_own_seeds():
 
 
 def test_the_surface_variety_configs_share_the_default_skills_and_hold_out_the_heldout_surfaces():
-    """configs/collect_surfaces.toml is compared with the default model on the default's own
-    curved test split and zero-shot boxes: the same skills, same splits, one plant; its held-out
+    """configs/collect_surfaces.toml is the default dataset at its main friction, and its curved
+    panel and boxes are the paper preset's: the same skills, same splits, one plant; the held-out
     twin is configs/collect_heldout.toml on the nominal plant."""
     default = [j for j in jobs_for(load_config(ROOT / "configs" / "collect.toml")) if j.friction == 0.4]
+    paper = [j for j in jobs_for(load_config(ROOT / "configs" / "collect.toml", preset="paper")) if j.friction == 0.4]
     surfaces = load_config(ROOT / "configs" / "collect_surfaces.toml")
     mine = jobs_for(surfaces)
+    assert mine == default
     assert surfaces.dynamics == "none" and all(j.dynamics is None for j in mine)
     named = [j for j in mine if not procedural.is_procedural(j.surface)]
-    assert named == default
+    assert named == paper
     assert {j.surface for j in mine if procedural.is_procedural(j.surface)} == {
         procedural.surface_name(family, seed) for family in ("waves", "bumps") for seed in range(50)
     }

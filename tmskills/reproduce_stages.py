@@ -30,6 +30,7 @@ from tmskills.reproduce_tables import PICTURES
 
 T, PY = "{tmskills}", "{python}"
 DATA = "data/default"
+PAPER_DATA = "data/paper"  # `tmskills collect --preset paper`: the curved panel and the boxes only
 IMG = "docs/img"
 LEARN = (
     "tmskills/learn/model.py",
@@ -55,14 +56,16 @@ TABLES = ("tmskills/reproduce_tables.py", "tmskills/docs_blocks.py")
 # --------------------------------------------------------------------------- adoption
 
 
-def adopt_dataset(root: Path, config: str = "configs/collect.toml", data: str = DATA) -> str | None:
+def adopt_dataset(
+    root: Path, config: str = "configs/collect.toml", data: str = DATA, preset: str | None = None
+) -> str | None:
     """Why ``data`` may be adopted: complete, and its manifest's config hash is the config's now."""
     from tmskills.data import load_config, manifest_of
     from tmskills.errors import UserError
 
     try:
         manifest = manifest_of(Path(root) / data)
-        wanted = load_config(Path(root) / config).data_hash()
+        wanted = load_config(Path(root) / config, preset=preset).data_hash()
     except (UserError, OSError):
         return None
     if manifest.get("complete") and manifest.get("config_hash") == wanted:
@@ -128,14 +131,14 @@ class _in:
 # --------------------------------------------------------------------------- stages
 
 
-def _train(name: str, out: str, *flags: str, help: str) -> Stage:
-    command = (T, "train", "--data", DATA, *flags, "--out", out, "--overwrite")
+def _train(name: str, out: str, *flags: str, help: str, data: str = DATA) -> Stage:
+    command = (T, "train", "--data", data, *flags, "--out", out, "--overwrite")
     return Stage(
         name,
         help,
         commands=(command,),
         outputs=(Output(out, "model"),),
-        after=("collect",),
+        after=("collect" if data == DATA else "collect-paper",),
         configs=("configs/train.toml",),
         sources=LEARN,
         adopt=adopt_model(command),
@@ -151,7 +154,7 @@ def _publish(name: str):
     return publish
 
 
-BASELINES = ("runs/tcn_paper", "runs/tcn_paper_half", "runs/tcn_f64", "runs/lstm", "runs/gru")
+BASELINES = ("runs/tcn_paper", "runs/tcn_paper_half", "runs/tcn_f64", "runs/tcn_curved", "runs/lstm", "runs/gru")
 OPTIONAL_RUNS = (*(f"train-{Path(b).name}" for b in BASELINES), "train-tcn_mu")
 
 
@@ -195,8 +198,20 @@ STAGES: list[Stage] = [
         adopt=adopt_dataset,
         label_sources=True,
     ),
+    Stage(
+        "collect-paper",
+        "the paper's dataset: the curved panel and the boxes only (make collect-paper)",
+        commands=((T, "collect", "--preset", "paper", "--resume"),),
+        outputs=(Output(PAPER_DATA, "dataset"),),
+        configs=("configs/collect.toml",),
+        sources=(*LABEL_SOURCES, "tmskills/data/collect.py", "tmskills/data/dataset.py"),
+        adopt=lambda root: adopt_dataset(root, data=PAPER_DATA, preset="paper"),
+        label_sources=True,
+    ),
     _train("train", "runs/tcn", "--model", "tcn", help="the default model (make train)"),
-    _train("train-tcn_paper", "runs/tcn_paper", "--preset", "paper", help="the paper's recipe"),
+    _train(
+        "train-tcn_paper", "runs/tcn_paper", "--preset", "paper", help="the paper's recipe on its data", data=PAPER_DATA
+    ),
     _train(
         "train-tcn_paper_half",
         "runs/tcn_paper_half",
@@ -204,7 +219,20 @@ STAGES: list[Stage] = [
         "paper",
         "--train-fraction",
         "0.5",
-        help="the ablation's first row: the paper's recipe on half the training skills",
+        help="the ablation's first row: the paper's recipe on half its training skills",
+        data=PAPER_DATA,
+    ),
+    _train(
+        "train-tcn_curved",
+        "runs/tcn_curved",
+        "--model",
+        "tcn",
+        "--epochs",
+        "30",
+        "--patience",
+        "30",
+        help="the default recipe on the paper's data (30 epochs: the same optimiser steps; the previous default)",
+        data=PAPER_DATA,
     ),
     _train("train-lstm", "runs/lstm", "--model", "lstm", "--filters", "64", help="the LSTM baseline (hidden 64)"),
     _train("train-gru", "runs/gru", "--model", "gru", "--filters", "64", help="the GRU baseline (hidden 64)"),
@@ -215,7 +243,12 @@ STAGES: list[Stage] = [
         "tcn",
         "--filters",
         "64",
-        help="the ablation's 64-filter row (the default recipe at 64 filters)",
+        "--epochs",
+        "30",
+        "--patience",
+        "30",
+        help="the ablation's 64-filter row (runs/tcn_curved at 64 filters)",
+        data=PAPER_DATA,
     ),
     _train(
         "train-tcn_mu",
@@ -224,9 +257,9 @@ STAGES: list[Stage] = [
         "tcn",
         "--friction-input",
         "--epochs",
-        "15",
+        "9",
         "--patience",
-        "15",
+        "9",
         help="the friction-input model (trained on all three frictions)",
     ),
     Stage(

@@ -107,12 +107,14 @@ def _bold(text: str, bold: bool = True) -> str:
 
 TABLE1_ROWS = (  # (key in results["test"], label); rows whose run was not evaluated are left out
     ("model", "TCN, default recipe ({filters} filters)"),
-    ("tcn_paper", "TCN, `--preset paper`"),
+    ("tcn_curved", "TCN, default recipe on the curved panel only (`data/paper`, 30 epochs)"),
+    ("tcn_paper", "TCN, `--preset paper` (the paper's recipe and data)"),
     ("gru", "GRU (same inputs, decoder, recipe; hidden 64)"),
     ("lstm", "LSTM (same inputs, decoder, recipe; hidden 64)"),
 )
 TABLE2_ROWS = (
     ("model", "TCN, default recipe"),
+    ("tcn_curved", "TCN, default recipe, curved panel only"),
     ("tcn_paper", "TCN, `--preset paper`"),
     ("gru", "GRU"),
     ("lstm", "LSTM"),
@@ -206,10 +208,16 @@ ABLATION_ROWS = (  # (key, recipe, data); rows whose run was not evaluated are l
         "`--preset paper` (Adam 1e-4, 20 epochs, patience 5, 64 filters)",
         "half the training skills (`--train-fraction 0.5`)",
     ),
-    ("tcn_paper", "`--preset paper`", "+ twice the skills (all of the default dataset's)"),
-    ("tcn_f64", "+ cosine from 2e-3 over 30 epochs, 64 filters (`runs/tcn_f64`)", "all"),
-    ("model", "+ 48 filters (**the default**)", "all"),
+    ("tcn_paper", "`--preset paper`", "+ twice the skills (all of the curved panel's)"),
+    ("tcn_f64", "+ cosine from 2e-3 over 30 epochs, 64 filters (`runs/tcn_f64`)", "the curved panel's"),
+    ("tcn_curved", "+ 48 filters (`runs/tcn_curved`)", "the curved panel's"),
+    ("model", "17 epochs (**the default**)", "+ 100 procedural surfaces (the default dataset)"),
 )
+# A row's recipe says what it adds to the row above; where that row's run is missing, all of it.
+ABLATION_WITHOUT_PREDECESSOR = {
+    "tcn_curved": "+ cosine from 2e-3 over 30 epochs, 48 filters (`runs/tcn_curved`)",
+    "model": "+ cosine from 2e-3 over 17 epochs, 48 filters (**the default**)",
+}
 
 
 def ablation_table(results: dict) -> str:
@@ -218,9 +226,11 @@ def ablation_table(results: dict) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     present = [r for r in ABLATION_ROWS if r[0] in results["test"]]
+    keys = [r[0] for r in present]
     for key, recipe, data in present:
-        if key == "model" and not any(r[0] == "tcn_f64" for r in present):
-            recipe = "+ cosine from 2e-3 over 30 epochs, 48 filters (**the default**)"
+        before = [r[0] for r in ABLATION_ROWS][[r[0] for r in ABLATION_ROWS].index(key) - 1]
+        if key in ABLATION_WITHOUT_PREDECESSOR and before not in keys:
+            recipe = ABLATION_WITHOUT_PREDECESSOR[key]
         bold = key == "model"
         test = results["test"][key]
         zs = [_bold(_mean((results.get(s) or {}).get(key, {}).get("mape_sum")), bold) for s in ZERO_SHOT]

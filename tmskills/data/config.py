@@ -198,6 +198,8 @@ class CollectConfig:
         # Variety off: the dict (and so the data hash) of a config without it is as it always was.
         if d["dynamics"] == "none":
             del d["dynamics"]
+        # A table that draws no surface shapes nothing (`--preset paper`'s count = 0).
+        d["procedural"] = {name: t for name, t in d["procedural"].items() if t["count"] > 0}
         if not d["procedural"]:
             del d["procedural"]
         else:
