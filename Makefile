@@ -69,15 +69,15 @@ train-baselines: setup collect-paper
 	$(VENV)/bin/tmskills train --data data/paper --preset paper --out runs/tcn_paper --overwrite
 	# The ablation's first row: the paper's recipe on half the training skills.
 	$(VENV)/bin/tmskills train --data data/paper --preset paper --train-fraction 0.5 --out runs/tcn_paper_half --overwrite
-	# The default recipe on the paper's data (30 epochs there are the default's optimiser steps):
-	# what the procedural surfaces change; at 64 filters, the ablation's row before the width change.
+	# The default recipe on the paper's data (30 epochs, the previous default): what the procedural
+	# surfaces change; at 64 filters, the ablation's row before the width change.
 	$(VENV)/bin/tmskills train --data data/paper --model tcn --epochs 30 --patience 30 --out runs/tcn_curved --overwrite
 	$(VENV)/bin/tmskills train --data data/paper --model tcn --filters 64 --epochs 30 --patience 30 --out runs/tcn_f64 --overwrite
 	# The recurrent baselines keep the paper's hidden size 64 (the default TCN has 48 filters).
 	$(VENV)/bin/tmskills train --data data/default --model lstm --filters 64 --out runs/lstm --overwrite
 	$(VENV)/bin/tmskills train --data data/default --model gru --filters 64 --out runs/gru --overwrite
-	# Trained on all three frictions (the other two repeat the curved panel's skills: 1.67x the
-	# windows per epoch): 9 epochs ~ the default model's number of optimiser steps.
+	# Trained on all three frictions (the other two repeat half the curved panel's skills: 1.43x
+	# the windows per epoch): 9 epochs, the optimiser steps it had over the paper's data.
 	$(VENV)/bin/tmskills train --data data/default --model tcn --friction-input --epochs 9 --patience 9 --out runs/tcn_mu --overwrite
 
 # Baselines and the friction-input model join the tables when `make train-baselines` made them.
