@@ -221,3 +221,24 @@ def test_the_safety_tables_carry_each_budgets_figures():
     assert robustness[2] == "| 0 | 0 | 0.74 | 0.07 [0.07] | 6.7 [7] |"
     assert robustness[3] == "| 0.5 | 0 | 0.67 | 0.14 [0.15] | 6.7 [7] |"
     assert robustness[-1] == "| 10 | 0.14 [0.15] | 0.14 [0.15] |"
+
+
+def test_the_transfer_table_pairs_held_out_and_seen_sets_for_both_models_and_drops_absent_rows():
+    main = _results()
+    main["test"]["tcn_curved"] = _m(0.47, 4.98, 1.06)
+    main["planar"]["tcn_curved"] = _m(0.7, 8.07, 4.04)
+    main["inclined"] = {"model": _m(0.7, 6.36, 2.03), "tcn_curved": _m(0.8, 9.09, 4.81), "n_skills": 117}
+    heldout = {
+        "ridges-zeroshot": {"model": _m(0.5, 6.06, 1.88), "tcn_curved": _m(0.9, 9.0, 3.5), "n_skills": 160},
+        "planar": {"model": _m(0.5, 6.12, 1.99), "tcn_curved": _m(0.9, 8.36, 3.68), "n_skills": 40},
+    }
+    lines = reproduce_tables.transfer_table(main, heldout).splitlines()
+    assert lines[0] == "| set (skills) | default model | curved panel only (`runs/tcn_curved`) | target |"
+    assert lines[2] == "| held-out family `ridges` (160) | 1.88 (6.06) | 3.50 (9.00) | ≤ 3 (≤ 8) |"
+    # no held-out inclined box, no waves/bumps: those rows are left out, not printed empty
+    assert lines[3] == "| zero-shot boxes, planar / inclined, Table 2's (120 / 117) | 4.04 / 2.03 (8.07 / 6.36) | 4.04 / 4.81 (8.07 / 9.09) | – |"
+    assert lines[4] == "| curved test split, Table 1's (177) | 1.06 (4.98) | 1.06 (4.98) | ≤ 1.06 |"
+    assert len(lines) == 5
+    del main["test"]["tcn_curved"]
+    assert "curved panel only" not in reproduce_tables.transfer_table(main, heldout).splitlines()[0]
+

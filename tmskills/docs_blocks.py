@@ -65,6 +65,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
         "results-table2",
         "results-friction",
         "results-ablation",
+        "results-transfer",
         "safety-tracking",
         "safety-contact-loss",
         "safety-scenarios",

@@ -31,6 +31,7 @@ from tmskills.reproduce_tables import PICTURES
 T, PY = "{tmskills}", "{python}"
 DATA = "data/default"
 PAPER_DATA = "data/paper"  # `tmskills collect --preset paper`: the curved panel and the boxes only
+HELDOUT_CONFIG, HELDOUT_DATA = "configs/collect_heldout_surfaces.toml", "data/heldout_surfaces"
 IMG = "docs/img"
 LEARN = (
     "tmskills/learn/model.py",
@@ -210,7 +211,51 @@ STAGES: list[Stage] = [
         adopt=lambda root: adopt_dataset(root, data=PAPER_DATA, preset="paper"),
         label_sources=True,
     ),
+    Stage(
+        "collect-heldout",
+        "the held-out surfaces on the nominal plant: ridges, unseen seeds, two boxes (docs/results.md, transfer)",
+        commands=((T, "collect", "--config", HELDOUT_CONFIG, "--resume"),),
+        outputs=(Output(HELDOUT_DATA, "dataset"),),
+        configs=(HELDOUT_CONFIG,),
+        sources=(*LABEL_SOURCES, "tmskills/data/collect.py", "tmskills/data/dataset.py"),
+        adopt=lambda root: adopt_dataset(root, config=HELDOUT_CONFIG, data=HELDOUT_DATA),
+        label_sources=True,
+    ),
     _train("train", "runs/tcn", "--model", "tcn", help="the default model (make train)"),
+    _train(
+        "train-tcn_curved",
+        "runs/tcn_curved",
+        "--model",
+        "tcn",
+        "--epochs",
+        "30",
+        "--patience",
+        "30",
+        help="the default recipe on the paper's data, 30 epochs (the previous default)",
+        data=PAPER_DATA,
+    ),
+    Stage(
+        "evaluate-heldout",
+        "the default and the curved-only model on the held-out surfaces (docs/results.md, transfer)",
+        commands=(
+            (
+                T,
+                "evaluate",
+                "--model",
+                "runs/tcn",
+                "--data",
+                HELDOUT_DATA,
+                "--baselines",
+                "runs/tcn_curved",
+                "--no-plots",
+                "--out",
+                "runs/tcn/eval_heldout",
+            ),
+        ),
+        outputs=(Output("runs/tcn/eval_heldout/results.json"),),
+        after=("collect-heldout", "train", "train-tcn_curved"),
+        sources=EVALUATE,
+    ),
     Stage(
         "calibrate",
         "the calibrated margin, stored in runs/tcn/model.pt (make safety, first command)",
@@ -279,18 +324,6 @@ STAGES: list[Stage] = [
         outputs=(Output("runs/bench/control_loop.json"),),
         sources=(*LABEL_SOURCES, "envs", "scripts/bench_env.py"),
         stdout="runs/bench/control_loop.json",
-    ),
-    _train(
-        "train-tcn_curved",
-        "runs/tcn_curved",
-        "--model",
-        "tcn",
-        "--epochs",
-        "30",
-        "--patience",
-        "30",
-        help="the default recipe on the paper's data, 30 epochs (the previous default)",
-        data=PAPER_DATA,
     ),
     _train(
         "train-tcn_paper", "runs/tcn_paper", "--preset", "paper", help="the paper's recipe on its data", data=PAPER_DATA
@@ -377,6 +410,14 @@ STAGES: list[Stage] = [
         after=("collect", "train", "evaluate"),
         sources=TABLES,
         publish=_publish("results"),
+    ),
+    Stage(
+        "docs-transfer",
+        "docs/results.md's transfer table, from the two evaluations' results.json",
+        outputs=(Output("docs/results.md#results-transfer", "block"),),
+        after=("collect", "train", "evaluate", "evaluate-heldout"),
+        sources=TABLES,
+        publish=_publish("transfer"),
     ),
     Stage(
         "docs-safety",

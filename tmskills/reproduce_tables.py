@@ -279,6 +279,53 @@ def publish_results(root: Path) -> dict:
     return moved
 
 
+HELDOUT = "runs/tcn/eval_heldout/results.json"  # the evaluate-heldout stage's
+# (label, [(results file, set), ...], target): the sets a row pairs up, "main" = runs/tcn/results.json
+TRANSFER_ROWS = (
+    ("held-out family `ridges`", [("heldout", "ridges-zeroshot")], "≤ 3 (≤ 8)"),
+    ("held-out seeds of `waves` / `bumps`", [("heldout", "waves-zeroshot"), ("heldout", "bumps-zeroshot")], "≤ 3 (≤ 8)"),
+    ("held-out boxes, planar / inclined", [("heldout", "planar"), ("heldout", "inclined")], "≤ 3 (≤ 8)"),
+    ("zero-shot boxes, planar / inclined, Table 2's", [("main", "planar"), ("main", "inclined")], NONE),
+    ("zero-shot height-field boxes", [("main", "planar_hfield"), ("main", "inclined_hfield")], NONE),
+    ("curved test split, Table 1's", [("main", "test")], "≤ 1.06"),
+    ("test surfaces of the trained families `waves` / `bumps`", [("main", "waves-test"), ("main", "bumps-test")], NONE),
+)
+TRANSFER_MODELS = (("model", "default model"), ("tcn_curved", "curved panel only (`runs/tcn_curved`)"))
+
+
+def transfer_table(main: dict, heldout: dict) -> str:
+    """Held-out and seen surfaces side by side for the default and the curved-only model:
+    MAPE_sum % (working-step MAPE %), means over skills."""
+    files = {"main": main, "heldout": heldout}
+    models = [(k, label) for k, label in TRANSFER_MODELS if k in (main.get("test") or {})]
+    lines = [
+        "| set (skills) | " + " | ".join(label for _, label in models) + " | target |",
+        "|---|" + "---|" * len(models) + "---|",
+    ]
+    for label, sets, target in TRANSFER_ROWS:
+        entries = [files[f].get(name) for f, name in sets]
+        if any(e is None for e in entries):
+            continue
+        cells = []
+        for key, _ in models:
+            stats = [e.get(key) or {} for e in entries]
+            total = " / ".join(_mean(m.get("mape_sum")) for m in stats)
+            active = " / ".join(_mean(m.get("mape_active")) for m in stats)
+            cells.append(f"{total} ({active})")
+        counts = " / ".join(str(e["n_skills"]) for e in entries)
+        lines.append(f"| {label} ({counts}) | " + " | ".join(cells) + f" | {target} |")
+    return "\n".join(lines)
+
+
+def publish_transfer(root: Path) -> dict:
+    """docs/results.md's transfer table, from the evaluations on data/default and data/heldout_surfaces."""
+    root = Path(root)
+    main, heldout = _read_json(root / MODEL / "results.json"), _read_json(root / HELDOUT)
+    if not any(k.endswith("-zeroshot") for k in heldout):
+        raise UserError(f"{root / HELDOUT} holds no held-out surface: not data/heldout_surfaces' evaluation")
+    return _write(root, "docs/results.md", {"results-transfer": transfer_table(main, heldout)}, provenance(root))
+
+
 # --------------------------------------------------------------------------- area.md
 
 
