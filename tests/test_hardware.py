@@ -790,6 +790,10 @@ def test_collect_refuses_bad_flags_configs_and_folders_before_anything_moves(tmp
         (["--sim", "--preset", "nope", "--out", new], "no preset 'nope'"),
         (
             ["--sim", "--config", str(CONFIGS / "collect.toml"), "--out", new],
+            "procedural surfaces (bumps-0000, bumps-0001, bumps-0002, ... 100 in all) exist only in the simulator",
+        ),
+        (
+            ["--sim", "--config", str(CONFIGS / "collect.toml"), "--preset", "paper", "--out", new],
             "franky-sim's box is the 'planar' surface",
         ),
         (["--sim", "--config", str(two), "--out", new], "franky-sim's box has one friction"),

@@ -496,7 +496,7 @@ def test_the_paper_preset_is_the_papers_recipe_and_the_default_is_the_tuned_one(
     assert (paper.lr, paper.lr_schedule, paper.epochs, paper.patience) == (1e-4, "constant", 20, 5)
     assert (paper.kernel_size, list(paper.dilations), paper.filters, paper.window) == (4, [1, 2, 4], 64, 100)
     default = TrainConfig.load(config)
-    assert (default.lr, default.lr_schedule, default.epochs) == (2e-3, "cosine", 30)
+    assert (default.lr, default.lr_schedule, default.epochs) == (2e-3, "cosine", 17)
     assert TrainConfig.load(config, preset="paper", lr=3e-4).lr == 3e-4  # a flag still wins
     with pytest.raises(UserError, match="no training preset 'nope'"):
         TrainConfig.load(config, preset="nope")

@@ -46,10 +46,11 @@ def check_config(config: CollectConfig, *, simulated: bool, where: str = "--conf
             f'has its own: set dynamics = "none"'
         )
     drawn = sorted(name for name in config.surfaces if is_procedural(name))
-    if drawn or config.procedural:
+    if drawn:
+        named = ", ".join(drawn[:3]) + (f", ... {len(drawn)} in all" if len(drawn) > 3 else "")
         raise UserError(
-            f"{where}: procedural surfaces ({', '.join(drawn) or 'a [procedural] table'}) "
-            f"exist only in the simulator; record on the surface the robot wipes"
+            f"{where}: procedural surfaces ({named}) exist only in the simulator; record on "
+            f"the surface the robot wipes (the default config's: --preset paper leaves them out)"
         )
     if simulated:
         other = sorted(set(config.surfaces) - {SIM_SURFACE})

@@ -88,9 +88,9 @@ class TrainConfig:
     loss: str = "mape"  # mape | mse
     lr: float = 2e-3
     lr_schedule: str = "cosine"  # constant | cosine (per step from lr to 0 over all epochs)
-    epochs: int = 30
+    epochs: int = 17
     batch_size: int = 64
-    patience: int = 30  # epochs without a better validation loss before stopping
+    patience: int = 17  # epochs without a better validation loss before stopping
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
     # torch's CPU threads: part of the recipe, because a reduction's summing order (and so
