@@ -104,8 +104,12 @@ def test_the_ablation_adds_one_change_per_row_and_spells_out_a_row_whose_predece
     ]
     results["test"]["tcn_curved"] = _m(0.45, 4.9, 1.05, 0.9)
     lines = reproduce_tables.ablation_table(results).splitlines()
-    assert lines[4].startswith("| + cosine from 2e-3 over 30 epochs, 48 filters (`runs/tcn_curved`) | the curved panel's |")
-    assert lines[5].startswith("| 17 epochs (**the default**) | + 100 procedural surfaces (the default dataset) | **4.98** |")
+    assert lines[4].startswith(
+        "| + cosine from 2e-3 over 30 epochs, 48 filters (`runs/tcn_curved`) | the curved panel's |"
+    )
+    assert lines[5].startswith(
+        "| 17 epochs (**the default**) | + 100 procedural surfaces (the default dataset) | **4.98** |"
+    )
     results["test"]["tcn_f64"] = _m(0.5, 5.3, 1.20, 1.0)
     lines = reproduce_tables.ablation_table(results).splitlines()
     assert lines[4].startswith(
@@ -236,9 +240,11 @@ def test_the_transfer_table_pairs_held_out_and_seen_sets_for_both_models_and_dro
     assert lines[0] == "| set (skills) | default model | curved panel only (`runs/tcn_curved`) | target |"
     assert lines[2] == "| held-out family `ridges` (160) | 1.88 (6.06) | 3.50 (9.00) | ≤ 3 (≤ 8) |"
     # no held-out inclined box, no waves/bumps: those rows are left out, not printed empty
-    assert lines[3] == "| zero-shot boxes, planar / inclined, Table 2's (120 / 117) | 4.04 / 2.03 (8.07 / 6.36) | 4.04 / 4.81 (8.07 / 9.09) | – |"
+    assert lines[3] == (
+        "| zero-shot boxes, planar / inclined, Table 2's (120 / 117) | 4.04 / 2.03 (8.07 / 6.36) "
+        "| 4.04 / 4.81 (8.07 / 9.09) | – |"
+    )
     assert lines[4] == "| curved test split, Table 1's (177) | 1.06 (4.98) | 1.06 (4.98) | ≤ 1.06 |"
     assert len(lines) == 5
     del main["test"]["tcn_curved"]
     assert "curved panel only" not in reproduce_tables.transfer_table(main, heldout).splitlines()[0]
-

@@ -283,7 +283,11 @@ HELDOUT = "runs/tcn/eval_heldout/results.json"  # the evaluate-heldout stage's
 # (label, [(results file, set), ...], target): the sets a row pairs up, "main" = runs/tcn/results.json
 TRANSFER_ROWS = (
     ("held-out family `ridges`", [("heldout", "ridges-zeroshot")], "≤ 3 (≤ 8)"),
-    ("held-out seeds of `waves` / `bumps`", [("heldout", "waves-zeroshot"), ("heldout", "bumps-zeroshot")], "≤ 3 (≤ 8)"),
+    (
+        "held-out seeds of `waves` / `bumps`",
+        [("heldout", "waves-zeroshot"), ("heldout", "bumps-zeroshot")],
+        "≤ 3 (≤ 8)",
+    ),
     ("held-out boxes, planar / inclined", [("heldout", "planar"), ("heldout", "inclined")], "≤ 3 (≤ 8)"),
     ("zero-shot boxes, planar / inclined, Table 2's", [("main", "planar"), ("main", "inclined")], NONE),
     ("zero-shot height-field boxes", [("main", "planar_hfield"), ("main", "inclined_hfield")], NONE),
@@ -303,8 +307,9 @@ def transfer_table(main: dict, heldout: dict) -> str:
         "|---|" + "---|" * len(models) + "---|",
     ]
     for label, sets, target in TRANSFER_ROWS:
-        entries = [files[f].get(name) for f, name in sets]
-        if any(e is None for e in entries):
+        found = [files[f].get(name) for f, name in sets]
+        entries: list[dict] = [e for e in found if e is not None]
+        if len(entries) < len(found):
             continue
         cells = []
         for key, _ in models:
