@@ -132,6 +132,23 @@ class _in:
 # --------------------------------------------------------------------------- stages
 
 
+COLLECTED_BY = {DATA: "collect", PAPER_DATA: "collect-paper"}  # a training's dataset -> its stage
+
+
+def _collect(name: str, data: str, *flags: str, help: str, config: str = "configs/collect.toml", preset=None) -> Stage:
+    """A collection stage: its dataset adopted where the manifest records the config's hash."""
+    return Stage(
+        name,
+        help,
+        commands=((T, "collect", *flags, "--resume"),),
+        outputs=(Output(data, "dataset"),),
+        configs=(config,),
+        sources=(*LABEL_SOURCES, "tmskills/data/collect.py", "tmskills/data/dataset.py"),
+        adopt=lambda root: adopt_dataset(root, config=config, data=data, preset=preset),
+        label_sources=True,
+    )
+
+
 def _train(name: str, out: str, *flags: str, help: str, data: str = DATA) -> Stage:
     command = (T, "train", "--data", data, *flags, "--out", out, "--overwrite")
     return Stage(
@@ -139,7 +156,7 @@ def _train(name: str, out: str, *flags: str, help: str, data: str = DATA) -> Sta
         help,
         commands=(command,),
         outputs=(Output(out, "model"),),
-        after=("collect" if data == DATA else "collect-paper",),
+        after=(COLLECTED_BY[data],),
         configs=("configs/train.toml",),
         sources=LEARN,
         adopt=adopt_model(command),
@@ -191,35 +208,22 @@ def _pictures(available: set) -> tuple[tuple[str, ...], ...]:
 STAGES: list[Stage] = [
     # The default model's chain first, the baselines' trainings after it: a run cut short leaves
     # rows of the results tables to add, never the default's pages half regenerated.
-    Stage(
-        "collect",
-        "the default dataset (make collect)",
-        commands=((T, "collect", "--resume"),),
-        outputs=(Output(DATA, "dataset"),),
-        configs=("configs/collect.toml",),
-        sources=(*LABEL_SOURCES, "tmskills/data/collect.py", "tmskills/data/dataset.py"),
-        adopt=adopt_dataset,
-        label_sources=True,
-    ),
-    Stage(
+    _collect("collect", DATA, help="the default dataset (make collect)"),
+    _collect(
         "collect-paper",
-        "the paper's dataset: the curved panel and the boxes only (make collect-paper)",
-        commands=((T, "collect", "--preset", "paper", "--resume"),),
-        outputs=(Output(PAPER_DATA, "dataset"),),
-        configs=("configs/collect.toml",),
-        sources=(*LABEL_SOURCES, "tmskills/data/collect.py", "tmskills/data/dataset.py"),
-        adopt=lambda root: adopt_dataset(root, data=PAPER_DATA, preset="paper"),
-        label_sources=True,
+        PAPER_DATA,
+        "--preset",
+        "paper",
+        help="the paper's dataset: the curved panel and the boxes only (make collect-paper)",
+        preset="paper",
     ),
-    Stage(
+    _collect(
         "collect-heldout",
-        "the held-out surfaces on the nominal plant: ridges, unseen seeds, two boxes (docs/results.md, transfer)",
-        commands=((T, "collect", "--config", HELDOUT_CONFIG, "--resume"),),
-        outputs=(Output(HELDOUT_DATA, "dataset"),),
-        configs=(HELDOUT_CONFIG,),
-        sources=(*LABEL_SOURCES, "tmskills/data/collect.py", "tmskills/data/dataset.py"),
-        adopt=lambda root: adopt_dataset(root, config=HELDOUT_CONFIG, data=HELDOUT_DATA),
-        label_sources=True,
+        HELDOUT_DATA,
+        "--config",
+        HELDOUT_CONFIG,
+        help="the held-out surfaces on the nominal plant: ridges, unseen seeds, two boxes (docs/results.md, transfer)",
+        config=HELDOUT_CONFIG,
     ),
     _train("train", "runs/tcn", "--model", "tcn", help="the default model (make train)"),
     _train(

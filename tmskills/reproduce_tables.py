@@ -214,6 +214,7 @@ ABLATION_ROWS = (  # (key, recipe, data); rows whose run was not evaluated are l
     ("model", "17 epochs (**the default**)", "+ 100 procedural surfaces (the default dataset)"),
 )
 # A row's recipe says what it adds to the row above; where that row's run is missing, all of it.
+ABLATION_PREDECESSOR = {row[0]: above[0] for above, row in zip(ABLATION_ROWS, ABLATION_ROWS[1:])}
 ABLATION_WITHOUT_PREDECESSOR = {
     "tcn_curved": "+ cosine from 2e-3 over 30 epochs, 48 filters (`runs/tcn_curved`)",
     "model": "+ cosine from 2e-3 over 17 epochs, 48 filters (**the default**)",
@@ -226,10 +227,8 @@ def ablation_table(results: dict) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     present = [r for r in ABLATION_ROWS if r[0] in results["test"]]
-    keys = [r[0] for r in present]
     for key, recipe, data in present:
-        before = [r[0] for r in ABLATION_ROWS][[r[0] for r in ABLATION_ROWS].index(key) - 1]
-        if key in ABLATION_WITHOUT_PREDECESSOR and before not in keys:
+        if key in ABLATION_WITHOUT_PREDECESSOR and ABLATION_PREDECESSOR[key] not in results["test"]:
             recipe = ABLATION_WITHOUT_PREDECESSOR[key]
         bold = key == "model"
         test = results["test"][key]
