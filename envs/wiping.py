@@ -720,10 +720,9 @@ class WipingEnv(gym.Env):
         # _period_done of each period in turn, said once: the count, a halt's time (its first
         # period's end), and the stats and desired pose of the last period.
         start = self._step_index
-        if self._halted_at_s is None:
+        if self._halted_at_s is None and done[first - 1, periods.R_HALTED] > 0:  # a halt lasts to the reset
             halted = np.flatnonzero(done[:, periods.R_HALTED] > 0)
-            if len(halted):
-                self._halted_at_s = (start + int(halted[0]) + 1) * self.control_period_s
+            self._halted_at_s = (start + int(halted[0]) + 1) * self.control_period_s
         self._step_index = start + first
         row = done[first - 1].tolist()
         self.last_stats = period_stats(row, job.inject_j, row[periods.R_TANK], row[periods.R_HALTED] > 0, ctl.dt_s)

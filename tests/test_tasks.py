@@ -569,3 +569,51 @@ def test_the_tasks_info_carries_the_tanks_refused_energy(task):
     assert total == pytest.approx(ctl.energy_refused_j, rel=1e-12, abs=0.0)
     if task == "tank":  # 0.05 J a step into a tank 10 mJ below its ceiling
         assert total > 0.5
+
+
+def _numpy_obs(env: WipeDirtEnv) -> np.ndarray:
+    """WipeDirtEnv's observation as numpy computed it before it was compiled (dirt_step.observe)."""
+    half = env.region_m / 2
+    x, y = env._pad_local()
+    f, blocks = np.zeros(5), np.zeros((wd.MAP_CELLS, wd.MAP_CELLS))
+    wd.dirt_grid.summarise(env._dirt, env._cx, env._cy, x, y, env.n_cells // wd.MAP_CELLS, f, blocks)
+    v, r = env.sim.controller.twist, env._rotation
+    vx = (v[0] * r[0, 0] + v[1] * r[1, 0]) + v[2] * r[2, 0]
+    vy = (v[0] * r[0, 1] + v[1] * r[1, 1]) + v[2] * r[2, 1]
+    vmax = env.speed_max_m_s
+    head = [
+        x / half, y / half, vx / vmax, vy / vmax, env._target[0] / half, env._target[1] / half,
+        env._velocity[0] / vmax, env._velocity[1] / vmax, env._last["normal_force"] / wd.FORCE_SCALE_N,
+        env._force_cmd / wd.FORCE_SCALE_N, env._last["contact"],
+        env.sim.controller.tank_energy_j / max(env.tank_energy_j, 1e-9),
+        env._steps * env.policy_period_s / wd.EPISODE_S, 1.0 - env._dirt.sum() / env._dirt_total,
+        f[0], f[1], f[2] / half, f[3] / half, f[4] / half,
+    ]  # fmt: skip
+    obs = np.concatenate((np.array(head, dtype=np.float32), blocks.ravel().astype(np.float32)))
+    obs[np.isnan(obs)] = 0.0
+    return np.minimum(np.maximum(obs, wd.OBS_LOW), wd.OBS_HIGH)
+
+
+@pytest.mark.parametrize("surface", ["planar", "inclined"])
+def test_the_compiled_glide_and_observation_give_the_numpy_bits(surface):
+    """A flat surface's reference (dirt_step.glide_flat) and every observation
+    (dirt_step.observe) are numpy's to the bit, full-speed commands into the walls included."""
+    compiled, numpy_ = WipeDirtEnv(surface=surface, episode_s=6.0), WipeDirtEnv(surface=surface, episode_s=6.0)
+    numpy_._reference = numpy_._glide_numpy  # the numpy glide, which the curved panel takes
+    rng = np.random.default_rng(3)
+    obs_c, _ = compiled.reset(seed=4)
+    obs_n, _ = numpy_.reset(seed=4)
+    walls = 0
+    for t in range(60):
+        a = rng.uniform(-1, 1, 3).astype(np.float32)
+        if t % 5 == 0:
+            a[:2] = np.sign(a[:2])
+        step_c, step_n = compiled.step(a), numpy_.step(a)
+        np.testing.assert_array_equal(step_c[0], step_n[0])
+        np.testing.assert_array_equal(step_c[0], _numpy_obs(compiled))
+        assert step_c[1:4] == step_n[1:4]
+        assert np.array_equal(compiled._target, numpy_._target) and np.array_equal(compiled._velocity, numpy_._velocity)
+        walls += bool(np.any(np.abs(compiled._target) >= compiled.region_m / 2 - 1e-12))
+        if step_c[2] or step_c[3]:
+            break
+    assert walls > 0  # the walls were reached: the clipped glide was compared too

@@ -29,7 +29,7 @@ from tmskills.envs.checks import (
 from tmskills.envs.wiping import WipingEnv
 from tmskills.errors import UserError
 from tmskills.skill import Skill
-from tmskills.tasks import dirt_grid
+from tmskills.tasks import dirt_grid, dirt_step
 from tmskills.tasks.base import ActionDelay, Randomisation, friction_geoms, reward_total, unit_to_range
 
 POLICY_PERIOD_S = 0.1  # 10 Hz: one action = 10 control periods = 100 UFIC/physics ticks
@@ -349,6 +349,8 @@ class WipeDirtEnv(gym.Env):
         self._sums = np.zeros(6)  # dirt_grid.clean_periods' sums of a step
         self._features = np.zeros(dirt_grid.N_FEATURES)
         self._blocks = np.zeros((MAP_CELLS, MAP_CELLS))
+        self._head = np.zeros(6)  # the observation's entries 8-13 (_get_obs)
+        self._glide_v, self._glide_xy = np.zeros((self._ticks, 2)), np.zeros((self._ticks, 2))  # glide_flat's scratch
         self._flat_quat = None if not s.is_flat else mat_to_quat(tool_rotation(self._normal(0.0, 0.0)))
         self._guard = EpisodeGuard()
 
@@ -412,6 +414,7 @@ class WipeDirtEnv(gym.Env):
         self._dirt0 = dirt.copy()
         self._dirt = dirt.copy()
         self._dirt_total = int(dirt.sum())
+        self._dirt_left = self._dirt_total  # kept by _step_tail: a sum of the grid three times a step was 5 % of it
         self._target = np.array(start, dtype=float)
         self._velocity = np.zeros(2)
         self._force_cmd = f0
@@ -513,12 +516,21 @@ class WipeDirtEnv(gym.Env):
         )
         drawn, paid, excess, contact_steps, lost_steps, cleaned = sums.tolist()
         return self._step_tail(
-            drawn, paid, excess, int(contact_steps), int(lost_steps), int(cleaned), forces.tolist(), fault
+            drawn,
+            paid,
+            excess,
+            int(contact_steps),
+            int(lost_steps),
+            int(cleaned),
+            forces.tolist(),
+            fault,
+            float(forces.sum()) / len(forces),  # np.mean's bits without its Python layers
         )
 
-    def _step_tail(self, drawn, paid, excess, contact_steps, lost_steps, cleaned, forces, fault):
+    def _step_tail(self, drawn, paid, excess, contact_steps, lost_steps, cleaned, forces, fault, mean_force=None):
         """The step's end after its periods' sums: reward terms, end flags, observation, info."""
         done_periods = len(forces)
+        self._dirt_left -= cleaned
         self._steps += 1
         self._energy_total += drawn
         self._last = {"normal_force": forces[-1], "contact": contact_steps / done_periods}
@@ -536,13 +548,47 @@ class WipeDirtEnv(gym.Env):
         if terminated or truncated:
             self._guard.ended()
         obs = self._get_obs()
-        info = self._get_info(terms, cleaned, drawn, fault, float(np.mean(forces)), paid, self.sim.refused_step_j())
+        if mean_force is None:
+            mean_force = float(np.mean(forces))
+        info = self._get_info(terms, cleaned, drawn, fault, mean_force, paid, self.sim.refused_step_j())
         if self.render_mode == "human":
             self.render()
         return obs, reward_total(terms), bool(terminated), bool(truncated), info
 
     def _reference(self, v_cmd: np.ndarray, f_cmd: float):
         """The step's 1 kHz reference: the target glides on the surface, velocity and force ramp."""
+        dt, half = self._tick_s, self.region_m / 2
+        if self._flat_quat is not None:  # one compiled call (dirt_step.glide_flat: the same bits)
+            t = self._ticks
+            pos, quat, twist, force = np.empty((t, 3)), np.empty((t, 4)), np.empty((t, 6)), np.empty(t)
+            dirt_step.glide_flat(
+                self._velocity,
+                np.asarray(v_cmd, dtype=np.float64),  # a latency's idle action is float32 zeros
+                self._frac,
+                self._target,
+                dt,
+                half,
+                self._rotation,
+                self._centre,
+                self._last_point,
+                self._flat_quat,
+                self._force_cmd,
+                f_cmd,
+                self._glide_v,
+                self._glide_xy,
+                pos,
+                quat,
+                twist,
+                force,
+            )
+            self._force_cmd = f_cmd
+            return pos, quat, twist, force
+        return self._glide_numpy(v_cmd, f_cmd)
+
+    def _glide_numpy(self, v_cmd: np.ndarray, f_cmd: float):
+        """:meth:`_reference` in numpy, on any surface (the curved panel's orientation changes
+        along the glide; a flat surface's reference is :func:`dirt_step.glide_flat`'s, whose
+        bits this gives too: ``tests/test_tasks.py``)."""
         dt, half = self._tick_s, self.region_m / 2
         v = self._velocity + (v_cmd - self._velocity) * self._frac[:, None]
         xy = self._target + np.cumsum(v, axis=0) * dt
@@ -595,7 +641,7 @@ class WipeDirtEnv(gym.Env):
         return float(self._local[0]), float(self._local[1])
 
     def _cleaned_fraction(self) -> float:
-        return 1.0 - self._dirt.sum() / self._dirt_total
+        return 1.0 - np.int64(self._dirt_left) / self._dirt_total  # as 1.0 - dirt.sum() / total
 
     # ----------------------------------------------------------------- observation, info
     def pad_xy(self) -> np.ndarray:
@@ -603,39 +649,39 @@ class WipeDirtEnv(gym.Env):
         return np.array(self._pad_local())
 
     def _get_obs(self) -> np.ndarray:
-        half = self.region_m / 2
-        x, y = self._pad_local()
-        f = self._features
-        dirt_grid.summarise(self._dirt, self._cx, self._cy, x, y, self.n_cells // MAP_CELLS, f, self._blocks)
-        v = self.sim.controller.twist  # world; the pad's velocity along the surface is local x, y
-        r = self._rotation
-        vx = (v[0] * r[0, 0] + v[1] * r[1, 0]) + v[2] * r[2, 0]
-        vy = (v[0] * r[0, 1] + v[1] * r[1, 1]) + v[2] * r[2, 1]
-        vmax, target, velocity = self.speed_max_m_s, self._target, self._velocity
-        head = [
-            x / half,
-            y / half,
-            vx / vmax,
-            vy / vmax,
-            target[0] / half,
-            target[1] / half,
-            velocity[0] / vmax,
-            velocity[1] / vmax,
-            self._last["normal_force"] / FORCE_SCALE_N,
-            self._force_cmd / FORCE_SCALE_N,
-            self._last["contact"],
-            self.sim.controller.tank_energy_j / max(self.tank_energy_j, 1e-9),
-            self._steps * self.policy_period_s / EPISODE_S,
-            self._cleaned_fraction(),
-            f[dirt_grid.F_DIRECTION],
-            f[dirt_grid.F_DIRECTION + 1],
-            f[dirt_grid.F_DISTANCE] / half,
-            f[dirt_grid.F_CENTROID] / half,
-            f[dirt_grid.F_CENTROID + 1] / half,
-        ]
-        obs = np.concatenate((np.array(head, dtype=np.float32), self._blocks.ravel().astype(np.float32)))
-        obs[np.isnan(obs)] = 0.0
-        return np.minimum(np.maximum(obs, OBS_LOW), OBS_HIGH)
+        """The observation (the class docstring's table), in one compiled call
+        (:func:`dirt_step.observe`: the numpy version's bits)."""
+        head = self._head
+        head[0] = self._last["normal_force"] / FORCE_SCALE_N
+        head[1] = self._force_cmd / FORCE_SCALE_N
+        head[2] = self._last["contact"]
+        head[3] = self.sim.controller.tank_energy_j / max(self.tank_energy_j, 1e-9)
+        head[4] = self._steps * self.policy_period_s / EPISODE_S
+        head[5] = self._cleaned_fraction()
+        obs = np.empty(OBS_SIZE, dtype=np.float32)
+        sim = self.sim
+        dirt_step.observe(
+            self._dirt,
+            self._cx,
+            self._cy,
+            sim.data.site_xpos[sim.cell.tcp_site],
+            self._centre,
+            self._rotation,
+            self._local,
+            self.n_cells // MAP_CELLS,
+            self._features,
+            self._blocks,
+            sim.controller.twist,
+            self.region_m / 2,
+            self.speed_max_m_s,
+            self._target,
+            self._velocity,
+            head,
+            OBS_LOW,
+            OBS_HIGH,
+            obs,
+        )
+        return obs
 
     def _get_info(
         self,
@@ -652,7 +698,7 @@ class WipeDirtEnv(gym.Env):
         return {
             **terms,
             "cleaned_fraction": fraction,
-            "cleaned_cm2": (self._dirt_total - int(self._dirt.sum())) * cell_cm2,
+            "cleaned_cm2": (self._dirt_total - self._dirt_left) * cell_cm2,
             "dirt_cm2": self._dirt_total * cell_cm2,
             "newly_cleaned_cm2": cleaned * cell_cm2,
             "energy_paid": paid,
@@ -663,7 +709,7 @@ class WipeDirtEnv(gym.Env):
             "normal_force": self._last["normal_force"] if normal_force is None else normal_force,
             "force_command": self._force_cmd,
             "contact": self._last["contact"],
-            "pad_xy": self.pad_xy(),
+            "pad_xy": self._local[:2].copy(),  # where _get_obs, called just before, found the pad
             "time_s": self._steps * self.policy_period_s,
             "is_success": fraction >= self.success_fraction - 1e-12,
             "fault": fault,
