@@ -1383,10 +1383,13 @@ class PoolCore:
         """The compiled steps' fault texts (None: no fault)."""
         return [self.faults[i] if self.info[i, I_CODE] != faults.NO_FAULT else None for i in compiled]
 
-    def info_of(self, i: int) -> dict:
-        """Env i's info of its last compiled step, as ``WipingEnv.step`` returns it."""
-        row = self.info[i].tolist()
-        fault, halted_at = self.fault_texts([i])[0], row[I_HALTED_AT]
+    def info_of(self, i: int, row: list | None = None) -> dict:
+        """Env i's info of its last compiled step, as ``WipingEnv.step`` returns it (``row``:
+        its info row as a list, where the caller has it)."""
+        if row is None:
+            row = self.info[i].tolist()
+        fault = self.faults[i] if row[I_CODE] != faults.NO_FAULT else None
+        halted_at = row[I_HALTED_AT]
         return {
             "tank_energy": row[I_TANK],
             "energy_drawn": row[I_DRAWN],
@@ -1407,13 +1410,13 @@ class PoolCore:
 
     def result_of(self, i: int) -> tuple:
         """Env i's compiled step as ``step`` returns it: (obs, reward, terminated, truncated, info)."""
-        row = self.info[i]
+        row = self.info[i].tolist()
         return (
             self.obs[i].copy(),
-            float(row[I_REWARD]),
+            row[I_REWARD],
             bool(row[I_TERMINATED]),
             bool(row[I_TRUNCATED]),
-            self.info_of(i),
+            self.info_of(i, row),
         )
 
     def step(self, actions: np.ndarray, which: Sequence[int]) -> tuple[dict[int, tuple], list[int]]:
@@ -1849,26 +1852,53 @@ class Solo:
     def __init__(self, env: WipingEnv):
         self.core = PoolCore([env], Workers(1, "tmskills-solo", 1))
         self.steps = 0  # steps taken compiled
+        # What the last compiled step's row was set up with (its warning counts and fault
+        # limits: every reset makes new ones; the reference's version), None where the next
+        # step must set the row up again.
+        self._steady: tuple | None = None
 
     def step(self, action):
         try:
             a = np.asarray(action, dtype=np.float64)
         except (TypeError, ValueError):
             return None
-        if a.shape != (wiping.ACTION_SIZE,):
-            return None
-        values = a.tolist()
-        if not all(math.isfinite(v) for v in values):
+        values = a.tolist() if a.shape == (wiping.ACTION_SIZE,) else None
+        if values is None or not all(math.isfinite(v) for v in values):
+            self._steady = None
             return None
         core = self.core
+        env = core.units[0]
         rotating = values[3] != 0.0 or values[4] != 0.0 or values[5] != 0.0
-        if not core._begin_compiled(0, core.units[0], rotating):
-            return None
+        steady = self._steady
+        if (
+            steady is None  # the steady step: the row as the last step left it (PoolCore.step_steady's check)
+            or rotating
+            or env._warning_counts is not steady[0]
+            or env._fault_limits is not steady[1]
+            or env.reference_version != steady[2]
+            or env._guard.state != EpisodeGuard.RUNNING
+            or env.ft_noise_n > 0
+        ):
+            if not core._begin_compiled(0, env, rotating):
+                self._steady = None
+                return None
+            noisy = env.ft_noise_n > 0
+            self._steady = None if noisy else (env._warning_counts, env._fault_limits, env.reference_version)
         core.actions[0] = a
         run_lane(mujoco_c.FUNCTIONS, C_FUNCTIONS, core.table, core._lanes[0], core.firsts)
-        core._end_compiled(self._all)
+        row = core.info[0].tolist()
+        if row[I_CODE] != faults.NO_FAULT or row[I_TERMINATED] or row[I_TRUNCATED]:
+            core._end_compiled(self._all)
+            self._steady = None
+            row = core.info[0].tolist()
         self.steps += 1
-        return core.result_of(0)
+        return (
+            core.obs[0].copy(),
+            row[I_REWARD],
+            bool(row[I_TERMINATED]),
+            bool(row[I_TRUNCATED]),
+            core.info_of(0, row),
+        )
 
     _all = (0,)
 
@@ -2095,28 +2125,41 @@ class PoolVectorEnv(ThreadVectorEnv):
 
     def _merge_alike(self, infos: dict, dicts: list[dict]) -> dict:
         """:meth:`_merge_infos` where every env has an info with the same keys (the common
-        case): one array per key straight from its column, one mask for all keys."""
-        n = len(dicts)
+        case): one array per key straight from its column, one mask for all keys; built when
+        a key is read (:class:`LazyInfos`) where no value is a dict."""
         keys = list(dicts[0])
-        mask = np.ones(n, dtype=np.bool_)
-        for key, column in zip(keys, zip(*(tuple(info.values()) for info in dicts))):
-            first = column[0]
-            if key == "final_obs" or isinstance(first, dict):
+        if not infos and "final_obs" not in keys and not any(isinstance(v, dict) for v in dicts[0].values()):
+            builders: dict = {}
+            for key in keys:
+                builders[key], builders[f"_{key}"] = _alike_value, _alike_mask
+            return LazyInfos(builders, dicts)
+        mask = np.ones(len(dicts), dtype=np.bool_)
+        for key in keys:
+            if key == "final_obs" or isinstance(dicts[0][key], dict):
                 for i, info in enumerate(dicts):
                     infos = self._add_info(infos, {key: info[key]}, i)
                 continue
-            if is_numeric_info(first):
-                array = np.array(column, dtype=type(first))
-            elif isinstance(first, np.ndarray) and all(
-                isinstance(v, np.ndarray) and v.shape == first.shape for v in column
-            ):
-                array = np.stack(column).astype(first.dtype, copy=False)
-            else:
-                array = np.full(n, fill_value=None, dtype=object)
-                for i, value in enumerate(column):
-                    array[i] = value
-            infos[key], infos[f"_{key}"] = array, mask
+            infos[key], infos[f"_{key}"] = _alike_value(dicts, key), mask
         return infos
+
+
+def _alike_value(dicts: list[dict], key: str) -> np.ndarray:
+    """The batched array of ``key`` over envs' infos that all have it: the dtype of the first
+    env's value, as Gymnasium's ``_add_info`` makes it."""
+    column = [info[key] for info in dicts]
+    first = column[0]
+    if is_numeric_info(first):
+        return np.array(column, dtype=type(first))
+    if isinstance(first, np.ndarray) and all(isinstance(v, np.ndarray) and v.shape == first.shape for v in column):
+        return np.stack(column).astype(first.dtype, copy=False)
+    array = np.full(len(column), fill_value=None, dtype=object)
+    for i, value in enumerate(column):
+        array[i] = value
+    return array
+
+
+def _alike_mask(dicts: list[dict], key: str) -> np.ndarray:
+    return np.ones(len(dicts), dtype=np.bool_)
 
 
 def pool_vector_entry(env_id: str):

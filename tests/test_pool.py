@@ -210,6 +210,27 @@ def test_the_compiled_step_is_the_python_step(surface, noise):
     assert fast._solo and fast._solo.steps >= 30
 
 
+def test_the_steady_single_step_follows_noise_switched_on_mid_episode():
+    """``Solo`` skips setting up its row while nothing it copied has changed: F/T noise switched
+    on mid-episode (drawn in Python each step) is seen, and drawn as the Python step draws it."""
+    from tmskills.envs.wiping import WipingEnv
+    from tmskills.skills.planner import line_across_centre
+
+    skill = line_across_centre("planar")
+    fast, slow = WipingEnv("planar"), WipingEnv("planar")
+    for env in (fast, slow):
+        env.reset(seed=1, options={"skill": skill})
+    for step in range(12):
+        if step == 6:
+            fast.ft_noise_n = slow.ft_noise_n = 0.5
+        a = np.zeros(8)
+        got = fast.step(a)
+        want = slow._step_end(*slow._advance(*slow._step_begin(a)[:3], slow._force_buf, 0.0))
+        np.testing.assert_array_equal(got[0], want[0])
+        assert got[1:5] == want[1:5], step
+    assert fast._solo.steps == 12
+
+
 def test_a_compiled_steps_stats_follow_a_reset():
     """The stats of a compiled step are built from the step count: after an episode of one
     step and a reset, the next step's stats are there (not the reset's None)."""
