@@ -122,10 +122,13 @@ def bench_surface(surface: str, seconds: float, repeats: int = 5) -> dict:
             env.step(slide)
 
     ceiling = Rollout(env.model, start)
+    own = OwnStates(env, slide, n_env)
     raw = best_rate(raw_steps, physics_steps, repeats)
     loop = best_rate(loop_steps, physics_steps, repeats)
     full = best_rate(env_steps, physics_steps, repeats, setup=lambda: env.reset(seed=0))
     rollout = max(ceiling.rate(1, 1, physics_steps) for _ in range(repeats))
+    own_raw = max(own.raw_rate() for _ in range(repeats))
+    own_rollout = max(own.rollout_rate() for _ in range(repeats))
     dt = float(env.model.opt.timestep)
     return {
         "surface": surface,
@@ -136,7 +139,52 @@ def bench_surface(surface: str, seconds: float, repeats: int = 5) -> dict:
         "realtime_factor": full * dt,
         "rollout_steps_per_s": rollout,
         "rollout_ratio": rollout / raw,
+        "own_raw_steps_per_s": own_raw,
+        "own_ratio": full / own_raw,
+        "own_rollout_ratio": own_rollout / own_raw,
     }
+
+
+class OwnStates:
+    """Raw ``mj_step`` on the states the env itself visits: ``raw_steps`` above steps one held
+    state, whose contact costs less physics per tick than a sliding pad's (planar: ~0.75 of it,
+    measured), so env/raw there understates how close the env is to its own physics. Here every
+    control period of the measured episode starts again from the env's state at that period
+    (full physics state, the solver's warm start and the torques), and ``mj_step`` runs its 10
+    ticks; the setting of each state is not timed. ``rollout_rate`` is ``mujoco.rollout`` of
+    the same periods, one thread."""
+
+    def __init__(self, env: WipingEnv, action: np.ndarray, n_env: int):
+        from mujoco import rollout
+
+        self.model, self._rollout, self.ticks = env.model, rollout, env.substeps
+        spec = self.spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        size = mujoco.mj_stateSize(env.model, spec)
+        self.states, self.ctrls = np.zeros((n_env, size)), np.zeros((n_env, env.model.nu))
+        self.warmstarts = np.zeros((n_env, env.model.nv))
+        env.reset(seed=0)
+        for k in range(n_env):
+            mujoco.mj_getState(env.model, env.data, self.states[k], spec)
+            self.ctrls[k], self.warmstarts[k] = env.data.ctrl, env.data.qacc_warmstart
+            env.step(action)
+        self.data = mujoco.MjData(env.model)
+
+    def raw_rate(self) -> float:
+        model, data, total = self.model, self.data, 0.0
+        for state, ctrl, warmstart in zip(self.states, self.ctrls, self.warmstarts):
+            mujoco.mj_setState(model, data, state, self.spec)
+            data.ctrl[:], data.qacc_warmstart[:] = ctrl, warmstart
+            t0 = time.perf_counter()
+            for _ in range(self.ticks):
+                mujoco.mj_step(model, data)
+            total += time.perf_counter() - t0
+        return len(self.states) * self.ticks / total
+
+    def rollout_rate(self) -> float:
+        control = np.repeat(self.ctrls[:, None, :], self.ticks, axis=1)
+        t0 = time.perf_counter()
+        self._rollout.rollout(self.model, [self.data], self.states, control, initial_warmstart=self.warmstarts)
+        return len(self.states) * self.ticks / (time.perf_counter() - t0)
 
 
 class Rollout:
@@ -881,17 +929,20 @@ def main() -> None:
         return
     print(
         f"{'surface':>9} {'raw mj_step/s':>14} {'loop/s':>10} {'env/s':>10} {'ratio':>6} "
-        f"{'ceiling':>8} {'x real time':>12}"
+        f"{'ceiling':>8} {'own raw/s':>10} {'ratio':>6} {'ceiling':>8} {'x real time':>12}"
     )
     for r in rows:
         print(
             f"{r['surface']:>9} {r['raw_steps_per_s']:>14,.0f} {r['loop_steps_per_s']:>10,.0f} "
             f"{r['env_steps_per_s']:>10,.0f} {r['ratio']:>6.2f} {r['rollout_ratio']:>8.2f} "
+            f"{r['own_raw_steps_per_s']:>10,.0f} {r['own_ratio']:>6.2f} {r['own_rollout_ratio']:>8.2f} "
             f"{r['realtime_factor']:>12.1f}"
         )
     print(
-        "ratio: env / raw mj_step; ceiling: mujoco.rollout of the same model and state on one "
-        "thread / raw mj_step, in the same minutes (no Python per step at all)"
+        "ratio: env / raw mj_step of one held in-contact state; ceiling: mujoco.rollout of the "
+        "same model and state on one thread / raw mj_step, in the same minutes (no Python per "
+        "step at all); own raw: mj_step from the states the env's own episode visits (each "
+        "control period restarted from its state), with its ratio and rollout ceiling"
     )
 
 
