@@ -153,7 +153,11 @@ def test_the_control_loop_table_reads_as_the_benchmark_page_printed_it():
         "realtime_factor": 54.88,
     }
     assert reproduce_tables.bench_table({"surfaces": [row]}).splitlines()[2] == (
-        "| planar | 79,147 | 88,271 | 54,880 | 0.69 | 54.9 |"
+        "| planar | 79,147 | 88,271 | 54,880 | 0.69 | – | – | – | 54.9 |"  # a result from before the own states
+    )
+    row.update(own_raw_steps_per_s=61234.5, own_ratio=0.8962, own_rollout_ratio=1.0449)
+    assert reproduce_tables.bench_table({"surfaces": [row]}).splitlines()[2] == (
+        "| planar | 79,147 | 88,271 | 54,880 | 0.69 | 61,234 | 0.90 | 1.04 | 54.9 |"
     )
 
 

@@ -361,14 +361,20 @@ BENCH = "runs/bench/control_loop.json"
 def bench_table(result: dict) -> str:
     rows = result.get("surfaces") or [result]
     lines = [
-        "| surface | raw `mj_step`/s (Python loop) | UFIC + tank + physics, compiled/s | through `WipingEnv.step`/s "
-        "| ratio env/raw (target ≥ 0.5) | × real time (target ≥ 50) |",
-        "|---|---|---|---|---|---|",
+        "| surface | raw `mj_step`/s (Python loop, a held state) | UFIC + tank + physics, compiled/s "
+        "| through `WipingEnv.step`/s | ratio env/raw (target ≥ 0.5) | raw `mj_step`/s on the env's own states "
+        "| ratio env/own raw (target ≥ 0.85) | `mujoco.rollout` / own raw | × real time (target ≥ 50) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        own = (
+            f"{r['own_raw_steps_per_s']:,.0f} | {r['own_ratio']:.2f} | {r['own_rollout_ratio']:.2f}"
+            if "own_ratio" in r
+            else "– | – | –"
+        )
         lines.append(
             f"| {r['surface']} | {r['raw_steps_per_s']:,.0f} | {r['loop_steps_per_s']:,.0f} | "
-            f"{r['env_steps_per_s']:,.0f} | {r['ratio']:.2f} | {r['realtime_factor']:.1f} |"
+            f"{r['env_steps_per_s']:,.0f} | {r['ratio']:.2f} | {own} | {r['realtime_factor']:.1f} |"
         )
     return "\n".join(lines)
 
