@@ -1408,9 +1408,11 @@ class PoolCore:
             "halted_at_s": None if halted_at != halted_at else halted_at,
         }
 
-    def result_of(self, i: int) -> tuple:
-        """Env i's compiled step as ``step`` returns it: (obs, reward, terminated, truncated, info)."""
-        row = self.info[i].tolist()
+    def result_of(self, i: int, row: list | None = None) -> tuple:
+        """Env i's compiled step as ``step`` returns it: (obs, reward, terminated, truncated, info)
+        (``row``: its info row as a list, where the caller has it)."""
+        if row is None:
+            row = self.info[i].tolist()
         return (
             self.obs[i].copy(),
             row[I_REWARD],
@@ -1892,13 +1894,7 @@ class Solo:
             self._steady = None
             row = core.info[0].tolist()
         self.steps += 1
-        return (
-            core.obs[0].copy(),
-            row[I_REWARD],
-            bool(row[I_TERMINATED]),
-            bool(row[I_TRUNCATED]),
-            core.info_of(0, row),
-        )
+        return core.result_of(0, row)
 
     _all = (0,)
 

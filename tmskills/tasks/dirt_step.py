@@ -5,7 +5,7 @@ observation.
 still spent in Python was its reference (the target's glide, ~130 us of numpy on small arrays)
 and its observation (~35 us): 15 % of a step held the GIL (``scripts/bench_env.py --serial``).
 Here both are one ``nogil`` call each, with :class:`tmskills.tasks.wipe_dirt.WipeDirtEnv`'s
-numpy arithmetic in its order, so the same bits (``tests/test_wipe_dirt.py`` steps both side by
+numpy arithmetic in its order, so the same bits (``tests/test_tasks.py`` steps both side by
 side): numpy's three-term sums (:func:`tmskills.cell.linalg.dot`) start from +0.0 and add left
 to right, ``np.maximum``/``np.minimum`` keep their first operand on a tie, and a float64 becomes
 float32 by one rounding, as ``np.array(..., dtype=np.float32)`` makes it.

@@ -524,10 +524,9 @@ class WipeDirtEnv(gym.Env):
             int(cleaned),
             forces.tolist(),
             fault,
-            float(forces.sum()) / len(forces),  # np.mean's bits without its Python layers
         )
 
-    def _step_tail(self, drawn, paid, excess, contact_steps, lost_steps, cleaned, forces, fault, mean_force=None):
+    def _step_tail(self, drawn, paid, excess, contact_steps, lost_steps, cleaned, forces, fault):
         """The step's end after its periods' sums: reward terms, end flags, observation, info."""
         done_periods = len(forces)
         self._dirt_left -= cleaned
@@ -548,8 +547,7 @@ class WipeDirtEnv(gym.Env):
         if terminated or truncated:
             self._guard.ended()
         obs = self._get_obs()
-        if mean_force is None:
-            mean_force = float(np.mean(forces))
+        mean_force = float(np.asarray(forces).sum()) / done_periods  # np.mean's bits without its Python layers
         info = self._get_info(terms, cleaned, drawn, fault, mean_force, paid, self.sim.refused_step_j())
         if self.render_mode == "human":
             self.render()
